@@ -1,0 +1,35 @@
+"""nsmooth_envs: the nonsmooth plants of Han & Lee (IEEE TIE 2014) as Gymnasium environments.
+
+``import nsmooth_envs`` registers ``BLFPendulum-v0`` and ``BLFScorbot-v0`` (single envs through
+``gymnasium.make``, batched ones through ``gymnasium.make_vec``). Nothing here imports torch,
+stable-baselines3 or matplotlib.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from .core import OBS_NAMES
+from .env import TrackingEnv, obs_index
+from .funnel import FunnelParams
+from .plants import PendulumParams, ScorbotParams
+from .references import MultiSine, Reference, Sines, SmoothRandom
+from .vector import TrackingVectorEnv
+
+__all__ = ["TrackingEnv", "TrackingVectorEnv", "obs_index", "OBS_NAMES", "FunnelParams",
+           "PendulumParams", "ScorbotParams", "Reference", "Sines", "MultiSine", "SmoothRandom",
+           "ENV_IDS"]  # fmt: skip
+__version__ = "0.1.0"
+
+ENV_IDS = {"BLFPendulum-v0": "pendulum", "BLFScorbot-v0": "scorbot"}
+
+for _env_id, _plant in ENV_IDS.items():
+    if _env_id not in registry:
+        # No max_episode_steps: the env truncates itself at episode_seconds, which stays right
+        # when dt is changed (a TimeLimit of fixed steps would not).
+        register(
+            id=_env_id,
+            entry_point="nsmooth_envs.env:TrackingEnv",
+            vector_entry_point="nsmooth_envs.vector:TrackingVectorEnv",
+            kwargs={"plant": _plant},
+        )

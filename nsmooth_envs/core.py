@@ -1,0 +1,343 @@
+"""The task, batched: plant + reference + funnel + reward for ``n`` envs at once.
+
+:class:`TrackingCore` owns the state arrays of ``n`` independent envs and advances them with one
+compiled kernel per control period. :class:`~nsmooth_envs.env.TrackingEnv` is a core of one,
+:class:`~nsmooth_envs.vector.TrackingVectorEnv` a core of ``num_envs``: the physics, the funnel
+and the reward run through the same code for both, so env ``k`` of a vector env and a single env
+with the same seed produce bitwise the same episode.
+
+Time: the action is held over the control period ``dt`` (zero-order hold) and applied with **no
+computation latency** (the observation at ``t`` and the torque over ``[t, t + dt)``); the funnel
+and violation are evaluated at the control instants.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numba import prange
+
+from ._compile import jit, jit_parallel
+from .funnel import PENDULUM_FUNNEL, SCORBOT_FUNNEL, FunnelParams, bounds, branch_from_error, xi
+from .integrate import PARALLEL_MIN_BATCH, rk4_row
+from .nonsmooth import joint_torques
+from .params import flatten, layout, randomization_mask
+from .plants import NX, get_plant
+from .references import Reference, evaluate_reference, make_reference
+
+__all__ = ["TrackingCore", "OBS_NAMES", "INFO_SLICES", "TERMINATION_REASONS", "REWARD_COL",
+           "STATUS_COL"]
+
+_PER_JOINT = ("q", "qdot", "yd", "yd_dot", "yd_ddot", "e", "e_dot",
+              "upper", "lower", "upper_dot", "lower_dot")  # fmt: skip
+OBS_NAMES: tuple[str, ...] = tuple(f"{f}_{i}" for i in range(2) for f in _PER_JOINT) + ("t",)
+_NF = len(_PER_JOINT)
+
+# Columns of the per-step info block the kernel writes; the envs turn them into `info` entries.
+_INFO_FIELDS = (("tracking_error", 2), ("funnel_upper", 2), ("funnel_lower", 2), ("xi", 2),
+                ("violation", 2), ("cost", 1), ("commanded_torque", 2), ("applied_torque", 2),
+                ("friction_torque", 2), ("reward", 1), ("status", 1))  # fmt: skip
+INFO_SLICES: dict[str, slice] = {}
+_pos = 0
+for _name, _width in _INFO_FIELDS:
+    INFO_SLICES[_name] = slice(_pos, _pos + _width)
+    _pos += _width
+_NI = _pos
+_E, _UP, _LO, _XI, _VIOL, _COST = 0, 2, 4, 6, 8, 10
+_CMD, _APPLIED, _FRICTION, _REWARD, _STATUS = 11, 13, 15, 17, 18
+assert [INFO_SLICES[k].start for k, _ in _INFO_FIELDS] == [
+    _E, _UP, _LO, _XI, _VIOL, _COST, _CMD, _APPLIED, _FRICTION, _REWARD, _STATUS]
+REWARD_COL, STATUS_COL = _REWARD, _STATUS
+
+# status codes written by the kernel
+_OK, _NONFINITE, _JOINT_LIMIT, _VIOLATED = 0, 1, 2, 3
+TERMINATION_REASONS = ("", "nonfinite_state", "joint_limit", "funnel_violation")
+
+# Reward (env docstrings): per output 1 − ξ² inside the funnel, −VIOLATION_PENALTY on or outside
+# it, minus EFFORT_WEIGHT · mean((u/u_max)²). Inside always beats outside whatever the torque.
+VIOLATION_PENALTY = 1.0
+EFFORT_WEIGHT = 0.01
+# The worst reward one step can give; a terminating step is charged it for every step left, so
+# ending an episode early (falling, or violating with terminate_on_violation) never pays.
+WORST_STEP_REWARD = -(2 * VIOLATION_PENALTY + EFFORT_WEIGHT)
+
+_NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time, per env
+
+
+@jit
+def _observe_row(plant, x, t, u, p, ref_kind, ref, fun, branch, noise, obs, info):
+    """Observation and funnel/friction info of one env at time ``t`` for torque ``u``."""
+    for i in range(2):
+        yd, yd_dot, yd_ddot = evaluate_reference(ref_kind, ref[i], t)
+        f = fun[i]
+        upper, lower, upper_dot, lower_dot = bounds(t, branch[i], f[0], f[1], f[2], f[3])
+        q_meas, v_meas = x[i] + noise[i], x[2 + i] + noise[2 + i]
+        o = i * _NF
+        obs[o], obs[o + 1], obs[o + 2], obs[o + 3], obs[o + 4] = q_meas, v_meas, yd, yd_dot, yd_ddot
+        obs[o + 5], obs[o + 6] = q_meas - yd, v_meas - yd_dot
+        obs[o + 7], obs[o + 8], obs[o + 9], obs[o + 10] = upper, lower, upper_dot, lower_dot
+        e = x[i] - yd
+        xi_i = xi(e, upper, lower)
+        _, friction, applied = joint_torques(x[2 + i], x[4 + i], u[i], p, i, plant[1], plant[2])
+        info[_E + i], info[_UP + i], info[_LO + i], info[_XI + i] = e, upper, lower, xi_i
+        info[_VIOL + i] = 1.0 if xi_i >= 1.0 else 0.0
+        info[_CMD + i], info[_APPLIED + i], info[_FRICTION + i] = u[i], applied, friction
+    obs[2 * _NF] = t
+    info[_COST] = info[_VIOL] + info[_VIOL + 1]
+
+
+def _step_rows(plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, ref, fun, branch,
+               noise_std, noise_buf, noise_pos, active, terminate_on_violation, obs, info):  # fmt: skip
+    """One control period for every active row; returns the first row with a non-finite
+    action (nothing is modified then), or -1."""
+    n = x.shape[0]
+    for b in range(n):
+        if active[b] and not (math.isfinite(u[b, 0]) and math.isfinite(u[b, 1])):
+            return b
+    noisy = noise_std[0] > 0.0 or noise_std[1] > 0.0
+    chunks = min(n, 64)
+    for c in prange(chunks):
+        scratch = np.empty(NX)
+        previous = np.empty(NX)
+        u_sat = np.empty(2)
+        noise = np.zeros(4)
+        for b in range(c * n // chunks, (c + 1) * n // chunks):
+            if not active[b]:
+                continue
+            u_max, q_max = p[b, plant[3]], p[b, plant[3] + 1]
+            for i in range(2):
+                u_sat[i] = min(max(u[b, i], -u_max), u_max)
+            xb = x[b]
+            previous[:] = xb
+            rk4_row(plant[0], xb, u_sat, p[b], dt / substeps, substeps, scratch)
+            steps[b] += 1
+            status = _OK
+            for i in range(NX):
+                if not math.isfinite(xb[i]):
+                    status = _NONFINITE
+            if status == _NONFINITE:
+                xb[:] = previous  # never hand out a NaN observation
+            elif abs(xb[0]) > q_max or abs(xb[1]) > q_max:
+                status = _JOINT_LIMIT
+            if noisy:
+                k = noise_pos[b]
+                for i in range(4):
+                    noise[i] = noise_buf[b, k, i] * noise_std[i // 2]
+                noise_pos[b] = k + 1
+            ib = info[b]
+            _observe_row(plant, xb, steps[b] * dt, u_sat, p[b], ref_kind, ref[b], fun[b],
+                         branch[b], noise, obs[b], ib)  # fmt: skip
+            reward = -EFFORT_WEIGHT * 0.5 * ((u_sat[0] / u_max) ** 2 + (u_sat[1] / u_max) ** 2)
+            for i in range(2):
+                if ib[_VIOL + i] > 0.0:
+                    reward -= VIOLATION_PENALTY
+                else:
+                    reward += 1.0 - ib[_XI + i] * ib[_XI + i]
+            if status == _OK and terminate_on_violation and ib[_COST] > 0.0:
+                status = _VIOLATED
+            if status != _OK:
+                reward += WORST_STEP_REWARD * max(n_steps - steps[b], 0)
+            ib[_REWARD] = reward
+            ib[_STATUS] = status
+    return -1
+
+
+_step_serial = jit(_step_rows)
+_step_parallel = jit_parallel(_step_rows)
+
+
+@jit
+def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std, noise_buf,
+                  noise_pos, rows, obs, info):  # fmt: skip
+    noise = np.zeros(4)
+    zero = np.zeros(2)
+    for b in rows:
+        if noise_std[0] > 0.0 or noise_std[1] > 0.0:
+            for i in range(4):
+                noise[i] = noise_buf[b, noise_pos[b], i] * noise_std[i // 2]
+            noise_pos[b] += 1
+        _observe_row(plant, x[b], steps[b] * dt, zero, p[b], ref_kind, ref[b], fun[b],
+                     branch[b], noise, obs[b], info[b])  # fmt: skip
+        info[b, _REWARD] = 0.0
+        info[b, _STATUS] = _OK
+
+
+_RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
+
+
+def _check_positive(name: str, value: float, *, allow_zero: bool = False) -> float:
+    value = float(value)
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
+    return value
+
+
+class TrackingCore:
+    """``n`` independent tracking tasks on one plant, advanced together.
+
+    Construction arguments are the env kwargs (see :class:`nsmooth_envs.env.TrackingEnv`).
+    """
+
+    def __init__(self, plant: str, num_envs: int, *, dt: float, substeps: int,
+                 episode_seconds: float, reference: str | Reference, funnel: FunnelParams | None,
+                 params: Any, param_spread: float, obs_noise: float | Sequence[float],
+                 terminate_on_violation: bool) -> None:  # fmt: skip
+        self.plant = get_plant(plant)
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.n = int(num_envs)
+        self.dt = _check_positive("dt", dt)
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        self.substeps = int(substeps)
+        self.episode_seconds = _check_positive("episode_seconds", episode_seconds)
+        self.n_steps = max(1, round(self.episode_seconds / self.dt))
+        params_cls = self.plant.params_cls
+        if params is None:
+            params = params_cls()
+        if not isinstance(params, params_cls):
+            raise TypeError(f"params must be a {params_cls.__name__}, got {type(params).__name__}")
+        self.nominal_params = params
+        self._nominal = flatten(params)
+        if not np.all(np.isfinite(self._nominal)):
+            raise ValueError(f"params must be finite, got {params!r}")
+        self.param_spread = self._check_spread(param_spread)
+        self._spread_mask = randomization_mask(params_cls, self.plant.randomized)
+        self.reference = make_reference(reference, self.plant.name)
+        if funnel is None:
+            funnel = PENDULUM_FUNNEL if self.plant.name == "pendulum" else SCORBOT_FUNNEL
+        if not isinstance(funnel, FunnelParams):
+            raise TypeError(f"funnel must be a FunnelParams, got {type(funnel).__name__}")
+        self.funnel = funnel
+        std = np.broadcast_to(np.asarray(obs_noise, dtype=np.float64), (2,)).copy()
+        if not (np.all(np.isfinite(std)) and np.all(std >= 0)):
+            raise ValueError(f"obs_noise must be finite and >= 0 (rad, rad/s), got {obs_noise!r}")
+        self.noise_std = std
+        self.terminate_on_violation = bool(terminate_on_violation)
+        lay = layout(params_cls)
+        self._plant_info = np.array([self.plant.plant_id, lay["friction.sigma0"],
+                                     lay["deadzone.dr"], lay["torque_limit"]], dtype=np.int64)  # fmt: skip
+        self.u_max = float(params.torque_limit)
+        # state of every env
+        n = self.n
+        self.x = np.zeros((n, NX))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.p = np.tile(self._nominal, (n, 1))
+        self._fixed_ref = None if self.reference.random else self.reference.sample(None, 0.0)
+        probe = self._sample_reference(np.random.default_rng(0))
+        self.ref = np.zeros((n,) + probe.shape)
+        self.fun = np.tile(funnel.as_array(), (n, 1, 1))
+        self.branch = np.ones((n, 2))
+        self._noisy = bool(np.any(std > 0))
+        self.noise_buf = np.zeros((n, _NOISE_CHUNK, 4) if self._noisy else (1, 1, 4))
+        self.noise_pos = np.full(n, _NOISE_CHUNK, dtype=np.int64)
+        self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
+        self._all = np.ones(n, dtype=bool)
+        self._rows_all = np.arange(n)
+        if not self.reference.random:
+            self._initial_state(self.plant.q0, (0.0, 0.0), self._fixed_ref)  # fail early
+
+    # --- reset ----------------------------------------------------------------------------
+    @staticmethod
+    def _check_spread(spread: float) -> float:
+        spread = float(spread)
+        if not (math.isfinite(spread) and 0.0 <= spread < 1.0):
+            raise ValueError(f"param_spread must be in [0, 1), got {spread!r}")
+        return spread
+
+    def _sample_reference(self, rng: np.random.Generator) -> np.ndarray:
+        if self._fixed_ref is not None:
+            return self._fixed_ref
+        return self.reference.sample(rng, self.episode_seconds)
+
+    def _initial_state(self, q0, qdot0, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Initial state row and funnel branch; raises if e(0) is not strictly inside."""
+        q0 = np.asarray(q0, dtype=np.float64).reshape(2)
+        qdot0 = np.asarray(qdot0, dtype=np.float64).reshape(2)
+        if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(qdot0))):
+            raise ValueError(f"initial state must be finite, got q0={q0}, qdot0={qdot0}")
+        e0 = q0 - np.array([evaluate_reference(self.reference.kind, ref[i], 0.0)[0]
+                            for i in range(2)])  # fmt: skip
+        branch = branch_from_error(e0)
+        f = self.funnel.as_array()
+        upper, lower, _, _ = bounds(0.0, branch, f[:, 0], f[:, 1], f[:, 2], f[:, 3])
+        xi0 = xi(e0, upper, lower)
+        if np.any(xi0 >= 1.0):
+            raise ValueError(
+                f"the initial tracking error e(0)={e0} lies outside the funnel "
+                f"(lower={lower}, upper={upper}, xi(0)={xi0}); widen funnel.psi0 or move q0"
+            )
+        return np.concatenate([q0, qdot0, np.zeros(2)]), branch
+
+    def reset(self, rows: np.ndarray, options: dict | None, obs: np.ndarray,
+              info: np.ndarray) -> None:  # fmt: skip
+        """Start new episodes in ``rows`` (each drawing from its own ``self.rngs[b]``) and write
+        their first observation and info into ``obs`` / ``info``."""
+        options = dict(options or {})
+        unknown = set(options) - set(_RESET_OPTIONS) - {"reset_mask"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid: {_RESET_OPTIONS}")
+        if "reference" in options:
+            if len(rows) != self.n:
+                raise ValueError("options['reference'] needs every env reset at once")
+            self.reference = make_reference(options["reference"], self.plant.name)
+            self._fixed_ref = None if self.reference.random else self.reference.sample(None, 0.0)
+            self.ref = np.zeros((self.n,) + self._sample_reference(np.random.default_rng(0)).shape)
+        spread = self._check_spread(options.get("param_spread", self.param_spread))
+        base = self._nominal
+        if "params" in options:
+            if not isinstance(options["params"], self.plant.params_cls):
+                raise TypeError(f"options['params'] must be a {self.plant.params_cls.__name__}")
+            base = flatten(options["params"])
+        q0 = options.get("q0", self.plant.q0)
+        qdot0 = options.get("qdot0", (0.0, 0.0))
+        n_random = int(self._spread_mask.sum())
+        for b in rows:
+            rng = self.rngs[b]
+            p = base.copy()
+            if spread > 0:
+                p[self._spread_mask] *= 1.0 + spread * rng.uniform(-1.0, 1.0, n_random)
+            ref = self._sample_reference(rng)
+            self.x[b], self.branch[b] = self._initial_state(q0, qdot0, ref)
+            self.p[b], self.ref[b] = p, ref
+            self.steps[b] = 0
+            if self._noisy:
+                self.noise_buf[b] = rng.standard_normal((_NOISE_CHUNK, 4))
+                self.noise_pos[b] = 0
+        _observe_rows(self._plant_info, self.x, self.steps, self.dt, self.p, self.reference.kind,
+                      self.ref, self.fun, self.branch, self.noise_std, self.noise_buf,
+                      self.noise_pos, np.asarray(rows, dtype=np.int64), obs, info)  # fmt: skip
+
+    # --- step -----------------------------------------------------------------------------
+    def new_buffers(self) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh output arrays (never reused, so users may keep what they are handed)."""
+        return np.empty((self.n, len(OBS_NAMES))), np.empty((self.n, _NI))
+
+    def step(self, action: np.ndarray, active: np.ndarray | None, obs: np.ndarray,
+             info: np.ndarray) -> None:  # fmt: skip
+        """Advance the ``active`` rows (all when None) by one control period."""
+        u = np.asarray(action, dtype=np.float64)
+        if u.size != 2 * self.n:
+            raise ValueError(f"action must have shape {(self.n, 2) if self.n > 1 else (2,)} "
+                             f"(commanded torques, N·m), got shape {u.shape}")  # fmt: skip
+        u = u.reshape(self.n, 2)
+        if self._noisy:
+            refill = np.flatnonzero(self.noise_pos >= _NOISE_CHUNK)
+            for b in refill:
+                self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
+            self.noise_pos[refill] = 0
+        kernel = _step_parallel if self.n >= PARALLEL_MIN_BATCH else _step_serial
+        bad = kernel(self._plant_info, self.x, self.steps, u, self.p, self.dt, self.substeps,
+                     self.n_steps, self.reference.kind, self.ref, self.fun, self.branch,
+                     self.noise_std, self.noise_buf, self.noise_pos,
+                     self._all if active is None else active, self.terminate_on_violation,
+                     obs, info)  # fmt: skip
+        if bad >= 0:
+            where = f" of env {bad}" if self.n > 1 else ""
+            raise ValueError(
+                f"action{where} must be finite, got {u[bad].tolist()}; the state is unchanged"
+            )

@@ -1,0 +1,268 @@
+"""``TrackingEnv``: one nonsmooth plant tracking a reference inside a prescribed funnel."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .core import (
+    INFO_SLICES, OBS_NAMES, REWARD_COL, STATUS_COL, TERMINATION_REASONS, TrackingCore,
+)
+from .funnel import FunnelParams
+from .references import Reference
+
+__all__ = ["TrackingEnv", "obs_index", "DEFAULT_DT", "DEFAULT_SUBSTEPS"]
+
+# 1 kHz is the paper's servo rate and the rate at which SPEC [A11]'s half-sample-predicted BLF
+# controller held the funnel in the scratch study; the controllers issue measures it.
+DEFAULT_DT = {"pendulum": 1e-3, "scorbot": 1e-3}
+# RK4 steps per control period: one already matches solve_ivp (DOP853, rtol 1e-10) to well
+# within 1e-6 rad over 2 s on both plants (tests/test_physics.py).
+DEFAULT_SUBSTEPS = {"pendulum": 1, "scorbot": 1}
+DEFAULT_EPISODE_SECONDS = 10.0
+
+_ARRAY_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "commanded_torque",
+               "applied_torque", "friction_torque")  # fmt: skip
+_VALID_KWARGS = ("dt", "substeps", "episode_seconds", "reference", "funnel", "params",
+                 "param_spread", "obs_noise", "terminate_on_violation", "render_mode")  # fmt: skip
+
+
+def obs_index(env: Any, name: str) -> int:
+    """Index of the observation field ``name`` (e.g. ``"e_0"``) in ``env``'s observations.
+
+    :param env: a :class:`TrackingEnv`, :class:`~nsmooth_envs.vector.TrackingVectorEnv` or any
+        wrapper of one
+    """
+    names = env.unwrapped.obs_names if hasattr(env, "unwrapped") else OBS_NAMES
+    try:
+        return names.index(name)
+    except ValueError:
+        raise ValueError(f"no observation field {name!r}; fields: {names}") from None
+
+
+def _info_from_row(block: np.ndarray) -> dict[str, Any]:
+    """The ``info`` dict of one env from its row of the kernel's info block."""
+    info: dict[str, Any] = {key: block[INFO_SLICES[key]] for key in _ARRAY_KEYS}
+    info["violation"] = block[INFO_SLICES["violation"]] > 0.5
+    info["cost"] = float(block[INFO_SLICES["cost"]][0])
+    return info
+
+
+class TrackingEnv(gym.Env):
+    """## Description
+
+    One of the two plants of Han & Lee (IEEE TIE 2014) must track a reference while its
+    tracking error ``e = q − yd`` stays inside a prescribed, shrinking funnel. Both plants have
+    LuGre friction (hidden bristle states) and an actuator deadzone.
+
+    * ``BLFPendulum-v0``: the spring-coupled double inverted pendulum of the paper's simulation
+      (SPEC §2, eqs 61–63).
+    * ``BLFScorbot-v0``: a planar 2-link arm standing in for the paper's Scorbot experiment
+      (SPEC §3 [A5]: the paper's model is not published; ER-4u-like data, ``q = 0`` horizontal).
+
+    The paper's controllers (package ``controllers``) and RL agents (package ``agents``) act on
+    the same env. The funnel state is in every ``info`` so violations are visible to everyone.
+
+    ## Action Space
+
+    ``Box(-u_max, u_max, (2,), float64)``: commanded joint torques in N·m, before the deadzone.
+    ``u_max = params.torque_limit`` (pendulum 500 N·m [A15], Scorbot 40 N·m). Values outside
+    are saturated (the applied value is ``info["commanded_torque"]``); NaN or inf raise
+    ``ValueError`` and leave the state untouched.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (23,), float64)``; ``env.unwrapped.obs_names`` names the fields and
+    :func:`obs_index` finds one. Per joint ``i ∈ {0, 1}``, 11 fields at index ``11 i + k``:
+
+    | k | name        | unit  | meaning                                       |
+    |---|-------------|-------|-----------------------------------------------|
+    | 0 | q_i         | rad   | measured joint angle (``+ obs_noise``)        |
+    | 1 | qdot_i      | rad/s | measured joint velocity (``+ obs_noise``)     |
+    | 2 | yd_i        | rad   | reference                                     |
+    | 3 | yd_dot_i    | rad/s | reference velocity                            |
+    | 4 | yd_ddot_i   | rad/s²| reference acceleration                        |
+    | 5 | e_i         | rad   | measured tracking error ``q_i − yd_i``        |
+    | 6 | e_dot_i     | rad/s | measured error rate                           |
+    | 7 | upper_i     | rad   | funnel upper bound                            |
+    | 8 | lower_i     | rad   | funnel lower bound                            |
+    | 9 | upper_dot_i | rad/s | its time derivative                           |
+    |10 | lower_dot_i | rad/s | its time derivative                           |
+
+    and index 22 is ``t`` (s). The LuGre bristle states are not observed. The pendulum's
+    angles are from upright (counter-clockwise positive); the arm's are from the horizontal
+    (shoulder) and relative to the upper arm (elbow).
+
+    ## Rewards
+
+    ``r = Σ_i [1 − ξ_i² if inside else −1] − 0.01 · mean((u/u_max)²)``, with ``ξ_i`` the
+    normalised error (``info["xi"]``). Inside the funnel a joint earns (0, 1]; on or outside it
+    costs −1 whatever the torque, so violating never pays. A terminating step is charged the
+    worst per-step reward (−2.01) for every step left in the episode, so ending it early
+    (falling, or violating with ``terminate_on_violation``) never pays either.
+
+    ## Starting State
+
+    The paper's scenario: pendulum ``θ(0) = (π/3.6, π/4)``, arm ``q(0) = (−0.08, 0.15)`` rad, at
+    rest, bristles relaxed. ``reset(options=...)`` may set ``q0``, ``qdot0``, ``params`` (the
+    true plant for that episode), ``param_spread`` and ``reference``. The funnel's branch is
+    chosen from ``sign(e(0))`` [A6]; an initial error on or outside the funnel raises
+    ``ValueError``.
+
+    ## Episode End
+
+    * Termination: a physical failure only — a non-finite state (the previous, finite state is
+      kept and observed) or a joint past ``params.joint_limit`` (pendulum: past horizontal,
+      π/2), ``info["termination_reason"]`` says which. With ``terminate_on_violation=True`` a
+      funnel violation terminates too. Violations do not terminate by default, since a penalty
+      that ends the episode can be gamed.
+    * Truncation: at ``episode_seconds`` (the env counts its own steps, so changing ``dt`` keeps
+      the episode length in seconds; the id registers no ``max_episode_steps``).
+
+    ## Arguments
+
+    ``gymnasium.make("BLFPendulum-v0", **kwargs)`` with:
+
+    * ``dt=1e-3``: control period, s. 1 kHz is the paper's servo rate and the rate at which
+      SPEC [A11]'s discretisation of the BLF controller held the funnel; the controllers issue
+      measures it.
+    * ``substeps=1``: RK4 steps per control period (1 matches ``solve_ivp`` to < 1e-6 rad over
+      2 s at 1 ms).
+    * ``episode_seconds=10.0``.
+    * ``reference="paper"``: ``"paper"`` (the paper's sines), ``"multisine"``,
+      ``"smooth_random"`` (random each episode, from ``np_random``) or a
+      :class:`~nsmooth_envs.references.Reference`.
+    * ``funnel=None``: a :class:`~nsmooth_envs.funnel.FunnelParams` (default: the paper's).
+    * ``params=None``: the nominal plant (:class:`~nsmooth_envs.plants.PendulumParams` /
+      :class:`~nsmooth_envs.plants.ScorbotParams`), public as ``env.unwrapped.nominal_params``.
+    * ``param_spread=0.0``: each reset draws the true plant with every physical parameter scaled
+      by ``1 + U(−spread, spread)`` (masses, inertias, spring, friction, deadzone widths).
+    * ``obs_noise=0.0``: Gaussian measurement noise std on q (rad) and q̇ (rad/s); a float or
+      ``(std_q, std_qdot)``.
+    * ``terminate_on_violation=False``.
+    * ``render_mode=None`` or ``"rgb_array"``.
+
+    ## Info
+
+    At reset and every step (arrays of shape ``(2,)`` per joint unless noted; true values, not
+    the noisy measurements):
+
+    * ``tracking_error``: ``e = q − yd``, rad
+    * ``funnel_upper``, ``funnel_lower``: the bounds, rad; inside means ``lower < e < upper``
+    * ``xi``: ``e / eta`` (eta = upper if e ≥ 0 else lower): in [0, 1) inside, ≥ 1 violation
+    * ``violation``: bool, e on or outside a bound (``xi ≥ 1``)
+    * ``cost``: float, the number of joints in violation (safety-gymnasium's convention)
+    * ``commanded_torque``: the torque after saturation, N·m
+    * ``applied_torque``: after the deadzone, N·m
+    * ``friction_torque``: LuGre friction, N·m
+    * ``termination_reason`` (only when terminated): ``"nonfinite_state"``, ``"joint_limit"``
+      or ``"funnel_violation"``
+
+    Sign convention (``nsmooth_envs.funnel``): positive margin ``min(upper − e, e − lower)`` =
+    inside.
+
+    ## Reference
+
+    Han & Lee, *Output-tracking-error-constrained robust positioning control for a nonsmooth
+    nonlinear dynamic system*, IEEE TIE 61(12), 2014: plants eqs 61–63 (SPEC §2–3), funnel eqs
+    2–9 (SPEC §4), scenario of §IV.
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, plant: str = "pendulum", **kwargs: Any) -> None:
+        unknown = set(kwargs) - set(_VALID_KWARGS)
+        if unknown:
+            raise TypeError(f"unknown keyword argument(s) {sorted(unknown)}; valid: {_VALID_KWARGS}")
+        render_mode = kwargs.pop("render_mode", None)
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self._core = _make_core(plant, 1, kwargs)
+        self.plant_name = self._core.plant.name
+        u_max = self._core.u_max
+        self.action_space = gym.spaces.Box(-u_max, u_max, (2,), np.float64)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (len(OBS_NAMES),), np.float64)
+        self.obs_names = OBS_NAMES
+        self._last_info_row: np.ndarray | None = None
+
+    # public, read-only views of the task
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return self._core.dt
+
+    @property
+    def nominal_params(self) -> Any:
+        """The nominal plant parameters (what a controller may know)."""
+        return self._core.nominal_params
+
+    @property
+    def funnel(self) -> FunnelParams:
+        return self._core.funnel
+
+    @property
+    def reference(self) -> Reference:
+        return self._core.reference
+
+    @property
+    def episode_steps(self) -> int:
+        """Steps per episode (``round(episode_seconds / dt)``)."""
+        return self._core.n_steps
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        core = self._core
+        core.rngs[0] = self.np_random
+        obs, info = core.new_buffers()
+        core.reset(np.zeros(1, dtype=np.int64), options, obs, info)
+        self._last_info_row = info[0]
+        return obs[0], _info_from_row(info[0])
+
+    def step(self, action: Any):
+        core = self._core
+        obs, block = core.new_buffers()
+        core.step(action, None, obs, block)
+        row = block[0]
+        self._last_info_row = row
+        info = _info_from_row(row)
+        status = int(row[STATUS_COL])
+        if status:
+            info["termination_reason"] = TERMINATION_REASONS[status]
+        return obs[0], float(row[REWARD_COL]), status != 0, bool(core.steps[0] >= core.n_steps), info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+            return None
+        from .render import draw_frame
+
+        core = self._core
+        return draw_frame(core.plant, core.nominal_params, core.x[0, :2], self._last_info_row,
+                          float(core.steps[0] * core.dt))  # fmt: skip
+
+
+def _make_core(plant: str, num_envs: int, kwargs: dict[str, Any]) -> TrackingCore:
+    """A :class:`TrackingCore` with the per-plant defaults filled in (shared by both envs)."""
+    from .plants import get_plant
+
+    name = get_plant(plant).name
+    return TrackingCore(
+        name,
+        num_envs,
+        dt=kwargs.get("dt", DEFAULT_DT[name]),
+        substeps=kwargs.get("substeps", DEFAULT_SUBSTEPS[name]),
+        episode_seconds=kwargs.get("episode_seconds", DEFAULT_EPISODE_SECONDS),
+        reference=kwargs.get("reference", "paper"),
+        funnel=kwargs.get("funnel"),
+        params=kwargs.get("params"),
+        param_spread=kwargs.get("param_spread", 0.0),
+        obs_noise=kwargs.get("obs_noise", 0.0),
+        terminate_on_violation=kwargs.get("terminate_on_violation", False),
+    )

@@ -1,0 +1,155 @@
+"""Nonsmooth actuator and joint elements: deadzone, its smooth inverse, LuGre friction (SPEC §1).
+
+Every function here is branch-free arithmetic compiled once by :func:`nsmooth_envs._compile.jit`:
+the same dispatcher runs on batched numpy arrays (the public API, the scipy reference in the
+tests) and on scalars inside the per-row kernels of :mod:`nsmooth_envs.integrate`. There is no
+second, scalar copy of the physics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._compile import jit
+from .params import layout
+
+__all__ = [
+    "DeadzoneParams",
+    "LuGreParams",
+    "deadzone",
+    "deadzone_inverse",
+    "lugre_stribeck",
+    "lugre_rates",
+    "lugre_steady_state",
+    "joint_torques",
+]
+
+# exp(-(v/vs)^2) underflows for |v| > ~27 vs; numpy's exp is ~17x slower on underflow, and
+# exp(-50) ~ 2e-22 is already zero next to Tc (SPEC §1).
+_EXP_FLOOR = -50.0
+
+
+@dataclass(frozen=True)
+class DeadzoneParams:
+    """Actuator deadzone per joint (SPEC §1, Tao & Kokotović 1994); defaults: pendulum, SPEC §2.
+
+    :param dr: right break point, N·m (> 0)
+    :param dl: left break point, N·m (< 0)
+    :param mr: right slope (> 0)
+    :param ml: left slope (> 0)
+    """
+
+    dr: tuple[float, float] = (20.0, 10.0)
+    dl: tuple[float, float] = (-20.0, -10.0)
+    mr: tuple[float, float] = (1.0, 1.0)
+    ml: tuple[float, float] = (1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class LuGreParams:
+    """LuGre friction per joint (SPEC §1, Canudas de Wit et al. 1995); defaults: pendulum, SPEC §2.
+
+    :param sigma0: bristle stiffness, N·m/rad
+    :param sigma1: bristle damping, N·m·s/rad
+    :param Tv: viscous coefficient, N·m·s/rad
+    :param vs: Stribeck velocity, rad/s
+    :param Ts: static (stiction) torque, N·m
+    :param Tc: Coulomb torque, N·m
+    """
+
+    sigma0: tuple[float, float] = (100.0, 100.0)
+    sigma1: tuple[float, float] = (1.0, 1.0)
+    Tv: tuple[float, float] = (1.0, 1.0)
+    vs: tuple[float, float] = (0.1, 0.1)
+    Ts: tuple[float, float] = (5.0, 5.0)
+    Tc: tuple[float, float] = (4.8, 4.8)
+
+
+@jit
+def deadzone(u, dr, dl, mr, ml):
+    """Deadzone output D(u) (SPEC §1).
+
+    ``mr (u - dr)`` above ``dr``, ``ml (u - dl)`` below ``dl``, zero between; written with
+    max/min so that it is branch-free on arrays and on scalars alike.
+
+    :param u: commanded torque, N·m (array or scalar; all arguments broadcast)
+    :return: applied torque, N·m
+    """
+    return mr * np.maximum(u - dr, 0.0) + ml * np.minimum(u - dl, 0.0)
+
+
+@jit
+def deadzone_inverse(ud, dr, dl, mr, ml, eps=0.5):
+    """Smooth deadzone inverse used by the *-WDF compensators (SPEC §1).
+
+    ``u = (ud/mr + dr) phi + (ud/ml + dl) (1 - phi)`` with ``phi = 1 / (1 + exp(-2 ud / eps))``.
+    ``deadzone(deadzone_inverse(ud))`` equals ``ud`` up to a residual that vanishes as
+    ``|ud| / eps`` grows (at most ~1 N·m at ``eps = 0.5``).
+
+    :param ud: desired applied torque, N·m
+    :param eps: smoothing width, N·m
+    :return: commanded torque, N·m
+    """
+    phi = 1.0 / (1.0 + np.exp(np.minimum(-2.0 * ud / eps, -_EXP_FLOOR)))
+    return (ud / mr + dr) * phi + (ud / ml + dl) * (1.0 - phi)
+
+
+@jit
+def lugre_stribeck(v, vs, Ts, Tc):
+    """Stribeck curve g(v) = Tc + (Ts - Tc) exp(-(v/vs)^2) (SPEC §1), N·m."""
+    return Tc + (Ts - Tc) * np.exp(np.maximum(-(v / vs) ** 2, _EXP_FLOOR))
+
+
+@jit
+def lugre_rates(v, z, sigma0, sigma1, Tv, vs, Ts, Tc):
+    """LuGre bristle rate and friction torque (SPEC §1).
+
+    ``z' = v - sigma0 |v| z / g(v)``, ``Tf = sigma0 z + sigma1 z' + Tv v``.
+
+    :param v: joint velocity, rad/s
+    :param z: bristle deflection (hidden state), rad
+    :return: ``(z_dot, friction_torque)``
+    """
+    z_dot = v - sigma0 * np.abs(v) * z / lugre_stribeck(v, vs, Ts, Tc)
+    return z_dot, sigma0 * z + sigma1 * z_dot + Tv * v
+
+
+@jit
+def lugre_steady_state(v, Tv, vs, Ts, Tc):
+    """Friction at constant velocity, ``g(v) sgn(v) + Tv v`` (SPEC §1): what LuGre converges to."""
+    return lugre_stribeck(v, vs, Ts, Tc) * np.sign(v) + Tv * v
+
+
+
+# Offsets inside the flattened LuGreParams / DeadzoneParams blocks (see nsmooth_envs.params).
+_LG = layout(LuGreParams)
+_DZ = layout(DeadzoneParams)
+_SIGMA0, _SIGMA1, _TV, _VS, _TS, _TC = (
+    _LG["sigma0"], _LG["sigma1"], _LG["Tv"], _LG["vs"], _LG["Ts"], _LG["Tc"]
+)
+_DR, _DL, _MR, _ML = _DZ["dr"], _DZ["dl"], _DZ["mr"], _DZ["ml"]
+
+
+@jit
+def joint_torques(v, z, u, p, j, friction_at, deadzone_at):
+    """Friction and deadzone at joint ``j`` from a flat plant parameter vector ``p``.
+
+    :param v: joint velocity, rad/s
+    :param z: bristle state, rad
+    :param u: commanded torque (already saturated), N·m
+    :param p: flat params (``(..., P)``), see :func:`nsmooth_envs.params.flatten`
+    :param j: joint index (0 or 1)
+    :param friction_at: offset of the plant's ``friction`` block in ``p``
+    :param deadzone_at: offset of the plant's ``deadzone`` block in ``p``
+    :return: ``(z_dot, friction_torque, applied_torque)``
+    """
+    f = friction_at + j
+    z_dot, friction = lugre_rates(
+        v, z, p[..., f + _SIGMA0], p[..., f + _SIGMA1], p[..., f + _TV],
+        p[..., f + _VS], p[..., f + _TS], p[..., f + _TC],
+    )  # fmt: skip
+    d = deadzone_at + j
+    applied = deadzone(u, p[..., d + _DR], p[..., d + _DL], p[..., d + _MR], p[..., d + _ML])
+    return z_dot, friction, applied

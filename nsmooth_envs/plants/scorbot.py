@@ -1,0 +1,142 @@
+"""Planar vertical 2-link arm standing in for the paper's Scorbot ER-4u (SPEC §3) [A5].
+
+The paper takes the Scorbot's dynamics from Han & Lee 2013, which is not available; this is a
+shoulder–elbow arm with ER-4u-like public data. State ``x = [q1, q2, q̇1, q̇2, z1, z2]``:
+shoulder angle from the horizontal (``q1 = 0``: upper arm horizontal, counter-clockwise/up
+positive), elbow angle relative to the upper arm (``q2 = 0``: forearm in line), rad; rad/s;
+LuGre bristle states.
+
+``q = 0`` is the pose where gravity loads the shoulder most (≈ 16.9 N·m), chosen deliberately so
+the benchmark is not easier than the robot. With friction (Ts = 2.5 N·m) and deadzone (2 N·m) the
+worst case needs ≈ 21.4 N·m, more than the ≈ 20 N·m motor estimate; the bound is therefore
+40 N·m, which leaves the paper's controllers headroom over gravity, friction and deadzone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._compile import jit
+from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
+from ..params import flatten, layout
+from ._base import PlantSpec
+
+__all__ = ["ScorbotParams", "rates", "derivatives", "gravity_torques", "PLANT"]
+
+
+@dataclass(frozen=True)
+class ScorbotParams:
+    """Physical parameters (SPEC §3; ER-4u-like public data [A5], estimates where stated).
+
+    :param l: link lengths (shoulder→elbow, elbow→tip), m
+    :param lc: distances of the link centres of mass from their joints, m
+    :param m: link masses, kg
+    :param payload: tip payload, kg
+    :param inertia: link inertias about their centres of mass, kg·m²
+    :param rotor_inertia: reflected rotor inertia per joint (gear ≈ 508:1; an estimate), kg·m²
+    :param g: gravity, m/s²
+    :param friction: LuGre, scaled to Tc = 2, Ts = 2.5 N·m (assumed: not published)
+    :param deadzone: ±2 N·m, unit slopes (assumed: not published)
+    :param torque_limit: |u| ≤ torque_limit, N·m (see the module docstring for why 40)
+    :param joint_limit: |q| beyond this terminates the episode (a safety envelope), rad
+    """
+
+    l: tuple[float, float] = (0.221, 0.221)  # noqa: E741 (the paper's symbol)
+    lc: tuple[float, float] = (0.11, 0.11)
+    m: tuple[float, float] = (2.83, 3.24)
+    payload: float = 0.76
+    inertia: tuple[float, float] = (0.021, 0.022)
+    rotor_inertia: float = 0.2
+    g: float = 9.81
+    friction: LuGreParams = field(
+        default_factory=lambda: LuGreParams(Ts=(2.5, 2.5), Tc=(2.0, 2.0))
+    )
+    deadzone: DeadzoneParams = field(
+        default_factory=lambda: DeadzoneParams(dr=(2.0, 2.0), dl=(-2.0, -2.0))
+    )
+    torque_limit: float = 40.0
+    joint_limit: float = float(np.pi / 2)
+
+
+_L = layout(ScorbotParams)
+_LEN, _LC, _MASS, _MP, _I, _IR, _G = (
+    _L["l"], _L["lc"], _L["m"], _L["payload"], _L["inertia"], _L["rotor_inertia"], _L["g"]
+)
+_FRICTION, _DEADZONE = _L["friction.sigma0"], _L["deadzone.dr"]
+
+
+@jit
+def _gravity(q1, q2, p):
+    """G(q) of SPEC §3, N·m (q = 0: both links horizontal)."""
+    l1, lc1, lc2, l2 = p[..., _LEN], p[..., _LC], p[..., _LC + 1], p[..., _LEN + 1]
+    m1, m2, mp, g = p[..., _MASS], p[..., _MASS + 1], p[..., _MP], p[..., _G]
+    c12 = np.cos(q1 + q2)
+    g2 = (m2 * lc2 + mp * l2) * g * c12
+    return (m1 * lc1 + (m2 + mp) * l1) * g * np.cos(q1) + g2, g2
+
+
+@jit
+def rates(x, u, p):
+    """Time derivatives of the state, ``M(q) q̈ + C q̇ + G = D(u) − Tf`` solved in closed form.
+
+    :param x: state ``(..., 6)``
+    :param u: commanded torque ``(..., 2)``, N·m, already saturated
+    :param p: flat :class:`ScorbotParams` ``(..., P)``
+    :return: tuple of the six derivatives
+    """
+    q1, q2, v1, v2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+    l1, l2, lc2 = p[..., _LEN], p[..., _LEN + 1], p[..., _LC + 1]
+    m1, m2, mp = p[..., _MASS], p[..., _MASS + 1], p[..., _MP]
+    lc1, i1, i2, ir = p[..., _LC], p[..., _I], p[..., _I + 1], p[..., _IR]
+    cos2 = np.cos(q2)
+    m11 = (m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * cos2)
+           + mp * (l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * cos2) + i1 + i2 + ir)  # fmt: skip
+    m12 = m2 * (lc2 * lc2 + l1 * lc2 * cos2) + mp * (l2 * l2 + l1 * l2 * cos2) + i2
+    m22 = m2 * lc2 * lc2 + mp * l2 * l2 + i2 + ir
+    h = -(m2 * lc2 + mp * l2) * l1 * np.sin(q2)
+    g1, g2 = _gravity(q1, q2, p)
+    z1_dot, friction1, applied1 = joint_torques(v1, x[..., 4], u[..., 0], p, 0, _FRICTION, _DEADZONE)
+    z2_dot, friction2, applied2 = joint_torques(v2, x[..., 5], u[..., 1], p, 1, _FRICTION, _DEADZONE)
+    rhs1 = applied1 - friction1 - (h * v2 * v1 + h * (v1 + v2) * v2) - g1
+    rhs2 = applied2 - friction2 + h * v1 * v1 - g2
+    det = m11 * m22 - m12 * m12
+    return v1, v2, (m22 * rhs1 - m12 * rhs2) / det, (m11 * rhs2 - m12 * rhs1) / det, z1_dot, z2_dot
+
+
+def derivatives(x: np.ndarray, u: np.ndarray, params: ScorbotParams | np.ndarray) -> np.ndarray:
+    """``x_dot = f(x, u, params)`` on batched arrays (leading batch axes, state last).
+
+    :param x: state ``(..., 6)``
+    :param u: commanded torque ``(..., 2)``, N·m (the deadzone is applied here; saturate first)
+    :param params: :class:`ScorbotParams` or its flat vector ``(..., P)``
+    :return: ``(..., 6)``
+    """
+    p = flatten(params) if isinstance(params, ScorbotParams) else np.asarray(params, float)
+    return np.stack(rates(np.asarray(x, float), np.asarray(u, float), p), axis=-1)
+
+
+def gravity_torques(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> np.ndarray:
+    """G(q), N·m, for ``q`` of shape ``(..., 2)``: the torque that holds the arm still."""
+    q = np.asarray(q, float)
+    return np.stack(_gravity(q[..., 0], q[..., 1], flatten(params)), axis=-1)
+
+
+def _links(q: np.ndarray, params: ScorbotParams) -> list:
+    """Upper arm and forearm as segments (m), shoulder at the origin."""
+    elbow = (params.l[0] * np.cos(q[0]), params.l[0] * np.sin(q[0]))
+    tip = (elbow[0] + params.l[1] * np.cos(q[0] + q[1]), elbow[1] + params.l[1] * np.sin(q[0] + q[1]))
+    return [((0.0, 0.0), elbow), (elbow, tip)]
+
+
+PLANT = PlantSpec(
+    name="scorbot",
+    plant_id=1,
+    params_cls=ScorbotParams,
+    q0=(-0.08, 0.15),
+    randomized=("l", "lc", "m", "payload", "inertia", "rotor_inertia", "friction.sigma0",
+                "friction.sigma1", "friction.Tv", "friction.Ts", "friction.Tc",
+                "deadzone.dr", "deadzone.dl"),  # fmt: skip
+    links=_links,
+)

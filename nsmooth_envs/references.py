@@ -1,0 +1,198 @@
+"""Reference trajectories giving ``(yd, ẏd, ÿd)`` with exact derivatives.
+
+A reference is data, so that the compiled env kernels evaluate it per env without calling back
+into Python: each episode a :class:`Reference` produces a coefficient array of shape ``(2, L)``
+(one row per output), of one of two kinds:
+
+* ``SINES``: ``[offset, A1, ω1, φ1, A2, ω2, φ2, ...]`` → ``yd = offset + Σ Ak sin(ωk t + φk)``;
+* ``WAYPOINTS``: ``[T, y0, y1, ...]`` → quintic smoothstep from ``yj`` to ``yj+1`` over
+  ``[jT, (j+1)T]`` (C², so ÿd is continuous); the last waypoint is held.
+
+Random references (:class:`MultiSine`, :class:`SmoothRandom`) draw their coefficients at reset
+from the env's ``np_random`` and start at ``yd(0) = 0``, so the paper's initial error, and hence
+the paper's funnel, stays valid for them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._compile import jit
+
+__all__ = ["Reference", "Sines", "MultiSine", "SmoothRandom", "SINES", "WAYPOINTS",
+           "evaluate_reference", "make_reference", "REFERENCE_NAMES"]  # fmt: skip
+
+SINES, WAYPOINTS = 0, 1
+
+
+@jit
+def evaluate_reference(kind, c, t):
+    """``(yd, ẏd, ÿd)`` of one output's coefficient row ``c`` at time ``t`` (scalar)."""
+    if kind == SINES:
+        y, y_dot, y_ddot = c[0], 0.0, 0.0
+        for k in range((c.shape[0] - 1) // 3):
+            amp, omega, phase = c[1 + 3 * k], c[2 + 3 * k], c[3 + 3 * k]
+            s, co = math.sin(omega * t + phase), math.cos(omega * t + phase)
+            y += amp * s
+            y_dot += amp * omega * co
+            y_ddot -= amp * omega * omega * s
+        return y, y_dot, y_ddot
+    period, n_knots = c[0], c.shape[0] - 1
+    u = t / period
+    j = int(math.floor(u))
+    if j >= n_knots - 1:
+        return c[n_knots], 0.0, 0.0
+    if j < 0:
+        return c[1], 0.0, 0.0
+    tau = u - j
+    step = c[2 + j] - c[1 + j]
+    s = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    s1 = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau)
+    s2 = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+    return c[1 + j] + step * s, step * s1 / period, step * s2 / (period * period)
+
+
+@jit
+def _evaluate_grid(kind, coefficients, times):
+    out = np.empty((3, times.shape[0], coefficients.shape[0]))
+    for k in range(times.shape[0]):
+        for i in range(coefficients.shape[0]):
+            out[0, k, i], out[1, k, i], out[2, k, i] = evaluate_reference(
+                kind, coefficients[i], times[k]
+            )
+    return out
+
+
+class Reference:
+    """Base class: a family of trajectories, one sample per episode.
+
+    :attr kind: ``SINES`` or ``WAYPOINTS`` (how the kernels read the coefficients)
+    :attr random: whether :meth:`sample` uses the generator
+    """
+
+    kind: int = SINES
+    random: bool = False
+
+    def sample(self, rng: np.random.Generator, duration: float) -> np.ndarray:
+        """Coefficients ``(2, L)`` for one episode of ``duration`` seconds."""
+        raise NotImplementedError
+
+    def evaluate(self, t: np.ndarray, coefficients: np.ndarray | None = None):
+        """``(yd, ẏd, ÿd)``, each ``(len(t), 2)``, at times ``t`` (s).
+
+        :param coefficients: a sample from :meth:`sample`; may be omitted for a fixed reference
+        """
+        if coefficients is None:
+            if self.random:
+                raise ValueError(f"{self!r} is random: pass coefficients=ref.sample(rng, T)")
+            coefficients = self.sample(np.random.default_rng(0), 0.0)
+        times = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        return tuple(_evaluate_grid(self.kind, np.asarray(coefficients, np.float64), times))
+
+
+def _per_output(value, name: str) -> np.ndarray:
+    """A scalar, ``(2,)`` or ``(2, K)`` value as a finite ``(2, K)`` array."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim < 2:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2 or arr.shape[0] not in (1, 2) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, scalar, (2,) or (2, K); got {value!r}")
+    return np.broadcast_to(arr, (2, arr.shape[1]))
+
+
+@dataclass(frozen=True)
+class Sines(Reference):
+    """``yd_i = offset_i + Σ_k A_ik sin(ω_ik t + φ_ik)``; a scalar or ``(2,)`` or ``(2, K)``.
+
+    The paper: pendulum ``A = (0.5, 0.4)``, ``ω = (2π, π)``; Scorbot ``A = 0.1``,
+    ``ω = 2.5132`` rad/s on both joints.
+    """
+
+    amplitude: tuple | float
+    omega: tuple | float
+    phase: tuple | float = 0.0
+    offset: tuple | float = 0.0
+
+    def sample(self, rng: np.random.Generator, duration: float) -> np.ndarray:
+        amp = _per_output(self.amplitude, "amplitude")
+        k = amp.shape[1]
+        omega = np.broadcast_to(_per_output(self.omega, "omega"), (2, k))
+        phase = np.broadcast_to(_per_output(self.phase, "phase"), (2, k))
+        offset = np.broadcast_to(np.asarray(self.offset, float), (2,))
+        triples = np.stack([amp, omega, phase], axis=-1).reshape(2, 3 * k)
+        return np.concatenate([offset[:, None], triples], axis=1)
+
+
+@dataclass(frozen=True)
+class MultiSine(Reference):
+    """A random sum of ``n_components`` sines per output, starting at ``yd(0) = 0``.
+
+    Amplitudes are positive weights normalised to sum to ``amplitude`` (so ``|yd| ≤ 2
+    amplitude``), frequencies uniform in ``omega_range`` (rad/s), phases uniform.
+    """
+
+    amplitude: tuple | float
+    omega_range: tuple[float, float]
+    n_components: int = 3
+    random = True
+
+    def sample(self, rng: np.random.Generator, duration: float) -> np.ndarray:
+        k = self.n_components
+        weights = rng.uniform(0.2, 1.0, size=(2, k))
+        amp = weights / weights.sum(axis=1, keepdims=True) * _per_output(self.amplitude, "amplitude")
+        omega = rng.uniform(*self.omega_range, size=(2, k))
+        phase = rng.uniform(0.0, 2.0 * np.pi, size=(2, k))
+        offset = -(amp * np.sin(phase)).sum(axis=1)
+        triples = np.stack([amp, omega, phase], axis=-1).reshape(2, 3 * k)
+        return np.concatenate([offset[:, None], triples], axis=1)
+
+
+@dataclass(frozen=True)
+class SmoothRandom(Reference):
+    """Random waypoints uniform in ``±amplitude`` every ``segment_seconds``, joined by quintic
+    smoothsteps (zero velocity and acceleration at each waypoint); the first waypoint is 0."""
+
+    amplitude: tuple | float
+    segment_seconds: float = 1.0
+    kind = WAYPOINTS
+    random = True
+
+    def sample(self, rng: np.random.Generator, duration: float) -> np.ndarray:
+        if not self.segment_seconds > 0:
+            raise ValueError(f"segment_seconds must be > 0, got {self.segment_seconds}")
+        n = int(math.ceil(duration / self.segment_seconds)) + 2
+        amp = _per_output(self.amplitude, "amplitude")[:, :1]
+        knots = rng.uniform(-1.0, 1.0, size=(2, n)) * amp
+        knots[:, 0] = 0.0
+        return np.concatenate([np.full((2, 1), float(self.segment_seconds)), knots], axis=1)
+
+
+# The paper's scenarios (SPEC §2, §3) and, per plant, the scale of the random references.
+_PAPER = {
+    "pendulum": Sines(amplitude=(0.5, 0.4), omega=(2 * np.pi, np.pi)),
+    "scorbot": Sines(amplitude=(0.1, 0.1), omega=(2.5132, 2.5132)),
+}
+_RANDOM = {
+    "pendulum": {"multisine": MultiSine((0.5, 0.4), (0.5 * np.pi, 2.5 * np.pi)),
+                 "smooth_random": SmoothRandom((0.5, 0.4), 1.0)},  # fmt: skip
+    "scorbot": {"multisine": MultiSine((0.1, 0.1), (1.0, 4.0)),
+                "smooth_random": SmoothRandom((0.1, 0.1), 1.0)},  # fmt: skip
+}
+REFERENCE_NAMES = ("paper", "multisine", "smooth_random")
+
+
+def make_reference(reference: str | Reference, plant: str) -> Reference:
+    """A :class:`Reference` from a name in :data:`REFERENCE_NAMES` (scaled for the plant) or an
+    instance (returned as is)."""
+    if isinstance(reference, Reference):
+        return reference
+    if reference == "paper":
+        return _PAPER[plant]
+    if reference in _RANDOM[plant]:
+        return _RANDOM[plant][reference]
+    raise ValueError(
+        f"unknown reference {reference!r}; use one of {REFERENCE_NAMES} or a Reference instance"
+    )

@@ -1,0 +1,120 @@
+"""``TrackingVectorEnv``: ``num_envs`` copies of :class:`~nsmooth_envs.env.TrackingEnv` in one
+batched kernel (``gymnasium.make_vec(id, num_envs)``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .core import INFO_SLICES, OBS_NAMES, REWARD_COL, STATUS_COL, TERMINATION_REASONS
+from .env import _ARRAY_KEYS, _VALID_KWARGS, _make_core
+
+__all__ = ["TrackingVectorEnv"]
+
+
+class TrackingVectorEnv(VectorEnv):
+    """``num_envs`` independent tracking tasks stepped together; see
+    :class:`~nsmooth_envs.env.TrackingEnv` for the task, spaces, reward and kwargs.
+
+    * Seeding follows Gymnasium's vector envs: ``reset(seed=s)`` seeds env ``k`` with ``s + k``
+      (or ``seed`` may be a list), so env ``k`` equals ``TrackingEnv`` reset with ``seed=s + k``.
+    * Autoreset is ``AutoresetMode.NEXT_STEP``: the step after an env terminates or truncates
+      returns its reset observation and info, reward 0, and ignores its action.
+    * ``infos`` holds every key of the single env's ``info`` batched along axis 0, each with
+      the Gymnasium ``"_key"`` mask; ``termination_reason`` is a string array ("" when none).
+    * ``reset(options=...)`` applies the options to every env being reset;
+      ``options["reset_mask"]`` (bool, ``(num_envs,)``) resets only those envs.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, plant: str = "pendulum", **kwargs: Any) -> None:
+        kwargs.pop("max_episode_steps", None)  # truncation is by episode_seconds, see TrackingEnv
+        unknown = set(kwargs) - (set(_VALID_KWARGS) - {"render_mode"})
+        if unknown:
+            raise TypeError(f"unknown keyword argument(s) {sorted(unknown)}; valid: {_VALID_KWARGS}")
+        self._core = _make_core(plant, num_envs, kwargs)
+        self.num_envs = self._core.n
+        self.plant_name = self._core.plant.name
+        u_max = self._core.u_max
+        self.single_action_space = gym.spaces.Box(-u_max, u_max, (2,), np.float64)
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (len(OBS_NAMES),),
+                                                       np.float64)  # fmt: skip
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.obs_names = OBS_NAMES
+        self.render_mode = None
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._last_obs, self._last_block = self._core.new_buffers()
+
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return self._core.dt
+
+    @property
+    def nominal_params(self) -> Any:
+        """The nominal plant parameters (what a controller may know)."""
+        return self._core.nominal_params
+
+    @property
+    def funnel(self):
+        return self._core.funnel
+
+    @property
+    def episode_steps(self) -> int:
+        return self._core.n_steps
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        core, n = self._core, self.num_envs
+        if seed is not None:
+            seeds = [seed + k for k in range(n)] if isinstance(seed, int) else list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)}")
+            for k, s in enumerate(seeds):
+                if s is not None:  # the same generator TrackingEnv.reset(seed=s) makes
+                    core.rngs[k], _ = gym.utils.seeding.np_random(s)
+        self._np_random = core.rngs[0]
+        mask = None if options is None else options.get("reset_mask")
+        rows = np.arange(n) if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))
+        obs, block = core.new_buffers()
+        core.reset(rows, options, obs, block)
+        if mask is not None:  # envs not reset keep their last observation
+            keep = np.setdiff1d(np.arange(n), rows)
+            obs[keep], block[keep] = self._last_obs[keep], self._last_block[keep]
+        self._autoreset[rows] = False
+        self._last_obs, self._last_block = obs, block
+        return obs, self._infos(block, np.zeros(n, dtype=np.int64))
+
+    def step(self, actions: Any):
+        core = self._core
+        obs, block = core.new_buffers()
+        resetting = self._autoreset
+        stepping = ~resetting
+        core.step(actions, stepping, obs, block)
+        rows = np.flatnonzero(resetting)
+        if rows.size:
+            core.reset(rows, None, obs, block)
+        status = block[:, STATUS_COL].astype(np.int64)
+        terminated = status != 0
+        truncated = (core.steps >= core.n_steps) & stepping
+        terminated &= stepping
+        rewards = block[:, REWARD_COL].copy()
+        rewards[resetting] = 0.0
+        self._autoreset = terminated | truncated
+        self._last_obs, self._last_block = obs, block
+        return obs, rewards, terminated, truncated, self._infos(block, status)
+
+    def _infos(self, block: np.ndarray, status: np.ndarray) -> dict[str, Any]:
+        n = self.num_envs
+        infos: dict[str, Any] = {key: block[:, INFO_SLICES[key]] for key in _ARRAY_KEYS}
+        infos["violation"] = block[:, INFO_SLICES["violation"]] > 0.5
+        infos["cost"] = block[:, INFO_SLICES["cost"].start].copy()
+        infos["termination_reason"] = np.asarray(TERMINATION_REASONS)[status]
+        for key in list(infos):
+            infos["_" + key] = np.ones(n, dtype=bool)
+        return infos
