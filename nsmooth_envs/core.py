@@ -18,11 +18,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numba import prange
 
-from ._compile import jit, jit_parallel
+from ._compile import jit, jit_inline, run_rows
 from .funnel import PENDULUM_FUNNEL, SCORBOT_FUNNEL, FunnelParams, bounds, branch_from_error, xi
-from .integrate import PARALLEL_MIN_BATCH, rk4_row
+from .integrate import rk4_row
 from .nonsmooth import joint_torques
 from .params import flatten, layout, randomization_mask
 from .plants import NX, get_plant
@@ -67,7 +66,7 @@ WORST_STEP_REWARD = -(2 * VIOLATION_PENALTY + EFFORT_WEIGHT)
 _NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time, per env
 
 
-@jit
+@jit_inline
 def _observe_row(plant, x, t, u, p, ref_kind, ref, fun, branch, noise, obs, info):
     """Observation and funnel/friction info of one env at time ``t`` for torque ``u``."""
     for i in range(2):
@@ -89,64 +88,67 @@ def _observe_row(plant, x, t, u, p, ref_kind, ref, fun, branch, noise, obs, info
     info[_COST] = info[_VIOL] + info[_VIOL + 1]
 
 
-def _step_rows(plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, ref, fun, branch,
+@jit_inline
+def _step_row(plant, x, steps, b, u, p, dt, substeps, n_steps, ref_kind, ref, fun, branch,
+              noise_std, noise_buf, noise_pos, terminate_on_violation, obs, info, work):  # fmt: skip
+    """One control period of row ``b`` (inlined into :func:`_step_rows`).
+
+    :param work: scratch ``(5, NX)``: RK4 stage and sum, the previous state, torque, noise
+    """
+    previous, u_sat, noise = work[2], work[3], work[4]
+    u_max, q_max = p[plant[3]], p[plant[3] + 1]
+    for i in range(2):
+        u_sat[i] = min(max(u[i], -u_max), u_max)
+    for i in range(NX):
+        previous[i] = x[i]
+    rk4_row(plant[0], x, u_sat, p, dt / substeps, substeps, work[0], work[1])
+    steps[b] += 1
+    status = _OK
+    for i in range(NX):
+        if not math.isfinite(x[i]):
+            status = _NONFINITE
+    if status == _NONFINITE:
+        for i in range(NX):
+            x[i] = previous[i]  # never hand out a NaN observation
+    elif abs(x[0]) > q_max or abs(x[1]) > q_max:
+        status = _JOINT_LIMIT
+    for i in range(4):
+        noise[i] = 0.0
+    if noise_std[0] > 0.0 or noise_std[1] > 0.0:
+        k = noise_pos[b]
+        for i in range(4):
+            noise[i] = noise_buf[b, k, i] * noise_std[i // 2]
+        noise_pos[b] = k + 1
+    _observe_row(plant, x, steps[b] * dt, u_sat, p, ref_kind, ref, fun, branch, noise, obs, info)
+    reward = -EFFORT_WEIGHT * 0.5 * ((u_sat[0] / u_max) ** 2 + (u_sat[1] / u_max) ** 2)
+    for i in range(2):
+        if info[_VIOL + i] > 0.0:
+            reward -= VIOLATION_PENALTY
+        else:
+            reward += 1.0 - info[_XI + i] * info[_XI + i]
+    if status == _OK and terminate_on_violation and info[_COST] > 0.0:
+        status = _VIOLATED
+    if status != _OK:
+        reward += WORST_STEP_REWARD * max(n_steps - steps[b], 0)
+    info[_REWARD] = reward
+    info[_STATUS] = status
+
+
+@jit
+def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, ref, fun, branch,
                noise_std, noise_buf, noise_pos, active, terminate_on_violation, obs, info):  # fmt: skip
-    """One control period for every active row; returns the first row with a non-finite
-    action (nothing is modified then), or -1."""
-    n = x.shape[0]
-    for b in range(n):
+    """One control period for the active rows in ``[lo, hi)``; returns the first row with a
+    non-finite action (then nothing is modified), or -1."""
+    for b in range(lo, hi):
         if active[b] and not (math.isfinite(u[b, 0]) and math.isfinite(u[b, 1])):
             return b
-    noisy = noise_std[0] > 0.0 or noise_std[1] > 0.0
-    chunks = min(n, 64)
-    for c in prange(chunks):
-        scratch = np.empty(NX)
-        previous = np.empty(NX)
-        u_sat = np.empty(2)
-        noise = np.zeros(4)
-        for b in range(c * n // chunks, (c + 1) * n // chunks):
-            if not active[b]:
-                continue
-            u_max, q_max = p[b, plant[3]], p[b, plant[3] + 1]
-            for i in range(2):
-                u_sat[i] = min(max(u[b, i], -u_max), u_max)
-            xb = x[b]
-            previous[:] = xb
-            rk4_row(plant[0], xb, u_sat, p[b], dt / substeps, substeps, scratch)
-            steps[b] += 1
-            status = _OK
-            for i in range(NX):
-                if not math.isfinite(xb[i]):
-                    status = _NONFINITE
-            if status == _NONFINITE:
-                xb[:] = previous  # never hand out a NaN observation
-            elif abs(xb[0]) > q_max or abs(xb[1]) > q_max:
-                status = _JOINT_LIMIT
-            if noisy:
-                k = noise_pos[b]
-                for i in range(4):
-                    noise[i] = noise_buf[b, k, i] * noise_std[i // 2]
-                noise_pos[b] = k + 1
-            ib = info[b]
-            _observe_row(plant, xb, steps[b] * dt, u_sat, p[b], ref_kind, ref[b], fun[b],
-                         branch[b], noise, obs[b], ib)  # fmt: skip
-            reward = -EFFORT_WEIGHT * 0.5 * ((u_sat[0] / u_max) ** 2 + (u_sat[1] / u_max) ** 2)
-            for i in range(2):
-                if ib[_VIOL + i] > 0.0:
-                    reward -= VIOLATION_PENALTY
-                else:
-                    reward += 1.0 - ib[_XI + i] * ib[_XI + i]
-            if status == _OK and terminate_on_violation and ib[_COST] > 0.0:
-                status = _VIOLATED
-            if status != _OK:
-                reward += WORST_STEP_REWARD * max(n_steps - steps[b], 0)
-            ib[_REWARD] = reward
-            ib[_STATUS] = status
+    work = np.empty((5, NX))
+    for b in range(lo, hi):
+        if active[b]:
+            _step_row(plant, x[b], steps, b, u[b], p[b], dt, substeps, n_steps, ref_kind, ref[b],
+                      fun[b], branch[b], noise_std, noise_buf, noise_pos,
+                      terminate_on_violation, obs[b], info[b], work)  # fmt: skip
     return -1
-
-
-_step_serial = jit(_step_rows)
-_step_parallel = jit_parallel(_step_rows)
 
 
 @jit
@@ -330,12 +332,15 @@ class TrackingCore:
             for b in refill:
                 self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
             self.noise_pos[refill] = 0
-        kernel = _step_parallel if self.n >= PARALLEL_MIN_BATCH else _step_serial
-        bad = kernel(self._plant_info, self.x, self.steps, u, self.p, self.dt, self.substeps,
-                     self.n_steps, self.reference.kind, self.ref, self.fun, self.branch,
-                     self.noise_std, self.noise_buf, self.noise_pos,
-                     self._all if active is None else active, self.terminate_on_violation,
-                     obs, info)  # fmt: skip
+        active = self._all if active is None else active
+        if self.n > 1:  # threads may split the batch: check every action before any row moves
+            bad_rows = np.flatnonzero(active & ~np.isfinite(u).all(axis=1))
+            bad = int(bad_rows[0]) if bad_rows.size else -1
+        if self.n == 1 or bad < 0:
+            bad = max(run_rows(_step_rows, self.n, self._plant_info, self.x, self.steps, u,
+                               self.p, self.dt, self.substeps, self.n_steps, self.reference.kind,
+                               self.ref, self.fun, self.branch, self.noise_std, self.noise_buf,
+                               self.noise_pos, active, self.terminate_on_violation, obs, info))  # fmt: skip
         if bad >= 0:
             where = f" of env {bad}" if self.n > 1 else ""
             raise ValueError(

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._compile import jit
+from ._compile import jit_inline
 
 __all__ = ["FunnelParams", "psi", "bounds", "branch_from_error", "xi", "margin", "violation",
            "PENDULUM_FUNNEL", "SCORBOT_FUNNEL"]  # fmt: skip
@@ -63,20 +63,20 @@ PENDULUM_FUNNEL = FunnelParams(psi0=(np.pi / 3, np.pi / 2), psi_ss=(np.pi / 360,
 SCORBOT_FUNNEL = FunnelParams(psi0=(0.2, 0.2), psi_ss=(0.0075, 0.005), M=0.5, a=1.0)
 
 
-@jit
+@jit_inline
 def psi(t, psi0, psi_ss, a):
     """``(ψ(t), ψ̇(t))`` (eq. 2)."""
     decay = (psi0 - psi_ss) * np.exp(-a * t)
     return decay + psi_ss, -a * decay
 
 
-@jit
+@jit_inline
 def branch_from_error(e0):
     """+1 where ``e(0) ≥ 0`` (wide side up), −1 where ``e(0) < 0`` [A6]."""
     return 2.0 * (e0 >= 0.0) - 1.0
 
 
-@jit
+@jit_inline
 def bounds(t, branch, psi0, psi_ss, M, a):
     """``(upper, lower, upper_dot, lower_dot)`` at time ``t`` for a branch of ±1 [A6]."""
     value, rate = psi(t, psi0, psi_ss, a)
@@ -86,20 +86,20 @@ def bounds(t, branch, psi0, psi_ss, M, a):
     return upper_gain * value, lower_gain * value, upper_gain * rate, lower_gain * rate
 
 
-@jit
+@jit_inline
 def xi(e, upper, lower):
     """Normalised error ``e / eta``, ``eta = upper if e ≥ 0 else lower`` (eqs 5–6)."""
     positive = e >= 0.0
     return e / (positive * upper + (1.0 - positive) * lower)
 
 
-@jit
+@jit_inline
 def margin(e, upper, lower):
     """Distance to the nearest bound, rad: positive inside, zero on a bound, negative outside."""
     return np.minimum(upper - e, e - lower)
 
 
-@jit
+@jit_inline
 def violation(e, upper, lower):
     """True where the error is on or outside a bound, i.e. ``xi ≥ 1``."""
     return xi(e, upper, lower) >= 1.0

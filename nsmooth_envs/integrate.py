@@ -8,49 +8,43 @@ integrated with the mechanical states; they are not stiff at the paper's σ0 (SP
 from __future__ import annotations
 
 import numpy as np
-from numba import prange
 
-from ._compile import jit, jit_parallel
+from ._compile import jit, jit_inline, run_rows
 from .plants import NX, get_plant, plant_rates
 
 __all__ = ["rk4_row", "integrate"]
 
 
-@jit
-def rk4_row(plant_id, x, u, p, h, substeps, scratch):
-    """Advance one state row ``x`` (in place) by ``substeps`` RK4 steps of ``h``.
+@jit_inline
+def rk4_row(plant_id, x, u, p, h, substeps, stage, total):
+    """Advance one state row ``x`` (in place) by ``substeps`` classical RK4 steps of ``h``.
 
-    :param scratch: a float64 work array of length ``NX`` (allocated once per batch chunk)
+    The four stages are a loop around one call of the plant, so each plant's dynamics is
+    inlined once, not four times (compile time).
+
+    :param stage: work array of length ``NX`` (the stage's state)
+    :param total: work array of length ``NX`` (the weighted sum of the stage slopes)
     """
     for _ in range(substeps):
-        k1 = plant_rates(plant_id, x, u, p)
         for i in range(NX):
-            scratch[i] = x[i] + 0.5 * h * k1[i]
-        k2 = plant_rates(plant_id, scratch, u, p)
+            stage[i] = x[i]
+            total[i] = 0.0
+        for s in range(4):
+            k = plant_rates(plant_id, stage, u, p)
+            weight = 1.0 if (s == 0 or s == 3) else 2.0  # RK4 weights 1, 2, 2, 1
+            advance = 0.5 * h if s < 2 else h  # next stage at t + h/2, t + h/2, t + h
+            for i in range(NX):
+                total[i] += weight * k[i]
+                stage[i] = x[i] + advance * k[i]
         for i in range(NX):
-            scratch[i] = x[i] + 0.5 * h * k2[i]
-        k3 = plant_rates(plant_id, scratch, u, p)
-        for i in range(NX):
-            scratch[i] = x[i] + h * k3[i]
-        k4 = plant_rates(plant_id, scratch, u, p)
-        for i in range(NX):
-            x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            x[i] += h / 6.0 * total[i]
 
 
-def _integrate_rows(plant_id, x, u, p, dt, substeps):
-    n = x.shape[0]
-    chunks = min(n, 64)
-    for c in prange(chunks):
-        scratch = np.empty(NX)
-        for b in range(c * n // chunks, (c + 1) * n // chunks):
-            rk4_row(plant_id, x[b], u[b], p[b], dt / substeps, substeps, scratch)
-
-
-_integrate_serial = jit(_integrate_rows)
-_integrate_parallel = jit_parallel(_integrate_rows)
-
-# Below this batch size numba's thread pool costs more than it saves.
-PARALLEL_MIN_BATCH = 256
+@jit
+def _integrate_rows(lo, hi, plant_id, x, u, p, dt, substeps):
+    work = np.empty((2, NX))
+    for b in range(lo, hi):
+        rk4_row(plant_id, x[b], u[b], p[b], dt / substeps, substeps, work[0], work[1])
 
 
 def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: float,
@@ -66,9 +60,9 @@ def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: 
     :return: the new states ``(n, 6)`` (the input is not modified)
     """
     x = np.array(x, dtype=np.float64, ndmin=2)
-    u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, np.float64), (x.shape[0], 2)))
-    p = np.ascontiguousarray(np.broadcast_to(np.asarray(params, np.float64),
-                                             (x.shape[0], np.shape(params)[-1])))  # fmt: skip
-    kernel = _integrate_parallel if x.shape[0] >= PARALLEL_MIN_BATCH else _integrate_serial
-    kernel(get_plant(plant).plant_id, x, u, p, float(dt), int(substeps))
+    n = x.shape[0]
+    u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, np.float64), (n, 2)))
+    params = np.asarray(params, np.float64)
+    p = np.ascontiguousarray(np.broadcast_to(params, (n, params.shape[-1])))
+    run_rows(_integrate_rows, n, get_plant(plant).plant_id, x, u, p, float(dt), int(substeps))
     return x

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._compile import jit
+from ._compile import jit, jit_inline
 from .params import layout
 
 __all__ = [
@@ -67,7 +67,7 @@ class LuGreParams:
     Tc: tuple[float, float] = (4.8, 4.8)
 
 
-@jit
+@jit_inline
 def deadzone(u, dr, dl, mr, ml):
     """Deadzone output D(u) (SPEC §1).
 
@@ -96,13 +96,13 @@ def deadzone_inverse(ud, dr, dl, mr, ml, eps=0.5):
     return (ud / mr + dr) * phi + (ud / ml + dl) * (1.0 - phi)
 
 
-@jit
+@jit_inline
 def lugre_stribeck(v, vs, Ts, Tc):
     """Stribeck curve g(v) = Tc + (Ts - Tc) exp(-(v/vs)^2) (SPEC §1), N·m."""
     return Tc + (Ts - Tc) * np.exp(np.maximum(-(v / vs) ** 2, _EXP_FLOOR))
 
 
-@jit
+@jit_inline
 def lugre_rates(v, z, sigma0, sigma1, Tv, vs, Ts, Tc):
     """LuGre bristle rate and friction torque (SPEC §1).
 
@@ -132,7 +132,7 @@ _SIGMA0, _SIGMA1, _TV, _VS, _TS, _TC = (
 _DR, _DL, _MR, _ML = _DZ["dr"], _DZ["dl"], _DZ["mr"], _DZ["ml"]
 
 
-@jit
+@jit_inline
 def joint_torques(v, z, u, p, j, friction_at, deadzone_at):
     """Friction and deadzone at joint ``j`` from a flat plant parameter vector ``p``.
 

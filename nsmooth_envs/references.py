@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._compile import jit
+from ._compile import jit, jit_inline
 
 __all__ = ["Reference", "Sines", "MultiSine", "SmoothRandom", "SINES", "WAYPOINTS",
            "evaluate_reference", "make_reference", "REFERENCE_NAMES"]  # fmt: skip
@@ -28,7 +28,7 @@ __all__ = ["Reference", "Sines", "MultiSine", "SmoothRandom", "SINES", "WAYPOINT
 SINES, WAYPOINTS = 0, 1
 
 
-@jit
+@jit_inline
 def evaluate_reference(kind, c, t):
     """``(yd, ẏd, ÿd)`` of one output's coefficient row ``c`` at time ``t`` (scalar)."""
     if kind == SINES:

@@ -25,7 +25,8 @@ class TrackingVectorEnv(VectorEnv):
     * Autoreset is ``AutoresetMode.NEXT_STEP``: the step after an env terminates or truncates
       returns its reset observation and info, reward 0, and ignores its action.
     * ``infos`` holds every key of the single env's ``info`` batched along axis 0, each with
-      the Gymnasium ``"_key"`` mask; ``termination_reason`` is a string array ("" when none).
+      the Gymnasium ``"_key"`` mask; ``termination_reason`` (a string array, masked to the envs
+      that terminated) appears on steps where some env terminated.
     * ``reset(options=...)`` applies the options to every env being reset;
       ``options["reset_mask"]`` (bool, ``(num_envs,)``) resets only those envs.
     """
@@ -111,10 +112,14 @@ class TrackingVectorEnv(VectorEnv):
 
     def _infos(self, block: np.ndarray, status: np.ndarray) -> dict[str, Any]:
         n = self.num_envs
-        infos: dict[str, Any] = {key: block[:, INFO_SLICES[key]] for key in _ARRAY_KEYS}
-        infos["violation"] = block[:, INFO_SLICES["violation"]] > 0.5
-        infos["cost"] = block[:, INFO_SLICES["cost"].start].copy()
-        infos["termination_reason"] = np.asarray(TERMINATION_REASONS)[status]
-        for key in list(infos):
-            infos["_" + key] = np.ones(n, dtype=bool)
+        every = np.ones(n, dtype=bool)
+        infos: dict[str, Any] = {}
+        for key in _ARRAY_KEYS:
+            infos[key], infos["_" + key] = block[:, INFO_SLICES[key]], every
+        infos["violation"], infos["_violation"] = block[:, INFO_SLICES["violation"]] > 0.5, every
+        infos["cost"], infos["_cost"] = block[:, INFO_SLICES["cost"].start].copy(), every
+        ended = status != 0
+        if ended.any():  # Gymnasium's convention: a key set for some envs, with its mask
+            infos["termination_reason"] = np.asarray(TERMINATION_REASONS)[status]
+            infos["_termination_reason"] = ended
         return infos

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .._compile import jit
+from .._compile import jit, jit_inline
 from . import pendulum, scorbot
 from ._base import N_JOINTS, NX, STATE_FIELDS, PlantSpec
 from .pendulum import PendulumParams
@@ -15,7 +15,7 @@ PLANTS: dict[str, PlantSpec] = {spec.name: spec for spec in (pendulum.PLANT, sco
 assert [s.plant_id for s in PLANTS.values()] == list(range(len(PLANTS)))
 
 
-@jit
+@jit_inline
 def plant_rates(plant_id, x, u, p):
     """State derivatives of plant ``plant_id``: the one switch the compiled kernels go through.
 

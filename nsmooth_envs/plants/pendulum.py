@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._compile import jit
+from .._compile import jit, jit_inline
 from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
 from ..params import flatten, layout
 from ._base import PlantSpec
@@ -60,7 +60,7 @@ _J, _M, _R, _D, _K, _B, _G, _REST = (
 _FRICTION, _DEADZONE = _L["friction.sigma0"], _L["deadzone.dr"]
 
 
-@jit
+@jit_inline
 def _spring_geometry(s1, c1, s2, c2, p):
     """Horizontal (X) and vertical (Y) offset between the spring's ends, and its length p.
 
@@ -73,7 +73,7 @@ def _spring_geometry(s1, c1, s2, c2, p):
     return big_x, big_y, np.sqrt(big_x * big_x + big_y * big_y)
 
 
-@jit
+@jit_inline
 def rates(x, u, p):
     """Time derivatives of the state (eqs 61–63), branch-free, for a row or a batch.
 

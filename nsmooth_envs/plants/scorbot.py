@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._compile import jit
+from .._compile import jit_inline
 from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
 from ..params import flatten, layout
 from ._base import PlantSpec
@@ -67,7 +67,7 @@ _LEN, _LC, _MASS, _MP, _I, _IR, _G = (
 _FRICTION, _DEADZONE = _L["friction.sigma0"], _L["deadzone.dr"]
 
 
-@jit
+@jit_inline
 def _gravity(q1, q2, p):
     """G(q) of SPEC §3, N·m (q = 0: both links horizontal)."""
     l1, lc1, lc2, l2 = p[..., _LEN], p[..., _LC], p[..., _LC + 1], p[..., _LEN + 1]
@@ -77,7 +77,7 @@ def _gravity(q1, q2, p):
     return (m1 * lc1 + (m2 + mp) * l1) * g * np.cos(q1) + g2, g2
 
 
-@jit
+@jit_inline
 def rates(x, u, p):
     """Time derivatives of the state, ``M(q) q̈ + C q̇ + G = D(u) − Tf`` solved in closed form.
 
