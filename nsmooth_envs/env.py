@@ -18,9 +18,10 @@ __all__ = ["TrackingEnv", "obs_index", "DEFAULT_DT", "DEFAULT_SUBSTEPS"]
 # 1 kHz is the paper's servo rate and the rate at which SPEC [A11]'s half-sample-predicted BLF
 # controller held the funnel in the scratch study; the controllers issue measures it.
 DEFAULT_DT = {"pendulum": 1e-3, "scorbot": 1e-3}
-# RK4 steps per control period: one already matches solve_ivp (DOP853, rtol 1e-10) to well
-# within 1e-6 rad over 2 s on both plants (tests/test_physics.py).
-DEFAULT_SUBSTEPS = {"pendulum": 1, "scorbot": 1}
+# RK4 steps per control period: two match solve_ivp (DOP853, rtol 1e-10) to < 1e-6 rad over
+# 2 s on both plants (measured 4.9e-7 / 4.5e-7 rad; one step gives 2.9e-6 / 1.4e-6), see
+# tests/test_physics.py. The |v| kink of LuGre at velocity reversals limits RK4's order.
+DEFAULT_SUBSTEPS = {"pendulum": 2, "scorbot": 2}
 DEFAULT_EPISODE_SECONDS = 10.0
 
 _ARRAY_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "commanded_torque",
@@ -128,8 +129,8 @@ class TrackingEnv(gym.Env):
     * ``dt=1e-3``: control period, s. 1 kHz is the paper's servo rate and the rate at which
       SPEC [A11]'s discretisation of the BLF controller held the funnel; the controllers issue
       measures it.
-    * ``substeps=1``: RK4 steps per control period (1 matches ``solve_ivp`` to < 1e-6 rad over
-      2 s at 1 ms).
+    * ``substeps=2``: RK4 steps per control period (2 match ``solve_ivp`` to < 1e-6 rad over
+      2 s at 1 ms; 1 does not).
     * ``episode_seconds=10.0``.
     * ``reference="paper"``: ``"paper"`` (the paper's sines), ``"multisine"``,
       ``"smooth_random"`` (random each episode, from ``np_random``) or a

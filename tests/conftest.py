@@ -1,0 +1,20 @@
+import numpy as np
+import pytest
+
+import nsmooth_envs  # noqa: F401  (registers the ids)
+
+ENV_IDS = ("BLFPendulum-v0", "BLFScorbot-v0")
+
+
+@pytest.fixture(params=ENV_IDS)
+def env_id(request) -> str:
+    return request.param
+
+
+def rollout_actions(env_id: str, steps: int, seed: int = 0) -> np.ndarray:
+    """A fixed, exciting torque sequence: crosses the deadzones, reverses the joints."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(steps) * 1e-3
+    scale = 40.0 if env_id.startswith("BLFPendulum") else 25.0
+    base = scale * np.stack([np.sin(2 * np.pi * 1.3 * t), np.cos(2 * np.pi * 0.7 * t)], axis=1)
+    return base + rng.normal(0.0, 0.1 * scale, size=(steps, 2))
