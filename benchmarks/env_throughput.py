@@ -86,8 +86,9 @@ def main() -> None:
 def compiled_vs_interpreted(seconds: float) -> None:
     """The single env with its physics compiled vs the same source interpreted
     (``NUMBA_DISABLE_JIT=1`` in a child process): what numba pays for."""
-    code = ("import sys; sys.path.insert(0, %r); import env_throughput as b; "
-            "print(b.single_env_rate('BLFPendulum-v0', %r))") % (os.path.dirname(__file__), seconds)
+    here = os.path.dirname(os.path.abspath(__file__))
+    code = (f"import sys; sys.path.insert(0, {here!r}); import env_throughput as b; "
+            f"print(b.single_env_rate('BLFPendulum-v0', {seconds!r}))")
     slow = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                                 text=True, env={**os.environ, "NUMBA_DISABLE_JIT": "1"}
                                 ).stdout.split()[-1])  # fmt: skip

@@ -75,5 +75,6 @@ def run_rows(kernel, n: int, *args) -> list:
         return [kernel(0, n, *args)]
     edges = np.linspace(0, n, workers + 1).astype(np.int64)
     pool = _executor(workers)
-    futures = [pool.submit(kernel, int(lo), int(hi), *args) for lo, hi in zip(edges[:-1], edges[1:])]
+    ranges = zip(edges[:-1], edges[1:], strict=True)
+    futures = [pool.submit(kernel, int(lo), int(hi), *args) for lo, hi in ranges]
     return [f.result() for f in futures]

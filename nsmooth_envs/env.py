@@ -8,7 +8,12 @@ import gymnasium as gym
 import numpy as np
 
 from .core import (
-    INFO_SLICES, OBS_NAMES, REWARD_COL, STATUS_COL, TERMINATION_REASONS, TrackingCore,
+    INFO_SLICES,
+    OBS_NAMES,
+    REWARD_COL,
+    STATUS_COL,
+    TERMINATION_REASONS,
+    TrackingCore,
 )
 from .funnel import FunnelParams
 from .references import Reference

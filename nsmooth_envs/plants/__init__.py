@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .._compile import jit, jit_inline
+from .._compile import jit_inline
 from . import pendulum, scorbot
 from ._base import N_JOINTS, NX, STATE_FIELDS, PlantSpec
 from .pendulum import PendulumParams

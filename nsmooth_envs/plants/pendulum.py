@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._compile import jit, jit_inline
+from .._compile import jit_inline
 from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
 from ..params import flatten, layout
 from ._base import PlantSpec

@@ -1,0 +1,268 @@
+"""The env contract (DESIGN §2): checkers, seeding, vector = single, bad input, termination."""
+
+import copy
+import pickle
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import rollout_actions
+
+import nsmooth_envs
+from nsmooth_envs import FunnelParams, PendulumParams, obs_index
+
+INFO_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "violation", "cost",
+             "applied_torque", "friction_torque", "commanded_torque")
+
+
+def _episode(env, seed, actions, options=None):
+    obs, info = env.reset(seed=seed, options=options)
+    out = [obs]
+    infos = [info]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append(np.append(obs, r))
+        infos.append(info)
+        if term or trunc:
+            break
+    return np.array(out[1:]), infos
+
+
+def test_gymnasium_check_env_passes(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, render_mode="rgb_array")
+    check_env(env.unwrapped)
+
+
+def test_sb3_check_env_passes(env_id):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.env_checker import check_env
+
+    check_env(gym.make(env_id).unwrapped, warn=False)
+
+
+def test_make_with_module_qualified_id_needs_no_import():
+    code = ("import gymnasium as gym; env = gym.make('nsmooth_envs:BLFPendulum-v0'); "
+            "obs, _ = env.reset(seed=0); print(obs.shape)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "(23,)"
+
+
+def test_import_pulls_no_torch_sb3_or_matplotlib():
+    code = ("import sys, nsmooth_envs, gymnasium as gym; gym.make('BLFPendulum-v0').reset(seed=0);"
+            "print([m for m in ('torch', 'stable_baselines3', 'matplotlib') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_info_has_every_contract_key_with_shapes(env_id):
+    env = gym.make(env_id)
+    _, info = env.reset(seed=1)
+    _, _, _, _, info2 = env.step(np.zeros(2))
+    for d in (info, info2):
+        for key in INFO_KEYS:
+            assert key in d
+            if key != "cost":
+                assert np.shape(d[key]) == (2,)
+        assert d["violation"].dtype == bool
+        np.testing.assert_allclose(d["xi"] * np.where(d["tracking_error"] >= 0,
+                                                      d["funnel_upper"], d["funnel_lower"]),
+                                   d["tracking_error"])  # fmt: skip
+    names = env.unwrapped.obs_names
+    assert len(names) == env.observation_space.shape[0] == 23 and names[-1] == "t"
+    obs, *_ = env.step(np.zeros(2))
+    assert obs[obs_index(env, "t")] == pytest.approx(2 * env.unwrapped.dt)
+    np.testing.assert_allclose(obs[obs_index(env, "e_1")],
+                               obs[obs_index(env, "q_1")] - obs[obs_index(env, "yd_1")])
+
+
+@pytest.mark.parametrize("options", [None, {"param_spread": 0.2}])
+def test_same_seed_gives_bitwise_identical_episodes(env_id, options):
+    kwargs = dict(reference="smooth_random", obs_noise=(1e-3, 1e-2), param_spread=0.1)
+    actions = rollout_actions(env_id, 300)
+    a, _ = _episode(gym.make(env_id, **kwargs), 7, actions, options)
+    b, _ = _episode(gym.make(env_id, **kwargs), 7, actions, options)
+    c, _ = _episode(gym.make(env_id, **kwargs), 8, actions, options)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+@pytest.mark.parametrize("num_envs", [3, 300])  # 300 runs the threaded path
+def test_vector_env_k_equals_single_env_seeded_s_plus_k(num_envs):
+    kwargs = dict(reference="multisine", param_spread=0.2, obs_noise=1e-3)
+    steps = 120
+    venv = gym.make_vec("BLFPendulum-v0", num_envs, **kwargs)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-60, 60, size=(steps, num_envs, 2))
+    vobs, _ = venv.reset(seed=100)
+    traj = [vobs]
+    for a in actions:
+        traj.append(venv.step(a)[0])
+    traj = np.array(traj)
+    for k in (0, 1, num_envs - 1):
+        env = gym.make("BLFPendulum-v0", **kwargs)
+        obs, _ = env.reset(seed=100 + k)
+        single = [obs] + [env.step(a)[0] for a in actions[:, k]]
+        assert np.array_equal(np.array(single), traj[:, k]), f"env {k} differs"
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec_sync_and_async_match_the_native_vector_env(mode):
+    native = gym.make_vec("BLFScorbot-v0", 2)
+    other = gym.make_vec("BLFScorbot-v0", 2, vectorization_mode=mode)
+    try:
+        a, _ = native.reset(seed=3)
+        b, _ = other.reset(seed=3)
+        for _ in range(20):
+            u = np.full((2, 2), 5.0)
+            a = native.step(u)[0]
+            b = other.step(u)[0]
+        assert np.array_equal(a, b)
+    finally:
+        other.close()
+
+
+def test_vector_autoreset_is_next_step():
+    venv = gym.make_vec("BLFPendulum-v0", 2, episode_seconds=0.005)
+    venv.reset(seed=0)
+    for _ in range(5):
+        _, _, term, trunc, _ = venv.step(np.zeros((2, 2)))
+    assert trunc.all() and not term.any()
+    obs, rew, term, trunc, info = venv.step(np.zeros((2, 2)))
+    assert np.all(rew == 0) and obs[0, obs_index(venv, "t")] == 0.0
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+
+
+def test_deepcopy_and_pickle_continue_identically(env_id):
+    env = gym.make(env_id, reference="smooth_random", obs_noise=1e-3)
+    env.reset(seed=5)
+    actions = rollout_actions(env_id, 50)
+    for a in actions[:20]:
+        env.step(a)
+    twins = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
+    ref = [env.step(a)[0] for a in actions[20:]]
+    for twin in twins:
+        assert np.array_equal(np.array([twin.step(a)[0] for a in actions[20:]]), np.array(ref))
+
+
+def test_nan_action_raises_and_leaves_state_untouched(env_id):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    env.step(np.ones(2))
+    before = env.unwrapped._core.x.copy()
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.array([0.0, np.inf]))
+    assert np.array_equal(env.unwrapped._core.x, before)
+    obs, *_ = env.step(np.ones(2))
+    assert np.all(np.isfinite(obs))
+    venv = gym.make_vec(env_id, 3)
+    venv.reset(seed=0)
+    bad = np.zeros((3, 2))
+    bad[2, 1] = np.nan
+    with pytest.raises(ValueError, match="env 2"):
+        venv.step(bad)
+
+
+def test_out_of_range_action_is_saturated_and_reported(env_id):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    u_max = env.action_space.high[0]
+    *_, info = env.step(np.array([10 * u_max, -10 * u_max]))
+    np.testing.assert_allclose(info["commanded_torque"], [u_max, -u_max])
+    assert abs(info["applied_torque"][0]) < u_max  # after the deadzone
+
+
+@pytest.mark.parametrize("kwargs, error", [
+    (dict(bogus=1), TypeError), (dict(dt=-1e-3), ValueError), (dict(dt=float("nan")), ValueError),
+    (dict(substeps=0), ValueError), (dict(param_spread=1.5), ValueError),
+    (dict(obs_noise=-1.0), ValueError), (dict(reference="nope"), ValueError),
+    (dict(funnel=FunnelParams(psi0=(0.5, 0.5), psi_ss=(0.01, 0.01), M=0.2, a=1.0)), ValueError),
+])  # fmt: skip
+def test_bad_construction_raises_clear_errors(kwargs, error):
+    with pytest.raises(error):
+        gym.make("BLFPendulum-v0", **kwargs)
+
+
+def test_initial_error_outside_funnel_raises_at_reset():
+    env = gym.make("BLFPendulum-v0")
+    with pytest.raises(ValueError, match="outside the funnel"):
+        env.reset(seed=0, options={"q0": (1.2, 0.0)})
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(seed=0, options={"q_0": (0.1, 0.0)})
+
+
+def test_falling_pendulum_terminates_with_reason_and_charged_reward():
+    env = gym.make("BLFPendulum-v0")
+    env.reset(seed=0)
+    for _ in range(5000):
+        obs, reward, terminated, truncated, info = env.step(np.zeros(2))
+        if terminated:
+            break
+    assert terminated and info["termination_reason"] == "joint_limit"
+    assert reward < -100  # charged the worst reward for every remaining step
+    assert np.all(np.isfinite(obs))
+
+
+def test_nonfinite_state_terminates_without_nan_observation():
+    env = gym.make("BLFPendulum-v0", params=PendulumParams(J=(1e-300, 0.625)))
+    env.reset(seed=0)
+    obs, _, terminated, _, info = env.step(np.array([400.0, 0.0]))
+    assert terminated and info["termination_reason"] == "nonfinite_state"
+    assert np.all(np.isfinite(obs))
+
+
+def test_violation_never_pays():
+    env = gym.make("BLFPendulum-v0")
+    env.reset(seed=0)
+    _, r_in, *_ = env.step(np.zeros(2))
+    env.reset(seed=0, options={"q0": (np.pi / 3.6, np.pi / 4)})
+    worst_inside = 2 * 0.0 - 0.01  # xi -> 1 on both joints at full torque
+    bad = gym.make("BLFPendulum-v0", terminate_on_violation=True)
+    bad.reset(seed=0)
+    for _ in range(3000):
+        _, r, term, _, info = bad.step(np.array([-500.0, -500.0]))
+        if info["cost"] > 0:
+            break
+    assert info["cost"] > 0 and term and info["termination_reason"] == "funnel_violation"
+    assert r < worst_inside < r_in
+
+
+def test_dt_kwarg_keeps_episode_length_in_seconds():
+    env = gym.make("BLFScorbot-v0", dt=2e-3, episode_seconds=0.1)
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        steps += 1
+        *_, truncated, _ = env.step(np.zeros(2))
+        if truncated:
+            break
+    assert steps == 50 and env.unwrapped.dt == 2e-3
+
+
+def test_param_spread_randomizes_the_true_plant_not_the_nominal():
+    env = gym.make("BLFPendulum-v0", param_spread=0.2)
+    env.reset(seed=0)
+    p0 = env.unwrapped._core.p[0].copy()
+    env.reset(seed=1)
+    assert not np.array_equal(p0, env.unwrapped._core.p[0])
+    assert env.unwrapped.nominal_params == PendulumParams()
+
+
+def test_render_draws_the_plant_and_funnel(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (300, 480, 3) and frame.dtype == np.uint8
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) >= 4  # background, links, funnel, marker
+
+
+def test_public_attributes():
+    env = gym.make("BLFScorbot-v0")
+    assert env.unwrapped.dt == 1e-3
+    assert env.unwrapped.nominal_params == nsmooth_envs.ScorbotParams()
+    assert env.action_space.high[0] == 40.0
