@@ -56,7 +56,38 @@ def _info_from_row(block: np.ndarray) -> dict[str, Any]:
     return info
 
 
-class TrackingEnv(gym.Env):
+class TaskAttributes:
+    """Public, read-only views of the task, shared by the single and the vector env."""
+
+    _core: TrackingCore
+
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return self._core.dt
+
+    @property
+    def nominal_params(self) -> Any:
+        """The nominal plant parameters (what a controller may know)."""
+        return self._core.nominal_params
+
+    @property
+    def funnel(self) -> FunnelParams:
+        """The prescribed-performance funnel parameters."""
+        return self._core.funnel
+
+    @property
+    def reference(self) -> Reference:
+        """The reference family (sampled anew each episode if random)."""
+        return self._core.reference
+
+    @property
+    def episode_steps(self) -> int:
+        """Steps per episode (``round(episode_seconds / dt)``)."""
+        return self._core.n_steps
+
+
+class TrackingEnv(TaskAttributes, gym.Env):
     """## Description
 
     One of the two plants of Han & Lee (IEEE TIE 2014) must track a reference while its
@@ -197,30 +228,6 @@ class TrackingEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (len(OBS_NAMES),), np.float64)
         self.obs_names = OBS_NAMES
         self._last_info_row: np.ndarray | None = None
-
-    # public, read-only views of the task
-    @property
-    def dt(self) -> float:
-        """Control period, s."""
-        return self._core.dt
-
-    @property
-    def nominal_params(self) -> Any:
-        """The nominal plant parameters (what a controller may know)."""
-        return self._core.nominal_params
-
-    @property
-    def funnel(self) -> FunnelParams:
-        return self._core.funnel
-
-    @property
-    def reference(self) -> Reference:
-        return self._core.reference
-
-    @property
-    def episode_steps(self) -> int:
-        """Steps per episode (``round(episode_seconds / dt)``)."""
-        return self._core.n_steps
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

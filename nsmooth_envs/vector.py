@@ -11,12 +11,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .core import INFO_SLICES, OBS_NAMES, REWARD_COL, STATUS_COL, TERMINATION_REASONS
-from .env import _ARRAY_KEYS, _VALID_KWARGS, _make_core
+from .env import _ARRAY_KEYS, _VALID_KWARGS, TaskAttributes, _make_core
 
 __all__ = ["TrackingVectorEnv"]
 
 
-class TrackingVectorEnv(VectorEnv):
+class TrackingVectorEnv(TaskAttributes, VectorEnv):
     """``num_envs`` independent tracking tasks stepped together; see
     :class:`~nsmooth_envs.env.TrackingEnv` for the task, spaces, reward and kwargs.
 
@@ -51,24 +51,6 @@ class TrackingVectorEnv(VectorEnv):
         self.render_mode = None
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._last_obs, self._last_block = self._core.new_buffers()
-
-    @property
-    def dt(self) -> float:
-        """Control period, s."""
-        return self._core.dt
-
-    @property
-    def nominal_params(self) -> Any:
-        """The nominal plant parameters (what a controller may know)."""
-        return self._core.nominal_params
-
-    @property
-    def funnel(self):
-        return self._core.funnel
-
-    @property
-    def episode_steps(self) -> int:
-        return self._core.n_steps
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         core, n = self._core, self.num_envs
