@@ -217,19 +217,21 @@ def test_nonfinite_state_terminates_without_nan_observation():
 
 
 def test_violation_never_pays():
-    env = gym.make("BLFPendulum-v0")
-    env.reset(seed=0)
-    _, r_in, *_ = env.step(np.zeros(2))
-    env.reset(seed=0, options={"q0": (np.pi / 3.6, np.pi / 4)})
-    worst_inside = 2 * 0.0 - 0.01  # xi -> 1 on both joints at full torque
-    bad = gym.make("BLFPendulum-v0", terminate_on_violation=True)
-    bad.reset(seed=0)
-    for _ in range(3000):
-        _, r, term, _, info = bad.step(np.array([-500.0, -500.0]))
-        if info["cost"] > 0:
-            break
-    assert info["cost"] > 0 and term and info["termination_reason"] == "funnel_violation"
-    assert r < worst_inside < r_in
+    worst_inside = -0.01  # xi -> 1 on both joints at full torque: 2 * (1 - 1) - 0.01
+    for terminate in (False, True):
+        env = gym.make("BLFPendulum-v0", terminate_on_violation=terminate)
+        env.reset(seed=0)
+        _, r_inside, *_ = env.step(np.zeros(2))
+        assert r_inside > worst_inside
+        for _ in range(3000):
+            _, r, term, _, info = env.step(np.array([-500.0, -500.0]))
+            if info["cost"] > 0:
+                break
+        assert info["cost"] > 0
+        assert r <= -1.0 < worst_inside  # one joint out already costs more than any inside step
+        assert term == terminate
+        if terminate:
+            assert info["termination_reason"] == "funnel_violation" and r < -100
 
 
 def test_dt_kwarg_keeps_episode_length_in_seconds():
