@@ -228,7 +228,10 @@ def test_violation_never_pays():
             if info["cost"] > 0:
                 break
         assert info["cost"] > 0
-        assert r <= -1.0 < worst_inside  # one joint out already costs more than any inside step
+        # per joint: out gives -1, inside gives (0, 1]; so a step with `cost` joints out earns at
+        # most 2 - 2 cost, which is below what those joints would earn inside
+        assert r <= 2.0 - 2.0 * info["cost"]
+        assert r < r_inside
         assert term == terminate
         if terminate:
             assert info["termination_reason"] == "funnel_violation" and r < -100
