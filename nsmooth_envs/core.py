@@ -209,7 +209,6 @@ class TrackingCore:
             raise ValueError(f"params must be finite, got {params!r}")
         self.param_spread = self._check_spread(param_spread)
         self._spread_mask = randomization_mask(params_cls, self.plant.randomized)
-        self.reference = make_reference(reference, self.plant.name)
         if funnel is None:
             funnel = PENDULUM_FUNNEL if self.plant.name == "pendulum" else SCORBOT_FUNNEL
         if not isinstance(funnel, FunnelParams):
@@ -229,9 +228,7 @@ class TrackingCore:
         self.x = np.zeros((n, NX))
         self.steps = np.zeros(n, dtype=np.int64)
         self.p = np.tile(self._nominal, (n, 1))
-        self._fixed_ref = None if self.reference.random else self.reference.sample(None, 0.0)
-        probe = self._sample_reference(np.random.default_rng(0))
-        self.ref = np.zeros((n,) + probe.shape)
+        self._set_reference(reference)
         self.fun = np.tile(funnel.as_array(), (n, 1, 1))
         self.branch = np.ones((n, 2))
         self._noisy = bool(np.any(std > 0))
@@ -250,6 +247,14 @@ class TrackingCore:
         if not (math.isfinite(spread) and 0.0 <= spread < 1.0):
             raise ValueError(f"param_spread must be in [0, 1), got {spread!r}")
         return spread
+
+    def _set_reference(self, reference: str | Reference) -> None:
+        """Adopt a reference family: its fixed coefficients (if not random) and a buffer of the
+        right shape for every env's episode coefficients."""
+        self.reference = make_reference(reference, self.plant.name)
+        self._fixed_ref = None if self.reference.random else self.reference.sample(None, 0.0)
+        probe = self._sample_reference(np.random.default_rng(0))
+        self.ref = np.zeros((self.n,) + probe.shape)
 
     def _sample_reference(self, rng: np.random.Generator) -> np.ndarray:
         if self._fixed_ref is not None:
@@ -286,9 +291,7 @@ class TrackingCore:
         if "reference" in options:
             if len(rows) != self.n:
                 raise ValueError("options['reference'] needs every env reset at once")
-            self.reference = make_reference(options["reference"], self.plant.name)
-            self._fixed_ref = None if self.reference.random else self.reference.sample(None, 0.0)
-            self.ref = np.zeros((self.n,) + self._sample_reference(np.random.default_rng(0)).shape)
+            self._set_reference(options["reference"])
         spread = self._check_spread(options.get("param_spread", self.param_spread))
         base = self._nominal
         if "params" in options:
