@@ -1,9 +1,15 @@
-"""The paper's controllers as policies (``predict`` like stable-baselines3).
+"""The paper's controllers as batched, SB3-compatible policies (DESIGN §3).
 
-For now: the funnel-unaware PD baseline. The BLF/QLF-DSC-CESN variants come with the
-controllers issue; they will speak the same protocol.
+``controllers.make("BLF-CESN-WO", env)`` builds a paper variant (SPEC §7) with the paper's gains
+for the env's plant; ``controllers.available()`` lists every name. ``action, state =
+ctrl.predict(obs, state, episode_start)`` for one observation or a batch.
 """
 
-from .classical import PD, ZeroTorque
+from .base import ArrayState, NominalPlant, StatefulPolicy, load
+from .classical import PD, PID, ComputedTorquePD, ZeroTorque
+from .dsc import DSC, SIGNALS, DSCConfig, DSCGains, DSCState
+from .variants import BASELINES, VARIANTS, available, make, paper_config
 
-__all__ = ["PD", "ZeroTorque"]
+__all__ = ["make", "available", "load", "paper_config", "VARIANTS", "BASELINES", "DSC", "DSCConfig",
+           "DSCGains", "DSCState", "SIGNALS", "NominalPlant", "StatefulPolicy", "ArrayState", "PD",
+           "PID", "ComputedTorquePD", "ZeroTorque"]  # fmt: skip

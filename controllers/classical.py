@@ -1,4 +1,8 @@
-"""Controllers that know nothing of the funnel: zero torque and PD with reference feedforward."""
+"""Controllers that know nothing of the funnel: zero torque, PD, PID and computed-torque PD.
+
+They share the policy protocol of :mod:`controllers.base` (batched, per-env state where they
+have one) and read the same observation fields as the paper's controllers.
+"""
 
 from __future__ import annotations
 
@@ -6,52 +10,138 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth_envs.plants.pendulum import spring_torques
+from nsmooth_envs.plants.scorbot import gravity_torques, inertia_matrix
 
-class _Policy:
-    """The SB3 ``predict`` protocol on one observation ``(23,)`` or a batch ``(n, 23)``."""
+from .base import ArrayState, NominalPlant, StatefulPolicy
 
-    def __init__(self, env: Any) -> None:
-        names = env.unwrapped.obs_names
-        self._e = [names.index(f"e_{i}") for i in range(2)]
-        self._e_dot = [names.index(f"e_dot_{i}") for i in range(2)]
-        self.u_max = float(env.unwrapped.nominal_params.torque_limit)
+__all__ = ["ZeroTorque", "PD", "PID", "ComputedTorquePD"]
 
-    def _torque(self, obs: np.ndarray) -> np.ndarray:
+# Default gains per plant: stiff enough to beat gravity and the deadzone, not tuned to the funnel.
+_DEFAULTS = {
+    "PD": {"pendulum": {"kp": 400.0, "kd": 40.0}, "scorbot": {"kp": 300.0, "kd": 20.0}},
+    "PID": {"pendulum": {"kp": 400.0, "ki": 400.0, "kd": 40.0},
+            "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0}},  # fmt: skip
+    # computed torque: acceleration gains, natural frequency 20 rad/s, damping 1
+    "ComputedTorquePD": {"pendulum": {"kp": 400.0, "kd": 40.0}, "scorbot": {"kp": 400.0, "kd": 40.0}},
+}
+
+
+class _EmptyState(ArrayState):
+    ARRAYS = ("started",)
+
+    def __init__(self, n: int) -> None:
+        self.started = np.zeros(n)
+
+
+class _IntegralState(ArrayState):
+    ARRAYS = ("integral",)
+
+    def __init__(self, n: int) -> None:
+        self.integral = np.zeros((n, 2))
+
+
+class _Classical(StatefulPolicy):
+    """Per-joint gains broadcast to ``(2,)``, validated ``>= 0``; error columns looked up once."""
+
+    _gains: tuple[str, ...] = ()
+
+    def __init__(self, plant: NominalPlant, name: str | None = None, **gains: Any) -> None:
+        super().__init__(plant, name or type(self).__name__)
+        defaults = _DEFAULTS.get(type(self).__name__, {}).get(plant.name, {})
+        unknown = set(gains) - set(self._gains)
+        if unknown:
+            raise TypeError(f"{self.name}: unknown gain(s) {sorted(unknown)}; known: {list(self._gains)}")
+        for g in self._gains:
+            value = gains.get(g)
+            arr = np.broadcast_to(np.asarray(defaults[g] if value is None else value, float), (2,)).copy()
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                raise ValueError(f"{self.name}: gain {g} must be finite and >= 0, got {arr}")
+            setattr(self, g, arr)
+        names = plant.obs_names
+        self._cols = {f: [names.index(f"{f}_{i}") for i in range(2)]
+                      for f in ("q", "qdot", "yd_ddot", "e", "e_dot")}  # fmt: skip
+
+    def initial_state(self, n: int) -> ArrayState:
+        return _EmptyState(n)
+
+    def _field(self, obs: np.ndarray, f: str) -> np.ndarray:
+        return obs[:, self._cols[f]]
+
+    def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        if not np.all(np.isfinite(obs)):
+            raise ValueError(f"{self.name}: non-finite observation")
+        u_max = self.plant.torque_limit
+        return np.clip(self._torque(obs, state, reset), -u_max, u_max)
+
+    def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:  # fmt: skip
-        """:return: ``(torques, state)``, torques of shape ``(2,)`` or ``(n, 2)``, N·m"""
-        obs = np.asarray(observation, dtype=np.float64)
-        if obs.shape[-1] != 23 or obs.ndim not in (1, 2):
-            raise ValueError(f"observation must be (23,) or (n, 23), got {obs.shape}")
-        u = np.clip(self._torque(np.atleast_2d(obs)), -self.u_max, self.u_max)
-        return (u[0] if obs.ndim == 1 else u), state
+    def _config_dict(self) -> dict[str, Any]:
+        return {g: getattr(self, g).tolist() for g in self._gains}
 
 
-class ZeroTorque(_Policy):
+class ZeroTorque(_Classical):
     """Always zero torque: the open-loop plant."""
 
-    def _torque(self, obs: np.ndarray) -> np.ndarray:
+    def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         return np.zeros((obs.shape[0], 2))
 
 
-class PD(_Policy):
-    """``u = −kp e − kd ė`` per joint (no model, no funnel knowledge).
+class PD(_Classical):
+    """``u = −kp e − kd ė`` per joint, N·m (no model, no funnel knowledge).
 
-    :param kp: proportional gains, N·m/rad (default: per plant, stiff enough to beat gravity)
-    :param kd: derivative gains, N·m·s/rad
+    :param kp: N·m/rad (default per plant, stiff enough to beat gravity and the deadzone)
+    :param kd: N·m·s/rad
     """
 
-    def __init__(self, env: Any, kp: Any = None, kd: Any = None) -> None:
-        super().__init__(env)
-        pendulum = env.unwrapped.plant_name == "pendulum"
-        self.kp = np.broadcast_to(np.asarray(kp if kp is not None else
-                                             (400.0 if pendulum else 300.0), float), (2,))  # fmt: skip
-        self.kd = np.broadcast_to(np.asarray(kd if kd is not None else
-                                             (40.0 if pendulum else 20.0), float), (2,))  # fmt: skip
-        if np.any(self.kp < 0) or np.any(self.kd < 0):
-            raise ValueError(f"PD gains must be >= 0, got kp={self.kp}, kd={self.kd}")
+    _gains = ("kp", "kd")
 
-    def _torque(self, obs: np.ndarray) -> np.ndarray:
-        return -self.kp * obs[:, self._e] - self.kd * obs[:, self._e_dot]
+    def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        return -self.kp * self._field(obs, "e") - self.kd * self._field(obs, "e_dot")
+
+
+class PID(_Classical):
+    """``u = −kp e − ki ∫e dt − kd ė`` per joint, N·m; the integral (rectangle rule at the env's
+    ``dt``) is clamped so that ``ki |∫e| ≤ u_max`` (anti-windup). State: the integral per env.
+
+    :param kp: N·m/rad
+    :param ki: N·m/(rad·s)
+    :param kd: N·m·s/rad
+    """
+
+    _gains = ("kp", "ki", "kd")
+
+    def initial_state(self, n: int) -> ArrayState:
+        return _IntegralState(n)
+
+    def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        e = self._field(obs, "e")
+        state.integral[reset] = 0.0
+        state.integral += e * self.plant.dt
+        bound = np.where(self.ki > 0, self.plant.torque_limit / np.maximum(self.ki, 1e-300), np.inf)
+        np.clip(state.integral, -bound, bound, out=state.integral)
+        return -self.kp * e - self.ki * state.integral - self.kd * self._field(obs, "e_dot")
+
+
+class ComputedTorquePD(_Classical):
+    """Computed torque with the nominal rigid-body model, no friction or deadzone model:
+    ``u = M(q) (ÿd − kd ė − kp e) + G(q)`` where ``G`` holds the torques that keep the plant
+    still (pendulum: gravity and spring at rest; arm: gravity). Coriolis terms are left out (at
+    the paper's speeds, ≤ 0.3 rad/s on the arm, they are below 0.1 N·m).
+
+    :param kp: 1/s² (acceleration gain)
+    :param kd: 1/s
+    """
+
+    _gains = ("kp", "kd")
+
+    def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        q = self._field(obs, "q")
+        e, e_dot = self._field(obs, "e"), self._field(obs, "e_dot")
+        v = self._field(obs, "yd_ddot") - self.kd * e_dot - self.kp * e
+        p = self.plant.params
+        if self.plant.name == "pendulum":
+            hold = -np.asarray(p.m) * p.g * p.r * np.sin(q) - spring_torques(q, p)
+            return np.asarray(p.J) * v + hold
+        return np.einsum("nij,nj->ni", inertia_matrix(q, p), v) + gravity_torques(q, p)

@@ -280,6 +280,13 @@ class TrackingCore:
             )
         return np.concatenate([q0, qdot0, np.zeros(2)]), branch
 
+    def _per_row(self, value: Any, name: str) -> np.ndarray:
+        """A reset option given for all envs ``(2,)`` or per env ``(n, 2)`` → ``(n, 2)``."""
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape not in ((2,), (self.n, 2)):
+            raise ValueError(f"options[{name!r}] must have shape (2,) or ({self.n}, 2), got {arr.shape}")
+        return np.broadcast_to(arr, (self.n, 2))
+
     def reset(self, rows: np.ndarray, options: dict | None, obs: np.ndarray,
               info: np.ndarray) -> None:  # fmt: skip
         """Start new episodes in ``rows`` (each drawing from its own ``self.rngs[b]``) and write
@@ -298,8 +305,8 @@ class TrackingCore:
             if not isinstance(options["params"], self.plant.params_cls):
                 raise TypeError(f"options['params'] must be a {self.plant.params_cls.__name__}")
             base = flatten(options["params"])
-        q0 = options.get("q0", self.plant.q0)
-        qdot0 = options.get("qdot0", (0.0, 0.0))
+        q0 = self._per_row(options.get("q0", self.plant.q0), "q0")
+        qdot0 = self._per_row(options.get("qdot0", (0.0, 0.0)), "qdot0")
         n_random = int(self._spread_mask.sum())
         for b in rows:
             rng = self.rngs[b]
@@ -307,7 +314,7 @@ class TrackingCore:
             if spread > 0:
                 p[self._spread_mask] *= 1.0 + spread * rng.uniform(-1.0, 1.0, n_random)
             ref = self._sample_reference(rng)
-            self.x[b], self.branch[b] = self._initial_state(q0, qdot0, ref)
+            self.x[b], self.branch[b] = self._initial_state(q0[b], qdot0[b], ref)
             self.p[b], self.ref[b] = p, ref
             self.steps[b] = 0
             if self._noisy:

@@ -80,7 +80,7 @@ def deadzone(u, dr, dl, mr, ml):
     return mr * np.maximum(u - dr, 0.0) + ml * np.minimum(u - dl, 0.0)
 
 
-@jit
+@jit_inline
 def deadzone_inverse(ud, dr, dl, mr, ml, eps=0.5):
     """Smooth deadzone inverse used by the *-WDF compensators (SPEC §1).
 

@@ -27,7 +27,8 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
     * ``infos`` holds every key of the single env's ``info`` batched along axis 0, each with
       the Gymnasium ``"_key"`` mask; ``termination_reason`` (a string array, masked to the envs
       that terminated) appears on steps where some env terminated.
-    * ``reset(options=...)`` applies the options to every env being reset;
+    * ``reset(options=...)`` applies the options to every env being reset; ``q0`` and ``qdot0``
+      may also be given per env, shape ``(num_envs, 2)``;
       ``options["reset_mask"]`` (bool, ``(num_envs,)``) resets only those envs.
     """
 

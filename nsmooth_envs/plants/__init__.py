@@ -8,7 +8,8 @@ from ._base import N_JOINTS, NX, STATE_FIELDS, PlantSpec
 from .pendulum import PendulumParams
 from .scorbot import ScorbotParams
 
-__all__ = ["PLANTS", "PlantSpec", "PendulumParams", "ScorbotParams", "plant_rates", "get_plant",
+__all__ = ["PLANTS", "PlantSpec", "PendulumParams", "ScorbotParams", "plant_rates", "holding_torques",
+           "get_plant",
            "NX", "N_JOINTS", "STATE_FIELDS"]  # fmt: skip
 
 PLANTS: dict[str, PlantSpec] = {spec.name: spec for spec in (pendulum.PLANT, scorbot.PLANT)}
@@ -25,6 +26,15 @@ def plant_rates(plant_id, x, u, p):
     if plant_id == 0:
         return pendulum.rates(x, u, p)
     return scorbot.rates(x, u, p)
+
+
+@jit_inline
+def holding_torques(plant_id, q1, q2, p):
+    """Torques that hold plant ``plant_id`` still at ``(q1, q2)`` (gravity, and the pendulum's
+    spring), N·m: the static part of a nominal model a controller may cancel."""
+    if plant_id == 0:
+        return pendulum.holding_torques(q1, q2, p)
+    return scorbot.holding_torques(q1, q2, p)
 
 
 def get_plant(name: str) -> PlantSpec:

@@ -16,7 +16,8 @@ from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
 from ..params import flatten, layout
 from ._base import PlantSpec
 
-__all__ = ["PendulumParams", "rates", "derivatives", "spring_length", "spring_torques", "PLANT"]
+__all__ = ["PendulumParams", "rates", "derivatives", "spring_length", "spring_torques", "holding_torques",
+           "PLANT"]
 
 
 @dataclass(frozen=True)
@@ -88,18 +89,37 @@ def rates(x, u, p):
     q1, q2, v1, v2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
     s1, c1, s2, c2 = np.sin(q1), np.cos(q1), np.sin(q2), np.cos(q2)
     r, d = p[..., _R], p[..., _D]
-    big_x, big_y, length = _spring_geometry(s1, c1, s2, c2, p)
+    _, _, length = _spring_geometry(s1, c1, s2, c2, p)
     sin21 = s2 * c1 - c2 * s1
     length_dot = (d * r * (c1 * v1 - c2 * v2) + 0.5 * r * r * sin21 * (v2 - v1)) / (2.0 * length)
-    force = p[..., _K] * (length - p[..., _REST]) + p[..., _B] * length_dot
-    lever1 = 0.5 * r * (c1 * big_x + s1 * big_y) / length  # (r/2) cos(θ1 − θs)
-    lever2 = 0.5 * r * (c2 * big_x + s2 * big_y) / length  # (r/2) cos(θ2 − θs)
+    static1, static2, lever1, lever2 = _static(s1, c1, s2, c2, p)
+    damping = p[..., _B] * length_dot
     z1_dot, friction1, applied1 = joint_torques(v1, x[..., 4], u[..., 0], p, 0, _FRICTION, _DEADZONE)
     z2_dot, friction2, applied2 = joint_torques(v2, x[..., 5], u[..., 1], p, 1, _FRICTION, _DEADZONE)
-    g_r = p[..., _G] * r
-    a1 = (p[..., _M] * g_r * s1 - lever1 * force - friction1 + applied1) / p[..., _J]
-    a2 = (p[..., _M + 1] * g_r * s2 + lever2 * force - friction2 + applied2) / p[..., _J + 1]
+    a1 = (static1 - lever1 * damping - friction1 + applied1) / p[..., _J]
+    a2 = (static2 + lever2 * damping - friction2 + applied2) / p[..., _J + 1]
     return v1, v2, a1, a2, z1_dot, z2_dot
+
+
+@jit_inline
+def _static(s1, c1, s2, c2, p):
+    """Gravity + spring-stiffness torques on both joints and the spring's lever arms
+    ``(r/2) cos(θi − θs)``; the torques the actuators must cancel to hold the pendulums still."""
+    r = p[..., _R]
+    big_x, big_y, length = _spring_geometry(s1, c1, s2, c2, p)
+    stiffness = p[..., _K] * (length - p[..., _REST])
+    lever1 = 0.5 * r * (c1 * big_x + s1 * big_y) / length
+    lever2 = 0.5 * r * (c2 * big_x + s2 * big_y) / length
+    g_r = p[..., _G] * r
+    return (p[..., _M] * g_r * s1 - lever1 * stiffness, p[..., _M + 1] * g_r * s2 + lever2 * stiffness,
+            lever1, lever2)
+
+
+@jit_inline
+def holding_torques(q1, q2, p):
+    """Actuator torques that hold the pendulums still at ``(q1, q2)`` (no friction), N·m."""
+    static1, static2, _, _ = _static(np.sin(q1), np.cos(q1), np.sin(q2), np.cos(q2), p)
+    return -static1, -static2
 
 
 def derivatives(x: np.ndarray, u: np.ndarray, params: PendulumParams | np.ndarray) -> np.ndarray:
@@ -128,12 +148,10 @@ def spring_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> 
     With ``b = 0`` these must equal ``−k (p − l) ∂p/∂θi`` (energy consistency, SPEC §2).
     """
     q = np.asarray(q, float)
-    p = flatten(params)
-    s1, c1, s2, c2 = np.sin(q[..., 0]), np.cos(q[..., 0]), np.sin(q[..., 1]), np.cos(q[..., 1])
-    big_x, big_y, length = _spring_geometry(s1, c1, s2, c2, p)
-    force = params.k * (length - params.l)
-    return np.stack([-0.5 * params.r * force * (c1 * big_x + s1 * big_y) / length,
-                     0.5 * params.r * force * (c2 * big_x + s2 * big_y) / length], axis=-1)  # fmt: skip
+    s1, s2 = np.sin(q[..., 0]), np.sin(q[..., 1])
+    static1, static2, _, _ = _static(s1, np.cos(q[..., 0]), s2, np.cos(q[..., 1]), flatten(params))
+    gravity = params.g * params.r * np.stack([params.m[0] * s1, params.m[1] * s2], axis=-1)
+    return np.stack([static1, static2], axis=-1) - gravity
 
 
 def _links(q: np.ndarray, params: PendulumParams) -> list:

@@ -23,7 +23,8 @@ from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
 from ..params import flatten, layout
 from ._base import PlantSpec
 
-__all__ = ["ScorbotParams", "rates", "derivatives", "gravity_torques", "PLANT"]
+__all__ = ["ScorbotParams", "rates", "derivatives", "gravity_torques", "inertia_matrix", "holding_torques",
+           "PLANT"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,26 @@ def _gravity(q1, q2, p):
 
 
 @jit_inline
+def holding_torques(q1, q2, p):
+    """Actuator torques that hold the arm still at ``(q1, q2)`` (no friction): G(q), N·m."""
+    return _gravity(q1, q2, p)
+
+
+@jit_inline
+def _inertia(q2, p):
+    """M11, M12, M22 of M(q) and the Coriolis factor h of SPEC §3 (they depend on q2 only)."""
+    l1, l2, lc2 = p[..., _LEN], p[..., _LEN + 1], p[..., _LC + 1]
+    m1, m2, mp = p[..., _MASS], p[..., _MASS + 1], p[..., _MP]
+    lc1, i1, i2, ir = p[..., _LC], p[..., _I], p[..., _I + 1], p[..., _IR]
+    cos2 = np.cos(q2)
+    m11 = (m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * cos2)
+           + mp * (l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * cos2) + i1 + i2 + ir)  # fmt: skip
+    m12 = m2 * (lc2 * lc2 + l1 * lc2 * cos2) + mp * (l2 * l2 + l1 * l2 * cos2) + i2
+    m22 = m2 * lc2 * lc2 + mp * l2 * l2 + i2 + ir
+    return m11, m12, m22, -(m2 * lc2 + mp * l2) * l1 * np.sin(q2)
+
+
+@jit_inline
 def rates(x, u, p):
     """Time derivatives of the state, ``M(q) q̈ + C q̇ + G = D(u) − Tf`` solved in closed form.
 
@@ -87,15 +108,7 @@ def rates(x, u, p):
     :return: tuple of the six derivatives
     """
     q1, q2, v1, v2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-    l1, l2, lc2 = p[..., _LEN], p[..., _LEN + 1], p[..., _LC + 1]
-    m1, m2, mp = p[..., _MASS], p[..., _MASS + 1], p[..., _MP]
-    lc1, i1, i2, ir = p[..., _LC], p[..., _I], p[..., _I + 1], p[..., _IR]
-    cos2 = np.cos(q2)
-    m11 = (m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * cos2)
-           + mp * (l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * cos2) + i1 + i2 + ir)  # fmt: skip
-    m12 = m2 * (lc2 * lc2 + l1 * lc2 * cos2) + mp * (l2 * l2 + l1 * l2 * cos2) + i2
-    m22 = m2 * lc2 * lc2 + mp * l2 * l2 + i2 + ir
-    h = -(m2 * lc2 + mp * l2) * l1 * np.sin(q2)
+    m11, m12, m22, h = _inertia(q2, p)
     g1, g2 = _gravity(q1, q2, p)
     z1_dot, friction1, applied1 = joint_torques(v1, x[..., 4], u[..., 0], p, 0, _FRICTION, _DEADZONE)
     z2_dot, friction2, applied2 = joint_torques(v2, x[..., 5], u[..., 1], p, 1, _FRICTION, _DEADZONE)
@@ -121,6 +134,12 @@ def gravity_torques(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> n
     """G(q), N·m, for ``q`` of shape ``(..., 2)``: the torque that holds the arm still."""
     q = np.asarray(q, float)
     return np.stack(_gravity(q[..., 0], q[..., 1], flatten(params)), axis=-1)
+
+
+def inertia_matrix(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> np.ndarray:
+    """M(q), kg·m², of shape ``(..., 2, 2)`` for ``q`` of shape ``(..., 2)``."""
+    m11, m12, m22, _ = np.broadcast_arrays(*_inertia(np.asarray(q, float)[..., 1], flatten(params)))
+    return np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)
 
 
 def _links(q: np.ndarray, params: ScorbotParams) -> list:

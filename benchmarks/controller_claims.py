@@ -1,0 +1,150 @@
+"""The controllers issue's full-length claims, measured (closed loop, batched through make_vec).
+
+    python benchmarks/controller_claims.py [--only paper,table1,rate,robust] [--episodes 200]
+
+* ``paper``: every paper variant and baseline on each plant's paper scenario at the env's
+  default dt: funnel violations (steps with ``info["violation"]``), max ξ, peak and saturated
+  torque, RMS error over the run and after 2 s.
+* ``table1``: the paper's Table I claim, RMS of QLF-CESN-WO vs QLF-CMAC-WO.
+* ``rate``: SPEC [A11], BLF-CESN-WO on the pendulum at dt = 0.1, 0.2, 0.5, 1, 2 ms, with the
+  half-sample prediction (default) and without (plain ZOH sampling).
+* ``robust``: ``--episodes`` closed-loop episodes per BLF variant and plant with ±20 % random
+  plant parameters (``param_spread=0.2``) and random initial errors inside the funnel
+  (``|e_i(0)| ≤ 0.9 ψ0_i``): violating episodes and steps, non-finite or fallen episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import controllers
+import nsmooth_envs
+
+
+def closed_loop(env_id: str, name: str, n: int = 1, seed: int = 0, options: dict | None = None,
+                env_kwargs: dict | None = None, **overrides) -> dict:  # fmt: skip
+    """``n`` episodes of ``name`` at once; stops at the first done of each env."""
+    env = gym.make_vec(env_id, n, **(env_kwargs or {}))
+    ctrl = controllers.make(name, env, **overrides)
+    obs, _ = env.reset(seed=seed, options=options)
+    steps = env.unwrapped.episode_steps
+    dt = env.unwrapped.dt
+    u_max = env.unwrapped.nominal_params.torque_limit
+    alive = np.ones(n, bool)
+    length = np.full(n, steps)
+    viol_steps = np.zeros(n, int)
+    first_exit = np.full(n, np.nan)
+    max_xi = np.zeros((n, 2))
+    peak = np.zeros(n)
+    saturated = np.zeros(n, int)
+    sq, sq_late, n_late = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
+    failed = np.zeros(n, bool)
+    late_from = int(round(2.0 / dt))
+    for k in range(steps):
+        action, _ = ctrl.predict(obs)
+        obs, _, term, trunc, info = env.step(action)
+        a = alive
+        v = info["violation"].any(axis=1) & a
+        viol_steps += v
+        first_exit[v & np.isnan(first_exit)] = (k + 1) * dt
+        max_xi[a] = np.maximum(max_xi[a], info["xi"][a])
+        peak[a] = np.maximum(peak[a], np.abs(action[a]).max(axis=1))
+        saturated += (np.abs(action) >= u_max * (1 - 1e-9)).any(axis=1) & a
+        e2 = info["tracking_error"] ** 2
+        sq[a] += e2[a]
+        if k >= late_from:
+            sq_late[a] += e2[a]
+            n_late += a
+        failed |= term & a
+        done = (term | trunc) & a
+        length[done] = k + 1
+        alive = alive & ~done
+        if not alive.any():
+            break
+    return {"violation_steps": viol_steps, "first_exit": first_exit, "max_xi": max_xi, "peak": peak,
+            "saturated_steps": saturated, "rms": np.sqrt(sq / length[:, None]),
+            "rms_after_2s": np.sqrt(sq_late / np.maximum(n_late, 1)[:, None]), "failed": failed,
+            "length": length, "dt": dt}  # fmt: skip
+
+
+def _fmt(a) -> str:
+    return np.array2string(np.asarray(a), precision=4, separator=" ", suppress_small=False)
+
+
+def paper(names: list[str]) -> None:
+    print("## Paper scenarios (default dt), one episode each")
+    print(f"{'env':16s} {'controller':14s} {'viol':>6s} {'first_exit':>10s} {'max_xi':>16s} "
+          f"{'peak_u':>7s} {'sat':>5s} {'rms':>18s} {'rms_after_2s':>20s} fail")  # fmt: skip
+    for env_id in nsmooth_envs.ENV_IDS:
+        for name in names:
+            r = closed_loop(env_id, name)
+            print(f"{env_id:16s} {name:14s} {r['violation_steps'][0]:6d} {r['first_exit'][0]:10.3f} "
+                  f"{_fmt(r['max_xi'][0]):>16s} {r['peak'][0]:7.1f} {r['saturated_steps'][0]:5d} "
+                  f"{_fmt(r['rms'][0]):>18s} {_fmt(r['rms_after_2s'][0]):>20s} "
+                  f"{bool(r['failed'][0])}")  # fmt: skip
+
+
+def table1() -> None:
+    print("## Table I: RMS tracking error, QLF-CESN-WO vs QLF-CMAC-WO (rad)")
+    for env_id in nsmooth_envs.ENV_IDS:
+        cesn, cmac = closed_loop(env_id, "QLF-CESN-WO"), closed_loop(env_id, "QLF-CMAC-WO")
+        for key in ("rms", "rms_after_2s"):
+            ratio = cesn[key][0] / cmac[key][0]
+            print(f"{env_id:16s} {key:13s} CESN {_fmt(cesn[key][0])} CMAC {_fmt(cmac[key][0])} "
+                  f"CESN/CMAC {_fmt(ratio)}")  # fmt: skip
+
+
+def rate() -> None:
+    print("## [A11] BLF-CESN-WO on the pendulum paper scenario vs control period")
+    for dt in (1e-4, 2e-4, 5e-4, 1e-3, 2e-3):
+        for prediction in (0.5, 0.0):
+            r = closed_loop("BLFPendulum-v0", "BLF-CESN-WO", env_kwargs={"dt": dt}, prediction=prediction)
+            print(f"dt {dt * 1e3:4.1f} ms prediction {prediction:3.1f}: violation steps "
+                  f"{r['violation_steps'][0]:6d} first exit {r['first_exit'][0]:7.3f} s max xi "
+                  f"{_fmt(r['max_xi'][0])} peak {r['peak'][0]:6.1f} N·m "
+                  f"failed {bool(r['failed'][0])}")  # fmt: skip
+
+
+def robust(episodes: int, seed: int) -> None:
+    print(f"## Robustness: {episodes} episodes, param_spread 0.2, random |e(0)| <= 0.9 psi0")
+    for env_id in nsmooth_envs.ENV_IDS:
+        env = gym.make(env_id)
+        psi0 = np.array(env.unwrapped.funnel.psi0, float)
+        rng = np.random.default_rng(seed)
+        q0 = rng.uniform(-0.9, 0.9, (episodes, 2)) * psi0  # yd(0) = 0 on the paper sines
+        for name in ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF"):
+            t0 = time.perf_counter()
+            r = closed_loop(env_id, name, n=episodes, seed=seed,
+                            options={"param_spread": 0.2, "q0": q0})  # fmt: skip
+            bad = r["violation_steps"] > 0
+            print(f"{env_id:16s} {name:13s} violating episodes {bad.sum():4d}/{episodes} "
+                  f"violation steps {r['violation_steps'].sum():6d} failed (non-finite/fallen) "
+                  f"{r['failed'].sum():3d} max xi {r['max_xi'].max():.3f} peak {r['peak'].max():6.1f} "
+                  f"N·m ({time.perf_counter() - t0:.1f} s)")  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", default="paper,table1,rate,robust")
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    parts = args.only.split(",")
+    start = time.perf_counter()
+    if "paper" in parts:
+        paper(controllers.available())
+    if "table1" in parts:
+        table1()
+    if "rate" in parts:
+        rate()
+    if "robust" in parts:
+        robust(args.episodes, args.seed)
+    print(f"({time.perf_counter() - start:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

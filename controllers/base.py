@@ -1,0 +1,218 @@
+"""The policy protocol (DESIGN §3) and the batched per-env state every controller shares.
+
+A controller is built from a :class:`NominalPlant`: what it may know of the plant (nominal
+parameters, torque bound, the env's ``dt`` and observation layout), never the env's hidden
+state. ``predict(obs, state, episode_start)`` takes one observation ``(obs_dim,)`` or a batch
+``(n, obs_dim)`` and returns ``(torques, state)`` like stable-baselines3's models, so
+``stable_baselines3.common.evaluation.evaluate_policy`` runs it unchanged.
+
+State: the ``state`` argument/return value is the per-env controller state (an
+:class:`ArrayState`). With ``state=None`` the controller keeps its own (``ctrl.state``), so a plain
+``action, _ = ctrl.predict(obs)`` loop works. An env's part is reset where ``episode_start`` is
+True, and also where the observation's time ``t`` is 0 (every episode starts at ``t = 0``), so a
+loop that forgets ``episode_start`` after ``env.reset()`` still starts the controller afresh.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsmooth_envs.params import flatten, unflatten
+from nsmooth_envs.plants import get_plant
+from nsmooth_envs.plants.scorbot import inertia_matrix
+
+__all__ = ["NominalPlant", "ArrayState", "StatefulPolicy", "POLICY_CLASSES", "load"]
+
+
+@dataclass(frozen=True)
+class NominalPlant:
+    """What a controller knows: the plant's nominal parameters and the env's interface.
+
+    :param name: plant name (``"pendulum"`` or ``"scorbot"``)
+    :param dt: control period, s (the env's)
+    :param obs_names: the env's observation field names
+    :param params: nominal plant parameters (the env's ``nominal_params``)
+    """
+
+    name: str
+    dt: float
+    obs_names: tuple[str, ...]
+    params: Any
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {self.dt}")
+
+    @classmethod
+    def from_env(cls, env: Any) -> NominalPlant:
+        """From a single env, a gymnasium vector env, or an SB3 ``DummyVecEnv`` of them."""
+        if isinstance(env, NominalPlant):
+            return env
+        inner = getattr(env, "unwrapped", None)
+        if not hasattr(inner, "obs_names") and hasattr(env, "envs"):  # SB3 DummyVecEnv
+            inner = env.envs[0].unwrapped
+        if not hasattr(inner, "obs_names"):
+            raise TypeError(f"{type(env).__name__} is not an nsmooth env (no unwrapped.obs_names)")
+        return cls(inner.plant_name, float(inner.dt), tuple(inner.obs_names), inner.nominal_params)
+
+    @property
+    def torque_limit(self) -> float:
+        """Actuator bound, N·m."""
+        return float(self.params.torque_limit)
+
+    @property
+    def inertia(self) -> tuple[float, float]:
+        """Nominal inertia per joint, kg·m² (``1/g_i2``): the pendulum's J; the arm's diagonal
+        of M(q) at q = 0 (SPEC §3)."""
+        if self.name == "pendulum":
+            return tuple(float(j) for j in self.params.J)
+        m = inertia_matrix(np.zeros(2), self.params)
+        return float(m[0, 0]), float(m[1, 1])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "dt": self.dt, "obs_names": list(self.obs_names),
+                "params": flatten(self.params).tolist()}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> NominalPlant:
+        params = unflatten(get_plant(d["name"]).params_cls, np.asarray(d["params"], float))
+        return cls(d["name"], float(d["dt"]), tuple(d["obs_names"]), params)
+
+
+class ArrayState:
+    """Named per-env arrays with a leading batch axis ``n`` (a controller's state)."""
+
+    ARRAYS: tuple[str, ...] = ()
+
+    @property
+    def n(self) -> int:
+        return getattr(self, self.ARRAYS[0]).shape[0]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in self.ARRAYS}
+
+    def copy(self) -> ArrayState:
+        new = type(self).__new__(type(self))
+        for name, value in self.arrays().items():
+            setattr(new, name, value.copy())
+        return new
+
+
+POLICY_CLASSES: dict[str, type] = {}
+"""Class name → class, for :func:`load`."""
+
+
+class StatefulPolicy:
+    """Base of every controller: observation checks, batched state, ``predict``, save/load.
+
+    Subclasses implement :meth:`initial_state` and :meth:`_compute`.
+
+    :param plant: the nominal plant
+    :param name: a label (the variant name)
+    """
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        POLICY_CLASSES[cls.__name__] = cls
+
+    def __init__(self, plant: NominalPlant, name: str) -> None:
+        self.plant = plant
+        self.name = name
+        self.state: Any = None
+        self._obs_dim = len(plant.obs_names)
+        self._t_col = plant.obs_names.index("t")
+
+    def initial_state(self, n: int) -> ArrayState:
+        raise NotImplementedError
+
+    def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget the internal state (the next call starts every env afresh)."""
+        self.state = None
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:  # fmt: skip
+        """Torques for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``.
+
+        :param observation: raw env observation(s) (not normalised)
+        :param state: the state returned by the previous call, or ``None`` to use ``self.state``
+        :param episode_start: ``(n,)`` bools; True resets that env's controller state
+        :param deterministic: ignored (the controllers are deterministic)
+        :return: ``(torques, state)``, torques ``(2,)`` or ``(n, 2)`` in N·m within the bound
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self._obs_dim:
+            raise ValueError(f"{self.name}: observation must be ({self._obs_dim},) or "
+                             f"(n, {self._obs_dim}), got shape {obs.shape}")  # fmt: skip
+        single = obs.ndim == 1
+        obs = np.ascontiguousarray(obs.reshape(-1, self._obs_dim))
+        n = obs.shape[0]
+        if state is None:
+            if self.state is None or self.state.n != n:
+                self.state = self.initial_state(n)
+            state = self.state
+        elif not isinstance(state, ArrayState) or state.n != n:
+            raise ValueError(f"{self.name}: state is not this controller's state for {n} env(s)")
+        if episode_start is None:
+            reset = np.zeros(n, dtype=bool)
+        else:
+            reset = np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,)).copy()
+        reset |= obs[:, self._t_col] < 0.5 * self.plant.dt
+        u = self._compute(obs, state, reset)
+        self.state = state
+        return (u[0] if single else u), state
+
+    # -- persistence --
+    def _config_dict(self) -> dict[str, Any]:
+        return {}
+
+    @classmethod
+    def _from_config_dict(cls, d: dict[str, Any], plant: NominalPlant, name: str) -> StatefulPolicy:
+        return cls(plant, name=name, **d)
+
+    def save(self, path: str | Path, state: ArrayState | None = None) -> Path:
+        """Write configuration, nominal plant and state (``state`` or ``self.state``) to an ``.npz``.
+
+        :return: the path written (``.npz`` appended if missing)
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        state = state if state is not None else self.state
+        meta = {"class": type(self).__name__, "name": self.name, "config": self._config_dict(),
+                "plant": self.plant.to_dict()}  # fmt: skip
+        arrays = {f"state.{k}": v for k, v in state.arrays().items()} if state is not None else {}
+        np.savez(path, meta=np.array(json.dumps(meta, default=_json_default)), **arrays)
+        return path
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r}, plant={self.plant.name!r}, dt={self.plant.dt})"
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, float | np.floating) or isinstance(value, np.integer):
+        return value.item() if hasattr(value, "item") else value
+    raise TypeError(f"cannot store {type(value).__name__} in a controller file")
+
+
+def load(path: str | Path) -> StatefulPolicy:
+    """A controller saved with :meth:`StatefulPolicy.save`, its state restored (resume a run)."""
+    with np.load(Path(path), allow_pickle=False) as data:
+        meta = json.loads(str(data["meta"]))
+        cls = POLICY_CLASSES[meta["class"]]
+        ctrl = cls._from_config_dict(meta["config"], NominalPlant.from_dict(meta["plant"]), meta["name"])
+        names = [k[len("state."):] for k in data.files if k.startswith("state.")]
+        if names:
+            n = data[f"state.{names[0]}"].shape[0]
+            state = ctrl.initial_state(n)
+            for name in names:
+                getattr(state, name)[...] = data[f"state.{name}"]
+            ctrl.state = state
+    return ctrl

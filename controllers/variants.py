@@ -1,0 +1,74 @@
+"""The paper's seven variants as configurations of one :class:`~controllers.dsc.DSC`, plus the
+funnel-unaware baselines, behind ``make(name, env, **overrides)`` (SPEC §7)."""
+
+from __future__ import annotations
+
+from dataclasses import fields, replace
+from typing import Any
+
+from .base import NominalPlant, StatefulPolicy
+from .classical import PD, PID, ComputedTorquePD, ZeroTorque
+from .dsc import DSC, PENDULUM_GAINS, SCORBOT_GAINS, SCORBOT_QLF_GAINS, DSCConfig, DSCGains
+
+__all__ = ["VARIANTS", "BASELINES", "make", "available", "paper_config"]
+
+# name: (lyapunov, approximator, friction compensation, deadzone compensation)   SPEC §7
+VARIANTS: dict[str, tuple[str, str, bool, bool]] = {
+    "QLF-CMAC-WO": ("QLF", "CMAC", False, False),
+    "QLF-CESN-WO": ("QLF", "CESN", False, False),
+    "QLF-CESN-WF": ("QLF", "CESN", True, False),
+    "QLF-CESN-WDF": ("QLF", "CESN", True, True),
+    "BLF-CESN-WO": ("BLF", "CESN", False, False),
+    "BLF-CESN-WF": ("BLF", "CESN", True, False),
+    "BLF-CESN-WDF": ("BLF", "CESN", True, True),
+}
+
+BASELINES: dict[str, type] = {"PID": PID, "CT-PD": ComputedTorquePD, "PD": PD, "zero": ZeroTorque}
+"""Controllers that know nothing of the funnel."""
+
+_VARIANT_FIELDS = {"lyapunov", "approximator", "friction_compensation", "deadzone_compensation"}
+_CONFIG_FIELDS = {f.name for f in fields(DSCConfig)} - _VARIANT_FIELDS
+_GAIN_FIELDS = {f.name for f in fields(DSCGains)}
+
+
+def available() -> list[str]:
+    """Every name :func:`make` accepts: the seven paper variants, then the baselines."""
+    return [*VARIANTS, *BASELINES]
+
+
+def paper_config(name: str, plant: str) -> DSCConfig:
+    """The configuration of paper variant ``name`` with the paper's gains for ``plant``."""
+    lyapunov, approximator, friction, deadzone = VARIANTS[name]
+    if plant == "pendulum":
+        gains = PENDULUM_GAINS
+    else:
+        gains = SCORBOT_QLF_GAINS if lyapunov == "QLF" else SCORBOT_GAINS
+    return DSCConfig(lyapunov=lyapunov, approximator=approximator, friction_compensation=friction,
+                     deadzone_compensation=deadzone, gains=gains)  # fmt: skip
+
+
+def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
+    """Controller ``name`` for ``env`` (an nsmooth env, vector env, SB3 VecEnv or
+    :class:`~controllers.base.NominalPlant`), with the paper's defaults for that plant.
+
+    :param overrides: for the paper variants, any :class:`~controllers.dsc.DSCConfig` field
+        (``prediction=0``, ``rho_max=5``, ``gains=DSCGains(...)``) or any
+        :class:`~controllers.dsc.DSCGains` field (``c1=(5, 5)``, ``Ts=0.005``); for the
+        baselines, their gains (``kp``, ``ki``, ``kd``)
+    """
+    plant = NominalPlant.from_env(env)
+    if name in BASELINES:
+        return BASELINES[name](plant, name=name, **overrides)
+    if name not in VARIANTS:
+        raise ValueError(f"unknown controller {name!r}; available: {', '.join(available())}")
+    config = paper_config(name, plant.name)
+    unknown = set(overrides) - _CONFIG_FIELDS - _GAIN_FIELDS
+    if unknown:
+        raise TypeError(f"unknown override(s) {sorted(unknown)} for {name}; config fields: "
+                        f"{sorted(_CONFIG_FIELDS)}; gain fields: {sorted(_GAIN_FIELDS)}")  # fmt: skip
+    gain_overrides = {k: v for k, v in overrides.items() if k in _GAIN_FIELDS}
+    config_overrides = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
+    gains = config_overrides.pop("gains", config.gains)
+    if gain_overrides:
+        gains = replace(gains, **gain_overrides)
+    return DSC(replace(config, gains=gains, **config_overrides), plant, name=name)

@@ -1,0 +1,423 @@
+"""The paper's controllers: protocol, numerical safety, persistence, and the issue's claims.
+
+The claims are pinned on the paper scenarios at the env's default dt; a 10 s pendulum episode
+costs well under a second, so the zero-violation claims run full length here.
+``benchmarks/controller_claims.py`` prints the full-length numbers for the closing note.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import controllers
+from controllers.approximators import CESN, CMAC, EchoStateReservoir, ReceptiveFields
+
+BLF = ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF")
+QLF = ("QLF-CMAC-WO", "QLF-CESN-WO", "QLF-CESN-WF", "QLF-CESN-WDF")
+
+
+def run(env_id: str, name: str, n: int = 1, seconds: float | None = None, seed: int = 0,
+        options: dict | None = None, env_kwargs: dict | None = None, **overrides) -> dict:  # fmt: skip
+    """Closed loop of ``n`` envs; per-env violation steps, first exit, failures, error traces."""
+    env = gym.make_vec(env_id, n, **(env_kwargs or {}))
+    ctrl = controllers.make(name, env, **overrides)
+    obs, _ = env.reset(seed=seed, options=options)
+    steps = env.unwrapped.episode_steps if seconds is None else round(seconds / env.unwrapped.dt)
+    violations = np.zeros(n, int)
+    failed = np.zeros(n, bool)
+    errors, actions = [], []
+    for _ in range(steps):
+        action, _ = ctrl.predict(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        violations += info["violation"].any(axis=1)
+        failed |= terminated
+        errors.append(info["tracking_error"])
+        actions.append(action)
+        if (terminated | truncated).any():
+            break
+    return {"violations": violations, "failed": failed, "e": np.array(errors), "u": np.array(actions)}
+
+
+# ---- the issue's claims -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", BLF)
+def test_blf_variants_never_leave_the_funnel_on_the_paper_scenarios(env_id, name):
+    r = run(env_id, name)
+    assert len(r["e"]) == 10_000 and not r["failed"][0]
+    assert r["violations"][0] == 0
+
+
+@pytest.mark.parametrize("name", QLF)
+def test_qlf_variants_leave_the_pendulum_funnel(name):
+    r = run("BLFPendulum-v0", name, seconds=2.0)
+    assert r["violations"][0] > 0
+
+
+def test_cesn_tracks_better_than_cmac_under_qlf():
+    """Table I: RMS error of QLF-CESN-WO below QLF-CMAC-WO (pendulum, whole run and after 2 s)."""
+    cesn, cmac = run("BLFPendulum-v0", "QLF-CESN-WO"), run("BLFPendulum-v0", "QLF-CMAC-WO")
+    rms = [np.sqrt(np.mean(r["e"][:, 0] ** 2, axis=0)) for r in (cesn, cmac)]
+    late = [np.sqrt(np.mean(r["e"][2000:, 0] ** 2, axis=0)) for r in (cesn, cmac)]
+    assert np.all(rms[0] < rms[1]) and np.all(late[0] < late[1])
+
+
+def test_half_sample_prediction_is_what_holds_the_funnel_at_1ms():
+    """SPEC [A11]: the plain sampled law leaves the pendulum funnel at 1 ms; the default holds."""
+    plain = run("BLFPendulum-v0", "BLF-CESN-WO", seconds=5.0, prediction=0.0)
+    assert plain["violations"][0] > 0
+    held = run("BLFPendulum-v0", "BLF-CESN-WO", seconds=5.0, env_kwargs={"dt": 5e-4})
+    assert held["violations"][0] == 0
+
+
+def _random_initial_errors(env_id: str, n: int, seed: int = 0) -> np.ndarray:
+    psi0 = np.asarray(gym.make(env_id).unwrapped.funnel.psi0, float)
+    return np.random.default_rng(seed).uniform(-0.9, 0.9, (n, 2)) * psi0  # yd(0) = 0
+
+
+@pytest.mark.parametrize("name", BLF)
+def test_randomized_plants_and_initial_errors_do_not_diverge(env_id, name):
+    """±20 % plants, random e(0) inside the funnel: no failure, finite torques; the pendulum
+    (and the arm with gravity compensation) stays inside the funnel."""
+    n = 16
+    options = {"param_spread": 0.2, "q0": _random_initial_errors(env_id, n)}
+    r = run(env_id, name, n=n, seconds=2.0, options=options)
+    assert not r["failed"].any() and np.all(np.isfinite(r["u"]))
+    if env_id == "BLFPendulum-v0":
+        assert r["violations"].sum() == 0
+    else:
+        held = run(env_id, name, n=n, seconds=2.0, options=options, gravity_compensation=True)
+        violating = [(x["violations"] > 0).sum() for x in (held, r)]
+        assert violating[0] <= 1 and violating[0] < violating[1]  # the paper design needs it here
+
+
+# ---- an independent implementation of SPEC §5 ---------------------------------------------------
+
+
+def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
+    """SPEC §5 written out in numpy for one env, one sample at a time (no compensators); the
+    CESN path uses the reservoirs' weights but its own update."""
+    h, (j1, j2) = plant.dt, plant.inertia
+    J = (j1, j2)
+    gains = cfg.gains
+    nc = cfg.n_blocks
+    ranges = cfg.input_ranges or controllers.dsc.INPUT_RANGES[plant.name]
+    c1 = np.linspace(-ranges[0], ranges[0], nc)
+    c2 = np.linspace(-ranges[1], ranges[1], nc)
+    w1_, w2_ = 2 * ranges[0] / (nc - 1), 2 * ranges[1] / (nc - 1)
+    n_w = nc if reservoirs is None else cfg.reservoir_size
+    W = np.zeros((2, 2, n_w))
+    X = np.zeros((2, 2, cfg.reservoir_size))
+    Y = np.zeros((2, 2))
+    rho = np.zeros((2, 2))
+    z2 = np.zeros(2)
+    v_prev = None
+    out = []
+    col = {name: k for k, name in enumerate(names)}
+    for k, o in enumerate(obs_seq):
+        u = np.zeros(2)
+        for i in range(2):
+            def g(f, o=o, i=i):
+                return o[col[f"{f}_{i}"]]
+
+            x1, x2 = g("q"), g("qdot")
+            a_hat = 0.0 if k == 0 else (x2 - v_prev[i]) / h
+            tau = cfg.prediction * h
+            x1p, x2p = x1 + tau * x2 + tau**2 / 2 * a_hat, x2 + tau * a_hat
+            yd = g("yd") + tau * g("yd_dot") + tau**2 / 2 * g("yd_ddot")
+            yd_dot = g("yd_dot") + tau * g("yd_ddot")
+            e = x1p - yd
+            eta = (g("upper") + tau * g("upper_dot")) if e >= 0 else (g("lower") + tau * g("lower_dot"))
+            eta_dot = g("upper_dot") if e >= 0 else g("lower_dot")
+            theta1 = np.exp(-(((x1p - c1) / w1_) ** 2))
+            theta2 = np.exp(-(((x1p - c1) / w1_) ** 2) - ((x2p - c2) / w2_) ** 2)
+            chis = []
+            for s, th in enumerate((theta1, theta2)):
+                if reservoirs is None:
+                    chi = th
+                else:
+                    wt = reservoirs[2 * i + s].weights
+                    X[i, s] = (1 - cfg.leak) * X[i, s] + np.tanh(
+                        wt.w_in @ th + wt.w_d @ X[i, s] + wt.w_fb * Y[i, s] + wt.bias)
+                    chi = X[i, s].copy()
+                Y[i, s] = W[i, s] @ chi
+                chis.append(chi)
+            if cfg.lyapunov == "BLF":
+                xi = min(e / eta, cfg.xi_max)
+                F1 = xi / ((1 - xi**2) ** 2 * eta)
+                r1 = xi / (xi + gains.kappa1[i])
+                alpha1 = (-gains.c1[i] * xi * eta - Y[i, 0] - rho[i, 0] * np.sign(e) * r1
+                          + xi * eta_dot + yd_dot)  # fmt: skip
+                drive1 = abs(F1) * r1
+            else:
+                F1 = e
+                alpha1 = -gains.c1[i] * e - Y[i, 0] - rho[i, 0] * e / (abs(e) + gains.kappa1[i]) + yd_dot
+                drive1 = e**2 / (abs(e) + gains.kappa1[i])
+            if k == 0:
+                z2[i] = alpha1
+            z2_dot = (alpha1 - z2[i]) / gains.Ts
+            S2 = x2p - z2[i]
+            ud = J[i] * (-gains.c2[i] * S2 - Y[i, 1] - rho[i, 1] * S2 / (abs(S2) + gains.kappa2[i])
+                         - F1 + z2_dot)  # fmt: skip
+            u[i] = np.clip(ud, -plant.torque_limit, plant.torque_limit)
+            z2_next = alpha1 + (z2[i] - alpha1) * math.exp(-h / gains.Ts)
+            if abs(ud) >= plant.torque_limit or (cfg.lyapunov == "BLF" and e / eta >= cfg.xi_max):
+                z2[i] = z2_next  # adaptation frozen (freeze_adaptation)
+                continue
+            # semi-implicit leaky laws and the exact filter update (controllers.dsc docstring)
+            hg1, hg2 = h * gains.gamma1[i], h * gains.gamma2[i]
+            W[i, 0] = (W[i, 0] + hg1 * F1 * chis[0]) / (1 + hg1 * gains.kw1[i])
+            W[i, 1] = (W[i, 1] + hg2 * S2 * chis[1]) / (1 + hg2 * gains.kw2[i])
+            rho[i, 0] = max((rho[i, 0] + h * gains.gamma_rho1[i] * drive1)
+                            / (1 + h * gains.gamma_rho1[i] * gains.k_rho1[i]), 0.0)  # fmt: skip
+            rho[i, 1] = max((rho[i, 1] + h * gains.gamma_rho2[i] * S2**2 / (abs(S2) + gains.kappa2[i]))
+                            / (1 + h * gains.gamma_rho2[i] * gains.k_rho2[i]), 0.0)  # fmt: skip
+            z2[i] = z2_next
+        v_prev = o[[col["qdot_0"], col["qdot_1"]]]
+        out.append(u)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("name", ["QLF-CMAC-WO", "BLF-CESN-WO", "QLF-CESN-WO"])
+def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
+    env = gym.make(env_id)
+    ctrl = controllers.make(name, env)
+    obs, _ = env.reset(seed=0)
+    observations, actions = [], []
+    for _ in range(300):
+        action, _ = ctrl.predict(obs)
+        observations.append(obs)
+        actions.append(action)
+        obs, *_ = env.step(action)
+    reservoirs = None if "CMAC" in name else ctrl.reservoirs
+    expected = _reference_law(observations, env.unwrapped.obs_names, ctrl.config, ctrl.plant, reservoirs)
+    np.testing.assert_allclose(np.array(actions), expected, rtol=1e-9, atol=1e-9)
+
+
+# ---- approximators ------------------------------------------------------------------------------
+
+
+def test_receptive_fields_are_products_of_gaussians_over_the_range():
+    fields = ReceptiveFields((1.0, 4.0), n_blocks=8)
+    x = np.array([[0.3, -1.0], [-2.0, 5.0]])
+    theta = fields.features(x)
+    centres = [np.linspace(-1, 1, 8), np.linspace(-4, 4, 8)]
+    widths = [2 / 7, 8 / 7]
+    expected = np.exp(-(((x[:, :1] - centres[0]) / widths[0]) ** 2)) * np.exp(
+        -(((x[:, 1:] - centres[1]) / widths[1]) ** 2))
+    np.testing.assert_allclose(theta, expected, rtol=1e-12, atol=2e-22)  # exp floored at e^-50
+    assert theta.shape == (2, 8) and theta[0].max() > 0.1 and theta[1].max() < 1e-20
+
+
+def test_reservoir_has_the_echo_state_property():
+    res = EchoStateReservoir(8, size=20, leak=0.7, seed=3)
+    assert res.contraction < 1.0
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (2, 20))  # two different initial states, same inputs
+    for _ in range(200):
+        theta = np.repeat(rng.uniform(0, 1, (1, 8)), 2, axis=0)
+        res.step(x, theta, np.zeros(2))
+    assert np.abs(x[0] - x[1]).max() < 1e-12
+    with pytest.raises(ValueError, match="echo-state"):
+        EchoStateReservoir(8, wd_scale=1.2)
+
+
+def test_reservoir_weights_come_from_the_seed():
+    a, b, c = (EchoStateReservoir(8, seed=s).weights for s in (1, 1, 2))
+    assert np.array_equal(a.w_d, b.w_d) and not np.array_equal(a.w_d, c.w_d)
+
+
+def test_cesn_and_cmac_learn_a_static_map_with_the_adaptive_law():
+    """Driven by the approximation error, both readouts reduce it (the online law converges)."""
+    fields = ReceptiveFields((1.0,), n_blocks=8)
+    target = lambda x: np.sin(2 * x[:, 0])  # noqa: E731
+    for approx in (CMAC(fields), CESN(fields, EchoStateReservoir(8, seed=0))):
+        state = approx.initial_state(1)
+        errors, scale = [], []
+        for k in range(6000):
+            x = np.array([[np.sin(0.01 * k)]])
+            chi = approx.regressor(x, state)
+            w = state if isinstance(state, np.ndarray) else state.w
+            y = (w * chi).sum(axis=1)
+            err = target(x) - y
+            errors.append(abs(err[0]))
+            scale.append(abs(target(x)[0]))
+            approx.adapt(state, chi, err, gain=20.0, leak=1e-4, h=1e-3)
+        assert np.mean(errors[-1000:]) < 0.2 * np.mean(scale[-1000:])  # vs. no approximator
+
+
+# ---- the policy protocol ------------------------------------------------------------------------
+
+
+def test_available_lists_the_seven_variants_and_the_baselines():
+    names = controllers.available()
+    assert names[:7] == [*QLF, *BLF] and {"PID", "CT-PD"} <= set(names)
+    env = gym.make("BLFPendulum-v0")
+    with pytest.raises(ValueError, match="available: QLF-CMAC-WO"):
+        controllers.make("BLF-MAGIC", env)
+    with pytest.raises(TypeError, match="unknown override"):
+        controllers.make("BLF-CESN-WO", env, c3=1.0)
+
+
+@pytest.mark.parametrize("overrides", [{"Ts": 0.0}, {"Ts": -0.01}, {"c1": (-1.0, 5.0)},
+                                       {"kappa2": 0.0}, {"gamma2": -1.0}, {"xi_max": 1.0},
+                                       {"rho_max": 0.0}, {"c2": float("nan")}])  # fmt: skip
+def test_gains_that_break_an_assumption_are_rejected(overrides):
+    with pytest.raises(ValueError):
+        controllers.make("BLF-CESN-WO", gym.make("BLFPendulum-v0"), **overrides)
+
+
+def test_paper_gains_are_the_defaults():
+    env = gym.make("BLFScorbot-v0")
+    blf, qlf = controllers.make("BLF-CESN-WO", env), controllers.make("QLF-CESN-WO", env)
+    assert blf.config.gains.c1 == (1.0, 0.5) and blf.config.gains.Ts == 0.002
+    assert qlf.config.gains.c1 == (100.0, 50.0) and qlf.config.gains.c2 == (5.0, 5.0)
+    pend = controllers.make("BLF-CESN-WDF", gym.make("BLFPendulum-v0"))
+    assert pend.config.gains.c2 == (10.0, 10.0) and pend.config.deadzone_compensation
+
+
+@pytest.mark.parametrize("name", ["BLF-CESN-WDF", "QLF-CMAC-WO", "PID", "CT-PD"])
+def test_batched_rows_equal_single_env_controllers(name):
+    """Env k of a batch gets bitwise the action a controller of its own would give, at n = 3 and
+    at n = 300 (split across threads)."""
+    for n in (3, 300):
+        venv = gym.make_vec("BLFPendulum-v0", n)
+        options = {"q0": _random_initial_errors("BLFPendulum-v0", n, seed=1)}
+        obs, _ = venv.reset(seed=0, options=options)
+        batch = controllers.make(name, venv)
+        singles = [controllers.make(name, venv) for _ in (0, n - 1)]
+        for _ in range(50):
+            action, _ = batch.predict(obs)
+            for ctrl, k in zip(singles, (0, n - 1), strict=True):
+                single, _ = ctrl.predict(obs[k])
+                assert np.array_equal(single, action[k])
+            obs, *_ = venv.step(action)
+
+
+def test_episode_start_resets_only_that_env():
+    venv = gym.make_vec("BLFPendulum-v0", 2)
+    obs, _ = venv.reset(seed=0)
+    ctrl = controllers.make("BLF-CESN-WO", venv)
+    state = None
+    for _ in range(30):
+        action, state = ctrl.predict(obs, state)
+        obs, *_ = venv.step(action)
+    fresh = controllers.make("BLF-CESN-WO", venv)
+    fresh_action, _ = fresh.predict(obs[1:])
+    kept = state.copy()
+    action, state = ctrl.predict(obs, state, episode_start=np.array([False, True]))
+    assert np.array_equal(action[1], fresh_action[0])
+    continued, _ = controllers.make("BLF-CESN-WO", venv).predict(obs[:1])
+    assert not np.array_equal(action[0], continued[0])  # env 0 kept its adapted state
+    assert not np.array_equal(kept.w[0], np.zeros_like(kept.w[0]))
+
+
+def test_a_new_episode_restarts_the_controller_even_without_episode_start():
+    env = gym.make("BLFPendulum-v0")
+    ctrl = controllers.make("BLF-CESN-WO", env)
+    obs0, _ = env.reset(seed=0)
+    first, _ = ctrl.predict(obs0)
+    obs = obs0
+    for _ in range(20):
+        obs, *_ = env.step(ctrl.predict(obs)[0])
+    again, _ = env.reset(seed=0)
+    assert np.array_equal(ctrl.predict(again)[0], first)
+
+
+def test_evaluate_policy_runs_a_controller_unchanged():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    vec = make_vec_env("BLFPendulum-v0", n_envs=2, env_kwargs={"episode_seconds": 0.3})
+    ctrl = controllers.make("BLF-CESN-WO", vec)
+    rewards, lengths = evaluate_policy(ctrl, vec, n_eval_episodes=4, return_episode_rewards=True)
+    assert lengths == [300] * 4
+    assert np.all(np.isfinite(rewards)) and min(rewards) > 0  # inside the funnel: positive reward
+
+
+def test_controller_reads_observations_only_and_works_at_any_dt():
+    env = gym.make("BLFPendulum-v0", dt=2e-4)
+    ctrl = controllers.make("BLF-CESN-WO", env)
+    assert ctrl.plant.dt == 2e-4
+    with pytest.raises(ValueError, match="observation must be"):
+        ctrl.predict(np.zeros(5))
+
+
+def test_signals_are_exposed_for_plotting():
+    env = gym.make("BLFPendulum-v0")
+    ctrl = controllers.make("BLF-CESN-WO", env)
+    obs, info = env.reset(seed=0)
+    for _ in range(5):
+        action, _ = ctrl.predict(obs)
+        obs, _, _, _, info = env.step(action)
+    signals = ctrl.signals()
+    assert set(controllers.SIGNALS) == set(signals) and signals["xi"].shape == (1, 2)
+    assert 0 < signals["xi"][0, 0] < 1 and signals["rho1"][0, 0] > 0 and signals["W2_norm"][0, 0] > 0
+    np.testing.assert_allclose(signals["u"][0], action)
+
+
+# ---- numerical safety and persistence -----------------------------------------------------------
+
+
+def test_nonfinite_observation_and_state_raise_naming_the_variable():
+    env = gym.make("BLFPendulum-v0")
+    ctrl = controllers.make("BLF-CESN-WO", env)
+    obs, _ = env.reset(seed=0)
+    bad = obs.copy()
+    bad[0] = np.nan
+    with pytest.raises(ValueError, match="non-finite observation"):
+        ctrl.predict(bad)
+    _, state = ctrl.predict(obs)
+    state.w[0, 0, 1, 3] = np.inf
+    obs, *_ = env.step(np.zeros(2))
+    with pytest.raises(FloatingPointError, match="W_hat"):
+        ctrl.predict(obs, state)
+
+
+def test_safe_mode_outputs_zero_torque_and_flags_the_fault():
+    env = gym.make("BLFPendulum-v0")
+    ctrl = controllers.make("BLF-CESN-WO", env, safe_mode=True)
+    obs, _ = env.reset(seed=0)
+    _, state = ctrl.predict(obs)
+    state.rho[0, 1, 0] = np.nan
+    obs, *_ = env.step(np.zeros(2))
+    action, state = ctrl.predict(obs, state)
+    assert np.array_equal(action, np.zeros(2)) and controllers.dsc.FAULTS[state.fault[0]] == "rho_hat"
+    obs, *_ = env.step(action)
+    action, state = ctrl.predict(obs, state)  # restarted: finite again
+    assert np.all(np.isfinite(action)) and state.fault[0] == 0
+
+
+@pytest.mark.parametrize("name", ["BLF-CESN-WDF", "PID"])
+def test_save_and_load_resume_a_run_exactly(tmp_path, name):
+    env = gym.make("BLFScorbot-v0")
+    ctrl = controllers.make(name, env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(100):
+        obs, *_ = env.step(ctrl.predict(obs)[0])
+    path = ctrl.save(tmp_path / "ctrl")
+    clone = controllers.load(path)
+    assert clone.name == name and clone.plant.dt == ctrl.plant.dt
+    for _ in range(50):
+        action, _ = ctrl.predict(obs)
+        assert np.array_equal(clone.predict(obs)[0], action)
+        obs, *_ = env.step(action)
+
+
+def test_pid_integral_resets_with_the_episode():
+    env = gym.make("BLFPendulum-v0")
+    pid = controllers.make("PID", env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(50):
+        obs, *_ = env.step(pid.predict(obs)[0])
+    assert np.all(pid.state.integral != 0)
+    obs, _ = env.reset(seed=0)
+    pid.predict(obs)
+    np.testing.assert_allclose(pid.state.integral, (obs[[5, 16]] * env.unwrapped.dt)[None])
+    with pytest.raises(ValueError, match="gain ki"):
+        controllers.make("PID", env, ki=-1.0)
