@@ -1,8 +1,14 @@
 """``nsmooth``: the command line.
 
-``nsmooth compare`` runs each available policy on each plant's paper scenario through the
-batched env and prints the funnel statistics. Until the paper's controllers land it compares
-the open-loop plant (zero torque) with a PD baseline.
+* ``nsmooth compare``: every paper variant and the PID / computed-torque baselines on both
+  plants' paper scenarios → a table per plant on the terminal, and ``results/<plant>/``
+  (``table.md``, ``table.csv``, ``metrics.json``, ``tracking.png``, ``torque.png``); with
+  ``--randomize SPREAD --episodes N`` a Monte-Carlo study batched through one vector env per
+  policy (``montecarlo.png``).
+* ``nsmooth evaluate POLICY --env ID``: one policy (a variant name or a saved controller
+  ``.npz``), the same metrics.
+
+Exit codes: 0 done, 2 bad usage (unknown variant or env id: the message lists what exists).
 """
 
 from __future__ import annotations
@@ -10,79 +16,123 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-
-import gymnasium as gym
-import numpy as np
+from pathlib import Path
+from typing import Any
 
 import controllers
 import nsmooth_envs
 
-POLICIES = {"zero": controllers.ZeroTorque, "PD": controllers.PD}
+from .compare import POLICY_FACTORIES, compare_plant, format_table, next_free_dir, write_results
+
+__all__ = ["main"]
 
 
-def run_paper_scenario(env_id: str, policy_name: str, seed: int = 0) -> dict:
-    """One paper-scenario episode; funnel statistics from ``info`` at every step."""
-    env = gym.make_vec(env_id, 1)
-    policy = POLICIES[policy_name](env)
-    obs, info = env.reset(seed=seed)
-    dt = env.unwrapped.dt
-    errors, violations, xis = [], [], []
-    reason = ""
-    for _ in range(env.unwrapped.episode_steps):
-        action, _ = policy.predict(obs)
-        obs, _, terminated, truncated, info = env.step(action)
-        errors.append(info["tracking_error"][0])
-        violations.append(info["violation"][0])
-        xis.append(info["xi"][0])
-        if terminated[0] or truncated[0]:
-            reason = str(info.get("termination_reason", [""])[0]) if terminated[0] else ""
-            break
-    e, v = np.array(errors), np.array(violations)
-    t = dt * np.arange(1, len(e) + 1)
-    late = t > 2.0
-    first = np.flatnonzero(v.any(axis=1))
-    return {
-        "env": env_id, "policy": policy_name, "seconds": round(float(t[-1]), 3),
-        "violation_steps": int(v.any(axis=1).sum()),
-        "violation_fraction": round(float(v.any(axis=1).mean()), 4),
-        "first_exit_s": round(float(t[first[0]]), 3) if first.size else float("nan"),
-        "max_xi": np.max(np.array(xis), axis=0).round(3).tolist(),
-        "rms_e": np.sqrt(np.mean(e**2, axis=0)).round(4).tolist(),
-        "rms_e_after_2s": (np.sqrt(np.mean(e[late] ** 2, axis=0)).round(4).tolist()
-                           if late.any() else [float("nan")] * 2),  # fmt: skip
-        "terminated": reason,
-    }
+def _env_ids(plant: str) -> list[str]:
+    return [i for i, p in nsmooth_envs.ENV_IDS.items() if plant in ("all", p, i)]
+
+
+def _policies(variants: str | None) -> dict[str, Any]:
+    if not variants:
+        return dict(POLICY_FACTORIES)
+    chosen = {}
+    for name in (v.strip() for v in variants.split(",") if v.strip()):
+        if name not in controllers.available():
+            raise KeyError(name)
+        chosen[name] = lambda env, name=name: controllers.make(name, env)
+    return chosen
 
 
 def _compare(args: argparse.Namespace) -> int:
-    ids = [i for i, plant in nsmooth_envs.ENV_IDS.items() if args.plant in ("all", plant)]
-    rows = []
+    try:
+        policies = _policies(args.variants)
+    except KeyError as exc:
+        print(f"nsmooth compare: unknown variant {exc}; available: {', '.join(controllers.available())}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if args.episodes < 1 or not 0 <= args.randomize < 1:
+        print("nsmooth compare: --episodes must be >= 1 and --randomize in [0, 1)", file=sys.stderr)
+        return 2
+    out_root = next_free_dir(Path(args.out), args.overwrite)
+    if out_root != Path(args.out):
+        print(f"({args.out} exists: writing to {out_root}; --overwrite to replace it)")
+    command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"
     start = time.perf_counter()
-    for env_id in ids:
-        for name in POLICIES:
-            rows.append(run_paper_scenario(env_id, name, args.seed))
-    cols = ("env", "policy", "seconds", "violation_steps", "violation_fraction", "first_exit_s",
-            "max_xi", "rms_e", "rms_e_after_2s", "terminated")  # fmt: skip
-    cells = [[str(r[c]) for c in cols] for r in rows]
-    widths = [max(len(c), *(len(row[k]) for row in cells)) for k, c in enumerate(cols)]
-    print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)))
-    for row in cells:
-        print("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)))
-    print(f"(paper scenarios, seed {args.seed}, {time.perf_counter() - start:.1f} s; the paper's "
-          "BLF/QLF controllers join this table with the controllers issue)")  # fmt: skip
+    for env_id in _env_ids(args.plant):
+        t0 = time.perf_counter()
+        rows, results = compare_plant(env_id, policies, episodes=args.episodes, randomize=args.randomize,
+                                      seed=args.seed, dt=args.dt, transient=args.transient)  # fmt: skip
+        scenario = ("paper scenario" if args.randomize == 0 else
+                    f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
+        meta = {"scenario": scenario, "episodes": args.episodes, "randomize": args.randomize,
+                "seed": args.seed, "dt": args.dt, "transient": args.transient, "command": command}
+        written = write_results(out_root / nsmooth_envs.ENV_IDS[env_id], env_id, rows, results, meta)
+        print(f"\n{env_id} — {scenario} ({time.perf_counter() - t0:.1f} s)")
+        print(format_table(rows))
+        print("wrote " + ", ".join(str(p) for p in written))
+    print(f"\n(seed {args.seed}, {time.perf_counter() - start:.1f} s in all)")
     return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    if args.env not in nsmooth_envs.ENV_IDS:
+        print(f"nsmooth evaluate: unknown env id {args.env!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    path = Path(args.policy)
+    if path.suffix == ".npz" and path.exists():
+        ctrl = controllers.load(path)
+
+        def factory(env):
+            if controllers.NominalPlant.from_env(env).obs_names != ctrl.plant.obs_names:
+                raise ValueError("the saved controller was built for another env layout")
+            return ctrl
+
+        policies = {path.stem: factory}
+    else:
+        try:
+            policies = _policies(args.policy)
+        except KeyError as exc:
+            print(f"nsmooth evaluate: unknown policy {exc} (not a variant, not a saved .npz); "
+                  f"available: {', '.join(controllers.available())}", file=sys.stderr)  # fmt: skip
+            return 2
+    rows, _ = compare_plant(args.env, policies, episodes=args.episodes, randomize=args.randomize,
+                            seed=args.seed, dt=args.dt, transient=args.transient, record=False)  # fmt: skip
+    print(format_table(rows))
+    return 1 if any(r["error"] for r in rows) else 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    compare = sub.add_parser("compare", help="policies on the paper scenarios, funnel statistics")
-    compare.add_argument("--plant", choices=["all", *nsmooth_envs.ENV_IDS.values()], default="all")
-    compare.add_argument("--seed", type=int, default=0)
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--episodes", type=int, default=1, help="episodes per policy (batched)")
+        p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
+                       help="plant parameter spread of each episode, e.g. 0.2 for ±20%%")  # fmt: skip
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's)")
+        p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s")
+
+    compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures")
+    compare.add_argument("--plant", default="all", help="all, pendulum, scorbot (or an env id)")
+    compare.add_argument("--variants", default=None,
+                         help=f"comma-separated subset of: {', '.join(controllers.available())}")  # fmt: skip
+    compare.add_argument("--out", default="results", help="output folder (never overwritten)")
+    compare.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    common(compare)
+    evaluate = sub.add_parser("evaluate", help="one policy, the same metrics")
+    evaluate.add_argument("policy", help="a variant name or a saved controller .npz")
+    evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
+    common(evaluate)
     args = parser.parse_args(argv)
     if args.command == "compare":
+        if not _env_ids(args.plant):
+            print(f"nsmooth compare: unknown plant {args.plant!r}; available: all, "
+                  f"{', '.join(nsmooth_envs.ENV_IDS.values())}, {', '.join(nsmooth_envs.ENV_IDS)}",
+                  file=sys.stderr)  # fmt: skip
+            return 2
         return _compare(args)
-    return 2
+    return _evaluate(args)
 
 
 if __name__ == "__main__":

@@ -6,8 +6,8 @@
   default dt: funnel violations (steps with ``info["violation"]``), max ξ, peak and saturated
   torque, RMS error over the run and after 2 s.
 * ``table1``: the paper's Table I claim, RMS of QLF-CESN-WO vs QLF-CMAC-WO.
-* ``rate``: SPEC [A11], BLF-CESN-WO on the pendulum at dt = 0.1, 0.2, 0.5, 1, 2 ms, with the
-  half-sample prediction (default) and without (plain ZOH sampling).
+* ``rate``: SPEC [A11], BLF-CESN-WO on the pendulum at dt = 0.1, 0.2, 0.5, 1, 2, 3, 5 ms, with the
+  half-sample prediction (default) and without (plain ZOH sampling), up to 5 ms.
 * ``robust``: ``--episodes`` closed-loop episodes per BLF variant and plant with ±20 % random
   plant parameters (``param_spread=0.2``) and random initial errors inside the funnel
   (``|e_i(0)| ≤ 0.9 ψ0_i``): violating episodes and steps, non-finite or fallen episodes.
@@ -100,7 +100,7 @@ def table1() -> None:
 
 def rate() -> None:
     print("## [A11] BLF-CESN-WO on the pendulum paper scenario vs control period")
-    for dt in (1e-4, 2e-4, 5e-4, 1e-3, 2e-3):
+    for dt in (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 3e-3, 5e-3):
         for prediction in (0.5, 0.0):
             r = closed_loop("BLFPendulum-v0", "BLF-CESN-WO", env_kwargs={"dt": dt}, prediction=prediction)
             print(f"dt {dt * 1e3:4.1f} ms prediction {prediction:3.1f}: violation steps "

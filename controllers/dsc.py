@@ -31,7 +31,18 @@ Per joint ``i`` (subsystem ``x_i1 = q_i``, ``x_i2 = q̇_i``, ``g_i1 = 1``, ``g_i
   ``z2 ← α1 + (z2 − α1) e^(−h/Ts)``; the law uses ``z2' = (α1 − z2)/Ts`` at the sample.
 * *Adaptive laws*: one step per sample, semi-implicit in the leakage terms
   (``Ŵ ← (Ŵ + hΓ·drive·χ)/(1 + hΓ kw)``, same for ρ̂ and θ̂): stable for any ``h``, exact as h → 0.
-  ρ̂ is projected onto ``[0, rho_max]`` (``rho_max = inf`` by default, i.e. only ρ̂ ≥ 0).
+  ρ̂1 is projected onto ``[0, rho1_max]``, ρ̂2 onto ``[0, rho2_max]``.
+* *Projection of ρ̂1* (ours, ``rho1_max = 1`` rad/s; ``inf`` is the paper's law): ρ̂1 bounds the
+  step-1 residual, a velocity (``ẋ1 = x2`` exactly, so it must dominate the virtual-control and
+  filter errors). Its equilibrium ``|F1| ξ/((ξ + κ1) kρ1)`` grows like ``1/η``: in the arm's
+  5 mrad funnel it reaches ~50 rad/s, the sampled robust term becomes a ±ρ̂1 relay, α1 jumps at
+  every zero crossing of e and ``z2'`` turns that into ±40 N·m chattering (67 % of the 1 kHz
+  steps saturated on the paper scenario). Projected onto [0, 1 rad/s] the arm saturates in 3
+  steps, and the pendulum still holds (0 violations, max ξ 0.91).
+* *Adaptation freeze* (ours, ``freeze_adaptation=True``): the BLF analysis assumes ξ < 1 and an
+  unsaturated actuator. While the torque saturates or ξ is clamped, Ŵ and ρ̂ are held (a
+  standard anti-windup); without it a violation on a randomized arm wound ρ̂1 up to ~10⁵ and the
+  arm fell (15 of 200 episodes).
 * The approximators advance once per sample (the reservoir is a discrete map, [A13]).
 
 All of it runs in one compiled kernel per call, for any batch size; large batches are split
@@ -47,13 +58,13 @@ from typing import Any
 import numpy as np
 
 from nsmooth_envs._compile import jit, run_rows
-from nsmooth_envs.nonsmooth import deadzone_inverse
 from nsmooth_envs.params import flatten
 from nsmooth_envs.plants import get_plant, holding_torques
 
 from .approximators.cmac import ReceptiveFields, adapt_weights, rbf_features, readout
 from .approximators.esn import EchoStateReservoir, reservoir_step
 from .base import ArrayState, NominalPlant, StatefulPolicy
+from .compensation import deadzone_inverse, friction_adapt, friction_feedforward, friction_regressor
 
 __all__ = ["DSCGains", "DSCConfig", "DSC", "DSCState", "PENDULUM_GAINS", "SCORBOT_GAINS",
            "SCORBOT_QLF_GAINS", "SIGNALS"]  # fmt: skip
@@ -145,7 +156,9 @@ class DSCConfig:
         0: plain zero-order-hold sampling) [A11]
     :param xi_max: clamp of ξ inside the BLF formulas [A8]
     :param robust_sign: ``True``: step-1 robust term with ``sgn(e)`` [A8]; ``False``: literal
-    :param rho_max: projection bound of ρ̂1 and ρ̂2 (``inf``: only ρ̂ ≥ 0)
+    :param rho1_max: projection bound of ρ̂1, rad/s (ours, see the module docstring; ``inf``:
+        the paper's law, only ρ̂1 ≥ 0)
+    :param rho2_max: projection bound of ρ̂2, rad/s² (``inf``: the paper's law)
     :param friction_gain: Γf of the friction estimate (SPEC §5 scratch: 1)
     :param friction_leak: σf (0.01)
     :param friction_eps: εv of ``tanh(v/εv)`` in φ, rad/s (0.01)
@@ -157,6 +170,11 @@ class DSCConfig:
     :param reservoir_seed: seed of the reservoir weights
     :param n_blocks: CMAC blocks per network (8) [A12]
     :param input_ranges: CMAC range (position rad, velocity rad/s); ``None``: per plant
+    :param freeze_adaptation: hold Ŵ, ρ̂ while the torque saturates or ξ ≥ ``xi_max`` (ours)
+    :param gravity_compensation: add the nominal holding torque (gravity, the pendulum's spring)
+        at the predicted angles to the command (ours, off: the paper leaves all of f to the
+        approximator; on the arm it stops the free fall of the first ~0.1 s that random
+        initial errors above the reference suffer)
     :param safe_mode: on a non-finite internal state output zero torque for that env, flag it in
         :attr:`DSCState.fault` and restart its controller state, instead of raising
     """
@@ -169,7 +187,8 @@ class DSCConfig:
     prediction: float = 0.5
     xi_max: float = 0.999
     robust_sign: bool = True
-    rho_max: float = math.inf
+    rho1_max: float = 1.0
+    rho2_max: float = math.inf
     friction_gain: float = 1.0
     friction_leak: float = 0.01
     friction_eps: float = 0.01
@@ -196,9 +215,10 @@ class DSCConfig:
             raise ValueError(f"prediction must be in [0, 2] samples, got {self.prediction}")
         if not 0.0 < self.xi_max < 1.0:
             raise ValueError(f"xi_max must be in (0, 1), got {self.xi_max}")
-        for name in ("rho_max", "friction_gain", "friction_leak", "friction_eps", "deadzone_eps"):
+        positive = ("friction_eps", "deadzone_eps", "rho1_max", "rho2_max")
+        for name in ("friction_gain", "friction_leak", *positive):
             value = getattr(self, name)
-            if not value >= 0 or (name in ("friction_eps", "deadzone_eps", "rho_max") and value == 0):
+            if not value >= 0 or (name in positive and value == 0):
                 raise ValueError(f"{name} must be > 0, got {value}")
         if not isinstance(self.gains, DSCGains):
             raise TypeError(f"gains must be a DSCGains, got {type(self.gains).__name__}")
@@ -208,10 +228,12 @@ class DSCConfig:
 
 # per-joint parameter vector (one row per joint)
 _G_FIELDS = ("c1", "c2", "gamma1", "gamma2", "kappa1", "kappa2", "gamma_rho1", "gamma_rho2", "kw1",
-             "kw2", "k_rho1", "k_rho2", "Ts", "rho_max", "J", "u_max", "gf", "sf", "ev", "vs",
-             "th0", "th1", "th2", "dr", "dl", "mr", "ml", "dz_eps", "xi_max", "prediction", "leak")
-(_C1, _C2, _GAM1, _GAM2, _K1, _K2, _GR1, _GR2, _KW1, _KW2, _KR1, _KR2, _TS, _RHOMAX, _J, _UMAX,
- _GF, _SF, _EV, _VS, _TH0, _, _, _DR, _DL, _MR, _ML, _DZEPS, _XIMAX, _PRED, _LEAK) = range(len(_G_FIELDS))
+             "kw2", "k_rho1", "k_rho2", "Ts", "rho1_max", "J", "u_max", "gf", "sf", "ev", "vs",
+             "th0", "th1", "th2", "dr", "dl", "mr", "ml", "dz_eps", "xi_max", "prediction", "leak",
+             "rho2_max")
+(_C1, _C2, _GAM1, _GAM2, _K1, _K2, _GR1, _GR2, _KW1, _KW2, _KR1, _KR2, _TS, _RHO1MAX, _J, _UMAX,
+ _GF, _SF, _EV, _VS, _TH0, _, _, _DR, _DL, _MR, _ML, _DZEPS, _XIMAX, _PRED, _LEAK,
+ _RHO2MAX) = range(len(_G_FIELDS))
 _NG = len(_G_FIELDS)
 # flags
 _F_QLF, _F_CMAC, _F_FRICTION, _F_DEADZONE, _F_SIGN, _F_SAFE, _F_FREEZE, _F_HOLD = range(8)
@@ -315,12 +337,9 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
             ud = gi[_J] * (-gi[_C2] * s2 - y[b, i, 1] - rho[b, i, 1] * r2 - f1 + z2_dot)
             u = ud + hold[i]
             if flags[_F_FRICTION] == 1:
-                sv = math.tanh(x2 / gi[_EV])
-                phi[0], phi[1], phi[2] = sv, math.exp(-min((x2 / gi[_VS]) ** 2, 50.0)) * sv, x2
-                hg = h * gi[_GF]
-                for k in range(3):
-                    u += theta[b, i, k] * phi[k]
-                    theta[b, i, k] = (theta[b, i, k] - hg * s2 * phi[k] / gi[_J]) / (1.0 + hg * gi[_SF])
+                friction_regressor(x2, gi[_EV], gi[_VS], phi)
+                u += friction_feedforward(theta[b, i], phi)
+                friction_adapt(theta[b, i], phi, s2, 1.0 / gi[_J], gi[_GF], gi[_SF], h)
             if flags[_F_DEADZONE] == 1:
                 u = deadzone_inverse(u, gi[_DR], gi[_DL], gi[_MR], gi[_ML], gi[_DZEPS])
             saturated = abs(u) >= gi[_UMAX]
@@ -337,8 +356,8 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
                 hr1, hr2 = h * gi[_GR1], h * gi[_GR2]
                 rho1 = (rho[b, i, 0] + hr1 * rho_drive1) / (1.0 + hr1 * gi[_KR1])
                 rho2 = (rho[b, i, 1] + hr2 * s2 * r2) / (1.0 + hr2 * gi[_KR2])
-                rho[b, i, 0] = min(max(rho1, 0.0), gi[_RHOMAX])
-                rho[b, i, 1] = min(max(rho2, 0.0), gi[_RHOMAX])
+                rho[b, i, 0] = min(max(rho1, 0.0), gi[_RHO1MAX])
+                rho[b, i, 1] = min(max(rho2, 0.0), gi[_RHO2MAX])
             z2[b, i] = alpha1 + (z2[b, i] - alpha1) * math.exp(-h / gi[_TS])
             out = sig[b, i]
             out[0], out[1], out[2], out[3], out[4], out[5] = xi_raw, s2, alpha1, z2_dot, ud, u
@@ -456,7 +475,7 @@ class DSC(StatefulPolicy):
                               (_GR2, "gamma_rho2"), (_KW1, "kw1"), (_KW2, "kw2"), (_KR1, "k_rho1"),
                               (_KR2, "k_rho2")):  # fmt: skip
                 row[idx] = getattr(gains, name)[i]
-            row[_TS], row[_RHOMAX] = gains.Ts, c.rho_max
+            row[_TS], row[_RHO1MAX], row[_RHO2MAX] = gains.Ts, c.rho1_max, c.rho2_max
             row[_J], row[_UMAX] = plant.inertia[i], plant.torque_limit
             row[_GF], row[_SF], row[_EV] = c.friction_gain, c.friction_leak, c.friction_eps
             fr, dz = plant.params.friction, plant.params.deadzone

@@ -52,7 +52,7 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     :class:`~controllers.base.NominalPlant`), with the paper's defaults for that plant.
 
     :param overrides: for the paper variants, any :class:`~controllers.dsc.DSCConfig` field
-        (``prediction=0``, ``rho_max=5``, ``gains=DSCGains(...)``) or any
+        (``prediction=0``, ``rho1_max=math.inf``, ``gains=DSCGains(...)``) or any
         :class:`~controllers.dsc.DSCGains` field (``c1=(5, 5)``, ``Ts=0.005``); for the
         baselines, their gains (``kp``, ``ki``, ``kd``)
     """

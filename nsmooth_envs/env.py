@@ -162,9 +162,10 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     ``gymnasium.make("BLFPendulum-v0", **kwargs)`` with:
 
-    * ``dt=1e-3``: control period, s. 1 kHz is the paper's servo rate and the rate at which
-      SPEC [A11]'s discretisation of the BLF controller held the funnel; the controllers issue
-      measures it.
+    * ``dt=1e-3``: control period, s. 1 kHz is the paper's servo rate; BLF-CESN-WO as
+      discretised in :mod:`controllers.dsc` (SPEC [A11]) holds the pendulum funnel over 10 s at
+      every period from 0.1 to 2 ms and leaves it at 3 ms, so the default has a 2× margin
+      (``benchmarks/controller_claims.py --only rate``).
     * ``substeps=2``: RK4 steps per control period (2 match ``solve_ivp`` to < 1e-6 rad over
       2 s at 1 ms; 1 does not).
     * ``episode_seconds=10.0``.

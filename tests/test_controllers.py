@@ -67,11 +67,28 @@ def test_cesn_tracks_better_than_cmac_under_qlf():
 
 
 def test_half_sample_prediction_is_what_holds_the_funnel_at_1ms():
-    """SPEC [A11]: the plain sampled law leaves the pendulum funnel at 1 ms; the default holds."""
-    plain = run("BLFPendulum-v0", "BLF-CESN-WO", seconds=5.0, prediction=0.0)
+    """SPEC [A11]: the plain sampled law leaves the pendulum funnel at 1 ms; the default
+    discretisation holds it at 1 ms and still at 2 ms (and leaves at 3 ms: the slowest rate)."""
+    plain = run("BLFPendulum-v0", "BLF-CESN-WO", prediction=0.0)
     assert plain["violations"][0] > 0
-    held = run("BLFPendulum-v0", "BLF-CESN-WO", seconds=5.0, env_kwargs={"dt": 5e-4})
-    assert held["violations"][0] == 0
+    for dt in (1e-3, 2e-3):
+        held = run("BLFPendulum-v0", "BLF-CESN-WO", env_kwargs={"dt": dt})
+        assert held["violations"][0] == 0 and len(held["e"]) == round(10 / dt)
+    assert run("BLFPendulum-v0", "BLF-CESN-WO", env_kwargs={"dt": 3e-3})["violations"][0] > 0
+
+
+def test_projecting_rho1_is_what_stops_the_arm_chattering():
+    """The paper's unbounded ρ̂1 makes the arm's 1 kHz torque a ±40 N·m relay; projected, it is
+    smooth (module docstring of controllers.dsc). Both hold the funnel."""
+    u_max = 40.0
+    for rho1_max, most in ((math.inf, None), (1.0, 0.01)):
+        r = run("BLFScorbot-v0", "BLF-CESN-WO", seconds=5.0, rho1_max=rho1_max)
+        saturated = np.mean(np.abs(r["u"]) >= u_max, axis=0).max()
+        assert r["violations"][0] == 0
+        if most is None:
+            assert saturated > 0.3
+        else:
+            assert saturated < most
 
 
 def _random_initial_errors(env_id: str, n: int, seed: int = 0) -> np.ndarray:
@@ -172,10 +189,10 @@ def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
             hg1, hg2 = h * gains.gamma1[i], h * gains.gamma2[i]
             W[i, 0] = (W[i, 0] + hg1 * F1 * chis[0]) / (1 + hg1 * gains.kw1[i])
             W[i, 1] = (W[i, 1] + hg2 * S2 * chis[1]) / (1 + hg2 * gains.kw2[i])
-            rho[i, 0] = max((rho[i, 0] + h * gains.gamma_rho1[i] * drive1)
-                            / (1 + h * gains.gamma_rho1[i] * gains.k_rho1[i]), 0.0)  # fmt: skip
-            rho[i, 1] = max((rho[i, 1] + h * gains.gamma_rho2[i] * S2**2 / (abs(S2) + gains.kappa2[i]))
-                            / (1 + h * gains.gamma_rho2[i] * gains.k_rho2[i]), 0.0)  # fmt: skip
+            rho[i, 0] = np.clip((rho[i, 0] + h * gains.gamma_rho1[i] * drive1)
+                                / (1 + h * gains.gamma_rho1[i] * gains.k_rho1[i]), 0.0, cfg.rho1_max)
+            rho[i, 1] = np.clip((rho[i, 1] + h * gains.gamma_rho2[i] * S2**2 / (abs(S2) + gains.kappa2[i]))
+                                / (1 + h * gains.gamma_rho2[i] * gains.k_rho2[i]), 0.0, cfg.rho2_max)
             z2[i] = z2_next
         v_prev = o[[col["qdot_0"], col["qdot_1"]]]
         out.append(u)
@@ -265,7 +282,7 @@ def test_available_lists_the_seven_variants_and_the_baselines():
 
 @pytest.mark.parametrize("overrides", [{"Ts": 0.0}, {"Ts": -0.01}, {"c1": (-1.0, 5.0)},
                                        {"kappa2": 0.0}, {"gamma2": -1.0}, {"xi_max": 1.0},
-                                       {"rho_max": 0.0}, {"c2": float("nan")}])  # fmt: skip
+                                       {"rho1_max": 0.0}, {"c2": float("nan")}])  # fmt: skip
 def test_gains_that_break_an_assumption_are_rejected(overrides):
     with pytest.raises(ValueError):
         controllers.make("BLF-CESN-WO", gym.make("BLFPendulum-v0"), **overrides)
@@ -421,3 +438,16 @@ def test_pid_integral_resets_with_the_episode():
     np.testing.assert_allclose(pid.state.integral, (obs[[5, 16]] * env.unwrapped.dt)[None])
     with pytest.raises(ValueError, match="gain ki"):
         controllers.make("PID", env, ki=-1.0)
+
+
+def test_friction_model_at_nominal_parameters_matches_lugre_steady_state():
+    from controllers.compensation import friction_feedforward, friction_regressor
+    from nsmooth_envs.nonsmooth import lugre_steady_state
+
+    fr = gym.make("BLFPendulum-v0").unwrapped.nominal_params.friction
+    theta = np.array([fr.Tc[0], fr.Ts[0] - fr.Tc[0], fr.Tv[0]])
+    phi = np.empty(3)
+    for v in (-3.0, -0.2, -0.05, 0.05, 0.2, 3.0):  # |v| >> εv = 0.01 rad/s
+        friction_regressor(v, 0.01, fr.vs[0], phi)
+        expected = lugre_steady_state(v, fr.Tv[0], fr.vs[0], fr.Ts[0], fr.Tc[0])
+        assert friction_feedforward(theta, phi) == pytest.approx(expected, rel=1e-3)

@@ -1,0 +1,221 @@
+"""The paper's comparison: every policy on each plant's paper scenario → tables and figures.
+
+:func:`compare_plant` runs each policy through :func:`nsmooth_envs.evaluation.rollout` (one
+episode on the paper scenario, or ``episodes`` randomized plants batched in one vector env) and
+returns one row of metrics per policy; :func:`write_results` writes ``table.md``, ``table.csv``,
+``metrics.json`` and the figures (matplotlib, Agg backend) for one plant.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import controllers
+import nsmooth_envs
+from nsmooth_envs.evaluation import Rollout, rollout
+
+__all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
+           "TABLE_COLUMNS", "next_free_dir"]  # fmt: skip
+
+PolicyFactory = Callable[[Any], Any]
+"""``factory(env) -> policy`` (a controller, an SB3 model ...)."""
+
+POLICY_FACTORIES: dict[str, PolicyFactory] = {
+    name: (lambda env, name=name: controllers.make(name, env))
+    for name in [*controllers.VARIANTS, "PID", "CT-PD"]
+}
+"""The default rows of ``nsmooth compare``: the seven paper variants and two funnel-unaware
+baselines."""
+
+TABLE_COLUMNS = ("policy", "rate_hz", "episodes", "violating_episodes", "violation_steps",
+                 "violation_fraction", "first_exit_s", "max_xi", "rms_e", "rms_e_ss",
+                 "max_abs_e_ss", "peak_u", "tv_u", "failed", "error")  # fmt: skip
+
+
+class ProgressBar:
+    """A dependency-free progress bar on stderr (shown only on a terminal, or when forced)."""
+
+    def __init__(self, total: int, label: str = "", enabled: bool | None = None) -> None:
+        self.total, self.label, self.done = max(int(total), 1), label, 0
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self._start = time.perf_counter()
+
+    def update(self, done: int) -> None:
+        self.done = done
+        if not self.enabled:
+            return
+        frac = min(done / self.total, 1.0)
+        bar = "#" * int(30 * frac)
+        elapsed = time.perf_counter() - self._start
+        sys.stderr.write(f"\r{self.label:28.28s} [{bar:30s}] {100 * frac:5.1f}% {elapsed:5.1f}s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
+    m = result.metrics
+    n = len(m["steps"])
+
+    def per_joint(key: str, reduce=np.nanmean) -> list[float]:
+        values = np.asarray(m[key], dtype=np.float64)
+        if np.all(np.isnan(values)):
+            return [math.nan, math.nan]
+        return [float(v) for v in reduce(values, axis=0)]
+
+    exits = m["first_exit_s"]
+    return {
+        "policy": name,
+        "rate_hz": rate_hz,
+        "episodes": n,
+        "violating_episodes": int(np.sum(m["violation_steps"] > 0)),
+        "violation_steps": float(np.mean(m["violation_steps"])),
+        "violation_fraction": float(np.mean(m["violation_fraction"])),
+        "first_exit_s": float(np.nanmin(exits)) if np.any(~np.isnan(exits)) else math.nan,
+        "max_xi": per_joint("max_xi", np.max),
+        "rms_e": per_joint("rms_e"),
+        "rms_e_ss": per_joint("rms_e_ss"),
+        "max_abs_e_ss": per_joint("max_abs_e_ss", np.nanmax),
+        "peak_u": per_joint("peak_u", np.max),
+        "tv_u": per_joint("tv_u"),
+        "failed": int(np.sum(m["failed"])),
+        "error": "; ".join(sorted(set(result.errors.values()))),
+    }
+
+
+def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: int = 1,
+                  randomize: float = 0.0, seed: int = 0, dt: float | None = None,
+                  transient: float = 2.0, record: bool = True,
+                  progress: bool | None = None) -> tuple[list[dict[str, Any]], dict[str, Rollout]]:
+    """Run every policy on ``env_id``'s paper scenario.
+
+    :param episodes: episodes per policy, batched through one vector env of that size
+    :param randomize: ``param_spread`` of the true plants (0: the nominal plant every episode)
+    :param seed: reset seed (episode ``k`` uses ``seed + k``)
+    :param dt: control period (default: the env's)
+    :param record: keep traces for the figures (only for single-episode runs)
+    :return: the table rows and each policy's :class:`~nsmooth_envs.evaluation.Rollout`
+    """
+    kwargs: dict[str, Any] = {"param_spread": float(randomize)}
+    if dt is not None:
+        kwargs["dt"] = float(dt)
+    rows, results = [], {}
+    for name, factory in policies.items():
+        env = gym.make(env_id, **kwargs) if episodes == 1 else gym.make_vec(env_id, int(episodes), **kwargs)
+        bar = ProgressBar(env.unwrapped.episode_steps, f"{env_id} {name}", progress)
+        tick = bar.update
+        try:
+            policy = factory(env)
+            rate = getattr(policy, "control_rate_hz", 1.0 / env.unwrapped.dt)
+            result = rollout(policy, env, seed=seed, transient=transient,
+                             record=record and episodes == 1, progress=lambda k, _t, tick=tick: tick(k))
+        except Exception as exc:  # a policy that cannot even be built: its row says why
+            result = Rollout(_empty_metrics(int(episodes)), errors={0: f"{type(exc).__name__}: {exc}"})
+            rate = 1.0 / env.unwrapped.dt
+        finally:
+            bar.close()
+            env.close()
+        rows.append(_row(name, result, rate))
+        results[name] = result
+    return rows, results
+
+
+def _empty_metrics(n: int) -> dict[str, np.ndarray]:
+    nan2 = np.full((n, 2), np.nan)
+    return {"rms_e": nan2, "rms_e_ss": nan2, "max_abs_e_ss": nan2, "max_xi": nan2,
+            "violation_steps": np.zeros(n, int), "violation_fraction": np.full(n, np.nan),
+            "first_exit_s": np.full(n, np.nan), "failed": np.ones(n, bool), "rms_u": nan2,
+            "tv_u": nan2, "peak_u": nan2, "steps": np.zeros(n, int), "seconds": np.zeros(n),
+            "termination_reason": np.full(n, "policy error", dtype=object)}  # fmt: skip
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, list):
+        return " ".join(_cell(v) for v in value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "–"
+        if value == 0 or 1e-3 <= abs(value) < 1e4:
+            return f"{value:.4g}"
+        return f"{value:.2e}"
+    return str(value)
+
+
+def format_table(rows: Sequence[dict[str, Any]], markdown: bool = False) -> str:
+    """Aligned plain text (or Markdown) table of the rows; per-joint cells read ``joint1 joint2``."""
+    columns = [c for c in TABLE_COLUMNS if c != "error" or any(r["error"] for r in rows)]
+    cells = [[_cell(r[c]) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(row[k]) for row in cells)) for k, c in enumerate(columns)]
+    if markdown:
+        lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+        lines += ["| " + " | ".join(row) + " |" for row in cells]
+        return "\n".join(lines)
+    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True))]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in cells]
+    return "\n".join(lines)
+
+
+def next_free_dir(path: Path, overwrite: bool) -> Path:
+    """``path`` if it does not exist (or ``overwrite``), else ``path-2``, ``path-3`` …"""
+    if overwrite or not path.exists():
+        return path
+    k = 2
+    while (candidate := path.with_name(f"{path.name}-{k}")).exists():
+        k += 1
+    return candidate
+
+
+def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],
+                  meta: dict[str, Any]) -> list[Path]:  # fmt: skip
+    """Write the table (Markdown, CSV), the metrics (JSON) and the figures; return the paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    written = [out / "table.md", out / "table.csv", out / "metrics.json"]
+    header = (f"# {env_id}: {meta['scenario']}\n\nPer-joint cells read `joint 1  joint 2`; "
+              "`max_xi` ≥ 1 means the error left the funnel; `rms_e_ss`, `max_abs_e_ss` are after "
+              f"t = {meta['transient']} s. Produced by `{meta['command']}`.\n\n")  # fmt: skip
+    written[0].write_text(header + format_table(rows, markdown=True) + "\n")
+    with written[1].open("w", newline="") as f:
+        writer = csv.writer(f)
+        flat_cols = []
+        for c in TABLE_COLUMNS:
+            flat_cols += [f"{c}_1", f"{c}_2"] if isinstance(rows[0][c], list) else [c]
+        writer.writerow(flat_cols)
+        for r in rows:
+            writer.writerow([x for c in TABLE_COLUMNS for x in (r[c] if isinstance(r[c], list) else [r[c]])])
+    per_episode = {name: {k: np.asarray(v).tolist() for k, v in res.metrics.items()}
+                   for name, res in results.items()}  # fmt: skip
+    written[2].write_text(json.dumps({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
+                                     indent=1, default=_json_default, allow_nan=True))  # fmt: skip
+    from . import figures
+
+    if all(res.traces for res in results.values() if not res.errors):
+        written += figures.paper_figures(out, env_id, results)
+    if meta.get("episodes", 1) > 1:
+        written.append(figures.montecarlo_figure(out, env_id, results, meta))
+    return written
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+
+
+def plant_of(env_id: str) -> str:
+    """``"pendulum"`` / ``"scorbot"`` for a registered id."""
+    return nsmooth_envs.ENV_IDS[env_id]

@@ -1,0 +1,319 @@
+"""Roll any ``predict()`` policy out on an nsmooth env and compute the episode metrics from ``info``.
+
+``rollout(policy, env)`` runs controllers, stable-baselines3 models and plain callables alike,
+on a single env or on a vector env (then one episode per sub-env, all in one batch: the way to
+run a Monte-Carlo study). Metrics are defined once, in :class:`MetricAccumulator`, which
+consumes one step of ``info`` at a time (so a 1000-episode batch needs no traces in memory) and
+is also what :func:`episode_metrics` feeds a recorded trace through.
+
+Metric definitions (per episode; ``j`` = output/joint; steps are the env steps taken, ``t_k = k dt``
+for ``k = 1 … T``, i.e. the states after each action; the reset state is not counted):
+
+* ``rms_e[j]`` — ``sqrt(mean_k e_j(t_k)²)``, rad, over the whole episode;
+* ``rms_e_ss[j]`` — the same over steps with ``t_k > transient`` (default 2 s; NaN if none);
+* ``max_abs_e_ss[j]`` — ``max |e_j|`` over those steps, rad;
+* ``max_xi[j]`` — ``max ξ_j`` (``info["xi"]``; ≥ 1 means outside the funnel);
+* ``violation_steps`` — steps in which any output violates the funnel (``info["violation"]``);
+  ``violation_fraction`` = ``violation_steps / T``; ``first_exit_s`` — ``t_k`` of the first such
+  step (NaN if none);
+* ``failed`` — the episode terminated on a physical failure (``termination_reason`` of
+  ``nonfinite_state`` or ``joint_limit``) or the policy raised;
+* ``rms_u[j]`` — RMS of the commanded torque (``info["commanded_torque"]``, after saturation), N·m;
+* ``tv_u[j]`` — total variation ``Σ_k |u_j(t_k) − u_j(t_{k−1})|`` of the commanded torque, N·m
+  (chattering: a smooth torque has a small TV, a relay a huge one);
+* ``peak_u[j]`` — ``max |u_j|``, N·m;
+* ``steps``, ``seconds`` — episode length; ``termination_reason`` — ``""`` if truncated.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ._compile import jit
+
+__all__ = ["rollout", "Rollout", "MetricAccumulator", "episode_metrics", "FunctionPolicy",
+           "METRICS", "TRACE_FIELDS"]  # fmt: skip
+
+METRICS = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "violation_steps", "violation_fraction",
+           "first_exit_s", "failed", "rms_u", "tv_u", "peak_u", "steps", "seconds")  # fmt: skip
+"""Names of the episode metrics (see the module docstring for each definition)."""
+
+TRACE_FIELDS = ("t", "q", "yd", "e", "upper", "lower", "xi", "u", "applied", "friction", "violation")
+"""Per-step traces ``rollout(..., record=True)`` keeps, each ``(T, n, 2)`` (``t``: ``(T,)``)."""
+
+_FAILURES = ("nonfinite_state", "joint_limit")
+
+
+class FunctionPolicy:
+    """Wrap ``fn(obs) -> action`` (batched or not) as a ``predict`` policy."""
+
+    def __init__(self, fn: Callable[[np.ndarray], Any]) -> None:
+        self.fn = fn
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:  # fmt: skip
+        return np.asarray(self.fn(observation), dtype=np.float64), state
+
+
+@jit
+def _accumulate(e, xi, viol, u, active, dt, transient, steps, steps_ss, sum_e2, sum_e2_ss,
+                max_abs_e_ss, max_xi, violation_steps, first_exit, sum_u2, tv_u, peak_u, u_prev):  # fmt: skip
+    """One step of every metric for the active rows (the definitions of the module docstring)."""
+    for b in range(e.shape[0]):
+        if not active[b]:
+            continue
+        steps[b] += 1
+        t = steps[b] * dt
+        steady = t > transient + 1e-9 * dt
+        if steady:
+            steps_ss[b] += 1
+        if viol[b, 0] or viol[b, 1]:
+            violation_steps[b] += 1
+            if math.isnan(first_exit[b]):
+                first_exit[b] = t
+        for j in range(2):
+            e2 = e[b, j] * e[b, j]
+            sum_e2[b, j] += e2
+            if steady:
+                sum_e2_ss[b, j] += e2
+                max_abs_e_ss[b, j] = max(max_abs_e_ss[b, j], abs(e[b, j]))
+            max_xi[b, j] = max(max_xi[b, j], xi[b, j])
+            sum_u2[b, j] += u[b, j] * u[b, j]
+            tv_u[b, j] += abs(u[b, j] - u_prev[b, j])
+            peak_u[b, j] = max(peak_u[b, j], abs(u[b, j]))
+            u_prev[b, j] = u[b, j]
+
+
+class MetricAccumulator:
+    """Streaming episode metrics for ``n`` episodes run side by side; the one definition.
+
+    :param n: episodes (rows)
+    :param dt: control period, s
+    :param transient: steady state is ``t > transient``, s
+    """
+
+    def __init__(self, n: int, dt: float, transient: float = 2.0) -> None:
+        if not transient >= 0:
+            raise ValueError(f"transient must be >= 0 s, got {transient}")
+        self.n, self.dt, self.transient = n, float(dt), float(transient)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.steps_ss = np.zeros(n, dtype=np.int64)
+        self.sum_e2 = np.zeros((n, 2))
+        self.sum_e2_ss = np.zeros((n, 2))
+        self.max_abs_e_ss = np.zeros((n, 2))
+        self.max_xi = np.zeros((n, 2))
+        self.violation_steps = np.zeros(n, dtype=np.int64)
+        self.first_exit = np.full(n, np.nan)
+        self.failed = np.zeros(n, dtype=bool)
+        self.reason = np.full(n, "", dtype=object)
+        self.sum_u2 = np.zeros((n, 2))
+        self.tv_u = np.zeros((n, 2))
+        self.peak_u = np.zeros((n, 2))
+        self._u_prev = np.full((n, 2), np.nan)
+        self.active = np.ones(n, dtype=bool)
+
+    def start(self, info: dict[str, Any], rows: np.ndarray | None = None) -> None:
+        """The reset ``info``: sets the torque the first step's variation is counted from (the
+        reset torque is zero)."""
+        rows = slice(None) if rows is None else rows
+        self._u_prev[rows] = 0.0
+
+    def update(self, info: dict[str, Any], terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
+        """Count one env step of every active row; rows whose episode ended become inactive.
+
+        :return: the rows that ended at this step
+        """
+        terminated = np.asarray(terminated, dtype=bool).reshape(-1)
+        truncated = np.asarray(truncated, dtype=bool).reshape(-1)
+        ended = self.active & (terminated | truncated)
+        failed_now = self.active & terminated
+        _accumulate(np.asarray(info["tracking_error"], dtype=np.float64).reshape(-1, 2),
+                    np.asarray(info["xi"], dtype=np.float64).reshape(-1, 2),
+                    np.asarray(info["violation"], dtype=bool).reshape(-1, 2),
+                    np.asarray(info["commanded_torque"], dtype=np.float64).reshape(-1, 2),
+                    self.active, self.dt, self.transient, self.steps, self.steps_ss, self.sum_e2,
+                    self.sum_e2_ss, self.max_abs_e_ss, self.max_xi, self.violation_steps,
+                    self.first_exit, self.sum_u2, self.tv_u, self.peak_u, self._u_prev)  # fmt: skip
+        if failed_now.any():
+            reasons = np.asarray(info.get("termination_reason", np.full(self.n, "")), dtype=object)
+            reasons = reasons.reshape(-1)
+            for b in np.flatnonzero(failed_now):
+                self.reason[b] = str(reasons[b])
+                self.failed[b] |= self.reason[b] in _FAILURES
+        self.active &= ~ended
+        return ended
+
+    def mark_failed(self, rows: Any, reason: str) -> None:
+        """The policy raised: these rows failed with ``reason`` and stop counting."""
+        self.failed[rows] = True
+        self.reason[rows] = reason
+        self.active[rows] = False
+
+    def result(self) -> dict[str, np.ndarray]:
+        """``{metric: (n, ...)}`` (:data:`METRICS` plus ``termination_reason``)."""
+        steps = np.maximum(self.steps, 1)[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms_ss = np.where(self.steps_ss[:, None] > 0,
+                              np.sqrt(self.sum_e2_ss / np.maximum(self.steps_ss, 1)[:, None]), np.nan)
+        return {
+            "rms_e": np.sqrt(self.sum_e2 / steps),
+            "rms_e_ss": rms_ss,
+            "max_abs_e_ss": np.where(self.steps_ss[:, None] > 0, self.max_abs_e_ss, np.nan),
+            "max_xi": self.max_xi.copy(),
+            "violation_steps": self.violation_steps.copy(),
+            "violation_fraction": self.violation_steps / np.maximum(self.steps, 1),
+            "first_exit_s": self.first_exit.copy(),
+            "failed": self.failed.copy(),
+            "rms_u": np.sqrt(self.sum_u2 / steps),
+            "tv_u": self.tv_u.copy(),
+            "peak_u": self.peak_u.copy(),
+            "steps": self.steps.copy(),
+            "seconds": self.steps * self.dt,
+            "termination_reason": self.reason.copy(),
+        }
+
+
+def episode_metrics(trace: dict[str, np.ndarray], dt: float, transient: float = 2.0,
+                    termination_reason: str = "") -> dict[str, Any]:  # fmt: skip
+    """Metrics of one recorded episode ``{"e", "xi", "violation", "u": (T, 2)}`` (steps 1…T),
+    through the same :class:`MetricAccumulator` the rollouts use."""
+    acc = MetricAccumulator(1, dt, transient)
+    acc.start({"commanded_torque": np.zeros((1, 2))})
+    steps = len(trace["e"])
+    for k in range(steps):
+        last = k == steps - 1
+        info = {"tracking_error": trace["e"][k][None], "xi": trace["xi"][k][None],
+                "violation": trace["violation"][k][None], "commanded_torque": trace["u"][k][None],
+                "termination_reason": np.array([termination_reason])}  # fmt: skip
+        acc.update(info, np.array([last and bool(termination_reason)]), np.array([last]))
+    return {k: v[0] for k, v in acc.result().items()}
+
+
+@dataclass
+class Rollout:
+    """What :func:`rollout` returns.
+
+    :ivar metrics: ``{metric: (n_episodes, ...)}``
+    :ivar traces: ``{field: (T, n_episodes, 2)}`` if recorded (steps after an episode ended hold
+        its last values; ``metrics["steps"]`` says where each ends), else empty
+    :ivar errors: ``{episode: message}`` for episodes whose policy raised
+    """
+
+    metrics: dict[str, np.ndarray]
+    traces: dict[str, np.ndarray] = field(default_factory=dict)
+    errors: dict[int, str] = field(default_factory=dict)
+    dt: float = 0.0
+
+
+def _is_vector(env: Any) -> bool:
+    return hasattr(env, "num_envs") and hasattr(env, "single_action_space")
+
+
+def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None = None,
+            transient: float = 2.0, record: bool = False, max_steps: int | None = None,
+            deterministic: bool = True, progress: Callable[[int, int], None] | None = None) -> Rollout:
+    """Run one episode per env (``num_envs`` at once for a vector env) and measure it.
+
+    :param policy: anything with ``predict(obs, state, episode_start, deterministic)`` (a
+        controller, an SB3 model) or a callable ``fn(obs) -> action``
+    :param env: an nsmooth env (``gymnasium.make``) or vector env (``gymnasium.make_vec``)
+    :param seed: reset seed (vector env: env ``k`` gets ``seed + k``)
+    :param options: reset options
+    :param transient: the steady state starts after this many seconds
+    :param record: keep per-step traces (:data:`TRACE_FIELDS`); costs memory ``~ 90 B`` per
+        step and env
+    :param max_steps: stop after this many steps (default: the episode length)
+    :param progress: ``progress(step, total)`` called every 100 steps
+    :return: :class:`Rollout`; a policy that raises ends its episodes as ``failed`` with the
+        error in ``errors`` (the rollout itself does not raise)
+    """
+    if not hasattr(policy, "predict"):
+        if not callable(policy):
+            raise TypeError(f"policy must have predict() or be callable, got {type(policy).__name__}")
+        policy = FunctionPolicy(policy)
+    vector = _is_vector(env)
+    n = env.num_envs if vector else 1
+    inner = env.unwrapped
+    dt = float(inner.dt)
+    total = inner.episode_steps if max_steps is None else int(max_steps)
+    obs, info = env.reset(seed=seed, options=options)
+    acc = MetricAccumulator(n, dt, transient)
+    infos_b = _batched(info, n, vector)
+    acc.start(infos_b)
+    traces = _new_traces(total, n) if record else {}
+    errors: dict[int, str] = {}
+    state, episode_start = None, np.ones(n, dtype=bool)
+    names = inner.obs_names
+    q_cols = [names.index("q_0"), names.index("q_1")]
+    yd_cols = [names.index("yd_0"), names.index("yd_1")]
+    for k in range(total):
+        try:
+            action, state = policy.predict(obs, state=state, episode_start=episode_start if vector else
+                                           episode_start[0], deterministic=deterministic)  # fmt: skip
+            action = np.asarray(action, dtype=np.float64).reshape(env.action_space.shape)
+            if not np.all(np.isfinite(action)):
+                raise ValueError(f"policy returned a non-finite action {action.tolist()}")
+        except Exception as exc:  # a policy that raises fails its episodes, the run goes on
+            message = f"{type(exc).__name__}: {exc}"
+            for b in np.flatnonzero(acc.active):
+                errors[int(b)] = message
+            acc.mark_failed(acc.active.copy(), message)
+            break
+        episode_start = np.zeros(n, dtype=bool)
+        obs, _, terminated, truncated, info = env.step(action)
+        infos_b = _batched(info, n, vector)
+        if record:
+            _record(traces, k, infos_b, np.atleast_2d(obs), q_cols, yd_cols, dt)
+        acc.update(infos_b, np.atleast_1d(terminated), np.atleast_1d(truncated) | (k == total - 1))
+        if progress is not None and (k % 100 == 99 or k == total - 1):
+            progress(k + 1, total)
+        if not acc.active.any():
+            break
+    metrics = acc.result()
+    if record:
+        _finish_traces(traces, metrics["steps"])
+    return Rollout(metrics, traces, errors, dt)
+
+
+def _batched(info: dict[str, Any], n: int, vector: bool) -> dict[str, Any]:
+    if vector:
+        return info
+    batched = {k: np.asarray(v)[None] for k, v in info.items() if not k.startswith("_")}
+    return batched
+
+
+def _new_traces(total: int, n: int) -> dict[str, np.ndarray]:
+    traces = {f: np.zeros((total, n, 2), dtype=bool if f == "violation" else np.float64)
+              for f in TRACE_FIELDS if f != "t"}  # fmt: skip
+    traces["t"] = np.zeros(total)
+    return traces
+
+
+_INFO_TRACES = (("e", "tracking_error"), ("upper", "funnel_upper"), ("lower", "funnel_lower"),
+                ("xi", "xi"), ("u", "commanded_torque"), ("applied", "applied_torque"),
+                ("friction", "friction_torque"), ("violation", "violation"))  # fmt: skip
+
+
+def _record(traces, k, info, obs, q_cols, yd_cols, dt) -> None:
+    traces["t"][k] = (k + 1) * dt
+    traces["q"][k] = obs[:, q_cols]
+    traces["yd"][k] = obs[:, yd_cols]
+    for name, key in _INFO_TRACES:
+        traces[name][k] = np.asarray(info[key]).reshape(-1, 2)
+
+
+def _finish_traces(traces: dict[str, np.ndarray], steps: np.ndarray) -> None:
+    """Cut the traces at the longest episode; shorter ones repeat their last values."""
+    longest = int(steps.max()) if steps.size else 0
+    for name in list(traces):
+        traces[name] = traces[name][:longest]
+    for b, s in enumerate(steps):
+        if 0 < s < longest:
+            for name, arr in traces.items():
+                if name != "t":
+                    arr[s:, b] = arr[s - 1, b]
