@@ -40,6 +40,17 @@ def _styles(names: list[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _finish(plt, fig, legend_from, title: str, path: Path, bottom: float) -> Path:
+    """Shared legend below the panels, title, save, close."""
+    handles, labels = legend_from.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=12)
+    fig.tight_layout(rect=(0, bottom, 1, 0.97))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def paper_figures(out: Path, env_id: str, results: dict[str, Rollout]) -> list[Path]:
     """``tracking.png`` (error per joint with the funnel shaded, full run and steady-state zoom)
     and ``torque.png`` (commanded torque per joint)."""
@@ -75,13 +86,8 @@ def paper_figures(out: Path, env_id: str, results: dict[str, Rollout]) -> list[P
             ax.grid(alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel("t (s)")
-    handles, labels = axes[0, 1].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
-    fig.suptitle(f"{env_id}: tracking error inside the prescribed funnel (paper scenario)", fontsize=12)
-    fig.tight_layout(rect=(0, 0.07, 1, 0.97))
-    paths.append(out / "tracking.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    title = f"{env_id}: tracking error inside the prescribed funnel (paper scenario)"
+    paths.append(_finish(plt, fig, axes[0, 1], title, out / "tracking.png", bottom=0.07))
 
     fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
     for j in range(2):
@@ -93,13 +99,8 @@ def paper_figures(out: Path, env_id: str, results: dict[str, Rollout]) -> list[P
         ax.set_title(f"joint {j + 1}: commanded torque", fontsize=10)
         ax.grid(alpha=0.3)
     axes[1].set_xlabel("t (s)")
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
-    fig.suptitle(f"{env_id}: control torque (paper scenario)", fontsize=12)
-    fig.tight_layout(rect=(0, 0.08, 1, 0.97))
-    paths.append(out / "torque.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_finish(plt, fig, axes[0], f"{env_id}: control torque (paper scenario)",
+                         out / "torque.png", bottom=0.08))  # fmt: skip
     return paths
 
 
@@ -111,7 +112,7 @@ def montecarlo_figure(out: Path, env_id: str, results: dict[str, Rollout], meta:
     for j in range(2):
         data = [np.asarray(results[n].metrics["rms_e_ss"])[:, j] for n in names]
         data = [d[np.isfinite(d)] for d in data]
-        axes[j].boxplot(data, labels=names, showfliers=True)
+        axes[j].boxplot(data, tick_labels=names, showfliers=True)
         axes[j].set_yscale("log")
         axes[j].set_ylabel(f"RMS e{j + 1} after {meta['transient']} s (rad)")
         axes[j].tick_params(axis="x", rotation=45, labelsize=8)

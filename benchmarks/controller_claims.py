@@ -116,12 +116,16 @@ def robust(episodes: int, seed: int) -> None:
         psi0 = np.array(env.unwrapped.funnel.psi0, float)
         rng = np.random.default_rng(seed)
         q0 = rng.uniform(-0.9, 0.9, (episodes, 2)) * psi0  # yd(0) = 0 on the paper sines
-        for name in ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF"):
+        variants = [(name, {}) for name in ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF")]
+        if env_id == "BLFScorbot-v0":
+            variants += [(name, {"gravity_compensation": True}) for name, _ in variants]
+        for name, overrides in variants:
             t0 = time.perf_counter()
             r = closed_loop(env_id, name, n=episodes, seed=seed,
-                            options={"param_spread": 0.2, "q0": q0})  # fmt: skip
+                            options={"param_spread": 0.2, "q0": q0}, **overrides)  # fmt: skip
             bad = r["violation_steps"] > 0
-            print(f"{env_id:16s} {name:13s} violating episodes {bad.sum():4d}/{episodes} "
+            label = name + (" +gravity" if overrides else "")
+            print(f"{env_id:16s} {label:21s} violating episodes {bad.sum():4d}/{episodes} "
                   f"violation steps {r['violation_steps'].sum():6d} failed (non-finite/fallen) "
                   f"{r['failed'].sum():3d} max xi {r['max_xi'].max():.3f} peak {r['peak'].max():6.1f} "
                   f"N·m ({time.perf_counter() - t0:.1f} s)")  # fmt: skip
