@@ -5,8 +5,10 @@
   (``table.md``, ``table.csv``, ``metrics.json``, ``tracking.png``, ``torque.png``); with
   ``--randomize SPREAD --episodes N`` a Monte-Carlo study batched through one vector env per
   policy (``montecarlo.png``).
-* ``nsmooth evaluate POLICY --env ID``: one policy (a variant name or a saved controller
-  ``.npz``), the same metrics.
+* ``nsmooth evaluate POLICY --env ID``: one policy (a variant name, a saved controller ``.npz``
+  or a trained agent's folder), the same metrics.
+* ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3; the ``rl`` extra), see
+  :mod:`agents.train`; ``nsmooth compare --agents DIR`` adds every trained agent under ``DIR``.
 
 Exit codes: 0 done, 2 bad usage (unknown variant or env id: the message lists what exists).
 """
@@ -14,6 +16,7 @@ Exit codes: 0 done, 2 bad usage (unknown variant or env id: the message lists wh
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -29,6 +32,21 @@ __all__ = ["main"]
 
 def _env_ids(plant: str) -> list[str]:
     return [i for i, p in nsmooth_envs.ENV_IDS.items() if plant in ("all", p, i)]
+
+
+def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
+    """Every agent ``train`` wrote under ``root`` for ``env_id`` (folders with ``agent.json``)."""
+    if not root or not Path(root).is_dir():
+        return {}
+    from .train import load_agent
+
+    found = {}
+    for meta in sorted(Path(root).rglob("agent.json")):
+        config = json.loads((meta.parent / "config.json").read_text())
+        if config["env_id"] == env_id:
+            label = f"{config['algo']}{'-residual' if config.get('residual') else ''}-s{config['seed']}"
+            found[label] = lambda env, path=meta.parent: load_agent(path, env)
+    return found
 
 
 def _policies(variants: str | None) -> dict[str, Any]:
@@ -59,7 +77,8 @@ def _compare(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     for env_id in _env_ids(args.plant):
         t0 = time.perf_counter()
-        rows, results = compare_plant(env_id, policies, episodes=args.episodes, randomize=args.randomize,
+        rows, results = compare_plant(env_id, {**policies, **_agent_factories(args.agents, env_id)},
+                                      episodes=args.episodes, randomize=args.randomize,
                                       seed=args.seed, dt=args.dt, transient=args.transient)  # fmt: skip
         scenario = ("paper scenario" if args.randomize == 0 else
                     f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
@@ -79,7 +98,11 @@ def _evaluate(args: argparse.Namespace) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     path = Path(args.policy)
-    if path.suffix == ".npz" and path.exists():
+    if path.is_dir() and (path / "config.json").exists():
+        from .train import load_agent
+
+        policies = {path.name: lambda env: load_agent(path, env)}
+    elif path.suffix == ".npz" and path.exists():
         ctrl = controllers.load(path)
 
         def factory(env):
@@ -101,6 +124,28 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 1 if any(r["error"] for r in rows) else 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from .train import TrainConfig, train
+
+    out = args.out or f"results/rl/{args.algo}-{args.env.split('-')[0]}-s{args.seed}"
+    try:
+        config = TrainConfig(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=args.seed,
+                             out=out, action_repeat=args.action_repeat, residual=args.residual,
+                             shield_xi=args.shield, lagrangian=args.lagrangian,
+                             param_spread=args.param_spread, reference=args.reference,
+                             eval_every=args.eval_every, progress_bar=args.progress)  # fmt: skip
+    except ValueError as exc:
+        print(f"nsmooth train: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    train(config, resume=args.resume)
+    final = json.loads((Path(out) / "agent.json").read_text())["final"]
+    seconds = time.perf_counter() - start
+    print(f"trained {args.algo} on {args.env} for {args.timesteps} steps in {seconds:.0f} s -> {out}; "
+          f"paper scenario: {final}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -119,12 +164,30 @@ def main(argv: list[str] | None = None) -> int:
                          help=f"comma-separated subset of: {', '.join(controllers.available())}")  # fmt: skip
     compare.add_argument("--out", default="results", help="output folder (never overwritten)")
     compare.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    compare.add_argument("--agents", default="results/rl", help="trained agents to add (folder)")
     common(compare)
     evaluate = sub.add_parser("evaluate", help="one policy, the same metrics")
     evaluate.add_argument("policy", help="a variant name or a saved controller .npz")
     evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
     common(evaluate)
+    train = sub.add_parser("train", help="train an RL baseline (PPO, SAC, TD3)")
+    train.add_argument("algo", help="PPO, SAC or TD3")
+    train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
+    train.add_argument("--timesteps", type=int, default=200_000, help="agent steps")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--out", default=None, help="output folder (default results/rl/ALGO-ENV-sSEED)")
+    train.add_argument("--action-repeat", type=int, default=10, help="plant steps per agent step")
+    train.add_argument("--residual", default=None, help="learn a residual over this controller")
+    train.add_argument("--shield", type=float, default=None, metavar="XI", help="with --residual")
+    train.add_argument("--lagrangian", action="store_true", help="penalise info['cost'] adaptively")
+    train.add_argument("--param-spread", type=float, default=0.0)
+    train.add_argument("--reference", default="paper")
+    train.add_argument("--eval-every", type=int, default=10_000)
+    train.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    train.add_argument("--progress", action="store_true", help="SB3's progress bar")
     args = parser.parse_args(argv)
+    if args.command == "train":
+        return _train(args)
     if args.command == "compare":
         if not _env_ids(args.plant):
             print(f"nsmooth compare: unknown plant {args.plant!r}; available: all, "

@@ -38,7 +38,7 @@ POLICY_FACTORIES: dict[str, PolicyFactory] = {
 baselines."""
 
 TABLE_COLUMNS = ("policy", "rate_hz", "episodes", "violating_episodes", "violation_steps",
-                 "violation_fraction", "first_exit_s", "max_xi", "rms_e", "rms_e_ss",
+                 "violation_fraction", "violation_fraction_ss", "first_exit_s", "max_xi", "rms_e", "rms_e_ss",
                  "max_abs_e_ss", "peak_u", "tv_u", "failed", "error")  # fmt: skip
 
 
@@ -84,6 +84,8 @@ def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
         "violating_episodes": int(np.sum(m["violation_steps"] > 0)),
         "violation_steps": float(np.mean(m["violation_steps"])),
         "violation_fraction": float(np.mean(m["violation_fraction"])),
+        "violation_fraction_ss": float(np.nanmean(m["violation_fraction_ss"]))
+        if np.any(~np.isnan(m["violation_fraction_ss"])) else math.nan,
         "first_exit_s": float(np.nanmin(exits)) if np.any(~np.isnan(exits)) else math.nan,
         "max_xi": per_joint("max_xi", np.max),
         "rms_e": per_joint("rms_e"),
@@ -137,6 +139,7 @@ def _empty_metrics(n: int) -> dict[str, np.ndarray]:
     nan2 = np.full((n, 2), np.nan)
     return {"rms_e": nan2, "rms_e_ss": nan2, "max_abs_e_ss": nan2, "max_xi": nan2,
             "violation_steps": np.zeros(n, int), "violation_fraction": np.full(n, np.nan),
+            "violation_fraction_ss": np.full(n, np.nan),
             "first_exit_s": np.full(n, np.nan), "failed": np.ones(n, bool), "rms_u": nan2,
             "tv_u": nan2, "peak_u": nan2, "steps": np.zeros(n, int), "seconds": np.zeros(n),
             "termination_reason": np.full(n, "policy error", dtype=object)}  # fmt: skip

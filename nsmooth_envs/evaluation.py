@@ -14,8 +14,9 @@ for ``k = 1 … T``, i.e. the states after each action; the reset state is not c
 * ``max_abs_e_ss[j]`` — ``max |e_j|`` over those steps, rad;
 * ``max_xi[j]`` — ``max ξ_j`` (``info["xi"]``; ≥ 1 means outside the funnel);
 * ``violation_steps`` — steps in which any output violates the funnel (``info["violation"]``);
-  ``violation_fraction`` = ``violation_steps / T``; ``first_exit_s`` — ``t_k`` of the first such
-  step (NaN if none);
+  ``violation_fraction`` = ``violation_steps / T``; ``violation_fraction_ss`` — the same over the
+  steady-state steps (NaN if none); ``first_exit_s`` — ``t_k`` of the first such step (NaN if
+  none);
 * ``failed`` — the episode terminated on a physical failure (``termination_reason`` of
   ``nonfinite_state`` or ``joint_limit``) or the policy raised;
 * ``rms_u[j]`` — RMS of the commanded torque (``info["commanded_torque"]``, after saturation), N·m;
@@ -40,7 +41,8 @@ __all__ = ["rollout", "Rollout", "MetricAccumulator", "episode_metrics", "Functi
            "METRICS", "TRACE_FIELDS"]  # fmt: skip
 
 METRICS = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "violation_steps", "violation_fraction",
-           "first_exit_s", "failed", "rms_u", "tv_u", "peak_u", "steps", "seconds")  # fmt: skip
+           "violation_fraction_ss", "first_exit_s", "failed", "rms_u", "tv_u", "peak_u", "steps",
+           "seconds")
 """Names of the episode metrics (see the module docstring for each definition)."""
 
 TRACE_FIELDS = ("t", "q", "yd", "e", "upper", "lower", "xi", "u", "applied", "friction", "violation")
@@ -62,7 +64,8 @@ class FunctionPolicy:
 
 @jit
 def _accumulate(e, xi, viol, u, active, dt, transient, steps, steps_ss, sum_e2, sum_e2_ss,
-                max_abs_e_ss, max_xi, violation_steps, first_exit, sum_u2, tv_u, peak_u, u_prev):  # fmt: skip
+                max_abs_e_ss, max_xi, violation_steps, violation_steps_ss, first_exit, sum_u2, tv_u,
+                peak_u, u_prev):  # fmt: skip
     """One step of every metric for the active rows (the definitions of the module docstring)."""
     for b in range(e.shape[0]):
         if not active[b]:
@@ -74,6 +77,8 @@ def _accumulate(e, xi, viol, u, active, dt, transient, steps, steps_ss, sum_e2, 
             steps_ss[b] += 1
         if viol[b, 0] or viol[b, 1]:
             violation_steps[b] += 1
+            if steady:
+                violation_steps_ss[b] += 1
             if math.isnan(first_exit[b]):
                 first_exit[b] = t
         for j in range(2):
@@ -108,6 +113,7 @@ class MetricAccumulator:
         self.max_abs_e_ss = np.zeros((n, 2))
         self.max_xi = np.zeros((n, 2))
         self.violation_steps = np.zeros(n, dtype=np.int64)
+        self.violation_steps_ss = np.zeros(n, dtype=np.int64)
         self.first_exit = np.full(n, np.nan)
         self.failed = np.zeros(n, dtype=bool)
         self.reason = np.full(n, "", dtype=object)
@@ -138,7 +144,8 @@ class MetricAccumulator:
                     np.asarray(info["commanded_torque"], dtype=np.float64).reshape(-1, 2),
                     self.active, self.dt, self.transient, self.steps, self.steps_ss, self.sum_e2,
                     self.sum_e2_ss, self.max_abs_e_ss, self.max_xi, self.violation_steps,
-                    self.first_exit, self.sum_u2, self.tv_u, self.peak_u, self._u_prev)  # fmt: skip
+                    self.violation_steps_ss, self.first_exit, self.sum_u2, self.tv_u, self.peak_u,
+                    self._u_prev)
         if failed_now.any():
             reasons = np.asarray(info.get("termination_reason", np.full(self.n, "")), dtype=object)
             reasons = reasons.reshape(-1)
@@ -167,6 +174,8 @@ class MetricAccumulator:
             "max_xi": self.max_xi.copy(),
             "violation_steps": self.violation_steps.copy(),
             "violation_fraction": self.violation_steps / np.maximum(self.steps, 1),
+            "violation_fraction_ss": np.where(self.steps_ss > 0,
+                                              self.violation_steps_ss / np.maximum(self.steps_ss, 1), np.nan),
             "first_exit_s": self.first_exit.copy(),
             "failed": self.failed.copy(),
             "rms_u": np.sqrt(self.sum_u2 / steps),

@@ -44,8 +44,9 @@ def test_violation_count_fraction_and_first_exit():
     viol[2, 1] = viol[4, 0] = viol[4, 1] = True  # steps 3 and 5 (one joint, then both)
     xi = np.full((10, 2), 0.5)
     xi[4] = (1.5, 2.5)
-    m = episode_metrics(_trace(np.zeros((10, 2)), xi=xi, violation=viol), dt=0.1)
+    m = episode_metrics(_trace(np.zeros((10, 2)), xi=xi, violation=viol), dt=0.1, transient=0.4)
     assert m["violation_steps"] == 2 and m["violation_fraction"] == pytest.approx(0.2)
+    assert m["violation_fraction_ss"] == pytest.approx(1 / 6)  # t > 0.4 s: steps 5..10, one violates
     assert m["first_exit_s"] == pytest.approx(0.3)
     assert list(m["max_xi"]) == [1.5, 2.5]
     clean = episode_metrics(_trace(np.zeros((3, 2))), dt=0.1)

@@ -1,0 +1,98 @@
+"""Wrappers for training RL on the nsmooth envs (gymnasium ``Wrapper`` s; SB3 and torch-free).
+
+Stack used by :mod:`agents.train`, innermost first:
+
+1. :class:`ResidualAction` (optional): the agent's torque is *added* to a controller's
+   (BLF-CESN-WO by default), which runs at the plant rate; with ``shield_xi`` the residual is
+   dropped whenever the funnel margin is thin (ξ above the threshold), so the certified
+   controller alone acts there. Beyond the paper.
+2. :class:`ActionRepeat`: hold each agent action for ``k`` plant steps (train at 100 Hz on the
+   1 kHz plant); reward = mean over the ``k`` steps, ``info["cost"]`` = sum.
+3. :class:`LagrangianPenalty` (optional): reward − λ · cost, λ set from outside (the Lagrangian
+   callback raises it while the mean cost exceeds its limit): constrained RL on ``info["cost"]``.
+4. ``gymnasium.wrappers.RescaleAction`` to [−1, 1].
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["ActionRepeat", "ResidualAction", "LagrangianPenalty"]
+
+
+class ActionRepeat(gym.Wrapper):
+    """Repeat each action ``k`` times; the episode may end inside the repeat.
+
+    :param k: plant steps per agent step (≥ 1)
+    """
+
+    def __init__(self, env: gym.Env, k: int) -> None:
+        if int(k) < 1:
+            raise ValueError(f"action repeat must be >= 1, got {k}")
+        super().__init__(env)
+        self.k = int(k)
+
+    def step(self, action: Any):
+        total, cost, steps = 0.0, 0.0, 0
+        for _ in range(self.k):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            cost += float(info.get("cost", 0.0))
+            steps += 1
+            if terminated or truncated:
+                break
+        info = dict(info)
+        info["cost"] = cost
+        return obs, total / steps, terminated, truncated, info
+
+
+class ResidualAction(gym.Wrapper):
+    """Agent action = residual torque added to ``controller``'s, per plant step.
+
+    :param controller: a policy with ``predict`` built for this env (reads the raw observation)
+    :param scale: the residual's bound, N·m (action space ``[−scale, scale]²``)
+    :param shield_xi: if set, the residual is zeroed while ``max ξ`` of the last step exceeds it
+    """
+
+    def __init__(self, env: gym.Env, controller: Any, scale: float, shield_xi: float | None = None) -> None:
+        super().__init__(env)
+        if not scale > 0:
+            raise ValueError(f"residual scale must be > 0 N·m, got {scale}")
+        if shield_xi is not None and not 0 < shield_xi < 1:
+            raise ValueError(f"shield_xi must be in (0, 1), got {shield_xi}")
+        self.controller, self.scale, self.shield_xi = controller, float(scale), shield_xi
+        self.action_space = gym.spaces.Box(-self.scale, self.scale, shape=(2,), dtype=np.float64)
+        self._obs: np.ndarray | None = None
+        self._xi = np.zeros(2)
+        self.shielded_steps = 0
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self.controller.reset()
+        self._obs, self._xi = obs, np.asarray(info["xi"], float)
+        return obs, info
+
+    def step(self, action: Any):
+        base, _ = self.controller.predict(self._obs)
+        residual = np.clip(np.asarray(action, dtype=np.float64), -self.scale, self.scale)
+        if self.shield_xi is not None and self._xi.max() > self.shield_xi:
+            residual = np.zeros(2)
+            self.shielded_steps += 1
+        obs, reward, terminated, truncated, info = self.env.step(base + residual)
+        self._obs, self._xi = obs, np.asarray(info["xi"], float)
+        return obs, reward, terminated, truncated, info
+
+
+class LagrangianPenalty(gym.Wrapper):
+    """``reward − lam · info["cost"]``; ``lam`` (≥ 0) is set by the training loop."""
+
+    def __init__(self, env: gym.Env, lam: float = 0.0) -> None:
+        super().__init__(env)
+        self.lam = float(lam)
+
+    def step(self, action: Any):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, float(reward) - self.lam * float(info.get("cost", 0.0)), terminated, truncated, info

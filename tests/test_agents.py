@@ -1,0 +1,110 @@
+"""RL baselines: wrappers, a smoke training of each algorithm (save, load, evaluate), resume."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import controllers  # noqa: E402
+from agents.train import TrainConfig, load_agent, make_train_env, train  # noqa: E402
+from agents.wrappers import ActionRepeat, LagrangianPenalty, ResidualAction  # noqa: E402
+from nsmooth_envs.evaluation import rollout  # noqa: E402
+
+FAST = {"PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
+        "SAC": {"learning_starts": 50, "batch_size": 32}, "TD3": {"learning_starts": 50, "batch_size": 32}}  # fmt: skip
+
+
+def test_action_repeat_averages_reward_and_sums_cost():
+    base = gym.make("BLFPendulum-v0")
+    rep = ActionRepeat(gym.make("BLFPendulum-v0"), 5)
+    base.reset(seed=0)
+    rep.reset(seed=0)
+    action = np.array([300.0, -300.0])
+    rewards, costs = [], []
+    for _ in range(5):
+        _, r, _, _, info = base.step(action)
+        rewards.append(r)
+        costs.append(info["cost"])
+    _, r_rep, _, _, info_rep = rep.step(action)
+    assert r_rep == pytest.approx(np.mean(rewards)) and info_rep["cost"] == pytest.approx(sum(costs))
+    with pytest.raises(ValueError):
+        ActionRepeat(base, 0)
+
+
+def test_residual_with_zero_action_is_the_controller_and_the_shield_drops_the_residual():
+    env = gym.make("BLFPendulum-v0")
+    alone = rollout(controllers.make("BLF-CESN-WO", env), env, max_steps=300, record=True)
+    residual = ResidualAction(gym.make("BLFPendulum-v0"), controllers.make("BLF-CESN-WO", env), 50.0)
+    residual.reset(seed=0)
+    for k in range(300):
+        _, _, _, _, info = residual.step(np.zeros(2))
+        assert np.array_equal(info["commanded_torque"], alone.traces["u"][k, 0])
+    shielded = ResidualAction(gym.make("BLFPendulum-v0"), controllers.make("BLF-CESN-WO", env), 50.0,
+                              shield_xi=0.5)  # fmt: skip
+    shielded.reset(seed=0)  # ξ1(0) ≈ 0.83 > 0.5: the residual is dropped
+    _, _, _, _, info = shielded.step(np.array([50.0, 50.0]))
+    assert np.array_equal(info["commanded_torque"], alone.traces["u"][0, 0]) and shielded.shielded_steps == 1
+
+
+def test_lagrangian_penalty_subtracts_lambda_times_cost():
+    env = LagrangianPenalty(gym.make("BLFPendulum-v0", terminate_on_violation=False), lam=3.0)
+    plain = gym.make("BLFPendulum-v0")
+    env.reset(seed=0)
+    plain.reset(seed=0)
+    for _ in range(400):  # zero torque: the pendulum falls out of the funnel
+        _, r, term, _, info = env.step(np.zeros(2))
+        _, r0, _, _, _ = plain.step(np.zeros(2))
+        assert r == pytest.approx(r0 - 3.0 * info["cost"])
+        if term:
+            break
+    assert info["cost"] > 0
+
+
+@pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3"])
+def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
+    config = TrainConfig(algo=algo, timesteps=200, out=str(tmp_path / algo), eval_every=100,
+                         checkpoint_every=100, hyperparams=FAST[algo], episode_seconds=1.0)  # fmt: skip
+    trained = train(config)
+    assert (tmp_path / algo / "model.zip").exists() and (tmp_path / algo / "vecnormalize.pkl").exists()
+    curve = (tmp_path / algo / "curve.csv").read_text().splitlines()
+    assert len(curve) >= 2  # header + at least one evaluation
+    agent = load_agent(tmp_path / algo)
+    assert agent.control_rate_hz == pytest.approx(100.0)
+    env = gym.make("BLFPendulum-v0")
+    a = rollout(agent, env, max_steps=200).metrics
+    b = rollout(trained, env, max_steps=200).metrics
+    assert np.array_equal(a["rms_e"], b["rms_e"])  # the loaded agent acts like the trained one
+    final = json.loads((tmp_path / algo / "agent.json").read_text())["final"]
+    assert 0 <= final["violation_fraction"] <= 1
+
+
+def test_training_resumes_from_the_last_checkpoint(tmp_path):
+    config = TrainConfig(algo="SAC", timesteps=150, out=str(tmp_path / "sac"), eval_every=0,
+                         checkpoint_every=100, hyperparams=FAST["SAC"], episode_seconds=1.0)  # fmt: skip
+    train(config)
+    more = TrainConfig(**{**config.__dict__, "timesteps": 250})
+    agent = train(more, resume=True)
+    assert agent.model.num_timesteps == 250
+
+
+def test_residual_agent_keeps_the_controller_in_the_loop(tmp_path):
+    config = TrainConfig(algo="TD3", timesteps=120, out=str(tmp_path / "res"), eval_every=0,
+                         checkpoint_every=0, hyperparams=FAST["TD3"], residual="BLF-CESN-WO",
+                         residual_scale=0.02, shield_xi=0.9)  # fmt: skip
+    agent = train(config)
+    env = gym.make("BLFPendulum-v0")
+    m = rollout(agent, env).metrics
+    assert m["violation_steps"][0] == 0 and not m["failed"][0]  # ±10 N·m around a certified law
+    assert isinstance(make_train_env(config).action_space, gym.spaces.Box)
+
+
+def test_bad_training_config_is_rejected():
+    with pytest.raises(ValueError, match="available: PPO"):
+        TrainConfig(algo="DQN")
+    with pytest.raises(ValueError, match="residual controller"):
+        TrainConfig(algo="PPO", residual="BLF-MAGIC")
