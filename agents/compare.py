@@ -132,7 +132,41 @@ def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: 
             env.close()
         rows.append(_row(name, result, rate))
         results[name] = result
-    return rows, results
+    return rows + seed_summaries(rows), results
+
+
+def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """For policies named ``NAME-s<seed>`` (trained agents) with two or more seeds: a row
+    ``NAME mean (k seeds)`` averaging every numeric cell, and ``NAME best`` naming the seed
+    with the fewest steady-state violations (then the lowest steady-state RMS)."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        head, sep, seed = r["policy"].rpartition("-s")
+        if sep and seed.isdigit():
+            groups.setdefault(head, []).append(r)
+    out = []
+    for head, members in groups.items():
+        if len(members) < 2:
+            continue
+        mean: dict[str, Any] = {"policy": f"{head} mean ({len(members)} seeds)", "error": ""}
+        for c in TABLE_COLUMNS:
+            if c in ("policy", "error"):
+                continue
+            values = [m[c] for m in members]
+            with np.errstate(all="ignore"):
+                avg = np.nanmean(np.array(values, dtype=np.float64), axis=0) \
+                    if not all(np.all(np.isnan(np.asarray(v, float))) for v in values) else \
+                    np.full(np.shape(values[0]), np.nan)  # fmt: skip
+            mean[c] = avg.tolist() if np.ndim(avg) else float(avg)
+
+        def key(m: dict[str, Any]) -> tuple[float, float]:
+            frac = m["violation_fraction_ss"]
+            return (1.0 if math.isnan(frac) else frac, float(np.nansum(m["rms_e_ss"])))
+
+        best = dict(min(members, key=key))
+        best["policy"] = f"{head} best ({best['policy']})"
+        out += [mean, best]
+    return out
 
 
 def _empty_metrics(n: int) -> dict[str, np.ndarray]:

@@ -237,6 +237,11 @@ def train(config: TrainConfig, resume: bool = False) -> TrainedAgent:
     ``agent.json`` (config + final metrics), ``curve.csv`` (evaluations), ``checkpoints/``,
     ``tb/`` (TensorBoard). Returns the trained agent."""
     sb3 = _sb3()
+    import torch
+
+    # Small MLPs gain nothing from intra-op threads; on a shared 2-core machine they only contend
+    # with the env and with other runs.
+    torch.set_num_threads(1)
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize

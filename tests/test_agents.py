@@ -16,7 +16,8 @@ from agents.wrappers import ActionRepeat, LagrangianPenalty, ResidualAction  # n
 from nsmooth_envs.evaluation import rollout  # noqa: E402
 
 FAST = {"PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
-        "SAC": {"learning_starts": 50, "batch_size": 32}, "TD3": {"learning_starts": 50, "batch_size": 32}}  # fmt: skip
+        "SAC": {"learning_starts": 50, "batch_size": 32},
+        "TD3": {"learning_starts": 50, "batch_size": 32}}
 
 
 def test_action_repeat_averages_reward_and_sums_cost():

@@ -81,3 +81,21 @@ def test_evaluate_a_saved_controller(tmp_path, capsys):
     assert main(["evaluate", str(path), "--env", "BLFScorbot-v0"]) == 0
     assert "wdf" in capsys.readouterr().out
     assert np.load(path)["meta"].size == 1
+
+
+def test_seed_summaries_average_the_seeds_and_name_the_best():
+    from agents.compare import TABLE_COLUMNS, seed_summaries
+
+    def row(name, frac_ss, rms):
+        r = {c: 0.0 for c in TABLE_COLUMNS}
+        r.update(policy=name, error="", violation_fraction_ss=frac_ss, rms_e_ss=[rms, rms],
+                 max_xi=[1.0, 1.0], rms_e=[rms, 0.0], max_abs_e_ss=[0.0, 0.0], peak_u=[1.0, 1.0],
+                 tv_u=[1.0, 1.0])  # fmt: skip
+        return r
+
+    rows = [row("PPO-s0", 0.5, 0.2), row("PPO-s1", float("nan"), float("nan")), row("PPO-s2", 0.1, 0.3),
+            row("BLF-CESN-WO", 0.0, 0.01)]  # fmt: skip
+    mean, best = seed_summaries(rows)
+    assert mean["policy"] == "PPO mean (3 seeds)" and mean["violation_fraction_ss"] == pytest.approx(0.3)
+    assert mean["rms_e"] == pytest.approx([0.25, 0.0])  # NaN seeds are left out of the mean
+    assert best["policy"] == "PPO best (PPO-s2)"
