@@ -25,7 +25,14 @@ from typing import Any
 import controllers
 import nsmooth_envs
 
-from .compare import POLICY_FACTORIES, compare_plant, format_table, next_free_dir, write_results
+from .compare import (
+    POLICY_FACTORIES,
+    compare_plant,
+    controller_factory,
+    format_table,
+    next_free_dir,
+    write_results,  # fmt: skip
+)
 
 __all__ = ["main"]
 
@@ -44,7 +51,7 @@ def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
     for meta in sorted(Path(root).rglob("agent.json")):
         config = json.loads((meta.parent / "config.json").read_text())
         if config["env_id"] == env_id:
-            label = f"{config['algo']}{'-residual' if config.get('residual') else ''}-s{config['seed']}"
+            label = str(meta.parent.relative_to(root))  # the run's folder: unique
             found[label] = lambda env, path=meta.parent: load_agent(path, env)
     return found
 
@@ -56,7 +63,7 @@ def _policies(variants: str | None) -> dict[str, Any]:
     for name in (v.strip() for v in variants.split(",") if v.strip()):
         if name not in controllers.available():
             raise KeyError(name)
-        chosen[name] = lambda env, name=name: controllers.make(name, env)
+        chosen[name] = controller_factory(name)
     return chosen
 
 
@@ -106,8 +113,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         ctrl = controllers.load(path)
 
         def factory(env):
-            if controllers.NominalPlant.from_env(env).obs_names != ctrl.plant.obs_names:
-                raise ValueError("the saved controller was built for another env layout")
+            plant = controllers.NominalPlant.from_env(env)
+            saved = ctrl.plant
+            if (plant.name, plant.dt, plant.obs_names) != (saved.name, saved.dt, saved.obs_names):
+                raise ValueError(f"the saved controller was built for {ctrl.plant.name} at dt = "
+                                 f"{ctrl.plant.dt} s, not {plant.name} at dt = {plant.dt} s")  # fmt: skip
             return ctrl
 
         policies = {path.stem: factory}

@@ -30,9 +30,16 @@ __all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POL
 PolicyFactory = Callable[[Any], Any]
 """``factory(env) -> policy`` (a controller, an SB3 model ...)."""
 
+def controller_factory(name: str) -> PolicyFactory:
+    """``controllers.make(name, env)``; the paper variants in safe mode, so that one diverging
+    env of a Monte-Carlo batch is marked failed (zero torque, flagged) and the others go on."""
+    if name in controllers.VARIANTS:
+        return lambda env: controllers.make(name, env, safe_mode=True)
+    return lambda env: controllers.make(name, env)
+
+
 POLICY_FACTORIES: dict[str, PolicyFactory] = {
-    name: (lambda env, name=name: controllers.make(name, env))
-    for name in [*controllers.VARIANTS, "PID", "CT-PD"]
+    name: controller_factory(name) for name in [*controllers.VARIANTS, "PID", "CT-PD"]
 }
 """The default rows of ``nsmooth compare``: the seven paper variants and two funnel-unaware
 baselines."""
@@ -238,7 +245,8 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
                                      indent=1, default=_json_default, allow_nan=True))  # fmt: skip
     from . import figures
 
-    if all(res.traces for res in results.values() if not res.errors):
+    traced = [res for res in results.values() if res.traces]
+    if traced and all(res.traces for res in results.values() if not res.errors):
         written += figures.paper_figures(out, env_id, results)
     if meta.get("episodes", 1) > 1:
         written.append(figures.montecarlo_figure(out, env_id, results, meta))

@@ -161,6 +161,10 @@ class TrainedAgent(StatefulPolicy):
     def initial_state(self, n: int) -> ArrayState:
         return _AgentState(n)
 
+    def save(self, path: Any, state: Any = None) -> Any:
+        raise TypeError(f"{self.name}: a trained agent is its training folder; load it with "
+                        "agents.train.load_agent(folder)")  # fmt: skip
+
     def _normalise(self, obs: np.ndarray) -> np.ndarray:
         if self.obs_stats is None:
             return obs
@@ -338,7 +342,7 @@ def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
     config = replace(TrainConfig(algo=meta["algo"]), **meta)
     model = getattr(sb3, config.algo).load(path / "model.zip", device="cpu")
     stats = None
-    if (path / "vecnormalize.pkl").exists():
+    if config.normalize_obs and (path / "vecnormalize.pkl").exists():
         import pickle
 
         with (path / "vecnormalize.pkl").open("rb") as f:

@@ -500,10 +500,11 @@ class DSC(StatefulPolicy):
                  self.centres, self.widths, state.w, state.x, state.y, state.rho, state.z2,
                  state.v_prev, state.theta, state.started, u, state.signals, state.fault)  # fmt: skip
         if state.fault.any():
+            observed = np.flatnonzero(state.fault == 1)
+            if observed.size:
+                raise ValueError(f"{self.name}: non-finite observation in env(s) {observed.tolist()}")
             bad = np.flatnonzero(state.fault)
             what = FAULTS[int(state.fault[bad[0]])]
-            if what == "observation":
-                raise ValueError(f"{self.name}: non-finite observation in env(s) {bad.tolist()}")
             if not self.config.safe_mode:
                 raise FloatingPointError(
                     f"{self.name}: controller state {what!r} became non-finite in env(s) "

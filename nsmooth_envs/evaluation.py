@@ -167,7 +167,7 @@ class MetricAccumulator:
         with np.errstate(invalid="ignore", divide="ignore"):
             rms_ss = np.where(self.steps_ss[:, None] > 0,
                               np.sqrt(self.sum_e2_ss / np.maximum(self.steps_ss, 1)[:, None]), np.nan)
-        return {
+        out = {
             "rms_e": np.sqrt(self.sum_e2 / steps),
             "rms_e_ss": rms_ss,
             "max_abs_e_ss": np.where(self.steps_ss[:, None] > 0, self.max_abs_e_ss, np.nan),
@@ -185,6 +185,13 @@ class MetricAccumulator:
             "seconds": self.steps * self.dt,
             "termination_reason": self.reason.copy(),
         }
+        empty = self.steps == 0  # e.g. the policy raised on its first call: nothing measured
+        if empty.any():
+            for key in ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "violation_fraction",
+                        "violation_fraction_ss", "rms_u", "tv_u", "peak_u"):  # fmt: skip
+                out[key] = out[key].astype(np.float64)
+                out[key][empty] = np.nan
+        return out
 
 
 def episode_metrics(trace: dict[str, np.ndarray], dt: float, transient: float = 2.0,
@@ -273,6 +280,12 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
                 errors[int(b)] = message
             acc.mark_failed(acc.active.copy(), message)
             break
+        fault = getattr(state, "fault", None)  # a controller in safe mode flags rows it zeroed
+        if fault is not None and np.any(np.asarray(fault).reshape(-1)[acc.active] != 0):
+            rows = acc.active & (np.asarray(fault).reshape(-1) != 0)
+            for b in np.flatnonzero(rows):
+                errors[int(b)] = "controller fault (non-finite internal state)"
+            acc.mark_failed(rows, "controller fault")
         episode_start = np.zeros(n, dtype=bool)
         obs, _, terminated, truncated, info = env.step(action)
         infos_b = _batched(info, n, vector)

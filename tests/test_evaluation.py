@@ -117,3 +117,20 @@ def test_blf_cesn_wo_reproduces_the_stored_trajectory(plant):
     now = module.trajectory(env_id, len(stored["actions"]))
     np.testing.assert_allclose(now["obs"], stored["obs"], rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(now["actions"], stored["actions"], rtol=1e-9, atol=1e-8)
+
+
+def test_one_diverging_env_fails_alone_in_a_batch():
+    """A controller in safe mode flags the env whose state broke; only that episode fails."""
+    venv = gym.make_vec("BLFPendulum-v0", 3, episode_seconds=0.2)
+    ctrl = controllers.make("BLF-CESN-WO", venv, safe_mode=True)
+
+    class Poisoned:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            action, state = ctrl.predict(obs, state, episode_start)
+            if int(round(obs[0, -1] / 1e-3)) == 50:
+                state.rho[1, 0, 0] = np.nan  # env 1 breaks at its 51st sample
+            return action, state
+
+    m = rollout(Poisoned(), venv).metrics
+    assert m["failed"].tolist() == [False, True, False]
+    assert m["steps"].tolist() == [200, 51, 200]
