@@ -7,6 +7,9 @@
   policy (``montecarlo.png``).
 * ``nsmooth evaluate POLICY --env ID``: one policy (a variant name, a saved controller ``.npz``
   or a trained agent's folder), the same metrics.
+* ``nsmooth sweep``: a grid of scenarios (variant × spread × funnel width × reference × dt,
+  ``--seeds`` episodes each) on ``--backend serial | joblib | ray``, one tidy row per episode
+  in ``OUT/sweep.csv`` (streamed; ``--resume``) and ``OUT/summary.png`` (:mod:`agents.sweep`).
 * ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3; the ``rl`` extra), see
   :mod:`agents.train`; ``nsmooth compare --agents DIR`` adds every trained agent under ``DIR``.
 
@@ -134,25 +137,95 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 1 if any(r["error"] for r in rows) else 0
 
 
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split(",") if x.strip())
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from .compare import ProgressBar
+    from .sweep import SweepSpec, run_sweep, summary_figure
+
+    try:
+        spec = SweepSpec(env_id=args.env, variants=tuple(v.strip() for v in args.variants.split(",")),
+                         spreads=_floats(args.spreads), seeds=args.seeds,
+                         psi_ss_scales=_floats(args.psi_ss_scales),
+                         references=tuple(r.strip() for r in args.references.split(",")),
+                         dts=_floats(args.dts), episode_seconds=args.episode_seconds,
+                         chunk_episodes=args.chunk_episodes)  # fmt: skip
+        spec.validate()
+    except ValueError as exc:
+        print(f"nsmooth sweep: {exc}", file=sys.stderr)
+        return 2
+    bar = ProgressBar(len(spec.chunks()), f"sweep ({args.backend}) chunks")
+    start = time.perf_counter()
+    try:
+        table = run_sweep(spec, args.out, backend=args.backend, jobs=args.jobs, address=args.address,
+                          resume=args.resume, progress=lambda done, _total: bar.update(done))  # fmt: skip
+    except (FileExistsError, ValueError, ConnectionError) as exc:
+        bar.close()
+        print(f"nsmooth sweep: {exc}", file=sys.stderr)
+        return 2
+    bar.close()
+    figure = summary_figure(table, args.out)
+    print(f"{spec.seeds * len(spec.scenarios())} episodes, {len(spec.chunks())} chunks, backend "
+          f"{args.backend}: {time.perf_counter() - start:.1f} s -> {table}, {figure}")
+    return 0
+
+
+def _seed_list(text: str) -> list[int]:
+    """``"0-9"`` or ``"0,3,5"`` → seeds."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        seeds += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"bad --seeds {text!r}")
+    return seeds
+
+
 def _train(args: argparse.Namespace) -> int:
     from .train import TrainConfig, train
 
-    out = args.out or f"results/rl/{args.algo}-{args.env.split('-')[0]}-s{args.seed}"
     try:
-        config = TrainConfig(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=args.seed,
-                             out=out, action_repeat=args.action_repeat, residual=args.residual,
-                             shield_xi=args.shield, lagrangian=args.lagrangian,
-                             param_spread=args.param_spread, reference=args.reference,
-                             eval_every=args.eval_every, progress_bar=args.progress)  # fmt: skip
+        seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
+        configs = []
+        for seed in seeds:
+            default = f"results/rl/{args.algo}-{args.env.split('-')[0]}-s{seed}"
+            out = default if not args.out else (args.out if len(seeds) == 1 else f"{args.out}/s{seed}")
+            configs.append(TrainConfig(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=seed,
+                                       out=out, action_repeat=args.action_repeat, residual=args.residual,
+                                       shield_xi=args.shield, lagrangian=args.lagrangian,
+                                       param_spread=args.param_spread, reference=args.reference,
+                                       eval_every=args.eval_every, progress_bar=args.progress))  # fmt: skip
     except ValueError as exc:
         print(f"nsmooth train: {exc}", file=sys.stderr)
         return 2
     start = time.perf_counter()
-    train(config, resume=args.resume)
-    final = json.loads((Path(out) / "agent.json").read_text())["final"]
+    if len(configs) == 1:
+        train(configs[0], resume=args.resume)
+        summaries = [json.loads((Path(configs[0].out) / "agent.json").read_text())]
+    else:
+        from .sweep import map_backend
+        from .train import train_run
+
+        summaries = list(map_backend(train_run, configs, args.backend, args.jobs, args.address))
     seconds = time.perf_counter() - start
-    print(f"trained {args.algo} on {args.env} for {args.timesteps} steps in {seconds:.0f} s -> {out}; "
-          f"paper scenario: {final}")
+    summaries.sort(key=lambda s: s["config"]["seed"])
+    lines = ["| seed | folder | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for s in summaries:
+        f = s["final"]
+        lines.append(f"| {s['config']['seed']} | {s['config']['out']} | {f['violation_fraction']:.3f} | "
+                     f"{f['violation_fraction_ss']:.3f} | {f['rms_e_ss_1']:.4g} {f['rms_e_ss_2']:.4g} | "
+                     f"{s['train_seconds']:.0f} |")  # fmt: skip
+    if len(configs) > 1:
+        root = Path(args.out or f"results/rl/{args.algo}-{args.env.split('-')[0]}-seeds")
+        root.mkdir(parents=True, exist_ok=True)
+        (root / "summary.md").write_text("\n".join(lines) + "\n")
+    how = args.backend if len(configs) > 1 else "serial"
+    print(f"trained {args.algo} on {args.env}, {len(configs)} run(s) of {args.timesteps} steps in "
+          f"{seconds:.0f} s ({how})")
+    print("\n".join(lines))
     return 0
 
 
@@ -180,6 +253,21 @@ def main(argv: list[str] | None = None) -> int:
     evaluate.add_argument("policy", help="a variant name or a saved controller .npz")
     evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
     common(evaluate)
+    sweep = sub.add_parser("sweep", help="a grid of scenarios, batched, on serial/joblib/ray")
+    sweep.add_argument("--env", default="BLFPendulum-v0")
+    sweep.add_argument("--variants", default="BLF-CESN-WO")
+    sweep.add_argument("--spreads", default="0")
+    sweep.add_argument("--seeds", type=int, default=10, help="episodes (seeds 0..N-1) per scenario")
+    sweep.add_argument("--psi-ss-scales", default="1", help="funnel steady-state width x these")
+    sweep.add_argument("--references", default="paper")
+    sweep.add_argument("--dts", default="0", help="control periods, s (0: the env's)")
+    sweep.add_argument("--episode-seconds", type=float, default=10.0)
+    sweep.add_argument("--chunk-episodes", type=int, default=50, help="episodes per task")
+    sweep.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial")
+    sweep.add_argument("--jobs", type=int, default=None, help="workers (default: all CPUs)")
+    sweep.add_argument("--address", default=None, help="an existing Ray cluster, host:port")
+    sweep.add_argument("--out", default="sweeps/sweep")
+    sweep.add_argument("--resume", action="store_true", help="run only the chunks not yet written")
     train = sub.add_parser("train", help="train an RL baseline (PPO, SAC, TD3)")
     train.add_argument("algo", help="PPO, SAC or TD3")
     train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
@@ -194,10 +282,17 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--reference", default="paper")
     train.add_argument("--eval-every", type=int, default=10_000)
     train.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    train.add_argument("--seeds", default=None, help="several seeds, e.g. 0-9: one folder each")
+    train.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial",
+                       help="with --seeds: run the seeds in parallel")  # fmt: skip
+    train.add_argument("--jobs", type=int, default=None)
+    train.add_argument("--address", default=None, help="an existing Ray cluster")
     train.add_argument("--progress", action="store_true", help="SB3's progress bar")
     args = parser.parse_args(argv)
     if args.command == "train":
         return _train(args)
+    if args.command == "sweep":
+        return _sweep(args)
     if args.command == "compare":
         if not _env_ids(args.plant):
             print(f"nsmooth compare: unknown plant {args.plant!r}; available: all, "

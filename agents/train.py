@@ -334,6 +334,12 @@ def train(config: TrainConfig, resume: bool = False) -> TrainedAgent:
     return agent
 
 
+def train_run(config: TrainConfig) -> dict[str, Any]:
+    """Train one run and return its ``agent.json`` summary (picklable: for joblib / Ray workers)."""
+    train(config)
+    return json.loads((Path(config.out) / "agent.json").read_text())
+
+
 def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
     """The agent :func:`train` wrote to ``path`` (a folder with ``agent.json`` / ``config.json``)."""
     sb3 = _sb3()

@@ -109,3 +109,16 @@ def test_bad_training_config_is_rejected():
         TrainConfig(algo="DQN")
     with pytest.raises(ValueError, match="residual controller"):
         TrainConfig(algo="PPO", residual="BLF-MAGIC")
+
+
+def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, capsys):
+    pytest.importorskip("joblib")
+    from agents.cli import main
+
+    argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "60", "--seeds", "0-1",
+            "--backend", "joblib", "--jobs", "2", "--eval-every", "0", "--out", str(tmp_path / "sac")]  # fmt: skip
+    assert main(argv) == 0
+    for seed in (0, 1):
+        assert (tmp_path / "sac" / f"s{seed}" / "model.zip").exists()
+    summary = (tmp_path / "sac" / "summary.md").read_text()
+    assert summary.count("\n") == 4  # header, rule, two seeds
