@@ -46,7 +46,12 @@ def _env_ids(plant: str) -> list[str]:
 
 def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
     """Every agent ``train`` wrote under ``root`` for ``env_id`` (folders with ``agent.json``)."""
-    if not root or not Path(root).is_dir():
+    if not root or not Path(root).is_dir() or not any(Path(root).rglob("agent.json")):
+        return {}
+    import importlib.util
+
+    if importlib.util.find_spec("stable_baselines3") is None:
+        print(f"(trained agents in {root} need the rl extra, pip install -e '.[rl]': not compared)")
         return {}
     from .train import load_agent
 

@@ -3,10 +3,12 @@
     python benchmarks/train_baselines.py [--seeds 0,1,2] [--out results/rl] [--budget-scale 1]
 
 Budget (2-core machine, one run at a time, ≤ 15 min per algorithm for its three seeds): PPO
-300 k agent steps, SAC and TD3 25 k each (at 100 Hz: 3 M and 0.25 M plant steps), plus one
-residual TD3 over BLF-CESN-WO (seed 0, 25 k). Each run writes its folder (``model.zip``, ``vecnormalize.pkl``,
-``config.json``, ``agent.json``, ``curve.csv``); this script then writes ``curves.png`` (paper-
-scenario violation fraction after 2 s vs. steps, per algorithm and seed), ``summary.md`` and
+300 k agent steps (3 M plant steps at 100 Hz, ~3–4 min a seed), SAC and TD3 10 k each (0.1 M
+plant steps; one gradient step per agent step makes them ~25× slower per step than PPO), plus
+one residual TD3 over BLF-CESN-WO (seed 0, 10 k). Each run writes its folder (``model.zip``,
+``vecnormalize.pkl``, ``config.json``, ``agent.json``, ``curve.csv``); this script then writes
+``curves.png`` (paper-scenario violation fraction after 2 s vs. steps, per algorithm and seed),
+``summary.md`` and
 ``summary.json`` (final metrics, best seed and mean over seeds), and the wall time of each run.
 """
 
@@ -21,7 +23,7 @@ import numpy as np
 
 from agents.train import TrainConfig, train
 
-BUDGET = {"PPO": 300_000, "SAC": 25_000, "TD3": 25_000}
+BUDGET = {"PPO": 300_000, "SAC": 10_000, "TD3": 10_000}
 
 
 def main() -> None:

@@ -116,7 +116,8 @@ def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, caps
     from agents.cli import main
 
     argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "60", "--seeds", "0-1",
-            "--backend", "joblib", "--jobs", "2", "--eval-every", "0", "--out", str(tmp_path / "sac")]  # fmt: skip
+            "--backend", "joblib", "--jobs", "2", "--eval-every", "0",
+            "--out", str(tmp_path / "sac")]
     assert main(argv) == 0
     for seed in (0, 1):
         assert (tmp_path / "sac" / f"s{seed}" / "model.zip").exists()
