@@ -85,7 +85,8 @@ def _compare(args: argparse.Namespace) -> int:
     if args.episodes < 1 or not 0 <= args.randomize < 1:
         print("nsmooth compare: --episodes must be >= 1 and --randomize in [0, 1)", file=sys.stderr)
         return 2
-    out_root = next_free_dir(Path(args.out), args.overwrite)
+    plants = [nsmooth_envs.ENV_IDS[i] for i in _env_ids(args.plant)]
+    out_root = next_free_dir(Path(args.out), args.overwrite, plants)
     if out_root != Path(args.out):
         print(f"({args.out} exists: writing to {out_root}; --overwrite to replace it)")
     command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"

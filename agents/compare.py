@@ -145,7 +145,8 @@ def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: 
 def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """For policies named ``NAME-s<seed>`` (trained agents) with two or more seeds: a row
     ``NAME mean (k seeds)`` averaging every numeric cell, and ``NAME best`` naming the seed
-    with the fewest steady-state violations (then the lowest steady-state RMS)."""
+    that did not fail with the fewest steady-state violations (then the lowest steady-state
+    RMS)."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         head, sep, seed = r["policy"].rpartition("-s")
@@ -166,9 +167,11 @@ def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     np.full(np.shape(values[0]), np.nan)  # fmt: skip
             mean[c] = avg.tolist() if np.ndim(avg) else float(avg)
 
-        def key(m: dict[str, Any]) -> tuple[float, float]:
+        def key(m: dict[str, Any]) -> tuple[float, float, float]:
             frac = m["violation_fraction_ss"]
-            return (1.0 if math.isnan(frac) else frac, float(np.nansum(m["rms_e_ss"])))
+            rms = float(np.sum(m["rms_e_ss"]))
+            frac = 1.0 if math.isnan(frac) else frac
+            return (float(m["failed"]), frac, math.inf if math.isnan(rms) else rms)
 
         best = dict(min(members, key=key))
         best["policy"] = f"{head} best ({best['policy']})"
@@ -212,12 +215,17 @@ def format_table(rows: Sequence[dict[str, Any]], markdown: bool = False) -> str:
     return "\n".join(lines)
 
 
-def next_free_dir(path: Path, overwrite: bool) -> Path:
-    """``path`` if it does not exist (or ``overwrite``), else ``path-2``, ``path-3`` …"""
-    if overwrite or not path.exists():
+def next_free_dir(path: Path, overwrite: bool, parts: Sequence[str] = ()) -> Path:
+    """``path`` if none of ``path/part`` exists (or ``overwrite``), else ``path-2``, ``path-3`` …
+    (``parts``: the sub-folders a run writes, e.g. the plants; empty: ``path`` itself)."""
+
+    def taken(p: Path) -> bool:
+        return any((p / part).exists() for part in parts) if parts else p.exists()
+
+    if overwrite or not taken(path):
         return path
     k = 2
-    while (candidate := path.with_name(f"{path.name}-{k}")).exists():
+    while taken(candidate := path.with_name(f"{path.name}-{k}")):
         k += 1
     return candidate
 
@@ -247,7 +255,14 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
 
     traced = [res for res in results.values() if res.traces]
     if traced and all(res.traces for res in results.values() if not res.errors):
-        written += figures.paper_figures(out, env_id, results)
+        # trained agents: only each algorithm's best seed is drawn (the table has every seed)
+        best = {r["policy"].rsplit(" best (", 1)[1][:-1] for r in rows if " best (" in r["policy"]}
+        heads: dict[str, list[str]] = {}
+        for n in results:
+            head, sep, seed = n.rpartition("-s")
+            heads.setdefault(head if sep and seed.isdigit() else n, []).append(n)
+        only = [n for members in heads.values() for n in members if len(members) == 1 or n in best]
+        written += figures.paper_figures(out, env_id, results, only)
     if meta.get("episodes", 1) > 1:
         written.append(figures.montecarlo_figure(out, env_id, results, meta))
     return written

@@ -51,11 +51,12 @@ def _finish(plt, fig, legend_from, title: str, path: Path, bottom: float) -> Pat
     return path
 
 
-def paper_figures(out: Path, env_id: str, results: dict[str, Rollout]) -> list[Path]:
+def paper_figures(out: Path, env_id: str, results: dict[str, Rollout],
+                  only: list[str] | None = None) -> list[Path]:  # fmt: skip
     """``tracking.png`` (error per joint with the funnel shaded, full run and steady-state zoom)
-    and ``torque.png`` (commanded torque per joint)."""
+    and ``torque.png`` (commanded torque per joint), for the policies in ``only`` (default all)."""
     plt = _plt()
-    names = [n for n, r in results.items() if r.traces]
+    names = [n for n, r in results.items() if r.traces and (only is None or n in only)]
     styles = _styles(names)
     ref = results[names[0]].traces
     t = ref["t"]
@@ -87,7 +88,8 @@ def paper_figures(out: Path, env_id: str, results: dict[str, Rollout]) -> list[P
     for ax in axes[1]:
         ax.set_xlabel("t (s)")
     title = f"{env_id}: tracking error inside the prescribed funnel (paper scenario)"
-    paths.append(_finish(plt, fig, axes[0, 1], title, out / "tracking.png", bottom=0.07))
+    bottom = 0.04 + 0.03 * ((len(names) + 6) // 6)  # room for the legend's rows
+    paths.append(_finish(plt, fig, axes[0, 1], title, out / "tracking.png", bottom=bottom))
 
     fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
     for j in range(2):
@@ -100,7 +102,7 @@ def paper_figures(out: Path, env_id: str, results: dict[str, Rollout]) -> list[P
         ax.grid(alpha=0.3)
     axes[1].set_xlabel("t (s)")
     paths.append(_finish(plt, fig, axes[0], f"{env_id}: control torque (paper scenario)",
-                         out / "torque.png", bottom=0.08))  # fmt: skip
+                         out / "torque.png", bottom=bottom + 0.01))  # fmt: skip
     return paths
 
 

@@ -295,22 +295,34 @@ def summary_figure(table: str | Path, out: str | Path) -> Path:
     rows = read_table(table)
     axes = [a for a in AXES if len({r[a] for r in rows}) > 1] or ["variant"]
     fig, grid = plt.subplots(2, len(axes), figsize=(4.2 * len(axes), 7), squeeze=False)
+    variants = sorted({r["variant"] for r in rows})
+
+    def rate(group: list[dict[str, str]]) -> float:
+        return 100 * float(np.mean([float(r["violation_steps"] or "nan") > 0 for r in group]))
+
+    def rms(group: list[dict[str, str]]) -> float:
+        return float(np.nanmean([0.5 * (float(r["rms_e_ss_1"]) + float(r["rms_e_ss_2"])) for r in group]))
+
     for col, axis in enumerate(axes):
         values = sorted({r[axis] for r in rows}, key=lambda v: (_num(v), v))
-        rate = [100 * np.mean([float(r["violation_steps"] or "nan") > 0 for r in rows if r[axis] == v])
-                for v in values]  # fmt: skip
-        rms = [np.nanmean([0.5 * (float(r["rms_e_ss_1"]) + float(r["rms_e_ss_2"]))
-                           for r in rows if r[axis] == v]) for v in values]  # fmt: skip
         x = np.arange(len(values))
-        grid[0, col].bar(x, rate, color="tab:red")
+        # one line per variant (an axis other than the variant would otherwise mix them)
+        lines = [(None, rows)] if axis == "variant" else [(v, [r for r in rows if r["variant"] == v])
+                                                          for v in variants]  # fmt: skip
+        for label, subset in lines:
+            groups = [[r for r in subset if r[axis] == v] for v in values]
+            grid[0, col].plot(x, [rate(g) if g else np.nan for g in groups], marker="o", label=label)
+            grid[1, col].plot(x, [rms(g) if g else np.nan for g in groups], marker="o", label=label)
         grid[0, col].set_ylabel("episodes leaving the funnel (%)")
-        grid[1, col].plot(x, rms, marker="o")
+        grid[0, col].set_ylim(-3, 103)
         grid[1, col].set_ylabel("mean RMS error after transient (rad)")
         grid[1, col].set_yscale("log")
         for row in range(2):
             grid[row, col].set_xticks(x, values, rotation=30, fontsize=8)
             grid[row, col].set_xlabel(axis)
             grid[row, col].grid(alpha=0.3)
+        if axis != "variant":
+            grid[0, col].legend(fontsize=8)
     fig.suptitle(f"sweep: {len(rows)} episodes", fontsize=12)
     fig.tight_layout()
     path = Path(out) / "summary.png"

@@ -343,6 +343,9 @@ def train_run(config: TrainConfig) -> dict[str, Any]:
 def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
     """The agent :func:`train` wrote to ``path`` (a folder with ``agent.json`` / ``config.json``)."""
     sb3 = _sb3()
+    import torch
+
+    torch.set_num_threads(1)  # one small MLP forward pass per call: threads only add overhead
     path = Path(path)
     meta = json.loads((path / "config.json").read_text())
     config = replace(TrainConfig(algo=meta["algo"]), **meta)
