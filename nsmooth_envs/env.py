@@ -20,8 +20,8 @@ from .references import Reference
 
 __all__ = ["TrackingEnv", "obs_index", "DEFAULT_DT", "DEFAULT_SUBSTEPS"]
 
-# 1 kHz is the paper's servo rate and the rate at which SPEC [A11]'s half-sample-predicted BLF
-# controller held the funnel in the scratch study; the controllers issue measures it.
+# 1 kHz is the paper's servo rate; BLF-CESN-WO as discretised in controllers.dsc holds the funnel
+# up to 2 ms on the pendulum and 3 ms on the arm (benchmarks/controller_claims.py --only rate).
 DEFAULT_DT = {"pendulum": 1e-3, "scorbot": 1e-3}
 # RK4 steps per control period: two match solve_ivp (DOP853, rtol 1e-10) to < 1e-6 rad over
 # 2 s on both plants (measured 4.9e-7 / 4.5e-7 rad; one step gives 2.9e-6 / 1.4e-6), see
