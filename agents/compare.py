@@ -21,7 +21,6 @@ import gymnasium as gym
 import numpy as np
 
 import controllers
-import nsmooth_envs
 from nsmooth_envs.evaluation import Rollout, rollout
 
 __all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
@@ -274,8 +273,3 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     raise TypeError(f"cannot write {type(value).__name__} to JSON")
-
-
-def plant_of(env_id: str) -> str:
-    """``"pendulum"`` / ``"scorbot"`` for a registered id."""
-    return nsmooth_envs.ENV_IDS[env_id]

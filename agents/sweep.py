@@ -22,7 +22,6 @@ import itertools
 import math
 import os
 import socket
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
 from functools import partial
@@ -113,7 +112,7 @@ def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> l
     """Run one task (picklable: what the joblib and Ray workers call); one row per episode."""
     import gymnasium as gym
 
-    import nsmooth_envs
+    import nsmooth_envs  # noqa: F401  (registers the ids in a fresh worker process)
     from nsmooth_envs.evaluation import rollout
 
     from .compare import controller_factory
@@ -133,7 +132,6 @@ def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> l
         result = rollout(policy, env, seed=seed0, transient=spec.transient)
     finally:
         env.close()
-    assert nsmooth_envs.ENV_IDS  # the ids are registered in the worker
     rows = []
     for k in range(n):
         m = result.metrics
@@ -336,9 +334,3 @@ def _num(v: str) -> float:
         return float(v)
     except ValueError:
         return math.inf
-
-
-def timed(fn: Callable, *args: Any, **kwargs: Any) -> tuple[Any, float]:
-    """``(fn(*args, **kwargs), wall seconds)``."""
-    start = time.perf_counter()
-    return fn(*args, **kwargs), time.perf_counter() - start

@@ -19,7 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ import controllers
 import nsmooth_envs
 from controllers.base import ArrayState, NominalPlant, StatefulPolicy
 from nsmooth_envs.evaluation import rollout
+from nsmooth_envs.funnel import xi
 
 from .wrappers import ActionRepeat, LagrangianPenalty, ResidualAction
 
@@ -156,7 +157,8 @@ class TrainedAgent(StatefulPolicy):
         self.residual = controllers.make(config.residual, plant) if config.residual else None
         u_max = plant.torque_limit
         self._scale = config.residual_scale * u_max if self.residual is not None else u_max
-        self._xi_cols = None
+        names = plant.obs_names  # e, upper, lower per joint: the shield's ξ from the observation
+        self._funnel_cols = [[names.index(f"{f}_{i}") for i in range(2)] for f in ("e", "upper", "lower")]
 
     def initial_state(self, n: int) -> ArrayState:
         return _AgentState(n)
@@ -183,17 +185,11 @@ class TrainedAgent(StatefulPolicy):
             base, _ = self.residual.predict(obs, episode_start=reset)
             residual = torque
             if self.config.shield_xi is not None:
-                residual = np.where(self._xi(obs).max(axis=1, keepdims=True) > self.config.shield_xi,
-                                    0.0, residual)  # fmt: skip
+                e, upper, lower = (obs[:, c] for c in self._funnel_cols)
+                ratio = xi(e, upper, lower)
+                residual = np.where(ratio.max(axis=1, keepdims=True) > self.config.shield_xi, 0.0, residual)
             torque = base + residual
         return np.clip(torque, -self.plant.torque_limit, self.plant.torque_limit)
-
-    def _xi(self, obs: np.ndarray) -> np.ndarray:
-        names = self.plant.obs_names
-        e = obs[:, [names.index("e_0"), names.index("e_1")]]
-        upper = obs[:, [names.index("upper_0"), names.index("upper_1")]]
-        lower = obs[:, [names.index("lower_0"), names.index("lower_1")]]
-        return e / np.where(e >= 0, upper, lower)
 
 
 def _sb3():
@@ -348,16 +344,13 @@ def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
     torch.set_num_threads(1)  # one small MLP forward pass per call: threads only add overhead
     path = Path(path)
     meta = json.loads((path / "config.json").read_text())
-    config = replace(TrainConfig(algo=meta["algo"]), **meta)
+    config = TrainConfig(**meta)
     model = getattr(sb3, config.algo).load(path / "model.zip", device="cpu")
     stats = None
     if config.normalize_obs and (path / "vecnormalize.pkl").exists():
         import pickle
 
         with (path / "vecnormalize.pkl").open("rb") as f:
-            vn = pickle.load(f)
-        stats = (vn.obs_rms.mean, vn.obs_rms.var, vn.clip_obs, vn.epsilon)
+            stats = _obs_stats(pickle.load(f))
     plant = NominalPlant.from_env(env if env is not None else gym.make(config.env_id))
-    if plant.dt * config.action_repeat <= 0:
-        raise ValueError("bad control period")
     return TrainedAgent(model, config, plant, stats, name=f"{config.algo}-s{config.seed}")

@@ -23,52 +23,41 @@ import numpy as np
 
 import controllers
 import nsmooth_envs
+from nsmooth_envs.evaluation import rollout
+
+
+class _SaturationCount:
+    """Wraps a controller and counts, per env, the steps whose torque sits on the bound (the one
+    figure :mod:`nsmooth_envs.evaluation` has no metric for). An env stops counting once it
+    has been autoreset (its time is 0 again after the first call)."""
+
+    def __init__(self, ctrl, n: int, u_max: float) -> None:
+        self.ctrl, self.u_max = ctrl, u_max
+        self.steps = np.zeros(n, dtype=int)
+        self.done = np.zeros(n, dtype=bool)
+        self.calls = 0
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        action, state = self.ctrl.predict(obs, state, episode_start)
+        if self.calls:
+            self.done |= obs[:, -1] == 0.0
+        self.calls += 1
+        self.steps += (np.abs(action) >= self.u_max * (1 - 1e-9)).any(axis=1) & ~self.done
+        return action, state
 
 
 def closed_loop(env_id: str, name: str, n: int = 1, seed: int = 0, options: dict | None = None,
                 env_kwargs: dict | None = None, **overrides) -> dict:  # fmt: skip
-    """``n`` episodes of ``name`` at once; stops at the first done of each env."""
+    """``n`` episodes of ``name`` at once through :func:`~nsmooth_envs.evaluation.rollout` (its
+    metrics), plus the count of saturated steps."""
     env = gym.make_vec(env_id, n, **(env_kwargs or {}))
-    ctrl = controllers.make(name, env, **overrides)
-    obs, _ = env.reset(seed=seed, options=options)
-    steps = env.unwrapped.episode_steps
-    dt = env.unwrapped.dt
-    u_max = env.unwrapped.nominal_params.torque_limit
-    alive = np.ones(n, bool)
-    length = np.full(n, steps)
-    viol_steps = np.zeros(n, int)
-    first_exit = np.full(n, np.nan)
-    max_xi = np.zeros((n, 2))
-    peak = np.zeros(n)
-    saturated = np.zeros(n, int)
-    sq, sq_late, n_late = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
-    failed = np.zeros(n, bool)
-    late_from = int(round(2.0 / dt))
-    for k in range(steps):
-        action, _ = ctrl.predict(obs)
-        obs, _, term, trunc, info = env.step(action)
-        a = alive
-        v = info["violation"].any(axis=1) & a
-        viol_steps += v
-        first_exit[v & np.isnan(first_exit)] = (k + 1) * dt
-        max_xi[a] = np.maximum(max_xi[a], info["xi"][a])
-        peak[a] = np.maximum(peak[a], np.abs(action[a]).max(axis=1))
-        saturated += (np.abs(action) >= u_max * (1 - 1e-9)).any(axis=1) & a
-        e2 = info["tracking_error"] ** 2
-        sq[a] += e2[a]
-        if k >= late_from:
-            sq_late[a] += e2[a]
-            n_late += a
-        failed |= term & a
-        done = (term | trunc) & a
-        length[done] = k + 1
-        alive = alive & ~done
-        if not alive.any():
-            break
-    return {"violation_steps": viol_steps, "first_exit": first_exit, "max_xi": max_xi, "peak": peak,
-            "saturated_steps": saturated, "rms": np.sqrt(sq / length[:, None]),
-            "rms_after_2s": np.sqrt(sq_late / np.maximum(n_late, 1)[:, None]), "failed": failed,
-            "length": length, "dt": dt}  # fmt: skip
+    policy = _SaturationCount(controllers.make(name, env, **overrides), n,
+                              env.unwrapped.nominal_params.torque_limit)  # fmt: skip
+    m = rollout(policy, env, seed=seed, options=options).metrics
+    return {"violation_steps": m["violation_steps"], "first_exit": m["first_exit_s"],
+            "max_xi": m["max_xi"], "peak": m["peak_u"].max(axis=1), "saturated_steps": policy.steps,
+            "rms": m["rms_e"], "rms_after_2s": m["rms_e_ss"], "failed": m["failed"],
+            "length": m["steps"], "dt": env.unwrapped.dt}  # fmt: skip
 
 
 def _fmt(a) -> str:

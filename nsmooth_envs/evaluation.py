@@ -120,14 +120,8 @@ class MetricAccumulator:
         self.sum_u2 = np.zeros((n, 2))
         self.tv_u = np.zeros((n, 2))
         self.peak_u = np.zeros((n, 2))
-        self._u_prev = np.full((n, 2), np.nan)
+        self._u_prev = np.zeros((n, 2))  # the reset torque: the first step's variation counts from 0
         self.active = np.ones(n, dtype=bool)
-
-    def start(self, info: dict[str, Any], rows: np.ndarray | None = None) -> None:
-        """The reset ``info``: sets the torque the first step's variation is counted from (the
-        reset torque is zero)."""
-        rows = slice(None) if rows is None else rows
-        self._u_prev[rows] = 0.0
 
     def update(self, info: dict[str, Any], terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
         """Count one env step of every active row; rows whose episode ended become inactive.
@@ -199,7 +193,6 @@ def episode_metrics(trace: dict[str, np.ndarray], dt: float, transient: float = 
     """Metrics of one recorded episode ``{"e", "xi", "violation", "u": (T, 2)}`` (steps 1…T),
     through the same :class:`MetricAccumulator` the rollouts use."""
     acc = MetricAccumulator(1, dt, transient)
-    acc.start({"commanded_torque": np.zeros((1, 2))})
     steps = len(trace["e"])
     for k in range(steps):
         last = k == steps - 1
@@ -257,10 +250,8 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
     inner = env.unwrapped
     dt = float(inner.dt)
     total = inner.episode_steps if max_steps is None else int(max_steps)
-    obs, info = env.reset(seed=seed, options=options)
+    obs, _ = env.reset(seed=seed, options=options)
     acc = MetricAccumulator(n, dt, transient)
-    infos_b = _batched(info, n, vector)
-    acc.start(infos_b)
     traces = _new_traces(total, n) if record else {}
     errors: dict[int, str] = {}
     state, episode_start = None, np.ones(n, dtype=bool)
@@ -288,7 +279,7 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
             acc.mark_failed(rows, "controller fault")
         episode_start = np.zeros(n, dtype=bool)
         obs, _, terminated, truncated, info = env.step(action)
-        infos_b = _batched(info, n, vector)
+        infos_b = _batched(info, vector)
         if record:
             _record(traces, k, infos_b, np.atleast_2d(obs), q_cols, yd_cols, dt)
         acc.update(infos_b, np.atleast_1d(terminated), np.atleast_1d(truncated) | (k == total - 1))
@@ -302,11 +293,11 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
     return Rollout(metrics, traces, errors, dt)
 
 
-def _batched(info: dict[str, Any], n: int, vector: bool) -> dict[str, Any]:
+def _batched(info: dict[str, Any], vector: bool) -> dict[str, Any]:
+    """A single env's ``info`` with a leading batch axis of one (a vector env's as it is)."""
     if vector:
         return info
-    batched = {k: np.asarray(v)[None] for k, v in info.items() if not k.startswith("_")}
-    return batched
+    return {k: np.asarray(v)[None] for k, v in info.items() if not k.startswith("_")}
 
 
 def _new_traces(total: int, n: int) -> dict[str, np.ndarray]:
