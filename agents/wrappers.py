@@ -15,16 +15,24 @@ Stack used by :mod:`agents.train`, innermost first:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 
 __all__ = ["ActionRepeat", "ResidualAction", "LagrangianPenalty"]
 
 
 class ActionRepeat(gym.Wrapper):
     """Repeat each action ``k`` times; the episode may end inside the repeat.
+
+    Where only Gymnasium's bookkeeping wrappers (``OrderEnforcing`` after reset,
+    ``PassiveEnvChecker`` after its first step) stand between this wrapper and a
+    :class:`~nsmooth_envs.env.TrackingEnv`, the repeat runs in one kernel call
+    (``TrackingEnv.step_held``), with bitwise the result of the loop; otherwise (a
+    :class:`ResidualAction` inside, another env) it loops over ``step``.
 
     :param k: plant steps per agent step (≥ 1)
     """
@@ -34,8 +42,30 @@ class ActionRepeat(gym.Wrapper):
             raise ValueError(f"action repeat must be >= 1, got {k}")
         super().__init__(env)
         self.k = int(k)
+        self._held: Callable | None = None
+
+    def _held_step(self) -> Callable | None:
+        """``TrackingEnv.step_held`` if calling it skips nothing that would act on this step.
+
+        Once found it stays valid: the bookkeeping wrappers only act before the first reset
+        and on the first step."""
+        if self._held is not None:
+            return self._held
+        env = self.env
+        while isinstance(env, gym.Wrapper):
+            if isinstance(env, OrderEnforcing) and env.has_reset:
+                env = env.env
+            elif isinstance(env, PassiveEnvChecker) and env.checked_step:
+                env = env.env
+            else:
+                return None
+        self._held = getattr(env, "step_held", None)
+        return self._held
 
     def step(self, action: Any):
+        held = self._held_step()
+        if held is not None:
+            return held(action, self.k)
         total, cost, steps = 0.0, 0.0, 0
         for _ in range(self.k):
             obs, reward, terminated, truncated, info = self.env.step(action)

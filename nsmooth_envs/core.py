@@ -67,12 +67,18 @@ _NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time
 
 
 @jit_inline
-def _observe_row(plant, x, t, u, p, ref_kind, ref, fun, branch, noise, obs, info):
-    """Observation and funnel/friction info of one env at time ``t`` for torque ``u``."""
+def _observe_row(plant, x, t, u, p, ref_kind, ref0, ref1, fun, branch, noise, obs, info):
+    """Observation and funnel/friction info of one env at time ``t`` for torque ``u``.
+
+    Every argument is a whole 1-D array (``fun`` is the ``(2, 4)`` funnel row flattened): a
+    view per row costs an atomic reference count on the shared batch array, which is what
+    kept two threads from being faster than one (benchmarks/env_throughput.py).
+    """
     for i in range(2):
-        yd, yd_dot, yd_ddot = evaluate_reference(ref_kind, ref[i], t)
-        f = fun[i]
-        upper, lower, upper_dot, lower_dot = bounds(t, branch[i], f[0], f[1], f[2], f[3])
+        yd, yd_dot, yd_ddot = evaluate_reference(ref_kind, ref0 if i == 0 else ref1, t)
+        f = 4 * i
+        upper, lower, upper_dot, lower_dot = bounds(t, branch[i], fun[f], fun[f + 1], fun[f + 2],
+                                                    fun[f + 3])  # fmt: skip
         q_meas, v_meas = x[i] + noise[i], x[2 + i] + noise[2 + i]
         o = i * _NF
         obs[o], obs[o + 1], obs[o + 2], obs[o + 3], obs[o + 4] = q_meas, v_meas, yd, yd_dot, yd_ddot
@@ -89,19 +95,20 @@ def _observe_row(plant, x, t, u, p, ref_kind, ref, fun, branch, noise, obs, info
 
 
 @jit_inline
-def _step_row(plant, x, steps, b, u, p, dt, substeps, n_steps, ref_kind, ref, fun, branch,
-              noise_std, noise_buf, noise_pos, terminate_on_violation, obs, info, work):  # fmt: skip
-    """One control period of row ``b`` (inlined into :func:`_step_rows`).
+def _step_row(plant, x, steps, b, u, p, dt, substeps, n_steps, ref_kind, ref0, ref1, fun, branch,
+              noise_std, noise_buf, noise_pos, terminate_on_violation, obs, info, stage, total,
+              previous, u_sat, noise):  # fmt: skip
+    """One control period of row ``b`` (inlined into :func:`_step_rows`) on its local copies.
 
-    :param work: scratch ``(5, NX)``: RK4 stage and sum, the previous state, torque, noise
+    :param stage, total, previous, u_sat, noise: scratch: RK4 stage and sum, the previous
+        state, the saturated torque, the measurement noise
     """
-    previous, u_sat, noise = work[2], work[3], work[4]
     u_max, q_max = p[plant[3]], p[plant[3] + 1]
     for i in range(2):
         u_sat[i] = min(max(u[i], -u_max), u_max)
     for i in range(NX):
         previous[i] = x[i]
-    rk4_row(plant[0], x, u_sat, p, dt / substeps, substeps, work[0], work[1])
+    rk4_row(plant[0], x, u_sat, p, dt / substeps, substeps, stage, total)
     steps[b] += 1
     status = _OK
     for i in range(NX):
@@ -119,7 +126,8 @@ def _step_row(plant, x, steps, b, u, p, dt, substeps, n_steps, ref_kind, ref, fu
         for i in range(4):
             noise[i] = noise_buf[b, k, i] * noise_std[i // 2]
         noise_pos[b] = k + 1
-    _observe_row(plant, x, steps[b] * dt, u_sat, p, ref_kind, ref, fun, branch, noise, obs, info)
+    _observe_row(plant, x, steps[b] * dt, u_sat, p, ref_kind, ref0, ref1, fun, branch, noise, obs,
+                 info)
     reward = -EFFORT_WEIGHT * 0.5 * ((u_sat[0] / u_max) ** 2 + (u_sat[1] / u_max) ** 2)
     for i in range(2):
         if info[_VIOL + i] > 0.0:
@@ -136,19 +144,62 @@ def _step_row(plant, x, steps, b, u, p, dt, substeps, n_steps, ref_kind, ref, fu
 
 @jit
 def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, ref, fun, branch,
-               noise_std, noise_buf, noise_pos, active, terminate_on_violation, obs, info):  # fmt: skip
-    """One control period for the active rows in ``[lo, hi)``; returns the first row with a
-    non-finite action (then nothing is modified), or -1."""
+               noise_std, noise_buf, noise_pos, active, terminate_on_violation, repeat, held,
+               obs, info):  # fmt: skip
+    """``repeat`` control periods under the same action for the active rows in ``[lo, hi)``;
+    returns the first row with a non-finite action (then nothing is modified), or -1.
+
+    A row's repeat stops early at the step that terminates or truncates its episode. Its info
+    row is the last step's, except that reward and cost are the sums over the steps taken;
+    ``held[b]`` is how many were taken.
+    """
     for b in range(lo, hi):
         if active[b] and not (math.isfinite(u[b, 0]) and math.isfinite(u[b, 1])):
             return b
-    work = np.empty((5, NX))
+    # Each row is copied into these thread-local arrays, stepped, and copied back (see
+    # _observe_row for why there are no per-row views).
+    xr, ur, pr, br, funr = np.empty(NX), np.empty(2), np.empty(p.shape[1]), np.empty(2), np.empty(8)
+    ref0, ref1 = np.empty(ref.shape[2]), np.empty(ref.shape[2])
+    obsr, infor = np.empty(obs.shape[1]), np.empty(info.shape[1])
+    stage, total, previous = np.empty(NX), np.empty(NX), np.empty(NX)
+    u_sat, noise = np.empty(2), np.empty(4)
     for b in range(lo, hi):
-        if active[b]:
-            _step_row(plant, x[b], steps, b, u[b], p[b], dt, substeps, n_steps, ref_kind, ref[b],
-                      fun[b], branch[b], noise_std, noise_buf, noise_pos,
-                      terminate_on_violation, obs[b], info[b], work)  # fmt: skip
+        if not active[b]:
+            continue
+        _load_row(b, x, u, p, ref, fun, branch, xr, ur, pr, ref0, ref1, funr, br)
+        reward, cost, taken = 0.0, 0.0, 0
+        for _ in range(repeat):
+            _step_row(plant, xr, steps, b, ur, pr, dt, substeps, n_steps, ref_kind, ref0, ref1,
+                      funr, br, noise_std, noise_buf, noise_pos, terminate_on_violation, obsr,
+                      infor, stage, total, previous, u_sat, noise)  # fmt: skip
+            reward += infor[_REWARD]
+            cost += infor[_COST]
+            taken += 1
+            if infor[_STATUS] != _OK or steps[b] >= n_steps:
+                break
+        infor[_REWARD], infor[_COST], held[b] = reward, cost, taken
+        for i in range(NX):
+            x[b, i] = xr[i]
+        for i in range(obsr.shape[0]):
+            obs[b, i] = obsr[i]
+        for i in range(infor.shape[0]):
+            info[b, i] = infor[i]
     return -1
+
+
+@jit_inline
+def _load_row(b, x, u, p, ref, fun, branch, xr, ur, pr, ref0, ref1, funr, br):
+    """Copy row ``b`` of the batch arrays into the local arrays (no views, see _observe_row)."""
+    for i in range(NX):
+        xr[i] = x[b, i]
+    for i in range(pr.shape[0]):
+        pr[i] = p[b, i]
+    for i in range(ref0.shape[0]):
+        ref0[i], ref1[i] = ref[b, 0, i], ref[b, 1, i]
+    for i in range(2):
+        ur[i], br[i] = u[b, i], branch[b, i]
+        for k in range(4):
+            funr[4 * i + k] = fun[b, i, k]
 
 
 @jit
@@ -161,8 +212,8 @@ def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std,
             for i in range(4):
                 noise[i] = noise_buf[b, noise_pos[b], i] * noise_std[i // 2]
             noise_pos[b] += 1
-        _observe_row(plant, x[b], steps[b] * dt, zero, p[b], ref_kind, ref[b], fun[b],
-                     branch[b], noise, obs[b], info[b])  # fmt: skip
+        _observe_row(plant, x[b], steps[b] * dt, zero, p[b], ref_kind, ref[b, 0], ref[b, 1],
+                     fun[b].reshape(8), branch[b], noise, obs[b], info[b])  # fmt: skip
         info[b, _REWARD] = 0.0
         info[b, _STATUS] = _OK
 
@@ -330,19 +381,43 @@ class TrackingCore:
         return np.empty((self.n, len(OBS_NAMES))), np.empty((self.n, _NI))
 
     def step(self, action: np.ndarray, active: np.ndarray | None, obs: np.ndarray,
-             info: np.ndarray) -> None:  # fmt: skip
-        """Advance the ``active`` rows (all when None) by one control period."""
+             info: np.ndarray, repeat: int = 1) -> np.ndarray:  # fmt: skip
+        """Advance the ``active`` rows (all when None) by ``repeat`` control periods under the
+        same action (each row stopping at the end of its episode).
+
+        ``repeat = k`` gives bitwise what ``k`` calls with ``repeat = 1`` give, in one kernel
+        call (action repeat for RL, without ``k`` trips through Python). ``info``'s reward and
+        cost columns are then the sums over the steps taken, the rest the last step's.
+
+        :return: the number of control periods each row took, ``(n,)``
+        """
         u = np.asarray(action, dtype=np.float64)
         if u.size != 2 * self.n:
             raise ValueError(f"action must have shape {(self.n, 2) if self.n > 1 else (2,)} "
                              f"(commanded torques, N·m), got shape {u.shape}")  # fmt: skip
+        if int(repeat) != repeat or repeat < 1:
+            raise ValueError(f"repeat must be a positive integer, got {repeat!r}")
         u = u.reshape(self.n, 2)
+        active = self._all if active is None else active
+        held = np.zeros(self.n, dtype=np.int64)
+        if self._noisy and repeat > 1:  # the noise buffer is refilled between periods
+            reward, cost = np.zeros(self.n), np.zeros(self.n)
+            running = active.copy()
+            for _ in range(int(repeat)):
+                self.step(u, running, obs, info)
+                reward[running] += info[running, _REWARD]
+                cost[running] += info[running, _COST]
+                held[running] += 1
+                running &= (info[:, _STATUS] == _OK) & (self.steps < self.n_steps)
+                if not running.any():
+                    break
+            info[active, _REWARD], info[active, _COST] = reward[active], cost[active]
+            return held
         if self._noisy:
             refill = np.flatnonzero(self.noise_pos >= _NOISE_CHUNK)
             for b in refill:
                 self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
             self.noise_pos[refill] = 0
-        active = self._all if active is None else active
         if self.n > 1:  # threads may split the batch: check every action before any row moves
             bad_rows = np.flatnonzero(active & ~np.isfinite(u).all(axis=1))
             bad = int(bad_rows[0]) if bad_rows.size else -1
@@ -350,9 +425,11 @@ class TrackingCore:
             bad = max(run_rows(_step_rows, self.n, self._plant_info, self.x, self.steps, u,
                                self.p, self.dt, self.substeps, self.n_steps, self.reference.kind,
                                self.ref, self.fun, self.branch, self.noise_std, self.noise_buf,
-                               self.noise_pos, active, self.terminate_on_violation, obs, info))  # fmt: skip
+                               self.noise_pos, active, self.terminate_on_violation, int(repeat),
+                               held, obs, info))  # fmt: skip
         if bad >= 0:
             where = f" of env {bad}" if self.n > 1 else ""
             raise ValueError(
                 f"action{where} must be finite, got {u[bad].tolist()}; the state is unchanged"
             )
+        return held

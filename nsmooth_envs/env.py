@@ -240,16 +240,31 @@ class TrackingEnv(TaskAttributes, gym.Env):
         return obs[0], _info_from_row(info[0])
 
     def step(self, action: Any):
+        return self.step_held(action, 1)
+
+    def step_held(self, action: Any, repeat: int):
+        """Hold ``action`` for ``repeat`` control periods in one kernel call, stopping early
+        where the episode ends: action repeat for RL without ``repeat`` trips through Python.
+
+        Returns what ``repeat`` calls of :meth:`step` would, folded the way
+        ``agents.wrappers.ActionRepeat`` folds them (bitwise): the last observation, the mean
+        reward over the periods taken, and the last ``info`` with ``cost`` summed over them.
+
+        :param action: commanded torques ``(2,)``, N·m
+        :param repeat: control periods to hold it (≥ 1)
+        :return: ``(obs, reward, terminated, truncated, info)``
+        """
         core = self._core
         obs, block = core.new_buffers()
-        core.step(action, None, obs, block)
+        taken = int(core.step(action, None, obs, block, repeat)[0])
         row = block[0]
         self._last_info_row = row
         info = _info_from_row(row)
         status = int(row[STATUS_COL])
         if status:
             info["termination_reason"] = TERMINATION_REASONS[status]
-        return obs[0], float(row[REWARD_COL]), status != 0, bool(core.steps[0] >= core.n_steps), info
+        reward = float(row[REWARD_COL]) / taken  # x / 1 == x: step() is step_held(a, 1)
+        return obs[0], reward, status != 0, bool(core.steps[0] >= core.n_steps), info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -37,6 +37,44 @@ def test_action_repeat_averages_reward_and_sums_cost():
         ActionRepeat(base, 0)
 
 
+def _looped_repeat(env, action, k):
+    """ActionRepeat's fold written out: what the one-kernel repeat must equal bitwise."""
+    total, cost, steps = 0.0, 0.0, 0
+    for _ in range(k):
+        obs, reward, terminated, truncated, info = env.step(action)
+        steps += 1
+        total += reward
+        cost += info["cost"]
+        if terminated or truncated:
+            break
+    return obs, total / steps, terminated, truncated, {**info, "cost": cost}
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"episode_seconds": 0.0235},  # truncation inside a repeat
+    {"episode_seconds": 0.5, "terminate_on_violation": True},  # termination inside a repeat
+    {"episode_seconds": 0.0235, "obs_noise": 0.01, "param_spread": 0.2},  # noise refills
+])  # fmt: skip
+def test_held_action_repeat_equals_the_step_loop_bitwise(kwargs):
+    held, looped = ActionRepeat(gym.make("BLFPendulum-v0", **kwargs), 7), gym.make("BLFPendulum-v0", **kwargs)
+    rng = np.random.default_rng(1)
+    ends = 0
+    for episode in range(2):
+        held.reset(seed=episode)
+        looped.reset(seed=episode)
+        for _ in range(400):
+            action = rng.uniform(-60.0, 60.0, 2) if "obs_noise" in kwargs else np.zeros(2)
+            a, b = held.step(action), _looped_repeat(looped, action, 7)
+            assert np.array_equal(a[0], b[0]) and a[1:4] == b[1:4]
+            assert a[4].keys() == b[4].keys()
+            assert all(np.array_equal(a[4][key], b[4][key]) for key in a[4])
+            if a[2] or a[3]:
+                ends += 1
+                break
+    assert ends == 2
+    assert held._held_step() is not None  # the comparison ran through the one-kernel path
+
+
 def test_residual_with_zero_action_is_the_controller_and_the_shield_drops_the_residual():
     env = gym.make("BLFPendulum-v0")
     alone = rollout(controllers.make("BLF-CESN-WO", env), env, max_steps=300, record=True)
