@@ -74,8 +74,10 @@ def _observe_row(plant, x, t, u, p, ref_kind, ref0, ref1, fun, branch, noise, ob
     view per row costs an atomic reference count on the shared batch array, which is what
     kept two threads from being faster than one (benchmarks/env_throughput.py).
     """
+    ref_0 = evaluate_reference(ref_kind, ref0, t)
+    ref_1 = evaluate_reference(ref_kind, ref1, t)
     for i in range(2):
-        yd, yd_dot, yd_ddot = evaluate_reference(ref_kind, ref0 if i == 0 else ref1, t)
+        yd, yd_dot, yd_ddot = ref_0 if i == 0 else ref_1
         f = 4 * i
         upper, lower, upper_dot, lower_dot = bounds(t, branch[i], fun[f], fun[f + 1], fun[f + 2],
                                                     fun[f + 3])  # fmt: skip
@@ -359,18 +361,25 @@ class TrackingCore:
         q0 = self._per_row(options.get("q0", self.plant.q0), "q0")
         qdot0 = self._per_row(options.get("qdot0", (0.0, 0.0)), "qdot0")
         n_random = int(self._spread_mask.sum())
-        for b in rows:
-            rng = self.rngs[b]
-            p = base.copy()
-            if spread > 0:
-                p[self._spread_mask] *= 1.0 + spread * rng.uniform(-1.0, 1.0, n_random)
-            ref = self._sample_reference(rng)
-            self.x[b], self.branch[b] = self._initial_state(q0[b], qdot0[b], ref)
-            self.p[b], self.ref[b] = p, ref
-            self.steps[b] = 0
-            if self._noisy:
-                self.noise_buf[b] = rng.standard_normal((_NOISE_CHUNK, 4))
-                self.noise_pos[b] = 0
+        self.p[rows], self.steps[rows] = base, 0
+        # One start for every row when nothing about it is drawn or given per env (autoreset of
+        # a large batch would otherwise pay the per-row Python below on every step).
+        shared = self._fixed_ref is not None and q0.strides[0] == 0 and qdot0.strides[0] == 0
+        if shared:
+            self.x[rows], self.branch[rows] = self._initial_state(q0[0], qdot0[0], self._fixed_ref)
+            self.ref[rows] = self._fixed_ref
+        if spread > 0 or self._noisy or not shared:
+            for b in rows:  # each env draws from its own generator, in the single env's order
+                rng = self.rngs[b]
+                if spread > 0:
+                    self.p[b, self._spread_mask] *= 1.0 + spread * rng.uniform(-1.0, 1.0, n_random)
+                if not shared:
+                    ref = self._sample_reference(rng)
+                    self.x[b], self.branch[b] = self._initial_state(q0[b], qdot0[b], ref)
+                    self.ref[b] = ref
+                if self._noisy:
+                    self.noise_buf[b] = rng.standard_normal((_NOISE_CHUNK, 4))
+                    self.noise_pos[b] = 0
         _observe_rows(self._plant_info, self.x, self.steps, self.dt, self.p, self.reference.kind,
                       self.ref, self.fun, self.branch, self.noise_std, self.noise_buf,
                       self.noise_pos, np.asarray(rows, dtype=np.int64), obs, info)  # fmt: skip

@@ -8,9 +8,12 @@ second, scalar copy of the physics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from ._compile import jit, jit_inline
 from .params import layout
@@ -29,6 +32,29 @@ __all__ = [
 # exp(-(v/vs)^2) underflows for |v| > ~27 vs; numpy's exp is ~17x slower on underflow, and
 # exp(-50) ~ 2e-22 is already zero next to Tc (SPEC §1).
 _EXP_FLOOR = -50.0
+_EXP_AT_FLOOR = math.exp(_EXP_FLOOR)
+
+
+def floored_exp(x):
+    """``exp(max(x, -50))`` (SPEC §1's clamp), elementwise."""
+    return np.exp(np.maximum(x, _EXP_FLOOR))
+
+
+@overload(floored_exp)
+def _floored_exp_compiled(x):
+    """Compiled :func:`floored_exp`: on a scalar, below the floor it returns the constant
+    ``exp(-50)`` instead of calling exp (bitwise the same value; NaN still goes through exp).
+    Past a few rad/s, where the Stribeck term has died out, that skips the most expensive
+    call of the friction model."""
+    if isinstance(x, types.Float):
+
+        def scalar(x):
+            if x <= _EXP_FLOOR:
+                return _EXP_AT_FLOOR
+            return math.exp(x)
+
+        return scalar
+    return lambda x: np.exp(np.maximum(x, _EXP_FLOOR))
 
 
 @dataclass(frozen=True)
@@ -99,7 +125,7 @@ def deadzone_inverse(ud, dr, dl, mr, ml, eps=0.5):
 @jit_inline
 def lugre_stribeck(v, vs, Ts, Tc):
     """Stribeck curve g(v) = Tc + (Ts - Tc) exp(-(v/vs)^2) (SPEC §1), N·m."""
-    return Tc + (Ts - Tc) * np.exp(np.maximum(-(v / vs) ** 2, _EXP_FLOOR))
+    return Tc + (Ts - Tc) * floored_exp(-(v / vs) ** 2)
 
 
 @jit_inline

@@ -125,3 +125,25 @@ def test_scorbot_gravity_at_horizontal_is_about_17_nm():
     # holding torque: the arm with G(q) + deadzone applied and no friction motion stays still
     x_dot = scorbot.derivatives(np.zeros(6), g + 2.0, ScorbotParams())
     np.testing.assert_allclose(x_dot[2:4], 0.0, atol=1e-9)
+
+
+def test_compiled_floored_exp_skips_exp_below_the_floor_with_the_same_values():
+    """The scalar fast path (no exp call under the floor) returns bitwise what numpy's clamp
+    gives, at, around and far below the floor, and keeps NaN a NaN."""
+    import numba
+
+    from nsmooth_envs.nonsmooth import floored_exp
+
+    @numba.njit
+    def scalar_each(xs):
+        out = np.empty_like(xs)
+        for i in range(xs.shape[0]):
+            out[i] = floored_exp(xs[i])
+        return out
+
+    xs = np.array([-1e6, -51.0, np.nextafter(-50.0, -1), -50.0, np.nextafter(-50.0, 0), -49.9,
+                   -3.0, 0.0, 2.5])  # fmt: skip
+    expected = np.exp(np.maximum(xs, -50.0))
+    assert np.array_equal(scalar_each(xs), expected)
+    assert np.array_equal(floored_exp(xs), expected)
+    assert np.isnan(scalar_each(np.array([np.nan]))[0])
