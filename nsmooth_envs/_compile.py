@@ -70,7 +70,9 @@ def _executor(workers: int) -> ThreadPoolExecutor:
 def run_rows(kernel, n: int, *args) -> list:
     """``kernel(lo, hi, *args)`` over rows ``[0, n)``: inline for small ``n``, else split
     into one contiguous range per thread. Returns the kernels' results in row order."""
-    workers = min(num_threads(), n // (PARALLEL_MIN_BATCH // 2)) if n >= PARALLEL_MIN_BATCH else 1
+    if n < PARALLEL_MIN_BATCH:
+        return [kernel(0, n, *args)]
+    workers = min(num_threads(), n // (PARALLEL_MIN_BATCH // 2))
     if workers <= 1:
         return [kernel(0, n, *args)]
     edges = np.linspace(0, n, workers + 1).astype(np.int64)

@@ -48,11 +48,15 @@ def obs_index(env: Any, name: str) -> int:
         raise ValueError(f"no observation field {name!r}; fields: {names}") from None
 
 
+_ARRAY_SLICES = tuple((key, INFO_SLICES[key]) for key in _ARRAY_KEYS)
+_VIOLATION, _COST = INFO_SLICES["violation"], INFO_SLICES["cost"].start
+
+
 def _info_from_row(block: np.ndarray) -> dict[str, Any]:
     """The ``info`` dict of one env from its row of the kernel's info block."""
-    info: dict[str, Any] = {key: block[INFO_SLICES[key]] for key in _ARRAY_KEYS}
-    info["violation"] = block[INFO_SLICES["violation"]] > 0.5
-    info["cost"] = float(block[INFO_SLICES["cost"]][0])
+    info: dict[str, Any] = {key: block[where] for key, where in _ARRAY_SLICES}
+    info["violation"] = block[_VIOLATION] > 0.5
+    info["cost"] = float(block[_COST])
     return info
 
 
