@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from nsmooth_envs._compile import jit, run_rows
+from nsmooth_envs._compile import jit, jit_inline, run_rows
 from nsmooth_envs.params import flatten
 from nsmooth_envs.plants import get_plant, holding_torques
 
@@ -248,9 +248,51 @@ FAULTS = ("", "observation", "W_hat", "rho_hat", "reservoir", "z2", "theta_hat",
 """Fault codes of :attr:`DSCState.fault`: the variable that became non-finite."""
 
 
+@jit_inline
+def _row_in(src, b, dst):
+    """``dst[...] = src[b]`` for a ``(n, A, B, C)`` ``src``, element by element (no view)."""
+    for i in range(dst.shape[0]):
+        for j in range(dst.shape[1]):
+            for k in range(dst.shape[2]):
+                dst[i, j, k] = src[b, i, j, k]
+
+
+@jit_inline
+def _row_out(src, dst, b):
+    """``dst[b] = src[...]``, the inverse of :func:`_row_in`."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            for k in range(src.shape[2]):
+                dst[b, i, j, k] = src[i, j, k]
+
+
+@jit_inline
+def _row_in3(src, b, dst):
+    """:func:`_row_in` for a ``(n, A, B)`` ``src``."""
+    for i in range(dst.shape[0]):
+        for j in range(dst.shape[1]):
+            dst[i, j] = src[b, i, j]
+
+
+@jit_inline
+def _row_out3(src, dst, b):
+    """:func:`_row_out` for a ``(n, A, B)`` ``dst``."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[b, i, j] = src[i, j]
+
+
 @jit
 def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_d_t, w_fb, bias,
               centres, widths, w, xr, y, rho, z2, v_prev, theta, started, u_out, sig, fault):  # fmt: skip
+    # Thread-local copies of the shared constants, and each row's state copied into local
+    # arrays and back: a view of a shared array costs an atomic reference count that the
+    # threads of a large batch contend for (nsmooth_envs.core._observe_row).
+    g, cols, flags, p_nom = g.copy(), cols.copy(), flags.copy(), p_nom.copy()
+    w_in_t, w_d_t, w_fb, bias = w_in_t.copy(), w_d_t.copy(), w_fb.copy(), bias.copy()
+    centres, widths = centres.copy(), widths.copy()
+    wl, xl = np.empty(w.shape[1:]), np.empty(xr.shape[1:])
+    thl, sigl = np.empty(theta.shape[1:]), np.empty(sig.shape[1:])
     nc = centres.shape[3]
     n_res = xr.shape[3]
     feats = np.empty((2, nc))
@@ -266,8 +308,11 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
             rho[b] = 0.0
             for i in range(2):
                 for k in range(3):
-                    theta[b, i, k] = g[i, _TH0 + k]
+                    thl[i, k] = g[i, _TH0 + k]
             started[b] = 0.0
+        _row_in(w, b, wl)
+        _row_in(xr, b, xl)
+        _row_in3(theta, b, thl)
         fault[b] = 0
         ok_obs = True
         for i in range(2):
@@ -306,12 +351,12 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
             for s in range(2):
                 rbf_features(inputs, s + 1, centres[i, s], widths[i, s], feats[s])
                 if cmac:
-                    y[b, i, s] = readout(w[b, i, s], feats[s])
+                    y[b, i, s] = readout(wl[i, s], feats[s])
                 else:
-                    reservoir_step(xr[b, i, s], feats[s], y[b, i, s], w_in_t[i, s], w_d_t[i, s],
+                    reservoir_step(xl[i, s], feats[s], y[b, i, s], w_in_t[i, s], w_d_t[i, s],
                                    w_fb[i, s], bias[i, s], gi[_LEAK],
                                    scratch)  # fmt: skip
-                    y[b, i, s] = readout(w[b, i, s], xr[b, i, s])
+                    y[b, i, s] = readout(wl[i, s], xl[i, s])
             # step 1
             xi_raw = e / eta
             if qlf:
@@ -338,8 +383,8 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
             u = ud + hold[i]
             if flags[_F_FRICTION] == 1:
                 friction_regressor(x2, gi[_EV], gi[_VS], phi)
-                u += friction_feedforward(theta[b, i], phi)
-                friction_adapt(theta[b, i], phi, s2, 1.0 / gi[_J], gi[_GF], gi[_SF], h)
+                u += friction_feedforward(thl[i], phi)
+                friction_adapt(thl[i], phi, s2, 1.0 / gi[_J], gi[_GF], gi[_SF], h)
             if flags[_F_DEADZONE] == 1:
                 u = deadzone_inverse(u, gi[_DR], gi[_DL], gi[_MR], gi[_ML], gi[_DZEPS])
             saturated = abs(u) >= gi[_UMAX]
@@ -349,31 +394,35 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
             # the torque saturates or ξ is clamped (freeze_adaptation)
             frozen = flags[_F_FREEZE] == 1 and (saturated or (not qlf and xi_raw >= gi[_XIMAX]))
             if not frozen:
-                chi1 = feats[0] if cmac else xr[b, i, 0]
-                chi2 = feats[1] if cmac else xr[b, i, 1]
-                adapt_weights(w[b, i, 0], chi1, f1, gi[_GAM1], gi[_KW1], h)
-                adapt_weights(w[b, i, 1], chi2, s2, gi[_GAM2], gi[_KW2], h)
+                chi1 = feats[0] if cmac else xl[i, 0]
+                chi2 = feats[1] if cmac else xl[i, 1]
+                adapt_weights(wl[i, 0], chi1, f1, gi[_GAM1], gi[_KW1], h)
+                adapt_weights(wl[i, 1], chi2, s2, gi[_GAM2], gi[_KW2], h)
                 hr1, hr2 = h * gi[_GR1], h * gi[_GR2]
                 rho1 = (rho[b, i, 0] + hr1 * rho_drive1) / (1.0 + hr1 * gi[_KR1])
                 rho2 = (rho[b, i, 1] + hr2 * s2 * r2) / (1.0 + hr2 * gi[_KR2])
                 rho[b, i, 0] = min(max(rho1, 0.0), gi[_RHO1MAX])
                 rho[b, i, 1] = min(max(rho2, 0.0), gi[_RHO2MAX])
             z2[b, i] = alpha1 + (z2[b, i] - alpha1) * math.exp(-h / gi[_TS])
-            out = sig[b, i]
+            out = sigl[i]
             out[0], out[1], out[2], out[3], out[4], out[5] = xi_raw, s2, alpha1, z2_dot, ud, u
             out[6], out[7] = rho[b, i, 0], rho[b, i, 1]
-            out[8] = math.sqrt(readout(w[b, i, 0], w[b, i, 0]))
-            out[9] = math.sqrt(readout(w[b, i, 1], w[b, i, 1]))
+            out[8] = math.sqrt(readout(wl[i, 0], wl[i, 0]))
+            out[9] = math.sqrt(readout(wl[i, 1], wl[i, 1]))
         started[b] = 1.0
+        _row_out(wl, w, b)
+        _row_out(xl, xr, b)
+        _row_out3(thl, theta, b)
+        _row_out3(sigl, sig, b)
         # non-finite internal state: name the first variable that broke (scalar checks: a NaN
         # or inf in Ŵ shows in its norm, in the reservoir in the readout y = Ŵᵀχ)
         w_sum, rho_sum, y_sum, z2_sum, th_sum, u_sum = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for i in range(2):
-            w_sum += sig[b, i, 8] + sig[b, i, 9]
+            w_sum += sigl[i, 8] + sigl[i, 9]
             rho_sum += rho[b, i, 0] + rho[b, i, 1]
             y_sum += y[b, i, 0] + y[b, i, 1]
             z2_sum += z2[b, i]
-            th_sum += theta[b, i, 0] + theta[b, i, 1] + theta[b, i, 2]
+            th_sum += thl[i, 0] + thl[i, 1] + thl[i, 2]
             u_sum += u_out[b, i]
         if not math.isfinite(w_sum):
             fault[b] = 2

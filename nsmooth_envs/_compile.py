@@ -27,8 +27,10 @@ PARALLEL_MIN_BATCH = 256
 
 def jit(fn):
     """Compile ``fn`` with numba: nopython, GIL released, cached on disk (new processes and
-    async-vector-env workers load it instead of compiling)."""
-    return numba.njit(cache=True, nogil=True)(fn)
+    async-vector-env workers load it instead of compiling), numpy's error model (a float
+    division by zero gives inf or NaN, as in numpy, instead of a check that raises: such a
+    branch in a loop body keeps the loop from vectorizing)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
 
 
 def jit_inline(fn):
@@ -38,7 +40,7 @@ def jit_inline(fn):
     boundary costs reference counting on every array argument, and inlining halves the
     4096-env step (benchmarks/env_throughput.py). They stay callable from Python on arrays.
     """
-    return numba.njit(cache=True, nogil=True, inline="always")(fn)
+    return numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
 
 
 def num_threads() -> int:
@@ -76,7 +78,10 @@ def run_rows(kernel, n: int, *args) -> list:
     if workers <= 1:
         return [kernel(0, n, *args)]
     edges = np.linspace(0, n, workers + 1).astype(np.int64)
-    pool = _executor(workers)
-    ranges = zip(edges[:-1], edges[1:], strict=True)
-    futures = [pool.submit(kernel, int(lo), int(hi), *args) for lo, hi in ranges]
-    return [f.result() for f in futures]
+    pool = _executor(workers - 1)
+    ranges = list(zip(edges[:-1].tolist(), edges[1:].tolist(), strict=True))
+    # the calling thread runs the last range itself (the kernels release the GIL): one
+    # hand-off fewer per call
+    futures = [pool.submit(kernel, lo, hi, *args) for lo, hi in ranges[:-1]]
+    last = kernel(ranges[-1][0], ranges[-1][1], *args)
+    return [f.result() for f in futures] + [last]

@@ -21,11 +21,11 @@ import numpy as np
 
 from ._compile import jit, jit_inline, run_rows
 from .funnel import PENDULUM_FUNNEL, SCORBOT_FUNNEL, FunnelParams, bounds, branch_from_error, xi
-from .integrate import rk4_row
+from .integrate import LANES, load_lanes, rk4_lanes
 from .nonsmooth import joint_torques
 from .params import flatten, layout, randomization_mask
 from .plants import NX, get_plant
-from .references import Reference, evaluate_reference, make_reference
+from .references import Reference, evaluate_reference, make_reference, reference_lanes
 
 __all__ = ["TrackingCore", "OBS_NAMES", "INFO_SLICES", "TERMINATION_REASONS", "REWARD_COL",
            "STATUS_COL"]
@@ -34,6 +34,7 @@ _PER_JOINT = ("q", "qdot", "yd", "yd_dot", "yd_ddot", "e", "e_dot",
               "upper", "lower", "upper_dot", "lower_dot")  # fmt: skip
 OBS_NAMES: tuple[str, ...] = tuple(f"{f}_{i}" for i in range(2) for f in _PER_JOINT) + ("t",)
 _NF = len(_PER_JOINT)
+_NO = len(OBS_NAMES)
 
 # Columns of the per-step info block the kernel writes; the envs turn them into `info` entries.
 _INFO_FIELDS = (("tracking_error", 2), ("funnel_upper", 2), ("funnel_lower", 2), ("xi", 2),
@@ -67,81 +68,125 @@ _NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time
 
 
 @jit_inline
-def _observe_row(plant, x, t, u, p, ref_kind, ref0, ref1, fun, branch, noise, obs, info):
-    """Observation and funnel/friction info of one env at time ``t`` for torque ``u``.
+def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branch, noise, work,
+             obs, info):  # fmt: skip
+    """Observation and funnel/friction info of the live lanes ``j < m`` (env ``rows[j]``, at
+    its time ``steps * dt``) of the flat fields-first blocks ``x`` (state), ``u`` (torque),
+    ``p`` (parameters) and ``noise`` (q and q̇ noise per joint), into rows of ``obs`` and
+    ``info``.
 
-    Every argument is a whole 1-D array (``fun`` is the ``(2, 4)`` funnel row flattened): a
-    view per row costs an atomic reference count on the shared batch array, which is what
-    kept two threads from being faster than one (benchmarks/env_throughput.py).
+    The arithmetic runs over the lanes innermost, into blocks (it vectorizes); a last loop
+    copies the live lanes into their rows. One call serves a whole block, and every batch array
+    is indexed in place: an array handed to an inlined helper costs an atomic reference count,
+    and a view per env one more on the shared batch array, which the threads contend for.
+
+    :param work: :func:`_observe_work` blocks
     """
-    ref_0 = evaluate_reference(ref_kind, ref0, t)
-    ref_1 = evaluate_reference(ref_kind, ref1, t)
+    times, reference, funnel, ob, ib = work
+    for j in range(m):
+        b = rows[j]
+        times[j] = steps[b] * dt
+        for i in range(2):
+            funnel[5 * i * LANES + j] = branch[b, i]
+            for k in range(4):
+                funnel[(5 * i + 1 + k) * LANES + j] = fun[b, i, k]
+    reference_lanes(ref_kind, ref, rows, m, times, LANES, reference)
+    friction_at, deadzone_at = plant[1], plant[2]
     for i in range(2):
-        yd, yd_dot, yd_ddot = ref_0 if i == 0 else ref_1
-        f = 4 * i
-        upper, lower, upper_dot, lower_dot = bounds(t, branch[i], fun[f], fun[f + 1], fun[f + 2],
-                                                    fun[f + 3])  # fmt: skip
-        q_meas, v_meas = x[i] + noise[i], x[2 + i] + noise[2 + i]
         o = i * _NF
-        obs[o], obs[o + 1], obs[o + 2], obs[o + 3], obs[o + 4] = q_meas, v_meas, yd, yd_dot, yd_ddot
-        obs[o + 5], obs[o + 6] = q_meas - yd, v_meas - yd_dot
-        obs[o + 7], obs[o + 8], obs[o + 9], obs[o + 10] = upper, lower, upper_dot, lower_dot
-        e = x[i] - yd
-        xi_i = xi(e, upper, lower)
-        _, friction, applied = joint_torques(x[2 + i], x[4 + i], u[i], p, i, plant[1], plant[2])
-        info[_E + i], info[_UP + i], info[_LO + i], info[_XI + i] = e, upper, lower, xi_i
-        info[_VIOL + i] = 1.0 if xi_i >= 1.0 else 0.0
-        info[_CMD + i], info[_APPLIED + i], info[_FRICTION + i] = u[i], applied, friction
-    obs[2 * _NF] = t
-    info[_COST] = info[_VIOL] + info[_VIOL + 1]
+        f = 5 * i * LANES
+        for j in range(m):
+            t = times[j]
+            yd = reference[3 * i * LANES + j]
+            yd_dot, yd_ddot = reference[(3 * i + 1) * LANES + j], reference[(3 * i + 2) * LANES + j]
+            upper, lower, upper_dot, lower_dot = bounds(
+                t, funnel[f + j], funnel[f + LANES + j], funnel[f + 2 * LANES + j],
+                funnel[f + 3 * LANES + j], funnel[f + 4 * LANES + j])  # fmt: skip
+            q, v = x[i * LANES + j], x[(2 + i) * LANES + j]
+            q_meas, v_meas = q + noise[i * LANES + j], v + noise[(2 + i) * LANES + j]
+            e = q - yd
+            xi_i = xi(e, upper, lower)
+            torque = u[i * LANES + j]
+            _, friction, applied = joint_torques(v, x[(4 + i) * LANES + j], torque, p, LANES, j, i,
+                                                 friction_at, deadzone_at)  # fmt: skip
+            ob[o * LANES + j], ob[(o + 1) * LANES + j], ob[(o + 2) * LANES + j] = q_meas, v_meas, yd
+            ob[(o + 3) * LANES + j], ob[(o + 4) * LANES + j] = yd_dot, yd_ddot
+            ob[(o + 5) * LANES + j], ob[(o + 6) * LANES + j] = q_meas - yd, v_meas - yd_dot
+            ob[(o + 7) * LANES + j], ob[(o + 8) * LANES + j] = upper, lower
+            ob[(o + 9) * LANES + j], ob[(o + 10) * LANES + j] = upper_dot, lower_dot
+            ib[(_E + i) * LANES + j], ib[(_UP + i) * LANES + j] = e, upper
+            ib[(_LO + i) * LANES + j], ib[(_XI + i) * LANES + j] = lower, xi_i
+            ib[(_VIOL + i) * LANES + j] = 1.0 if xi_i >= 1.0 else 0.0
+            ib[(_CMD + i) * LANES + j], ib[(_APPLIED + i) * LANES + j] = torque, applied
+            ib[(_FRICTION + i) * LANES + j] = friction
+    for j in range(m):
+        ob[2 * _NF * LANES + j] = times[j]
+        ib[_COST * LANES + j] = ib[_VIOL * LANES + j] + ib[(_VIOL + 1) * LANES + j]
+    for j in range(m):
+        if live[j]:
+            b = rows[j]
+            for k in range(_NO):
+                obs[b, k] = ob[k * LANES + j]
+            for k in range(_REWARD):
+                info[b, k] = ib[k * LANES + j]
 
 
 @jit_inline
-def _step_row(plant, x, steps, b, u, p, dt, substeps, n_steps, ref_kind, ref0, ref1, fun, branch,
-              noise_std, noise_buf, noise_pos, terminate_on_violation, obs, info, stage, total,
-              previous, u_sat, noise):  # fmt: skip
-    """One control period of row ``b`` (inlined into :func:`_step_rows`) on its local copies.
+def _observe_work():
+    """Work blocks of :func:`_observe`: times, reference (6 fields), funnel (branch and
+    parameters, 5 fields per joint), observation, info."""
+    return (np.empty(LANES), np.empty(6 * LANES), np.empty(10 * LANES), np.empty(_NO * LANES),
+            np.empty(_NI * LANES))
 
-    :param stage, total, previous, u_sat, noise: scratch: RK4 stage and sum, the previous
-        state, the saturated torque, the measurement noise
-    """
-    u_max, q_max = p[plant[3]], p[plant[3] + 1]
-    for i in range(2):
-        u_sat[i] = min(max(u[i], -u_max), u_max)
-    for i in range(NX):
-        previous[i] = x[i]
-    rk4_row(plant[0], x, u_sat, p, dt / substeps, substeps, stage, total)
-    steps[b] += 1
-    status = _OK
-    for i in range(NX):
-        if not math.isfinite(x[i]):
-            status = _NONFINITE
-    if status == _NONFINITE:
+
+@jit_inline
+def _finish(plant, x, previous, u, p, m, rows, live, steps, dt, n_steps, ref_kind, ref, fun,
+            branch, noise_std, noise_buf, noise_pos, terminate_on_violation, status, noise, work,
+            obs, info):  # fmt: skip
+    """After a control period of the live lanes of a block: status, observation, info,
+    reward (``status``, ``noise`` and ``work`` are work blocks)."""
+    for j in range(m):
+        if not live[j]:
+            continue
+        b = rows[j]
+        steps[b] += 1
+        code = _OK
         for i in range(NX):
-            x[i] = previous[i]  # never hand out a NaN observation
-    elif abs(x[0]) > q_max or abs(x[1]) > q_max:
-        status = _JOINT_LIMIT
-    for i in range(4):
-        noise[i] = 0.0
-    if noise_std[0] > 0.0 or noise_std[1] > 0.0:
+            if not math.isfinite(x[i * LANES + j]):
+                code = _NONFINITE
+        q_max = p[(plant[3] + 1) * LANES + j]
+        if code == _NONFINITE:
+            for i in range(NX):
+                x[i * LANES + j] = previous[i * LANES + j]  # never hand out a NaN observation
+        elif abs(x[j]) > q_max or abs(x[LANES + j]) > q_max:
+            code = _JOINT_LIMIT
+        status[j] = code
+        noisy = noise_std[0] > 0.0 or noise_std[1] > 0.0
         k = noise_pos[b]
         for i in range(4):
-            noise[i] = noise_buf[b, k, i] * noise_std[i // 2]
-        noise_pos[b] = k + 1
-    _observe_row(plant, x, steps[b] * dt, u_sat, p, ref_kind, ref0, ref1, fun, branch, noise, obs,
-                 info)
-    reward = -EFFORT_WEIGHT * 0.5 * ((u_sat[0] / u_max) ** 2 + (u_sat[1] / u_max) ** 2)
-    for i in range(2):
-        if info[_VIOL + i] > 0.0:
-            reward -= VIOLATION_PENALTY
-        else:
-            reward += 1.0 - info[_XI + i] * info[_XI + i]
-    if status == _OK and terminate_on_violation and info[_COST] > 0.0:
-        status = _VIOLATED
-    if status != _OK:
-        reward += WORST_STEP_REWARD * max(n_steps - steps[b], 0)
-    info[_REWARD] = reward
-    info[_STATUS] = status
+            noise[i * LANES + j] = noise_buf[b, k, i] * noise_std[i // 2] if noisy else 0.0
+        if noisy:
+            noise_pos[b] = k + 1
+    _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branch, noise, work, obs,
+             info)
+    for j in range(m):
+        if not live[j]:
+            continue
+        b = rows[j]
+        u_max = p[plant[3] * LANES + j]
+        reward = -EFFORT_WEIGHT * 0.5 * ((u[j] / u_max) ** 2 + (u[LANES + j] / u_max) ** 2)
+        for i in range(2):
+            if info[b, _VIOL + i] > 0.0:
+                reward -= VIOLATION_PENALTY
+            else:
+                reward += 1.0 - info[b, _XI + i] * info[b, _XI + i]
+        code = status[j]
+        if code == _OK and terminate_on_violation and info[b, _COST] > 0.0:
+            code = _VIOLATED
+        if code != _OK:
+            reward += WORST_STEP_REWARD * max(n_steps - steps[b], 0)
+        info[b, _REWARD] = reward
+        info[b, _STATUS] = code
 
 
 @jit
@@ -151,73 +196,88 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
     """``repeat`` control periods under the same action for the active rows in ``[lo, hi)``;
     returns the first row with a non-finite action (then nothing is modified), or -1.
 
-    A row's repeat stops early at the step that terminates or truncates its episode. Its info
-    row is the last step's, except that reward and cost are the sums over the steps taken;
-    ``held[b]`` is how many were taken.
+    The active rows go through in blocks of :data:`~nsmooth_envs.integrate.LANES`, copied
+    fields first so that RK4 runs as vector loops over the block. A row's repeat stops early at
+    the step that terminates or truncates its episode. Its info row is the last step's, except
+    that reward and cost are the sums over the steps taken; ``held[b]`` is how many were taken.
     """
     for b in range(lo, hi):
         if active[b] and not (math.isfinite(u[b, 0]) and math.isfinite(u[b, 1])):
             return b
-    # Each row is copied into these thread-local arrays, stepped, and copied back (see
-    # _observe_row for why there are no per-row views).
-    xr, ur, pr, br, funr = np.empty(NX), np.empty(2), np.empty(p.shape[1]), np.empty(2), np.empty(8)
-    ref0, ref1 = np.empty(ref.shape[2]), np.empty(ref.shape[2])
-    obsr, infor = np.empty(obs.shape[1]), np.empty(info.shape[1])
-    stage, total, previous = np.empty(NX), np.empty(NX), np.empty(NX)
-    u_sat, noise = np.empty(2), np.empty(4)
-    for b in range(lo, hi):
-        if not active[b]:
-            continue
-        _load_row(b, x, u, p, ref, fun, branch, xr, ur, pr, ref0, ref1, funr, br)
-        reward, cost, taken = 0.0, 0.0, 0
+    state, previous = np.empty(NX * LANES), np.empty(NX * LANES)
+    stage, total, slope = np.empty(NX * LANES), np.empty(NX * LANES), np.empty(NX * LANES)
+    torque, params, noise = np.empty(2 * LANES), np.empty(p.shape[1] * LANES), np.empty(4 * LANES)
+    rows, live = np.empty(LANES, dtype=np.int64), np.empty(LANES, dtype=np.bool_)
+    reward, cost, status = np.empty(LANES), np.empty(LANES), np.empty(LANES, dtype=np.int64)
+    work = _observe_work()
+    b = lo
+    while b < hi:
+        m = 0
+        while b < hi and m < LANES:
+            if active[b]:
+                rows[m] = b
+                m += 1
+            b += 1
+        load_lanes(x, rows, m, state)
+        load_lanes(p, rows, m, params)
+        for j in range(m):
+            u_max = params[plant[3] * LANES + j]
+            for i in range(2):
+                torque[i * LANES + j] = min(max(u[rows[j], i], -u_max), u_max)
+            live[j], reward[j], cost[j], held[rows[j]] = True, 0.0, 0.0, 0
         for _ in range(repeat):
-            _step_row(plant, xr, steps, b, ur, pr, dt, substeps, n_steps, ref_kind, ref0, ref1,
-                      funr, br, noise_std, noise_buf, noise_pos, terminate_on_violation, obsr,
-                      infor, stage, total, previous, u_sat, noise)  # fmt: skip
-            reward += infor[_REWARD]
-            cost += infor[_COST]
-            taken += 1
-            if infor[_STATUS] != _OK or steps[b] >= n_steps:
+            for i in range(NX * LANES):
+                previous[i] = state[i]
+            rk4_lanes(plant[0], state, torque, params, dt / substeps, substeps, m, stage, total, slope)
+            _finish(plant, state, previous, torque, params, m, rows, live, steps, dt, n_steps,
+                    ref_kind, ref, fun, branch, noise_std, noise_buf, noise_pos,
+                    terminate_on_violation, status, noise, work, obs, info)  # fmt: skip
+            running = 0
+            for j in range(m):
+                if not live[j]:
+                    continue  # its episode ended earlier in the repeat; its lane is discarded
+                row = rows[j]
+                reward[j] += info[row, _REWARD]
+                cost[j] += info[row, _COST]
+                held[row] += 1
+                if info[row, _STATUS] != _OK or steps[row] >= n_steps:
+                    live[j] = False
+                    for i in range(NX):
+                        x[row, i] = state[i * LANES + j]
+                else:
+                    running += 1
+            if running == 0:
                 break
-        infor[_REWARD], infor[_COST], held[b] = reward, cost, taken
-        for i in range(NX):
-            x[b, i] = xr[i]
-        for i in range(obsr.shape[0]):
-            obs[b, i] = obsr[i]
-        for i in range(infor.shape[0]):
-            info[b, i] = infor[i]
+        for j in range(m):
+            info[rows[j], _REWARD], info[rows[j], _COST] = reward[j], cost[j]
+            if live[j]:
+                for i in range(NX):
+                    x[rows[j], i] = state[i * LANES + j]
     return -1
-
-
-@jit_inline
-def _load_row(b, x, u, p, ref, fun, branch, xr, ur, pr, ref0, ref1, funr, br):
-    """Copy row ``b`` of the batch arrays into the local arrays (no views, see _observe_row)."""
-    for i in range(NX):
-        xr[i] = x[b, i]
-    for i in range(pr.shape[0]):
-        pr[i] = p[b, i]
-    for i in range(ref0.shape[0]):
-        ref0[i], ref1[i] = ref[b, 0, i], ref[b, 1, i]
-    for i in range(2):
-        ur[i], br[i] = u[b, i], branch[b, i]
-        for k in range(4):
-            funr[4 * i + k] = fun[b, i, k]
 
 
 @jit
 def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std, noise_buf,
                   noise_pos, rows, obs, info):  # fmt: skip
-    noise = np.zeros(4)
-    zero = np.zeros(2)
-    for b in rows:
-        if noise_std[0] > 0.0 or noise_std[1] > 0.0:
-            for i in range(4):
-                noise[i] = noise_buf[b, noise_pos[b], i] * noise_std[i // 2]
-            noise_pos[b] += 1
-        _observe_row(plant, x[b], steps[b] * dt, zero, p[b], ref_kind, ref[b, 0], ref[b, 1],
-                     fun[b].reshape(8), branch[b], noise, obs[b], info[b])  # fmt: skip
-        info[b, _REWARD] = 0.0
-        info[b, _STATUS] = _OK
+    """First observation and info of the envs ``rows`` (just reset; zero torque)."""
+    state, params = np.empty(NX * LANES), np.empty(p.shape[1] * LANES)
+    zero, noise = np.zeros(2 * LANES), np.zeros(4 * LANES)
+    lane, live = np.empty(LANES, dtype=np.int64), np.ones(LANES, dtype=np.bool_)
+    for start in range(0, rows.shape[0], LANES):
+        m = min(LANES, rows.shape[0] - start)
+        for j in range(m):
+            b = rows[start + j]
+            lane[j] = b
+            if noise_std[0] > 0.0 or noise_std[1] > 0.0:
+                for i in range(4):
+                    noise[i * LANES + j] = noise_buf[b, noise_pos[b], i] * noise_std[i // 2]
+                noise_pos[b] += 1
+            info[b, _REWARD] = 0.0
+            info[b, _STATUS] = _OK
+        load_lanes(x, lane, m, state)
+        load_lanes(p, lane, m, params)
+        _observe(plant, state, zero, params, m, lane, live, steps, dt, ref_kind, ref, fun, branch,
+                 noise, _observe_work(), obs, info)  # fmt: skip
 
 
 _RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
@@ -320,7 +380,7 @@ class TrackingCore:
         qdot0 = np.asarray(qdot0, dtype=np.float64).reshape(2)
         if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(qdot0))):
             raise ValueError(f"initial state must be finite, got q0={q0}, qdot0={qdot0}")
-        e0 = q0 - np.array([evaluate_reference(self.reference.kind, ref[i], 0.0)[0]
+        e0 = q0 - np.array([evaluate_reference(self.reference.kind, ref[None], 0, i, 0.0)[0]
                             for i in range(2)])  # fmt: skip
         branch = branch_from_error(e0)
         f = self.funnel.as_array()

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._compile import jit_inline
+from ._vmath import vexp
 
 __all__ = ["FunnelParams", "psi", "bounds", "branch_from_error", "xi", "margin", "violation",
            "PENDULUM_FUNNEL", "SCORBOT_FUNNEL"]  # fmt: skip
@@ -65,8 +66,8 @@ SCORBOT_FUNNEL = FunnelParams(psi0=(0.2, 0.2), psi_ss=(0.0075, 0.005), M=0.5, a=
 
 @jit_inline
 def psi(t, psi0, psi_ss, a):
-    """``(ψ(t), ψ̇(t))`` (eq. 2)."""
-    decay = (psi0 - psi_ss) * np.exp(-a * t)
+    """``(ψ(t), ψ̇(t))`` (eq. 2); exp without a call (:func:`nsmooth_envs._vmath.vexp`)."""
+    decay = (psi0 - psi_ss) * vexp(-a * t)
     return decay + psi_ss, -a * decay
 
 

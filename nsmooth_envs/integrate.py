@@ -10,41 +10,77 @@ from __future__ import annotations
 import numpy as np
 
 from ._compile import jit, jit_inline, run_rows
-from .plants import NX, get_plant, plant_rates
+from .plants import NX, get_plant, plant_slopes
 
-__all__ = ["rk4_row", "integrate"]
+__all__ = ["LANES", "rk4_lanes", "load_lanes", "store_lanes", "integrate"]
+
+# Envs advanced together by one pass of the compiled loops (their innermost loop runs over
+# these lanes, which LLVM vectorizes); 64 lanes of six states stay in the L1 cache.
+LANES = 64
 
 
 @jit_inline
-def rk4_row(plant_id, x, u, p, h, substeps, stage, total):
-    """Advance one state row ``x`` (in place) by ``substeps`` classical RK4 steps of ``h``.
+def load_lanes(src, rows, m, dst):
+    """``dst[k * LANES + j] = src[rows[j], k]`` for lanes ``j < m``: rows of a batch array
+    into a flat fields-first block (element by element: a view of ``src`` per row would cost an
+    atomic reference count that the threads contend for)."""
+    for k in range(src.shape[1]):
+        for j in range(m):
+            dst[k * LANES + j] = src[rows[j], k]
 
-    The four stages are a loop around one call of the plant, so each plant's dynamics is
-    inlined once, not four times (compile time).
 
-    :param stage: work array of length ``NX`` (the stage's state)
-    :param total: work array of length ``NX`` (the weighted sum of the stage slopes)
+@jit_inline
+def store_lanes(src, rows, m, dst):
+    """The inverse of :func:`load_lanes`: ``dst[rows[j], k] = src[k * LANES + j]``."""
+    for j in range(m):
+        for k in range(dst.shape[1]):
+            dst[rows[j], k] = src[k * LANES + j]
+
+
+@jit_inline
+def rk4_lanes(plant_id, x, u, p, h, substeps, m, stage, total, slope):
+    """Advance lanes ``[0, m)`` of the flat fields-first block of states ``x`` (in place) by
+    ``substeps`` classical RK4 steps of ``h`` under the torques ``u``.
+
+    Every loop runs over the lanes innermost, so each lane's arithmetic is that of a scalar
+    RK4: a lane's result depends neither on the other lanes nor on ``m``.
+
+    :param x, u, p: blocks (``NX``, 2, P fields × :data:`LANES`) of states, torques, parameters
+    :param stage, total, slope: work blocks of ``NX`` fields: the stage's state, the weighted
+        sum of the stage slopes, the slopes
     """
     for _ in range(substeps):
         for i in range(NX):
-            stage[i] = x[i]
-            total[i] = 0.0
+            for j in range(i * LANES, i * LANES + m):
+                stage[j] = x[j]
+                total[j] = 0.0
         for s in range(4):
-            k = plant_rates(plant_id, stage, u, p)
+            plant_slopes(plant_id, stage, u, p, LANES, m, slope)
             weight = 1.0 if (s == 0 or s == 3) else 2.0  # RK4 weights 1, 2, 2, 1
             advance = 0.5 * h if s < 2 else h  # next stage at t + h/2, t + h/2, t + h
             for i in range(NX):
-                total[i] += weight * k[i]
-                stage[i] = x[i] + advance * k[i]
+                for j in range(i * LANES, i * LANES + m):
+                    total[j] += weight * slope[j]
+                    stage[j] = x[j] + advance * slope[j]
         for i in range(NX):
-            x[i] += h / 6.0 * total[i]
+            for j in range(i * LANES, i * LANES + m):
+                x[j] += h / 6.0 * total[j]
 
 
 @jit
 def _integrate_rows(lo, hi, plant_id, x, u, p, dt, substeps):
-    work = np.empty((2, NX))
-    for b in range(lo, hi):
-        rk4_row(plant_id, x[b], u[b], p[b], dt / substeps, substeps, work[0], work[1])
+    block, torque, params = np.empty(NX * LANES), np.empty(2 * LANES), np.empty(p.shape[1] * LANES)
+    stage, total, slope = np.empty(NX * LANES), np.empty(NX * LANES), np.empty(NX * LANES)
+    rows = np.empty(LANES, dtype=np.int64)
+    for start in range(lo, hi, LANES):
+        m = min(LANES, hi - start)
+        for j in range(m):
+            rows[j] = start + j
+        load_lanes(x, rows, m, block)
+        load_lanes(u, rows, m, torque)
+        load_lanes(p, rows, m, params)
+        rk4_lanes(plant_id, block, torque, params, dt / substeps, substeps, m, stage, total, slope)
+        store_lanes(block, rows, m, x)
 
 
 def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: float,

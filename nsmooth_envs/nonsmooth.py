@@ -8,14 +8,12 @@ second, scalar copy of the physics.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import types
-from numba.extending import overload
 
 from ._compile import jit, jit_inline
+from ._vmath import vexp
 from .params import layout
 
 __all__ = [
@@ -32,29 +30,6 @@ __all__ = [
 # exp(-(v/vs)^2) underflows for |v| > ~27 vs; numpy's exp is ~17x slower on underflow, and
 # exp(-50) ~ 2e-22 is already zero next to Tc (SPEC §1).
 _EXP_FLOOR = -50.0
-_EXP_AT_FLOOR = math.exp(_EXP_FLOOR)
-
-
-def floored_exp(x):
-    """``exp(max(x, -50))`` (SPEC §1's clamp), elementwise."""
-    return np.exp(np.maximum(x, _EXP_FLOOR))
-
-
-@overload(floored_exp)
-def _floored_exp_compiled(x):
-    """Compiled :func:`floored_exp`: on a scalar, below the floor it returns the constant
-    ``exp(-50)`` instead of calling exp (bitwise the same value; NaN still goes through exp).
-    Past a few rad/s, where the Stribeck term has died out, that skips the most expensive
-    call of the friction model."""
-    if isinstance(x, types.Float):
-
-        def scalar(x):
-            if x <= _EXP_FLOOR:
-                return _EXP_AT_FLOOR
-            return math.exp(x)
-
-        return scalar
-    return lambda x: np.exp(np.maximum(x, _EXP_FLOOR))
 
 
 @dataclass(frozen=True)
@@ -124,8 +99,10 @@ def deadzone_inverse(ud, dr, dl, mr, ml, eps=0.5):
 
 @jit_inline
 def lugre_stribeck(v, vs, Ts, Tc):
-    """Stribeck curve g(v) = Tc + (Ts - Tc) exp(-(v/vs)^2) (SPEC §1), N·m."""
-    return Tc + (Ts - Tc) * floored_exp(-(v / vs) ** 2)
+    """Stribeck curve g(v) = Tc + (Ts - Tc) exp(-(v/vs)^2) (SPEC §1), N·m (exp without a call,
+    :func:`nsmooth_envs._vmath.vexp`, so that loops over envs vectorize)."""
+    ratio = v / vs
+    return Tc + (Ts - Tc) * vexp(np.maximum(-ratio * ratio, _EXP_FLOOR))
 
 
 @jit_inline
@@ -159,13 +136,16 @@ _DR, _DL, _MR, _ML = _DZ["dr"], _DZ["dl"], _DZ["mr"], _DZ["ml"]
 
 
 @jit_inline
-def joint_torques(v, z, u, p, j, friction_at, deadzone_at):
-    """Friction and deadzone at joint ``j`` from a flat plant parameter vector ``p``.
+def joint_torques(v, z, u, p, stride, lane, j, friction_at, deadzone_at):
+    """Friction and deadzone at joint ``j`` from fields-first plant parameters ``p``.
 
     :param v: joint velocity, rad/s
     :param z: bristle state, rad
     :param u: commanded torque (already saturated), N·m
-    :param p: flat params (``(..., P)``), see :func:`nsmooth_envs.params.flatten`
+    :param p: flat params, fields first: field ``k`` of lane ``j`` at ``p[k * stride + j]`` (see
+        :func:`nsmooth_envs.params.flatten`; one row of params is ``stride = 1, lane = 0``)
+    :param stride: lanes per field
+    :param lane: the lane (env) to read: an int, or an index array for a batch
     :param j: joint index (0 or 1)
     :param friction_at: offset of the plant's ``friction`` block in ``p``
     :param deadzone_at: offset of the plant's ``deadzone`` block in ``p``
@@ -173,9 +153,11 @@ def joint_torques(v, z, u, p, j, friction_at, deadzone_at):
     """
     f = friction_at + j
     z_dot, friction = lugre_rates(
-        v, z, p[..., f + _SIGMA0], p[..., f + _SIGMA1], p[..., f + _TV],
-        p[..., f + _VS], p[..., f + _TS], p[..., f + _TC],
+        v, z, p[(f + _SIGMA0) * stride + lane], p[(f + _SIGMA1) * stride + lane],
+        p[(f + _TV) * stride + lane], p[(f + _VS) * stride + lane], p[(f + _TS) * stride + lane],
+        p[(f + _TC) * stride + lane],
     )  # fmt: skip
     d = deadzone_at + j
-    applied = deadzone(u, p[..., d + _DR], p[..., d + _DL], p[..., d + _MR], p[..., d + _ML])
+    applied = deadzone(u, p[(d + _DR) * stride + lane], p[(d + _DL) * stride + lane],
+                       p[(d + _MR) * stride + lane], p[(d + _ML) * stride + lane])  # fmt: skip
     return z_dot, friction, applied

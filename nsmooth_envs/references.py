@@ -21,47 +21,78 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._compile import jit, jit_inline
+from ._vmath import vsincos
 
 __all__ = ["Reference", "Sines", "MultiSine", "SmoothRandom", "SINES", "WAYPOINTS",
-           "evaluate_reference", "make_reference", "REFERENCE_NAMES"]  # fmt: skip
+           "evaluate_reference", "reference_lanes", "make_reference", "REFERENCE_NAMES"]  # fmt: skip
 
 SINES, WAYPOINTS = 0, 1
 
 
 @jit_inline
-def evaluate_reference(kind, c, t):
-    """``(yd, ẏd, ÿd)`` of one output's coefficient row ``c`` at time ``t`` (scalar)."""
+def evaluate_reference(kind, c, b, i, t):
+    """``(yd, ẏd, ÿd)`` of output ``i`` of env ``b`` at time ``t`` (scalar), from the episode
+    coefficients ``c (n, 2, L)`` (indexed in place: no view per env, see
+    :func:`nsmooth_envs.integrate.load_lanes`)."""
     if kind == SINES:
-        y, y_dot, y_ddot = c[0], 0.0, 0.0
-        for k in range((c.shape[0] - 1) // 3):
-            amp, omega, phase = c[1 + 3 * k], c[2 + 3 * k], c[3 + 3 * k]
-            s, co = math.sin(omega * t + phase), math.cos(omega * t + phase)
-            y += amp * s
-            y_dot += amp * omega * co
-            y_ddot -= amp * omega * omega * s
+        y, y_dot, y_ddot = c[b, i, 0], 0.0, 0.0
+        for k in range((c.shape[2] - 1) // 3):
+            y, y_dot, y_ddot = _add_sine(y, y_dot, y_ddot, c[b, i, 1 + 3 * k], c[b, i, 2 + 3 * k],
+                                         c[b, i, 3 + 3 * k], t)  # fmt: skip
         return y, y_dot, y_ddot
-    period, n_knots = c[0], c.shape[0] - 1
+    period, n_knots = c[b, i, 0], c.shape[2] - 1
     u = t / period
     j = int(math.floor(u))
     if j >= n_knots - 1:
-        return c[n_knots], 0.0, 0.0
+        return c[b, i, n_knots], 0.0, 0.0
     if j < 0:
-        return c[1], 0.0, 0.0
+        return c[b, i, 1], 0.0, 0.0
     tau = u - j
-    step = c[2 + j] - c[1 + j]
+    step = c[b, i, 2 + j] - c[b, i, 1 + j]
     s = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
     s1 = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau)
     s2 = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
-    return c[1 + j] + step * s, step * s1 / period, step * s2 / (period * period)
+    return c[b, i, 1 + j] + step * s, step * s1 / period, step * s2 / (period * period)
+
+
+@jit_inline
+def _add_sine(y, y_dot, y_ddot, amp, omega, phase, t):
+    """``(yd, ẏd, ÿd)`` plus the term ``amp sin(omega t + phase)`` and its derivatives."""
+    s, co = vsincos(omega * t + phase)
+    return y + amp * s, y_dot + amp * omega * co, y_ddot - amp * omega * omega * s
+
+
+@jit_inline
+def reference_lanes(kind, c, rows, m, times, stride, out):
+    """:func:`evaluate_reference` for both outputs of lanes ``j < m`` (env ``rows[j]`` at
+    ``times[j]``) into the flat fields-first block ``out``: field ``3 i + d`` holds output
+    ``i``'s ``d``-th derivative. For sines the loops run over the lanes innermost (they
+    vectorize), with the arithmetic of :func:`evaluate_reference`."""
+    if kind == SINES:
+        for i in range(2):
+            y, y_dot, y_ddot = 3 * i * stride, (3 * i + 1) * stride, (3 * i + 2) * stride
+            for j in range(m):
+                out[y + j], out[y_dot + j], out[y_ddot + j] = c[rows[j], i, 0], 0.0, 0.0
+            for k in range((c.shape[2] - 1) // 3):
+                for j in range(m):
+                    b = rows[j]
+                    out[y + j], out[y_dot + j], out[y_ddot + j] = _add_sine(
+                        out[y + j], out[y_dot + j], out[y_ddot + j], c[b, i, 1 + 3 * k],
+                        c[b, i, 2 + 3 * k], c[b, i, 3 + 3 * k], times[j])  # fmt: skip
+        return
+    for i in range(2):
+        for j in range(m):
+            value = evaluate_reference(kind, c, rows[j], i, times[j])
+            out[3 * i * stride + j], out[(3 * i + 1) * stride + j], out[(3 * i + 2) * stride + j] = value
 
 
 @jit
 def _evaluate_grid(kind, coefficients, times):
-    out = np.empty((3, times.shape[0], coefficients.shape[0]))
+    out = np.empty((3, times.shape[0], coefficients.shape[1]))
     for k in range(times.shape[0]):
-        for i in range(coefficients.shape[0]):
+        for i in range(coefficients.shape[1]):
             out[0, k, i], out[1, k, i], out[2, k, i] = evaluate_reference(
-                kind, coefficients[i], times[k]
+                kind, coefficients, 0, i, times[k]
             )
     return out
 
@@ -90,7 +121,7 @@ class Reference:
                 raise ValueError(f"{self!r} is random: pass coefficients=ref.sample(rng, T)")
             coefficients = self.sample(np.random.default_rng(0), 0.0)
         times = np.atleast_1d(np.asarray(t, dtype=np.float64))
-        return tuple(_evaluate_grid(self.kind, np.asarray(coefficients, np.float64), times))
+        return tuple(_evaluate_grid(self.kind, np.asarray(coefficients, np.float64)[None], times))
 
 
 def _per_output(value, name: str) -> np.ndarray:

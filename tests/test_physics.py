@@ -127,23 +127,50 @@ def test_scorbot_gravity_at_horizontal_is_about_17_nm():
     np.testing.assert_allclose(x_dot[2:4], 0.0, atol=1e-9)
 
 
-def test_compiled_floored_exp_skips_exp_below_the_floor_with_the_same_values():
-    """The scalar fast path (no exp call under the floor) returns bitwise what numpy's clamp
-    gives, at, around and far below the floor, and keeps NaN a NaN."""
+def _ulps(got: np.ndarray, want: np.ndarray) -> float:
+    return float(np.max(np.abs(got - want) / np.spacing(np.maximum(np.abs(want), 1e-300))))
+
+
+def _compiled_each(fn, xs: np.ndarray) -> np.ndarray:
+    """``fn`` applied to each float of ``xs`` inside a compiled loop (the kernels' path)."""
     import numba
 
-    from nsmooth_envs.nonsmooth import floored_exp
-
     @numba.njit
-    def scalar_each(xs):
-        out = np.empty_like(xs)
+    def each(xs):
+        out = np.empty((2, xs.shape[0]))
         for i in range(xs.shape[0]):
-            out[i] = floored_exp(xs[i])
+            value = fn(xs[i])
+            if isinstance(value, tuple):
+                out[0, i], out[1, i] = value
+            else:
+                out[0, i] = out[1, i] = value
         return out
 
-    xs = np.array([-1e6, -51.0, np.nextafter(-50.0, -1), -50.0, np.nextafter(-50.0, 0), -49.9,
-                   -3.0, 0.0, 2.5])  # fmt: skip
-    expected = np.exp(np.maximum(xs, -50.0))
-    assert np.array_equal(scalar_each(xs), expected)
-    assert np.array_equal(floored_exp(xs), expected)
-    assert np.isnan(scalar_each(np.array([np.nan]))[0])
+    return each(xs)
+
+
+def test_vsincos_is_within_two_ulp_of_libm_and_the_same_compiled_and_interpreted():
+    from nsmooth_envs._vmath import vsincos
+
+    rng = np.random.default_rng(0)
+    xs = np.concatenate([rng.uniform(-4, 4, 50_000), rng.uniform(-1e4, 1e4, 50_000),
+                         [0.0, np.pi / 2, -np.pi, np.pi / 4, 1e-300]])  # fmt: skip
+    s, c = vsincos.py_func(xs)
+    assert _ulps(s, np.sin(xs)) <= 2 and _ulps(c, np.cos(xs)) <= 2
+    assert np.max(np.abs(s - np.sin(xs))) < 2.3e-16 and np.max(np.abs(c - np.cos(xs))) < 2.3e-16
+    compiled = _compiled_each(vsincos, xs)
+    assert np.array_equal(compiled[0], s) and np.array_equal(compiled[1], c)
+    assert np.all(np.isnan(vsincos(np.array([np.nan, np.inf]))[0]))
+
+
+def test_vexp_is_within_one_ulp_of_libm_exact_in_its_power_of_two_and_keeps_nan():
+    from nsmooth_envs._vmath import pow2, vexp
+
+    rng = np.random.default_rng(1)
+    xs = np.concatenate([rng.uniform(-50, 0, 50_000), rng.uniform(-700, 700, 50_000), [0.0, -50.0]])
+    e = vexp.py_func(xs)
+    assert _ulps(e, np.exp(xs)) <= 1
+    assert np.array_equal(_compiled_each(vexp, xs)[0], e) and np.array_equal(vexp(xs), e)
+    ks = np.arange(-1022.0, 1024.0)
+    assert np.array_equal(pow2(ks), np.ldexp(1.0, ks.astype(int)))
+    assert np.isnan(vexp(np.nan)) and vexp(-1e9) > 0 and np.isfinite(vexp(1e9))

@@ -8,7 +8,7 @@ from ._base import N_JOINTS, NX, STATE_FIELDS, PlantSpec
 from .pendulum import PendulumParams
 from .scorbot import ScorbotParams
 
-__all__ = ["PLANTS", "PlantSpec", "PendulumParams", "ScorbotParams", "plant_rates", "holding_torques",
+__all__ = ["PLANTS", "PlantSpec", "PendulumParams", "ScorbotParams", "plant_slopes", "holding_torques",
            "get_plant",
            "NX", "N_JOINTS", "STATE_FIELDS"]  # fmt: skip
 
@@ -17,21 +17,38 @@ assert [s.plant_id for s in PLANTS.values()] == list(range(len(PLANTS)))
 
 
 @jit_inline
-def plant_rates(plant_id, x, u, p):
-    """State derivatives of plant ``plant_id``: the one switch the compiled kernels go through.
+def plant_slopes(plant_id, x, u, p, stride, m, out):
+    """State derivatives of plant ``plant_id`` for lanes ``[0, m)`` of the flat fields-first
+    blocks ``x``, ``u``, ``p`` (field ``k`` of lane ``j`` at ``k * stride + j``), into ``out``
+    (same layout as ``x``): the one switch the compiled kernels go through.
 
-    Numba cannot take a function as a cheap argument (a dispatcher argument costs ~12 µs per call
-    from Python), so the integrator switches on an integer instead; the branch is free.
+    The switch stands outside the loop over lanes so that each plant's loop is branch-free and
+    vectorizes. (Numba cannot take a function as a cheap argument: a dispatcher argument costs
+    ~12 µs per call from Python.)
     """
     if plant_id == 0:
-        return pendulum.rates(x, u, p)
-    return scorbot.rates(x, u, p)
+        for j in range(m):
+            _store(out, stride, j, pendulum.rates(x, u, p, stride, j))
+    else:
+        for j in range(m):
+            _store(out, stride, j, scorbot.rates(x, u, p, stride, j))
+
+
+@jit_inline
+def _store(out, stride, j, slopes):
+    """The six slopes of lane ``j`` into ``out`` (unrolled: a loop over a tuple would not
+    vectorize)."""
+    out[j], out[stride + j], out[2 * stride + j] = slopes[0], slopes[1], slopes[2]
+    out[3 * stride + j], out[4 * stride + j], out[5 * stride + j] = slopes[3], slopes[4], slopes[5]
 
 
 @jit_inline
 def holding_torques(plant_id, q1, q2, p):
     """Torques that hold plant ``plant_id`` still at ``(q1, q2)`` (gravity, and the pendulum's
-    spring), N·m: the static part of a nominal model a controller may cancel."""
+    spring), N·m: the static part of a nominal model a controller may cancel.
+
+    :param p: flat params ``(P,)``
+    """
     if plant_id == 0:
         return pendulum.holding_torques(q1, q2, p)
     return scorbot.holding_torques(q1, q2, p)

@@ -12,9 +12,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._compile import jit_inline
+from .._vmath import vsincos
 from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
 from ..params import flatten, layout
-from ._base import PlantSpec
+from ._base import PlantSpec, batched_rates
 
 __all__ = ["PendulumParams", "rates", "derivatives", "spring_length", "spring_torques", "holding_torques",
            "PLANT"]
@@ -62,63 +63,75 @@ _FRICTION, _DEADZONE = _L["friction.sigma0"], _L["deadzone.dr"]
 
 
 @jit_inline
-def _spring_geometry(s1, c1, s2, c2, p):
+def _spring_geometry(s1, c1, s2, c2, r, d):
     """Horizontal (X) and vertical (Y) offset between the spring's ends, and its length p.
 
     ``p = sqrt(X² + Y²)`` equals the paper's ``sqrt(d² + d r (sinθ1 − sinθ2) + (r²/2)(1 −
     cos(θ2 − θ1)))`` [A1: the square root is implied], and ``θs = atan2(Y, X)`` [A2].
     """
-    r, d = p[..., _R], p[..., _D]
     big_x = d + 0.5 * r * (s1 - s2)
     big_y = 0.5 * r * (c2 - c1)
     return big_x, big_y, np.sqrt(big_x * big_x + big_y * big_y)
 
 
 @jit_inline
-def rates(x, u, p):
-    """Time derivatives of the state (eqs 61–63), branch-free, for a row or a batch.
+def rates(x, u, p, stride, lane):
+    """Time derivatives of the state (eqs 61–63), branch-free, of one lane or a batch.
 
-    The spring angle θs enters only through ``cos(θi − θs) = (cos θi X + sin θi Y) / p``
-    (``cos θs = X/p``, ``sin θs = Y/p``), which avoids atan2 in the inner loop.
+    Fields first and flat: field ``k`` of lane ``j`` is ``a[k * stride + j]``, so that in the
+    compiled kernels' loops over lanes (envs) every field is one base address plus a constant
+    offset, and LLVM vectorizes them. The spring angle θs enters only through
+    ``cos(θi − θs) = (cos θi X + sin θi Y) / p`` (``cos θs = X/p``, ``sin θs = Y/p``), which
+    avoids atan2.
 
-    :param x: state ``(..., 6)``
-    :param u: commanded torque ``(..., 2)``, N·m, already saturated
-    :param p: flat :class:`PendulumParams` ``(..., P)``
+    :param x: states, ``6 · stride``
+    :param u: commanded torques, ``2 · stride``, N·m, already saturated
+    :param p: flat :class:`PendulumParams`, ``P · stride``
+    :param stride: lanes per field
+    :param lane: which lane: an int, or an index array for a batch
     :return: tuple of the six derivatives
     """
-    q1, q2, v1, v2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-    s1, c1, s2, c2 = np.sin(q1), np.cos(q1), np.sin(q2), np.cos(q2)
-    r, d = p[..., _R], p[..., _D]
-    _, _, length = _spring_geometry(s1, c1, s2, c2, p)
+    q1, q2, v1, v2 = x[lane], x[stride + lane], x[2 * stride + lane], x[3 * stride + lane]
+    s1, c1 = vsincos(q1)
+    s2, c2 = vsincos(q2)
+    r, d = p[_R * stride + lane], p[_D * stride + lane]
+    _, _, length = _spring_geometry(s1, c1, s2, c2, r, d)
     sin21 = s2 * c1 - c2 * s1
     length_dot = (d * r * (c1 * v1 - c2 * v2) + 0.5 * r * r * sin21 * (v2 - v1)) / (2.0 * length)
-    static1, static2, lever1, lever2 = _static(s1, c1, s2, c2, p)
-    damping = p[..., _B] * length_dot
-    z1_dot, friction1, applied1 = joint_torques(v1, x[..., 4], u[..., 0], p, 0, _FRICTION, _DEADZONE)
-    z2_dot, friction2, applied2 = joint_torques(v2, x[..., 5], u[..., 1], p, 1, _FRICTION, _DEADZONE)
-    a1 = (static1 - lever1 * damping - friction1 + applied1) / p[..., _J]
-    a2 = (static2 + lever2 * damping - friction2 + applied2) / p[..., _J + 1]
+    static1, static2, lever1, lever2 = _static(s1, c1, s2, c2, p, stride, lane)
+    damping = p[_B * stride + lane] * length_dot
+    z1_dot, friction1, applied1 = joint_torques(v1, x[4 * stride + lane], u[lane], p, stride,
+                                                lane, 0, _FRICTION, _DEADZONE)  # fmt: skip
+    z2_dot, friction2, applied2 = joint_torques(v2, x[5 * stride + lane], u[stride + lane], p, stride,
+                                                lane, 1, _FRICTION, _DEADZONE)  # fmt: skip
+    a1 = (static1 - lever1 * damping - friction1 + applied1) / p[_J * stride + lane]
+    a2 = (static2 + lever2 * damping - friction2 + applied2) / p[(_J + 1) * stride + lane]
     return v1, v2, a1, a2, z1_dot, z2_dot
 
 
 @jit_inline
-def _static(s1, c1, s2, c2, p):
+def _static(s1, c1, s2, c2, p, stride, lane):
     """Gravity + spring-stiffness torques on both joints and the spring's lever arms
     ``(r/2) cos(θi − θs)``; the torques the actuators must cancel to hold the pendulums still."""
-    r = p[..., _R]
-    big_x, big_y, length = _spring_geometry(s1, c1, s2, c2, p)
-    stiffness = p[..., _K] * (length - p[..., _REST])
+    r = p[_R * stride + lane]
+    big_x, big_y, length = _spring_geometry(s1, c1, s2, c2, r, p[_D * stride + lane])
+    stiffness = p[_K * stride + lane] * (length - p[_REST * stride + lane])
     lever1 = 0.5 * r * (c1 * big_x + s1 * big_y) / length
     lever2 = 0.5 * r * (c2 * big_x + s2 * big_y) / length
-    g_r = p[..., _G] * r
-    return (p[..., _M] * g_r * s1 - lever1 * stiffness, p[..., _M + 1] * g_r * s2 + lever2 * stiffness,
-            lever1, lever2)
+    g_r = p[_G * stride + lane] * r
+    return (p[_M * stride + lane] * g_r * s1 - lever1 * stiffness,
+            p[(_M + 1) * stride + lane] * g_r * s2 + lever2 * stiffness, lever1, lever2)
 
 
 @jit_inline
 def holding_torques(q1, q2, p):
-    """Actuator torques that hold the pendulums still at ``(q1, q2)`` (no friction), N·m."""
-    static1, static2, _, _ = _static(np.sin(q1), np.cos(q1), np.sin(q2), np.cos(q2), p)
+    """Actuator torques that hold the pendulums still at ``(q1, q2)`` (no friction), N·m.
+
+    :param p: flat params ``(P,)``
+    """
+    s1, c1 = vsincos(q1)
+    s2, c2 = vsincos(q2)
+    static1, static2, _, _ = _static(s1, c1, s2, c2, p, 1, 0)
     return -static1, -static2
 
 
@@ -130,16 +143,16 @@ def derivatives(x: np.ndarray, u: np.ndarray, params: PendulumParams | np.ndarra
     :param params: :class:`PendulumParams` or its flat vector ``(..., P)``
     :return: ``(..., 6)``
     """
-    p = flatten(params) if isinstance(params, PendulumParams) else np.asarray(params, float)
-    return np.stack(rates(np.asarray(x, float), np.asarray(u, float), p), axis=-1)
+    p = flatten(params) if isinstance(params, PendulumParams) else params
+    return batched_rates(rates, x, u, p)
 
 
 def spring_length(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
     """Spring length p(θ1, θ2), m, for ``q`` of shape ``(..., 2)``."""
     q = np.asarray(q, float)
-    p = flatten(params)
-    return _spring_geometry(np.sin(q[..., 0]), np.cos(q[..., 0]),
-                            np.sin(q[..., 1]), np.cos(q[..., 1]), p)[2]  # fmt: skip
+    s1, c1 = vsincos(q[..., 0])
+    s2, c2 = vsincos(q[..., 1])
+    return _spring_geometry(s1, c1, s2, c2, params.r, params.d)[2]
 
 
 def spring_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
@@ -148,8 +161,9 @@ def spring_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> 
     With ``b = 0`` these must equal ``−k (p − l) ∂p/∂θi`` (energy consistency, SPEC §2).
     """
     q = np.asarray(q, float)
-    s1, s2 = np.sin(q[..., 0]), np.sin(q[..., 1])
-    static1, static2, _, _ = _static(s1, np.cos(q[..., 0]), s2, np.cos(q[..., 1]), flatten(params))
+    s1, c1 = vsincos(q[..., 0])
+    s2, c2 = vsincos(q[..., 1])
+    static1, static2, _, _ = _static(s1, c1, s2, c2, flatten(params), 1, 0)
     gravity = params.g * params.r * np.stack([params.m[0] * s1, params.m[1] * s2], axis=-1)
     return np.stack([static1, static2], axis=-1) - gravity
 

@@ -19,9 +19,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._compile import jit_inline
+from .._vmath import vsincos
 from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
 from ..params import flatten, layout
-from ._base import PlantSpec
+from ._base import PlantSpec, batched_rates
 
 __all__ = ["ScorbotParams", "rates", "derivatives", "gravity_torques", "inertia_matrix", "holding_torques",
            "PLANT"]
@@ -69,49 +70,73 @@ _FRICTION, _DEADZONE = _L["friction.sigma0"], _L["deadzone.dr"]
 
 
 @jit_inline
-def _gravity(q1, q2, p):
-    """G(q) of SPEC §3, N·m (q = 0: both links horizontal)."""
-    l1, lc1, lc2, l2 = p[..., _LEN], p[..., _LC], p[..., _LC + 1], p[..., _LEN + 1]
-    m1, m2, mp, g = p[..., _MASS], p[..., _MASS + 1], p[..., _MP], p[..., _G]
-    c12 = np.cos(q1 + q2)
+def _gravity(c1, c12, p, stride, lane):
+    """G(q) of SPEC §3 from ``cos q1`` and ``cos(q1 + q2)``, N·m (q = 0: both links horizontal).
+
+    :param p: flat params, fields first: field ``k`` of lane ``j`` at ``k * stride + j``
+    """
+    l1, l2 = p[_LEN * stride + lane], p[(_LEN + 1) * stride + lane]
+    lc1, lc2 = p[_LC * stride + lane], p[(_LC + 1) * stride + lane]
+    m1, m2 = p[_MASS * stride + lane], p[(_MASS + 1) * stride + lane]
+    mp, g = p[_MP * stride + lane], p[_G * stride + lane]
     g2 = (m2 * lc2 + mp * l2) * g * c12
-    return (m1 * lc1 + (m2 + mp) * l1) * g * np.cos(q1) + g2, g2
+    return (m1 * lc1 + (m2 + mp) * l1) * g * c1 + g2, g2
+
+
+@jit_inline
+def _cos_q1_q12(q1, q2):
+    """``cos q1`` and ``cos(q1 + q2)``, the angles gravity acts through."""
+    _, c1 = vsincos(q1)
+    _, c12 = vsincos(q1 + q2)
+    return c1, c12
 
 
 @jit_inline
 def holding_torques(q1, q2, p):
-    """Actuator torques that hold the arm still at ``(q1, q2)`` (no friction): G(q), N·m."""
-    return _gravity(q1, q2, p)
+    """Actuator torques that hold the arm still at ``(q1, q2)`` (no friction): G(q), N·m.
+
+    :param p: flat params ``(P,)``
+    """
+    c1, c12 = _cos_q1_q12(q1, q2)
+    return _gravity(c1, c12, p, 1, 0)
 
 
 @jit_inline
-def _inertia(q2, p):
+def _inertia(s2, c2, p, stride, lane):
     """M11, M12, M22 of M(q) and the Coriolis factor h of SPEC §3 (they depend on q2 only)."""
-    l1, l2, lc2 = p[..., _LEN], p[..., _LEN + 1], p[..., _LC + 1]
-    m1, m2, mp = p[..., _MASS], p[..., _MASS + 1], p[..., _MP]
-    lc1, i1, i2, ir = p[..., _LC], p[..., _I], p[..., _I + 1], p[..., _IR]
-    cos2 = np.cos(q2)
-    m11 = (m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * cos2)
-           + mp * (l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * cos2) + i1 + i2 + ir)  # fmt: skip
-    m12 = m2 * (lc2 * lc2 + l1 * lc2 * cos2) + mp * (l2 * l2 + l1 * l2 * cos2) + i2
+    l1, l2, lc2 = p[_LEN * stride + lane], p[(_LEN + 1) * stride + lane], p[(_LC + 1) * stride + lane]
+    m1, m2, mp = p[_MASS * stride + lane], p[(_MASS + 1) * stride + lane], p[_MP * stride + lane]
+    lc1, ir = p[_LC * stride + lane], p[_IR * stride + lane]
+    i1, i2 = p[_I * stride + lane], p[(_I + 1) * stride + lane]
+    m11 = (m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * c2)
+           + mp * (l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * c2) + i1 + i2 + ir)  # fmt: skip
+    m12 = m2 * (lc2 * lc2 + l1 * lc2 * c2) + mp * (l2 * l2 + l1 * l2 * c2) + i2
     m22 = m2 * lc2 * lc2 + mp * l2 * l2 + i2 + ir
-    return m11, m12, m22, -(m2 * lc2 + mp * l2) * l1 * np.sin(q2)
+    return m11, m12, m22, -(m2 * lc2 + mp * l2) * l1 * s2
 
 
 @jit_inline
-def rates(x, u, p):
+def rates(x, u, p, stride, lane):
     """Time derivatives of the state, ``M(q) q̈ + C q̇ + G = D(u) − Tf`` solved in closed form.
 
-    :param x: state ``(..., 6)``
-    :param u: commanded torque ``(..., 2)``, N·m, already saturated
-    :param p: flat :class:`ScorbotParams` ``(..., P)``
+    Fields first, as :func:`nsmooth_envs.plants.pendulum.rates`.
+
+    :param x: states, ``6 · stride``
+    :param u: commanded torques, ``2 · stride``, N·m, already saturated
+    :param p: flat :class:`ScorbotParams`, ``P · stride``
+    :param stride: lanes per field
+    :param lane: which lane: an int, or an index array for a batch
     :return: tuple of the six derivatives
     """
-    q1, q2, v1, v2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-    m11, m12, m22, h = _inertia(q2, p)
-    g1, g2 = _gravity(q1, q2, p)
-    z1_dot, friction1, applied1 = joint_torques(v1, x[..., 4], u[..., 0], p, 0, _FRICTION, _DEADZONE)
-    z2_dot, friction2, applied2 = joint_torques(v2, x[..., 5], u[..., 1], p, 1, _FRICTION, _DEADZONE)
+    q1, q2, v1, v2 = x[lane], x[stride + lane], x[2 * stride + lane], x[3 * stride + lane]
+    s2, c2 = vsincos(q2)
+    m11, m12, m22, h = _inertia(s2, c2, p, stride, lane)
+    c1, c12 = _cos_q1_q12(q1, q2)
+    g1, g2 = _gravity(c1, c12, p, stride, lane)
+    z1_dot, friction1, applied1 = joint_torques(v1, x[4 * stride + lane], u[lane], p, stride,
+                                                lane, 0, _FRICTION, _DEADZONE)  # fmt: skip
+    z2_dot, friction2, applied2 = joint_torques(v2, x[5 * stride + lane], u[stride + lane], p, stride,
+                                                lane, 1, _FRICTION, _DEADZONE)  # fmt: skip
     rhs1 = applied1 - friction1 - (h * v2 * v1 + h * (v1 + v2) * v2) - g1
     rhs2 = applied2 - friction2 + h * v1 * v1 - g2
     det = m11 * m22 - m12 * m12
@@ -126,19 +151,21 @@ def derivatives(x: np.ndarray, u: np.ndarray, params: ScorbotParams | np.ndarray
     :param params: :class:`ScorbotParams` or its flat vector ``(..., P)``
     :return: ``(..., 6)``
     """
-    p = flatten(params) if isinstance(params, ScorbotParams) else np.asarray(params, float)
-    return np.stack(rates(np.asarray(x, float), np.asarray(u, float), p), axis=-1)
+    p = flatten(params) if isinstance(params, ScorbotParams) else params
+    return batched_rates(rates, x, u, p)
 
 
 def gravity_torques(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> np.ndarray:
     """G(q), N·m, for ``q`` of shape ``(..., 2)``: the torque that holds the arm still."""
     q = np.asarray(q, float)
-    return np.stack(_gravity(q[..., 0], q[..., 1], flatten(params)), axis=-1)
+    c1, c12 = _cos_q1_q12(q[..., 0], q[..., 1])
+    return np.stack(_gravity(c1, c12, flatten(params), 1, 0), axis=-1)
 
 
 def inertia_matrix(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> np.ndarray:
     """M(q), kg·m², of shape ``(..., 2, 2)`` for ``q`` of shape ``(..., 2)``."""
-    m11, m12, m22, _ = np.broadcast_arrays(*_inertia(np.asarray(q, float)[..., 1], flatten(params)))
+    s2, c2 = vsincos(np.asarray(q, float)[..., 1])
+    m11, m12, m22, _ = np.broadcast_arrays(*_inertia(s2, c2, flatten(params), 1, 0))
     return np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)
 
 
