@@ -3,7 +3,9 @@
     python benchmarks/env_throughput.py [--seconds 2] [--num-envs 4096]
 
 Prints, each as a ratio to its baseline run in the same process (machines are shared and noisy,
-so only ratios are comparable between runs):
+so only ratios are comparable between runs; each ratio is the median over ``--rounds`` rounds
+that time ours and the baseline back to back, so that a change of load hits both sides of a
+round, with the range over the rounds):
 
 * single env: ``gymnasium.make("BLFPendulum-v0")`` steps/s ÷ ``gymnasium.make("Pendulum-v1")``
   steps/s (target ≥ 1.0), both through the wrappers ``make`` adds;
@@ -38,7 +40,17 @@ def _rate(step, seconds: float, per_call: int = 1) -> float:
     return n * per_call / elapsed
 
 
-def single_env_rate(env_id: str, seconds: float) -> float:
+def compare(ours, base, seconds: float, rounds: int) -> tuple[float, float, float, float, float]:
+    """``ours()`` and ``base()`` (each timing a window of ``seconds`` and returning a rate)
+    alternated over ``rounds`` rounds: median ratio, its min and max, median rates."""
+    pairs = [(ours(seconds), base(seconds)) for _ in range(rounds)]
+    ratios = sorted(a / b for a, b in pairs)
+    return (float(np.median(ratios)), ratios[0], ratios[-1], float(np.median([a for a, _ in pairs])),
+            float(np.median([b for _, b in pairs])))
+
+
+def single_env(env_id: str):
+    """A timer of ``gymnasium.make(env_id)`` steps/s under a zero action (reset at the end)."""
     env = gym.make(env_id)
     env.reset(seed=0)
     action = np.zeros(env.action_space.shape)
@@ -50,36 +62,40 @@ def single_env_rate(env_id: str, seconds: float) -> float:
         _, _, terminated, truncated, _ = env.step(action)
         state["done"] = terminated or truncated
 
-    return _rate(step, seconds)
+    return lambda seconds: _rate(step, seconds)
 
 
-def vector_env_rate(env_id: str, num_envs: int, seconds: float) -> float:
+def vector_env(env_id: str, num_envs: int):
+    """A timer of ``make_vec(env_id, num_envs)`` env-steps/s under a zero action."""
     env = gym.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point")
     env.reset(seed=0)
     if isinstance(env.single_action_space, gym.spaces.Discrete):
         actions = np.zeros(num_envs, dtype=np.int64)
     else:
         actions = np.zeros((num_envs,) + env.single_action_space.shape)
-    return _rate(lambda: env.step(actions), seconds, per_call=num_envs)
+    return lambda seconds: _rate(lambda: env.step(actions), seconds, per_call=num_envs)
+
+
+def single_env_rate(env_id: str, seconds: float) -> float:
+    return single_env(env_id)(seconds)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=2.0, help="timing window per case")
+    parser.add_argument("--seconds", type=float, default=1.0, help="timing window per side and round")
+    parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--num-envs", type=int, default=4096)
     args = parser.parse_args()
-    # warm the compiled kernels (and their disk cache) before timing anything
-    single_env_rate("BLFPendulum-v0", 0.1)
-    vector_env_rate("BLFPendulum-v0", args.num_envs, 0.1)
-
-    ours = single_env_rate("BLFPendulum-v0", args.seconds)
-    base = single_env_rate("Pendulum-v1", args.seconds)
-    print(f"single env   BLFPendulum-v0 {ours:12,.0f} steps/s | Pendulum-v1 {base:12,.0f} "
-          f"steps/s | ratio {ours / base:5.2f} (target >= 1.0)")  # fmt: skip
-    ours_v = vector_env_rate("BLFPendulum-v0", args.num_envs, args.seconds)
-    base_v = vector_env_rate("CartPole-v1", args.num_envs, args.seconds)
-    print(f"vector x{args.num_envs} BLFPendulum-v0 {ours_v:12,.0f} env-steps/s | CartPole-v1 "
-          f"{base_v:12,.0f} env-steps/s | ratio {ours_v / base_v:5.2f} (target >= 0.25)")  # fmt: skip
+    ours, base = single_env("BLFPendulum-v0"), single_env("Pendulum-v1")
+    ours(0.2)  # warm the compiled kernels (and their disk cache) before timing anything
+    ratio, low, high, a, b = compare(ours, base, args.seconds, args.rounds)
+    print(f"single env   BLFPendulum-v0 {a:12,.0f} steps/s | Pendulum-v1 {b:12,.0f} steps/s | "
+          f"ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 1.0)")  # fmt: skip
+    ours_v, base_v = vector_env("BLFPendulum-v0", args.num_envs), vector_env("CartPole-v1", args.num_envs)
+    ours_v(0.2)
+    ratio, low, high, a, b = compare(ours_v, base_v, args.seconds, args.rounds)
+    print(f"vector x{args.num_envs} BLFPendulum-v0 {a:12,.0f} env-steps/s | CartPole-v1 {b:12,.0f} "
+          f"env-steps/s | ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 0.25)")  # fmt: skip
     compiled_vs_interpreted(args.seconds)
 
 

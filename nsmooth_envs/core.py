@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ._compile import jit, jit_inline, run_rows
+from ._compile import PARALLEL_MIN_BATCH, jit, jit_inline, run_rows
 from .funnel import PENDULUM_FUNNEL, SCORBOT_FUNNEL, FunnelParams, bounds, branch_from_error, xi
 from .integrate import LANES, load_lanes, rk4_lanes
 from .nonsmooth import joint_torques
@@ -132,11 +132,19 @@ def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branc
 
 
 @jit_inline
-def _observe_work():
-    """Work blocks of :func:`_observe`: times, reference (6 fields), funnel (branch and
-    parameters, 5 fields per joint), observation, info."""
-    return (np.empty(LANES), np.empty(6 * LANES), np.empty(10 * LANES), np.empty(_NO * LANES),
-            np.empty(_NI * LANES))
+def _observe_work(reference):
+    """Work blocks of :func:`_observe` besides ``reference`` (6 fields): times, funnel (branch
+    and parameters, 5 fields per joint), observation, info (rows of one array, see
+    :func:`_step_rows`)."""
+    wide = np.empty((4, max(_NO, _NI, 10) * LANES))
+    return wide[3, :LANES], reference, wide[0], wide[1], wide[2]
+
+
+@jit_inline
+def _noise_blocks():
+    """Torque (2 fields) and measurement noise (4 fields) blocks."""
+    narrow = np.empty((2, 4 * LANES))
+    return narrow[0], narrow[1]
 
 
 @jit_inline
@@ -204,12 +212,19 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
     for b in range(lo, hi):
         if active[b] and not (math.isfinite(u[b, 0]) and math.isfinite(u[b, 1])):
             return b
-    state, previous = np.empty(NX * LANES), np.empty(NX * LANES)
-    stage, total, slope = np.empty(NX * LANES), np.empty(NX * LANES), np.empty(NX * LANES)
-    torque, params, noise = np.empty(2 * LANES), np.empty(p.shape[1] * LANES), np.empty(4 * LANES)
-    rows, live = np.empty(LANES, dtype=np.int64), np.empty(LANES, dtype=np.bool_)
-    reward, cost, status = np.empty(LANES), np.empty(LANES), np.empty(LANES, dtype=np.int64)
-    work = _observe_work()
+        held[b] = 0
+    # Work blocks: rows of a few 2-D arrays (a row of a C array stays contiguous to numba, so the
+    # loops still vectorize; a single env calls this at every step, and each allocation costs
+    # about as much as a plant step)
+    six = np.empty((6, NX * LANES))
+    state, previous, stage, total, slope = six[0], six[1], six[2], six[3], six[4]
+    torque, noise = _noise_blocks()
+    params = np.empty(p.shape[1] * LANES)
+    work = _observe_work(six[5])
+    ones = np.empty((2, LANES))
+    reward, cost = ones[0], ones[1]
+    ints = np.empty((3, LANES), dtype=np.int64)
+    rows, live, status = ints[0], ints[1], ints[2]
     b = lo
     while b < hi:
         m = 0
@@ -224,10 +239,11 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
             u_max = params[plant[3] * LANES + j]
             for i in range(2):
                 torque[i * LANES + j] = min(max(u[rows[j], i], -u_max), u_max)
-            live[j], reward[j], cost[j], held[rows[j]] = True, 0.0, 0.0, 0
+            live[j], reward[j], cost[j] = 1, 0.0, 0.0
         for _ in range(repeat):
-            for i in range(NX * LANES):
-                previous[i] = state[i]
+            for i in range(NX):
+                for j in range(i * LANES, i * LANES + m):
+                    previous[j] = state[j]
             rk4_lanes(plant[0], state, torque, params, dt / substeps, substeps, m, stage, total, slope)
             _finish(plant, state, previous, torque, params, m, rows, live, steps, dt, n_steps,
                     ref_kind, ref, fun, branch, noise_std, noise_buf, noise_pos,
@@ -241,7 +257,7 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
                 cost[j] += info[row, _COST]
                 held[row] += 1
                 if info[row, _STATUS] != _OK or steps[row] >= n_steps:
-                    live[j] = False
+                    live[j] = 0
                     for i in range(NX):
                         x[row, i] = state[i * LANES + j]
                 else:
@@ -261,8 +277,11 @@ def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std,
                   noise_pos, rows, obs, info):  # fmt: skip
     """First observation and info of the envs ``rows`` (just reset; zero torque)."""
     state, params = np.empty(NX * LANES), np.empty(p.shape[1] * LANES)
-    zero, noise = np.zeros(2 * LANES), np.zeros(4 * LANES)
-    lane, live = np.empty(LANES, dtype=np.int64), np.ones(LANES, dtype=np.bool_)
+    zero, noise = _noise_blocks()
+    zero[:] = 0.0
+    noise[:] = 0.0
+    lane, live = np.empty(LANES, dtype=np.int64), np.ones(LANES, dtype=np.int64)
+    work = _observe_work(np.empty(NX * LANES))
     for start in range(0, rows.shape[0], LANES):
         m = min(LANES, rows.shape[0] - start)
         for j in range(m):
@@ -277,7 +296,7 @@ def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std,
         load_lanes(x, lane, m, state)
         load_lanes(p, lane, m, params)
         _observe(plant, state, zero, params, m, lane, live, steps, dt, ref_kind, ref, fun, branch,
-                 noise, _observe_work(), obs, info)  # fmt: skip
+                 noise, work, obs, info)  # fmt: skip
 
 
 _RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
@@ -349,7 +368,7 @@ class TrackingCore:
         self.noise_pos = np.full(n, _NOISE_CHUNK, dtype=np.int64)
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self._all = np.ones(n, dtype=bool)
-        self._rows_all = np.arange(n)
+        self._held = np.zeros(n, dtype=np.int64)
         if not self.reference.random:
             self._initial_state(self.plant.q0, (0.0, 0.0), self._fixed_ref)  # fail early
 
@@ -458,7 +477,8 @@ class TrackingCore:
         call (action repeat for RL, without ``k`` trips through Python). ``info``'s reward and
         cost columns are then the sums over the steps taken, the rest the last step's.
 
-        :return: the number of control periods each row took, ``(n,)``
+        :return: the number of control periods each row took, ``(n,)`` (a buffer of the core's,
+            overwritten by the next call)
         """
         u = np.asarray(action, dtype=np.float64)
         if u.size != 2 * self.n:
@@ -468,9 +488,10 @@ class TrackingCore:
             raise ValueError(f"repeat must be a positive integer, got {repeat!r}")
         u = u.reshape(self.n, 2)
         active = self._all if active is None else active
-        held = np.zeros(self.n, dtype=np.int64)
+        held = self._held
         if self._noisy and repeat > 1:  # the noise buffer is refilled between periods
             reward, cost = np.zeros(self.n), np.zeros(self.n)
+            held = np.zeros(self.n, dtype=np.int64)
             running = active.copy()
             for _ in range(int(repeat)):
                 self.step(u, running, obs, info)
@@ -487,15 +508,15 @@ class TrackingCore:
             for b in refill:
                 self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
             self.noise_pos[refill] = 0
-        if self.n > 1:  # threads may split the batch: check every action before any row moves
+        args = (self._plant_info, self.x, self.steps, u, self.p, self.dt, self.substeps,
+                self.n_steps, self.reference.kind, self.ref, self.fun, self.branch, self.noise_std,
+                self.noise_buf, self.noise_pos, active, self.terminate_on_violation, int(repeat),
+                held, obs, info)  # fmt: skip
+        if self.n < PARALLEL_MIN_BATCH:  # one kernel call, which checks every action first
+            bad = _step_rows(0, self.n, *args)
+        else:  # threads split the batch: check every action before any row moves
             bad_rows = np.flatnonzero(active & ~np.isfinite(u).all(axis=1))
-            bad = int(bad_rows[0]) if bad_rows.size else -1
-        if self.n == 1 or bad < 0:
-            bad = max(run_rows(_step_rows, self.n, self._plant_info, self.x, self.steps, u,
-                               self.p, self.dt, self.substeps, self.n_steps, self.reference.kind,
-                               self.ref, self.fun, self.branch, self.noise_std, self.noise_buf,
-                               self.noise_pos, active, self.terminate_on_violation, int(repeat),
-                               held, obs, info))  # fmt: skip
+            bad = int(bad_rows[0]) if bad_rows.size else max(run_rows(_step_rows, self.n, *args))
         if bad >= 0:
             where = f" of env {bad}" if self.n > 1 else ""
             raise ValueError(
