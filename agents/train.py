@@ -34,7 +34,8 @@ from nsmooth_envs.funnel import xi
 
 from .wrappers import ActionRepeat, LagrangianPenalty, ResidualAction
 
-__all__ = ["TrainConfig", "HYPERPARAMS", "train", "load_agent", "TrainedAgent", "make_train_env"]
+__all__ = ["TrainConfig", "HYPERPARAMS", "train", "load_agent", "TrainedAgent", "make_train_env",
+           "make_vec_train_env"]
 
 ALGOS = ("PPO", "SAC", "TD3")
 
@@ -130,6 +131,26 @@ def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
     if config.lagrangian:
         env = LagrangianPenalty(env, lam)
     return gym.wrappers.RescaleAction(env, -1.0, 1.0)
+
+
+def make_vec_train_env(config: TrainConfig, n_envs: int) -> Any:
+    """The SB3 vec env of ``n_envs`` training envs, seeded with ``config.seed + k``.
+
+    Plain RL gets :class:`agents.vec_env.TrackingVecEnv` (one kernel call per agent step for all
+    envs, bitwise the wrapper stack); a residual controller or the Lagrangian penalty gets
+    ``make_vec_env`` over :func:`make_train_env`.
+    """
+    if config.residual is None and not config.lagrangian:
+        from .vec_env import TrackingVecEnv
+
+        venv = TrackingVecEnv(config.env_id, n_envs, config.action_repeat, reference=config.reference,
+                              param_spread=config.param_spread,
+                              episode_seconds=config.episode_seconds)  # fmt: skip
+        venv.seed(config.seed)
+        return venv
+    from stable_baselines3.common.env_util import make_vec_env
+
+    return make_vec_env(lambda: make_train_env(config), n_envs=n_envs, seed=config.seed)
 
 
 class _AgentState(ArrayState):
@@ -243,14 +264,13 @@ def train(config: TrainConfig, resume: bool = False) -> TrainedAgent:
     # with the env and with other runs.
     torch.set_num_threads(1)
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
-    from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(asdict(config), indent=1))
     n_envs = int(config.settings.get("n_envs", 1))
-    venv = make_vec_env(lambda: make_train_env(config), n_envs=n_envs, seed=config.seed)
+    venv = make_vec_train_env(config, n_envs)
     checkpoints = sorted((out / "checkpoints").glob("model_*_steps.zip"),
                          key=lambda p: int(p.stem.split("_")[-2]))  # fmt: skip
     last = checkpoints[-1].stem.split("_")[-2] if resume and checkpoints else None

@@ -5,13 +5,17 @@
 Trains PPO with the recipe's settings (agents.train: 8 envs, action repeat 10, VecNormalize) and
 times, with ``time.perf_counter``, everything the env side does:
 
-* every ``step`` and ``reset`` of each training env *as SB3's vec env calls it*, i.e. the whole
-  stack ``agents.train.make_train_env`` builds (``RescaleAction`` → ``ActionRepeat`` →
-  ``TrackingEnv``: wrappers, physics, funnel and reward);
+* every ``step_wait`` and ``reset`` of the training vec env
+  (:class:`agents.vec_env.TrackingVecEnv`: action rescaling, the physics, funnel and reward of
+  all envs and the whole repeat, infos, episode records, same-step resets);
+* with ``--wrappers``, instead, every ``step`` and ``reset`` of each training env as SB3's
+  ``DummyVecEnv`` calls it, i.e. the whole stack ``agents.train.make_train_env`` builds
+  (``RescaleAction`` → ``ActionRepeat`` → ``TrackingEnv``), under ``Monitor``;
 * every ``TrackingEnv`` step and reset outside those (the final paper-scenario evaluation).
 
-Prints that time as a share of the ``train`` wall time. The rest is SB3 (rollout collection,
-``Monitor``, ``VecNormalize``, PPO updates) and torch.
+Prints that time as a share of the ``train`` wall time, after loading (or compiling, once per
+machine) the kernels outside it. The rest is SB3 (rollout collection,
+``VecNormalize``, PPO updates) and torch.
 """
 
 from __future__ import annotations
@@ -21,15 +25,17 @@ import tempfile
 import time
 
 import gymnasium as gym
+import numpy as np
 
 import agents.train as train_module
 import nsmooth_envs.env as env_module
 from agents.train import TrainConfig, train
+from agents.vec_env import TrackingVecEnv
 
 
 class _Timer:
     def __init__(self) -> None:
-        self.seconds, self.agent_steps, self.plant_steps, self.depth = 0.0, 0, 0, 0
+        self.seconds, self.agent_steps, self.depth = 0.0, 0, 0
 
     def timed(self, fn, *args, **kwargs):
         if self.depth:  # already inside a timed call
@@ -46,6 +52,8 @@ class _Timer:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=40_000)
+    parser.add_argument("--wrappers", action="store_true",
+                        help="train through make_vec_env and the wrapper stack instead")
     args = parser.parse_args()
     timer = _Timer()
 
@@ -59,22 +67,35 @@ def main() -> None:
 
     original_make = train_module.make_train_env
     train_module.make_train_env = lambda config, lam=0.0: TimedEnv(original_make(config, lam))
+    if args.wrappers:
+        from stable_baselines3.common.env_util import make_vec_env
+
+        train_module.make_vec_train_env = lambda config, n: make_vec_env(
+            lambda: train_module.make_train_env(config), n_envs=n, seed=config.seed)
+    else:
+        step_wait, reset = TrackingVecEnv.step_wait, TrackingVecEnv.reset
+
+        def timed_step_wait(self):
+            timer.agent_steps += self.num_envs
+            return timer.timed(step_wait, self)
+
+        TrackingVecEnv.step_wait = timed_step_wait
+        TrackingVecEnv.reset = lambda self: timer.timed(reset, self)
     cls = env_module.TrackingEnv
     original_held, original_reset = cls.step_held, cls.reset
 
-    def held(self, action, repeat):
-        timer.plant_steps += repeat
-        return timer.timed(original_held, self, action, repeat)
-
-    cls.step_held = held
+    cls.step_held = lambda self, action, repeat: timer.timed(original_held, self, action, repeat)
     cls.reset = lambda self, **kwargs: timer.timed(original_reset, self, **kwargs)
+    warm = TrackingVecEnv("BLFPendulum-v0", 2, 10)  # load (or compile) the kernels untimed
+    warm.reset()
+    warm.step(np.zeros((2, 2)))
     with tempfile.TemporaryDirectory() as out:
         config = TrainConfig(algo="PPO", timesteps=args.timesteps, out=out, eval_every=0,
                              checkpoint_every=0, tensorboard=False)  # fmt: skip
         start = time.perf_counter()
         train(config)
         wall = time.perf_counter() - start
-    print(f"PPO {timer.agent_steps} agent steps (about {timer.plant_steps} plant steps) in {wall:.1f} s; "
+    print(f"PPO {timer.agent_steps} agent steps in {wall:.1f} s; "
           f"the env side {timer.seconds:.2f} s = {100 * timer.seconds / wall:.1f} % of the wall time "
           f"(target <= 10 %)")  # fmt: skip
 

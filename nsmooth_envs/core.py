@@ -385,6 +385,7 @@ class TrackingCore:
         right shape for every env's episode coefficients."""
         self.reference = make_reference(reference, self.plant.name)
         self._fixed_ref = None if self.reference.random else self.reference.sample(None, 0.0)
+        self._default_start: tuple[np.ndarray, np.ndarray] | None = None
         probe = self._sample_reference(np.random.default_rng(0))
         self.ref = np.zeros((self.n,) + probe.shape)
 
@@ -442,10 +443,17 @@ class TrackingCore:
         n_random = int(self._spread_mask.sum())
         self.p[rows], self.steps[rows] = base, 0
         # One start for every row when nothing about it is drawn or given per env (autoreset of
-        # a large batch would otherwise pay the per-row Python below on every step).
+        # a large batch would otherwise pay the per-row Python below on every step); the
+        # default one is computed once per reference.
         shared = self._fixed_ref is not None and q0.strides[0] == 0 and qdot0.strides[0] == 0
         if shared:
-            self.x[rows], self.branch[rows] = self._initial_state(q0[0], qdot0[0], self._fixed_ref)
+            if "q0" in options or "qdot0" in options:
+                start = self._initial_state(q0[0], qdot0[0], self._fixed_ref)
+            else:
+                if self._default_start is None:
+                    self._default_start = self._initial_state(q0[0], qdot0[0], self._fixed_ref)
+                start = self._default_start
+            self.x[rows], self.branch[rows] = start
             self.ref[rows] = self._fixed_ref
         if spread > 0 or self._noisy or not shared:
             for b in rows:  # each env draws from its own generator, in the single env's order

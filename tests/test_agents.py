@@ -161,3 +161,38 @@ def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, caps
         assert (tmp_path / "sac" / f"s{seed}" / "model.zip").exists()
     summary = (tmp_path / "sac" / "summary.md").read_text()
     assert summary.count("\n") == 4  # header, rule, two seeds
+
+
+@pytest.mark.parametrize("overrides", [
+    {"episode_seconds": 0.1},  # truncation at agent step 10
+    {"episode_seconds": 0.6, "reference": "multisine", "param_spread": 0.2},  # falls, randomized
+])  # fmt: skip
+def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overrides):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from agents.train import make_vec_train_env
+    from agents.vec_env import TrackingVecEnv
+
+    config = TrainConfig(algo="PPO", seed=3, **overrides)
+    fast = make_vec_train_env(config, 3)
+    slow = make_vec_env(lambda: make_train_env(config), n_envs=3, seed=config.seed)
+    assert isinstance(fast, TrackingVecEnv)
+    assert fast.action_space == slow.action_space and fast.observation_space == slow.observation_space
+    assert np.array_equal(fast.reset(), slow.reset())
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for _ in range(60):
+        actions = rng.uniform(-1.0, 1.0, (3, 2)).astype(np.float32)
+        (obs_f, rew_f, done_f, info_f), (obs_s, rew_s, done_s, info_s) = (
+            fast.step(actions), slow.step(actions))  # fmt: skip
+        assert np.array_equal(obs_f, obs_s) and rew_f.dtype == rew_s.dtype == np.float32
+        assert np.array_equal(rew_f, rew_s) and np.array_equal(done_f, done_s)
+        for a, b in zip(info_f, info_s, strict=True):
+            assert a.keys() == b.keys()
+            for key in a:
+                if key == "episode":
+                    assert (a[key]["r"], a[key]["l"]) == (b[key]["r"], b[key]["l"])
+                    episodes += 1
+                else:
+                    assert np.array_equal(a[key], b[key]), key
+    assert episodes >= 3  # the comparison crossed episode ends (and same-step resets)

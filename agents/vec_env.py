@@ -1,0 +1,131 @@
+"""``TrackingVecEnv``: the plain-RL training envs as one SB3 ``VecEnv`` over the batched core.
+
+SB3 trains on ``make_vec_env(make_train_env)``: ``n`` single envs under ``DummyVecEnv``, each
+``Monitor`` → ``RescaleAction`` → ``ActionRepeat`` → ``TrackingEnv``. That is ``n`` kernel calls
+and ``n`` trips through the wrappers per agent step. This ``VecEnv`` gives bitwise the same
+observations, rewards, dones and infos (``tests/test_agents.py`` compares them) with one kernel
+call per agent step for all ``n`` envs and the whole action repeat
+(:meth:`nsmooth_envs.core.TrackingCore.step` with ``repeat``):
+
+* actions: the same ``RescaleAction`` map to torques (its own function, on the batch);
+* action repeat: reward = mean over the periods taken, ``info["cost"]`` = their sum, the
+  episode may end inside the repeat (as :class:`agents.wrappers.ActionRepeat`);
+* SB3's conventions: same-step reset with ``info["terminal_observation"]``,
+  ``info["TimeLimit.truncated"]``, ``Monitor``'s ``info["episode"]`` (``r``, ``l``, ``t``),
+  float32 rewards, seeds ``seed + k`` at the first reset.
+
+It serves plain RL only: a residual controller or the Lagrangian penalty keeps the wrapper
+stack (:func:`agents.train.make_vec_train_env` decides).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+import nsmooth_envs
+from nsmooth_envs.core import REWARD_COL, STATUS_COL, TERMINATION_REASONS
+from nsmooth_envs.env import _info_from_row, _make_core
+
+__all__ = ["TrackingVecEnv"]
+
+
+class TrackingVecEnv(VecEnv):
+    """``n_envs`` training envs of ``env_id`` (kwargs as ``gymnasium.make``) stepped together,
+    each agent action held for ``action_repeat`` control periods.
+
+    :param env_id: a registered id (``"BLFPendulum-v0"``)
+    :param n_envs: number of envs
+    :param action_repeat: control periods per agent step (≥ 1)
+    :param env_kwargs: env kwargs (``reference``, ``param_spread``, ``episode_seconds``, ...)
+    """
+
+    def __init__(self, env_id: str, n_envs: int, action_repeat: int, **env_kwargs: Any) -> None:
+        if int(action_repeat) != action_repeat or action_repeat < 1:
+            raise ValueError(f"action repeat must be >= 1, got {action_repeat}")
+        if env_id not in nsmooth_envs.ENV_IDS:
+            raise ValueError(f"unknown env id {env_id!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}")
+        # a single env of the same kind, never stepped: its spaces, and RescaleAction's own map
+        self._rescale = gym.wrappers.RescaleAction(gym.make(env_id, **env_kwargs), -1.0, 1.0)
+        self._core = _make_core(nsmooth_envs.ENV_IDS[env_id], n_envs, env_kwargs)
+        self.action_repeat = int(action_repeat)
+        self._actions = np.zeros((n_envs, 2))
+        self._returns: list[list[float]] = [[] for _ in range(n_envs)]
+        self._started = time.time()  # Monitor's clock: its "t" counts from the env's creation
+        super().__init__(n_envs, self._rescale.observation_space, self._rescale.action_space)
+
+    # --- VecEnv -----------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        core = self._core
+        for k, seed in enumerate(self._seeds):
+            if seed is not None:  # the generator TrackingEnv.reset(seed=seed) makes
+                core.rngs[k], _ = gym.utils.seeding.np_random(seed)
+        obs, block = core.new_buffers()
+        core.reset(np.arange(self.num_envs), None, obs, block)
+        self.reset_infos = [_info_from_row(row) for row in block]
+        self._returns = [[] for _ in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        core = self._core
+        torques = self._rescale.func(self._actions)
+        obs, block = core.new_buffers()
+        held = core.step(torques, None, obs, block, self.action_repeat).copy()
+        status = block[:, STATUS_COL].astype(np.int64)
+        terminated = status != 0
+        truncated = core.steps >= core.n_steps
+        rewards = block[:, REWARD_COL] / held  # ActionRepeat's mean over the periods taken
+        dones = terminated | truncated
+        infos = []
+        for k in range(self.num_envs):
+            info = _info_from_row(block[k])
+            if status[k]:
+                info["termination_reason"] = TERMINATION_REASONS[status[k]]
+            self._returns[k].append(float(rewards[k]))
+            if dones[k]:  # Monitor's record, then DummyVecEnv's conventions
+                info["episode"] = {"r": round(sum(self._returns[k]), 6), "l": len(self._returns[k]),
+                                   "t": round(time.time() - self._started, 6)}  # fmt: skip
+            info["TimeLimit.truncated"] = bool(truncated[k] and not terminated[k])
+            infos.append(info)
+        ended = np.flatnonzero(dones)
+        if ended.size:
+            for k in ended:
+                infos[k]["terminal_observation"] = obs[k].copy()
+            new_obs, new_block = core.new_buffers()
+            core.reset(ended, None, new_obs, new_block)
+            obs[ended] = new_obs[ended]
+            for k in ended:
+                self.reset_infos[k] = _info_from_row(new_block[k])
+                self._returns[k] = []
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self._rescale.close()
+
+    def _targets(self, indices: VecEnvIndices) -> Sequence[int]:
+        return list(self._get_indices(indices))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attributes of the (identical) envs: those of the single env of the same kind."""
+        value = getattr(self._rescale, attr_name)
+        return [value for _ in self._targets(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError(f"TrackingVecEnv's envs are one batch: cannot set {attr_name!r} per env")
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None,
+                   **method_kwargs) -> list[Any]:  # fmt: skip
+        raise AttributeError(f"TrackingVecEnv's envs are one batch: no per-env {method_name!r}")
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._targets(indices)]
