@@ -14,9 +14,8 @@ The functions are compiled and inlined into the DSC kernel; they also run from P
 
 from __future__ import annotations
 
-import math
-
 from nsmooth_envs._compile import jit_inline
+from nsmooth_envs._vmath import vexp, vtanh
 from nsmooth_envs.nonsmooth import deadzone_inverse
 
 __all__ = ["friction_regressor", "friction_feedforward", "friction_adapt", "deadzone_inverse"]
@@ -25,8 +24,8 @@ __all__ = ["friction_regressor", "friction_feedforward", "friction_adapt", "dead
 @jit_inline
 def friction_regressor(v, eps_v, vs, phi):
     """Write ``φ(v) = [tanh(v/εv), exp(−(v/vs)²) tanh(v/εv), v]`` into ``phi (3,)``."""
-    sv = math.tanh(v / eps_v)
-    phi[0], phi[1], phi[2] = sv, math.exp(-min((v / vs) ** 2, 50.0)) * sv, v
+    sv = vtanh(v / eps_v)
+    phi[0], phi[1], phi[2] = sv, vexp(-min((v / vs) ** 2, 50.0)) * sv, v
 
 
 @jit_inline

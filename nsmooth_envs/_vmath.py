@@ -7,6 +7,8 @@ arrays, and interpreted (``NUMBA_DISABLE_JIT=1``), with bitwise the same results
 
 * :func:`vsincos`: Cody–Waite reduction by π/2 (exact for |x| < 2**20 · π/2) and fdlibm's
   minimax kernels on [−π/4, π/4]; within a few ulp of libm (tests/test_physics.py).
+* :func:`vtanh`: an odd Taylor polynomial below |x| = 1/8, ``(1 − e) / (1 + e)`` with
+  ``e = exp(−2|x|)`` above; within a few ulp of libm.
 * :func:`vexp`: ``2**k · exp(r)``, ``k = round(x / ln 2)``, a degree-13 Taylor polynomial on
   ``|r| ≤ ln 2 / 2`` and ``2**k`` exact (:func:`pow2`); within a few ulp of libm on the normal
   range.
@@ -20,7 +22,7 @@ from numba.extending import overload
 
 from ._compile import jit_inline
 
-__all__ = ["vsincos", "vexp"]
+__all__ = ["vsincos", "vexp", "vtanh", "pow2"]
 
 # x + 1.5 · 2**52 − 1.5 · 2**52 rounds x to the nearest integer (|x| < 2**51), without a call.
 _ROUND = 6755399441055744.0
@@ -107,3 +109,15 @@ def vexp(x):
         1.0 / 720 + r * (1.0 / 5040 + r * (1.0 / 40320 + r * (1.0 / 362880 + r * (
             1.0 / 3628800 + r * (1.0 / 39916800 + r * (1.0 / 479001600 + r / 6227020800.0))))))))))))
     return p * pow2(k)
+
+
+@jit_inline
+def vtanh(x):
+    """``tanh(x)`` for a float or an array of floats; NaN stays NaN."""
+    z = x * x
+    small = x * (1.0 + z * (-1.0 / 3 + z * (2.0 / 15 + z * (-17.0 / 315 + z * (62.0 / 2835 + z * (
+        -1382.0 / 155925 + z * (21844.0 / 6081075 + z * (-929569.0 / 638512875))))))))
+    e = vexp(-2.0 * np.abs(x))
+    big = (1.0 - 2.0 * (x < 0.0)) * ((1.0 - e) / (1.0 + e))
+    use_small = np.abs(x) < 0.125
+    return use_small * small + (1.0 - use_small) * big

@@ -8,12 +8,12 @@ The pure-CMAC baseline reads ``y = Ŵᵀ Θ`` (so it differs from CESN only by t
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from nsmooth_envs._compile import jit, jit_inline
+from nsmooth_envs._vmath import vexp
 
 __all__ = ["ReceptiveFields", "CMAC", "rbf_features", "readout", "adapt_weights"]
 
@@ -34,7 +34,7 @@ def rbf_features(x, n_inputs, centres, widths, out):
         for j in range(n_inputs):
             d = (x[j] - centres[j, k]) / widths[j, k]
             s += d * d
-        out[k] = math.exp(-min(s, _EXP_FLOOR))
+        out[k] = vexp(-min(s, _EXP_FLOOR))  # call-free (nsmooth_envs._vmath)
 
 
 @jit_inline

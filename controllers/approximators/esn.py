@@ -13,12 +13,12 @@ feedback saturates the reservoir), bias ``υ = 0.001 Wfb`` (SPEC §6).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from nsmooth_envs._compile import jit, jit_inline
+from nsmooth_envs._vmath import vtanh
 
 __all__ = ["EchoStateReservoir", "ReservoirWeights", "reservoir_step"]
 
@@ -44,7 +44,7 @@ def reservoir_step(x, theta, y, w_in_t, w_d_t, w_fb, bias, leak, scratch):
         for i in range(n):
             scratch[i] += w_d_t[m, i] * xm
     for i in range(n):
-        x[i] = (1.0 - leak) * x[i] + math.tanh(scratch[i])
+        x[i] = (1.0 - leak) * x[i] + vtanh(scratch[i])  # call-free: the loop vectorizes
 
 
 @jit
