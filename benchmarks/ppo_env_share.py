@@ -55,6 +55,9 @@ def main() -> None:
     parser.add_argument("--wrappers", action="store_true",
                         help="train through make_vec_env and the wrapper stack instead")
     args = parser.parse_args()
+    warm = TrackingVecEnv("BLFPendulum-v0", 2, 10)  # load (or compile) the kernels untimed
+    warm.reset()
+    warm.step(np.zeros((2, 2)))
     timer = _Timer()
 
     class TimedEnv(gym.Wrapper):
@@ -86,9 +89,6 @@ def main() -> None:
 
     cls.step_held = lambda self, action, repeat: timer.timed(original_held, self, action, repeat)
     cls.reset = lambda self, **kwargs: timer.timed(original_reset, self, **kwargs)
-    warm = TrackingVecEnv("BLFPendulum-v0", 2, 10)  # load (or compile) the kernels untimed
-    warm.reset()
-    warm.step(np.zeros((2, 2)))
     with tempfile.TemporaryDirectory() as out:
         config = TrainConfig(algo="PPO", timesteps=args.timesteps, out=out, eval_every=0,
                              checkpoint_every=0, tensorboard=False)  # fmt: skip
