@@ -75,10 +75,10 @@ def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branc
     ``p`` (parameters) and ``noise`` (q and q̇ noise per joint), into rows of ``obs`` and
     ``info``.
 
-    The arithmetic runs over the lanes innermost, into blocks (branch-free, so that LLVM may
-    vectorize it); a last loop copies the live lanes into their rows. One call serves a whole block, and every batch array
-    is indexed in place: an array handed to an inlined helper costs an atomic reference count,
-    and a view per env one more on the shared batch array, which the threads contend for.
+    The arithmetic runs over the lanes innermost, into blocks; a last loop copies the live
+    lanes into their rows. One call serves a whole block, and every batch array is indexed in
+    place: an array handed to an inlined helper costs an atomic reference count, and a view per
+    env one more on the shared batch array, which the threads contend for.
 
     :param work: :func:`_observe_work` blocks
     """
