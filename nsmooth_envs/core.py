@@ -522,9 +522,12 @@ class TrackingCore:
                 held, obs, info)  # fmt: skip
         if self.n < PARALLEL_MIN_BATCH:  # one kernel call, which checks every action first
             bad = _step_rows(0, self.n, *args)
-        else:  # threads split the batch: check every action before any row moves
-            bad_rows = np.flatnonzero(active & ~np.isfinite(u).all(axis=1))
-            bad = int(bad_rows[0]) if bad_rows.size else max(run_rows(_step_rows, self.n, *args))
+        else:  # threads split the batch: check every action before any row moves (a finite
+            # sum has no NaN or inf in it: the full check only runs when the sum is not finite)
+            bad_rows = []
+            if not math.isfinite(float(u.sum())):
+                bad_rows = np.flatnonzero(active & ~np.isfinite(u).all(axis=1))
+            bad = int(bad_rows[0]) if len(bad_rows) else max(run_rows(_step_rows, self.n, *args))
         if bad >= 0:
             where = f" of env {bad}" if self.n > 1 else ""
             raise ValueError(

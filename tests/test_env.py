@@ -168,6 +168,24 @@ def test_nan_action_raises_and_leaves_state_untouched(env_id):
         venv.step(bad)
 
 
+@pytest.mark.parametrize("bad_value", [np.nan, np.inf, -np.inf])
+def test_nonfinite_action_in_a_threaded_batch_moves_no_env(bad_value):
+    """A batch large enough to be split across threads checks every action before any range
+    moves, whatever the bad value (a NaN, or infinities that would cancel in a sum)."""
+    venv = gym.make_vec("BLFPendulum-v0", 600)
+    venv.reset(seed=0)
+    core = venv.unwrapped._core
+    before = core.x.copy()
+    bad = np.zeros((600, 2))
+    bad[450, 0] = bad_value
+    bad[451, 0] = -bad_value
+    with pytest.raises(ValueError, match="env 450"):
+        venv.step(bad)
+    assert np.array_equal(core.x, before) and np.all(core.steps == 0)
+    obs, *_ = venv.step(np.zeros((600, 2)))  # the next valid step works
+    assert np.all(np.isfinite(obs))
+
+
 def test_out_of_range_action_is_saturated_and_reported(env_id):
     env = gym.make(env_id)
     env.reset(seed=0)
