@@ -287,7 +287,7 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
               centres, widths, w, xr, y, rho, z2, v_prev, theta, started, u_out, sig, fault):  # fmt: skip
     # Thread-local copies of the shared constants, and each row's state copied into local
     # arrays and back: a view of a shared array costs an atomic reference count that the
-    # threads of a large batch contend for (nsmooth_envs.core._observe_row).
+    # threads of a large batch contend for (nsmooth_envs.core._observe).
     g, cols, flags, p_nom = g.copy(), cols.copy(), flags.copy(), p_nom.copy()
     w_in_t, w_d_t, w_fb, bias = w_in_t.copy(), w_d_t.copy(), w_fb.copy(), bias.copy()
     centres, widths = centres.copy(), widths.copy()
@@ -308,7 +308,7 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
             rho[b] = 0.0
             for i in range(2):
                 for k in range(3):
-                    thl[i, k] = g[i, _TH0 + k]
+                    theta[b, i, k] = g[i, _TH0 + k]
             started[b] = 0.0
         _row_in(w, b, wl)
         _row_in(xr, b, xl)

@@ -451,3 +451,21 @@ def test_friction_model_at_nominal_parameters_matches_lugre_steady_state():
         friction_regressor(v, 0.01, fr.vs[0], phi)
         expected = lugre_steady_state(v, fr.Tv[0], fr.vs[0], fr.Ts[0], fr.Tc[0])
         assert friction_feedforward(theta, phi) == pytest.approx(expected, rel=1e-3)
+
+
+@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+def test_friction_estimates_start_from_the_nominal_model_and_restart_with_the_episode(env_id):
+    """θ̂(0) = [Tc, Ts − Tc, Tv] of the nominal plant (SPEC [A14]) at the first step and again
+    after an episode start: one adaptation step moves it by O(h Γf), far less than its size."""
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=0)
+    fr = env.unwrapped.nominal_params.friction
+    nominal = np.array([[fr.Tc[i], fr.Ts[i] - fr.Tc[i], fr.Tv[i]] for i in range(2)])
+    ctrl = controllers.make("BLF-CESN-WF", env)
+    _, state = ctrl.predict(obs)
+    np.testing.assert_allclose(state.theta[0], nominal, rtol=1e-2)
+    for _ in range(300):
+        obs, *_ = env.step(ctrl.predict(obs, state)[0])
+    assert not np.allclose(state.theta[0], nominal, rtol=1e-2)  # it adapted
+    _, state = ctrl.predict(obs, state, episode_start=np.array([True]))
+    np.testing.assert_allclose(state.theta[0], nominal, rtol=1e-2)
