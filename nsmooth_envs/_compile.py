@@ -19,7 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-__all__ = ["jit", "jit_inline", "run_rows", "num_threads", "PARALLEL_MIN_BATCH"]
+__all__ = ["jit", "jit_inline", "run_rows", "splits", "num_threads", "PARALLEL_MIN_BATCH"]
 
 # Below this batch size a thread hand-off costs more than it saves.
 PARALLEL_MIN_BATCH = 256
@@ -69,14 +69,17 @@ def _executor(workers: int) -> ThreadPoolExecutor:
         return _pool
 
 
+def splits(n: int) -> bool:
+    """Whether :func:`run_rows` splits a batch of ``n`` rows across threads."""
+    return n >= PARALLEL_MIN_BATCH and min(num_threads(), n // (PARALLEL_MIN_BATCH // 2)) > 1
+
+
 def run_rows(kernel, n: int, *args) -> list:
     """``kernel(lo, hi, *args)`` over rows ``[0, n)``: inline for small ``n``, else split
     into one contiguous range per thread. Returns the kernels' results in row order."""
-    if n < PARALLEL_MIN_BATCH:
+    if not splits(n):
         return [kernel(0, n, *args)]
     workers = min(num_threads(), n // (PARALLEL_MIN_BATCH // 2))
-    if workers <= 1:
-        return [kernel(0, n, *args)]
     edges = np.linspace(0, n, workers + 1).astype(np.int64)
     pool = _executor(workers - 1)
     ranges = list(zip(edges[:-1].tolist(), edges[1:].tolist(), strict=True))

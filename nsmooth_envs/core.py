@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from ._compile import PARALLEL_MIN_BATCH, jit, jit_inline, run_rows
+from ._compile import jit, jit_inline, run_rows, splits
 from .funnel import PENDULUM_FUNNEL, SCORBOT_FUNNEL, FunnelParams, bounds, branch_from_error, xi
-from .integrate import LANES, load_lanes, rk4_lanes
+from .integrate import LANES, load_lanes, rk4_lanes, store_lane
 from .nonsmooth import joint_torques
 from .params import flatten, layout, randomization_mask
 from .plants import NX, get_plant
@@ -215,7 +215,7 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
         held[b] = 0
     # Work blocks: rows of a few 2-D arrays (a row of a C array stays contiguous to numba, so the
     # loops still vectorize; a single env calls this at every step, and each allocation costs
-    # about as much as a plant step)
+    # about 0.1 µs, a quarter of a plant step)
     six = np.empty((6, NX * LANES))
     state, previous, stage, total, slope = six[0], six[1], six[2], six[3], six[4]
     torque, noise = _noise_blocks()
@@ -258,8 +258,7 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
                 held[row] += 1
                 if info[row, _STATUS] != _OK or steps[row] >= n_steps:
                     live[j] = 0
-                    for i in range(NX):
-                        x[row, i] = state[i * LANES + j]
+                    store_lane(state, j, row, x)
                 else:
                     running += 1
             if running == 0:
@@ -267,8 +266,7 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
         for j in range(m):
             info[rows[j], _REWARD], info[rows[j], _COST] = reward[j], cost[j]
             if live[j]:
-                for i in range(NX):
-                    x[rows[j], i] = state[i * LANES + j]
+                store_lane(state, j, rows[j], x)
     return -1
 
 
@@ -520,7 +518,7 @@ class TrackingCore:
                 self.n_steps, self.reference.kind, self.ref, self.fun, self.branch, self.noise_std,
                 self.noise_buf, self.noise_pos, active, self.terminate_on_violation, int(repeat),
                 held, obs, info)  # fmt: skip
-        if self.n < PARALLEL_MIN_BATCH:  # one kernel call, which checks every action first
+        if not splits(self.n):  # one kernel call, which checks every action first
             bad = _step_rows(0, self.n, *args)
         else:  # threads split the batch: check every action before any row moves (a finite
             # sum has no NaN or inf in it: the full check only runs when the sum is not finite)

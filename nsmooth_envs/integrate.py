@@ -12,7 +12,7 @@ import numpy as np
 from ._compile import jit, jit_inline, run_rows
 from .plants import NX, get_plant, plant_slopes
 
-__all__ = ["LANES", "rk4_lanes", "load_lanes", "store_lanes", "integrate"]
+__all__ = ["LANES", "rk4_lanes", "load_lanes", "store_lane", "store_lanes", "integrate"]
 
 # Envs advanced together by one pass of the compiled loops (their innermost loop runs over
 # these lanes, which LLVM vectorizes); 64 lanes of six states stay in the L1 cache.
@@ -30,11 +30,17 @@ def load_lanes(src, rows, m, dst):
 
 
 @jit_inline
+def store_lane(src, j, row, dst):
+    """Lane ``j`` of a block back into ``dst[row]``: ``dst[row, k] = src[k * LANES + j]``."""
+    for k in range(dst.shape[1]):
+        dst[row, k] = src[k * LANES + j]
+
+
+@jit_inline
 def store_lanes(src, rows, m, dst):
-    """The inverse of :func:`load_lanes`: ``dst[rows[j], k] = src[k * LANES + j]``."""
+    """The inverse of :func:`load_lanes`: :func:`store_lane` for lanes ``j < m``."""
     for j in range(m):
-        for k in range(dst.shape[1]):
-            dst[rows[j], k] = src[k * LANES + j]
+        store_lane(src, j, rows[j], dst)
 
 
 @jit_inline
