@@ -56,8 +56,9 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
+from numba import prange
 
-from nsmooth_envs._compile import jit, jit_inline, run_rows
+from nsmooth_envs._compile import jit, jit_inline, jit_threads, run_rows
 from nsmooth_envs.params import flatten
 from nsmooth_envs.plants import get_plant, holding_torques
 
@@ -439,6 +440,17 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
         if fault[b] != 0 and flags[_F_SAFE] == 1:
             u_out[b] = 0.0
             started[b] = 0.0  # restart this env's controller on the next call
+    return -1
+
+
+@jit_threads
+def _dsc_threads(edges, *args):
+    """:func:`_dsc_rows` on the row ranges ``edges`` in numba's threads (see
+    :func:`nsmooth_envs._compile.run_rows`)."""
+    out = np.empty(edges.shape[0] - 1, dtype=np.int64)
+    for t in prange(edges.shape[0] - 1):
+        out[t] = _dsc_rows(edges[t], edges[t + 1], *args)
+    return out
 
 
 class DSCState(ArrayState):
@@ -547,7 +559,8 @@ class DSC(StatefulPolicy):
         run_rows(_dsc_rows, n, obs, self._cols, reset, self.plant.dt, self._g, self._flags,
                  self._plant_id, self._p_nom, self.w_in_t, self.w_d_t, self.w_fb, self.bias,
                  self.centres, self.widths, state.w, state.x, state.y, state.rho, state.z2,
-                 state.v_prev, state.theta, state.started, u, state.signals, state.fault)  # fmt: skip
+                 state.v_prev, state.theta, state.started, u, state.signals, state.fault,
+                 threaded=_dsc_threads)  # fmt: skip
         if state.fault.any():
             observed = np.flatnonzero(state.fault == 1)
             if observed.size:

@@ -7,7 +7,13 @@ the same source interpreted (slow, for debugging), and ``f.py_func`` is the inte
 
 Large batches run the same serial kernel on disjoint row ranges in a few threads (the kernels
 release the GIL). One compiled kernel serves every batch size, so a row's result does not depend
-on how the batch was split (bitwise), and there is no second, parallel build to compile.
+on how the batch was split (bitwise). The threads are numba's own (``parallel=True``, a
+:func:`jit_threads` wrapper that calls the serial kernel once per range) when its threading layer
+is OpenMP or TBB: their workers spin briefly between calls, and handing a range to them costs
+about 6 µs here, where waking a sleeping Python pool thread costs about 115 µs (a 2-vCPU VM,
+benchmarks/env_throughput.py). Otherwise (numba's own ``workqueue`` layer, which is slower still
+and not thread-safe, or a child forked from a process that used GNU OpenMP, which is not
+fork-safe) a Python thread pool runs the ranges.
 """
 
 from __future__ import annotations
@@ -19,7 +25,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-__all__ = ["jit", "jit_inline", "run_rows", "splits", "num_threads", "PARALLEL_MIN_BATCH"]
+__all__ = ["jit", "jit_inline", "jit_threads", "run_rows", "splits", "num_threads",
+           "PARALLEL_MIN_BATCH"]
 
 # Below this batch size a thread hand-off costs more than it saves.
 PARALLEL_MIN_BATCH = 256
@@ -41,6 +48,15 @@ def jit_inline(fn):
     4096-env step (benchmarks/env_throughput.py). They stay callable from Python on arrays.
     """
     return numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+
+
+def jit_threads(fn):
+    """:func:`jit` with ``parallel=True``, for the one wrapper per row kernel that
+    :func:`run_rows` hands a split batch to: ``fn(edges, *args)`` calls the serial kernel on rows
+    ``[edges[t], edges[t + 1])`` for each ``t`` in a ``numba.prange`` and returns the kernels'
+    results, an int64 array (the kernel itself stays serial: the same compiled code for every
+    batch size)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)(fn)
 
 
 def num_threads() -> int:
@@ -74,13 +90,45 @@ def splits(n: int) -> bool:
     return n >= PARALLEL_MIN_BATCH and min(num_threads(), n // (PARALLEL_MIN_BATCH // 2)) > 1
 
 
-def run_rows(kernel, n: int, *args) -> list:
+# numba's threading layer, once known: whether it spins (omp, tbb), and the process that first
+# used it (a forked child must not use GNU OpenMP threads its parent started)
+_layer_lock = threading.Lock()
+_layer_fast: bool | None = None
+_layer_pid = -1
+
+
+def _numba_threads(threaded, edges: np.ndarray, args: tuple) -> np.ndarray | None:
+    """``threaded(edges, *args)`` if numba's threading layer is a fast one that this process may
+    use, else None (nothing ran). The first call probes the layer, under a lock: ``workqueue``
+    must not be entered from two threads at once."""
+    global _layer_fast, _layer_pid
+    if _layer_fast is False or (_layer_fast and _layer_pid != os.getpid()):
+        return None
+    if _layer_fast is None:
+        with _layer_lock:
+            if _layer_fast is None:
+                out = threaded(edges, *args)
+                _layer_pid = os.getpid()
+                _layer_fast = numba.threading_layer() in ("omp", "tbb")
+                return out
+    return threaded(edges, *args)
+
+
+def run_rows(kernel, n: int, *args, threaded=None) -> list:
     """``kernel(lo, hi, *args)`` over rows ``[0, n)``: inline for small ``n``, else split
-    into one contiguous range per thread. Returns the kernels' results in row order."""
+    into one contiguous range per thread. Returns the kernels' results in row order.
+
+    :param threaded: the kernel's :func:`jit_threads` wrapper (kernels then return an int); the
+        ranges run on numba's threads when they are fast here, else on a Python thread pool
+    """
     if not splits(n):
         return [kernel(0, n, *args)]
     workers = min(num_threads(), n // (PARALLEL_MIN_BATCH // 2))
     edges = np.linspace(0, n, workers + 1).astype(np.int64)
+    if threaded is not None:
+        out = _numba_threads(threaded, edges, args)
+        if out is not None:
+            return out.tolist()
     pool = _executor(workers - 1)
     ranges = list(zip(edges[:-1].tolist(), edges[1:].tolist(), strict=True))
     # the calling thread runs the last range itself (the kernels release the GIL): one

@@ -18,8 +18,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numba import prange
 
-from ._compile import jit, jit_inline, run_rows, splits
+from ._compile import jit, jit_inline, jit_threads, run_rows, splits
 from .funnel import PENDULUM_FUNNEL, SCORBOT_FUNNEL, FunnelParams, bounds, branch_from_error, xi
 from .integrate import LANES, load_lanes, rk4_lanes, store_lane
 from .nonsmooth import joint_torques
@@ -268,6 +269,16 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
             if live[j]:
                 store_lane(state, j, rows[j], x)
     return -1
+
+
+@jit_threads
+def _step_threads(edges, *args):
+    """:func:`_step_rows` on the row ranges ``edges`` in numba's threads (see
+    :func:`~nsmooth_envs._compile.run_rows`)."""
+    out = np.empty(edges.shape[0] - 1, dtype=np.int64)
+    for t in prange(edges.shape[0] - 1):
+        out[t] = _step_rows(edges[t], edges[t + 1], *args)
+    return out
 
 
 @jit
@@ -525,7 +536,8 @@ class TrackingCore:
             bad_rows = []
             if not math.isfinite(float(u.sum())):
                 bad_rows = np.flatnonzero(active & ~np.isfinite(u).all(axis=1))
-            bad = int(bad_rows[0]) if len(bad_rows) else max(run_rows(_step_rows, self.n, *args))
+            bad = int(bad_rows[0]) if len(bad_rows) else max(run_rows(_step_rows, self.n, *args,
+                                                                  threaded=_step_threads))
         if bad >= 0:
             where = f" of env {bad}" if self.n > 1 else ""
             raise ValueError(

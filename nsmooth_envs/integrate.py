@@ -8,8 +8,9 @@ integrated with the mechanical states; they are not stiff at the paper's σ0 (SP
 from __future__ import annotations
 
 import numpy as np
+from numba import prange
 
-from ._compile import jit, jit_inline, run_rows
+from ._compile import jit, jit_inline, jit_threads, run_rows
 from .plants import NX, get_plant, plant_slopes
 
 __all__ = ["LANES", "rk4_lanes", "load_lanes", "store_lane", "store_lanes", "integrate"]
@@ -87,6 +88,16 @@ def _integrate_rows(lo, hi, plant_id, x, u, p, dt, substeps):
         load_lanes(p, rows, m, params)
         rk4_lanes(plant_id, block, torque, params, dt / substeps, substeps, m, stage, total, slope)
         store_lanes(block, rows, m, x)
+    return -1
+
+
+@jit_threads
+def _integrate_threads(edges, *args):
+    """:func:`_integrate_rows` on the row ranges ``edges`` in numba's threads."""
+    out = np.empty(edges.shape[0] - 1, dtype=np.int64)
+    for t in prange(edges.shape[0] - 1):
+        out[t] = _integrate_rows(edges[t], edges[t + 1], *args)
+    return out
 
 
 def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: float,
@@ -106,5 +117,6 @@ def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: 
     u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, np.float64), (n, 2)))
     params = np.asarray(params, np.float64)
     p = np.ascontiguousarray(np.broadcast_to(params, (n, params.shape[-1])))
-    run_rows(_integrate_rows, n, get_plant(plant).plant_id, x, u, p, float(dt), int(substeps))
+    run_rows(_integrate_rows, n, get_plant(plant).plant_id, x, u, p, float(dt), int(substeps),
+             threaded=_integrate_threads)
     return x

@@ -1,6 +1,7 @@
 """The env contract (DESIGN §2): checkers, seeding, vector = single, bad input, termination."""
 
 import copy
+import os
 import pickle
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import pytest
 from conftest import rollout_actions
 
 import nsmooth_envs
-from nsmooth_envs import FunnelParams, PendulumParams, obs_index
+from nsmooth_envs import FunnelParams, PendulumParams, _compile, obs_index
 
 INFO_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "violation", "cost",
              "applied_torque", "friction_torque", "commanded_torque")
@@ -90,8 +91,12 @@ def test_same_seed_gives_bitwise_identical_episodes(env_id, options):
     assert not np.array_equal(a, c)
 
 
-@pytest.mark.parametrize("num_envs", [3, 300])  # 300 runs the threaded path
-def test_vector_env_k_equals_single_env_seeded_s_plus_k(num_envs):
+@pytest.mark.parametrize("num_envs, threads", [(3, "numba"), (300, "numba"), (300, "pool")])
+def test_vector_env_k_equals_single_env_seeded_s_plus_k(num_envs, threads, monkeypatch):
+    """300 envs are split across threads: numba's where its threading layer is fast (as on
+    Linux with OpenMP), and the Python pool otherwise."""
+    if threads == "pool":
+        monkeypatch.setattr(_compile, "_layer_fast", False)
     kwargs = dict(reference="multisine", param_spread=0.2, obs_noise=1e-3)
     steps = 120
     venv = gym.make_vec("BLFPendulum-v0", num_envs, **kwargs)
@@ -107,6 +112,31 @@ def test_vector_env_k_equals_single_env_seeded_s_plus_k(num_envs):
         obs, _ = env.reset(seed=100 + k)
         single = [obs] + [env.step(a)[0] for a in actions[:, k]]
         assert np.array_equal(np.array(single), traj[:, k]), f"env {k} differs"
+
+
+def test_split_batches_use_numba_threads_only_where_they_may_run(monkeypatch):
+    """numba's threads when the layer spins (omp, tbb) and this process may use it; the pool
+    when it is numba's workqueue, or when this process is a fork of the one that started GNU
+    OpenMP's threads (not fork-safe)."""
+    calls = []
+
+    def kernel(lo, hi):
+        return lo
+
+    def threaded(edges):
+        calls.append(edges.tolist())
+        return edges[:-1]
+
+    monkeypatch.setenv("NSMOOTH_NUM_THREADS", "2")
+    for fast, pid, expect_numba in [(True, os.getpid(), True), (True, os.getpid() + 1, False),
+                                    (False, os.getpid(), False)]:  # fmt: skip
+        monkeypatch.setattr(_compile, "_layer_fast", fast)
+        monkeypatch.setattr(_compile, "_layer_pid", pid)
+        calls.clear()
+        assert _compile.run_rows(kernel, 1000, threaded=threaded) == [0, 500]
+        assert calls == ([[0, 500, 1000]] if expect_numba else [])
+    assert _compile.run_rows(kernel, 10, threaded=threaded) == [0]  # small: one inline call
+    assert calls == []
 
 
 @pytest.mark.parametrize("mode", ["sync", "async"])
