@@ -17,8 +17,9 @@ arrays, and interpreted (``NUMBA_DISABLE_JIT=1``), with bitwise the same results
 from __future__ import annotations
 
 import numpy as np
+from llvmlite import ir
 from numba import types
-from numba.extending import overload
+from numba.extending import intrinsic, overload
 
 from ._compile import jit_inline
 
@@ -66,8 +67,9 @@ def pow2(k):
     """``2**k`` for integer-valued ``k`` in [−1022, 1023], exactly (float or array).
 
     Interpreted: the product of one power of two per binary digit of ``|k|``. Compiled
-    (:func:`_pow2_compiled`): a table look-up, which vectorizes in a loop over envs (a gather).
-    Both are exact, so they agree bitwise.
+    (:func:`_pow2_compiled`): the exponent bits ``k + 1023`` shifted into place, which
+    vectorizes in a loop over envs (a table look-up would be a gather, 15 % slower in
+    :func:`vexp`). Both are exact, so they agree bitwise.
     """
     k = np.asarray(k, dtype=np.float64)
     j, scale = np.abs(k), np.ones_like(k)
@@ -79,19 +81,28 @@ def pow2(k):
     return out if out.ndim else float(out)
 
 
-_POW2 = 2.0 ** np.arange(-1022.0, 1024.0)
+@intrinsic
+def _bits_as_float(typingctx, bits):
+    """The float64 whose IEEE-754 bits are the int64 ``bits`` (an LLVM bitcast)."""
+    if not isinstance(bits, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
 
 
 @overload(pow2, inline="always")
 def _pow2_compiled(k):
     if isinstance(k, types.Float):
-        return lambda k: _POW2[np.int64(k) + 1022]
+        return lambda k: _bits_as_float((np.int64(k) + 1023) << 52)
     if isinstance(k, types.Array):
 
         def elementwise(k):
             out = np.empty_like(k)
             for i in range(k.size):
-                out.flat[i] = _POW2[np.int64(k.flat[i]) + 1022]
+                out.flat[i] = _bits_as_float((np.int64(k.flat[i]) + 1023) << 52)
             return out
 
         return elementwise

@@ -199,11 +199,13 @@ def _finish(plant, x, previous, u, p, m, rows, live, steps, dt, n_steps, ref_kin
 
 
 @jit
-def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, ref, fun, branch,
-               noise_std, noise_buf, noise_pos, active, terminate_on_violation, repeat, held,
+def _step_rows(lo, hi, plant, x, steps, u, p, uniform, dt, substeps, n_steps, ref_kind, ref, fun,
+               branch, noise_std, noise_buf, noise_pos, active, terminate_on_violation, repeat, held,
                obs, info):  # fmt: skip
     """``repeat`` control periods under the same action for the active rows in ``[lo, hi)``;
     returns the first row with a non-finite action (then nothing is modified), or -1.
+
+    ``uniform``: every row of ``p`` is the same, so the parameter block is filled once.
 
     The active rows go through in blocks of :data:`~nsmooth_envs.integrate.LANES`, copied
     fields first so that RK4 runs as vector loops over the block. A row's repeat stops early at
@@ -226,6 +228,10 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
     reward, cost = ones[0], ones[1]
     ints = np.empty((3, LANES), dtype=np.int64)
     rows, live, status = ints[0], ints[1], ints[2]
+    if uniform:  # as many lanes as a block of this range can fill
+        for j in range(min(LANES, hi - lo)):
+            rows[j] = lo
+        load_lanes(p, rows, min(LANES, hi - lo), params)
     b = lo
     while b < hi:
         m = 0
@@ -235,7 +241,8 @@ def _step_rows(lo, hi, plant, x, steps, u, p, dt, substeps, n_steps, ref_kind, r
                 m += 1
             b += 1
         load_lanes(x, rows, m, state)
-        load_lanes(p, rows, m, params)
+        if not uniform:
+            load_lanes(p, rows, m, params)
         for j in range(m):
             u_max = params[plant[3] * LANES + j]
             for i in range(2):
@@ -369,6 +376,7 @@ class TrackingCore:
         self.x = np.zeros((n, NX))
         self.steps = np.zeros(n, dtype=np.int64)
         self.p = np.tile(self._nominal, (n, 1))
+        self._uniform_p = True  # every row of p the same: the step kernel loads it once
         self._set_reference(reference)
         self.fun = np.tile(funnel.as_array(), (n, 1, 1))
         self.branch = np.ones((n, 2))
@@ -450,6 +458,10 @@ class TrackingCore:
         q0 = self._per_row(options.get("q0", self.plant.q0), "q0")
         qdot0 = self._per_row(options.get("qdot0", (0.0, 0.0)), "qdot0")
         n_random = int(self._spread_mask.sum())
+        if spread > 0:
+            self._uniform_p = False
+        else:
+            self._uniform_p = len(rows) == self.n or (self._uniform_p and np.array_equal(self.p[0], base))
         self.p[rows], self.steps[rows] = base, 0
         # One start for every row when nothing about it is drawn or given per env (autoreset of
         # a large batch would otherwise pay the per-row Python below on every step); the
@@ -525,7 +537,7 @@ class TrackingCore:
             for b in refill:
                 self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
             self.noise_pos[refill] = 0
-        args = (self._plant_info, self.x, self.steps, u, self.p, self.dt, self.substeps,
+        args = (self._plant_info, self.x, self.steps, u, self.p, self._uniform_p, self.dt, self.substeps,
                 self.n_steps, self.reference.kind, self.ref, self.fun, self.branch, self.noise_std,
                 self.noise_buf, self.noise_pos, active, self.terminate_on_violation, int(repeat),
                 held, obs, info)  # fmt: skip

@@ -78,28 +78,32 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         core = self._core
         obs, block = core.new_buffers()
         resetting = self._autoreset
-        stepping = ~resetting
+        some = bool(resetting.any())
+        stepping = ~resetting if some else None  # None: every env (no mask to apply)
         core.step(actions, stepping, obs, block)
-        rows = np.flatnonzero(resetting)
-        if rows.size:
-            core.reset(rows, None, obs, block)
+        if some:
+            core.reset(np.flatnonzero(resetting), None, obs, block)
         status = block[:, STATUS_COL].astype(np.int64)
         terminated = status != 0
-        truncated = (core.steps >= core.n_steps) & stepping
-        terminated &= stepping
+        truncated = core.steps >= core.n_steps
         rewards = block[:, REWARD_COL].copy()
-        rewards[resetting] = 0.0
+        if some:
+            truncated &= stepping
+            terminated &= stepping
+            rewards[resetting] = 0.0
         self._autoreset = terminated | truncated
         self._last_obs, self._last_block = obs, block
         return obs, rewards, terminated, truncated, self._infos(block, status)
 
     def _infos(self, block: np.ndarray, status: np.ndarray) -> dict[str, Any]:
-        n = self.num_envs
-        every = np.ones(n, dtype=bool)
+        every = np.ones(self.num_envs, dtype=bool)
         infos: dict[str, Any] = {}
         for key in _ARRAY_KEYS:
             infos[key], infos["_" + key] = block[:, INFO_SLICES[key]], every
-        infos["violation"], infos["_violation"] = block[:, INFO_SLICES["violation"]] > 0.5, every
+        # compared along the envs (C order of the transposed view): over a strided (n, 2) view
+        # numpy's inner loop would run over the 2 outputs, 3x slower at 4096 envs
+        violation = np.greater(block[:, INFO_SLICES["violation"]].T, 0.5, order="C").T
+        infos["violation"], infos["_violation"] = violation, every
         infos["cost"], infos["_cost"] = block[:, INFO_SLICES["cost"].start].copy(), every
         ended = status != 0
         if ended.any():  # Gymnasium's convention: a key set for some envs, with its mask

@@ -114,6 +114,31 @@ def test_vector_env_k_equals_single_env_seeded_s_plus_k(num_envs, threads, monke
         assert np.array_equal(np.array(single), traj[:, k]), f"env {k} differs"
 
 
+@pytest.mark.parametrize("num_envs", [3, 300])
+def test_envs_reset_with_other_params_step_with_their_own(num_envs):
+    """While every env has the same parameters the step kernel loads one row of them for the
+    whole batch; resetting some envs with other parameters (or all of them) must be seen."""
+    heavy = PendulumParams(m=(3.0, 3.5))
+    venv = gym.make_vec("BLFPendulum-v0", num_envs)
+    venv.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-60, 60, size=(40, num_envs, 2))
+
+    def check(expected):
+        traj = np.array([venv.step(a)[0] for a in actions])
+        for k, params in expected.items():
+            env = gym.make("BLFPendulum-v0")
+            env.reset(seed=0, options={"params": params})
+            single = np.array([env.step(a)[0] for a in actions[:, k]])
+            assert np.array_equal(single, traj[:, k]), f"env {k} differs"
+
+    mask = np.zeros(num_envs, dtype=bool)
+    mask[[1, num_envs - 1]] = True
+    venv.reset(options={"params": heavy, "reset_mask": mask})
+    check({0: PendulumParams(), 1: heavy, num_envs - 1: heavy})
+    venv.reset(options={"params": heavy})
+    check({0: heavy, num_envs - 1: heavy})
+
+
 def test_split_batches_use_numba_threads_only_where_they_may_run(monkeypatch):
     """numba's threads when the layer spins (omp, tbb) and this process may use it; the pool
     when it is numba's workqueue, or when this process is a fork of the one that started GNU

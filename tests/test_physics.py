@@ -1,5 +1,6 @@
 """Physics against independent references: solve_ivp, energy, LuGre steady state, deadzone."""
 
+import numba
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -172,5 +173,8 @@ def test_vexp_is_within_one_ulp_of_libm_exact_in_its_power_of_two_and_keeps_nan(
     assert _ulps(e, np.exp(xs)) <= 1
     assert np.array_equal(_compiled_each(vexp, xs)[0], e) and np.array_equal(vexp(xs), e)
     ks = np.arange(-1022.0, 1024.0)
-    assert np.array_equal(pow2(ks), np.ldexp(1.0, ks.astype(int)))
+    exact = np.ldexp(1.0, ks.astype(int))
+    assert np.array_equal(pow2(ks), exact)  # interpreted, and compiled on floats and arrays:
+    assert np.array_equal(_compiled_each(pow2, ks)[0], exact)
+    assert np.array_equal(numba.njit(lambda k: pow2(k))(ks), exact)
     assert np.isnan(vexp(np.nan)) and vexp(-1e9) > 0 and np.isfinite(vexp(1e9))

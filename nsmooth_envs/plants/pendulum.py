@@ -95,10 +95,9 @@ def rates(x, u, p, stride, lane):
     s1, c1 = vsincos(q1)
     s2, c2 = vsincos(q2)
     r, d = p[_R * stride + lane], p[_D * stride + lane]
-    _, _, length = _spring_geometry(s1, c1, s2, c2, r, d)
+    static1, static2, lever1, lever2, inv_length = _static(s1, c1, s2, c2, p, stride, lane)
     sin21 = s2 * c1 - c2 * s1
-    length_dot = (d * r * (c1 * v1 - c2 * v2) + 0.5 * r * r * sin21 * (v2 - v1)) / (2.0 * length)
-    static1, static2, lever1, lever2 = _static(s1, c1, s2, c2, p, stride, lane)
+    length_dot = (d * r * (c1 * v1 - c2 * v2) + 0.5 * r * r * sin21 * (v2 - v1)) * (0.5 * inv_length)
     damping = p[_B * stride + lane] * length_dot
     z1_dot, friction1, applied1 = joint_torques(v1, x[4 * stride + lane], u[lane], p, stride,
                                                 lane, 0, _FRICTION, _DEADZONE)  # fmt: skip
@@ -111,16 +110,18 @@ def rates(x, u, p, stride, lane):
 
 @jit_inline
 def _static(s1, c1, s2, c2, p, stride, lane):
-    """Gravity + spring-stiffness torques on both joints and the spring's lever arms
-    ``(r/2) cos(θi − θs)``; the torques the actuators must cancel to hold the pendulums still."""
+    """Gravity + spring-stiffness torques on both joints, the spring's lever arms
+    ``(r/2) cos(θi − θs)`` (the torques the actuators must cancel to hold the pendulums still)
+    and ``1 / p`` (one division where three would do: they dominate a vectorized :func:`rates`)."""
     r = p[_R * stride + lane]
     big_x, big_y, length = _spring_geometry(s1, c1, s2, c2, r, p[_D * stride + lane])
+    inv_length = 1.0 / length
     stiffness = p[_K * stride + lane] * (length - p[_REST * stride + lane])
-    lever1 = 0.5 * r * (c1 * big_x + s1 * big_y) / length
-    lever2 = 0.5 * r * (c2 * big_x + s2 * big_y) / length
+    lever1 = 0.5 * r * (c1 * big_x + s1 * big_y) * inv_length
+    lever2 = 0.5 * r * (c2 * big_x + s2 * big_y) * inv_length
     g_r = p[_G * stride + lane] * r
     return (p[_M * stride + lane] * g_r * s1 - lever1 * stiffness,
-            p[(_M + 1) * stride + lane] * g_r * s2 + lever2 * stiffness, lever1, lever2)
+            p[(_M + 1) * stride + lane] * g_r * s2 + lever2 * stiffness, lever1, lever2, inv_length)
 
 
 @jit_inline
@@ -131,7 +132,7 @@ def holding_torques(q1, q2, p):
     """
     s1, c1 = vsincos(q1)
     s2, c2 = vsincos(q2)
-    static1, static2, _, _ = _static(s1, c1, s2, c2, p, 1, 0)
+    static1, static2, _, _, _ = _static(s1, c1, s2, c2, p, 1, 0)
     return -static1, -static2
 
 
@@ -163,7 +164,7 @@ def spring_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> 
     q = np.asarray(q, float)
     s1, c1 = vsincos(q[..., 0])
     s2, c2 = vsincos(q[..., 1])
-    static1, static2, _, _ = _static(s1, c1, s2, c2, flatten(params), 1, 0)
+    static1, static2, _, _, _ = _static(s1, c1, s2, c2, flatten(params), 1, 0)
     gravity = params.g * params.r * np.stack([params.m[0] * s1, params.m[1] * s2], axis=-1)
     return np.stack([static1, static2], axis=-1) - gravity
 
