@@ -83,7 +83,7 @@ def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branc
 
     :param work: :func:`_observe_work` blocks
     """
-    times, reference, funnel, ob, ib = work
+    times, reference, funnel, ob, ib, coef = work
     for j in range(m):
         b = rows[j]
         times[j] = steps[b] * dt
@@ -91,7 +91,7 @@ def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branc
             funnel[5 * i * LANES + j] = branch[b, i]
             for k in range(4):
                 funnel[(5 * i + 1 + k) * LANES + j] = fun[b, i, k]
-    reference_lanes(ref_kind, ref, rows, m, times, LANES, reference)
+    reference_lanes(ref_kind, ref, rows, m, times, LANES, reference, coef)
     friction_at, deadzone_at = plant[1], plant[2]
     for i in range(2):
         o = i * _NF
@@ -133,12 +133,15 @@ def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branc
 
 
 @jit_inline
-def _observe_work(reference):
+def _observe_work(reference, ref):
     """Work blocks of :func:`_observe` besides ``reference`` (6 fields): times, funnel (branch
-    and parameters, 5 fields per joint), observation, info (rows of one array, see
-    :func:`_step_rows`)."""
+    and parameters, 5 fields per joint), observation, info (rows of one array of constant
+    shape, see :func:`_step_rows`: with a row length known only at run time LLVM could not
+    tell the rows apart, and the loops writing them ran 1.6x slower), and the reference
+    coefficients ``ref (n, 2, L)``."""
     wide = np.empty((4, max(_NO, _NI, 10) * LANES))
-    return wide[3, :LANES], reference, wide[0], wide[1], wide[2]
+    coef = np.empty(ref.shape[1] * ref.shape[2] * LANES)
+    return wide[3, :LANES], reference, wide[0], wide[1], wide[2], coef
 
 
 @jit_inline
@@ -223,7 +226,7 @@ def _step_rows(lo, hi, plant, x, steps, u, p, uniform, dt, substeps, n_steps, re
     state, previous, stage, total, slope = six[0], six[1], six[2], six[3], six[4]
     torque, noise = _noise_blocks()
     params = np.empty(p.shape[1] * LANES)
-    work = _observe_work(six[5])
+    work = _observe_work(six[5], ref)
     ones = np.empty((2, LANES))
     reward, cost = ones[0], ones[1]
     ints = np.empty((3, LANES), dtype=np.int64)
@@ -297,7 +300,7 @@ def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std,
     zero[:] = 0.0
     noise[:] = 0.0
     lane, live = np.empty(LANES, dtype=np.int64), np.ones(LANES, dtype=np.int64)
-    work = _observe_work(np.empty(NX * LANES))
+    work = _observe_work(np.empty(NX * LANES), ref)
     for start in range(0, rows.shape[0], LANES):
         m = min(LANES, rows.shape[0] - start)
         for j in range(m):

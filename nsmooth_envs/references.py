@@ -63,22 +63,35 @@ def _add_sine(y, y_dot, y_ddot, amp, omega, phase, t):
 
 
 @jit_inline
-def reference_lanes(kind, c, rows, m, times, stride, out):
+def reference_lanes(kind, c, rows, m, times, stride, out, coef):
     """:func:`evaluate_reference` for both outputs of lanes ``j < m`` (env ``rows[j]`` at
     ``times[j]``) into the flat fields-first block ``out``: field ``3 i + d`` holds output
-    ``i``'s ``d``-th derivative. For sines the loops run over the lanes innermost (they
-    vectorize), with the arithmetic of :func:`evaluate_reference`."""
+    ``i``'s ``d``-th derivative.
+
+    For sines the lanes' coefficients are first copied into the fields-first block ``coef``
+    (``c.shape[1] * c.shape[2]`` fields): an indexed read ``c[rows[j], ...]`` inside the loop over
+    the lanes would keep LLVM from vectorizing it (3x slower at 4096 envs). The arithmetic is
+    that of :func:`evaluate_reference`.
+    """
     if kind == SINES:
+        width = c.shape[2]
+        for i in range(2):
+            for f in range(width):
+                base = (i * width + f) * stride
+                for j in range(m):
+                    coef[base + j] = c[rows[j], i, f]
         for i in range(2):
             y, y_dot, y_ddot = 3 * i * stride, (3 * i + 1) * stride, (3 * i + 2) * stride
+            offset = i * width * stride
             for j in range(m):
-                out[y + j], out[y_dot + j], out[y_ddot + j] = c[rows[j], i, 0], 0.0, 0.0
-            for k in range((c.shape[2] - 1) // 3):
+                out[y + j], out[y_dot + j], out[y_ddot + j] = coef[offset + j], 0.0, 0.0
+            for k in range((width - 1) // 3):
+                amp, omega, phase = (offset + (1 + 3 * k) * stride, offset + (2 + 3 * k) * stride,
+                                     offset + (3 + 3 * k) * stride)  # fmt: skip
                 for j in range(m):
-                    b = rows[j]
                     out[y + j], out[y_dot + j], out[y_ddot + j] = _add_sine(
-                        out[y + j], out[y_dot + j], out[y_ddot + j], c[b, i, 1 + 3 * k],
-                        c[b, i, 2 + 3 * k], c[b, i, 3 + 3 * k], times[j])  # fmt: skip
+                        out[y + j], out[y_dot + j], out[y_ddot + j], coef[amp + j],
+                        coef[omega + j], coef[phase + j], times[j])  # fmt: skip
         return
     for i in range(2):
         for j in range(m):
