@@ -18,6 +18,7 @@ fork-safe) a Python thread pool runs the ranges.
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -109,9 +110,20 @@ def _numba_threads(threaded, edges: np.ndarray, args: tuple) -> np.ndarray | Non
             if _layer_fast is None:
                 out = threaded(edges, *args)
                 _layer_pid = os.getpid()
-                _layer_fast = numba.threading_layer() in ("omp", "tbb")
+                try:
+                    _layer_fast = numba.threading_layer() in ("omp", "tbb")
+                except ValueError:  # no layer started (nothing ran in parallel)
+                    _layer_fast = False
                 return out
     return threaded(edges, *args)
+
+
+@functools.lru_cache(maxsize=64)
+def _edges(n: int, workers: int) -> np.ndarray:
+    """Row ranges of ``n`` rows for ``workers`` threads (read-only; made once, 4 µs each)."""
+    edges = np.linspace(0, n, workers + 1).astype(np.int64)
+    edges.flags.writeable = False
+    return edges
 
 
 def run_rows(kernel, n: int, *args, threaded=None) -> list:
@@ -123,8 +135,8 @@ def run_rows(kernel, n: int, *args, threaded=None) -> list:
     """
     if not splits(n):
         return [kernel(0, n, *args)]
-    workers = min(num_threads(), n // (PARALLEL_MIN_BATCH // 2))
-    edges = np.linspace(0, n, workers + 1).astype(np.int64)
+    edges = _edges(n, min(num_threads(), n // (PARALLEL_MIN_BATCH // 2)))
+    workers = len(edges) - 1
     if threaded is not None:
         out = _numba_threads(threaded, edges, args)
         if out is not None:
