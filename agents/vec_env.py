@@ -29,7 +29,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 import nsmooth_envs
-from nsmooth_envs.core import REWARD_COL, STATUS_COL, TERMINATION_REASONS
+from nsmooth_envs.core import REWARD_FIELD, STATUS_FIELD, TERMINATION_REASONS
 from nsmooth_envs.env import _info_from_row, _make_core
 
 __all__ = ["TrackingVecEnv"]
@@ -67,7 +67,7 @@ class TrackingVecEnv(VecEnv):
                 core.rngs[k], _ = gym.utils.seeding.np_random(seed)
         obs, block = core.new_buffers()
         core.reset(np.arange(self.num_envs), None, obs, block)
-        self.reset_infos = [_info_from_row(row) for row in block]
+        self.reset_infos = [_info_from_row(row) for row in block.T]
         self._returns = [[] for _ in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
@@ -81,14 +81,14 @@ class TrackingVecEnv(VecEnv):
         torques = self._rescale.func(self._actions)
         obs, block = core.new_buffers()
         held = core.step(torques, None, obs, block, self.action_repeat).copy()
-        status = block[:, STATUS_COL].astype(np.int64)
+        status = block[STATUS_FIELD].astype(np.int64)
         terminated = status != 0
         truncated = core.steps >= core.n_steps
-        rewards = block[:, REWARD_COL] / held  # ActionRepeat's mean over the periods taken
+        rewards = block[REWARD_FIELD] / held  # ActionRepeat's mean over the periods taken
         dones = terminated | truncated
         infos = []
         for k in range(self.num_envs):
-            info = _info_from_row(block[k])
+            info = _info_from_row(block[:, k])
             if status[k]:
                 info["termination_reason"] = TERMINATION_REASONS[status[k]]
             self._returns[k].append(float(rewards[k]))
@@ -105,7 +105,7 @@ class TrackingVecEnv(VecEnv):
             core.reset(ended, None, new_obs, new_block)
             obs[ended] = new_obs[ended]
             for k in ended:
-                self.reset_infos[k] = _info_from_row(new_block[k])
+                self.reset_infos[k] = _info_from_row(new_block[:, k])
                 self._returns[k] = []
         return obs, rewards.astype(np.float32), dones, infos
 

@@ -28,8 +28,8 @@ from .params import flatten, layout, randomization_mask
 from .plants import NX, get_plant
 from .references import Reference, evaluate_reference, make_reference, reference_lanes
 
-__all__ = ["TrackingCore", "OBS_NAMES", "INFO_SLICES", "TERMINATION_REASONS", "REWARD_COL",
-           "STATUS_COL"]
+__all__ = ["TrackingCore", "OBS_NAMES", "INFO_SLICES", "TERMINATION_REASONS", "REWARD_FIELD",
+           "STATUS_FIELD"]
 
 _PER_JOINT = ("q", "qdot", "yd", "yd_dot", "yd_ddot", "e", "e_dot",
               "upper", "lower", "upper_dot", "lower_dot")  # fmt: skip
@@ -37,7 +37,10 @@ OBS_NAMES: tuple[str, ...] = tuple(f"{f}_{i}" for i in range(2) for f in _PER_JO
 _NF = len(_PER_JOINT)
 _NO = len(OBS_NAMES)
 
-# Columns of the per-step info block the kernel writes; the envs turn them into `info` entries.
+# Fields of the per-step info block the kernel writes, ``(fields, n)``: the envs turn them into
+# `info` entries. Fields first, so that the vector env reads a field of every env as one
+# contiguous row (a column of a row-major block touches a cache line per env; at 4096 envs, half
+# of them written by the other thread's core, reading the status column cost 15 µs).
 _INFO_FIELDS = (("tracking_error", 2), ("funnel_upper", 2), ("funnel_lower", 2), ("xi", 2),
                 ("violation", 2), ("cost", 1), ("commanded_torque", 2), ("applied_torque", 2),
                 ("friction_torque", 2), ("reward", 1), ("status", 1))  # fmt: skip
@@ -51,7 +54,7 @@ _E, _UP, _LO, _XI, _VIOL, _COST = 0, 2, 4, 6, 8, 10
 _CMD, _APPLIED, _FRICTION, _REWARD, _STATUS = 11, 13, 15, 17, 18
 assert [INFO_SLICES[k].start for k, _ in _INFO_FIELDS] == [
     _E, _UP, _LO, _XI, _VIOL, _COST, _CMD, _APPLIED, _FRICTION, _REWARD, _STATUS]
-REWARD_COL, STATUS_COL = _REWARD, _STATUS
+REWARD_FIELD, STATUS_FIELD = _REWARD, _STATUS
 
 # status codes written by the kernel
 _OK, _NONFINITE, _JOINT_LIMIT, _VIOLATED = 0, 1, 2, 3
@@ -74,7 +77,7 @@ def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branc
     """Observation and funnel/friction info of the live lanes ``j < m`` (env ``rows[j]``, at
     its time ``steps * dt``) of the flat fields-first blocks ``x`` (state), ``u`` (torque),
     ``p`` (parameters) and ``noise`` (q and q̇ noise per joint), into rows of ``obs`` and
-    ``info``.
+    columns of ``info`` (fields first, see :data:`INFO_SLICES`).
 
     The arithmetic runs over the lanes innermost, into blocks; a last loop copies the live
     lanes into their rows. One call serves a whole block, and every batch array is indexed in
@@ -128,8 +131,10 @@ def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branc
             b = rows[j]
             for k in range(_NO):
                 obs[b, k] = ob[k * LANES + j]
-            for k in range(_REWARD):
-                info[b, k] = ib[k * LANES + j]
+    for k in range(_REWARD):
+        for j in range(m):
+            if live[j]:
+                info[k, rows[j]] = ib[k * LANES + j]
 
 
 @jit_inline
@@ -188,17 +193,17 @@ def _finish(plant, x, previous, u, p, m, rows, live, steps, dt, n_steps, ref_kin
         u_max = p[plant[3] * LANES + j]
         reward = -EFFORT_WEIGHT * 0.5 * ((u[j] / u_max) ** 2 + (u[LANES + j] / u_max) ** 2)
         for i in range(2):
-            if info[b, _VIOL + i] > 0.0:
+            if info[_VIOL + i, b] > 0.0:
                 reward -= VIOLATION_PENALTY
             else:
-                reward += 1.0 - info[b, _XI + i] * info[b, _XI + i]
+                reward += 1.0 - info[_XI + i, b] * info[_XI + i, b]
         code = status[j]
-        if code == _OK and terminate_on_violation and info[b, _COST] > 0.0:
+        if code == _OK and terminate_on_violation and info[_COST, b] > 0.0:
             code = _VIOLATED
         if code != _OK:
             reward += WORST_STEP_REWARD * max(n_steps - steps[b], 0)
-        info[b, _REWARD] = reward
-        info[b, _STATUS] = code
+        info[_REWARD, b] = reward
+        info[_STATUS, b] = code
 
 
 @jit
@@ -212,7 +217,7 @@ def _step_rows(lo, hi, plant, x, steps, u, p, uniform, dt, substeps, n_steps, re
 
     The active rows go through in blocks of :data:`~nsmooth_envs.integrate.LANES`, copied
     fields first so that RK4 runs as vector loops over the block. A row's repeat stops early at
-    the step that terminates or truncates its episode. Its info row is the last step's, except
+    the step that terminates or truncates its episode. Its info column is the last step's, except
     that reward and cost are the sums over the steps taken; ``held[b]`` is how many were taken.
     """
     for b in range(lo, hi):
@@ -264,10 +269,10 @@ def _step_rows(lo, hi, plant, x, steps, u, p, uniform, dt, substeps, n_steps, re
                 if not live[j]:
                     continue  # its episode ended earlier in the repeat; its lane is discarded
                 row = rows[j]
-                reward[j] += info[row, _REWARD]
-                cost[j] += info[row, _COST]
+                reward[j] += info[_REWARD, row]
+                cost[j] += info[_COST, row]
                 held[row] += 1
-                if info[row, _STATUS] != _OK or steps[row] >= n_steps:
+                if info[_STATUS, row] != _OK or steps[row] >= n_steps:
                     live[j] = 0
                     store_lane(state, j, row, x)
                 else:
@@ -275,7 +280,7 @@ def _step_rows(lo, hi, plant, x, steps, u, p, uniform, dt, substeps, n_steps, re
             if running == 0:
                 break
         for j in range(m):
-            info[rows[j], _REWARD], info[rows[j], _COST] = reward[j], cost[j]
+            info[_REWARD, rows[j]], info[_COST, rows[j]] = reward[j], cost[j]
             if live[j]:
                 store_lane(state, j, rows[j], x)
     return -1
@@ -310,8 +315,8 @@ def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std,
                 for i in range(4):
                     noise[i * LANES + j] = noise_buf[b, noise_pos[b], i] * noise_std[i // 2]
                 noise_pos[b] += 1
-            info[b, _REWARD] = 0.0
-            info[b, _STATUS] = _OK
+            info[_REWARD, b] = 0.0
+            info[_STATUS, b] = _OK
         load_lanes(x, lane, m, state)
         load_lanes(p, lane, m, params)
         _observe(plant, state, zero, params, m, lane, live, steps, dt, ref_kind, ref, fun, branch,
@@ -497,8 +502,9 @@ class TrackingCore:
 
     # --- step -----------------------------------------------------------------------------
     def new_buffers(self) -> tuple[np.ndarray, np.ndarray]:
-        """Fresh output arrays (never reused, so users may keep what they are handed)."""
-        return np.empty((self.n, len(OBS_NAMES))), np.empty((self.n, _NI))
+        """Fresh output arrays (never reused, so users may keep what they are handed): the
+        observations ``(n, len(OBS_NAMES))`` and the info block ``(fields, n)``."""
+        return np.empty((self.n, len(OBS_NAMES))), np.empty((_NI, self.n))
 
     def step(self, action: np.ndarray, active: np.ndarray | None, obs: np.ndarray,
              info: np.ndarray, repeat: int = 1) -> np.ndarray:  # fmt: skip
@@ -527,13 +533,13 @@ class TrackingCore:
             running = active.copy()
             for _ in range(int(repeat)):
                 self.step(u, running, obs, info)
-                reward[running] += info[running, _REWARD]
-                cost[running] += info[running, _COST]
+                reward[running] += info[_REWARD, running]
+                cost[running] += info[_COST, running]
                 held[running] += 1
-                running &= (info[:, _STATUS] == _OK) & (self.steps < self.n_steps)
+                running &= (info[_STATUS, :] == _OK) & (self.steps < self.n_steps)
                 if not running.any():
                     break
-            info[active, _REWARD], info[active, _COST] = reward[active], cost[active]
+            info[_REWARD, active], info[_COST, active] = reward[active], cost[active]
             return held
         if self._noisy:
             refill = np.flatnonzero(self.noise_pos >= _NOISE_CHUNK)

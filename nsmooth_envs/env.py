@@ -10,8 +10,8 @@ import numpy as np
 from .core import (
     INFO_SLICES,
     OBS_NAMES,
-    REWARD_COL,
-    STATUS_COL,
+    REWARD_FIELD,
+    STATUS_FIELD,
     TERMINATION_REASONS,
     TrackingCore,
 )
@@ -53,7 +53,8 @@ _VIOLATION, _COST = INFO_SLICES["violation"], INFO_SLICES["cost"].start
 
 
 def _info_from_row(block: np.ndarray) -> dict[str, Any]:
-    """The ``info`` dict of one env from its row of the kernel's info block."""
+    """The ``info`` dict of one env from its column ``block[:, k]`` of the kernel's info block
+    (its fields, 1-D)."""
     info: dict[str, Any] = {key: block[where] for key, where in _ARRAY_SLICES}
     info["violation"] = block[_VIOLATION] > 0.5
     info["cost"] = float(block[_COST])
@@ -240,8 +241,8 @@ class TrackingEnv(TaskAttributes, gym.Env):
         core.rngs[0] = self.np_random
         obs, info = core.new_buffers()
         core.reset(np.zeros(1, dtype=np.int64), options, obs, info)
-        self._last_info_row = info[0]
-        return obs[0], _info_from_row(info[0])
+        self._last_info_row = info[:, 0]
+        return obs[0], _info_from_row(info[:, 0])
 
     def step(self, action: Any):
         return self.step_held(action, 1)
@@ -261,13 +262,13 @@ class TrackingEnv(TaskAttributes, gym.Env):
         core = self._core
         obs, block = core.new_buffers()
         taken = int(core.step(action, None, obs, block, repeat)[0])
-        row = block[0]
+        row = block[:, 0]
         self._last_info_row = row
         info = _info_from_row(row)
-        status = int(row[STATUS_COL])
+        status = int(row[STATUS_FIELD])
         if status:
             info["termination_reason"] = TERMINATION_REASONS[status]
-        reward = float(row[REWARD_COL]) / taken  # x / 1 == x: step() is step_held(a, 1)
+        reward = float(row[REWARD_FIELD]) / taken  # x / 1 == x: step() is step_held(a, 1)
         return obs[0], reward, status != 0, bool(core.steps[0] >= core.n_steps), info
 
     def render(self) -> np.ndarray | None:

@@ -45,7 +45,7 @@ def draw_frame(plant: Any, params: Any, q: np.ndarray, info_row: np.ndarray | No
     :param plant: the :class:`~nsmooth_envs.plants.PlantSpec`
     :param params: the plant's parameters (geometry for the drawing)
     :param q: joint angles, rad
-    :param info_row: the env's last info block row (tracking error, bounds), or None
+    :param info_row: the env's last info fields (tracking error, bounds), or None
     :param t: time, s (drawn as a bar along the bottom, fraction of 10 s)
     """
     img = np.empty((HEIGHT, WIDTH, 3), dtype=np.uint8)

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import INFO_SLICES, OBS_NAMES, REWARD_COL, STATUS_COL, TERMINATION_REASONS
+from .core import INFO_SLICES, OBS_NAMES, REWARD_FIELD, STATUS_FIELD, TERMINATION_REASONS
 from .env import _ARRAY_KEYS, _VALID_KWARGS, TaskAttributes, _make_core
 
 __all__ = ["TrackingVectorEnv"]
@@ -69,7 +69,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         core.reset(rows, options, obs, block)
         if mask is not None:  # envs not reset keep their last observation
             keep = np.setdiff1d(np.arange(n), rows)
-            obs[keep], block[keep] = self._last_obs[keep], self._last_block[keep]
+            obs[keep], block[:, keep] = self._last_obs[keep], self._last_block[:, keep]
         self._autoreset[rows] = False
         self._last_obs, self._last_block = obs, block
         return obs, self._infos(block, np.zeros(n, dtype=np.int64))
@@ -83,10 +83,10 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         core.step(actions, stepping, obs, block)
         if some:
             core.reset(np.flatnonzero(resetting), None, obs, block)
-        status = block[:, STATUS_COL].astype(np.int64)
+        status = block[STATUS_FIELD].astype(np.int64)
         terminated = status != 0
         truncated = core.steps >= core.n_steps
-        rewards = block[:, REWARD_COL].copy()
+        rewards = block[REWARD_FIELD].copy()
         if some:
             truncated &= stepping
             terminated &= stepping
@@ -99,12 +99,10 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         every = np.ones(self.num_envs, dtype=bool)
         infos: dict[str, Any] = {}
         for key in _ARRAY_KEYS:
-            infos[key], infos["_" + key] = block[:, INFO_SLICES[key]], every
-        # compared along the envs (C order of the transposed view): over a strided (n, 2) view
-        # numpy's inner loop would run over the 2 outputs, 3x slower at 4096 envs
-        violation = np.greater(block[:, INFO_SLICES["violation"]].T, 0.5, order="C").T
+            infos[key], infos["_" + key] = block[INFO_SLICES[key]].T, every
+        violation = (block[INFO_SLICES["violation"]] > 0.5).T
         infos["violation"], infos["_violation"] = violation, every
-        infos["cost"], infos["_cost"] = block[:, INFO_SLICES["cost"].start].copy(), every
+        infos["cost"], infos["_cost"] = block[INFO_SLICES["cost"].start].copy(), every
         ended = status != 0
         if ended.any():  # Gymnasium's convention: a key set for some envs, with its mask
             infos["termination_reason"] = np.asarray(TERMINATION_REASONS)[status]
