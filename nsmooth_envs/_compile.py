@@ -91,25 +91,36 @@ def splits(n: int) -> bool:
     return n >= PARALLEL_MIN_BATCH and min(num_threads(), n // (PARALLEL_MIN_BATCH // 2)) > 1
 
 
-# numba's threading layer, once known: whether it spins (omp, tbb), and the process that first
-# used it (a forked child must not use GNU OpenMP threads its parent started)
+# numba's threading layer, once known: whether it spins (omp, tbb) and this process may use it
 _layer_lock = threading.Lock()
 _layer_fast: bool | None = None
-_layer_pid = -1
+
+
+def _after_fork_in_child() -> None:
+    """A forked child must not start numba's threads if its parent had: GNU OpenMP is not
+    fork-safe (numba ends such a child with SIGTERM), so the child uses the pool."""
+    global _layer_fast
+    from numba.np.ufunc import parallel
+
+    if getattr(parallel, "_is_initialized", True):
+        _layer_fast = False
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def _numba_threads(threaded, edges: np.ndarray, args: tuple) -> np.ndarray | None:
     """``threaded(edges, *args)`` if numba's threading layer is a fast one that this process may
     use, else None (nothing ran). The first call probes the layer, under a lock: ``workqueue``
     must not be entered from two threads at once."""
-    global _layer_fast, _layer_pid
-    if _layer_fast is False or (_layer_fast and _layer_pid != os.getpid()):
+    global _layer_fast
+    if _layer_fast is False:
         return None
     if _layer_fast is None:
         with _layer_lock:
             if _layer_fast is None:
                 out = threaded(edges, *args)
-                _layer_pid = os.getpid()
                 try:
                     _layer_fast = numba.threading_layer() in ("omp", "tbb")
                 except ValueError:  # no layer started (nothing ran in parallel)

@@ -140,9 +140,8 @@ def test_envs_reset_with_other_params_step_with_their_own(num_envs):
 
 
 def test_split_batches_use_numba_threads_only_where_they_may_run(monkeypatch):
-    """numba's threads when the layer spins (omp, tbb) and this process may use it; the pool
-    when it is numba's workqueue, or when this process is a fork of the one that started GNU
-    OpenMP's threads (not fork-safe)."""
+    """numba's threads when the layer spins (omp, tbb); the pool when it is numba's workqueue,
+    or in a child forked from a process that had started numba's threads."""
     calls = []
 
     def kernel(lo, hi):
@@ -153,15 +152,44 @@ def test_split_batches_use_numba_threads_only_where_they_may_run(monkeypatch):
         return edges[:-1]
 
     monkeypatch.setenv("NSMOOTH_NUM_THREADS", "2")
-    for fast, pid, expect_numba in [(True, os.getpid(), True), (True, os.getpid() + 1, False),
-                                    (False, os.getpid(), False)]:  # fmt: skip
+    for fast, expect_numba in [(True, True), (False, False)]:
         monkeypatch.setattr(_compile, "_layer_fast", fast)
-        monkeypatch.setattr(_compile, "_layer_pid", pid)
         calls.clear()
         assert _compile.run_rows(kernel, 1000, threaded=threaded) == [0, 500]
         assert calls == ([[0, 500, 1000]] if expect_numba else [])
     assert _compile.run_rows(kernel, 10, threaded=threaded) == [0]  # small: one inline call
     assert calls == []
+    monkeypatch.setattr(_compile, "_layer_fast", True)
+    _compile._after_fork_in_child()  # this process has run numba's threads (the tests above)
+    assert _compile._layer_fast is False
+
+
+def _vector_steps(num_envs: int) -> np.ndarray:
+    venv = gym.make_vec("BLFPendulum-v0", num_envs)
+    venv.reset(seed=0)
+    for _ in range(5):
+        obs = venv.step(np.full((num_envs, 2), 30.0))[0]
+    return obs
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_fork_of_a_process_that_ran_split_batches_still_runs_them():
+    """GNU OpenMP is not fork-safe: numba ends a forked child that enters its parent's thread
+    pool with SIGTERM. The child must fall back to the Python pool, with the same results."""
+    expected = _vector_steps(300)  # the parent splits batches across numba's threads
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: step a batch that splits, send the result, leave without cleanup
+        try:
+            os.write(write, _vector_steps(300).tobytes())
+        finally:
+            os._exit(0)
+    os.close(write)
+    with os.fdopen(read, "rb") as pipe:
+        data = pipe.read()
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert np.array_equal(np.frombuffer(data).reshape(expected.shape), expected)
 
 
 @pytest.mark.parametrize("mode", ["sync", "async"])
