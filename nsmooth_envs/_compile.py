@@ -12,8 +12,8 @@ on how the batch was split (bitwise). The threads are numba's own (``parallel=Tr
 is OpenMP or TBB: their workers spin briefly between calls, and handing a range to them costs
 about 6 µs here, where waking a sleeping Python pool thread costs about 115 µs (a 2-vCPU VM,
 benchmarks/env_throughput.py). Otherwise (numba's own ``workqueue`` layer, which is slower still
-and not thread-safe, or a child forked from a process that used GNU OpenMP, which is not
-fork-safe) a Python thread pool runs the ranges.
+and not thread-safe, or a child forked from a process that had started numba's threads: GNU
+OpenMP is not fork-safe) a Python thread pool runs the ranges.
 """
 
 from __future__ import annotations
@@ -97,11 +97,14 @@ _layer_fast: bool | None = None
 
 
 def _after_fork_in_child() -> None:
-    """A forked child must not start numba's threads if its parent had: GNU OpenMP is not
-    fork-safe (numba ends such a child with SIGTERM), so the child uses the pool."""
-    global _layer_fast
+    """A forked child must not enter numba's threads if its parent had started them: GNU
+    OpenMP is not fork-safe (numba ends such a child with SIGTERM), so the child uses the pool
+    (whatever the layer: which one the parent had is not worth the risk). The locks are made
+    anew: another thread of the parent may have held one at the fork."""
+    global _layer_fast, _layer_lock, _pool_lock
     from numba.np.ufunc import parallel
 
+    _layer_lock, _pool_lock = threading.Lock(), threading.Lock()
     if getattr(parallel, "_is_initialized", True):
         _layer_fast = False
 
@@ -126,6 +129,8 @@ def _numba_threads(threaded, edges: np.ndarray, args: tuple) -> np.ndarray | Non
                 except ValueError:  # no layer started (nothing ran in parallel)
                     _layer_fast = False
                 return out
+        if not _layer_fast:  # another thread probed while this one waited for the lock
+            return None
     return threaded(edges, *args)
 
 

@@ -67,9 +67,9 @@ def pow2(k):
     """``2**k`` for integer-valued ``k`` in [−1022, 1023], exactly (float or array).
 
     Interpreted: the product of one power of two per binary digit of ``|k|``. Compiled
-    (:func:`_pow2_compiled`): the exponent bits ``k + 1023`` shifted into place, which
-    vectorizes in a loop over envs (a table look-up would be a gather, 15 % slower in
-    :func:`vexp`). Both are exact, so they agree bitwise.
+    (:func:`_pow2_compiled`): the exponent bits ``k + 1023`` put in place with integer
+    arithmetic on the float's bits, which vectorizes in a loop over envs (a table look-up
+    would be a gather, 15 % slower in :func:`vexp`). Both are exact, so they agree bitwise.
     """
     k = np.asarray(k, dtype=np.float64)
     j, scale = np.abs(k), np.ones_like(k)
@@ -93,16 +93,39 @@ def _bits_as_float(typingctx, bits):
     return types.float64(types.int64), codegen
 
 
+@intrinsic
+def _float_bits(typingctx, x):
+    """The IEEE-754 bits of the float64 ``x`` as an int64 (an LLVM bitcast)."""
+    if not isinstance(x, types.Float):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+# k + 2**52 + 1023 holds the biased exponent k + 1023 in its low mantissa bits, exactly, for
+# integer k in [-1022, 1023]: no float-to-int conversion (undefined for NaN), no branch
+_BIASED = 4503599627371519.0  # 2**52 + 1023
+_BIASED_BITS = 0x4330000000000000  # the bits of 2**52
+
+
+@jit_inline
+def _pow2_bits(k):
+    return _bits_as_float((_float_bits(k + _BIASED) - _BIASED_BITS) << 52)
+
+
 @overload(pow2, inline="always")
 def _pow2_compiled(k):
     if isinstance(k, types.Float):
-        return lambda k: _bits_as_float((np.int64(k) + 1023) << 52)
+        return lambda k: _pow2_bits(k)
     if isinstance(k, types.Array):
 
         def elementwise(k):
             out = np.empty_like(k)
             for i in range(k.size):
-                out.flat[i] = _bits_as_float((np.int64(k.flat[i]) + 1023) << 52)
+                out.flat[i] = _pow2_bits(k.flat[i])
             return out
 
         return elementwise

@@ -26,7 +26,7 @@ from .integrate import LANES, load_lanes, rk4_lanes, store_lane
 from .nonsmooth import joint_torques
 from .params import flatten, layout, randomization_mask
 from .plants import NX, get_plant
-from .references import Reference, evaluate_reference, make_reference, reference_lanes
+from .references import SINES, Reference, evaluate_reference, make_reference, reference_lanes
 
 __all__ = ["TrackingCore", "OBS_NAMES", "INFO_SLICES", "TERMINATION_REASONS", "REWARD_FIELD",
            "STATUS_FIELD"]
@@ -138,14 +138,15 @@ def _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branc
 
 
 @jit_inline
-def _observe_work(reference, ref):
+def _observe_work(reference, ref, ref_kind):
     """Work blocks of :func:`_observe` besides ``reference`` (6 fields): times, funnel (branch
     and parameters, 5 fields per joint), observation, info (rows of one array of constant
     shape, see :func:`_step_rows`: with a row length known only at run time LLVM could not
-    tell the rows apart, and the loops writing them ran 1.6x slower), and the reference
-    coefficients ``ref (n, 2, L)``."""
+    tell the rows apart, and the loops writing them ran 1.6x slower), and a fields-first block
+    of the sine coefficients ``ref (n, 2, L)`` of a lane block (2 L fields; empty for other
+    references, whose L can be large)."""
     wide = np.empty((4, max(_NO, _NI, 10) * LANES))
-    coef = np.empty(ref.shape[1] * ref.shape[2] * LANES)
+    coef = np.empty(ref.shape[1] * ref.shape[2] * LANES if ref_kind == SINES else 0)
     return wide[3, :LANES], reference, wide[0], wide[1], wide[2], coef
 
 
@@ -231,7 +232,7 @@ def _step_rows(lo, hi, plant, x, steps, u, p, uniform, dt, substeps, n_steps, re
     state, previous, stage, total, slope = six[0], six[1], six[2], six[3], six[4]
     torque, noise = _noise_blocks()
     params = np.empty(p.shape[1] * LANES)
-    work = _observe_work(six[5], ref)
+    work = _observe_work(six[5], ref, ref_kind)
     ones = np.empty((2, LANES))
     reward, cost = ones[0], ones[1]
     ints = np.empty((3, LANES), dtype=np.int64)
@@ -305,7 +306,7 @@ def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std,
     zero[:] = 0.0
     noise[:] = 0.0
     lane, live = np.empty(LANES, dtype=np.int64), np.ones(LANES, dtype=np.int64)
-    work = _observe_work(np.empty(NX * LANES), ref)
+    work = _observe_work(np.empty(NX * LANES), ref, ref_kind)
     for start in range(0, rows.shape[0], LANES):
         m = min(LANES, rows.shape[0] - start)
         for j in range(m):
@@ -513,7 +514,7 @@ class TrackingCore:
 
         ``repeat = k`` gives bitwise what ``k`` calls with ``repeat = 1`` give, in one kernel
         call (action repeat for RL, without ``k`` trips through Python). ``info``'s reward and
-        cost columns are then the sums over the steps taken, the rest the last step's.
+        cost fields are then the sums over the steps taken, the rest the last step's.
 
         :return: the number of control periods each row took, ``(n,)`` (a buffer of the core's,
             overwritten by the next call)

@@ -5,6 +5,8 @@ import os
 import pickle
 import subprocess
 import sys
+import threading
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -159,8 +161,38 @@ def test_split_batches_use_numba_threads_only_where_they_may_run(monkeypatch):
         assert calls == ([[0, 500, 1000]] if expect_numba else [])
     assert _compile.run_rows(kernel, 10, threaded=threaded) == [0]  # small: one inline call
     assert calls == []
-    monkeypatch.setattr(_compile, "_layer_fast", True)
-    _compile._after_fork_in_child()  # this process has run numba's threads (the tests above)
+    from numba.np.ufunc import parallel
+
+    for started in (False, True):  # the fork hook, in a process that had / had not started them
+        monkeypatch.setattr(parallel, "_is_initialized", started)
+        monkeypatch.setattr(_compile, "_layer_fast", True)
+        monkeypatch.setattr(_compile, "_layer_lock", _compile._layer_lock)  # restored after
+        monkeypatch.setattr(_compile, "_pool_lock", _compile._pool_lock)
+        _compile._after_fork_in_child()
+        assert _compile._layer_fast is (not started)
+
+
+def test_only_the_first_split_batch_probes_a_layer_that_turns_out_not_thread_safe(monkeypatch):
+    """Threads that wait while the first one probes numba's threading layer must not enter it
+    when it is ``workqueue`` (numba aborts on concurrent use)."""
+    calls = []
+
+    def threaded(edges):
+        calls.append(threading.get_ident())
+        time.sleep(0.2)  # the others queue on the probe's lock meanwhile
+        return edges[:-1]
+
+    monkeypatch.setenv("NSMOOTH_NUM_THREADS", "2")
+    monkeypatch.setattr(_compile, "_layer_fast", None)
+    monkeypatch.setattr(_compile.numba, "threading_layer", lambda: "workqueue")
+    results = []
+    workers = [threading.Thread(target=lambda: results.append(
+        _compile.run_rows(lambda lo, hi: lo, 1000, threaded=threaded))) for _ in range(3)]  # fmt: skip
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    assert len(calls) == 1 and results == [[0, 500]] * 3
     assert _compile._layer_fast is False
 
 

@@ -112,7 +112,8 @@ def rates(x, u, p, stride, lane):
 def _static(s1, c1, s2, c2, p, stride, lane):
     """Gravity + spring-stiffness torques on both joints, the spring's lever arms
     ``(r/2) cos(θi − θs)`` (the torques the actuators must cancel to hold the pendulums still)
-    and ``1 / p`` (one division where three would do: they dominate a vectorized :func:`rates`)."""
+    and ``1 / p`` (one division where there were three: divisions dominate a vectorized
+    :func:`rates`)."""
     r = p[_R * stride + lane]
     big_x, big_y, length = _spring_geometry(s1, c1, s2, c2, r, p[_D * stride + lane])
     inv_length = 1.0 / length
