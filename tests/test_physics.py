@@ -178,3 +178,21 @@ def test_vexp_is_within_one_ulp_of_libm_exact_in_its_power_of_two_and_keeps_nan(
     assert np.array_equal(_compiled_each(pow2, ks)[0], exact)
     assert np.array_equal(numba.njit(lambda k: pow2(k))(ks), exact)
     assert np.isnan(vexp(np.nan)) and vexp(-1e9) > 0 and np.isfinite(vexp(1e9))
+
+
+@pytest.mark.parametrize("name", sorted(PLANTS))
+def test_batched_integrate_equals_each_row_alone(name):
+    """``integrate`` on 300 states (split across threads) gives bitwise what each state gives
+    alone, with per-row parameters and torques."""
+    module, params, q0 = PLANTS[name]
+    rng = np.random.default_rng(3)
+    n = 300
+    x = np.zeros((n, 6))
+    x[:, :2] = np.asarray(q0) + rng.uniform(-0.2, 0.2, (n, 2))
+    x[:, 2:4] = rng.uniform(-2.0, 2.0, (n, 2))
+    u = rng.uniform(-30.0, 30.0, (n, 2))
+    p = np.tile(flatten(params), (n, 1)) * rng.uniform(0.9, 1.1, (n, 1))
+    batch = integrate(name, x, u, p, 1e-3, 2)
+    alone = np.array([integrate(name, x[k], u[k], p[k], 1e-3, 2)[0] for k in range(n)])
+    assert np.array_equal(batch, alone)
+    assert not np.array_equal(batch, x)
