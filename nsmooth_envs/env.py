@@ -56,7 +56,7 @@ def _info_from_row(block: np.ndarray) -> dict[str, Any]:
     """The ``info`` dict of one env from its column ``block[:, k]`` of the kernel's info block
     (its fields, 1-D)."""
     info: dict[str, Any] = {key: block[where] for key, where in _ARRAY_SLICES}
-    info["violation"] = block[_VIOLATION] > 0.5
+    info["violation"] = block[_VIOLATION].astype(bool)  # the kernel writes exactly 0.0 or 1.0
     info["cost"] = float(block[_COST])
     return info
 

@@ -100,7 +100,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         infos: dict[str, Any] = {}
         for key in _ARRAY_KEYS:
             infos[key], infos["_" + key] = block[INFO_SLICES[key]].T, every
-        violation = (block[INFO_SLICES["violation"]] > 0.5).T
+        violation = block[INFO_SLICES["violation"]].astype(bool).T  # exactly 0.0 or 1.0
         infos["violation"], infos["_violation"] = violation, every
         infos["cost"], infos["_cost"] = block[INFO_SLICES["cost"].start].copy(), every
         ended = status != 0
