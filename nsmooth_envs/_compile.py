@@ -86,9 +86,16 @@ def _executor(workers: int) -> ThreadPoolExecutor:
         return _pool
 
 
+def _workers(n: int) -> int:
+    """Row ranges :func:`run_rows` splits ``n`` rows into: one per thread, ≥ 128 rows each."""
+    if n < PARALLEL_MIN_BATCH:
+        return 1
+    return min(num_threads(), n // (PARALLEL_MIN_BATCH // 2))
+
+
 def splits(n: int) -> bool:
     """Whether :func:`run_rows` splits a batch of ``n`` rows across threads."""
-    return n >= PARALLEL_MIN_BATCH and min(num_threads(), n // (PARALLEL_MIN_BATCH // 2)) > 1
+    return _workers(n) > 1
 
 
 # numba's threading layer, once known: whether it spins (omp, tbb) and this process may use it
@@ -149,10 +156,10 @@ def run_rows(kernel, n: int, *args, threaded=None) -> list:
     :param threaded: the kernel's :func:`jit_threads` wrapper (kernels then return an int); the
         ranges run on numba's threads when they are fast here, else on a Python thread pool
     """
-    if not splits(n):
+    workers = _workers(n)
+    if workers <= 1:
         return [kernel(0, n, *args)]
-    edges = _edges(n, min(num_threads(), n // (PARALLEL_MIN_BATCH // 2)))
-    workers = len(edges) - 1
+    edges = _edges(n, workers)
     if threaded is not None:
         out = _numba_threads(threaded, edges, args)
         if out is not None:
