@@ -158,18 +158,6 @@ def _noise_blocks():
 
 
 @jit_inline
-def _draw_noise(noise_std, noise_buf, noise_pos, b, j, noise):
-    """Lane ``j``'s measurement noise (q and q̇ per joint) into the ``noise`` block: env ``b``'s
-    next buffered draws, scaled by ``noise_std``, advancing its position; zero without noise."""
-    noisy = noise_std[0] > 0.0 or noise_std[1] > 0.0
-    k = noise_pos[b]
-    for i in range(4):
-        noise[i * LANES + j] = noise_buf[b, k, i] * noise_std[i // 2] if noisy else 0.0
-    if noisy:
-        noise_pos[b] = k + 1
-
-
-@jit_inline
 def _finish(plant, x, previous, u, p, m, rows, live, steps, dt, n_steps, ref_kind, ref, fun,
             branch, noise_std, noise_buf, noise_pos, terminate_on_violation, status, noise, work,
             obs, info):  # fmt: skip
@@ -191,7 +179,14 @@ def _finish(plant, x, previous, u, p, m, rows, live, steps, dt, n_steps, ref_kin
         elif abs(x[j]) > q_max or abs(x[LANES + j]) > q_max:
             code = _JOINT_LIMIT
         status[j] = code
-        _draw_noise(noise_std, noise_buf, noise_pos, b, j, noise)
+        # the lane's noise draw, written in place (its twin is in _observe_rows): an inlined
+        # helper taking the noise arrays cost a reference count per lane, 7 % of the step
+        noisy = noise_std[0] > 0.0 or noise_std[1] > 0.0
+        k = noise_pos[b]
+        for i in range(4):
+            noise[i * LANES + j] = noise_buf[b, k, i] * noise_std[i // 2] if noisy else 0.0
+        if noisy:
+            noise_pos[b] = k + 1
     _observe(plant, x, u, p, m, rows, live, steps, dt, ref_kind, ref, fun, branch, noise, work, obs,
              info)
     for j in range(m):
@@ -311,6 +306,7 @@ def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std,
     state, params = np.empty(NX * LANES), np.empty(p.shape[1] * LANES)
     zero, noise = _noise_blocks()
     zero[:] = 0.0
+    noise[:] = 0.0
     lane, live = np.empty(LANES, dtype=np.int64), np.ones(LANES, dtype=np.int64)
     work = _observe_work(np.empty(NX * LANES), ref, ref_kind)
     for start in range(0, rows.shape[0], LANES):
@@ -318,7 +314,10 @@ def _observe_rows(plant, x, steps, dt, p, ref_kind, ref, fun, branch, noise_std,
         for j in range(m):
             b = rows[start + j]
             lane[j] = b
-            _draw_noise(noise_std, noise_buf, noise_pos, b, j, noise)
+            if noise_std[0] > 0.0 or noise_std[1] > 0.0:
+                for i in range(4):
+                    noise[i * LANES + j] = noise_buf[b, noise_pos[b], i] * noise_std[i // 2]
+                noise_pos[b] += 1
             info[_REWARD, b] = 0.0
             info[_STATUS, b] = _OK
         load_lanes(x, lane, m, state)
