@@ -29,8 +29,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 import nsmooth_envs
-from nsmooth_envs.core import REWARD_FIELD, STATUS_FIELD, TERMINATION_REASONS
-from nsmooth_envs.env import _info_from_row, _make_core
+from nsmooth_envs.core import TERMINATION_REASONS, info_from_block, make_core, step_outcome
 
 __all__ = ["TrackingVecEnv"]
 
@@ -48,11 +47,10 @@ class TrackingVecEnv(VecEnv):
     def __init__(self, env_id: str, n_envs: int, action_repeat: int, **env_kwargs: Any) -> None:
         if int(action_repeat) != action_repeat or action_repeat < 1:
             raise ValueError(f"action repeat must be >= 1, got {action_repeat}")
-        if env_id not in nsmooth_envs.ENV_IDS:
-            raise ValueError(f"unknown env id {env_id!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}")
+        plant = nsmooth_envs.plant_of(env_id)
         # a single env of the same kind, never stepped: its spaces, and RescaleAction's own map
         self._rescale = gym.wrappers.RescaleAction(gym.make(env_id, **env_kwargs), -1.0, 1.0)
-        self._core = _make_core(nsmooth_envs.ENV_IDS[env_id], n_envs, env_kwargs)
+        self._core = make_core(plant, n_envs, **env_kwargs)
         self.action_repeat = int(action_repeat)
         self._actions = np.zeros((n_envs, 2))
         self._returns: list[list[float]] = [[] for _ in range(n_envs)]
@@ -62,12 +60,10 @@ class TrackingVecEnv(VecEnv):
     # --- VecEnv -----------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
         core = self._core
-        for k, seed in enumerate(self._seeds):
-            if seed is not None:  # the generator TrackingEnv.reset(seed=seed) makes
-                core.rngs[k], _ = gym.utils.seeding.np_random(seed)
+        core.seed(self._seeds)
         obs, block = core.new_buffers()
         core.reset(np.arange(self.num_envs), None, obs, block)
-        self.reset_infos = [_info_from_row(row) for row in block.T]
+        self.reset_infos = [info_from_block(column) for column in block.T]
         self._returns = [[] for _ in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
@@ -81,14 +77,11 @@ class TrackingVecEnv(VecEnv):
         torques = self._rescale.func(self._actions)
         obs, block = core.new_buffers()
         held = core.step(torques, None, obs, block, self.action_repeat).copy()
-        status = block[STATUS_FIELD].astype(np.int64)
-        terminated = status != 0
-        truncated = core.steps >= core.n_steps
-        rewards = block[REWARD_FIELD] / held  # ActionRepeat's mean over the periods taken
+        rewards, terminated, truncated, status = step_outcome(core, block, held)
         dones = terminated | truncated
         infos = []
         for k in range(self.num_envs):
-            info = _info_from_row(block[:, k])
+            info = info_from_block(block[:, k])
             if status[k]:
                 info["termination_reason"] = TERMINATION_REASONS[status[k]]
             self._returns[k].append(float(rewards[k]))
@@ -105,7 +98,7 @@ class TrackingVecEnv(VecEnv):
             core.reset(ended, None, new_obs, new_block)
             obs[ended] = new_obs[ended]
             for k in ended:
-                self.reset_infos[k] = _info_from_row(new_block[:, k])
+                self.reset_infos[k] = info_from_block(new_block[:, k])
                 self._returns[k] = []
         return obs, rewards.astype(np.float32), dones, infos
 

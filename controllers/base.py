@@ -24,7 +24,6 @@ import numpy as np
 
 from nsmooth_envs.params import flatten, unflatten
 from nsmooth_envs.plants import get_plant
-from nsmooth_envs.plants.scorbot import inertia_matrix
 
 __all__ = ["NominalPlant", "ArrayState", "StatefulPolicy", "POLICY_CLASSES", "load"]
 
@@ -67,12 +66,9 @@ class NominalPlant:
 
     @property
     def inertia(self) -> tuple[float, float]:
-        """Nominal inertia per joint, kg·m² (``1/g_i2``): the pendulum's J; the arm's diagonal
-        of M(q) at q = 0 (SPEC §3)."""
-        if self.name == "pendulum":
-            return tuple(float(j) for j in self.params.J)
-        m = inertia_matrix(np.zeros(2), self.params)
-        return float(m[0, 0]), float(m[1, 1])
+        """Nominal inertia per joint, kg·m² (``1/g_i2``): the diagonal of the nominal M(q) at
+        q = 0 (the pendulum's J; SPEC §2–3)."""
+        return get_plant(self.name).nominal_inertia(self.params)
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "dt": self.dt, "obs_names": list(self.obs_names),

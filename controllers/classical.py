@@ -10,8 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from nsmooth_envs.plants.pendulum import spring_torques
-from nsmooth_envs.plants.scorbot import gravity_torques, inertia_matrix
+from nsmooth_envs.plants import get_plant
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
 
@@ -140,8 +139,5 @@ class ComputedTorquePD(_Classical):
         q = self._field(obs, "q")
         e, e_dot = self._field(obs, "e"), self._field(obs, "e_dot")
         v = self._field(obs, "yd_ddot") - self.kd * e_dot - self.kp * e
-        p = self.plant.params
-        if self.plant.name == "pendulum":
-            hold = -np.asarray(p.m) * p.g * p.r * np.sin(q) - spring_torques(q, p)
-            return np.asarray(p.J) * v + hold
-        return np.einsum("nij,nj->ni", inertia_matrix(q, p), v) + gravity_torques(q, p)
+        spec, p = get_plant(self.plant.name), self.plant.params
+        return np.einsum("nij,nj->ni", spec.mass_matrix(q, p), v) + spec.holding_torques(q, p)

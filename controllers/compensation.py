@@ -14,9 +14,9 @@ The functions are compiled and inlined into the DSC kernel; they also run from P
 
 from __future__ import annotations
 
-from nsmooth_envs._compile import jit_inline
-from nsmooth_envs._vmath import vexp, vtanh
+from nsmooth_envs.compiled import jit_inline
 from nsmooth_envs.nonsmooth import deadzone_inverse
+from nsmooth_envs.vmath import vexp_floored, vtanh
 
 __all__ = ["friction_regressor", "friction_feedforward", "friction_adapt", "deadzone_inverse"]
 
@@ -25,7 +25,7 @@ __all__ = ["friction_regressor", "friction_feedforward", "friction_adapt", "dead
 def friction_regressor(v, eps_v, vs, phi):
     """Write ``φ(v) = [tanh(v/εv), exp(−(v/vs)²) tanh(v/εv), v]`` into ``phi (3,)``."""
     sv = vtanh(v / eps_v)
-    phi[0], phi[1], phi[2] = sv, vexp(-min((v / vs) ** 2, 50.0)) * sv, v
+    phi[0], phi[1], phi[2] = sv, vexp_floored(-((v / vs) ** 2)) * sv, v
 
 
 @jit_inline

@@ -58,9 +58,9 @@ from typing import Any
 import numpy as np
 from numba import prange
 
-from nsmooth_envs._compile import jit, jit_inline, jit_threads, run_rows
+from nsmooth_envs.compiled import jit, jit_inline, jit_threads, run_rows
 from nsmooth_envs.params import flatten
-from nsmooth_envs.plants import get_plant, holding_torques
+from nsmooth_envs.plants import compiled_plant, plant_holding
 
 from .approximators.cmac import ReceptiveFields, adapt_weights, rbf_features, readout
 from .approximators.esn import EchoStateReservoir, reservoir_step
@@ -328,7 +328,7 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
         if flags[_F_HOLD] == 1:  # at the predicted angles
             q1 = obs[b, cols[0, 0]] + g[0, _PRED] * h * obs[b, cols[0, 1]]
             q2 = obs[b, cols[1, 0]] + g[1, _PRED] * h * obs[b, cols[1, 1]]
-            hold = holding_torques(plant_id, q1, q2, p_nom)
+            hold = plant_holding(plant_id, q1, q2, p_nom)
         for i in range(2):
             gi = g[i]
             x1, x2 = obs[b, cols[i, 0]], obs[b, cols[i, 1]]
@@ -446,7 +446,7 @@ def _dsc_rows(lo, hi, obs, cols, reset, h, g, flags, plant_id, p_nom, w_in_t, w_
 @jit_threads
 def _dsc_threads(edges, *args):
     """:func:`_dsc_rows` on the row ranges ``edges`` in numba's threads (see
-    :func:`nsmooth_envs._compile.run_rows`)."""
+    :func:`nsmooth_envs.compiled.run_rows`)."""
     out = np.empty(edges.shape[0] - 1, dtype=np.int64)
     for t in prange(edges.shape[0] - 1):
         out[t] = _dsc_rows(edges[t], edges[t + 1], *args)
@@ -517,7 +517,7 @@ class DSC(StatefulPolicy):
                     wts.w_in_t, wts.w_d_t, wts.w_fb, wts.bias)
         self._n_weights = nc if config.approximator == "CMAC" else n_res
         self._g = self._joint_parameters()
-        self._plant_id = get_plant(plant.name).plant_id
+        self._plant_id = compiled_plant(plant.name).plant_id
         self._p_nom = flatten(plant.params)
         self._flags = np.array([config.lyapunov == "QLF", config.approximator == "CMAC",
                                 config.friction_compensation, config.deadzone_compensation,

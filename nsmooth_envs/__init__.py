@@ -18,10 +18,20 @@ from .vector import TrackingVectorEnv
 
 __all__ = ["TrackingEnv", "TrackingVectorEnv", "obs_index", "OBS_NAMES", "FunnelParams",
            "PendulumParams", "ScorbotParams", "Reference", "Sines", "MultiSine", "SmoothRandom",
-           "ENV_IDS"]  # fmt: skip
+           "ENV_IDS", "plant_of"]
 __version__ = "0.1.0"
 
 ENV_IDS = {"BLFPendulum-v0": "pendulum", "BLFScorbot-v0": "scorbot"}
+"""Registered env ids and the plant each runs."""
+
+
+def plant_of(env_id: str) -> str:
+    """The plant a registered env id runs; a clear error lists the ids."""
+    try:
+        return ENV_IDS[env_id]
+    except KeyError:
+        raise ValueError(f"unknown env id {env_id!r}; available: {', '.join(ENV_IDS)}") from None
+
 
 for _env_id, _plant in ENV_IDS.items():
     if _env_id not in registry:

@@ -2,37 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from .core import (
-    INFO_SLICES,
-    OBS_NAMES,
-    REWARD_FIELD,
-    STATUS_FIELD,
-    TERMINATION_REASONS,
-    TrackingCore,
-)
+from .core import OBS_NAMES, TERMINATION_REASONS, TrackingCore, info_from_block, make_core, step_outcome
 from .funnel import FunnelParams
 from .references import Reference
 
-__all__ = ["TrackingEnv", "obs_index", "DEFAULT_DT", "DEFAULT_SUBSTEPS"]
-
-# 1 kHz is the paper's servo rate; BLF-CESN-WO as discretised in controllers.dsc holds the funnel
-# up to 2 ms on the pendulum and 3 ms on the arm (benchmarks/controller_claims.py --only rate).
-DEFAULT_DT = {"pendulum": 1e-3, "scorbot": 1e-3}
-# RK4 steps per control period: two match solve_ivp (DOP853, rtol 1e-10) to < 1e-6 rad over
-# 2 s on both plants (measured 4.9e-7 / 4.5e-7 rad; one step gives 2.9e-6 / 1.4e-6), see
-# tests/test_physics.py. The |v| kink of LuGre at velocity reversals limits RK4's order.
-DEFAULT_SUBSTEPS = {"pendulum": 2, "scorbot": 2}
-DEFAULT_EPISODE_SECONDS = 10.0
-
-_ARRAY_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "commanded_torque",
-               "applied_torque", "friction_torque")  # fmt: skip
-_VALID_KWARGS = ("dt", "substeps", "episode_seconds", "reference", "funnel", "params",
-                 "param_spread", "obs_noise", "terminate_on_violation", "render_mode")  # fmt: skip
+__all__ = ["TrackingEnv", "obs_index"]
 
 
 def obs_index(env: Any, name: str) -> int:
@@ -46,19 +26,6 @@ def obs_index(env: Any, name: str) -> int:
         return names.index(name)
     except ValueError:
         raise ValueError(f"no observation field {name!r}; fields: {names}") from None
-
-
-_ARRAY_SLICES = tuple((key, INFO_SLICES[key]) for key in _ARRAY_KEYS)
-_VIOLATION, _COST = INFO_SLICES["violation"], INFO_SLICES["cost"].start
-
-
-def _info_from_row(block: np.ndarray) -> dict[str, Any]:
-    """The ``info`` dict of one env from its column ``block[:, k]`` of the kernel's info block
-    (its fields, 1-D)."""
-    info: dict[str, Any] = {key: block[where] for key, where in _ARRAY_SLICES}
-    info["violation"] = block[_VIOLATION].astype(bool)  # the kernel writes exactly 0.0 or 1.0
-    info["cost"] = float(block[_COST])
-    return info
 
 
 class TaskAttributes:
@@ -219,15 +186,18 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
-    def __init__(self, plant: str = "pendulum", **kwargs: Any) -> None:
-        unknown = set(kwargs) - set(_VALID_KWARGS)
-        if unknown:
-            raise TypeError(f"unknown keyword argument(s) {sorted(unknown)}; valid: {_VALID_KWARGS}")
-        render_mode = kwargs.pop("render_mode", None)
+    def __init__(self, plant: str = "pendulum", *, dt: float | None = None, substeps: int | None = None,
+                 episode_seconds: float = 10.0, reference: str | Reference = "paper",
+                 funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
+                 obs_noise: float | Sequence[float] = 0.0, terminate_on_violation: bool = False,
+                 render_mode: str | None = None) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self._core = _make_core(plant, 1, kwargs)
+        self._core = make_core(plant, 1, dt=dt, substeps=substeps, episode_seconds=episode_seconds,
+                               reference=reference, funnel=funnel, params=params,
+                               param_spread=param_spread, obs_noise=obs_noise,
+                               terminate_on_violation=terminate_on_violation)
         self.plant_name = self._core.plant.name
         u_max = self._core.u_max
         self.action_space = gym.spaces.Box(-u_max, u_max, (2,), np.float64)
@@ -242,7 +212,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
         obs, info = core.new_buffers()
         core.reset(np.zeros(1, dtype=np.int64), options, obs, info)
         self._last_info_row = info[:, 0]
-        return obs[0], _info_from_row(info[:, 0])
+        return obs[0], info_from_block(info[:, 0])
 
     def step(self, action: Any):
         return self.step_held(action, 1)
@@ -261,15 +231,13 @@ class TrackingEnv(TaskAttributes, gym.Env):
         """
         core = self._core
         obs, block = core.new_buffers()
-        taken = int(core.step(action, None, obs, block, repeat)[0])
-        row = block[:, 0]
-        self._last_info_row = row
-        info = _info_from_row(row)
-        status = int(row[STATUS_FIELD])
-        if status:
-            info["termination_reason"] = TERMINATION_REASONS[status]
-        reward = float(row[REWARD_FIELD]) / taken  # x / 1 == x: step() is step_held(a, 1)
-        return obs[0], reward, status != 0, bool(core.steps[0] >= core.n_steps), info
+        held = core.step(action, None, obs, block, repeat)
+        rewards, terminated, truncated, status = step_outcome(core, block, held)  # x / 1 == x
+        self._last_info_row = block[:, 0]
+        info = info_from_block(block[:, 0])
+        if terminated[0]:
+            info["termination_reason"] = TERMINATION_REASONS[status[0]]
+        return obs[0], float(rewards[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -281,22 +249,3 @@ class TrackingEnv(TaskAttributes, gym.Env):
         return draw_frame(core.plant, core.nominal_params, core.x[0, :2], self._last_info_row,
                           float(core.steps[0] * core.dt))  # fmt: skip
 
-
-def _make_core(plant: str, num_envs: int, kwargs: dict[str, Any]) -> TrackingCore:
-    """A :class:`TrackingCore` with the per-plant defaults filled in (shared by both envs)."""
-    from .plants import get_plant
-
-    name = get_plant(plant).name
-    return TrackingCore(
-        name,
-        num_envs,
-        dt=kwargs.get("dt", DEFAULT_DT[name]),
-        substeps=kwargs.get("substeps", DEFAULT_SUBSTEPS[name]),
-        episode_seconds=kwargs.get("episode_seconds", DEFAULT_EPISODE_SECONDS),
-        reference=kwargs.get("reference", "paper"),
-        funnel=kwargs.get("funnel"),
-        params=kwargs.get("params"),
-        param_spread=kwargs.get("param_spread", 0.0),
-        obs_noise=kwargs.get("obs_noise", 0.0),
-        terminate_on_violation=kwargs.get("terminate_on_violation", False),
-    )

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ._compile import jit
+from .compiled import jit
 
 __all__ = ["rollout", "Rollout", "MetricAccumulator", "episode_metrics", "FunctionPolicy",
            "METRICS", "TRACE_FIELDS"]  # fmt: skip

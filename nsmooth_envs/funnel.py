@@ -13,7 +13,7 @@ Sign convention, written once here and used everywhere:
 (The paper says ``e2(0) < 0`` for pendulum 2, but θ2(0) = π/4 and yd2(0) = 0 give e2(0) > 0;
 choosing by the actual sign is the only reading with ``xi(0) < 1``.)
 
-All functions are branch-free arithmetic compiled by :func:`nsmooth_envs._compile.jit`, so the
+All functions are branch-free arithmetic compiled by :func:`nsmooth_envs.compiled.jit`, so the
 env kernels and user code (controllers, plots) evaluate the very same expressions.
 """
 
@@ -23,16 +23,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._compile import jit_inline
-from ._vmath import vexp
+from .compiled import jit_inline
+from .vmath import vexp
 
-__all__ = ["FunnelParams", "psi", "bounds", "branch_from_error", "xi", "margin", "violation",
-           "PENDULUM_FUNNEL", "SCORBOT_FUNNEL"]  # fmt: skip
+__all__ = ["FunnelParams", "psi", "bounds", "branch_from_error", "xi", "margin", "violation"]
 
 
 @dataclass(frozen=True)
 class FunnelParams:
-    """Performance function parameters per output (SPEC §4).
+    """Performance function parameters per output (SPEC §4); each plant's paper funnel is its
+    ``PlantSpec.funnel``.
 
     :param psi0: ψ(0) per output, rad
     :param psi_ss: steady-state width ψ∞ per output, rad
@@ -59,14 +59,9 @@ class FunnelParams:
         return np.array([[self.psi0[i], self.psi_ss[i], self.M, self.a] for i in range(2)])
 
 
-PENDULUM_FUNNEL = FunnelParams(psi0=(np.pi / 3, np.pi / 2), psi_ss=(np.pi / 360, np.pi / 360),
-                               M=0.2, a=1.0)  # fmt: skip
-SCORBOT_FUNNEL = FunnelParams(psi0=(0.2, 0.2), psi_ss=(0.0075, 0.005), M=0.5, a=1.0)
-
-
 @jit_inline
 def psi(t, psi0, psi_ss, a):
-    """``(ψ(t), ψ̇(t))`` (eq. 2); exp without a call (:func:`nsmooth_envs._vmath.vexp`)."""
+    """``(ψ(t), ψ̇(t))`` (eq. 2); exp without a call (:func:`nsmooth_envs.vmath.vexp`)."""
     decay = (psi0 - psi_ss) * vexp(-a * t)
     return decay + psi_ss, -a * decay
 

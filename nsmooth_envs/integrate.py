@@ -10,38 +10,11 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ._compile import jit, jit_inline, jit_threads, run_rows
-from .plants import NX, get_plant, plant_slopes
+from .compiled import jit, jit_inline, jit_threads, run_rows
+from .lanes import LANES, load_lanes, store_lanes
+from .plants import NX, compiled_plant, plant_slopes
 
-__all__ = ["LANES", "rk4_lanes", "load_lanes", "store_lane", "store_lanes", "integrate"]
-
-# Envs advanced together by one pass of the compiled loops (their innermost loop runs over
-# these lanes, which LLVM vectorizes); 64 lanes of six states stay in the L1 cache.
-LANES = 64
-
-
-@jit_inline
-def load_lanes(src, rows, m, dst):
-    """``dst[k * LANES + j] = src[rows[j], k]`` for lanes ``j < m``: rows of a batch array
-    into a flat fields-first block (element by element: a view of ``src`` per row would cost an
-    atomic reference count that the threads contend for)."""
-    for k in range(src.shape[1]):
-        for j in range(m):
-            dst[k * LANES + j] = src[rows[j], k]
-
-
-@jit_inline
-def store_lane(src, j, row, dst):
-    """Lane ``j`` of a block back into ``dst[row]``: ``dst[row, k] = src[k * LANES + j]``."""
-    for k in range(dst.shape[1]):
-        dst[row, k] = src[k * LANES + j]
-
-
-@jit_inline
-def store_lanes(src, rows, m, dst):
-    """The inverse of :func:`load_lanes`: :func:`store_lane` for lanes ``j < m``."""
-    for j in range(m):
-        store_lane(src, j, rows[j], dst)
+__all__ = ["rk4_lanes", "integrate"]
 
 
 @jit_inline
@@ -117,6 +90,6 @@ def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: 
     u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, np.float64), (n, 2)))
     params = np.asarray(params, np.float64)
     p = np.ascontiguousarray(np.broadcast_to(params, (n, params.shape[-1])))
-    run_rows(_integrate_rows, n, get_plant(plant).plant_id, x, u, p, float(dt), int(substeps),
+    run_rows(_integrate_rows, n, compiled_plant(plant).plant_id, x, u, p, float(dt), int(substeps),
              threaded=_integrate_threads)
     return x

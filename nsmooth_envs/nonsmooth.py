@@ -1,6 +1,6 @@
 """Nonsmooth actuator and joint elements: deadzone, its smooth inverse, LuGre friction (SPEC §1).
 
-Every function here is branch-free arithmetic compiled once by :func:`nsmooth_envs._compile.jit`:
+Every function here is branch-free arithmetic compiled once by :func:`nsmooth_envs.compiled.jit`:
 the same dispatcher runs on batched numpy arrays (the public API, the scipy reference in the
 tests) and on scalars inside the per-row kernels of :mod:`nsmooth_envs.integrate`. There is no
 second, scalar copy of the physics.
@@ -9,12 +9,13 @@ second, scalar copy of the physics.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from ._compile import jit, jit_inline
-from ._vmath import vexp
-from .params import layout
+from .compiled import jit, jit_inline
+from .params import offsets
+from .vmath import EXP_FLOOR, vexp_floored
 
 __all__ = [
     "DeadzoneParams",
@@ -25,11 +26,10 @@ __all__ = [
     "lugre_rates",
     "lugre_steady_state",
     "joint_torques",
+    "load_joint",
+    "Joint",
 ]
 
-# exp(-(v/vs)^2) underflows for |v| > ~27 vs; numpy's exp is ~17x slower on underflow, and
-# exp(-50) ~ 2e-22 is already zero next to Tc (SPEC §1).
-_EXP_FLOOR = -50.0
 
 
 @dataclass(frozen=True)
@@ -93,16 +93,16 @@ def deadzone_inverse(ud, dr, dl, mr, ml, eps=0.5):
     :param eps: smoothing width, N·m
     :return: commanded torque, N·m
     """
-    phi = 1.0 / (1.0 + np.exp(np.minimum(-2.0 * ud / eps, -_EXP_FLOOR)))
+    phi = 1.0 / (1.0 + np.exp(np.minimum(-2.0 * ud / eps, -EXP_FLOOR)))
     return (ud / mr + dr) * phi + (ud / ml + dl) * (1.0 - phi)
 
 
 @jit_inline
 def lugre_stribeck(v, vs, Ts, Tc):
     """Stribeck curve g(v) = Tc + (Ts - Tc) exp(-(v/vs)^2) (SPEC §1), N·m (exp without a call,
-    :func:`nsmooth_envs._vmath.vexp`, so that loops over envs vectorize)."""
+    :func:`nsmooth_envs.vmath.vexp_floored`, so that loops over envs vectorize)."""
     ratio = v / vs
-    return Tc + (Ts - Tc) * vexp(np.maximum(-ratio * ratio, _EXP_FLOOR))
+    return Tc + (Ts - Tc) * vexp_floored(-ratio * ratio)
 
 
 @jit_inline
@@ -126,38 +126,51 @@ def lugre_steady_state(v, Tv, vs, Ts, Tc):
 
 
 
+class Joint(NamedTuple):
+    """One joint's friction and deadzone parameters as named floats (one lane's, or arrays of
+    a batch's): what :func:`load_joint` reads from a flat parameter block."""
+
+    sigma0: float
+    sigma1: float
+    Tv: float
+    vs: float
+    Ts: float
+    Tc: float
+    dr: float
+    dl: float
+    mr: float
+    ml: float
+
+
 # Offsets inside the flattened LuGreParams / DeadzoneParams blocks (see nsmooth_envs.params).
-_LG = layout(LuGreParams)
-_DZ = layout(DeadzoneParams)
-_SIGMA0, _SIGMA1, _TV, _VS, _TS, _TC = (
-    _LG["sigma0"], _LG["sigma1"], _LG["Tv"], _LG["vs"], _LG["Ts"], _LG["Tc"]
-)
-_DR, _DL, _MR, _ML = _DZ["dr"], _DZ["dl"], _DZ["mr"], _DZ["ml"]
+_LG = offsets(LuGreParams)
+_DZ = offsets(DeadzoneParams)
 
 
 @jit_inline
-def joint_torques(v, z, u, p, stride, lane, j, friction_at, deadzone_at):
-    """Friction and deadzone at joint ``j`` from fields-first plant parameters ``p``.
+def load_joint(p, stride, lane, j, friction_at, deadzone_at):
+    """Joint ``j``'s :class:`Joint` from fields-first plant parameters ``p`` (field ``k`` of lane
+    ``lane`` at ``p[k * stride + lane]``; one row of params is ``stride = 1, lane = 0``), whose
+    ``friction`` and ``deadzone`` blocks start at ``friction_at`` and ``deadzone_at``: the only
+    code that knows where a joint's parameters lie."""
+    f, d = friction_at + j, deadzone_at + j
+    return Joint(p[(f + _LG.sigma0) * stride + lane], p[(f + _LG.sigma1) * stride + lane],
+                 p[(f + _LG.Tv) * stride + lane], p[(f + _LG.vs) * stride + lane],
+                 p[(f + _LG.Ts) * stride + lane], p[(f + _LG.Tc) * stride + lane],
+                 p[(d + _DZ.dr) * stride + lane], p[(d + _DZ.dl) * stride + lane],
+                 p[(d + _DZ.mr) * stride + lane], p[(d + _DZ.ml) * stride + lane])
+
+
+@jit_inline
+def joint_torques(v, z, u, joint):
+    """LuGre friction and deadzone at one joint.
 
     :param v: joint velocity, rad/s
     :param z: bristle state, rad
     :param u: commanded torque (already saturated), N·m
-    :param p: flat params, fields first: field ``k`` of lane ``j`` at ``p[k * stride + j]`` (see
-        :func:`nsmooth_envs.params.flatten`; one row of params is ``stride = 1, lane = 0``)
-    :param stride: lanes per field
-    :param lane: the lane (env) to read: an int, or an index array for a batch
-    :param j: joint index (0 or 1)
-    :param friction_at: offset of the plant's ``friction`` block in ``p``
-    :param deadzone_at: offset of the plant's ``deadzone`` block in ``p``
+    :param joint: its :class:`Joint`
     :return: ``(z_dot, friction_torque, applied_torque)``
     """
-    f = friction_at + j
-    z_dot, friction = lugre_rates(
-        v, z, p[(f + _SIGMA0) * stride + lane], p[(f + _SIGMA1) * stride + lane],
-        p[(f + _TV) * stride + lane], p[(f + _VS) * stride + lane], p[(f + _TS) * stride + lane],
-        p[(f + _TC) * stride + lane],
-    )  # fmt: skip
-    d = deadzone_at + j
-    applied = deadzone(u, p[(d + _DR) * stride + lane], p[(d + _DL) * stride + lane],
-                       p[(d + _MR) * stride + lane], p[(d + _ML) * stride + lane])  # fmt: skip
-    return z_dot, friction, applied
+    z_dot, friction = lugre_rates(v, z, joint.sigma0, joint.sigma1, joint.Tv, joint.vs, joint.Ts,
+                                  joint.Tc)
+    return z_dot, friction, deadzone(u, joint.dr, joint.dl, joint.mr, joint.ml)

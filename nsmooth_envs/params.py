@@ -10,11 +10,13 @@ that vector (or, equivalently, ``dataclasses.replace`` on the dataclass).
 from __future__ import annotations
 
 import dataclasses
+from collections import namedtuple
 from typing import Any
 
 import numpy as np
 
-__all__ = ["flatten", "layout", "unflatten", "randomization_mask"]
+__all__ = ["flatten", "layout", "offsets", "unflatten", "randomization_mask"]
+
 
 def _entries(cls: type, prefix: str = "") -> list[tuple[str, int]]:
     """(dotted field name, number of entries) for every leaf field of a params dataclass."""
@@ -39,6 +41,15 @@ def layout(cls: type) -> dict[str, int]:
         pos += size
     offsets["_size"] = pos
     return offsets
+
+
+def offsets(cls: type) -> tuple:
+    """:func:`layout` as a named tuple, dots as underscores (``.J``, ``.friction_sigma0``,
+    ``.size``): compiled code reads a global named tuple as constants, so a plant's loader
+    indexes its flat parameters by name at no cost."""
+    lay = layout(cls)
+    names = [name.replace(".", "_") for name in lay if name != "_size"]
+    return namedtuple(f"{cls.__name__}Offsets", [*names, "size"])(*lay.values())
 
 
 def flatten(params: Any) -> np.ndarray:

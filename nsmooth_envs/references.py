@@ -20,11 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._compile import jit, jit_inline
-from ._vmath import vsincos
+from .compiled import jit, jit_inline
+from .vmath import vsincos
 
 __all__ = ["Reference", "Sines", "MultiSine", "SmoothRandom", "SINES", "WAYPOINTS",
-           "evaluate_reference", "reference_lanes", "make_reference", "REFERENCE_NAMES"]  # fmt: skip
+           "evaluate_reference", "reference_lanes", "REFERENCE_NAMES"]  # fmt: skip
 
 SINES, WAYPOINTS = 0, 1
 
@@ -214,29 +214,5 @@ class SmoothRandom(Reference):
         return np.concatenate([np.full((2, 1), float(self.segment_seconds)), knots], axis=1)
 
 
-# The paper's scenarios (SPEC §2, §3) and, per plant, the scale of the random references.
-_PAPER = {
-    "pendulum": Sines(amplitude=(0.5, 0.4), omega=(2 * np.pi, np.pi)),
-    "scorbot": Sines(amplitude=(0.1, 0.1), omega=(2.5132, 2.5132)),
-}
-_RANDOM = {
-    "pendulum": {"multisine": MultiSine((0.5, 0.4), (0.5 * np.pi, 2.5 * np.pi)),
-                 "smooth_random": SmoothRandom((0.5, 0.4), 1.0)},  # fmt: skip
-    "scorbot": {"multisine": MultiSine((0.1, 0.1), (1.0, 4.0)),
-                "smooth_random": SmoothRandom((0.1, 0.1), 1.0)},  # fmt: skip
-}
 REFERENCE_NAMES = ("paper", "multisine", "smooth_random")
-
-
-def make_reference(reference: str | Reference, plant: str) -> Reference:
-    """A :class:`Reference` from a name in :data:`REFERENCE_NAMES` (scaled for the plant) or an
-    instance (returned as is)."""
-    if isinstance(reference, Reference):
-        return reference
-    if reference == "paper":
-        return _PAPER[plant]
-    if reference in _RANDOM[plant]:
-        return _RANDOM[plant][reference]
-    raise ValueError(
-        f"unknown reference {reference!r}; use one of {REFERENCE_NAMES} or a Reference instance"
-    )
+"""Names a plant's ``PlantSpec.make_reference`` takes: its paper scenario and its random families."""

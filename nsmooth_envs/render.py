@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .core import INFO_SLICES
+from .task import INFO_SLICES
 
 __all__ = ["draw_frame"]
 
@@ -39,7 +39,7 @@ def _box(img: np.ndarray, x0: int, x1: int, y0: int, y1: int, color) -> None:
 
 
 def draw_frame(plant: Any, params: Any, q: np.ndarray, info_row: np.ndarray | None,
-               t: float) -> np.ndarray:  # fmt: skip
+               t: float) -> np.ndarray:
     """One RGB frame ``(300, 480, 3)`` uint8 of the plant at angles ``q`` and its funnel state.
 
     :param plant: the :class:`~nsmooth_envs.plants.PlantSpec`
@@ -50,23 +50,23 @@ def draw_frame(plant: Any, params: Any, q: np.ndarray, info_row: np.ndarray | No
     """
     img = np.empty((HEIGHT, WIDTH, 3), dtype=np.uint8)
     img[:] = _BG
-    links = plant.links(np.asarray(q, float), params)
-    if plant.name == "pendulum":  # fixed scale from the geometry, pivots near the bottom
-        reach = params.d / 2 + params.r
-        scale = min((PLANT_WIDTH / 2 - 10) / reach, 0.7 * HEIGHT / params.r)
-        ox, oy = PLANT_WIDTH / 2, 0.8 * HEIGHT
-    else:  # the arm, shoulder in the middle
-        scale = (min(PLANT_WIDTH, HEIGHT) / 2 - 10) / sum(params.l)
-        ox, oy = PLANT_WIDTH / 2, HEIGHT / 2
+    drawing = plant.drawing
+    segments = drawing.segments(np.asarray(q, float), params)
+    # a fixed scale from the geometry: the plant's box, centred, 10 px from the edges
+    x_min, x_max, y_min, y_max = drawing.box(params)
+    scale = min((PLANT_WIDTH - 20) / (x_max - x_min), (HEIGHT - 20) / (y_max - y_min))
+    ox = PLANT_WIDTH / 2 - scale * (x_min + x_max) / 2
+    oy = HEIGHT / 2 + scale * (y_min + y_max) / 2
 
     def px(pt):
         return ox + scale * pt[0], oy - scale * pt[1]
 
-    for k, (a, b) in enumerate(links):
-        is_spring = plant.name == "pendulum" and k == 2
-        _segment(img, px(a), px(b), 3 if is_spring else 8, _SPRING if is_spring else _LINK)
-    for a, _ in links[:2]:
-        _segment(img, px(a), px(a), 12, _PIVOT)
+    for a, b, kind in segments:
+        spring = kind == "spring"
+        _segment(img, px(a), px(b), 3 if spring else 8, _SPRING if spring else _LINK)
+    for a, _, kind in segments:
+        if kind == "link":
+            _segment(img, px(a), px(a), 12, _PIVOT)
     _box(img, 0, int(np.clip(t / 10.0, 0, 1) * (WIDTH - 1)), HEIGHT - 4, HEIGHT - 1, _ZERO)
     if info_row is None:
         return img

@@ -3,6 +3,7 @@ batched kernel (``gymnasium.make_vec(id, num_envs)``)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -10,8 +11,11 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import INFO_SLICES, OBS_NAMES, REWARD_FIELD, STATUS_FIELD, TERMINATION_REASONS
-from .env import _ARRAY_KEYS, _VALID_KWARGS, TaskAttributes, _make_core
+from .core import INFO_ARRAY_KEYS, INFO_SLICES, OBS_NAMES, TERMINATION_REASONS, make_core, step_outcome
+from .env import TaskAttributes
+from .funnel import FunnelParams
+from .references import Reference
+from .task import INFO
 
 __all__ = ["TrackingVectorEnv"]
 
@@ -34,18 +38,24 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int = 1, plant: str = "pendulum", **kwargs: Any) -> None:
-        kwargs.pop("max_episode_steps", None)  # truncation is by episode_seconds, see TrackingEnv
-        unknown = set(kwargs) - (set(_VALID_KWARGS) - {"render_mode"})
-        if unknown:
-            raise TypeError(f"unknown keyword argument(s) {sorted(unknown)}; valid: {_VALID_KWARGS}")
-        self._core = _make_core(plant, num_envs, kwargs)
+    def __init__(self, num_envs: int = 1, plant: str = "pendulum", *, dt: float | None = None,
+                 substeps: int | None = None, episode_seconds: float = 10.0,
+                 reference: str | Reference = "paper", funnel: FunnelParams | None = None,
+                 params: Any = None, param_spread: float = 0.0,
+                 obs_noise: float | Sequence[float] = 0.0, terminate_on_violation: bool = False,
+                 max_episode_steps: int | None = None) -> None:
+        # max_episode_steps (which gymnasium.make_vec may pass) is not used: truncation is by
+        # episode_seconds, see TrackingEnv
+        self._core = make_core(plant, num_envs, dt=dt, substeps=substeps, episode_seconds=episode_seconds,
+                               reference=reference, funnel=funnel, params=params,
+                               param_spread=param_spread, obs_noise=obs_noise,
+                               terminate_on_violation=terminate_on_violation)
         self.num_envs = self._core.n
         self.plant_name = self._core.plant.name
         u_max = self._core.u_max
         self.single_action_space = gym.spaces.Box(-u_max, u_max, (2,), np.float64)
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (len(OBS_NAMES),),
-                                                       np.float64)  # fmt: skip
+                                                       np.float64)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.obs_names = OBS_NAMES
@@ -56,12 +66,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         core, n = self._core, self.num_envs
         if seed is not None:
-            seeds = [seed + k for k in range(n)] if isinstance(seed, int) else list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)}")
-            for k, s in enumerate(seeds):
-                if s is not None:  # the same generator TrackingEnv.reset(seed=s) makes
-                    core.rngs[k], _ = gym.utils.seeding.np_random(s)
+            core.seed([seed + k for k in range(n)] if isinstance(seed, int) else list(seed))
         self._np_random = core.rngs[0]
         mask = None if options is None else options.get("reset_mask")
         rows = np.arange(n) if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))
@@ -83,10 +88,8 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         core.step(actions, stepping, obs, block)
         if some:
             core.reset(np.flatnonzero(resetting), None, obs, block)
-        status = block[STATUS_FIELD].astype(np.int64)
-        terminated = status != 0
-        truncated = core.steps >= core.n_steps
-        rewards = block[REWARD_FIELD].copy()
+        rewards, terminated, truncated, status = step_outcome(core, block)
+        rewards = rewards.copy()
         if some:
             truncated &= stepping
             terminated &= stepping
@@ -98,11 +101,11 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
     def _infos(self, block: np.ndarray, status: np.ndarray) -> dict[str, Any]:
         every = np.ones(self.num_envs, dtype=bool)
         infos: dict[str, Any] = {}
-        for key in _ARRAY_KEYS:
+        for key in INFO_ARRAY_KEYS:
             infos[key], infos["_" + key] = block[INFO_SLICES[key]].T, every
         violation = block[INFO_SLICES["violation"]].astype(bool).T  # exactly 0.0 or 1.0
         infos["violation"], infos["_violation"] = violation, every
-        infos["cost"], infos["_cost"] = block[INFO_SLICES["cost"].start].copy(), every
+        infos["cost"], infos["_cost"] = block[INFO.cost].copy(), every
         ended = status != 0
         if ended.any():  # Gymnasium's convention: a key set for some envs, with its mask
             infos["termination_reason"] = np.asarray(TERMINATION_REASONS)[status]

@@ -14,7 +14,8 @@ import pytest
 from conftest import rollout_actions
 
 import nsmooth_envs
-from nsmooth_envs import FunnelParams, PendulumParams, _compile, obs_index
+from nsmooth_envs import FunnelParams, PendulumParams, obs_index
+from nsmooth_envs import compiled as _compile
 
 INFO_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "violation", "cost",
              "applied_torque", "friction_torque", "commanded_torque")

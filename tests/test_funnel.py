@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from nsmooth_envs.funnel import (
-    PENDULUM_FUNNEL,
     FunnelParams,
     bounds,
     branch_from_error,
@@ -13,6 +12,9 @@ from nsmooth_envs.funnel import (
     violation,
     xi,
 )
+from nsmooth_envs.plants import get_plant
+
+PENDULUM_FUNNEL = get_plant("pendulum").funnel
 
 
 def _bounds(funnel, t, e0):

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from nsmooth_envs.env import DEFAULT_DT, DEFAULT_SUBSTEPS
 from nsmooth_envs.integrate import integrate
 from nsmooth_envs.nonsmooth import (
     deadzone,
@@ -14,7 +13,7 @@ from nsmooth_envs.nonsmooth import (
     lugre_steady_state,
 )
 from nsmooth_envs.params import flatten, layout, unflatten
-from nsmooth_envs.plants import PendulumParams, ScorbotParams, pendulum, scorbot
+from nsmooth_envs.plants import PendulumParams, ScorbotParams, get_plant, pendulum, scorbot
 
 PLANTS = {
     "pendulum": (pendulum, PendulumParams(), (np.pi / 3.6, np.pi / 4)),
@@ -42,7 +41,7 @@ def _pd_torques(name: str, steps: int, dt: float) -> np.ndarray:
 @pytest.mark.parametrize("name", sorted(PLANTS))
 def test_rk4_matches_solve_ivp_over_two_seconds(name):
     module, params, q0 = PLANTS[name]
-    dt, substeps = DEFAULT_DT[name], DEFAULT_SUBSTEPS[name]
+    dt, substeps = get_plant(name).dt, get_plant(name).substeps
     steps = round(2.0 / dt)
     torques = _pd_torques(name, steps, dt)
     p = flatten(params)
@@ -151,7 +150,7 @@ def _compiled_each(fn, xs: np.ndarray) -> np.ndarray:
 
 
 def test_vsincos_is_within_two_ulp_of_libm_and_the_same_compiled_and_interpreted():
-    from nsmooth_envs._vmath import vsincos
+    from nsmooth_envs.vmath import vsincos
 
     rng = np.random.default_rng(0)
     xs = np.concatenate([rng.uniform(-4, 4, 50_000), rng.uniform(-1e4, 1e4, 50_000),
@@ -165,7 +164,7 @@ def test_vsincos_is_within_two_ulp_of_libm_and_the_same_compiled_and_interpreted
 
 
 def test_vexp_is_within_one_ulp_of_libm_exact_in_its_power_of_two_and_keeps_nan():
-    from nsmooth_envs._vmath import pow2, vexp
+    from nsmooth_envs.vmath import pow2, vexp
 
     rng = np.random.default_rng(1)
     xs = np.concatenate([rng.uniform(-50, 0, 50_000), rng.uniform(-700, 700, 50_000), [0.0, -50.0]])

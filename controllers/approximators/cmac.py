@@ -12,12 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nsmooth_envs._compile import jit, jit_inline
-from nsmooth_envs._vmath import vexp
+from nsmooth_envs.compiled import jit, jit_inline
+from nsmooth_envs.vmath import vexp_floored
 
 __all__ = ["ReceptiveFields", "CMAC", "rbf_features", "readout", "adapt_weights"]
 
-_EXP_FLOOR = 50.0  # exp(-50) ~ 2e-22: treat as zero without paying for underflow
 
 
 @jit_inline
@@ -34,7 +33,7 @@ def rbf_features(x, n_inputs, centres, widths, out):
         for j in range(n_inputs):
             d = (x[j] - centres[j, k]) / widths[j, k]
             s += d * d
-        out[k] = vexp(-min(s, _EXP_FLOOR))  # call-free (nsmooth_envs._vmath)
+        out[k] = vexp_floored(-s)  # call-free (nsmooth_envs.vmath)
 
 
 @jit_inline

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nsmooth_envs._compile import jit, jit_inline
-from nsmooth_envs._vmath import vtanh
+from nsmooth_envs.compiled import jit, jit_inline
+from nsmooth_envs.vmath import vtanh
 
 __all__ = ["EchoStateReservoir", "ReservoirWeights", "reservoir_step"]
 

@@ -1,19 +1,28 @@
-"""The plants: pure dynamics on batched arrays, parameters as frozen dataclasses."""
+"""The plants: pure dynamics on batched arrays, parameters as frozen dataclasses, and the registry.
+
+A new plant is a module like ``pendulum.py`` (params, ``load``, equations, ``PLANT``), one entry in
+:data:`PLANTS` below and one branch in each of the two compiled switches under it
+(:func:`plant_slopes`, :func:`plant_holding`). A registered plant without its branches is refused
+by name where a kernel would run it (:func:`compiled_plant`); everything else reads the
+:class:`PlantSpec`.
+"""
 
 from __future__ import annotations
 
-from .._compile import jit_inline
+from ..compiled import jit_inline
 from . import pendulum, scorbot
-from ._base import N_JOINTS, NX, STATE_FIELDS, PlantSpec
+from ._base import NX, Drawing, PlantSpec, per_plant
 from .pendulum import PendulumParams
 from .scorbot import ScorbotParams
 
-__all__ = ["PLANTS", "PlantSpec", "PendulumParams", "ScorbotParams", "plant_slopes", "holding_torques",
-           "get_plant",
-           "NX", "N_JOINTS", "STATE_FIELDS"]  # fmt: skip
+__all__ = ["PLANTS", "PlantSpec", "Drawing", "PendulumParams", "ScorbotParams", "get_plant", "per_plant",
+           "compiled_plant", "plant_slopes", "plant_holding", "NX"]
 
 PLANTS: dict[str, PlantSpec] = {spec.name: spec for spec in (pendulum.PLANT, scorbot.PLANT)}
-assert [s.plant_id for s in PLANTS.values()] == list(range(len(PLANTS)))
+"""The registry: name → spec; a spec's ``plant_id`` is its place here."""
+
+# The plants the compiled switches below have a branch for, by plant_id.
+_COMPILED = ("pendulum", "scorbot")
 
 
 @jit_inline
@@ -24,14 +33,24 @@ def plant_slopes(plant_id, x, u, p, stride, m, out):
 
     The switch stands outside the loop over lanes so that each plant's loop is branch-free and
     vectorizes. (Numba cannot take a function as a cheap argument: a dispatcher argument costs
-    ~12 µs per call from Python.)
+    ~12 µs per call from Python, and a tuple of them is called indirectly, not inlined.)
     """
     if plant_id == 0:
         for j in range(m):
             _store(out, stride, j, pendulum.rates(x, u, p, stride, j))
-    else:
+    elif plant_id == 1:
         for j in range(m):
             _store(out, stride, j, scorbot.rates(x, u, p, stride, j))
+
+
+@jit_inline
+def plant_holding(plant_id, q1, q2, p):
+    """Torques that hold plant ``plant_id`` still at ``(q1, q2)`` (gravity, and the pendulum's
+    spring), N·m, from its flat params ``p (P,)``: the static part of a nominal model a
+    controller may cancel."""
+    if plant_id == 0:
+        return pendulum.holding(q1, q2, p)
+    return scorbot.holding(q1, q2, p)
 
 
 @jit_inline
@@ -42,21 +61,23 @@ def _store(out, stride, j, slopes):
     out[3 * stride + j], out[4 * stride + j], out[5 * stride + j] = slopes[3], slopes[4], slopes[5]
 
 
-@jit_inline
-def holding_torques(plant_id, q1, q2, p):
-    """Torques that hold plant ``plant_id`` still at ``(q1, q2)`` (gravity, and the pendulum's
-    spring), N·m: the static part of a nominal model a controller may cancel.
-
-    :param p: flat params ``(P,)``
-    """
-    if plant_id == 0:
-        return pendulum.holding_torques(q1, q2, p)
-    return scorbot.holding_torques(q1, q2, p)
-
-
 def get_plant(name: str) -> PlantSpec:
     """The :class:`PlantSpec` called ``name``; a clear error lists the known ones."""
     try:
         return PLANTS[name]
     except KeyError:
         raise ValueError(f"unknown plant {name!r}; available: {sorted(PLANTS)}") from None
+
+
+def compiled_plant(name: str) -> PlantSpec:
+    """:func:`get_plant`, for code that runs the plant in the compiled kernels: refuses a
+    registered plant that the switches above have no branch for (it would run another plant's
+    equations)."""
+    spec = get_plant(name)
+    if spec.plant_id >= len(_COMPILED) or _COMPILED[spec.plant_id] != spec.name:
+        raise ValueError(f"plant {name!r} has no branch in the compiled switches "
+                         f"(nsmooth_envs.plants.plant_slopes, plant_holding); compiled: {_COMPILED}")
+    return spec
+
+
+assert [s.plant_id for s in PLANTS.values()] == list(range(len(PLANTS))), "plant_id = registry order"

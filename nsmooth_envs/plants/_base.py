@@ -1,45 +1,119 @@
-"""What every plant shares: the state layout and the plant description."""
+"""What every plant shares: the state layout and :class:`PlantSpec`, everything the rest of the
+package knows about a plant.
+
+A plant is one module (``plants/pendulum.py``) that defines its parameters, its equations and one
+``PLANT = PlantSpec(...)``, plus one line in the registry (``plants/__init__.py``). Every
+per-plant default lives in its spec: nothing elsewhere branches on a plant's name, and a table
+elsewhere that has no entry for a plant says so by name (:func:`per_plant`).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["PlantSpec", "STATE_FIELDS", "NX", "N_JOINTS", "batched_rates"]
+from ..funnel import FunnelParams
+from ..references import REFERENCE_NAMES, Reference
 
-# State layout shared by both plants: joint angles, joint velocities, LuGre bristle states.
-STATE_FIELDS = ("q_0", "q_1", "qdot_0", "qdot_1", "z_0", "z_1")
-NX = len(STATE_FIELDS)
-N_JOINTS = 2
+__all__ = ["PlantSpec", "Drawing", "NX", "batched_rates", "per_plant"]
+
+# State layout shared by every plant: joint angles, joint velocities, LuGre bristle states
+# (``x = [q_0, q_1, qdot_0, qdot_1, z_0, z_1]``).
+NX = 6
+
+_T = TypeVar("_T")
+
+
+@dataclass(frozen=True)
+class Drawing:
+    """How :func:`nsmooth_envs.render.draw_frame` draws a plant.
+
+    :param segments: ``segments(q, params) -> [((x0, y0), (x1, y1), kind), ...]`` in metres,
+        ``kind`` ``"link"`` or ``"spring"``; the first point of every ``"link"`` is a joint
+    :param box: ``box(params) -> (x_min, x_max, y_min, y_max)``, m: what the picture must hold
+        (every pose the plant can take before its episode ends)
+    """
+
+    segments: Callable[[np.ndarray, Any], list]
+    box: Callable[[Any], tuple[float, float, float, float]]
 
 
 @dataclass(frozen=True)
 class PlantSpec:
-    """Everything the task layer needs to know about a plant, besides its dynamics.
+    """One plant: its parameters, its paper scenario and every default the task, the envs, the
+    renderer and the controllers take from it.
 
     :param name: short name (``"pendulum"``, ``"scorbot"``)
-    :param plant_id: integer the compiled kernels switch on
+    :param plant_id: the integer the compiled kernels switch on (the registry's order)
     :param params_cls: the frozen params dataclass (defaults = the paper's values)
+    :param derivatives: ``derivatives(x, u, params) -> x_dot`` on batched arrays
     :param q0: the paper scenario's initial joint angles, rad
+    :param reference: the paper scenario's reference
+    :param random_references: the random reference families, by name, scaled for the plant
+    :param funnel: the paper's funnel for the plant
     :param randomized: params fields that ``param_spread`` scales
-    :param links: ``links(q, params) -> list of ((x0, y0), (x1, y1))`` link segments, metres,
-        for rendering
+    :param mass_matrix: ``mass_matrix(q, params) -> (..., 2, 2)``, kg·m², for ``q (..., 2)``
+    :param holding_torques: ``holding_torques(q, params) -> (..., 2)``, N·m: the torques that hold
+        the plant still at ``q`` (no friction, no deadzone)
+    :param drawing: how to draw it
+    :param dt: default control period, s
+    :param substeps: default RK4 steps per control period
     """
 
     name: str
     plant_id: int
     params_cls: type
+    derivatives: Callable[..., np.ndarray]
     q0: tuple[float, float]
+    reference: Reference
+    random_references: Mapping[str, Reference]
+    funnel: FunnelParams
     randomized: tuple[str, ...]
-    links: Callable[[np.ndarray, Any], list]
+    mass_matrix: Callable[[np.ndarray, Any], np.ndarray]
+    holding_torques: Callable[[np.ndarray, Any], np.ndarray]
+    drawing: Drawing
+    dt: float = 1e-3
+    substeps: int = 2
+
+    def make_reference(self, reference: str | Reference) -> Reference:
+        """A :class:`~nsmooth_envs.references.Reference` from a name in
+        :data:`~nsmooth_envs.references.REFERENCE_NAMES` (scaled for this plant) or an instance
+        (returned as is)."""
+        if isinstance(reference, Reference):
+            return reference
+        if reference == "paper":
+            return self.reference
+        if reference in self.random_references:
+            return self.random_references[reference]
+        raise ValueError(
+            f"unknown reference {reference!r}; use one of {REFERENCE_NAMES} or a Reference instance"
+        )
+
+    def nominal_inertia(self, params: Any) -> tuple[float, float]:
+        """Inertia per joint, kg·m² (the diagonal of M(q) at ``q = 0``): ``1/g_i2`` of the
+        strict-feedback form (SPEC §2–3)."""
+        m = np.asarray(self.mass_matrix(np.zeros(2), params), dtype=float)
+        return float(m[0, 0]), float(m[1, 1])
+
+
+def per_plant(table: Mapping[str, _T], plant: str, what: str) -> _T:
+    """``table[plant]``, or a clear error naming the plant, what is missing and the plants the
+    table knows: the one way a per-plant table outside a plant's module is read.
+
+    :param what: what the table holds, for the message (``"paper gains"``)
+    """
+    try:
+        return table[plant]
+    except KeyError:
+        raise ValueError(f"no {what} for plant {plant!r}; known: {', '.join(sorted(table))}") from None
 
 
 def batched_rates(rates: Callable, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """A plant's fields-first ``rates(x, u, p, lane)`` on rows: ``x (..., 6)``, ``u (..., 2)``,
-    ``p (P,)`` or ``(..., P)`` → ``x_dot (..., 6)`` (the public ``derivatives``)."""
+    """A plant's fields-first ``rates(x, u, p, stride, lane)`` on rows: ``x (..., 6)``,
+    ``u (..., 2)``, ``p (P,)`` or ``(..., P)`` → ``x_dot (..., 6)`` (the public ``derivatives``)."""
     x = np.asarray(x, dtype=np.float64)
     lead = x.shape[:-1]
     rows = x.reshape(-1, NX)

@@ -8,17 +8,20 @@ their midpoints (the ``r/2`` lever arms of eqs 61–62).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from .._compile import jit_inline
-from .._vmath import vsincos
-from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
-from ..params import flatten, layout
-from ._base import PlantSpec, batched_rates
+from ..compiled import jit_inline
+from ..funnel import FunnelParams
+from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques, load_joint
+from ..params import flatten, offsets
+from ..references import MultiSine, Sines, SmoothRandom
+from ..vmath import vsincos
+from ._base import Drawing, PlantSpec, batched_rates
 
-__all__ = ["PendulumParams", "rates", "derivatives", "spring_length", "spring_torques", "holding_torques",
-           "PLANT"]
+__all__ = ["PendulumParams", "Pendulum", "load", "rates", "derivatives", "spring_length", "spring_torques",
+           "holding_torques", "mass_matrix", "PLANT"]
 
 
 @dataclass(frozen=True)
@@ -55,34 +58,74 @@ class PendulumParams:
     joint_limit: float = float(np.pi / 2)
 
 
-_L = layout(PendulumParams)
-_J, _M, _R, _D, _K, _B, _G, _REST = (
-    _L["J"], _L["m"], _L["r"], _L["d"], _L["k"], _L["b"], _L["g"], _L["l"]
-)
-_FRICTION, _DEADZONE = _L["friction.sigma0"], _L["deadzone.dr"]
+class Pendulum(NamedTuple):
+    """One lane's :class:`PendulumParams` (friction and deadzone aside) as named floats."""
+
+    J1: float
+    J2: float
+    m1: float
+    m2: float
+    r: float
+    d: float
+    k: float
+    b: float
+    g: float
+    l: float  # noqa: E741 (the paper's symbol)
+
+
+_AT = offsets(PendulumParams)
 
 
 @jit_inline
-def _spring_geometry(s1, c1, s2, c2, r, d):
-    """Horizontal (X) and vertical (Y) offset between the spring's ends, and its length p.
+def load(p, stride, lane):
+    """Lane ``lane`` of the fields-first flat parameters ``p`` (field ``k`` at
+    ``p[k * stride + lane]``; one row of params: ``stride = 1, lane = 0``): the plant's
+    :class:`Pendulum` and the :class:`~nsmooth_envs.nonsmooth.Joint` of each joint. The only
+    code that knows the pendulum's parameter layout."""
+    at = _AT
+    params = Pendulum(p[at.J * stride + lane], p[(at.J + 1) * stride + lane], p[at.m * stride + lane],
+                      p[(at.m + 1) * stride + lane], p[at.r * stride + lane], p[at.d * stride + lane],
+                      p[at.k * stride + lane], p[at.b * stride + lane], p[at.g * stride + lane],
+                      p[at.l * stride + lane])
+    joint1 = load_joint(p, stride, lane, 0, at.friction_sigma0, at.deadzone_dr)
+    joint2 = load_joint(p, stride, lane, 1, at.friction_sigma0, at.deadzone_dr)
+    return params, joint1, joint2
 
-    ``p = sqrt(X² + Y²)`` equals the paper's ``sqrt(d² + d r (sinθ1 − sinθ2) + (r²/2)(1 −
-    cos(θ2 − θ1)))`` [A1: the square root is implied], and ``θs = atan2(Y, X)`` [A2].
+
+@jit_inline
+def spring(s1, c1, s2, c2, P):
+    """The spring between the rods' midpoints at angles with sines ``s`` and cosines ``c``
+    (eqs 61–62): its lever arms ``(r/2) cos(θi − θs)``, ``1/p`` and its elastic force
+    ``k (p − l)``.
+
+    ``p = sqrt(X² + Y²)`` with ``X = d + (r/2)(sinθ1 − sinθ2)``, ``Y = (r/2)(cosθ2 − cosθ1)``
+    equals the paper's ``sqrt(d² + d r (sinθ1 − sinθ2) + (r²/2)(1 − cos(θ2 − θ1)))`` [A1], and
+    ``θs = atan2(Y, X)`` [A2] enters only through ``cos(θi − θs) = (cosθi X + sinθi Y) / p``,
+    which needs no atan2. One ``1/p`` serves all three quotients (divisions dominate a
+    vectorized :func:`rates`).
     """
-    big_x = d + 0.5 * r * (s1 - s2)
-    big_y = 0.5 * r * (c2 - c1)
-    return big_x, big_y, np.sqrt(big_x * big_x + big_y * big_y)
+    big_x = P.d + 0.5 * P.r * (s1 - s2)
+    big_y = 0.5 * P.r * (c2 - c1)
+    length = np.sqrt(big_x * big_x + big_y * big_y)
+    inv_length = 1.0 / length
+    lever1 = 0.5 * P.r * (c1 * big_x + s1 * big_y) * inv_length
+    lever2 = 0.5 * P.r * (c2 * big_x + s2 * big_y) * inv_length
+    return lever1, lever2, inv_length, length, P.k * (length - P.l)
 
 
 @jit_inline
 def rates(x, u, p, stride, lane):
-    """Time derivatives of the state (eqs 61–63), branch-free, of one lane or a batch.
+    """Time derivatives of the state (eqs 61–63), of one lane or a batch:
+
+    ``J1 θ̈1 = m1 g r sinθ1 − (r/2) F cos(θ1 − θs) − Tf1 + D1(u1)``,
+    ``J2 θ̈2 = m2 g r sinθ2 + (r/2) F cos(θ2 − θs) − Tf2 + D2(u2)``, ``F = k (p − l) + b ṗ``.
+
+    ``F`` is applied as its elastic and damping parts, each times its lever arm, in the order of
+    the stored trajectories (their sum first would round differently).
 
     Fields first and flat: field ``k`` of lane ``j`` is ``a[k * stride + j]``, so that in the
     compiled kernels' loops over lanes (envs) every field is one base address plus a constant
-    offset, and LLVM vectorizes them. The spring angle θs enters only through
-    ``cos(θi − θs) = (cos θi X + sin θi Y) / p`` (``cos θs = X/p``, ``sin θs = Y/p``), which
-    avoids atan2.
+    offset, and LLVM vectorizes them.
 
     :param x: states, ``6 · stride``
     :param u: commanded torques, ``2 · stride``, N·m, already saturated
@@ -92,49 +135,34 @@ def rates(x, u, p, stride, lane):
     :return: tuple of the six derivatives
     """
     q1, q2, v1, v2 = x[lane], x[stride + lane], x[2 * stride + lane], x[3 * stride + lane]
+    P, joint1, joint2 = load(p, stride, lane)
     s1, c1 = vsincos(q1)
     s2, c2 = vsincos(q2)
-    r, d = p[_R * stride + lane], p[_D * stride + lane]
-    static1, static2, lever1, lever2, inv_length = _static(s1, c1, s2, c2, p, stride, lane)
-    sin21 = s2 * c1 - c2 * s1
-    length_dot = (d * r * (c1 * v1 - c2 * v2) + 0.5 * r * r * sin21 * (v2 - v1)) * (0.5 * inv_length)
-    damping = p[_B * stride + lane] * length_dot
-    z1_dot, friction1, applied1 = joint_torques(v1, x[4 * stride + lane], u[lane], p, stride,
-                                                lane, 0, _FRICTION, _DEADZONE)  # fmt: skip
-    z2_dot, friction2, applied2 = joint_torques(v2, x[5 * stride + lane], u[stride + lane], p, stride,
-                                                lane, 1, _FRICTION, _DEADZONE)  # fmt: skip
-    a1 = (static1 - lever1 * damping - friction1 + applied1) / p[_J * stride + lane]
-    a2 = (static2 + lever2 * damping - friction2 + applied2) / p[(_J + 1) * stride + lane]
+    lever1, lever2, inv_length, _, elastic = spring(s1, c1, s2, c2, P)
+    sin21 = s2 * c1 - c2 * s1  # sin(θ2 − θ1)
+    length_dot = (P.d * P.r * (c1 * v1 - c2 * v2) + 0.5 * P.r * P.r * sin21 * (v2 - v1)) * (0.5 * inv_length)
+    damping = P.b * length_dot
+    z1_dot, friction1, applied1 = joint_torques(v1, x[4 * stride + lane], u[lane], joint1)
+    z2_dot, friction2, applied2 = joint_torques(v2, x[5 * stride + lane], u[stride + lane], joint2)
+    gravity_r = P.g * P.r
+    a1 = (P.m1 * gravity_r * s1 - lever1 * elastic - lever1 * damping - friction1 + applied1) / P.J1
+    a2 = (P.m2 * gravity_r * s2 + lever2 * elastic + lever2 * damping - friction2 + applied2) / P.J2
     return v1, v2, a1, a2, z1_dot, z2_dot
 
 
 @jit_inline
-def _static(s1, c1, s2, c2, p, stride, lane):
-    """Gravity + spring-stiffness torques on both joints, the spring's lever arms
-    ``(r/2) cos(θi − θs)`` (the torques the actuators must cancel to hold the pendulums still)
-    and ``1 / p`` (one division where there were three: divisions dominate a vectorized
-    :func:`rates`)."""
-    r = p[_R * stride + lane]
-    big_x, big_y, length = _spring_geometry(s1, c1, s2, c2, r, p[_D * stride + lane])
-    inv_length = 1.0 / length
-    stiffness = p[_K * stride + lane] * (length - p[_REST * stride + lane])
-    lever1 = 0.5 * r * (c1 * big_x + s1 * big_y) * inv_length
-    lever2 = 0.5 * r * (c2 * big_x + s2 * big_y) * inv_length
-    g_r = p[_G * stride + lane] * r
-    return (p[_M * stride + lane] * g_r * s1 - lever1 * stiffness,
-            p[(_M + 1) * stride + lane] * g_r * s2 + lever2 * stiffness, lever1, lever2, inv_length)
-
-
-@jit_inline
-def holding_torques(q1, q2, p):
-    """Actuator torques that hold the pendulums still at ``(q1, q2)`` (no friction), N·m.
+def holding(q1, q2, p):
+    """Actuator torques that hold the pendulums still at ``(q1, q2)`` (no friction), N·m:
+    gravity and the spring at rest.
 
     :param p: flat params ``(P,)``
     """
+    P, _, _ = load(p, 1, 0)
     s1, c1 = vsincos(q1)
     s2, c2 = vsincos(q2)
-    static1, static2, _, _, _ = _static(s1, c1, s2, c2, p, 1, 0)
-    return -static1, -static2
+    lever1, lever2, _, _, elastic = spring(s1, c1, s2, c2, P)
+    gravity_r = P.g * P.r
+    return -(P.m1 * gravity_r * s1 - lever1 * elastic), -(P.m2 * gravity_r * s2 + lever2 * elastic)
 
 
 def derivatives(x: np.ndarray, u: np.ndarray, params: PendulumParams | np.ndarray) -> np.ndarray:
@@ -149,12 +177,16 @@ def derivatives(x: np.ndarray, u: np.ndarray, params: PendulumParams | np.ndarra
     return batched_rates(rates, x, u, p)
 
 
+def _load_row(params: PendulumParams) -> Pendulum:
+    return load(flatten(params), 1, 0)[0]
+
+
 def spring_length(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
     """Spring length p(θ1, θ2), m, for ``q`` of shape ``(..., 2)``."""
     q = np.asarray(q, float)
     s1, c1 = vsincos(q[..., 0])
     s2, c2 = vsincos(q[..., 1])
-    return _spring_geometry(s1, c1, s2, c2, params.r, params.d)[2]
+    return spring(s1, c1, s2, c2, _load_row(params))[3]
 
 
 def spring_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
@@ -165,27 +197,55 @@ def spring_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> 
     q = np.asarray(q, float)
     s1, c1 = vsincos(q[..., 0])
     s2, c2 = vsincos(q[..., 1])
-    static1, static2, _, _, _ = _static(s1, c1, s2, c2, flatten(params), 1, 0)
-    gravity = params.g * params.r * np.stack([params.m[0] * s1, params.m[1] * s2], axis=-1)
-    return np.stack([static1, static2], axis=-1) - gravity
+    lever1, lever2, _, _, elastic = spring(s1, c1, s2, c2, _load_row(params))
+    return np.stack(np.broadcast_arrays(-lever1 * elastic, lever2 * elastic), axis=-1)
 
 
-def _links(q: np.ndarray, params: PendulumParams) -> list:
-    """Rods and spring as segments (m): pivots at x = ∓d/2, θ from upright, CCW positive."""
-    half = params.d / 2
-    tips = [(-half - params.r * np.sin(q[0]), params.r * np.cos(q[0])),
-            (half - params.r * np.sin(q[1]), params.r * np.cos(q[1]))]  # fmt: skip
-    mids = [(-half - 0.5 * params.r * np.sin(q[0]), 0.5 * params.r * np.cos(q[0])),
-            (half - 0.5 * params.r * np.sin(q[1]), 0.5 * params.r * np.cos(q[1]))]  # fmt: skip
-    return [((-half, 0.0), tips[0]), ((half, 0.0), tips[1]), (mids[0], mids[1])]
+def holding_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
+    """Torques that hold the pendulums still at ``q (..., 2)`` (gravity and spring), N·m."""
+    q = np.asarray(q, float)
+    return np.stack(np.broadcast_arrays(*holding(q[..., 0], q[..., 1], flatten(params))), axis=-1)
+
+
+def mass_matrix(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
+    """``diag(J1, J2)``, kg·m², of shape ``(..., 2, 2)`` for ``q (..., 2)`` (the rods are
+    decoupled but for the spring)."""
+    lead = np.shape(q)[:-1]
+    return np.broadcast_to(np.diag(np.asarray(params.J, float)), lead + (2, 2)).copy()
+
+
+def _segments(q: np.ndarray, params: PendulumParams) -> list:
+    """Rods and spring (m): pivots at x = ∓d/2, θ from upright, CCW positive; the spring joins
+    the rods' midpoints."""
+    half, r = params.d / 2, params.r
+    pivots = ((-half, 0.0), (half, 0.0))
+    tips = [(x0 - r * np.sin(a), r * np.cos(a)) for (x0, _), a in zip(pivots, q, strict=True)]
+    mids = [(x0 - 0.5 * r * np.sin(a), 0.5 * r * np.cos(a)) for (x0, _), a in zip(pivots, q, strict=True)]
+    return [(pivots[0], tips[0], "link"), (pivots[1], tips[1], "link"), (mids[0], mids[1], "spring")]
+
+
+def _box(params: PendulumParams) -> tuple[float, float, float, float]:
+    """What a picture must hold: the rods stay above their pivots (past horizontal the episode
+    ends)."""
+    reach = params.d / 2 + params.r
+    return -reach, reach, -0.2 * params.r, 1.2 * params.r
 
 
 PLANT = PlantSpec(
     name="pendulum",
     plant_id=0,
     params_cls=PendulumParams,
+    derivatives=derivatives,
     q0=(float(np.pi / 3.6), float(np.pi / 4)),
+    reference=Sines(amplitude=(0.5, 0.4), omega=(2 * np.pi, np.pi)),
+    random_references={"multisine": MultiSine((0.5, 0.4), (0.5 * np.pi, 2.5 * np.pi)),
+                       "smooth_random": SmoothRandom((0.5, 0.4), 1.0)},
+    funnel=FunnelParams(psi0=(np.pi / 3, np.pi / 2), psi_ss=(np.pi / 360, np.pi / 360), M=0.2, a=1.0),
     randomized=("J", "m", "k", "b", "friction.sigma0", "friction.sigma1", "friction.Tv",
-                "friction.Ts", "friction.Tc", "deadzone.dr", "deadzone.dl"),  # fmt: skip
-    links=_links,
+                "friction.Ts", "friction.Tc", "deadzone.dr", "deadzone.dl"),
+    mass_matrix=mass_matrix,
+    holding_torques=holding_torques,
+    drawing=Drawing(_segments, _box),
+    dt=1e-3,
+    substeps=2,
 )

@@ -15,16 +15,19 @@ worst case needs ≈ 21.4 N·m, more than the ≈ 20 N·m motor estimate; the bo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from .._compile import jit_inline
-from .._vmath import vsincos
-from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques
-from ..params import flatten, layout
-from ._base import PlantSpec, batched_rates
+from ..compiled import jit_inline
+from ..funnel import FunnelParams
+from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques, load_joint
+from ..params import flatten, offsets
+from ..references import MultiSine, Sines, SmoothRandom
+from ..vmath import vsincos
+from ._base import Drawing, PlantSpec, batched_rates
 
-__all__ = ["ScorbotParams", "rates", "derivatives", "gravity_torques", "inertia_matrix", "holding_torques",
+__all__ = ["ScorbotParams", "Arm", "load", "rates", "derivatives", "gravity_torques", "inertia_matrix",
            "PLANT"]
 
 
@@ -62,25 +65,48 @@ class ScorbotParams:
     joint_limit: float = float(np.pi / 2)
 
 
-_L = layout(ScorbotParams)
-_LEN, _LC, _MASS, _MP, _I, _IR, _G = (
-    _L["l"], _L["lc"], _L["m"], _L["payload"], _L["inertia"], _L["rotor_inertia"], _L["g"]
-)
-_FRICTION, _DEADZONE = _L["friction.sigma0"], _L["deadzone.dr"]
+class Arm(NamedTuple):
+    """One lane's :class:`ScorbotParams` (friction and deadzone aside) as named floats."""
+
+    l1: float
+    l2: float
+    lc1: float
+    lc2: float
+    m1: float
+    m2: float
+    mp: float
+    I1: float
+    I2: float
+    Ir: float
+    g: float
+
+
+_AT = offsets(ScorbotParams)
 
 
 @jit_inline
-def _gravity(c1, c12, p, stride, lane):
-    """G(q) of SPEC §3 from ``cos q1`` and ``cos(q1 + q2)``, N·m (q = 0: both links horizontal).
+def load(p, stride, lane):
+    """Lane ``lane`` of the fields-first flat parameters ``p`` (field ``k`` at
+    ``p[k * stride + lane]``; one row of params: ``stride = 1, lane = 0``): the arm's
+    :class:`Arm` and the :class:`~nsmooth_envs.nonsmooth.Joint` of each joint. The only code
+    that knows the arm's parameter layout."""
+    at = _AT
+    arm = Arm(p[at.l * stride + lane], p[(at.l + 1) * stride + lane], p[at.lc * stride + lane],
+              p[(at.lc + 1) * stride + lane], p[at.m * stride + lane], p[(at.m + 1) * stride + lane],
+              p[at.payload * stride + lane], p[at.inertia * stride + lane],
+              p[(at.inertia + 1) * stride + lane], p[at.rotor_inertia * stride + lane],
+              p[at.g * stride + lane])
+    joint1 = load_joint(p, stride, lane, 0, at.friction_sigma0, at.deadzone_dr)
+    joint2 = load_joint(p, stride, lane, 1, at.friction_sigma0, at.deadzone_dr)
+    return arm, joint1, joint2
 
-    :param p: flat params, fields first: field ``k`` of lane ``j`` at ``k * stride + j``
-    """
-    l1, l2 = p[_LEN * stride + lane], p[(_LEN + 1) * stride + lane]
-    lc1, lc2 = p[_LC * stride + lane], p[(_LC + 1) * stride + lane]
-    m1, m2 = p[_MASS * stride + lane], p[(_MASS + 1) * stride + lane]
-    mp, g = p[_MP * stride + lane], p[_G * stride + lane]
-    g2 = (m2 * lc2 + mp * l2) * g * c12
-    return (m1 * lc1 + (m2 + mp) * l1) * g * c1 + g2, g2
+
+@jit_inline
+def gravity(c1, c12, A):
+    """G(q) of SPEC §3 from ``cos q1`` and ``cos(q1 + q2)``, N·m (q = 0: both links horizontal):
+    ``G1 = (m1 lc1 + (m2 + mp) l1) g cos q1 + G2``, ``G2 = (m2 lc2 + mp l2) g cos(q1 + q2)``."""
+    g2 = (A.m2 * A.lc2 + A.mp * A.l2) * A.g * c12
+    return (A.m1 * A.lc1 + (A.m2 + A.mp) * A.l1) * A.g * c1 + g2, g2
 
 
 @jit_inline
@@ -92,32 +118,34 @@ def _cos_q1_q12(q1, q2):
 
 
 @jit_inline
-def holding_torques(q1, q2, p):
+def holding(q1, q2, p):
     """Actuator torques that hold the arm still at ``(q1, q2)`` (no friction): G(q), N·m.
 
     :param p: flat params ``(P,)``
     """
     c1, c12 = _cos_q1_q12(q1, q2)
-    return _gravity(c1, c12, p, 1, 0)
+    return gravity(c1, c12, load(p, 1, 0)[0])
 
 
 @jit_inline
-def _inertia(s2, c2, p, stride, lane):
-    """M11, M12, M22 of M(q) and the Coriolis factor h of SPEC §3 (they depend on q2 only)."""
-    l1, l2, lc2 = p[_LEN * stride + lane], p[(_LEN + 1) * stride + lane], p[(_LC + 1) * stride + lane]
-    m1, m2, mp = p[_MASS * stride + lane], p[(_MASS + 1) * stride + lane], p[_MP * stride + lane]
-    lc1, ir = p[_LC * stride + lane], p[_IR * stride + lane]
-    i1, i2 = p[_I * stride + lane], p[(_I + 1) * stride + lane]
-    m11 = (m1 * lc1 * lc1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * c2)
-           + mp * (l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * c2) + i1 + i2 + ir)  # fmt: skip
-    m12 = m2 * (lc2 * lc2 + l1 * lc2 * c2) + mp * (l2 * l2 + l1 * l2 * c2) + i2
-    m22 = m2 * lc2 * lc2 + mp * l2 * l2 + i2 + ir
-    return m11, m12, m22, -(m2 * lc2 + mp * l2) * l1 * s2
+def inertia(s2, c2, A):
+    """M11, M12, M22 of M(q) and the Coriolis factor h of SPEC §3 (they depend on q2 only):
+
+    ``M11 = m1 lc1² + m2 (l1² + lc2² + 2 l1 lc2 cos q2) + mp (l1² + l2² + 2 l1 l2 cos q2) + I1 + I2
+    + Ir``, ``M12 = m2 (lc2² + l1 lc2 cos q2) + mp (l2² + l1 l2 cos q2) + I2``,
+    ``M22 = m2 lc2² + mp l2² + I2 + Ir``, ``h = −(m2 lc2 + mp l2) l1 sin q2``.
+    """
+    m11 = (A.m1 * A.lc1 * A.lc1 + A.m2 * (A.l1 * A.l1 + A.lc2 * A.lc2 + 2.0 * A.l1 * A.lc2 * c2)
+           + A.mp * (A.l1 * A.l1 + A.l2 * A.l2 + 2.0 * A.l1 * A.l2 * c2) + A.I1 + A.I2 + A.Ir)
+    m12 = A.m2 * (A.lc2 * A.lc2 + A.l1 * A.lc2 * c2) + A.mp * (A.l2 * A.l2 + A.l1 * A.l2 * c2) + A.I2
+    m22 = A.m2 * A.lc2 * A.lc2 + A.mp * A.l2 * A.l2 + A.I2 + A.Ir
+    return m11, m12, m22, -(A.m2 * A.lc2 + A.mp * A.l2) * A.l1 * s2
 
 
 @jit_inline
 def rates(x, u, p, stride, lane):
-    """Time derivatives of the state, ``M(q) q̈ + C q̇ + G = D(u) − Tf`` solved in closed form.
+    """Time derivatives of the state, ``M(q) q̈ + C(q, q̇) q̇ + G(q) = D(u) − Tf(q̇)`` solved in
+    closed form, with ``C = [[h q̇2, h (q̇1 + q̇2)], [−h q̇1, 0]]``.
 
     Fields first, as :func:`nsmooth_envs.plants.pendulum.rates`.
 
@@ -129,14 +157,13 @@ def rates(x, u, p, stride, lane):
     :return: tuple of the six derivatives
     """
     q1, q2, v1, v2 = x[lane], x[stride + lane], x[2 * stride + lane], x[3 * stride + lane]
+    A, joint1, joint2 = load(p, stride, lane)
     s2, c2 = vsincos(q2)
-    m11, m12, m22, h = _inertia(s2, c2, p, stride, lane)
+    m11, m12, m22, h = inertia(s2, c2, A)
     c1, c12 = _cos_q1_q12(q1, q2)
-    g1, g2 = _gravity(c1, c12, p, stride, lane)
-    z1_dot, friction1, applied1 = joint_torques(v1, x[4 * stride + lane], u[lane], p, stride,
-                                                lane, 0, _FRICTION, _DEADZONE)  # fmt: skip
-    z2_dot, friction2, applied2 = joint_torques(v2, x[5 * stride + lane], u[stride + lane], p, stride,
-                                                lane, 1, _FRICTION, _DEADZONE)  # fmt: skip
+    g1, g2 = gravity(c1, c12, A)
+    z1_dot, friction1, applied1 = joint_torques(v1, x[4 * stride + lane], u[lane], joint1)
+    z2_dot, friction2, applied2 = joint_torques(v2, x[5 * stride + lane], u[stride + lane], joint2)
     rhs1 = applied1 - friction1 - (h * v2 * v1 + h * (v1 + v2) * v2) - g1
     rhs2 = applied2 - friction2 + h * v1 * v1 - g2
     det = m11 * m22 - m12 * m12
@@ -158,31 +185,45 @@ def derivatives(x: np.ndarray, u: np.ndarray, params: ScorbotParams | np.ndarray
 def gravity_torques(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> np.ndarray:
     """G(q), N·m, for ``q`` of shape ``(..., 2)``: the torque that holds the arm still."""
     q = np.asarray(q, float)
-    c1, c12 = _cos_q1_q12(q[..., 0], q[..., 1])
-    return np.stack(_gravity(c1, c12, flatten(params), 1, 0), axis=-1)
+    return np.stack(np.broadcast_arrays(*holding(q[..., 0], q[..., 1], flatten(params))), axis=-1)
 
 
 def inertia_matrix(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> np.ndarray:
     """M(q), kg·m², of shape ``(..., 2, 2)`` for ``q`` of shape ``(..., 2)``."""
     s2, c2 = vsincos(np.asarray(q, float)[..., 1])
-    m11, m12, m22, _ = np.broadcast_arrays(*_inertia(s2, c2, flatten(params), 1, 0))
+    m11, m12, m22, _ = np.broadcast_arrays(*inertia(s2, c2, load(flatten(params), 1, 0)[0]))
     return np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)
 
 
-def _links(q: np.ndarray, params: ScorbotParams) -> list:
-    """Upper arm and forearm as segments (m), shoulder at the origin."""
+def _segments(q: np.ndarray, params: ScorbotParams) -> list:
+    """Upper arm and forearm (m), shoulder at the origin."""
     elbow = (params.l[0] * np.cos(q[0]), params.l[0] * np.sin(q[0]))
     tip = (elbow[0] + params.l[1] * np.cos(q[0] + q[1]), elbow[1] + params.l[1] * np.sin(q[0] + q[1]))
-    return [((0.0, 0.0), elbow), (elbow, tip)]
+    return [((0.0, 0.0), elbow, "link"), (elbow, tip, "link")]
+
+
+def _box(params: ScorbotParams) -> tuple[float, float, float, float]:
+    """What a picture must hold: the arm's reach around the shoulder."""
+    reach = sum(params.l)
+    return -reach, reach, -reach, reach
 
 
 PLANT = PlantSpec(
     name="scorbot",
     plant_id=1,
     params_cls=ScorbotParams,
+    derivatives=derivatives,
     q0=(-0.08, 0.15),
+    reference=Sines(amplitude=(0.1, 0.1), omega=(2.5132, 2.5132)),
+    random_references={"multisine": MultiSine((0.1, 0.1), (1.0, 4.0)),
+                       "smooth_random": SmoothRandom((0.1, 0.1), 1.0)},
+    funnel=FunnelParams(psi0=(0.2, 0.2), psi_ss=(0.0075, 0.005), M=0.5, a=1.0),
     randomized=("l", "lc", "m", "payload", "inertia", "rotor_inertia", "friction.sigma0",
                 "friction.sigma1", "friction.Tv", "friction.Ts", "friction.Tc",
-                "deadzone.dr", "deadzone.dl"),  # fmt: skip
-    links=_links,
+                "deadzone.dr", "deadzone.dl"),
+    mass_matrix=inertia_matrix,
+    holding_torques=gravity_torques,
+    drawing=Drawing(_segments, _box),
+    dt=1e-3,
+    substeps=2,
 )

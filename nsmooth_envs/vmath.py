@@ -21,9 +21,13 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic, overload
 
-from ._compile import jit_inline
+from .compiled import jit_inline
 
-__all__ = ["vsincos", "vexp", "vtanh", "pow2"]
+__all__ = ["vsincos", "vexp", "vexp_floored", "vtanh", "pow2", "EXP_FLOOR"]
+
+# exp(-50) ~ 2e-22 is zero next to anything it is added to, and below it numpy's exp is ~17x
+# slower (underflow): the one floor every caller clamps its argument at (SPEC §1).
+EXP_FLOOR = -50.0
 
 # x + 1.5 · 2**52 − 1.5 · 2**52 rounds x to the nearest integer (|x| < 2**51), without a call.
 _ROUND = 6755399441055744.0
@@ -155,3 +159,10 @@ def vtanh(x):
     big = (1.0 - 2.0 * (x < 0.0)) * ((1.0 - e) / (1.0 + e))
     use_small = np.abs(x) < 0.125
     return use_small * small + (1.0 - use_small) * big
+
+
+@jit_inline
+def vexp_floored(x):
+    """:func:`vexp` of ``max(x, EXP_FLOOR)`` (exp of a Gaussian's exponent, where below the floor
+    the result is zero for every purpose)."""
+    return vexp(np.maximum(x, EXP_FLOOR))

@@ -1,0 +1,175 @@
+"""The task, per lane: what the agent observes, what it is paid, when its episode ends.
+
+Pure functions on scalars (compiled and inlined into :mod:`nsmooth_envs.kernel`, callable from
+Python too) and the two tables from which every offset is generated:
+
+* :data:`OBS_NAMES`: the observation, per joint :data:`OBS_PER_JOINT`, then ``t``;
+  :data:`OBS` holds each per-joint field's index for joint 0 (joint ``i`` adds
+  ``i * OBS.per_joint``), ``OBS.t`` and ``OBS.size``.
+* :data:`INFO_FIELDS`: the per-step info block the kernel writes, fields first ``(fields, n)``;
+  :data:`INFO` holds each field's first row, :data:`INFO_SLICES` its rows. The fields the
+  observation writes come first (``INFO.observed`` of them), then the ones the step writes
+  (reward, status); a table that mixes them is refused at import.
+
+Reward (the env card, ``## Rewards``): per joint ``1 − ξ²`` inside the funnel and
+``−VIOLATION_PENALTY`` on or outside it, minus ``EFFORT_WEIGHT · mean((u/u_max)²)``; inside always
+beats outside whatever the torque. A terminating step is charged :data:`WORST_STEP_REWARD` for
+every step left, so ending an episode early (falling, or violating with
+``terminate_on_violation``) never pays.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+from .compiled import jit_inline
+
+__all__ = ["OBS_PER_JOINT", "OBS_NAMES", "OBS", "INFO_FIELDS", "INFO", "INFO_SLICES", "STATUS",
+           "TERMINATION_REASONS", "VIOLATION_PENALTY", "EFFORT_WEIGHT", "WORST_STEP_REWARD",
+           "reward", "physical_status", "episode_status", "terminal_charge", "write_observation",
+           "write_info", "write_time"]
+
+# --- the tables ---------------------------------------------------------------------------------
+
+OBS_PER_JOINT = ("q", "qdot", "yd", "yd_dot", "yd_ddot", "e", "e_dot", "upper", "lower", "upper_dot",
+                 "lower_dot")
+OBS_NAMES: tuple[str, ...] = tuple(f"{f}_{i}" for i in range(2) for f in OBS_PER_JOINT) + ("t",)
+OBS = namedtuple("ObsOffsets", [*OBS_PER_JOINT, "per_joint", "t", "size"])(
+    *range(len(OBS_PER_JOINT)), len(OBS_PER_JOINT), len(OBS_NAMES) - 1, len(OBS_NAMES))
+"""Indices of the observation fields (joint 0; joint ``i`` adds ``i * OBS.per_joint``)."""
+
+INFO_FIELDS: tuple[tuple[str, int, str], ...] = (
+    # name, rows (2: one per joint), who writes it: the observation or the step
+    ("tracking_error", 2, "observe"),
+    ("funnel_upper", 2, "observe"),
+    ("funnel_lower", 2, "observe"),
+    ("xi", 2, "observe"),
+    ("violation", 2, "observe"),
+    ("cost", 1, "observe"),
+    ("commanded_torque", 2, "observe"),
+    ("applied_torque", 2, "observe"),
+    ("friction_torque", 2, "observe"),
+    ("reward", 1, "step"),
+    ("status", 1, "step"),
+)
+"""The info block's fields, fields first: the vector env reads a field of every env as one
+contiguous row (a column of a row-major block touched a cache line per env)."""
+
+
+def _offsets(fields: tuple[tuple[str, int, str], ...]) -> tuple[tuple, dict[str, slice]]:
+    writers = [writer for _, _, writer in fields]
+    if writers != sorted(writers, key=("observe", "step").index):
+        raise ImportError("INFO_FIELDS: the observation's fields must all come before the step's")
+    starts, slices, pos = [], {}, 0
+    for name, width, _ in fields:
+        starts.append(pos)
+        slices[name] = slice(pos, pos + width)
+        pos += width
+    observed = sum(width for _, width, writer in fields if writer == "observe")
+    table = namedtuple("InfoOffsets", [name for name, _, _ in fields] + ["observed", "size"])
+    return table(*starts, observed, pos), slices
+
+
+INFO, INFO_SLICES = _offsets(INFO_FIELDS)
+
+STATUS = namedtuple("Status", "ok nonfinite_state joint_limit funnel_violation")(0, 1, 2, 3)
+"""Status codes the kernel writes into ``info`` (0: the episode goes on)."""
+TERMINATION_REASONS = ("", "nonfinite_state", "joint_limit", "funnel_violation")
+"""``info["termination_reason"]`` by status code."""
+
+VIOLATION_PENALTY = 1.0
+EFFORT_WEIGHT = 0.01
+WORST_STEP_REWARD = -(2 * VIOLATION_PENALTY + EFFORT_WEIGHT)
+"""The worst reward one step can give."""
+
+
+# --- reward and episode end -------------------------------------------------------------------
+
+
+@jit_inline
+def reward(xi1, xi2, violation1, violation2, u1, u2, u_max):
+    """One step's reward: per joint ``1 − ξ²`` inside, ``−VIOLATION_PENALTY`` on or outside,
+    minus ``EFFORT_WEIGHT · mean((u/u_max)²)`` (``violation`` is 1.0 or 0.0)."""
+    r = -EFFORT_WEIGHT * 0.5 * ((u1 / u_max) ** 2 + (u2 / u_max) ** 2)
+    r = r - VIOLATION_PENALTY if violation1 > 0.0 else r + (1.0 - xi1 * xi1)
+    return r - VIOLATION_PENALTY if violation2 > 0.0 else r + (1.0 - xi2 * xi2)
+
+
+@jit_inline
+def physical_status(finite, q1, q2, joint_limit):
+    """Status after a control period: ``nonfinite_state`` if the state is not finite, else
+    ``joint_limit`` if a joint is past ``joint_limit`` (rad), else ``ok``."""
+    if not finite:
+        return STATUS.nonfinite_state
+    if abs(q1) > joint_limit or abs(q2) > joint_limit:
+        return STATUS.joint_limit
+    return STATUS.ok
+
+
+@jit_inline
+def episode_status(physical, cost, terminate_on_violation):
+    """The step's status: the physical one, or ``funnel_violation`` if the episode ends on a
+    violation (``terminate_on_violation``) and ``cost > 0``."""
+    if physical == STATUS.ok and terminate_on_violation and cost > 0.0:
+        return STATUS.funnel_violation
+    return physical
+
+
+@jit_inline
+def terminal_charge(status, steps_left):
+    """What a terminating step is charged on top of its reward: the worst step reward for every
+    step left (0 while the episode goes on)."""
+    if status == STATUS.ok:
+        return 0.0
+    return WORST_STEP_REWARD * max(steps_left, 0)
+
+
+# --- observation and info, written into fields-first lane blocks ------------------------------
+
+
+@jit_inline
+def write_observation(ob, stride, j, i, measured, reference, funnel):
+    """Joint ``i``'s observation fields of lane ``j`` into the fields-first block ``ob``
+    (field ``k`` at ``ob[k * stride + j]``).
+
+    :param measured: ``(q, qdot)`` as measured (with noise), rad, rad/s
+    :param reference: ``(yd, yd_dot, yd_ddot)``
+    :param funnel: ``(upper, lower, upper_dot, lower_dot)``
+    """
+    q, v = measured
+    yd, yd_dot, yd_ddot = reference
+    upper, lower, upper_dot, lower_dot = funnel
+    o = i * OBS.per_joint
+    ob[(o + OBS.q) * stride + j], ob[(o + OBS.qdot) * stride + j] = q, v
+    ob[(o + OBS.yd) * stride + j], ob[(o + OBS.yd_dot) * stride + j] = yd, yd_dot
+    ob[(o + OBS.yd_ddot) * stride + j] = yd_ddot
+    ob[(o + OBS.e) * stride + j], ob[(o + OBS.e_dot) * stride + j] = q - yd, v - yd_dot
+    ob[(o + OBS.upper) * stride + j], ob[(o + OBS.lower) * stride + j] = upper, lower
+    ob[(o + OBS.upper_dot) * stride + j], ob[(o + OBS.lower_dot) * stride + j] = upper_dot, lower_dot
+
+
+@jit_inline
+def write_time(ob, stride, j, t):
+    """Lane ``j``'s time ``t`` (s) into the observation block."""
+    ob[OBS.t * stride + j] = t
+
+
+@jit_inline
+def write_info(ib, stride, j, i, e, bounds, xi, torques):
+    """Joint ``i``'s info fields of lane ``j`` (true values, not the measurements) into the
+    fields-first block ``ib``; ``violation`` is written as exactly 1.0 or 0.0.
+
+    :param e: tracking error, rad
+    :param bounds: ``(upper, lower)``, rad
+    :param xi: the normalised error
+    :param torques: ``(commanded, applied, friction)``, N·m
+    """
+    upper, lower = bounds
+    commanded, applied, friction = torques
+    ib[(INFO.tracking_error + i) * stride + j], ib[(INFO.funnel_upper + i) * stride + j] = e, upper
+    ib[(INFO.funnel_lower + i) * stride + j], ib[(INFO.xi + i) * stride + j] = lower, xi
+    ib[(INFO.violation + i) * stride + j] = 1.0 if xi >= 1.0 else 0.0
+    ib[(INFO.commanded_torque + i) * stride + j] = commanded
+    ib[(INFO.applied_torque + i) * stride + j] = applied
+    ib[(INFO.friction_torque + i) * stride + j] = friction
+
