@@ -30,8 +30,8 @@ from .plants import NX, compiled_plant
 from .references import Reference, evaluate_reference
 from .task import INFO, INFO_SLICES, OBS_NAMES, STATUS, TERMINATION_REASONS
 
-__all__ = ["TrackingCore", "make_core", "info_from_block", "step_outcome", "OBS_NAMES", "INFO_SLICES",
-           "TERMINATION_REASONS", "INFO_ARRAY_KEYS"]
+__all__ = ["TrackingCore", "make_core", "info_from_block", "step_outcome", "as_actions", "OBS_NAMES",
+           "INFO_SLICES", "TERMINATION_REASONS", "INFO_ARRAY_KEYS"]
 
 _NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time, per env
 _RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
@@ -48,21 +48,42 @@ def info_from_block(column: np.ndarray) -> dict[str, Any]:
     the env card's ``## Info`` but ``termination_reason`` (see :func:`step_outcome`)."""
     info: dict[str, Any] = {key: column[where] for key, where in _ARRAY_SLICES}
     info["violation"] = column[INFO_SLICES["violation"]].astype(bool)  # exactly 0.0 or 1.0
-    info["cost"] = float(column[INFO.cost])
+    info["cost"] = column[INFO.cost]  # np.float64, like every other entry
     return info
 
 
 def step_outcome(core: TrackingCore, block: np.ndarray, held: np.ndarray | None = None,
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """What a step's info block means for every env: ``(rewards, terminated, truncated,
-    status)``, each ``(n,)``.
+                 k: int | None = None) -> tuple[Any, Any, Any, Any]:
+    """What a step's info block means: ``(reward, terminated, truncated, status)``.
 
     :param held: control periods each env took in the step (action repeat): the reward is then
         the mean over them, as ``agents.wrappers.ActionRepeat`` folds it
+    :param k: one env's index: Python scalars for that env (numpy on one-element arrays costs
+        microseconds, a third of a single env's step); ``None``: arrays ``(n,)`` of every env
     """
-    status = block[INFO.status].astype(np.int64)
-    rewards = block[INFO.reward] if held is None else block[INFO.reward] / held
-    return rewards, status != STATUS.ok, core.steps >= core.n_steps, status
+    if k is None:
+        status, reward, steps = block[INFO.status].astype(np.int64), block[INFO.reward], core.steps
+    else:
+        status, reward, steps = int(block[INFO.status, k]), float(block[INFO.reward, k]), int(core.steps[k])
+        held = None if held is None else int(held[k])
+    if held is not None:
+        reward = reward / held
+    return reward, status != STATUS.ok, steps >= core.n_steps, status
+
+
+def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as float64 torques of exactly ``shape`` (no broadcast, no reshape: a transposed
+    or flattened batch would scramble torques across envs).
+
+    :raises TypeError: not real numbers (complex, bool, object)
+    :raises ValueError: another shape
+    """
+    u = np.asarray(action)
+    if u.dtype.kind not in "iuf":
+        raise TypeError(f"action must be real numbers (commanded torques, N·m), got dtype {u.dtype}")
+    if u.shape != shape:
+        raise ValueError(f"action must have shape {shape} (commanded torques, N·m), got shape {u.shape}")
+    return u.astype(np.float64, copy=False)
 
 
 def _check_positive(name: str, value: float) -> float:
@@ -76,17 +97,21 @@ def make_core(plant: str, num_envs: int, *, dt: float | None = None, substeps: i
               episode_seconds: float = 10.0, reference: str | Reference = "paper",
               funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
               obs_noise: float | Sequence[float] = 0.0, terminate_on_violation: bool = False,
-              ) -> TrackingCore:
+              max_episode_steps: int | None = None) -> TrackingCore:
     """A :class:`TrackingCore` of ``num_envs`` envs of ``plant`` with the env kwargs
     (:class:`~nsmooth_envs.env.TrackingEnv`); ``None`` takes the plant's default
-    (:class:`~nsmooth_envs.plants.PlantSpec`)."""
+    (:class:`~nsmooth_envs.plants.PlantSpec`).
+
+    :param max_episode_steps: truncate episodes after at most this many steps (as Gymnasium's
+        ``TimeLimit``; the episode also ends at ``episode_seconds``)
+    """
     spec = compiled_plant(plant)
     return TrackingCore(spec.name, num_envs, dt=spec.dt if dt is None else dt,
                         substeps=spec.substeps if substeps is None else substeps,
                         episode_seconds=episode_seconds, reference=reference,
                         funnel=spec.funnel if funnel is None else funnel, params=params,
                         param_spread=param_spread, obs_noise=obs_noise,
-                        terminate_on_violation=terminate_on_violation)
+                        terminate_on_violation=terminate_on_violation, max_episode_steps=max_episode_steps)
 
 
 class TrackingCore:
@@ -99,7 +124,7 @@ class TrackingCore:
     def __init__(self, plant: str, num_envs: int, *, dt: float, substeps: int,
                  episode_seconds: float, reference: str | Reference, funnel: FunnelParams | None,
                  params: Any, param_spread: float, obs_noise: float | Sequence[float],
-                 terminate_on_violation: bool) -> None:
+                 terminate_on_violation: bool, max_episode_steps: int | None = None) -> None:
         self.plant = compiled_plant(plant)
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -110,6 +135,10 @@ class TrackingCore:
         self.substeps = int(substeps)
         self.episode_seconds = _check_positive("episode_seconds", episode_seconds)
         self.n_steps = max(1, round(self.episode_seconds / self.dt))
+        if max_episode_steps is not None:
+            if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
+                raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
+            self.n_steps = min(self.n_steps, int(max_episode_steps))
         params_cls = self.plant.params_cls
         if params is None:
             params = params_cls()
@@ -150,8 +179,9 @@ class TrackingCore:
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self._all = np.ones(n, dtype=bool)
         self._held = np.zeros(n, dtype=np.int64)
+        self._pack()
         if not self.reference.random:
-            self._initial_state(self.plant.q0, (0.0, 0.0), self._fixed_ref)  # fail early
+            self._initial_state(self.plant.q0, (0.0, 0.0), self.reference, self._fixed_ref)  # fail early
 
     # --- reset ----------------------------------------------------------------------------
     @staticmethod
@@ -164,25 +194,24 @@ class TrackingCore:
     def _set_reference(self, reference: str | Reference) -> None:
         """Adopt a reference family: its fixed coefficients (if not random) and a buffer of the
         right shape for every env's episode coefficients."""
-        self.reference = self.plant.make_reference(reference)
-        self._fixed_ref = None if self.reference.random else self.reference.sample(None, 0.0)
+        self.reference, self._fixed_ref, shape = self._family(reference)
         self._default_start: tuple[np.ndarray, np.ndarray] | None = None
-        probe = self._sample_reference(np.random.default_rng(0))
-        self.ref = np.zeros((self.n,) + probe.shape)
+        self.ref = np.zeros((self.n,) + shape)
 
-    def _sample_reference(self, rng: np.random.Generator) -> np.ndarray:
-        if self._fixed_ref is not None:
-            return self._fixed_ref
-        return self.reference.sample(rng, self.episode_seconds)
+    def _family(self, reference: str | Reference) -> tuple[Reference, np.ndarray | None, tuple]:
+        """A reference family, its fixed coefficients (None if random) and their shape."""
+        family = self.plant.make_reference(reference)
+        fixed = None if family.random else family.sample(None, 0.0)
+        probe = fixed if fixed is not None else family.sample(np.random.default_rng(0), self.episode_seconds)
+        return family, fixed, probe.shape
 
-    def _initial_state(self, q0, qdot0, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _initial_state(self, q0, qdot0, family: Reference, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Initial state row and funnel branch; raises if e(0) is not strictly inside."""
         q0 = np.asarray(q0, dtype=np.float64).reshape(2)
         qdot0 = np.asarray(qdot0, dtype=np.float64).reshape(2)
         if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(qdot0))):
             raise ValueError(f"initial state must be finite, got q0={q0}, qdot0={qdot0}")
-        e0 = q0 - np.array([evaluate_reference(self.reference.kind, ref[None], 0, i, 0.0)[0]
-                            for i in range(2)])  # fmt: skip
+        e0 = q0 - np.array([evaluate_reference(family.kind, ref[None], 0, i, 0.0)[0] for i in range(2)])
         branch = branch_from_error(e0)
         f = self.funnel.as_array()
         upper, lower, _, _ = bounds(0.0, branch, f[:, 0], f[:, 1], f[:, 2], f[:, 3])
@@ -196,63 +225,110 @@ class TrackingCore:
 
     def _per_row(self, value: Any, name: str) -> np.ndarray:
         """A reset option given for all envs ``(2,)`` or per env ``(n, 2)`` → ``(n, 2)``."""
-        arr = np.asarray(value, dtype=np.float64)
-        if arr.shape not in ((2,), (self.n, 2)):
-            raise ValueError(f"options[{name!r}] must have shape (2,) or ({self.n}, 2), got {arr.shape}")
-        return np.broadcast_to(arr, (self.n, 2))
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "iuf" or arr.shape not in ((2,), (self.n, 2)):
+            raise ValueError(f"options[{name!r}] must be real numbers of shape (2,) or ({self.n}, 2), "
+                             f"got {arr.dtype} of shape {arr.shape}")
+        return np.broadcast_to(arr.astype(np.float64), (self.n, 2))
 
-    def reset(self, rows: np.ndarray, options: dict | None, obs: np.ndarray,
-              info: np.ndarray) -> None:
-        """Start new episodes in ``rows`` (each drawing from its own ``self.rngs[b]``) and write
-        their first observation and info into ``obs`` / ``info``."""
+    def _options(self, options: dict | None, rows: np.ndarray) -> dict[str, Any]:
+        """The reset options, checked, with every default filled in; nothing is changed yet."""
         options = dict(options or {})
         unknown = set(options) - set(_RESET_OPTIONS) - {"reset_mask"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid: {_RESET_OPTIONS}")
+        plan = {"given_start": "q0" in options or "qdot0" in options}
         if "reference" in options:
             if len(rows) != self.n:
                 raise ValueError("options['reference'] needs every env reset at once")
-            self._set_reference(options["reference"])
-        spread = self._check_spread(options.get("param_spread", self.param_spread))
-        base = self._nominal
+            plan["family"] = self._family(options["reference"])
+        plan["spread"] = self._check_spread(options.get("param_spread", self.param_spread))
+        plan["base"] = self._nominal
         if "params" in options:
             if not isinstance(options["params"], self.plant.params_cls):
                 raise TypeError(f"options['params'] must be a {self.plant.params_cls.__name__}")
-            base = flatten(options["params"])
-        q0 = self._per_row(options.get("q0", self.plant.q0), "q0")
-        qdot0 = self._per_row(options.get("qdot0", (0.0, 0.0)), "qdot0")
-        n_random = int(self._spread_mask.sum())
-        if spread > 0:
-            self._uniform_p = False
-        else:
-            self._uniform_p = len(rows) == self.n or (self._uniform_p and np.array_equal(self.p[0], base))
-        self.p[rows], self.steps[rows] = base, 0
+            plan["base"] = flatten(options["params"])
+        plan["q0"] = self._per_row(options.get("q0", self.plant.q0), "q0")
+        plan["qdot0"] = self._per_row(options.get("qdot0", (0.0, 0.0)), "qdot0")
+        return plan
+
+    def reset(self, rows: np.ndarray, options: dict | None, obs: np.ndarray,
+              info: np.ndarray) -> None:
+        """Start new episodes in ``rows`` (each drawing from its own ``self.rngs[b]``) and write
+        their first observation and info into ``obs`` / ``info``.
+
+        Everything is drawn and checked before anything changes: a reset that raises (an
+        initial error outside the funnel, a bad option) leaves the envs and their generators as
+        they were."""
+        rows = np.asarray(rows, dtype=np.int64)
+        plan = self._options(options, rows)
+        family, fixed, shape = plan.get("family", (self.reference, self._fixed_ref, self.ref.shape[1:]))
+        q0, qdot0 = plan["q0"], plan["qdot0"]
         # One start for every row when nothing about it is drawn or given per env (autoreset of
         # a large batch would otherwise pay the per-row Python below on every step); the
         # default one is computed once per reference.
-        shared = self._fixed_ref is not None and q0.strides[0] == 0 and qdot0.strides[0] == 0
+        shared = fixed is not None and q0.strides[0] == 0 and qdot0.strides[0] == 0
+        start = None
         if shared:
-            if "q0" in options or "qdot0" in options:
-                start = self._initial_state(q0[0], qdot0[0], self._fixed_ref)
-            else:
-                if self._default_start is None:
-                    self._default_start = self._initial_state(q0[0], qdot0[0], self._fixed_ref)
-                start = self._default_start
-            self.x[rows], self.branch[rows] = start
-            self.ref[rows] = self._fixed_ref
-        if spread > 0 or self._noisy or not shared:
-            for b in rows:  # each env draws from its own generator, in the single env's order
+            cached = None if "family" in plan or plan["given_start"] else self._default_start
+            start = cached or self._initial_state(q0[0], qdot0[0], family, fixed)
+        drawn = self._draw(rows, plan, (family, fixed, shape), shared)
+        # commit
+        if "family" in plan:
+            self.reference, self._fixed_ref, self._default_start = family, fixed, None
+            self.ref = np.zeros((self.n,) + shape)
+        if shared and not plan["given_start"]:
+            self._default_start = start
+        spread, base = plan["spread"], plan["base"]
+        same = len(rows) == self.n or (self._uniform_p and np.array_equal(self.p[0], base))
+        self._uniform_p = spread == 0 and same
+        self.p[rows], self.steps[rows] = base, 0
+        if shared:
+            self.x[rows], self.branch[rows], self.ref[rows] = start[0], start[1], fixed
+        for key, target in (("p", self.p), ("x", self.x), ("branch", self.branch), ("ref", self.ref),
+                            ("noise", self.noise_buf)):
+            if key in drawn:
+                target[rows] = drawn[key]
+        if "noise" in drawn:
+            self.noise_pos[rows] = 0
+        self._pack()
+        observe_rows(self._task, self._state, rows, obs, info)
+
+    def _draw(self, rows: np.ndarray, plan: dict[str, Any], reference: tuple, shared: bool,
+              ) -> dict[str, np.ndarray]:
+        """What each reset row draws from its own generator, in the single env's order (true
+        plant, reference and initial state, measurement noise), into new arrays; on failure the
+        generators are put back as they were."""
+        spread, (family, fixed, shape) = plan["spread"], reference
+        if not (spread > 0 or self._noisy or not shared):
+            return {}
+        states = [self.rngs[b].bit_generator.state for b in rows]
+        drawn: dict[str, Any] = {}
+        if spread > 0:
+            drawn["p"] = np.tile(plan["base"], (len(rows), 1))
+        if not shared:
+            drawn["x"], drawn["branch"] = np.empty((len(rows), NX)), np.empty((len(rows), 2))
+            drawn["ref"] = np.empty((len(rows),) + shape)
+        if self._noisy:
+            drawn["noise"] = np.empty((len(rows), _NOISE_CHUNK, 4))
+        n_random = int(self._spread_mask.sum())
+        try:
+            for r, b in enumerate(rows):
                 rng = self.rngs[b]
                 if spread > 0:
-                    self.p[b, self._spread_mask] *= 1.0 + spread * rng.uniform(-1.0, 1.0, n_random)
+                    drawn["p"][r, self._spread_mask] *= 1.0 + spread * rng.uniform(-1.0, 1.0, n_random)
                 if not shared:
-                    ref = self._sample_reference(rng)
-                    self.x[b], self.branch[b] = self._initial_state(q0[b], qdot0[b], ref)
-                    self.ref[b] = ref
+                    ref = fixed if fixed is not None else family.sample(rng, self.episode_seconds)
+                    drawn["x"][r], drawn["branch"][r] = self._initial_state(plan["q0"][b], plan["qdot0"][b],
+                                                                            family, ref)
+                    drawn["ref"][r] = ref
                 if self._noisy:
-                    self.noise_buf[b] = rng.standard_normal((_NOISE_CHUNK, 4))
-                    self.noise_pos[b] = 0
-        observe_rows(self._task(), self._state(), np.asarray(rows, dtype=np.int64), obs, info)
+                    drawn["noise"][r] = rng.standard_normal((_NOISE_CHUNK, 4))
+        except Exception:
+            for b, state in zip(rows, states, strict=True):
+                self.rngs[b].bit_generator.state = state
+            raise
+        return drawn
 
     def seed(self, seeds: Sequence[int | None]) -> None:
         """Seed env ``k`` with ``seeds[k]`` (None: keep its generator), with the generator
@@ -264,13 +340,13 @@ class TrackingCore:
                 self.rngs[k], _ = gym.utils.seeding.np_random(s)
 
     # --- the kernel's arguments (nsmooth_envs.kernel) ----------------------------------------
-    def _task(self) -> tuple:
-        return (self._layout, self.dt, self.substeps, self.n_steps, self.reference.kind, self.noise_std,
-                self.terminate_on_violation)
-
-    def _state(self) -> tuple:
-        return (self.x, self.steps, self.p, self.ref, self.fun, self.branch, self.noise_buf,
-                self.noise_pos)
+    def _pack(self) -> None:
+        """The kernel's ``task`` and ``state`` tuples, made once (0.35 µs a call otherwise, 4 % of a
+        single env's step) and anew whenever an array in them is replaced (a new reference)."""
+        self._task = (self._layout, self.dt, self.substeps, self.n_steps, self.reference.kind,
+                      self.noise_std, self.terminate_on_violation)
+        self._state = (self.x, self.steps, self.p, self.ref, self.fun, self.branch, self.noise_buf,
+                       self.noise_pos)
 
     # --- step -----------------------------------------------------------------------------
     def new_buffers(self) -> tuple[np.ndarray, np.ndarray]:
@@ -318,14 +394,15 @@ class TrackingCore:
             for b in refill:
                 self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
             self.noise_pos[refill] = 0
-        args = (self._task(), self._state(), u, active, self._uniform_p, int(repeat), held, obs, info)
+        args = (self._task, self._state, u, active, self._uniform_p, int(repeat), held, obs, info)
         if not splits(self.n):  # one kernel call, which checks every action first
             bad = step_rows(0, self.n, *args)
         else:  # threads split the batch: check every action before any row moves (a finite
             # sum has no NaN or inf in it: the full check only runs when the sum is not finite)
             bad_rows = []
-            if not math.isfinite(float(u.sum())):
-                bad_rows = np.flatnonzero(active & ~np.isfinite(u).all(axis=1))
+            finite = np.isfinite(u)  # (not u.sum(): inf + -inf warns)
+            if not finite.all():
+                bad_rows = np.flatnonzero(active & ~finite.all(axis=1))
             bad = int(bad_rows[0]) if len(bad_rows) else max(run_rows(step_rows, self.n, *args,
                                                                   threaded=step_threads))
         if bad >= 0:

@@ -2,17 +2,33 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 
-from .core import OBS_NAMES, TERMINATION_REASONS, TrackingCore, info_from_block, make_core, step_outcome
+from .core import (
+    OBS_NAMES,
+    TERMINATION_REASONS,
+    TrackingCore,
+    as_actions,
+    info_from_block,
+    make_core,
+    step_outcome,
+)
 from .funnel import FunnelParams
 from .references import Reference
 
-__all__ = ["TrackingEnv", "obs_index"]
+__all__ = ["TrackingEnv", "obs_index", "render_fps"]
+
+
+def render_fps(dt: float, repeat: int = 1) -> int:
+    """Frames per second of a video with one frame per step (``metadata["render_fps"]``): real
+    time for steps of ``repeat`` control periods of ``dt`` seconds."""
+    return max(1, round(1.0 / (dt * repeat)))
 
 
 def obs_index(env: Any, name: str) -> int:
@@ -184,7 +200,8 @@ class TrackingEnv(TaskAttributes, gym.Env):
     * v0: initial release.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1000}
+    _spec: EnvSpec | None = None
 
     def __init__(self, plant: str = "pendulum", *, dt: float | None = None, substeps: int | None = None,
                  episode_seconds: float = 10.0, reference: str | Reference = "paper",
@@ -203,6 +220,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
         self.action_space = gym.spaces.Box(-u_max, u_max, (2,), np.float64)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (len(OBS_NAMES),), np.float64)
         self.obs_names = OBS_NAMES
+        self.metadata = {**self.metadata, "render_fps": render_fps(self._core.dt)}
         self._last_info_row: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -231,13 +249,13 @@ class TrackingEnv(TaskAttributes, gym.Env):
         """
         core = self._core
         obs, block = core.new_buffers()
-        held = core.step(action, None, obs, block, repeat)
-        rewards, terminated, truncated, status = step_outcome(core, block, held)  # x / 1 == x
+        held = core.step(as_actions(action, (2,)), None, obs, block, repeat)
+        reward, terminated, truncated, status = step_outcome(core, block, held, k=0)  # x / 1 == x
         self._last_info_row = block[:, 0]
         info = info_from_block(block[:, 0])
-        if terminated[0]:
-            info["termination_reason"] = TERMINATION_REASONS[status[0]]
-        return obs[0], float(rewards[0]), bool(terminated[0]), bool(truncated[0]), info
+        if terminated:
+            info["termination_reason"] = TERMINATION_REASONS[status]
+        return obs[0], reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -247,5 +265,18 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
         core = self._core
         return draw_frame(core.plant, core.nominal_params, core.x[0, :2], self._last_info_row,
-                          float(core.steps[0] * core.dt))  # fmt: skip
+                          float(core.steps[0] * core.dt))
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The registration's spec, with ``max_episode_steps`` the env's own episode length in
+        steps (it truncates itself at ``episode_seconds``; wrappers such as
+        ``TimeAwareObservation`` read it here)."""
+        if self._spec is None:
+            return None
+        return dataclasses.replace(self._spec, max_episode_steps=self.episode_steps)
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._spec = value
 

@@ -51,6 +51,8 @@ class FunnelParams:
             raise ValueError(f"psi0 and psi_ss need one value per output (2), got {self!r}")
         if not (np.all(psi_ss > 0) and np.all(psi0 >= psi_ss)):
             raise ValueError(f"the funnel needs psi0 >= psi_ss > 0, got {self!r}")
+        if not (np.all(np.isfinite(psi0)) and np.all(np.isfinite(psi_ss)) and np.isfinite(self.a)):
+            raise ValueError(f"the funnel's psi0, psi_ss and a must be finite, got {self!r}")
         if not (0 < self.M <= 1) or not (self.a >= 0):
             raise ValueError(f"the funnel needs 0 < M <= 1 and a >= 0, got {self!r}")
 

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .compiled import jit, jit_inline
-from .params import offsets
+from .params import check_fields, offsets
 from .vmath import EXP_FLOOR, vexp_floored
 
 __all__ = [
@@ -47,6 +47,9 @@ class DeadzoneParams:
     mr: tuple[float, float] = (1.0, 1.0)
     ml: tuple[float, float] = (1.0, 1.0)
 
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("mr", "ml"), nonnegative=("dr",), nonpositive=("dl",))
+
 
 @dataclass(frozen=True)
 class LuGreParams:
@@ -66,6 +69,9 @@ class LuGreParams:
     vs: tuple[float, float] = (0.1, 0.1)
     Ts: tuple[float, float] = (5.0, 5.0)
     Tc: tuple[float, float] = (4.8, 4.8)
+
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("vs",), nonnegative=("sigma0", "sigma1", "Tv", "Ts", "Tc"))
 
 
 @jit_inline

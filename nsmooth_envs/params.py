@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["flatten", "layout", "offsets", "unflatten", "randomization_mask"]
+__all__ = ["flatten", "layout", "offsets", "unflatten", "randomization_mask", "check_fields"]
 
 
 def _entries(cls: type, prefix: str = "") -> list[tuple[str, int]]:
@@ -101,3 +101,32 @@ def randomization_mask(cls: type, fields: tuple[str, ...]) -> np.ndarray:
     return mask
 
 
+
+
+def check_fields(params: Any, *, positive: tuple[str, ...] = (), nonnegative: tuple[str, ...] = (),
+                 nonpositive: tuple[str, ...] = (), may_be_inf: tuple[str, ...] = ()) -> None:
+    """Refuse a params dataclass whose fields are not physical: every entry of every field must
+    be a finite real (``may_be_inf``: or +inf), and the named fields > 0, >= 0 or <= 0.
+
+    Called by the params dataclasses' ``__post_init__``, so an invalid plant can neither be
+    constructed nor reach a kernel (where it would give NaN rewards or silently disable a
+    termination).
+
+    :raises ValueError: naming the class, the field and its value
+    """
+    cls = type(params).__name__
+    for f in dataclasses.fields(params):
+        value = getattr(params, f.name)
+        if dataclasses.is_dataclass(value):
+            continue  # validated by its own __post_init__
+        entries = np.atleast_1d(np.asarray(value))
+        if entries.dtype.kind not in "iuf":
+            raise ValueError(f"{cls}.{f.name} must be real numbers, got {value!r}")
+        entries = entries.astype(float)
+        finite = np.isfinite(entries) | ((entries == np.inf) if f.name in may_be_inf else False)
+        if not np.all(finite):
+            raise ValueError(f"{cls}.{f.name} must be finite, got {value!r}")
+        for names, ok, bound in ((positive, entries > 0, "> 0"), (nonnegative, entries >= 0, ">= 0"),
+                                 (nonpositive, entries <= 0, "<= 0")):
+            if f.name in names and not np.all(ok):
+                raise ValueError(f"{cls}.{f.name} must be {bound}, got {value!r}")

@@ -15,7 +15,7 @@ import numpy as np
 from ..compiled import jit_inline
 from ..funnel import FunnelParams
 from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques, load_joint
-from ..params import flatten, offsets
+from ..params import check_fields, flatten, offsets
 from ..references import MultiSine, Sines, SmoothRandom
 from ..vmath import vsincos
 from ._base import Drawing, PlantSpec, batched_rates
@@ -56,6 +56,10 @@ class PendulumParams:
     deadzone: DeadzoneParams = field(default_factory=DeadzoneParams)
     torque_limit: float = 500.0
     joint_limit: float = float(np.pi / 2)
+
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("J", "m", "r", "d", "torque_limit", "joint_limit"),
+                     nonnegative=("k", "b", "g", "l"), may_be_inf=("joint_limit",))
 
 
 class Pendulum(NamedTuple):

@@ -22,7 +22,7 @@ import numpy as np
 from ..compiled import jit_inline
 from ..funnel import FunnelParams
 from ..nonsmooth import DeadzoneParams, LuGreParams, joint_torques, load_joint
-from ..params import flatten, offsets
+from ..params import check_fields, flatten, offsets
 from ..references import MultiSine, Sines, SmoothRandom
 from ..vmath import vsincos
 from ._base import Drawing, PlantSpec, batched_rates
@@ -63,6 +63,11 @@ class ScorbotParams:
     )
     torque_limit: float = 40.0
     joint_limit: float = float(np.pi / 2)
+
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("l", "m", "torque_limit", "joint_limit"),
+                     nonnegative=("lc", "payload", "inertia", "rotor_inertia", "g"),
+                     may_be_inf=("joint_limit",))
 
 
 class Arm(NamedTuple):
