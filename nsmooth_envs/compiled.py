@@ -20,17 +20,58 @@ from __future__ import annotations
 
 import functools
 import os
+import tempfile
 import threading
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
+from numba.misc.appdirs import AppDirs
 
-__all__ = ["jit", "jit_inline", "jit_threads", "run_rows", "splits", "num_threads",
+__all__ = ["jit", "jit_inline", "jit_threads", "run_rows", "splits", "num_threads", "cache_location",
            "PARALLEL_MIN_BATCH"]
 
 # Below this batch size a thread hand-off costs more than it saves.
 PARALLEL_MIN_BATCH = 256
+
+
+def _writable(path: str) -> bool:
+    """Whether numba could cache into ``path`` (its own test: make it, write a file in it)."""
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+        return True
+    except OSError:
+        return False
+
+
+def cache_location(in_tree: str, user_wide: str, fallback: str) -> tuple[bool, str | None]:
+    """Where the compiled kernels are cached: ``(cache, directory to give numba or None)``.
+
+    numba caches next to the sources (``in_tree``), else in the user's cache (``user_wide``), and
+    raises "cannot cache function" when neither is writable (a read-only install without a
+    writable home). Then ``fallback`` (a per-user temporary directory) serves, and where nothing
+    is writable the kernels are compiled in every process (``cache`` False), with a one-line
+    warning either way. ``NUMBA_CACHE_DIR`` set by the user always wins.
+    """
+    if numba.config.CACHE_DIR or _writable(in_tree) or _writable(user_wide):
+        return True, None
+    if _writable(fallback):
+        warnings.warn(f"nsmooth_envs: no writable numba cache next to the package or in the home; caching "
+                      f"compiled kernels in {fallback} (set NUMBA_CACHE_DIR to choose)", stacklevel=2)
+        return True, fallback
+    warnings.warn("nsmooth_envs: no writable directory for numba's cache; the kernels are compiled in "
+                  "every process (set NUMBA_CACHE_DIR to a writable directory)", stacklevel=2)
+    return False, None
+
+
+_CACHE, _cache_dir = cache_location(
+    os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__"),
+    AppDirs(appname="numba", appauthor=False).user_cache_dir,
+    os.path.join(tempfile.gettempdir(), f"nsmooth-numba-{os.getuid() if hasattr(os, 'getuid') else 0}"))
+if _cache_dir is not None:
+    numba.config.CACHE_DIR = _cache_dir  # read when a function is decorated: before any is
 
 
 def jit(fn):
@@ -38,7 +79,7 @@ def jit(fn):
     async-vector-env workers load it instead of compiling), numpy's error model (a float
     division by zero gives inf or NaN, as in numpy, instead of a check that raises: such a
     branch in a loop body keeps the loop from vectorizing)."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    return numba.njit(cache=_CACHE, nogil=True, error_model="numpy")(fn)
 
 
 def jit_inline(fn):
@@ -48,7 +89,7 @@ def jit_inline(fn):
     boundary costs reference counting on every array argument, and inlining halves the
     4096-env step (benchmarks/env_throughput.py). They stay callable from Python on arrays.
     """
-    return numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+    return numba.njit(cache=_CACHE, nogil=True, error_model="numpy", inline="always")(fn)
 
 
 def jit_threads(fn):
@@ -57,7 +98,7 @@ def jit_threads(fn):
     ``[edges[t], edges[t + 1])`` for each ``t`` in a ``numba.prange`` and returns the kernels'
     results, an int64 array (the kernel itself stays serial: the same compiled code for every
     batch size)."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)(fn)
+    return numba.njit(cache=_CACHE, nogil=True, error_model="numpy", parallel=True)(fn)
 
 
 def num_threads() -> int:

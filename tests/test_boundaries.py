@@ -1,0 +1,209 @@
+"""Bad input is refused where it enters, a refused call changes nothing, and the envs keep the
+contracts Gymnasium's wrappers and vector envs (and TorchRL, SB3) rely on."""
+
+import copy
+import dataclasses
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import nsmooth_envs
+from nsmooth_envs import FunnelParams, PendulumParams, TrackingEnv, TrackingVectorEnv
+from nsmooth_envs.compiled import cache_location
+from nsmooth_envs.nonsmooth import LuGreParams
+
+# --- actions and reset masks (exact shapes, real dtypes) ---------------------------------------
+
+
+@pytest.mark.parametrize("action", [np.zeros((2, 3)), np.zeros(6), np.zeros((3, 2, 1)), np.zeros(2)])
+def test_vector_env_refuses_any_action_shape_but_num_envs_by_two(action):
+    env = TrackingVectorEnv(3)
+    env.reset(seed=0)
+    before = env._core.x.copy()
+    with pytest.raises(ValueError, match=r"shape \(3, 2\)"):
+        env.step(action)
+    np.testing.assert_array_equal(env._core.x, before)
+
+
+@pytest.mark.parametrize("action, error", [(np.zeros((2, 1)), ValueError), (np.zeros((1, 2)), ValueError),
+                                           (np.zeros(2, dtype=complex), TypeError),
+                                           (np.array([True, False]), TypeError),
+                                           (np.array(["1", "2"]), TypeError)])
+def test_single_env_takes_two_real_torques_only(action, error):
+    env = TrackingEnv()
+    env.reset(seed=0)
+    with pytest.raises(error):
+        env.step(action)
+    assert env._core.steps[0] == 0
+
+
+@pytest.mark.parametrize("mask", [np.array([True, False]), np.array([1, 0, 1]), [True, False, True],
+                                  np.zeros(3, dtype=bool), np.ones((3, 1), dtype=bool)])
+def test_reset_mask_must_be_a_bool_array_of_num_envs_with_a_true(mask):
+    env = TrackingVectorEnv(3)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(options={"reset_mask": mask})
+
+
+def test_a_masked_reset_seeds_only_the_envs_it_resets():
+    env = TrackingVectorEnv(2, reference="smooth_random")
+    env.reset(seed=0)
+    untouched = copy.deepcopy(env._core.rngs[1].bit_generator.state)
+    env.reset(seed=10, options={"reset_mask": np.array([True, False])})
+    assert env._core.rngs[1].bit_generator.state == untouched
+
+
+# --- physical parameters and failed resets ------------------------------------------------------
+
+
+@pytest.mark.parametrize("make", [
+    lambda: PendulumParams(m=(-2.0, 2.5)),
+    lambda: PendulumParams(torque_limit=0.0),
+    lambda: PendulumParams(joint_limit=float("nan")),
+    lambda: PendulumParams(friction=LuGreParams(vs=(0.0, 0.1))),
+    lambda: FunnelParams(psi0=(1.0, 1.0), psi_ss=(0.1, 0.1), M=0.5, a=float("inf")),
+    lambda: nsmooth_envs.ScorbotParams(payload=-0.1),
+])
+def test_unphysical_parameters_cannot_be_constructed(make):
+    with pytest.raises(ValueError, match="must be"):
+        make()
+
+
+def test_a_reset_that_raises_changes_nothing():
+    env = TrackingEnv(reference="multisine")
+    env.reset(seed=3)
+    for _ in range(5):
+        env.step(np.array([30.0, -20.0]))
+    twin = copy.deepcopy(env)
+    with pytest.raises(ValueError, match="outside the funnel"):
+        env.reset(options={"q0": (3.0, 0.0), "reference": "paper"})
+    assert env._core.steps[0] == 5 and env.unwrapped.reference == twin.unwrapped.reference
+    ours, theirs = env.step(np.array([1.0, 2.0])), twin.step(np.array([1.0, 2.0]))
+    np.testing.assert_array_equal(ours[0], theirs[0])
+    # the generator is where it was: the next reset draws what the twin's draws
+    np.testing.assert_array_equal(env.reset()[0], twin.reset()[0])
+
+
+# --- numerics and caching -----------------------------------------------------------------------
+
+
+def test_mixed_infinities_in_a_split_batch_raise_without_a_numpy_warning():
+    env = TrackingVectorEnv(512)
+    env.reset(seed=0)
+    actions = np.zeros((512, 2))
+    actions[7] = (np.inf, -np.inf)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="action of env 7 must be finite"):
+            env.step(actions)
+
+
+def test_cache_location_falls_back_to_a_writable_dir_then_to_no_cache(tmp_path, monkeypatch):
+    monkeypatch.setattr(nsmooth_envs.compiled.numba.config, "CACHE_DIR", "")
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    unwritable = str(blocker / "sub")  # under a file: no one can make it, root neither
+    with pytest.warns(UserWarning, match="caching compiled kernels in"):
+        assert cache_location(unwritable, unwritable, str(tmp_path / "c")) == (True, str(tmp_path / "c"))
+    with pytest.warns(UserWarning, match="compiled in every process"):
+        assert cache_location(unwritable, unwritable, unwritable) == (False, None)
+    assert cache_location(str(tmp_path / "tree"), unwritable, unwritable) == (True, None)
+
+
+# --- the contracts other libraries rely on ------------------------------------------------------
+
+
+def test_an_unknown_keyword_gives_pythons_own_error_wording():
+    """TorchRL's GymEnv retries without a keyword only on Python's standard wording."""
+    with pytest.raises(TypeError, match="unexpected keyword argument 'frame_skip'"):
+        gym.make("BLFPendulum-v0", frame_skip=2)
+
+
+def test_info_cost_is_a_numpy_float64_like_the_other_entries():
+    env = TrackingEnv()
+    _, info = env.reset(seed=0)
+    assert type(info["cost"]) is np.float64
+    assert type(env.step(np.zeros(2))[4]["cost"]) is np.float64
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP])
+def test_native_autoreset_modes_match_sync_vector_env(mode):
+    kwargs = {"episode_seconds": 0.004, "reference": "multisine"}
+    native = gym.make_vec("BLFPendulum-v0", 3, autoreset_mode=mode, **kwargs)
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make("BLFPendulum-v0", **kwargs)] * 3, autoreset_mode=mode)
+    assert native.metadata["autoreset_mode"] == mode
+    for env in (native, sync):
+        env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(11):
+        actions = rng.uniform(-50, 50, (3, 2))
+        a, b = native.step(actions), sync.step(actions)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(a[4]["xi"], b[4]["xi"])
+        if "final_obs" in b[4]:
+            assert np.array_equal(a[4]["_final_obs"], b[4]["_final_obs"])
+            for k in np.flatnonzero(b[4]["_final_obs"]):
+                np.testing.assert_array_equal(a[4]["final_obs"][k], b[4]["final_obs"][k])
+                np.testing.assert_array_equal(a[4]["final_info"]["xi"][k], b[4]["final_info"]["xi"][k])
+
+
+def test_disabled_autoreset_refuses_to_step_an_ended_env_until_it_is_reset():
+    env = gym.make_vec("BLFPendulum-v0", 2, autoreset_mode="DISABLED", episode_seconds=0.002)
+    env.reset(seed=0)
+    env.step(np.zeros((2, 2)))
+    assert env.step(np.zeros((2, 2)))[3].all()
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.step(np.zeros((2, 2)))
+    env.reset(options={"reset_mask": np.array([True, True])})
+    assert not env.step(np.zeros((2, 2)))[3].any()
+
+
+def test_termination_reason_is_none_where_no_env_terminated_as_in_sync_vector_env():
+    env = TrackingVectorEnv(2, episode_seconds=0.5)
+    env.reset(seed=0, options={"q0": np.array([[1.0, 0.5], [0.87, 0.78]])})
+    for _ in range(400):
+        _, _, terminated, _, infos = env.step(np.array([[500.0, 0.0], [0.0, 0.0]]))
+        if terminated.any():
+            break
+    assert terminated.tolist() == [True, False]
+    assert infos["termination_reason"].tolist() == ["joint_limit", None]
+
+
+def test_make_vec_honours_render_mode_and_max_episode_steps():
+    env = gym.make_vec("BLFScorbot-v0", 2, render_mode="rgb_array", max_episode_steps=3)
+    env.reset(seed=0)
+    truncated = [env.step(np.zeros((2, 2)))[3].all() for _ in range(3)]
+    assert truncated == [False, False, True]
+    assert env.render().shape == (300, 480, 3)
+
+
+def test_time_aware_observation_reads_the_episode_length_from_the_spec():
+    env = gym.wrappers.TimeAwareObservation(gym.make("BLFPendulum-v0", dt=2e-3, episode_seconds=1.0))
+    assert env.max_timesteps == 500
+    assert env.reset(seed=0)[0].shape == (24,)
+
+
+def test_np_random_seed_is_the_seed_given():
+    env = gym.make_vec("BLFPendulum-v0", 2)
+    env.reset(seed=42)
+    assert env.np_random_seed == 42
+    single = gym.make("BLFPendulum-v0")
+    single.reset(seed=42)
+    assert single.unwrapped.np_random_seed == 42
+
+
+def test_render_fps_is_real_time_at_the_control_rate():
+    assert gym.make("BLFPendulum-v0", dt=2e-3).metadata["render_fps"] == 500
+    assert gym.make_vec("BLFPendulum-v0", 2).metadata["render_fps"] == 1000
+
+
+def test_env_specs_survive_copies():
+    env = gym.make("BLFScorbot-v0", episode_seconds=2.0)
+    spec = copy.deepcopy(env.unwrapped).spec
+    assert dataclasses.is_dataclass(spec) and spec.max_episode_steps == 2000 and spec.id == "BLFScorbot-v0"
+
