@@ -15,10 +15,11 @@ from .funnel import FunnelParams
 from .plants import PendulumParams, ScorbotParams
 from .references import MultiSine, Reference, Sines, SmoothRandom
 from .vector import TrackingVectorEnv
+from .wrappers import RecordFunnelStatistics, RecordFunnelStatisticsVector
 
 __all__ = ["TrackingEnv", "TrackingVectorEnv", "obs_index", "OBS_NAMES", "FunnelParams",
            "PendulumParams", "ScorbotParams", "Reference", "Sines", "MultiSine", "SmoothRandom",
-           "ENV_IDS", "plant_of"]
+           "RecordFunnelStatistics", "RecordFunnelStatisticsVector", "ENV_IDS", "plant_of"]
 __version__ = "0.1.0"
 
 ENV_IDS = {"BLFPendulum-v0": "pendulum", "BLFScorbot-v0": "scorbot"}

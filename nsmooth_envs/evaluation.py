@@ -63,10 +63,11 @@ class FunctionPolicy:
 
 
 @jit
-def _accumulate(e, xi, viol, u, active, dt, transient, steps, steps_ss, sum_e2, sum_e2_ss,
-                max_abs_e_ss, max_xi, violation_steps, violation_steps_ss, first_exit, sum_u2, tv_u,
-                peak_u, u_prev):  # fmt: skip
-    """One step of every metric for the active rows (the definitions of the module docstring)."""
+def _accumulate(e, xi, viol, u, active, dt, transient, sums):
+    """One step of every metric for the active rows (the definitions of the module docstring);
+    ``sums`` is :attr:`MetricAccumulator.sums`."""
+    (steps, steps_ss, sum_e2, sum_e2_ss, max_abs_e_ss, max_xi, violation_steps, violation_steps_ss,
+     first_exit, sum_u2, tv_u, peak_u, u_prev) = sums
     for b in range(e.shape[0]):
         if not active[b]:
             continue
@@ -122,6 +123,16 @@ class MetricAccumulator:
         self.peak_u = np.zeros((n, 2))
         self._u_prev = np.zeros((n, 2))  # the reset torque: the first step's variation counts from 0
         self.active = np.ones(n, dtype=bool)
+        self.sums = (self.steps, self.steps_ss, self.sum_e2, self.sum_e2_ss, self.max_abs_e_ss,
+                     self.max_xi, self.violation_steps, self.violation_steps_ss, self.first_exit,
+                     self.sum_u2, self.tv_u, self.peak_u, self._u_prev)
+        """The running sums and extremes, in the order the compiled update takes them."""
+
+    def restart(self, rows: Any) -> None:
+        """Start new episodes in ``rows`` (their metrics count from zero again)."""
+        for arr in self.sums:
+            arr[rows] = np.nan if arr is self.first_exit else 0
+        self.failed[rows], self.reason[rows], self.active[rows] = False, "", True
 
     def update(self, info: dict[str, Any], terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
         """Count one env step of every active row; rows whose episode ended become inactive.
@@ -136,10 +147,7 @@ class MetricAccumulator:
                     np.asarray(info["xi"], dtype=np.float64).reshape(-1, 2),
                     np.asarray(info["violation"], dtype=bool).reshape(-1, 2),
                     np.asarray(info["commanded_torque"], dtype=np.float64).reshape(-1, 2),
-                    self.active, self.dt, self.transient, self.steps, self.steps_ss, self.sum_e2,
-                    self.sum_e2_ss, self.max_abs_e_ss, self.max_xi, self.violation_steps,
-                    self.violation_steps_ss, self.first_exit, self.sum_u2, self.tv_u, self.peak_u,
-                    self._u_prev)
+                    self.active, self.dt, self.transient, self.sums)
         if failed_now.any():
             reasons = np.asarray(info.get("termination_reason", np.full(self.n, "")), dtype=object)
             reasons = reasons.reshape(-1)

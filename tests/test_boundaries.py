@@ -207,3 +207,63 @@ def test_env_specs_survive_copies():
     spec = copy.deepcopy(env.unwrapped).spec
     assert dataclasses.is_dataclass(spec) and spec.max_episode_steps == 2000 and spec.id == "BLFScorbot-v0"
 
+
+
+# --- the funnel's episode metrics where loggers look ---------------------------------------------
+
+
+def test_record_funnel_statistics_reports_what_rollout_measures():
+    from nsmooth_envs.evaluation import rollout
+    from nsmooth_envs.wrappers import funnel_statistics
+
+    def policy(obs):  # a PD that leaves the funnel now and then
+        return -300.0 * obs[[5, 16]] - 30.0 * obs[[6, 17]]
+
+    kwargs = {"episode_seconds": 3.0}
+    env = nsmooth_envs.RecordFunnelStatistics(gym.wrappers.RecordEpisodeStatistics(
+        gym.make("BLFPendulum-v0", **kwargs)))
+    obs, _ = env.reset(seed=1)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        done = terminated or truncated
+    expected = funnel_statistics(rollout(policy, gym.make("BLFPendulum-v0", **kwargs), seed=1).metrics)
+    assert {"r", "l", "t"} <= set(info["episode"])  # merged into RecordEpisodeStatistics' dict
+    for key, value in expected.items():
+        np.testing.assert_allclose(info["episode"][key], value[0])
+    assert 0.0 < info["episode"]["funnel_violation_fraction"] < 1.0  # a case that tells metrics apart
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_vector_funnel_statistics_match_the_single_env_episode_by_episode(mode):
+    from nsmooth_envs.wrappers import RecordFunnelStatisticsVector
+
+    kwargs = {"episode_seconds": 0.05, "reference": "multisine"}
+    venv = RecordFunnelStatisticsVector(gym.make_vec("BLFPendulum-v0", 2, autoreset_mode=mode, **kwargs),
+                                        transient=0.02)
+    singles = [nsmooth_envs.RecordFunnelStatistics(gym.make("BLFPendulum-v0", **kwargs), transient=0.02)
+               for _ in range(2)]
+    venv.reset(seed=4)
+    for k, env in enumerate(singles):
+        env.reset(seed=4 + k)
+    rng = np.random.default_rng(2)
+    seen = 0
+    for _ in range(160):  # three episodes each (NEXT_STEP: 51 steps an episode)
+        actions = rng.uniform(-80, 80, (2, 2))
+        _, _, _, _, infos = venv.step(actions)
+        for k, env in enumerate(singles):
+            if mode == AutoresetMode.NEXT_STEP and getattr(env, "_ended", False):
+                env.reset()
+                env._ended = False
+                continue
+            _, _, terminated, truncated, info = env.step(actions[k])
+            if terminated or truncated:
+                assert infos["_episode"][k]
+                for key in ("funnel_max_xi", "funnel_violation_fraction", "funnel_rms_e_ss"):
+                    assert infos["episode"][key][k] == pytest.approx(info["episode"][key], nan_ok=True)
+                seen += 1
+                if mode == AutoresetMode.SAME_STEP:
+                    env.reset()
+                else:
+                    env._ended = True
+    assert seen == 6
