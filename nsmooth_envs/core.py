@@ -41,14 +41,16 @@ INFO_ARRAY_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "comm
 """The ``info`` entries that are float arrays ``(2,)`` per env (``violation`` is bool, ``cost`` a
 float)."""
 _ARRAY_SLICES = tuple((key, INFO_SLICES[key]) for key in INFO_ARRAY_KEYS)
+_STATUS, _REWARD, _COST, _OK = INFO.status, INFO.reward, INFO.cost, STATUS.ok  # read per step
+_VIOLATION = INFO_SLICES["violation"]
 
 
 def info_from_block(column: np.ndarray) -> dict[str, Any]:
     """One env's ``info`` from its column ``block[:, k]`` of the kernel's info block: every key of
     the env card's ``## Info`` but ``termination_reason`` (see :func:`step_outcome`)."""
     info: dict[str, Any] = {key: column[where] for key, where in _ARRAY_SLICES}
-    info["violation"] = column[INFO_SLICES["violation"]].astype(bool)  # exactly 0.0 or 1.0
-    info["cost"] = column[INFO.cost]  # np.float64, like every other entry
+    info["violation"] = column[_VIOLATION].astype(bool)  # exactly 0.0 or 1.0
+    info["cost"] = column[_COST]  # np.float64, like every other entry
     return info
 
 
@@ -61,14 +63,14 @@ def step_outcome(core: TrackingCore, block: np.ndarray, held: np.ndarray | None 
     :param k: one env's index: Python scalars for that env (numpy on one-element arrays costs
         microseconds, a third of a single env's step); ``None``: arrays ``(n,)`` of every env
     """
-    if k is None:
-        status, reward, steps = block[INFO.status].astype(np.int64), block[INFO.reward], core.steps
-    else:
-        status, reward, steps = int(block[INFO.status, k]), float(block[INFO.reward, k]), int(core.steps[k])
-        held = None if held is None else int(held[k])
+    if k is not None:  # one env's column, as Python scalars
+        status, reward = int(block[_STATUS, k]), float(block[_REWARD, k])
+        reward = reward if held is None else reward / int(held[k])
+        return reward, status != _OK, int(core.steps[k]) >= core.n_steps, status
+    status, reward = block[_STATUS].astype(np.int64), block[_REWARD]
     if held is not None:
         reward = reward / held
-    return reward, status != STATUS.ok, steps >= core.n_steps, status
+    return reward, status != _OK, core.steps >= core.n_steps, status
 
 
 def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -179,6 +181,8 @@ class TrackingCore:
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self._all = np.ones(n, dtype=bool)
         self._held = np.zeros(n, dtype=np.int64)
+        self.action_shape: tuple[int, ...] = (n, 2)
+        """The shape :meth:`step` takes: ``(n, 2)``; a single env sets ``(2,)``."""
         self._pack()
         if not self.reference.random:
             self._initial_state(self.plant.q0, (0.0, 0.0), self.reference, self._fixed_ref)  # fail early
@@ -366,21 +370,21 @@ class TrackingCore:
         :return: the number of control periods each row took, ``(n,)`` (a buffer of the core's,
             overwritten by the next call)
         """
-        u = np.asarray(action, dtype=np.float64)
-        if u.size != 2 * self.n:
-            raise ValueError(f"action must have shape {(self.n, 2) if self.n > 1 else (2,)} "
-                             f"(commanded torques, N·m), got shape {u.shape}")  # fmt: skip
+        u = as_actions(action, self.action_shape).reshape(self.n, 2)
         if int(repeat) != repeat or repeat < 1:
             raise ValueError(f"repeat must be a positive integer, got {repeat!r}")
-        u = u.reshape(self.n, 2)
-        active = self._all if active is None else active
+        return self._advance(u, self._all if active is None else active, obs, info, int(repeat))
+
+    def _advance(self, u: np.ndarray, active: np.ndarray, obs: np.ndarray, info: np.ndarray,
+                 repeat: int) -> np.ndarray:
+        """:meth:`step` on checked torques ``(n, 2)``."""
         held = self._held
         if self._noisy and repeat > 1:  # the noise buffer is refilled between periods
             reward, cost = np.zeros(self.n), np.zeros(self.n)
             held = np.zeros(self.n, dtype=np.int64)
             running = active.copy()
-            for _ in range(int(repeat)):
-                self.step(u, running, obs, info)
+            for _ in range(repeat):
+                self._advance(u, running, obs, info, 1)
                 reward[running] += info[INFO.reward, running]
                 cost[running] += info[INFO.cost, running]
                 held[running] += 1
@@ -394,7 +398,7 @@ class TrackingCore:
             for b in refill:
                 self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
             self.noise_pos[refill] = 0
-        args = (self._task, self._state, u, active, self._uniform_p, int(repeat), held, obs, info)
+        args = (*self._task, *self._state, u, active, self._uniform_p, repeat, held, obs, info)
         if not splits(self.n):  # one kernel call, which checks every action first
             bad = step_rows(0, self.n, *args)
         else:  # threads split the batch: check every action before any row moves (a finite

@@ -14,7 +14,6 @@ from .core import (
     OBS_NAMES,
     TERMINATION_REASONS,
     TrackingCore,
-    as_actions,
     info_from_block,
     make_core,
     step_outcome,
@@ -215,6 +214,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
                                reference=reference, funnel=funnel, params=params,
                                param_spread=param_spread, obs_noise=obs_noise,
                                terminate_on_violation=terminate_on_violation)
+        self._core.action_shape = (2,)
         self.plant_name = self._core.plant.name
         u_max = self._core.u_max
         self.action_space = gym.spaces.Box(-u_max, u_max, (2,), np.float64)
@@ -249,7 +249,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
         """
         core = self._core
         obs, block = core.new_buffers()
-        held = core.step(as_actions(action, (2,)), None, obs, block, repeat)
+        held = core.step(action, None, obs, block, repeat)
         reward, terminated, truncated, status = step_outcome(core, block, held, k=0)  # x / 1 == x
         self._last_info_row = block[:, 0]
         info = info_from_block(block[:, 0])

@@ -186,14 +186,26 @@ def _first_bad_action(lo, hi, u, active, held):
 
 
 @jit
-def step_rows(lo, hi, task, state, u, active, uniform, repeat, held, obs, info):
+def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, noise_std, terminate_on_violation, x, steps,
+              p, ref, fun, branch, noise_buf, noise_pos, u, active, uniform, repeat, held, obs, info):
     """``repeat`` control periods under the same action for the active rows in ``[lo, hi)``;
     returns the first row with a non-finite action (then nothing is modified), or -1.
 
-    ``uniform``: every row of the parameters is the same, so their block is filled once.
-    A row's repeat stops early at the step that terminates or truncates its episode. Its info
-    column is the last step's, except that reward and cost are the sums over the steps taken;
-    ``held[b]`` is how many were taken.
+    Flat parameters: numba's dispatcher types a tuple argument in Python, 0.3–0.6 µs a call more
+    than the same items passed one by one (5 % of a single env's step). They are grouped into
+    ``task`` and ``state`` (the module docstring) at once, as :func:`_step` takes them.
+    """
+    task = (layout, dt, substeps, n_steps, ref_kind, noise_std, terminate_on_violation)
+    state = (x, steps, p, ref, fun, branch, noise_buf, noise_pos)
+    return _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info)
+
+
+@jit_inline
+def _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info):
+    """:func:`step_rows` on grouped arguments. ``uniform``: every row of the parameters is the
+    same, so their block is filled once. A row's repeat stops early at the step that terminates
+    or truncates its episode. Its info column is the last step's, except that reward and cost are
+    the sums over the steps taken; ``held[b]`` is how many were taken.
     """
     bad = _first_bad_action(lo, hi, u, active, held)
     if bad >= 0:
@@ -262,17 +274,12 @@ def step_rows(lo, hi, task, state, u, active, uniform, repeat, held, obs, info):
 
 
 @jit_threads
-def step_threads(edges, task, state, *args):
+def step_threads(edges, *args):
     """:func:`step_rows` on the row ranges ``edges`` in numba's threads (see
-    :func:`~nsmooth_envs.compiled.run_rows`). The tuples are taken apart before the parallel
-    loop and rebuilt in it: numba's parallel region takes arrays and scalars, not tuples."""
-    layout, dt, substeps, n_steps, ref_kind, noise_std, terminate_on_violation = task
-    x, steps, p, ref, fun, branch, noise_buf, noise_pos = state
+    :func:`~nsmooth_envs.compiled.run_rows`)."""
     out = np.empty(edges.shape[0] - 1, dtype=np.int64)
     for t in prange(edges.shape[0] - 1):
-        out[t] = step_rows(edges[t], edges[t + 1],
-                           (layout, dt, substeps, n_steps, ref_kind, noise_std, terminate_on_violation),
-                           (x, steps, p, ref, fun, branch, noise_buf, noise_pos), *args)
+        out[t] = step_rows(edges[t], edges[t + 1], *args)
     return out
 
 

@@ -16,7 +16,6 @@ from .core import (
     INFO_SLICES,
     OBS_NAMES,
     TERMINATION_REASONS,
-    as_actions,
     make_core,
     step_outcome,
 )
@@ -130,7 +129,6 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
 
     def step(self, actions: Any):
         core, mode = self._core, self.autoreset_mode
-        u = as_actions(actions, (self.num_envs, 2))
         resetting = self._autoreset if mode == AutoresetMode.NEXT_STEP else None
         if mode == AutoresetMode.DISABLED and self._autoreset.any():
             raise ValueError(f"env(s) {np.flatnonzero(self._autoreset).tolist()} ended: reset them with "
@@ -138,7 +136,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         some = resetting is not None and bool(resetting.any())
         stepping = ~resetting if some else None  # None: every env (no mask to apply)
         obs, block = core.new_buffers()
-        core.step(u, stepping, obs, block)
+        core.step(actions, stepping, obs, block)
         if some:
             core.reset(np.flatnonzero(resetting), None, obs, block)
         rewards, terminated, truncated, status = step_outcome(core, block)
