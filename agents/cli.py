@@ -44,8 +44,18 @@ def _env_ids(plant: str) -> list[str]:
     return [i for i, p in nsmooth_envs.ENV_IDS.items() if plant in ("all", p, i)]
 
 
+def _agent_env_id(meta: Path) -> str | None:
+    """The env id an ``agent.json`` names (``None``: unreadable; loading it says why)."""
+    try:
+        env_id = json.loads(meta.read_text())["config"]["env_id"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return None
+    return env_id if isinstance(env_id, str) else None
+
+
 def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
-    """Every agent ``train`` wrote under ``root`` for ``env_id`` (folders with ``agent.json``)."""
+    """Every agent ``train`` wrote under ``root`` for ``env_id`` (folders with ``agent.json``),
+    loaded by :func:`agents.trained.load_agent` (no pickle; a bad folder's row says why)."""
     if not root or not Path(root).is_dir() or not any(Path(root).rglob("agent.json")):
         return {}
     import importlib.util
@@ -53,12 +63,11 @@ def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
     if importlib.util.find_spec("stable_baselines3") is None:
         print(f"(trained agents in {root} need the rl extra, pip install -e '.[rl]': not compared)")
         return {}
-    from .train import load_agent
+    from .trained import load_agent
 
     found = {}
     for meta in sorted(Path(root).rglob("agent.json")):
-        config = json.loads((meta.parent / "config.json").read_text())
-        if config["env_id"] == env_id:
+        if _agent_env_id(meta) in (env_id, None):
             label = str(meta.parent.relative_to(root))  # the run's folder: unique
             found[label] = lambda env, path=meta.parent: load_agent(path, env)
     return found
@@ -114,8 +123,8 @@ def _evaluate(args: argparse.Namespace) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     path = Path(args.policy)
-    if path.is_dir() and (path / "config.json").exists():
-        from .train import load_agent
+    if path.is_dir() and ((path / "agent.json").exists() or (path / "config.json").exists()):
+        from .trained import load_agent
 
         policies = {path.name: lambda env: load_agent(path, env)}
     elif path.suffix == ".npz" and path.exists():
@@ -189,50 +198,108 @@ def _seed_list(text: str) -> list[int]:
     return seeds
 
 
-def _train(args: argparse.Namespace) -> int:
-    from .train import TrainConfig, train
+def _train_configs(args: argparse.Namespace) -> list[Any]:
+    """One :class:`~agents.config.TrainConfig` per seed (``ValueError``: a bad option)."""
+    from .config import TrainConfig
 
-    try:
-        seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
-        configs = []
-        for seed in seeds:
-            default = f"results/rl/{args.algo}-{args.env.split('-')[0]}-s{seed}"
-            out = default if not args.out else (args.out if len(seeds) == 1 else f"{args.out}/s{seed}")
-            configs.append(TrainConfig(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=seed,
-                                       out=out, action_repeat=args.action_repeat, residual=args.residual,
-                                       shield_xi=args.shield, lagrangian=args.lagrangian,
-                                       param_spread=args.param_spread, reference=args.reference,
-                                       eval_every=args.eval_every, progress_bar=args.progress))  # fmt: skip
-    except ValueError as exc:
-        print(f"nsmooth train: {exc}", file=sys.stderr)
-        return 2
-    start = time.perf_counter()
-    if len(configs) == 1:
-        train(configs[0], resume=args.resume)
-        summaries = [json.loads((Path(configs[0].out) / "agent.json").read_text())]
-    else:
-        from .sweep import map_backend
-        from .train import train_run
+    seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
+    configs = []
+    for seed in seeds:
+        default = f"results/rl/{args.algo}-{args.env.split('-')[0]}-s{seed}"
+        out = default if not args.out else (args.out if len(seeds) == 1 else f"{args.out}/s{seed}")
+        configs.append(TrainConfig(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=seed,
+                                   out=out, action_repeat=args.action_repeat, residual=args.residual,
+                                   shield_xi=args.shield, lagrangian=args.lagrangian,
+                                   param_spread=args.param_spread, reference=args.reference,
+                                   eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
+                                   progress_bar=args.progress))  # fmt: skip
+    return configs
 
-        summaries = list(map_backend(train_run, configs, args.backend, args.jobs, args.address))
-    seconds = time.perf_counter() - start
-    summaries.sort(key=lambda s: s["config"]["seed"])
+
+def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
     lines = ["| seed | folder | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
              "|---|---|---|---|---|---|"]  # fmt: skip
-    for s in summaries:
+    for s in sorted(summaries, key=lambda s: s["config"]["seed"]):
         f = s["final"]
         lines.append(f"| {s['config']['seed']} | {s['config']['out']} | {f['violation_fraction']:.3f} | "
                      f"{f['violation_fraction_ss']:.3f} | {f['rms_e_ss_1']:.4g} {f['rms_e_ss_2']:.4g} | "
                      f"{s['train_seconds']:.0f} |")  # fmt: skip
+    return lines
+
+
+def _train(args: argparse.Namespace) -> int:
+    """``nsmooth train``: every folder is checked before any run starts (never overwritten
+    silently; ``--resume`` only continues the same run's checkpoint)."""
+    from nsmooth_envs.files import atomic_write_text
+
+    from .train import check_out, latest_checkpoint, train, train_run
+
+    root = Path(args.out or f"results/rl/{args.algo}-{args.env.split('-')[0]}-seeds")
+    try:
+        configs = _train_configs(args)
+        for config in configs:
+            check_out(config, resume=args.resume, overwrite=args.overwrite)
+        if len(configs) > 1 and (root / "summary.md").exists() and not (args.overwrite or args.resume):
+            raise FileExistsError(f"{root / 'summary.md'} exists: --overwrite or --resume, or another --out")
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
+        print(f"nsmooth train: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    try:
+        if len(configs) == 1:
+            train(configs[0], resume=args.resume, overwrite=args.overwrite)
+            summaries = [json.loads((Path(configs[0].out) / "agent.json").read_text())]
+        else:
+            import functools
+
+            from .sweep import map_backend
+
+            run = functools.partial(train_run, resume=args.resume, overwrite=args.overwrite)
+            summaries = list(map_backend(run, configs, args.backend, args.jobs, args.address))
+    except KeyboardInterrupt:
+        saved = [str(c) for c in (latest_checkpoint(cf.out) for cf in configs) if c is not None]
+        print(f"nsmooth train: interrupted; checkpoints: {', '.join(saved) or 'none'} "
+              "(--resume continues)", file=sys.stderr)  # fmt: skip
+        return 130
+    seconds = time.perf_counter() - start
+    lines = _summary_lines(summaries)
     if len(configs) > 1:
-        root = Path(args.out or f"results/rl/{args.algo}-{args.env.split('-')[0]}-seeds")
         root.mkdir(parents=True, exist_ok=True)
-        (root / "summary.md").write_text("\n".join(lines) + "\n")
+        atomic_write_text(root / "summary.md", "\n".join(lines) + "\n")
     how = args.backend if len(configs) > 1 else "serial"
-    print(f"trained {args.algo} on {args.env}, {len(configs)} run(s) of {args.timesteps} steps in "
+    print(f"trained {args.algo} on {args.env}, {len(configs)} run(s) of {configs[0].timesteps} steps in "
           f"{seconds:.0f} s ({how})")
     print("\n".join(lines))
     return 0
+
+
+def _add_train_parser(sub: Any) -> None:
+    """The ``nsmooth train`` options."""
+    train = sub.add_parser("train", help="train an RL baseline (PPO, SAC, TD3)")
+    train.add_argument("algo", help="PPO, SAC or TD3")
+    train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
+    train.add_argument("--timesteps", type=int, default=None,
+                       help="agent steps (default: n_timesteps of agents/hyperparams/ALGO.yml)")  # fmt: skip
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--out", default=None, help="output folder (default results/rl/ALGO-ENV-sSEED)")
+    train.add_argument("--action-repeat", type=int, default=10, help="plant steps per agent step")
+    train.add_argument("--residual", default=None, help="learn a residual over this controller")
+    train.add_argument("--shield", type=float, default=None, metavar="XI", help="with --residual")
+    train.add_argument("--lagrangian", action="store_true", help="penalise info['cost'] adaptively")
+    train.add_argument("--param-spread", type=float, default=0.0)
+    train.add_argument("--reference", default="paper")
+    train.add_argument("--eval-every", type=int, default=10_000)
+    train.add_argument("--checkpoint-every", type=int, default=50_000,
+                       help="checkpoint every this many agent steps (0: only at the end and on Ctrl-C)")
+    train.add_argument("--resume", action="store_true",
+                       help="continue this same run from its last checkpoint (an error if there is none)")
+    train.add_argument("--overwrite", action="store_true", help="replace the run a folder holds")
+    train.add_argument("--seeds", default=None, help="several seeds, e.g. 0-9: one folder each")
+    train.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial",
+                       help="with --seeds: run the seeds in parallel")  # fmt: skip
+    train.add_argument("--jobs", type=int, default=None)
+    train.add_argument("--address", default=None, help="an existing Ray cluster")
+    train.add_argument("--progress", action="store_true", help="SB3's progress bar")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -274,26 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     sweep.add_argument("--address", default=None, help="an existing Ray cluster, host:port")
     sweep.add_argument("--out", default="sweeps/sweep")
     sweep.add_argument("--resume", action="store_true", help="run only the chunks not yet written")
-    train = sub.add_parser("train", help="train an RL baseline (PPO, SAC, TD3)")
-    train.add_argument("algo", help="PPO, SAC or TD3")
-    train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
-    train.add_argument("--timesteps", type=int, default=200_000, help="agent steps")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--out", default=None, help="output folder (default results/rl/ALGO-ENV-sSEED)")
-    train.add_argument("--action-repeat", type=int, default=10, help="plant steps per agent step")
-    train.add_argument("--residual", default=None, help="learn a residual over this controller")
-    train.add_argument("--shield", type=float, default=None, metavar="XI", help="with --residual")
-    train.add_argument("--lagrangian", action="store_true", help="penalise info['cost'] adaptively")
-    train.add_argument("--param-spread", type=float, default=0.0)
-    train.add_argument("--reference", default="paper")
-    train.add_argument("--eval-every", type=int, default=10_000)
-    train.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
-    train.add_argument("--seeds", default=None, help="several seeds, e.g. 0-9: one folder each")
-    train.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial",
-                       help="with --seeds: run the seeds in parallel")  # fmt: skip
-    train.add_argument("--jobs", type=int, default=None)
-    train.add_argument("--address", default=None, help="an existing Ray cluster")
-    train.add_argument("--progress", action="store_true", help="SB3's progress bar")
+    _add_train_parser(sub)
     args = parser.parse_args(argv)
     if args.command == "train":
         return _train(args)

@@ -1,25 +1,42 @@
-"""RL baselines (stable-baselines3) on the nsmooth envs, and trained agents as ``predict`` policies.
+"""Training: PPO, SAC or TD3 (stable-baselines3) on the nsmooth envs.
 
-``train(TrainConfig(...))`` trains PPO, SAC or TD3 on any registered id through SB3's vector
-envs, with the wrapper stack of :mod:`agents.wrappers` (optional residual over a controller and
-funnel shield, action repeat, optional Lagrangian cost penalty, actions rescaled to [−1, 1]),
-observation normalisation (``VecNormalize``), periodic evaluation on the paper scenario with the
-funnel metrics (:func:`nsmooth_envs.evaluation.rollout`), checkpoints that resume, TensorBoard
-logs and SB3's progress bar. ``load_agent(dir)`` gives a :class:`TrainedAgent`: a policy on the
-raw 1 kHz env (it holds each action for ``action_repeat`` steps, normalises the observation with
-the training statistics and rescales the action), so ``nsmooth evaluate`` and ``nsmooth compare``
-run it beside the controllers.
+``train(TrainConfig(...))`` trains on any registered id through SB3's vector envs, with the
+wrapper stack of :mod:`agents.wrappers` (optional residual over a controller and funnel shield,
+action repeat, optional Lagrangian cost penalty, actions rescaled to [−1, 1]), observation
+normalisation (``VecNormalize``), periodic evaluation on the paper scenario with the funnel
+metrics (:func:`nsmooth_envs.evaluation.rollout`), checkpoints that resume, TensorBoard logs and
+SB3's progress bar. The configuration and the hyperparameters are :mod:`agents.config`; the
+trained agent's folder and its loader (no pickle) are :mod:`agents.trained`.
 
-Hyperparameters live in :data:`HYPERPARAMS`, one entry per algorithm (per plant where they
-differ), not in the code below.
+A run's folder ``out/``:
+
+* ``config.json``: written first; the folder now holds this run (another run refuses it unless
+  ``overwrite``);
+* ``curve.csv``: one row per evaluation, rewritten atomically; on resume cut back to the
+  checkpoint's step, so no row is ever duplicated;
+* ``checkpoints/step_<N>/``: every ``checkpoint_every`` agent steps, at the end and on Ctrl-C:
+  SB3's ``model.zip``, the replay buffer (off-policy), ``obs_stats.npz`` and ``run.json`` (the
+  run id, the step, the Lagrange multiplier, the wall time), each folder renamed into place
+  complete. ``resume`` continues the newest one of the same run (:attr:`TrainConfig.run_id`) and
+  refuses a missing checkpoint or another run's. SB3's checkpoint files are pickles: resume only
+  runs you made; evaluation never reads them;
+* ``agent.json``, ``policy.pth``, ``obs_stats.npz``: the trained agent (:func:`agents.trained.load_agent`);
+* ``tb/``: TensorBoard.
+
+Every file is written atomically (:mod:`nsmooth_envs.files`).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
+import os
+import secrets
+import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,96 +44,22 @@ import gymnasium as gym
 import numpy as np
 
 import controllers
-import nsmooth_envs
-from controllers.base import ArrayState, NominalPlant, StatefulPolicy
+from controllers.base import NominalPlant
 from nsmooth_envs.evaluation import rollout
-from nsmooth_envs.funnel import xi
+from nsmooth_envs.files import atomic_path, atomic_write_bytes, atomic_write_text, fsync_dir, write_json
 
+from .config import ALGOS, TrainConfig
+from .trained import ObsStats, TrainedAgent, load_agent, write_agent
 from .wrappers import ActionRepeat, LagrangianPenalty, ResidualAction
 
-__all__ = ["TrainConfig", "HYPERPARAMS", "train", "load_agent", "TrainedAgent", "make_train_env",
-           "make_vec_train_env"]
+__all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedAgent", "make_train_env",
+           "make_vec_train_env", "check_out", "latest_checkpoint", "save_checkpoint", "evaluate_agent"]
 
-ALGOS = ("PPO", "SAC", "TD3")
-
-HYPERPARAMS: dict[str, dict[str, Any]] = {
-    "PPO": {"n_envs": 8, "n_steps": 512, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4,
-            "gamma": 0.99, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0,
-            "policy_kwargs": {"net_arch": [64, 64]}},
-    "SAC": {"n_envs": 1, "learning_rate": 3e-4, "buffer_size": 200_000, "batch_size": 256,
-            "learning_starts": 2_000, "gamma": 0.99, "tau": 0.005, "train_freq": 1,
-            "policy_kwargs": {"net_arch": [128, 128]}},
-    "TD3": {"n_envs": 1, "learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 256,
-            "learning_starts": 2_000, "gamma": 0.99, "tau": 0.005, "train_freq": 1,
-            "action_noise_std": 0.1, "policy_kwargs": {"net_arch": [128, 128]}},
-}
-"""Per-algorithm SB3 settings (``n_envs``: parallel training envs; ``action_noise_std``: TD3's
-Gaussian exploration noise, in the [−1, 1] action units). The same for both plants."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """One training run.
-
-    :param algo: ``"PPO"``, ``"SAC"`` or ``"TD3"``
-    :param env_id: a registered id (``"BLFPendulum-v0"``)
-    :param timesteps: agent steps (each ``action_repeat`` plant steps)
-    :param seed: seed of the model and the training envs
-    :param out: output folder (model, normalisation statistics, config, curves, checkpoints, logs)
-    :param action_repeat: plant steps per agent step (10: 100 Hz on the 1 kHz plant)
-    :param normalize_obs: ``VecNormalize`` on observations
-    :param reference: training reference (``"paper"``, ``"multisine"``, ``"smooth_random"``)
-    :param param_spread: training plant randomization (``param_spread`` of the env)
-    :param episode_seconds: training episode length, s
-    :param residual: controller name the agent's torque is added to (``None``: plain RL)
-    :param residual_scale: bound of the residual torque as a fraction of the torque limit
-    :param shield_xi: with ``residual``: drop the residual while ξ exceeds this
-    :param lagrangian: penalise ``info["cost"]`` with a multiplier adapted to ``cost_limit``
-    :param cost_limit: allowed mean cost per agent step (Lagrangian)
-    :param lagrangian_lr: multiplier step per rollout / evaluation
-    :param eval_every: evaluate on the paper scenario every this many agent steps (0: never)
-    :param checkpoint_every: save a checkpoint every this many agent steps (0: never)
-    :param hyperparams: overrides of :data:`HYPERPARAMS` for this run
-    :param progress_bar: SB3's progress bar (needs ``tqdm`` and ``rich``)
-    :param tensorboard: write TensorBoard logs (needs ``tensorboard``)
-    """
-
-    algo: str
-    env_id: str = "BLFPendulum-v0"
-    timesteps: int = 200_000
-    seed: int = 0
-    out: str = "results/rl/run"
-    action_repeat: int = 10
-    normalize_obs: bool = True
-    reference: str = "paper"
-    param_spread: float = 0.0
-    episode_seconds: float = 10.0
-    residual: str | None = None
-    residual_scale: float = 0.2
-    shield_xi: float | None = None
-    lagrangian: bool = False
-    cost_limit: float = 0.0
-    lagrangian_lr: float = 0.05
-    eval_every: int = 10_000
-    checkpoint_every: int = 50_000
-    hyperparams: dict[str, Any] = field(default_factory=dict)
-    progress_bar: bool = False
-    tensorboard: bool = True
-
-    def __post_init__(self) -> None:
-        if self.algo not in ALGOS:
-            raise ValueError(f"unknown algorithm {self.algo!r}; available: {', '.join(ALGOS)}")
-        if self.env_id not in nsmooth_envs.ENV_IDS:
-            raise ValueError(f"unknown env id {self.env_id!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}")
-        if self.timesteps < 1 or self.action_repeat < 1:
-            raise ValueError("timesteps and action_repeat must be >= 1")
-        if self.residual is not None and self.residual not in controllers.available():
-            raise ValueError(f"unknown residual controller {self.residual!r}; available: "
-                             f"{', '.join(controllers.available())}")  # fmt: skip
-
-    @property
-    def settings(self) -> dict[str, Any]:
-        return {**HYPERPARAMS[self.algo], **self.hyperparams}
+RUN_FILES = ("config.json", "agent.json", "curve.csv", "policy.pth", "obs_stats.npz", "checkpoints", "tb",
+             "model.zip", "vecnormalize.pkl")  # fmt: skip
+"""What a run writes (and the older format's files): a folder holding any of them holds a run."""
+CURVE_HEADER = ("timesteps,wall_s,violation_fraction,violation_fraction_ss,rms_e_ss_1,rms_e_ss_2,failed,"
+                "lagrange")  # fmt: skip
 
 
 def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
@@ -153,67 +96,7 @@ def make_vec_train_env(config: TrainConfig, n_envs: int) -> Any:
     return make_vec_env(lambda: make_train_env(config), n_envs=n_envs, seed=config.seed)
 
 
-class _AgentState(ArrayState):
-    ARRAYS = ("action", "count")
-
-    def __init__(self, n: int) -> None:
-        self.action = np.zeros((n, 2))
-        self.count = np.zeros(n, dtype=np.int64)
-
-
-class TrainedAgent(StatefulPolicy):
-    """A trained SB3 model as a policy on the raw env (plant rate), like the controllers.
-
-    :param model: the SB3 model
-    :param config: its :class:`TrainConfig`
-    :param plant: the env's nominal plant
-    :param obs_stats: ``(mean, var, clip, epsilon)`` of the training ``VecNormalize`` or ``None``
-    """
-
-    def __init__(self, model: Any, config: TrainConfig, plant: NominalPlant,
-                 obs_stats: tuple | None = None, name: str | None = None) -> None:  # fmt: skip
-        super().__init__(plant, name or f"{config.algo}-s{config.seed}")
-        self.model, self.config, self.obs_stats = model, config, obs_stats
-        self.control_rate_hz = 1.0 / (plant.dt * config.action_repeat)
-        self.residual = controllers.make(config.residual, plant) if config.residual else None
-        u_max = plant.torque_limit
-        self._scale = config.residual_scale * u_max if self.residual is not None else u_max
-        names = plant.obs_names  # e, upper, lower per joint: the shield's ξ from the observation
-        self._funnel_cols = [[names.index(f"{f}_{i}") for i in range(2)] for f in ("e", "upper", "lower")]
-
-    def initial_state(self, n: int) -> ArrayState:
-        return _AgentState(n)
-
-    def save(self, path: Any, state: Any = None) -> Any:
-        raise TypeError(f"{self.name}: a trained agent is its training folder; load it with "
-                        "agents.train.load_agent(folder)")  # fmt: skip
-
-    def _normalise(self, obs: np.ndarray) -> np.ndarray:
-        if self.obs_stats is None:
-            return obs
-        mean, var, clip, eps = self.obs_stats
-        return np.clip((obs - mean) / np.sqrt(var + eps), -clip, clip)
-
-    def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
-        state.count[reset] = 0
-        due = state.count % self.config.action_repeat == 0
-        if due.any():
-            action, _ = self.model.predict(self._normalise(obs[due]).astype(np.float32), deterministic=True)
-            state.action[due] = np.clip(np.asarray(action, np.float64).reshape(-1, 2), -1.0, 1.0)
-        state.count += 1
-        torque = state.action * self._scale
-        if self.residual is not None:
-            base, _ = self.residual.predict(obs, episode_start=reset)
-            residual = torque
-            if self.config.shield_xi is not None:
-                e, upper, lower = (obs[:, c] for c in self._funnel_cols)
-                ratio = xi(e, upper, lower)
-                residual = np.where(ratio.max(axis=1, keepdims=True) > self.config.shield_xi, 0.0, residual)
-            torque = base + residual
-        return np.clip(torque, -self.plant.torque_limit, self.plant.torque_limit)
-
-
-def _sb3():
+def _sb3() -> Any:
     try:
         import stable_baselines3 as sb3
     except ImportError as exc:  # pragma: no cover - the rl extra is missing
@@ -223,6 +106,8 @@ def _sb3():
 
 def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
     sb3 = _sb3()
+    import torch
+
     settings = dict(config.settings)
     settings.pop("n_envs", None)
     noise_std = settings.pop("action_noise_std", None)
@@ -230,17 +115,12 @@ def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
         from stable_baselines3.common.noise import NormalActionNoise
 
         settings["action_noise"] = NormalActionNoise(np.zeros(2), noise_std * np.ones(2))
+    policy_kwargs = dict(settings.pop("policy_kwargs", {}))
+    if isinstance(policy_kwargs.get("activation_fn"), str):  # the YAML names it
+        policy_kwargs["activation_fn"] = getattr(torch.nn, policy_kwargs["activation_fn"])
     cls = getattr(sb3, config.algo)
     return cls("MlpPolicy", venv, seed=config.seed, verbose=0, tensorboard_log=log_dir, device="cpu",
-               **settings)  # fmt: skip
-
-
-def _obs_stats(venv: Any) -> tuple | None:
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    if isinstance(venv, VecNormalize):
-        return (venv.obs_rms.mean.copy(), venv.obs_rms.var.copy(), venv.clip_obs, venv.epsilon)
-    return None
+               policy_kwargs=policy_kwargs, **settings)  # fmt: skip
 
 
 def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0) -> dict[str, float]:
@@ -253,124 +133,276 @@ def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0) -> dict[str,
             "failed": bool(m["failed"][0]), "seconds": float(m["seconds"][0])}  # fmt: skip
 
 
-def train(config: TrainConfig, resume: bool = False) -> TrainedAgent:
-    """Train (or resume) one run; writes ``out/``: ``model.zip``, ``vecnormalize.pkl``,
-    ``agent.json`` (config + final metrics), ``curve.csv`` (evaluations), ``checkpoints/``,
-    ``tb/`` (TensorBoard). Returns the trained agent."""
-    sb3 = _sb3()
-    import torch
+@dataclass
+class RunState:
+    """Where a run is: agent steps done, the Lagrange multiplier, wall seconds trained so far."""
 
-    # Small MLPs gain nothing from intra-op threads; on a shared 2-core machine they only contend
-    # with the env and with other runs.
-    torch.set_num_threads(1)
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    step: int = 0
+    lam: float = 0.0
+    wall_s: float = 0.0
+
+
+def _checkpoints(out: Path) -> list[Path]:
+    found = [p for p in (out / "checkpoints").glob("step_*") if p.is_dir() and p.name[5:].isdigit()]
+    return sorted(found, key=lambda p: int(p.name[5:]))
+
+
+def latest_checkpoint(out: str | Path) -> Path | None:
+    """The newest complete checkpoint folder under ``out/checkpoints`` (``None``: there is none)."""
+    found = _checkpoints(Path(out))
+    return found[-1] if found else None
+
+
+def _read_run(checkpoint: Path) -> dict[str, Any]:
+    path = checkpoint / "run.json"
+    try:
+        run = json.loads(path.read_text())
+        ok = isinstance(run, dict) and isinstance(run.get("step"), int) and isinstance(run.get("run_id"), str)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"{path}: not readable ({type(exc).__name__}: {exc})") from None
+    if not ok or not isinstance(run.get("config"), dict):
+        raise ValueError(f"{path}: not a checkpoint's run record (run_id, step, config)")
+    return run
+
+
+def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False) -> Path | None:
+    """Check that training ``config`` into ``config.out`` is allowed; writes nothing.
+
+    :return: the checkpoint to resume (``resume``), else ``None``
+    :raises FileExistsError: the folder holds a run and neither ``resume`` nor ``overwrite``
+    :raises FileNotFoundError: ``resume`` without a checkpoint
+    :raises ValueError: ``resume`` from another run's checkpoint, or past ``timesteps``
+    """
+    out = Path(config.out)
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other")
+    if not resume:
+        present = [name for name in RUN_FILES if (out / name).exists()]
+        if present and not overwrite:
+            raise FileExistsError(f"{out} holds a run ({', '.join(present)}): resume it, overwrite it "
+                                  "(--resume / --overwrite) or train into another folder")  # fmt: skip
+        return None
+    checkpoint = latest_checkpoint(out)
+    if checkpoint is None:
+        raise FileNotFoundError(f"{out / 'checkpoints'}: no checkpoint to resume; train without --resume")
+    run = _read_run(checkpoint)
+    if run["run_id"] != config.run_id:
+        differing = ", ".join(config.differences(run["config"])) or "hyperparameter settings"
+        raise ValueError(f"{checkpoint / 'run.json'}: a checkpoint of another run (differing: {differing}); "
+                         "resume with that run's settings, or --overwrite / another folder")  # fmt: skip
+    if int(run["step"]) > config.timesteps:
+        raise ValueError(f"{checkpoint}: the run is at step {run['step']}, past timesteps={config.timesteps}")
+    return checkpoint
+
+
+def save_checkpoint(model: Any, out: str | Path, config: TrainConfig, state: RunState) -> Path:
+    """Write ``out/checkpoints/step_<N>/`` (a temporary folder renamed into place complete)."""
+    root = Path(out) / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{state.step}"
+    if final.is_dir():  # this step is saved already (the last periodic checkpoint, then the end)
+        return final
+    tmp = root / f".partial-step_{state.step}-{secrets.token_hex(4)}"
+    tmp.mkdir()  # (mkdtemp would make it 0700)
+    try:
+        with atomic_path(tmp / "model.zip") as path:
+            model.save(path)
+        if getattr(model, "replay_buffer", None) is not None:
+            with atomic_path(tmp / "replay_buffer.pkl") as path:
+                model.save_replay_buffer(path)
+        venv = model.get_vec_normalize_env()
+        if venv is not None:
+            atomic_write_bytes(tmp / "obs_stats.npz", ObsStats.from_vec_normalize(venv).to_bytes())
+        write_json(tmp / "run.json", {"run_id": config.run_id, "step": state.step, "lam": state.lam,
+                                      "wall_s": state.wall_s, "config": asdict(config)})  # fmt: skip
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    fsync_dir(root)
+    return final
+
+
+def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | None) -> tuple[Any, RunState]:
     from stable_baselines3.common.vec_env import VecNormalize
 
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(asdict(config), indent=1))
-    n_envs = int(config.settings.get("n_envs", 1))
-    venv = make_vec_train_env(config, n_envs)
-    checkpoints = sorted((out / "checkpoints").glob("model_*_steps.zip"),
-                         key=lambda p: int(p.stem.split("_")[-2]))  # fmt: skip
-    last = checkpoints[-1].stem.split("_")[-2] if resume and checkpoints else None
+    run = _read_run(checkpoint)
     if config.normalize_obs:
-        stats = out / "checkpoints" / f"model_vecnormalize_{last}_steps.pkl"
-        if last is not None and stats.exists():
-            venv = VecNormalize.load(str(stats), venv)
-        else:
-            venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
-    log_dir = None
-    if config.tensorboard:
-        try:
-            import tensorboard  # noqa: F401
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
+        if not (checkpoint / "obs_stats.npz").is_file():
+            raise FileNotFoundError(f"{checkpoint / 'obs_stats.npz'}: missing (the run normalises "
+                                    "observations)")  # fmt: skip
+        ObsStats.read(checkpoint / "obs_stats.npz", size=venv.observation_space.shape[0]).apply_to(venv)
+    model = getattr(_sb3(), config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
+                                              tensorboard_log=log_dir)  # fmt: skip
+    if model.num_timesteps != int(run["step"]):
+        raise ValueError(f"{checkpoint}: model.zip is at step {model.num_timesteps}, run.json says "
+                         f"{run['step']}")  # fmt: skip
+    buffer = checkpoint / "replay_buffer.pkl"
+    if buffer.exists() and hasattr(model, "load_replay_buffer"):
+        model.load_replay_buffer(buffer)
+    return model, RunState(int(run["step"]), float(run.get("lam", 0.0)), float(run.get("wall_s", 0.0)))
 
-            log_dir = str(out / "tb")
-        except ImportError:
-            log_dir = None
-    if resume and checkpoints:
-        model = getattr(sb3, config.algo).load(checkpoints[-1], env=venv, device="cpu",
-                                               tensorboard_log=log_dir)  # fmt: skip
-        buffer = checkpoints[-1].with_name(f"model_replay_buffer_{last}_steps.pkl")
-        if buffer.exists() and hasattr(model, "load_replay_buffer"):
-            model.load_replay_buffer(buffer)
-    else:
-        model = _build_model(config, venv, log_dir)
-    plant = NominalPlant.from_env(gym.make(config.env_id))
-    curve_path = out / "curve.csv"
-    if not (resume and curve_path.exists()):
-        curve_path.write_text("timesteps,wall_s,violation_fraction,violation_fraction_ss,rms_e_ss_1,"
-                              "rms_e_ss_2,failed,lagrange\n")  # fmt: skip
-    started = time.perf_counter()
 
-    class Evaluate(BaseCallback):
-        """Paper-scenario funnel metrics every ``eval_every`` steps; Lagrange multiplier update."""
+class Curve:
+    """``curve.csv``: the evaluations, rewritten atomically on every row.
 
+    :param upto: resuming at this step: keep the rows up to it (a fresh run: ``None``, no rows)
+    """
+
+    def __init__(self, path: Path, upto: int | None = None) -> None:
+        self.path, self.lines = path, [CURVE_HEADER]
+        if upto is not None and path.exists():
+            old = path.read_text().splitlines()
+            if old and old[0] != CURVE_HEADER:
+                raise ValueError(f"{path}: not a curve of this trainer (header {old[0]!r})")
+            try:
+                self.lines += [line for line in old[1:] if line and int(line.split(",")[0]) <= upto]
+            except ValueError:
+                raise ValueError(f"{path}: a row without an integer step") from None
+        self._write()
+
+    def add(self, row: Sequence[Any]) -> None:
+        """Append one evaluation row."""
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="").writerow(row)
+        self.lines.append(buf.getvalue())
+        self._write()
+
+    def steps(self) -> list[int]:
+        """The step of each row."""
+        return [int(line.split(",")[0]) for line in self.lines[1:]]
+
+    def _write(self) -> None:
+        atomic_write_text(self.path, "\n".join(self.lines) + "\n")
+
+
+def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, curve: Curve,
+                       start: RunState) -> Any:  # fmt: skip
+    """The SB3 callback of ``model``'s run: Lagrange multiplier, evaluations into ``curve``,
+    checkpoints; its ``state()`` is where the run is (for the checkpoint of an interrupt)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Progress(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
-            self.lam, self.last = 0.0, -1
+            self.lam, self.t0 = start.lam, time.perf_counter()
+            self.eval_bucket = start.step // config.eval_every if config.eval_every and start.step else -1
+            every = config.checkpoint_every
+            self.ckpt_bucket = start.step // every if every else 0
+
+        def state(self) -> RunState:
+            return RunState(model.num_timesteps, self.lam, start.wall_s + time.perf_counter() - self.t0)
+
+        def _on_training_start(self) -> None:
+            if config.lagrangian:
+                self.training_env.env_method("set_wrapper_attr", "lam", self.lam)
 
         def _on_step(self) -> bool:
+            n = self.num_timesteps
             if config.lagrangian:
                 costs = [info.get("cost", 0.0) for info in self.locals.get("infos", [])]
                 if costs:
                     excess = np.mean(costs) - config.cost_limit
                     self.lam = max(0.0, self.lam + config.lagrangian_lr * 1e-3 * excess)
                     self.training_env.env_method("set_wrapper_attr", "lam", self.lam)
-            due = config.eval_every and self.num_timesteps // config.eval_every != self.last
-            if due:
-                self.last = self.num_timesteps // config.eval_every
-                agent = TrainedAgent(self.model, config, plant, _obs_stats(self.training_env))
+            if config.eval_every and n // config.eval_every != self.eval_bucket:
+                self.eval_bucket = n // config.eval_every
+                agent = TrainedAgent(model, config, plant, _stats(model))
                 m = evaluate_agent(agent, config.env_id)
                 for k, v in m.items():
                     self.logger.record(f"funnel/{k}", float(v))
-                with curve_path.open("a") as f:
-                    csv.writer(f).writerow([self.num_timesteps, round(time.perf_counter() - started, 2),
-                                            m["violation_fraction"], m["violation_fraction_ss"],
-                                            m["rms_e_ss_1"], m["rms_e_ss_2"], m["failed"], self.lam])
+                curve.add([n, round(self.state().wall_s, 2), m["violation_fraction"],
+                           m["violation_fraction_ss"], m["rms_e_ss_1"], m["rms_e_ss_2"], m["failed"],
+                           self.lam])  # fmt: skip
+            if config.checkpoint_every and n // config.checkpoint_every != self.ckpt_bucket:
+                self.ckpt_bucket = n // config.checkpoint_every
+                save_checkpoint(model, config.out, config, self.state())
             return True
 
-    callbacks = [Evaluate()]
-    if config.checkpoint_every:
-        every = max(config.checkpoint_every // n_envs, 1)
-        callbacks.append(CheckpointCallback(every, str(out / "checkpoints"), name_prefix="model",
-                                            save_replay_buffer=True,
-                                            save_vecnormalize=config.normalize_obs))  # fmt: skip
-    remaining = config.timesteps - (model.num_timesteps if resume and checkpoints else 0)
-    if remaining > 0:
-        model.learn(remaining, callback=CallbackList(callbacks), progress_bar=config.progress_bar,
-                    reset_num_timesteps=not (resume and checkpoints), tb_log_name=config.algo)  # fmt: skip
-    model.save(out / "model.zip")
-    if isinstance(venv, VecNormalize):
-        venv.save(str(out / "vecnormalize.pkl"))
-    agent = TrainedAgent(model, config, plant, _obs_stats(venv))
+    return Progress()
+
+
+def _stats(model: Any) -> ObsStats | None:
+    venv = model.get_vec_normalize_env()
+    return ObsStats.from_vec_normalize(venv) if venv is not None else None
+
+
+def _log_dir(config: TrainConfig) -> str | None:
+    if not config.tensorboard:
+        return None
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        return None
+    return str(Path(config.out) / "tb")
+
+
+def _start(config: TrainConfig, checkpoint: Path | None, overwrite: bool) -> tuple[Any, RunState]:
+    """Prepare the folder and the model: a fresh one, or the checkpoint's."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    out = Path(config.out)
+    if overwrite:
+        for name in RUN_FILES:
+            target = out / name
+            if target.is_dir():
+                shutil.rmtree(target)
+            else:
+                target.unlink(missing_ok=True)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    for partial in (out / "checkpoints").glob(".partial-*"):  # an interrupted checkpoint write
+        shutil.rmtree(partial, ignore_errors=True)
+    write_json(out / "config.json", asdict(config))
+    venv = make_vec_train_env(config, int(config.settings.get("n_envs", 1)))
+    if checkpoint is not None:
+        return _resume(config, checkpoint, venv, _log_dir(config))
+    if config.normalize_obs:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
+    return _build_model(config, venv, _log_dir(config)), RunState()
+
+
+def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
+          callbacks: Sequence[Any] = ()) -> TrainedAgent:  # fmt: skip
+    """Train one run into ``config.out`` (see the module docstring) and return the trained agent.
+
+    :param resume: continue the newest checkpoint of this same run (an error if there is none)
+    :param overwrite: replace the run the folder holds (without it, such a folder is refused)
+    :param callbacks: more SB3 callbacks, called after the run's own on every step
+    :raises KeyboardInterrupt: after saving a checkpoint (``resume`` continues from it)
+    """
+    checkpoint = check_out(config, resume, overwrite)
+    _sb3()
+    import torch
+
+    # Small MLPs gain nothing from intra-op threads; on a shared 2-core machine they only contend
+    # with the env and with other runs.
+    torch.set_num_threads(1)
+    from stable_baselines3.common.callbacks import CallbackList
+
+    model, start = _start(config, checkpoint, overwrite)
+    plant = NominalPlant.from_env(gym.make(config.env_id))
+    curve = Curve(Path(config.out) / "curve.csv", upto=start.step if checkpoint is not None else None)
+    progress = _progress_callback(model, config, plant, curve, start)
+    try:
+        if config.timesteps > start.step:
+            model.learn(config.timesteps - start.step, callback=CallbackList([progress, *callbacks]),
+                        progress_bar=config.progress_bar, reset_num_timesteps=checkpoint is None,
+                        tb_log_name=config.algo)  # fmt: skip
+    except KeyboardInterrupt:
+        save_checkpoint(model, config.out, config, progress.state())
+        raise
+    state = progress.state()
+    save_checkpoint(model, config.out, config, state)
+    stats = _stats(model)
+    agent = TrainedAgent(model, config, plant, stats)
     final = evaluate_agent(agent, config.env_id)
-    summary = {"config": asdict(config), "final": final, "train_seconds": time.perf_counter() - started}
-    (out / "agent.json").write_text(json.dumps(summary, indent=1))
+    write_agent(config.out, model.policy, config, stats,
+                {"final": final, "train_seconds": state.wall_s, "steps_done": model.num_timesteps})
     return agent
 
 
-def train_run(config: TrainConfig) -> dict[str, Any]:
+def train_run(config: TrainConfig, resume: bool = False, overwrite: bool = False) -> dict[str, Any]:
     """Train one run and return its ``agent.json`` summary (picklable: for joblib / Ray workers)."""
-    train(config)
+    train(config, resume=resume, overwrite=overwrite)
     return json.loads((Path(config.out) / "agent.json").read_text())
-
-
-def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
-    """The agent :func:`train` wrote to ``path`` (a folder with ``agent.json`` / ``config.json``)."""
-    sb3 = _sb3()
-    import torch
-
-    torch.set_num_threads(1)  # one small MLP forward pass per call: threads only add overhead
-    path = Path(path)
-    meta = json.loads((path / "config.json").read_text())
-    config = TrainConfig(**meta)
-    model = getattr(sb3, config.algo).load(path / "model.zip", device="cpu")
-    stats = None
-    if config.normalize_obs and (path / "vecnormalize.pkl").exists():
-        import pickle
-
-        with (path / "vecnormalize.pkl").open("rb") as f:
-            stats = _obs_stats(pickle.load(f))
-    plant = NominalPlant.from_env(env if env is not None else gym.make(config.env_id))
-    return TrainedAgent(model, config, plant, stats, name=f"{config.algo}-s{config.seed}")

@@ -5,8 +5,10 @@
 Budget (2-core machine, one run at a time, ≤ 15 min per algorithm for its three seeds): PPO
 300 k agent steps (3 M plant steps at 100 Hz, ~3–4 min a seed), SAC and TD3 10 k each (0.1 M
 plant steps; one gradient step per agent step makes them ~25× slower per step than PPO), plus
-one residual TD3 over BLF-CESN-WO (seed 0, 10 k). Each run writes its folder (``model.zip``,
-``vecnormalize.pkl``, ``config.json``, ``agent.json``, ``curve.csv``); this script then writes
+one residual TD3 over BLF-CESN-WO (seed 0, 10 k). Each run writes its folder (``policy.pth``,
+``obs_stats.npz``, ``config.json``, ``agent.json``, ``curve.csv``, and ``checkpoints/`` that git
+ignores; see :mod:`agents.train`; an existing run's folder is refused unless ``--overwrite``); this
+script then writes
 ``curves.png`` (paper-scenario violation fraction after 2 s vs. steps, per algorithm and seed),
 ``summary.md`` and
 ``summary.json`` (final metrics, best seed and mean over seeds), and the wall time of each run.
@@ -33,6 +35,7 @@ def main() -> None:
     parser.add_argument("--budget-scale", type=float, default=1.0)
     parser.add_argument("--algos", default="PPO,SAC,TD3")
     parser.add_argument("--no-residual", action="store_true")
+    parser.add_argument("--overwrite", action="store_true", help="replace runs already in --out")
     args = parser.parse_args()
     out = Path(args.out)
     runs = [(algo, int(s), None) for algo in args.algos.split(",") for s in args.seeds.split(",")]
@@ -46,7 +49,7 @@ def main() -> None:
                              eval_every=max(int(BUDGET[algo] * args.budget_scale) // 10, 1),
                              checkpoint_every=0, tensorboard=False)  # fmt: skip
         start = time.perf_counter()
-        train(config)
+        train(config, overwrite=args.overwrite)
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
     summarise(out)
 

@@ -1,8 +1,18 @@
-"""RL baselines: wrappers, a smoke training of each algorithm (save, load, evaluate), resume."""
+"""RL baselines: wrappers, a smoke training of each algorithm (save, load, evaluate), resume;
+the agent folder loads without unpickling, checkpoints belong to one run, writes are atomic."""
 
 from __future__ import annotations
 
+import base64
+import dataclasses
 import json
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -16,8 +26,9 @@ from agents.wrappers import ActionRepeat, LagrangianPenalty, ResidualAction  # n
 from nsmooth_envs.evaluation import rollout  # noqa: E402
 
 FAST = {"PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
-        "SAC": {"learning_starts": 50, "batch_size": 32},
-        "TD3": {"learning_starts": 50, "batch_size": 32}}
+        "SAC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000},
+        "TD3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000}}
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_action_repeat_averages_reward_and_sums_cost():
@@ -109,7 +120,7 @@ def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     config = TrainConfig(algo=algo, timesteps=200, out=str(tmp_path / algo), eval_every=100,
                          checkpoint_every=100, hyperparams=FAST[algo], episode_seconds=1.0)  # fmt: skip
     trained = train(config)
-    assert (tmp_path / algo / "model.zip").exists() and (tmp_path / algo / "vecnormalize.pkl").exists()
+    assert (tmp_path / algo / "policy.pth").exists() and (tmp_path / algo / "obs_stats.npz").exists()
     curve = (tmp_path / algo / "curve.csv").read_text().splitlines()
     assert len(curve) >= 2  # header + at least one evaluation
     agent = load_agent(tmp_path / algo)
@@ -158,9 +169,11 @@ def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, caps
             "--out", str(tmp_path / "sac")]
     assert main(argv) == 0
     for seed in (0, 1):
-        assert (tmp_path / "sac" / f"s{seed}" / "model.zip").exists()
+        assert (tmp_path / "sac" / f"s{seed}" / "policy.pth").exists()
     summary = (tmp_path / "sac" / "summary.md").read_text()
     assert summary.count("\n") == 4  # header, rule, two seeds
+    assert main(argv) == 2 and "holds a run" in capsys.readouterr().err  # never overwritten silently
+    assert (tmp_path / "sac" / "summary.md").read_text() == summary
 
 
 @pytest.mark.parametrize("overrides", [
@@ -196,3 +209,324 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
                 else:
                     assert np.array_equal(a[key], b[key]), key
     assert episodes >= 3  # the comparison crossed episode ends (and same-step resets)
+
+
+# --- hyperparameters (rl-zoo3 YAML) and the module split -------------------------------------------
+
+TODAYS_HYPERPARAMS = {  # the dict agents/train.py held before the YAML files
+    "PPO": {"n_envs": 8, "n_steps": 512, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4,
+            "gamma": 0.99, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0,
+            "policy_kwargs": {"net_arch": [64, 64]}},
+    "SAC": {"n_envs": 1, "learning_rate": 3e-4, "buffer_size": 200_000, "batch_size": 256,
+            "learning_starts": 2_000, "gamma": 0.99, "tau": 0.005, "train_freq": 1,
+            "policy_kwargs": {"net_arch": [128, 128]}},
+    "TD3": {"n_envs": 1, "learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 256,
+            "learning_starts": 2_000, "gamma": 0.99, "tau": 0.005, "train_freq": 1,
+            "action_noise_std": 0.1, "policy_kwargs": {"net_arch": [128, 128]}},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+def test_yaml_hyperparameters_give_the_settings_of_the_former_dict(env_id):
+    from agents.config import HYPERPARAMS, hyperparams
+
+    for algo, expected in TODAYS_HYPERPARAMS.items():
+        config = TrainConfig(algo=algo, env_id=env_id)
+        assert config.settings == expected == hyperparams(algo, env_id) == HYPERPARAMS[algo][env_id]
+        assert config.timesteps == 200_000  # the YAML's n_timesteps
+        assert type(config.settings["learning_rate"]) is float  # !!float: not the string "3e-4"
+    override = TrainConfig(algo="SAC", env_id=env_id, hyperparams={"batch_size": 7})
+    assert override.settings["batch_size"] == 7 and hyperparams("SAC", env_id)["batch_size"] == 256
+
+
+def test_policy_kwargs_strings_are_parsed_without_eval():
+    from agents.config import parse_policy_kwargs
+
+    assert parse_policy_kwargs("dict(net_arch=dict(pi=[64], vf=[32]), activation_fn=nn.ReLU)") == {
+        "net_arch": {"pi": [64], "vf": [32]}, "activation_fn": "ReLU"}  # fmt: skip
+    bad_ones = ['__import__("os").system("true")', "dict(net_arch=open('x'))",
+                "dict(activation_fn=os.system)"]
+    for bad in bad_ones:
+        with pytest.raises(ValueError, match="policy_kwargs"):
+            parse_policy_kwargs(bad)
+
+
+def test_unknown_env_id_is_rejected_by_the_registry_check():
+    with pytest.raises(ValueError, match="unknown env id 'BLFCartpole-v0'; available: BLFPendulum-v0"):
+        TrainConfig(algo="PPO", env_id="BLFCartpole-v0")
+
+
+def test_the_agent_loader_imports_no_training_code():
+    code = ("import sys, agents.trained, agents.config; "
+            "bad = [m for m in ('agents.train', 'stable_baselines3', 'torch') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    import agents.train
+
+    assert agents.train.load_agent.__module__ == "agents.trained"  # re-exported for old callers
+    assert agents.train.TrainConfig.__module__ == "agents.config"
+
+
+# --- the agent folder: plain files only, nothing executed ------------------------------------------
+
+
+class _Payload:
+    """A pickle that runs code when it is loaded: it writes ``marker``."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.marker!r}, 'w').write('code ran')",))
+
+
+def _plant_pickles(folder: Path, marker: Path) -> None:
+    """An old-format agent folder whose ``vecnormalize.pkl`` and ``model.zip`` carry the payload."""
+    folder.mkdir(parents=True)
+    config = dataclasses.asdict(TrainConfig(algo="PPO", out=str(folder)))
+    (folder / "config.json").write_text(json.dumps(config))
+    (folder / "agent.json").write_text(json.dumps({"config": config, "final": {}}))
+    boom = pickle.dumps(_Payload(marker))
+    (folder / "vecnormalize.pkl").write_bytes(boom)
+    serialized = {":type:": "<class 'type'>", ":serialized:": base64.b64encode(boom).decode()}
+    with zipfile.ZipFile(folder / "model.zip", "w") as z:  # SB3's layout: cloudpickled "data" items
+        z.writestr("data", json.dumps({"policy_class": serialized, "observation_space": serialized,
+                                       "action_space": serialized}))  # fmt: skip
+        z.writestr("policy.pth", boom)
+        z.writestr("pytorch_variables.pth", boom)
+        z.writestr("_stable_baselines3_version", "2.3.0")
+
+
+def test_loading_a_planted_pickle_folder_runs_no_code(tmp_path):
+    marker = tmp_path / "marker"
+    _plant_pickles(tmp_path / "planted", marker)
+    try:
+        load_agent(tmp_path / "planted")
+    except Exception as exc:  # checked below, after the marker
+        error = exc
+    else:
+        error = None
+    assert not marker.exists(), "loading the folder ran the planted code"
+    assert isinstance(error, ValueError) and "agent.json" in str(error) and "old pickle format" in str(error)
+    from agents.cli import main
+
+    assert main(["evaluate", str(tmp_path / "planted"), "--env", "BLFPendulum-v0"]) == 1  # its row: the error
+    assert not marker.exists()
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    """One tiny trained PPO agent (folder, agent) to copy and damage."""
+    out = tmp_path_factory.mktemp("ppo") / "run"
+    config = TrainConfig(algo="PPO", timesteps=128, out=str(out), eval_every=0, checkpoint_every=0,
+                         hyperparams=FAST["PPO"], episode_seconds=1.0, tensorboard=False)  # fmt: skip
+    return out, train(config)
+
+
+def _copy(ppo_run, tmp_path) -> Path:
+    folder = tmp_path / "agent"
+    shutil.copytree(ppo_run[0], folder, ignore=shutil.ignore_patterns("checkpoints"))
+    return folder
+
+
+def _rehash(folder: Path, name: str) -> None:
+    """Make agent.json list ``name``'s new content (so the checks below are not just the hash)."""
+    import hashlib
+
+    meta = json.loads((folder / "agent.json").read_text())
+    meta["files"][name] = hashlib.sha256((folder / name).read_bytes()).hexdigest()
+    (folder / "agent.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+def test_pickled_payloads_in_the_new_files_are_refused_unrun(ppo_run, tmp_path):
+    import torch
+
+    from agents.trained import AgentFileError
+
+    marker = tmp_path / "marker"
+    folder = _copy(ppo_run, tmp_path)
+    good = (folder / "policy.pth").read_bytes()
+    for payload in (pickle.dumps({"w": _Payload(marker)}), None):
+        if payload is None:  # the torch zip format with a payload among the tensors
+            torch.save({"w": _Payload(marker)}, folder / "policy.pth")
+        else:
+            (folder / "policy.pth").write_bytes(payload)
+        _rehash(folder, "policy.pth")
+        with pytest.raises(AgentFileError, match="policy.pth: not a tensors-only state dict"):
+            load_agent(folder)
+    (folder / "policy.pth").write_bytes(good)
+    _rehash(folder, "policy.pth")
+    stats = dict(np.load(folder / "obs_stats.npz"))
+    stats["mean"] = np.array([_Payload(marker)], dtype=object)  # np.savez pickles object arrays
+    np.savez(folder / "obs_stats.npz", **stats)
+    _rehash(folder, "obs_stats.npz")
+    with pytest.raises(AgentFileError, match="obs_stats.npz: not the normalisation statistics"):
+        load_agent(folder)
+    assert not marker.exists()
+
+
+def test_agent_without_its_normalisation_statistics_is_an_error(ppo_run, tmp_path):
+    folder = _copy(ppo_run, tmp_path)
+    for name in ("obs_stats.npz", "vecnormalize.pkl"):  # the statistics in either format
+        (folder / name).unlink(missing_ok=True)
+    with pytest.raises(ValueError, match="obs_stats.npz"):
+        load_agent(folder)
+
+
+def test_mismatched_agent_files_are_errors_naming_the_file(ppo_run, tmp_path):
+    from agents.trained import AgentFileError, ObsStats
+
+    def damaged(edit) -> Path:
+        folder = tmp_path / f"case{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(ppo_run[0], folder, ignore=shutil.ignore_patterns("checkpoints"))
+        edit(folder)
+        return folder
+
+    def agent_json(folder, change):
+        meta = json.loads((folder / "agent.json").read_text())
+        change(meta)
+        (folder / "agent.json").write_text(json.dumps(meta))
+
+    def flip_byte(folder):
+        data = bytearray((folder / "policy.pth").read_bytes())
+        data[len(data) // 2] ^= 1
+        (folder / "policy.pth").write_bytes(bytes(data))
+
+    def small_stats(folder):
+        stats = ObsStats(np.zeros(5), np.ones(5), 1.0, 10.0, 1e-8)
+        (folder / "obs_stats.npz").write_bytes(stats.to_bytes())
+        _rehash(folder, "obs_stats.npz")
+
+    def other_seed(folder):
+        config = json.loads((folder / "config.json").read_text())
+        (folder / "config.json").write_text(json.dumps({**config, "seed": 9}))
+
+    cases = {
+        "policy.pth: does not match agent.json": flip_byte,
+        "obs_stats.npz: statistics of shape": small_stats,
+        "policy.pth: does not fit the architecture": lambda f: agent_json(
+            f, lambda m: m["policy"].update(net_arch=[32, 32])),
+        "agent.json: unknown algorithm": lambda f: agent_json(f, lambda m: m["policy"].update(algo="DQN")),
+        "agent.json: lists files": lambda f: agent_json(f, lambda m: m["config"].update(normalize_obs=False)),
+        "describe different runs": other_seed,
+        "agent.json: missing": lambda f: (f / "agent.json").unlink(),
+    }  # fmt: skip
+    for message, edit in cases.items():
+        with pytest.raises(AgentFileError, match=message):
+            load_agent(damaged(edit))
+
+
+# --- checkpoints belong to one run; resume is exact; nothing is overwritten silently -------------
+
+
+def _sac(tmp_path, **kw) -> TrainConfig:
+    base = {"algo": "SAC", "timesteps": 60, "out": str(tmp_path / "run"), "eval_every": 0,
+            "checkpoint_every": 0, "hyperparams": FAST["SAC"], "episode_seconds": 1.0, "tensorboard": False}
+    return TrainConfig(**{**base, **kw})  # fmt: skip
+
+
+def test_resume_refuses_a_missing_checkpoint_and_another_runs_checkpoint(tmp_path):
+    config = _sac(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no checkpoint to resume"):
+        train(config, resume=True)
+    assert not (tmp_path / "run" / "agent.json").exists()  # nothing trained from step 0
+    from agents.train import latest_checkpoint
+
+    train(config)
+    run = json.loads((latest_checkpoint(config.out) / "run.json").read_text())
+    assert run["run_id"] == config.run_id and run["step"] == 60
+    with pytest.raises(ValueError, match="another run.*seed"):
+        train(dataclasses.replace(config, seed=1, timesteps=80), resume=True)
+    with pytest.raises(FileExistsError, match="holds a run"):
+        train(dataclasses.replace(config, seed=1))
+    train(dataclasses.replace(config, seed=1), overwrite=True)
+    runs = [json.loads((p / "run.json").read_text()) for p in (tmp_path / "run" / "checkpoints").iterdir()]
+    assert [r["config"]["seed"] for r in runs] == [1]  # the old run's checkpoints went with it
+
+
+class _Interrupt:
+    """An SB3 callback that raises KeyboardInterrupt (Ctrl-C) at a step."""
+
+    def __new__(cls, at: int):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class Interrupt(BaseCallback):
+            def _on_step(self) -> bool:
+                if self.num_timesteps >= at:
+                    raise KeyboardInterrupt
+                return True
+
+        return Interrupt()
+
+
+def test_ctrl_c_saves_a_checkpoint_and_the_resumed_curve_is_exact(tmp_path):
+    from agents.train import latest_checkpoint
+
+    config = _sac(tmp_path, timesteps=200, eval_every=100)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, callbacks=[_Interrupt(150)])
+    assert latest_checkpoint(config.out).name == "step_150"
+    assert not (tmp_path / "run" / "agent.json").exists()
+    agent = train(config, resume=True)
+    assert agent.model.num_timesteps == 200
+    rows = (tmp_path / "run" / "curve.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == [1, 100, 200]  # as an uninterrupted run: no duplicates
+    assert not list((tmp_path / "run" / "checkpoints").glob(".partial-*"))
+
+
+def test_cli_train_checks_folders_and_passes_checkpoint_every(tmp_path, capsys):
+    from agents.cli import main
+
+    argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "60", "--eval-every", "0",
+            "--checkpoint-every", "30", "--out", str(tmp_path / "a")]  # fmt: skip
+    assert main([*argv, "--resume"]) == 2 and "no checkpoint" in capsys.readouterr().err
+    assert main(argv) == 0
+    assert json.loads((tmp_path / "a" / "config.json").read_text())["checkpoint_every"] == 30
+    assert sorted(p.name for p in (tmp_path / "a" / "checkpoints").iterdir()) == ["step_30", "step_60"]
+    assert main(argv) == 2 and "holds a run" in capsys.readouterr().err
+    assert main([*argv[:5], "90", *argv[6:], "--resume"]) == 0
+    assert json.loads((tmp_path / "a" / "agent.json").read_text())["steps_done"] == 90
+
+
+def test_atomic_writes_replace_whole_files_or_nothing(tmp_path):
+    from nsmooth_envs.files import atomic_path, atomic_write_text, write_json
+
+    path = tmp_path / "a.json"
+    write_json(path, {"a": 1})
+    with pytest.raises(RuntimeError), atomic_path(path) as tmp:
+        tmp.write_text("half a fi")
+        raise RuntimeError("killed")
+    assert json.loads(path.read_text()) == {"a": 1} and os.listdir(tmp_path) == ["a.json"]
+    atomic_write_text(path, "new")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.read_text() == "new" and path.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+# --- the shipped agents: converted from the pickle format, acting as before ------------------------
+
+
+def test_converting_an_old_folder_keeps_every_action(ppo_run, tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("convert_agents", ROOT / "benchmarks" / "convert_agents.py")
+    convert = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(convert)
+    folder, trained = ppo_run
+    old = tmp_path / "old"  # the former format of the same agent (trusted: we just wrote it)
+    old.mkdir()
+    trained.model.save(old / "model.zip")
+    trained.model.get_vec_normalize_env().save(str(old / "vecnormalize.pkl"))
+    meta = json.loads((folder / "agent.json").read_text())
+    (old / "config.json").write_text(json.dumps(meta["config"]))
+    (old / "agent.json").write_text(json.dumps({"config": meta["config"], "final": meta["final"]}))
+    with pytest.raises(ValueError, match="old pickle format"):
+        load_agent(old)
+    done = convert.convert(old, steps=300)
+    assert done["identical"] and done["steps_compared"] == 300
+    assert not (old / "model.zip").exists() and not (old / "vecnormalize.pkl").exists()
+    assert np.array_equal(convert.replay(load_agent(old), done["obs"]), convert.replay(trained, done["obs"]))
+

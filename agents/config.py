@@ -1,0 +1,232 @@
+"""One training run's configuration (:class:`TrainConfig`), the algorithms and their hyperparameters.
+
+Hyperparameters are rl-zoo3 YAML files shipped with the package, ``agents/hyperparams/<algo>.yml``,
+one entry per env id, read with ``yaml.safe_load``. :func:`hyperparams` translates an entry into
+the keyword arguments the trainer uses (``TrainConfig.settings``): rl-zoo3's ``policy`` and
+``n_timesteps`` are taken out (the policy must be ``MlpPolicy``; ``n_timesteps`` is the default of
+``TrainConfig.timesteps``), ``noise_type: normal`` + ``noise_std`` become ``action_noise_std``, and
+the ``policy_kwargs`` string (``"dict(net_arch=[64, 64])"``) is parsed without ``eval``: literals
+and ``nn.<Activation>`` names only.
+
+This module imports neither SB3 nor torch (the trained-agent loader depends on it).
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import functools
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import controllers
+import nsmooth_envs
+
+__all__ = ["ALGOS", "ACTIVATIONS", "TrainConfig", "hyperparams", "default_timesteps", "parse_policy_kwargs"]
+
+ALGOS = ("PPO", "SAC", "TD3")
+ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid")
+"""``torch.nn`` activations a ``policy_kwargs`` string or an agent file may name."""
+
+HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
+RUN_IGNORED = ("timesteps", "out", "progress_bar", "tensorboard", "checkpoint_every")
+"""Fields that do not change what a run learns or records: a run continued with other values of
+these is the same run (:attr:`TrainConfig.run_id`)."""
+_UNSUPPORTED = ("normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback", "env_kwargs")
+
+
+def _literal(node: ast.expr, text: str) -> Any:
+    """A literal, or ``dict(key=literal, ...)`` (nested), from an expression node."""
+    if isinstance(node, ast.Call):
+        if not (isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args):
+            raise ValueError(f"policy_kwargs {text!r}: {ast.unparse(node)!r} is not dict(key=value, ...)")
+        return {str(kw.arg): _literal(kw.value, text) for kw in node.keywords}
+    try:
+        return ast.literal_eval(node)
+    except ValueError:
+        raise ValueError(f"policy_kwargs {text!r}: {ast.unparse(node)!r} is not a literal") from None
+
+
+def parse_policy_kwargs(text: str | dict) -> dict[str, Any]:
+    """rl-zoo3's ``policy_kwargs`` string → a dict, without ``eval``.
+
+    Accepts ``"dict(key=value, ...)"`` (values: literals or nested ``dict(...)``) or a ``{...}``
+    literal; an activation is written ``activation_fn=nn.ReLU`` (or ``th.nn.ReLU``) and comes
+    back as its name, ``"ReLU"``.
+    """
+    if isinstance(text, dict):
+        return copy.deepcopy(text)
+    try:
+        tree = ast.parse(text.strip(), mode="eval").body
+    except SyntaxError as exc:
+        raise ValueError(f"policy_kwargs {text!r} is not an expression") from exc
+    activation = None
+    if isinstance(tree, ast.Call):
+        for kw in [kw for kw in tree.keywords if kw.arg == "activation_fn"]:
+            activation = ast.unparse(kw.value).rsplit(".", 1)[-1]
+            if activation not in ACTIVATIONS:
+                raise ValueError(f"policy_kwargs: unknown activation {ast.unparse(kw.value)!r}; "
+                                 f"available: {', '.join(ACTIVATIONS)}")  # fmt: skip
+            tree.keywords.remove(kw)
+    kwargs = _literal(tree, text)
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"policy_kwargs {text!r}: expected dict(key=value, ...)")
+    if activation is not None:
+        kwargs["activation_fn"] = activation
+    return kwargs
+
+
+@functools.cache
+def _zoo_file(algo: str) -> dict[str, dict[str, Any]]:
+    import yaml
+
+    path = HYPERPARAMS_DIR / f"{algo.lower()}.yml"
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+        raise ValueError(f"{path}: expected a mapping of env ids to hyperparameters")
+    return data
+
+
+def _zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
+    data = _zoo_file(algo)
+    if env_id not in data:
+        raise ValueError(f"{HYPERPARAMS_DIR / f'{algo.lower()}.yml'} has no entry for {env_id!r}; "
+                         f"entries: {', '.join(data)}")  # fmt: skip
+    return copy.deepcopy(data[env_id])
+
+
+def hyperparams(algo: str, env_id: str) -> dict[str, Any]:
+    """The trainer's SB3 settings of ``algo`` on ``env_id`` (a fresh dict), from the YAML entry.
+
+    ``n_envs``: parallel training envs; ``action_noise_std``: Gaussian exploration noise in the
+    [−1, 1] action units; the rest are the SB3 algorithm's keyword arguments.
+    """
+    entry = _zoo_entry(algo, env_id)
+    where = f"{algo.lower()}.yml[{env_id}]"
+    bad = [k for k in _UNSUPPORTED if k in entry]
+    if bad:
+        raise ValueError(f"{where}: {', '.join(bad)} not supported (TrainConfig sets the env and wrappers)")
+    policy = entry.pop("policy", "MlpPolicy")
+    if policy != "MlpPolicy":
+        raise ValueError(f"{where}: policy {policy!r}; only MlpPolicy (flat observations)")
+    entry.pop("n_timesteps", None)
+    noise_type, noise_std = entry.pop("noise_type", None), entry.pop("noise_std", None)
+    if noise_type is not None:
+        if noise_type != "normal" or noise_std is None:
+            raise ValueError(f"{where}: noise_type {noise_type!r}; only 'normal' with noise_std")
+        entry["action_noise_std"] = float(noise_std)
+    if "policy_kwargs" in entry:
+        entry["policy_kwargs"] = parse_policy_kwargs(entry["policy_kwargs"])
+    return entry
+
+
+def default_timesteps(algo: str, env_id: str) -> int:
+    """The YAML entry's ``n_timesteps`` (200 000 when it has none)."""
+    return int(_zoo_entry(algo, env_id).get("n_timesteps", 200_000))
+
+
+def __getattr__(name: str) -> Any:
+    """``HYPERPARAMS``: every YAML entry, translated, ``{algo: {env_id: settings}}`` (read lazily)."""
+    if name == "HYPERPARAMS":
+        return {a: {e: hyperparams(a, e) for e in _zoo_file(a)} for a in ALGOS}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run.
+
+    :param algo: ``"PPO"``, ``"SAC"`` or ``"TD3"``
+    :param env_id: a registered id (``"BLFPendulum-v0"``)
+    :param timesteps: agent steps (each ``action_repeat`` plant steps); ``None``: the YAML
+        entry's ``n_timesteps``
+    :param seed: seed of the model and the training envs
+    :param out: output folder (agent files, config, curves, checkpoints, logs)
+    :param action_repeat: plant steps per agent step (10: 100 Hz on the 1 kHz plant)
+    :param normalize_obs: ``VecNormalize`` on observations
+    :param reference: training reference (``"paper"``, ``"multisine"``, ``"smooth_random"``)
+    :param param_spread: training plant randomization (``param_spread`` of the env)
+    :param episode_seconds: training episode length, s
+    :param residual: controller name the agent's torque is added to (``None``: plain RL)
+    :param residual_scale: bound of the residual torque as a fraction of the torque limit
+    :param shield_xi: with ``residual``: drop the residual while ξ exceeds this
+    :param lagrangian: penalise ``info["cost"]`` with a multiplier adapted to ``cost_limit``
+    :param cost_limit: allowed mean cost per agent step (Lagrangian)
+    :param lagrangian_lr: multiplier step per rollout / evaluation
+    :param eval_every: evaluate on the paper scenario every this many agent steps (0: never)
+    :param checkpoint_every: save a checkpoint every this many agent steps (0: only at the end
+        and on Ctrl-C)
+    :param hyperparams: overrides of the YAML settings (:func:`hyperparams`) for this run
+    :param progress_bar: SB3's progress bar (needs ``tqdm`` and ``rich``)
+    :param tensorboard: write TensorBoard logs (needs ``tensorboard``)
+    """
+
+    algo: str
+    env_id: str = "BLFPendulum-v0"
+    timesteps: int | None = None
+    seed: int = 0
+    out: str = "results/rl/run"
+    action_repeat: int = 10
+    normalize_obs: bool = True
+    reference: str = "paper"
+    param_spread: float = 0.0
+    episode_seconds: float = 10.0
+    residual: str | None = None
+    residual_scale: float = 0.2
+    shield_xi: float | None = None
+    lagrangian: bool = False
+    cost_limit: float = 0.0
+    lagrangian_lr: float = 0.05
+    eval_every: int = 10_000
+    checkpoint_every: int = 50_000
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    progress_bar: bool = False
+    tensorboard: bool = True
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; available: {', '.join(ALGOS)}")
+        nsmooth_envs.plant_of(self.env_id)  # raises on an unknown id, listing the ids
+        if self.timesteps is None:
+            object.__setattr__(self, "timesteps", default_timesteps(self.algo, self.env_id))
+        if self.timesteps < 1 or self.action_repeat < 1:
+            raise ValueError("timesteps and action_repeat must be >= 1")
+        if self.eval_every < 0 or self.checkpoint_every < 0:
+            raise ValueError("eval_every and checkpoint_every must be >= 0")
+        if self.residual is not None and self.residual not in controllers.available():
+            raise ValueError(f"unknown residual controller {self.residual!r}; available: "
+                             f"{', '.join(controllers.available())}")  # fmt: skip
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        """The YAML settings of ``algo`` on ``env_id`` with this run's overrides."""
+        return {**hyperparams(self.algo, self.env_id), **copy.deepcopy(self.hyperparams)}
+
+    @property
+    def run_id(self) -> str:
+        """What makes two runs the same one: a hash of the fields that change what is learned
+        (all but :data:`RUN_IGNORED`) and of the resolved settings."""
+        keyed = {k: v for k, v in asdict(self).items() if k not in RUN_IGNORED}
+        text = json.dumps({"config": keyed, "settings": self.settings}, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def differences(self, other: dict[str, Any]) -> list[str]:
+        """The run-defining fields where ``other`` (a saved config dict) differs from this one."""
+        mine = asdict(self)
+        return [k for k in mine if k not in RUN_IGNORED and other.get(k) != mine[k]]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "config") -> TrainConfig:
+        """A config from its saved dict (``asdict``); unknown keys are an error naming ``where``."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{where}: expected a JSON object of TrainConfig fields")
+        unknown = sorted(set(data) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"{where}: unknown TrainConfig fields {', '.join(unknown)}")
+        try:
+            return cls(**data)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from exc

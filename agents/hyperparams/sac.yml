@@ -1,0 +1,19 @@
+# SAC on the nsmooth envs, in rl-zoo3's hyperparameter format (one entry per env id;
+# https://github.com/DLR-RM/rl-baselines3-zoo/tree/master/hyperparams). Read with yaml.safe_load
+# by agents.config; `policy_kwargs` is parsed without eval (literals and nn.<Activation> only).
+# n_timesteps is the default budget (TrainConfig.timesteps when not given), in agent steps.
+BLFPendulum-v0: &sac-defaults
+  policy: 'MlpPolicy'
+  n_timesteps: !!float 2e5
+  n_envs: 1
+  learning_rate: !!float 3e-4
+  buffer_size: 200000
+  batch_size: 256
+  learning_starts: 2000
+  gamma: 0.99
+  tau: 0.005
+  train_freq: 1
+  policy_kwargs: "dict(net_arch=[128, 128])"
+
+BLFScorbot-v0:
+  <<: *sac-defaults
