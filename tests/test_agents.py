@@ -530,3 +530,22 @@ def test_converting_an_old_folder_keeps_every_action(ppo_run, tmp_path):
     assert not (old / "model.zip").exists() and not (old / "vecnormalize.pkl").exists()
     assert np.array_equal(convert.replay(load_agent(old), done["obs"]), convert.replay(trained, done["obs"]))
 
+
+def test_shipped_agents_load_without_pickle_and_act_as_before_conversion():
+    root = ROOT / "results" / "rl"
+    folders = sorted(p.parent for p in root.glob("*/agent.json"))
+    if not folders:
+        pytest.skip("no shipped agents")
+    assert not list(root.glob("*/*.pkl")) and not list(root.glob("*/model.zip"))
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("convert_agents", ROOT / "benchmarks" / "convert_agents.py")
+    convert = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(convert)
+    agents = {f.name: load_agent(f) for f in folders}
+    reference = np.load(ROOT / "tests" / "data" / "shipped_agents_reference.npz")  # the pickle loader's
+    names = sorted({k.rsplit("_", 1)[0] for k in reference.files})
+    assert names
+    for name in names:
+        u = convert.replay(agents[name], reference[f"{name}_obs"])
+        assert np.array_equal(u, reference[f"{name}_u"]), name
