@@ -22,6 +22,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 
+from nsmooth_envs.env import render_fps
+
 __all__ = ["ActionRepeat", "ResidualAction", "LagrangianPenalty"]
 
 
@@ -43,6 +45,8 @@ class ActionRepeat(gym.Wrapper):
         super().__init__(env)
         self.k = int(k)
         self._held: Callable | None = None
+        if hasattr(env.unwrapped, "dt"):  # a video of this env plays in real time
+            self.metadata = {**env.metadata, "render_fps": render_fps(env.unwrapped.dt, self.k)}
 
     def _held_step(self) -> Callable | None:
         """``TrackingEnv.step_held`` if calling it skips nothing that would act on this step.

@@ -267,3 +267,9 @@ def test_vector_funnel_statistics_match_the_single_env_episode_by_episode(mode):
                 else:
                     env._ended = True
     assert seen == 6
+
+
+def test_action_repeat_plays_its_videos_in_real_time():
+    from agents.wrappers import ActionRepeat
+
+    assert ActionRepeat(gym.make("BLFPendulum-v0"), 10).metadata["render_fps"] == 100
