@@ -21,7 +21,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import controllers  # noqa: E402
-from agents.train import TrainConfig, load_agent, make_train_env, train  # noqa: E402
+from agents.train import TrainConfig, evaluate_agent, load_agent, make_train_env, train  # noqa: E402
 from agents.wrappers import ActionRepeat, LagrangianPenalty, ResidualAction  # noqa: E402
 from nsmooth_envs.evaluation import rollout  # noqa: E402
 
@@ -122,7 +122,8 @@ def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     trained = train(config)
     assert (tmp_path / algo / "policy.pth").exists() and (tmp_path / algo / "obs_stats.npz").exists()
     curve = (tmp_path / algo / "curve.csv").read_text().splitlines()
-    assert len(curve) >= 2  # header + at least one evaluation
+    steps = [int(row.split(",")[0]) for row in curve[1:]]
+    assert steps[1:] == [100, 200] and 1 <= steps[0] <= config.settings["n_envs"]  # first step, every 100
     agent = load_agent(tmp_path / algo)
     assert agent.control_rate_hz == pytest.approx(100.0)
     env = gym.make("BLFPendulum-v0")
@@ -130,7 +131,7 @@ def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     b = rollout(trained, env, max_steps=200).metrics
     assert np.array_equal(a["rms_e"], b["rms_e"])  # the loaded agent acts like the trained one
     final = json.loads((tmp_path / algo / "agent.json").read_text())["final"]
-    assert 0 <= final["violation_fraction"] <= 1
+    assert final == pytest.approx(evaluate_agent(agent, config.env_id), nan_ok=True)  # what a rerun measures
 
 
 def test_training_resumes_from_the_last_checkpoint(tmp_path):
