@@ -28,7 +28,7 @@ from .kernel import LAYOUT, observe_rows, step_rows, step_threads
 from .params import flatten, layout, randomization_mask
 from .plants import NX, compiled_plant
 from .references import Reference, evaluate_reference
-from .task import INFO, INFO_SLICES, OBS_NAMES, STATUS, TERMINATION_REASONS
+from .task import INFO, INFO_SLICES, OBS_NAMES, STATUS, TERMINATION_REASONS, quantise
 
 __all__ = ["TrackingCore", "make_core", "info_from_block", "step_outcome", "as_actions", "OBS_NAMES",
            "INFO_SLICES", "TERMINATION_REASONS", "INFO_ARRAY_KEYS"]
@@ -95,25 +95,11 @@ def _check_positive(name: str, value: float) -> float:
     return value
 
 
-def make_core(plant: str, num_envs: int, *, dt: float | None = None, substeps: int | None = None,
-              episode_seconds: float = 10.0, reference: str | Reference = "paper",
-              funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
-              obs_noise: float | Sequence[float] = 0.0, terminate_on_violation: bool = False,
-              max_episode_steps: int | None = None) -> TrackingCore:
+def make_core(plant: str, num_envs: int, **kwargs: Any) -> TrackingCore:
     """A :class:`TrackingCore` of ``num_envs`` envs of ``plant`` with the env kwargs
-    (:class:`~nsmooth_envs.env.TrackingEnv`); ``None`` takes the plant's default
-    (:class:`~nsmooth_envs.plants.PlantSpec`).
-
-    :param max_episode_steps: truncate episodes after at most this many steps (as Gymnasium's
-        ``TimeLimit``; the episode also ends at ``episode_seconds``)
-    """
-    spec = compiled_plant(plant)
-    return TrackingCore(spec.name, num_envs, dt=spec.dt if dt is None else dt,
-                        substeps=spec.substeps if substeps is None else substeps,
-                        episode_seconds=episode_seconds, reference=reference,
-                        funnel=spec.funnel if funnel is None else funnel, params=params,
-                        param_spread=param_spread, obs_noise=obs_noise,
-                        terminate_on_violation=terminate_on_violation, max_episode_steps=max_episode_steps)
+    (:class:`~nsmooth_envs.env.TrackingEnv`; ``None`` takes the plant's default): what the single
+    env, the vector env and ``agents.vec_env`` build on."""
+    return TrackingCore(plant, num_envs, **kwargs)
 
 
 class TrackingCore:
@@ -123,11 +109,15 @@ class TrackingCore:
     :func:`make_core` fills in the plant's defaults.
     """
 
-    def __init__(self, plant: str, num_envs: int, *, dt: float, substeps: int,
-                 episode_seconds: float, reference: str | Reference, funnel: FunnelParams | None,
-                 params: Any, param_spread: float, obs_noise: float | Sequence[float],
-                 terminate_on_violation: bool, max_episode_steps: int | None = None) -> None:
+    def __init__(self, plant: str, num_envs: int, *, dt: float | None = None, substeps: int | None = None,
+                 episode_seconds: float = 10.0, reference: str | Reference = "paper",
+                 funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
+                 obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
+                 action_delay: int = 0, terminate_on_violation: bool = False,
+                 max_episode_steps: int | None = None) -> None:
         self.plant = compiled_plant(plant)
+        dt = self.plant.dt if dt is None else dt
+        substeps = self.plant.substeps if substeps is None else substeps
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.n = int(num_envs)
@@ -160,6 +150,15 @@ class TrackingCore:
         if not (np.all(np.isfinite(std)) and np.all(std >= 0)):
             raise ValueError(f"obs_noise must be finite and >= 0 (rad, rad/s), got {obs_noise!r}")
         self.noise_std = std
+        self.encoder_resolution = float(encoder_resolution)
+        if not (math.isfinite(self.encoder_resolution) and self.encoder_resolution >= 0):
+            raise ValueError(f"encoder_resolution must be finite and >= 0 (rad per count; 0: no "
+                             f"encoder), got {encoder_resolution!r}")
+        self.sensor = np.array([*std, self.encoder_resolution])  # task.SENSOR
+        if int(action_delay) != action_delay or action_delay < 0:
+            raise ValueError(f"action_delay must be a whole number of control periods >= 0, "
+                             f"got {action_delay!r}")
+        self.action_delay = int(action_delay)
         self.terminate_on_violation = bool(terminate_on_violation)
         lay = layout(params_cls)  # where the kernel finds what it reads of the parameters
         self._layout = np.array([self.plant.plant_id, lay["friction.sigma0"], lay["deadzone.dr"],
@@ -181,6 +180,8 @@ class TrackingCore:
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self._all = np.ones(n, dtype=bool)
         self._held = np.zeros(n, dtype=np.int64)
+        self.actuator = np.zeros((n, self.action_delay, 2))  # commands yet to act, oldest first
+        self.seen = np.zeros((n, 2))  # the encoder's last counts (as angles)
         self.action_shape: tuple[int, ...] = (n, 2)
         """The shape :meth:`step` takes: ``(n, 2)``; a single env sets ``(2,)``."""
         self._pack()
@@ -295,6 +296,9 @@ class TrackingCore:
                 target[rows] = drawn[key]
         if "noise" in drawn:
             self.noise_pos[rows] = 0
+        self.actuator[rows] = 0.0  # nothing commanded yet [A16]
+        if self.encoder_resolution > 0:
+            self.seen[rows] = quantise(self.x[rows, :2], self.encoder_resolution)
         self._pack()
         observe_rows(self._task, self._state, rows, obs, info)
 
@@ -348,9 +352,9 @@ class TrackingCore:
         """The kernel's ``task`` and ``state`` tuples, made once (0.35 µs a call otherwise, 4 % of a
         single env's step) and anew whenever an array in them is replaced (a new reference)."""
         self._task = (self._layout, self.dt, self.substeps, self.n_steps, self.reference.kind,
-                      self.noise_std, self.terminate_on_violation)
+                      self.sensor, self.terminate_on_violation)
         self._state = (self.x, self.steps, self.p, self.ref, self.fun, self.branch, self.noise_buf,
-                       self.noise_pos)
+                       self.noise_pos, self.actuator, self.seen)
 
     # --- step -----------------------------------------------------------------------------
     def new_buffers(self) -> tuple[np.ndarray, np.ndarray]:

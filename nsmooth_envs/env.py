@@ -205,7 +205,8 @@ class TrackingEnv(TaskAttributes, gym.Env):
     def __init__(self, plant: str = "pendulum", *, dt: float | None = None, substeps: int | None = None,
                  episode_seconds: float = 10.0, reference: str | Reference = "paper",
                  funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
-                 obs_noise: float | Sequence[float] = 0.0, terminate_on_violation: bool = False,
+                 obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
+                 action_delay: int = 0, terminate_on_violation: bool = False,
                  render_mode: str | None = None) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -213,6 +214,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
         self._core = make_core(plant, 1, dt=dt, substeps=substeps, episode_seconds=episode_seconds,
                                reference=reference, funnel=funnel, params=params,
                                param_spread=param_spread, obs_noise=obs_noise,
+                               encoder_resolution=encoder_resolution, action_delay=action_delay,
                                terminate_on_violation=terminate_on_violation)
         self._core.action_shape = (2,)
         self.plant_name = self._core.plant.name

@@ -3,12 +3,14 @@
 :class:`~nsmooth_envs.core.TrackingCore` hands them three groups of arrays (plain tuples: a
 tuple argument costs numba's dispatcher no more than its items would):
 
-* ``task = (layout, dt, substeps, n_steps, ref_kind, noise_std, terminate_on_violation)``: the
+* ``task = (layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation)``: the
   configuration; ``layout`` holds the plant's id and the offsets of its ``friction`` and
-  ``deadzone`` blocks, ``torque_limit`` and ``joint_limit`` in its flat parameters;
-* ``state = (x, steps, p, ref, fun, branch, noise_buf, noise_pos)``: every env's state, rows of
-  batch arrays (states, step counts, parameters, reference coefficients, funnel parameters and
-  branch, pre-drawn measurement noise and the position in it);
+  ``deadzone`` blocks, ``torque_limit`` and ``joint_limit`` in its flat parameters; ``sensor``
+  the measurement model (:data:`~nsmooth_envs.task.SENSOR`: noise stds, encoder resolution);
+* ``state = (x, steps, p, ref, fun, branch, noise_buf, noise_pos, actuator, seen)``: every env's
+  state, rows of batch arrays (states, step counts, parameters, reference coefficients, funnel
+  parameters and branch, pre-drawn measurement noise and the position in it, the commands the
+  actuator has yet to apply ``(n, action_delay, 2)``, the last quantised angles ``(n, 2)``);
 * the call's action, masks and outputs.
 
 The envs go through in blocks of :data:`~nsmooth_envs.lanes.LANES`, copied fields first so that
@@ -34,9 +36,11 @@ from .references import SINES, reference_lanes
 from .task import (
     INFO,
     OBS,
+    SENSOR,
     STATUS,
     episode_status,
     physical_status,
+    quantise,
     reward,
     terminal_charge,
     write_info,
@@ -65,17 +69,17 @@ def _work_blocks(ref, ref_kind):
 
 
 @jit_inline
-def _draw_noise(noise_std, noise_buf, noise_pos, rows, live, m, noise):
+def _draw_noise(sensor, noise_buf, noise_pos, rows, live, m, noise):
     """The measurement noise (q and q̇ per joint, 4 fields) of the live lanes ``j < m`` from the
     pre-drawn ``noise_buf`` (one draw per lane and step), once per block: an inlined helper
     handed the noise arrays once per lane cost a reference count per lane (7 % of the step)."""
-    noisy = noise_std[0] > 0.0 or noise_std[1] > 0.0
+    noisy = sensor[SENSOR.std_q] > 0.0 or sensor[SENSOR.std_qdot] > 0.0
     for j in range(m):
         if live[j]:
             b = rows[j]
             k = noise_pos[b]
             for i in range(4):
-                noise[i * LANES + j] = noise_buf[b, k, i] * noise_std[i // 2] if noisy else 0.0
+                noise[i * LANES + j] = noise_buf[b, k, i] * sensor[i // 2] if noisy else 0.0
             if noisy:
                 noise_pos[b] = k + 1
 
@@ -90,12 +94,13 @@ def _observe(task, state, blocks, lanes, work, obs, info):
     helper costs an atomic reference count, and a view per env one more on the shared batch
     array, which the threads contend for.
 
-    :param blocks: ``(x, u, p, noise)`` lane blocks: states, torques, parameters, noise
+    :param blocks: ``(x, u, command, p, noise)`` lane blocks: states, the torques acting, the
+        commands issued (they differ under an action delay), parameters, noise
     :param lanes: ``(m, rows, live)``: lanes in use, their env rows, which are live
     """
-    layout, dt, ref_kind = task[0], task[1], task[4]
-    steps, ref, fun, branch = state[1], state[3], state[4], state[5]
-    x, u, p, noise = blocks
+    layout, dt, ref_kind, resolution = task[0], task[1], task[4], task[5][SENSOR.resolution]
+    steps, ref, fun, branch, seen = state[1], state[3], state[4], state[5], state[9]
+    x, u, command, p, noise = blocks
     m, rows, live = lanes
     times, reference, funnel, ob, ib, coef = work
     for j in range(m):
@@ -114,13 +119,20 @@ def _observe(task, state, blocks, lanes, work, obs, info):
             walls = bounds(times[j], funnel[f + j], funnel[f + LANES + j], funnel[f + 2 * LANES + j],
                            funnel[f + 3 * LANES + j], funnel[f + 4 * LANES + j])
             q, v = x[i * LANES + j], x[(2 + i) * LANES + j]
-            measured = (q + noise[i * LANES + j], v + noise[(2 + i) * LANES + j])
+            if resolution > 0.0:  # an encoder: counts, and their difference as the velocity
+                counts = quantise(q, resolution)
+                measured = (counts + noise[i * LANES + j],
+                            (counts - seen[rows[j], i]) / dt + noise[(2 + i) * LANES + j])
+                if live[j]:
+                    seen[rows[j], i] = counts
+            else:
+                measured = (q + noise[i * LANES + j], v + noise[(2 + i) * LANES + j])
             e = q - yd[0]
             joint = load_joint(p, LANES, j, i, layout[_FRICTION_AT], layout[_DEADZONE_AT])
             _, friction, applied = joint_torques(v, x[(4 + i) * LANES + j], u[i * LANES + j], joint)
             write_observation(ob, LANES, j, i, measured, yd, walls)
             write_info(ib, LANES, j, i, e, (walls[0], walls[1]), xi(e, walls[0], walls[1]),
-                       (u[i * LANES + j], applied, friction))
+                       (command[i * LANES + j], applied, friction))
     for j in range(m):
         write_time(ob, LANES, j, times[j])
         ib[INFO.cost * LANES + j] = ib[INFO.violation * LANES + j] + ib[(INFO.violation + 1) * LANES + j]
@@ -141,12 +153,12 @@ def _finish(task, state, blocks, lanes, previous, work, obs, info):
     reward (:mod:`nsmooth_envs.task`). A lane whose state became non-finite is put back to
     ``previous``, its state before the period: a NaN is never observed.
 
-    :param blocks: ``(x, u, p, noise, status)`` lane blocks
+    :param blocks: ``(x, u, command, p, noise, status)`` lane blocks
     """
-    n_steps, noise_std, terminate_on_violation = task[3], task[5], task[6]
+    n_steps, sensor, terminate_on_violation = task[3], task[5], task[6]
     layout = task[0]
     steps, noise_buf, noise_pos = state[1], state[6], state[7]
-    x, u, p, noise, status = blocks
+    x, u, command, p, noise, status = blocks
     m, rows, live = lanes
     for j in range(m):
         if not live[j]:
@@ -160,19 +172,37 @@ def _finish(task, state, blocks, lanes, previous, work, obs, info):
             for i in range(NX):
                 x[i * LANES + j] = previous[i * LANES + j]
         status[j] = physical_status(finite, x[j], x[LANES + j], p[layout[_JOINT_LIMIT_AT] * LANES + j])
-    _draw_noise(noise_std, noise_buf, noise_pos, rows, live, m, noise)
-    _observe(task, state, (x, u, p, noise), lanes, work, obs, info)
+    _draw_noise(sensor, noise_buf, noise_pos, rows, live, m, noise)
+    _observe(task, state, (x, u, command, p, noise), lanes, work, obs, info)
     for j in range(m):
         if not live[j]:
             continue
         b = rows[j]
         r = reward(info[INFO.xi, b], info[INFO.xi + 1, b], info[INFO.violation, b],
-                   info[INFO.violation + 1, b], u[j], u[LANES + j], p[layout[_TORQUE_LIMIT_AT] * LANES + j])
+                   info[INFO.violation + 1, b], command[j], command[LANES + j],
+                   p[layout[_TORQUE_LIMIT_AT] * LANES + j])
         code = episode_status(status[j], info[INFO.cost, b], terminate_on_violation)
         if code != STATUS.ok:
             r += terminal_charge(code, n_steps - steps[b])
         info[INFO.reward, b] = r
         info[INFO.status, b] = code
+
+
+@jit_inline
+def _actuate(actuator, lanes, command, torque):
+    """One control period of a delayed actuator [A16], for the live lanes: it applies the
+    oldest command it holds and takes this period's (``actuator (n, d, 2)``, oldest first; zero
+    before the first ``d`` commands)."""
+    m, rows, live = lanes
+    delay = actuator.shape[1]
+    for j in range(m):
+        if live[j]:
+            b = rows[j]
+            for i in range(2):
+                torque[i * LANES + j] = actuator[b, 0, i]
+                for k in range(delay - 1):
+                    actuator[b, k, i] = actuator[b, k + 1, i]
+                actuator[b, delay - 1, i] = command[i * LANES + j]
 
 
 @jit_inline
@@ -186,8 +216,9 @@ def _first_bad_action(lo, hi, u, active, held):
 
 
 @jit
-def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, noise_std, terminate_on_violation, x, steps,
-              p, ref, fun, branch, noise_buf, noise_pos, u, active, uniform, repeat, held, obs, info):
+def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation, x, steps, p,
+              ref, fun, branch, noise_buf, noise_pos, actuator, seen, u, active, uniform, repeat, held, obs,
+              info):
     """``repeat`` control periods under the same action for the active rows in ``[lo, hi)``;
     returns the first row with a non-finite action (then nothing is modified), or -1.
 
@@ -195,8 +226,8 @@ def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, noise_std, termin
     than the same items passed one by one (5 % of a single env's step). They are grouped into
     ``task`` and ``state`` (the module docstring) at once, as :func:`_step` takes them.
     """
-    task = (layout, dt, substeps, n_steps, ref_kind, noise_std, terminate_on_violation)
-    state = (x, steps, p, ref, fun, branch, noise_buf, noise_pos)
+    task = (layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation)
+    state = (x, steps, p, ref, fun, branch, noise_buf, noise_pos, actuator, seen)
     return _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info)
 
 
@@ -211,14 +242,16 @@ def _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info):
     if bad >= 0:
         return bad
     layout, dt, substeps, n_steps = task[0], task[1], task[2], task[3]
-    x, steps, p = state[0], state[1], state[2]
+    x, steps, p, actuator = state[0], state[1], state[2], state[8]
     # Work blocks: rows of a few 2-D arrays (a row of a C array stays contiguous to numba, so the
     # loops still vectorize; a single env calls this at every step, and each allocation costs
     # about 0.1 µs, a quarter of a plant step)
     five = np.empty((5, NX * LANES))
     block, previous, stage, total, slope = five[0], five[1], five[2], five[3], five[4]
-    narrow = np.empty((2, 4 * LANES))
-    torque, noise = narrow[0], narrow[1]
+    narrow = np.empty((3, 4 * LANES))
+    command, noise = narrow[0], narrow[1]
+    delayed = actuator.shape[1] > 0
+    torque = narrow[2] if delayed else command  # the torque acting: the command, or an older one
     params = np.empty(p.shape[1] * LANES)
     work = _work_blocks(state[3], task[4])
     sums = np.empty((2, LANES))
@@ -243,14 +276,17 @@ def _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info):
         for j in range(m):
             u_max = params[layout[_TORQUE_LIMIT_AT] * LANES + j]
             for i in range(2):
-                torque[i * LANES + j] = min(max(u[rows[j], i], -u_max), u_max)
+                command[i * LANES + j] = min(max(u[rows[j], i], -u_max), u_max)
             live[j], reward_sum[j], cost_sum[j] = 1, 0.0, 0.0
         lanes = (m, rows, live)
         for _ in range(repeat):
+            if delayed:
+                _actuate(actuator, lanes, command, torque)
             copy_fields(block, previous, NX, m)
             rk4_lanes(layout[_PLANT_ID], block, torque, params, dt / substeps, substeps, m, stage, total,
                       slope)
-            _finish(task, state, (block, torque, params, noise, status), lanes, previous, work, obs, info)
+            _finish(task, state, (block, torque, command, params, noise, status), lanes, previous, work,
+                    obs, info)
             running = 0
             for j in range(m):
                 if not live[j]:
@@ -286,8 +322,8 @@ def step_threads(edges, *args):
 @jit
 def observe_rows(task, state, rows, obs, info):
     """First observation and info of the envs ``rows`` (just reset; zero torque, reward 0,
-    status ok)."""
-    x, p, noise_std, noise_buf, noise_pos = state[0], state[2], task[5], state[6], state[7]
+    status ok; with an encoder, ``seen`` already holds the rows' first counts: velocity 0)."""
+    x, p, sensor, noise_buf, noise_pos = state[0], state[2], task[5], state[6], state[7]
     block, params = np.empty(NX * LANES), np.empty(p.shape[1] * LANES)
     narrow = np.empty((2, 4 * LANES))
     zero, noise = narrow[0], narrow[1]
@@ -301,7 +337,7 @@ def observe_rows(task, state, rows, obs, info):
             lane[j] = b
             info[INFO.reward, b] = 0.0
             info[INFO.status, b] = STATUS.ok
-        _draw_noise(noise_std, noise_buf, noise_pos, lane, live, m, noise)
+        _draw_noise(sensor, noise_buf, noise_pos, lane, live, m, noise)
         load_lanes(x, lane, m, block)
         load_lanes(p, lane, m, params)
-        _observe(task, state, (block, zero, params, noise), (m, lane, live), work, obs, info)
+        _observe(task, state, (block, zero, zero, params, noise), (m, lane, live), work, obs, info)

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 from collections import namedtuple
 
+import numpy as np
+
 from .compiled import jit_inline
 
-__all__ = ["OBS_PER_JOINT", "OBS_NAMES", "OBS", "INFO_FIELDS", "INFO", "INFO_SLICES", "STATUS",
+__all__ = ["OBS_PER_JOINT", "OBS_NAMES", "OBS", "INFO_FIELDS", "INFO", "INFO_SLICES", "SENSOR", "STATUS",
            "TERMINATION_REASONS", "VIOLATION_PENALTY", "EFFORT_WEIGHT", "WORST_STEP_REWARD",
-           "reward", "physical_status", "episode_status", "terminal_charge", "write_observation",
+           "reward", "physical_status", "episode_status", "terminal_charge", "quantise", "write_observation",
            "write_info", "write_time"]
 
 # --- the tables ---------------------------------------------------------------------------------
@@ -71,6 +73,10 @@ def _offsets(fields: tuple[tuple[str, int, str], ...]) -> tuple[tuple, dict[str,
 
 
 INFO, INFO_SLICES = _offsets(INFO_FIELDS)
+
+SENSOR = namedtuple("SensorOffsets", "std_q std_qdot resolution size")(0, 1, 2, 3)
+"""The measurement model's entries (``TrackingCore.sensor``): noise stds of q (rad) and q̇
+(rad/s), the encoder's resolution (rad per count; 0: no encoder, q and q̇ measured directly)."""
 
 STATUS = namedtuple("Status", "ok nonfinite_state joint_limit funnel_violation")(0, 1, 2, 3)
 """Status codes the kernel writes into ``info`` (0: the episode goes on)."""
@@ -125,6 +131,13 @@ def terminal_charge(status, steps_left):
 
 
 # --- observation and info, written into fields-first lane blocks ------------------------------
+
+
+@jit_inline
+def quantise(q, resolution):
+    """An encoder's reading of the angle ``q``: the nearest multiple of ``resolution`` (rad per
+    count) [A17]."""
+    return resolution * np.floor(q / resolution + 0.5)
 
 
 @jit_inline

@@ -73,7 +73,8 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
                  substeps: int | None = None, episode_seconds: float = 10.0,
                  reference: str | Reference = "paper", funnel: FunnelParams | None = None,
                  params: Any = None, param_spread: float = 0.0,
-                 obs_noise: float | Sequence[float] = 0.0, terminate_on_violation: bool = False,
+                 obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
+                 action_delay: int = 0, terminate_on_violation: bool = False,
                  max_episode_steps: int | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None) -> None:
@@ -83,6 +84,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         self._core = make_core(plant, num_envs, dt=dt, substeps=substeps, episode_seconds=episode_seconds,
                                reference=reference, funnel=funnel, params=params,
                                param_spread=param_spread, obs_noise=obs_noise,
+                               encoder_resolution=encoder_resolution, action_delay=action_delay,
                                terminate_on_violation=terminate_on_violation,
                                max_episode_steps=max_episode_steps)
         self.num_envs = self._core.n

@@ -273,3 +273,57 @@ def test_action_repeat_plays_its_videos_in_real_time():
     from agents.wrappers import ActionRepeat
 
     assert ActionRepeat(gym.make("BLFPendulum-v0"), 10).metadata["render_fps"] == 100
+
+
+# --- realism: actuation latency and encoder quantisation (SPEC §9, [A16], [A17]) -----------------
+
+
+@pytest.mark.parametrize("delay", [1, 3])
+def test_a_delayed_env_is_the_undelayed_env_fed_the_command_from_delay_periods_before(delay):
+    delayed, ideal = TrackingEnv("scorbot", action_delay=delay), TrackingEnv("scorbot")
+    delayed.reset(seed=0)
+    ideal.reset(seed=0)
+    commands = np.random.default_rng(1).uniform(-30, 30, (40, 2))
+    late = np.concatenate([np.zeros((delay, 2)), commands])  # nothing was commanded before t = 0
+    for k in range(40):
+        a = delayed.step(commands[k])
+        b = ideal.step(late[k])
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[4]["applied_torque"], b[4]["applied_torque"])
+        np.testing.assert_array_equal(a[4]["commanded_torque"], commands[k])
+
+
+def test_the_actuator_queue_is_part_of_the_state_copies_carry():
+    env = TrackingEnv(action_delay=2)
+    env.reset(seed=0)
+    env.step(np.array([100.0, 50.0]))
+    twin = copy.deepcopy(env)
+    for _ in range(3):
+        np.testing.assert_array_equal(env.step(np.zeros(2))[0], twin.step(np.zeros(2))[0])
+    env.reset(seed=0)  # a new episode starts with an empty queue
+    assert env.step(np.array([100.0, 50.0]))[4]["applied_torque"].tolist() == [0.0, 0.0]
+
+
+def test_an_encoder_reports_whole_counts_and_their_difference_as_the_velocity():
+    resolution = 2 * np.pi / 2**14
+    env = TrackingEnv(encoder_resolution=resolution)
+    obs, _ = env.reset(seed=0)
+    q_cols, v_cols = [0, 11], [1, 12]
+    assert obs[v_cols].tolist() == [0.0, 0.0]  # no velocity sensor, and no earlier count yet
+    previous = obs[q_cols]
+    for _ in range(200):
+        obs, *_ = env.step(np.array([200.0, -100.0]))
+        counts = obs[q_cols] / resolution
+        np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+        true_q = env.unwrapped._core.x[0, :2]
+        np.testing.assert_allclose(np.abs(obs[q_cols] - true_q), 0.0, atol=resolution / 2)
+        np.testing.assert_array_equal(obs[v_cols], (obs[q_cols] - previous) / env.unwrapped.dt)
+        previous = obs[q_cols]
+    assert np.abs(obs[v_cols]).max() > 0  # it moved by whole counts
+
+
+@pytest.mark.parametrize("kwargs", [{"action_delay": -1}, {"action_delay": 1.5},
+                                    {"encoder_resolution": -1e-3}, {"encoder_resolution": float("nan")}])
+def test_realism_knobs_refuse_meaningless_values(kwargs):
+    with pytest.raises(ValueError):
+        TrackingEnv(**kwargs)
