@@ -144,19 +144,26 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(x) for x in text.split(",") if x.strip())
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise ValueError(f"not a comma-separated list of numbers: {text!r}") from None
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(v.strip() for v in text.split(",") if v.strip())
 
 
 def _sweep(args: argparse.Namespace) -> int:
     from .compare import ProgressBar
-    from .sweep import SweepSpec, run_sweep, summary_figure
+    from .io import FolderBusyError
+    from .sweep import SweepSpec, failed_chunks, run_sweep, summary_figure
 
     try:
-        spec = SweepSpec(env_id=args.env, variants=tuple(v.strip() for v in args.variants.split(",")),
-                         spreads=_floats(args.spreads), seeds=args.seeds,
-                         psi_ss_scales=_floats(args.psi_ss_scales),
-                         references=tuple(r.strip() for r in args.references.split(",")),
-                         dts=_floats(args.dts), episode_seconds=args.episode_seconds,
+        spec = SweepSpec(env_id=args.env, variants=_names(args.variants), spreads=_floats(args.spreads),
+                         seeds=args.seeds, psi_ss_scales=_floats(args.psi_ss_scales),
+                         references=_names(args.references), dts=_floats(args.dts),
+                         episode_seconds=args.episode_seconds,
                          chunk_episodes=args.chunk_episodes)  # fmt: skip
         spec.validate()
     except ValueError as exc:
@@ -167,7 +174,7 @@ def _sweep(args: argparse.Namespace) -> int:
     try:
         table = run_sweep(spec, args.out, backend=args.backend, jobs=args.jobs, address=args.address,
                           resume=args.resume, progress=lambda done, _total: bar.update(done))  # fmt: skip
-    except (FileExistsError, ValueError, ConnectionError) as exc:
+    except (ValueError, OSError, FolderBusyError) as exc:  # OSError: ConnectionError, FileExistsError, ...
         bar.close()
         print(f"nsmooth sweep: {exc}", file=sys.stderr)
         return 2
@@ -175,6 +182,12 @@ def _sweep(args: argparse.Namespace) -> int:
     figure = summary_figure(table, args.out)
     print(f"{spec.seeds * len(spec.scenarios())} episodes, {len(spec.chunks())} chunks, backend "
           f"{args.backend}: {time.perf_counter() - start:.1f} s -> {table}, {figure}")
+    failed = failed_chunks(table)
+    if failed:
+        first = sorted(set(failed.values()))[:3]
+        print(f"nsmooth sweep: {len(failed)} of {len(spec.chunks())} chunks failed (rows marked "
+              f"'task failed'; --resume reruns them): {'; '.join(first)}", file=sys.stderr)  # fmt: skip
+        return 1
     return 0
 
 

@@ -23,6 +23,8 @@ import numpy as np
 import controllers
 from nsmooth_envs.evaluation import Rollout, rollout
 
+from .io import json_default
+
 __all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
            "TABLE_COLUMNS", "next_free_dir"]  # fmt: skip
 
@@ -249,7 +251,7 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
     per_episode = {name: {k: np.asarray(v).tolist() for k, v in res.metrics.items()}
                    for name, res in results.items()}  # fmt: skip
     written[2].write_text(json.dumps({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
-                                     indent=1, default=_json_default, allow_nan=True))  # fmt: skip
+                                     indent=1, default=json_default, allow_nan=True))  # fmt: skip
     from . import figures
 
     traced = [res for res in results.values() if res.traces]
@@ -265,11 +267,3 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
     if meta.get("episodes", 1) > 1:
         written.append(figures.montecarlo_figure(out, env_id, results, meta))
     return written
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")

@@ -17,12 +17,14 @@ with the error and the sweep goes on.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import itertools
+import json
 import math
-import os
-import socket
-from collections.abc import Callable, Iterator
+import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
@@ -30,9 +32,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SweepSpec", "run_sweep", "map_backend", "run_chunk", "read_table", "BACKENDS", "summary_figure"]
+from .backends import BACKENDS, Backend, map_backend
+from .io import LOCK_NAME, FolderLock, append_text, ensure_writable_dir, write_atomic
 
-BACKENDS = ("serial", "joblib", "ray")
+__all__ = ["SweepSpec", "run_sweep", "map_backend", "run_chunk", "read_table", "BACKENDS", "summary_figure",
+           "scan_table", "failed_chunks", "group_stats", "TASK_FAILED"]  # fmt: skip
+
+TASK_FAILED = "task failed"
+"""``termination_reason`` of the rows of a chunk whose task failed (rerun by ``resume``)."""
+_EOL = "\r\n"  # the csv module's line end
 AXES = ("variant", "spread", "psi_ss_scale", "reference", "dt")
 _PER_JOINT = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "rms_u", "tv_u", "peak_u")
 _SCALARS = ("violation_steps", "violation_fraction", "violation_fraction_ss", "first_exit_s", "failed",
@@ -141,7 +149,7 @@ def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> l
         for name in _SCALARS:
             row[name] = m[name][k].item() if hasattr(m[name][k], "item") else m[name][k]
         row["termination_reason"] = str(m["termination_reason"][k])
-        row["error"] = result.errors.get(k, "")
+        row["error"] = _one_line(result.errors.get(k, ""))
         rows.append(row)
     return rows
 
@@ -152,7 +160,7 @@ def _failed_rows(chunk: tuple[int, dict[str, Any], int, int], error: str) -> lis
     for k in range(n):
         row = {c: math.nan for c in COLUMNS}
         row.update({"chunk": chunk_id, **scenario, "seed": seed0 + k, "failed": True,
-                    "termination_reason": "task failed", "error": error})  # fmt: skip
+                    "termination_reason": TASK_FAILED, "error": _one_line(error)})  # fmt: skip
         rows.append(row)
     return rows
 
@@ -171,57 +179,71 @@ def run_chunk_with_retry(spec: SweepSpec, chunk: Chunk) -> list[dict[str, Any]]:
             return _failed_rows(chunk, f"{type(exc).__name__}: {exc}")
 
 
-def _check_reachable(address: str, timeout: float = 5.0) -> None:
-    """Fail fast (instead of hanging) if a Ray head at ``host:port`` does not answer."""
-    if address == "auto":
-        return
-    host, _, port = address.removeprefix("ray://").rpartition(":")
+def _one_line(text: str) -> str:
+    return " | ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+def _csv_text(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator=_EOL).writerows(rows)
+    return buf.getvalue()
+
+
+def _row_ok(fields: list[str], spec_chunks: list[Chunk]) -> bool:
+    """A line of ``sweep.csv`` is a whole, well-formed row of one of this sweep's chunks."""
+    if len(fields) != len(COLUMNS):
+        return False
+    row = dict(zip(COLUMNS, fields, strict=True))
     try:
-        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout):
-            pass
-    except (OSError, ValueError) as exc:
-        raise ConnectionError(f"cannot reach the Ray cluster at {address!r}: {exc}") from None
+        chunk_id, seed = int(row["chunk"]), int(row["seed"])
+        for name in COLUMNS[COLUMNS.index("seed") + 1:COLUMNS.index("termination_reason")]:
+            if name != "failed":
+                float(row[name])
+    except ValueError:
+        return False
+    if not 0 <= chunk_id < len(spec_chunks) or row["failed"] not in ("True", "False"):
+        return False
+    _, scenario, seed0, n = spec_chunks[chunk_id]
+    return seed0 <= seed < seed0 + n and all(row[a] == str(scenario[a]) for a in AXES)
 
 
-def _call(fn: Callable, item: Any) -> Any:
-    return fn(item)
+def scan_table(table: Path, spec: SweepSpec) -> tuple[list[str], set[int]]:
+    """The lines of ``table`` that belong to complete chunks, and those chunks' ids.
 
-
-def map_backend(fn: Callable[[Any], Any], items: list, backend: str = "serial", jobs: int | None = None,
-                address: str | None = None) -> Iterator[Any]:  # fmt: skip
-    """``fn(item)`` for every item on a backend, yielded as they finish (joblib and Ray: in any
-    order). ``fn`` must be picklable (a module-level function or a ``functools.partial`` of one).
-
-    :param backend: ``"serial"``, ``"joblib"`` (processes here) or ``"ray"`` (a local cluster of
-        ``jobs`` CPUs, started with ``include_dashboard=False`` and always shut down, or the
-        cluster at ``address``)
-    """
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; available: {', '.join(BACKENDS)}")
-    jobs = jobs or len(os.sched_getaffinity(0))
-    if backend == "serial":
-        for item in items:
-            yield fn(item)
-    elif backend == "joblib":
-        from joblib import Parallel, delayed
-
-        yield from Parallel(n_jobs=jobs, return_as="generator_unordered")(delayed(fn)(i) for i in items)
-    else:
-        import ray
-
-        if address:
-            _check_reachable(address)
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(num_cpus=jobs, include_dashboard=False, log_to_driver=False)
+    A chunk is complete when each of its seeds has exactly one well-formed row and it did not
+    fail as a task (those are rerun); a last line without its newline (a writer killed mid-line)
+    is never a row. :class:`ValueError` if the header is not this version's."""
+    text = table.read_bytes().decode("utf-8", errors="replace")
+    lines = text.split("\n")
+    lines = lines[:-1]  # after the last newline: "" or an unfinished line
+    if not lines or lines[0].rstrip("\r") != ",".join(COLUMNS):
+        raise ValueError(f"{table} is not a sweep table of this version (its header differs); "
+                         "use another --out")
+    spec_chunks = spec.chunks()
+    by_chunk: dict[int, list[tuple[int, str, str]]] = {}
+    for line in lines[1:]:
+        line = line.rstrip("\r")
         try:
-            task = ray.remote(_call)
-            pending = [task.remote(fn, item) for item in items]
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                yield ray.get(done[0])
-        finally:
-            ray.shutdown()  # always, also on error or Ctrl-C
+            fields = next(csv.reader([line]))
+        except (csv.Error, StopIteration):
+            continue
+        if _row_ok(fields, spec_chunks):
+            chunk_id, seed = int(fields[0]), int(fields[COLUMNS.index("seed")])
+            reason = fields[COLUMNS.index("termination_reason")]
+            by_chunk.setdefault(chunk_id, []).append((seed, reason, line))
+    done, kept = set(), []
+    for chunk_id, rows in sorted(by_chunk.items()):
+        _, _, seed0, n = spec_chunks[chunk_id]
+        seeds = sorted(seed for seed, _, _ in rows)
+        if seeds == list(range(seed0, seed0 + n)) and all(r != TASK_FAILED for _, r, _ in rows):
+            done.add(chunk_id)
+            kept += [line for _, _, line in sorted(rows)]
+    return kept, done
+
+
+def failed_chunks(table: str | Path) -> dict[int, str]:
+    """``{chunk: error}`` for the chunks of ``table`` that failed as tasks."""
+    return {int(r["chunk"]): r["error"] for r in read_table(table) if r["termination_reason"] == TASK_FAILED}
 
 
 def read_table(path: str | Path) -> list[dict[str, str]]:
@@ -232,75 +254,117 @@ def read_table(path: str | Path) -> list[dict[str, str]]:
     return sorted(rows, key=lambda r: (int(r["chunk"]), int(r["seed"])))
 
 
+def _sorted_table(table: Path) -> None:
+    """Rewrite ``table`` (atomically) with its rows in (chunk, seed) order: the same file
+    whatever the backend, the chunking of the work in time, or the interruptions."""
+    header, *lines = table.read_bytes().decode().split(_EOL)[:-1]
+    key = [(int(f[0]), int(f[COLUMNS.index("seed")]), line)
+           for line in lines for f in csv.reader([line])]  # fmt: skip
+    write_atomic(table, _EOL.join([header, *(line for *_, line in sorted(key))]) + _EOL)
+
+
+def _prepare(spec: SweepSpec, out: Path, resume: bool) -> tuple[list[str], set[int]]:
+    """Check ``out`` against the run (raise before any work) and return what ``resume`` keeps."""
+    table, spec_file = out / "sweep.csv", out / "spec.json"
+    if not table.exists():
+        return [], set()
+    if not resume:
+        raise FileExistsError(f"{table} exists: pass resume=True (--resume) or another folder")
+    if spec_file.exists() and spec_file.read_text() != _spec_json(spec):
+        raise ValueError(f"{out} holds a different sweep (spec.json differs); use another --out")
+    return scan_table(table, spec)
+
+
+def _spec_json(spec: SweepSpec) -> str:
+    return json.dumps(asdict(spec), sort_keys=True)
+
+
 def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "serial", jobs: int | None = None,
               address: str | None = None, resume: bool = False,
               progress: Callable[[int, int], None] | None = None) -> Path:  # fmt: skip
     """Run (or resume) a sweep into ``out/sweep.csv``; returns that path.
 
+    Everything is checked before the work starts (the spec, ``out`` a writable folder that no
+    other run holds, the Ray address); nothing is written until the backend is up. Each chunk's
+    rows are appended in one fsynced write; at the end the table is rewritten in (chunk, seed)
+    order. A task that fails (twice) is recorded as failed rows (``termination_reason`` ``"task
+    failed"``, see :func:`failed_chunks`).
+
     :param backend: ``"serial"``, ``"joblib"`` (processes on this machine) or ``"ray"``
     :param jobs: workers (joblib processes / local Ray CPUs; default: the CPUs of this machine)
     :param address: with ``"ray"``: an existing cluster (``host:port``); default a local one,
         started with ``include_dashboard=False`` and always shut down
-    :param resume: keep the rows already in ``sweep.csv`` and run only the chunks it lacks
+    :param resume: keep the complete chunks already in ``sweep.csv`` and run the others (the
+        missing, the partly written and the failed ones)
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; available: {', '.join(BACKENDS)}")
     spec.validate()
+    pool = Backend(backend, jobs, address)  # a bad backend name or address fails here
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    created = not out.exists()
+    ensure_writable_dir(out)
     table = out / "sweep.csv"
-    spec_file = out / "spec.json"
-    import json
-
-    spec_json = json.dumps(asdict(spec), sort_keys=True)
-    done: set[int] = set()
-    if resume and table.exists():
-        if spec_file.exists() and spec_file.read_text() != spec_json:
-            raise ValueError(f"{out} holds a different sweep (spec.json differs); use another --out")
-        done = {int(r["chunk"]) for r in read_table(table)}
-    elif table.exists():
-        raise FileExistsError(f"{table} exists: pass resume=True (--resume) or another folder")
-    spec_file.write_text(spec_json)
-    chunks = [c for c in spec.chunks() if c[0] not in done]
-    new_file = not table.exists()
-    finished = len(done)
-    total = len(spec.chunks())
-    with table.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS)
-        if new_file:
-            writer.writeheader()
-        if progress is not None:
-            progress(finished, total)
-        for rows in map_backend(partial(run_chunk_with_retry, spec), chunks, backend, jobs, address):
-            writer.writerows(rows)
-            f.flush()
-            finished += 1
-            if progress is not None:
-                progress(finished, total)
+    with FolderLock(out):
+        try:
+            kept, done = _prepare(spec, out, resume)
+            with pool:
+                _start_table(spec, out, kept)
+                created = False
+                _run_chunks(spec, table, pool, done, progress)
+            _sorted_table(table)
+        finally:
+            if created:  # failed before writing anything (e.g. no Ray cluster): leave no trace
+                (out / LOCK_NAME).unlink(missing_ok=True)
+                with contextlib.suppress(OSError):
+                    out.rmdir()
     return table
 
 
+def _start_table(spec: SweepSpec, out: Path, kept: list[str]) -> None:
+    """``spec.json`` and ``sweep.csv`` holding only the header and the kept rows (atomically)."""
+    write_atomic(out / "spec.json", _spec_json(spec))
+    write_atomic(out / "sweep.csv", _EOL.join([",".join(COLUMNS), *kept]) + _EOL)
+
+
+def _run_chunks(spec: SweepSpec, table: Path, pool: Backend, done: set[int],
+                progress: Callable[[int, int], None] | None) -> None:  # fmt: skip
+    chunks = [c for c in spec.chunks() if c[0] not in done]
+    finished, total = len(done), len(spec.chunks())
+    if progress is not None:
+        progress(finished, total)
+    for index, rows, error in pool.imap(partial(run_chunk_with_retry, spec), chunks):
+        if error is not None:  # the worker itself died (Ray's retries spent, joblib's pool lost)
+            rows = _failed_rows(chunks[index], error)
+        append_text(table, _csv_text(rows))
+        finished += 1
+        if progress is not None:
+            progress(finished, total)
+
+
+def group_stats(group: list[dict[str, str]]) -> tuple[float, float, int]:
+    """``(% of episodes leaving the funnel, mean steady-state RMS error, task-failed episodes)``
+    of a group of table rows; a task-failed row counts in neither mean (all failed: NaN, NaN)."""
+    ran = [r for r in group if r["termination_reason"] != TASK_FAILED]
+    if not ran:
+        return math.nan, math.nan, len(group)
+    rate = 100 * float(np.mean([float(r["violation_steps"]) > 0 for r in ran]))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # no steady state anywhere: a gap
+        rms = float(np.nanmean([0.5 * (float(r["rms_e_ss_1"]) + float(r["rms_e_ss_2"])) for r in ran]))
+    return rate, rms, len(group) - len(ran)
+
+
 def summary_figure(table: str | Path, out: str | Path) -> Path:
-    """``summary.png``: violation rate and steady-state RMS (joint mean) against each swept axis."""
+    """``summary.png``: violation rate and steady-state RMS (joint mean) against each swept axis;
+    a point with task-failed episodes has a red ✕ on the top edge, labelled with their number."""
     import matplotlib
 
     matplotlib.use("Agg")
-    import warnings
-
     import matplotlib.pyplot as plt
 
-    warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN group (no steady state) plots as a gap
     rows = read_table(table)
     axes = [a for a in AXES if len({r[a] for r in rows}) > 1] or ["variant"]
     fig, grid = plt.subplots(2, len(axes), figsize=(4.2 * len(axes), 7), squeeze=False)
     variants = sorted({r["variant"] for r in rows})
-
-    def rate(group: list[dict[str, str]]) -> float:
-        return 100 * float(np.mean([float(r["violation_steps"] or "nan") > 0 for r in group]))
-
-    def rms(group: list[dict[str, str]]) -> float:
-        return float(np.nanmean([0.5 * (float(r["rms_e_ss_1"]) + float(r["rms_e_ss_2"])) for r in group]))
-
     for col, axis in enumerate(axes):
         values = sorted({r[axis] for r in rows}, key=lambda v: (_num(v), v))
         x = np.arange(len(values))
@@ -308,25 +372,39 @@ def summary_figure(table: str | Path, out: str | Path) -> Path:
         lines = [(None, rows)] if axis == "variant" else [(v, [r for r in rows if r["variant"] == v])
                                                           for v in variants]  # fmt: skip
         for label, subset in lines:
-            groups = [[r for r in subset if r[axis] == v] for v in values]
-            grid[0, col].plot(x, [rate(g) if g else np.nan for g in groups], marker="o", label=label)
-            grid[1, col].plot(x, [rms(g) if g else np.nan for g in groups], marker="o", label=label)
-        grid[0, col].set_ylabel("episodes leaving the funnel (%)")
-        grid[0, col].set_ylim(-3, 103)
-        grid[1, col].set_ylabel("mean RMS error after transient (rad)")
-        grid[1, col].set_yscale("log")
-        for row in range(2):
-            grid[row, col].set_xticks(x, values, rotation=30, fontsize=8)
-            grid[row, col].set_xlabel(axis)
-            grid[row, col].grid(alpha=0.3)
-        if axis != "variant":
-            grid[0, col].legend(fontsize=8)
-    fig.suptitle(f"sweep: {len(rows)} episodes", fontsize=12)
+            stats = [group_stats(g) if g else (math.nan, math.nan, 0)
+                     for g in ([r for r in subset if r[axis] == v] for v in values)]  # fmt: skip
+            grid[0, col].plot(x, [s[0] for s in stats], marker="o", label=label)
+            grid[1, col].plot(x, [s[1] for s in stats], marker="o", label=label)
+            for k, (_, _, failed) in enumerate(stats):
+                if failed:
+                    grid[0, col].plot([x[k]], [100], marker="X", color="tab:red", ms=9, clip_on=False)
+                    grid[0, col].annotate(f"{failed} failed", (x[k], 100), textcoords="offset points",
+                                          xytext=(0, 7), ha="center", fontsize=7, color="r")  # fmt: skip
+        _label_summary_axes(grid[:, col], axis, x, values)
+    n_failed = sum(r["termination_reason"] == TASK_FAILED for r in rows)
+    title = f"sweep: {len(rows)} episodes" + (f", {n_failed} in failed tasks (red ✕)" if n_failed else "")
+    fig.suptitle(title, fontsize=12, color="tab:red" if n_failed else "black")
     fig.tight_layout()
     path = Path(out) / "summary.png"
-    fig.savefig(path, dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
+    write_atomic(path, buf.getvalue())
     return path
+
+
+def _label_summary_axes(column: Any, axis: str, x: np.ndarray, values: list[str]) -> None:
+    column[0].set_ylabel("episodes leaving the funnel (%)")
+    column[0].set_ylim(-3, 103)
+    column[1].set_ylabel("mean RMS error after transient (rad)")
+    column[1].set_yscale("log")
+    for ax in column:
+        ax.set_xticks(x, values, rotation=30, fontsize=8)
+        ax.set_xlabel(axis)
+        ax.grid(alpha=0.3)
+    if axis != "variant":
+        column[0].legend(fontsize=8)
 
 
 def _num(v: str) -> float:
