@@ -13,13 +13,17 @@
 * ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3; the ``rl`` extra), see
   :mod:`agents.train`; ``nsmooth compare --agents DIR`` adds every trained agent under ``DIR``.
 
-Exit codes: 0 done, 2 bad usage (unknown variant or env id: the message lists what exists).
+Exit codes: 0 done; 1 ``evaluate``: a policy failed, ``sweep``: a task failed (its rows say
+``task failed``; ``--resume`` reruns it); 2 bad usage, checked before any work (unknown variant or
+env id: the message lists what exists; a bad number; an ``--out`` that is a file, unwritable, or
+being written by another run; an unreachable Ray address).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -36,6 +40,7 @@ from .compare import (
     next_free_dir,
     write_results,  # fmt: skip
 )
+from .io import FolderBusyError, FolderLock, ensure_writable_dir
 
 __all__ = ["main"]
 
@@ -45,7 +50,8 @@ def _env_ids(plant: str) -> list[str]:
 
 
 def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
-    """Every agent ``train`` wrote under ``root`` for ``env_id`` (folders with ``agent.json``)."""
+    """Every agent ``train`` wrote under ``root`` for ``env_id`` (folders with ``agent.json``); a
+    folder whose ``config.json`` is missing or unreadable is skipped with a note on stderr."""
     if not root or not Path(root).is_dir() or not any(Path(root).rglob("agent.json")):
         return {}
     import importlib.util
@@ -57,61 +63,122 @@ def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
 
     found = {}
     for meta in sorted(Path(root).rglob("agent.json")):
-        config = json.loads((meta.parent / "config.json").read_text())
-        if config["env_id"] == env_id:
+        try:
+            config = json.loads((meta.parent / "config.json").read_text())
+            agent_env = config["env_id"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            why = "no config.json" if isinstance(exc, FileNotFoundError) else f"bad config.json ({exc!r})"
+            print(f"nsmooth compare: skipping the agent in {meta.parent}: {why}", file=sys.stderr)
+            continue
+        if agent_env == env_id:
             label = str(meta.parent.relative_to(root))  # the run's folder: unique
             found[label] = lambda env, path=meta.parent: load_agent(path, env)
     return found
 
 
 def _policies(variants: str | None) -> dict[str, Any]:
-    if not variants:
+    """The policy factories named by ``--variants`` (all defaults if not given); KeyError for an
+    unknown name, ValueError for a list that names none."""
+    if variants is None:
         return dict(POLICY_FACTORIES)
+    names = _names(variants)
+    if not names:
+        raise ValueError(f"--variants {variants!r} names no variant")
     chosen = {}
-    for name in (v.strip() for v in variants.split(",") if v.strip()):
+    for name in names:
         if name not in controllers.available():
             raise KeyError(name)
         chosen[name] = controller_factory(name)
     return chosen
 
 
+def _check_run_args(args: argparse.Namespace) -> str | None:
+    """What is wrong with the options that compare and evaluate share (None: nothing)."""
+    def finite(x: float | None) -> bool:
+        return x is None or math.isfinite(x)
+
+    if args.episodes < 1:
+        return f"--episodes must be >= 1, got {args.episodes}"
+    if not (finite(args.randomize) and 0 <= args.randomize < 1):
+        return f"--randomize must be in [0, 1), got {args.randomize}"
+    if args.seed < 0:
+        return f"--seed must be >= 0 (a reset seed), got {args.seed}"
+    for name in ("dt", "episode_seconds"):
+        value = getattr(args, name)
+        if value is not None and not (finite(value) and value > 0):
+            return f"--{name.replace('_', '-')} must be a positive number of seconds, got {value}"
+    if not (finite(args.transient) and args.transient >= 0):
+        return f"--transient must be >= 0 s, got {args.transient}"
+    return None
+
+
+def _compare_out(args: argparse.Namespace, plants: list[str]) -> tuple[Path, FolderLock]:
+    """The output folder (``--out`` or the next free ``--out-k``), checked writable and locked
+    before any work (OSError / FolderBusyError otherwise)."""
+    for _ in range(100):
+        out_root = next_free_dir(Path(args.out), args.overwrite, plants)
+        ensure_writable_dir(out_root)
+        lock = FolderLock(out_root).acquire()
+        if out_root == next_free_dir(Path(args.out), args.overwrite, plants):
+            return out_root, lock  # still free now that it is ours
+        lock.release()  # another run finished there meanwhile: take the next one
+    raise FolderBusyError(f"no free folder next to {args.out}")
+
+
 def _compare(args: argparse.Namespace) -> int:
+    problem = _check_run_args(args)
     try:
         policies = _policies(args.variants)
     except KeyError as exc:
-        print(f"nsmooth compare: unknown variant {exc}; available: {', '.join(controllers.available())}",
-              file=sys.stderr)  # fmt: skip
-        return 2
-    if args.episodes < 1 or not 0 <= args.randomize < 1:
-        print("nsmooth compare: --episodes must be >= 1 and --randomize in [0, 1)", file=sys.stderr)
-        return 2
+        problem = f"unknown variant {exc}; available: {', '.join(controllers.available())}"
+    except ValueError as exc:
+        problem = str(exc)
     plants = [nsmooth_envs.ENV_IDS[i] for i in _env_ids(args.plant)]
-    out_root = next_free_dir(Path(args.out), args.overwrite, plants)
-    if out_root != Path(args.out):
-        print(f"({args.out} exists: writing to {out_root}; --overwrite to replace it)")
+    if problem is None:
+        try:
+            out_root, lock = _compare_out(args, plants)
+        except (OSError, FolderBusyError) as exc:
+            problem = str(exc)
+    if problem is not None:
+        print(f"nsmooth compare: {problem}", file=sys.stderr)
+        return 2
+    with lock:
+        if out_root != Path(args.out):
+            print(f"({args.out} exists: writing to {out_root}; --overwrite to replace it)")
+        _compare_plants(args, policies, out_root)
+    return 0
+
+
+def _compare_plants(args: argparse.Namespace, policies: dict[str, Any], out_root: Path) -> None:
     command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"
     start = time.perf_counter()
     for env_id in _env_ids(args.plant):
         t0 = time.perf_counter()
         rows, results = compare_plant(env_id, {**policies, **_agent_factories(args.agents, env_id)},
-                                      episodes=args.episodes, randomize=args.randomize,
-                                      seed=args.seed, dt=args.dt, transient=args.transient)  # fmt: skip
+                                      episodes=args.episodes, randomize=args.randomize, seed=args.seed,
+                                      dt=args.dt, transient=args.transient,
+                                      episode_seconds=args.episode_seconds)  # fmt: skip
         scenario = ("paper scenario" if args.randomize == 0 else
                     f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
         meta = {"scenario": scenario, "episodes": args.episodes, "randomize": args.randomize,
-                "seed": args.seed, "dt": args.dt, "transient": args.transient, "command": command}
-        written = write_results(out_root / nsmooth_envs.ENV_IDS[env_id], env_id, rows, results, meta)
+                "seed": args.seed, "dt": args.dt, "transient": args.transient,
+                "episode_seconds": args.episode_seconds, "command": command}  # fmt: skip
+        written = write_results(out_root / nsmooth_envs.ENV_IDS[env_id], env_id, rows, results, meta,
+                                figures=not args.no_figures)  # fmt: skip
         print(f"\n{env_id} — {scenario} ({time.perf_counter() - t0:.1f} s)")
         print(format_table(rows))
         print("wrote " + ", ".join(str(p) for p in written))
     print(f"\n(seed {args.seed}, {time.perf_counter() - start:.1f} s in all)")
-    return 0
 
 
 def _evaluate(args: argparse.Namespace) -> int:
     if args.env not in nsmooth_envs.ENV_IDS:
         print(f"nsmooth evaluate: unknown env id {args.env!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}",
               file=sys.stderr)  # fmt: skip
+        return 2
+    problem = _check_run_args(args)
+    if problem is not None:
+        print(f"nsmooth evaluate: {problem}", file=sys.stderr)
         return 2
     path = Path(args.policy)
     if path.is_dir() and (path / "config.json").exists():
@@ -133,12 +200,16 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         try:
             policies = _policies(args.policy)
+        except ValueError:
+            print(f"nsmooth evaluate: the policy {args.policy!r} names no variant", file=sys.stderr)
+            return 2
         except KeyError as exc:
             print(f"nsmooth evaluate: unknown policy {exc} (not a variant, not a saved .npz); "
                   f"available: {', '.join(controllers.available())}", file=sys.stderr)  # fmt: skip
             return 2
     rows, _ = compare_plant(args.env, policies, episodes=args.episodes, randomize=args.randomize,
-                            seed=args.seed, dt=args.dt, transient=args.transient, record=False)  # fmt: skip
+                            seed=args.seed, dt=args.dt, transient=args.transient, record=False,
+                            episode_seconds=args.episode_seconds)  # fmt: skip
     print(format_table(rows))
     return 1 if any(r["error"] for r in rows) else 0
 
@@ -256,17 +327,25 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--episodes", type=int, default=1, help="episodes per policy (batched)")
         p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
                        help="plant parameter spread of each episode, e.g. 0.2 for ±20%%")  # fmt: skip
-        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default 0)")
         p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's)")
-        p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s")
+        p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s (default 2)")
+        p.add_argument("--episode-seconds", type=float, default=None,
+                       help="episode length, s (default: the env's, 10 s)")  # fmt: skip
 
     compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures")
     compare.add_argument("--plant", default="all", help="all, pendulum, scorbot (or an env id)")
     compare.add_argument("--variants", default=None,
                          help=f"comma-separated subset of: {', '.join(controllers.available())}")  # fmt: skip
-    compare.add_argument("--out", default="results", help="output folder (never overwritten)")
-    compare.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    compare.add_argument("--out", default="results",
+                         help="output folder (default results; never overwritten: OUT-2, OUT-3 ... instead; "
+                              "one run at a time per folder)")  # fmt: skip
+    compare.add_argument("--overwrite", action="store_true",
+                         help="write into an existing --out, removing the files of an earlier run that this "
+                              "one does not write (e.g. stale figures)")  # fmt: skip
     compare.add_argument("--agents", default="results/rl", help="trained agents to add (folder)")
+    compare.add_argument("--no-figures", action="store_true",
+                         help="write the tables and metrics only (default: also the figures)")  # fmt: skip
     common(compare)
     evaluate = sub.add_parser("evaluate", help="one policy, the same metrics")
     evaluate.add_argument("policy", help="a variant name or a saved controller .npz")
@@ -286,7 +365,9 @@ def main(argv: list[str] | None = None) -> int:
     sweep.add_argument("--jobs", type=int, default=None, help="workers (default: all CPUs)")
     sweep.add_argument("--address", default=None, help="an existing Ray cluster, host:port")
     sweep.add_argument("--out", default="sweeps/sweep")
-    sweep.add_argument("--resume", action="store_true", help="run only the chunks not yet written")
+    sweep.add_argument("--resume", action="store_true",
+                       help="keep the complete chunks of OUT/sweep.csv; rerun the missing, partial and "
+                            "failed ones")  # fmt: skip
     train = sub.add_parser("train", help="train an RL baseline (PPO, SAC, TD3)")
     train.add_argument("algo", help="PPO, SAC or TD3")
     train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")

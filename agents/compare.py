@@ -9,6 +9,7 @@ returns one row of metrics per policy; :func:`write_results` writes ``table.md``
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import sys
@@ -23,10 +24,10 @@ import numpy as np
 import controllers
 from nsmooth_envs.evaluation import Rollout, rollout
 
-from .io import json_default
+from .io import json_default, write_atomic
 
 __all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
-           "TABLE_COLUMNS", "next_free_dir"]  # fmt: skip
+           "TABLE_COLUMNS", "next_free_dir", "OUTPUT_FILES"]  # fmt: skip
 
 PolicyFactory = Callable[[Any], Any]
 """``factory(env) -> policy`` (a controller, an SB3 model ...)."""
@@ -108,8 +109,8 @@ def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
 
 def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: int = 1,
                   randomize: float = 0.0, seed: int = 0, dt: float | None = None,
-                  transient: float = 2.0, record: bool = True,
-                  progress: bool | None = None) -> tuple[list[dict[str, Any]], dict[str, Rollout]]:
+                  transient: float = 2.0, record: bool = True, progress: bool | None = None,
+                  episode_seconds: float | None = None) -> tuple[list[dict[str, Any]], dict[str, Rollout]]:
     """Run every policy on ``env_id``'s paper scenario.
 
     :param episodes: episodes per policy, batched through one vector env of that size
@@ -117,11 +118,14 @@ def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: 
     :param seed: reset seed (episode ``k`` uses ``seed + k``)
     :param dt: control period (default: the env's)
     :param record: keep traces for the figures (only for single-episode runs)
+    :param episode_seconds: episode length (default: the env's)
     :return: the table rows and each policy's :class:`~nsmooth_envs.evaluation.Rollout`
     """
     kwargs: dict[str, Any] = {"param_spread": float(randomize)}
     if dt is not None:
         kwargs["dt"] = float(dt)
+    if episode_seconds is not None:
+        kwargs["episode_seconds"] = float(episode_seconds)
     rows, results = [], {}
     for name, factory in policies.items():
         env = gym.make(env_id, **kwargs) if episodes == 1 else gym.make_vec(env_id, int(episodes), **kwargs)
@@ -231,31 +235,48 @@ def next_free_dir(path: Path, overwrite: bool, parts: Sequence[str] = ()) -> Pat
     return candidate
 
 
+OUTPUT_FILES = ("table.md", "table.csv", "metrics.json", "tracking.png", "torque.png", "montecarlo.png")
+"""Every file :func:`write_results` can write into a plant's folder."""
+
+
 def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],
-                  meta: dict[str, Any]) -> list[Path]:  # fmt: skip
-    """Write the table (Markdown, CSV), the metrics (JSON) and the figures; return the paths."""
+                  meta: dict[str, Any], figures: bool = True) -> list[Path]:  # fmt: skip
+    """Write the table (Markdown, CSV), the metrics (JSON) and (``figures``) the figures, each
+    atomically; remove what an earlier run left there that this one does not write (e.g. a
+    ``montecarlo.png`` beside a single-episode table). Return the paths written."""
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "table.md", out / "table.csv", out / "metrics.json"]
     header = (f"# {env_id}: {meta['scenario']}\n\nPer-joint cells read `joint 1  joint 2`; "
               "`max_xi` ≥ 1 means the error left the funnel; `rms_e_ss`, `max_abs_e_ss` are after "
               f"t = {meta['transient']} s. Produced by `{meta['command']}`.\n\n")  # fmt: skip
-    written[0].write_text(header + format_table(rows, markdown=True) + "\n")
-    with written[1].open("w", newline="") as f:
-        writer = csv.writer(f)
-        flat_cols = []
-        for c in TABLE_COLUMNS:
-            flat_cols += [f"{c}_1", f"{c}_2"] if isinstance(rows[0][c], list) else [c]
-        writer.writerow(flat_cols)
-        for r in rows:
-            writer.writerow([x for c in TABLE_COLUMNS for x in (r[c] if isinstance(r[c], list) else [r[c]])])
+    write_atomic(written[0], header + format_table(rows, markdown=True) + "\n")
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    flat_cols = []
+    for c in TABLE_COLUMNS:
+        flat_cols += [f"{c}_1", f"{c}_2"] if isinstance(rows[0][c], list) else [c]
+    writer.writerow(flat_cols)
+    for r in rows:
+        writer.writerow([x for c in TABLE_COLUMNS for x in (r[c] if isinstance(r[c], list) else [r[c]])])
+    write_atomic(written[1], buf.getvalue())
     per_episode = {name: {k: np.asarray(v).tolist() for k, v in res.metrics.items()}
                    for name, res in results.items()}  # fmt: skip
-    written[2].write_text(json.dumps({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
-                                     indent=1, default=json_default, allow_nan=True))  # fmt: skip
+    write_atomic(written[2], json.dumps({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
+                                        indent=1, default=json_default, allow_nan=True))  # fmt: skip
+    if figures:
+        written += _write_figures(out, env_id, rows, results, meta)
+    for name in OUTPUT_FILES:
+        if out / name not in written:
+            (out / name).unlink(missing_ok=True)  # stale: an earlier run's
+    return written
+
+
+def _write_figures(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],
+                   meta: dict[str, Any]) -> list[Path]:  # fmt: skip
     from . import figures
 
-    traced = [res for res in results.values() if res.traces]
-    if traced and all(res.traces for res in results.values() if not res.errors):
+    written = []
+    if any(res.traces for res in results.values()):
         # trained agents: only each algorithm's best seed is drawn (the table has every seed)
         best = {r["policy"].rsplit(" best (", 1)[1][:-1] for r in rows if " best (" in r["policy"]}
         heads: dict[str, list[str]] = {}

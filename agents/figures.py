@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
@@ -9,7 +10,9 @@ import numpy as np
 
 from nsmooth_envs.evaluation import Rollout
 
-__all__ = ["paper_figures", "montecarlo_figure"]
+from .io import write_atomic
+
+__all__ = ["paper_figures", "montecarlo_figure", "legend_labels"]
 
 
 def _plt():
@@ -46,57 +49,75 @@ def _finish(plt, fig, legend_from, title: str, path: Path, bottom: float) -> Pat
     fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=12)
     fig.tight_layout(rect=(0, bottom, 1, 0.97))
-    fig.savefig(path, dpi=110)
+    return _save(plt, fig, path)
+
+
+def _save(plt, fig, path: Path) -> Path:
+    """Save as PNG atomically (a reader never sees half a figure), close."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
+    write_atomic(path, buf.getvalue())
     return path
+
+
+def _ended_early(result: Rollout, longest: int) -> str | None:
+    """Why a single-episode policy's trace stops before ``longest`` steps (or failed): None if
+    it ran to the end."""
+    m = result.metrics
+    steps = int(np.asarray(m["steps"]).reshape(-1)[0])
+    failed = bool(np.asarray(m["failed"]).reshape(-1)[0])
+    if not failed and steps >= longest:
+        return None
+    reason = str(np.asarray(m["termination_reason"]).reshape(-1)[0]) or ("failed" if failed else "ended")
+    return f"{'failed' if failed else 'ended'} at {steps * result.dt:.2f} s: {reason}"
+
+
+def legend_labels(results: dict[str, Rollout], names: list[str]) -> dict[str, str]:
+    """Each policy's legend entry: its name, and for one whose episode ended early or failed
+    when and why (``"zero (failed at 0.43 s: joint_limit)"``)."""
+    longest = max((len(results[n].traces.get("t", ())) for n in names), default=0)
+    out = {}
+    for name in names:
+        why = _ended_early(results[name], longest)
+        out[name] = name if why is None else f"{name} ({why[:60]})"
+    return out
 
 
 def paper_figures(out: Path, env_id: str, results: dict[str, Rollout],
                   only: list[str] | None = None) -> list[Path]:  # fmt: skip
     """``tracking.png`` (error per joint with the funnel shaded, full run and steady-state zoom)
-    and ``torque.png`` (commanded torque per joint), for the policies in ``only`` (default all)."""
+    and ``torque.png`` (commanded torque per joint), for the policies in ``only`` (default all)
+    that recorded at least one step. A policy whose episode ended early or failed is drawn up to
+    its end, which a ✕ marks, and its legend entry says when and why."""
     plt = _plt()
-    names = [n for n, r in results.items() if r.traces and (only is None or n in only)]
+    names = [n for n, r in results.items() if r.traces and len(r.traces["t"]) and (only is None or n in only)]
+    if not names:
+        return []
     styles = _styles(names)
-    ref = results[names[0]].traces
-    t = ref["t"]
-    paths = []
-
+    labels = legend_labels(results, names)
+    ref = results[max(names, key=lambda n: len(results[n].traces["t"]))].traces  # the funnel's span
     fig, axes = plt.subplots(2, 2, figsize=(13, 7.5), sharex="col",
                              gridspec_kw={"width_ratios": [1, 1.6]})  # fmt: skip
     zoom_from = 2.0
     for j in range(2):
         panels = ((0.0, "whole run"), (zoom_from, f"steady state, t > {zoom_from:g} s"))
         for col, (t0, title) in enumerate(panels):
-            ax = axes[j, col]
-            sel = t >= t0
-            upper, lower = ref["upper"][sel, 0, j], ref["lower"][sel, 0, j]
-            ax.fill_between(t[sel], lower, upper, color="0.88", label="funnel (first policy's branch)")
-            ax.plot(t[sel], upper, color="0.4", lw=0.8)
-            ax.plot(t[sel], lower, color="0.4", lw=0.8)
-            for name in names:
-                tr = results[name].traces
-                steps = len(tr["t"])
-                s = sel[:steps]
-                ax.plot(tr["t"][s], tr["e"][s, 0, j], label=name, **styles[name])
-            if col == 1:
-                span = 1.6 * max(np.abs(upper).max(), np.abs(lower).max())
-                ax.set_ylim(-span, span)
-            ax.set_title(f"joint {j + 1}: tracking error, {title}", fontsize=10)
-            ax.set_ylabel(f"e{j + 1} (rad)")
-            ax.grid(alpha=0.3)
+            _tracking_panel(axes[j, col], ref, results, names, styles, labels, j, t0, zoom=col == 1)
+            axes[j, col].set_title(f"joint {j + 1}: tracking error, {title}", fontsize=10)
     for ax in axes[1]:
         ax.set_xlabel("t (s)")
     title = f"{env_id}: tracking error inside the prescribed funnel (paper scenario)"
     bottom = 0.04 + 0.03 * ((len(names) + 6) // 6)  # room for the legend's rows
-    paths.append(_finish(plt, fig, axes[0, 1], title, out / "tracking.png", bottom=bottom))
+    paths = [_finish(plt, fig, axes[0, 0], title, out / "tracking.png", bottom=bottom)]
 
     fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
     for j in range(2):
         ax = axes[j]
         for name in names:
             tr = results[name].traces
-            ax.plot(tr["t"], tr["u"][:, 0, j], label=name, **styles[name])
+            ax.plot(tr["t"], tr["u"][:, 0, j], label=labels[name], **styles[name])
+            _mark_end(ax, tr, tr["u"][:, 0, j], labels[name] != name, styles[name])
         ax.set_ylabel(f"u{j + 1} (N·m)")
         ax.set_title(f"joint {j + 1}: commanded torque", fontsize=10)
         ax.grid(alpha=0.3)
@@ -104,6 +125,37 @@ def paper_figures(out: Path, env_id: str, results: dict[str, Rollout],
     paths.append(_finish(plt, fig, axes[0], f"{env_id}: control torque (paper scenario)",
                          out / "torque.png", bottom=bottom + 0.01))  # fmt: skip
     return paths
+
+
+def _mark_end(ax, tr: dict[str, np.ndarray], y: np.ndarray, early: bool, style: dict[str, Any]) -> None:
+    """A ✕ where a trace that ended early (or failed) stops."""
+    if early and len(y):
+        ax.plot([tr["t"][-1]], [y[-1]], marker="X", ms=8, ls="none", color=style["color"])
+
+
+def _tracking_panel(ax, ref: dict[str, np.ndarray], results: dict[str, Rollout], names: list[str],
+                    styles: dict[str, dict[str, Any]], labels: dict[str, str], j: int, t0: float,
+                    zoom: bool) -> None:  # fmt: skip
+    """One joint's error from ``t0`` on, inside the funnel of ``ref`` (the longest trace)."""
+    t = ref["t"]
+    sel = t >= t0
+    upper, lower = ref["upper"][sel, 0, j], ref["lower"][sel, 0, j]
+    ax.fill_between(t[sel], lower, upper, color="0.88", label="funnel (longest run's branch)")
+    ax.plot(t[sel], upper, color="0.4", lw=0.8)
+    ax.plot(t[sel], lower, color="0.4", lw=0.8)
+    for name in names:
+        tr = results[name].traces
+        s = tr["t"] >= t0
+        ax.plot(tr["t"][s], tr["e"][s, 0, j], label=labels[name], **styles[name])
+        if s.any():
+            _mark_end(ax, tr, tr["e"][:, 0, j], labels[name] != name, styles[name])
+    if zoom and sel.any():
+        span = 1.6 * max(np.abs(upper).max(), np.abs(lower).max())
+        ax.set_ylim(-span, span)
+    elif zoom:
+        ax.text(0.5, 0.5, f"no run reached t = {t0:g} s", transform=ax.transAxes, ha="center", va="center")
+    ax.set_ylabel(f"e{j + 1} (rad)")
+    ax.grid(alpha=0.3)
 
 
 def montecarlo_figure(out: Path, env_id: str, results: dict[str, Rollout], meta: dict[str, Any]) -> Path:
@@ -128,7 +180,4 @@ def montecarlo_figure(out: Path, env_id: str, results: dict[str, Rollout], meta:
     fig.suptitle(f"{env_id}: {meta['episodes']} episodes, plant parameters ±{100 * meta['randomize']:.0f} %",
                  fontsize=12)  # fmt: skip
     fig.tight_layout()
-    path = out / "montecarlo.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "montecarlo.png")

@@ -81,7 +81,8 @@ class FolderLock:
         self._fd: int | None = None
 
     def acquire(self) -> FolderLock:
-        """Take the lock or raise :class:`FolderBusyError` naming the holder's pid."""
+        """Take the lock or raise :class:`FolderBusyError` naming the holder's pid (``with`` a
+        lock already taken keeps it and releases it at the end)."""
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.folder / LOCK_NAME
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -105,7 +106,7 @@ class FolderLock:
             self._fd = None
 
     def __enter__(self) -> FolderLock:
-        return self.acquire()
+        return self if self._fd is not None else self.acquire()
 
     def __exit__(self, *exc: object) -> None:
         self.release()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -12,31 +13,44 @@ import controllers
 from agents.cli import main
 from agents.compare import compare_plant, format_table
 
-SHORT = ["--plant", "pendulum", "--variants", "BLF-CESN-WO,PID", "--dt", "0.002"]
+NO_AGENTS = ["--agents", ""]  # not the trained agents of results/rl (the default): tables of these rows only
+SHORT = [*NO_AGENTS, "--plant", "pendulum", "--variants", "BLF-CESN-WO,PID", "--dt", "0.002",
+         "--episode-seconds", "1"]  # fmt: skip
+"""A short run: PID leaves the funnel at 0.83 s, BLF-CESN-WO never."""
+FAST = [*SHORT, "--no-figures"]
+PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def test_compare_writes_tables_metrics_and_legible_figures(tmp_path, capsys):
-    assert main(["compare", *SHORT, "--out", str(tmp_path / "r")]) == 0
+    argv = ["compare", *SHORT[:-1], "2.5", "--out", str(tmp_path / "r")]  # past t = 2 s: a steady state
+    assert main(argv) == 0
     out = tmp_path / "r" / "pendulum"
-    for name in ("table.md", "table.csv", "metrics.json", "tracking.png", "torque.png"):
-        assert (out / name).stat().st_size > 0, name
-    assert (out / "tracking.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "table.csv", "table.md", "torque.png",
+                                                     "tracking.png"]  # fmt: skip
+    for name in ("tracking.png", "torque.png"):
+        assert (out / name).read_bytes()[:8] == PNG, name
     metrics = json.loads((out / "metrics.json").read_text())
     rows = {r["policy"]: r for r in metrics["rows"]}
+    assert list(rows) == ["BLF-CESN-WO", "PID"]
     assert rows["BLF-CESN-WO"]["violation_steps"] == 0 and rows["PID"]["violation_steps"] > 0
+    assert metrics["episodes"]["PID"]["steps"] == [1250] and metrics["episode_seconds"] == 2.5
+    table = (out / "table.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in table] == ["policy", "BLF-CESN-WO", "PID"]
     printed = capsys.readouterr().out
     assert "BLF-CESN-WO" in printed and "violation_fraction" in printed
 
 
 def test_same_seed_same_table_and_existing_output_is_never_overwritten(tmp_path, capsys):
     out = tmp_path / "r"
-    assert main(["compare", *SHORT, "--out", str(out)]) == 0
-    assert main(["compare", *SHORT, "--out", str(out)]) == 0
+    assert main(["compare", *FAST, "--out", str(out)]) == 0
+    assert main(["compare", *FAST, "--out", str(out)]) == 0
     first, second = out / "pendulum" / "table.csv", tmp_path / "r-2" / "pendulum" / "table.csv"
     assert second.exists() and first.read_text() == second.read_text()
-    assert "writing to" in capsys.readouterr().out
-    assert main(["compare", *SHORT, "--out", str(out), "--overwrite"]) == 0
-    assert not (tmp_path / "r-3").exists()
+    note = f"({out} exists: writing to {tmp_path / 'r-2'}; --overwrite to replace it)"
+    assert note in capsys.readouterr().out
+    first.write_text("edited")
+    assert main(["compare", *FAST, "--out", str(out), "--overwrite"]) == 0
+    assert not (tmp_path / "r-3").exists() and first.read_text() == second.read_text()
 
 
 @pytest.mark.parametrize("argv, listed", [
@@ -66,20 +80,22 @@ def test_a_policy_that_raises_is_a_failed_row_and_the_table_still_comes(capsys):
 
 
 def test_montecarlo_runs_batched_and_draws_box_plots(tmp_path):
-    argv = ["compare", "--plant", "pendulum", "--variants", "BLF-CESN-WO", "--dt", "0.002",
-            "--randomize", "0.2", "--episodes", "6", "--out", str(tmp_path / "r")]  # fmt: skip
+    argv = ["compare", *NO_AGENTS, "--plant", "pendulum", "--variants", "BLF-CESN-WO", "--dt", "0.002",
+            "--episode-seconds", "1", "--randomize", "0.2", "--episodes", "6",
+            "--out", str(tmp_path / "r")]  # fmt: skip
     assert main(argv) == 0
     metrics = json.loads((tmp_path / "r" / "pendulum" / "metrics.json").read_text())
     per_episode = metrics["episodes"]["BLF-CESN-WO"]
     assert len(per_episode["rms_e"]) == 6 and len({tuple(r) for r in per_episode["rms_e"]}) == 6
-    assert (tmp_path / "r" / "pendulum" / "montecarlo.png").stat().st_size > 0
+    assert (tmp_path / "r" / "pendulum" / "montecarlo.png").read_bytes()[:8] == PNG
 
 
 def test_evaluate_a_saved_controller(tmp_path, capsys):
     env = gym.make("BLFScorbot-v0")
     path = controllers.make("BLF-CESN-WDF", env).save(tmp_path / "wdf")
-    assert main(["evaluate", str(path), "--env", "BLFScorbot-v0"]) == 0
-    assert "wdf" in capsys.readouterr().out
+    assert main(["evaluate", str(path), "--env", "BLFScorbot-v0", "--episode-seconds", "1"]) == 0
+    header, row = capsys.readouterr().out.splitlines()
+    assert row.split()[:3] == ["wdf", "1000", "1"]  # policy, rate_hz, episodes
     assert np.load(path)["meta"].size == 1
 
 
@@ -99,3 +115,116 @@ def test_seed_summaries_average_the_seeds_and_name_the_best():
     assert mean["policy"] == "PPO mean (3 seeds)" and mean["violation_fraction_ss"] == pytest.approx(0.3)
     assert mean["rms_e"] == pytest.approx([0.25, 0.0])  # NaN seeds are left out of the mean
     assert best["policy"] == "PPO best (PPO-s2)"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["compare", "--dt", "0"], "--dt must be a positive number of seconds, got 0.0"),
+    (["compare", "--dt", "-1"], "--dt must be a positive number of seconds, got -1.0"),
+    (["compare", "--dt", "nan"], "--dt must be a positive number of seconds, got nan"),
+    (["compare", "--episode-seconds", "0"], "--episode-seconds must be a positive number of seconds"),
+    (["compare", "--variants", ",,"], "--variants ',,' names no variant"),
+    (["compare", "--seed", "-1"], "--seed must be >= 0"),
+    (["compare", "--randomize", "nan"], "--randomize must be in [0, 1), got nan"),
+    (["compare", "--transient", "-1"], "--transient must be >= 0 s"),
+    (["evaluate", "PID", "--env", "BLFPendulum-v0", "--episodes", "0"], "--episodes must be >= 1, got 0"),
+    (["evaluate", "PID", "--env", "BLFPendulum-v0", "--seed", "-1"], "--seed must be >= 0"),
+    (["evaluate", "PID", "--env", "BLFPendulum-v0", "--dt", "0"], "--dt must be a positive number"),
+    (["evaluate", ",,", "--env", "BLFPendulum-v0"], "names no variant"),
+])  # fmt: skip
+def test_bad_options_exit_2_with_a_clear_message_before_any_work(tmp_path, monkeypatch, capsys, argv,
+                                                                 message):  # fmt: skip
+    import agents.cli
+
+    monkeypatch.setattr(agents.cli, "compare_plant", lambda *a, **k: pytest.fail("work started"))
+    out = ["--out", str(tmp_path / "r")] if argv[0] == "compare" else []
+    assert main([*argv, *out]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def _hold_lock(folder):
+    """Another process holding ``folder``'s lock (as a running compare or sweep does)."""
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen([sys.executable, "-c", "import sys; from agents.io import FolderLock; "
+                               f"lock = FolderLock({str(folder)!r}).acquire(); print('locked', flush=True); "
+                               "sys.stdin.read()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True)  # fmt: skip
+    assert holder.stdout.readline() == "locked\n"
+    return holder
+
+
+def test_a_second_compare_on_the_same_out_is_refused(tmp_path, capsys):
+    out = tmp_path / "r"
+    holder = _hold_lock(out)
+    try:
+        assert main(["compare", *FAST, "--out", str(out)]) == 2
+        assert f"{out} is being written by another nsmooth run (pid {holder.pid})" in capsys.readouterr().err
+        assert not (out / "pendulum").exists()
+    finally:
+        holder.communicate("")
+    assert main(["compare", *FAST, "--out", str(out)]) == 0  # the first run is over: free again
+    assert (out / "pendulum" / "table.csv").exists()
+
+
+@pytest.mark.parametrize("where", ["a file", "under a file", "unwritable"])
+def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
+    import agents.cli
+
+    (tmp_path / "f").write_text("not a folder")
+    out = {"a file": tmp_path / "f", "under a file": tmp_path / "f" / "r", "unwritable": Path("/sys")}[where]
+    monkeypatch.setattr(agents.cli, "compare_plant", lambda *a, **k: pytest.fail("work started"))
+    assert main(["compare", *FAST, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert (f"--out {out} is a file" if where == "a file" else f"--out {out} is not a writable folder") in err
+
+
+def test_overwrite_removes_what_an_earlier_run_left_and_keeps_other_files(tmp_path):
+    plant = tmp_path / "r" / "pendulum"
+    plant.mkdir(parents=True)
+    for name in ("tracking.png", "torque.png", "montecarlo.png", "table.md", "notes.txt"):
+        (plant / name).write_text("an earlier run's")
+    assert main(["compare", *FAST, "--out", str(tmp_path / "r"), "--overwrite"]) == 0
+    assert sorted(p.name for p in plant.iterdir()) == ["metrics.json", "notes.txt", "table.csv", "table.md"]
+    assert (plant / "notes.txt").read_text() == "an earlier run's"
+    assert (plant / "table.md").read_text().startswith("# BLFPendulum-v0: paper scenario")
+
+
+def test_a_policy_whose_episode_ends_early_is_drawn_as_failed(tmp_path):
+    from agents import figures
+
+    for variants in ("zero", "zero,PID"):  # alone, and first of two (the longer run sets the funnel)
+        out = tmp_path / variants.replace(",", "-")
+        argv = ["compare", *NO_AGENTS, "--plant", "pendulum", "--variants", variants,
+                "--episode-seconds", "2.5", "--out", str(out)]  # fmt: skip
+        assert main(argv) == 0
+        for name in ("tracking.png", "torque.png"):
+            assert (out / "pendulum" / name).read_bytes()[:8] == PNG
+    rows, results = compare_plant("BLFPendulum-v0", {"zero": lambda env: controllers.make("zero", env),
+                                                     "PID": lambda env: controllers.make("PID", env)},
+                                  episode_seconds=2.5, progress=False)  # fmt: skip
+    assert rows[0]["failed"] == 1 and results["zero"].metrics["steps"][0] == 433
+    labels = figures.legend_labels(results, ["zero", "PID"])
+    assert labels == {"zero": "zero (failed at 0.43 s: joint_limit)", "PID": "PID"}
+
+
+def test_an_agent_folder_without_config_json_is_skipped_with_a_note(tmp_path, capsys):
+    """Broken entries are skipped, the good agent beside them is compared."""
+    import shutil
+
+    pytest.importorskip("stable_baselines3")
+    shutil.copytree(Path(__file__).parents[1] / "results" / "rl" / "PPO-s1", tmp_path / "rl" / "good")
+    (tmp_path / "rl" / "PPO-s0").mkdir(parents=True)
+    (tmp_path / "rl" / "PPO-s0" / "agent.json").write_text("{}")
+    (tmp_path / "rl" / "SAC-s0").mkdir()
+    (tmp_path / "rl" / "SAC-s0" / "agent.json").write_text("{}")
+    (tmp_path / "rl" / "SAC-s0" / "config.json").write_text("{not json")
+    argv = ["compare", *FAST, "--agents", str(tmp_path / "rl"), "--out", str(tmp_path / "r")]  # the last wins
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert f"skipping the agent in {tmp_path / 'rl' / 'PPO-s0'}: no config.json" in err
+    assert f"skipping the agent in {tmp_path / 'rl' / 'SAC-s0'}: bad config.json" in err
+    rows = json.loads((tmp_path / "r" / "pendulum" / "metrics.json").read_text())["rows"]
+    assert [r["policy"] for r in rows] == ["BLF-CESN-WO", "PID", "good"]
+    assert rows[2]["error"] == "" and rows[2]["episodes"] == 1
