@@ -319,20 +319,20 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+def _common(p: argparse.ArgumentParser) -> None:
+    """The options that compare and evaluate share."""
+    p.add_argument("--episodes", type=int, default=1, help="episodes per policy (batched; default 1)")
+    p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
+                   help="plant parameter spread of each episode, e.g. 0.2 for ±20%% (default 0)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default 0)")
+    p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's)")
+    p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s (default 2)")
+    p.add_argument("--episode-seconds", type=float, default=None,
+                   help="episode length, s (default: the env's, 10 s)")  # fmt: skip
 
-    def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--episodes", type=int, default=1, help="episodes per policy (batched)")
-        p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
-                       help="plant parameter spread of each episode, e.g. 0.2 for ±20%%")  # fmt: skip
-        p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default 0)")
-        p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's)")
-        p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s (default 2)")
-        p.add_argument("--episode-seconds", type=float, default=None,
-                       help="episode length, s (default: the env's, 10 s)")  # fmt: skip
 
+def _add_run_commands(sub: Any) -> None:
+    """The compare, evaluate and sweep sub-commands and their options."""
     compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures")
     compare.add_argument("--plant", default="all", help="all, pendulum, scorbot (or an env id)")
     compare.add_argument("--variants", default=None,
@@ -346,11 +346,11 @@ def main(argv: list[str] | None = None) -> int:
     compare.add_argument("--agents", default="results/rl", help="trained agents to add (folder)")
     compare.add_argument("--no-figures", action="store_true",
                          help="write the tables and metrics only (default: also the figures)")  # fmt: skip
-    common(compare)
+    _common(compare)
     evaluate = sub.add_parser("evaluate", help="one policy, the same metrics")
     evaluate.add_argument("policy", help="a variant name or a saved controller .npz")
     evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
-    common(evaluate)
+    _common(evaluate)
     sweep = sub.add_parser("sweep", help="a grid of scenarios, batched, on serial/joblib/ray")
     sweep.add_argument("--env", default="BLFPendulum-v0")
     sweep.add_argument("--variants", default="BLF-CESN-WO")
@@ -363,11 +363,19 @@ def main(argv: list[str] | None = None) -> int:
     sweep.add_argument("--chunk-episodes", type=int, default=50, help="episodes per task")
     sweep.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial")
     sweep.add_argument("--jobs", type=int, default=None, help="workers (default: all CPUs)")
-    sweep.add_argument("--address", default=None, help="an existing Ray cluster, host:port")
+    sweep.add_argument("--address", default=None,
+                       help="an existing Ray cluster, host:port (must answer in 5 s; default: a local one)")
     sweep.add_argument("--out", default="sweeps/sweep")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the complete chunks of OUT/sweep.csv; rerun the missing, partial and "
                             "failed ones")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    _add_run_commands(sub)
     train = sub.add_parser("train", help="train an RL baseline (PPO, SAC, TD3)")
     train.add_argument("algo", help="PPO, SAC or TD3")
     train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")

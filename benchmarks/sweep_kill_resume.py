@@ -4,7 +4,9 @@
 
 Runs a small serial sweep (24 one-episode chunks) once uninterrupted, then ``--trials`` times:
 starts it in a fresh folder, kills it ``--kills`` times at a random moment (a quarter of the
-kills during start-up, the others while it writes rows; each restart is a ``--resume``), resumes
+kills during start-up, the others after it has (re)written ``sweep.csv``, log-uniformly between
+1 ms and the time its rows take, so that the short windows right after the file appears are hit
+too; each restart is a ``--resume``), resumes
 it to the end and compares ``sweep.csv`` byte for byte with the uninterrupted one. Prints, per
 trial, where each kill landed (rows on disk, whether the file ended inside a row) and whether the
 tables are identical; exits 1 if any trial differs. ``tests/test_sweep.py`` runs one trial of
@@ -14,6 +16,7 @@ five kills.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import random
 import subprocess
@@ -82,7 +85,8 @@ def _kill_once(out: Path, rng: random.Random, startup: float, writing: float) ->
     else:  # wait until it has (re)written the table, then a random part of the work left
         while proc.poll() is None and _inode(table) == before and time.perf_counter() - start < 120:
             time.sleep(0.002)
-        delay = rng.uniform(0, writing * max(1 - _rows(table) / CHUNKS, 0.05))
+        left = writing * max(1 - _rows(table) / CHUNKS, 0.05)
+        delay = math.exp(rng.uniform(math.log(0.001), math.log(left)))  # log-uniform: short windows too
     time.sleep(max(delay - (time.perf_counter() - start if in_startup else 0), 0))
     alive = proc.poll() is None
     proc.kill()
@@ -124,7 +128,12 @@ def main() -> int:
     bad = 0
     for trial in range(args.trials):
         out = root / f"trial-{trial}"
-        result = kill_resume_trial(out, args.kills, args.seed * 1000 + trial, timing)
+        try:
+            result = kill_resume_trial(out, args.kills, args.seed * 1000 + trial, timing)
+        except RuntimeError as exc:  # the resume itself failed
+            bad += 1
+            print(f"trial {trial:2d}: FAILED: {str(exc).strip().splitlines()[-1]}")
+            continue
         same = (out / "sweep.csv").read_bytes() == reference
         bad += not same
         hits = ", ".join(f"{e['phase']}: {e['rows']} rows{' + cut line' if e['cut_line'] else ''}"
