@@ -10,9 +10,14 @@ equals the single env with seed ``s + k`` (bitwise), so the table does not depen
 nor on the backend.
 
 Rows stream to ``sweep.csv`` as chunks finish (one row per episode: the scenario's parameters,
-the seed and every metric of :mod:`nsmooth_envs.evaluation`); ``resume=True`` skips every chunk
-already written. A chunk that raises is retried once; if it fails again its episodes are recorded
-with the error and the sweep goes on.
+the seed and every metric of :mod:`nsmooth_envs.evaluation`), a chunk's rows in one fsynced
+write; the finished table is rewritten in (chunk, seed) order, so that it is the same file on
+every backend. ``resume=True`` keeps the chunks whose rows are all there and well formed
+(:func:`scan_table`) and reruns the others: missing, cut by a crash, or failed. A chunk that
+raises is retried once; if it fails again (or its worker process dies) its episodes are recorded
+as failed rows (``termination_reason`` :data:`TASK_FAILED`, with the error) and the sweep goes
+on. One run at a time per folder (:class:`agents.io.FolderLock`). The backends are in
+:mod:`agents.backends` (``map_backend`` is re-exported here).
 """
 
 from __future__ import annotations

@@ -4,9 +4,9 @@
 
 Runs a small serial sweep (24 one-episode chunks) once uninterrupted, then ``--trials`` times:
 starts it in a fresh folder, kills it ``--kills`` times at a random moment (a quarter of the
-kills during start-up, the others after it has (re)written ``sweep.csv``, log-uniformly between
-1 ms and the time its rows take, so that the short windows right after the file appears are hit
-too; each restart is a ``--resume``), resumes
+kills during start-up, the others after it has (re)written ``sweep.csv``: half uniformly over the
+time its rows take, half log-uniformly from 1 ms, so that the short window right after the file
+appears is hit too; each restart is a ``--resume``), resumes
 it to the end and compares ``sweep.csv`` byte for byte with the uninterrupted one. Prints, per
 trial, where each kill landed (rows on disk, whether the file ended inside a row) and whether the
 tables are identical; exits 1 if any trial differs. ``tests/test_sweep.py`` runs one trial of
@@ -86,7 +86,9 @@ def _kill_once(out: Path, rng: random.Random, startup: float, writing: float) ->
         while proc.poll() is None and _inode(table) == before and time.perf_counter() - start < 120:
             time.sleep(0.002)
         left = writing * max(1 - _rows(table) / CHUNKS, 0.05)
-        delay = math.exp(rng.uniform(math.log(0.001), math.log(left)))  # log-uniform: short windows too
+        # half uniform over the rows' time, half log-uniform from 1 ms (the short windows too)
+        uniform = rng.random() < 0.5
+        delay = rng.uniform(0, left) if uniform else math.exp(rng.uniform(math.log(0.001), math.log(left)))
     time.sleep(max(delay - (time.perf_counter() - start if in_startup else 0), 0))
     alive = proc.poll() is None
     proc.kill()

@@ -172,6 +172,8 @@ def test_a_second_compare_on_the_same_out_is_refused(tmp_path, capsys):
 def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
     import agents.cli
 
+    if where == "unwritable" and not Path("/sys").is_dir():
+        pytest.skip("no /sys (a folder that even root cannot write) here")
     (tmp_path / "f").write_text("not a folder")
     out = {"a file": tmp_path / "f", "under a file": tmp_path / "f" / "r", "unwritable": Path("/sys")}[where]
     monkeypatch.setattr(agents.cli, "compare_plant", lambda *a, **k: pytest.fail("work started"))
@@ -194,27 +196,29 @@ def test_overwrite_removes_what_an_earlier_run_left_and_keeps_other_files(tmp_pa
 def test_a_policy_whose_episode_ends_early_is_drawn_as_failed(tmp_path):
     from agents import figures
 
-    for variants in ("zero", "zero,PID"):  # alone, and first of two (the longer run sets the funnel)
+    # alone (no run reaches the steady-state zoom), and first of two (the longer run sets the funnel)
+    for variants, seconds in (("zero", "1"), ("zero,PID", "2.5")):
         out = tmp_path / variants.replace(",", "-")
         argv = ["compare", *NO_AGENTS, "--plant", "pendulum", "--variants", variants,
-                "--episode-seconds", "2.5", "--out", str(out)]  # fmt: skip
+                "--episode-seconds", seconds, "--out", str(out)]  # fmt: skip
         assert main(argv) == 0
         for name in ("tracking.png", "torque.png"):
             assert (out / "pendulum" / name).read_bytes()[:8] == PNG
     rows, results = compare_plant("BLFPendulum-v0", {"zero": lambda env: controllers.make("zero", env),
                                                      "PID": lambda env: controllers.make("PID", env)},
-                                  episode_seconds=2.5, progress=False)  # fmt: skip
+                                  episode_seconds=1, progress=False)  # fmt: skip
     assert rows[0]["failed"] == 1 and results["zero"].metrics["steps"][0] == 433
     labels = figures.legend_labels(results, ["zero", "PID"])
     assert labels == {"zero": "zero (failed at 0.43 s: joint_limit)", "PID": "PID"}
 
 
 def test_an_agent_folder_without_config_json_is_skipped_with_a_note(tmp_path, capsys):
-    """Broken entries are skipped, the good agent beside them is compared."""
-    import shutil
+    """Broken entries are skipped with a note; the compare goes on (loading a good agent is
+    tests/test_agents.py's; here it would cost seconds of torch start-up)."""
+    import importlib.util
 
-    pytest.importorskip("stable_baselines3")
-    shutil.copytree(Path(__file__).parents[1] / "results" / "rl" / "PPO-s1", tmp_path / "rl" / "good")
+    if importlib.util.find_spec("stable_baselines3") is None:  # (found, not imported: 2 s saved)
+        pytest.skip("trained agents are read only with the rl extra")
     (tmp_path / "rl" / "PPO-s0").mkdir(parents=True)
     (tmp_path / "rl" / "PPO-s0" / "agent.json").write_text("{}")
     (tmp_path / "rl" / "SAC-s0").mkdir()
@@ -226,5 +230,4 @@ def test_an_agent_folder_without_config_json_is_skipped_with_a_note(tmp_path, ca
     assert f"skipping the agent in {tmp_path / 'rl' / 'PPO-s0'}: no config.json" in err
     assert f"skipping the agent in {tmp_path / 'rl' / 'SAC-s0'}: bad config.json" in err
     rows = json.loads((tmp_path / "r" / "pendulum" / "metrics.json").read_text())["rows"]
-    assert [r["policy"] for r in rows] == ["BLF-CESN-WO", "PID", "good"]
-    assert rows[2]["error"] == "" and rows[2]["episodes"] == 1
+    assert [r["policy"] for r in rows] == ["BLF-CESN-WO", "PID"]

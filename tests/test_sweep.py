@@ -229,6 +229,8 @@ def test_a_second_writer_on_the_folder_is_refused(tmp_path, reference, capsys):
 
 @pytest.mark.parametrize("where", ["a file", "under a file", "unwritable"])
 def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
+    if where == "unwritable" and not Path("/sys").is_dir():
+        pytest.skip("no /sys (a folder that even root cannot write) here")
     (tmp_path / "f").write_text("not a folder")
     out = {"a file": tmp_path / "f", "under a file": tmp_path / "f" / "s", "unwritable": Path("/sys")}[where]
     calls = _count_chunks(monkeypatch)
@@ -331,3 +333,30 @@ def test_a_ray_task_whose_worker_keeps_dying_is_a_failed_chunk(tmp_path, ray_loc
     monkeypatch.setattr(sweep_module, "run_chunk_with_retry", original)
     run_sweep(SMALL, tmp_path / "r", resume=True)
     assert table.read_bytes() == reference
+
+
+def test_a_joblib_worker_that_dies_fails_its_task_and_the_lost_ones_not_the_iteration():
+    import os
+
+    from agents.backends import Backend
+
+    def dies_on_1(item):  # a closure: loky ships it by value
+        if item == 1:
+            os._exit(1)
+        return 10 * item
+
+    outcomes = list(Backend("joblib", jobs=2).imap(dies_on_1, [0, 1, 2]))
+    assert sorted(index for index, _, _ in outcomes) == [0, 1, 2]  # each once
+    by_index = {index: (result, error) for index, result, error in outcomes}
+    assert by_index[1][0] is None and by_index[1][1].startswith("TerminatedWorkerError")
+    for k in (0, 2):  # done before the pool broke, or lost with it
+        assert by_index[k] == (10 * k, None) or by_index[k][1].startswith("TerminatedWorkerError")
+
+
+def test_map_backend_is_importable_from_sweep_and_raises_a_task_error():
+    from agents.backends import map_backend
+
+    assert sweep_module.map_backend is map_backend
+    assert list(map_backend(abs, [-1, 2, -3])) == [1, 2, 3]
+    with pytest.raises(TypeError):
+        list(map_backend(abs, ["x"]))
