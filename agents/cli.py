@@ -372,6 +372,7 @@ def _add_run_commands(sub: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``nsmooth`` with ``argv`` (default: the process's arguments); return the exit code."""
     parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
