@@ -13,13 +13,17 @@
 * ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3; the ``rl`` extra), see
   :mod:`agents.train`; ``nsmooth compare --agents DIR`` adds every trained agent under ``DIR``.
 
-Exit codes: 0 done, 2 bad usage (unknown variant or env id: the message lists what exists).
+Exit codes: 0 done; 1 ``evaluate``: a policy failed, ``sweep``: a task failed (its rows say
+``task failed``; ``--resume`` reruns it); 2 bad usage, checked before any work (unknown variant or
+env id: the message lists what exists; a bad number; an ``--out`` that is a file, unwritable, or
+being written by another run; an unreachable Ray address).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -36,6 +40,7 @@ from .compare import (
     next_free_dir,
     write_results,  # fmt: skip
 )
+from .io import FolderBusyError, FolderLock, ensure_writable_dir
 
 __all__ = ["main"]
 
@@ -55,7 +60,9 @@ def _agent_env_id(meta: Path) -> str | None:
 
 def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
     """Every agent ``train`` wrote under ``root`` for ``env_id`` (folders with ``agent.json``),
-    loaded by :func:`agents.trained.load_agent` (no pickle; a bad folder's row says why)."""
+    loaded by :func:`agents.trained.load_agent` (no pickle; a folder that fails to load gives a
+    failed row that says why); one whose ``agent.json`` names no env is skipped with a note on
+    stderr."""
     if not root or not Path(root).is_dir() or not any(Path(root).rglob("agent.json")):
         return {}
     import importlib.util
@@ -67,60 +74,120 @@ def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
 
     found = {}
     for meta in sorted(Path(root).rglob("agent.json")):
-        if _agent_env_id(meta) in (env_id, None):
+        agent_env = _agent_env_id(meta)
+        if agent_env is None:
+            print(f"nsmooth compare: skipping the agent in {meta.parent}: its agent.json names no env id",
+                  file=sys.stderr)
+            continue
+        if agent_env == env_id:
             label = str(meta.parent.relative_to(root))  # the run's folder: unique
             found[label] = lambda env, path=meta.parent: load_agent(path, env)
     return found
 
 
 def _policies(variants: str | None) -> dict[str, Any]:
-    if not variants:
+    """The policy factories named by ``--variants`` (all defaults if not given); KeyError for an
+    unknown name, ValueError for a list that names none."""
+    if variants is None:
         return dict(POLICY_FACTORIES)
+    names = _names(variants)
+    if not names:
+        raise ValueError(f"--variants {variants!r} names no variant")
     chosen = {}
-    for name in (v.strip() for v in variants.split(",") if v.strip()):
+    for name in names:
         if name not in controllers.available():
             raise KeyError(name)
         chosen[name] = controller_factory(name)
     return chosen
 
 
+def _check_run_args(args: argparse.Namespace) -> str | None:
+    """What is wrong with the options that compare and evaluate share (None: nothing)."""
+    def finite(x: float | None) -> bool:
+        return x is None or math.isfinite(x)
+
+    if args.episodes < 1:
+        return f"--episodes must be >= 1, got {args.episodes}"
+    if not (finite(args.randomize) and 0 <= args.randomize < 1):
+        return f"--randomize must be in [0, 1), got {args.randomize}"
+    if args.seed < 0:
+        return f"--seed must be >= 0 (a reset seed), got {args.seed}"
+    for name in ("dt", "episode_seconds"):
+        value = getattr(args, name)
+        if value is not None and not (finite(value) and value > 0):
+            return f"--{name.replace('_', '-')} must be a positive number of seconds, got {value}"
+    if not (finite(args.transient) and args.transient >= 0):
+        return f"--transient must be >= 0 s, got {args.transient}"
+    return None
+
+
+def _compare_out(args: argparse.Namespace, plants: list[str]) -> tuple[Path, FolderLock]:
+    """The output folder (``--out`` or the next free ``--out-k``), checked writable and locked
+    before any work (OSError / FolderBusyError otherwise)."""
+    for _ in range(100):
+        out_root = next_free_dir(Path(args.out), args.overwrite, plants)
+        ensure_writable_dir(out_root)
+        lock = FolderLock(out_root).acquire()
+        if out_root == next_free_dir(Path(args.out), args.overwrite, plants):
+            return out_root, lock  # still free now that it is ours
+        lock.release()  # another run finished there meanwhile: take the next one
+    raise FolderBusyError(f"no free folder next to {args.out}")
+
+
 def _compare(args: argparse.Namespace) -> int:
+    problem = _check_run_args(args)
     try:
         policies = _policies(args.variants)
     except KeyError as exc:
-        print(f"nsmooth compare: unknown variant {exc}; available: {', '.join(controllers.available())}",
-              file=sys.stderr)  # fmt: skip
-        return 2
-    if args.episodes < 1 or not 0 <= args.randomize < 1:
-        print("nsmooth compare: --episodes must be >= 1 and --randomize in [0, 1)", file=sys.stderr)
-        return 2
+        problem = f"unknown variant {exc}; available: {', '.join(controllers.available())}"
+    except ValueError as exc:
+        problem = str(exc)
     plants = [nsmooth_envs.ENV_IDS[i] for i in _env_ids(args.plant)]
-    out_root = next_free_dir(Path(args.out), args.overwrite, plants)
-    if out_root != Path(args.out):
-        print(f"({args.out} exists: writing to {out_root}; --overwrite to replace it)")
+    if problem is None:
+        try:
+            out_root, lock = _compare_out(args, plants)
+        except (OSError, FolderBusyError) as exc:
+            problem = str(exc)
+    if problem is not None:
+        print(f"nsmooth compare: {problem}", file=sys.stderr)
+        return 2
+    with lock:
+        if out_root != Path(args.out):
+            print(f"({args.out} exists: writing to {out_root}; --overwrite to replace it)")
+        _compare_plants(args, policies, out_root)
+    return 0
+
+
+def _compare_plants(args: argparse.Namespace, policies: dict[str, Any], out_root: Path) -> None:
     command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"
     start = time.perf_counter()
     for env_id in _env_ids(args.plant):
         t0 = time.perf_counter()
         rows, results = compare_plant(env_id, {**policies, **_agent_factories(args.agents, env_id)},
-                                      episodes=args.episodes, randomize=args.randomize,
-                                      seed=args.seed, dt=args.dt, transient=args.transient)  # fmt: skip
+                                      episodes=args.episodes, randomize=args.randomize, seed=args.seed,
+                                      dt=args.dt, transient=args.transient,
+                                      episode_seconds=args.episode_seconds)  # fmt: skip
         scenario = ("paper scenario" if args.randomize == 0 else
                     f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
         meta = {"scenario": scenario, "episodes": args.episodes, "randomize": args.randomize,
-                "seed": args.seed, "dt": args.dt, "transient": args.transient, "command": command}
-        written = write_results(out_root / nsmooth_envs.ENV_IDS[env_id], env_id, rows, results, meta)
+                "seed": args.seed, "dt": args.dt, "transient": args.transient,
+                "episode_seconds": args.episode_seconds, "command": command}  # fmt: skip
+        written = write_results(out_root / nsmooth_envs.ENV_IDS[env_id], env_id, rows, results, meta,
+                                figures=not args.no_figures)  # fmt: skip
         print(f"\n{env_id} — {scenario} ({time.perf_counter() - t0:.1f} s)")
         print(format_table(rows))
         print("wrote " + ", ".join(str(p) for p in written))
     print(f"\n(seed {args.seed}, {time.perf_counter() - start:.1f} s in all)")
-    return 0
 
 
 def _evaluate(args: argparse.Namespace) -> int:
     if args.env not in nsmooth_envs.ENV_IDS:
         print(f"nsmooth evaluate: unknown env id {args.env!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}",
               file=sys.stderr)  # fmt: skip
+        return 2
+    problem = _check_run_args(args)
+    if problem is not None:
+        print(f"nsmooth evaluate: {problem}", file=sys.stderr)
         return 2
     path = Path(args.policy)
     if path.is_dir() and ((path / "agent.json").exists() or (path / "config.json").exists()):
@@ -142,30 +209,41 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         try:
             policies = _policies(args.policy)
+        except ValueError:
+            print(f"nsmooth evaluate: the policy {args.policy!r} names no variant", file=sys.stderr)
+            return 2
         except KeyError as exc:
             print(f"nsmooth evaluate: unknown policy {exc} (not a variant, not a saved .npz); "
                   f"available: {', '.join(controllers.available())}", file=sys.stderr)  # fmt: skip
             return 2
     rows, _ = compare_plant(args.env, policies, episodes=args.episodes, randomize=args.randomize,
-                            seed=args.seed, dt=args.dt, transient=args.transient, record=False)  # fmt: skip
+                            seed=args.seed, dt=args.dt, transient=args.transient, record=False,
+                            episode_seconds=args.episode_seconds)  # fmt: skip
     print(format_table(rows))
     return 1 if any(r["error"] for r in rows) else 0
 
 
 def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(x) for x in text.split(",") if x.strip())
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise ValueError(f"not a comma-separated list of numbers: {text!r}") from None
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(v.strip() for v in text.split(",") if v.strip())
 
 
 def _sweep(args: argparse.Namespace) -> int:
     from .compare import ProgressBar
-    from .sweep import SweepSpec, run_sweep, summary_figure
+    from .io import FolderBusyError
+    from .sweep import SweepSpec, failed_chunks, run_sweep, summary_figure
 
     try:
-        spec = SweepSpec(env_id=args.env, variants=tuple(v.strip() for v in args.variants.split(",")),
-                         spreads=_floats(args.spreads), seeds=args.seeds,
-                         psi_ss_scales=_floats(args.psi_ss_scales),
-                         references=tuple(r.strip() for r in args.references.split(",")),
-                         dts=_floats(args.dts), episode_seconds=args.episode_seconds,
+        spec = SweepSpec(env_id=args.env, variants=_names(args.variants), spreads=_floats(args.spreads),
+                         seeds=args.seeds, psi_ss_scales=_floats(args.psi_ss_scales),
+                         references=_names(args.references), dts=_floats(args.dts),
+                         episode_seconds=args.episode_seconds,
                          chunk_episodes=args.chunk_episodes)  # fmt: skip
         spec.validate()
     except ValueError as exc:
@@ -176,7 +254,7 @@ def _sweep(args: argparse.Namespace) -> int:
     try:
         table = run_sweep(spec, args.out, backend=args.backend, jobs=args.jobs, address=args.address,
                           resume=args.resume, progress=lambda done, _total: bar.update(done))  # fmt: skip
-    except (FileExistsError, ValueError, ConnectionError) as exc:
+    except (ValueError, OSError, FolderBusyError) as exc:  # OSError: ConnectionError, FileExistsError, ...
         bar.close()
         print(f"nsmooth sweep: {exc}", file=sys.stderr)
         return 2
@@ -184,6 +262,12 @@ def _sweep(args: argparse.Namespace) -> int:
     figure = summary_figure(table, args.out)
     print(f"{spec.seeds * len(spec.scenarios())} episodes, {len(spec.chunks())} chunks, backend "
           f"{args.backend}: {time.perf_counter() - start:.1f} s -> {table}, {figure}")
+    failed = failed_chunks(table)
+    if failed:
+        first = sorted(set(failed.values()))[:3]
+        print(f"nsmooth sweep: {len(failed)} of {len(spec.chunks())} chunks failed (rows marked "
+              f"'task failed'; --resume reruns them): {'; '.join(first)}", file=sys.stderr)  # fmt: skip
+        return 1
     return 0
 
 
@@ -302,30 +386,39 @@ def _add_train_parser(sub: Any) -> None:
     train.add_argument("--progress", action="store_true", help="SB3's progress bar")
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
 
-    def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--episodes", type=int, default=1, help="episodes per policy (batched)")
-        p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
-                       help="plant parameter spread of each episode, e.g. 0.2 for ±20%%")  # fmt: skip
-        p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's)")
-        p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s")
+def _common(p: argparse.ArgumentParser) -> None:
+    """The options that compare and evaluate share."""
+    p.add_argument("--episodes", type=int, default=1, help="episodes per policy (batched; default 1)")
+    p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
+                   help="plant parameter spread of each episode, e.g. 0.2 for ±20%% (default 0)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default 0)")
+    p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's)")
+    p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s (default 2)")
+    p.add_argument("--episode-seconds", type=float, default=None,
+                   help="episode length, s (default: the env's, 10 s)")  # fmt: skip
 
+
+def _add_run_commands(sub: Any) -> None:
+    """The compare, evaluate and sweep sub-commands and their options."""
     compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures")
     compare.add_argument("--plant", default="all", help="all, pendulum, scorbot (or an env id)")
     compare.add_argument("--variants", default=None,
                          help=f"comma-separated subset of: {', '.join(controllers.available())}")  # fmt: skip
-    compare.add_argument("--out", default="results", help="output folder (never overwritten)")
-    compare.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    compare.add_argument("--out", default="results",
+                         help="output folder (default results; never overwritten: OUT-2, OUT-3 ... instead; "
+                              "one run at a time per folder)")  # fmt: skip
+    compare.add_argument("--overwrite", action="store_true",
+                         help="write into an existing --out, removing the files of an earlier run that this "
+                              "one does not write (e.g. stale figures)")  # fmt: skip
     compare.add_argument("--agents", default="results/rl", help="trained agents to add (folder)")
-    common(compare)
+    compare.add_argument("--no-figures", action="store_true",
+                         help="write the tables and metrics only (default: also the figures)")  # fmt: skip
+    _common(compare)
     evaluate = sub.add_parser("evaluate", help="one policy, the same metrics")
     evaluate.add_argument("policy", help="a variant name or a saved controller .npz")
     evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
-    common(evaluate)
+    _common(evaluate)
     sweep = sub.add_parser("sweep", help="a grid of scenarios, batched, on serial/joblib/ray")
     sweep.add_argument("--env", default="BLFPendulum-v0")
     sweep.add_argument("--variants", default="BLF-CESN-WO")
@@ -338,9 +431,20 @@ def main(argv: list[str] | None = None) -> int:
     sweep.add_argument("--chunk-episodes", type=int, default=50, help="episodes per task")
     sweep.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial")
     sweep.add_argument("--jobs", type=int, default=None, help="workers (default: all CPUs)")
-    sweep.add_argument("--address", default=None, help="an existing Ray cluster, host:port")
+    sweep.add_argument("--address", default=None,
+                       help="an existing Ray cluster, host:port (must answer in 5 s; default: a local one)")
     sweep.add_argument("--out", default="sweeps/sweep")
-    sweep.add_argument("--resume", action="store_true", help="run only the chunks not yet written")
+    sweep.add_argument("--resume", action="store_true",
+                       help="keep the complete chunks of OUT/sweep.csv; rerun the missing, partial and "
+                            "failed ones")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``nsmooth`` with ``argv`` (default: the process's arguments); return the exit code."""
+    parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    _add_run_commands(sub)
     _add_train_parser(sub)
     args = parser.parse_args(argv)
     if args.command == "train":
