@@ -31,6 +31,7 @@ from typing import Any
 
 import controllers
 import nsmooth_envs
+from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
 from .compare import (
     POLICY_FACTORIES,
@@ -40,7 +41,6 @@ from .compare import (
     next_free_dir,
     write_results,  # fmt: skip
 )
-from .io import FolderBusyError, FolderLock, ensure_writable_dir
 
 __all__ = ["main"]
 
@@ -235,8 +235,9 @@ def _names(text: str) -> tuple[str, ...]:
 
 
 def _sweep(args: argparse.Namespace) -> int:
+    from nsmooth_envs.files import FolderBusyError
+
     from .compare import ProgressBar
-    from .io import FolderBusyError
     from .sweep import SweepSpec, failed_chunks, run_sweep, summary_figure
 
     try:

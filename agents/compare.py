@@ -23,8 +23,7 @@ import numpy as np
 
 import controllers
 from nsmooth_envs.evaluation import Rollout, rollout
-
-from .io import json_default, write_atomic
+from nsmooth_envs.files import atomic_write_text, json_default
 
 __all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
            "TABLE_COLUMNS", "next_free_dir", "OUTPUT_FILES"]  # fmt: skip
@@ -249,7 +248,7 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
     header = (f"# {env_id}: {meta['scenario']}\n\nPer-joint cells read `joint 1  joint 2`; "
               "`max_xi` ≥ 1 means the error left the funnel; `rms_e_ss`, `max_abs_e_ss` are after "
               f"t = {meta['transient']} s. Produced by `{meta['command']}`.\n\n")  # fmt: skip
-    write_atomic(written[0], header + format_table(rows, markdown=True) + "\n")
+    atomic_write_text(written[0], header + format_table(rows, markdown=True) + "\n")
     buf = io.StringIO()
     writer = csv.writer(buf)
     flat_cols = []
@@ -258,10 +257,10 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
     writer.writerow(flat_cols)
     for r in rows:
         writer.writerow([x for c in TABLE_COLUMNS for x in (r[c] if isinstance(r[c], list) else [r[c]])])
-    write_atomic(written[1], buf.getvalue())
+    atomic_write_text(written[1], buf.getvalue())
     per_episode = {name: {k: np.asarray(v).tolist() for k, v in res.metrics.items()}
                    for name, res in results.items()}  # fmt: skip
-    write_atomic(written[2], json.dumps({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
+    atomic_write_text(written[2], json.dumps({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
                                         indent=1, default=json_default, allow_nan=True))  # fmt: skip
     if figures:
         written += _write_figures(out, env_id, rows, results, meta)

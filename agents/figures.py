@@ -9,8 +9,7 @@ from typing import Any
 import numpy as np
 
 from nsmooth_envs.evaluation import Rollout
-
-from .io import write_atomic
+from nsmooth_envs.files import atomic_write_bytes
 
 __all__ = ["paper_figures", "montecarlo_figure", "legend_labels"]
 
@@ -57,7 +56,7 @@ def _save(plt, fig, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 

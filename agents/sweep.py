@@ -16,7 +16,7 @@ every backend. ``resume=True`` keeps the chunks whose rows are all there and wel
 (:func:`scan_table`) and reruns the others: missing, cut by a crash, or failed. A chunk that
 raises is retried once; if it fails again (or its worker process dies) its episodes are recorded
 as failed rows (``termination_reason`` :data:`TASK_FAILED`, with the error) and the sweep goes
-on. One run at a time per folder (:class:`agents.io.FolderLock`). The backends are in
+on. One run at a time per folder (:class:`nsmooth_envs.files.FolderLock`). The backends are in
 :mod:`agents.backends` (``map_backend`` is re-exported here).
 """
 
@@ -37,8 +37,16 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth_envs.files import (
+    LOCK_NAME,
+    FolderLock,
+    append_text,
+    atomic_write_bytes,
+    atomic_write_text,
+    ensure_writable_dir,
+)
+
 from .backends import BACKENDS, Backend, map_backend
-from .io import LOCK_NAME, FolderLock, append_text, ensure_writable_dir, write_atomic
 
 __all__ = ["SweepSpec", "run_sweep", "map_backend", "run_chunk", "read_table", "BACKENDS", "summary_figure",
            "scan_table", "failed_chunks", "group_stats", "TASK_FAILED"]  # fmt: skip
@@ -265,7 +273,7 @@ def _sorted_table(table: Path) -> None:
     header, *lines = table.read_bytes().decode().split(_EOL)[:-1]
     key = [(int(f[0]), int(f[COLUMNS.index("seed")]), line)
            for line in lines for f in csv.reader([line])]  # fmt: skip
-    write_atomic(table, _EOL.join([header, *(line for *_, line in sorted(key))]) + _EOL)
+    atomic_write_text(table, _EOL.join([header, *(line for *_, line in sorted(key))]) + _EOL)
 
 
 def _prepare(spec: SweepSpec, out: Path, resume: bool) -> tuple[list[str], set[int]]:
@@ -326,8 +334,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "serial", jobs: i
 
 def _start_table(spec: SweepSpec, out: Path, kept: list[str]) -> None:
     """``spec.json`` and ``sweep.csv`` holding only the header and the kept rows (atomically)."""
-    write_atomic(out / "spec.json", _spec_json(spec))
-    write_atomic(out / "sweep.csv", _EOL.join([",".join(COLUMNS), *kept]) + _EOL)
+    atomic_write_text(out / "spec.json", _spec_json(spec))
+    atomic_write_text(out / "sweep.csv", _EOL.join([",".join(COLUMNS), *kept]) + _EOL)
 
 
 def _run_chunks(spec: SweepSpec, table: Path, pool: Backend, done: set[int],
@@ -395,7 +403,7 @@ def summary_figure(table: str | Path, out: str | Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 

@@ -147,7 +147,7 @@ def _hold_lock(folder):
     import subprocess
     import sys
 
-    holder = subprocess.Popen([sys.executable, "-c", "import sys; from agents.io import FolderLock; "
+    holder = subprocess.Popen([sys.executable, "-c", "import sys; from nsmooth_envs.files import FolderLock; "
                                f"lock = FolderLock({str(folder)!r}).acquire(); print('locked', flush=True); "
                                "sys.stdin.read()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               text=True)  # fmt: skip

@@ -211,7 +211,7 @@ def test_a_second_writer_on_the_folder_is_refused(tmp_path, reference, capsys):
     out = tmp_path / "s"
     run_sweep(SMALL, out)
     before = (out / "sweep.csv").read_bytes()
-    holder = subprocess.Popen([sys.executable, "-c", "import sys; from agents.io import FolderLock; "
+    holder = subprocess.Popen([sys.executable, "-c", "import sys; from nsmooth_envs.files import FolderLock; "
                                f"lock = FolderLock({str(out)!r}).acquire(); print('locked', flush=True); "
                                "sys.stdin.read()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               text=True)  # fmt: skip
