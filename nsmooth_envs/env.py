@@ -166,8 +166,28 @@ class TrackingEnv(TaskAttributes, gym.Env):
       by ``1 + U(−spread, spread)`` (masses, inertias, spring, friction, deadzone widths).
     * ``obs_noise=0.0``: Gaussian measurement noise std on q (rad) and q̇ (rad/s); a float or
       ``(std_q, std_qdot)``.
+    * ``encoder_resolution=0.0`` and ``action_delay=0``: see ``## Realism``.
     * ``terminate_on_violation=False``.
     * ``render_mode=None`` or ``"rgb_array"``.
+
+    Every default not given here is the plant's (``nsmooth_envs.plants.get_plant(name)``: ``dt``,
+    ``substeps``, the funnel, the paper reference). Unknown keywords raise Python's own
+    ``TypeError`` ("unexpected keyword argument"), as TorchRL's ``GymEnv`` expects.
+
+    ## Realism
+
+    The paper assumes an ideal sampled loop; both knobs are off by default (SPEC §9).
+
+    * ``action_delay=d`` (whole control periods) [A16]: the torque acting over
+      ``[t_k, t_k+1)`` is the command issued at ``t_(k−d)``; before the first ``d`` commands
+      the actuator applies zero torque. The queue of pending commands is part of the env's
+      state (deep-copied and pickled with it; emptied at reset). ``info["commanded_torque"]`` is
+      the command issued this step, ``info["applied_torque"]`` what acts (after the deadzone).
+    * ``encoder_resolution=δ`` (rad per count) [A17]: the observed angle is ``δ·round(q/δ)``
+      (plus ``obs_noise``), and since a drive with an encoder has no velocity sensor, the
+      observed velocity is the difference of the last two readings over ``dt`` (0 at reset).
+      A 14-bit encoder is ``δ = 2π/2¹⁴`` (quantisation std ``δ/√12 ≈ 1.1e-4`` rad). ``e`` and
+      ``e_dot`` are formed from these readings; ``info`` keeps the true values.
 
     ## Info
 
@@ -178,9 +198,10 @@ class TrackingEnv(TaskAttributes, gym.Env):
     * ``funnel_upper``, ``funnel_lower``: the bounds, rad; inside means ``lower < e < upper``
     * ``xi``: ``e / eta`` (eta = upper if e ≥ 0 else lower): in [0, 1) inside, ≥ 1 violation
     * ``violation``: bool, e on or outside a bound (``xi ≥ 1``)
-    * ``cost``: float, the number of joints in violation (safety-gymnasium's convention)
-    * ``commanded_torque``: the torque after saturation, N·m
-    * ``applied_torque``: after the deadzone, N·m
+    * ``cost``: ``np.float64``, the number of joints in violation (safety-gymnasium's convention)
+    * ``commanded_torque``: the command issued this step, after saturation, N·m
+    * ``applied_torque``: the torque acting (the delayed command under ``action_delay``) after
+      the deadzone, N·m
     * ``friction_torque``: LuGre friction, N·m
     * ``termination_reason`` (only when terminated): ``"nonfinite_state"``, ``"joint_limit"``
       or ``"funnel_violation"``
@@ -196,7 +217,9 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     ## Version History
 
-    * v0: initial release.
+    * v0: initial release. Later additions that change nothing when left at their defaults:
+      ``encoder_resolution``, ``action_delay``, the vector env's ``autoreset_mode``; the effort
+      term of the reward is the command issued (the same torque as before without a delay).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1000}
