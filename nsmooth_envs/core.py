@@ -80,12 +80,25 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     :raises TypeError: not real numbers (complex, bool, object)
     :raises ValueError: another shape
     """
+    if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == shape:
+        return action  # the common case, checked in 0.1 µs (a single env steps in 8 µs)
     u = np.asarray(action)
     if u.dtype.kind not in "iuf":
         raise TypeError(f"action must be real numbers (commanded torques, N·m), got dtype {u.dtype}")
     if u.shape != shape:
         raise ValueError(f"action must have shape {shape} (commanded torques, N·m), got shape {u.shape}")
     return u.astype(np.float64, copy=False)
+
+
+def _whole(name: str, value: Any, minimum: int) -> int:
+    """``value`` as an int if it is a whole number ``>= minimum``, else a clear ValueError."""
+    try:
+        whole = int(value) == value
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole or value < minimum:
+        raise ValueError(f"{name} must be a whole number >= {minimum}, got {value!r}")
+    return int(value)
 
 
 def _check_positive(name: str, value: float) -> float:
@@ -118,19 +131,13 @@ class TrackingCore:
         self.plant = compiled_plant(plant)
         dt = self.plant.dt if dt is None else dt
         substeps = self.plant.substeps if substeps is None else substeps
-        if int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        self.n = int(num_envs)
+        self.n = _whole("num_envs", num_envs, 1)
         self.dt = _check_positive("dt", dt)
-        if int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-        self.substeps = int(substeps)
+        self.substeps = _whole("substeps", substeps, 1)
         self.episode_seconds = _check_positive("episode_seconds", episode_seconds)
         self.n_steps = max(1, round(self.episode_seconds / self.dt))
         if max_episode_steps is not None:
-            if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-                raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
-            self.n_steps = min(self.n_steps, int(max_episode_steps))
+            self.n_steps = min(self.n_steps, _whole("max_episode_steps", max_episode_steps, 1))
         params_cls = self.plant.params_cls
         if params is None:
             params = params_cls()
@@ -155,26 +162,26 @@ class TrackingCore:
             raise ValueError(f"encoder_resolution must be finite and >= 0 (rad per count; 0: no "
                              f"encoder), got {encoder_resolution!r}")
         self.sensor = np.array([*std, self.encoder_resolution])  # task.SENSOR
-        if int(action_delay) != action_delay or action_delay < 0:
-            raise ValueError(f"action_delay must be a whole number of control periods >= 0, "
-                             f"got {action_delay!r}")
-        self.action_delay = int(action_delay)
+        self.action_delay = _whole("action_delay (control periods)", action_delay, 0)
         self.terminate_on_violation = bool(terminate_on_violation)
         lay = layout(params_cls)  # where the kernel finds what it reads of the parameters
         self._layout = np.array([self.plant.plant_id, lay["friction.sigma0"], lay["deadzone.dr"],
                                  lay["torque_limit"], lay["joint_limit"]], dtype=np.int64)
         assert len(self._layout) == len(LAYOUT)
         self.u_max = float(params.torque_limit)
-        # state of every env
+        self._allocate(reference)
+
+    def _allocate(self, reference: str | Reference) -> None:
+        """Every env's state arrays (the kernel's ``state``), at the nominal plant."""
         n = self.n
         self.x = np.zeros((n, NX))
         self.steps = np.zeros(n, dtype=np.int64)
         self.p = np.tile(self._nominal, (n, 1))
         self._uniform_p = True  # every row of p the same: the step kernel loads it once
         self._set_reference(reference)
-        self.fun = np.tile(funnel.as_array(), (n, 1, 1))
+        self.fun = np.tile(self.funnel.as_array(), (n, 1, 1))
         self.branch = np.ones((n, 2))
-        self._noisy = bool(np.any(std > 0))
+        self._noisy = bool(np.any(self.noise_std > 0))
         self.noise_buf = np.zeros((n, _NOISE_CHUNK, 4) if self._noisy else (1, 1, 4))
         self.noise_pos = np.full(n, _NOISE_CHUNK, dtype=np.int64)
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
@@ -355,6 +362,7 @@ class TrackingCore:
                       self.sensor, self.terminate_on_violation)
         self._state = (self.x, self.steps, self.p, self.ref, self.fun, self.branch, self.noise_buf,
                        self.noise_pos, self.actuator, self.seen)
+        self._kernel_args = (*self._task, *self._state)  # step_rows' leading arguments
 
     # --- step -----------------------------------------------------------------------------
     def new_buffers(self) -> tuple[np.ndarray, np.ndarray]:
@@ -402,7 +410,7 @@ class TrackingCore:
             for b in refill:
                 self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
             self.noise_pos[refill] = 0
-        args = (*self._task, *self._state, u, active, self._uniform_p, repeat, held, obs, info)
+        args = (*self._kernel_args, u, active, self._uniform_p, repeat, held, obs, info)
         if not splits(self.n):  # one kernel call, which checks every action first
             bad = step_rows(0, self.n, *args)
         else:  # threads split the batch: check every action before any row moves (a finite

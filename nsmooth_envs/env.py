@@ -276,8 +276,8 @@ class TrackingEnv(TaskAttributes, gym.Env):
         obs, block = core.new_buffers()
         held = core.step(action, None, obs, block, repeat)
         reward, terminated, truncated, status = step_outcome(core, block, held, k=0)  # x / 1 == x
-        self._last_info_row = block[:, 0]
-        info = info_from_block(block[:, 0])
+        self._last_info_row = column = block[:, 0]
+        info = info_from_block(column)
         if terminated:
             info["termination_reason"] = TERMINATION_REASONS[status]
         return obs[0], reward, terminated, truncated, info
