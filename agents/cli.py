@@ -443,6 +443,7 @@ def _add_run_commands(sub: Any) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run ``nsmooth`` with ``argv`` (default: the process's arguments); return the exit code."""
     parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"nsmooth {nsmooth_envs.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     _add_run_commands(sub)
