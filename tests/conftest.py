@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -18,3 +20,16 @@ def rollout_actions(env_id: str, steps: int, seed: int = 0) -> np.ndarray:
     scale = 40.0 if env_id.startswith("BLFPendulum") else 25.0
     base = scale * np.stack([np.sin(2 * np.pi * 1.3 * t), np.cos(2 * np.pi * 0.7 * t)], axis=1)
     return base + rng.normal(0.0, 0.1 * scale, size=(steps, 2))
+
+
+UNUSABLE_OUTS = ("a file", "under a file", "unwritable")
+
+
+def unusable_out(tmp_path: Path, where: str) -> tuple[Path, str]:
+    """An ``--out`` no run can write (``where`` one of :data:`UNUSABLE_OUTS`) and the start of the
+    message that must refuse it."""
+    if where == "unwritable" and not Path("/sys").is_dir():
+        pytest.skip("no /sys (a folder that even root cannot write) here")
+    (tmp_path / "f").write_text("not a folder")
+    out = {"a file": tmp_path / "f", "under a file": tmp_path / "f" / "r", "unwritable": Path("/sys")}[where]
+    return out, f"--out {out} is a file" if where == "a file" else f"--out {out} is not a writable folder"

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import UNUSABLE_OUTS, unusable_out
 
 import controllers
 from agents.cli import main
@@ -168,18 +168,14 @@ def test_a_second_compare_on_the_same_out_is_refused(tmp_path, capsys):
     assert (out / "pendulum" / "table.csv").exists()
 
 
-@pytest.mark.parametrize("where", ["a file", "under a file", "unwritable"])
+@pytest.mark.parametrize("where", UNUSABLE_OUTS)
 def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
     import agents.cli
 
-    if where == "unwritable" and not Path("/sys").is_dir():
-        pytest.skip("no /sys (a folder that even root cannot write) here")
-    (tmp_path / "f").write_text("not a folder")
-    out = {"a file": tmp_path / "f", "under a file": tmp_path / "f" / "r", "unwritable": Path("/sys")}[where]
+    out, message = unusable_out(tmp_path, where)
     monkeypatch.setattr(agents.cli, "compare_plant", lambda *a, **k: pytest.fail("work started"))
     assert main(["compare", *FAST, "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert (f"--out {out} is a file" if where == "a file" else f"--out {out} is not a writable folder") in err
+    assert message in capsys.readouterr().err
 
 
 def test_overwrite_removes_what_an_earlier_run_left_and_keeps_other_files(tmp_path):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import UNUSABLE_OUTS, unusable_out
 
 from agents import sweep as sweep_module
 from agents.cli import main
@@ -132,7 +133,6 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_table(tmp_
     """The sweep process killed 5 times at random moments, each time resumed: the table at the
     end is byte for byte the uninterrupted run's (benchmarks/sweep_kill_resume.py: 20 trials)."""
     import importlib.util
-    from pathlib import Path
 
     path = Path(__file__).parents[1] / "benchmarks" / "sweep_kill_resume.py"
     spec = importlib.util.spec_from_file_location("kill_resume", path)
@@ -227,16 +227,12 @@ def test_a_second_writer_on_the_folder_is_refused(tmp_path, reference, capsys):
     assert (out / "sweep.csv").read_bytes() == reference
 
 
-@pytest.mark.parametrize("where", ["a file", "under a file", "unwritable"])
+@pytest.mark.parametrize("where", UNUSABLE_OUTS)
 def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
-    if where == "unwritable" and not Path("/sys").is_dir():
-        pytest.skip("no /sys (a folder that even root cannot write) here")
-    (tmp_path / "f").write_text("not a folder")
-    out = {"a file": tmp_path / "f", "under a file": tmp_path / "f" / "s", "unwritable": Path("/sys")}[where]
+    out, message = unusable_out(tmp_path, where)
     calls = _count_chunks(monkeypatch)
     assert main(["sweep", "--seeds", "1", "--episode-seconds", "0.1", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert (f"--out {out} is a file" if where == "a file" else f"--out {out} is not a writable folder") in err
+    assert message in capsys.readouterr().err
     assert calls == []
 
 
