@@ -69,6 +69,16 @@ class TaskAttributes:
         return self._core.reference
 
     @property
+    def action_delay(self) -> int:
+        """Actuation latency, whole control periods (``## Realism``)."""
+        return self._core.action_delay
+
+    @property
+    def encoder_resolution(self) -> float:
+        """Encoder resolution, rad per count (0: q and q̇ measured directly; ``## Realism``)."""
+        return self._core.encoder_resolution
+
+    @property
     def episode_steps(self) -> int:
         """Steps per episode (``round(episode_seconds / dt)``)."""
         return self._core.n_steps

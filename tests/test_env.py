@@ -405,3 +405,9 @@ def test_public_attributes():
     assert env.unwrapped.dt == 1e-3
     assert env.unwrapped.nominal_params == nsmooth_envs.ScorbotParams()
     assert env.action_space.high[0] == 40.0
+
+
+def test_realism_settings_are_public_on_both_envs():
+    for env in (gym.make("BLFScorbot-v0", action_delay=2, encoder_resolution=1e-4),
+                gym.make_vec("BLFScorbot-v0", 2, action_delay=2, encoder_resolution=1e-4)):
+        assert (env.unwrapped.action_delay, env.unwrapped.encoder_resolution) == (2, 1e-4)
