@@ -61,12 +61,12 @@ def check_ray_address(address: str, timeout: float = 5.0) -> None:
                 head += part
     except TimeoutError:
         raise ConnectionError(f"{address!r} accepts connections but gave no Ray (gRPC) answer within "
-                              f"{timeout:g} s: is this the Ray head's GCS port?") from None  # fmt: skip
+                              f"{timeout:g} s: is this the Ray head's GCS port?") from None
     except OSError as exc:
         raise ConnectionError(f"cannot reach the Ray cluster at {address!r}: {exc.strerror or exc}") from None
     if len(head) < 9 or head[3] != 4:
         raise ConnectionError(f"{address!r} answers, but not as a Ray cluster (no gRPC handshake): "
-                              "is this the Ray head's GCS port?")  # fmt: skip
+                              "is this the Ray head's GCS port?")
 
 
 Outcome = tuple[int, Any, "str | None"]
@@ -101,7 +101,7 @@ class Backend:
     """
 
     def __init__(self, name: str = "serial", jobs: int | None = None, address: str | None = None,
-                 connect_timeout: float = 5.0) -> None:  # fmt: skip
+                 connect_timeout: float = 5.0) -> None:
         if name not in BACKENDS:
             raise ValueError(f"unknown backend {name!r}; available: {', '.join(BACKENDS)}")
         if jobs is not None and jobs < 1:
@@ -182,7 +182,7 @@ class Backend:
 
 
 def map_backend(fn: Callable[[Any], Any], items: list, backend: str = "serial", jobs: int | None = None,
-                address: str | None = None) -> Iterator[Any]:  # fmt: skip
+                address: str | None = None) -> Iterator[Any]:
     """``fn(item)`` for every item on a backend, yielded as they finish (joblib and Ray: in any
     order); the first error is raised. ``fn`` must be picklable (a module-level function or a
     ``functools.partial`` of one).

@@ -26,7 +26,7 @@ from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.files import atomic_write_text, json_default
 
 __all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
-           "TABLE_COLUMNS", "next_free_dir", "OUTPUT_FILES"]  # fmt: skip
+           "TABLE_COLUMNS", "next_free_dir", "OUTPUT_FILES"]
 
 PolicyFactory = Callable[[Any], Any]
 """``factory(env) -> policy`` (a controller, an SB3 model ...)."""
@@ -47,7 +47,7 @@ baselines."""
 
 TABLE_COLUMNS = ("policy", "rate_hz", "episodes", "violating_episodes", "violation_steps",
                  "violation_fraction", "violation_fraction_ss", "first_exit_s", "max_xi", "rms_e", "rms_e_ss",
-                 "max_abs_e_ss", "peak_u", "tv_u", "failed", "error")  # fmt: skip
+                 "max_abs_e_ss", "peak_u", "tv_u", "failed", "error")
 
 
 class ProgressBar:
@@ -168,7 +168,7 @@ def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             with np.errstate(all="ignore"):
                 avg = np.nanmean(np.array(values, dtype=np.float64), axis=0) \
                     if not all(np.all(np.isnan(np.asarray(v, float))) for v in values) else \
-                    np.full(np.shape(values[0]), np.nan)  # fmt: skip
+                    np.full(np.shape(values[0]), np.nan)
             mean[c] = avg.tolist() if np.ndim(avg) else float(avg)
 
         def key(m: dict[str, Any]) -> tuple[float, float, float]:
@@ -190,7 +190,7 @@ def _empty_metrics(n: int) -> dict[str, np.ndarray]:
             "violation_fraction_ss": np.full(n, np.nan),
             "first_exit_s": np.full(n, np.nan), "failed": np.ones(n, bool), "rms_u": nan2,
             "tv_u": nan2, "peak_u": nan2, "steps": np.zeros(n, int), "seconds": np.zeros(n),
-            "termination_reason": np.full(n, "policy error", dtype=object)}  # fmt: skip
+            "termination_reason": np.full(n, "policy error", dtype=object)}
 
 
 def _cell(value: Any) -> str:
@@ -239,7 +239,7 @@ OUTPUT_FILES = ("table.md", "table.csv", "metrics.json", "tracking.png", "torque
 
 
 def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],
-                  meta: dict[str, Any], figures: bool = True) -> list[Path]:  # fmt: skip
+                  meta: dict[str, Any], figures: bool = True) -> list[Path]:
     """Write the table (Markdown, CSV), the metrics (JSON) and (``figures``) the figures, each
     atomically; remove what an earlier run left there that this one does not write (e.g. a
     ``montecarlo.png`` beside a single-episode table). Return the paths written."""
@@ -247,7 +247,7 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
     written = [out / "table.md", out / "table.csv", out / "metrics.json"]
     header = (f"# {env_id}: {meta['scenario']}\n\nPer-joint cells read `joint 1  joint 2`; "
               "`max_xi` ≥ 1 means the error left the funnel; `rms_e_ss`, `max_abs_e_ss` are after "
-              f"t = {meta['transient']} s. Produced by `{meta['command']}`.\n\n")  # fmt: skip
+              f"t = {meta['transient']} s. Produced by `{meta['command']}`.\n\n")
     atomic_write_text(written[0], header + format_table(rows, markdown=True) + "\n")
     buf = io.StringIO()
     writer = csv.writer(buf)
@@ -259,9 +259,9 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
         writer.writerow([x for c in TABLE_COLUMNS for x in (r[c] if isinstance(r[c], list) else [r[c]])])
     atomic_write_text(written[1], buf.getvalue())
     per_episode = {name: {k: np.asarray(v).tolist() for k, v in res.metrics.items()}
-                   for name, res in results.items()}  # fmt: skip
+                   for name, res in results.items()}
     atomic_write_text(written[2], json.dumps({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
-                                        indent=1, default=json_default, allow_nan=True))  # fmt: skip
+                                        indent=1, default=json_default, allow_nan=True))
     if figures:
         written += _write_figures(out, env_id, rows, results, meta)
     for name in OUTPUT_FILES:
@@ -271,7 +271,7 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
 
 
 def _write_figures(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],
-                   meta: dict[str, Any]) -> list[Path]:  # fmt: skip
+                   meta: dict[str, Any]) -> list[Path]:
     from . import figures
 
     written = []

@@ -69,7 +69,7 @@ def parse_policy_kwargs(text: str | dict) -> dict[str, Any]:
             activation = ast.unparse(kw.value).rsplit(".", 1)[-1]
             if activation not in ACTIVATIONS:
                 raise ValueError(f"policy_kwargs: unknown activation {ast.unparse(kw.value)!r}; "
-                                 f"available: {', '.join(ACTIVATIONS)}")  # fmt: skip
+                                 f"available: {', '.join(ACTIVATIONS)}")
             tree.keywords.remove(kw)
     kwargs = _literal(tree, text)
     if not isinstance(kwargs, dict):
@@ -94,7 +94,7 @@ def _zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
     data = _zoo_file(algo)
     if env_id not in data:
         raise ValueError(f"{HYPERPARAMS_DIR / f'{algo.lower()}.yml'} has no entry for {env_id!r}; "
-                         f"entries: {', '.join(data)}")  # fmt: skip
+                         f"entries: {', '.join(data)}")
     return copy.deepcopy(data[env_id])
 
 
@@ -198,7 +198,7 @@ class TrainConfig:
             raise ValueError("eval_every and checkpoint_every must be >= 0")
         if self.residual is not None and self.residual not in controllers.available():
             raise ValueError(f"unknown residual controller {self.residual!r}; available: "
-                             f"{', '.join(controllers.available())}")  # fmt: skip
+                             f"{', '.join(controllers.available())}")
 
     @property
     def settings(self) -> dict[str, Any]:

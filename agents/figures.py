@@ -84,7 +84,7 @@ def legend_labels(results: dict[str, Rollout], names: list[str]) -> dict[str, st
 
 
 def paper_figures(out: Path, env_id: str, results: dict[str, Rollout],
-                  only: list[str] | None = None) -> list[Path]:  # fmt: skip
+                  only: list[str] | None = None) -> list[Path]:
     """``tracking.png`` (error per joint with the funnel shaded, full run and steady-state zoom)
     and ``torque.png`` (commanded torque per joint), for the policies in ``only`` (default all)
     that recorded at least one step. A policy whose episode ended early or failed is drawn up to
@@ -97,7 +97,7 @@ def paper_figures(out: Path, env_id: str, results: dict[str, Rollout],
     labels = legend_labels(results, names)
     ref = results[max(names, key=lambda n: len(results[n].traces["t"]))].traces  # the funnel's span
     fig, axes = plt.subplots(2, 2, figsize=(13, 7.5), sharex="col",
-                             gridspec_kw={"width_ratios": [1, 1.6]})  # fmt: skip
+                             gridspec_kw={"width_ratios": [1, 1.6]})
     zoom_from = 2.0
     for j in range(2):
         panels = ((0.0, "whole run"), (zoom_from, f"steady state, t > {zoom_from:g} s"))
@@ -122,7 +122,7 @@ def paper_figures(out: Path, env_id: str, results: dict[str, Rollout],
         ax.grid(alpha=0.3)
     axes[1].set_xlabel("t (s)")
     paths.append(_finish(plt, fig, axes[0], f"{env_id}: control torque (paper scenario)",
-                         out / "torque.png", bottom=bottom + 0.01))  # fmt: skip
+                         out / "torque.png", bottom=bottom + 0.01))
     return paths
 
 
@@ -134,7 +134,7 @@ def _mark_end(ax, tr: dict[str, np.ndarray], y: np.ndarray, early: bool, style: 
 
 def _tracking_panel(ax, ref: dict[str, np.ndarray], results: dict[str, Rollout], names: list[str],
                     styles: dict[str, dict[str, Any]], labels: dict[str, str], j: int, t0: float,
-                    zoom: bool) -> None:  # fmt: skip
+                    zoom: bool) -> None:
     """One joint's error from ``t0`` on, inside the funnel of ``ref`` (the longest trace)."""
     t = ref["t"]
     sel = t >= t0
@@ -177,6 +177,6 @@ def montecarlo_figure(out: Path, env_id: str, results: dict[str, Rollout], meta:
     axes[2].set_ylim(0, 100)
     axes[2].grid(alpha=0.3, axis="y")
     fig.suptitle(f"{env_id}: {meta['episodes']} episodes, plant parameters ±{100 * meta['randomize']:.0f} %",
-                 fontsize=12)  # fmt: skip
+                 fontsize=12)
     fig.tight_layout()
     return _save(plt, fig, out / "montecarlo.png")

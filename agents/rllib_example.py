@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         config = (PPOConfig()
                   .environment("nsmooth-pendulum", env_config={"env_id": ENV_ID})
                   .env_runners(num_env_runners=args.env_runners)
-                  .training(train_batch_size_per_learner=2000, minibatch_size=250, num_epochs=5))  # fmt: skip
+                  .training(train_batch_size_per_learner=2000, minibatch_size=250, num_epochs=5))
         algo = config.build_algo()
         result: dict[str, Any] = {}
         for i in range(args.iterations):

@@ -49,7 +49,7 @@ from nsmooth_envs.files import (
 from .backends import BACKENDS, Backend, map_backend
 
 __all__ = ["SweepSpec", "run_sweep", "map_backend", "run_chunk", "read_table", "BACKENDS", "summary_figure",
-           "scan_table", "failed_chunks", "group_stats", "TASK_FAILED"]  # fmt: skip
+           "scan_table", "failed_chunks", "group_stats", "TASK_FAILED"]
 
 TASK_FAILED = "task failed"
 """``termination_reason`` of the rows of a chunk whose task failed (rerun by ``resume``)."""
@@ -57,9 +57,9 @@ _EOL = "\r\n"  # the csv module's line end
 AXES = ("variant", "spread", "psi_ss_scale", "reference", "dt")
 _PER_JOINT = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "rms_u", "tv_u", "peak_u")
 _SCALARS = ("violation_steps", "violation_fraction", "violation_fraction_ss", "first_exit_s", "failed",
-            "steps", "seconds")  # fmt: skip
+            "steps", "seconds")
 COLUMNS = ("chunk", *AXES, "seed", *(f"{m}_{j}" for m in _PER_JOINT for j in (1, 2)), *_SCALARS,
-           "termination_reason", "error")  # fmt: skip
+           "termination_reason", "error")
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ class SweepSpec:
                 raise ValueError(f"unknown reference {r!r}; available: {', '.join(REFERENCE_NAMES)}")
         for name, values, ok in (("spread", self.spreads, lambda x: 0 <= x < 1),
                                  ("psi_ss_scale", self.psi_ss_scales, lambda x: x > 0),
-                                 ("dt", self.dts, lambda x: x >= 0)):  # fmt: skip
+                                 ("dt", self.dts, lambda x: x >= 0)):
             for x in values:
                 if not (isinstance(x, int | float) and math.isfinite(x) and ok(x)):
                     raise ValueError(f"bad {name} value {x!r}")
@@ -144,7 +144,7 @@ def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> l
     kwargs: dict[str, Any] = {"param_spread": float(scenario["spread"]), "reference": scenario["reference"],
                               "episode_seconds": spec.episode_seconds,
                               "funnel": replace(funnel, psi_ss=tuple(float(scenario["psi_ss_scale"]) * x
-                                                                     for x in funnel.psi_ss))}  # fmt: skip
+                                                                     for x in funnel.psi_ss))}
     if scenario["dt"]:
         kwargs["dt"] = float(scenario["dt"])
     env = gym.make_vec(spec.env_id, n, **kwargs)
@@ -173,7 +173,7 @@ def _failed_rows(chunk: tuple[int, dict[str, Any], int, int], error: str) -> lis
     for k in range(n):
         row = {c: math.nan for c in COLUMNS}
         row.update({"chunk": chunk_id, **scenario, "seed": seed0 + k, "failed": True,
-                    "termination_reason": TASK_FAILED, "error": _one_line(error)})  # fmt: skip
+                    "termination_reason": TASK_FAILED, "error": _one_line(error)})
         rows.append(row)
     return rows
 
@@ -272,7 +272,7 @@ def _sorted_table(table: Path) -> None:
     whatever the backend, the chunking of the work in time, or the interruptions."""
     header, *lines = table.read_bytes().decode().split(_EOL)[:-1]
     key = [(int(f[0]), int(f[COLUMNS.index("seed")]), line)
-           for line in lines for f in csv.reader([line])]  # fmt: skip
+           for line in lines for f in csv.reader([line])]
     atomic_write_text(table, _EOL.join([header, *(line for *_, line in sorted(key))]) + _EOL)
 
 
@@ -294,7 +294,7 @@ def _spec_json(spec: SweepSpec) -> str:
 
 def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "serial", jobs: int | None = None,
               address: str | None = None, resume: bool = False,
-              progress: Callable[[int, int], None] | None = None) -> Path:  # fmt: skip
+              progress: Callable[[int, int], None] | None = None) -> Path:
     """Run (or resume) a sweep into ``out/sweep.csv``; returns that path.
 
     Everything is checked before the work starts (the spec, ``out`` a writable folder that no
@@ -339,7 +339,7 @@ def _start_table(spec: SweepSpec, out: Path, kept: list[str]) -> None:
 
 
 def _run_chunks(spec: SweepSpec, table: Path, pool: Backend, done: set[int],
-                progress: Callable[[int, int], None] | None) -> None:  # fmt: skip
+                progress: Callable[[int, int], None] | None) -> None:
     chunks = [c for c in spec.chunks() if c[0] not in done]
     finished, total = len(done), len(spec.chunks())
     if progress is not None:
@@ -383,17 +383,17 @@ def summary_figure(table: str | Path, out: str | Path) -> Path:
         x = np.arange(len(values))
         # one line per variant (an axis other than the variant would otherwise mix them)
         lines = [(None, rows)] if axis == "variant" else [(v, [r for r in rows if r["variant"] == v])
-                                                          for v in variants]  # fmt: skip
+                                                          for v in variants]
         for label, subset in lines:
             stats = [group_stats(g) if g else (math.nan, math.nan, 0)
-                     for g in ([r for r in subset if r[axis] == v] for v in values)]  # fmt: skip
+                     for g in ([r for r in subset if r[axis] == v] for v in values)]
             grid[0, col].plot(x, [s[0] for s in stats], marker="o", label=label)
             grid[1, col].plot(x, [s[1] for s in stats], marker="o", label=label)
             for k, (_, _, failed) in enumerate(stats):
                 if failed:
                     grid[0, col].plot([x[k]], [100], marker="X", color="tab:red", ms=9, clip_on=False)
                     grid[0, col].annotate(f"{failed} failed", (x[k], 100), textcoords="offset points",
-                                          xytext=(0, 7), ha="center", fontsize=7, color="r")  # fmt: skip
+                                          xytext=(0, 7), ha="center", fontsize=7, color="r")
         _label_summary_axes(grid[:, col], axis, x, values)
     n_failed = sum(r["termination_reason"] == TASK_FAILED for r in rows)
     title = f"sweep: {len(rows)} episodes" + (f", {n_failed} in failed tasks (red ✕)" if n_failed else "")

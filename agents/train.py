@@ -56,20 +56,20 @@ __all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedA
            "make_vec_train_env", "check_out", "latest_checkpoint", "save_checkpoint", "evaluate_agent"]
 
 RUN_FILES = ("config.json", "agent.json", "curve.csv", "policy.pth", "obs_stats.npz", "checkpoints", "tb",
-             "model.zip", "vecnormalize.pkl")  # fmt: skip
+             "model.zip", "vecnormalize.pkl")
 """What a run writes (and the older format's files): a folder holding any of them holds a run."""
 CURVE_HEADER = ("timesteps,wall_s,violation_fraction,violation_fraction_ss,rms_e_ss_1,rms_e_ss_2,failed,"
-                "lagrange")  # fmt: skip
+                "lagrange")
 
 
 def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
     """One training env: the registered id with the config's randomization, then the wrappers."""
     env = gym.make(config.env_id, reference=config.reference, param_spread=config.param_spread,
-                   episode_seconds=config.episode_seconds)  # fmt: skip
+                   episode_seconds=config.episode_seconds)
     u_max = env.unwrapped.nominal_params.torque_limit
     if config.residual is not None:
         env = ResidualAction(env, controllers.make(config.residual, env),
-                             config.residual_scale * u_max, config.shield_xi)  # fmt: skip
+                             config.residual_scale * u_max, config.shield_xi)
     env = ActionRepeat(env, config.action_repeat)
     if config.lagrangian:
         env = LagrangianPenalty(env, lam)
@@ -88,7 +88,7 @@ def make_vec_train_env(config: TrainConfig, n_envs: int) -> Any:
 
         venv = TrackingVecEnv(config.env_id, n_envs, config.action_repeat, reference=config.reference,
                               param_spread=config.param_spread,
-                              episode_seconds=config.episode_seconds)  # fmt: skip
+                              episode_seconds=config.episode_seconds)
         venv.seed(config.seed)
         return venv
     from stable_baselines3.common.env_util import make_vec_env
@@ -120,7 +120,7 @@ def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
         policy_kwargs["activation_fn"] = getattr(torch.nn, policy_kwargs["activation_fn"])
     cls = getattr(sb3, config.algo)
     return cls("MlpPolicy", venv, seed=config.seed, verbose=0, tensorboard_log=log_dir, device="cpu",
-               policy_kwargs=policy_kwargs, **settings)  # fmt: skip
+               policy_kwargs=policy_kwargs, **settings)
 
 
 def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0) -> dict[str, float]:
@@ -130,7 +130,7 @@ def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0) -> dict[str,
     return {"violation_fraction": float(m["violation_fraction"][0]),
             "violation_fraction_ss": float(m["violation_fraction_ss"][0]),
             "rms_e_ss_1": float(m["rms_e_ss"][0, 0]), "rms_e_ss_2": float(m["rms_e_ss"][0, 1]),
-            "failed": bool(m["failed"][0]), "seconds": float(m["seconds"][0])}  # fmt: skip
+            "failed": bool(m["failed"][0]), "seconds": float(m["seconds"][0])}
 
 
 @dataclass
@@ -180,7 +180,7 @@ def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False
         present = [name for name in RUN_FILES if (out / name).exists()]
         if present and not overwrite:
             raise FileExistsError(f"{out} holds a run ({', '.join(present)}): resume it, overwrite it "
-                                  "(--resume / --overwrite) or train into another folder")  # fmt: skip
+                                  "(--resume / --overwrite) or train into another folder")
         return None
     checkpoint = latest_checkpoint(out)
     if checkpoint is None:
@@ -189,7 +189,7 @@ def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False
     if run["run_id"] != config.run_id:
         differing = ", ".join(config.differences(run["config"])) or "hyperparameter settings"
         raise ValueError(f"{checkpoint / 'run.json'}: a checkpoint of another run (differing: {differing}); "
-                         "resume with that run's settings, or --overwrite / another folder")  # fmt: skip
+                         "resume with that run's settings, or --overwrite / another folder")
     if int(run["step"]) > config.timesteps:
         raise ValueError(f"{checkpoint}: the run is at step {run['step']}, past timesteps={config.timesteps}")
     return checkpoint
@@ -214,7 +214,7 @@ def save_checkpoint(model: Any, out: str | Path, config: TrainConfig, state: Run
         if venv is not None:
             atomic_write_bytes(tmp / "obs_stats.npz", ObsStats.from_vec_normalize(venv).to_bytes())
         write_json(tmp / "run.json", {"run_id": config.run_id, "step": state.step, "lam": state.lam,
-                                      "wall_s": state.wall_s, "config": asdict(config)})  # fmt: skip
+                                      "wall_s": state.wall_s, "config": asdict(config)})
         os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -231,13 +231,13 @@ def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | Non
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
         if not (checkpoint / "obs_stats.npz").is_file():
             raise FileNotFoundError(f"{checkpoint / 'obs_stats.npz'}: missing (the run normalises "
-                                    "observations)")  # fmt: skip
+                                    "observations)")
         ObsStats.read(checkpoint / "obs_stats.npz", size=venv.observation_space.shape[0]).apply_to(venv)
     model = getattr(_sb3(), config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
-                                              tensorboard_log=log_dir)  # fmt: skip
+                                              tensorboard_log=log_dir)
     if model.num_timesteps != int(run["step"]):
         raise ValueError(f"{checkpoint}: model.zip is at step {model.num_timesteps}, run.json says "
-                         f"{run['step']}")  # fmt: skip
+                         f"{run['step']}")
     buffer = checkpoint / "replay_buffer.pkl"
     if buffer.exists() and hasattr(model, "load_replay_buffer"):
         model.load_replay_buffer(buffer)
@@ -278,7 +278,7 @@ class Curve:
 
 
 def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, curve: Curve,
-                       start: RunState) -> Any:  # fmt: skip
+                       start: RunState) -> Any:
     """The SB3 callback of ``model``'s run: Lagrange multiplier, evaluations into ``curve``,
     checkpoints; its ``state()`` is where the run is (for the checkpoint of an interrupt)."""
     from stable_baselines3.common.callbacks import BaseCallback
@@ -314,7 +314,7 @@ def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, cur
                     self.logger.record(f"funnel/{k}", float(v))
                 curve.add([n, round(self.state().wall_s, 2), m["violation_fraction"],
                            m["violation_fraction_ss"], m["rms_e_ss_1"], m["rms_e_ss_2"], m["failed"],
-                           self.lam])  # fmt: skip
+                           self.lam])
             if config.checkpoint_every and n // config.checkpoint_every != self.ckpt_bucket:
                 self.ckpt_bucket = n // config.checkpoint_every
                 save_checkpoint(model, config.out, config, self.state())
@@ -363,7 +363,7 @@ def _start(config: TrainConfig, checkpoint: Path | None, overwrite: bool) -> tup
 
 
 def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
-          callbacks: Sequence[Any] = ()) -> TrainedAgent:  # fmt: skip
+          callbacks: Sequence[Any] = ()) -> TrainedAgent:
     """Train one run into ``config.out`` (see the module docstring) and return the trained agent.
 
     :param resume: continue the newest checkpoint of this same run (an error if there is none)
@@ -388,7 +388,7 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
         if config.timesteps > start.step:
             model.learn(config.timesteps - start.step, callback=CallbackList([progress, *callbacks]),
                         progress_bar=config.progress_bar, reset_num_timesteps=checkpoint is None,
-                        tb_log_name=config.algo)  # fmt: skip
+                        tb_log_name=config.algo)
     except KeyboardInterrupt:
         save_checkpoint(model, config.out, config, progress.state())
         raise

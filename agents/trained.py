@@ -47,10 +47,10 @@ AGENT_FORMAT = "nsmooth-agent/1"
 AGENT_FILE, POLICY_FILE, STATS_FILE = "agent.json", "policy.pth", "obs_stats.npz"
 POLICY_CLASSES = {"PPO": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
                   "SAC": ("stable_baselines3.sac.policies", "SACPolicy"),
-                  "TD3": ("stable_baselines3.td3.policies", "TD3Policy")}  # fmt: skip
+                  "TD3": ("stable_baselines3.td3.policies", "TD3Policy")}
 """The SB3 policy module each algorithm's ``MlpPolicy`` is, by import path (no class is unpickled)."""
 POLICY_KWARGS = ("normalize_images", "use_sde", "log_std_init", "squash_output", "full_std", "use_expln",
-                 "ortho_init", "clip_mean", "n_critics", "share_features_extractor")  # fmt: skip
+                 "ortho_init", "clip_mean", "n_critics", "share_features_extractor")
 """Constructor arguments of the policy classes an ``agent.json`` may set (JSON scalars)."""
 _DTYPES = ("float32", "float64")
 
@@ -78,7 +78,7 @@ class ObsStats:
         """The statistics of an SB3 ``VecNormalize`` (copied)."""
         rms = venv.obs_rms
         return cls(rms.mean.copy(), rms.var.copy(), float(rms.count), float(venv.clip_obs),
-                   float(venv.epsilon))  # fmt: skip
+                   float(venv.epsilon))
 
     def apply_to(self, venv: Any) -> None:
         """Set a ``VecNormalize``'s running statistics to these (resuming training)."""
@@ -90,7 +90,7 @@ class ObsStats:
         """The ``.npz`` file (plain arrays)."""
         buf = io.BytesIO()
         np.savez(buf, mean=self.mean, var=self.var, count=np.float64(self.count), clip=np.float64(self.clip),
-                 epsilon=np.float64(self.epsilon))  # fmt: skip
+                 epsilon=np.float64(self.epsilon))
         return buf.getvalue()
 
     @classmethod
@@ -103,15 +103,15 @@ class ObsStats:
         try:
             with np.load(source, allow_pickle=False) as data:
                 arrays = {k: np.array(data[k], dtype=np.float64)
-                          for k in ("mean", "var", "count", "clip", "epsilon")}  # fmt: skip
+                          for k in ("mean", "var", "count", "clip", "epsilon")}
         except (OSError, ValueError, KeyError) as exc:  # also a pickled object array: refused
             raise AgentFileError(f"{path}: not the normalisation statistics (mean, var, count, clip, "
-                                 f"epsilon as plain arrays): {exc}") from None  # fmt: skip
+                                 f"epsilon as plain arrays): {exc}") from None
         mean, var = arrays["mean"], arrays["var"]
         n = mean.shape[0] if mean.ndim == 1 else -1
         if mean.shape != var.shape or mean.ndim != 1 or (size is not None and n != size):
             raise AgentFileError(f"{path}: statistics of shape {mean.shape} / {var.shape}, the policy "
-                                 f"observes {size} values")  # fmt: skip
+                                 f"observes {size} values")
         if not all(np.isfinite(a).all() for a in arrays.values()) or (var < 0).any():
             raise AgentFileError(f"{path}: non-finite or negative statistics")
         return cls(mean, var, float(arrays["count"]), float(arrays["clip"]), float(arrays["epsilon"]))
@@ -136,7 +136,7 @@ class TrainedAgent(StatefulPolicy):
     """
 
     def __init__(self, model: Any, config: TrainConfig, plant: NominalPlant,
-                 obs_stats: ObsStats | None = None, name: str | None = None) -> None:  # fmt: skip
+                 obs_stats: ObsStats | None = None, name: str | None = None) -> None:
         super().__init__(plant, name or f"{config.algo}-s{config.seed}")
         self.model, self.config, self.obs_stats = model, config, obs_stats
         self.control_rate_hz = 1.0 / (plant.dt * config.action_repeat)
@@ -151,7 +151,7 @@ class TrainedAgent(StatefulPolicy):
 
     def save(self, path: Any, state: Any = None) -> Any:
         raise TypeError(f"{self.name}: a trained agent is its training folder; load it with "
-                        "agents.trained.load_agent(folder)")  # fmt: skip
+                        "agents.trained.load_agent(folder)")
 
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         state.count[reset] = 0
@@ -178,7 +178,7 @@ def policy_spec(policy: Any, algo: str) -> dict[str, Any]:
     params = dict(policy._get_constructor_parameters())
     obs_space, act_space = params.pop("observation_space"), params.pop("action_space")
     if not (isinstance(obs_space, gym.spaces.Box) and isinstance(act_space, gym.spaces.Box)
-            and len(obs_space.shape) == 1 and len(act_space.shape) == 1):  # fmt: skip
+            and len(obs_space.shape) == 1 and len(act_space.shape) == 1):
         raise ValueError("only flat Box observations and actions are supported")
     extractor = params.get("features_extractor_class")
     if getattr(extractor, "__name__", None) != "FlattenExtractor" or params.get("features_extractor_kwargs"):
@@ -193,7 +193,7 @@ def policy_spec(policy: Any, algo: str) -> dict[str, Any]:
             "obs_dim": int(obs_space.shape[0]), "obs_dtype": str(obs_space.dtype),
             "action_dim": int(act_space.shape[0]), "action_dtype": str(act_space.dtype),
             "action_low": act_space.low.tolist(), "action_high": act_space.high.tolist(),
-            "kwargs": {k: params[k] for k in POLICY_KWARGS if params.get(k) is not None}}  # fmt: skip
+            "kwargs": {k: params[k] for k in POLICY_KWARGS if params.get(k) is not None}}
 
 
 def _net_arch_ok(arch: Any) -> bool:
@@ -214,20 +214,20 @@ def _check_spec(spec: Any, where: Path) -> None:
                              f"available: {', '.join(f'{a} ({c})' for a, (_, c) in POLICY_CLASSES.items())}")
     if spec.get("activation") not in ACTIVATIONS or not _net_arch_ok(spec.get("net_arch")):
         raise AgentFileError(f"{where}: bad activation {spec.get('activation')!r} or net_arch "
-                             f"{spec.get('net_arch')!r}")  # fmt: skip
+                             f"{spec.get('net_arch')!r}")
     dims = [spec.get("obs_dim"), spec.get("action_dim")]
     if not all(isinstance(d, int) and d > 0 for d in dims) or {spec.get("obs_dtype"),
                                                                spec.get("action_dtype")} - set(_DTYPES):
         raise AgentFileError(f"{where}: bad observation / action sizes or dtypes")
     bounds = [spec.get("action_low"), spec.get("action_high")]
     if not all(isinstance(b, list) and len(b) == dims[1] and all(isinstance(v, (int, float)) for v in b)
-               for b in bounds):  # fmt: skip
+               for b in bounds):
         raise AgentFileError(f"{where}: action bounds must be {dims[1]} numbers each")
     kwargs = spec.get("kwargs", {})
     if not isinstance(kwargs, dict) or set(kwargs) - set(POLICY_KWARGS) or not all(
-            isinstance(v, (bool, int, float)) for v in kwargs.values()):  # fmt: skip
+            isinstance(v, (bool, int, float)) for v in kwargs.values()):
         raise AgentFileError(f"{where}: policy kwargs {kwargs!r}; allowed (numbers, booleans): "
-                             f"{', '.join(POLICY_KWARGS)}")  # fmt: skip
+                             f"{', '.join(POLICY_KWARGS)}")
 
 
 def build_policy(spec: dict[str, Any], where: str | Path = AGENT_FILE) -> Any:
@@ -240,11 +240,11 @@ def build_policy(spec: dict[str, Any], where: str | Path = AGENT_FILE) -> Any:
     obs_space = gym.spaces.Box(-np.inf, np.inf, (spec["obs_dim"],), dtype=spec["obs_dtype"])
     dtype = np.dtype(spec["action_dtype"])
     act_space = gym.spaces.Box(np.array(spec["action_low"], dtype), np.array(spec["action_high"], dtype),
-                               dtype=dtype)  # fmt: skip
+                               dtype=dtype)
     try:
         policy = cls(obs_space, act_space, lambda _progress: 0.0, net_arch=spec["net_arch"],
                      activation_fn=getattr(torch.nn, spec["activation"]),
-                     **spec.get("kwargs", {}))  # fmt: skip
+                     **spec.get("kwargs", {}))
     except (TypeError, ValueError, AssertionError) as exc:
         raise AgentFileError(f"{where}: cannot build the {name}: {exc}") from exc
     return policy.to("cpu")
@@ -255,7 +255,7 @@ def _sha256(data: bytes) -> str:
 
 
 def write_agent(folder: str | Path, policy: Any, config: TrainConfig, obs_stats: ObsStats | None,
-                extra: dict[str, Any] | None = None) -> Path:  # fmt: skip
+                extra: dict[str, Any] | None = None) -> Path:
     """Write the agent's folder (``policy.pth``, ``obs_stats.npz``, then ``agent.json`` last, each
     atomically) from an SB3 policy module; ``extra`` (final metrics ...) goes into ``agent.json``."""
     import torch
@@ -274,7 +274,7 @@ def write_agent(folder: str | Path, policy: Any, config: TrainConfig, obs_stats:
     if obs_stats is None:
         (folder / STATS_FILE).unlink(missing_ok=True)
     meta = {"format": AGENT_FORMAT, "config": asdict(config), "run_id": config.run_id, "policy": spec,
-            "files": {name: _sha256(data) for name, data in files.items()}, **(extra or {})}  # fmt: skip
+            "files": {name: _sha256(data) for name, data in files.items()}, **(extra or {})}
     write_json(folder / AGENT_FILE, meta)
     return folder / AGENT_FILE
 
@@ -286,7 +286,7 @@ def read_agent(path: str | Path) -> tuple[TrainConfig, dict[str, Any]]:
     where = path / AGENT_FILE
     if not where.is_file():
         hint = (" (training did not finish: nsmooth train --resume continues it)"
-                if (path / "config.json").exists() else "")  # fmt: skip
+                if (path / "config.json").exists() else "")
         raise AgentFileError(f"{where}: missing; not a trained agent's folder{hint}")
     try:
         meta = json.loads(where.read_text())
@@ -298,14 +298,14 @@ def read_agent(path: str | Path) -> tuple[TrainConfig, dict[str, Any]]:
             f"{where}: not an {AGENT_FORMAT} agent"
             + (" but the old pickle format (model.zip, vecnormalize.pkl), which is never loaded since "
                "unpickling runs code; convert a folder you trust with benchmarks/convert_agents.py"
-               if old else ""))  # fmt: skip
+               if old else ""))
     config = TrainConfig.from_dict(meta.get("config"), where=f"{where} config")
     files = meta.get("files")
     expected = {POLICY_FILE, STATS_FILE} if config.normalize_obs else {POLICY_FILE}
     if not isinstance(files, dict) or set(files) != expected:
         listed = sorted(files) if isinstance(files, dict) else files
         raise AgentFileError(f"{where}: lists files {listed}, expected {sorted(expected)} "
-                             f"(normalize_obs={config.normalize_obs})")  # fmt: skip
+                             f"(normalize_obs={config.normalize_obs})")
     saved = path / "config.json"
     if saved.exists():
         try:
@@ -315,7 +315,7 @@ def read_agent(path: str | Path) -> tuple[TrainConfig, dict[str, Any]]:
         differing = config.differences(other) if isinstance(other, dict) else ["everything"]
         if differing:  # timesteps may differ: a resumed run stopped before its export
             raise AgentFileError(f"{saved} and {where} describe different runs (differing: "
-                                 f"{', '.join(differing)})")  # fmt: skip
+                                 f"{', '.join(differing)})")
     return config, meta
 
 
@@ -325,7 +325,7 @@ def _read_checked(path: Path, digest: str) -> bytes:
     data = path.read_bytes()
     if _sha256(data) != digest:
         raise AgentFileError(f"{path}: does not match {AGENT_FILE} (SHA-256 differs: altered, or from "
-                             "another run)")  # fmt: skip
+                             "another run)")
     return data
 
 
@@ -368,5 +368,5 @@ def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
     plant = NominalPlant.from_env(env)
     if len(plant.obs_names) != spec["obs_dim"]:
         raise AgentFileError(f"{path / AGENT_FILE}: the policy observes {spec['obs_dim']} values, "
-                             f"{config.env_id} gives {len(plant.obs_names)}")  # fmt: skip
+                             f"{config.env_id} gives {len(plant.obs_names)}")
     return TrainedAgent(policy, config, plant, stats, name=f"{config.algo}-s{config.seed}")

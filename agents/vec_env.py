@@ -87,7 +87,7 @@ class TrackingVecEnv(VecEnv):
             self._returns[k].append(float(rewards[k]))
             if dones[k]:  # Monitor's record, then DummyVecEnv's conventions
                 info["episode"] = {"r": round(sum(self._returns[k]), 6), "l": len(self._returns[k]),
-                                   "t": round(time.time() - self._started, 6)}  # fmt: skip
+                                   "t": round(time.time() - self._started, 6)}
             info["TimeLimit.truncated"] = bool(truncated[k] and not terminated[k])
             infos.append(info)
         ended = np.flatnonzero(dones)
@@ -117,7 +117,7 @@ class TrackingVecEnv(VecEnv):
         raise AttributeError(f"TrackingVecEnv's envs are one batch: cannot set {attr_name!r} per env")
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None,
-                   **method_kwargs) -> list[Any]:  # fmt: skip
+                   **method_kwargs) -> list[Any]:
         raise AttributeError(f"TrackingVecEnv's envs are one batch: no per-env {method_name!r}")
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:

@@ -90,12 +90,12 @@ def main() -> None:
     ours(0.2)  # warm the compiled kernels (and their disk cache) before timing anything
     ratio, low, high, a, b = compare(ours, base, args.seconds, args.rounds)
     print(f"single env   BLFPendulum-v0 {a:12,.0f} steps/s | Pendulum-v1 {b:12,.0f} steps/s | "
-          f"ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 1.0)")  # fmt: skip
+          f"ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 1.0)")
     ours_v, base_v = vector_env("BLFPendulum-v0", args.num_envs), vector_env("CartPole-v1", args.num_envs)
     ours_v(0.2)
     ratio, low, high, a, b = compare(ours_v, base_v, args.seconds, args.rounds)
     print(f"vector x{args.num_envs} BLFPendulum-v0 {a:12,.0f} env-steps/s | CartPole-v1 {b:12,.0f} "
-          f"env-steps/s | ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 0.25)")  # fmt: skip
+          f"env-steps/s | ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 0.25)")
     compiled_vs_interpreted(args.seconds)
 
 
@@ -107,10 +107,10 @@ def compiled_vs_interpreted(seconds: float) -> None:
             f"print(b.single_env_rate('BLFPendulum-v0', {seconds!r}))")
     slow = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                                 text=True, env={**os.environ, "NUMBA_DISABLE_JIT": "1"}
-                                ).stdout.split()[-1])  # fmt: skip
+                                ).stdout.split()[-1])
     fast = single_env_rate("BLFPendulum-v0", seconds)
     print(f"single env   compiled {fast:12,.0f} steps/s | interpreted (NUMBA_DISABLE_JIT=1) "
-          f"{slow:10,.0f} steps/s | numba pays x{fast / slow:,.0f}")  # fmt: skip
+          f"{slow:10,.0f} steps/s | numba pays x{fast / slow:,.0f}")
 
 
 if __name__ == "__main__":

@@ -91,13 +91,13 @@ def main() -> None:
     cls.reset = lambda self, **kwargs: timer.timed(original_reset, self, **kwargs)
     with tempfile.TemporaryDirectory() as out:
         config = TrainConfig(algo="PPO", timesteps=args.timesteps, out=out, eval_every=0,
-                             checkpoint_every=0, tensorboard=False)  # fmt: skip
+                             checkpoint_every=0, tensorboard=False)
         start = time.perf_counter()
         train(config)
         wall = time.perf_counter() - start
     print(f"PPO {timer.agent_steps} agent steps in {wall:.1f} s; "
           f"the env side {timer.seconds:.2f} s = {100 * timer.seconds / wall:.1f} % of the wall time "
-          f"(target <= 10 %)")  # fmt: skip
+          f"(target <= 10 %)")
 
 
 if __name__ == "__main__":

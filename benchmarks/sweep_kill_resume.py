@@ -27,7 +27,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC_ARGS = ["--variants", "BLF-CESN-WO", "--spreads", "0,0.1,0.2,0.3", "--seeds", "6",
-             "--chunk-episodes", "1", "--episode-seconds", "0.4"]  # fmt: skip
+             "--chunk-episodes", "1", "--episode-seconds", "0.4"]
 CHUNKS = 24  # 4 spreads x 6 seeds, one episode each
 
 
@@ -77,7 +77,7 @@ def _kill_once(out: Path, rng: random.Random, startup: float, writing: float) ->
     table = out / "sweep.csv"
     before = _inode(table)
     proc = subprocess.Popen(sweep_cmd(out, resume=True), env=_env(), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)  # fmt: skip
+                            stderr=subprocess.DEVNULL)
     start = time.perf_counter()
     in_startup = rng.random() < 0.25
     if in_startup:
@@ -99,7 +99,7 @@ def _kill_once(out: Path, rng: random.Random, startup: float, writing: float) ->
 
 
 def kill_resume_trial(out: Path, kills: int = 1, seed: int = 0, timing: tuple[float, float] | None = None,
-                      max_attempts: int = 40) -> dict[str, Any]:  # fmt: skip
+                      max_attempts: int = 40) -> dict[str, Any]:
     """Kill the sweep into ``out`` until ``kills`` kills hit a live process, then resume it to
     the end. Returns ``{"kills": n, "events": [...], "returncode": final run's}``."""
     startup, rows_done = timing or (1.0, 3.0)
@@ -139,7 +139,7 @@ def main() -> int:
         same = (out / "sweep.csv").read_bytes() == reference
         bad += not same
         hits = ", ".join(f"{e['phase']}: {e['rows']} rows{' + cut line' if e['cut_line'] else ''}"
-                         for e in result["events"] if e["killed"])  # fmt: skip
+                         for e in result["events"] if e["killed"])
         verdict = "identical" if same else "DIFFERENT"
         print(f"trial {trial:2d}: {result['kills']} kill(s) ({hits}) -> {verdict}")
     print(f"{args.trials - bad} of {args.trials} trials identical to the uninterrupted table")

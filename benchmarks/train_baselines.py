@@ -47,7 +47,7 @@ def main() -> None:
                              timesteps=int(BUDGET[algo] * args.budget_scale), residual=residual,
                              residual_scale=0.05, shield_xi=0.9 if residual else None,
                              eval_every=max(int(BUDGET[algo] * args.budget_scale) // 10, 1),
-                             checkpoint_every=0, tensorboard=False)  # fmt: skip
+                             checkpoint_every=0, tensorboard=False)
         start = time.perf_counter()
         train(config, overwrite=args.overwrite)
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
@@ -71,7 +71,7 @@ def summarise(out: Path) -> None:
         group = name.rsplit("-s", 1)[0]
         frac = np.where(np.isnan(data["violation_fraction_ss"]), 1.0, data["violation_fraction_ss"])
         ax.plot(data["timesteps"], 100 * (1 - frac), marker="o", ms=3, color=colors.get(group, "k"),
-                label=name)  # fmt: skip
+                label=name)
     ax.set_xlabel("agent steps (100 Hz)")
     ax.set_ylabel("steps inside the funnel after t = 2 s (%)\n(paper scenario; fallen = 0)")
     ax.set_xscale("symlog", linthresh=1000)
@@ -88,7 +88,7 @@ def summarise(out: Path) -> None:
         groups.setdefault(name.rsplit("-s", 1)[0], []).append((name, r))
     summary, lines = {}, ["| algorithm | runs | inside after 2 s: best seed (%) | mean over seeds (%) | "
                           "RMS e after 2 s, best seed (mrad) | train time per run (s) |",
-                          "|---|---|---|---|---|---|"]  # fmt: skip
+                          "|---|---|---|---|---|---|"]
     for group, members in groups.items():
         fractions = [r["final"]["violation_fraction_ss"] for _, r in members]
         inside = [100 * (1 - (f if f == f else 1.0)) for f in fractions]  # NaN (fell early): 0 %
@@ -98,9 +98,9 @@ def summarise(out: Path) -> None:
         seconds = [r["train_seconds"] for _, r in members]
         summary[group] = {"runs": [n for n, _ in members], "inside_pct": inside, "best": bname,
                           "mean_inside_pct": float(np.mean(inside)), "best_rms_e_ss_mrad": rms,
-                          "train_seconds": seconds}  # fmt: skip
+                          "train_seconds": seconds}
         lines.append(f"| {group} | {len(members)} | {inside[best]:.1f} ({bname}) | {np.mean(inside):.1f} | "
-                     f"{rms[0]:.1f}, {rms[1]:.1f} | {np.mean(seconds):.0f} |")  # fmt: skip
+                     f"{rms[0]:.1f}, {rms[1]:.1f} | {np.mean(seconds):.0f} |")
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -38,7 +38,7 @@ import numpy as np
 from .compiled import jit
 
 __all__ = ["rollout", "Rollout", "MetricAccumulator", "episode_metrics", "FunctionPolicy",
-           "METRICS", "TRACE_FIELDS"]  # fmt: skip
+           "METRICS", "TRACE_FIELDS"]
 
 METRICS = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "violation_steps", "violation_fraction",
            "violation_fraction_ss", "first_exit_s", "failed", "rms_u", "tv_u", "peak_u", "steps",
@@ -58,7 +58,7 @@ class FunctionPolicy:
         self.fn = fn
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:  # fmt: skip
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
         return np.asarray(self.fn(observation), dtype=np.float64), state
 
 
@@ -190,14 +190,14 @@ class MetricAccumulator:
         empty = self.steps == 0  # e.g. the policy raised on its first call: nothing measured
         if empty.any():
             for key in ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "violation_fraction",
-                        "violation_fraction_ss", "rms_u", "tv_u", "peak_u"):  # fmt: skip
+                        "violation_fraction_ss", "rms_u", "tv_u", "peak_u"):
                 out[key] = out[key].astype(np.float64)
                 out[key][empty] = np.nan
         return out
 
 
 def episode_metrics(trace: dict[str, np.ndarray], dt: float, transient: float = 2.0,
-                    termination_reason: str = "") -> dict[str, Any]:  # fmt: skip
+                    termination_reason: str = "") -> dict[str, Any]:
     """Metrics of one recorded episode ``{"e", "xi", "violation", "u": (T, 2)}`` (steps 1…T),
     through the same :class:`MetricAccumulator` the rollouts use."""
     acc = MetricAccumulator(1, dt, transient)
@@ -206,7 +206,7 @@ def episode_metrics(trace: dict[str, np.ndarray], dt: float, transient: float = 
         last = k == steps - 1
         info = {"tracking_error": trace["e"][k][None], "xi": trace["xi"][k][None],
                 "violation": trace["violation"][k][None], "commanded_torque": trace["u"][k][None],
-                "termination_reason": np.array([termination_reason])}  # fmt: skip
+                "termination_reason": np.array([termination_reason])}
         acc.update(info, np.array([last and bool(termination_reason)]), np.array([last]))
     return {k: v[0] for k, v in acc.result().items()}
 
@@ -269,7 +269,7 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
     for k in range(total):
         try:
             action, state = policy.predict(obs, state=state, episode_start=episode_start if vector else
-                                           episode_start[0], deterministic=deterministic)  # fmt: skip
+                                           episode_start[0], deterministic=deterministic)
             action = np.asarray(action, dtype=np.float64).reshape(env.action_space.shape)
             if not np.all(np.isfinite(action)):
                 raise ValueError(f"policy returned a non-finite action {action.tolist()}")
@@ -310,14 +310,14 @@ def _batched(info: dict[str, Any], vector: bool) -> dict[str, Any]:
 
 def _new_traces(total: int, n: int) -> dict[str, np.ndarray]:
     traces = {f: np.zeros((total, n, 2), dtype=bool if f == "violation" else np.float64)
-              for f in TRACE_FIELDS if f != "t"}  # fmt: skip
+              for f in TRACE_FIELDS if f != "t"}
     traces["t"] = np.zeros(total)
     return traces
 
 
 _INFO_TRACES = (("e", "tracking_error"), ("upper", "funnel_upper"), ("lower", "funnel_lower"),
                 ("xi", "xi"), ("u", "commanded_torque"), ("applied", "applied_torque"),
-                ("friction", "friction_torque"), ("violation", "violation"))  # fmt: skip
+                ("friction", "friction_torque"), ("violation", "violation"))
 
 
 def _record(traces, k, info, obs, q_cols, yd_cols, dt) -> None:

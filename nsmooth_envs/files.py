@@ -135,7 +135,7 @@ class FolderLock:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
             os.close(fd)
             raise FolderBusyError(f"{self.folder} is being written by another nsmooth run (pid {holder}); "
-                                  "wait for it to finish or use another --out") from None  # fmt: skip
+                                  "wait for it to finish or use another --out") from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._fd = fd

@@ -74,7 +74,7 @@ def _integrate_threads(edges, *args):
 
 
 def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: float,
-              substeps: int = 1) -> np.ndarray:  # fmt: skip
+              substeps: int = 1) -> np.ndarray:
     """One control period of the plant under a held torque, for a batch.
 
     :param plant: plant name (``"pendulum"``, ``"scorbot"``)

@@ -24,7 +24,7 @@ from .compiled import jit, jit_inline
 from .vmath import vsincos
 
 __all__ = ["Reference", "Sines", "MultiSine", "SmoothRandom", "SINES", "WAYPOINTS",
-           "evaluate_reference", "reference_lanes", "REFERENCE_NAMES"]  # fmt: skip
+           "evaluate_reference", "reference_lanes", "REFERENCE_NAMES"]
 
 SINES, WAYPOINTS = 0, 1
 
@@ -38,7 +38,7 @@ def evaluate_reference(kind, c, b, i, t):
         y, y_dot, y_ddot = c[b, i, 0], 0.0, 0.0
         for k in range((c.shape[2] - 1) // 3):
             y, y_dot, y_ddot = _add_sine(y, y_dot, y_ddot, c[b, i, 1 + 3 * k], c[b, i, 2 + 3 * k],
-                                         c[b, i, 3 + 3 * k], t)  # fmt: skip
+                                         c[b, i, 3 + 3 * k], t)
         return y, y_dot, y_ddot
     period, n_knots = c[b, i, 0], c.shape[2] - 1
     u = t / period
@@ -87,11 +87,11 @@ def reference_lanes(kind, c, rows, m, times, stride, out, coef):
                 out[y + j], out[y_dot + j], out[y_ddot + j] = coef[offset + j], 0.0, 0.0
             for k in range((width - 1) // 3):
                 amp, omega, phase = (offset + (1 + 3 * k) * stride, offset + (2 + 3 * k) * stride,
-                                     offset + (3 + 3 * k) * stride)  # fmt: skip
+                                     offset + (3 + 3 * k) * stride)
                 for j in range(m):
                     out[y + j], out[y_dot + j], out[y_ddot + j] = _add_sine(
                         out[y + j], out[y_dot + j], out[y_ddot + j], coef[amp + j],
-                        coef[omega + j], coef[phase + j], times[j])  # fmt: skip
+                        coef[omega + j], coef[phase + j], times[j])
         return
     for i in range(2):
         for j in range(m):

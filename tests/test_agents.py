@@ -65,7 +65,7 @@ def _looped_repeat(env, action, k):
     {"episode_seconds": 0.0235},  # truncation inside a repeat
     {"episode_seconds": 0.5, "terminate_on_violation": True},  # termination inside a repeat
     {"episode_seconds": 0.0235, "obs_noise": 0.01, "param_spread": 0.2},  # noise refills
-])  # fmt: skip
+])
 def test_held_action_repeat_equals_the_step_loop_bitwise(kwargs):
     held, looped = ActionRepeat(gym.make("BLFPendulum-v0", **kwargs), 7), gym.make("BLFPendulum-v0", **kwargs)
     rng = np.random.default_rng(1)
@@ -95,7 +95,7 @@ def test_residual_with_zero_action_is_the_controller_and_the_shield_drops_the_re
         _, _, _, _, info = residual.step(np.zeros(2))
         assert np.array_equal(info["commanded_torque"], alone.traces["u"][k, 0])
     shielded = ResidualAction(gym.make("BLFPendulum-v0"), controllers.make("BLF-CESN-WO", env), 50.0,
-                              shield_xi=0.5)  # fmt: skip
+                              shield_xi=0.5)
     shielded.reset(seed=0)  # ξ1(0) ≈ 0.83 > 0.5: the residual is dropped
     _, _, _, _, info = shielded.step(np.array([50.0, 50.0]))
     assert np.array_equal(info["commanded_torque"], alone.traces["u"][0, 0]) and shielded.shielded_steps == 1
@@ -118,7 +118,7 @@ def test_lagrangian_penalty_subtracts_lambda_times_cost():
 @pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3"])
 def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     config = TrainConfig(algo=algo, timesteps=200, out=str(tmp_path / algo), eval_every=100,
-                         checkpoint_every=100, hyperparams=FAST[algo], episode_seconds=1.0)  # fmt: skip
+                         checkpoint_every=100, hyperparams=FAST[algo], episode_seconds=1.0)
     trained = train(config)
     assert (tmp_path / algo / "policy.pth").exists() and (tmp_path / algo / "obs_stats.npz").exists()
     curve = (tmp_path / algo / "curve.csv").read_text().splitlines()
@@ -136,7 +136,7 @@ def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
 
 def test_training_resumes_from_the_last_checkpoint(tmp_path):
     config = TrainConfig(algo="SAC", timesteps=150, out=str(tmp_path / "sac"), eval_every=0,
-                         checkpoint_every=100, hyperparams=FAST["SAC"], episode_seconds=1.0)  # fmt: skip
+                         checkpoint_every=100, hyperparams=FAST["SAC"], episode_seconds=1.0)
     train(config)
     more = TrainConfig(**{**config.__dict__, "timesteps": 250})
     agent = train(more, resume=True)
@@ -146,7 +146,7 @@ def test_training_resumes_from_the_last_checkpoint(tmp_path):
 def test_residual_agent_keeps_the_controller_in_the_loop(tmp_path):
     config = TrainConfig(algo="TD3", timesteps=120, out=str(tmp_path / "res"), eval_every=0,
                          checkpoint_every=0, hyperparams=FAST["TD3"], residual="BLF-CESN-WO",
-                         residual_scale=0.02, shield_xi=0.9)  # fmt: skip
+                         residual_scale=0.02, shield_xi=0.9)
     agent = train(config)
     env = gym.make("BLFPendulum-v0")
     m = rollout(agent, env).metrics
@@ -180,7 +180,7 @@ def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, caps
 @pytest.mark.parametrize("overrides", [
     {"episode_seconds": 0.1},  # truncation at agent step 10
     {"episode_seconds": 0.6, "reference": "multisine", "param_spread": 0.2},  # falls, randomized
-])  # fmt: skip
+])
 def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overrides):
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -198,7 +198,7 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
     for _ in range(60):
         actions = rng.uniform(-1.0, 1.0, (3, 2)).astype(np.float32)
         (obs_f, rew_f, done_f, info_f), (obs_s, rew_s, done_s, info_s) = (
-            fast.step(actions), slow.step(actions))  # fmt: skip
+            fast.step(actions), slow.step(actions))
         assert np.array_equal(obs_f, obs_s) and rew_f.dtype == rew_s.dtype == np.float32
         assert np.array_equal(rew_f, rew_s) and np.array_equal(done_f, done_s)
         for a, b in zip(info_f, info_s, strict=True):
@@ -224,7 +224,7 @@ TODAYS_HYPERPARAMS = {  # the dict agents/train.py held before the YAML files
     "TD3": {"n_envs": 1, "learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 256,
             "learning_starts": 2_000, "gamma": 0.99, "tau": 0.005, "train_freq": 1,
             "action_noise_std": 0.1, "policy_kwargs": {"net_arch": [128, 128]}},
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
@@ -244,7 +244,7 @@ def test_policy_kwargs_strings_are_parsed_without_eval():
     from agents.config import parse_policy_kwargs
 
     assert parse_policy_kwargs("dict(net_arch=dict(pi=[64], vf=[32]), activation_fn=nn.ReLU)") == {
-        "net_arch": {"pi": [64], "vf": [32]}, "activation_fn": "ReLU"}  # fmt: skip
+        "net_arch": {"pi": [64], "vf": [32]}, "activation_fn": "ReLU"}
     bad_ones = ['__import__("os").system("true")', "dict(net_arch=open('x'))",
                 "dict(activation_fn=os.system)"]
     for bad in bad_ones:
@@ -260,7 +260,7 @@ def test_unknown_env_id_is_rejected_by_the_registry_check():
 def test_the_agent_loader_imports_no_training_code():
     code = ("import sys, agents.trained, agents.config; "
             "bad = [m for m in ('agents.train', 'stable_baselines3', 'torch') if m in sys.modules]; "
-            "print(bad); sys.exit(1 if bad else 0)")  # fmt: skip
+            "print(bad); sys.exit(1 if bad else 0)")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -294,7 +294,7 @@ def _plant_pickles(folder: Path, marker: Path) -> None:
     serialized = {":type:": "<class 'type'>", ":serialized:": base64.b64encode(boom).decode()}
     with zipfile.ZipFile(folder / "model.zip", "w") as z:  # SB3's layout: cloudpickled "data" items
         z.writestr("data", json.dumps({"policy_class": serialized, "observation_space": serialized,
-                                       "action_space": serialized}))  # fmt: skip
+                                       "action_space": serialized}))
         z.writestr("policy.pth", boom)
         z.writestr("pytorch_variables.pth", boom)
         z.writestr("_stable_baselines3_version", "2.3.0")
@@ -322,7 +322,7 @@ def ppo_run(tmp_path_factory):
     """One tiny trained PPO agent (folder, agent) to copy and damage."""
     out = tmp_path_factory.mktemp("ppo") / "run"
     config = TrainConfig(algo="PPO", timesteps=128, out=str(out), eval_every=0, checkpoint_every=0,
-                         hyperparams=FAST["PPO"], episode_seconds=1.0, tensorboard=False)  # fmt: skip
+                         hyperparams=FAST["PPO"], episode_seconds=1.0, tensorboard=False)
     return out, train(config)
 
 
@@ -414,7 +414,7 @@ def test_mismatched_agent_files_are_errors_naming_the_file(ppo_run, tmp_path):
         "agent.json: lists files": lambda f: agent_json(f, lambda m: m["config"].update(normalize_obs=False)),
         "describe different runs": other_seed,
         "agent.json: missing": lambda f: (f / "agent.json").unlink(),
-    }  # fmt: skip
+    }
     for message, edit in cases.items():
         with pytest.raises(AgentFileError, match=message):
             load_agent(damaged(edit))
@@ -426,7 +426,7 @@ def test_mismatched_agent_files_are_errors_naming_the_file(ppo_run, tmp_path):
 def _sac(tmp_path, **kw) -> TrainConfig:
     base = {"algo": "SAC", "timesteps": 60, "out": str(tmp_path / "run"), "eval_every": 0,
             "checkpoint_every": 0, "hyperparams": FAST["SAC"], "episode_seconds": 1.0, "tensorboard": False}
-    return TrainConfig(**{**base, **kw})  # fmt: skip
+    return TrainConfig(**{**base, **kw})
 
 
 def test_resume_refuses_a_missing_checkpoint_and_another_runs_checkpoint(tmp_path):
@@ -482,7 +482,7 @@ def test_cli_train_checks_folders_and_passes_checkpoint_every(tmp_path, capsys):
     from agents.cli import main
 
     argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "60", "--eval-every", "0",
-            "--checkpoint-every", "30", "--out", str(tmp_path / "a")]  # fmt: skip
+            "--checkpoint-every", "30", "--out", str(tmp_path / "a")]
     assert main([*argv, "--resume"]) == 2 and "no checkpoint" in capsys.readouterr().err
     assert main(argv) == 0
     assert json.loads((tmp_path / "a" / "config.json").read_text())["checkpoint_every"] == 30

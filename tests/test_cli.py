@@ -15,7 +15,7 @@ from agents.compare import compare_plant, format_table
 
 NO_AGENTS = ["--agents", ""]  # not the trained agents of results/rl (the default): tables of these rows only
 SHORT = [*NO_AGENTS, "--plant", "pendulum", "--variants", "BLF-CESN-WO,PID", "--dt", "0.002",
-         "--episode-seconds", "1"]  # fmt: skip
+         "--episode-seconds", "1"]
 """A short run: PID leaves the funnel at 0.83 s, BLF-CESN-WO never."""
 FAST = [*SHORT, "--no-figures"]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -26,7 +26,7 @@ def test_compare_writes_tables_metrics_and_legible_figures(tmp_path, capsys):
     assert main(argv) == 0
     out = tmp_path / "r" / "pendulum"
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "table.csv", "table.md", "torque.png",
-                                                     "tracking.png"]  # fmt: skip
+                                                     "tracking.png"]
     for name in ("tracking.png", "torque.png"):
         assert (out / name).read_bytes()[:8] == PNG, name
     metrics = json.loads((out / "metrics.json").read_text())
@@ -58,7 +58,7 @@ def test_same_seed_same_table_and_existing_output_is_never_overwritten(tmp_path,
     (["compare", "--plant", "mars"], "pendulum"),
     (["evaluate", "BLF-CESN-WO", "--env", "Nope-v0"], "BLFPendulum-v0"),
     (["evaluate", "BLF-MAGIC", "--env", "BLFPendulum-v0"], "QLF-CMAC-WO"),
-])  # fmt: skip
+])
 def test_unknown_names_exit_2_and_list_what_exists(argv, listed, capsys):
     assert main(argv) == 2
     assert listed in capsys.readouterr().err
@@ -70,7 +70,7 @@ def test_a_policy_that_raises_is_a_failed_row_and_the_table_still_comes(capsys):
             raise RuntimeError("broken policy")
 
     policies = {"broken": lambda env: Raises(), "unbuildable": lambda env: 1 / 0,
-                "PID": lambda env: controllers.make("PID", env)}  # fmt: skip
+                "PID": lambda env: controllers.make("PID", env)}
     rows, _ = compare_plant("BLFPendulum-v0", policies, dt=0.005, progress=False)
     by_name = {r["policy"]: r for r in rows}
     assert "broken policy" in by_name["broken"]["error"] and by_name["broken"]["failed"] == 1
@@ -82,7 +82,7 @@ def test_a_policy_that_raises_is_a_failed_row_and_the_table_still_comes(capsys):
 def test_montecarlo_runs_batched_and_draws_box_plots(tmp_path):
     argv = ["compare", *NO_AGENTS, "--plant", "pendulum", "--variants", "BLF-CESN-WO", "--dt", "0.002",
             "--episode-seconds", "1", "--randomize", "0.2", "--episodes", "6",
-            "--out", str(tmp_path / "r")]  # fmt: skip
+            "--out", str(tmp_path / "r")]
     assert main(argv) == 0
     metrics = json.loads((tmp_path / "r" / "pendulum" / "metrics.json").read_text())
     per_episode = metrics["episodes"]["BLF-CESN-WO"]
@@ -106,11 +106,11 @@ def test_seed_summaries_average_the_seeds_and_name_the_best():
         r = {c: 0.0 for c in TABLE_COLUMNS}
         r.update(policy=name, error="", violation_fraction_ss=frac_ss, rms_e_ss=[rms, rms],
                  max_xi=[1.0, 1.0], rms_e=[rms, 0.0], max_abs_e_ss=[0.0, 0.0], peak_u=[1.0, 1.0],
-                 tv_u=[1.0, 1.0])  # fmt: skip
+                 tv_u=[1.0, 1.0])
         return r
 
     rows = [row("PPO-s0", 0.5, 0.2), row("PPO-s1", float("nan"), float("nan")), row("PPO-s2", 0.1, 0.3),
-            row("BLF-CESN-WO", 0.0, 0.01)]  # fmt: skip
+            row("BLF-CESN-WO", 0.0, 0.01)]
     mean, best = seed_summaries(rows)
     assert mean["policy"] == "PPO mean (3 seeds)" and mean["violation_fraction_ss"] == pytest.approx(0.3)
     assert mean["rms_e"] == pytest.approx([0.25, 0.0])  # NaN seeds are left out of the mean
@@ -130,9 +130,9 @@ def test_seed_summaries_average_the_seeds_and_name_the_best():
     (["evaluate", "PID", "--env", "BLFPendulum-v0", "--seed", "-1"], "--seed must be >= 0"),
     (["evaluate", "PID", "--env", "BLFPendulum-v0", "--dt", "0"], "--dt must be a positive number"),
     (["evaluate", ",,", "--env", "BLFPendulum-v0"], "names no variant"),
-])  # fmt: skip
+])
 def test_bad_options_exit_2_with_a_clear_message_before_any_work(tmp_path, monkeypatch, capsys, argv,
-                                                                 message):  # fmt: skip
+                                                                 message):
     import agents.cli
 
     monkeypatch.setattr(agents.cli, "compare_plant", lambda *a, **k: pytest.fail("work started"))
@@ -150,7 +150,7 @@ def _hold_lock(folder):
     holder = subprocess.Popen([sys.executable, "-c", "import sys; from nsmooth_envs.files import FolderLock; "
                                f"lock = FolderLock({str(folder)!r}).acquire(); print('locked', flush=True); "
                                "sys.stdin.read()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              text=True)  # fmt: skip
+                              text=True)
     assert holder.stdout.readline() == "locked\n"
     return holder
 
@@ -196,13 +196,13 @@ def test_a_policy_whose_episode_ends_early_is_drawn_as_failed(tmp_path):
     for variants, seconds in (("zero", "1"), ("zero,PID", "2.5")):
         out = tmp_path / variants.replace(",", "-")
         argv = ["compare", *NO_AGENTS, "--plant", "pendulum", "--variants", variants,
-                "--episode-seconds", seconds, "--out", str(out)]  # fmt: skip
+                "--episode-seconds", seconds, "--out", str(out)]
         assert main(argv) == 0
         for name in ("tracking.png", "torque.png"):
             assert (out / "pendulum" / name).read_bytes()[:8] == PNG
     rows, results = compare_plant("BLFPendulum-v0", {"zero": lambda env: controllers.make("zero", env),
                                                      "PID": lambda env: controllers.make("PID", env)},
-                                  episode_seconds=1, progress=False)  # fmt: skip
+                                  episode_seconds=1, progress=False)
     assert rows[0]["failed"] == 1 and results["zero"].metrics["steps"][0] == 433
     labels = figures.legend_labels(results, ["zero", "PID"])
     assert labels == {"zero": "zero (failed at 0.43 s: joint_limit)", "PID": "PID"}

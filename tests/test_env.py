@@ -74,7 +74,7 @@ def test_info_has_every_contract_key_with_shapes(env_id):
         assert d["violation"].dtype == bool
         np.testing.assert_allclose(d["xi"] * np.where(d["tracking_error"] >= 0,
                                                       d["funnel_upper"], d["funnel_lower"]),
-                                   d["tracking_error"])  # fmt: skip
+                                   d["tracking_error"])
     names = env.unwrapped.obs_names
     assert len(names) == env.observation_space.shape[0] == 23 and names[-1] == "t"
     obs, *_ = env.step(np.zeros(2))
@@ -188,7 +188,7 @@ def test_only_the_first_split_batch_probes_a_layer_that_turns_out_not_thread_saf
     monkeypatch.setattr(_compile.numba, "threading_layer", lambda: "workqueue")
     results = []
     workers = [threading.Thread(target=lambda: results.append(
-        _compile.run_rows(lambda lo, hi: lo, 1000, threaded=threaded))) for _ in range(3)]  # fmt: skip
+        _compile.run_rows(lambda lo, hi: lo, 1000, threaded=threaded))) for _ in range(3)]
     for w in workers:
         w.start()
     for w in workers:
@@ -316,7 +316,7 @@ def test_out_of_range_action_is_saturated_and_reported(env_id):
     (dict(substeps=0), ValueError), (dict(param_spread=1.5), ValueError),
     (dict(obs_noise=-1.0), ValueError), (dict(reference="nope"), ValueError),
     (dict(funnel=FunnelParams(psi0=(0.5, 0.5), psi_ss=(0.01, 0.01), M=0.2, a=1.0)), ValueError),
-])  # fmt: skip
+])
 def test_bad_construction_raises_clear_errors(kwargs, error):
     with pytest.raises(error):
         gym.make("BLFPendulum-v0", **kwargs)

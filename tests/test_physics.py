@@ -154,7 +154,7 @@ def test_vsincos_is_within_two_ulp_of_libm_and_the_same_compiled_and_interpreted
 
     rng = np.random.default_rng(0)
     xs = np.concatenate([rng.uniform(-4, 4, 50_000), rng.uniform(-1e4, 1e4, 50_000),
-                         [0.0, np.pi / 2, -np.pi, np.pi / 4, 1e-300]])  # fmt: skip
+                         [0.0, np.pi / 2, -np.pi, np.pi / 4, 1e-300]])
     s, c = vsincos.py_func(xs)
     assert _ulps(s, np.sin(xs)) <= 2 and _ulps(c, np.cos(xs)) <= 2
     assert np.max(np.abs(s - np.sin(xs))) < 2.3e-16 and np.max(np.abs(c - np.cos(xs))) < 2.3e-16

@@ -15,13 +15,13 @@ from agents.cli import main
 from agents.sweep import SweepSpec, read_table, run_sweep
 
 SMALL = SweepSpec(variants=("BLF-CESN-WO", "QLF-CESN-WO"), spreads=(0.0, 0.2), seeds=3,
-                  episode_seconds=0.25, chunk_episodes=2)  # fmt: skip
+                  episode_seconds=0.25, chunk_episodes=2)
 CHUNK_SEEDS = [(c, lo, n) for c, (lo, n) in enumerate([(0, 2), (2, 1)] * 4)]
 """SMALL's chunks: (id, first seed, episodes)."""
 KEYS = [(str(c), str(s)) for c, s0, n in CHUNK_SEEDS for s in range(s0, s0 + n)]
 """(chunk, seed) of SMALL's rows, in table order: each once."""
 SMALL_ARGV = ["sweep", "--variants", "BLF-CESN-WO,QLF-CESN-WO", "--spreads", "0,0.2", "--seeds", "3",
-              "--episode-seconds", "0.25", "--chunk-episodes", "2"]  # fmt: skip
+              "--episode-seconds", "0.25", "--chunk-episodes", "2"]
 
 
 @pytest.fixture
@@ -118,7 +118,7 @@ def _damage(kind: str, text: str) -> tuple[str, list[int]]:
 
 @pytest.mark.parametrize("kind", ["cut mid-line", "partial chunk", "glued row", "stub line"])
 def test_resume_reruns_partly_written_chunks_and_gives_the_uninterrupted_table(tmp_path, monkeypatch,
-                                                                              reference, kind):  # fmt: skip
+                                                                              reference, kind):
     out = tmp_path / "s"
     run_sweep(SMALL, out)
     damaged, rerun = _damage(kind, reference.decode())
@@ -167,7 +167,7 @@ def test_a_failing_chunk_is_retried_once_then_recorded(tmp_path, monkeypatch):
 
 
 def test_failed_tasks_are_failed_in_table_and_figure_exit_1_and_resume_retries_them(
-        tmp_path, monkeypatch, capsys, reference):  # fmt: skip
+        tmp_path, monkeypatch, capsys, reference):
     from agents.sweep import failed_chunks, group_stats
 
     original = sweep_module.run_chunk
@@ -214,7 +214,7 @@ def test_a_second_writer_on_the_folder_is_refused(tmp_path, reference, capsys):
     holder = subprocess.Popen([sys.executable, "-c", "import sys; from nsmooth_envs.files import FolderLock; "
                                f"lock = FolderLock({str(out)!r}).acquire(); print('locked', flush=True); "
                                "sys.stdin.read()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              text=True)  # fmt: skip
+                              text=True)
     try:
         assert holder.stdout.readline() == "locked\n"
         argv = [*SMALL_ARGV, "--out", str(out), "--resume"]
@@ -240,7 +240,7 @@ def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsy
     (["--variants", "BLF-MAGIC"], "unknown variant 'BLF-MAGIC'"),
     (["--references", "zigzag"], "unknown reference 'zigzag'"),
     (["--spreads", "1.5"], "bad spread value 1.5"),
-])  # fmt: skip
+])
 def test_unknown_axis_values_stop_before_any_work(tmp_path, argv, message, capsys):
     assert main(["sweep", *argv, "--out", str(tmp_path / "x")]) == 2
     assert message in capsys.readouterr().err
@@ -260,7 +260,7 @@ def test_unreachable_ray_cluster_is_a_clear_error_and_leaves_nothing(tmp_path, r
     ("ray://127.0.0.1", "needs a port: host:port"),
     ("127.0.0.1:ray", "the port 'ray' is not a number"),
     ("127.0.0.1:99999", "the port '99999' is not a number in 1 ... 65535"),
-])  # fmt: skip
+])
 def test_a_ray_address_without_a_port_is_a_clear_error(tmp_path, capsys, address, message):
     argv = [*SMALL_ARGV, "--backend", "ray", "--address", address, "--out", str(tmp_path / "r")]
     assert main(argv) == 2
@@ -287,7 +287,7 @@ def test_a_listener_that_is_not_ray_times_out_quickly(tmp_path):
         start = time.perf_counter()
         proc = subprocess.run([sys.executable, "-m", "agents", *SMALL_ARGV, "--backend", "ray", "--address",
                                f"127.0.0.1:{port}", "--out", str(out)], capture_output=True, text=True,
-                              timeout=90)  # fmt: skip
+                              timeout=90)
         seconds = time.perf_counter() - start
     finally:
         server.close()
