@@ -10,6 +10,9 @@
 * ``nsmooth sweep``: a grid of scenarios (variant × spread × funnel width × reference × dt,
   ``--seeds`` episodes each) on ``--backend serial | joblib | ray``, one tidy row per episode
   in ``OUT/sweep.csv`` (streamed; ``--resume``) and ``OUT/summary.png`` (:mod:`agents.sweep`).
+* ``nsmooth benchmark``: every controller on every scenario of a suite
+  (:mod:`nsmooth_envs.scenarios`: ``full`` or ``quick``) → ``results/benchmark/<plant>/``
+  (``leaderboard.md``, ``.csv``, ``.json``, ``heatmap.png``; :mod:`agents.benchmark`).
 * ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3; the ``rl`` extra), see
   :mod:`agents.train`; ``nsmooth compare --agents DIR`` adds every trained agent under ``DIR``.
 
@@ -358,6 +361,82 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], list[str]]:
+    """The scenarios per plant and the contenders the options name, every scenario checked on
+    its plant (``ValueError`` with a clear message otherwise)."""
+    from nsmooth_envs.scenarios import get_suite
+
+    from .benchmark import contender_names, select_scenarios
+
+    suite = get_suite(args.suite)
+    plants = list(nsmooth_envs.ENV_IDS.values()) if args.plant == "all" else [args.plant]
+    if args.plant != "all" and args.plant not in nsmooth_envs.ENV_IDS.values():
+        raise ValueError(f"unknown --plant {args.plant!r}; available: all, "
+                         f"{', '.join(nsmooth_envs.ENV_IDS.values())}")  # fmt: skip
+    contenders = contender_names(None if args.contenders is None else _names(args.contenders))
+    names = None if args.scenarios is None else list(_names(args.scenarios))
+    plan = {plant: select_scenarios(suite, plant, names) for plant in plants}
+    if names is not None:
+        unused = [n for n in names if not any(s.name == n for chosen in plan.values() for s in chosen)]
+        if unused:
+            raise ValueError(f"scenario(s) {', '.join(unused)} apply to none of {', '.join(plants)}")
+    for plant, scenarios in plan.items():
+        for scenario in scenarios:
+            scenario.check(plant)
+    return {p: s for p, s in plan.items() if s}, contenders
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    """``nsmooth benchmark``: every option and every output folder (writable, not being written)
+    is checked before any work."""
+    from .benchmark import benchmark_plant
+
+    locks: dict[str, FolderLock] = {}
+    try:
+        plan, contenders = _benchmark_plan(args)
+        for plant in plan:
+            locks[plant] = FolderLock(ensure_writable_dir(Path(args.out) / plant)).acquire()
+    except (ValueError, OSError, FolderBusyError) as exc:
+        for lock in locks.values():
+            lock.release()
+        print(f"nsmooth benchmark: {exc}", file=sys.stderr)
+        return 2
+    command = f"nsmooth benchmark --suite {args.suite} --plant {args.plant}" + "".join(
+        f" --{k} {v}" for k, v in (("contenders", args.contenders), ("scenarios", args.scenarios),
+                                   ("out", args.out)) if v is not None)  # fmt: skip
+    start = time.perf_counter()
+    try:
+        for plant, scenarios in plan.items():
+            print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
+                  f"({', '.join(contenders)})", flush=True)  # fmt: skip
+            result, written = benchmark_plant(plant, Path(args.out) / plant, scenarios, contenders,
+                                              suite=args.suite, command=command, lock=locks[plant],
+                                              progress=lambda line: print(line, flush=True))  # fmt: skip
+            print(f"{plant}: {result.wall_s:.1f} s; wrote {', '.join(str(p) for p in written)}", flush=True)
+    finally:
+        for lock in locks.values():
+            lock.release()
+    print(f"nsmooth benchmark --suite {args.suite}: {time.perf_counter() - start:.1f} s in all")
+    return 0
+
+
+def _add_benchmark_parser(sub: Any) -> None:
+    """The ``nsmooth benchmark`` options."""
+    bench = sub.add_parser("benchmark", help="every controller on every scenario of a suite: leaderboards")
+    bench.add_argument("--suite", default="full",
+                       help="scenario suite, full or quick (default full; nsmooth_envs/scenarios.py)")
+    bench.add_argument("--plant", default="all", help="pendulum, scorbot or all (default all)")
+    bench.add_argument("--contenders", default=None,
+                       help="comma-separated controllers (default: every name controllers.available() lists: "
+                            f"{', '.join(controllers.available())})")  # fmt: skip
+    bench.add_argument("--scenarios", default=None,
+                       help="comma-separated subset of the suite's scenarios (default: all of them)")
+    bench.add_argument("--out", default="results/benchmark",
+                       help="output folder (default results/benchmark): each plant's leaderboard "
+                            "goes to OUT/<plant>/, replacing an earlier one; one run at a time per "
+                            "folder")  # fmt: skip
+
+
 def _add_train_parser(sub: Any) -> None:
     """The ``nsmooth train`` options."""
     train = sub.add_parser("train", help="train an RL baseline (PPO, SAC, TD3)")
@@ -446,12 +525,15 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
 
     _add_run_commands(sub)
+    _add_benchmark_parser(sub)
     _add_train_parser(sub)
     args = parser.parse_args(argv)
     if args.command == "train":
         return _train(args)
     if args.command == "sweep":
         return _sweep(args)
+    if args.command == "benchmark":
+        return _benchmark(args)
     if args.command == "compare":
         if not _env_ids(args.plant):
             print(f"nsmooth compare: unknown plant {args.plant!r}; available: all, "

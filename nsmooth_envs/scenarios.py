@@ -36,7 +36,7 @@ from .plants import PLANTS, get_plant
 
 __all__ = ["Scenario", "SUITES", "get_suite", "initial_q0", "ENV_KWARGS", "RESET_OPTIONS",
            "TUNING_SEEDS_END", "BENCHMARK_SEED_START", "SEED_BLOCK", "NOISE_STD",
-           "ENCODER_14BIT"]  # fmt: skip
+           "ENCODER_14BIT", "QUICK_EPISODES", "QUICK_SECONDS", "QUICK_TRANSIENT"]  # fmt: skip
 
 TUNING_SEEDS_END = 1000
 """Seeds ``0 … 999`` are for tuning and training; no benchmark scenario uses them."""
@@ -216,7 +216,7 @@ def _block(i: int) -> int:
 
 
 _FULL = (
-    Scenario("paper", "the paper's scenario: nominal plant, paper reference and q0, 10 s", 1,
+    Scenario("paper", "the paper's scenario: nominal plant, paper reference and q0", 1,
              seed_base=_block(0)),
     Scenario("robust", "±20 % plant parameters and e(0) uniform within 80 % of the funnel", 200,
              seed_base=_block(1), env_kwargs={"param_spread": 0.2}, initial_error=0.8),
@@ -240,15 +240,19 @@ _FULL = (
 
 QUICK_EPISODES = 2
 """Episodes per scenario in the quick suite (at most; a one-episode scenario keeps one)."""
-QUICK_SECONDS = 3.0
-"""Episode length of the quick suite, s (the steady state, after 2 s, is its last second)."""
+QUICK_SECONDS = 2.0
+"""Episode length of the quick suite, s."""
+QUICK_TRANSIENT = 1.0
+"""The quick suite's steady state starts after this, s (its episodes' last second): quick's
+numbers check the pipeline, they are not the benchmark's."""
 
 
 def _quick(s: Scenario) -> Scenario:
     """The quick version of a full scenario: its first seeds, short episodes."""
     episodes = min(s.episodes, QUICK_EPISODES)
-    return dataclasses.replace(s, episodes=episodes, description=f"{s.description} (quick: "
-                               f"{episodes} × {QUICK_SECONDS:g} s)",
+    return dataclasses.replace(s, episodes=episodes, transient=QUICK_TRANSIENT,
+                               description=f"{s.description} (quick: {episodes} × {QUICK_SECONDS:g} s, "
+                                           f"steady after {QUICK_TRANSIENT:g} s)",
                                env_kwargs={**s.env_kwargs, "episode_seconds": QUICK_SECONDS})  # fmt: skip
 
 

@@ -1,0 +1,257 @@
+"""The benchmark: every contender on every scenario of a suite, one plant at a time.
+
+:func:`run_benchmark` builds one vector env per scenario (``gymnasium.make_vec(id, episodes,
+vectorization_mode="vector_entry_point", **env_kwargs)``), runs each contender's episodes in it
+as one batch through :func:`nsmooth_envs.evaluation.rollout` (the episode metrics' one
+definition) and summarises each (contender, scenario) cell with :func:`summarise`:
+
+* ``violating`` / ``share`` — episodes with at least one step outside the funnel, and their
+  share, with the Wilson 95 % score interval ``share_ci`` (:func:`wilson_interval`); a **failed**
+  episode counts as violating;
+* ``failed`` — episodes that fell, blew up (non-finite state, joint limit), whose controller
+  faulted or raised, or whose controller could not even be built;
+* ``rms_ss`` — the median over episodes of the steady-state RMS error over both joints,
+  ``sqrt((rms_ss_1² + rms_ss_2²) / 2)``, rad; a failed episode counts as ``inf`` (so a cell where
+  half the episodes failed reads ``inf``, never as good); NaN only where no episode has a steady
+  state (episodes no longer than the transient);
+* ``max_xi`` — the largest ξ over episodes and joints; a failed episode counts as at least 1
+  (``inf`` if it has no finite ξ);
+* ``peak_u`` — the largest |commanded torque| over episodes and joints, N·m.
+
+Contenders are the names :func:`controllers.available` lists at run time (built as
+``nsmooth compare`` builds them: the paper variants in safe mode, so that one diverging episode
+of a batch is flagged failed and the others go on). :mod:`agents.report` writes the leaderboard.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import controllers
+import nsmooth_envs
+from nsmooth_envs.evaluation import Rollout, rollout
+from nsmooth_envs.files import FolderLock
+from nsmooth_envs.scenarios import Scenario, get_suite
+
+from .compare import controller_factory
+
+__all__ = ["wilson_interval", "episode_values", "summarise", "contender_names", "select_scenarios",
+           "run_scenario", "run_benchmark", "benchmark_plant", "BenchmarkResult", "env_id_of", "Z95"]
+
+Z95 = 1.959963984540054
+"""The standard normal's 97.5 % quantile: a two-sided 95 % interval."""
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n``:
+    ``(p + z²/2n ± z √(p(1−p)/n + z²/4n²)) / (1 + z²/n)`` with ``p = k / n`` (E. B. Wilson,
+    JASA 1927). Unlike the normal ("Wald") interval it stays inside [0, 1] and is not empty at
+    ``k = 0`` or ``k = n``; ``(nan, nan)`` for ``n = 0``."""
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    if n == 0:
+        return math.nan, math.nan
+    p, z2 = k / n, z * z
+    denominator = 1.0 + z2 / n
+    center = (p + z2 / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denominator
+    return max(0.0, center - half), min(1.0, center + half)
+
+
+def episode_values(metrics: dict[str, np.ndarray], has_steady: bool = True) -> dict[str, np.ndarray]:
+    """Per episode, what the leaderboard's cells reduce: ``failed``, ``violating`` (a failed
+    episode is violating), ``rms_ss`` over both joints (``inf`` if failed, NaN without a steady
+    state), ``max_xi`` over both joints (at least 1 if failed, ``inf`` if failed with no finite
+    ξ) and ``peak_u`` (NaN if nothing was measured)."""
+    failed = np.asarray(metrics["failed"], dtype=bool)
+    violating = (np.asarray(metrics["violation_steps"]) > 0) | failed
+    with np.errstate(invalid="ignore"):
+        rms = np.sqrt(np.mean(np.asarray(metrics["rms_e_ss"], dtype=np.float64) ** 2, axis=1))
+    rms = np.where(failed, math.inf if has_steady else math.nan, rms)
+    xi = _nanmax_rows(metrics["max_xi"])
+    xi = np.where(failed, np.where(np.isfinite(xi), np.maximum(xi, 1.0), math.inf), xi)
+    return {"failed": failed, "violating": violating, "rms_ss": rms, "max_xi": xi,
+            "peak_u": _nanmax_rows(metrics["peak_u"])}  # fmt: skip
+
+
+def _nanmax_rows(values: Any) -> np.ndarray:
+    """Row-wise max ignoring NaN (NaN where a row is all NaN), without numpy's warning."""
+    arr = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+    out = np.full(arr.shape[0], np.nan)
+    some = ~np.all(np.isnan(arr), axis=1)
+    out[some] = np.nanmax(arr[some], axis=1)
+    return out
+
+
+def _finite_max(values: np.ndarray) -> float:
+    """Max ignoring NaN; NaN if nothing is left."""
+    values = values[~np.isnan(values)]
+    return float(values.max()) if values.size else math.nan
+
+
+def summarise(result: Rollout, has_steady: bool = True) -> dict[str, Any]:
+    """One leaderboard cell from a rollout of a scenario's episodes (the module docstring's
+    definitions)."""
+    v = episode_values(result.metrics, has_steady)
+    n, k = len(v["failed"]), int(v["violating"].sum())
+    rms = v["rms_ss"][~np.isnan(v["rms_ss"])]
+    lo, hi = wilson_interval(k, n)
+    return {"episodes": n, "violating": k, "share": k / n if n else math.nan, "share_ci": [lo, hi],
+            "failed": int(v["failed"].sum()), "rms_ss": float(np.median(rms)) if rms.size else math.nan,
+            "max_xi": _finite_max(v["max_xi"]), "peak_u": _finite_max(v["peak_u"]),
+            "error": "; ".join(sorted(set(result.errors.values())))}  # fmt: skip
+
+
+def env_id_of(plant: str) -> str:
+    """The registered env id of ``plant``; a clear error lists the plants."""
+    for env_id, name in nsmooth_envs.ENV_IDS.items():
+        if name == plant:
+            return env_id
+    raise ValueError(f"unknown plant {plant!r}; available: {', '.join(nsmooth_envs.ENV_IDS.values())}")
+
+
+def contender_names(names: Sequence[str] | None = None) -> list[str]:
+    """The contenders: ``names`` (checked) or every name :func:`controllers.available` lists now.
+
+    :raises ValueError: an unknown name (the message lists the available ones), or none given
+    """
+    available = controllers.available()
+    if names is None:
+        return list(available)
+    names = list(names)
+    unknown = [n for n in names if n not in available]
+    if unknown:
+        raise ValueError(f"unknown contender(s) {', '.join(unknown)}; available: {', '.join(available)}")
+    if not names or len(set(names)) != len(names):
+        raise ValueError(f"need one or more distinct contenders, got {names}")
+    return names
+
+
+def select_scenarios(suite: str | Sequence[Scenario], plant: str,
+                     names: Sequence[str] | None = None) -> list[Scenario]:  # fmt: skip
+    """The scenarios of ``suite`` (a name or the scenarios themselves) that apply to ``plant``,
+    or only those called ``names`` (in the suite's order).
+
+    :raises ValueError: an unknown suite or scenario name (the message lists what exists)
+    """
+    scenarios = list(get_suite(suite) if isinstance(suite, str) else suite)
+    if names is not None:
+        known = [s.name for s in scenarios]
+        unknown = [n for n in names if n not in known]
+        if unknown or not names:
+            raise ValueError(f"unknown scenario(s) {', '.join(unknown) or '(none given)'}; "
+                             f"the suite has: {', '.join(known)}")  # fmt: skip
+        scenarios = [s for s in scenarios if s.name in names]
+    return [s for s in scenarios if plant in s.plants]
+
+
+def _failed_rollout(n: int, message: str) -> Rollout:
+    """Every episode failed before a step: the contender could not be built or run."""
+    nan2 = np.full((n, 2), np.nan)
+    metrics = {"failed": np.ones(n, dtype=bool), "violation_steps": np.zeros(n, dtype=np.int64),
+               "rms_e_ss": nan2, "max_xi": nan2, "peak_u": nan2}  # fmt: skip
+    return Rollout(metrics, errors=dict.fromkeys(range(n), message))
+
+
+def run_scenario(env_id: str, scenario: Scenario, contenders: Sequence[str],
+                 tick: Callable[[str, float], None] | None = None) -> dict[str, dict[str, Any]]:  # fmt: skip
+    """Every contender on one scenario, its episodes batched in one vector env (rebuilt per
+    contender: a contender cannot leave state behind for the next). A contender that cannot be
+    built, or whose rollout raises, has every episode failed with the error in its cell.
+
+    :param tick: ``tick(contender, seconds)`` after each contender
+    :return: ``{contender: cell}`` (:func:`summarise`, plus ``wall_s``)
+    """
+    plant = nsmooth_envs.plant_of(env_id)
+    options = scenario.options(plant)
+    seeds = list(scenario.episode_seeds)
+    has_steady = _has_steady(scenario)
+    cells = {}
+    for name in contenders:
+        start = time.perf_counter()
+        venv = gym.make_vec(env_id, scenario.episodes, vectorization_mode="vector_entry_point",
+                            **scenario.env_kwargs)  # fmt: skip
+        try:
+            policy = controller_factory(name)(venv)
+            result = rollout(policy, venv, seed=seeds, options=options, transient=scenario.transient)
+        except Exception as exc:  # a contender that cannot be built or run: its cell says why
+            result = _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
+        finally:
+            venv.close()
+        seconds = time.perf_counter() - start
+        cells[name] = {**summarise(result, has_steady), "wall_s": seconds}
+        if tick is not None:
+            tick(name, seconds)
+    return cells
+
+
+def _has_steady(scenario: Scenario) -> bool:
+    """Whether the scenario's episodes reach the steady state (last longer than the transient)."""
+    seconds = float(scenario.env_kwargs.get("episode_seconds", 10.0))
+    return seconds > scenario.transient
+
+
+@dataclass
+class BenchmarkResult:
+    """What :func:`run_benchmark` returns: ``cells[contender][scenario]`` and how long each took."""
+
+    plant: str
+    env_id: str
+    suite: str
+    scenarios: list[Scenario]
+    contenders: list[str]
+    cells: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    scenario_seconds: dict[str, float] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequence[str], *,
+                  suite: str = "custom", progress: Callable[[str], None] | None = None) -> BenchmarkResult:
+    """Every contender on every scenario on ``plant`` (each scenario checked first: a bad value
+    raises ``ValueError`` before any rollout).
+
+    :param progress: ``progress(line)`` after each scenario (e.g. ``print``)
+    """
+    env_id = env_id_of(plant)
+    for s in scenarios:
+        s.check(plant)
+    result = BenchmarkResult(plant, env_id, suite, list(scenarios), list(contenders),
+                             {name: {} for name in contenders})  # fmt: skip
+    start = time.perf_counter()
+    for i, scenario in enumerate(scenarios):
+        t0 = time.perf_counter()
+        times: dict[str, float] = {}
+        cells = run_scenario(env_id, scenario, contenders, times.__setitem__)
+        for name, cell in cells.items():
+            result.cells[name][scenario.name] = cell
+        result.scenario_seconds[scenario.name] = time.perf_counter() - t0
+        if progress is not None:
+            slowest = max(times, key=times.get)
+            progress(f"[{plant} {i + 1}/{len(scenarios)}] {scenario.name}: {scenario.episodes} episode(s) × "
+                     f"{len(contenders)} contenders in {result.scenario_seconds[scenario.name]:.1f} s "
+                     f"(slowest {slowest} {times[slowest]:.1f} s)")  # fmt: skip
+    result.wall_s = time.perf_counter() - start
+    return result
+
+
+def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], contenders: Sequence[str],
+                    *, suite: str = "custom", command: str = "", lock: FolderLock | None = None,
+                    progress: Callable[[str], None] | None = None) -> tuple[BenchmarkResult, list[Path]]:
+    """:func:`run_benchmark` and the leaderboard files in ``out`` (:func:`agents.report.write_leaderboard`),
+    all under ``FolderLock(out)``: a second writer of ``out`` gets
+    :class:`~nsmooth_envs.files.FolderBusyError` before any work.
+
+    :param lock: ``out``'s lock, already taken by the caller (released at the end)"""
+    from .report import write_leaderboard
+
+    with lock or FolderLock(out):
+        result = run_benchmark(plant, scenarios, contenders, suite=suite, progress=progress)
+        return result, write_leaderboard(out, result, command=command)

@@ -1,0 +1,165 @@
+"""The benchmark's leaderboard: ``leaderboard.md``, ``leaderboard.csv``, ``leaderboard.json`` and
+``heatmap.png`` for one plant (rows: contenders; columns: scenarios).
+
+Every cell holds the violating-episode share with its Wilson 95 % interval, the failures, the
+median steady-state RMS error, the max ξ and the peak |torque| (definitions:
+:mod:`agents.benchmark`). Each file is written atomically (:mod:`nsmooth_envs.files`); the
+caller holds the folder's lock (:func:`agents.benchmark.benchmark_plant`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, ensure_writable_dir, write_json
+
+from .benchmark import BenchmarkResult
+
+__all__ = ["write_leaderboard", "csv_header", "format_cell", "LEADERBOARD_FILES", "CELL_FIELDS"]
+
+LEADERBOARD_FILES = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "heatmap.png")
+"""The files :func:`write_leaderboard` writes into a plant's folder."""
+
+CELL_FIELDS = ("episodes", "violating", "share", "share_lo", "share_hi", "failed", "rms_ss", "max_xi",
+               "peak_u")  # fmt: skip
+"""The CSV's columns per scenario, ``<scenario>:<field>``."""
+
+_DEFINITIONS = (
+    "Each cell: **violating episodes / episodes** (an episode violates if one step leaves the funnel; "
+    "a failed episode counts as violating) with the Wilson 95 % interval of the share; **failed** "
+    "episodes (fell, blew up, controller faulted or raised); **RMS** = median over episodes of the "
+    "steady-state RMS error (after the scenario's transient) over both joints, rad (a failed episode "
+    "counts as ∞); **ξ** = "
+    "max ξ over episodes and joints (≥ 1: outside the funnel; a failed episode counts ≥ 1); "
+    "**u** = peak |commanded torque|, N·m."
+)
+
+
+def _number(x: float, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    if math.isinf(x):
+        return "∞"
+    if x == 0 or 1e-2 <= abs(x) < 1e4:
+        return f"{x:.{digits}g}"
+    return f"{x:.1e}"
+
+
+def format_cell(cell: dict[str, Any], separator: str = "<br>") -> str:
+    """A cell as text: ``k/n [lo, hi]``, then RMS, ξ, u, then ``N failed`` if any."""
+    lo, hi = cell["share_ci"]
+    parts = [f"**{cell['violating']}/{cell['episodes']}** [{lo:.2f}, {hi:.2f}]",
+             f"RMS {_number(cell['rms_ss'])} · ξ {_number(cell['max_xi'])} · u {_number(cell['peak_u'])}"]
+    if cell["failed"]:
+        parts.append(f"**{cell['failed']} failed**")
+    return separator.join(parts)
+
+
+def csv_header(scenarios: list[str]) -> list[str]:
+    """``contender`` then ``<scenario>:<field>`` for every scenario and :data:`CELL_FIELDS`."""
+    return ["contender"] + [f"{s}:{f}" for s in scenarios for f in CELL_FIELDS]
+
+
+def _markdown(result: BenchmarkResult, command: str) -> str:
+    names = [s.name for s in result.scenarios]
+    lines = [f"# Benchmark — {result.env_id} ({result.plant}), suite `{result.suite}`", "",
+             _DEFINITIONS, "", "| contender | " + " | ".join(names) + " |",
+             "|---|" + "---|" * len(names)]  # fmt: skip
+    for c in result.contenders:
+        lines.append(f"| {c} | " + " | ".join(format_cell(result.cells[c][n]) for n in names) + " |")
+    lines += ["", "## Scenarios", "", "| scenario | episodes | seeds | steady after | s | description |",
+              "|---|---|---|---|---|---|"]
+    for s in result.scenarios:
+        seeds = s.episode_seeds
+        span = f"{seeds[0]}–{seeds[-1]}" if len(seeds) > 1 else f"{seeds[0]}"
+        seconds = result.scenario_seconds.get(s.name, math.nan)
+        lines.append(f"| {s.name} | {s.episodes} | {span} | {s.transient:g} s | {seconds:.1f} "
+                     f"| {s.description} |")
+    errors = [(c, n, result.cells[c][n]["error"]) for c in result.contenders for n in names
+              if result.cells[c][n]["error"]]  # fmt: skip
+    if errors:
+        lines += ["", "## Errors", ""] + [f"- {c} on {n}: {e}" for c, n, e in errors]
+    lines += ["", f"Produced by `{command or 'nsmooth benchmark'}` in {result.wall_s:.0f} s (column *s*: "
+              "wall time of each scenario, every contender)."]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _csv(result: BenchmarkResult) -> str:
+    names = [s.name for s in result.scenarios]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(csv_header(names))
+    for c in result.contenders:
+        row: list[Any] = [c]
+        for n in names:
+            cell = result.cells[c][n]
+            flat = {**cell, "share_lo": cell["share_ci"][0], "share_hi": cell["share_ci"][1]}
+            row += [flat[f] for f in CELL_FIELDS]
+        writer.writerow(row)
+    return buf.getvalue()
+
+
+def _json(result: BenchmarkResult, command: str) -> dict[str, Any]:
+    return {"plant": result.plant, "env_id": result.env_id, "suite": result.suite, "command": command,
+            "wall_s": result.wall_s, "scenario_seconds": result.scenario_seconds,
+            "definitions": _DEFINITIONS, "contenders": result.contenders,
+            "scenarios": [s.to_dict() for s in result.scenarios], "cells": result.cells}  # fmt: skip
+
+
+def _heatmap(result: BenchmarkResult) -> bytes:
+    """Contenders × scenarios, colour = violating share, each cell annotated with the share
+    (and ``N failed``); PNG bytes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names, rows = [s.name for s in result.scenarios], result.contenders
+    share = np.array([[result.cells[c][n]["share"] for n in names] for c in rows], dtype=np.float64)
+    fig, ax = plt.subplots(figsize=(2.0 + 1.05 * len(names), 1.3 + 0.45 * len(rows)), dpi=110)
+    image = ax.imshow(share, cmap="RdYlGn_r", vmin=0.0, vmax=1.0, aspect="auto")
+    for i, c in enumerate(rows):
+        for j, n in enumerate(names):
+            cell = result.cells[c][n]
+            text = f"{cell['share']:.2f}" if cell["episodes"] > 1 else f"{cell['violating']}/1"
+            if cell["failed"]:
+                text += f"\n{cell['failed']} failed"
+            dark = not math.isnan(share[i, j]) and (share[i, j] < 0.2 or share[i, j] > 0.8)
+            ax.text(j, i, text, ha="center", va="center", fontsize=7.5, color="white" if dark else "black",
+                    fontweight="bold" if cell["failed"] else None)  # fmt: skip
+    episodes = {s.name: s.episodes for s in result.scenarios}
+    ax.set_xticks(range(len(names)), [f"{n}\n({episodes[n]} ep)" for n in names], fontsize=8)
+    ax.set_yticks(range(len(rows)), rows, fontsize=8)
+    ax.tick_params(top=True, labeltop=True, bottom=False, labelbottom=False)
+    plt.setp(ax.get_xticklabels(), rotation=30, ha="left", rotation_mode="anchor")
+    bar = fig.colorbar(image, ax=ax, fraction=0.03, pad=0.02)
+    bar.set_label("share of episodes leaving the funnel", fontsize=8)
+    ax.set_title(f"{result.env_id} ({result.plant}), suite '{result.suite}': violating-episode share",
+                 fontsize=10, pad=12)  # fmt: skip
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write_leaderboard(out: str | Path, result: BenchmarkResult, command: str = "",
+                      figure: bool = True) -> list[Path]:  # fmt: skip
+    """Write :data:`LEADERBOARD_FILES` into ``out`` (created), each atomically; return the paths.
+    Call it holding ``FolderLock(out)``."""
+    out = ensure_writable_dir(out)
+    paths = [out / name for name in LEADERBOARD_FILES]
+    atomic_write_text(paths[0], _markdown(result, command))
+    atomic_write_text(paths[1], _csv(result))
+    write_json(paths[2], _json(result, command))
+    if not figure:
+        paths[3].unlink(missing_ok=True)  # an earlier run's: stale
+        return paths[:3]
+    atomic_write_bytes(paths[3], _heatmap(result))
+    return paths
