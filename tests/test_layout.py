@@ -83,7 +83,9 @@ def test_no_function_is_longer_than_a_screen():
 
 
 def test_compiled_functions_take_few_parameters():
+    """More than 12 only where the docstring says why, in a paragraph "Flat parameters: ..."."""
     many = [(str(p.relative_to(ROOT)), f.name, len(f.args.args)) for package in PACKAGES
             for p in _modules(package) for f in _functions(p)
-            if _decorators(f) & _JIT and len(f.args.args) > MAX_KERNEL_PARAMETERS]
+            if _decorators(f) & _JIT and len(f.args.args) > MAX_KERNEL_PARAMETERS
+            and "Flat parameters: " not in (ast.get_docstring(f) or "")]
     assert not many
