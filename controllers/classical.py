@@ -10,21 +10,11 @@ from typing import Any
 
 import numpy as np
 
-from nsmooth_envs.plants import get_plant
+from nsmooth_envs.plants import get_plant, per_plant
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
 
 __all__ = ["ZeroTorque", "PD", "PID", "ComputedTorquePD"]
-
-# Default gains per plant: stiff enough to beat gravity and the deadzone, not tuned to the funnel.
-_DEFAULTS = {
-    "PD": {"pendulum": {"kp": 400.0, "kd": 40.0}, "scorbot": {"kp": 300.0, "kd": 20.0}},
-    "PID": {"pendulum": {"kp": 400.0, "ki": 400.0, "kd": 40.0},
-            "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0}},  # fmt: skip
-    # computed torque: acceleration gains, natural frequency 20 rad/s, damping 1
-    "ComputedTorquePD": {"pendulum": {"kp": 400.0, "kd": 40.0}, "scorbot": {"kp": 400.0, "kd": 40.0}},
-}
-
 
 class _EmptyState(ArrayState):
     ARRAYS = ("started",)
@@ -44,10 +34,15 @@ class _Classical(StatefulPolicy):
     """Per-joint gains broadcast to ``(2,)``, validated ``>= 0``; error columns looked up once."""
 
     _gains: tuple[str, ...] = ()
+    # default gains per plant: stiff enough to beat gravity and the deadzone, not tuned to the
+    # funnel (read through per_plant: a plant without an entry is refused by name)
+    _default_gains: dict[str, dict[str, float]] = {}
 
     def __init__(self, plant: NominalPlant, name: str | None = None, **gains: Any) -> None:
         super().__init__(plant, name or type(self).__name__)
-        defaults = _DEFAULTS.get(type(self).__name__, {}).get(plant.name, {})
+        missing = [g for g in self._gains if gains.get(g) is None]
+        defaults = (per_plant(self._default_gains, plant.name, f"default gains of {type(self).__name__}")
+                    if missing else {})  # fmt: skip
         unknown = set(gains) - set(self._gains)
         if unknown:
             raise TypeError(f"{self.name}: unknown gain(s) {sorted(unknown)}; known: {list(self._gains)}")
@@ -95,6 +90,7 @@ class PD(_Classical):
     """
 
     _gains = ("kp", "kd")
+    _default_gains = {"pendulum": {"kp": 400.0, "kd": 40.0}, "scorbot": {"kp": 300.0, "kd": 20.0}}
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         return -self.kp * self._field(obs, "e") - self.kd * self._field(obs, "e_dot")
@@ -110,6 +106,8 @@ class PID(_Classical):
     """
 
     _gains = ("kp", "ki", "kd")
+    _default_gains = {"pendulum": {"kp": 400.0, "ki": 400.0, "kd": 40.0},
+                      "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0}}  # fmt: skip
 
     def initial_state(self, n: int) -> ArrayState:
         return _IntegralState(n)
@@ -134,6 +132,8 @@ class ComputedTorquePD(_Classical):
     """
 
     _gains = ("kp", "kd")
+    # acceleration gains: natural frequency 20 rad/s, damping 1
+    _default_gains = {"pendulum": {"kp": 400.0, "kd": 40.0}, "scorbot": {"kp": 400.0, "kd": 40.0}}
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         q = self._field(obs, "q")
