@@ -8,7 +8,7 @@ from typing import Any
 
 from .base import NominalPlant, StatefulPolicy
 from .classical import PD, PID, ComputedTorquePD, ZeroTorque
-from .dsc import DSC, PENDULUM_GAINS, SCORBOT_GAINS, SCORBOT_QLF_GAINS, DSCConfig, DSCGains
+from .dsc import DSC, DSCConfig, DSCGains, paper_gains
 
 __all__ = ["VARIANTS", "BASELINES", "make", "available", "paper_config"]
 
@@ -37,14 +37,11 @@ def available() -> list[str]:
 
 
 def paper_config(name: str, plant: str) -> DSCConfig:
-    """The configuration of paper variant ``name`` with the paper's gains for ``plant``."""
+    """The configuration of paper variant ``name`` with the paper's gains for ``plant``
+    (:data:`~controllers.dsc.PAPER_GAINS`; a plant without paper gains is refused by name)."""
     lyapunov, approximator, friction, deadzone = VARIANTS[name]
-    if plant == "pendulum":
-        gains = PENDULUM_GAINS
-    else:
-        gains = SCORBOT_QLF_GAINS if lyapunov == "QLF" else SCORBOT_GAINS
     return DSCConfig(lyapunov=lyapunov, approximator=approximator, friction_compensation=friction,
-                     deadzone_compensation=deadzone, gains=gains)  # fmt: skip
+                     deadzone_compensation=deadzone, gains=paper_gains(plant, lyapunov))  # fmt: skip
 
 
 def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:

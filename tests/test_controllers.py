@@ -210,7 +210,11 @@ def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
         observations.append(obs)
         actions.append(action)
         obs, *_ = env.step(action)
-    reservoirs = None if "CMAC" in name else ctrl.reservoirs
+    cfg = ctrl.config
+    reservoirs = None if "CMAC" in name else [
+        EchoStateReservoir(cfg.n_blocks, cfg.reservoir_size, cfg.leak, cfg.wd_scale,
+                           seed=[cfg.reservoir_seed, i, s])
+        for i in range(2) for s in range(2)]  # fmt: skip
     expected = _reference_law(observations, env.unwrapped.obs_names, ctrl.config, ctrl.plant, reservoirs)
     np.testing.assert_allclose(np.array(actions), expected, rtol=1e-9, atol=1e-9)
 
@@ -376,6 +380,10 @@ def test_signals_are_exposed_for_plotting():
     assert set(controllers.SIGNALS) == set(signals) and signals["xi"].shape == (1, 2)
     assert 0 < signals["xi"][0, 0] < 1 and signals["rho1"][0, 0] > 0 and signals["W2_norm"][0, 0] > 0
     np.testing.assert_allclose(signals["u"][0], action)
+    state = ctrl.state  # the signals are the state the call left
+    for s in range(2):
+        np.testing.assert_allclose(signals[f"W{s + 1}_norm"], np.linalg.norm(state.w[:, :, s], axis=-1))
+        np.testing.assert_array_equal(signals[f"rho{s + 1}"], state.rho[:, :, s])
 
 
 # ---- numerical safety and persistence -----------------------------------------------------------

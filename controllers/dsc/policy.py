@@ -1,0 +1,135 @@
+"""The DSC as a batched policy (DESIGN §3): :class:`DSC` and its per-env :class:`DSCState`."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from operator import attrgetter
+from typing import Any
+
+import numpy as np
+
+from nsmooth_envs.compiled import run_rows
+from nsmooth_envs.params import flatten
+from nsmooth_envs.plants import compiled_plant
+
+from ..approximators.cmac import ReceptiveFields
+from ..approximators.esn import EchoStateReservoir
+from ..base import ArrayState, NominalPlant, StatefulPolicy
+from .config import DSCConfig, DSCGains, input_ranges, joint_constants, switches
+from .kernel import FAULTS, SIGNALS, STATE, dsc_rows, dsc_threads
+from .law import OBSERVED
+
+__all__ = ["DSC", "DSCState"]
+
+_state_arrays = attrgetter(*STATE)  # the kernel's state tuple of a DSCState
+
+
+class DSCState(ArrayState):
+    """Per-env controller state of a batch of ``n`` envs (returned by and passed to ``predict``).
+
+    Arrays (``j`` joint, ``s`` DSC step): readout weights ``w (n, 2, 2, NW)``, reservoir states
+    ``x (n, 2, 2, N)``, readouts ``y (n, 2, 2)``, robust gains ``rho (n, 2, 2)``, filter states
+    ``z2 (n, 2)``, previous velocities ``v_prev (n, 2)``, friction estimates ``theta (n, 2, 3)``,
+    ``started (n,)`` (0 until the first sample of an episode), the last call's ``signals
+    (n, 2, len(SIGNALS))`` and ``fault (n,)`` (index into :data:`~controllers.dsc.FAULTS`).
+    """
+
+    ARRAYS = ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started", "signals", "fault")
+
+    def __init__(self, n: int, n_weights: int, n_reservoir: int) -> None:
+        self.w = np.zeros((n, 2, 2, n_weights))
+        self.x = np.zeros((n, 2, 2, n_reservoir))
+        self.y = np.zeros((n, 2, 2))
+        self.rho = np.zeros((n, 2, 2))
+        self.z2 = np.zeros((n, 2))
+        self.v_prev = np.zeros((n, 2))
+        self.theta = np.zeros((n, 2, 3))
+        self.started = np.zeros(n)
+        self.signals = np.zeros((n, 2, len(SIGNALS)))
+        self.fault = np.zeros(n, dtype=np.int64)
+
+
+class DSC(StatefulPolicy):
+    """BLF/QLF dynamic surface controller with a CESN or CMAC approximator, batched.
+
+    Built from a :class:`~controllers.dsc.DSCConfig` and the
+    :class:`~controllers.base.NominalPlant` (nominal inertia, torque bound, deadzone and
+    friction, the env's ``dt`` and observation layout). Use :func:`controllers.make` for the
+    paper's variants. ``predict`` follows DESIGN §3.
+
+    :param config: the configuration (variant, gains, discretisation)
+    :param plant: what the controller may know of the plant
+    :param name: label of the configuration (e.g. the paper variant)
+    """
+
+    def __init__(self, config: DSCConfig, plant: NominalPlant, name: str = "DSC") -> None:
+        super().__init__(plant, name)
+        self.config = config
+        ranges = input_ranges(config, plant.name)
+        fields1 = ReceptiveFields((ranges[0],), config.n_blocks)
+        fields2 = ReceptiveFields(tuple(ranges), config.n_blocks)
+        nc, n_res = config.n_blocks, config.reservoir_size
+        self.centres = np.zeros((2, 2, 2, nc))
+        self.widths = np.ones((2, 2, 2, nc))
+        for i in range(2):
+            self.centres[i, 0, :1], self.widths[i, 0, :1] = fields1.centres, fields1.widths
+            self.centres[i, 1], self.widths[i, 1] = fields2.centres, fields2.widths
+        self.w_in_t = np.zeros((2, 2, nc, n_res))
+        self.w_d_t = np.zeros((2, 2, n_res, n_res))
+        self.w_fb = np.zeros((2, 2, n_res))
+        self.bias = np.zeros((2, 2, n_res))
+        for i in range(2):
+            for s in range(2):
+                wts = EchoStateReservoir(nc, n_res, config.leak, config.wd_scale,
+                                         seed=[config.reservoir_seed, i, s]).weights  # fmt: skip
+                self.w_in_t[i, s], self.w_d_t[i, s], self.w_fb[i, s], self.bias[i, s] = (
+                    wts.w_in_t, wts.w_d_t, wts.w_fb, wts.bias)
+        self._n_weights = nc if config.approximator == "CMAC" else n_res
+        cols = np.array([[plant.obs_names.index(f"{f}_{i}") for f in OBSERVED] for i in range(2)],
+                        dtype=np.int64)  # fmt: skip
+        self._law = (cols, plant.dt, joint_constants(config, plant), switches(config),
+                     compiled_plant(plant.name).plant_id, flatten(plant.params))  # fmt: skip
+        self._nets = (self.w_in_t, self.w_d_t, self.w_fb, self.bias, self.centres, self.widths)
+
+    # -- StatefulPolicy hooks --
+    def initial_state(self, n: int) -> DSCState:
+        """A fresh state for ``n`` envs (every env starts on its next sample)."""
+        return DSCState(n, self._n_weights, self.config.reservoir_size)
+
+    def _compute(self, obs: np.ndarray, state: DSCState, reset: np.ndarray) -> np.ndarray:
+        n = obs.shape[0]
+        u = np.empty((n, 2))
+        run_rows(dsc_rows, n, obs, reset, self._law, self._nets, _state_arrays(state),
+                 (u, state.signals, state.fault),
+                 threaded=dsc_threads)  # fmt: skip
+        if state.fault.any():
+            observed = np.flatnonzero(state.fault == FAULTS.index("observation"))
+            if observed.size:
+                raise ValueError(f"{self.name}: non-finite observation in env(s) {observed.tolist()}")
+            bad = np.flatnonzero(state.fault)
+            what = FAULTS[int(state.fault[bad[0]])]
+            if not self.config.safe_mode:
+                raise FloatingPointError(
+                    f"{self.name}: controller state {what!r} became non-finite in env(s) "
+                    f"{bad.tolist()} (config.safe_mode=True outputs zero torque instead)")
+        return u
+
+    def signals(self, state: DSCState | None = None) -> dict[str, np.ndarray]:
+        """The internal signals of the last call, ``{name: (n, 2)}`` (:data:`~controllers.dsc.SIGNALS`)."""
+        state = state if state is not None else self.state
+        if state is None:
+            raise RuntimeError("no call to predict yet")
+        return {name: state.signals[:, :, k].copy() for k, name in enumerate(SIGNALS)}
+
+    def _config_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self.config, f.name) for f in fields(self.config) if f.name != "gains"}
+        d["gains"] = {f.name: getattr(self.config.gains, f.name) for f in fields(self.config.gains)}
+        return d
+
+    @classmethod
+    def _from_config_dict(cls, d: dict[str, Any], plant: NominalPlant, name: str) -> DSC:
+        d = dict(d)
+        gains = DSCGains(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.pop("gains").items()})
+        if d.get("input_ranges") is not None:
+            d["input_ranges"] = tuple(d["input_ranges"])
+        return cls(DSCConfig(gains=gains, **d), plant, name)
