@@ -14,7 +14,14 @@ import numpy as np
 import pytest
 
 import controllers
-from controllers.approximators import CESN, CMAC, EchoStateReservoir, ReceptiveFields
+from controllers.approximators import (
+    EchoStateReservoir,
+    ReceptiveFields,
+    adapt_weights,
+    rbf_features,
+    readout,
+    reservoir_step,
+)
 
 BLF = ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF")
 QLF = ("QLF-CMAC-WO", "QLF-CESN-WO", "QLF-CESN-WF", "QLF-CESN-WDF")
@@ -225,23 +232,29 @@ def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
 def test_receptive_fields_are_products_of_gaussians_over_the_range():
     fields = ReceptiveFields((1.0, 4.0), n_blocks=8)
     x = np.array([[0.3, -1.0], [-2.0, 5.0]])
-    theta = fields.features(x)
+    theta = np.empty((2, 8))
+    for b in range(2):
+        rbf_features(x[b], 2, fields.centres, fields.widths, theta[b])
     centres = [np.linspace(-1, 1, 8), np.linspace(-4, 4, 8)]
     widths = [2 / 7, 8 / 7]
     expected = np.exp(-(((x[:, :1] - centres[0]) / widths[0]) ** 2)) * np.exp(
         -(((x[:, 1:] - centres[1]) / widths[1]) ** 2))
     np.testing.assert_allclose(theta, expected, rtol=1e-12, atol=2e-22)  # exp floored at e^-50
-    assert theta.shape == (2, 8) and theta[0].max() > 0.1 and theta[1].max() < 1e-20
+    assert theta[0].max() > 0.1 and theta[1].max() < 1e-20
 
 
 def test_reservoir_has_the_echo_state_property():
+    """Two different initial states driven by the same inputs forget where they started."""
     res = EchoStateReservoir(8, size=20, leak=0.7, seed=3)
     assert res.contraction < 1.0
+    w = res.weights
     rng = np.random.default_rng(0)
-    x = rng.uniform(-1, 1, (2, 20))  # two different initial states, same inputs
+    x = rng.uniform(-1, 1, (2, 20))
+    scratch = np.empty(20)
     for _ in range(200):
-        theta = np.repeat(rng.uniform(0, 1, (1, 8)), 2, axis=0)
-        res.step(x, theta, np.zeros(2))
+        theta = rng.uniform(0, 1, 8)
+        for j in range(2):
+            reservoir_step(x[j], theta, 0.0, w.w_in_t, w.w_d_t, w.w_fb, w.bias, res.leak, scratch)
     assert np.abs(x[0] - x[1]).max() < 1e-12
     with pytest.raises(ValueError, match="echo-state"):
         EchoStateReservoir(8, wd_scale=1.2)
@@ -253,21 +266,27 @@ def test_reservoir_weights_come_from_the_seed():
 
 
 def test_cesn_and_cmac_learn_a_static_map_with_the_adaptive_law():
-    """Driven by the approximation error, both readouts reduce it (the online law converges)."""
+    """Driven by the approximation error, both readouts reduce it (the online law converges):
+    the CMAC reads ``y = ŴᵀΘ``, the CESN ``y = ŴᵀX`` of the reservoir fed with Θ and its last y."""
     fields = ReceptiveFields((1.0,), n_blocks=8)
-    target = lambda x: np.sin(2 * x[:, 0])  # noqa: E731
-    for approx in (CMAC(fields), CESN(fields, EchoStateReservoir(8, seed=0))):
-        state = approx.initial_state(1)
+    res = EchoStateReservoir(8, seed=0)
+    w_res = res.weights
+    for cesn in (False, True):
+        theta, state, scratch = np.empty(8), np.zeros(res.size), np.empty(res.size)
+        w, y = np.zeros(res.size if cesn else 8), 0.0
         errors, scale = [], []
         for k in range(6000):
-            x = np.array([[np.sin(0.01 * k)]])
-            chi = approx.regressor(x, state)
-            w = state if isinstance(state, np.ndarray) else state.w
-            y = (w * chi).sum(axis=1)
-            err = target(x) - y
-            errors.append(abs(err[0]))
-            scale.append(abs(target(x)[0]))
-            approx.adapt(state, chi, err, gain=20.0, leak=1e-4, h=1e-3)
+            x = np.array([np.sin(0.01 * k)])
+            rbf_features(x, 1, fields.centres, fields.widths, theta)
+            if cesn:
+                reservoir_step(state, theta, y, w_res.w_in_t, w_res.w_d_t, w_res.w_fb, w_res.bias, res.leak,
+                               scratch)  # fmt: skip
+            chi = state.copy() if cesn else theta.copy()
+            y = readout(w, chi)
+            err = np.sin(2 * x[0]) - y
+            errors.append(abs(err))
+            scale.append(abs(np.sin(2 * x[0])))
+            adapt_weights(w, chi, err, 20.0, 1e-4, 1e-3)
         assert np.mean(errors[-1000:]) < 0.2 * np.mean(scale[-1000:])  # vs. no approximator
 
 

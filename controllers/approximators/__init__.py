@@ -1,7 +1,9 @@
-"""Approximators of the unknown dynamics (SPEC §6): CMAC fields, echo-state reservoir, CESN."""
+"""Approximators of the unknown dynamics (SPEC §6): CMAC receptive fields, the leaky echo-state
+reservoir, the linear readout and its adaptive law (the leaf functions the DSC law calls; the
+CESN is fields → reservoir → readout, the CMAC fields → readout)."""
 
-from .cesn import CESN, CESNState
-from .cmac import CMAC, ReceptiveFields
-from .esn import EchoStateReservoir
+from .cmac import ReceptiveFields, adapt_weights, rbf_features, readout
+from .esn import EchoStateReservoir, ReservoirWeights, reservoir_step
 
-__all__ = ["CESN", "CESNState", "CMAC", "ReceptiveFields", "EchoStateReservoir"]
+__all__ = ["ReceptiveFields", "rbf_features", "readout", "adapt_weights", "EchoStateReservoir",
+           "ReservoirWeights", "reservoir_step"]  # fmt: skip

@@ -1,9 +1,11 @@
-"""CMAC receptive fields (SPEC §6, eqs 16–18) and the pure-CMAC approximator.
+"""CMAC receptive fields (SPEC §6, eqs 16–18), the linear readout and its adaptive law.
 
 Block ``k`` of a network with inputs ``x_j`` fires ``b_k = Π_j exp(−(x_j − m_jk)² / v_jk²)``;
 the feature vector is ``Θ = [b_1 … b_nc]``. [A12]: ``nb = nc = 8`` blocks per network, centres
 evenly spaced over the expected range of each input, widths equal to the spacing.
 The pure-CMAC baseline reads ``y = Ŵᵀ Θ`` (so it differs from CESN only by the reservoir).
+The functions are compiled and inlined into the DSC kernel (:mod:`controllers.dsc.kernel`); they
+also run from Python on arrays.
 """
 
 from __future__ import annotations
@@ -12,11 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nsmooth_envs.compiled import jit, jit_inline
+from nsmooth_envs.compiled import jit_inline
 from nsmooth_envs.vmath import vexp_floored
 
-__all__ = ["ReceptiveFields", "CMAC", "rbf_features", "readout", "adapt_weights"]
-
+__all__ = ["ReceptiveFields", "rbf_features", "readout", "adapt_weights"]
 
 
 @jit_inline
@@ -55,18 +56,6 @@ def adapt_weights(w, chi, drive, gain, leak, h):
         w[k] = (w[k] + hg * drive * chi[k]) * scale
 
 
-@jit
-def _features_rows(x, n_inputs, centres, widths, out):
-    for b in range(x.shape[0]):
-        rbf_features(x[b], n_inputs, centres, widths, out[b])
-
-
-@jit
-def _adapt_rows(w, chi, drive, gain, leak, h):
-    for b in range(w.shape[0]):
-        adapt_weights(w[b], chi[b], drive[b], gain, leak, h)
-
-
 @dataclass(frozen=True)
 class ReceptiveFields:
     """Gaussian CMAC blocks over ``len(ranges)`` inputs ([A12]).
@@ -84,6 +73,7 @@ class ReceptiveFields:
 
     @property
     def n_inputs(self) -> int:
+        """Inputs of the network (``len(ranges)``)."""
         return len(self.ranges)
 
     @property
@@ -96,37 +86,3 @@ class ReceptiveFields:
         """``(n_inputs, n_blocks)``: the centre spacing [A12]."""
         return np.repeat(2.0 * np.asarray(self.ranges, float)[:, None] / (self.n_blocks - 1),
                          self.n_blocks, axis=1)  # fmt: skip
-
-    def features(self, x: np.ndarray) -> np.ndarray:
-        """Θ for a batch ``x`` of shape ``(n, n_inputs)`` → ``(n, n_blocks)``."""
-        x = np.ascontiguousarray(np.atleast_2d(x), dtype=np.float64)
-        if x.shape[1] != self.n_inputs:
-            raise ValueError(f"expected {self.n_inputs} inputs, got shape {x.shape}")
-        out = np.empty((x.shape[0], self.n_blocks))
-        _features_rows(x, self.n_inputs, self.centres, self.widths, out)
-        return out
-
-
-class CMAC:
-    """Pure CMAC approximator ``y = ŴᵀΘ`` with the leaky adaptive law; state is ``Ŵ (n, nc)``.
-
-    :param fields: the receptive fields
-    """
-
-    def __init__(self, fields: ReceptiveFields) -> None:
-        self.fields = fields
-        self.n_features = fields.n_blocks
-
-    def initial_state(self, n: int) -> np.ndarray:
-        """Ŵ(0) = 0 for ``n`` envs."""
-        return np.zeros((n, self.n_features))
-
-    def regressor(self, x: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
-        """χ = Θ(x) (the CMAC keeps no internal dynamics)."""
-        return self.fields.features(x)
-
-    def adapt(self, w: np.ndarray, chi: np.ndarray, drive: np.ndarray, gain: float, leak: float,
-              h: float) -> None:  # fmt: skip
-        """In-place ``Ŵ`` update, see :func:`adapt_weights`."""
-        _adapt_rows(w, np.ascontiguousarray(chi), np.ascontiguousarray(drive, dtype=np.float64),
-                    float(gain), float(leak), float(h))  # fmt: skip

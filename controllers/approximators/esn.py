@@ -13,11 +13,12 @@ feedback saturates the reservoir), bias ``υ = 0.001 Wfb`` (SPEC §6).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from nsmooth_envs.compiled import jit, jit_inline
+from nsmooth_envs.compiled import jit_inline
 from nsmooth_envs.vmath import vtanh
 
 __all__ = ["EchoStateReservoir", "ReservoirWeights", "reservoir_step"]
@@ -47,13 +48,6 @@ def reservoir_step(x, theta, y, w_in_t, w_d_t, w_fb, bias, leak, scratch):
         x[i] = (1.0 - leak) * x[i] + vtanh(scratch[i])  # call-free: the loop vectorizes
 
 
-@jit
-def _step_rows(x, theta, y, w_in_t, w_d_t, w_fb, bias, leak):
-    scratch = np.empty(x.shape[1])
-    for b in range(x.shape[0]):
-        reservoir_step(x[b], theta[b], y[b], w_in_t, w_d_t, w_fb, bias, leak, scratch)
-
-
 @dataclass(frozen=True)
 class ReservoirWeights:
     """Fixed random weights of one reservoir (arrays are read-only)."""
@@ -75,17 +69,19 @@ class ReservoirWeights:
 
 
 class EchoStateReservoir:
-    """A batch of leaky reservoirs sharing one set of weights; the state is ``X (n, N)``.
+    """The fixed random weights of one leaky reservoir, drawn from a seed (:attr:`weights`);
+    its state map is :func:`reservoir_step`.
 
     :param n_inputs: input dimension (the CMAC's ``nc``)
     :param size: reservoir size N (SPEC §6: 20)
     :param leak: β (SPEC §6: 0.7)
     :param wd_scale: ``σmax(Wd) = wd_scale · β``; must be in (0, 1) for the echo-state property
-    :param seed: seed of the weights
+    :param seed: seed of the weights (anything :func:`numpy.random.default_rng` takes; the DSC
+        uses ``[reservoir_seed, joint, step]``)
     """
 
     def __init__(self, n_inputs: int, size: int = 20, leak: float = 0.7, wd_scale: float = 0.9,
-                 seed: int = 0) -> None:  # fmt: skip
+                 seed: int | Sequence[int] = 0) -> None:  # fmt: skip
         if not 0.0 < leak <= 1.0:
             raise ValueError(f"leak β must be in (0, 1], got {leak}")
         if not 0.0 < wd_scale < 1.0:
@@ -107,16 +103,3 @@ class EchoStateReservoir:
     def contraction(self) -> float:
         """Lipschitz constant ``(1 − β) + σmax(Wd)`` of the state map (< 1: echo-state property)."""
         return (1.0 - self.leak) + float(np.linalg.norm(self.weights.w_d, 2))
-
-    def initial_state(self, n: int) -> np.ndarray:
-        """X(0) = 0 for ``n`` envs."""
-        return np.zeros((n, self.size))
-
-    def step(self, x: np.ndarray, theta: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Advance the states ``x (n, N)`` in place with inputs ``theta (n, nc)`` and previous
-        readouts ``y (n,)``; returns ``x``."""
-        w = self.weights
-        _step_rows(x, np.ascontiguousarray(theta, dtype=np.float64),
-                   np.ascontiguousarray(y, dtype=np.float64), w.w_in_t, w.w_d_t, w.w_fb, w.bias,
-                   self.leak)  # fmt: skip
-        return x
