@@ -226,6 +226,44 @@ def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
     np.testing.assert_allclose(np.array(actions), expected, rtol=1e-9, atol=1e-9)
 
 
+def test_kernel_constants_are_read_back_by_name():
+    """The kernel's per-joint constants are one flattened JointConstants per joint, read by name:
+    every field comes back as the gain, plant or config value it was made from."""
+    from controllers.dsc.config import joint_constants
+    from controllers.dsc.law import load_constants
+
+    env = gym.make("BLFScorbot-v0")
+    ctrl = controllers.make("BLF-CESN-WDF", env, rho2_max=7.0)
+    cfg, plant = ctrl.config, ctrl.plant
+    fr, dz = plant.params.friction, plant.params.deadzone
+    g = joint_constants(cfg, plant)
+    for i in range(2):
+        k = load_constants(g, i)
+        gains = cfg.gains
+        assert (k.c1, k.c2, k.kappa2, k.Ts) == (gains.c1[i], gains.c2[i], gains.kappa2[i], gains.Ts)
+        assert (k.inertia, k.torque_limit) == (plant.inertia[i], plant.torque_limit)
+        assert (k.dr, k.dl, k.stribeck_velocity) == (dz.dr[i], dz.dl[i], fr.vs[i])
+        assert (k.rho1_max, k.rho2_max, k.xi_max, k.prediction) == (cfg.rho1_max, 7.0, cfg.xi_max, 0.5)
+        assert k.theta0 == (fr.Tc[i], fr.Ts[i] - fr.Tc[i], fr.Tv[i])
+
+
+def test_blf_step_one_evaluates_the_barrier_below_its_pole():
+    """Inside the funnel F1 = ξ/((1 − ξ²)² η) [A7]; at or past the bound ξ is clamped at xi_max,
+    so F1 and α1 stay finite and equal to their values at the clamp [A8]."""
+    from controllers.dsc.config import joint_constants
+    from controllers.dsc.law import Sample, blf_step_one, load_constants
+
+    ctrl = controllers.make("BLF-CESN-WO", gym.make("BLFPendulum-v0"))
+    k = load_constants(joint_constants(ctrl.config, ctrl.plant), 0)
+    eta = 0.1
+    inside = blf_step_one(Sample(0.0, 0.0, 0.0, 0.05, eta, 0.0), 0.0, 0.0, k, True)
+    assert inside.xi == 0.5 and inside.f1 == pytest.approx(0.5 / ((1 - 0.25) ** 2 * eta))
+    at_clamp, past = (blf_step_one(Sample(0.0, 0.0, 0.0, xi * eta, eta, 0.0), 0.0, 0.0, k, True)
+                      for xi in (k.xi_max, 3.0))  # fmt: skip
+    assert past.xi == pytest.approx(3.0) and math.isfinite(past.f1)
+    assert (past.f1, past.alpha1) == pytest.approx((at_clamp.f1, at_clamp.alpha1))
+
+
 # ---- approximators ------------------------------------------------------------------------------
 
 
@@ -318,6 +356,19 @@ def test_paper_gains_are_the_defaults():
     assert qlf.config.gains.c1 == (100.0, 50.0) and qlf.config.gains.c2 == (5.0, 5.0)
     pend = controllers.make("BLF-CESN-WDF", gym.make("BLFPendulum-v0"))
     assert pend.config.gains.c2 == (10.0, 10.0) and pend.config.deadzone_compensation
+
+
+def test_a_plant_without_paper_gains_or_default_gains_is_refused_by_name():
+    import dataclasses
+
+    plant = dataclasses.replace(controllers.NominalPlant.from_env(gym.make("BLFPendulum-v0")), name="arm9")
+    with pytest.raises(ValueError, match="no paper gains for plant 'arm9'; known: pendulum, scorbot"):
+        controllers.make("BLF-CESN-WO", plant)
+    with pytest.raises(ValueError, match="no CMAC input ranges for plant 'arm9'"):
+        controllers.DSC(controllers.DSCConfig(), plant)
+    with pytest.raises(ValueError, match="no default gains of PD for plant 'arm9'"):
+        controllers.make("PD", plant)
+    assert controllers.make("PD", plant, kp=1.0, kd=1.0).kp[0] == 1.0  # nothing left to a default
 
 
 @pytest.mark.parametrize("name", ["BLF-CESN-WDF", "QLF-CMAC-WO", "PID", "CT-PD"])

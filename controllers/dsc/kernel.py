@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 from collections import namedtuple
-from typing import NamedTuple
 
 import numpy as np
 from numba import prange
@@ -64,26 +63,15 @@ from .law import (
     step_two,
 )
 
-__all__ = ["SIGNALS", "FAULTS", "STATE", "Signals", "dsc_rows", "dsc_threads", "load_row", "store_row"]
+__all__ = ["SIGNALS", "FAULTS", "STATE", "THREAD_COPY_ROWS", "dsc_rows", "dsc_threads", "load_row",
+           "store_row"]  # fmt: skip
 
 
-class Signals(NamedTuple):
-    """Internal signals of one joint after a sample (:meth:`~controllers.dsc.policy.DSC.signals`)."""
-
-    xi: float
-    S2: float
-    alpha1: float
-    z2_dot: float
-    u_desired: float
-    u: float
-    rho1: float
-    rho2: float
-    W1_norm: float
-    W2_norm: float
-
-
-SIGNALS = Signals._fields
-"""Internal signals per env and joint after each call, in the order of ``signals[..., k]``."""
+SIGNALS = ("xi", "S2", "alpha1", "z2_dot", "u_desired", "u", "rho1", "rho2", "W1_norm", "W2_norm")
+"""Internal signals per env and joint after each call, in the order of ``signals[..., k]``
+(:meth:`~controllers.dsc.policy.DSC.signals`): ξ = e/η (unclamped), S2, α1, z2', ud, the
+command u, ρ̂1, ρ̂2, ‖Ŵ1‖, ‖Ŵ2‖."""
+_SIGNAL = namedtuple("SignalAt", SIGNALS)(*range(len(SIGNALS)))
 
 FAULTS = ("", "observation", "W_hat", "rho_hat", "reservoir", "z2", "theta_hat", "torque")
 """Fault codes of :attr:`~controllers.dsc.policy.DSCState.fault`: the variable that became
@@ -119,8 +107,6 @@ single env's call)."""
 
 STATE = ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started")
 """The :class:`~controllers.dsc.policy.DSCState` arrays of the ``state`` tuple, in its order."""
-_SIGNAL = namedtuple("SignalAt", SIGNALS)(*range(len(SIGNALS)))
-
 
 @jit_inline
 def _row_buffers(state, signals):
@@ -198,7 +184,7 @@ def _observe(obs, b, cols, ob):
 
 @jit_inline
 def _write_signals(sig, one, two, z2_dot, u, rho, w):
-    """One joint's :class:`Signals` into ``sig (len(SIGNALS),)``."""
+    """One joint's :data:`SIGNALS` into ``sig (len(SIGNALS),)``."""
     at = _SIGNAL
     sig[at.xi], sig[at.S2], sig[at.alpha1] = one.xi, two.s2, one.alpha1
     sig[at.z2_dot], sig[at.u_desired], sig[at.u] = z2_dot, two.ud, u
