@@ -250,9 +250,9 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
             hold = plant_holding(plant_id, held_angle(load_observation(ob, 0), ks[0], h),
                                  held_angle(load_observation(ob, 1), ks[1], h), p_nom)  # fmt: skip
         for i in range(2):
-            k = ks[i]
-            s = predicted_sample(load_observation(ob, i), v_prev[i], first, k, h)
-            v_prev[i] = ob[i, 1]
+            k, o = ks[i], load_observation(ob, i)
+            s = predicted_sample(o, v_prev[i], first, k, h)
+            v_prev[i] = o.qdot
             inputs[0], inputs[1] = s.x1, s.x2
             for n in range(2):  # χ and y = Ŵᵀχ of the step-1 and step-2 networks
                 rbf_features(inputs, n + 1, centres[i, n], widths[i, n], feats[n])
