@@ -14,7 +14,14 @@ import numpy as np
 import pytest
 
 import controllers
-from controllers.approximators import CESN, CMAC, EchoStateReservoir, ReceptiveFields
+from controllers.approximators import (
+    EchoStateReservoir,
+    ReceptiveFields,
+    adapt_weights,
+    rbf_features,
+    readout,
+    reservoir_step,
+)
 
 BLF = ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF")
 QLF = ("QLF-CMAC-WO", "QLF-CESN-WO", "QLF-CESN-WF", "QLF-CESN-WDF")
@@ -210,9 +217,51 @@ def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
         observations.append(obs)
         actions.append(action)
         obs, *_ = env.step(action)
-    reservoirs = None if "CMAC" in name else ctrl.reservoirs
+    cfg = ctrl.config
+    reservoirs = None if "CMAC" in name else [
+        EchoStateReservoir(cfg.n_blocks, cfg.reservoir_size, cfg.leak, cfg.wd_scale,
+                           seed=[cfg.reservoir_seed, i, s])
+        for i in range(2) for s in range(2)]  # fmt: skip
     expected = _reference_law(observations, env.unwrapped.obs_names, ctrl.config, ctrl.plant, reservoirs)
     np.testing.assert_allclose(np.array(actions), expected, rtol=1e-9, atol=1e-9)
+
+
+def test_kernel_constants_are_read_back_by_name():
+    """The kernel's per-joint constants are one flattened JointConstants per joint, read by name:
+    every field comes back as the gain, plant or config value it was made from."""
+    from controllers.dsc.config import joint_constants
+    from controllers.dsc.law import load_constants
+
+    env = gym.make("BLFScorbot-v0")
+    ctrl = controllers.make("BLF-CESN-WDF", env, rho2_max=7.0)
+    cfg, plant = ctrl.config, ctrl.plant
+    fr, dz = plant.params.friction, plant.params.deadzone
+    g = joint_constants(cfg, plant)
+    for i in range(2):
+        k = load_constants(g, i)
+        gains = cfg.gains
+        assert (k.c1, k.c2, k.kappa2, k.Ts) == (gains.c1[i], gains.c2[i], gains.kappa2[i], gains.Ts)
+        assert (k.inertia, k.torque_limit) == (plant.inertia[i], plant.torque_limit)
+        assert (k.dr, k.dl, k.stribeck_velocity) == (dz.dr[i], dz.dl[i], fr.vs[i])
+        assert (k.rho1_max, k.rho2_max, k.xi_max, k.prediction) == (cfg.rho1_max, 7.0, cfg.xi_max, 0.5)
+        assert k.theta0 == (fr.Tc[i], fr.Ts[i] - fr.Tc[i], fr.Tv[i])
+
+
+def test_blf_step_one_evaluates_the_barrier_below_its_pole():
+    """Inside the funnel F1 = ξ/((1 − ξ²)² η) [A7]; at or past the bound ξ is clamped at xi_max,
+    so F1 and α1 stay finite and equal to their values at the clamp [A8]."""
+    from controllers.dsc.config import joint_constants
+    from controllers.dsc.law import Sample, blf_step_one, load_constants
+
+    ctrl = controllers.make("BLF-CESN-WO", gym.make("BLFPendulum-v0"))
+    k = load_constants(joint_constants(ctrl.config, ctrl.plant), 0)
+    eta = 0.1
+    inside = blf_step_one(Sample(0.0, 0.0, 0.0, 0.05, eta, 0.0), 0.0, 0.0, k, True)
+    assert inside.xi == 0.5 and inside.f1 == pytest.approx(0.5 / ((1 - 0.25) ** 2 * eta))
+    at_clamp, past = (blf_step_one(Sample(0.0, 0.0, 0.0, xi * eta, eta, 0.0), 0.0, 0.0, k, True)
+                      for xi in (k.xi_max, 3.0))  # fmt: skip
+    assert past.xi == pytest.approx(3.0) and math.isfinite(past.f1)
+    assert (past.f1, past.alpha1) == pytest.approx((at_clamp.f1, at_clamp.alpha1))
 
 
 # ---- approximators ------------------------------------------------------------------------------
@@ -221,23 +270,29 @@ def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
 def test_receptive_fields_are_products_of_gaussians_over_the_range():
     fields = ReceptiveFields((1.0, 4.0), n_blocks=8)
     x = np.array([[0.3, -1.0], [-2.0, 5.0]])
-    theta = fields.features(x)
+    theta = np.empty((2, 8))
+    for b in range(2):
+        rbf_features(x[b], 2, fields.centres, fields.widths, theta[b])
     centres = [np.linspace(-1, 1, 8), np.linspace(-4, 4, 8)]
     widths = [2 / 7, 8 / 7]
     expected = np.exp(-(((x[:, :1] - centres[0]) / widths[0]) ** 2)) * np.exp(
         -(((x[:, 1:] - centres[1]) / widths[1]) ** 2))
     np.testing.assert_allclose(theta, expected, rtol=1e-12, atol=2e-22)  # exp floored at e^-50
-    assert theta.shape == (2, 8) and theta[0].max() > 0.1 and theta[1].max() < 1e-20
+    assert theta[0].max() > 0.1 and theta[1].max() < 1e-20
 
 
 def test_reservoir_has_the_echo_state_property():
+    """Two different initial states driven by the same inputs forget where they started."""
     res = EchoStateReservoir(8, size=20, leak=0.7, seed=3)
     assert res.contraction < 1.0
+    w = res.weights
     rng = np.random.default_rng(0)
-    x = rng.uniform(-1, 1, (2, 20))  # two different initial states, same inputs
+    x = rng.uniform(-1, 1, (2, 20))
+    scratch = np.empty(20)
     for _ in range(200):
-        theta = np.repeat(rng.uniform(0, 1, (1, 8)), 2, axis=0)
-        res.step(x, theta, np.zeros(2))
+        theta = rng.uniform(0, 1, 8)
+        for j in range(2):
+            reservoir_step(x[j], theta, 0.0, w.w_in_t, w.w_d_t, w.w_fb, w.bias, res.leak, scratch)
     assert np.abs(x[0] - x[1]).max() < 1e-12
     with pytest.raises(ValueError, match="echo-state"):
         EchoStateReservoir(8, wd_scale=1.2)
@@ -249,21 +304,27 @@ def test_reservoir_weights_come_from_the_seed():
 
 
 def test_cesn_and_cmac_learn_a_static_map_with_the_adaptive_law():
-    """Driven by the approximation error, both readouts reduce it (the online law converges)."""
+    """Driven by the approximation error, both readouts reduce it (the online law converges):
+    the CMAC reads ``y = ŴᵀΘ``, the CESN ``y = ŴᵀX`` of the reservoir fed with Θ and its last y."""
     fields = ReceptiveFields((1.0,), n_blocks=8)
-    target = lambda x: np.sin(2 * x[:, 0])  # noqa: E731
-    for approx in (CMAC(fields), CESN(fields, EchoStateReservoir(8, seed=0))):
-        state = approx.initial_state(1)
+    res = EchoStateReservoir(8, seed=0)
+    w_res = res.weights
+    for cesn in (False, True):
+        theta, state, scratch = np.empty(8), np.zeros(res.size), np.empty(res.size)
+        w, y = np.zeros(res.size if cesn else 8), 0.0
         errors, scale = [], []
         for k in range(6000):
-            x = np.array([[np.sin(0.01 * k)]])
-            chi = approx.regressor(x, state)
-            w = state if isinstance(state, np.ndarray) else state.w
-            y = (w * chi).sum(axis=1)
-            err = target(x) - y
-            errors.append(abs(err[0]))
-            scale.append(abs(target(x)[0]))
-            approx.adapt(state, chi, err, gain=20.0, leak=1e-4, h=1e-3)
+            x = np.array([np.sin(0.01 * k)])
+            rbf_features(x, 1, fields.centres, fields.widths, theta)
+            if cesn:
+                reservoir_step(state, theta, y, w_res.w_in_t, w_res.w_d_t, w_res.w_fb, w_res.bias, res.leak,
+                               scratch)  # fmt: skip
+            chi = state.copy() if cesn else theta.copy()
+            y = readout(w, chi)
+            err = np.sin(2 * x[0]) - y
+            errors.append(abs(err))
+            scale.append(abs(np.sin(2 * x[0])))
+            adapt_weights(w, chi, err, 20.0, 1e-4, 1e-3)
         assert np.mean(errors[-1000:]) < 0.2 * np.mean(scale[-1000:])  # vs. no approximator
 
 
@@ -295,6 +356,19 @@ def test_paper_gains_are_the_defaults():
     assert qlf.config.gains.c1 == (100.0, 50.0) and qlf.config.gains.c2 == (5.0, 5.0)
     pend = controllers.make("BLF-CESN-WDF", gym.make("BLFPendulum-v0"))
     assert pend.config.gains.c2 == (10.0, 10.0) and pend.config.deadzone_compensation
+
+
+def test_a_plant_without_paper_gains_or_default_gains_is_refused_by_name():
+    import dataclasses
+
+    plant = dataclasses.replace(controllers.NominalPlant.from_env(gym.make("BLFPendulum-v0")), name="arm9")
+    with pytest.raises(ValueError, match="no paper gains for plant 'arm9'; known: pendulum, scorbot"):
+        controllers.make("BLF-CESN-WO", plant)
+    with pytest.raises(ValueError, match="no CMAC input ranges for plant 'arm9'"):
+        controllers.DSC(controllers.DSCConfig(), plant)
+    with pytest.raises(ValueError, match="no default gains of PD for plant 'arm9'"):
+        controllers.make("PD", plant)
+    assert controllers.make("PD", plant, kp=1.0, kd=1.0).kp[0] == 1.0  # nothing left to a default
 
 
 @pytest.mark.parametrize("name", ["BLF-CESN-WDF", "QLF-CMAC-WO", "PID", "CT-PD"])
@@ -376,6 +450,10 @@ def test_signals_are_exposed_for_plotting():
     assert set(controllers.SIGNALS) == set(signals) and signals["xi"].shape == (1, 2)
     assert 0 < signals["xi"][0, 0] < 1 and signals["rho1"][0, 0] > 0 and signals["W2_norm"][0, 0] > 0
     np.testing.assert_allclose(signals["u"][0], action)
+    state = ctrl.state  # the signals are the state the call left
+    for s in range(2):
+        np.testing.assert_allclose(signals[f"W{s + 1}_norm"], np.linalg.norm(state.w[:, :, s], axis=-1))
+        np.testing.assert_array_equal(signals[f"rho{s + 1}"], state.rho[:, :, s])
 
 
 # ---- numerical safety and persistence -----------------------------------------------------------
