@@ -79,7 +79,7 @@ def episode_values(metrics: dict[str, np.ndarray], has_steady: bool = True) -> d
     xi = _nanmax_rows(metrics["max_xi"])
     xi = np.where(failed, np.where(np.isfinite(xi), np.maximum(xi, 1.0), math.inf), xi)
     return {"failed": failed, "violating": violating, "rms_ss": rms, "max_xi": xi,
-            "peak_u": _nanmax_rows(metrics["peak_u"])}  # fmt: skip
+            "peak_u": _nanmax_rows(metrics["peak_u"])}
 
 
 def _nanmax_rows(values: Any) -> np.ndarray:
@@ -107,7 +107,7 @@ def summarise(result: Rollout, has_steady: bool = True) -> dict[str, Any]:
     return {"episodes": n, "violating": k, "share": k / n if n else math.nan, "share_ci": [lo, hi],
             "failed": int(v["failed"].sum()), "rms_ss": float(np.median(rms)) if rms.size else math.nan,
             "max_xi": _finite_max(v["max_xi"]), "peak_u": _finite_max(v["peak_u"]),
-            "error": "; ".join(sorted(set(result.errors.values())))}  # fmt: skip
+            "error": "; ".join(sorted(set(result.errors.values())))}
 
 
 def env_id_of(plant: str) -> str:
@@ -136,7 +136,7 @@ def contender_names(names: Sequence[str] | None = None) -> list[str]:
 
 
 def select_scenarios(suite: str | Sequence[Scenario], plant: str,
-                     names: Sequence[str] | None = None) -> list[Scenario]:  # fmt: skip
+                     names: Sequence[str] | None = None) -> list[Scenario]:
     """The scenarios of ``suite`` (a name or the scenarios themselves) that apply to ``plant``,
     or only those called ``names`` (in the suite's order).
 
@@ -148,7 +148,7 @@ def select_scenarios(suite: str | Sequence[Scenario], plant: str,
         unknown = [n for n in names if n not in known]
         if unknown or not names:
             raise ValueError(f"unknown scenario(s) {', '.join(unknown) or '(none given)'}; "
-                             f"the suite has: {', '.join(known)}")  # fmt: skip
+                             f"the suite has: {', '.join(known)}")
         scenarios = [s for s in scenarios if s.name in names]
     return [s for s in scenarios if plant in s.plants]
 
@@ -157,12 +157,12 @@ def _failed_rollout(n: int, message: str) -> Rollout:
     """Every episode failed before a step: the contender could not be built or run."""
     nan2 = np.full((n, 2), np.nan)
     metrics = {"failed": np.ones(n, dtype=bool), "violation_steps": np.zeros(n, dtype=np.int64),
-               "rms_e_ss": nan2, "max_xi": nan2, "peak_u": nan2}  # fmt: skip
+               "rms_e_ss": nan2, "max_xi": nan2, "peak_u": nan2}
     return Rollout(metrics, errors=dict.fromkeys(range(n), message))
 
 
 def run_scenario(env_id: str, scenario: Scenario, contenders: Sequence[str],
-                 tick: Callable[[str, float], None] | None = None) -> dict[str, dict[str, Any]]:  # fmt: skip
+                 tick: Callable[[str, float], None] | None = None) -> dict[str, dict[str, Any]]:
     """Every contender on one scenario, its episodes batched in one vector env (rebuilt per
     contender: a contender cannot leave state behind for the next). A contender that cannot be
     built, or whose rollout raises, has every episode failed with the error in its cell.
@@ -178,7 +178,7 @@ def run_scenario(env_id: str, scenario: Scenario, contenders: Sequence[str],
     for name in contenders:
         start = time.perf_counter()
         venv = gym.make_vec(env_id, scenario.episodes, vectorization_mode="vector_entry_point",
-                            **scenario.env_kwargs)  # fmt: skip
+                            **scenario.env_kwargs)
         try:
             policy = controller_factory(name)(venv)
             result = rollout(policy, venv, seed=seeds, options=options, transient=scenario.transient)
@@ -224,7 +224,7 @@ def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequenc
     for s in scenarios:
         s.check(plant)
     result = BenchmarkResult(plant, env_id, suite, list(scenarios), list(contenders),
-                             {name: {} for name in contenders})  # fmt: skip
+                             {name: {} for name in contenders})
     start = time.perf_counter()
     for i, scenario in enumerate(scenarios):
         t0 = time.perf_counter()
@@ -237,7 +237,7 @@ def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequenc
             slowest = max(times, key=times.get)
             progress(f"[{plant} {i + 1}/{len(scenarios)}] {scenario.name}: {scenario.episodes} episode(s) × "
                      f"{len(contenders)} contenders in {result.scenario_seconds[scenario.name]:.1f} s "
-                     f"(slowest {slowest} {times[slowest]:.1f} s)")  # fmt: skip
+                     f"(slowest {slowest} {times[slowest]:.1f} s)")
     result.wall_s = time.perf_counter() - start
     return result
 

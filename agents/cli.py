@@ -42,7 +42,7 @@ from .compare import (
     controller_factory,
     format_table,
     next_free_dir,
-    write_results,  # fmt: skip
+    write_results,
 )
 
 __all__ = ["main"]
@@ -169,14 +169,14 @@ def _compare_plants(args: argparse.Namespace, policies: dict[str, Any], out_root
         rows, results = compare_plant(env_id, {**policies, **_agent_factories(args.agents, env_id)},
                                       episodes=args.episodes, randomize=args.randomize, seed=args.seed,
                                       dt=args.dt, transient=args.transient,
-                                      episode_seconds=args.episode_seconds)  # fmt: skip
+                                      episode_seconds=args.episode_seconds)
         scenario = ("paper scenario" if args.randomize == 0 else
                     f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
         meta = {"scenario": scenario, "episodes": args.episodes, "randomize": args.randomize,
                 "seed": args.seed, "dt": args.dt, "transient": args.transient,
-                "episode_seconds": args.episode_seconds, "command": command}  # fmt: skip
+                "episode_seconds": args.episode_seconds, "command": command}
         written = write_results(out_root / nsmooth_envs.ENV_IDS[env_id], env_id, rows, results, meta,
-                                figures=not args.no_figures)  # fmt: skip
+                                figures=not args.no_figures)
         print(f"\n{env_id} — {scenario} ({time.perf_counter() - t0:.1f} s)")
         print(format_table(rows))
         print("wrote " + ", ".join(str(p) for p in written))
@@ -186,7 +186,7 @@ def _compare_plants(args: argparse.Namespace, policies: dict[str, Any], out_root
 def _evaluate(args: argparse.Namespace) -> int:
     if args.env not in nsmooth_envs.ENV_IDS:
         print(f"nsmooth evaluate: unknown env id {args.env!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}",
-              file=sys.stderr)  # fmt: skip
+              file=sys.stderr)
         return 2
     problem = _check_run_args(args)
     if problem is not None:
@@ -205,7 +205,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             saved = ctrl.plant
             if (plant.name, plant.dt, plant.obs_names) != (saved.name, saved.dt, saved.obs_names):
                 raise ValueError(f"the saved controller was built for {ctrl.plant.name} at dt = "
-                                 f"{ctrl.plant.dt} s, not {plant.name} at dt = {plant.dt} s")  # fmt: skip
+                                 f"{ctrl.plant.dt} s, not {plant.name} at dt = {plant.dt} s")
             return ctrl
 
         policies = {path.stem: factory}
@@ -217,11 +217,11 @@ def _evaluate(args: argparse.Namespace) -> int:
             return 2
         except KeyError as exc:
             print(f"nsmooth evaluate: unknown policy {exc} (not a variant, not a saved .npz); "
-                  f"available: {', '.join(controllers.available())}", file=sys.stderr)  # fmt: skip
+                  f"available: {', '.join(controllers.available())}", file=sys.stderr)
             return 2
     rows, _ = compare_plant(args.env, policies, episodes=args.episodes, randomize=args.randomize,
                             seed=args.seed, dt=args.dt, transient=args.transient, record=False,
-                            episode_seconds=args.episode_seconds)  # fmt: skip
+                            episode_seconds=args.episode_seconds)
     print(format_table(rows))
     return 1 if any(r["error"] for r in rows) else 0
 
@@ -248,7 +248,7 @@ def _sweep(args: argparse.Namespace) -> int:
                          seeds=args.seeds, psi_ss_scales=_floats(args.psi_ss_scales),
                          references=_names(args.references), dts=_floats(args.dts),
                          episode_seconds=args.episode_seconds,
-                         chunk_episodes=args.chunk_episodes)  # fmt: skip
+                         chunk_episodes=args.chunk_episodes)
         spec.validate()
     except ValueError as exc:
         print(f"nsmooth sweep: {exc}", file=sys.stderr)
@@ -257,7 +257,7 @@ def _sweep(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     try:
         table = run_sweep(spec, args.out, backend=args.backend, jobs=args.jobs, address=args.address,
-                          resume=args.resume, progress=lambda done, _total: bar.update(done))  # fmt: skip
+                          resume=args.resume, progress=lambda done, _total: bar.update(done))
     except (ValueError, OSError, FolderBusyError) as exc:  # OSError: ConnectionError, FileExistsError, ...
         bar.close()
         print(f"nsmooth sweep: {exc}", file=sys.stderr)
@@ -270,7 +270,7 @@ def _sweep(args: argparse.Namespace) -> int:
     if failed:
         first = sorted(set(failed.values()))[:3]
         print(f"nsmooth sweep: {len(failed)} of {len(spec.chunks())} chunks failed (rows marked "
-              f"'task failed'; --resume reruns them): {'; '.join(first)}", file=sys.stderr)  # fmt: skip
+              f"'task failed'; --resume reruns them): {'; '.join(first)}", file=sys.stderr)
         return 1
     return 0
 
@@ -300,18 +300,18 @@ def _train_configs(args: argparse.Namespace) -> list[Any]:
                                    shield_xi=args.shield, lagrangian=args.lagrangian,
                                    param_spread=args.param_spread, reference=args.reference,
                                    eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
-                                   progress_bar=args.progress))  # fmt: skip
+                                   progress_bar=args.progress))
     return configs
 
 
 def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
     lines = ["| seed | folder | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+             "|---|---|---|---|---|---|"]
     for s in sorted(summaries, key=lambda s: s["config"]["seed"]):
         f = s["final"]
         lines.append(f"| {s['config']['seed']} | {s['config']['out']} | {f['violation_fraction']:.3f} | "
                      f"{f['violation_fraction_ss']:.3f} | {f['rms_e_ss_1']:.4g} {f['rms_e_ss_2']:.4g} | "
-                     f"{s['train_seconds']:.0f} |")  # fmt: skip
+                     f"{s['train_seconds']:.0f} |")
     return lines
 
 
@@ -347,7 +347,7 @@ def _train(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         saved = [str(c) for c in (latest_checkpoint(cf.out) for cf in configs) if c is not None]
         print(f"nsmooth train: interrupted; checkpoints: {', '.join(saved) or 'none'} "
-              "(--resume continues)", file=sys.stderr)  # fmt: skip
+              "(--resume continues)", file=sys.stderr)
         return 130
     seconds = time.perf_counter() - start
     lines = _summary_lines(summaries)
@@ -372,7 +372,7 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
     plants = list(nsmooth_envs.ENV_IDS.values()) if args.plant == "all" else [args.plant]
     if args.plant != "all" and args.plant not in nsmooth_envs.ENV_IDS.values():
         raise ValueError(f"unknown --plant {args.plant!r}; available: all, "
-                         f"{', '.join(nsmooth_envs.ENV_IDS.values())}")  # fmt: skip
+                         f"{', '.join(nsmooth_envs.ENV_IDS.values())}")
     contenders = contender_names(None if args.contenders is None else _names(args.contenders))
     names = None if args.scenarios is None else list(_names(args.scenarios))
     plan = {plant: select_scenarios(suite, plant, names) for plant in plants}
@@ -403,15 +403,15 @@ def _benchmark(args: argparse.Namespace) -> int:
         return 2
     command = f"nsmooth benchmark --suite {args.suite} --plant {args.plant}" + "".join(
         f" --{k} {v}" for k, v in (("contenders", args.contenders), ("scenarios", args.scenarios),
-                                   ("out", args.out)) if v is not None)  # fmt: skip
+                                   ("out", args.out)) if v is not None)
     start = time.perf_counter()
     try:
         for plant, scenarios in plan.items():
             print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
-                  f"({', '.join(contenders)})", flush=True)  # fmt: skip
+                  f"({', '.join(contenders)})", flush=True)
             result, written = benchmark_plant(plant, Path(args.out) / plant, scenarios, contenders,
                                               suite=args.suite, command=command, lock=locks[plant],
-                                              progress=lambda line: print(line, flush=True))  # fmt: skip
+                                              progress=lambda line: print(line, flush=True))
             print(f"{plant}: {result.wall_s:.1f} s; wrote {', '.join(str(p) for p in written)}", flush=True)
     finally:
         for lock in locks.values():
@@ -428,13 +428,13 @@ def _add_benchmark_parser(sub: Any) -> None:
     bench.add_argument("--plant", default="all", help="pendulum, scorbot or all (default all)")
     bench.add_argument("--contenders", default=None,
                        help="comma-separated controllers (default: every name controllers.available() lists: "
-                            f"{', '.join(controllers.available())})")  # fmt: skip
+                            f"{', '.join(controllers.available())})")
     bench.add_argument("--scenarios", default=None,
                        help="comma-separated subset of the suite's scenarios (default: all of them)")
     bench.add_argument("--out", default="results/benchmark",
                        help="output folder (default results/benchmark): each plant's leaderboard "
                             "goes to OUT/<plant>/, replacing an earlier one; one run at a time per "
-                            "folder")  # fmt: skip
+                            "folder")
 
 
 def _add_train_parser(sub: Any) -> None:
@@ -443,7 +443,7 @@ def _add_train_parser(sub: Any) -> None:
     train.add_argument("algo", help="PPO, SAC or TD3")
     train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
     train.add_argument("--timesteps", type=int, default=None,
-                       help="agent steps (default: n_timesteps of agents/hyperparams/ALGO.yml)")  # fmt: skip
+                       help="agent steps (default: n_timesteps of agents/hyperparams/ALGO.yml)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", default=None, help="output folder (default results/rl/ALGO-ENV-sSEED)")
     train.add_argument("--action-repeat", type=int, default=10, help="plant steps per agent step")
@@ -460,7 +460,7 @@ def _add_train_parser(sub: Any) -> None:
     train.add_argument("--overwrite", action="store_true", help="replace the run a folder holds")
     train.add_argument("--seeds", default=None, help="several seeds, e.g. 0-9: one folder each")
     train.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial",
-                       help="with --seeds: run the seeds in parallel")  # fmt: skip
+                       help="with --seeds: run the seeds in parallel")
     train.add_argument("--jobs", type=int, default=None)
     train.add_argument("--address", default=None, help="an existing Ray cluster")
     train.add_argument("--progress", action="store_true", help="SB3's progress bar")
@@ -471,12 +471,12 @@ def _common(p: argparse.ArgumentParser) -> None:
     """The options that compare and evaluate share."""
     p.add_argument("--episodes", type=int, default=1, help="episodes per policy (batched; default 1)")
     p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
-                   help="plant parameter spread of each episode, e.g. 0.2 for ±20%% (default 0)")  # fmt: skip
+                   help="plant parameter spread of each episode, e.g. 0.2 for ±20%% (default 0)")
     p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default 0)")
     p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's)")
     p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s (default 2)")
     p.add_argument("--episode-seconds", type=float, default=None,
-                   help="episode length, s (default: the env's, 10 s)")  # fmt: skip
+                   help="episode length, s (default: the env's, 10 s)")
 
 
 def _add_run_commands(sub: Any) -> None:
@@ -484,16 +484,16 @@ def _add_run_commands(sub: Any) -> None:
     compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures")
     compare.add_argument("--plant", default="all", help="all, pendulum, scorbot (or an env id)")
     compare.add_argument("--variants", default=None,
-                         help=f"comma-separated subset of: {', '.join(controllers.available())}")  # fmt: skip
+                         help=f"comma-separated subset of: {', '.join(controllers.available())}")
     compare.add_argument("--out", default="results",
                          help="output folder (default results; never overwritten: OUT-2, OUT-3 ... instead; "
-                              "one run at a time per folder)")  # fmt: skip
+                              "one run at a time per folder)")
     compare.add_argument("--overwrite", action="store_true",
                          help="write into an existing --out, removing the files of an earlier run that this "
-                              "one does not write (e.g. stale figures)")  # fmt: skip
+                              "one does not write (e.g. stale figures)")
     compare.add_argument("--agents", default="results/rl", help="trained agents to add (folder)")
     compare.add_argument("--no-figures", action="store_true",
-                         help="write the tables and metrics only (default: also the figures)")  # fmt: skip
+                         help="write the tables and metrics only (default: also the figures)")
     _common(compare)
     evaluate = sub.add_parser("evaluate", help="one policy, the same metrics")
     evaluate.add_argument("policy", help="a variant name or a saved controller .npz")
@@ -516,7 +516,7 @@ def _add_run_commands(sub: Any) -> None:
     sweep.add_argument("--out", default="sweeps/sweep")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the complete chunks of OUT/sweep.csv; rerun the missing, partial and "
-                            "failed ones")  # fmt: skip
+                            "failed ones")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -539,7 +539,7 @@ def main(argv: list[str] | None = None) -> int:
         if not _env_ids(args.plant):
             print(f"nsmooth compare: unknown plant {args.plant!r}; available: all, "
                   f"{', '.join(nsmooth_envs.ENV_IDS.values())}, {', '.join(nsmooth_envs.ENV_IDS)}",
-                  file=sys.stderr)  # fmt: skip
+                  file=sys.stderr)
             return 2
         return _compare(args)
     return _evaluate(args)

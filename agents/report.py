@@ -27,7 +27,7 @@ LEADERBOARD_FILES = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "h
 """The files :func:`write_leaderboard` writes into a plant's folder."""
 
 CELL_FIELDS = ("episodes", "violating", "share", "share_lo", "share_hi", "failed", "rms_ss", "max_xi",
-               "peak_u")  # fmt: skip
+               "peak_u")
 """The CSV's columns per scenario, ``<scenario>:<field>``."""
 
 _DEFINITIONS = (
@@ -70,7 +70,7 @@ def _markdown(result: BenchmarkResult, command: str) -> str:
     names = [s.name for s in result.scenarios]
     lines = [f"# Benchmark — {result.env_id} ({result.plant}), suite `{result.suite}`", "",
              _DEFINITIONS, "", "| contender | " + " | ".join(names) + " |",
-             "|---|" + "---|" * len(names)]  # fmt: skip
+             "|---|" + "---|" * len(names)]
     for c in result.contenders:
         lines.append(f"| {c} | " + " | ".join(format_cell(result.cells[c][n]) for n in names) + " |")
     lines += ["", "## Scenarios", "", "| scenario | episodes | seeds | steady after | s | description |",
@@ -82,11 +82,11 @@ def _markdown(result: BenchmarkResult, command: str) -> str:
         lines.append(f"| {s.name} | {s.episodes} | {span} | {s.transient:g} s | {seconds:.1f} "
                      f"| {s.description} |")
     errors = [(c, n, result.cells[c][n]["error"]) for c in result.contenders for n in names
-              if result.cells[c][n]["error"]]  # fmt: skip
+              if result.cells[c][n]["error"]]
     if errors:
         lines += ["", "## Errors", ""] + [f"- {c} on {n}: {e}" for c, n, e in errors]
     lines += ["", f"Produced by `{command or 'nsmooth benchmark'}` in {result.wall_s:.0f} s (column *s*: "
-              "wall time of each scenario, every contender)."]  # fmt: skip
+              "wall time of each scenario, every contender)."]
     return "\n".join(lines) + "\n"
 
 
@@ -109,7 +109,7 @@ def _json(result: BenchmarkResult, command: str) -> dict[str, Any]:
     return {"plant": result.plant, "env_id": result.env_id, "suite": result.suite, "command": command,
             "wall_s": result.wall_s, "scenario_seconds": result.scenario_seconds,
             "definitions": _DEFINITIONS, "contenders": result.contenders,
-            "scenarios": [s.to_dict() for s in result.scenarios], "cells": result.cells}  # fmt: skip
+            "scenarios": [s.to_dict() for s in result.scenarios], "cells": result.cells}
 
 
 def _heatmap(result: BenchmarkResult) -> bytes:
@@ -132,7 +132,7 @@ def _heatmap(result: BenchmarkResult) -> bytes:
                 text += f"\n{cell['failed']} failed"
             dark = not math.isnan(share[i, j]) and (share[i, j] < 0.2 or share[i, j] > 0.8)
             ax.text(j, i, text, ha="center", va="center", fontsize=7.5, color="white" if dark else "black",
-                    fontweight="bold" if cell["failed"] else None)  # fmt: skip
+                    fontweight="bold" if cell["failed"] else None)
     episodes = {s.name: s.episodes for s in result.scenarios}
     ax.set_xticks(range(len(names)), [f"{n}\n({episodes[n]} ep)" for n in names], fontsize=8)
     ax.set_yticks(range(len(rows)), rows, fontsize=8)
@@ -141,7 +141,7 @@ def _heatmap(result: BenchmarkResult) -> bytes:
     bar = fig.colorbar(image, ax=ax, fraction=0.03, pad=0.02)
     bar.set_label("share of episodes leaving the funnel", fontsize=8)
     ax.set_title(f"{result.env_id} ({result.plant}), suite '{result.suite}': violating-episode share",
-                 fontsize=10, pad=12)  # fmt: skip
+                 fontsize=10, pad=12)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -150,7 +150,7 @@ def _heatmap(result: BenchmarkResult) -> bytes:
 
 
 def write_leaderboard(out: str | Path, result: BenchmarkResult, command: str = "",
-                      figure: bool = True) -> list[Path]:  # fmt: skip
+                      figure: bool = True) -> list[Path]:
     """Write :data:`LEADERBOARD_FILES` into ``out`` (created), each atomically; return the paths.
     Call it holding ``FolderLock(out)``."""
     out = ensure_writable_dir(out)

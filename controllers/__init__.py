@@ -12,4 +12,4 @@ from .variants import BASELINES, VARIANTS, available, make, paper_config
 
 __all__ = ["make", "available", "load", "paper_config", "VARIANTS", "BASELINES", "DSC", "DSCConfig",
            "DSCGains", "DSCState", "SIGNALS", "NominalPlant", "StatefulPolicy", "ArrayState", "PD",
-           "PID", "ComputedTorquePD", "ZeroTorque"]  # fmt: skip
+           "PID", "ComputedTorquePD", "ZeroTorque"]

@@ -72,7 +72,7 @@ class NominalPlant:
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "dt": self.dt, "obs_names": list(self.obs_names),
-                "params": flatten(self.params).tolist()}  # fmt: skip
+                "params": flatten(self.params).tolist()}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NominalPlant:
@@ -134,7 +134,7 @@ class StatefulPolicy:
         self.state = None
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:  # fmt: skip
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
         """Torques for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``.
 
         :param observation: raw env observation(s) (not normalised)
@@ -146,7 +146,7 @@ class StatefulPolicy:
         obs = np.asarray(observation, dtype=np.float64)
         if obs.ndim not in (1, 2) or obs.shape[-1] != self._obs_dim:
             raise ValueError(f"{self.name}: observation must be ({self._obs_dim},) or "
-                             f"(n, {self._obs_dim}), got shape {obs.shape}")  # fmt: skip
+                             f"(n, {self._obs_dim}), got shape {obs.shape}")
         single = obs.ndim == 1
         obs = np.ascontiguousarray(obs.reshape(-1, self._obs_dim))
         n = obs.shape[0]
@@ -183,7 +183,7 @@ class StatefulPolicy:
             path = path.with_name(path.name + ".npz")
         state = state if state is not None else self.state
         meta = {"class": type(self).__name__, "name": self.name, "config": self._config_dict(),
-                "plant": self.plant.to_dict()}  # fmt: skip
+                "plant": self.plant.to_dict()}
         arrays = {f"state.{k}": v for k, v in state.arrays().items()} if state is not None else {}
         np.savez(path, meta=np.array(json.dumps(meta, default=_json_default)), **arrays)
         return path

@@ -42,7 +42,7 @@ class _Classical(StatefulPolicy):
         super().__init__(plant, name or type(self).__name__)
         missing = [g for g in self._gains if gains.get(g) is None]
         defaults = (per_plant(self._default_gains, plant.name, f"default gains of {type(self).__name__}")
-                    if missing else {})  # fmt: skip
+                    if missing else {})
         unknown = set(gains) - set(self._gains)
         if unknown:
             raise TypeError(f"{self.name}: unknown gain(s) {sorted(unknown)}; known: {list(self._gains)}")
@@ -54,7 +54,7 @@ class _Classical(StatefulPolicy):
             setattr(self, g, arr)
         names = plant.obs_names
         self._cols = {f: [names.index(f"{f}_{i}") for i in range(2)]
-                      for f in ("q", "qdot", "yd_ddot", "e", "e_dot")}  # fmt: skip
+                      for f in ("q", "qdot", "yd_ddot", "e", "e_dot")}
 
     def initial_state(self, n: int) -> ArrayState:
         return _EmptyState(n)
@@ -107,7 +107,7 @@ class PID(_Classical):
 
     _gains = ("kp", "ki", "kd")
     _default_gains = {"pendulum": {"kp": 400.0, "ki": 400.0, "kd": 40.0},
-                      "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0}}  # fmt: skip
+                      "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0}}
 
     def initial_state(self, n: int) -> ArrayState:
         return _IntegralState(n)

@@ -41,7 +41,7 @@ def paper_config(name: str, plant: str) -> DSCConfig:
     (:data:`~controllers.dsc.PAPER_GAINS`; a plant without paper gains is refused by name)."""
     lyapunov, approximator, friction, deadzone = VARIANTS[name]
     return DSCConfig(lyapunov=lyapunov, approximator=approximator, friction_compensation=friction,
-                     deadzone_compensation=deadzone, gains=paper_gains(plant, lyapunov))  # fmt: skip
+                     deadzone_compensation=deadzone, gains=paper_gains(plant, lyapunov))
 
 
 def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
@@ -62,7 +62,7 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     unknown = set(overrides) - _CONFIG_FIELDS - _GAIN_FIELDS
     if unknown:
         raise TypeError(f"unknown override(s) {sorted(unknown)} for {name}; config fields: "
-                        f"{sorted(_CONFIG_FIELDS)}; gain fields: {sorted(_GAIN_FIELDS)}")  # fmt: skip
+                        f"{sorted(_CONFIG_FIELDS)}; gain fields: {sorted(_GAIN_FIELDS)}")
     gain_overrides = {k: v for k, v in overrides.items() if k in _GAIN_FIELDS}
     config_overrides = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
     gains = config_overrides.pop("gains", config.gains)

@@ -36,7 +36,7 @@ from .plants import PLANTS, get_plant
 
 __all__ = ["Scenario", "SUITES", "get_suite", "initial_q0", "ENV_KWARGS", "RESET_OPTIONS",
            "TUNING_SEEDS_END", "BENCHMARK_SEED_START", "SEED_BLOCK", "NOISE_STD",
-           "ENCODER_14BIT", "QUICK_EPISODES", "QUICK_SECONDS", "QUICK_TRANSIENT"]  # fmt: skip
+           "ENCODER_14BIT", "QUICK_EPISODES", "QUICK_SECONDS", "QUICK_TRANSIENT"]
 
 TUNING_SEEDS_END = 1000
 """Seeds ``0 … 999`` are for tuning and training; no benchmark scenario uses them."""
@@ -47,7 +47,7 @@ SEED_BLOCK = 1000
 """Seeds per scenario block (a scenario has at most this many episodes)."""
 
 ENV_KWARGS = tuple(p for p in inspect.signature(TrackingCore.__init__).parameters
-                   if p not in ("self", "plant", "num_envs", "max_episode_steps"))  # fmt: skip
+                   if p not in ("self", "plant", "num_envs", "max_episode_steps"))
 """The env kwargs a scenario may set (those of :class:`~nsmooth_envs.env.TrackingEnv`)."""
 RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
 """The reset options a scenario may set (``q0`` only without ``initial_error``)."""
@@ -154,7 +154,7 @@ class Scenario:
         before any benchmark work."""
         if plant not in self.plants:
             raise ValueError(f"scenario {self.name!r} does not apply to {plant}; it applies to "
-                             f"{', '.join(self.plants)}")  # fmt: skip
+                             f"{', '.join(self.plants)}")
         core = make_core(plant, self.episodes, **self.env_kwargs)
         obs, info = core.new_buffers()
         core.seed(list(self.episode_seeds))
@@ -178,7 +178,7 @@ class Scenario:
                 "env_kwargs": {k: plain(v) for k, v in self.env_kwargs.items()},
                 "reset_options": {k: plain(v) for k, v in self.reset_options.items()},
                 "initial_error": self.initial_error, "plants": list(self.plants),
-                "transient": self.transient}  # fmt: skip
+                "transient": self.transient}
 
     def __reduce__(self) -> tuple[Any, tuple]:  # the mapping proxies do not pickle
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -253,7 +253,7 @@ def _quick(s: Scenario) -> Scenario:
     return dataclasses.replace(s, episodes=episodes, transient=QUICK_TRANSIENT,
                                description=f"{s.description} (quick: {episodes} × {QUICK_SECONDS:g} s, "
                                            f"steady after {QUICK_TRANSIENT:g} s)",
-                               env_kwargs={**s.env_kwargs, "episode_seconds": QUICK_SECONDS})  # fmt: skip
+                               env_kwargs={**s.env_kwargs, "episode_seconds": QUICK_SECONDS})
 
 
 SUITES: Mapping[str, tuple[Scenario, ...]] = MappingProxyType({

@@ -33,12 +33,12 @@ def _tiny_suite() -> list[Scenario]:
     return [Scenario("nominal", "paper scenario, short", 2, seed_base=50_000, env_kwargs=short,
                      transient=0.2),
             Scenario("spread", "±20 %, e(0) drawn", 2, seed_base=51_000, transient=0.2, initial_error=0.5,
-                     env_kwargs={**short, "param_spread": 0.2})]  # fmt: skip
+                     env_kwargs={**short, "param_spread": 0.2})]
 
 
 @pytest.mark.parametrize("k, n, expected", [(0, 10, (0.0, 0.2775)), (5, 10, (0.2366, 0.7634)),
                                             (10, 10, (0.7225, 1.0)), (1, 1, (0.2065, 1.0)),
-                                            (3, 200, (0.0051, 0.0432))])  # fmt: skip
+                                            (3, 200, (0.0051, 0.0432))])
 def test_wilson_interval_known_values(k, n, expected):
     assert wilson_interval(k, n) == pytest.approx(expected, abs=5e-5)
 
@@ -54,20 +54,20 @@ def _metrics(failed, violation_steps, rms, xi):
     return {"failed": np.array(failed), "violation_steps": np.array(violation_steps),
             "rms_e_ss": np.array(rms, dtype=float).reshape(n, 2),
             "max_xi": np.array(xi, dtype=float).reshape(n, 2),
-            "peak_u": np.ones((n, 2))}  # fmt: skip
+            "peak_u": np.ones((n, 2))}
 
 
 def test_a_failed_episode_is_failed_and_violating_and_never_good():
     # episode 1 failed at once (a controller that raised: nothing measured), episode 2 failed
     # after looking fine (tiny error, xi 0.1); episode 0 is a good episode
     m = _metrics([False, True, True], [0, 0, 0], [[1e-3] * 2, [np.nan] * 2, [1e-6] * 2],
-                 [[0.5] * 2, [np.nan] * 2, [0.1] * 2])  # fmt: skip
+                 [[0.5] * 2, [np.nan] * 2, [0.1] * 2])
     cell = summarise(Rollout(m, errors={1: "RuntimeError: boom"}))
     assert cell["failed"] == 2 and cell["violating"] == 2 and cell["share"] == pytest.approx(2 / 3)
     assert cell["rms_ss"] == math.inf  # median of (1e-3, inf, inf): never better than the good one
     assert cell["max_xi"] == math.inf and "boom" in cell["error"]
     one = summarise(Rollout(_metrics([False, False, True], [0, 0, 0], [[1e-3] * 2, [2e-3] * 2, [1e-9] * 2],
-                                     [[0.5] * 2, [0.6] * 2, [0.1] * 2])))  # fmt: skip
+                                     [[0.5] * 2, [0.6] * 2, [0.1] * 2])))
     assert one["rms_ss"] == pytest.approx(2e-3) and one["max_xi"] == 1.0 and one["violating"] == 1
 
 
@@ -117,7 +117,7 @@ def test_full_suite_seeds_are_held_out_and_disjoint():
     assert min(seeds) >= BENCHMARK_SEED_START > TUNING_SEEDS_END
     names = {s.name for s in full}
     assert {"paper", "robust", "spread30", "multisine", "smooth_random", "long", "encoder14", "noise3e-4",
-            "latency1", "dt2ms"} <= names  # fmt: skip
+            "latency1", "dt2ms"} <= names
     assert {s.name for s in SUITES["quick"]} <= names
     robust = next(s for s in full if s.name == "robust")
     assert robust.episodes == 200 and robust.env_kwargs["param_spread"] == 0.2
@@ -127,7 +127,7 @@ def test_full_suite_seeds_are_held_out_and_disjoint():
 def test_robust_initial_errors_are_inside_the_funnel(plant):
     robust = next(s for s in get_suite("full") if s.name == "robust")
     venv = gym.make_vec(benchmark.env_id_of(plant), robust.episodes, vectorization_mode="vector_entry_point",
-                        **robust.env_kwargs)  # fmt: skip
+                        **robust.env_kwargs)
     _, info = venv.reset(seed=list(robust.episode_seeds), options=robust.options(plant))
     psi0 = np.asarray(venv.unwrapped.funnel.psi0)
     e0 = info["tracking_error"]

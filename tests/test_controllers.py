@@ -28,7 +28,7 @@ QLF = ("QLF-CMAC-WO", "QLF-CESN-WO", "QLF-CESN-WF", "QLF-CESN-WDF")
 
 
 def run(env_id: str, name: str, n: int = 1, seconds: float | None = None, seed: int = 0,
-        options: dict | None = None, env_kwargs: dict | None = None, **overrides) -> dict:  # fmt: skip
+        options: dict | None = None, env_kwargs: dict | None = None, **overrides) -> dict:
     """Closed loop of ``n`` envs; per-env violation steps, first exit, failures, error traces."""
     env = gym.make_vec(env_id, n, **(env_kwargs or {}))
     ctrl = controllers.make(name, env, **overrides)
@@ -175,7 +175,7 @@ def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
                 F1 = xi / ((1 - xi**2) ** 2 * eta)
                 r1 = xi / (xi + gains.kappa1[i])
                 alpha1 = (-gains.c1[i] * xi * eta - Y[i, 0] - rho[i, 0] * np.sign(e) * r1
-                          + xi * eta_dot + yd_dot)  # fmt: skip
+                          + xi * eta_dot + yd_dot)
                 drive1 = abs(F1) * r1
             else:
                 F1 = e
@@ -186,7 +186,7 @@ def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
             z2_dot = (alpha1 - z2[i]) / gains.Ts
             S2 = x2p - z2[i]
             ud = J[i] * (-gains.c2[i] * S2 - Y[i, 1] - rho[i, 1] * S2 / (abs(S2) + gains.kappa2[i])
-                         - F1 + z2_dot)  # fmt: skip
+                         - F1 + z2_dot)
             u[i] = np.clip(ud, -plant.torque_limit, plant.torque_limit)
             z2_next = alpha1 + (z2[i] - alpha1) * math.exp(-h / gains.Ts)
             if abs(ud) >= plant.torque_limit or (cfg.lyapunov == "BLF" and e / eta >= cfg.xi_max):
@@ -221,7 +221,7 @@ def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
     reservoirs = None if "CMAC" in name else [
         EchoStateReservoir(cfg.n_blocks, cfg.reservoir_size, cfg.leak, cfg.wd_scale,
                            seed=[cfg.reservoir_seed, i, s])
-        for i in range(2) for s in range(2)]  # fmt: skip
+        for i in range(2) for s in range(2)]
     expected = _reference_law(observations, env.unwrapped.obs_names, ctrl.config, ctrl.plant, reservoirs)
     np.testing.assert_allclose(np.array(actions), expected, rtol=1e-9, atol=1e-9)
 
@@ -259,7 +259,7 @@ def test_blf_step_one_evaluates_the_barrier_below_its_pole():
     inside = blf_step_one(Sample(0.0, 0.0, 0.0, 0.05, eta, 0.0), 0.0, 0.0, k, True)
     assert inside.xi == 0.5 and inside.f1 == pytest.approx(0.5 / ((1 - 0.25) ** 2 * eta))
     at_clamp, past = (blf_step_one(Sample(0.0, 0.0, 0.0, xi * eta, eta, 0.0), 0.0, 0.0, k, True)
-                      for xi in (k.xi_max, 3.0))  # fmt: skip
+                      for xi in (k.xi_max, 3.0))
     assert past.xi == pytest.approx(3.0) and math.isfinite(past.f1)
     assert (past.f1, past.alpha1) == pytest.approx((at_clamp.f1, at_clamp.alpha1))
 
@@ -318,7 +318,7 @@ def test_cesn_and_cmac_learn_a_static_map_with_the_adaptive_law():
             rbf_features(x, 1, fields.centres, fields.widths, theta)
             if cesn:
                 reservoir_step(state, theta, y, w_res.w_in_t, w_res.w_d_t, w_res.w_fb, w_res.bias, res.leak,
-                               scratch)  # fmt: skip
+                               scratch)
             chi = state.copy() if cesn else theta.copy()
             y = readout(w, chi)
             err = np.sin(2 * x[0]) - y
@@ -343,7 +343,7 @@ def test_available_lists_the_seven_variants_and_the_baselines():
 
 @pytest.mark.parametrize("overrides", [{"Ts": 0.0}, {"Ts": -0.01}, {"c1": (-1.0, 5.0)},
                                        {"kappa2": 0.0}, {"gamma2": -1.0}, {"xi_max": 1.0},
-                                       {"rho1_max": 0.0}, {"c2": float("nan")}])  # fmt: skip
+                                       {"rho1_max": 0.0}, {"c2": float("nan")}])
 def test_gains_that_break_an_assumption_are_rejected(overrides):
     with pytest.raises(ValueError):
         controllers.make("BLF-CESN-WO", gym.make("BLFPendulum-v0"), **overrides)

@@ -22,7 +22,7 @@ def _trace(e, xi=None, violation=None, u=None):
     steps = len(e)
     return {"e": e, "xi": np.zeros((steps, 2)) if xi is None else np.asarray(xi, float),
             "violation": np.zeros((steps, 2), bool) if violation is None else np.asarray(violation),
-            "u": np.zeros((steps, 2)) if u is None else np.asarray(u, float)}  # fmt: skip
+            "u": np.zeros((steps, 2)) if u is None else np.asarray(u, float)}
 
 
 def test_rms_whole_run_and_steady_state():
@@ -62,7 +62,7 @@ def test_control_rms_total_variation_and_peak():
 
 
 @pytest.mark.parametrize("reason, failed", [("joint_limit", True), ("nonfinite_state", True),
-                                            ("funnel_violation", False), ("", False)])  # fmt: skip
+                                            ("funnel_violation", False), ("", False)])
 def test_failure_is_a_physical_termination(reason, failed):
     m = episode_metrics(_trace(np.zeros((3, 2))), dt=0.1, termination_reason=reason)
     assert m["failed"] == failed and m["termination_reason"] == reason

@@ -6,4 +6,4 @@ from .cmac import ReceptiveFields, adapt_weights, rbf_features, readout
 from .esn import EchoStateReservoir, ReservoirWeights, reservoir_step
 
 __all__ = ["ReceptiveFields", "rbf_features", "readout", "adapt_weights", "EchoStateReservoir",
-           "ReservoirWeights", "reservoir_step"]  # fmt: skip
+           "ReservoirWeights", "reservoir_step"]

@@ -68,4 +68,4 @@ from .kernel import FAULTS, SIGNALS
 from .policy import DSC, DSCState
 
 __all__ = ["DSC", "DSCConfig", "DSCGains", "DSCState", "SIGNALS", "FAULTS", "PENDULUM_GAINS", "SCORBOT_GAINS",
-           "SCORBOT_QLF_GAINS", "PAPER_GAINS", "INPUT_RANGES", "paper_gains"]  # fmt: skip
+           "SCORBOT_QLF_GAINS", "PAPER_GAINS", "INPUT_RANGES", "paper_gains"]

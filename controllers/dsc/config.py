@@ -24,7 +24,7 @@ from ..base import NominalPlant
 
 __all__ = ["DSCGains", "DSCConfig", "PENDULUM_GAINS", "SCORBOT_GAINS", "SCORBOT_QLF_GAINS", "PAPER_GAINS",
            "INPUT_RANGES", "paper_gains", "input_ranges", "JointConstants", "Switches", "SWITCHES",
-           "joint_constants", "switches"]  # fmt: skip
+           "joint_constants", "switches"]
 
 _PAIR = tuple[float, float]
 
@@ -85,7 +85,7 @@ PENDULUM_GAINS = DSCGains()
 """The paper's pendulum gains (SPEC §5: c·1 = 5, c·2 = 10, Γ·2 = 1, κ·2 = 0.1, Ts = 0.01 s; [A10])."""
 
 SCORBOT_GAINS = DSCGains(c1=(1.0, 0.5), c2=(0.1, 0.1), gamma2=(0.2, 0.1), kappa2=(0.001, 0.001),
-                         Ts=0.002)  # fmt: skip
+                         Ts=0.002)
 """The paper's Scorbot gains (SPEC §5; Ts = "2" read as 2 ms [A9]; the rest [A10])."""
 
 SCORBOT_QLF_GAINS = replace(SCORBOT_GAINS, c1=(100.0, 50.0), c2=(5.0, 5.0))
@@ -260,7 +260,7 @@ def joint_constants(config: DSCConfig, plant: NominalPlant) -> np.ndarray:
             friction_leak=config.friction_leak, friction_eps=config.friction_eps,
             stribeck_velocity=fr.vs[i], dr=dz.dr[i], dl=dz.dl[i], mr=dz.mr[i], ml=dz.ml[i],
             deadzone_eps=config.deadzone_eps, xi_max=config.xi_max, prediction=config.prediction,
-            leak=config.leak, theta0=theta0)))  # fmt: skip
+            leak=config.leak, theta0=theta0)))
     return np.stack(rows)
 
 
@@ -298,5 +298,5 @@ def switches(config: DSCConfig) -> np.ndarray:
     on = Switches(qlf=config.lyapunov == "QLF", cmac=config.approximator == "CMAC",
                   friction=config.friction_compensation, deadzone=config.deadzone_compensation,
                   robust_sign=config.robust_sign, safe_mode=config.safe_mode,
-                  freeze=config.freeze_adaptation, hold=config.gravity_compensation)  # fmt: skip
+                  freeze=config.freeze_adaptation, hold=config.gravity_compensation)
     return np.array([getattr(on, name) for name in SWITCHES], dtype=np.int64)

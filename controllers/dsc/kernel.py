@@ -64,7 +64,7 @@ from .law import (
 )
 
 __all__ = ["SIGNALS", "FAULTS", "STATE", "THREAD_COPY_ROWS", "dsc_rows", "dsc_threads", "load_row",
-           "store_row"]  # fmt: skip
+           "store_row"]
 
 
 SIGNALS = ("xi", "S2", "alpha1", "z2_dot", "u_desired", "u", "rho1", "rho2", "W1_norm", "W2_norm")
@@ -114,7 +114,7 @@ def _row_buffers(state, signals):
     ``signals``: the buffers the law works on."""
     return (np.empty(state[0].shape[1:]), np.empty(state[1].shape[1:]), np.empty(state[2].shape[1:]),
             np.empty(state[3].shape[1:]), np.empty(state[4].shape[1:]), np.empty(state[5].shape[1:]),
-            np.empty(state[6].shape[1:]), np.empty(signals.shape[1:]))  # fmt: skip
+            np.empty(state[6].shape[1:]), np.empty(signals.shape[1:]))
 
 
 @jit_inline
@@ -248,7 +248,7 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
         hold = (0.0, 0.0)
         if on.hold:  # gravity compensation, at the predicted angles
             hold = plant_holding(plant_id, held_angle(load_observation(ob, 0), ks[0], h),
-                                 held_angle(load_observation(ob, 1), ks[1], h), p_nom)  # fmt: skip
+                                 held_angle(load_observation(ob, 1), ks[1], h), p_nom)
         for i in range(2):
             k, o = ks[i], load_observation(ob, i)
             s = predicted_sample(o, v_prev[i], first, k, h)
@@ -260,7 +260,7 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
                     y[i, n] = readout(w[i, n], feats[n])
                 else:
                     reservoir_step(x[i, n], feats[n], y[i, n], w_in_t[i, n], w_d_t[i, n], w_fb[i, n],
-                                   bias[i, n], k.leak, scratch)  # fmt: skip
+                                   bias[i, n], k.leak, scratch)
                     y[i, n] = readout(w[i, n], x[i, n])
             if on.qlf:
                 one = qlf_step_one(s, y[i, 0], rho[i, 0], k)
@@ -276,7 +276,7 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
                 chi2 = feats[1] if on.cmac else x[i, 1]
                 adapt_readouts(w[i, 0], w[i, 1], chi1, chi2, one.f1, two.s2, k, h)
                 rho[i, 0], rho[i, 1] = adapt_robust_gains(rho[i, 0], rho[i, 1], one.rho_drive, two.s2,
-                                                          two.r2, k, h)  # fmt: skip
+                                                          two.r2, k, h)
             z2[i] = filter_update(one.alpha1, z2[i], k, h)
             _write_signals(sig[i], one, two, z2_dot, u[b, i], rho[i], w[i])
         started[b] = 1.0
@@ -302,5 +302,5 @@ def dsc_threads(edges, obs, reset, law, nets, state, out):
     for t in prange(edges.shape[0] - 1):
         result[t] = dsc_rows(edges[t], edges[t + 1], obs, reset, (cols, h, g, flags, plant_id, p_nom),
                              (w_in_t, w_d_t, w_fb, bias, centres, widths),
-                             (w, x, y, rho, z2, v_prev, theta, started), (u, signals, fault))  # fmt: skip
+                             (w, x, y, rho, z2, v_prev, theta, started), (u, signals, fault))
     return result

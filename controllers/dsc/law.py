@@ -32,7 +32,7 @@ from .config import SWITCHES, JointConstants
 __all__ = ["Constants", "On", "JointObservation", "OBSERVED", "Sample", "StepOne", "StepTwo",
            "load_constants", "load_switches", "load_observation", "predicted_sample", "held_angle",
            "blf_step_one", "qlf_step_one", "filter_rate", "filter_update", "step_two",
-           "commanded_torque", "adaptation_frozen", "adapt_readouts", "adapt_robust_gains"]  # fmt: skip
+           "commanded_torque", "adaptation_frozen", "adapt_readouts", "adapt_robust_gains"]
 
 Constants = namedtuple("Constants", [f.name for f in fields(JointConstants)])
 Constants.__doc__ = ":class:`~controllers.dsc.config.JointConstants` of one joint as named floats."
@@ -106,7 +106,7 @@ def load_constants(g, i):
         stribeck_velocity=g[i, at.stribeck_velocity], dr=g[i, at.dr], dl=g[i, at.dl], mr=g[i, at.mr],
         ml=g[i, at.ml], deadzone_eps=g[i, at.deadzone_eps], xi_max=g[i, at.xi_max],
         prediction=g[i, at.prediction], leak=g[i, at.leak],
-        theta0=(g[i, at.theta0], g[i, at.theta0 + 1], g[i, at.theta0 + 2]))  # fmt: skip
+        theta0=(g[i, at.theta0], g[i, at.theta0 + 1], g[i, at.theta0 + 2]))
 
 
 @jit_inline
@@ -116,7 +116,7 @@ def load_switches(flags):
     return On(qlf=flags[at.qlf] == 1, cmac=flags[at.cmac] == 1, friction=flags[at.friction] == 1,
               deadzone=flags[at.deadzone] == 1, robust_sign=flags[at.robust_sign] == 1,
               safe_mode=flags[at.safe_mode] == 1, freeze=flags[at.freeze] == 1,
-              hold=flags[at.hold] == 1)  # fmt: skip
+              hold=flags[at.hold] == 1)
 
 
 @jit_inline
@@ -125,7 +125,7 @@ def load_observation(ob, i):
     at = _OBSERVED
     return JointObservation(q=ob[i, at.q], qdot=ob[i, at.qdot], yd=ob[i, at.yd], yd_dot=ob[i, at.yd_dot],
                             yd_ddot=ob[i, at.yd_ddot], upper=ob[i, at.upper], lower=ob[i, at.lower],
-                            upper_dot=ob[i, at.upper_dot], lower_dot=ob[i, at.lower_dot])  # fmt: skip
+                            upper_dot=ob[i, at.upper_dot], lower_dot=ob[i, at.lower_dot])
 
 
 @jit_inline

@@ -81,14 +81,14 @@ class DSC(StatefulPolicy):
         for i in range(2):
             for s in range(2):
                 wts = EchoStateReservoir(nc, n_res, config.leak, config.wd_scale,
-                                         seed=[config.reservoir_seed, i, s]).weights  # fmt: skip
+                                         seed=[config.reservoir_seed, i, s]).weights
                 self.w_in_t[i, s], self.w_d_t[i, s], self.w_fb[i, s], self.bias[i, s] = (
                     wts.w_in_t, wts.w_d_t, wts.w_fb, wts.bias)
         self._n_weights = nc if config.approximator == "CMAC" else n_res
         cols = np.array([[plant.obs_names.index(f"{f}_{i}") for f in OBSERVED] for i in range(2)],
-                        dtype=np.int64)  # fmt: skip
+                        dtype=np.int64)
         self._law = (cols, plant.dt, joint_constants(config, plant), switches(config),
-                     compiled_plant(plant.name).plant_id, flatten(plant.params))  # fmt: skip
+                     compiled_plant(plant.name).plant_id, flatten(plant.params))
         self._nets = (self.w_in_t, self.w_d_t, self.w_fb, self.bias, self.centres, self.widths)
 
     # -- StatefulPolicy hooks --
@@ -101,7 +101,7 @@ class DSC(StatefulPolicy):
         u = np.empty((n, 2))
         run_rows(dsc_rows, n, obs, reset, self._law, self._nets, _state_arrays(state),
                  (u, state.signals, state.fault),
-                 threaded=dsc_threads)  # fmt: skip
+                 threaded=dsc_threads)
         if state.fault.any():
             observed = np.flatnonzero(state.fault == FAULTS.index("observation"))
             if observed.size:
