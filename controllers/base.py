@@ -36,16 +36,25 @@ class NominalPlant:
     :param dt: control period, s (the env's)
     :param obs_names: the env's observation field names
     :param params: nominal plant parameters (the env's ``nominal_params``)
+    :param action_delay: the actuation latency, whole control periods (the env's; a real drive's
+        latency is known from its data sheet)
+    :param encoder_resolution: rad per count (0: q and q̇ measured directly)
     """
 
     name: str
     dt: float
     obs_names: tuple[str, ...]
     params: Any
+    action_delay: int = 0
+    encoder_resolution: float = 0.0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {self.dt}")
+        if int(self.action_delay) != self.action_delay or self.action_delay < 0:
+            raise ValueError(f"action_delay must be a whole number >= 0, got {self.action_delay}")
+        if not (np.isfinite(self.encoder_resolution) and self.encoder_resolution >= 0):
+            raise ValueError(f"encoder_resolution must be >= 0, got {self.encoder_resolution}")
 
     @classmethod
     def from_env(cls, env: Any) -> NominalPlant:
@@ -57,7 +66,8 @@ class NominalPlant:
             inner = env.envs[0].unwrapped
         if not hasattr(inner, "obs_names"):
             raise TypeError(f"{type(env).__name__} is not an nsmooth env (no unwrapped.obs_names)")
-        return cls(inner.plant_name, float(inner.dt), tuple(inner.obs_names), inner.nominal_params)
+        return cls(inner.plant_name, float(inner.dt), tuple(inner.obs_names), inner.nominal_params,
+                   int(getattr(inner, "action_delay", 0)), float(getattr(inner, "encoder_resolution", 0.0)))
 
     @property
     def torque_limit(self) -> float:
@@ -72,12 +82,14 @@ class NominalPlant:
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "dt": self.dt, "obs_names": list(self.obs_names),
-                "params": flatten(self.params).tolist()}
+                "params": flatten(self.params).tolist(), "action_delay": self.action_delay,
+                "encoder_resolution": self.encoder_resolution}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NominalPlant:
         params = unflatten(get_plant(d["name"]).params_cls, np.asarray(d["params"], float))
-        return cls(d["name"], float(d["dt"]), tuple(d["obs_names"]), params)
+        return cls(d["name"], float(d["dt"]), tuple(d["obs_names"]), params, int(d.get("action_delay", 0)),
+                   float(d.get("encoder_resolution", 0.0)))  # (files saved before these fields: 0)
 
 
 class ArrayState:

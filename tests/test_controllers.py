@@ -22,6 +22,7 @@ from controllers.approximators import (
     readout,
     reservoir_step,
 )
+from nsmooth_envs.evaluation import rollout
 
 BLF = ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF")
 QLF = ("QLF-CMAC-WO", "QLF-CESN-WO", "QLF-CESN-WF", "QLF-CESN-WDF")
@@ -547,3 +548,19 @@ def test_friction_estimates_start_from_the_nominal_model_and_restart_with_the_ep
     assert not np.allclose(state.theta[0], nominal, rtol=1e-2)  # it adapted
     _, state = ctrl.predict(obs, state, episode_start=np.array([True]))
     np.testing.assert_allclose(state.theta[0], nominal, rtol=1e-2)
+
+
+@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+@pytest.mark.parametrize("name", ["BLF-CESN-WO", "BLF-CESN-WDF"])
+def test_blf_compensates_a_known_actuation_delay_and_holds_the_funnel(env_id, name):
+    """SPEC [A16]: the controller knows the delay (NominalPlant.from_env) and looks ahead over it."""
+    env = gym.make(env_id, action_delay=1)
+    ctrl = controllers.make(name, env)
+    assert ctrl.plant.action_delay == 1
+    assert rollout(ctrl, env, seed=0).metrics["violation_steps"][0] == 0
+
+
+def test_without_delay_compensation_the_pendulum_leaves_the_funnel():
+    env = gym.make("BLFPendulum-v0", action_delay=1)
+    metrics = rollout(controllers.make("BLF-CESN-WO", env, compensate_delay=False), env, seed=0).metrics
+    assert metrics["violation_steps"][0] > 1000 and metrics["max_xi"][0].max() > 100

@@ -119,6 +119,8 @@ class DSCConfig:
     :param friction_compensation: adaptive static friction model (*-WF, *-WDF) [A14]
     :param deadzone_compensation: smooth deadzone inverse with the nominal deadzone (*-WDF)
     :param gains: :class:`DSCGains` (default: the paper's for the plant)
+    :param compensate_delay: look ahead also over the plant's known actuation delay
+        (``NominalPlant.action_delay`` whole periods more than ``prediction``) [A16]
     :param prediction: fraction of a sample the law looks ahead (0.5: half-sample prediction,
         0: plain zero-order-hold sampling) [A11]
     :param xi_max: clamp of ξ inside the BLF formulas [A8]
@@ -153,6 +155,7 @@ class DSCConfig:
     deadzone_compensation: bool = False
     gains: DSCGains = field(default_factory=DSCGains)
     prediction: float = 0.5
+    compensate_delay: bool = True
     xi_max: float = 0.999
     robust_sign: bool = True
     rho1_max: float = 1.0
@@ -259,7 +262,8 @@ def joint_constants(config: DSCConfig, plant: NominalPlant) -> np.ndarray:
             inertia=plant.inertia[i], torque_limit=plant.torque_limit, friction_gain=config.friction_gain,
             friction_leak=config.friction_leak, friction_eps=config.friction_eps,
             stribeck_velocity=fr.vs[i], dr=dz.dr[i], dl=dz.dl[i], mr=dz.mr[i], ml=dz.ml[i],
-            deadzone_eps=config.deadzone_eps, xi_max=config.xi_max, prediction=config.prediction,
+            deadzone_eps=config.deadzone_eps, xi_max=config.xi_max,
+            prediction=config.prediction + (plant.action_delay if config.compensate_delay else 0),
             leak=config.leak, theta0=theta0)))
     return np.stack(rows)
 
