@@ -22,7 +22,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from .compiled import run_rows, splits
+from .compiled import PARALLEL_MIN_BATCH, run_rows, splits
 from .funnel import FunnelParams, bounds, branch_from_error, xi
 from .kernel import LAYOUT, observe_rows, step_rows, step_threads
 from .params import flatten, layout, randomization_mask
@@ -63,10 +63,10 @@ def step_outcome(core: TrackingCore, block: np.ndarray, held: np.ndarray | None 
     :param k: one env's index: Python scalars for that env (numpy on one-element arrays costs
         microseconds, a third of a single env's step); ``None``: arrays ``(n,)`` of every env
     """
-    if k is not None:  # one env's column, as Python scalars
-        status, reward = int(block[_STATUS, k]), float(block[_REWARD, k])
-        reward = reward if held is None else reward / int(held[k])
-        return reward, status != _OK, int(core.steps[k]) >= core.n_steps, status
+    if k is not None:  # one env's column, as Python scalars (ndarray.item: no NumPy scalar made)
+        status, reward = int(block.item(_STATUS, k)), block.item(_REWARD, k)
+        reward = reward if held is None else reward / held.item(k)
+        return reward, status != _OK, core.steps.item(k) >= core.n_steps, status
     status, reward = block[_STATUS].astype(np.int64), block[_REWARD]
     if held is not None:
         reward = reward / held
@@ -382,14 +382,16 @@ class TrackingCore:
         :return: the number of control periods each row took, ``(n,)`` (a buffer of the core's,
             overwritten by the next call)
         """
-        u = as_actions(action, self.action_shape).reshape(self.n, 2)
-        if int(repeat) != repeat or repeat < 1:
+        u = as_actions(action, self.action_shape)
+        if u.ndim != 1:
+            u = u.reshape(-1)  # the kernel reads env b's torques at u[2 b], u[2 b + 1]
+        if repeat != 1 and (int(repeat) != repeat or repeat < 1):
             raise ValueError(f"repeat must be a positive integer, got {repeat!r}")
         return self._advance(u, self._all if active is None else active, obs, info, int(repeat))
 
     def _advance(self, u: np.ndarray, active: np.ndarray, obs: np.ndarray, info: np.ndarray,
                  repeat: int) -> np.ndarray:
-        """:meth:`step` on checked torques ``(n, 2)``."""
+        """:meth:`step` on checked torques, flat ``(2 n,)``."""
         held = self._held
         if self._noisy and repeat > 1:  # the noise buffer is refilled between periods
             reward, cost = np.zeros(self.n), np.zeros(self.n)
@@ -411,19 +413,19 @@ class TrackingCore:
                 self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
             self.noise_pos[refill] = 0
         args = (*self._kernel_args, u, active, self._uniform_p, repeat, held, obs, info)
-        if not splits(self.n):  # one kernel call, which checks every action first
+        if self.n < PARALLEL_MIN_BATCH or not splits(self.n):  # one kernel call, which checks every action
             bad = step_rows(0, self.n, *args)
         else:  # threads split the batch: check every action before any row moves (a finite
             # sum has no NaN or inf in it: the full check only runs when the sum is not finite)
             bad_rows = []
             finite = np.isfinite(u)  # (not u.sum(): inf + -inf warns)
             if not finite.all():
-                bad_rows = np.flatnonzero(active & ~finite.all(axis=1))
+                bad_rows = np.flatnonzero(active & ~finite.reshape(-1, 2).all(axis=1))
             bad = int(bad_rows[0]) if len(bad_rows) else max(run_rows(step_rows, self.n, *args,
                                                                   threaded=step_threads))
         if bad >= 0:
             where = f" of env {bad}" if self.n > 1 else ""
             raise ValueError(
-                f"action{where} must be finite, got {u[bad].tolist()}; the state is unchanged"
+                f"action{where} must be finite, got {u[2 * bad:2 * bad + 2].tolist()}; the state is unchanged"
             )
         return held

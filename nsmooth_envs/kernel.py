@@ -209,7 +209,7 @@ def _actuate(actuator, lanes, command, torque):
 def _first_bad_action(lo, hi, u, active, held):
     """The first active row in ``[lo, hi)`` with a non-finite action, or -1; zeroes ``held``."""
     for b in range(lo, hi):
-        if active[b] and not (math.isfinite(u[b, 0]) and math.isfinite(u[b, 1])):
+        if active[b] and not (math.isfinite(u[2 * b]) and math.isfinite(u[2 * b + 1])):
             return b
         held[b] = 0
     return -1
@@ -220,7 +220,8 @@ def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, sensor, terminate
               ref, fun, branch, noise_buf, noise_pos, actuator, seen, u, active, uniform, repeat, held, obs,
               info):
     """``repeat`` control periods under the same action for the active rows in ``[lo, hi)``;
-    returns the first row with a non-finite action (then nothing is modified), or -1.
+    returns the first row with a non-finite action (then nothing is modified), or -1. ``u``:
+    the torques flat, env ``b``'s at ``u[2 b]``, ``u[2 b + 1]`` (a single env's action as it is).
 
     Flat parameters: numba's dispatcher types a tuple argument in Python, 0.3–0.6 µs a call more
     than the same items passed one by one (5 % of a single env's step). They are grouped into
@@ -276,7 +277,7 @@ def _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info):
         for j in range(m):
             u_max = params[layout[_TORQUE_LIMIT_AT] * LANES + j]
             for i in range(2):
-                command[i * LANES + j] = min(max(u[rows[j], i], -u_max), u_max)
+                command[i * LANES + j] = min(max(u[2 * rows[j] + i], -u_max), u_max)
             live[j], reward_sum[j], cost_sum[j] = 1, 0.0, 0.0
         lanes = (m, rows, live)
         for _ in range(repeat):
