@@ -108,6 +108,8 @@ class ArrayState:
         new = type(self).__new__(type(self))
         for name, value in self.arrays().items():
             setattr(new, name, value.copy())
+        if hasattr(self, "owner"):
+            new.owner = self.owner
         return new
 
 
@@ -133,10 +135,38 @@ class StatefulPolicy:
         self.name = name
         self.state: Any = None
         self._obs_dim = len(plant.obs_names)
+        self._identities: dict[int, tuple] = {}
         self._t_col = plant.obs_names.index("t")
 
     def initial_state(self, n: int) -> ArrayState:
         raise NotImplementedError
+
+    def _new_state(self, n: int) -> ArrayState:
+        """:meth:`initial_state`, marked as this controller's (what :meth:`predict` checks)."""
+        state = self.initial_state(n)
+        state.owner = self._identity(n)
+        return state
+
+    def _identity(self, n: int) -> tuple:
+        """What a state of this controller for ``n`` envs is: its class and array shapes (a state
+        of another configuration would make the kernel read past its arrays)."""
+        if n not in self._identities:
+            fresh = self.initial_state(n)
+            self._identities[n] = (type(fresh).__name__,
+                                   tuple((k, v.shape, v.dtype.str) for k, v in fresh.arrays().items()))
+        return self._identities[n]
+
+    def _owns(self, state: Any, n: int) -> bool:
+        if not isinstance(state, ArrayState) or state.n != n:
+            return False
+        if getattr(state, "owner", None) == self._identity(n):
+            return True
+        # a state made otherwise (initial_state, a copy, a load): its shapes decide, once
+        shapes = (type(state).__name__, tuple((k, v.shape, v.dtype.str) for k, v in state.arrays().items()))
+        if shapes != self._identity(n):
+            return False
+        state.owner = shapes
+        return True
 
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -164,10 +194,11 @@ class StatefulPolicy:
         n = obs.shape[0]
         if state is None:
             if self.state is None or self.state.n != n:
-                self.state = self.initial_state(n)
+                self.state = self._new_state(n)
             state = self.state
-        elif not isinstance(state, ArrayState) or state.n != n:
-            raise ValueError(f"{self.name}: state is not this controller's state for {n} env(s)")
+        elif not self._owns(state, n):
+            raise ValueError(f"{self.name}: state is not this controller's state for {n} env(s) (pass "
+                             "the state its predict returned, or None)")
         if episode_start is None:
             reset = np.zeros(n, dtype=bool)
         else:

@@ -119,20 +119,15 @@ def _observe(task, state, blocks, lanes, work, obs, info):
             walls = bounds(times[j], funnel[f + j], funnel[f + LANES + j], funnel[f + 2 * LANES + j],
                            funnel[f + 3 * LANES + j], funnel[f + 4 * LANES + j])
             q, v = x[i * LANES + j], x[(2 + i) * LANES + j]
-            if resolution > 0.0:  # an encoder: counts, and their difference as the velocity
-                counts = quantise(q, resolution)
-                measured = (counts + noise[i * LANES + j],
-                            (counts - seen[rows[j], i]) / dt + noise[(2 + i) * LANES + j])
-                if live[j]:
-                    seen[rows[j], i] = counts
-            else:
-                measured = (q + noise[i * LANES + j], v + noise[(2 + i) * LANES + j])
+            measured = (q + noise[i * LANES + j], v + noise[(2 + i) * LANES + j])
             e = q - yd[0]
             joint = load_joint(p, LANES, j, i, layout[_FRICTION_AT], layout[_DEADZONE_AT])
             _, friction, applied = joint_torques(v, x[(4 + i) * LANES + j], u[i * LANES + j], joint)
             write_observation(ob, LANES, j, i, measured, yd, walls)
             write_info(ib, LANES, j, i, e, (walls[0], walls[1]), xi(e, walls[0], walls[1]),
                        (command[i * LANES + j], applied, friction))
+    if resolution > 0.0:  # after the loop above, which stays branch-free (it vectorizes)
+        _encoder_readings(x, noise, (m, rows, live), seen, (resolution, dt), ob)
     for j in range(m):
         write_time(ob, LANES, j, times[j])
         ib[INFO.cost * LANES + j] = ib[INFO.violation * LANES + j] + ib[(INFO.violation + 1) * LANES + j]
@@ -145,6 +140,26 @@ def _observe(task, state, blocks, lanes, work, obs, info):
         for j in range(m):
             if live[j]:
                 info[k, rows[j]] = ib[k * LANES + j]
+
+
+@jit_inline
+def _encoder_readings(x, noise, lanes, seen, encoder, ob):
+    """An encoder's readings replace the measured q and q̇ of the lanes' observations [A17]: the
+    nearest count (plus noise), and the counts' difference over the period as the velocity; the
+    errors ``e``, ``e_dot`` follow. The live lanes' counts are kept in ``seen``."""
+    m, rows, live = lanes
+    resolution, dt = encoder
+    for i in range(2):
+        o = i * OBS.per_joint
+        for j in range(m):
+            counts = quantise(x[i * LANES + j], resolution)
+            q = counts + noise[i * LANES + j]
+            v = (counts - seen[rows[j], i]) / dt + noise[(2 + i) * LANES + j]
+            ob[(o + OBS.e) * LANES + j] = q - ob[(o + OBS.yd) * LANES + j]
+            ob[(o + OBS.e_dot) * LANES + j] = v - ob[(o + OBS.yd_dot) * LANES + j]
+            ob[(o + OBS.q) * LANES + j], ob[(o + OBS.qdot) * LANES + j] = q, v
+            if live[j]:
+                seen[rows[j], i] = counts
 
 
 @jit_inline

@@ -564,3 +564,30 @@ def test_without_delay_compensation_the_pendulum_leaves_the_funnel():
     env = gym.make("BLFPendulum-v0", action_delay=1)
     metrics = rollout(controllers.make("BLF-CESN-WO", env, compensate_delay=False), env, seed=0).metrics
     assert metrics["violation_steps"][0] > 1000 and metrics["max_xi"][0].max() > 100
+
+
+@pytest.mark.parametrize("n", [4, 300])
+def test_a_predict_that_raises_changes_no_envs_state(n):
+    """A retry after a refused call gives what the call would have given (issue: torques 0.32 N·m off)."""
+    env = gym.make_vec("BLFPendulum-v0", n)
+    ctrl = controllers.make("BLF-CESN-WO", env)
+    obs, _ = env.reset(seed=0)
+    _, state = ctrl.predict(obs)
+    obs, *_ = env.step(ctrl.predict(obs, state)[0])
+    before = {k: v.copy() for k, v in state.arrays().items()}
+    bad = obs.copy()
+    bad[n - 1, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite observation"):
+        ctrl.predict(bad, state)
+    for key in ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started"):
+        np.testing.assert_array_equal(getattr(state, key), before[key], err_msg=key)
+
+
+def test_another_controllers_state_is_refused_even_for_the_same_batch():
+    env = gym.make("BLFPendulum-v0")
+    obs, _ = env.reset(seed=0)
+    _, cesn_state = controllers.make("BLF-CESN-WO", env).predict(obs)
+    cmac = controllers.make("QLF-CMAC-WO", env)
+    with pytest.raises(ValueError, match="not this controller's state"):
+        cmac.predict(obs, cesn_state)
+    assert cmac.predict(obs, cmac.initial_state(1))[0].shape == (2,)  # made by hand: its shapes decide

@@ -171,6 +171,19 @@ def _restart(w, x, y, rho, theta, ks):
 
 
 @jit_inline
+def _all_observed_finite(lo, hi, obs, cols, ob, u, fault):
+    """Whether every env of ``[lo, hi)`` observes finite values; the others get the
+    ``observation`` fault and zero torque (checked before any env's state changes)."""
+    ok = True
+    for b in range(lo, hi):
+        fault[b] = _FAULT.none
+        if not _observe(obs, b, cols, ob):
+            fault[b], u[b, 0], u[b, 1] = _FAULT.observation, 0.0, 0.0
+            ok = False
+    return ok
+
+
+@jit_inline
 def _observe(obs, b, cols, ob):
     """Env ``b``'s observed fields per joint into ``ob (2, len(OBSERVED))``; whether all are finite."""
     finite = True
@@ -234,6 +247,8 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
     w_in_t, w_d_t, w_fb, bias, centres, widths = _thread_local(nets, hi - lo)
     w, x, y, rho, z2, v_prev, theta, sig = _row_buffers(state, out[1])
     feats, scratch, inputs, phi, ob = _work_buffers(centres.shape[3], x.shape[2])
+    if not _all_observed_finite(lo, hi, obs, cols, ob, u, fault):
+        return -1  # no env of the range moves (the policy raises): a call completes or changes nothing
     for b in range(lo, hi):
         _load_state(state, b, w, x, y, rho, z2, v_prev, theta)
         if reset[b] or started[b] == 0.0:  # an episode's first sample: Ŵ, X, y, ρ̂ = 0, θ̂ = θ̂(0)

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from nsmooth_envs.compiled import run_rows
+from nsmooth_envs.compiled import run_rows, splits
 from nsmooth_envs.params import flatten
 from nsmooth_envs.plants import compiled_plant
 
@@ -99,6 +99,10 @@ class DSC(StatefulPolicy):
     def _compute(self, obs: np.ndarray, state: DSCState, reset: np.ndarray) -> np.ndarray:
         n = obs.shape[0]
         u = np.empty((n, 2))
+        if splits(n) and not np.isfinite(obs[:, self._law[0].ravel()]).all():
+            # the threads' row ranges each check their own: check them all before any moves
+            bad = np.flatnonzero(~np.isfinite(obs[:, self._law[0].ravel()]).all(axis=1))
+            raise ValueError(f"{self.name}: non-finite observation in env(s) {bad.tolist()}")
         run_rows(dsc_rows, n, obs, reset, self._law, self._nets, _state_arrays(state),
                  (u, state.signals, state.fault),
                  threaded=dsc_threads)
