@@ -184,9 +184,10 @@ def _compare_plants(args: argparse.Namespace, policies: dict[str, Any], out_root
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    if args.env not in nsmooth_envs.ENV_IDS:
-        print(f"nsmooth evaluate: unknown env id {args.env!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}",
-              file=sys.stderr)
+    try:
+        nsmooth_envs.plant_of(args.env)
+    except ValueError as exc:
+        print(f"nsmooth evaluate: {exc}", file=sys.stderr)
         return 2
     problem = _check_run_args(args)
     if problem is not None:

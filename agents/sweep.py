@@ -95,8 +95,7 @@ class SweepSpec:
         import nsmooth_envs
         from nsmooth_envs.references import REFERENCE_NAMES
 
-        if self.env_id not in nsmooth_envs.ENV_IDS:
-            raise ValueError(f"unknown env id {self.env_id!r}; available: {', '.join(nsmooth_envs.ENV_IDS)}")
+        nsmooth_envs.plant_of(self.env_id)  # a clear error for an unknown id
         for v in self.variants:
             if v not in controllers.available():
                 raise ValueError(f"unknown variant {v!r}; available: {', '.join(controllers.available())}")

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth_envs.files import atomic_path, json_default
 from nsmooth_envs.params import flatten, unflatten
 from nsmooth_envs.plants import get_plant
 
@@ -228,17 +229,12 @@ class StatefulPolicy:
         meta = {"class": type(self).__name__, "name": self.name, "config": self._config_dict(),
                 "plant": self.plant.to_dict()}
         arrays = {f"state.{k}": v for k, v in state.arrays().items()} if state is not None else {}
-        np.savez(path, meta=np.array(json.dumps(meta, default=_json_default)), **arrays)
+        with atomic_path(path) as tmp, tmp.open("wb") as f:  # a kill mid-save leaves the old file
+            np.savez(f, meta=np.array(json.dumps(meta, default=json_default)), **arrays)
         return path
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r}, plant={self.plant.name!r}, dt={self.plant.dt})"
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, float | np.floating) or isinstance(value, np.integer):
-        return value.item() if hasattr(value, "item") else value
-    raise TypeError(f"cannot store {type(value).__name__} in a controller file")
 
 
 def load(path: str | Path) -> StatefulPolicy:
