@@ -81,3 +81,34 @@ def test_reset_with_random_options_starts_inside_the_funnel_or_refuses_unchanged
         assert _same(before, _snapshot(env))
         return
     assert np.all(np.isfinite(obs)) and np.all(np.asarray(info["xi"]) < 1.0)
+
+
+@pytest.fixture(scope="module")
+def controller():
+    import controllers
+
+    return controllers.make("BLF-CESN-WO", TrackingVectorEnv(3))
+
+
+@_SETTINGS
+@given(data=st.data())
+def test_predict_returns_bounded_torques_or_refuses_and_changes_nothing(controller, data):
+    env = TrackingVectorEnv(3)
+    obs, _ = env.reset(seed=2)
+    _, state = controller.predict(obs)
+    shape = data.draw(st.sampled_from([(3, 23), (23,), (3, 22), (2, 3, 23), (3,), ()]))
+    observation = obs.copy() if shape == (3, 23) else _arrays(data.draw, shape, np.float64)
+    if shape == (3, 23):  # the real shape, with random entries spoiled
+        rows = data.draw(st.lists(st.integers(0, 2), max_size=3))
+        for b in rows:
+            observation[b, data.draw(st.integers(0, 22))] = data.draw(_VALUES)
+    before = {k: v.copy() for k, v in state.arrays().items()}
+    try:
+        torques, _ = controller.predict(observation, state if observation.ndim == 2 and len(observation) == 3
+                                        else None)
+    except (ValueError, TypeError):
+        for key, value in before.items():
+            if key not in ("signals", "fault"):  # diagnostics of the refused call, not state
+                np.testing.assert_array_equal(getattr(state, key), value, err_msg=key)
+        return
+    assert np.all(np.isfinite(torques)) and np.all(np.abs(torques) <= controller.plant.torque_limit)

@@ -170,6 +170,8 @@ def _restart(w, x, y, rho, theta, ks):
             theta[i, m] = ks[i].theta0[m]
 
 
+_UPPER, _LOWER = OBSERVED.index("upper"), OBSERVED.index("lower")
+
 @jit_inline
 def _all_observed_finite(lo, hi, obs, cols, ob, u, fault):
     """Whether every env of ``[lo, hi)`` observes finite values; the others get the
@@ -185,13 +187,16 @@ def _all_observed_finite(lo, hi, obs, cols, ob, u, fault):
 
 @jit_inline
 def _observe(obs, b, cols, ob):
-    """Env ``b``'s observed fields per joint into ``ob (2, len(OBSERVED))``; whether all are finite."""
+    """Env ``b``'s observed fields per joint into ``ob (2, len(OBSERVED))``; whether all are finite
+    and the funnel is one (``lower < 0 < upper``: the barrier divides by its bounds)."""
     finite = True
     for i in range(2):
         for c in range(cols.shape[1]):
             ob[i, c] = obs[b, cols[i, c]]
             if not math.isfinite(ob[i, c]):
                 finite = False
+        if not (ob[i, _UPPER] > 0.0 and ob[i, _LOWER] < 0.0):
+            finite = False
     return finite
 
 

@@ -109,7 +109,8 @@ class DSC(StatefulPolicy):
         if state.fault.any():
             observed = np.flatnonzero(state.fault == FAULTS.index("observation"))
             if observed.size:
-                raise ValueError(f"{self.name}: non-finite observation in env(s) {observed.tolist()}")
+                raise ValueError(f"{self.name}: non-finite observation (or no funnel: not lower < 0 < upper) "
+                                 f"in env(s) {observed.tolist()}")
             bad = np.flatnonzero(state.fault)
             what = FAULTS[int(state.fault[bad[0]])]
             if not self.config.safe_mode:
