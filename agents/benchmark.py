@@ -29,7 +29,6 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -38,13 +37,12 @@ import numpy as np
 import controllers
 import nsmooth_envs
 from nsmooth_envs.evaluation import Rollout, rollout
-from nsmooth_envs.files import FolderLock
 from nsmooth_envs.scenarios import Scenario, get_suite
 
 from .compare import controller_factory
 
 __all__ = ["wilson_interval", "episode_values", "summarise", "contender_names", "select_scenarios",
-           "run_scenario", "run_benchmark", "benchmark_plant", "BenchmarkResult", "env_id_of", "Z95"]
+           "run_scenario", "run_benchmark", "BenchmarkResult", "env_id_of", "Z95"]
 
 Z95 = 1.959963984540054
 """The standard normal's 97.5 % quantile: a two-sided 95 % interval."""
@@ -240,18 +238,3 @@ def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequenc
                      f"(slowest {slowest} {times[slowest]:.1f} s)")
     result.wall_s = time.perf_counter() - start
     return result
-
-
-def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], contenders: Sequence[str],
-                    *, suite: str = "custom", command: str = "", lock: FolderLock | None = None,
-                    progress: Callable[[str], None] | None = None) -> tuple[BenchmarkResult, list[Path]]:
-    """:func:`run_benchmark` and the leaderboard files in ``out`` (:func:`agents.report.write_leaderboard`),
-    all under ``FolderLock(out)``: a second writer of ``out`` gets
-    :class:`~nsmooth_envs.files.FolderBusyError` before any work.
-
-    :param lock: ``out``'s lock, already taken by the caller (released at the end)"""
-    from .report import write_leaderboard
-
-    with lock or FolderLock(out):
-        result = run_benchmark(plant, scenarios, contenders, suite=suite, progress=progress)
-        return result, write_leaderboard(out, result, command=command)

@@ -390,7 +390,7 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
 def _benchmark(args: argparse.Namespace) -> int:
     """``nsmooth benchmark``: every option and every output folder (writable, not being written)
     is checked before any work."""
-    from .benchmark import benchmark_plant
+    from .report import benchmark_plant
 
     locks: dict[str, FolderLock] = {}
     try:

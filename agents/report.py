@@ -12,16 +12,25 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, ensure_writable_dir, write_json
+from nsmooth_envs.files import (
+    FolderLock,
+    atomic_write_bytes,
+    atomic_write_text,
+    ensure_writable_dir,
+    write_json,
+)
+from nsmooth_envs.scenarios import Scenario
 
-from .benchmark import BenchmarkResult
+from .benchmark import BenchmarkResult, run_benchmark
 
-__all__ = ["write_leaderboard", "csv_header", "format_cell", "LEADERBOARD_FILES", "CELL_FIELDS"]
+__all__ = ["benchmark_plant", "write_leaderboard", "csv_header", "format_cell", "LEADERBOARD_FILES",
+           "CELL_FIELDS"]
 
 LEADERBOARD_FILES = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "heatmap.png")
 """The files :func:`write_leaderboard` writes into a plant's folder."""
@@ -163,3 +172,16 @@ def write_leaderboard(out: str | Path, result: BenchmarkResult, command: str = "
         return paths[:3]
     atomic_write_bytes(paths[3], _heatmap(result))
     return paths
+
+
+def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], contenders: Sequence[str],
+                    *, suite: str = "custom", command: str = "", lock: FolderLock | None = None,
+                    progress: Callable[[str], None] | None = None) -> tuple[BenchmarkResult, list[Path]]:
+    """:func:`~agents.benchmark.run_benchmark` and the leaderboard files in ``out``
+    (:func:`write_leaderboard`), all under ``FolderLock(out)``: a second writer of ``out`` gets
+    :class:`~nsmooth_envs.files.FolderBusyError` before any work.
+
+    :param lock: ``out``'s lock, already taken by the caller (released at the end)"""
+    with lock or FolderLock(out):
+        result = run_benchmark(plant, scenarios, contenders, suite=suite, progress=progress)
+        return result, write_leaderboard(out, result, command=command)

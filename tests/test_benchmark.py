@@ -11,9 +11,9 @@ import pytest
 
 import nsmooth_envs
 from agents import benchmark
-from agents.benchmark import benchmark_plant, run_scenario, summarise, wilson_interval
+from agents.benchmark import run_scenario, summarise, wilson_interval
 from agents.cli import main
-from agents.report import CELL_FIELDS, LEADERBOARD_FILES, csv_header
+from agents.report import CELL_FIELDS, LEADERBOARD_FILES, benchmark_plant, csv_header
 from nsmooth_envs.evaluation import Rollout
 from nsmooth_envs.files import FolderBusyError, FolderLock
 from nsmooth_envs.scenarios import (
