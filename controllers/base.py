@@ -160,13 +160,18 @@ class StatefulPolicy:
     def _owns(self, state: Any, n: int) -> bool:
         if not isinstance(state, ArrayState) or state.n != n:
             return False
-        if getattr(state, "owner", None) == self._identity(n):
+        identity = self._identity(n)
+        owner = getattr(state, "owner", None)
+        if owner is identity:  # the common case, every call of a rollout: no tuple compared
+            return True
+        if owner == identity:  # a copy, or a deep copy of the controller with its state
+            state.owner = identity
             return True
         # a state made otherwise (initial_state, a copy, a load): its shapes decide, once
         shapes = (type(state).__name__, tuple((k, v.shape, v.dtype.str) for k, v in state.arrays().items()))
-        if shapes != self._identity(n):
+        if shapes != identity:
             return False
-        state.owner = shapes
+        state.owner = identity
         return True
 
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
