@@ -24,7 +24,7 @@ import numpy as np
 
 from .compiled import PARALLEL_MIN_BATCH, run_rows, splits
 from .funnel import FunnelParams, bounds, branch_from_error, xi
-from .kernel import LAYOUT, observe_rows, step_rows, step_threads
+from .kernel import layout_array, observe_rows, step_rows, step_threads
 from .params import flatten, layout, randomization_mask
 from .plants import NX, compiled_plant
 from .references import Reference, evaluate_reference
@@ -164,10 +164,7 @@ class TrackingCore:
         self.sensor = np.array([*std, self.encoder_resolution])  # task.SENSOR
         self.action_delay = _whole("action_delay (control periods)", action_delay, 0)
         self.terminate_on_violation = bool(terminate_on_violation)
-        lay = layout(params_cls)  # where the kernel finds what it reads of the parameters
-        self._layout = np.array([self.plant.plant_id, lay["friction.sigma0"], lay["deadzone.dr"],
-                                 lay["torque_limit"], lay["joint_limit"]], dtype=np.int64)
-        assert len(self._layout) == len(LAYOUT)
+        self._layout = layout_array(self.plant.plant_id, layout(params_cls))  # what the kernel reads where
         self.u_max = float(params.torque_limit)
         self._allocate(reference)
 

@@ -48,11 +48,18 @@ from .task import (
     write_time,
 )
 
-__all__ = ["LAYOUT", "step_rows", "step_threads", "observe_rows"]
+__all__ = ["LAYOUT", "layout_array", "step_rows", "step_threads", "observe_rows"]
 
-LAYOUT = ("plant_id", "friction", "deadzone", "torque_limit", "joint_limit")
-"""What ``task[0]`` (the layout array) holds, in this order."""
-_PLANT_ID, _FRICTION_AT, _DEADZONE_AT, _TORQUE_LIMIT_AT, _JOINT_LIMIT_AT = range(len(LAYOUT))
+LAYOUT = ("friction.sigma0", "deadzone.dr", "torque_limit", "joint_limit")
+"""The parameter fields whose offsets ``task[0]`` (the layout array) holds after the plant's id,
+in this order (:func:`layout_array` makes it)."""
+_PLANT_ID, _FRICTION_AT, _DEADZONE_AT, _TORQUE_LIMIT_AT, _JOINT_LIMIT_AT = range(1 + len(LAYOUT))
+
+
+def layout_array(plant_id: int, offsets: dict[str, int]) -> np.ndarray:
+    """``task[0]``: the plant's id, then the offset of each :data:`LAYOUT` field in its flat
+    parameters (``offsets``: :func:`nsmooth_envs.params.layout`)."""
+    return np.array([plant_id, *(offsets[name] for name in LAYOUT)], dtype=np.int64)
 
 
 @jit_inline
