@@ -109,7 +109,9 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
             seeds = [seed + k for k in range(n)] if isinstance(seed, int) else list(seed)
             if len(seeds) != n:
                 raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)}")
-            core.seed([s if k in set(rows.tolist()) else None for k, s in enumerate(seeds)])
+            reset = np.zeros(n, dtype=bool)
+            reset[rows] = True
+            core.seed([s if reset[k] else None for k, s in enumerate(seeds)])
             self._np_random_seed = seeds[0]
         self._np_random = core.rngs[0]
         obs, block = core.new_buffers()
