@@ -298,7 +298,8 @@ def _train_configs(args: argparse.Namespace) -> list[Any]:
         out = default if not args.out else (args.out if len(seeds) == 1 else f"{args.out}/s{seed}")
         configs.append(TrainConfig(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=seed,
                                    out=out, action_repeat=args.action_repeat, residual=args.residual,
-                                   shield_xi=args.shield, lagrangian=args.lagrangian,
+                                   shield_xi=args.shield, cost_penalty=args.cost_penalty,
+                                   reward_type=args.reward_type,
                                    param_spread=args.param_spread, reference=args.reference,
                                    eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
                                    progress_bar=args.progress))
@@ -447,10 +448,15 @@ def _add_train_parser(sub: Any) -> None:
                        help="agent steps (default: n_timesteps of agents/hyperparams/ALGO.yml)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", default=None, help="output folder (default results/rl/ALGO-ENV-sSEED)")
-    train.add_argument("--action-repeat", type=int, default=10, help="plant steps per agent step")
+    train.add_argument("--action-repeat", type=int, default=1,
+                       help="plant steps per agent step (1: 1 kHz, the controllers' rate; 10: 100 Hz)")
+    train.add_argument("--reward-type", choices=["funnel", "shaped"], default=None,
+                       help="the env's reward (default: env_kwargs of the hyperparameter file, else funnel)")
     train.add_argument("--residual", default=None, help="learn a residual over this controller")
     train.add_argument("--shield", type=float, default=None, metavar="XI", help="with --residual")
-    train.add_argument("--lagrangian", action="store_true", help="penalise info['cost'] adaptively")
+    train.add_argument("--cost-penalty", action="store_true",
+                       help="subtract an adaptive multiple of info['cost'] from the reward "
+                            "(not constrained RL)")
     train.add_argument("--param-spread", type=float, default=0.0)
     train.add_argument("--reference", default="paper")
     train.add_argument("--eval-every", type=int, default=10_000)

@@ -2,7 +2,7 @@
 
 ``train(TrainConfig(...))`` trains on any registered id through SB3's vector envs, with the
 wrapper stack of :mod:`agents.wrappers` (optional residual over a controller and funnel shield,
-action repeat, optional Lagrangian cost penalty, actions rescaled to [−1, 1]), observation
+action repeat, optional adaptive cost penalty, actions rescaled to [−1, 1]), observation
 normalisation (``VecNormalize``), periodic evaluation on the paper scenario with the funnel
 metrics (:func:`nsmooth_envs.evaluation.rollout`), checkpoints that resume, TensorBoard logs and
 SB3's progress bar. The configuration and the hyperparameters are :mod:`agents.config`; the
@@ -16,7 +16,7 @@ A run's folder ``out/``:
   checkpoint's step, so no row is ever duplicated;
 * ``checkpoints/step_<N>/``: every ``checkpoint_every`` agent steps, at the end and on Ctrl-C:
   SB3's ``model.zip``, the replay buffer (off-policy), ``obs_stats.npz`` and ``run.json`` (the
-  run id, the step, the Lagrange multiplier, the wall time), each folder renamed into place
+  run id, the step, the penalty multiplier, the wall time), each folder renamed into place
   complete. ``resume`` continues the newest one of the same run (:attr:`TrainConfig.run_id`) and
   refuses a missing checkpoint or another run's. SB3's checkpoint files are pickles: resume only
   runs you made; evaluation never reads them;
@@ -31,6 +31,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import secrets
 import shutil
@@ -50,7 +51,7 @@ from nsmooth_envs.files import atomic_path, atomic_write_bytes, atomic_write_tex
 
 from .config import ALGOS, TrainConfig
 from .trained import ObsStats, TrainedAgent, load_agent, write_agent
-from .wrappers import ActionRepeat, LagrangianPenalty, ResidualAction
+from .wrappers import ActionRepeat, CostPenalty, ResidualAction
 
 __all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedAgent", "make_train_env",
            "make_vec_train_env", "check_out", "latest_checkpoint", "save_checkpoint", "evaluate_agent"]
@@ -58,21 +59,22 @@ __all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedA
 RUN_FILES = ("config.json", "agent.json", "curve.csv", "policy.pth", "obs_stats.npz", "checkpoints", "tb",
              "model.zip", "vecnormalize.pkl")
 """What a run writes (and the older format's files): a folder holding any of them holds a run."""
-CURVE_HEADER = ("timesteps,wall_s,violation_fraction,violation_fraction_ss,rms_e_ss_1,rms_e_ss_2,failed,"
-                "lagrange")
+CURVE_HEADER = ("timesteps,wall_s,violation_fraction,violation_fraction_ss,inside_fraction_ss,rms_e_ss_1,"
+                "rms_e_ss_2,failed,penalty")
 
 
 def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
     """One training env: the registered id with the config's randomization, then the wrappers."""
     env = gym.make(config.env_id, reference=config.reference, param_spread=config.param_spread,
-                   episode_seconds=config.episode_seconds)
+                   episode_seconds=config.episode_seconds, reward_type=config.reward_type)
     u_max = env.unwrapped.nominal_params.torque_limit
     if config.residual is not None:
         env = ResidualAction(env, controllers.make(config.residual, env),
                              config.residual_scale * u_max, config.shield_xi)
-    env = ActionRepeat(env, config.action_repeat)
-    if config.lagrangian:
-        env = LagrangianPenalty(env, lam)
+    if config.action_repeat > 1:
+        env = ActionRepeat(env, config.action_repeat)
+    if config.cost_penalty:
+        env = CostPenalty(env, lam)
     return gym.wrappers.RescaleAction(env, -1.0, 1.0)
 
 
@@ -80,15 +82,15 @@ def make_vec_train_env(config: TrainConfig, n_envs: int) -> Any:
     """The SB3 vec env of ``n_envs`` training envs, seeded with ``config.seed + k``.
 
     Plain RL gets :class:`agents.vec_env.TrackingVecEnv` (one kernel call per agent step for all
-    envs, bitwise the wrapper stack); a residual controller or the Lagrangian penalty gets
+    envs, bitwise the wrapper stack); a residual controller or the cost penalty gets
     ``make_vec_env`` over :func:`make_train_env`.
     """
-    if config.residual is None and not config.lagrangian:
+    if config.residual is None and not config.cost_penalty:
         from .vec_env import TrackingVecEnv
 
         venv = TrackingVecEnv(config.env_id, n_envs, config.action_repeat, reference=config.reference,
                               param_spread=config.param_spread,
-                              episode_seconds=config.episode_seconds)
+                              episode_seconds=config.episode_seconds, reward_type=config.reward_type)
         venv.seed(config.seed)
         return venv
     from stable_baselines3.common.env_util import make_vec_env
@@ -123,19 +125,32 @@ def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
                policy_kwargs=policy_kwargs, **settings)
 
 
-def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0) -> dict[str, float]:
-    """Paper-scenario episode at the plant rate; the funnel metrics that the curves plot."""
+def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0,
+                   transient: float = 2.0) -> dict[str, float]:
+    """Paper-scenario episode at the plant rate; the funnel metrics that the curves plot.
+
+    ``inside_fraction_ss``: the share of the episode's steps after ``transient`` seconds spent
+    inside the funnel, the steps a fallen episode did not live counted outside (so a fall never
+    reads better than a working agent); ``fell_at_s``: when it fell (NaN: it did not).
+    """
     env = gym.make(env_id)
-    m = rollout(agent, env, seed=seed).metrics
+    m = rollout(agent, env, seed=seed, transient=transient).metrics
+    dt, n_steps = float(env.unwrapped.dt), int(env.unwrapped.episode_steps)
+    full_ss = max(n_steps - round(transient / dt), 1)
+    lived_ss = max(int(m["steps"][0]) - round(transient / dt), 0)
+    vf_ss = float(m["violation_fraction_ss"][0])
+    inside = (1.0 - vf_ss) * lived_ss / full_ss if lived_ss else 0.0
+    failed = bool(m["failed"][0])
     return {"violation_fraction": float(m["violation_fraction"][0]),
-            "violation_fraction_ss": float(m["violation_fraction_ss"][0]),
+            "violation_fraction_ss": vf_ss, "inside_fraction_ss": inside,
             "rms_e_ss_1": float(m["rms_e_ss"][0, 0]), "rms_e_ss_2": float(m["rms_e_ss"][0, 1]),
-            "failed": bool(m["failed"][0]), "seconds": float(m["seconds"][0])}
+            "failed": failed, "seconds": float(m["seconds"][0]),
+            "fell_at_s": float(m["seconds"][0]) if failed else math.nan}
 
 
 @dataclass
 class RunState:
-    """Where a run is: agent steps done, the Lagrange multiplier, wall seconds trained so far."""
+    """Where a run is: agent steps done, the cost-penalty multiplier, wall seconds trained so far."""
 
     step: int = 0
     lam: float = 0.0
@@ -279,7 +294,7 @@ class Curve:
 
 def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, curve: Curve,
                        start: RunState) -> Any:
-    """The SB3 callback of ``model``'s run: Lagrange multiplier, evaluations into ``curve``,
+    """The SB3 callback of ``model``'s run: cost-penalty multiplier, evaluations into ``curve``,
     checkpoints; its ``state()`` is where the run is (for the checkpoint of an interrupt)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -295,16 +310,16 @@ def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, cur
             return RunState(model.num_timesteps, self.lam, start.wall_s + time.perf_counter() - self.t0)
 
         def _on_training_start(self) -> None:
-            if config.lagrangian:
+            if config.cost_penalty:
                 self.training_env.env_method("set_wrapper_attr", "lam", self.lam)
 
         def _on_step(self) -> bool:
             n = self.num_timesteps
-            if config.lagrangian:
+            if config.cost_penalty:
                 costs = [info.get("cost", 0.0) for info in self.locals.get("infos", [])]
                 if costs:
                     excess = np.mean(costs) - config.cost_limit
-                    self.lam = max(0.0, self.lam + config.lagrangian_lr * 1e-3 * excess)
+                    self.lam = max(0.0, self.lam + config.penalty_lr * 1e-3 * excess)
                     self.training_env.env_method("set_wrapper_attr", "lam", self.lam)
             if config.eval_every and n // config.eval_every != self.eval_bucket:
                 self.eval_bucket = n // config.eval_every
@@ -313,8 +328,8 @@ def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, cur
                 for k, v in m.items():
                     self.logger.record(f"funnel/{k}", float(v))
                 curve.add([n, round(self.state().wall_s, 2), m["violation_fraction"],
-                           m["violation_fraction_ss"], m["rms_e_ss_1"], m["rms_e_ss_2"], m["failed"],
-                           self.lam])
+                           m["violation_fraction_ss"], m["inside_fraction_ss"], m["rms_e_ss_1"],
+                           m["rms_e_ss_2"], m["failed"], self.lam])
             if config.checkpoint_every and n // config.checkpoint_every != self.ckpt_bucket:
                 self.ckpt_bucket = n // config.checkpoint_every
                 save_checkpoint(model, config.out, config, self.state())

@@ -14,7 +14,7 @@ call per agent step for all ``n`` envs and the whole action repeat
   ``info["TimeLimit.truncated"]``, ``Monitor``'s ``info["episode"]`` (``r``, ``l``, ``t``),
   float32 rewards, seeds ``seed + k`` at the first reset.
 
-It serves plain RL only: a residual controller or the Lagrangian penalty keeps the wrapper
+It serves plain RL only: a residual controller or the adaptive cost penalty keeps the wrapper
 stack (:func:`agents.train.make_vec_train_env` decides).
 """
 

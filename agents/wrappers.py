@@ -8,8 +8,10 @@ Stack used by :mod:`agents.train`, innermost first:
    controller alone acts there. Beyond the paper.
 2. :class:`ActionRepeat`: hold each agent action for ``k`` plant steps (train at 100 Hz on the
    1 kHz plant); reward = mean over the ``k`` steps, ``info["cost"]`` = sum.
-3. :class:`LagrangianPenalty` (optional): reward − λ · cost, λ set from outside (the Lagrangian
-   callback raises it while the mean cost exceeds its limit): constrained RL on ``info["cost"]``.
+3. :class:`CostPenalty` (optional): reward − λ · cost, λ set from outside (the training
+   callback raises it while the mean cost exceeds its limit). An adaptive penalty on the reward,
+   not constrained RL: the policy gradient never sees the cost as a constraint (no CMDP solver,
+   no cost critic).
 4. ``gymnasium.wrappers.RescaleAction`` to [−1, 1].
 """
 
@@ -24,7 +26,7 @@ from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 
 from nsmooth_envs.env import render_fps
 
-__all__ = ["ActionRepeat", "ResidualAction", "LagrangianPenalty"]
+__all__ = ["ActionRepeat", "ResidualAction", "CostPenalty"]
 
 
 class ActionRepeat(gym.Wrapper):
@@ -120,7 +122,7 @@ class ResidualAction(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-class LagrangianPenalty(gym.Wrapper):
+class CostPenalty(gym.Wrapper):
     """``reward − lam · info["cost"]``; ``lam`` (≥ 0) is set by the training loop."""
 
     def __init__(self, env: gym.Env, lam: float = 0.0) -> None:

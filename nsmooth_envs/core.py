@@ -28,7 +28,7 @@ from .kernel import layout_array, observe_rows, step_rows, step_threads
 from .params import flatten, layout, randomization_mask
 from .plants import NX, compiled_plant
 from .references import Reference, evaluate_reference
-from .task import INFO, INFO_SLICES, OBS_NAMES, STATUS, TERMINATION_REASONS, quantise
+from .task import INFO, INFO_SLICES, OBS_NAMES, STATUS, TERMINATION_REASONS, quantise, reward_kind
 
 __all__ = ["TrackingCore", "make_core", "info_from_block", "step_outcome", "as_actions", "OBS_NAMES",
            "INFO_SLICES", "TERMINATION_REASONS", "INFO_ARRAY_KEYS"]
@@ -126,7 +126,7 @@ class TrackingCore:
                  episode_seconds: float = 10.0, reference: str | Reference = "paper",
                  funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
                  obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
-                 action_delay: int = 0, terminate_on_violation: bool = False,
+                 action_delay: int = 0, terminate_on_violation: bool = False, reward_type: str = "funnel",
                  max_episode_steps: int | None = None) -> None:
         self.plant = compiled_plant(plant)
         dt = self.plant.dt if dt is None else dt
@@ -164,6 +164,8 @@ class TrackingCore:
         self.sensor = np.array([*std, self.encoder_resolution])  # task.SENSOR
         self.action_delay = _whole("action_delay (control periods)", action_delay, 0)
         self.terminate_on_violation = bool(terminate_on_violation)
+        self.reward_kind = reward_kind(reward_type)
+        self.reward_type = reward_type
         self._layout = layout_array(self.plant.plant_id, layout(params_cls))  # what the kernel reads where
         self.u_max = float(params.torque_limit)
         self._allocate(reference)
@@ -356,7 +358,7 @@ class TrackingCore:
         """The kernel's ``task`` and ``state`` tuples, made once (0.35 µs a call otherwise, 4 % of a
         single env's step) and anew whenever an array in them is replaced (a new reference)."""
         self._task = (self._layout, self.dt, self.substeps, self.n_steps, self.reference.kind,
-                      self.sensor, self.terminate_on_violation)
+                      self.sensor, self.terminate_on_violation, self.reward_kind)
         self._state = (self.x, self.steps, self.p, self.ref, self.fun, self.branch, self.noise_buf,
                        self.noise_pos, self.actuator, self.seen)
         self._kernel_args = (*self._task, *self._state)  # step_rows' leading arguments

@@ -131,11 +131,18 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     ## Rewards
 
-    ``r = Σ_i [1 − ξ_i² if inside else −1] − 0.01 · mean((u/u_max)²)``, with ``ξ_i`` the
-    normalised error (``info["xi"]``). Inside the funnel a joint earns (0, 1]; on or outside it
-    costs −1 whatever the torque, so violating never pays. A terminating step is charged the
-    worst per-step reward (−2.01) for every step left in the episode, so ending it early
-    (falling, or violating with ``terminate_on_violation``) never pays either.
+    ``reward_type="funnel"`` (the default): ``r = Σ_i [1 − ξ_i² if inside else −1] − 0.01 ·
+    mean((u/u_max)²)``, with ``ξ_i`` the normalised error (``info["xi"]``). Inside the funnel a
+    joint earns (0, 1]; on or outside it costs −1 whatever the torque, so violating never pays.
+
+    ``reward_type="shaped"`` tells an agent how close to the edge it is inside and how far out it
+    is outside: per joint ``max(1 + ln(1 − ξ²)/3, 0)`` inside (the barrier Lyapunov function's
+    ``ln(1 − ξ²)``: 1 at the centre, 0 from ξ ≈ 0.974) and ``−1 − min(ξ − 1, 4)/4`` outside (−1
+    on the bound, −2 from ξ = 5), same effort term (``nsmooth_envs.task.joint_reward``).
+
+    A terminating step is charged the worst per-step reward of its type (−2.01 funnel, −4.01
+    shaped) for every step left in the episode, so ending it early (falling, or violating with
+    ``terminate_on_violation``) never pays either.
 
     ## Starting State
 
@@ -178,6 +185,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
       ``(std_q, std_qdot)``.
     * ``encoder_resolution=0.0`` and ``action_delay=0``: see ``## Realism``.
     * ``terminate_on_violation=False``.
+    * ``reward_type="funnel"`` or ``"shaped"``: see ``## Rewards``.
     * ``render_mode=None`` or ``"rgb_array"``.
 
     Every default not given here is the plant's (``nsmooth_envs.plants.get_plant(name)``: ``dt``,
@@ -229,7 +237,8 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     * v0: initial release. Later additions that change nothing when left at their defaults:
       ``encoder_resolution``, ``action_delay``, the vector env's ``autoreset_mode``; the effort
-      term of the reward is the command issued (the same torque as before without a delay).
+      term of the reward is the command issued (the same torque as before without a delay);
+      ``reward_type="shaped"``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1000}
@@ -239,7 +248,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
                  episode_seconds: float = 10.0, reference: str | Reference = "paper",
                  funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
                  obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
-                 action_delay: int = 0, terminate_on_violation: bool = False,
+                 action_delay: int = 0, terminate_on_violation: bool = False, reward_type: str = "funnel",
                  render_mode: str | None = None) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -248,7 +257,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
                                reference=reference, funnel=funnel, params=params,
                                param_spread=param_spread, obs_noise=obs_noise,
                                encoder_resolution=encoder_resolution, action_delay=action_delay,
-                               terminate_on_violation=terminate_on_violation)
+                               terminate_on_violation=terminate_on_violation, reward_type=reward_type)
         self._core.action_shape = (2,)
         self.plant_name = self._core.plant.name
         u_max = self._core.u_max

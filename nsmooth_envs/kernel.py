@@ -3,10 +3,11 @@
 :class:`~nsmooth_envs.core.TrackingCore` hands them three groups of arrays (plain tuples: a
 tuple argument costs numba's dispatcher no more than its items would):
 
-* ``task = (layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation)``: the
-  configuration; ``layout`` holds the plant's id and the offsets of its ``friction`` and
-  ``deadzone`` blocks, ``torque_limit`` and ``joint_limit`` in its flat parameters; ``sensor``
-  the measurement model (:data:`~nsmooth_envs.task.SENSOR`: noise stds, encoder resolution);
+* ``task = (layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation,
+  reward_kind)``: the configuration (``reward_kind``: the index of the env's ``reward_type``);
+  ``layout`` holds the plant's id and the offsets of its ``friction`` and ``deadzone`` blocks,
+  ``torque_limit`` and ``joint_limit`` in its flat parameters; ``sensor`` the measurement model
+  (:data:`~nsmooth_envs.task.SENSOR`: noise stds, encoder resolution);
 * ``state = (x, steps, p, ref, fun, branch, noise_buf, noise_pos, actuator, seen)``: every env's
   state, rows of batch arrays (states, step counts, parameters, reference coefficients, funnel
   parameters and branch, pre-drawn measurement noise and the position in it, the commands the
@@ -177,7 +178,7 @@ def _finish(task, state, blocks, lanes, previous, work, obs, info):
 
     :param blocks: ``(x, u, command, p, noise, status)`` lane blocks
     """
-    n_steps, sensor, terminate_on_violation = task[3], task[5], task[6]
+    n_steps, sensor, terminate_on_violation, kind = task[3], task[5], task[6], task[7]
     layout = task[0]
     steps, noise_buf, noise_pos = state[1], state[6], state[7]
     x, u, command, p, noise, status = blocks
@@ -200,12 +201,12 @@ def _finish(task, state, blocks, lanes, previous, work, obs, info):
         if not live[j]:
             continue
         b = rows[j]
-        r = reward(info[INFO.xi, b], info[INFO.xi + 1, b], info[INFO.violation, b],
+        r = reward(kind, info[INFO.xi, b], info[INFO.xi + 1, b], info[INFO.violation, b],
                    info[INFO.violation + 1, b], command[j], command[LANES + j],
                    p[layout[_TORQUE_LIMIT_AT] * LANES + j])
         code = episode_status(status[j], info[INFO.cost, b], terminate_on_violation)
         if code != STATUS.ok:
-            r += terminal_charge(code, n_steps - steps[b])
+            r += terminal_charge(code, n_steps - steps[b], kind)
         info[INFO.reward, b] = r
         info[INFO.status, b] = code
 
@@ -238,9 +239,9 @@ def _first_bad_action(lo, hi, u, active, held):
 
 
 @jit
-def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation, x, steps, p,
-              ref, fun, branch, noise_buf, noise_pos, actuator, seen, u, active, uniform, repeat, held, obs,
-              info):
+def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation, reward_kind,
+              x, steps, p, ref, fun, branch, noise_buf, noise_pos, actuator, seen, u, active, uniform, repeat,
+              held, obs, info):
     """``repeat`` control periods under the same action for the active rows in ``[lo, hi)``;
     returns the first row with a non-finite action (then nothing is modified), or -1. ``u``:
     the torques flat, env ``b``'s at ``u[2 b]``, ``u[2 b + 1]`` (a single env's action as it is).
@@ -249,7 +250,7 @@ def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, sensor, terminate
     than the same items passed one by one (5 % of a single env's step). They are grouped into
     ``task`` and ``state`` (the module docstring) at once, as :func:`_step` takes them.
     """
-    task = (layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation)
+    task = (layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation, reward_kind)
     state = (x, steps, p, ref, fun, branch, noise_buf, noise_pos, actuator, seen)
     return _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info)
 

@@ -11,15 +11,24 @@ Python too) and the two tables from which every offset is generated:
   observation writes come first (``INFO.observed`` of them), then the ones the step writes
   (reward, status); a table that mixes them is refused at import.
 
-Reward (the env card, ``## Rewards``): per joint ``1 − ξ²`` inside the funnel and
-``−VIOLATION_PENALTY`` on or outside it, minus ``EFFORT_WEIGHT · mean((u/u_max)²)``; inside always
-beats outside whatever the torque. A terminating step is charged :data:`WORST_STEP_REWARD` for
-every step left, so ending an episode early (falling, or violating with
-``terminate_on_violation``) never pays.
+Reward (the env card, ``## Rewards``), one of :data:`REWARD_TYPES`, minus
+``EFFORT_WEIGHT · mean((u/u_max)²)`` in both:
+
+* ``"funnel"`` (the default): per joint ``1 − ξ²`` inside the funnel and ``−VIOLATION_PENALTY``
+  on or outside it: outside, no signal of how far out.
+* ``"shaped"``: per joint ``1 + ln(1 − ξ²) / BARRIER_SPAN`` inside, floored at 0 (the barrier
+  Lyapunov function's ``ln(1 − ξ²)``: 1 at the centre, falling steeply towards the edge, 0 from
+  ``ξ ≈ 0.974``), and ``−1 − min(ξ − 1, DISTANCE_SPAN) / DISTANCE_SPAN`` outside (−1 on the bound,
+  down to −2 at ``ξ = 1 + DISTANCE_SPAN``): how far out the joint is.
+
+Inside always beats outside whatever the torque. A terminating step is charged the worst step
+reward of its type (:func:`worst_step_reward`) for every step left, so ending an episode early
+(falling, or violating with ``terminate_on_violation``) never pays.
 """
 
 from __future__ import annotations
 
+import math
 from collections import namedtuple
 
 import numpy as np
@@ -28,8 +37,9 @@ from .compiled import jit_inline
 
 __all__ = ["OBS_PER_JOINT", "OBS_NAMES", "OBS", "INFO_FIELDS", "INFO", "INFO_SLICES", "SENSOR", "STATUS",
            "TERMINATION_REASONS", "VIOLATION_PENALTY", "EFFORT_WEIGHT", "WORST_STEP_REWARD",
-           "reward", "physical_status", "episode_status", "terminal_charge", "quantise", "write_observation",
-           "write_info", "write_time"]
+           "REWARD_TYPES", "BARRIER_SPAN", "DISTANCE_SPAN", "reward_kind", "worst_step_reward",
+           "joint_reward", "reward", "physical_status", "episode_status", "terminal_charge", "quantise",
+           "write_observation", "write_info", "write_time"]
 
 # --- the tables ---------------------------------------------------------------------------------
 
@@ -86,19 +96,51 @@ TERMINATION_REASONS = ("", "nonfinite_state", "joint_limit", "funnel_violation")
 VIOLATION_PENALTY = 1.0
 EFFORT_WEIGHT = 0.01
 WORST_STEP_REWARD = -(2 * VIOLATION_PENALTY + EFFORT_WEIGHT)
-"""The worst reward one step can give."""
+"""The worst reward one step of the ``"funnel"`` reward can give."""
+REWARD_TYPES = ("funnel", "shaped")
+"""The env's ``reward_type`` values; the kernel takes the index."""
+BARRIER_SPAN = 3.0
+"""``"shaped"``: ``ln(1 − ξ²)`` from 0 to ``−BARRIER_SPAN`` maps a joint's reward from 1 to 0."""
+DISTANCE_SPAN = 4.0
+"""``"shaped"``: ``ξ − 1`` from 0 to ``DISTANCE_SPAN`` maps a joint's reward from −1 to −2."""
+
+
+def reward_kind(reward_type: str) -> int:
+    """The kernel's index of ``reward_type`` (one of :data:`REWARD_TYPES`)."""
+    if reward_type not in REWARD_TYPES:
+        raise ValueError(f"reward_type must be one of {', '.join(map(repr, REWARD_TYPES))}, "
+                         f"got {reward_type!r}")
+    return REWARD_TYPES.index(reward_type)
 
 
 # --- reward and episode end -------------------------------------------------------------------
 
 
 @jit_inline
-def reward(xi1, xi2, violation1, violation2, u1, u2, u_max):
-    """One step's reward: per joint ``1 − ξ²`` inside, ``−VIOLATION_PENALTY`` on or outside,
-    minus ``EFFORT_WEIGHT · mean((u/u_max)²)`` (``violation`` is 1.0 or 0.0)."""
+def worst_step_reward(kind):
+    """The worst reward one step of reward type ``kind`` can give (every joint at its floor,
+    full torque)."""
+    if kind == 1:
+        return -(4.0 * VIOLATION_PENALTY + EFFORT_WEIGHT)
+    return WORST_STEP_REWARD
+
+
+@jit_inline
+def joint_reward(kind, xi, violation):
+    """One joint's share of the reward (``violation`` is 1.0 or 0.0; ``xi ≥ 0``)."""
+    if kind == 1:
+        if violation > 0.0:
+            return -VIOLATION_PENALTY * (1.0 + min(xi - 1.0, DISTANCE_SPAN) / DISTANCE_SPAN)
+        return max(1.0 + math.log(max(1.0 - xi * xi, 1e-300)) / BARRIER_SPAN, 0.0)
+    return -VIOLATION_PENALTY if violation > 0.0 else 1.0 - xi * xi
+
+
+@jit_inline
+def reward(kind, xi1, xi2, violation1, violation2, u1, u2, u_max):
+    """One step's reward of reward type ``kind``: the joints' shares (:func:`joint_reward`) minus
+    ``EFFORT_WEIGHT · mean((u/u_max)²)``."""
     r = -EFFORT_WEIGHT * 0.5 * ((u1 / u_max) ** 2 + (u2 / u_max) ** 2)
-    r = r - VIOLATION_PENALTY if violation1 > 0.0 else r + (1.0 - xi1 * xi1)
-    return r - VIOLATION_PENALTY if violation2 > 0.0 else r + (1.0 - xi2 * xi2)
+    return r + joint_reward(kind, xi1, violation1) + joint_reward(kind, xi2, violation2)
 
 
 @jit_inline
@@ -122,12 +164,12 @@ def episode_status(physical, cost, terminate_on_violation):
 
 
 @jit_inline
-def terminal_charge(status, steps_left):
-    """What a terminating step is charged on top of its reward: the worst step reward for every
-    step left (0 while the episode goes on)."""
+def terminal_charge(status, steps_left, kind):
+    """What a terminating step is charged on top of its reward: the worst step reward of reward
+    type ``kind`` for every step left (0 while the episode goes on)."""
     if status == STATUS.ok:
         return 0.0
-    return WORST_STEP_REWARD * max(steps_left, 0)
+    return worst_step_reward(kind) * max(steps_left, 0)
 
 
 # --- observation and info, written into fields-first lane blocks ------------------------------

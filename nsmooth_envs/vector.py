@@ -74,7 +74,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
                  reference: str | Reference = "paper", funnel: FunnelParams | None = None,
                  params: Any = None, param_spread: float = 0.0,
                  obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
-                 action_delay: int = 0, terminate_on_violation: bool = False,
+                 action_delay: int = 0, terminate_on_violation: bool = False, reward_type: str = "funnel",
                  max_episode_steps: int | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None) -> None:
@@ -85,7 +85,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
                                reference=reference, funnel=funnel, params=params,
                                param_spread=param_spread, obs_noise=obs_noise,
                                encoder_resolution=encoder_resolution, action_delay=action_delay,
-                               terminate_on_violation=terminate_on_violation,
+                               terminate_on_violation=terminate_on_violation, reward_type=reward_type,
                                max_episode_steps=max_episode_steps)
         self.num_envs = self._core.n
         self.plant_name = self._core.plant.name

@@ -22,7 +22,7 @@ pytest.importorskip("stable_baselines3")
 
 import controllers  # noqa: E402
 from agents.train import TrainConfig, evaluate_agent, load_agent, make_train_env, train  # noqa: E402
-from agents.wrappers import ActionRepeat, LagrangianPenalty, ResidualAction  # noqa: E402
+from agents.wrappers import ActionRepeat, CostPenalty, ResidualAction  # noqa: E402
 from nsmooth_envs.evaluation import rollout  # noqa: E402
 
 FAST = {"PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
@@ -101,8 +101,8 @@ def test_residual_with_zero_action_is_the_controller_and_the_shield_drops_the_re
     assert np.array_equal(info["commanded_torque"], alone.traces["u"][0, 0]) and shielded.shielded_steps == 1
 
 
-def test_lagrangian_penalty_subtracts_lambda_times_cost():
-    env = LagrangianPenalty(gym.make("BLFPendulum-v0", terminate_on_violation=False), lam=3.0)
+def test_cost_penalty_subtracts_lambda_times_cost():
+    env = CostPenalty(gym.make("BLFPendulum-v0", terminate_on_violation=False), lam=3.0)
     plain = gym.make("BLFPendulum-v0")
     env.reset(seed=0)
     plain.reset(seed=0)

@@ -1,0 +1,195 @@
+"""The RL recipe: every RL baseline of the benchmark, trained in resumable parts.
+
+:data:`GRID` is the recipe as data: per plant, algorithm, agent rate, residual base and shield,
+five training seeds (0-4, below :data:`~nsmooth_envs.scenarios.TUNING_SEEDS_END`: no benchmark
+episode is ever trained on) and a budget in agent steps. :func:`run_recipe` trains what is not
+finished yet, ``jobs`` runs at a time, in the order of :data:`GRID` (the plain agents first):
+
+* a finished run (its ``agent.json`` records ``steps_done == timesteps``) is skipped;
+* a run with a checkpoint of the same run (:attr:`~agents.config.TrainConfig.run_id`) resumes
+  from it (:func:`agents.train.train` with ``resume``), so a kill at any moment loses at most
+  the steps since the last checkpoint (:data:`CHECKPOINTS` per run);
+* a run with no checkpoint starts afresh (its folder holds at most a ``config.json``);
+* a run whose checkpoint belongs to another configuration is reported and left alone.
+
+``minutes`` bounds a part: no run starts after it, and a running one stops at its next step
+past it, saves a checkpoint and is resumed by the next part. The trained agents' folders are
+``out/<plant>/<group>/s<seed>`` (:attr:`RecipeRun.folder`); :mod:`agents.rl_report` summarises
+them.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import multiprocessing
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .config import TrainConfig
+
+__all__ = ["RecipeRun", "GRID", "SEEDS", "RESIDUAL_SEEDS", "CHECKPOINTS", "EVALUATIONS", "grid", "run_status",
+           "run_recipe"]
+
+SEEDS = (0, 1, 2, 3, 4)
+"""Training seeds of every recipe run."""
+CHECKPOINTS = 10
+"""Checkpoints per run (a kill loses at most a tenth of a run)."""
+EVALUATIONS = 20
+"""Evaluations on the paper scenario per run (the learning curve's points)."""
+ENV_IDS = {"pendulum": "BLFPendulum-v0", "scorbot": "BLFScorbot-v0"}
+
+
+@dataclass(frozen=True)
+class RecipeRun:
+    """One training run of the recipe.
+
+    :param plant: ``"pendulum"`` or ``"scorbot"``
+    :param algo: ``"PPO"``, ``"SAC"`` or ``"TD3"``
+    :param action_repeat: control periods per agent action (1: 1 kHz, 10: 100 Hz)
+    :param seed: training seed
+    :param timesteps: budget, agent steps
+    :param residual: the controller the agent's torque is added to (``None``: plain RL)
+    :param shield_xi: with ``residual``: the residual is dropped while ξ exceeds this
+    """
+
+    plant: str
+    algo: str
+    action_repeat: int
+    seed: int
+    timesteps: int
+    residual: str | None = None
+    shield_xi: float | None = None
+
+    @property
+    def rate_hz(self) -> int:
+        """The agent's rate on the 1 ms plants."""
+        return round(1000 / self.action_repeat)
+
+    @property
+    def group(self) -> str:
+        """``PPO@1000Hz``, ``SAC+BLF-CESN-WO@100Hz``, ``PPO+LQR+shield@1000Hz``: what the report's
+        rows are (the seeds of a group are one row)."""
+        base = f"+{self.residual}" if self.residual else ""
+        shield = "+shield" if self.shield_xi is not None else ""
+        return f"{self.algo}{base}{shield}@{self.rate_hz}Hz"
+
+    def folder(self, out: str | Path) -> Path:
+        """``out/<plant>/<group>/s<seed>``."""
+        return Path(out) / self.plant / self.group / f"s{self.seed}"
+
+    def config(self, out: str | Path) -> TrainConfig:
+        """The run's :class:`~agents.config.TrainConfig` (hyperparameters from the YAML files of its
+        algorithm and rate; residual agents bounded to 20 % of the torque limit)."""
+        return TrainConfig(algo=self.algo, env_id=ENV_IDS[self.plant], timesteps=self.timesteps,
+                           seed=self.seed, out=str(self.folder(out)), action_repeat=self.action_repeat,
+                           residual=self.residual, residual_scale=0.2, shield_xi=self.shield_xi,
+                           eval_every=max(self.timesteps // EVALUATIONS, 1),
+                           checkpoint_every=max(self.timesteps // CHECKPOINTS, 1), tensorboard=False)
+
+
+RESIDUAL_SEEDS = (0, 1, 2)
+"""Seeds of the residual agents (three: the recipe's 3 h hold five for the plain agents only)."""
+
+
+def grid(seeds: Sequence[int] = SEEDS, residual_seeds: Sequence[int] = RESIDUAL_SEEDS) -> list[RecipeRun]:
+    """The recipe's runs, in the order they are trained.
+
+    Budgets (agent steps): PPO 1.5 M at 1 kHz and 1 M at 100 Hz (10 M plant steps); SAC and TD3
+    300 k at 100 Hz only (300 episodes; at 1 kHz the same budget is 30 episodes, and the 3 h
+    recipe has no room for both rates: the off-policy rate grid was cut, not the seeds); residual
+    agents on the pendulum over BLF-CESN-WO and over LQR, PPO at 1 kHz and SAC at 100 Hz, with and
+    without the shield, three seeds each.
+    """
+    runs = []
+    for algo, repeat, budget in (("PPO", 1, 1_500_000), ("PPO", 10, 1_000_000), ("SAC", 10, 300_000),
+                                 ("TD3", 10, 300_000)):
+        for plant in ENV_IDS:
+            runs += [RecipeRun(plant, algo, repeat, s, budget) for s in seeds]
+    for base in ("BLF-CESN-WO", "LQR"):
+        for algo, repeat, budget in (("PPO", 1, 500_000), ("SAC", 10, 100_000)):
+            for shield in (0.9, None):
+                runs += [RecipeRun("pendulum", algo, repeat, s, budget, base, shield) for s in residual_seeds]
+    return runs
+
+
+GRID: tuple[RecipeRun, ...] = tuple(grid())
+
+
+def run_status(run: RecipeRun, out: str | Path) -> str:
+    """``"finished"``, ``"resume"`` (a checkpoint of this run), ``"fresh"`` or ``"foreign: ..."``
+    (a checkpoint of another configuration: left alone)."""
+    from .train import check_out, latest_checkpoint
+
+    config = run.config(out)
+    meta = Path(config.out) / "agent.json"
+    if meta.is_file():
+        try:
+            done = json.loads(meta.read_text())
+            if done.get("run_id") == config.run_id and int(done.get("steps_done", -1)) >= config.timesteps:
+                return "finished"
+        except (OSError, ValueError):
+            pass  # an unreadable agent.json: the checkpoint decides
+    if latest_checkpoint(config.out) is None:
+        return "fresh"
+    try:
+        check_out(config, resume=True)
+    except (ValueError, FileNotFoundError) as exc:
+        return f"foreign: {exc}"
+    return "resume"
+
+
+def _train_one(run: RecipeRun, out: str, deadline: float | None) -> dict[str, Any]:
+    """Train (or resume) one run in a worker process; stop at ``deadline`` (``time.time()``)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from .train import train
+
+    class Deadline(BaseCallback):
+        def _on_step(self) -> bool:
+            return deadline is None or time.time() < deadline
+
+    status = run_status(run, out)
+    if status == "finished" or status.startswith("foreign"):
+        return {"run": run.group, "seed": run.seed, "plant": run.plant, "status": status}
+    start = time.perf_counter()
+    agent = train(run.config(out), resume=status == "resume", overwrite=status == "fresh",
+                  callbacks=[Deadline()])
+    steps = int(agent.model.num_timesteps) if hasattr(agent, "model") else -1
+    return {"run": run.group, "seed": run.seed, "plant": run.plant, "status": status,
+            "steps": steps, "seconds": round(time.perf_counter() - start, 1)}
+
+
+def run_recipe(out: str | Path = "results/rl", runs: Sequence[RecipeRun] = GRID, jobs: int = 2,
+               minutes: float | None = None, log: Any = print) -> list[dict[str, Any]]:
+    """Train every run of ``runs`` not finished in ``out``, ``jobs`` at a time (each in a process
+    of its own), for at most ``minutes``; return one record per run touched."""
+    deadline = None if minutes is None else time.time() + 60 * minutes
+    todo = [r for r in runs if run_status(r, out) != "finished"]
+    log(f"recipe: {len(runs) - len(todo)} of {len(runs)} runs finished; {len(todo)} to train with {jobs} jobs"
+        + (f" for at most {minutes:g} min" if minutes else ""))
+    records: list[dict[str, Any]] = []
+    context = multiprocessing.get_context("spawn")  # torch and numba threads do not survive fork
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        pending: dict[cf.Future, RecipeRun] = {}
+        queue = list(todo)
+        while queue or pending:
+            while queue and len(pending) < jobs and (deadline is None or time.time() < deadline):
+                run = queue.pop(0)
+                pending[pool.submit(_train_one, run, str(out), deadline)] = run
+            if not pending:
+                break
+            done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                run = pending.pop(future)
+                try:
+                    record = future.result()
+                except Exception as exc:  # a failed run is reported, the others go on
+                    record = {"run": run.group, "seed": run.seed, "plant": run.plant,
+                              "status": f"failed: {type(exc).__name__}: {exc}"}
+                records.append(record)
+                log(f"  {run.plant} {run.group} s{run.seed}: {record}")
+    return records

@@ -1,0 +1,238 @@
+"""The RL recipe's report, the way the field reports: over seeds, with intervals.
+
+:func:`summarise` reads the recipe's finished runs (``out/<plant>/<group>/s<seed>/agent.json``,
+:mod:`agents.recipe`) and writes into ``out``:
+
+* ``summary.json``: per plant and group (algorithm, rate, residual base, shield), every seed's
+  metrics, the interquartile mean (IQM) of each metric with its 95 % bootstrap interval over the
+  seeds (rliable's ``get_interval_estimates``; one task per plant, so the stratified bootstrap is
+  a bootstrap over runs), the budget in agent steps, the wall time, and whether the learning curve
+  had flattened (the last 20 % of the budget gained under 2 points of the inside share);
+* ``summary.md``: the same as tables, one per plant;
+* ``curves-<plant>.png``: learning curves, one colour per group, every seed a thin line, the
+  IQM over seeds thick with its bootstrap band;
+* ``profiles-<plant>.png``: performance profiles (rliable): the share of runs whose inside share
+  exceeds τ, with bands.
+
+The two metrics, from the paper-scenario evaluation at the end of training (:func:`agents.train.
+evaluate_agent`): ``inside``, the share of the steps after 2 s spent inside the funnel, a fallen
+episode's missing steps counted outside; ``rms_ss``, the steady-state RMS tracking error over both
+joints (mrad; ``inf`` for a fallen episode, so a fall never reads better than a working agent). No
+"best seed": every seed is a row of ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, write_json
+
+__all__ = ["METRICS", "read_runs", "iqm_interval", "summarise", "flattened"]
+
+METRICS = ("inside", "rms_ss")
+BOOTSTRAP_REPS = 5000
+"""Bootstrap resamples of a final metric's interval."""
+CURVE_REPS = 1000
+"""... and of each learning-curve point's band."""
+
+
+def _seed_record(folder: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    final = meta.get("final", {})
+    failed = bool(final.get("failed", False))
+    rms = math.sqrt((final.get("rms_e_ss_1", math.nan) ** 2 + final.get("rms_e_ss_2", math.nan) ** 2) / 2)
+    inside = final.get("inside_fraction_ss")
+    if inside is None:  # an agent trained before inside_fraction_ss: fallen = 0 inside
+        vf = final.get("violation_fraction_ss", math.nan)
+        inside = 0.0 if failed or vf != vf else 1.0 - vf
+    return {"seed": meta["config"]["seed"], "folder": folder.as_posix(), "inside": float(inside),
+            "rms_ss": math.inf if failed else 1e3 * rms, "fell": failed,
+            "fell_at_s": final.get("fell_at_s", final.get("seconds") if failed else None),
+            "steps": int(meta.get("steps_done", 0)), "budget": int(meta["config"]["timesteps"]),
+            "wall_s": float(meta.get("train_seconds", math.nan))}
+
+
+def read_runs(out: str | Path) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """``{plant: {group: [seed record, ...]}}`` of the finished runs under ``out`` (a run is
+    finished when its ``agent.json`` records its whole budget)."""
+    found: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for meta_path in sorted(Path(out).glob("*/*/s*/agent.json")):
+        meta = json.loads(meta_path.read_text())
+        if int(meta.get("steps_done", 0)) < int(meta["config"]["timesteps"]):
+            continue
+        plant, group = meta_path.parts[-4], meta_path.parts[-3]
+        found.setdefault(plant, {}).setdefault(group, []).append(_seed_record(meta_path.parent, meta))
+    return found
+
+
+def iqm_interval(values: np.ndarray, seed: int = 0, reps: int = BOOTSTRAP_REPS) -> dict[str, float]:
+    """IQM of ``values`` (one per run) and its 95 % percentile-bootstrap interval (rliable,
+    ``reps`` resamples)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = {"x": np.asarray(values, dtype=np.float64).reshape(-1, 1)}
+    if not np.all(np.isfinite(scores["x"])):  # inf (fallen runs) would poison the bootstrap means
+        finite = scores["x"][np.isfinite(scores["x"])]
+        point = float(metrics.aggregate_iqm(np.where(np.isfinite(scores["x"]), scores["x"], np.inf)))
+        return {"iqm": point, "lo": float(np.min(finite)) if finite.size else math.inf, "hi": math.inf}
+    with warnings.catch_warnings():  # arch's notice that random_state will become a Generator
+        warnings.simplefilter("ignore", FutureWarning)
+        point, interval = rly.get_interval_estimates(
+            scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+            random_state=np.random.RandomState(seed))
+    return {"iqm": float(point["x"][0]), "lo": float(interval["x"][0, 0]), "hi": float(interval["x"][1, 0])}
+
+
+def _curves(seeds: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """The evaluation steps common to every seed and the inside share at each, ``(seeds, steps)``."""
+    rows = []
+    for s in seeds:
+        data = np.atleast_1d(np.genfromtxt(Path(s["folder"]) / "curve.csv", delimiter=",", names=True))
+        rows.append(dict(zip(data["timesteps"].astype(int).tolist(), data["inside_fraction_ss"].tolist(),
+                             strict=True)))
+    steps = sorted(set.intersection(*(set(r) for r in rows))) if rows else []
+    return np.array(steps), np.array([[r[k] for k in steps] for r in rows])
+
+
+def flattened(steps: np.ndarray, inside: np.ndarray, budget: int) -> bool | None:
+    """Whether the IQM curve gained under 2 points over the last 20 % of the budget (``None``:
+    no evaluation that early)."""
+    if steps.size < 2:
+        return None
+    iqm = np.array([_iqm(inside[:, k]) for k in range(steps.size)])
+    early = steps <= 0.8 * budget
+    if not early.any():
+        return None
+    return bool(100 * (iqm[-1] - iqm[early][-1]) < 2.0)
+
+
+def _iqm(x: np.ndarray) -> float:
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(np.asarray(x, dtype=np.float64).reshape(-1, 1)))
+
+
+def _group_summary(group: str, seeds: list[dict[str, Any]]) -> dict[str, Any]:
+    steps, inside = _curves(seeds)
+    summary: dict[str, Any] = {"seeds": sorted(seeds, key=lambda s: s["seed"]), "runs": len(seeds),
+                               "budget_steps": seeds[0]["budget"],
+                               "wall_s": [s["wall_s"] for s in seeds],
+                               "fell": sum(s["fell"] for s in seeds),
+                               "curve_flattened": flattened(steps, inside, seeds[0]["budget"])}
+    for metric in METRICS:
+        summary[metric] = iqm_interval(np.array([s[metric] for s in seeds]))
+    return summary
+
+
+def _number(x: float, scale: float = 1.0, digits: int = 1) -> str:
+    return "fell" if x == math.inf else ("—" if x != x else f"{scale * x:.{digits}f}")
+
+
+def _markdown(summary: dict[str, Any]) -> str:
+    lines = ["# RL baselines (the recipe: `python benchmarks/train_baselines.py`)", "",
+             "IQM over seeds [95 % bootstrap interval], paper scenario evaluated at the plant rate after "
+             "training. *inside*: share of the steps after 2 s inside the funnel (a fallen episode's "
+             "missing steps count outside); *RMS*: steady-state RMS error over both joints, mrad.", ""]
+    for plant, groups in summary["plants"].items():
+        lines += [f"## {plant}", "", "| agent | seeds | fell | inside after 2 s (%) | RMS after 2 s (mrad) | "
+                  "budget (agent steps) | wall per run (min) | curve flat |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for group, g in groups.items():
+            inside, rms = g["inside"], g["rms_ss"]
+            wall = np.nanmean(g["wall_s"]) / 60
+            lines.append(f"| {group} | {g['runs']} | {g['fell']} | {_number(inside['iqm'], 100)} "
+                         f"[{_number(inside['lo'], 100)}, {_number(inside['hi'], 100)}] | "
+                         f"{_number(rms['iqm'], 1, 2)} "
+                         f"[{_number(rms['lo'], 1, 2)}, {_number(rms['hi'], 1, 2)}] | "
+                         f"{g['budget_steps']:,} | {wall:.1f} | {g['curve_flattened']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = plt.get_cmap("tab10")
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for k, (group, g) in enumerate(groups.items()):
+        steps, inside = _curves(g["seeds"])
+        if steps.size == 0:
+            continue
+        c = colours(k % 10)
+        for row in inside:
+            ax.plot(steps, 100 * row, color=c, lw=0.6, alpha=0.35)
+        iqm = np.array([_iqm(inside[:, i]) for i in range(steps.size)])
+        band = np.array([[iqm_interval(inside[:, i], seed=i, reps=CURVE_REPS)[b] for b in ("lo", "hi")]
+                         for i in range(steps.size)])
+        ax.fill_between(steps, 100 * band[:, 0], 100 * band[:, 1], color=c, alpha=0.15, lw=0)
+        ax.plot(steps, 100 * iqm, color=c, lw=2, label=f"{group} (IQM of {inside.shape[0]} seeds)")
+    ax.set_xscale("log")
+    ax.set_xlabel("agent steps")
+    ax.set_ylabel("steps inside the funnel after 2 s (%)\n(paper scenario; fallen: rest counted outside)")
+    ax.set_ylim(-2, 102)
+    ax.axhline(95, color="0.4", ls=":", lw=1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(f"{plant}: learning curves (thin: seeds; band: 95 % bootstrap interval of the IQM)")
+    fig.tight_layout()
+    _save(fig, out / f"curves-{plant}.png")
+    _profiles(out, plant, groups)
+
+
+def _profiles(out: Path, plant: str, groups: dict[str, Any]) -> None:
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+    from rliable import plot_utils
+
+    scores = {g: np.array([[s["inside"]] for s in v["seeds"]]) for g, v in groups.items()}
+    taus = np.linspace(0.0, 1.0, 101)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        profiles, cis = rly.create_performance_profile(scores, taus, reps=CURVE_REPS)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax,
+                                         colors=dict(zip(scores, [plt.get_cmap("tab10")(k % 10)
+                                                                  for k in range(len(scores))], strict=True)),
+                                         xlabel=r"share of the steps after 2 s inside the funnel $\tau$",
+                                         ylabel=r"fraction of runs with share $> \tau$")
+    ax.legend(list(scores), fontsize=7, loc="lower left")
+    ax.set_title(f"{plant}: performance profiles over seeds (rliable)")
+    fig.tight_layout()
+    _save(fig, out / f"profiles-{plant}.png")
+
+
+def _save(fig: Any, path: Path) -> None:
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def summarise(out: str | Path = "results/rl", figures: bool = True) -> dict[str, Any]:
+    """Write ``summary.json``, ``summary.md`` and the figures for the finished runs under ``out``."""
+    out = Path(out)
+    plants = {plant: {group: _group_summary(group, seeds) for group, seeds in sorted(groups.items())}
+              for plant, groups in read_runs(out).items()}
+    summary = {"metrics": {"inside": "share of the steps after 2 s inside the funnel (fallen: rest outside)",
+                           "rms_ss": "steady-state RMS error over both joints, mrad (inf: fell)"},
+               "interval": f"95 % percentile bootstrap over seeds, {BOOTSTRAP_REPS} resamples (rliable)",
+               "plants": plants}
+    write_json(out / "summary.json", summary)
+    atomic_write_text(out / "summary.md", _markdown(summary) + "\n")
+    if figures:
+        for plant, groups in plants.items():
+            _figures(out, plant, groups)
+    return summary
