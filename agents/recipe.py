@@ -120,11 +120,15 @@ GRID: tuple[RecipeRun, ...] = tuple(grid())
 
 
 def run_status(run: RecipeRun, out: str | Path) -> str:
-    """``"finished"``, ``"resume"`` (a checkpoint of this run), ``"fresh"`` or ``"foreign: ..."``
-    (a checkpoint of another configuration: left alone)."""
+    """``"finished"``, ``"resume"`` (a checkpoint of this run), ``"fresh"``, ``"foreign: ..."``
+    (a checkpoint of another configuration: left alone) or ``"invalid: ..."`` (the run cannot be
+    configured here, e.g. its residual controller is not available)."""
     from .train import check_out, latest_checkpoint
 
-    config = run.config(out)
+    try:
+        config = run.config(out)
+    except ValueError as exc:
+        return f"invalid: {exc}"
     meta = Path(config.out) / "agent.json"
     if meta.is_file():
         try:
@@ -153,7 +157,7 @@ def _train_one(run: RecipeRun, out: str, deadline: float | None) -> dict[str, An
             return deadline is None or time.time() < deadline
 
     status = run_status(run, out)
-    if status == "finished" or status.startswith("foreign"):
+    if status not in ("fresh", "resume"):
         return {"run": run.group, "seed": run.seed, "plant": run.plant, "status": status}
     start = time.perf_counter()
     agent = train(run.config(out), resume=status == "resume", overwrite=status == "fresh",
@@ -168,8 +172,13 @@ def run_recipe(out: str | Path = "results/rl", runs: Sequence[RecipeRun] = GRID,
     """Train every run of ``runs`` not finished in ``out``, ``jobs`` at a time (each in a process
     of its own), for at most ``minutes``; return one record per run touched."""
     deadline = None if minutes is None else time.time() + 60 * minutes
-    todo = [r for r in runs if run_status(r, out) != "finished"]
-    log(f"recipe: {len(runs) - len(todo)} of {len(runs)} runs finished; {len(todo)} to train with {jobs} jobs"
+    statuses = {r: run_status(r, out) for r in runs}
+    for r, status in statuses.items():
+        if status.startswith(("invalid", "foreign")):
+            log(f"  skipped {r.plant} {r.group} s{r.seed}: {status}")
+    todo = [r for r in runs if statuses[r] in ("fresh", "resume")]
+    finished = sum(status == "finished" for status in statuses.values())
+    log(f"recipe: {finished} of {len(runs)} runs finished; {len(todo)} to train with {jobs} jobs"
         + (f" for at most {minutes:g} min" if minutes else ""))
     records: list[dict[str, Any]] = []
     context = multiprocessing.get_context("spawn")  # torch and numba threads do not survive fork
