@@ -199,6 +199,16 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def migrated(data: dict[str, Any]) -> dict[str, Any]:
+    """A saved config dict in today's field names: one saved before reward types ran the funnel
+    reward; :data:`RENAMED` fields take their new names."""
+    data = {"reward_type": "funnel", **data}
+    for old, new in RENAMED.items():
+        if old in data and new not in data:
+            data[new] = data.pop(old)
+    return data
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run.
@@ -297,7 +307,7 @@ class TrainConfig:
 
     def differences(self, other: dict[str, Any]) -> list[str]:
         """The run-defining fields where ``other`` (a saved config dict) differs from this one."""
-        mine = asdict(self)
+        other, mine = migrated(other), asdict(self)
         return [k for k in mine if k not in RUN_IGNORED and other.get(k) != mine[k]]
 
     @classmethod
@@ -305,13 +315,10 @@ class TrainConfig:
         """A config from its saved dict (``asdict``); unknown keys are an error naming ``where``."""
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a JSON object of TrainConfig fields")
+        data = migrated(data)
         unknown = sorted(set(data) - {f.name for f in fields(cls)})
         if unknown:
             raise ValueError(f"{where}: unknown TrainConfig fields {', '.join(unknown)}")
-        data = {"reward_type": "funnel", **data}  # saved before reward types: the funnel reward
-        for old, new in RENAMED.items():  # saved before the renames
-            if old in data and new not in data:
-                data[new] = data.pop(old)
         try:
             return cls(**data)
         except (TypeError, ValueError) as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import importlib.util
 import json
 import os
 import pickle
@@ -26,8 +27,8 @@ from agents.wrappers import ActionRepeat, CostPenalty, ResidualAction  # noqa: E
 from nsmooth_envs.evaluation import rollout  # noqa: E402
 
 FAST = {"PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
-        "SAC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000},
-        "TD3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000}}
+        "SAC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
+        "TD3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1}}
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -118,7 +119,7 @@ def test_cost_penalty_subtracts_lambda_times_cost():
 @pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3"])
 def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     config = TrainConfig(algo=algo, timesteps=200, out=str(tmp_path / algo), eval_every=100,
-                         checkpoint_every=100, hyperparams=FAST[algo], episode_seconds=1.0)
+                         checkpoint_every=100, hyperparams=FAST[algo], episode_seconds=1.0, action_repeat=10)
     trained = train(config)
     assert (tmp_path / algo / "policy.pth").exists() and (tmp_path / algo / "obs_stats.npz").exists()
     curve = (tmp_path / algo / "curve.csv").read_text().splitlines()
@@ -187,7 +188,7 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
     from agents.train import make_vec_train_env
     from agents.vec_env import TrackingVecEnv
 
-    config = TrainConfig(algo="PPO", seed=3, **overrides)
+    config = TrainConfig(algo="PPO", seed=3, action_repeat=10, **overrides)
     fast = make_vec_train_env(config, 3)
     slow = make_vec_env(lambda: make_train_env(config), n_envs=3, seed=config.seed)
     assert isinstance(fast, TrackingVecEnv)
@@ -214,30 +215,71 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
 
 # --- hyperparameters (rl-zoo3 YAML) and the module split -------------------------------------------
 
-TODAYS_HYPERPARAMS = {  # the dict agents/train.py held before the YAML files
-    "PPO": {"n_envs": 8, "n_steps": 512, "batch_size": 256, "n_epochs": 10, "learning_rate": 3e-4,
-            "gamma": 0.99, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0,
-            "policy_kwargs": {"net_arch": [64, 64]}},
-    "SAC": {"n_envs": 1, "learning_rate": 3e-4, "buffer_size": 200_000, "batch_size": 256,
-            "learning_starts": 2_000, "gamma": 0.99, "tau": 0.005, "train_freq": 1,
-            "policy_kwargs": {"net_arch": [128, 128]}},
-    "TD3": {"n_envs": 1, "learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 256,
-            "learning_starts": 2_000, "gamma": 0.99, "tau": 0.005, "train_freq": 1,
-            "action_noise_std": 0.1, "policy_kwargs": {"net_arch": [128, 128]}},
-}
-
-
 @pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
-def test_yaml_hyperparameters_give_the_settings_of_the_former_dict(env_id):
-    from agents.config import HYPERPARAMS, hyperparams
+def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
+    import yaml
 
-    for algo, expected in TODAYS_HYPERPARAMS.items():
-        config = TrainConfig(algo=algo, env_id=env_id)
-        assert config.settings == expected == hyperparams(algo, env_id) == HYPERPARAMS[algo][env_id]
-        assert config.timesteps == 200_000  # the YAML's n_timesteps
-        assert type(config.settings["learning_rate"]) is float  # !!float: not the string "3e-4"
-    override = TrainConfig(algo="SAC", env_id=env_id, hyperparams={"batch_size": 7})
-    assert override.settings["batch_size"] == 7 and hyperparams("SAC", env_id)["batch_size"] == 256
+    from agents.config import ALGOS, HYPERPARAMS, RATES, hyperparams, zoo_path
+
+    for algo in ALGOS:
+        for repeat in RATES:
+            raw = yaml.safe_load(zoo_path(algo, repeat).read_text())[env_id]
+            wrappers = [next(iter(w)) for w in raw["env_wrapper"]]
+            assert wrappers == (["gymnasium.wrappers.RescaleAction"] if repeat == 1 else
+                                ["agents.wrappers.ActionRepeat", "gymnasium.wrappers.RescaleAction"])
+            if repeat > 1:
+                assert raw["env_wrapper"][0]["agents.wrappers.ActionRepeat"] == {"k": repeat}
+            config = TrainConfig(algo=algo, env_id=env_id, action_repeat=repeat)
+            assert config.timesteps == int(raw["n_timesteps"]) and config.reward_type == "shaped"
+            settings = hyperparams(algo, env_id, repeat)
+            assert config.settings == settings
+            assert type(settings["learning_rate"]) is float  # !!float: not the string "3e-4"
+            assert not {"env_wrapper", "normalize", "env_kwargs", "policy", "n_timesteps"} & set(settings)
+    assert HYPERPARAMS["PPO"][env_id] == hyperparams("PPO", env_id, 1)
+    override = TrainConfig(algo="SAC", env_id=env_id, action_repeat=10, hyperparams={"batch_size": 7})
+    assert override.settings["batch_size"] == 7 and hyperparams("SAC", env_id, 10)["batch_size"] == 256
+
+
+def test_yaml_entries_that_disagree_with_the_trainer_are_refused(tmp_path, monkeypatch):
+    import agents.config as config_module
+
+    good = (config_module.HYPERPARAMS_DIR / "ppo_repeat10.yml").read_text()
+    monkeypatch.setattr(config_module, "HYPERPARAMS_DIR", tmp_path)
+    cases = {"k: 10": ("k: 5", "env_wrapper"),
+             "'norm_reward': False": ("'norm_reward': True", "normalize"),
+             "reward_type: 'shaped'": ("obs_noise: 0.1", "env_kwargs obs_noise not supported")}
+    for old, (new, message) in cases.items():
+        (tmp_path / "ppo_repeat10.yml").write_text(good.replace(old, new))
+        config_module._zoo_file.cache_clear()
+        with pytest.raises(ValueError, match=message):
+            config_module.hyperparams("PPO", "BLFPendulum-v0", 10)
+    config_module._zoo_file.cache_clear()
+    with pytest.raises(ValueError, match="no hyperparameters for PPO at action repeat 3"):
+        TrainConfig(algo="PPO", action_repeat=3)
+    config_module._zoo_file.cache_clear()
+
+
+def test_saved_configs_from_before_the_renames_load_as_what_they_ran():
+    from dataclasses import asdict
+
+    old = asdict(TrainConfig(algo="PPO", action_repeat=10))
+    old["lagrangian"], old["lagrangian_lr"] = old.pop("cost_penalty"), old.pop("penalty_lr")
+    del old["reward_type"]
+    config = TrainConfig.from_dict(old)
+    assert config.reward_type == "funnel" and config.cost_penalty is False and config.penalty_lr == 0.05
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="rl-zoo3 not installed")
+def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path):
+    from agents.config import zoo_path
+
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "BLFPendulum-v0",
+           "--gym-packages", "nsmooth_envs", "-conf", str(zoo_path("PPO", 10)), "-n", "300",
+           "-f", str(tmp_path / "logs"), "--eval-freq", "-1", "--seed", "0"]
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "env_kwargs={'reward_type': 'shaped'}" in done.stdout
+    assert list((tmp_path / "logs" / "ppo").glob("BLFPendulum-v0_*/BLFPendulum-v0.zip"))
 
 
 def test_policy_kwargs_strings_are_parsed_without_eval():
@@ -481,15 +523,16 @@ def test_ctrl_c_saves_a_checkpoint_and_the_resumed_curve_is_exact(tmp_path):
 def test_cli_train_checks_folders_and_passes_checkpoint_every(tmp_path, capsys):
     from agents.cli import main
 
-    argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "60", "--eval-every", "0",
-            "--checkpoint-every", "30", "--out", str(tmp_path / "a")]
+    # SAC collects train_freq (8) steps between updates: budgets and checkpoints on multiples of 8
+    argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "64", "--eval-every", "0",
+            "--checkpoint-every", "32", "--out", str(tmp_path / "a")]
     assert main([*argv, "--resume"]) == 2 and "no checkpoint" in capsys.readouterr().err
     assert main(argv) == 0
-    assert json.loads((tmp_path / "a" / "config.json").read_text())["checkpoint_every"] == 30
-    assert sorted(p.name for p in (tmp_path / "a" / "checkpoints").iterdir()) == ["step_30", "step_60"]
+    assert json.loads((tmp_path / "a" / "config.json").read_text())["checkpoint_every"] == 32
+    assert sorted(p.name for p in (tmp_path / "a" / "checkpoints").iterdir()) == ["step_32", "step_64"]
     assert main(argv) == 2 and "holds a run" in capsys.readouterr().err
-    assert main([*argv[:5], "90", *argv[6:], "--resume"]) == 0
-    assert json.loads((tmp_path / "a" / "agent.json").read_text())["steps_done"] == 90
+    assert main([*argv[:5], "96", *argv[6:], "--resume"]) == 0
+    assert json.loads((tmp_path / "a" / "agent.json").read_text())["steps_done"] == 96
 
 
 def test_atomic_writes_replace_whole_files_or_nothing(tmp_path):
