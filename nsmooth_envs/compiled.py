@@ -97,7 +97,15 @@ def jit_threads(fn):
     :func:`run_rows` hands a split batch to: ``fn(edges, *args)`` calls the serial kernel on rows
     ``[edges[t], edges[t + 1])`` for each ``t`` in a ``numba.prange`` and returns the kernels'
     results, an int64 array (the kernel itself stays serial: the same compiled code for every
-    batch size)."""
+    batch size).
+
+    Why one wrapper per kernel (``kernel.step_threads``, ``integrate._integrate_threads``,
+    ``controllers.dsc.kernel.dsc_threads``, six lines each) and not one shared wrapper taking the
+    kernel as an argument: numba keys a compiled function's cache on its argument types, and a
+    jitted function passed as an argument is typed by its dispatcher object, new in every process.
+    A shared ``threads(fn, edges, *args)`` had 0 cache hits across processes (misses only, two
+    runs of the same script) and recompiled the whole kernel it calls, 5.5 s, at every start. A
+    closure made by a factory cannot be cached at all."""
     return numba.njit(cache=_CACHE, nogil=True, error_model="numpy", parallel=True)(fn)
 
 
