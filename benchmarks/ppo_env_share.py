@@ -1,9 +1,9 @@
 """The env's share of PPO's wall time on BLFPendulum-v0 (issue: ≤ 10 %).
 
-    python benchmarks/ppo_env_share.py [--timesteps 40000]
+    python benchmarks/ppo_env_share.py [--timesteps 40000] [--action-repeat 1|10]
 
-Trains PPO with the recipe's settings (agents.train: 8 envs, action repeat 10, VecNormalize) and
-times, with ``time.perf_counter``, everything the env side does:
+Trains PPO with the recipe's settings (agents.train: the YAML file of the rate, 8 envs,
+VecNormalize; action repeat 1: 1 kHz, 10: 100 Hz) and times, with ``time.perf_counter``, everything the env side does:
 
 * every ``step_wait`` and ``reset`` of the training vec env
   (:class:`agents.vec_env.TrackingVecEnv`: action rescaling, the physics, funnel and reward of
@@ -52,10 +52,11 @@ class _Timer:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=40_000)
+    parser.add_argument("--action-repeat", type=int, default=1, help="1: 1 kHz agents, 10: 100 Hz")
     parser.add_argument("--wrappers", action="store_true",
                         help="train through make_vec_env and the wrapper stack instead")
     args = parser.parse_args()
-    warm = TrackingVecEnv("BLFPendulum-v0", 2, 10)  # load (or compile) the kernels untimed
+    warm = TrackingVecEnv("BLFPendulum-v0", 2, args.action_repeat)  # load (or compile) the kernels untimed
     warm.reset()
     warm.step(np.zeros((2, 2)))
     timer = _Timer()
@@ -85,17 +86,18 @@ def main() -> None:
         TrackingVecEnv.step_wait = timed_step_wait
         TrackingVecEnv.reset = lambda self: timer.timed(reset, self)
     cls = env_module.TrackingEnv
-    original_held, original_reset = cls.step_held, cls.reset
+    original_held, original_step, original_reset = cls.step_held, cls.step, cls.reset
 
     cls.step_held = lambda self, action, repeat: timer.timed(original_held, self, action, repeat)
+    cls.step = lambda self, action: timer.timed(original_step, self, action)
     cls.reset = lambda self, **kwargs: timer.timed(original_reset, self, **kwargs)
     with tempfile.TemporaryDirectory() as out:
         config = TrainConfig(algo="PPO", timesteps=args.timesteps, out=out, eval_every=0,
-                             checkpoint_every=0, tensorboard=False)
+                             checkpoint_every=0, tensorboard=False, action_repeat=args.action_repeat)
         start = time.perf_counter()
         train(config)
         wall = time.perf_counter() - start
-    print(f"PPO {timer.agent_steps} agent steps in {wall:.1f} s; "
+    print(f"PPO at action repeat {args.action_repeat}: {timer.agent_steps} agent steps in {wall:.1f} s; "
           f"the env side {timer.seconds:.2f} s = {100 * timer.seconds / wall:.1f} % of the wall time "
           f"(target <= 10 %)")
 
