@@ -59,6 +59,7 @@ class ProgressBar:
         self._start = time.perf_counter()
 
     def update(self, done: int) -> None:
+        """Show ``done`` of ``total`` finished (with the elapsed time)."""
         self.done = done
         if not self.enabled:
             return
@@ -69,6 +70,7 @@ class ProgressBar:
         sys.stderr.flush()
 
     def close(self) -> None:
+        """End the bar's line."""
         if self.enabled:
             sys.stderr.write("\n")
             sys.stderr.flush()

@@ -159,7 +159,8 @@ class TrainConfig:
     :param eval_every: evaluate on the paper scenario every this many agent steps (0: never)
     :param checkpoint_every: save a checkpoint every this many agent steps (0: only at the end
         and on Ctrl-C)
-    :param hyperparams: overrides of the YAML settings (:func:`hyperparams`) for this run
+    :param hyperparams: overrides of the YAML settings (:func:`agents.config.hyperparams`) for this
+        run
     :param progress_bar: SB3's progress bar (needs ``tqdm`` and ``rich``)
     :param tensorboard: write TensorBoard logs (needs ``tensorboard``)
     """

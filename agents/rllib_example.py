@@ -31,6 +31,11 @@ def make_env(env_config: dict[str, Any] | None = None) -> gym.Env:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Train for ``--iterations`` on a local Ray cluster (shut down at the end, also on error).
+
+    :param argv: command-line arguments (default: the process's)
+    :return: the last iteration's RLlib result
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--env-runners", type=int, default=1)

@@ -147,9 +147,14 @@ class TrainedAgent(StatefulPolicy):
         self._funnel_cols = [[names.index(f"{f}_{i}") for i in range(2)] for f in ("e", "upper", "lower")]
 
     def initial_state(self, n: int) -> ArrayState:
+        """Per env: the steps since the held action was chosen, and the held action."""
         return _AgentState(n)
 
     def save(self, path: Any, state: Any = None) -> Any:
+        """Refused: a trained agent is its training folder (:func:`load_agent` reads it).
+
+        :raises TypeError: always
+        """
         raise TypeError(f"{self.name}: a trained agent is its training folder; load it with "
                         "agents.trained.load_agent(folder)")
 

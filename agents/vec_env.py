@@ -59,6 +59,11 @@ class TrackingVecEnv(VecEnv):
 
     # --- VecEnv -----------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
+        """Reset every env (SB3's ``VecEnv.reset``: seeds from ``seed()``, infos in
+        ``reset_infos``).
+
+        :return: observations ``(n_envs, 23)``
+        """
         core = self._core
         core.seed(self._seeds)
         obs, block = core.new_buffers()
@@ -70,9 +75,16 @@ class TrackingVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
+        """Take the agents' actions ``(n_envs, 2)`` in [−1, 1] for :meth:`step_wait`."""
         self._actions = np.asarray(actions)
 
     def step_wait(self):
+        """All envs, the whole action repeat, in one kernel call; ended envs are reset at once
+        (SB3's ``DummyVecEnv`` conventions: ``terminal_observation``, ``TimeLimit.truncated``,
+        ``Monitor``'s ``episode`` record).
+
+        :return: ``(obs, rewards, dones, infos)``, rewards float32 and the mean over the repeat
+        """
         core = self._core
         torques = self._rescale.func(self._actions)
         obs, block = core.new_buffers()
@@ -103,6 +115,7 @@ class TrackingVecEnv(VecEnv):
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
+        """Close the single env kept for the spaces (the batch holds nothing to close)."""
         self._rescale.close()
 
     def _targets(self, indices: VecEnvIndices) -> Sequence[int]:
@@ -114,11 +127,20 @@ class TrackingVecEnv(VecEnv):
         return [value for _ in self._targets(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Refused: the envs are one batch, not separate objects.
+
+        :raises AttributeError: always
+        """
         raise AttributeError(f"TrackingVecEnv's envs are one batch: cannot set {attr_name!r} per env")
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None,
                    **method_kwargs) -> list[Any]:
+        """Refused: the envs are one batch, not separate objects.
+
+        :raises AttributeError: always
+        """
         raise AttributeError(f"TrackingVecEnv's envs are one batch: no per-env {method_name!r}")
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        """``False`` for every env: the batch runs no Gymnasium wrappers."""
         return [False for _ in self._targets(indices)]

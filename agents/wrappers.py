@@ -67,6 +67,8 @@ class ActionRepeat(gym.Wrapper):
         return self._held
 
     def step(self, action: Any):
+        """Hold ``action`` for ``k`` plant steps (fewer if the episode ends): the last
+        observation and info, the mean reward, ``info["cost"]`` summed."""
         held = self._held_step()
         if held is not None:
             return held(action, self.k)
@@ -104,12 +106,15 @@ class ResidualAction(gym.Wrapper):
         self.shielded_steps = 0
 
     def reset(self, **kwargs: Any):
+        """Reset the env and the controller's state."""
         obs, info = self.env.reset(**kwargs)
         self.controller.reset()
         self._obs, self._xi = obs, np.asarray(info["xi"], float)
         return obs, info
 
     def step(self, action: Any):
+        """Apply the controller's torque plus the residual ``action`` (clipped to
+        ``±scale``; zero while the shield is up)."""
         base, _ = self.controller.predict(self._obs)
         residual = np.clip(np.asarray(action, dtype=np.float64), -self.scale, self.scale)
         if self.shield_xi is not None and self._xi.max() > self.shield_xi:
@@ -128,5 +133,6 @@ class LagrangianPenalty(gym.Wrapper):
         self.lam = float(lam)
 
     def step(self, action: Any):
+        """Step the env; the reward less ``lam · info["cost"]``."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, float(reward) - self.lam * float(info.get("cost", 0.0)), terminated, truncated, info

@@ -82,12 +82,16 @@ class NominalPlant:
         return get_plant(self.name).nominal_inertia(self.params)
 
     def to_dict(self) -> dict[str, Any]:
+        """A JSON-able form (parameters flattened), what :func:`load` reads back with
+        :meth:`from_dict`."""
         return {"name": self.name, "dt": self.dt, "obs_names": list(self.obs_names),
                 "params": flatten(self.params).tolist(), "action_delay": self.action_delay,
                 "encoder_resolution": self.encoder_resolution}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NominalPlant:
+        """The plant :meth:`to_dict` wrote (files saved before ``action_delay`` and
+        ``encoder_resolution`` existed read them as 0)."""
         params = unflatten(get_plant(d["name"]).params_cls, np.asarray(d["params"], float))
         return cls(d["name"], float(d["dt"]), tuple(d["obs_names"]), params, int(d.get("action_delay", 0)),
                    float(d.get("encoder_resolution", 0.0)))  # (files saved before these fields: 0)
@@ -100,12 +104,15 @@ class ArrayState:
 
     @property
     def n(self) -> int:
+        """Number of envs (the leading axis of every array)."""
         return getattr(self, self.ARRAYS[0]).shape[0]
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays by name (:attr:`ARRAYS`'s order; what save and load write and read)."""
         return {name: getattr(self, name) for name in self.ARRAYS}
 
     def copy(self) -> ArrayState:
+        """A deep copy of the arrays (same owner): a state to resume from."""
         new = type(self).__new__(type(self))
         for name, value in self.arrays().items():
             setattr(new, name, value.copy())
@@ -140,6 +147,10 @@ class StatefulPolicy:
         self._t_col = plant.obs_names.index("t")
 
     def initial_state(self, n: int) -> ArrayState:
+        """A fresh state for ``n`` envs (what ``predict`` starts from and resets an env to).
+
+        :param n: number of envs
+        """
         raise NotImplementedError
 
     def _new_state(self, n: int) -> ArrayState:

@@ -259,6 +259,18 @@ class TrackingEnv(TaskAttributes, gym.Env):
         self._last_info_row: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode (Gymnasium's ``reset``): the same ``seed`` gives bitwise the same
+        episode.
+
+        :param seed: seeds ``np_random`` (the true plant under ``param_spread``, a random
+            reference, the measurement noise)
+        :param options: ``q0``, ``qdot0`` (rad, rad/s, ``(2,)``), ``params`` (the true plant of
+            this episode), ``param_spread``, ``reference`` (``## Starting State``)
+        :return: ``(obs, info)``; ``info`` holds every key of ``## Info`` but
+            ``termination_reason``
+        :raises ValueError: an initial error on or outside the funnel, unphysical parameters
+            (the env is left as it was)
+        """
         super().reset(seed=seed)
         core = self._core
         core.rngs[0] = self.np_random
@@ -268,6 +280,15 @@ class TrackingEnv(TaskAttributes, gym.Env):
         return obs[0], info_from_block(info[:, 0])
 
     def step(self, action: Any):
+        """One control period under the commanded torques ``action`` (Gymnasium's ``step``).
+
+        :param action: commanded torques ``(2,)``, N·m, before the deadzone (saturated at
+            ``±u_max``)
+        :return: ``(obs, reward, terminated, truncated, info)`` (``## Rewards``,
+            ``## Episode End``, ``## Info``)
+        :raises ValueError: an action of another shape, NaN or inf (the state is untouched)
+        :raises TypeError: a complex or non-numeric action
+        """
         return self.step_held(action, 1)
 
     def step_held(self, action: Any, repeat: int):
@@ -293,6 +314,9 @@ class TrackingEnv(TaskAttributes, gym.Env):
         return obs[0], reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
+        """The plant's pose and, per joint, the funnel with the tracking error in it, as an RGB
+        array ``(300, 480, 3)`` (``render_mode="rgb_array"``; ``None`` with a warning
+        otherwise; :func:`nsmooth_envs.render.draw_frame`)."""
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
             return None

@@ -59,6 +59,8 @@ class FunctionPolicy:
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """``(fn(observation), state)``: the wrapped function's action as float64; ``state``
+        is passed through, ``episode_start`` and ``deterministic`` are ignored."""
         return np.asarray(self.fn(observation), dtype=np.float64), state
 
 

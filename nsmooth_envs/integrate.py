@@ -25,9 +25,12 @@ def rk4_lanes(plant_id, x, u, p, h, substeps, m, stage, total, slope):
     Every loop runs over the lanes innermost, so each lane's arithmetic is that of a scalar
     RK4: a lane's result depends neither on the other lanes nor on ``m``.
 
-    :param x, u, p: blocks (``NX``, 2, P fields × :data:`LANES`) of states, torques, parameters
-    :param stage, total, slope: work blocks of ``NX`` fields: the stage's state, the weighted
-        sum of the stage slopes, the slopes
+    :param x: block of states, ``NX`` fields × :data:`LANES` lanes
+    :param u: block of torques, 2 fields
+    :param p: block of parameters, P fields
+    :param stage: work block of ``NX`` fields: the stage's state
+    :param total: work block of ``NX`` fields: the weighted sum of the stage slopes
+    :param slope: work block of ``NX`` fields: the slopes
     """
     for _ in range(substeps):
         for i in range(NX):

@@ -161,6 +161,7 @@ class Sines(Reference):
     offset: tuple | float = 0.0
 
     def sample(self, rng: np.random.Generator, duration: float) -> np.ndarray:
+        """The ``SINES`` coefficients ``(2, 1 + 3K)`` of the fixed sines (``rng`` is unused)."""
         amp = _per_output(self.amplitude, "amplitude")
         k = amp.shape[1]
         omega = np.broadcast_to(_per_output(self.omega, "omega"), (2, k))
@@ -184,6 +185,8 @@ class MultiSine(Reference):
     random = True
 
     def sample(self, rng: np.random.Generator, duration: float) -> np.ndarray:
+        """``n_components`` sines per output drawn from ``rng``: coefficients ``(2, 1 + 3K)``,
+        the offset chosen so that ``yd(0) = 0`` (``duration`` is unused)."""
         k = self.n_components
         weights = rng.uniform(0.2, 1.0, size=(2, k))
         amp = weights / weights.sum(axis=1, keepdims=True) * _per_output(self.amplitude, "amplitude")
@@ -205,6 +208,8 @@ class SmoothRandom(Reference):
     random = True
 
     def sample(self, rng: np.random.Generator, duration: float) -> np.ndarray:
+        """Waypoints covering ``duration`` seconds (and one segment more) drawn from ``rng``:
+        the ``WAYPOINTS`` coefficients ``(2, 1 + n)``, ``[segment_seconds, 0, y1, y2, ...]``."""
         if not self.segment_seconds > 0:
             raise ValueError(f"segment_seconds must be > 0, got {self.segment_seconds}")
         n = int(math.ceil(duration / self.segment_seconds)) + 2

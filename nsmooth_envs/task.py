@@ -7,7 +7,7 @@ Python too) and the two tables from which every offset is generated:
   :data:`OBS` holds each per-joint field's index for joint 0 (joint ``i`` adds
   ``i * OBS.per_joint``), ``OBS.t`` and ``OBS.size``.
 * :data:`INFO_FIELDS`: the per-step info block the kernel writes, fields first ``(fields, n)``;
-  :data:`INFO` holds each field's first row, :data:`INFO_SLICES` its rows. The fields the
+  ``INFO`` holds each field's first row, ``INFO_SLICES`` its rows. The fields the
   observation writes come first (``INFO.observed`` of them), then the ones the step writes
   (reward, status); a table that mixes them is refused at import.
 

@@ -63,10 +63,13 @@ class RecordFunnelStatistics(gym.Wrapper):
         self._acc = MetricAccumulator(1, env.unwrapped.dt, transient)
 
     def reset(self, **kwargs: Any):
+        """Reset the env and the episode's statistics (arguments as the env's ``reset``)."""
         self._acc.restart(0)
         return self.env.reset(**kwargs)
 
     def step(self, action: Any):
+        """Step the env; on the step that ends the episode, add :data:`FUNNEL_STATISTICS` to
+        ``info["episode"]``."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         batch = _as_batch(info)
         batch["termination_reason"] = np.array([info.get("termination_reason", "")], dtype=object)
@@ -96,12 +99,15 @@ class RecordFunnelStatisticsVector(VectorWrapper):
         self._restart = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed: Any = None, options: dict | None = None):
+        """Reset the envs (all, or those of ``options["reset_mask"]``) and their statistics."""
         mask = None if options is None else options.get("reset_mask")
         self._acc.restart(slice(None) if mask is None else np.asarray(mask, dtype=bool))
         self._restart[:] = False
         return self.env.reset(seed=seed, options=options)
 
     def step(self, actions: Any):
+        """Step the envs; where an episode ends, its statistics go to ``infos["episode"]`` with
+        their masks."""
         obs, rewards, terminated, truncated, infos = self.env.step(actions)
         step_infos = infos
         ended = terminated | truncated
