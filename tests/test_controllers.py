@@ -591,3 +591,30 @@ def test_another_controllers_state_is_refused_even_for_the_same_batch():
     with pytest.raises(ValueError, match="not this controller's state"):
         cmac.predict(obs, cesn_state)
     assert cmac.predict(obs, cmac.initial_state(1))[0].shape == (2,)  # made by hand: its shapes decide
+
+
+@pytest.mark.parametrize("field, value", [("upper_1", -0.01), ("lower_0", 0.02), ("upper_0", 0.0),
+                                          ("lower_1", np.inf)])
+def test_a_bad_funnel_row_in_a_split_batch_raises_and_changes_no_envs_state(monkeypatch, field, value):
+    """The pre-check of a batch split across threads is the kernel's own: a funnel that is not
+    one (not lower < 0 < upper) in the last range refuses the call before the first range moves."""
+    from nsmooth_envs.compiled import splits
+
+    monkeypatch.setenv("NSMOOTH_NUM_THREADS", "2")
+    n = 300
+    assert splits(n)
+    env = gym.make_vec("BLFPendulum-v0", n)
+    ctrl = controllers.make("BLF-CESN-WO", env)
+    obs, _ = env.reset(seed=0)
+    _, state = ctrl.predict(obs)
+    obs, *_ = env.step(ctrl.predict(obs, state)[0])
+    before = {k: v.copy() for k, v in state.arrays().items()}
+    bad = obs.copy()
+    bad[n - 1, env.unwrapped.obs_names.index(field)] = value
+    with pytest.raises(ValueError, match=rf"not lower < 0 < upper\) in env\(s\) \[{n - 1}\]"):
+        ctrl.predict(bad, state)
+    for key in ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started", "signals"):
+        assert before[key].tobytes() == getattr(state, key).tobytes(), key
+    assert np.flatnonzero(state.fault).tolist() == [n - 1]  # the refused env is named, nothing else
+    good, _ = ctrl.predict(obs, state)  # the retry gives what the call would have given
+    assert np.all(np.isfinite(good))

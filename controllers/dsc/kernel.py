@@ -64,7 +64,7 @@ from .law import (
 )
 
 __all__ = ["SIGNALS", "FAULTS", "STATE", "THREAD_COPY_ROWS", "dsc_rows", "dsc_threads", "load_row",
-           "store_row"]
+           "store_row", "check_observations"]
 
 
 SIGNALS = ("xi", "S2", "alpha1", "z2_dot", "u_desired", "u", "rho1", "rho2", "W1_norm", "W2_norm")
@@ -183,6 +183,16 @@ def _all_observed_finite(lo, hi, obs, cols, ob, u, fault):
             fault[b], u[b, 0], u[b, 1] = _FAULT.observation, 0.0, 0.0
             ok = False
     return ok
+
+
+@jit
+def check_observations(obs, cols, u, fault):
+    """:func:`dsc_rows`' own check of what it observes (finite, and a funnel: ``lower < 0 <
+    upper``), over a whole batch: what :class:`~controllers.dsc.policy.DSC` runs before it splits
+    a batch across threads, whose ranges would each check only their own rows (and the first
+    move while the last refuses). Sets ``fault`` and zero torque where it fails; whether none did."""
+    ob = np.empty((2, cols.shape[1]))
+    return _all_observed_finite(0, obs.shape[0], obs, cols, ob, u, fault)
 
 
 @jit_inline

@@ -16,7 +16,7 @@ from ..approximators.cmac import ReceptiveFields
 from ..approximators.esn import EchoStateReservoir
 from ..base import ArrayState, NominalPlant, StatefulPolicy
 from .config import DSCConfig, DSCGains, input_ranges, joint_constants, switches
-from .kernel import FAULTS, SIGNALS, STATE, dsc_rows, dsc_threads
+from .kernel import FAULTS, SIGNALS, STATE, check_observations, dsc_rows, dsc_threads
 from .law import OBSERVED
 
 __all__ = ["DSC", "DSCState"]
@@ -99,13 +99,12 @@ class DSC(StatefulPolicy):
     def _compute(self, obs: np.ndarray, state: DSCState, reset: np.ndarray) -> np.ndarray:
         n = obs.shape[0]
         u = np.empty((n, 2))
-        if splits(n) and not np.isfinite(obs[:, self._law[0].ravel()]).all():
-            # the threads' row ranges each check their own: check them all before any moves
-            bad = np.flatnonzero(~np.isfinite(obs[:, self._law[0].ravel()]).all(axis=1))
-            raise ValueError(f"{self.name}: non-finite observation in env(s) {bad.tolist()}")
-        run_rows(dsc_rows, n, obs, reset, self._law, self._nets, _state_arrays(state),
-                 (u, state.signals, state.fault),
-                 threaded=dsc_threads)
+        # the threads' row ranges of a split batch each check their own rows: the kernel's check
+        # runs over all of them first, so that no range moves when another refuses
+        if not splits(n) or check_observations(obs, self._law[0], u, state.fault):
+            run_rows(dsc_rows, n, obs, reset, self._law, self._nets, _state_arrays(state),
+                     (u, state.signals, state.fault),
+                     threaded=dsc_threads)
         if state.fault.any():
             observed = np.flatnonzero(state.fault == FAULTS.index("observation"))
             if observed.size:
