@@ -77,7 +77,8 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     """``action`` as float64 torques of exactly ``shape`` (no broadcast, no reshape: a transposed
     or flattened batch would scramble torques across envs).
 
-    :raises TypeError: not real numbers (complex, bool, object)
+    :raises TypeError: not real numbers (complex, bool, object), or a scalar (no array at all, as
+        Gymnasium's vector envs refuse one)
     :raises ValueError: another shape
     """
     if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == shape:
@@ -85,6 +86,9 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     u = np.asarray(action)
     if u.dtype.kind not in "iuf":
         raise TypeError(f"action must be real numbers (commanded torques, N·m), got dtype {u.dtype}")
+    if u.ndim == 0:
+        raise TypeError(f"action must be an array of shape {shape} (commanded torques, N·m), got the "
+                        f"scalar {action!r}")
     if u.shape != shape:
         raise ValueError(f"action must have shape {shape} (commanded torques, N·m), got shape {u.shape}")
     return u.astype(np.float64, copy=False)

@@ -60,11 +60,19 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
       envs that did not terminate, masked to those that did) appears on steps where some env
       terminated.
     * ``reset(options=...)`` applies the options to every env being reset; ``q0`` and ``qdot0``
-      may also be given per env, shape ``(num_envs, 2)``; ``options["reset_mask"]`` (a bool array
-      ``(num_envs,)`` with at least one True) resets only those envs (and seeds only those).
+      may also be given per env, shape ``(num_envs, 2)``; ``options["reset_mask"]`` (a bool numpy
+      array ``(num_envs,)`` with at least one True) resets only those envs (and seeds only those):
+      the others keep their observations, and the infos hold only the envs reset (the others'
+      ``"_key"`` masks False, their values zero), as ``SyncVectorEnv``'s. A mask that is not a
+      numpy array or not bool raises ``TypeError``, one of another shape or all False
+      ``ValueError`` (Gymnasium's own checks).
     * ``max_episode_steps`` (which ``make_vec`` passes on) truncates episodes after that many
       steps, as ``TimeLimit`` does for the single env.
-    * ``render_mode="rgb_array"``: :meth:`render` draws env 0.
+    * ``render_mode="rgb_array"``: :meth:`render` returns a tuple of one frame per env, as
+      ``SyncVectorEnv`` does (what Gymnasium's vector ``RecordVideo`` and ``HumanRendering`` take).
+
+    ``tests/test_interop.py`` holds it to ``SyncVectorEnv`` over the single env, exactly, in every
+    autoreset mode and under Gymnasium's vector wrappers.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 30}
@@ -121,12 +129,17 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
             obs[keep], block[:, keep] = self._last_obs[keep], self._last_block[:, keep]
         self._autoreset[rows] = False
         self._last_obs, self._last_block = obs, block
-        return obs, self._infos(block, np.zeros(n, dtype=np.int64))
+        return obs, self._infos(block, np.zeros(n, dtype=np.int64), None if mask is None else mask.copy())
 
     def _check_mask(self, mask: Any) -> np.ndarray:
-        if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
-            raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},), "
-                             f"got {type(mask).__name__} {getattr(mask, 'dtype', '')} {np.shape(mask)}")
+        """``options["reset_mask"]``, checked as ``SyncVectorEnv`` checks it (the same errors)."""
+        n = self.num_envs
+        if not isinstance(mask, np.ndarray):
+            raise TypeError(f"options['reset_mask'] must be a numpy array, got {type(mask).__name__}")
+        if mask.shape != (n,):
+            raise ValueError(f"options['reset_mask'] must have shape ({n},), got {mask.shape}")
+        if mask.dtype != np.bool_:
+            raise TypeError(f"options['reset_mask'] must have dtype=np.bool_, got {mask.dtype}")
         if not mask.any():
             raise ValueError("options['reset_mask'] must reset at least one env (it is all False)")
         return mask
@@ -152,51 +165,57 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         self._autoreset = terminated | truncated
         infos = self._infos(block, status)
         if mode == AutoresetMode.SAME_STEP and self._autoreset.any():
-            obs, infos = self._reset_ended(obs, block, infos)
+            obs, infos = self._reset_ended(obs, block, status)
         self._last_obs, self._last_block = obs, block
         return obs, rewards, terminated, truncated, infos
 
-    def _reset_ended(self, obs: np.ndarray, block: np.ndarray, infos: dict[str, Any]):
+    def _reset_ended(self, obs: np.ndarray, block: np.ndarray, status: np.ndarray):
         """SAME_STEP: reset the envs that just ended, keeping their last step's observation and
         info in ``final_obs`` / ``final_info`` (masked to them), as ``SyncVectorEnv`` does."""
         ended = self._autoreset.copy()
         final_obs = np.full(self.num_envs, None, dtype=object)
         for k in np.flatnonzero(ended):
             final_obs[k] = obs[k].copy()
-        final_info = {}
-        for key, value in infos.items():
-            if not key.startswith("_"):
-                final_info[key], final_info["_" + key] = value, infos["_" + key] & ended
         new_obs, new_block = obs.copy(), block.copy()
         self._core.reset(np.flatnonzero(ended), None, new_obs, new_block)
         self._autoreset[:] = False
         infos = self._infos(new_block, np.zeros(self.num_envs, dtype=np.int64))
         infos["final_obs"], infos["_final_obs"] = final_obs, ended
-        infos["final_info"], infos["_final_info"] = final_info, ended.copy()
+        infos["final_info"], infos["_final_info"] = self._infos(block, status, ended.copy()), ended.copy()
         return new_obs, infos
 
-    def _infos(self, block: np.ndarray, status: np.ndarray) -> dict[str, Any]:
-        every = np.ones(self.num_envs, dtype=bool)
+    def _infos(self, block: np.ndarray, status: np.ndarray, present: np.ndarray | None = None,
+               ) -> dict[str, Any]:
+        """The batched ``info`` of ``block``, Gymnasium's way (``VectorEnv._add_info``): every key
+        with its ``"_key"`` mask, for the envs ``present`` (None: all; the others' values zero,
+        or None in an object array)."""
+        every = np.ones(self.num_envs, dtype=bool) if present is None else present
         infos: dict[str, Any] = {}
         for key in INFO_ARRAY_KEYS:
             infos[key], infos["_" + key] = block[INFO_SLICES[key]].T, every
         violation = block[INFO_SLICES["violation"]].astype(bool).T  # exactly 0.0 or 1.0
         infos["violation"], infos["_violation"] = violation, every
         infos["cost"], infos["_cost"] = block[INFO.cost].copy(), every
-        ended = status != 0
+        if present is not None:
+            absent = ~present
+            for key in (*INFO_ARRAY_KEYS, "violation", "cost"):
+                infos[key] = infos[key].copy()
+                infos[key][absent] = 0
+        ended = status != 0 if present is None else (status != 0) & present
         if ended.any():  # Gymnasium's convention: a key set for some envs, with its mask
             reasons = np.full(self.num_envs, None, dtype=object)
             reasons[ended] = np.asarray(TERMINATION_REASONS, dtype=object)[status[ended]]
             infos["termination_reason"], infos["_termination_reason"] = reasons, ended
         return infos
 
-    def render(self) -> np.ndarray | None:
-        """A frame of env 0 (``render_mode="rgb_array"``), as :meth:`TrackingEnv.render`."""
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """A frame per env (``render_mode="rgb_array"``), each as :meth:`TrackingEnv.render` draws
+        it: ``VectorEnv.render``'s contract, ``SyncVectorEnv``'s frames."""
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
             return None
         from .render import draw_frame
 
         core = self._core
-        return draw_frame(core.plant, core.nominal_params, core.x[0, :2], self._last_block[:, 0],
-                          float(core.steps[0] * core.dt))
+        return tuple(draw_frame(core.plant, core.nominal_params, core.x[k, :2], self._last_block[:, k],
+                                float(core.steps[k] * core.dt)) for k in range(self.num_envs))

@@ -40,12 +40,14 @@ def test_single_env_takes_two_real_torques_only(action, error):
     assert env._core.steps[0] == 0
 
 
-@pytest.mark.parametrize("mask", [np.array([True, False]), np.array([1, 0, 1]), [True, False, True],
-                                  np.zeros(3, dtype=bool), np.ones((3, 1), dtype=bool)])
-def test_reset_mask_must_be_a_bool_array_of_num_envs_with_a_true(mask):
+@pytest.mark.parametrize("mask, error", [
+    (np.array([True, False]), ValueError), (np.array([1, 0, 1]), TypeError), ([True, False, True], TypeError),
+    (np.zeros(3, dtype=bool), ValueError), (np.ones((3, 1), dtype=bool), ValueError)])
+def test_reset_mask_must_be_a_bool_array_of_num_envs_with_a_true(mask, error):
+    """The exception types SyncVectorEnv raises (tests/test_interop.py compares them)."""
     env = TrackingVectorEnv(3)
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="reset_mask"):
+    with pytest.raises(error, match="reset_mask"):
         env.reset(options={"reset_mask": mask})
 
 
@@ -179,7 +181,8 @@ def test_make_vec_honours_render_mode_and_max_episode_steps():
     env.reset(seed=0)
     truncated = [env.step(np.zeros((2, 2)))[3].all() for _ in range(3)]
     assert truncated == [False, False, True]
-    assert env.render().shape == (300, 480, 3)
+    frames = env.render()  # one per env
+    assert len(frames) == 2 and all(frame.shape == (300, 480, 3) for frame in frames)
 
 
 def test_time_aware_observation_reads_the_episode_length_from_the_spec():
