@@ -10,20 +10,77 @@ finish; with ``catch=True`` a task that raised, or whose worker died (Ray's
 ``WorkerCrashedError`` once its retries are spent, joblib's ``TerminatedWorkerError``), comes
 back as ``error`` (a one-line message) instead of ending the iteration. :func:`map_backend` is the
 plain form: the results, any error raised.
+
+An existing cluster's nodes may lack the project, or run another version of it (a task there
+would fail with "No module named 'agents'", or compute another table). On connecting,
+:class:`Backend` asks every node with CPUs which code it imports (:func:`project_fingerprint`, a
+hash of the three packages' sources); if any node cannot import it or runs other code, it
+reconnects with the driver's packages shipped in Ray's ``runtime_env`` (``py_modules``), says so
+on the ``agents.backends`` logger, and checks again: a node that still cannot run them (a missing
+dependency) stops the run at the start with :class:`RayNodeError` naming it. A node that ran the
+shipped code for the first time compiles the kernels once (about a minute of CPU; numba's cache
+does not survive the copy). Where every node already runs the driver's code nothing is shipped.
 """
 
 from __future__ import annotations
 
+import hashlib
+import importlib
+import logging
 import os
+import re
 import socket
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
-__all__ = ["BACKENDS", "Backend", "map_backend", "parse_address", "check_ray_address", "RAY_TASK_RETRIES"]
+__all__ = ["BACKENDS", "Backend", "map_backend", "parse_address", "check_ray_address", "RAY_TASK_RETRIES",
+           "PROJECT_PACKAGES", "RayNodeError", "project_fingerprint", "node_report", "project_runtime_env"]
 
 BACKENDS = ("serial", "joblib", "ray")
 RAY_TASK_RETRIES = 2
 """Ray reruns a task whose worker died this many times before reporting it failed."""
+PROJECT_PACKAGES = ("agents", "controllers", "nsmooth_envs")
+"""What a task imports: shipped to the nodes of a cluster that lack them."""
+NODE_CHECK_SECONDS = 120.0
+"""How long every node has to report the code it runs (it may have to start a worker first)."""
+_SOURCE_SUFFIXES = (".py", ".yml")
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")  # Ray colours the task's name in its errors
+_log = logging.getLogger(__name__)
+
+
+class RayNodeError(ConnectionError):
+    """A node of the Ray cluster cannot run the project, even with it shipped."""
+
+
+def project_fingerprint() -> str:
+    """A hash of the sources (``.py``, ``.yml``) of :data:`PROJECT_PACKAGES` as this Python
+    imports them: equal on two machines iff they run the same code."""
+    digest = hashlib.sha256()
+    for name in PROJECT_PACKAGES:
+        root = Path(importlib.import_module(name).__file__).parent
+        for path in sorted(root.rglob("*")):
+            if path.suffix in _SOURCE_SUFFIXES and "__pycache__" not in path.parts and path.is_file():
+                digest.update(f"{name}/{path.relative_to(root).as_posix()}\0".encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def node_report(_item: Any = None) -> tuple[str, str]:
+    """What a node runs: ``(fingerprint, "")``, or ``("", "Type: message")`` if the project does
+    not import there (a task's function: the argument is ignored)."""
+    try:
+        return project_fingerprint(), ""
+    except Exception as exc:
+        return "", _message(exc)
+
+
+def project_runtime_env() -> dict[str, Any]:
+    """Ray's ``runtime_env`` that ships :data:`PROJECT_PACKAGES` (this driver's copies) to every
+    worker, without the compiled caches."""
+    roots = [str(Path(importlib.import_module(name).__file__).parent) for name in PROJECT_PACKAGES]
+    return {"py_modules": roots, "excludes": ["__pycache__"]}
+
 
 # The HTTP/2 connection preface and an empty SETTINGS frame: a gRPC server (Ray's GCS, a Ray
 # client server) answers with a SETTINGS frame of its own (frame type 4) at once.
@@ -90,13 +147,23 @@ def _message(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
+def _ray_message(exc: BaseException) -> str:
+    """:func:`_message`, but of what a Ray task raised: its text's last line (``ModuleNotFoundError:
+    No module named 'agents'``) rather than its first (``ray::_guarded() (pid=…, ip=…)``)."""
+    if not type(exc).__name__.startswith("RayTaskError"):
+        return _message(exc)
+    lines = [line.strip() for line in _ANSI.sub("", str(exc)).splitlines() if line.strip()]
+    return lines[-1] if lines else _message(exc)
+
+
 class Backend:
     """``with Backend("ray", jobs=4) as b: for index, result, error in b.imap(fn, items): ...``
 
     :param name: ``"serial"``, ``"joblib"`` (processes here) or ``"ray"``
     :param jobs: workers (joblib processes, CPUs of a local Ray; default: this machine's CPUs)
     :param address: with ``"ray"``: an existing cluster (``host:port``, ``ray://host:port`` or
-        ``auto``); default a local one, started with ``include_dashboard=False``
+        ``auto``), whose nodes get the project shipped if one lacks it (module docstring);
+        default a local one, started with ``include_dashboard=False``
     :param connect_timeout: seconds a Ray address has to answer
     """
 
@@ -113,19 +180,48 @@ class Backend:
         self.name, self.address, self.connect_timeout = name, address, connect_timeout
         self.jobs = jobs or len(os.sched_getaffinity(0))
         self._ray: Any = None
+        self.shipped = False
+        """Whether the project was shipped to the cluster (``runtime_env``): some node lacked it."""
+        self.node_problems: dict[str, str] = {}
+        """Node (``ip (id)``) → why the project had to be shipped to it, from the check on connecting."""
 
     def __enter__(self) -> Backend:
-        if self.name == "ray":
-            if self.address:
-                check_ray_address(self.address, self.connect_timeout)
-            import ray
+        if self.name != "ray":
+            return self
+        if self.address:
+            check_ray_address(self.address, self.connect_timeout)
+        import ray
 
-            if self.address:
-                ray.init(address=self.address, include_dashboard=False, log_to_driver=False)
-            else:
-                ray.init(num_cpus=self.jobs, include_dashboard=False, log_to_driver=False)
+        if not self.address:
+            ray.init(num_cpus=self.jobs, include_dashboard=False, log_to_driver=False)
             self._ray = ray
+            return self
+        ray.init(address=self.address, include_dashboard=False, log_to_driver=False)
+        self._ray = ray
+        try:
+            self._ship_if_needed(ray)
+        except BaseException:
+            self.__exit__()
+            raise
         return self
+
+    def _ship_if_needed(self, ray: Any) -> None:
+        """Reconnect with the project in the ``runtime_env`` if a node lacks it or runs other code;
+        :class:`RayNodeError` if a node cannot run it even then."""
+        here = project_fingerprint()
+        self.node_problems = {node: problem for node, problem in _node_problems(ray, here).items() if problem}
+        if not self.node_problems:
+            return
+        _log.warning("shipping the project to the Ray cluster at %s (runtime_env py_modules): %s",
+                     self.address, "; ".join(f"node {n} {p}" for n, p in self.node_problems.items()))
+        ray.shutdown()
+        ray.init(address=self.address, include_dashboard=False, log_to_driver=False,
+                 runtime_env=project_runtime_env())
+        self.shipped = True
+        still = {node: problem for node, problem in _node_problems(ray, here).items() if problem}
+        if still:
+            raise RayNodeError("the project cannot run on Ray node(s) even shipped to them: "
+                               + "; ".join(f"{n}: {p}" for n, p in still.items()))
 
     def __exit__(self, *exc: object) -> None:
         if self._ray is not None:
@@ -176,9 +272,43 @@ class Backend:
             except ray.exceptions.RayError as exc:
                 if not catch:
                     raise
-                yield index, None, _message(exc)
+                yield index, None, _ray_message(exc)
                 continue
             yield result
+
+
+def _node_problems(ray: Any, fingerprint: str) -> dict[str, str]:
+    """Every live node with CPUs → "" if it runs the code whose fingerprint is ``fingerprint``,
+    else what is wrong (its import error, other code, no answer within
+    :data:`NODE_CHECK_SECONDS`)."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    task = ray.remote(num_cpus=0, max_retries=0)(node_report)
+    refs = {}
+    for node in ray.nodes():
+        if node.get("Alive") and node.get("Resources", {}).get("CPU", 0) > 0:
+            name = f"{node['NodeManagerAddress']} ({node['NodeID'][:8]})"
+            strategy = NodeAffinitySchedulingStrategy(node["NodeID"], soft=False)
+            refs[name] = task.options(scheduling_strategy=strategy).remote()
+    if not refs:  # no node with CPUs yet (an autoscaler adds them): nothing to check
+        return {}
+    ready, _ = ray.wait(list(refs.values()), num_returns=len(refs), timeout=NODE_CHECK_SECONDS)
+    problems = {}
+    for name, ref in refs.items():
+        if ref not in ready:
+            problems[name] = f"gave no answer within {NODE_CHECK_SECONDS:g} s"
+            continue
+        try:
+            theirs, error = ray.get(ref)
+        except ray.exceptions.RayError as exc:  # the task itself did not unpickle there
+            theirs, error = "", _ray_message(exc)
+        if error:
+            problems[name] = f"cannot import the project ({error})"
+        elif theirs != fingerprint:
+            problems[name] = f"runs other code (fingerprint {theirs}, the driver's {fingerprint})"
+        else:
+            problems[name] = ""
+    return problems
 
 
 def map_backend(fn: Callable[[Any], Any], items: list, backend: str = "serial", jobs: int | None = None,

@@ -513,7 +513,8 @@ def _add_run_commands(sub: Any) -> None:
     sweep.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial")
     sweep.add_argument("--jobs", type=int, default=None, help="workers (default: all CPUs)")
     sweep.add_argument("--address", default=None,
-                       help="an existing Ray cluster, host:port (must answer in 5 s; default: a local one)")
+                       help="an existing Ray cluster, host:port (must answer in 5 s; default: a local one); "
+                            "nodes without this version of the project get it shipped")
     sweep.add_argument("--out", default="sweeps/sweep")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the complete chunks of OUT/sweep.csv; rerun the missing, partial and "

@@ -305,7 +305,10 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "serial", jobs: i
     :param backend: ``"serial"``, ``"joblib"`` (processes on this machine) or ``"ray"``
     :param jobs: workers (joblib processes / local Ray CPUs; default: the CPUs of this machine)
     :param address: with ``"ray"``: an existing cluster (``host:port``); default a local one,
-        started with ``include_dashboard=False`` and always shut down
+        started with ``include_dashboard=False`` and always shut down. A node of the cluster that
+        lacks the project, or runs another version of it, gets this driver's packages shipped
+        (:class:`~agents.backends.Backend`); one that cannot run them even then stops the sweep
+        before any work, named (:class:`~agents.backends.RayNodeError`)
     :param resume: keep the complete chunks already in ``sweep.csv`` and run the others (the
         missing, the partly written and the failed ones)
     """

@@ -8,6 +8,19 @@ import nsmooth_envs  # noqa: F401  (registers the ids)
 ENV_IDS = ("BLFPendulum-v0", "BLFScorbot-v0")
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """The tests marked ``ray`` (they start Ray processes and wait on them: the slowest) run
+    first and on one pytest-xdist worker (``--dist loadgroup``), one after another, while the
+    other worker runs the rest: beside it, not after it, and never two Ray clusters at once on
+    the two cores."""
+    if config.pluginmanager.hasplugin("xdist"):
+        for item in items:
+            if item.get_closest_marker("ray") is not None:
+                item.add_marker(pytest.mark.xdist_group("ray"))
+    items.sort(key=lambda item: item.get_closest_marker("ray") is None)  # stable: else collection order
+
+
 @pytest.fixture(params=ENV_IDS)
 def env_id(request) -> str:
     return request.param

@@ -36,6 +36,7 @@ def ray_local(monkeypatch):
     shutil.rmtree(tmp, ignore_errors=True)
 
 
+@pytest.mark.ray
 def test_serial_joblib_and_ray_give_the_same_table(tmp_path, ray_local):
     pytest.importorskip("joblib")
     tables = {}
@@ -298,6 +299,7 @@ def test_a_listener_that_is_not_ray_times_out_quickly(tmp_path):
     assert main([*SMALL_ARGV, "--out", str(out)]) == 0
 
 
+@pytest.mark.ray
 def test_the_handshake_check_accepts_a_live_ray_cluster(ray_local):
     from agents.backends import check_ray_address
 
@@ -305,6 +307,7 @@ def test_the_handshake_check_accepts_a_live_ray_cluster(ray_local):
     check_ray_address(ray_local.get_runtime_context().gcs_address)
 
 
+@pytest.mark.ray
 def test_a_ray_task_whose_worker_keeps_dying_is_a_failed_chunk(tmp_path, ray_local, monkeypatch, reference):
     """A worker killed on every try (more than Ray's retries): that chunk's rows are failed with
     Ray's error, the sweep finishes the others, exits 1 and ``--resume`` reruns the chunk."""
@@ -356,3 +359,212 @@ def test_map_backend_is_importable_from_sweep_and_raises_a_task_error():
     assert list(map_backend(abs, [-1, 2, -3])) == [1, 2, 3]
     with pytest.raises(TypeError):
         list(map_backend(abs, ["x"]))
+
+
+# --- an existing cluster of two nodes on this machine ---------------------------------------------
+
+
+@pytest.fixture
+def ray_cluster(ray_local):
+    """A Ray cluster on this machine (what ``--address`` connects to): a head of one CPU in this
+    Python, where the project imports; tests add a second node."""
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    yield cluster
+    cluster.shutdown()
+
+
+def _node_without_the_project(address: str, folder: Path):
+    """``ray start --address`` in a Python that cannot import the project, however it is installed
+    here: no site processing (``-S``, which Ray passes on to the node's workers) and a
+    site-packages of links to everything but the project's packages and ``.pth`` files (an
+    editable install's finder is one)."""
+    import os
+    import subprocess
+    import sys
+    import sysconfig
+
+    from agents.backends import PROJECT_PACKAGES
+
+    site = folder / "site"
+    site.mkdir()
+    for entry in Path(sysconfig.get_paths()["purelib"]).iterdir():
+        if entry.suffix != ".pth" and entry.name.split("-")[0] not in PROJECT_PACKAGES:
+            (site / entry.name).symlink_to(entry)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(site)}
+    cmd = [sys.executable, "-S", "-m", "ray.scripts.scripts", "start", f"--address={address}", "--num-cpus=1",
+           "--block", "--disable-usage-stats", "--min-worker-port=0", "--max-worker-port=0"]
+    check = subprocess.run([sys.executable, "-S", "-c", "import agents"], env=env, cwd=folder,
+                           capture_output=True, text=True)
+    assert "No module named 'agents'" in check.stderr  # the premise: the project is not there
+    log = (folder / "node.log").open("w")
+    return subprocess.Popen(cmd, env=env, cwd=folder, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def _wait_for_nodes(ray, address: str, count: int, seconds: float = 120.0) -> None:
+    import time
+
+    ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        deadline = time.monotonic() + seconds
+        while sum(node["Alive"] for node in ray.nodes()) < count:
+            assert time.monotonic() < deadline, f"fewer than {count} Ray nodes after {seconds} s"
+            time.sleep(0.2)
+    finally:
+        ray.shutdown()
+
+
+@pytest.mark.ray
+def test_a_cluster_node_without_the_project_gets_it_shipped(ray_cluster, ray_local, tmp_path, monkeypatch):
+    """A node whose Python cannot import the project: the backend finds it on connecting, ships
+    the driver's packages in the runtime_env and checks the node runs them (the same code)."""
+    import os
+    import signal
+
+    from agents.backends import Backend, node_report, project_fingerprint
+
+    node = _node_without_the_project(ray_cluster.address, tmp_path)
+    try:
+        _wait_for_nodes(ray_local, ray_cluster.address, 2)
+        monkeypatch.chdir(tmp_path)  # Ray puts the driver's folder on its workers' path: not the checkout
+        with Backend("ray", address=ray_cluster.address) as pool:
+            on_node = ray_local.remote(num_cpus=1)(node_report).options(
+                scheduling_strategy=_strategy_for(ray_local, node_id_prefix=None))
+            same = (project_fingerprint(), "")
+            assert ray_local.get(on_node.remote()) == same  # the driver's code runs there
+            assert [result for _, result, _ in pool.imap(node_report, [0, 1])] == [same, same]
+            assert pool.shipped
+            (problem,) = pool.node_problems.values()  # the head imports the project, the node did not
+            assert "cannot import the project (ModuleNotFoundError: No module named 'agents')" in problem
+        assert not ray_local.is_initialized()
+    finally:
+        os.killpg(node.pid, signal.SIGTERM)
+        node.wait(60)
+
+
+def _strategy_for(ray, node_id_prefix: str | None):
+    """Pinned to the live node whose id starts so (None: the one that is not the driver's)."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    here = ray.get_runtime_context().get_node_id()
+    (node_id,) = [n["NodeID"] for n in ray.nodes() if n["Alive"] and (
+        n["NodeID"].startswith(node_id_prefix) if node_id_prefix else n["NodeID"] != here)]
+    return NodeAffinitySchedulingStrategy(node_id, soft=False)
+
+
+@pytest.mark.ray
+def test_killing_a_cluster_node_mid_sweep_still_gives_the_serial_table(ray_cluster, tmp_path, monkeypatch,
+                                                                      reference):
+    """The second node is killed while it runs a chunk: Ray reruns the chunk on the head and the
+    table is byte for byte the serial one."""
+    import threading
+    import time
+
+    second = ray_cluster.add_node(num_cpus=1)
+    ray_cluster.wait_for_nodes()
+    started, second_id = tmp_path / "started on the second node", second.node_id
+    original = sweep_module.run_chunk_with_retry
+
+    def held_on_the_second_node(spec, chunk):  # a closure: Ray ships it by value to its workers
+        import ray
+
+        if ray.get_runtime_context().get_node_id() == second_id:
+            started.write_text(str(chunk[0]))
+            time.sleep(120)  # killed in here
+        deadline = time.monotonic() + 120
+        while not started.exists() and time.monotonic() < deadline:  # the head waits for it to start
+            time.sleep(0.05)
+        return original(spec, chunk)
+
+    done = threading.Event()
+
+    def kill_when_started():
+        while not started.exists() and not done.wait(0.05):
+            pass
+        ray_cluster.remove_node(second, allow_graceful=False)
+
+    monkeypatch.setattr(sweep_module, "run_chunk_with_retry", held_on_the_second_node)
+    killer = threading.Thread(target=kill_when_started)
+    killer.start()
+    try:
+        table = run_sweep(SMALL, tmp_path / "r", backend="ray", address=ray_cluster.address)
+    finally:
+        done.set()
+        killer.join()
+    assert started.exists()  # a chunk was lost with the node
+    assert table.read_bytes() == reference
+
+
+class _FakeRay:
+    """Just enough of ``ray`` for :class:`Backend`'s check of the nodes on connecting: after the
+    k-th ``init``, node ``n`` answers ``node_report`` with ``answers[k - 1][n]``."""
+
+    def __init__(self, answers: list[dict[str, tuple[str, str]]]) -> None:
+        import ray
+
+        self.exceptions, self.answers, self.inits = ray.exceptions, answers, []
+
+    def init(self, **kwargs):
+        self.inits.append(kwargs)
+
+    def shutdown(self):
+        pass
+
+    def nodes(self):
+        return [{"Alive": True, "NodeID": node, "NodeManagerAddress": "127.0.0.1", "Resources": {"CPU": 1.0}}
+                for node in self.answers[0]]
+
+    def remote(self, **_options):
+        answers = self.answers[len(self.inits) - 1]
+
+        class Task:
+            def __init__(self, fn):
+                pass
+
+            def options(self, scheduling_strategy):
+                self.answer = answers[scheduling_strategy.node_id]
+                return self
+
+            def remote(self):
+                return self.answer
+
+        return Task
+
+    def wait(self, refs, num_returns, timeout):
+        return refs, []
+
+    def get(self, answer):
+        return answer
+
+
+def test_a_node_that_cannot_run_the_project_even_shipped_stops_the_run_naming_it(monkeypatch):
+    """The decisions on connecting, without a cluster: node B lacks the project, so the driver
+    reconnects with it in the runtime_env; B still lacks numba, so the run stops, naming B."""
+    import sys
+
+    import ray.util.scheduling_strategies  # noqa: F401  (imported for real before ray is faked)
+
+    import agents
+    import controllers
+    import nsmooth_envs
+    from agents import backends
+    from agents.backends import Backend, RayNodeError, project_fingerprint, project_runtime_env
+
+    here = (project_fingerprint(), "")
+    fake = _FakeRay([{"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'agents'")},
+                     {"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'numba'")}])
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    monkeypatch.setattr(backends, "check_ray_address", lambda address, timeout: None)
+    backend = Backend("ray", address="127.0.0.1:6379")
+    with pytest.raises(RayNodeError, match=r"127\.0\.0\.1 \(bbbbbbbb\): cannot import the project "
+                                           r"\(ModuleNotFoundError: No module named 'numba'\)$"):
+        with backend:
+            pass
+    assert backend.shipped and list(backend.node_problems) == ["127.0.0.1 (bbbbbbbb)"]
+    plain = {"address": "127.0.0.1:6379", "include_dashboard": False, "log_to_driver": False}
+    assert fake.inits == [plain, {**plain, "runtime_env": project_runtime_env()}]
+    shipped = [Path(p) for p in project_runtime_env()["py_modules"]]
+    assert shipped == [Path(m.__file__).parent for m in (agents, controllers, nsmooth_envs)]
+    assert project_runtime_env()["excludes"] == ["__pycache__"]  # numba's caches do not travel
