@@ -1,7 +1,29 @@
-"""Controllers that know nothing of the funnel: zero torque, PD, PID and computed-torque PD.
+"""Classical controllers: the naive baselines and what a control engineer would field.
 
-They share the policy protocol of :mod:`controllers.base` (batched, per-env state where they
-have one) and read the same observation fields as the paper's controllers.
+* The **naive baselines** know nothing of the funnel and nothing of the nonsmooth actuator:
+  :class:`ZeroTorque`, :class:`PD`, :class:`PID` and :class:`ComputedTorquePD` (``"zero"``,
+  ``"PD"``, ``"PID"``, ``"CT-PD"``). At their default gains they cannot cross the pendulum's
+  20 N·m deadzone with less than ~50 mrad of error, where the funnel's narrow side is 1.75 mrad;
+  they are kept as they are, as the floor of the benchmark.
+* The **fielded** ones use the nominal plant the way an engineer would: :class:`PIDDeadzone`
+  (``"PID-DZ"``: PID + holding torques + deadzone inverse) and :class:`ComputedTorqueFF`
+  (``"CT-FF"``: computed torque + nominal friction feedforward + deadzone inverse); the LQR is in
+  :mod:`controllers.lqr`. Their default gains per plant come from ``benchmarks/tune_classical.py``
+  (the search and its result are in ``results/tuning/<plant>/``), tuned on the nominal paper
+  scenario only.
+
+All share the policy protocol of :mod:`controllers.base` (batched, per-env state where they have
+one) and read only the observation and the :class:`~controllers.base.NominalPlant`.
+
+Sampling and latency: the fielded controllers run at the nominal plant's ``dt`` (at 100 Hz
+through an action-repeat wrapper, build them on ``dataclasses.replace(plant, dt=0.01)``). Their
+default gains were tuned at the plant's default period with the loop's bandwidth ω kept to
+``ω dt ≤ 0.2`` (:data:`BANDWIDTH_PER_SAMPLE`); at a longer period where the tuned ω would break
+that rule, the defaults are scaled to ``ω = 0.2 / dt`` at the same damping and the same integral
+corner relative to ω (``kp ∝ s²``, ``kd ∝ s``, ``ki ∝ s³`` for ``ω → s ω``). Gains passed
+explicitly are used as given. With an ``action_delay`` of ``d`` periods, PID-DZ and CT-FF act on the tracking
+error predicted ``d`` periods ahead (constant acceleration, from two successive ``ė``), the way
+the DSC predicts its state [A16].
 """
 
 from __future__ import annotations
@@ -10,11 +32,19 @@ from typing import Any
 
 import numpy as np
 
-from nsmooth_envs.plants import get_plant, per_plant
+from nsmooth_envs.nonsmooth import deadzone_inverse, lugre_stribeck
+from nsmooth_envs.params import flatten
+from nsmooth_envs.plants import get_plant, per_plant, plant_holding
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
 
-__all__ = ["ZeroTorque", "PD", "PID", "ComputedTorquePD"]
+__all__ = ["ClassicalPolicy", "NominalModel", "predict_error", "ZeroTorque", "PD", "PID",
+           "ComputedTorquePD", "PIDDeadzone", "ComputedTorqueFF", "BANDWIDTH_PER_SAMPLE"]
+
+BANDWIDTH_PER_SAMPLE = 0.2
+"""rad: the largest ``ω dt`` of a default loop (sampling at least ~30× its bandwidth, ``2π/30``),
+the cap the tuning search also keeps (ω ≤ 200 rad/s at 1 kHz)."""
+
 
 class _EmptyState(ArrayState):
     ARRAYS = ("started",)
@@ -30,31 +60,71 @@ class _IntegralState(ArrayState):
         self.integral = np.zeros((n, 2))
 
 
-class _Classical(StatefulPolicy):
-    """Per-joint gains broadcast to ``(2,)``, validated ``>= 0``; error columns looked up once."""
+class _PredictorState(ArrayState):
+    ARRAYS = ("e_dot_prev",)
+
+    def __init__(self, n: int) -> None:
+        self.e_dot_prev = np.zeros((n, 2))
+
+
+class _IntegralPredictorState(ArrayState):
+    ARRAYS = ("integral", "e_dot_prev")
+
+    def __init__(self, n: int) -> None:
+        self.integral = np.zeros((n, 2))
+        self.e_dot_prev = np.zeros((n, 2))
+
+
+class ClassicalPolicy(StatefulPolicy):
+    """Base of the classical controllers: per-joint gains broadcast to ``(2,)`` and validated
+    ``>= 0``, named options with defaults, observation columns looked up once.
+
+    A subclass names its gains (``_gains``), their defaults per plant (``_default_gains``, read
+    through :func:`~nsmooth_envs.plants.per_plant`: a plant without an entry is refused by name),
+    its options with their defaults (``_options``) and, where the defaults are capped to the
+    control period, the loop's bandwidth (``_bandwidth``) and how each gain scales with it
+    (``_period_exponents``: gain ∝ ω^p).
+    """
 
     _gains: tuple[str, ...] = ()
-    # default gains per plant: stiff enough to beat gravity and the deadzone, not tuned to the
-    # funnel (read through per_plant: a plant without an entry is refused by name)
-    _default_gains: dict[str, dict[str, float]] = {}
+    _default_gains: dict[str, dict[str, Any]] = {}
+    _period_exponents: dict[str, int] = {}
+    _options: dict[str, Any] = {}
 
-    def __init__(self, plant: NominalPlant, name: str | None = None, **gains: Any) -> None:
+    def __init__(self, plant: NominalPlant, name: str | None = None, **settings: Any) -> None:
         super().__init__(plant, name or type(self).__name__)
-        missing = [g for g in self._gains if gains.get(g) is None]
-        defaults = (per_plant(self._default_gains, plant.name, f"default gains of {type(self).__name__}")
-                    if missing else {})
-        unknown = set(gains) - set(self._gains)
+        unknown = set(settings) - set(self._gains) - set(self._options)
         if unknown:
-            raise TypeError(f"{self.name}: unknown gain(s) {sorted(unknown)}; known: {list(self._gains)}")
+            raise TypeError(f"{self.name}: unknown gain(s) or option(s) {sorted(unknown)}; gains: "
+                            f"{list(self._gains)}, options: {list(self._options)}")
+        defaults = self._defaults() if any(settings.get(g) is None for g in self._gains) else {}
         for g in self._gains:
-            value = gains.get(g)
+            value = settings.get(g)
             arr = np.broadcast_to(np.asarray(defaults[g] if value is None else value, float), (2,)).copy()
             if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 raise ValueError(f"{self.name}: gain {g} must be finite and >= 0, got {arr}")
             setattr(self, g, arr)
+        for option, default in self._options.items():
+            setattr(self, option, settings[option] if settings.get(option) is not None else default)
         names = plant.obs_names
         self._cols = {f: [names.index(f"{f}_{i}") for i in range(2)]
-                      for f in ("q", "qdot", "yd_ddot", "e", "e_dot")}
+                      for f in ("q", "qdot", "yd_dot", "yd_ddot", "e", "e_dot")}
+
+    def _defaults(self) -> dict[str, Any]:
+        """This plant's default gains; where their loop would be too fast for the control period
+        (``ω dt`` above :data:`BANDWIDTH_PER_SAMPLE`), scaled to ``ω = BANDWIDTH_PER_SAMPLE / dt``."""
+        defaults = dict(per_plant(self._default_gains, self.plant.name,
+                                  f"default gains of {type(self).__name__}"))
+        if self._period_exponents:
+            ratio = BANDWIDTH_PER_SAMPLE / (self._bandwidth(defaults) * self.plant.dt)
+            if ratio < 1.0 - 1e-3:  # (the tuned gains are rounded: at the cap they stay as they are)
+                for g in set(self._period_exponents) & set(defaults):
+                    defaults[g] = np.asarray(defaults[g], float) * ratio ** self._period_exponents[g]
+        return defaults
+
+    def _bandwidth(self, gains: dict[str, Any]) -> float:
+        """The natural frequency of the loop these gains close on the nominal plant, rad/s."""
+        raise NotImplementedError
 
     def initial_state(self, n: int) -> ArrayState:
         return _EmptyState(n)
@@ -72,18 +142,78 @@ class _Classical(StatefulPolicy):
         raise NotImplementedError
 
     def _config_dict(self) -> dict[str, Any]:
-        return {g: getattr(self, g).tolist() for g in self._gains}
+        gains = {g: getattr(self, g).tolist() for g in self._gains}
+        return {**gains, **{option: getattr(self, option) for option in self._options}}
 
 
-class ZeroTorque(_Classical):
+class NominalModel:
+    """The nominal plant's terms a model-based classical controller adds to its feedback: the
+    holding torques ``G(q)``, the inertial torque ``M(q) a``, the steady-state friction and the
+    deadzone inverse, all from the :class:`~controllers.base.NominalPlant`'s parameters.
+
+    :param plant: the nominal plant
+    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (SPEC §1: 0.5)
+    :param friction_eps: εv of the smoothed ``sgn v = tanh(v/εv)`` in the friction model, rad/s
+    """
+
+    def __init__(self, plant: NominalPlant, deadzone_eps: float = 0.5, friction_eps: float = 0.01) -> None:
+        if not (np.isfinite(deadzone_eps) and deadzone_eps > 0):
+            raise ValueError(f"deadzone_eps must be > 0 N·m, got {deadzone_eps}")
+        if not (np.isfinite(friction_eps) and friction_eps > 0):
+            raise ValueError(f"friction_eps must be > 0 rad/s, got {friction_eps}")
+        self.spec, self.params = get_plant(plant.name), plant.params
+        self._flat_params = flatten(plant.params)  # flattened once: the per-step call is compiled
+        self.deadzone_eps, self.friction_eps = float(deadzone_eps), float(friction_eps)
+        dz, fr = plant.params.deadzone, plant.params.friction
+        self.dr, self.dl, self.mr, self.ml = (np.asarray(getattr(dz, f), float)
+                                              for f in ("dr", "dl", "mr", "ml"))
+        self.vs, self.Ts, self.Tc, self.Tv = (np.asarray(getattr(fr, f), float)
+                                              for f in ("vs", "Ts", "Tc", "Tv"))
+
+    def holding(self, q: np.ndarray) -> np.ndarray:
+        """``G(q)``: the torques that hold the plant still at ``q (n, 2)`` (gravity; the pendulum's
+        spring), N·m: the plant's ``holding_torques`` on parameters flattened once."""
+        return np.stack(plant_holding(self.spec.plant_id, q[:, 0], q[:, 1], self._flat_params), axis=-1)
+
+    def inertial(self, q: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
+        """``M(q) a``, N·m, for ``q`` and ``a`` of shape ``(n, 2)``."""
+        return np.einsum("nij,nj->ni", self.spec.mass_matrix(q, self.params), acceleration)
+
+    def friction(self, v: np.ndarray) -> np.ndarray:
+        """The nominal LuGre friction at constant velocity ``v (n, 2)``, N·m: the Coulomb, Stribeck
+        and viscous steady state ``g(v) sgn v + Tv v`` (SPEC §1), ``g(v) = Tc + (Ts − Tc)
+        exp(−(v/vs)²)``, with ``sgn v`` smoothed to ``tanh(v/εv)`` (no jump at a reversal)."""
+        return lugre_stribeck(v, self.vs, self.Ts, self.Tc) * np.tanh(v / self.friction_eps) + self.Tv * v
+
+    def through_deadzone(self, desired: np.ndarray) -> np.ndarray:
+        """The command whose nominal deadzone output is ``desired (n, 2)``, N·m: the smooth
+        inverse :func:`nsmooth_envs.nonsmooth.deadzone_inverse` (as the *-WDF variants use)."""
+        return deadzone_inverse(desired, self.dr, self.dl, self.mr, self.ml, self.deadzone_eps)
+
+
+def predict_error(e: np.ndarray, e_dot: np.ndarray, state: Any, reset: np.ndarray, h: float,
+                  periods: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(e, ė)`` predicted ``periods`` control periods ahead at constant acceleration
+    ``â = (ė[k] − ė[k−1]) / h`` (zero on an episode's first step); updates ``state.e_dot_prev``.
+    With ``periods = 0`` the measured values are returned as they are."""
+    previous = np.where(reset[:, None], e_dot, state.e_dot_prev)
+    state.e_dot_prev[...] = e_dot
+    if periods == 0:
+        return e, e_dot
+    ahead = periods * h
+    acceleration = (e_dot - previous) / h
+    return e + ahead * e_dot + 0.5 * ahead * ahead * acceleration, e_dot + ahead * acceleration
+
+
+class ZeroTorque(ClassicalPolicy):
     """Always zero torque: the open-loop plant."""
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         return np.zeros((obs.shape[0], 2))
 
 
-class PD(_Classical):
-    """``u = −kp e − kd ė`` per joint, N·m (no model, no funnel knowledge).
+class PD(ClassicalPolicy):
+    """``u = −kp e − kd ė`` per joint, N·m (a naive baseline: no model, no funnel knowledge).
 
     :param kp: N·m/rad (default per plant, stiff enough to beat gravity and the deadzone)
     :param kd: N·m·s/rad
@@ -96,9 +226,10 @@ class PD(_Classical):
         return -self.kp * self._field(obs, "e") - self.kd * self._field(obs, "e_dot")
 
 
-class PID(_Classical):
+class PID(ClassicalPolicy):
     """``u = −kp e − ki ∫e dt − kd ė`` per joint, N·m; the integral (rectangle rule at the env's
     ``dt``) is clamped so that ``ki |∫e| ≤ u_max`` (anti-windup). State: the integral per env.
+    A naive baseline: no model, no deadzone inverse, untuned gains.
 
     :param kp: N·m/rad
     :param ki: N·m/(rad·s)
@@ -121,11 +252,12 @@ class PID(_Classical):
         return -self.kp * e - self.ki * state.integral - self.kd * self._field(obs, "e_dot")
 
 
-class ComputedTorquePD(_Classical):
+class ComputedTorquePD(ClassicalPolicy):
     """Computed torque with the nominal rigid-body model, no friction or deadzone model:
     ``u = M(q) (ÿd − kd ė − kp e) + G(q)`` where ``G`` holds the torques that keep the plant
     still (pendulum: gravity and spring at rest; arm: gravity). Coriolis terms are left out (at
-    the paper's speeds, ≤ 0.3 rad/s on the arm, they are below 0.1 N·m).
+    the paper's speeds, ≤ 0.3 rad/s on the arm, they are below 0.1 N·m). A naive baseline: its
+    gains are untuned and the deadzone eats the small corrections.
 
     :param kp: 1/s² (acceleration gain)
     :param kd: 1/s
@@ -141,3 +273,105 @@ class ComputedTorquePD(_Classical):
         v = self._field(obs, "yd_ddot") - self.kd * e_dot - self.kp * e
         spec, p = get_plant(self.plant.name), self.plant.params
         return np.einsum("nij,nj->ni", spec.mass_matrix(q, p), v) + spec.holding_torques(q, p)
+
+
+# Tuned by benchmarks/tune_classical.py on each plant's nominal paper scenario (results/tuning/).
+_PID_DZ_GAINS = {"pendulum": {"kp": (19100.0, 23880.0), "ki": (1218000.0, 1523000.0), "kd": (321.3, 401.7)},
+                 "scorbot": {"kp": (29600.0, 11310.0), "ki": (2942000.0, 1124000.0), "kd": (184.3, 70.41)}}
+_CT_FF_GAINS = {"pendulum": {"kp": 39820.0, "kd": 491.2},
+                "scorbot": {"kp": 39990.0, "kd": 485.6}}
+_RATE_SCALING = {"kp": 2, "ki": 3, "kd": 1}  # ω → s ω at the same damping and integral corner Ti ω
+
+
+class PIDDeadzone(ClassicalPolicy):
+    """PID with the nominal holding torques and the nominal deadzone inverse (``"PID-DZ"``):
+
+    ``ud = G(q) − kp ẽ − ki ∫e dt − kd ẽ'``, ``u = D̂⁻¹(ud)`` (:meth:`NominalModel.through_deadzone`),
+
+    with ``G(q)`` the torques that hold the plant still at the measured ``q``, ``(ẽ, ẽ')`` the
+    tracking error predicted over the nominal ``action_delay`` (:func:`predict_error`; the
+    measured one without delay) and the integral by the rectangle rule at ``dt``. Anti-windup by
+    conditional integration: the integral holds while ``|ud|`` exceeds the torque bound (the
+    initial transient saturates). State: the integral and the previous ``ė`` per env.
+
+    :param kp: N·m/rad (default: tuned per plant and joint)
+    :param ki: N·m/(rad·s)
+    :param kd: N·m·s/rad
+    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (0.5, SPEC §1)
+    """
+
+    _gains = ("kp", "ki", "kd")
+    _default_gains = _PID_DZ_GAINS
+    _period_exponents = _RATE_SCALING
+    _options = {"deadzone_eps": 0.5}
+
+    def __init__(self, plant: NominalPlant, name: str | None = None, **settings: Any) -> None:
+        super().__init__(plant, name, **settings)
+        self.model = NominalModel(plant, self.deadzone_eps)
+
+    def initial_state(self, n: int) -> ArrayState:
+        return _IntegralPredictorState(n)
+
+    def _bandwidth(self, gains: dict[str, Any]) -> float:
+        return float(np.sqrt(np.max(np.asarray(gains["kp"], float) / np.asarray(self.plant.inertia))))
+
+    def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        h = self.plant.dt
+        e = self._field(obs, "e")
+        e_ahead, e_dot_ahead = predict_error(e, self._field(obs, "e_dot"), state, reset, h,
+                                             self.plant.action_delay)
+        state.integral[reset] = 0.0
+        held = self.model.holding(self._field(obs, "q")) - self.kp * e_ahead - self.kd * e_dot_ahead
+        integral = state.integral + e * h
+        free = np.abs(held - self.ki * integral) < self.plant.torque_limit
+        state.integral[free] = integral[free]
+        return self.model.through_deadzone(held - self.ki * state.integral)
+
+
+class ComputedTorqueFF(ClassicalPolicy):
+    """Computed torque with nominal friction feedforward and the deadzone inverse (``"CT-FF"``):
+
+    ``ud = M(q) (ÿd − kd ẽ' − kp ẽ) + G(q) + F̂(v)``, ``u = D̂⁻¹(ud)``,
+
+    with the nominal ``M`` and ``G`` at the measured ``q`` (Coriolis left out, as in
+    :class:`ComputedTorquePD`), ``(ẽ, ẽ')`` as in :class:`PIDDeadzone`, and ``F̂`` the nominal
+    LuGre friction's steady state (Coulomb + Stribeck + viscous, :meth:`NominalModel.friction`;
+    the bristle dynamics are not modelled) at the **desired** velocity ``ẏd`` by default: a
+    feedforward, free of the measurement noise and of the chatter a model at the measured
+    velocity feeds back around a reversal (``friction_velocity="measured"`` offers that one).
+    State: the previous ``ė`` per env.
+
+    :param kp: 1/s² (acceleration gain; default tuned per plant)
+    :param kd: 1/s
+    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (0.5)
+    :param friction_eps: εv of the smoothed sign in ``F̂``, rad/s (0.01, as the *-WF variants)
+    :param friction_velocity: ``"desired"`` (``ẏd``) or ``"measured"`` (``q̇``)
+    """
+
+    _gains = ("kp", "kd")
+    _default_gains = _CT_FF_GAINS
+    _period_exponents = _RATE_SCALING
+    _options = {"deadzone_eps": 0.5, "friction_eps": 0.01, "friction_velocity": "desired"}
+
+    def __init__(self, plant: NominalPlant, name: str | None = None, **settings: Any) -> None:
+        super().__init__(plant, name, **settings)
+        if self.friction_velocity not in ("desired", "measured"):
+            raise ValueError(f"{self.name}: friction_velocity must be 'desired' or 'measured', got "
+                             f"{self.friction_velocity!r}")
+        self.model = NominalModel(plant, self.deadzone_eps, self.friction_eps)
+        self._velocity_field = "yd_dot" if self.friction_velocity == "desired" else "qdot"
+
+    def initial_state(self, n: int) -> ArrayState:
+        return _PredictorState(n)
+
+    def _bandwidth(self, gains: dict[str, Any]) -> float:
+        return float(np.sqrt(np.max(gains["kp"])))
+
+    def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        q = self._field(obs, "q")
+        e, e_dot = predict_error(self._field(obs, "e"), self._field(obs, "e_dot"), state, reset,
+                                 self.plant.dt, self.plant.action_delay)
+        acceleration = self._field(obs, "yd_ddot") - self.kd * e_dot - self.kp * e
+        desired = (self.model.inertial(q, acceleration) + self.model.holding(q)
+                   + self.model.friction(self._field(obs, self._velocity_field)))
+        return self.model.through_deadzone(desired)
