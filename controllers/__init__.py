@@ -1,15 +1,18 @@
 """The paper's controllers as batched, SB3-compatible policies (DESIGN §3).
 
 ``controllers.make("BLF-CESN-WO", env)`` builds a paper variant (SPEC §7) with the paper's gains
-for the env's plant; ``controllers.available()`` lists every name. ``action, state =
+for the env's plant; ``controllers.available()`` lists every name, the paper variants, then the
+baselines (the fielded classical ``PID-DZ``, ``CT-FF``, ``LQR`` and the naive ``PID``, ``CT-PD``,
+``PD``, ``zero``). ``action, state =
 ctrl.predict(obs, state, episode_start)`` for one observation or a batch.
 """
 
 from .base import ArrayState, NominalPlant, StatefulPolicy, load
-from .classical import PD, PID, ComputedTorquePD, ZeroTorque
+from .classical import PD, PID, ComputedTorqueFF, ComputedTorquePD, PIDDeadzone, ZeroTorque
 from .dsc import DSC, SIGNALS, DSCConfig, DSCGains, DSCState
+from .lqr import LQR
 from .variants import BASELINES, VARIANTS, available, make, paper_config
 
 __all__ = ["make", "available", "load", "paper_config", "VARIANTS", "BASELINES", "DSC", "DSCConfig",
            "DSCGains", "DSCState", "SIGNALS", "NominalPlant", "StatefulPolicy", "ArrayState", "PD",
-           "PID", "ComputedTorquePD", "ZeroTorque"]
+           "PID", "ComputedTorquePD", "ZeroTorque", "PIDDeadzone", "ComputedTorqueFF", "LQR"]

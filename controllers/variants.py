@@ -7,8 +7,9 @@ from dataclasses import fields, replace
 from typing import Any
 
 from .base import NominalPlant, StatefulPolicy
-from .classical import PD, PID, ComputedTorquePD, ZeroTorque
+from .classical import PD, PID, ComputedTorqueFF, ComputedTorquePD, PIDDeadzone, ZeroTorque
 from .dsc import DSC, DSCConfig, DSCGains, paper_gains
+from .lqr import LQR
 
 __all__ = ["VARIANTS", "BASELINES", "make", "available", "paper_config"]
 
@@ -23,8 +24,10 @@ VARIANTS: dict[str, tuple[str, str, bool, bool]] = {
     "BLF-CESN-WDF": ("BLF", "CESN", True, True),
 }
 
-BASELINES: dict[str, type] = {"PID": PID, "CT-PD": ComputedTorquePD, "PD": PD, "zero": ZeroTorque}
-"""Controllers that know nothing of the funnel."""
+BASELINES: dict[str, type] = {"PID-DZ": PIDDeadzone, "CT-FF": ComputedTorqueFF, "LQR": LQR,
+                              "PID": PID, "CT-PD": ComputedTorquePD, "PD": PD, "zero": ZeroTorque}
+"""Controllers that know nothing of the funnel: the fielded classical ones (nominal model,
+deadzone inverse, tuned gains), then the naive ones (:mod:`controllers.classical`)."""
 
 _VARIANT_FIELDS = {"lyapunov", "approximator", "friction_compensation", "deadzone_compensation"}
 _CONFIG_FIELDS = {f.name for f in fields(DSCConfig)} - _VARIANT_FIELDS
@@ -32,7 +35,8 @@ _GAIN_FIELDS = {f.name for f in fields(DSCGains)}
 
 
 def available() -> list[str]:
-    """Every name :func:`make` accepts: the seven paper variants, then the baselines."""
+    """Every name :func:`make` accepts: the seven paper variants, then the baselines (``"LQR"``
+    is listed even without python-control; :func:`make` then says which extra to install)."""
     return [*VARIANTS, *BASELINES]
 
 
@@ -51,7 +55,9 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     :param overrides: for the paper variants, any :class:`~controllers.dsc.DSCConfig` field
         (``prediction=0``, ``rho1_max=math.inf``, ``gains=DSCGains(...)``) or any
         :class:`~controllers.dsc.DSCGains` field (``c1=(5, 5)``, ``Ts=0.005``); for the
-        baselines, their gains (``kp``, ``ki``, ``kd``)
+        baselines, their gains (``kp``, ``ki``, ``kd``; the LQR's ``angle_tol``, ``rate_tol``,
+        ``torque_tol``) and options (``deadzone_eps``, CT-FF's ``friction_velocity``)
+    :raises ImportError: ``"LQR"`` without python-control (the extra ``control``)
     """
     plant = NominalPlant.from_env(env)
     if name in BASELINES:
