@@ -1,0 +1,216 @@
+"""Tune the fielded classical controllers (PID-DZ, CT-FF, LQR) on each plant's nominal paper scenario.
+
+    python benchmarks/tune_classical.py [--plant pendulum,scorbot] [--trials 40] [--grid]
+                                        [--controllers PID-DZ,CT-FF,LQR] [--out results/tuning]
+
+What is tuned on: only the ``paper`` scenario of :mod:`nsmooth_envs.scenarios` (nominal plant,
+paper reference and initial state, the env's default ``dt``), run with a seed below
+``TUNING_SEEDS_END`` (seed 0; the scenario is deterministic, so the seed only keeps the rule that
+no benchmark seed is seen while tuning). No held-out scenario (spread, noise, latency, …) is
+looked at. Each trial is one episode through :func:`nsmooth_envs.evaluation.rollout` in a
+``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` env, as
+:func:`agents.benchmark.run_scenario` runs it, and is scored with the benchmark's own cell
+(:func:`agents.benchmark.summarise`).
+
+Objective (minimised, lexicographic): funnel-violating steps first, then the steady-state RMS
+error over both joints (``rms_ss``, after the scenario's 2 s transient):
+``score = violation_steps + rms_ss / (rms_ss + 1 mrad)`` (the second term is below 1, so no
+RMS gain buys a violating step); a failed episode scores ``steps + 1``.
+
+Search spaces (gains per joint from a few physical numbers, each joint's nominal inertia ``J_i``
+the diagonal of ``M(0)``; the closed-loop bandwidth ω is kept at or below ~1/30 of the sampling
+rate, 200 rad/s at 1 kHz, the usual rule for a sampled loop, so the search cannot buy nominal RMS
+with a loop on the edge of stability):
+
+* ``PID-DZ``: ``kp = J ω²``, ``kd = 2 ζ ω J``, ``ki = kp / Ti``; ω ∈ [10, 200] rad/s (log),
+  ζ ∈ [0.5, 2], Ti ∈ [0.01, 2] s (log).
+* ``CT-FF``: ``kp = ω²``, ``kd = 2 ζ ω`` (acceleration gains); ω ∈ [10, 200] rad/s (log),
+  ζ ∈ [0.5, 2].
+* ``LQR``: Bryson tolerances ``angle_tol`` ∈ [0.005°, 2°] (log), ``rate_tol`` ∈ [0.05, 50] °/s
+  (log), both joints alike; ``torque_tol`` fixed at 10 % of the torque bound (only the ratios
+  of the weights matter).
+
+The search: optuna's TPE sampler (seed 0) when optuna is installed, with the first trial at the
+hand-set starting point; else (or with ``--grid``) a fixed grid over the same space. The result
+is written to ``results/tuning/<plant>/classical.json`` and ``classical.md`` (atomically, with
+:mod:`nsmooth_envs.files`): the command, the sampler, every trial and the best gains, which are
+the defaults in :mod:`controllers.classical` and :mod:`controllers.lqr` (``tests/test_classical.py``
+checks that they match).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import controllers
+import nsmooth_envs
+from agents.benchmark import env_id_of, summarise
+from nsmooth_envs.evaluation import rollout
+from nsmooth_envs.files import atomic_write_text, write_json
+from nsmooth_envs.plants import get_plant
+from nsmooth_envs.scenarios import TUNING_SEEDS_END, get_suite
+
+TUNING_SEED = 0
+assert TUNING_SEED < TUNING_SEEDS_END
+RMS_SCALE = 1e-3
+"""rad: the RMS at which the objective's second term is one half."""
+
+# name: {parameter: (low, high, log scale)}
+SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
+    "PID-DZ": {"omega": (10.0, 200.0, True), "zeta": (0.5, 2.0, False), "Ti": (0.01, 2.0, True)},
+    "CT-FF": {"omega": (10.0, 200.0, True), "zeta": (0.5, 2.0, False)},
+    "LQR": {"angle_tol_deg": (0.005, 2.0, True), "rate_tol_deg": (0.05, 50.0, True)},
+}
+START = {"PID-DZ": {"omega": 80.0, "zeta": 1.0, "Ti": 0.1}, "CT-FF": {"omega": 80.0, "zeta": 1.0},
+         "LQR": {"angle_tol_deg": 0.5, "rate_tol_deg": 5.0}}
+"""The hand-set first trial (the LQR's: the Bryson weights of the outside check, 0.5° / 5 °/s)."""
+GRID_LEVELS = {"PID-DZ": 4, "CT-FF": 7, "LQR": 7}
+"""Levels per parameter of the fallback grid (64, 49 and 49 points)."""
+
+
+def paper_scenario():
+    """The ``paper`` scenario of the full suite, on a tuning seed."""
+    paper = next(s for s in get_suite("full") if s.name == "paper")
+    return dataclasses.replace(paper, seed_base=TUNING_SEED, seeds=None)
+
+
+def gains_of(name: str, x: dict[str, float], plant: str) -> dict[str, Any]:
+    """The controller's gains (per joint, plain floats) from a point of its search space."""
+    spec = get_plant(plant)
+    inertia = np.asarray(spec.nominal_inertia(spec.params_cls()))
+    if name == "PID-DZ":
+        kp = inertia * x["omega"] ** 2
+        kd = 2 * x["zeta"] * x["omega"] * inertia
+        return {"kp": _round(kp), "ki": _round(kp / x["Ti"]), "kd": _round(kd)}
+    if name == "CT-FF":
+        return {"kp": _round(x["omega"] ** 2), "kd": _round(2 * x["zeta"] * x["omega"])}
+    torque_tol = 0.1 * spec.params_cls().torque_limit
+    return {"angle_tol": _round(math.radians(x["angle_tol_deg"])),
+            "rate_tol": _round(math.radians(x["rate_tol_deg"])), "torque_tol": _round(torque_tol)}
+
+
+def _round(value: Any) -> Any:
+    """Four significant digits (the defaults in code are written out from these)."""
+    arr = np.asarray(value, float)
+    out = [float(f"{v:.4g}") for v in arr.reshape(-1)]
+    return out if arr.ndim else out[0]
+
+
+def evaluate(name: str, plant: str, gains: dict[str, Any]) -> dict[str, Any]:
+    """One episode of the paper scenario (tuning seed), the benchmark's cell and the score."""
+    scenario = paper_scenario()
+    venv = gym.make_vec(env_id_of(plant), scenario.episodes, vectorization_mode="vector_entry_point",
+                        **scenario.env_kwargs)
+    try:
+        result = rollout(controllers.make(name, venv, **gains), venv, seed=list(scenario.episode_seeds),
+                         options=scenario.options(plant), transient=scenario.transient)
+    finally:
+        venv.close()
+    cell, m = summarise(result), result.metrics
+    steps = int(m["violation_steps"].sum())
+    rms = cell["rms_ss"]
+    failed = cell["failed"] or not math.isfinite(rms)
+    score = float(m["steps"].max() + 1) if failed else steps + rms / (rms + RMS_SCALE)
+    return {"score": score, "violation_steps": steps, "rms_ss": rms, "max_xi": m["max_xi"][0].tolist(),
+            "rms_ss_joint": m["rms_e_ss"][0].tolist(), "peak_u": m["peak_u"][0].tolist(),
+            "tv_u": m["tv_u"][0].tolist(), "failed": int(cell["failed"]), "error": cell["error"]}
+
+
+def search_optuna(name: str, trials: int, objective: Callable[[dict[str, float]], float]) -> str:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=0))
+    study.enqueue_trial(START[name])
+    space = SPACES[name]
+    study.optimize(lambda t: objective({k: t.suggest_float(k, lo, hi, log=log)
+                                        for k, (lo, hi, log) in space.items()}), n_trials=trials)
+    return f"optuna {optuna.__version__} TPESampler(seed=0), {trials} trials, first at {START[name]}"
+
+
+def search_grid(name: str, objective: Callable[[dict[str, float]], float]) -> str:
+    space, levels = SPACES[name], GRID_LEVELS[name]
+    axes = [np.geomspace(lo, hi, levels) if log else np.linspace(lo, hi, levels)
+            for lo, hi, log in space.values()]
+    for point in itertools.product(*axes):
+        objective(dict(zip(space, (float(v) for v in point), strict=True)))
+    return f"grid, {levels} levels per parameter ({levels ** len(space)} points)"
+
+
+def tune(name: str, plant: str, trials: int, grid: bool) -> dict[str, Any]:
+    """Search ``name``'s space on ``plant``; every trial and the best."""
+    log: list[dict[str, Any]] = []
+
+    def objective(x: dict[str, float]) -> float:
+        gains = gains_of(name, x, plant)
+        outcome = evaluate(name, plant, gains)
+        log.append({"x": {k: float(f"{v:.4g}") for k, v in x.items()}, "gains": gains, **outcome})
+        print(f"  {name} {plant} #{len(log)}: {log[-1]['x']} -> violations {outcome['violation_steps']}, "
+              f"rms_ss {outcome['rms_ss'] * 1e3:.3f} mrad, max xi {np.round(outcome['max_xi'], 3).tolist()}",
+              flush=True)
+        return outcome["score"]
+
+    start = time.perf_counter()
+    try:
+        method = search_grid(name, objective) if grid else search_optuna(name, trials, objective)
+    except ImportError:
+        method = search_grid(name, objective) + " (optuna not installed)"
+    best = min(log, key=lambda r: r["score"])
+    return {"controller": name, "method": method, "space": {k: list(v) for k, v in SPACES[name].items()},
+            "best": best, "trials": log, "seconds": round(time.perf_counter() - start, 1)}
+
+
+def markdown(plant: str, command: str, results: list[dict[str, Any]]) -> str:
+    lines = [f"# Tuning the fielded classical controllers on {plant}", "",
+             f"Command: `{command}`", "",
+             f"Scenario: `paper` (nominal plant, paper reference and q0), seed {TUNING_SEED}; objective: "
+             "violating steps, then steady-state RMS (benchmarks/tune_classical.py).", "",
+             "| controller | search | trials | best point | gains | violating steps | max ξ "
+             "| RMS ss (mrad) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        b = r["best"]
+        xi = "/".join(f"{v:.3f}" for v in b["max_xi"])
+        rms = "/".join(f"{v * 1e3:.3f}" for v in b["rms_ss_joint"])
+        lines.append(f"| {r['controller']} | {r['method']} | {len(r['trials'])} | {b['x']} | {b['gains']} | "
+                     f"{b['violation_steps']} | {xi} | {rms} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--plant", default="pendulum,scorbot")
+    parser.add_argument("--controllers", default="PID-DZ,CT-FF,LQR")
+    parser.add_argument("--trials", type=int, default=40, help="optuna trials per controller")
+    parser.add_argument("--grid", action="store_true", help="the fixed grid even if optuna is installed")
+    parser.add_argument("--out", default="results/tuning")
+    args = parser.parse_args(argv)
+    command = "python benchmarks/tune_classical.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    for plant in args.plant.split(","):
+        nsmooth_envs.plant_of(env_id_of(plant))  # an unknown plant fails before any work
+        results = [tune(name, plant, args.trials, args.grid) for name in args.controllers.split(",")]
+        folder = Path(args.out) / plant
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json(folder / "classical.json", {"plant": plant, "command": command.strip(),
+                                               "scenario": "paper", "seed": TUNING_SEED,
+                                               "objective": "violation_steps + rms_ss / (rms_ss + 1 mrad)",
+                                               "results": results})
+        atomic_write_text(folder / "classical.md", markdown(plant, command.strip(), results))
+        for r in results:
+            print(f"{plant} {r['controller']}: best {r['best']['gains']} ({r['seconds']} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
