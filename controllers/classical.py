@@ -185,6 +185,12 @@ class NominalModel:
         exp(−(v/vs)²)``, with ``sgn v`` smoothed to ``tanh(v/εv)`` (no jump at a reversal)."""
         return lugre_stribeck(v, self.vs, self.Ts, self.Tc) * np.tanh(v / self.friction_eps) + self.Tv * v
 
+    def saturated(self, desired: np.ndarray) -> np.ndarray:
+        """``desired (n, 2)`` clipped to what the saturated actuator can apply through the nominal
+        deadzone, ``[ml (−u_max − dl), mr (u_max − dr)]``, N·m."""
+        u_max = float(self.params.torque_limit)
+        return np.clip(desired, self.ml * (-u_max - self.dl), self.mr * (u_max - self.dr))
+
     def through_deadzone(self, desired: np.ndarray) -> np.ndarray:
         """The command whose nominal deadzone output is ``desired (n, 2)``, N·m: the smooth
         inverse :func:`nsmooth_envs.nonsmooth.deadzone_inverse` (as the *-WDF variants use)."""

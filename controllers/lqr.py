@@ -18,6 +18,10 @@ Design (:func:`lqr_design`, cached per plant, parameters, period, weights and de
 
 Law: ``ud = G(q) + M(q) ÿd − K [e; ė; v in flight]``, ``u = D̂⁻¹(ud)`` (the nominal holding and
 inertial feedforward and the nominal deadzone inverse of :class:`~controllers.classical.NominalModel`).
+The commands in flight are remembered as the torques the actuator will apply (``ud`` clipped to
+what the saturated actuator can deliver, zero before the first command [A16]); the model's input
+``v`` is that torque less the present feedforward. Remembering the unsaturated wish instead
+made the pendulum fall at two periods of delay (the initial transient saturates).
 """
 
 from __future__ import annotations
@@ -158,7 +162,7 @@ _LQR_TOLERANCES = {"pendulum": {"angle_tol": 0.0004403, "rate_tol": 0.046, "torq
 class LQR(ClassicalPolicy):
     """Discrete LQR on the nominal plant's linearisation, with holding and inertial feedforward
     and the deadzone inverse (``"LQR"``; the module docstring has the design and the law).
-    Needs python-control (extra ``control``). State: the commands in flight per env (none
+    Needs python-control (extra ``control``). State: the torques in flight per env (none
     without an ``action_delay``).
 
     :param angle_tol: Bryson's acceptable angle error, rad (default: tuned per plant)
@@ -185,12 +189,13 @@ class LQR(ClassicalPolicy):
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         q = self._field(obs, "q")
+        feedforward = self.model.holding(q) + self.model.inertial(q, self._field(obs, "yd_ddot"))
         state.in_flight[reset] = 0.0  # the env applies zero torque before the first command [A16]
-        x = np.concatenate([self._field(obs, "e"), self._field(obs, "e_dot"),
-                            state.in_flight.reshape(len(obs), -1)], axis=1)
-        feedback = -x @ self.design.K.T
-        if self.plant.action_delay:
+        # the commands in flight as the linear model's input: applied torque less today's feedforward
+        in_flight = (state.in_flight - feedforward[:, None, :]).reshape(len(obs), -1)
+        x = np.concatenate([self._field(obs, "e"), self._field(obs, "e_dot"), in_flight], axis=1)
+        desired = feedforward - x @ self.design.K.T
+        if self.plant.action_delay:  # remember what the actuator will apply (saturated), not the wish
             state.in_flight[:, :-1] = state.in_flight[:, 1:]
-            state.in_flight[:, -1] = feedback
-        desired = self.model.holding(q) + self.model.inertial(q, self._field(obs, "yd_ddot")) + feedback
+            state.in_flight[:, -1] = self.model.saturated(desired)
         return self.model.through_deadzone(desired)
