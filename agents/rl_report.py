@@ -33,9 +33,12 @@ import numpy as np
 
 from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, write_json
 
-__all__ = ["METRICS", "read_runs", "iqm_interval", "summarise", "flattened"]
+__all__ = ["METRICS", "CONTROLLERS", "read_runs", "iqm_interval", "summarise", "flattened", "controller_rows"]
 
 METRICS = ("inside", "rms_ss")
+CONTROLLERS = ("BLF-CESN-WO", "BLF-CESN-WDF", "PID-DZ", "CT-FF", "LQR")
+"""The controllers the report runs at the agents' rates, on the same paper scenario."""
+RATES = (1, 10)
 BOOTSTRAP_REPS = 5000
 """Bootstrap resamples of a final metric's interval."""
 CURVE_REPS = 1000
@@ -130,6 +133,30 @@ def _group_summary(group: str, seeds: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+def controller_rows(plant: str, names: tuple[str, ...] = CONTROLLERS) -> dict[str, dict[str, Any]]:
+    """Each controller at each agent rate (:class:`controllers.rate.HeldPolicy`) on the paper
+    scenario, measured as the agents are (:func:`agents.train.evaluate_agent`): ``{"LQR@100Hz":
+    {"inside": ..., "rms_ss": ..., "fell": ...}}``. Deterministic: one episode each."""
+    import gymnasium as gym
+
+    import controllers
+    from controllers.rate import HeldPolicy
+
+    from .recipe import ENV_IDS
+    from .train import evaluate_agent
+
+    rows = {}
+    for name in names:
+        for k in RATES:
+            env_id = ENV_IDS[plant]
+            policy = HeldPolicy(lambda p, name=name: controllers.make(name, p), gym.make(env_id), k)
+            m = evaluate_agent(policy, env_id)
+            rms = math.sqrt((m["rms_e_ss_1"] ** 2 + m["rms_e_ss_2"] ** 2) / 2)
+            rows[policy.name] = {"inside": m["inside_fraction_ss"], "fell": m["failed"],
+                                 "rms_ss": math.inf if m["failed"] else 1e3 * rms}
+    return rows
+
+
 def _number(x: float, scale: float = 1.0, digits: int = 1) -> str:
     return "fell" if x == math.inf else ("—" if x != x else f"{scale * x:.{digits}f}")
 
@@ -152,6 +179,14 @@ def _markdown(summary: dict[str, Any]) -> str:
                          f"[{_number(rms['lo'], 1, 2)}, {_number(rms['hi'], 1, 2)}] | "
                          f"{g['budget_steps']:,} | {wall:.1f} | {g['curve_flattened']} |")
         lines.append("")
+        rows = summary.get("controllers", {}).get(plant)
+        if rows:
+            lines += [f"Controllers on the same scenario at the agents' rates ({plant}; deterministic, one "
+                      "episode each):", "", "| controller | inside after 2 s (%) | RMS after 2 s (mrad) |",
+                      "|---|---|---|"]
+            lines += [f"| {name} | {_number(r['inside'], 100)} | {_number(r['rms_ss'], 1, 2)} |"
+                      for name, r in rows.items()]
+            lines.append("")
     return "\n".join(lines)
 
 
@@ -221,15 +256,18 @@ def _save(fig: Any, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def summarise(out: str | Path = "results/rl", figures: bool = True) -> dict[str, Any]:
-    """Write ``summary.json``, ``summary.md`` and the figures for the finished runs under ``out``."""
+def summarise(out: str | Path = "results/rl", figures: bool = True,
+              with_controllers: bool = True) -> dict[str, Any]:
+    """Write ``summary.json``, ``summary.md`` and the figures for the finished runs under ``out``
+    (with the controllers at the agents' rates: :func:`controller_rows`)."""
     out = Path(out)
     plants = {plant: {group: _group_summary(group, seeds) for group, seeds in sorted(groups.items())}
               for plant, groups in read_runs(out).items()}
     summary = {"metrics": {"inside": "share of the steps after 2 s inside the funnel (fallen: rest outside)",
                            "rms_ss": "steady-state RMS error over both joints, mrad (inf: fell)"},
                "interval": f"95 % percentile bootstrap over seeds, {BOOTSTRAP_REPS} resamples (rliable)",
-               "plants": plants}
+               "plants": plants,
+               "controllers": {plant: controller_rows(plant) for plant in plants} if with_controllers else {}}
     write_json(out / "summary.json", summary)
     atomic_write_text(out / "summary.md", _markdown(summary) + "\n")
     if figures:

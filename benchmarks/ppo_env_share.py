@@ -3,7 +3,8 @@
     python benchmarks/ppo_env_share.py [--timesteps 40000] [--action-repeat 1|10]
 
 Trains PPO with the recipe's settings (agents.train: the YAML file of the rate, 8 envs,
-VecNormalize; action repeat 1: 1 kHz, 10: 100 Hz) and times, with ``time.perf_counter``, everything the env side does:
+VecNormalize; action repeat 1: 1 kHz, 10: 100 Hz) and times, with ``time.perf_counter``,
+everything the env side does:
 
 * every ``step_wait`` and ``reset`` of the training vec env
   (:class:`agents.vec_env.TrackingVecEnv`: action rescaling, the physics, funnel and reward of

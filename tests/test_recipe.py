@@ -1,0 +1,106 @@
+"""The RL recipe (agents.recipe) and its report (agents.rl_report)."""
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+from scipy import stats
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("rliable")
+
+from agents.recipe import GRID, SEEDS, RecipeRun, _train_one, run_status  # noqa: E402
+from agents.rl_report import iqm_interval, read_runs, summarise  # noqa: E402
+from agents.train import CURVE_HEADER  # noqa: E402
+from nsmooth_envs.scenarios import TUNING_SEEDS_END  # noqa: E402
+
+
+def test_grid_has_five_seeds_for_every_plain_plant_algorithm_and_rate():
+    plain = [r for r in GRID if r.residual is None]
+    groups = {(r.plant, r.group) for r in plain}
+    assert {g for _, g in groups} == {"PPO@1000Hz", "PPO@100Hz", "SAC@100Hz", "TD3@100Hz"}
+    for plant, group in groups:
+        assert sorted(r.seed for r in plain if (r.plant, r.group) == (plant, group)) == list(SEEDS)
+    assert {r.plant for r in plain} == {"pendulum", "scorbot"}
+    assert all(r.seed < TUNING_SEEDS_END for r in GRID)
+    assert min(r.timesteps for r in plain if r.algo in ("SAC", "TD3")) >= 300_000
+    residual = {(r.residual, r.algo, r.shield_xi is not None) for r in GRID if r.residual}
+    assert residual == {(b, a, s) for b in ("BLF-CESN-WO", "LQR") for a in ("PPO", "SAC")
+                        for s in (True, False)}
+    assert len({r.folder("x") for r in GRID}) == len(GRID)  # no two runs share a folder
+
+
+def _fake_run(root, plant, group, seed, inside, rms_mrad, fell=False, budget=1000,
+              curve=(0.1, 0.5, 0.9)):
+    folder = root / plant / group / f"s{seed}"
+    folder.mkdir(parents=True)
+    rms = rms_mrad * 1e-3
+    final = {"inside_fraction_ss": inside, "rms_e_ss_1": math.nan if fell else rms,
+             "rms_e_ss_2": math.nan if fell else rms, "failed": fell, "seconds": 3.2 if fell else 10.0,
+             "fell_at_s": 3.2 if fell else math.nan, "violation_fraction_ss": 1 - inside}
+    meta = {"config": {"seed": seed, "timesteps": budget}, "steps_done": budget, "train_seconds": 60.0,
+            "final": final}
+    (folder / "agent.json").write_text(json.dumps(meta))
+    steps = np.linspace(budget / len(curve), budget, len(curve)).astype(int)
+    rows = [CURVE_HEADER] + [f"{s},1,0,0,{c},0,0,False,0" for s, c in zip(steps, curve, strict=True)]
+    (folder / "curve.csv").write_text("\n".join(rows) + "\n")
+
+
+def test_report_gives_iqm_intervals_and_a_fallen_seed_reads_worse(tmp_path):
+    inside = [0.2, 0.9, 0.95, 0.97, 0.0]
+    for seed, x in enumerate(inside):
+        _fake_run(tmp_path, "pendulum", "PPO@1000Hz", seed, x, 2.0 + seed, fell=seed == 4)
+    _fake_run(tmp_path, "pendulum", "SAC@100Hz", 0, 0.5, 9.0, budget=1000)
+    unfinished = tmp_path / "pendulum" / "SAC@100Hz" / "s1"
+    _fake_run(tmp_path, "pendulum", "SAC@100Hz", 1, 1.0, 0.1)
+    meta = json.loads((unfinished / "agent.json").read_text())
+    (unfinished / "agent.json").write_text(json.dumps({**meta, "steps_done": 10}))  # stopped by a part's end
+    summary = summarise(tmp_path, figures=True, with_controllers=False)
+    ppo = summary["plants"]["pendulum"]["PPO@1000Hz"]
+    assert ppo["runs"] == 5 and ppo["fell"] == 1 and summary["plants"]["pendulum"]["SAC@100Hz"]["runs"] == 1
+    assert ppo["inside"]["iqm"] == pytest.approx(stats.trim_mean(inside, 0.25))
+    assert ppo["inside"]["lo"] <= ppo["inside"]["iqm"] <= ppo["inside"]["hi"]
+    assert [s["seed"] for s in ppo["seeds"]] == [0, 1, 2, 3, 4]  # every seed, no "best seed"
+    assert ppo["seeds"][4]["rms_ss"] == math.inf and ppo["seeds"][4]["fell_at_s"] == 3.2
+    assert ppo["rms_ss"]["hi"] == math.inf  # a fallen seed never narrows the RMS interval
+    assert ppo["curve_flattened"] is False  # 0.5 -> 0.9 over the last 20 % of the budget
+    md = (tmp_path / "summary.md").read_text()
+    assert "| PPO@1000Hz | 5 | 1 |" in md and "best" not in md
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["plants"]["pendulum"]["PPO@1000Hz"]["runs"] == 5
+    for name in ("curves-pendulum.png", "profiles-pendulum.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_iqm_interval_is_a_bootstrap_of_the_iqm():
+    values = np.array([0.1, 0.4, 0.5, 0.6, 0.9])
+    a, b = iqm_interval(values, seed=1), iqm_interval(values, seed=1)
+    assert a == b  # seeded
+    assert a["iqm"] == pytest.approx(stats.trim_mean(values, 0.25))
+    assert 0.1 <= a["lo"] < a["iqm"] < a["hi"] <= 0.9
+    same = iqm_interval(np.full(5, 0.7))
+    assert same["lo"] == same["iqm"] == same["hi"] == pytest.approx(0.7)
+
+
+def test_a_run_stopped_by_its_part_resumes_to_finished(tmp_path):
+    run = RecipeRun("pendulum", "PPO", 10, 0, 4096)
+    assert run_status(run, tmp_path) == "fresh"
+    first = _train_one(run, str(tmp_path), deadline=time.time() - 1)  # the part is over at once
+    assert first["status"] == "fresh" and first["steps"] < run.timesteps
+    assert run_status(run, tmp_path) == "resume"
+    second = _train_one(run, str(tmp_path), deadline=None)
+    # PPO learns in whole rollouts (8 envs x 512 steps): the resumed run ends on its first
+    # rollout boundary past the budget
+    assert second["status"] == "resume" and run.timesteps <= second["steps"] < run.timesteps + 4096
+    assert run_status(run, tmp_path) == "finished"
+    assert _train_one(run, str(tmp_path), deadline=None)["status"] == "finished"  # skipped
+    assert read_runs(tmp_path)["pendulum"]["PPO@100Hz"][0]["steps"] == second["steps"]
+
+
+def test_a_run_that_cannot_be_configured_is_reported_not_trained(tmp_path):
+    run = RecipeRun("pendulum", "PPO", 1, 0, 1000, residual="no-such-controller")
+    assert run_status(run, tmp_path).startswith("invalid: unknown residual controller")
+    assert _train_one(run, str(tmp_path), None)["status"].startswith("invalid")
+    assert not (tmp_path / "pendulum").exists()
