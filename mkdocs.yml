@@ -106,6 +106,7 @@ nav:
       - Pendulum leaderboard: benchmark/pendulum.md
       - Scorbot leaderboard: benchmark/scorbot.md
   - CLI reference: cli.md
+  - Performance: performance.md
   - Reading the paper: paper.md
   - Design: design.md
   - API reference:
