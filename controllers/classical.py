@@ -127,6 +127,7 @@ class ClassicalPolicy(StatefulPolicy):
         raise NotImplementedError
 
     def initial_state(self, n: int) -> ArrayState:
+        """No state: a marker array per env (the protocol needs one)."""
         return _EmptyState(n)
 
     def _field(self, obs: np.ndarray, f: str) -> np.ndarray:
@@ -247,6 +248,7 @@ class PID(ClassicalPolicy):
                       "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0}}
 
     def initial_state(self, n: int) -> ArrayState:
+        """The error integral per env and joint, zero."""
         return _IntegralState(n)
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
@@ -316,6 +318,7 @@ class PIDDeadzone(ClassicalPolicy):
         self.model = NominalModel(plant, self.deadzone_eps)
 
     def initial_state(self, n: int) -> ArrayState:
+        """The error integral and the torques in flight per env, zero."""
         return _IntegralPredictorState(n)
 
     def _bandwidth(self, gains: dict[str, Any]) -> float:
@@ -368,6 +371,7 @@ class ComputedTorqueFF(ClassicalPolicy):
         self._velocity_field = "yd_dot" if self.friction_velocity == "desired" else "qdot"
 
     def initial_state(self, n: int) -> ArrayState:
+        """The torques in flight per env (under an action delay), zero."""
         return _PredictorState(n)
 
     def _bandwidth(self, gains: dict[str, Any]) -> float:

@@ -185,6 +185,7 @@ class LQR(ClassicalPolicy):
         self.model = NominalModel(plant, self.deadzone_eps)
 
     def initial_state(self, n: int) -> ArrayState:
+        """The commands in flight per env (``action_delay`` of them), zero."""
         return _LQRState(n, self.plant.action_delay)
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:

@@ -35,11 +35,7 @@ log = logging.getLogger("mkdocs.hooks.nsmooth")
 
 # Public members documented elsewhere than in their own docstring, or pending in a file that
 # another change is editing. Each entry says why; remove it once the docstring is written.
-PENDING: dict[str, str] = {
-    "nsmooth_envs.vector.TrackingVectorEnv.reset": "nsmooth_envs/vector.py is being edited elsewhere",
-    "nsmooth_envs.vector.TrackingVectorEnv.step": "nsmooth_envs/vector.py is being edited elsewhere",
-    "controllers.classical.PID.initial_state": "controllers/classical.py is being edited elsewhere",
-}
+PENDING: dict[str, str] = {}
 
 
 # --- the docstring check ------------------------------------------------------------------------

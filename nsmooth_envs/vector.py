@@ -110,6 +110,8 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         self._last_obs, self._last_block = self._core.new_buffers()
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        """Reset every env, or those ``options["reset_mask"]`` marks; ``seed``: one int (env ``k``
+        gets ``seed + k``) or one seed per env. Returns ``(obs (n, 23), info)``."""
         core, n = self._core, self.num_envs
         mask = None if options is None else options.get("reset_mask")
         rows = np.arange(n) if mask is None else np.flatnonzero(self._check_mask(mask))
@@ -145,6 +147,8 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         return mask
 
     def step(self, actions: Any):
+        """Step every env with ``actions (n, 2)``; returns ``(obs, rewards, terminations,
+        truncations, info)``, the envs that ended reset as ``autoreset_mode`` says."""
         core, mode = self._core, self.autoreset_mode
         resetting = self._autoreset if mode == AutoresetMode.NEXT_STEP else None
         if mode == AutoresetMode.DISABLED and self._autoreset.any():

@@ -70,15 +70,7 @@ class WritesIntoCheckout(AssertionError):
 
 
 # snippet id -> (the failure expected, why); remove the entry when the README is fixed
-KNOWN_FAILURES: dict[str, tuple[type[AssertionError], str]] = {
-    "python 2 (The controllers)": (ExitCode, "uses env and obs from the snippet before it (NameError), and "
-                                   "ctrl.save('ctrl.npz') would leave ctrl.npz in the checkout"),
-    "shell 3 (RL baselines)": (WritesIntoCheckout, "nsmooth train writes results/rl/PPO-BLFPendulum-s0/ "
-                               "and results/rl/TD3-BLFPendulum-s0/ beside the shipped agents, which "
-                               ".gitignore does not ignore"),
-    "shell 4 (Sweeps beyond one machine)": (WritesIntoCheckout, "writes sweeps/robustness/ and "
-                                            "results/rl/PPO-BLFPendulum-s*/, neither ignored"),
-}
+KNOWN_FAILURES: dict[str, tuple[type[AssertionError], str]] = {}
 
 
 @dataclass(frozen=True)
