@@ -195,6 +195,7 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     colours = plt.get_cmap("tab10")
     fig, ax = plt.subplots(figsize=(9, 5))
@@ -210,13 +211,13 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
                          for i in range(steps.size)])
         ax.fill_between(steps, 100 * band[:, 0], 100 * band[:, 1], color=c, alpha=0.15, lw=0)
         ax.plot(steps, 100 * iqm, color=c, lw=2, label=f"{group} (IQM of {inside.shape[0]} seeds)")
-    ax.set_xscale("log")
-    ax.set_xlabel("agent steps")
+    ax.set_xlabel("agent steps (millions)")
+    ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1e6:g}"))
     ax.set_ylabel("steps inside the funnel after 2 s (%)\n(paper scenario; fallen: rest counted outside)")
     ax.set_ylim(-2, 102)
-    ax.axhline(95, color="0.4", ls=":", lw=1)
+    ax.axhline(95, color="0.4", ls=":", lw=1, label="target: 95 % inside")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left")
     ax.set_title(f"{plant}: learning curves (thin: seeds; band: 95 % bootstrap interval of the IQM)")
     fig.tight_layout()
     _save(fig, out / f"curves-{plant}.png")
