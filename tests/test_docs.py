@@ -73,8 +73,10 @@ def test_strict_build_fails_on_a_broken_link_and_a_missing_docstring(tmp_path):
     page = root / "docs" / "controllers.md"
     page.write_text(page.read_text() + "\nSee [the missing page](no-such-page.md).\n")
     module = root / "controllers" / "variants.py"
-    module.write_text(module.read_text().replace(
-        '    """Every name :func:`make` accepts: the seven paper variants, then the baselines."""\n', "", 1))
+    text = module.read_text()
+    start = text.index('    """', text.index("def available("))  # its docstring, whatever it says
+    end = text.index('"""', start + 7) + 4
+    module.write_text(text[:start] + text[end:])
     result = _build(root, tmp_path / "site")
     assert result.returncode != 0
     assert "no-such-page.md" in result.stderr
