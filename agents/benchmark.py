@@ -16,7 +16,19 @@ definition) and summarises each (contender, scenario) cell with :func:`summarise
   state (episodes no longer than the transient);
 * ``max_xi`` — the largest ξ over episodes and joints; a failed episode counts as at least 1
   (``inf`` if it has no finite ξ);
-* ``peak_u`` — the largest |commanded torque| over episodes and joints, N·m.
+* ``peak_u`` — the largest |commanded torque| over episodes and joints, N·m;
+* ``status`` — ``"run"``, or ``"not run"`` with its ``reason`` (then every metric is NaN or
+  None: a cell not run is neither failed nor good); ``episodes_of`` — the scenario's episodes
+  when a contender ran only its first ones; ``median_solve_ms`` — the median wall time of one
+  solve of a contender that records them (``policy.solve_times``, s; NaN otherwise), and
+  ``median_solve_cpu_ms`` its CPU time (``policy.solve_cpu_times``; on a shared machine the wall
+  time also counts the waits for a core).
+
+**Subsets** (:data:`SUBSETS`): a contender too slow for the whole suite (an offline oracle
+such as ``NMPC``) runs only the scenarios its :class:`Subset` names, at most ``max_episodes`` of
+each (the scenario's first seeds, so they are episodes of the suite); its other cells are "not
+run". A contender whose optional dependency is missing (an ``ImportError`` when it is built) is
+"not run" everywhere, with the error as the reason.
 
 Contenders are the names :func:`controllers.available` lists at run time (built as
 ``nsmooth compare`` builds them: the paper variants in safe mode, so that one diverging episode
@@ -25,10 +37,12 @@ of a batch is flagged failed and the others go on). :mod:`agents.report` writes 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 import gymnasium as gym
@@ -42,7 +56,8 @@ from nsmooth_envs.scenarios import Scenario, get_suite
 from .compare import controller_factory
 
 __all__ = ["wilson_interval", "episode_values", "summarise", "contender_names", "select_scenarios",
-           "run_scenario", "run_benchmark", "BenchmarkResult", "env_id_of", "Z95"]
+           "run_scenario", "run_benchmark", "BenchmarkResult", "env_id_of", "Z95", "Subset", "SUBSETS",
+           "not_run_cell", "capped"]
 
 Z95 = 1.959963984540054
 """The standard normal's 97.5 % quantile: a two-sided 95 % interval."""
@@ -108,6 +123,51 @@ def summarise(result: Rollout, has_steady: bool = True) -> dict[str, Any]:
             "error": "; ".join(sorted(set(result.errors.values())))}
 
 
+@dataclass(frozen=True)
+class Subset:
+    """Where a contender runs when it cannot run the whole suite.
+
+    :param scenarios: the scenario names it runs (the others are "not run")
+    :param max_episodes: at most this many episodes of each (the scenario's first seeds)
+    :param why: one line for the leaderboard
+    """
+
+    scenarios: tuple[str, ...]
+    max_episodes: int
+    why: str
+
+
+SUBSETS: Mapping[str, Subset] = MappingProxyType({
+    "NMPC": Subset(("paper", "robust"), 5, "offline oracle: one NLP solve per 10 ms of every episode, "
+                                           "the env waiting for it (controllers.oracles)"),
+})
+"""The contenders that run a subset of the suite, by name (every other contender runs it all)."""
+
+
+def not_run_cell(scenario: Scenario, reason: str) -> dict[str, Any]:
+    """The cell of a contender that did not run ``scenario``: no metric, and why."""
+    nan = math.nan
+    return {"status": "not run", "reason": reason, "episodes": 0, "episodes_of": scenario.episodes,
+            "violating": None, "share": nan, "share_ci": [nan, nan], "failed": None, "rms_ss": nan,
+            "max_xi": nan, "peak_u": nan, "median_solve_ms": nan, "median_solve_cpu_ms": nan, "error": "",
+            "wall_s": 0.0}
+
+
+def capped(scenario: Scenario, episodes: int) -> Scenario:
+    """``scenario`` with its first ``episodes`` episodes only (the same seeds, so the same
+    plants, references and initial errors); itself if it has no more."""
+    if scenario.episodes <= episodes:
+        return scenario
+    return dataclasses.replace(scenario, episodes=episodes, seeds=scenario.episode_seeds[:episodes],
+                               seed_base=None)
+
+
+def _median_ms(policy: Any, attribute: str) -> float:
+    """Median of ``policy.<attribute>`` (s) in ms; NaN if it records none."""
+    times = getattr(policy, attribute, None)
+    return float(np.median(times) * 1e3) if times is not None and len(times) else math.nan
+
+
 def env_id_of(plant: str) -> str:
     """The registered env id of ``plant``; a clear error lists the plants."""
     for env_id, name in nsmooth_envs.ENV_IDS.items():
@@ -160,35 +220,58 @@ def _failed_rollout(n: int, message: str) -> Rollout:
 
 
 def run_scenario(env_id: str, scenario: Scenario, contenders: Sequence[str],
-                 tick: Callable[[str, float], None] | None = None) -> dict[str, dict[str, Any]]:
+                 tick: Callable[[str, float], None] | None = None,
+                 subsets: Mapping[str, Subset] = SUBSETS) -> dict[str, dict[str, Any]]:
     """Every contender on one scenario, its episodes batched in one vector env (rebuilt per
     contender: a contender cannot leave state behind for the next). A contender that cannot be
-    built, or whose rollout raises, has every episode failed with the error in its cell.
+    built, or whose rollout raises, has every episode failed with the error in its cell; one
+    outside its subset, or whose optional dependency is missing, is "not run".
 
     :param tick: ``tick(contender, seconds)`` after each contender
-    :return: ``{contender: cell}`` (:func:`summarise`, plus ``wall_s``)
+    :param subsets: the contenders that run a subset of the suite (:data:`SUBSETS`)
+    :return: ``{contender: cell}`` (:func:`summarise`, plus ``wall_s``, ``status``,
+        ``median_solve_ms`` and, where capped, ``episodes_of``)
     """
-    plant = nsmooth_envs.plant_of(env_id)
-    options = scenario.options(plant)
-    seeds = list(scenario.episode_seeds)
-    has_steady = _has_steady(scenario)
     cells = {}
     for name in contenders:
         start = time.perf_counter()
-        venv = gym.make_vec(env_id, scenario.episodes, vectorization_mode="vector_entry_point",
-                            **scenario.env_kwargs)
-        try:
-            policy = controller_factory(name)(venv)
-            result = rollout(policy, venv, seed=seeds, options=options, transient=scenario.transient)
-        except Exception as exc:  # a contender that cannot be built or run: its cell says why
-            result = _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
-        finally:
-            venv.close()
+        subset = subsets.get(name)
+        if subset is not None and scenario.name not in subset.scenarios:
+            cells[name] = not_run_cell(scenario, f"runs {', '.join(subset.scenarios)} only: {subset.why}")
+        else:
+            cells[name] = _run_contender(env_id, name, scenario if subset is None else
+                                         capped(scenario, subset.max_episodes), scenario)
         seconds = time.perf_counter() - start
-        cells[name] = {**summarise(result, has_steady), "wall_s": seconds}
+        cells[name]["wall_s"] = seconds
         if tick is not None:
             tick(name, seconds)
     return cells
+
+
+def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -> dict[str, Any]:
+    """One contender's cell on ``scenario`` (``full``: the suite's scenario, if capped)."""
+    plant = nsmooth_envs.plant_of(env_id)
+    venv = gym.make_vec(env_id, scenario.episodes, vectorization_mode="vector_entry_point",
+                        **scenario.env_kwargs)
+    policy = None
+    try:
+        policy = controller_factory(name)(venv)
+        result = rollout(policy, venv, seed=list(scenario.episode_seeds), options=scenario.options(plant),
+                         transient=scenario.transient)
+    except ImportError as exc:  # an optional dependency (an extra) is missing: nothing ran
+        if policy is None:
+            return not_run_cell(full, f"{type(exc).__name__}: {exc}")
+        result = _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
+    except Exception as exc:  # a contender that cannot be built or run: its cell says why
+        result = _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
+    finally:
+        venv.close()
+    cell = {**summarise(result, _has_steady(scenario)), "status": "run",
+            "median_solve_ms": _median_ms(policy, "solve_times"),
+            "median_solve_cpu_ms": _median_ms(policy, "solve_cpu_times")}
+    if scenario.episodes < full.episodes:
+        cell["episodes_of"] = full.episodes
+    return cell
 
 
 def _has_steady(scenario: Scenario) -> bool:
@@ -209,25 +292,30 @@ class BenchmarkResult:
     cells: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     scenario_seconds: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
+    subsets: dict[str, Subset] = field(default_factory=dict)
+    """The subsets of the contenders that ran one (:data:`SUBSETS`)."""
 
 
 def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequence[str], *,
-                  suite: str = "custom", progress: Callable[[str], None] | None = None) -> BenchmarkResult:
+                  suite: str = "custom", progress: Callable[[str], None] | None = None,
+                  subsets: Mapping[str, Subset] = SUBSETS) -> BenchmarkResult:
     """Every contender on every scenario on ``plant`` (each scenario checked first: a bad value
     raises ``ValueError`` before any rollout).
 
     :param progress: ``progress(line)`` after each scenario (e.g. ``print``)
+    :param subsets: the contenders that run a subset of the suite (:data:`SUBSETS`)
     """
     env_id = env_id_of(plant)
     for s in scenarios:
         s.check(plant)
     result = BenchmarkResult(plant, env_id, suite, list(scenarios), list(contenders),
-                             {name: {} for name in contenders})
+                             {name: {} for name in contenders},
+                             subsets={n: subsets[n] for n in contenders if n in subsets})
     start = time.perf_counter()
     for i, scenario in enumerate(scenarios):
         t0 = time.perf_counter()
         times: dict[str, float] = {}
-        cells = run_scenario(env_id, scenario, contenders, times.__setitem__)
+        cells = run_scenario(env_id, scenario, contenders, times.__setitem__, subsets)
         for name, cell in cells.items():
             result.cells[name][scenario.name] = cell
         result.scenario_seconds[scenario.name] = time.perf_counter() - t0

@@ -3,8 +3,10 @@
 
 Every cell holds the violating-episode share with its Wilson 95 % interval, the failures, the
 median steady-state RMS error, the max ξ and the peak |torque| (definitions:
-:mod:`agents.benchmark`). Each file is written atomically (:mod:`nsmooth_envs.files`); the
-caller holds the folder's lock (:func:`agents.benchmark.benchmark_plant`).
+:mod:`agents.benchmark`); a contender that records its solve times adds the median; a cell a
+contender did not run (outside its subset, :data:`agents.benchmark.SUBSETS`) reads "not run",
+never a number, and the leaderboard lists each subset and why. Each file is written atomically
+(:mod:`nsmooth_envs.files`); the caller holds the folder's lock (:func:`agents.benchmark.benchmark_plant`).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +29,7 @@ from nsmooth_envs.files import (
 )
 from nsmooth_envs.scenarios import Scenario
 
-from .benchmark import BenchmarkResult, run_benchmark
+from .benchmark import SUBSETS, BenchmarkResult, Subset, run_benchmark
 
 __all__ = ["benchmark_plant", "write_leaderboard", "csv_header", "format_cell", "LEADERBOARD_FILES",
            "CELL_FIELDS"]
@@ -35,8 +37,8 @@ __all__ = ["benchmark_plant", "write_leaderboard", "csv_header", "format_cell", 
 LEADERBOARD_FILES = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "heatmap.png")
 """The files :func:`write_leaderboard` writes into a plant's folder."""
 
-CELL_FIELDS = ("episodes", "violating", "share", "share_lo", "share_hi", "failed", "rms_ss", "max_xi",
-               "peak_u")
+CELL_FIELDS = ("status", "episodes", "violating", "share", "share_lo", "share_hi", "failed", "rms_ss",
+               "max_xi", "peak_u", "median_solve_ms", "median_solve_cpu_ms")
 """The CSV's columns per scenario, ``<scenario>:<field>``."""
 
 _DEFINITIONS = (
@@ -46,7 +48,9 @@ _DEFINITIONS = (
     "steady-state RMS error (after the scenario's transient) over both joints, rad (a failed episode "
     "counts as ∞); **ξ** = "
     "max ξ over episodes and joints (≥ 1: outside the funnel; a failed episode counts ≥ 1); "
-    "**u** = peak |commanded torque|, N·m."
+    "**u** = peak |commanded torque|, N·m; **solve** = median wall time of one solve (CPU time in "
+    "brackets; controllers that solve an optimisation online); *not run*: the contender runs a subset "
+    "of the suite (see *Subsets*), not a failure and not a zero."
 )
 
 
@@ -61,13 +65,40 @@ def _number(x: float, digits: int = 3) -> str:
 
 
 def format_cell(cell: dict[str, Any], separator: str = "<br>") -> str:
-    """A cell as text: ``k/n [lo, hi]``, then RMS, ξ, u, then ``N failed`` if any."""
+    """A cell as text: ``k/n [lo, hi]`` (``of N`` if capped), then RMS, ξ, u, the median solve
+    time if recorded, then ``N failed`` if any; *not run* for a cell not run."""
+    if cell.get("status") == "not run":
+        return "*not run*"
     lo, hi = cell["share_ci"]
-    parts = [f"**{cell['violating']}/{cell['episodes']}** [{lo:.2f}, {hi:.2f}]",
+    of = f" of {cell['episodes_of']}" if "episodes_of" in cell else ""
+    parts = [f"**{cell['violating']}/{cell['episodes']}**{of} [{lo:.2f}, {hi:.2f}]",
              f"RMS {_number(cell['rms_ss'])} · ξ {_number(cell['max_xi'])} · u {_number(cell['peak_u'])}"]
+    solve, cpu = cell.get("median_solve_ms", math.nan), cell.get("median_solve_cpu_ms", math.nan)
+    if not math.isnan(solve):
+        parts.append(f"solve {_number(solve)} ms" + ("" if math.isnan(cpu) else f" (CPU {_number(cpu)})"))
     if cell["failed"]:
         parts.append(f"**{cell['failed']} failed**")
     return separator.join(parts)
+
+
+def _subsets(result: BenchmarkResult) -> list[str]:
+    """The leaderboard's *Subsets* section: which contenders ran which scenarios, how many
+    episodes, why, and their median solve time per scenario run (none: empty)."""
+    if not result.subsets:
+        return []
+    lines = ["", "## Subsets", "",
+             "| contender | scenarios run | episodes at most | median solve (wall), ms | why |",
+             "|---|---|---|---|---|"]
+    for name, subset in result.subsets.items():
+        ran = [n for n, cell in result.cells[name].items() if cell.get("status") != "not run"]
+        solve = ", ".join(f"{n} {_number(result.cells[name][n].get('median_solve_ms', math.nan))}"
+                          for n in ran)
+        lines.append(f"| {name} | {', '.join(ran) or '(none)'} | {subset.max_episodes} | {solve or '–'} "
+                     f"| {subset.why} |")
+    not_run = [(c, n, cell["reason"]) for c in result.contenders for n, cell in result.cells[c].items()
+               if cell.get("status") == "not run" and c not in result.subsets]
+    lines += [f"- {c} not run on {n}: {why}" for c, n, why in not_run]
+    return lines
 
 
 def csv_header(scenarios: list[str]) -> list[str]:
@@ -90,6 +121,7 @@ def _markdown(result: BenchmarkResult, command: str) -> str:
         seconds = result.scenario_seconds.get(s.name, math.nan)
         lines.append(f"| {s.name} | {s.episodes} | {span} | {s.transient:g} s | {seconds:.1f} "
                      f"| {s.description} |")
+    lines += _subsets(result)
     errors = [(c, n, result.cells[c][n]["error"]) for c in result.contenders for n in names
               if result.cells[c][n]["error"]]
     if errors:
@@ -108,7 +140,8 @@ def _csv(result: BenchmarkResult) -> str:
         row: list[Any] = [c]
         for n in names:
             cell = result.cells[c][n]
-            flat = {**cell, "share_lo": cell["share_ci"][0], "share_hi": cell["share_ci"][1]}
+            flat = {"status": "run", "median_solve_ms": math.nan, "median_solve_cpu_ms": math.nan, **cell,
+                    "share_lo": cell["share_ci"][0], "share_hi": cell["share_ci"][1]}
             row += [flat[f] for f in CELL_FIELDS]
         writer.writerow(row)
     return buf.getvalue()
@@ -118,7 +151,9 @@ def _json(result: BenchmarkResult, command: str) -> dict[str, Any]:
     return {"plant": result.plant, "env_id": result.env_id, "suite": result.suite, "command": command,
             "wall_s": result.wall_s, "scenario_seconds": result.scenario_seconds,
             "definitions": _DEFINITIONS, "contenders": result.contenders,
-            "scenarios": [s.to_dict() for s in result.scenarios], "cells": result.cells}
+            "scenarios": [s.to_dict() for s in result.scenarios], "cells": result.cells,
+            "subsets": {name: {"scenarios": list(s.scenarios), "max_episodes": s.max_episodes, "why": s.why}
+                        for name, s in result.subsets.items()}}
 
 
 def _heatmap(result: BenchmarkResult) -> bytes:
@@ -136,6 +171,9 @@ def _heatmap(result: BenchmarkResult) -> bytes:
     for i, c in enumerate(rows):
         for j, n in enumerate(names):
             cell = result.cells[c][n]
+            if cell.get("status") == "not run":
+                ax.text(j, i, "not run", ha="center", va="center", fontsize=7, color="0.35", style="italic")
+                continue
             text = f"{cell['share']:.2f}" if cell["episodes"] > 1 else f"{cell['violating']}/1"
             if cell["failed"]:
                 text += f"\n{cell['failed']} failed"
@@ -176,12 +214,14 @@ def write_leaderboard(out: str | Path, result: BenchmarkResult, command: str = "
 
 def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], contenders: Sequence[str],
                     *, suite: str = "custom", command: str = "", lock: FolderLock | None = None,
-                    progress: Callable[[str], None] | None = None) -> tuple[BenchmarkResult, list[Path]]:
+                    progress: Callable[[str], None] | None = None,
+                    subsets: Mapping[str, Subset] = SUBSETS) -> tuple[BenchmarkResult, list[Path]]:
     """:func:`~agents.benchmark.run_benchmark` and the leaderboard files in ``out``
     (:func:`write_leaderboard`), all under ``FolderLock(out)``: a second writer of ``out`` gets
     :class:`~nsmooth_envs.files.FolderBusyError` before any work.
 
-    :param lock: ``out``'s lock, already taken by the caller (released at the end)"""
+    :param lock: ``out``'s lock, already taken by the caller (released at the end)
+    :param subsets: the contenders that run a subset of the suite"""
     with lock or FolderLock(out):
-        result = run_benchmark(plant, scenarios, contenders, suite=suite, progress=progress)
+        result = run_benchmark(plant, scenarios, contenders, suite=suite, progress=progress, subsets=subsets)
         return result, write_leaderboard(out, result, command=command)

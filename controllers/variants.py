@@ -9,6 +9,7 @@ from typing import Any
 from .base import NominalPlant, StatefulPolicy
 from .classical import PD, PID, ComputedTorquePD, ZeroTorque
 from .dsc import DSC, DSCConfig, DSCGains, paper_gains
+from .oracles import ORACLES, make_oracle
 
 __all__ = ["VARIANTS", "BASELINES", "make", "available", "paper_config"]
 
@@ -32,8 +33,8 @@ _GAIN_FIELDS = {f.name for f in fields(DSCGains)}
 
 
 def available() -> list[str]:
-    """Every name :func:`make` accepts: the seven paper variants, then the baselines."""
-    return [*VARIANTS, *BASELINES]
+    """Every name :func:`make` accepts: the seven paper variants, the baselines, the oracles."""
+    return [*VARIANTS, *BASELINES, *ORACLES]
 
 
 def paper_config(name: str, plant: str) -> DSCConfig:
@@ -53,6 +54,8 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
         :class:`~controllers.dsc.DSCGains` field (``c1=(5, 5)``, ``Ts=0.005``); for the
         baselines, their gains (``kp``, ``ki``, ``kd``)
     """
+    if name in ORACLES:  # told more than the nominal plant: built from the env itself
+        return make_oracle(name, env, **overrides)
     plant = NominalPlant.from_env(env)
     if name in BASELINES:
         return BASELINES[name](plant, name=name, **overrides)
