@@ -10,6 +10,7 @@ from .base import NominalPlant, StatefulPolicy
 from .classical import PD, PID, ComputedTorqueFF, ComputedTorquePD, PIDDeadzone, ZeroTorque
 from .dsc import DSC, DSCConfig, DSCGains, paper_gains
 from .lqr import LQR
+from .oracles import ORACLES, make_oracle
 
 __all__ = ["VARIANTS", "BASELINES", "make", "available", "paper_config"]
 
@@ -35,9 +36,10 @@ _GAIN_FIELDS = {f.name for f in fields(DSCGains)}
 
 
 def available() -> list[str]:
-    """Every name :func:`make` accepts: the seven paper variants, then the baselines (``"LQR"``
-    is listed even without python-control; :func:`make` then says which extra to install)."""
-    return [*VARIANTS, *BASELINES]
+    """Every name :func:`make` accepts: the seven paper variants, the baselines, the oracles
+    (``"LQR"`` and ``"NMPC"`` are listed even without python-control or CasADi; :func:`make`
+    then says which extra to install)."""
+    return [*VARIANTS, *BASELINES, *ORACLES]
 
 
 def paper_config(name: str, plant: str) -> DSCConfig:
@@ -59,6 +61,8 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
         ``torque_tol``) and options (``deadzone_eps``, CT-FF's ``friction_velocity``)
     :raises ImportError: ``"LQR"`` without python-control (the extra ``control``)
     """
+    if name in ORACLES:  # told more than the nominal plant: built from the env itself
+        return make_oracle(name, env, **overrides)
     plant = NominalPlant.from_env(env)
     if name in BASELINES:
         return BASELINES[name](plant, name=name, **overrides)
