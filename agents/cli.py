@@ -1,15 +1,18 @@
 """``nsmooth``: the command line.
 
-* ``nsmooth compare``: every paper variant and the PID / computed-torque baselines on both
-  plants' paper scenarios → a table per plant on the terminal, and ``results/<plant>/``
-  (``table.md``, ``table.csv``, ``metrics.json``, ``tracking.png``, ``torque.png``); with
-  ``--randomize SPREAD --episodes N`` a Monte-Carlo study batched through one vector env per
-  policy (``montecarlo.png``).
+* ``nsmooth compare``: every controller ``controllers.available()`` lists (but
+  :data:`agents.compare.EXCLUDED`) and the trained agents on both plants' paper scenarios, the
+  plants in parallel processes → a table per plant on the terminal, and per plant
+  ``results/compare/run-NNNN/<plant>/`` (``table.md``, ``table.csv``, ``metrics.json``,
+  ``tracking.png``, ``torque.png``, ``headline.png``; ``results/compare/latest`` points at the
+  last run) or ``--out DIR/<plant>/``; with ``--randomize SPREAD --episodes N`` a Monte-Carlo
+  study batched through one vector env per policy (``montecarlo.png``).
 * ``nsmooth evaluate POLICY --env ID``: one policy (a variant name, a saved controller ``.npz``
   or a trained agent's folder), the same metrics.
 * ``nsmooth sweep``: a grid of scenarios (variant × spread × funnel width × reference × dt,
-  ``--seeds`` episodes each) on ``--backend serial | joblib | ray``, one tidy row per episode
-  in ``OUT/sweep.csv`` (streamed; ``--resume``) and ``OUT/summary.png`` (:mod:`agents.sweep`).
+  ``--episodes`` each; ``--seeds`` is its deprecated name) on ``--backend serial | joblib |
+  ray``, one tidy row per episode in ``OUT/sweep.csv`` (streamed; ``--resume``) and
+  ``OUT/summary.png`` (:mod:`agents.sweep`).
 * ``nsmooth benchmark``: every controller on every scenario of a suite
   (:mod:`nsmooth_envs.scenarios`: ``full`` or ``quick``) → ``results/benchmark/<plant>/``
   (``leaderboard.md``, ``.csv``, ``.json``, ``heatmap.png``; :mod:`agents.benchmark`).
@@ -18,8 +21,9 @@
 
 Exit codes: 0 done; 1 ``evaluate``: a policy failed, ``sweep``: a task failed (its rows say
 ``task failed``; ``--resume`` reruns it); 2 bad usage, checked before any work (unknown variant or
-env id: the message lists what exists; a bad number; an ``--out`` that is a file, unwritable, or
-being written by another run; an unreachable Ray address).
+env id: the message lists what exists; a bad number; an ``--out`` that is a file, unwritable,
+being written by another run, or (compare) holding an earlier run without ``--overwrite``; an
+unreachable Ray address).
 """
 
 from __future__ import annotations
@@ -37,62 +41,33 @@ import nsmooth_envs
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
 from .compare import (
-    POLICY_FACTORIES,
+    AGENTS_ROOT,
+    EXCLUDED,
+    agent_folders,
     compare_plant,
     controller_factory,
+    default_controllers,
     format_table,
-    next_free_dir,
-    write_results,
 )
 
-__all__ = ["main"]
+COMPARE_ROOT = Path("results/compare")
+"""Where ``nsmooth compare`` writes its numbered run folders unless ``--out`` says otherwise."""
+
+__all__ = ["main", "build_parser", "HelpFormatter", "COMPARE_ROOT"]
 
 
 def _env_ids(plant: str) -> list[str]:
     return [i for i, p in nsmooth_envs.ENV_IDS.items() if plant in ("all", p, i)]
 
 
-def _agent_env_id(meta: Path) -> str | None:
-    """The env id an ``agent.json`` names (``None``: unreadable; loading it says why)."""
-    try:
-        env_id = json.loads(meta.read_text())["config"]["env_id"]
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
-        return None
-    return env_id if isinstance(env_id, str) else None
-
-
-def _agent_factories(root: str | None, env_id: str) -> dict[str, Any]:
-    """Every agent ``train`` wrote under ``root`` for ``env_id`` (folders with ``agent.json``),
-    loaded by :func:`agents.trained.load_agent` (no pickle; a folder that fails to load gives a
-    failed row that says why); one whose ``agent.json`` names no env is skipped with a note on
-    stderr."""
-    if not root or not Path(root).is_dir() or not any(Path(root).rglob("agent.json")):
-        return {}
-    import importlib.util
-
-    if importlib.util.find_spec("stable_baselines3") is None:
-        print(f"(trained agents in {root} need the rl extra, pip install -e '.[rl]': not compared)")
-        return {}
-    from .trained import load_agent
-
-    found = {}
-    for meta in sorted(Path(root).rglob("agent.json")):
-        agent_env = _agent_env_id(meta)
-        if agent_env is None:
-            print(f"nsmooth compare: skipping the agent in {meta.parent}: its agent.json names no env id",
-                  file=sys.stderr)
-            continue
-        if agent_env == env_id:
-            label = str(meta.parent.relative_to(root))  # the run's folder: unique
-            found[label] = lambda env, path=meta.parent: load_agent(path, env)
-    return found
-
-
 def _policies(variants: str | None) -> dict[str, Any]:
-    """The policy factories named by ``--variants`` (all defaults if not given); KeyError for an
-    unknown name, ValueError for a list that names none."""
+    """The controllers' factories ``--variants`` names (default: :func:`default_controllers`;
+    ``"none"``: no controller); KeyError for an unknown name, ValueError for a list that names
+    none."""
     if variants is None:
-        return dict(POLICY_FACTORIES)
+        return {name: controller_factory(name) for name in default_controllers()}
+    if variants.strip().lower() == "none":
+        return {}
     names = _names(variants)
     if not names:
         raise ValueError(f"--variants {variants!r} names no variant")
@@ -125,26 +100,38 @@ def _check_run_args(args: argparse.Namespace) -> str | None:
 
 
 def _compare_out(args: argparse.Namespace, plants: list[str]) -> tuple[Path, FolderLock]:
-    """The output folder (``--out`` or the next free ``--out-k``), checked writable and locked
-    before any work (OSError / FolderBusyError otherwise)."""
-    for _ in range(100):
-        out_root = next_free_dir(Path(args.out), args.overwrite, plants)
-        ensure_writable_dir(out_root)
-        lock = FolderLock(out_root).acquire()
-        if out_root == next_free_dir(Path(args.out), args.overwrite, plants):
-            return out_root, lock  # still free now that it is ours
-        lock.release()  # another run finished there meanwhile: take the next one
-    raise FolderBusyError(f"no free folder next to {args.out}")
+    """The run's folder, checked writable and locked before any work: ``--out`` exactly (refused
+    if it holds an earlier run's plant folders, unless ``--overwrite``), else a new numbered
+    folder under :data:`COMPARE_ROOT`. OSError / FolderBusyError / FileExistsError otherwise."""
+    if args.out is None:
+        from .runs import new_run_dir
+
+        run = new_run_dir(ensure_writable_dir(COMPARE_ROOT, what="the results folder"))
+        return run, FolderLock(run).acquire()
+    out = ensure_writable_dir(Path(args.out))
+    lock = FolderLock(out).acquire()
+    earlier = [out / p for p in plants if (out / p).exists()]
+    if earlier and not args.overwrite:
+        lock.release()
+        raise FileExistsError(f"--out {out} holds an earlier run ({', '.join(str(p) for p in earlier)}): "
+                              "--overwrite to replace it, or leave out --out for a new numbered folder "
+                              f"under {COMPARE_ROOT}")
+    return out, lock
 
 
 def _compare(args: argparse.Namespace) -> int:
-    problem = _check_run_args(args)
+    problem, policies, agents = _check_run_args(args), {}, []
     try:
         policies = _policies(args.variants)
+        agents = agent_folders(args.agents)
     except KeyError as exc:
         problem = f"unknown variant {exc}; available: {', '.join(controllers.available())}"
     except ValueError as exc:
         problem = str(exc)
+    if problem is None and not policies and not agents:
+        problem = "no controller (--variants none) and no agent (--agents): nothing to compare"
+    if problem is None and args.jobs is not None and args.jobs < 1:
+        problem = f"--jobs must be >= 1, got {args.jobs}"
     plants = [nsmooth_envs.ENV_IDS[i] for i in _env_ids(args.plant)]
     if problem is None:
         try:
@@ -155,31 +142,32 @@ def _compare(args: argparse.Namespace) -> int:
         print(f"nsmooth compare: {problem}", file=sys.stderr)
         return 2
     with lock:
-        if out_root != Path(args.out):
-            print(f"({args.out} exists: writing to {out_root}; --overwrite to replace it)")
-        _compare_plants(args, policies, out_root)
+        _compare_plants(args, list(policies), out_root)
+    if args.out is None:
+        from .runs import point_latest
+
+        print(f"(results in {out_root}; {point_latest(COMPARE_ROOT, out_root)} points at it)")
     return 0
 
 
-def _compare_plants(args: argparse.Namespace, policies: dict[str, Any], out_root: Path) -> None:
+def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) -> None:
+    """Run the plants (in parallel processes: :func:`agents.runs.run_plants`), print each table."""
+    from .runs import PlantJob, cpu_count, run_plants
+
     command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"
+    scenario = ("paper scenario" if args.randomize == 0 else
+                f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
+    options = {"episodes": args.episodes, "randomize": args.randomize, "seed": args.seed, "dt": args.dt,
+               "transient": args.transient, "episode_seconds": args.episode_seconds}
+    jobs = [PlantJob(env_id, tuple(names), args.agents, str(out_root / nsmooth_envs.ENV_IDS[env_id]), options,
+                     {"scenario": scenario, "command": command}, figures=not args.no_figures)
+            for env_id in _env_ids(args.plant)]
+    workers = args.jobs if args.jobs is not None else min(len(jobs), cpu_count())
     start = time.perf_counter()
-    for env_id in _env_ids(args.plant):
-        t0 = time.perf_counter()
-        rows, results = compare_plant(env_id, {**policies, **_agent_factories(args.agents, env_id)},
-                                      episodes=args.episodes, randomize=args.randomize, seed=args.seed,
-                                      dt=args.dt, transient=args.transient,
-                                      episode_seconds=args.episode_seconds)
-        scenario = ("paper scenario" if args.randomize == 0 else
-                    f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
-        meta = {"scenario": scenario, "episodes": args.episodes, "randomize": args.randomize,
-                "seed": args.seed, "dt": args.dt, "transient": args.transient,
-                "episode_seconds": args.episode_seconds, "command": command}
-        written = write_results(out_root / nsmooth_envs.ENV_IDS[env_id], env_id, rows, results, meta,
-                                figures=not args.no_figures)
-        print(f"\n{env_id} — {scenario} ({time.perf_counter() - t0:.1f} s)")
-        print(format_table(rows))
-        print("wrote " + ", ".join(str(p) for p in written))
+    for outcome in run_plants(jobs, workers):
+        print(f"\n{outcome.env_id} — {scenario} ({outcome.seconds:.1f} s)")
+        print(format_table(outcome.rows))
+        print("wrote " + ", ".join(outcome.written))
     print(f"\n(seed {args.seed}, {time.perf_counter() - start:.1f} s in all)")
 
 
@@ -238,15 +226,30 @@ def _names(text: str) -> tuple[str, ...]:
     return tuple(v.strip() for v in text.split(",") if v.strip())
 
 
+def _sweep_episodes(args: argparse.Namespace) -> int | None:
+    """``--episodes``, or the deprecated ``--seeds`` with a warning; None (after a message) if
+    both are given."""
+    if args.seeds_deprecated is None:
+        return 10 if args.episodes is None else args.episodes
+    if args.episodes is not None:
+        print("nsmooth sweep: give --episodes only (--seeds is its deprecated name)", file=sys.stderr)
+        return None
+    print("nsmooth sweep: --seeds N is deprecated (it counts episodes): use --episodes N", file=sys.stderr)
+    return args.seeds_deprecated
+
+
 def _sweep(args: argparse.Namespace) -> int:
     from nsmooth_envs.files import FolderBusyError
 
     from .compare import ProgressBar
     from .sweep import SweepSpec, failed_chunks, run_sweep, summary_figure
 
+    episodes = _sweep_episodes(args)
+    if episodes is None:
+        return 2
     try:
         spec = SweepSpec(env_id=args.env, variants=_names(args.variants), spreads=_floats(args.spreads),
-                         seeds=args.seeds, psi_ss_scales=_floats(args.psi_ss_scales),
+                         seeds=episodes, psi_ss_scales=_floats(args.psi_ss_scales),
                          references=_names(args.references), dts=_floats(args.dts),
                          episode_seconds=args.episode_seconds,
                          chunk_episodes=args.chunk_episodes)
@@ -422,21 +425,35 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default in its help: ``(default: VALUE)``, ``(default: off)`` for a flag,
+    or the help's own words where it says "default" (a default of None would read "None")."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if "default" in (action.help or "") or action.default is argparse.SUPPRESS:
+            return action.help
+        if action.default is False:
+            return f"{action.help} (default: off)"
+        return super()._get_help_string(action)
+
+
 def _add_benchmark_parser(sub: Any) -> None:
     """The ``nsmooth benchmark`` options."""
-    bench = sub.add_parser("benchmark", help="every controller on every scenario of a suite: leaderboards")
+    bench = sub.add_parser("benchmark", help="every controller on every scenario of a suite: leaderboards",
+                           description="Every controller on every scenario of a suite, each scenario's "
+                                       "episodes batched: a leaderboard and heatmap per plant.",
+                           formatter_class=HelpFormatter)
     bench.add_argument("--suite", default="full",
-                       help="scenario suite, full or quick (default full; nsmooth_envs/scenarios.py)")
-    bench.add_argument("--plant", default="all", help="pendulum, scorbot or all (default all)")
+                       help="scenario suite, full or quick (nsmooth_envs/scenarios.py)")
+    bench.add_argument("--plant", default="all", help="pendulum, scorbot or all")
     bench.add_argument("--contenders", default=None,
                        help="comma-separated controllers (default: every name controllers.available() lists: "
                             f"{', '.join(controllers.available())})")
     bench.add_argument("--scenarios", default=None,
                        help="comma-separated subset of the suite's scenarios (default: all of them)")
     bench.add_argument("--out", default="results/benchmark",
-                       help="output folder (default results/benchmark): each plant's leaderboard "
-                            "goes to OUT/<plant>/, replacing an earlier one; one run at a time per "
-                            "folder")
+                       help="output folder: each plant's leaderboard goes to OUT/<plant>/, replacing an "
+                            "earlier one; one run at a time per folder")
 
 
 def _add_train_parser(sub: Any) -> None:
@@ -476,66 +493,103 @@ def _add_train_parser(sub: Any) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     """The options that compare and evaluate share."""
-    p.add_argument("--episodes", type=int, default=1, help="episodes per policy (batched; default 1)")
+    p.add_argument("--episodes", type=int, default=1, help="episodes per policy, batched in one vector env")
     p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
-                   help="plant parameter spread of each episode, e.g. 0.2 for ±20%% (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default 0)")
-    p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's)")
-    p.add_argument("--transient", type=float, default=2.0, help="steady state after this, s (default 2)")
+                   help="plant parameter spread of each episode, e.g. 0.2 for ±20%%")
+    p.add_argument("--seed", type=int, default=0,
+                   help="reset seed of the first episode (episode k: SEED + k)")
+    p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's, 1 ms)")
+    p.add_argument("--transient", type=float, default=2.0, help="the steady state starts after this, s")
     p.add_argument("--episode-seconds", type=float, default=None,
                    help="episode length, s (default: the env's, 10 s)")
 
 
-def _add_run_commands(sub: Any) -> None:
-    """The compare, evaluate and sweep sub-commands and their options."""
-    compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures")
+def _add_compare_parser(sub: Any) -> None:
+    """The ``nsmooth compare`` options."""
+    compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures",
+                             description="Every controller (and the trained agents) on each plant's paper "
+                                         "scenario: a table, metrics and figures per plant.",
+                             formatter_class=HelpFormatter)
     compare.add_argument("--plant", default="all", help="all, pendulum, scorbot (or an env id)")
-    compare.add_argument("--variants", default=None,
-                         help=f"comma-separated subset of: {', '.join(controllers.available())}")
-    compare.add_argument("--out", default="results",
-                         help="output folder (default results; never overwritten: OUT-2, OUT-3 ... instead; "
-                              "one run at a time per folder)")
+    excluded = "; ".join(f"{name}: {why}" for name, why in EXCLUDED.items())
+    compare.add_argument("--variants", default=None, metavar="NAMES",
+                         help="the controllers' rows only: comma-separated names of controllers.available() "
+                              f"({', '.join(controllers.available())}), or none "
+                              f"(default: all but {excluded})")
+    compare.add_argument("--agents", default=None, metavar="DIRS",
+                         help="the trained agents' rows only: comma-separated folders, each an agent's (its "
+                              "agent.json) or one holding agents below it, or none (default: every agent "
+                              f"under {AGENTS_ROOT}, if it exists; needs the rl extra)")
+    compare.add_argument("--out", default=None, metavar="DIR",
+                         help="write exactly into DIR/<plant>/ (refused if it holds an earlier run, unless "
+                              f"--overwrite) (default: a new numbered folder {COMPARE_ROOT}/run-NNNN, with "
+                              f"{COMPARE_ROOT}/latest pointing at the last finished one)")
     compare.add_argument("--overwrite", action="store_true",
-                         help="write into an existing --out, removing the files of an earlier run that this "
-                              "one does not write (e.g. stale figures)")
-    compare.add_argument("--agents", default="results/rl", help="trained agents to add (folder)")
+                         help="write into an --out that holds an earlier run, removing the files of that run "
+                              "that this one does not write (e.g. stale figures)")
     compare.add_argument("--no-figures", action="store_true",
                          help="write the tables and metrics only (default: also the figures)")
+    compare.add_argument("--jobs", type=int, default=None,
+                         help="processes, one plant each (default: one per plant, at most one per CPU)")
     _common(compare)
-    evaluate = sub.add_parser("evaluate", help="one policy, the same metrics")
-    evaluate.add_argument("policy", help="a variant name or a saved controller .npz")
-    evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
+
+
+def _add_run_commands(sub: Any) -> None:
+    """The compare, evaluate and sweep sub-commands and their options."""
+    _add_compare_parser(sub)
+    evaluate = sub.add_parser("evaluate", help="one policy, the same metrics",
+                              description="One policy on one env: the compare table's metrics.",
+                              formatter_class=HelpFormatter)
+    evaluate.add_argument("policy",
+                          help="a controller name, a saved controller .npz or a trained agent's folder")
+    evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)} (required)")
     _common(evaluate)
-    sweep = sub.add_parser("sweep", help="a grid of scenarios, batched, on serial/joblib/ray")
-    sweep.add_argument("--env", default="BLFPendulum-v0")
-    sweep.add_argument("--variants", default="BLF-CESN-WO")
-    sweep.add_argument("--spreads", default="0")
-    sweep.add_argument("--seeds", type=int, default=10, help="episodes (seeds 0..N-1) per scenario")
-    sweep.add_argument("--psi-ss-scales", default="1", help="funnel steady-state width x these")
-    sweep.add_argument("--references", default="paper")
-    sweep.add_argument("--dts", default="0", help="control periods, s (0: the env's)")
-    sweep.add_argument("--episode-seconds", type=float, default=10.0)
+    sweep = sub.add_parser("sweep", help="a grid of scenarios, batched, on serial/joblib/ray",
+                           description="A grid of scenarios (variant x spread x funnel width x reference "
+                                       "x dt), one row per episode in OUT/sweep.csv, and OUT/summary.png.",
+                           formatter_class=HelpFormatter)
+    sweep.add_argument("--env", default="BLFPendulum-v0", help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
+    sweep.add_argument("--variants", default="BLF-CESN-WO", metavar="NAMES",
+                       help="comma-separated controllers of controllers.available()")
+    sweep.add_argument("--spreads", default="0", help="comma-separated plant parameter spreads")
+    sweep.add_argument("--episodes", type=int, default=None,
+                       help="episodes per scenario, seeds 0..N-1 (default: 10)")
+    sweep.add_argument("--seeds", type=int, default=None, dest="seeds_deprecated", metavar="N",
+                       help="deprecated: the old name of --episodes (an episode count, not a seed list as "
+                            "train --seeds is); warns")
+    sweep.add_argument("--psi-ss-scales", default="1",
+                       help="comma-separated scales of the funnel's steady width")
+    sweep.add_argument("--references", default="paper", help="comma-separated references (paper, multisine, "
+                                                             "smooth_random)")
+    sweep.add_argument("--dts", default="0", help="comma-separated control periods, s (0: the env's)")
+    sweep.add_argument("--episode-seconds", type=float, default=10.0, help="episode length, s")
     sweep.add_argument("--chunk-episodes", type=int, default=50, help="episodes per task")
-    sweep.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial")
-    sweep.add_argument("--jobs", type=int, default=None, help="workers (default: all CPUs)")
+    sweep.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial",
+                       help="where the tasks run")
+    sweep.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per CPU)")
     sweep.add_argument("--address", default=None,
                        help="an existing Ray cluster, host:port (must answer in 5 s; default: a local one)")
-    sweep.add_argument("--out", default="sweeps/sweep")
+    sweep.add_argument("--out", default="sweeps/sweep", help="output folder; one run at a time per folder")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the complete chunks of OUT/sweep.csv; rerun the missing, partial and "
                             "failed ones")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run ``nsmooth`` with ``argv`` (default: the process's arguments); return the exit code."""
+def build_parser() -> argparse.ArgumentParser:
+    """The ``nsmooth`` parser and its sub-commands' parsers (``parser.subcommands[name]``)."""
     parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"nsmooth {nsmooth_envs.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-
     _add_run_commands(sub)
     _add_benchmark_parser(sub)
     _add_train_parser(sub)
-    args = parser.parse_args(argv)
+    parser.subcommands = dict(sub.choices)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``nsmooth`` with ``argv`` (default: the process's arguments); return the exit code."""
+    args = build_parser().parse_args(argv)
     if args.command == "train":
         return _train(args)
     if args.command == "sweep":

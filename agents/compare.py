@@ -26,10 +26,26 @@ from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.files import atomic_write_text, json_default
 
 __all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
-           "TABLE_COLUMNS", "next_free_dir", "OUTPUT_FILES"]
+           "TABLE_COLUMNS", "OUTPUT_FILES", "EXCLUDED", "default_controllers", "controller_factory",
+           "agent_factories", "agent_folders", "seed_summaries", "figure_names", "AGENTS_ROOT"]
 
 PolicyFactory = Callable[[Any], Any]
 """``factory(env) -> policy`` (a controller, an SB3 model ...)."""
+
+EXCLUDED: dict[str, str] = {
+    "NMPC": "an oracle that the env waits for (not real time): in nsmooth benchmark instead",
+    "PD": "naive (PID without its integral)",
+    "zero": "naive (no torque: the plant falls)",
+}
+"""Names :func:`controllers.available` lists that ``nsmooth compare`` leaves out by default
+(``--variants`` still takes them), and why."""
+
+
+def default_controllers() -> list[str]:
+    """The controllers' rows of ``nsmooth compare``: every name :func:`controllers.available`
+    lists (the paper's variants, then the baselines), but :data:`EXCLUDED`."""
+    return [name for name in controllers.available() if name not in EXCLUDED]
+
 
 def controller_factory(name: str) -> PolicyFactory:
     """``controllers.make(name, env)``; the paper variants in safe mode, so that one diverging
@@ -39,11 +55,72 @@ def controller_factory(name: str) -> PolicyFactory:
     return lambda env: controllers.make(name, env)
 
 
-POLICY_FACTORIES: dict[str, PolicyFactory] = {
-    name: controller_factory(name) for name in [*controllers.VARIANTS, "PID", "CT-PD"]
-}
-"""The default rows of ``nsmooth compare``: the seven paper variants and two funnel-unaware
-baselines."""
+POLICY_FACTORIES: dict[str, PolicyFactory] = {name: controller_factory(name)
+                                              for name in default_controllers()}
+"""The default controllers' rows of ``nsmooth compare`` (:func:`default_controllers`)."""
+
+AGENTS_ROOT = Path("results/rl")
+"""Where ``nsmooth compare`` looks for trained agents unless ``--agents`` says otherwise."""
+
+
+def _agent_env_id(meta: Path) -> str | None:
+    """The env id an ``agent.json`` names (``None``: unreadable; loading it says why)."""
+    try:
+        env_id = json.loads(meta.read_text())["config"]["env_id"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return None
+    return env_id if isinstance(env_id, str) else None
+
+
+def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
+    """``(folder, label)`` of every agent ``spec`` names: comma-separated folders, each an agent's
+    (its ``agent.json`` inside; labelled by its name) or one holding agents anywhere below
+    (labelled by their path under it); ``None``: :data:`AGENTS_ROOT` if it exists; ``""`` or
+    ``"none"``: no agent. ``ValueError`` for a folder that does not exist (checked before any
+    work: ``nsmooth compare`` exits 2)."""
+    if spec is None:
+        spec = str(AGENTS_ROOT) if AGENTS_ROOT.is_dir() else ""
+    if spec.strip().lower() in ("", "none"):
+        return []
+    found = []
+    for item in (p.strip() for p in spec.split(",") if p.strip()):
+        root = Path(item)
+        if (root / "agent.json").is_file():
+            found.append((root, root.name))
+        elif root.is_dir():
+            found += [(meta.parent, str(meta.parent.relative_to(root)))
+                      for meta in sorted(root.rglob("agent.json"))]
+        else:
+            raise ValueError(f"--agents {item}: no such folder")
+    return found
+
+
+def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
+    """The trained agents ``spec`` names (:func:`agent_folders`) that were trained on ``env_id``,
+    loaded by :func:`agents.trained.load_agent` (no pickle; a folder that fails to load gives a
+    failed row that says why); one whose ``agent.json`` names no env is skipped with a note on
+    stderr, and without the ``rl`` extra there are none (a note says so)."""
+    folders = agent_folders(spec)
+    if not folders:
+        return {}
+    import importlib.util
+
+    if importlib.util.find_spec("stable_baselines3") is None:
+        print(f"(trained agents in {spec or AGENTS_ROOT} need the rl extra, pip install -e '.[rl]': "
+              "not compared)")
+        return {}
+    from .trained import load_agent
+
+    found = {}
+    for folder, label in folders:
+        agent_env = _agent_env_id(folder / "agent.json")
+        if agent_env is None:
+            print(f"nsmooth compare: skipping the agent in {folder}: its agent.json names no env id",
+                  file=sys.stderr)
+        elif agent_env == env_id:
+            found[label] = lambda env, path=folder: load_agent(path, env)
+    return found
+
 
 TABLE_COLUMNS = ("policy", "rate_hz", "episodes", "violating_episodes", "violation_steps",
                  "violation_fraction", "violation_fraction_ss", "first_exit_s", "max_xi", "rms_e", "rms_e_ss",
@@ -135,6 +212,9 @@ def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: 
             rate = getattr(policy, "control_rate_hz", 1.0 / env.unwrapped.dt)
             result = rollout(policy, env, seed=seed, transient=transient,
                              record=record and episodes == 1, progress=lambda k, _t, tick=tick: tick(k))
+        except ImportError as exc:  # an optional dependency missing: no row, a note
+            print(f"({name} not compared: {exc})", file=sys.stderr)
+            continue
         except Exception as exc:  # a policy that cannot even be built: its row says why
             result = Rollout(_empty_metrics(int(episodes)), errors={0: f"{type(exc).__name__}: {exc}"})
             rate = 1.0 / env.unwrapped.dt
@@ -219,22 +299,8 @@ def format_table(rows: Sequence[dict[str, Any]], markdown: bool = False) -> str:
     return "\n".join(lines)
 
 
-def next_free_dir(path: Path, overwrite: bool, parts: Sequence[str] = ()) -> Path:
-    """``path`` if none of ``path/part`` exists (or ``overwrite``), else ``path-2``, ``path-3`` …
-    (``parts``: the sub-folders a run writes, e.g. the plants; empty: ``path`` itself)."""
-
-    def taken(p: Path) -> bool:
-        return any((p / part).exists() for part in parts) if parts else p.exists()
-
-    if overwrite or not taken(path):
-        return path
-    k = 2
-    while taken(candidate := path.with_name(f"{path.name}-{k}")):
-        k += 1
-    return candidate
-
-
-OUTPUT_FILES = ("table.md", "table.csv", "metrics.json", "tracking.png", "torque.png", "montecarlo.png")
+OUTPUT_FILES = ("table.md", "table.csv", "metrics.json", "tracking.png", "torque.png", "headline.png",
+                "montecarlo.png")
 """Every file :func:`write_results` can write into a plant's folder."""
 
 
@@ -270,20 +336,26 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
     return written
 
 
+def figure_names(rows: list[dict[str, Any]], results: dict[str, Rollout]) -> list[str]:
+    """The policies the figures draw: every controller, and of trained agents with several seeds
+    only each algorithm's best seed (the table has every seed)."""
+    best = {r["policy"].rsplit(" best (", 1)[1][:-1] for r in rows if " best (" in r["policy"]}
+    heads: dict[str, list[str]] = {}
+    for n in results:
+        head, sep, seed = n.rpartition("-s")
+        heads.setdefault(head if sep and seed.isdigit() else n, []).append(n)
+    return [n for members in heads.values() for n in members if len(members) == 1 or n in best]
+
+
 def _write_figures(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],
                    meta: dict[str, Any]) -> list[Path]:
     from . import figures
 
     written = []
     if any(res.traces for res in results.values()):
-        # trained agents: only each algorithm's best seed is drawn (the table has every seed)
-        best = {r["policy"].rsplit(" best (", 1)[1][:-1] for r in rows if " best (" in r["policy"]}
-        heads: dict[str, list[str]] = {}
-        for n in results:
-            head, sep, seed = n.rpartition("-s")
-            heads.setdefault(head if sep and seed.isdigit() else n, []).append(n)
-        only = [n for members in heads.values() for n in members if len(members) == 1 or n in best]
-        written += figures.paper_figures(out, env_id, results, only)
+        written += figures.paper_figures(out, env_id, results, figure_names(rows, results), rows, meta)
     if meta.get("episodes", 1) > 1:
-        written.append(figures.montecarlo_figure(out, env_id, results, meta))
+        from .montecarlo_plot import montecarlo_figure
+
+        written.append(montecarlo_figure(out, env_id, results, meta))
     return written

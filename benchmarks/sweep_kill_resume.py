@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC_ARGS = ["--variants", "BLF-CESN-WO", "--spreads", "0,0.1,0.2,0.3", "--seeds", "6",
+SPEC_ARGS = ["--variants", "BLF-CESN-WO", "--spreads", "0,0.1,0.2,0.3", "--episodes", "6",
              "--chunk-episodes", "1", "--episode-seconds", "0.4"]
 CHUNKS = 24  # 4 spreads x 6 seeds, one episode each
 

@@ -30,7 +30,7 @@ import numpy as np
 from numba.misc.appdirs import AppDirs
 
 __all__ = ["jit", "jit_inline", "jit_threads", "run_rows", "splits", "num_threads", "cache_location",
-           "PARALLEL_MIN_BATCH"]
+           "caching", "PARALLEL_MIN_BATCH"]
 
 # Below this batch size a thread hand-off costs more than it saves.
 PARALLEL_MIN_BATCH = 256
@@ -74,6 +74,12 @@ if _cache_dir is not None:
     numba.config.CACHE_DIR = _cache_dir  # read when a function is decorated: before any is
 
 
+def caching() -> bool:
+    """Whether numba caches the compiled kernels on disk here (so that another process loads
+    what this one compiled)."""
+    return _CACHE
+
+
 def jit(fn):
     """Compile ``fn`` with numba: nopython, GIL released, cached on disk (new processes and
     async-vector-env workers load it instead of compiling), numpy's error model (a float
@@ -88,6 +94,13 @@ def jit_inline(fn):
     For the small functions the step kernels call per row (physics, funnel, reference): a call
     boundary costs reference counting on every array argument, and inlining halves the
     4096-env step (benchmarks/env_throughput.py). They stay callable from Python on arrays.
+
+    Not for the large stages a kernel calls once per block of lanes (the step, its finish, the
+    observation, RK4: plain :func:`jit`, compiled once each and shared by the kernels that call
+    them): numba's IR inliner deep-copies the callee block by block, each copy taking the
+    callee's whole variable scope along, so inlining a callee that has itself inlined much costs
+    time quadratic in its size; inlined, those four made 64 s of the 75 s the step kernel took to
+    compile, and a call per block of 64 lanes costs nothing measurable.
     """
     return numba.njit(cache=_CACHE, nogil=True, error_model="numpy", inline="always")(fn)
 

@@ -10,14 +10,14 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .compiled import jit, jit_inline, jit_threads, run_rows
+from .compiled import jit, jit_threads, run_rows
 from .lanes import LANES, load_lanes, store_lanes
 from .plants import NX, compiled_plant, plant_slopes
 
 __all__ = ["rk4_lanes", "integrate"]
 
 
-@jit_inline
+@jit
 def rk4_lanes(plant_id, x, u, p, h, substeps, m, stage, total, slope):
     """Advance lanes ``[0, m)`` of the flat fields-first block of states ``x`` (in place) by
     ``substeps`` classical RK4 steps of ``h`` under the torques ``u``.

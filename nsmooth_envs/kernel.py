@@ -17,7 +17,10 @@ tuple argument costs numba's dispatcher no more than its items would):
 The envs go through in blocks of :data:`~nsmooth_envs.lanes.LANES`, copied fields first so that
 RK4 and the task's arithmetic run as vector loops over the block. A lane's result depends
 neither on the other lanes nor on the block's size, so env ``k`` of a vector env equals the
-single env bitwise. What is observed, paid and ended is :mod:`nsmooth_envs.task`'s.
+single env bitwise. What is observed, paid and ended is :mod:`nsmooth_envs.task`'s. The stages
+run once per block (:func:`_step`, :func:`_finish`, :func:`_observe`, RK4) are compiled functions of
+their own, not inlined: inlining them is what made the kernels slow to compile
+(:func:`~nsmooth_envs.compiled.jit_inline`).
 """
 
 from __future__ import annotations
@@ -92,7 +95,7 @@ def _draw_noise(sensor, noise_buf, noise_pos, rows, live, m, noise):
                 noise_pos[b] = k + 1
 
 
-@jit_inline
+@jit
 def _observe(task, state, blocks, lanes, work, obs, info):
     """Observation and the observed info fields (:data:`~nsmooth_envs.task.INFO_FIELDS`) of the
     live lanes of a block, into rows of ``obs`` and columns of ``info``.
@@ -170,7 +173,7 @@ def _encoder_readings(x, noise, lanes, seen, encoder, ob):
                 seen[rows[j], i] = counts
 
 
-@jit_inline
+@jit
 def _finish(task, state, blocks, lanes, previous, work, obs, info):
     """After a control period of the live lanes of a block: their status, observation, info and
     reward (:mod:`nsmooth_envs.task`). A lane whose state became non-finite is put back to
@@ -255,7 +258,7 @@ def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, sensor, terminate
     return _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info)
 
 
-@jit_inline
+@jit
 def _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info):
     """:func:`step_rows` on grouped arguments. ``uniform``: every row of the parameters is the
     same, so their block is filled once. A row's repeat stops early at the step that terminates

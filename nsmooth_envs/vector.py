@@ -195,8 +195,6 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
             return None
-        from .render import draw_frame
+        from .render import frame_of
 
-        core = self._core
-        return draw_frame(core.plant, core.nominal_params, core.x[0, :2], self._last_block[:, 0],
-                          float(core.steps[0] * core.dt))
+        return frame_of(self._core, 0, self._last_block[:, 0])

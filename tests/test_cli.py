@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -13,7 +15,8 @@ import controllers
 from agents.cli import main
 from agents.compare import compare_plant, format_table
 
-NO_AGENTS = ["--agents", ""]  # not the trained agents of results/rl (the default): tables of these rows only
+ROOT = Path(__file__).parents[1]
+NO_AGENTS = ["--agents", "none"]  # not the trained agents of results/rl (the default): these rows only
 SHORT = [*NO_AGENTS, "--plant", "pendulum", "--variants", "BLF-CESN-WO,PID", "--dt", "0.002",
          "--episode-seconds", "1"]
 """A short run: PID leaves the funnel at 0.83 s, BLF-CESN-WO never."""
@@ -25,9 +28,9 @@ def test_compare_writes_tables_metrics_and_legible_figures(tmp_path, capsys):
     argv = ["compare", *SHORT[:-1], "2.5", "--out", str(tmp_path / "r")]  # past t = 2 s: a steady state
     assert main(argv) == 0
     out = tmp_path / "r" / "pendulum"
-    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "table.csv", "table.md", "torque.png",
-                                                     "tracking.png"]
-    for name in ("tracking.png", "torque.png"):
+    assert sorted(p.name for p in out.iterdir()) == ["headline.png", "metrics.json", "table.csv", "table.md",
+                                                     "torque.png", "tracking.png"]
+    for name in ("tracking.png", "torque.png", "headline.png"):
         assert (out / name).read_bytes()[:8] == PNG, name
     metrics = json.loads((out / "metrics.json").read_text())
     rows = {r["policy"]: r for r in metrics["rows"]}
@@ -40,17 +43,150 @@ def test_compare_writes_tables_metrics_and_legible_figures(tmp_path, capsys):
     assert "BLF-CESN-WO" in printed and "violation_fraction" in printed
 
 
-def test_same_seed_same_table_and_existing_output_is_never_overwritten(tmp_path, capsys):
+def test_without_out_each_run_gets_a_numbered_folder_and_latest_points_at_the_last(tmp_path, monkeypatch,
+                                                                                  capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["compare", *FAST]) == 0
+    assert main(["compare", *FAST]) == 0
+    root = tmp_path / "results" / "compare"
+    assert sorted(p.name for p in root.iterdir()) == ["latest", "run-0001", "run-0002"]
+    first, second = (root / run / "pendulum" / "table.csv" for run in ("run-0001", "run-0002"))
+    assert first.read_text() == second.read_text()  # the same seed, the same table
+    assert (root / "latest").is_symlink() and os.readlink(root / "latest") == "run-0002"
+    note = "(results in results/compare/run-0002; results/compare/latest points at it)"
+    assert note in capsys.readouterr().out
+
+
+def test_latest_is_a_file_naming_the_run_where_symlinks_cannot_be_made(tmp_path, monkeypatch):
+    from agents.runs import new_run_dir, point_latest
+
+    def no_symlinks(*args, **kwargs):
+        raise OSError("symlinks not supported here")
+
+    run = new_run_dir(tmp_path)
+    monkeypatch.setattr(os, "symlink", no_symlinks)
+    assert point_latest(tmp_path, run) == tmp_path / "LATEST"
+    assert (tmp_path / "LATEST").read_text() == "run-0001\n"
+    assert new_run_dir(tmp_path).name == "run-0002" and not (tmp_path / "latest").exists()
+
+
+def test_out_is_written_exactly_and_an_earlier_run_there_is_refused_unless_overwrite(tmp_path, capsys):
     out = tmp_path / "r"
     assert main(["compare", *FAST, "--out", str(out)]) == 0
-    assert main(["compare", *FAST, "--out", str(out)]) == 0
-    first, second = out / "pendulum" / "table.csv", tmp_path / "r-2" / "pendulum" / "table.csv"
-    assert second.exists() and first.read_text() == second.read_text()
-    note = f"({out} exists: writing to {tmp_path / 'r-2'}; --overwrite to replace it)"
-    assert note in capsys.readouterr().out
-    first.write_text("edited")
+    table = (out / "pendulum" / "table.csv").read_text()
+    (out / "pendulum" / "table.csv").write_text("edited")
+    assert main(["compare", *FAST, "--out", str(out)]) == 2
+    assert f"--out {out} holds an earlier run ({out / 'pendulum'}): --overwrite" in capsys.readouterr().err
+    assert (out / "pendulum" / "table.csv").read_text() == "edited"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]  # no r-2, nothing beside it
     assert main(["compare", *FAST, "--out", str(out), "--overwrite"]) == 0
-    assert not (tmp_path / "r-3").exists() and first.read_text() == second.read_text()
+    assert (out / "pendulum" / "table.csv").read_text() == table
+
+
+def _planned_jobs(monkeypatch, argv):
+    """The plant jobs ``nsmooth compare argv`` would run (nothing runs)."""
+    import agents.runs
+
+    planned = []
+    monkeypatch.setattr(agents.runs, "run_plants", lambda jobs, workers: planned.extend(jobs) or [])
+    assert main(["compare", *argv]) == 0
+    return planned
+
+
+def test_compare_takes_every_available_controller_but_the_excluded_ones(tmp_path, monkeypatch):
+    from agents.compare import EXCLUDED
+
+    names = [*controllers.VARIANTS, "PID", "NEW-BASELINE", "CT-PD", "NMPC", "PD", "zero"]
+    monkeypatch.setattr(controllers, "available", lambda: names)
+    jobs = _planned_jobs(monkeypatch, [*NO_AGENTS, "--out", str(tmp_path / "r")])
+    assert [job.env_id for job in jobs] == ["BLFPendulum-v0", "BLFScorbot-v0"]
+    assert list(jobs[0].controllers) == [*controllers.VARIANTS, "PID", "NEW-BASELINE", "CT-PD"]
+    assert set(EXCLUDED) == {"NMPC", "PD", "zero"}
+    explicit = _planned_jobs(monkeypatch, [*NO_AGENTS, "--variants", "PD,NMPC", "--out", str(tmp_path / "s")])
+    assert list(explicit[0].controllers) == ["PD", "NMPC"]  # --variants still takes them
+
+
+def test_a_controller_whose_optional_dependency_is_missing_is_left_out_with_a_note(capsys):
+    def needs_extra(env):
+        raise ImportError("the LQR controller needs python-control: pip install -e '.[control]'")
+
+    policies = {"LQR": needs_extra, "PID": lambda env: controllers.make("PID", env)}
+    rows, results = compare_plant("BLFPendulum-v0", policies, dt=0.005, episode_seconds=0.1, progress=False)
+    assert [r["policy"] for r in rows] == ["PID"] and list(results) == ["PID"]
+    assert "(LQR not compared: the LQR controller needs python-control" in capsys.readouterr().err
+
+
+def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_rows(tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec("stable_baselines3") is None:
+        pytest.skip("trained agents are read only with the rl extra")
+    agent = ROOT / "results" / "rl" / "PPO-s1"
+    short = ["--plant", "pendulum", "--dt", "0.002", "--episode-seconds", "0.1", "--no-figures"]
+    cases = {("PID", str(agent)): ["PID", "PPO-s1"], ("none", str(agent)): ["PPO-s1"],
+             ("PID", "none"): ["PID"]}
+    for k, ((variants, agents), expected) in enumerate(cases.items()):
+        out = tmp_path / f"r{k}"
+        assert main(["compare", *short, "--variants", variants, "--agents", agents, "--out", str(out)]) == 0
+        rows = json.loads((out / "pendulum" / "metrics.json").read_text())["rows"]
+        assert [r["policy"] for r in rows] == expected, (variants, agents)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--agents", "/no/such/agents"], "--agents /no/such/agents: no such folder"),
+    (["--variants", "none", "--agents", "none"], "nothing to compare"),
+    (["--jobs", "0"], "--jobs must be >= 1, got 0"),
+])
+def test_compare_refuses_bad_row_selections_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
+    import agents.runs
+
+    monkeypatch.setattr(agents.runs, "run_plants", lambda *a, **k: pytest.fail("work started"))
+    assert main(["compare", *argv, "--out", str(tmp_path / "r")]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "r").exists()
+
+
+def test_both_plants_in_parallel_processes_give_the_serial_tables(tmp_path):
+    argv = ["compare", *NO_AGENTS, "--variants", "PID", "--dt", "0.005", "--episode-seconds", "0.5",
+            "--no-figures"]
+    assert main([*argv, "--jobs", "1", "--out", str(tmp_path / "serial")]) == 0
+    assert main([*argv, "--jobs", "2", "--out", str(tmp_path / "parallel")]) == 0
+    for plant in ("pendulum", "scorbot"):
+        serial, parallel = (tmp_path / run / plant / "table.csv" for run in ("serial", "parallel"))
+        assert serial.read_text() == parallel.read_text()
+
+
+def test_sweep_counts_episodes_with_episodes_and_seeds_is_a_deprecated_alias(tmp_path, monkeypatch, capsys):
+    import agents.sweep
+
+    seen = []
+
+    def fake_run_sweep(spec, *args, **kwargs):
+        seen.append(spec.seeds)
+        raise ValueError("stop here")  # the sweep itself is tests/test_sweep.py's
+
+    monkeypatch.setattr(agents.sweep, "run_sweep", fake_run_sweep)
+    for argv in (["--episodes", "3"], ["--seeds", "3"], []):
+        assert main(["sweep", *argv, "--out", str(tmp_path / "s")]) == 2
+    assert seen == [3, 3, 10]
+    err = capsys.readouterr().err
+    assert err.count("--seeds N is deprecated (it counts episodes): use --episodes N") == 1
+    assert main(["sweep", "--episodes", "3", "--seeds", "3", "--out", str(tmp_path / "s")]) == 2
+    assert "give --episodes only" in capsys.readouterr().err and len(seen) == 3
+
+
+@pytest.mark.parametrize("command", ["compare", "evaluate", "sweep", "benchmark"])
+def test_every_option_says_what_it_is_and_its_default(command):
+    from agents.cli import HelpFormatter, build_parser
+
+    parser = build_parser().subcommands[command]
+    assert parser.description and parser.formatter_class is HelpFormatter
+    formatter = HelpFormatter(prog="nsmooth")
+    for action in parser._actions:
+        if action.dest == "help":
+            continue
+        text = formatter._get_help_string(action) or ""
+        assert len(action.help or "") > 10, action.dest
+        assert "default" in text or action.required or not action.option_strings, (action.dest, text)
 
 
 @pytest.mark.parametrize("argv, listed", [
@@ -134,8 +270,10 @@ def test_seed_summaries_average_the_seeds_and_name_the_best():
 def test_bad_options_exit_2_with_a_clear_message_before_any_work(tmp_path, monkeypatch, capsys, argv,
                                                                  message):
     import agents.cli
+    import agents.runs
 
-    monkeypatch.setattr(agents.cli, "compare_plant", lambda *a, **k: pytest.fail("work started"))
+    for module in (agents.cli, agents.runs):
+        monkeypatch.setattr(module, "compare_plant", lambda *a, **k: pytest.fail("work started"))
     out = ["--out", str(tmp_path / "r")] if argv[0] == "compare" else []
     assert main([*argv, *out]) == 2
     assert message in capsys.readouterr().err
@@ -171,9 +309,10 @@ def test_a_second_compare_on_the_same_out_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("where", UNUSABLE_OUTS)
 def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
     import agents.cli
+    import agents.runs
 
     out, message = unusable_out(tmp_path, where)
-    monkeypatch.setattr(agents.cli, "compare_plant", lambda *a, **k: pytest.fail("work started"))
+    monkeypatch.setattr(agents.runs, "compare_plant", lambda *a, **k: pytest.fail("work started"))
     assert main(["compare", *FAST, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
 

@@ -20,7 +20,7 @@ CHUNK_SEEDS = [(c, lo, n) for c, (lo, n) in enumerate([(0, 2), (2, 1)] * 4)]
 """SMALL's chunks: (id, first seed, episodes)."""
 KEYS = [(str(c), str(s)) for c, s0, n in CHUNK_SEEDS for s in range(s0, s0 + n)]
 """(chunk, seed) of SMALL's rows, in table order: each once."""
-SMALL_ARGV = ["sweep", "--variants", "BLF-CESN-WO,QLF-CESN-WO", "--spreads", "0,0.2", "--seeds", "3",
+SMALL_ARGV = ["sweep", "--variants", "BLF-CESN-WO,QLF-CESN-WO", "--spreads", "0,0.2", "--episodes", "3",
               "--episode-seconds", "0.25", "--chunk-episodes", "2"]
 
 
@@ -231,7 +231,7 @@ def test_a_second_writer_on_the_folder_is_refused(tmp_path, reference, capsys):
 def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
     out, message = unusable_out(tmp_path, where)
     calls = _count_chunks(monkeypatch)
-    assert main(["sweep", "--seeds", "1", "--episode-seconds", "0.1", "--out", str(out)]) == 2
+    assert main(["sweep", "--episodes", "1", "--episode-seconds", "0.1", "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
     assert calls == []
 

@@ -9,14 +9,16 @@ by name where a kernel would run it (:func:`compiled_plant`); everything else re
 
 from __future__ import annotations
 
-from ..compiled import jit_inline
+import numpy as np
+
+from ..compiled import jit, jit_inline
 from . import pendulum, scorbot
 from ._base import NX, Drawing, PlantSpec, per_plant
 from .pendulum import PendulumParams
 from .scorbot import ScorbotParams
 
 __all__ = ["PLANTS", "PlantSpec", "Drawing", "PendulumParams", "ScorbotParams", "get_plant", "per_plant",
-           "compiled_plant", "plant_slopes", "plant_holding", "NX"]
+           "compiled_plant", "plant_slopes", "plant_holding", "batched_holding", "NX"]
 
 PLANTS: dict[str, PlantSpec] = {spec.name: spec for spec in (pendulum.PLANT, scorbot.PLANT)}
 """The registry: name → spec; a spec's ``plant_id`` is its place here."""
@@ -51,6 +53,27 @@ def plant_holding(plant_id, q1, q2, p):
     if plant_id == 0:
         return pendulum.holding(q1, q2, p)
     return scorbot.holding(q1, q2, p)
+
+
+@jit
+def _holding_rows(plant_id, q, p, out):
+    """:func:`plant_holding` of every row of ``q (n, 2)`` into ``out (n, 2)``."""
+    for b in range(q.shape[0]):
+        out[b, 0], out[b, 1] = plant_holding(plant_id, q[b, 0], q[b, 1], p)
+
+
+def batched_holding(plant: str, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """:func:`plant_holding` of plant ``plant`` at angles ``q (..., 2)`` from its flat params
+    ``p (P,)``, N·m, shape ``(..., 2)``: the plants' public ``holding_torques``.
+
+    A compiled loop over the rows, not the same arithmetic on whole arrays: numba compiles that
+    array form in about 7 s per plant, the loop in under 1 s for both (bitwise the same values).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    rows = np.ascontiguousarray(q.reshape(-1, 2))
+    out = np.empty_like(rows)
+    _holding_rows(compiled_plant(plant).plant_id, rows, np.ascontiguousarray(p, dtype=np.float64), out)
+    return out.reshape(q.shape)
 
 
 @jit_inline

@@ -35,10 +35,12 @@ class Drawing:
         ``kind`` ``"link"`` or ``"spring"``; the first point of every ``"link"`` is a joint
     :param box: ``box(params) -> (x_min, x_max, y_min, y_max)``, m: what the picture must hold
         (every pose the plant can take before its episode ends)
+    :param joint_names: the joints' labels in the frame
     """
 
     segments: Callable[[np.ndarray, Any], list]
     box: Callable[[Any], tuple[float, float, float, float]]
+    joint_names: tuple[str, str] = ("joint 1", "joint 2")
 
 
 @dataclass(frozen=True)

@@ -207,8 +207,9 @@ def spring_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> 
 
 def holding_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
     """Torques that hold the pendulums still at ``q (..., 2)`` (gravity and spring), N·m."""
-    q = np.asarray(q, float)
-    return np.stack(np.broadcast_arrays(*holding(q[..., 0], q[..., 1], flatten(params))), axis=-1)
+    from . import batched_holding  # the registry's compiled loop (the registry imports this module)
+
+    return batched_holding("pendulum", q, flatten(params))
 
 
 def mass_matrix(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
@@ -249,7 +250,7 @@ PLANT = PlantSpec(
                 "friction.Ts", "friction.Tc", "deadzone.dr", "deadzone.dl"),
     mass_matrix=mass_matrix,
     holding_torques=holding_torques,
-    drawing=Drawing(_segments, _box),
+    drawing=Drawing(_segments, _box, joint_names=("rod 1", "rod 2")),
     dt=1e-3,
     substeps=2,
 )

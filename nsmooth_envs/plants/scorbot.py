@@ -189,8 +189,9 @@ def derivatives(x: np.ndarray, u: np.ndarray, params: ScorbotParams | np.ndarray
 
 def gravity_torques(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> np.ndarray:
     """G(q), N·m, for ``q`` of shape ``(..., 2)``: the torque that holds the arm still."""
-    q = np.asarray(q, float)
-    return np.stack(np.broadcast_arrays(*holding(q[..., 0], q[..., 1], flatten(params))), axis=-1)
+    from . import batched_holding  # the registry's compiled loop (the registry imports this module)
+
+    return batched_holding("scorbot", q, flatten(params))
 
 
 def inertia_matrix(q: np.ndarray, params: ScorbotParams = ScorbotParams()) -> np.ndarray:
@@ -228,7 +229,7 @@ PLANT = PlantSpec(
                 "deadzone.dr", "deadzone.dl"),
     mass_matrix=inertia_matrix,
     holding_torques=gravity_torques,
-    drawing=Drawing(_segments, _box),
+    drawing=Drawing(_segments, _box, joint_names=("shoulder", "elbow")),
     dt=1e-3,
     substeps=2,
 )

@@ -1,0 +1,80 @@
+"""``render_mode="rgb_array"``: what a frame shows, measured in its pixels."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+import controllers
+from nsmooth_envs.plants import get_plant
+from nsmooth_envs.render import COLORS, HEIGHT, PLANT_WIDTH, WIDTH, draw_frame
+from nsmooth_envs.task import INFO, INFO_SLICES
+
+
+def _pixels(frame: np.ndarray, color, region=np.s_[:, :]) -> int:
+    return int(np.all(frame[region] == np.array(color, dtype=np.uint8), axis=-1).sum())
+
+
+def _info_row(e, upper, lower) -> np.ndarray:
+    row = np.zeros(INFO.size)
+    row[INFO_SLICES["tracking_error"]] = e
+    row[INFO_SLICES["funnel_upper"]], row[INFO_SLICES["funnel_lower"]] = upper, lower
+    row[INFO_SLICES["xi"]] = np.where(np.asarray(e) >= 0, np.asarray(e) / upper, np.asarray(e) / lower)
+    return row
+
+
+def _funnel_rows(frame: np.ndarray, joint: int) -> int:
+    """Rows of the funnel's colour in the middle column of joint ``joint``'s bar."""
+    x = PLANT_WIDTH + 45 + 90 * joint
+    return _pixels(frame, COLORS["funnel"], np.s_[:, x])
+
+
+def test_frames_are_rgb_uint8_from_both_envs(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    venv = gym.make_vec(env_id, 3, render_mode="rgb_array")
+    venv.reset(seed=0)
+    for frame in (env.render(), venv.render()):
+        assert frame.shape == (HEIGHT, WIDTH, 3) and frame.dtype == np.uint8
+    assert np.array_equal(env.render(), venv.render())  # the vector env draws env 0 (seed 0)
+
+
+def test_the_funnel_bar_shrinks_over_the_episode_on_a_fixed_scale():
+    """BLF-CESN-WO holds the funnel; at t = 9 s the funnel is ~1/60 of its initial span, and so
+    is its bar (a scale fitted to each frame would draw both about as high)."""
+    env = gym.make("BLFPendulum-v0", dt=0.002, render_mode="rgb_array")
+    ctrl = controllers.make("BLF-CESN-WO", env)
+    obs, _ = env.reset(seed=0)
+    first, state = env.render(), None
+    for k in range(4500):
+        action, state = ctrl.predict(obs, state=state, episode_start=k == 0)
+        obs, *_ = env.step(action)
+    late = env.render()
+    for joint in range(2):
+        start, end = _funnel_rows(first, joint), _funnel_rows(late, joint)
+        assert start > 100 and 1 <= end <= start / 20, (joint, start, end)
+
+
+def test_the_reference_pose_is_a_ghost_that_shows_only_when_the_error_is_not_zero():
+    plant = get_plant("pendulum")
+    params, q = plant.params_cls(), np.array([0.4, -0.3])
+    link, background = COLORS["link"], COLORS["background"]
+    ghost = tuple(int(round(0.3 * c + 0.7 * b)) for c, b in zip(link, background, strict=True))  # 30 % opaque
+    on_target = draw_frame(plant, params, q, _info_row([0.0, 0.0], [0.5, 0.5], [-0.1, -0.1]), 1.0)
+    off_target = draw_frame(plant, params, q, _info_row([0.3, -0.2], [0.5, 0.5], [-0.3, -0.3]), 1.0)
+    assert _pixels(on_target, ghost, np.s_[:, :PLANT_WIDTH]) == 0  # under the links
+    assert _pixels(off_target, ghost, np.s_[:, :PLANT_WIDTH]) > 300
+
+
+def test_the_time_bar_fills_as_the_episode_goes_not_as_ten_seconds_go():
+    plant = get_plant("scorbot")
+    for t, seconds in ((2.0, 5.0), (0.75, 3.0), (5.0, 5.0)):
+        frame = draw_frame(plant, plant.params_cls(), np.zeros(2), None, t, episode_seconds=seconds)
+        filled = _pixels(frame, COLORS["time"], np.s_[HEIGHT - 3, :])
+        assert abs(filled - t / seconds * WIDTH) <= 1, (t, seconds, filled)
+    env = gym.make("BLFScorbot-v0", dt=0.01, episode_seconds=2.5, render_mode="rgb_array")
+    pid = controllers.make("PID", env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(50):
+        obs, *_ = env.step(pid.predict(obs)[0])
+    assert abs(_pixels(env.render(), COLORS["time"], np.s_[HEIGHT - 3, :]) - 0.2 * WIDTH) <= 1
