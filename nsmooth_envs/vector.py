@@ -218,8 +218,6 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
             return None
-        from .render import draw_frame
+        from .render import frame_of
 
-        core = self._core
-        return tuple(draw_frame(core.plant, core.nominal_params, core.x[k, :2], self._last_block[:, k],
-                                float(core.steps[k] * core.dt)) for k in range(self.num_envs))
+        return tuple(frame_of(self._core, k, self._last_block[:, k]) for k in range(self.num_envs))
