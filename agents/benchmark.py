@@ -138,7 +138,7 @@ class Subset:
 
 
 SUBSETS: Mapping[str, Subset] = MappingProxyType({
-    "NMPC": Subset(("paper", "robust"), 5, "offline oracle: one NLP solve per 10 ms of every episode, "
+    "NMPC": Subset(("paper", "robust"), 10, "offline oracle: one NLP solve per 10 ms of every episode, "
                                            "the env waiting for it (controllers.oracles)"),
 })
 """The contenders that run a subset of the suite, by name (every other contender runs it all)."""

@@ -175,6 +175,8 @@ def _heatmap(result: BenchmarkResult) -> bytes:
                 ax.text(j, i, "not run", ha="center", va="center", fontsize=7, color="0.35", style="italic")
                 continue
             text = f"{cell['share']:.2f}" if cell["episodes"] > 1 else f"{cell['violating']}/1"
+            if "episodes_of" in cell:  # a capped contender: its count, not the column's
+                text = f"{cell['violating']}/{cell['episodes']} of {cell['episodes_of']}"
             if cell["failed"]:
                 text += f"\n{cell['failed']} failed"
             dark = not math.isnan(share[i, j]) and (share[i, j] < 0.2 or share[i, j] > 0.8)

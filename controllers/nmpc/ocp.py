@@ -1,4 +1,4 @@
-"""The NMPC's optimal control problem: multiple shooting over the funnel (CasADi, IPOPT).
+"""The NMPC's optimal control problem: multiple shooting over the funnel (CasADi: SQP, IPOPT).
 
 Over ``N`` control intervals of ``h = hold · dt`` (the applied torque ``w_k`` held over each):
 
@@ -13,9 +13,14 @@ Over ``N`` control intervals of ``h = hold · dt`` (the applied torque ``w_k`` h
 * cost ``Σ_k Σ_i [q_e (e_ik/η_ik)² + q_v (ė_ik τ_v/η_ik)² + ρ1 s_ik + ρ2 s_ik²]
   + Σ_k [r ‖w_k‖² + r_Δ ‖w_k − w_{k−1}‖²]`` (torques in N·m): the error normalised by the
   funnel's width (loose early, tight late), an exact L1 penalty on the slack plus a quadratic
-  one. The torque-rate weight sets how hard the plan acts on a small error: with it near zero
-  the plan is deadbeat at the interval, which the nominal plant tolerates and a ±20 % plant does
-  not (a deadzone break point off by 20 % is a ±4 N·m relay at every sign change of ``w``);
+  one. The torque-rate weight sets how hard the plan acts on a small error. Measured on the
+  pendulum's robust episode 2 (±20 % plant): at ~4e-9 (N·m)⁻² the plan is deadbeat at the
+  interval, which the nominal plant tolerates; the ±20 % plant chattered at the torque bound
+  from 2.8 s on, with or without the disturbance observer (a deadzone break point off by 20 %
+  is a ±4 N·m relay at every sign change of ``w``). At 1e-2 without the observer it drifted out
+  at 4.8 s; with it, 1e-2 and 1e-3 (the default) both held the first 5 robust episodes of both
+  plants, 1e-3 with the smaller error (pendulum: max ξ 0.72 against 0.88, RMS 0.17–0.30 against
+  0.5–1.1 mrad);
 * ``|w| ≤ w_max`` per joint: the applied torque a command within the bound can give through the
   nominal deadzone.
 """

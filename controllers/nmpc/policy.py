@@ -8,13 +8,15 @@ solve and commanded through the nominal deadzone's exact inverse. In between not
 * **Bristle observer**: ``z`` is hidden, but it is driven by the velocity alone
   (``z' = v − σ0 |v| z / g(v)``, ``z(0) = 0`` at every reset), so ``ẑ`` integrates the nominal
   LuGre rate along the measured velocity (linear between samples, RK4): exact on the nominal
-  plant up to the velocity's shape within a period.
+  plant up to the velocity's shape within a period (measured on the paper scenarios: ``|z − ẑ|``
+  at most 1.5e-3 rad, 3 % of the steady deflection, in the fastest part of the transient).
 * **Disturbance observer** (offset-free MPC): the true plant is not the nominal one
   (``param_spread``; the deadzone's true break points make the applied torque differ from the
   planned ``w``), so each env step the measured velocity is compared with the nominal model's
   one-step prediction, and the unexplained torque ``M(q) (v − v̂)/dt`` corrects the estimate
   ``d̂ ← d̂ + L (M (v − v̂)/dt)`` (``L`` = ``disturbance_gain``), which the prediction adds to
-  ``w``. On the nominal plant ``d̂`` stays at rounding level.
+  ``w``. On the nominal plant ``|d̂|`` stays near 1e-4 N·m after the transient (measured over
+  3 s on both plants).
 * **Failures**: a solve that does not converge (or raises) is counted in :attr:`NMPC.failures`
   and the env falls back on the rest of its last good plan (shifted: the standard MPC
   fallback); once that is used up, on computed-torque PD with the nominal model
