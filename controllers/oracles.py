@@ -10,6 +10,7 @@ numbers bound what a model-based controller could reach, they are not a real-tim
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import Any
 
 from .base import NominalPlant, StatefulPolicy
@@ -44,5 +45,9 @@ def make_oracle(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     except ImportError as exc:
         raise ImportError(f"{name} needs CasADi: pip install 'nsmooth-envs[mpc]' (the 'mpc' extra); "
                           f"{exc}") from exc
+    known = {f.name for f in fields(NMPCConfig)}
+    if set(overrides) - known:
+        raise TypeError(f"unknown override(s) {sorted(set(overrides) - known)} for {name}; "
+                        f"NMPCConfig fields: {sorted(known)}")
     funnel, reference = _task_of(env)
     return NMPC(NominalPlant.from_env(env), name, NMPCConfig(**overrides), funnel=funnel, reference=reference)

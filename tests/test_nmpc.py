@@ -176,6 +176,22 @@ def test_nmpc_overrides_and_refusals(ca):
         controllers.make("NMPC", env, solver="magic")
     with pytest.raises(ValueError, match="latency"):
         controllers.make("NMPC", gym.make("BLFScorbot-v0", action_delay=1))
+    with pytest.raises(TypeError, match="NMPCConfig fields"):
+        controllers.make("NMPC", env, horizn=8)
+
+
+def test_a_saved_nmpc_resumes_where_it_was(ca, tmp_path):
+    env = gym.make("BLFScorbot-v0")
+    ctrl = controllers.make("NMPC", env, horizon=6)
+    obs, _ = env.reset()
+    for _ in range(13):
+        obs, *_ = env.step(ctrl.predict(obs)[0])
+    copy = controllers.load(ctrl.save(tmp_path / "nmpc"))
+    assert type(copy).__name__ == "NMPC" and copy.config == ctrl.config
+    for _ in range(8):  # across a solve (step 20)
+        u, _ = ctrl.predict(obs)
+        np.testing.assert_allclose(copy.predict(obs)[0], u, rtol=0, atol=1e-9)
+        obs, *_ = env.step(u)
 
 
 # --- the benchmark's subsets -----------------------------------------------------------------
