@@ -158,8 +158,8 @@ def draw_frame(plant: Any, params: Any, q: np.ndarray, info_row: np.ndarray | No
 def funnel_scale(fun: np.ndarray, branch: np.ndarray) -> np.ndarray:
     """Each joint's bar scale for an episode: its funnel's span at ``t = 0`` (the widest it gets)
     and a margin, rad, from the funnel parameters ``fun (2, 4)`` and branch ``(2,)`` of one env."""
-    upper, lower, _, _ = bounds(0.0, branch, fun[:, 0], fun[:, 1], fun[:, 2], fun[:, 3])
-    return 1.1 * np.maximum(upper, -lower)
+    walls = [bounds(0.0, b, *row) for b, row in zip(np.asarray(branch).tolist(), fun.tolist(), strict=True)]
+    return np.array([1.1 * max(upper, -lower) for upper, lower, _, _ in walls])
 
 
 def frame_of(core: Any, k: int, info_column: np.ndarray | None) -> np.ndarray:
@@ -167,4 +167,4 @@ def frame_of(core: Any, k: int, info_column: np.ndarray | None) -> np.ndarray:
     column is ``info_column``: what the envs' ``render()`` returns."""
     return draw_frame(core.plant, core.nominal_params, core.x[k, :2], info_column,
                       float(core.steps[k] * core.dt), episode_seconds=core.n_steps * core.dt,
-                      funnel_scale=funnel_scale(core.fun[k], np.ascontiguousarray(core.branch[k])))
+                      funnel_scale=funnel_scale(core.fun[k], core.branch[k]))
