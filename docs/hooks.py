@@ -305,9 +305,16 @@ def controller_table() -> str:
             rows.append([f"`{name}`", "paper variant", f"`DSC`: {lyapunov}, {approximator}, friction comp. "
                          f"{'yes' if friction else 'no'}, deadzone comp. {'yes' if deadzone else 'no'}"])
         else:
+            from controllers.oracles import ORACLES
+
+            if name in ORACLES:  # built from the env, not a baseline class: its description
+                link = "[`controllers.nmpc`][controllers.nmpc]"
+                rows.append([f"`{name}`", "oracle", f"{ORACLES[name]} ({link})"])
+                continue
             cls = controllers.BASELINES[name]
+            kind = "baseline"
             summary = (inspect.getdoc(cls) or "").split("\n\n")[0].replace("\n", " ")
-            rows.append([f"`{name}`", "baseline", f"[`{cls.__name__}`][{cls.__module__}.{cls.__qualname__}]: "
+            rows.append([f"`{name}`", kind, f"[`{cls.__name__}`][{cls.__module__}.{cls.__qualname__}]: "
                          + _markdown(summary, cls.__module__)])
     return _table(["name", "kind", "what"], rows)
 

@@ -129,6 +129,7 @@ class NMPC(StatefulPolicy):
         return _SOLVERS[key]
 
     def initial_state(self, n: int) -> NMPCState:
+        """Per env: no plan yet (the first solve starts cold), the observers at rest."""
         return NMPCState(n, self.config.horizon, self.ocp.n_var, self.ocp.lbg.size)
 
     def _field(self, obs: np.ndarray, f: str) -> np.ndarray:
