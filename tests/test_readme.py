@@ -47,7 +47,7 @@ REDUCED: dict[str, list[tuple[str, str | None, bool]]] = {
     "nsmooth train": [("--timesteps", "256", False), ("--eval-every", "0", False),
                       ("--checkpoint-every", "0", False), ("--seeds", "0-1", True)],
     # two episodes per scenario of half a second (full size: 2000 episodes, 145-210 s)
-    "nsmooth sweep": [("--seeds", "2", False), ("--episode-seconds", "0.5", False)],
+    "nsmooth sweep": [("--episodes", "2", False), ("--episode-seconds", "0.5", False)],
 }
 
 # command prefix -> why it does not run here
