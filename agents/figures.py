@@ -197,6 +197,20 @@ def _tracking_panel(ax, ref: dict[str, np.ndarray], results: dict[str, Rollout],
     ax.grid(alpha=0.3)
 
 
+def _row_legend(source: Any, target: Any) -> None:
+    """The legend of ``source``'s lines, beside ``target`` (the last panel of a family's row)."""
+    handles, texts = source.get_legend_handles_labels()
+    target.legend(handles, texts, loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8, frameon=False)
+
+
+def _finish_rows(plt: Any, fig: Any, axes: Any, title: str, path: Path) -> Path:
+    """Time axis labels on the bottom row, the title, and the PNG written."""
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(title, fontsize=13)
+    return save_png(plt, fig, path)
+
+
 def tracking_figure(path: Path, title: str, results: dict[str, Rollout],
                     groups: list[tuple[str, list[str]]], labels: dict[str, str], transient: float,
                     reference: str | None = REFERENCE) -> Path:
@@ -222,13 +236,8 @@ def tracking_figure(path: Path, title: str, results: dict[str, Rollout],
                 _tracking_panel(ax, ref, results, names, draw, j, t0, zoom)
                 what = f"steady state, t ≥ {t_zoom:.2g} s" if zoom else "whole run"
                 ax.set_title(f"{family}: joint {j + 1}, {what}", fontsize=10)
-        handles, texts = axes[row, 0].get_legend_handles_labels()
-        axes[row, 3].legend(handles, texts, loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8,
-                            frameon=False)
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    fig.suptitle(title, fontsize=13)
-    return save_png(plt, fig, path)
+        _row_legend(axes[row, 0], axes[row, 3])
+    return _finish_rows(plt, fig, axes, title, path)
 
 
 def _saturation_ticks(ax, t: np.ndarray, u: np.ndarray, u_max: float, style: dict[str, Any]) -> bool:
@@ -322,13 +331,8 @@ def torque_figure(path: Path, title: str, results: dict[str, Rollout],
         for j in range(2):
             _torque_panel(axes[row, j], results, names, draw, j)
             axes[row, j].set_title(f"{family}: joint {j + 1}, commanded torque", fontsize=10)
-        handles, texts = axes[row, 0].get_legend_handles_labels()
-        axes[row, 1].legend(handles, texts, loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8,
-                            frameon=False)
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    fig.suptitle(title, fontsize=13)
-    return save_png(plt, fig, path)
+        _row_legend(axes[row, 0], axes[row, 1])
+    return _finish_rows(plt, fig, axes, title, path)
 
 
 def headline_figure(path: Path, title: str, results: dict[str, Rollout], names: list[str],
