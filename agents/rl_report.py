@@ -84,11 +84,19 @@ def iqm_interval(values: np.ndarray, seed: int = 0, reps: int = BOOTSTRAP_REPS) 
         finite = scores["x"][np.isfinite(scores["x"])]
         point = float(metrics.aggregate_iqm(np.where(np.isfinite(scores["x"]), scores["x"], np.inf)))
         return {"iqm": point, "lo": float(np.min(finite)) if finite.size else math.inf, "hi": math.inf}
-    with warnings.catch_warnings():  # arch's notice that random_state will become a Generator
-        warnings.simplefilter("ignore", FutureWarning)
-        point, interval = rly.get_interval_estimates(
-            scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-            random_state=np.random.RandomState(seed))
+    # rliable 1.2's StratifiedBootstrap draws its resamples from numpy's global generator (its
+    # update_indices calls np.random.choice; random_state only seeds arch's parts): seed that
+    # generator for the call and give the caller's state back
+    outer = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch's notice that random_state will become a Generator
+            warnings.simplefilter("ignore", FutureWarning)
+            point, interval = rly.get_interval_estimates(
+                scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+                random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(outer)
     return {"iqm": float(point["x"][0]), "lo": float(interval["x"][0, 0]), "hi": float(interval["x"][1, 0])}
 
 

@@ -34,9 +34,11 @@ def test_frames_are_rgb_uint8_from_both_envs(env_id):
     env.reset(seed=0)
     venv = gym.make_vec(env_id, 3, render_mode="rgb_array")
     venv.reset(seed=0)
-    for frame in (env.render(), venv.render()):
+    frames = venv.render()
+    assert isinstance(frames, tuple) and len(frames) == 3  # Gymnasium 1.x: one frame per env
+    for frame in (env.render(), *frames):
         assert frame.shape == (HEIGHT, WIDTH, 3) and frame.dtype == np.uint8
-    assert np.array_equal(env.render(), venv.render())  # the vector env draws env 0 (seed 0)
+    assert np.array_equal(env.render(), frames[0])  # env 0 of the vector env is seeded 0, as env is
 
 
 def test_the_funnel_bar_shrinks_over_the_episode_on_a_fixed_scale():
