@@ -87,8 +87,8 @@ def iqm_interval(values: np.ndarray, seed: int = 0, reps: int = BOOTSTRAP_REPS) 
     # rliable 1.2's StratifiedBootstrap draws its resamples from numpy's global generator (its
     # update_indices calls np.random.choice; random_state only seeds arch's parts): seed that
     # generator for the call and give the caller's state back
-    outer = np.random.get_state()
-    np.random.seed(seed)
+    outer = np.random.get_state()  # noqa: NPY002 (rliable's global generator)
+    np.random.seed(seed)  # noqa: NPY002 (rliable's global generator)
     try:
         with warnings.catch_warnings():  # arch's notice that random_state will become a Generator
             warnings.simplefilter("ignore", FutureWarning)
@@ -96,7 +96,7 @@ def iqm_interval(values: np.ndarray, seed: int = 0, reps: int = BOOTSTRAP_REPS) 
                 scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
                 random_state=np.random.RandomState(seed))
     finally:
-        np.random.set_state(outer)
+        np.random.set_state(outer)  # noqa: NPY002 (rliable's global generator)
     return {"iqm": float(point["x"][0]), "lo": float(interval["x"][0, 0]), "hi": float(interval["x"][1, 0])}
 
 

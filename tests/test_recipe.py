@@ -82,14 +82,14 @@ def test_iqm_interval_is_a_bootstrap_of_the_iqm():
     assert 0.1 <= a["lo"] < a["iqm"] < a["hi"] <= 0.9
     # continuous values and few resamples: an unseeded bootstrap would differ from call to call
     spread = np.random.default_rng(3).uniform(size=12)
-    outer = np.random.get_state()
+    outer = np.random.get_state()  # noqa: NPY002 (rliable's global generator)
     first = iqm_interval(spread, seed=5, reps=200)
-    np.random.rand(7)  # whatever the caller does with numpy's global generator in between
+    np.random.rand(7)  # whatever the caller does with numpy's global generator in between  # noqa: NPY002 (rliable's global generator)
     assert iqm_interval(spread, seed=5, reps=200) == first
     assert iqm_interval(spread, seed=6, reps=200) != first
-    np.random.set_state(outer)
+    np.random.set_state(outer)  # noqa: NPY002 (rliable's global generator)
     iqm_interval(spread, seed=5, reps=200)
-    after = np.random.get_state()
+    after = np.random.get_state()  # noqa: NPY002 (rliable's global generator)
     assert after[0] == outer[0] and np.array_equal(after[1], outer[1]) and after[2] == outer[2]  # given back
     same = iqm_interval(np.full(5, 0.7))
     assert same["lo"] == same["iqm"] == same["hi"] == pytest.approx(0.7)
