@@ -41,7 +41,6 @@ import nsmooth_envs
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
 from .compare import (
-    AGENTS_ROOT,
     EXCLUDED,
     agent_folders,
     compare_plant,
@@ -519,7 +518,7 @@ def _add_compare_parser(sub: Any) -> None:
     compare.add_argument("--agents", default=None, metavar="DIRS",
                          help="the trained agents' rows only: comma-separated folders, each an agent's (its "
                               "agent.json) or one holding agents below it, or none (default: every agent "
-                              f"under {AGENTS_ROOT}, if it exists; needs the rl extra)")
+                              "shipped in the package, agents/shipped/; needs the rl extra)")
     compare.add_argument("--out", default=None, metavar="DIR",
                          help="write exactly into DIR/<plant>/ (refused if it holds an earlier run, unless "
                               f"--overwrite) (default: a new numbered folder {COMPARE_ROOT}/run-NNNN, with "

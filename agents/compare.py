@@ -27,7 +27,7 @@ from nsmooth_envs.files import atomic_write_text, json_default
 
 __all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
            "TABLE_COLUMNS", "OUTPUT_FILES", "EXCLUDED", "default_controllers", "controller_factory",
-           "agent_factories", "agent_folders", "seed_summaries", "figure_names", "AGENTS_ROOT"]
+           "agent_factories", "agent_folders", "seed_summaries", "figure_names", "AGENTS_ROOT", "iqm"]
 
 PolicyFactory = Callable[[Any], Any]
 """``factory(env) -> policy`` (a controller, an SB3 model ...)."""
@@ -59,8 +59,20 @@ POLICY_FACTORIES: dict[str, PolicyFactory] = {name: controller_factory(name)
                                               for name in default_controllers()}
 """The default controllers' rows of ``nsmooth compare`` (:func:`default_controllers`)."""
 
-AGENTS_ROOT = Path("results/rl")
-"""Where ``nsmooth compare`` looks for trained agents unless ``--agents`` says otherwise."""
+AGENTS_ROOT = Path(__file__).resolve().with_name("shipped")
+"""Where ``nsmooth compare`` looks for trained agents unless ``--agents`` says otherwise: the
+agents shipped in the package (package data ``agents/shipped/<plant>/<group>/s<seed>/``, the
+finished runs of the RL recipe copied from ``results/rl`` by ``python
+benchmarks/train_baselines.py --ship``), so an installed package finds them wherever it is."""
+
+
+def _agent_label(rel: Path) -> str:
+    """A row label from an agent folder's path under a root: ``<plant>/<group>/s<seed>`` (the
+    recipe's layout) reads ``<group> s<seed>``; any other path reads as itself."""
+    parts = rel.parts
+    if len(parts) == 3 and parts[2][:1] == "s" and parts[2][1:].isdigit():
+        return f"{parts[1]} {parts[2]}"
+    return rel.as_posix()
 
 
 def _agent_env_id(meta: Path) -> str | None:
@@ -75,9 +87,9 @@ def _agent_env_id(meta: Path) -> str | None:
 def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
     """``(folder, label)`` of every agent ``spec`` names: comma-separated folders, each an agent's
     (its ``agent.json`` inside; labelled by its name) or one holding agents anywhere below
-    (labelled by their path under it); ``None``: :data:`AGENTS_ROOT` if it exists; ``""`` or
-    ``"none"``: no agent. ``ValueError`` for a folder that does not exist (checked before any
-    work: ``nsmooth compare`` exits 2)."""
+    (labelled by their path under it, :func:`_agent_label`); ``None``: :data:`AGENTS_ROOT` if it
+    exists; ``""`` or ``"none"``: no agent. ``ValueError`` for a folder that does not exist
+    (checked before any work: ``nsmooth compare`` exits 2)."""
     if spec is None:
         spec = str(AGENTS_ROOT) if AGENTS_ROOT.is_dir() else ""
     if spec.strip().lower() in ("", "none"):
@@ -88,7 +100,7 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
         if (root / "agent.json").is_file():
             found.append((root, root.name))
         elif root.is_dir():
-            found += [(meta.parent, str(meta.parent.relative_to(root)))
+            found += [(meta.parent, _agent_label(meta.parent.relative_to(root)))
                       for meta in sorted(root.rglob("agent.json"))]
         else:
             raise ValueError(f"--agents {item}: no such folder")
@@ -228,40 +240,67 @@ def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: 
     return rows + seed_summaries(rows), results
 
 
+def _seed_groups(names: Sequence[str]) -> dict[str, list[str]]:
+    """``{head: [names]}`` of trained agents' rows: ``<group> s<seed>`` (the recipe's) or
+    ``NAME-s<seed>``; any other name is its own head."""
+    groups: dict[str, list[str]] = {}
+    for n in names:
+        head, sep, seed = n.rpartition(" s")
+        if not (sep and seed.isdigit()):
+            head, sep, seed = n.rpartition("-s")
+        groups.setdefault(head if sep and seed.isdigit() else n, []).append(n)
+    return groups
+
+
+WORST_WHEN_MISSING = {"violation_fraction": 1.0, "violation_fraction_ss": 1.0, "max_xi": math.inf,
+                      "rms_e": math.inf, "rms_e_ss": math.inf, "max_abs_e_ss": math.inf,
+                      "violation_steps": math.inf}
+"""What a seed's missing (NaN) cell counts as in its group's IQM: a fallen or failed seed has no
+steady state, and it must not read better than one that works."""
+COUNT_COLUMNS = ("episodes", "violating_episodes", "failed")
+"""Cells a group row adds up over its seeds (the others are the IQM over seeds)."""
+
+
+def iqm(values: Sequence[float]) -> float:
+    """The interquartile mean (rliable's IQM: the mean of the middle 50 %, ``trim_mean(x, 0.25)``)."""
+    from scipy import stats
+
+    x = np.asarray(values, dtype=np.float64)
+    if np.any(np.isposinf(x)) and np.any(np.isneginf(x)):
+        return math.nan
+    with np.errstate(invalid="ignore"):
+        return float(stats.trim_mean(x, 0.25))
+
+
 def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """For policies named ``NAME-s<seed>`` (trained agents) with two or more seeds: a row
-    ``NAME mean (k seeds)`` averaging every numeric cell, and ``NAME best`` naming the seed
-    that did not fail with the fewest steady-state violations (then the lowest steady-state
-    RMS)."""
-    groups: dict[str, list[dict[str, Any]]] = {}
-    for r in rows:
-        head, sep, seed = r["policy"].rpartition("-s")
-        if sep and seed.isdigit():
-            groups.setdefault(head, []).append(r)
+    """For trained agents with two or more seeds (:func:`_seed_groups`): one row ``<group> IQM
+    (k seeds)`` per group: the episode counts added up, every other numeric cell the IQM over the
+    seeds (:func:`iqm`), a seed's missing cell counting as the worst value
+    (:data:`WORST_WHEN_MISSING`). Every seed keeps its own row; there is no "best seed" row (the
+    reporting bias rliable's guidance warns against)."""
+    by_name = {r["policy"]: r for r in rows}
     out = []
-    for head, members in groups.items():
-        if len(members) < 2:
+    for head, names in _seed_groups(list(by_name)).items():
+        if len(names) < 2:
             continue
-        mean: dict[str, Any] = {"policy": f"{head} mean ({len(members)} seeds)", "error": ""}
+        members = [by_name[n] for n in names]
+        row: dict[str, Any] = {"policy": f"{head} IQM ({len(members)} seeds)", "error": ""}
         for c in TABLE_COLUMNS:
             if c in ("policy", "error"):
                 continue
-            values = [m[c] for m in members]
-            with np.errstate(all="ignore"):
-                avg = np.nanmean(np.array(values, dtype=np.float64), axis=0) \
-                    if not all(np.all(np.isnan(np.asarray(v, float))) for v in values) else \
-                    np.full(np.shape(values[0]), np.nan)
-            mean[c] = avg.tolist() if np.ndim(avg) else float(avg)
-
-        def key(m: dict[str, Any]) -> tuple[float, float, float]:
-            frac = m["violation_fraction_ss"]
-            rms = float(np.sum(m["rms_e_ss"]))
-            frac = 1.0 if math.isnan(frac) else frac
-            return (float(m["failed"]), frac, math.inf if math.isnan(rms) else rms)
-
-        best = dict(min(members, key=key))
-        best["policy"] = f"{head} best ({best['policy']})"
-        out += [mean, best]
+            if c in COUNT_COLUMNS:
+                row[c] = sum(m[c] for m in members)
+                continue
+            values = np.array([m[c] for m in members], dtype=np.float64)
+            if c in WORST_WHEN_MISSING:
+                values = np.where(np.isnan(values), WORST_WHEN_MISSING[c], values)
+            if c == "first_exit_s":  # never left the funnel: later than any exit
+                values = np.where(np.isnan(values), math.inf, values)
+            cell = np.array([iqm(col) for col in values.T]) if values.ndim == 2 else np.array(iqm(values))
+            if c == "first_exit_s":
+                cell = np.where(np.isinf(cell), math.nan, cell)
+            row[c] = cell.tolist()
+        out.append(row)
     return out
 
 
@@ -339,14 +378,27 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
 
 
 def figure_names(rows: list[dict[str, Any]], results: dict[str, Rollout]) -> list[str]:
-    """The policies the figures draw: every controller, and of trained agents with several seeds
-    only each algorithm's best seed (the table has every seed)."""
-    best = {r["policy"].rsplit(" best (", 1)[1][:-1] for r in rows if " best (" in r["policy"]}
-    heads: dict[str, list[str]] = {}
-    for n in results:
-        head, sep, seed = n.rpartition("-s")
-        heads.setdefault(head if sep and seed.isdigit() else n, []).append(n)
-    return [n for members in heads.values() for n in members if len(members) == 1 or n in best]
+    """The policies the figures draw: every controller and, of trained agents with several seeds,
+    each group's median seed (ranked by failed episodes, then the steady-state violating share,
+    then the steady-state RMS; the lower median for an even count): a representative, never the
+    best (the table has every seed and the group's IQM)."""
+    by_name = {r["policy"]: r for r in rows}
+
+    def rank(name: str) -> tuple[float, float, float]:
+        r = by_name[name]
+        frac = r["violation_fraction_ss"]
+        rms = float(np.sum(r["rms_e_ss"]))
+        return (float(r["failed"]), 1.0 if math.isnan(frac) else frac, math.inf if math.isnan(rms) else rms)
+
+    chosen = []
+    for members in _seed_groups(list(results)).values():
+        if len(members) == 1:
+            chosen += members
+        else:
+            ranked = sorted(members, key=lambda n: (rank(n), n)) if all(n in by_name for n in members) \
+                else sorted(members)
+            chosen.append(ranked[(len(ranked) - 1) // 2])
+    return chosen
 
 
 def _write_figures(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],

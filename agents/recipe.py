@@ -32,7 +32,7 @@ from typing import Any
 from .config import TrainConfig
 
 __all__ = ["RecipeRun", "GRID", "SEEDS", "RESIDUAL_SEEDS", "CHECKPOINTS", "EVALUATIONS", "grid", "run_status",
-           "run_recipe"]
+           "run_recipe", "ship", "SHIPPED_FILES"]
 
 SEEDS = (0, 1, 2, 3, 4)
 """Training seeds of every recipe run."""
@@ -202,3 +202,44 @@ def run_recipe(out: str | Path = "results/rl", runs: Sequence[RecipeRun] = GRID,
                 records.append(record)
                 log(f"  {run.plant} {run.group} s{run.seed}: {record}")
     return records
+
+
+SHIPPED_FILES = ("agent.json", "policy.pth", "obs_stats.npz")
+"""What a shipped agent is: the files :func:`agents.trained.load_agent` reads (no checkpoint,
+no curve)."""
+
+
+def ship(out: str | Path, dest: str | Path, runs: Sequence[RecipeRun] = GRID) -> list[Path]:
+    """Copy the recipe's finished runs in ``out`` into ``dest`` (the package's ``agents/shipped``:
+    what ``nsmooth compare`` finds wherever the package is installed), each file written
+    atomically and checked against the SHA-256 its ``agent.json`` records; remove from ``dest``
+    the runs that are no longer finished runs of ``runs`` (retrained or out of the grid). Return
+    the folders shipped."""
+    import hashlib
+    import shutil
+
+    from nsmooth_envs.files import atomic_write_bytes
+
+    dest = Path(dest)
+    shipped = []
+    for run in runs:
+        if run_status(run, out) != "finished":
+            continue
+        src, to = run.folder(out), run.folder(dest)
+        meta = json.loads((src / "agent.json").read_text())
+        for name in SHIPPED_FILES:
+            if not (src / name).is_file():
+                continue
+            data = (src / name).read_bytes()
+            digest = meta["files"].get(name)
+            if digest is not None and hashlib.sha256(data).hexdigest() != digest:
+                raise ValueError(f"{src / name}: its SHA-256 is not the one agent.json records")
+            to.mkdir(parents=True, exist_ok=True)
+            if not (to / name).is_file() or (to / name).read_bytes() != data:
+                atomic_write_bytes(to / name, data)
+        shipped.append(to)
+    keep = {p.resolve() for p in shipped}
+    for meta in dest.glob("*/*/s*/agent.json"):
+        if meta.parent.resolve() not in keep:
+            shutil.rmtree(meta.parent)
+    return shipped

@@ -3,11 +3,14 @@
     python benchmarks/train_baselines.py [--jobs 2] [--minutes 85] [--out results/rl]
     python benchmarks/train_baselines.py --status        # what is finished, what resumes
     python benchmarks/train_baselines.py --summary-only  # rewrite summary.* and the figures
+    python benchmarks/train_baselines.py --ship          # copy the finished agents into the package
 
 The grid, the budgets and the resume rules are :mod:`agents.recipe`; the report (IQM and
 bootstrap intervals over seeds, learning curves, performance profiles) is
 :mod:`agents.rl_report`. Kill it at any moment: the next start skips the finished runs and
-continues every other one from its last checkpoint. ``--minutes`` bounds one part (no run starts
+continues every other one from its last checkpoint. ``--ship`` copies the finished agents (their
+``agent.json``, ``policy.pth``, ``obs_stats.npz``) into ``agents/shipped/``, the package data
+``nsmooth compare`` reads (:func:`agents.recipe.ship`). ``--minutes`` bounds one part (no run starts
 after it; running ones checkpoint and stop at it), so the recipe runs as parts of at most 90 min.
 """
 
@@ -16,7 +19,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from agents.recipe import GRID, grid, run_recipe, run_status
+from agents.compare import AGENTS_ROOT
+from agents.recipe import GRID, grid, run_recipe, run_status, ship
 from agents.rl_report import summarise
 
 
@@ -31,12 +35,18 @@ def main() -> None:
     parser.add_argument("--plant", default=None, choices=["pendulum", "scorbot"], help="train one plant only")
     parser.add_argument("--status", action="store_true", help="print each run's status and exit")
     parser.add_argument("--summary-only", action="store_true", help="only rewrite the summary and figures")
+    parser.add_argument("--ship", action="store_true",
+                        help=f"only copy the finished agents into {AGENTS_ROOT} (the package's agents)")
     args = parser.parse_args()
     runs = [r for r in (GRID if args.only is None else grid())
             if (args.only is None or args.only in r.group) and (args.plant is None or r.plant == args.plant)]
     if args.status:
         for r in runs:
             print(f"{r.plant:9s} {r.group:28s} s{r.seed}: {run_status(r, args.out)}")
+        return
+    if args.ship:
+        shipped = ship(args.out, AGENTS_ROOT)
+        print(f"shipped {len(shipped)} finished agents into {AGENTS_ROOT}")
         return
     if not args.summary_only:
         start = time.perf_counter()

@@ -575,21 +575,23 @@ def test_converting_an_old_folder_keeps_every_action(ppo_run, tmp_path):
     assert np.array_equal(convert.replay(load_agent(old), done["obs"]), convert.replay(trained, done["obs"]))
 
 
-def test_shipped_agents_load_without_pickle_and_act_as_before_conversion():
-    root = ROOT / "results" / "rl"
-    folders = sorted(p.parent for p in root.glob("*/agent.json"))
-    if not folders:
-        pytest.skip("no shipped agents")
-    assert not list(root.glob("*/*.pkl")) and not list(root.glob("*/model.zip"))
-    import importlib.util
+def test_shipped_agents_load_without_pickle_and_reproduce_their_recorded_evaluation():
+    """The package's agents (agents/shipped, copied from the recipe by train_baselines.py --ship):
+    the three files load_agent reads and nothing to unpickle; the first seed of each group, run
+    again on the paper scenario, gives the final evaluation its agent.json recorded at training."""
+    root = ROOT / "agents" / "shipped"
+    metas = sorted(root.glob("*/*/s*/agent.json"))
+    assert metas, "no shipped agents: python benchmarks/train_baselines.py --ship"
+    assert {p.name for p in root.rglob("*") if p.is_file()} <= {"agent.json", "policy.pth", "obs_stats.npz"}
+    from agents.train import evaluate_agent
 
-    spec = importlib.util.spec_from_file_location("convert_agents", ROOT / "benchmarks" / "convert_agents.py")
-    convert = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(convert)
-    agents = {f.name: load_agent(f) for f in folders}
-    reference = np.load(ROOT / "tests" / "data" / "shipped_agents_reference.npz")  # the pickle loader's
-    names = sorted({k.rsplit("_", 1)[0] for k in reference.files})
-    assert names
-    for name in names:
-        u = convert.replay(agents[name], reference[f"{name}_obs"])
-        assert np.array_equal(u, reference[f"{name}_u"]), name
+    first = {}
+    for meta in metas:
+        first.setdefault(meta.parts[-4:-2], meta.parent)
+    for folder in first.values():
+        agent = load_agent(folder)
+        recorded = json.loads((folder / "agent.json").read_text())["final"]
+        again = evaluate_agent(agent, agent.config.env_id)
+        for key in ("inside_fraction_ss", "violation_fraction", "rms_e_ss_1", "rms_e_ss_2", "failed"):
+            assert again[key] == pytest.approx(recorded[key], nan_ok=True), (folder, key)
+

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -121,9 +122,9 @@ def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_row
 
     if importlib.util.find_spec("stable_baselines3") is None:
         pytest.skip("trained agents are read only with the rl extra")
-    agent = ROOT / "results" / "rl" / "PPO-s1"
+    agent = ROOT / "agents" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
     short = ["--plant", "pendulum", "--dt", "0.002", "--episode-seconds", "0.1", "--no-figures"]
-    cases = {("PID", str(agent)): ["PID", "PPO-s1"], ("none", str(agent)): ["PPO-s1"],
+    cases = {("PID", str(agent)): ["PID", "s1"], ("none", str(agent)): ["s1"],
              ("PID", "none"): ["PID"]}
     for k, ((variants, agents), expected) in enumerate(cases.items()):
         out = tmp_path / f"r{k}"
@@ -235,22 +236,33 @@ def test_evaluate_a_saved_controller(tmp_path, capsys):
     assert np.load(path)["meta"].size == 1
 
 
-def test_seed_summaries_average_the_seeds_and_name_the_best():
-    from agents.compare import TABLE_COLUMNS, seed_summaries
+def test_seed_summaries_give_each_group_its_iqm_and_no_best_seed():
+    from agents.compare import TABLE_COLUMNS, figure_names, seed_summaries
 
-    def row(name, frac_ss, rms):
+    def row(name, frac_ss, rms, failed=0):
         r = {c: 0.0 for c in TABLE_COLUMNS}
-        r.update(policy=name, error="", violation_fraction_ss=frac_ss, rms_e_ss=[rms, rms],
-                 max_xi=[1.0, 1.0], rms_e=[rms, 0.0], max_abs_e_ss=[0.0, 0.0], peak_u=[1.0, 1.0],
-                 tv_u=[1.0, 1.0])
+        r.update(policy=name, error="", episodes=1, violating_episodes=1, failed=failed,
+                 violation_fraction_ss=frac_ss, rms_e_ss=[rms, rms], max_xi=[1.0, 1.0], rms_e=[rms, 0.0],
+                 max_abs_e_ss=[0.0, 0.0], peak_u=[1.0, 1.0], tv_u=[1.0, 1.0], first_exit_s=float("nan"))
         return r
 
-    rows = [row("PPO-s0", 0.5, 0.2), row("PPO-s1", float("nan"), float("nan")), row("PPO-s2", 0.1, 0.3),
-            row("BLF-CESN-WO", 0.0, 0.01)]
-    mean, best = seed_summaries(rows)
-    assert mean["policy"] == "PPO mean (3 seeds)" and mean["violation_fraction_ss"] == pytest.approx(0.3)
-    assert mean["rms_e"] == pytest.approx([0.25, 0.0])  # NaN seeds are left out of the mean
-    assert best["policy"] == "PPO best (PPO-s2)"
+    # five seeds in the recipe's labels; s1 fell (no steady state: NaN cells)
+    fracs = [0.5, float("nan"), 0.1, 0.2, 0.0]
+    rms = [0.2, float("nan"), 0.3, 0.1, 0.05]
+    rows = [row(f"PPO@1000Hz s{k}", f, r, failed=int(k == 1))
+            for k, (f, r) in enumerate(zip(fracs, rms, strict=True))]
+    rows.append(row("BLF-CESN-WO", 0.0, 0.01))
+    (group,) = seed_summaries(rows)
+    assert group["policy"] == "PPO@1000Hz IQM (5 seeds)"
+    # the fallen seed counts as the worst share (1.0): sorted 0, .1, .2, .5, 1 -> middle three .1, .2, .5
+    assert group["violation_fraction_ss"] == pytest.approx(0.8 / 3)
+    assert group["rms_e_ss"] == pytest.approx([0.6 / 3] * 2)  # 0.05, .1, .2, .3, inf -> .1, .2, .3
+    assert group["episodes"] == 5 and group["failed"] == 1 and group["violating_episodes"] == 5
+    assert math.isnan(group["first_exit_s"])  # no seed left the funnel at a finite time here
+    assert not any("best" in r["policy"] for r in seed_summaries(rows))
+    results = {r["policy"]: None for r in rows}
+    # the median seed by (failed, share, RMS): s4 (0.0), s2 (.1), s3 (.2), s0 (.5), s1 (fell) -> s3
+    assert figure_names(rows, results) == ["PPO@1000Hz s3", "BLF-CESN-WO"]
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -33,6 +33,8 @@ def test_wheel_holds_the_hyperparameter_files_and_type_markers(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     shipped = {p.relative_to(ROOT).as_posix() for p in (ROOT / "agents" / "hyperparams").glob("*.yml")}
     assert len(shipped) >= 6 and shipped <= names
+    agents = {p.relative_to(ROOT).as_posix() for p in (ROOT / "agents" / "shipped").rglob("*") if p.is_file()}
+    assert agents and agents <= names  # the recipe's shipped agents (benchmarks/train_baselines.py --ship)
     assert {"nsmooth_envs/py.typed", "controllers/py.typed", "agents/py.typed"} <= names
     assert not [n for n in names if n.startswith(("tests/", "results/", "benchmarks/"))]
     metadata = next(n for n in names if n.endswith(".dist-info/METADATA"))
@@ -44,9 +46,10 @@ def test_installed_wheel_finds_its_data_outside_the_repo(wheel, tmp_path):
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),
                     str(wheel)], check=True, capture_output=True, timeout=600)
-    probe = ("import json, agents, agents.config as c\n"
+    probe = ("import json, agents, agents.config as c, agents.compare as k\n"
              "steps = c.TrainConfig('SAC', action_repeat=10).timesteps\n"
              "print(json.dumps({'file': agents.__file__, 'steps': steps,"
+             " 'agents': [[str(f), label] for f, label in k.agent_folders(None)],"
              " 'files': sorted(p.name for p in c.HYPERPARAMS_DIR.glob('*.yml'))}))")
     done = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True,
                           env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
@@ -55,3 +58,8 @@ def test_installed_wheel_finds_its_data_outside_the_repo(wheel, tmp_path):
     found = json.loads(done.stdout.strip().splitlines()[-1])
     assert Path(found["file"]).is_relative_to(target)  # the installed copy, not the repo's
     assert found["steps"] == 300_000 and "ppo_repeat10.yml" in found["files"]
+    # nsmooth compare's default agents: the installed copies, labelled as the recipe's groups
+    in_repo = sorted((ROOT / "agents" / "shipped").glob("*/*/s*/agent.json"))
+    assert len(found["agents"]) == len(in_repo) > 0
+    assert all(Path(folder).is_relative_to(target) for folder, _ in found["agents"])
+    assert {label for _, label in found["agents"]} == {f"{m.parts[-3]} {m.parts[-2]}" for m in in_repo}
