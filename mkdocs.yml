@@ -105,6 +105,7 @@ nav:
       - benchmark/index.md
       - Pendulum leaderboard: benchmark/pendulum.md
       - Scorbot leaderboard: benchmark/scorbot.md
+  - RL baselines: rl.md
   - CLI reference: cli.md
   - Performance: performance.md
   - Reading the paper: paper.md

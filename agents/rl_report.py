@@ -242,13 +242,16 @@ def _profiles(out: Path, plant: str, groups: dict[str, Any]) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         profiles, cis = rly.create_performance_profile(scores, taus, reps=CURVE_REPS)
+    from matplotlib.lines import Line2D
+
+    colors = {g: plt.get_cmap("tab10")(k % 10) for k, g in enumerate(scores)}
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax,
-                                         colors=dict(zip(scores, [plt.get_cmap("tab10")(k % 10)
-                                                                  for k in range(len(scores))], strict=True)),
+    plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax, colors=colors,
                                          xlabel=r"share of the steps after 2 s inside the funnel $\tau$",
                                          ylabel=r"fraction of runs with share $> \tau$")
-    ax.legend(list(scores), fontsize=7, loc="lower left")
+    # one entry per group, its line's colour (a legend of the axes' artists would pair the names
+    # with the interval bands and the lines in drawing order)
+    ax.legend([Line2D([], [], color=colors[g], lw=2) for g in scores], list(scores), fontsize=7, loc="lower left")
     ax.set_title(f"{plant}: performance profiles over seeds (rliable)")
     fig.tight_layout()
     _save(fig, out / f"profiles-{plant}.png")

@@ -410,6 +410,9 @@ EXTRA_FILES = (
     ("results/benchmark/pendulum/heatmap.png", "benchmark/pendulum-heatmap.png"),
     ("results/benchmark/scorbot/heatmap.png", "benchmark/scorbot-heatmap.png"),
     ("examples/quickstart.ipynb", "quickstart.ipynb"),
+    ("results/rl/curves-pendulum.png", "rl-curves-pendulum.png"),
+    ("results/rl/profiles-pendulum.png", "rl-profiles-pendulum.png"),
+    ("results/rl/curves-scorbot.png", "rl-curves-scorbot.png"),
 )
 
 

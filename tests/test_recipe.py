@@ -115,3 +115,27 @@ def test_a_run_that_cannot_be_configured_is_reported_not_trained(tmp_path):
     assert run_status(run, tmp_path).startswith("invalid: unknown residual controller")
     assert _train_one(run, str(tmp_path), None)["status"].startswith("invalid")
     assert not (tmp_path / "pendulum").exists()
+
+
+def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import agents.rl_report as report
+
+    figures = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    groups = {"PPO@1000Hz": {"seeds": [{"inside": v} for v in (0.1, 0.5, 0.9)]},
+              "PPO@100Hz": {"seeds": [{"inside": v} for v in (0.6, 0.7, 0.8)]},
+              "SAC@100Hz": {"seeds": [{"inside": 0.0}, {"inside": 0.0}]}}
+    report._profiles(tmp_path, "pendulum", groups)
+    (ax,) = figures[0].axes
+    legend = ax.get_legend()
+    named = {t.get_text(): h.get_color() for t, h in zip(legend.get_texts(), legend.legend_handles, strict=True)}
+    assert list(named) == list(groups)
+    for line in ax.get_lines():  # each profile line: its colour is its group's legend colour
+        ys = line.get_ydata()
+        if len(ys) < 10:
+            continue
+        group = "SAC@100Hz" if np.max(ys) == 0 or ys[1] == 0 else ("PPO@100Hz" if ys[55] == 1.0 else "PPO@1000Hz")
+        assert matplotlib.colors.same_color(line.get_color(), named[group]), group
