@@ -251,7 +251,8 @@ def _profiles(out: Path, plant: str, groups: dict[str, Any]) -> None:
                                          ylabel=r"fraction of runs with share $> \tau$")
     # one entry per group, its line's colour (a legend of the axes' artists would pair the names
     # with the interval bands and the lines in drawing order)
-    ax.legend([Line2D([], [], color=colors[g], lw=2) for g in scores], list(scores), fontsize=7, loc="lower left")
+    handles = [Line2D([], [], color=colors[g], lw=2) for g in scores]
+    ax.legend(handles, list(scores), fontsize=7, loc="lower left")
     ax.set_title(f"{plant}: performance profiles over seeds (rliable)")
     fig.tight_layout()
     _save(fig, out / f"profiles-{plant}.png")

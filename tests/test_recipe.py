@@ -131,11 +131,13 @@ def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypat
     report._profiles(tmp_path, "pendulum", groups)
     (ax,) = figures[0].axes
     legend = ax.get_legend()
-    named = {t.get_text(): h.get_color() for t, h in zip(legend.get_texts(), legend.legend_handles, strict=True)}
+    entries = zip(legend.get_texts(), legend.legend_handles, strict=True)
+    named = {t.get_text(): h.get_color() for t, h in entries}
     assert list(named) == list(groups)
     for line in ax.get_lines():  # each profile line: its colour is its group's legend colour
         ys = line.get_ydata()
         if len(ys) < 10:
             continue
-        group = "SAC@100Hz" if np.max(ys) == 0 or ys[1] == 0 else ("PPO@100Hz" if ys[55] == 1.0 else "PPO@1000Hz")
+        # SAC: no share above 0.01; PPO@100Hz: every seed above 0.55; PPO@1000Hz: one of three
+        group = "SAC@100Hz" if ys[1] == 0 else ("PPO@100Hz" if ys[55] == 1.0 else "PPO@1000Hz")
         assert matplotlib.colors.same_color(line.get_color(), named[group]), group
