@@ -237,7 +237,7 @@ def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
             assert not {"env_wrapper", "normalize", "env_kwargs", "policy", "n_timesteps"} & set(settings)
     assert HYPERPARAMS["PPO"][env_id] == hyperparams("PPO", env_id, 1)
     override = TrainConfig(algo="SAC", env_id=env_id, action_repeat=10, hyperparams={"batch_size": 7})
-    assert override.settings["batch_size"] == 7 and hyperparams("SAC", env_id, 10)["batch_size"] == 256
+    assert override.settings["batch_size"] == 7 and hyperparams("SAC", env_id, 10)["batch_size"] == 128
 
 
 def test_yaml_entries_that_disagree_with_the_trainer_are_refused(tmp_path, monkeypatch):

@@ -3,6 +3,7 @@
 import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,8 @@ from agents.recipe import GRID, SEEDS, RecipeRun, _train_one, run_status  # noqa
 from agents.rl_report import iqm_interval, read_runs, summarise  # noqa: E402
 from agents.train import CURVE_HEADER  # noqa: E402
 from nsmooth_envs.scenarios import TUNING_SEEDS_END  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_grid_has_five_seeds_for_every_plain_plant_algorithm_and_rate():
@@ -141,3 +144,15 @@ def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypat
         # SAC: no share above 0.01; PPO@100Hz: every seed above 0.55; PPO@1000Hz: one of three
         group = "SAC@100Hz" if ys[1] == 0 else ("PPO@100Hz" if ys[55] == 1.0 else "PPO@1000Hz")
         assert matplotlib.colors.same_color(line.get_color(), named[group]), group
+
+
+def test_the_shipped_sac_settings_are_the_best_trial_of_the_documented_search():
+    from agents.config import hyperparams
+
+    search = ROOT / "results" / "tuning" / "pendulum" / "rl-SAC@100Hz.json"
+    best = json.loads(search.read_text())["best"]
+    yaml = hyperparams("SAC", "BLFPendulum-v0", action_repeat=10)
+    for key, value in best["settings"].items():
+        assert yaml[key] == value, key
+    trials = json.loads(search.read_text())["trials"]
+    assert len(trials) >= 5 and best["score"] == max(t["score"] for t in trials)
