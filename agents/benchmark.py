@@ -30,6 +30,10 @@ each (the scenario's first seeds, so they are episodes of the suite); its other 
 run". A contender whose optional dependency is missing (an ``ImportError`` when it is built) is
 "not run" everywhere, with the error as the reason.
 
+**Trained RL agents** (``nsmooth benchmark --agents DIR``): one row per group of the RL recipe,
+its seeds' episodes pooled, on the same scenarios, vector envs and rollout
+(:mod:`agents.benchmark_agents`).
+
 Contenders are the names :func:`controllers.available` lists at run time (built as
 ``nsmooth compare`` builds them: the paper variants in safe mode, so that one diverging episode
 of a batch is flagged failed and the others go on). :mod:`agents.report` writes the leaderboard.
@@ -294,13 +298,24 @@ class BenchmarkResult:
     wall_s: float = 0.0
     subsets: dict[str, Subset] = field(default_factory=dict)
     """The subsets of the contenders that ran one (:data:`SUBSETS`)."""
+    agents: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """The trained RL agents' rows (also in ``contenders``, after the controllers), by label:
+    their group, seeds and files (``AgentGroup.to_dict()`` of the module ``agents.benchmark_agents``)."""
+    skipped: list[dict[str, Any]] = field(default_factory=list)
+    """The unfinished recipe runs found and skipped (``find_agent_groups`` of ``agents.benchmark_agents``)."""
+    pending: list[str] = field(default_factory=list)
+    """Agent rows found but not run yet: a leaderboard written while the agents run (or left by
+    an interrupted run: ``nsmooth benchmark --resume`` runs them)."""
+    commands: list[str] = field(default_factory=list)
+    """The earlier runs merged into this leaderboard (``--resume``), oldest first."""
 
 
 def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequence[str], *,
                   suite: str = "custom", progress: Callable[[str], None] | None = None,
                   subsets: Mapping[str, Subset] = SUBSETS) -> BenchmarkResult:
     """Every contender on every scenario on ``plant`` (each scenario checked first: a bad value
-    raises ``ValueError`` before any rollout).
+    raises ``ValueError`` before any rollout). No contender: the scenarios are checked, nothing
+    runs (the trained agents' rows run apart, :mod:`agents.benchmark_agents`).
 
     :param progress: ``progress(line)`` after each scenario (e.g. ``print``)
     :param subsets: the contenders that run a subset of the suite (:data:`SUBSETS`)
@@ -319,7 +334,7 @@ def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequenc
         for name, cell in cells.items():
             result.cells[name][scenario.name] = cell
         result.scenario_seconds[scenario.name] = time.perf_counter() - t0
-        if progress is not None:
+        if progress is not None and times:
             slowest = max(times, key=times.get)
             progress(f"[{plant} {i + 1}/{len(scenarios)}] {scenario.name}: {scenario.episodes} episode(s) × "
                      f"{len(contenders)} contenders in {result.scenario_seconds[scenario.name]:.1f} s "

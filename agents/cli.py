@@ -15,7 +15,9 @@
   ``OUT/summary.png`` (:mod:`agents.sweep`).
 * ``nsmooth benchmark``: every controller on every scenario of a suite
   (:mod:`nsmooth_envs.scenarios`: ``full`` or ``quick``) → ``results/benchmark/<plant>/``
-  (``leaderboard.md``, ``.csv``, ``.json``, ``heatmap.png``; :mod:`agents.benchmark`).
+  (``leaderboard.md``, ``.csv``, ``.json``, ``heatmap.png``; :mod:`agents.benchmark`); with
+  ``--agents results/rl`` also one row per group of the RL recipe's finished runs
+  (:mod:`agents.benchmark_agents`); ``--resume`` adds only the rows a leaderboard lacks.
 * ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3; the ``rl`` extra), see
   :mod:`agents.train`; ``nsmooth compare --agents DIR`` adds every trained agent under ``DIR``.
 
@@ -366,9 +368,10 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], list[str]]:
-    """The scenarios per plant and the contenders the options name, every scenario checked on
-    its plant (``ValueError`` with a clear message otherwise)."""
+def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], list[str], dict[str, Any]]:
+    """The scenarios per plant, the contenders the options name (``--contenders none``: none)
+    and the agent groups per plant (``--agents``), every scenario checked on its plant
+    (``ValueError`` with a clear message otherwise)."""
     from nsmooth_envs.scenarios import get_suite
 
     from .benchmark import contender_names, select_scenarios
@@ -378,7 +381,10 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
     if args.plant != "all" and args.plant not in nsmooth_envs.ENV_IDS.values():
         raise ValueError(f"unknown --plant {args.plant!r}; available: all, "
                          f"{', '.join(nsmooth_envs.ENV_IDS.values())}")
-    contenders = contender_names(None if args.contenders is None else _names(args.contenders))
+    if args.contenders is not None and args.contenders.strip().lower() == "none":
+        contenders = []
+    else:
+        contenders = contender_names(None if args.contenders is None else _names(args.contenders))
     names = None if args.scenarios is None else list(_names(args.scenarios))
     plan = {plant: select_scenarios(suite, plant, names) for plant in plants}
     if names is not None:
@@ -388,19 +394,45 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
     for plant, scenarios in plan.items():
         for scenario in scenarios:
             scenario.check(plant)
-    return {p: s for p, s in plan.items() if s}, contenders
+    plan = {p: s for p, s in plan.items() if s}
+    return plan, contenders, _benchmark_agents(args, plan)
+
+
+def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]]) -> dict[str, Any]:
+    """``--agents``: the agent groups per plant (:func:`agents.benchmark_agents.find_agent_groups`),
+    the scenarios checked held out; ``ValueError`` for a missing folder, a missing rl extra, or
+    nothing to run at all."""
+    import importlib.util
+
+    from .benchmark_agents import check_held_out, find_agent_groups
+
+    found: dict[str, Any] = {}
+    if args.agents is not None:
+        if importlib.util.find_spec("stable_baselines3") is None:
+            raise ValueError("--agents: trained agents need the rl extra (pip install -e '.[rl]')")
+        for plant, scenarios in plan.items():
+            found[plant] = find_agent_groups(args.agents, plant)
+            if found[plant].groups:
+                check_held_out(scenarios)
+    if args.contenders is not None and args.contenders.strip().lower() == "none" and not any(
+            f.groups for f in found.values()):
+        raise ValueError("--contenders none and no trained agent to run (--agents DIR: the RL recipe's "
+                         "output, e.g. results/rl): nothing to do")
+    return found
 
 
 def _benchmark(args: argparse.Namespace) -> int:
     """``nsmooth benchmark``: every option and every output folder (writable, not being written)
     is checked before any work."""
-    from .report import benchmark_plant
+    from .report import benchmark_plant, read_leaderboard
 
     locks: dict[str, FolderLock] = {}
     try:
-        plan, contenders = _benchmark_plan(args)
-        for plant in plan:
+        plan, contenders, found = _benchmark_plan(args)
+        for plant, scenarios in plan.items():
             locks[plant] = FolderLock(ensure_writable_dir(Path(args.out) / plant)).acquire()
+            if args.resume:  # a leaderboard of other scenarios: refused before any work
+                read_leaderboard(Path(args.out) / plant, plant, scenarios, args.suite)
     except (ValueError, OSError, FolderBusyError) as exc:
         for lock in locks.values():
             lock.release()
@@ -408,15 +440,24 @@ def _benchmark(args: argparse.Namespace) -> int:
         return 2
     command = f"nsmooth benchmark --suite {args.suite} --plant {args.plant}" + "".join(
         f" --{k} {v}" for k, v in (("contenders", args.contenders), ("scenarios", args.scenarios),
-                                   ("out", args.out)) if v is not None)
+                                   ("agents", args.agents), ("out", args.out)) if v is not None) + (
+        " --resume" if args.resume else "")
     start = time.perf_counter()
     try:
         for plant, scenarios in plan.items():
             print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
-                  f"({', '.join(contenders)})", flush=True)
+                  f"({', '.join(contenders) or 'none'})", flush=True)
+            agents = found.get(plant)
+            if agents is not None:
+                print(f"{plant}: {len(agents.groups)} RL agent group(s) under {args.agents} "
+                      f"({', '.join(g.label for g in agents.groups) or 'none'}); "
+                      f"{len(agents.skipped)} unfinished run(s) skipped", flush=True)
+                for s in agents.skipped:
+                    print(f"  skipped {s['group']} s{s['seed']}: {s['why']}", flush=True)
             result, written = benchmark_plant(plant, Path(args.out) / plant, scenarios, contenders,
                                               suite=args.suite, command=command, lock=locks[plant],
-                                              progress=lambda line: print(line, flush=True))
+                                              progress=lambda line: print(line, flush=True),
+                                              agents=agents, resume=args.resume)
             print(f"{plant}: {result.wall_s:.1f} s; wrote {', '.join(str(p) for p in written)}", flush=True)
     finally:
         for lock in locks.values():
@@ -447,13 +488,24 @@ def _add_benchmark_parser(sub: Any) -> None:
                        help="scenario suite, full or quick (nsmooth_envs/scenarios.py)")
     bench.add_argument("--plant", default="all", help="pendulum, scorbot or all")
     bench.add_argument("--contenders", default=None,
-                       help="comma-separated controllers (default: every name controllers.available() lists: "
-                            f"{', '.join(controllers.available())})")
+                       help="comma-separated controllers, or none (default: every name "
+                            f"controllers.available() lists: {', '.join(controllers.available())})")
     bench.add_argument("--scenarios", default=None,
                        help="comma-separated subset of the suite's scenarios (default: all of them)")
     bench.add_argument("--out", default="results/benchmark",
                        help="output folder: each plant's leaderboard goes to OUT/<plant>/, replacing an "
-                            "earlier one; one run at a time per folder")
+                            "earlier one (unless --resume); one run at a time per folder")
+    bench.add_argument("--agents", default=None, metavar="DIR",
+                       help="also the trained RL agents of the RL recipe's output DIR (DIR/<plant>/<group>/"
+                            "s<seed>/, e.g. results/rl): one row per group, labelled GROUP (RL, n seeds), "
+                            "the episodes of every finished seed pooled; unfinished runs are skipped and "
+                            "listed; needs the rl extra (default: no agents)")
+    bench.add_argument("--resume", action="store_true",
+                       help="add to the leaderboard in OUT/<plant>/ (same suite and scenarios) instead of "
+                            "replacing it: run only the contenders it lacks and the agent groups whose row "
+                            "it lacks or whose trained files changed (e.g. the agents' rows apart: "
+                            "--contenders none --agents results/rl --resume); the files are rewritten after "
+                            "each group, so an interrupted run resumes where it stopped")
 
 
 def _add_train_parser(sub: Any) -> None:

@@ -5,15 +5,27 @@ Every cell holds the violating-episode share with its Wilson 95 % interval, the 
 median steady-state RMS error, the max ξ and the peak |torque| (definitions:
 :mod:`agents.benchmark`); a contender that records its solve times adds the median; a cell a
 contender did not run (outside its subset, :data:`agents.benchmark.SUBSETS`) reads "not run",
-never a number, and the leaderboard lists each subset and why. Each file is written atomically
-(:mod:`nsmooth_envs.files`); the caller holds the folder's lock (:func:`agents.benchmark.benchmark_plant`).
+never a number, and the leaderboard lists each subset and why.
+
+The trained RL agents' rows (``--agents``, :mod:`agents.benchmark_agents`) follow the
+controllers', labelled ``GROUP (RL, n seeds)``; their cells pool the seeds' episodes and add the
+range of the seeds' own shares, and the leaderboard lists every seed's counts, the unfinished
+runs skipped and the seeds counted as failed.
+
+Each file is written atomically (:mod:`nsmooth_envs.files`), ``leaderboard.json`` last: a kill at
+any moment leaves every file whole, and once the JSON holds a row every file holds it. The JSON
+is what ``--resume`` reads back (:func:`read_leaderboard`): :func:`benchmark_plant` then runs only
+the rows the leaderboard lacks, and rewrites the files after each agent group, so an interrupted
+run loses at most the group it was running. The caller holds the folder's lock.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import math
+import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,14 +37,16 @@ from nsmooth_envs.files import (
     atomic_write_bytes,
     atomic_write_text,
     ensure_writable_dir,
+    json_default,
     write_json,
 )
 from nsmooth_envs.scenarios import Scenario
 
-from .benchmark import SUBSETS, BenchmarkResult, Subset, run_benchmark
+from .benchmark import SUBSETS, BenchmarkResult, Subset, env_id_of, run_benchmark
+from .benchmark_agents import AgentSearch
 
-__all__ = ["benchmark_plant", "write_leaderboard", "csv_header", "format_cell", "LEADERBOARD_FILES",
-           "CELL_FIELDS"]
+__all__ = ["benchmark_plant", "write_leaderboard", "read_leaderboard", "csv_header", "format_cell",
+           "LEADERBOARD_FILES", "CELL_FIELDS", "AGENT_DEFINITIONS"]
 
 LEADERBOARD_FILES = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "heatmap.png")
 """The files :func:`write_leaderboard` writes into a plant's folder."""
@@ -52,6 +66,14 @@ _DEFINITIONS = (
     "brackets; controllers that solve an optimisation online); *not run*: the contender runs a subset "
     "of the suite (see *Subsets*), not a failure and not a zero."
 )
+AGENT_DEFINITIONS = (
+    "Rows **GROUP (RL, n seeds)**: trained RL agents (the RL recipe's runs, `nsmooth benchmark --agents`): "
+    "every finished seed of the group, no best seed; each cell pools the episodes of all the seeds "
+    "(n × the scenario's episodes) for every metric; *seeds* = the range of the seeds' own violating "
+    "shares (and their interquartile mean, IQM); a seed that cannot be loaded or run counts as failed "
+    "episodes (see *RL agents*)."
+)
+"""The leaderboard's note on the agents' rows (written when it has some)."""
 
 
 def _number(x: float, digits: int = 3) -> str:
@@ -76,9 +98,58 @@ def format_cell(cell: dict[str, Any], separator: str = "<br>") -> str:
     solve, cpu = cell.get("median_solve_ms", math.nan), cell.get("median_solve_cpu_ms", math.nan)
     if not math.isnan(solve):
         parts.append(f"solve {_number(solve)} ms" + ("" if math.isnan(cpu) else f" (CPU {_number(cpu)})"))
+    seeds = cell.get("seeds") or []
+    if len(seeds) > 1:
+        shares = [s["share"] for s in seeds]
+        iqm = cell.get("share_iqm")
+        if min(shares) == max(shares):
+            parts.append(f"seeds all {min(shares):.2f}")
+        else:
+            parts.append(f"seeds {min(shares):.2f}–{max(shares):.2f}"
+                         + ("" if iqm is None else f" (IQM {iqm:.2f})"))
     if cell["failed"]:
         parts.append(f"**{cell['failed']} failed**")
     return separator.join(parts)
+
+
+def _controllers(result: BenchmarkResult) -> list[str]:
+    return [c for c in result.contenders if c not in result.agents]
+
+
+def _agents_section(result: BenchmarkResult) -> list[str]:
+    """The leaderboard's *RL agents* section: each group's seeds and their own counts per
+    scenario, the seeds counted as failed, the unfinished runs skipped, the rows not run yet."""
+    if not (result.agents or result.skipped or result.pending):
+        return []
+    names = [s.name for s in result.scenarios]
+    lines = ["", "## RL agents", ""]
+    roots = sorted({info["root"] for info in result.agents.values()})
+    if roots:
+        lines += [f"Trained agents found under {', '.join(f'`{r}`' for r in roots)} (the RL recipe's "
+                  "`<plant>/<group>/s<seed>/`). Each seed's own violating episodes / episodes per scenario "
+                  "(its failed episodes in brackets):", "",
+                  "| row | seed | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+        for label in result.agents:
+            cells = result.cells[label]
+            seeds = [s["seed"] for s in result.agents[label]["seeds"]]
+            for k, seed in enumerate(seeds):
+                row = []
+                for n in names:
+                    own = cells[n]["seeds"][k] if cells[n].get("seeds") else None
+                    row.append("–" if own is None else f"{own['violating']}/{own['episodes']}"
+                               + (f" ({own['failed']})" if own["failed"] else ""))
+                lines.append(f"| {label if k == 0 else ''} | s{seed} | " + " | ".join(row) + " |")
+    broken = [(label, s) for label, info in result.agents.items() for s in info["seeds"] if s["problem"]]
+    if broken:
+        lines += ["", "Seeds counted as failed on every episode (they cannot run):", ""]
+        lines += [f"- {label} s{s['seed']}: {s['problem']}" for label, s in broken]
+    if result.skipped:
+        lines += ["", "Skipped, unfinished (not in any row):", ""]
+        lines += [f"- {s['group']} s{s['seed']} (`{s['folder']}`): {s['why']}" for s in result.skipped]
+    if result.pending:
+        lines += ["", "**Not run yet** (this leaderboard was written while the agents ran; "
+                  "`nsmooth benchmark ... --resume` runs them): " + ", ".join(result.pending)]
+    return lines
 
 
 def _subsets(result: BenchmarkResult) -> list[str]:
@@ -109,8 +180,8 @@ def csv_header(scenarios: list[str]) -> list[str]:
 def _markdown(result: BenchmarkResult, command: str) -> str:
     names = [s.name for s in result.scenarios]
     lines = [f"# Benchmark — {result.env_id} ({result.plant}), suite `{result.suite}`", "",
-             _DEFINITIONS, "", "| contender | " + " | ".join(names) + " |",
-             "|---|" + "---|" * len(names)]
+             _DEFINITIONS, ""] + ([AGENT_DEFINITIONS, ""] if result.agents else []) + [
+             "| contender | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for c in result.contenders:
         lines.append(f"| {c} | " + " | ".join(format_cell(result.cells[c][n]) for n in names) + " |")
     lines += ["", "## Scenarios", "", "| scenario | episodes | seeds | steady after | s | description |",
@@ -122,12 +193,14 @@ def _markdown(result: BenchmarkResult, command: str) -> str:
         lines.append(f"| {s.name} | {s.episodes} | {span} | {s.transient:g} s | {seconds:.1f} "
                      f"| {s.description} |")
     lines += _subsets(result)
+    lines += _agents_section(result)
     errors = [(c, n, result.cells[c][n]["error"]) for c in result.contenders for n in names
               if result.cells[c][n]["error"]]
     if errors:
         lines += ["", "## Errors", ""] + [f"- {c} on {n}: {e}" for c, n, e in errors]
-    lines += ["", f"Produced by `{command or 'nsmooth benchmark'}` in {result.wall_s:.0f} s (column *s*: "
-              "wall time of each scenario, every contender)."]
+    commands = _commands(result, command)
+    lines += ["", f"Produced by `{commands[0]}`" + "".join(f", then `{c}`" for c in commands[1:])
+              + f" in {result.wall_s:.0f} s (column *s*: wall time of each scenario, every contender)."]
     return "\n".join(lines) + "\n"
 
 
@@ -147,10 +220,22 @@ def _csv(result: BenchmarkResult) -> str:
     return buf.getvalue()
 
 
+def _commands(result: BenchmarkResult, command: str) -> list[str]:
+    """The runs that made the leaderboard, oldest first (a repeated ``--resume`` once)."""
+    out: list[str] = []
+    for c in [*result.commands, command or "nsmooth benchmark"]:
+        if not out or out[-1] != c:
+            out.append(c)
+    return out
+
+
 def _json(result: BenchmarkResult, command: str) -> dict[str, Any]:
+    definitions = _DEFINITIONS + (" " + AGENT_DEFINITIONS if result.agents else "")
     return {"plant": result.plant, "env_id": result.env_id, "suite": result.suite, "command": command,
+            "commands": _commands(result, command),
             "wall_s": result.wall_s, "scenario_seconds": result.scenario_seconds,
-            "definitions": _DEFINITIONS, "contenders": result.contenders,
+            "definitions": definitions, "contenders": result.contenders,
+            "agents": result.agents, "skipped": result.skipped, "pending": result.pending,
             "scenarios": [s.to_dict() for s in result.scenarios], "cells": result.cells,
             "subsets": {name: {"scenarios": list(s.scenarios), "max_episodes": s.max_episodes, "why": s.why}
                         for name, s in result.subsets.items()}}
@@ -177,11 +262,16 @@ def _heatmap(result: BenchmarkResult) -> bytes:
             text = f"{cell['share']:.2f}" if cell["episodes"] > 1 else f"{cell['violating']}/1"
             if "episodes_of" in cell:  # a capped contender: its count, not the column's
                 text = f"{cell['violating']}/{cell['episodes']} of {cell['episodes_of']}"
+            shares = [s["share"] for s in cell.get("seeds") or []]
+            if len(shares) > 1 and max(shares) > min(shares):  # an agents' row: the seeds' spread
+                text += f"\n({min(shares):.2f}–{max(shares):.2f})"
             if cell["failed"]:
                 text += f"\n{cell['failed']} failed"
             dark = not math.isnan(share[i, j]) and (share[i, j] < 0.2 or share[i, j] > 0.8)
             ax.text(j, i, text, ha="center", va="center", fontsize=7.5, color="white" if dark else "black",
                     fontweight="bold" if cell["failed"] else None)
+    if result.agents and len(rows) > len(result.agents):  # the controllers above, the agents below
+        ax.axhline(len(_controllers(result)) - 0.5, color="black", linewidth=1.5)
     episodes = {s.name: s.episodes for s in result.scenarios}
     ax.set_xticks(range(len(names)), [f"{n}\n({episodes[n]} ep)" for n in names], fontsize=8)
     ax.set_yticks(range(len(rows)), rows, fontsize=8)
@@ -189,8 +279,10 @@ def _heatmap(result: BenchmarkResult) -> bytes:
     plt.setp(ax.get_xticklabels(), rotation=30, ha="left", rotation_mode="anchor")
     bar = fig.colorbar(image, ax=ax, fraction=0.03, pad=0.02)
     bar.set_label("share of episodes leaving the funnel", fontsize=8)
-    ax.set_title(f"{result.env_id} ({result.plant}), suite '{result.suite}': violating-episode share",
-                 fontsize=10, pad=12)
+    title = f"{result.env_id} ({result.plant}), suite '{result.suite}': violating-episode share"
+    if result.agents:
+        title += "\nRL rows: seeds' episodes pooled (min–max over seeds)"
+    ax.set_title(title, fontsize=10, pad=12)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -200,30 +292,133 @@ def _heatmap(result: BenchmarkResult) -> bytes:
 
 def write_leaderboard(out: str | Path, result: BenchmarkResult, command: str = "",
                       figure: bool = True) -> list[Path]:
-    """Write :data:`LEADERBOARD_FILES` into ``out`` (created), each atomically; return the paths.
-    Call it holding ``FolderLock(out)``."""
+    """Write :data:`LEADERBOARD_FILES` into ``out`` (created), each atomically, the JSON last;
+    return the paths (in :data:`LEADERBOARD_FILES`' order). Call it holding ``FolderLock(out)``."""
     out = ensure_writable_dir(out)
     paths = [out / name for name in LEADERBOARD_FILES]
+    figure = figure and bool(result.contenders)  # no row (nothing ran yet): no figure
     atomic_write_text(paths[0], _markdown(result, command))
     atomic_write_text(paths[1], _csv(result))
-    write_json(paths[2], _json(result, command))
-    if not figure:
+    if figure:
+        atomic_write_bytes(paths[3], _heatmap(result))
+    else:
         paths[3].unlink(missing_ok=True)  # an earlier run's: stale
-        return paths[:3]
-    atomic_write_bytes(paths[3], _heatmap(result))
-    return paths
+    write_json(paths[2], _json(result, command))
+    return paths if figure else paths[:3]
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as it reads back from the leaderboard's JSON."""
+    return json.loads(json.dumps(value, default=json_default))
+
+
+def read_leaderboard(out: str | Path, plant: str, scenarios: Sequence[Scenario],
+                     suite: str) -> BenchmarkResult | None:
+    """The leaderboard in ``out`` as a :class:`~agents.benchmark.BenchmarkResult` to add rows to
+    (``--resume``); ``None`` if there is none yet.
+
+    :raises ValueError: it cannot be read, or it is of another plant, suite or scenarios (the
+        same names, episodes, seeds and settings: rows of other episodes are not one table)
+    """
+    path = Path(out) / "leaderboard.json"
+    if not path.is_file():
+        return None
+    redo = "run without --resume to replace it"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        stored, cells, contenders = data["scenarios"], data["cells"], list(data["contenders"])
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a leaderboard to resume ({type(exc).__name__}: {exc}); "
+                         f"{redo}") from None
+    same = stored == _plain([s.to_dict() for s in scenarios])
+    if data.get("plant") != plant or data.get("suite") != suite or not same:
+        raise ValueError(f"{path} holds the leaderboard of {data.get('plant')}, suite {data.get('suite')!r}, "
+                         f"scenarios {', '.join(str(s.get('name')) for s in stored)}: not of this run's "
+                         f"{plant}, suite {suite!r}, scenarios {', '.join(s.name for s in scenarios)} "
+                         f"(episodes, seeds and settings must match too); {redo}")
+    subsets = {n: Subset(tuple(v["scenarios"]), int(v["max_episodes"]), v["why"])
+               for n, v in data.get("subsets", {}).items()}
+    agents = dict(data.get("agents", {}))
+    commands = data.get("commands") or [data.get("command") or "nsmooth benchmark"]
+    return BenchmarkResult(plant, env_id_of(plant), suite, list(scenarios), contenders, cells,
+                           dict(data.get("scenario_seconds", {})), float(data.get("wall_s", 0.0)),
+                           subsets, agents, list(data.get("skipped", [])), [], list(commands))
+
+
+def _merge(previous: BenchmarkResult | None, new: BenchmarkResult) -> BenchmarkResult:
+    """``previous``'s rows (controllers, then agents) with ``new``'s controllers added."""
+    if previous is None:
+        return new
+    merged = previous
+    controllers = _controllers(previous) + [c for c in new.contenders if c not in previous.cells]
+    merged.contenders = controllers + list(previous.agents)
+    for c in new.contenders:
+        merged.cells[c] = new.cells[c]
+    merged.subsets = {**previous.subsets, **new.subsets}
+    for name, seconds in new.scenario_seconds.items():
+        merged.scenario_seconds[name] = merged.scenario_seconds.get(name, 0.0) + seconds
+    merged.wall_s += new.wall_s
+    return merged
 
 
 def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], contenders: Sequence[str],
                     *, suite: str = "custom", command: str = "", lock: FolderLock | None = None,
                     progress: Callable[[str], None] | None = None,
-                    subsets: Mapping[str, Subset] = SUBSETS) -> tuple[BenchmarkResult, list[Path]]:
-    """:func:`~agents.benchmark.run_benchmark` and the leaderboard files in ``out``
-    (:func:`write_leaderboard`), all under ``FolderLock(out)``: a second writer of ``out`` gets
+                    subsets: Mapping[str, Subset] = SUBSETS, agents: AgentSearch | None = None,
+                    resume: bool = False) -> tuple[BenchmarkResult, list[Path]]:
+    """:func:`~agents.benchmark.run_benchmark`, then each agent group's row
+    (:func:`~agents.benchmark_agents.run_agent_group`), and the leaderboard files in ``out``
+    (:func:`write_leaderboard`: after the controllers, and again after each group), all under
+    ``FolderLock(out)``: a second writer of ``out`` gets
     :class:`~nsmooth_envs.files.FolderBusyError` before any work.
 
     :param lock: ``out``'s lock, already taken by the caller (released at the end)
-    :param subsets: the contenders that run a subset of the suite"""
+    :param subsets: the contenders that run a subset of the suite
+    :param agents: the trained agents' groups to add as rows, and the unfinished runs skipped
+        (:func:`~agents.benchmark_agents.find_agent_groups`)
+    :param resume: add to the leaderboard in ``out`` (:func:`read_leaderboard`): a contender it
+        has is kept, not rerun, and so is an agent group whose row was made from the same trained
+        files (the same seeds, the same ``agent.json``); a group whose files changed is rerun and
+        its row replaced
+    :raises ValueError: with ``resume``, ``out`` holds a leaderboard of other scenarios"""
+    from .benchmark_agents import check_held_out, run_agent_group
+
+    groups = agents.groups if agents is not None else []
+    if groups:
+        check_held_out(scenarios)
     with lock or FolderLock(out):
-        result = run_benchmark(plant, scenarios, contenders, suite=suite, progress=progress, subsets=subsets)
-        return result, write_leaderboard(out, result, command=command)
+        previous = read_leaderboard(out, plant, scenarios, suite) if resume else None
+        todo = [c for c in contenders if previous is None or c not in previous.cells]
+        result = _merge(previous, run_benchmark(plant, scenarios, todo, suite=suite, progress=progress,
+                                                subsets=subsets))
+        if agents is not None:  # else: the leaderboard's own list, if resumed
+            result.skipped = list(agents.skipped)
+        run = []
+        for group in groups:
+            kept = [label for label, info in result.agents.items()
+                    if info.get("group") == group.group and info.get("fingerprint") == group.fingerprint()]
+            if kept:
+                if progress is not None:
+                    progress(f"[{plant}] {kept[0]}: kept (its row is in {out} from the same trained files)")
+            else:
+                run.append(group)
+        result.pending = [g.label for g in run]
+        paths = write_leaderboard(out, result, command=command) if run and todo else []
+        env_id = env_id_of(plant)
+        for group in run:
+            start = time.perf_counter()
+            row = run_agent_group(env_id, group, scenarios, progress)
+            for label in [label for label, info in result.agents.items() if info.get("group") == group.group]:
+                result.contenders.remove(label)  # the same group from other files: replaced
+                del result.agents[label], result.cells[label]
+            result.contenders.append(group.label)
+            result.agents[group.label] = group.to_dict()
+            result.cells[group.label] = row
+            for name, cell in row.items():
+                result.scenario_seconds[name] = result.scenario_seconds.get(name, 0.0) + cell["wall_s"]
+            result.wall_s += time.perf_counter() - start
+            result.pending.remove(group.label)
+            paths = write_leaderboard(out, result, command=command)
+        if not paths:
+            paths = write_leaderboard(out, result, command=command)
+        return result, paths

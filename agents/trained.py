@@ -139,6 +139,7 @@ class TrainedAgent(StatefulPolicy):
                  obs_stats: ObsStats | None = None, name: str | None = None) -> None:
         super().__init__(plant, name or f"{config.algo}-s{config.seed}")
         self.model, self.config, self.obs_stats = model, config, obs_stats
+        self._forward = model.predict  # load_agent: the same forward without SB3's per-call overhead
         self.control_rate_hz = 1.0 / (plant.dt * config.action_repeat)
         self.residual = controllers.make(config.residual, plant) if config.residual else None
         u_max = plant.torque_limit
@@ -163,7 +164,7 @@ class TrainedAgent(StatefulPolicy):
         due = state.count % self.config.action_repeat == 0
         if due.any():
             seen = obs[due] if self.obs_stats is None else self.obs_stats.normalise(obs[due])
-            action, _ = self.model.predict(seen.astype(np.float32), deterministic=True)
+            action, _ = self._forward(seen.astype(np.float32), deterministic=True)
             state.action[due] = np.clip(np.asarray(action, np.float64).reshape(-1, 2), -1.0, 1.0)
         state.count += 1
         torque = state.action * self._scale
@@ -176,6 +177,32 @@ class TrainedAgent(StatefulPolicy):
                 residual = np.where(ratio.max(axis=1, keepdims=True) > self.config.shield_xi, 0.0, residual)
             torque = base + residual
         return np.clip(torque, -self.plant.torque_limit, self.plant.torque_limit)
+
+
+class _EvalForward:
+    """SB3's ``BasePolicy.predict(obs, deterministic=...)`` of a flat-Box policy module that is
+    only evaluated (a loaded agent): the same ``_predict`` and the same action post-processing
+    (clipped to the action space, or unscaled from a squashed output), without the per-call
+    switch to eval mode (made once, here) and the observation checks. The same actions, bitwise;
+    a batch of a vector env's episodes in about half the time."""
+
+    def __init__(self, policy: Any) -> None:
+        import torch
+
+        policy.set_training_mode(False)
+        self.policy, self._torch = policy, torch
+        space = policy.action_space
+        self._low, self._high, self._shape = space.low, space.high, space.shape
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """Actions ``(n, action_dim)`` for observations ``(n, obs_dim)``, as SB3's ``predict``."""
+        obs = np.asarray(obs).reshape((-1, *self.policy.observation_space.shape))
+        with self._torch.no_grad():
+            actions = self.policy._predict(self._torch.as_tensor(obs), deterministic=deterministic)
+        actions = actions.cpu().numpy().reshape((-1, *self._shape))
+        if self.policy.squash_output:
+            return self.policy.unscale_action(actions), None
+        return np.clip(actions, self._low, self._high), None
 
 
 def policy_spec(policy: Any, algo: str) -> dict[str, Any]:
@@ -374,4 +401,6 @@ def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
     if len(plant.obs_names) != spec["obs_dim"]:
         raise AgentFileError(f"{path / AGENT_FILE}: the policy observes {spec['obs_dim']} values, "
                              f"{config.env_id} gives {len(plant.obs_names)}")
-    return TrainedAgent(policy, config, plant, stats, name=f"{config.algo}-s{config.seed}")
+    agent = TrainedAgent(policy, config, plant, stats, name=f"{config.algo}-s{config.seed}")
+    agent._forward = _EvalForward(policy).predict  # evaluated only: eval mode once, not per call
+    return agent

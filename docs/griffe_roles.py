@@ -27,7 +27,6 @@ import griffe
 OUR_PACKAGES = ("nsmooth_envs", "controllers", "agents")
 PENDING_REFS: dict[str, str] = {
     # stale references in files another change is editing, shown as code until fixed there
-    "agents.benchmark.benchmark_plant": "agents/report.py: the function is agents.report.benchmark_plant",
 }
 PARAM = re.compile(r"^:(?:param|parameter|arg|argument|key|keyword) (?P<name>\w+):\s*(?P<text>.*)$")
 ROLE = re.compile(r":(?:py:)?(?:mod|func|class|meth|attr|data|obj|exc|const):`(?P<body>[^`]+)`")
