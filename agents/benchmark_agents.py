@@ -23,7 +23,9 @@ the controllers see, normalises it with the training statistics, runs one torch 
 all the batch's episodes at each of its steps, holds each action ``action_repeat`` control
 periods as the training env's ``ActionRepeat`` did (an agent trained at 100 Hz holds it 10
 periods: 10 ms at the plant's 1 ms, 20 ms in ``dt2ms``) and adds its residual to its base
-controller's torque (built on the scenario's env, as in training, with the shield).
+controller's torque (built on the scenario's env and run every period, as in training, with the
+shield; a paper variant in safe mode, as the controllers' rows run it, so that an episode whose
+base controller faults fails alone).
 
 A group's cell (:func:`group_cell`) pools the episodes of all its seeds (``seeds × episodes``):
 the violating share with its Wilson interval and every other metric as

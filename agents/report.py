@@ -251,7 +251,9 @@ def _heatmap(result: BenchmarkResult) -> bytes:
 
     names, rows = [s.name for s in result.scenarios], result.contenders
     share = np.array([[result.cells[c][n]["share"] for n in names] for c in rows], dtype=np.float64)
-    fig, ax = plt.subplots(figsize=(2.0 + 1.05 * len(names), 1.3 + 0.45 * len(rows)), dpi=110)
+    labels = max(len(r) for r in rows) if rows else 0  # room for the row labels (the agents' are long)
+    width = max(2.0, 1.2 + 0.07 * labels) + 1.05 * len(names)
+    fig, ax = plt.subplots(figsize=(width, 1.3 + 0.45 * len(rows)), dpi=110)
     image = ax.imshow(share, cmap="RdYlGn_r", vmin=0.0, vmax=1.0, aspect="auto")
     for i, c in enumerate(rows):
         for j, n in enumerate(names):

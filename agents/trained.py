@@ -118,11 +118,12 @@ class ObsStats:
 
 
 class _AgentState(ArrayState):
-    ARRAYS = ("action", "count")
+    ARRAYS = ("action", "count", "fault")
 
     def __init__(self, n: int) -> None:
         self.action = np.zeros((n, 2))
         self.count = np.zeros(n, dtype=np.int64)
+        self.fault = np.zeros(n, dtype=np.int64)  # the residual base's (rollout flags these failed)
 
 
 class TrainedAgent(StatefulPolicy):
@@ -133,6 +134,12 @@ class TrainedAgent(StatefulPolicy):
     :param config: its :class:`TrainConfig`
     :param plant: the env's nominal plant
     :param obs_stats: the training normalisation, or ``None``
+
+    A residual agent's base controller runs at the plant rate as in training; a paper variant
+    runs in safe mode (as :func:`agents.compare.controller_factory` builds the controllers): the
+    same torques, but an env whose base state turns non-finite gets zero base torque and its
+    fault in the returned state's ``fault`` (so :func:`~nsmooth_envs.evaluation.rollout` fails
+    that episode alone) instead of an exception that would fail every episode of the batch.
     """
 
     def __init__(self, model: Any, config: TrainConfig, plant: NominalPlant,
@@ -141,7 +148,10 @@ class TrainedAgent(StatefulPolicy):
         self.model, self.config, self.obs_stats = model, config, obs_stats
         self._forward = model.predict  # load_agent: the same forward without SB3's per-call overhead
         self.control_rate_hz = 1.0 / (plant.dt * config.action_repeat)
-        self.residual = controllers.make(config.residual, plant) if config.residual else None
+        self.residual = None
+        if config.residual:
+            safe = {"safe_mode": True} if config.residual in controllers.VARIANTS else {}
+            self.residual = controllers.make(config.residual, plant, **safe)
         u_max = plant.torque_limit
         self._scale = config.residual_scale * u_max if self.residual is not None else u_max
         names = plant.obs_names  # e, upper, lower per joint: the shield's ξ from the observation
@@ -169,7 +179,8 @@ class TrainedAgent(StatefulPolicy):
         state.count += 1
         torque = state.action * self._scale
         if self.residual is not None:
-            base, _ = self.residual.predict(obs, episode_start=reset)
+            base, base_state = self.residual.predict(obs, episode_start=reset)
+            state.fault[:] = getattr(base_state, "fault", 0)
             residual = torque
             if self.config.shield_xi is not None:
                 e, upper, lower = (obs[:, c] for c in self._funnel_cols)

@@ -40,7 +40,7 @@ def _suite() -> list[Scenario]:
 
 
 def _agent(root: Path, group: str, seed: int, *, algo: str = "PPO", repeat: int = 1, budget: int = 100,
-           steps_done: int | None = None, gain: float = 0.05) -> Path:
+           steps_done: int | None = None, gain: float = 0.05, residual: str | None = None) -> Path:
     """A recipe run's folder ``root/pendulum/<group>/s<seed>``: a random policy (seeded) whose
     actions are scaled down by ``gain`` (small torques: the episodes live and vary)."""
     import torch
@@ -57,10 +57,10 @@ def _agent(root: Path, group: str, seed: int, *, algo: str = "PPO", repeat: int 
     policy = build_policy(spec)
     with torch.no_grad():
         for p in policy.parameters():
-            p.mul_(gain if p.dim() == 2 and p.shape[0] == 2 else 1.0)  # the action layer
+            p.mul_(gain if p.shape[0] == 2 else 1.0)  # the action layer's weights and biases
     config = TrainConfig(algo=algo, env_id=ENV_ID, timesteps=budget, seed=seed, out=str(folder),
                          action_repeat=repeat, normalize_obs=False, eval_every=0, checkpoint_every=0,
-                         tensorboard=False)
+                         tensorboard=False, residual=residual)
     write_agent(folder, policy, config, None, {"steps_done": budget if steps_done is None else steps_done})
     return folder
 
@@ -160,6 +160,42 @@ def test_an_agent_at_100hz_holds_its_action_ten_periods(tmp_path, monkeypatch):
     assert (cell["violating"], cell["failed"]) == (mine["violating"], mine["failed"])
     for key in ("rms_ss", "max_xi", "peak_u"):
         assert cell[key] == pytest.approx(mine[key], rel=1e-6), key
+
+
+def test_a_residual_agent_runs_its_base_controller_every_period(tmp_path):
+    # a residual of zero at 100 Hz: the base controller's torque at 1 kHz, as its own row has it
+    _agent(tmp_path / "rl", "PPO+BLF-CESN-WO@100Hz", 0, repeat=10, gain=0.0, residual="BLF-CESN-WO")
+    found = find_agent_groups(tmp_path / "rl", "pendulum")
+    result, _ = benchmark_plant("pendulum", tmp_path / "bench", _suite()[1:], ["BLF-CESN-WO"], suite="tiny",
+                                agents=found)
+    agent = result.cells["PPO+BLF-CESN-WO@100Hz (RL, 1 seed)"]["spread"]
+    controller = result.cells["BLF-CESN-WO"]["spread"]
+    for key in ("episodes", "violating", "failed", "rms_ss", "max_xi", "peak_u"):
+        assert agent[key] == controller[key], key
+
+
+def test_a_residual_agents_faulted_base_fails_its_episode_alone(tmp_path):
+    from agents.trained import load_agent
+
+    folder = _agent(tmp_path / "rl", "PPO+BLF-CESN-WO@100Hz", 0, repeat=10, gain=0.0, residual="BLF-CESN-WO")
+    scenario = _suite()[0]
+    venv = gym.make_vec(ENV_ID, scenario.episodes, vectorization_mode="vector_entry_point",
+                        **scenario.env_kwargs)
+    agent = load_agent(folder, venv)
+    assert agent.residual.config.safe_mode  # as the benchmark builds the controllers
+    base, calls = agent.residual, [0]
+
+    class Faulting:  # the base controller, its state faulting in env 0 at the 50th step
+        def predict(self, obs, episode_start=None):
+            u, state = base.predict(obs, episode_start=episode_start)
+            calls[0] += 1
+            state.fault[0] = 1 if calls[0] >= 50 else 0
+            return u, state
+
+    agent.residual = Faulting()
+    result = rollout(agent, venv, seed=list(scenario.episode_seeds), options=scenario.options("pendulum"),
+                     transient=scenario.transient)
+    assert result.metrics["failed"].tolist() == [True, False] and "fault" in result.errors[0]
 
 
 def test_a_broken_seed_counts_as_failed_episodes(tmp_path):
