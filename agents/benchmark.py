@@ -61,7 +61,7 @@ from .compare import controller_factory
 
 __all__ = ["wilson_interval", "episode_values", "summarise", "contender_names", "select_scenarios",
            "run_scenario", "run_benchmark", "BenchmarkResult", "env_id_of", "Z95", "Subset", "SUBSETS",
-           "not_run_cell", "capped"]
+           "not_run_cell", "capped", "failed_rollout", "has_steady"]
 
 Z95 = 1.959963984540054
 """The standard normal's 97.5 % quantile: a two-sided 95 % interval."""
@@ -215,8 +215,9 @@ def select_scenarios(suite: str | Sequence[Scenario], plant: str,
     return [s for s in scenarios if plant in s.plants]
 
 
-def _failed_rollout(n: int, message: str) -> Rollout:
-    """Every episode failed before a step: the contender could not be built or run."""
+def failed_rollout(n: int, message: str) -> Rollout:
+    """A rollout of ``n`` episodes that all failed before a step, with ``message`` as each one's
+    error: a contender (or an agent's seed) that could not be built, loaded or run."""
     nan2 = np.full((n, 2), np.nan)
     metrics = {"failed": np.ones(n, dtype=bool), "violation_steps": np.zeros(n, dtype=np.int64),
                "rms_e_ss": nan2, "max_xi": nan2, "peak_u": nan2}
@@ -265,12 +266,12 @@ def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -
     except ImportError as exc:  # an optional dependency (an extra) is missing: nothing ran
         if policy is None:
             return not_run_cell(full, f"{type(exc).__name__}: {exc}")
-        result = _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
+        result = failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
     except Exception as exc:  # a contender that cannot be built or run: its cell says why
-        result = _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
+        result = failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
     finally:
         venv.close()
-    cell = {**summarise(result, _has_steady(scenario)), "status": "run",
+    cell = {**summarise(result, has_steady(scenario)), "status": "run",
             "median_solve_ms": _median_ms(policy, "solve_times"),
             "median_solve_cpu_ms": _median_ms(policy, "solve_cpu_times")}
     if scenario.episodes < full.episodes:
@@ -278,7 +279,7 @@ def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -
     return cell
 
 
-def _has_steady(scenario: Scenario) -> bool:
+def has_steady(scenario: Scenario) -> bool:
     """Whether the scenario's episodes reach the steady state (last longer than the transient)."""
     seconds = float(scenario.env_kwargs.get("episode_seconds", 10.0))
     return seconds > scenario.transient

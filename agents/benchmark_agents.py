@@ -59,7 +59,7 @@ import nsmooth_envs
 from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.scenarios import TUNING_SEEDS_END, Scenario
 
-from .benchmark import _failed_rollout, _has_steady, env_id_of, summarise
+from .benchmark import env_id_of, failed_rollout, has_steady, summarise
 
 __all__ = ["AgentSeed", "AgentGroup", "AgentSearch", "find_agent_groups", "check_held_out", "pool",
            "seed_rollout", "group_cell", "run_agent_group", "agent_label", "share_iqm"]
@@ -232,7 +232,7 @@ def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario) -> Rollout:
     controllers' is); never raises: a broken seed, a load error or a raising rollout give
     failed episodes that say why."""
     if seed.problem is not None:
-        return _failed_rollout(scenario.episodes, seed.problem)
+        return failed_rollout(scenario.episodes, seed.problem)
     from .trained import load_agent
 
     plant = nsmooth_envs.plant_of(env_id)
@@ -243,7 +243,7 @@ def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario) -> Rollout:
         return rollout(agent, venv, seed=list(scenario.episode_seeds), options=scenario.options(plant),
                        transient=scenario.transient)
     except Exception as exc:  # a seed that cannot be loaded or run: its episodes failed, and why
-        return _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
+        return failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
     finally:
         venv.close()
 
@@ -262,7 +262,7 @@ def group_cell(env_id: str, group: AgentGroup, scenario: Scenario) -> dict[str, 
     """A group's cell on ``scenario``: its seeds' episodes pooled (the module docstring), with
     ``seeds`` (one record per seed), ``share_iqm`` and ``wall_s``."""
     start = time.perf_counter()
-    steady = _has_steady(scenario)
+    steady = has_steady(scenario)
     results, records = [], []
     for s in group.seeds:
         t0 = time.perf_counter()
