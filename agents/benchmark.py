@@ -30,6 +30,10 @@ each (the scenario's first seeds, so they are episodes of the suite); its other 
 run". A contender whose optional dependency is missing (an ``ImportError`` when it is built) is
 "not run" everywhere, with the error as the reason.
 
+**Trained RL agents** (``nsmooth benchmark --agents DIR``): one row per group of the RL recipe,
+its seeds' episodes pooled, on the same scenarios, vector envs and rollout
+(:mod:`agents.benchmark_agents`).
+
 Contenders are the names :func:`controllers.available` lists at run time (built as
 ``nsmooth compare`` builds them: the paper variants in safe mode, so that one diverging episode
 of a batch is flagged failed and the others go on). :mod:`agents.report` writes the leaderboard.
@@ -57,7 +61,7 @@ from .compare import controller_factory
 
 __all__ = ["wilson_interval", "episode_values", "summarise", "contender_names", "select_scenarios",
            "run_scenario", "run_benchmark", "BenchmarkResult", "env_id_of", "Z95", "Subset", "SUBSETS",
-           "not_run_cell", "capped"]
+           "not_run_cell", "capped", "failed_rollout", "has_steady"]
 
 Z95 = 1.959963984540054
 """The standard normal's 97.5 % quantile: a two-sided 95 % interval."""
@@ -211,8 +215,9 @@ def select_scenarios(suite: str | Sequence[Scenario], plant: str,
     return [s for s in scenarios if plant in s.plants]
 
 
-def _failed_rollout(n: int, message: str) -> Rollout:
-    """Every episode failed before a step: the contender could not be built or run."""
+def failed_rollout(n: int, message: str) -> Rollout:
+    """A rollout of ``n`` episodes that all failed before a step, with ``message`` as each one's
+    error: a contender (or an agent's seed) that could not be built, loaded or run."""
     nan2 = np.full((n, 2), np.nan)
     metrics = {"failed": np.ones(n, dtype=bool), "violation_steps": np.zeros(n, dtype=np.int64),
                "rms_e_ss": nan2, "max_xi": nan2, "peak_u": nan2}
@@ -261,12 +266,12 @@ def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -
     except ImportError as exc:  # an optional dependency (an extra) is missing: nothing ran
         if policy is None:
             return not_run_cell(full, f"{type(exc).__name__}: {exc}")
-        result = _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
+        result = failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
     except Exception as exc:  # a contender that cannot be built or run: its cell says why
-        result = _failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
+        result = failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
     finally:
         venv.close()
-    cell = {**summarise(result, _has_steady(scenario)), "status": "run",
+    cell = {**summarise(result, has_steady(scenario)), "status": "run",
             "median_solve_ms": _median_ms(policy, "solve_times"),
             "median_solve_cpu_ms": _median_ms(policy, "solve_cpu_times")}
     if scenario.episodes < full.episodes:
@@ -274,7 +279,7 @@ def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -
     return cell
 
 
-def _has_steady(scenario: Scenario) -> bool:
+def has_steady(scenario: Scenario) -> bool:
     """Whether the scenario's episodes reach the steady state (last longer than the transient)."""
     seconds = float(scenario.env_kwargs.get("episode_seconds", 10.0))
     return seconds > scenario.transient
@@ -294,13 +299,24 @@ class BenchmarkResult:
     wall_s: float = 0.0
     subsets: dict[str, Subset] = field(default_factory=dict)
     """The subsets of the contenders that ran one (:data:`SUBSETS`)."""
+    agents: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """The trained RL agents' rows (also in ``contenders``, after the controllers), by label:
+    their group, seeds and files (``AgentGroup.to_dict()`` of the module ``agents.benchmark_agents``)."""
+    skipped: list[dict[str, Any]] = field(default_factory=list)
+    """The unfinished recipe runs found and skipped (``find_agent_groups`` of ``agents.benchmark_agents``)."""
+    pending: list[str] = field(default_factory=list)
+    """Agent rows found but not run yet: a leaderboard written while the agents run (or left by
+    an interrupted run: ``nsmooth benchmark --resume`` runs them)."""
+    commands: list[str] = field(default_factory=list)
+    """The earlier runs merged into this leaderboard (``--resume``), oldest first."""
 
 
 def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequence[str], *,
                   suite: str = "custom", progress: Callable[[str], None] | None = None,
                   subsets: Mapping[str, Subset] = SUBSETS) -> BenchmarkResult:
     """Every contender on every scenario on ``plant`` (each scenario checked first: a bad value
-    raises ``ValueError`` before any rollout).
+    raises ``ValueError`` before any rollout). No contender: the scenarios are checked, nothing
+    runs (the trained agents' rows run apart, :mod:`agents.benchmark_agents`).
 
     :param progress: ``progress(line)`` after each scenario (e.g. ``print``)
     :param subsets: the contenders that run a subset of the suite (:data:`SUBSETS`)
@@ -319,7 +335,7 @@ def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequenc
         for name, cell in cells.items():
             result.cells[name][scenario.name] = cell
         result.scenario_seconds[scenario.name] = time.perf_counter() - t0
-        if progress is not None:
+        if progress is not None and times:
             slowest = max(times, key=times.get)
             progress(f"[{plant} {i + 1}/{len(scenarios)}] {scenario.name}: {scenario.episodes} episode(s) × "
                      f"{len(contenders)} contenders in {result.scenario_seconds[scenario.name]:.1f} s "
