@@ -1,6 +1,7 @@
 """Where tasks run: this process (``serial``), processes on this machine (``joblib``) or a Ray
-cluster (``ray``: a local one, or an existing one at ``host:port``). Used by ``nsmooth sweep``
-(:mod:`agents.sweep`) and ``nsmooth train --seeds``.
+cluster (``ray``: a local one, or an existing one at ``host:port``, by default ``RAY_ADDRESS``'s
+when set). Used by ``nsmooth sweep`` (:mod:`agents.sweep`), ``nsmooth train --seeds`` and
+:mod:`agents.rllib_example`.
 
 :class:`Backend` connects on entering (a Ray address is checked first: it must have a port and
 answer like a gRPC server within ``connect_timeout`` seconds, so that a wrong address fails in
@@ -163,7 +164,8 @@ class Backend:
     :param jobs: workers (joblib processes, CPUs of a local Ray; default: this machine's CPUs)
     :param address: with ``"ray"``: an existing cluster (``host:port``, ``ray://host:port`` or
         ``auto``), whose nodes get the project shipped if one lacks it (module docstring);
-        default a local one, started with ``include_dashboard=False``
+        default the environment's ``RAY_ADDRESS`` if set, else a local one, started with
+        ``include_dashboard=False``
     :param connect_timeout: seconds a Ray address has to answer
     """
 
@@ -175,6 +177,9 @@ class Backend:
             raise ValueError(f"jobs must be >= 1, got {jobs}")
         if address and name != "ray":
             raise ValueError("an address is for the ray backend only")
+        if name == "ray" and not address:  # what a bare ray.init() would join (it refuses num_cpus there)
+            from_env = os.environ.get("RAY_ADDRESS", "")
+            address = from_env if from_env not in ("", "local") else None  # Ray's "local": start one
         if address and address != "auto":
             parse_address(address)  # a malformed address fails here, before any work
         self.name, self.address, self.connect_timeout = name, address, connect_timeout

@@ -1,3 +1,5 @@
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -46,3 +48,72 @@ def unusable_out(tmp_path: Path, where: str) -> tuple[Path, str]:
     (tmp_path / "f").write_text("not a folder")
     out = {"a file": tmp_path / "f", "under a file": tmp_path / "f" / "r", "unwritable": Path("/sys")}[where]
     return out, f"--out {out} is a file" if where == "a file" else f"--out {out} is not a writable folder"
+
+
+# --- Ray: a local instance, and an existing cluster of nodes on this machine (tests/test_sweep.py,
+# tests/test_rllib.py)
+
+
+@pytest.fixture
+def ray_local(monkeypatch):
+    """Ray with its own short temp dir (its socket paths must stay under 107 bytes)."""
+    ray = pytest.importorskip("ray")
+    tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+    monkeypatch.setenv("RAY_TMPDIR", tmp)
+    yield ray
+    if ray.is_initialized():
+        ray.shutdown()
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+@pytest.fixture
+def ray_cluster(ray_local):
+    """A Ray cluster on this machine (what ``--address`` connects to): a head of one CPU in this
+    Python, where the project imports; tests add a second node."""
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    yield cluster
+    cluster.shutdown()
+
+
+def node_without_the_project(address: str, folder: Path):
+    """``ray start --address`` in a Python that cannot import the project, however it is installed
+    here: no site processing (``-S``, which Ray passes on to the node's workers) and a
+    site-packages of links to everything but the project's packages and ``.pth`` files (an
+    editable install's finder is one)."""
+    import os
+    import subprocess
+    import sys
+    import sysconfig
+
+    from agents.backends import PROJECT_PACKAGES
+
+    site = folder / "site"
+    site.mkdir()
+    for entry in Path(sysconfig.get_paths()["purelib"]).iterdir():
+        if entry.suffix != ".pth" and entry.name.split("-")[0] not in PROJECT_PACKAGES:
+            (site / entry.name).symlink_to(entry)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(site)}
+    cmd = [sys.executable, "-S", "-m", "ray.scripts.scripts", "start", f"--address={address}", "--num-cpus=1",
+           "--block", "--disable-usage-stats", "--min-worker-port=0", "--max-worker-port=0"]
+    check = subprocess.run([sys.executable, "-S", "-c", "import agents"], env=env, cwd=folder,
+                           capture_output=True, text=True)
+    assert "No module named 'agents'" in check.stderr  # the premise: the project is not there
+    log = (folder / "node.log").open("w")
+    return subprocess.Popen(cmd, env=env, cwd=folder, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def wait_for_nodes(ray, address: str, count: int, seconds: float = 120.0) -> None:
+    """Connect to the cluster at ``address`` until ``count`` nodes are alive, then disconnect."""
+    import time
+
+    ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        deadline = time.monotonic() + seconds
+        while sum(node["Alive"] for node in ray.nodes()) < count:
+            assert time.monotonic() < deadline, f"fewer than {count} Ray nodes after {seconds} s"
+            time.sleep(0.2)
+    finally:
+        ray.shutdown()

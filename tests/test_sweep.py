@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import UNUSABLE_OUTS, unusable_out
+from conftest import UNUSABLE_OUTS, node_without_the_project, unusable_out, wait_for_nodes
 
 from agents import sweep as sweep_module
 from agents.cli import main
@@ -22,18 +20,6 @@ KEYS = [(str(c), str(s)) for c, s0, n in CHUNK_SEEDS for s in range(s0, s0 + n)]
 """(chunk, seed) of SMALL's rows, in table order: each once."""
 SMALL_ARGV = ["sweep", "--variants", "BLF-CESN-WO,QLF-CESN-WO", "--spreads", "0,0.2", "--episodes", "3",
               "--episode-seconds", "0.25", "--chunk-episodes", "2"]
-
-
-@pytest.fixture
-def ray_local(monkeypatch):
-    """Ray with its own short temp dir (its socket paths must stay under 107 bytes)."""
-    ray = pytest.importorskip("ray")
-    tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
-    monkeypatch.setenv("RAY_TMPDIR", tmp)
-    yield ray
-    if ray.is_initialized():
-        ray.shutdown()
-    shutil.rmtree(tmp, ignore_errors=True)
 
 
 @pytest.mark.ray
@@ -256,6 +242,23 @@ def test_unreachable_ray_cluster_is_a_clear_error_and_leaves_nothing(tmp_path, r
     assert run_sweep(SMALL, tmp_path / "r").read_bytes() == reference
 
 
+def test_ray_address_in_the_environment_is_the_default_cluster(monkeypatch):
+    """``RAY_ADDRESS`` is what a bare ``ray.init()`` joins: the ray backend joins it too (checked
+    first, no ``num_cpus``) instead of failing in ``ray.init``; the other backends ignore it."""
+    from agents.backends import Backend
+
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:9")
+    assert Backend("ray").address == "127.0.0.1:9"
+    assert Backend("ray", address="10.0.0.1:6379").address == "10.0.0.1:6379"  # an explicit one wins
+    assert Backend("serial").address is None
+    monkeypatch.setenv("RAY_ADDRESS", "local")  # Ray's word for "start one here"
+    assert Backend("ray").address is None
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:9")
+    with pytest.raises(ConnectionError, match="cannot reach the Ray cluster at '127.0.0.1:9'"):
+        with Backend("ray"):
+            pass
+
+
 @pytest.mark.parametrize("address, message", [
     ("127.0.0.1", "needs a port: host:port"),
     ("ray://127.0.0.1", "needs a port: host:port"),
@@ -364,58 +367,6 @@ def test_map_backend_is_importable_from_sweep_and_raises_a_task_error():
 # --- an existing cluster of two nodes on this machine ---------------------------------------------
 
 
-@pytest.fixture
-def ray_cluster(ray_local):
-    """A Ray cluster on this machine (what ``--address`` connects to): a head of one CPU in this
-    Python, where the project imports; tests add a second node."""
-    from ray.cluster_utils import Cluster
-
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
-    yield cluster
-    cluster.shutdown()
-
-
-def _node_without_the_project(address: str, folder: Path):
-    """``ray start --address`` in a Python that cannot import the project, however it is installed
-    here: no site processing (``-S``, which Ray passes on to the node's workers) and a
-    site-packages of links to everything but the project's packages and ``.pth`` files (an
-    editable install's finder is one)."""
-    import os
-    import subprocess
-    import sys
-    import sysconfig
-
-    from agents.backends import PROJECT_PACKAGES
-
-    site = folder / "site"
-    site.mkdir()
-    for entry in Path(sysconfig.get_paths()["purelib"]).iterdir():
-        if entry.suffix != ".pth" and entry.name.split("-")[0] not in PROJECT_PACKAGES:
-            (site / entry.name).symlink_to(entry)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(site)}
-    cmd = [sys.executable, "-S", "-m", "ray.scripts.scripts", "start", f"--address={address}", "--num-cpus=1",
-           "--block", "--disable-usage-stats", "--min-worker-port=0", "--max-worker-port=0"]
-    check = subprocess.run([sys.executable, "-S", "-c", "import agents"], env=env, cwd=folder,
-                           capture_output=True, text=True)
-    assert "No module named 'agents'" in check.stderr  # the premise: the project is not there
-    log = (folder / "node.log").open("w")
-    return subprocess.Popen(cmd, env=env, cwd=folder, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-
-
-def _wait_for_nodes(ray, address: str, count: int, seconds: float = 120.0) -> None:
-    import time
-
-    ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    try:
-        deadline = time.monotonic() + seconds
-        while sum(node["Alive"] for node in ray.nodes()) < count:
-            assert time.monotonic() < deadline, f"fewer than {count} Ray nodes after {seconds} s"
-            time.sleep(0.2)
-    finally:
-        ray.shutdown()
-
-
 @pytest.mark.ray
 def test_a_cluster_node_without_the_project_gets_it_shipped(ray_cluster, ray_local, tmp_path, monkeypatch):
     """A node whose Python cannot import the project: the backend finds it on connecting, ships
@@ -425,9 +376,9 @@ def test_a_cluster_node_without_the_project_gets_it_shipped(ray_cluster, ray_loc
 
     from agents.backends import Backend, node_report, project_fingerprint
 
-    node = _node_without_the_project(ray_cluster.address, tmp_path)
+    node = node_without_the_project(ray_cluster.address, tmp_path)
     try:
-        _wait_for_nodes(ray_local, ray_cluster.address, 2)
+        wait_for_nodes(ray_local, ray_cluster.address, 2)
         monkeypatch.chdir(tmp_path)  # Ray puts the driver's folder on its workers' path: not the checkout
         with Backend("ray", address=ray_cluster.address) as pool:
             on_node = ray_local.remote(num_cpus=1)(node_report).options(
