@@ -51,7 +51,7 @@ from nsmooth_envs.files import atomic_path, atomic_write_bytes, atomic_write_tex
 
 from .config import ALGOS, TrainConfig
 from .trained import ObsStats, TrainedAgent, load_agent, write_agent
-from .wrappers import ActionRepeat, CostPenalty, ResidualAction
+from .wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
 
 __all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedAgent", "make_train_env",
            "make_vec_train_env", "check_out", "latest_checkpoint", "save_checkpoint", "evaluate_agent"]
@@ -136,10 +136,8 @@ def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0,
     env = gym.make(env_id)
     m = rollout(agent, env, seed=seed, transient=transient).metrics
     dt, n_steps = float(env.unwrapped.dt), int(env.unwrapped.episode_steps)
-    full_ss = max(n_steps - round(transient / dt), 1)
-    lived_ss = max(int(m["steps"][0]) - round(transient / dt), 0)
+    inside = steady_inside_fraction(m, n_steps, dt, transient)
     vf_ss = float(m["violation_fraction_ss"][0])
-    inside = (1.0 - vf_ss) * lived_ss / full_ss if lived_ss else 0.0
     failed = bool(m["failed"][0])
     return {"violation_fraction": float(m["violation_fraction"][0]),
             "violation_fraction_ss": vf_ss, "inside_fraction_ss": inside,

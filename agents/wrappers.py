@@ -13,11 +13,17 @@ Stack used by :mod:`agents.train`, innermost first:
    not constrained RL: the policy gradient never sees the cost as a constraint (no CMDP solver,
    no cost critic).
 4. ``gymnasium.wrappers.RescaleAction`` to [−1, 1].
+
+:class:`FunnelStatistics` (optional, outside the repeat) adds the episode's funnel metrics to
+``info["episode"]`` at its last step, as :class:`nsmooth_envs.RecordFunnelStatistics` does at
+the plant's rate: for a trainer that only sees ``info`` (RLlib's callbacks,
+:mod:`agents.rllib_example`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -25,8 +31,10 @@ import numpy as np
 from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 
 from nsmooth_envs.env import render_fps
+from nsmooth_envs.evaluation import MetricAccumulator
+from nsmooth_envs.wrappers import funnel_statistics
 
-__all__ = ["ActionRepeat", "ResidualAction", "CostPenalty"]
+__all__ = ["ActionRepeat", "ResidualAction", "CostPenalty", "FunnelStatistics", "steady_inside_fraction"]
 
 
 class ActionRepeat(gym.Wrapper):
@@ -138,3 +146,66 @@ class CostPenalty(gym.Wrapper):
         """Step the env; the reward less ``lam · info["cost"]``."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, float(reward) - self.lam * float(info.get("cost", 0.0)), terminated, truncated, info
+
+
+def steady_inside_fraction(metrics: Mapping[str, Any], episode_steps: int, dt: float,
+                           transient: float = 2.0) -> float:
+    """The share of an episode's steps after ``transient`` seconds spent inside the funnel, the
+    steps a fallen (or otherwise shortened) episode did not live counted outside, so a fall never
+    reads better than a working agent (what :func:`agents.train.evaluate_agent` reports).
+
+    :param metrics: one episode's :meth:`~nsmooth_envs.evaluation.MetricAccumulator.result`
+        (row 0)
+    :param episode_steps: steps of a full episode
+    :param dt: seconds per step
+    """
+    full_ss = max(episode_steps - round(transient / dt), 1)
+    lived_ss = max(int(metrics["steps"][0]) - round(transient / dt), 0)
+    vf_ss = float(metrics["violation_fraction_ss"][0])
+    return (1.0 - vf_ss) * lived_ss / full_ss if lived_ss else 0.0
+
+
+class FunnelStatistics(gym.Wrapper):
+    """:class:`nsmooth_envs.RecordFunnelStatistics` at the agent's step, for an env under
+    :class:`ActionRepeat`: at the step that ends an episode, ``info["episode"]`` gets
+    :data:`nsmooth_envs.wrappers.FUNNEL_STATISTICS` and ``funnel_inside_fraction_ss``
+    (:func:`steady_inside_fraction`: a fallen episode's missing steps counted outside).
+
+    The metrics are sampled at this wrapper's step: the state after each held action, a step
+    of ``k · dt`` seconds. ``RecordFunnelStatistics`` cannot stand here (it counts steps of the
+    plant's ``dt``, so its transient would be ``k`` times too long), and inside the repeat it
+    would step the plant one period at a time through Python instead of in one kernel call (on
+    the pendulum at ``k = 10``: 0.88 ms per agent step instead of 0.1 ms).
+
+    :param transient: steady state is ``t > transient``, s
+    """
+
+    def __init__(self, env: gym.Env, transient: float = 2.0) -> None:
+        super().__init__(env)
+        repeat, inner = 1, env
+        while isinstance(inner, gym.Wrapper):
+            repeat *= inner.k if isinstance(inner, ActionRepeat) else 1
+            inner = inner.env
+        self.transient, self.step_seconds = float(transient), float(env.unwrapped.dt) * repeat
+        """The steady state's start, s, and the seconds per step of the wrapped env."""
+        self.episode_steps = math.ceil(int(env.unwrapped.episode_steps) / repeat)
+        """Steps of a full episode, at this wrapper's step."""
+        self._acc = MetricAccumulator(1, self.step_seconds, self.transient)
+
+    def reset(self, **kwargs: Any):
+        """Reset the env and the episode's statistics (arguments as the env's ``reset``)."""
+        self._acc.restart(0)
+        return self.env.reset(**kwargs)
+
+    def step(self, action: Any):
+        """Step the env; on the step that ends the episode, the statistics in ``info["episode"]``."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._acc.update(info, np.array([terminated]), np.array([truncated]))
+        if terminated or truncated:
+            metrics = self._acc.result()
+            stats = {key: value[0].item() for key, value in funnel_statistics(metrics).items()}
+            stats["funnel_inside_fraction_ss"] = steady_inside_fraction(
+                metrics, self.episode_steps, self.step_seconds, self.transient)
+            info = dict(info)
+            info["episode"] = {**info.get("episode", {}), **stats}
+        return obs, reward, terminated, truncated, info
