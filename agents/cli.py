@@ -31,10 +31,14 @@ unreachable Ray address).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import multiprocessing
 import sys
 import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -423,10 +427,12 @@ def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]]) -> d
 def _benchmark(args: argparse.Namespace) -> int:
     """``nsmooth benchmark``: every option and every output folder (writable, not being written)
     is checked before any work."""
-    from .report import benchmark_plant, read_leaderboard
+    from .report import read_leaderboard
 
     locks: dict[str, FolderLock] = {}
     try:
+        if args.jobs is not None and args.jobs < 1:
+            raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
         plan, contenders, found = _benchmark_plan(args)
         for plant, scenarios in plan.items():
             locks[plant] = FolderLock(ensure_writable_dir(Path(args.out) / plant)).acquire()
@@ -441,28 +447,50 @@ def _benchmark(args: argparse.Namespace) -> int:
         f" --{k} {v}" for k, v in (("contenders", args.contenders), ("scenarios", args.scenarios),
                                    ("agents", args.agents), ("out", args.out)) if v is not None) + (
         " --resume" if args.resume else "")
+    from .runs import cpu_count
+
+    jobs = args.jobs if args.jobs is not None else min(len(plan), cpu_count())
     start = time.perf_counter()
+    work = [(plant, Path(args.out) / plant, scenarios, contenders, args.suite, command, found.get(plant),
+             args.resume, str(args.agents)) for plant, scenarios in plan.items()]
     try:
-        for plant, scenarios in plan.items():
-            print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
-                  f"({', '.join(contenders) or 'none'})", flush=True)
-            agents = found.get(plant)
-            if agents is not None:
-                print(f"{plant}: {len(agents.groups)} RL agent group(s) under {args.agents} "
-                      f"({', '.join(g.label for g in agents.groups) or 'none'}); "
-                      f"{len(agents.skipped)} unfinished run(s) skipped", flush=True)
-                for s in agents.skipped:
-                    print(f"  skipped {s['group']} s{s['seed']}: {s['why']}", flush=True)
-            result, written = benchmark_plant(plant, Path(args.out) / plant, scenarios, contenders,
-                                              suite=args.suite, command=command, lock=locks[plant],
-                                              progress=lambda line: print(line, flush=True),
-                                              agents=agents, resume=args.resume)
-            print(f"{plant}: {result.wall_s:.1f} s; wrote {', '.join(str(p) for p in written)}", flush=True)
+        if jobs <= 1 or len(work) < 2:
+            for item in work:
+                _benchmark_one(*item, lock=locks[item[0]])
+        else:  # the other plants in spawned processes (fork is unsafe once numba's threads ran);
+            # this process holds every folder's lock, so a worker runs its plant with none of its own
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=min(jobs, len(work)) - 1, mp_context=context) as pool:
+                held = contextlib.nullcontext()
+                later = [pool.submit(_benchmark_one, *item, lock=held) for item in work[1:]]
+                _benchmark_one(*work[0], lock=locks[work[0][0]])
+                for future in later:
+                    future.result()
     finally:
         for lock in locks.values():
             lock.release()
     print(f"nsmooth benchmark --suite {args.suite}: {time.perf_counter() - start:.1f} s in all")
     return 0
+
+
+def _benchmark_one(plant: str, out: Path, scenarios: Sequence[Any], contenders: Sequence[str], suite: str,
+                   command: str, agents: Any, resume: bool, agents_dir: str, *, lock: Any) -> None:
+    """One plant of ``nsmooth benchmark`` (here, or in a worker process: ``lock`` is then a no-op,
+    the parent holding the folder's lock)."""
+    from .report import benchmark_plant
+
+    print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
+          f"({', '.join(contenders) or 'none'})", flush=True)
+    if agents is not None:
+        print(f"{plant}: {len(agents.groups)} RL agent group(s) under {agents_dir} "
+              f"({', '.join(g.label for g in agents.groups) or 'none'}); "
+              f"{len(agents.skipped)} unfinished run(s) skipped", flush=True)
+        for s in agents.skipped:
+            print(f"  skipped {s['group']} s{s['seed']}: {s['why']}", flush=True)
+    result, written = benchmark_plant(plant, out, scenarios, contenders, suite=suite, command=command,
+                                      lock=lock, progress=lambda line: print(line, flush=True),
+                                      agents=agents, resume=resume)
+    print(f"{plant}: {result.wall_s:.1f} s; wrote {', '.join(str(p) for p in written)}", flush=True)
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -505,6 +533,8 @@ def _add_benchmark_parser(sub: Any) -> None:
                             "it lacks or whose trained files changed (e.g. the agents' rows apart: "
                             "--contenders none --agents results/rl --resume); the files are rewritten after "
                             "each group, so an interrupted run resumes where it stopped")
+    bench.add_argument("--jobs", type=int, default=None,
+                       help="processes, one plant each (default: one per plant, at most one per CPU)")
 
 
 def _add_train_parser(sub: Any) -> None:

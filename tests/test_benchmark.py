@@ -168,3 +168,16 @@ def test_a_second_writer_is_refused(tmp_path, capsys):
             benchmark_plant("pendulum", tmp_path / "pendulum", _tiny_suite(), CONTENDERS)
     assert not any(tmp_path.rglob("leaderboard.*"))
     assert nsmooth_envs.plant_of("BLFPendulum-v0") == "pendulum"
+
+
+def test_both_plants_in_parallel_processes_give_the_serial_leaderboards(tmp_path):
+    from agents.cli import main
+
+    argv = ["benchmark", "--suite", "quick", "--contenders", "PID-DZ,zero", "--scenarios", "paper,robust"]
+    assert main([*argv, "--jobs", "1", "--out", str(tmp_path / "serial")]) == 0
+    assert main([*argv, "--jobs", "2", "--out", str(tmp_path / "parallel")]) == 0
+    for plant in ("pendulum", "scorbot"):
+        serial, parallel = (tmp_path / run / plant / "leaderboard.csv" for run in ("serial", "parallel"))
+        assert parallel.read_bytes() == serial.read_bytes(), plant  # every cell; timings are not in the CSV
+    assert main([*argv, "--jobs", "0", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()  # refused before any work
