@@ -123,5 +123,10 @@ def batched_rates(rates: Callable, x: np.ndarray, u: np.ndarray, p: np.ndarray) 
     u = np.broadcast_to(np.asarray(u, dtype=np.float64), lead + (2,)).reshape(n, 2)
     p = np.asarray(p, dtype=np.float64)
     p = np.broadcast_to(p, lead + p.shape[-1:]).reshape(n, p.shape[-1])
-    out = rates(rows.T.ravel(), u.T.ravel(), p.T.ravel(), n, np.arange(n))
-    return np.stack(np.broadcast_arrays(*out), axis=-1).reshape(lead + (NX,))
+    xs, us, ps = rows.T.ravel(), u.T.ravel(), p.T.ravel()
+    out = np.empty((n, NX))
+    # one call per row with an int lane, as the kernels call it: compiled from cold in 1.4 s, where
+    # a lane array (every operation broadcast) took 27 s, paid by the first LQR design of a machine
+    for lane in range(n):
+        out[lane] = rates(xs, us, ps, n, lane)
+    return out.reshape(lead + (NX,))
