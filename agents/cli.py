@@ -434,6 +434,11 @@ def _benchmark(args: argparse.Namespace) -> int:
         if args.jobs is not None and args.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
         plan, contenders, found = _benchmark_plan(args)
+        if not contenders:  # only agents: a plant with none keeps its leaderboard as it is
+            for plant in [p for p in plan if not (found.get(p) is not None and found[p].groups)]:
+                print(f"nsmooth benchmark: {plant}: no contender and no agent group; its leaderboard "
+                      "is left as it is", file=sys.stderr)
+                del plan[plant]
         for plant, scenarios in plan.items():
             locks[plant] = FolderLock(ensure_writable_dir(Path(args.out) / plant)).acquire()
             if args.resume:  # a leaderboard of other scenarios: refused before any work

@@ -67,11 +67,11 @@ benchmarks/train_baselines.py --ship``), so an installed package finds them wher
 
 
 def _agent_label(rel: Path) -> str:
-    """A row label from an agent folder's path under a root: ``<plant>/<group>/s<seed>`` (the
-    recipe's layout) reads ``<group> s<seed>``; any other path reads as itself."""
+    """A row label from an agent folder's path: ``…/<group>/s<seed>`` (the recipe's layout)
+    reads ``<group> s<seed>``; any other path reads as itself."""
     parts = rel.parts
-    if len(parts) == 3 and parts[2][:1] == "s" and parts[2][1:].isdigit():
-        return f"{parts[1]} {parts[2]}"
+    if len(parts) >= 2 and parts[-1][:1] == "s" and parts[-1][1:].isdigit():
+        return f"{parts[-2]} {parts[-1]}"
     return rel.as_posix()
 
 
@@ -98,12 +98,18 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
     for item in (p.strip() for p in spec.split(",") if p.strip()):
         root = Path(item)
         if (root / "agent.json").is_file():
-            found.append((root, root.name))
+            found.append((root, _agent_label(Path(root.resolve().parent.name, root.resolve().name))
+                          if root.resolve().name[1:].isdigit() else root.name))
         elif root.is_dir():
             found += [(meta.parent, _agent_label(meta.parent.relative_to(root)))
                       for meta in sorted(root.rglob("agent.json"))]
         else:
             raise ValueError(f"--agents {item}: no such folder")
+    labels = [label for _, label in found]
+    twice = sorted({label for label in labels if labels.count(label) > 1})
+    if twice:  # two rows of one name: one would silently replace the other
+        raise ValueError(f"--agents {spec}: two agents would both be labelled {', '.join(twice)}; "
+                         "name folders that hold them apart")
     return found
 
 
@@ -180,7 +186,7 @@ def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
         "policy": name,
         "rate_hz": rate_hz,
         "episodes": n,
-        "violating_episodes": int(np.sum(m["violation_steps"] > 0)),
+        "violating_episodes": int(np.sum((m["violation_steps"] > 0) | m["failed"])),  # a failure violates
         "violation_steps": float(np.mean(m["violation_steps"])),
         "violation_fraction": float(np.mean(m["violation_fraction"])),
         "violation_fraction_ss": float(np.nanmean(m["violation_fraction_ss"]))
@@ -252,13 +258,17 @@ def _seed_groups(names: Sequence[str]) -> dict[str, list[str]]:
     return groups
 
 
-WORST_WHEN_MISSING = {"violation_fraction": 1.0, "violation_fraction_ss": 1.0, "max_xi": math.inf,
-                      "rms_e": math.inf, "rms_e_ss": math.inf, "max_abs_e_ss": math.inf,
-                      "violation_steps": math.inf}
-"""What a seed's missing (NaN) cell counts as in its group's IQM: a fallen or failed seed has no
-steady state, and it must not read better than one that works."""
+WORST_OF_A_FAILED_SEED = {"violation_fraction": 1.0, "violation_fraction_ss": 1.0, "max_xi": math.inf,
+                          "rms_e": math.inf, "rms_e_ss": math.inf, "max_abs_e_ss": math.inf,
+                          "violation_steps": math.inf, "first_exit_s": 0.0}
+"""What the cells of a seed whose episode failed (fell, blew up, or whose policy could not be
+built or raised) count as in its group's IQM, whatever the seed measured over the steps it lived:
+a fall must never read better than a working seed (a seed that fell after 0.4 s has few violating
+steps and a low violation fraction because it lived few steps)."""
 COUNT_COLUMNS = ("episodes", "violating_episodes", "failed")
 """Cells a group row adds up over its seeds (the others are the IQM over seeds)."""
+EFFORT_COLUMNS = ("peak_u", "tv_u")
+"""Cells of a failed seed left out of its group's IQM (an effort is neither better nor worse)."""
 
 
 def iqm(values: Sequence[float]) -> float:
@@ -275,8 +285,9 @@ def iqm(values: Sequence[float]) -> float:
 def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """For trained agents with two or more seeds (:func:`_seed_groups`): one row ``<group> IQM
     (k seeds)`` per group: the episode counts added up, every other numeric cell the IQM over the
-    seeds (:func:`iqm`), a seed's missing cell counting as the worst value
-    (:data:`WORST_WHEN_MISSING`). Every seed keeps its own row; there is no "best seed" row (the
+    seeds (:func:`iqm`), a failed seed's cells (and any seed's missing one) counting as the worst
+    value (:data:`WORST_OF_A_FAILED_SEED`; its efforts left out, :data:`EFFORT_COLUMNS`), the rate
+    the group's. Every seed keeps its own row; there is no "best seed" row (the
     reporting bias rliable's guidance warns against)."""
     by_name = {r["policy"]: r for r in rows}
     out = []
@@ -284,23 +295,32 @@ def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if len(names) < 2:
             continue
         members = [by_name[n] for n in names]
-        row: dict[str, Any] = {"policy": f"{head} IQM ({len(members)} seeds)", "error": ""}
+        failed = np.array([m["failed"] > 0 for m in members])
+        rates = [m["rate_hz"] for m, f in zip(members, failed, strict=True) if not f]
+        rates = rates or [members[0]["rate_hz"]]
+        row: dict[str, Any] = {"policy": f"{head} IQM ({len(members)} seeds)", "error": "",
+                               "rate_hz": max(set(rates), key=rates.count)}  # the group's rate, not an IQM
         for c in TABLE_COLUMNS:
-            if c in ("policy", "error"):
+            if c in ("policy", "error", "rate_hz"):
                 continue
             if c in COUNT_COLUMNS:
                 row[c] = sum(m[c] for m in members)
                 continue
             values = np.array([m[c] for m in members], dtype=np.float64)
-            if c in WORST_WHEN_MISSING:
-                values = np.where(np.isnan(values), WORST_WHEN_MISSING[c], values)
+            rows_failed = failed.reshape((-1,) + (1,) * (values.ndim - 1))
+            if c in WORST_OF_A_FAILED_SEED:
+                values = np.where(rows_failed, WORST_OF_A_FAILED_SEED[c], values)
+                if c != "first_exit_s":
+                    values = np.where(np.isnan(values), WORST_OF_A_FAILED_SEED[c], values)
             if c == "first_exit_s":  # never left the funnel: later than any exit
                 values = np.where(np.isnan(values), math.inf, values)
+            if c in EFFORT_COLUMNS and not failed.all():
+                values = values[~failed]
             cell = np.array([iqm(col) for col in values.T]) if values.ndim == 2 else np.array(iqm(values))
             if c == "first_exit_s":
                 cell = np.where(np.isinf(cell), math.nan, cell)
             row[c] = cell.tolist()
-        out.append(row)
+        out.append({c: row[c] for c in TABLE_COLUMNS})
     return out
 
 
@@ -380,7 +400,7 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
 def figure_names(rows: list[dict[str, Any]], results: dict[str, Rollout]) -> list[str]:
     """The policies the figures draw: every controller and, of trained agents with several seeds,
     each group's median seed (ranked by failed episodes, then the steady-state violating share,
-    then the steady-state RMS; the lower median for an even count): a representative, never the
+    then the steady-state RMS; of an even count the worse of the middle two): a representative, never the
     best (the table has every seed and the group's IQM)."""
     by_name = {r["policy"]: r for r in rows}
 
@@ -397,7 +417,7 @@ def figure_names(rows: list[dict[str, Any]], results: dict[str, Rollout]) -> lis
         else:
             ranked = sorted(members, key=lambda n: (rank(n), n)) if all(n in by_name for n in members) \
                 else sorted(members)
-            chosen.append(ranked[(len(ranked) - 1) // 2])
+            chosen.append(ranked[len(ranked) // 2])
     return chosen
 
 

@@ -211,35 +211,44 @@ no curve)."""
 
 def ship(out: str | Path, dest: str | Path, runs: Sequence[RecipeRun] = GRID) -> list[Path]:
     """Copy the recipe's finished runs in ``out`` into ``dest`` (the package's ``agents/shipped``:
-    what ``nsmooth compare`` finds wherever the package is installed), each file written
-    atomically and checked against the SHA-256 its ``agent.json`` records; remove from ``dest``
-    the runs that are no longer finished runs of ``runs`` (retrained or out of the grid). Return
-    the folders shipped."""
+    what ``nsmooth compare`` finds wherever the package is installed), each file checked against
+    the SHA-256 its ``agent.json`` records and written atomically, ``agent.json`` last (a kill
+    leaves no shipped ``agent.json`` whose files are not there); remove from ``dest`` the runs of
+    ``runs`` whose folder in ``out`` exists and is no longer finished (retrained or reconfigured).
+    Return the folders shipped. ``ValueError`` if ``out`` holds no finished run (a mistyped
+    ``--out`` must not empty ``dest``) or a finished run lacks a file its ``agent.json`` lists."""
     import hashlib
     import shutil
 
     from nsmooth_envs.files import atomic_write_bytes
 
-    dest = Path(dest)
+    out, dest = Path(out), Path(dest)
+    finished = [run for run in runs if run_status(run, out) == "finished"]
+    if not finished:
+        raise ValueError(f"{out}: no finished recipe run to ship (is it the recipe's output folder?)")
     shipped = []
-    for run in runs:
-        if run_status(run, out) != "finished":
-            continue
+    for run in finished:
         src, to = run.folder(out), run.folder(dest)
-        meta = json.loads((src / "agent.json").read_text())
-        for name in SHIPPED_FILES:
-            if not (src / name).is_file():
-                continue
-            data = (src / name).read_bytes()
+        meta_bytes = (src / "agent.json").read_bytes()
+        meta = json.loads(meta_bytes)
+        for name in SHIPPED_FILES[1:]:
             digest = meta["files"].get(name)
-            if digest is not None and hashlib.sha256(data).hexdigest() != digest:
+            if digest is None:
+                continue  # e.g. no obs_stats.npz for an agent trained without normalisation
+            if not (src / name).is_file():
+                raise ValueError(f"{src / name}: listed in agent.json but missing")
+            data = (src / name).read_bytes()
+            if hashlib.sha256(data).hexdigest() != digest:
                 raise ValueError(f"{src / name}: its SHA-256 is not the one agent.json records")
             to.mkdir(parents=True, exist_ok=True)
             if not (to / name).is_file() or (to / name).read_bytes() != data:
                 atomic_write_bytes(to / name, data)
+        if not (to / "agent.json").is_file() or (to / "agent.json").read_bytes() != meta_bytes:
+            atomic_write_bytes(to / "agent.json", meta_bytes)
         shipped.append(to)
     keep = {p.resolve() for p in shipped}
-    for meta in dest.glob("*/*/s*/agent.json"):
-        if meta.parent.resolve() not in keep:
-            shutil.rmtree(meta.parent)
+    for run in runs:
+        folder = run.folder(dest)
+        if folder.resolve() not in keep and folder.is_dir() and run.folder(out).is_dir():
+            shutil.rmtree(folder)
     return shipped

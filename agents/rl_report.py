@@ -23,9 +23,11 @@ joints (mrad; ``inf`` for a fallen episode, so a fall never reads better than a 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +75,21 @@ def read_runs(out: str | Path) -> dict[str, dict[str, list[dict[str, Any]]]]:
     return found
 
 
+@contextlib.contextmanager
+def seeded_global_generator(seed: int) -> Iterator[None]:
+    """numpy's global generator seeded with ``seed`` inside, the caller's state given back after.
+
+    rliable 1.2 draws its bootstrap resamples from the global generator (its
+    ``StratifiedBootstrap.update_indices`` calls ``np.random.choice``; ``random_state`` seeds only
+    arch's parts), so its intervals and profile bands are reproducible only this way."""
+    outer = np.random.get_state()  # noqa: NPY002 (rliable's global generator)
+    np.random.seed(seed)  # noqa: NPY002 (rliable's global generator)
+    try:
+        yield
+    finally:
+        np.random.set_state(outer)  # noqa: NPY002 (rliable's global generator)
+
+
 def iqm_interval(values: np.ndarray, seed: int = 0, reps: int = BOOTSTRAP_REPS) -> dict[str, float]:
     """IQM of ``values`` (one per run) and its 95 % percentile-bootstrap interval (rliable,
     ``reps`` resamples)."""
@@ -84,19 +101,11 @@ def iqm_interval(values: np.ndarray, seed: int = 0, reps: int = BOOTSTRAP_REPS) 
         finite = scores["x"][np.isfinite(scores["x"])]
         point = float(metrics.aggregate_iqm(np.where(np.isfinite(scores["x"]), scores["x"], np.inf)))
         return {"iqm": point, "lo": float(np.min(finite)) if finite.size else math.inf, "hi": math.inf}
-    # rliable 1.2's StratifiedBootstrap draws its resamples from numpy's global generator (its
-    # update_indices calls np.random.choice; random_state only seeds arch's parts): seed that
-    # generator for the call and give the caller's state back
-    outer = np.random.get_state()  # noqa: NPY002 (rliable's global generator)
-    np.random.seed(seed)  # noqa: NPY002 (rliable's global generator)
-    try:
-        with warnings.catch_warnings():  # arch's notice that random_state will become a Generator
-            warnings.simplefilter("ignore", FutureWarning)
-            point, interval = rly.get_interval_estimates(
-                scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-                random_state=np.random.RandomState(seed))
-    finally:
-        np.random.set_state(outer)  # noqa: NPY002 (rliable's global generator)
+    with seeded_global_generator(seed), warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # arch's notice that random_state will change
+        point, interval = rly.get_interval_estimates(
+            scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+            random_state=np.random.RandomState(seed))
     return {"iqm": float(point["x"][0]), "lo": float(interval["x"][0, 0]), "hi": float(interval["x"][1, 0])}
 
 
@@ -239,7 +248,7 @@ def _profiles(out: Path, plant: str, groups: dict[str, Any]) -> None:
 
     scores = {g: np.array([[s["inside"]] for s in v["seeds"]]) for g, v in groups.items()}
     taus = np.linspace(0.0, 1.0, 101)
-    with warnings.catch_warnings():
+    with seeded_global_generator(0), warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         profiles, cis = rly.create_performance_profile(scores, taus, reps=CURVE_REPS)
     from matplotlib.lines import Line2D

@@ -6,7 +6,7 @@
 
 What is tuned on: the recipe's training scenario only (:mod:`agents.recipe`: the paper reference
 on the nominal plant, the shaped reward, the agent at 100 Hz, i.e. each action held 10 control
-periods), trained with seed ``trial number`` (below
+periods), trained with seed ``trial number`` (kept when a trial is asked again; below
 :data:`~nsmooth_envs.scenarios.TUNING_SEEDS_END`, as every training seed) and scored on the same
 scenario. No held-out scenario of the benchmark is looked at.
 
@@ -31,9 +31,11 @@ because the recipe trains 20 off-policy runs of 300 k agent steps on two cores):
 
 The search: optuna's TPE sampler (seed: the worker's index), its first trial the YAML file's
 current settings (the hand-set starting point); ``--jobs`` workers share one study stored in
-an optuna journal file (``study.jsonl``, appended under a lock, so it survives a kill at any
-moment and a second writer). A trial cut by a kill is marked failed at the next start and its
-parameters asked again, so a resumed search runs the same trials. ``--minutes`` bounds a part:
+an optuna journal file (``study.jsonl``, appended under a lock, so a kill at any moment loses
+no finished trial); one search runs per study at a time (a folder lock: a second start exits
+naming the first). A trial cut by a kill is marked failed at the next start and asked again
+with its parameters and its training seed, so a resumed search runs the same trials.
+``--minutes`` bounds a part:
 no trial starts after it. The result, ``results/tuning/<plant>/rl-<ALGO>@100Hz.json`` and
 ``.md`` (atomically written): the command, the space, every trial with its parameters, score,
 inside share, RMS and wall time, and the best; the best settings go into
@@ -167,8 +169,9 @@ def _worker(index: int, algo: str, plant: str, out: str, trials: int, timesteps:
 
     def objective(trial: optuna.Trial) -> float:
         params = sample(trial, algo)
-        result = run_trial(algo, plant, params, trial.number, timesteps,
-                           folder / "trials" / f"t{trial.number:03d}")
+        seed = int(trial.user_attrs.get("seed", trial.number))  # a trial asked again keeps its seed
+        trial.set_user_attr("seed", seed)
+        result = run_trial(algo, plant, params, seed, timesteps, folder / "trials" / f"t{seed:03d}")
         for key, value in result.items():
             trial.set_user_attr(key, None if isinstance(value, float) and math.isnan(value) else value)
         print(f"  [{plant} {algo}] trial {trial.number}: score {result['score']:.3f} inside "
@@ -197,8 +200,9 @@ def prepare(algo: str, plant: str, out: Path) -> Any:
                                 direction="maximize", load_if_exists=True)
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)
-        study.enqueue_trial(t.params, skip_if_exists=False)
-        print(f"  trial {t.number} was cut by a kill: asked again")
+        study.enqueue_trial(t.params, user_attrs={"seed": int(t.user_attrs.get("seed", t.number))},
+                            skip_if_exists=False)
+        print(f"  trial {t.number} was cut by a kill: asked again, with its seed")
     if not study.trials:
         study.enqueue_trial(yaml_params(algo, ENV_IDS[plant]))
     return study
@@ -259,15 +263,25 @@ def main(argv: list[str] | None = None) -> int:
         f"--{k.replace('_', '-')} {v}" for k, v in (("algo", args.algo), ("plant", args.plant),
                                                     ("trials", args.trials), ("timesteps", args.timesteps)))
     if not args.report_only:
-        prepare(args.algo, args.plant, args.out)
-        deadline = time.time() + 60 * args.minutes
-        context = multiprocessing.get_context("spawn")  # torch and numba threads do not survive fork
-        work = (args.algo, args.plant, str(args.out), args.trials, args.timesteps, deadline)
-        workers = [context.Process(target=_worker, args=(i, *work)) for i in range(args.jobs)]
-        for w in workers:
-            w.start()
-        for w in workers:
-            w.join()
+        from nsmooth_envs.files import FolderLock
+
+        # one search per study at a time (a second would take the first's running trials for
+        # trials a kill cut): a second start exits naming the first's pid
+        folder = study_dir(args.out, args.plant, args.algo)
+        folder.mkdir(parents=True, exist_ok=True)
+        lock = FolderLock(folder).acquire()
+        try:
+            prepare(args.algo, args.plant, args.out)
+            deadline = time.time() + 60 * args.minutes
+            context = multiprocessing.get_context("spawn")  # torch and numba threads: no fork
+            work = (args.algo, args.plant, str(args.out), args.trials, args.timesteps, deadline)
+            workers = [context.Process(target=_worker, args=(i, *work)) for i in range(args.jobs)]
+            for w in workers:
+                w.start()
+            for w in workers:
+                w.join()
+        finally:
+            lock.release()
     data = report(args.algo, args.plant, args.out, command, args.timesteps)
     best = data["best"]
     print(f"{len(data['trials'])} trials; best: " + ("none" if best is None else

@@ -60,6 +60,7 @@ def ray_local(monkeypatch):
     ray = pytest.importorskip("ray")
     tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
     monkeypatch.setenv("RAY_TMPDIR", tmp)
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)  # "local" must not join a cluster the shell names
     yield ray
     if ray.is_initialized():
         ray.shutdown()

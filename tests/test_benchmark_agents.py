@@ -306,3 +306,16 @@ def test_a_loaded_agents_forward_pass_is_sb3_predict_bitwise(tmp_path, algo):
         fast, _ = agent._forward(rows, deterministic=True)
         assert fast.dtype == expected.dtype and np.array_equal(fast, expected)
     assert not agent.model.training
+
+
+def test_agents_only_leave_a_plant_without_agents_as_it_was(tmp_path, capsys):
+    out, root = tmp_path / "bench", tmp_path / "rl"
+    assert main(["benchmark", "--suite", "quick", "--plant", "scorbot", "--contenders", "zero",
+                 "--scenarios", "paper", "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in (out / "scorbot").iterdir() if p.is_file()}
+    _agent(root, "PPO@1000Hz", 0)  # pendulum agents only
+    assert main(["benchmark", "--suite", "quick", "--plant", "all", "--contenders", "none", "--scenarios",
+                 "paper", "--agents", str(root), "--out", str(out)]) == 0
+    assert "scorbot: no contender and no agent group" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in (out / "scorbot").iterdir() if p.is_file()} == before
+    assert (out / "pendulum" / "leaderboard.json").is_file()

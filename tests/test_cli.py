@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 
@@ -124,7 +123,7 @@ def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_row
         pytest.skip("trained agents are read only with the rl extra")
     agent = ROOT / "agents" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
     short = ["--plant", "pendulum", "--dt", "0.002", "--episode-seconds", "0.1", "--no-figures"]
-    cases = {("PID", str(agent)): ["PID", "s1"], ("none", str(agent)): ["s1"],
+    cases = {("PID", str(agent)): ["PID", "PPO@1000Hz s1"], ("none", str(agent)): ["PPO@1000Hz s1"],
              ("PID", "none"): ["PID"]}
     for k, ((variants, agents), expected) in enumerate(cases.items()):
         out = tmp_path / f"r{k}"
@@ -237,32 +236,42 @@ def test_evaluate_a_saved_controller(tmp_path, capsys):
 
 
 def test_seed_summaries_give_each_group_its_iqm_and_no_best_seed():
-    from agents.compare import TABLE_COLUMNS, figure_names, seed_summaries
+    from agents.compare import _empty_metrics, _row, figure_names, seed_summaries
+    from nsmooth_envs.evaluation import Rollout
 
-    def row(name, frac_ss, rms, failed=0):
-        r = {c: 0.0 for c in TABLE_COLUMNS}
-        r.update(policy=name, error="", episodes=1, violating_episodes=1, failed=failed,
-                 violation_fraction_ss=frac_ss, rms_e_ss=[rms, rms], max_xi=[1.0, 1.0], rms_e=[rms, 0.0],
-                 max_abs_e_ss=[0.0, 0.0], peak_u=[1.0, 1.0], tv_u=[1.0, 1.0], first_exit_s=float("nan"))
-        return r
+    def episode(vf_ss, rms, steps=10_000, failed=False, exit_s=float("nan")):
+        m = _empty_metrics(1)
+        both = {k: np.full((1, 2), rms) for k in ("rms_e", "rms_e_ss", "max_abs_e_ss")}
+        m.update(**both, max_xi=np.full((1, 2), 2.0 if vf_ss else 0.9), peak_u=np.full((1, 2), 100.0),
+                 tv_u=np.full((1, 2), 50.0), violation_steps=np.array([round(vf_ss * steps)]),
+                 violation_fraction=np.array([vf_ss]), violation_fraction_ss=np.array([vf_ss]),
+                 first_exit_s=np.array([exit_s]), failed=np.array([failed]), steps=np.array([steps]))
+        return Rollout(m)
 
-    # five seeds in the recipe's labels; s1 fell (no steady state: NaN cells)
-    fracs = [0.5, float("nan"), 0.1, 0.2, 0.0]
-    rms = [0.2, float("nan"), 0.3, 0.1, 0.05]
-    rows = [row(f"PPO@1000Hz s{k}", f, r, failed=int(k == 1))
-            for k, (f, r) in enumerate(zip(fracs, rms, strict=True))]
-    rows.append(row("BLF-CESN-WO", 0.0, 0.01))
+    nan = float("nan")
+    seeds = {  # s1 fell after 0.36 s: few violating steps, a low share over the steps it lived
+        "PPO@1000Hz s0": episode(0.5, 0.2, exit_s=1.0), "PPO@1000Hz s1": episode(0.3, nan, steps=360,
+                                                                                     failed=True, exit_s=0.1),
+        "PPO@1000Hz s2": episode(0.1, 0.3, exit_s=2.0), "PPO@1000Hz s3": episode(0.2, 0.1, exit_s=3.0),
+        "PPO@1000Hz s4": episode(0.0, 0.05)}
+    rows = [_row(name, result, 1000.0) for name, result in seeds.items()]
+    rows.append(_row("PPO@1000Hz s5", Rollout(_empty_metrics(1), errors={0: "could not load"}), 1000.0))
+    rows.append(_row("BLF-CESN-WO", episode(0.0, 0.01), 1000.0))
     (group,) = seed_summaries(rows)
-    assert group["policy"] == "PPO@1000Hz IQM (5 seeds)"
-    # the fallen seed counts as the worst share (1.0): sorted 0, .1, .2, .5, 1 -> middle three .1, .2, .5
-    assert group["violation_fraction_ss"] == pytest.approx(0.8 / 3)
-    assert group["rms_e_ss"] == pytest.approx([0.6 / 3] * 2)  # 0.05, .1, .2, .3, inf -> .1, .2, .3
-    assert group["episodes"] == 5 and group["failed"] == 1 and group["violating_episodes"] == 5
-    assert math.isnan(group["first_exit_s"])  # no seed left the funnel at a finite time here
+    assert group["policy"] == "PPO@1000Hz IQM (6 seeds)" and group["rate_hz"] == 1000.0
+    # the fallen and the unbuilt seed count as the worst share (1.0): 0, .1, .2, .5, 1, 1 -> trimmed
+    # to .1, .2, .5, 1 (trim_mean cuts int(0.25 * 6) = 1 from each end)
+    assert group["violation_fraction_ss"] == pytest.approx((0.1 + 0.2 + 0.5 + 1.0) / 4)
+    assert group["rms_e_ss"] == pytest.approx([(0.1 + 0.2 + 0.3 + np.inf) / 4] * 2)  # inf: failed seeds
+    assert group["episodes"] == 6 and group["failed"] == 2
+    assert group["violating_episodes"] == 5  # s4 never left; the two failed seeds count as violating
+    assert group["first_exit_s"] == pytest.approx((0.0 + 1.0 + 2.0 + 3.0) / 4)  # failed seeds exit at 0
+    assert group["peak_u"] == pytest.approx([100.0, 100.0])  # efforts of the working seeds only
     assert not any("best" in r["policy"] for r in seed_summaries(rows))
     results = {r["policy"]: None for r in rows}
-    # the median seed by (failed, share, RMS): s4 (0.0), s2 (.1), s3 (.2), s0 (.5), s1 (fell) -> s3
-    assert figure_names(rows, results) == ["PPO@1000Hz s3", "BLF-CESN-WO"]
+    # the median seed by (failed, share, RMS): s4 (0), s2 (.1), s3 (.2), s0 (.5), s1, s5 (failed):
+    # of six, the worse of the middle two, s0
+    assert figure_names(rows, results) == ["PPO@1000Hz s0", "BLF-CESN-WO"]
 
 
 @pytest.mark.parametrize("argv, message", [

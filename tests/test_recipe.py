@@ -144,6 +144,14 @@ def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypat
         # SAC: no share above 0.01; PPO@100Hz: every seed above 0.55; PPO@1000Hz: one of three
         group = "SAC@100Hz" if ys[1] == 0 else ("PPO@100Hz" if ys[55] == 1.0 else "PPO@1000Hz")
         assert matplotlib.colors.same_color(line.get_color(), named[group]), group
+    # the bands are bootstraps (rliable draws from numpy's global generator): the same every time,
+    # and the caller's generator is left as it was
+    outer = np.random.get_state()  # noqa: NPY002
+    report._profiles(tmp_path, "pendulum", groups)
+    after = np.random.get_state()  # noqa: NPY002
+    assert np.array_equal(after[1], outer[1]) and after[2] == outer[2]
+    bands = [[c.get_paths()[0].vertices for c in f.axes[0].collections] for f in figures]
+    assert len(bands[0]) == 3 and all(np.array_equal(a, b) for a, b in zip(*bands, strict=True))
 
 
 def test_the_shipped_sac_settings_are_the_best_trial_of_the_documented_search():
@@ -156,3 +164,54 @@ def test_the_shipped_sac_settings_are_the_best_trial_of_the_documented_search():
         assert yaml[key] == value, key
     trials = json.loads(search.read_text())["trials"]
     assert len(trials) >= 5 and best["score"] == max(t["score"] for t in trials)
+
+
+def test_ship_copies_finished_runs_checked_and_never_empties_the_package_by_mistake(tmp_path):
+    import hashlib
+
+    from agents.recipe import RecipeRun, ship
+
+    out, dest = tmp_path / "rl", tmp_path / "shipped"
+    runs = [RecipeRun("pendulum", "PPO", 1, seed, 100) for seed in (0, 1)]
+
+    def write(run, steps, policy=b"weights"):
+        folder = run.folder(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "policy.pth").write_bytes(policy)
+        meta = {"run_id": run.config(out).run_id, "steps_done": steps, "config": {"timesteps": 100},
+                "files": {"policy.pth": hashlib.sha256(b"weights").hexdigest()}}
+        (folder / "agent.json").write_text(json.dumps(meta))
+
+    for run in runs:
+        write(run, 100)
+    assert ship(out, dest, runs) == [r.folder(dest) for r in runs]
+    assert (runs[0].folder(dest) / "policy.pth").read_bytes() == b"weights"
+    meta = (runs[0].folder(out) / "agent.json").read_bytes()
+    assert (runs[0].folder(dest) / "agent.json").read_bytes() == meta
+    with pytest.raises(ValueError, match="no finished recipe run"):  # a mistyped --out
+        ship(tmp_path / "typo", dest, runs)
+    assert (runs[0].folder(dest) / "agent.json").is_file()  # ... left the package as it was
+    write(runs[1], 50)  # s1 is being retrained: no longer finished
+    assert ship(out, dest, runs) == [runs[0].folder(dest)] and not runs[1].folder(dest).exists()
+    write(runs[0], 100, policy=b"altered")
+    with pytest.raises(ValueError, match="SHA-256"):
+        ship(out, dest, runs)
+
+
+def test_rl_search_asks_a_trial_a_kill_cut_again_with_its_seed(tmp_path):
+    import importlib.util
+
+    optuna = pytest.importorskip("optuna")
+    spec = importlib.util.spec_from_file_location("tune_rl", ROOT / "benchmarks" / "tune_rl.py")
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+    study = tune.prepare("SAC", "pendulum", tmp_path)
+    first = study.ask()
+    assert tune.sample(first, "SAC") == tune.yaml_params("SAC", "BLFPendulum-v0")  # enqueued first
+    first.set_user_attr("seed", 7)  # ... then the process is killed mid-training
+    again = tune.prepare("SAC", "pendulum", tmp_path)
+    states = {t.number: t.state for t in again.trials}
+    assert states[first.number] == optuna.trial.TrialState.FAIL
+    assert sum(t.state == optuna.trial.TrialState.WAITING for t in again.trials) == 1
+    retry = again.ask()  # the next trial the search runs: the cut one, same parameters, same seed
+    assert tune.sample(retry, "SAC") == first.params and retry.user_attrs["seed"] == 7
