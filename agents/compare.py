@@ -105,9 +105,9 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
                       for meta in sorted(root.rglob("agent.json"))]
         else:
             raise ValueError(f"--agents {item}: no such folder")
-    labels = [label for _, label in found]
-    twice = sorted({label for label in labels if labels.count(label) > 1})
-    if twice:  # two rows of one name: one would silently replace the other
+    rows = [(_agent_env_id(folder / "agent.json"), label) for folder, label in found]  # rows per env
+    twice = sorted({label for env, label in rows if rows.count((env, label)) > 1})
+    if twice:  # two rows of one name in one env's table: one would silently replace the other
         raise ValueError(f"--agents {spec}: two agents would both be labelled {', '.join(twice)}; "
                          "name folders that hold them apart")
     return found

@@ -386,3 +386,19 @@ def test_an_agent_folder_whose_agent_json_names_no_env_is_skipped_with_a_note(tm
         assert f"skipping the agent in {tmp_path / 'rl' / run}: its agent.json names no env id" in err
     rows = json.loads((tmp_path / "r" / "pendulum" / "metrics.json").read_text())["rows"]
     assert [r["policy"] for r in rows] == ["BLF-CESN-WO", "PID"]
+
+
+def test_agent_rows_are_labelled_by_group_and_seed_and_never_twice_in_one_table(tmp_path):
+    import shutil
+
+    from agents.compare import agent_folders
+
+    shipped = ROOT / "agents" / "shipped"
+    pend, arm = shipped / "pendulum" / "PPO@1000Hz" / "s0", shipped / "scorbot" / "PPO@1000Hz" / "s0"
+    # the same group and seed on both plants: one row in each plant's table, not a clash
+    assert [label for _, label in agent_folders(f"{pend},{arm}")] == ["PPO@1000Hz s0"] * 2
+    for k in ("a", "b"):  # two copies of one pendulum agent: the second would replace the first
+        shutil.copytree(pend, tmp_path / k / "PPO@1000Hz" / "s0")
+    with pytest.raises(ValueError, match="both be labelled PPO@1000Hz s0"):
+        agent_folders(f"{tmp_path / 'a' / 'PPO@1000Hz' / 's0'},{tmp_path / 'b' / 'PPO@1000Hz' / 's0'}")
+    assert [label for _, label in agent_folders(str(tmp_path / "a"))] == ["PPO@1000Hz s0"]
