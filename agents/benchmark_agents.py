@@ -32,7 +32,7 @@ the violating share with its Wilson interval and every other metric as
 :func:`agents.benchmark.summarise` defines them for a controller's cell, on the pooled episodes.
 It adds ``seeds``, one record per seed (its own episodes, violating share, failures, errors), so
 a reader sees the spread over seeds, and ``share_iqm``, the interquartile mean of the seeds'
-shares (rliable's IQM; ``None`` without rliable). There is no best-seed selection: every
+shares (rliable's definition, :func:`agents.compare.iqm`). There is no best-seed selection: every
 finished seed is in the row.
 
 Held out [SPEC §9]: the recipe trains on seeds below
@@ -248,14 +248,12 @@ def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario) -> Rollout:
         venv.close()
 
 
-def share_iqm(shares: Sequence[float]) -> float | None:
-    """The interquartile mean of the seeds' violating shares (rliable's ``aggregate_iqm``);
-    ``None`` without rliable."""
-    try:
-        from rliable import metrics
-    except ImportError:
-        return None
-    return float(metrics.aggregate_iqm(np.asarray(shares, dtype=np.float64).reshape(-1, 1)))
+def share_iqm(shares: Sequence[float]) -> float:
+    """The interquartile mean of the seeds' violating shares (:func:`agents.compare.iqm`, the
+    project's one IQM: rliable's definition, ``trim_mean(x, 0.25)``)."""
+    from .compare import iqm
+
+    return iqm(shares)
 
 
 def group_cell(env_id: str, group: AgentGroup, scenario: Scenario) -> dict[str, Any]:
