@@ -32,6 +32,12 @@ def _copy_of_the_repo(dest: Path) -> Path:
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     for name in ("docs", "nsmooth_envs", "controllers", "agents", "examples", "results/benchmark"):
         shutil.copytree(ROOT / name, dest / name, ignore=ignore)
+    shutil.copytree(ROOT / "results" / "tuning", dest / "results" / "tuning",
+                    ignore=shutil.ignore_patterns("trials", "*.lock"))
+    report = dest / "results" / "rl"
+    report.mkdir(parents=True)
+    for path in (ROOT / "results" / "rl").glob("*.*"):  # the RL report, not the runs and checkpoints
+        shutil.copy(path, report / path.name)
     shutil.copy(ROOT / "mkdocs.yml", dest / "mkdocs.yml")
     return dest
 
