@@ -566,15 +566,21 @@ def test_without_delay_compensation_the_pendulum_leaves_the_funnel():
     assert metrics["violation_steps"][0] > 1000 and metrics["max_xi"][0].max() > 100
 
 
-@pytest.mark.parametrize("n", [4, 300])
-def test_a_predict_that_raises_changes_no_envs_state(n):
-    """A retry after a refused call gives what the call would have given (issue: torques 0.32 N·m off)."""
+def _one_step_in(n):
+    """``n`` pendulums one step into an episode under BLF-CESN-WO: the env, the controller, the
+    observation, its state and a copy of the state's arrays (to compare after a refused call)."""
     env = gym.make_vec("BLFPendulum-v0", n)
     ctrl = controllers.make("BLF-CESN-WO", env)
     obs, _ = env.reset(seed=0)
     _, state = ctrl.predict(obs)
     obs, *_ = env.step(ctrl.predict(obs, state)[0])
-    before = {k: v.copy() for k, v in state.arrays().items()}
+    return env, ctrl, obs, state, {k: v.copy() for k, v in state.arrays().items()}
+
+
+@pytest.mark.parametrize("n", [4, 300])
+def test_a_predict_that_raises_changes_no_envs_state(n):
+    """A retry after a refused call gives what the call would have given (issue: torques 0.32 N·m off)."""
+    env, ctrl, obs, state, before = _one_step_in(n)
     bad = obs.copy()
     bad[n - 1, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite observation"):
@@ -603,12 +609,7 @@ def test_a_bad_funnel_row_in_a_split_batch_raises_and_changes_no_envs_state(monk
     monkeypatch.setenv("NSMOOTH_NUM_THREADS", "2")
     n = 300
     assert splits(n)
-    env = gym.make_vec("BLFPendulum-v0", n)
-    ctrl = controllers.make("BLF-CESN-WO", env)
-    obs, _ = env.reset(seed=0)
-    _, state = ctrl.predict(obs)
-    obs, *_ = env.step(ctrl.predict(obs, state)[0])
-    before = {k: v.copy() for k, v in state.arrays().items()}
+    env, ctrl, obs, state, before = _one_step_in(n)
     bad = obs.copy()
     bad[n - 1, env.unwrapped.obs_names.index(field)] = value
     with pytest.raises(ValueError, match=rf"not lower < 0 < upper\) in env\(s\) \[{n - 1}\]"):
