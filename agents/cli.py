@@ -398,10 +398,11 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
         for scenario in scenarios:
             scenario.check(plant)
     plan = {p: s for p, s in plan.items() if s}
-    return plan, contenders, _benchmark_agents(args, plan)
+    return plan, contenders, _benchmark_agents(args, plan, contenders)
 
 
-def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]]) -> dict[str, Any]:
+def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]],
+                      contenders: Sequence[str]) -> dict[str, Any]:
     """``--agents``: the agent groups per plant (:func:`agents.benchmark_agents.find_agent_groups`),
     the scenarios checked held out; ``ValueError`` for a missing folder, a missing rl extra, or
     nothing to run at all."""
@@ -417,8 +418,7 @@ def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]]) -> d
             found[plant] = find_agent_groups(args.agents, plant)
             if found[plant].groups:
                 check_held_out(scenarios)
-    if args.contenders is not None and args.contenders.strip().lower() == "none" and not any(
-            f.groups for f in found.values()):
+    if not contenders and not any(f.groups for f in found.values()):
         raise ValueError("--contenders none and no trained agent to run (--agents DIR: the RL recipe's "
                          "output, e.g. results/rl): nothing to do")
     return found
