@@ -2,24 +2,28 @@
 # hyperparameter format (see ppo.yml for how agents.config and rl-zoo3 read it).
 #   python -m rl_zoo3.train --algo td3 --env BLFPendulum-v0 --gym-packages nsmooth_envs agents \
 #       -conf agents/hyperparams/td3_repeat10.yml
-# 300 k agent steps = 300 episodes of 10 s. Update-to-data ratio 0.125 (train_freq 8, one gradient
-# step each) and 128-unit layers: UTD 0.25 with 256 units ran at 143 agent steps/s here (35 min a run),
-# several times what the recipe's 3 h on two cores leave for 20 off-policy runs.
+# 300 k agent steps = 300 episodes of 10 s. The settings are the best trial of the documented search
+# `python benchmarks/tune_rl.py --algo TD3` (results/tuning/pendulum/rl-TD3@100Hz.md: optuna TPE on
+# the training scenario, 60 k agent steps a trial; tests/test_recipe.py checks they match), with
+# the update-to-data ratio capped at 0.25 by the recipe's compute (20 off-policy runs on two cores).
+# The Scorbot entry reuses the pendulum's search (no search of its own yet).
 BLFPendulum-v0: &td3-defaults
   policy: 'MlpPolicy'
   n_timesteps: !!float 3e5
   n_envs: 1
-  learning_rate: !!float 1e-3
+  learning_rate: !!float 1.0957936709000931e-3
   buffer_size: 300000
   batch_size: 256
-  learning_starts: 5000
-  gamma: 0.99
-  tau: 0.005
+  learning_starts: 1000
+  gamma: 0.995
+  tau: 0.02
   train_freq: 8
   gradient_steps: 1
+  policy_delay: 2
+  target_policy_noise: 0.1
   noise_type: 'normal'
-  noise_std: 0.1
-  policy_kwargs: "dict(net_arch=[128, 128])"
+  noise_std: 0.05
+  policy_kwargs: "dict(net_arch=[256, 256])"
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   env_kwargs:
     reward_type: 'shaped'
