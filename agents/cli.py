@@ -18,7 +18,8 @@
   (``leaderboard.md``, ``.csv``, ``.json``, ``heatmap.png``; :mod:`agents.benchmark`); with
   ``--agents results/rl`` also one row per group of the RL recipe's finished runs
   (:mod:`agents.benchmark_agents`); ``--resume`` adds only the rows a leaderboard lacks.
-* ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3; the ``rl`` extra), see
+* ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3), TQC or CrossQ (sb3-contrib,
+  100 Hz only); the ``rl`` extra; see
   :mod:`agents.train`; ``nsmooth compare --agents DIR`` adds every trained agent under ``DIR``.
 
 Exit codes: 0 done; 1 ``evaluate``: a policy failed, ``sweep``: a task failed (its rows say
@@ -544,8 +545,10 @@ def _add_benchmark_parser(sub: Any) -> None:
 
 def _add_train_parser(sub: Any) -> None:
     """The ``nsmooth train`` options."""
-    train = sub.add_parser("train", help="train an RL baseline (PPO, SAC, TD3)")
-    train.add_argument("algo", help="PPO, SAC or TD3")
+    from agents.config import ALGOS
+
+    train = sub.add_parser("train", help=f"train an RL baseline ({', '.join(ALGOS)})")
+    train.add_argument("algo", help=f"{', '.join(ALGOS)} (TQC and CrossQ: --action-repeat 10)")
     train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
     train.add_argument("--timesteps", type=int, default=None,
                        help="agent steps (default: n_timesteps of agents/hyperparams/ALGO.yml)")

@@ -35,10 +35,36 @@ import controllers
 import nsmooth_envs
 from nsmooth_envs.task import REWARD_TYPES
 
-__all__ = ["ALGOS", "RATES", "ACTIVATIONS", "TrainConfig", "hyperparams", "default_timesteps",
-           "parse_policy_kwargs", "zoo_path", "expected_wrappers", "yaml_env_kwargs"]
+__all__ = ["Algorithm", "ALGORITHMS", "ALGOS", "RATES", "ACTIVATIONS", "TrainConfig", "hyperparams",
+           "default_timesteps", "parse_policy_kwargs", "zoo_path", "expected_wrappers", "yaml_env_kwargs"]
 
-ALGOS = ("PPO", "SAC", "TD3")
+
+@dataclass(frozen=True)
+class Algorithm:
+    """Where an RL algorithm and its ``MlpPolicy`` live, by import path (nothing is unpickled),
+    and the agent rates it has hyperparameter files for.
+
+    :param package: the module the algorithm class is an attribute of (its name is the key of
+        :data:`ALGORITHMS`)
+    :param policy: ``(module, class)`` of its ``MlpPolicy`` (what :mod:`agents.trained` builds)
+    :param repeats: the action repeats with a YAML file (1: 1 kHz, 10: 100 Hz)
+    """
+
+    package: str
+    policy: tuple[str, str]
+    repeats: tuple[int, ...] = (1, 10)
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    "PPO": Algorithm("stable_baselines3", ("stable_baselines3.common.policies", "ActorCriticPolicy")),
+    "SAC": Algorithm("stable_baselines3", ("stable_baselines3.sac.policies", "SACPolicy")),
+    "TD3": Algorithm("stable_baselines3", ("stable_baselines3.td3.policies", "TD3Policy")),
+    "TQC": Algorithm("sb3_contrib", ("sb3_contrib.tqc.policies", "TQCPolicy"), (10,)),
+    "CrossQ": Algorithm("sb3_contrib", ("sb3_contrib.crossq.policies", "CrossQPolicy"), (10,)),
+}
+"""The algorithms a run may name: stable-baselines3's PPO, SAC and TD3 and sb3-contrib's TQC and
+CrossQ (tried at 100 Hz, the off-policy agents' rate in the recipe)."""
+ALGOS = tuple(ALGORITHMS)
 RATES = (1, 10)
 """The action repeats with hyperparameter files (1: 1 kHz, 10: 100 Hz on the 1 ms plants)."""
 ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid")
@@ -195,7 +221,8 @@ def __getattr__(name: str) -> Any:
     """``HYPERPARAMS``: every 1 kHz YAML entry, translated, ``{algo: {env_id: settings}}`` (read
     lazily)."""
     if name == "HYPERPARAMS":
-        return {a: {e: hyperparams(a, e) for e in _zoo_file(a)} for a in ALGOS}
+        return {a: {e: hyperparams(a, e) for e in _zoo_file(a)} for a, spec in ALGORITHMS.items()
+                if 1 in spec.repeats}
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -213,7 +240,7 @@ def migrated(data: dict[str, Any]) -> dict[str, Any]:
 class TrainConfig:
     """One training run.
 
-    :param algo: ``"PPO"``, ``"SAC"`` or ``"TD3"``
+    :param algo: a key of :data:`ALGORITHMS` (``"PPO"``, ``"SAC"``, ``"TD3"``, ``"TQC"``, ``"CrossQ"``)
     :param env_id: a registered id (``"BLFPendulum-v0"``)
     :param timesteps: agent steps (each ``action_repeat`` plant steps); ``None``: the YAML
         entry's ``n_timesteps``

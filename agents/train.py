@@ -1,4 +1,4 @@
-"""Training: PPO, SAC or TD3 (stable-baselines3) on the nsmooth envs.
+"""Training: PPO, SAC or TD3 (stable-baselines3), TQC or CrossQ (sb3-contrib) on the nsmooth envs.
 
 ``train(TrainConfig(...))`` trains on any registered id through SB3's vector envs, with the
 wrapper stack of :mod:`agents.wrappers` (optional residual over a controller and funnel shield,
@@ -29,6 +29,7 @@ Every file is written atomically (:mod:`nsmooth_envs.files`).
 from __future__ import annotations
 
 import csv
+import importlib
 import io
 import json
 import math
@@ -49,7 +50,7 @@ from controllers.base import NominalPlant
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.files import atomic_path, atomic_write_bytes, atomic_write_text, fsync_dir, write_json
 
-from .config import ALGOS, TrainConfig
+from .config import ALGORITHMS, ALGOS, TrainConfig
 from .trained import ObsStats, TrainedAgent, load_agent, write_agent
 from .wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
 
@@ -106,8 +107,17 @@ def _sb3() -> Any:
     return sb3
 
 
+def algorithm_class(algo: str) -> Any:
+    """The SB3 / sb3-contrib class of ``algo`` (:data:`agents.config.ALGORITHMS`)."""
+    _sb3()
+    try:
+        package = importlib.import_module(ALGORITHMS[algo].package)
+    except ImportError as exc:  # pragma: no cover - sb3-contrib is in the rl extra
+        raise ImportError(f"{algo} needs {ALGORITHMS[algo].package}: pip install -e '.[rl]'") from exc
+    return getattr(package, algo)
+
+
 def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
-    sb3 = _sb3()
     import torch
 
     settings = dict(config.settings)
@@ -120,7 +130,7 @@ def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
     policy_kwargs = dict(settings.pop("policy_kwargs", {}))
     if isinstance(policy_kwargs.get("activation_fn"), str):  # the YAML names it
         policy_kwargs["activation_fn"] = getattr(torch.nn, policy_kwargs["activation_fn"])
-    cls = getattr(sb3, config.algo)
+    cls = algorithm_class(config.algo)
     return cls("MlpPolicy", venv, seed=config.seed, verbose=0, tensorboard_log=log_dir, device="cpu",
                policy_kwargs=policy_kwargs, **settings)
 
@@ -246,7 +256,7 @@ def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | Non
             raise FileNotFoundError(f"{checkpoint / 'obs_stats.npz'}: missing (the run normalises "
                                     "observations)")
         ObsStats.read(checkpoint / "obs_stats.npz", size=venv.observation_space.shape[0]).apply_to(venv)
-    model = getattr(_sb3(), config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
+    model = algorithm_class(config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
                                               tensorboard_log=log_dir)
     if model.num_timesteps != int(run["step"]):
         raise ValueError(f"{checkpoint}: model.zip is at step {model.num_timesteps}, run.json says "

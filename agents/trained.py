@@ -38,19 +38,19 @@ from controllers.base import ArrayState, NominalPlant, StatefulPolicy
 from nsmooth_envs.files import atomic_write_bytes, write_json
 from nsmooth_envs.funnel import xi
 
-from .config import ACTIVATIONS, TrainConfig
+from .config import ACTIVATIONS, ALGORITHMS, TrainConfig
 
 __all__ = ["AGENT_FORMAT", "AgentFileError", "ObsStats", "TrainedAgent", "load_agent", "read_agent",
            "write_agent", "policy_spec", "build_policy"]
 
 AGENT_FORMAT = "nsmooth-agent/1"
 AGENT_FILE, POLICY_FILE, STATS_FILE = "agent.json", "policy.pth", "obs_stats.npz"
-POLICY_CLASSES = {"PPO": ("stable_baselines3.common.policies", "ActorCriticPolicy"),
-                  "SAC": ("stable_baselines3.sac.policies", "SACPolicy"),
-                  "TD3": ("stable_baselines3.td3.policies", "TD3Policy")}
-"""The SB3 policy module each algorithm's ``MlpPolicy`` is, by import path (no class is unpickled)."""
+POLICY_CLASSES = {algo: a.policy for algo, a in ALGORITHMS.items()}
+"""The policy module and class each algorithm's ``MlpPolicy`` is, by import path (no class is
+unpickled): :data:`agents.config.ALGORITHMS`."""
 POLICY_KWARGS = ("normalize_images", "use_sde", "log_std_init", "squash_output", "full_std", "use_expln",
-                 "ortho_init", "clip_mean", "n_critics", "share_features_extractor")
+                 "ortho_init", "clip_mean", "n_critics", "share_features_extractor", "n_quantiles",
+                 "batch_norm", "batch_norm_momentum", "batch_norm_eps", "renorm_warmup_steps")
 """Constructor arguments of the policy classes an ``agent.json`` may set (JSON scalars)."""
 _DTYPES = ("float32", "float64")
 
@@ -231,7 +231,7 @@ def policy_spec(policy: Any, algo: str) -> dict[str, Any]:
         raise ValueError(f"activation {activation} not supported; available: {', '.join(ACTIVATIONS)}")
     cls = type(policy).__name__
     if algo not in POLICY_CLASSES or POLICY_CLASSES[algo][1] != cls:
-        raise ValueError(f"{algo} with a {cls}: not an MlpPolicy of PPO, SAC or TD3")
+        raise ValueError(f"{algo} with a {cls}: not an MlpPolicy of {', '.join(POLICY_CLASSES)}")
     return {"algo": algo, "class": cls, "net_arch": params["net_arch"], "activation": activation,
             "obs_dim": int(obs_space.shape[0]), "obs_dtype": str(obs_space.dtype),
             "action_dim": int(act_space.shape[0]), "action_dtype": str(act_space.dtype),

@@ -26,6 +26,9 @@ because the recipe trains 20 off-policy runs of 300 k agent steps on two cores):
   {1000, 5000, 10000}, update-to-data ratio ∈ {0.125 (``train_freq`` 8), 0.25 (``train_freq`` 4)}
   with one gradient step, hidden layers ∈ {64, 128, 256} × 2;
 * SAC: ``ent_coef`` ∈ {auto, auto_0.1, auto_0.01} (automatic tuning from that initial value);
+* TQC and CrossQ (sb3-contrib): SAC's space (CrossQ without ``tau``: it has no target network).
+  ``--trials 1`` runs only the first trial, the YAML file's settings (SAC's best): the trial
+  that says whether either pays over SAC at the same compute;
 * TD3: Gaussian exploration ``noise_std`` ∈ {0.05, 0.1, 0.2, 0.3} (action units),
   ``policy_delay`` ∈ {1, 2, 4}, ``target_policy_noise`` ∈ {0.1, 0.2}.
 
@@ -61,6 +64,8 @@ from nsmooth_envs.files import atomic_write_text, write_json  # noqa: E402
 ENV_IDS = {"pendulum": "BLFPendulum-v0", "scorbot": "BLFScorbot-v0"}
 ACTION_REPEAT = 10
 UTD = {"0.125": (8, 1), "0.25": (4, 1)}
+ENTROPY = ("SAC", "TQC", "CrossQ")
+"""The algorithms of SAC's family (an entropy coefficient; TQC and CrossQ are tried with SAC's space)."""
 SPACE = {
     "learning_rate": "log-uniform [1e-4, 3e-3]", "gamma": [0.95, 0.98, 0.99, 0.995],
     "batch_size": [128, 256, 512], "tau": [0.005, 0.01, 0.02, 0.05],
@@ -81,12 +86,15 @@ def sample(trial: Any, algo: str) -> dict[str, Any]:
         "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
         "gamma": trial.suggest_categorical("gamma", [0.95, 0.98, 0.99, 0.995]),
         "batch_size": trial.suggest_categorical("batch_size", [128, 256, 512]),
-        "tau": trial.suggest_categorical("tau", [0.005, 0.01, 0.02, 0.05]),
+    }
+    if algo != "CrossQ":  # CrossQ has no target network
+        params["tau"] = trial.suggest_categorical("tau", [0.005, 0.01, 0.02, 0.05])
+    params |= {
         "learning_starts": trial.suggest_categorical("learning_starts", [1000, 5000, 10000]),
         "utd": trial.suggest_categorical("utd", list(UTD)),
         "width": trial.suggest_categorical("width", [64, 128, 256]),
     }
-    if algo == "SAC":
+    if algo in ENTROPY:
         params["ent_coef"] = trial.suggest_categorical("ent_coef", ["auto", "auto_0.1", "auto_0.01"])
     else:
         params["noise_std"] = trial.suggest_categorical("noise_std", [0.05, 0.1, 0.2, 0.3])
@@ -113,9 +121,11 @@ def yaml_params(algo: str, env_id: str) -> dict[str, Any]:
     hp = hyperparams(algo, env_id, ACTION_REPEAT)
     utd = {v: k for k, v in UTD.items()}.get((hp["train_freq"], hp["gradient_steps"]))
     params = {"learning_rate": hp["learning_rate"], "gamma": hp["gamma"], "batch_size": hp["batch_size"],
-              "tau": hp["tau"], "learning_starts": hp["learning_starts"], "utd": utd,
+              "learning_starts": hp["learning_starts"], "utd": utd,
               "width": hp["policy_kwargs"]["net_arch"][0]}
-    if algo == "SAC":
+    if "tau" in hp:
+        params["tau"] = hp["tau"]
+    if algo in ENTROPY:
         params["ent_coef"] = hp.get("ent_coef", "auto")
     else:
         params.update(noise_std=hp["action_noise_std"], policy_delay=hp.get("policy_delay", 2),
@@ -250,7 +260,8 @@ def report(algo: str, plant: str, out: Path, command: str, timesteps: int) -> di
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--algo", choices=("SAC", "TD3"), required=True, help="algorithm to tune")
+    parser.add_argument("--algo", choices=("SAC", "TD3", *ENTROPY[1:]), required=True,
+                        help="algorithm to tune")
     parser.add_argument("--plant", choices=tuple(ENV_IDS), default="pendulum", help="training plant")
     parser.add_argument("--trials", type=int, default=30, help="completed trials to reach")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes sharing the study")

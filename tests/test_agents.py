@@ -28,7 +28,9 @@ from nsmooth_envs.evaluation import rollout  # noqa: E402
 
 FAST = {"PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
         "SAC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
-        "TD3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1}}
+        "TD3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
+        "TQC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
+        "CrossQ": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1}}
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -116,7 +118,7 @@ def test_cost_penalty_subtracts_lambda_times_cost():
     assert info["cost"] > 0
 
 
-@pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3"])
+@pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3", "TQC", "CrossQ"])
 def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     config = TrainConfig(algo=algo, timesteps=200, out=str(tmp_path / algo), eval_every=100,
                          checkpoint_every=100, hyperparams=FAST[algo], episode_seconds=1.0, action_repeat=10)
@@ -219,10 +221,13 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
 def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
     import yaml
 
-    from agents.config import ALGOS, HYPERPARAMS, RATES, hyperparams, zoo_path
+    from agents.config import ALGORITHMS, HYPERPARAMS, RATES, hyperparams, zoo_path
 
-    for algo in ALGOS:
-        for repeat in RATES:
+    shipped = {p.name for p in zoo_path("PPO").parent.glob("*.yml")}
+    assert shipped == {zoo_path(a, k).name for a, spec in ALGORITHMS.items() for k in spec.repeats}
+    for algo, spec in ALGORITHMS.items():
+        assert set(spec.repeats) <= set(RATES)
+        for repeat in spec.repeats:
             raw = yaml.safe_load(zoo_path(algo, repeat).read_text())[env_id]
             wrappers = [next(iter(w)) for w in raw["env_wrapper"]]
             assert wrappers == (["gymnasium.wrappers.RescaleAction"] if repeat == 1 else
@@ -270,16 +275,17 @@ def test_saved_configs_from_before_the_renames_load_as_what_they_ran():
 
 
 @pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="rl-zoo3 not installed")
-def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path):
+@pytest.mark.parametrize("algo", ["PPO", "TQC", "CrossQ"])
+def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path, algo):
     from agents.config import zoo_path
 
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "BLFPendulum-v0",
-           "--gym-packages", "nsmooth_envs", "-conf", str(zoo_path("PPO", 10)), "-n", "300",
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo.lower(), "--env", "BLFPendulum-v0",
+           "--gym-packages", "nsmooth_envs", "-conf", str(zoo_path(algo, 10)), "-n", "300",
            "-f", str(tmp_path / "logs"), "--eval-freq", "-1", "--seed", "0"]
     done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "env_kwargs={'reward_type': 'shaped'}" in done.stdout
-    assert list((tmp_path / "logs" / "ppo").glob("BLFPendulum-v0_*/BLFPendulum-v0.zip"))
+    assert list((tmp_path / "logs" / algo.lower()).glob("BLFPendulum-v0_*/BLFPendulum-v0.zip"))
 
 
 def test_policy_kwargs_strings_are_parsed_without_eval():

@@ -154,12 +154,13 @@ def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypat
     assert len(bands[0]) == 3 and all(np.array_equal(a, b) for a, b in zip(*bands, strict=True))
 
 
-def test_the_shipped_sac_settings_are_the_best_trial_of_the_documented_search():
+@pytest.mark.parametrize("algo", ["SAC", "TD3"])
+def test_the_shipped_off_policy_settings_are_the_best_trial_of_the_documented_search(algo):
     from agents.config import hyperparams
 
-    search = ROOT / "results" / "tuning" / "pendulum" / "rl-SAC@100Hz.json"
+    search = ROOT / "results" / "tuning" / "pendulum" / f"rl-{algo}@100Hz.json"
     best = json.loads(search.read_text())["best"]
-    yaml = hyperparams("SAC", "BLFPendulum-v0", action_repeat=10)
+    yaml = hyperparams(algo, "BLFPendulum-v0", action_repeat=10)
     for key, value in best["settings"].items():
         assert yaml[key] == value, key
     trials = json.loads(search.read_text())["trials"]
@@ -198,13 +199,18 @@ def test_ship_copies_finished_runs_checked_and_never_empties_the_package_by_mist
         ship(out, dest, runs)
 
 
-def test_rl_search_asks_a_trial_a_kill_cut_again_with_its_seed(tmp_path):
+def _tune_rl():
     import importlib.util
 
-    optuna = pytest.importorskip("optuna")
     spec = importlib.util.spec_from_file_location("tune_rl", ROOT / "benchmarks" / "tune_rl.py")
     tune = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tune)
+    return tune
+
+
+def test_rl_search_asks_a_trial_a_kill_cut_again_with_its_seed(tmp_path):
+    optuna = pytest.importorskip("optuna")
+    tune = _tune_rl()
     study = tune.prepare("SAC", "pendulum", tmp_path)
     first = study.ask()
     assert tune.sample(first, "SAC") == tune.yaml_params("SAC", "BLFPendulum-v0")  # enqueued first
@@ -215,3 +221,20 @@ def test_rl_search_asks_a_trial_a_kill_cut_again_with_its_seed(tmp_path):
     assert sum(t.state == optuna.trial.TrialState.WAITING for t in again.trials) == 1
     retry = again.ask()  # the next trial the search runs: the cut one, same parameters, same seed
     assert tune.sample(retry, "SAC") == first.params and retry.user_attrs["seed"] == 7
+
+
+@pytest.mark.parametrize("algo", ["TQC", "CrossQ"])
+def test_the_tqc_and_crossq_trial_trains_exactly_their_shipped_settings(tmp_path, algo):
+    """``tune_rl.py --algo TQC --trials 1`` is the trial of the YAML settings (SAC's best), so the
+    score it reports is that of what the package ships; CrossQ's space has no τ (no target net)."""
+    from agents.config import hyperparams
+
+    pytest.importorskip("optuna")
+    tune = _tune_rl()
+    params = tune.sample(tune.prepare(algo, "pendulum", tmp_path).ask(), algo)
+    shipped = hyperparams(algo, "BLFPendulum-v0", action_repeat=10)
+    trial = tune.settings(params)
+    assert {k: shipped[k] for k in trial} == trial
+    assert ("tau" in params) == ("tau" in shipped) == (algo == "TQC")
+    sac = hyperparams("SAC", "BLFPendulum-v0", action_repeat=10)
+    assert {k: sac[k] for k in trial if k != "tau"} == {k: v for k, v in trial.items() if k != "tau"}
