@@ -363,6 +363,16 @@ def _merge(previous: BenchmarkResult | None, new: BenchmarkResult) -> BenchmarkR
     return merged
 
 
+def _order_rows(result: BenchmarkResult, groups: Sequence[Any]) -> None:
+    """Put ``result``'s rows in the order a fresh run writes them: the controllers first, then the
+    agent groups in the order of ``groups`` (rows of groups not among them first, as they were), so
+    a resumed leaderboard does not move a rerun group to the bottom."""
+    order = {g.group: i for i, g in enumerate(groups)}
+    agents = [c for c in result.contenders if c in result.agents]
+    agents.sort(key=lambda label: order.get(result.agents[label].get("group"), -1))  # stable
+    result.contenders = [c for c in result.contenders if c not in result.agents] + agents
+
+
 def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], contenders: Sequence[str],
                     *, suite: str = "custom", command: str = "", lock: FolderLock | None = None,
                     progress: Callable[[str], None] | None = None,
@@ -420,7 +430,9 @@ def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], 
                 result.scenario_seconds[name] = result.scenario_seconds.get(name, 0.0) + cell["wall_s"]
             result.wall_s += time.perf_counter() - start
             result.pending.remove(group.label)
+            _order_rows(result, groups)
             paths = write_leaderboard(out, result, command=command)
         if not paths:
+            _order_rows(result, groups)
             paths = write_leaderboard(out, result, command=command)
         return result, paths

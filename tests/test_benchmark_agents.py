@@ -275,8 +275,8 @@ def test_resume_keeps_rows_reruns_changed_groups_and_completes_an_interrupted_ru
     _agent(root, "PPO@1000Hz", 2)  # a seed finished since: that group is rerun, its row replaced
     result, _ = benchmark_plant("pendulum", out, _suite(), [], suite="tiny", resume=True,
                                 agents=find_agent_groups(root, "pendulum"))
-    assert calls == ["PPO@1000Hz"]
-    assert result.contenders == ["PD", "PPO@100Hz (RL, 2 seeds)", "PPO@1000Hz (RL, 3 seeds)"]
+    assert calls == ["PPO@1000Hz"]  # ... in the row's place (a fresh run's order), not at the bottom
+    assert result.contenders == ["PD", "PPO@1000Hz (RL, 3 seeds)", "PPO@100Hz (RL, 2 seeds)"]
     data = json.loads((out / "leaderboard.json").read_text())
     assert set(data["cells"]) == set(result.contenders) and len(data["commands"]) == 1
     with pytest.raises(ValueError, match="run without --resume"):  # other scenarios: refused
