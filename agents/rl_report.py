@@ -27,7 +27,7 @@ import contextlib
 import json
 import math
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,8 @@ import numpy as np
 
 from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, write_json
 
-__all__ = ["METRICS", "CONTROLLERS", "read_runs", "iqm_interval", "summarise", "flattened", "controller_rows"]
+__all__ = ["METRICS", "CONTROLLERS", "read_runs", "iqm_interval", "summarise", "flattened", "controller_rows",
+           "group_styles"]
 
 METRICS = ("inside", "rms_ss")
 CONTROLLERS = ("BLF-CESN-WO", "BLF-CESN-WDF", "PID-DZ", "CT-FF", "LQR")
@@ -207,6 +208,16 @@ def _markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def group_styles(groups: Sequence[str]) -> dict[str, tuple[Any, str]]:
+    """Each group's ``(colour, linestyle)`` in the figures: a colour of its own for up to 20
+    groups (tab10's, then tab20's light shades), dashed for residual groups (``+`` in the name)."""
+    import matplotlib.pyplot as plt
+
+    tab20 = plt.get_cmap("tab20")
+    order = [*range(0, 20, 2), *range(1, 20, 2)]  # tab20's dark shades are tab10's colours
+    return {g: (tab20(order[k % 20]), "--" if "+" in g else "-") for k, g in enumerate(groups)}
+
+
 def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
     import matplotlib
 
@@ -214,27 +225,28 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    colours = plt.get_cmap("tab10")
-    fig, ax = plt.subplots(figsize=(9, 5))
-    for k, (group, g) in enumerate(groups.items()):
+    styles = group_styles(list(groups))
+    fig, ax = plt.subplots(figsize=(12, 5))
+    for group, g in groups.items():
         steps, inside = _curves(g["seeds"])
         if steps.size == 0:
             continue
-        c = colours(k % 10)
+        c, ls = styles[group]
         for row in inside:
-            ax.plot(steps, 100 * row, color=c, lw=0.6, alpha=0.35)
+            ax.plot(steps, 100 * row, color=c, lw=0.6, alpha=0.35, ls=ls)
         iqm = np.array([_iqm(inside[:, i]) for i in range(steps.size)])
         band = np.array([[iqm_interval(inside[:, i], seed=i, reps=CURVE_REPS)[b] for b in ("lo", "hi")]
                          for i in range(steps.size)])
         ax.fill_between(steps, 100 * band[:, 0], 100 * band[:, 1], color=c, alpha=0.15, lw=0)
-        ax.plot(steps, 100 * iqm, color=c, lw=2, label=f"{group} (IQM of {inside.shape[0]} seeds)")
+        ax.plot(steps, 100 * iqm, color=c, lw=2, ls=ls, label=f"{group} (IQM of {inside.shape[0]} seeds)")
     ax.set_xlabel("agent steps (millions)")
     ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1e6:g}"))
     ax.set_ylabel("steps inside the funnel after 2 s (%)\n(paper scenario; fallen: rest counted outside)")
     ax.set_ylim(-2, 102)
     ax.axhline(95, color="0.4", ls=":", lw=1, label="target: 95 % inside")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="dashed: residual RL",
+              title_fontsize=7)
     ax.set_title(f"{plant}: learning curves (thin: seeds; band: 95 % bootstrap interval of the IQM)")
     fig.tight_layout()
     _save(fig, out / f"curves-{plant}.png")
@@ -253,15 +265,18 @@ def _profiles(out: Path, plant: str, groups: dict[str, Any]) -> None:
         profiles, cis = rly.create_performance_profile(scores, taus, reps=CURVE_REPS)
     from matplotlib.lines import Line2D
 
-    colors = {g: plt.get_cmap("tab10")(k % 10) for k, g in enumerate(scores)}
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    styles = group_styles(list(scores))
+    colors = {g: c for g, (c, _) in styles.items()}
+    fig, ax = plt.subplots(figsize=(11, 4.5))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax, colors=colors,
+                                         linestyles={g: ls for g, (_, ls) in styles.items()},
                                          xlabel=r"share of the steps after 2 s inside the funnel $\tau$",
                                          ylabel=r"fraction of runs with share $> \tau$")
     # one entry per group, its line's colour (a legend of the axes' artists would pair the names
     # with the interval bands and the lines in drawing order)
-    handles = [Line2D([], [], color=colors[g], lw=2) for g in scores]
-    ax.legend(handles, list(scores), fontsize=7, loc="lower left")
+    handles = [Line2D([], [], color=colors[g], ls=styles[g][1], lw=2) for g in scores]
+    ax.legend(handles, list(scores), fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+              title="dashed: residual RL", title_fontsize=7)
     ax.set_title(f"{plant}: performance profiles over seeds (rliable)")
     fig.tight_layout()
     _save(fig, out / f"profiles-{plant}.png")

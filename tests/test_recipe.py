@@ -120,6 +120,19 @@ def test_a_run_that_cannot_be_configured_is_reported_not_trained(tmp_path):
     assert not (tmp_path / "pendulum").exists()
 
 
+def test_every_group_of_a_full_recipe_has_a_colour_of_its_own_and_residuals_are_dashed():
+    import matplotlib
+
+    from agents.recipe import GRID
+    from agents.rl_report import group_styles
+
+    groups = list(dict.fromkeys(run.group for run in GRID))  # 12 on the pendulum: tab10 repeated
+    styles = group_styles(groups)
+    colours = [matplotlib.colors.to_hex(c) for c, _ in styles.values()]
+    assert len(set(colours)) == len(groups) > 10
+    assert all((ls == "--") == ("+" in g) for g, (_, ls) in styles.items())
+
+
 def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypatch):
     import matplotlib
 
