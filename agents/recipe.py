@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import nsmooth_envs
+
 from .config import TrainConfig
 
 __all__ = ["RecipeRun", "GRID", "SEEDS", "RESIDUAL_SEEDS", "CHECKPOINTS", "EVALUATIONS", "grid", "run_status",
@@ -40,7 +42,8 @@ CHECKPOINTS = 10
 """Checkpoints per run (a kill loses at most a tenth of a run)."""
 EVALUATIONS = 20
 """Evaluations on the paper scenario per run (the learning curve's points)."""
-ENV_IDS = {"pendulum": "BLFPendulum-v0", "scorbot": "BLFScorbot-v0"}
+ENV_IDS = {plant: env_id for env_id, plant in nsmooth_envs.ENV_IDS.items()}
+"""Each plant's env id (the package's registry, :data:`nsmooth_envs.ENV_IDS`, read the other way)."""
 
 
 @dataclass(frozen=True)

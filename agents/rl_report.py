@@ -126,17 +126,13 @@ def flattened(steps: np.ndarray, inside: np.ndarray, budget: int) -> bool | None
     no evaluation that early)."""
     if steps.size < 2:
         return None
-    iqm = np.array([_iqm(inside[:, k]) for k in range(steps.size)])
+    from .compare import iqm as iqm_of
+
+    iqm = np.array([iqm_of(inside[:, k]) for k in range(steps.size)])
     early = steps <= 0.8 * budget
     if not early.any():
         return None
     return bool(100 * (iqm[-1] - iqm[early][-1]) < 2.0)
-
-
-def _iqm(x: np.ndarray) -> float:
-    from rliable import metrics
-
-    return float(metrics.aggregate_iqm(np.asarray(x, dtype=np.float64).reshape(-1, 1)))
 
 
 def _group_summary(group: str, seeds: list[dict[str, Any]]) -> dict[str, Any]:
@@ -225,6 +221,8 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
+    from .compare import iqm as iqm_of
+
     styles = group_styles(list(groups))
     fig, ax = plt.subplots(figsize=(12, 5))
     for group, g in groups.items():
@@ -234,7 +232,7 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
         c, ls = styles[group]
         for row in inside:
             ax.plot(steps, 100 * row, color=c, lw=0.6, alpha=0.35, ls=ls)
-        iqm = np.array([_iqm(inside[:, i]) for i in range(steps.size)])
+        iqm = np.array([iqm_of(inside[:, i]) for i in range(steps.size)])
         band = np.array([[iqm_interval(inside[:, i], seed=i, reps=CURVE_REPS)[b] for b in ("lo", "hi")]
                          for i in range(steps.size)])
         ax.fill_between(steps, 100 * band[:, 0], 100 * band[:, 1], color=c, alpha=0.15, lw=0)

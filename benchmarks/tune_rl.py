@@ -59,9 +59,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agents.recipe import ENV_IDS  # noqa: E402
 from nsmooth_envs.files import atomic_write_text, write_json  # noqa: E402
 
-ENV_IDS = {"pendulum": "BLFPendulum-v0", "scorbot": "BLFScorbot-v0"}
 ACTION_REPEAT = 10
 UTD = {"0.125": (8, 1), "0.25": (4, 1)}
 ENTROPY = ("SAC", "TQC", "CrossQ")
