@@ -214,6 +214,11 @@ def group_styles(groups: Sequence[str]) -> dict[str, tuple[Any, str]]:
     return {g: (tab20(order[k % 20]), "--" if "+" in g else "-") for k, g in enumerate(groups)}
 
 
+def _legend_title(groups: Sequence[str]) -> str | None:
+    """What the dashes mean, when a residual group draws any (:func:`group_styles`)."""
+    return "dashed: residual RL" if any(ls == "--" for _, ls in group_styles(list(groups)).values()) else None
+
+
 def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
     import matplotlib
 
@@ -243,7 +248,7 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
     ax.set_ylim(-2, 102)
     ax.axhline(95, color="0.4", ls=":", lw=1, label="target: 95 % inside")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="dashed: residual RL",
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), title=_legend_title(groups),
               title_fontsize=7)
     ax.set_title(f"{plant}: learning curves (thin: seeds; band: 95 % bootstrap interval of the IQM)")
     fig.tight_layout()
@@ -274,7 +279,7 @@ def _profiles(out: Path, plant: str, groups: dict[str, Any]) -> None:
     # with the interval bands and the lines in drawing order)
     handles = [Line2D([], [], color=colors[g], ls=styles[g][1], lw=2) for g in scores]
     ax.legend(handles, list(scores), fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-              title="dashed: residual RL", title_fontsize=7)
+              title=_legend_title(scores), title_fontsize=7)
     ax.set_title(f"{plant}: performance profiles over seeds (rliable)")
     fig.tight_layout()
     _save(fig, out / f"profiles-{plant}.png")

@@ -123,6 +123,7 @@ def test_a_run_that_cannot_be_configured_is_reported_not_trained(tmp_path):
 def test_every_group_of_a_full_recipe_has_a_colour_of_its_own_and_residuals_are_dashed():
     import matplotlib
 
+    import agents.rl_report as report
     from agents.recipe import GRID
     from agents.rl_report import group_styles
 
@@ -131,6 +132,8 @@ def test_every_group_of_a_full_recipe_has_a_colour_of_its_own_and_residuals_are_
     colours = [matplotlib.colors.to_hex(c) for c, _ in styles.values()]
     assert len(set(colours)) == len(groups) > 10
     assert all((ls == "--") == ("+" in g) for g, (_, ls) in styles.items())
+    assert report._legend_title(groups) == "dashed: residual RL"
+    assert report._legend_title([g for g in groups if "+" not in g]) is None  # no dashes to explain
 
 
 def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypatch):
