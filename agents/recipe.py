@@ -43,7 +43,7 @@ CHECKPOINTS = 10
 EVALUATIONS = 20
 """Evaluations on the paper scenario per run (the learning curve's points)."""
 ENV_IDS = {plant: env_id for env_id, plant in nsmooth_envs.ENV_IDS.items()}
-"""Each plant's env id (the package's registry, :data:`nsmooth_envs.ENV_IDS`, read the other way)."""
+"""Each plant's env id (the package's registry, ``nsmooth_envs.ENV_IDS``, read the other way)."""
 
 
 @dataclass(frozen=True)
