@@ -311,7 +311,7 @@ def _train_configs(args: argparse.Namespace) -> list[Any]:
                                    reward_type=args.reward_type,
                                    param_spread=args.param_spread, reference=args.reference,
                                    eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
-                                   progress_bar=args.progress))
+                                   keep_checkpoints=args.keep_checkpoints, progress_bar=args.progress))
     return configs
 
 
@@ -568,6 +568,9 @@ def _add_train_parser(sub: Any) -> None:
     train.add_argument("--eval-every", type=int, default=10_000)
     train.add_argument("--checkpoint-every", type=int, default=50_000,
                        help="checkpoint every this many agent steps (0: only at the end and on Ctrl-C)")
+    train.add_argument("--keep-checkpoints", type=int, default=2,
+                       help="keep the newest this many checkpoints (0: all; an off-policy one holds "
+                            "the replay buffer, ~200 MB at 300 k steps)")
     train.add_argument("--resume", action="store_true",
                        help="continue this same run from its last checkpoint (an error if there is none)")
     train.add_argument("--overwrite", action="store_true", help="replace the run a folder holds")

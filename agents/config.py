@@ -71,7 +71,7 @@ ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid")
 """``torch.nn`` activations a ``policy_kwargs`` string or an agent file may name."""
 
 HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
-RUN_IGNORED = ("timesteps", "out", "progress_bar", "tensorboard", "checkpoint_every")
+RUN_IGNORED = ("timesteps", "out", "progress_bar", "tensorboard", "checkpoint_every", "keep_checkpoints")
 """Fields that do not change what a run learns or records: a run continued with other values of
 these is the same run (:attr:`TrainConfig.run_id`)."""
 _UNSUPPORTED = ("vec_env_wrapper", "frame_stack", "callback", "normalize_kwargs")
@@ -264,6 +264,9 @@ class TrainConfig:
     :param eval_every: evaluate on the paper scenario every this many agent steps (0: never)
     :param checkpoint_every: save a checkpoint every this many agent steps (0: only at the end
         and on Ctrl-C)
+    :param keep_checkpoints: keep the newest this many checkpoints, older ones are removed once a
+        newer one is complete (0: keep all). An off-policy checkpoint holds the replay buffer
+        (about 200 MB at 300 k transitions), so keeping all of a recipe's is tens of GB
     :param hyperparams: overrides of the YAML settings (:func:`agents.config.hyperparams`) for this
         run
     :param progress_bar: SB3's progress bar (needs ``tqdm`` and ``rich``)
@@ -289,6 +292,7 @@ class TrainConfig:
     penalty_lr: float = 0.05
     eval_every: int = 10_000
     checkpoint_every: int = 50_000
+    keep_checkpoints: int = 2
     hyperparams: dict[str, Any] = field(default_factory=dict)
     progress_bar: bool = False
     tensorboard: bool = True
@@ -310,8 +314,8 @@ class TrainConfig:
                              f"got {self.reward_type!r}")
         if self.timesteps < 1:
             raise ValueError("timesteps must be >= 1")
-        if self.eval_every < 0 or self.checkpoint_every < 0:
-            raise ValueError("eval_every and checkpoint_every must be >= 0")
+        if self.eval_every < 0 or self.checkpoint_every < 0 or self.keep_checkpoints < 0:
+            raise ValueError("eval_every, checkpoint_every and keep_checkpoints must be >= 0")
         if self.residual is not None and self.residual not in controllers.available():
             raise ValueError(f"unknown residual controller {self.residual!r}; available: "
                              f"{', '.join(controllers.available())}")

@@ -34,7 +34,7 @@ import nsmooth_envs
 from .config import TrainConfig
 
 __all__ = ["RecipeRun", "GRID", "SEEDS", "RESIDUAL_SEEDS", "CHECKPOINTS", "EVALUATIONS", "grid", "run_status",
-           "run_recipe", "ship", "SHIPPED_FILES"]
+           "run_recipe", "ship", "SHIPPED_FILES", "PPO_1KHZ_CAP"]
 
 SEEDS = (0, 1, 2, 3, 4)
 """Training seeds of every recipe run."""
@@ -57,6 +57,9 @@ class RecipeRun:
     :param timesteps: budget, agent steps
     :param residual: the controller the agent's torque is added to (``None``: plain RL)
     :param shield_xi: with ``residual``: the residual is dropped while ξ exceeds this
+    :param eval_every: agent steps between evaluations (``None``: ``timesteps //``
+        :data:`EVALUATIONS`); set where a budget was raised after the run, so the run keeps its
+        evaluations and with them its :attr:`~agents.config.TrainConfig.run_id`
     """
 
     plant: str
@@ -66,6 +69,7 @@ class RecipeRun:
     timesteps: int
     residual: str | None = None
     shield_xi: float | None = None
+    eval_every: int | None = None
 
     @property
     def rate_hz(self) -> int:
@@ -90,10 +94,13 @@ class RecipeRun:
         return TrainConfig(algo=self.algo, env_id=ENV_IDS[self.plant], timesteps=self.timesteps,
                            seed=self.seed, out=str(self.folder(out)), action_repeat=self.action_repeat,
                            residual=self.residual, residual_scale=0.2, shield_xi=self.shield_xi,
-                           eval_every=max(self.timesteps // EVALUATIONS, 1),
+                           eval_every=self.eval_every or max(self.timesteps // EVALUATIONS, 1),
                            checkpoint_every=max(self.timesteps // CHECKPOINTS, 1), tensorboard=False)
 
 
+PPO_1KHZ_CAP = 3_000_000
+"""The stated cap of PPO's budget at 1 kHz: the pendulum's runs, still rising at 1.5 M agent
+steps (the last 20 % of that budget gained more than 2 points), were continued to it."""
 RESIDUAL_SEEDS = (0, 1, 2)
 """Seeds of the residual agents (three: the recipe's 3 h hold five for the plain agents only)."""
 
@@ -101,9 +108,11 @@ RESIDUAL_SEEDS = (0, 1, 2)
 def grid(seeds: Sequence[int] = SEEDS, residual_seeds: Sequence[int] = RESIDUAL_SEEDS) -> list[RecipeRun]:
     """The recipe's runs, in the order they are trained.
 
-    Budgets (agent steps): PPO 1.5 M at 1 kHz and 1 M at 100 Hz (10 M plant steps); SAC and TD3
-    300 k at 100 Hz only (300 episodes; at 1 kHz the same budget is 30 episodes, and the 3 h
-    recipe has no room for both rates: the off-policy rate grid was cut, not the seeds); residual
+    Budgets (agent steps): PPO 1.5 M at 1 kHz and 1 M at 100 Hz (10 M plant steps), and on the
+    pendulum at 1 kHz 3 M (the cap: at 1.5 M its curve was still rising, :data:`PPO_1KHZ_CAP`;
+    evaluated every 75 k steps as before); SAC and TD3 300 k at 100 Hz only (300 episodes; at 1
+    kHz the same budget is 30 episodes, and the recipe has no room for both rates: the off-policy
+    rate grid was cut, not the seeds); residual
     agents on the pendulum over BLF-CESN-WO and over LQR, PPO at 1 kHz and SAC at 100 Hz, with and
     without the shield, three seeds each.
     """
@@ -111,7 +120,11 @@ def grid(seeds: Sequence[int] = SEEDS, residual_seeds: Sequence[int] = RESIDUAL_
     for algo, repeat, budget in (("PPO", 1, 1_500_000), ("PPO", 10, 1_000_000), ("SAC", 10, 300_000),
                                  ("TD3", 10, 300_000)):
         for plant in ENV_IDS:
-            runs += [RecipeRun(plant, algo, repeat, s, budget) for s in seeds]
+            if (algo, repeat, plant) == ("PPO", 1, "pendulum"):
+                runs += [RecipeRun(plant, algo, repeat, s, PPO_1KHZ_CAP, eval_every=budget // EVALUATIONS)
+                         for s in seeds]
+            else:
+                runs += [RecipeRun(plant, algo, repeat, s, budget) for s in seeds]
     for base in ("BLF-CESN-WO", "LQR"):
         for algo, repeat, budget in (("PPO", 1, 500_000), ("SAC", 10, 100_000)):
             for shield in (0.9, None):

@@ -17,8 +17,9 @@ A run's folder ``out/``:
 * ``checkpoints/step_<N>/``: every ``checkpoint_every`` agent steps, at the end and on Ctrl-C:
   SB3's ``model.zip``, the replay buffer (off-policy), ``obs_stats.npz`` and ``run.json`` (the
   run id, the step, the penalty multiplier, the wall time), each folder renamed into place
-  complete. ``resume`` continues the newest one of the same run (:attr:`TrainConfig.run_id`) and
-  refuses a missing checkpoint or another run's. SB3's checkpoint files are pickles: resume only
+  complete; the newest ``keep_checkpoints`` (2) are kept. ``resume`` continues the newest one
+  of the same run (:attr:`TrainConfig.run_id`) and refuses a missing checkpoint or another
+  run's. SB3's checkpoint files are pickles: resume only
   runs you made; evaluation never reads them;
 * ``agent.json``, ``policy.pth``, ``obs_stats.npz``: the trained agent (:func:`agents.trained.load_agent`);
 * ``tb/``: TensorBoard.
@@ -243,7 +244,21 @@ def save_checkpoint(model: Any, out: str | Path, config: TrainConfig, state: Run
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     fsync_dir(root)
+    _prune_checkpoints(Path(out), config.keep_checkpoints)
     return final
+
+
+def _prune_checkpoints(out: Path, keep: int) -> None:
+    """Remove all but the newest ``keep`` checkpoints (``0``: keep all). Each old folder is first
+    renamed out of the ``step_*`` names (atomic), then deleted: a kill mid-way leaves a
+    ``.stale-*`` folder, never a half-deleted folder that looks like a checkpoint."""
+    if keep <= 0:
+        return
+    root = out / "checkpoints"
+    for old in _checkpoints(out)[:-keep]:
+        stale = root / f".stale-{old.name}-{secrets.token_hex(4)}"
+        os.replace(old, stale)
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | None) -> tuple[Any, RunState]:
@@ -374,8 +389,8 @@ def _start(config: TrainConfig, checkpoint: Path | None, overwrite: bool) -> tup
             else:
                 target.unlink(missing_ok=True)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    for partial in (out / "checkpoints").glob(".partial-*"):  # an interrupted checkpoint write
-        shutil.rmtree(partial, ignore_errors=True)
+    for partial in [*(out / "checkpoints").glob(".partial-*"), *(out / "checkpoints").glob(".stale-*")]:
+        shutil.rmtree(partial, ignore_errors=True)  # an interrupted checkpoint write or removal
     write_json(out / "config.json", asdict(config))
     venv = make_vec_train_env(config, int(config.settings.get("n_envs", 1)))
     if checkpoint is not None:
@@ -404,6 +419,12 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
     from stable_baselines3.common.callbacks import CallbackList
 
     model, start = _start(config, checkpoint, overwrite)
+    if _log_dir(config) is None:
+        # Without TensorBoard SB3 would configure a logger folder of its own, an empty
+        # $TMPDIR/SB3-<time>/ left behind by every run; the run's records are its own files.
+        from stable_baselines3.common.logger import Logger
+
+        model.set_logger(Logger(folder=None, output_formats=[]))
     plant = NominalPlant.from_env(gym.make(config.env_id))
     curve = Curve(Path(config.out) / "curve.csv", upto=start.step if checkpoint is not None else None)
     progress = _progress_callback(model, config, plant, curve, start)

@@ -137,6 +137,21 @@ def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     assert final == pytest.approx(evaluate_agent(agent, config.env_id), nan_ok=True)  # what a rerun measures
 
 
+def test_training_without_tensorboard_leaves_nothing_in_the_temp_dir(tmp_path, monkeypatch):
+    import tempfile
+
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))  # where SB3's own logger would go
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    config = TrainConfig(algo="PPO", timesteps=64, out=str(tmp_path / "run"), eval_every=32,
+                         checkpoint_every=0, hyperparams=FAST["PPO"], episode_seconds=1.0,
+                         tensorboard=False)
+    train(config)
+    assert [p.name for p in temp.iterdir() if p.name.startswith("SB3-")] == []  # (torch may cache there)
+    assert len((tmp_path / "run" / "curve.csv").read_text().splitlines()) >= 3  # records still kept
+
+
 def test_training_resumes_from_the_last_checkpoint(tmp_path):
     config = TrainConfig(algo="SAC", timesteps=150, out=str(tmp_path / "sac"), eval_every=0,
                          checkpoint_every=100, hyperparams=FAST["SAC"], episode_seconds=1.0)
@@ -539,6 +554,27 @@ def test_cli_train_checks_folders_and_passes_checkpoint_every(tmp_path, capsys):
     assert main(argv) == 2 and "holds a run" in capsys.readouterr().err
     assert main([*argv[:5], "96", *argv[6:], "--resume"]) == 0
     assert json.loads((tmp_path / "a" / "agent.json").read_text())["steps_done"] == 96
+
+
+def test_only_the_newest_checkpoints_are_kept_and_resume_continues_from_them(tmp_path, capsys):
+    from agents.cli import main
+
+    # 160 SAC steps, a checkpoint every 32: five, of which the newest two stay (a replay buffer
+    # each: keeping every one of a 300 k-step run is GBs)
+    argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "160", "--eval-every", "0",
+            "--checkpoint-every", "32", "--out", str(tmp_path / "a")]
+    assert main(argv) == 0
+    ckpts = tmp_path / "a" / "checkpoints"
+    assert sorted(p.name for p in ckpts.iterdir()) == ["step_128", "step_160"]
+    assert (ckpts / "step_160" / "replay_buffer.pkl").is_file()
+    (ckpts / ".stale-step_96-0000").mkdir()  # a removal a kill cut short
+    assert main([*argv[:5], "192", *argv[6:], "--resume"]) == 0
+    assert json.loads((tmp_path / "a" / "agent.json").read_text())["steps_done"] == 192
+    assert sorted(p.name for p in ckpts.iterdir()) == ["step_160", "step_192"]
+    assert main([*argv[:-1], str(tmp_path / "b"), "--keep-checkpoints", "0"]) == 0
+    assert len(list((tmp_path / "b" / "checkpoints").iterdir())) == 5
+    assert main([*argv[:-1], str(tmp_path / "c"), "--keep-checkpoints", "-1"]) == 2
+    assert "keep_checkpoints must be >= 0" in capsys.readouterr().err
 
 
 def test_atomic_writes_replace_whole_files_or_nothing(tmp_path):
