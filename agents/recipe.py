@@ -163,21 +163,15 @@ def run_status(run: RecipeRun, out: str | Path) -> str:
 
 
 def _train_one(run: RecipeRun, out: str, deadline: float | None) -> dict[str, Any]:
-    """Train (or resume) one run in a worker process; stop at ``deadline`` (``time.time()``)."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
+    """Train (or resume) one run in a worker process; stop at ``deadline`` (``time.time()``), at
+    the next rollout boundary, with a checkpoint."""
     from .train import train
-
-    class Deadline(BaseCallback):
-        def _on_step(self) -> bool:
-            return deadline is None or time.time() < deadline
 
     status = run_status(run, out)
     if status not in ("fresh", "resume"):
         return {"run": run.group, "seed": run.seed, "plant": run.plant, "status": status}
     start = time.perf_counter()
-    agent = train(run.config(out), resume=status == "resume", overwrite=status == "fresh",
-                  callbacks=[Deadline()])
+    agent = train(run.config(out), resume=status == "resume", overwrite=status == "fresh", deadline=deadline)
     steps = int(agent.model.num_timesteps) if hasattr(agent, "model") else -1
     return {"run": run.group, "seed": run.seed, "plant": run.plant, "status": status,
             "steps": steps, "seconds": round(time.perf_counter() - start, 1)}

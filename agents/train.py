@@ -14,13 +14,19 @@ A run's folder ``out/``:
   ``overwrite``);
 * ``curve.csv``: one row per evaluation, rewritten atomically; on resume cut back to the
   checkpoint's step, so no row is ever duplicated;
-* ``checkpoints/step_<N>/``: every ``checkpoint_every`` agent steps, at the end and on Ctrl-C:
-  SB3's ``model.zip``, the replay buffer (off-policy), ``obs_stats.npz`` and ``run.json`` (the
-  run id, the step, the penalty multiplier, the wall time), each folder renamed into place
-  complete; the newest ``keep_checkpoints`` (2) are kept. ``resume`` continues the newest one
-  of the same run (:attr:`TrainConfig.run_id`) and refuses a missing checkpoint or another
-  run's. SB3's checkpoint files are pickles: resume only
-  runs you made; evaluation never reads them;
+* ``checkpoints/step_<N>/``: at the first rollout boundary (SB3's ``on_rollout_start``: the
+  previous update done, the next rollout not begun) after every ``checkpoint_every`` agent
+  steps, at the end, at a ``deadline`` and on Ctrl-C (at the next boundary; a second Ctrl-C stops
+  at once, without one): SB3's ``model.zip``, the replay buffer (off-policy), ``obs_stats.npz``,
+  ``run.json`` (the run id, the step, the penalty multiplier, the wall time) and, for plain RL,
+  ``resume_state.npz`` / ``.json`` (the training envs' state and the random generators:
+  :func:`resume_state`), each folder renamed into place complete; the newest
+  ``keep_checkpoints`` (2) are kept. ``resume`` continues the newest one of the same run
+  (:attr:`TrainConfig.run_id`) and refuses a missing checkpoint or another run's. With a resume
+  state the continued run is bitwise the uninterrupted one (``tests/test_agents.py``); a residual
+  or cost-penalty run (a wrapper stack with a controller inside, no snapshot) continues from the
+  checkpoint's model, buffer and statistics with new episodes. SB3's checkpoint files are
+  pickles: resume only runs you made; evaluation never reads them;
 * ``agent.json``, ``policy.pth``, ``obs_stats.npz``: the trained agent (:func:`agents.trained.load_agent`);
 * ``tb/``: TensorBoard.
 
@@ -29,16 +35,21 @@ Every file is written atomically (:mod:`nsmooth_envs.files`).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import importlib
 import io
 import json
 import math
 import os
+import random
 import secrets
 import shutil
+import signal
+import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -56,7 +67,8 @@ from .trained import ObsStats, TrainedAgent, load_agent, write_agent
 from .wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
 
 __all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedAgent", "make_train_env",
-           "make_vec_train_env", "check_out", "latest_checkpoint", "save_checkpoint", "evaluate_agent"]
+           "make_vec_train_env", "check_out", "latest_checkpoint", "save_checkpoint", "evaluate_agent",
+           "resume_state", "restore_resume_state"]
 
 RUN_FILES = ("config.json", "agent.json", "curve.csv", "policy.pth", "obs_stats.npz", "checkpoints", "tb",
              "model.zip", "vecnormalize.pkl")
@@ -237,8 +249,16 @@ def save_checkpoint(model: Any, out: str | Path, config: TrainConfig, state: Run
         venv = model.get_vec_normalize_env()
         if venv is not None:
             atomic_write_bytes(tmp / "obs_stats.npz", ObsStats.from_vec_normalize(venv).to_bytes())
+        exact = resume_state(model)
+        if exact is not None:
+            arrays, meta = exact
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            atomic_write_bytes(tmp / "resume_state.npz", buf.getvalue())
+            write_json(tmp / "resume_state.json", meta)
         write_json(tmp / "run.json", {"run_id": config.run_id, "step": state.step, "lam": state.lam,
-                                      "wall_s": state.wall_s, "config": asdict(config)})
+                                      "wall_s": state.wall_s, "exact": exact is not None,
+                                      "config": asdict(config)})
         os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -261,6 +281,75 @@ def _prune_checkpoints(out: Path, keep: int) -> None:
         shutil.rmtree(stale, ignore_errors=True)
 
 
+def _tracking_venv(model: Any) -> Any:
+    """The model's :class:`agents.vec_env.TrackingVecEnv` under its wrappers (``None``: a
+    wrapper stack of single envs)."""
+    from .vec_env import TrackingVecEnv
+
+    env = model.get_env()
+    while env is not None and not isinstance(env, TrackingVecEnv):
+        env = getattr(env, "venv", None)
+    return env
+
+
+def resume_state(model: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
+    """What continues a run bitwise beyond SB3's own files, taken at a rollout boundary: the
+    training envs' state (``TrackingVecEnv.get_state``) and every random generator training
+    draws from (numpy's global one: replay sampling, minibatch order, TD3's action noise;
+    torch's: SAC's and PPO's action sampling; Python's; the action space's: the warm-up's random
+    actions). Arrays for an ``.npz`` (no pickle) and plain values for a JSON file; ``None`` when
+    the envs are a wrapper stack (residual, cost penalty), which has no snapshot."""
+    import torch
+
+    venv = _tracking_venv(model)
+    if venv is None:
+        return None
+    env = venv.get_state()
+    np_state = np.random.get_state(legacy=False)  # noqa: NPY002 (the generator SB3 draws from)
+    arrays = {f"env.{name}": value for name, value in env["core"]["arrays"].items()}
+    arrays["numpy.key"] = np.asarray(np_state["state"]["key"])
+    arrays["torch"] = torch.get_rng_state().numpy()
+    version, internal, gauss = random.getstate()
+    meta = {"env": {k: v for k, v in env["core"].items() if k != "arrays"} | {"returns": env["returns"]},
+            "numpy": {"pos": int(np_state["state"]["pos"]), "has_gauss": int(np_state["has_gauss"]),
+                      "gauss": float(np_state["gauss"])},
+            "python": [version, list(internal), gauss],
+            "action_space": model.action_space.np_random.bit_generator.state}
+    return arrays, meta
+
+
+def restore_resume_state(model: Any, checkpoint: str | Path) -> None:
+    """Put the model's training envs and the random generators where :func:`resume_state` found
+    them (the checkpoint's ``resume_state.npz`` / ``.json``; the arrays read without pickle).
+
+    :raises ValueError: unreadable files, or a state of other envs
+    """
+    import torch
+
+    checkpoint = Path(checkpoint)
+    try:
+        with np.load(checkpoint / "resume_state.npz", allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+        meta = json.loads((checkpoint / "resume_state.json").read_text())
+        env, nps = meta["env"], meta["numpy"]
+        core = {k: v for k, v in env.items() if k != "returns"}
+        core["arrays"] = {name[4:]: value for name, value in arrays.items() if name.startswith("env.")}
+        venv = _tracking_venv(model)
+        if venv is None:
+            raise ValueError("the run's envs are not a TrackingVecEnv")
+        venv.set_state({"core": core, "returns": env["returns"]})
+        legacy = {"key": arrays["numpy.key"], "pos": nps["pos"]}
+        np.random.set_state({"bit_generator": "MT19937", "state": legacy,  # noqa: NPY002 (SB3 draws from it)
+                             "has_gauss": nps["has_gauss"], "gauss": nps["gauss"]})
+        torch.set_rng_state(torch.from_numpy(arrays["torch"].copy()))
+        version, internal, gauss = meta["python"]
+        random.setstate((version, tuple(internal), gauss))
+        model.action_space.np_random.bit_generator.state = meta["action_space"]
+    except (OSError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ValueError(f"{checkpoint}: its resume state does not apply "
+                         f"({type(exc).__name__}: {exc})") from None
+
+
 def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | None) -> tuple[Any, RunState]:
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -271,14 +360,20 @@ def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | Non
             raise FileNotFoundError(f"{checkpoint / 'obs_stats.npz'}: missing (the run normalises "
                                     "observations)")
         ObsStats.read(checkpoint / "obs_stats.npz", size=venv.observation_space.shape[0]).apply_to(venv)
+    # with a resume state the envs continue where they were (SB3 keeps the model's last
+    # observation instead of resetting); without one, every env starts a new episode
+    plain = config.residual is None and not config.cost_penalty
+    exact = plain and (checkpoint / "resume_state.npz").is_file()
     model = algorithm_class(config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
-                                              tensorboard_log=log_dir)
+                                              tensorboard_log=log_dir, force_reset=not exact)
     if model.num_timesteps != int(run["step"]):
         raise ValueError(f"{checkpoint}: model.zip is at step {model.num_timesteps}, run.json says "
                          f"{run['step']}")
     buffer = checkpoint / "replay_buffer.pkl"
     if buffer.exists() and hasattr(model, "load_replay_buffer"):
         model.load_replay_buffer(buffer)
+    if exact:
+        restore_resume_state(model, checkpoint)  # last: loading seeds the generators
     return model, RunState(int(run["step"]), float(run.get("lam", 0.0)), float(run.get("wall_s", 0.0)))
 
 
@@ -315,10 +410,16 @@ class Curve:
         atomic_write_text(self.path, "\n".join(self.lines) + "\n")
 
 
+class _Stopped(Exception):
+    """Raised at a rollout boundary, after that boundary's checkpoint, to stop a run there (a
+    deadline or Ctrl-C)."""
+
+
 def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, curve: Curve,
-                       start: RunState) -> Any:
+                       start: RunState, deadline: float | None = None) -> Any:
     """The SB3 callback of ``model``'s run: cost-penalty multiplier, evaluations into ``curve``,
-    checkpoints; its ``state()`` is where the run is (for the checkpoint of an interrupt)."""
+    checkpoints at rollout boundaries, the stop at a ``deadline`` (``time.time()``) or after
+    Ctrl-C (``interrupted``); its ``state()`` is where the run is."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Progress(BaseCallback):
@@ -328,6 +429,7 @@ def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, cur
             self.eval_bucket = start.step // config.eval_every if config.eval_every and start.step else -1
             every = config.checkpoint_every
             self.ckpt_bucket = start.step // every if every else 0
+            self.interrupted = False
 
         def state(self) -> RunState:
             return RunState(model.num_timesteps, self.lam, start.wall_s + time.perf_counter() - self.t0)
@@ -335,6 +437,19 @@ def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, cur
         def _on_training_start(self) -> None:
             if config.cost_penalty:
                 self.training_env.env_method("set_wrapper_attr", "lam", self.lam)
+
+        def _on_rollout_start(self) -> None:
+            # The one point of SB3's loop where a checkpoint holds the whole run: the last update
+            # is done, the replay buffer holds every step taken, no rollout is half collected.
+            n, every = model.num_timesteps, config.checkpoint_every
+            due = bool(every) and n // every != self.ckpt_bucket
+            stop = self.interrupted or (deadline is not None and time.time() >= deadline)
+            if due:
+                self.ckpt_bucket = n // every
+            if due or stop:
+                save_checkpoint(model, config.out, config, self.state())
+            if stop:
+                raise _Stopped
 
         def _on_step(self) -> bool:
             n = self.num_timesteps
@@ -353,9 +468,6 @@ def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, cur
                 curve.add([n, round(self.state().wall_s, 2), m["violation_fraction"],
                            m["violation_fraction_ss"], m["inside_fraction_ss"], m["rms_e_ss_1"],
                            m["rms_e_ss_2"], m["failed"], self.lam])
-            if config.checkpoint_every and n // config.checkpoint_every != self.ckpt_bucket:
-                self.ckpt_bucket = n // config.checkpoint_every
-                save_checkpoint(model, config.out, config, self.state())
             return True
 
     return Progress()
@@ -400,14 +512,41 @@ def _start(config: TrainConfig, checkpoint: Path | None, overwrite: bool) -> tup
     return _build_model(config, venv, _log_dir(config)), RunState()
 
 
+@contextlib.contextmanager
+def _stop_at_boundary_on_ctrl_c(progress: Any) -> Iterator[None]:
+    """While training: the first Ctrl-C (SIGINT) asks the run to stop at its next rollout
+    boundary with a checkpoint; a second one interrupts at once (Python's default). Only in the
+    main thread (signal handlers live there); elsewhere Ctrl-C interrupts at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def first(signum: int, frame: Any) -> None:
+        progress.interrupted = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        print("Ctrl-C: stopping at the next rollout boundary, with a checkpoint (Ctrl-C again: at "
+              "once, without one)", file=sys.stderr, flush=True)
+
+    previous = signal.signal(signal.SIGINT, first)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
-          callbacks: Sequence[Any] = ()) -> TrainedAgent:
+          callbacks: Sequence[Any] = (), deadline: float | None = None) -> TrainedAgent:
     """Train one run into ``config.out`` (see the module docstring) and return the trained agent.
 
     :param resume: continue the newest checkpoint of this same run (an error if there is none)
     :param overwrite: replace the run the folder holds (without it, such a folder is refused)
-    :param callbacks: more SB3 callbacks, called after the run's own on every step
-    :raises KeyboardInterrupt: after saving a checkpoint (``resume`` continues from it)
+    :param callbacks: more SB3 callbacks, called after the run's own on every step (one that
+        stops the run stops it where it is: no checkpoint is written there, ``resume`` continues
+        from the last one)
+    :param deadline: ``time.time()`` at which to stop, at the next rollout boundary, with a
+        checkpoint (the agent's files are written; ``resume`` continues)
+    :raises KeyboardInterrupt: on Ctrl-C, after the checkpoint of the next rollout boundary
+        (``resume`` continues from it); at a second Ctrl-C at once, without one
     """
     checkpoint = check_out(config, resume, overwrite)
     _sb3()
@@ -427,17 +566,20 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
         model.set_logger(Logger(folder=None, output_formats=[]))
     plant = NominalPlant.from_env(gym.make(config.env_id))
     curve = Curve(Path(config.out) / "curve.csv", upto=start.step if checkpoint is not None else None)
-    progress = _progress_callback(model, config, plant, curve, start)
-    try:
-        if config.timesteps > start.step:
-            model.learn(config.timesteps - start.step, callback=CallbackList([progress, *callbacks]),
-                        progress_bar=config.progress_bar, reset_num_timesteps=checkpoint is None,
-                        tb_log_name=config.algo)
-    except KeyboardInterrupt:
-        save_checkpoint(model, config.out, config, progress.state())
-        raise
+    progress = _progress_callback(model, config, plant, curve, start, deadline)
+    with _stop_at_boundary_on_ctrl_c(progress):
+        try:
+            if config.timesteps > start.step:
+                model.learn(config.timesteps - start.step, callback=CallbackList([progress, *callbacks]),
+                            progress_bar=config.progress_bar, reset_num_timesteps=checkpoint is None,
+                            tb_log_name=config.algo)
+        except _Stopped:
+            pass  # at a boundary, its checkpoint written
+    if progress.interrupted:
+        raise KeyboardInterrupt
     state = progress.state()
-    save_checkpoint(model, config.out, config, state)
+    if model.num_timesteps >= config.timesteps:  # SB3's loop ends at a boundary: the last checkpoint
+        save_checkpoint(model, config.out, config, state)
     stats = _stats(model)
     agent = TrainedAgent(model, config, plant, stats)
     final = evaluate_agent(agent, config.env_id)

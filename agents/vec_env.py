@@ -114,6 +114,26 @@ class TrackingVecEnv(VecEnv):
                 self._returns[k] = []
         return obs, rewards.astype(np.float32), dones, infos
 
+    def get_state(self) -> dict[str, Any]:
+        """Where the envs are, for an exact resume of training: the core's state
+        (:meth:`nsmooth_envs.core.TrackingCore.get_state`) and each env's rewards so far in its
+        episode (``Monitor``'s record)."""
+        return {"core": self._core.get_state(), "returns": [list(r) for r in self._returns]}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`get_state` of a ``TrackingVecEnv`` made with the same arguments
+        (the next :meth:`step_wait` is bitwise what it would have been there); no reset follows
+        (the seeds given to :meth:`seed` are dropped).
+
+        :raises ValueError: a state of other envs (see ``TrackingCore.set_state``)
+        """
+        returns = state.get("returns")
+        if not isinstance(returns, list) or len(returns) != self.num_envs:
+            raise ValueError(f"env state: need the episode rewards of {self.num_envs} envs")
+        self._core.set_state(state.get("core", {}))
+        self._returns = [[float(r) for r in rs] for rs in returns]
+        self._reset_seeds()
+
     def close(self) -> None:
         """Close the single env kept for the spaces (the batch holds nothing to close)."""
         self._rescale.close()

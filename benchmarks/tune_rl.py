@@ -3,6 +3,7 @@
     python benchmarks/tune_rl.py --algo SAC [--plant pendulum] [--trials 30] [--jobs 2]
                                  [--timesteps 60000] [--minutes 50] [--out results/tuning]
     python benchmarks/tune_rl.py --algo SAC --report-only     # rewrite the report from the study
+    python benchmarks/tune_rl.py --algo PPO --trials 16 --timesteps 200000
 
 What is tuned on: the recipe's training scenario only (:mod:`agents.recipe`: the paper reference
 on the nominal plant, the shaped reward, the agent at 100 Hz, i.e. each action held 10 control
@@ -31,6 +32,12 @@ because the recipe trains 20 off-policy runs of 300 k agent steps on two cores):
   that says whether either pays over SAC at the same compute;
 * TD3: Gaussian exploration ``noise_std`` ∈ {0.05, 0.1, 0.2, 0.3} (action units),
   ``policy_delay`` ∈ {1, 2, 4}, ``target_policy_noise`` ∈ {0.1, 0.2}.
+* PPO (:data:`PPO_SPACE`; ``n_envs`` 8 as in the YAML file, so a rollout is 8 × ``n_steps``):
+  ``learning_rate`` ∈ [3e-5, 3e-3] (log), ``gamma`` as above, ``n_steps`` ∈ {128, 256, 512,
+  1024}, ``batch_size`` ∈ {64, 128, 256, 512}, ``n_epochs`` ∈ {5, 10, 20}, ``gae_lambda`` ∈
+  {0.9, 0.95, 0.98}, ``clip_range`` ∈ {0.1, 0.2, 0.3}, ``ent_coef`` ∈ {0, 1e-4, 1e-3, 1e-2},
+  hidden layers ∈ {64, 128, 256} × 2. PPO learns per sample more slowly than the off-policy
+  agents: its trials take ``--timesteps 200000``.
 
 The search: optuna's TPE sampler (seed: the worker's index), its first trial the YAML file's
 current settings (the hand-set starting point); ``--jobs`` workers share one study stored in
@@ -66,6 +73,14 @@ ACTION_REPEAT = 10
 UTD = {"0.125": (8, 1), "0.25": (4, 1)}
 ENTROPY = ("SAC", "TQC", "CrossQ")
 """The algorithms of SAC's family (an entropy coefficient; TQC and CrossQ are tried with SAC's space)."""
+PPO_LR = (3e-5, 3e-3)
+PPO_SPACE = {
+    "learning_rate": f"log-uniform [{PPO_LR[0]:g}, {PPO_LR[1]:g}]", "gamma": [0.95, 0.98, 0.99, 0.995],
+    "n_steps": [128, 256, 512, 1024], "batch_size": [64, 128, 256, 512], "n_epochs": [5, 10, 20],
+    "gae_lambda": [0.9, 0.95, 0.98], "clip_range": [0.1, 0.2, 0.3], "ent_coef": [0.0, 1e-4, 1e-3, 1e-2],
+    "width": [64, 128, 256],
+}
+"""PPO's space (rl-zoo3's PPO sampler's parameters but the gradient clip and the value weight)."""
 SPACE = {
     "learning_rate": "log-uniform [1e-4, 3e-3]", "gamma": [0.95, 0.98, 0.99, 0.995],
     "batch_size": [128, 256, 512], "tau": [0.005, 0.01, 0.02, 0.05],
@@ -82,6 +97,12 @@ def study_dir(out: Path, plant: str, algo: str) -> Path:
 
 def sample(trial: Any, algo: str) -> dict[str, Any]:
     """The trial's parameters (optuna's names) from the search space."""
+    if algo == "PPO":
+        params = {"learning_rate": trial.suggest_float("learning_rate", *PPO_LR, log=True)}
+        for name, choices in PPO_SPACE.items():
+            if name != "learning_rate":
+                params[name] = trial.suggest_categorical(name, choices)
+        return params
     params = {
         "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
         "gamma": trial.suggest_categorical("gamma", [0.95, 0.98, 0.99, 0.995]),
@@ -107,7 +128,8 @@ def settings(params: dict[str, Any]) -> dict[str, Any]:
     """The trainer's overrides (:attr:`agents.config.TrainConfig.hyperparams`) of a trial's
     parameters."""
     out = {k: v for k, v in params.items() if k not in ("utd", "width", "noise_std")}
-    out["train_freq"], out["gradient_steps"] = UTD[params["utd"]]
+    if "utd" in params:  # (PPO has no replay: no update-to-data ratio)
+        out["train_freq"], out["gradient_steps"] = UTD[params["utd"]]
     out["policy_kwargs"] = {"net_arch": [params["width"]] * 2}
     if "noise_std" in params:
         out["action_noise_std"] = float(params["noise_std"])
@@ -119,6 +141,9 @@ def yaml_params(algo: str, env_id: str) -> dict[str, Any]:
     from agents.config import hyperparams
 
     hp = hyperparams(algo, env_id, ACTION_REPEAT)
+    if algo == "PPO":
+        return {name: hp[name] for name in PPO_SPACE if name != "width"} | {
+            "width": hp["policy_kwargs"]["net_arch"][0]}
     utd = {v: k for k, v in UTD.items()}.get((hp["train_freq"], hp["gradient_steps"]))
     params = {"learning_rate": hp["learning_rate"], "gamma": hp["gamma"], "batch_size": hp["batch_size"],
               "learning_starts": hp["learning_starts"], "utd": utd,
@@ -237,7 +262,7 @@ def report(algo: str, plant: str, out: Path, command: str, timesteps: int) -> di
             "action_repeat": ACTION_REPEAT, "timesteps_per_trial": timesteps,
             "objective": "mean shaped reward per step, one paper-scenario episode (maximised)",
             "sampler": "optuna TPE (n_startup_trials 8), first trial the YAML settings",
-            "space": SPACE, "trials": rows,
+            "space": PPO_SPACE if algo == "PPO" else SPACE, "trials": rows,
             "failed_or_cut": sum(t.state != optuna.trial.TrialState.COMPLETE for t in study.trials),
             "best": None if best is None else {"trial": best.number, "score": best.value,
                                                "params": best.params, "settings": settings(best.params),
@@ -260,7 +285,7 @@ def report(algo: str, plant: str, out: Path, command: str, timesteps: int) -> di
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--algo", choices=("SAC", "TD3", *ENTROPY[1:]), required=True,
+    parser.add_argument("--algo", choices=("PPO", "SAC", "TD3", *ENTROPY[1:]), required=True,
                         help="algorithm to tune")
     parser.add_argument("--plant", choices=tuple(ENV_IDS), default="pendulum", help="training plant")
     parser.add_argument("--trials", type=int, default=30, help="completed trials to reach")

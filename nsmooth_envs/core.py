@@ -361,6 +361,52 @@ class TrackingCore:
             if s is not None:
                 self.rngs[k], _ = gym.utils.seeding.np_random(s)
 
+    # --- snapshot (an exact resume of training) -------------------------------------------------
+    STATE_ARRAYS = ("x", "steps", "p", "ref", "fun", "branch", "noise_buf", "noise_pos", "actuator", "seen")
+    """The arrays :meth:`get_state` copies: everything steps and resets change (the packed
+    kernel arguments point at them)."""
+
+    def get_state(self) -> dict[str, Any]:
+        """Where every env is: copies of :data:`STATE_ARRAYS`, whether the rows share one
+        parameter vector, and each env's generator state (plain ints: JSON-able). A core made
+        with the same arguments continues bitwise after :meth:`set_state` of it."""
+        return {"arrays": {name: getattr(self, name).copy() for name in self.STATE_ARRAYS},
+                "uniform_p": bool(self._uniform_p), "reference_kind": self.reference.kind,
+                "rngs": [rng.bit_generator.state for rng in self.rngs]}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Put the envs where :meth:`get_state` found them; everything is checked before anything
+        changes.
+
+        :raises ValueError: an array of another shape or type (a core made with other
+            arguments), a missing field, or generator states of another kind or number
+        """
+        arrays, rngs = state.get("arrays"), state.get("rngs")
+        if not isinstance(arrays, dict) or not isinstance(rngs, list) or "uniform_p" not in state:
+            raise ValueError("not a core state (arrays, uniform_p, rngs)")
+        for name in self.STATE_ARRAYS:
+            ours, theirs = getattr(self, name), arrays.get(name)
+            if not isinstance(theirs, np.ndarray) or theirs.shape != ours.shape or theirs.dtype != ours.dtype:
+                got = "missing" if theirs is None else f"{getattr(theirs, 'dtype', type(theirs).__name__)} "\
+                                                       f"{getattr(theirs, 'shape', '')}"
+                raise ValueError(f"core state: {name} must be {ours.dtype} {ours.shape}, got {got} "
+                                 "(a core made with other arguments?)")
+        kind = type(self.rngs[0].bit_generator).__name__
+        if len(rngs) != self.n or any(not isinstance(r, dict) or r.get("bit_generator") != kind
+                                      for r in rngs):
+            raise ValueError(f"core state: need {self.n} {kind} generator states")
+        if state.get("reference_kind") != self.reference.kind:
+            raise ValueError(f"core state: of the reference kind {state.get('reference_kind')!r}, "
+                             f"this core tracks {self.reference.kind!r}")
+        for r in rngs:  # a malformed state raises here, before anything changed
+            type(self.rngs[0].bit_generator)().state = r
+        for name in self.STATE_ARRAYS:
+            getattr(self, name)[...] = arrays[name]  # in place: the packed kernel arguments stay valid
+        self._uniform_p = bool(state["uniform_p"])
+        self._default_start = None  # a cache, recomputed as it was
+        for rng, r in zip(self.rngs, rngs, strict=True):
+            rng.bit_generator.state = r
+
     # --- the kernel's arguments (nsmooth_envs.kernel) ----------------------------------------
     def _pack(self) -> None:
         """The kernel's ``task`` and ``state`` tuples, made once (0.35 µs a call otherwise, 4 % of a

@@ -511,34 +511,94 @@ def test_resume_refuses_a_missing_checkpoint_and_another_runs_checkpoint(tmp_pat
     assert [r["config"]["seed"] for r in runs] == [1]  # the old run's checkpoints went with it
 
 
-class _Interrupt:
-    """An SB3 callback that raises KeyboardInterrupt (Ctrl-C) at a step."""
+class _CtrlC:
+    """An SB3 callback that sends this process SIGINT (Ctrl-C) ``times`` times at a step."""
 
-    def __new__(cls, at: int):
+    def __new__(cls, at: int, times: int = 1):
+        import os
+        import signal
+
         from stable_baselines3.common.callbacks import BaseCallback
 
-        class Interrupt(BaseCallback):
+        class CtrlC(BaseCallback):
+            sent = False
+
             def _on_step(self) -> bool:
-                if self.num_timesteps >= at:
-                    raise KeyboardInterrupt
+                if self.num_timesteps >= at and not self.sent:
+                    self.sent = True
+                    for _ in range(times):
+                        os.kill(os.getpid(), signal.SIGINT)
                 return True
 
-        return Interrupt()
+        return CtrlC()
 
 
-def test_ctrl_c_saves_a_checkpoint_and_the_resumed_curve_is_exact(tmp_path):
+def _fingerprint(folder):
+    """What a run learned and recorded: its policy's tensors and its curve without the wall times."""
+    import torch
+
+    policy = torch.load(folder / "policy.pth", weights_only=True)
+    rows = [r.split(",") for r in (folder / "curve.csv").read_text().splitlines()[1:]]
+    return {k: v.numpy().tobytes() for k, v in policy.items()}, [r[:1] + r[2:] for r in rows]
+
+
+EXACT = {"PPO": (512, 200), "SAC": (200, 120), "TD3": (200, 120)}
+"""Budget and Ctrl-C step of the exact-resume test (PPO: rollouts of 2 × 64 steps)."""
+
+
+@pytest.mark.parametrize("algo", list(EXACT))
+def test_a_run_stopped_by_ctrl_c_or_a_deadline_and_resumed_is_bitwise_the_uninterrupted_run(tmp_path, algo):
+    import time
+
     from agents.train import latest_checkpoint
 
-    config = _sac(tmp_path, timesteps=200, eval_every=100)
+    budget, at = EXACT[algo]
+    base = {"algo": algo, "timesteps": budget, "eval_every": 50, "checkpoint_every": 0,
+            "hyperparams": FAST[algo], "episode_seconds": 0.3, "tensorboard": False}
+    train(TrainConfig(out=str(tmp_path / "whole"), **base))
+    whole = _fingerprint(tmp_path / "whole")
+
+    cut = TrainConfig(out=str(tmp_path / "cut"), **base)
     with pytest.raises(KeyboardInterrupt):
-        train(config, callbacks=[_Interrupt(150)])
-    assert latest_checkpoint(config.out).name == "step_150"
-    assert not (tmp_path / "run" / "agent.json").exists()
-    agent = train(config, resume=True)
-    assert agent.model.num_timesteps == 200
-    rows = (tmp_path / "run" / "curve.csv").read_text().splitlines()[1:]
-    assert [int(r.split(",")[0]) for r in rows] == [1, 100, 200]  # as an uninterrupted run: no duplicates
-    assert not list((tmp_path / "run" / "checkpoints").glob(".partial-*"))
+        train(cut, callbacks=[_CtrlC(at)])
+    step = int(latest_checkpoint(cut.out).name[5:])
+    rollout = 2 * 64 if algo == "PPO" else 1  # the checkpoint is the next rollout boundary's
+    assert at <= step < at + rollout + 1 and not (tmp_path / "cut" / "agent.json").exists()
+    run = json.loads((latest_checkpoint(cut.out) / "run.json").read_text())
+    assert run["exact"] and run["step"] == step
+    assert train(cut, resume=True).model.num_timesteps == budget
+    assert _fingerprint(tmp_path / "cut") == whole
+
+    late = TrainConfig(out=str(tmp_path / "late"), **base)
+    train(late, deadline=time.time())  # past: stops at the first boundary, with a checkpoint
+    meta = json.loads((tmp_path / "late" / "agent.json").read_text())
+    assert meta["steps_done"] == 0 and latest_checkpoint(late.out).name == "step_0"
+    train(late, resume=True)
+    assert _fingerprint(tmp_path / "late") == whole
+
+
+def test_a_second_ctrl_c_stops_at_once_and_the_last_checkpoint_stands(tmp_path):
+    from agents.train import latest_checkpoint
+
+    config = _sac(tmp_path, timesteps=200, checkpoint_every=64)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, callbacks=[_CtrlC(150, times=2)])  # the second before the boundary
+    assert latest_checkpoint(config.out).name == "step_128"
+    assert train(config, resume=True).model.num_timesteps == 200
+
+
+def test_a_residual_run_resumes_from_its_checkpoint_with_new_episodes(tmp_path):
+    from agents.train import latest_checkpoint
+
+    config = TrainConfig(algo="SAC", timesteps=120, out=str(tmp_path / "res"), eval_every=0,
+                         checkpoint_every=0, hyperparams=FAST["SAC"], residual="LQR", episode_seconds=0.3,
+                         tensorboard=False)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, callbacks=[_CtrlC(60)])
+    checkpoint = latest_checkpoint(config.out)
+    assert not json.loads((checkpoint / "run.json").read_text())["exact"]
+    assert not (checkpoint / "resume_state.npz").exists()
+    assert train(config, resume=True).model.num_timesteps == 120
 
 
 def test_cli_train_checks_folders_and_passes_checkpoint_every(tmp_path, capsys):

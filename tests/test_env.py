@@ -264,6 +264,53 @@ def test_deepcopy_and_pickle_continue_identically(env_id):
         assert np.array_equal(np.array([twin.step(a)[0] for a in actions[20:]]), np.array(ref))
 
 
+def test_a_core_continues_bitwise_from_its_state_on_a_new_core_and_refuses_another_cores():
+    """The snapshot behind an exact resume of training: arrays and generators, no pickle."""
+    import json
+
+    from nsmooth_envs.core import make_core
+
+    kwargs = {"reference": "smooth_random", "obs_noise": 1e-3, "param_spread": 0.1, "episode_seconds": 0.05}
+    a = make_core("pendulum", 3, **kwargs)
+    a.seed([4, 5, 6])
+    obs, info = a.new_buffers()
+    a.reset(np.arange(3), None, obs, info)
+    rng = np.random.default_rng(0)
+    torques = rng.uniform(-5, 5, (120, 3, 2))
+
+    def run(core, steps):  # with the resets at episode ends (new references, plants, noise)
+        out = []
+        for u in steps:
+            obs, info = core.new_buffers()
+            core.step(u, None, obs, info)
+            ended = np.flatnonzero(core.steps >= core.n_steps)
+            if ended.size:
+                core.reset(ended, None, obs, info)
+            out.append(obs.copy())
+        return np.array(out)
+
+    run(a, torques[:70])  # mid-episode, after a reset
+    state = a.get_state()
+    state = {**json.loads(json.dumps({k: v for k, v in state.items() if k != "arrays"})),
+             "arrays": state["arrays"]}  # what a checkpoint stores: JSON and plain arrays
+    ahead = run(a, torques[70:])
+    b = make_core("pendulum", 3, **kwargs)
+    b.set_state(state)
+    assert np.array_equal(run(b, torques[70:]), ahead)
+
+    other = make_core("pendulum", 2, **kwargs)
+    before = other.get_state()
+    with pytest.raises(ValueError, match="must be float64"):
+        other.set_state(state)
+    bad = {**state, "rngs": [{"bit_generator": "MT19937"}] * 3}
+    with pytest.raises(ValueError, match="PCG64 generator states"):
+        make_core("pendulum", 3, **kwargs).set_state(bad)
+    with pytest.raises(ValueError, match="reference kind"):
+        make_core("pendulum", 3, **{**kwargs, "reference": "paper"}).set_state(state)
+    after = other.get_state()
+    assert all(np.array_equal(before["arrays"][k], after["arrays"][k]) for k in before["arrays"])
+
+
 def test_nan_action_raises_and_leaves_state_untouched(env_id):
     env = gym.make(env_id)
     env.reset(seed=0)

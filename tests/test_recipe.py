@@ -239,6 +239,23 @@ def test_rl_search_asks_a_trial_a_kill_cut_again_with_its_seed(tmp_path):
     assert tune.sample(retry, "SAC") == first.params and retry.user_attrs["seed"] == 7
 
 
+def test_the_ppo_search_starts_from_the_shipped_settings_and_keeps_batches_within_a_rollout(tmp_path):
+    from agents.config import hyperparams
+
+    optuna = pytest.importorskip("optuna")
+    tune = _tune_rl()
+    study = tune.prepare("PPO", "pendulum", tmp_path)
+    shipped = hyperparams("PPO", "BLFPendulum-v0", action_repeat=10)
+    trial = tune.settings(tune.sample(study.ask(), "PPO"))
+    assert {k: shipped[k] for k in trial} == trial and "train_freq" not in trial
+    sampler = optuna.samplers.RandomSampler(seed=0)
+    free = optuna.create_study(sampler=sampler)
+    for _ in range(50):  # every point of the space is a valid PPO run: a minibatch fits a rollout
+        hp = tune.settings(tune.sample(free.ask(), "PPO"))
+        assert hp["batch_size"] <= hp["n_steps"] * shipped["n_envs"]
+        assert tune.PPO_LR[0] <= hp["learning_rate"] <= tune.PPO_LR[1]
+
+
 @pytest.mark.parametrize("algo", ["TQC", "CrossQ"])
 def test_the_tqc_and_crossq_trial_trains_exactly_their_shipped_settings(tmp_path, algo):
     """``tune_rl.py --algo TQC --trials 1`` is the trial of the YAML settings (SAC's best), so the
