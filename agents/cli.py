@@ -355,6 +355,9 @@ def _train(args: argparse.Namespace) -> int:
 
             run = functools.partial(train_run, resume=args.resume, overwrite=args.overwrite)
             summaries = list(map_backend(run, configs, args.backend, args.jobs, args.address))
+    except FolderBusyError as exc:
+        print(f"nsmooth train: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         saved = [str(c) for c in (latest_checkpoint(cf.out) for cf in configs) if c is not None]
         print(f"nsmooth train: interrupted; checkpoints: {', '.join(saved) or 'none'} "

@@ -180,7 +180,18 @@ def _train_one(run: RecipeRun, out: str, deadline: float | None) -> dict[str, An
 def run_recipe(out: str | Path = "results/rl", runs: Sequence[RecipeRun] = GRID, jobs: int = 2,
                minutes: float | None = None, log: Any = print) -> list[dict[str, Any]]:
     """Train every run of ``runs`` not finished in ``out``, ``jobs`` at a time (each in a process
-    of its own), for at most ``minutes``; return one record per run touched."""
+    of its own), for at most ``minutes``; return one record per run touched.
+
+    :raises nsmooth_envs.files.FolderBusyError: another recipe is running in ``out``
+    """
+    from nsmooth_envs.files import FolderLock
+
+    with FolderLock(out):  # one recipe per folder: a second start is refused, naming the first
+        return _run_recipe(out, runs, jobs, minutes, log)
+
+
+def _run_recipe(out: str | Path, runs: Sequence[RecipeRun], jobs: int, minutes: float | None,
+                log: Any) -> list[dict[str, Any]]:
     deadline = None if minutes is None else time.time() + 60 * minutes
     statuses = {r: run_status(r, out) for r in runs}
     for r, status in statuses.items():

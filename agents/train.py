@@ -28,7 +28,8 @@ A run's folder ``out/``:
   checkpoint's model, buffer and statistics with new episodes. SB3's checkpoint files are
   pickles: resume only runs you made; evaluation never reads them;
 * ``agent.json``, ``policy.pth``, ``obs_stats.npz``: the trained agent (:func:`agents.trained.load_agent`);
-* ``tb/``: TensorBoard.
+* ``tb/``: TensorBoard;
+* ``.nsmooth.lock``: held while a process trains into the folder (a second one is refused at once).
 
 Every file is written atomically (:mod:`nsmooth_envs.files`).
 """
@@ -60,7 +61,14 @@ import numpy as np
 import controllers
 from controllers.base import NominalPlant
 from nsmooth_envs.evaluation import rollout
-from nsmooth_envs.files import atomic_path, atomic_write_bytes, atomic_write_text, fsync_dir, write_json
+from nsmooth_envs.files import (
+    FolderLock,
+    atomic_path,
+    atomic_write_bytes,
+    atomic_write_text,
+    fsync_dir,
+    write_json,
+)
 
 from .config import ALGORITHMS, ALGOS, TrainConfig
 from .trained import ObsStats, TrainedAgent, load_agent, write_agent
@@ -547,7 +555,15 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
         checkpoint (the agent's files are written; ``resume`` continues)
     :raises KeyboardInterrupt: on Ctrl-C, after the checkpoint of the next rollout boundary
         (``resume`` continues from it); at a second Ctrl-C at once, without one
+    :raises nsmooth_envs.files.FolderBusyError: another process is training into ``config.out``
+        (the folder is locked for the whole run; nothing is written)
     """
+    with FolderLock(config.out):
+        return _train_locked(config, resume, overwrite, callbacks, deadline)
+
+
+def _train_locked(config: TrainConfig, resume: bool, overwrite: bool, callbacks: Sequence[Any],
+                  deadline: float | None) -> TrainedAgent:
     checkpoint = check_out(config, resume, overwrite)
     _sb3()
     import torch

@@ -22,6 +22,7 @@ import time
 from agents.compare import AGENTS_ROOT
 from agents.recipe import GRID, grid, run_recipe, run_status, ship
 from agents.rl_report import summarise
+from nsmooth_envs.files import FolderBusyError
 
 
 def main() -> None:
@@ -50,7 +51,10 @@ def main() -> None:
         return
     if not args.summary_only:
         start = time.perf_counter()
-        run_recipe(args.out, runs, jobs=args.jobs, minutes=args.minutes or None)
+        try:
+            run_recipe(args.out, runs, jobs=args.jobs, minutes=args.minutes or None)
+        except FolderBusyError as exc:
+            raise SystemExit(f"train_baselines: {exc}") from None
         print(f"part done in {(time.perf_counter() - start) / 60:.1f} min", flush=True)
     summary = summarise(args.out)
     print(f"wrote {args.out}/summary.json, summary.md and figures for "

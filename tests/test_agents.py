@@ -577,6 +577,21 @@ def test_a_run_stopped_by_ctrl_c_or_a_deadline_and_resumed_is_bitwise_the_uninte
     assert _fingerprint(tmp_path / "late") == whole
 
 
+def test_a_second_process_cannot_train_into_a_folder_being_trained_into(tmp_path, capsys):
+    from agents.cli import main
+    from nsmooth_envs.files import FolderBusyError, FolderLock
+
+    config = _sac(tmp_path)
+    with FolderLock(config.out):  # as another process's run would hold it
+        with pytest.raises(FolderBusyError, match="being written by another nsmooth run"):
+            train(config)
+        argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "60", "--out", config.out]
+        assert main(argv) == 2
+        assert "being written" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [".nsmooth.lock"]  # nothing written
+    assert train(config).model.num_timesteps == 60  # the lock went with its holder
+
+
 def test_a_second_ctrl_c_stops_at_once_and_the_last_checkpoint_stands(tmp_path):
     from agents.train import latest_checkpoint
 

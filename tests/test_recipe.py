@@ -183,6 +183,16 @@ def test_the_shipped_off_policy_settings_are_the_best_trial_of_the_documented_se
     assert len(trials) >= 5 and best["score"] == max(t["score"] for t in trials)
 
 
+def test_a_second_recipe_in_the_same_folder_is_refused_before_any_work(tmp_path):
+    from agents.recipe import RecipeRun, run_recipe
+    from nsmooth_envs.files import FolderBusyError, FolderLock
+
+    runs = [RecipeRun("pendulum", "SAC", 10, 0, 64)]
+    with FolderLock(tmp_path), pytest.raises(FolderBusyError):
+        run_recipe(tmp_path, runs, jobs=1)
+    assert not (tmp_path / "pendulum").exists()
+
+
 def test_ship_copies_finished_runs_checked_and_never_empties_the_package_by_mistake(tmp_path):
     import hashlib
 
