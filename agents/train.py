@@ -583,6 +583,7 @@ def _train_locked(config: TrainConfig, resume: bool, overwrite: bool, callbacks:
     plant = NominalPlant.from_env(gym.make(config.env_id))
     curve = Curve(Path(config.out) / "curve.csv", upto=start.step if checkpoint is not None else None)
     progress = _progress_callback(model, config, plant, curve, start, deadline)
+    stopped = False
     with _stop_at_boundary_on_ctrl_c(progress):
         try:
             if config.timesteps > start.step:
@@ -590,8 +591,8 @@ def _train_locked(config: TrainConfig, resume: bool, overwrite: bool, callbacks:
                             progress_bar=config.progress_bar, reset_num_timesteps=checkpoint is None,
                             tb_log_name=config.algo)
         except _Stopped:
-            pass  # at a boundary, its checkpoint written
-    if progress.interrupted:
+            stopped = True  # at a boundary, its checkpoint written
+    if stopped and progress.interrupted:  # (a Ctrl-C after the last boundary lets the run finish)
         raise KeyboardInterrupt
     state = progress.state()
     if model.num_timesteps >= config.timesteps:  # SB3's loop ends at a boundary: the last checkpoint

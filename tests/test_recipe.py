@@ -170,8 +170,8 @@ def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypat
     assert len(bands[0]) == 3 and all(np.array_equal(a, b) for a, b in zip(*bands, strict=True))
 
 
-@pytest.mark.parametrize("algo", ["SAC", "TD3"])
-def test_the_shipped_off_policy_settings_are_the_best_trial_of_the_documented_search(algo):
+@pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3"])
+def test_the_shipped_100hz_settings_are_the_best_trial_of_the_documented_search(algo):
     from agents.config import hyperparams
 
     search = ROOT / "results" / "tuning" / "pendulum" / f"rl-{algo}@100Hz.json"
