@@ -34,7 +34,7 @@ import nsmooth_envs
 from .config import TrainConfig
 
 __all__ = ["RecipeRun", "GRID", "SEEDS", "RESIDUAL_SEEDS", "CHECKPOINTS", "EVALUATIONS", "grid", "run_status",
-           "run_recipe", "ship", "SHIPPED_FILES", "PPO_1KHZ_CAP"]
+           "run_recipe", "ship", "SHIPPED_FILES", "RAISED"]
 
 SEEDS = (0, 1, 2, 3, 4)
 """Training seeds of every recipe run."""
@@ -98,9 +98,12 @@ class RecipeRun:
                            checkpoint_every=max(self.timesteps // CHECKPOINTS, 1), tensorboard=False)
 
 
-PPO_1KHZ_CAP = 3_000_000
-"""The stated cap of PPO's budget at 1 kHz: the pendulum's runs, still rising at 1.5 M agent
-steps (the last 20 % of that budget gained more than 2 points), were continued to it."""
+RAISED = {("PPO", 1, "pendulum"): 3_000_000, ("PPO", 10, "pendulum"): 2_000_000,
+          ("PPO", 10, "scorbot"): 2_000_000}
+"""PPO budgets raised to the stated caps (3 M agent steps at 1 kHz, 2 M at 100 Hz: 20 M plant
+steps) where the IQM curve still rose at the first budget (its last 20 % gained 2 points or
+more); those runs were continued from their final checkpoints and keep the first budget's
+evaluation spacing (and with it their run id)."""
 RESIDUAL_SEEDS = (0, 1, 2)
 """Seeds of the residual agents (three: the recipe's 3 h hold five for the plain agents only)."""
 
@@ -108,9 +111,9 @@ RESIDUAL_SEEDS = (0, 1, 2)
 def grid(seeds: Sequence[int] = SEEDS, residual_seeds: Sequence[int] = RESIDUAL_SEEDS) -> list[RecipeRun]:
     """The recipe's runs, in the order they are trained.
 
-    Budgets (agent steps): PPO 1.5 M at 1 kHz and 1 M at 100 Hz (10 M plant steps), and on the
-    pendulum at 1 kHz 3 M (the cap: at 1.5 M its curve was still rising, :data:`PPO_1KHZ_CAP`;
-    evaluated every 75 k steps as before); SAC and TD3 300 k at 100 Hz only (300 episodes; at 1
+    Budgets (agent steps): PPO 1.5 M at 1 kHz and 1 M at 100 Hz (10 M plant steps), raised to the
+    caps where the curve still rose (:data:`RAISED`: the pendulum at 1 kHz to 3 M, both plants at
+    100 Hz to 2 M); SAC and TD3 300 k at 100 Hz only (300 episodes; at 1
     kHz the same budget is 30 episodes, and the recipe has no room for both rates: the off-policy
     rate grid was cut, not the seeds); residual
     agents on the pendulum over BLF-CESN-WO and over LQR, PPO at 1 kHz and SAC at 100 Hz, with and
@@ -120,11 +123,9 @@ def grid(seeds: Sequence[int] = SEEDS, residual_seeds: Sequence[int] = RESIDUAL_
     for algo, repeat, budget in (("PPO", 1, 1_500_000), ("PPO", 10, 1_000_000), ("SAC", 10, 300_000),
                                  ("TD3", 10, 300_000)):
         for plant in ENV_IDS:
-            if (algo, repeat, plant) == ("PPO", 1, "pendulum"):
-                runs += [RecipeRun(plant, algo, repeat, s, PPO_1KHZ_CAP, eval_every=budget // EVALUATIONS)
-                         for s in seeds]
-            else:
-                runs += [RecipeRun(plant, algo, repeat, s, budget) for s in seeds]
+            cap = RAISED.get((algo, repeat, plant))
+            runs += [RecipeRun(plant, algo, repeat, s, cap, eval_every=budget // EVALUATIONS) if cap else
+                     RecipeRun(plant, algo, repeat, s, budget) for s in seeds]
     for base in ("BLF-CESN-WO", "LQR"):
         for algo, repeat, budget in (("PPO", 1, 500_000), ("SAC", 10, 100_000)):
             for shield in (0.9, None):

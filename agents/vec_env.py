@@ -123,7 +123,7 @@ class TrackingVecEnv(VecEnv):
     def set_state(self, state: dict[str, Any]) -> None:
         """Continue from :meth:`get_state` of a ``TrackingVecEnv`` made with the same arguments
         (the next :meth:`step_wait` is bitwise what it would have been there); no reset follows
-        (the seeds given to :meth:`seed` are dropped).
+        (the seeds given to ``seed()`` are dropped).
 
         :raises ValueError: a state of other envs (see ``TrackingCore.set_state``)
         """

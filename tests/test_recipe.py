@@ -183,6 +183,20 @@ def test_the_shipped_100hz_settings_are_the_best_trial_of_the_documented_search(
     assert len(trials) >= 5 and best["score"] == max(t["score"] for t in trials)
 
 
+def test_a_raised_budget_continues_the_same_runs(tmp_path):
+    """Raising a budget to the cap must not make the finished runs foreign: the continued run
+    keeps its id (same evaluations), so the recipe resumes it from its last checkpoint."""
+    from agents.recipe import EVALUATIONS, GRID, RAISED, RecipeRun
+
+    for (algo, repeat, plant), cap in RAISED.items():
+        raised = [r for r in GRID
+                  if (r.algo, r.action_repeat, r.plant, r.residual) == (algo, repeat, plant, None)]
+        assert len(raised) == 5 and all(r.timesteps == cap for r in raised)
+        first = RecipeRun(plant, algo, repeat, 0, {1: 1_500_000, 10: 1_000_000}[repeat])
+        assert raised[0].config(tmp_path).run_id == first.config(tmp_path).run_id
+        assert raised[0].config(tmp_path).eval_every == first.timesteps // EVALUATIONS
+
+
 def test_a_second_recipe_in_the_same_folder_is_refused_before_any_work(tmp_path):
     from agents.recipe import RecipeRun, run_recipe
     from nsmooth_envs.files import FolderBusyError, FolderLock
