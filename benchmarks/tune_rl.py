@@ -3,7 +3,7 @@
     python benchmarks/tune_rl.py --algo SAC [--plant pendulum] [--trials 30] [--jobs 2]
                                  [--timesteps 60000] [--minutes 50] [--out results/tuning]
     python benchmarks/tune_rl.py --algo SAC --report-only     # rewrite the report from the study
-    python benchmarks/tune_rl.py --algo PPO --trials 16 --timesteps 200000
+    python benchmarks/tune_rl.py --algo PPO --trials 24 --timesteps 200000  # behind ppo_repeat10.yml
 
 What is tuned on: the recipe's training scenario only (:mod:`agents.recipe`: the paper reference
 on the nominal plant, the shaped reward, the agent at 100 Hz, i.e. each action held 10 control
