@@ -124,8 +124,8 @@ def grid(seeds: Sequence[int] = SEEDS, residual_seeds: Sequence[int] = RESIDUAL_
                                  ("TD3", 10, 300_000)):
         for plant in ENV_IDS:
             cap = RAISED.get((algo, repeat, plant))
-            runs += [RecipeRun(plant, algo, repeat, s, cap, eval_every=budget // EVALUATIONS) if cap else
-                     RecipeRun(plant, algo, repeat, s, budget) for s in seeds]
+            runs += [RecipeRun(plant, algo, repeat, s, cap or budget,
+                               eval_every=budget // EVALUATIONS if cap else None) for s in seeds]
     for base in ("BLF-CESN-WO", "LQR"):
         for algo, repeat, budget in (("PPO", 1, 500_000), ("SAC", 10, 100_000)):
             for shield in (0.9, None):

@@ -289,12 +289,11 @@ def _prune_checkpoints(out: Path, keep: int) -> None:
         shutil.rmtree(stale, ignore_errors=True)
 
 
-def _tracking_venv(model: Any) -> Any:
-    """The model's :class:`agents.vec_env.TrackingVecEnv` under its wrappers (``None``: a
-    wrapper stack of single envs)."""
+def _tracking_venv(env: Any) -> Any:
+    """The :class:`agents.vec_env.TrackingVecEnv` under a vec env's wrappers (``None``: a
+    wrapper stack of single envs, which has no snapshot)."""
     from .vec_env import TrackingVecEnv
 
-    env = model.get_env()
     while env is not None and not isinstance(env, TrackingVecEnv):
         env = getattr(env, "venv", None)
     return env
@@ -309,7 +308,7 @@ def resume_state(model: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]] | N
     the envs are a wrapper stack (residual, cost penalty), which has no snapshot."""
     import torch
 
-    venv = _tracking_venv(model)
+    venv = _tracking_venv(model.get_env())
     if venv is None:
         return None
     env = venv.get_state()
@@ -342,7 +341,7 @@ def restore_resume_state(model: Any, checkpoint: str | Path) -> None:
         env, nps = meta["env"], meta["numpy"]
         core = {k: v for k, v in env.items() if k != "returns"}
         core["arrays"] = {name[4:]: value for name, value in arrays.items() if name.startswith("env.")}
-        venv = _tracking_venv(model)
+        venv = _tracking_venv(model.get_env())
         if venv is None:
             raise ValueError("the run's envs are not a TrackingVecEnv")
         venv.set_state({"core": core, "returns": env["returns"]})
@@ -370,8 +369,7 @@ def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | Non
         ObsStats.read(checkpoint / "obs_stats.npz", size=venv.observation_space.shape[0]).apply_to(venv)
     # with a resume state the envs continue where they were (SB3 keeps the model's last
     # observation instead of resetting); without one, every env starts a new episode
-    plain = config.residual is None and not config.cost_penalty
-    exact = plain and (checkpoint / "resume_state.npz").is_file()
+    exact = _tracking_venv(venv) is not None and (checkpoint / "resume_state.npz").is_file()
     model = algorithm_class(config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
                                               tensorboard_log=log_dir, force_reset=not exact)
     if model.num_timesteps != int(run["step"]):

@@ -363,8 +363,8 @@ class TrackingCore:
 
     # --- snapshot (an exact resume of training) -------------------------------------------------
     STATE_ARRAYS = ("x", "steps", "p", "ref", "fun", "branch", "noise_buf", "noise_pos", "actuator", "seen")
-    """The arrays :meth:`get_state` copies: everything steps and resets change (the packed
-    kernel arguments point at them)."""
+    """The kernel's ``state`` arguments, in its order (:meth:`_pack`): everything steps and resets
+    change, and what :meth:`get_state` copies."""
 
     def get_state(self) -> dict[str, Any]:
         """Where every env is: copies of :data:`STATE_ARRAYS`, whether the rows share one
@@ -413,8 +413,7 @@ class TrackingCore:
         single env's step) and anew whenever an array in them is replaced (a new reference)."""
         self._task = (self._layout, self.dt, self.substeps, self.n_steps, self.reference.kind,
                       self.sensor, self.terminate_on_violation, self.reward_kind)
-        self._state = (self.x, self.steps, self.p, self.ref, self.fun, self.branch, self.noise_buf,
-                       self.noise_pos, self.actuator, self.seen)
+        self._state = tuple(getattr(self, name) for name in self.STATE_ARRAYS)
         self._kernel_args = (*self._task, *self._state)  # step_rows' leading arguments
 
     # --- step -----------------------------------------------------------------------------
