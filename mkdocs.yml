@@ -108,6 +108,7 @@ nav:
   - RL baselines: rl.md
   - CLI reference: cli.md
   - Performance: performance.md
+  - The model: model.md
   - Reading the paper: paper.md
   - Design: design.md
   - API reference:

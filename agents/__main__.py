@@ -1,5 +1,5 @@
-"""``python -m agents``: the ``nsmooth`` command line (:func:`agents.cli.main`)."""
+"""``python -m nsmooth.agents``: the ``nsmooth`` command line (:func:`nsmooth.agents.cli.main`)."""
 
-from .cli import main
+from nsmooth.agents.cli import main
 
 raise SystemExit(main())

@@ -21,8 +21,8 @@ import time
 import gymnasium as gym
 import numpy as np
 
-import controllers
 import nsmooth_envs
+from nsmooth import controllers
 from nsmooth_envs.evaluation import rollout
 
 

@@ -19,8 +19,8 @@ import gymnasium as gym
 import numpy as np
 from env_throughput import _rate
 
-import controllers
 import nsmooth_envs  # noqa: F401  (registers the ids)
+from nsmooth import controllers
 
 
 def main() -> None:

@@ -18,8 +18,8 @@ import time
 import gymnasium as gym
 import numpy as np
 
-import controllers
 import nsmooth_envs  # noqa: F401  (registers the ids)
+from nsmooth import controllers
 from nsmooth_envs.evaluation import rollout
 
 
@@ -47,7 +47,7 @@ def main() -> None:
     if args.out:
         from pathlib import Path
 
-        from agents.montecarlo_plot import montecarlo_figure
+        from nsmooth.agents.compare.montecarlo import montecarlo_figure
 
         meta = {"episodes": args.episodes, "randomize": args.spread, "transient": 2.0}
         Path(args.out).mkdir(parents=True, exist_ok=True)

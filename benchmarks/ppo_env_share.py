@@ -2,15 +2,15 @@
 
     python benchmarks/ppo_env_share.py [--timesteps 40000] [--action-repeat 1|10]
 
-Trains PPO with the recipe's settings (agents.train: the YAML file of the rate, 8 envs,
+Trains PPO with the recipe's settings (nsmooth.agents.rl.train: the YAML file of the rate, 8 envs,
 VecNormalize; action repeat 1: 1 kHz, 10: 100 Hz) and times, with ``time.perf_counter``,
 everything the env side does:
 
 * every ``step_wait`` and ``reset`` of the training vec env
-  (:class:`agents.vec_env.TrackingVecEnv`: action rescaling, the physics, funnel and reward of
+  (:class:`nsmooth.agents.rl.vec_env.TrackingVecEnv`: action rescaling, the physics, funnel and reward of
   all envs and the whole repeat, infos, episode records, same-step resets);
 * with ``--wrappers``, instead, every ``step`` and ``reset`` of each training env as SB3's
-  ``DummyVecEnv`` calls it, i.e. the whole stack ``agents.train.make_train_env`` builds
+  ``DummyVecEnv`` calls it, i.e. the whole stack ``nsmooth.agents.rl.train.make_train_env`` builds
   (``RescaleAction`` → ``ActionRepeat`` → ``TrackingEnv``), under ``Monitor``;
 * every ``TrackingEnv`` step and reset outside those (the final paper-scenario evaluation).
 
@@ -28,10 +28,10 @@ import time
 import gymnasium as gym
 import numpy as np
 
-import agents.train as train_module
+import nsmooth.agents.rl.train as train_module
 import nsmooth_envs.env as env_module
-from agents.train import TrainConfig, train
-from agents.vec_env import TrackingVecEnv
+from nsmooth.agents.rl.train import TrainConfig, train
+from nsmooth.agents.rl.vec_env import TrackingVecEnv
 
 
 class _Timer:

@@ -5,12 +5,12 @@
     python benchmarks/train_baselines.py --summary-only  # rewrite summary.* and the figures
     python benchmarks/train_baselines.py --ship          # copy the finished agents into the package
 
-The grid, the budgets and the resume rules are :mod:`agents.recipe`; the report (IQM and
+The grid, the budgets and the resume rules are :mod:`nsmooth.agents.rl.recipe`; the report (IQM and
 bootstrap intervals over seeds, learning curves, performance profiles) is
-:mod:`agents.rl_report`. Kill it at any moment: the next start skips the finished runs and
+:mod:`nsmooth.agents.rl.report`. Kill it at any moment: the next start skips the finished runs and
 continues every other one from its last checkpoint. ``--ship`` copies the finished agents (their
-``agent.json``, ``policy.pth``, ``obs_stats.npz``) into ``agents/shipped/``, the package data
-``nsmooth compare`` reads (:func:`agents.recipe.ship`). ``--minutes`` bounds one part (no run starts
+``agent.json``, ``policy.pth``, ``obs_stats.npz``) into ``agents/rl/shipped/``, the package data
+``nsmooth compare`` reads (:func:`nsmooth.agents.rl.recipe.ship`). ``--minutes`` bounds one part (no run starts
 after it; running ones checkpoint and stop at it), so the recipe runs as parts of at most 90 min.
 """
 
@@ -19,9 +19,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from agents.compare import AGENTS_ROOT
-from agents.recipe import GRID, grid, run_recipe, run_status, ship
-from agents.rl_report import summarise
+from nsmooth.agents.rl.config import AGENTS_ROOT
+from nsmooth.agents.rl.recipe import GRID, grid, run_recipe, run_status, ship
+from nsmooth.agents.rl.report import summarise
 from nsmooth_envs.files import FolderBusyError
 
 

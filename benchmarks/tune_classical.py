@@ -9,8 +9,8 @@ paper reference and initial state, the env's default ``dt``), run with a seed be
 no benchmark seed is seen while tuning). No held-out scenario (spread, noise, latency, …) is
 looked at. Each trial is one episode through :func:`nsmooth_envs.evaluation.rollout` in a
 ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` env, as
-:func:`agents.benchmark.run_scenario` runs it, and is scored with the benchmark's own cell
-(:func:`agents.benchmark.summarise`).
+:func:`nsmooth.agents.benchmark.run.run_scenario` runs it, and is scored with the benchmark's own cell
+(:func:`nsmooth.agents.benchmark.run.summarise`).
 
 Objective (minimised, lexicographic): funnel-violating steps first, then the steady-state RMS
 error over both joints (``rms_ss``, after the scenario's 2 s transient):
@@ -34,7 +34,7 @@ The search: optuna's TPE sampler (seed 0) when optuna is installed, with the fir
 hand-set starting point; else (or with ``--grid``) a fixed grid over the same space. The result
 is written to ``results/tuning/<plant>/classical.json`` and ``classical.md`` (atomically, with
 :mod:`nsmooth_envs.files`): the command, the sampler, every trial and the best gains, which are
-the defaults in :mod:`controllers.classical` and :mod:`controllers.lqr` (``tests/test_classical.py``
+the defaults in :mod:`nsmooth.controllers.classical` and :mod:`nsmooth.controllers.lqr` (``tests/test_classical.py``
 checks that they match).
 """
 
@@ -53,9 +53,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-import controllers
 import nsmooth_envs
-from agents.benchmark import env_id_of, summarise
+from nsmooth import controllers
+from nsmooth.agents.benchmark.run import env_id_of, summarise
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.files import atomic_write_text, write_json
 from nsmooth_envs.plants import get_plant

@@ -5,7 +5,7 @@
     python benchmarks/tune_rl.py --algo SAC --report-only     # rewrite the report from the study
     python benchmarks/tune_rl.py --algo PPO --trials 24 --timesteps 200000  # behind ppo_repeat10.yml
 
-What is tuned on: the recipe's training scenario only (:mod:`agents.recipe`: the paper reference
+What is tuned on: the recipe's training scenario only (:mod:`nsmooth.agents.rl.recipe`: the paper reference
 on the nominal plant, the shaped reward, the agent at 100 Hz, i.e. each action held 10 control
 periods), trained with seed ``trial number`` (kept when a trial is asked again; below
 :data:`~nsmooth_envs.scenarios.TUNING_SEEDS_END`, as every training seed) and scored on the same
@@ -17,7 +17,7 @@ as rl-zoo3's ``--optimize`` scores a trial by its evaluation reward. The shaped 
 inside the funnel (the barrier term) and outside it (the distance term), and a fall is charged the
 worst step reward for every step left (the env card's ``## Rewards``), so a trial that has not yet
 learned to stay inside still tells the sampler which way is better. Each trial also records the
-inside share after 2 s and the steady RMS (:func:`agents.train.evaluate_agent`).
+inside share after 2 s and the steady RMS (:func:`nsmooth.agents.rl.train.evaluate_agent`).
 
 Search space (what the recipe's compute leaves free: the update-to-data ratio is capped at 0.25
 because the recipe trains 20 off-policy runs of 300 k agent steps on two cores):
@@ -49,7 +49,7 @@ with its parameters and its training seed, so a resumed search runs the same tri
 no trial starts after it. The result, ``results/tuning/<plant>/rl-<ALGO>@100Hz.json`` and
 ``.md`` (atomically written): the command, the space, every trial with its parameters, score,
 inside share, RMS and wall time, and the best; the best settings go into
-``agents/hyperparams/<algo>_repeat10.yml`` by hand, where ``tests/test_recipe.py`` checks they
+``agents/rl/hyperparams/<algo>_repeat10.yml`` by hand, where ``tests/test_recipe.py`` checks they
 match. The trained trial agents stay in ``trials/`` beside the study (git-ignored).
 """
 
@@ -66,7 +66,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from agents.recipe import ENV_IDS  # noqa: E402
+from nsmooth.agents.rl.recipe import ENV_IDS  # noqa: E402
 from nsmooth_envs.files import atomic_write_text, write_json  # noqa: E402
 
 ACTION_REPEAT = 10
@@ -125,7 +125,7 @@ def sample(trial: Any, algo: str) -> dict[str, Any]:
 
 
 def settings(params: dict[str, Any]) -> dict[str, Any]:
-    """The trainer's overrides (:attr:`agents.config.TrainConfig.hyperparams`) of a trial's
+    """The trainer's overrides (:attr:`nsmooth.agents.rl.config.TrainConfig.hyperparams`) of a trial's
     parameters."""
     out = {k: v for k, v in params.items() if k not in ("utd", "width", "noise_std")}
     if "utd" in params:  # (PPO has no replay: no update-to-data ratio)
@@ -138,7 +138,7 @@ def settings(params: dict[str, Any]) -> dict[str, Any]:
 
 def yaml_params(algo: str, env_id: str) -> dict[str, Any]:
     """The YAML file's current settings as the search's parameters (the first trial)."""
-    from agents.config import hyperparams
+    from nsmooth.agents.rl.config import hyperparams
 
     hp = hyperparams(algo, env_id, ACTION_REPEAT)
     if algo == "PPO":
@@ -164,8 +164,8 @@ def run_trial(algo: str, plant: str, params: dict[str, Any], seed: int, timestep
     import gymnasium as gym
 
     import nsmooth_envs  # noqa: F401  (registers the ids)
-    from agents.config import TrainConfig
-    from agents.train import evaluate_agent, train
+    from nsmooth.agents.rl.config import TrainConfig
+    from nsmooth.agents.rl.train import evaluate_agent, train
     from nsmooth_envs.evaluation import rollout
 
     env_id = ENV_IDS[plant]

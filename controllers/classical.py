@@ -8,12 +8,12 @@
 * The **fielded** ones use the nominal plant the way an engineer would: :class:`PIDDeadzone`
   (``"PID-DZ"``: PID + holding torques + deadzone inverse) and :class:`ComputedTorqueFF`
   (``"CT-FF"``: computed torque + nominal friction feedforward + deadzone inverse); the LQR is in
-  :mod:`controllers.lqr`. Their default gains per plant come from ``benchmarks/tune_classical.py``
+  :mod:`nsmooth.controllers.lqr`. Their default gains per plant come from ``benchmarks/tune_classical.py``
   (the search and its result are in ``results/tuning/<plant>/``), tuned on the nominal paper
   scenario only.
 
-All share the policy protocol of :mod:`controllers.base` (batched, per-env state where they have
-one) and read only the observation and the :class:`~controllers.base.NominalPlant`.
+All share the policy protocol of :mod:`nsmooth.controllers.base` (batched, per-env state where they have
+one) and read only the observation and the :class:`~nsmooth.controllers.base.NominalPlant`.
 
 Sampling and latency: the fielded controllers run at the nominal plant's ``dt`` (at 100 Hz
 through an action-repeat wrapper, build them on ``dataclasses.replace(plant, dt=0.01)``). Their
@@ -150,7 +150,7 @@ class ClassicalPolicy(StatefulPolicy):
 class NominalModel:
     """The nominal plant's terms a model-based classical controller adds to its feedback: the
     holding torques ``G(q)``, the inertial torque ``M(q) a``, the steady-state friction and the
-    deadzone inverse, all from the :class:`~controllers.base.NominalPlant`'s parameters.
+    deadzone inverse, all from the :class:`~nsmooth.controllers.base.NominalPlant`'s parameters.
 
     :param plant: the nominal plant
     :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (SPEC §1: 0.5)

@@ -1,6 +1,6 @@
 """Controllers that are told more than a real one may know, behind :func:`make_oracle`.
 
-``NMPC`` (:mod:`controllers.nmpc`, extra ``mpc``): the funnel-constrained nonlinear MPC. It is an
+``NMPC`` (:mod:`nsmooth.controllers.nmpc`, extra ``mpc``): the funnel-constrained nonlinear MPC. It is an
 *oracle*: it knows the nominal plant model exactly (friction, deadzone, inertias), previews
 the env's reference over its horizon (exact for a fixed reference family), extends the funnel
 with the env's funnel rate, and the env waits for every solve (no computation latency). Not the
@@ -23,7 +23,7 @@ ORACLES: dict[str, str] = {"NMPC": "funnel-constrained nonlinear MPC on CasADi (
 
 def _task_of(env: Any) -> tuple[Any, Any]:
     """The env's funnel and reference family (public attributes of the nsmooth envs), or
-    ``(None, None)`` for a bare :class:`~controllers.base.NominalPlant`."""
+    ``(None, None)`` for a bare :class:`~nsmooth.controllers.base.NominalPlant`."""
     inner = getattr(env, "unwrapped", None)
     if not hasattr(inner, "funnel") and hasattr(env, "envs"):  # SB3 DummyVecEnv
         inner = env.envs[0].unwrapped
@@ -32,9 +32,9 @@ def _task_of(env: Any) -> tuple[Any, Any]:
 
 def make_oracle(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     """Oracle ``name`` for ``env`` (an nsmooth env, vector env, SB3 VecEnv or
-    :class:`~controllers.base.NominalPlant`).
+    :class:`~nsmooth.controllers.base.NominalPlant`).
 
-    :param overrides: for ``NMPC``, any :class:`~controllers.nmpc.NMPCConfig` field
+    :param overrides: for ``NMPC``, any :class:`~nsmooth.controllers.nmpc.NMPCConfig` field
         (``horizon=20``, ``solver="ipopt"``)
     :raises ImportError: ``casadi`` is not installed (the message names the ``mpc`` extra)
     """

@@ -1,6 +1,6 @@
 """A controller at a lower rate than the env's: it acts every ``k``-th control period and its
 torque is held in between (a zero-order hold), the way an RL agent at 100 Hz acts on the 1 kHz
-plant (:class:`agents.trained.TrainedAgent`, ``action_repeat``).
+plant (:class:`nsmooth.agents.rl.trained.TrainedAgent`, ``action_repeat``).
 
 ``HeldPolicy(make, env, k)`` builds the controller for a plant whose control period is ``k``
 times the env's (its discretisation, filters and adaptation run at its own rate) and holds each
@@ -33,7 +33,7 @@ class HeldPolicy:
     """A ``predict`` policy that runs ``inner`` every ``k``-th call and holds its torque.
 
     :param make: ``make(plant) -> policy`` (e.g. ``lambda p: controllers.make("LQR", p)``)
-    :param env: the env (or its :class:`~controllers.base.NominalPlant`)
+    :param env: the env (or its :class:`~nsmooth.controllers.base.NominalPlant`)
     :param k: env control periods per controller period (10: 100 Hz on a 1 kHz env)
 
     The envs of a batch must be in step (a vector env's episodes that start together, as in

@@ -1,4 +1,4 @@
-"""The paper's seven variants as configurations of one :class:`~controllers.dsc.DSC`, plus the
+"""The paper's seven variants as configurations of one :class:`~nsmooth.controllers.dsc.DSC`, plus the
 funnel-unaware baselines, behind ``make(name, env, **overrides)`` (SPEC §7)."""
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ VARIANTS: dict[str, tuple[str, str, bool, bool]] = {
 BASELINES: dict[str, type] = {"PID-DZ": PIDDeadzone, "CT-FF": ComputedTorqueFF, "LQR": LQR,
                               "PID": PID, "CT-PD": ComputedTorquePD, "PD": PD, "zero": ZeroTorque}
 """Controllers that know nothing of the funnel: the fielded classical ones (nominal model,
-deadzone inverse, tuned gains), then the naive ones (:mod:`controllers.classical`)."""
+deadzone inverse, tuned gains), then the naive ones (:mod:`nsmooth.controllers.classical`)."""
 
 _VARIANT_FIELDS = {"lyapunov", "approximator", "friction_compensation", "deadzone_compensation"}
 _CONFIG_FIELDS = {f.name for f in fields(DSCConfig)} - _VARIANT_FIELDS
@@ -44,7 +44,7 @@ def available() -> list[str]:
 
 def paper_config(name: str, plant: str) -> DSCConfig:
     """The configuration of paper variant ``name`` with the paper's gains for ``plant``
-    (:data:`~controllers.dsc.PAPER_GAINS`; a plant without paper gains is refused by name)."""
+    (:data:`~nsmooth.controllers.dsc.PAPER_GAINS`; a plant without paper gains is refused by name)."""
     lyapunov, approximator, friction, deadzone = VARIANTS[name]
     return DSCConfig(lyapunov=lyapunov, approximator=approximator, friction_compensation=friction,
                      deadzone_compensation=deadzone, gains=paper_gains(plant, lyapunov))
@@ -52,11 +52,11 @@ def paper_config(name: str, plant: str) -> DSCConfig:
 
 def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     """Controller ``name`` for ``env`` (an nsmooth env, vector env, SB3 VecEnv or
-    :class:`~controllers.base.NominalPlant`), with the paper's defaults for that plant.
+    :class:`~nsmooth.controllers.base.NominalPlant`), with the paper's defaults for that plant.
 
-    :param overrides: for the paper variants, any :class:`~controllers.dsc.DSCConfig` field
+    :param overrides: for the paper variants, any :class:`~nsmooth.controllers.dsc.DSCConfig` field
         (``prediction=0``, ``rho1_max=math.inf``, ``gains=DSCGains(...)``) or any
-        :class:`~controllers.dsc.DSCGains` field (``c1=(5, 5)``, ``Ts=0.005``); for the
+        :class:`~nsmooth.controllers.dsc.DSCGains` field (``c1=(5, 5)``, ``Ts=0.005``); for the
         baselines, their gains (``kp``, ``ki``, ``kd``; the LQR's ``angle_tol``, ``rate_tol``,
         ``torque_tol``) and options (``deadzone_eps``, CT-FF's ``friction_velocity``)
     :raises ImportError: ``"LQR"`` without python-control (the extra ``control``)

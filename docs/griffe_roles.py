@@ -24,7 +24,7 @@ from typing import Any
 
 import griffe
 
-OUR_PACKAGES = ("nsmooth_envs", "controllers", "agents")
+OUR_PACKAGES = ("nsmooth_envs", "nsmooth")  # top-level import names: nsmooth.controllers, nsmooth.agents
 PENDING_REFS: dict[str, str] = {
     # stale references in files another change is editing, shown as code until fixed there
 }

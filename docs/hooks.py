@@ -1,7 +1,7 @@
 """mkdocs hooks (mkdocs.yml ``hooks:``): the pages' generated parts and the docstring check.
 
 Generated parts are written in a page as ``<!-- nsmooth: NAME ARGS -->`` and replaced at build
-time from the code, so they cannot go stale: the CLI reference from ``agents.cli``'s argparse
+time from the code, so they cannot go stale: the CLI reference from ``nsmooth.agents.cli``'s argparse
 parser, the env cards' tables from ``nsmooth_envs.task`` and the plant specs, and their manual
 sections from ``TrackingEnv``'s docstring (the env card of STYLE.md). A marker this file does
 not know, or a source that no longer parses as expected (an observation table whose names are
@@ -24,6 +24,7 @@ import inspect
 import logging
 import re
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -294,10 +295,9 @@ def docstring(target: str) -> str:
 
 
 def controller_table() -> str:
-    """Every name ``controllers.available()`` lists, as a table: the paper's variants with their
+    """Every name ``nsmooth.controllers.available()`` lists, as a table: the paper's variants with their
     configuration (``controllers.VARIANTS``), then the baselines (``controllers.BASELINES``)."""
-    import controllers
-
+    from nsmooth import controllers
     rows = []
     for name in controllers.available():
         if name in controllers.VARIANTS:
@@ -305,10 +305,10 @@ def controller_table() -> str:
             rows.append([f"`{name}`", "paper variant", f"`DSC`: {lyapunov}, {approximator}, friction comp. "
                          f"{'yes' if friction else 'no'}, deadzone comp. {'yes' if deadzone else 'no'}"])
         else:
-            from controllers.oracles import ORACLES
+            from nsmooth.controllers.oracles import ORACLES
 
             if name in ORACLES:  # built from the env, not a baseline class: its description
-                link = "[`controllers.nmpc`][controllers.nmpc]"
+                link = "[`nsmooth.controllers.nmpc`][nsmooth.controllers.nmpc]"
                 rows.append([f"`{name}`", "oracle", f"{ORACLES[name]} ({link})"])
                 continue
             cls = controllers.BASELINES[name]
@@ -320,8 +320,8 @@ def controller_table() -> str:
 
 
 def _capture_parser() -> argparse.ArgumentParser:
-    """The ``nsmooth`` parser, as ``agents.cli.main`` builds it (caught at ``parse_args``)."""
-    from agents import cli
+    """The ``nsmooth`` parser, as ``nsmooth.agents.cli.main`` builds it (caught at ``parse_args``)."""
+    from nsmooth.agents import cli
 
     class Caught(Exception):
         pass
@@ -338,7 +338,7 @@ def _capture_parser() -> argparse.ArgumentParser:
         return caught.args[0]
     finally:
         argparse.ArgumentParser.parse_args = original  # type: ignore[method-assign]
-    raise RuntimeError("agents.cli.main did not build a parser")
+    raise RuntimeError("nsmooth.agents.cli.main did not build a parser")
 
 
 def _option_rows(parser: argparse.ArgumentParser) -> list[list[str]]:
@@ -416,10 +416,32 @@ EXTRA_FILES = (
 )
 
 
+_STAGE: list[tempfile.TemporaryDirectory] = []
+
+
+def import_root(root: Path = ROOT) -> Path:
+    """A folder from which this checkout's packages import under their installed names:
+    ``nsmooth_envs``, and ``nsmooth/controllers`` / ``nsmooth/agents`` (links to the checkout's
+    ``controllers/`` and ``agents/``, which install as ``nsmooth.controllers`` and
+    ``nsmooth.agents``). Made once per build in the temp folder, removed when the build ends."""
+    if not _STAGE:
+        _STAGE.append(tempfile.TemporaryDirectory(prefix="nsmooth-docs-"))
+        stage = Path(_STAGE[0].name)
+        (stage / "nsmooth").mkdir()
+        (stage / "nsmooth_envs").symlink_to(root / "nsmooth_envs", target_is_directory=True)
+        for folder in ("controllers", "agents"):
+            (stage / "nsmooth" / folder).symlink_to(root / folder, target_is_directory=True)
+    return Path(_STAGE[0].name)
+
+
 def on_config(config: Any) -> Any:
-    """Import the packages from this checkout (not an installed copy) while building."""
-    if str(ROOT) not in sys.path:
-        sys.path.insert(0, str(ROOT))
+    """Read and import the packages from this checkout (not an installed copy) while building:
+    griffe reads them from :func:`import_root` (mkdocstrings' ``paths``), and so does Python."""
+    stage = str(import_root())
+    if stage not in sys.path:
+        sys.path.insert(0, stage)
+    handler = config["plugins"]["mkdocstrings"].config["handlers"].setdefault("python", {})
+    handler["paths"] = [stage, *handler.get("paths", [])]
     return config
 
 
@@ -443,5 +465,5 @@ def on_files(files: Any, config: Any) -> Any:
 
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
     """Expand the page's markers."""
-    with contextlib.redirect_stdout(sys.stderr):  # agents.cli may print while building a parser
+    with contextlib.redirect_stdout(sys.stderr):  # nsmooth.agents.cli may print while building a parser
         return expand(markdown)

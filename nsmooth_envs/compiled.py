@@ -113,7 +113,7 @@ def jit_threads(fn):
     batch size).
 
     Why one wrapper per kernel (``kernel.step_threads``, ``integrate._integrate_threads``,
-    ``controllers.dsc.kernel.dsc_threads``, six lines each) and not one shared wrapper taking the
+    ``nsmooth.controllers.dsc.kernel.dsc_threads``, six lines each) and not one shared wrapper taking the
     kernel as an argument: numba keys a compiled function's cache on its argument types, and a
     jitted function passed as an argument is typed by its dispatcher object, new in every process.
     A shared ``threads(fn, edges, *args)`` had 0 cache hits across processes (misses only, two

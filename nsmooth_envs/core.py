@@ -3,7 +3,7 @@
 :class:`TrackingCore` owns the state arrays of ``n`` independent envs and advances them with one
 compiled kernel call per step (:mod:`nsmooth_envs.kernel`). :class:`~nsmooth_envs.env.TrackingEnv`
 is a core of one, :class:`~nsmooth_envs.vector.TrackingVectorEnv` a core of ``num_envs``, and
-``agents.vec_env.TrackingVecEnv`` one for SB3: the physics, the funnel and the reward run through
+``nsmooth.agents.rl.vec_env.TrackingVecEnv`` one for SB3: the physics, the funnel and the reward run through
 the same code for all, so env ``k`` of a batch and a single env with the same seed produce
 bitwise the same episode. :func:`make_core` fills in the plant's defaults; :func:`info_from_block`
 and :func:`step_outcome` turn the kernel's info block into what the envs hand out.
@@ -59,7 +59,7 @@ def step_outcome(core: TrackingCore, block: np.ndarray, held: np.ndarray | None 
     """What a step's info block means: ``(reward, terminated, truncated, status)``.
 
     :param held: control periods each env took in the step (action repeat): the reward is then
-        the mean over them, as ``agents.wrappers.ActionRepeat`` folds it
+        the mean over them, as ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds it
     :param k: one env's index: Python scalars for that env (numpy on one-element arrays costs
         microseconds, a third of a single env's step); ``None``: arrays ``(n,)`` of every env
     """
@@ -115,7 +115,7 @@ def _check_positive(name: str, value: float) -> float:
 def make_core(plant: str, num_envs: int, **kwargs: Any) -> TrackingCore:
     """A :class:`TrackingCore` of ``num_envs`` envs of ``plant`` with the env kwargs
     (:class:`~nsmooth_envs.env.TrackingEnv`; ``None`` takes the plant's default): what the single
-    env, the vector env and ``agents.vec_env`` build on."""
+    env, the vector env and ``nsmooth.agents.rl.vec_env`` build on."""
     return TrackingCore(plant, num_envs, **kwargs)
 
 

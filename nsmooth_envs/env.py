@@ -167,7 +167,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
     ``gymnasium.make("BLFPendulum-v0", **kwargs)`` with:
 
     * ``dt=1e-3``: control period, s. 1 kHz is the paper's servo rate; BLF-CESN-WO as
-      discretised in :mod:`controllers.dsc` (SPEC [A11]) holds the pendulum funnel over 10 s at
+      discretised in :mod:`nsmooth.controllers.dsc` (SPEC [A11]) holds the pendulum funnel over 10 s at
       every period from 0.1 to 2 ms and leaves it at 3 ms, so the default has a 2× margin
       (``benchmarks/controller_claims.py --only rate``).
     * ``substeps=2``: RK4 steps per control period (2 match ``solve_ivp`` to < 1e-6 rad over
@@ -305,7 +305,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
         where the episode ends: action repeat for RL without ``repeat`` trips through Python.
 
         Returns what ``repeat`` calls of :meth:`step` would, folded the way
-        ``agents.wrappers.ActionRepeat`` folds them (bitwise): the last observation, the mean
+        ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds them (bitwise): the last observation, the mean
         reward over the periods taken, and the last ``info`` with ``cost`` summed over them.
 
         :param action: commanded torques ``(2,)``, N·m

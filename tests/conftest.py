@@ -88,7 +88,7 @@ def node_without_the_project(address: str, folder: Path):
     import sys
     import sysconfig
 
-    from agents.backends import PROJECT_PACKAGES
+    from nsmooth.agents.common.backends import PROJECT_PACKAGES
 
     site = folder / "site"
     site.mkdir()
@@ -98,9 +98,9 @@ def node_without_the_project(address: str, folder: Path):
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(site)}
     cmd = [sys.executable, "-S", "-m", "ray.scripts.scripts", "start", f"--address={address}", "--num-cpus=1",
            "--block", "--disable-usage-stats", "--min-worker-port=0", "--max-worker-port=0"]
-    check = subprocess.run([sys.executable, "-S", "-c", "import agents"], env=env, cwd=folder,
+    check = subprocess.run([sys.executable, "-S", "-c", "import nsmooth.agents.cli"], env=env, cwd=folder,
                            capture_output=True, text=True)
-    assert "No module named 'agents'" in check.stderr  # the premise: the project is not there
+    assert "No module named 'nsmooth'" in check.stderr  # the premise: the project is not there
     log = (folder / "node.log").open("w")
     return subprocess.Popen(cmd, env=env, cwd=folder, stdout=log, stderr=subprocess.STDOUT,
                             start_new_session=True)

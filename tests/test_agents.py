@@ -22,8 +22,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import controllers  # noqa: E402
-from agents.train import TrainConfig, evaluate_agent, load_agent, make_train_env, train  # noqa: E402
-from agents.wrappers import ActionRepeat, CostPenalty, ResidualAction  # noqa: E402
+from nsmooth.agents.rl.train import TrainConfig, evaluate_agent, load_agent, make_train_env, train  # noqa: E402
+from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction  # noqa: E402
 from nsmooth_envs.evaluation import rollout  # noqa: E402
 
 FAST = {"PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
@@ -181,7 +181,7 @@ def test_bad_training_config_is_rejected():
 
 def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, capsys):
     pytest.importorskip("joblib")
-    from agents.cli import main
+    from nsmooth.agents.cli import main
 
     argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "60", "--seeds", "0-1",
             "--backend", "joblib", "--jobs", "2", "--eval-every", "0",
@@ -202,8 +202,8 @@ def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, caps
 def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overrides):
     from stable_baselines3.common.env_util import make_vec_env
 
-    from agents.train import make_vec_train_env
-    from agents.vec_env import TrackingVecEnv
+    from nsmooth.agents.rl.train import make_vec_train_env
+    from nsmooth.agents.rl.vec_env import TrackingVecEnv
 
     config = TrainConfig(algo="PPO", seed=3, action_repeat=10, **overrides)
     fast = make_vec_train_env(config, 3)
@@ -236,7 +236,7 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
 def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
     import yaml
 
-    from agents.config import ALGORITHMS, HYPERPARAMS, RATES, hyperparams, zoo_path
+    from nsmooth.agents.rl.config import ALGORITHMS, HYPERPARAMS, RATES, hyperparams, zoo_path
 
     shipped = {p.name for p in zoo_path("PPO").parent.glob("*.yml")}
     assert shipped == {zoo_path(a, k).name for a, spec in ALGORITHMS.items() for k in spec.repeats}
@@ -246,9 +246,9 @@ def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
             raw = yaml.safe_load(zoo_path(algo, repeat).read_text())[env_id]
             wrappers = [next(iter(w)) for w in raw["env_wrapper"]]
             assert wrappers == (["gymnasium.wrappers.RescaleAction"] if repeat == 1 else
-                                ["agents.wrappers.ActionRepeat", "gymnasium.wrappers.RescaleAction"])
+                                ["nsmooth.agents.rl.wrappers.ActionRepeat", "gymnasium.wrappers.RescaleAction"])
             if repeat > 1:
-                assert raw["env_wrapper"][0]["agents.wrappers.ActionRepeat"] == {"k": repeat}
+                assert raw["env_wrapper"][0]["nsmooth.agents.rl.wrappers.ActionRepeat"] == {"k": repeat}
             config = TrainConfig(algo=algo, env_id=env_id, action_repeat=repeat)
             assert config.timesteps == int(raw["n_timesteps"]) and config.reward_type == "shaped"
             settings = hyperparams(algo, env_id, repeat)
@@ -261,7 +261,7 @@ def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
 
 
 def test_yaml_entries_that_disagree_with_the_trainer_are_refused(tmp_path, monkeypatch):
-    import agents.config as config_module
+    import nsmooth.agents.rl.config as config_module
 
     good = (config_module.HYPERPARAMS_DIR / "ppo_repeat10.yml").read_text()
     monkeypatch.setattr(config_module, "HYPERPARAMS_DIR", tmp_path)
@@ -292,7 +292,7 @@ def test_saved_configs_from_before_the_renames_load_as_what_they_ran():
 @pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="rl-zoo3 not installed")
 @pytest.mark.parametrize("algo", ["PPO", "TQC", "CrossQ"])
 def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path, algo):
-    from agents.config import zoo_path
+    from nsmooth.agents.rl.config import zoo_path
 
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo.lower(), "--env", "BLFPendulum-v0",
            "--gym-packages", "nsmooth_envs", "-conf", str(zoo_path(algo, 10)), "-n", "300",
@@ -304,7 +304,7 @@ def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path, algo):
 
 
 def test_policy_kwargs_strings_are_parsed_without_eval():
-    from agents.config import parse_policy_kwargs
+    from nsmooth.agents.rl.config import parse_policy_kwargs
 
     assert parse_policy_kwargs("dict(net_arch=dict(pi=[64], vf=[32]), activation_fn=nn.ReLU)") == {
         "net_arch": {"pi": [64], "vf": [32]}, "activation_fn": "ReLU"}
@@ -321,16 +321,16 @@ def test_unknown_env_id_is_rejected_by_the_registry_check():
 
 
 def test_the_agent_loader_imports_no_training_code():
-    code = ("import sys, agents.trained, agents.config; "
-            "bad = [m for m in ('agents.train', 'stable_baselines3', 'torch') if m in sys.modules]; "
+    code = ("import sys, nsmooth.agents.rl.trained, nsmooth.agents.rl.config; "
+            "bad = [m for m in ('nsmooth.agents.rl.train', 'stable_baselines3', 'torch') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
-    import agents.train
+    import nsmooth.agents.rl.train
 
-    assert agents.train.load_agent.__module__ == "agents.trained"  # re-exported for old callers
-    assert agents.train.TrainConfig.__module__ == "agents.config"
+    assert nsmooth.agents.rl.train.load_agent.__module__ == "nsmooth.agents.rl.trained"  # re-exported for old callers
+    assert nsmooth.agents.rl.train.TrainConfig.__module__ == "nsmooth.agents.rl.config"
 
 
 # --- the agent folder: plain files only, nothing executed ------------------------------------------
@@ -374,7 +374,7 @@ def test_loading_a_planted_pickle_folder_runs_no_code(tmp_path):
         error = None
     assert not marker.exists(), "loading the folder ran the planted code"
     assert isinstance(error, ValueError) and "agent.json" in str(error) and "old pickle format" in str(error)
-    from agents.cli import main
+    from nsmooth.agents.cli import main
 
     assert main(["evaluate", str(tmp_path / "planted"), "--env", "BLFPendulum-v0"]) == 1  # its row: the error
     assert not marker.exists()
@@ -408,7 +408,7 @@ def _rehash(folder: Path, name: str) -> None:
 def test_pickled_payloads_in_the_new_files_are_refused_unrun(ppo_run, tmp_path):
     import torch
 
-    from agents.trained import AgentFileError
+    from nsmooth.agents.rl.trained import AgentFileError
 
     marker = tmp_path / "marker"
     folder = _copy(ppo_run, tmp_path)
@@ -441,7 +441,7 @@ def test_agent_without_its_normalisation_statistics_is_an_error(ppo_run, tmp_pat
 
 
 def test_mismatched_agent_files_are_errors_naming_the_file(ppo_run, tmp_path):
-    from agents.trained import AgentFileError, ObsStats
+    from nsmooth.agents.rl.trained import AgentFileError, ObsStats
 
     def damaged(edit) -> Path:
         folder = tmp_path / f"case{len(list(tmp_path.iterdir()))}"
@@ -497,7 +497,7 @@ def test_resume_refuses_a_missing_checkpoint_and_another_runs_checkpoint(tmp_pat
     with pytest.raises(FileNotFoundError, match="no checkpoint to resume"):
         train(config, resume=True)
     assert not (tmp_path / "run" / "agent.json").exists()  # nothing trained from step 0
-    from agents.train import latest_checkpoint
+    from nsmooth.agents.rl.train import latest_checkpoint
 
     train(config)
     run = json.loads((latest_checkpoint(config.out) / "run.json").read_text())
@@ -550,7 +550,7 @@ EXACT = {"PPO": (512, 200), "SAC": (200, 120), "TD3": (200, 120)}
 def test_a_run_stopped_by_ctrl_c_or_a_deadline_and_resumed_is_bitwise_the_uninterrupted_run(tmp_path, algo):
     import time
 
-    from agents.train import latest_checkpoint
+    from nsmooth.agents.rl.train import latest_checkpoint
 
     budget, at = EXACT[algo]
     base = {"algo": algo, "timesteps": budget, "eval_every": 50, "checkpoint_every": 0,
@@ -578,7 +578,7 @@ def test_a_run_stopped_by_ctrl_c_or_a_deadline_and_resumed_is_bitwise_the_uninte
 
 
 def test_a_second_process_cannot_train_into_a_folder_being_trained_into(tmp_path, capsys):
-    from agents.cli import main
+    from nsmooth.agents.cli import main
     from nsmooth_envs.files import FolderBusyError, FolderLock
 
     config = _sac(tmp_path)
@@ -593,7 +593,7 @@ def test_a_second_process_cannot_train_into_a_folder_being_trained_into(tmp_path
 
 
 def test_a_second_ctrl_c_stops_at_once_and_the_last_checkpoint_stands(tmp_path):
-    from agents.train import latest_checkpoint
+    from nsmooth.agents.rl.train import latest_checkpoint
 
     config = _sac(tmp_path, timesteps=200, checkpoint_every=64)
     with pytest.raises(KeyboardInterrupt):
@@ -603,7 +603,7 @@ def test_a_second_ctrl_c_stops_at_once_and_the_last_checkpoint_stands(tmp_path):
 
 
 def test_a_residual_run_resumes_from_its_checkpoint_with_new_episodes(tmp_path):
-    from agents.train import latest_checkpoint
+    from nsmooth.agents.rl.train import latest_checkpoint
 
     config = TrainConfig(algo="SAC", timesteps=120, out=str(tmp_path / "res"), eval_every=0,
                          checkpoint_every=0, hyperparams=FAST["SAC"], residual="LQR", episode_seconds=0.3,
@@ -617,7 +617,7 @@ def test_a_residual_run_resumes_from_its_checkpoint_with_new_episodes(tmp_path):
 
 
 def test_cli_train_checks_folders_and_passes_checkpoint_every(tmp_path, capsys):
-    from agents.cli import main
+    from nsmooth.agents.cli import main
 
     # SAC collects train_freq (8) steps between updates: budgets and checkpoints on multiples of 8
     argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "64", "--eval-every", "0",
@@ -632,7 +632,7 @@ def test_cli_train_checks_folders_and_passes_checkpoint_every(tmp_path, capsys):
 
 
 def test_only_the_newest_checkpoints_are_kept_and_resume_continues_from_them(tmp_path, capsys):
-    from agents.cli import main
+    from nsmooth.agents.cli import main
 
     # 160 SAC steps, a checkpoint every 32: five, of which the newest two stay (a replay buffer
     # each: keeping every one of a 300 k-step run is GBs)
@@ -693,14 +693,14 @@ def test_converting_an_old_folder_keeps_every_action(ppo_run, tmp_path):
 
 
 def test_shipped_agents_load_without_pickle_and_reproduce_their_recorded_evaluation():
-    """The package's agents (agents/shipped, copied from the recipe by train_baselines.py --ship):
+    """The package's agents (agents/rl/shipped, copied from the recipe by train_baselines.py --ship):
     the three files load_agent reads and nothing to unpickle; the first seed of each group, run
     again on the paper scenario, gives the final evaluation its agent.json recorded at training."""
-    root = ROOT / "agents" / "shipped"
+    root = ROOT / "agents" / "rl" / "shipped"
     metas = sorted(root.glob("*/*/s*/agent.json"))
     assert metas, "no shipped agents: python benchmarks/train_baselines.py --ship"
     assert {p.name for p in root.rglob("*") if p.is_file()} <= {"agent.json", "policy.pth", "obs_stats.npz"}
-    from agents.train import evaluate_agent
+    from nsmooth.agents.rl.train import evaluate_agent
 
     first = {}
     for meta in metas:

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import nsmooth_envs
-from agents import benchmark
-from agents.benchmark import run_scenario, summarise, wilson_interval
-from agents.cli import main
-from agents.report import CELL_FIELDS, LEADERBOARD_FILES, benchmark_plant, csv_header
+from nsmooth.agents.benchmark import run as benchmark
+from nsmooth.agents.benchmark.report import CELL_FIELDS, LEADERBOARD_FILES, benchmark_plant, csv_header
+from nsmooth.agents.benchmark.run import run_scenario, summarise, wilson_interval
+from nsmooth.agents.cli import main
 from nsmooth_envs.evaluation import Rollout
 from nsmooth_envs.files import FolderBusyError, FolderLock
 from nsmooth_envs.scenarios import (
@@ -171,7 +171,7 @@ def test_a_second_writer_is_refused(tmp_path, capsys):
 
 
 def test_both_plants_in_parallel_processes_give_the_serial_leaderboards(tmp_path):
-    from agents.cli import main
+    from nsmooth.agents.cli import main
 
     argv = ["benchmark", "--suite", "quick", "--contenders", "PID-DZ,zero", "--scenarios", "paper,robust"]
     assert main([*argv, "--jobs", "1", "--out", str(tmp_path / "serial")]) == 0

@@ -1,4 +1,4 @@
-"""The RL agents' rows of the benchmark (agents.benchmark_agents): seeds pooled, unfinished runs
+"""The RL agents' rows of the benchmark (nsmooth.agents.benchmark.agent_rows): seeds pooled, unfinished runs
 skipped and named, a held action held as in training, a broken seed failed, the held-out seeds,
 and --resume (a row kept, a changed group rerun, an interrupted run completed).
 
@@ -18,13 +18,13 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents import benchmark_agents  # noqa: E402
-from agents.benchmark import summarise  # noqa: E402
-from agents.benchmark_agents import find_agent_groups, seed_rollout  # noqa: E402
-from agents.cli import main  # noqa: E402
-from agents.config import TrainConfig  # noqa: E402
-from agents.report import benchmark_plant  # noqa: E402
-from controllers.base import NominalPlant  # noqa: E402
+from nsmooth.agents.benchmark import agent_rows as benchmark_agents  # noqa: E402
+from nsmooth.agents.benchmark.agent_rows import find_agent_groups, seed_rollout  # noqa: E402
+from nsmooth.agents.benchmark.report import benchmark_plant  # noqa: E402
+from nsmooth.agents.benchmark.run import summarise  # noqa: E402
+from nsmooth.agents.cli import main  # noqa: E402
+from nsmooth.agents.rl.config import TrainConfig  # noqa: E402
+from nsmooth.controllers.base import NominalPlant  # noqa: E402
 from nsmooth_envs.evaluation import rollout  # noqa: E402
 from nsmooth_envs.scenarios import Scenario  # noqa: E402
 
@@ -45,7 +45,7 @@ def _agent(root: Path, group: str, seed: int, *, algo: str = "PPO", repeat: int 
     actions are scaled down by ``gain`` (small torques: the episodes live and vary)."""
     import torch
 
-    from agents.trained import POLICY_CLASSES, build_policy, write_agent
+    from nsmooth.agents.rl.trained import POLICY_CLASSES, build_policy, write_agent
 
     folder = root / "pendulum" / group / f"s{seed}"
     folder.mkdir(parents=True)
@@ -124,7 +124,7 @@ def test_an_agent_at_100hz_holds_its_action_ten_periods(tmp_path, monkeypatch):
                         lambda *a, **k: ran.append(rollout(*a, **k, record=True)) or ran[-1])
     cell = benchmark_agents.group_cell(ENV_ID, group, scenario)
 
-    from agents.trained import load_agent
+    from nsmooth.agents.rl.trained import load_agent
 
     module = load_agent(folder).model  # the SB3 policy module, with SB3's own predict
 
@@ -175,7 +175,7 @@ def test_a_residual_agent_runs_its_base_controller_every_period(tmp_path):
 
 
 def test_a_residual_agents_faulted_base_fails_its_episode_alone(tmp_path):
-    from agents.trained import load_agent
+    from nsmooth.agents.rl.trained import load_agent
 
     folder = _agent(tmp_path / "rl", "PPO+BLF-CESN-WO@100Hz", 0, repeat=10, gain=0.0, residual="BLF-CESN-WO")
     scenario = _suite()[0]
@@ -296,7 +296,7 @@ def test_cli_agents_options_are_checked_before_any_work(tmp_path, capsys):
 
 @pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3"])
 def test_a_loaded_agents_forward_pass_is_sb3_predict_bitwise(tmp_path, algo):
-    from agents.trained import load_agent
+    from nsmooth.agents.rl.trained import load_agent
 
     agent = load_agent(_agent(tmp_path, f"{algo}@100Hz", 0, algo=algo, gain=3.0))
     size = agent.model.observation_space.shape[0]

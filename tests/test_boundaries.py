@@ -273,7 +273,7 @@ def test_vector_funnel_statistics_match_the_single_env_episode_by_episode(mode):
 
 
 def test_action_repeat_plays_its_videos_in_real_time():
-    from agents.wrappers import ActionRepeat
+    from nsmooth.agents.rl.wrappers import ActionRepeat
 
     assert ActionRepeat(gym.make("BLFPendulum-v0"), 10).metadata["render_fps"] == 100
 

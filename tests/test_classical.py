@@ -10,9 +10,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import controllers
 import nsmooth_envs
-from controllers.classical import BANDWIDTH_PER_SAMPLE, NominalModel
+from nsmooth import controllers
+from nsmooth.controllers.classical import BANDWIDTH_PER_SAMPLE, NominalModel
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.nonsmooth import deadzone, lugre_steady_state
 from nsmooth_envs.plants import get_plant
@@ -228,7 +228,7 @@ def test_fielded_controllers_run_at_2ms_and_at_100hz_through_action_repeat(name)
     built on dt = 10 ms) they stay stable: no fall, bounded error."""
     m = paper_rollout(name, "pendulum", dt=2e-3, episode_seconds=3.0)
     assert not m["failed"][0] and m["max_xi"].max() < 5.0
-    from agents.wrappers import ActionRepeat
+    from nsmooth.agents.rl.wrappers import ActionRepeat
 
     env = ActionRepeat(gym.make("BLFPendulum-v0", episode_seconds=3.0), 10)
     ctrl = controllers.make(name, dataclasses.replace(controllers.NominalPlant.from_env(env), dt=1e-2))

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from conftest import UNUSABLE_OUTS, unusable_out
 
-import controllers
-from agents.cli import main
-from agents.compare import compare_plant, format_table
+from nsmooth import controllers
+from nsmooth.agents.cli import main
+from nsmooth.agents.compare.run import compare_plant, format_table
 
 ROOT = Path(__file__).parents[1]
 NO_AGENTS = ["--agents", "none"]  # not the trained agents of results/rl (the default): these rows only
@@ -58,7 +58,7 @@ def test_without_out_each_run_gets_a_numbered_folder_and_latest_points_at_the_la
 
 
 def test_latest_is_a_file_naming_the_run_where_symlinks_cannot_be_made(tmp_path, monkeypatch):
-    from agents.runs import new_run_dir, point_latest
+    from nsmooth.agents.compare.jobs import new_run_dir, point_latest
 
     def no_symlinks(*args, **kwargs):
         raise OSError("symlinks not supported here")
@@ -85,16 +85,16 @@ def test_out_is_written_exactly_and_an_earlier_run_there_is_refused_unless_overw
 
 def _planned_jobs(monkeypatch, argv):
     """The plant jobs ``nsmooth compare argv`` would run (nothing runs)."""
-    import agents.runs
+    import nsmooth.agents.compare.jobs
 
     planned = []
-    monkeypatch.setattr(agents.runs, "run_plants", lambda jobs, workers: planned.extend(jobs) or [])
+    monkeypatch.setattr(nsmooth.agents.compare.jobs, "run_plants", lambda jobs, workers: planned.extend(jobs) or [])
     assert main(["compare", *argv]) == 0
     return planned
 
 
 def test_compare_takes_every_available_controller_but_the_excluded_ones(tmp_path, monkeypatch):
-    from agents.compare import EXCLUDED
+    from nsmooth.agents.compare.run import EXCLUDED
 
     names = [*controllers.VARIANTS, "PID", "NEW-BASELINE", "CT-PD", "NMPC", "PD", "zero"]
     monkeypatch.setattr(controllers, "available", lambda: names)
@@ -121,7 +121,7 @@ def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_row
 
     if importlib.util.find_spec("stable_baselines3") is None:
         pytest.skip("trained agents are read only with the rl extra")
-    agent = ROOT / "agents" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
+    agent = ROOT / "agents" / "rl" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
     short = ["--plant", "pendulum", "--dt", "0.002", "--episode-seconds", "0.1", "--no-figures"]
     cases = {("PID", str(agent)): ["PID", "PPO@1000Hz s1"], ("none", str(agent)): ["PPO@1000Hz s1"],
              ("PID", "none"): ["PID"]}
@@ -138,9 +138,9 @@ def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_row
     (["--jobs", "0"], "--jobs must be >= 1, got 0"),
 ])
 def test_compare_refuses_bad_row_selections_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
-    import agents.runs
+    import nsmooth.agents.compare.jobs
 
-    monkeypatch.setattr(agents.runs, "run_plants", lambda *a, **k: pytest.fail("work started"))
+    monkeypatch.setattr(nsmooth.agents.compare.jobs, "run_plants", lambda *a, **k: pytest.fail("work started"))
     assert main(["compare", *argv, "--out", str(tmp_path / "r")]) == 2
     assert message in capsys.readouterr().err and not (tmp_path / "r").exists()
 
@@ -156,7 +156,7 @@ def test_both_plants_in_parallel_processes_give_the_serial_tables(tmp_path):
 
 
 def test_sweep_counts_episodes_with_episodes_and_seeds_is_a_deprecated_alias(tmp_path, monkeypatch, capsys):
-    import agents.sweep
+    import nsmooth.agents.sweep.run
 
     seen = []
 
@@ -164,7 +164,7 @@ def test_sweep_counts_episodes_with_episodes_and_seeds_is_a_deprecated_alias(tmp
         seen.append(spec.seeds)
         raise ValueError("stop here")  # the sweep itself is tests/test_sweep.py's
 
-    monkeypatch.setattr(agents.sweep, "run_sweep", fake_run_sweep)
+    monkeypatch.setattr(nsmooth.agents.sweep.run, "run_sweep", fake_run_sweep)
     for argv in (["--episodes", "3"], ["--seeds", "3"], []):
         assert main(["sweep", *argv, "--out", str(tmp_path / "s")]) == 2
     assert seen == [3, 3, 10]
@@ -176,7 +176,7 @@ def test_sweep_counts_episodes_with_episodes_and_seeds_is_a_deprecated_alias(tmp
 
 @pytest.mark.parametrize("command", ["compare", "evaluate", "sweep", "benchmark"])
 def test_every_option_says_what_it_is_and_its_default(command):
-    from agents.cli import HelpFormatter, build_parser
+    from nsmooth.agents.cli import HelpFormatter, build_parser
 
     parser = build_parser().subcommands[command]
     assert parser.description and parser.formatter_class is HelpFormatter
@@ -236,7 +236,7 @@ def test_evaluate_a_saved_controller(tmp_path, capsys):
 
 
 def test_seed_summaries_give_each_group_its_iqm_and_no_best_seed():
-    from agents.compare import _empty_metrics, _row, figure_names, seed_summaries
+    from nsmooth.agents.compare.run import _empty_metrics, _row, figure_names, seed_summaries
     from nsmooth_envs.evaluation import Rollout
 
     def episode(vf_ss, rms, steps=10_000, failed=False, exit_s=float("nan")):
@@ -290,10 +290,10 @@ def test_seed_summaries_give_each_group_its_iqm_and_no_best_seed():
 ])
 def test_bad_options_exit_2_with_a_clear_message_before_any_work(tmp_path, monkeypatch, capsys, argv,
                                                                  message):
-    import agents.cli
-    import agents.runs
+    import nsmooth.agents.compare.command
+    import nsmooth.agents.compare.jobs
 
-    for module in (agents.cli, agents.runs):
+    for module in (nsmooth.agents.compare.command, nsmooth.agents.compare.jobs):
         monkeypatch.setattr(module, "compare_plant", lambda *a, **k: pytest.fail("work started"))
     out = ["--out", str(tmp_path / "r")] if argv[0] == "compare" else []
     assert main([*argv, *out]) == 2
@@ -329,11 +329,10 @@ def test_a_second_compare_on_the_same_out_is_refused(tmp_path, capsys):
 
 @pytest.mark.parametrize("where", UNUSABLE_OUTS)
 def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
-    import agents.cli
-    import agents.runs
+    import nsmooth.agents.compare.jobs
 
     out, message = unusable_out(tmp_path, where)
-    monkeypatch.setattr(agents.runs, "compare_plant", lambda *a, **k: pytest.fail("work started"))
+    monkeypatch.setattr(nsmooth.agents.compare.jobs, "compare_plant", lambda *a, **k: pytest.fail("work started"))
     assert main(["compare", *FAST, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
 
@@ -350,7 +349,7 @@ def test_overwrite_removes_what_an_earlier_run_left_and_keeps_other_files(tmp_pa
 
 
 def test_a_policy_whose_episode_ends_early_is_drawn_as_failed(tmp_path):
-    from agents import figures
+    from nsmooth.agents.compare import figures
 
     # alone (no run reaches the steady-state zoom), and first of two (the longer run sets the funnel)
     for variants, seconds in (("zero", "1"), ("zero,PID", "2.5")):
@@ -391,9 +390,9 @@ def test_an_agent_folder_whose_agent_json_names_no_env_is_skipped_with_a_note(tm
 def test_agent_rows_are_labelled_by_group_and_seed_and_never_twice_in_one_table(tmp_path):
     import shutil
 
-    from agents.compare import agent_folders
+    from nsmooth.agents.compare.run import agent_folders
 
-    shipped = ROOT / "agents" / "shipped"
+    shipped = ROOT / "agents" / "rl" / "shipped"
     pend, arm = shipped / "pendulum" / "PPO@1000Hz" / "s0", shipped / "scorbot" / "PPO@1000Hz" / "s0"
     # the same group and seed on both plants: one row in each plant's table, not a clash
     assert [label for _, label in agent_folders(f"{pend},{arm}")] == ["PPO@1000Hz s0"] * 2

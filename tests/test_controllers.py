@@ -13,8 +13,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import controllers
-from controllers.approximators import (
+from nsmooth import controllers
+from nsmooth.controllers.approximators import (
     EchoStateReservoir,
     ReceptiveFields,
     adapt_weights,
@@ -230,8 +230,8 @@ def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
 def test_kernel_constants_are_read_back_by_name():
     """The kernel's per-joint constants are one flattened JointConstants per joint, read by name:
     every field comes back as the gain, plant or config value it was made from."""
-    from controllers.dsc.config import joint_constants
-    from controllers.dsc.law import load_constants
+    from nsmooth.controllers.dsc.config import joint_constants
+    from nsmooth.controllers.dsc.law import load_constants
 
     env = gym.make("BLFScorbot-v0")
     ctrl = controllers.make("BLF-CESN-WDF", env, rho2_max=7.0)
@@ -251,8 +251,8 @@ def test_kernel_constants_are_read_back_by_name():
 def test_blf_step_one_evaluates_the_barrier_below_its_pole():
     """Inside the funnel F1 = ξ/((1 − ξ²)² η) [A7]; at or past the bound ξ is clamped at xi_max,
     so F1 and α1 stay finite and equal to their values at the clamp [A8]."""
-    from controllers.dsc.config import joint_constants
-    from controllers.dsc.law import Sample, blf_step_one, load_constants
+    from nsmooth.controllers.dsc.config import joint_constants
+    from nsmooth.controllers.dsc.law import Sample, blf_step_one, load_constants
 
     ctrl = controllers.make("BLF-CESN-WO", gym.make("BLFPendulum-v0"))
     k = load_constants(joint_constants(ctrl.config, ctrl.plant), 0)
@@ -520,7 +520,7 @@ def test_pid_integral_resets_with_the_episode():
 
 
 def test_friction_model_at_nominal_parameters_matches_lugre_steady_state():
-    from controllers.compensation import friction_feedforward, friction_regressor
+    from nsmooth.controllers.compensation import friction_feedforward, friction_regressor
     from nsmooth_envs.nonsmooth import lugre_steady_state
 
     fr = gym.make("BLFPendulum-v0").unwrapped.nominal_params.friction

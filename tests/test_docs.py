@@ -70,7 +70,7 @@ def test_site_builds_strict_with_generated_pages(tmp_path):
     board = (site / "benchmark" / "pendulum" / "index.html").read_text()
     assert "BLF-CESN-WO" in board and "Wilson" in board  # the leaderboard's own text, included
     assert (site / "benchmark" / "pendulum-heatmap.png").stat().st_size > 0
-    assert "controllers.variants.make" in (site / "api" / "controllers" / "index.html").read_text()
+    assert "nsmooth.controllers.variants.make" in (site / "api" / "controllers" / "index.html").read_text()
 
 
 def test_strict_build_fails_on_a_broken_link_and_a_missing_docstring(tmp_path):

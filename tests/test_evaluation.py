@@ -10,8 +10,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import controllers
 import nsmooth_envs
+from nsmooth import controllers
 from nsmooth_envs.evaluation import episode_metrics, rollout
 
 DATA = Path(__file__).parent / "data"

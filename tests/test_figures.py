@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import controllers
-from agents import figures
-from agents.montecarlo_plot import episode_shares, montecarlo_figure, share_panel
+from nsmooth import controllers
+from nsmooth.agents.compare import figures
+from nsmooth.agents.compare.montecarlo import episode_shares, montecarlo_figure, share_panel
 from nsmooth_envs.evaluation import Rollout
 
 T = np.arange(1, 1001) * 0.01  # 10 s at 100 Hz

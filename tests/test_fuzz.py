@@ -85,8 +85,7 @@ def test_reset_with_random_options_starts_inside_the_funnel_or_refuses_unchanged
 
 @pytest.fixture(scope="module")
 def controller():
-    import controllers
-
+    from nsmooth import controllers
     return controllers.make("BLF-CESN-WO", TrackingVectorEnv(3))
 
 

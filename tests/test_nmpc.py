@@ -11,11 +11,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import controllers
 import nsmooth_envs  # noqa: F401  (registers the ids)
-from agents import benchmark
-from agents.benchmark import Subset, run_scenario
-from agents.report import benchmark_plant, format_cell
+from nsmooth import controllers
+from nsmooth.agents.benchmark import run as benchmark
+from nsmooth.agents.benchmark.report import benchmark_plant, format_cell
+from nsmooth.agents.benchmark.run import Subset, run_scenario
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.params import flatten, offsets, randomization_mask
 from nsmooth_envs.plants import get_plant
@@ -48,7 +48,7 @@ def _random_cases(plant: str, n: int, seed: int = 0):
 
 @pytest.mark.parametrize("plant", PLANTS)
 def test_casadi_model_equals_the_numba_physics(ca, plant):
-    from controllers.nmpc import model
+    from nsmooth.controllers.nmpc import model
 
     x, u, p = _random_cases(plant, 2000)
     xs, us, ps = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("p", p.shape[1])
@@ -62,7 +62,7 @@ def test_casadi_model_equals_the_numba_physics(ca, plant):
 @pytest.mark.parametrize("plant", PLANTS)
 def test_prediction_model_is_the_physics_after_the_exact_deadzone_inverse(ca, plant):
     """The NMPC's input is the applied torque: commanding its exact inverse gives that torque."""
-    from controllers.nmpc import model
+    from nsmooth.controllers.nmpc import model
 
     x, _, p = _random_cases(plant, 200, seed=1)
     params = p[1]  # one randomized plant
@@ -161,7 +161,7 @@ def test_a_failed_solve_falls_back_without_an_exception(ca, monkeypatch):
 
 def test_nmpc_is_available_and_names_the_mpc_extra_without_casadi(monkeypatch):
     assert "NMPC" in controllers.available()
-    for module in [m for m in sys.modules if m.startswith("controllers.nmpc")]:
+    for module in [m for m in sys.modules if m.startswith("nsmooth.controllers.nmpc")]:
         monkeypatch.delitem(sys.modules, module)
     monkeypatch.setitem(sys.modules, "casadi", None)  # import casadi raises ImportError
     with pytest.raises(ImportError, match=r"nsmooth-envs\[mpc\]"):

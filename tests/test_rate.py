@@ -4,10 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import controllers
 import nsmooth_envs  # noqa: F401  (registers the ids)
-from controllers.base import NominalPlant
-from controllers.rate import HeldPolicy, slower_plant
+from nsmooth import controllers
+from nsmooth.controllers.base import NominalPlant
+from nsmooth.controllers.rate import HeldPolicy, slower_plant
 
 
 def _run(policy, env, steps):

@@ -1,4 +1,4 @@
-"""The RL recipe (agents.recipe) and its report (agents.rl_report)."""
+"""The RL recipe (nsmooth.agents.rl.recipe) and its report (nsmooth.agents.rl.report)."""
 
 import json
 import math
@@ -12,9 +12,9 @@ from scipy import stats
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("rliable")
 
-from agents.recipe import GRID, SEEDS, RecipeRun, _train_one, run_status  # noqa: E402
-from agents.rl_report import iqm_interval, read_runs, summarise  # noqa: E402
-from agents.train import CURVE_HEADER  # noqa: E402
+from nsmooth.agents.rl.recipe import GRID, SEEDS, RecipeRun, _train_one, run_status  # noqa: E402
+from nsmooth.agents.rl.report import iqm_interval, read_runs, summarise  # noqa: E402
+from nsmooth.agents.rl.train import CURVE_HEADER  # noqa: E402
 from nsmooth_envs.scenarios import TUNING_SEEDS_END  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -123,9 +123,9 @@ def test_a_run_that_cannot_be_configured_is_reported_not_trained(tmp_path):
 def test_every_group_of_a_full_recipe_has_a_colour_of_its_own_and_residuals_are_dashed():
     import matplotlib
 
-    import agents.rl_report as report
-    from agents.recipe import GRID
-    from agents.rl_report import group_styles
+    import nsmooth.agents.rl.report as report
+    from nsmooth.agents.rl.recipe import GRID
+    from nsmooth.agents.rl.report import group_styles
 
     groups = list(dict.fromkeys(run.group for run in GRID))  # 12 on the pendulum: tab10 repeated
     styles = group_styles(groups)
@@ -140,7 +140,7 @@ def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypat
     import matplotlib
 
     matplotlib.use("Agg")
-    import agents.rl_report as report
+    import nsmooth.agents.rl.report as report
 
     figures = []
     monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
@@ -172,7 +172,7 @@ def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypat
 
 @pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3"])
 def test_the_shipped_100hz_settings_are_the_best_trial_of_the_documented_search(algo):
-    from agents.config import hyperparams
+    from nsmooth.agents.rl.config import hyperparams
 
     search = ROOT / "results" / "tuning" / "pendulum" / f"rl-{algo}@100Hz.json"
     best = json.loads(search.read_text())["best"]
@@ -186,7 +186,7 @@ def test_the_shipped_100hz_settings_are_the_best_trial_of_the_documented_search(
 def test_a_raised_budget_continues_the_same_runs(tmp_path):
     """Raising a budget to the cap must not make the finished runs foreign: the continued run
     keeps its id (same evaluations), so the recipe resumes it from its last checkpoint."""
-    from agents.recipe import EVALUATIONS, GRID, RAISED, RecipeRun
+    from nsmooth.agents.rl.recipe import EVALUATIONS, GRID, RAISED, RecipeRun
 
     for (algo, repeat, plant), cap in RAISED.items():
         raised = [r for r in GRID
@@ -198,7 +198,7 @@ def test_a_raised_budget_continues_the_same_runs(tmp_path):
 
 
 def test_a_second_recipe_in_the_same_folder_is_refused_before_any_work(tmp_path):
-    from agents.recipe import RecipeRun, run_recipe
+    from nsmooth.agents.rl.recipe import RecipeRun, run_recipe
     from nsmooth_envs.files import FolderBusyError, FolderLock
 
     runs = [RecipeRun("pendulum", "SAC", 10, 0, 64)]
@@ -210,7 +210,7 @@ def test_a_second_recipe_in_the_same_folder_is_refused_before_any_work(tmp_path)
 def test_ship_copies_finished_runs_checked_and_never_empties_the_package_by_mistake(tmp_path):
     import hashlib
 
-    from agents.recipe import RecipeRun, ship
+    from nsmooth.agents.rl.recipe import RecipeRun, ship
 
     out, dest = tmp_path / "rl", tmp_path / "shipped"
     runs = [RecipeRun("pendulum", "PPO", 1, seed, 100) for seed in (0, 1)]
@@ -264,7 +264,7 @@ def test_rl_search_asks_a_trial_a_kill_cut_again_with_its_seed(tmp_path):
 
 
 def test_the_ppo_search_starts_from_the_shipped_settings_and_keeps_batches_within_a_rollout(tmp_path):
-    from agents.config import hyperparams
+    from nsmooth.agents.rl.config import hyperparams
 
     optuna = pytest.importorskip("optuna")
     tune = _tune_rl()
@@ -284,7 +284,7 @@ def test_the_ppo_search_starts_from_the_shipped_settings_and_keeps_batches_withi
 def test_the_tqc_and_crossq_trial_trains_exactly_their_shipped_settings(tmp_path, algo):
     """``tune_rl.py --algo TQC --trials 1`` is the trial of the YAML settings (SAC's best), so the
     score it reports is that of what the package ships; CrossQ's space has no τ (no target net)."""
-    from agents.config import hyperparams
+    from nsmooth.agents.rl.config import hyperparams
 
     pytest.importorskip("optuna")
     tune = _tune_rl()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-import controllers
+from nsmooth import controllers
 from nsmooth_envs.plants import get_plant
 from nsmooth_envs.render import COLORS, HEIGHT, PLANT_WIDTH, WIDTH, draw_frame
 from nsmooth_envs.task import INFO, INFO_SLICES

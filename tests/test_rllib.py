@@ -1,4 +1,4 @@
-"""``agents.rllib_example``: its env's funnel metrics at the agent's step and its RLlib callback
+"""``nsmooth.agents.rl.rllib_example``: its env's funnel metrics at the agent's step and its RLlib callback
 (here, without Ray), and its training against an existing Ray cluster of two nodes (skipped
 without ``ray[rllib]``: the extra pins ``gymnasium==1.2.2`` and lives in its own venv)."""
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import nsmooth_envs
-from agents import rllib_example
-from agents.wrappers import ActionRepeat, FunnelStatistics, steady_inside_fraction
+from nsmooth.agents.rl import rllib_example
+from nsmooth.agents.rl.wrappers import ActionRepeat, FunnelStatistics, steady_inside_fraction
 from nsmooth_envs.wrappers import FUNNEL_STATISTICS
 
 

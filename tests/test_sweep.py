@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import UNUSABLE_OUTS, node_without_the_project, unusable_out, wait_for_nodes
 
-from agents import sweep as sweep_module
-from agents.cli import main
-from agents.sweep import SweepSpec, read_table, run_sweep
+from nsmooth.agents.cli import main
+from nsmooth.agents.sweep import run as sweep_module
+from nsmooth.agents.sweep.run import SweepSpec, read_table, run_sweep
 
 SMALL = SweepSpec(variants=("BLF-CESN-WO", "QLF-CESN-WO"), spreads=(0.0, 0.2), seeds=3,
                   episode_seconds=0.25, chunk_episodes=2)
@@ -155,7 +155,7 @@ def test_a_failing_chunk_is_retried_once_then_recorded(tmp_path, monkeypatch):
 
 def test_failed_tasks_are_failed_in_table_and_figure_exit_1_and_resume_retries_them(
         tmp_path, monkeypatch, capsys, reference):
-    from agents.sweep import failed_chunks, group_stats
+    from nsmooth.agents.sweep.run import failed_chunks, group_stats
 
     original = sweep_module.run_chunk
 
@@ -245,7 +245,7 @@ def test_unreachable_ray_cluster_is_a_clear_error_and_leaves_nothing(tmp_path, r
 def test_ray_address_in_the_environment_is_the_default_cluster(monkeypatch):
     """``RAY_ADDRESS`` is what a bare ``ray.init()`` joins: the ray backend joins it too (checked
     first, no ``num_cpus``) instead of failing in ``ray.init``; the other backends ignore it."""
-    from agents.backends import Backend
+    from nsmooth.agents.common.backends import Backend
 
     monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:9")
     assert Backend("ray").address == "127.0.0.1:9"
@@ -304,7 +304,7 @@ def test_a_listener_that_is_not_ray_times_out_quickly(tmp_path):
 
 @pytest.mark.ray
 def test_the_handshake_check_accepts_a_live_ray_cluster(ray_local):
-    from agents.backends import check_ray_address
+    from nsmooth.agents.common.backends import check_ray_address
 
     ray_local.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
     check_ray_address(ray_local.get_runtime_context().gcs_address)
@@ -316,7 +316,7 @@ def test_a_ray_task_whose_worker_keeps_dying_is_a_failed_chunk(tmp_path, ray_loc
     Ray's error, the sweep finishes the others, exits 1 and ``--resume`` reruns the chunk."""
     import os
 
-    from agents.sweep import failed_chunks
+    from nsmooth.agents.sweep.run import failed_chunks
 
     original = sweep_module.run_chunk_with_retry
 
@@ -340,7 +340,7 @@ def test_a_ray_task_whose_worker_keeps_dying_is_a_failed_chunk(tmp_path, ray_loc
 def test_a_joblib_worker_that_dies_fails_its_task_and_the_lost_ones_not_the_iteration():
     import os
 
-    from agents.backends import Backend
+    from nsmooth.agents.common.backends import Backend
 
     def dies_on_1(item):  # a closure: loky ships it by value
         if item == 1:
@@ -356,7 +356,7 @@ def test_a_joblib_worker_that_dies_fails_its_task_and_the_lost_ones_not_the_iter
 
 
 def test_map_backend_is_importable_from_sweep_and_raises_a_task_error():
-    from agents.backends import map_backend
+    from nsmooth.agents.common.backends import map_backend
 
     assert sweep_module.map_backend is map_backend
     assert list(map_backend(abs, [-1, 2, -3])) == [1, 2, 3]
@@ -374,7 +374,7 @@ def test_a_cluster_node_without_the_project_gets_it_shipped(ray_cluster, ray_loc
     import os
     import signal
 
-    from agents.backends import Backend, node_report, project_fingerprint
+    from nsmooth.agents.common.backends import Backend, node_report, project_fingerprint
 
     node = node_without_the_project(ray_cluster.address, tmp_path)
     try:
@@ -388,7 +388,7 @@ def test_a_cluster_node_without_the_project_gets_it_shipped(ray_cluster, ray_loc
             assert [result for _, result, _ in pool.imap(node_report, [0, 1])] == [same, same]
             assert pool.shipped
             (problem,) = pool.node_problems.values()  # the head imports the project, the node did not
-            assert "cannot import the project (ModuleNotFoundError: No module named 'agents')" in problem
+            assert "cannot import the project (ModuleNotFoundError: No module named 'nsmooth')" in problem
         assert not ray_local.is_initialized()
     finally:
         os.killpg(node.pid, signal.SIGTERM)
@@ -497,14 +497,14 @@ def test_a_node_that_cannot_run_the_project_even_shipped_stops_the_run_naming_it
 
     import ray.util.scheduling_strategies  # noqa: F401  (imported for real before ray is faked)
 
-    import agents
-    import controllers
     import nsmooth_envs
-    from agents import backends
-    from agents.backends import Backend, RayNodeError, project_fingerprint, project_runtime_env
+    from nsmooth import controllers
+    from nsmooth.agents import cli
+    from nsmooth.agents.common import backends
+    from nsmooth.agents.common.backends import Backend, RayNodeError, project_fingerprint, project_runtime_env
 
     here = (project_fingerprint(), "")
-    fake = _FakeRay([{"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'agents'")},
+    fake = _FakeRay([{"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'nsmooth'")},
                      {"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'numba'")}])
     monkeypatch.setitem(sys.modules, "ray", fake)
     monkeypatch.setattr(backends, "check_ray_address", lambda address, timeout: None)
@@ -516,6 +516,8 @@ def test_a_node_that_cannot_run_the_project_even_shipped_stops_the_run_naming_it
     assert backend.shipped and list(backend.node_problems) == ["127.0.0.1 (bbbbbbbb)"]
     plain = {"address": "127.0.0.1:6379", "include_dashboard": False, "log_to_driver": False}
     assert fake.inits == [plain, {**plain, "runtime_env": project_runtime_env()}]
-    shipped = [Path(p) for p in project_runtime_env()["py_modules"]]
-    assert shipped == [Path(m.__file__).parent for m in (agents, controllers, nsmooth_envs)]
+    envs, stage = (Path(p) for p in project_runtime_env()["py_modules"])
+    assert envs == Path(nsmooth_envs.__file__).parent and stage.name == "nsmooth"  # imported as nsmooth.*
+    for module, shipped in ((controllers, "controllers/__init__.py"), (cli, "agents/cli.py")):
+        assert (stage / shipped).read_bytes() == Path(module.__file__).read_bytes()
     assert project_runtime_env()["excludes"] == ["__pycache__"]  # numba's caches do not travel

@@ -31,11 +31,20 @@ def wheel(tmp_path_factory):
 
 def test_wheel_holds_the_hyperparameter_files_and_type_markers(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    shipped = {p.relative_to(ROOT).as_posix() for p in (ROOT / "agents" / "hyperparams").glob("*.yml")}
+    def installed(p: Path) -> str:  # controllers/ and agents/ install as nsmooth/controllers, nsmooth/agents
+        rel = p.relative_to(ROOT).as_posix()
+        return rel if rel.startswith("nsmooth_envs/") else f"nsmooth/{rel}"
+
+    rl = ROOT / "agents" / "rl"
+    shipped = {installed(p) for p in (rl / "hyperparams").glob("*.yml")}
     assert len(shipped) >= 6 and shipped <= names
-    agents = {p.relative_to(ROOT).as_posix() for p in (ROOT / "agents" / "shipped").rglob("*") if p.is_file()}
+    agents = {installed(p) for p in (rl / "shipped").rglob("*") if p.is_file()}
     assert agents and agents <= names  # the recipe's shipped agents (benchmarks/train_baselines.py --ship)
-    assert {"nsmooth_envs/py.typed", "controllers/py.typed", "agents/py.typed"} <= names
+    assert {"nsmooth_envs/py.typed", "nsmooth/controllers/py.typed", "nsmooth/agents/py.typed"} <= names
+    sources = {installed(p) for top in ("nsmooth_envs", "controllers", "agents") for p in (ROOT / top).rglob("*.py")
+               if "__pycache__" not in p.parts}
+    assert sources <= names, sorted(sources - names)[:5]  # pyproject's package list misses no folder
+    assert not [n for n in names if n.split("/")[0] in ("agents", "controllers")]  # no top-level collision
     assert not [n for n in names if n.startswith(("tests/", "results/", "benchmarks/"))]
     metadata = next(n for n in names if n.endswith(".dist-info/METADATA"))
     text = zipfile.ZipFile(wheel).read(metadata).decode()
@@ -46,7 +55,7 @@ def test_installed_wheel_finds_its_data_outside_the_repo(wheel, tmp_path):
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),
                     str(wheel)], check=True, capture_output=True, timeout=600)
-    probe = ("import json, agents, agents.config as c, agents.compare as k\n"
+    probe = ("import json, nsmooth.agents.cli as agents, nsmooth.agents.rl.config as c, nsmooth.agents.compare.run as k\n"
              "steps = c.TrainConfig('SAC', action_repeat=10).timesteps\n"
              "print(json.dumps({'file': agents.__file__, 'steps': steps,"
              " 'agents': [[str(f), label] for f, label in k.agent_folders(None)],"
@@ -59,7 +68,7 @@ def test_installed_wheel_finds_its_data_outside_the_repo(wheel, tmp_path):
     assert Path(found["file"]).is_relative_to(target)  # the installed copy, not the repo's
     assert found["steps"] == 300_000 and "ppo_repeat10.yml" in found["files"]
     # nsmooth compare's default agents: the installed copies, labelled as the recipe's groups
-    in_repo = sorted((ROOT / "agents" / "shipped").glob("*/*/s*/agent.json"))
+    in_repo = sorted((ROOT / "agents" / "rl" / "shipped").glob("*/*/s*/agent.json"))
     assert len(found["agents"]) == len(in_repo) > 0
     assert all(Path(folder).is_relative_to(target) for folder, _ in found["agents"])
     assert {label for _, label in found["agents"]} == {f"{m.parts[-3]} {m.parts[-2]}" for m in in_repo}

@@ -4,7 +4,7 @@ Block ``k`` of a network with inputs ``x_j`` fires ``b_k = Π_j exp(−(x_j − 
 the feature vector is ``Θ = [b_1 … b_nc]``. [A12]: ``nb = nc = 8`` blocks per network, centres
 evenly spaced over the expected range of each input, widths equal to the spacing.
 The pure-CMAC baseline reads ``y = Ŵᵀ Θ`` (so it differs from CESN only by the reservoir).
-The functions are compiled and inlined into the DSC kernel (:mod:`controllers.dsc.kernel`); they
+The functions are compiled and inlined into the DSC kernel (:mod:`nsmooth.controllers.dsc.kernel`); they
 also run from Python on arrays.
 """
 

@@ -48,9 +48,9 @@ Per joint ``i`` (subsystem ``x_i1 = q_i``, ``x_i2 = q̇_i``, ``g_i1 = 1``, ``g_i
 All of it runs in one compiled kernel per call, for any batch size; large batches are split
 across threads by row (bitwise the same results).
 
-The package: :mod:`~controllers.dsc.config` (gains, configuration, the paper's gain sets, the
-kernel's constants), :mod:`~controllers.dsc.law` (the equations, one small function per group),
-:mod:`~controllers.dsc.kernel` (the compiled loop over envs), :mod:`~controllers.dsc.policy`
+The package: :mod:`~nsmooth.controllers.dsc.config` (gains, configuration, the paper's gain sets, the
+kernel's constants), :mod:`~nsmooth.controllers.dsc.law` (the equations, one small function per group),
+:mod:`~nsmooth.controllers.dsc.kernel` (the compiled loop over envs), :mod:`~nsmooth.controllers.dsc.policy`
 (:class:`DSC` and :class:`DSCState`).
 """
 

@@ -6,7 +6,7 @@ Per-plant tables (:data:`PAPER_GAINS`, :data:`INPUT_RANGES`) are read through
 
 The kernel takes one joint's constants as a row of floats: :class:`JointConstants` flattened by
 :func:`nsmooth_envs.params.flatten`, whose offsets :func:`nsmooth_envs.params.offsets` derives
-from the same dataclass (:func:`controllers.dsc.law.load_constants` reads them by name). The
+from the same dataclass (:func:`nsmooth.controllers.dsc.law.load_constants` reads them by name). The
 behaviour switches are one int per name of :class:`Switches`.
 """
 
@@ -112,7 +112,7 @@ def paper_gains(plant: str, lyapunov: str) -> DSCGains:
 @dataclass(frozen=True)
 class DSCConfig:
     """One configuration of the controller; the seven paper variants differ only in the first
-    four fields (:mod:`controllers.variants`).
+    four fields (:mod:`nsmooth.controllers.variants`).
 
     :param lyapunov: ``"BLF"`` (the paper) or ``"QLF"`` (the paper's baseline)
     :param approximator: ``"CESN"`` or ``"CMAC"``
@@ -125,7 +125,7 @@ class DSCConfig:
         0: plain zero-order-hold sampling) [A11]
     :param xi_max: clamp of ξ inside the BLF formulas [A8]
     :param robust_sign: ``True``: step-1 robust term with ``sgn(e)`` [A8]; ``False``: literal
-    :param rho1_max: projection bound of ρ̂1, rad/s (ours, see :mod:`controllers.dsc`; ``inf``:
+    :param rho1_max: projection bound of ρ̂1, rad/s (ours, see :mod:`nsmooth.controllers.dsc`; ``inf``:
         the paper's law, only ρ̂1 ≥ 0)
     :param rho2_max: projection bound of ρ̂2, rad/s² (``inf``: the paper's law)
     :param friction_gain: Γf of the friction estimate (SPEC §5 scratch: 1)
@@ -133,7 +133,7 @@ class DSCConfig:
     :param friction_eps: εv of ``tanh(v/εv)`` in φ, rad/s (0.01)
     :param friction_init: ``"nominal"`` (θ̂(0) = [Tc, Ts − Tc, Tv] of the nominal plant) or ``"zero"``
     :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (SPEC §1: 0.5)
-    :param reservoir_size: N (20), :class:`~controllers.approximators.esn.EchoStateReservoir`
+    :param reservoir_size: N (20), :class:`~nsmooth.controllers.approximators.esn.EchoStateReservoir`
     :param leak: β (0.7)
     :param wd_scale: σmax(Wd) / β (< 1)
     :param reservoir_seed: seed of the reservoir weights
@@ -146,7 +146,7 @@ class DSCConfig:
         approximator; on the arm it stops the free fall of the first ~0.1 s that random
         initial errors above the reference suffer)
     :param safe_mode: on a non-finite internal state output zero torque for that env, flag it in
-        :attr:`~controllers.dsc.DSCState.fault` and restart its controller state, instead of raising
+        :attr:`~nsmooth.controllers.dsc.DSCState.fault` and restart its controller state, instead of raising
     """
 
     lyapunov: str = "BLF"
@@ -271,7 +271,7 @@ def joint_constants(config: DSCConfig, plant: NominalPlant) -> np.ndarray:
 @dataclass(frozen=True)
 class Switches:
     """The behaviour switches of one configuration; the kernel takes them as an int array in
-    this order (:data:`SWITCHES`) and reads them by name (:func:`controllers.dsc.law.load_switches`).
+    this order (:data:`SWITCHES`) and reads them by name (:func:`nsmooth.controllers.dsc.law.load_switches`).
 
     :param qlf: QLF step 1 (else BLF)
     :param cmac: χ = Θ (else the reservoir state)

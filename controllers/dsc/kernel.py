@@ -1,14 +1,14 @@
 """The compiled loop of the DSC over a batch of envs: per env, its state copied into row
-buffers, the law of :mod:`controllers.dsc.law` per joint in the order of SPEC §5, the state
+buffers, the law of :mod:`nsmooth.controllers.dsc.law` per joint in the order of SPEC §5, the state
 copied back, faults.
 
-:class:`~controllers.dsc.policy.DSC` hands :func:`dsc_rows` its arrays in four groups (plain
+:class:`~nsmooth.controllers.dsc.policy.DSC` hands :func:`dsc_rows` its arrays in four groups (plain
 tuples: a tuple argument costs numba's dispatcher about what its items cost):
 
 * ``law = (cols, h, g, flags, plant_id, p_nom)``: observation columns per joint
-  (:data:`~controllers.dsc.law.OBSERVED`), the control period, the joints' constants
-  (:func:`~controllers.dsc.config.joint_constants`), the switches
-  (:func:`~controllers.dsc.config.switches`), the nominal plant's id and flat parameters;
+  (:data:`~nsmooth.controllers.dsc.law.OBSERVED`), the control period, the joints' constants
+  (:func:`~nsmooth.controllers.dsc.config.joint_constants`), the switches
+  (:func:`~nsmooth.controllers.dsc.config.switches`), the nominal plant's id and flat parameters;
 * ``nets = (w_in_t, w_d_t, w_fb, bias, centres, widths)``: the reservoir weights and CMAC
   fields of every joint and step;
 * ``state = (w, x, y, rho, z2, v_prev, theta, started)``: every env's state (:data:`STATE`);
@@ -69,12 +69,12 @@ __all__ = ["SIGNALS", "FAULTS", "STATE", "THREAD_COPY_ROWS", "dsc_rows", "dsc_th
 
 SIGNALS = ("xi", "S2", "alpha1", "z2_dot", "u_desired", "u", "rho1", "rho2", "W1_norm", "W2_norm")
 """Internal signals per env and joint after each call, in the order of ``signals[..., k]``
-(:meth:`~controllers.dsc.policy.DSC.signals`): ξ = e/η (unclamped), S2, α1, z2', ud, the
+(:meth:`~nsmooth.controllers.dsc.policy.DSC.signals`): ξ = e/η (unclamped), S2, α1, z2', ud, the
 command u, ρ̂1, ρ̂2, ‖Ŵ1‖, ‖Ŵ2‖."""
 _SIGNAL = namedtuple("SignalAt", SIGNALS)(*range(len(SIGNALS)))
 
 FAULTS = ("", "observation", "W_hat", "rho_hat", "reservoir", "z2", "theta_hat", "torque")
-"""Fault codes of :attr:`~controllers.dsc.policy.DSCState.fault`: the variable that became
+"""Fault codes of :attr:`~nsmooth.controllers.dsc.policy.DSCState.fault`: the variable that became
 non-finite (0: none)."""
 _FAULT = namedtuple("FaultCode", ("none", *FAULTS[1:]))(*range(len(FAULTS)))
 
@@ -106,7 +106,7 @@ threads would contend for. A shorter one runs alone and spares the copies (a mic
 single env's call)."""
 
 STATE = ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started")
-"""The :class:`~controllers.dsc.policy.DSCState` arrays of the ``state`` tuple, in its order."""
+"""The :class:`~nsmooth.controllers.dsc.policy.DSCState` arrays of the ``state`` tuple, in its order."""
 
 @jit_inline
 def _row_buffers(state, signals):
@@ -188,7 +188,7 @@ def _all_observed_finite(lo, hi, obs, cols, ob, u, fault):
 @jit
 def check_observations(obs, cols, u, fault):
     """:func:`dsc_rows`' own check of what it observes (finite, and a funnel: ``lower < 0 <
-    upper``), over a whole batch: what :class:`~controllers.dsc.policy.DSC` runs before it splits
+    upper``), over a whole batch: what :class:`~nsmooth.controllers.dsc.policy.DSC` runs before it splits
     a batch across threads, whose ranges would each check only their own rows (and the first
     move while the last refuses). Sets ``fault`` and zero torque where it fails; whether none did."""
     ob = np.empty((2, cols.shape[1]))

@@ -1,5 +1,5 @@
 """The control law of SPEC §5 for one joint, one equation group per function (compiled, inlined
-into :mod:`controllers.dsc.kernel`; each also runs from Python on scalars and NamedTuples).
+into :mod:`nsmooth.controllers.dsc.kernel`; each also runs from Python on scalars and NamedTuples).
 
 The law reads a joint's constants as named floats, :class:`Constants` (loaded once per call by
 :func:`load_constants`, the only code that knows their layout), and its observation as a
@@ -35,10 +35,10 @@ __all__ = ["Constants", "On", "JointObservation", "OBSERVED", "Sample", "StepOne
            "commanded_torque", "adaptation_frozen", "adapt_readouts", "adapt_robust_gains"]
 
 Constants = namedtuple("Constants", [f.name for f in fields(JointConstants)])
-Constants.__doc__ = ":class:`~controllers.dsc.config.JointConstants` of one joint as named floats."
+Constants.__doc__ = ":class:`~nsmooth.controllers.dsc.config.JointConstants` of one joint as named floats."
 
 On = namedtuple("On", SWITCHES)
-On.__doc__ = ":class:`~controllers.dsc.config.Switches` as named bools."
+On.__doc__ = ":class:`~nsmooth.controllers.dsc.config.Switches` as named bools."
 
 _AT = offsets(JointConstants)
 _SWITCH = namedtuple("SwitchAt", SWITCHES)(*range(len(SWITCHES)))
@@ -94,7 +94,7 @@ class StepTwo(NamedTuple):
 @jit_inline
 def load_constants(g, i):
     """Joint ``i``'s :class:`Constants` from row ``i`` of the kernel's constants ``g (2, size)``
-    (:func:`~controllers.dsc.config.joint_constants`)."""
+    (:func:`~nsmooth.controllers.dsc.config.joint_constants`)."""
     at = _AT
     return Constants(
         c1=g[i, at.c1], c2=g[i, at.c2], gamma1=g[i, at.gamma1], gamma2=g[i, at.gamma2],
@@ -111,7 +111,7 @@ def load_constants(g, i):
 
 @jit_inline
 def load_switches(flags):
-    """The :class:`On` switches from the kernel's int array (:func:`~controllers.dsc.config.switches`)."""
+    """The :class:`On` switches from the kernel's int array (:func:`~nsmooth.controllers.dsc.config.switches`)."""
     at = _SWITCH
     return On(qlf=flags[at.qlf] == 1, cmac=flags[at.cmac] == 1, friction=flags[at.friction] == 1,
               deadzone=flags[at.deadzone] == 1, robust_sign=flags[at.robust_sign] == 1,
@@ -245,7 +245,7 @@ def adaptation_frozen(saturated, xi, k, on):
 @jit_inline
 def adapt_readouts(w1, w2, chi1, chi2, f1, s2, k, h):
     """One step of ``Ŵ1' = Γ1 (F1 χ1 − kw1 Ŵ1)`` (33) and ``Ŵ2' = Γ2 (S2 χ2 − kw2 Ŵ2)`` (49),
-    semi-implicit in the leakage (:func:`~controllers.approximators.cmac.adapt_weights`)."""
+    semi-implicit in the leakage (:func:`~nsmooth.controllers.approximators.cmac.adapt_weights`)."""
     adapt_weights(w1, chi1, f1, k.gamma1, k.kw1, h)
     adapt_weights(w2, chi2, s2, k.gamma2, k.kw2, h)
 

@@ -31,7 +31,7 @@ class DSCState(ArrayState):
     ``x (n, 2, 2, N)``, readouts ``y (n, 2, 2)``, robust gains ``rho (n, 2, 2)``, filter states
     ``z2 (n, 2)``, previous velocities ``v_prev (n, 2)``, friction estimates ``theta (n, 2, 3)``,
     ``started (n,)`` (0 until the first sample of an episode), the last call's ``signals
-    (n, 2, len(SIGNALS))`` and ``fault (n,)`` (index into :data:`~controllers.dsc.FAULTS`).
+    (n, 2, len(SIGNALS))`` and ``fault (n,)`` (index into :data:`~nsmooth.controllers.dsc.FAULTS`).
     """
 
     ARRAYS = ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started", "signals", "fault")
@@ -52,9 +52,9 @@ class DSCState(ArrayState):
 class DSC(StatefulPolicy):
     """BLF/QLF dynamic surface controller with a CESN or CMAC approximator, batched.
 
-    Built from a :class:`~controllers.dsc.DSCConfig` and the
-    :class:`~controllers.base.NominalPlant` (nominal inertia, torque bound, deadzone and
-    friction, the env's ``dt`` and observation layout). Use :func:`controllers.make` for the
+    Built from a :class:`~nsmooth.controllers.dsc.DSCConfig` and the
+    :class:`~nsmooth.controllers.base.NominalPlant` (nominal inertia, torque bound, deadzone and
+    friction, the env's ``dt`` and observation layout). Use :func:`nsmooth.controllers.make` for the
     paper's variants. ``predict`` follows DESIGN §3.
 
     :param config: the configuration (variant, gains, discretisation)
@@ -119,7 +119,7 @@ class DSC(StatefulPolicy):
         return u
 
     def signals(self, state: DSCState | None = None) -> dict[str, np.ndarray]:
-        """The internal signals of the last call, ``{name: (n, 2)}`` (:data:`~controllers.dsc.SIGNALS`)."""
+        """The internal signals of the last call, ``{name: (n, 2)}`` (:data:`~nsmooth.controllers.dsc.SIGNALS`)."""
         state = state if state is not None else self.state
         if state is None:
             raise RuntimeError("no call to predict yet")

@@ -1,10 +1,10 @@
-"""A funnel-constrained nonlinear MPC oracle on CasADi (extra ``mpc``): ``controllers.make("NMPC", env)``.
+"""A funnel-constrained nonlinear MPC oracle on CasADi (extra ``mpc``): ``nsmooth.controllers.make("NMPC", env)``.
 
-* :mod:`~controllers.nmpc.model`: the plants' equations in CasADi, held equal to the numba
+* :mod:`~nsmooth.controllers.nmpc.model`: the plants' equations in CasADi, held equal to the numba
   physics by ``tests/test_nmpc.py`` (≤ 1e-9; measured ~1e-13);
-* :mod:`~controllers.nmpc.horizon`: the funnel's bounds and the reference over the horizon;
-* :mod:`~controllers.nmpc.ocp`: the multiple-shooting problem and its solvers;
-* :mod:`~controllers.nmpc.policy`: :class:`NMPC`, the batched ``predict`` policy.
+* :mod:`~nsmooth.controllers.nmpc.horizon`: the funnel's bounds and the reference over the horizon;
+* :mod:`~nsmooth.controllers.nmpc.ocp`: the multiple-shooting problem and its solvers;
+* :mod:`~nsmooth.controllers.nmpc.policy`: :class:`NMPC`, the batched ``predict`` policy.
 
 **Design.** CasADi directly, not do-mpc: the problem is small (15 intervals, 156 unknowns) and
 what makes it fast is under our hand here: one solver per plant and configuration, built once

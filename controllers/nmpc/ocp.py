@@ -3,7 +3,7 @@
 Over ``N`` control intervals of ``h = hold · dt`` (the applied torque ``w_k`` held over each):
 
 * states ``x_0 … x_N`` (with the LuGre bristle states), ``x_0 = x̂`` (measured ``q, q̇``, observed
-  ``ẑ``), ``x_{k+1} = F(x_k, w_k + d̂)`` by RK4 (:class:`~controllers.nmpc.model.PredictionModel`),
+  ``ẑ``), ``x_{k+1} = F(x_k, w_k + d̂)`` by RK4 (:class:`~nsmooth.controllers.nmpc.model.PredictionModel`),
   ``d̂`` the disturbance torque the policy estimates (offset-free MPC; 0 on the nominal plant);
 * funnel, softly, at every node ``k = 1 … N`` and joint ``i`` (``η_ik = (upper − lower)/2``, the
   funnel's half width):

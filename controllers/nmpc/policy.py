@@ -1,7 +1,7 @@
 """The funnel-constrained NMPC as a batched ``predict`` policy (DESIGN §3): :class:`NMPC`.
 
 Every ``hold`` env steps (100 Hz at ``dt = 1 ms``) each env's problem
-(:class:`~controllers.nmpc.ocp.FunnelOCP`) is solved from its measured ``q, q̇`` and the
+(:class:`~nsmooth.controllers.nmpc.ocp.FunnelOCP`) is solved from its measured ``q, q̇`` and the
 observed bristle states ``ẑ``; the first interval's applied torque ``w`` is held until the next
 solve and commanded through the nominal deadzone's exact inverse. In between nothing is solved.
 
@@ -20,13 +20,13 @@ solve and commanded through the nominal deadzone's exact inverse. In between not
 * **Failures**: a solve that does not converge (or raises) is counted in :attr:`NMPC.failures`
   and the env falls back on the rest of its last good plan (shifted: the standard MPC
   fallback); once that is used up, on computed-torque PD with the nominal model
-  (:class:`~controllers.classical.ComputedTorquePD`), counted in :attr:`NMPC.fallback_solves`.
+  (:class:`~nsmooth.controllers.classical.ComputedTorquePD`), counted in :attr:`NMPC.fallback_solves`.
   It never raises for a failed solve.
 * **Timing**: the wall time of every solve is appended to :attr:`NMPC.solve_times` (s), its
   CPU time to :attr:`NMPC.solve_cpu_times`; the env waits for the solver (no computation
   latency is modelled): an offline oracle, not a real-time controller.
 * **What it is told** (an oracle): the nominal plant, the env's funnel rate and its reference
-  family (:mod:`controllers.nmpc.horizon`); not the true plant, not the hidden state.
+  family (:mod:`nsmooth.controllers.nmpc.horizon`); not the true plant, not the hidden state.
 """
 
 from __future__ import annotations

@@ -14,8 +14,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-import controllers
 import nsmooth_envs
+from nsmooth import controllers
 
 STEPS = 400
 

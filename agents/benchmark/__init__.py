@@ -1,0 +1,1 @@
+"""``nsmooth benchmark``: every contender on every scenario of a suite, the leaderboards."""

@@ -1,0 +1,178 @@
+"""``nsmooth benchmark``: its options, the plan (scenarios, contenders, agent groups) and the
+folders checked and locked before any work, and the plants run."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import multiprocessing
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import nsmooth_envs
+from nsmooth import controllers
+from nsmooth.agents.common.options import HelpFormatter, name_list
+from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
+
+
+def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], list[str], dict[str, Any]]:
+    """The scenarios per plant, the contenders the options name (``--contenders none``: none)
+    and the agent groups per plant (``--agents``), every scenario checked on its plant
+    (``ValueError`` with a clear message otherwise)."""
+    from nsmooth.agents.benchmark.run import contender_names, select_scenarios
+    from nsmooth_envs.scenarios import get_suite
+
+    suite = get_suite(args.suite)
+    plants = list(nsmooth_envs.ENV_IDS.values()) if args.plant == "all" else [args.plant]
+    if args.plant != "all" and args.plant not in nsmooth_envs.ENV_IDS.values():
+        raise ValueError(f"unknown --plant {args.plant!r}; available: all, "
+                         f"{', '.join(nsmooth_envs.ENV_IDS.values())}")
+    if args.contenders is not None and args.contenders.strip().lower() == "none":
+        contenders = []
+    else:
+        contenders = contender_names(None if args.contenders is None else name_list(args.contenders))
+    names = None if args.scenarios is None else list(name_list(args.scenarios))
+    plan = {plant: select_scenarios(suite, plant, names) for plant in plants}
+    if names is not None:
+        unused = [n for n in names if not any(s.name == n for chosen in plan.values() for s in chosen)]
+        if unused:
+            raise ValueError(f"scenario(s) {', '.join(unused)} apply to none of {', '.join(plants)}")
+    for plant, scenarios in plan.items():
+        for scenario in scenarios:
+            scenario.check(plant)
+    plan = {p: s for p, s in plan.items() if s}
+    return plan, contenders, _benchmark_agents(args, plan, contenders)
+
+
+def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]],
+                      contenders: Sequence[str]) -> dict[str, Any]:
+    """``--agents``: the agent groups per plant (:func:`nsmooth.agents.benchmark.agent_rows.find_agent_groups`),
+    the scenarios checked held out; ``ValueError`` for a missing folder, a missing rl extra, or
+    nothing to run at all."""
+    import importlib.util
+
+    from nsmooth.agents.benchmark.agent_rows import check_held_out, find_agent_groups
+
+    found: dict[str, Any] = {}
+    if args.agents is not None:
+        if importlib.util.find_spec("stable_baselines3") is None:
+            raise ValueError("--agents: trained agents need the rl extra (pip install -e '.[rl]')")
+        for plant, scenarios in plan.items():
+            found[plant] = find_agent_groups(args.agents, plant)
+            if found[plant].groups:
+                check_held_out(scenarios)
+    if not contenders and not any(f.groups for f in found.values()):
+        raise ValueError("--contenders none and no trained agent to run (--agents DIR: the RL recipe's "
+                         "output, e.g. results/rl): nothing to do")
+    return found
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    """``nsmooth benchmark``: every option and every output folder (writable, not being written)
+    is checked before any work."""
+    from nsmooth.agents.benchmark.report import read_leaderboard
+
+    locks: dict[str, FolderLock] = {}
+    try:
+        if args.jobs is not None and args.jobs < 1:
+            raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+        plan, contenders, found = _benchmark_plan(args)
+        if not contenders:  # only agents: a plant with none keeps its leaderboard as it is
+            for plant in [p for p in plan if not (found.get(p) is not None and found[p].groups)]:
+                print(f"nsmooth benchmark: {plant}: no contender and no agent group; its leaderboard "
+                      "is left as it is", file=sys.stderr)
+                del plan[plant]
+        for plant, scenarios in plan.items():
+            locks[plant] = FolderLock(ensure_writable_dir(Path(args.out) / plant)).acquire()
+            if args.resume:  # a leaderboard of other scenarios: refused before any work
+                read_leaderboard(Path(args.out) / plant, plant, scenarios, args.suite)
+    except (ValueError, OSError, FolderBusyError) as exc:
+        for lock in locks.values():
+            lock.release()
+        print(f"nsmooth benchmark: {exc}", file=sys.stderr)
+        return 2
+    command = f"nsmooth benchmark --suite {args.suite} --plant {args.plant}" + "".join(
+        f" --{k} {v}" for k, v in (("contenders", args.contenders), ("scenarios", args.scenarios),
+                                   ("agents", args.agents), ("out", args.out)) if v is not None) + (
+        " --resume" if args.resume else "")
+    from nsmooth.agents.compare.jobs import cpu_count
+
+    jobs = args.jobs if args.jobs is not None else min(len(plan), cpu_count())
+    start = time.perf_counter()
+    work = [(plant, Path(args.out) / plant, scenarios, contenders, args.suite, command, found.get(plant),
+             args.resume, str(args.agents)) for plant, scenarios in plan.items()]
+    try:
+        if jobs <= 1 or len(work) < 2:
+            for item in work:
+                _benchmark_one(*item, lock=locks[item[0]])
+        else:  # the other plants in spawned processes (fork is unsafe once numba's threads ran);
+            # this process holds every folder's lock, so a worker runs its plant with none of its own
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=min(jobs, len(work)) - 1, mp_context=context) as pool:
+                held = contextlib.nullcontext()
+                later = [pool.submit(_benchmark_one, *item, lock=held) for item in work[1:]]
+                _benchmark_one(*work[0], lock=locks[work[0][0]])
+                for future in later:
+                    future.result()
+    finally:
+        for lock in locks.values():
+            lock.release()
+    print(f"nsmooth benchmark --suite {args.suite}: {time.perf_counter() - start:.1f} s in all")
+    return 0
+
+
+def _benchmark_one(plant: str, out: Path, scenarios: Sequence[Any], contenders: Sequence[str], suite: str,
+                   command: str, agents: Any, resume: bool, agents_dir: str, *, lock: Any) -> None:
+    """One plant of ``nsmooth benchmark`` (here, or in a worker process: ``lock`` is then a no-op,
+    the parent holding the folder's lock)."""
+    from nsmooth.agents.benchmark.report import benchmark_plant
+
+    print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
+          f"({', '.join(contenders) or 'none'})", flush=True)
+    if agents is not None:
+        print(f"{plant}: {len(agents.groups)} RL agent group(s) under {agents_dir} "
+              f"({', '.join(g.label for g in agents.groups) or 'none'}); "
+              f"{len(agents.skipped)} unfinished run(s) skipped", flush=True)
+        for s in agents.skipped:
+            print(f"  skipped {s['group']} s{s['seed']}: {s['why']}", flush=True)
+    result, written = benchmark_plant(plant, out, scenarios, contenders, suite=suite, command=command,
+                                      lock=lock, progress=lambda line: print(line, flush=True),
+                                      agents=agents, resume=resume)
+    print(f"{plant}: {result.wall_s:.1f} s; wrote {', '.join(str(p) for p in written)}", flush=True)
+
+
+def add_parser(sub: Any) -> None:
+    """The ``benchmark`` sub-command, its options and what runs it."""
+    bench = sub.add_parser("benchmark", help="every controller on every scenario of a suite: leaderboards",
+                           description="Every controller on every scenario of a suite, each scenario's "
+                                       "episodes batched: a leaderboard and heatmap per plant.",
+                           formatter_class=HelpFormatter)
+    bench.add_argument("--suite", default="full",
+                       help="scenario suite, full or quick (nsmooth_envs/scenarios.py)")
+    bench.add_argument("--plant", default="all", help="pendulum, scorbot or all")
+    bench.add_argument("--contenders", default=None,
+                       help="comma-separated controllers, or none (default: every name "
+                            f"nsmooth.controllers.available() lists: {', '.join(controllers.available())})")
+    bench.add_argument("--scenarios", default=None,
+                       help="comma-separated subset of the suite's scenarios (default: all of them)")
+    bench.add_argument("--out", default="results/benchmark",
+                       help="output folder: each plant's leaderboard goes to OUT/<plant>/, replacing an "
+                            "earlier one (unless --resume); one run at a time per folder")
+    bench.add_argument("--agents", default=None, metavar="DIR",
+                       help="also the trained RL agents of the RL recipe's output DIR (DIR/<plant>/<group>/"
+                            "s<seed>/, e.g. results/rl): one row per group, labelled GROUP (RL, n seeds), "
+                            "the episodes of every finished seed pooled; unfinished runs are skipped and "
+                            "listed; needs the rl extra (default: no agents)")
+    bench.add_argument("--resume", action="store_true",
+                       help="add to the leaderboard in OUT/<plant>/ (same suite and scenarios) instead of "
+                            "replacing it: run only the contenders it lacks and the agent groups whose row "
+                            "it lacks or whose trained files changed (e.g. the agents' rows apart: "
+                            "--contenders none --agents results/rl --resume); the files are rewritten after "
+                            "each group, so an interrupted run resumes where it stopped")
+    bench.add_argument("--jobs", type=int, default=None,
+                       help="processes, one plant each (default: one per plant, at most one per CPU)")
+    bench.set_defaults(run=_benchmark)

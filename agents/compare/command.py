@@ -1,0 +1,244 @@
+"""``nsmooth compare`` and ``nsmooth evaluate``: their options, checked before any work, and
+the run."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import nsmooth_envs
+from nsmooth import controllers
+from nsmooth.agents.common.options import HelpFormatter, env_ids, name_list
+from nsmooth.agents.compare.run import (
+    EXCLUDED,
+    agent_folders,
+    compare_plant,
+    controller_factory,
+    default_controllers,
+    format_table,
+)
+from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
+
+COMPARE_ROOT = Path("results/compare")
+"""Where ``nsmooth compare`` writes its numbered run folders unless ``--out`` says otherwise."""
+
+
+def _policies(variants: str | None) -> dict[str, Any]:
+    """The controllers' factories ``--variants`` names (default: :func:`default_controllers`;
+    ``"none"``: no controller); KeyError for an unknown name, ValueError for a list that names
+    none."""
+    if variants is None:
+        return {name: controller_factory(name) for name in default_controllers()}
+    if variants.strip().lower() == "none":
+        return {}
+    names = name_list(variants)
+    if not names:
+        raise ValueError(f"--variants {variants!r} names no variant")
+    chosen = {}
+    for name in names:
+        if name not in controllers.available():
+            raise KeyError(name)
+        chosen[name] = controller_factory(name)
+    return chosen
+
+
+def _check_run_args(args: argparse.Namespace) -> str | None:
+    """What is wrong with the options that compare and evaluate share (None: nothing)."""
+    def finite(x: float | None) -> bool:
+        return x is None or math.isfinite(x)
+
+    if args.episodes < 1:
+        return f"--episodes must be >= 1, got {args.episodes}"
+    if not (finite(args.randomize) and 0 <= args.randomize < 1):
+        return f"--randomize must be in [0, 1), got {args.randomize}"
+    if args.seed < 0:
+        return f"--seed must be >= 0 (a reset seed), got {args.seed}"
+    for name in ("dt", "episode_seconds"):
+        value = getattr(args, name)
+        if value is not None and not (finite(value) and value > 0):
+            return f"--{name.replace('_', '-')} must be a positive number of seconds, got {value}"
+    if not (finite(args.transient) and args.transient >= 0):
+        return f"--transient must be >= 0 s, got {args.transient}"
+    return None
+
+
+def _compare_out(args: argparse.Namespace, plants: list[str]) -> tuple[Path, FolderLock]:
+    """The run's folder, checked writable and locked before any work: ``--out`` exactly (refused
+    if it holds an earlier run's plant folders, unless ``--overwrite``), else a new numbered
+    folder under :data:`COMPARE_ROOT`. OSError / FolderBusyError / FileExistsError otherwise."""
+    if args.out is None:
+        from nsmooth.agents.compare.jobs import new_run_dir
+
+        run = new_run_dir(ensure_writable_dir(COMPARE_ROOT, what="the results folder"))
+        return run, FolderLock(run).acquire()
+    out = ensure_writable_dir(Path(args.out))
+    lock = FolderLock(out).acquire()
+    earlier = [out / p for p in plants if (out / p).exists()]
+    if earlier and not args.overwrite:
+        lock.release()
+        raise FileExistsError(f"--out {out} holds an earlier run ({', '.join(str(p) for p in earlier)}): "
+                              "--overwrite to replace it, or leave out --out for a new numbered folder "
+                              f"under {COMPARE_ROOT}")
+    return out, lock
+
+
+def _compare(args: argparse.Namespace) -> int:
+    if not env_ids(args.plant):
+        print(f"nsmooth compare: unknown plant {args.plant!r}; available: all, "
+              f"{', '.join(nsmooth_envs.ENV_IDS.values())}, {', '.join(nsmooth_envs.ENV_IDS)}",
+              file=sys.stderr)
+        return 2
+    problem, policies, agents = _check_run_args(args), {}, []
+    try:
+        policies = _policies(args.variants)
+        agents = agent_folders(args.agents)
+    except KeyError as exc:
+        problem = f"unknown variant {exc}; available: {', '.join(controllers.available())}"
+    except ValueError as exc:
+        problem = str(exc)
+    if problem is None and not policies and not agents:
+        problem = "no controller (--variants none) and no agent (--agents): nothing to compare"
+    if problem is None and args.jobs is not None and args.jobs < 1:
+        problem = f"--jobs must be >= 1, got {args.jobs}"
+    plants = [nsmooth_envs.ENV_IDS[i] for i in env_ids(args.plant)]
+    if problem is None:
+        try:
+            out_root, lock = _compare_out(args, plants)
+        except (OSError, FolderBusyError) as exc:
+            problem = str(exc)
+    if problem is not None:
+        print(f"nsmooth compare: {problem}", file=sys.stderr)
+        return 2
+    with lock:
+        _compare_plants(args, list(policies), out_root)
+    if args.out is None:
+        from nsmooth.agents.compare.jobs import point_latest
+
+        print(f"(results in {out_root}; {point_latest(COMPARE_ROOT, out_root)} points at it)")
+    return 0
+
+
+def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) -> None:
+    """Run the plants (in parallel processes: :func:`nsmooth.agents.compare.jobs.run_plants`), print each table."""
+    from nsmooth.agents.compare.jobs import PlantJob, cpu_count, run_plants
+
+    command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"
+    scenario = ("paper scenario" if args.randomize == 0 else
+                f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
+    options = {"episodes": args.episodes, "randomize": args.randomize, "seed": args.seed, "dt": args.dt,
+               "transient": args.transient, "episode_seconds": args.episode_seconds}
+    jobs = [PlantJob(env_id, tuple(names), args.agents, str(out_root / nsmooth_envs.ENV_IDS[env_id]), options,
+                     {"scenario": scenario, "command": command}, figures=not args.no_figures)
+            for env_id in env_ids(args.plant)]
+    workers = args.jobs if args.jobs is not None else min(len(jobs), cpu_count())
+    start = time.perf_counter()
+    for outcome in run_plants(jobs, workers):
+        print(f"\n{outcome.env_id} — {scenario} ({outcome.seconds:.1f} s)")
+        print(format_table(outcome.rows))
+        print("wrote " + ", ".join(outcome.written))
+    print(f"\n(seed {args.seed}, {time.perf_counter() - start:.1f} s in all)")
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    try:
+        nsmooth_envs.plant_of(args.env)
+    except ValueError as exc:
+        print(f"nsmooth evaluate: {exc}", file=sys.stderr)
+        return 2
+    problem = _check_run_args(args)
+    if problem is not None:
+        print(f"nsmooth evaluate: {problem}", file=sys.stderr)
+        return 2
+    path = Path(args.policy)
+    if path.is_dir() and ((path / "agent.json").exists() or (path / "config.json").exists()):
+        from nsmooth.agents.rl.trained import load_agent
+
+        policies = {path.name: lambda env: load_agent(path, env)}
+    elif path.suffix == ".npz" and path.exists():
+        ctrl = controllers.load(path)
+
+        def factory(env):
+            plant = controllers.NominalPlant.from_env(env)
+            saved = ctrl.plant
+            if (plant.name, plant.dt, plant.obs_names) != (saved.name, saved.dt, saved.obs_names):
+                raise ValueError(f"the saved controller was built for {ctrl.plant.name} at dt = "
+                                 f"{ctrl.plant.dt} s, not {plant.name} at dt = {plant.dt} s")
+            return ctrl
+
+        policies = {path.stem: factory}
+    else:
+        try:
+            policies = _policies(args.policy)
+        except ValueError:
+            print(f"nsmooth evaluate: the policy {args.policy!r} names no variant", file=sys.stderr)
+            return 2
+        except KeyError as exc:
+            print(f"nsmooth evaluate: unknown policy {exc} (not a variant, not a saved .npz); "
+                  f"available: {', '.join(controllers.available())}", file=sys.stderr)
+            return 2
+    rows, _ = compare_plant(args.env, policies, episodes=args.episodes, randomize=args.randomize,
+                            seed=args.seed, dt=args.dt, transient=args.transient, record=False,
+                            episode_seconds=args.episode_seconds)
+    print(format_table(rows))
+    return 1 if any(r["error"] for r in rows) else 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    """The options that compare and evaluate share."""
+    p.add_argument("--episodes", type=int, default=1, help="episodes per policy, batched in one vector env")
+    p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
+                   help="plant parameter spread of each episode, e.g. 0.2 for ±20%%")
+    p.add_argument("--seed", type=int, default=0,
+                   help="reset seed of the first episode (episode k: SEED + k)")
+    p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's, 1 ms)")
+    p.add_argument("--transient", type=float, default=2.0, help="the steady state starts after this, s")
+    p.add_argument("--episode-seconds", type=float, default=None,
+                   help="episode length, s (default: the env's, 10 s)")
+
+
+def _add_compare_parser(sub: Any) -> None:
+    """The ``nsmooth compare`` options."""
+    compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures",
+                             description="Every controller (and the trained agents) on each plant's paper "
+                                         "scenario: a table, metrics and figures per plant.",
+                             formatter_class=HelpFormatter)
+    compare.add_argument("--plant", default="all", help="all, pendulum, scorbot (or an env id)")
+    excluded = "; ".join(f"{name}: {why}" for name, why in EXCLUDED.items())
+    compare.add_argument("--variants", default=None, metavar="NAMES",
+                         help="the controllers' rows only: comma-separated names of controllers.available() "
+                              f"({', '.join(controllers.available())}), or none "
+                              f"(default: all but {excluded})")
+    compare.add_argument("--agents", default=None, metavar="DIRS",
+                         help="the trained agents' rows only: comma-separated folders, each an agent's (its "
+                              "agent.json) or one holding agents below it, or none (default: every agent "
+                              "shipped in the package, agents/rl/shipped/; needs the rl extra)")
+    compare.add_argument("--out", default=None, metavar="DIR",
+                         help="write exactly into DIR/<plant>/ (refused if it holds an earlier run, unless "
+                              f"--overwrite) (default: a new numbered folder {COMPARE_ROOT}/run-NNNN, with "
+                              f"{COMPARE_ROOT}/latest pointing at the last finished one)")
+    compare.add_argument("--overwrite", action="store_true",
+                         help="write into an --out that holds an earlier run, removing the files of that run "
+                              "that this one does not write (e.g. stale figures)")
+    compare.add_argument("--no-figures", action="store_true",
+                         help="write the tables and metrics only (default: also the figures)")
+    compare.add_argument("--jobs", type=int, default=None,
+                         help="processes, one plant each (default: one per plant, at most one per CPU)")
+    _common(compare)
+    compare.set_defaults(run=_compare)
+
+
+def add_parsers(sub: Any) -> None:
+    """The ``compare`` and ``evaluate`` sub-commands, their options and what runs them."""
+    _add_compare_parser(sub)
+    evaluate = sub.add_parser("evaluate", help="one policy, the same metrics",
+                              description="One policy on one env: the compare table's metrics.",
+                              formatter_class=HelpFormatter)
+    evaluate.add_argument("policy",
+                          help="a controller name, a saved controller .npz or a trained agent's folder")
+    evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)} (required)")
+    _common(evaluate)
+    evaluate.set_defaults(run=_evaluate)

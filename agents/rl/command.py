@@ -1,0 +1,142 @@
+"""``nsmooth train``: its options, every run folder checked before any run starts, and the runs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import nsmooth_envs
+from nsmooth_envs.files import FolderBusyError
+
+
+def _seed_list(text: str) -> list[int]:
+    """``"0-9"`` or ``"0,3,5"`` → seeds."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        seeds += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"bad --seeds {text!r}")
+    return seeds
+
+
+def _train_configs(args: argparse.Namespace) -> list[Any]:
+    """One :class:`~nsmooth.agents.rl.config.TrainConfig` per seed (``ValueError``: a bad option)."""
+    from nsmooth.agents.rl.config import TrainConfig
+
+    seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
+    configs = []
+    for seed in seeds:
+        default = f"results/rl/{args.algo}-{args.env.split('-')[0]}-s{seed}"
+        out = default if not args.out else (args.out if len(seeds) == 1 else f"{args.out}/s{seed}")
+        configs.append(TrainConfig(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=seed,
+                                   out=out, action_repeat=args.action_repeat, residual=args.residual,
+                                   shield_xi=args.shield, cost_penalty=args.cost_penalty,
+                                   reward_type=args.reward_type,
+                                   param_spread=args.param_spread, reference=args.reference,
+                                   eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
+                                   keep_checkpoints=args.keep_checkpoints, progress_bar=args.progress))
+    return configs
+
+
+def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
+    lines = ["| seed | folder | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
+             "|---|---|---|---|---|---|"]
+    for s in sorted(summaries, key=lambda s: s["config"]["seed"]):
+        f = s["final"]
+        lines.append(f"| {s['config']['seed']} | {s['config']['out']} | {f['violation_fraction']:.3f} | "
+                     f"{f['violation_fraction_ss']:.3f} | {f['rms_e_ss_1']:.4g} {f['rms_e_ss_2']:.4g} | "
+                     f"{s['train_seconds']:.0f} |")
+    return lines
+
+
+def _train(args: argparse.Namespace) -> int:
+    """``nsmooth train``: every folder is checked before any run starts (never overwritten
+    silently; ``--resume`` only continues the same run's checkpoint)."""
+    from nsmooth.agents.rl.train import check_out, latest_checkpoint, train, train_run
+    from nsmooth_envs.files import atomic_write_text
+
+    root = Path(args.out or f"results/rl/{args.algo}-{args.env.split('-')[0]}-seeds")
+    try:
+        configs = _train_configs(args)
+        for config in configs:
+            check_out(config, resume=args.resume, overwrite=args.overwrite)
+        if len(configs) > 1 and (root / "summary.md").exists() and not (args.overwrite or args.resume):
+            raise FileExistsError(f"{root / 'summary.md'} exists: --overwrite or --resume, or another --out")
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
+        print(f"nsmooth train: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    try:
+        if len(configs) == 1:
+            train(configs[0], resume=args.resume, overwrite=args.overwrite)
+            summaries = [json.loads((Path(configs[0].out) / "agent.json").read_text())]
+        else:
+            import functools
+
+            from nsmooth.agents.common.backends import map_backend
+
+            run = functools.partial(train_run, resume=args.resume, overwrite=args.overwrite)
+            summaries = list(map_backend(run, configs, args.backend, args.jobs, args.address))
+    except FolderBusyError as exc:
+        print(f"nsmooth train: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        saved = [str(c) for c in (latest_checkpoint(cf.out) for cf in configs) if c is not None]
+        print(f"nsmooth train: interrupted; checkpoints: {', '.join(saved) or 'none'} "
+              "(--resume continues)", file=sys.stderr)
+        return 130
+    seconds = time.perf_counter() - start
+    lines = _summary_lines(summaries)
+    if len(configs) > 1:
+        root.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(root / "summary.md", "\n".join(lines) + "\n")
+    how = args.backend if len(configs) > 1 else "serial"
+    print(f"trained {args.algo} on {args.env}, {len(configs)} run(s) of {configs[0].timesteps} steps in "
+          f"{seconds:.0f} s ({how})")
+    print("\n".join(lines))
+    return 0
+
+
+def add_parser(sub: Any) -> None:
+    """The ``train`` sub-command, its options and what runs it."""
+    from nsmooth.agents.rl.config import ALGOS
+
+    train = sub.add_parser("train", help=f"train an RL baseline ({', '.join(ALGOS)})")
+    train.add_argument("algo", help=f"{', '.join(ALGOS)} (TQC and CrossQ: --action-repeat 10)")
+    train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
+    train.add_argument("--timesteps", type=int, default=None,
+                       help="agent steps (default: n_timesteps of agents/rl/hyperparams/ALGO.yml)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--out", default=None, help="output folder (default results/rl/ALGO-ENV-sSEED)")
+    train.add_argument("--action-repeat", type=int, default=1,
+                       help="plant steps per agent step (1: 1 kHz, the controllers' rate; 10: 100 Hz)")
+    train.add_argument("--reward-type", choices=["funnel", "shaped"], default=None,
+                       help="the env's reward (default: env_kwargs of the hyperparameter file, else funnel)")
+    train.add_argument("--residual", default=None, help="learn a residual over this controller")
+    train.add_argument("--shield", type=float, default=None, metavar="XI", help="with --residual")
+    train.add_argument("--cost-penalty", action="store_true",
+                       help="subtract an adaptive multiple of info['cost'] from the reward "
+                            "(not constrained RL)")
+    train.add_argument("--param-spread", type=float, default=0.0)
+    train.add_argument("--reference", default="paper")
+    train.add_argument("--eval-every", type=int, default=10_000)
+    train.add_argument("--checkpoint-every", type=int, default=50_000,
+                       help="checkpoint every this many agent steps (0: only at the end and on Ctrl-C)")
+    train.add_argument("--keep-checkpoints", type=int, default=2,
+                       help="keep the newest this many checkpoints (0: all; an off-policy one holds "
+                            "the replay buffer, ~200 MB at 300 k steps)")
+    train.add_argument("--resume", action="store_true",
+                       help="continue this same run from its last checkpoint (an error if there is none)")
+    train.add_argument("--overwrite", action="store_true", help="replace the run a folder holds")
+    train.add_argument("--seeds", default=None, help="several seeds, e.g. 0-9: one folder each")
+    train.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial",
+                       help="with --seeds: run the seeds in parallel")
+    train.add_argument("--jobs", type=int, default=None)
+    train.add_argument("--address", default=None, help="an existing Ray cluster")
+    train.add_argument("--progress", action="store_true", help="SB3's progress bar")
+    train.set_defaults(run=_train)

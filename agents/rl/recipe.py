@@ -1,0 +1,275 @@
+"""The RL recipe: every RL baseline of the benchmark, trained in resumable parts.
+
+:data:`GRID` is the recipe as data: per plant, algorithm, agent rate, residual base and shield,
+five training seeds (0-4, below :data:`~nsmooth_envs.scenarios.TUNING_SEEDS_END`: no benchmark
+episode is ever trained on) and a budget in agent steps. :func:`run_recipe` trains what is not
+finished yet, ``jobs`` runs at a time, in the order of :data:`GRID` (the plain agents first):
+
+* a finished run (its ``agent.json`` records ``steps_done == timesteps``) is skipped;
+* a run with a checkpoint of the same run (:attr:`~nsmooth.agents.rl.config.TrainConfig.run_id`) resumes
+  from it (:func:`nsmooth.agents.rl.train.train` with ``resume``), so a kill at any moment loses at most
+  the steps since the last checkpoint (:data:`CHECKPOINTS` per run);
+* a run with no checkpoint starts afresh (its folder holds at most a ``config.json``);
+* a run whose checkpoint belongs to another configuration is reported and left alone.
+
+``minutes`` bounds a part: no run starts after it, and a running one stops at its next step
+past it, saves a checkpoint and is resumed by the next part. The trained agents' folders are
+``out/<plant>/<group>/s<seed>`` (:attr:`RecipeRun.folder`); :mod:`nsmooth.agents.rl.report` summarises
+them.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import multiprocessing
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import nsmooth_envs
+from nsmooth.agents.rl.config import TrainConfig
+
+__all__ = ["RecipeRun", "GRID", "SEEDS", "RESIDUAL_SEEDS", "CHECKPOINTS", "EVALUATIONS", "grid", "run_status",
+           "run_recipe", "ship", "SHIPPED_FILES", "RAISED"]
+
+SEEDS = (0, 1, 2, 3, 4)
+"""Training seeds of every recipe run."""
+CHECKPOINTS = 10
+"""Checkpoints per run (a kill loses at most a tenth of a run)."""
+EVALUATIONS = 20
+"""Evaluations on the paper scenario per run (the learning curve's points)."""
+ENV_IDS = {plant: env_id for env_id, plant in nsmooth_envs.ENV_IDS.items()}
+"""Each plant's env id (the package's registry, ``nsmooth_envs.ENV_IDS``, read the other way)."""
+
+
+@dataclass(frozen=True)
+class RecipeRun:
+    """One training run of the recipe.
+
+    :param plant: ``"pendulum"`` or ``"scorbot"``
+    :param algo: ``"PPO"``, ``"SAC"`` or ``"TD3"``
+    :param action_repeat: control periods per agent action (1: 1 kHz, 10: 100 Hz)
+    :param seed: training seed
+    :param timesteps: budget, agent steps
+    :param residual: the controller the agent's torque is added to (``None``: plain RL)
+    :param shield_xi: with ``residual``: the residual is dropped while ξ exceeds this
+    :param eval_every: agent steps between evaluations (``None``: ``timesteps //``
+        :data:`EVALUATIONS`); set where a budget was raised after the run, so the run keeps its
+        evaluations and with them its :attr:`~nsmooth.agents.rl.config.TrainConfig.run_id`
+    """
+
+    plant: str
+    algo: str
+    action_repeat: int
+    seed: int
+    timesteps: int
+    residual: str | None = None
+    shield_xi: float | None = None
+    eval_every: int | None = None
+
+    @property
+    def rate_hz(self) -> int:
+        """The agent's rate on the 1 ms plants."""
+        return round(1000 / self.action_repeat)
+
+    @property
+    def group(self) -> str:
+        """``PPO@1000Hz``, ``SAC+BLF-CESN-WO@100Hz``, ``PPO+LQR+shield@1000Hz``: what the report's
+        rows are (the seeds of a group are one row)."""
+        base = f"+{self.residual}" if self.residual else ""
+        shield = "+shield" if self.shield_xi is not None else ""
+        return f"{self.algo}{base}{shield}@{self.rate_hz}Hz"
+
+    def folder(self, out: str | Path) -> Path:
+        """``out/<plant>/<group>/s<seed>``."""
+        return Path(out) / self.plant / self.group / f"s{self.seed}"
+
+    def config(self, out: str | Path) -> TrainConfig:
+        """The run's :class:`~nsmooth.agents.rl.config.TrainConfig` (hyperparameters from the YAML files of its
+        algorithm and rate; residual agents bounded to 20 % of the torque limit)."""
+        return TrainConfig(algo=self.algo, env_id=ENV_IDS[self.plant], timesteps=self.timesteps,
+                           seed=self.seed, out=str(self.folder(out)), action_repeat=self.action_repeat,
+                           residual=self.residual, residual_scale=0.2, shield_xi=self.shield_xi,
+                           eval_every=self.eval_every or max(self.timesteps // EVALUATIONS, 1),
+                           checkpoint_every=max(self.timesteps // CHECKPOINTS, 1), tensorboard=False)
+
+
+RAISED = {("PPO", 1, "pendulum"): 3_000_000, ("PPO", 10, "pendulum"): 2_000_000,
+          ("PPO", 10, "scorbot"): 2_000_000}
+"""PPO budgets raised to the stated caps (3 M agent steps at 1 kHz, 2 M at 100 Hz: 20 M plant
+steps) where the IQM curve still rose at the first budget (its last 20 % gained 2 points or
+more); those runs were continued from their final checkpoints and keep the first budget's
+evaluation spacing (and with it their run id)."""
+RESIDUAL_SEEDS = (0, 1, 2)
+"""Seeds of the residual agents (three: the recipe's 3 h hold five for the plain agents only)."""
+
+
+def grid(seeds: Sequence[int] = SEEDS, residual_seeds: Sequence[int] = RESIDUAL_SEEDS) -> list[RecipeRun]:
+    """The recipe's runs, in the order they are trained.
+
+    Budgets (agent steps): PPO 1.5 M at 1 kHz and 1 M at 100 Hz (10 M plant steps), raised to the
+    caps where the curve still rose (:data:`RAISED`: the pendulum at 1 kHz to 3 M, both plants at
+    100 Hz to 2 M); SAC and TD3 300 k at 100 Hz only (300 episodes; at 1
+    kHz the same budget is 30 episodes, and the recipe has no room for both rates: the off-policy
+    rate grid was cut, not the seeds); residual
+    agents on the pendulum over BLF-CESN-WO and over LQR, PPO at 1 kHz and SAC at 100 Hz, with and
+    without the shield, three seeds each.
+    """
+    runs = []
+    for algo, repeat, budget in (("PPO", 1, 1_500_000), ("PPO", 10, 1_000_000), ("SAC", 10, 300_000),
+                                 ("TD3", 10, 300_000)):
+        for plant in ENV_IDS:
+            cap = RAISED.get((algo, repeat, plant))
+            runs += [RecipeRun(plant, algo, repeat, s, cap or budget,
+                               eval_every=budget // EVALUATIONS if cap else None) for s in seeds]
+    for base in ("BLF-CESN-WO", "LQR"):
+        for algo, repeat, budget in (("PPO", 1, 500_000), ("SAC", 10, 100_000)):
+            for shield in (0.9, None):
+                runs += [RecipeRun("pendulum", algo, repeat, s, budget, base, shield) for s in residual_seeds]
+    return runs
+
+
+GRID: tuple[RecipeRun, ...] = tuple(grid())
+
+
+def run_status(run: RecipeRun, out: str | Path) -> str:
+    """``"finished"``, ``"resume"`` (a checkpoint of this run), ``"fresh"``, ``"foreign: ..."``
+    (a checkpoint of another configuration: left alone) or ``"invalid: ..."`` (the run cannot be
+    configured here, e.g. its residual controller is not available)."""
+    from nsmooth.agents.rl.train import check_out, latest_checkpoint
+
+    try:
+        config = run.config(out)
+    except ValueError as exc:
+        return f"invalid: {exc}"
+    meta = Path(config.out) / "agent.json"
+    if meta.is_file():
+        try:
+            done = json.loads(meta.read_text())
+            if done.get("run_id") == config.run_id and int(done.get("steps_done", -1)) >= config.timesteps:
+                return "finished"
+        except (OSError, ValueError):
+            pass  # an unreadable agent.json: the checkpoint decides
+    if latest_checkpoint(config.out) is None:
+        return "fresh"
+    try:
+        check_out(config, resume=True)
+    except (ValueError, FileNotFoundError) as exc:
+        return f"foreign: {exc}"
+    return "resume"
+
+
+def _train_one(run: RecipeRun, out: str, deadline: float | None) -> dict[str, Any]:
+    """Train (or resume) one run in a worker process; stop at ``deadline`` (``time.time()``), at
+    the next rollout boundary, with a checkpoint."""
+    from nsmooth.agents.rl.train import train
+
+    status = run_status(run, out)
+    if status not in ("fresh", "resume"):
+        return {"run": run.group, "seed": run.seed, "plant": run.plant, "status": status}
+    start = time.perf_counter()
+    agent = train(run.config(out), resume=status == "resume", overwrite=status == "fresh", deadline=deadline)
+    steps = int(agent.model.num_timesteps) if hasattr(agent, "model") else -1
+    return {"run": run.group, "seed": run.seed, "plant": run.plant, "status": status,
+            "steps": steps, "seconds": round(time.perf_counter() - start, 1)}
+
+
+def run_recipe(out: str | Path = "results/rl", runs: Sequence[RecipeRun] = GRID, jobs: int = 2,
+               minutes: float | None = None, log: Any = print) -> list[dict[str, Any]]:
+    """Train every run of ``runs`` not finished in ``out``, ``jobs`` at a time (each in a process
+    of its own), for at most ``minutes``; return one record per run touched.
+
+    :raises nsmooth_envs.files.FolderBusyError: another recipe is running in ``out``
+    """
+    from nsmooth_envs.files import FolderLock
+
+    with FolderLock(out):  # one recipe per folder: a second start is refused, naming the first
+        return _run_recipe(out, runs, jobs, minutes, log)
+
+
+def _run_recipe(out: str | Path, runs: Sequence[RecipeRun], jobs: int, minutes: float | None,
+                log: Any) -> list[dict[str, Any]]:
+    deadline = None if minutes is None else time.time() + 60 * minutes
+    statuses = {r: run_status(r, out) for r in runs}
+    for r, status in statuses.items():
+        if status.startswith(("invalid", "foreign")):
+            log(f"  skipped {r.plant} {r.group} s{r.seed}: {status}")
+    todo = [r for r in runs if statuses[r] in ("fresh", "resume")]
+    finished = sum(status == "finished" for status in statuses.values())
+    log(f"recipe: {finished} of {len(runs)} runs finished; {len(todo)} to train with {jobs} jobs"
+        + (f" for at most {minutes:g} min" if minutes else ""))
+    records: list[dict[str, Any]] = []
+    context = multiprocessing.get_context("spawn")  # torch and numba threads do not survive fork
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        pending: dict[cf.Future, RecipeRun] = {}
+        queue = list(todo)
+        while queue or pending:
+            while queue and len(pending) < jobs and (deadline is None or time.time() < deadline):
+                run = queue.pop(0)
+                pending[pool.submit(_train_one, run, str(out), deadline)] = run
+            if not pending:
+                break
+            done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                run = pending.pop(future)
+                try:
+                    record = future.result()
+                except Exception as exc:  # a failed run is reported, the others go on
+                    record = {"run": run.group, "seed": run.seed, "plant": run.plant,
+                              "status": f"failed: {type(exc).__name__}: {exc}"}
+                records.append(record)
+                log(f"  {run.plant} {run.group} s{run.seed}: {record}")
+    return records
+
+
+SHIPPED_FILES = ("agent.json", "policy.pth", "obs_stats.npz")
+"""What a shipped agent is: the files :func:`nsmooth.agents.rl.trained.load_agent` reads (no checkpoint,
+no curve)."""
+
+
+def ship(out: str | Path, dest: str | Path, runs: Sequence[RecipeRun] = GRID) -> list[Path]:
+    """Copy the recipe's finished runs in ``out`` into ``dest`` (the package's ``agents/rl/shipped``:
+    what ``nsmooth compare`` finds wherever the package is installed), each file checked against
+    the SHA-256 its ``agent.json`` records and written atomically, ``agent.json`` last (a kill
+    leaves no shipped ``agent.json`` whose files are not there); remove from ``dest`` the runs of
+    ``runs`` whose folder in ``out`` exists and is no longer finished (retrained or reconfigured).
+    Return the folders shipped. ``ValueError`` if ``out`` holds no finished run (a mistyped
+    ``--out`` must not empty ``dest``) or a finished run lacks a file its ``agent.json`` lists."""
+    import hashlib
+    import shutil
+
+    from nsmooth_envs.files import atomic_write_bytes
+
+    out, dest = Path(out), Path(dest)
+    finished = [run for run in runs if run_status(run, out) == "finished"]
+    if not finished:
+        raise ValueError(f"{out}: no finished recipe run to ship (is it the recipe's output folder?)")
+    shipped = []
+    for run in finished:
+        src, to = run.folder(out), run.folder(dest)
+        meta_bytes = (src / "agent.json").read_bytes()
+        meta = json.loads(meta_bytes)
+        for name in SHIPPED_FILES[1:]:
+            digest = meta["files"].get(name)
+            if digest is None:
+                continue  # e.g. no obs_stats.npz for an agent trained without normalisation
+            if not (src / name).is_file():
+                raise ValueError(f"{src / name}: listed in agent.json but missing")
+            data = (src / name).read_bytes()
+            if hashlib.sha256(data).hexdigest() != digest:
+                raise ValueError(f"{src / name}: its SHA-256 is not the one agent.json records")
+            to.mkdir(parents=True, exist_ok=True)
+            if not (to / name).is_file() or (to / name).read_bytes() != data:
+                atomic_write_bytes(to / name, data)
+        if not (to / "agent.json").is_file() or (to / "agent.json").read_bytes() != meta_bytes:
+            atomic_write_bytes(to / "agent.json", meta_bytes)
+        shipped.append(to)
+    keep = {p.resolve() for p in shipped}
+    for run in runs:
+        folder = run.folder(dest)
+        if folder.resolve() not in keep and folder.is_dir() and run.folder(out).is_dir():
+            shutil.rmtree(folder)
+    return shipped

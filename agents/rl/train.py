@@ -1,0 +1,608 @@
+"""Training: PPO, SAC or TD3 (stable-baselines3), TQC or CrossQ (sb3-contrib) on the nsmooth envs.
+
+``train(TrainConfig(...))`` trains on any registered id through SB3's vector envs, with the
+wrapper stack of :mod:`nsmooth.agents.rl.wrappers` (optional residual over a controller and funnel shield,
+action repeat, optional adaptive cost penalty, actions rescaled to [−1, 1]), observation
+normalisation (``VecNormalize``), periodic evaluation on the paper scenario with the funnel
+metrics (:func:`nsmooth_envs.evaluation.rollout`), checkpoints that resume, TensorBoard logs and
+SB3's progress bar. The configuration and the hyperparameters are :mod:`nsmooth.agents.rl.config`; the
+trained agent's folder and its loader (no pickle) are :mod:`nsmooth.agents.rl.trained`.
+
+A run's folder ``out/``:
+
+* ``config.json``: written first; the folder now holds this run (another run refuses it unless
+  ``overwrite``);
+* ``curve.csv``: one row per evaluation, rewritten atomically; on resume cut back to the
+  checkpoint's step, so no row is ever duplicated;
+* ``checkpoints/step_<N>/``: at the first rollout boundary (SB3's ``on_rollout_start``: the
+  previous update done, the next rollout not begun) after every ``checkpoint_every`` agent
+  steps, at the end, at a ``deadline`` and on Ctrl-C (at the next boundary; a second Ctrl-C stops
+  at once, without one): SB3's ``model.zip``, the replay buffer (off-policy), ``obs_stats.npz``,
+  ``run.json`` (the run id, the step, the penalty multiplier, the wall time) and, for plain RL,
+  ``resume_state.npz`` / ``.json`` (the training envs' state and the random generators:
+  :func:`resume_state`), each folder renamed into place complete; the newest
+  ``keep_checkpoints`` (2) are kept. ``resume`` continues the newest one of the same run
+  (:attr:`TrainConfig.run_id`) and refuses a missing checkpoint or another run's. With a resume
+  state the continued run is bitwise the uninterrupted one (``tests/test_agents.py``); a residual
+  or cost-penalty run (a wrapper stack with a controller inside, no snapshot) continues from the
+  checkpoint's model, buffer and statistics with new episodes. SB3's checkpoint files are
+  pickles: resume only runs you made; evaluation never reads them;
+* ``agent.json``, ``policy.pth``, ``obs_stats.npz``: the trained agent (:func:`nsmooth.agents.rl.trained.load_agent`);
+* ``tb/``: TensorBoard;
+* ``.nsmooth.lock``: held while a process trains into the folder (a second one is refused at once).
+
+Every file is written atomically (:mod:`nsmooth_envs.files`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import importlib
+import io
+import json
+import math
+import os
+import random
+import secrets
+import shutil
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from nsmooth import controllers
+from nsmooth.agents.rl.config import ALGORITHMS, ALGOS, TrainConfig
+from nsmooth.agents.rl.trained import ObsStats, TrainedAgent, load_agent, write_agent
+from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
+from nsmooth.controllers.base import NominalPlant
+from nsmooth_envs.evaluation import rollout
+from nsmooth_envs.files import (
+    FolderLock,
+    atomic_path,
+    atomic_write_bytes,
+    atomic_write_text,
+    fsync_dir,
+    write_json,
+)
+
+__all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedAgent", "make_train_env",
+           "make_vec_train_env", "check_out", "latest_checkpoint", "save_checkpoint", "evaluate_agent",
+           "resume_state", "restore_resume_state"]
+
+RUN_FILES = ("config.json", "agent.json", "curve.csv", "policy.pth", "obs_stats.npz", "checkpoints", "tb",
+             "model.zip", "vecnormalize.pkl")
+"""What a run writes (and the older format's files): a folder holding any of them holds a run."""
+CURVE_HEADER = ("timesteps,wall_s,violation_fraction,violation_fraction_ss,inside_fraction_ss,rms_e_ss_1,"
+                "rms_e_ss_2,failed,penalty")
+
+
+def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
+    """One training env: the registered id with the config's randomization, then the wrappers."""
+    env = gym.make(config.env_id, reference=config.reference, param_spread=config.param_spread,
+                   episode_seconds=config.episode_seconds, reward_type=config.reward_type)
+    u_max = env.unwrapped.nominal_params.torque_limit
+    if config.residual is not None:
+        env = ResidualAction(env, controllers.make(config.residual, env),
+                             config.residual_scale * u_max, config.shield_xi)
+    if config.action_repeat > 1:
+        env = ActionRepeat(env, config.action_repeat)
+    if config.cost_penalty:
+        env = CostPenalty(env, lam)
+    return gym.wrappers.RescaleAction(env, -1.0, 1.0)
+
+
+def make_vec_train_env(config: TrainConfig, n_envs: int) -> Any:
+    """The SB3 vec env of ``n_envs`` training envs, seeded with ``config.seed + k``.
+
+    Plain RL gets :class:`nsmooth.agents.rl.vec_env.TrackingVecEnv` (one kernel call per agent step for all
+    envs, bitwise the wrapper stack); a residual controller or the cost penalty gets
+    ``make_vec_env`` over :func:`make_train_env`.
+    """
+    if config.residual is None and not config.cost_penalty:
+        from nsmooth.agents.rl.vec_env import TrackingVecEnv
+
+        venv = TrackingVecEnv(config.env_id, n_envs, config.action_repeat, reference=config.reference,
+                              param_spread=config.param_spread,
+                              episode_seconds=config.episode_seconds, reward_type=config.reward_type)
+        venv.seed(config.seed)
+        return venv
+    from stable_baselines3.common.env_util import make_vec_env
+
+    return make_vec_env(lambda: make_train_env(config), n_envs=n_envs, seed=config.seed)
+
+
+def _sb3() -> Any:
+    try:
+        import stable_baselines3 as sb3
+    except ImportError as exc:  # pragma: no cover - the rl extra is missing
+        raise ImportError("training needs the rl extra: pip install -e '.[rl]'") from exc
+    return sb3
+
+
+def algorithm_class(algo: str) -> Any:
+    """The SB3 / sb3-contrib class of ``algo`` (:data:`nsmooth.agents.rl.config.ALGORITHMS`)."""
+    _sb3()
+    try:
+        package = importlib.import_module(ALGORITHMS[algo].package)
+    except ImportError as exc:  # pragma: no cover - sb3-contrib is in the rl extra
+        raise ImportError(f"{algo} needs {ALGORITHMS[algo].package}: pip install -e '.[rl]'") from exc
+    return getattr(package, algo)
+
+
+def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
+    import torch
+
+    settings = dict(config.settings)
+    settings.pop("n_envs", None)
+    noise_std = settings.pop("action_noise_std", None)
+    if noise_std is not None:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        settings["action_noise"] = NormalActionNoise(np.zeros(2), noise_std * np.ones(2))
+    policy_kwargs = dict(settings.pop("policy_kwargs", {}))
+    if isinstance(policy_kwargs.get("activation_fn"), str):  # the YAML names it
+        policy_kwargs["activation_fn"] = getattr(torch.nn, policy_kwargs["activation_fn"])
+    cls = algorithm_class(config.algo)
+    return cls("MlpPolicy", venv, seed=config.seed, verbose=0, tensorboard_log=log_dir, device="cpu",
+               policy_kwargs=policy_kwargs, **settings)
+
+
+def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0,
+                   transient: float = 2.0) -> dict[str, float]:
+    """Paper-scenario episode at the plant rate; the funnel metrics that the curves plot.
+
+    ``inside_fraction_ss``: the share of the episode's steps after ``transient`` seconds spent
+    inside the funnel, the steps a fallen episode did not live counted outside (so a fall never
+    reads better than a working agent); ``fell_at_s``: when it fell (NaN: it did not).
+    """
+    env = gym.make(env_id)
+    m = rollout(agent, env, seed=seed, transient=transient).metrics
+    dt, n_steps = float(env.unwrapped.dt), int(env.unwrapped.episode_steps)
+    inside = steady_inside_fraction(m, n_steps, dt, transient)
+    vf_ss = float(m["violation_fraction_ss"][0])
+    failed = bool(m["failed"][0])
+    return {"violation_fraction": float(m["violation_fraction"][0]),
+            "violation_fraction_ss": vf_ss, "inside_fraction_ss": inside,
+            "rms_e_ss_1": float(m["rms_e_ss"][0, 0]), "rms_e_ss_2": float(m["rms_e_ss"][0, 1]),
+            "failed": failed, "seconds": float(m["seconds"][0]),
+            "fell_at_s": float(m["seconds"][0]) if failed else math.nan}
+
+
+@dataclass
+class RunState:
+    """Where a run is: agent steps done, the cost-penalty multiplier, wall seconds trained so far."""
+
+    step: int = 0
+    lam: float = 0.0
+    wall_s: float = 0.0
+
+
+def _checkpoints(out: Path) -> list[Path]:
+    found = [p for p in (out / "checkpoints").glob("step_*") if p.is_dir() and p.name[5:].isdigit()]
+    return sorted(found, key=lambda p: int(p.name[5:]))
+
+
+def latest_checkpoint(out: str | Path) -> Path | None:
+    """The newest complete checkpoint folder under ``out/checkpoints`` (``None``: there is none)."""
+    found = _checkpoints(Path(out))
+    return found[-1] if found else None
+
+
+def _read_run(checkpoint: Path) -> dict[str, Any]:
+    path = checkpoint / "run.json"
+    try:
+        run = json.loads(path.read_text())
+        ok = isinstance(run, dict) and isinstance(run.get("step"), int) and isinstance(run.get("run_id"), str)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"{path}: not readable ({type(exc).__name__}: {exc})") from None
+    if not ok or not isinstance(run.get("config"), dict):
+        raise ValueError(f"{path}: not a checkpoint's run record (run_id, step, config)")
+    return run
+
+
+def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False) -> Path | None:
+    """Check that training ``config`` into ``config.out`` is allowed; writes nothing.
+
+    :return: the checkpoint to resume (``resume``), else ``None``
+    :raises FileExistsError: the folder holds a run and neither ``resume`` nor ``overwrite``
+    :raises FileNotFoundError: ``resume`` without a checkpoint
+    :raises ValueError: ``resume`` from another run's checkpoint, or past ``timesteps``
+    """
+    out = Path(config.out)
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other")
+    if not resume:
+        present = [name for name in RUN_FILES if (out / name).exists()]
+        if present and not overwrite:
+            raise FileExistsError(f"{out} holds a run ({', '.join(present)}): resume it, overwrite it "
+                                  "(--resume / --overwrite) or train into another folder")
+        return None
+    checkpoint = latest_checkpoint(out)
+    if checkpoint is None:
+        raise FileNotFoundError(f"{out / 'checkpoints'}: no checkpoint to resume; train without --resume")
+    run = _read_run(checkpoint)
+    if run["run_id"] != config.run_id:
+        differing = ", ".join(config.differences(run["config"])) or "hyperparameter settings"
+        raise ValueError(f"{checkpoint / 'run.json'}: a checkpoint of another run (differing: {differing}); "
+                         "resume with that run's settings, or --overwrite / another folder")
+    if int(run["step"]) > config.timesteps:
+        raise ValueError(f"{checkpoint}: the run is at step {run['step']}, past timesteps={config.timesteps}")
+    return checkpoint
+
+
+def save_checkpoint(model: Any, out: str | Path, config: TrainConfig, state: RunState) -> Path:
+    """Write ``out/checkpoints/step_<N>/`` (a temporary folder renamed into place complete)."""
+    root = Path(out) / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{state.step}"
+    if final.is_dir():  # this step is saved already (the last periodic checkpoint, then the end)
+        return final
+    tmp = root / f".partial-step_{state.step}-{secrets.token_hex(4)}"
+    tmp.mkdir()  # (mkdtemp would make it 0700)
+    try:
+        with atomic_path(tmp / "model.zip") as path:
+            model.save(path)
+        if getattr(model, "replay_buffer", None) is not None:
+            with atomic_path(tmp / "replay_buffer.pkl") as path:
+                model.save_replay_buffer(path)
+        venv = model.get_vec_normalize_env()
+        if venv is not None:
+            atomic_write_bytes(tmp / "obs_stats.npz", ObsStats.from_vec_normalize(venv).to_bytes())
+        exact = resume_state(model)
+        if exact is not None:
+            arrays, meta = exact
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            atomic_write_bytes(tmp / "resume_state.npz", buf.getvalue())
+            write_json(tmp / "resume_state.json", meta)
+        write_json(tmp / "run.json", {"run_id": config.run_id, "step": state.step, "lam": state.lam,
+                                      "wall_s": state.wall_s, "exact": exact is not None,
+                                      "config": asdict(config)})
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    fsync_dir(root)
+    _prune_checkpoints(Path(out), config.keep_checkpoints)
+    return final
+
+
+def _prune_checkpoints(out: Path, keep: int) -> None:
+    """Remove all but the newest ``keep`` checkpoints (``0``: keep all). Each old folder is first
+    renamed out of the ``step_*`` names (atomic), then deleted: a kill mid-way leaves a
+    ``.stale-*`` folder, never a half-deleted folder that looks like a checkpoint."""
+    if keep <= 0:
+        return
+    root = out / "checkpoints"
+    for old in _checkpoints(out)[:-keep]:
+        stale = root / f".stale-{old.name}-{secrets.token_hex(4)}"
+        os.replace(old, stale)
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+def _tracking_venv(env: Any) -> Any:
+    """The :class:`nsmooth.agents.rl.vec_env.TrackingVecEnv` under a vec env's wrappers (``None``: a
+    wrapper stack of single envs, which has no snapshot)."""
+    from nsmooth.agents.rl.vec_env import TrackingVecEnv
+
+    while env is not None and not isinstance(env, TrackingVecEnv):
+        env = getattr(env, "venv", None)
+    return env
+
+
+def resume_state(model: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
+    """What continues a run bitwise beyond SB3's own files, taken at a rollout boundary: the
+    training envs' state (``TrackingVecEnv.get_state``) and every random generator training
+    draws from (numpy's global one: replay sampling, minibatch order, TD3's action noise;
+    torch's: SAC's and PPO's action sampling; Python's; the action space's: the warm-up's random
+    actions). Arrays for an ``.npz`` (no pickle) and plain values for a JSON file; ``None`` when
+    the envs are a wrapper stack (residual, cost penalty), which has no snapshot."""
+    import torch
+
+    venv = _tracking_venv(model.get_env())
+    if venv is None:
+        return None
+    env = venv.get_state()
+    np_state = np.random.get_state(legacy=False)  # noqa: NPY002 (the generator SB3 draws from)
+    arrays = {f"env.{name}": value for name, value in env["core"]["arrays"].items()}
+    arrays["numpy.key"] = np.asarray(np_state["state"]["key"])
+    arrays["torch"] = torch.get_rng_state().numpy()
+    version, internal, gauss = random.getstate()
+    meta = {"env": {k: v for k, v in env["core"].items() if k != "arrays"} | {"returns": env["returns"]},
+            "numpy": {"pos": int(np_state["state"]["pos"]), "has_gauss": int(np_state["has_gauss"]),
+                      "gauss": float(np_state["gauss"])},
+            "python": [version, list(internal), gauss],
+            "action_space": model.action_space.np_random.bit_generator.state}
+    return arrays, meta
+
+
+def restore_resume_state(model: Any, checkpoint: str | Path) -> None:
+    """Put the model's training envs and the random generators where :func:`resume_state` found
+    them (the checkpoint's ``resume_state.npz`` / ``.json``; the arrays read without pickle).
+
+    :raises ValueError: unreadable files, or a state of other envs
+    """
+    import torch
+
+    checkpoint = Path(checkpoint)
+    try:
+        with np.load(checkpoint / "resume_state.npz", allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+        meta = json.loads((checkpoint / "resume_state.json").read_text())
+        env, nps = meta["env"], meta["numpy"]
+        core = {k: v for k, v in env.items() if k != "returns"}
+        core["arrays"] = {name[4:]: value for name, value in arrays.items() if name.startswith("env.")}
+        venv = _tracking_venv(model.get_env())
+        if venv is None:
+            raise ValueError("the run's envs are not a TrackingVecEnv")
+        venv.set_state({"core": core, "returns": env["returns"]})
+        legacy = {"key": arrays["numpy.key"], "pos": nps["pos"]}
+        np.random.set_state({"bit_generator": "MT19937", "state": legacy,  # noqa: NPY002 (SB3 draws from it)
+                             "has_gauss": nps["has_gauss"], "gauss": nps["gauss"]})
+        torch.set_rng_state(torch.from_numpy(arrays["torch"].copy()))
+        version, internal, gauss = meta["python"]
+        random.setstate((version, tuple(internal), gauss))
+        model.action_space.np_random.bit_generator.state = meta["action_space"]
+    except (OSError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ValueError(f"{checkpoint}: its resume state does not apply "
+                         f"({type(exc).__name__}: {exc})") from None
+
+
+def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | None) -> tuple[Any, RunState]:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    run = _read_run(checkpoint)
+    if config.normalize_obs:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
+        if not (checkpoint / "obs_stats.npz").is_file():
+            raise FileNotFoundError(f"{checkpoint / 'obs_stats.npz'}: missing (the run normalises "
+                                    "observations)")
+        ObsStats.read(checkpoint / "obs_stats.npz", size=venv.observation_space.shape[0]).apply_to(venv)
+    # with a resume state the envs continue where they were (SB3 keeps the model's last
+    # observation instead of resetting); without one, every env starts a new episode
+    exact = _tracking_venv(venv) is not None and (checkpoint / "resume_state.npz").is_file()
+    model = algorithm_class(config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
+                                              tensorboard_log=log_dir, force_reset=not exact)
+    if model.num_timesteps != int(run["step"]):
+        raise ValueError(f"{checkpoint}: model.zip is at step {model.num_timesteps}, run.json says "
+                         f"{run['step']}")
+    buffer = checkpoint / "replay_buffer.pkl"
+    if buffer.exists() and hasattr(model, "load_replay_buffer"):
+        model.load_replay_buffer(buffer)
+    if exact:
+        restore_resume_state(model, checkpoint)  # last: loading seeds the generators
+    return model, RunState(int(run["step"]), float(run.get("lam", 0.0)), float(run.get("wall_s", 0.0)))
+
+
+class Curve:
+    """``curve.csv``: the evaluations, rewritten atomically on every row.
+
+    :param upto: resuming at this step: keep the rows up to it (a fresh run: ``None``, no rows)
+    """
+
+    def __init__(self, path: Path, upto: int | None = None) -> None:
+        self.path, self.lines = path, [CURVE_HEADER]
+        if upto is not None and path.exists():
+            old = path.read_text().splitlines()
+            if old and old[0] != CURVE_HEADER:
+                raise ValueError(f"{path}: not a curve of this trainer (header {old[0]!r})")
+            try:
+                self.lines += [line for line in old[1:] if line and int(line.split(",")[0]) <= upto]
+            except ValueError:
+                raise ValueError(f"{path}: a row without an integer step") from None
+        self._write()
+
+    def add(self, row: Sequence[Any]) -> None:
+        """Append one evaluation row."""
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="").writerow(row)
+        self.lines.append(buf.getvalue())
+        self._write()
+
+    def steps(self) -> list[int]:
+        """The step of each row."""
+        return [int(line.split(",")[0]) for line in self.lines[1:]]
+
+    def _write(self) -> None:
+        atomic_write_text(self.path, "\n".join(self.lines) + "\n")
+
+
+class _Stopped(Exception):
+    """Raised at a rollout boundary, after that boundary's checkpoint, to stop a run there (a
+    deadline or Ctrl-C)."""
+
+
+def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, curve: Curve,
+                       start: RunState, deadline: float | None = None) -> Any:
+    """The SB3 callback of ``model``'s run: cost-penalty multiplier, evaluations into ``curve``,
+    checkpoints at rollout boundaries, the stop at a ``deadline`` (``time.time()``) or after
+    Ctrl-C (``interrupted``); its ``state()`` is where the run is."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Progress(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.lam, self.t0 = start.lam, time.perf_counter()
+            self.eval_bucket = start.step // config.eval_every if config.eval_every and start.step else -1
+            every = config.checkpoint_every
+            self.ckpt_bucket = start.step // every if every else 0
+            self.interrupted = False
+
+        def state(self) -> RunState:
+            return RunState(model.num_timesteps, self.lam, start.wall_s + time.perf_counter() - self.t0)
+
+        def _on_training_start(self) -> None:
+            if config.cost_penalty:
+                self.training_env.env_method("set_wrapper_attr", "lam", self.lam)
+
+        def _on_rollout_start(self) -> None:
+            # The one point of SB3's loop where a checkpoint holds the whole run: the last update
+            # is done, the replay buffer holds every step taken, no rollout is half collected.
+            n, every = model.num_timesteps, config.checkpoint_every
+            due = bool(every) and n // every != self.ckpt_bucket
+            stop = self.interrupted or (deadline is not None and time.time() >= deadline)
+            if due:
+                self.ckpt_bucket = n // every
+            if due or stop:
+                save_checkpoint(model, config.out, config, self.state())
+            if stop:
+                raise _Stopped
+
+        def _on_step(self) -> bool:
+            n = self.num_timesteps
+            if config.cost_penalty:
+                costs = [info.get("cost", 0.0) for info in self.locals.get("infos", [])]
+                if costs:
+                    excess = np.mean(costs) - config.cost_limit
+                    self.lam = max(0.0, self.lam + config.penalty_lr * 1e-3 * excess)
+                    self.training_env.env_method("set_wrapper_attr", "lam", self.lam)
+            if config.eval_every and n // config.eval_every != self.eval_bucket:
+                self.eval_bucket = n // config.eval_every
+                agent = TrainedAgent(model, config, plant, _stats(model))
+                m = evaluate_agent(agent, config.env_id)
+                for k, v in m.items():
+                    self.logger.record(f"funnel/{k}", float(v))
+                curve.add([n, round(self.state().wall_s, 2), m["violation_fraction"],
+                           m["violation_fraction_ss"], m["inside_fraction_ss"], m["rms_e_ss_1"],
+                           m["rms_e_ss_2"], m["failed"], self.lam])
+            return True
+
+    return Progress()
+
+
+def _stats(model: Any) -> ObsStats | None:
+    venv = model.get_vec_normalize_env()
+    return ObsStats.from_vec_normalize(venv) if venv is not None else None
+
+
+def _log_dir(config: TrainConfig) -> str | None:
+    if not config.tensorboard:
+        return None
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        return None
+    return str(Path(config.out) / "tb")
+
+
+def _start(config: TrainConfig, checkpoint: Path | None, overwrite: bool) -> tuple[Any, RunState]:
+    """Prepare the folder and the model: a fresh one, or the checkpoint's."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    out = Path(config.out)
+    if overwrite:
+        for name in RUN_FILES:
+            target = out / name
+            if target.is_dir():
+                shutil.rmtree(target)
+            else:
+                target.unlink(missing_ok=True)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    for partial in [*(out / "checkpoints").glob(".partial-*"), *(out / "checkpoints").glob(".stale-*")]:
+        shutil.rmtree(partial, ignore_errors=True)  # an interrupted checkpoint write or removal
+    write_json(out / "config.json", asdict(config))
+    venv = make_vec_train_env(config, int(config.settings.get("n_envs", 1)))
+    if checkpoint is not None:
+        return _resume(config, checkpoint, venv, _log_dir(config))
+    if config.normalize_obs:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
+    return _build_model(config, venv, _log_dir(config)), RunState()
+
+
+@contextlib.contextmanager
+def _stop_at_boundary_on_ctrl_c(progress: Any) -> Iterator[None]:
+    """While training: the first Ctrl-C (SIGINT) asks the run to stop at its next rollout
+    boundary with a checkpoint; a second one interrupts at once (Python's default). Only in the
+    main thread (signal handlers live there); elsewhere Ctrl-C interrupts at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def first(signum: int, frame: Any) -> None:
+        progress.interrupted = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        print("Ctrl-C: stopping at the next rollout boundary, with a checkpoint (Ctrl-C again: at "
+              "once, without one)", file=sys.stderr, flush=True)
+
+    previous = signal.signal(signal.SIGINT, first)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
+          callbacks: Sequence[Any] = (), deadline: float | None = None) -> TrainedAgent:
+    """Train one run into ``config.out`` (see the module docstring) and return the trained agent.
+
+    :param resume: continue the newest checkpoint of this same run (an error if there is none)
+    :param overwrite: replace the run the folder holds (without it, such a folder is refused)
+    :param callbacks: more SB3 callbacks, called after the run's own on every step (one that
+        stops the run stops it where it is: no checkpoint is written there, ``resume`` continues
+        from the last one)
+    :param deadline: ``time.time()`` at which to stop, at the next rollout boundary, with a
+        checkpoint (the agent's files are written; ``resume`` continues)
+    :raises KeyboardInterrupt: on Ctrl-C, after the checkpoint of the next rollout boundary
+        (``resume`` continues from it); at a second Ctrl-C at once, without one
+    :raises nsmooth_envs.files.FolderBusyError: another process is training into ``config.out``
+        (the folder is locked for the whole run; nothing is written)
+    """
+    with FolderLock(config.out):
+        return _train_locked(config, resume, overwrite, callbacks, deadline)
+
+
+def _train_locked(config: TrainConfig, resume: bool, overwrite: bool, callbacks: Sequence[Any],
+                  deadline: float | None) -> TrainedAgent:
+    checkpoint = check_out(config, resume, overwrite)
+    _sb3()
+    import torch
+
+    # Small MLPs gain nothing from intra-op threads; on a shared 2-core machine they only contend
+    # with the env and with other runs.
+    torch.set_num_threads(1)
+    from stable_baselines3.common.callbacks import CallbackList
+
+    model, start = _start(config, checkpoint, overwrite)
+    if _log_dir(config) is None:
+        # Without TensorBoard SB3 would configure a logger folder of its own, an empty
+        # $TMPDIR/SB3-<time>/ left behind by every run; the run's records are its own files.
+        from stable_baselines3.common.logger import Logger
+
+        model.set_logger(Logger(folder=None, output_formats=[]))
+    plant = NominalPlant.from_env(gym.make(config.env_id))
+    curve = Curve(Path(config.out) / "curve.csv", upto=start.step if checkpoint is not None else None)
+    progress = _progress_callback(model, config, plant, curve, start, deadline)
+    stopped = False
+    with _stop_at_boundary_on_ctrl_c(progress):
+        try:
+            if config.timesteps > start.step:
+                model.learn(config.timesteps - start.step, callback=CallbackList([progress, *callbacks]),
+                            progress_bar=config.progress_bar, reset_num_timesteps=checkpoint is None,
+                            tb_log_name=config.algo)
+        except _Stopped:
+            stopped = True  # at a boundary, its checkpoint written
+    if stopped and progress.interrupted:  # (a Ctrl-C after the last boundary lets the run finish)
+        raise KeyboardInterrupt
+    state = progress.state()
+    if model.num_timesteps >= config.timesteps:  # SB3's loop ends at a boundary: the last checkpoint
+        save_checkpoint(model, config.out, config, state)
+    stats = _stats(model)
+    agent = TrainedAgent(model, config, plant, stats)
+    final = evaluate_agent(agent, config.env_id)
+    write_agent(config.out, model.policy, config, stats,
+                {"final": final, "train_seconds": state.wall_s, "steps_done": model.num_timesteps})
+    return agent
+
+
+def train_run(config: TrainConfig, resume: bool = False, overwrite: bool = False) -> dict[str, Any]:
+    """Train one run and return its ``agent.json`` summary (picklable: for joblib / Ray workers)."""
+    train(config, resume=resume, overwrite=overwrite)
+    return json.loads((Path(config.out) / "agent.json").read_text())

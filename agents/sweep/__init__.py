@@ -1,0 +1,1 @@
+"""``nsmooth sweep``: grids of scenarios, batched, on any backend."""
