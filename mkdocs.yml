@@ -3,7 +3,7 @@
 # Why these tools (docs/design.md, "The documentation site"): mkdocs-material for the pages, and
 # mkdocstrings-python for the API, which reads the packages statically with griffe (nothing is
 # imported or compiled for the API pages). The docstrings are Sphinx field lists
-# (`:param x:`, `:return:`, `:raises E:`, STYLE.md after stable-baselines3), hence
+# (`:param x:`, `:return:`, `:raises E:`, docs/design.md#style after stable-baselines3), hence
 # docstring_style: sphinx; their reST roles (:class:`~a.b`) become links by docs/griffe_roles.py.
 #
 # Strict: every warning fails the build. Warnings are raised for a link to a missing page or

@@ -6,7 +6,7 @@
   default dt: funnel violations (steps with ``info["violation"]``), max ξ, peak and saturated
   torque, RMS error over the run and after 2 s.
 * ``table1``: the paper's Table I claim, RMS of QLF-CESN-WO vs QLF-CMAC-WO.
-* ``rate``: SPEC [A11], BLF-CESN-WO on the pendulum at dt = 0.1, 0.2, 0.5, 1, 2, 3, 5 ms, with the
+* ``rate``: docs/paper.md#a11, BLF-CESN-WO on the pendulum at dt = 0.1, 0.2, 0.5, 1, 2, 3, 5 ms, with the
   half-sample prediction (default) and without (plain ZOH sampling), up to 5 ms.
 * ``robust``: ``--episodes`` closed-loop episodes per BLF variant and plant with ±20 % random
   plant parameters (``param_spread=0.2``) and random initial errors inside the funnel

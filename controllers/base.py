@@ -1,4 +1,4 @@
-"""The policy protocol (DESIGN §3) and the batched per-env state every controller shares.
+"""The policy protocol (docs/design.md#policy-contract) and the batched per-env state every controller shares.
 
 A controller is built from a :class:`NominalPlant`: what it may know of the plant (nominal
 parameters, torque bound, the env's ``dt`` and observation layout), never the env's hidden
@@ -78,7 +78,7 @@ class NominalPlant:
     @property
     def inertia(self) -> tuple[float, float]:
         """Nominal inertia per joint, kg·m² (``1/g_i2``): the diagonal of the nominal M(q) at
-        q = 0 (the pendulum's J; SPEC §2–3)."""
+        q = 0 (the pendulum's J; docs/model.md#pendulum, #scorbot)."""
         return get_plant(self.name).nominal_inertia(self.params)
 
     def to_dict(self) -> dict[str, Any]:

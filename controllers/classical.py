@@ -153,7 +153,7 @@ class NominalModel:
     deadzone inverse, all from the :class:`~nsmooth.controllers.base.NominalPlant`'s parameters.
 
     :param plant: the nominal plant
-    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (SPEC §1: 0.5)
+    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (docs/model.md#nonsmooth: 0.5)
     :param friction_eps: εv of the smoothed ``sgn v = tanh(v/εv)`` in the friction model, rad/s
     """
 
@@ -182,7 +182,7 @@ class NominalModel:
 
     def friction(self, v: np.ndarray) -> np.ndarray:
         """The nominal LuGre friction at constant velocity ``v (n, 2)``, N·m: the Coulomb, Stribeck
-        and viscous steady state ``g(v) sgn v + Tv v`` (SPEC §1), ``g(v) = Tc + (Ts − Tc)
+        and viscous steady state ``g(v) sgn v + Tv v`` (docs/model.md#nonsmooth), ``g(v) = Tc + (Ts − Tc)
         exp(−(v/vs)²)``, with ``sgn v`` smoothed to ``tanh(v/εv)`` (no jump at a reversal)."""
         return lugre_stribeck(v, self.vs, self.Ts, self.Tc) * np.tanh(v / self.friction_eps) + self.Tv * v
 
@@ -305,7 +305,7 @@ class PIDDeadzone(ClassicalPolicy):
     :param kp: N·m/rad (default: tuned per plant and joint)
     :param ki: N·m/(rad·s)
     :param kd: N·m·s/rad
-    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (0.5, SPEC §1)
+    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (0.5, docs/model.md#nonsmooth)
     """
 
     _gains = ("kp", "ki", "kd")

@@ -1,4 +1,4 @@
-"""Compensators of the *-WF and *-WDF variants (SPEC §7 [A14]).
+"""Compensators of the *-WF and *-WDF variants (docs/model.md#variants [A14]).
 
 * Friction: an adaptive static model ``Tf ≈ θᵀφ(v)`` with
   ``φ = [tanh(v/εv), exp(−(v/vs)²) tanh(v/εv), v]`` (Coulomb, Stribeck excess, viscous), added
@@ -7,7 +7,7 @@
   points to a Gaussian static model and observer from its refs 17–18, which are not given).
   One step per sample, semi-implicit in the σ-leakage like the other adaptive laws.
 * Deadzone: the smooth inverse with the *nominal* deadzone,
-  :func:`nsmooth_envs.nonsmooth.deadzone_inverse` (SPEC §1).
+  :func:`nsmooth_envs.nonsmooth.deadzone_inverse` (docs/model.md#nonsmooth).
 
 The functions are compiled and inlined into the DSC kernel; they also run from Python on scalars.
 """

@@ -1,5 +1,5 @@
 """The paper's seven variants as configurations of one :class:`~nsmooth.controllers.dsc.DSC`, plus the
-funnel-unaware baselines, behind ``make(name, env, **overrides)`` (SPEC §7)."""
+funnel-unaware baselines, behind ``make(name, env, **overrides)`` (docs/model.md#variants)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from .oracles import ORACLES, make_oracle
 
 __all__ = ["VARIANTS", "BASELINES", "make", "available", "paper_config"]
 
-# name: (lyapunov, approximator, friction compensation, deadzone compensation)   SPEC §7
+# name: (lyapunov, approximator, friction compensation, deadzone compensation)   docs/model.md#variants
 VARIANTS: dict[str, tuple[str, str, bool, bool]] = {
     "QLF-CMAC-WO": ("QLF", "CMAC", False, False),
     "QLF-CESN-WO": ("QLF", "CESN", False, False),

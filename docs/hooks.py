@@ -3,7 +3,7 @@
 Generated parts are written in a page as ``<!-- nsmooth: NAME ARGS -->`` and replaced at build
 time from the code, so they cannot go stale: the CLI reference from ``nsmooth.agents.cli``'s argparse
 parser, the env cards' tables from ``nsmooth_envs.task`` and the plant specs, and their manual
-sections from ``TrackingEnv``'s docstring (the env card of STYLE.md). A marker this file does
+sections from ``TrackingEnv``'s docstring (the env card of docs/design.md#style). A marker this file does
 not know, or a source that no longer parses as expected (an observation table whose names are
 not ``OBS_PER_JOINT``, an info key the manual does not describe), fails the build.
 

@@ -21,7 +21,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-import controllers  # noqa: E402
+from nsmooth import controllers  # noqa: E402
 from nsmooth.agents.rl.train import TrainConfig, evaluate_agent, load_agent, make_train_env, train  # noqa: E402
 from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction  # noqa: E402
 from nsmooth_envs.evaluation import rollout  # noqa: E402
@@ -497,7 +497,7 @@ def test_resume_refuses_a_missing_checkpoint_and_another_runs_checkpoint(tmp_pat
     with pytest.raises(FileNotFoundError, match="no checkpoint to resume"):
         train(config, resume=True)
     assert not (tmp_path / "run" / "agent.json").exists()  # nothing trained from step 0
-    from nsmooth.agents.rl.train import latest_checkpoint
+    from nsmooth.agents.rl.checkpoints import latest_checkpoint
 
     train(config)
     run = json.loads((latest_checkpoint(config.out) / "run.json").read_text())
@@ -550,7 +550,7 @@ EXACT = {"PPO": (512, 200), "SAC": (200, 120), "TD3": (200, 120)}
 def test_a_run_stopped_by_ctrl_c_or_a_deadline_and_resumed_is_bitwise_the_uninterrupted_run(tmp_path, algo):
     import time
 
-    from nsmooth.agents.rl.train import latest_checkpoint
+    from nsmooth.agents.rl.checkpoints import latest_checkpoint
 
     budget, at = EXACT[algo]
     base = {"algo": algo, "timesteps": budget, "eval_every": 50, "checkpoint_every": 0,
@@ -593,7 +593,7 @@ def test_a_second_process_cannot_train_into_a_folder_being_trained_into(tmp_path
 
 
 def test_a_second_ctrl_c_stops_at_once_and_the_last_checkpoint_stands(tmp_path):
-    from nsmooth.agents.rl.train import latest_checkpoint
+    from nsmooth.agents.rl.checkpoints import latest_checkpoint
 
     config = _sac(tmp_path, timesteps=200, checkpoint_every=64)
     with pytest.raises(KeyboardInterrupt):
@@ -603,7 +603,7 @@ def test_a_second_ctrl_c_stops_at_once_and_the_last_checkpoint_stands(tmp_path):
 
 
 def test_a_residual_run_resumes_from_its_checkpoint_with_new_episodes(tmp_path):
-    from nsmooth.agents.rl.train import latest_checkpoint
+    from nsmooth.agents.rl.checkpoints import latest_checkpoint
 
     config = TrainConfig(algo="SAC", timesteps=120, out=str(tmp_path / "res"), eval_every=0,
                          checkpoint_every=0, hyperparams=FAST["SAC"], residual="LQR", episode_seconds=0.3,

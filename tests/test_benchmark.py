@@ -12,8 +12,9 @@ import pytest
 import nsmooth_envs
 from nsmooth.agents.benchmark import run as benchmark
 from nsmooth.agents.benchmark.report import CELL_FIELDS, LEADERBOARD_FILES, benchmark_plant, csv_header
-from nsmooth.agents.benchmark.run import run_scenario, summarise, wilson_interval
+from nsmooth.agents.benchmark.run import run_scenario, summarise
 from nsmooth.agents.cli import main
+from nsmooth.agents.common.stats import wilson_interval
 from nsmooth_envs.evaluation import Rollout
 from nsmooth_envs.files import FolderBusyError, FolderLock
 from nsmooth_envs.scenarios import (

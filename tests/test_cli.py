@@ -58,7 +58,7 @@ def test_without_out_each_run_gets_a_numbered_folder_and_latest_points_at_the_la
 
 
 def test_latest_is_a_file_naming_the_run_where_symlinks_cannot_be_made(tmp_path, monkeypatch):
-    from nsmooth.agents.compare.jobs import new_run_dir, point_latest
+    from nsmooth.agents.common.output import new_run_dir, point_latest
 
     def no_symlinks(*args, **kwargs):
         raise OSError("symlinks not supported here")
@@ -94,7 +94,7 @@ def _planned_jobs(monkeypatch, argv):
 
 
 def test_compare_takes_every_available_controller_but_the_excluded_ones(tmp_path, monkeypatch):
-    from nsmooth.agents.compare.run import EXCLUDED
+    from nsmooth.agents.common.contenders import EXCLUDED
 
     names = [*controllers.VARIANTS, "PID", "NEW-BASELINE", "CT-PD", "NMPC", "PD", "zero"]
     monkeypatch.setattr(controllers, "available", lambda: names)

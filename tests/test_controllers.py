@@ -75,7 +75,7 @@ def test_cesn_tracks_better_than_cmac_under_qlf():
 
 
 def test_half_sample_prediction_is_what_holds_the_funnel_at_1ms():
-    """SPEC [A11]: the plain sampled law leaves the pendulum funnel at 1 ms; the default
+    """docs/paper.md#a11: the plain sampled law leaves the pendulum funnel at 1 ms; the default
     discretisation holds it at 1 ms and still at 2 ms (and leaves at 3 ms: the slowest rate)."""
     plain = run("BLFPendulum-v0", "BLF-CESN-WO", prediction=0.0)
     assert plain["violations"][0] > 0
@@ -120,11 +120,11 @@ def test_randomized_plants_and_initial_errors_do_not_diverge(env_id, name):
         assert violating[0] <= 1 and violating[0] < violating[1]  # the paper design needs it here
 
 
-# ---- an independent implementation of SPEC §5 ---------------------------------------------------
+# ---- an independent implementation of docs/model.md#dsc ---------------------------------------------------
 
 
 def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
-    """SPEC §5 written out in numpy for one env, one sample at a time (no compensators); the
+    """docs/model.md#dsc written out in numpy for one env, one sample at a time (no compensators); the
     CESN path uses the reservoirs' weights but its own update."""
     h, (j1, j2) = plant.dt, plant.inertia
     J = (j1, j2)
@@ -534,7 +534,7 @@ def test_friction_model_at_nominal_parameters_matches_lugre_steady_state():
 
 @pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
 def test_friction_estimates_start_from_the_nominal_model_and_restart_with_the_episode(env_id):
-    """θ̂(0) = [Tc, Ts − Tc, Tv] of the nominal plant (SPEC [A14]) at the first step and again
+    """θ̂(0) = [Tc, Ts − Tc, Tv] of the nominal plant (docs/paper.md#a14) at the first step and again
     after an episode start: one adaptation step moves it by O(h Γf), far less than its size."""
     env = gym.make(env_id)
     obs, _ = env.reset(seed=0)
@@ -553,7 +553,7 @@ def test_friction_estimates_start_from_the_nominal_model_and_restart_with_the_ep
 @pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
 @pytest.mark.parametrize("name", ["BLF-CESN-WO", "BLF-CESN-WDF"])
 def test_blf_compensates_a_known_actuation_delay_and_holds_the_funnel(env_id, name):
-    """SPEC [A16]: the controller knows the delay (NominalPlant.from_env) and looks ahead over it."""
+    """docs/paper.md#a16: the controller knows the delay (NominalPlant.from_env) and looks ahead over it."""
     env = gym.make(env_id, action_delay=1)
     ctrl = controllers.make(name, env)
     assert ctrl.plant.action_delay == 1

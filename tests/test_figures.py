@@ -31,7 +31,7 @@ def _rollout(e: np.ndarray, u: np.ndarray | None = None, failed_at: int | None =
 def _capture(monkeypatch) -> list:
     """The figures the next calls draw, kept open (instead of saved)."""
     drawn = []
-    monkeypatch.setattr(figures, "save_png", lambda plt, fig, path: drawn.append(fig) or path)
+    monkeypatch.setattr(figures, "save_png", lambda fig, path, dpi=100: drawn.append(fig) or path)
     return drawn
 
 

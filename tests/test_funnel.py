@@ -1,4 +1,4 @@
-"""The funnel's sign convention and the paper's numbers at t = 0 (SPEC §4)."""
+"""The funnel's sign convention and the paper's numbers at t = 0 (docs/model.md#funnel)."""
 
 import numpy as np
 import pytest

@@ -104,7 +104,7 @@ def test_deadzone_is_zero_inside_and_shifted_outside():
 def test_deadzone_inverse_round_trips(dz):
     ud = np.linspace(-60, 60, 2401)
     back = deadzone(deadzone_inverse(ud, *dz), *dz)
-    assert np.max(np.abs(back - ud)) <= 1.0  # the smooth inverse's residual (SPEC §1)
+    assert np.max(np.abs(back - ud)) <= 1.0  # the smooth inverse's residual (docs/model.md#nonsmooth)
     far = np.abs(ud) > 5.0
     np.testing.assert_allclose(back[far], ud[far], atol=1e-6)
 
@@ -121,7 +121,7 @@ def test_params_flatten_round_trip_and_layout():
 
 def test_scorbot_gravity_at_horizontal_is_about_17_nm():
     g = scorbot.gravity_torques(np.zeros(2))
-    assert 16.0 < g[0] < 18.0  # SPEC §3: ≈ 17 N·m at the shoulder with horizontal links
+    assert 16.0 < g[0] < 18.0  # docs/model.md#scorbot: ≈ 17 N·m at the shoulder with horizontal links
     # holding torque: the arm with G(q) + deadzone applied and no friction motion stays still
     x_dot = scorbot.derivatives(np.zeros(6), g + 2.0, ScorbotParams())
     np.testing.assert_allclose(x_dot[2:4], 0.0, atol=1e-9)

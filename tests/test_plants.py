@@ -27,7 +27,7 @@ def test_a_plant_without_compiled_branches_is_refused_by_name(toy_plant):
 
 def test_what_the_spec_carries_works_for_a_new_plant(toy_plant):
     params = toy_plant.params_cls()
-    assert toy_plant.nominal_inertia(params) == (0.5, 0.625)  # the pendulum's J (SPEC §2)
+    assert toy_plant.nominal_inertia(params) == (0.5, 0.625)  # the pendulum's J (docs/model.md#pendulum)
     assert {name: toy_plant.make_reference(name) for name in REFERENCE_NAMES}["paper"] is toy_plant.reference
     frame = draw_frame(toy_plant, params, np.array([0.3, -0.2]), None, 1.0)
     assert frame.shape == (300, 480, 3) and (frame != frame[0, 0]).any()

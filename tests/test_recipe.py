@@ -12,8 +12,9 @@ from scipy import stats
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("rliable")
 
+from nsmooth.agents.common.stats import iqm_interval
 from nsmooth.agents.rl.recipe import GRID, SEEDS, RecipeRun, _train_one, run_status  # noqa: E402
-from nsmooth.agents.rl.report import iqm_interval, read_runs, summarise  # noqa: E402
+from nsmooth.agents.rl.report import read_runs, summarise  # noqa: E402
 from nsmooth.agents.rl.train import CURVE_HEADER  # noqa: E402
 from nsmooth_envs.scenarios import TUNING_SEEDS_END  # noqa: E402
 

@@ -32,10 +32,10 @@ the violating share with its Wilson interval and every other metric as
 :func:`nsmooth.agents.benchmark.run.summarise` defines them for a controller's cell, on the pooled episodes.
 It adds ``seeds``, one record per seed (its own episodes, violating share, failures, errors), so
 a reader sees the spread over seeds, and ``share_iqm``, the interquartile mean of the seeds'
-shares (rliable's definition, :func:`nsmooth.agents.compare.run.iqm`). There is no best-seed selection: every
+shares (rliable's definition, :func:`nsmooth.agents.common.stats.iqm`). There is no best-seed selection: every
 finished seed is in the row.
 
-Held out [SPEC §9]: the recipe trains on seeds below
+Held out (docs/model.md#seeds): the recipe trains on seeds below
 :data:`~nsmooth_envs.scenarios.TUNING_SEEDS_END`; :func:`check_held_out` refuses scenarios with a
 seed below it, and a seed whose training envs reach it is broken (above).
 """
@@ -57,11 +57,12 @@ import numpy as np
 
 import nsmooth_envs
 from nsmooth.agents.benchmark.run import env_id_of, failed_rollout, has_steady, summarise
+from nsmooth.agents.common.stats import iqm
 from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.scenarios import TUNING_SEEDS_END, Scenario
 
 __all__ = ["AgentSeed", "AgentGroup", "AgentSearch", "find_agent_groups", "check_held_out", "pool",
-           "seed_rollout", "group_cell", "run_agent_group", "agent_label", "share_iqm"]
+           "seed_rollout", "group_cell", "run_agent_group", "agent_label"]
 
 _SEED_FOLDER = re.compile(r"^s(\d+)$")
 
@@ -199,7 +200,7 @@ def find_agent_groups(root: str | Path, plant: str) -> AgentSearch:
 
 
 def check_held_out(scenarios: Sequence[Scenario]) -> None:
-    """The agents' rule [SPEC §9]: no scenario episode may use a training seed (below
+    """The agents' rule (docs/model.md#seeds): no scenario episode may use a training seed (below
     :data:`~nsmooth_envs.scenarios.TUNING_SEEDS_END`), so that no agent was trained on a
     benchmark episode.
 
@@ -247,14 +248,6 @@ def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario) -> Rollout:
         venv.close()
 
 
-def share_iqm(shares: Sequence[float]) -> float:
-    """The interquartile mean of the seeds' violating shares (:func:`nsmooth.agents.compare.run.iqm`, the
-    project's one IQM: rliable's definition, ``trim_mean(x, 0.25)``)."""
-    from nsmooth.agents.compare.run import iqm
-
-    return iqm(shares)
-
-
 def group_cell(env_id: str, group: AgentGroup, scenario: Scenario) -> dict[str, Any]:
     """A group's cell on ``scenario``: its seeds' episodes pooled (the module docstring), with
     ``seeds`` (one record per seed), ``share_iqm`` and ``wall_s``."""
@@ -272,7 +265,7 @@ def group_cell(env_id: str, group: AgentGroup, scenario: Scenario) -> dict[str, 
                         "wall_s": time.perf_counter() - t0})
     cell = {**summarise(pool(results, [f"s{s.seed}" for s in group.seeds]), steady), "status": "run",
             "median_solve_ms": math.nan, "median_solve_cpu_ms": math.nan, "seeds": records,
-            "share_iqm": share_iqm([r["share"] for r in records])}
+            "share_iqm": iqm([r["share"] for r in records])}
     cell["wall_s"] = time.perf_counter() - start
     return cell
 

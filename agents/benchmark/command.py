@@ -23,7 +23,8 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
     """The scenarios per plant, the contenders the options name (``--contenders none``: none)
     and the agent groups per plant (``--agents``), every scenario checked on its plant
     (``ValueError`` with a clear message otherwise)."""
-    from nsmooth.agents.benchmark.run import contender_names, select_scenarios
+    from nsmooth.agents.benchmark.run import select_scenarios
+    from nsmooth.agents.common.contenders import contender_names
     from nsmooth_envs.scenarios import get_suite
 
     suite = get_suite(args.suite)
@@ -99,7 +100,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         f" --{k} {v}" for k, v in (("contenders", args.contenders), ("scenarios", args.scenarios),
                                    ("agents", args.agents), ("out", args.out)) if v is not None) + (
         " --resume" if args.resume else "")
-    from nsmooth.agents.compare.jobs import cpu_count
+    from nsmooth.agents.common.output import cpu_count
 
     jobs = args.jobs if args.jobs is not None else min(len(plan), cpu_count())
     start = time.perf_counter()

@@ -34,6 +34,7 @@ import numpy as np
 
 from nsmooth.agents.benchmark.agent_rows import AgentSearch
 from nsmooth.agents.benchmark.run import SUBSETS, BenchmarkResult, Subset, env_id_of, run_benchmark
+from nsmooth.agents.common.output import png_bytes
 from nsmooth_envs.files import (
     FolderLock,
     atomic_write_bytes,
@@ -285,10 +286,7 @@ def _heatmap(result: BenchmarkResult) -> bytes:
         title += "\nRL rows: seeds' episodes pooled (min–max over seeds)"
     ax.set_title(title, fontsize=10, pad=12)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return buf.getvalue()
+    return png_bytes(fig)
 
 
 def write_leaderboard(out: str | Path, result: BenchmarkResult, command: str = "",

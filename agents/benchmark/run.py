@@ -53,33 +53,14 @@ import gymnasium as gym
 import numpy as np
 
 import nsmooth_envs
-from nsmooth import controllers
-from nsmooth.agents.compare.run import controller_factory
+from nsmooth.agents.common.contenders import controller_factory
+from nsmooth.agents.common.stats import wilson_interval
 from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.scenarios import Scenario, get_suite
 
-__all__ = ["wilson_interval", "episode_values", "summarise", "contender_names", "select_scenarios",
-           "run_scenario", "run_benchmark", "BenchmarkResult", "env_id_of", "Z95", "Subset", "SUBSETS",
+__all__ = ["episode_values", "summarise", "select_scenarios",
+           "run_scenario", "run_benchmark", "BenchmarkResult", "env_id_of", "Subset", "SUBSETS",
            "not_run_cell", "capped", "failed_rollout", "has_steady"]
-
-Z95 = 1.959963984540054
-"""The standard normal's 97.5 % quantile: a two-sided 95 % interval."""
-
-
-def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion ``k / n``:
-    ``(p + z²/2n ± z √(p(1−p)/n + z²/4n²)) / (1 + z²/n)`` with ``p = k / n`` (E. B. Wilson,
-    JASA 1927). Unlike the normal ("Wald") interval it stays inside [0, 1] and is not empty at
-    ``k = 0`` or ``k = n``; ``(nan, nan)`` for ``n = 0``."""
-    if not 0 <= k <= n:
-        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
-    if n == 0:
-        return math.nan, math.nan
-    p, z2 = k / n, z * z
-    denominator = 1.0 + z2 / n
-    center = (p + z2 / (2 * n)) / denominator
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denominator
-    return max(0.0, center - half), min(1.0, center + half)
 
 
 def episode_values(metrics: dict[str, np.ndarray], has_steady: bool = True) -> dict[str, np.ndarray]:
@@ -177,23 +158,6 @@ def env_id_of(plant: str) -> str:
         if name == plant:
             return env_id
     raise ValueError(f"unknown plant {plant!r}; available: {', '.join(nsmooth_envs.ENV_IDS.values())}")
-
-
-def contender_names(names: Sequence[str] | None = None) -> list[str]:
-    """The contenders: ``names`` (checked) or every name :func:`nsmooth.controllers.available` lists now.
-
-    :raises ValueError: an unknown name (the message lists the available ones), or none given
-    """
-    available = controllers.available()
-    if names is None:
-        return list(available)
-    names = list(names)
-    unknown = [n for n in names if n not in available]
-    if unknown:
-        raise ValueError(f"unknown contender(s) {', '.join(unknown)}; available: {', '.join(available)}")
-    if not names or len(set(names)) != len(names):
-        raise ValueError(f"need one or more distinct contenders, got {names}")
-    return names
 
 
 def select_scenarios(suite: str | Sequence[Scenario], plant: str,

@@ -12,15 +12,9 @@ from typing import Any
 
 import nsmooth_envs
 from nsmooth import controllers
+from nsmooth.agents.common.contenders import EXCLUDED, controller_factory, default_controllers
 from nsmooth.agents.common.options import HelpFormatter, env_ids, name_list
-from nsmooth.agents.compare.run import (
-    EXCLUDED,
-    agent_folders,
-    compare_plant,
-    controller_factory,
-    default_controllers,
-    format_table,
-)
+from nsmooth.agents.compare.run import agent_folders, compare_plant, format_table
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
 COMPARE_ROOT = Path("results/compare")
@@ -71,7 +65,7 @@ def _compare_out(args: argparse.Namespace, plants: list[str]) -> tuple[Path, Fol
     if it holds an earlier run's plant folders, unless ``--overwrite``), else a new numbered
     folder under :data:`COMPARE_ROOT`. OSError / FolderBusyError / FileExistsError otherwise."""
     if args.out is None:
-        from nsmooth.agents.compare.jobs import new_run_dir
+        from nsmooth.agents.common.output import new_run_dir
 
         run = new_run_dir(ensure_writable_dir(COMPARE_ROOT, what="the results folder"))
         return run, FolderLock(run).acquire()
@@ -116,7 +110,7 @@ def _compare(args: argparse.Namespace) -> int:
     with lock:
         _compare_plants(args, list(policies), out_root)
     if args.out is None:
-        from nsmooth.agents.compare.jobs import point_latest
+        from nsmooth.agents.common.output import point_latest
 
         print(f"(results in {out_root}; {point_latest(COMPARE_ROOT, out_root)} points at it)")
     return 0
@@ -124,7 +118,8 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) -> None:
     """Run the plants (in parallel processes: :func:`nsmooth.agents.compare.jobs.run_plants`), print each table."""
-    from nsmooth.agents.compare.jobs import PlantJob, cpu_count, run_plants
+    from nsmooth.agents.common.output import cpu_count
+    from nsmooth.agents.compare.jobs import PlantJob, run_plants
 
     command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"
     scenario = ("paper scenario" if args.randomize == 0 else

@@ -18,7 +18,6 @@ the headline figure, and the Monte-Carlo plots.
 
 from __future__ import annotations
 
-import io
 import textwrap
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,12 +26,11 @@ from typing import Any
 import numpy as np
 
 from nsmooth import controllers
+from nsmooth.agents.common.output import plt_agg, save_png
 from nsmooth_envs.evaluation import Rollout
-from nsmooth_envs.files import atomic_write_bytes
 
 __all__ = ["paper_figures", "tracking_figure", "torque_figure", "headline_figure", "legend_labels",
-           "families", "line_styles", "strongest", "zoom_window", "torque_limits", "plt_agg", "save_png",
-           "REFERENCE", "FIRST_STEPS_S"]
+           "families", "line_styles", "strongest", "zoom_window", "torque_limits", "REFERENCE", "FIRST_STEPS_S"]
 
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
           "tab:olive", "tab:cyan", "tab:gray")
@@ -44,25 +42,6 @@ _REFERENCE_STYLE = {"color": "0.55", "lw": 3.2, "alpha": 0.4, "ls": "-", "zorder
 FIRST_STEPS_S = 0.05
 """The torque figure's y-scale leaves out this start of the run (a step's worth of gain times the
 initial error), s."""
-
-
-def plt_agg():
-    """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def save_png(plt, fig, path: Path) -> Path:
-    """Save as PNG atomically (a reader never sees half a figure), close."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
 
 
 def families(names: Sequence[str]) -> list[tuple[str, list[str]]]:
@@ -208,7 +187,7 @@ def _finish_rows(plt: Any, fig: Any, axes: Any, title: str, path: Path) -> Path:
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=13)
-    return save_png(plt, fig, path)
+    return save_png(fig, path)
 
 
 def tracking_figure(path: Path, title: str, results: dict[str, Rollout],
@@ -357,7 +336,7 @@ def headline_figure(path: Path, title: str, results: dict[str, Rollout], names: 
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=13)
-    return save_png(plt, fig, path)
+    return save_png(fig, path)
 
 
 def paper_figures(out: Path, env_id: str, results: dict[str, Rollout], only: list[str] | None = None,

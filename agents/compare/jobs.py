@@ -1,7 +1,7 @@
 """How ``nsmooth compare`` runs: a numbered folder per run, and the plants in parallel processes.
 
-* :func:`new_run_dir`: ``ROOT/run-0001``, ``run-0002`` … (made with an exclusive ``mkdir``, so
-  two runs started at once never share one); :func:`point_latest` then points ``ROOT/latest`` at
+* :func:`~nsmooth.agents.common.output.new_run_dir`: ``ROOT/run-0001``, ``run-0002`` … (made with an exclusive ``mkdir``, so
+  two runs started at once never share one); :func:`~nsmooth.agents.common.output.point_latest` then points ``ROOT/latest`` at
   the finished run (a symlink replaced atomically; a ``LATEST`` file holding the run's name
   where the file system has no symlinks).
 * :func:`run_plants`: each plant is a :class:`PlantJob` (plain data, so it can go to another
@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import multiprocessing
-import os
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -28,57 +27,15 @@ import gymnasium as gym
 import numpy as np
 
 import nsmooth_envs
-from nsmooth.agents.compare.run import agent_factories, compare_plant, controller_factory, write_results
+from nsmooth.agents.common.contenders import controller_factory
+from nsmooth.agents.compare.run import agent_factories, compare_plant, write_results
 from nsmooth_envs import obs_index
 from nsmooth_envs.compiled import caching
 from nsmooth_envs.plants import get_plant
 
-__all__ = ["PlantJob", "PlantOutcome", "run_plant", "run_plants", "new_run_dir", "point_latest",
-           "RUN_PREFIX", "cpu_count"]
+__all__ = ["PlantJob", "PlantOutcome", "run_plant", "run_plants"]
 
-RUN_PREFIX = "run-"
 _WAIT_FOR_KERNELS_S = 900.0  # a worker waits at most this long for the env kernels, then compiles
-
-
-def cpu_count() -> int:
-    """CPUs this process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def new_run_dir(root: Path) -> Path:
-    """A new, empty ``root/run-NNNN`` numbered one past the highest there (``root`` created)."""
-    root.mkdir(parents=True, exist_ok=True)
-    taken = [int(p.name[len(RUN_PREFIX):]) for p in root.glob(f"{RUN_PREFIX}*")
-             if p.name[len(RUN_PREFIX):].isdigit()]
-    k = max(taken, default=0) + 1
-    while True:
-        run = root / f"{RUN_PREFIX}{k:04d}"
-        try:
-            run.mkdir()
-            return run
-        except FileExistsError:  # another run took it meanwhile
-            k += 1
-
-
-def point_latest(root: Path, run: Path) -> Path:
-    """Point ``root/latest`` at ``run`` (relative symlink, replaced atomically), or write its name
-    to ``root/LATEST`` where symlinks cannot be made. Returns the pointer's path."""
-    link = root / "latest"
-    tmp = root / f".latest-{os.getpid()}"
-    try:
-        tmp.unlink(missing_ok=True)
-        os.symlink(run.name, tmp, target_is_directory=True)
-        os.replace(tmp, link)
-        return link
-    except OSError:
-        tmp.unlink(missing_ok=True)
-        from nsmooth_envs.files import atomic_write_text
-
-        atomic_write_text(root / "LATEST", run.name + "\n")
-        return root / "LATEST"
 
 
 @dataclass(frozen=True)

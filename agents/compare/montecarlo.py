@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from nsmooth.agents.compare.figures import families, plt_agg, save_png
+from nsmooth.agents.common.output import plt_agg, save_png
+from nsmooth.agents.compare.figures import families
 from nsmooth_envs.evaluation import Rollout
 
 __all__ = ["montecarlo_figure", "episode_shares", "share_panel"]
@@ -27,7 +28,7 @@ _STUB = 0.8  # height of the 0 % stub, percentage points
 def episode_shares(result: Rollout) -> dict[str, float]:
     """Episodes of one policy: ``n``, ``failed``, ``left`` (left the funnel and did not fail),
     ``leaving`` (either; a failed episode counts as leaving) and its Wilson 95 % interval, %."""
-    from nsmooth.agents.benchmark.run import wilson_interval
+    from nsmooth.agents.common.stats import wilson_interval
 
     m = result.metrics
     failed = np.asarray(m["failed"], dtype=bool).reshape(-1)
@@ -119,4 +120,4 @@ def montecarlo_figure(out: Path, env_id: str, results: dict[str, Rollout], meta:
         tick.set(rotation=35, horizontalalignment="right", rotation_mode="anchor", fontsize=9)
     fig.suptitle(f"{env_id}: {meta['episodes']} episodes per policy, plant parameters "
                  f"±{100 * meta['randomize']:.0f} %", fontsize=13)
-    return save_png(plt, fig, out / "montecarlo.png")
+    return save_png(fig, out / "montecarlo.png")

@@ -13,52 +13,21 @@ import io
 import json
 import math
 import sys
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from nsmooth import controllers
+from nsmooth.agents.common.contenders import PolicyFactory
+from nsmooth.agents.common.output import ProgressBar
+from nsmooth.agents.common.stats import iqm
 from nsmooth.agents.rl.config import AGENTS_ROOT
 from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.files import atomic_write_text, json_default
 
-__all__ = ["compare_plant", "write_results", "format_table", "ProgressBar", "POLICY_FACTORIES",
-           "TABLE_COLUMNS", "OUTPUT_FILES", "EXCLUDED", "default_controllers", "controller_factory",
-           "agent_factories", "agent_folders", "seed_summaries", "figure_names", "iqm"]
-
-PolicyFactory = Callable[[Any], Any]
-"""``factory(env) -> policy`` (a controller, an SB3 model ...)."""
-
-EXCLUDED: dict[str, str] = {
-    "NMPC": "an oracle that the env waits for (not real time): in nsmooth benchmark instead",
-    "PD": "naive (PID without its integral)",
-    "zero": "naive (no torque: the plant falls)",
-}
-"""Names :func:`nsmooth.controllers.available` lists that ``nsmooth compare`` leaves out by default
-(``--variants`` still takes them), and why."""
-
-
-def default_controllers() -> list[str]:
-    """The controllers' rows of ``nsmooth compare``: every name :func:`nsmooth.controllers.available`
-    lists (the paper's variants, then the baselines), but :data:`EXCLUDED`."""
-    return [name for name in controllers.available() if name not in EXCLUDED]
-
-
-def controller_factory(name: str) -> PolicyFactory:
-    """``nsmooth.controllers.make(name, env)``; the paper variants in safe mode, so that one diverging
-    env of a Monte-Carlo batch is marked failed (zero torque, flagged) and the others go on."""
-    if name in controllers.VARIANTS:
-        return lambda env: controllers.make(name, env, safe_mode=True)
-    return lambda env: controllers.make(name, env)
-
-
-POLICY_FACTORIES: dict[str, PolicyFactory] = {name: controller_factory(name)
-                                              for name in default_controllers()}
-"""The default controllers' rows of ``nsmooth compare`` (:func:`default_controllers`)."""
+__all__ = ["compare_plant", "write_results", "format_table", "TABLE_COLUMNS", "OUTPUT_FILES", "agent_factories", "agent_folders", "seed_summaries", "figure_names"]
 
 
 def _agent_label(rel: Path) -> str:
@@ -138,32 +107,6 @@ def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
 TABLE_COLUMNS = ("policy", "rate_hz", "episodes", "violating_episodes", "violation_steps",
                  "violation_fraction", "violation_fraction_ss", "first_exit_s", "max_xi", "rms_e", "rms_e_ss",
                  "max_abs_e_ss", "peak_u", "tv_u", "failed", "error")
-
-
-class ProgressBar:
-    """A dependency-free progress bar on stderr (shown only on a terminal, or when forced)."""
-
-    def __init__(self, total: int, label: str = "", enabled: bool | None = None) -> None:
-        self.total, self.label, self.done = max(int(total), 1), label, 0
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-        self._start = time.perf_counter()
-
-    def update(self, done: int) -> None:
-        """Show ``done`` of ``total`` finished (with the elapsed time)."""
-        self.done = done
-        if not self.enabled:
-            return
-        frac = min(done / self.total, 1.0)
-        bar = "#" * int(30 * frac)
-        elapsed = time.perf_counter() - self._start
-        sys.stderr.write(f"\r{self.label:28.28s} [{bar:30s}] {100 * frac:5.1f}% {elapsed:5.1f}s")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        """End the bar's line."""
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
 
 
 def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
@@ -264,17 +207,6 @@ COUNT_COLUMNS = ("episodes", "violating_episodes", "failed")
 """Cells a group row adds up over its seeds (the others are the IQM over seeds)."""
 EFFORT_COLUMNS = ("peak_u", "tv_u")
 """Cells of a failed seed left out of its group's IQM (an effort is neither better nor worse)."""
-
-
-def iqm(values: Sequence[float]) -> float:
-    """The interquartile mean (rliable's IQM: the mean of the middle 50 %, ``trim_mean(x, 0.25)``)."""
-    from scipy import stats
-
-    x = np.asarray(values, dtype=np.float64)
-    if np.any(np.isposinf(x)) and np.any(np.isneginf(x)):
-        return math.nan
-    with np.errstate(invalid="ignore"):
-        return float(stats.trim_mean(x, 0.25))
 
 
 def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

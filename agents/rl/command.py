@@ -57,7 +57,8 @@ def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
 def _train(args: argparse.Namespace) -> int:
     """``nsmooth train``: every folder is checked before any run starts (never overwritten
     silently; ``--resume`` only continues the same run's checkpoint)."""
-    from nsmooth.agents.rl.train import check_out, latest_checkpoint, train, train_run
+    from nsmooth.agents.rl.checkpoints import check_out, latest_checkpoint
+    from nsmooth.agents.rl.train import train, train_run
     from nsmooth_envs.files import atomic_write_text
 
     root = Path(args.out or f"results/rl/{args.algo}-{args.env.split('-')[0]}-seeds")

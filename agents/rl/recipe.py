@@ -139,7 +139,7 @@ def run_status(run: RecipeRun, out: str | Path) -> str:
     """``"finished"``, ``"resume"`` (a checkpoint of this run), ``"fresh"``, ``"foreign: ..."``
     (a checkpoint of another configuration: left alone) or ``"invalid: ..."`` (the run cannot be
     configured here, e.g. its residual controller is not available)."""
-    from nsmooth.agents.rl.train import check_out, latest_checkpoint
+    from nsmooth.agents.rl.checkpoints import check_out, latest_checkpoint
 
     try:
         config = run.config(out)

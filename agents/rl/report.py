@@ -23,27 +23,26 @@ joints (mrad; ``inf`` for a fallen episode, so a fall never reads better than a 
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, write_json
+from nsmooth.agents.common.output import save_png
+from nsmooth.agents.common.stats import BOOTSTRAP_REPS, iqm_interval, seeded_global_generator
+from nsmooth_envs.files import atomic_write_text, write_json
 
-__all__ = ["METRICS", "CONTROLLERS", "read_runs", "iqm_interval", "summarise", "flattened", "controller_rows",
+__all__ = ["METRICS", "CONTROLLERS", "read_runs", "summarise", "flattened", "controller_rows",
            "group_styles"]
 
 METRICS = ("inside", "rms_ss")
 CONTROLLERS = ("BLF-CESN-WO", "BLF-CESN-WDF", "PID-DZ", "CT-FF", "LQR")
 """The controllers the report runs at the agents' rates, on the same paper scenario."""
 RATES = (1, 10)
-BOOTSTRAP_REPS = 5000
-"""Bootstrap resamples of a final metric's interval."""
 CURVE_REPS = 1000
 """... and of each learning-curve point's band."""
 
@@ -76,40 +75,6 @@ def read_runs(out: str | Path) -> dict[str, dict[str, list[dict[str, Any]]]]:
     return found
 
 
-@contextlib.contextmanager
-def seeded_global_generator(seed: int) -> Iterator[None]:
-    """numpy's global generator seeded with ``seed`` inside, the caller's state given back after.
-
-    rliable 1.2 draws its bootstrap resamples from the global generator (its
-    ``StratifiedBootstrap.update_indices`` calls ``np.random.choice``; ``random_state`` seeds only
-    arch's parts), so its intervals and profile bands are reproducible only this way."""
-    outer = np.random.get_state()  # noqa: NPY002 (rliable's global generator)
-    np.random.seed(seed)  # noqa: NPY002 (rliable's global generator)
-    try:
-        yield
-    finally:
-        np.random.set_state(outer)  # noqa: NPY002 (rliable's global generator)
-
-
-def iqm_interval(values: np.ndarray, seed: int = 0, reps: int = BOOTSTRAP_REPS) -> dict[str, float]:
-    """IQM of ``values`` (one per run) and its 95 % percentile-bootstrap interval (rliable,
-    ``reps`` resamples)."""
-    from rliable import library as rly
-    from rliable import metrics
-
-    scores = {"x": np.asarray(values, dtype=np.float64).reshape(-1, 1)}
-    if not np.all(np.isfinite(scores["x"])):  # inf (fallen runs) would poison the bootstrap means
-        finite = scores["x"][np.isfinite(scores["x"])]
-        point = float(metrics.aggregate_iqm(np.where(np.isfinite(scores["x"]), scores["x"], np.inf)))
-        return {"iqm": point, "lo": float(np.min(finite)) if finite.size else math.inf, "hi": math.inf}
-    with seeded_global_generator(seed), warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)  # arch's notice that random_state will change
-        point, interval = rly.get_interval_estimates(
-            scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-            random_state=np.random.RandomState(seed))
-    return {"iqm": float(point["x"][0]), "lo": float(interval["x"][0, 0]), "hi": float(interval["x"][1, 0])}
-
-
 def _curves(seeds: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
     """The evaluation steps common to every seed and the inside share at each, ``(seeds, steps)``."""
     rows = []
@@ -126,7 +91,7 @@ def flattened(steps: np.ndarray, inside: np.ndarray, budget: int) -> bool | None
     no evaluation that early)."""
     if steps.size < 2:
         return None
-    from nsmooth.agents.compare.run import iqm as iqm_of
+    from nsmooth.agents.common.stats import iqm as iqm_of
 
     iqm = np.array([iqm_of(inside[:, k]) for k in range(steps.size)])
     early = steps <= 0.8 * budget
@@ -225,7 +190,7 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    from nsmooth.agents.compare.run import iqm as iqm_of
+    from nsmooth.agents.common.stats import iqm as iqm_of
 
     styles = group_styles(list(groups))
     fig, ax = plt.subplots(figsize=(12, 5))
@@ -285,14 +250,7 @@ def _profiles(out: Path, plant: str, groups: dict[str, Any]) -> None:
 
 
 def _save(fig: Any, path: Path) -> None:
-    import io
-
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    save_png(fig, path, dpi=110)
 
 
 def summarise(out: str | Path = "results/rl", figures: bool = True,

@@ -20,7 +20,7 @@ A run's folder ``out/``:
   at once, without one): SB3's ``model.zip``, the replay buffer (off-policy), ``obs_stats.npz``,
   ``run.json`` (the run id, the step, the penalty multiplier, the wall time) and, for plain RL,
   ``resume_state.npz`` / ``.json`` (the training envs' state and the random generators:
-  :func:`resume_state`), each folder renamed into place complete; the newest
+  :func:`~nsmooth.agents.rl.checkpoints.resume_state`), each folder renamed into place complete; the newest
   ``keep_checkpoints`` (2) are kept. ``resume`` continues the newest one of the same run
   (:attr:`TrainConfig.run_id`) and refuses a missing checkpoint or another run's. With a resume
   state the continued run is bitwise the uninterrupted one (``tests/test_agents.py``); a residual
@@ -42,16 +42,13 @@ import importlib
 import io
 import json
 import math
-import os
-import random
-import secrets
 import shutil
 import signal
 import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +56,15 @@ import gymnasium as gym
 import numpy as np
 
 from nsmooth import controllers
+from nsmooth.agents.rl.checkpoints import (
+    RUN_FILES,
+    RunState,
+    check_out,
+    read_run,
+    restore_resume_state,
+    save_checkpoint,
+    tracking_venv,
+)
 from nsmooth.agents.rl.config import ALGORITHMS, ALGOS, TrainConfig
 from nsmooth.agents.rl.trained import ObsStats, TrainedAgent, load_agent, write_agent
 from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
@@ -66,20 +72,13 @@ from nsmooth.controllers.base import NominalPlant
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.files import (
     FolderLock,
-    atomic_path,
-    atomic_write_bytes,
     atomic_write_text,
-    fsync_dir,
     write_json,
 )
 
 __all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedAgent", "make_train_env",
-           "make_vec_train_env", "check_out", "latest_checkpoint", "save_checkpoint", "evaluate_agent",
-           "resume_state", "restore_resume_state"]
+           "make_vec_train_env", "evaluate_agent"]
 
-RUN_FILES = ("config.json", "agent.json", "curve.csv", "policy.pth", "obs_stats.npz", "checkpoints", "tb",
-             "model.zip", "vecnormalize.pkl")
-"""What a run writes (and the older format's files): a folder holding any of them holds a run."""
 CURVE_HEADER = ("timesteps,wall_s,violation_fraction,violation_fraction_ss,inside_fraction_ss,rms_e_ss_1,"
                 "rms_e_ss_2,failed,penalty")
 
@@ -176,190 +175,10 @@ def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0,
             "fell_at_s": float(m["seconds"][0]) if failed else math.nan}
 
 
-@dataclass
-class RunState:
-    """Where a run is: agent steps done, the cost-penalty multiplier, wall seconds trained so far."""
-
-    step: int = 0
-    lam: float = 0.0
-    wall_s: float = 0.0
-
-
-def _checkpoints(out: Path) -> list[Path]:
-    found = [p for p in (out / "checkpoints").glob("step_*") if p.is_dir() and p.name[5:].isdigit()]
-    return sorted(found, key=lambda p: int(p.name[5:]))
-
-
-def latest_checkpoint(out: str | Path) -> Path | None:
-    """The newest complete checkpoint folder under ``out/checkpoints`` (``None``: there is none)."""
-    found = _checkpoints(Path(out))
-    return found[-1] if found else None
-
-
-def _read_run(checkpoint: Path) -> dict[str, Any]:
-    path = checkpoint / "run.json"
-    try:
-        run = json.loads(path.read_text())
-        ok = isinstance(run, dict) and isinstance(run.get("step"), int) and isinstance(run.get("run_id"), str)
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise ValueError(f"{path}: not readable ({type(exc).__name__}: {exc})") from None
-    if not ok or not isinstance(run.get("config"), dict):
-        raise ValueError(f"{path}: not a checkpoint's run record (run_id, step, config)")
-    return run
-
-
-def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False) -> Path | None:
-    """Check that training ``config`` into ``config.out`` is allowed; writes nothing.
-
-    :return: the checkpoint to resume (``resume``), else ``None``
-    :raises FileExistsError: the folder holds a run and neither ``resume`` nor ``overwrite``
-    :raises FileNotFoundError: ``resume`` without a checkpoint
-    :raises ValueError: ``resume`` from another run's checkpoint, or past ``timesteps``
-    """
-    out = Path(config.out)
-    if resume and overwrite:
-        raise ValueError("resume and overwrite exclude each other")
-    if not resume:
-        present = [name for name in RUN_FILES if (out / name).exists()]
-        if present and not overwrite:
-            raise FileExistsError(f"{out} holds a run ({', '.join(present)}): resume it, overwrite it "
-                                  "(--resume / --overwrite) or train into another folder")
-        return None
-    checkpoint = latest_checkpoint(out)
-    if checkpoint is None:
-        raise FileNotFoundError(f"{out / 'checkpoints'}: no checkpoint to resume; train without --resume")
-    run = _read_run(checkpoint)
-    if run["run_id"] != config.run_id:
-        differing = ", ".join(config.differences(run["config"])) or "hyperparameter settings"
-        raise ValueError(f"{checkpoint / 'run.json'}: a checkpoint of another run (differing: {differing}); "
-                         "resume with that run's settings, or --overwrite / another folder")
-    if int(run["step"]) > config.timesteps:
-        raise ValueError(f"{checkpoint}: the run is at step {run['step']}, past timesteps={config.timesteps}")
-    return checkpoint
-
-
-def save_checkpoint(model: Any, out: str | Path, config: TrainConfig, state: RunState) -> Path:
-    """Write ``out/checkpoints/step_<N>/`` (a temporary folder renamed into place complete)."""
-    root = Path(out) / "checkpoints"
-    root.mkdir(parents=True, exist_ok=True)
-    final = root / f"step_{state.step}"
-    if final.is_dir():  # this step is saved already (the last periodic checkpoint, then the end)
-        return final
-    tmp = root / f".partial-step_{state.step}-{secrets.token_hex(4)}"
-    tmp.mkdir()  # (mkdtemp would make it 0700)
-    try:
-        with atomic_path(tmp / "model.zip") as path:
-            model.save(path)
-        if getattr(model, "replay_buffer", None) is not None:
-            with atomic_path(tmp / "replay_buffer.pkl") as path:
-                model.save_replay_buffer(path)
-        venv = model.get_vec_normalize_env()
-        if venv is not None:
-            atomic_write_bytes(tmp / "obs_stats.npz", ObsStats.from_vec_normalize(venv).to_bytes())
-        exact = resume_state(model)
-        if exact is not None:
-            arrays, meta = exact
-            buf = io.BytesIO()
-            np.savez(buf, **arrays)
-            atomic_write_bytes(tmp / "resume_state.npz", buf.getvalue())
-            write_json(tmp / "resume_state.json", meta)
-        write_json(tmp / "run.json", {"run_id": config.run_id, "step": state.step, "lam": state.lam,
-                                      "wall_s": state.wall_s, "exact": exact is not None,
-                                      "config": asdict(config)})
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    fsync_dir(root)
-    _prune_checkpoints(Path(out), config.keep_checkpoints)
-    return final
-
-
-def _prune_checkpoints(out: Path, keep: int) -> None:
-    """Remove all but the newest ``keep`` checkpoints (``0``: keep all). Each old folder is first
-    renamed out of the ``step_*`` names (atomic), then deleted: a kill mid-way leaves a
-    ``.stale-*`` folder, never a half-deleted folder that looks like a checkpoint."""
-    if keep <= 0:
-        return
-    root = out / "checkpoints"
-    for old in _checkpoints(out)[:-keep]:
-        stale = root / f".stale-{old.name}-{secrets.token_hex(4)}"
-        os.replace(old, stale)
-        shutil.rmtree(stale, ignore_errors=True)
-
-
-def _tracking_venv(env: Any) -> Any:
-    """The :class:`nsmooth.agents.rl.vec_env.TrackingVecEnv` under a vec env's wrappers (``None``: a
-    wrapper stack of single envs, which has no snapshot)."""
-    from nsmooth.agents.rl.vec_env import TrackingVecEnv
-
-    while env is not None and not isinstance(env, TrackingVecEnv):
-        env = getattr(env, "venv", None)
-    return env
-
-
-def resume_state(model: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
-    """What continues a run bitwise beyond SB3's own files, taken at a rollout boundary: the
-    training envs' state (``TrackingVecEnv.get_state``) and every random generator training
-    draws from (numpy's global one: replay sampling, minibatch order, TD3's action noise;
-    torch's: SAC's and PPO's action sampling; Python's; the action space's: the warm-up's random
-    actions). Arrays for an ``.npz`` (no pickle) and plain values for a JSON file; ``None`` when
-    the envs are a wrapper stack (residual, cost penalty), which has no snapshot."""
-    import torch
-
-    venv = _tracking_venv(model.get_env())
-    if venv is None:
-        return None
-    env = venv.get_state()
-    np_state = np.random.get_state(legacy=False)  # noqa: NPY002 (the generator SB3 draws from)
-    arrays = {f"env.{name}": value for name, value in env["core"]["arrays"].items()}
-    arrays["numpy.key"] = np.asarray(np_state["state"]["key"])
-    arrays["torch"] = torch.get_rng_state().numpy()
-    version, internal, gauss = random.getstate()
-    meta = {"env": {k: v for k, v in env["core"].items() if k != "arrays"} | {"returns": env["returns"]},
-            "numpy": {"pos": int(np_state["state"]["pos"]), "has_gauss": int(np_state["has_gauss"]),
-                      "gauss": float(np_state["gauss"])},
-            "python": [version, list(internal), gauss],
-            "action_space": model.action_space.np_random.bit_generator.state}
-    return arrays, meta
-
-
-def restore_resume_state(model: Any, checkpoint: str | Path) -> None:
-    """Put the model's training envs and the random generators where :func:`resume_state` found
-    them (the checkpoint's ``resume_state.npz`` / ``.json``; the arrays read without pickle).
-
-    :raises ValueError: unreadable files, or a state of other envs
-    """
-    import torch
-
-    checkpoint = Path(checkpoint)
-    try:
-        with np.load(checkpoint / "resume_state.npz", allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
-        meta = json.loads((checkpoint / "resume_state.json").read_text())
-        env, nps = meta["env"], meta["numpy"]
-        core = {k: v for k, v in env.items() if k != "returns"}
-        core["arrays"] = {name[4:]: value for name, value in arrays.items() if name.startswith("env.")}
-        venv = _tracking_venv(model.get_env())
-        if venv is None:
-            raise ValueError("the run's envs are not a TrackingVecEnv")
-        venv.set_state({"core": core, "returns": env["returns"]})
-        legacy = {"key": arrays["numpy.key"], "pos": nps["pos"]}
-        np.random.set_state({"bit_generator": "MT19937", "state": legacy,  # noqa: NPY002 (SB3 draws from it)
-                             "has_gauss": nps["has_gauss"], "gauss": nps["gauss"]})
-        torch.set_rng_state(torch.from_numpy(arrays["torch"].copy()))
-        version, internal, gauss = meta["python"]
-        random.setstate((version, tuple(internal), gauss))
-        model.action_space.np_random.bit_generator.state = meta["action_space"]
-    except (OSError, KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise ValueError(f"{checkpoint}: its resume state does not apply "
-                         f"({type(exc).__name__}: {exc})") from None
-
-
 def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | None) -> tuple[Any, RunState]:
     from stable_baselines3.common.vec_env import VecNormalize
 
-    run = _read_run(checkpoint)
+    run = read_run(checkpoint)
     if config.normalize_obs:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
         if not (checkpoint / "obs_stats.npz").is_file():
@@ -368,7 +187,7 @@ def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | Non
         ObsStats.read(checkpoint / "obs_stats.npz", size=venv.observation_space.shape[0]).apply_to(venv)
     # with a resume state the envs continue where they were (SB3 keeps the model's last
     # observation instead of resetting); without one, every env starts a new episode
-    exact = _tracking_venv(venv) is not None and (checkpoint / "resume_state.npz").is_file()
+    exact = tracking_venv(venv) is not None and (checkpoint / "resume_state.npz").is_file()
     model = algorithm_class(config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
                                               tensorboard_log=log_dir, force_reset=not exact)
     if model.num_timesteps != int(run["step"]):

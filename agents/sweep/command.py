@@ -24,7 +24,7 @@ def _sweep_episodes(args: argparse.Namespace) -> int | None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from nsmooth.agents.compare.run import ProgressBar
+    from nsmooth.agents.common.output import ProgressBar
     from nsmooth.agents.sweep.run import SweepSpec, failed_chunks, run_sweep, summary_figure
     from nsmooth_envs.files import FolderBusyError
 

@@ -38,11 +38,11 @@ from typing import Any
 import numpy as np
 
 from nsmooth.agents.common.backends import BACKENDS, Backend, map_backend
+from nsmooth.agents.common.output import save_png
 from nsmooth_envs.files import (
     LOCK_NAME,
     FolderLock,
     append_text,
-    atomic_write_bytes,
     atomic_write_text,
     ensure_writable_dir,
 )
@@ -132,7 +132,7 @@ def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> l
     import gymnasium as gym
 
     import nsmooth_envs  # noqa: F401  (registers the ids in a fresh worker process)
-    from nsmooth.agents.compare.run import controller_factory
+    from nsmooth.agents.common.contenders import controller_factory
     from nsmooth_envs.evaluation import rollout
 
     chunk_id, scenario, seed0, n = chunk
@@ -399,12 +399,7 @@ def summary_figure(table: str | Path, out: str | Path) -> Path:
     title = f"sweep: {len(rows)} episodes" + (f", {n_failed} in failed tasks (red ✕)" if n_failed else "")
     fig.suptitle(title, fontsize=12, color="tab:red" if n_failed else "black")
     fig.tight_layout()
-    path = Path(out) / "summary.png"
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return save_png(fig, Path(out) / "summary.png", dpi=110)
 
 
 def _label_summary_axes(column: Any, axis: str, x: np.ndarray, values: list[str]) -> None:

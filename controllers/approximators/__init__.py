@@ -1,4 +1,4 @@
-"""Approximators of the unknown dynamics (SPEC §6): CMAC receptive fields, the leaky echo-state
+"""Approximators of the unknown dynamics (docs/model.md#cesn): CMAC receptive fields, the leaky echo-state
 reservoir, the linear readout and its adaptive law (the leaf functions the DSC law calls; the
 CESN is fields → reservoir → readout, the CMAC fields → readout)."""
 

@@ -1,4 +1,4 @@
-"""CMAC receptive fields (SPEC §6, eqs 16–18), the linear readout and its adaptive law.
+"""CMAC receptive fields (docs/model.md#cmac, eqs 16–18), the linear readout and its adaptive law.
 
 Block ``k`` of a network with inputs ``x_j`` fires ``b_k = Π_j exp(−(x_j − m_jk)² / v_jk²)``;
 the feature vector is ``Θ = [b_1 … b_nc]``. [A12]: ``nb = nc = 8`` blocks per network, centres

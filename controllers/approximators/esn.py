@@ -1,4 +1,4 @@
-"""The leaky echo-state reservoir of the CESN (SPEC §6 [A13]).
+"""The leaky echo-state reservoir of the CESN (docs/model.md#reservoir [A13]).
 
 ``X[k+1] = (1 − β) X[k] + tanh(Win Θ[k] + Wd X[k] + Wfb y[k] + υ)``: Jaeger et al. 2007's
 discrete leaky form (the paper prints it as an ODE, which is unstable if read so). One update per
@@ -6,9 +6,9 @@ control period, so the reservoir's memory is counted in samples. Weights are dra
 ``Wd`` is scaled so that its largest singular value is ``wd_scale · β < β``, which makes the map
 ``X ↦ X[k+1]`` a contraction with constant ``(1 − β) + σmax(Wd) < 1`` (the echo-state property).
 
-Weight distributions are not given in the paper; ours (not tagged in SPEC): ``Win``, ``Wd`` uniform
+Weight distributions are not given in the paper; ours (docs/model.md#reservoir): ``Win``, ``Wd`` uniform
 on [−1, 1], ``Wfb`` uniform on [−0.1, 0.1] (the readout ``y`` is a torque-scale signal; unit
-feedback saturates the reservoir), bias ``υ = 0.001 Wfb`` (SPEC §6).
+feedback saturates the reservoir), bias ``υ = 0.001 Wfb`` (docs/model.md#cesn).
 """
 
 from __future__ import annotations
@@ -73,8 +73,8 @@ class EchoStateReservoir:
     its state map is :func:`reservoir_step`.
 
     :param n_inputs: input dimension (the CMAC's ``nc``)
-    :param size: reservoir size N (SPEC §6: 20)
-    :param leak: β (SPEC §6: 0.7)
+    :param size: reservoir size N (docs/model.md#reservoir: 20)
+    :param leak: β (docs/model.md#reservoir: 0.7)
     :param wd_scale: ``σmax(Wd) = wd_scale · β``; must be in (0, 1) for the echo-state property
     :param seed: seed of the weights (anything :func:`numpy.random.default_rng` takes; the DSC
         uses ``[reservoir_seed, joint, step]``)

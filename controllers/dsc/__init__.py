@@ -1,4 +1,4 @@
-"""Dynamic surface control for ``n_i = 2`` with a Lyapunov choice: BLF (the paper) or QLF (SPEC §5).
+"""Dynamic surface control for ``n_i = 2`` with a Lyapunov choice: BLF (the paper) or QLF (docs/model.md#dsc).
 
 Per joint ``i`` (subsystem ``x_i1 = q_i``, ``x_i2 = q̇_i``, ``g_i1 = 1``, ``g_i2 = 1/J_i``):
 
@@ -16,10 +16,10 @@ Per joint ``i`` (subsystem ``x_i1 = q_i``, ``x_i2 = q̇_i``, ``g_i1 = 1``, ``g_i
 * first-order filter (26): ``Ts z2' + z2 = α1``, ``z2(0) = α1(0)``; ``S2 = x2 − z2``.
 * step 2 (48)–(50): ``ud = J [−c2 S2 − Ŵ2ᵀχ2 − ρ̂2 S2/(|S2| + κ2) − F1 + z2']``,
   ``Ŵ2' = Γ2 (S2 χ2 − kw2 Ŵ2)``, ``ρ̂2' = γρ2 (S2²/(|S2| + κ2) − kρ2 ρ̂2)``.
-* compensators (SPEC §7 [A14]): friction ``u = ud + θ̂ᵀφ(x2)``, ``θ̂' = −Γf (g2 S2 φ + σf θ̂)``;
+* compensators (docs/model.md#variants [A14]): friction ``u = ud + θ̂ᵀφ(x2)``, ``θ̂' = −Γf (g2 S2 φ + σf θ̂)``;
   deadzone: ``u ← deadzone_inverse(u)`` with the nominal deadzone.
 
-**Discretisation** (SPEC [A11]; one control period ``h`` = the env's ``dt``):
+**Discretisation** (docs/paper.md#a11; one control period ``h`` = the env's ``dt``):
 
 * *Half-sample prediction* (``prediction = 0.5``, the default): the env holds the torque over
   ``[t, t + h)`` (zero-order hold, no computation latency), i.e. on average half a sample after

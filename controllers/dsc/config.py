@@ -1,4 +1,4 @@
-"""Gains and configuration of the dynamic surface controller (SPEC §5, §7), the paper's gain sets
+"""Gains and configuration of the dynamic surface controller (docs/model.md#dsc, #variants), the paper's gain sets
 per plant, and the per-joint constants its compiled kernel reads.
 
 Per-plant tables (:data:`PAPER_GAINS`, :data:`INPUT_RANGES`) are read through
@@ -31,7 +31,7 @@ _PAIR = tuple[float, float]
 
 @dataclass(frozen=True)
 class DSCGains:
-    """Design gains per joint ``(joint 1, joint 2)``; the paper's name in brackets (SPEC §5).
+    """Design gains per joint ``(joint 1, joint 2)``; the paper's name in brackets (docs/model.md#gains).
 
     :param c1: step-1 gain [c_i1]
     :param c2: step-2 gain [c_i2]
@@ -82,11 +82,11 @@ class DSCGains:
 
 
 PENDULUM_GAINS = DSCGains()
-"""The paper's pendulum gains (SPEC §5: c·1 = 5, c·2 = 10, Γ·2 = 1, κ·2 = 0.1, Ts = 0.01 s; [A10])."""
+"""The paper's pendulum gains (docs/model.md#gains: c·1 = 5, c·2 = 10, Γ·2 = 1, κ·2 = 0.1, Ts = 0.01 s; [A10])."""
 
 SCORBOT_GAINS = DSCGains(c1=(1.0, 0.5), c2=(0.1, 0.1), gamma2=(0.2, 0.1), kappa2=(0.001, 0.001),
                          Ts=0.002)
-"""The paper's Scorbot gains (SPEC §5; Ts = "2" read as 2 ms [A9]; the rest [A10])."""
+"""The paper's Scorbot gains (docs/model.md#gains; Ts = "2" read as 2 ms [A9]; the rest [A10])."""
 
 SCORBOT_QLF_GAINS = replace(SCORBOT_GAINS, c1=(100.0, 50.0), c2=(5.0, 5.0))
 """The paper's Scorbot QLF comparison gains (c11 = 100, c21 = 50, c·2 = 5)."""
@@ -95,7 +95,7 @@ PAPER_GAINS: dict[str, dict[str, DSCGains]] = {
     "pendulum": {"BLF": PENDULUM_GAINS, "QLF": PENDULUM_GAINS},
     "scorbot": {"BLF": SCORBOT_GAINS, "QLF": SCORBOT_QLF_GAINS},
 }
-"""The paper's gains per plant and Lyapunov choice (SPEC §5)."""
+"""The paper's gains per plant and Lyapunov choice (docs/model.md#gains)."""
 
 INPUT_RANGES: dict[str, tuple[float, float]] = {"pendulum": (1.0, 4.0), "scorbot": (0.3, 1.0)}
 """CMAC input ranges (position rad, velocity rad/s) per plant [A12: "the expected range"]."""
@@ -128,11 +128,11 @@ class DSCConfig:
     :param rho1_max: projection bound of ρ̂1, rad/s (ours, see :mod:`nsmooth.controllers.dsc`; ``inf``:
         the paper's law, only ρ̂1 ≥ 0)
     :param rho2_max: projection bound of ρ̂2, rad/s² (``inf``: the paper's law)
-    :param friction_gain: Γf of the friction estimate (SPEC §5 scratch: 1)
+    :param friction_gain: Γf of the friction estimate (docs/model.md#variants: 1)
     :param friction_leak: σf (0.01)
     :param friction_eps: εv of ``tanh(v/εv)`` in φ, rad/s (0.01)
     :param friction_init: ``"nominal"`` (θ̂(0) = [Tc, Ts − Tc, Tv] of the nominal plant) or ``"zero"``
-    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (SPEC §1: 0.5)
+    :param deadzone_eps: smoothing ε of the deadzone inverse, N·m (docs/model.md#nonsmooth: 0.5)
     :param reservoir_size: N (20), :class:`~nsmooth.controllers.approximators.esn.EchoStateReservoir`
     :param leak: β (0.7)
     :param wd_scale: σmax(Wd) / β (< 1)

@@ -1,5 +1,5 @@
 """The compiled loop of the DSC over a batch of envs: per env, its state copied into row
-buffers, the law of :mod:`nsmooth.controllers.dsc.law` per joint in the order of SPEC §5, the state
+buffers, the law of :mod:`nsmooth.controllers.dsc.law` per joint in the order of docs/model.md#dsc, the state
 copied back, faults.
 
 :class:`~nsmooth.controllers.dsc.policy.DSC` hands :func:`dsc_rows` its arrays in four groups (plain

@@ -1,4 +1,4 @@
-"""The control law of SPEC §5 for one joint, one equation group per function (compiled, inlined
+"""The control law of docs/model.md#dsc for one joint, one equation group per function (compiled, inlined
 into :mod:`nsmooth.controllers.dsc.kernel`; each also runs from Python on scalars and NamedTuples).
 
 The law reads a joint's constants as named floats, :class:`Constants` (loaded once per call by
@@ -6,7 +6,7 @@ The law reads a joint's constants as named floats, :class:`Constants` (loaded on
 :class:`JointObservation`. In the order the kernel calls them:
 
 * :func:`predicted_sample`: the state and the task half a sample ahead [A11];
-* (the kernel advances the approximators, SPEC §6: χ and ``y = Ŵᵀχ`` of both networks);
+* (the kernel advances the approximators, docs/model.md#cesn: χ and ``y = Ŵᵀχ`` of both networks);
 * :func:`blf_step_one` (10), (32)–(34) [A7, A8], or :func:`qlf_step_one`;
 * :func:`filter_rate` and :func:`filter_update`: the first-order filter (26);
 * :func:`step_two` (48);
@@ -183,7 +183,7 @@ def blf_step_one(s, y1, rho1, k, robust_sign):
 
 @jit_inline
 def qlf_step_one(s, y1, rho1, k):
-    """QLF step 1 (SPEC §5, the paper's baseline): ``V = e²/2``, ``F1 = e``,
+    """QLF step 1 (docs/model.md#qlf, the paper's baseline): ``V = e²/2``, ``F1 = e``,
     ``α1 = −c1 e − Ŵ1ᵀχ1 − ρ̂1 e/(|e| + κ1) + ẏd``, drive ``e²/(|e| + κ1)`` of ``ρ̂1'``."""
     r1 = s.e / (abs(s.e) + k.kappa1)
     alpha1 = -k.c1 * s.e - y1 - rho1 * r1 + s.yd_dot
@@ -216,7 +216,7 @@ def step_two(x2, z2, z2_dot, f1, y2, rho2, k):
 
 @jit_inline
 def commanded_torque(ud, hold, x2, s2, theta, phi, k, on, h):
-    """The command from ``ud`` (SPEC §7 [A14]): plus the holding torque ``hold`` (0 unless
+    """The command from ``ud`` (docs/model.md#variants [A14]): plus the holding torque ``hold`` (0 unless
     gravity compensation is on); friction compensation ``u = ud + θ̂ᵀφ(x2)``, advancing
     ``θ̂' = −Γf (g2 S2 φ + σf θ̂)`` one step; the smooth deadzone inverse of the nominal
     deadzone; then the actuator bound. Returns ``(u, saturated)``.

@@ -1,4 +1,4 @@
-"""The DSC as a batched policy (DESIGN §3): :class:`DSC` and its per-env :class:`DSCState`."""
+"""The DSC as a batched policy (docs/design.md#policy-contract): :class:`DSC` and its per-env :class:`DSCState`."""
 
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ class DSC(StatefulPolicy):
     Built from a :class:`~nsmooth.controllers.dsc.DSCConfig` and the
     :class:`~nsmooth.controllers.base.NominalPlant` (nominal inertia, torque bound, deadzone and
     friction, the env's ``dt`` and observation layout). Use :func:`nsmooth.controllers.make` for the
-    paper's variants. ``predict`` follows DESIGN §3.
+    paper's variants. ``predict`` follows docs/design.md#policy-contract.
 
     :param config: the configuration (variant, gains, discretisation)
     :param plant: what the controller may know of the plant

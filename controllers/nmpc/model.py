@@ -1,4 +1,4 @@
-"""The two plants' equations in CasADi (SPEC §1–3): a copy of ``nsmooth_envs.plants`` for the NMPC.
+"""The two plants' equations in CasADi (docs/model.md#nonsmooth, #pendulum, #scorbot): a copy of ``nsmooth_envs.plants`` for the NMPC.
 
 The numba physics cannot be traced by CasADi, so the equations are written here once more, on
 the same named parameters (:class:`~nsmooth_envs.plants.pendulum.Pendulum`,
@@ -68,7 +68,7 @@ def arm_params(p) -> tuple[Arm, Joint, Joint]:
     return A, *(joint_params(p, at.friction_sigma0, at.deadzone_dr, j) for j in range(2))
 
 
-# --- the nonsmooth elements (SPEC §1) --------------------------------------------------------
+# --- the nonsmooth elements (docs/model.md#nonsmooth) --------------------------------------------------------
 
 
 def deadzone(u, J: Joint):
@@ -97,7 +97,7 @@ def lugre(v, z, J: Joint, smoothing: float = 0.0):
     return z_dot, J.sigma0 * z + J.sigma1 * z_dot + J.Tv * v
 
 
-# --- the plants (SPEC §2–3) --------------------------------------------------------------------
+# --- the plants (docs/model.md#pendulum, #scorbot) --------------------------------------------------------------------
 
 
 def _pendulum_accelerations(q, v, applied, friction, p):
@@ -124,7 +124,7 @@ def _pendulum_accelerations(q, v, applied, friction, p):
 
 
 def _arm_accelerations(q, v, applied, friction, p):
-    """``M(q) q̈ + C(q, q̇) q̇ + G(q) = D(u) − Tf`` solved in closed form (SPEC §3), with
+    """``M(q) q̈ + C(q, q̇) q̇ + G(q) = D(u) − Tf`` solved in closed form (docs/model.md#scorbot), with
     ``C = [[h q̇2, h (q̇1 + q̇2)], [−h q̇1, 0]]``, ``h = −(m2 lc2 + mp l2) l1 sin q2``."""
     A = arm_params(p)[0]
     c2, s2 = ca.cos(q[1]), ca.sin(q[1])

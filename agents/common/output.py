@@ -1,0 +1,112 @@
+"""Output folders and figures, the same for every application: numbered run folders with a
+``latest`` pointer, the CPUs a run may use, and PNG figures written atomically (a reader never
+sees half a figure)."""
+
+from __future__ import annotations
+
+import io
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from nsmooth_envs.files import atomic_write_bytes
+
+__all__ = ["RUN_PREFIX", "cpu_count", "new_run_dir", "point_latest", "plt_agg", "save_png", "png_bytes", "ProgressBar"]
+
+
+RUN_PREFIX = "run-"
+
+
+def cpu_count() -> int:
+    """CPUs this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def new_run_dir(root: Path) -> Path:
+    """A new, empty ``root/run-NNNN`` numbered one past the highest there (``root`` created)."""
+    root.mkdir(parents=True, exist_ok=True)
+    taken = [int(p.name[len(RUN_PREFIX):]) for p in root.glob(f"{RUN_PREFIX}*")
+             if p.name[len(RUN_PREFIX):].isdigit()]
+    k = max(taken, default=0) + 1
+    while True:
+        run = root / f"{RUN_PREFIX}{k:04d}"
+        try:
+            run.mkdir()
+            return run
+        except FileExistsError:  # another run took it meanwhile
+            k += 1
+
+
+def point_latest(root: Path, run: Path) -> Path:
+    """Point ``root/latest`` at ``run`` (relative symlink, replaced atomically), or write its name
+    to ``root/LATEST`` where symlinks cannot be made. Returns the pointer's path."""
+    link = root / "latest"
+    tmp = root / f".latest-{os.getpid()}"
+    try:
+        tmp.unlink(missing_ok=True)
+        os.symlink(run.name, tmp, target_is_directory=True)
+        os.replace(tmp, link)
+        return link
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        from nsmooth_envs.files import atomic_write_text
+
+        atomic_write_text(root / "LATEST", run.name + "\n")
+        return root / "LATEST"
+
+
+def plt_agg():
+    """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def png_bytes(fig: Any, dpi: float = 100) -> bytes:
+    """The figure as PNG bytes; the figure is closed."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def save_png(fig: Any, path: Path, dpi: float = 100) -> Path:
+    """Save the figure as PNG atomically (a reader never sees half a figure), close it."""
+    atomic_write_bytes(path, png_bytes(fig, dpi))
+    return path
+
+
+class ProgressBar:
+    """A dependency-free progress bar on stderr (shown only on a terminal, or when forced)."""
+
+    def __init__(self, total: int, label: str = "", enabled: bool | None = None) -> None:
+        self.total, self.label, self.done = max(int(total), 1), label, 0
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self._start = time.perf_counter()
+
+    def update(self, done: int) -> None:
+        """Show ``done`` of ``total`` finished (with the elapsed time)."""
+        self.done = done
+        if not self.enabled:
+            return
+        frac = min(done / self.total, 1.0)
+        bar = "#" * int(30 * frac)
+        elapsed = time.perf_counter() - self._start
+        sys.stderr.write(f"\r{self.label:28.28s} [{bar:30s}] {100 * frac:5.1f}% {elapsed:5.1f}s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        """End the bar's line."""
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
