@@ -11,17 +11,26 @@ from nsmooth_envs import TrackingEnv, TrackingVectorEnv
 
 _SETTINGS = settings(max_examples=150, deadline=None,
                      suppress_health_check=[HealthCheck.function_scoped_fixture])
-_DTYPES = st.sampled_from([np.float64, np.float32, np.int64, np.int8, np.complex128, np.bool_])
+_DTYPES = st.sampled_from([np.float64, np.float32, np.float16, np.int64, np.int8, np.complex128, np.bool_])
 _SHAPES = st.sampled_from([(), (2,), (1, 2), (2, 1), (3,), (3, 2), (2, 3), (6,), (3, 2, 1)])
 _VALUES = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
+def _floats_of(dtype) -> st.SearchStrategy[float]:
+    """Every value of the float ``dtype`` (NaN, infinities and subnormals included) and only
+    those: a float64 draw that does not fit a float32 array is an error of hypothesis's, not a
+    test of the env."""
+    return st.floats(allow_nan=True, allow_infinity=True, width=np.finfo(dtype).bits)
+
+
 def _arrays(draw, shape, dtype):
-    if np.dtype(dtype).kind == "b":
+    kind = np.dtype(dtype).kind
+    if kind == "b":
         return draw(hnp.arrays(dtype, shape))
-    elements = _VALUES if np.dtype(dtype).kind in "fc" else st.integers(-100, 100)
-    return draw(hnp.arrays(dtype, shape, elements=elements)) if np.dtype(dtype).kind != "c" else \
-        draw(hnp.arrays(dtype, shape, elements=st.complex_numbers(max_magnitude=1e3)))
+    if kind == "c":
+        return draw(hnp.arrays(dtype, shape, elements=st.complex_numbers(max_magnitude=1e3)))
+    elements = _floats_of(dtype) if kind == "f" else st.integers(-100, 100)
+    return draw(hnp.arrays(dtype, shape, elements=elements))
 
 
 def _snapshot(env) -> tuple:
