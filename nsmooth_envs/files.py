@@ -11,7 +11,9 @@ goes through here.
   left out, then fsyncs.
 * :class:`FolderLock`: an exclusive ``fcntl.flock`` on ``FOLDER/.nsmooth.lock``; a second writer
   is refused at once with :class:`FolderBusyError` (the kernel drops the lock when its holder
-  dies, also on ``kill -9``: a stale lock file blocks no one).
+  dies, also on ``kill -9``: a stale lock file blocks no one). The lock file is never opened
+  through a symbolic link nor written unless it is a regular file of the folder's own
+  (:class:`LockFileError` otherwise).
 * :func:`ensure_writable_dir`: create an output folder and prove it writable before any work.
 * :func:`json_default`: NumPy scalars and arrays for ``json.dumps(default=...)``.
 """
@@ -22,6 +24,7 @@ import contextlib
 import json
 import os
 import secrets
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,7 +33,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "write_json", "fsync_dir", "append_text",
-           "FolderLock", "FolderBusyError", "ensure_writable_dir", "json_default", "LOCK_NAME"]
+           "FolderLock", "FolderBusyError", "LockFileError", "ensure_writable_dir", "json_default",
+           "LOCK_NAME"]
 
 LOCK_NAME = ".nsmooth.lock"
 
@@ -113,9 +117,21 @@ class FolderBusyError(RuntimeError):
     """Another process holds the folder's lock."""
 
 
+class LockFileError(OSError):
+    """The folder's lock file is not a plain file of its own (a symbolic link, a hard link to
+    another file, a folder, a FIFO, ...): it is refused untouched, since writing the holder's pid
+    into it would overwrite whatever it points to."""
+
+
 class FolderLock:
     """``with FolderLock(folder):`` an exclusive lock on ``folder`` (created if missing); a second
-    holder, in this process or another, gets :class:`FolderBusyError` at once, never a wait."""
+    holder, in this process or another, gets :class:`FolderBusyError` at once, never a wait.
+
+    The lock file ``FOLDER/.nsmooth.lock`` is opened relative to the folder (``dir_fd``) without
+    following a symbolic link (``O_NOFOLLOW``) and without truncation; it must then be a regular
+    file with one link, else :class:`LockFileError` is raised and nothing has been written. Only
+    once the lock is held is the file emptied and the holder's pid written into it.
+    """
 
     def __init__(self, folder: str | Path) -> None:
         self.folder = Path(folder)
@@ -123,12 +139,15 @@ class FolderLock:
 
     def acquire(self) -> FolderLock:
         """Take the lock or raise :class:`FolderBusyError` naming the holder's pid (``with`` a
-        lock already taken keeps it and releases it at the end)."""
+        lock already taken keeps it and releases it at the end).
+
+        :raises LockFileError: ``.nsmooth.lock`` is a symbolic link, a hard link, a folder or
+            anything but a regular file (left as it is, and so is what it points to)
+        """
         self.folder.mkdir(parents=True, exist_ok=True)
-        path = self.folder / LOCK_NAME
         import fcntl  # POSIX; imported here so that the rest of the module serves everywhere
 
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = self._open_lock_file()
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -136,10 +155,35 @@ class FolderLock:
             os.close(fd)
             raise FolderBusyError(f"{self.folder} is being written by another nsmooth run (pid {holder}); "
                                   "wait for it to finish or use another --out") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        pid = f"{os.getpid()}\n".encode()
+        os.pwrite(fd, pid, 0)
+        os.ftruncate(fd, len(pid))  # held, and our own regular file: safe to shorten
         self._fd = fd
         return self
+
+    def _open_lock_file(self) -> int:
+        """A descriptor of the folder's own lock file, created if missing, never through a link."""
+        path = self.folder / LOCK_NAME
+        folder_fd = os.open(self.folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+        try:
+            fd = os.open(LOCK_NAME, flags, 0o644, dir_fd=folder_fd)
+        except OSError as exc:
+            if os.path.islink(path):
+                raise LockFileError(f"{path} is a symbolic link (to {os.readlink(path)!r}), not a lock "
+                                    "file: refusing to write through it; remove it and start again") from None
+            if os.path.isdir(path):
+                raise LockFileError(f"{path} is a folder, not a lock file; remove it and start "
+                                    "again") from None
+            raise LockFileError(f"cannot open the lock file {path}: {exc.strerror or exc}") from None
+        finally:
+            os.close(folder_fd)
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+            os.close(fd)
+            what = "a hard link to another file" if stat.S_ISREG(info.st_mode) else "not a regular file"
+            raise LockFileError(f"{path} is {what}: refusing to write into it; remove it and start again")
+        return fd
 
     def release(self) -> None:
         """Drop the lock (the lock file stays: it is only a handle)."""

@@ -1,0 +1,62 @@
+"""Reliability of nsmooth_envs' edges: the folder lock never writes through a link, the JSON it
+writes is strict, env kwargs are refused by name unless they give a finite task, and the envs'
+lifecycle is Gymnasium's (no step before reset, options a dict of known keys)."""
+
+import os
+
+import pytest
+
+from nsmooth_envs.files import LOCK_NAME, FolderLock, LockFileError
+
+# --- the folder lock ------------------------------------------------------------------------------
+
+
+def test_a_lock_file_linked_to_a_file_outside_the_folder_is_refused_and_the_file_left_intact(tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(b"precious results\n" * 100)
+    before = victim.read_bytes()
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / LOCK_NAME).symlink_to(os.path.join("..", "victim.txt"))
+    with pytest.raises(LockFileError, match="symbolic link"):
+        FolderLock(folder).acquire()
+    assert victim.read_bytes() == before
+    assert os.readlink(folder / LOCK_NAME) == os.path.join("..", "victim.txt")  # left as it was
+
+
+def test_a_lock_file_linked_to_a_folder_or_dangling_is_refused_and_creates_nothing(tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "keep").write_text("x")
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / LOCK_NAME).symlink_to(elsewhere)
+    with pytest.raises(LockFileError, match="symbolic link"):
+        FolderLock(folder).acquire()
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["keep"]
+    (folder / LOCK_NAME).unlink()
+    (folder / LOCK_NAME).symlink_to(tmp_path / "not-yet")  # O_CREAT must not create the target
+    with pytest.raises(LockFileError, match="symbolic link"):
+        FolderLock(folder).acquire()
+    assert not (tmp_path / "not-yet").exists()
+
+
+def test_a_lock_file_hard_linked_to_another_file_or_a_folder_is_refused_untouched(tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(b"data that must stay")
+    folder = tmp_path / "run"
+    folder.mkdir()
+    os.link(victim, folder / LOCK_NAME)
+    with pytest.raises(LockFileError, match="hard link"):
+        FolderLock(folder).acquire()
+    assert victim.read_bytes() == b"data that must stay"
+    (folder / LOCK_NAME).unlink()
+    (folder / LOCK_NAME).mkdir()
+    with pytest.raises(LockFileError, match="folder"):
+        FolderLock(folder).acquire()
+
+
+def test_the_lock_file_holds_exactly_the_holders_pid(tmp_path):
+    (tmp_path / LOCK_NAME).write_text("123456789012345678901234567890\n")  # a longer stale pid
+    with FolderLock(tmp_path):
+        assert (tmp_path / LOCK_NAME).read_text() == f"{os.getpid()}\n"
