@@ -15,6 +15,8 @@ goes through here.
   through a symbolic link nor written unless it is a regular file of the folder's own
   (:class:`LockFileError` otherwise).
 * :func:`ensure_writable_dir`: create an output folder and prove it writable before any work.
+* Strict JSON (:func:`dumps_json`, :func:`to_jsonable`): NumPy values as Python ones and every
+  NaN or infinity as ``null``, never the ``NaN`` / ``Infinity`` literals strict parsers refuse.
 * :func:`json_default`: NumPy scalars and arrays for ``json.dumps(default=...)``.
 """
 
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import secrets
 import stat
@@ -34,7 +37,7 @@ import numpy as np
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "write_json", "fsync_dir", "append_text",
            "FolderLock", "FolderBusyError", "LockFileError", "ensure_writable_dir", "json_default",
-           "LOCK_NAME"]
+           "to_jsonable", "dumps_json", "LOCK_NAME"]
 
 LOCK_NAME = ".nsmooth.lock"
 
@@ -214,6 +217,44 @@ def ensure_writable_dir(path: str | Path, what: str = "--out") -> Path:
     except OSError as exc:
         raise PermissionError(f"{what} {path} is not a writable folder: {exc.strerror or exc}") from None
     return path
+
+
+def to_jsonable(obj: Any) -> Any:
+    """``obj`` as values strict JSON can hold: NumPy scalars and arrays as Python values, tuples
+    as lists, and every non-finite float (``nan``, ``inf``, ``-inf``; Python floats, NumPy
+    scalars and array entries alike) as ``None``, recursively through dicts, lists and tuples.
+
+    Strict JSON (RFC 8259) has no NaN or infinity: Python's ``json`` writes the literals ``NaN`` /
+    ``Infinity``, which strict parsers and JavaScript's ``JSON.parse`` refuse. A missing value
+    (``null``) is what such a number means in the package's files (a failed episode's metric),
+    so a reader sees ``None`` where the writer had a non-finite float. Integers (also larger
+    than 64 bits: generator states), bools and strings are kept exactly; other objects are
+    returned as they are (``json`` then calls its ``default`` on them).
+    """
+    if obj is None or isinstance(obj, (str, bool, int)):
+        return obj
+    if isinstance(obj, float):  # also np.float64, a float subclass
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {(k.item() if isinstance(k, np.generic) else k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, (np.ndarray, np.generic)) and obj.dtype.kind in "biuf":
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.ndarray) and obj.dtype.kind == "O":
+        return [to_jsonable(v) for v in obj.tolist()]
+    return obj
+
+
+def dumps_json(obj: Any, indent: int | None = None, *, sort_keys: bool = False) -> str:
+    """``obj`` as strict JSON text: :func:`to_jsonable` (non-finite floats as ``null``), then
+    ``json.dumps(..., allow_nan=False)``, so that no ``NaN`` / ``Infinity`` literal can be
+    written. What the package's modules call instead of ``json.dumps``.
+
+    :raises TypeError: an object JSON cannot hold (a set, a complex number, a dataclass)
+    """
+    return json.dumps(to_jsonable(obj), indent=indent, sort_keys=sort_keys, allow_nan=False,
+                      default=json_default)
 
 
 def json_default(value: Any) -> Any:

@@ -2,11 +2,20 @@
 writes is strict, env kwargs are refused by name unless they give a finite task, and the envs'
 lifecycle is Gymnasium's (no step before reset, options a dict of known keys)."""
 
+import json
+import math
 import os
 
+import numpy as np
 import pytest
 
-from nsmooth_envs.files import LOCK_NAME, FolderLock, LockFileError
+from nsmooth_envs.files import (
+    LOCK_NAME,
+    FolderLock,
+    LockFileError,
+    dumps_json,
+    to_jsonable,
+)
 
 # --- the folder lock ------------------------------------------------------------------------------
 
@@ -60,3 +69,33 @@ def test_the_lock_file_holds_exactly_the_holders_pid(tmp_path):
     (tmp_path / LOCK_NAME).write_text("123456789012345678901234567890\n")  # a longer stale pid
     with FolderLock(tmp_path):
         assert (tmp_path / LOCK_NAME).read_text() == f"{os.getpid()}\n"
+
+
+# --- strict JSON ----------------------------------------------------------------------------------
+
+
+def _strict_loads(text: str):
+    """``json.loads`` that refuses the NaN / Infinity literals, as strict parsers do."""
+    def refuse(literal):
+        raise ValueError(f"non-standard JSON literal {literal}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+_NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf, "np64": np.float64("nan"),
+               "np32": np.float32("nan"), "np16_inf": np.float16("inf"),
+               "array": np.array([1.5, np.nan, np.inf, -np.inf]),
+               "array32": np.array([[np.nan, 2.0]], dtype=np.float32),
+               "nested": [{"x": (math.nan, 1)}, np.array([np.nan])], "ok": 2.5, "int": 2**100,
+               "flag": np.bool_(True), "count": np.int64(7)}
+_EXPECTED = {"nan": None, "inf": None, "-inf": None, "np64": None, "np32": None, "np16_inf": None,
+             "array": [1.5, None, None, None], "array32": [[None, 2.0]],
+             "nested": [{"x": [None, 1]}, [None]], "ok": 2.5, "int": 2**100, "flag": True, "count": 7}
+
+
+def test_dumps_json_and_to_jsonable_are_the_strict_form_other_modules_call():
+    assert _strict_loads(dumps_json(_NON_FINITE, indent=2)) == _EXPECTED
+    assert dumps_json({"a": [1, 2]}, indent=2) == json.dumps({"a": [1, 2]}, indent=2)  # indent honoured
+    assert to_jsonable(_NON_FINITE) == _EXPECTED
+    with pytest.raises(TypeError, match="set"):
+        dumps_json({"s": {1, 2}})
