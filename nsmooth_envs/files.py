@@ -15,9 +15,9 @@ goes through here.
   through a symbolic link nor written unless it is a regular file of the folder's own
   (:class:`LockFileError` otherwise).
 * :func:`ensure_writable_dir`: create an output folder and prove it writable before any work.
-* Strict JSON (:func:`dumps_json`, :func:`to_jsonable`): NumPy values as Python ones and every
-  NaN or infinity as ``null``, never the ``NaN`` / ``Infinity`` literals strict parsers refuse.
-* :func:`json_default`: NumPy scalars and arrays for ``json.dumps(default=...)``.
+* Strict JSON (:func:`dumps_json`, :func:`to_jsonable`, used by :func:`write_json`): NumPy
+  values as Python ones and every NaN or infinity as ``null``, never the ``NaN`` / ``Infinity``
+  literals strict parsers refuse; :func:`json_default` for ``json.dumps(default=...)``.
 """
 
 from __future__ import annotations
@@ -96,9 +96,9 @@ def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8
 
 
 def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 1) -> None:
-    """``json.dumps(obj, indent=indent)`` to ``path`` atomically (NaN written as Python's json
-    does, since metrics of a failed episode are NaN)."""
-    atomic_write_text(path, json.dumps(obj, indent=indent, default=json_default) + "\n")
+    """:func:`dumps_json` of ``obj`` (strict JSON: every NaN or infinity, such as the metrics of a
+    failed episode, written as ``null``) to ``path`` atomically, with a final newline."""
+    atomic_write_text(path, dumps_json(obj, indent=indent) + "\n")
 
 
 def append_text(path: str | Path, text: str) -> None:
@@ -258,9 +258,15 @@ def dumps_json(obj: Any, indent: int | None = None, *, sort_keys: bool = False) 
 
 
 def json_default(value: Any) -> Any:
-    """``json.dumps(..., default=json_default)``: NumPy scalars and arrays as Python values."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
+    """``json.dumps(..., default=json_default)``: NumPy scalars and arrays as Python values, their
+    non-finite entries as ``None`` (:func:`to_jsonable`).
+
+    ``json`` writes Python floats (and ``np.float64``, a float subclass) itself, without calling
+    ``default``: a NaN among them is still written as ``NaN`` unless ``allow_nan=False``. Use
+    :func:`dumps_json` for strict JSON.
+    """
+    if isinstance(value, (np.generic, np.ndarray)):
+        plain = to_jsonable(value)
+        if plain is not value:
+            return plain
     raise TypeError(f"cannot write {type(value).__name__} to JSON")

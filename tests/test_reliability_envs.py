@@ -14,7 +14,9 @@ from nsmooth_envs.files import (
     FolderLock,
     LockFileError,
     dumps_json,
+    json_default,
     to_jsonable,
+    write_json,
 )
 
 # --- the folder lock ------------------------------------------------------------------------------
@@ -93,9 +95,23 @@ _EXPECTED = {"nan": None, "inf": None, "-inf": None, "np64": None, "np32": None,
              "nested": [{"x": [None, 1]}, [None]], "ok": 2.5, "int": 2**100, "flag": True, "count": 7}
 
 
+def test_write_json_writes_every_nan_and_infinity_as_null_and_nothing_a_strict_parser_refuses(tmp_path):
+    write_json(tmp_path / "m.json", _NON_FINITE)
+    text = (tmp_path / "m.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    back = _strict_loads(text)
+    assert back == _EXPECTED
+    assert type(back["flag"]) is bool and type(back["count"]) is int
+
+
 def test_dumps_json_and_to_jsonable_are_the_strict_form_other_modules_call():
     assert _strict_loads(dumps_json(_NON_FINITE, indent=2)) == _EXPECTED
     assert dumps_json({"a": [1, 2]}, indent=2) == json.dumps({"a": [1, 2]}, indent=2)  # indent honoured
     assert to_jsonable(_NON_FINITE) == _EXPECTED
     with pytest.raises(TypeError, match="set"):
         dumps_json({"s": {1, 2}})
+
+
+def test_json_default_turns_numpy_non_finite_values_into_null():
+    text = json.dumps({"a": np.float32("nan"), "b": np.array([np.inf, 1.0])}, default=json_default)
+    assert _strict_loads(text) == {"a": None, "b": [None, 1.0]}
