@@ -22,18 +22,61 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from .checks import check_flag, check_int, check_pair, check_real, check_str
 from .compiled import PARALLEL_MIN_BATCH, run_rows, splits
 from .funnel import FunnelParams, bounds, branch_from_error, xi
 from .kernel import layout_array, observe_rows, step_rows, step_threads
 from .params import flatten, layout, randomization_mask
 from .plants import NX, compiled_plant
 from .references import Reference, evaluate_reference
-from .task import INFO, INFO_SLICES, OBS_NAMES, STATUS, TERMINATION_REASONS, quantise, reward_kind
+from .task import (
+    INFO,
+    INFO_SLICES,
+    OBS_NAMES,
+    REWARD_TYPES,
+    STATUS,
+    TERMINATION_REASONS,
+    quantise,
+    reward_kind,
+)
 
 __all__ = ["TrackingCore", "make_core", "info_from_block", "step_outcome", "as_actions", "OBS_NAMES",
-           "INFO_SLICES", "TERMINATION_REASONS", "INFO_ARRAY_KEYS"]
+           "INFO_SLICES", "TERMINATION_REASONS", "INFO_ARRAY_KEYS", "DT_RANGE", "MAX_SUBSTEPS",
+           "MAX_EPISODE_SECONDS", "MAX_EPISODE_STEPS", "MAX_ACTION_DELAY", "MAX_OBS_NOISE",
+           "ENCODER_RESOLUTION_RANGE", "PARAM_SPREAD_RANGE"]
 
 _NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time, per env
+
+# --- the env kwargs' ranges (checked at construction, never per step) ---------------------------
+DT_RANGE = (1e-6, 0.1)
+"""Control periods ``dt`` accepted, s. 0.1 s is 10 Hz, 50× the coarsest period at which the
+paper's controller still holds the pendulum's funnel (2 ms); coarser, a period is longer than
+the stiff LuGre bristles' time scale and what a step means is lost (the RK4 substeps diverge).
+1 µs is a thousand times the paper's 1 kHz servo rate; finer, a 10 s episode exceeds
+:data:`MAX_EPISODE_STEPS` anyway and an encoder's velocity (counts / dt) grows without bound."""
+MAX_SUBSTEPS = 10_000
+"""Most RK4 steps per control period: 2 already match ``solve_ivp`` to < 1e-6 rad at 1 ms;
+10 000 cost about 10 ms of compute per step and env, more would only look like a hang."""
+MAX_EPISODE_SECONDS = 1e5
+"""Longest episode, s (27.8 h; the paper's is 10 s): a ``smooth_random`` reference stores a
+waypoint per segment (1 s) per env, 1.6 MB per env at this length."""
+MAX_EPISODE_STEPS = 10**8
+"""Most steps per episode (``round(episode_seconds / dt)``): a day at 1 kHz. Below it the step
+counter and the time ``t = steps · dt`` the references and the funnel are evaluated at stay
+exact enough, and the arrays sized by the episode stay small."""
+MAX_ACTION_DELAY = 1000
+"""Longest actuation latency, control periods (1 s at 1 kHz): the queue of pending commands is
+``(num_envs, action_delay, 2)`` and shifted every step, so its cost grows with the delay."""
+MAX_OBS_NOISE = 100.0
+"""Largest measurement-noise std, rad on q and rad/s on q̇: 16 turns of angle noise is no
+measurement any more; the bound keeps every noisy observation (and its square) finite."""
+ENCODER_RESOLUTION_RANGE = (1e-12, 2 * math.pi)
+"""Encoder resolutions accepted besides 0 (no encoder), rad per count: 1e-12 is 4000× finer than
+a 32-bit encoder (2π/2³² ≈ 1.5e-9), still far from where ``q / δ`` loses meaning; 2π is one count
+per turn (a larger value is most likely counts per turn given where rad per count is meant)."""
+PARAM_SPREAD_RANGE = (0.0, 1.0)
+"""``param_spread`` in ``[0, 1)``: every scale ``1 + U(−spread, spread)`` stays positive, so no
+mass, inertia or friction parameter changes sign."""
 _RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
 
 INFO_ARRAY_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "commanded_torque",
@@ -94,24 +137,6 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     return u.astype(np.float64, copy=False)
 
 
-def _whole(name: str, value: Any, minimum: int) -> int:
-    """``value`` as an int if it is a whole number ``>= minimum``, else a clear ValueError."""
-    try:
-        whole = int(value) == value
-    except (TypeError, ValueError, OverflowError):
-        whole = False
-    if not whole or value < minimum:
-        raise ValueError(f"{name} must be a whole number >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _check_positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return value
-
-
 def make_core(plant: str, num_envs: int, **kwargs: Any) -> TrackingCore:
     """A :class:`TrackingCore` of ``num_envs`` envs of ``plant`` with the env kwargs
     (:class:`~nsmooth_envs.env.TrackingEnv`; ``None`` takes the plant's default): what the single
@@ -123,7 +148,11 @@ class TrackingCore:
     """``n`` independent tracking tasks on one plant, advanced together.
 
     Construction arguments are the env kwargs (see :class:`nsmooth_envs.env.TrackingEnv`);
-    :func:`make_core` fills in the plant's defaults.
+    :func:`make_core` fills in the plant's defaults. Every kwarg is checked here, the one place
+    the single env, the vector env and ``agents.vec_env`` share, before anything is allocated
+    (:mod:`nsmooth_envs.checks`: types strict, ranges the module constants :data:`DT_RANGE` ...
+    :data:`PARAM_SPREAD_RANGE`): a wrong type raises ``TypeError``, a value out of range
+    ``ValueError``, each naming the kwarg.
     """
 
     def __init__(self, plant: str, num_envs: int, *, dt: float | None = None, substeps: int | None = None,
@@ -135,13 +164,17 @@ class TrackingCore:
         self.plant = compiled_plant(plant)
         dt = self.plant.dt if dt is None else dt
         substeps = self.plant.substeps if substeps is None else substeps
-        self.n = _whole("num_envs", num_envs, 1)
-        self.dt = _check_positive("dt", dt)
-        self.substeps = _whole("substeps", substeps, 1)
-        self.episode_seconds = _check_positive("episode_seconds", episode_seconds)
+        self.n = check_int("num_envs", num_envs, 1)
+        self.dt = check_real("dt", dt, *DT_RANGE, unit="s")
+        self.substeps = check_int("substeps", substeps, 1, MAX_SUBSTEPS, unit="RK4 steps per control period")
+        self.episode_seconds = check_real("episode_seconds", episode_seconds, 0.0, MAX_EPISODE_SECONDS,
+                                          low_open=True, unit="s")
         self.n_steps = max(1, round(self.episode_seconds / self.dt))
+        if self.n_steps > MAX_EPISODE_STEPS:
+            raise ValueError(f"episode_seconds / dt must be at most {MAX_EPISODE_STEPS:.0e} steps, got "
+                             f"episode_seconds={episode_seconds!r} / dt={dt!r} = {self.n_steps} steps")
         if max_episode_steps is not None:
-            self.n_steps = min(self.n_steps, _whole("max_episode_steps", max_episode_steps, 1))
+            self.n_steps = min(self.n_steps, check_int("max_episode_steps", max_episode_steps, 1))
         params_cls = self.plant.params_cls
         if params is None:
             params = params_cls()
@@ -151,24 +184,25 @@ class TrackingCore:
         self._nominal = flatten(params)
         if not np.all(np.isfinite(self._nominal)):
             raise ValueError(f"params must be finite, got {params!r}")
-        self.param_spread = self._check_spread(param_spread)
+        self.param_spread = self._check_spread(param_spread, "param_spread")
         self._spread_mask = randomization_mask(params_cls, self.plant.randomized)
         funnel = self.plant.funnel if funnel is None else funnel
         if not isinstance(funnel, FunnelParams):
             raise TypeError(f"funnel must be a FunnelParams, got {type(funnel).__name__}")
         self.funnel = funnel
-        std = np.broadcast_to(np.asarray(obs_noise, dtype=np.float64), (2,)).copy()
-        if not (np.all(np.isfinite(std)) and np.all(std >= 0)):
-            raise ValueError(f"obs_noise must be finite and >= 0 (rad, rad/s), got {obs_noise!r}")
+        std = np.array(check_pair("obs_noise", obs_noise, 0.0, MAX_OBS_NOISE, unit="rad, rad/s"))
         self.noise_std = std
-        self.encoder_resolution = float(encoder_resolution)
-        if not (math.isfinite(self.encoder_resolution) and self.encoder_resolution >= 0):
-            raise ValueError(f"encoder_resolution must be finite and >= 0 (rad per count; 0: no "
-                             f"encoder), got {encoder_resolution!r}")
+        self.encoder_resolution = check_real("encoder_resolution", encoder_resolution, 0.0,
+                                             ENCODER_RESOLUTION_RANGE[1], unit="rad per count")
+        finest = ENCODER_RESOLUTION_RANGE[0]
+        if 0 < self.encoder_resolution < finest:
+            raise ValueError(f"encoder_resolution must be 0 (no encoder) or in [{finest:g}, 2π] rad per "
+                             f"count, got {encoder_resolution!r}")
         self.sensor = np.array([*std, self.encoder_resolution])  # task.SENSOR
-        self.action_delay = _whole("action_delay (control periods)", action_delay, 0)
-        self.terminate_on_violation = bool(terminate_on_violation)
-        self.reward_kind = reward_kind(reward_type)
+        self.action_delay = check_int("action_delay", action_delay, 0, MAX_ACTION_DELAY,
+                                      unit="control periods")
+        self.terminate_on_violation = check_flag("terminate_on_violation", terminate_on_violation)
+        self.reward_kind = reward_kind(check_str("reward_type", reward_type, REWARD_TYPES))
         self.reward_type = reward_type
         self._layout = layout_array(self.plant.plant_id, layout(params_cls))  # what the kernel reads where
         self.u_max = float(params.torque_limit)
@@ -200,11 +234,9 @@ class TrackingCore:
 
     # --- reset ----------------------------------------------------------------------------
     @staticmethod
-    def _check_spread(spread: float) -> float:
-        spread = float(spread)
-        if not (math.isfinite(spread) and 0.0 <= spread < 1.0):
-            raise ValueError(f"param_spread must be in [0, 1), got {spread!r}")
-        return spread
+    def _check_spread(spread: Any, name: str) -> float:
+        """``param_spread`` (``name``: the kwarg or the reset option) in :data:`PARAM_SPREAD_RANGE`."""
+        return check_real(name, spread, *PARAM_SPREAD_RANGE, high_open=True)
 
     def _set_reference(self, reference: str | Reference) -> None:
         """Adopt a reference family: its fixed coefficients (if not random) and a buffer of the
@@ -261,7 +293,8 @@ class TrackingCore:
             if len(rows) != self.n:
                 raise ValueError("options['reference'] needs every env reset at once")
             plan["family"] = self._family(options["reference"])
-        plan["spread"] = self._check_spread(options.get("param_spread", self.param_spread))
+        plan["spread"] = self._check_spread(options.get("param_spread", self.param_spread),
+                                            "options['param_spread']")
         plan["base"] = self._nominal
         if "params" in options:
             if not isinstance(options["params"], self.plant.params_cls):

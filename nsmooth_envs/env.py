@@ -166,31 +166,39 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     ``gymnasium.make("BLFPendulum-v0", **kwargs)`` with:
 
-    * ``dt=1e-3``: control period, s. 1 kHz is the paper's servo rate; BLF-CESN-WO as
-      discretised in :mod:`controllers.dsc` (SPEC [A11]) holds the pendulum funnel over 10 s at
-      every period from 0.1 to 2 ms and leaves it at 3 ms, so the default has a 2× margin
+    * ``dt=1e-3``: control period, s, in ``[1e-6, 0.1]`` (:data:`~nsmooth_envs.core.DT_RANGE`).
+      1 kHz is the paper's servo rate; BLF-CESN-WO as discretised in :mod:`controllers.dsc`
+      (SPEC [A11]) holds the pendulum funnel over 10 s at every period from 0.1 to 2 ms and
+      leaves it at 3 ms, so the default has a 2× margin
       (``benchmarks/controller_claims.py --only rate``).
-    * ``substeps=2``: RK4 steps per control period (2 match ``solve_ivp`` to < 1e-6 rad over
-      2 s at 1 ms; 1 does not).
-    * ``episode_seconds=10.0``.
+    * ``substeps=2``: RK4 steps per control period, an int in ``[1, 10_000]`` (2 match
+      ``solve_ivp`` to < 1e-6 rad over 2 s at 1 ms; 1 does not).
+    * ``episode_seconds=10.0``: in ``(0, 1e5]`` s, and at most ``10**8`` steps
+      (``round(episode_seconds / dt)``; :data:`~nsmooth_envs.core.MAX_EPISODE_STEPS`).
     * ``reference="paper"``: ``"paper"`` (the paper's sines), ``"multisine"``,
       ``"smooth_random"`` (random each episode, from ``np_random``) or a
       :class:`~nsmooth_envs.references.Reference`.
     * ``funnel=None``: a :class:`~nsmooth_envs.funnel.FunnelParams` (default: the paper's).
     * ``params=None``: the nominal plant (:class:`~nsmooth_envs.plants.PendulumParams` /
       :class:`~nsmooth_envs.plants.ScorbotParams`), public as ``env.unwrapped.nominal_params``.
-    * ``param_spread=0.0``: each reset draws the true plant with every physical parameter scaled
-      by ``1 + U(−spread, spread)`` (masses, inertias, spring, friction, deadzone widths).
-    * ``obs_noise=0.0``: Gaussian measurement noise std on q (rad) and q̇ (rad/s); a float or
-      ``(std_q, std_qdot)``.
-    * ``encoder_resolution=0.0`` and ``action_delay=0``: see ``## Realism``.
-    * ``terminate_on_violation=False``.
+    * ``param_spread=0.0``: in ``[0, 1)``; each reset draws the true plant with every physical
+      parameter scaled by ``1 + U(−spread, spread)`` (masses, inertias, spring, friction,
+      deadzone widths).
+    * ``obs_noise=0.0``: Gaussian measurement noise std on q (rad) and q̇ (rad/s), each in
+      ``[0, 100]``; a number or ``(std_q, std_qdot)``.
+    * ``encoder_resolution=0.0`` (0 or in ``[1e-12, 2π]`` rad per count) and ``action_delay=0``
+      (an int in ``[0, 1000]`` control periods): see ``## Realism``.
+    * ``terminate_on_violation=False``: a bool.
     * ``reward_type="funnel"`` or ``"shaped"``: see ``## Rewards``.
     * ``render_mode=None`` or ``"rgb_array"``.
 
     Every default not given here is the plant's (``nsmooth_envs.plants.get_plant(name)``: ``dt``,
     ``substeps``, the funnel, the paper reference). Unknown keywords raise Python's own
-    ``TypeError`` ("unexpected keyword argument"), as TorchRL's ``GymEnv`` expects.
+    ``TypeError`` ("unexpected keyword argument"), as TorchRL's ``GymEnv`` expects. Types are
+    strict (a flag is a bool, not ``"no"``; an int is an int, not ``True`` nor ``2.0``; a number
+    is not a string): a wrong type raises ``TypeError``, a value out of its range (the constants
+    of :mod:`nsmooth_envs.core`, each with its reason) ``ValueError``, both naming the kwarg, at
+    construction (nothing is checked per step).
 
     ## Realism
 

@@ -28,7 +28,13 @@ __all__ = [
     "joint_torques",
     "load_joint",
     "Joint",
+    "STATIC_TO_COULOMB_MIN",
 ]
+
+STATIC_TO_COULOMB_MIN = 1e-6
+"""Smallest ``Ts / Tc`` of :class:`LuGreParams`: the Stribeck curve at rest, computed as
+``Tc + (Ts − Tc)``, then keeps ``Ts`` to ~1e-10 relative (the ratios of real joints are near 1:
+the pendulum's 5 / 4.8, the arm's 2.5 / 2)."""
 
 
 
@@ -59,8 +65,12 @@ class LuGreParams:
     :param sigma1: bristle damping, N·m·s/rad
     :param Tv: viscous coefficient, N·m·s/rad
     :param vs: Stribeck velocity, rad/s
-    :param Ts: static (stiction) torque, N·m
+    :param Ts: static (stiction) torque, N·m (> 0, and at least ``STATIC_TO_COULOMB_MIN · Tc``)
     :param Tc: Coulomb torque, N·m
+
+    The bristle rate ``z' = v − σ0 |v| z / g(v)`` divides by the Stribeck curve ``g(v) = Tc +
+    (Ts − Tc) exp(−(v/vs)²)``, whose value at rest is ``Ts``: ``Ts = 0`` (or a ``Ts`` so far below
+    ``Tc`` that ``Tc + (Ts − Tc)`` rounds to 0) would make friction NaN, so it is refused.
     """
 
     sigma0: tuple[float, float] = (100.0, 100.0)
@@ -71,7 +81,11 @@ class LuGreParams:
     Tc: tuple[float, float] = (4.8, 4.8)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("vs",), nonnegative=("sigma0", "sigma1", "Tv", "Ts", "Tc"))
+        check_fields(self, positive=("vs", "Ts"), nonnegative=("sigma0", "sigma1", "Tv", "Tc"))
+        ts, tc = np.atleast_1d(np.asarray(self.Ts, float)), np.atleast_1d(np.asarray(self.Tc, float))
+        if np.any(ts < STATIC_TO_COULOMB_MIN * tc):
+            raise ValueError(f"LuGreParams.Ts must be >= {STATIC_TO_COULOMB_MIN:g} · Tc (g(0) = Ts must not "
+                             f"round to 0 in Tc + (Ts − Tc)), got Ts={self.Ts!r}, Tc={self.Tc!r}")
 
 
 @jit_inline

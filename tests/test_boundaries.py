@@ -325,8 +325,10 @@ def test_an_encoder_reports_whole_counts_and_their_difference_as_the_velocity():
     assert np.abs(obs[v_cols]).max() > 0  # it moved by whole counts
 
 
-@pytest.mark.parametrize("kwargs", [{"action_delay": -1}, {"action_delay": 1.5},
-                                    {"encoder_resolution": -1e-3}, {"encoder_resolution": float("nan")}])
-def test_realism_knobs_refuse_meaningless_values(kwargs):
-    with pytest.raises(ValueError):
+@pytest.mark.parametrize("kwargs, error", [({"action_delay": -1}, ValueError),
+                                           ({"action_delay": 1.5}, TypeError),
+                                           ({"encoder_resolution": -1e-3}, ValueError),
+                                           ({"encoder_resolution": float("nan")}, ValueError)])
+def test_realism_knobs_refuse_meaningless_values(kwargs, error):
+    with pytest.raises(error, match=next(iter(kwargs))):
         TrackingEnv(**kwargs)

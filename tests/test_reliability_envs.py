@@ -5,10 +5,15 @@ lifecycle is Gymnasium's (no step before reset, options a dict of known keys).""
 import json
 import math
 import os
+import re
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
+import nsmooth_envs
+from nsmooth_envs import PendulumParams, TrackingEnv, TrackingVectorEnv
+from nsmooth_envs.core import MAX_EPISODE_STEPS
 from nsmooth_envs.files import (
     LOCK_NAME,
     FolderLock,
@@ -18,6 +23,7 @@ from nsmooth_envs.files import (
     to_jsonable,
     write_json,
 )
+from nsmooth_envs.nonsmooth import LuGreParams
 
 # --- the folder lock ------------------------------------------------------------------------------
 
@@ -115,3 +121,93 @@ def test_dumps_json_and_to_jsonable_are_the_strict_form_other_modules_call():
 def test_json_default_turns_numpy_non_finite_values_into_null():
     text = json.dumps({"a": np.float32("nan"), "b": np.array([np.inf, 1.0])}, default=json_default)
     assert _strict_loads(text) == {"a": None, "b": [None, 1.0]}
+
+
+# --- env kwargs: refused by name, or a finite task ------------------------------------------------
+
+_BAD_KWARGS = [
+    ({"terminate_on_violation": "no"}, TypeError), ({"terminate_on_violation": 1}, TypeError),
+    ({"dt": True}, TypeError), ({"substeps": True}, TypeError), ({"substeps": 2.0}, TypeError),
+    ({"action_delay": True}, TypeError), ({"param_spread": "0.1"}, TypeError),
+    ({"episode_seconds": "5"}, TypeError), ({"obs_noise": "0.1"}, TypeError),
+    ({"obs_noise": True}, TypeError),
+    ({"obs_noise": (1e-3, "x")}, TypeError), ({"reward_type": 1}, TypeError), ({"reference": 3}, TypeError),
+    ({"action_delay": 1e300}, TypeError), ({"encoder_resolution": "1e-3"}, TypeError),
+    ({"encoder_resolution": 5e-324}, ValueError), ({"encoder_resolution": 2.0**14}, ValueError),
+    ({"dt": 1e300}, ValueError), ({"dt": 0.0}, ValueError), ({"dt": 1e-9}, ValueError),
+    ({"obs_noise": 1e308}, ValueError), ({"obs_noise": (0.0, float("inf"))}, ValueError),
+    ({"obs_noise": (1e-3, 1e-3, 1e-3)}, ValueError), ({"episode_seconds": 1e300}, ValueError),
+    ({"episode_seconds": 10**400}, ValueError), ({"episode_seconds": 0.0}, ValueError),
+    ({"action_delay": 10**9}, ValueError), ({"action_delay": -1}, ValueError),
+    ({"substeps": 10**9}, ValueError), ({"param_spread": 1.0}, ValueError),
+    ({"param_spread": float("nan")}, ValueError), ({"reward_type": "sparse"}, ValueError),
+]
+
+
+def _named(kwargs: dict) -> str:
+    return next(iter(kwargs))
+
+
+@pytest.mark.parametrize("kwargs, error", _BAD_KWARGS, ids=lambda v: repr(v)[:40])
+@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+def test_a_wrong_type_or_an_insane_value_of_an_env_kwarg_is_refused_naming_it(kwargs, error, env_id):
+    plant = nsmooth_envs.plant_of(env_id)
+    for make in (lambda: gym.make(env_id, **kwargs), lambda: TrackingEnv(plant, **kwargs),
+                 lambda: TrackingVectorEnv(2, plant, **kwargs), lambda: gym.make_vec(env_id, 2, **kwargs)):
+        with pytest.raises(error, match=re.escape(_named(kwargs))):
+            make()
+
+
+def test_an_episode_of_more_steps_than_the_cap_is_refused_naming_episode_seconds_and_dt():
+    with pytest.raises(ValueError, match="episode_seconds / dt"):
+        TrackingEnv(dt=1e-6, episode_seconds=1e3)  # 1e9 steps
+    assert TrackingEnv(dt=1e-3, episode_seconds=1e5).episode_steps == MAX_EPISODE_STEPS  # the cap itself
+
+
+@pytest.mark.parametrize("kwargs, error", [({"num_envs": True}, TypeError), ({"num_envs": 2.0}, TypeError),
+                                           ({"num_envs": 0}, ValueError),
+                                           ({"max_episode_steps": 2.5}, TypeError),
+                                           ({"max_episode_steps": 0}, ValueError)])
+def test_the_vector_envs_own_kwargs_are_checked_the_same_way(kwargs, error):
+    with pytest.raises(error, match=_named(kwargs)):
+        TrackingVectorEnv(**{"num_envs": 2, **kwargs})
+
+
+def _finite(*values) -> bool:
+    return all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in values)
+
+
+def _finite_info(info: dict) -> bool:
+    return _finite(*(v for k, v in info.items() if not k.startswith("_") and k != "termination_reason"))
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"dt": 0.1, "substeps": 1}, {"dt": 1e-6, "episode_seconds": 1.0}, {"substeps": 10_000},
+    {"obs_noise": 100.0}, {"obs_noise": np.array([0.0, 100.0])}, {"encoder_resolution": 1e-12},
+    {"encoder_resolution": 2 * np.pi}, {"action_delay": 1000}, {"episode_seconds": 1e5},
+    {"param_spread": np.nextafter(1.0, 0.0)}, {"dt": np.float32(2e-3), "substeps": np.int64(3)},
+    {"terminate_on_violation": np.bool_(True)},
+])
+@pytest.mark.parametrize("plant", ["pendulum", "scorbot"])
+def test_every_kwarg_at_its_bounds_gives_finite_observations_rewards_and_infos(kwargs, plant):
+    env = TrackingEnv(plant, **kwargs)
+    obs, info = env.reset(seed=0)
+    assert _finite(obs) and _finite_info(info)
+    u = env.action_space.high
+    for k in range(3):
+        obs, reward, terminated, truncated, info = env.step(u * (-1) ** k)
+        assert _finite(obs, reward) and _finite_info(info)
+        if terminated or truncated:
+            break
+
+
+def test_friction_without_static_torque_is_refused_it_would_divide_by_zero():
+    with pytest.raises(ValueError, match="Ts"):
+        LuGreParams(Ts=(0.0, 0.0), Tc=(0.0, 0.0))
+    with pytest.raises(ValueError, match="Ts"):
+        LuGreParams(Ts=(0.0, 5.0))
+    with pytest.raises(ValueError, match="Ts"):  # Tc + (Ts − Tc) rounds to 0
+        LuGreParams(Ts=(1e-300, 5.0), Tc=(4.8, 4.8))
+    env = TrackingEnv(params=PendulumParams(friction=LuGreParams(Ts=(1.0, 1.0), Tc=(0.0, 0.0))))
+    obs, info = env.reset(seed=0)  # no Coulomb torque is fine: g(v) >= Ts e^-50 > 0
+    assert _finite(obs) and _finite_info(info)

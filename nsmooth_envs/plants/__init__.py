@@ -85,7 +85,14 @@ def _store(out, stride, j, slopes):
 
 
 def get_plant(name: str) -> PlantSpec:
-    """The :class:`PlantSpec` called ``name``; a clear error lists the known ones."""
+    """The :class:`PlantSpec` called ``name``; a clear error lists the known ones.
+
+    :raises TypeError: ``name`` is not a string
+    :raises ValueError: no plant of that name
+    """
+    if not isinstance(name, str):
+        raise TypeError(f"plant must be a string, one of {sorted(PLANTS)}; got {name!r} "
+                        f"({type(name).__name__})")
     try:
         return PLANTS[name]
     except KeyError:

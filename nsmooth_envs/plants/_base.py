@@ -83,9 +83,16 @@ class PlantSpec:
     def make_reference(self, reference: str | Reference) -> Reference:
         """A :class:`~nsmooth_envs.references.Reference` from a name in
         :data:`~nsmooth_envs.references.REFERENCE_NAMES` (scaled for this plant) or an instance
-        (returned as is)."""
+        (returned as is).
+
+        :raises TypeError: neither a string nor a ``Reference``
+        :raises ValueError: an unknown name
+        """
         if isinstance(reference, Reference):
             return reference
+        if not isinstance(reference, str):
+            raise TypeError(f"reference must be one of {REFERENCE_NAMES} or a Reference instance, got "
+                            f"{reference!r} ({type(reference).__name__})")
         if reference == "paper":
             return self.reference
         if reference in self.random_references:
