@@ -16,7 +16,7 @@ and violation are evaluated at the control instants.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -43,7 +43,7 @@ from .task import (
 __all__ = ["TrackingCore", "make_core", "info_from_block", "step_outcome", "as_actions", "OBS_NAMES",
            "INFO_SLICES", "TERMINATION_REASONS", "INFO_ARRAY_KEYS", "DT_RANGE", "MAX_SUBSTEPS",
            "MAX_EPISODE_SECONDS", "MAX_EPISODE_STEPS", "MAX_ACTION_DELAY", "MAX_OBS_NOISE",
-           "ENCODER_RESOLUTION_RANGE", "PARAM_SPREAD_RANGE"]
+           "ENCODER_RESOLUTION_RANGE", "PARAM_SPREAD_RANGE", "reset_options"]
 
 _NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time, per env
 
@@ -135,6 +135,27 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     if u.shape != shape:
         raise ValueError(f"action must have shape {shape} (commanded torques, N·m), got shape {u.shape}")
     return u.astype(np.float64, copy=False)
+
+
+def reset_options(options: Any, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``reset(options=...)`` checked as a copy: ``None`` or a mapping (a ``dict``) whose keys are
+    all reset options (``q0``, ``qdot0``, ``params``, ``param_spread``, ``reference``, and the
+    ``extra`` ones a caller takes itself, the vector env's ``reset_mask``).
+
+    :raises TypeError: not a mapping (a list of options is not silently ignored)
+    :raises ValueError: an unknown key, naming it and the valid ones
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(f"options must be a dict of reset options (or None), got {type(options).__name__}: "
+                        f"{options!r}"[:200])
+    valid = (*_RESET_OPTIONS, *extra)
+    unknown = [key for key in options if not (isinstance(key, str) and key in valid)]
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {', '.join(sorted(map(repr, unknown)))}; valid: "
+                         f"{', '.join(valid)}")
+    return dict(options)
 
 
 def make_core(plant: str, num_envs: int, **kwargs: Any) -> TrackingCore:
@@ -284,10 +305,7 @@ class TrackingCore:
 
     def _options(self, options: dict | None, rows: np.ndarray) -> dict[str, Any]:
         """The reset options, checked, with every default filled in; nothing is changed yet."""
-        options = dict(options or {})
-        unknown = set(options) - set(_RESET_OPTIONS) - {"reset_mask"}
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid: {_RESET_OPTIONS}")
+        options = reset_options(options)
         plan = {"given_start": "q0" in options or "qdot0" in options}
         if "reference" in options:
             if len(rows) != self.n:

@@ -9,6 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.registration import EnvSpec
+from gymnasium.error import ResetNeeded
 
 from .core import (
     OBS_NAMES,
@@ -16,6 +17,7 @@ from .core import (
     TrackingCore,
     info_from_block,
     make_core,
+    reset_options,
     step_outcome,
 )
 from .funnel import FunnelParams
@@ -285,14 +287,22 @@ class TrackingEnv(TaskAttributes, gym.Env):
             this episode), ``param_spread``, ``reference`` (``## Starting State``)
         :return: ``(obs, info)``; ``info`` holds every key of ``## Info`` but
             ``termination_reason``
-        :raises ValueError: an initial error on or outside the funnel, unphysical parameters
-            (the env is left as it was)
+        :raises TypeError: ``options`` not a dict (or None), or an option of the wrong type
+        :raises ValueError: an unknown option (the vector env's ``reset_mask`` too), an initial
+            error on or outside the funnel, unphysical parameters; on any error the env is left
+            as it was, its generator (and ``np_random_seed``) included
         """
-        super().reset(seed=seed)
         core = self._core
-        core.rngs[0] = self.np_random
-        obs, info = core.new_buffers()
-        core.reset(np.zeros(1, dtype=np.int64), options, obs, info)
+        options = reset_options(options)  # before seeding: a refused reset changes nothing
+        saved = (self._np_random, self._np_random_seed, core.rngs[0])
+        try:
+            super().reset(seed=seed)
+            core.rngs[0] = self.np_random
+            obs, info = core.new_buffers()
+            core.reset(np.zeros(1, dtype=np.int64), options, obs, info)
+        except BaseException:
+            self._np_random, self._np_random_seed, core.rngs[0] = saved
+            raise
         self._last_info_row = info[:, 0]
         return obs[0], info_from_block(info[:, 0])
 
@@ -305,6 +315,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
             ``## Episode End``, ``## Info``)
         :raises ValueError: an action of another shape, NaN or inf (the state is untouched)
         :raises TypeError: a complex or non-numeric action
+        :raises gymnasium.error.ResetNeeded: before the first :meth:`reset`
         """
         return self.step_held(action, 1)
 
@@ -319,7 +330,11 @@ class TrackingEnv(TaskAttributes, gym.Env):
         :param action: commanded torques ``(2,)``, N·m
         :param repeat: control periods to hold it (≥ 1)
         :return: ``(obs, reward, terminated, truncated, info)``
+        :raises gymnasium.error.ResetNeeded: before the first :meth:`reset` (the state is no
+            episode's yet), as Gymnasium's ``OrderEnforcing`` raises it
         """
+        if self._last_info_row is None:
+            raise ResetNeeded("Cannot call step() before reset(): the env has no episode yet")
         core = self._core
         obs, block = core.new_buffers()
         held = core.step(action, None, obs, block, repeat)

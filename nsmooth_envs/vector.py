@@ -8,6 +8,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -17,6 +18,7 @@ from .core import (
     OBS_NAMES,
     TERMINATION_REASONS,
     make_core,
+    reset_options,
     step_outcome,
 )
 from .env import TaskAttributes, render_fps
@@ -108,24 +110,39 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
                          "render_fps": render_fps(self._core.dt)}
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._last_obs, self._last_block = self._core.new_buffers()
+        self._started = np.zeros(self.num_envs, dtype=bool)  # which envs have been reset once
+        self._ready = False  # every env has: step may run
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Reset every env, or those ``options["reset_mask"]`` marks; ``seed``: one int (env ``k``
-        gets ``seed + k``) or one seed per env. Returns ``(obs (n, 23), info)``."""
+        gets ``seed + k``) or one seed per env. Returns ``(obs (n, 23), info)``.
+
+        :raises TypeError: ``options`` not a dict (or None), a bad ``reset_mask`` or option type
+        :raises ValueError: an unknown option, a seed list of another length, an initial error
+            outside the funnel; on any error the envs are left as they were, generators included
+        """
         core, n = self._core, self.num_envs
-        mask = None if options is None else options.get("reset_mask")
+        options = reset_options(options, ("reset_mask",))
+        mask = options.pop("reset_mask", None)
         rows = np.arange(n) if mask is None else np.flatnonzero(self._check_mask(mask))
-        if seed is not None:
-            seeds = [seed + k for k in range(n)] if isinstance(seed, int) else list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)}")
-            reset = np.zeros(n, dtype=bool)
-            reset[rows] = True
-            core.seed([s if reset[k] else None for k, s in enumerate(seeds)])
-            self._np_random_seed = seeds[0]
+        saved = (list(core.rngs), self._np_random_seed, self._np_random)
+        try:
+            if seed is not None:
+                seeds = [seed + k for k in range(n)] if isinstance(seed, int) else list(seed)
+                if len(seeds) != n:
+                    raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)}")
+                reset = np.zeros(n, dtype=bool)
+                reset[rows] = True
+                core.seed([s if reset[k] else None for k, s in enumerate(seeds)])
+                self._np_random_seed = seeds[0]
+            obs, block = core.new_buffers()
+            core.reset(rows, options, obs, block)
+        except BaseException:
+            core.rngs[:], self._np_random_seed, self._np_random = saved
+            raise
         self._np_random = core.rngs[0]
-        obs, block = core.new_buffers()
-        core.reset(rows, options, obs, block)
+        self._started[rows] = True
+        self._ready = bool(self._started.all())
         if mask is not None:  # envs not reset keep their last observation
             keep = np.setdiff1d(np.arange(n), rows)
             obs[keep], block[:, keep] = self._last_obs[keep], self._last_block[:, keep]
@@ -148,7 +165,14 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
 
     def step(self, actions: Any):
         """Step every env with ``actions (n, 2)``; returns ``(obs, rewards, terminations,
-        truncations, info)``, the envs that ended reset as ``autoreset_mode`` says."""
+        truncations, info)``, the envs that ended reset as ``autoreset_mode`` says.
+
+        :raises gymnasium.error.ResetNeeded: some env has never been reset (its state is no
+            episode's), as the ``OrderEnforcing`` of ``SyncVectorEnv``'s envs raises it
+        """
+        if not self._ready:
+            raise ResetNeeded(f"Cannot call step() before reset(): env(s) "
+                              f"{np.flatnonzero(~self._started).tolist()} have no episode yet")
         core, mode = self._core, self.autoreset_mode
         resetting = self._autoreset if mode == AutoresetMode.NEXT_STEP else None
         if mode == AutoresetMode.DISABLED and self._autoreset.any():

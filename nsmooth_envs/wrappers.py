@@ -100,10 +100,11 @@ class RecordFunnelStatisticsVector(VectorWrapper):
 
     def reset(self, *, seed: Any = None, options: dict | None = None):
         """Reset the envs (all, or those of ``options["reset_mask"]``) and their statistics."""
+        result = self.env.reset(seed=seed, options=options)  # first: a refused reset changes nothing
         mask = None if options is None else options.get("reset_mask")
         self._acc.restart(slice(None) if mask is None else np.asarray(mask, dtype=bool))
         self._restart[:] = False
-        return self.env.reset(seed=seed, options=options)
+        return result
 
     def step(self, actions: Any):
         """Step the envs; where an episode ends, its statistics go to ``infos["episode"]`` with

@@ -2,6 +2,7 @@
 writes is strict, env kwargs are refused by name unless they give a finite task, and the envs'
 lifecycle is Gymnasium's (no step before reset, options a dict of known keys)."""
 
+import copy
 import json
 import math
 import os
@@ -10,6 +11,7 @@ import re
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.error import ResetNeeded
 
 import nsmooth_envs
 from nsmooth_envs import PendulumParams, TrackingEnv, TrackingVectorEnv
@@ -211,3 +213,78 @@ def test_friction_without_static_torque_is_refused_it_would_divide_by_zero():
     env = TrackingEnv(params=PendulumParams(friction=LuGreParams(Ts=(1.0, 1.0), Tc=(0.0, 0.0))))
     obs, info = env.reset(seed=0)  # no Coulomb torque is fine: g(v) >= Ts e^-50 > 0
     assert _finite(obs) and _finite_info(info)
+
+
+# --- lifecycle: reset first, options a dict of known keys, a refused reset changes nothing -------
+
+
+@pytest.mark.parametrize("make", [lambda: TrackingEnv(), lambda: TrackingEnv("scorbot"),
+                                  lambda: TrackingVectorEnv(3), lambda: gym.make_vec("BLFScorbot-v0", 2)],
+                         ids=["single", "single-scorbot", "vector", "make_vec"])
+def test_a_step_before_the_first_reset_raises_reset_needed_and_moves_nothing(make):
+    env = make()
+    core = env.unwrapped._core
+    action = np.zeros(env.action_space.shape)
+    with pytest.raises(ResetNeeded, match="reset"):
+        env.step(action)
+    assert not core.steps.any() and not core.x.any()
+    env.reset(seed=0)
+    obs, reward, *_ = env.step(action)
+    assert np.all(np.asarray(reward) < 2.0)  # a real episode: not the zero state's perfect score
+
+
+def test_a_vector_env_steps_only_once_every_env_has_been_reset():
+    env = TrackingVectorEnv(3)
+    env.reset(seed=0, options={"reset_mask": np.array([True, False, True])})
+    with pytest.raises(ResetNeeded, match=r"\[1\]"):
+        env.step(np.zeros((3, 2)))
+    env.reset(options={"reset_mask": np.array([False, True, False])})
+    env.step(np.zeros((3, 2)))
+
+
+@pytest.mark.parametrize("options", [[("q0", (0.1, 0.0))], [], (), "q0", 1])
+@pytest.mark.parametrize("which", ["single", "vector"])
+def test_reset_options_that_are_not_a_dict_raise_type_error_instead_of_being_ignored(options, which):
+    env = TrackingEnv() if which == "single" else TrackingVectorEnv(2)
+    with pytest.raises(TypeError, match="options must be a dict"):
+        env.reset(seed=0, options=options)
+
+
+@pytest.mark.parametrize("options", [{"q_0": (0.1, 0.0)}, {1: 2}, {"q0": (0.0, 0.0), "speed": 3}])
+@pytest.mark.parametrize("which", ["single", "vector"])
+def test_unknown_reset_options_raise_naming_them_and_the_valid_ones(options, which):
+    env = TrackingEnv() if which == "single" else TrackingVectorEnv(2)
+    with pytest.raises(ValueError, match=r"unknown reset option.*valid: .*qdot0"):
+        env.reset(seed=0, options=options)
+
+
+def test_the_single_env_refuses_the_vector_envs_reset_mask():
+    with pytest.raises(ValueError, match="unknown reset option.*reset_mask"):
+        TrackingEnv().reset(seed=0, options={"reset_mask": np.array([True])})
+
+
+@pytest.mark.parametrize("which", ["single", "vector"])
+def test_a_refused_seeded_reset_leaves_the_generators_and_the_seed_as_they_were(which):
+    env = TrackingEnv(reference="smooth_random") if which == "single" else \
+        TrackingVectorEnv(2, reference="smooth_random")
+    env.reset(seed=1)
+    twin = copy.deepcopy(env)
+    seed_before = env.unwrapped.np_random_seed
+    with pytest.raises(ValueError, match="outside the funnel"):
+        env.reset(seed=99, options={"q0": (3.0, 0.0)})
+    assert env.unwrapped.np_random_seed == seed_before
+    np.testing.assert_array_equal(env.reset()[0], twin.reset()[0])  # the same next draws
+
+
+@pytest.mark.parametrize("options, error", [
+    ([("reset_mask", np.array([True, False]))], TypeError),
+    ({"reset_mask": np.array([True, False]), "q0": (3.0, 0.0)}, ValueError)])  # outside the funnel
+def test_a_refused_reset_leaves_the_funnel_statistics_wrapper_as_it_was(options, error):
+    env = nsmooth_envs.RecordFunnelStatisticsVector(TrackingVectorEnv(2), transient=0.0)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.full((2, 2), 30.0))
+    before = copy.deepcopy(vars(env._acc))
+    with pytest.raises(error):
+        env.reset(options=options)
+    np.testing.assert_equal(vars(env._acc), before)
