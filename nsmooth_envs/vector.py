@@ -46,7 +46,8 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
     :class:`~nsmooth_envs.env.TrackingEnv` for the task, spaces, reward and kwargs.
 
     * Seeding follows Gymnasium's vector envs: ``reset(seed=s)`` seeds env ``k`` with ``s + k``
-      (or ``seed`` may be a list), so env ``k`` equals ``TrackingEnv`` reset with ``seed=s + k``.
+      (or ``seed`` may be a list), so env ``k`` equals ``TrackingEnv`` reset with ``seed=s + k``;
+      ``np_random_seed`` is the tuple of the envs' seeds, as ``SyncVectorEnv``'s.
     * ``autoreset_mode`` (``gymnasium.make_vec(id, n, autoreset_mode=...)``, an
       ``AutoresetMode`` or its value), as Gymnasium's ``SyncVectorEnv`` does it:
 
@@ -111,6 +112,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._last_obs, self._last_block = self._core.new_buffers()
         self._started = np.zeros(self.num_envs, dtype=bool)  # which envs have been reset once
+        self._seeds: list[int | None] = [None] * self.num_envs  # each env's generator's seed
         self._ready = False  # every env has: step may run
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
@@ -125,20 +127,21 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         options = reset_options(options, ("reset_mask",))
         mask = options.pop("reset_mask", None)
         rows = np.arange(n) if mask is None else np.flatnonzero(self._check_mask(mask))
-        saved = (list(core.rngs), self._np_random_seed, self._np_random)
+        saved = (list(core.rngs), list(self._seeds), self._np_random)
         try:
+            given: list[int | None] = [None] * n
             if seed is not None:
                 seeds = [seed + k for k in range(n)] if isinstance(seed, int) else list(seed)
                 if len(seeds) != n:
                     raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)}")
-                reset = np.zeros(n, dtype=bool)
-                reset[rows] = True
-                core.seed([s if reset[k] else None for k, s in enumerate(seeds)])
-                self._np_random_seed = seeds[0]
+                for k in rows:
+                    given[k] = seeds[k]
+            self._seed(given)
+            self._seed_unknown(rows)
             obs, block = core.new_buffers()
             core.reset(rows, options, obs, block)
         except BaseException:
-            core.rngs[:], self._np_random_seed, self._np_random = saved
+            core.rngs[:], self._seeds[:], self._np_random = saved
             raise
         self._np_random = core.rngs[0]
         self._started[rows] = True
@@ -149,6 +152,33 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         self._autoreset[rows] = False
         self._last_obs, self._last_block = obs, block
         return obs, self._infos(block, np.zeros(n, dtype=np.int64), None if mask is None else mask.copy())
+
+    def _seed(self, seeds: list[int | None]) -> None:
+        """Seed env ``k`` with ``seeds[k]`` (None: keep its generator) and record the seeds."""
+        self._core.seed(seeds)
+        for k, s in enumerate(seeds):
+            if s is not None:
+                self._seeds[k] = s
+
+    def _seed_unknown(self, rows: Any) -> None:
+        """Give the envs of ``rows`` that have no known seed and have drawn nothing yet a random
+        one, as a single env's ``np_random`` draws its own on first use: every seed
+        :attr:`np_random_seed` reports is then one that reproduces the env's episodes."""
+        fresh: list[int | None] = [None] * self.num_envs
+        for k in np.asarray(rows, dtype=np.int64).tolist():
+            if self._seeds[k] is None and not self._started[k]:
+                fresh[k] = int(np.random.SeedSequence().entropy)
+        if any(s is not None for s in fresh):
+            self._seed(fresh)
+
+    @property
+    def np_random_seed(self) -> tuple[int, ...]:
+        """Each env's seed, as ``SyncVectorEnv.np_random_seed`` gives them (a tuple, env ``k``'s
+        at ``k``): ``(s, s + 1, ...)`` after ``reset(seed=s)``; an env reset without a seed
+        keeps its seed; one never seeded gets a random seed on first use; -1 where the seed is
+        unknown (Gymnasium's convention)."""
+        self._seed_unknown(np.flatnonzero(~self._started))
+        return tuple(-1 if s is None else s for s in self._seeds)
 
     def _check_mask(self, mask: Any) -> np.ndarray:
         """``options["reset_mask"]``, checked as ``SyncVectorEnv`` checks it (the same errors)."""

@@ -194,7 +194,7 @@ def test_time_aware_observation_reads_the_episode_length_from_the_spec():
 def test_np_random_seed_is_the_seed_given():
     env = gym.make_vec("BLFPendulum-v0", 2)
     env.reset(seed=42)
-    assert env.np_random_seed == 42
+    assert env.np_random_seed == (42, 43)  # one per env, as SyncVectorEnv's
     single = gym.make("BLFPendulum-v0")
     single.reset(seed=42)
     assert single.unwrapped.np_random_seed == 42

@@ -288,3 +288,33 @@ def test_a_refused_reset_leaves_the_funnel_statistics_wrapper_as_it_was(options,
     with pytest.raises(error):
         env.reset(options=options)
     np.testing.assert_equal(vars(env._acc), before)
+
+
+def _sync(n: int) -> gym.vector.SyncVectorEnv:
+    return gym.vector.SyncVectorEnv([lambda: gym.make("BLFPendulum-v0", reference="smooth_random")] * n)
+
+
+def test_np_random_seed_is_the_tuple_of_the_envs_seeds_as_sync_vector_envs_is():
+    native, sync = TrackingVectorEnv(3, reference="smooth_random"), _sync(3)
+    for env in (native, sync):
+        env.reset(seed=42)
+    assert native.np_random_seed == sync.np_random_seed == (42, 43, 44)
+    for env in (native, sync):
+        env.reset()  # unseeded: the seeds stay
+        env.reset(seed=7, options={"reset_mask": np.array([False, True, False])})  # seeds env 1 only
+    assert native.np_random_seed == sync.np_random_seed == (42, 8, 44)
+
+
+def test_a_never_seeded_envs_seed_is_a_real_seed_that_reproduces_its_episode():
+    kwargs = {"reference": "smooth_random", "obs_noise": 1e-3}  # the observations show the draws
+    env = TrackingVectorEnv(2, **kwargs)
+    first = env.reset(seed=[5, None])[0], env.step(np.zeros((2, 2)))[0]
+    seeds = env.np_random_seed
+    assert seeds[0] == 5 and isinstance(seeds[1], int) and seeds[1] >= 0
+    twin = TrackingVectorEnv(2, **kwargs)
+    again = twin.reset(seed=list(seeds))[0], twin.step(np.zeros((2, 2)))[0]
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(a, b)
+    other = TrackingVectorEnv(2, **kwargs)
+    other.reset(seed=[5, seeds[1] + 1])
+    assert not np.array_equal(first[1][1], other.step(np.zeros((2, 2)))[0][1])  # the seed matters
