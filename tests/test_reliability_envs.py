@@ -12,6 +12,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.error import ResetNeeded
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 import nsmooth_envs
 from nsmooth_envs import PendulumParams, TrackingEnv, TrackingVectorEnv
@@ -318,3 +321,96 @@ def test_a_never_seeded_envs_seed_is_a_real_seed_that_reproduces_its_episode():
     other = TrackingVectorEnv(2, **kwargs)
     other.reset(seed=[5, seeds[1] + 1])
     assert not np.array_equal(first[1][1], other.step(np.zeros((2, 2)))[0][1])  # the seed matters
+
+
+# --- fuzz: any kwargs are refused by name, or give a finite task -----------------------------------
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _noise_ok(v) -> bool:
+    if isinstance(v, (tuple, list)):
+        return len(v) == 2 and all(_is_real(x) and 0 <= x <= 100 for x in v)
+    return _is_real(v) and 0 <= v <= 100
+
+
+_VALID = {  # the documented rules (TrackingEnv's ## Arguments), written out once more as an oracle
+    "dt": lambda v: v is None or (_is_real(v) and 1e-6 <= v <= 0.1),
+    "substeps": lambda v: v is None or (_is_int(v) and 1 <= v <= 10_000),
+    "episode_seconds": lambda v: _is_real(v) and 0 < v <= 1e5,
+    "param_spread": lambda v: _is_real(v) and 0 <= v < 1,
+    "obs_noise": _noise_ok,
+    "encoder_resolution": lambda v: _is_real(v) and (v == 0 or 1e-12 <= v <= 2 * math.pi),
+    "action_delay": lambda v: _is_int(v) and 0 <= v <= 1000,
+    "terminate_on_violation": lambda v: isinstance(v, (bool, np.bool_)),
+    "reward_type": lambda v: isinstance(v, str) and v in ("funnel", "shaped"),
+    "reference": lambda v: isinstance(v, str) and v in ("paper", "multisine", "smooth_random"),
+    "max_episode_steps": lambda v: v is None or (_is_int(v) and v >= 1),
+}
+_JUNK = st.one_of(st.booleans(), st.none(), st.text(max_size=3), st.just([1.0]), st.just(1j),
+                  st.floats(allow_nan=True, allow_infinity=True), st.integers(-(10**12), 10**12))
+_KWARG_VALUES = {
+    "dt": st.one_of(st.floats(1e-6, 0.1), st.sampled_from([1e-6, 0.1, 1e-3, np.float32(2e-3)]), _JUNK),
+    "substeps": st.one_of(st.integers(1, 8), st.sampled_from([10_000, 10_001, 0, np.int64(3), 2.0]), _JUNK),
+    "episode_seconds": st.one_of(st.floats(1e-3, 20.0), st.sampled_from([1e5, 1e5 + 1, 10**400, 0.0]), _JUNK),
+    "param_spread": st.one_of(st.floats(0.0, 1.0, exclude_max=True), st.just(1.0), _JUNK),
+    "obs_noise": st.one_of(st.floats(0.0, 100.0), st.tuples(st.floats(0, 1e3), st.floats(0, 1e3)),
+                           st.lists(st.floats(0, 1), max_size=3), _JUNK),
+    "encoder_resolution": st.one_of(st.sampled_from([0.0, 1e-12, 2 * math.pi, 2 * math.pi / 2**14, 5e-324]),
+                                    st.floats(0.0, 7.0), _JUNK),
+    "action_delay": st.one_of(st.integers(0, 4), st.sampled_from([1000, 1001, -1, 10**9, 1e300]), _JUNK),
+    "terminate_on_violation": st.one_of(st.booleans(), st.just(np.bool_(True)), _JUNK),
+    "reward_type": st.one_of(st.sampled_from(["funnel", "shaped", "sparse"]), _JUNK),
+    "reference": st.one_of(st.sampled_from(["paper", "multisine", "smooth_random", "ramp"]), _JUNK),
+}
+
+
+def _invalid(kwargs: dict, plant: str) -> set[str]:
+    """The kwargs the oracle refuses (the step cap names episode_seconds)."""
+    bad = {name for name, value in kwargs.items() if not _VALID[name](value)}
+    dt = kwargs.get("dt") or nsmooth_envs.plants.get_plant(plant).dt
+    seconds = kwargs.get("episode_seconds", 10.0)
+    if not bad & {"dt", "episode_seconds"} and round(seconds / dt) > MAX_EPISODE_STEPS:
+        bad.add("episode_seconds")
+    return bad
+
+
+@settings(max_examples=100, deadline=None)
+@given(kwargs=st.fixed_dictionaries({}, optional=_KWARG_VALUES),
+       vector_only=st.fixed_dictionaries({}, optional={"max_episode_steps": st.one_of(st.integers(1, 5),
+                                                                                       _JUNK)}),
+       plant=st.sampled_from(["pendulum", "scorbot"]), how=st.sampled_from(["single", "vector", "make"]),
+       actions=st.lists(hnp.arrays(np.float64, 2, elements=st.floats(-1e4, 1e4)), min_size=1, max_size=3))
+def test_any_env_kwargs_are_refused_naming_a_bad_one_or_give_finite_episodes(kwargs, vector_only, plant, how,
+                                                                              actions):
+    if how == "vector":
+        kwargs = {**kwargs, **vector_only}
+    bad = _invalid(kwargs, plant)
+    env_id = {"pendulum": "BLFPendulum-v0", "scorbot": "BLFScorbot-v0"}[plant]
+    make = {"single": lambda: TrackingEnv(plant, **kwargs), "make": lambda: gym.make(env_id, **kwargs),
+            "vector": lambda: TrackingVectorEnv(2, plant, **kwargs)}[how]
+    try:
+        env = make()
+    except (TypeError, ValueError) as exc:
+        event("refused")
+        message = str(exc).split(" was raised from the environment creator")[0]  # gym.make's suffix
+        named = {name for name in kwargs if re.search(rf"\b{name}\b", message)}
+        assert named & bad, f"refused {kwargs} with {message!r}, which names none of the bad ones {bad}"
+        return
+    assert not bad, f"accepted {kwargs}, though {bad} break the documented rules"
+    event("accepted")
+    obs, info = env.reset(seed=0)
+    assert _finite(obs) and _finite_info(info)
+    for action in actions:
+        if how == "vector":
+            action = np.stack([action, -action])
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert _finite(obs, reward) and _finite_info(info), (kwargs, obs, reward, info)
+        if np.any(terminated) or np.any(truncated):
+            break
