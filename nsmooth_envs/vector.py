@@ -129,14 +129,14 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         rows = np.arange(n) if mask is None else np.flatnonzero(self._check_mask(mask))
         saved = (list(core.rngs), list(self._seeds), self._np_random)
         try:
-            given: list[int | None] = [None] * n
             if seed is not None:
+                given: list[int | None] = [None] * n
                 seeds = [seed + k for k in range(n)] if isinstance(seed, int) else list(seed)
                 if len(seeds) != n:
                     raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)}")
                 for k in rows:
                     given[k] = seeds[k]
-            self._seed(given)
+                self._seed(given)
             self._seed_unknown(rows)
             obs, block = core.new_buffers()
             core.reset(rows, options, obs, block)
@@ -164,6 +164,8 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         """Give the envs of ``rows`` that have no known seed and have drawn nothing yet a random
         one, as a single env's ``np_random`` draws its own on first use: every seed
         :attr:`np_random_seed` reports is then one that reproduces the env's episodes."""
+        if self._ready:  # every env has been reset, so seeded: nothing to do
+            return
         fresh: list[int | None] = [None] * self.num_envs
         for k in np.asarray(rows, dtype=np.int64).tolist():
             if self._seeds[k] is None and not self._started[k]:
