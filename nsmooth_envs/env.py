@@ -248,7 +248,10 @@ class TrackingEnv(TaskAttributes, gym.Env):
     * v0: initial release. Later additions that change nothing when left at their defaults:
       ``encoder_resolution``, ``action_delay``, the vector env's ``autoreset_mode``; the effort
       term of the reward is the command issued (the same torque as before without a delay);
-      ``reward_type="shaped"``.
+      ``reward_type="shaped"``. Stricter input, the same episodes for every input still taken:
+      kwargs of the wrong type or out of their documented range raise at construction, ``step``
+      before ``reset`` raises ``gymnasium.error.ResetNeeded``, ``reset(options=...)`` must be a
+      dict of known keys, and ``LuGreParams`` needs ``Ts > 0``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1000}
