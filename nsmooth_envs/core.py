@@ -171,7 +171,7 @@ class TrackingCore:
     Construction arguments are the env kwargs (see :class:`nsmooth_envs.env.TrackingEnv`);
     :func:`make_core` fills in the plant's defaults. Every kwarg is checked here, the one place
     the single env, the vector env and ``agents.vec_env`` share, before anything is allocated
-    (:mod:`nsmooth_envs.checks`: types strict, ranges the module constants :data:`DT_RANGE` ...
+    (``nsmooth_envs.checks``: types strict, ranges the module constants :data:`DT_RANGE` ...
     :data:`PARAM_SPREAD_RANGE`): a wrong type raises ``TypeError``, a value out of range
     ``ValueError``, each naming the kwarg.
     """
