@@ -9,6 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.registration import EnvSpec
+from gymnasium.error import ResetNeeded
 
 from .core import (
     OBS_NAMES,
@@ -16,6 +17,7 @@ from .core import (
     TrackingCore,
     info_from_block,
     make_core,
+    reset_options,
     step_outcome,
 )
 from .funnel import FunnelParams
@@ -92,9 +94,9 @@ class TrackingEnv(TaskAttributes, gym.Env):
     LuGre friction (hidden bristle states) and an actuator deadzone.
 
     * ``BLFPendulum-v0``: the spring-coupled double inverted pendulum of the paper's simulation
-      (SPEC §2, eqs 61–63).
+      (docs/model.md#pendulum, eqs 61–63).
     * ``BLFScorbot-v0``: a planar 2-link arm standing in for the paper's Scorbot experiment
-      (SPEC §3 [A5]: the paper's model is not published; ER-4u-like data, ``q = 0`` horizontal).
+      (docs/model.md#scorbot [A5]: the paper's model is not published; ER-4u-like data, ``q = 0`` horizontal).
 
     The paper's controllers (package ``controllers``) and RL agents (package ``agents``) act on
     the same env. The funnel state is in every ``info`` so violations are visible to everyone.
@@ -166,35 +168,43 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     ``gymnasium.make("BLFPendulum-v0", **kwargs)`` with:
 
-    * ``dt=1e-3``: control period, s. 1 kHz is the paper's servo rate; BLF-CESN-WO as
-      discretised in :mod:`nsmooth.controllers.dsc` (SPEC [A11]) holds the pendulum funnel over 10 s at
-      every period from 0.1 to 2 ms and leaves it at 3 ms, so the default has a 2× margin
+    * ``dt=1e-3``: control period, s, in ``[1e-6, 0.1]`` (:data:`~nsmooth_envs.core.DT_RANGE`).
+      1 kHz is the paper's servo rate; BLF-CESN-WO as discretised in :mod:`nsmooth.controllers.dsc`
+      (docs/paper.md#a11) holds the pendulum funnel over 10 s at every period from 0.1 to 2 ms and
+      leaves it at 3 ms, so the default has a 2× margin
       (``benchmarks/controller_claims.py --only rate``).
-    * ``substeps=2``: RK4 steps per control period (2 match ``solve_ivp`` to < 1e-6 rad over
-      2 s at 1 ms; 1 does not).
-    * ``episode_seconds=10.0``.
+    * ``substeps=2``: RK4 steps per control period, an int in ``[1, 10_000]`` (2 match
+      ``solve_ivp`` to < 1e-6 rad over 2 s at 1 ms; 1 does not).
+    * ``episode_seconds=10.0``: in ``(0, 1e5]`` s, and at most ``10**8`` steps
+      (``round(episode_seconds / dt)``; :data:`~nsmooth_envs.core.MAX_EPISODE_STEPS`).
     * ``reference="paper"``: ``"paper"`` (the paper's sines), ``"multisine"``,
       ``"smooth_random"`` (random each episode, from ``np_random``) or a
       :class:`~nsmooth_envs.references.Reference`.
     * ``funnel=None``: a :class:`~nsmooth_envs.funnel.FunnelParams` (default: the paper's).
     * ``params=None``: the nominal plant (:class:`~nsmooth_envs.plants.PendulumParams` /
       :class:`~nsmooth_envs.plants.ScorbotParams`), public as ``env.unwrapped.nominal_params``.
-    * ``param_spread=0.0``: each reset draws the true plant with every physical parameter scaled
-      by ``1 + U(−spread, spread)`` (masses, inertias, spring, friction, deadzone widths).
-    * ``obs_noise=0.0``: Gaussian measurement noise std on q (rad) and q̇ (rad/s); a float or
-      ``(std_q, std_qdot)``.
-    * ``encoder_resolution=0.0`` and ``action_delay=0``: see ``## Realism``.
-    * ``terminate_on_violation=False``.
+    * ``param_spread=0.0``: in ``[0, 1)``; each reset draws the true plant with every physical
+      parameter scaled by ``1 + U(−spread, spread)`` (masses, inertias, spring, friction,
+      deadzone widths).
+    * ``obs_noise=0.0``: Gaussian measurement noise std on q (rad) and q̇ (rad/s), each in
+      ``[0, 100]``; a number or ``(std_q, std_qdot)``.
+    * ``encoder_resolution=0.0`` (0 or in ``[1e-12, 2π]`` rad per count) and ``action_delay=0``
+      (an int in ``[0, 1000]`` control periods): see ``## Realism``.
+    * ``terminate_on_violation=False``: a bool.
     * ``reward_type="funnel"`` or ``"shaped"``: see ``## Rewards``.
     * ``render_mode=None`` or ``"rgb_array"``.
 
     Every default not given here is the plant's (``nsmooth_envs.plants.get_plant(name)``: ``dt``,
     ``substeps``, the funnel, the paper reference). Unknown keywords raise Python's own
-    ``TypeError`` ("unexpected keyword argument"), as TorchRL's ``GymEnv`` expects.
+    ``TypeError`` ("unexpected keyword argument"), as TorchRL's ``GymEnv`` expects. Types are
+    strict (a flag is a bool, not ``"no"``; an int is an int, not ``True`` nor ``2.0``; a number
+    is not a string): a wrong type raises ``TypeError``, a value out of its range (the constants
+    of :mod:`nsmooth_envs.core`, each with its reason) ``ValueError``, both naming the kwarg, at
+    construction (nothing is checked per step).
 
     ## Realism
 
-    The paper assumes an ideal sampled loop; both knobs are off by default (SPEC §9).
+    The paper assumes an ideal sampled loop; both knobs are off by default (docs/model.md#realism).
 
     * ``action_delay=d`` (whole control periods) [A16]: the torque acting over
       ``[t_k, t_k+1)`` is the command issued at ``t_(k−d)``; before the first ``d`` commands
@@ -230,15 +240,18 @@ class TrackingEnv(TaskAttributes, gym.Env):
     ## Reference
 
     Han & Lee, *Output-tracking-error-constrained robust positioning control for a nonsmooth
-    nonlinear dynamic system*, IEEE TIE 61(12), 2014: plants eqs 61–63 (SPEC §2–3), funnel eqs
-    2–9 (SPEC §4), scenario of §IV.
+    nonlinear dynamic system*, IEEE TIE 61(12), 2014: plants eqs 61–63 (docs/model.md#pendulum, #scorbot), funnel eqs
+    2–9 (docs/model.md#funnel), scenario of §IV.
 
     ## Version History
 
     * v0: initial release. Later additions that change nothing when left at their defaults:
       ``encoder_resolution``, ``action_delay``, the vector env's ``autoreset_mode``; the effort
       term of the reward is the command issued (the same torque as before without a delay);
-      ``reward_type="shaped"``.
+      ``reward_type="shaped"``. Stricter input, the same episodes for every input still taken:
+      kwargs of the wrong type or out of their documented range raise at construction, ``step``
+      before ``reset`` raises ``gymnasium.error.ResetNeeded``, ``reset(options=...)`` must be a
+      dict of known keys, and ``LuGreParams`` needs ``Ts > 0``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1000}
@@ -277,14 +290,22 @@ class TrackingEnv(TaskAttributes, gym.Env):
             this episode), ``param_spread``, ``reference`` (``## Starting State``)
         :return: ``(obs, info)``; ``info`` holds every key of ``## Info`` but
             ``termination_reason``
-        :raises ValueError: an initial error on or outside the funnel, unphysical parameters
-            (the env is left as it was)
+        :raises TypeError: ``options`` not a dict (or None), or an option of the wrong type
+        :raises ValueError: an unknown option (the vector env's ``reset_mask`` too), an initial
+            error on or outside the funnel, unphysical parameters; on any error the env is left
+            as it was, its generator (and ``np_random_seed``) included
         """
-        super().reset(seed=seed)
         core = self._core
-        core.rngs[0] = self.np_random
-        obs, info = core.new_buffers()
-        core.reset(np.zeros(1, dtype=np.int64), options, obs, info)
+        options = reset_options(options)  # before seeding: a refused reset changes nothing
+        saved = (self._np_random, self._np_random_seed, core.rngs[0])
+        try:
+            super().reset(seed=seed)
+            core.rngs[0] = self.np_random
+            obs, info = core.new_buffers()
+            core.reset(np.zeros(1, dtype=np.int64), options, obs, info)
+        except BaseException:
+            self._np_random, self._np_random_seed, core.rngs[0] = saved
+            raise
         self._last_info_row = info[:, 0]
         return obs[0], info_from_block(info[:, 0])
 
@@ -297,6 +318,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
             ``## Episode End``, ``## Info``)
         :raises ValueError: an action of another shape, NaN or inf (the state is untouched)
         :raises TypeError: a complex or non-numeric action
+        :raises gymnasium.error.ResetNeeded: before the first :meth:`reset`
         """
         return self.step_held(action, 1)
 
@@ -311,7 +333,11 @@ class TrackingEnv(TaskAttributes, gym.Env):
         :param action: commanded torques ``(2,)``, N·m
         :param repeat: control periods to hold it (≥ 1)
         :return: ``(obs, reward, terminated, truncated, info)``
+        :raises gymnasium.error.ResetNeeded: before the first :meth:`reset` (the state is no
+            episode's yet), as Gymnasium's ``OrderEnforcing`` raises it
         """
+        if self._last_info_row is None:
+            raise ResetNeeded("Cannot call step() before reset(): the env has no episode yet")
         core = self._core
         obs, block = core.new_buffers()
         held = core.step(action, None, obs, block, repeat)

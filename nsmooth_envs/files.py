@@ -11,17 +11,23 @@ goes through here.
   left out, then fsyncs.
 * :class:`FolderLock`: an exclusive ``fcntl.flock`` on ``FOLDER/.nsmooth.lock``; a second writer
   is refused at once with :class:`FolderBusyError` (the kernel drops the lock when its holder
-  dies, also on ``kill -9``: a stale lock file blocks no one).
+  dies, also on ``kill -9``: a stale lock file blocks no one). The lock file is never opened
+  through a symbolic link nor written unless it is a regular file of the folder's own
+  (:class:`LockFileError` otherwise).
 * :func:`ensure_writable_dir`: create an output folder and prove it writable before any work.
-* :func:`json_default`: NumPy scalars and arrays for ``json.dumps(default=...)``.
+* Strict JSON (:func:`dumps_json`, :func:`to_jsonable`, used by :func:`write_json`): NumPy
+  values as Python ones and every NaN or infinity as ``null``, never the ``NaN`` / ``Infinity``
+  literals strict parsers refuse; :func:`json_default` for ``json.dumps(default=...)``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import secrets
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,7 +36,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "write_json", "fsync_dir", "append_text",
-           "FolderLock", "FolderBusyError", "ensure_writable_dir", "json_default", "LOCK_NAME"]
+           "FolderLock", "FolderBusyError", "LockFileError", "ensure_writable_dir", "json_default",
+           "to_jsonable", "dumps_json", "LOCK_NAME"]
 
 LOCK_NAME = ".nsmooth.lock"
 
@@ -89,9 +96,9 @@ def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8
 
 
 def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 1) -> None:
-    """``json.dumps(obj, indent=indent)`` to ``path`` atomically (NaN written as Python's json
-    does, since metrics of a failed episode are NaN)."""
-    atomic_write_text(path, json.dumps(obj, indent=indent, default=json_default) + "\n")
+    """:func:`dumps_json` of ``obj`` (strict JSON: every NaN or infinity, such as the metrics of a
+    failed episode, written as ``null``) to ``path`` atomically, with a final newline."""
+    atomic_write_text(path, dumps_json(obj, indent=indent) + "\n")
 
 
 def append_text(path: str | Path, text: str) -> None:
@@ -113,9 +120,21 @@ class FolderBusyError(RuntimeError):
     """Another process holds the folder's lock."""
 
 
+class LockFileError(OSError):
+    """The folder's lock file is not a plain file of its own (a symbolic link, a hard link to
+    another file, a folder, a FIFO, ...): it is refused untouched, since writing the holder's pid
+    into it would overwrite whatever it points to."""
+
+
 class FolderLock:
     """``with FolderLock(folder):`` an exclusive lock on ``folder`` (created if missing); a second
-    holder, in this process or another, gets :class:`FolderBusyError` at once, never a wait."""
+    holder, in this process or another, gets :class:`FolderBusyError` at once, never a wait.
+
+    The lock file ``FOLDER/.nsmooth.lock`` is opened relative to the folder (``dir_fd``) without
+    following a symbolic link (``O_NOFOLLOW``) and without truncation; it must then be a regular
+    file with one link, else :class:`LockFileError` is raised and nothing has been written. Only
+    once the lock is held is the file emptied and the holder's pid written into it.
+    """
 
     def __init__(self, folder: str | Path) -> None:
         self.folder = Path(folder)
@@ -123,12 +142,15 @@ class FolderLock:
 
     def acquire(self) -> FolderLock:
         """Take the lock or raise :class:`FolderBusyError` naming the holder's pid (``with`` a
-        lock already taken keeps it and releases it at the end)."""
+        lock already taken keeps it and releases it at the end).
+
+        :raises LockFileError: ``.nsmooth.lock`` is a symbolic link, a hard link, a folder or
+            anything but a regular file (left as it is, and so is what it points to)
+        """
         self.folder.mkdir(parents=True, exist_ok=True)
-        path = self.folder / LOCK_NAME
         import fcntl  # POSIX; imported here so that the rest of the module serves everywhere
 
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = self._open_lock_file()
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -136,10 +158,35 @@ class FolderLock:
             os.close(fd)
             raise FolderBusyError(f"{self.folder} is being written by another nsmooth run (pid {holder}); "
                                   "wait for it to finish or use another --out") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        pid = f"{os.getpid()}\n".encode()
+        os.pwrite(fd, pid, 0)
+        os.ftruncate(fd, len(pid))  # held, and our own regular file: safe to shorten
         self._fd = fd
         return self
+
+    def _open_lock_file(self) -> int:
+        """A descriptor of the folder's own lock file, created if missing, never through a link."""
+        path = self.folder / LOCK_NAME
+        folder_fd = os.open(self.folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+        try:
+            fd = os.open(LOCK_NAME, flags, 0o644, dir_fd=folder_fd)
+        except OSError as exc:
+            if os.path.islink(path):
+                raise LockFileError(f"{path} is a symbolic link (to {os.readlink(path)!r}), not a lock "
+                                    "file: refusing to write through it; remove it and start again") from None
+            if os.path.isdir(path):
+                raise LockFileError(f"{path} is a folder, not a lock file; remove it and start "
+                                    "again") from None
+            raise LockFileError(f"cannot open the lock file {path}: {exc.strerror or exc}") from None
+        finally:
+            os.close(folder_fd)
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+            os.close(fd)
+            what = "a hard link to another file" if stat.S_ISREG(info.st_mode) else "not a regular file"
+            raise LockFileError(f"{path} is {what}: refusing to write into it; remove it and start again")
+        return fd
 
     def release(self) -> None:
         """Drop the lock (the lock file stays: it is only a handle)."""
@@ -172,10 +219,54 @@ def ensure_writable_dir(path: str | Path, what: str = "--out") -> Path:
     return path
 
 
+def to_jsonable(obj: Any) -> Any:
+    """``obj`` as values strict JSON can hold: NumPy scalars and arrays as Python values, tuples
+    as lists, and every non-finite float (``nan``, ``inf``, ``-inf``; Python floats, NumPy
+    scalars and array entries alike) as ``None``, recursively through dicts, lists and tuples.
+
+    Strict JSON (RFC 8259) has no NaN or infinity: Python's ``json`` writes the literals ``NaN`` /
+    ``Infinity``, which strict parsers and JavaScript's ``JSON.parse`` refuse. A missing value
+    (``null``) is what such a number means in the package's files (a failed episode's metric),
+    so a reader sees ``None`` where the writer had a non-finite float. Integers (also larger
+    than 64 bits: generator states), bools and strings are kept exactly; other objects are
+    returned as they are (``json`` then calls its ``default`` on them).
+    """
+    if obj is None or isinstance(obj, (str, bool, int)):
+        return obj
+    if isinstance(obj, float):  # also np.float64, a float subclass
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {(k.item() if isinstance(k, np.generic) else k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, (np.ndarray, np.generic)) and obj.dtype.kind in "biuf":
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.ndarray) and obj.dtype.kind == "O":
+        return [to_jsonable(v) for v in obj.tolist()]
+    return obj
+
+
+def dumps_json(obj: Any, indent: int | None = None, *, sort_keys: bool = False) -> str:
+    """``obj`` as strict JSON text: :func:`to_jsonable` (non-finite floats as ``null``), then
+    ``json.dumps(..., allow_nan=False)``, so that no ``NaN`` / ``Infinity`` literal can be
+    written. What the package's modules call instead of ``json.dumps``.
+
+    :raises TypeError: an object JSON cannot hold (a set, a complex number, a dataclass)
+    """
+    return json.dumps(to_jsonable(obj), indent=indent, sort_keys=sort_keys, allow_nan=False,
+                      default=json_default)
+
+
 def json_default(value: Any) -> Any:
-    """``json.dumps(..., default=json_default)``: NumPy scalars and arrays as Python values."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
+    """``json.dumps(..., default=json_default)``: NumPy scalars and arrays as Python values, their
+    non-finite entries as ``None`` (:func:`to_jsonable`).
+
+    ``json`` writes Python floats (and ``np.float64``, a float subclass) itself, without calling
+    ``default``: a NaN among them is still written as ``NaN`` unless ``allow_nan=False``. Use
+    :func:`dumps_json` for strict JSON.
+    """
+    if isinstance(value, (np.generic, np.ndarray)):
+        plain = to_jsonable(value)
+        if plain is not value:
+            return plain
     raise TypeError(f"cannot write {type(value).__name__} to JSON")

@@ -1,4 +1,4 @@
-"""Prescribed performance: the funnel the tracking error must stay in (SPEC §4, eqs 2–9).
+"""Prescribed performance: the funnel the tracking error must stay in (docs/model.md#funnel, eqs 2–9).
 
 Sign convention, written once here and used everywhere:
 
@@ -31,7 +31,7 @@ __all__ = ["FunnelParams", "psi", "bounds", "branch_from_error", "xi", "margin",
 
 @dataclass(frozen=True)
 class FunnelParams:
-    """Performance function parameters per output (SPEC §4); each plant's paper funnel is its
+    """Performance function parameters per output (docs/model.md#funnel); each plant's paper funnel is its
     ``PlantSpec.funnel``.
 
     :param psi0: ψ(0) per output, rad

@@ -1,8 +1,8 @@
-"""Fixed-step RK4 with substeps, shared by every plant (DESIGN §1).
+"""Fixed-step RK4 with substeps, shared by every plant (docs/design.md#layout).
 
 The commanded torque is held constant over a control period (zero-order hold) and the state is
 advanced by ``substeps`` classical RK4 steps of ``dt / substeps``. The LuGre bristle states are
-integrated with the mechanical states; they are not stiff at the paper's σ0 (SPEC §1).
+integrated with the mechanical states; they are not stiff at the paper's σ0 (docs/model.md#nonsmooth).
 """
 
 from __future__ import annotations

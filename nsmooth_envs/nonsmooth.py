@@ -1,4 +1,4 @@
-"""Nonsmooth actuator and joint elements: deadzone, its smooth inverse, LuGre friction (SPEC §1).
+"""Nonsmooth actuator and joint elements: deadzone, its smooth inverse, LuGre friction (docs/model.md#nonsmooth).
 
 Every function here is branch-free arithmetic compiled once by :func:`nsmooth_envs.compiled.jit`:
 the same dispatcher runs on batched numpy arrays (the public API, the scipy reference in the
@@ -28,13 +28,19 @@ __all__ = [
     "joint_torques",
     "load_joint",
     "Joint",
+    "STATIC_TO_COULOMB_MIN",
 ]
+
+STATIC_TO_COULOMB_MIN = 1e-6
+"""Smallest ``Ts / Tc`` of :class:`LuGreParams`: the Stribeck curve at rest, computed as
+``Tc + (Ts − Tc)``, then keeps ``Ts`` to ~1e-10 relative (the ratios of real joints are near 1:
+the pendulum's 5 / 4.8, the arm's 2.5 / 2)."""
 
 
 
 @dataclass(frozen=True)
 class DeadzoneParams:
-    """Actuator deadzone per joint (SPEC §1, Tao & Kokotović 1994); defaults: pendulum, SPEC §2.
+    """Actuator deadzone per joint (docs/model.md#nonsmooth, Tao & Kokotović 1994); defaults: pendulum, docs/model.md#pendulum.
 
     :param dr: right break point, N·m (> 0)
     :param dl: left break point, N·m (< 0)
@@ -53,14 +59,18 @@ class DeadzoneParams:
 
 @dataclass(frozen=True)
 class LuGreParams:
-    """LuGre friction per joint (SPEC §1, Canudas de Wit et al. 1995); defaults: pendulum, SPEC §2.
+    """LuGre friction per joint (docs/model.md#nonsmooth, Canudas de Wit et al. 1995); defaults: pendulum, docs/model.md#pendulum.
 
     :param sigma0: bristle stiffness, N·m/rad
     :param sigma1: bristle damping, N·m·s/rad
     :param Tv: viscous coefficient, N·m·s/rad
     :param vs: Stribeck velocity, rad/s
-    :param Ts: static (stiction) torque, N·m
+    :param Ts: static (stiction) torque, N·m (> 0, and at least ``STATIC_TO_COULOMB_MIN · Tc``)
     :param Tc: Coulomb torque, N·m
+
+    The bristle rate ``z' = v − σ0 |v| z / g(v)`` divides by the Stribeck curve ``g(v) = Tc +
+    (Ts − Tc) exp(−(v/vs)²)``, whose value at rest is ``Ts``: ``Ts = 0`` (or a ``Ts`` so far below
+    ``Tc`` that ``Tc + (Ts − Tc)`` rounds to 0) would make friction NaN, so it is refused.
     """
 
     sigma0: tuple[float, float] = (100.0, 100.0)
@@ -71,12 +81,16 @@ class LuGreParams:
     Tc: tuple[float, float] = (4.8, 4.8)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("vs",), nonnegative=("sigma0", "sigma1", "Tv", "Ts", "Tc"))
+        check_fields(self, positive=("vs", "Ts"), nonnegative=("sigma0", "sigma1", "Tv", "Tc"))
+        ts, tc = np.atleast_1d(np.asarray(self.Ts, float)), np.atleast_1d(np.asarray(self.Tc, float))
+        if np.any(ts < STATIC_TO_COULOMB_MIN * tc):
+            raise ValueError(f"LuGreParams.Ts must be >= {STATIC_TO_COULOMB_MIN:g} · Tc (g(0) = Ts must not "
+                             f"round to 0 in Tc + (Ts − Tc)), got Ts={self.Ts!r}, Tc={self.Tc!r}")
 
 
 @jit_inline
 def deadzone(u, dr, dl, mr, ml):
-    """Deadzone output D(u) (SPEC §1).
+    """Deadzone output D(u) (docs/model.md#nonsmooth).
 
     ``mr (u - dr)`` above ``dr``, ``ml (u - dl)`` below ``dl``, zero between; written with
     max/min so that it is branch-free on arrays and on scalars alike.
@@ -89,7 +103,7 @@ def deadzone(u, dr, dl, mr, ml):
 
 @jit_inline
 def deadzone_inverse(ud, dr, dl, mr, ml, eps=0.5):
-    """Smooth deadzone inverse used by the *-WDF compensators (SPEC §1).
+    """Smooth deadzone inverse used by the *-WDF compensators (docs/model.md#nonsmooth).
 
     ``u = (ud/mr + dr) phi + (ud/ml + dl) (1 - phi)`` with ``phi = 1 / (1 + exp(-2 ud / eps))``.
     ``deadzone(deadzone_inverse(ud))`` equals ``ud`` up to a residual that vanishes as
@@ -105,7 +119,7 @@ def deadzone_inverse(ud, dr, dl, mr, ml, eps=0.5):
 
 @jit_inline
 def lugre_stribeck(v, vs, Ts, Tc):
-    """Stribeck curve g(v) = Tc + (Ts - Tc) exp(-(v/vs)^2) (SPEC §1), N·m (exp without a call,
+    """Stribeck curve g(v) = Tc + (Ts - Tc) exp(-(v/vs)^2) (docs/model.md#nonsmooth), N·m (exp without a call,
     :func:`nsmooth_envs.vmath.vexp_floored`, so that loops over envs vectorize)."""
     ratio = v / vs
     return Tc + (Ts - Tc) * vexp_floored(-ratio * ratio)
@@ -113,7 +127,7 @@ def lugre_stribeck(v, vs, Ts, Tc):
 
 @jit_inline
 def lugre_rates(v, z, sigma0, sigma1, Tv, vs, Ts, Tc):
-    """LuGre bristle rate and friction torque (SPEC §1).
+    """LuGre bristle rate and friction torque (docs/model.md#nonsmooth).
 
     ``z' = v - sigma0 |v| z / g(v)``, ``Tf = sigma0 z + sigma1 z' + Tv v``.
 
@@ -127,7 +141,7 @@ def lugre_rates(v, z, sigma0, sigma1, Tv, vs, Ts, Tc):
 
 @jit
 def lugre_steady_state(v, Tv, vs, Ts, Tc):
-    """Friction at constant velocity, ``g(v) sgn(v) + Tv v`` (SPEC §1): what LuGre converges to."""
+    """Friction at constant velocity, ``g(v) sgn(v) + Tv v`` (docs/model.md#nonsmooth): what LuGre converges to."""
     return lugre_stribeck(v, vs, Ts, Tc) * np.sign(v) + Tv * v
 
 

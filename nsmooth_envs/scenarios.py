@@ -7,7 +7,7 @@ episode inside the funnel. :data:`SUITES` holds two suites, ``full`` (the benchm
 ``quick`` (the same scenarios, few and short episodes: a smoke run of the whole pipeline in
 well under a minute); :func:`get_suite` looks one up.
 
-Seeds [SPEC §9]: seeds below :data:`TUNING_SEEDS_END` (1000) are reserved for tuning and
+Seeds (docs/model.md#seeds): seeds below :data:`TUNING_SEEDS_END` (1000) are reserved for tuning and
 training; every benchmark scenario draws from its own block of :data:`SEED_BLOCK` seeds from
 :data:`BENCHMARK_SEED_START` (10 000) up, so no benchmark episode was seen while tuning, and no
 two scenarios share an episode. Episode ``k`` of a scenario uses seed ``seed_base + k`` (or

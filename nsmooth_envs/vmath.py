@@ -26,7 +26,7 @@ from .compiled import jit_inline
 __all__ = ["vsincos", "vexp", "vexp_floored", "vtanh", "pow2", "EXP_FLOOR"]
 
 # exp(-50) ~ 2e-22 is zero next to anything it is added to, and below it numpy's exp is ~17x
-# slower (underflow): the one floor every caller clamps its argument at (SPEC §1).
+# slower (underflow): the one floor every caller clamps its argument at (docs/model.md#nonsmooth).
 EXP_FLOOR = -50.0
 
 # x + 1.5 · 2**52 − 1.5 · 2**52 rounds x to the nearest integer (|x| < 2**51), without a call.

@@ -133,9 +133,9 @@ def test_an_int_seed_is_the_seed_list_s_to_s_plus_n_minus_1_and_none_keeps_the_g
     by_int = native.reset(seed=3)
     assert_same(by_int, native.reset(seed=[3, 4, 5]), "seed list")
     assert_same(by_int, sync.reset(seed=[3, 4, 5]), "sync")
-    assert native.np_random_seed == 3  # a custom VectorEnv's seed is an int (VectorEnv.np_random_seed)
+    assert native.np_random_seed == sync.np_random_seed == (3, 4, 5)  # per env, as SyncVectorEnv's
     assert_same(native.reset(), sync.reset(), "the next episodes, unseeded")
-    assert native.np_random_seed == 3
+    assert native.np_random_seed == sync.np_random_seed == (3, 4, 5)
     u = np.ones((N, 2))
     assert_same(native.step(u), sync.step(u), "a step of them")
     native.reset(seed=3)

@@ -83,9 +83,16 @@ class PlantSpec:
     def make_reference(self, reference: str | Reference) -> Reference:
         """A :class:`~nsmooth_envs.references.Reference` from a name in
         :data:`~nsmooth_envs.references.REFERENCE_NAMES` (scaled for this plant) or an instance
-        (returned as is)."""
+        (returned as is).
+
+        :raises TypeError: neither a string nor a ``Reference``
+        :raises ValueError: an unknown name
+        """
         if isinstance(reference, Reference):
             return reference
+        if not isinstance(reference, str):
+            raise TypeError(f"reference must be one of {REFERENCE_NAMES} or a Reference instance, got "
+                            f"{reference!r} ({type(reference).__name__})")
         if reference == "paper":
             return self.reference
         if reference in self.random_references:
@@ -96,7 +103,7 @@ class PlantSpec:
 
     def nominal_inertia(self, params: Any) -> tuple[float, float]:
         """Inertia per joint, kg·m² (the diagonal of M(q) at ``q = 0``): ``1/g_i2`` of the
-        strict-feedback form (SPEC §2–3)."""
+        strict-feedback form (docs/model.md#pendulum, #scorbot)."""
         m = np.asarray(self.mass_matrix(np.zeros(2), params), dtype=float)
         return float(m[0, 0]), float(m[1, 1])
 

@@ -1,4 +1,4 @@
-"""Spring-coupled double inverted pendulum with LuGre friction and deadzone (SPEC §2, eqs 61–63).
+"""Spring-coupled double inverted pendulum with LuGre friction and deadzone (docs/model.md#pendulum, eqs 61–63).
 
 State ``x = [θ1, θ2, θ̇1, θ̇2, z1, z2]`` (rad from upright, counter-clockwise positive; rad/s;
 LuGre bristle states). Two pendulums of length ``r`` stand ``d`` apart; a spring–damper joins
@@ -26,7 +26,7 @@ __all__ = ["PendulumParams", "Pendulum", "load", "rates", "derivatives", "spring
 
 @dataclass(frozen=True)
 class PendulumParams:
-    """Physical parameters; every default is the paper's value (SPEC §2) unless tagged.
+    """Physical parameters; every default is the paper's value (docs/model.md#pendulum) unless tagged.
 
     :param J: moments of inertia, kg·m²
     :param m: masses, kg
@@ -36,10 +36,10 @@ class PendulumParams:
     :param b: spring damping, N·s/m
     :param g: gravity, m/s² [A3: not stated in the paper]
     :param l: spring rest length, m [A4: not stated; ``l = d``, relaxed when both are upright]
-    :param friction: LuGre parameters, both joints (SPEC §2)
-    :param deadzone: actuator deadzones ±20 and ±10 N·m, unit slopes (SPEC §2)
+    :param friction: LuGre parameters, both joints (docs/model.md#pendulum)
+    :param deadzone: actuator deadzones ±20 and ±10 N·m, unit slopes (docs/model.md#pendulum)
     :param torque_limit: actuator saturation |u| ≤ torque_limit, N·m [A15: not given; chosen
-        above the largest peak the paper's controllers reached in SPEC's scratch study (451 N·m
+        above the largest peak the paper's controllers reached in a scratch study (451 N·m
         over 30 s) so that they do not saturate]
     :param joint_limit: |θ| beyond this has fallen past horizontal: the episode terminates, rad
     """
@@ -196,7 +196,7 @@ def spring_length(q: np.ndarray, params: PendulumParams = PendulumParams()) -> n
 def spring_torques(q: np.ndarray, params: PendulumParams = PendulumParams()) -> np.ndarray:
     """Spring torques on both joints at rest (θ̇ = 0), as the dynamics apply them, N·m.
 
-    With ``b = 0`` these must equal ``−k (p − l) ∂p/∂θi`` (energy consistency, SPEC §2).
+    With ``b = 0`` these must equal ``−k (p − l) ∂p/∂θi`` (energy consistency, docs/model.md#pendulum).
     """
     q = np.asarray(q, float)
     s1, c1 = vsincos(q[..., 0])

@@ -1,4 +1,4 @@
-"""Planar vertical 2-link arm standing in for the paper's Scorbot ER-4u (SPEC §3) [A5].
+"""Planar vertical 2-link arm standing in for the paper's Scorbot ER-4u (docs/model.md#scorbot) [A5].
 
 The paper takes the Scorbot's dynamics from Han & Lee 2013, which is not available; this is a
 shoulder–elbow arm with ER-4u-like public data. State ``x = [q1, q2, q̇1, q̇2, z1, z2]``:
@@ -33,7 +33,7 @@ __all__ = ["ScorbotParams", "Arm", "load", "rates", "derivatives", "gravity_torq
 
 @dataclass(frozen=True)
 class ScorbotParams:
-    """Physical parameters (SPEC §3; ER-4u-like public data [A5], estimates where stated).
+    """Physical parameters (docs/model.md#scorbot; ER-4u-like public data [A5], estimates where stated).
 
     :param l: link lengths (shoulder→elbow, elbow→tip), m
     :param lc: distances of the link centres of mass from their joints, m
@@ -108,7 +108,7 @@ def load(p, stride, lane):
 
 @jit_inline
 def gravity(c1, c12, A):
-    """G(q) of SPEC §3 from ``cos q1`` and ``cos(q1 + q2)``, N·m (q = 0: both links horizontal):
+    """G(q) of docs/model.md#scorbot from ``cos q1`` and ``cos(q1 + q2)``, N·m (q = 0: both links horizontal):
     ``G1 = (m1 lc1 + (m2 + mp) l1) g cos q1 + G2``, ``G2 = (m2 lc2 + mp l2) g cos(q1 + q2)``."""
     g2 = (A.m2 * A.lc2 + A.mp * A.l2) * A.g * c12
     return (A.m1 * A.lc1 + (A.m2 + A.mp) * A.l1) * A.g * c1 + g2, g2
@@ -134,7 +134,7 @@ def holding(q1, q2, p):
 
 @jit_inline
 def inertia(s2, c2, A):
-    """M11, M12, M22 of M(q) and the Coriolis factor h of SPEC §3 (they depend on q2 only):
+    """M11, M12, M22 of M(q) and the Coriolis factor h of docs/model.md#scorbot (they depend on q2 only):
 
     ``M11 = m1 lc1² + m2 (l1² + lc2² + 2 l1 lc2 cos q2) + mp (l1² + l2² + 2 l1 l2 cos q2) + I1 + I2
     + Ir``, ``M12 = m2 (lc2² + l1 lc2 cos q2) + mp (l2² + l1 l2 cos q2) + I2``,
