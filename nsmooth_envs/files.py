@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "write_json", "fsync_dir", "append_text",
-           "FolderLock", "FolderBusyError", "LockFileError", "ensure_writable_dir", "json_default",
+           "FolderLock", "FolderBusyError", "LockFileError", "ensure_writable_dir", "json_default", "json_float",
            "to_jsonable", "dumps_json", "LOCK_NAME"]
 
 LOCK_NAME = ".nsmooth.lock"
@@ -255,6 +255,19 @@ def dumps_json(obj: Any, indent: int | None = None, *, sort_keys: bool = False) 
     """
     return json.dumps(to_jsonable(obj), indent=indent, sort_keys=sort_keys, allow_nan=False,
                       default=json_default)
+
+
+def json_float(value: Any) -> float:
+    """A number read back from the package's JSON as a float: ``null`` (what :func:`to_jsonable`
+    writes for a non-finite float, e.g. a failed episode's metric) as ``nan``.
+
+    :raises TypeError: a value that is neither a number nor ``null``
+    """
+    if value is None:
+        return math.nan
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"not a number: {value!r}")
+    return float(value)
 
 
 def json_default(value: Any) -> Any:

@@ -39,8 +39,8 @@ from nsmooth_envs.files import (
     FolderLock,
     atomic_write_bytes,
     atomic_write_text,
+    dumps_json,
     ensure_writable_dir,
-    json_default,
     write_json,
 )
 from nsmooth_envs.scenarios import Scenario
@@ -89,6 +89,7 @@ def _number(x: float, digits: int = 3) -> str:
 def format_cell(cell: dict[str, Any], separator: str = "<br>") -> str:
     """A cell as text: ``k/n [lo, hi]`` (``of N`` if capped), then RMS, ξ, u, the median solve
     time if recorded, then ``N failed`` if any; *not run* for a cell not run."""
+    cell = {k: (math.nan if v is None else v) for k, v in cell.items()}  # null in the JSON: no number
     if cell.get("status") == "not run":
         return "*not run*"
     lo, hi = cell["share_ci"]
@@ -307,8 +308,9 @@ def write_leaderboard(out: str | Path, result: BenchmarkResult, command: str = "
 
 
 def _plain(value: Any) -> Any:
-    """``value`` as it reads back from the leaderboard's JSON."""
-    return json.loads(json.dumps(value, default=json_default))
+    """``value`` as it reads back from the leaderboard's JSON (strict: non-finite numbers as
+    ``None``)."""
+    return json.loads(dumps_json(value))
 
 
 def read_leaderboard(out: str | Path, plant: str, scenarios: Sequence[Scenario],

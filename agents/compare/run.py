@@ -25,7 +25,7 @@ from nsmooth.agents.common.output import ProgressBar
 from nsmooth.agents.common.stats import iqm
 from nsmooth.agents.rl.config import AGENTS_ROOT
 from nsmooth_envs.evaluation import Rollout, rollout
-from nsmooth_envs.files import atomic_write_text, json_default
+from nsmooth_envs.files import atomic_write_text, dumps_json
 
 __all__ = ["compare_plant", "write_results", "format_table", "TABLE_COLUMNS", "OUTPUT_FILES", "agent_factories", "agent_folders", "seed_summaries", "figure_names"]
 
@@ -314,8 +314,8 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
     atomic_write_text(written[1], buf.getvalue())
     per_episode = {name: {k: np.asarray(v).tolist() for k, v in res.metrics.items()}
                    for name, res in results.items()}
-    atomic_write_text(written[2], json.dumps({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
-                                        indent=1, default=json_default, allow_nan=True))
+    atomic_write_text(written[2], dumps_json({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
+                                             indent=1))
     if figures:
         written += _write_figures(out, env_id, rows, results, meta)
     for name in OUTPUT_FILES:

@@ -46,11 +46,14 @@ def _train_configs(args: argparse.Namespace) -> list[Any]:
 def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
     lines = ["| seed | folder | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
              "|---|---|---|---|---|---|"]
+    def number(value: Any, spec: str) -> str:  # null in agent.json: no number (an agent that fell)
+        return "–" if value is None else format(value, spec)
+
     for s in sorted(summaries, key=lambda s: s["config"]["seed"]):
         f = s["final"]
-        lines.append(f"| {s['config']['seed']} | {s['config']['out']} | {f['violation_fraction']:.3f} | "
-                     f"{f['violation_fraction_ss']:.3f} | {f['rms_e_ss_1']:.4g} {f['rms_e_ss_2']:.4g} | "
-                     f"{s['train_seconds']:.0f} |")
+        lines.append(f"| {s['config']['seed']} | {s['config']['out']} | {number(f['violation_fraction'], '.3f')} | "
+                     f"{number(f['violation_fraction_ss'], '.3f')} | {number(f['rms_e_ss_1'], '.4g')} "
+                     f"{number(f['rms_e_ss_2'], '.4g')} | {s['train_seconds']:.0f} |")
     return lines
 
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from nsmooth.agents.common.output import save_png
 from nsmooth.agents.common.stats import BOOTSTRAP_REPS, iqm_interval, seeded_global_generator
-from nsmooth_envs.files import atomic_write_text, write_json
+from nsmooth_envs.files import atomic_write_text, json_float, write_json
 
 __all__ = ["METRICS", "CONTROLLERS", "read_runs", "summarise", "flattened", "controller_rows",
            "group_styles"]
@@ -50,16 +50,16 @@ CURVE_REPS = 1000
 def _seed_record(folder: Path, meta: dict[str, Any]) -> dict[str, Any]:
     final = meta.get("final", {})
     failed = bool(final.get("failed", False))
-    rms = math.sqrt((final.get("rms_e_ss_1", math.nan) ** 2 + final.get("rms_e_ss_2", math.nan) ** 2) / 2)
+    rms = math.sqrt((json_float(final.get("rms_e_ss_1")) ** 2 + json_float(final.get("rms_e_ss_2")) ** 2) / 2)
     inside = final.get("inside_fraction_ss")
     if inside is None:  # an agent trained before inside_fraction_ss: fallen = 0 inside
-        vf = final.get("violation_fraction_ss", math.nan)
+        vf = json_float(final.get("violation_fraction_ss"))
         inside = 0.0 if failed or vf != vf else 1.0 - vf
     return {"seed": meta["config"]["seed"], "folder": folder.as_posix(), "inside": float(inside),
             "rms_ss": math.inf if failed else 1e3 * rms, "fell": failed,
             "fell_at_s": final.get("fell_at_s", final.get("seconds") if failed else None),
             "steps": int(meta.get("steps_done", 0)), "budget": int(meta["config"]["timesteps"]),
-            "wall_s": float(meta.get("train_seconds", math.nan))}
+            "wall_s": json_float(meta.get("train_seconds"))}
 
 
 def read_runs(out: str | Path) -> dict[str, dict[str, list[dict[str, Any]]]]:

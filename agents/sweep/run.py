@@ -26,7 +26,6 @@ import contextlib
 import csv
 import io
 import itertools
-import json
 import math
 import warnings
 from collections.abc import Callable
@@ -44,6 +43,7 @@ from nsmooth_envs.files import (
     FolderLock,
     append_text,
     atomic_write_text,
+    dumps_json,
     ensure_writable_dir,
 )
 
@@ -286,7 +286,7 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> tuple[list[str], set[i
 
 
 def _spec_json(spec: SweepSpec) -> str:
-    return json.dumps(asdict(spec), sort_keys=True)
+    return dumps_json(asdict(spec), sort_keys=True)
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "serial", jobs: int | None = None,
