@@ -10,7 +10,8 @@ bootstrap intervals over seeds, learning curves, performance profiles) is
 :mod:`nsmooth.agents.rl.report`. Kill it at any moment: the next start skips the finished runs and
 continues every other one from its last checkpoint. ``--ship`` copies the finished agents (their
 ``agent.json``, ``policy.pth``, ``obs_stats.npz``) into ``agents/rl/shipped/``, the package data
-``nsmooth compare`` reads (:func:`nsmooth.agents.rl.recipe.ship`). ``--minutes`` bounds one part (no run starts
+``nsmooth compare`` reads (:func:`nsmooth.agents.rl.recipe.ship`). ``--minutes`` bounds one part (no run
+starts
 after it; running ones checkpoint and stop at it), so the recipe runs as parts of at most 90 min.
 """
 

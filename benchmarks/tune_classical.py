@@ -34,7 +34,8 @@ The search: optuna's TPE sampler (seed 0) when optuna is installed, with the fir
 hand-set starting point; else (or with ``--grid``) a fixed grid over the same space. The result
 is written to ``results/tuning/<plant>/classical.json`` and ``classical.md`` (atomically, with
 :mod:`nsmooth_envs.files`): the command, the sampler, every trial and the best gains, which are
-the defaults in :mod:`nsmooth.controllers.classical` and :mod:`nsmooth.controllers.lqr` (``tests/test_classical.py``
+the defaults in :mod:`nsmooth.controllers.classical` and :mod:`nsmooth.controllers.lqr`
+(``tests/test_classical.py``
 checks that they match).
 """
 
@@ -55,7 +56,8 @@ import numpy as np
 
 import nsmooth_envs
 from nsmooth import controllers
-from nsmooth.agents.benchmark.run import env_id_of, summarise
+from nsmooth.agents.benchmark.run import summarise
+from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.files import atomic_write_text, write_json
 from nsmooth_envs.plants import get_plant

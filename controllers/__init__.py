@@ -1,6 +1,7 @@
 """The paper's controllers as batched, SB3-compatible policies (docs/design.md#policy-contract).
 
-``nsmooth.controllers.make("BLF-CESN-WO", env)`` builds a paper variant (docs/model.md#variants) with the paper's gains
+``nsmooth.controllers.make("BLF-CESN-WO", env)`` builds a paper variant (docs/model.md#variants) with the
+paper's gains
 for the env's plant; ``nsmooth.controllers.available()`` lists every name, the paper variants, then the
 baselines (the fielded classical ``PID-DZ``, ``CT-FF``, ``LQR`` and the naive ``PID``, ``CT-PD``,
 ``PD``, ``zero``). ``action, state =

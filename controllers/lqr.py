@@ -17,7 +17,8 @@ Design (:func:`lqr_design`, cached per plant, parameters, period, weights and de
    diag(1/torque_tol²)``, zero weight on the commands in flight.
 
 Law: ``ud = G(q) + M(q) ÿd − K [e; ė; v in flight]``, ``u = D̂⁻¹(ud)`` (the nominal holding and
-inertial feedforward and the nominal deadzone inverse of :class:`~nsmooth.controllers.classical.NominalModel`).
+inertial feedforward and the nominal deadzone inverse of
+:class:`~nsmooth.controllers.classical.NominalModel`).
 The commands in flight are remembered as the torques the actuator will apply (``ud`` clipped to
 what the saturated actuator can deliver, zero before the first command [A16]); the model's input
 ``v`` is that torque less the present feedforward. Remembering the unsaturated wish instead

@@ -12,18 +12,18 @@ from gymnasium.envs.registration import register, registry
 from .core import OBS_NAMES
 from .env import TrackingEnv, obs_index
 from .funnel import FunnelParams
-from .plants import PendulumParams, ScorbotParams
+from .plants import PLANTS, PendulumParams, ScorbotParams
 from .references import MultiSine, Reference, Sines, SmoothRandom
 from .vector import TrackingVectorEnv
 from .wrappers import RecordFunnelStatistics, RecordFunnelStatisticsVector
 
 __all__ = ["TrackingEnv", "TrackingVectorEnv", "obs_index", "OBS_NAMES", "FunnelParams",
            "PendulumParams", "ScorbotParams", "Reference", "Sines", "MultiSine", "SmoothRandom",
-           "RecordFunnelStatistics", "RecordFunnelStatisticsVector", "ENV_IDS", "plant_of"]
+           "RecordFunnelStatistics", "RecordFunnelStatisticsVector", "ENV_IDS", "plant_of", "env_id_of"]
 __version__ = "0.1.0"
 
-ENV_IDS = {"BLFPendulum-v0": "pendulum", "BLFScorbot-v0": "scorbot"}
-"""Registered env ids and the plant each runs."""
+ENV_IDS = {spec.env_id: name for name, spec in PLANTS.items()}
+"""Registered env ids and the plant each runs (read from the plants' specs, :data:`PLANTS`)."""
 
 
 def plant_of(env_id: str) -> str:
@@ -32,6 +32,14 @@ def plant_of(env_id: str) -> str:
         return ENV_IDS[env_id]
     except KeyError:
         raise ValueError(f"unknown env id {env_id!r}; available: {', '.join(ENV_IDS)}") from None
+
+
+def env_id_of(plant: str) -> str:
+    """The registered env id of ``plant``; a clear error lists the plants."""
+    try:
+        return PLANTS[plant].env_id
+    except KeyError:
+        raise ValueError(f"unknown plant {plant!r}; available: {', '.join(PLANTS)}") from None
 
 
 for _env_id, _plant in ENV_IDS.items():

@@ -15,14 +15,29 @@ and violation are evaluated at the control instants.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from .checks import check_flag, check_int, check_pair, check_real, check_str
+from .checks import (
+    DT_RANGE,
+    ENCODER_RESOLUTION_RANGE,
+    MAX_ACTION_DELAY,
+    MAX_EPISODE_SECONDS,
+    MAX_EPISODE_STEPS,
+    MAX_OBS_NOISE,
+    MAX_SUBSTEPS,
+    PARAM_SPREAD_RANGE,
+    as_actions,
+    check_flag,
+    check_int,
+    check_pair,
+    check_real,
+    check_str,
+    reset_options,
+)
 from .compiled import PARALLEL_MIN_BATCH, run_rows, splits
 from .funnel import FunnelParams, bounds, branch_from_error, xi
 from .kernel import layout_array, observe_rows, step_rows, step_threads
@@ -40,44 +55,12 @@ from .task import (
     reward_kind,
 )
 
-__all__ = ["TrackingCore", "make_core", "info_from_block", "step_outcome", "as_actions", "OBS_NAMES",
-           "INFO_SLICES", "TERMINATION_REASONS", "INFO_ARRAY_KEYS", "DT_RANGE", "MAX_SUBSTEPS",
-           "MAX_EPISODE_SECONDS", "MAX_EPISODE_STEPS", "MAX_ACTION_DELAY", "MAX_OBS_NOISE",
-           "ENCODER_RESOLUTION_RANGE", "PARAM_SPREAD_RANGE", "reset_options"]
+__all__ = ["TrackingCore", "make_core", "info_from_block", "step_outcome", "OBS_NAMES",
+           "INFO_SLICES", "TERMINATION_REASONS", "INFO_ARRAY_KEYS"]
 
 _NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time, per env
 
 # --- the env kwargs' ranges (checked at construction, never per step) ---------------------------
-DT_RANGE = (1e-6, 0.1)
-"""Control periods ``dt`` accepted, s. 0.1 s is 10 Hz, 50× the coarsest period at which the
-paper's controller still holds the pendulum's funnel (2 ms); coarser, a period is longer than
-the stiff LuGre bristles' time scale and what a step means is lost (the RK4 substeps diverge).
-1 µs is a thousand times the paper's 1 kHz servo rate; finer, a 10 s episode exceeds
-:data:`MAX_EPISODE_STEPS` anyway and an encoder's velocity (counts / dt) grows without bound."""
-MAX_SUBSTEPS = 10_000
-"""Most RK4 steps per control period: 2 already match ``solve_ivp`` to < 1e-6 rad at 1 ms;
-10 000 cost about 10 ms of compute per step and env, more would only look like a hang."""
-MAX_EPISODE_SECONDS = 1e5
-"""Longest episode, s (27.8 h; the paper's is 10 s): a ``smooth_random`` reference stores a
-waypoint per segment (1 s) per env, 1.6 MB per env at this length."""
-MAX_EPISODE_STEPS = 10**8
-"""Most steps per episode (``round(episode_seconds / dt)``): a day at 1 kHz. Below it the step
-counter and the time ``t = steps · dt`` the references and the funnel are evaluated at stay
-exact enough, and the arrays sized by the episode stay small."""
-MAX_ACTION_DELAY = 1000
-"""Longest actuation latency, control periods (1 s at 1 kHz): the queue of pending commands is
-``(num_envs, action_delay, 2)`` and shifted every step, so its cost grows with the delay."""
-MAX_OBS_NOISE = 100.0
-"""Largest measurement-noise std, rad on q and rad/s on q̇: 16 turns of angle noise is no
-measurement any more; the bound keeps every noisy observation (and its square) finite."""
-ENCODER_RESOLUTION_RANGE = (1e-12, 2 * math.pi)
-"""Encoder resolutions accepted besides 0 (no encoder), rad per count: 1e-12 is 4000× finer than
-a 32-bit encoder (2π/2³² ≈ 1.5e-9), still far from where ``q / δ`` loses meaning; 2π is one count
-per turn (a larger value is most likely counts per turn given where rad per count is meant)."""
-PARAM_SPREAD_RANGE = (0.0, 1.0)
-"""``param_spread`` in ``[0, 1)``: every scale ``1 + U(−spread, spread)`` stays positive, so no
-mass, inertia or friction parameter changes sign."""
-_RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
 
 INFO_ARRAY_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "commanded_torque",
                    "applied_torque", "friction_torque")
@@ -114,48 +97,6 @@ def step_outcome(core: TrackingCore, block: np.ndarray, held: np.ndarray | None 
     if held is not None:
         reward = reward / held
     return reward, status != _OK, core.steps >= core.n_steps, status
-
-
-def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """``action`` as float64 torques of exactly ``shape`` (no broadcast, no reshape: a transposed
-    or flattened batch would scramble torques across envs).
-
-    :raises TypeError: not real numbers (complex, bool, object), or a scalar (no array at all, as
-        Gymnasium's vector envs refuse one)
-    :raises ValueError: another shape
-    """
-    if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == shape:
-        return action  # the common case, checked in 0.1 µs (a single env steps in 8 µs)
-    u = np.asarray(action)
-    if u.dtype.kind not in "iuf":
-        raise TypeError(f"action must be real numbers (commanded torques, N·m), got dtype {u.dtype}")
-    if u.ndim == 0:
-        raise TypeError(f"action must be an array of shape {shape} (commanded torques, N·m), got the "
-                        f"scalar {action!r}")
-    if u.shape != shape:
-        raise ValueError(f"action must have shape {shape} (commanded torques, N·m), got shape {u.shape}")
-    return u.astype(np.float64, copy=False)
-
-
-def reset_options(options: Any, extra: tuple[str, ...] = ()) -> dict[str, Any]:
-    """``reset(options=...)`` checked as a copy: ``None`` or a mapping (a ``dict``) whose keys are
-    all reset options (``q0``, ``qdot0``, ``params``, ``param_spread``, ``reference``, and the
-    ``extra`` ones a caller takes itself, the vector env's ``reset_mask``).
-
-    :raises TypeError: not a mapping (a list of options is not silently ignored)
-    :raises ValueError: an unknown key, naming it and the valid ones
-    """
-    if options is None:
-        return {}
-    if not isinstance(options, Mapping):
-        raise TypeError(f"options must be a dict of reset options (or None), got {type(options).__name__}: "
-                        f"{options!r}"[:200])
-    valid = (*_RESET_OPTIONS, *extra)
-    unknown = [key for key in options if not (isinstance(key, str) and key in valid)]
-    if unknown:
-        raise ValueError(f"unknown reset option(s) {', '.join(sorted(map(repr, unknown)))}; valid: "
-                         f"{', '.join(valid)}")
-    return dict(options)
 
 
 def make_core(plant: str, num_envs: int, **kwargs: Any) -> TrackingCore:

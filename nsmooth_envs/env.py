@@ -168,7 +168,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     ``gymnasium.make("BLFPendulum-v0", **kwargs)`` with:
 
-    * ``dt=1e-3``: control period, s, in ``[1e-6, 0.1]`` (:data:`~nsmooth_envs.core.DT_RANGE`).
+    * ``dt=1e-3``: control period, s, in ``[1e-6, 0.1]`` (:data:`~nsmooth_envs.checks.DT_RANGE`).
       1 kHz is the paper's servo rate; BLF-CESN-WO as discretised in :mod:`nsmooth.controllers.dsc`
       (docs/paper.md#a11) holds the pendulum funnel over 10 s at every period from 0.1 to 2 ms and
       leaves it at 3 ms, so the default has a 2× margin
@@ -176,7 +176,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
     * ``substeps=2``: RK4 steps per control period, an int in ``[1, 10_000]`` (2 match
       ``solve_ivp`` to < 1e-6 rad over 2 s at 1 ms; 1 does not).
     * ``episode_seconds=10.0``: in ``(0, 1e5]`` s, and at most ``10**8`` steps
-      (``round(episode_seconds / dt)``; :data:`~nsmooth_envs.core.MAX_EPISODE_STEPS`).
+      (``round(episode_seconds / dt)``; :data:`~nsmooth_envs.checks.MAX_EPISODE_STEPS`).
     * ``reference="paper"``: ``"paper"`` (the paper's sines), ``"multisine"``,
       ``"smooth_random"`` (random each episode, from ``np_random``) or a
       :class:`~nsmooth_envs.references.Reference`.
@@ -240,7 +240,8 @@ class TrackingEnv(TaskAttributes, gym.Env):
     ## Reference
 
     Han & Lee, *Output-tracking-error-constrained robust positioning control for a nonsmooth
-    nonlinear dynamic system*, IEEE TIE 61(12), 2014: plants eqs 61–63 (docs/model.md#pendulum, #scorbot), funnel eqs
+    nonlinear dynamic system*, IEEE TIE 61(12), 2014: plants eqs 61–63 (docs/model.md#pendulum, #scorbot),
+    funnel eqs
     2–9 (docs/model.md#funnel), scenario of §IV.
 
     ## Version History

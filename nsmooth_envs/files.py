@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "write_json", "fsync_dir", "append_text",
-           "FolderLock", "FolderBusyError", "LockFileError", "ensure_writable_dir", "json_default", "json_float",
+           "FolderLock", "FolderBusyError", "LockFileError", "ensure_writable_dir", "json_default",
+           "json_float",
            "to_jsonable", "dumps_json", "LOCK_NAME"]
 
 LOCK_NAME = ".nsmooth.lock"

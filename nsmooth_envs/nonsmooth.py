@@ -1,4 +1,5 @@
-"""Nonsmooth actuator and joint elements: deadzone, its smooth inverse, LuGre friction (docs/model.md#nonsmooth).
+"""Nonsmooth actuator and joint elements: deadzone, its smooth inverse, LuGre friction
+(docs/model.md#nonsmooth).
 
 Every function here is branch-free arithmetic compiled once by :func:`nsmooth_envs.compiled.jit`:
 the same dispatcher runs on batched numpy arrays (the public API, the scipy reference in the
@@ -40,7 +41,8 @@ the pendulum's 5 / 4.8, the arm's 2.5 / 2)."""
 
 @dataclass(frozen=True)
 class DeadzoneParams:
-    """Actuator deadzone per joint (docs/model.md#nonsmooth, Tao & Kokotović 1994); defaults: pendulum, docs/model.md#pendulum.
+    """Actuator deadzone per joint (docs/model.md#nonsmooth, Tao & Kokotović 1994); defaults: pendulum,
+    docs/model.md#pendulum.
 
     :param dr: right break point, N·m (> 0)
     :param dl: left break point, N·m (< 0)
@@ -59,7 +61,8 @@ class DeadzoneParams:
 
 @dataclass(frozen=True)
 class LuGreParams:
-    """LuGre friction per joint (docs/model.md#nonsmooth, Canudas de Wit et al. 1995); defaults: pendulum, docs/model.md#pendulum.
+    """LuGre friction per joint (docs/model.md#nonsmooth, Canudas de Wit et al. 1995); defaults: pendulum,
+    docs/model.md#pendulum.
 
     :param sigma0: bristle stiffness, N·m/rad
     :param sigma1: bristle damping, N·m·s/rad
@@ -141,7 +144,8 @@ def lugre_rates(v, z, sigma0, sigma1, Tv, vs, Ts, Tc):
 
 @jit
 def lugre_steady_state(v, Tv, vs, Ts, Tc):
-    """Friction at constant velocity, ``g(v) sgn(v) + Tv v`` (docs/model.md#nonsmooth): what LuGre converges to."""
+    """Friction at constant velocity, ``g(v) sgn(v) + Tv v`` (docs/model.md#nonsmooth): what LuGre converges
+    to."""
     return lugre_stribeck(v, vs, Ts, Tc) * np.sign(v) + Tv * v
 
 

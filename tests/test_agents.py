@@ -246,8 +246,8 @@ def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
         for repeat in spec.repeats:
             raw = yaml.safe_load(zoo_path(algo, repeat).read_text())[env_id]
             wrappers = [next(iter(w)) for w in raw["env_wrapper"]]
-            assert wrappers == (["gymnasium.wrappers.RescaleAction"] if repeat == 1 else
-                                ["nsmooth.agents.rl.wrappers.ActionRepeat", "gymnasium.wrappers.RescaleAction"])
+            repeated = ["nsmooth.agents.rl.wrappers.ActionRepeat", "gymnasium.wrappers.RescaleAction"]
+            assert wrappers == (["gymnasium.wrappers.RescaleAction"] if repeat == 1 else repeated)
             if repeat > 1:
                 assert raw["env_wrapper"][0]["nsmooth.agents.rl.wrappers.ActionRepeat"] == {"k": repeat}
             config = TrainConfig(algo=algo, env_id=env_id, action_repeat=repeat)
@@ -323,14 +323,16 @@ def test_unknown_env_id_is_rejected_by_the_registry_check():
 
 def test_the_agent_loader_imports_no_training_code():
     code = ("import sys, nsmooth.agents.rl.trained, nsmooth.agents.rl.config; "
-            "bad = [m for m in ('nsmooth.agents.rl.train', 'stable_baselines3', 'torch') if m in sys.modules]; "
+            "bad = [m for m in ('nsmooth.agents.rl.train', 'stable_baselines3', 'torch') "
+            "if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
     import nsmooth.agents.rl.train
 
-    assert nsmooth.agents.rl.train.load_agent.__module__ == "nsmooth.agents.rl.trained"  # re-exported for old callers
+    # re-exported for old callers
+    assert nsmooth.agents.rl.train.load_agent.__module__ == "nsmooth.agents.rl.trained"
     assert nsmooth.agents.rl.train.TrainConfig.__module__ == "nsmooth.agents.rl.config"
 
 

@@ -127,8 +127,8 @@ def test_full_suite_seeds_are_held_out_and_disjoint():
 @pytest.mark.parametrize("plant", ["pendulum", "scorbot"])
 def test_robust_initial_errors_are_inside_the_funnel(plant):
     robust = next(s for s in get_suite("full") if s.name == "robust")
-    venv = gym.make_vec(benchmark.env_id_of(plant), robust.episodes, vectorization_mode="vector_entry_point",
-                        **robust.env_kwargs)
+    venv = gym.make_vec(nsmooth_envs.env_id_of(plant), robust.episodes,
+                        vectorization_mode="vector_entry_point", **robust.env_kwargs)
     _, info = venv.reset(seed=list(robust.episode_seeds), options=robust.options(plant))
     psi0 = np.asarray(venv.unwrapped.funnel.psi0)
     e0 = info["tracking_error"]

@@ -278,7 +278,8 @@ def test_action_repeat_plays_its_videos_in_real_time():
     assert ActionRepeat(gym.make("BLFPendulum-v0"), 10).metadata["render_fps"] == 100
 
 
-# --- realism: actuation latency and encoder quantisation (docs/model.md#realism, [A16], [A17]) -----------------
+# --- realism: actuation latency and encoder quantisation (docs/model.md#realism, [A16], [A17])
+# -----------------
 
 
 @pytest.mark.parametrize("delay", [1, 3])

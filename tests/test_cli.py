@@ -88,7 +88,8 @@ def _planned_jobs(monkeypatch, argv):
     import nsmooth.agents.compare.jobs
 
     planned = []
-    monkeypatch.setattr(nsmooth.agents.compare.jobs, "run_plants", lambda jobs, workers: planned.extend(jobs) or [])
+    jobs = nsmooth.agents.compare.jobs
+    monkeypatch.setattr(jobs, "run_plants", lambda jobs, workers: planned.extend(jobs) or [])
     assert main(["compare", *argv]) == 0
     return planned
 
@@ -140,7 +141,8 @@ def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_row
 def test_compare_refuses_bad_row_selections_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
     import nsmooth.agents.compare.jobs
 
-    monkeypatch.setattr(nsmooth.agents.compare.jobs, "run_plants", lambda *a, **k: pytest.fail("work started"))
+    jobs = nsmooth.agents.compare.jobs
+    monkeypatch.setattr(jobs, "run_plants", lambda *a, **k: pytest.fail("work started"))
     assert main(["compare", *argv, "--out", str(tmp_path / "r")]) == 2
     assert message in capsys.readouterr().err and not (tmp_path / "r").exists()
 
@@ -332,7 +334,8 @@ def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsy
     import nsmooth.agents.compare.jobs
 
     out, message = unusable_out(tmp_path, where)
-    monkeypatch.setattr(nsmooth.agents.compare.jobs, "compare_plant", lambda *a, **k: pytest.fail("work started"))
+    jobs = nsmooth.agents.compare.jobs
+    monkeypatch.setattr(jobs, "compare_plant", lambda *a, **k: pytest.fail("work started"))
     assert main(["compare", *FAST, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
 

@@ -1,4 +1,5 @@
-"""The env contract (docs/design.md#env-contract): checkers, seeding, vector = single, bad input, termination."""
+"""The env contract (docs/design.md#env-contract): checkers, seeding, vector = single, bad input,
+termination."""
 
 import copy
 import os

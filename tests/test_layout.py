@@ -122,7 +122,8 @@ def test_modules_fit_a_reader():
     long = [(str(p.relative_to(ROOT)), n) for package in PACKAGES for p in _modules(package)
             if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES]
     assert not long
-    assert len((ROOT / "agents" / "cli.py").read_text().splitlines()) <= MAX_CLI_LINES  # parser and dispatch only
+    cli = ROOT / "agents" / "cli.py"
+    assert len(cli.read_text().splitlines()) <= MAX_CLI_LINES  # the parser and the dispatch only
 
 
 def test_no_private_name_is_imported_across_modules():

@@ -72,3 +72,25 @@ def test_reference_derivatives_match_finite_differences(plant, name):
     np.testing.assert_allclose(y_dot, (y_plus - y_minus) / (2 * h), atol=1e-6 * scale)
     np.testing.assert_allclose(y_ddot, (y_dot_plus - y_dot_minus) / (2 * h), atol=1e-5 * scale)
     assert np.ptp(y_dot) > 0.1  # a moving reference, not a constant that passes trivially
+
+
+def test_the_holding_switch_refuses_a_plant_it_has_no_branch_for():
+    """A third plant reaching the compiled holding torques is refused, not given the arm's."""
+    from nsmooth_envs.plants import PLANTS, _holding_rows
+
+    q, out = np.zeros((1, 2)), np.zeros((1, 2))
+    p = np.zeros(64)
+    with pytest.raises(ValueError, match="no branch for this plant_id"):
+        _holding_rows(len(PLANTS), q, p, out)
+
+
+def test_every_registered_env_id_is_a_plants_own():
+    """The env ids are read from the plants' specs, both ways."""
+    import nsmooth_envs
+    from nsmooth_envs.plants import PLANTS
+
+    assert sorted(nsmooth_envs.ENV_IDS) == sorted(spec.env_id for spec in PLANTS.values())
+    for name, spec in PLANTS.items():
+        assert nsmooth_envs.env_id_of(name) == spec.env_id and nsmooth_envs.plant_of(spec.env_id) == name
+    with pytest.raises(ValueError, match="unknown plant 'third'; available: pendulum, scorbot"):
+        nsmooth_envs.env_id_of("third")

@@ -18,7 +18,7 @@ from hypothesis.extra import numpy as hnp
 
 import nsmooth_envs
 from nsmooth_envs import PendulumParams, TrackingEnv, TrackingVectorEnv
-from nsmooth_envs.core import MAX_EPISODE_STEPS
+from nsmooth_envs.checks import MAX_EPISODE_STEPS
 from nsmooth_envs.files import (
     LOCK_NAME,
     FolderLock,

@@ -41,8 +41,8 @@ def test_wheel_holds_the_hyperparameter_files_and_type_markers(wheel):
     agents = {installed(p) for p in (rl / "shipped").rglob("*") if p.is_file()}
     assert agents and agents <= names  # the recipe's shipped agents (benchmarks/train_baselines.py --ship)
     assert {"nsmooth_envs/py.typed", "nsmooth/controllers/py.typed", "nsmooth/agents/py.typed"} <= names
-    sources = {installed(p) for top in ("nsmooth_envs", "controllers", "agents") for p in (ROOT / top).rglob("*.py")
-               if "__pycache__" not in p.parts}
+    sources = {installed(p) for top in ("nsmooth_envs", "controllers", "agents")
+               for p in (ROOT / top).rglob("*.py") if "__pycache__" not in p.parts}
     assert sources <= names, sorted(sources - names)[:5]  # pyproject's package list misses no folder
     assert not [n for n in names if n.split("/")[0] in ("agents", "controllers")]  # no top-level collision
     assert not [n for n in names if n.startswith(("tests/", "results/", "benchmarks/"))]
@@ -55,7 +55,8 @@ def test_installed_wheel_finds_its_data_outside_the_repo(wheel, tmp_path):
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),
                     str(wheel)], check=True, capture_output=True, timeout=600)
-    probe = ("import json, nsmooth.agents.cli as agents, nsmooth.agents.rl.config as c, nsmooth.agents.compare.run as k\n"
+    probe = ("import json, nsmooth.agents.cli as agents, nsmooth.agents.rl.config as c\n"
+             "import nsmooth.agents.compare.run as k\n"
              "steps = c.TrainConfig('SAC', action_repeat=10).timesteps\n"
              "print(json.dumps({'file': agents.__file__, 'steps': steps,"
              " 'agents': [[str(f), label] for f, label in k.agent_folders(None)],"

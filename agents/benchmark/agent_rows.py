@@ -56,8 +56,9 @@ import gymnasium as gym
 import numpy as np
 
 import nsmooth_envs
-from nsmooth.agents.benchmark.run import env_id_of, failed_rollout, has_steady, summarise
+from nsmooth.agents.benchmark.run import failed_rollout, has_steady, summarise
 from nsmooth.agents.common.stats import iqm
+from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.scenarios import TUNING_SEEDS_END, Scenario
 

@@ -51,7 +51,8 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
 
 def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]],
                       contenders: Sequence[str]) -> dict[str, Any]:
-    """``--agents``: the agent groups per plant (:func:`nsmooth.agents.benchmark.agent_rows.find_agent_groups`),
+    """``--agents``: the agent groups per plant
+    (:func:`nsmooth.agents.benchmark.agent_rows.find_agent_groups`),
     the scenarios checked held out; ``ValueError`` for a missing folder, a missing rl extra, or
     nothing to run at all."""
     import importlib.util

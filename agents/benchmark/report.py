@@ -33,8 +33,9 @@ from typing import Any
 import numpy as np
 
 from nsmooth.agents.benchmark.agent_rows import AgentSearch
-from nsmooth.agents.benchmark.run import SUBSETS, BenchmarkResult, Subset, env_id_of, run_benchmark
+from nsmooth.agents.benchmark.run import SUBSETS, BenchmarkResult, Subset, run_benchmark
 from nsmooth.agents.common.output import png_bytes
+from nsmooth_envs import env_id_of
 from nsmooth_envs.files import (
     FolderLock,
     atomic_write_bytes,

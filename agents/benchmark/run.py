@@ -36,7 +36,8 @@ its seeds' episodes pooled, on the same scenarios, vector envs and rollout
 
 Contenders are the names :func:`nsmooth.controllers.available` lists at run time (built as
 ``nsmooth compare`` builds them: the paper variants in safe mode, so that one diverging episode
-of a batch is flagged failed and the others go on). :mod:`nsmooth.agents.benchmark.report` writes the leaderboard.
+of a batch is flagged failed and the others go on). :mod:`nsmooth.agents.benchmark.report` writes the
+leaderboard.
 """
 
 from __future__ import annotations
@@ -55,11 +56,12 @@ import numpy as np
 import nsmooth_envs
 from nsmooth.agents.common.contenders import controller_factory
 from nsmooth.agents.common.stats import wilson_interval
+from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.scenarios import Scenario, get_suite
 
 __all__ = ["episode_values", "summarise", "select_scenarios",
-           "run_scenario", "run_benchmark", "BenchmarkResult", "env_id_of", "Subset", "SUBSETS",
+           "run_scenario", "run_benchmark", "BenchmarkResult", "Subset", "SUBSETS",
            "not_run_cell", "capped", "failed_rollout", "has_steady"]
 
 
@@ -150,14 +152,6 @@ def _median_ms(policy: Any, attribute: str) -> float:
     """Median of ``policy.<attribute>`` (s) in ms; NaN if it records none."""
     times = getattr(policy, attribute, None)
     return float(np.median(times) * 1e3) if times is not None and len(times) else math.nan
-
-
-def env_id_of(plant: str) -> str:
-    """The registered env id of ``plant``; a clear error lists the plants."""
-    for env_id, name in nsmooth_envs.ENV_IDS.items():
-        if name == plant:
-            return env_id
-    raise ValueError(f"unknown plant {plant!r}; available: {', '.join(nsmooth_envs.ENV_IDS.values())}")
 
 
 def select_scenarios(suite: str | Sequence[Scenario], plant: str,
@@ -264,9 +258,11 @@ class BenchmarkResult:
     """The subsets of the contenders that ran one (:data:`SUBSETS`)."""
     agents: dict[str, dict[str, Any]] = field(default_factory=dict)
     """The trained RL agents' rows (also in ``contenders``, after the controllers), by label:
-    their group, seeds and files (``AgentGroup.to_dict()`` of the module ``nsmooth.agents.benchmark.agent_rows``)."""
+    their group, seeds and files (``AgentGroup.to_dict()`` of the module
+    ``nsmooth.agents.benchmark.agent_rows``)."""
     skipped: list[dict[str, Any]] = field(default_factory=list)
-    """The unfinished recipe runs found and skipped (``find_agent_groups`` of ``nsmooth.agents.benchmark.agent_rows``)."""
+    """The unfinished recipe runs found and skipped (``find_agent_groups`` of
+    ``nsmooth.agents.benchmark.agent_rows``)."""
     pending: list[str] = field(default_factory=list)
     """Agent rows found but not run yet: a leaderboard written while the agents run (or left by
     an interrupted run: ``nsmooth benchmark --resume`` runs them)."""

@@ -17,7 +17,8 @@ would fail with "No module named 'agents'", or compute another table). On connec
 :class:`Backend` asks every node with CPUs which code it imports (:func:`project_fingerprint`, a
 hash of the three packages' sources); if any node cannot import it or runs other code, it
 reconnects with the driver's packages shipped in Ray's ``runtime_env`` (``py_modules``), says so
-on the ``nsmooth.agents.common.backends`` logger, and checks again: a node that still cannot run them (a missing
+on the ``nsmooth.agents.common.backends`` logger, and checks again: a node that still cannot run them (a
+missing
 dependency) stops the run at the start with :class:`RayNodeError` naming it. A node that ran the
 shipped code for the first time compiles the kernels once (about a minute of CPU; numba's cache
 does not survive the copy). Where every node already runs the driver's code nothing is shipped.

@@ -13,7 +13,8 @@ from typing import Any
 
 from nsmooth_envs.files import atomic_write_bytes
 
-__all__ = ["RUN_PREFIX", "cpu_count", "new_run_dir", "point_latest", "plt_agg", "save_png", "png_bytes", "ProgressBar"]
+__all__ = ["RUN_PREFIX", "cpu_count", "new_run_dir", "point_latest", "plt_agg", "save_png", "png_bytes",
+           "ProgressBar"]
 
 
 RUN_PREFIX = "run-"

@@ -117,7 +117,8 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) -> None:
-    """Run the plants (in parallel processes: :func:`nsmooth.agents.compare.jobs.run_plants`), print each table."""
+    """Run the plants (in parallel processes: :func:`nsmooth.agents.compare.jobs.run_plants`), print each
+    table."""
     from nsmooth.agents.common.output import cpu_count
     from nsmooth.agents.compare.jobs import PlantJob, run_plants
 

@@ -30,7 +30,8 @@ from nsmooth.agents.common.output import plt_agg, save_png
 from nsmooth_envs.evaluation import Rollout
 
 __all__ = ["paper_figures", "tracking_figure", "torque_figure", "headline_figure", "legend_labels",
-           "families", "line_styles", "strongest", "zoom_window", "torque_limits", "REFERENCE", "FIRST_STEPS_S"]
+           "families", "line_styles", "strongest", "zoom_window", "torque_limits", "REFERENCE",
+           "FIRST_STEPS_S"]
 
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
           "tab:olive", "tab:cyan", "tab:gray")

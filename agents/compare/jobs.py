@@ -1,7 +1,9 @@
 """How ``nsmooth compare`` runs: a numbered folder per run, and the plants in parallel processes.
 
-* :func:`~nsmooth.agents.common.output.new_run_dir`: ``ROOT/run-0001``, ``run-0002`` … (made with an exclusive ``mkdir``, so
-  two runs started at once never share one); :func:`~nsmooth.agents.common.output.point_latest` then points ``ROOT/latest`` at
+* :func:`~nsmooth.agents.common.output.new_run_dir`: ``ROOT/run-0001``, ``run-0002`` … (made with an
+exclusive ``mkdir``, so
+  two runs started at once never share one); :func:`~nsmooth.agents.common.output.point_latest` then points
+  ``ROOT/latest`` at
   the finished run (a symlink replaced atomically; a ``LATEST`` file holding the run's name
   where the file system has no symlinks).
 * :func:`run_plants`: each plant is a :class:`PlantJob` (plain data, so it can go to another

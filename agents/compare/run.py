@@ -27,7 +27,8 @@ from nsmooth.agents.rl.config import AGENTS_ROOT
 from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.files import atomic_write_text, dumps_json
 
-__all__ = ["compare_plant", "write_results", "format_table", "TABLE_COLUMNS", "OUTPUT_FILES", "agent_factories", "agent_folders", "seed_summaries", "figure_names"]
+__all__ = ["compare_plant", "write_results", "format_table", "TABLE_COLUMNS", "OUTPUT_FILES",
+           "agent_factories", "agent_folders", "seed_summaries", "figure_names"]
 
 
 def _agent_label(rel: Path) -> str:

@@ -51,7 +51,8 @@ def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
 
     for s in sorted(summaries, key=lambda s: s["config"]["seed"]):
         f = s["final"]
-        lines.append(f"| {s['config']['seed']} | {s['config']['out']} | {number(f['violation_fraction'], '.3f')} | "
+        lines.append(f"| {s['config']['seed']} | {s['config']['out']} | "
+                     f"{number(f['violation_fraction'], '.3f')} | "
                      f"{number(f['violation_fraction_ss'], '.3f')} | {number(f['rms_e_ss_1'], '.4g')} "
                      f"{number(f['rms_e_ss_2'], '.4g')} | {s['train_seconds']:.0f} |")
     return lines

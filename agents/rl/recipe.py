@@ -88,7 +88,8 @@ class RecipeRun:
         return Path(out) / self.plant / self.group / f"s{self.seed}"
 
     def config(self, out: str | Path) -> TrainConfig:
-        """The run's :class:`~nsmooth.agents.rl.config.TrainConfig` (hyperparameters from the YAML files of its
+        """The run's :class:`~nsmooth.agents.rl.config.TrainConfig` (hyperparameters from the YAML files of
+        its
         algorithm and rate; residual agents bounded to 20 % of the torque limit)."""
         return TrainConfig(algo=self.algo, env_id=ENV_IDS[self.plant], timesteps=self.timesteps,
                            seed=self.seed, out=str(self.folder(out)), action_repeat=self.action_repeat,

@@ -98,7 +98,8 @@ class TrainEnv(gym.Wrapper):
     """:func:`make_env` as a class, the form of a custom env that RLlib's
     ``AlgorithmConfig.environment`` takes without Ray Tune's env registry: its env runners call
     ``TrainEnv(env_config)``. (The registry keys an env by the Ray job id it saw first in this
-    process, so after a reconnect, as :class:`~nsmooth.agents.common.backends.Backend` does to ship the project,
+    process, so after a reconnect, as :class:`~nsmooth.agents.common.backends.Backend` does to ship the
+    project,
     or a second run, the env runners of the new job would not find it.)"""
 
     def __init__(self, env_config: dict[str, Any] | None = None) -> None:

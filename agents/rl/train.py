@@ -27,7 +27,8 @@ A run's folder ``out/``:
   or cost-penalty run (a wrapper stack with a controller inside, no snapshot) continues from the
   checkpoint's model, buffer and statistics with new episodes. SB3's checkpoint files are
   pickles: resume only runs you made; evaluation never reads them;
-* ``agent.json``, ``policy.pth``, ``obs_stats.npz``: the trained agent (:func:`nsmooth.agents.rl.trained.load_agent`);
+* ``agent.json``, ``policy.pth``, ``obs_stats.npz``: the trained agent
+(:func:`nsmooth.agents.rl.trained.load_agent`);
 * ``tb/``: TensorBoard;
 * ``.nsmooth.lock``: held while a process trains into the folder (a second one is refused at once).
 

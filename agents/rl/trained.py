@@ -135,7 +135,8 @@ class TrainedAgent(StatefulPolicy):
     :param obs_stats: the training normalisation, or ``None``
 
     A residual agent's base controller runs at the plant rate as in training; a paper variant
-    runs in safe mode (as :func:`nsmooth.agents.common.contenders.controller_factory` builds the controllers): the
+    runs in safe mode (as :func:`nsmooth.agents.common.contenders.controller_factory` builds the
+    controllers): the
     same torques, but an env whose base state turns non-finite gets zero base torque and its
     fault in the returned state's ``fault`` (so :func:`~nsmooth_envs.evaluation.rollout` fails
     that episode alone) instead of an exception that would fail every episode of the batch.

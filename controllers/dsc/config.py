@@ -1,4 +1,5 @@
-"""Gains and configuration of the dynamic surface controller (docs/model.md#dsc, #variants), the paper's gain sets
+"""Gains and configuration of the dynamic surface controller (docs/model.md#dsc, #variants), the paper's gain
+sets
 per plant, and the per-joint constants its compiled kernel reads.
 
 Per-plant tables (:data:`PAPER_GAINS`, :data:`INPUT_RANGES`) are read through
@@ -82,7 +83,8 @@ class DSCGains:
 
 
 PENDULUM_GAINS = DSCGains()
-"""The paper's pendulum gains (docs/model.md#gains: c·1 = 5, c·2 = 10, Γ·2 = 1, κ·2 = 0.1, Ts = 0.01 s; [A10])."""
+"""The paper's pendulum gains (docs/model.md#gains: c·1 = 5, c·2 = 10, Γ·2 = 1, κ·2 = 0.1, Ts = 0.01 s;
+[A10])."""
 
 SCORBOT_GAINS = DSCGains(c1=(1.0, 0.5), c2=(0.1, 0.1), gamma2=(0.2, 0.1), kappa2=(0.001, 0.001),
                          Ts=0.002)

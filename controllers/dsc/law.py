@@ -111,7 +111,8 @@ def load_constants(g, i):
 
 @jit_inline
 def load_switches(flags):
-    """The :class:`On` switches from the kernel's int array (:func:`~nsmooth.controllers.dsc.config.switches`)."""
+    """The :class:`On` switches from the kernel's int array
+    (:func:`~nsmooth.controllers.dsc.config.switches`)."""
     at = _SWITCH
     return On(qlf=flags[at.qlf] == 1, cmac=flags[at.cmac] == 1, friction=flags[at.friction] == 1,
               deadzone=flags[at.deadzone] == 1, robust_sign=flags[at.robust_sign] == 1,

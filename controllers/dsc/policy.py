@@ -1,4 +1,5 @@
-"""The DSC as a batched policy (docs/design.md#policy-contract): :class:`DSC` and its per-env :class:`DSCState`."""
+"""The DSC as a batched policy (docs/design.md#policy-contract): :class:`DSC` and its per-env
+:class:`DSCState`."""
 
 from __future__ import annotations
 
@@ -119,7 +120,8 @@ class DSC(StatefulPolicy):
         return u
 
     def signals(self, state: DSCState | None = None) -> dict[str, np.ndarray]:
-        """The internal signals of the last call, ``{name: (n, 2)}`` (:data:`~nsmooth.controllers.dsc.SIGNALS`)."""
+        """The internal signals of the last call, ``{name: (n, 2)}``
+        (:data:`~nsmooth.controllers.dsc.SIGNALS`)."""
         state = state if state is not None else self.state
         if state is None:
             raise RuntimeError("no call to predict yet")

@@ -1,4 +1,5 @@
-"""A funnel-constrained nonlinear MPC oracle on CasADi (extra ``mpc``): ``nsmooth.controllers.make("NMPC", env)``.
+"""A funnel-constrained nonlinear MPC oracle on CasADi (extra ``mpc``): ``nsmooth.controllers.make("NMPC",
+env)``.
 
 * :mod:`~nsmooth.controllers.nmpc.model`: the plants' equations in CasADi, held equal to the numba
   physics by ``tests/test_nmpc.py`` (≤ 1e-9; measured ~1e-13);

@@ -1,4 +1,5 @@
-"""The two plants' equations in CasADi (docs/model.md#nonsmooth, #pendulum, #scorbot): a copy of ``nsmooth_envs.plants`` for the NMPC.
+"""The two plants' equations in CasADi (docs/model.md#nonsmooth, #pendulum, #scorbot): a copy of
+``nsmooth_envs.plants`` for the NMPC.
 
 The numba physics cannot be traced by CasADi, so the equations are written here once more, on
 the same named parameters (:class:`~nsmooth_envs.plants.pendulum.Pendulum`,
@@ -68,7 +69,8 @@ def arm_params(p) -> tuple[Arm, Joint, Joint]:
     return A, *(joint_params(p, at.friction_sigma0, at.deadzone_dr, j) for j in range(2))
 
 
-# --- the nonsmooth elements (docs/model.md#nonsmooth) --------------------------------------------------------
+# --- the nonsmooth elements (docs/model.md#nonsmooth)
+# --------------------------------------------------------
 
 
 def deadzone(u, J: Joint):
@@ -97,7 +99,8 @@ def lugre(v, z, J: Joint, smoothing: float = 0.0):
     return z_dot, J.sigma0 * z + J.sigma1 * z_dot + J.Tv * v
 
 
-# --- the plants (docs/model.md#pendulum, #scorbot) --------------------------------------------------------------------
+# --- the plants (docs/model.md#pendulum, #scorbot)
+# --------------------------------------------------------------------
 
 
 def _pendulum_accelerations(q, v, applied, friction, p):

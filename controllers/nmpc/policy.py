@@ -1,4 +1,5 @@
-"""The funnel-constrained NMPC as a batched ``predict`` policy (docs/design.md#policy-contract): :class:`NMPC`.
+"""The funnel-constrained NMPC as a batched ``predict`` policy (docs/design.md#policy-contract):
+:class:`NMPC`.
 
 Every ``hold`` env steps (100 Hz at ``dt = 1 ms``) each env's problem
 (:class:`~nsmooth.controllers.nmpc.ocp.FunnelOCP`) is solved from its measured ``q, q̇`` and the

@@ -52,7 +52,9 @@ def plant_holding(plant_id, q1, q2, p):
     controller may cancel."""
     if plant_id == 0:
         return pendulum.holding(q1, q2, p)
-    return scorbot.holding(q1, q2, p)
+    if plant_id == 1:
+        return scorbot.holding(q1, q2, p)
+    raise ValueError("plant_holding: no branch for this plant_id (plants/__init__.py)")
 
 
 @jit

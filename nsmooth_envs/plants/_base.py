@@ -50,6 +50,8 @@ class PlantSpec:
 
     :param name: short name (``"pendulum"``, ``"scorbot"``)
     :param plant_id: the integer the compiled kernels switch on (the registry's order)
+    :param env_id: the Gymnasium id the package registers for it (``nsmooth_envs.ENV_IDS`` is read
+        from the specs)
     :param params_cls: the frozen params dataclass (defaults = the paper's values)
     :param derivatives: ``derivatives(x, u, params) -> x_dot`` on batched arrays
     :param q0: the paper scenario's initial joint angles, rad
@@ -67,6 +69,7 @@ class PlantSpec:
 
     name: str
     plant_id: int
+    env_id: str
     params_cls: type
     derivatives: Callable[..., np.ndarray]
     q0: tuple[float, float]

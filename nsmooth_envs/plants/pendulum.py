@@ -1,4 +1,5 @@
-"""Spring-coupled double inverted pendulum with LuGre friction and deadzone (docs/model.md#pendulum, eqs 61–63).
+"""Spring-coupled double inverted pendulum with LuGre friction and deadzone (docs/model.md#pendulum, eqs
+61–63).
 
 State ``x = [θ1, θ2, θ̇1, θ̇2, z1, z2]`` (rad from upright, counter-clockwise positive; rad/s;
 LuGre bristle states). Two pendulums of length ``r`` stand ``d`` apart; a spring–damper joins
@@ -239,6 +240,7 @@ def _box(params: PendulumParams) -> tuple[float, float, float, float]:
 PLANT = PlantSpec(
     name="pendulum",
     plant_id=0,
+    env_id="BLFPendulum-v0",
     params_cls=PendulumParams,
     derivatives=derivatives,
     q0=(float(np.pi / 3.6), float(np.pi / 4)),

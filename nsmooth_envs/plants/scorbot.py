@@ -217,6 +217,7 @@ def _box(params: ScorbotParams) -> tuple[float, float, float, float]:
 PLANT = PlantSpec(
     name="scorbot",
     plant_id=1,
+    env_id="BLFScorbot-v0",
     params_cls=ScorbotParams,
     derivatives=derivatives,
     q0=(-0.08, 0.15),
