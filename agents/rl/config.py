@@ -319,6 +319,21 @@ class TrainConfig:
         if self.residual is not None and self.residual not in controllers.available():
             raise ValueError(f"unknown residual controller {self.residual!r}; available: "
                              f"{', '.join(controllers.available())}")
+        self._check_env_options()
+
+    def _check_env_options(self) -> None:
+        """The env's and the residual's options, checked as the env would (before any file is
+        written: a run folder is never left holding a run that cannot start)."""
+        from nsmooth_envs.checks import PARAM_SPREAD_RANGE, check_real
+        from nsmooth_envs.references import REFERENCE_NAMES
+
+        if not isinstance(self.reference, str) or self.reference not in REFERENCE_NAMES:
+            raise ValueError(f"unknown reference {self.reference!r}; available: {', '.join(REFERENCE_NAMES)}")
+        check_real("param_spread", self.param_spread, *PARAM_SPREAD_RANGE, high_open=True)
+        if self.shield_xi is not None:
+            if self.residual is None:
+                raise ValueError("shield_xi (--shield) is for a residual agent: give --residual too")
+            check_real("shield_xi", self.shield_xi, 0.0, 1.0, low_open=True, high_open=True)
 
     @property
     def settings(self) -> dict[str, Any]:

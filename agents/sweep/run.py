@@ -112,6 +112,9 @@ class SweepSpec:
         axes = (self.variants, self.spreads, self.psi_ss_scales, self.references, self.dts)
         if not all(len(values) for values in axes):
             raise ValueError("every axis needs at least one value")
+        for name, values in zip(AXES, axes, strict=True):
+            if len(set(values)) != len(values):  # the same scenario twice: duplicate rows
+                raise ValueError(f"{name} lists a value twice: {', '.join(map(str, values))}")
 
     def scenarios(self) -> list[dict[str, Any]]:
         """The grid, in a fixed order."""

@@ -1,0 +1,27 @@
+"""Options of the command line refused before anything is written (issue: an input error names the
+input and changes nothing)."""
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from nsmooth.agents.cli import main  # noqa: E402
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--reference", "bogus"], "unknown reference 'bogus'"),
+    (["--param-spread", "1.5"], "param_spread"),
+    (["--shield", "0.9"], "give --residual too"),
+    (["--residual", "LQR", "--shield", "1.5"], "shield_xi"),
+])
+def test_train_refuses_a_bad_option_before_writing_anything(tmp_path, capsys, extra, message):
+    out = tmp_path / "run"
+    code = main(["train", "PPO", "--env", "BLFPendulum-v0", "--timesteps", "64", "--out", str(out), *extra])
+    assert code == 2 and message in capsys.readouterr().err
+    assert not out.exists()  # no config.json, no checkpoints/: a corrected rerun is not refused
+
+
+def test_sweep_refuses_a_value_listed_twice(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--variants", "PD,PD", "--episodes", "1", "--out", str(out)]) == 2
+    assert "variant lists a value twice" in capsys.readouterr().err and not out.exists()
