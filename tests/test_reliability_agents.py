@@ -25,3 +25,26 @@ def test_sweep_refuses_a_value_listed_twice(tmp_path, capsys):
     out = tmp_path / "sweep"
     assert main(["sweep", "--variants", "PD,PD", "--episodes", "1", "--out", str(out)]) == 2
     assert "variant lists a value twice" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize("corrupt, message", [
+    (lambda data: data["contenders"].append("PD"), "the row of 'PD' lacks cells"),
+    (lambda data: data["contenders"].append("zero"), "contenders must be distinct names"),
+    (lambda data: data["cells"]["zero"]["paper"].update(rms_ss="big"), "rms_ss is not a number ('big')"),
+])
+def test_benchmark_resume_refuses_a_malformed_leaderboard_and_changes_nothing(tmp_path, capsys, corrupt,
+                                                                              message):
+    import json
+
+    run = ["benchmark", "--suite", "quick", "--plant", "pendulum", "--scenarios", "paper",
+           "--out", str(tmp_path)]
+    assert main([*run, "--contenders", "zero"]) == 0
+    path = tmp_path / "pendulum" / "leaderboard.json"
+    data = json.loads(path.read_text())
+    corrupt(data)
+    path.write_text(json.dumps(data))
+    before = {p.name: p.read_bytes() for p in path.parent.iterdir()}
+    capsys.readouterr()
+    assert main([*run, "--contenders", "PD", "--resume"]) == 2
+    assert message in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in path.parent.iterdir()} == before

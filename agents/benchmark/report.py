@@ -314,6 +314,33 @@ def _plain(value: Any) -> Any:
     return json.loads(dumps_json(value))
 
 
+_NUMBER_FIELDS = ("episodes", "violating", "share", "failed", "rms_ss", "max_xi", "peak_u", "median_solve_ms",
+                  "median_solve_cpu_ms", "wall_s")
+
+
+def _malformed(cells: Any, contenders: list[Any], names: list[str]) -> str | None:
+    """What is wrong with a leaderboard's rows read back (``None``: nothing): every contender
+    named once, a row of cells for each, a cell per scenario whose numbers are numbers (or
+    ``null``)."""
+    if not all(isinstance(c, str) for c in contenders) or len(set(contenders)) != len(contenders):
+        return f"contenders must be distinct names, got {contenders!r}"
+    if not isinstance(cells, dict):
+        return "cells must be an object of rows"
+    for c in contenders:
+        row = cells.get(c)
+        if not isinstance(row, dict) or set(names) - set(row):
+            return f"the row of {c!r} lacks cells (scenarios {', '.join(names)})"
+        for n in names:
+            cell = row[n]
+            if not isinstance(cell, dict):
+                return f"the cell {c!r} / {n!r} is not an object"
+            for field in _NUMBER_FIELDS:
+                value = cell.get(field)
+                if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+                    return f"the cell {c!r} / {n!r}: {field} is not a number ({value!r})"
+    return None
+
+
 def read_leaderboard(out: str | Path, plant: str, scenarios: Sequence[Scenario],
                      suite: str) -> BenchmarkResult | None:
     """The leaderboard in ``out`` as a :class:`~nsmooth.agents.benchmark.run.BenchmarkResult` to add rows to
@@ -332,6 +359,9 @@ def read_leaderboard(out: str | Path, plant: str, scenarios: Sequence[Scenario],
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: not a leaderboard to resume ({type(exc).__name__}: {exc}); "
                          f"{redo}") from None
+    problem = _malformed(cells, contenders, [s.name for s in scenarios])
+    if problem:
+        raise ValueError(f"{path}: not a leaderboard to resume ({problem}); {redo}")
     same = stored == _plain([s.to_dict() for s in scenarios])
     if data.get("plant") != plant or data.get("suite") != suite or not same:
         raise ValueError(f"{path} holds the leaderboard of {data.get('plant')}, suite {data.get('suite')!r}, "
