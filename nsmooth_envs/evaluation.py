@@ -37,7 +37,8 @@ import numpy as np
 
 from .compiled import jit
 
-__all__ = ["rollout", "Rollout", "MetricAccumulator", "episode_metrics", "FunctionPolicy",
+__all__ = ["rollout", "Rollout", "MetricAccumulator", "episode_metrics", "FunctionPolicy", "violating",
+           "rms_over_joints",
            "METRICS", "TRACE_FIELDS"]
 
 METRICS = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "violation_steps", "violation_fraction",
@@ -211,6 +212,21 @@ def episode_metrics(trace: dict[str, np.ndarray], dt: float, transient: float = 
                 "termination_reason": np.array([termination_reason])}
         acc.update(info, np.array([last and bool(termination_reason)]), np.array([last]))
     return {k: v[0] for k, v in acc.result().items()}
+
+
+def violating(metrics: dict[str, Any]) -> np.ndarray:
+    """Per episode, whether it left the funnel: a violating step, or a failed episode (a failure
+    violates). The one rule every report counts by (the comparison's table, the benchmark's
+    cells, the Monte-Carlo figure, the sweeps)."""
+    failed = np.asarray(metrics["failed"], dtype=bool)
+    return (np.asarray(metrics["violation_steps"]) > 0) | failed
+
+
+def rms_over_joints(rms_per_joint: Any) -> np.ndarray:
+    """The RMS over both joints of per-joint RMS values ``(..., 2)``: the square root of the mean
+    of their squares (NaN where a joint's is NaN), the one a report quotes for "RMS error"."""
+    with np.errstate(invalid="ignore"):
+        return np.sqrt(np.mean(np.asarray(rms_per_joint, dtype=np.float64) ** 2, axis=-1))
 
 
 @dataclass

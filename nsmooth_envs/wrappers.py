@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
-from .evaluation import MetricAccumulator
+from .evaluation import MetricAccumulator, rms_over_joints
 
 __all__ = ["RecordFunnelStatistics", "RecordFunnelStatisticsVector", "FUNNEL_STATISTICS", "funnel_statistics"]
 
@@ -36,8 +36,7 @@ FUNNEL_STATISTICS = ("funnel_violation_fraction", "funnel_violation_fraction_ss"
 
 def funnel_statistics(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """:data:`FUNNEL_STATISTICS` ``(n,)`` from a :meth:`MetricAccumulator.result`."""
-    with np.errstate(invalid="ignore"):
-        rms_ss = np.sqrt(np.mean(np.asarray(metrics["rms_e_ss"]) ** 2, axis=1))
+    rms_ss = rms_over_joints(metrics["rms_e_ss"])
     return {"funnel_violation_fraction": metrics["violation_fraction"],
             "funnel_violation_fraction_ss": metrics["violation_fraction_ss"],
             "funnel_max_xi": np.max(metrics["max_xi"], axis=1),

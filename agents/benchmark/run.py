@@ -57,7 +57,7 @@ import nsmooth_envs
 from nsmooth.agents.common.contenders import controller_factory
 from nsmooth.agents.common.stats import wilson_interval
 from nsmooth_envs import env_id_of
-from nsmooth_envs.evaluation import Rollout, rollout
+from nsmooth_envs.evaluation import Rollout, rms_over_joints, rollout, violating
 from nsmooth_envs.scenarios import Scenario, get_suite
 
 __all__ = ["episode_values", "summarise", "select_scenarios",
@@ -71,13 +71,10 @@ def episode_values(metrics: dict[str, np.ndarray], has_steady: bool = True) -> d
     state), ``max_xi`` over both joints (at least 1 if failed, ``inf`` if failed with no finite
     ξ) and ``peak_u`` (NaN if nothing was measured)."""
     failed = np.asarray(metrics["failed"], dtype=bool)
-    violating = (np.asarray(metrics["violation_steps"]) > 0) | failed
-    with np.errstate(invalid="ignore"):
-        rms = np.sqrt(np.mean(np.asarray(metrics["rms_e_ss"], dtype=np.float64) ** 2, axis=1))
-    rms = np.where(failed, math.inf if has_steady else math.nan, rms)
+    rms = np.where(failed, math.inf if has_steady else math.nan, rms_over_joints(metrics["rms_e_ss"]))
     xi = _nanmax_rows(metrics["max_xi"])
     xi = np.where(failed, np.where(np.isfinite(xi), np.maximum(xi, 1.0), math.inf), xi)
-    return {"failed": failed, "violating": violating, "rms_ss": rms, "max_xi": xi,
+    return {"failed": failed, "violating": violating(metrics), "rms_ss": rms, "max_xi": xi,
             "peak_u": _nanmax_rows(metrics["peak_u"])}
 
 

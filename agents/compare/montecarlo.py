@@ -17,7 +17,7 @@ import numpy as np
 
 from nsmooth.agents.common.output import plt_agg, save_png
 from nsmooth.agents.compare.figures import families
-from nsmooth_envs.evaluation import Rollout
+from nsmooth_envs.evaluation import Rollout, violating
 
 __all__ = ["montecarlo_figure", "episode_shares", "share_panel"]
 
@@ -32,7 +32,7 @@ def episode_shares(result: Rollout) -> dict[str, float]:
 
     m = result.metrics
     failed = np.asarray(m["failed"], dtype=bool).reshape(-1)
-    left = (np.asarray(m["violation_steps"]).reshape(-1) > 0) & ~failed
+    left = violating(m).reshape(-1) & ~failed
     n, leaving = failed.size, int(failed.sum() + left.sum())
     lo, hi = wilson_interval(leaving, n) if n else (np.nan, np.nan)
     return {"n": n, "failed": int(failed.sum()), "left": int(left.sum()), "leaving": leaving,

@@ -24,7 +24,7 @@ from nsmooth.agents.common.contenders import PolicyFactory
 from nsmooth.agents.common.output import ProgressBar
 from nsmooth.agents.common.stats import iqm
 from nsmooth.agents.rl.config import AGENTS_ROOT
-from nsmooth_envs.evaluation import Rollout, rollout
+from nsmooth_envs.evaluation import Rollout, rollout, violating
 from nsmooth_envs.files import atomic_write_text, dumps_json
 
 __all__ = ["compare_plant", "write_results", "format_table", "TABLE_COLUMNS", "OUTPUT_FILES",
@@ -125,7 +125,7 @@ def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
         "policy": name,
         "rate_hz": rate_hz,
         "episodes": n,
-        "violating_episodes": int(np.sum((m["violation_steps"] > 0) | m["failed"])),  # a failure violates
+        "violating_episodes": int(np.sum(violating(m))),
         "violation_steps": float(np.mean(m["violation_steps"])),
         "violation_fraction": float(np.mean(m["violation_fraction"])),
         "violation_fraction_ss": float(np.nanmean(m["violation_fraction_ss"]))

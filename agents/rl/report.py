@@ -34,6 +34,7 @@ import numpy as np
 
 from nsmooth.agents.common.output import save_png
 from nsmooth.agents.common.stats import BOOTSTRAP_REPS, iqm_interval, seeded_global_generator
+from nsmooth_envs.evaluation import rms_over_joints
 from nsmooth_envs.files import atomic_write_text, json_float, write_json
 
 __all__ = ["METRICS", "CONTROLLERS", "read_runs", "summarise", "flattened", "controller_rows",
@@ -50,7 +51,7 @@ CURVE_REPS = 1000
 def _seed_record(folder: Path, meta: dict[str, Any]) -> dict[str, Any]:
     final = meta.get("final", {})
     failed = bool(final.get("failed", False))
-    rms = math.sqrt((json_float(final.get("rms_e_ss_1")) ** 2 + json_float(final.get("rms_e_ss_2")) ** 2) / 2)
+    rms = float(rms_over_joints([json_float(final.get("rms_e_ss_1")), json_float(final.get("rms_e_ss_2"))]))
     inside = final.get("inside_fraction_ss")
     if inside is None:  # an agent trained before inside_fraction_ss: fallen = 0 inside
         vf = json_float(final.get("violation_fraction_ss"))
@@ -129,7 +130,7 @@ def controller_rows(plant: str, names: tuple[str, ...] = CONTROLLERS) -> dict[st
             env_id = ENV_IDS[plant]
             policy = HeldPolicy(lambda p, name=name: controllers.make(name, p), gym.make(env_id), k)
             m = evaluate_agent(policy, env_id)
-            rms = math.sqrt((m["rms_e_ss_1"] ** 2 + m["rms_e_ss_2"] ** 2) / 2)
+            rms = float(rms_over_joints([m["rms_e_ss_1"], m["rms_e_ss_2"]]))
             rows[policy.name] = {"inside": m["inside_fraction_ss"], "fell": m["failed"],
                                  "rms_ss": math.inf if m["failed"] else 1e3 * rms}
     return rows

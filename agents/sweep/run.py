@@ -38,6 +38,7 @@ import numpy as np
 
 from nsmooth.agents.common.backends import BACKENDS, Backend, map_backend
 from nsmooth.agents.common.output import save_png
+from nsmooth_envs.evaluation import rms_over_joints, violating
 from nsmooth_envs.files import (
     LOCK_NAME,
     FolderLock,
@@ -357,15 +358,19 @@ def _run_chunks(spec: SweepSpec, table: Path, pool: Backend, done: set[int],
 
 
 def group_stats(group: list[dict[str, str]]) -> tuple[float, float, int]:
-    """``(% of episodes leaving the funnel, mean steady-state RMS error, task-failed episodes)``
+    """``(% of episodes leaving the funnel (a failed episode leaves it), the mean over episodes of the
+    steady-state RMS error over both joints, task-failed episodes)``
     of a group of table rows; a task-failed row counts in neither mean (all failed: NaN, NaN)."""
     ran = [r for r in group if r["termination_reason"] != TASK_FAILED]
     if not ran:
         return math.nan, math.nan, len(group)
-    rate = 100 * float(np.mean([float(r["violation_steps"]) > 0 for r in ran]))
+    episodes = {"violation_steps": np.array([float(r["violation_steps"]) for r in ran]),
+                "failed": np.array([r["failed"] == "True" for r in ran])}
+    rate = 100 * float(np.mean(violating(episodes)))
+    joints = np.array([[float(r["rms_e_ss_1"]), float(r["rms_e_ss_2"])] for r in ran])
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # no steady state anywhere: a gap
-        rms = float(np.nanmean([0.5 * (float(r["rms_e_ss_1"]) + float(r["rms_e_ss_2"])) for r in ran]))
+        rms = float(np.nanmean(rms_over_joints(joints)))
     return rate, rms, len(group) - len(ran)
 
 
