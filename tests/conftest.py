@@ -1,13 +1,46 @@
+import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-import nsmooth_envs  # noqa: F401  (registers the ids)
+import nsmooth_envs  # registers the ids
 
-ENV_IDS = ("BLFPendulum-v0", "BLFScorbot-v0")
+ENV_IDS = tuple(nsmooth_envs.ENV_IDS)
+
+
+def pytest_configure(config):
+    """One compile step before the suite: in the controlling process, before pytest-xdist starts
+    its workers, the env kernels (single and vector) and every controller's kernels are compiled
+    once into numba's on-disk cache, which the workers then load instead of each compiling them
+    inside whichever test first needs them. Off with NSMOOTH_TESTS_NO_WARMUP=1; a failure here is
+    left for the tests to report."""
+    if hasattr(config, "workerinput") or os.environ.get("NSMOOTH_TESTS_NO_WARMUP"):
+        return
+    import gymnasium as gym
+
+    from nsmooth import controllers
+
+    start = time.perf_counter()
+    try:
+        for env_id in nsmooth_envs.ENV_IDS:
+            env, venv = gym.make(env_id), gym.make_vec(env_id, 2, vectorization_mode="vector_entry_point")
+            obs, _ = env.reset(seed=0)
+            env.step(np.zeros(2))
+            vobs, _ = venv.reset(seed=0)
+            venv.step(np.zeros((2, 2)))
+            for name in controllers.available():
+                if name != "NMPC":  # CasADi, no numba kernel
+                    controllers.make(name, env).predict(obs)
+                    controllers.make(name, venv).predict(vobs)
+            env.close(), venv.close()
+    except Exception as exc:  # noqa: BLE001  (the tests that need the kernels report it)
+        print(f"\n(kernel warm-up failed: {type(exc).__name__}: {exc})")
+        return
+    print(f"\n(kernels compiled or loaded from numba's cache in {time.perf_counter() - start:.0f} s)")
 
 
 @pytest.hookimpl(tryfirst=True)

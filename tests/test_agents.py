@@ -21,6 +21,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+import nsmooth_envs  # noqa: E402
 from nsmooth import controllers  # noqa: E402
 from nsmooth.agents.rl.train import TrainConfig, evaluate_agent, load_agent, make_train_env, train  # noqa: E402
 from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction  # noqa: E402
@@ -233,7 +234,7 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
 
 # --- hyperparameters (rl-zoo3 YAML) and the module split -------------------------------------------
 
-@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+@pytest.mark.parametrize("env_id", list(nsmooth_envs.ENV_IDS))
 def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
     import yaml
 

@@ -124,7 +124,7 @@ def test_full_suite_seeds_are_held_out_and_disjoint():
     assert robust.episodes == 200 and robust.env_kwargs["param_spread"] == 0.2
 
 
-@pytest.mark.parametrize("plant", ["pendulum", "scorbot"])
+@pytest.mark.parametrize("plant", list(nsmooth_envs.ENV_IDS.values()))
 def test_robust_initial_errors_are_inside_the_funnel(plant):
     robust = next(s for s in get_suite("full") if s.name == "robust")
     venv = gym.make_vec(nsmooth_envs.env_id_of(plant), robust.episodes,
@@ -177,7 +177,7 @@ def test_both_plants_in_parallel_processes_give_the_serial_leaderboards(tmp_path
     argv = ["benchmark", "--suite", "quick", "--contenders", "PID-DZ,zero", "--scenarios", "paper,robust"]
     assert main([*argv, "--jobs", "1", "--out", str(tmp_path / "serial")]) == 0
     assert main([*argv, "--jobs", "2", "--out", str(tmp_path / "parallel")]) == 0
-    for plant in ("pendulum", "scorbot"):
+    for plant in tuple(nsmooth_envs.ENV_IDS.values()):
         serial, parallel = (tmp_path / run / plant / "leaderboard.csv" for run in ("serial", "parallel"))
         assert parallel.read_bytes() == serial.read_bytes(), plant  # every cell; timings are not in the CSV
     assert main([*argv, "--jobs", "0", "--out", str(tmp_path / "bad")]) == 2

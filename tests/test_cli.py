@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import UNUSABLE_OUTS, unusable_out
 
+import nsmooth_envs
 from nsmooth import controllers
 from nsmooth.agents.cli import main
 from nsmooth.agents.compare.run import compare_plant, format_table
@@ -100,7 +101,7 @@ def test_compare_takes_every_available_controller_but_the_excluded_ones(tmp_path
     names = [*controllers.VARIANTS, "PID", "NEW-BASELINE", "CT-PD", "NMPC", "PD", "zero"]
     monkeypatch.setattr(controllers, "available", lambda: names)
     jobs = _planned_jobs(monkeypatch, [*NO_AGENTS, "--out", str(tmp_path / "r")])
-    assert [job.env_id for job in jobs] == ["BLFPendulum-v0", "BLFScorbot-v0"]
+    assert [job.env_id for job in jobs] == list(nsmooth_envs.ENV_IDS)
     assert list(jobs[0].controllers) == [*controllers.VARIANTS, "PID", "NEW-BASELINE", "CT-PD"]
     assert set(EXCLUDED) == {"NMPC", "PD", "zero"}
     explicit = _planned_jobs(monkeypatch, [*NO_AGENTS, "--variants", "PD,NMPC", "--out", str(tmp_path / "s")])
@@ -152,7 +153,7 @@ def test_both_plants_in_parallel_processes_give_the_serial_tables(tmp_path):
             "--no-figures"]
     assert main([*argv, "--jobs", "1", "--out", str(tmp_path / "serial")]) == 0
     assert main([*argv, "--jobs", "2", "--out", str(tmp_path / "parallel")]) == 0
-    for plant in ("pendulum", "scorbot"):
+    for plant in tuple(nsmooth_envs.ENV_IDS.values()):
         serial, parallel = (tmp_path / run / plant / "table.csv" for run in ("serial", "parallel"))
         assert serial.read_text() == parallel.read_text()
 

@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+import nsmooth_envs
 from nsmooth import controllers
 from nsmooth.controllers.approximators import (
     EchoStateReservoir,
@@ -532,7 +533,7 @@ def test_friction_model_at_nominal_parameters_matches_lugre_steady_state():
         assert friction_feedforward(theta, phi) == pytest.approx(expected, rel=1e-3)
 
 
-@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+@pytest.mark.parametrize("env_id", list(nsmooth_envs.ENV_IDS))
 def test_friction_estimates_start_from_the_nominal_model_and_restart_with_the_episode(env_id):
     """θ̂(0) = [Tc, Ts − Tc, Tv] of the nominal plant (docs/paper.md#a14) at the first step and again
     after an episode start: one adaptation step moves it by O(h Γf), far less than its size."""
@@ -550,7 +551,7 @@ def test_friction_estimates_start_from_the_nominal_model_and_restart_with_the_ep
     np.testing.assert_allclose(state.theta[0], nominal, rtol=1e-2)
 
 
-@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+@pytest.mark.parametrize("env_id", list(nsmooth_envs.ENV_IDS))
 @pytest.mark.parametrize("name", ["BLF-CESN-WO", "BLF-CESN-WDF"])
 def test_blf_compensates_a_known_actuation_delay_and_holds_the_funnel(env_id, name):
     """docs/paper.md#a16: the controller knows the delay (NominalPlant.from_env) and looks ahead over it."""

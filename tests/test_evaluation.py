@@ -106,7 +106,7 @@ def test_a_policy_that_raises_fails_its_episode_without_raising():
     assert result.metrics["steps"][0] == 5
 
 
-@pytest.mark.parametrize("plant", ["pendulum", "scorbot"])
+@pytest.mark.parametrize("plant", list(nsmooth_envs.ENV_IDS.values()))
 def test_blf_cesn_wo_reproduces_the_stored_trajectory(plant):
     """Drift in physics or controller shows here (data: tests/data/make_regression.py)."""
     spec = importlib.util.spec_from_file_location("make_regression", DATA / "make_regression.py")

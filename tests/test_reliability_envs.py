@@ -154,7 +154,7 @@ def _named(kwargs: dict) -> str:
 
 
 @pytest.mark.parametrize("kwargs, error", _BAD_KWARGS, ids=lambda v: repr(v)[:40])
-@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+@pytest.mark.parametrize("env_id", list(nsmooth_envs.ENV_IDS))
 def test_a_wrong_type_or_an_insane_value_of_an_env_kwarg_is_refused_naming_it(kwargs, error, env_id):
     plant = nsmooth_envs.plant_of(env_id)
     for make in (lambda: gym.make(env_id, **kwargs), lambda: TrackingEnv(plant, **kwargs),
@@ -193,7 +193,7 @@ def _finite_info(info: dict) -> bool:
     {"param_spread": np.nextafter(1.0, 0.0)}, {"dt": np.float32(2e-3), "substeps": np.int64(3)},
     {"terminate_on_violation": np.bool_(True)},
 ])
-@pytest.mark.parametrize("plant", ["pendulum", "scorbot"])
+@pytest.mark.parametrize("plant", list(nsmooth_envs.ENV_IDS.values()))
 def test_every_kwarg_at_its_bounds_gives_finite_observations_rewards_and_infos(kwargs, plant):
     env = TrackingEnv(plant, **kwargs)
     obs, info = env.reset(seed=0)
@@ -385,7 +385,8 @@ def _invalid(kwargs: dict, plant: str) -> set[str]:
 @given(kwargs=st.fixed_dictionaries({}, optional=_KWARG_VALUES),
        vector_only=st.fixed_dictionaries({}, optional={"max_episode_steps": st.one_of(st.integers(1, 5),
                                                                                        _JUNK)}),
-       plant=st.sampled_from(["pendulum", "scorbot"]), how=st.sampled_from(["single", "vector", "make"]),
+       plant=st.sampled_from(list(nsmooth_envs.ENV_IDS.values())),
+       how=st.sampled_from(["single", "vector", "make"]),
        actions=st.lists(hnp.arrays(np.float64, 2, elements=st.floats(-1e4, 1e4)), min_size=1, max_size=3))
 def test_any_env_kwargs_are_refused_naming_a_bad_one_or_give_finite_episodes(kwargs, vector_only, plant, how,
                                                                               actions):

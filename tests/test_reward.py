@@ -6,6 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+import nsmooth_envs
+
 U_MAX = {"BLFPendulum-v0": 500.0, "BLFScorbot-v0": 500.0}
 
 
@@ -31,7 +33,7 @@ def _walk(env_id: str, reward_type: str, seed: int, steps: int, torque: float):
     return out
 
 
-@pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])
+@pytest.mark.parametrize("env_id", list(nsmooth_envs.ENV_IDS))
 def test_shaped_reward_follows_the_env_card(env_id):
     # random torques take the error from the centre of the funnel to far outside it
     inside = outside = 0
