@@ -11,6 +11,13 @@ State: the ``state`` argument/return value is the per-env controller state (an
 ``action, _ = ctrl.predict(obs)`` loop works. An env's part is reset where ``episode_start`` is
 True, and also where the observation's time ``t`` is 0 (every episode starts at ``t = 0``), so a
 loop that forgets ``episode_start`` after ``env.reset()`` still starts the controller afresh.
+
+Refusals: an observation entry that is not finite or lies beyond :data:`OBS_LIMIT` (rad, rad/s, rad/s²;
+the time ``t`` need only be finite), or outside a controller's own input range (the DSC's funnel:
+``lower < 0 < upper``, each at least :data:`~nsmooth.controllers.dsc.policy.MIN_FUNNEL` wide), raises a
+``ValueError`` naming the entries and env rows before any state changes. ``predict`` never returns a
+non-finite torque: one that comes out non-finite raises ``FloatingPointError`` (the DSC's state faults:
+:class:`~nsmooth.controllers.dsc.DSC`).
 """
 
 from __future__ import annotations
@@ -26,7 +33,12 @@ from nsmooth_envs.files import atomic_path, json_default
 from nsmooth_envs.params import flatten, unflatten
 from nsmooth_envs.plants import get_plant
 
-__all__ = ["NominalPlant", "ArrayState", "StatefulPolicy", "POLICY_CLASSES", "load"]
+__all__ = ["NominalPlant", "ArrayState", "StatefulPolicy", "POLICY_CLASSES", "load", "OBS_LIMIT"]
+
+OBS_LIMIT = 1e6
+"""The largest magnitude of an observation entry a controller takes (but ``t``, which need only be
+finite): 10⁶ rad, rad/s or rad/s² is far beyond any state of the plants, and beyond it the nominal
+models' products (a Coriolis ``q̇²``, a gain times an error) would overflow to inf or NaN."""
 
 
 @dataclass(frozen=True)
@@ -145,6 +157,9 @@ class StatefulPolicy:
         self._obs_dim = len(plant.obs_names)
         self._identities: dict[int, tuple] = {}
         self._t_col = plant.obs_names.index("t")
+        self._obs_low = np.full(self._obs_dim, -OBS_LIMIT)
+        self._obs_high = np.full(self._obs_dim, OBS_LIMIT)
+        self._obs_low[self._t_col], self._obs_high[self._t_col] = -np.finfo(float).max, np.finfo(float).max
 
     def initial_state(self, n: int) -> ArrayState:
         """A fresh state for ``n`` envs (what ``predict`` starts from and resets an env to).
@@ -188,6 +203,18 @@ class StatefulPolicy:
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    _ROLLBACK = False
+    """Whether :meth:`predict` copies the state before :meth:`_compute` and restores it when the
+    torques come out non-finite (the classical controllers: a few numbers per env)."""
+
+    def _refuse(self, obs: np.ndarray, ok: np.ndarray) -> ValueError:
+        """The error naming the observation entries outside ``[_obs_low, _obs_high]`` and their rows."""
+        rows, cols = np.nonzero(~ok)
+        entries = ", ".join(f"{self.plant.obs_names[c]}={obs[r, c]!r} in env {r}"
+                            for r, c in list(zip(rows.tolist(), cols.tolist(), strict=True))[:8])
+        return ValueError(f"{self.name}: non-finite observation, an entry beyond ±{OBS_LIMIT:g}, or no "
+                          f"funnel (not lower < 0 < upper) in env(s) {np.unique(rows).tolist()}: {entries}")
+
     def reset(self) -> None:
         """Forget the internal state (the next call starts every env afresh)."""
         self.state = None
@@ -209,6 +236,9 @@ class StatefulPolicy:
         single = obs.ndim == 1
         obs = np.ascontiguousarray(obs.reshape(-1, self._obs_dim))
         n = obs.shape[0]
+        ok = (obs >= self._obs_low) & (obs <= self._obs_high)  # NaN fails both
+        if not ok.all():
+            raise self._refuse(obs, ok)
         if state is None:
             if self.state is None or self.state.n != n:
                 self.state = self._new_state(n)
@@ -221,7 +251,15 @@ class StatefulPolicy:
         else:
             reset = np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,)).copy()
         reset |= obs[:, self._t_col] < 0.5 * self.plant.dt
+        before = state.copy() if self._ROLLBACK else None
         u = self._compute(obs, state, reset)
+        if not np.isfinite(u).all():
+            if before is not None:
+                for name, value in before.arrays().items():
+                    getattr(state, name)[...] = value
+            bad = np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()
+            raise FloatingPointError(f"{self.name}: non-finite torque in env(s) {bad}"
+                                     + (" (state unchanged)" if before is not None else ""))
         self.state = state
         return (u[0] if single else u), state
 

@@ -133,9 +133,10 @@ class ClassicalPolicy(StatefulPolicy):
     def _field(self, obs: np.ndarray, f: str) -> np.ndarray:
         return obs[:, self._cols[f]]
 
+    _ROLLBACK = True  # a few numbers per env: a refused call restores them
+
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
-        if not np.all(np.isfinite(obs)):
-            raise ValueError(f"{self.name}: non-finite observation")
+        # the observation is checked (finite, within OBS_LIMIT) by StatefulPolicy.predict
         u_max = self.plant.torque_limit
         return np.clip(self._torque(obs, state, reset), -u_max, u_max)
 

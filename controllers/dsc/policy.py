@@ -20,7 +20,11 @@ from .config import DSCConfig, DSCGains, input_ranges, joint_constants, switches
 from .kernel import FAULTS, SIGNALS, STATE, check_observations, dsc_rows, dsc_threads
 from .law import OBSERVED
 
-__all__ = ["DSC", "DSCState"]
+__all__ = ["DSC", "DSCState", "MIN_FUNNEL"]
+
+MIN_FUNNEL = 1e-9
+"""rad: the narrowest funnel side (``upper`` and ``-lower``) the DSC takes; the barrier divides the
+error by it (a side of 5e-324 rad overflowed its state to inf before the fault was seen)."""
 
 _state_arrays = attrgetter(*STATE)  # the kernel's state tuple of a DSCState
 
@@ -90,6 +94,9 @@ class DSC(StatefulPolicy):
                         dtype=np.int64)
         self._law = (cols, plant.dt, joint_constants(config, plant), switches(config),
                      compiled_plant(plant.name).plant_id, flatten(plant.params))
+        for i in range(2):  # the funnel: lower < 0 < upper, each side at least MIN_FUNNEL
+            self._obs_low[plant.obs_names.index(f"upper_{i}")] = MIN_FUNNEL
+            self._obs_high[plant.obs_names.index(f"lower_{i}")] = -MIN_FUNNEL
         self._nets = (self.w_in_t, self.w_d_t, self.w_fb, self.bias, self.centres, self.widths)
 
     # -- StatefulPolicy hooks --
