@@ -1,7 +1,13 @@
-"""Where tasks run: this process (``serial``), processes on this machine (``joblib``) or a Ray
-cluster (``ray``: a local one, or an existing one at ``host:port``, by default ``RAY_ADDRESS``'s
-when set). Used by ``nsmooth sweep`` (:mod:`nsmooth.agents.sweep.run`), ``nsmooth train --seeds`` and
-:mod:`nsmooth.agents.rl.rllib_example`.
+"""Where tasks run: this process (``serial``), processes on this machine (``processes``: the
+standard library's, spawned; ``joblib``: loky's, needs the joblib extra) or a Ray cluster
+(``ray``: a local one, or an existing one at ``host:port``, by default ``RAY_ADDRESS``'s when
+set). Used by ``nsmooth sweep`` (:mod:`nsmooth.agents.sweep.run`), ``nsmooth train --seeds``,
+``nsmooth benchmark`` and :mod:`nsmooth.agents.rl.rllib_example`.
+
+A worker process of the ``processes`` and ``joblib`` backends watches its parent (the driver): a
+daemon thread started once per worker polls ``os.getppid()`` every
+:data:`PARENT_POLL_SECONDS` and ends the worker (``os._exit(1)``) once the driver is gone, so
+that a driver killed with SIGKILL leaves no worker running its task on (they used to for minutes).
 
 :class:`Backend` connects on entering (a Ray address is checked first: it must have a port and
 answer like a gRPC server within ``connect_timeout`` seconds, so that a wrong address fails in
@@ -29,11 +35,14 @@ from __future__ import annotations
 import hashlib
 import importlib
 import logging
+import multiprocessing
 import os
 import re
 import shutil
 import socket
 import tempfile
+import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -41,13 +50,15 @@ from typing import Any
 __all__ = ["BACKENDS", "Backend", "map_backend", "parse_address", "check_ray_address", "RAY_TASK_RETRIES",
            "PROJECT_PACKAGES", "RayNodeError", "project_fingerprint", "node_report", "project_runtime_env"]
 
-BACKENDS = ("serial", "joblib", "ray")
+BACKENDS = ("serial", "processes", "joblib", "ray")
 RAY_TASK_RETRIES = 2
 """Ray reruns a task whose worker died this many times before reporting it failed."""
 PROJECT_PACKAGES = ("nsmooth.agents", "nsmooth.controllers", "nsmooth_envs")
 """What a task imports (import names): shipped to the nodes of a cluster that lack them."""
 NODE_CHECK_SECONDS = 120.0
 """How long every node has to report the code it runs (it may have to start a worker first)."""
+PARENT_POLL_SECONDS = 1.0
+"""How often a worker process checks that its driver is still alive."""
 _SOURCE_SUFFIXES = (".py", ".yml")
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")  # Ray colours the task's name in its errors
 _log = logging.getLogger(__name__)
@@ -155,6 +166,36 @@ Outcome = tuple[int, Any, "str | None"]
 """``(index of the item, result or None, error message or None)``."""
 
 
+_watched_parent: int | None = None  # the driver this worker process watches (None: none yet)
+_watch_guard = threading.Lock()
+
+
+def watch_parent(parent: int) -> None:
+    """End this process (``os._exit(1)``) within :data:`PARENT_POLL_SECONDS` once ``parent`` is
+    no longer its parent (it died: this process was reparented). Idempotent: one daemon thread per
+    process, watching the first ``parent`` given; nothing if ``parent`` is not this process's parent
+    (the task runs in the driver itself, or further away)."""
+    global _watched_parent
+    with _watch_guard:
+        if _watched_parent is not None or os.getppid() != parent:
+            return
+        _watched_parent = parent
+
+    def poll() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_SECONDS)
+        os._exit(1)
+
+    threading.Thread(target=poll, name="nsmooth-watch-parent", daemon=True).start()
+
+
+def _watched(parent: int, call: Callable, fn: Callable, index: int, item: Any) -> Outcome:
+    """``call(fn, index, item)`` in a worker process that watches ``parent``
+    (:func:`watch_parent`)."""
+    watch_parent(parent)
+    return call(fn, index, item)
+
+
 def _indexed(fn: Callable, index: int, item: Any) -> tuple[int, Any, None]:
     return index, fn(item), None
 
@@ -184,8 +225,9 @@ def _ray_message(exc: BaseException) -> str:
 class Backend:
     """``with Backend("ray", jobs=4) as b: for index, result, error in b.imap(fn, items): ...``
 
-    :param name: ``"serial"``, ``"joblib"`` (processes here) or ``"ray"``
-    :param jobs: workers (joblib processes, CPUs of a local Ray; default: this machine's CPUs)
+    :param name: ``"serial"``, ``"processes"`` (spawned processes here, standard library),
+        ``"joblib"`` (loky's processes here) or ``"ray"``
+    :param jobs: workers (processes, CPUs of a local Ray; default: this machine's CPUs)
     :param address: with ``"ray"``: an existing cluster (``host:port``, ``ray://host:port`` or
         ``auto``), whose nodes get the project shipped if one lacks it (module docstring);
         default the environment's ``RAY_ADDRESS`` if set, else a local one, started with
@@ -258,12 +300,14 @@ class Backend:
             self._ray = None
 
     def imap(self, fn: Callable[[Any], Any], items: list, catch: bool = True) -> Iterator[Outcome]:
-        """``(index, fn(items[index]), error)`` for every item as it finishes (joblib and Ray: in
-        any order). ``fn`` must be picklable (a module-level function, a ``functools.partial`` of
+        """``(index, fn(items[index]), error)`` for every item as it finishes (processes, joblib
+        and Ray: in any order). ``fn`` must be picklable (a module-level function, a ``functools.partial`` of
         one; Ray also takes closures). ``catch=False``: errors are raised, ``error`` is None."""
         if self.name == "serial":
             for index, item in enumerate(items):
                 yield _guarded(fn, index, item) if catch else (index, fn(item), None)
+        elif self.name == "processes":
+            yield from self._processes(fn, items, catch)
         elif self.name == "joblib":
             yield from self._joblib(fn, items, catch)
         else:
@@ -271,17 +315,46 @@ class Backend:
                 raise RuntimeError("use the Ray backend inside `with Backend(...)`")
             yield from self._ray_imap(fn, items, catch)
 
+    def _processes(self, fn: Callable, items: list, catch: bool) -> Iterator[Outcome]:
+        """A :class:`~concurrent.futures.ProcessPoolExecutor` of spawned workers (fork is unsafe
+        once numba's threads ran), each watching this process (:func:`watch_parent`); a worker
+        that died breaks the pool: its task and the ones not done fail with ``BrokenProcessPool``.
+        Leaving early (an error raised, the iteration closed) cancels the tasks not started."""
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        if not items:
+            return
+        call = _guarded if catch else _indexed
+        pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(items)),
+                                   mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=watch_parent, initargs=(os.getpid(),))
+        try:
+            pending = {pool.submit(call, fn, k, item): k for k, item in enumerate(items)}
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    index = pending.pop(future)
+                    try:
+                        yield future.result()
+                    except Exception as exc:  # a worker died (BrokenProcessPool), or unpicklable
+                        if not catch:
+                            raise
+                        yield index, None, _message(exc)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
     def _joblib(self, fn: Callable, items: list, catch: bool) -> Iterator[Outcome]:
         from joblib import Parallel, delayed
 
         parallel = Parallel(n_jobs=self.jobs, return_as="generator_unordered")
         call = _guarded if catch else _indexed
+        tasks = (delayed(_watched)(os.getpid(), call, fn, k, item) for k, item in enumerate(items))
         if not catch:
-            yield from parallel(delayed(call)(fn, k, item) for k, item in enumerate(items))
+            yield from parallel(tasks)
             return
         left = set(range(len(items)))
         try:
-            for out in parallel(delayed(call)(fn, k, item) for k, item in enumerate(items)):
+            for out in parallel(tasks):
                 left.discard(out[0])
                 yield out
         except Exception as exc:  # a worker process died: its pool is gone, the rest are lost
@@ -342,13 +415,13 @@ def _node_problems(ray: Any, fingerprint: str) -> dict[str, str]:
 
 def map_backend(fn: Callable[[Any], Any], items: list, backend: str = "serial", jobs: int | None = None,
                 address: str | None = None) -> Iterator[Any]:
-    """``fn(item)`` for every item on a backend, yielded as they finish (joblib and Ray: in any
-    order); the first error is raised. ``fn`` must be picklable (a module-level function or a
-    ``functools.partial`` of one).
+    """``fn(item)`` for every item on a backend, yielded as they finish (processes, joblib and
+    Ray: in any order); the first error is raised. ``fn`` must be picklable (a module-level
+    function or a ``functools.partial`` of one).
 
-    :param backend: ``"serial"``, ``"joblib"`` (processes here) or ``"ray"`` (a local cluster of
-        ``jobs`` CPUs, started with ``include_dashboard=False`` and always shut down, or the
-        cluster at ``address``)
+    :param backend: ``"serial"``, ``"processes"`` or ``"joblib"`` (processes here) or ``"ray"``
+        (a local cluster of ``jobs`` CPUs, started with ``include_dashboard=False`` and always
+        shut down, or the cluster at ``address``)
     """
     with Backend(backend, jobs, address) as pool:
         for _index, result, _error in pool.imap(fn, items, catch=False):

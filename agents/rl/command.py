@@ -139,7 +139,7 @@ def add_parser(sub: Any) -> None:
                        help="continue this same run from its last checkpoint (an error if there is none)")
     train.add_argument("--overwrite", action="store_true", help="replace the run a folder holds")
     train.add_argument("--seeds", default=None, help="several seeds, e.g. 0-9: one folder each")
-    train.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial",
+    train.add_argument("--backend", choices=["serial", "processes", "joblib", "ray"], default="serial",
                        help="with --seeds: run the seeds in parallel")
     train.add_argument("--jobs", type=int, default=None)
     train.add_argument("--address", default=None, help="an existing Ray cluster")

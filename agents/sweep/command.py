@@ -85,7 +85,7 @@ def add_parser(sub: Any) -> None:
     sweep.add_argument("--dts", default="0", help="comma-separated control periods, s (0: the env's)")
     sweep.add_argument("--episode-seconds", type=float, default=10.0, help="episode length, s")
     sweep.add_argument("--chunk-episodes", type=int, default=50, help="episodes per task")
-    sweep.add_argument("--backend", choices=["serial", "joblib", "ray"], default="serial",
+    sweep.add_argument("--backend", choices=["serial", "processes", "joblib", "ray"], default="serial",
                        help="where the tasks run")
     sweep.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per CPU)")
     sweep.add_argument("--address", default=None,
