@@ -1,9 +1,11 @@
 """The ``processes`` backend (the standard library's spawned processes): the results of a serial
-run, errors caught per item, workers that exit once their driver is killed, and ``nsmooth sweep`` /
-``nsmooth train --seeds`` taking it."""
+run, errors caught per item, workers that exit once their driver is killed, and ``nsmooth
+benchmark`` on it (the serial leaderboards)."""
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import math
 import os
 import signal
@@ -15,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from nsmooth.agents.cli import main
 from nsmooth.agents.common.backends import BACKENDS, Backend, map_backend
 
 WORKER_EXIT_SECONDS = 10.0
@@ -129,10 +132,47 @@ def test_the_workers_of_a_driver_killed_with_sigkill_exit_within_10_s(tmp_path, 
     assert elapsed < WORKER_EXIT_SECONDS
 
 
+_TIMINGS = {"wall_s", "scenario_seconds", "median_solve_ms", "median_solve_cpu_ms", "command", "commands"}
+"""What a leaderboard.json holds that differs between two runs of the same work: the times, and
+the command line (its ``--out``)."""
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k not in _TIMINGS}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+def test_benchmark_on_the_processes_backend_writes_the_serial_leaderboards(tmp_path, capsys):
+    argv = ["benchmark", "--suite", "quick", "--plant", "all", "--contenders", "zero", "--scenarios", "paper"]
+    for backend in ("processes", "serial"):
+        assert main([*argv, "--backend", backend, "--out", str(tmp_path / backend)]) == 0
+    for plant in ("pendulum", "scorbot"):
+        serial, processes = (tmp_path / run / plant for run in ("serial", "processes"))
+        csv = (serial / "leaderboard.csv").read_bytes()
+        assert (processes / "leaderboard.csv").read_bytes() == csv and b"zero" in csv, plant
+        tables = [json.loads((d / "leaderboard.json").read_text()) for d in (serial, processes)]
+        assert tables[0]["cells"].keys() == {"zero"}
+        assert _without_timings(tables[1]) == _without_timings(tables[0]), plant
+        assert tables[1]["command"] == tables[0]["command"].replace("serial", "processes")  # no --backend
+    capsys.readouterr()
+    bad = ["--backend", "serial", "--address", "127.0.0.1:1", "--out", str(tmp_path / "bad")]
+    assert main([*argv, *bad]) == 2
+    assert "--address is for --backend ray only" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()  # refused before any work
+    if importlib.util.find_spec("ray") is not None:  # nothing answers there: refused in no time
+        bad = ["--backend", "ray", "--address", "127.0.0.1:9", "--out", str(tmp_path / "bad")]
+        assert main([*argv, *bad]) == 2
+        assert "cannot reach the Ray cluster at '127.0.0.1:9'" in capsys.readouterr().err
+        assert not (tmp_path / "bad").exists()
+
+
 def test_sweep_and_train_take_the_processes_backend():
     from nsmooth.agents.cli import build_parser
 
     parser = build_parser()
     train = ["train", "sac", "--env", "BLFPendulum-v0", "--seeds", "0-1"]
-    for argv in (["sweep"], train):
+    for argv in (["sweep"], train, ["benchmark"]):
         assert parser.parse_args([*argv, "--backend", "processes"]).backend == "processes", argv[0]

@@ -5,16 +5,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import multiprocessing
+import importlib.util
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import nsmooth_envs
 from nsmooth import controllers
+from nsmooth.agents.common.backends import BACKENDS, Backend, check_ray_address
 from nsmooth.agents.common.options import HelpFormatter, name_list
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
@@ -55,8 +55,6 @@ def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]],
     (:func:`nsmooth.agents.benchmark.agent_rows.find_agent_groups`),
     the scenarios checked held out; ``ValueError`` for a missing folder, a missing rl extra, or
     nothing to run at all."""
-    import importlib.util
-
     from nsmooth.agents.benchmark.agent_rows import check_held_out, find_agent_groups
 
     found: dict[str, Any] = {}
@@ -73,12 +71,28 @@ def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]],
     return found
 
 
+def _benchmark_backend(args: argparse.Namespace, plants: int) -> Backend:
+    """Where the plants run (``--backend``, ``--jobs``, ``--address``): by default one spawned
+    process per plant, at most one per CPU (``processes``), or this process for one plant or one
+    CPU (``serial``); ``ValueError`` for a bad combination or a missing extra."""
+    from nsmooth.agents.common.output import cpu_count
+
+    jobs = args.jobs if args.jobs is not None else min(plants, cpu_count())
+    name = args.backend or ("processes" if jobs > 1 and plants > 1 else "serial")
+    if name in ("joblib", "ray") and importlib.util.find_spec(name) is None:
+        raise ValueError(f"--backend {name} needs {name} installed (pip install -e '.[{name}]')")
+    if args.address and name != "ray":
+        raise ValueError(f"--address is for --backend ray only, not {name}")
+    return Backend(name, jobs=max(1, min(jobs, plants)) if name != "ray" else jobs, address=args.address)
+
+
 def _benchmark(args: argparse.Namespace) -> int:
     """``nsmooth benchmark``: every option and every output folder (writable, not being written)
-    is checked before any work."""
+    is checked, and the backend connected, before any work."""
     from nsmooth.agents.benchmark.report import read_leaderboard
 
     locks: dict[str, FolderLock] = {}
+    connected = contextlib.ExitStack()
     try:
         if args.jobs is not None and args.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
@@ -88,11 +102,15 @@ def _benchmark(args: argparse.Namespace) -> int:
                 print(f"nsmooth benchmark: {plant}: no contender and no agent group; its leaderboard "
                       "is left as it is", file=sys.stderr)
                 del plan[plant]
+        backend = _benchmark_backend(args, len(plan))
+        if backend.address:  # a Ray address that does not answer: refused before a folder is made
+            check_ray_address(backend.address, backend.connect_timeout)
         for plant, scenarios in plan.items():
             locks[plant] = FolderLock(ensure_writable_dir(Path(args.out) / plant)).acquire()
             if args.resume:  # a leaderboard of other scenarios: refused before any work
                 read_leaderboard(Path(args.out) / plant, plant, scenarios, args.suite)
-    except (ValueError, OSError, FolderBusyError) as exc:
+        connected.enter_context(backend)  # a Ray cluster whose nodes cannot run the project: refused
+    except (ValueError, OSError, FolderBusyError) as exc:  # OSError: also ConnectionError, RayNodeError
         for lock in locks.values():
             lock.release()
         print(f"nsmooth benchmark: {exc}", file=sys.stderr)
@@ -101,25 +119,13 @@ def _benchmark(args: argparse.Namespace) -> int:
         f" --{k} {v}" for k, v in (("contenders", args.contenders), ("scenarios", args.scenarios),
                                    ("agents", args.agents), ("out", args.out)) if v is not None) + (
         " --resume" if args.resume else "")
-    from nsmooth.agents.common.output import cpu_count
-
-    jobs = args.jobs if args.jobs is not None else min(len(plan), cpu_count())
     start = time.perf_counter()
     work = [(plant, Path(args.out) / plant, scenarios, contenders, args.suite, command, found.get(plant),
              args.resume, str(args.agents)) for plant, scenarios in plan.items()]
-    try:
-        if jobs <= 1 or len(work) < 2:
-            for item in work:
-                _benchmark_one(*item, lock=locks[item[0]])
-        else:  # the other plants in spawned processes (fork is unsafe once numba's threads ran);
-            # this process holds every folder's lock, so a worker runs its plant with none of its own
-            context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=min(jobs, len(work)) - 1, mp_context=context) as pool:
-                held = contextlib.nullcontext()
-                later = [pool.submit(_benchmark_one, *item, lock=held) for item in work[1:]]
-                _benchmark_one(*work[0], lock=locks[work[0][0]])
-                for future in later:
-                    future.result()
+    try:  # this process holds every folder's lock until all plants are done: a plant runs with none
+        with connected:
+            for _index, _result, _error in backend.imap(_benchmark_item, work, catch=False):
+                pass
     finally:
         for lock in locks.values():
             lock.release()
@@ -127,10 +133,17 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _benchmark_item(item: tuple) -> None:
+    """:func:`_benchmark_one` of one item of the work list, wherever the backend runs it, with a
+    no-op lock: the driver holds the plant folder's lock for the whole run (a module-level function
+    of one argument: what a backend pickles)."""
+    _benchmark_one(*item, lock=contextlib.nullcontext())
+
+
 def _benchmark_one(plant: str, out: Path, scenarios: Sequence[Any], contenders: Sequence[str], suite: str,
                    command: str, agents: Any, resume: bool, agents_dir: str, *, lock: Any) -> None:
-    """One plant of ``nsmooth benchmark`` (here, or in a worker process: ``lock`` is then a no-op,
-    the parent holding the folder's lock)."""
+    """One plant of ``nsmooth benchmark`` (here, or in a worker process; ``lock`` is a no-op when
+    the driver holds the folder's lock)."""
     from nsmooth.agents.benchmark.report import benchmark_plant
 
     print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
@@ -175,6 +188,15 @@ def add_parser(sub: Any) -> None:
                             "it lacks or whose trained files changed (e.g. the agents' rows apart: "
                             "--contenders none --agents results/rl --resume); the files are rewritten after "
                             "each group, so an interrupted run resumes where it stopped")
+    bench.add_argument("--backend", choices=BACKENDS, default=None,
+                       help="where the plants run, one task each: this process (serial), spawned processes "
+                            "(processes), joblib's processes (joblib) or Ray (ray; a worker's progress lines "
+                            "stay in Ray's logs) (default: processes for more than one plant and CPU, else "
+                            "serial); the leaderboards are the same on every backend")
     bench.add_argument("--jobs", type=int, default=None,
-                       help="processes, one plant each (default: one per plant, at most one per CPU)")
+                       help="workers, one plant each (default: one per plant, at most one per CPU)")
+    bench.add_argument("--address", default=None,
+                       help="with --backend ray: an existing Ray cluster, host:port (must answer in 5 s; "
+                            "default: a local one); its nodes write OUT/<plant>/ on their own file system, "
+                            "so OUT must be shared by them")
     bench.set_defaults(run=_benchmark)
