@@ -615,8 +615,7 @@ def test_a_bad_funnel_row_in_a_split_batch_raises_and_changes_no_envs_state(monk
     bad[n - 1, env.unwrapped.obs_names.index(field)] = value
     with pytest.raises(ValueError, match=rf"not lower < 0 < upper\) in env\(s\) \[{n - 1}\]"):
         ctrl.predict(bad, state)
-    for key in ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started", "signals"):
-        assert before[key].tobytes() == getattr(state, key).tobytes(), key
-    assert np.flatnonzero(state.fault).tolist() == [n - 1]  # the refused env is named, nothing else
+    for key in ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started", "signals", "fault"):
+        assert before[key].tobytes() == getattr(state, key).tobytes(), key  # a refused call moves nothing
     good, _ = ctrl.predict(obs, state)  # the retry gives what the call would have given
     assert np.all(np.isfinite(good))
