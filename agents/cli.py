@@ -23,11 +23,12 @@
   100 Hz only); the ``rl`` extra; see
   :mod:`nsmooth.agents.rl.train`; ``nsmooth compare --agents DIR`` adds every trained agent under ``DIR``.
 
-Exit codes: 0 done; 1 ``evaluate``: a policy failed, ``sweep``: a task failed (its rows say
-``task failed``; ``--resume`` reruns it); 2 bad usage, checked before any work (unknown variant or
-env id: the message lists what exists; a bad number; an ``--out`` that is a file, unwritable,
-being written by another run, or (compare) holding an earlier run without ``--overwrite``; an
-unreachable Ray address).
+Exit codes: 0 done; 1 ``evaluate``: a policy failed, ``compare``: every agent row failed (the
+tables are written all the same), ``sweep``: a task failed (its rows say ``task failed``;
+``--resume`` reruns it); 2 bad usage, checked before any work (unknown variant or env id, or an
+agent trained on an env this package does not register: the message lists what exists; a bad
+number; an ``--out`` that is a file, unwritable, being written by another run, or (compare)
+holding an earlier run without ``--overwrite``; an unreachable Ray address).
 """
 
 from __future__ import annotations

@@ -48,3 +48,38 @@ def test_benchmark_resume_refuses_a_malformed_leaderboard_and_changes_nothing(tm
     assert main([*run, "--contenders", "PD", "--resume"]) == 2
     assert message in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in path.parent.iterdir()} == before
+
+
+def _agent_copy(tmp_path, env_id=None, break_weights=False):
+    import json
+    import shutil
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "agents" / "rl" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
+    folder = tmp_path / "agent"
+    shutil.copytree(src, folder)
+    if env_id is not None:
+        meta = json.loads((folder / "agent.json").read_text())
+        meta["config"]["env_id"] = env_id
+        (folder / "agent.json").write_text(json.dumps(meta))
+    if break_weights:
+        (folder / "policy.pth").write_bytes(b"not the weights")
+    return folder
+
+
+SHORT = ["--plant", "pendulum", "--episode-seconds", "0.1", "--no-figures"]
+
+
+def test_compare_refuses_an_agent_of_an_env_it_does_not_register(tmp_path, capsys):
+    agent = _agent_copy(tmp_path, env_id="Bogus-v0")
+    out = tmp_path / "r"
+    assert main(["compare", *SHORT, "--variants", "none", "--agents", str(agent), "--out", str(out)]) == 2
+    assert "Bogus-v0" in capsys.readouterr().err and not out.exists()
+
+
+def test_compare_fails_when_every_agent_row_failed(tmp_path, capsys):
+    agent = _agent_copy(tmp_path, break_weights=True)
+    out = tmp_path / "r"
+    assert main(["compare", *SHORT, "--variants", "PID", "--agents", str(agent), "--out", str(out)]) == 1
+    assert "every agent row failed" in capsys.readouterr().err
+    assert (out / "pendulum" / "table.md").exists()  # the rows are written all the same

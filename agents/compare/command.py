@@ -14,7 +14,7 @@ import nsmooth_envs
 from nsmooth import controllers
 from nsmooth.agents.common.contenders import EXCLUDED, controller_factory, default_controllers
 from nsmooth.agents.common.options import HelpFormatter, env_ids, name_list
-from nsmooth.agents.compare.run import agent_folders, compare_plant, format_table
+from nsmooth.agents.compare.run import agent_env_id, agent_folders, compare_plant, format_table
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
 COMPARE_ROOT = Path("results/compare")
@@ -96,6 +96,12 @@ def _compare(args: argparse.Namespace) -> int:
         problem = str(exc)
     if problem is None and not policies and not agents:
         problem = "no controller (--variants none) and no agent (--agents): nothing to compare"
+    trained_on = [(folder, agent_env_id(folder / "agent.json")) for folder, _ in agents]
+    unknown = [f"{folder} ({env})" for folder, env in trained_on
+               if env is not None and env not in nsmooth_envs.ENV_IDS]
+    if problem is None and unknown:
+        problem = (f"agent(s) trained on an env this package does not register: {', '.join(unknown)}; "
+                   f"available: {', '.join(nsmooth_envs.ENV_IDS)}")
     if problem is None and args.jobs is not None and args.jobs < 1:
         problem = f"--jobs must be >= 1, got {args.jobs}"
     plants = [nsmooth_envs.ENV_IDS[i] for i in env_ids(args.plant)]
@@ -108,17 +114,20 @@ def _compare(args: argparse.Namespace) -> int:
         print(f"nsmooth compare: {problem}", file=sys.stderr)
         return 2
     with lock:
-        _compare_plants(args, list(policies), out_root)
+        failed_agents = _compare_plants(args, list(policies), out_root)
     if args.out is None:
         from nsmooth.agents.common.output import point_latest
 
         print(f"(results in {out_root}; {point_latest(COMPARE_ROOT, out_root)} points at it)")
+    if failed_agents:
+        print(f"nsmooth compare: every agent row failed ({'; '.join(failed_agents[:3])})", file=sys.stderr)
+        return 1
     return 0
 
 
-def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) -> None:
+def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) -> list[str]:
     """Run the plants (in parallel processes: :func:`nsmooth.agents.compare.jobs.run_plants`), print each
-    table."""
+    table; the agents' errors if there were agent rows and every one of them failed (else ``[]``)."""
     from nsmooth.agents.common.output import cpu_count
     from nsmooth.agents.compare.jobs import PlantJob, run_plants
 
@@ -132,11 +141,16 @@ def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) 
             for env_id in env_ids(args.plant)]
     workers = args.jobs if args.jobs is not None else min(len(jobs), cpu_count())
     start = time.perf_counter()
+    agent_rows = []
     for outcome in run_plants(jobs, workers):
         print(f"\n{outcome.env_id} — {scenario} ({outcome.seconds:.1f} s)")
         print(format_table(outcome.rows))
         print("wrote " + ", ".join(outcome.written))
+        agent_rows += [r for r in outcome.rows if r["policy"] not in names]
     print(f"\n(seed {args.seed}, {time.perf_counter() - start:.1f} s in all)")
+    if agent_rows and all(r["error"] for r in agent_rows):
+        return [f"{r['policy']}: {r['error']}" for r in agent_rows]
+    return []
 
 
 def _evaluate(args: argparse.Namespace) -> int:

@@ -28,7 +28,7 @@ from nsmooth_envs.evaluation import Rollout, rollout, violating
 from nsmooth_envs.files import atomic_write_text, dumps_json
 
 __all__ = ["compare_plant", "write_results", "format_table", "TABLE_COLUMNS", "OUTPUT_FILES",
-           "agent_factories", "agent_folders", "seed_summaries", "figure_names"]
+           "agent_factories", "agent_folders", "agent_env_id", "seed_summaries", "figure_names"]
 
 
 def _agent_label(rel: Path) -> str:
@@ -40,7 +40,7 @@ def _agent_label(rel: Path) -> str:
     return rel.as_posix()
 
 
-def _agent_env_id(meta: Path) -> str | None:
+def agent_env_id(meta: Path) -> str | None:
     """The env id an ``agent.json`` names (``None``: unreadable; loading it says why)."""
     try:
         env_id = json.loads(meta.read_text())["config"]["env_id"]
@@ -70,7 +70,7 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
                       for meta in sorted(root.rglob("agent.json"))]
         else:
             raise ValueError(f"--agents {item}: no such folder")
-    rows = [(_agent_env_id(folder / "agent.json"), label) for folder, label in found]  # rows per env
+    rows = [(agent_env_id(folder / "agent.json"), label) for folder, label in found]  # rows per env
     twice = sorted({label for env, label in rows if rows.count((env, label)) > 1})
     if twice:  # two rows of one name in one env's table: one would silently replace the other
         raise ValueError(f"--agents {spec}: two agents would both be labelled {', '.join(twice)}; "
@@ -96,7 +96,7 @@ def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
 
     found = {}
     for folder, label in folders:
-        agent_env = _agent_env_id(folder / "agent.json")
+        agent_env = agent_env_id(folder / "agent.json")
         if agent_env is None:
             print(f"nsmooth compare: skipping the agent in {folder}: its agent.json names no env id",
                   file=sys.stderr)
