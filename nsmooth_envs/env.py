@@ -11,13 +11,13 @@ import numpy as np
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.error import ResetNeeded
 
+from .checks import reset_options
 from .core import (
     OBS_NAMES,
     TERMINATION_REASONS,
     TrackingCore,
     info_from_block,
     make_core,
-    reset_options,
     step_outcome,
 )
 from .funnel import FunnelParams

@@ -12,13 +12,13 @@ from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from .checks import reset_options
 from .core import (
     INFO_ARRAY_KEYS,
     INFO_SLICES,
     OBS_NAMES,
     TERMINATION_REASONS,
     make_core,
-    reset_options,
     step_outcome,
 )
 from .env import TaskAttributes, render_fps
