@@ -16,6 +16,7 @@ import os
 import re
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +25,21 @@ _RATIO = re.compile(r"ratio\s+([0-9.]+)")
 _LABEL = re.compile(r"^\s*(.*?)\s+[0-9,]")
 
 
-def run(tree: Path, script: str, args: list[str]) -> dict[str, float]:
+def stage(tree: Path, where: Path) -> Path:
+    """A folder that imports ``tree``'s packages under their installed names (``nsmooth_envs``,
+    ``nsmooth.controllers``, ``nsmooth.agents``; docs/design.md#import-names), as links."""
+    where.mkdir(parents=True, exist_ok=True)
+    (where / "nsmooth").mkdir(exist_ok=True)
+    for link, target in (("nsmooth_envs", "nsmooth_envs"), ("nsmooth/controllers", "controllers"),
+                         ("nsmooth/agents", "agents")):
+        if not (where / link).is_symlink():
+            (where / link).symlink_to(tree / target, target_is_directory=True)
+    return where
+
+
+def run(tree: Path, script: str, args: list[str], staged: Path) -> dict[str, float]:
     """The ``ratio`` of every line of ``tree/benchmarks/script``'s output, by the line's label."""
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = {**os.environ, "PYTHONPATH": str(staged)}
     out = subprocess.run([sys.executable, str(tree / "benchmarks" / script), *args], cwd=tree, env=env,
                          check=True, capture_output=True, text=True).stdout
     ratios = {}
@@ -48,10 +61,13 @@ def main() -> None:
     args, rest = parser.parse_args(argv[:cut]), argv[cut + 1:]  # after --: the script's arguments
     here = Path(__file__).resolve().parents[1]
     runs: dict[str, list[dict[str, float]]] = {"A": [], "B": []}
-    for trial in range(args.trials):
-        for side, tree in (("A", args.base.resolve()), ("B", here)):
-            runs[side].append(run(tree, args.script, rest))
-            print(f"trial {trial + 1} {side}: {runs[side][-1]}", flush=True)
+    trees = {"A": args.base.resolve(), "B": here}
+    with tempfile.TemporaryDirectory(prefix="nsmooth-ab-") as tmp:
+        staged = {side: stage(tree, Path(tmp) / side) for side, tree in trees.items()}
+        for trial in range(args.trials):
+            for side, tree in trees.items():
+                runs[side].append(run(tree, args.script, rest, staged[side]))
+                print(f"trial {trial + 1} {side}: {runs[side][-1]}", flush=True)
     for label in runs["B"][0]:
         a = float(np.median([r[label] for r in runs["A"] if label in r]))
         b = float(np.median([r[label] for r in runs["B"]]))

@@ -8,7 +8,7 @@ you trust (the shipped ``results/rl`` agents were trained in this repository). F
 
 1. loads the SB3 model and the ``VecNormalize`` statistics the old way;
 2. writes ``policy.pth`` (the policy's ``state_dict``), ``obs_stats.npz`` and ``agent.json``
-   (:func:`nsmooth.agents.rl.trained.write_agent`; the final metrics and training time are kept);
+   (:func:`nsmooth.agents.rl.agent_file.write_agent`; the final metrics and training time are kept);
 3. loads the folder with :func:`nsmooth.agents.rl.trained.load_agent` (no pickle) and checks that the new
    agent commands bitwise the old one's torques on the observations of the old agent's own
    ``--steps`` plant steps of the paper scenario (seed 0);
@@ -30,8 +30,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from nsmooth.agents.rl.agent_file import AGENT_FORMAT, ObsStats, write_agent
 from nsmooth.agents.rl.config import TrainConfig
-from nsmooth.agents.rl.trained import AGENT_FORMAT, ObsStats, TrainedAgent, load_agent, write_agent
+from nsmooth.agents.rl.trained import TrainedAgent, load_agent
 from nsmooth.controllers.base import NominalPlant
 
 OLD_FILES = ("model.zip", "vecnormalize.pkl")

@@ -259,8 +259,8 @@ def obs_table(env_id: str) -> str:
 def info_table(env_id: str) -> str:
     """The per-step ``info`` keys (``nsmooth_envs.task.INFO_FIELDS``, less the step's own reward
     and status) with their shape and dtype; each must be described in the manual's ``## Info``."""
-    from nsmooth_envs.core import INFO_ARRAY_KEYS
     from nsmooth_envs.env import TrackingEnv
+    from nsmooth_envs.outcome import INFO_ARRAY_KEYS
     from nsmooth_envs.task import INFO_FIELDS, TERMINATION_REASONS
 
     _env(env_id)

@@ -16,11 +16,10 @@ from .core import (
     OBS_NAMES,
     TERMINATION_REASONS,
     TrackingCore,
-    info_from_block,
     make_core,
-    step_outcome,
 )
 from .funnel import FunnelParams
+from .outcome import info_from_block, step_outcome
 from .references import Reference
 
 __all__ = ["TrackingEnv", "obs_index", "render_fps"]

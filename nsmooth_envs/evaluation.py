@@ -285,24 +285,10 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
     q_cols = [names.index("q_0"), names.index("q_1")]
     yd_cols = [names.index("yd_0"), names.index("yd_1")]
     for k in range(total):
-        try:
-            action, state = policy.predict(obs, state=state, episode_start=episode_start if vector else
-                                           episode_start[0], deterministic=deterministic)
-            action = np.asarray(action, dtype=np.float64).reshape(env.action_space.shape)
-            if not np.all(np.isfinite(action)):
-                raise ValueError(f"policy returned a non-finite action {action.tolist()}")
-        except Exception as exc:  # a policy that raises fails its episodes, the run goes on
-            message = f"{type(exc).__name__}: {exc}"
-            for b in np.flatnonzero(acc.active):
-                errors[int(b)] = message
-            acc.mark_failed(acc.active.copy(), message)
+        action, state = _act(policy, obs, state, episode_start if vector else episode_start[0],
+                             deterministic, env.action_space.shape, acc, errors)
+        if action is None:
             break
-        fault = getattr(state, "fault", None)  # a controller in safe mode flags rows it zeroed
-        if fault is not None and np.any(np.asarray(fault).reshape(-1)[acc.active] != 0):
-            rows = acc.active & (np.asarray(fault).reshape(-1) != 0)
-            for b in np.flatnonzero(rows):
-                errors[int(b)] = "controller fault (non-finite internal state)"
-            acc.mark_failed(rows, "controller fault")
         episode_start = np.zeros(n, dtype=bool)
         obs, _, terminated, truncated, info = env.step(action)
         infos_b = _batched(info, vector)
@@ -317,6 +303,32 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
     if record:
         _finish_traces(traces, metrics["steps"])
     return Rollout(metrics, traces, errors, dt)
+
+
+def _act(policy: Any, obs: Any, state: Any, episode_start: Any, deterministic: bool, shape: tuple,
+         acc: MetricAccumulator, errors: dict[int, str]) -> tuple[np.ndarray | None, Any]:
+    """One call of the policy in :func:`rollout`: ``(action, state)``, or ``(None, state)`` when it
+    raised or returned a non-finite action (every active episode then fails with the error). Rows
+    a controller in safe mode flags in ``state.fault`` fail as "controller fault"."""
+    try:
+        action, state = policy.predict(obs, state=state, episode_start=episode_start,
+                                       deterministic=deterministic)
+        action = np.asarray(action, dtype=np.float64).reshape(shape)
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"policy returned a non-finite action {action.tolist()}")
+    except Exception as exc:  # a policy that raises fails its episodes, the run goes on
+        message = f"{type(exc).__name__}: {exc}"
+        for b in np.flatnonzero(acc.active):
+            errors[int(b)] = message
+        acc.mark_failed(acc.active.copy(), message)
+        return None, state
+    fault = getattr(state, "fault", None)  # a controller in safe mode flags rows it zeroed
+    if fault is not None and np.any(np.asarray(fault).reshape(-1)[acc.active] != 0):
+        rows = acc.active & (np.asarray(fault).reshape(-1) != 0)
+        for b in np.flatnonzero(rows):
+            errors[int(b)] = "controller fault (non-finite internal state)"
+        acc.mark_failed(rows, "controller fault")
+    return action, state
 
 
 def _batched(info: dict[str, Any], vector: bool) -> dict[str, Any]:

@@ -14,15 +14,14 @@ from gymnasium.vector.utils import batch_space
 
 from .checks import reset_options
 from .core import (
-    INFO_ARRAY_KEYS,
     INFO_SLICES,
     OBS_NAMES,
     TERMINATION_REASONS,
     make_core,
-    step_outcome,
 )
 from .env import TaskAttributes, render_fps
 from .funnel import FunnelParams
+from .outcome import INFO_ARRAY_KEYS, step_outcome
 from .references import Reference
 from .task import INFO
 

@@ -412,7 +412,7 @@ def _rehash(folder: Path, name: str) -> None:
 def test_pickled_payloads_in_the_new_files_are_refused_unrun(ppo_run, tmp_path):
     import torch
 
-    from nsmooth.agents.rl.trained import AgentFileError
+    from nsmooth.agents.rl.agent_file import AgentFileError
 
     marker = tmp_path / "marker"
     folder = _copy(ppo_run, tmp_path)
@@ -445,7 +445,7 @@ def test_agent_without_its_normalisation_statistics_is_an_error(ppo_run, tmp_pat
 
 
 def test_mismatched_agent_files_are_errors_naming_the_file(ppo_run, tmp_path):
-    from nsmooth.agents.rl.trained import AgentFileError, ObsStats
+    from nsmooth.agents.rl.agent_file import AgentFileError, ObsStats
 
     def damaged(edit) -> Path:
         folder = tmp_path / f"case{len(list(tmp_path.iterdir()))}"

@@ -11,7 +11,8 @@ import pytest
 
 import nsmooth_envs
 from nsmooth.agents.benchmark import run as benchmark
-from nsmooth.agents.benchmark.report import CELL_FIELDS, LEADERBOARD_FILES, benchmark_plant, csv_header
+from nsmooth.agents.benchmark.plant import benchmark_plant
+from nsmooth.agents.benchmark.report import CELL_FIELDS, LEADERBOARD_FILES, csv_header
 from nsmooth.agents.benchmark.run import run_scenario, summarise
 from nsmooth.agents.cli import main
 from nsmooth.agents.common.stats import wilson_interval

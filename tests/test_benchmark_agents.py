@@ -20,7 +20,7 @@ pytest.importorskip("stable_baselines3")
 
 from nsmooth.agents.benchmark import agent_rows as benchmark_agents  # noqa: E402
 from nsmooth.agents.benchmark.agent_rows import find_agent_groups, seed_rollout  # noqa: E402
-from nsmooth.agents.benchmark.report import benchmark_plant  # noqa: E402
+from nsmooth.agents.benchmark.plant import benchmark_plant  # noqa: E402
 from nsmooth.agents.benchmark.run import summarise  # noqa: E402
 from nsmooth.agents.cli import main  # noqa: E402
 from nsmooth.agents.rl.config import TrainConfig  # noqa: E402
@@ -45,7 +45,7 @@ def _agent(root: Path, group: str, seed: int, *, algo: str = "PPO", repeat: int 
     actions are scaled down by ``gain`` (small torques: the episodes live and vary)."""
     import torch
 
-    from nsmooth.agents.rl.trained import POLICY_CLASSES, build_policy, write_agent
+    from nsmooth.agents.rl.agent_file import POLICY_CLASSES, build_policy, write_agent
 
     folder = root / "pendulum" / group / f"s{seed}"
     folder.mkdir(parents=True)

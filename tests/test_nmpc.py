@@ -14,7 +14,8 @@ import pytest
 import nsmooth_envs  # noqa: F401  (registers the ids)
 from nsmooth import controllers
 from nsmooth.agents.benchmark import run as benchmark
-from nsmooth.agents.benchmark.report import benchmark_plant, format_cell
+from nsmooth.agents.benchmark.plant import benchmark_plant
+from nsmooth.agents.benchmark.report import format_cell
 from nsmooth.agents.benchmark.run import Subset, run_scenario
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.params import flatten, offsets, randomization_mask

@@ -89,7 +89,7 @@ def _benchmark_backend(args: argparse.Namespace, plants: int) -> Backend:
 def _benchmark(args: argparse.Namespace) -> int:
     """``nsmooth benchmark``: every option and every output folder (writable, not being written)
     is checked, and the backend connected, before any work."""
-    from nsmooth.agents.benchmark.report import read_leaderboard
+    from nsmooth.agents.benchmark.plant import read_leaderboard
 
     locks: dict[str, FolderLock] = {}
     connected = contextlib.ExitStack()
@@ -144,7 +144,7 @@ def _benchmark_one(plant: str, out: Path, scenarios: Sequence[Any], contenders: 
                    command: str, agents: Any, resume: bool, agents_dir: str, *, lock: Any) -> None:
     """One plant of ``nsmooth benchmark`` (here, or in a worker process; ``lock`` is a no-op when
     the driver holds the folder's lock)."""
-    from nsmooth.agents.benchmark.report import benchmark_plant
+    from nsmooth.agents.benchmark.plant import benchmark_plant
 
     print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
           f"({', '.join(contenders) or 'none'})", flush=True)

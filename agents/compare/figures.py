@@ -18,7 +18,6 @@ the headline figure, and the Monte-Carlo plots.
 
 from __future__ import annotations
 
-import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -27,121 +26,29 @@ import numpy as np
 
 from nsmooth import controllers
 from nsmooth.agents.common.output import plt_agg, save_png
+from nsmooth.agents.compare.styles import (
+    REFERENCE,
+    REFERENCE_STYLE,
+    drawn_curves,
+    ended,
+    families,
+    legend_labels,
+    line_styles,
+    mark_end,
+    note,
+    off_scale,
+    strongest,
+    zoom_window,
+)
 from nsmooth_envs.evaluation import Rollout
 
 __all__ = ["paper_figures", "tracking_figure", "torque_figure", "headline_figure", "legend_labels",
            "families", "line_styles", "strongest", "zoom_window", "torque_limits", "REFERENCE",
            "FIRST_STEPS_S"]
 
-COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
-          "tab:olive", "tab:cyan", "tab:gray")
-LINESTYLES = ("-", "--", "-.", ":", (0, (6, 1.5, 1, 1.5, 1, 1.5)), (0, (9, 2.5)), (0, (1, 1.2)),
-              (0, (4, 1.5, 1, 1.5)))
-REFERENCE = "BLF-CESN-WO"
-"""Drawn faintly in the baselines' and agents' panels, for comparison."""
-_REFERENCE_STYLE = {"color": "0.55", "lw": 3.2, "alpha": 0.4, "ls": "-", "zorder": 1}
 FIRST_STEPS_S = 0.05
 """The torque figure's y-scale leaves out this start of the run (a step's worth of gain times the
 initial error), s."""
-
-
-def families(names: Sequence[str]) -> list[tuple[str, list[str]]]:
-    """The policies by family, in this order and without empty ones: the paper's variants
-    (:data:`controllers.VARIANTS`, BLF first), the baselines (every other name
-    :func:`nsmooth.controllers.available` lists), the RL agents (the rest: trained agents' folders)."""
-    paper = [n for n in names if n in controllers.VARIANTS]
-    paper.sort(key=lambda n: not n.startswith("BLF"))  # stable: the table's order within each
-    known = set(controllers.available())
-    baselines = [n for n in names if n in known and n not in controllers.VARIANTS]
-    agents = [n for n in names if n not in known]
-    groups = (("paper variants", paper), ("baselines", baselines), ("RL agents", agents))
-    return [(title, members) for title, members in groups if members]
-
-
-def line_styles(names: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """A colour and a line style per name, both distinct for up to eight names (the paper's
-    BLF variants drawn a little heavier)."""
-    return {n: {"color": COLORS[k % len(COLORS)], "ls": LINESTYLES[k % len(LINESTYLES)],
-                "lw": 1.6 if n.startswith("BLF") else 1.2} for k, n in enumerate(names)}
-
-
-def _ended_early(result: Rollout, longest: int) -> str | None:
-    """Why a single-episode policy's trace stops before ``longest`` steps (or failed): None if
-    it ran to the end."""
-    m = result.metrics
-    steps = int(np.asarray(m["steps"]).reshape(-1)[0])
-    failed = bool(np.asarray(m["failed"]).reshape(-1)[0])
-    if not failed and steps >= longest:
-        return None
-    reason = str(np.asarray(m["termination_reason"]).reshape(-1)[0]) or ("failed" if failed else "ended")
-    return f"{'failed' if failed else 'ended'} at {steps * result.dt:.2f} s: {reason}"
-
-
-def legend_labels(results: dict[str, Rollout], names: list[str]) -> dict[str, str]:
-    """Each policy's legend entry: its name, and for one whose episode ended early or failed
-    when and why (``"zero (failed at 0.43 s: joint_limit)"``)."""
-    longest = max((len(results[n].traces.get("t", ())) for n in names), default=0)
-    out = {}
-    for name in names:
-        why = _ended_early(results[name], longest)
-        out[name] = name if why is None else f"{name} ({why[:60]})"
-    return out
-
-
-def _ended(results: dict[str, Rollout], names: Sequence[str]) -> set[str]:
-    """The policies whose episode ended early or failed (a ✕ marks where)."""
-    longest = max((len(results[n].traces.get("t", ())) for n in names), default=0)
-    return {n for n in names if _ended_early(results[n], longest) is not None}
-
-
-def zoom_window(ref: dict[str, np.ndarray], transient: float) -> float:
-    """Where the steady-state zoom starts, s: once both joints' funnels are within twice their
-    final width, and not before ``transient``."""
-    width = ref["upper"][:, 0, :] - ref["lower"][:, 0, :]
-    near = np.all(width <= 2.0 * width[-1], axis=1)
-    return max(float(transient), float(ref["t"][np.argmax(near)]))
-
-
-def strongest(rows: Sequence[dict[str, Any]], names: Sequence[str], k: int) -> list[str]:
-    """The ``k`` strongest of ``names`` by their table rows: not failed, then the fewest
-    steady-state violations, then the lowest steady-state RMS error."""
-    by_name = {r["policy"]: r for r in rows}
-
-    def key(name: str) -> tuple[float, float, float]:
-        r = by_name[name]
-        frac, rms = r["violation_fraction_ss"], float(np.sum(r["rms_e_ss"]))
-        return (float(r["failed"]), 1.0 if np.isnan(frac) else frac, np.inf if np.isnan(rms) else rms)
-
-    return sorted((n for n in names if n in by_name), key=key)[:k]
-
-
-def _note(ax, text: str, right: bool = False) -> None:
-    """A small boxed note in the panel's lower left (right) corner: what it clips, what lies
-    beyond its scale."""
-    ax.text(0.99 if right else 0.01, 0.03, textwrap.fill(text, 70), transform=ax.transAxes, fontsize=7,
-            va="bottom", ha="right" if right else "left", zorder=6,
-            bbox={"boxstyle": "round,pad=0.25", "fc": "white", "ec": "0.7", "alpha": 0.85})
-
-
-def _off_scale(ax, curves: list[tuple[str, np.ndarray]], lo: float, hi: float, what: str) -> None:
-    """Name the curves that leave ``[lo, hi]`` (matplotlib clips them at the frame)."""
-    span = hi - lo
-    names = [n for n, y in curves
-             if y.size and (np.nanmax(y) > hi + 0.01 * span or np.nanmin(y) < lo - 0.01 * span)]
-    if names:
-        _note(ax, f"{what} ({len(names)} of {len(curves)}, clipped): {', '.join(names)}")
-
-
-def _mark_end(ax, t: float, y: float, lo: float, hi: float, style: dict[str, Any]) -> None:
-    """A ✕ where a trace that ended early stops, kept on the frame if beyond the scale."""
-    ax.plot([t], [min(max(y, lo), hi)], marker="X", ms=9, ls="none", color=style["color"], mec="k",
-            mew=0.6, clip_on=False, zorder=7)
-
-
-def _curves(results: dict[str, Rollout], names: list[str], reference: str | None) -> list[str]:
-    """The names a panel draws: the faint reference first (if it is not one of them)."""
-    return ([reference] if reference and reference not in names and reference in results else []) + names
-
 
 def _tracking_panel(ax, ref: dict[str, np.ndarray], results: dict[str, Rollout], names: list[str],
                     draw: dict[str, Any], j: int, t0: float, zoom: bool) -> None:
@@ -161,18 +68,18 @@ def _tracking_panel(ax, ref: dict[str, np.ndarray], results: dict[str, Rollout],
     pad = (0.35 if zoom else 0.25) * (hi - lo)
     lo, hi = lo - pad, hi + pad
     curves = []
-    for name in _curves(results, names, draw["reference"]):
+    for name in drawn_curves(results, names, draw["reference"]):
         tr = results[name].traces
         s = tr["t"] >= t0
-        style = _REFERENCE_STYLE if name not in names else draw["styles"][name]
+        style = REFERENCE_STYLE if name not in names else draw["styles"][name]
         label = f"{name} (for reference)" if name not in names else draw["labels"][name]
         ax.plot(tr["t"][s], tr["e"][s, 0, j], label=label, **style)
         if name in names:
             curves.append((name, tr["e"][s, 0, j]))
             if name in draw["ended"] and s.any():
-                _mark_end(ax, tr["t"][-1], tr["e"][-1, 0, j], lo, hi, style)
+                mark_end(ax, tr["t"][-1], tr["e"][-1, 0, j], lo, hi, style)
     ax.set_ylim(lo, hi)
-    _off_scale(ax, curves, lo, hi, "beyond the scale")
+    off_scale(ax, curves, lo, hi, "beyond the scale")
     ax.set_ylabel(f"e{j + 1} (rad)")
     ax.grid(alpha=0.3)
 
@@ -209,7 +116,7 @@ def tracking_figure(path: Path, title: str, results: dict[str, Rollout],
                              layout="constrained")
     for row, (family, names) in enumerate(groups):
         draw = {"styles": line_styles(names), "labels": labels, "reference": reference,
-                "ended": _ended(results, every)}
+                "ended": ended(results, every)}
         for j in range(2):
             for col, (t0, zoom) in enumerate(((0.0, False), (t_zoom, True))):
                 ax = axes[row, 2 * j + col]
@@ -277,7 +184,7 @@ def _torque_panel(ax, results: dict[str, Rollout], names: list[str], draw: dict[
             k = np.flatnonzero(early)[np.argmax(np.abs(u[early]))]
             marks.append((float(t[k]), float(u[k]), style))
         if name in draw["ended"] and len(u):
-            _mark_end(ax, t[-1], u[-1], lo, hi, style)
+            mark_end(ax, t[-1], u[-1], lo, hi, style)
     ax.set_ylim(lo, hi)
     _first_steps_beyond(ax, marks, lo, hi)
     beyond = [b for b in (u_max, -u_max) if not lo <= b <= hi]
@@ -293,7 +200,7 @@ def _torque_panel(ax, results: dict[str, Rollout], names: list[str], draw: dict[
         bound = f"±{u_max:g}" if len(beyond) == 2 else f"{beyond[0]:+g}".replace("-", "−")
         notes.append(f"the bound {bound} N·m (red dashes) beyond the scale")
     if notes:
-        _note(ax, "; ".join(notes), right=True)
+        note(ax, "; ".join(notes), right=True)
     ax.set_ylabel(f"u{j + 1} (N·m)")
     ax.grid(alpha=0.3)
 
@@ -307,7 +214,7 @@ def torque_figure(path: Path, title: str, results: dict[str, Rollout],
                              sharex=True, layout="constrained")
     for row, (family, names) in enumerate(groups):
         draw = {"styles": line_styles(names), "labels": labels, "u_max": float(u_max),
-                "ended": _ended(results, [n for _, members in groups for n in members])}
+                "ended": ended(results, [n for _, members in groups for n in members])}
         for j in range(2):
             _torque_panel(axes[row, j], results, names, draw, j)
             axes[row, j].set_title(f"{family}: joint {j + 1}, commanded torque", fontsize=10)
@@ -325,7 +232,7 @@ def headline_figure(path: Path, title: str, results: dict[str, Rollout], names: 
     fig, axes = plt.subplots(2, 2, figsize=(15, 7.5), sharex="col", squeeze=False,
                              gridspec_kw={"width_ratios": [1, 1.4]}, layout="constrained")
     draw = {"styles": line_styles(names), "labels": labels, "reference": None,
-            "ended": _ended(results, names)}
+            "ended": ended(results, names)}
     for j in range(2):
         for col, (t0, zoom) in enumerate(((0.0, False), (t_zoom, True))):
             _tracking_panel(axes[j, col], ref, results, names, draw, j, t0, zoom)

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth.agents.rl.agent_file import ObsStats
 from nsmooth.agents.rl.config import TrainConfig
-from nsmooth.agents.rl.trained import ObsStats
 from nsmooth_envs.files import atomic_path, atomic_write_bytes, fsync_dir, write_json
 
 __all__ = ["RunState", "checkpoints", "latest_checkpoint", "read_run", "check_out", "save_checkpoint",

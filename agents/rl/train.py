@@ -57,6 +57,7 @@ import gymnasium as gym
 import numpy as np
 
 from nsmooth import controllers
+from nsmooth.agents.rl.agent_file import ObsStats, write_agent
 from nsmooth.agents.rl.checkpoints import (
     RUN_FILES,
     RunState,
@@ -67,7 +68,7 @@ from nsmooth.agents.rl.checkpoints import (
     tracking_venv,
 )
 from nsmooth.agents.rl.config import ALGORITHMS, ALGOS, TrainConfig
-from nsmooth.agents.rl.trained import ObsStats, TrainedAgent, load_agent, write_agent
+from nsmooth.agents.rl.trained import TrainedAgent, load_agent
 from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
 from nsmooth.controllers.base import NominalPlant
 from nsmooth_envs.evaluation import rollout

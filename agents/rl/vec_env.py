@@ -29,7 +29,8 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 import nsmooth_envs
-from nsmooth_envs.core import TERMINATION_REASONS, info_from_block, make_core, step_outcome
+from nsmooth_envs.core import TERMINATION_REASONS, make_core
+from nsmooth_envs.outcome import info_from_block, step_outcome
 
 __all__ = ["TrackingVecEnv"]
 
