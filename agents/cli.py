@@ -46,8 +46,12 @@ from nsmooth.agents.sweep import command as sweep_command
 
 __all__ = ["main", "build_parser", "HelpFormatter", "COMPARE_ROOT", "WINGS"]
 
-WINGS = (compare_command.add_parsers, sweep_command.add_parser, benchmark_command.add_parser,
-         rl_command.add_parser)
+WINGS = (
+    compare_command.add_parsers,
+    sweep_command.add_parser,
+    benchmark_command.add_parser,
+    rl_command.add_parser,
+)
 """Each wing's ``command`` module adds its sub-commands, each with ``run``: the function that runs
 it (``compare`` and ``evaluate``, ``sweep``, ``benchmark``, ``train``, in the order of the help)."""
 

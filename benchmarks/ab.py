@@ -30,8 +30,11 @@ def stage(tree: Path, where: Path) -> Path:
     ``nsmooth.controllers``, ``nsmooth.agents``; docs/design.md#import-names), as links."""
     where.mkdir(parents=True, exist_ok=True)
     (where / "nsmooth").mkdir(exist_ok=True)
-    for link, target in (("nsmooth_envs", "nsmooth_envs"), ("nsmooth/controllers", "controllers"),
-                         ("nsmooth/agents", "agents")):
+    for link, target in (
+        ("nsmooth_envs", "nsmooth_envs"),
+        ("nsmooth/controllers", "controllers"),
+        ("nsmooth/agents", "agents"),
+    ):
         if not (where / link).is_symlink():
             (where / link).symlink_to(tree / target, target_is_directory=True)
     return where
@@ -40,8 +43,14 @@ def stage(tree: Path, where: Path) -> Path:
 def run(tree: Path, script: str, args: list[str], staged: Path) -> dict[str, float]:
     """The ``ratio`` of every line of ``tree/benchmarks/script``'s output, by the line's label."""
     env = {**os.environ, "PYTHONPATH": str(staged)}
-    out = subprocess.run([sys.executable, str(tree / "benchmarks" / script), *args], cwd=tree, env=env,
-                         check=True, capture_output=True, text=True).stdout
+    out = subprocess.run(
+        [sys.executable, str(tree / "benchmarks" / script), *args],
+        cwd=tree,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     ratios = {}
     for line in out.splitlines():
         found = _RATIO.search(line)
@@ -58,7 +67,7 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=3, help="alternations of A and B")
     argv = sys.argv[1:]
     cut = argv.index("--") if "--" in argv else len(argv)
-    args, rest = parser.parse_args(argv[:cut]), argv[cut + 1:]  # after --: the script's arguments
+    args, rest = parser.parse_args(argv[:cut]), argv[cut + 1 :]  # after --: the script's arguments
     here = Path(__file__).resolve().parents[1]
     runs: dict[str, list[dict[str, float]]] = {"A": [], "B": []}
     trees = {"A": args.base.resolve(), "B": here}

@@ -46,18 +46,34 @@ class _SaturationCount:
         return action, state
 
 
-def closed_loop(env_id: str, name: str, n: int = 1, seed: int = 0, options: dict | None = None,
-                env_kwargs: dict | None = None, **overrides) -> dict:
+def closed_loop(
+    env_id: str,
+    name: str,
+    n: int = 1,
+    seed: int = 0,
+    options: dict | None = None,
+    env_kwargs: dict | None = None,
+    **overrides,
+) -> dict:
     """``n`` episodes of ``name`` at once through :func:`~nsmooth_envs.evaluation.rollout` (its
     metrics), plus the count of saturated steps."""
     env = gym.make_vec(env_id, n, **(env_kwargs or {}))
-    policy = _SaturationCount(controllers.make(name, env, **overrides), n,
-                              env.unwrapped.nominal_params.torque_limit)
+    policy = _SaturationCount(
+        controllers.make(name, env, **overrides), n, env.unwrapped.nominal_params.torque_limit
+    )
     m = rollout(policy, env, seed=seed, options=options).metrics
-    return {"violation_steps": m["violation_steps"], "first_exit": m["first_exit_s"],
-            "max_xi": m["max_xi"], "peak": m["peak_u"].max(axis=1), "saturated_steps": policy.steps,
-            "rms": m["rms_e"], "rms_after_2s": m["rms_e_ss"], "failed": m["failed"],
-            "length": m["steps"], "dt": env.unwrapped.dt}
+    return {
+        "violation_steps": m["violation_steps"],
+        "first_exit": m["first_exit_s"],
+        "max_xi": m["max_xi"],
+        "peak": m["peak_u"].max(axis=1),
+        "saturated_steps": policy.steps,
+        "rms": m["rms_e"],
+        "rms_after_2s": m["rms_e_ss"],
+        "failed": m["failed"],
+        "length": m["steps"],
+        "dt": env.unwrapped.dt,
+    }
 
 
 def _fmt(a) -> str:
@@ -66,15 +82,19 @@ def _fmt(a) -> str:
 
 def paper(names: list[str]) -> None:
     print("## Paper scenarios (default dt), one episode each")
-    print(f"{'env':16s} {'controller':14s} {'viol':>6s} {'first_exit':>10s} {'max_xi':>16s} "
-          f"{'peak_u':>7s} {'sat':>5s} {'rms':>18s} {'rms_after_2s':>20s} fail")
+    print(
+        f"{'env':16s} {'controller':14s} {'viol':>6s} {'first_exit':>10s} {'max_xi':>16s} "
+        f"{'peak_u':>7s} {'sat':>5s} {'rms':>18s} {'rms_after_2s':>20s} fail"
+    )
     for env_id in nsmooth_envs.ENV_IDS:
         for name in names:
             r = closed_loop(env_id, name)
-            print(f"{env_id:16s} {name:14s} {r['violation_steps'][0]:6d} {r['first_exit'][0]:10.3f} "
-                  f"{_fmt(r['max_xi'][0]):>16s} {r['peak'][0]:7.1f} {r['saturated_steps'][0]:5d} "
-                  f"{_fmt(r['rms'][0]):>18s} {_fmt(r['rms_after_2s'][0]):>20s} "
-                  f"{bool(r['failed'][0])}")
+            print(
+                f"{env_id:16s} {name:14s} {r['violation_steps'][0]:6d} {r['first_exit'][0]:10.3f} "
+                f"{_fmt(r['max_xi'][0]):>16s} {r['peak'][0]:7.1f} {r['saturated_steps'][0]:5d} "
+                f"{_fmt(r['rms'][0]):>18s} {_fmt(r['rms_after_2s'][0]):>20s} "
+                f"{bool(r['failed'][0])}"
+            )
 
 
 def table1() -> None:
@@ -83,8 +103,10 @@ def table1() -> None:
         cesn, cmac = closed_loop(env_id, "QLF-CESN-WO"), closed_loop(env_id, "QLF-CMAC-WO")
         for key in ("rms", "rms_after_2s"):
             ratio = cesn[key][0] / cmac[key][0]
-            print(f"{env_id:16s} {key:13s} CESN {_fmt(cesn[key][0])} CMAC {_fmt(cmac[key][0])} "
-                  f"CESN/CMAC {_fmt(ratio)}")
+            print(
+                f"{env_id:16s} {key:13s} CESN {_fmt(cesn[key][0])} CMAC {_fmt(cmac[key][0])} "
+                f"CESN/CMAC {_fmt(ratio)}"
+            )
 
 
 def rate() -> None:
@@ -92,10 +114,12 @@ def rate() -> None:
     for dt in (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 3e-3, 5e-3):
         for prediction in (0.5, 0.0):
             r = closed_loop("BLFPendulum-v0", "BLF-CESN-WO", env_kwargs={"dt": dt}, prediction=prediction)
-            print(f"dt {dt * 1e3:4.1f} ms prediction {prediction:3.1f}: violation steps "
-                  f"{r['violation_steps'][0]:6d} first exit {r['first_exit'][0]:7.3f} s max xi "
-                  f"{_fmt(r['max_xi'][0])} peak {r['peak'][0]:6.1f} N·m "
-                  f"failed {bool(r['failed'][0])}")
+            print(
+                f"dt {dt * 1e3:4.1f} ms prediction {prediction:3.1f}: violation steps "
+                f"{r['violation_steps'][0]:6d} first exit {r['first_exit'][0]:7.3f} s max xi "
+                f"{_fmt(r['max_xi'][0])} peak {r['peak'][0]:6.1f} N·m "
+                f"failed {bool(r['failed'][0])}"
+            )
 
 
 def robust(episodes: int, seed: int) -> None:
@@ -110,14 +134,17 @@ def robust(episodes: int, seed: int) -> None:
             variants += [(name, {"gravity_compensation": True}) for name, _ in variants]
         for name, overrides in variants:
             t0 = time.perf_counter()
-            r = closed_loop(env_id, name, n=episodes, seed=seed,
-                            options={"param_spread": 0.2, "q0": q0}, **overrides)
+            r = closed_loop(
+                env_id, name, n=episodes, seed=seed, options={"param_spread": 0.2, "q0": q0}, **overrides
+            )
             bad = r["violation_steps"] > 0
             label = name + (" +gravity" if overrides else "")
-            print(f"{env_id:16s} {label:21s} violating episodes {bad.sum():4d}/{episodes} "
-                  f"violation steps {r['violation_steps'].sum():6d} failed (non-finite/fallen) "
-                  f"{r['failed'].sum():3d} max xi {r['max_xi'].max():.3f} peak {r['peak'].max():6.1f} "
-                  f"N·m ({time.perf_counter() - t0:.1f} s)")
+            print(
+                f"{env_id:16s} {label:21s} violating episodes {bad.sum():4d}/{episodes} "
+                f"violation steps {r['violation_steps'].sum():6d} failed (non-finite/fallen) "
+                f"{r['failed'].sum():3d} max xi {r['max_xi'].max():.3f} peak {r['peak'].max():6.1f} "
+                f"N·m ({time.perf_counter() - t0:.1f} s)"
+            )
 
 
 def main() -> None:

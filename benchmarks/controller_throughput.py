@@ -46,8 +46,10 @@ def main() -> None:
     ctrl = controllers.make(args.name, env)
     ctrl.predict(obs)
     predict_rate = _rate(lambda: ctrl.predict(obs), args.seconds)
-    print(f"predict at batch 1: {1e6 / predict_rate:.1f} µs, env.step {1e6 / env_rate:.1f} µs; "
-          f"ratio {env_rate / predict_rate:.2f} (target <= 3)")
+    print(
+        f"predict at batch 1: {1e6 / predict_rate:.1f} µs, env.step {1e6 / env_rate:.1f} µs; "
+        f"ratio {env_rate / predict_rate:.2f} (target <= 3)"
+    )
 
     n = args.num_envs
     venv = gym.make_vec(args.env, n)
@@ -62,8 +64,10 @@ def main() -> None:
         box["obs"] = venv.step(a)[0]
 
     closed = _rate(closed_step, args.seconds, per_call=n)
-    print(f"closed loop at batch {n}: {closed / 1e6:.3f} M env-steps/s (target >= 0.5), env alone "
-          f"{alone / 1e6:.3f} M/s; ratio {closed / alone:.2f}")
+    print(
+        f"closed loop at batch {n}: {closed / 1e6:.3f} M env-steps/s (target >= 0.5), env alone "
+        f"{alone / 1e6:.3f} M/s; ratio {closed / alone:.2f}"
+    )
 
 
 if __name__ == "__main__":

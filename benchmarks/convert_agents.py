@@ -74,8 +74,12 @@ def closed_loop(agent: TrainedAgent, env_id: str, steps: int) -> tuple[np.ndarra
 def replay(agent: TrainedAgent, observations: np.ndarray) -> np.ndarray:
     """The torques ``agent`` commands on a fixed observation sequence (one episode from step 0)."""
     agent.reset()
-    return np.array([agent.predict(obs[None], episode_start=np.array([k == 0]))[0][0]
-                     for k, obs in enumerate(observations)])
+    return np.array(
+        [
+            agent.predict(obs[None], episode_start=np.array([k == 0]))[0][0]
+            for k, obs in enumerate(observations)
+        ]
+    )
 
 
 def convert(folder: str | Path, steps: int = 2000, keep: bool = False) -> dict[str, Any]:
@@ -97,13 +101,19 @@ def convert(folder: str | Path, steps: int = 2000, keep: bool = False) -> dict[s
     after = replay(new, obs)
     if not np.array_equal(before, after):
         gap = np.abs(before - after).max()
-        raise AssertionError(f"{folder}: the converted agent acts differently (max |Δu| = {gap:.3g} N·m); "
-                             "old files kept")
+        raise AssertionError(
+            f"{folder}: the converted agent acts differently (max |Δu| = {gap:.3g} N·m); old files kept"
+        )
     if not keep:
         for name in OLD_FILES:
             (folder / name).unlink(missing_ok=True)
-    return {"folder": str(folder), "steps_compared": int(before.shape[0]), "identical": True, "obs": obs,
-            "u": before}
+    return {
+        "folder": str(folder),
+        "steps_compared": int(before.shape[0]),
+        "identical": True,
+        "obs": obs,
+        "u": before,
+    }
 
 
 def main() -> None:

@@ -45,8 +45,13 @@ def compare(ours, base, seconds: float, rounds: int) -> tuple[float, float, floa
     alternated over ``rounds`` rounds: median ratio, its min and max, median rates."""
     pairs = [(ours(seconds), base(seconds)) for _ in range(rounds)]
     ratios = sorted(a / b for a, b in pairs)
-    return (float(np.median(ratios)), ratios[0], ratios[-1], float(np.median([a for a, _ in pairs])),
-            float(np.median([b for _, b in pairs])))
+    return (
+        float(np.median(ratios)),
+        ratios[0],
+        ratios[-1],
+        float(np.median([a for a, _ in pairs])),
+        float(np.median([b for _, b in pairs])),
+    )
 
 
 def single_env(env_id: str):
@@ -89,13 +94,17 @@ def main() -> None:
     ours, base = single_env("BLFPendulum-v0"), single_env("Pendulum-v1")
     ours(0.2)  # warm the compiled kernels (and their disk cache) before timing anything
     ratio, low, high, a, b = compare(ours, base, args.seconds, args.rounds)
-    print(f"single env   BLFPendulum-v0 {a:12,.0f} steps/s | Pendulum-v1 {b:12,.0f} steps/s | "
-          f"ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 1.0)")
+    print(
+        f"single env   BLFPendulum-v0 {a:12,.0f} steps/s | Pendulum-v1 {b:12,.0f} steps/s | "
+        f"ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 1.0)"
+    )
     ours_v, base_v = vector_env("BLFPendulum-v0", args.num_envs), vector_env("CartPole-v1", args.num_envs)
     ours_v(0.2)
     ratio, low, high, a, b = compare(ours_v, base_v, args.seconds, args.rounds)
-    print(f"vector x{args.num_envs} BLFPendulum-v0 {a:12,.0f} env-steps/s | CartPole-v1 {b:12,.0f} "
-          f"env-steps/s | ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 0.25)")
+    print(
+        f"vector x{args.num_envs} BLFPendulum-v0 {a:12,.0f} env-steps/s | CartPole-v1 {b:12,.0f} "
+        f"env-steps/s | ratio {ratio:5.2f} [{low:.2f}, {high:.2f}] (target >= 0.25)"
+    )
     compiled_vs_interpreted(args.seconds)
 
 
@@ -103,14 +112,24 @@ def compiled_vs_interpreted(seconds: float) -> None:
     """The single env with its physics compiled vs the same source interpreted
     (``NUMBA_DISABLE_JIT=1`` in a child process): what numba pays for."""
     here = os.path.dirname(os.path.abspath(__file__))
-    code = (f"import sys; sys.path.insert(0, {here!r}); import env_throughput as b; "
-            f"print(b.single_env_rate('BLFPendulum-v0', {seconds!r}))")
-    slow = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
-                                text=True, env={**os.environ, "NUMBA_DISABLE_JIT": "1"}
-                                ).stdout.split()[-1])
+    code = (
+        f"import sys; sys.path.insert(0, {here!r}); import env_throughput as b; "
+        f"print(b.single_env_rate('BLFPendulum-v0', {seconds!r}))"
+    )
+    slow = float(
+        subprocess.run(
+            [sys.executable, "-c", code],
+            check=True,
+            capture_output=True,
+            text=True,
+            env={**os.environ, "NUMBA_DISABLE_JIT": "1"},
+        ).stdout.split()[-1]
+    )
     fast = single_env_rate("BLFPendulum-v0", seconds)
-    print(f"single env   compiled {fast:12,.0f} steps/s | interpreted (NUMBA_DISABLE_JIT=1) "
-          f"{slow:10,.0f} steps/s | numba pays x{fast / slow:,.0f}")
+    print(
+        f"single env   compiled {fast:12,.0f} steps/s | interpreted (NUMBA_DISABLE_JIT=1) "
+        f"{slow:10,.0f} steps/s | numba pays x{fast / slow:,.0f}"
+    )
 
 
 if __name__ == "__main__":

@@ -53,10 +53,12 @@ def main() -> None:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         print(montecarlo_figure(Path(args.out), "BLFPendulum-v0", {args.name: batch}, meta))
     violating = int(np.sum(batch.metrics["violation_steps"] > 0))
-    print(f"{args.episodes} episodes of {args.name}, pendulum, ±{100 * args.spread:.0f} % plants: "
-          f"batched {batched:.1f} s ({violating} leave the funnel); one by one {per_episode:.2f} s "
-          f"per episode (measured on {args.one_by_one}, identical metrics) → "
-          f"{per_episode * args.episodes:.0f} s; ratio {per_episode * args.episodes / batched:.1f}×")
+    print(
+        f"{args.episodes} episodes of {args.name}, pendulum, ±{100 * args.spread:.0f} % plants: "
+        f"batched {batched:.1f} s ({violating} leave the funnel); one by one {per_episode:.2f} s "
+        f"per episode (measured on {args.one_by_one}, identical metrics) → "
+        f"{per_episode * args.episodes:.0f} s; ratio {per_episode * args.episodes / batched:.1f}×"
+    )
 
 
 if __name__ == "__main__":

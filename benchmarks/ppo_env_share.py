@@ -54,8 +54,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=40_000)
     parser.add_argument("--action-repeat", type=int, default=1, help="1: 1 kHz agents, 10: 100 Hz")
-    parser.add_argument("--wrappers", action="store_true",
-                        help="train through make_vec_env and the wrapper stack instead")
+    parser.add_argument(
+        "--wrappers", action="store_true", help="train through make_vec_env and the wrapper stack instead"
+    )
     args = parser.parse_args()
     warm = TrackingVecEnv("BLFPendulum-v0", 2, args.action_repeat)  # load (or compile) the kernels untimed
     warm.reset()
@@ -76,7 +77,8 @@ def main() -> None:
         from stable_baselines3.common.env_util import make_vec_env
 
         train_module.make_vec_train_env = lambda config, n: make_vec_env(
-            lambda: train_module.make_train_env(config), n_envs=n, seed=config.seed)
+            lambda: train_module.make_train_env(config), n_envs=n, seed=config.seed
+        )
     else:
         step_wait, reset = TrackingVecEnv.step_wait, TrackingVecEnv.reset
 
@@ -93,14 +95,23 @@ def main() -> None:
     cls.step = lambda self, action: timer.timed(original_step, self, action)
     cls.reset = lambda self, **kwargs: timer.timed(original_reset, self, **kwargs)
     with tempfile.TemporaryDirectory() as out:
-        config = TrainConfig(algo="PPO", timesteps=args.timesteps, out=out, eval_every=0,
-                             checkpoint_every=0, tensorboard=False, action_repeat=args.action_repeat)
+        config = TrainConfig(
+            algo="PPO",
+            timesteps=args.timesteps,
+            out=out,
+            eval_every=0,
+            checkpoint_every=0,
+            tensorboard=False,
+            action_repeat=args.action_repeat,
+        )
         start = time.perf_counter()
         train(config)
         wall = time.perf_counter() - start
-    print(f"PPO at action repeat {args.action_repeat}: {timer.agent_steps} agent steps in {wall:.1f} s; "
-          f"the env side {timer.seconds:.2f} s = {100 * timer.seconds / wall:.1f} % of the wall time "
-          f"(target <= 10 %)")
+    print(
+        f"PPO at action repeat {args.action_repeat}: {timer.agent_steps} agent steps in {wall:.1f} s; "
+        f"the env side {timer.seconds:.2f} s = {100 * timer.seconds / wall:.1f} % of the wall time "
+        f"(target <= 10 %)"
+    )
 
 
 if __name__ == "__main__":

@@ -26,8 +26,18 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC_ARGS = ["--variants", "BLF-CESN-WO", "--spreads", "0,0.1,0.2,0.3", "--episodes", "6",
-             "--chunk-episodes", "1", "--episode-seconds", "0.4"]
+SPEC_ARGS = [
+    "--variants",
+    "BLF-CESN-WO",
+    "--spreads",
+    "0,0.1,0.2,0.3",
+    "--episodes",
+    "6",
+    "--chunk-episodes",
+    "1",
+    "--episode-seconds",
+    "0.4",
+]
 CHUNKS = 24  # 4 spreads x 6 seeds, one episode each
 
 
@@ -76,8 +86,9 @@ def _kill_once(out: Path, rng: random.Random, startup: float, writing: float) ->
     """Start a ``--resume`` run, SIGKILL it at a random moment; what the kill left on disk."""
     table = out / "sweep.csv"
     before = _inode(table)
-    proc = subprocess.Popen(sweep_cmd(out, resume=True), env=_env(), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        sweep_cmd(out, resume=True), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     start = time.perf_counter()
     in_startup = rng.random() < 0.25
     if in_startup:
@@ -94,12 +105,21 @@ def _kill_once(out: Path, rng: random.Random, startup: float, writing: float) ->
     proc.kill()
     proc.wait()
     data = table.read_bytes() if table.exists() else b""
-    return {"phase": "start-up" if in_startup else "writing", "killed": alive, "rows": _rows(table),
-            "cut_line": bool(data) and not data.endswith(b"\r\n")}
+    return {
+        "phase": "start-up" if in_startup else "writing",
+        "killed": alive,
+        "rows": _rows(table),
+        "cut_line": bool(data) and not data.endswith(b"\r\n"),
+    }
 
 
-def kill_resume_trial(out: Path, kills: int = 1, seed: int = 0, timing: tuple[float, float] | None = None,
-                      max_attempts: int = 40) -> dict[str, Any]:
+def kill_resume_trial(
+    out: Path,
+    kills: int = 1,
+    seed: int = 0,
+    timing: tuple[float, float] | None = None,
+    max_attempts: int = 40,
+) -> dict[str, Any]:
     """Kill the sweep into ``out`` until ``kills`` kills hit a live process, then resume it to
     the end. Returns ``{"kills": n, "events": [...], "returncode": final run's}``."""
     startup, rows_done = timing or (1.0, 3.0)
@@ -138,8 +158,11 @@ def main() -> int:
             continue
         same = (out / "sweep.csv").read_bytes() == reference
         bad += not same
-        hits = ", ".join(f"{e['phase']}: {e['rows']} rows{' + cut line' if e['cut_line'] else ''}"
-                         for e in result["events"] if e["killed"])
+        hits = ", ".join(
+            f"{e['phase']}: {e['rows']} rows{' + cut line' if e['cut_line'] else ''}"
+            for e in result["events"]
+            if e["killed"]
+        )
         verdict = "identical" if same else "DIFFERENT"
         print(f"trial {trial:2d}: {result['kills']} kill(s) ({hits}) -> {verdict}")
     print(f"{args.trials - bad} of {args.trials} trials identical to the uninterrupted table")

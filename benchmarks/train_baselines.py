@@ -27,21 +27,29 @@ from nsmooth_envs.files import FolderBusyError
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("--out", default="results/rl", help="the recipe's folder")
     parser.add_argument("--jobs", type=int, default=2, help="runs trained at once (one process each)")
     parser.add_argument("--minutes", type=float, default=85.0, help="length of this part (0: no bound)")
-    parser.add_argument("--only", default=None,
-                        help="train only the groups containing this text, e.g. PPO@1000")
+    parser.add_argument(
+        "--only", default=None, help="train only the groups containing this text, e.g. PPO@1000"
+    )
     parser.add_argument("--plant", default=None, choices=["pendulum", "scorbot"], help="train one plant only")
     parser.add_argument("--status", action="store_true", help="print each run's status and exit")
     parser.add_argument("--summary-only", action="store_true", help="only rewrite the summary and figures")
-    parser.add_argument("--ship", action="store_true",
-                        help=f"only copy the finished agents into {AGENTS_ROOT} (the package's agents)")
+    parser.add_argument(
+        "--ship",
+        action="store_true",
+        help=f"only copy the finished agents into {AGENTS_ROOT} (the package's agents)",
+    )
     args = parser.parse_args()
-    runs = [r for r in (GRID if args.only is None else grid())
-            if (args.only is None or args.only in r.group) and (args.plant is None or r.plant == args.plant)]
+    runs = [
+        r
+        for r in (GRID if args.only is None else grid())
+        if (args.only is None or args.only in r.group) and (args.plant is None or r.plant == args.plant)
+    ]
     if args.status:
         for r in runs:
             print(f"{r.plant:9s} {r.group:28s} s{r.seed}: {run_status(r, args.out)}")
@@ -58,8 +66,10 @@ def main() -> None:
             raise SystemExit(f"train_baselines: {exc}") from None
         print(f"part done in {(time.perf_counter() - start) / 60:.1f} min", flush=True)
     summary = summarise(args.out)
-    print(f"wrote {args.out}/summary.json, summary.md and figures for "
-          f"{sum(len(g) for g in summary['plants'].values())} groups")
+    print(
+        f"wrote {args.out}/summary.json, summary.md and figures for "
+        f"{sum(len(g) for g in summary['plants'].values())} groups"
+    )
 
 
 if __name__ == "__main__":

@@ -74,8 +74,11 @@ SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
     "CT-FF": {"omega": (10.0, 200.0, True), "zeta": (0.5, 2.0, False)},
     "LQR": {"angle_tol_deg": (0.005, 2.0, True), "rate_tol_deg": (0.05, 50.0, True)},
 }
-START = {"PID-DZ": {"omega": 80.0, "zeta": 1.0, "Ti": 0.1}, "CT-FF": {"omega": 80.0, "zeta": 1.0},
-         "LQR": {"angle_tol_deg": 0.5, "rate_tol_deg": 5.0}}
+START = {
+    "PID-DZ": {"omega": 80.0, "zeta": 1.0, "Ti": 0.1},
+    "CT-FF": {"omega": 80.0, "zeta": 1.0},
+    "LQR": {"angle_tol_deg": 0.5, "rate_tol_deg": 5.0},
+}
 """The hand-set first trial (the LQR's: the Bryson weights of the outside check, 0.5° / 5 °/s)."""
 GRID_LEVELS = {"PID-DZ": 4, "CT-FF": 7, "LQR": 7}
 """Levels per parameter of the fallback grid (64, 49 and 49 points)."""
@@ -98,8 +101,11 @@ def gains_of(name: str, x: dict[str, float], plant: str) -> dict[str, Any]:
     if name == "CT-FF":
         return {"kp": _round(x["omega"] ** 2), "kd": _round(2 * x["zeta"] * x["omega"])}
     torque_tol = 0.1 * spec.params_cls().torque_limit
-    return {"angle_tol": _round(math.radians(x["angle_tol_deg"])),
-            "rate_tol": _round(math.radians(x["rate_tol_deg"])), "torque_tol": _round(torque_tol)}
+    return {
+        "angle_tol": _round(math.radians(x["angle_tol_deg"])),
+        "rate_tol": _round(math.radians(x["rate_tol_deg"])),
+        "torque_tol": _round(torque_tol),
+    }
 
 
 def _round(value: Any) -> Any:
@@ -112,11 +118,17 @@ def _round(value: Any) -> Any:
 def evaluate(name: str, plant: str, gains: dict[str, Any]) -> dict[str, Any]:
     """One episode of the paper scenario (tuning seed), the benchmark's cell and the score."""
     scenario = paper_scenario()
-    venv = gym.make_vec(env_id_of(plant), scenario.episodes, vectorization_mode="vector_entry_point",
-                        **scenario.env_kwargs)
+    venv = gym.make_vec(
+        env_id_of(plant), scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
+    )
     try:
-        result = rollout(controllers.make(name, venv, **gains), venv, seed=list(scenario.episode_seeds),
-                         options=scenario.options(plant), transient=scenario.transient)
+        result = rollout(
+            controllers.make(name, venv, **gains),
+            venv,
+            seed=list(scenario.episode_seeds),
+            options=scenario.options(plant),
+            transient=scenario.transient,
+        )
     finally:
         venv.close()
     cell, m = summarise(result), result.metrics
@@ -124,9 +136,17 @@ def evaluate(name: str, plant: str, gains: dict[str, Any]) -> dict[str, Any]:
     rms = cell["rms_ss"]
     failed = cell["failed"] or not math.isfinite(rms)
     score = float(m["steps"].max() + 1) if failed else steps + rms / (rms + RMS_SCALE)
-    return {"score": score, "violation_steps": steps, "rms_ss": rms, "max_xi": m["max_xi"][0].tolist(),
-            "rms_ss_joint": m["rms_e_ss"][0].tolist(), "peak_u": m["peak_u"][0].tolist(),
-            "tv_u": m["tv_u"][0].tolist(), "failed": int(cell["failed"]), "error": cell["error"]}
+    return {
+        "score": score,
+        "violation_steps": steps,
+        "rms_ss": rms,
+        "max_xi": m["max_xi"][0].tolist(),
+        "rms_ss_joint": m["rms_e_ss"][0].tolist(),
+        "peak_u": m["peak_u"][0].tolist(),
+        "tv_u": m["tv_u"][0].tolist(),
+        "failed": int(cell["failed"]),
+        "error": cell["error"],
+    }
 
 
 def search_optuna(name: str, trials: int, objective: Callable[[dict[str, float]], float]) -> str:
@@ -136,15 +156,18 @@ def search_optuna(name: str, trials: int, objective: Callable[[dict[str, float]]
     study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=0))
     study.enqueue_trial(START[name])
     space = SPACES[name]
-    study.optimize(lambda t: objective({k: t.suggest_float(k, lo, hi, log=log)
-                                        for k, (lo, hi, log) in space.items()}), n_trials=trials)
+    study.optimize(
+        lambda t: objective({k: t.suggest_float(k, lo, hi, log=log) for k, (lo, hi, log) in space.items()}),
+        n_trials=trials,
+    )
     return f"optuna {optuna.__version__} TPESampler(seed=0), {trials} trials, first at {START[name]}"
 
 
 def search_grid(name: str, objective: Callable[[dict[str, float]], float]) -> str:
     space, levels = SPACES[name], GRID_LEVELS[name]
-    axes = [np.geomspace(lo, hi, levels) if log else np.linspace(lo, hi, levels)
-            for lo, hi, log in space.values()]
+    axes = [
+        np.geomspace(lo, hi, levels) if log else np.linspace(lo, hi, levels) for lo, hi, log in space.values()
+    ]
     for point in itertools.product(*axes):
         objective(dict(zip(space, (float(v) for v in point), strict=True)))
     return f"grid, {levels} levels per parameter ({levels ** len(space)} points)"
@@ -158,9 +181,11 @@ def tune(name: str, plant: str, trials: int, grid: bool) -> dict[str, Any]:
         gains = gains_of(name, x, plant)
         outcome = evaluate(name, plant, gains)
         log.append({"x": {k: float(f"{v:.4g}") for k, v in x.items()}, "gains": gains, **outcome})
-        print(f"  {name} {plant} #{len(log)}: {log[-1]['x']} -> violations {outcome['violation_steps']}, "
-              f"rms_ss {outcome['rms_ss'] * 1e3:.3f} mrad, max xi {np.round(outcome['max_xi'], 3).tolist()}",
-              flush=True)
+        print(
+            f"  {name} {plant} #{len(log)}: {log[-1]['x']} -> violations {outcome['violation_steps']}, "
+            f"rms_ss {outcome['rms_ss'] * 1e3:.3f} mrad, max xi {np.round(outcome['max_xi'], 3).tolist()}",
+            flush=True,
+        )
         return outcome["score"]
 
     start = time.perf_counter()
@@ -169,24 +194,36 @@ def tune(name: str, plant: str, trials: int, grid: bool) -> dict[str, Any]:
     except ImportError:
         method = search_grid(name, objective) + " (optuna not installed)"
     best = min(log, key=lambda r: r["score"])
-    return {"controller": name, "method": method, "space": {k: list(v) for k, v in SPACES[name].items()},
-            "best": best, "trials": log, "seconds": round(time.perf_counter() - start, 1)}
+    return {
+        "controller": name,
+        "method": method,
+        "space": {k: list(v) for k, v in SPACES[name].items()},
+        "best": best,
+        "trials": log,
+        "seconds": round(time.perf_counter() - start, 1),
+    }
 
 
 def markdown(plant: str, command: str, results: list[dict[str, Any]]) -> str:
-    lines = [f"# Tuning the fielded classical controllers on {plant}", "",
-             f"Command: `{command}`", "",
-             f"Scenario: `paper` (nominal plant, paper reference and q0), seed {TUNING_SEED}; objective: "
-             "violating steps, then steady-state RMS (benchmarks/tune_classical.py).", "",
-             "| controller | search | trials | best point | gains | violating steps | max ξ "
-             "| RMS ss (mrad) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Tuning the fielded classical controllers on {plant}",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Scenario: `paper` (nominal plant, paper reference and q0), seed {TUNING_SEED}; objective: "
+        "violating steps, then steady-state RMS (benchmarks/tune_classical.py).",
+        "",
+        "| controller | search | trials | best point | gains | violating steps | max ξ | RMS ss (mrad) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in results:
         b = r["best"]
         xi = "/".join(f"{v:.3f}" for v in b["max_xi"])
         rms = "/".join(f"{v * 1e3:.3f}" for v in b["rms_ss_joint"])
-        lines.append(f"| {r['controller']} | {r['method']} | {len(r['trials'])} | {b['x']} | {b['gains']} | "
-                     f"{b['violation_steps']} | {xi} | {rms} |")
+        lines.append(
+            f"| {r['controller']} | {r['method']} | {len(r['trials'])} | {b['x']} | {b['gains']} | "
+            f"{b['violation_steps']} | {xi} | {rms} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -204,10 +241,17 @@ def main(argv: list[str] | None = None) -> int:
         results = [tune(name, plant, args.trials, args.grid) for name in args.controllers.split(",")]
         folder = Path(args.out) / plant
         folder.mkdir(parents=True, exist_ok=True)
-        write_json(folder / "classical.json", {"plant": plant, "command": command.strip(),
-                                               "scenario": "paper", "seed": TUNING_SEED,
-                                               "objective": "violation_steps + rms_ss / (rms_ss + 1 mrad)",
-                                               "results": results})
+        write_json(
+            folder / "classical.json",
+            {
+                "plant": plant,
+                "command": command.strip(),
+                "scenario": "paper",
+                "seed": TUNING_SEED,
+                "objective": "violation_steps + rms_ss / (rms_ss + 1 mrad)",
+                "results": results,
+            },
+        )
         atomic_write_text(folder / "classical.md", markdown(plant, command.strip(), results))
         for r in results:
             print(f"{plant} {r['controller']}: best {r['best']['gains']} ({r['seconds']} s)")

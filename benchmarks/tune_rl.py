@@ -75,18 +75,29 @@ ENTROPY = ("SAC", "TQC", "CrossQ")
 """The algorithms of SAC's family (an entropy coefficient; TQC and CrossQ are tried with SAC's space)."""
 PPO_LR = (3e-5, 3e-3)
 PPO_SPACE = {
-    "learning_rate": f"log-uniform [{PPO_LR[0]:g}, {PPO_LR[1]:g}]", "gamma": [0.95, 0.98, 0.99, 0.995],
-    "n_steps": [128, 256, 512, 1024], "batch_size": [64, 128, 256, 512], "n_epochs": [5, 10, 20],
-    "gae_lambda": [0.9, 0.95, 0.98], "clip_range": [0.1, 0.2, 0.3], "ent_coef": [0.0, 1e-4, 1e-3, 1e-2],
+    "learning_rate": f"log-uniform [{PPO_LR[0]:g}, {PPO_LR[1]:g}]",
+    "gamma": [0.95, 0.98, 0.99, 0.995],
+    "n_steps": [128, 256, 512, 1024],
+    "batch_size": [64, 128, 256, 512],
+    "n_epochs": [5, 10, 20],
+    "gae_lambda": [0.9, 0.95, 0.98],
+    "clip_range": [0.1, 0.2, 0.3],
+    "ent_coef": [0.0, 1e-4, 1e-3, 1e-2],
     "width": [64, 128, 256],
 }
 """PPO's space (rl-zoo3's PPO sampler's parameters but the gradient clip and the value weight)."""
 SPACE = {
-    "learning_rate": "log-uniform [1e-4, 3e-3]", "gamma": [0.95, 0.98, 0.99, 0.995],
-    "batch_size": [128, 256, 512], "tau": [0.005, 0.01, 0.02, 0.05],
-    "learning_starts": [1000, 5000, 10000], "utd": list(UTD), "width": [64, 128, 256],
-    "SAC ent_coef": ["auto", "auto_0.1", "auto_0.01"], "TD3 noise_std": [0.05, 0.1, 0.2, 0.3],
-    "TD3 policy_delay": [1, 2, 4], "TD3 target_policy_noise": [0.1, 0.2],
+    "learning_rate": "log-uniform [1e-4, 3e-3]",
+    "gamma": [0.95, 0.98, 0.99, 0.995],
+    "batch_size": [128, 256, 512],
+    "tau": [0.005, 0.01, 0.02, 0.05],
+    "learning_starts": [1000, 5000, 10000],
+    "utd": list(UTD),
+    "width": [64, 128, 256],
+    "SAC ent_coef": ["auto", "auto_0.1", "auto_0.01"],
+    "TD3 noise_std": [0.05, 0.1, 0.2, 0.3],
+    "TD3 policy_delay": [1, 2, 4],
+    "TD3 target_policy_noise": [0.1, 0.2],
 }
 
 
@@ -143,23 +154,33 @@ def yaml_params(algo: str, env_id: str) -> dict[str, Any]:
     hp = hyperparams(algo, env_id, ACTION_REPEAT)
     if algo == "PPO":
         return {name: hp[name] for name in PPO_SPACE if name != "width"} | {
-            "width": hp["policy_kwargs"]["net_arch"][0]}
+            "width": hp["policy_kwargs"]["net_arch"][0]
+        }
     utd = {v: k for k, v in UTD.items()}.get((hp["train_freq"], hp["gradient_steps"]))
-    params = {"learning_rate": hp["learning_rate"], "gamma": hp["gamma"], "batch_size": hp["batch_size"],
-              "learning_starts": hp["learning_starts"], "utd": utd,
-              "width": hp["policy_kwargs"]["net_arch"][0]}
+    params = {
+        "learning_rate": hp["learning_rate"],
+        "gamma": hp["gamma"],
+        "batch_size": hp["batch_size"],
+        "learning_starts": hp["learning_starts"],
+        "utd": utd,
+        "width": hp["policy_kwargs"]["net_arch"][0],
+    }
     if "tau" in hp:
         params["tau"] = hp["tau"]
     if algo in ENTROPY:
         params["ent_coef"] = hp.get("ent_coef", "auto")
     else:
-        params.update(noise_std=hp["action_noise_std"], policy_delay=hp.get("policy_delay", 2),
-                      target_policy_noise=hp.get("target_policy_noise", 0.2))
+        params.update(
+            noise_std=hp["action_noise_std"],
+            policy_delay=hp.get("policy_delay", 2),
+            target_policy_noise=hp.get("target_policy_noise", 0.2),
+        )
     return params
 
 
-def run_trial(algo: str, plant: str, params: dict[str, Any], seed: int, timesteps: int,
-              folder: Path) -> dict[str, float]:
+def run_trial(
+    algo: str, plant: str, params: dict[str, Any], seed: int, timesteps: int, folder: Path
+) -> dict[str, float]:
     """Train one trial and score it (see the module docstring)."""
     import gymnasium as gym
 
@@ -169,9 +190,19 @@ def run_trial(algo: str, plant: str, params: dict[str, Any], seed: int, timestep
     from nsmooth_envs.evaluation import rollout
 
     env_id = ENV_IDS[plant]
-    config = TrainConfig(algo=algo, env_id=env_id, timesteps=timesteps, seed=seed, out=str(folder),
-                         action_repeat=ACTION_REPEAT, reward_type="shaped", hyperparams=settings(params),
-                         eval_every=0, checkpoint_every=0, tensorboard=False)
+    config = TrainConfig(
+        algo=algo,
+        env_id=env_id,
+        timesteps=timesteps,
+        seed=seed,
+        out=str(folder),
+        action_repeat=ACTION_REPEAT,
+        reward_type="shaped",
+        hyperparams=settings(params),
+        eval_every=0,
+        checkpoint_every=0,
+        tensorboard=False,
+    )
     start = time.perf_counter()
     agent = train(config, overwrite=True)
     wall = time.perf_counter() - start
@@ -181,8 +212,13 @@ def run_trial(algo: str, plant: str, params: dict[str, Any], seed: int, timestep
     score = float(env.return_queue[-1]) / steps  # a fall is charged its steps left by the env
     funnel = evaluate_agent(agent, env_id)
     rms = math.hypot(funnel["rms_e_ss_1"], funnel["rms_e_ss_2"]) / math.sqrt(2)
-    return {"score": score, "inside": funnel["inside_fraction_ss"], "rms_ss": rms,
-            "fell_at_s": funnel["fell_at_s"], "wall_s": wall}
+    return {
+        "score": score,
+        "inside": funnel["inside_fraction_ss"],
+        "rms_ss": rms,
+        "fell_at_s": funnel["fell_at_s"],
+        "wall_s": wall,
+    }
 
 
 def _storage(folder: Path) -> Any:
@@ -193,14 +229,18 @@ def _storage(folder: Path) -> Any:
     return JournalStorage(JournalFileBackend(str(folder / "study.jsonl")))
 
 
-def _worker(index: int, algo: str, plant: str, out: str, trials: int, timesteps: int,
-            deadline: float) -> None:
+def _worker(
+    index: int, algo: str, plant: str, out: str, trials: int, timesteps: int, deadline: float
+) -> None:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     folder = study_dir(Path(out), plant, algo)
-    study = optuna.load_study(study_name=f"{plant}-{algo}", storage=_storage(folder),
-                              sampler=optuna.samplers.TPESampler(seed=index, n_startup_trials=8))
+    study = optuna.load_study(
+        study_name=f"{plant}-{algo}",
+        storage=_storage(folder),
+        sampler=optuna.samplers.TPESampler(seed=index, n_startup_trials=8),
+    )
 
     def objective(trial: optuna.Trial) -> float:
         params = sample(trial, algo)
@@ -209,9 +249,11 @@ def _worker(index: int, algo: str, plant: str, out: str, trials: int, timesteps:
         result = run_trial(algo, plant, params, seed, timesteps, folder / "trials" / f"t{seed:03d}")
         for key, value in result.items():
             trial.set_user_attr(key, None if isinstance(value, float) and math.isnan(value) else value)
-        print(f"  [{plant} {algo}] trial {trial.number}: score {result['score']:.3f} inside "
-              f"{100 * result['inside']:.1f} % rms {result['rms_ss']:.4f} rad ({result['wall_s']:.0f} s)",
-              flush=True)
+        print(
+            f"  [{plant} {algo}] trial {trial.number}: score {result['score']:.3f} inside "
+            f"{100 * result['inside']:.1f} % rms {result['rms_ss']:.4f} rad ({result['wall_s']:.0f} s)",
+            flush=True,
+        )
         return result["score"]
 
     done = optuna.study.MaxTrialsCallback(trials, states=(optuna.trial.TrialState.COMPLETE,))
@@ -231,12 +273,14 @@ def prepare(algo: str, plant: str, out: Path) -> Any:
     import optuna
 
     folder = study_dir(out, plant, algo)
-    study = optuna.create_study(study_name=f"{plant}-{algo}", storage=_storage(folder),
-                                direction="maximize", load_if_exists=True)
+    study = optuna.create_study(
+        study_name=f"{plant}-{algo}", storage=_storage(folder), direction="maximize", load_if_exists=True
+    )
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)
-        study.enqueue_trial(t.params, user_attrs={"seed": int(t.user_attrs.get("seed", t.number))},
-                            skip_if_exists=False)
+        study.enqueue_trial(
+            t.params, user_attrs={"seed": int(t.user_attrs.get("seed", t.number))}, skip_if_exists=False
+        )
         print(f"  trial {t.number} was cut by a kill: asked again, with its seed")
     if not study.trials:
         study.enqueue_trial(yaml_params(algo, ENV_IDS[plant]))
@@ -258,35 +302,59 @@ def report(algo: str, plant: str, out: Path, command: str, timesteps: int) -> di
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     rows = [{"trial": t.number, "score": t.value, **t.params, **t.user_attrs} for t in done]
     best = max(done, key=lambda t: t.value) if done else None
-    data = {"command": command, "algo": algo, "plant": plant, "env_id": ENV_IDS[plant],
-            "action_repeat": ACTION_REPEAT, "timesteps_per_trial": timesteps,
-            "objective": "mean shaped reward per step, one paper-scenario episode (maximised)",
-            "sampler": "optuna TPE (n_startup_trials 8), first trial the YAML settings",
-            "space": PPO_SPACE if algo == "PPO" else SPACE, "trials": rows,
-            "failed_or_cut": sum(t.state != optuna.trial.TrialState.COMPLETE for t in study.trials),
-            "best": None if best is None else {"trial": best.number, "score": best.value,
-                                               "params": best.params, "settings": settings(best.params),
-                                               **best.user_attrs}}
+    data = {
+        "command": command,
+        "algo": algo,
+        "plant": plant,
+        "env_id": ENV_IDS[plant],
+        "action_repeat": ACTION_REPEAT,
+        "timesteps_per_trial": timesteps,
+        "objective": "mean shaped reward per step, one paper-scenario episode (maximised)",
+        "sampler": "optuna TPE (n_startup_trials 8), first trial the YAML settings",
+        "space": PPO_SPACE if algo == "PPO" else SPACE,
+        "trials": rows,
+        "failed_or_cut": sum(t.state != optuna.trial.TrialState.COMPLETE for t in study.trials),
+        "best": None
+        if best is None
+        else {
+            "trial": best.number,
+            "score": best.value,
+            "params": best.params,
+            "settings": settings(best.params),
+            **best.user_attrs,
+        },
+    }
     write_json(folder.with_suffix(".json"), data)
-    lines = [f"# {algo} at 100 Hz on {plant}: hyperparameter search", "",
-             f"`{command}`; {len(done)} trials of {timesteps} agent steps each, scored by the mean shaped "
-             "reward per step of one paper-scenario episode (the training scenario; no held-out scenario).",
-             "", "| trial | score | inside after 2 s | steady RMS (rad) | wall (s) | parameters |",
-             "|---:|---:|---:|---:|---:|---|"]
+    lines = [
+        f"# {algo} at 100 Hz on {plant}: hyperparameter search",
+        "",
+        f"`{command}`; {len(done)} trials of {timesteps} agent steps each, scored by the mean shaped "
+        "reward per step of one paper-scenario episode (the training scenario; no held-out scenario).",
+        "",
+        "| trial | score | inside after 2 s | steady RMS (rad) | wall (s) | parameters |",
+        "|---:|---:|---:|---:|---:|---|",
+    ]
     for r in sorted(rows, key=lambda r: -r["score"]):
-        params = ", ".join(f"{k}={r[k]:.3g}" if isinstance(r[k], float) else f"{k}={r[k]}"
-                           for k in sorted(done[0].params) if k in r)
-        lines.append(f"| {r['trial']} | {r['score']:.3f} | {_num(r.get('inside'), '.1%')} | "
-                     f"{_num(r.get('rms_ss'), '.4f')} | {_num(r.get('wall_s'), '.0f')} | {params} |")
+        params = ", ".join(
+            f"{k}={r[k]:.3g}" if isinstance(r[k], float) else f"{k}={r[k]}"
+            for k in sorted(done[0].params)
+            if k in r
+        )
+        lines.append(
+            f"| {r['trial']} | {r['score']:.3f} | {_num(r.get('inside'), '.1%')} | "
+            f"{_num(r.get('rms_ss'), '.4f')} | {_num(r.get('wall_s'), '.0f')} | {params} |"
+        )
     atomic_write_text(folder.with_suffix(".md"), "\n".join(lines) + "\n")
     return data
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--algo", choices=("PPO", "SAC", "TD3", *ENTROPY[1:]), required=True,
-                        help="algorithm to tune")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    parser.add_argument(
+        "--algo", choices=("PPO", "SAC", "TD3", *ENTROPY[1:]), required=True, help="algorithm to tune"
+    )
     parser.add_argument("--plant", choices=tuple(ENV_IDS), default="pendulum", help="training plant")
     parser.add_argument("--trials", type=int, default=30, help="completed trials to reach")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes sharing the study")
@@ -296,8 +364,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--report-only", action="store_true", help="only rewrite the report")
     args = parser.parse_args(argv)
     command = "python benchmarks/tune_rl.py " + " ".join(
-        f"--{k.replace('_', '-')} {v}" for k, v in (("algo", args.algo), ("plant", args.plant),
-                                                    ("trials", args.trials), ("timesteps", args.timesteps)))
+        f"--{k.replace('_', '-')} {v}"
+        for k, v in (
+            ("algo", args.algo),
+            ("plant", args.plant),
+            ("trials", args.trials),
+            ("timesteps", args.timesteps),
+        )
+    )
     if not args.report_only:
         from nsmooth_envs.files import FolderLock
 
@@ -320,9 +394,15 @@ def main(argv: list[str] | None = None) -> int:
             lock.release()
     data = report(args.algo, args.plant, args.out, command, args.timesteps)
     best = data["best"]
-    print(f"{len(data['trials'])} trials; best: " + ("none" if best is None else
-          f"trial {best['trial']}, score {best['score']:.3f}, inside {100 * best['inside']:.1f} %, "
-          f"settings {best['settings']}"))
+    print(
+        f"{len(data['trials'])} trials; best: "
+        + (
+            "none"
+            if best is None
+            else f"trial {best['trial']}, score {best['score']:.3f}, inside {100 * best['inside']:.1f} %, "
+            f"settings {best['settings']}"
+        )
+    )
     return 0
 
 

@@ -11,8 +11,10 @@ ctrl.predict(obs, state, episode_start)`` for one observation or a batch.
 if __name__ != "nsmooth.controllers":  # e.g. `import controllers` from the repository's root folder
     # Imported under a second name, the compiled kernels would share numba's cache files with the
     # installed name's and each load the other's, which fails (docs/design.md#import-names).
-    raise ImportError(f"this folder installs as nsmooth.controllers: `from nsmooth import controllers`, "
-                      f"not `import {__name__}`")
+    raise ImportError(
+        f"this folder installs as nsmooth.controllers: `from nsmooth import controllers`, "
+        f"not `import {__name__}`"
+    )
 
 from .base import ArrayState, NominalPlant, StatefulPolicy, load
 from .classical import PD, PID, ComputedTorqueFF, ComputedTorquePD, PIDDeadzone, ZeroTorque
@@ -20,6 +22,26 @@ from .dsc import DSC, SIGNALS, DSCConfig, DSCGains, DSCState
 from .lqr import LQR
 from .variants import BASELINES, VARIANTS, available, make, paper_config
 
-__all__ = ["make", "available", "load", "paper_config", "VARIANTS", "BASELINES", "DSC", "DSCConfig",
-           "DSCGains", "DSCState", "SIGNALS", "NominalPlant", "StatefulPolicy", "ArrayState", "PD",
-           "PID", "ComputedTorquePD", "ZeroTorque", "PIDDeadzone", "ComputedTorqueFF", "LQR"]
+__all__ = [
+    "make",
+    "available",
+    "load",
+    "paper_config",
+    "VARIANTS",
+    "BASELINES",
+    "DSC",
+    "DSCConfig",
+    "DSCGains",
+    "DSCState",
+    "SIGNALS",
+    "NominalPlant",
+    "StatefulPolicy",
+    "ArrayState",
+    "PD",
+    "PID",
+    "ComputedTorquePD",
+    "ZeroTorque",
+    "PIDDeadzone",
+    "ComputedTorqueFF",
+    "LQR",
+]

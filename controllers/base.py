@@ -79,8 +79,14 @@ class NominalPlant:
             inner = env.envs[0].unwrapped
         if not hasattr(inner, "obs_names"):
             raise TypeError(f"{type(env).__name__} is not an nsmooth env (no unwrapped.obs_names)")
-        return cls(inner.plant_name, float(inner.dt), tuple(inner.obs_names), inner.nominal_params,
-                   int(getattr(inner, "action_delay", 0)), float(getattr(inner, "encoder_resolution", 0.0)))
+        return cls(
+            inner.plant_name,
+            float(inner.dt),
+            tuple(inner.obs_names),
+            inner.nominal_params,
+            int(getattr(inner, "action_delay", 0)),
+            float(getattr(inner, "encoder_resolution", 0.0)),
+        )
 
     @property
     def torque_limit(self) -> float:
@@ -96,17 +102,28 @@ class NominalPlant:
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able form (parameters flattened), what :func:`load` reads back with
         :meth:`from_dict`."""
-        return {"name": self.name, "dt": self.dt, "obs_names": list(self.obs_names),
-                "params": flatten(self.params).tolist(), "action_delay": self.action_delay,
-                "encoder_resolution": self.encoder_resolution}
+        return {
+            "name": self.name,
+            "dt": self.dt,
+            "obs_names": list(self.obs_names),
+            "params": flatten(self.params).tolist(),
+            "action_delay": self.action_delay,
+            "encoder_resolution": self.encoder_resolution,
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NominalPlant:
         """The plant :meth:`to_dict` wrote (files saved before ``action_delay`` and
         ``encoder_resolution`` existed read them as 0)."""
         params = unflatten(get_plant(d["name"]).params_cls, np.asarray(d["params"], float))
-        return cls(d["name"], float(d["dt"]), tuple(d["obs_names"]), params, int(d.get("action_delay", 0)),
-                   float(d.get("encoder_resolution", 0.0)))  # (files saved before these fields: 0)
+        return cls(
+            d["name"],
+            float(d["dt"]),
+            tuple(d["obs_names"]),
+            params,
+            int(d.get("action_delay", 0)),
+            float(d.get("encoder_resolution", 0.0)),
+        )  # (files saved before these fields: 0)
 
 
 class ArrayState:
@@ -179,8 +196,10 @@ class StatefulPolicy:
         of another configuration would make the kernel read past its arrays)."""
         if n not in self._identities:
             fresh = self.initial_state(n)
-            self._identities[n] = (type(fresh).__name__,
-                                   tuple((k, v.shape, v.dtype.str) for k, v in fresh.arrays().items()))
+            self._identities[n] = (
+                type(fresh).__name__,
+                tuple((k, v.shape, v.dtype.str) for k, v in fresh.arrays().items()),
+            )
         return self._identities[n]
 
     def _owns(self, state: Any, n: int) -> bool:
@@ -210,17 +229,22 @@ class StatefulPolicy:
     def _refuse(self, obs: np.ndarray, ok: np.ndarray) -> ValueError:
         """The error naming the observation entries outside ``[_obs_low, _obs_high]`` and their rows."""
         rows, cols = np.nonzero(~ok)
-        entries = ", ".join(f"{self.plant.obs_names[c]}={obs[r, c]!r} in env {r}"
-                            for r, c in list(zip(rows.tolist(), cols.tolist(), strict=True))[:8])
-        return ValueError(f"{self.name}: non-finite observation, an entry beyond ±{OBS_LIMIT:g}, or no "
-                          f"funnel (not lower < 0 < upper) in env(s) {np.unique(rows).tolist()}: {entries}")
+        entries = ", ".join(
+            f"{self.plant.obs_names[c]}={obs[r, c]!r} in env {r}"
+            for r, c in list(zip(rows.tolist(), cols.tolist(), strict=True))[:8]
+        )
+        return ValueError(
+            f"{self.name}: non-finite observation, an entry beyond ±{OBS_LIMIT:g}, or no "
+            f"funnel (not lower < 0 < upper) in env(s) {np.unique(rows).tolist()}: {entries}"
+        )
 
     def reset(self) -> None:
         """Forget the internal state (the next call starts every env afresh)."""
         self.state = None
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]:
         """Torques for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``.
 
         :param observation: raw env observation(s) (not normalised)
@@ -231,8 +255,10 @@ class StatefulPolicy:
         """
         obs = np.asarray(observation, dtype=np.float64)
         if obs.ndim not in (1, 2) or obs.shape[-1] != self._obs_dim:
-            raise ValueError(f"{self.name}: observation must be ({self._obs_dim},) or "
-                             f"(n, {self._obs_dim}), got shape {obs.shape}")
+            raise ValueError(
+                f"{self.name}: observation must be ({self._obs_dim},) or "
+                f"(n, {self._obs_dim}), got shape {obs.shape}"
+            )
         single = obs.ndim == 1
         obs = np.ascontiguousarray(obs.reshape(-1, self._obs_dim))
         n = obs.shape[0]
@@ -244,8 +270,10 @@ class StatefulPolicy:
                 self.state = self._new_state(n)
             state = self.state
         elif not self._owns(state, n):
-            raise ValueError(f"{self.name}: state is not this controller's state for {n} env(s) (pass "
-                             "the state its predict returned, or None)")
+            raise ValueError(
+                f"{self.name}: state is not this controller's state for {n} env(s) (pass "
+                "the state its predict returned, or None)"
+            )
         if episode_start is None:
             reset = np.zeros(n, dtype=bool)
         else:
@@ -258,8 +286,10 @@ class StatefulPolicy:
                 for name, value in before.arrays().items():
                     getattr(state, name)[...] = value
             bad = np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()
-            raise FloatingPointError(f"{self.name}: non-finite torque in env(s) {bad}"
-                                     + (" (state unchanged)" if before is not None else ""))
+            raise FloatingPointError(
+                f"{self.name}: non-finite torque in env(s) {bad}"
+                + (" (state unchanged)" if before is not None else "")
+            )
         self.state = state
         return (u[0] if single else u), state
 
@@ -280,8 +310,12 @@ class StatefulPolicy:
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
         state = state if state is not None else self.state
-        meta = {"class": type(self).__name__, "name": self.name, "config": self._config_dict(),
-                "plant": self.plant.to_dict()}
+        meta = {
+            "class": type(self).__name__,
+            "name": self.name,
+            "config": self._config_dict(),
+            "plant": self.plant.to_dict(),
+        }
         arrays = {f"state.{k}": v for k, v in state.arrays().items()} if state is not None else {}
         with atomic_path(path) as tmp, tmp.open("wb") as f:  # a kill mid-save leaves the old file
             np.savez(f, meta=np.array(json.dumps(meta, default=json_default)), **arrays)
@@ -297,7 +331,7 @@ def load(path: str | Path) -> StatefulPolicy:
         meta = json.loads(str(data["meta"]))
         cls = POLICY_CLASSES[meta["class"]]
         ctrl = cls._from_config_dict(meta["config"], NominalPlant.from_dict(meta["plant"]), meta["name"])
-        names = [k[len("state."):] for k in data.files if k.startswith("state.")]
+        names = [k[len("state.") :] for k in data.files if k.startswith("state.")]
         if names:
             n = data[f"state.{names[0]}"].shape[0]
             state = ctrl.initial_state(n)

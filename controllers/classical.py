@@ -38,8 +38,18 @@ from nsmooth_envs.plants import get_plant, per_plant, plant_holding
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
 
-__all__ = ["ClassicalPolicy", "NominalModel", "predict_error", "ZeroTorque", "PD", "PID",
-           "ComputedTorquePD", "PIDDeadzone", "ComputedTorqueFF", "BANDWIDTH_PER_SAMPLE"]
+__all__ = [
+    "ClassicalPolicy",
+    "NominalModel",
+    "predict_error",
+    "ZeroTorque",
+    "PD",
+    "PID",
+    "ComputedTorquePD",
+    "PIDDeadzone",
+    "ComputedTorqueFF",
+    "BANDWIDTH_PER_SAMPLE",
+]
 
 BANDWIDTH_PER_SAMPLE = 0.2
 """rad: the largest ``ω dt`` of a default loop (sampling at least ~30× its bandwidth, ``2π/30``),
@@ -95,8 +105,10 @@ class ClassicalPolicy(StatefulPolicy):
         super().__init__(plant, name or type(self).__name__)
         unknown = set(settings) - set(self._gains) - set(self._options)
         if unknown:
-            raise TypeError(f"{self.name}: unknown gain(s) or option(s) {sorted(unknown)}; gains: "
-                            f"{list(self._gains)}, options: {list(self._options)}")
+            raise TypeError(
+                f"{self.name}: unknown gain(s) or option(s) {sorted(unknown)}; gains: "
+                f"{list(self._gains)}, options: {list(self._options)}"
+            )
         defaults = self._defaults() if any(settings.get(g) is None for g in self._gains) else {}
         for g in self._gains:
             value = settings.get(g)
@@ -107,14 +119,17 @@ class ClassicalPolicy(StatefulPolicy):
         for option, default in self._options.items():
             setattr(self, option, settings[option] if settings.get(option) is not None else default)
         names = plant.obs_names
-        self._cols = {f: [names.index(f"{f}_{i}") for i in range(2)]
-                      for f in ("q", "qdot", "yd_dot", "yd_ddot", "e", "e_dot")}
+        self._cols = {
+            f: [names.index(f"{f}_{i}") for i in range(2)]
+            for f in ("q", "qdot", "yd_dot", "yd_ddot", "e", "e_dot")
+        }
 
     def _defaults(self) -> dict[str, Any]:
         """This plant's default gains; where their loop would be too fast for the control period
         (``ω dt`` above :data:`BANDWIDTH_PER_SAMPLE`), scaled to ``ω = BANDWIDTH_PER_SAMPLE / dt``."""
-        defaults = dict(per_plant(self._default_gains, self.plant.name,
-                                  f"default gains of {type(self).__name__}"))
+        defaults = dict(
+            per_plant(self._default_gains, self.plant.name, f"default gains of {type(self).__name__}")
+        )
         if self._period_exponents:
             ratio = BANDWIDTH_PER_SAMPLE / (self._bandwidth(defaults) * self.plant.dt)
             if ratio < 1.0 - 1e-3:  # (the tuned gains are rounded: at the cap they stay as they are)
@@ -167,10 +182,12 @@ class NominalModel:
         self._flat_params = flatten(plant.params)  # flattened once: the per-step call is compiled
         self.deadzone_eps, self.friction_eps = float(deadzone_eps), float(friction_eps)
         dz, fr = plant.params.deadzone, plant.params.friction
-        self.dr, self.dl, self.mr, self.ml = (np.asarray(getattr(dz, f), float)
-                                              for f in ("dr", "dl", "mr", "ml"))
-        self.vs, self.Ts, self.Tc, self.Tv = (np.asarray(getattr(fr, f), float)
-                                              for f in ("vs", "Ts", "Tc", "Tv"))
+        self.dr, self.dl, self.mr, self.ml = (
+            np.asarray(getattr(dz, f), float) for f in ("dr", "dl", "mr", "ml")
+        )
+        self.vs, self.Ts, self.Tc, self.Tv = (
+            np.asarray(getattr(fr, f), float) for f in ("vs", "Ts", "Tc", "Tv")
+        )
 
     def holding(self, q: np.ndarray) -> np.ndarray:
         """``G(q)``: the torques that hold the plant still at ``q (n, 2)`` (gravity; the pendulum's
@@ -199,8 +216,9 @@ class NominalModel:
         return deadzone_inverse(desired, self.dr, self.dl, self.mr, self.ml, self.deadzone_eps)
 
 
-def predict_error(e: np.ndarray, e_dot: np.ndarray, state: Any, reset: np.ndarray, h: float,
-                  periods: int) -> tuple[np.ndarray, np.ndarray]:
+def predict_error(
+    e: np.ndarray, e_dot: np.ndarray, state: Any, reset: np.ndarray, h: float, periods: int
+) -> tuple[np.ndarray, np.ndarray]:
     """``(e, ė)`` predicted ``periods`` control periods ahead at constant acceleration
     ``â = (ė[k] − ė[k−1]) / h`` (zero on an episode's first step); updates ``state.e_dot_prev``.
     With ``periods = 0`` the measured values are returned as they are."""
@@ -245,8 +263,10 @@ class PID(ClassicalPolicy):
     """
 
     _gains = ("kp", "ki", "kd")
-    _default_gains = {"pendulum": {"kp": 400.0, "ki": 400.0, "kd": 40.0},
-                      "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0}}
+    _default_gains = {
+        "pendulum": {"kp": 400.0, "ki": 400.0, "kd": 40.0},
+        "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0},
+    }
 
     def initial_state(self, n: int) -> ArrayState:
         """The error integral per env and joint, zero."""
@@ -285,10 +305,11 @@ class ComputedTorquePD(ClassicalPolicy):
 
 
 # Tuned by benchmarks/tune_classical.py on each plant's nominal paper scenario (results/tuning/).
-_PID_DZ_GAINS = {"pendulum": {"kp": (19100.0, 23880.0), "ki": (1218000.0, 1523000.0), "kd": (321.3, 401.7)},
-                 "scorbot": {"kp": (29600.0, 11310.0), "ki": (2942000.0, 1124000.0), "kd": (184.3, 70.41)}}
-_CT_FF_GAINS = {"pendulum": {"kp": 39820.0, "kd": 491.2},
-                "scorbot": {"kp": 39990.0, "kd": 485.6}}
+_PID_DZ_GAINS = {
+    "pendulum": {"kp": (19100.0, 23880.0), "ki": (1218000.0, 1523000.0), "kd": (321.3, 401.7)},
+    "scorbot": {"kp": (29600.0, 11310.0), "ki": (2942000.0, 1124000.0), "kd": (184.3, 70.41)},
+}
+_CT_FF_GAINS = {"pendulum": {"kp": 39820.0, "kd": 491.2}, "scorbot": {"kp": 39990.0, "kd": 485.6}}
 _RATE_SCALING = {"kp": 2, "ki": 3, "kd": 1}  # ω → s ω at the same damping and integral corner Ti ω
 
 
@@ -328,8 +349,9 @@ class PIDDeadzone(ClassicalPolicy):
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         h = self.plant.dt
         e = self._field(obs, "e")
-        e_ahead, e_dot_ahead = predict_error(e, self._field(obs, "e_dot"), state, reset, h,
-                                             self.plant.action_delay)
+        e_ahead, e_dot_ahead = predict_error(
+            e, self._field(obs, "e_dot"), state, reset, h, self.plant.action_delay
+        )
         state.integral[reset] = 0.0
         held = self.model.holding(self._field(obs, "q")) - self.kp * e_ahead - self.kd * e_dot_ahead
         integral = state.integral + e * h
@@ -366,8 +388,10 @@ class ComputedTorqueFF(ClassicalPolicy):
     def __init__(self, plant: NominalPlant, name: str | None = None, **settings: Any) -> None:
         super().__init__(plant, name, **settings)
         if self.friction_velocity not in ("desired", "measured"):
-            raise ValueError(f"{self.name}: friction_velocity must be 'desired' or 'measured', got "
-                             f"{self.friction_velocity!r}")
+            raise ValueError(
+                f"{self.name}: friction_velocity must be 'desired' or 'measured', got "
+                f"{self.friction_velocity!r}"
+            )
         self.model = NominalModel(plant, self.deadzone_eps, self.friction_eps)
         self._velocity_field = "yd_dot" if self.friction_velocity == "desired" else "qdot"
 
@@ -380,9 +404,18 @@ class ComputedTorqueFF(ClassicalPolicy):
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         q = self._field(obs, "q")
-        e, e_dot = predict_error(self._field(obs, "e"), self._field(obs, "e_dot"), state, reset,
-                                 self.plant.dt, self.plant.action_delay)
+        e, e_dot = predict_error(
+            self._field(obs, "e"),
+            self._field(obs, "e_dot"),
+            state,
+            reset,
+            self.plant.dt,
+            self.plant.action_delay,
+        )
         acceleration = self._field(obs, "yd_ddot") - self.kd * e_dot - self.kp * e
-        desired = (self.model.inertial(q, acceleration) + self.model.holding(q)
-                   + self.model.friction(self._field(obs, self._velocity_field)))
+        desired = (
+            self.model.inertial(q, acceleration)
+            + self.model.holding(q)
+            + self.model.friction(self._field(obs, self._velocity_field))
+        )
         return self.model.through_deadzone(desired)

@@ -52,8 +52,10 @@ def require_control() -> Any:
     try:
         import control
     except ImportError as exc:
-        raise ImportError(f"the LQR controller is designed with python-control, which is not installed: "
-                          f"pip install 'nsmooth-envs[{CONTROL_EXTRA}]' (or pip install control)") from exc
+        raise ImportError(
+            f"the LQR controller is designed with python-control, which is not installed: "
+            f"pip install 'nsmooth-envs[{CONTROL_EXTRA}]' (or pip install control)"
+        ) from exc
     return control
 
 
@@ -104,16 +106,17 @@ def _with_commands_in_flight(ad: np.ndarray, bd: np.ndarray, delay: int) -> tupl
     size = n + m * delay
     a, b = np.zeros((size, size)), np.zeros((size, m))
     a[:n, :n] = ad
-    a[:n, n:n + m] = bd
+    a[:n, n : n + m] = bd
     for j in range(delay - 1):  # each command moves one slot closer to the actuator
-        a[n + j * m:n + (j + 1) * m, n + (j + 1) * m:n + (j + 2) * m] = np.eye(m)
-    b[size - m:] = np.eye(m)
+        a[n + j * m : n + (j + 1) * m, n + (j + 1) * m : n + (j + 2) * m] = np.eye(m)
+    b[size - m :] = np.eye(m)
     return a, b
 
 
 @functools.lru_cache(maxsize=64)
-def _cached_design(plant: str, flat_params: tuple[float, ...], dt: float, tolerances: tuple[float, ...],
-                   delay: int) -> LQRDesign:
+def _cached_design(
+    plant: str, flat_params: tuple[float, ...], dt: float, tolerances: tuple[float, ...], delay: int
+) -> LQRDesign:
     control = require_control()
     params = unflatten(get_plant(plant).params_cls, np.asarray(flat_params))
     linear = control.linearize(rigid_system(plant, params), np.zeros(4), np.zeros(2))
@@ -122,11 +125,21 @@ def _cached_design(plant: str, flat_params: tuple[float, ...], dt: float, tolera
     ad, bd = _with_commands_in_flight(discrete.A, discrete.B, delay) if delay else (discrete.A, discrete.B)
     q = np.zeros((len(ad), len(ad)))
     q[:4, :4] = np.diag(np.concatenate([angle, rate]) ** -2.0)
-    r = np.diag(torque ** -2.0)
+    r = np.diag(torque**-2.0)
     system = control.ss(ad, bd, np.eye(len(ad)), np.zeros((len(ad), 2)), dt)
     gain, _, poles = control.lqr(system, q, r)
-    design = LQRDesign(np.asarray(linear.A), np.asarray(linear.B), ad, bd, np.asarray(gain), q, r,
-                       np.asarray(poles), dt, delay)
+    design = LQRDesign(
+        np.asarray(linear.A),
+        np.asarray(linear.B),
+        ad,
+        bd,
+        np.asarray(gain),
+        q,
+        r,
+        np.asarray(poles),
+        dt,
+        delay,
+    )
     for array in (design.A, design.B, design.Ad, design.Bd, design.K, design.Q, design.R, design.poles):
         array.flags.writeable = False  # shared by every controller of the cache
     return design
@@ -142,10 +155,18 @@ def lqr_design(plant: NominalPlant, angle_tol: Any, rate_tol: Any, torque_tol: A
     :raises ImportError: python-control is not installed (the message names the extra)
     """
     require_control()  # before the cache: a design cached earlier must not hide a missing package
-    tolerances = tuple(float(x) for tol in (angle_tol, rate_tol, torque_tol)
-                       for x in np.broadcast_to(np.asarray(tol, float), (2,)))
-    return _cached_design(plant.name, tuple(flatten(plant.params).tolist()), float(plant.dt), tolerances,
-                          int(plant.action_delay))
+    tolerances = tuple(
+        float(x)
+        for tol in (angle_tol, rate_tol, torque_tol)
+        for x in np.broadcast_to(np.asarray(tol, float), (2,))
+    )
+    return _cached_design(
+        plant.name,
+        tuple(flatten(plant.params).tolist()),
+        float(plant.dt),
+        tolerances,
+        int(plant.action_delay),
+    )
 
 
 class _LQRState(ArrayState):
@@ -156,8 +177,10 @@ class _LQRState(ArrayState):
 
 
 # Bryson tolerances tuned by benchmarks/tune_classical.py on each plant's nominal paper scenario.
-_LQR_TOLERANCES = {"pendulum": {"angle_tol": 0.0004403, "rate_tol": 0.046, "torque_tol": 50.0},
-                   "scorbot": {"angle_tol": 9.548e-05, "rate_tol": 0.02441, "torque_tol": 4.0}}
+_LQR_TOLERANCES = {
+    "pendulum": {"angle_tol": 0.0004403, "rate_tol": 0.046, "torque_tol": 50.0},
+    "scorbot": {"angle_tol": 9.548e-05, "rate_tol": 0.02441, "torque_tol": 4.0},
+}
 
 
 class LQR(ClassicalPolicy):

@@ -43,11 +43,14 @@ def make_oracle(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     try:
         from .nmpc import NMPC, NMPCConfig
     except ImportError as exc:
-        raise ImportError(f"{name} needs CasADi: pip install 'nsmooth-envs[mpc]' (the 'mpc' extra); "
-                          f"{exc}") from exc
+        raise ImportError(
+            f"{name} needs CasADi: pip install 'nsmooth-envs[mpc]' (the 'mpc' extra); {exc}"
+        ) from exc
     known = {f.name for f in fields(NMPCConfig)}
     if set(overrides) - known:
-        raise TypeError(f"unknown override(s) {sorted(set(overrides) - known)} for {name}; "
-                        f"NMPCConfig fields: {sorted(known)}")
+        raise TypeError(
+            f"unknown override(s) {sorted(set(overrides) - known)} for {name}; "
+            f"NMPCConfig fields: {sorted(known)}"
+        )
     funnel, reference = _task_of(env)
     return NMPC(NominalPlant.from_env(env), name, NMPCConfig(**overrides), funnel=funnel, reference=reference)

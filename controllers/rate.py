@@ -59,8 +59,9 @@ class HeldPolicy:
         """Forget every env's state."""
         self._count = self._held = self._inner_state = None
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, None]:
         """Torques ``(2,)`` or ``(n, 2)``: the inner controller's at its steps, else the held ones.
         ``state`` is kept internally (pass ``None``, as SB3's evaluation does for stateless
         models)."""
@@ -70,13 +71,18 @@ class HeldPolicy:
         n = obs.shape[0]
         if self._count is None or self._count.shape[0] != n:
             self._count, self._held, self._inner_state = np.zeros(n, dtype=np.int64), np.zeros((n, 2)), None
-        starts = np.zeros(n, dtype=bool) if episode_start is None else np.broadcast_to(
-            np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
+        starts = (
+            np.zeros(n, dtype=bool)
+            if episode_start is None
+            else np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
+        )
         count = np.where(starts, 0, self._count)
         due = count % self.k == 0
         if due.any() and not due.all():
-            raise ValueError(f"{self.name}: the batch's envs are not in step (due at different env "
-                             "steps); run them in step or one HeldPolicy per env")
+            raise ValueError(
+                f"{self.name}: the batch's envs are not in step (due at different env "
+                "steps); run them in step or one HeldPolicy per env"
+            )
         if due.all():
             u, self._inner_state = self.inner.predict(obs, self._inner_state, starts)
             self._held = np.array(u, dtype=np.float64).reshape(n, 2)

@@ -25,8 +25,15 @@ VARIANTS: dict[str, tuple[str, str, bool, bool]] = {
     "BLF-CESN-WDF": ("BLF", "CESN", True, True),
 }
 
-BASELINES: dict[str, type] = {"PID-DZ": PIDDeadzone, "CT-FF": ComputedTorqueFF, "LQR": LQR,
-                              "PID": PID, "CT-PD": ComputedTorquePD, "PD": PD, "zero": ZeroTorque}
+BASELINES: dict[str, type] = {
+    "PID-DZ": PIDDeadzone,
+    "CT-FF": ComputedTorqueFF,
+    "LQR": LQR,
+    "PID": PID,
+    "CT-PD": ComputedTorquePD,
+    "PD": PD,
+    "zero": ZeroTorque,
+}
 """Controllers that know nothing of the funnel: the fielded classical ones (nominal model,
 deadzone inverse, tuned gains), then the naive ones (:mod:`nsmooth.controllers.classical`)."""
 
@@ -46,8 +53,13 @@ def paper_config(name: str, plant: str) -> DSCConfig:
     """The configuration of paper variant ``name`` with the paper's gains for ``plant``
     (:data:`~nsmooth.controllers.dsc.PAPER_GAINS`; a plant without paper gains is refused by name)."""
     lyapunov, approximator, friction, deadzone = VARIANTS[name]
-    return DSCConfig(lyapunov=lyapunov, approximator=approximator, friction_compensation=friction,
-                     deadzone_compensation=deadzone, gains=paper_gains(plant, lyapunov))
+    return DSCConfig(
+        lyapunov=lyapunov,
+        approximator=approximator,
+        friction_compensation=friction,
+        deadzone_compensation=deadzone,
+        gains=paper_gains(plant, lyapunov),
+    )
 
 
 def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
@@ -71,8 +83,10 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     config = paper_config(name, plant.name)
     unknown = set(overrides) - _CONFIG_FIELDS - _GAIN_FIELDS
     if unknown:
-        raise TypeError(f"unknown override(s) {sorted(unknown)} for {name}; config fields: "
-                        f"{sorted(_CONFIG_FIELDS)}; gain fields: {sorted(_GAIN_FIELDS)}")
+        raise TypeError(
+            f"unknown override(s) {sorted(unknown)} for {name}; config fields: "
+            f"{sorted(_CONFIG_FIELDS)}; gain fields: {sorted(_GAIN_FIELDS)}"
+        )
     gain_overrides = {k: v for k, v in overrides.items() if k in _GAIN_FIELDS}
     config_overrides = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
     gains = config_overrides.pop("gains", config.gains)

@@ -85,14 +85,19 @@ def undocumented(root: Path = ROOT) -> list[str]:
             if ast.get_docstring(node) is None:
                 missing.append(f"{module}.{node.name}")
             if isinstance(node, ast.ClassDef):
-                missing += [f"{module}.{node.name}.{m.name}" for m in node.body
-                            if isinstance(m, ast.FunctionDef | ast.AsyncFunctionDef)
-                            and not m.name.startswith("_") and ast.get_docstring(m) is None
-                            and not _is_accessor(m)]
+                missing += [
+                    f"{module}.{node.name}.{m.name}"
+                    for m in node.body
+                    if isinstance(m, ast.FunctionDef | ast.AsyncFunctionDef)
+                    and not m.name.startswith("_")
+                    and ast.get_docstring(m) is None
+                    and not _is_accessor(m)
+                ]
     return [name for name in missing if name not in PENDING]
 
 
 # --- helpers for the generated parts ------------------------------------------------------------
+
 
 def _markdown(text: str, module: str, cls: type | None = None) -> str:
     """A docstring's reST-isms as Markdown (``docs/griffe_roles.py``, as in the API pages); a
@@ -212,10 +217,14 @@ def plant_params(env_id: str) -> str:
     """The nominal plant's parameters: field, default (the paper's value or the adopted reading)
     and the field's documentation from its dataclass."""
     _, plant = _env(env_id)
-    rows = [[f"`{name}`", _fmt(value), _markdown(doc, plant.params_cls.__module__)]
-            for name, value, doc in _flatten_params(plant.params_cls())]
-    return (f"`{plant.params_cls.__module__}.{plant.params_cls.__name__}` (frozen dataclass; "
-            "pass a modified copy as `params=`):\n\n" + _table(["field", "default", "meaning"], rows))
+    rows = [
+        [f"`{name}`", _fmt(value), _markdown(doc, plant.params_cls.__module__)]
+        for name, value, doc in _flatten_params(plant.params_cls())
+    ]
+    return (
+        f"`{plant.params_cls.__module__}.{plant.params_cls.__name__}` (frozen dataclass; "
+        "pass a modified copy as `params=`):\n\n" + _table(["field", "default", "meaning"], rows)
+    )
 
 
 def _obs_doc_rows() -> list[tuple[str, str, str]]:
@@ -232,8 +241,10 @@ def _obs_doc_rows() -> list[tuple[str, str, str]]:
             rows.append((cells[1].removesuffix("_i"), cells[2], cells[3]))
     names = tuple(r[0] for r in rows)
     if names != OBS_PER_JOINT:
-        raise ValueError(f"TrackingEnv's Observation Space table names {names}, the code "
-                         f"(nsmooth_envs.task.OBS_PER_JOINT) {OBS_PER_JOINT}: update the docstring")
+        raise ValueError(
+            f"TrackingEnv's Observation Space table names {names}, the code "
+            f"(nsmooth_envs.task.OBS_PER_JOINT) {OBS_PER_JOINT}: update the docstring"
+        )
     return rows
 
 
@@ -271,7 +282,7 @@ def info_table(env_id: str) -> str:
             continue  # reward and status leave the block as step()'s return values
         if f"``{name}``" not in described:
             raise ValueError(f"info key {name!r} is not described in TrackingEnv's ## Info section")
-        kind = ("float64" if name in INFO_ARRAY_KEYS else "bool" if name == "violation" else "float64")
+        kind = "float64" if name in INFO_ARRAY_KEYS else "bool" if name == "violation" else "float64"
         rows.append([f"`{name}`", "`(2,)`" if width == 2 else "`()`", kind, "reset and every step"])
     reasons = ", ".join(f'`"{r}"`' for r in TERMINATION_REASONS if r)
     rows.append(["`termination_reason`", "`()`", "str", f"steps that terminate: {reasons}"])
@@ -298,12 +309,19 @@ def controller_table() -> str:
     """Every name ``nsmooth.controllers.available()`` lists, as a table: the paper's variants with their
     configuration (``controllers.VARIANTS``), then the baselines (``controllers.BASELINES``)."""
     from nsmooth import controllers
+
     rows = []
     for name in controllers.available():
         if name in controllers.VARIANTS:
             lyapunov, approximator, friction, deadzone = controllers.VARIANTS[name]
-            rows.append([f"`{name}`", "paper variant", f"`DSC`: {lyapunov}, {approximator}, friction comp. "
-                         f"{'yes' if friction else 'no'}, deadzone comp. {'yes' if deadzone else 'no'}"])
+            rows.append(
+                [
+                    f"`{name}`",
+                    "paper variant",
+                    f"`DSC`: {lyapunov}, {approximator}, friction comp. "
+                    f"{'yes' if friction else 'no'}, deadzone comp. {'yes' if deadzone else 'no'}",
+                ]
+            )
         else:
             from nsmooth.controllers.oracles import ORACLES
 
@@ -314,8 +332,14 @@ def controller_table() -> str:
             cls = controllers.BASELINES[name]
             kind = "baseline"
             summary = (inspect.getdoc(cls) or "").split("\n\n")[0].replace("\n", " ")
-            rows.append([f"`{name}`", kind, f"[`{cls.__name__}`][{cls.__module__}.{cls.__qualname__}]: "
-                         + _markdown(summary, cls.__module__)])
+            rows.append(
+                [
+                    f"`{name}`",
+                    kind,
+                    f"[`{cls.__name__}`][{cls.__module__}.{cls.__qualname__}]: "
+                    + _markdown(summary, cls.__module__),
+                ]
+            )
     return _table(["name", "kind", "what"], rows)
 
 
@@ -369,12 +393,17 @@ def cli_reference() -> str:
     parser = _capture_parser()
     subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     helps = {choice.dest: choice.help for choice in subs._choices_actions}
-    parts = ["```text\n" + parser.format_usage().strip() + "\n```",
-             _table(["option", "default", "meaning"], _option_rows(parser))]
+    parts = [
+        "```text\n" + parser.format_usage().strip() + "\n```",
+        _table(["option", "default", "meaning"], _option_rows(parser)),
+    ]
     for name, sub in subs.choices.items():
-        parts += [f"## `nsmooth {name}`", (helps.get(name) or "").capitalize() + ".",
-                  "```text\n" + sub.format_usage().strip() + "\n```",
-                  _table(["argument", "default", "meaning"], _option_rows(sub))]
+        parts += [
+            f"## `nsmooth {name}`",
+            (helps.get(name) or "").capitalize() + ".",
+            "```text\n" + sub.format_usage().strip() + "\n```",
+            _table(["argument", "default", "meaning"], _option_rows(sub)),
+        ]
     return "\n\n".join(parts)
 
 

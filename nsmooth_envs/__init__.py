@@ -17,9 +17,24 @@ from .references import MultiSine, Reference, Sines, SmoothRandom
 from .vector import TrackingVectorEnv
 from .wrappers import RecordFunnelStatistics, RecordFunnelStatisticsVector
 
-__all__ = ["TrackingEnv", "TrackingVectorEnv", "obs_index", "OBS_NAMES", "FunnelParams",
-           "PendulumParams", "ScorbotParams", "Reference", "Sines", "MultiSine", "SmoothRandom",
-           "RecordFunnelStatistics", "RecordFunnelStatisticsVector", "ENV_IDS", "plant_of", "env_id_of"]
+__all__ = [
+    "TrackingEnv",
+    "TrackingVectorEnv",
+    "obs_index",
+    "OBS_NAMES",
+    "FunnelParams",
+    "PendulumParams",
+    "ScorbotParams",
+    "Reference",
+    "Sines",
+    "MultiSine",
+    "SmoothRandom",
+    "RecordFunnelStatistics",
+    "RecordFunnelStatisticsVector",
+    "ENV_IDS",
+    "plant_of",
+    "env_id_of",
+]
 __version__ = "0.1.0"
 
 ENV_IDS = {spec.env_id: name for name, spec in PLANTS.items()}

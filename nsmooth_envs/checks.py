@@ -61,8 +61,16 @@ def check_int(name: str, value: Any, low: int, high: int | None = None, unit: st
     return value
 
 
-def check_real(name: str, value: Any, low: float, high: float, *, low_open: bool = False,
-               high_open: bool = False, unit: str = "") -> float:
+def check_real(
+    name: str,
+    value: Any,
+    low: float,
+    high: float,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+    unit: str = "",
+) -> float:
     """``value`` as a ``float`` if it is a finite real number (an int or float, NumPy's too; not a
     bool nor a string) in the interval from ``low`` to ``high`` (closed unless ``low_open`` /
     ``high_open``).
@@ -91,8 +99,9 @@ def check_str(name: str, value: Any, choices: Sequence[str]) -> str:
     :raises ValueError: another string
     """
     if not isinstance(value, str):
-        raise TypeError(f"{name} must be a string, one of {', '.join(map(repr, choices))}; "
-                        f"got {_shown(value)}")
+        raise TypeError(
+            f"{name} must be a string, one of {', '.join(map(repr, choices))}; got {_shown(value)}"
+        )
     if value not in choices:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {_short(value)}")
     return str(value)
@@ -107,18 +116,22 @@ def check_pair(name: str, value: Any, low: float, high: float, unit: str = "") -
     """
     if isinstance(value, np.ndarray):
         if value.dtype.kind not in "iuf":
-            raise TypeError(f"{name} must be real numbers{unit and f' ({unit})'}, got an array of "
-                            f"{value.dtype}")
+            raise TypeError(
+                f"{name} must be real numbers{unit and f' ({unit})'}, got an array of {value.dtype}"
+            )
         if value.shape not in ((), (2,)):
             raise ValueError(f"{name} must be one number or two, got an array of shape {value.shape}")
         value = value.item() if value.shape == () else value.tolist()
     if isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
         if len(value) != 2:
-            raise ValueError(f"{name} must be one number or two{unit and f' ({unit})'}, got {len(value)}: "
-                             f"{_short(value)}")
+            raise ValueError(
+                f"{name} must be one number or two{unit and f' ({unit})'}, got {len(value)}: {_short(value)}"
+            )
         first, second = value
-        return (check_real(f"{name}[0]", first, low, high, unit=unit),
-                check_real(f"{name}[1]", second, low, high, unit=unit))
+        return (
+            check_real(f"{name}[0]", first, low, high, unit=unit),
+            check_real(f"{name}[1]", second, low, high, unit=unit),
+        )
     x = check_real(name, value, low, high, unit=unit)
     return x, x
 
@@ -185,8 +198,9 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     if u.dtype.kind not in "iuf":
         raise TypeError(f"action must be real numbers (commanded torques, N·m), got dtype {u.dtype}")
     if u.ndim == 0:
-        raise TypeError(f"action must be an array of shape {shape} (commanded torques, N·m), got the "
-                        f"scalar {action!r}")
+        raise TypeError(
+            f"action must be an array of shape {shape} (commanded torques, N·m), got the scalar {action!r}"
+        )
     if u.shape != shape:
         raise ValueError(f"action must have shape {shape} (commanded torques, N·m), got shape {u.shape}")
     return u.astype(np.float64, copy=False)
@@ -203,11 +217,15 @@ def reset_options(options: Any, extra: tuple[str, ...] = ()) -> dict[str, Any]:
     if options is None:
         return {}
     if not isinstance(options, Mapping):
-        raise TypeError(f"options must be a dict of reset options (or None), got {type(options).__name__}: "
-                        f"{options!r}"[:200])
+        raise TypeError(
+            f"options must be a dict of reset options (or None), got {type(options).__name__}: {options!r}"[
+                :200
+            ]
+        )
     valid = (*_RESET_OPTIONS, *extra)
     unknown = [key for key in options if not (isinstance(key, str) and key in valid)]
     if unknown:
-        raise ValueError(f"unknown reset option(s) {', '.join(sorted(map(repr, unknown)))}; valid: "
-                         f"{', '.join(valid)}")
+        raise ValueError(
+            f"unknown reset option(s) {', '.join(sorted(map(repr, unknown)))}; valid: {', '.join(valid)}"
+        )
     return dict(options)

@@ -29,8 +29,17 @@ import numba
 import numpy as np
 from numba.misc.appdirs import AppDirs
 
-__all__ = ["jit", "jit_inline", "jit_threads", "run_rows", "splits", "num_threads", "cache_location",
-           "caching", "PARALLEL_MIN_BATCH"]
+__all__ = [
+    "jit",
+    "jit_inline",
+    "jit_threads",
+    "run_rows",
+    "splits",
+    "num_threads",
+    "cache_location",
+    "caching",
+    "PARALLEL_MIN_BATCH",
+]
 
 # Below this batch size a thread hand-off costs more than it saves.
 PARALLEL_MIN_BATCH = 256
@@ -58,18 +67,25 @@ def cache_location(in_tree: str, user_wide: str, fallback: str) -> tuple[bool, s
     if numba.config.CACHE_DIR or _writable(in_tree) or _writable(user_wide):
         return True, None
     if _writable(fallback):
-        warnings.warn(f"nsmooth_envs: no writable numba cache next to the package or in the home; caching "
-                      f"compiled kernels in {fallback} (set NUMBA_CACHE_DIR to choose)", stacklevel=2)
+        warnings.warn(
+            f"nsmooth_envs: no writable numba cache next to the package or in the home; caching "
+            f"compiled kernels in {fallback} (set NUMBA_CACHE_DIR to choose)",
+            stacklevel=2,
+        )
         return True, fallback
-    warnings.warn("nsmooth_envs: no writable directory for numba's cache; the kernels are compiled in "
-                  "every process (set NUMBA_CACHE_DIR to a writable directory)", stacklevel=2)
+    warnings.warn(
+        "nsmooth_envs: no writable directory for numba's cache; the kernels are compiled in "
+        "every process (set NUMBA_CACHE_DIR to a writable directory)",
+        stacklevel=2,
+    )
     return False, None
 
 
 _CACHE, _cache_dir = cache_location(
     os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__"),
     AppDirs(appname="numba", appauthor=False).user_cache_dir,
-    os.path.join(tempfile.gettempdir(), f"nsmooth-numba-{os.getuid() if hasattr(os, 'getuid') else 0}"))
+    os.path.join(tempfile.gettempdir(), f"nsmooth-numba-{os.getuid() if hasattr(os, 'getuid') else 0}"),
+)
 if _cache_dir is not None:
     numba.config.CACHE_DIR = _cache_dir  # read when a function is decorated: before any is
 

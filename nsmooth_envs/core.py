@@ -60,7 +60,6 @@ __all__ = ["TrackingCore", "make_core", "OBS_NAMES", "INFO_SLICES", "TERMINATION
 _NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time, per env
 
 
-
 def make_core(plant: str, num_envs: int, **kwargs: Any) -> TrackingCore:
     """A :class:`TrackingCore` of ``num_envs`` envs of ``plant`` with the env kwargs
     (:class:`~nsmooth_envs.env.TrackingEnv`; ``None`` takes the plant's default): what the single
@@ -79,24 +78,40 @@ class TrackingCore:
     ``ValueError``, each naming the kwarg.
     """
 
-    def __init__(self, plant: str, num_envs: int, *, dt: float | None = None, substeps: int | None = None,
-                 episode_seconds: float = 10.0, reference: str | Reference = "paper",
-                 funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
-                 obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
-                 action_delay: int = 0, terminate_on_violation: bool = False, reward_type: str = "funnel",
-                 max_episode_steps: int | None = None) -> None:
+    def __init__(
+        self,
+        plant: str,
+        num_envs: int,
+        *,
+        dt: float | None = None,
+        substeps: int | None = None,
+        episode_seconds: float = 10.0,
+        reference: str | Reference = "paper",
+        funnel: FunnelParams | None = None,
+        params: Any = None,
+        param_spread: float = 0.0,
+        obs_noise: float | Sequence[float] = 0.0,
+        encoder_resolution: float = 0.0,
+        action_delay: int = 0,
+        terminate_on_violation: bool = False,
+        reward_type: str = "funnel",
+        max_episode_steps: int | None = None,
+    ) -> None:
         self.plant = compiled_plant(plant)
         dt = self.plant.dt if dt is None else dt
         substeps = self.plant.substeps if substeps is None else substeps
         self.n = check_int("num_envs", num_envs, 1)
         self.dt = check_real("dt", dt, *DT_RANGE, unit="s")
         self.substeps = check_int("substeps", substeps, 1, MAX_SUBSTEPS, unit="RK4 steps per control period")
-        self.episode_seconds = check_real("episode_seconds", episode_seconds, 0.0, MAX_EPISODE_SECONDS,
-                                          low_open=True, unit="s")
+        self.episode_seconds = check_real(
+            "episode_seconds", episode_seconds, 0.0, MAX_EPISODE_SECONDS, low_open=True, unit="s"
+        )
         self.n_steps = max(1, round(self.episode_seconds / self.dt))
         if self.n_steps > MAX_EPISODE_STEPS:
-            raise ValueError(f"episode_seconds / dt must be at most {MAX_EPISODE_STEPS:.0e} steps, got "
-                             f"episode_seconds={episode_seconds!r} / dt={dt!r} = {self.n_steps} steps")
+            raise ValueError(
+                f"episode_seconds / dt must be at most {MAX_EPISODE_STEPS:.0e} steps, got "
+                f"episode_seconds={episode_seconds!r} / dt={dt!r} = {self.n_steps} steps"
+            )
         if max_episode_steps is not None:
             self.n_steps = min(self.n_steps, check_int("max_episode_steps", max_episode_steps, 1))
         params_cls = self.plant.params_cls
@@ -116,15 +131,19 @@ class TrackingCore:
         self.funnel = funnel
         std = np.array(check_pair("obs_noise", obs_noise, 0.0, MAX_OBS_NOISE, unit="rad, rad/s"))
         self.noise_std = std
-        self.encoder_resolution = check_real("encoder_resolution", encoder_resolution, 0.0,
-                                             ENCODER_RESOLUTION_RANGE[1], unit="rad per count")
+        self.encoder_resolution = check_real(
+            "encoder_resolution", encoder_resolution, 0.0, ENCODER_RESOLUTION_RANGE[1], unit="rad per count"
+        )
         finest = ENCODER_RESOLUTION_RANGE[0]
         if 0 < self.encoder_resolution < finest:
-            raise ValueError(f"encoder_resolution must be 0 (no encoder) or in [{finest:g}, 2π] rad per "
-                             f"count, got {encoder_resolution!r}")
+            raise ValueError(
+                f"encoder_resolution must be 0 (no encoder) or in [{finest:g}, 2π] rad per "
+                f"count, got {encoder_resolution!r}"
+            )
         self.sensor = np.array([*std, self.encoder_resolution])  # task.SENSOR
-        self.action_delay = check_int("action_delay", action_delay, 0, MAX_ACTION_DELAY,
-                                      unit="control periods")
+        self.action_delay = check_int(
+            "action_delay", action_delay, 0, MAX_ACTION_DELAY, unit="control periods"
+        )
         self.terminate_on_violation = check_flag("terminate_on_violation", terminate_on_violation)
         self.reward_kind = reward_kind(check_str("reward_type", reward_type, REWARD_TYPES))
         self.reward_type = reward_type
@@ -202,8 +221,10 @@ class TrackingCore:
         """A reset option given for all envs ``(2,)`` or per env ``(n, 2)`` → ``(n, 2)``."""
         arr = np.asarray(value)
         if arr.dtype.kind not in "iuf" or arr.shape not in ((2,), (self.n, 2)):
-            raise ValueError(f"options[{name!r}] must be real numbers of shape (2,) or ({self.n}, 2), "
-                             f"got {arr.dtype} of shape {arr.shape}")
+            raise ValueError(
+                f"options[{name!r}] must be real numbers of shape (2,) or ({self.n}, 2), "
+                f"got {arr.dtype} of shape {arr.shape}"
+            )
         return np.broadcast_to(arr.astype(np.float64), (self.n, 2))
 
     def _options(self, options: dict | None, rows: np.ndarray) -> dict[str, Any]:
@@ -214,8 +235,9 @@ class TrackingCore:
             if len(rows) != self.n:
                 raise ValueError("options['reference'] needs every env reset at once")
             plan["family"] = self._family(options["reference"])
-        plan["spread"] = self._check_spread(options.get("param_spread", self.param_spread),
-                                            "options['param_spread']")
+        plan["spread"] = self._check_spread(
+            options.get("param_spread", self.param_spread), "options['param_spread']"
+        )
         plan["base"] = self._nominal
         if "params" in options:
             if not isinstance(options["params"], self.plant.params_cls):
@@ -225,8 +247,7 @@ class TrackingCore:
         plan["qdot0"] = self._per_row(options.get("qdot0", (0.0, 0.0)), "qdot0")
         return plan
 
-    def reset(self, rows: np.ndarray, options: dict | None, obs: np.ndarray,
-              info: np.ndarray) -> None:
+    def reset(self, rows: np.ndarray, options: dict | None, obs: np.ndarray, info: np.ndarray) -> None:
         """Start new episodes in ``rows`` (each drawing from its own ``self.rngs[b]``) and write
         their first observation and info into ``obs`` / ``info``.
 
@@ -258,8 +279,13 @@ class TrackingCore:
         self.p[rows], self.steps[rows] = base, 0
         if shared:
             self.x[rows], self.branch[rows], self.ref[rows] = start[0], start[1], fixed
-        for key, target in (("p", self.p), ("x", self.x), ("branch", self.branch), ("ref", self.ref),
-                            ("noise", self.noise_buf)):
+        for key, target in (
+            ("p", self.p),
+            ("x", self.x),
+            ("branch", self.branch),
+            ("ref", self.ref),
+            ("noise", self.noise_buf),
+        ):
             if key in drawn:
                 target[rows] = drawn[key]
         if "noise" in drawn:
@@ -270,8 +296,9 @@ class TrackingCore:
         self._pack()
         observe_rows(self._task, self._state, rows, obs, info)
 
-    def _draw(self, rows: np.ndarray, plan: dict[str, Any], reference: tuple, shared: bool,
-              ) -> dict[str, np.ndarray]:
+    def _draw(
+        self, rows: np.ndarray, plan: dict[str, Any], reference: tuple, shared: bool
+    ) -> dict[str, np.ndarray]:
         """What each reset row draws from its own generator, in the single env's order (true
         plant, reference and initial state, measurement noise), into new arrays; on failure the
         generators are put back as they were."""
@@ -295,8 +322,9 @@ class TrackingCore:
                     drawn["p"][r, self._spread_mask] *= 1.0 + spread * rng.uniform(-1.0, 1.0, n_random)
                 if not shared:
                     ref = fixed if fixed is not None else family.sample(rng, self.episode_seconds)
-                    drawn["x"][r], drawn["branch"][r] = self._initial_state(plan["q0"][b], plan["qdot0"][b],
-                                                                            family, ref)
+                    drawn["x"][r], drawn["branch"][r] = self._initial_state(
+                        plan["q0"][b], plan["qdot0"][b], family, ref
+                    )
                     drawn["ref"][r] = ref
                 if self._noisy:
                     drawn["noise"][r] = rng.standard_normal((_NOISE_CHUNK, 4))
@@ -324,9 +352,12 @@ class TrackingCore:
         """Where every env is: copies of :data:`STATE_ARRAYS`, whether the rows share one
         parameter vector, and each env's generator state (plain ints: JSON-able). A core made
         with the same arguments continues bitwise after :meth:`set_state` of it."""
-        return {"arrays": {name: getattr(self, name).copy() for name in self.STATE_ARRAYS},
-                "uniform_p": bool(self._uniform_p), "reference_kind": self.reference.kind,
-                "rngs": [rng.bit_generator.state for rng in self.rngs]}
+        return {
+            "arrays": {name: getattr(self, name).copy() for name in self.STATE_ARRAYS},
+            "uniform_p": bool(self._uniform_p),
+            "reference_kind": self.reference.kind,
+            "rngs": [rng.bit_generator.state for rng in self.rngs],
+        }
 
     def set_state(self, state: dict[str, Any]) -> None:
         """Put the envs where :meth:`get_state` found them; everything is checked before anything
@@ -341,17 +372,25 @@ class TrackingCore:
         for name in self.STATE_ARRAYS:
             ours, theirs = getattr(self, name), arrays.get(name)
             if not isinstance(theirs, np.ndarray) or theirs.shape != ours.shape or theirs.dtype != ours.dtype:
-                got = "missing" if theirs is None else f"{getattr(theirs, 'dtype', type(theirs).__name__)} "\
-                                                       f"{getattr(theirs, 'shape', '')}"
-                raise ValueError(f"core state: {name} must be {ours.dtype} {ours.shape}, got {got} "
-                                 "(a core made with other arguments?)")
+                got = (
+                    "missing"
+                    if theirs is None
+                    else f"{getattr(theirs, 'dtype', type(theirs).__name__)} {getattr(theirs, 'shape', '')}"
+                )
+                raise ValueError(
+                    f"core state: {name} must be {ours.dtype} {ours.shape}, got {got} "
+                    "(a core made with other arguments?)"
+                )
         kind = type(self.rngs[0].bit_generator).__name__
-        if len(rngs) != self.n or any(not isinstance(r, dict) or r.get("bit_generator") != kind
-                                      for r in rngs):
+        if len(rngs) != self.n or any(
+            not isinstance(r, dict) or r.get("bit_generator") != kind for r in rngs
+        ):
             raise ValueError(f"core state: need {self.n} {kind} generator states")
         if state.get("reference_kind") != self.reference.kind:
-            raise ValueError(f"core state: of the reference kind {state.get('reference_kind')!r}, "
-                             f"this core tracks {self.reference.kind!r}")
+            raise ValueError(
+                f"core state: of the reference kind {state.get('reference_kind')!r}, "
+                f"this core tracks {self.reference.kind!r}"
+            )
         for r in rngs:  # a malformed state raises here, before anything changed
             type(self.rngs[0].bit_generator)().state = r
         for name in self.STATE_ARRAYS:
@@ -365,8 +404,16 @@ class TrackingCore:
     def _pack(self) -> None:
         """The kernel's ``task`` and ``state`` tuples, made once (0.35 µs a call otherwise, 4 % of a
         single env's step) and anew whenever an array in them is replaced (a new reference)."""
-        self._task = (self._layout, self.dt, self.substeps, self.n_steps, self.reference.kind,
-                      self.sensor, self.terminate_on_violation, self.reward_kind)
+        self._task = (
+            self._layout,
+            self.dt,
+            self.substeps,
+            self.n_steps,
+            self.reference.kind,
+            self.sensor,
+            self.terminate_on_violation,
+            self.reward_kind,
+        )
         self._state = tuple(getattr(self, name) for name in self.STATE_ARRAYS)
         self._kernel_args = (*self._task, *self._state)  # step_rows' leading arguments
 
@@ -376,8 +423,14 @@ class TrackingCore:
         observations ``(n, len(OBS_NAMES))`` and the info block ``(fields, n)``."""
         return np.empty((self.n, len(OBS_NAMES))), np.empty((INFO.size, self.n))
 
-    def step(self, action: np.ndarray, active: np.ndarray | None, obs: np.ndarray,
-             info: np.ndarray, repeat: int = 1) -> np.ndarray:
+    def step(
+        self,
+        action: np.ndarray,
+        active: np.ndarray | None,
+        obs: np.ndarray,
+        info: np.ndarray,
+        repeat: int = 1,
+    ) -> np.ndarray:
         """Advance the ``active`` rows (all when None) by ``repeat`` control periods under the
         same action (each row stopping at the end of its episode).
 
@@ -395,8 +448,9 @@ class TrackingCore:
             raise ValueError(f"repeat must be a positive integer, got {repeat!r}")
         return self._advance(u, self._all if active is None else active, obs, info, int(repeat))
 
-    def _advance(self, u: np.ndarray, active: np.ndarray, obs: np.ndarray, info: np.ndarray,
-                 repeat: int) -> np.ndarray:
+    def _advance(
+        self, u: np.ndarray, active: np.ndarray, obs: np.ndarray, info: np.ndarray, repeat: int
+    ) -> np.ndarray:
         """:meth:`step` on checked torques, flat ``(2 n,)``."""
         held = self._held
         if self._noisy and repeat > 1:  # the noise buffer is refilled between periods
@@ -427,11 +481,13 @@ class TrackingCore:
             finite = np.isfinite(u)  # (not u.sum(): inf + -inf warns)
             if not finite.all():
                 bad_rows = np.flatnonzero(active & ~finite.reshape(-1, 2).all(axis=1))
-            bad = int(bad_rows[0]) if len(bad_rows) else max(run_rows(step_rows, self.n, *args,
-                                                                  threaded=step_threads))
+            bad = (
+                int(bad_rows[0])
+                if len(bad_rows)
+                else max(run_rows(step_rows, self.n, *args, threaded=step_threads))
+            )
         if bad >= 0:
             where = f" of env {bad}" if self.n > 1 else ""
-            raise ValueError(
-                f"action{where} must be finite, got {u[2 * bad:2 * bad + 2].tolist()}; the state is unchanged"
-            )
+            got = u[2 * bad : 2 * bad + 2].tolist()
+            raise ValueError(f"action{where} must be finite, got {got}; the state is unchanged")
         return held

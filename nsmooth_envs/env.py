@@ -12,12 +12,7 @@ from gymnasium.envs.registration import EnvSpec
 from gymnasium.error import ResetNeeded
 
 from .checks import reset_options
-from .core import (
-    OBS_NAMES,
-    TERMINATION_REASONS,
-    TrackingCore,
-    make_core,
-)
+from .core import OBS_NAMES, TERMINATION_REASONS, TrackingCore, make_core
 from .funnel import FunnelParams
 from .outcome import info_from_block, step_outcome
 from .references import Reference
@@ -257,20 +252,43 @@ class TrackingEnv(TaskAttributes, gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1000}
     _spec: EnvSpec | None = None
 
-    def __init__(self, plant: str = "pendulum", *, dt: float | None = None, substeps: int | None = None,
-                 episode_seconds: float = 10.0, reference: str | Reference = "paper",
-                 funnel: FunnelParams | None = None, params: Any = None, param_spread: float = 0.0,
-                 obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
-                 action_delay: int = 0, terminate_on_violation: bool = False, reward_type: str = "funnel",
-                 render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        plant: str = "pendulum",
+        *,
+        dt: float | None = None,
+        substeps: int | None = None,
+        episode_seconds: float = 10.0,
+        reference: str | Reference = "paper",
+        funnel: FunnelParams | None = None,
+        params: Any = None,
+        param_spread: float = 0.0,
+        obs_noise: float | Sequence[float] = 0.0,
+        encoder_resolution: float = 0.0,
+        action_delay: int = 0,
+        terminate_on_violation: bool = False,
+        reward_type: str = "funnel",
+        render_mode: str | None = None,
+    ) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self._core = make_core(plant, 1, dt=dt, substeps=substeps, episode_seconds=episode_seconds,
-                               reference=reference, funnel=funnel, params=params,
-                               param_spread=param_spread, obs_noise=obs_noise,
-                               encoder_resolution=encoder_resolution, action_delay=action_delay,
-                               terminate_on_violation=terminate_on_violation, reward_type=reward_type)
+        self._core = make_core(
+            plant,
+            1,
+            dt=dt,
+            substeps=substeps,
+            episode_seconds=episode_seconds,
+            reference=reference,
+            funnel=funnel,
+            params=params,
+            param_spread=param_spread,
+            obs_noise=obs_noise,
+            encoder_resolution=encoder_resolution,
+            action_delay=action_delay,
+            terminate_on_violation=terminate_on_violation,
+            reward_type=reward_type,
+        )
         self._core.action_shape = (2,)
         self.plant_name = self._core.plant.name
         u_max = self._core.u_max
@@ -371,4 +389,3 @@ class TrackingEnv(TaskAttributes, gym.Env):
     @spec.setter
     def spec(self, value: EnvSpec | None) -> None:
         self._spec = value
-

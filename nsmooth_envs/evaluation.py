@@ -37,13 +37,34 @@ import numpy as np
 
 from .compiled import jit
 
-__all__ = ["rollout", "Rollout", "MetricAccumulator", "episode_metrics", "FunctionPolicy", "violating",
-           "rms_over_joints",
-           "METRICS", "TRACE_FIELDS"]
+__all__ = [
+    "rollout",
+    "Rollout",
+    "MetricAccumulator",
+    "episode_metrics",
+    "FunctionPolicy",
+    "violating",
+    "rms_over_joints",
+    "METRICS",
+    "TRACE_FIELDS",
+]
 
-METRICS = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "violation_steps", "violation_fraction",
-           "violation_fraction_ss", "first_exit_s", "failed", "rms_u", "tv_u", "peak_u", "steps",
-           "seconds")
+METRICS = (
+    "rms_e",
+    "rms_e_ss",
+    "max_abs_e_ss",
+    "max_xi",
+    "violation_steps",
+    "violation_fraction",
+    "violation_fraction_ss",
+    "first_exit_s",
+    "failed",
+    "rms_u",
+    "tv_u",
+    "peak_u",
+    "steps",
+    "seconds",
+)
 """Names of the episode metrics (see the module docstring for each definition)."""
 
 TRACE_FIELDS = ("t", "q", "yd", "e", "upper", "lower", "xi", "u", "applied", "friction", "violation")
@@ -58,8 +79,9 @@ class FunctionPolicy:
     def __init__(self, fn: Callable[[np.ndarray], Any]) -> None:
         self.fn = fn
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]:
         """``(fn(observation), state)``: the wrapped function's action as float64; ``state``
         is passed through, ``episode_start`` and ``deterministic`` are ignored."""
         return np.asarray(self.fn(observation), dtype=np.float64), state
@@ -69,8 +91,21 @@ class FunctionPolicy:
 def _accumulate(e, xi, viol, u, active, dt, transient, sums):
     """One step of every metric for the active rows (the definitions of the module docstring);
     ``sums`` is :attr:`MetricAccumulator.sums`."""
-    (steps, steps_ss, sum_e2, sum_e2_ss, max_abs_e_ss, max_xi, violation_steps, violation_steps_ss,
-     first_exit, sum_u2, tv_u, peak_u, u_prev) = sums
+    (
+        steps,
+        steps_ss,
+        sum_e2,
+        sum_e2_ss,
+        max_abs_e_ss,
+        max_xi,
+        violation_steps,
+        violation_steps_ss,
+        first_exit,
+        sum_u2,
+        tv_u,
+        peak_u,
+        u_prev,
+    ) = sums
     for b in range(e.shape[0]):
         if not active[b]:
             continue
@@ -126,9 +161,21 @@ class MetricAccumulator:
         self.peak_u = np.zeros((n, 2))
         self._u_prev = np.zeros((n, 2))  # the reset torque: the first step's variation counts from 0
         self.active = np.ones(n, dtype=bool)
-        self.sums = (self.steps, self.steps_ss, self.sum_e2, self.sum_e2_ss, self.max_abs_e_ss,
-                     self.max_xi, self.violation_steps, self.violation_steps_ss, self.first_exit,
-                     self.sum_u2, self.tv_u, self.peak_u, self._u_prev)
+        self.sums = (
+            self.steps,
+            self.steps_ss,
+            self.sum_e2,
+            self.sum_e2_ss,
+            self.max_abs_e_ss,
+            self.max_xi,
+            self.violation_steps,
+            self.violation_steps_ss,
+            self.first_exit,
+            self.sum_u2,
+            self.tv_u,
+            self.peak_u,
+            self._u_prev,
+        )
         """The running sums and extremes, in the order the compiled update takes them."""
 
     def restart(self, rows: Any) -> None:
@@ -146,11 +193,16 @@ class MetricAccumulator:
         truncated = np.asarray(truncated, dtype=bool).reshape(-1)
         ended = self.active & (terminated | truncated)
         failed_now = self.active & terminated
-        _accumulate(np.asarray(info["tracking_error"], dtype=np.float64).reshape(-1, 2),
-                    np.asarray(info["xi"], dtype=np.float64).reshape(-1, 2),
-                    np.asarray(info["violation"], dtype=bool).reshape(-1, 2),
-                    np.asarray(info["commanded_torque"], dtype=np.float64).reshape(-1, 2),
-                    self.active, self.dt, self.transient, self.sums)
+        _accumulate(
+            np.asarray(info["tracking_error"], dtype=np.float64).reshape(-1, 2),
+            np.asarray(info["xi"], dtype=np.float64).reshape(-1, 2),
+            np.asarray(info["violation"], dtype=bool).reshape(-1, 2),
+            np.asarray(info["commanded_torque"], dtype=np.float64).reshape(-1, 2),
+            self.active,
+            self.dt,
+            self.transient,
+            self.sums,
+        )
         if failed_now.any():
             reasons = np.asarray(info.get("termination_reason", np.full(self.n, "")), dtype=object)
             reasons = reasons.reshape(-1)
@@ -170,8 +222,11 @@ class MetricAccumulator:
         """``{metric: (n, ...)}`` (:data:`METRICS` plus ``termination_reason``)."""
         steps = np.maximum(self.steps, 1)[:, None]
         with np.errstate(invalid="ignore", divide="ignore"):
-            rms_ss = np.where(self.steps_ss[:, None] > 0,
-                              np.sqrt(self.sum_e2_ss / np.maximum(self.steps_ss, 1)[:, None]), np.nan)
+            rms_ss = np.where(
+                self.steps_ss[:, None] > 0,
+                np.sqrt(self.sum_e2_ss / np.maximum(self.steps_ss, 1)[:, None]),
+                np.nan,
+            )
         out = {
             "rms_e": np.sqrt(self.sum_e2 / steps),
             "rms_e_ss": rms_ss,
@@ -179,8 +234,9 @@ class MetricAccumulator:
             "max_xi": self.max_xi.copy(),
             "violation_steps": self.violation_steps.copy(),
             "violation_fraction": self.violation_steps / np.maximum(self.steps, 1),
-            "violation_fraction_ss": np.where(self.steps_ss > 0,
-                                              self.violation_steps_ss / np.maximum(self.steps_ss, 1), np.nan),
+            "violation_fraction_ss": np.where(
+                self.steps_ss > 0, self.violation_steps_ss / np.maximum(self.steps_ss, 1), np.nan
+            ),
             "first_exit_s": self.first_exit.copy(),
             "failed": self.failed.copy(),
             "rms_u": np.sqrt(self.sum_u2 / steps),
@@ -192,24 +248,38 @@ class MetricAccumulator:
         }
         empty = self.steps == 0  # e.g. the policy raised on its first call: nothing measured
         if empty.any():
-            for key in ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "violation_fraction",
-                        "violation_fraction_ss", "rms_u", "tv_u", "peak_u"):
+            for key in (
+                "rms_e",
+                "rms_e_ss",
+                "max_abs_e_ss",
+                "max_xi",
+                "violation_fraction",
+                "violation_fraction_ss",
+                "rms_u",
+                "tv_u",
+                "peak_u",
+            ):
                 out[key] = out[key].astype(np.float64)
                 out[key][empty] = np.nan
         return out
 
 
-def episode_metrics(trace: dict[str, np.ndarray], dt: float, transient: float = 2.0,
-                    termination_reason: str = "") -> dict[str, Any]:
+def episode_metrics(
+    trace: dict[str, np.ndarray], dt: float, transient: float = 2.0, termination_reason: str = ""
+) -> dict[str, Any]:
     """Metrics of one recorded episode ``{"e", "xi", "violation", "u": (T, 2)}`` (steps 1…T),
     through the same :class:`MetricAccumulator` the rollouts use."""
     acc = MetricAccumulator(1, dt, transient)
     steps = len(trace["e"])
     for k in range(steps):
         last = k == steps - 1
-        info = {"tracking_error": trace["e"][k][None], "xi": trace["xi"][k][None],
-                "violation": trace["violation"][k][None], "commanded_torque": trace["u"][k][None],
-                "termination_reason": np.array([termination_reason])}
+        info = {
+            "tracking_error": trace["e"][k][None],
+            "xi": trace["xi"][k][None],
+            "violation": trace["violation"][k][None],
+            "commanded_torque": trace["u"][k][None],
+            "termination_reason": np.array([termination_reason]),
+        }
         acc.update(info, np.array([last and bool(termination_reason)]), np.array([last]))
     return {k: v[0] for k, v in acc.result().items()}
 
@@ -249,9 +319,18 @@ def _is_vector(env: Any) -> bool:
     return hasattr(env, "num_envs") and hasattr(env, "single_action_space")
 
 
-def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None = None,
-            transient: float = 2.0, record: bool = False, max_steps: int | None = None,
-            deterministic: bool = True, progress: Callable[[int, int], None] | None = None) -> Rollout:
+def rollout(
+    policy: Any,
+    env: Any,
+    *,
+    seed: int | None = 0,
+    options: dict | None = None,
+    transient: float = 2.0,
+    record: bool = False,
+    max_steps: int | None = None,
+    deterministic: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> Rollout:
     """Run one episode per env (``num_envs`` at once for a vector env) and measure it.
 
     :param policy: anything with ``predict(obs, state, episode_start, deterministic)`` (a
@@ -285,8 +364,16 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
     q_cols = [names.index("q_0"), names.index("q_1")]
     yd_cols = [names.index("yd_0"), names.index("yd_1")]
     for k in range(total):
-        action, state = _act(policy, obs, state, episode_start if vector else episode_start[0],
-                             deterministic, env.action_space.shape, acc, errors)
+        action, state = _act(
+            policy,
+            obs,
+            state,
+            episode_start if vector else episode_start[0],
+            deterministic,
+            env.action_space.shape,
+            acc,
+            errors,
+        )
         if action is None:
             break
         episode_start = np.zeros(n, dtype=bool)
@@ -305,14 +392,23 @@ def rollout(policy: Any, env: Any, *, seed: int | None = 0, options: dict | None
     return Rollout(metrics, traces, errors, dt)
 
 
-def _act(policy: Any, obs: Any, state: Any, episode_start: Any, deterministic: bool, shape: tuple,
-         acc: MetricAccumulator, errors: dict[int, str]) -> tuple[np.ndarray | None, Any]:
+def _act(
+    policy: Any,
+    obs: Any,
+    state: Any,
+    episode_start: Any,
+    deterministic: bool,
+    shape: tuple,
+    acc: MetricAccumulator,
+    errors: dict[int, str],
+) -> tuple[np.ndarray | None, Any]:
     """One call of the policy in :func:`rollout`: ``(action, state)``, or ``(None, state)`` when it
     raised or returned a non-finite action (every active episode then fails with the error). Rows
     a controller in safe mode flags in ``state.fault`` fail as "controller fault"."""
     try:
-        action, state = policy.predict(obs, state=state, episode_start=episode_start,
-                                       deterministic=deterministic)
+        action, state = policy.predict(
+            obs, state=state, episode_start=episode_start, deterministic=deterministic
+        )
         action = np.asarray(action, dtype=np.float64).reshape(shape)
         if not np.all(np.isfinite(action)):
             raise ValueError(f"policy returned a non-finite action {action.tolist()}")
@@ -339,15 +435,25 @@ def _batched(info: dict[str, Any], vector: bool) -> dict[str, Any]:
 
 
 def _new_traces(total: int, n: int) -> dict[str, np.ndarray]:
-    traces = {f: np.zeros((total, n, 2), dtype=bool if f == "violation" else np.float64)
-              for f in TRACE_FIELDS if f != "t"}
+    traces = {
+        f: np.zeros((total, n, 2), dtype=bool if f == "violation" else np.float64)
+        for f in TRACE_FIELDS
+        if f != "t"
+    }
     traces["t"] = np.zeros(total)
     return traces
 
 
-_INFO_TRACES = (("e", "tracking_error"), ("upper", "funnel_upper"), ("lower", "funnel_lower"),
-                ("xi", "xi"), ("u", "commanded_torque"), ("applied", "applied_torque"),
-                ("friction", "friction_torque"), ("violation", "violation"))
+_INFO_TRACES = (
+    ("e", "tracking_error"),
+    ("upper", "funnel_upper"),
+    ("lower", "funnel_lower"),
+    ("xi", "xi"),
+    ("u", "commanded_torque"),
+    ("applied", "applied_torque"),
+    ("friction", "friction_torque"),
+    ("violation", "violation"),
+)
 
 
 def _record(traces, k, info, obs, q_cols, yd_cols, dt) -> None:

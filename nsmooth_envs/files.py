@@ -35,10 +35,23 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "write_json", "fsync_dir", "append_text",
-           "FolderLock", "FolderBusyError", "LockFileError", "ensure_writable_dir", "json_default",
-           "json_float",
-           "to_jsonable", "dumps_json", "LOCK_NAME"]
+__all__ = [
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "write_json",
+    "fsync_dir",
+    "append_text",
+    "FolderLock",
+    "FolderBusyError",
+    "LockFileError",
+    "ensure_writable_dir",
+    "json_default",
+    "json_float",
+    "to_jsonable",
+    "dumps_json",
+    "LOCK_NAME",
+]
 
 LOCK_NAME = ".nsmooth.lock"
 
@@ -157,8 +170,10 @@ class FolderLock:
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
             os.close(fd)
-            raise FolderBusyError(f"{self.folder} is being written by another nsmooth run (pid {holder}); "
-                                  "wait for it to finish or use another --out") from None
+            raise FolderBusyError(
+                f"{self.folder} is being written by another nsmooth run (pid {holder}); "
+                "wait for it to finish or use another --out"
+            ) from None
         pid = f"{os.getpid()}\n".encode()
         os.pwrite(fd, pid, 0)
         os.ftruncate(fd, len(pid))  # held, and our own regular file: safe to shorten
@@ -174,11 +189,14 @@ class FolderLock:
             fd = os.open(LOCK_NAME, flags, 0o644, dir_fd=folder_fd)
         except OSError as exc:
             if os.path.islink(path):
-                raise LockFileError(f"{path} is a symbolic link (to {os.readlink(path)!r}), not a lock "
-                                    "file: refusing to write through it; remove it and start again") from None
+                raise LockFileError(
+                    f"{path} is a symbolic link (to {os.readlink(path)!r}), not a lock "
+                    "file: refusing to write through it; remove it and start again"
+                ) from None
             if os.path.isdir(path):
-                raise LockFileError(f"{path} is a folder, not a lock file; remove it and start "
-                                    "again") from None
+                raise LockFileError(
+                    f"{path} is a folder, not a lock file; remove it and start again"
+                ) from None
             raise LockFileError(f"cannot open the lock file {path}: {exc.strerror or exc}") from None
         finally:
             os.close(folder_fd)
@@ -254,8 +272,9 @@ def dumps_json(obj: Any, indent: int | None = None, *, sort_keys: bool = False) 
 
     :raises TypeError: an object JSON cannot hold (a set, a complex number, a dataclass)
     """
-    return json.dumps(to_jsonable(obj), indent=indent, sort_keys=sort_keys, allow_nan=False,
-                      default=json_default)
+    return json.dumps(
+        to_jsonable(obj), indent=indent, sort_keys=sort_keys, allow_nan=False, default=json_default
+    )
 
 
 def json_float(value: Any) -> float:

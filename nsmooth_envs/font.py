@@ -27,12 +27,12 @@ _ASCII = (  # characters 32 (space) to 126 (~), five columns each
     "4428102844 0c5050503c 4464544c44 0008364100 00007f0000 0041360800 08082a1c08"
 )
 GLYPHS: dict[str, tuple[int, ...]] = {
-    chr(32 + k): tuple(int(code[2 * c: 2 * c + 2], 16) for c in range(GLYPH_WIDTH))
+    chr(32 + k): tuple(int(code[2 * c : 2 * c + 2], 16) for c in range(GLYPH_WIDTH))
     for k, code in enumerate(_ASCII.split())
 }
-GLYPHS["±"] = (0x44, 0x44, 0x5f, 0x44, 0x44)
-GLYPHS["ξ"] = (0x10, 0x2b, 0x25, 0x25, 0x45)  # rows .XXXX .X... ..XXX .X... X.... .XXX. ....X
-_BOX = (0x7f, 0x41, 0x41, 0x41, 0x7f)
+GLYPHS["±"] = (0x44, 0x44, 0x5F, 0x44, 0x44)
+GLYPHS["ξ"] = (0x10, 0x2B, 0x25, 0x25, 0x45)  # rows .XXXX .X... ..XXX .X... X.... .XXX. ....X
+_BOX = (0x7F, 0x41, 0x41, 0x41, 0x7F)
 
 
 def text_width(text: str, scale: int = 1) -> int:
@@ -55,4 +55,4 @@ def draw_text(img: np.ndarray, x: int, y: int, text: str, color, scale: int = 1)
                 if bits >> r & 1:
                     x0, y0 = left + c * scale, y + r * scale
                     if 0 <= x0 and x0 + scale <= width and 0 <= y0 and y0 + scale <= height:
-                        img[y0: y0 + scale, x0: x0 + scale] = color
+                        img[y0 : y0 + scale, x0 : x0 + scale] = color

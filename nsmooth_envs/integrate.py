@@ -76,8 +76,9 @@ def _integrate_threads(edges, *args):
     return out
 
 
-def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: float,
-              substeps: int = 1) -> np.ndarray:
+def integrate(
+    plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: float, substeps: int = 1
+) -> np.ndarray:
     """One control period of the plant under a held torque, for a batch.
 
     :param plant: plant name (``"pendulum"``, ``"scorbot"``)
@@ -93,6 +94,15 @@ def integrate(plant: str, x: np.ndarray, u: np.ndarray, params: np.ndarray, dt: 
     u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, np.float64), (n, 2)))
     params = np.asarray(params, np.float64)
     p = np.ascontiguousarray(np.broadcast_to(params, (n, params.shape[-1])))
-    run_rows(_integrate_rows, n, compiled_plant(plant).plant_id, x, u, p, float(dt), int(substeps),
-             threaded=_integrate_threads)
+    run_rows(
+        _integrate_rows,
+        n,
+        compiled_plant(plant).plant_id,
+        x,
+        u,
+        p,
+        float(dt),
+        int(substeps),
+        threaded=_integrate_threads,
+    )
     return x

@@ -76,7 +76,7 @@ def _work_blocks(ref, ref_kind):
     large)."""
     wide = np.empty((5, max(OBS.size, INFO.size, 10) * LANES))
     coef = np.empty(ref.shape[1] * ref.shape[2] * LANES if ref_kind == SINES else 0)
-    return wide[3, :LANES], wide[4, :NX * LANES], wide[0], wide[1], wide[2], coef
+    return wide[3, :LANES], wide[4, : NX * LANES], wide[0], wide[1], wide[2], coef
 
 
 @jit_inline
@@ -125,18 +125,35 @@ def _observe(task, state, blocks, lanes, work, obs, info):
     for i in range(2):
         f = 5 * i * LANES
         for j in range(m):
-            yd = (reference[3 * i * LANES + j], reference[(3 * i + 1) * LANES + j],
-                  reference[(3 * i + 2) * LANES + j])
-            walls = bounds(times[j], funnel[f + j], funnel[f + LANES + j], funnel[f + 2 * LANES + j],
-                           funnel[f + 3 * LANES + j], funnel[f + 4 * LANES + j])
+            yd = (
+                reference[3 * i * LANES + j],
+                reference[(3 * i + 1) * LANES + j],
+                reference[(3 * i + 2) * LANES + j],
+            )
+            walls = bounds(
+                times[j],
+                funnel[f + j],
+                funnel[f + LANES + j],
+                funnel[f + 2 * LANES + j],
+                funnel[f + 3 * LANES + j],
+                funnel[f + 4 * LANES + j],
+            )
             q, v = x[i * LANES + j], x[(2 + i) * LANES + j]
             measured = (q + noise[i * LANES + j], v + noise[(2 + i) * LANES + j])
             e = q - yd[0]
             joint = load_joint(p, LANES, j, i, layout[_FRICTION_AT], layout[_DEADZONE_AT])
             _, friction, applied = joint_torques(v, x[(4 + i) * LANES + j], u[i * LANES + j], joint)
             write_observation(ob, LANES, j, i, measured, yd, walls)
-            write_info(ib, LANES, j, i, e, (walls[0], walls[1]), xi(e, walls[0], walls[1]),
-                       (command[i * LANES + j], applied, friction))
+            write_info(
+                ib,
+                LANES,
+                j,
+                i,
+                e,
+                (walls[0], walls[1]),
+                xi(e, walls[0], walls[1]),
+                (command[i * LANES + j], applied, friction),
+            )
     if resolution > 0.0:  # after the loop above, which stays branch-free (it vectorizes)
         _encoder_readings(x, noise, (m, rows, live), seen, (resolution, dt), ob)
     for j in range(m):
@@ -204,9 +221,16 @@ def _finish(task, state, blocks, lanes, previous, work, obs, info):
         if not live[j]:
             continue
         b = rows[j]
-        r = reward(kind, info[INFO.xi, b], info[INFO.xi + 1, b], info[INFO.violation, b],
-                   info[INFO.violation + 1, b], command[j], command[LANES + j],
-                   p[layout[_TORQUE_LIMIT_AT] * LANES + j])
+        r = reward(
+            kind,
+            info[INFO.xi, b],
+            info[INFO.xi + 1, b],
+            info[INFO.violation, b],
+            info[INFO.violation + 1, b],
+            command[j],
+            command[LANES + j],
+            p[layout[_TORQUE_LIMIT_AT] * LANES + j],
+        )
         code = episode_status(status[j], info[INFO.cost, b], terminate_on_violation)
         if code != STATUS.ok:
             r += terminal_charge(code, n_steps - steps[b], kind)
@@ -242,9 +266,35 @@ def _first_bad_action(lo, hi, u, active, held):
 
 
 @jit
-def step_rows(lo, hi, layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation, reward_kind,
-              x, steps, p, ref, fun, branch, noise_buf, noise_pos, actuator, seen, u, active, uniform, repeat,
-              held, obs, info):
+def step_rows(
+    lo,
+    hi,
+    layout,
+    dt,
+    substeps,
+    n_steps,
+    ref_kind,
+    sensor,
+    terminate_on_violation,
+    reward_kind,
+    x,
+    steps,
+    p,
+    ref,
+    fun,
+    branch,
+    noise_buf,
+    noise_pos,
+    actuator,
+    seen,
+    u,
+    active,
+    uniform,
+    repeat,
+    held,
+    obs,
+    info,
+):
     """``repeat`` control periods under the same action for the active rows in ``[lo, hi)``;
     returns the first row with a non-finite action (then nothing is modified), or -1. ``u``:
     the torques flat, env ``b``'s at ``u[2 b]``, ``u[2 b + 1]`` (a single env's action as it is).
@@ -310,10 +360,12 @@ def _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info):
             if delayed:
                 _actuate(actuator, lanes, command, torque)
             copy_fields(block, previous, NX, m)
-            rk4_lanes(layout[_PLANT_ID], block, torque, params, dt / substeps, substeps, m, stage, total,
-                      slope)
-            _finish(task, state, (block, torque, command, params, noise, status), lanes, previous, work,
-                    obs, info)
+            rk4_lanes(
+                layout[_PLANT_ID], block, torque, params, dt / substeps, substeps, m, stage, total, slope
+            )
+            _finish(
+                task, state, (block, torque, command, params, noise, status), lanes, previous, work, obs, info
+            )
             running = 0
             for j in range(m):
                 if not live[j]:

@@ -38,7 +38,6 @@ STATIC_TO_COULOMB_MIN = 1e-6
 the pendulum's 5 / 4.8, the arm's 2.5 / 2)."""
 
 
-
 @dataclass(frozen=True)
 class DeadzoneParams:
     """Actuator deadzone per joint (docs/model.md#nonsmooth, Tao & Kokotović 1994); defaults: pendulum,
@@ -87,8 +86,10 @@ class LuGreParams:
         check_fields(self, positive=("vs", "Ts"), nonnegative=("sigma0", "sigma1", "Tv", "Tc"))
         ts, tc = np.atleast_1d(np.asarray(self.Ts, float)), np.atleast_1d(np.asarray(self.Tc, float))
         if np.any(ts < STATIC_TO_COULOMB_MIN * tc):
-            raise ValueError(f"LuGreParams.Ts must be >= {STATIC_TO_COULOMB_MIN:g} · Tc (g(0) = Ts must not "
-                             f"round to 0 in Tc + (Ts − Tc)), got Ts={self.Ts!r}, Tc={self.Tc!r}")
+            raise ValueError(
+                f"LuGreParams.Ts must be >= {STATIC_TO_COULOMB_MIN:g} · Tc (g(0) = Ts must not "
+                f"round to 0 in Tc + (Ts − Tc)), got Ts={self.Ts!r}, Tc={self.Tc!r}"
+            )
 
 
 @jit_inline
@@ -149,7 +150,6 @@ def lugre_steady_state(v, Tv, vs, Ts, Tc):
     return lugre_stribeck(v, vs, Ts, Tc) * np.sign(v) + Tv * v
 
 
-
 class Joint(NamedTuple):
     """One joint's friction and deadzone parameters as named floats (one lane's, or arrays of
     a batch's): what :func:`load_joint` reads from a flat parameter block."""
@@ -178,11 +178,18 @@ def load_joint(p, stride, lane, j, friction_at, deadzone_at):
     ``friction`` and ``deadzone`` blocks start at ``friction_at`` and ``deadzone_at``: the only
     code that knows where a joint's parameters lie."""
     f, d = friction_at + j, deadzone_at + j
-    return Joint(p[(f + _LG.sigma0) * stride + lane], p[(f + _LG.sigma1) * stride + lane],
-                 p[(f + _LG.Tv) * stride + lane], p[(f + _LG.vs) * stride + lane],
-                 p[(f + _LG.Ts) * stride + lane], p[(f + _LG.Tc) * stride + lane],
-                 p[(d + _DZ.dr) * stride + lane], p[(d + _DZ.dl) * stride + lane],
-                 p[(d + _DZ.mr) * stride + lane], p[(d + _DZ.ml) * stride + lane])
+    return Joint(
+        p[(f + _LG.sigma0) * stride + lane],
+        p[(f + _LG.sigma1) * stride + lane],
+        p[(f + _LG.Tv) * stride + lane],
+        p[(f + _LG.vs) * stride + lane],
+        p[(f + _LG.Ts) * stride + lane],
+        p[(f + _LG.Tc) * stride + lane],
+        p[(d + _DZ.dr) * stride + lane],
+        p[(d + _DZ.dl) * stride + lane],
+        p[(d + _DZ.mr) * stride + lane],
+        p[(d + _DZ.ml) * stride + lane],
+    )
 
 
 @jit_inline
@@ -195,6 +202,5 @@ def joint_torques(v, z, u, joint):
     :param joint: its :class:`Joint`
     :return: ``(z_dot, friction_torque, applied_torque)``
     """
-    z_dot, friction = lugre_rates(v, z, joint.sigma0, joint.sigma1, joint.Tv, joint.vs, joint.Ts,
-                                  joint.Tc)
+    z_dot, friction = lugre_rates(v, z, joint.sigma0, joint.sigma1, joint.Tv, joint.vs, joint.Ts, joint.Tc)
     return z_dot, friction, deadzone(u, joint.dr, joint.dl, joint.mr, joint.ml)

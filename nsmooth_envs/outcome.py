@@ -18,8 +18,15 @@ __all__ = ["info_from_block", "step_outcome", "INFO_ARRAY_KEYS"]
 
 # --- the env kwargs' ranges (checked at construction, never per step) ---------------------------
 
-INFO_ARRAY_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "commanded_torque",
-                   "applied_torque", "friction_torque")
+INFO_ARRAY_KEYS = (
+    "tracking_error",
+    "funnel_upper",
+    "funnel_lower",
+    "xi",
+    "commanded_torque",
+    "applied_torque",
+    "friction_torque",
+)
 """The ``info`` entries that are float arrays ``(2,)`` per env (``violation`` is bool, ``cost`` a
 float)."""
 _ARRAY_SLICES = tuple((key, INFO_SLICES[key]) for key in INFO_ARRAY_KEYS)
@@ -36,8 +43,9 @@ def info_from_block(column: np.ndarray) -> dict[str, Any]:
     return info
 
 
-def step_outcome(core: TrackingCore, block: np.ndarray, held: np.ndarray | None = None,
-                 k: int | None = None) -> tuple[Any, Any, Any, Any]:
+def step_outcome(
+    core: TrackingCore, block: np.ndarray, held: np.ndarray | None = None, k: int | None = None
+) -> tuple[Any, Any, Any, Any]:
     """What a step's info block means: ``(reward, terminated, truncated, status)``.
 
     :param held: control periods each env took in the step (action repeat): the reward is then

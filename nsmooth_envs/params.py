@@ -23,9 +23,7 @@ def _entries(cls: type, prefix: str = "") -> list[tuple[str, int]]:
     out: list[tuple[str, int]] = []
     for f in dataclasses.fields(cls):
         name = prefix + f.name
-        default = (
-            f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-        )
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
         if dataclasses.is_dataclass(default):
             out += _entries(type(default), name + ".")
         else:
@@ -75,9 +73,7 @@ def unflatten(cls: type, vector: np.ndarray) -> Any:
         nonlocal pos
         kwargs = {}
         for f in dataclasses.fields(c):
-            default = (
-                f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-            )
+            default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
             if dataclasses.is_dataclass(default):
                 kwargs[f.name] = build(type(default))
             elif isinstance(default, tuple):
@@ -101,10 +97,14 @@ def randomization_mask(cls: type, fields: tuple[str, ...]) -> np.ndarray:
     return mask
 
 
-
-
-def check_fields(params: Any, *, positive: tuple[str, ...] = (), nonnegative: tuple[str, ...] = (),
-                 nonpositive: tuple[str, ...] = (), may_be_inf: tuple[str, ...] = ()) -> None:
+def check_fields(
+    params: Any,
+    *,
+    positive: tuple[str, ...] = (),
+    nonnegative: tuple[str, ...] = (),
+    nonpositive: tuple[str, ...] = (),
+    may_be_inf: tuple[str, ...] = (),
+) -> None:
     """Refuse a params dataclass whose fields are not physical: every entry of every field must
     be a finite real (``may_be_inf``: or +inf), and the named fields > 0, >= 0 or <= 0.
 
@@ -126,7 +126,10 @@ def check_fields(params: Any, *, positive: tuple[str, ...] = (), nonnegative: tu
         finite = np.isfinite(entries) | ((entries == np.inf) if f.name in may_be_inf else False)
         if not np.all(finite):
             raise ValueError(f"{cls}.{f.name} must be finite, got {value!r}")
-        for names, ok, bound in ((positive, entries > 0, "> 0"), (nonnegative, entries >= 0, ">= 0"),
-                                 (nonpositive, entries <= 0, "<= 0")):
+        for names, ok, bound in (
+            (positive, entries > 0, "> 0"),
+            (nonnegative, entries >= 0, ">= 0"),
+            (nonpositive, entries <= 0, "<= 0"),
+        ):
             if f.name in names and not np.all(ok):
                 raise ValueError(f"{cls}.{f.name} must be {bound}, got {value!r}")

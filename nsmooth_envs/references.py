@@ -23,8 +23,17 @@ import numpy as np
 from .compiled import jit, jit_inline
 from .vmath import vsincos
 
-__all__ = ["Reference", "Sines", "MultiSine", "SmoothRandom", "SINES", "WAYPOINTS",
-           "evaluate_reference", "reference_lanes", "REFERENCE_NAMES"]
+__all__ = [
+    "Reference",
+    "Sines",
+    "MultiSine",
+    "SmoothRandom",
+    "SINES",
+    "WAYPOINTS",
+    "evaluate_reference",
+    "reference_lanes",
+    "REFERENCE_NAMES",
+]
 
 SINES, WAYPOINTS = 0, 1
 
@@ -37,8 +46,9 @@ def evaluate_reference(kind, c, b, i, t):
     if kind == SINES:
         y, y_dot, y_ddot = c[b, i, 0], 0.0, 0.0
         for k in range((c.shape[2] - 1) // 3):
-            y, y_dot, y_ddot = _add_sine(y, y_dot, y_ddot, c[b, i, 1 + 3 * k], c[b, i, 2 + 3 * k],
-                                         c[b, i, 3 + 3 * k], t)
+            y, y_dot, y_ddot = _add_sine(
+                y, y_dot, y_ddot, c[b, i, 1 + 3 * k], c[b, i, 2 + 3 * k], c[b, i, 3 + 3 * k], t
+            )
         return y, y_dot, y_ddot
     period, n_knots = c[b, i, 0], c.shape[2] - 1
     u = t / period
@@ -86,12 +96,21 @@ def reference_lanes(kind, c, rows, m, times, stride, out, coef):
             for j in range(m):
                 out[y + j], out[y_dot + j], out[y_ddot + j] = coef[offset + j], 0.0, 0.0
             for k in range((width - 1) // 3):
-                amp, omega, phase = (offset + (1 + 3 * k) * stride, offset + (2 + 3 * k) * stride,
-                                     offset + (3 + 3 * k) * stride)
+                amp, omega, phase = (
+                    offset + (1 + 3 * k) * stride,
+                    offset + (2 + 3 * k) * stride,
+                    offset + (3 + 3 * k) * stride,
+                )
                 for j in range(m):
                     out[y + j], out[y_dot + j], out[y_ddot + j] = _add_sine(
-                        out[y + j], out[y_dot + j], out[y_ddot + j], coef[amp + j],
-                        coef[omega + j], coef[phase + j], times[j])
+                        out[y + j],
+                        out[y_dot + j],
+                        out[y_ddot + j],
+                        coef[amp + j],
+                        coef[omega + j],
+                        coef[phase + j],
+                        times[j],
+                    )
         return
     for i in range(2):
         for j in range(m):
@@ -104,9 +123,7 @@ def _evaluate_grid(kind, coefficients, times):
     out = np.empty((3, times.shape[0], coefficients.shape[1]))
     for k in range(times.shape[0]):
         for i in range(coefficients.shape[1]):
-            out[0, k, i], out[1, k, i], out[2, k, i] = evaluate_reference(
-                kind, coefficients, 0, i, times[k]
-            )
+            out[0, k, i], out[1, k, i], out[2, k, i] = evaluate_reference(kind, coefficients, 0, i, times[k])
     return out
 
 

@@ -22,10 +22,20 @@ from .task import INFO_SLICES
 __all__ = ["draw_frame", "frame_of", "funnel_scale", "HEIGHT", "WIDTH", "COLORS"]
 
 HEIGHT, WIDTH, PLANT_WIDTH = 300, 480, 300
-COLORS = {"background": (250, 250, 250), "link": (40, 60, 160), "spring": (200, 120, 0),
-          "pivot": (20, 20, 20), "funnel": (200, 215, 235), "funnel_edge": (90, 110, 170),
-          "track": (232, 232, 232), "inside": (0, 160, 60), "outside": (220, 30, 30),
-          "zero": (90, 90, 90), "text": (30, 30, 30), "time": (90, 90, 90)}
+COLORS = {
+    "background": (250, 250, 250),
+    "link": (40, 60, 160),
+    "spring": (200, 120, 0),
+    "pivot": (20, 20, 20),
+    "funnel": (200, 215, 235),
+    "funnel_edge": (90, 110, 170),
+    "track": (232, 232, 232),
+    "inside": (0, 160, 60),
+    "outside": (220, 30, 30),
+    "zero": (90, 90, 90),
+    "text": (30, 30, 30),
+    "time": (90, 90, 90),
+}
 """Every colour a frame uses, RGB."""
 _GHOST_ALPHA = 0.3
 _BAR_TOP, _BAR_BOTTOM, _BAR_HALF_WIDTH = 24, 222, 16
@@ -88,8 +98,9 @@ def _draw_plant(img: np.ndarray, plant: Any, params: Any, q: np.ndarray, ghost: 
         _centered(img, int(x), int(y) + 9, name)
 
 
-def _draw_bar(img: np.ndarray, cx: int, half: float, e: float, funnel: tuple[float, float], xi: float,
-              name: str) -> None:
+def _draw_bar(
+    img: np.ndarray, cx: int, half: float, e: float, funnel: tuple[float, float], xi: float, name: str
+) -> None:
     """One joint's funnel bar, ``half`` rad from its middle to either end; under it a gauge of the
     signed ξ (−1 and 1 are the funnel's bounds at this instant), the value written out."""
     upper, lower = funnel
@@ -121,8 +132,16 @@ def _draw_bar(img: np.ndarray, cx: int, half: float, e: float, funnel: tuple[flo
     _centered(img, cx, gauge_y + 8, f"ξ {xi:.2f}" if np.isfinite(xi) else "ξ -")
 
 
-def draw_frame(plant: Any, params: Any, q: np.ndarray, info_row: np.ndarray | None, t: float, *,
-               episode_seconds: float = 10.0, funnel_scale: np.ndarray | None = None) -> np.ndarray:
+def draw_frame(
+    plant: Any,
+    params: Any,
+    q: np.ndarray,
+    info_row: np.ndarray | None,
+    t: float,
+    *,
+    episode_seconds: float = 10.0,
+    funnel_scale: np.ndarray | None = None,
+) -> np.ndarray:
     """One RGB frame ``(300, 480, 3)`` uint8 of the plant at angles ``q`` and its funnel state.
 
     :param plant: the :class:`~nsmooth_envs.plants.PlantSpec`
@@ -149,9 +168,16 @@ def draw_frame(plant: Any, params: Any, q: np.ndarray, info_row: np.ndarray | No
     upper, lower = info_row[INFO_SLICES["funnel_upper"]], info_row[INFO_SLICES["funnel_lower"]]
     xi = info_row[INFO_SLICES["xi"]]
     for i in range(2):
-        half = (max(upper[i], -lower[i]) * 1.1 if funnel_scale is None else float(funnel_scale[i]))
-        _draw_bar(img, PLANT_WIDTH + 45 + 90 * i, half, float(e[i]), (float(upper[i]), float(lower[i])),
-                  float(xi[i]), plant.drawing.joint_names[i])
+        half = max(upper[i], -lower[i]) * 1.1 if funnel_scale is None else float(funnel_scale[i])
+        _draw_bar(
+            img,
+            PLANT_WIDTH + 45 + 90 * i,
+            half,
+            float(e[i]),
+            (float(upper[i]), float(lower[i])),
+            float(xi[i]),
+            plant.drawing.joint_names[i],
+        )
     return img
 
 
@@ -165,6 +191,12 @@ def funnel_scale(fun: np.ndarray, branch: np.ndarray) -> np.ndarray:
 def frame_of(core: Any, k: int, info_column: np.ndarray | None) -> np.ndarray:
     """The frame of env ``k`` of a :class:`~nsmooth_envs.core.TrackingCore` whose last info
     column is ``info_column``: what the envs' ``render()`` returns."""
-    return draw_frame(core.plant, core.nominal_params, core.x[k, :2], info_column,
-                      float(core.steps[k] * core.dt), episode_seconds=core.n_steps * core.dt,
-                      funnel_scale=funnel_scale(core.fun[k], core.branch[k]))
+    return draw_frame(
+        core.plant,
+        core.nominal_params,
+        core.x[k, :2],
+        info_column,
+        float(core.steps[k] * core.dt),
+        episode_seconds=core.n_steps * core.dt,
+        funnel_scale=funnel_scale(core.fun[k], core.branch[k]),
+    )

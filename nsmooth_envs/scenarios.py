@@ -34,9 +34,22 @@ import numpy as np
 from .core import TrackingCore, make_core
 from .plants import PLANTS, get_plant
 
-__all__ = ["Scenario", "SUITES", "get_suite", "initial_q0", "ENV_KWARGS", "RESET_OPTIONS",
-           "TUNING_SEEDS_END", "BENCHMARK_SEED_START", "SEED_BLOCK", "NOISE_STD",
-           "ENCODER_14BIT", "QUICK_EPISODES", "QUICK_SECONDS", "QUICK_TRANSIENT"]
+__all__ = [
+    "Scenario",
+    "SUITES",
+    "get_suite",
+    "initial_q0",
+    "ENV_KWARGS",
+    "RESET_OPTIONS",
+    "TUNING_SEEDS_END",
+    "BENCHMARK_SEED_START",
+    "SEED_BLOCK",
+    "NOISE_STD",
+    "ENCODER_14BIT",
+    "QUICK_EPISODES",
+    "QUICK_SECONDS",
+    "QUICK_TRANSIENT",
+]
 
 TUNING_SEEDS_END = 1000
 """Seeds ``0 … 999`` are for tuning and training; no benchmark scenario uses them."""
@@ -46,8 +59,11 @@ BENCHMARK_SEED_START = 10_000
 SEED_BLOCK = 1000
 """Seeds per scenario block (a scenario has at most this many episodes)."""
 
-ENV_KWARGS = tuple(p for p in inspect.signature(TrackingCore.__init__).parameters
-                   if p not in ("self", "plant", "num_envs", "max_episode_steps"))
+ENV_KWARGS = tuple(
+    p
+    for p in inspect.signature(TrackingCore.__init__).parameters
+    if p not in ("self", "plant", "num_envs", "max_episode_steps")
+)
 """The env kwargs a scenario may set (those of :class:`~nsmooth_envs.env.TrackingEnv`)."""
 RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
 """The reset options a scenario may set (``q0`` only without ``initial_error``)."""
@@ -153,8 +169,9 @@ class Scenario:
         a bad value (a negative ``dt``, an initial error outside a narrowed funnel) raises here,
         before any benchmark work."""
         if plant not in self.plants:
-            raise ValueError(f"scenario {self.name!r} does not apply to {plant}; it applies to "
-                             f"{', '.join(self.plants)}")
+            raise ValueError(
+                f"scenario {self.name!r} does not apply to {plant}; it applies to {', '.join(self.plants)}"
+            )
         core = make_core(plant, self.episodes, **self.env_kwargs)
         obs, info = core.new_buffers()
         core.seed(list(self.episode_seeds))
@@ -166,6 +183,7 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         """The scenario as plain data (for the leaderboard's JSON); values that are not plain
         numbers or strings (a ``FunnelParams``, a ``Reference``) appear as their ``repr``."""
+
         def plain(value: Any) -> Any:
             if isinstance(value, (str, int, float, bool)) or value is None:
                 return value
@@ -173,12 +191,18 @@ class Scenario:
                 return [plain(v) for v in value]
             return repr(value)
 
-        return {"name": self.name, "description": self.description, "episodes": self.episodes,
-                "seeds": list(self.episode_seeds), "seed_base": self.seed_base,
-                "env_kwargs": {k: plain(v) for k, v in self.env_kwargs.items()},
-                "reset_options": {k: plain(v) for k, v in self.reset_options.items()},
-                "initial_error": self.initial_error, "plants": list(self.plants),
-                "transient": self.transient}
+        return {
+            "name": self.name,
+            "description": self.description,
+            "episodes": self.episodes,
+            "seeds": list(self.episode_seeds),
+            "seed_base": self.seed_base,
+            "env_kwargs": {k: plain(v) for k, v in self.env_kwargs.items()},
+            "reset_options": {k: plain(v) for k, v in self.reset_options.items()},
+            "initial_error": self.initial_error,
+            "plants": list(self.plants),
+            "transient": self.transient,
+        }
 
     def __reduce__(self) -> tuple[Any, tuple]:  # the mapping proxies do not pickle
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -201,8 +225,9 @@ def initial_q0(scenario: Scenario, plant: str) -> np.ndarray:
     the plant's; its bound at ``t = 0`` on the side of ``e(0)`` is ``ψ0`` on either branch [A6].
     """
     spec = get_plant(plant)
-    family = spec.make_reference(scenario.reset_options.get("reference",
-                                                            scenario.env_kwargs.get("reference", "paper")))
+    family = spec.make_reference(
+        scenario.reset_options.get("reference", scenario.env_kwargs.get("reference", "paper"))
+    )
     yd0 = np.zeros(2) if family.random else np.asarray(family.evaluate([0.0])[0][0], dtype=np.float64)
     psi0 = np.asarray(scenario.env_kwargs.get("funnel", spec.funnel).psi0, dtype=np.float64)
     frac = scenario.initial_error
@@ -216,26 +241,65 @@ def _block(i: int) -> int:
 
 
 _FULL = (
-    Scenario("paper", "the paper's scenario: nominal plant, paper reference and q0", 1,
-             seed_base=_block(0)),
-    Scenario("robust", "±20 % plant parameters and e(0) uniform within 80 % of the funnel", 200,
-             seed_base=_block(1), env_kwargs={"param_spread": 0.2}, initial_error=0.8),
-    Scenario("spread30", "±30 % plant parameters, paper q0", 50, seed_base=_block(2),
-             env_kwargs={"param_spread": 0.3}),
-    Scenario("multisine", "random sum of 3 sines per joint (nominal plant)", 20, seed_base=_block(3),
-             env_kwargs={"reference": "multisine"}),
-    Scenario("smooth_random", "random smooth waypoints every 1 s (nominal plant)", 20, seed_base=_block(4),
-             env_kwargs={"reference": "smooth_random"}),
-    Scenario("long", "the paper scenario for 30 s (adaptation drift)", 1, seed_base=_block(5),
-             env_kwargs={"episode_seconds": 30.0}),
-    Scenario("encoder14", "14-bit encoders: quantised q, differenced q̇ [A17]", 1, seed_base=_block(6),
-             env_kwargs={"encoder_resolution": ENCODER_14BIT}),
-    Scenario("noise3e-4", "white measurement noise, 3e-4 rad on q and 3e-3 rad/s on q̇", 20,
-             seed_base=_block(7), env_kwargs={"obs_noise": NOISE_STD}),
-    Scenario("latency1", "one control period of actuation latency [A16]", 1, seed_base=_block(8),
-             env_kwargs={"action_delay": 1}),
-    Scenario("dt2ms", "control period 2 ms instead of 1 ms", 1, seed_base=_block(9),
-             env_kwargs={"dt": 2e-3}),
+    Scenario("paper", "the paper's scenario: nominal plant, paper reference and q0", 1, seed_base=_block(0)),
+    Scenario(
+        "robust",
+        "±20 % plant parameters and e(0) uniform within 80 % of the funnel",
+        200,
+        seed_base=_block(1),
+        env_kwargs={"param_spread": 0.2},
+        initial_error=0.8,
+    ),
+    Scenario(
+        "spread30",
+        "±30 % plant parameters, paper q0",
+        50,
+        seed_base=_block(2),
+        env_kwargs={"param_spread": 0.3},
+    ),
+    Scenario(
+        "multisine",
+        "random sum of 3 sines per joint (nominal plant)",
+        20,
+        seed_base=_block(3),
+        env_kwargs={"reference": "multisine"},
+    ),
+    Scenario(
+        "smooth_random",
+        "random smooth waypoints every 1 s (nominal plant)",
+        20,
+        seed_base=_block(4),
+        env_kwargs={"reference": "smooth_random"},
+    ),
+    Scenario(
+        "long",
+        "the paper scenario for 30 s (adaptation drift)",
+        1,
+        seed_base=_block(5),
+        env_kwargs={"episode_seconds": 30.0},
+    ),
+    Scenario(
+        "encoder14",
+        "14-bit encoders: quantised q, differenced q̇ [A17]",
+        1,
+        seed_base=_block(6),
+        env_kwargs={"encoder_resolution": ENCODER_14BIT},
+    ),
+    Scenario(
+        "noise3e-4",
+        "white measurement noise, 3e-4 rad on q and 3e-3 rad/s on q̇",
+        20,
+        seed_base=_block(7),
+        env_kwargs={"obs_noise": NOISE_STD},
+    ),
+    Scenario(
+        "latency1",
+        "one control period of actuation latency [A16]",
+        1,
+        seed_base=_block(8),
+        env_kwargs={"action_delay": 1},
+    ),
+    Scenario("dt2ms", "control period 2 ms instead of 1 ms", 1, seed_base=_block(9), env_kwargs={"dt": 2e-3}),
 )
 
 QUICK_EPISODES = 2
@@ -250,16 +314,19 @@ numbers check the pipeline, they are not the benchmark's."""
 def _quick(s: Scenario) -> Scenario:
     """The quick version of a full scenario: its first seeds, short episodes."""
     episodes = min(s.episodes, QUICK_EPISODES)
-    return dataclasses.replace(s, episodes=episodes, transient=QUICK_TRANSIENT,
-                               description=f"{s.description} (quick: {episodes} × {QUICK_SECONDS:g} s, "
-                                           f"steady after {QUICK_TRANSIENT:g} s)",
-                               env_kwargs={**s.env_kwargs, "episode_seconds": QUICK_SECONDS})
+    return dataclasses.replace(
+        s,
+        episodes=episodes,
+        transient=QUICK_TRANSIENT,
+        description=f"{s.description} (quick: {episodes} × {QUICK_SECONDS:g} s, "
+        f"steady after {QUICK_TRANSIENT:g} s)",
+        env_kwargs={**s.env_kwargs, "episode_seconds": QUICK_SECONDS},
+    )
 
 
-SUITES: Mapping[str, tuple[Scenario, ...]] = MappingProxyType({
-    "full": _FULL,
-    "quick": tuple(_quick(s) for s in _FULL if s.name != "long"),
-})
+SUITES: Mapping[str, tuple[Scenario, ...]] = MappingProxyType(
+    {"full": _FULL, "quick": tuple(_quick(s) for s in _FULL if s.name != "long")}
+)
 """The suites by name. ``quick`` has every scenario of ``full`` but ``long`` (which at quick's
 length would repeat ``paper``)."""
 

@@ -35,19 +35,54 @@ import numpy as np
 
 from .compiled import jit_inline
 
-__all__ = ["OBS_PER_JOINT", "OBS_NAMES", "OBS", "INFO_FIELDS", "INFO", "INFO_SLICES", "SENSOR", "STATUS",
-           "TERMINATION_REASONS", "VIOLATION_PENALTY", "EFFORT_WEIGHT", "WORST_STEP_REWARD",
-           "REWARD_TYPES", "BARRIER_SPAN", "DISTANCE_SPAN", "reward_kind", "worst_step_reward",
-           "joint_reward", "reward", "physical_status", "episode_status", "terminal_charge", "quantise",
-           "write_observation", "write_info", "write_time"]
+__all__ = [
+    "OBS_PER_JOINT",
+    "OBS_NAMES",
+    "OBS",
+    "INFO_FIELDS",
+    "INFO",
+    "INFO_SLICES",
+    "SENSOR",
+    "STATUS",
+    "TERMINATION_REASONS",
+    "VIOLATION_PENALTY",
+    "EFFORT_WEIGHT",
+    "WORST_STEP_REWARD",
+    "REWARD_TYPES",
+    "BARRIER_SPAN",
+    "DISTANCE_SPAN",
+    "reward_kind",
+    "worst_step_reward",
+    "joint_reward",
+    "reward",
+    "physical_status",
+    "episode_status",
+    "terminal_charge",
+    "quantise",
+    "write_observation",
+    "write_info",
+    "write_time",
+]
 
 # --- the tables ---------------------------------------------------------------------------------
 
-OBS_PER_JOINT = ("q", "qdot", "yd", "yd_dot", "yd_ddot", "e", "e_dot", "upper", "lower", "upper_dot",
-                 "lower_dot")
+OBS_PER_JOINT = (
+    "q",
+    "qdot",
+    "yd",
+    "yd_dot",
+    "yd_ddot",
+    "e",
+    "e_dot",
+    "upper",
+    "lower",
+    "upper_dot",
+    "lower_dot",
+)
 OBS_NAMES: tuple[str, ...] = tuple(f"{f}_{i}" for i in range(2) for f in OBS_PER_JOINT) + ("t",)
 OBS = namedtuple("ObsOffsets", [*OBS_PER_JOINT, "per_joint", "t", "size"])(
-    *range(len(OBS_PER_JOINT)), len(OBS_PER_JOINT), len(OBS_NAMES) - 1, len(OBS_NAMES))
+    *range(len(OBS_PER_JOINT)), len(OBS_PER_JOINT), len(OBS_NAMES) - 1, len(OBS_NAMES)
+)
 """Indices of the observation fields (joint 0; joint ``i`` adds ``i * OBS.per_joint``)."""
 
 INFO_FIELDS: tuple[tuple[str, int, str], ...] = (
@@ -108,8 +143,9 @@ DISTANCE_SPAN = 4.0
 def reward_kind(reward_type: str) -> int:
     """The kernel's index of ``reward_type`` (one of :data:`REWARD_TYPES`)."""
     if reward_type not in REWARD_TYPES:
-        raise ValueError(f"reward_type must be one of {', '.join(map(repr, REWARD_TYPES))}, "
-                         f"got {reward_type!r}")
+        raise ValueError(
+            f"reward_type must be one of {', '.join(map(repr, REWARD_TYPES))}, got {reward_type!r}"
+        )
     return REWARD_TYPES.index(reward_type)
 
 
@@ -227,4 +263,3 @@ def write_info(ib, stride, j, i, e, bounds, xi, torques):
     ib[(INFO.commanded_torque + i) * stride + j] = commanded
     ib[(INFO.applied_torque + i) * stride + j] = applied
     ib[(INFO.friction_torque + i) * stride + j] = friction
-

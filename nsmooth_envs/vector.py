@@ -13,12 +13,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .checks import reset_options
-from .core import (
-    INFO_SLICES,
-    OBS_NAMES,
-    TERMINATION_REASONS,
-    make_core,
-)
+from .core import INFO_SLICES, OBS_NAMES, TERMINATION_REASONS, make_core
 from .env import TaskAttributes, render_fps
 from .funnel import FunnelParams
 from .outcome import INFO_ARRAY_KEYS, step_outcome
@@ -36,8 +31,10 @@ def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
     try:
         return AutoresetMode(mode)
     except ValueError:
-        raise ValueError(f"autoreset_mode must be an AutoresetMode or one of "
-                         f"{[m.name for m in AutoresetMode]}, got {mode!r}") from None
+        raise ValueError(
+            f"autoreset_mode must be an AutoresetMode or one of "
+            f"{[m.name for m in AutoresetMode]}, got {mode!r}"
+        ) from None
 
 
 class TrackingVectorEnv(TaskAttributes, VectorEnv):
@@ -79,24 +76,47 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 30}
 
-    def __init__(self, num_envs: int = 1, plant: str = "pendulum", *, dt: float | None = None,
-                 substeps: int | None = None, episode_seconds: float = 10.0,
-                 reference: str | Reference = "paper", funnel: FunnelParams | None = None,
-                 params: Any = None, param_spread: float = 0.0,
-                 obs_noise: float | Sequence[float] = 0.0, encoder_resolution: float = 0.0,
-                 action_delay: int = 0, terminate_on_violation: bool = False, reward_type: str = "funnel",
-                 max_episode_steps: int | None = None,
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        plant: str = "pendulum",
+        *,
+        dt: float | None = None,
+        substeps: int | None = None,
+        episode_seconds: float = 10.0,
+        reference: str | Reference = "paper",
+        funnel: FunnelParams | None = None,
+        params: Any = None,
+        param_spread: float = 0.0,
+        obs_noise: float | Sequence[float] = 0.0,
+        encoder_resolution: float = 0.0,
+        action_delay: int = 0,
+        terminate_on_violation: bool = False,
+        reward_type: str = "funnel",
+        max_episode_steps: int | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+    ) -> None:
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self._core = make_core(plant, num_envs, dt=dt, substeps=substeps, episode_seconds=episode_seconds,
-                               reference=reference, funnel=funnel, params=params,
-                               param_spread=param_spread, obs_noise=obs_noise,
-                               encoder_resolution=encoder_resolution, action_delay=action_delay,
-                               terminate_on_violation=terminate_on_violation, reward_type=reward_type,
-                               max_episode_steps=max_episode_steps)
+        self._core = make_core(
+            plant,
+            num_envs,
+            dt=dt,
+            substeps=substeps,
+            episode_seconds=episode_seconds,
+            reference=reference,
+            funnel=funnel,
+            params=params,
+            param_spread=param_spread,
+            obs_noise=obs_noise,
+            encoder_resolution=encoder_resolution,
+            action_delay=action_delay,
+            terminate_on_violation=terminate_on_violation,
+            reward_type=reward_type,
+            max_episode_steps=max_episode_steps,
+        )
         self.num_envs = self._core.n
         self.plant_name = self._core.plant.name
         u_max = self._core.u_max
@@ -106,8 +126,11 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.obs_names = OBS_NAMES
         self.render_mode = render_mode
-        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode,
-                         "render_fps": render_fps(self._core.dt)}
+        self.metadata = {
+            **self.metadata,
+            "autoreset_mode": self.autoreset_mode,
+            "render_fps": render_fps(self._core.dt),
+        }
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._last_obs, self._last_block = self._core.new_buffers()
         self._started = np.zeros(self.num_envs, dtype=bool)  # which envs have been reset once
@@ -202,13 +225,17 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
             episode's), as the ``OrderEnforcing`` of ``SyncVectorEnv``'s envs raises it
         """
         if not self._ready:
-            raise ResetNeeded(f"Cannot call step() before reset(): env(s) "
-                              f"{np.flatnonzero(~self._started).tolist()} have no episode yet")
+            raise ResetNeeded(
+                f"Cannot call step() before reset(): env(s) "
+                f"{np.flatnonzero(~self._started).tolist()} have no episode yet"
+            )
         core, mode = self._core, self.autoreset_mode
         resetting = self._autoreset if mode == AutoresetMode.NEXT_STEP else None
         if mode == AutoresetMode.DISABLED and self._autoreset.any():
-            raise ValueError(f"env(s) {np.flatnonzero(self._autoreset).tolist()} ended: reset them with "
-                             "reset(options={'reset_mask': mask}) before stepping (autoreset_mode=DISABLED)")
+            raise ValueError(
+                f"env(s) {np.flatnonzero(self._autoreset).tolist()} ended: reset them with "
+                "reset(options={'reset_mask': mask}) before stepping (autoreset_mode=DISABLED)"
+            )
         some = resetting is not None and bool(resetting.any())
         stepping = ~resetting if some else None  # None: every env (no mask to apply)
         obs, block = core.new_buffers()
@@ -243,8 +270,9 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         infos["final_info"], infos["_final_info"] = self._infos(block, status, ended.copy()), ended.copy()
         return new_obs, infos
 
-    def _infos(self, block: np.ndarray, status: np.ndarray, present: np.ndarray | None = None,
-               ) -> dict[str, Any]:
+    def _infos(
+        self, block: np.ndarray, status: np.ndarray, present: np.ndarray | None = None
+    ) -> dict[str, Any]:
         """The batched ``info`` of ``block``, Gymnasium's way (``VectorEnv._add_info``): every key
         with its ``"_key"`` mask, for the envs ``present`` (None: all; the others' values zero,
         or None in an object array)."""

@@ -29,25 +29,34 @@ from .evaluation import MetricAccumulator, rms_over_joints
 
 __all__ = ["RecordFunnelStatistics", "RecordFunnelStatisticsVector", "FUNNEL_STATISTICS", "funnel_statistics"]
 
-FUNNEL_STATISTICS = ("funnel_violation_fraction", "funnel_violation_fraction_ss", "funnel_max_xi",
-                     "funnel_rms_e_ss", "funnel_first_exit_s", "funnel_failed")
+FUNNEL_STATISTICS = (
+    "funnel_violation_fraction",
+    "funnel_violation_fraction_ss",
+    "funnel_max_xi",
+    "funnel_rms_e_ss",
+    "funnel_first_exit_s",
+    "funnel_failed",
+)
 """The keys the wrappers add to ``info["episode"]``."""
 
 
 def funnel_statistics(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """:data:`FUNNEL_STATISTICS` ``(n,)`` from a :meth:`MetricAccumulator.result`."""
     rms_ss = rms_over_joints(metrics["rms_e_ss"])
-    return {"funnel_violation_fraction": metrics["violation_fraction"],
-            "funnel_violation_fraction_ss": metrics["violation_fraction_ss"],
-            "funnel_max_xi": np.max(metrics["max_xi"], axis=1),
-            "funnel_rms_e_ss": rms_ss,
-            "funnel_first_exit_s": metrics["first_exit_s"],
-            "funnel_failed": metrics["failed"]}
+    return {
+        "funnel_violation_fraction": metrics["violation_fraction"],
+        "funnel_violation_fraction_ss": metrics["violation_fraction_ss"],
+        "funnel_max_xi": np.max(metrics["max_xi"], axis=1),
+        "funnel_rms_e_ss": rms_ss,
+        "funnel_first_exit_s": metrics["first_exit_s"],
+        "funnel_failed": metrics["failed"],
+    }
 
 
 def _as_batch(info: dict[str, Any]) -> dict[str, Any]:
-    return {key: np.asarray(info[key])[None] for key in ("tracking_error", "xi", "violation",
-                                                         "commanded_torque")}
+    return {
+        key: np.asarray(info[key])[None] for key in ("tracking_error", "xi", "violation", "commanded_torque")
+    }
 
 
 class RecordFunnelStatistics(gym.Wrapper):
@@ -112,8 +121,10 @@ class RecordFunnelStatisticsVector(VectorWrapper):
         step_infos = infos
         ended = terminated | truncated
         if self._mode == AutoresetMode.SAME_STEP and ended.any():  # the step's info is final_info
-            step_infos = {key: np.where(_column(ended, infos[key]), infos["final_info"][key], infos[key])
-                          for key in ("tracking_error", "xi", "violation", "commanded_torque")}
+            step_infos = {
+                key: np.where(_column(ended, infos[key]), infos["final_info"][key], infos[key])
+                for key in ("tracking_error", "xi", "violation", "commanded_torque")
+            }
             step_infos["termination_reason"] = infos["final_info"].get("termination_reason")
         batch = {key: step_infos[key] for key in ("tracking_error", "xi", "violation", "commanded_torque")}
         reasons = step_infos.get("termination_reason")

@@ -129,14 +129,31 @@ def node_without_the_project(address: str, folder: Path):
         if entry.suffix != ".pth" and entry.name.split("-")[0] not in PROJECT_PACKAGES:
             (site / entry.name).symlink_to(entry)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(site)}
-    cmd = [sys.executable, "-S", "-m", "ray.scripts.scripts", "start", f"--address={address}", "--num-cpus=1",
-           "--block", "--disable-usage-stats", "--min-worker-port=0", "--max-worker-port=0"]
-    check = subprocess.run([sys.executable, "-S", "-c", "import nsmooth.agents.cli"], env=env, cwd=folder,
-                           capture_output=True, text=True)
+    cmd = [
+        sys.executable,
+        "-S",
+        "-m",
+        "ray.scripts.scripts",
+        "start",
+        f"--address={address}",
+        "--num-cpus=1",
+        "--block",
+        "--disable-usage-stats",
+        "--min-worker-port=0",
+        "--max-worker-port=0",
+    ]
+    check = subprocess.run(
+        [sys.executable, "-S", "-c", "import nsmooth.agents.cli"],
+        env=env,
+        cwd=folder,
+        capture_output=True,
+        text=True,
+    )
     assert "No module named 'nsmooth'" in check.stderr  # the premise: the project is not there
     log = (folder / "node.log").open("w")
-    return subprocess.Popen(cmd, env=env, cwd=folder, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    return subprocess.Popen(
+        cmd, env=env, cwd=folder, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+    )
 
 
 def wait_for_nodes(ray, address: str, count: int, seconds: float = 120.0) -> None:

@@ -28,11 +28,13 @@ from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction
 from nsmooth_envs.evaluation import rollout  # noqa: E402
 from nsmooth_envs.files import to_jsonable  # noqa: E402
 
-FAST = {"PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
-        "SAC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
-        "TD3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
-        "TQC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
-        "CrossQ": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1}}
+FAST = {
+    "PPO": {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1},
+    "SAC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
+    "TD3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
+    "TQC": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
+    "CrossQ": {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1},
+}
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -66,11 +68,14 @@ def _looped_repeat(env, action, k):
     return obs, total / steps, terminated, truncated, {**info, "cost": cost}
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"episode_seconds": 0.0235},  # truncation inside a repeat
-    {"episode_seconds": 0.5, "terminate_on_violation": True},  # termination inside a repeat
-    {"episode_seconds": 0.0235, "obs_noise": 0.01, "param_spread": 0.2},  # noise refills
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"episode_seconds": 0.0235},  # truncation inside a repeat
+        {"episode_seconds": 0.5, "terminate_on_violation": True},  # termination inside a repeat
+        {"episode_seconds": 0.0235, "obs_noise": 0.01, "param_spread": 0.2},  # noise refills
+    ],
+)
 def test_held_action_repeat_equals_the_step_loop_bitwise(kwargs):
     held, looped = ActionRepeat(gym.make("BLFPendulum-v0", **kwargs), 7), gym.make("BLFPendulum-v0", **kwargs)
     rng = np.random.default_rng(1)
@@ -99,8 +104,9 @@ def test_residual_with_zero_action_is_the_controller_and_the_shield_drops_the_re
     for k in range(300):
         _, _, _, _, info = residual.step(np.zeros(2))
         assert np.array_equal(info["commanded_torque"], alone.traces["u"][k, 0])
-    shielded = ResidualAction(gym.make("BLFPendulum-v0"), controllers.make("BLF-CESN-WO", env), 50.0,
-                              shield_xi=0.5)
+    shielded = ResidualAction(
+        gym.make("BLFPendulum-v0"), controllers.make("BLF-CESN-WO", env), 50.0, shield_xi=0.5
+    )
     shielded.reset(seed=0)  # ξ1(0) ≈ 0.83 > 0.5: the residual is dropped
     _, _, _, _, info = shielded.step(np.array([50.0, 50.0]))
     assert np.array_equal(info["commanded_torque"], alone.traces["u"][0, 0]) and shielded.shielded_steps == 1
@@ -122,8 +128,16 @@ def test_cost_penalty_subtracts_lambda_times_cost():
 
 @pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3", "TQC", "CrossQ"])
 def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
-    config = TrainConfig(algo=algo, timesteps=200, out=str(tmp_path / algo), eval_every=100,
-                         checkpoint_every=100, hyperparams=FAST[algo], episode_seconds=1.0, action_repeat=10)
+    config = TrainConfig(
+        algo=algo,
+        timesteps=200,
+        out=str(tmp_path / algo),
+        eval_every=100,
+        checkpoint_every=100,
+        hyperparams=FAST[algo],
+        episode_seconds=1.0,
+        action_repeat=10,
+    )
     trained = train(config)
     assert (tmp_path / algo / "policy.pth").exists() and (tmp_path / algo / "obs_stats.npz").exists()
     curve = (tmp_path / algo / "curve.csv").read_text().splitlines()
@@ -146,17 +160,31 @@ def test_training_without_tensorboard_leaves_nothing_in_the_temp_dir(tmp_path, m
     temp.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(temp))  # where SB3's own logger would go
     monkeypatch.delenv("SB3_LOGDIR", raising=False)
-    config = TrainConfig(algo="PPO", timesteps=64, out=str(tmp_path / "run"), eval_every=32,
-                         checkpoint_every=0, hyperparams=FAST["PPO"], episode_seconds=1.0,
-                         tensorboard=False)
+    config = TrainConfig(
+        algo="PPO",
+        timesteps=64,
+        out=str(tmp_path / "run"),
+        eval_every=32,
+        checkpoint_every=0,
+        hyperparams=FAST["PPO"],
+        episode_seconds=1.0,
+        tensorboard=False,
+    )
     train(config)
     assert [p.name for p in temp.iterdir() if p.name.startswith("SB3-")] == []  # (torch may cache there)
     assert len((tmp_path / "run" / "curve.csv").read_text().splitlines()) >= 3  # records still kept
 
 
 def test_training_resumes_from_the_last_checkpoint(tmp_path):
-    config = TrainConfig(algo="SAC", timesteps=150, out=str(tmp_path / "sac"), eval_every=0,
-                         checkpoint_every=100, hyperparams=FAST["SAC"], episode_seconds=1.0)
+    config = TrainConfig(
+        algo="SAC",
+        timesteps=150,
+        out=str(tmp_path / "sac"),
+        eval_every=0,
+        checkpoint_every=100,
+        hyperparams=FAST["SAC"],
+        episode_seconds=1.0,
+    )
     train(config)
     more = TrainConfig(**{**config.__dict__, "timesteps": 250})
     agent = train(more, resume=True)
@@ -164,9 +192,17 @@ def test_training_resumes_from_the_last_checkpoint(tmp_path):
 
 
 def test_residual_agent_keeps_the_controller_in_the_loop(tmp_path):
-    config = TrainConfig(algo="TD3", timesteps=120, out=str(tmp_path / "res"), eval_every=0,
-                         checkpoint_every=0, hyperparams=FAST["TD3"], residual="BLF-CESN-WO",
-                         residual_scale=0.02, shield_xi=0.9)
+    config = TrainConfig(
+        algo="TD3",
+        timesteps=120,
+        out=str(tmp_path / "res"),
+        eval_every=0,
+        checkpoint_every=0,
+        hyperparams=FAST["TD3"],
+        residual="BLF-CESN-WO",
+        residual_scale=0.02,
+        shield_xi=0.9,
+    )
     agent = train(config)
     env = gym.make("BLFPendulum-v0")
     m = rollout(agent, env).metrics
@@ -185,9 +221,24 @@ def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, caps
     pytest.importorskip("joblib")
     from nsmooth.agents.cli import main
 
-    argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "60", "--seeds", "0-1",
-            "--backend", "joblib", "--jobs", "2", "--eval-every", "0",
-            "--out", str(tmp_path / "sac")]
+    argv = [
+        "train",
+        "SAC",
+        "--env",
+        "BLFPendulum-v0",
+        "--timesteps",
+        "60",
+        "--seeds",
+        "0-1",
+        "--backend",
+        "joblib",
+        "--jobs",
+        "2",
+        "--eval-every",
+        "0",
+        "--out",
+        str(tmp_path / "sac"),
+    ]
     assert main(argv) == 0
     for seed in (0, 1):
         assert (tmp_path / "sac" / f"s{seed}" / "policy.pth").exists()
@@ -197,10 +248,13 @@ def test_many_seeds_in_parallel_each_get_a_folder_and_one_summary(tmp_path, caps
     assert (tmp_path / "sac" / "summary.md").read_text() == summary
 
 
-@pytest.mark.parametrize("overrides", [
-    {"episode_seconds": 0.1},  # truncation at agent step 10
-    {"episode_seconds": 0.6, "reference": "multisine", "param_spread": 0.2},  # falls, randomized
-])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"episode_seconds": 0.1},  # truncation at agent step 10
+        {"episode_seconds": 0.6, "reference": "multisine", "param_spread": 0.2},  # falls, randomized
+    ],
+)
 def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overrides):
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -218,7 +272,9 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
     for _ in range(60):
         actions = rng.uniform(-1.0, 1.0, (3, 2)).astype(np.float32)
         (obs_f, rew_f, done_f, info_f), (obs_s, rew_s, done_s, info_s) = (
-            fast.step(actions), slow.step(actions))
+            fast.step(actions),
+            slow.step(actions),
+        )
         assert np.array_equal(obs_f, obs_s) and rew_f.dtype == rew_s.dtype == np.float32
         assert np.array_equal(rew_f, rew_s) and np.array_equal(done_f, done_s)
         for a, b in zip(info_f, info_s, strict=True):
@@ -233,6 +289,7 @@ def test_tracking_vec_env_is_bitwise_the_wrapper_stack_under_dummy_vec_env(overr
 
 
 # --- hyperparameters (rl-zoo3 YAML) and the module split -------------------------------------------
+
 
 @pytest.mark.parametrize("env_id", list(nsmooth_envs.ENV_IDS))
 def test_yaml_files_say_for_rl_zoo3_what_the_trainer_builds(env_id):
@@ -267,9 +324,11 @@ def test_yaml_entries_that_disagree_with_the_trainer_are_refused(tmp_path, monke
 
     good = (config_module.HYPERPARAMS_DIR / "ppo_repeat10.yml").read_text()
     monkeypatch.setattr(config_module, "HYPERPARAMS_DIR", tmp_path)
-    cases = {"k: 10": ("k: 5", "env_wrapper"),
-             "'norm_reward': False": ("'norm_reward': True", "normalize"),
-             "reward_type: 'shaped'": ("obs_noise: 0.1", "env_kwargs obs_noise not supported")}
+    cases = {
+        "k: 10": ("k: 5", "env_wrapper"),
+        "'norm_reward': False": ("'norm_reward': True", "normalize"),
+        "reward_type: 'shaped'": ("obs_noise: 0.1", "env_kwargs obs_noise not supported"),
+    }
     for old, (new, message) in cases.items():
         (tmp_path / "ppo_repeat10.yml").write_text(good.replace(old, new))
         config_module._zoo_file.cache_clear()
@@ -296,9 +355,27 @@ def test_saved_configs_from_before_the_renames_load_as_what_they_ran():
 def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path, algo):
     from nsmooth.agents.rl.config import zoo_path
 
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo.lower(), "--env", "BLFPendulum-v0",
-           "--gym-packages", "nsmooth_envs", "-conf", str(zoo_path(algo, 10)), "-n", "300",
-           "-f", str(tmp_path / "logs"), "--eval-freq", "-1", "--seed", "0"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        algo.lower(),
+        "--env",
+        "BLFPendulum-v0",
+        "--gym-packages",
+        "nsmooth_envs",
+        "-conf",
+        str(zoo_path(algo, 10)),
+        "-n",
+        "300",
+        "-f",
+        str(tmp_path / "logs"),
+        "--eval-freq",
+        "-1",
+        "--seed",
+        "0",
+    ]
     done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "env_kwargs={'reward_type': 'shaped'}" in done.stdout
@@ -309,9 +386,14 @@ def test_policy_kwargs_strings_are_parsed_without_eval():
     from nsmooth.agents.rl.config import parse_policy_kwargs
 
     assert parse_policy_kwargs("dict(net_arch=dict(pi=[64], vf=[32]), activation_fn=nn.ReLU)") == {
-        "net_arch": {"pi": [64], "vf": [32]}, "activation_fn": "ReLU"}
-    bad_ones = ['__import__("os").system("true")', "dict(net_arch=open('x'))",
-                "dict(activation_fn=os.system)"]
+        "net_arch": {"pi": [64], "vf": [32]},
+        "activation_fn": "ReLU",
+    }
+    bad_ones = [
+        '__import__("os").system("true")',
+        "dict(net_arch=open('x'))",
+        "dict(activation_fn=os.system)",
+    ]
     for bad in bad_ones:
         with pytest.raises(ValueError, match="policy_kwargs"):
             parse_policy_kwargs(bad)
@@ -323,10 +405,12 @@ def test_unknown_env_id_is_rejected_by_the_registry_check():
 
 
 def test_the_agent_loader_imports_no_training_code():
-    code = ("import sys, nsmooth.agents.rl.trained, nsmooth.agents.rl.config; "
-            "bad = [m for m in ('nsmooth.agents.rl.train', 'stable_baselines3', 'torch') "
-            "if m in sys.modules]; "
-            "print(bad); sys.exit(1 if bad else 0)")
+    code = (
+        "import sys, nsmooth.agents.rl.trained, nsmooth.agents.rl.config; "
+        "bad = [m for m in ('nsmooth.agents.rl.train', 'stable_baselines3', 'torch') "
+        "if m in sys.modules]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -360,8 +444,12 @@ def _plant_pickles(folder: Path, marker: Path) -> None:
     (folder / "vecnormalize.pkl").write_bytes(boom)
     serialized = {":type:": "<class 'type'>", ":serialized:": base64.b64encode(boom).decode()}
     with zipfile.ZipFile(folder / "model.zip", "w") as z:  # SB3's layout: cloudpickled "data" items
-        z.writestr("data", json.dumps({"policy_class": serialized, "observation_space": serialized,
-                                       "action_space": serialized}))
+        z.writestr(
+            "data",
+            json.dumps(
+                {"policy_class": serialized, "observation_space": serialized, "action_space": serialized}
+            ),
+        )
         z.writestr("policy.pth", boom)
         z.writestr("pytorch_variables.pth", boom)
         z.writestr("_stable_baselines3_version", "2.3.0")
@@ -388,8 +476,16 @@ def test_loading_a_planted_pickle_folder_runs_no_code(tmp_path):
 def ppo_run(tmp_path_factory):
     """One tiny trained PPO agent (folder, agent) to copy and damage."""
     out = tmp_path_factory.mktemp("ppo") / "run"
-    config = TrainConfig(algo="PPO", timesteps=128, out=str(out), eval_every=0, checkpoint_every=0,
-                         hyperparams=FAST["PPO"], episode_seconds=1.0, tensorboard=False)
+    config = TrainConfig(
+        algo="PPO",
+        timesteps=128,
+        out=str(out),
+        eval_every=0,
+        checkpoint_every=0,
+        hyperparams=FAST["PPO"],
+        episode_seconds=1.0,
+        tensorboard=False,
+    )
     return out, train(config)
 
 
@@ -476,7 +572,8 @@ def test_mismatched_agent_files_are_errors_naming_the_file(ppo_run, tmp_path):
         "policy.pth: does not match agent.json": flip_byte,
         "obs_stats.npz: statistics of shape": small_stats,
         "policy.pth: does not fit the architecture": lambda f: agent_json(
-            f, lambda m: m["policy"].update(net_arch=[32, 32])),
+            f, lambda m: m["policy"].update(net_arch=[32, 32])
+        ),
         "agent.json: unknown algorithm": lambda f: agent_json(f, lambda m: m["policy"].update(algo="DQN")),
         "agent.json: lists files": lambda f: agent_json(f, lambda m: m["config"].update(normalize_obs=False)),
         "describe different runs": other_seed,
@@ -491,8 +588,16 @@ def test_mismatched_agent_files_are_errors_naming_the_file(ppo_run, tmp_path):
 
 
 def _sac(tmp_path, **kw) -> TrainConfig:
-    base = {"algo": "SAC", "timesteps": 60, "out": str(tmp_path / "run"), "eval_every": 0,
-            "checkpoint_every": 0, "hyperparams": FAST["SAC"], "episode_seconds": 1.0, "tensorboard": False}
+    base = {
+        "algo": "SAC",
+        "timesteps": 60,
+        "out": str(tmp_path / "run"),
+        "eval_every": 0,
+        "checkpoint_every": 0,
+        "hyperparams": FAST["SAC"],
+        "episode_seconds": 1.0,
+        "tensorboard": False,
+    }
     return TrainConfig(**{**base, **kw})
 
 
@@ -557,8 +662,15 @@ def test_a_run_stopped_by_ctrl_c_or_a_deadline_and_resumed_is_bitwise_the_uninte
     from nsmooth.agents.rl.checkpoints import latest_checkpoint
 
     budget, at = EXACT[algo]
-    base = {"algo": algo, "timesteps": budget, "eval_every": 50, "checkpoint_every": 0,
-            "hyperparams": FAST[algo], "episode_seconds": 0.3, "tensorboard": False}
+    base = {
+        "algo": algo,
+        "timesteps": budget,
+        "eval_every": 50,
+        "checkpoint_every": 0,
+        "hyperparams": FAST[algo],
+        "episode_seconds": 0.3,
+        "tensorboard": False,
+    }
     train(TrainConfig(out=str(tmp_path / "whole"), **base))
     whole = _fingerprint(tmp_path / "whole")
 
@@ -609,9 +721,17 @@ def test_a_second_ctrl_c_stops_at_once_and_the_last_checkpoint_stands(tmp_path):
 def test_a_residual_run_resumes_from_its_checkpoint_with_new_episodes(tmp_path):
     from nsmooth.agents.rl.checkpoints import latest_checkpoint
 
-    config = TrainConfig(algo="SAC", timesteps=120, out=str(tmp_path / "res"), eval_every=0,
-                         checkpoint_every=0, hyperparams=FAST["SAC"], residual="LQR", episode_seconds=0.3,
-                         tensorboard=False)
+    config = TrainConfig(
+        algo="SAC",
+        timesteps=120,
+        out=str(tmp_path / "res"),
+        eval_every=0,
+        checkpoint_every=0,
+        hyperparams=FAST["SAC"],
+        residual="LQR",
+        episode_seconds=0.3,
+        tensorboard=False,
+    )
     with pytest.raises(KeyboardInterrupt):
         train(config, callbacks=[_CtrlC(60)])
     checkpoint = latest_checkpoint(config.out)
@@ -624,8 +744,20 @@ def test_cli_train_checks_folders_and_passes_checkpoint_every(tmp_path, capsys):
     from nsmooth.agents.cli import main
 
     # SAC collects train_freq (8) steps between updates: budgets and checkpoints on multiples of 8
-    argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "64", "--eval-every", "0",
-            "--checkpoint-every", "32", "--out", str(tmp_path / "a")]
+    argv = [
+        "train",
+        "SAC",
+        "--env",
+        "BLFPendulum-v0",
+        "--timesteps",
+        "64",
+        "--eval-every",
+        "0",
+        "--checkpoint-every",
+        "32",
+        "--out",
+        str(tmp_path / "a"),
+    ]
     assert main([*argv, "--resume"]) == 2 and "no checkpoint" in capsys.readouterr().err
     assert main(argv) == 0
     assert json.loads((tmp_path / "a" / "config.json").read_text())["checkpoint_every"] == 32
@@ -640,8 +772,20 @@ def test_only_the_newest_checkpoints_are_kept_and_resume_continues_from_them(tmp
 
     # 160 SAC steps, a checkpoint every 32: five, of which the newest two stay (a replay buffer
     # each: keeping every one of a 300 k-step run is GBs)
-    argv = ["train", "SAC", "--env", "BLFPendulum-v0", "--timesteps", "160", "--eval-every", "0",
-            "--checkpoint-every", "32", "--out", str(tmp_path / "a")]
+    argv = [
+        "train",
+        "SAC",
+        "--env",
+        "BLFPendulum-v0",
+        "--timesteps",
+        "160",
+        "--eval-every",
+        "0",
+        "--checkpoint-every",
+        "32",
+        "--out",
+        str(tmp_path / "a"),
+    ]
     assert main(argv) == 0
     ckpts = tmp_path / "a" / "checkpoints"
     assert sorted(p.name for p in ckpts.iterdir()) == ["step_128", "step_160"]
@@ -726,4 +870,3 @@ def test_shipped_agents_load_without_pickle_and_reproduce_their_recorded_evaluat
             assert again[key] == pytest.approx(recorded[key], abs=0.02), (folder, key)
         for key in ("rms_e_ss_1", "rms_e_ss_2"):
             assert again[key] == pytest.approx(recorded[key], rel=0.05), (folder, key)
-

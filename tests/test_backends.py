@@ -59,7 +59,7 @@ def record_and_sleep(folder, item):
     time.sleep(300)
 '''
 
-_DRIVER = '''
+_DRIVER = """
 import functools
 import sys
 
@@ -69,7 +69,7 @@ from wtb_tasks import record_and_sleep
 with Backend(sys.argv[1], jobs=2) as backend:
     for outcome in backend.imap(functools.partial(record_and_sleep, sys.argv[2]), [0, 1]):
         print(outcome, flush=True)
-'''
+"""
 
 
 def _descendants(pid: int) -> set[int]:
@@ -106,8 +106,12 @@ def test_the_workers_of_a_driver_killed_with_sigkill_exit_within_10_s(tmp_path, 
     pids = tmp_path / "pids"
     pids.mkdir()
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
-    driver = subprocess.Popen([sys.executable, "-c", textwrap.dedent(_DRIVER), backend, str(pids)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    driver = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(_DRIVER), backend, str(pids)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 30.0
         while len(list(pids.glob("*.pid"))) < 2:  # both workers run their task

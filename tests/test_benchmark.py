@@ -18,13 +18,7 @@ from nsmooth.agents.cli import main
 from nsmooth.agents.common.stats import wilson_interval
 from nsmooth_envs.evaluation import Rollout
 from nsmooth_envs.files import FolderBusyError, FolderLock
-from nsmooth_envs.scenarios import (
-    BENCHMARK_SEED_START,
-    SUITES,
-    TUNING_SEEDS_END,
-    Scenario,
-    get_suite,
-)
+from nsmooth_envs.scenarios import BENCHMARK_SEED_START, SUITES, TUNING_SEEDS_END, Scenario, get_suite
 
 CONTENDERS = ["BLF-CESN-WO", "PD"]
 
@@ -32,15 +26,30 @@ CONTENDERS = ["BLF-CESN-WO", "PD"]
 def _tiny_suite() -> list[Scenario]:
     """Two scenarios of two 0.4 s episodes (steady state after 0.2 s)."""
     short = {"episode_seconds": 0.4}
-    return [Scenario("nominal", "paper scenario, short", 2, seed_base=50_000, env_kwargs=short,
-                     transient=0.2),
-            Scenario("spread", "±20 %, e(0) drawn", 2, seed_base=51_000, transient=0.2, initial_error=0.5,
-                     env_kwargs={**short, "param_spread": 0.2})]
+    return [
+        Scenario("nominal", "paper scenario, short", 2, seed_base=50_000, env_kwargs=short, transient=0.2),
+        Scenario(
+            "spread",
+            "±20 %, e(0) drawn",
+            2,
+            seed_base=51_000,
+            transient=0.2,
+            initial_error=0.5,
+            env_kwargs={**short, "param_spread": 0.2},
+        ),
+    ]
 
 
-@pytest.mark.parametrize("k, n, expected", [(0, 10, (0.0, 0.2775)), (5, 10, (0.2366, 0.7634)),
-                                            (10, 10, (0.7225, 1.0)), (1, 1, (0.2065, 1.0)),
-                                            (3, 200, (0.0051, 0.0432))])
+@pytest.mark.parametrize(
+    "k, n, expected",
+    [
+        (0, 10, (0.0, 0.2775)),
+        (5, 10, (0.2366, 0.7634)),
+        (10, 10, (0.7225, 1.0)),
+        (1, 1, (0.2065, 1.0)),
+        (3, 200, (0.0051, 0.0432)),
+    ],
+)
 def test_wilson_interval_known_values(k, n, expected):
     assert wilson_interval(k, n) == pytest.approx(expected, abs=5e-5)
 
@@ -53,23 +62,38 @@ def test_wilson_interval_edges():
 
 def _metrics(failed, violation_steps, rms, xi):
     n = len(failed)
-    return {"failed": np.array(failed), "violation_steps": np.array(violation_steps),
-            "rms_e_ss": np.array(rms, dtype=float).reshape(n, 2),
-            "max_xi": np.array(xi, dtype=float).reshape(n, 2),
-            "peak_u": np.ones((n, 2))}
+    return {
+        "failed": np.array(failed),
+        "violation_steps": np.array(violation_steps),
+        "rms_e_ss": np.array(rms, dtype=float).reshape(n, 2),
+        "max_xi": np.array(xi, dtype=float).reshape(n, 2),
+        "peak_u": np.ones((n, 2)),
+    }
 
 
 def test_a_failed_episode_is_failed_and_violating_and_never_good():
     # episode 1 failed at once (a controller that raised: nothing measured), episode 2 failed
     # after looking fine (tiny error, xi 0.1); episode 0 is a good episode
-    m = _metrics([False, True, True], [0, 0, 0], [[1e-3] * 2, [np.nan] * 2, [1e-6] * 2],
-                 [[0.5] * 2, [np.nan] * 2, [0.1] * 2])
+    m = _metrics(
+        [False, True, True],
+        [0, 0, 0],
+        [[1e-3] * 2, [np.nan] * 2, [1e-6] * 2],
+        [[0.5] * 2, [np.nan] * 2, [0.1] * 2],
+    )
     cell = summarise(Rollout(m, errors={1: "RuntimeError: boom"}))
     assert cell["failed"] == 2 and cell["violating"] == 2 and cell["share"] == pytest.approx(2 / 3)
     assert cell["rms_ss"] == math.inf  # median of (1e-3, inf, inf): never better than the good one
     assert cell["max_xi"] == math.inf and "boom" in cell["error"]
-    one = summarise(Rollout(_metrics([False, False, True], [0, 0, 0], [[1e-3] * 2, [2e-3] * 2, [1e-9] * 2],
-                                     [[0.5] * 2, [0.6] * 2, [0.1] * 2])))
+    one = summarise(
+        Rollout(
+            _metrics(
+                [False, False, True],
+                [0, 0, 0],
+                [[1e-3] * 2, [2e-3] * 2, [1e-9] * 2],
+                [[0.5] * 2, [0.6] * 2, [0.1] * 2],
+            )
+        )
+    )
     assert one["rms_ss"] == pytest.approx(2e-3) and one["max_xi"] == 1.0 and one["violating"] == 1
 
 
@@ -118,8 +142,18 @@ def test_full_suite_seeds_are_held_out_and_disjoint():
     assert len(seeds) == len(set(seeds))
     assert min(seeds) >= BENCHMARK_SEED_START > TUNING_SEEDS_END
     names = {s.name for s in full}
-    assert {"paper", "robust", "spread30", "multisine", "smooth_random", "long", "encoder14", "noise3e-4",
-            "latency1", "dt2ms"} <= names
+    assert {
+        "paper",
+        "robust",
+        "spread30",
+        "multisine",
+        "smooth_random",
+        "long",
+        "encoder14",
+        "noise3e-4",
+        "latency1",
+        "dt2ms",
+    } <= names
     assert {s.name for s in SUITES["quick"]} <= names
     robust = next(s for s in full if s.name == "robust")
     assert robust.episodes == 200 and robust.env_kwargs["param_spread"] == 0.2
@@ -128,8 +162,12 @@ def test_full_suite_seeds_are_held_out_and_disjoint():
 @pytest.mark.parametrize("plant", list(nsmooth_envs.ENV_IDS.values()))
 def test_robust_initial_errors_are_inside_the_funnel(plant):
     robust = next(s for s in get_suite("full") if s.name == "robust")
-    venv = gym.make_vec(nsmooth_envs.env_id_of(plant), robust.episodes,
-                        vectorization_mode="vector_entry_point", **robust.env_kwargs)
+    venv = gym.make_vec(
+        nsmooth_envs.env_id_of(plant),
+        robust.episodes,
+        vectorization_mode="vector_entry_point",
+        **robust.env_kwargs,
+    )
     _, info = venv.reset(seed=list(robust.episode_seeds), options=robust.options(plant))
     psi0 = np.asarray(venv.unwrapped.funnel.psi0)
     e0 = info["tracking_error"]

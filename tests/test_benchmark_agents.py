@@ -33,14 +33,26 @@ SHORT = {"episode_seconds": 0.4}
 
 
 def _suite() -> list[Scenario]:
-    return [Scenario("nominal", "paper scenario, short", 2, seed_base=50_000, env_kwargs=SHORT,
-                     transient=0.2),
-            Scenario("spread", "±20 %", 2, seed_base=51_000, transient=0.2,
-                     env_kwargs={**SHORT, "param_spread": 0.2})]
+    return [
+        Scenario("nominal", "paper scenario, short", 2, seed_base=50_000, env_kwargs=SHORT, transient=0.2),
+        Scenario(
+            "spread", "±20 %", 2, seed_base=51_000, transient=0.2, env_kwargs={**SHORT, "param_spread": 0.2}
+        ),
+    ]
 
 
-def _agent(root: Path, group: str, seed: int, *, algo: str = "PPO", repeat: int = 1, budget: int = 100,
-           steps_done: int | None = None, gain: float = 0.05, residual: str | None = None) -> Path:
+def _agent(
+    root: Path,
+    group: str,
+    seed: int,
+    *,
+    algo: str = "PPO",
+    repeat: int = 1,
+    budget: int = 100,
+    steps_done: int | None = None,
+    gain: float = 0.05,
+    residual: str | None = None,
+) -> Path:
     """A recipe run's folder ``root/pendulum/<group>/s<seed>``: a random policy (seeded) whose
     actions are scaled down by ``gain`` (small torques: the episodes live and vary)."""
     import torch
@@ -50,17 +62,37 @@ def _agent(root: Path, group: str, seed: int, *, algo: str = "PPO", repeat: int 
     folder = root / "pendulum" / group / f"s{seed}"
     folder.mkdir(parents=True)
     obs_dim = len(NominalPlant.from_env(gym.make(ENV_ID)).obs_names)
-    spec = {"algo": algo, "class": POLICY_CLASSES[algo][1], "net_arch": [8], "activation": "Tanh",
-            "obs_dim": obs_dim, "obs_dtype": "float32", "action_dim": 2, "action_dtype": "float32",
-            "action_low": [-1.0, -1.0], "action_high": [1.0, 1.0], "kwargs": {}}
+    spec = {
+        "algo": algo,
+        "class": POLICY_CLASSES[algo][1],
+        "net_arch": [8],
+        "activation": "Tanh",
+        "obs_dim": obs_dim,
+        "obs_dtype": "float32",
+        "action_dim": 2,
+        "action_dtype": "float32",
+        "action_low": [-1.0, -1.0],
+        "action_high": [1.0, 1.0],
+        "kwargs": {},
+    }
     torch.manual_seed(1000 + seed)
     policy = build_policy(spec)
     with torch.no_grad():
         for p in policy.parameters():
             p.mul_(gain if p.shape[0] == 2 else 1.0)  # the action layer's weights and biases
-    config = TrainConfig(algo=algo, env_id=ENV_ID, timesteps=budget, seed=seed, out=str(folder),
-                         action_repeat=repeat, normalize_obs=False, eval_every=0, checkpoint_every=0,
-                         tensorboard=False, residual=residual)
+    config = TrainConfig(
+        algo=algo,
+        env_id=ENV_ID,
+        timesteps=budget,
+        seed=seed,
+        out=str(folder),
+        action_repeat=repeat,
+        normalize_obs=False,
+        eval_every=0,
+        checkpoint_every=0,
+        tensorboard=False,
+        residual=residual,
+    )
     write_agent(folder, policy, config, None, {"steps_done": budget if steps_done is None else steps_done})
     return folder
 
@@ -120,8 +152,9 @@ def test_an_agent_at_100hz_holds_its_action_ten_periods(tmp_path, monkeypatch):
     group = find_agent_groups(tmp_path / "rl", "pendulum").groups[0]
     scenario = _suite()[1]
     ran = []  # the benchmark's own rollout, its torques recorded
-    monkeypatch.setattr(benchmark_agents, "rollout",
-                        lambda *a, **k: ran.append(rollout(*a, **k, record=True)) or ran[-1])
+    monkeypatch.setattr(
+        benchmark_agents, "rollout", lambda *a, **k: ran.append(rollout(*a, **k, record=True)) or ran[-1]
+    )
     cell = benchmark_agents.group_cell(ENV_ID, group, scenario)
 
     from nsmooth.agents.rl.trained import load_agent
@@ -129,8 +162,9 @@ def test_an_agent_at_100hz_holds_its_action_ten_periods(tmp_path, monkeypatch):
     module = load_agent(folder).model  # the SB3 policy module, with SB3's own predict
 
     def manual(k: int):
-        venv = gym.make_vec(ENV_ID, scenario.episodes, vectorization_mode="vector_entry_point",
-                            **scenario.env_kwargs)
+        venv = gym.make_vec(
+            ENV_ID, scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
+        )
         u_max = NominalPlant.from_env(venv).torque_limit
         held, step = None, [0]
 
@@ -142,8 +176,14 @@ def test_an_agent_at_100hz_holds_its_action_ten_periods(tmp_path, monkeypatch):
             step[0] += 1
             return held
 
-        return rollout(policy, venv, seed=list(scenario.episode_seeds), options=scenario.options("pendulum"),
-                       transient=scenario.transient, record=True)
+        return rollout(
+            policy,
+            venv,
+            seed=list(scenario.episode_seeds),
+            options=scenario.options("pendulum"),
+            transient=scenario.transient,
+            record=True,
+        )
 
     held, every_step = manual(10), manual(1)
     steps = held.metrics["steps"]
@@ -153,7 +193,7 @@ def test_an_agent_at_100hz_holds_its_action_ten_periods(tmp_path, monkeypatch):
         # float32 forward passes: once an episode of the batch has ended, the agent runs the
         # others in a smaller batch, which may round in the last bit
         np.testing.assert_allclose(u, held.traces["u"][:n, b], rtol=1e-6, atol=1e-9)
-        blocks = u[:n // 10 * 10].reshape(-1, 10, 2)  # one action per 10 periods, from step 0
+        blocks = u[: n // 10 * 10].reshape(-1, 10, 2)  # one action per 10 periods, from step 0
         assert n >= 100 and np.all(blocks == blocks[:, :1]) and np.all(blocks[1:, 0] != blocks[:-1, 0])
         assert not np.allclose(u, every_step.traces["u"][:n, b], rtol=1e-3)  # holding it matters
     mine = summarise(held)
@@ -166,8 +206,9 @@ def test_a_residual_agent_runs_its_base_controller_every_period(tmp_path):
     # a residual of zero at 100 Hz: the base controller's torque at 1 kHz, as its own row has it
     _agent(tmp_path / "rl", "PPO+BLF-CESN-WO@100Hz", 0, repeat=10, gain=0.0, residual="BLF-CESN-WO")
     found = find_agent_groups(tmp_path / "rl", "pendulum")
-    result, _ = benchmark_plant("pendulum", tmp_path / "bench", _suite()[1:], ["BLF-CESN-WO"], suite="tiny",
-                                agents=found)
+    result, _ = benchmark_plant(
+        "pendulum", tmp_path / "bench", _suite()[1:], ["BLF-CESN-WO"], suite="tiny", agents=found
+    )
     agent = result.cells["PPO+BLF-CESN-WO@100Hz (RL, 1 seed)"]["spread"]
     controller = result.cells["BLF-CESN-WO"]["spread"]
     for key in ("episodes", "violating", "failed", "rms_ss", "max_xi", "peak_u"):
@@ -179,8 +220,9 @@ def test_a_residual_agents_faulted_base_fails_its_episode_alone(tmp_path):
 
     folder = _agent(tmp_path / "rl", "PPO+BLF-CESN-WO@100Hz", 0, repeat=10, gain=0.0, residual="BLF-CESN-WO")
     scenario = _suite()[0]
-    venv = gym.make_vec(ENV_ID, scenario.episodes, vectorization_mode="vector_entry_point",
-                        **scenario.env_kwargs)
+    venv = gym.make_vec(
+        ENV_ID, scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
+    )
     agent = load_agent(folder, venv)
     assert agent.residual.config.safe_mode  # as the benchmark builds the controllers
     base, calls = agent.residual, [0]
@@ -193,8 +235,13 @@ def test_a_residual_agents_faulted_base_fails_its_episode_alone(tmp_path):
             return u, state
 
     agent.residual = Faulting()
-    result = rollout(agent, venv, seed=list(scenario.episode_seeds), options=scenario.options("pendulum"),
-                     transient=scenario.transient)
+    result = rollout(
+        agent,
+        venv,
+        seed=list(scenario.episode_seeds),
+        options=scenario.options("pendulum"),
+        transient=scenario.transient,
+    )
     assert result.metrics["failed"].tolist() == [True, False] and "fault" in result.errors[0]
 
 
@@ -228,8 +275,9 @@ def test_agents_are_scored_on_held_out_seeds_only(tmp_path):
     _agent(root, "PPO@1000Hz", 0)
     leaky = Scenario("leaky", "a training seed", 1, seed_base=999, env_kwargs=SHORT, transient=0.2)
     with pytest.raises(ValueError, match="seed 999, below 1000"):
-        benchmark_plant("pendulum", tmp_path / "bench", [leaky], [],
-                        agents=find_agent_groups(root, "pendulum"))
+        benchmark_plant(
+            "pendulum", tmp_path / "bench", [leaky], [], agents=find_agent_groups(root, "pendulum")
+        )
     assert not (tmp_path / "bench" / "leaderboard.json").exists()
     _agent(root, "PPO@1000Hz", 996)  # 8 training envs: seeds 996-1003 reach the benchmark's
     seeds = {s.seed: s for s in find_agent_groups(root, "pendulum").groups[0].seeds}
@@ -255,26 +303,42 @@ def test_resume_keeps_rows_reruns_changed_groups_and_completes_an_interrupted_ru
 
     monkeypatch.setattr(benchmark_agents, "run_agent_group", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        benchmark_plant("pendulum", out, _suite(), [], suite="tiny", resume=True,
-                        agents=find_agent_groups(root, "pendulum"))
+        benchmark_plant(
+            "pendulum",
+            out,
+            _suite(),
+            [],
+            suite="tiny",
+            resume=True,
+            agents=find_agent_groups(root, "pendulum"),
+        )
     data = json.loads((out / "leaderboard.json").read_text())
     assert data["contenders"] == ["PD", "PPO@1000Hz (RL, 2 seeds)"] and data["cells"]["PD"] == pd
     assert data["pending"] == ["PPO@100Hz (RL, 2 seeds)"]
     assert "Not run yet" in (out / "leaderboard.md").read_text()
 
     calls.clear()
-    monkeypatch.setattr(benchmark_agents, "run_agent_group",
-                        lambda *a, **k: calls.append(a[1].group) or real(*a))
-    result, _ = benchmark_plant("pendulum", out, _suite(), ["PD"], suite="tiny", resume=True,
-                                agents=find_agent_groups(root, "pendulum"))
+    monkeypatch.setattr(
+        benchmark_agents, "run_agent_group", lambda *a, **k: calls.append(a[1].group) or real(*a)
+    )
+    result, _ = benchmark_plant(
+        "pendulum",
+        out,
+        _suite(),
+        ["PD"],
+        suite="tiny",
+        resume=True,
+        agents=find_agent_groups(root, "pendulum"),
+    )
     assert calls == ["PPO@100Hz"]  # PD and the first group were kept
     assert result.contenders == ["PD", "PPO@1000Hz (RL, 2 seeds)", "PPO@100Hz (RL, 2 seeds)"]
     assert not result.pending and result.cells["PD"] == pd
 
     calls.clear()
     _agent(root, "PPO@1000Hz", 2)  # a seed finished since: that group is rerun, its row replaced
-    result, _ = benchmark_plant("pendulum", out, _suite(), [], suite="tiny", resume=True,
-                                agents=find_agent_groups(root, "pendulum"))
+    result, _ = benchmark_plant(
+        "pendulum", out, _suite(), [], suite="tiny", resume=True, agents=find_agent_groups(root, "pendulum")
+    )
     assert calls == ["PPO@1000Hz"]  # ... in the row's place (a fresh run's order), not at the bottom
     assert result.contenders == ["PD", "PPO@1000Hz (RL, 3 seeds)", "PPO@100Hz (RL, 2 seeds)"]
     data = json.loads((out / "leaderboard.json").read_text())
@@ -285,11 +349,27 @@ def test_resume_keeps_rows_reruns_changed_groups_and_completes_an_interrupted_ru
 
 def test_cli_agents_options_are_checked_before_any_work(tmp_path, capsys):
     out = str(tmp_path / "bench")
-    assert main(["benchmark", "--suite", "quick", "--plant", "pendulum", "--contenders", "none",
-                 "--out", out]) == 2
+    assert (
+        main(["benchmark", "--suite", "quick", "--plant", "pendulum", "--contenders", "none", "--out", out])
+        == 2
+    )
     assert "nothing to do" in capsys.readouterr().err
-    assert main(["benchmark", "--suite", "quick", "--plant", "pendulum", "--agents", str(tmp_path / "nope"),
-                 "--out", out]) == 2
+    assert (
+        main(
+            [
+                "benchmark",
+                "--suite",
+                "quick",
+                "--plant",
+                "pendulum",
+                "--agents",
+                str(tmp_path / "nope"),
+                "--out",
+                out,
+            ]
+        )
+        == 2
+    )
     assert "no such folder" in capsys.readouterr().err
     assert not list((tmp_path / "bench").rglob("leaderboard.*"))
 
@@ -310,12 +390,46 @@ def test_a_loaded_agents_forward_pass_is_sb3_predict_bitwise(tmp_path, algo):
 
 def test_agents_only_leave_a_plant_without_agents_as_it_was(tmp_path, capsys):
     out, root = tmp_path / "bench", tmp_path / "rl"
-    assert main(["benchmark", "--suite", "quick", "--plant", "scorbot", "--contenders", "zero",
-                 "--scenarios", "paper", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "benchmark",
+                "--suite",
+                "quick",
+                "--plant",
+                "scorbot",
+                "--contenders",
+                "zero",
+                "--scenarios",
+                "paper",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     before = {p.name: p.read_bytes() for p in (out / "scorbot").iterdir() if p.is_file()}
     _agent(root, "PPO@1000Hz", 0)  # pendulum agents only
-    assert main(["benchmark", "--suite", "quick", "--plant", "all", "--contenders", "none", "--scenarios",
-                 "paper", "--agents", str(root), "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "benchmark",
+                "--suite",
+                "quick",
+                "--plant",
+                "all",
+                "--contenders",
+                "none",
+                "--scenarios",
+                "paper",
+                "--agents",
+                str(root),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "scorbot: no contender and no agent group" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in (out / "scorbot").iterdir() if p.is_file()} == before
     assert (out / "pendulum" / "leaderboard.json").is_file()

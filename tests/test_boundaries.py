@@ -28,10 +28,16 @@ def test_vector_env_refuses_any_action_shape_but_num_envs_by_two(action):
     np.testing.assert_array_equal(env._core.x, before)
 
 
-@pytest.mark.parametrize("action, error", [(np.zeros((2, 1)), ValueError), (np.zeros((1, 2)), ValueError),
-                                           (np.zeros(2, dtype=complex), TypeError),
-                                           (np.array([True, False]), TypeError),
-                                           (np.array(["1", "2"]), TypeError)])
+@pytest.mark.parametrize(
+    "action, error",
+    [
+        (np.zeros((2, 1)), ValueError),
+        (np.zeros((1, 2)), ValueError),
+        (np.zeros(2, dtype=complex), TypeError),
+        (np.array([True, False]), TypeError),
+        (np.array(["1", "2"]), TypeError),
+    ],
+)
 def test_single_env_takes_two_real_torques_only(action, error):
     env = TrackingEnv()
     env.reset(seed=0)
@@ -40,9 +46,16 @@ def test_single_env_takes_two_real_torques_only(action, error):
     assert env._core.steps[0] == 0
 
 
-@pytest.mark.parametrize("mask, error", [
-    (np.array([True, False]), ValueError), (np.array([1, 0, 1]), TypeError), ([True, False, True], TypeError),
-    (np.zeros(3, dtype=bool), ValueError), (np.ones((3, 1), dtype=bool), ValueError)])
+@pytest.mark.parametrize(
+    "mask, error",
+    [
+        (np.array([True, False]), ValueError),
+        (np.array([1, 0, 1]), TypeError),
+        ([True, False, True], TypeError),
+        (np.zeros(3, dtype=bool), ValueError),
+        (np.ones((3, 1), dtype=bool), ValueError),
+    ],
+)
 def test_reset_mask_must_be_a_bool_array_of_num_envs_with_a_true(mask, error):
     """The exception types SyncVectorEnv raises (tests/test_interop.py compares them)."""
     env = TrackingVectorEnv(3)
@@ -62,14 +75,17 @@ def test_a_masked_reset_seeds_only_the_envs_it_resets():
 # --- physical parameters and failed resets ------------------------------------------------------
 
 
-@pytest.mark.parametrize("make", [
-    lambda: PendulumParams(m=(-2.0, 2.5)),
-    lambda: PendulumParams(torque_limit=0.0),
-    lambda: PendulumParams(joint_limit=float("nan")),
-    lambda: PendulumParams(friction=LuGreParams(vs=(0.0, 0.1))),
-    lambda: FunnelParams(psi0=(1.0, 1.0), psi_ss=(0.1, 0.1), M=0.5, a=float("inf")),
-    lambda: nsmooth_envs.ScorbotParams(payload=-0.1),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: PendulumParams(m=(-2.0, 2.5)),
+        lambda: PendulumParams(torque_limit=0.0),
+        lambda: PendulumParams(joint_limit=float("nan")),
+        lambda: PendulumParams(friction=LuGreParams(vs=(0.0, 0.1))),
+        lambda: FunnelParams(psi0=(1.0, 1.0), psi_ss=(0.1, 0.1), M=0.5, a=float("inf")),
+        lambda: nsmooth_envs.ScorbotParams(payload=-0.1),
+    ],
+)
 def test_unphysical_parameters_cannot_be_constructed(make):
     with pytest.raises(ValueError, match="must be"):
         make()
@@ -211,7 +227,6 @@ def test_env_specs_survive_copies():
     assert dataclasses.is_dataclass(spec) and spec.max_episode_steps == 2000 and spec.id == "BLFScorbot-v0"
 
 
-
 # --- the funnel's episode metrics where loggers look ---------------------------------------------
 
 
@@ -223,8 +238,9 @@ def test_record_funnel_statistics_reports_what_rollout_measures():
         return -300.0 * obs[[5, 16]] - 30.0 * obs[[6, 17]]
 
     kwargs = {"episode_seconds": 3.0}
-    env = nsmooth_envs.RecordFunnelStatistics(gym.wrappers.RecordEpisodeStatistics(
-        gym.make("BLFPendulum-v0", **kwargs)))
+    env = nsmooth_envs.RecordFunnelStatistics(
+        gym.wrappers.RecordEpisodeStatistics(gym.make("BLFPendulum-v0", **kwargs))
+    )
     obs, _ = env.reset(seed=1)
     done = False
     while not done:
@@ -242,10 +258,13 @@ def test_vector_funnel_statistics_match_the_single_env_episode_by_episode(mode):
     from nsmooth_envs.wrappers import RecordFunnelStatisticsVector
 
     kwargs = {"episode_seconds": 0.05, "reference": "multisine"}
-    venv = RecordFunnelStatisticsVector(gym.make_vec("BLFPendulum-v0", 2, autoreset_mode=mode, **kwargs),
-                                        transient=0.02)
-    singles = [nsmooth_envs.RecordFunnelStatistics(gym.make("BLFPendulum-v0", **kwargs), transient=0.02)
-               for _ in range(2)]
+    venv = RecordFunnelStatisticsVector(
+        gym.make_vec("BLFPendulum-v0", 2, autoreset_mode=mode, **kwargs), transient=0.02
+    )
+    singles = [
+        nsmooth_envs.RecordFunnelStatistics(gym.make("BLFPendulum-v0", **kwargs), transient=0.02)
+        for _ in range(2)
+    ]
     venv.reset(seed=4)
     for k, env in enumerate(singles):
         env.reset(seed=4 + k)
@@ -326,10 +345,15 @@ def test_an_encoder_reports_whole_counts_and_their_difference_as_the_velocity():
     assert np.abs(obs[v_cols]).max() > 0  # it moved by whole counts
 
 
-@pytest.mark.parametrize("kwargs, error", [({"action_delay": -1}, ValueError),
-                                           ({"action_delay": 1.5}, TypeError),
-                                           ({"encoder_resolution": -1e-3}, ValueError),
-                                           ({"encoder_resolution": float("nan")}, ValueError)])
+@pytest.mark.parametrize(
+    "kwargs, error",
+    [
+        ({"action_delay": -1}, ValueError),
+        ({"action_delay": 1.5}, TypeError),
+        ({"encoder_resolution": -1e-3}, ValueError),
+        ({"encoder_resolution": float("nan")}, ValueError),
+    ],
+)
 def test_realism_knobs_refuse_meaningless_values(kwargs, error):
     with pytest.raises(error, match=next(iter(kwargs))):
         TrackingEnv(**kwargs)

@@ -49,16 +49,21 @@ HTML_ID = re.compile(r"""<[A-Za-z][^>]*\sid\s*=\s*["'](?P<id>[^"']+)["']""")
 def tracked_files() -> list[str]:
     """The scanned files, repository-relative, that exist in the work tree."""
     try:
-        out = subprocess.run(["git", "ls-files", "-z", "--", *PY_DIRS, "docs", "README.md"], cwd=ROOT,
-                             capture_output=True, check=True).stdout
+        out = subprocess.run(
+            ["git", "ls-files", "-z", "--", *PY_DIRS, "docs", "README.md"],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+        ).stdout
     except (OSError, subprocess.CalledProcessError) as error:  # not a git checkout (a wheel, an sdist)
         pytest.skip(f"git ls-files failed: {error}")
     files = []
     for name in out.decode().split("\0"):
         if not name or name == THIS or not (ROOT / name).is_file():
             continue
-        if (name.endswith(".py") and name.split("/", 1)[0] in PY_DIRS) or \
-                (name.endswith(".md") and (name.startswith("docs/") or name == "README.md")):
+        if (name.endswith(".py") and name.split("/", 1)[0] in PY_DIRS) or (
+            name.endswith(".md") and (name.startswith("docs/") or name == "README.md")
+        ):
             files.append(name)
     return sorted(files)
 
@@ -66,12 +71,12 @@ def tracked_files() -> list[str]:
 def slug(text: str) -> str:
     """The id mkdocs' ``toc`` extension gives a heading of Markdown ``text`` (its default
     ``slugify`` with the separator ``-``, applied to the heading's text without markup)."""
-    text = re.sub(r"(`+)(.+?)\1", lambda m: m[2].strip(), text)        # code spans: their text
-    text = re.sub(r"!\[[^\]]*\]\([^)]*\)", "", text)                      # images
+    text = re.sub(r"(`+)(.+?)\1", lambda m: m[2].strip(), text)  # code spans: their text
+    text = re.sub(r"!\[[^\]]*\]\([^)]*\)", "", text)  # images
     text = re.sub(r"\[([^\]]*)\](?:\([^)]*\)|\[[^\]]*\])", r"\1", text)  # links: their text
-    text = re.sub(r"<[^>]+>", "", text)                                   # raw HTML tags
-    text = re.sub(r"(\*{1,3})(\S.*?\S|\S)\1", r"\2", text)                # *emphasis*, **strong**
-    text = re.sub(r"(?<!\w)(_{1,3})(\S.*?\S|\S)\1(?!\w)", r"\2", text)    # _emphasis_ between words
+    text = re.sub(r"<[^>]+>", "", text)  # raw HTML tags
+    text = re.sub(r"(\*{1,3})(\S.*?\S|\S)\1", r"\2", text)  # *emphasis*, **strong**
+    text = re.sub(r"(?<!\w)(_{1,3})(\S.*?\S|\S)\1(?!\w)", r"\2", text)  # _emphasis_ between words
     text = html.unescape(text)
     text = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode("ascii")
     text = re.sub(r"[^\w\s-]", "", text).strip().lower()
@@ -109,8 +114,13 @@ def _headings_and_ids(lines: list[str]) -> tuple[list[str], set[str]]:
         atx = ATX.match(line)
         if atx:
             text = re.sub(r"\s+#+\s*$", "", atx["text"])  # closing hashes
-        elif k + 1 < len(lines) and SETEXT.match(lines[k + 1]) and line.strip() and \
-                not line.lstrip().startswith(("|", "-", "*", ">", "<")) and not FENCE.match(lines[k + 1]):
+        elif (
+            k + 1 < len(lines)
+            and SETEXT.match(lines[k + 1])
+            and line.strip()
+            and not line.lstrip().startswith(("|", "-", "*", ">", "<"))
+            and not FENCE.match(lines[k + 1])
+        ):
             text = line.strip()
         if text is not None and not explicit:
             headings.append(text)
@@ -139,8 +149,10 @@ def test_slug_matches_toc():
     assert "slugify" not in config, "mkdocs.yml sets a toc slugify: make slug() here do the same"
     assert slug("`nsmooth_envs`: the benchmark") == "nsmooth_envs-the-benchmark"
     assert slug("A1 · The spring's length") == "a1-the-springs-length"
-    assert slug("Realism options: `action_delay`, `encoder_resolution`") == \
-        "realism-options-action_delay-encoder_resolution"
+    assert (
+        slug("Realism options: `action_delay`, `encoder_resolution`")
+        == "realism-options-action_delay-encoder_resolution"
+    )
     assert slug("Every name [`available()`](x.md) *lists*") == "every-name-available-lists"
     used: set[str] = set()
     assert [unique(slug("Info"), used) for _ in range(3)] == ["info", "info_1", "info_2"]
@@ -156,8 +168,9 @@ def test_every_cited_docs_page_and_anchor_exists():
                 continue
             for anchor in ANCHOR.findall(match["anchors"] or ""):
                 if anchor not in anchors(page):
-                    broken.append(f"{name}:{number}: {match[0]}: docs/{match['page']} defines no "
-                                  f"anchor #{anchor}")
+                    broken.append(
+                        f"{name}:{number}: {match[0]}: docs/{match['page']} defines no anchor #{anchor}"
+                    )
     assert not broken, "citations of pages or anchors that do not exist:\n" + "\n".join(broken)
 
 
@@ -165,5 +178,4 @@ def test_nothing_cites_the_internal_notes():
     # SPEC.md, DESIGN.md and STYLE.md are working notes, never shipped: what the code relies on
     # is in docs/ (docs/model.md, docs/paper.md, docs/design.md), and the code cites that
     found = [f"{name}:{number}: {line.strip()}" for name, number, line in _lines() if INTERNAL.search(line)]
-    assert not found, ("cite docs/<page>.md#<anchor> instead of the internal notes:\n"
-                       + "\n".join(found))
+    assert not found, "cite docs/<page>.md#<anchor> instead of the internal notes:\n" + "\n".join(found)

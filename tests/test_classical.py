@@ -32,8 +32,9 @@ def nominal(env_id: str, **env_kwargs) -> controllers.NominalPlant:
 def paper_rollout(name: str, plant: str, **env_kwargs):
     """The benchmark's paper scenario (nominal plant, paper q0 and reference) through make_vec."""
     scenario = next(s for s in get_suite("full") if s.name == "paper")
-    venv = gym.make_vec(PLANT_IDS[plant], 1, vectorization_mode="vector_entry_point",
-                        **{**scenario.env_kwargs, **env_kwargs})
+    venv = gym.make_vec(
+        PLANT_IDS[plant], 1, vectorization_mode="vector_entry_point", **{**scenario.env_kwargs, **env_kwargs}
+    )
     try:
         return rollout(controllers.make(name, venv), venv, seed=0, options=scenario.options(plant)).metrics
     finally:
@@ -113,18 +114,21 @@ def test_lqr_gain_is_control_lqr_on_the_zoh_linearisation(env_id):
     gain, _, _ = control.dlqr(discrete.A, discrete.B, design.Q, design.R)
     np.testing.assert_allclose(design.K, gain, rtol=1e-8)
     spec, step = get_plant(plant.name), 1e-6
-    no_deadzone = dataclasses.replace(plant.params, deadzone=nsmooth_envs.nonsmooth.DeadzoneParams(
-        dr=(0.0, 0.0), dl=(0.0, 0.0)))
+    no_deadzone = dataclasses.replace(
+        plant.params, deadzone=nsmooth_envs.nonsmooth.DeadzoneParams(dr=(0.0, 0.0), dl=(0.0, 0.0))
+    )
     jacobian = np.zeros((4, 4))
     for j in range(4):
         dx = np.zeros(6)
         dx[j] = step
-        ahead, behind = (spec.derivatives(x, spec.holding_torques(x[:2], plant.params), no_deadzone)
-                         for x in (dx, -dx))
+        ahead, behind = (
+            spec.derivatives(x, spec.holding_torques(x[:2], plant.params), no_deadzone) for x in (dx, -dx)
+        )
         jacobian[:, j] = (ahead - behind)[:4]
     np.testing.assert_allclose(design.A, jacobian / (2 * step), atol=1e-3)
-    fine = controllers.lqr.lqr_design(dataclasses.replace(plant, dt=1e-5), ctrl.angle_tol, ctrl.rate_tol,
-                                      ctrl.torque_tol)
+    fine = controllers.lqr.lqr_design(
+        dataclasses.replace(plant, dt=1e-5), ctrl.angle_tol, ctrl.rate_tol, ctrl.torque_tol
+    )
     continuous, _, _ = control.lqr(design.A, design.B, design.Q, design.R)
     np.testing.assert_allclose(fine.K, continuous, rtol=0.02, atol=0.002 * np.abs(continuous).max())
 
@@ -165,7 +169,7 @@ def test_pyproject_has_the_control_extra_also_in_dev():
     text = (ROOT / "pyproject.toml").read_text()
     assert 'control = ["control>=0.10"]' in text
     dev = next(line for line in text.splitlines() if line.startswith("dev = ["))
-    assert '"control' in text[text.index(dev):text.index("]", text.index(dev))]
+    assert '"control' in text[text.index(dev) : text.index("]", text.index(dev))]
 
 
 # ---- the tuned defaults -------------------------------------------------------------------------

@@ -18,8 +18,17 @@ from nsmooth.agents.compare.run import compare_plant, format_table
 
 ROOT = Path(__file__).parents[1]
 NO_AGENTS = ["--agents", "none"]  # not the trained agents of results/rl (the default): these rows only
-SHORT = [*NO_AGENTS, "--plant", "pendulum", "--variants", "BLF-CESN-WO,PID", "--dt", "0.002",
-         "--episode-seconds", "1"]
+SHORT = [
+    *NO_AGENTS,
+    "--plant",
+    "pendulum",
+    "--variants",
+    "BLF-CESN-WO,PID",
+    "--dt",
+    "0.002",
+    "--episode-seconds",
+    "1",
+]
 """A short run: PID leaves the funnel at 0.83 s, BLF-CESN-WO never."""
 FAST = [*SHORT, "--no-figures"]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -29,8 +38,14 @@ def test_compare_writes_tables_metrics_and_legible_figures(tmp_path, capsys):
     argv = ["compare", *SHORT[:-1], "2.5", "--out", str(tmp_path / "r")]  # past t = 2 s: a steady state
     assert main(argv) == 0
     out = tmp_path / "r" / "pendulum"
-    assert sorted(p.name for p in out.iterdir()) == ["headline.png", "metrics.json", "table.csv", "table.md",
-                                                     "torque.png", "tracking.png"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "headline.png",
+        "metrics.json",
+        "table.csv",
+        "table.md",
+        "torque.png",
+        "tracking.png",
+    ]
     for name in ("tracking.png", "torque.png", "headline.png"):
         assert (out / name).read_bytes()[:8] == PNG, name
     metrics = json.loads((out / "metrics.json").read_text())
@@ -44,8 +59,9 @@ def test_compare_writes_tables_metrics_and_legible_figures(tmp_path, capsys):
     assert "BLF-CESN-WO" in printed and "violation_fraction" in printed
 
 
-def test_without_out_each_run_gets_a_numbered_folder_and_latest_points_at_the_last(tmp_path, monkeypatch,
-                                                                                  capsys):
+def test_without_out_each_run_gets_a_numbered_folder_and_latest_points_at_the_last(
+    tmp_path, monkeypatch, capsys
+):
     monkeypatch.chdir(tmp_path)
     assert main(["compare", *FAST]) == 0
     assert main(["compare", *FAST]) == 0
@@ -125,8 +141,11 @@ def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_row
         pytest.skip("trained agents are read only with the rl extra")
     agent = ROOT / "agents" / "rl" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
     short = ["--plant", "pendulum", "--dt", "0.002", "--episode-seconds", "0.1", "--no-figures"]
-    cases = {("PID", str(agent)): ["PID", "PPO@1000Hz s1"], ("none", str(agent)): ["PPO@1000Hz s1"],
-             ("PID", "none"): ["PID"]}
+    cases = {
+        ("PID", str(agent)): ["PID", "PPO@1000Hz s1"],
+        ("none", str(agent)): ["PPO@1000Hz s1"],
+        ("PID", "none"): ["PID"],
+    }
     for k, ((variants, agents), expected) in enumerate(cases.items()):
         out = tmp_path / f"r{k}"
         assert main(["compare", *short, "--variants", variants, "--agents", agents, "--out", str(out)]) == 0
@@ -134,11 +153,14 @@ def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_row
         assert [r["policy"] for r in rows] == expected, (variants, agents)
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--agents", "/no/such/agents"], "--agents /no/such/agents: no such folder"),
-    (["--variants", "none", "--agents", "none"], "nothing to compare"),
-    (["--jobs", "0"], "--jobs must be >= 1, got 0"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--agents", "/no/such/agents"], "--agents /no/such/agents: no such folder"),
+        (["--variants", "none", "--agents", "none"], "nothing to compare"),
+        (["--jobs", "0"], "--jobs must be >= 1, got 0"),
+    ],
+)
 def test_compare_refuses_bad_row_selections_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
     import nsmooth.agents.compare.jobs
 
@@ -149,8 +171,17 @@ def test_compare_refuses_bad_row_selections_before_any_work(tmp_path, monkeypatc
 
 
 def test_both_plants_in_parallel_processes_give_the_serial_tables(tmp_path):
-    argv = ["compare", *NO_AGENTS, "--variants", "PID", "--dt", "0.005", "--episode-seconds", "0.5",
-            "--no-figures"]
+    argv = [
+        "compare",
+        *NO_AGENTS,
+        "--variants",
+        "PID",
+        "--dt",
+        "0.005",
+        "--episode-seconds",
+        "0.5",
+        "--no-figures",
+    ]
     assert main([*argv, "--jobs", "1", "--out", str(tmp_path / "serial")]) == 0
     assert main([*argv, "--jobs", "2", "--out", str(tmp_path / "parallel")]) == 0
     for plant in tuple(nsmooth_envs.ENV_IDS.values()):
@@ -192,12 +223,15 @@ def test_every_option_says_what_it_is_and_its_default(command):
         assert "default" in text or action.required or not action.option_strings, (action.dest, text)
 
 
-@pytest.mark.parametrize("argv, listed", [
-    (["compare", "--variants", "BLF-MAGIC"], "BLF-CESN-WO"),
-    (["compare", "--plant", "mars"], "pendulum"),
-    (["evaluate", "BLF-CESN-WO", "--env", "Nope-v0"], "BLFPendulum-v0"),
-    (["evaluate", "BLF-MAGIC", "--env", "BLFPendulum-v0"], "QLF-CMAC-WO"),
-])
+@pytest.mark.parametrize(
+    "argv, listed",
+    [
+        (["compare", "--variants", "BLF-MAGIC"], "BLF-CESN-WO"),
+        (["compare", "--plant", "mars"], "pendulum"),
+        (["evaluate", "BLF-CESN-WO", "--env", "Nope-v0"], "BLFPendulum-v0"),
+        (["evaluate", "BLF-MAGIC", "--env", "BLFPendulum-v0"], "QLF-CMAC-WO"),
+    ],
+)
 def test_unknown_names_exit_2_and_list_what_exists(argv, listed, capsys):
     assert main(argv) == 2
     assert listed in capsys.readouterr().err
@@ -208,8 +242,11 @@ def test_a_policy_that_raises_is_a_failed_row_and_the_table_still_comes(capsys):
         def predict(self, obs, state=None, episode_start=None, deterministic=True):
             raise RuntimeError("broken policy")
 
-    policies = {"broken": lambda env: Raises(), "unbuildable": lambda env: 1 / 0,
-                "PID": lambda env: controllers.make("PID", env)}
+    policies = {
+        "broken": lambda env: Raises(),
+        "unbuildable": lambda env: 1 / 0,
+        "PID": lambda env: controllers.make("PID", env),
+    }
     rows, _ = compare_plant("BLFPendulum-v0", policies, dt=0.005, progress=False)
     by_name = {r["policy"]: r for r in rows}
     assert "broken policy" in by_name["broken"]["error"] and by_name["broken"]["failed"] == 1
@@ -219,9 +256,24 @@ def test_a_policy_that_raises_is_a_failed_row_and_the_table_still_comes(capsys):
 
 
 def test_montecarlo_runs_batched_and_draws_box_plots(tmp_path):
-    argv = ["compare", *NO_AGENTS, "--plant", "pendulum", "--variants", "BLF-CESN-WO", "--dt", "0.002",
-            "--episode-seconds", "1", "--randomize", "0.2", "--episodes", "6",
-            "--out", str(tmp_path / "r")]
+    argv = [
+        "compare",
+        *NO_AGENTS,
+        "--plant",
+        "pendulum",
+        "--variants",
+        "BLF-CESN-WO",
+        "--dt",
+        "0.002",
+        "--episode-seconds",
+        "1",
+        "--randomize",
+        "0.2",
+        "--episodes",
+        "6",
+        "--out",
+        str(tmp_path / "r"),
+    ]
     assert main(argv) == 0
     metrics = json.loads((tmp_path / "r" / "pendulum" / "metrics.json").read_text())
     per_episode = metrics["episodes"]["BLF-CESN-WO"]
@@ -245,18 +297,28 @@ def test_seed_summaries_give_each_group_its_iqm_and_no_best_seed():
     def episode(vf_ss, rms, steps=10_000, failed=False, exit_s=float("nan")):
         m = _empty_metrics(1)
         both = {k: np.full((1, 2), rms) for k in ("rms_e", "rms_e_ss", "max_abs_e_ss")}
-        m.update(**both, max_xi=np.full((1, 2), 2.0 if vf_ss else 0.9), peak_u=np.full((1, 2), 100.0),
-                 tv_u=np.full((1, 2), 50.0), violation_steps=np.array([round(vf_ss * steps)]),
-                 violation_fraction=np.array([vf_ss]), violation_fraction_ss=np.array([vf_ss]),
-                 first_exit_s=np.array([exit_s]), failed=np.array([failed]), steps=np.array([steps]))
+        m.update(
+            **both,
+            max_xi=np.full((1, 2), 2.0 if vf_ss else 0.9),
+            peak_u=np.full((1, 2), 100.0),
+            tv_u=np.full((1, 2), 50.0),
+            violation_steps=np.array([round(vf_ss * steps)]),
+            violation_fraction=np.array([vf_ss]),
+            violation_fraction_ss=np.array([vf_ss]),
+            first_exit_s=np.array([exit_s]),
+            failed=np.array([failed]),
+            steps=np.array([steps]),
+        )
         return Rollout(m)
 
     nan = float("nan")
     seeds = {  # s1 fell after 0.36 s: few violating steps, a low share over the steps it lived
-        "PPO@1000Hz s0": episode(0.5, 0.2, exit_s=1.0), "PPO@1000Hz s1": episode(0.3, nan, steps=360,
-                                                                                     failed=True, exit_s=0.1),
-        "PPO@1000Hz s2": episode(0.1, 0.3, exit_s=2.0), "PPO@1000Hz s3": episode(0.2, 0.1, exit_s=3.0),
-        "PPO@1000Hz s4": episode(0.0, 0.05)}
+        "PPO@1000Hz s0": episode(0.5, 0.2, exit_s=1.0),
+        "PPO@1000Hz s1": episode(0.3, nan, steps=360, failed=True, exit_s=0.1),
+        "PPO@1000Hz s2": episode(0.1, 0.3, exit_s=2.0),
+        "PPO@1000Hz s3": episode(0.2, 0.1, exit_s=3.0),
+        "PPO@1000Hz s4": episode(0.0, 0.05),
+    }
     rows = [_row(name, result, 1000.0) for name, result in seeds.items()]
     rows.append(_row("PPO@1000Hz s5", Rollout(_empty_metrics(1), errors={0: "could not load"}), 1000.0))
     rows.append(_row("BLF-CESN-WO", episode(0.0, 0.01), 1000.0))
@@ -277,22 +339,26 @@ def test_seed_summaries_give_each_group_its_iqm_and_no_best_seed():
     assert figure_names(rows, results) == ["PPO@1000Hz s0", "BLF-CESN-WO"]
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["compare", "--dt", "0"], "--dt must be a positive number of seconds, got 0.0"),
-    (["compare", "--dt", "-1"], "--dt must be a positive number of seconds, got -1.0"),
-    (["compare", "--dt", "nan"], "--dt must be a positive number of seconds, got nan"),
-    (["compare", "--episode-seconds", "0"], "--episode-seconds must be a positive number of seconds"),
-    (["compare", "--variants", ",,"], "--variants ',,' names no variant"),
-    (["compare", "--seed", "-1"], "--seed must be >= 0"),
-    (["compare", "--randomize", "nan"], "--randomize must be in [0, 1), got nan"),
-    (["compare", "--transient", "-1"], "--transient must be >= 0 s"),
-    (["evaluate", "PID", "--env", "BLFPendulum-v0", "--episodes", "0"], "--episodes must be >= 1, got 0"),
-    (["evaluate", "PID", "--env", "BLFPendulum-v0", "--seed", "-1"], "--seed must be >= 0"),
-    (["evaluate", "PID", "--env", "BLFPendulum-v0", "--dt", "0"], "--dt must be a positive number"),
-    (["evaluate", ",,", "--env", "BLFPendulum-v0"], "names no variant"),
-])
-def test_bad_options_exit_2_with_a_clear_message_before_any_work(tmp_path, monkeypatch, capsys, argv,
-                                                                 message):
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["compare", "--dt", "0"], "--dt must be a positive number of seconds, got 0.0"),
+        (["compare", "--dt", "-1"], "--dt must be a positive number of seconds, got -1.0"),
+        (["compare", "--dt", "nan"], "--dt must be a positive number of seconds, got nan"),
+        (["compare", "--episode-seconds", "0"], "--episode-seconds must be a positive number of seconds"),
+        (["compare", "--variants", ",,"], "--variants ',,' names no variant"),
+        (["compare", "--seed", "-1"], "--seed must be >= 0"),
+        (["compare", "--randomize", "nan"], "--randomize must be in [0, 1), got nan"),
+        (["compare", "--transient", "-1"], "--transient must be >= 0 s"),
+        (["evaluate", "PID", "--env", "BLFPendulum-v0", "--episodes", "0"], "--episodes must be >= 1, got 0"),
+        (["evaluate", "PID", "--env", "BLFPendulum-v0", "--seed", "-1"], "--seed must be >= 0"),
+        (["evaluate", "PID", "--env", "BLFPendulum-v0", "--dt", "0"], "--dt must be a positive number"),
+        (["evaluate", ",,", "--env", "BLFPendulum-v0"], "names no variant"),
+    ],
+)
+def test_bad_options_exit_2_with_a_clear_message_before_any_work(
+    tmp_path, monkeypatch, capsys, argv, message
+):
     import nsmooth.agents.compare.command
     import nsmooth.agents.compare.jobs
 
@@ -309,10 +375,18 @@ def _hold_lock(folder):
     import subprocess
     import sys
 
-    holder = subprocess.Popen([sys.executable, "-c", "import sys; from nsmooth_envs.files import FolderLock; "
-                               f"lock = FolderLock({str(folder)!r}).acquire(); print('locked', flush=True); "
-                               "sys.stdin.read()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              text=True)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from nsmooth_envs.files import FolderLock; "
+            f"lock = FolderLock({str(folder)!r}).acquire(); print('locked', flush=True); "
+            "sys.stdin.read()",
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert holder.stdout.readline() == "locked\n"
     return holder
 
@@ -358,14 +432,27 @@ def test_a_policy_whose_episode_ends_early_is_drawn_as_failed(tmp_path):
     # alone (no run reaches the steady-state zoom), and first of two (the longer run sets the funnel)
     for variants, seconds in (("zero", "1"), ("zero,PID", "2.5")):
         out = tmp_path / variants.replace(",", "-")
-        argv = ["compare", *NO_AGENTS, "--plant", "pendulum", "--variants", variants,
-                "--episode-seconds", seconds, "--out", str(out)]
+        argv = [
+            "compare",
+            *NO_AGENTS,
+            "--plant",
+            "pendulum",
+            "--variants",
+            variants,
+            "--episode-seconds",
+            seconds,
+            "--out",
+            str(out),
+        ]
         assert main(argv) == 0
         for name in ("tracking.png", "torque.png"):
             assert (out / "pendulum" / name).read_bytes()[:8] == PNG
-    rows, results = compare_plant("BLFPendulum-v0", {"zero": lambda env: controllers.make("zero", env),
-                                                     "PID": lambda env: controllers.make("PID", env)},
-                                  episode_seconds=1, progress=False)
+    rows, results = compare_plant(
+        "BLFPendulum-v0",
+        {"zero": lambda env: controllers.make("zero", env), "PID": lambda env: controllers.make("PID", env)},
+        episode_seconds=1,
+        progress=False,
+    )
     assert rows[0]["failed"] == 1 and results["zero"].metrics["steps"][0] == 433
     labels = figures.legend_labels(results, ["zero", "PID"])
     assert labels == {"zero": "zero (failed at 0.43 s: joint_limit)", "PID": "PID"}

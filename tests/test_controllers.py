@@ -29,8 +29,16 @@ BLF = ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF")
 QLF = ("QLF-CMAC-WO", "QLF-CESN-WO", "QLF-CESN-WF", "QLF-CESN-WDF")
 
 
-def run(env_id: str, name: str, n: int = 1, seconds: float | None = None, seed: int = 0,
-        options: dict | None = None, env_kwargs: dict | None = None, **overrides) -> dict:
+def run(
+    env_id: str,
+    name: str,
+    n: int = 1,
+    seconds: float | None = None,
+    seed: int = 0,
+    options: dict | None = None,
+    env_kwargs: dict | None = None,
+    **overrides,
+) -> dict:
     """Closed loop of ``n`` envs; per-env violation steps, first exit, failures, error traces."""
     env = gym.make_vec(env_id, n, **(env_kwargs or {}))
     ctrl = controllers.make(name, env, **overrides)
@@ -147,6 +155,7 @@ def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
     for k, o in enumerate(obs_seq):
         u = np.zeros(2)
         for i in range(2):
+
             def g(f, o=o, i=i):
                 return o[col[f"{f}_{i}"]]
 
@@ -168,7 +177,8 @@ def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
                 else:
                     wt = reservoirs[2 * i + s].weights
                     X[i, s] = (1 - cfg.leak) * X[i, s] + np.tanh(
-                        wt.w_in @ th + wt.w_d @ X[i, s] + wt.w_fb * Y[i, s] + wt.bias)
+                        wt.w_in @ th + wt.w_d @ X[i, s] + wt.w_fb * Y[i, s] + wt.bias
+                    )
                     chi = X[i, s].copy()
                 Y[i, s] = W[i, s] @ chi
                 chis.append(chi)
@@ -176,8 +186,9 @@ def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
                 xi = min(e / eta, cfg.xi_max)
                 F1 = xi / ((1 - xi**2) ** 2 * eta)
                 r1 = xi / (xi + gains.kappa1[i])
-                alpha1 = (-gains.c1[i] * xi * eta - Y[i, 0] - rho[i, 0] * np.sign(e) * r1
-                          + xi * eta_dot + yd_dot)
+                alpha1 = (
+                    -gains.c1[i] * xi * eta - Y[i, 0] - rho[i, 0] * np.sign(e) * r1 + xi * eta_dot + yd_dot
+                )
                 drive1 = abs(F1) * r1
             else:
                 F1 = e
@@ -187,8 +198,9 @@ def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
                 z2[i] = alpha1
             z2_dot = (alpha1 - z2[i]) / gains.Ts
             S2 = x2p - z2[i]
-            ud = J[i] * (-gains.c2[i] * S2 - Y[i, 1] - rho[i, 1] * S2 / (abs(S2) + gains.kappa2[i])
-                         - F1 + z2_dot)
+            ud = J[i] * (
+                -gains.c2[i] * S2 - Y[i, 1] - rho[i, 1] * S2 / (abs(S2) + gains.kappa2[i]) - F1 + z2_dot
+            )
             u[i] = np.clip(ud, -plant.torque_limit, plant.torque_limit)
             z2_next = alpha1 + (z2[i] - alpha1) * math.exp(-h / gains.Ts)
             if abs(ud) >= plant.torque_limit or (cfg.lyapunov == "BLF" and e / eta >= cfg.xi_max):
@@ -198,10 +210,18 @@ def _reference_law(obs_seq, names, cfg, plant, reservoirs=None):
             hg1, hg2 = h * gains.gamma1[i], h * gains.gamma2[i]
             W[i, 0] = (W[i, 0] + hg1 * F1 * chis[0]) / (1 + hg1 * gains.kw1[i])
             W[i, 1] = (W[i, 1] + hg2 * S2 * chis[1]) / (1 + hg2 * gains.kw2[i])
-            rho[i, 0] = np.clip((rho[i, 0] + h * gains.gamma_rho1[i] * drive1)
-                                / (1 + h * gains.gamma_rho1[i] * gains.k_rho1[i]), 0.0, cfg.rho1_max)
-            rho[i, 1] = np.clip((rho[i, 1] + h * gains.gamma_rho2[i] * S2**2 / (abs(S2) + gains.kappa2[i]))
-                                / (1 + h * gains.gamma_rho2[i] * gains.k_rho2[i]), 0.0, cfg.rho2_max)
+            rho[i, 0] = np.clip(
+                (rho[i, 0] + h * gains.gamma_rho1[i] * drive1)
+                / (1 + h * gains.gamma_rho1[i] * gains.k_rho1[i]),
+                0.0,
+                cfg.rho1_max,
+            )
+            rho[i, 1] = np.clip(
+                (rho[i, 1] + h * gains.gamma_rho2[i] * S2**2 / (abs(S2) + gains.kappa2[i]))
+                / (1 + h * gains.gamma_rho2[i] * gains.k_rho2[i]),
+                0.0,
+                cfg.rho2_max,
+            )
             z2[i] = z2_next
         v_prev = o[[col["qdot_0"], col["qdot_1"]]]
         out.append(u)
@@ -220,10 +240,17 @@ def test_compiled_law_matches_an_independent_numpy_implementation(env_id, name):
         actions.append(action)
         obs, *_ = env.step(action)
     cfg = ctrl.config
-    reservoirs = None if "CMAC" in name else [
-        EchoStateReservoir(cfg.n_blocks, cfg.reservoir_size, cfg.leak, cfg.wd_scale,
-                           seed=[cfg.reservoir_seed, i, s])
-        for i in range(2) for s in range(2)]
+    reservoirs = (
+        None
+        if "CMAC" in name
+        else [
+            EchoStateReservoir(
+                cfg.n_blocks, cfg.reservoir_size, cfg.leak, cfg.wd_scale, seed=[cfg.reservoir_seed, i, s]
+            )
+            for i in range(2)
+            for s in range(2)
+        ]
+    )
     expected = _reference_law(observations, env.unwrapped.obs_names, ctrl.config, ctrl.plant, reservoirs)
     np.testing.assert_allclose(np.array(actions), expected, rtol=1e-9, atol=1e-9)
 
@@ -260,8 +287,9 @@ def test_blf_step_one_evaluates_the_barrier_below_its_pole():
     eta = 0.1
     inside = blf_step_one(Sample(0.0, 0.0, 0.0, 0.05, eta, 0.0), 0.0, 0.0, k, True)
     assert inside.xi == 0.5 and inside.f1 == pytest.approx(0.5 / ((1 - 0.25) ** 2 * eta))
-    at_clamp, past = (blf_step_one(Sample(0.0, 0.0, 0.0, xi * eta, eta, 0.0), 0.0, 0.0, k, True)
-                      for xi in (k.xi_max, 3.0))
+    at_clamp, past = (
+        blf_step_one(Sample(0.0, 0.0, 0.0, xi * eta, eta, 0.0), 0.0, 0.0, k, True) for xi in (k.xi_max, 3.0)
+    )
     assert past.xi == pytest.approx(3.0) and math.isfinite(past.f1)
     assert (past.f1, past.alpha1) == pytest.approx((at_clamp.f1, at_clamp.alpha1))
 
@@ -278,7 +306,8 @@ def test_receptive_fields_are_products_of_gaussians_over_the_range():
     centres = [np.linspace(-1, 1, 8), np.linspace(-4, 4, 8)]
     widths = [2 / 7, 8 / 7]
     expected = np.exp(-(((x[:, :1] - centres[0]) / widths[0]) ** 2)) * np.exp(
-        -(((x[:, 1:] - centres[1]) / widths[1]) ** 2))
+        -(((x[:, 1:] - centres[1]) / widths[1]) ** 2)
+    )
     np.testing.assert_allclose(theta, expected, rtol=1e-12, atol=2e-22)  # exp floored at e^-50
     assert theta[0].max() > 0.1 and theta[1].max() < 1e-20
 
@@ -319,8 +348,9 @@ def test_cesn_and_cmac_learn_a_static_map_with_the_adaptive_law():
             x = np.array([np.sin(0.01 * k)])
             rbf_features(x, 1, fields.centres, fields.widths, theta)
             if cesn:
-                reservoir_step(state, theta, y, w_res.w_in_t, w_res.w_d_t, w_res.w_fb, w_res.bias, res.leak,
-                               scratch)
+                reservoir_step(
+                    state, theta, y, w_res.w_in_t, w_res.w_d_t, w_res.w_fb, w_res.bias, res.leak, scratch
+                )
             chi = state.copy() if cesn else theta.copy()
             y = readout(w, chi)
             err = np.sin(2 * x[0]) - y
@@ -343,9 +373,19 @@ def test_available_lists_the_seven_variants_and_the_baselines():
         controllers.make("BLF-CESN-WO", env, c3=1.0)
 
 
-@pytest.mark.parametrize("overrides", [{"Ts": 0.0}, {"Ts": -0.01}, {"c1": (-1.0, 5.0)},
-                                       {"kappa2": 0.0}, {"gamma2": -1.0}, {"xi_max": 1.0},
-                                       {"rho1_max": 0.0}, {"c2": float("nan")}])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"Ts": 0.0},
+        {"Ts": -0.01},
+        {"c1": (-1.0, 5.0)},
+        {"kappa2": 0.0},
+        {"gamma2": -1.0},
+        {"xi_max": 1.0},
+        {"rho1_max": 0.0},
+        {"c2": float("nan")},
+    ],
+)
 def test_gains_that_break_an_assumption_are_rejected(overrides):
     with pytest.raises(ValueError):
         controllers.make("BLF-CESN-WO", gym.make("BLFPendulum-v0"), **overrides)
@@ -600,8 +640,9 @@ def test_another_controllers_state_is_refused_even_for_the_same_batch():
     assert cmac.predict(obs, cmac.initial_state(1))[0].shape == (2,)  # made by hand: its shapes decide
 
 
-@pytest.mark.parametrize("field, value", [("upper_1", -0.01), ("lower_0", 0.02), ("upper_0", 0.0),
-                                          ("lower_1", np.inf)])
+@pytest.mark.parametrize(
+    "field, value", [("upper_1", -0.01), ("lower_0", 0.02), ("upper_0", 0.0), ("lower_1", np.inf)]
+)
 def test_a_bad_funnel_row_in_a_split_batch_raises_and_changes_no_envs_state(monkeypatch, field, value):
     """The pre-check of a batch split across threads is the kernel's own: a funnel that is not
     one (not lower < 0 < upper) in the last range refuses the call before the first range moves."""

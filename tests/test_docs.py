@@ -23,8 +23,13 @@ def _hooks():
 
 
 def _build(root: Path, site: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
-                          cwd=root, capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def _copy_of_the_repo(dest: Path) -> Path:
@@ -32,8 +37,11 @@ def _copy_of_the_repo(dest: Path) -> Path:
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     for name in ("docs", "nsmooth_envs", "controllers", "agents", "examples", "results/benchmark"):
         shutil.copytree(ROOT / name, dest / name, ignore=ignore)
-    shutil.copytree(ROOT / "results" / "tuning", dest / "results" / "tuning",
-                    ignore=shutil.ignore_patterns("trials", "*.lock"))
+    shutil.copytree(
+        ROOT / "results" / "tuning",
+        dest / "results" / "tuning",
+        ignore=shutil.ignore_patterns("trials", "*.lock"),
+    )
     report = dest / "results" / "rl"
     report.mkdir(parents=True)
     for path in (ROOT / "results" / "rl").glob("*.*"):  # the RL report, not the runs and checkpoints

@@ -18,8 +18,17 @@ import nsmooth_envs
 from nsmooth_envs import FunnelParams, PendulumParams, obs_index
 from nsmooth_envs import compiled as _compile
 
-INFO_KEYS = ("tracking_error", "funnel_upper", "funnel_lower", "xi", "violation", "cost",
-             "applied_torque", "friction_torque", "commanded_torque")
+INFO_KEYS = (
+    "tracking_error",
+    "funnel_upper",
+    "funnel_lower",
+    "xi",
+    "violation",
+    "cost",
+    "applied_torque",
+    "friction_torque",
+    "commanded_torque",
+)
 
 
 def _episode(env, seed, actions, options=None):
@@ -50,15 +59,19 @@ def test_sb3_check_env_passes(env_id):
 
 
 def test_make_with_module_qualified_id_needs_no_import():
-    code = ("import gymnasium as gym; env = gym.make('nsmooth_envs:BLFPendulum-v0'); "
-            "obs, _ = env.reset(seed=0); print(obs.shape)")
+    code = (
+        "import gymnasium as gym; env = gym.make('nsmooth_envs:BLFPendulum-v0'); "
+        "obs, _ = env.reset(seed=0); print(obs.shape)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "(23,)"
 
 
 def test_import_pulls_no_torch_sb3_or_matplotlib():
-    code = ("import sys, nsmooth_envs, gymnasium as gym; gym.make('BLFPendulum-v0').reset(seed=0);"
-            "print([m for m in ('torch', 'stable_baselines3', 'matplotlib') if m in sys.modules])")
+    code = (
+        "import sys, nsmooth_envs, gymnasium as gym; gym.make('BLFPendulum-v0').reset(seed=0);"
+        "print([m for m in ('torch', 'stable_baselines3', 'matplotlib') if m in sys.modules])"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 
@@ -73,15 +86,17 @@ def test_info_has_every_contract_key_with_shapes(env_id):
             if key != "cost":
                 assert np.shape(d[key]) == (2,)
         assert d["violation"].dtype == bool
-        np.testing.assert_allclose(d["xi"] * np.where(d["tracking_error"] >= 0,
-                                                      d["funnel_upper"], d["funnel_lower"]),
-                                   d["tracking_error"])
+        np.testing.assert_allclose(
+            d["xi"] * np.where(d["tracking_error"] >= 0, d["funnel_upper"], d["funnel_lower"]),
+            d["tracking_error"],
+        )
     names = env.unwrapped.obs_names
     assert len(names) == env.observation_space.shape[0] == 23 and names[-1] == "t"
     obs, *_ = env.step(np.zeros(2))
     assert obs[obs_index(env, "t")] == pytest.approx(2 * env.unwrapped.dt)
-    np.testing.assert_allclose(obs[obs_index(env, "e_1")],
-                               obs[obs_index(env, "q_1")] - obs[obs_index(env, "yd_1")])
+    np.testing.assert_allclose(
+        obs[obs_index(env, "e_1")], obs[obs_index(env, "q_1")] - obs[obs_index(env, "yd_1")]
+    )
 
 
 @pytest.mark.parametrize("options", [None, {"param_spread": 0.2}])
@@ -188,8 +203,12 @@ def test_only_the_first_split_batch_probes_a_layer_that_turns_out_not_thread_saf
     monkeypatch.setattr(_compile, "_layer_fast", None)
     monkeypatch.setattr(_compile.numba, "threading_layer", lambda: "workqueue")
     results = []
-    workers = [threading.Thread(target=lambda: results.append(
-        _compile.run_rows(lambda lo, hi: lo, 1000, threaded=threaded))) for _ in range(3)]
+    workers = [
+        threading.Thread(
+            target=lambda: results.append(_compile.run_rows(lambda lo, hi: lo, 1000, threaded=threaded))
+        )
+        for _ in range(3)
+    ]
     for w in workers:
         w.start()
     for w in workers:
@@ -292,8 +311,10 @@ def test_a_core_continues_bitwise_from_its_state_on_a_new_core_and_refuses_anoth
 
     run(a, torques[:70])  # mid-episode, after a reset
     state = a.get_state()
-    state = {**json.loads(json.dumps({k: v for k, v in state.items() if k != "arrays"})),
-             "arrays": state["arrays"]}  # what a checkpoint stores: JSON and plain arrays
+    state = {
+        **json.loads(json.dumps({k: v for k, v in state.items() if k != "arrays"})),
+        "arrays": state["arrays"],
+    }  # what a checkpoint stores: JSON and plain arrays
     ahead = run(a, torques[70:])
     b = make_core("pendulum", 3, **kwargs)
     b.set_state(state)
@@ -359,12 +380,19 @@ def test_out_of_range_action_is_saturated_and_reported(env_id):
     assert abs(info["applied_torque"][0]) < u_max  # after the deadzone
 
 
-@pytest.mark.parametrize("kwargs, error", [
-    (dict(bogus=1), TypeError), (dict(dt=-1e-3), ValueError), (dict(dt=float("nan")), ValueError),
-    (dict(substeps=0), ValueError), (dict(param_spread=1.5), ValueError),
-    (dict(obs_noise=-1.0), ValueError), (dict(reference="nope"), ValueError),
-    (dict(funnel=FunnelParams(psi0=(0.5, 0.5), psi_ss=(0.01, 0.01), M=0.2, a=1.0)), ValueError),
-])
+@pytest.mark.parametrize(
+    "kwargs, error",
+    [
+        (dict(bogus=1), TypeError),
+        (dict(dt=-1e-3), ValueError),
+        (dict(dt=float("nan")), ValueError),
+        (dict(substeps=0), ValueError),
+        (dict(param_spread=1.5), ValueError),
+        (dict(obs_noise=-1.0), ValueError),
+        (dict(reference="nope"), ValueError),
+        (dict(funnel=FunnelParams(psi0=(0.5, 0.5), psi_ss=(0.01, 0.01), M=0.2, a=1.0)), ValueError),
+    ],
+)
 def test_bad_construction_raises_clear_errors(kwargs, error):
     with pytest.raises(error):
         gym.make("BLFPendulum-v0", **kwargs)
@@ -456,6 +484,8 @@ def test_public_attributes():
 
 
 def test_realism_settings_are_public_on_both_envs():
-    for env in (gym.make("BLFScorbot-v0", action_delay=2, encoder_resolution=1e-4),
-                gym.make_vec("BLFScorbot-v0", 2, action_delay=2, encoder_resolution=1e-4)):
+    for env in (
+        gym.make("BLFScorbot-v0", action_delay=2, encoder_resolution=1e-4),
+        gym.make_vec("BLFScorbot-v0", 2, action_delay=2, encoder_resolution=1e-4),
+    ):
         assert (env.unwrapped.action_delay, env.unwrapped.encoder_resolution) == (2, 1e-4)

@@ -20,9 +20,12 @@ DATA = Path(__file__).parent / "data"
 def _trace(e, xi=None, violation=None, u=None):
     e = np.asarray(e, float)
     steps = len(e)
-    return {"e": e, "xi": np.zeros((steps, 2)) if xi is None else np.asarray(xi, float),
-            "violation": np.zeros((steps, 2), bool) if violation is None else np.asarray(violation),
-            "u": np.zeros((steps, 2)) if u is None else np.asarray(u, float)}
+    return {
+        "e": e,
+        "xi": np.zeros((steps, 2)) if xi is None else np.asarray(xi, float),
+        "violation": np.zeros((steps, 2), bool) if violation is None else np.asarray(violation),
+        "u": np.zeros((steps, 2)) if u is None else np.asarray(u, float),
+    }
 
 
 def test_rms_whole_run_and_steady_state():
@@ -61,8 +64,10 @@ def test_control_rms_total_variation_and_peak():
     assert list(m["peak_u"]) == [1.0, 3.0]
 
 
-@pytest.mark.parametrize("reason, failed", [("joint_limit", True), ("nonfinite_state", True),
-                                            ("funnel_violation", False), ("", False)])
+@pytest.mark.parametrize(
+    "reason, failed",
+    [("joint_limit", True), ("nonfinite_state", True), ("funnel_violation", False), ("", False)],
+)
 def test_failure_is_a_physical_termination(reason, failed):
     m = episode_metrics(_trace(np.zeros((3, 2))), dt=0.1, termination_reason=reason)
     assert m["failed"] == failed and m["termination_reason"] == reason

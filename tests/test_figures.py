@@ -23,8 +23,11 @@ def _rollout(e: np.ndarray, u: np.ndarray | None = None, failed_at: int | None =
     u = np.zeros((n, 2)) if u is None else np.broadcast_to(np.asarray(u, float), (len(T), 2))[:n]
     upper = np.repeat(PSI[:n, None, None], 2, 2)
     traces = {"t": T[:n], "e": e[:, None], "u": u[:, None], "upper": upper, "lower": -0.2 * upper}
-    metrics = {"steps": np.array([n]), "failed": np.array([failed_at is not None]),
-               "termination_reason": np.array(["" if failed_at is None else "joint_limit"], dtype=object)}
+    metrics = {
+        "steps": np.array([n]),
+        "failed": np.array([failed_at is not None]),
+        "termination_reason": np.array(["" if failed_at is None else "joint_limit"], dtype=object),
+    }
     return Rollout(metrics, traces, {}, 0.01)
 
 
@@ -42,8 +45,11 @@ def _texts(ax) -> str:
 
 def test_families_are_the_paper_variants_blf_first_then_the_baselines_then_the_agents():
     names = ["QLF-CMAC-WO", "PID", "BLF-CESN-WO", "PPO-s1", "CT-PD", "BLF-CESN-WDF"]
-    assert figures.families(names) == [("paper variants", ["BLF-CESN-WO", "BLF-CESN-WDF", "QLF-CMAC-WO"]),
-                                       ("baselines", ["PID", "CT-PD"]), ("RL agents", ["PPO-s1"])]
+    assert figures.families(names) == [
+        ("paper variants", ["BLF-CESN-WO", "BLF-CESN-WDF", "QLF-CMAC-WO"]),
+        ("baselines", ["PID", "CT-PD"]),
+        ("RL agents", ["PPO-s1"]),
+    ]
     assert figures.families(["PID"]) == [("baselines", ["PID"])]  # no empty family
 
 
@@ -62,9 +68,11 @@ def test_the_zoom_starts_once_the_funnel_is_within_twice_its_final_width():
 
 def test_the_zoom_is_scaled_to_the_funnel_band_and_names_what_it_clips(monkeypatch):
     drawn = _capture(monkeypatch)
-    results = {"BLF-CESN-WO": _rollout(0.1 * PSI[:, None] * np.ones(2)),  # inside
-               "QLF-CMAC-WO": _rollout(0.5 * np.sin(T)[:, None] * np.ones(2)),  # far outside
-               "zero": _rollout(np.ones(2), failed_at=300)}
+    results = {
+        "BLF-CESN-WO": _rollout(0.1 * PSI[:, None] * np.ones(2)),  # inside
+        "QLF-CMAC-WO": _rollout(0.5 * np.sin(T)[:, None] * np.ones(2)),  # far outside
+        "zero": _rollout(np.ones(2), failed_at=300),
+    }
     groups = figures.families(list(results))
     labels = figures.legend_labels(results, list(results))
     figures.tracking_figure(None, "title", results, groups, labels, transient=2.0)
@@ -106,8 +114,11 @@ def test_the_torque_panels_mark_the_first_steps_saturation_and_the_bound(monkeyp
     assert ax.get_ylim()[0] > -40  # neither the spike nor the saturation sets the scale
     assert "first 50 ms beyond the scale" in _texts(ax) and "-35 N·m" in _texts(ax)
     assert "ticks on the frame: steps saturated at ±40 N·m" in _texts(ax)
-    assert [line.get_ydata()[0] for line in ax.lines if line.get_linestyle() == "--" and
-            line.get_color() == "tab:red"] == [40.0]  # the bound on the scale is drawn
+    assert [
+        line.get_ydata()[0]
+        for line in ax.lines
+        if line.get_linestyle() == "--" and line.get_color() == "tab:red"
+    ] == [40.0]  # the bound on the scale is drawn
     assert "the bound −40 N·m (red dashes) beyond the scale" in _texts(ax)
 
 
@@ -115,16 +126,25 @@ def test_strongest_prefers_not_failed_then_fewer_violations_then_lower_rms():
     def row(name, failed, frac, rms):
         return {"policy": name, "failed": failed, "violation_fraction_ss": frac, "rms_e_ss": [rms, rms]}
 
-    rows = [row("A", 1, 0.0, 0.001), row("B", 0, 0.5, 0.01), row("C", 0, 0.1, 0.2), row("D", 0, 0.1, 0.1),
-            row("E", 0, float("nan"), float("nan"))]
+    rows = [
+        row("A", 1, 0.0, 0.001),
+        row("B", 0, 0.5, 0.01),
+        row("C", 0, 0.1, 0.2),
+        row("D", 0, 0.1, 0.1),
+        row("E", 0, float("nan"), float("nan")),
+    ]
     assert figures.strongest(rows, ["A", "B", "C", "D", "E"], 3) == ["D", "C", "B"]
 
 
 def _episodes(violating: list[bool], failed: list[bool]) -> Rollout:
     n = len(violating)
     rms = np.where(np.array(failed)[:, None], np.nan, 0.01 * (1 + np.arange(n))[:, None] * np.ones(2))
-    return Rollout({"violation_steps": np.array(violating, int) * 5, "failed": np.array(failed),
-                    "rms_e_ss": rms}, {}, {}, 0.001)
+    return Rollout(
+        {"violation_steps": np.array(violating, int) * 5, "failed": np.array(failed), "rms_e_ss": rms},
+        {},
+        {},
+        0.001,
+    )
 
 
 def test_montecarlo_shares_count_a_failed_episode_as_leaving_with_a_wilson_interval():

@@ -3,15 +3,7 @@
 import numpy as np
 import pytest
 
-from nsmooth_envs.funnel import (
-    FunnelParams,
-    bounds,
-    branch_from_error,
-    margin,
-    psi,
-    violation,
-    xi,
-)
+from nsmooth_envs.funnel import FunnelParams, bounds, branch_from_error, margin, psi, violation, xi
 from nsmooth_envs.plants import get_plant
 
 PENDULUM_FUNNEL = get_plant("pendulum").funnel
@@ -50,9 +42,14 @@ def test_paper_pendulum_initial_xi_is_inside():
     np.testing.assert_allclose(xi(e0, upper, lower), [0.8333333333, 0.5])
 
 
-@pytest.mark.parametrize("kwargs", [dict(psi0=(0.1, 0.1), psi_ss=(0.2, 0.2), M=0.5, a=1.0),
-                                    dict(psi0=(1, 1), psi_ss=(0.1, 0.1), M=0.0, a=1.0),
-                                    dict(psi0=(1, 1), psi_ss=(-0.1, 0.1), M=0.5, a=1.0)])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(psi0=(0.1, 0.1), psi_ss=(0.2, 0.2), M=0.5, a=1.0),
+        dict(psi0=(1, 1), psi_ss=(0.1, 0.1), M=0.0, a=1.0),
+        dict(psi0=(1, 1), psi_ss=(-0.1, 0.1), M=0.5, a=1.0),
+    ],
+)
 def test_invalid_funnel_is_rejected(kwargs):
     with pytest.raises(ValueError):
         FunnelParams(**kwargs)

@@ -9,8 +9,9 @@ from hypothesis.extra import numpy as hnp
 
 from nsmooth_envs import TrackingEnv, TrackingVectorEnv
 
-_SETTINGS = settings(max_examples=150, deadline=None,
-                     suppress_health_check=[HealthCheck.function_scoped_fixture])
+_SETTINGS = settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 _DTYPES = st.sampled_from([np.float64, np.float32, np.float16, np.int64, np.int8, np.complex128, np.bool_])
 _SHAPES = st.sampled_from([(), (2,), (1, 2), (2, 1), (3,), (3, 2), (2, 3), (6,), (3, 2, 1)])
 _VALUES = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -35,8 +36,16 @@ def _arrays(draw, shape, dtype):
 
 def _snapshot(env) -> tuple:
     core = env.unwrapped._core
-    return (core.x.copy(), core.steps.copy(), core.p.copy(), core.ref.copy(), core.branch.copy(),
-            core.noise_pos.copy(), [r.bit_generator.state for r in core.rngs], core.reference)
+    return (
+        core.x.copy(),
+        core.steps.copy(),
+        core.p.copy(),
+        core.ref.copy(),
+        core.branch.copy(),
+        core.noise_pos.copy(),
+        [r.bit_generator.state for r in core.rngs],
+        core.reference,
+    )
 
 
 def _same(a: tuple, b: tuple) -> bool:
@@ -70,15 +79,24 @@ def test_step_returns_finite_results_or_refuses_and_changes_nothing(envs, data, 
     assert _finite_results(result)
 
 
-_OPTION_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5),
-                           st.lists(st.floats(-4, 4), max_size=4), st.none(),
-                           st.sampled_from(["paper", "multisine", "smooth_random", "ramp"]))
+_OPTION_VALUES = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=5),
+    st.lists(st.floats(-4, 4), max_size=4),
+    st.none(),
+    st.sampled_from(["paper", "multisine", "smooth_random", "ramp"]),
+)
 
 
 @_SETTINGS
-@given(options=st.dictionaries(st.sampled_from(["q0", "qdot0", "param_spread", "reference", "params", "xy"]),
-                               _OPTION_VALUES, max_size=3),
-       which=st.sampled_from(["single", "vector"]))
+@given(
+    options=st.dictionaries(
+        st.sampled_from(["q0", "qdot0", "param_spread", "reference", "params", "xy"]),
+        _OPTION_VALUES,
+        max_size=3,
+    ),
+    which=st.sampled_from(["single", "vector"]),
+)
 def test_reset_with_random_options_starts_inside_the_funnel_or_refuses_unchanged(envs, options, which):
     env = envs[which]
     env.reset(seed=1)
@@ -95,6 +113,7 @@ def test_reset_with_random_options_starts_inside_the_funnel_or_refuses_unchanged
 @pytest.fixture(scope="module")
 def controller():
     from nsmooth import controllers
+
     return controllers.make("BLF-CESN-WO", TrackingVectorEnv(3))
 
 
@@ -112,8 +131,9 @@ def test_predict_returns_bounded_torques_or_refuses_and_changes_nothing(controll
             observation[b, data.draw(st.integers(0, 22))] = data.draw(_VALUES)
     before = {k: v.copy() for k, v in state.arrays().items()}
     try:
-        torques, _ = controller.predict(observation, state if observation.ndim == 2 and len(observation) == 3
-                                        else None)
+        torques, _ = controller.predict(
+            observation, state if observation.ndim == 2 and len(observation) == 3 else None
+        )
     except (ValueError, TypeError):
         for key, value in before.items():
             if key not in ("signals", "fault"):  # diagnostics of the refused call, not state

@@ -14,8 +14,9 @@ def _run(code: str, cwd: Path, pythonpath: Path | None = None) -> subprocess.Com
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     if pythonpath is not None:
         env["PYTHONPATH"] = str(pythonpath)
-    return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=120
+    )
 
 
 def test_another_installed_agents_package_is_the_one_imported_even_from_the_repository_root(tmp_path):
@@ -24,10 +25,12 @@ def test_another_installed_agents_package_is_the_one_imported_even_from_the_repo
     site = tmp_path / "site"
     (site / "agents").mkdir(parents=True)
     (site / "agents" / "__init__.py").write_text("WHO = 'another distribution'\n")
-    code = ("import agents, nsmooth_envs\n"
-            "from nsmooth import controllers\n"
-            "from nsmooth.agents import cli\n"
-            "print(agents.WHO, cli.main.__module__, controllers.__name__)")
+    code = (
+        "import agents, nsmooth_envs\n"
+        "from nsmooth import controllers\n"
+        "from nsmooth.agents import cli\n"
+        "print(agents.WHO, cli.main.__module__, controllers.__name__)"
+    )
     for cwd in (ROOT, tmp_path):
         done = _run(code, cwd, site)
         assert done.returncode == 0, done.stderr[-2000:]

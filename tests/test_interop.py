@@ -40,8 +40,9 @@ def episode_kwargs(env_id: str) -> dict:
 def vector_pair(env_id: str, mode: AutoresetMode = AutoresetMode.NEXT_STEP, n: int = N, **kwargs):
     """Our native vector env and ``SyncVectorEnv`` over the single env, made alike."""
     native = gym.make_vec(env_id, n, autoreset_mode=mode, **kwargs)
-    sync = gym.make_vec(env_id, n, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode},
-                        **kwargs)
+    sync = gym.make_vec(
+        env_id, n, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode}, **kwargs
+    )
     assert isinstance(native, TrackingVectorEnv) and isinstance(sync, gym.vector.SyncVectorEnv)
     return native, sync
 
@@ -64,8 +65,11 @@ def difference(a, b, path: str = "") -> str | None:
             return f"{path or 'top'}: keys {sorted(a.keys() ^ b.keys())} in one only"
         return next(d for k in a if (d := difference(a[k], b[k], f"{path}[{k!r}]")) is not None)
     if isinstance(a, tuple | list) and isinstance(b, tuple | list) and len(a) == len(b):
-        return next(d for k, (x, y) in enumerate(zip(a, b, strict=True))
-                    if (d := difference(x, y, f"{path}[{k}]")) is not None)
+        return next(
+            d
+            for k, (x, y) in enumerate(zip(a, b, strict=True))
+            if (d := difference(x, y, f"{path}[{k}]")) is not None
+        )
     return f"{path}: {a!r} != {b!r}"
 
 
@@ -94,8 +98,11 @@ def run_against_sync(env_id: str, mode: AutoresetMode, steps: int) -> tuple[int,
                 assert infos["final_obs"][k] in native.single_observation_space
         if mode == AutoresetMode.DISABLED and (terminated | truncated).any():
             mask = terminated | truncated
-            assert_same(native.reset(options={"reset_mask": mask}), sync.reset(options={"reset_mask": mask}),
-                        f"masked reset after step {t}")
+            assert_same(
+                native.reset(options={"reset_mask": mask}),
+                sync.reset(options={"reset_mask": mask}),
+                f"masked reset after step {t}",
+            )
     native.close()
     sync.close()
     return ends[0], ends[1]
@@ -189,9 +196,16 @@ def test_a_bad_reset_mask_is_refused_as_sync_vector_env_refuses_it_and_changes_n
     assert_same(native.step(np.ones((N, 2))), untouched.step(np.ones((N, 2))), "the step after")
 
 
-@pytest.mark.parametrize("bad, error", [(np.zeros((N - 1, 2)), ValueError),
-                                        (np.zeros((N + 1, 2)), ValueError), (0, TypeError), (0.5, TypeError)],
-                         ids=["too few", "too many", "a scalar int", "a scalar float"])
+@pytest.mark.parametrize(
+    "bad, error",
+    [
+        (np.zeros((N - 1, 2)), ValueError),
+        (np.zeros((N + 1, 2)), ValueError),
+        (0, TypeError),
+        (0.5, TypeError),
+    ],
+    ids=["too few", "too many", "a scalar int", "a scalar float"],
+)
 def test_actions_are_one_per_env_or_refused_as_sync_vector_env_refuses_them(bad, error):
     """Mirrors test_action_count_compatibility; ours refuses before any env moves (a
     ``SyncVectorEnv`` has stepped the envs before the missing action by then)."""
@@ -223,9 +237,15 @@ def test_the_spaces_are_the_single_envs_batched(env_id):
     assert obs in native.observation_space
 
 
-SPEC_KWARGS = [{}, {"num_envs": 3}, {"vectorization_mode": "vector_entry_point"}, {"max_episode_steps": 5},
-               {"render_mode": "rgb_array"}, {"episode_seconds": 0.5, "dt": 2e-3},
-               {"autoreset_mode": AutoresetMode.SAME_STEP}]
+SPEC_KWARGS = [
+    {},
+    {"num_envs": 3},
+    {"vectorization_mode": "vector_entry_point"},
+    {"max_episode_steps": 5},
+    {"render_mode": "rgb_array"},
+    {"episode_seconds": 0.5, "dt": 2e-3},
+    {"autoreset_mode": AutoresetMode.SAME_STEP},
+]
 
 
 @pytest.mark.parametrize("kwargs", SPEC_KWARGS, ids=[",".join(k) or "defaults" for k in SPEC_KWARGS])
@@ -353,8 +373,11 @@ def test_gymnasium_vector_wrappers_see_what_they_see_on_sync_vector_env(name, mo
         assert_same(without_wall_time(list(a)), without_wall_time(list(b)), f"step {t}")
         if mode == AutoresetMode.DISABLED and (a[2] | a[3]).any():
             mask = a[2] | a[3]
-            assert_same(ours.reset(options={"reset_mask": mask}), theirs.reset(options={"reset_mask": mask}),
-                        f"masked reset after step {t}")
+            assert_same(
+                ours.reset(options={"reset_mask": mask}),
+                theirs.reset(options={"reset_mask": mask}),
+                f"masked reset after step {t}",
+            )
 
 
 # --- the single env (tests/envs/test_envs.py, gymnasium.utils.env_checker / env_match) -----------
@@ -373,8 +396,11 @@ def test_check_env_passes_with_only_the_warnings_gymnasium_allows_its_own_envs(e
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(gym.make(env_id, render_mode="rgb_array").unwrapped)
-    unexpected = [str(w.message) for w in caught
-                  if not any(text in str(w.message) for text in EXPECTED_CHECK_ENV_WARNINGS)]
+    unexpected = [
+        str(w.message)
+        for w in caught
+        if not any(text in str(w.message) for text in EXPECTED_CHECK_ENV_WARNINGS)
+    ]
     assert unexpected == []
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -387,7 +413,13 @@ def test_check_env_passes_with_only_the_warnings_gymnasium_allows_its_own_envs(e
 def test_two_envs_made_alike_match_step_for_step_renders_included(env_id):
     """Mirrors test_env_determinism_rollout with Gymnasium's check_environments_match: the id and
     its module-qualified form, across episode ends (re-seeded resets) and with renders."""
-    kwargs = {"episode_seconds": 0.01, "render_mode": "rgb_array", "reference": "smooth_random",
-              "param_spread": 0.2, "obs_noise": 1e-3}
-    check_environments_match(gym.make(env_id, **kwargs), gym.make(f"nsmooth_envs:{env_id}", **kwargs),
-                             num_steps=25, seed=11)
+    kwargs = {
+        "episode_seconds": 0.01,
+        "render_mode": "rgb_array",
+        "reference": "smooth_random",
+        "param_spread": 0.2,
+        "obs_noise": 1e-3,
+    }
+    check_environments_match(
+        gym.make(env_id, **kwargs), gym.make(f"nsmooth_envs:{env_id}", **kwargs), num_steps=25, seed=11
+    )

@@ -55,13 +55,20 @@ def _ours(module: str) -> bool:
     return module == "nsmooth_envs" or module.startswith(("nsmooth_envs.", "nsmooth."))
 
 
-@pytest.mark.parametrize("package, forbidden", [
-    ("nsmooth_envs", ("nsmooth", "torch", "stable_baselines3", "matplotlib")),
-    ("controllers", ("nsmooth.agents", "torch", "stable_baselines3")),
-])
+@pytest.mark.parametrize(
+    "package, forbidden",
+    [
+        ("nsmooth_envs", ("nsmooth", "torch", "stable_baselines3", "matplotlib")),
+        ("controllers", ("nsmooth.agents", "torch", "stable_baselines3")),
+    ],
+)
 def test_imports_point_one_way(package, forbidden):
-    bad = [(p.relative_to(ROOT), module) for p in _modules(package) for module, _ in _imports(p)
-           if any(module == f or module.startswith(f + ".") for f in forbidden)]
+    bad = [
+        (p.relative_to(ROOT), module)
+        for p in _modules(package)
+        for module, _ in _imports(p)
+        if any(module == f or module.startswith(f + ".") for f in forbidden)
+    ]
     assert not bad
 
 
@@ -107,7 +114,7 @@ def test_no_import_circle():
         state[node] = 1
         for nxt in sorted(graph[node]):
             if state[nxt] == 1:
-                circles.append(trail[trail.index(nxt):] + [nxt] if nxt in trail else [node, nxt])
+                circles.append(trail[trail.index(nxt) :] + [nxt] if nxt in trail else [node, nxt])
             elif state[nxt] == 0:
                 visit(nxt, trail + [nxt])
         state[node] = 2
@@ -119,8 +126,12 @@ def test_no_import_circle():
 
 
 def test_modules_fit_a_reader():
-    long = [(str(p.relative_to(ROOT)), n) for package in PACKAGES for p in _modules(package)
-            if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES]
+    long = [
+        (str(p.relative_to(ROOT)), n)
+        for package in PACKAGES
+        for p in _modules(package)
+        if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES
+    ]
     assert not long
     cli = ROOT / "agents" / "cli.py"
     assert len(cli.read_text().splitlines()) <= MAX_CLI_LINES  # the parser and the dispatch only
@@ -159,15 +170,25 @@ def _decorators(node) -> set[str]:
 
 
 def test_no_function_is_longer_than_a_screen():
-    long = [(str(p.relative_to(ROOT)), f.name, f.end_lineno - f.lineno + 1) for package in PACKAGES
-            for p in _modules(package) for f in _functions(p) if f.end_lineno - f.lineno + 1 > MAX_LINES]
+    long = [
+        (str(p.relative_to(ROOT)), f.name, f.end_lineno - f.lineno + 1)
+        for package in PACKAGES
+        for p in _modules(package)
+        for f in _functions(p)
+        if f.end_lineno - f.lineno + 1 > MAX_LINES
+    ]
     assert not long
 
 
 def test_compiled_functions_take_few_parameters():
     """More than 12 only where the docstring says why, in a paragraph "Flat parameters: ..."."""
-    many = [(str(p.relative_to(ROOT)), f.name, len(f.args.args)) for package in PACKAGES
-            for p in _modules(package) for f in _functions(p)
-            if _decorators(f) & _JIT and len(f.args.args) > MAX_KERNEL_PARAMETERS
-            and "Flat parameters: " not in (ast.get_docstring(f) or "")]
+    many = [
+        (str(p.relative_to(ROOT)), f.name, len(f.args.args))
+        for package in PACKAGES
+        for p in _modules(package)
+        for f in _functions(p)
+        if _decorators(f) & _JIT
+        and len(f.args.args) > MAX_KERNEL_PARAMETERS
+        and "Flat parameters: " not in (ast.get_docstring(f) or "")
+    ]
     assert not many

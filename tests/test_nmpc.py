@@ -39,8 +39,9 @@ def _random_cases(plant: str, n: int, seed: int = 0):
     mask = randomization_mask(spec.params_cls, spec.randomized)
     p = np.tile(nominal, (n, 1))
     p[:, mask] *= 1.0 + 0.5 * rng.uniform(-1, 1, (n, int(mask.sum())))
-    x = np.column_stack([rng.uniform(-1.5, 1.5, (n, 2)), rng.uniform(-8, 8, (n, 2)),
-                         rng.uniform(-0.08, 0.08, (n, 2))])
+    x = np.column_stack(
+        [rng.uniform(-1.5, 1.5, (n, 2)), rng.uniform(-8, 8, (n, 2)), rng.uniform(-0.08, 0.08, (n, 2))]
+    )
     x[:20, 2:4] = 0.0  # |v| = 0 exactly: LuGre's kink
     u = rng.uniform(-60, 60, (n, 2))
     u[20:40] = rng.uniform(-1.5, 1.5, (20, 2))  # inside every deadzone
@@ -72,8 +73,9 @@ def test_prediction_model_is_the_physics_after_the_exact_deadzone_inverse(ca, pl
     w = np.random.default_rng(2).uniform(-30, 30, (len(x), 2))
     at = offsets(model.PARAM_CLASSES[plant])
     joints = [model.joint_params(params, at.friction_sigma0, at.deadzone_dr, j) for j in range(2)]
-    command = np.column_stack([model.deadzone_inverse_exact(w[:, j], J.dr, J.dl, J.mr, J.ml)
-                               for j, J in enumerate(joints)])
+    command = np.column_stack(
+        [model.deadzone_inverse_exact(w[:, j], J.dr, J.dl, J.mr, J.ml) for j, J in enumerate(joints)]
+    )
     got = np.asarray(f(x.T, w.T, params)).T
     expected = get_plant(plant).derivatives(x, command, params)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
@@ -102,7 +104,7 @@ def test_the_horizon_constraints_are_the_funnel_bounds(ca, plant):
     yd, yd_dot, upper, lower = (later[:, cols[f]] for f in ("yd", "yd_dot", "upper", "lower"))
     assert np.any(lower > -upper)  # not a symmetric funnel: the branch matters
     for k, expected in enumerate((yd, yd_dot, upper, lower)):
-        np.testing.assert_allclose(horizon[:, 2 * k:2 * k + 2], expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(horizon[:, 2 * k : 2 * k + 2], expected, rtol=0, atol=1e-12)
     # the problem's constraint rows on a trajectory that sits on β·upper at every node
     ocp, beta = ctrl.ocp, 1.0 - ctrl.config.margin
     primal = np.zeros(ocp.n_var)
@@ -110,7 +112,7 @@ def test_the_horizon_constraints_are_the_funnel_bounds(ca, plant):
     nodes[1:, :2] = yd + beta * upper
     nodes[1:, 2:4] = yd_dot
     params = np.concatenate([nodes[0], np.zeros(4), horizon.ravel()])
-    g = np.asarray(ocp.nlp(primal, params)[1]).ravel()[ocp.n_equalities:].reshape(ocp.N, 2, 2)
+    g = np.asarray(ocp.nlp(primal, params)[1]).ravel()[ocp.n_equalities :].reshape(ocp.N, 2, 2)
     np.testing.assert_allclose(g[:, 0], 0.0, atol=1e-12)  # on the (shrunk) upper bound
     assert np.all(g[:, 1] < -1.0)  # far from the lower one (rows are in half-widths)
 
@@ -200,9 +202,17 @@ def test_a_saved_nmpc_resumes_where_it_was(ca, tmp_path):
 
 def _tiny() -> list[Scenario]:
     short = {"episode_seconds": 0.2}
-    return [Scenario("paper", "short", 3, seed_base=60_000, env_kwargs=short, transient=0.1),
-            Scenario("other", "short, spread", 2, seed_base=61_000, env_kwargs={**short, "param_spread": 0.2},
-                     transient=0.1)]
+    return [
+        Scenario("paper", "short", 3, seed_base=60_000, env_kwargs=short, transient=0.1),
+        Scenario(
+            "other",
+            "short, spread",
+            2,
+            seed_base=61_000,
+            env_kwargs={**short, "param_spread": 0.2},
+            transient=0.1,
+        ),
+    ]
 
 
 def test_a_contender_outside_its_subset_is_not_run_and_capped_inside(tmp_path):
@@ -219,8 +229,14 @@ def test_a_contender_outside_its_subset_is_not_run_and_capped_inside(tmp_path):
 
 def test_the_leaderboard_says_not_run_and_the_solve_time(ca, tmp_path):
     out = tmp_path / "pendulum"
-    result, _ = benchmark_plant("pendulum", out, _tiny(), ["NMPC", "PD"], suite="tiny",
-                                subsets={"NMPC": Subset(("paper",), 1, "offline oracle")})
+    result, _ = benchmark_plant(
+        "pendulum",
+        out,
+        _tiny(),
+        ["NMPC", "PD"],
+        suite="tiny",
+        subsets={"NMPC": Subset(("paper",), 1, "offline oracle")},
+    )
     cell = result.cells["NMPC"]["paper"]
     assert cell["status"] == "run" and cell["episodes"] == 1 and cell["median_solve_ms"] > 0
     assert result.cells["NMPC"]["other"]["status"] == "not run"
@@ -242,6 +258,7 @@ def test_a_contender_whose_extra_is_missing_is_not_run(monkeypatch):
     def factory(name):
         def missing(env):
             raise ImportError("NMPC needs CasADi: pip install 'nsmooth-envs[mpc]'")
+
         return missing if name == "PD" else real(name)
 
     monkeypatch.setattr(benchmark, "controller_factory", factory)

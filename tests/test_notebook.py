@@ -15,8 +15,14 @@ NOTEBOOK = ROOT / "examples" / "quickstart.ipynb"
 def _repo_status() -> str | None:
     """``git status`` of the checkout (untracked files included), or None outside a git checkout."""
     try:
-        return subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=ROOT,
-                              capture_output=True, text=True, check=True, timeout=60).stdout
+        return subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=all"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=60,
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return None
 
@@ -30,8 +36,9 @@ def test_quickstart_notebook_runs_and_writes_nothing(tmp_path):
     start = time.perf_counter()
     # per-cell timeout for a cold numba cache (the kernels compile once per machine); warm, the
     # whole notebook takes about 20 s on two shared cores
-    nbclient.NotebookClient(notebook, timeout=600, kernel_name="python3",
-                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    nbclient.NotebookClient(
+        notebook, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()
     seconds = time.perf_counter() - start
     outputs = [out for cell in notebook.cells if cell.cell_type == "code" for out in cell.outputs]
     assert not [out for out in outputs if out.output_type == "error"]

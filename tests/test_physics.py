@@ -6,12 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from nsmooth_envs.integrate import integrate
-from nsmooth_envs.nonsmooth import (
-    deadzone,
-    deadzone_inverse,
-    lugre_rates,
-    lugre_steady_state,
-)
+from nsmooth_envs.nonsmooth import deadzone, deadzone_inverse, lugre_rates, lugre_steady_state
 from nsmooth_envs.params import flatten, layout, unflatten
 from nsmooth_envs.plants import PendulumParams, ScorbotParams, get_plant, pendulum, scorbot
 
@@ -50,8 +45,14 @@ def test_rk4_matches_solve_ivp_over_two_seconds(name):
     worst = 0.0
     for k in range(steps):
         x = integrate(name, x, torques[k], p, dt, substeps)
-        sol = solve_ivp(lambda _t, s, u=torques[k]: module.derivatives(s, u, p), (0.0, dt), ref,
-                        method="DOP853", rtol=1e-10, atol=1e-12)
+        sol = solve_ivp(
+            lambda _t, s, u=torques[k]: module.derivatives(s, u, p),
+            (0.0, dt),
+            ref,
+            method="DOP853",
+            rtol=1e-10,
+            atol=1e-12,
+        )
         ref = sol.y[:, -1]
         worst = max(worst, float(np.max(np.abs(x[0, :2] - ref[:2]))))
     dz = params.deadzone  # the sequence really swept each joint across its deadzone
@@ -86,8 +87,14 @@ def test_lugre_reaches_stribeck_plus_viscous_at_constant_speed(v):
     f = PendulumParams().friction
     args = (f.sigma0[0], f.sigma1[0], f.Tv[0], f.vs[0], f.Ts[0], f.Tc[0])
     settle = 30.0 * f.Ts[0] / (f.sigma0[0] * abs(v))  # 30 bristle time constants
-    sol = solve_ivp(lambda _t, z: [lugre_rates(v, z[0], *args)[0]], (0, settle), [0.0],
-                    method="LSODA", rtol=1e-10, atol=1e-12)
+    sol = solve_ivp(
+        lambda _t, z: [lugre_rates(v, z[0], *args)[0]],
+        (0, settle),
+        [0.0],
+        method="LSODA",
+        rtol=1e-10,
+        atol=1e-12,
+    )
     friction = lugre_rates(v, sol.y[0, -1], *args)[1]
     expected = lugre_steady_state(v, f.Tv[0], f.vs[0], f.Ts[0], f.Tc[0])
     assert abs(friction - expected) < 1e-6
@@ -153,8 +160,13 @@ def test_vsincos_is_within_two_ulp_of_libm_and_the_same_compiled_and_interpreted
     from nsmooth_envs.vmath import vsincos
 
     rng = np.random.default_rng(0)
-    xs = np.concatenate([rng.uniform(-4, 4, 50_000), rng.uniform(-1e4, 1e4, 50_000),
-                         [0.0, np.pi / 2, -np.pi, np.pi / 4, 1e-300]])
+    xs = np.concatenate(
+        [
+            rng.uniform(-4, 4, 50_000),
+            rng.uniform(-1e4, 1e4, 50_000),
+            [0.0, np.pi / 2, -np.pi, np.pi / 4, 1e-300],
+        ]
+    )
     s, c = vsincos.py_func(xs)
     assert _ulps(s, np.sin(xs)) <= 2 and _ulps(c, np.cos(xs)) <= 2
     assert np.max(np.abs(s - np.sin(xs))) < 2.3e-16 and np.max(np.abs(c - np.cos(xs))) < 2.3e-16

@@ -50,8 +50,10 @@ def test_holding_torques_hold_the_plant_still(plant):
     """The spec's holding torques cancel the static part of the dynamics: at rest, with the
     deadzone crossed by the commanded torque's own inverse, the accelerations vanish."""
     spec = get_plant(plant)
-    params = dataclasses.replace(spec.params_cls(), deadzone=dataclasses.replace(
-        spec.params_cls().deadzone, dr=(0.0, 0.0), dl=(0.0, 0.0)))
+    params = dataclasses.replace(
+        spec.params_cls(),
+        deadzone=dataclasses.replace(spec.params_cls().deadzone, dr=(0.0, 0.0), dl=(0.0, 0.0)),
+    )
     q = np.array([[0.3, -0.2], [-0.1, 0.25]])
     u = spec.holding_torques(q, params)
     x = np.concatenate([q, np.zeros((2, 4))], axis=1)

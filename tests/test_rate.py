@@ -27,7 +27,7 @@ def test_held_policy_acts_every_kth_step_as_the_controller_at_its_own_rate(name)
     held = HeldPolicy(lambda p: controllers.make(name, p), env, 10)
     observations, actions = _run(held, env, 60)
     for start in range(0, 60, 10):  # held for 10 steps
-        assert np.all(actions[start:start + 10] == actions[start])
+        assert np.all(actions[start : start + 10] == actions[start])
     # the same controller made for a 10 ms plant, fed the observation of every 10th step
     ten_ms = controllers.make(name, slower_plant(NominalPlant.from_env(env), 10))
     assert ten_ms.plant.dt == pytest.approx(0.01)

@@ -40,12 +40,19 @@ REDUCED: dict[str, list[tuple[str, str | None, bool]]] = {
     # one-second episodes, no figures: the pipeline, not the study (full size: 28-91 s, README)
     "nsmooth compare": [("--episode-seconds", "1", False), ("--no-figures", None, False)],
     # the quick suite's 2 s episodes on one plant and one scenario (full size: ~7 min)
-    "nsmooth benchmark": [("--suite", "quick", False), ("--plant", "pendulum", False),
-                          ("--scenarios", "paper", False)],
+    "nsmooth benchmark": [
+        ("--suite", "quick", False),
+        ("--plant", "pendulum", False),
+        ("--scenarios", "paper", False),
+    ],
     # 256 agent steps (one rollout of the YAML's n_envs × n_steps), no periodic evaluation or
     # checkpoints, two seeds where several are asked for (full size: minutes per run)
-    "nsmooth train": [("--timesteps", "256", False), ("--eval-every", "0", False),
-                      ("--checkpoint-every", "0", False), ("--seeds", "0-1", True)],
+    "nsmooth train": [
+        ("--timesteps", "256", False),
+        ("--eval-every", "0", False),
+        ("--checkpoint-every", "0", False),
+        ("--seeds", "0-1", True),
+    ],
     # two episodes per scenario of half a second (full size: 2000 episodes, 145-210 s)
     "nsmooth sweep": [("--episodes", "2", False), ("--episode-seconds", "0.5", False)],
 }
@@ -53,12 +60,11 @@ REDUCED: dict[str, list[tuple[str, str | None, bool]]] = {
 # command prefix -> why it does not run here
 SKIPPED: dict[str, str] = {
     "pip install": "installs packages: CI installs the dev extra itself (.ci/run), and an install from a "
-                   "test would change the environment the other tests run in",
+    "test would change the environment the other tests run in",
     "python3 -m venv": "creates a virtual environment: the test runs in the one the suite runs in",
     ". .venv/bin/activate": "activates that environment (see python3 -m venv)",
     "python -m pytest": "the test suite itself",
 }
-
 
 
 class ExitCode(AssertionError):
@@ -91,7 +97,7 @@ def snippets(text: str) -> list[Snippet]:
             continue
         kind = "python" if lang in ("python", "py") else "shell"
         counts[kind] = counts.get(kind, 0) + 1
-        headings = re.findall(r"^#{2,3} (.+)$", text[:match.start()], flags=re.MULTILINE)
+        headings = re.findall(r"^#{2,3} (.+)$", text[: match.start()], flags=re.MULTILINE)
         section = re.sub(r"\s*\(.*$", "", headings[-1]).replace("`", "").strip() if headings else "top"
         found.append(Snippet(f"{kind} {counts[kind]} ({section})", lang, match["body"]))
     return found
@@ -141,8 +147,9 @@ def _set_options(command: str, options: list[tuple[str, str | None, bool]]) -> s
 def _git(*args: str, stdin: str | None = None) -> str | None:
     """``git args`` in the checkout, its output; None where git or the checkout is missing."""
     try:
-        return subprocess.run(["git", *args], cwd=ROOT, input=stdin, capture_output=True, text=True,
-                              check=True, timeout=60).stdout
+        return subprocess.run(
+            ["git", *args], cwd=ROOT, input=stdin, capture_output=True, text=True, check=True, timeout=60
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return None
 
@@ -155,17 +162,23 @@ def not_ignored(paths: list[str]) -> list[str] | None:
     if _git("rev-parse", "--is-inside-work-tree") is None:
         return None
     try:  # check-ignore exits 1 when it ignores none of them
-        ignored = subprocess.run(["git", "check-ignore", "--no-index", "--stdin"], cwd=ROOT,
-                                 input="\n".join(paths) + "\n", capture_output=True, text=True,
-                                 timeout=60).stdout.split("\n")
+        ignored = subprocess.run(
+            ["git", "check-ignore", "--no-index", "--stdin"],
+            cwd=ROOT,
+            input="\n".join(paths) + "\n",
+            capture_output=True,
+            text=True,
+            timeout=60,
+        ).stdout.split("\n")
     except (OSError, subprocess.SubprocessError):
         return None
     return sorted(set(paths) - set(ignored))
 
 
 def _written(cwd: Path) -> list[str]:
-    return sorted(str(p.relative_to(cwd)) for p in cwd.rglob("*")
-                  if p.is_file() and "__pycache__" not in p.parts)
+    return sorted(
+        str(p.relative_to(cwd)) for p in cwd.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+    )
 
 
 def _environment() -> dict[str, str]:
@@ -198,8 +211,10 @@ def test_reduction_sets_and_replaces_options():
     assert run == "nsmooth compare --episode-seconds 1 --no-figures"
     assert len(notes) == 3
     run, _ = reduce("nsmooth train PPO --env BLFPendulum-v0 --seeds 0-9 --timesteps 60000")
-    assert run == ("nsmooth train PPO --env BLFPendulum-v0 --seeds 0-1 --timesteps 256 --eval-every 0 "
-                   "--checkpoint-every 0")
+    assert run == (
+        "nsmooth train PPO --env BLFPendulum-v0 --seeds 0-1 --timesteps 256 --eval-every 0 "
+        "--checkpoint-every 0"
+    )
     assert reduce("pip install -e '.[rl]'")[0] is None
 
 
@@ -234,5 +249,7 @@ def test_readme_snippet_runs(snippet, tmp_path):
     assert after == before, "it wrote into the checkout itself"
     left = not_ignored(_written(tmp_path))
     if left:
-        raise WritesIntoCheckout(f"run from the repository root it would leave {len(left)} file(s) that "
-                                 f".gitignore does not ignore, e.g. {left[:5]}")
+        raise WritesIntoCheckout(
+            f"run from the repository root it would leave {len(left)} file(s) that "
+            f".gitignore does not ignore, e.g. {left[:5]}"
+        )

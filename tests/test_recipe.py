@@ -31,21 +31,31 @@ def test_grid_has_five_seeds_for_every_plain_plant_algorithm_and_rate():
     assert all(r.seed < TUNING_SEEDS_END for r in GRID)
     assert min(r.timesteps for r in plain if r.algo in ("SAC", "TD3")) >= 300_000
     residual = {(r.residual, r.algo, r.shield_xi is not None) for r in GRID if r.residual}
-    assert residual == {(b, a, s) for b in ("BLF-CESN-WO", "LQR") for a in ("PPO", "SAC")
-                        for s in (True, False)}
+    assert residual == {
+        (b, a, s) for b in ("BLF-CESN-WO", "LQR") for a in ("PPO", "SAC") for s in (True, False)
+    }
     assert len({r.folder("x") for r in GRID}) == len(GRID)  # no two runs share a folder
 
 
-def _fake_run(root, plant, group, seed, inside, rms_mrad, fell=False, budget=1000,
-              curve=(0.1, 0.5, 0.9)):
+def _fake_run(root, plant, group, seed, inside, rms_mrad, fell=False, budget=1000, curve=(0.1, 0.5, 0.9)):
     folder = root / plant / group / f"s{seed}"
     folder.mkdir(parents=True)
     rms = rms_mrad * 1e-3
-    final = {"inside_fraction_ss": inside, "rms_e_ss_1": math.nan if fell else rms,
-             "rms_e_ss_2": math.nan if fell else rms, "failed": fell, "seconds": 3.2 if fell else 10.0,
-             "fell_at_s": 3.2 if fell else math.nan, "violation_fraction_ss": 1 - inside}
-    meta = {"config": {"seed": seed, "timesteps": budget}, "steps_done": budget, "train_seconds": 60.0,
-            "final": final}
+    final = {
+        "inside_fraction_ss": inside,
+        "rms_e_ss_1": math.nan if fell else rms,
+        "rms_e_ss_2": math.nan if fell else rms,
+        "failed": fell,
+        "seconds": 3.2 if fell else 10.0,
+        "fell_at_s": 3.2 if fell else math.nan,
+        "violation_fraction_ss": 1 - inside,
+    }
+    meta = {
+        "config": {"seed": seed, "timesteps": budget},
+        "steps_done": budget,
+        "train_seconds": 60.0,
+        "final": final,
+    }
     (folder / "agent.json").write_text(json.dumps(meta))
     steps = np.linspace(budget / len(curve), budget, len(curve)).astype(int)
     rows = [CURVE_HEADER] + [f"{s},1,0,0,{c},0,0,False,0" for s, c in zip(steps, curve, strict=True)]
@@ -145,9 +155,11 @@ def test_profile_legend_names_each_group_in_its_lines_colour(tmp_path, monkeypat
 
     figures = []
     monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
-    groups = {"PPO@1000Hz": {"seeds": [{"inside": v} for v in (0.1, 0.5, 0.9)]},
-              "PPO@100Hz": {"seeds": [{"inside": v} for v in (0.6, 0.7, 0.8)]},
-              "SAC@100Hz": {"seeds": [{"inside": 0.0}, {"inside": 0.0}]}}
+    groups = {
+        "PPO@1000Hz": {"seeds": [{"inside": v} for v in (0.1, 0.5, 0.9)]},
+        "PPO@100Hz": {"seeds": [{"inside": v} for v in (0.6, 0.7, 0.8)]},
+        "SAC@100Hz": {"seeds": [{"inside": 0.0}, {"inside": 0.0}]},
+    }
     report._profiles(tmp_path, "pendulum", groups)
     (ax,) = figures[0].axes
     legend = ax.get_legend()
@@ -190,8 +202,9 @@ def test_a_raised_budget_continues_the_same_runs(tmp_path):
     from nsmooth.agents.rl.recipe import EVALUATIONS, GRID, RAISED, RecipeRun
 
     for (algo, repeat, plant), cap in RAISED.items():
-        raised = [r for r in GRID
-                  if (r.algo, r.action_repeat, r.plant, r.residual) == (algo, repeat, plant, None)]
+        raised = [
+            r for r in GRID if (r.algo, r.action_repeat, r.plant, r.residual) == (algo, repeat, plant, None)
+        ]
         assert len(raised) == 5 and all(r.timesteps == cap for r in raised)
         first = RecipeRun(plant, algo, repeat, 0, {1: 1_500_000, 10: 1_000_000}[repeat])
         assert raised[0].config(tmp_path).run_id == first.config(tmp_path).run_id
@@ -220,8 +233,12 @@ def test_ship_copies_finished_runs_checked_and_never_empties_the_package_by_mist
         folder = run.folder(out)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "policy.pth").write_bytes(policy)
-        meta = {"run_id": run.config(out).run_id, "steps_done": steps, "config": {"timesteps": 100},
-                "files": {"policy.pth": hashlib.sha256(b"weights").hexdigest()}}
+        meta = {
+            "run_id": run.config(out).run_id,
+            "steps_done": steps,
+            "config": {"timesteps": 100},
+            "files": {"policy.pth": hashlib.sha256(b"weights").hexdigest()},
+        }
         (folder / "agent.json").write_text(json.dumps(meta))
 
     for run in runs:

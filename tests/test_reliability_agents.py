@@ -8,12 +8,15 @@ pytest.importorskip("stable_baselines3")
 from nsmooth.agents.cli import main  # noqa: E402
 
 
-@pytest.mark.parametrize("extra, message", [
-    (["--reference", "bogus"], "unknown reference 'bogus'"),
-    (["--param-spread", "1.5"], "param_spread"),
-    (["--shield", "0.9"], "give --residual too"),
-    (["--residual", "LQR", "--shield", "1.5"], "shield_xi"),
-])
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--reference", "bogus"], "unknown reference 'bogus'"),
+        (["--param-spread", "1.5"], "param_spread"),
+        (["--shield", "0.9"], "give --residual too"),
+        (["--residual", "LQR", "--shield", "1.5"], "shield_xi"),
+    ],
+)
 def test_train_refuses_a_bad_option_before_writing_anything(tmp_path, capsys, extra, message):
     out = tmp_path / "run"
     code = main(["train", "PPO", "--env", "BLFPendulum-v0", "--timesteps", "64", "--out", str(out), *extra])
@@ -27,17 +30,30 @@ def test_sweep_refuses_a_value_listed_twice(tmp_path, capsys):
     assert "variant lists a value twice" in capsys.readouterr().err and not out.exists()
 
 
-@pytest.mark.parametrize("corrupt, message", [
-    (lambda data: data["contenders"].append("PD"), "the row of 'PD' lacks cells"),
-    (lambda data: data["contenders"].append("zero"), "contenders must be distinct names"),
-    (lambda data: data["cells"]["zero"]["paper"].update(rms_ss="big"), "rms_ss is not a number ('big')"),
-])
-def test_benchmark_resume_refuses_a_malformed_leaderboard_and_changes_nothing(tmp_path, capsys, corrupt,
-                                                                              message):
+@pytest.mark.parametrize(
+    "corrupt, message",
+    [
+        (lambda data: data["contenders"].append("PD"), "the row of 'PD' lacks cells"),
+        (lambda data: data["contenders"].append("zero"), "contenders must be distinct names"),
+        (lambda data: data["cells"]["zero"]["paper"].update(rms_ss="big"), "rms_ss is not a number ('big')"),
+    ],
+)
+def test_benchmark_resume_refuses_a_malformed_leaderboard_and_changes_nothing(
+    tmp_path, capsys, corrupt, message
+):
     import json
 
-    run = ["benchmark", "--suite", "quick", "--plant", "pendulum", "--scenarios", "paper",
-           "--out", str(tmp_path)]
+    run = [
+        "benchmark",
+        "--suite",
+        "quick",
+        "--plant",
+        "pendulum",
+        "--scenarios",
+        "paper",
+        "--out",
+        str(tmp_path),
+    ]
     assert main([*run, "--contenders", "zero"]) == 0
     path = tmp_path / "pendulum" / "leaderboard.json"
     data = json.loads(path.read_text())

@@ -15,9 +15,21 @@ import pytest
 from nsmooth import controllers
 
 NAMES = [name for name in controllers.available() if name != "NMPC"]  # NMPC: CasADi, slow
-CASES = [("q_0", 1e308), ("q_1", -1e308), ("qdot_0", 1e200), ("e_0", -1e200), ("e_dot_1", 1e308),
-         ("yd_ddot_0", 1e200), ("upper_0", 1e308), ("lower_0", 1e308), ("lower_1", -1e308),
-         ("upper_1", 5e-324), ("lower_0", -5e-324), ("upper_dot_0", 1e308), ("t", 1e308)]
+CASES = [
+    ("q_0", 1e308),
+    ("q_1", -1e308),
+    ("qdot_0", 1e200),
+    ("e_0", -1e200),
+    ("e_dot_1", 1e308),
+    ("yd_ddot_0", 1e200),
+    ("upper_0", 1e308),
+    ("lower_0", 1e308),
+    ("lower_1", -1e308),
+    ("upper_1", 5e-324),
+    ("lower_0", -5e-324),
+    ("upper_dot_0", 1e308),
+    ("t", 1e308),
+]
 
 
 def _make(name, env, **overrides):
@@ -54,8 +66,11 @@ def _arrays(ctrl, state):
 
 def _changed(before, after):
     """The names of the arrays that differ (or appeared, or went)."""
-    return sorted(k for k in before.keys() | after.keys() if k not in before or k not in after
-                  or not np.array_equal(before[k], after[k], equal_nan=True))
+    return sorted(
+        k
+        for k in before.keys() | after.keys()
+        if k not in before or k not in after or not np.array_equal(before[k], after[k], equal_nan=True)
+    )
 
 
 @pytest.mark.parametrize("env_id", ["BLFPendulum-v0", "BLFScorbot-v0"])

@@ -89,21 +89,43 @@ def test_the_lock_file_holds_exactly_the_holders_pid(tmp_path):
 
 def _strict_loads(text: str):
     """``json.loads`` that refuses the NaN / Infinity literals, as strict parsers do."""
+
     def refuse(literal):
         raise ValueError(f"non-standard JSON literal {literal}")
 
     return json.loads(text, parse_constant=refuse)
 
 
-_NON_FINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf, "np64": np.float64("nan"),
-               "np32": np.float32("nan"), "np16_inf": np.float16("inf"),
-               "array": np.array([1.5, np.nan, np.inf, -np.inf]),
-               "array32": np.array([[np.nan, 2.0]], dtype=np.float32),
-               "nested": [{"x": (math.nan, 1)}, np.array([np.nan])], "ok": 2.5, "int": 2**100,
-               "flag": np.bool_(True), "count": np.int64(7)}
-_EXPECTED = {"nan": None, "inf": None, "-inf": None, "np64": None, "np32": None, "np16_inf": None,
-             "array": [1.5, None, None, None], "array32": [[None, 2.0]],
-             "nested": [{"x": [None, 1]}, [None]], "ok": 2.5, "int": 2**100, "flag": True, "count": 7}
+_NON_FINITE = {
+    "nan": math.nan,
+    "inf": math.inf,
+    "-inf": -math.inf,
+    "np64": np.float64("nan"),
+    "np32": np.float32("nan"),
+    "np16_inf": np.float16("inf"),
+    "array": np.array([1.5, np.nan, np.inf, -np.inf]),
+    "array32": np.array([[np.nan, 2.0]], dtype=np.float32),
+    "nested": [{"x": (math.nan, 1)}, np.array([np.nan])],
+    "ok": 2.5,
+    "int": 2**100,
+    "flag": np.bool_(True),
+    "count": np.int64(7),
+}
+_EXPECTED = {
+    "nan": None,
+    "inf": None,
+    "-inf": None,
+    "np64": None,
+    "np32": None,
+    "np16_inf": None,
+    "array": [1.5, None, None, None],
+    "array32": [[None, 2.0]],
+    "nested": [{"x": [None, 1]}, [None]],
+    "ok": 2.5,
+    "int": 2**100,
+    "flag": True,
+    "count": 7,
+}
 
 
 def test_write_json_writes_every_nan_and_infinity_as_null_and_nothing_a_strict_parser_refuses(tmp_path):
@@ -131,21 +153,38 @@ def test_json_default_turns_numpy_non_finite_values_into_null():
 # --- env kwargs: refused by name, or a finite task ------------------------------------------------
 
 _BAD_KWARGS = [
-    ({"terminate_on_violation": "no"}, TypeError), ({"terminate_on_violation": 1}, TypeError),
-    ({"dt": True}, TypeError), ({"substeps": True}, TypeError), ({"substeps": 2.0}, TypeError),
-    ({"action_delay": True}, TypeError), ({"param_spread": "0.1"}, TypeError),
-    ({"episode_seconds": "5"}, TypeError), ({"obs_noise": "0.1"}, TypeError),
+    ({"terminate_on_violation": "no"}, TypeError),
+    ({"terminate_on_violation": 1}, TypeError),
+    ({"dt": True}, TypeError),
+    ({"substeps": True}, TypeError),
+    ({"substeps": 2.0}, TypeError),
+    ({"action_delay": True}, TypeError),
+    ({"param_spread": "0.1"}, TypeError),
+    ({"episode_seconds": "5"}, TypeError),
+    ({"obs_noise": "0.1"}, TypeError),
     ({"obs_noise": True}, TypeError),
-    ({"obs_noise": (1e-3, "x")}, TypeError), ({"reward_type": 1}, TypeError), ({"reference": 3}, TypeError),
-    ({"action_delay": 1e300}, TypeError), ({"encoder_resolution": "1e-3"}, TypeError),
-    ({"encoder_resolution": 5e-324}, ValueError), ({"encoder_resolution": 2.0**14}, ValueError),
-    ({"dt": 1e300}, ValueError), ({"dt": 0.0}, ValueError), ({"dt": 1e-9}, ValueError),
-    ({"obs_noise": 1e308}, ValueError), ({"obs_noise": (0.0, float("inf"))}, ValueError),
-    ({"obs_noise": (1e-3, 1e-3, 1e-3)}, ValueError), ({"episode_seconds": 1e300}, ValueError),
-    ({"episode_seconds": 10**400}, ValueError), ({"episode_seconds": 0.0}, ValueError),
-    ({"action_delay": 10**9}, ValueError), ({"action_delay": -1}, ValueError),
-    ({"substeps": 10**9}, ValueError), ({"param_spread": 1.0}, ValueError),
-    ({"param_spread": float("nan")}, ValueError), ({"reward_type": "sparse"}, ValueError),
+    ({"obs_noise": (1e-3, "x")}, TypeError),
+    ({"reward_type": 1}, TypeError),
+    ({"reference": 3}, TypeError),
+    ({"action_delay": 1e300}, TypeError),
+    ({"encoder_resolution": "1e-3"}, TypeError),
+    ({"encoder_resolution": 5e-324}, ValueError),
+    ({"encoder_resolution": 2.0**14}, ValueError),
+    ({"dt": 1e300}, ValueError),
+    ({"dt": 0.0}, ValueError),
+    ({"dt": 1e-9}, ValueError),
+    ({"obs_noise": 1e308}, ValueError),
+    ({"obs_noise": (0.0, float("inf"))}, ValueError),
+    ({"obs_noise": (1e-3, 1e-3, 1e-3)}, ValueError),
+    ({"episode_seconds": 1e300}, ValueError),
+    ({"episode_seconds": 10**400}, ValueError),
+    ({"episode_seconds": 0.0}, ValueError),
+    ({"action_delay": 10**9}, ValueError),
+    ({"action_delay": -1}, ValueError),
+    ({"substeps": 10**9}, ValueError),
+    ({"param_spread": 1.0}, ValueError),
+    ({"param_spread": float("nan")}, ValueError),
+    ({"reward_type": "sparse"}, ValueError),
 ]
 
 
@@ -157,8 +196,12 @@ def _named(kwargs: dict) -> str:
 @pytest.mark.parametrize("env_id", list(nsmooth_envs.ENV_IDS))
 def test_a_wrong_type_or_an_insane_value_of_an_env_kwarg_is_refused_naming_it(kwargs, error, env_id):
     plant = nsmooth_envs.plant_of(env_id)
-    for make in (lambda: gym.make(env_id, **kwargs), lambda: TrackingEnv(plant, **kwargs),
-                 lambda: TrackingVectorEnv(2, plant, **kwargs), lambda: gym.make_vec(env_id, 2, **kwargs)):
+    for make in (
+        lambda: gym.make(env_id, **kwargs),
+        lambda: TrackingEnv(plant, **kwargs),
+        lambda: TrackingVectorEnv(2, plant, **kwargs),
+        lambda: gym.make_vec(env_id, 2, **kwargs),
+    ):
         with pytest.raises(error, match=re.escape(_named(kwargs))):
             make()
 
@@ -169,10 +212,16 @@ def test_an_episode_of_more_steps_than_the_cap_is_refused_naming_episode_seconds
     assert TrackingEnv(dt=1e-3, episode_seconds=1e5).episode_steps == MAX_EPISODE_STEPS  # the cap itself
 
 
-@pytest.mark.parametrize("kwargs, error", [({"num_envs": True}, TypeError), ({"num_envs": 2.0}, TypeError),
-                                           ({"num_envs": 0}, ValueError),
-                                           ({"max_episode_steps": 2.5}, TypeError),
-                                           ({"max_episode_steps": 0}, ValueError)])
+@pytest.mark.parametrize(
+    "kwargs, error",
+    [
+        ({"num_envs": True}, TypeError),
+        ({"num_envs": 2.0}, TypeError),
+        ({"num_envs": 0}, ValueError),
+        ({"max_episode_steps": 2.5}, TypeError),
+        ({"max_episode_steps": 0}, ValueError),
+    ],
+)
 def test_the_vector_envs_own_kwargs_are_checked_the_same_way(kwargs, error):
     with pytest.raises(error, match=_named(kwargs)):
         TrackingVectorEnv(**{"num_envs": 2, **kwargs})
@@ -186,13 +235,23 @@ def _finite_info(info: dict) -> bool:
     return _finite(*(v for k, v in info.items() if not k.startswith("_") and k != "termination_reason"))
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"dt": 0.1, "substeps": 1}, {"dt": 1e-6, "episode_seconds": 1.0}, {"substeps": 10_000},
-    {"obs_noise": 100.0}, {"obs_noise": np.array([0.0, 100.0])}, {"encoder_resolution": 1e-12},
-    {"encoder_resolution": 2 * np.pi}, {"action_delay": 1000}, {"episode_seconds": 1e5},
-    {"param_spread": np.nextafter(1.0, 0.0)}, {"dt": np.float32(2e-3), "substeps": np.int64(3)},
-    {"terminate_on_violation": np.bool_(True)},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"dt": 0.1, "substeps": 1},
+        {"dt": 1e-6, "episode_seconds": 1.0},
+        {"substeps": 10_000},
+        {"obs_noise": 100.0},
+        {"obs_noise": np.array([0.0, 100.0])},
+        {"encoder_resolution": 1e-12},
+        {"encoder_resolution": 2 * np.pi},
+        {"action_delay": 1000},
+        {"episode_seconds": 1e5},
+        {"param_spread": np.nextafter(1.0, 0.0)},
+        {"dt": np.float32(2e-3), "substeps": np.int64(3)},
+        {"terminate_on_violation": np.bool_(True)},
+    ],
+)
 @pytest.mark.parametrize("plant", list(nsmooth_envs.ENV_IDS.values()))
 def test_every_kwarg_at_its_bounds_gives_finite_observations_rewards_and_infos(kwargs, plant):
     env = TrackingEnv(plant, **kwargs)
@@ -221,9 +280,16 @@ def test_friction_without_static_torque_is_refused_it_would_divide_by_zero():
 # --- lifecycle: reset first, options a dict of known keys, a refused reset changes nothing -------
 
 
-@pytest.mark.parametrize("make", [lambda: TrackingEnv(), lambda: TrackingEnv("scorbot"),
-                                  lambda: TrackingVectorEnv(3), lambda: gym.make_vec("BLFScorbot-v0", 2)],
-                         ids=["single", "single-scorbot", "vector", "make_vec"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: TrackingEnv(),
+        lambda: TrackingEnv("scorbot"),
+        lambda: TrackingVectorEnv(3),
+        lambda: gym.make_vec("BLFScorbot-v0", 2),
+    ],
+    ids=["single", "single-scorbot", "vector", "make_vec"],
+)
 def test_a_step_before_the_first_reset_raises_reset_needed_and_moves_nothing(make):
     env = make()
     core = env.unwrapped._core
@@ -268,8 +334,11 @@ def test_the_single_env_refuses_the_vector_envs_reset_mask():
 
 @pytest.mark.parametrize("which", ["single", "vector"])
 def test_a_refused_seeded_reset_leaves_the_generators_and_the_seed_as_they_were(which):
-    env = TrackingEnv(reference="smooth_random") if which == "single" else \
-        TrackingVectorEnv(2, reference="smooth_random")
+    env = (
+        TrackingEnv(reference="smooth_random")
+        if which == "single"
+        else TrackingVectorEnv(2, reference="smooth_random")
+    )
     env.reset(seed=1)
     twin = copy.deepcopy(env)
     seed_before = env.unwrapped.np_random_seed
@@ -279,9 +348,13 @@ def test_a_refused_seeded_reset_leaves_the_generators_and_the_seed_as_they_were(
     np.testing.assert_array_equal(env.reset()[0], twin.reset()[0])  # the same next draws
 
 
-@pytest.mark.parametrize("options, error", [
-    ([("reset_mask", np.array([True, False]))], TypeError),
-    ({"reset_mask": np.array([True, False]), "q0": (3.0, 0.0)}, ValueError)])  # outside the funnel
+@pytest.mark.parametrize(
+    "options, error",
+    [
+        ([("reset_mask", np.array([True, False]))], TypeError),
+        ({"reset_mask": np.array([True, False]), "q0": (3.0, 0.0)}, ValueError),
+    ],
+)  # outside the funnel
 def test_a_refused_reset_leaves_the_funnel_statistics_wrapper_as_it_was(options, error):
     env = nsmooth_envs.RecordFunnelStatisticsVector(TrackingVectorEnv(2), transient=0.0)
     env.reset(seed=0)
@@ -353,17 +426,29 @@ _VALID = {  # the documented rules (TrackingEnv's ## Arguments), written out onc
     "reference": lambda v: isinstance(v, str) and v in ("paper", "multisine", "smooth_random"),
     "max_episode_steps": lambda v: v is None or (_is_int(v) and v >= 1),
 }
-_JUNK = st.one_of(st.booleans(), st.none(), st.text(max_size=3), st.just([1.0]), st.just(1j),
-                  st.floats(allow_nan=True, allow_infinity=True), st.integers(-(10**12), 10**12))
+_JUNK = st.one_of(
+    st.booleans(),
+    st.none(),
+    st.text(max_size=3),
+    st.just([1.0]),
+    st.just(1j),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(10**12), 10**12),
+)
 _KWARG_VALUES = {
     "dt": st.one_of(st.floats(1e-6, 0.1), st.sampled_from([1e-6, 0.1, 1e-3, np.float32(2e-3)]), _JUNK),
     "substeps": st.one_of(st.integers(1, 8), st.sampled_from([10_000, 10_001, 0, np.int64(3), 2.0]), _JUNK),
     "episode_seconds": st.one_of(st.floats(1e-3, 20.0), st.sampled_from([1e5, 1e5 + 1, 10**400, 0.0]), _JUNK),
     "param_spread": st.one_of(st.floats(0.0, 1.0, exclude_max=True), st.just(1.0), _JUNK),
-    "obs_noise": st.one_of(st.floats(0.0, 100.0), st.tuples(st.floats(0, 1e3), st.floats(0, 1e3)),
-                           st.lists(st.floats(0, 1), max_size=3), _JUNK),
-    "encoder_resolution": st.one_of(st.sampled_from([0.0, 1e-12, 2 * math.pi, 2 * math.pi / 2**14, 5e-324]),
-                                    st.floats(0.0, 7.0), _JUNK),
+    "obs_noise": st.one_of(
+        st.floats(0.0, 100.0),
+        st.tuples(st.floats(0, 1e3), st.floats(0, 1e3)),
+        st.lists(st.floats(0, 1), max_size=3),
+        _JUNK,
+    ),
+    "encoder_resolution": st.one_of(
+        st.sampled_from([0.0, 1e-12, 2 * math.pi, 2 * math.pi / 2**14, 5e-324]), st.floats(0.0, 7.0), _JUNK
+    ),
     "action_delay": st.one_of(st.integers(0, 4), st.sampled_from([1000, 1001, -1, 10**9, 1e300]), _JUNK),
     "terminate_on_violation": st.one_of(st.booleans(), st.just(np.bool_(True)), _JUNK),
     "reward_type": st.one_of(st.sampled_from(["funnel", "shaped", "sparse"]), _JUNK),
@@ -382,20 +467,27 @@ def _invalid(kwargs: dict, plant: str) -> set[str]:
 
 
 @settings(max_examples=100, deadline=None)
-@given(kwargs=st.fixed_dictionaries({}, optional=_KWARG_VALUES),
-       vector_only=st.fixed_dictionaries({}, optional={"max_episode_steps": st.one_of(st.integers(1, 5),
-                                                                                       _JUNK)}),
-       plant=st.sampled_from(list(nsmooth_envs.ENV_IDS.values())),
-       how=st.sampled_from(["single", "vector", "make"]),
-       actions=st.lists(hnp.arrays(np.float64, 2, elements=st.floats(-1e4, 1e4)), min_size=1, max_size=3))
-def test_any_env_kwargs_are_refused_naming_a_bad_one_or_give_finite_episodes(kwargs, vector_only, plant, how,
-                                                                              actions):
+@given(
+    kwargs=st.fixed_dictionaries({}, optional=_KWARG_VALUES),
+    vector_only=st.fixed_dictionaries(
+        {}, optional={"max_episode_steps": st.one_of(st.integers(1, 5), _JUNK)}
+    ),
+    plant=st.sampled_from(list(nsmooth_envs.ENV_IDS.values())),
+    how=st.sampled_from(["single", "vector", "make"]),
+    actions=st.lists(hnp.arrays(np.float64, 2, elements=st.floats(-1e4, 1e4)), min_size=1, max_size=3),
+)
+def test_any_env_kwargs_are_refused_naming_a_bad_one_or_give_finite_episodes(
+    kwargs, vector_only, plant, how, actions
+):
     if how == "vector":
         kwargs = {**kwargs, **vector_only}
     bad = _invalid(kwargs, plant)
     env_id = {"pendulum": "BLFPendulum-v0", "scorbot": "BLFScorbot-v0"}[plant]
-    make = {"single": lambda: TrackingEnv(plant, **kwargs), "make": lambda: gym.make(env_id, **kwargs),
-            "vector": lambda: TrackingVectorEnv(2, plant, **kwargs)}[how]
+    make = {
+        "single": lambda: TrackingEnv(plant, **kwargs),
+        "make": lambda: gym.make(env_id, **kwargs),
+        "vector": lambda: TrackingVectorEnv(2, plant, **kwargs),
+    }[how]
     try:
         env = make()
     except (TypeError, ValueError) as exc:

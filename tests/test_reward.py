@@ -41,8 +41,9 @@ def test_shaped_reward_follows_the_env_card(env_id):
         if info.get("termination_reason"):
             break
         cmd = info["commanded_torque"]
-        expected = sum(_shaped_joint(float(x), bool(v)) for x, v in zip(info["xi"], info["violation"],
-                                                                        strict=True))
+        expected = sum(
+            _shaped_joint(float(x), bool(v)) for x, v in zip(info["xi"], info["violation"], strict=True)
+        )
         expected -= 0.01 * 0.5 * float(np.sum((cmd / u_max) ** 2))
         assert r == pytest.approx(expected, abs=1e-12)
         inside += int(not info["violation"].any())
@@ -52,10 +53,16 @@ def test_shaped_reward_follows_the_env_card(env_id):
 
 def test_shaped_reward_tells_how_far_out_while_funnel_reward_does_not():
     by_type = {t: _walk("BLFPendulum-v0", t, seed=0, steps=3000, torque=0.0) for t in ("funnel", "shaped")}
-    far = [(r, info) for r, info, _ in by_type["shaped"]
-           if info["violation"].all() and not info.get("termination_reason")]
-    flat = [r for r, info, _ in by_type["funnel"]
-            if info["violation"].all() and not info.get("termination_reason")]
+    far = [
+        (r, info)
+        for r, info, _ in by_type["shaped"]
+        if info["violation"].all() and not info.get("termination_reason")
+    ]
+    flat = [
+        r
+        for r, info, _ in by_type["funnel"]
+        if info["violation"].all() and not info.get("termination_reason")
+    ]
     assert len(far) > 10 and len(flat) > 10
     # the funnel reward is the same -2 - effort wherever outside; the shaped one falls with xi
     assert np.ptp(flat) < 1e-9
@@ -92,8 +99,9 @@ def test_unknown_reward_type_is_refused():
 
 def test_shaped_vector_env_equals_single_env():
     n, steps = 3, 200
-    venv = gym.make_vec("BLFScorbot-v0", n, vectorization_mode="vector_entry_point", reward_type="shaped",
-                        param_spread=0.2)
+    venv = gym.make_vec(
+        "BLFScorbot-v0", n, vectorization_mode="vector_entry_point", reward_type="shaped", param_spread=0.2
+    )
     venv.reset(seed=[5, 6, 7])
     envs = [gym.make("BLFScorbot-v0", reward_type="shaped", param_spread=0.2) for _ in range(n)]
     for k, env in enumerate(envs):

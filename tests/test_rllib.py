@@ -86,9 +86,11 @@ def test_the_callback_logs_the_funnel_metrics_over_rllibs_window(fell):
     runner = SimpleNamespace(config=config)
     logger = _Logger()
     rllib_example.on_episode_end(episode=episode, env_runner=runner, metrics_logger=logger, env_index=0)
-    expected = [(("funnel", "inside_fraction_ss"), 0.25, {"window": 34}),
-                (("funnel", "rms_e_ss"), 0.04, {"window": 34}),
-                (("funnel", "fell"), float(fell), {"window": 34})]
+    expected = [
+        (("funnel", "inside_fraction_ss"), 0.25, {"window": 34}),
+        (("funnel", "rms_e_ss"), 0.04, {"window": 34}),
+        (("funnel", "fell"), float(fell), {"window": 34}),
+    ]
     assert logger.logged == [entry for entry in expected if not (fell and entry[0][1] == "rms_e_ss")]
     other = SimpleNamespace(get_infos=lambda index: {"episode": {"r": 1.0}})  # not an env of make_env
     rllib_example.on_episode_end(episode=other, env_runner=runner, metrics_logger=logger, env_index=0)
@@ -109,16 +111,34 @@ def rllib():
     return pytest.importorskip("ray.rllib", reason="the rllib extra is not installed")
 
 
-TINY = ["--iterations", "2", "--env-runners", "2", "--envs-per-runner", "1", "--batch", "200",
-        "--minibatch", "100", "--epochs", "1", "--action-repeat", "1", "--episode-seconds", "0.05",
-        "--transient", "0.02"]
+TINY = [
+    "--iterations",
+    "2",
+    "--env-runners",
+    "2",
+    "--envs-per-runner",
+    "1",
+    "--batch",
+    "200",
+    "--minibatch",
+    "100",
+    "--epochs",
+    "1",
+    "--action-repeat",
+    "1",
+    "--episode-seconds",
+    "0.05",
+    "--transient",
+    "0.02",
+]
 """Two iterations of 200 steps from 50 ms episodes at the plant rate: the pendulum does not fall
 in 50 ms, so every episode reports every funnel metric."""
 
 
 @pytest.mark.ray
-def test_the_example_trains_on_a_two_node_cluster_and_reports_the_funnel(rllib, ray_cluster, ray_local,
-                                                                         monkeypatch, capsys):
+def test_the_example_trains_on_a_two_node_cluster_and_reports_the_funnel(
+    rllib, ray_cluster, ray_local, monkeypatch, capsys
+):
     """``--address`` joins the cluster (no ``num_cpus``): one env runner on each node of one CPU,
     the funnel metrics finite in the result and printed per iteration, Ray shut down after."""
     second = ray_cluster.add_node(num_cpus=1)
@@ -140,8 +160,9 @@ def test_the_example_trains_on_a_two_node_cluster_and_reports_the_funnel(rllib, 
 
 
 @pytest.mark.ray
-def test_a_node_without_the_project_gets_it_shipped_and_runs_an_env_runner(rllib, ray_cluster, ray_local,
-                                                                           tmp_path, monkeypatch, capsys):
+def test_a_node_without_the_project_gets_it_shipped_and_runs_an_env_runner(
+    rllib, ray_cluster, ray_local, tmp_path, monkeypatch, capsys
+):
     """The second node's Python cannot import the project: the example ships the driver's
     packages (the sweep backend's ``runtime_env``) and an env runner there makes and steps the env
     (its kernels compiled there once: numba's cache does not travel)."""

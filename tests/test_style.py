@@ -1,5 +1,6 @@
-"""One linter, the same for everyone: ``ruff check`` finds nothing (pyproject.toml's
-``[tool.ruff]``), in CI as on a developer's machine."""
+"""One linter and one formatter, the same for everyone: ``ruff check`` finds nothing and
+``ruff format`` changes nothing (pyproject.toml's ``[tool.ruff]``), in CI as on a developer's
+machine."""
 
 import shutil
 import subprocess
@@ -21,4 +22,10 @@ def _ruff(*args: str) -> subprocess.CompletedProcess:
 
 def test_the_linter_finds_nothing():
     done = _ruff("check", ".", "--output-format", "concise")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-1000:]
+
+
+def test_the_formatter_changes_nothing():
+    """``ruff format`` (pyproject.toml's ``[tool.ruff.format]``) leaves every file as committed."""
+    done = _ruff("format", "--check", ".")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-1000:]

@@ -12,14 +12,30 @@ from nsmooth.agents.cli import main
 from nsmooth.agents.sweep import run as sweep_module
 from nsmooth.agents.sweep.run import SweepSpec, read_table, run_sweep
 
-SMALL = SweepSpec(variants=("BLF-CESN-WO", "QLF-CESN-WO"), spreads=(0.0, 0.2), seeds=3,
-                  episode_seconds=0.25, chunk_episodes=2)
+SMALL = SweepSpec(
+    variants=("BLF-CESN-WO", "QLF-CESN-WO"),
+    spreads=(0.0, 0.2),
+    seeds=3,
+    episode_seconds=0.25,
+    chunk_episodes=2,
+)
 CHUNK_SEEDS = [(c, lo, n) for c, (lo, n) in enumerate([(0, 2), (2, 1)] * 4)]
 """SMALL's chunks: (id, first seed, episodes)."""
 KEYS = [(str(c), str(s)) for c, s0, n in CHUNK_SEEDS for s in range(s0, s0 + n)]
 """(chunk, seed) of SMALL's rows, in table order: each once."""
-SMALL_ARGV = ["sweep", "--variants", "BLF-CESN-WO,QLF-CESN-WO", "--spreads", "0,0.2", "--episodes", "3",
-              "--episode-seconds", "0.25", "--chunk-episodes", "2"]
+SMALL_ARGV = [
+    "sweep",
+    "--variants",
+    "BLF-CESN-WO,QLF-CESN-WO",
+    "--spreads",
+    "0,0.2",
+    "--episodes",
+    "3",
+    "--episode-seconds",
+    "0.25",
+    "--chunk-episodes",
+    "2",
+]
 
 
 @pytest.mark.ray
@@ -91,21 +107,22 @@ def _damage(kind: str, text: str) -> tuple[str, list[int]]:
     """A sweep.csv as a crash (or the old appender) leaves it, and the chunks to rerun."""
     lines = text.split("\r\n")
     if kind == "cut mid-line":  # killed inside the second row of chunk 4: chunks 4.. lost
-        return text[:_cut_in_row(text, 4, 1)], [4, 5, 6, 7]
+        return text[: _cut_in_row(text, 4, 1)], [4, 5, 6, 7]
     if kind == "partial chunk":  # one of chunk 2's two rows written, the later chunks complete
         first = next(k for k, line in enumerate(lines) if line.startswith("2,"))
-        return "\r\n".join(lines[:first + 1] + lines[first + 2:]), [2]
+        return "\r\n".join(lines[: first + 1] + lines[first + 2 :]), [2]
     if kind == "glued row":  # a cut line, then the old appender's rows glued onto it
         rest = "".join(line + "\r\n" for line in lines if line.startswith(("6,", "7,")))
-        return text[:_cut_in_row(text, 5)] + rest, [5, 6]  # chunk 6's first row is the glued one
+        return text[: _cut_in_row(text, 5)] + rest, [5, 6]  # chunk 6's first row is the glued one
     if kind == "stub line":  # a short line with a newline (crash of a non-atomic writer)
         return text + "3,BLF-CE\r\n", []
     raise ValueError(kind)
 
 
 @pytest.mark.parametrize("kind", ["cut mid-line", "partial chunk", "glued row", "stub line"])
-def test_resume_reruns_partly_written_chunks_and_gives_the_uninterrupted_table(tmp_path, monkeypatch,
-                                                                              reference, kind):
+def test_resume_reruns_partly_written_chunks_and_gives_the_uninterrupted_table(
+    tmp_path, monkeypatch, reference, kind
+):
     out = tmp_path / "s"
     run_sweep(SMALL, out)
     damaged, rerun = _damage(kind, reference.decode())
@@ -154,7 +171,8 @@ def test_a_failing_chunk_is_retried_once_then_recorded(tmp_path, monkeypatch):
 
 
 def test_failed_tasks_are_failed_in_table_and_figure_exit_1_and_resume_retries_them(
-        tmp_path, monkeypatch, capsys, reference):
+    tmp_path, monkeypatch, capsys, reference
+):
     from nsmooth.agents.sweep.run import failed_chunks, group_stats
 
     original = sweep_module.run_chunk
@@ -198,10 +216,18 @@ def test_a_second_writer_on_the_folder_is_refused(tmp_path, reference, capsys):
     out = tmp_path / "s"
     run_sweep(SMALL, out)
     before = (out / "sweep.csv").read_bytes()
-    holder = subprocess.Popen([sys.executable, "-c", "import sys; from nsmooth_envs.files import FolderLock; "
-                               f"lock = FolderLock({str(out)!r}).acquire(); print('locked', flush=True); "
-                               "sys.stdin.read()"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              text=True)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from nsmooth_envs.files import FolderLock; "
+            f"lock = FolderLock({str(out)!r}).acquire(); print('locked', flush=True); "
+            "sys.stdin.read()",
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline() == "locked\n"
         argv = [*SMALL_ARGV, "--out", str(out), "--resume"]
@@ -223,11 +249,14 @@ def test_an_unusable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsy
     assert calls == []
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--variants", "BLF-MAGIC"], "unknown variant 'BLF-MAGIC'"),
-    (["--references", "zigzag"], "unknown reference 'zigzag'"),
-    (["--spreads", "1.5"], "bad spread value 1.5"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--variants", "BLF-MAGIC"], "unknown variant 'BLF-MAGIC'"),
+        (["--references", "zigzag"], "unknown reference 'zigzag'"),
+        (["--spreads", "1.5"], "bad spread value 1.5"),
+    ],
+)
 def test_unknown_axis_values_stop_before_any_work(tmp_path, argv, message, capsys):
     assert main(["sweep", *argv, "--out", str(tmp_path / "x")]) == 2
     assert message in capsys.readouterr().err
@@ -259,12 +288,15 @@ def test_ray_address_in_the_environment_is_the_default_cluster(monkeypatch):
             pass
 
 
-@pytest.mark.parametrize("address, message", [
-    ("127.0.0.1", "needs a port: host:port"),
-    ("ray://127.0.0.1", "needs a port: host:port"),
-    ("127.0.0.1:ray", "the port 'ray' is not a number"),
-    ("127.0.0.1:99999", "the port '99999' is not a number in 1 ... 65535"),
-])
+@pytest.mark.parametrize(
+    "address, message",
+    [
+        ("127.0.0.1", "needs a port: host:port"),
+        ("ray://127.0.0.1", "needs a port: host:port"),
+        ("127.0.0.1:ray", "the port 'ray' is not a number"),
+        ("127.0.0.1:99999", "the port '99999' is not a number in 1 ... 65535"),
+    ],
+)
 def test_a_ray_address_without_a_port_is_a_clear_error(tmp_path, capsys, address, message):
     argv = [*SMALL_ARGV, "--backend", "ray", "--address", address, "--out", str(tmp_path / "r")]
     assert main(argv) == 2
@@ -289,9 +321,23 @@ def test_a_listener_that_is_not_ray_times_out_quickly(tmp_path):
     out = tmp_path / "r"
     try:
         start = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "agents", *SMALL_ARGV, "--backend", "ray", "--address",
-                               f"127.0.0.1:{port}", "--out", str(out)], capture_output=True, text=True,
-                              timeout=90)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "agents",
+                *SMALL_ARGV,
+                "--backend",
+                "ray",
+                "--address",
+                f"127.0.0.1:{port}",
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
         seconds = time.perf_counter() - start
     finally:
         server.close()
@@ -382,7 +428,8 @@ def test_a_cluster_node_without_the_project_gets_it_shipped(ray_cluster, ray_loc
         monkeypatch.chdir(tmp_path)  # Ray puts the driver's folder on its workers' path: not the checkout
         with Backend("ray", address=ray_cluster.address) as pool:
             on_node = ray_local.remote(num_cpus=1)(node_report).options(
-                scheduling_strategy=_strategy_for(ray_local, node_id_prefix=None))
+                scheduling_strategy=_strategy_for(ray_local, node_id_prefix=None)
+            )
             same = (project_fingerprint(), "")
             assert ray_local.get(on_node.remote()) == same  # the driver's code runs there
             assert [result for _, result, _ in pool.imap(node_report, [0, 1])] == [same, same]
@@ -400,14 +447,18 @@ def _strategy_for(ray, node_id_prefix: str | None):
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     here = ray.get_runtime_context().get_node_id()
-    (node_id,) = [n["NodeID"] for n in ray.nodes() if n["Alive"] and (
-        n["NodeID"].startswith(node_id_prefix) if node_id_prefix else n["NodeID"] != here)]
+    (node_id,) = [
+        n["NodeID"]
+        for n in ray.nodes()
+        if n["Alive"] and (n["NodeID"].startswith(node_id_prefix) if node_id_prefix else n["NodeID"] != here)
+    ]
     return NodeAffinitySchedulingStrategy(node_id, soft=False)
 
 
 @pytest.mark.ray
-def test_killing_a_cluster_node_mid_sweep_still_gives_the_serial_table(ray_cluster, tmp_path, monkeypatch,
-                                                                      reference):
+def test_killing_a_cluster_node_mid_sweep_still_gives_the_serial_table(
+    ray_cluster, tmp_path, monkeypatch, reference
+):
     """The second node is killed while it runs a chunk: Ray reruns the chunk on the head and the
     table is byte for byte the serial one."""
     import threading
@@ -464,8 +515,10 @@ class _FakeRay:
         pass
 
     def nodes(self):
-        return [{"Alive": True, "NodeID": node, "NodeManagerAddress": "127.0.0.1", "Resources": {"CPU": 1.0}}
-                for node in self.answers[0]]
+        return [
+            {"Alive": True, "NodeID": node, "NodeManagerAddress": "127.0.0.1", "Resources": {"CPU": 1.0}}
+            for node in self.answers[0]
+        ]
 
     def remote(self, **_options):
         answers = self.answers[len(self.inits) - 1]
@@ -504,13 +557,20 @@ def test_a_node_that_cannot_run_the_project_even_shipped_stops_the_run_naming_it
     from nsmooth.agents.common.backends import Backend, RayNodeError, project_fingerprint, project_runtime_env
 
     here = (project_fingerprint(), "")
-    fake = _FakeRay([{"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'nsmooth'")},
-                     {"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'numba'")}])
+    fake = _FakeRay(
+        [
+            {"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'nsmooth'")},
+            {"a" * 56: here, "b" * 56: ("", "ModuleNotFoundError: No module named 'numba'")},
+        ]
+    )
     monkeypatch.setitem(sys.modules, "ray", fake)
     monkeypatch.setattr(backends, "check_ray_address", lambda address, timeout: None)
     backend = Backend("ray", address="127.0.0.1:6379")
-    with pytest.raises(RayNodeError, match=r"127\.0\.0\.1 \(bbbbbbbb\): cannot import the project "
-                                           r"\(ModuleNotFoundError: No module named 'numba'\)$"):
+    with pytest.raises(
+        RayNodeError,
+        match=r"127\.0\.0\.1 \(bbbbbbbb\): cannot import the project "
+        r"\(ModuleNotFoundError: No module named 'numba'\)$",
+    ):
         with backend:
             pass
     assert backend.shipped and list(backend.node_problems) == ["127.0.0.1 (bbbbbbbb)"]

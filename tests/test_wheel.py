@@ -21,8 +21,23 @@ def wheel(tmp_path_factory):
         if (ROOT / name).is_file() and not name.startswith(("results/", "tests/")):
             (src / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / name, src / name)
-    done = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                           "-w", str(out), str(src)], capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(out),
+            str(src),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     if done.returncode != 0:
         pytest.fail(f"pip wheel failed:\n{done.stderr[-3000:]}")
     (path,) = out.glob("nsmooth_envs-*.whl")
@@ -31,6 +46,7 @@ def wheel(tmp_path_factory):
 
 def test_wheel_holds_the_hyperparameter_files_and_type_markers(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
+
     def installed(p: Path) -> str:  # controllers/ and agents/ install as nsmooth/controllers, nsmooth/agents
         rel = p.relative_to(ROOT).as_posix()
         return rel if rel.startswith("nsmooth_envs/") else f"nsmooth/{rel}"
@@ -41,8 +57,12 @@ def test_wheel_holds_the_hyperparameter_files_and_type_markers(wheel):
     agents = {installed(p) for p in (rl / "shipped").rglob("*") if p.is_file()}
     assert agents and agents <= names  # the recipe's shipped agents (benchmarks/train_baselines.py --ship)
     assert {"nsmooth_envs/py.typed", "nsmooth/controllers/py.typed", "nsmooth/agents/py.typed"} <= names
-    sources = {installed(p) for top in ("nsmooth_envs", "controllers", "agents")
-               for p in (ROOT / top).rglob("*.py") if "__pycache__" not in p.parts}
+    sources = {
+        installed(p)
+        for top in ("nsmooth_envs", "controllers", "agents")
+        for p in (ROOT / top).rglob("*.py")
+        if "__pycache__" not in p.parts
+    }
     assert sources <= names, sorted(sources - names)[:5]  # pyproject's package list misses no folder
     assert not [n for n in names if n.split("/")[0] in ("agents", "controllers")]  # no top-level collision
     assert not [n for n in names if n.startswith(("tests/", "results/", "benchmarks/"))]
@@ -53,17 +73,28 @@ def test_wheel_holds_the_hyperparameter_files_and_type_markers(wheel):
 
 def test_installed_wheel_finds_its_data_outside_the_repo(wheel, tmp_path):
     target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),
-                    str(wheel)], check=True, capture_output=True, timeout=600)
-    probe = ("import json, nsmooth.agents.cli as agents, nsmooth.agents.rl.config as c\n"
-             "import nsmooth.agents.compare.run as k\n"
-             "steps = c.TrainConfig('SAC', action_repeat=10).timesteps\n"
-             "print(json.dumps({'file': agents.__file__, 'steps': steps,"
-             " 'agents': [[str(f), label] for f, label in k.agent_folders(None)],"
-             " 'files': sorted(p.name for p in c.HYPERPARAMS_DIR.glob('*.yml'))}))")
-    done = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True,
-                          env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
-                          timeout=300)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+        check=True,
+        capture_output=True,
+        timeout=600,
+    )
+    probe = (
+        "import json, nsmooth.agents.cli as agents, nsmooth.agents.rl.config as c\n"
+        "import nsmooth.agents.compare.run as k\n"
+        "steps = c.TrainConfig('SAC', action_repeat=10).timesteps\n"
+        "print(json.dumps({'file': agents.__file__, 'steps': steps,"
+        " 'agents': [[str(f), label] for f, label in k.agent_folders(None)],"
+        " 'files': sorted(p.name for p in c.HYPERPARAMS_DIR.glob('*.yml'))}))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     found = json.loads(done.stdout.strip().splitlines()[-1])
     assert Path(found["file"]).is_relative_to(target)  # the installed copy, not the repo's

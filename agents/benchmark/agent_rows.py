@@ -62,8 +62,18 @@ from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import Rollout, rollout
 from nsmooth_envs.scenarios import TUNING_SEEDS_END, Scenario
 
-__all__ = ["AgentSeed", "AgentGroup", "AgentSearch", "find_agent_groups", "check_held_out", "pool",
-           "seed_rollout", "group_cell", "run_agent_group", "agent_label"]
+__all__ = [
+    "AgentSeed",
+    "AgentGroup",
+    "AgentSearch",
+    "find_agent_groups",
+    "check_held_out",
+    "pool",
+    "seed_rollout",
+    "group_cell",
+    "run_agent_group",
+    "agent_label",
+]
 
 _SEED_FOLDER = re.compile(r"^s(\d+)$")
 
@@ -116,10 +126,21 @@ class AgentGroup:
 
     def to_dict(self) -> dict[str, Any]:
         """What the leaderboard's JSON records of the group (``agents[label]``)."""
-        return {"group": self.group, "plant": self.plant, "root": self.root.as_posix(),
-                "seeds": [{"seed": s.seed, "folder": s.folder.as_posix(), "agent_json_sha256": s.digest,
-                           "problem": s.problem} for s in self.seeds],
-                "fingerprint": self.fingerprint()}
+        return {
+            "group": self.group,
+            "plant": self.plant,
+            "root": self.root.as_posix(),
+            "seeds": [
+                {
+                    "seed": s.seed,
+                    "folder": s.folder.as_posix(),
+                    "agent_json_sha256": s.digest,
+                    "problem": s.problem,
+                }
+                for s in self.seeds
+            ],
+            "fingerprint": self.fingerprint(),
+        }
 
 
 @dataclass
@@ -164,8 +185,14 @@ def _examine(folder: Path, plant: str) -> tuple[str, str, str | None]:
         return "broken", digest, f"{meta_path}: an agent of {parsed.env_id}, filed under {plant}"
     n_envs = int(parsed.settings.get("n_envs", 1))
     if parsed.seed + n_envs > TUNING_SEEDS_END:
-        return "broken", digest, (f"{meta_path}: trained on seeds {parsed.seed}-{parsed.seed + n_envs - 1}, "
-                                  f"not all below {TUNING_SEEDS_END} (the benchmark's seeds are held out)")
+        return (
+            "broken",
+            digest,
+            (
+                f"{meta_path}: trained on seeds {parsed.seed}-{parsed.seed + n_envs - 1}, "
+                f"not all below {TUNING_SEEDS_END} (the benchmark's seeds are held out)"
+            ),
+        )
     return "finished", digest, None
 
 
@@ -186,13 +213,17 @@ def find_agent_groups(root: str | Path, plant: str) -> AgentSearch:
         return search
     for group_dir in sorted(p for p in plant_dir.iterdir() if p.is_dir()):
         seeds: list[AgentSeed] = []
-        folders = [(int(m.group(1)), p) for p in group_dir.iterdir()
-                   if p.is_dir() and (m := _SEED_FOLDER.match(p.name))]
+        folders = [
+            (int(m.group(1)), p)
+            for p in group_dir.iterdir()
+            if p.is_dir() and (m := _SEED_FOLDER.match(p.name))
+        ]
         for seed, folder in sorted(folders):
             status, digest, why = _examine(folder, plant)
             if status == "unfinished":
-                search.skipped.append({"group": group_dir.name, "seed": seed, "folder": folder.as_posix(),
-                                       "why": why})
+                search.skipped.append(
+                    {"group": group_dir.name, "seed": seed, "folder": folder.as_posix(), "why": why}
+                )
             else:
                 seeds.append(AgentSeed(seed, folder, digest, why))
         if seeds:
@@ -210,8 +241,10 @@ def check_held_out(scenarios: Sequence[Scenario]) -> None:
     for s in scenarios:
         low = min(s.episode_seeds)
         if low < TUNING_SEEDS_END:
-            raise ValueError(f"scenario {s.name!r} uses seed {low}, below {TUNING_SEEDS_END}: seeds below it "
-                             "are the RL recipe's training seeds, and agents must not be scored on them")
+            raise ValueError(
+                f"scenario {s.name!r} uses seed {low}, below {TUNING_SEEDS_END}: seeds below it "
+                "are the RL recipe's training seeds, and agents must not be scored on them"
+            )
 
 
 def pool(results: Sequence[Rollout], names: Sequence[str] | None = None) -> Rollout:
@@ -237,12 +270,18 @@ def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario) -> Rollout:
     from nsmooth.agents.rl.trained import load_agent
 
     plant = nsmooth_envs.plant_of(env_id)
-    venv = gym.make_vec(env_id, scenario.episodes, vectorization_mode="vector_entry_point",
-                        **scenario.env_kwargs)
+    venv = gym.make_vec(
+        env_id, scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
+    )
     try:
         agent = load_agent(seed.folder, venv)
-        return rollout(agent, venv, seed=list(scenario.episode_seeds), options=scenario.options(plant),
-                       transient=scenario.transient)
+        return rollout(
+            agent,
+            venv,
+            seed=list(scenario.episode_seeds),
+            options=scenario.options(plant),
+            transient=scenario.transient,
+        )
     except Exception as exc:  # a seed that cannot be loaded or run: its episodes failed, and why
         return failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
     finally:
@@ -260,19 +299,37 @@ def group_cell(env_id: str, group: AgentGroup, scenario: Scenario) -> dict[str, 
         result = seed_rollout(env_id, s, scenario)
         own = summarise(result, steady)
         results.append(result)
-        records.append({"seed": s.seed, "episodes": own["episodes"], "violating": own["violating"],
-                        "share": own["share"], "failed": own["failed"], "rms_ss": own["rms_ss"],
-                        "max_xi": own["max_xi"], "error": own["error"],
-                        "wall_s": time.perf_counter() - t0})
-    cell = {**summarise(pool(results, [f"s{s.seed}" for s in group.seeds]), steady), "status": "run",
-            "median_solve_ms": math.nan, "median_solve_cpu_ms": math.nan, "seeds": records,
-            "share_iqm": iqm([r["share"] for r in records])}
+        records.append(
+            {
+                "seed": s.seed,
+                "episodes": own["episodes"],
+                "violating": own["violating"],
+                "share": own["share"],
+                "failed": own["failed"],
+                "rms_ss": own["rms_ss"],
+                "max_xi": own["max_xi"],
+                "error": own["error"],
+                "wall_s": time.perf_counter() - t0,
+            }
+        )
+    cell = {
+        **summarise(pool(results, [f"s{s.seed}" for s in group.seeds]), steady),
+        "status": "run",
+        "median_solve_ms": math.nan,
+        "median_solve_cpu_ms": math.nan,
+        "seeds": records,
+        "share_iqm": iqm([r["share"] for r in records]),
+    }
     cell["wall_s"] = time.perf_counter() - start
     return cell
 
 
-def run_agent_group(env_id: str, group: AgentGroup, scenarios: Sequence[Scenario],
-                    progress: Callable[[str], None] | None = None) -> dict[str, dict[str, Any]]:
+def run_agent_group(
+    env_id: str,
+    group: AgentGroup,
+    scenarios: Sequence[Scenario],
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, dict[str, Any]]:
     """A group's row: ``{scenario: cell}`` (:func:`group_cell`) over ``scenarios``.
 
     :param progress: ``progress(line)`` after each scenario
@@ -281,8 +338,10 @@ def run_agent_group(env_id: str, group: AgentGroup, scenarios: Sequence[Scenario
     for i, scenario in enumerate(scenarios):
         cells[scenario.name] = cell = group_cell(env_id, group, scenario)
         if progress is not None:
-            progress(f"[{group.plant} {group.label} {i + 1}/{len(scenarios)}] {scenario.name}: "
-                     f"{scenario.episodes} episode(s) × {len(group.seeds)} seed(s) "
-                     f"in {cell['wall_s']:.1f} s, "
-                     f"{cell['violating']}/{cell['episodes']} violating, {cell['failed']} failed")
+            progress(
+                f"[{group.plant} {group.label} {i + 1}/{len(scenarios)}] {scenario.name}: "
+                f"{scenario.episodes} episode(s) × {len(group.seeds)} seed(s) "
+                f"in {cell['wall_s']:.1f} s, "
+                f"{cell['violating']}/{cell['episodes']} violating, {cell['failed']} failed"
+            )
     return cells

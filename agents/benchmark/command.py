@@ -30,8 +30,9 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
     suite = get_suite(args.suite)
     plants = list(nsmooth_envs.ENV_IDS.values()) if args.plant == "all" else [args.plant]
     if args.plant != "all" and args.plant not in nsmooth_envs.ENV_IDS.values():
-        raise ValueError(f"unknown --plant {args.plant!r}; available: all, "
-                         f"{', '.join(nsmooth_envs.ENV_IDS.values())}")
+        raise ValueError(
+            f"unknown --plant {args.plant!r}; available: all, {', '.join(nsmooth_envs.ENV_IDS.values())}"
+        )
     if args.contenders is not None and args.contenders.strip().lower() == "none":
         contenders = []
     else:
@@ -49,8 +50,9 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
     return plan, contenders, _benchmark_agents(args, plan, contenders)
 
 
-def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]],
-                      contenders: Sequence[str]) -> dict[str, Any]:
+def _benchmark_agents(
+    args: argparse.Namespace, plan: dict[str, list[Any]], contenders: Sequence[str]
+) -> dict[str, Any]:
     """``--agents``: the agent groups per plant
     (:func:`nsmooth.agents.benchmark.agent_rows.find_agent_groups`),
     the scenarios checked held out; ``ValueError`` for a missing folder, a missing rl extra, or
@@ -66,8 +68,10 @@ def _benchmark_agents(args: argparse.Namespace, plan: dict[str, list[Any]],
             if found[plant].groups:
                 check_held_out(scenarios)
     if not contenders and not any(f.groups for f in found.values()):
-        raise ValueError("--contenders none and no trained agent to run (--agents DIR: the RL recipe's "
-                         "output, e.g. results/rl): nothing to do")
+        raise ValueError(
+            "--contenders none and no trained agent to run (--agents DIR: the RL recipe's "
+            "output, e.g. results/rl): nothing to do"
+        )
     return found
 
 
@@ -99,8 +103,11 @@ def _benchmark(args: argparse.Namespace) -> int:
         plan, contenders, found = _benchmark_plan(args)
         if not contenders:  # only agents: a plant with none keeps its leaderboard as it is
             for plant in [p for p in plan if not (found.get(p) is not None and found[p].groups)]:
-                print(f"nsmooth benchmark: {plant}: no contender and no agent group; its leaderboard "
-                      "is left as it is", file=sys.stderr)
+                print(
+                    f"nsmooth benchmark: {plant}: no contender and no agent group; its leaderboard "
+                    "is left as it is",
+                    file=sys.stderr,
+                )
                 del plan[plant]
         backend = _benchmark_backend(args, len(plan))
         if backend.address:  # a Ray address that does not answer: refused before a folder is made
@@ -115,13 +122,35 @@ def _benchmark(args: argparse.Namespace) -> int:
             lock.release()
         print(f"nsmooth benchmark: {exc}", file=sys.stderr)
         return 2
-    command = f"nsmooth benchmark --suite {args.suite} --plant {args.plant}" + "".join(
-        f" --{k} {v}" for k, v in (("contenders", args.contenders), ("scenarios", args.scenarios),
-                                   ("agents", args.agents), ("out", args.out)) if v is not None) + (
-        " --resume" if args.resume else "")
+    command = (
+        f"nsmooth benchmark --suite {args.suite} --plant {args.plant}"
+        + "".join(
+            f" --{k} {v}"
+            for k, v in (
+                ("contenders", args.contenders),
+                ("scenarios", args.scenarios),
+                ("agents", args.agents),
+                ("out", args.out),
+            )
+            if v is not None
+        )
+        + (" --resume" if args.resume else "")
+    )
     start = time.perf_counter()
-    work = [(plant, Path(args.out) / plant, scenarios, contenders, args.suite, command, found.get(plant),
-             args.resume, str(args.agents)) for plant, scenarios in plan.items()]
+    work = [
+        (
+            plant,
+            Path(args.out) / plant,
+            scenarios,
+            contenders,
+            args.suite,
+            command,
+            found.get(plant),
+            args.resume,
+            str(args.agents),
+        )
+        for plant, scenarios in plan.items()
+    ]
     try:  # this process holds every folder's lock until all plants are done: a plant runs with none
         with connected:
             for _index, _result, _error in backend.imap(_benchmark_item, work, catch=False):
@@ -140,63 +169,120 @@ def _benchmark_item(item: tuple) -> None:
     _benchmark_one(*item, lock=contextlib.nullcontext())
 
 
-def _benchmark_one(plant: str, out: Path, scenarios: Sequence[Any], contenders: Sequence[str], suite: str,
-                   command: str, agents: Any, resume: bool, agents_dir: str, *, lock: Any) -> None:
+def _benchmark_one(
+    plant: str,
+    out: Path,
+    scenarios: Sequence[Any],
+    contenders: Sequence[str],
+    suite: str,
+    command: str,
+    agents: Any,
+    resume: bool,
+    agents_dir: str,
+    *,
+    lock: Any,
+) -> None:
     """One plant of ``nsmooth benchmark`` (here, or in a worker process; ``lock`` is a no-op when
     the driver holds the folder's lock)."""
     from nsmooth.agents.benchmark.plant import benchmark_plant
 
-    print(f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
-          f"({', '.join(contenders) or 'none'})", flush=True)
+    print(
+        f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
+        f"({', '.join(contenders) or 'none'})",
+        flush=True,
+    )
     if agents is not None:
-        print(f"{plant}: {len(agents.groups)} RL agent group(s) under {agents_dir} "
-              f"({', '.join(g.label for g in agents.groups) or 'none'}); "
-              f"{len(agents.skipped)} unfinished run(s) skipped", flush=True)
+        print(
+            f"{plant}: {len(agents.groups)} RL agent group(s) under {agents_dir} "
+            f"({', '.join(g.label for g in agents.groups) or 'none'}); "
+            f"{len(agents.skipped)} unfinished run(s) skipped",
+            flush=True,
+        )
         for s in agents.skipped:
             print(f"  skipped {s['group']} s{s['seed']}: {s['why']}", flush=True)
-    result, written = benchmark_plant(plant, out, scenarios, contenders, suite=suite, command=command,
-                                      lock=lock, progress=lambda line: print(line, flush=True),
-                                      agents=agents, resume=resume)
+    result, written = benchmark_plant(
+        plant,
+        out,
+        scenarios,
+        contenders,
+        suite=suite,
+        command=command,
+        lock=lock,
+        progress=lambda line: print(line, flush=True),
+        agents=agents,
+        resume=resume,
+    )
     print(f"{plant}: {result.wall_s:.1f} s; wrote {', '.join(str(p) for p in written)}", flush=True)
 
 
 def add_parser(sub: Any) -> None:
     """The ``benchmark`` sub-command, its options and what runs it."""
-    bench = sub.add_parser("benchmark", help="every controller on every scenario of a suite: leaderboards",
-                           description="Every controller on every scenario of a suite, each scenario's "
-                                       "episodes batched: a leaderboard and heatmap per plant.",
-                           formatter_class=HelpFormatter)
-    bench.add_argument("--suite", default="full",
-                       help="scenario suite, full or quick (nsmooth_envs/scenarios.py)")
+    bench = sub.add_parser(
+        "benchmark",
+        help="every controller on every scenario of a suite: leaderboards",
+        description="Every controller on every scenario of a suite, each scenario's "
+        "episodes batched: a leaderboard and heatmap per plant.",
+        formatter_class=HelpFormatter,
+    )
+    bench.add_argument(
+        "--suite", default="full", help="scenario suite, full or quick (nsmooth_envs/scenarios.py)"
+    )
     bench.add_argument("--plant", default="all", help="pendulum, scorbot or all")
-    bench.add_argument("--contenders", default=None,
-                       help="comma-separated controllers, or none (default: every name "
-                            f"nsmooth.controllers.available() lists: {', '.join(controllers.available())})")
-    bench.add_argument("--scenarios", default=None,
-                       help="comma-separated subset of the suite's scenarios (default: all of them)")
-    bench.add_argument("--out", default="results/benchmark",
-                       help="output folder: each plant's leaderboard goes to OUT/<plant>/, replacing an "
-                            "earlier one (unless --resume); one run at a time per folder")
-    bench.add_argument("--agents", default=None, metavar="DIR",
-                       help="also the trained RL agents of the RL recipe's output DIR (DIR/<plant>/<group>/"
-                            "s<seed>/, e.g. results/rl): one row per group, labelled GROUP (RL, n seeds), "
-                            "the episodes of every finished seed pooled; unfinished runs are skipped and "
-                            "listed; needs the rl extra (default: no agents)")
-    bench.add_argument("--resume", action="store_true",
-                       help="add to the leaderboard in OUT/<plant>/ (same suite and scenarios) instead of "
-                            "replacing it: run only the contenders it lacks and the agent groups whose row "
-                            "it lacks or whose trained files changed (e.g. the agents' rows apart: "
-                            "--contenders none --agents results/rl --resume); the files are rewritten after "
-                            "each group, so an interrupted run resumes where it stopped")
-    bench.add_argument("--backend", choices=BACKENDS, default=None,
-                       help="where the plants run, one task each: this process (serial), spawned processes "
-                            "(processes), joblib's processes (joblib) or Ray (ray; a worker's progress lines "
-                            "stay in Ray's logs) (default: processes for more than one plant and CPU, else "
-                            "serial); the leaderboards are the same on every backend")
-    bench.add_argument("--jobs", type=int, default=None,
-                       help="workers, one plant each (default: one per plant, at most one per CPU)")
-    bench.add_argument("--address", default=None,
-                       help="with --backend ray: an existing Ray cluster, host:port (must answer in 5 s; "
-                            "default: a local one); its nodes write OUT/<plant>/ on their own file system, "
-                            "so OUT must be shared by them")
+    bench.add_argument(
+        "--contenders",
+        default=None,
+        help="comma-separated controllers, or none (default: every name "
+        f"nsmooth.controllers.available() lists: {', '.join(controllers.available())})",
+    )
+    bench.add_argument(
+        "--scenarios",
+        default=None,
+        help="comma-separated subset of the suite's scenarios (default: all of them)",
+    )
+    bench.add_argument(
+        "--out",
+        default="results/benchmark",
+        help="output folder: each plant's leaderboard goes to OUT/<plant>/, replacing an "
+        "earlier one (unless --resume); one run at a time per folder",
+    )
+    bench.add_argument(
+        "--agents",
+        default=None,
+        metavar="DIR",
+        help="also the trained RL agents of the RL recipe's output DIR (DIR/<plant>/<group>/"
+        "s<seed>/, e.g. results/rl): one row per group, labelled GROUP (RL, n seeds), "
+        "the episodes of every finished seed pooled; unfinished runs are skipped and "
+        "listed; needs the rl extra (default: no agents)",
+    )
+    bench.add_argument(
+        "--resume",
+        action="store_true",
+        help="add to the leaderboard in OUT/<plant>/ (same suite and scenarios) instead of "
+        "replacing it: run only the contenders it lacks and the agent groups whose row "
+        "it lacks or whose trained files changed (e.g. the agents' rows apart: "
+        "--contenders none --agents results/rl --resume); the files are rewritten after "
+        "each group, so an interrupted run resumes where it stopped",
+    )
+    bench.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default=None,
+        help="where the plants run, one task each: this process (serial), spawned processes "
+        "(processes), joblib's processes (joblib) or Ray (ray; a worker's progress lines "
+        "stay in Ray's logs) (default: processes for more than one plant and CPU, else "
+        "serial); the leaderboards are the same on every backend",
+    )
+    bench.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="workers, one plant each (default: one per plant, at most one per CPU)",
+    )
+    bench.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: an existing Ray cluster, host:port (must answer in 5 s; "
+        "default: a local one); its nodes write OUT/<plant>/ on their own file system, "
+        "so OUT must be shared by them",
+    )
     bench.set_defaults(run=_benchmark)

@@ -22,14 +22,25 @@ from nsmooth_envs.scenarios import Scenario
 
 __all__ = ["benchmark_plant", "read_leaderboard"]
 
+
 def _plain(value: Any) -> Any:
     """``value`` as it reads back from the leaderboard's JSON (strict: non-finite numbers as
     ``None``)."""
     return json.loads(dumps_json(value))
 
 
-_NUMBER_FIELDS = ("episodes", "violating", "share", "failed", "rms_ss", "max_xi", "peak_u", "median_solve_ms",
-                  "median_solve_cpu_ms", "wall_s")
+_NUMBER_FIELDS = (
+    "episodes",
+    "violating",
+    "share",
+    "failed",
+    "rms_ss",
+    "max_xi",
+    "peak_u",
+    "median_solve_ms",
+    "median_solve_cpu_ms",
+    "wall_s",
+)
 
 
 def _malformed(cells: Any, contenders: list[Any], names: list[str]) -> str | None:
@@ -55,8 +66,9 @@ def _malformed(cells: Any, contenders: list[Any], names: list[str]) -> str | Non
     return None
 
 
-def read_leaderboard(out: str | Path, plant: str, scenarios: Sequence[Scenario],
-                     suite: str) -> BenchmarkResult | None:
+def read_leaderboard(
+    out: str | Path, plant: str, scenarios: Sequence[Scenario], suite: str
+) -> BenchmarkResult | None:
     """The leaderboard in ``out`` as a :class:`~nsmooth.agents.benchmark.run.BenchmarkResult` to add rows to
     (``--resume``); ``None`` if there is none yet.
 
@@ -71,24 +83,41 @@ def read_leaderboard(out: str | Path, plant: str, scenarios: Sequence[Scenario],
         data = json.loads(path.read_text(encoding="utf-8"))
         stored, cells, contenders = data["scenarios"], data["cells"], list(data["contenders"])
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: not a leaderboard to resume ({type(exc).__name__}: {exc}); "
-                         f"{redo}") from None
+        raise ValueError(
+            f"{path}: not a leaderboard to resume ({type(exc).__name__}: {exc}); {redo}"
+        ) from None
     problem = _malformed(cells, contenders, [s.name for s in scenarios])
     if problem:
         raise ValueError(f"{path}: not a leaderboard to resume ({problem}); {redo}")
     same = stored == _plain([s.to_dict() for s in scenarios])
     if data.get("plant") != plant or data.get("suite") != suite or not same:
-        raise ValueError(f"{path} holds the leaderboard of {data.get('plant')}, suite {data.get('suite')!r}, "
-                         f"scenarios {', '.join(str(s.get('name')) for s in stored)}: not of this run's "
-                         f"{plant}, suite {suite!r}, scenarios {', '.join(s.name for s in scenarios)} "
-                         f"(episodes, seeds and settings must match too); {redo}")
-    subsets = {n: Subset(tuple(v["scenarios"]), int(v["max_episodes"]), v["why"])
-               for n, v in data.get("subsets", {}).items()}
+        raise ValueError(
+            f"{path} holds the leaderboard of {data.get('plant')}, suite {data.get('suite')!r}, "
+            f"scenarios {', '.join(str(s.get('name')) for s in stored)}: not of this run's "
+            f"{plant}, suite {suite!r}, scenarios {', '.join(s.name for s in scenarios)} "
+            f"(episodes, seeds and settings must match too); {redo}"
+        )
+    subsets = {
+        n: Subset(tuple(v["scenarios"]), int(v["max_episodes"]), v["why"])
+        for n, v in data.get("subsets", {}).items()
+    }
     agents = dict(data.get("agents", {}))
     commands = data.get("commands") or [data.get("command") or "nsmooth benchmark"]
-    return BenchmarkResult(plant, env_id_of(plant), suite, list(scenarios), contenders, cells,
-                           dict(data.get("scenario_seconds", {})), float(data.get("wall_s", 0.0)),
-                           subsets, agents, list(data.get("skipped", [])), [], list(commands))
+    return BenchmarkResult(
+        plant,
+        env_id_of(plant),
+        suite,
+        list(scenarios),
+        contenders,
+        cells,
+        dict(data.get("scenario_seconds", {})),
+        float(data.get("wall_s", 0.0)),
+        subsets,
+        agents,
+        list(data.get("skipped", [])),
+        [],
+        list(commands),
+    )
 
 
 def _merge(previous: BenchmarkResult | None, new: BenchmarkResult) -> BenchmarkResult:
@@ -117,11 +146,20 @@ def _order_rows(result: BenchmarkResult, groups: Sequence[Any]) -> None:
     result.contenders = [c for c in result.contenders if c not in result.agents] + agents
 
 
-def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], contenders: Sequence[str],
-                    *, suite: str = "custom", command: str = "", lock: FolderLock | None = None,
-                    progress: Callable[[str], None] | None = None,
-                    subsets: Mapping[str, Subset] = SUBSETS, agents: AgentSearch | None = None,
-                    resume: bool = False) -> tuple[BenchmarkResult, list[Path]]:
+def benchmark_plant(
+    plant: str,
+    out: str | Path,
+    scenarios: Sequence[Scenario],
+    contenders: Sequence[str],
+    *,
+    suite: str = "custom",
+    command: str = "",
+    lock: FolderLock | None = None,
+    progress: Callable[[str], None] | None = None,
+    subsets: Mapping[str, Subset] = SUBSETS,
+    agents: AgentSearch | None = None,
+    resume: bool = False,
+) -> tuple[BenchmarkResult, list[Path]]:
     """:func:`~nsmooth.agents.benchmark.run.run_benchmark`, then each agent group's row
     (:func:`~nsmooth.agents.benchmark.agent_rows.run_agent_group`), and the leaderboard files in ``out``
     (:func:`write_leaderboard`: after the controllers, and again after each group), all under
@@ -145,14 +183,18 @@ def benchmark_plant(plant: str, out: str | Path, scenarios: Sequence[Scenario], 
     with lock or FolderLock(out):
         previous = read_leaderboard(out, plant, scenarios, suite) if resume else None
         todo = [c for c in contenders if previous is None or c not in previous.cells]
-        result = _merge(previous, run_benchmark(plant, scenarios, todo, suite=suite, progress=progress,
-                                                subsets=subsets))
+        result = _merge(
+            previous, run_benchmark(plant, scenarios, todo, suite=suite, progress=progress, subsets=subsets)
+        )
         if agents is not None:  # else: the leaderboard's own list, if resumed
             result.skipped = list(agents.skipped)
         run = []
         for group in groups:
-            kept = [label for label, info in result.agents.items()
-                    if info.get("group") == group.group and info.get("fingerprint") == group.fingerprint()]
+            kept = [
+                label
+                for label, info in result.agents.items()
+                if info.get("group") == group.group and info.get("fingerprint") == group.fingerprint()
+            ]
             if kept:
                 if progress is not None:
                     progress(f"[{plant}] {kept[0]}: kept (its row is in {out} from the same trained files)")

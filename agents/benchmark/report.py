@@ -29,21 +29,34 @@ import numpy as np
 
 from nsmooth.agents.benchmark.run import BenchmarkResult
 from nsmooth.agents.common.output import png_bytes
-from nsmooth_envs.files import (
-    atomic_write_bytes,
-    atomic_write_text,
-    ensure_writable_dir,
-    write_json,
-)
+from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, ensure_writable_dir, write_json
 
-__all__ = ["write_leaderboard", "csv_header", "format_cell", "LEADERBOARD_FILES", "CELL_FIELDS",
-           "AGENT_DEFINITIONS"]
+__all__ = [
+    "write_leaderboard",
+    "csv_header",
+    "format_cell",
+    "LEADERBOARD_FILES",
+    "CELL_FIELDS",
+    "AGENT_DEFINITIONS",
+]
 
 LEADERBOARD_FILES = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "heatmap.png")
 """The files :func:`write_leaderboard` writes into a plant's folder."""
 
-CELL_FIELDS = ("status", "episodes", "violating", "share", "share_lo", "share_hi", "failed", "rms_ss",
-               "max_xi", "peak_u", "median_solve_ms", "median_solve_cpu_ms")
+CELL_FIELDS = (
+    "status",
+    "episodes",
+    "violating",
+    "share",
+    "share_lo",
+    "share_hi",
+    "failed",
+    "rms_ss",
+    "max_xi",
+    "peak_u",
+    "median_solve_ms",
+    "median_solve_cpu_ms",
+)
 """The CSV's columns per scenario, ``<scenario>:<field>``."""
 
 _DEFINITIONS = (
@@ -85,8 +98,10 @@ def format_cell(cell: dict[str, Any], separator: str = "<br>") -> str:
         return "*not run*"
     lo, hi = cell["share_ci"]
     of = f" of {cell['episodes_of']}" if "episodes_of" in cell else ""
-    parts = [f"**{cell['violating']}/{cell['episodes']}**{of} [{lo:.2f}, {hi:.2f}]",
-             f"RMS {_number(cell['rms_ss'])} · ξ {_number(cell['max_xi'])} · u {_number(cell['peak_u'])}"]
+    parts = [
+        f"**{cell['violating']}/{cell['episodes']}**{of} [{lo:.2f}, {hi:.2f}]",
+        f"RMS {_number(cell['rms_ss'])} · ξ {_number(cell['max_xi'])} · u {_number(cell['peak_u'])}",
+    ]
     solve, cpu = cell.get("median_solve_ms", math.nan), cell.get("median_solve_cpu_ms", math.nan)
     if not math.isnan(solve):
         parts.append(f"solve {_number(solve)} ms" + ("" if math.isnan(cpu) else f" (CPU {_number(cpu)})"))
@@ -97,8 +112,9 @@ def format_cell(cell: dict[str, Any], separator: str = "<br>") -> str:
         if min(shares) == max(shares):
             parts.append(f"seeds all {min(shares):.2f}")
         else:
-            parts.append(f"seeds {min(shares):.2f}–{max(shares):.2f}"
-                         + ("" if iqm is None else f" (IQM {iqm:.2f})"))
+            parts.append(
+                f"seeds {min(shares):.2f}–{max(shares):.2f}" + ("" if iqm is None else f" (IQM {iqm:.2f})")
+            )
     if cell["failed"]:
         parts.append(f"**{cell['failed']} failed**")
     return separator.join(parts)
@@ -117,10 +133,14 @@ def _agents_section(result: BenchmarkResult) -> list[str]:
     lines = ["", "## RL agents", ""]
     roots = sorted({info["root"] for info in result.agents.values()})
     if roots:
-        lines += [f"Trained agents found under {', '.join(f'`{r}`' for r in roots)} (the RL recipe's "
-                  "`<plant>/<group>/s<seed>/`). Each seed's own violating episodes / episodes per scenario "
-                  "(its failed episodes in brackets):", "",
-                  "| row | seed | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+        lines += [
+            f"Trained agents found under {', '.join(f'`{r}`' for r in roots)} (the RL recipe's "
+            "`<plant>/<group>/s<seed>/`). Each seed's own violating episodes / episodes per scenario "
+            "(its failed episodes in brackets):",
+            "",
+            "| row | seed | " + " | ".join(names) + " |",
+            "|---|---|" + "---|" * len(names),
+        ]
         for label in result.agents:
             cells = result.cells[label]
             seeds = [s["seed"] for s in result.agents[label]["seeds"]]
@@ -128,8 +148,12 @@ def _agents_section(result: BenchmarkResult) -> list[str]:
                 row = []
                 for n in names:
                     own = cells[n]["seeds"][k] if cells[n].get("seeds") else None
-                    row.append("–" if own is None else f"{own['violating']}/{own['episodes']}"
-                               + (f" ({own['failed']})" if own["failed"] else ""))
+                    row.append(
+                        "–"
+                        if own is None
+                        else f"{own['violating']}/{own['episodes']}"
+                        + (f" ({own['failed']})" if own["failed"] else "")
+                    )
                 lines.append(f"| {label if k == 0 else ''} | s{seed} | " + " | ".join(row) + " |")
     broken = [(label, s) for label, info in result.agents.items() for s in info["seeds"] if s["problem"]]
     if broken:
@@ -139,8 +163,11 @@ def _agents_section(result: BenchmarkResult) -> list[str]:
         lines += ["", "Skipped, unfinished (not in any row):", ""]
         lines += [f"- {s['group']} s{s['seed']} (`{s['folder']}`): {s['why']}" for s in result.skipped]
     if result.pending:
-        lines += ["", "**Not run yet** (this leaderboard was written while the agents ran; "
-                  "`nsmooth benchmark ... --resume` runs them): " + ", ".join(result.pending)]
+        lines += [
+            "",
+            "**Not run yet** (this leaderboard was written while the agents ran; "
+            "`nsmooth benchmark ... --resume` runs them): " + ", ".join(result.pending),
+        ]
     return lines
 
 
@@ -149,17 +176,28 @@ def _subsets(result: BenchmarkResult) -> list[str]:
     episodes, why, and their median solve time per scenario run (none: empty)."""
     if not result.subsets:
         return []
-    lines = ["", "## Subsets", "",
-             "| contender | scenarios run | episodes at most | median solve (wall), ms | why |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "",
+        "## Subsets",
+        "",
+        "| contender | scenarios run | episodes at most | median solve (wall), ms | why |",
+        "|---|---|---|---|---|",
+    ]
     for name, subset in result.subsets.items():
         ran = [n for n, cell in result.cells[name].items() if cell.get("status") != "not run"]
-        solve = ", ".join(f"{n} {_number(result.cells[name][n].get('median_solve_ms', math.nan))}"
-                          for n in ran)
-        lines.append(f"| {name} | {', '.join(ran) or '(none)'} | {subset.max_episodes} | {solve or '–'} "
-                     f"| {subset.why} |")
-    not_run = [(c, n, cell["reason"]) for c in result.contenders for n, cell in result.cells[c].items()
-               if cell.get("status") == "not run" and c not in result.subsets]
+        solve = ", ".join(
+            f"{n} {_number(result.cells[name][n].get('median_solve_ms', math.nan))}" for n in ran
+        )
+        lines.append(
+            f"| {name} | {', '.join(ran) or '(none)'} | {subset.max_episodes} | {solve or '–'} "
+            f"| {subset.why} |"
+        )
+    not_run = [
+        (c, n, cell["reason"])
+        for c in result.contenders
+        for n, cell in result.cells[c].items()
+        if cell.get("status") == "not run" and c not in result.subsets
+    ]
     lines += [f"- {c} not run on {n}: {why}" for c, n, why in not_run]
     return lines
 
@@ -171,28 +209,44 @@ def csv_header(scenarios: list[str]) -> list[str]:
 
 def _markdown(result: BenchmarkResult, command: str) -> str:
     names = [s.name for s in result.scenarios]
-    lines = [f"# Benchmark — {result.env_id} ({result.plant}), suite `{result.suite}`", "",
-             _DEFINITIONS, ""] + ([AGENT_DEFINITIONS, ""] if result.agents else []) + [
-             "| contender | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    lines = (
+        [f"# Benchmark — {result.env_id} ({result.plant}), suite `{result.suite}`", "", _DEFINITIONS, ""]
+        + ([AGENT_DEFINITIONS, ""] if result.agents else [])
+        + ["| contender | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    )
     for c in result.contenders:
         lines.append(f"| {c} | " + " | ".join(format_cell(result.cells[c][n]) for n in names) + " |")
-    lines += ["", "## Scenarios", "", "| scenario | episodes | seeds | steady after | s | description |",
-              "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## Scenarios",
+        "",
+        "| scenario | episodes | seeds | steady after | s | description |",
+        "|---|---|---|---|---|---|",
+    ]
     for s in result.scenarios:
         seeds = s.episode_seeds
         span = f"{seeds[0]}–{seeds[-1]}" if len(seeds) > 1 else f"{seeds[0]}"
         seconds = result.scenario_seconds.get(s.name, math.nan)
-        lines.append(f"| {s.name} | {s.episodes} | {span} | {s.transient:g} s | {seconds:.1f} "
-                     f"| {s.description} |")
+        lines.append(
+            f"| {s.name} | {s.episodes} | {span} | {s.transient:g} s | {seconds:.1f} | {s.description} |"
+        )
     lines += _subsets(result)
     lines += _agents_section(result)
-    errors = [(c, n, result.cells[c][n]["error"]) for c in result.contenders for n in names
-              if result.cells[c][n]["error"]]
+    errors = [
+        (c, n, result.cells[c][n]["error"])
+        for c in result.contenders
+        for n in names
+        if result.cells[c][n]["error"]
+    ]
     if errors:
         lines += ["", "## Errors", ""] + [f"- {c} on {n}: {e}" for c, n, e in errors]
     commands = _commands(result, command)
-    lines += ["", f"Produced by `{commands[0]}`" + "".join(f", then `{c}`" for c in commands[1:])
-              + f" in {result.wall_s:.0f} s (column *s*: wall time of each scenario, every contender)."]
+    lines += [
+        "",
+        f"Produced by `{commands[0]}`"
+        + "".join(f", then `{c}`" for c in commands[1:])
+        + f" in {result.wall_s:.0f} s (column *s*: wall time of each scenario, every contender).",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -205,8 +259,14 @@ def _csv(result: BenchmarkResult) -> str:
         row: list[Any] = [c]
         for n in names:
             cell = result.cells[c][n]
-            flat = {"status": "run", "median_solve_ms": math.nan, "median_solve_cpu_ms": math.nan, **cell,
-                    "share_lo": cell["share_ci"][0], "share_hi": cell["share_ci"][1]}
+            flat = {
+                "status": "run",
+                "median_solve_ms": math.nan,
+                "median_solve_cpu_ms": math.nan,
+                **cell,
+                "share_lo": cell["share_ci"][0],
+                "share_hi": cell["share_ci"][1],
+            }
             row += [flat[f] for f in CELL_FIELDS]
         writer.writerow(row)
     return buf.getvalue()
@@ -223,14 +283,26 @@ def _commands(result: BenchmarkResult, command: str) -> list[str]:
 
 def _json(result: BenchmarkResult, command: str) -> dict[str, Any]:
     definitions = _DEFINITIONS + (" " + AGENT_DEFINITIONS if result.agents else "")
-    return {"plant": result.plant, "env_id": result.env_id, "suite": result.suite, "command": command,
-            "commands": _commands(result, command),
-            "wall_s": result.wall_s, "scenario_seconds": result.scenario_seconds,
-            "definitions": definitions, "contenders": result.contenders,
-            "agents": result.agents, "skipped": result.skipped, "pending": result.pending,
-            "scenarios": [s.to_dict() for s in result.scenarios], "cells": result.cells,
-            "subsets": {name: {"scenarios": list(s.scenarios), "max_episodes": s.max_episodes, "why": s.why}
-                        for name, s in result.subsets.items()}}
+    return {
+        "plant": result.plant,
+        "env_id": result.env_id,
+        "suite": result.suite,
+        "command": command,
+        "commands": _commands(result, command),
+        "wall_s": result.wall_s,
+        "scenario_seconds": result.scenario_seconds,
+        "definitions": definitions,
+        "contenders": result.contenders,
+        "agents": result.agents,
+        "skipped": result.skipped,
+        "pending": result.pending,
+        "scenarios": [s.to_dict() for s in result.scenarios],
+        "cells": result.cells,
+        "subsets": {
+            name: {"scenarios": list(s.scenarios), "max_episodes": s.max_episodes, "why": s.why}
+            for name, s in result.subsets.items()
+        },
+    }
 
 
 def _heatmap(result: BenchmarkResult) -> bytes:
@@ -262,8 +334,16 @@ def _heatmap(result: BenchmarkResult) -> bytes:
             if cell["failed"]:
                 text += f"\n{cell['failed']} failed"
             dark = not math.isnan(share[i, j]) and (share[i, j] < 0.2 or share[i, j] > 0.8)
-            ax.text(j, i, text, ha="center", va="center", fontsize=7.5, color="white" if dark else "black",
-                    fontweight="bold" if cell["failed"] else None)
+            ax.text(
+                j,
+                i,
+                text,
+                ha="center",
+                va="center",
+                fontsize=7.5,
+                color="white" if dark else "black",
+                fontweight="bold" if cell["failed"] else None,
+            )
     if result.agents and len(rows) > len(result.agents):  # the controllers above, the agents below
         ax.axhline(len(controller_rows(result)) - 0.5, color="black", linewidth=1.5)
     episodes = {s.name: s.episodes for s in result.scenarios}
@@ -281,8 +361,9 @@ def _heatmap(result: BenchmarkResult) -> bytes:
     return png_bytes(fig)
 
 
-def write_leaderboard(out: str | Path, result: BenchmarkResult, command: str = "",
-                      figure: bool = True) -> list[Path]:
+def write_leaderboard(
+    out: str | Path, result: BenchmarkResult, command: str = "", figure: bool = True
+) -> list[Path]:
     """Write :data:`LEADERBOARD_FILES` into ``out`` (created), each atomically, the JSON last;
     return the paths (in :data:`LEADERBOARD_FILES`' order). Call it holding ``FolderLock(out)``."""
     out = ensure_writable_dir(out)

@@ -60,9 +60,20 @@ from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import Rollout, rms_over_joints, rollout, violating
 from nsmooth_envs.scenarios import Scenario, get_suite
 
-__all__ = ["episode_values", "summarise", "select_scenarios",
-           "run_scenario", "run_benchmark", "BenchmarkResult", "Subset", "SUBSETS",
-           "not_run_cell", "capped", "failed_rollout", "has_steady"]
+__all__ = [
+    "episode_values",
+    "summarise",
+    "select_scenarios",
+    "run_scenario",
+    "run_benchmark",
+    "BenchmarkResult",
+    "Subset",
+    "SUBSETS",
+    "not_run_cell",
+    "capped",
+    "failed_rollout",
+    "has_steady",
+]
 
 
 def episode_values(metrics: dict[str, np.ndarray], has_steady: bool = True) -> dict[str, np.ndarray]:
@@ -74,8 +85,13 @@ def episode_values(metrics: dict[str, np.ndarray], has_steady: bool = True) -> d
     rms = np.where(failed, math.inf if has_steady else math.nan, rms_over_joints(metrics["rms_e_ss"]))
     xi = _nanmax_rows(metrics["max_xi"])
     xi = np.where(failed, np.where(np.isfinite(xi), np.maximum(xi, 1.0), math.inf), xi)
-    return {"failed": failed, "violating": violating(metrics), "rms_ss": rms, "max_xi": xi,
-            "peak_u": _nanmax_rows(metrics["peak_u"])}
+    return {
+        "failed": failed,
+        "violating": violating(metrics),
+        "rms_ss": rms,
+        "max_xi": xi,
+        "peak_u": _nanmax_rows(metrics["peak_u"]),
+    }
 
 
 def _nanmax_rows(values: Any) -> np.ndarray:
@@ -100,10 +116,17 @@ def summarise(result: Rollout, has_steady: bool = True) -> dict[str, Any]:
     n, k = len(v["failed"]), int(v["violating"].sum())
     rms = v["rms_ss"][~np.isnan(v["rms_ss"])]
     lo, hi = wilson_interval(k, n)
-    return {"episodes": n, "violating": k, "share": k / n if n else math.nan, "share_ci": [lo, hi],
-            "failed": int(v["failed"].sum()), "rms_ss": float(np.median(rms)) if rms.size else math.nan,
-            "max_xi": _finite_max(v["max_xi"]), "peak_u": _finite_max(v["peak_u"]),
-            "error": "; ".join(sorted(set(result.errors.values())))}
+    return {
+        "episodes": n,
+        "violating": k,
+        "share": k / n if n else math.nan,
+        "share_ci": [lo, hi],
+        "failed": int(v["failed"].sum()),
+        "rms_ss": float(np.median(rms)) if rms.size else math.nan,
+        "max_xi": _finite_max(v["max_xi"]),
+        "peak_u": _finite_max(v["peak_u"]),
+        "error": "; ".join(sorted(set(result.errors.values()))),
+    }
 
 
 @dataclass(frozen=True)
@@ -120,20 +143,39 @@ class Subset:
     why: str
 
 
-SUBSETS: Mapping[str, Subset] = MappingProxyType({
-    "NMPC": Subset(("paper", "robust"), 10, "offline oracle: one NLP solve per 10 ms of every episode, "
-                                           "the env waiting for it (controllers.oracles)"),
-})
+SUBSETS: Mapping[str, Subset] = MappingProxyType(
+    {
+        "NMPC": Subset(
+            ("paper", "robust"),
+            10,
+            "offline oracle: one NLP solve per 10 ms of every episode, "
+            "the env waiting for it (controllers.oracles)",
+        )
+    }
+)
 """The contenders that run a subset of the suite, by name (every other contender runs it all)."""
 
 
 def not_run_cell(scenario: Scenario, reason: str) -> dict[str, Any]:
     """The cell of a contender that did not run ``scenario``: no metric, and why."""
     nan = math.nan
-    return {"status": "not run", "reason": reason, "episodes": 0, "episodes_of": scenario.episodes,
-            "violating": None, "share": nan, "share_ci": [nan, nan], "failed": None, "rms_ss": nan,
-            "max_xi": nan, "peak_u": nan, "median_solve_ms": nan, "median_solve_cpu_ms": nan, "error": "",
-            "wall_s": 0.0}
+    return {
+        "status": "not run",
+        "reason": reason,
+        "episodes": 0,
+        "episodes_of": scenario.episodes,
+        "violating": None,
+        "share": nan,
+        "share_ci": [nan, nan],
+        "failed": None,
+        "rms_ss": nan,
+        "max_xi": nan,
+        "peak_u": nan,
+        "median_solve_ms": nan,
+        "median_solve_cpu_ms": nan,
+        "error": "",
+        "wall_s": 0.0,
+    }
 
 
 def capped(scenario: Scenario, episodes: int) -> Scenario:
@@ -141,8 +183,9 @@ def capped(scenario: Scenario, episodes: int) -> Scenario:
     plants, references and initial errors); itself if it has no more."""
     if scenario.episodes <= episodes:
         return scenario
-    return dataclasses.replace(scenario, episodes=episodes, seeds=scenario.episode_seeds[:episodes],
-                               seed_base=None)
+    return dataclasses.replace(
+        scenario, episodes=episodes, seeds=scenario.episode_seeds[:episodes], seed_base=None
+    )
 
 
 def _median_ms(policy: Any, attribute: str) -> float:
@@ -151,8 +194,9 @@ def _median_ms(policy: Any, attribute: str) -> float:
     return float(np.median(times) * 1e3) if times is not None and len(times) else math.nan
 
 
-def select_scenarios(suite: str | Sequence[Scenario], plant: str,
-                     names: Sequence[str] | None = None) -> list[Scenario]:
+def select_scenarios(
+    suite: str | Sequence[Scenario], plant: str, names: Sequence[str] | None = None
+) -> list[Scenario]:
     """The scenarios of ``suite`` (a name or the scenarios themselves) that apply to ``plant``,
     or only those called ``names`` (in the suite's order).
 
@@ -163,8 +207,10 @@ def select_scenarios(suite: str | Sequence[Scenario], plant: str,
         known = [s.name for s in scenarios]
         unknown = [n for n in names if n not in known]
         if unknown or not names:
-            raise ValueError(f"unknown scenario(s) {', '.join(unknown) or '(none given)'}; "
-                             f"the suite has: {', '.join(known)}")
+            raise ValueError(
+                f"unknown scenario(s) {', '.join(unknown) or '(none given)'}; "
+                f"the suite has: {', '.join(known)}"
+            )
         scenarios = [s for s in scenarios if s.name in names]
     return [s for s in scenarios if plant in s.plants]
 
@@ -173,14 +219,23 @@ def failed_rollout(n: int, message: str) -> Rollout:
     """A rollout of ``n`` episodes that all failed before a step, with ``message`` as each one's
     error: a contender (or an agent's seed) that could not be built, loaded or run."""
     nan2 = np.full((n, 2), np.nan)
-    metrics = {"failed": np.ones(n, dtype=bool), "violation_steps": np.zeros(n, dtype=np.int64),
-               "rms_e_ss": nan2, "max_xi": nan2, "peak_u": nan2}
+    metrics = {
+        "failed": np.ones(n, dtype=bool),
+        "violation_steps": np.zeros(n, dtype=np.int64),
+        "rms_e_ss": nan2,
+        "max_xi": nan2,
+        "peak_u": nan2,
+    }
     return Rollout(metrics, errors=dict.fromkeys(range(n), message))
 
 
-def run_scenario(env_id: str, scenario: Scenario, contenders: Sequence[str],
-                 tick: Callable[[str, float], None] | None = None,
-                 subsets: Mapping[str, Subset] = SUBSETS) -> dict[str, dict[str, Any]]:
+def run_scenario(
+    env_id: str,
+    scenario: Scenario,
+    contenders: Sequence[str],
+    tick: Callable[[str, float], None] | None = None,
+    subsets: Mapping[str, Subset] = SUBSETS,
+) -> dict[str, dict[str, Any]]:
     """Every contender on one scenario, its episodes batched in one vector env (rebuilt per
     contender: a contender cannot leave state behind for the next). A contender that cannot be
     built, or whose rollout raises, has every episode failed with the error in its cell; one
@@ -198,8 +253,9 @@ def run_scenario(env_id: str, scenario: Scenario, contenders: Sequence[str],
         if subset is not None and scenario.name not in subset.scenarios:
             cells[name] = not_run_cell(scenario, f"runs {', '.join(subset.scenarios)} only: {subset.why}")
         else:
-            cells[name] = _run_contender(env_id, name, scenario if subset is None else
-                                         capped(scenario, subset.max_episodes), scenario)
+            cells[name] = _run_contender(
+                env_id, name, scenario if subset is None else capped(scenario, subset.max_episodes), scenario
+            )
         seconds = time.perf_counter() - start
         cells[name]["wall_s"] = seconds
         if tick is not None:
@@ -210,13 +266,19 @@ def run_scenario(env_id: str, scenario: Scenario, contenders: Sequence[str],
 def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -> dict[str, Any]:
     """One contender's cell on ``scenario`` (``full``: the suite's scenario, if capped)."""
     plant = nsmooth_envs.plant_of(env_id)
-    venv = gym.make_vec(env_id, scenario.episodes, vectorization_mode="vector_entry_point",
-                        **scenario.env_kwargs)
+    venv = gym.make_vec(
+        env_id, scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
+    )
     policy = None
     try:
         policy = controller_factory(name)(venv)
-        result = rollout(policy, venv, seed=list(scenario.episode_seeds), options=scenario.options(plant),
-                         transient=scenario.transient)
+        result = rollout(
+            policy,
+            venv,
+            seed=list(scenario.episode_seeds),
+            options=scenario.options(plant),
+            transient=scenario.transient,
+        )
     except ImportError as exc:  # an optional dependency (an extra) is missing: nothing ran
         if policy is None:
             return not_run_cell(full, f"{type(exc).__name__}: {exc}")
@@ -225,9 +287,12 @@ def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -
         result = failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
     finally:
         venv.close()
-    cell = {**summarise(result, has_steady(scenario)), "status": "run",
-            "median_solve_ms": _median_ms(policy, "solve_times"),
-            "median_solve_cpu_ms": _median_ms(policy, "solve_cpu_times")}
+    cell = {
+        **summarise(result, has_steady(scenario)),
+        "status": "run",
+        "median_solve_ms": _median_ms(policy, "solve_times"),
+        "median_solve_cpu_ms": _median_ms(policy, "solve_cpu_times"),
+    }
     if scenario.episodes < full.episodes:
         cell["episodes_of"] = full.episodes
     return cell
@@ -267,9 +332,15 @@ class BenchmarkResult:
     """The earlier runs merged into this leaderboard (``--resume``), oldest first."""
 
 
-def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequence[str], *,
-                  suite: str = "custom", progress: Callable[[str], None] | None = None,
-                  subsets: Mapping[str, Subset] = SUBSETS) -> BenchmarkResult:
+def run_benchmark(
+    plant: str,
+    scenarios: Sequence[Scenario],
+    contenders: Sequence[str],
+    *,
+    suite: str = "custom",
+    progress: Callable[[str], None] | None = None,
+    subsets: Mapping[str, Subset] = SUBSETS,
+) -> BenchmarkResult:
     """Every contender on every scenario on ``plant`` (each scenario checked first: a bad value
     raises ``ValueError`` before any rollout). No contender: the scenarios are checked, nothing
     runs (the trained agents' rows run apart, :mod:`nsmooth.agents.benchmark.agent_rows`).
@@ -280,9 +351,15 @@ def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequenc
     env_id = env_id_of(plant)
     for s in scenarios:
         s.check(plant)
-    result = BenchmarkResult(plant, env_id, suite, list(scenarios), list(contenders),
-                             {name: {} for name in contenders},
-                             subsets={n: subsets[n] for n in contenders if n in subsets})
+    result = BenchmarkResult(
+        plant,
+        env_id,
+        suite,
+        list(scenarios),
+        list(contenders),
+        {name: {} for name in contenders},
+        subsets={n: subsets[n] for n in contenders if n in subsets},
+    )
     start = time.perf_counter()
     for i, scenario in enumerate(scenarios):
         t0 = time.perf_counter()
@@ -293,8 +370,10 @@ def run_benchmark(plant: str, scenarios: Sequence[Scenario], contenders: Sequenc
         result.scenario_seconds[scenario.name] = time.perf_counter() - t0
         if progress is not None and times:
             slowest = max(times, key=times.get)
-            progress(f"[{plant} {i + 1}/{len(scenarios)}] {scenario.name}: {scenario.episodes} episode(s) × "
-                     f"{len(contenders)} contenders in {result.scenario_seconds[scenario.name]:.1f} s "
-                     f"(slowest {slowest} {times[slowest]:.1f} s)")
+            progress(
+                f"[{plant} {i + 1}/{len(scenarios)}] {scenario.name}: {scenario.episodes} episode(s) × "
+                f"{len(contenders)} contenders in {result.scenario_seconds[scenario.name]:.1f} s "
+                f"(slowest {slowest} {times[slowest]:.1f} s)"
+            )
     result.wall_s = time.perf_counter() - start
     return result

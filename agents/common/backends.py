@@ -47,8 +47,19 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BACKENDS", "Backend", "map_backend", "parse_address", "check_ray_address", "RAY_TASK_RETRIES",
-           "PROJECT_PACKAGES", "RayNodeError", "project_fingerprint", "node_report", "project_runtime_env"]
+__all__ = [
+    "BACKENDS",
+    "Backend",
+    "map_backend",
+    "parse_address",
+    "check_ray_address",
+    "RAY_TASK_RETRIES",
+    "PROJECT_PACKAGES",
+    "RayNodeError",
+    "project_fingerprint",
+    "node_report",
+    "project_runtime_env",
+]
 
 BACKENDS = ("serial", "processes", "joblib", "ray")
 RAY_TASK_RETRIES = 2
@@ -108,14 +119,19 @@ def project_runtime_env() -> dict[str, Any]:
         build = Path(tempfile.mkdtemp(prefix=f"{stage.name}.", dir=stage.parent))
         for name in PROJECT_PACKAGES:
             if name.startswith("nsmooth."):
-                shutil.copytree(_package_root(name), build / "nsmooth" / name.split(".", 1)[1],
-                                ignore=shutil.ignore_patterns("__pycache__"))
+                shutil.copytree(
+                    _package_root(name),
+                    build / "nsmooth" / name.split(".", 1)[1],
+                    ignore=shutil.ignore_patterns("__pycache__"),
+                )
         try:
             build.rename(stage)
         except OSError:  # another driver staged the same sources first
             shutil.rmtree(build, ignore_errors=True)
-    return {"py_modules": [str(_package_root("nsmooth_envs")), str(stage / "nsmooth")],
-            "excludes": ["__pycache__"]}
+    return {
+        "py_modules": [str(_package_root("nsmooth_envs")), str(stage / "nsmooth")],
+        "excludes": ["__pycache__"],
+    }
 
 
 # The HTTP/2 connection preface and an empty SETTINGS frame: a gRPC server (Ray's GCS, a Ray
@@ -153,13 +169,17 @@ def check_ray_address(address: str, timeout: float = 5.0) -> None:
                     break
                 head += part
     except TimeoutError:
-        raise ConnectionError(f"{address!r} accepts connections but gave no Ray (gRPC) answer within "
-                              f"{timeout:g} s: is this the Ray head's GCS port?") from None
+        raise ConnectionError(
+            f"{address!r} accepts connections but gave no Ray (gRPC) answer within "
+            f"{timeout:g} s: is this the Ray head's GCS port?"
+        ) from None
     except OSError as exc:
         raise ConnectionError(f"cannot reach the Ray cluster at {address!r}: {exc.strerror or exc}") from None
     if len(head) < 9 or head[3] != 4:
-        raise ConnectionError(f"{address!r} answers, but not as a Ray cluster (no gRPC handshake): "
-                              "is this the Ray head's GCS port?")
+        raise ConnectionError(
+            f"{address!r} answers, but not as a Ray cluster (no gRPC handshake): "
+            "is this the Ray head's GCS port?"
+        )
 
 
 Outcome = tuple[int, Any, "str | None"]
@@ -235,8 +255,13 @@ class Backend:
     :param connect_timeout: seconds a Ray address has to answer
     """
 
-    def __init__(self, name: str = "serial", jobs: int | None = None, address: str | None = None,
-                 connect_timeout: float = 5.0) -> None:
+    def __init__(
+        self,
+        name: str = "serial",
+        jobs: int | None = None,
+        address: str | None = None,
+        connect_timeout: float = 5.0,
+    ) -> None:
         if name not in BACKENDS:
             raise ValueError(f"unknown backend {name!r}; available: {', '.join(BACKENDS)}")
         if jobs is not None and jobs < 1:
@@ -283,16 +308,25 @@ class Backend:
         self.node_problems = {node: problem for node, problem in _node_problems(ray, here).items() if problem}
         if not self.node_problems:
             return
-        _log.warning("shipping the project to the Ray cluster at %s (runtime_env py_modules): %s",
-                     self.address, "; ".join(f"node {n} {p}" for n, p in self.node_problems.items()))
+        _log.warning(
+            "shipping the project to the Ray cluster at %s (runtime_env py_modules): %s",
+            self.address,
+            "; ".join(f"node {n} {p}" for n, p in self.node_problems.items()),
+        )
         ray.shutdown()
-        ray.init(address=self.address, include_dashboard=False, log_to_driver=False,
-                 runtime_env=project_runtime_env())
+        ray.init(
+            address=self.address,
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env=project_runtime_env(),
+        )
         self.shipped = True
         still = {node: problem for node, problem in _node_problems(ray, here).items() if problem}
         if still:
-            raise RayNodeError("the project cannot run on Ray node(s) even shipped to them: "
-                               + "; ".join(f"{n}: {p}" for n, p in still.items()))
+            raise RayNodeError(
+                "the project cannot run on Ray node(s) even shipped to them: "
+                + "; ".join(f"{n}: {p}" for n, p in still.items())
+            )
 
     def __exit__(self, *exc: object) -> None:
         if self._ray is not None:
@@ -325,9 +359,12 @@ class Backend:
         if not items:
             return
         call = _guarded if catch else _indexed
-        pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(items)),
-                                   mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=watch_parent, initargs=(os.getpid(),))
+        pool = ProcessPoolExecutor(
+            max_workers=min(self.jobs, len(items)),
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=watch_parent,
+            initargs=(os.getpid(),),
+        )
         try:
             pending = {pool.submit(call, fn, k, item): k for k, item in enumerate(items)}
             while pending:
@@ -413,8 +450,13 @@ def _node_problems(ray: Any, fingerprint: str) -> dict[str, str]:
     return problems
 
 
-def map_backend(fn: Callable[[Any], Any], items: list, backend: str = "serial", jobs: int | None = None,
-                address: str | None = None) -> Iterator[Any]:
+def map_backend(
+    fn: Callable[[Any], Any],
+    items: list,
+    backend: str = "serial",
+    jobs: int | None = None,
+    address: str | None = None,
+) -> Iterator[Any]:
     """``fn(item)`` for every item on a backend, yielded as they finish (processes, joblib and
     Ray: in any order); the first error is raised. ``fn`` must be picklable (a module-level
     function or a ``functools.partial`` of one).

@@ -8,8 +8,14 @@ from typing import Any
 
 from nsmooth import controllers
 
-__all__ = ["PolicyFactory", "EXCLUDED", "default_controllers", "controller_factory", "POLICY_FACTORIES",
-           "contender_names"]
+__all__ = [
+    "PolicyFactory",
+    "EXCLUDED",
+    "default_controllers",
+    "controller_factory",
+    "POLICY_FACTORIES",
+    "contender_names",
+]
 
 
 PolicyFactory = Callable[[Any], Any]
@@ -39,8 +45,9 @@ def controller_factory(name: str) -> PolicyFactory:
     return lambda env: controllers.make(name, env)
 
 
-POLICY_FACTORIES: dict[str, PolicyFactory] = {name: controller_factory(name)
-                                              for name in default_controllers()}
+POLICY_FACTORIES: dict[str, PolicyFactory] = {
+    name: controller_factory(name) for name in default_controllers()
+}
 """The default controllers' rows of ``nsmooth compare`` (:func:`default_controllers`)."""
 
 

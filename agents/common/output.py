@@ -13,8 +13,16 @@ from typing import Any
 
 from nsmooth_envs.files import atomic_write_bytes
 
-__all__ = ["RUN_PREFIX", "cpu_count", "new_run_dir", "point_latest", "plt_agg", "save_png", "png_bytes",
-           "ProgressBar"]
+__all__ = [
+    "RUN_PREFIX",
+    "cpu_count",
+    "new_run_dir",
+    "point_latest",
+    "plt_agg",
+    "save_png",
+    "png_bytes",
+    "ProgressBar",
+]
 
 
 RUN_PREFIX = "run-"
@@ -31,8 +39,11 @@ def cpu_count() -> int:
 def new_run_dir(root: Path) -> Path:
     """A new, empty ``root/run-NNNN`` numbered one past the highest there (``root`` created)."""
     root.mkdir(parents=True, exist_ok=True)
-    taken = [int(p.name[len(RUN_PREFIX):]) for p in root.glob(f"{RUN_PREFIX}*")
-             if p.name[len(RUN_PREFIX):].isdigit()]
+    taken = [
+        int(p.name[len(RUN_PREFIX) :])
+        for p in root.glob(f"{RUN_PREFIX}*")
+        if p.name[len(RUN_PREFIX) :].isdigit()
+    ]
     k = max(taken, default=0) + 1
     while True:
         run = root / f"{RUN_PREFIX}{k:04d}"

@@ -78,6 +78,9 @@ def iqm_interval(values: np.ndarray, seed: int = 0, reps: int = BOOTSTRAP_REPS) 
     with seeded_global_generator(seed), warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # arch's notice that random_state will change
         point, interval = rly.get_interval_estimates(
-            scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-            random_state=np.random.RandomState(seed))
+            scores,
+            lambda x: np.array([metrics.aggregate_iqm(x)]),
+            reps=reps,
+            random_state=np.random.RandomState(seed),
+        )
     return {"iqm": float(point["x"][0]), "lo": float(interval["x"][0, 0]), "hi": float(interval["x"][1, 0])}

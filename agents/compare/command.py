@@ -42,6 +42,7 @@ def _policies(variants: str | None) -> dict[str, Any]:
 
 def _check_run_args(args: argparse.Namespace) -> str | None:
     """What is wrong with the options that compare and evaluate share (None: nothing)."""
+
     def finite(x: float | None) -> bool:
         return x is None or math.isfinite(x)
 
@@ -74,17 +75,21 @@ def _compare_out(args: argparse.Namespace, plants: list[str]) -> tuple[Path, Fol
     earlier = [out / p for p in plants if (out / p).exists()]
     if earlier and not args.overwrite:
         lock.release()
-        raise FileExistsError(f"--out {out} holds an earlier run ({', '.join(str(p) for p in earlier)}): "
-                              "--overwrite to replace it, or leave out --out for a new numbered folder "
-                              f"under {COMPARE_ROOT}")
+        raise FileExistsError(
+            f"--out {out} holds an earlier run ({', '.join(str(p) for p in earlier)}): "
+            "--overwrite to replace it, or leave out --out for a new numbered folder "
+            f"under {COMPARE_ROOT}"
+        )
     return out, lock
 
 
 def _compare(args: argparse.Namespace) -> int:
     if not env_ids(args.plant):
-        print(f"nsmooth compare: unknown plant {args.plant!r}; available: all, "
-              f"{', '.join(nsmooth_envs.ENV_IDS.values())}, {', '.join(nsmooth_envs.ENV_IDS)}",
-              file=sys.stderr)
+        print(
+            f"nsmooth compare: unknown plant {args.plant!r}; available: all, "
+            f"{', '.join(nsmooth_envs.ENV_IDS.values())}, {', '.join(nsmooth_envs.ENV_IDS)}",
+            file=sys.stderr,
+        )
         return 2
     problem, policies, agents = _check_run_args(args), {}, []
     try:
@@ -97,11 +102,16 @@ def _compare(args: argparse.Namespace) -> int:
     if problem is None and not policies and not agents:
         problem = "no controller (--variants none) and no agent (--agents): nothing to compare"
     trained_on = [(folder, agent_env_id(folder / "agent.json")) for folder, _ in agents]
-    unknown = [f"{folder} ({env})" for folder, env in trained_on
-               if env is not None and env not in nsmooth_envs.ENV_IDS]
+    unknown = [
+        f"{folder} ({env})"
+        for folder, env in trained_on
+        if env is not None and env not in nsmooth_envs.ENV_IDS
+    ]
     if problem is None and unknown:
-        problem = (f"agent(s) trained on an env this package does not register: {', '.join(unknown)}; "
-                   f"available: {', '.join(nsmooth_envs.ENV_IDS)}")
+        problem = (
+            f"agent(s) trained on an env this package does not register: {', '.join(unknown)}; "
+            f"available: {', '.join(nsmooth_envs.ENV_IDS)}"
+        )
     if problem is None and args.jobs is not None and args.jobs < 1:
         problem = f"--jobs must be >= 1, got {args.jobs}"
     plants = [nsmooth_envs.ENV_IDS[i] for i in env_ids(args.plant)]
@@ -132,13 +142,31 @@ def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) 
     from nsmooth.agents.compare.jobs import PlantJob, run_plants
 
     command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"
-    scenario = ("paper scenario" if args.randomize == 0 else
-                f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters")
-    options = {"episodes": args.episodes, "randomize": args.randomize, "seed": args.seed, "dt": args.dt,
-               "transient": args.transient, "episode_seconds": args.episode_seconds}
-    jobs = [PlantJob(env_id, tuple(names), args.agents, str(out_root / nsmooth_envs.ENV_IDS[env_id]), options,
-                     {"scenario": scenario, "command": command}, figures=not args.no_figures)
-            for env_id in env_ids(args.plant)]
+    scenario = (
+        "paper scenario"
+        if args.randomize == 0
+        else f"paper scenario, {args.episodes} plants with ±{100 * args.randomize:.0f} % parameters"
+    )
+    options = {
+        "episodes": args.episodes,
+        "randomize": args.randomize,
+        "seed": args.seed,
+        "dt": args.dt,
+        "transient": args.transient,
+        "episode_seconds": args.episode_seconds,
+    }
+    jobs = [
+        PlantJob(
+            env_id,
+            tuple(names),
+            args.agents,
+            str(out_root / nsmooth_envs.ENV_IDS[env_id]),
+            options,
+            {"scenario": scenario, "command": command},
+            figures=not args.no_figures,
+        )
+        for env_id in env_ids(args.plant)
+    ]
     workers = args.jobs if args.jobs is not None else min(len(jobs), cpu_count())
     start = time.perf_counter()
     agent_rows = []
@@ -175,8 +203,10 @@ def _evaluate(args: argparse.Namespace) -> int:
             plant = controllers.NominalPlant.from_env(env)
             saved = ctrl.plant
             if (plant.name, plant.dt, plant.obs_names) != (saved.name, saved.dt, saved.obs_names):
-                raise ValueError(f"the saved controller was built for {ctrl.plant.name} at dt = "
-                                 f"{ctrl.plant.dt} s, not {plant.name} at dt = {plant.dt} s")
+                raise ValueError(
+                    f"the saved controller was built for {ctrl.plant.name} at dt = "
+                    f"{ctrl.plant.dt} s, not {plant.name} at dt = {plant.dt} s"
+                )
             return ctrl
 
         policies = {path.stem: factory}
@@ -187,12 +217,23 @@ def _evaluate(args: argparse.Namespace) -> int:
             print(f"nsmooth evaluate: the policy {args.policy!r} names no variant", file=sys.stderr)
             return 2
         except KeyError as exc:
-            print(f"nsmooth evaluate: unknown policy {exc} (not a variant, not a saved .npz); "
-                  f"available: {', '.join(controllers.available())}", file=sys.stderr)
+            print(
+                f"nsmooth evaluate: unknown policy {exc} (not a variant, not a saved .npz); "
+                f"available: {', '.join(controllers.available())}",
+                file=sys.stderr,
+            )
             return 2
-    rows, _ = compare_plant(args.env, policies, episodes=args.episodes, randomize=args.randomize,
-                            seed=args.seed, dt=args.dt, transient=args.transient, record=False,
-                            episode_seconds=args.episode_seconds)
+    rows, _ = compare_plant(
+        args.env,
+        policies,
+        episodes=args.episodes,
+        randomize=args.randomize,
+        seed=args.seed,
+        dt=args.dt,
+        transient=args.transient,
+        record=False,
+        episode_seconds=args.episode_seconds,
+    )
     print(format_table(rows))
     return 1 if any(r["error"] for r in rows) else 0
 
@@ -200,43 +241,75 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _common(p: argparse.ArgumentParser) -> None:
     """The options that compare and evaluate share."""
     p.add_argument("--episodes", type=int, default=1, help="episodes per policy, batched in one vector env")
-    p.add_argument("--randomize", type=float, default=0.0, metavar="SPREAD",
-                   help="plant parameter spread of each episode, e.g. 0.2 for ±20%%")
-    p.add_argument("--seed", type=int, default=0,
-                   help="reset seed of the first episode (episode k: SEED + k)")
+    p.add_argument(
+        "--randomize",
+        type=float,
+        default=0.0,
+        metavar="SPREAD",
+        help="plant parameter spread of each episode, e.g. 0.2 for ±20%%",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="reset seed of the first episode (episode k: SEED + k)"
+    )
     p.add_argument("--dt", type=float, default=None, help="control period, s (default: the env's, 1 ms)")
     p.add_argument("--transient", type=float, default=2.0, help="the steady state starts after this, s")
-    p.add_argument("--episode-seconds", type=float, default=None,
-                   help="episode length, s (default: the env's, 10 s)")
+    p.add_argument(
+        "--episode-seconds", type=float, default=None, help="episode length, s (default: the env's, 10 s)"
+    )
 
 
 def _add_compare_parser(sub: Any) -> None:
     """The ``nsmooth compare`` options."""
-    compare = sub.add_parser("compare", help="all policies on the paper scenarios: tables, figures",
-                             description="Every controller (and the trained agents) on each plant's paper "
-                                         "scenario: a table, metrics and figures per plant.",
-                             formatter_class=HelpFormatter)
+    compare = sub.add_parser(
+        "compare",
+        help="all policies on the paper scenarios: tables, figures",
+        description="Every controller (and the trained agents) on each plant's paper "
+        "scenario: a table, metrics and figures per plant.",
+        formatter_class=HelpFormatter,
+    )
     compare.add_argument("--plant", default="all", help="all, pendulum, scorbot (or an env id)")
     excluded = "; ".join(f"{name}: {why}" for name, why in EXCLUDED.items())
-    compare.add_argument("--variants", default=None, metavar="NAMES",
-                         help="the controllers' rows only: comma-separated names of controllers.available() "
-                              f"({', '.join(controllers.available())}), or none "
-                              f"(default: all but {excluded})")
-    compare.add_argument("--agents", default=None, metavar="DIRS",
-                         help="the trained agents' rows only: comma-separated folders, each an agent's (its "
-                              "agent.json) or one holding agents below it, or none (default: every agent "
-                              "shipped in the package, agents/rl/shipped/; needs the rl extra)")
-    compare.add_argument("--out", default=None, metavar="DIR",
-                         help="write exactly into DIR/<plant>/ (refused if it holds an earlier run, unless "
-                              f"--overwrite) (default: a new numbered folder {COMPARE_ROOT}/run-NNNN, with "
-                              f"{COMPARE_ROOT}/latest pointing at the last finished one)")
-    compare.add_argument("--overwrite", action="store_true",
-                         help="write into an --out that holds an earlier run, removing the files of that run "
-                              "that this one does not write (e.g. stale figures)")
-    compare.add_argument("--no-figures", action="store_true",
-                         help="write the tables and metrics only (default: also the figures)")
-    compare.add_argument("--jobs", type=int, default=None,
-                         help="processes, one plant each (default: one per plant, at most one per CPU)")
+    compare.add_argument(
+        "--variants",
+        default=None,
+        metavar="NAMES",
+        help="the controllers' rows only: comma-separated names of controllers.available() "
+        f"({', '.join(controllers.available())}), or none "
+        f"(default: all but {excluded})",
+    )
+    compare.add_argument(
+        "--agents",
+        default=None,
+        metavar="DIRS",
+        help="the trained agents' rows only: comma-separated folders, each an agent's (its "
+        "agent.json) or one holding agents below it, or none (default: every agent "
+        "shipped in the package, agents/rl/shipped/; needs the rl extra)",
+    )
+    compare.add_argument(
+        "--out",
+        default=None,
+        metavar="DIR",
+        help="write exactly into DIR/<plant>/ (refused if it holds an earlier run, unless "
+        f"--overwrite) (default: a new numbered folder {COMPARE_ROOT}/run-NNNN, with "
+        f"{COMPARE_ROOT}/latest pointing at the last finished one)",
+    )
+    compare.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into an --out that holds an earlier run, removing the files of that run "
+        "that this one does not write (e.g. stale figures)",
+    )
+    compare.add_argument(
+        "--no-figures",
+        action="store_true",
+        help="write the tables and metrics only (default: also the figures)",
+    )
+    compare.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="processes, one plant each (default: one per plant, at most one per CPU)",
+    )
     _common(compare)
     compare.set_defaults(run=_compare)
 
@@ -244,11 +317,15 @@ def _add_compare_parser(sub: Any) -> None:
 def add_parsers(sub: Any) -> None:
     """The ``compare`` and ``evaluate`` sub-commands, their options and what runs them."""
     _add_compare_parser(sub)
-    evaluate = sub.add_parser("evaluate", help="one policy, the same metrics",
-                              description="One policy on one env: the compare table's metrics.",
-                              formatter_class=HelpFormatter)
-    evaluate.add_argument("policy",
-                          help="a controller name, a saved controller .npz or a trained agent's folder")
+    evaluate = sub.add_parser(
+        "evaluate",
+        help="one policy, the same metrics",
+        description="One policy on one env: the compare table's metrics.",
+        formatter_class=HelpFormatter,
+    )
+    evaluate.add_argument(
+        "policy", help="a controller name, a saved controller .npz or a trained agent's folder"
+    )
     evaluate.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)} (required)")
     _common(evaluate)
     evaluate.set_defaults(run=_evaluate)

@@ -42,23 +42,42 @@ from nsmooth.agents.compare.styles import (
 )
 from nsmooth_envs.evaluation import Rollout
 
-__all__ = ["paper_figures", "tracking_figure", "torque_figure", "headline_figure", "legend_labels",
-           "families", "line_styles", "strongest", "zoom_window", "torque_limits", "REFERENCE",
-           "FIRST_STEPS_S"]
+__all__ = [
+    "paper_figures",
+    "tracking_figure",
+    "torque_figure",
+    "headline_figure",
+    "legend_labels",
+    "families",
+    "line_styles",
+    "strongest",
+    "zoom_window",
+    "torque_limits",
+    "REFERENCE",
+    "FIRST_STEPS_S",
+]
 
 FIRST_STEPS_S = 0.05
 """The torque figure's y-scale leaves out this start of the run (a step's worth of gain times the
 initial error), s."""
 
-def _tracking_panel(ax, ref: dict[str, np.ndarray], results: dict[str, Rollout], names: list[str],
-                    draw: dict[str, Any], j: int, t0: float, zoom: bool) -> None:
+
+def _tracking_panel(
+    ax,
+    ref: dict[str, np.ndarray],
+    results: dict[str, Rollout],
+    names: list[str],
+    draw: dict[str, Any],
+    j: int,
+    t0: float,
+    zoom: bool,
+) -> None:
     """Joint ``j``'s error from ``t0`` on inside the funnel of ``ref`` (the longest trace),
     scaled to the funnel: the whole run to its initial span, the zoom to its band from ``t0``."""
     t = ref["t"]
     sel = t >= t0
     if not sel.any():
-        ax.text(0.5, 0.5, f"no run reached t = {t0:.2g} s", transform=ax.transAxes, ha="center",
-                va="center")
+        ax.text(0.5, 0.5, f"no run reached t = {t0:.2g} s", transform=ax.transAxes, ha="center", va="center")
         return
     upper, lower = ref["upper"][sel, 0, j], ref["lower"][sel, 0, j]
     ax.fill_between(t[sel], lower, upper, color="0.86", lw=0, label="funnel", zorder=0)
@@ -98,9 +117,15 @@ def _finish_rows(plt: Any, fig: Any, axes: Any, title: str, path: Path) -> Path:
     return save_png(fig, path)
 
 
-def tracking_figure(path: Path, title: str, results: dict[str, Rollout],
-                    groups: list[tuple[str, list[str]]], labels: dict[str, str], transient: float,
-                    reference: str | None = REFERENCE) -> Path:
+def tracking_figure(
+    path: Path,
+    title: str,
+    results: dict[str, Rollout],
+    groups: list[tuple[str, list[str]]],
+    labels: dict[str, str],
+    transient: float,
+    reference: str | None = REFERENCE,
+) -> Path:
     """Fig. 2 as small multiples: a row per ``(family, names)`` of ``groups``; per joint the
     whole run and the steady-state zoom (from :func:`zoom_window`); the legend right of the row.
 
@@ -111,12 +136,22 @@ def tracking_figure(path: Path, title: str, results: dict[str, Rollout],
     every = [n for _, names in groups for n in names]
     ref = results[max(every, key=lambda n: len(results[n].traces["t"]))].traces  # the funnel's span
     t_zoom = zoom_window(ref, transient)
-    fig, axes = plt.subplots(len(groups), 4, figsize=(20, 3.4 * len(groups) + 1.0), squeeze=False,
-                             sharex="col", gridspec_kw={"width_ratios": [1, 1.3, 1, 1.3]},
-                             layout="constrained")
+    fig, axes = plt.subplots(
+        len(groups),
+        4,
+        figsize=(20, 3.4 * len(groups) + 1.0),
+        squeeze=False,
+        sharex="col",
+        gridspec_kw={"width_ratios": [1, 1.3, 1, 1.3]},
+        layout="constrained",
+    )
     for row, (family, names) in enumerate(groups):
-        draw = {"styles": line_styles(names), "labels": labels, "reference": reference,
-                "ended": ended(results, every)}
+        draw = {
+            "styles": line_styles(names),
+            "labels": labels,
+            "reference": reference,
+            "ended": ended(results, every),
+        }
         for j in range(2):
             for col, (t0, zoom) in enumerate(((0.0, False), (t_zoom, True))):
                 ax = axes[row, 2 * j + col]
@@ -133,8 +168,18 @@ def _saturation_ticks(ax, t: np.ndarray, u: np.ndarray, u_max: float, style: dic
     for sign, edge in ((1, 1.0), (-1, 0.0)):
         sat = sign * u >= u_max * (1 - 1e-9)
         if sat.any():
-            ax.plot(t[sat], np.full(int(sat.sum()), edge), ls="none", marker="|", ms=7, mew=1.0,
-                    color=style["color"], transform=ax.get_xaxis_transform(), clip_on=False, zorder=7)
+            ax.plot(
+                t[sat],
+                np.full(int(sat.sum()), edge),
+                ls="none",
+                marker="|",
+                ms=7,
+                mew=1.0,
+                color=style["color"],
+                transform=ax.get_xaxis_transform(),
+                clip_on=False,
+                zorder=7,
+            )
             marked = True
     return marked
 
@@ -157,13 +202,32 @@ def _first_steps_beyond(ax, marks: list[tuple[float, float, dict[str, Any]]], lo
     stacked = {True: 0, False: 0}
     for t, u, style in marks:
         top = u > hi
-        ax.plot([t], [1.0 if top else 0.0], marker="^" if top else "v", ms=7, ls="none", color=style["color"],
-                mec="k", mew=0.5, transform=ax.get_xaxis_transform(), clip_on=False, zorder=7)
+        ax.plot(
+            [t],
+            [1.0 if top else 0.0],
+            marker="^" if top else "v",
+            ms=7,
+            ls="none",
+            color=style["color"],
+            mec="k",
+            mew=0.5,
+            transform=ax.get_xaxis_transform(),
+            clip_on=False,
+            zorder=7,
+        )
         offset = 4 + 9 * stacked[top]
         stacked[top] += 1
-        ax.annotate(f"{u:.0f} N·m", (t, 1.0 if top else 0.0), xycoords=ax.get_xaxis_transform(),
-                    xytext=(7, -offset if top else offset), textcoords="offset points", fontsize=7,
-                    color=style["color"], va="top" if top else "bottom", zorder=7)
+        ax.annotate(
+            f"{u:.0f} N·m",
+            (t, 1.0 if top else 0.0),
+            xycoords=ax.get_xaxis_transform(),
+            xytext=(7, -offset if top else offset),
+            textcoords="offset points",
+            fontsize=7,
+            color=style["color"],
+            va="top" if top else "bottom",
+            zorder=7,
+        )
 
 
 def _torque_panel(ax, results: dict[str, Rollout], names: list[str], draw: dict[str, Any], j: int) -> None:
@@ -205,16 +269,32 @@ def _torque_panel(ax, results: dict[str, Rollout], names: list[str], draw: dict[
     ax.grid(alpha=0.3)
 
 
-def torque_figure(path: Path, title: str, results: dict[str, Rollout],
-                  groups: list[tuple[str, list[str]]], labels: dict[str, str], u_max: float) -> Path:
+def torque_figure(
+    path: Path,
+    title: str,
+    results: dict[str, Rollout],
+    groups: list[tuple[str, list[str]]],
+    labels: dict[str, str],
+    u_max: float,
+) -> Path:
     """Fig. 3 as small multiples: the commanded torque, a row per family, a column per joint;
     the bound ``±u_max`` (N·m) drawn where it is on the scale."""
     plt = plt_agg()
-    fig, axes = plt.subplots(len(groups), 2, figsize=(16, 3.2 * len(groups) + 1.0), squeeze=False,
-                             sharex=True, layout="constrained")
+    fig, axes = plt.subplots(
+        len(groups),
+        2,
+        figsize=(16, 3.2 * len(groups) + 1.0),
+        squeeze=False,
+        sharex=True,
+        layout="constrained",
+    )
     for row, (family, names) in enumerate(groups):
-        draw = {"styles": line_styles(names), "labels": labels, "u_max": float(u_max),
-                "ended": ended(results, [n for _, members in groups for n in members])}
+        draw = {
+            "styles": line_styles(names),
+            "labels": labels,
+            "u_max": float(u_max),
+            "ended": ended(results, [n for _, members in groups for n in members]),
+        }
         for j in range(2):
             _torque_panel(axes[row, j], results, names, draw, j)
             axes[row, j].set_title(f"{family}: joint {j + 1}, commanded torque", fontsize=10)
@@ -222,33 +302,50 @@ def torque_figure(path: Path, title: str, results: dict[str, Rollout],
     return _finish_rows(plt, fig, axes, title, path)
 
 
-def headline_figure(path: Path, title: str, results: dict[str, Rollout], names: list[str],
-                    labels: dict[str, str], transient: float) -> Path:
+def headline_figure(
+    path: Path,
+    title: str,
+    results: dict[str, Rollout],
+    names: list[str],
+    labels: dict[str, str],
+    transient: float,
+) -> Path:
     """One family of lines ``names`` (the BLF variants and the strongest baselines), per joint
     the whole run and the steady-state zoom, in two rows."""
     plt = plt_agg()
     ref = results[max(names, key=lambda n: len(results[n].traces["t"]))].traces
     t_zoom = zoom_window(ref, transient)
-    fig, axes = plt.subplots(2, 2, figsize=(15, 7.5), sharex="col", squeeze=False,
-                             gridspec_kw={"width_ratios": [1, 1.4]}, layout="constrained")
-    draw = {"styles": line_styles(names), "labels": labels, "reference": None,
-            "ended": ended(results, names)}
+    fig, axes = plt.subplots(
+        2,
+        2,
+        figsize=(15, 7.5),
+        sharex="col",
+        squeeze=False,
+        gridspec_kw={"width_ratios": [1, 1.4]},
+        layout="constrained",
+    )
+    draw = {"styles": line_styles(names), "labels": labels, "reference": None, "ended": ended(results, names)}
     for j in range(2):
         for col, (t0, zoom) in enumerate(((0.0, False), (t_zoom, True))):
             _tracking_panel(axes[j, col], ref, results, names, draw, j, t0, zoom)
             what = f"steady state, t ≥ {t_zoom:.2g} s" if zoom else "whole run"
             axes[j, col].set_title(f"joint {j + 1}, {what}", fontsize=10)
     handles, texts = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, texts, loc="outside lower center", ncol=min(len(texts), 7), fontsize=9,
-               frameon=False)
+    fig.legend(handles, texts, loc="outside lower center", ncol=min(len(texts), 7), fontsize=9, frameon=False)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=13)
     return save_png(fig, path)
 
 
-def paper_figures(out: Path, env_id: str, results: dict[str, Rollout], only: list[str] | None = None,
-                  rows: Sequence[dict[str, Any]] = (), meta: dict[str, Any] | None = None) -> list[Path]:
+def paper_figures(
+    out: Path,
+    env_id: str,
+    results: dict[str, Rollout],
+    only: list[str] | None = None,
+    rows: Sequence[dict[str, Any]] = (),
+    meta: dict[str, Any] | None = None,
+) -> list[Path]:
     """``tracking.png``, ``torque.png`` and ``headline.png`` for the policies in ``only``
     (default all) that recorded at least one step.
 
@@ -264,20 +361,42 @@ def paper_figures(out: Path, env_id: str, results: dict[str, Rollout], only: lis
     transient = float(meta.get("transient", 2.0))
     u_max = float(meta.get("torque_limit") or max(np.nanmax(np.abs(results[n].traces["u"])) for n in names))
     scene = meta.get("scenario", "paper scenario")
-    paths = [tracking_figure(out / "tracking.png", f"{env_id}: tracking error inside the prescribed funnel "
-                             f"({scene})", results, groups, labels, transient),
-             torque_figure(out / "torque.png", f"{env_id}: commanded torque ({scene}; saturation at "
-                           f"±{u_max:g} N·m)", results, groups, labels, u_max)]
+    paths = [
+        tracking_figure(
+            out / "tracking.png",
+            f"{env_id}: tracking error inside the prescribed funnel ({scene})",
+            results,
+            groups,
+            labels,
+            transient,
+        ),
+        torque_figure(
+            out / "torque.png",
+            f"{env_id}: commanded torque ({scene}; saturation at ±{u_max:g} N·m)",
+            results,
+            groups,
+            labels,
+            u_max,
+        ),
+    ]
     blf = [n for n in names if n.startswith("BLF")]
     others = [n for n in names if n not in controllers.VARIANTS]
     if blf and others and rows:
         known = set(controllers.available())
         classical = strongest(rows, [n for n in others if n in known], 2)
         learned = strongest(rows, [n for n in others if n not in known], 1)
-        tagged = {**labels, **{n: f"{labels[n]} (baseline)" for n in classical},
-                  **{n: f"{labels[n]} (RL agent)" for n in learned}}
-        title = (f"{env_id}: the BLF controllers against the strongest baselines ({scene})\n"
-                 "strongest: the fewest steady-state violations, then the lowest steady-state RMS error")
-        paths.append(headline_figure(out / "headline.png", title, results, blf + classical + learned, tagged,
-                                     transient))
+        tagged = {
+            **labels,
+            **{n: f"{labels[n]} (baseline)" for n in classical},
+            **{n: f"{labels[n]} (RL agent)" for n in learned},
+        }
+        title = (
+            f"{env_id}: the BLF controllers against the strongest baselines ({scene})\n"
+            "strongest: the fewest steady-state violations, then the lowest steady-state RMS error"
+        )
+        paths.append(
+            headline_figure(
+                out / "headline.png", title, results, blf + classical + learned, tagged, transient
+            )
+        )
     return paths

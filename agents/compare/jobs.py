@@ -162,8 +162,12 @@ def run_plants(jobs: Sequence[PlantJob], workers: int) -> list[PlantOutcome]:
     context = multiprocessing.get_context("spawn")  # fork is unsafe once numba's threads ran
     env_ready, controllers_ready = context.Event(), context.Event()
     quiet = [PlantJob(**{**job.__dict__, "progress": False}) for job in jobs[1:]]
-    with ProcessPoolExecutor(max_workers=min(workers - 1, len(quiet)), mp_context=context,
-                             initializer=_init_worker, initargs=(env_ready, controllers_ready)) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(workers - 1, len(quiet)),
+        mp_context=context,
+        initializer=_init_worker,
+        initargs=(env_ready, controllers_ready),
+    ) as pool:
         futures = [pool.submit(_worker, job) for job in quiet]
         try:
             warm_env(jobs[0])

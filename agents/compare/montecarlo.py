@@ -35,8 +35,14 @@ def episode_shares(result: Rollout) -> dict[str, float]:
     left = violating(m).reshape(-1) & ~failed
     n, leaving = failed.size, int(failed.sum() + left.sum())
     lo, hi = wilson_interval(leaving, n) if n else (np.nan, np.nan)
-    return {"n": n, "failed": int(failed.sum()), "left": int(left.sum()), "leaving": leaving,
-            "ci_low": 100 * lo, "ci_high": 100 * hi}
+    return {
+        "n": n,
+        "failed": int(failed.sum()),
+        "left": int(left.sum()),
+        "leaving": leaving,
+        "ci_low": 100 * lo,
+        "ci_high": 100 * hi,
+    }
 
 
 def _categories(ax, names: list[str], groups: list[tuple[str, list[str]]], label: bool) -> None:
@@ -44,11 +50,20 @@ def _categories(ax, names: list[str], groups: list[tuple[str, list[str]]], label
     start = 0
     for family, members in groups:
         end = start + len(members)
-        ax.axvspan(start - 0.5, end - 0.5, color=_FAMILY_COLORS.get(family, "0.9"), alpha=0.35, lw=0,
-                   zorder=0)
+        ax.axvspan(
+            start - 0.5, end - 0.5, color=_FAMILY_COLORS.get(family, "0.9"), alpha=0.35, lw=0, zorder=0
+        )
         if label:
-            ax.text((start + end - 1) / 2, 1.02, family, transform=ax.get_xaxis_transform(), ha="center",
-                    va="bottom", fontsize=9, style="italic")
+            ax.text(
+                (start + end - 1) / 2,
+                1.02,
+                family,
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                va="bottom",
+                fontsize=9,
+                style="italic",
+            )
         start = end
     ax.set_xlim(-0.5, len(names) - 0.5)
     ax.grid(alpha=0.3, axis="y")
@@ -61,14 +76,29 @@ def _rms_panel(ax, results: dict[str, Rollout], names: list[str], j: int, transi
         failed = np.asarray(results[name].metrics["failed"], dtype=bool).reshape(-1)
         data = rms[np.isfinite(rms) & ~failed]
         if data.size:
-            ax.boxplot([data], positions=[k], widths=0.6, showfliers=True, patch_artist=True,
-                       boxprops={"facecolor": "white"}, medianprops={"color": "tab:red"},
-                       flierprops={"marker": ".", "ms": 3, "alpha": 0.5})
+            ax.boxplot(
+                [data],
+                positions=[k],
+                widths=0.6,
+                showfliers=True,
+                patch_artist=True,
+                boxprops={"facecolor": "white"},
+                medianprops={"color": "tab:red"},
+                flierprops={"marker": ".", "ms": 3, "alpha": 0.5},
+            )
         left_out = rms.size - data.size
         if left_out:
             why = "no steady state" if not failed.any() else f"{int(failed.sum())} failed"
-            ax.text(k, 0.97, f"{why}\n(not in the box)" if data.size else f"{why}:\nno box", ha="center",
-                    va="top", fontsize=7, color="darkred", transform=ax.get_xaxis_transform())
+            ax.text(
+                k,
+                0.97,
+                f"{why}\n(not in the box)" if data.size else f"{why}:\nno box",
+                ha="center",
+                va="top",
+                fontsize=7,
+                color="darkred",
+                transform=ax.get_xaxis_transform(),
+            )
     ax.set_yscale("log")
     ax.set_ylabel(f"RMS e{j + 1} after {transient:g} s (rad)")
 
@@ -80,17 +110,37 @@ def share_panel(ax, shares: list[dict[str, float]]) -> None:
     left = 100 * np.array([s["left"] for s in shares]) / np.maximum(n, 1)
     failed = 100 * np.array([s["failed"] for s in shares]) / np.maximum(n, 1)
     ax.bar(x, left, width=0.6, color="tab:red", label="left the funnel", zorder=2)
-    ax.bar(x, failed, width=0.6, bottom=left, color="white", edgecolor="darkred", hatch="////", lw=0.8,
-           label="failed (counted as leaving)", zorder=2)
+    ax.bar(
+        x,
+        failed,
+        width=0.6,
+        bottom=left,
+        color="white",
+        edgecolor="darkred",
+        hatch="////",
+        lw=0.8,
+        label="failed (counted as leaving)",
+        zorder=2,
+    )
     none = (left + failed) == 0
-    ax.bar(x[none], np.full(int(none.sum()), _STUB), width=0.6, color="0.35", label="none left (0 %)",
-           zorder=2)
+    ax.bar(
+        x[none], np.full(int(none.sum()), _STUB), width=0.6, color="0.35", label="none left (0 %)", zorder=2
+    )
     low = np.array([s["ci_low"] for s in shares])
     high = np.array([s["ci_high"] for s in shares])
     total = left + failed
     spread = np.maximum([total - low, high - total], 0.0)  # ≥ 0 where the interval meets 0 or 100 %
-    ax.errorbar(x, total, yerr=spread, fmt="none", ecolor="k", elinewidth=0.9,
-                capsize=3, zorder=3, label="Wilson 95 % interval")
+    ax.errorbar(
+        x,
+        total,
+        yerr=spread,
+        fmt="none",
+        ecolor="k",
+        elinewidth=0.9,
+        capsize=3,
+        zorder=3,
+        label="Wilson 95 % interval",
+    )
     for k, s in enumerate(shares):
         text = f"{total[k]:.0f} %" if total[k] >= 1 or total[k] == 0 else f"{total[k]:.1f} %"
         text += f"\n{s['leaving']}/{s['n']}"
@@ -108,8 +158,14 @@ def montecarlo_figure(out: Path, env_id: str, results: dict[str, Rollout], meta:
     groups = families(list(results))
     names = [n for _, members in groups for n in members]
     width = max(11.0, 0.55 * len(names) + 4.0)
-    fig, axes = plt.subplots(3, 1, figsize=(width, 11), sharex=True, layout="constrained",
-                             gridspec_kw={"height_ratios": [1, 1, 1.1]})
+    fig, axes = plt.subplots(
+        3,
+        1,
+        figsize=(width, 11),
+        sharex=True,
+        layout="constrained",
+        gridspec_kw={"height_ratios": [1, 1, 1.1]},
+    )
     for j in range(2):
         _rms_panel(axes[j], results, names, j, float(meta["transient"]))
     share_panel(axes[2], [episode_shares(results[n]) for n in names])
@@ -118,6 +174,9 @@ def montecarlo_figure(out: Path, env_id: str, results: dict[str, Rollout], meta:
     axes[2].set_xticks(range(len(names)), names)  # the policies as categories; the end of each
     for tick in axes[2].get_xticklabels():  # rotated label under its box
         tick.set(rotation=35, horizontalalignment="right", rotation_mode="anchor", fontsize=9)
-    fig.suptitle(f"{env_id}: {meta['episodes']} episodes per policy, plant parameters "
-                 f"±{100 * meta['randomize']:.0f} %", fontsize=13)
+    fig.suptitle(
+        f"{env_id}: {meta['episodes']} episodes per policy, plant parameters "
+        f"±{100 * meta['randomize']:.0f} %",
+        fontsize=13,
+    )
     return save_png(fig, out / "montecarlo.png")

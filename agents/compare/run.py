@@ -27,8 +27,18 @@ from nsmooth.agents.rl.config import AGENTS_ROOT
 from nsmooth_envs.evaluation import Rollout, rollout, violating
 from nsmooth_envs.files import atomic_write_text, dumps_json
 
-__all__ = ["compare_plant", "write_results", "format_table", "TABLE_COLUMNS", "OUTPUT_FILES",
-           "agent_factories", "agent_folders", "agent_env_id", "seed_summaries", "figure_names"]
+__all__ = [
+    "compare_plant",
+    "write_results",
+    "format_table",
+    "TABLE_COLUMNS",
+    "OUTPUT_FILES",
+    "agent_factories",
+    "agent_folders",
+    "agent_env_id",
+    "seed_summaries",
+    "figure_names",
+]
 
 
 def _agent_label(rel: Path) -> str:
@@ -63,18 +73,28 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
     for item in (p.strip() for p in spec.split(",") if p.strip()):
         root = Path(item)
         if (root / "agent.json").is_file():
-            found.append((root, _agent_label(Path(root.resolve().parent.name, root.resolve().name))
-                          if root.resolve().name[1:].isdigit() else root.name))
+            found.append(
+                (
+                    root,
+                    _agent_label(Path(root.resolve().parent.name, root.resolve().name))
+                    if root.resolve().name[1:].isdigit()
+                    else root.name,
+                )
+            )
         elif root.is_dir():
-            found += [(meta.parent, _agent_label(meta.parent.relative_to(root)))
-                      for meta in sorted(root.rglob("agent.json"))]
+            found += [
+                (meta.parent, _agent_label(meta.parent.relative_to(root)))
+                for meta in sorted(root.rglob("agent.json"))
+            ]
         else:
             raise ValueError(f"--agents {item}: no such folder")
     rows = [(agent_env_id(folder / "agent.json"), label) for folder, label in found]  # rows per env
     twice = sorted({label for env, label in rows if rows.count((env, label)) > 1})
     if twice:  # two rows of one name in one env's table: one would silently replace the other
-        raise ValueError(f"--agents {spec}: two agents would both be labelled {', '.join(twice)}; "
-                         "name folders that hold them apart")
+        raise ValueError(
+            f"--agents {spec}: two agents would both be labelled {', '.join(twice)}; "
+            "name folders that hold them apart"
+        )
     return found
 
 
@@ -89,8 +109,10 @@ def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
     import importlib.util
 
     if importlib.util.find_spec("stable_baselines3") is None:
-        print(f"(trained agents in {spec or AGENTS_ROOT} need the rl extra, pip install -e '.[rl]': "
-              "not compared)")
+        print(
+            f"(trained agents in {spec or AGENTS_ROOT} need the rl extra, pip install -e '.[rl]': "
+            "not compared)"
+        )
         return {}
     from nsmooth.agents.rl.trained import load_agent
 
@@ -98,16 +120,33 @@ def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
     for folder, label in folders:
         agent_env = agent_env_id(folder / "agent.json")
         if agent_env is None:
-            print(f"nsmooth compare: skipping the agent in {folder}: its agent.json names no env id",
-                  file=sys.stderr)
+            print(
+                f"nsmooth compare: skipping the agent in {folder}: its agent.json names no env id",
+                file=sys.stderr,
+            )
         elif agent_env == env_id:
             found[label] = lambda env, path=folder: load_agent(path, env)
     return found
 
 
-TABLE_COLUMNS = ("policy", "rate_hz", "episodes", "violating_episodes", "violation_steps",
-                 "violation_fraction", "violation_fraction_ss", "first_exit_s", "max_xi", "rms_e", "rms_e_ss",
-                 "max_abs_e_ss", "peak_u", "tv_u", "failed", "error")
+TABLE_COLUMNS = (
+    "policy",
+    "rate_hz",
+    "episodes",
+    "violating_episodes",
+    "violation_steps",
+    "violation_fraction",
+    "violation_fraction_ss",
+    "first_exit_s",
+    "max_xi",
+    "rms_e",
+    "rms_e_ss",
+    "max_abs_e_ss",
+    "peak_u",
+    "tv_u",
+    "failed",
+    "error",
+)
 
 
 def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
@@ -129,7 +168,8 @@ def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
         "violation_steps": float(np.mean(m["violation_steps"])),
         "violation_fraction": float(np.mean(m["violation_fraction"])),
         "violation_fraction_ss": float(np.nanmean(m["violation_fraction_ss"]))
-        if np.any(~np.isnan(m["violation_fraction_ss"])) else math.nan,
+        if np.any(~np.isnan(m["violation_fraction_ss"]))
+        else math.nan,
         "first_exit_s": float(np.nanmin(exits)) if np.any(~np.isnan(exits)) else math.nan,
         "max_xi": per_joint("max_xi", np.max),
         "rms_e": per_joint("rms_e"),
@@ -142,10 +182,19 @@ def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
     }
 
 
-def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: int = 1,
-                  randomize: float = 0.0, seed: int = 0, dt: float | None = None,
-                  transient: float = 2.0, record: bool = True, progress: bool | None = None,
-                  episode_seconds: float | None = None) -> tuple[list[dict[str, Any]], dict[str, Rollout]]:
+def compare_plant(
+    env_id: str,
+    policies: dict[str, PolicyFactory],
+    *,
+    episodes: int = 1,
+    randomize: float = 0.0,
+    seed: int = 0,
+    dt: float | None = None,
+    transient: float = 2.0,
+    record: bool = True,
+    progress: bool | None = None,
+    episode_seconds: float | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, Rollout]]:
     """Run every policy on ``env_id``'s paper scenario.
 
     :param episodes: episodes per policy, batched through one vector env of that size
@@ -169,8 +218,14 @@ def compare_plant(env_id: str, policies: dict[str, PolicyFactory], *, episodes: 
         try:
             policy = factory(env)
             rate = getattr(policy, "control_rate_hz", 1.0 / env.unwrapped.dt)
-            result = rollout(policy, env, seed=seed, transient=transient,
-                             record=record and episodes == 1, progress=lambda k, _t, tick=tick: tick(k))
+            result = rollout(
+                policy,
+                env,
+                seed=seed,
+                transient=transient,
+                record=record and episodes == 1,
+                progress=lambda k, _t, tick=tick: tick(k),
+            )
         except ImportError as exc:  # an optional dependency missing: no row, a note
             print(f"({name} not compared: {exc})", file=sys.stderr)
             continue
@@ -197,9 +252,16 @@ def _seed_groups(names: Sequence[str]) -> dict[str, list[str]]:
     return groups
 
 
-WORST_OF_A_FAILED_SEED = {"violation_fraction": 1.0, "violation_fraction_ss": 1.0, "max_xi": math.inf,
-                          "rms_e": math.inf, "rms_e_ss": math.inf, "max_abs_e_ss": math.inf,
-                          "violation_steps": math.inf, "first_exit_s": 0.0}
+WORST_OF_A_FAILED_SEED = {
+    "violation_fraction": 1.0,
+    "violation_fraction_ss": 1.0,
+    "max_xi": math.inf,
+    "rms_e": math.inf,
+    "rms_e_ss": math.inf,
+    "max_abs_e_ss": math.inf,
+    "violation_steps": math.inf,
+    "first_exit_s": 0.0,
+}
 """What the cells of a seed whose episode failed (fell, blew up, or whose policy could not be
 built or raised) count as in its group's IQM, whatever the seed measured over the steps it lived:
 a fall must never read better than a working seed (a seed that fell after 0.4 s has few violating
@@ -226,8 +288,11 @@ def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         failed = np.array([m["failed"] > 0 for m in members])
         rates = [m["rate_hz"] for m, f in zip(members, failed, strict=True) if not f]
         rates = rates or [members[0]["rate_hz"]]
-        row: dict[str, Any] = {"policy": f"{head} IQM ({len(members)} seeds)", "error": "",
-                               "rate_hz": max(set(rates), key=rates.count)}  # the group's rate, not an IQM
+        row: dict[str, Any] = {
+            "policy": f"{head} IQM ({len(members)} seeds)",
+            "error": "",
+            "rate_hz": max(set(rates), key=rates.count),
+        }  # the group's rate, not an IQM
         for c in TABLE_COLUMNS:
             if c in ("policy", "error", "rate_hz"):
                 continue
@@ -254,12 +319,23 @@ def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def _empty_metrics(n: int) -> dict[str, np.ndarray]:
     nan2 = np.full((n, 2), np.nan)
-    return {"rms_e": nan2, "rms_e_ss": nan2, "max_abs_e_ss": nan2, "max_xi": nan2,
-            "violation_steps": np.zeros(n, int), "violation_fraction": np.full(n, np.nan),
-            "violation_fraction_ss": np.full(n, np.nan),
-            "first_exit_s": np.full(n, np.nan), "failed": np.ones(n, bool), "rms_u": nan2,
-            "tv_u": nan2, "peak_u": nan2, "steps": np.zeros(n, int), "seconds": np.zeros(n),
-            "termination_reason": np.full(n, "policy error", dtype=object)}
+    return {
+        "rms_e": nan2,
+        "rms_e_ss": nan2,
+        "max_abs_e_ss": nan2,
+        "max_xi": nan2,
+        "violation_steps": np.zeros(n, int),
+        "violation_fraction": np.full(n, np.nan),
+        "violation_fraction_ss": np.full(n, np.nan),
+        "first_exit_s": np.full(n, np.nan),
+        "failed": np.ones(n, bool),
+        "rms_u": nan2,
+        "tv_u": nan2,
+        "peak_u": nan2,
+        "steps": np.zeros(n, int),
+        "seconds": np.zeros(n),
+        "termination_reason": np.full(n, "policy error", dtype=object),
+    }
 
 
 def _cell(value: Any) -> str:
@@ -288,21 +364,36 @@ def format_table(rows: Sequence[dict[str, Any]], markdown: bool = False) -> str:
     return "\n".join(lines)
 
 
-OUTPUT_FILES = ("table.md", "table.csv", "metrics.json", "tracking.png", "torque.png", "headline.png",
-                "montecarlo.png")
+OUTPUT_FILES = (
+    "table.md",
+    "table.csv",
+    "metrics.json",
+    "tracking.png",
+    "torque.png",
+    "headline.png",
+    "montecarlo.png",
+)
 """Every file :func:`write_results` can write into a plant's folder."""
 
 
-def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],
-                  meta: dict[str, Any], figures: bool = True) -> list[Path]:
+def write_results(
+    out: Path,
+    env_id: str,
+    rows: list[dict[str, Any]],
+    results: dict[str, Rollout],
+    meta: dict[str, Any],
+    figures: bool = True,
+) -> list[Path]:
     """Write the table (Markdown, CSV), the metrics (JSON) and (``figures``) the figures, each
     atomically; remove what an earlier run left there that this one does not write (e.g. a
     ``montecarlo.png`` beside a single-episode table). Return the paths written."""
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "table.md", out / "table.csv", out / "metrics.json"]
-    header = (f"# {env_id}: {meta['scenario']}\n\nPer-joint cells read `joint 1  joint 2`; "
-              "`max_xi` ≥ 1 means the error left the funnel; `rms_e_ss`, `max_abs_e_ss` are after "
-              f"t = {meta['transient']} s. Produced by `{meta['command']}`.\n\n")
+    header = (
+        f"# {env_id}: {meta['scenario']}\n\nPer-joint cells read `joint 1  joint 2`; "
+        "`max_xi` ≥ 1 means the error left the funnel; `rms_e_ss`, `max_abs_e_ss` are after "
+        f"t = {meta['transient']} s. Produced by `{meta['command']}`.\n\n"
+    )
     atomic_write_text(written[0], header + format_table(rows, markdown=True) + "\n")
     buf = io.StringIO()
     writer = csv.writer(buf)
@@ -313,10 +404,12 @@ def write_results(out: Path, env_id: str, rows: list[dict[str, Any]], results: d
     for r in rows:
         writer.writerow([x for c in TABLE_COLUMNS for x in (r[c] if isinstance(r[c], list) else [r[c]])])
     atomic_write_text(written[1], buf.getvalue())
-    per_episode = {name: {k: np.asarray(v).tolist() for k, v in res.metrics.items()}
-                   for name, res in results.items()}
-    atomic_write_text(written[2], dumps_json({"env": env_id, **meta, "rows": rows, "episodes": per_episode},
-                                             indent=1))
+    per_episode = {
+        name: {k: np.asarray(v).tolist() for k, v in res.metrics.items()} for name, res in results.items()
+    }
+    atomic_write_text(
+        written[2], dumps_json({"env": env_id, **meta, "rows": rows, "episodes": per_episode}, indent=1)
+    )
     if figures:
         written += _write_figures(out, env_id, rows, results, meta)
     for name in OUTPUT_FILES:
@@ -343,14 +436,18 @@ def figure_names(rows: list[dict[str, Any]], results: dict[str, Rollout]) -> lis
         if len(members) == 1:
             chosen += members
         else:
-            ranked = sorted(members, key=lambda n: (rank(n), n)) if all(n in by_name for n in members) \
+            ranked = (
+                sorted(members, key=lambda n: (rank(n), n))
+                if all(n in by_name for n in members)
                 else sorted(members)
+            )
             chosen.append(ranked[len(ranked) // 2])
     return chosen
 
 
-def _write_figures(out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout],
-                   meta: dict[str, Any]) -> list[Path]:
+def _write_figures(
+    out: Path, env_id: str, rows: list[dict[str, Any]], results: dict[str, Rollout], meta: dict[str, Any]
+) -> list[Path]:
     from nsmooth.agents.compare import figures
 
     written = []

@@ -13,13 +13,45 @@ import numpy as np
 from nsmooth import controllers
 from nsmooth_envs.evaluation import Rollout
 
-__all__ = ["families", "line_styles", "legend_labels", "strongest", "zoom_window", "note", "off_scale",
-           "mark_end", "drawn_curves", "ended", "REFERENCE", "REFERENCE_STYLE", "COLORS", "LINESTYLES"]
+__all__ = [
+    "families",
+    "line_styles",
+    "legend_labels",
+    "strongest",
+    "zoom_window",
+    "note",
+    "off_scale",
+    "mark_end",
+    "drawn_curves",
+    "ended",
+    "REFERENCE",
+    "REFERENCE_STYLE",
+    "COLORS",
+    "LINESTYLES",
+]
 
-COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
-          "tab:olive", "tab:cyan", "tab:gray")
-LINESTYLES = ("-", "--", "-.", ":", (0, (6, 1.5, 1, 1.5, 1, 1.5)), (0, (9, 2.5)), (0, (1, 1.2)),
-              (0, (4, 1.5, 1, 1.5)))
+COLORS = (
+    "tab:blue",
+    "tab:orange",
+    "tab:green",
+    "tab:red",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+    "tab:gray",
+)
+LINESTYLES = (
+    "-",
+    "--",
+    "-.",
+    ":",
+    (0, (6, 1.5, 1, 1.5, 1, 1.5)),
+    (0, (9, 2.5)),
+    (0, (1, 1.2)),
+    (0, (4, 1.5, 1, 1.5)),
+)
 REFERENCE = "BLF-CESN-WO"
 """Drawn faintly in the baselines' and agents' panels, for comparison."""
 REFERENCE_STYLE = {"color": "0.55", "lw": 3.2, "alpha": 0.4, "ls": "-", "zorder": 1}
@@ -41,8 +73,14 @@ def families(names: Sequence[str]) -> list[tuple[str, list[str]]]:
 def line_styles(names: Sequence[str]) -> dict[str, dict[str, Any]]:
     """A colour and a line style per name, both distinct for up to eight names (the paper's
     BLF variants drawn a little heavier)."""
-    return {n: {"color": COLORS[k % len(COLORS)], "ls": LINESTYLES[k % len(LINESTYLES)],
-                "lw": 1.6 if n.startswith("BLF") else 1.2} for k, n in enumerate(names)}
+    return {
+        n: {
+            "color": COLORS[k % len(COLORS)],
+            "ls": LINESTYLES[k % len(LINESTYLES)],
+            "lw": 1.6 if n.startswith("BLF") else 1.2,
+        }
+        for k, n in enumerate(names)
+    }
 
 
 def _ended_early(result: Rollout, longest: int) -> str | None:
@@ -98,28 +136,47 @@ def strongest(rows: Sequence[dict[str, Any]], names: Sequence[str], k: int) -> l
 def note(ax, text: str, right: bool = False) -> None:
     """A small boxed note in the panel's lower left (right) corner: what it clips, what lies
     beyond its scale."""
-    ax.text(0.99 if right else 0.01, 0.03, textwrap.fill(text, 70), transform=ax.transAxes, fontsize=7,
-            va="bottom", ha="right" if right else "left", zorder=6,
-            bbox={"boxstyle": "round,pad=0.25", "fc": "white", "ec": "0.7", "alpha": 0.85})
+    ax.text(
+        0.99 if right else 0.01,
+        0.03,
+        textwrap.fill(text, 70),
+        transform=ax.transAxes,
+        fontsize=7,
+        va="bottom",
+        ha="right" if right else "left",
+        zorder=6,
+        bbox={"boxstyle": "round,pad=0.25", "fc": "white", "ec": "0.7", "alpha": 0.85},
+    )
 
 
 def off_scale(ax, curves: list[tuple[str, np.ndarray]], lo: float, hi: float, what: str) -> None:
     """Name the curves that leave ``[lo, hi]`` (matplotlib clips them at the frame)."""
     span = hi - lo
-    names = [n for n, y in curves
-             if y.size and (np.nanmax(y) > hi + 0.01 * span or np.nanmin(y) < lo - 0.01 * span)]
+    names = [
+        n
+        for n, y in curves
+        if y.size and (np.nanmax(y) > hi + 0.01 * span or np.nanmin(y) < lo - 0.01 * span)
+    ]
     if names:
         note(ax, f"{what} ({len(names)} of {len(curves)}, clipped): {', '.join(names)}")
 
 
 def mark_end(ax, t: float, y: float, lo: float, hi: float, style: dict[str, Any]) -> None:
     """A ✕ where a trace that ended early stops, kept on the frame if beyond the scale."""
-    ax.plot([t], [min(max(y, lo), hi)], marker="X", ms=9, ls="none", color=style["color"], mec="k",
-            mew=0.6, clip_on=False, zorder=7)
+    ax.plot(
+        [t],
+        [min(max(y, lo), hi)],
+        marker="X",
+        ms=9,
+        ls="none",
+        color=style["color"],
+        mec="k",
+        mew=0.6,
+        clip_on=False,
+        zorder=7,
+    )
 
 
 def drawn_curves(results: dict[str, Rollout], names: list[str], reference: str | None) -> list[str]:
     """The names a panel draws: the faint reference first (if it is not one of them)."""
     return ([reference] if reference and reference not in names and reference in results else []) + names
-
-

@@ -23,12 +23,32 @@ from nsmooth.agents.rl.agent_file import ObsStats
 from nsmooth.agents.rl.config import TrainConfig
 from nsmooth_envs.files import atomic_path, atomic_write_bytes, fsync_dir, write_json
 
-__all__ = ["RunState", "checkpoints", "latest_checkpoint", "read_run", "check_out", "save_checkpoint",
-           "prune_checkpoints", "tracking_venv", "resume_state", "restore_resume_state", "RUN_FILES"]
+__all__ = [
+    "RunState",
+    "checkpoints",
+    "latest_checkpoint",
+    "read_run",
+    "check_out",
+    "save_checkpoint",
+    "prune_checkpoints",
+    "tracking_venv",
+    "resume_state",
+    "restore_resume_state",
+    "RUN_FILES",
+]
 
 
-RUN_FILES = ("config.json", "agent.json", "curve.csv", "policy.pth", "obs_stats.npz", "checkpoints", "tb",
-             "model.zip", "vecnormalize.pkl")
+RUN_FILES = (
+    "config.json",
+    "agent.json",
+    "curve.csv",
+    "policy.pth",
+    "obs_stats.npz",
+    "checkpoints",
+    "tb",
+    "model.zip",
+    "vecnormalize.pkl",
+)
 """What a run writes (and the older format's files): a folder holding any of them holds a run."""
 
 
@@ -81,8 +101,10 @@ def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False
     if not resume:
         present = [name for name in RUN_FILES if (out / name).exists()]
         if present and not overwrite:
-            raise FileExistsError(f"{out} holds a run ({', '.join(present)}): resume it, overwrite it "
-                                  "(--resume / --overwrite) or train into another folder")
+            raise FileExistsError(
+                f"{out} holds a run ({', '.join(present)}): resume it, overwrite it "
+                "(--resume / --overwrite) or train into another folder"
+            )
         return None
     checkpoint = latest_checkpoint(out)
     if checkpoint is None:
@@ -90,8 +112,10 @@ def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False
     run = read_run(checkpoint)
     if run["run_id"] != config.run_id:
         differing = ", ".join(config.differences(run["config"])) or "hyperparameter settings"
-        raise ValueError(f"{checkpoint / 'run.json'}: a checkpoint of another run (differing: {differing}); "
-                         "resume with that run's settings, or --overwrite / another folder")
+        raise ValueError(
+            f"{checkpoint / 'run.json'}: a checkpoint of another run (differing: {differing}); "
+            "resume with that run's settings, or --overwrite / another folder"
+        )
     if int(run["step"]) > config.timesteps:
         raise ValueError(f"{checkpoint}: the run is at step {run['step']}, past timesteps={config.timesteps}")
     return checkpoint
@@ -122,9 +146,17 @@ def save_checkpoint(model: Any, out: str | Path, config: TrainConfig, state: Run
             np.savez(buf, **arrays)
             atomic_write_bytes(tmp / "resume_state.npz", buf.getvalue())
             write_json(tmp / "resume_state.json", meta)
-        write_json(tmp / "run.json", {"run_id": config.run_id, "step": state.step, "lam": state.lam,
-                                      "wall_s": state.wall_s, "exact": exact is not None,
-                                      "config": asdict(config)})
+        write_json(
+            tmp / "run.json",
+            {
+                "run_id": config.run_id,
+                "step": state.step,
+                "lam": state.lam,
+                "wall_s": state.wall_s,
+                "exact": exact is not None,
+                "config": asdict(config),
+            },
+        )
         os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -175,11 +207,16 @@ def resume_state(model: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]] | N
     arrays["numpy.key"] = np.asarray(np_state["state"]["key"])
     arrays["torch"] = torch.get_rng_state().numpy()
     version, internal, gauss = random.getstate()
-    meta = {"env": {k: v for k, v in env["core"].items() if k != "arrays"} | {"returns": env["returns"]},
-            "numpy": {"pos": int(np_state["state"]["pos"]), "has_gauss": int(np_state["has_gauss"]),
-                      "gauss": float(np_state["gauss"])},
-            "python": [version, list(internal), gauss],
-            "action_space": model.action_space.np_random.bit_generator.state}
+    meta = {
+        "env": {k: v for k, v in env["core"].items() if k != "arrays"} | {"returns": env["returns"]},
+        "numpy": {
+            "pos": int(np_state["state"]["pos"]),
+            "has_gauss": int(np_state["has_gauss"]),
+            "gauss": float(np_state["gauss"]),
+        },
+        "python": [version, list(internal), gauss],
+        "action_space": model.action_space.np_random.bit_generator.state,
+    }
     return arrays, meta
 
 
@@ -204,12 +241,18 @@ def restore_resume_state(model: Any, checkpoint: str | Path) -> None:
             raise ValueError("the run's envs are not a TrackingVecEnv")
         venv.set_state({"core": core, "returns": env["returns"]})
         legacy = {"key": arrays["numpy.key"], "pos": nps["pos"]}
-        np.random.set_state({"bit_generator": "MT19937", "state": legacy,  # noqa: NPY002 (SB3 draws from it)
-                             "has_gauss": nps["has_gauss"], "gauss": nps["gauss"]})
+        legacy_state = {
+            "bit_generator": "MT19937",
+            "state": legacy,
+            "has_gauss": nps["has_gauss"],
+            "gauss": nps["gauss"],
+        }
+        np.random.set_state(legacy_state)  # noqa: NPY002 (SB3 draws from the legacy generator)
         torch.set_rng_state(torch.from_numpy(arrays["torch"].copy()))
         version, internal, gauss = meta["python"]
         random.setstate((version, tuple(internal), gauss))
         model.action_space.np_random.bit_generator.state = meta["action_space"]
     except (OSError, KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise ValueError(f"{checkpoint}: its resume state does not apply "
-                         f"({type(exc).__name__}: {exc})") from None
+        raise ValueError(
+            f"{checkpoint}: its resume state does not apply ({type(exc).__name__}: {exc})"
+        ) from None

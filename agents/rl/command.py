@@ -33,28 +33,46 @@ def _train_configs(args: argparse.Namespace) -> list[Any]:
     for seed in seeds:
         default = f"results/rl/{args.algo}-{args.env.split('-')[0]}-s{seed}"
         out = default if not args.out else (args.out if len(seeds) == 1 else f"{args.out}/s{seed}")
-        configs.append(TrainConfig(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=seed,
-                                   out=out, action_repeat=args.action_repeat, residual=args.residual,
-                                   shield_xi=args.shield, cost_penalty=args.cost_penalty,
-                                   reward_type=args.reward_type,
-                                   param_spread=args.param_spread, reference=args.reference,
-                                   eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
-                                   keep_checkpoints=args.keep_checkpoints, progress_bar=args.progress))
+        configs.append(
+            TrainConfig(
+                algo=args.algo,
+                env_id=args.env,
+                timesteps=args.timesteps,
+                seed=seed,
+                out=out,
+                action_repeat=args.action_repeat,
+                residual=args.residual,
+                shield_xi=args.shield,
+                cost_penalty=args.cost_penalty,
+                reward_type=args.reward_type,
+                param_spread=args.param_spread,
+                reference=args.reference,
+                eval_every=args.eval_every,
+                checkpoint_every=args.checkpoint_every,
+                keep_checkpoints=args.keep_checkpoints,
+                progress_bar=args.progress,
+            )
+        )
     return configs
 
 
 def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
-    lines = ["| seed | folder | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| seed | folder | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
+        "|---|---|---|---|---|---|",
+    ]
+
     def number(value: Any, spec: str) -> str:  # null in agent.json: no number (an agent that fell)
         return "–" if value is None else format(value, spec)
 
     for s in sorted(summaries, key=lambda s: s["config"]["seed"]):
         f = s["final"]
-        lines.append(f"| {s['config']['seed']} | {s['config']['out']} | "
-                     f"{number(f['violation_fraction'], '.3f')} | "
-                     f"{number(f['violation_fraction_ss'], '.3f')} | {number(f['rms_e_ss_1'], '.4g')} "
-                     f"{number(f['rms_e_ss_2'], '.4g')} | {s['train_seconds']:.0f} |")
+        lines.append(
+            f"| {s['config']['seed']} | {s['config']['out']} | "
+            f"{number(f['violation_fraction'], '.3f')} | "
+            f"{number(f['violation_fraction_ss'], '.3f')} | {number(f['rms_e_ss_1'], '.4g')} "
+            f"{number(f['rms_e_ss_2'], '.4g')} | {s['train_seconds']:.0f} |"
+        )
     return lines
 
 
@@ -92,8 +110,10 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     except KeyboardInterrupt:
         saved = [str(c) for c in (latest_checkpoint(cf.out) for cf in configs) if c is not None]
-        print(f"nsmooth train: interrupted; checkpoints: {', '.join(saved) or 'none'} "
-              "(--resume continues)", file=sys.stderr)
+        print(
+            f"nsmooth train: interrupted; checkpoints: {', '.join(saved) or 'none'} (--resume continues)",
+            file=sys.stderr,
+        )
         return 130
     seconds = time.perf_counter() - start
     lines = _summary_lines(summaries)
@@ -101,8 +121,10 @@ def _train(args: argparse.Namespace) -> int:
         root.mkdir(parents=True, exist_ok=True)
         atomic_write_text(root / "summary.md", "\n".join(lines) + "\n")
     how = args.backend if len(configs) > 1 else "serial"
-    print(f"trained {args.algo} on {args.env}, {len(configs)} run(s) of {configs[0].timesteps} steps in "
-          f"{seconds:.0f} s ({how})")
+    print(
+        f"trained {args.algo} on {args.env}, {len(configs)} run(s) of {configs[0].timesteps} steps in "
+        f"{seconds:.0f} s ({how})"
+    )
     print("\n".join(lines))
     return 0
 
@@ -114,33 +136,62 @@ def add_parser(sub: Any) -> None:
     train = sub.add_parser("train", help=f"train an RL baseline ({', '.join(ALGOS)})")
     train.add_argument("algo", help=f"{', '.join(ALGOS)} (TQC and CrossQ: --action-repeat 10)")
     train.add_argument("--env", required=True, help=f"one of {', '.join(nsmooth_envs.ENV_IDS)}")
-    train.add_argument("--timesteps", type=int, default=None,
-                       help="agent steps (default: n_timesteps of agents/rl/hyperparams/ALGO.yml)")
+    train.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="agent steps (default: n_timesteps of agents/rl/hyperparams/ALGO.yml)",
+    )
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", default=None, help="output folder (default results/rl/ALGO-ENV-sSEED)")
-    train.add_argument("--action-repeat", type=int, default=1,
-                       help="plant steps per agent step (1: 1 kHz, the controllers' rate; 10: 100 Hz)")
-    train.add_argument("--reward-type", choices=["funnel", "shaped"], default=None,
-                       help="the env's reward (default: env_kwargs of the hyperparameter file, else funnel)")
+    train.add_argument(
+        "--action-repeat",
+        type=int,
+        default=1,
+        help="plant steps per agent step (1: 1 kHz, the controllers' rate; 10: 100 Hz)",
+    )
+    train.add_argument(
+        "--reward-type",
+        choices=["funnel", "shaped"],
+        default=None,
+        help="the env's reward (default: env_kwargs of the hyperparameter file, else funnel)",
+    )
     train.add_argument("--residual", default=None, help="learn a residual over this controller")
     train.add_argument("--shield", type=float, default=None, metavar="XI", help="with --residual")
-    train.add_argument("--cost-penalty", action="store_true",
-                       help="subtract an adaptive multiple of info['cost'] from the reward "
-                            "(not constrained RL)")
+    train.add_argument(
+        "--cost-penalty",
+        action="store_true",
+        help="subtract an adaptive multiple of info['cost'] from the reward (not constrained RL)",
+    )
     train.add_argument("--param-spread", type=float, default=0.0)
     train.add_argument("--reference", default="paper")
     train.add_argument("--eval-every", type=int, default=10_000)
-    train.add_argument("--checkpoint-every", type=int, default=50_000,
-                       help="checkpoint every this many agent steps (0: only at the end and on Ctrl-C)")
-    train.add_argument("--keep-checkpoints", type=int, default=2,
-                       help="keep the newest this many checkpoints (0: all; an off-policy one holds "
-                            "the replay buffer, ~200 MB at 300 k steps)")
-    train.add_argument("--resume", action="store_true",
-                       help="continue this same run from its last checkpoint (an error if there is none)")
+    train.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=50_000,
+        help="checkpoint every this many agent steps (0: only at the end and on Ctrl-C)",
+    )
+    train.add_argument(
+        "--keep-checkpoints",
+        type=int,
+        default=2,
+        help="keep the newest this many checkpoints (0: all; an off-policy one holds "
+        "the replay buffer, ~200 MB at 300 k steps)",
+    )
+    train.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue this same run from its last checkpoint (an error if there is none)",
+    )
     train.add_argument("--overwrite", action="store_true", help="replace the run a folder holds")
     train.add_argument("--seeds", default=None, help="several seeds, e.g. 0-9: one folder each")
-    train.add_argument("--backend", choices=["serial", "processes", "joblib", "ray"], default="serial",
-                       help="with --seeds: run the seeds in parallel")
+    train.add_argument(
+        "--backend",
+        choices=["serial", "processes", "joblib", "ray"],
+        default="serial",
+        help="with --seeds: run the seeds in parallel",
+    )
     train.add_argument("--jobs", type=int, default=None)
     train.add_argument("--address", default=None, help="an existing Ray cluster")
     train.add_argument("--progress", action="store_true", help="SB3's progress bar")

@@ -35,8 +35,20 @@ import nsmooth_envs
 from nsmooth import controllers
 from nsmooth_envs.task import REWARD_TYPES
 
-__all__ = ["Algorithm", "ALGORITHMS", "ALGOS", "RATES", "ACTIVATIONS", "TrainConfig", "hyperparams",
-           "default_timesteps", "parse_policy_kwargs", "zoo_path", "expected_wrappers", "yaml_env_kwargs"]
+__all__ = [
+    "Algorithm",
+    "ALGORITHMS",
+    "ALGOS",
+    "RATES",
+    "ACTIVATIONS",
+    "TrainConfig",
+    "hyperparams",
+    "default_timesteps",
+    "parse_policy_kwargs",
+    "zoo_path",
+    "expected_wrappers",
+    "yaml_env_kwargs",
+]
 
 
 @dataclass(frozen=True)
@@ -113,8 +125,10 @@ def parse_policy_kwargs(text: str | dict) -> dict[str, Any]:
         for kw in [kw for kw in tree.keywords if kw.arg == "activation_fn"]:
             activation = ast.unparse(kw.value).rsplit(".", 1)[-1]
             if activation not in ACTIVATIONS:
-                raise ValueError(f"policy_kwargs: unknown activation {ast.unparse(kw.value)!r}; "
-                                 f"available: {', '.join(ACTIVATIONS)}")
+                raise ValueError(
+                    f"policy_kwargs: unknown activation {ast.unparse(kw.value)!r}; "
+                    f"available: {', '.join(ACTIVATIONS)}"
+                )
             tree.keywords.remove(kw)
     kwargs = _literal(tree, text)
     if not isinstance(kwargs, dict):
@@ -137,8 +151,10 @@ def _zoo_file(algo: str, action_repeat: int = 1) -> dict[str, dict[str, Any]]:
 
     path = zoo_path(algo, action_repeat)
     if not path.is_file():
-        raise ValueError(f"no hyperparameters for {algo} at action repeat {action_repeat} ({path.name}); "
-                         f"shipped: {', '.join(sorted(p.name for p in HYPERPARAMS_DIR.glob('*.yml')))}")
+        raise ValueError(
+            f"no hyperparameters for {algo} at action repeat {action_repeat} ({path.name}); "
+            f"shipped: {', '.join(sorted(p.name for p in HYPERPARAMS_DIR.glob('*.yml')))}"
+        )
     data = yaml.safe_load(path.read_text())
     if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
         raise ValueError(f"{path}: expected a mapping of env ids to hyperparameters")
@@ -148,8 +164,9 @@ def _zoo_file(algo: str, action_repeat: int = 1) -> dict[str, dict[str, Any]]:
 def _zoo_entry(algo: str, env_id: str, action_repeat: int = 1) -> dict[str, Any]:
     data = _zoo_file(algo, action_repeat)
     if env_id not in data:
-        raise ValueError(f"{zoo_path(algo, action_repeat)} has no entry for {env_id!r}; "
-                         f"entries: {', '.join(data)}")
+        raise ValueError(
+            f"{zoo_path(algo, action_repeat)} has no entry for {env_id!r}; entries: {', '.join(data)}"
+        )
     return copy.deepcopy(data[env_id])
 
 
@@ -167,8 +184,10 @@ def _check_rl_zoo_keys(entry: dict[str, Any], where: str, action_repeat: int) ->
     env kwargs."""
     wrappers = entry.pop("env_wrapper", None)
     if wrappers is not None and wrappers != expected_wrappers(action_repeat):
-        raise ValueError(f"{where}: env_wrapper {wrappers!r}; the trainer wraps the env in "
-                         f"{expected_wrappers(action_repeat)!r}")
+        raise ValueError(
+            f"{where}: env_wrapper {wrappers!r}; the trainer wraps the env in "
+            f"{expected_wrappers(action_repeat)!r}"
+        )
     normalize = entry.pop("normalize", None)
     if normalize not in (None, False, NORMALIZE):
         raise ValueError(f"{where}: normalize {normalize!r}; only {NORMALIZE!r} (or none)")
@@ -221,8 +240,11 @@ def __getattr__(name: str) -> Any:
     """``HYPERPARAMS``: every 1 kHz YAML entry, translated, ``{algo: {env_id: settings}}`` (read
     lazily)."""
     if name == "HYPERPARAMS":
-        return {a: {e: hyperparams(a, e) for e in _zoo_file(a)} for a, spec in ALGORITHMS.items()
-                if 1 in spec.repeats}
+        return {
+            a: {e: hyperparams(a, e) for e in _zoo_file(a)}
+            for a, spec in ALGORITHMS.items()
+            if 1 in spec.repeats
+        }
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -304,21 +326,25 @@ class TrainConfig:
         if int(self.action_repeat) != self.action_repeat or self.action_repeat < 1:
             raise ValueError(f"action_repeat must be a whole number >= 1, got {self.action_repeat}")
         if self.timesteps is None:
-            object.__setattr__(self, "timesteps",
-                               default_timesteps(self.algo, self.env_id, self.action_repeat))
+            object.__setattr__(
+                self, "timesteps", default_timesteps(self.algo, self.env_id, self.action_repeat)
+            )
         if self.reward_type is None:
             kwargs = yaml_env_kwargs(self.algo, self.env_id, self.action_repeat)
             object.__setattr__(self, "reward_type", kwargs.get("reward_type", "funnel"))
         if self.reward_type not in REWARD_TYPES:
-            raise ValueError(f"reward_type must be one of {', '.join(REWARD_TYPES)}, "
-                             f"got {self.reward_type!r}")
+            raise ValueError(
+                f"reward_type must be one of {', '.join(REWARD_TYPES)}, got {self.reward_type!r}"
+            )
         if self.timesteps < 1:
             raise ValueError("timesteps must be >= 1")
         if self.eval_every < 0 or self.checkpoint_every < 0 or self.keep_checkpoints < 0:
             raise ValueError("eval_every, checkpoint_every and keep_checkpoints must be >= 0")
         if self.residual is not None and self.residual not in controllers.available():
-            raise ValueError(f"unknown residual controller {self.residual!r}; available: "
-                             f"{', '.join(controllers.available())}")
+            raise ValueError(
+                f"unknown residual controller {self.residual!r}; available: "
+                f"{', '.join(controllers.available())}"
+            )
         self._check_env_options()
 
     def _check_env_options(self) -> None:
@@ -346,8 +372,10 @@ class TrainConfig:
         """What makes two runs the same one: a hash of the fields that change what is learned
         (all but :data:`RUN_IGNORED`) and of the resolved settings. Fields at their default are
         left out, so that a field added later with a default keeps every run's id."""
-        defaults = {f.name: f.default_factory() if f.default_factory is not MISSING else f.default
-                    for f in fields(self)}
+        defaults = {
+            f.name: f.default_factory() if f.default_factory is not MISSING else f.default
+            for f in fields(self)
+        }
         keyed = {k: v for k, v in asdict(self).items() if k not in RUN_IGNORED and v != defaults[k]}
         text = json.dumps({"config": keyed, "settings": self.settings}, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -32,8 +32,20 @@ from typing import Any
 import nsmooth_envs
 from nsmooth.agents.rl.config import TrainConfig
 
-__all__ = ["RecipeRun", "GRID", "SEEDS", "RESIDUAL_SEEDS", "CHECKPOINTS", "EVALUATIONS", "grid", "run_status",
-           "run_recipe", "ship", "SHIPPED_FILES", "RAISED"]
+__all__ = [
+    "RecipeRun",
+    "GRID",
+    "SEEDS",
+    "RESIDUAL_SEEDS",
+    "CHECKPOINTS",
+    "EVALUATIONS",
+    "grid",
+    "run_status",
+    "run_recipe",
+    "ship",
+    "SHIPPED_FILES",
+    "RAISED",
+]
 
 SEEDS = (0, 1, 2, 3, 4)
 """Training seeds of every recipe run."""
@@ -91,15 +103,27 @@ class RecipeRun:
         """The run's :class:`~nsmooth.agents.rl.config.TrainConfig` (hyperparameters from the YAML files of
         its
         algorithm and rate; residual agents bounded to 20 % of the torque limit)."""
-        return TrainConfig(algo=self.algo, env_id=ENV_IDS[self.plant], timesteps=self.timesteps,
-                           seed=self.seed, out=str(self.folder(out)), action_repeat=self.action_repeat,
-                           residual=self.residual, residual_scale=0.2, shield_xi=self.shield_xi,
-                           eval_every=self.eval_every or max(self.timesteps // EVALUATIONS, 1),
-                           checkpoint_every=max(self.timesteps // CHECKPOINTS, 1), tensorboard=False)
+        return TrainConfig(
+            algo=self.algo,
+            env_id=ENV_IDS[self.plant],
+            timesteps=self.timesteps,
+            seed=self.seed,
+            out=str(self.folder(out)),
+            action_repeat=self.action_repeat,
+            residual=self.residual,
+            residual_scale=0.2,
+            shield_xi=self.shield_xi,
+            eval_every=self.eval_every or max(self.timesteps // EVALUATIONS, 1),
+            checkpoint_every=max(self.timesteps // CHECKPOINTS, 1),
+            tensorboard=False,
+        )
 
 
-RAISED = {("PPO", 1, "pendulum"): 3_000_000, ("PPO", 10, "pendulum"): 2_000_000,
-          ("PPO", 10, "scorbot"): 2_000_000}
+RAISED = {
+    ("PPO", 1, "pendulum"): 3_000_000,
+    ("PPO", 10, "pendulum"): 2_000_000,
+    ("PPO", 10, "scorbot"): 2_000_000,
+}
 """PPO budgets raised to the stated caps (3 M agent steps at 1 kHz, 2 M at 100 Hz: 20 M plant
 steps) where the IQM curve still rose at the first budget (its last 20 % gained 2 points or
 more); those runs were continued from their final checkpoints and keep the first budget's
@@ -120,12 +144,20 @@ def grid(seeds: Sequence[int] = SEEDS, residual_seeds: Sequence[int] = RESIDUAL_
     without the shield, three seeds each.
     """
     runs = []
-    for algo, repeat, budget in (("PPO", 1, 1_500_000), ("PPO", 10, 1_000_000), ("SAC", 10, 300_000),
-                                 ("TD3", 10, 300_000)):
+    for algo, repeat, budget in (
+        ("PPO", 1, 1_500_000),
+        ("PPO", 10, 1_000_000),
+        ("SAC", 10, 300_000),
+        ("TD3", 10, 300_000),
+    ):
         for plant in ENV_IDS:
             cap = RAISED.get((algo, repeat, plant))
-            runs += [RecipeRun(plant, algo, repeat, s, cap or budget,
-                               eval_every=budget // EVALUATIONS if cap else None) for s in seeds]
+            runs += [
+                RecipeRun(
+                    plant, algo, repeat, s, cap or budget, eval_every=budget // EVALUATIONS if cap else None
+                )
+                for s in seeds
+            ]
     for base in ("BLF-CESN-WO", "LQR"):
         for algo, repeat, budget in (("PPO", 1, 500_000), ("SAC", 10, 100_000)):
             for shield in (0.9, None):
@@ -174,12 +206,23 @@ def _train_one(run: RecipeRun, out: str, deadline: float | None) -> dict[str, An
     start = time.perf_counter()
     agent = train(run.config(out), resume=status == "resume", overwrite=status == "fresh", deadline=deadline)
     steps = int(agent.model.num_timesteps) if hasattr(agent, "model") else -1
-    return {"run": run.group, "seed": run.seed, "plant": run.plant, "status": status,
-            "steps": steps, "seconds": round(time.perf_counter() - start, 1)}
+    return {
+        "run": run.group,
+        "seed": run.seed,
+        "plant": run.plant,
+        "status": status,
+        "steps": steps,
+        "seconds": round(time.perf_counter() - start, 1),
+    }
 
 
-def run_recipe(out: str | Path = "results/rl", runs: Sequence[RecipeRun] = GRID, jobs: int = 2,
-               minutes: float | None = None, log: Any = print) -> list[dict[str, Any]]:
+def run_recipe(
+    out: str | Path = "results/rl",
+    runs: Sequence[RecipeRun] = GRID,
+    jobs: int = 2,
+    minutes: float | None = None,
+    log: Any = print,
+) -> list[dict[str, Any]]:
     """Train every run of ``runs`` not finished in ``out``, ``jobs`` at a time (each in a process
     of its own), for at most ``minutes``; return one record per run touched.
 
@@ -191,8 +234,9 @@ def run_recipe(out: str | Path = "results/rl", runs: Sequence[RecipeRun] = GRID,
         return _run_recipe(out, runs, jobs, minutes, log)
 
 
-def _run_recipe(out: str | Path, runs: Sequence[RecipeRun], jobs: int, minutes: float | None,
-                log: Any) -> list[dict[str, Any]]:
+def _run_recipe(
+    out: str | Path, runs: Sequence[RecipeRun], jobs: int, minutes: float | None, log: Any
+) -> list[dict[str, Any]]:
     deadline = None if minutes is None else time.time() + 60 * minutes
     statuses = {r: run_status(r, out) for r in runs}
     for r, status in statuses.items():
@@ -200,8 +244,10 @@ def _run_recipe(out: str | Path, runs: Sequence[RecipeRun], jobs: int, minutes: 
             log(f"  skipped {r.plant} {r.group} s{r.seed}: {status}")
     todo = [r for r in runs if statuses[r] in ("fresh", "resume")]
     finished = sum(status == "finished" for status in statuses.values())
-    log(f"recipe: {finished} of {len(runs)} runs finished; {len(todo)} to train with {jobs} jobs"
-        + (f" for at most {minutes:g} min" if minutes else ""))
+    log(
+        f"recipe: {finished} of {len(runs)} runs finished; {len(todo)} to train with {jobs} jobs"
+        + (f" for at most {minutes:g} min" if minutes else "")
+    )
     records: list[dict[str, Any]] = []
     context = multiprocessing.get_context("spawn")  # torch and numba threads do not survive fork
     with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
@@ -219,8 +265,12 @@ def _run_recipe(out: str | Path, runs: Sequence[RecipeRun], jobs: int, minutes: 
                 try:
                     record = future.result()
                 except Exception as exc:  # a failed run is reported, the others go on
-                    record = {"run": run.group, "seed": run.seed, "plant": run.plant,
-                              "status": f"failed: {type(exc).__name__}: {exc}"}
+                    record = {
+                        "run": run.group,
+                        "seed": run.seed,
+                        "plant": run.plant,
+                        "status": f"failed: {type(exc).__name__}: {exc}",
+                    }
                 records.append(record)
                 log(f"  {run.plant} {run.group} s{run.seed}: {record}")
     return records

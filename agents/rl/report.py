@@ -37,8 +37,7 @@ from nsmooth.agents.common.stats import BOOTSTRAP_REPS, iqm_interval, seeded_glo
 from nsmooth_envs.evaluation import rms_over_joints
 from nsmooth_envs.files import atomic_write_text, json_float, write_json
 
-__all__ = ["METRICS", "CONTROLLERS", "read_runs", "summarise", "flattened", "controller_rows",
-           "group_styles"]
+__all__ = ["METRICS", "CONTROLLERS", "read_runs", "summarise", "flattened", "controller_rows", "group_styles"]
 
 METRICS = ("inside", "rms_ss")
 CONTROLLERS = ("BLF-CESN-WO", "BLF-CESN-WDF", "PID-DZ", "CT-FF", "LQR")
@@ -56,11 +55,17 @@ def _seed_record(folder: Path, meta: dict[str, Any]) -> dict[str, Any]:
     if inside is None:  # an agent trained before inside_fraction_ss: fallen = 0 inside
         vf = json_float(final.get("violation_fraction_ss"))
         inside = 0.0 if failed or vf != vf else 1.0 - vf
-    return {"seed": meta["config"]["seed"], "folder": folder.as_posix(), "inside": float(inside),
-            "rms_ss": math.inf if failed else 1e3 * rms, "fell": failed,
-            "fell_at_s": final.get("fell_at_s", final.get("seconds") if failed else None),
-            "steps": int(meta.get("steps_done", 0)), "budget": int(meta["config"]["timesteps"]),
-            "wall_s": json_float(meta.get("train_seconds"))}
+    return {
+        "seed": meta["config"]["seed"],
+        "folder": folder.as_posix(),
+        "inside": float(inside),
+        "rms_ss": math.inf if failed else 1e3 * rms,
+        "fell": failed,
+        "fell_at_s": final.get("fell_at_s", final.get("seconds") if failed else None),
+        "steps": int(meta.get("steps_done", 0)),
+        "budget": int(meta["config"]["timesteps"]),
+        "wall_s": json_float(meta.get("train_seconds")),
+    }
 
 
 def read_runs(out: str | Path) -> dict[str, dict[str, list[dict[str, Any]]]]:
@@ -81,8 +86,11 @@ def _curves(seeds: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
     rows = []
     for s in seeds:
         data = np.atleast_1d(np.genfromtxt(Path(s["folder"]) / "curve.csv", delimiter=",", names=True))
-        rows.append(dict(zip(data["timesteps"].astype(int).tolist(), data["inside_fraction_ss"].tolist(),
-                             strict=True)))
+        rows.append(
+            dict(
+                zip(data["timesteps"].astype(int).tolist(), data["inside_fraction_ss"].tolist(), strict=True)
+            )
+        )
     steps = sorted(set.intersection(*(set(r) for r in rows))) if rows else []
     return np.array(steps), np.array([[r[k] for k in steps] for r in rows])
 
@@ -103,11 +111,14 @@ def flattened(steps: np.ndarray, inside: np.ndarray, budget: int) -> bool | None
 
 def _group_summary(group: str, seeds: list[dict[str, Any]]) -> dict[str, Any]:
     steps, inside = _curves(seeds)
-    summary: dict[str, Any] = {"seeds": sorted(seeds, key=lambda s: s["seed"]), "runs": len(seeds),
-                               "budget_steps": seeds[0]["budget"],
-                               "wall_s": [s["wall_s"] for s in seeds],
-                               "fell": sum(s["fell"] for s in seeds),
-                               "curve_flattened": flattened(steps, inside, seeds[0]["budget"])}
+    summary: dict[str, Any] = {
+        "seeds": sorted(seeds, key=lambda s: s["seed"]),
+        "runs": len(seeds),
+        "budget_steps": seeds[0]["budget"],
+        "wall_s": [s["wall_s"] for s in seeds],
+        "fell": sum(s["fell"] for s in seeds),
+        "curve_flattened": flattened(steps, inside, seeds[0]["budget"]),
+    }
     for metric in METRICS:
         summary[metric] = iqm_interval(np.array([s[metric] for s in seeds]))
     return summary
@@ -131,8 +142,11 @@ def controller_rows(plant: str, names: tuple[str, ...] = CONTROLLERS) -> dict[st
             policy = HeldPolicy(lambda p, name=name: controllers.make(name, p), gym.make(env_id), k)
             m = evaluate_agent(policy, env_id)
             rms = float(rms_over_joints([m["rms_e_ss_1"], m["rms_e_ss_2"]]))
-            rows[policy.name] = {"inside": m["inside_fraction_ss"], "fell": m["failed"],
-                                 "rms_ss": math.inf if m["failed"] else 1e3 * rms}
+            rows[policy.name] = {
+                "inside": m["inside_fraction_ss"],
+                "fell": m["failed"],
+                "rms_ss": math.inf if m["failed"] else 1e3 * rms,
+            }
     return rows
 
 
@@ -141,30 +155,46 @@ def _number(x: float, scale: float = 1.0, digits: int = 1) -> str:
 
 
 def _markdown(summary: dict[str, Any]) -> str:
-    lines = ["# RL baselines (the recipe: `python benchmarks/train_baselines.py`)", "",
-             "IQM over seeds [95 % bootstrap interval], paper scenario evaluated at the plant rate after "
-             "training. *inside*: share of the steps after 2 s inside the funnel (a fallen episode's "
-             "missing steps count outside); *RMS*: steady-state RMS error over both joints, mrad.", ""]
+    lines = [
+        "# RL baselines (the recipe: `python benchmarks/train_baselines.py`)",
+        "",
+        "IQM over seeds [95 % bootstrap interval], paper scenario evaluated at the plant rate after "
+        "training. *inside*: share of the steps after 2 s inside the funnel (a fallen episode's "
+        "missing steps count outside); *RMS*: steady-state RMS error over both joints, mrad.",
+        "",
+    ]
     for plant, groups in summary["plants"].items():
-        lines += [f"## {plant}", "", "| agent | seeds | fell | inside after 2 s (%) | RMS after 2 s (mrad) | "
-                  "budget (agent steps) | wall per run (min) | curve flat |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"## {plant}",
+            "",
+            "| agent | seeds | fell | inside after 2 s (%) | RMS after 2 s (mrad) | "
+            "budget (agent steps) | wall per run (min) | curve flat |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for group, g in groups.items():
             inside, rms = g["inside"], g["rms_ss"]
             wall = np.nanmean(g["wall_s"]) / 60
-            lines.append(f"| {group} | {g['runs']} | {g['fell']} | {_number(inside['iqm'], 100)} "
-                         f"[{_number(inside['lo'], 100)}, {_number(inside['hi'], 100)}] | "
-                         f"{_number(rms['iqm'], 1, 2)} "
-                         f"[{_number(rms['lo'], 1, 2)}, {_number(rms['hi'], 1, 2)}] | "
-                         f"{g['budget_steps']:,} | {wall:.1f} | {g['curve_flattened']} |")
+            lines.append(
+                f"| {group} | {g['runs']} | {g['fell']} | {_number(inside['iqm'], 100)} "
+                f"[{_number(inside['lo'], 100)}, {_number(inside['hi'], 100)}] | "
+                f"{_number(rms['iqm'], 1, 2)} "
+                f"[{_number(rms['lo'], 1, 2)}, {_number(rms['hi'], 1, 2)}] | "
+                f"{g['budget_steps']:,} | {wall:.1f} | {g['curve_flattened']} |"
+            )
         lines.append("")
         rows = summary.get("controllers", {}).get(plant)
         if rows:
-            lines += [f"Controllers on the same scenario at the agents' rates ({plant}; deterministic, one "
-                      "episode each):", "", "| controller | inside after 2 s (%) | RMS after 2 s (mrad) |",
-                      "|---|---|---|"]
-            lines += [f"| {name} | {_number(r['inside'], 100)} | {_number(r['rms_ss'], 1, 2)} |"
-                      for name, r in rows.items()]
+            lines += [
+                f"Controllers on the same scenario at the agents' rates ({plant}; deterministic, one "
+                "episode each):",
+                "",
+                "| controller | inside after 2 s (%) | RMS after 2 s (mrad) |",
+                "|---|---|---|",
+            ]
+            lines += [
+                f"| {name} | {_number(r['inside'], 100)} | {_number(r['rms_ss'], 1, 2)} |"
+                for name, r in rows.items()
+            ]
             lines.append("")
     return "\n".join(lines)
 
@@ -203,8 +233,12 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
         for row in inside:
             ax.plot(steps, 100 * row, color=c, lw=0.6, alpha=0.35, ls=ls)
         iqm = np.array([iqm_of(inside[:, i]) for i in range(steps.size)])
-        band = np.array([[iqm_interval(inside[:, i], seed=i, reps=CURVE_REPS)[b] for b in ("lo", "hi")]
-                         for i in range(steps.size)])
+        band = np.array(
+            [
+                [iqm_interval(inside[:, i], seed=i, reps=CURVE_REPS)[b] for b in ("lo", "hi")]
+                for i in range(steps.size)
+            ]
+        )
         ax.fill_between(steps, 100 * band[:, 0], 100 * band[:, 1], color=c, alpha=0.15, lw=0)
         ax.plot(steps, 100 * iqm, color=c, lw=2, ls=ls, label=f"{group} (IQM of {inside.shape[0]} seeds)")
     ax.set_xlabel("agent steps (millions)")
@@ -213,8 +247,13 @@ def _figures(out: Path, plant: str, groups: dict[str, Any]) -> None:
     ax.set_ylim(-2, 102)
     ax.axhline(95, color="0.4", ls=":", lw=1, label="target: 95 % inside")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), title=_legend_title(groups),
-              title_fontsize=7)
+    ax.legend(
+        fontsize=7,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        title=_legend_title(groups),
+        title_fontsize=7,
+    )
     ax.set_title(f"{plant}: learning curves (thin: seeds; band: 95 % bootstrap interval of the IQM)")
     fig.tight_layout()
     _save(fig, out / f"curves-{plant}.png")
@@ -236,15 +275,28 @@ def _profiles(out: Path, plant: str, groups: dict[str, Any]) -> None:
     styles = group_styles(list(scores))
     colors = {g: c for g, (c, _) in styles.items()}
     fig, ax = plt.subplots(figsize=(11, 4.5))
-    plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax, colors=colors,
-                                         linestyles={g: ls for g, (_, ls) in styles.items()},
-                                         xlabel=r"share of the steps after 2 s inside the funnel $\tau$",
-                                         ylabel=r"fraction of runs with share $> \tau$")
+    plot_utils.plot_performance_profiles(
+        profiles,
+        taus,
+        performance_profile_cis=cis,
+        ax=ax,
+        colors=colors,
+        linestyles={g: ls for g, (_, ls) in styles.items()},
+        xlabel=r"share of the steps after 2 s inside the funnel $\tau$",
+        ylabel=r"fraction of runs with share $> \tau$",
+    )
     # one entry per group, its line's colour (a legend of the axes' artists would pair the names
     # with the interval bands and the lines in drawing order)
     handles = [Line2D([], [], color=colors[g], ls=styles[g][1], lw=2) for g in scores]
-    ax.legend(handles, list(scores), fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-              title=_legend_title(scores), title_fontsize=7)
+    ax.legend(
+        handles,
+        list(scores),
+        fontsize=7,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        title=_legend_title(scores),
+        title_fontsize=7,
+    )
     ax.set_title(f"{plant}: performance profiles over seeds (rliable)")
     fig.tight_layout()
     _save(fig, out / f"profiles-{plant}.png")
@@ -254,18 +306,25 @@ def _save(fig: Any, path: Path) -> None:
     save_png(fig, path, dpi=110)
 
 
-def summarise(out: str | Path = "results/rl", figures: bool = True,
-              with_controllers: bool = True) -> dict[str, Any]:
+def summarise(
+    out: str | Path = "results/rl", figures: bool = True, with_controllers: bool = True
+) -> dict[str, Any]:
     """Write ``summary.json``, ``summary.md`` and the figures for the finished runs under ``out``
     (with the controllers at the agents' rates: :func:`controller_rows`)."""
     out = Path(out)
-    plants = {plant: {group: _group_summary(group, seeds) for group, seeds in sorted(groups.items())}
-              for plant, groups in read_runs(out).items()}
-    summary = {"metrics": {"inside": "share of the steps after 2 s inside the funnel (fallen: rest outside)",
-                           "rms_ss": "steady-state RMS error over both joints, mrad (inf: fell)"},
-               "interval": f"95 % percentile bootstrap over seeds, {BOOTSTRAP_REPS} resamples (rliable)",
-               "plants": plants,
-               "controllers": {plant: controller_rows(plant) for plant in plants} if with_controllers else {}}
+    plants = {
+        plant: {group: _group_summary(group, seeds) for group, seeds in sorted(groups.items())}
+        for plant, groups in read_runs(out).items()
+    }
+    summary = {
+        "metrics": {
+            "inside": "share of the steps after 2 s inside the funnel (fallen: rest outside)",
+            "rms_ss": "steady-state RMS error over both joints, mrad (inf: fell)",
+        },
+        "interval": f"95 % percentile bootstrap over seeds, {BOOTSTRAP_REPS} resamples (rliable)",
+        "plants": plants,
+        "controllers": {plant: controller_rows(plant) for plant in plants} if with_controllers else {},
+    }
     write_json(out / "summary.json", summary)
     atomic_write_text(out / "summary.md", _markdown(summary) + "\n")
     if figures:

@@ -72,12 +72,24 @@ import gymnasium as gym
 from nsmooth.agents.common.backends import Backend
 from nsmooth.agents.rl.wrappers import ActionRepeat, FunnelStatistics
 
-__all__ = ["ENV_ID", "FUNNEL_METRICS", "make_env", "TrainEnv", "on_episode_end", "build_config", "train",
-           "parse_args", "main"]
+__all__ = [
+    "ENV_ID",
+    "FUNNEL_METRICS",
+    "make_env",
+    "TrainEnv",
+    "on_episode_end",
+    "build_config",
+    "train",
+    "parse_args",
+    "main",
+]
 
 ENV_ID = "nsmooth_envs:BLFPendulum-v0"
-FUNNEL_METRICS = {"inside_fraction_ss": "funnel_inside_fraction_ss", "rms_e_ss": "funnel_rms_e_ss",
-                  "fell": "funnel_failed"}
+FUNNEL_METRICS = {
+    "inside_fraction_ss": "funnel_inside_fraction_ss",
+    "rms_e_ss": "funnel_rms_e_ss",
+    "fell": "funnel_failed",
+}
 """What :func:`on_episode_end` logs under ``result["env_runners"]["funnel"]``, and the entry of
 ``info["episode"]`` (:class:`~nsmooth.agents.rl.wrappers.FunnelStatistics`) it is read from."""
 
@@ -137,20 +149,41 @@ def build_config(args: argparse.Namespace) -> Any:
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 
-    env_config = {"env_id": args.env, "action_repeat": args.action_repeat, "transient": args.transient,
-                  "env_kwargs": {"reward_type": "shaped", "episode_seconds": args.episode_seconds}}
-    return (PPOConfig()
-            .environment(TrainEnv, env_config=env_config)
-            .env_runners(num_env_runners=args.env_runners, num_envs_per_env_runner=args.envs_per_runner,
-                         env_to_module_connector=_obs_filter)
-            .training(lr=args.lr, gamma=0.99, lambda_=0.95, clip_param=0.2, entropy_coeff=0.0,
-                      use_kl_loss=False, vf_clip_param=math.inf, grad_clip=0.5,
-                      train_batch_size_per_learner=args.batch, minibatch_size=args.minibatch,
-                      num_epochs=args.epochs)
-            .rl_module(model_config=DefaultModelConfig(fcnet_hiddens=[64, 64], fcnet_activation="tanh",
-                                                       vf_share_layers=False))
-            .callbacks(on_episode_end=on_episode_end)
-            .debugging(seed=args.seed))
+    env_config = {
+        "env_id": args.env,
+        "action_repeat": args.action_repeat,
+        "transient": args.transient,
+        "env_kwargs": {"reward_type": "shaped", "episode_seconds": args.episode_seconds},
+    }
+    return (
+        PPOConfig()
+        .environment(TrainEnv, env_config=env_config)
+        .env_runners(
+            num_env_runners=args.env_runners,
+            num_envs_per_env_runner=args.envs_per_runner,
+            env_to_module_connector=_obs_filter,
+        )
+        .training(
+            lr=args.lr,
+            gamma=0.99,
+            lambda_=0.95,
+            clip_param=0.2,
+            entropy_coeff=0.0,
+            use_kl_loss=False,
+            vf_clip_param=math.inf,
+            grad_clip=0.5,
+            train_batch_size_per_learner=args.batch,
+            minibatch_size=args.minibatch,
+            num_epochs=args.epochs,
+        )
+        .rl_module(
+            model_config=DefaultModelConfig(
+                fcnet_hiddens=[64, 64], fcnet_activation="tanh", vf_share_layers=False
+            )
+        )
+        .callbacks(on_episode_end=on_episode_end)
+        .debugging(seed=args.seed)
+    )
 
 
 def _summary(result: dict[str, Any], iteration: int, seconds: float) -> dict[str, Any]:
@@ -158,20 +191,26 @@ def _summary(result: dict[str, Any], iteration: int, seconds: float) -> dict[str
     where no episode has reported one yet)."""
     runners = result.get("env_runners", {})
     funnel = runners.get("funnel", {})
-    row = {"iteration": iteration, "seconds": round(seconds, 1),
-           "env_steps": int(runners.get("num_env_steps_sampled_lifetime", 0)),
-           "episodes": int(runners.get("num_episodes_lifetime", 0)),
-           "episode_return_mean": float(runners.get("episode_return_mean", math.nan)),
-           "episode_len_mean": float(runners.get("episode_len_mean", math.nan))}
+    row = {
+        "iteration": iteration,
+        "seconds": round(seconds, 1),
+        "env_steps": int(runners.get("num_env_steps_sampled_lifetime", 0)),
+        "episodes": int(runners.get("num_episodes_lifetime", 0)),
+        "episode_return_mean": float(runners.get("episode_return_mean", math.nan)),
+        "episode_len_mean": float(runners.get("episode_len_mean", math.nan)),
+    }
     return row | {name: float(funnel.get(name, math.nan)) for name in FUNNEL_METRICS}
 
 
 def _print_row(row: dict[str, Any], transient: float) -> None:
     after = f"after {transient:g} s"
-    print(f"iteration {row['iteration']:3d} ({row['seconds']:6.1f} s, {row['env_steps']:7d} steps, "
-          f"{row['episodes']:5d} episodes): return {row['episode_return_mean']:9.1f}  length "
-          f"{row['episode_len_mean']:6.1f}  inside {after} {row['inside_fraction_ss']:.3f}  "
-          f"RMS {after} {1e3 * row['rms_e_ss']:.1f} mrad  fell {row['fell']:.2f}", flush=True)
+    print(
+        f"iteration {row['iteration']:3d} ({row['seconds']:6.1f} s, {row['env_steps']:7d} steps, "
+        f"{row['episodes']:5d} episodes): return {row['episode_return_mean']:9.1f}  length "
+        f"{row['episode_len_mean']:6.1f}  inside {after} {row['inside_fraction_ss']:.3f}  "
+        f"RMS {after} {1e3 * row['rms_e_ss']:.1f} mrad  fell {row['fell']:.2f}",
+        flush=True,
+    )
 
 
 def train(config: Any, iterations: int) -> dict[str, Any]:
@@ -192,7 +231,8 @@ def train(config: Any, iterations: int) -> dict[str, Any]:
             history.append(_summary(result, i, time.monotonic() - start))
             _print_row(history[-1], config.env_config["transient"])
         nodes = algo.env_runner_group.foreach_env_runner(
-            lambda runner: ray.get_runtime_context().get_node_id(), local_env_runner=False)
+            lambda runner: ray.get_runtime_context().get_node_id(), local_env_runner=False
+        )
     finally:
         algo.stop()
     funnel = {name: history[-1][name] for name in FUNNEL_METRICS} if history else {}
@@ -203,22 +243,34 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line (``--help``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=40, help="training iterations (default 40)")
-    parser.add_argument("--address", default=None,
-                        help="an existing Ray cluster, host:port (default: $RAY_ADDRESS; unset: a local Ray)")
-    parser.add_argument("--env-runners", type=int, default=2,
-                        help="RLlib env runners (Ray actors; default 2)")
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="an existing Ray cluster, host:port (default: $RAY_ADDRESS; unset: a local Ray)",
+    )
+    parser.add_argument(
+        "--env-runners", type=int, default=2, help="RLlib env runners (Ray actors; default 2)"
+    )
     parser.add_argument("--envs-per-runner", type=int, default=4, help="envs per env runner (default 4)")
     parser.add_argument("--env", default=ENV_ID, help=f"module-qualified env id (default {ENV_ID})")
     parser.add_argument("--action-repeat", type=int, default=10, help="plant steps per action (default 10)")
     parser.add_argument("--episode-seconds", type=float, default=10.0, help="episode length, s (default 10)")
-    parser.add_argument("--transient", type=float, default=2.0,
-                        help="the funnel metrics' steady state starts after this, s (default 2)")
+    parser.add_argument(
+        "--transient",
+        type=float,
+        default=2.0,
+        help="the funnel metrics' steady state starts after this, s (default 2)",
+    )
     parser.add_argument("--batch", type=int, default=4096, help="steps per training batch (default 4096)")
     parser.add_argument("--minibatch", type=int, default=256, help="SGD minibatch (default 256)")
     parser.add_argument("--epochs", type=int, default=10, help="epochs per batch (default 10)")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (default 3e-4)")
-    parser.add_argument("--learner-threads", type=int, default=1,
-                        help="torch threads of the learner, which runs in this process (default 1)")
+    parser.add_argument(
+        "--learner-threads",
+        type=int,
+        default=1,
+        help="torch threads of the learner, which runs in this process (default 1)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     return parser.parse_args(argv)
 
@@ -240,8 +292,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     with Backend("ray", jobs=args.env_runners + 1, address=args.address) as backend:
         where = f"the Ray cluster at {backend.address}" if backend.address else "a local Ray"
         shipped = " (the project shipped to its workers)" if backend.shipped else ""
-        print(f"PPO on {args.env} on {where}{shipped}: {args.env_runners} env runners x "
-              f"{args.envs_per_runner} envs, batches of {args.batch} steps", flush=True)
+        print(
+            f"PPO on {args.env} on {where}{shipped}: {args.env_runners} env runners x "
+            f"{args.envs_per_runner} envs, batches of {args.batch} steps",
+            flush=True,
+        )
         return train(build_config(args), args.iterations)
 
 

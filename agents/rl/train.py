@@ -72,27 +72,40 @@ from nsmooth.agents.rl.trained import TrainedAgent, load_agent
 from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
 from nsmooth.controllers.base import NominalPlant
 from nsmooth_envs.evaluation import rollout
-from nsmooth_envs.files import (
-    FolderLock,
-    atomic_write_text,
-    write_json,
+from nsmooth_envs.files import FolderLock, atomic_write_text, write_json
+
+__all__ = [
+    "ALGOS",
+    "TrainConfig",
+    "train",
+    "train_run",
+    "load_agent",
+    "TrainedAgent",
+    "make_train_env",
+    "make_vec_train_env",
+    "evaluate_agent",
+]
+
+CURVE_HEADER = (
+    "timesteps,wall_s,violation_fraction,violation_fraction_ss,inside_fraction_ss,rms_e_ss_1,"
+    "rms_e_ss_2,failed,penalty"
 )
-
-__all__ = ["ALGOS", "TrainConfig", "train", "train_run", "load_agent", "TrainedAgent", "make_train_env",
-           "make_vec_train_env", "evaluate_agent"]
-
-CURVE_HEADER = ("timesteps,wall_s,violation_fraction,violation_fraction_ss,inside_fraction_ss,rms_e_ss_1,"
-                "rms_e_ss_2,failed,penalty")
 
 
 def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
     """One training env: the registered id with the config's randomization, then the wrappers."""
-    env = gym.make(config.env_id, reference=config.reference, param_spread=config.param_spread,
-                   episode_seconds=config.episode_seconds, reward_type=config.reward_type)
+    env = gym.make(
+        config.env_id,
+        reference=config.reference,
+        param_spread=config.param_spread,
+        episode_seconds=config.episode_seconds,
+        reward_type=config.reward_type,
+    )
     u_max = env.unwrapped.nominal_params.torque_limit
     if config.residual is not None:
-        env = ResidualAction(env, controllers.make(config.residual, env),
-                             config.residual_scale * u_max, config.shield_xi)
+        env = ResidualAction(
+            env, controllers.make(config.residual, env), config.residual_scale * u_max, config.shield_xi
+        )
     if config.action_repeat > 1:
         env = ActionRepeat(env, config.action_repeat)
     if config.cost_penalty:
@@ -110,9 +123,15 @@ def make_vec_train_env(config: TrainConfig, n_envs: int) -> Any:
     if config.residual is None and not config.cost_penalty:
         from nsmooth.agents.rl.vec_env import TrackingVecEnv
 
-        venv = TrackingVecEnv(config.env_id, n_envs, config.action_repeat, reference=config.reference,
-                              param_spread=config.param_spread,
-                              episode_seconds=config.episode_seconds, reward_type=config.reward_type)
+        venv = TrackingVecEnv(
+            config.env_id,
+            n_envs,
+            config.action_repeat,
+            reference=config.reference,
+            param_spread=config.param_spread,
+            episode_seconds=config.episode_seconds,
+            reward_type=config.reward_type,
+        )
         venv.seed(config.seed)
         return venv
     from stable_baselines3.common.env_util import make_vec_env
@@ -152,12 +171,21 @@ def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
     if isinstance(policy_kwargs.get("activation_fn"), str):  # the YAML names it
         policy_kwargs["activation_fn"] = getattr(torch.nn, policy_kwargs["activation_fn"])
     cls = algorithm_class(config.algo)
-    return cls("MlpPolicy", venv, seed=config.seed, verbose=0, tensorboard_log=log_dir, device="cpu",
-               policy_kwargs=policy_kwargs, **settings)
+    return cls(
+        "MlpPolicy",
+        venv,
+        seed=config.seed,
+        verbose=0,
+        tensorboard_log=log_dir,
+        device="cpu",
+        policy_kwargs=policy_kwargs,
+        **settings,
+    )
 
 
-def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0,
-                   transient: float = 2.0) -> dict[str, float]:
+def evaluate_agent(
+    agent: TrainedAgent, env_id: str, seed: int = 0, transient: float = 2.0
+) -> dict[str, float]:
     """Paper-scenario episode at the plant rate; the funnel metrics that the curves plot.
 
     ``inside_fraction_ss``: the share of the episode's steps after ``transient`` seconds spent
@@ -170,11 +198,16 @@ def evaluate_agent(agent: TrainedAgent, env_id: str, seed: int = 0,
     inside = steady_inside_fraction(m, n_steps, dt, transient)
     vf_ss = float(m["violation_fraction_ss"][0])
     failed = bool(m["failed"][0])
-    return {"violation_fraction": float(m["violation_fraction"][0]),
-            "violation_fraction_ss": vf_ss, "inside_fraction_ss": inside,
-            "rms_e_ss_1": float(m["rms_e_ss"][0, 0]), "rms_e_ss_2": float(m["rms_e_ss"][0, 1]),
-            "failed": failed, "seconds": float(m["seconds"][0]),
-            "fell_at_s": float(m["seconds"][0]) if failed else math.nan}
+    return {
+        "violation_fraction": float(m["violation_fraction"][0]),
+        "violation_fraction_ss": vf_ss,
+        "inside_fraction_ss": inside,
+        "rms_e_ss_1": float(m["rms_e_ss"][0, 0]),
+        "rms_e_ss_2": float(m["rms_e_ss"][0, 1]),
+        "failed": failed,
+        "seconds": float(m["seconds"][0]),
+        "fell_at_s": float(m["seconds"][0]) if failed else math.nan,
+    }
 
 
 def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | None) -> tuple[Any, RunState]:
@@ -184,17 +217,20 @@ def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | Non
     if config.normalize_obs:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
         if not (checkpoint / "obs_stats.npz").is_file():
-            raise FileNotFoundError(f"{checkpoint / 'obs_stats.npz'}: missing (the run normalises "
-                                    "observations)")
+            raise FileNotFoundError(
+                f"{checkpoint / 'obs_stats.npz'}: missing (the run normalises observations)"
+            )
         ObsStats.read(checkpoint / "obs_stats.npz", size=venv.observation_space.shape[0]).apply_to(venv)
     # with a resume state the envs continue where they were (SB3 keeps the model's last
     # observation instead of resetting); without one, every env starts a new episode
     exact = tracking_venv(venv) is not None and (checkpoint / "resume_state.npz").is_file()
-    model = algorithm_class(config.algo).load(checkpoint / "model.zip", env=venv, device="cpu",
-                                              tensorboard_log=log_dir, force_reset=not exact)
+    model = algorithm_class(config.algo).load(
+        checkpoint / "model.zip", env=venv, device="cpu", tensorboard_log=log_dir, force_reset=not exact
+    )
     if model.num_timesteps != int(run["step"]):
-        raise ValueError(f"{checkpoint}: model.zip is at step {model.num_timesteps}, run.json says "
-                         f"{run['step']}")
+        raise ValueError(
+            f"{checkpoint}: model.zip is at step {model.num_timesteps}, run.json says {run['step']}"
+        )
     buffer = checkpoint / "replay_buffer.pkl"
     if buffer.exists() and hasattr(model, "load_replay_buffer"):
         model.load_replay_buffer(buffer)
@@ -241,8 +277,14 @@ class _Stopped(Exception):
     deadline or Ctrl-C)."""
 
 
-def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, curve: Curve,
-                       start: RunState, deadline: float | None = None) -> Any:
+def _progress_callback(
+    model: Any,
+    config: TrainConfig,
+    plant: NominalPlant,
+    curve: Curve,
+    start: RunState,
+    deadline: float | None = None,
+) -> Any:
     """The SB3 callback of ``model``'s run: cost-penalty multiplier, evaluations into ``curve``,
     checkpoints at rollout boundaries, the stop at a ``deadline`` (``time.time()``) or after
     Ctrl-C (``interrupted``); its ``state()`` is where the run is."""
@@ -291,9 +333,19 @@ def _progress_callback(model: Any, config: TrainConfig, plant: NominalPlant, cur
                 m = evaluate_agent(agent, config.env_id)
                 for k, v in m.items():
                     self.logger.record(f"funnel/{k}", float(v))
-                curve.add([n, round(self.state().wall_s, 2), m["violation_fraction"],
-                           m["violation_fraction_ss"], m["inside_fraction_ss"], m["rms_e_ss_1"],
-                           m["rms_e_ss_2"], m["failed"], self.lam])
+                curve.add(
+                    [
+                        n,
+                        round(self.state().wall_s, 2),
+                        m["violation_fraction"],
+                        m["violation_fraction_ss"],
+                        m["inside_fraction_ss"],
+                        m["rms_e_ss_1"],
+                        m["rms_e_ss_2"],
+                        m["failed"],
+                        self.lam,
+                    ]
+                )
             return True
 
     return Progress()
@@ -350,8 +402,12 @@ def _stop_at_boundary_on_ctrl_c(progress: Any) -> Iterator[None]:
     def first(signum: int, frame: Any) -> None:
         progress.interrupted = True
         signal.signal(signal.SIGINT, signal.default_int_handler)
-        print("Ctrl-C: stopping at the next rollout boundary, with a checkpoint (Ctrl-C again: at "
-              "once, without one)", file=sys.stderr, flush=True)
+        print(
+            "Ctrl-C: stopping at the next rollout boundary, with a checkpoint (Ctrl-C again: at "
+            "once, without one)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     previous = signal.signal(signal.SIGINT, first)
     try:
@@ -360,8 +416,13 @@ def _stop_at_boundary_on_ctrl_c(progress: Any) -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
-def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
-          callbacks: Sequence[Any] = (), deadline: float | None = None) -> TrainedAgent:
+def train(
+    config: TrainConfig,
+    resume: bool = False,
+    overwrite: bool = False,
+    callbacks: Sequence[Any] = (),
+    deadline: float | None = None,
+) -> TrainedAgent:
     """Train one run into ``config.out`` (see the module docstring) and return the trained agent.
 
     :param resume: continue the newest checkpoint of this same run (an error if there is none)
@@ -380,8 +441,9 @@ def train(config: TrainConfig, resume: bool = False, overwrite: bool = False,
         return _train_locked(config, resume, overwrite, callbacks, deadline)
 
 
-def _train_locked(config: TrainConfig, resume: bool, overwrite: bool, callbacks: Sequence[Any],
-                  deadline: float | None) -> TrainedAgent:
+def _train_locked(
+    config: TrainConfig, resume: bool, overwrite: bool, callbacks: Sequence[Any], deadline: float | None
+) -> TrainedAgent:
     checkpoint = check_out(config, resume, overwrite)
     _sb3()
     import torch
@@ -405,9 +467,13 @@ def _train_locked(config: TrainConfig, resume: bool, overwrite: bool, callbacks:
     with _stop_at_boundary_on_ctrl_c(progress):
         try:
             if config.timesteps > start.step:
-                model.learn(config.timesteps - start.step, callback=CallbackList([progress, *callbacks]),
-                            progress_bar=config.progress_bar, reset_num_timesteps=checkpoint is None,
-                            tb_log_name=config.algo)
+                model.learn(
+                    config.timesteps - start.step,
+                    callback=CallbackList([progress, *callbacks]),
+                    progress_bar=config.progress_bar,
+                    reset_num_timesteps=checkpoint is None,
+                    tb_log_name=config.algo,
+                )
         except _Stopped:
             stopped = True  # at a boundary, its checkpoint written
     if stopped and progress.interrupted:  # (a Ctrl-C after the last boundary lets the run finish)
@@ -418,8 +484,13 @@ def _train_locked(config: TrainConfig, resume: bool, overwrite: bool, callbacks:
     stats = _stats(model)
     agent = TrainedAgent(model, config, plant, stats)
     final = evaluate_agent(agent, config.env_id)
-    write_agent(config.out, model.policy, config, stats,
-                {"final": final, "train_seconds": state.wall_s, "steps_done": model.num_timesteps})
+    write_agent(
+        config.out,
+        model.policy,
+        config,
+        stats,
+        {"final": final, "train_seconds": state.wall_s, "steps_done": model.num_timesteps},
+    )
     return agent
 
 

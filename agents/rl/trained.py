@@ -35,6 +35,7 @@ from nsmooth_envs.funnel import xi
 
 __all__ = ["TrainedAgent", "load_agent"]
 
+
 class _AgentState(ArrayState):
     ARRAYS = ("action", "count", "fault")
 
@@ -61,8 +62,14 @@ class TrainedAgent(StatefulPolicy):
     that episode alone) instead of an exception that would fail every episode of the batch.
     """
 
-    def __init__(self, model: Any, config: TrainConfig, plant: NominalPlant,
-                 obs_stats: ObsStats | None = None, name: str | None = None) -> None:
+    def __init__(
+        self,
+        model: Any,
+        config: TrainConfig,
+        plant: NominalPlant,
+        obs_stats: ObsStats | None = None,
+        name: str | None = None,
+    ) -> None:
         super().__init__(plant, name or f"{config.algo}-s{config.seed}")
         self.model, self.config, self.obs_stats = model, config, obs_stats
         self._forward = model.predict  # load_agent: the same forward without SB3's per-call overhead
@@ -85,8 +92,10 @@ class TrainedAgent(StatefulPolicy):
 
         :raises TypeError: always
         """
-        raise TypeError(f"{self.name}: a trained agent is its training folder; load it with "
-                        "nsmooth.agents.rl.trained.load_agent(folder)")
+        raise TypeError(
+            f"{self.name}: a trained agent is its training folder; load it with "
+            "nsmooth.agents.rl.trained.load_agent(folder)"
+        )
 
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         state.count[reset] = 0
@@ -157,8 +166,10 @@ def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
     env = env if env is not None else gym.make(config.env_id)
     plant = NominalPlant.from_env(env)
     if len(plant.obs_names) != spec["obs_dim"]:
-        raise AgentFileError(f"{path / AGENT_FILE}: the policy observes {spec['obs_dim']} values, "
-                             f"{config.env_id} gives {len(plant.obs_names)}")
+        raise AgentFileError(
+            f"{path / AGENT_FILE}: the policy observes {spec['obs_dim']} values, "
+            f"{config.env_id} gives {len(plant.obs_names)}"
+        )
     agent = TrainedAgent(policy, config, plant, stats, name=f"{config.algo}-s{config.seed}")
     agent._forward = _EvalForward(policy).predict  # evaluated only: eval mode once, not per call
     return agent

@@ -99,8 +99,11 @@ class TrackingVecEnv(VecEnv):
                 info["termination_reason"] = TERMINATION_REASONS[status[k]]
             self._returns[k].append(float(rewards[k]))
             if dones[k]:  # Monitor's record, then DummyVecEnv's conventions
-                info["episode"] = {"r": round(sum(self._returns[k]), 6), "l": len(self._returns[k]),
-                                   "t": round(time.time() - self._started, 6)}
+                info["episode"] = {
+                    "r": round(sum(self._returns[k]), 6),
+                    "l": len(self._returns[k]),
+                    "t": round(time.time() - self._started, 6),
+                }
             info["TimeLimit.truncated"] = bool(truncated[k] and not terminated[k])
             infos.append(info)
         ended = np.flatnonzero(dones)
@@ -154,8 +157,9 @@ class TrackingVecEnv(VecEnv):
         """
         raise AttributeError(f"TrackingVecEnv's envs are one batch: cannot set {attr_name!r} per env")
 
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None,
-                   **method_kwargs) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
         """Refused: the envs are one batch, not separate objects.
 
         :raises AttributeError: always

@@ -148,8 +148,9 @@ class CostPenalty(gym.Wrapper):
         return obs, float(reward) - self.lam * float(info.get("cost", 0.0)), terminated, truncated, info
 
 
-def steady_inside_fraction(metrics: Mapping[str, Any], episode_steps: int, dt: float,
-                           transient: float = 2.0) -> float:
+def steady_inside_fraction(
+    metrics: Mapping[str, Any], episode_steps: int, dt: float, transient: float = 2.0
+) -> float:
     """The share of an episode's steps after ``transient`` seconds spent inside the funnel, the
     steps a fallen (or otherwise shortened) episode did not live counted outside, so a fall never
     reads better than a working agent (what :func:`nsmooth.agents.rl.train.evaluate_agent` reports).
@@ -205,7 +206,8 @@ class FunnelStatistics(gym.Wrapper):
             metrics = self._acc.result()
             stats = {key: value[0].item() for key, value in funnel_statistics(metrics).items()}
             stats["funnel_inside_fraction_ss"] = steady_inside_fraction(
-                metrics, self.episode_steps, self.step_seconds, self.transient)
+                metrics, self.episode_steps, self.step_seconds, self.transient
+            )
             info = dict(info)
             info["episode"] = {**info.get("episode", {}), **stats}
         return obs, reward, terminated, truncated, info

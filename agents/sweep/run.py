@@ -48,18 +48,43 @@ from nsmooth_envs.files import (
     ensure_writable_dir,
 )
 
-__all__ = ["SweepSpec", "run_sweep", "map_backend", "run_chunk", "read_table", "BACKENDS", "summary_figure",
-           "scan_table", "failed_chunks", "group_stats", "TASK_FAILED"]
+__all__ = [
+    "SweepSpec",
+    "run_sweep",
+    "map_backend",
+    "run_chunk",
+    "read_table",
+    "BACKENDS",
+    "summary_figure",
+    "scan_table",
+    "failed_chunks",
+    "group_stats",
+    "TASK_FAILED",
+]
 
 TASK_FAILED = "task failed"
 """``termination_reason`` of the rows of a chunk whose task failed (rerun by ``resume``)."""
 _EOL = "\r\n"  # the csv module's line end
 AXES = ("variant", "spread", "psi_ss_scale", "reference", "dt")
 _PER_JOINT = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "rms_u", "tv_u", "peak_u")
-_SCALARS = ("violation_steps", "violation_fraction", "violation_fraction_ss", "first_exit_s", "failed",
-            "steps", "seconds")
-COLUMNS = ("chunk", *AXES, "seed", *(f"{m}_{j}" for m in _PER_JOINT for j in (1, 2)), *_SCALARS,
-           "termination_reason", "error")
+_SCALARS = (
+    "violation_steps",
+    "violation_fraction",
+    "violation_fraction_ss",
+    "first_exit_s",
+    "failed",
+    "steps",
+    "seconds",
+)
+COLUMNS = (
+    "chunk",
+    *AXES,
+    "seed",
+    *(f"{m}_{j}" for m in _PER_JOINT for j in (1, 2)),
+    *_SCALARS,
+    "termination_reason",
+    "error",
+)
 
 
 @dataclass(frozen=True)
@@ -102,9 +127,11 @@ class SweepSpec:
         for r in self.references:
             if r not in REFERENCE_NAMES:
                 raise ValueError(f"unknown reference {r!r}; available: {', '.join(REFERENCE_NAMES)}")
-        for name, values, ok in (("spread", self.spreads, lambda x: 0 <= x < 1),
-                                 ("psi_ss_scale", self.psi_ss_scales, lambda x: x > 0),
-                                 ("dt", self.dts, lambda x: x >= 0)):
+        for name, values, ok in (
+            ("spread", self.spreads, lambda x: 0 <= x < 1),
+            ("psi_ss_scale", self.psi_ss_scales, lambda x: x > 0),
+            ("dt", self.dts, lambda x: x >= 0),
+        ):
             for x in values:
                 if not (isinstance(x, int | float) and math.isfinite(x) and ok(x)):
                     raise ValueError(f"bad {name} value {x!r}")
@@ -142,10 +169,12 @@ def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> l
     chunk_id, scenario, seed0, n = chunk
     probe = gym.make(spec.env_id).unwrapped
     funnel = probe.funnel
-    kwargs: dict[str, Any] = {"param_spread": float(scenario["spread"]), "reference": scenario["reference"],
-                              "episode_seconds": spec.episode_seconds,
-                              "funnel": replace(funnel, psi_ss=tuple(float(scenario["psi_ss_scale"]) * x
-                                                                     for x in funnel.psi_ss))}
+    kwargs: dict[str, Any] = {
+        "param_spread": float(scenario["spread"]),
+        "reference": scenario["reference"],
+        "episode_seconds": spec.episode_seconds,
+        "funnel": replace(funnel, psi_ss=tuple(float(scenario["psi_ss_scale"]) * x for x in funnel.psi_ss)),
+    }
     if scenario["dt"]:
         kwargs["dt"] = float(scenario["dt"])
     env = gym.make_vec(spec.env_id, n, **kwargs)
@@ -173,8 +202,16 @@ def _failed_rows(chunk: tuple[int, dict[str, Any], int, int], error: str) -> lis
     rows = []
     for k in range(n):
         row = {c: math.nan for c in COLUMNS}
-        row.update({"chunk": chunk_id, **scenario, "seed": seed0 + k, "failed": True,
-                    "termination_reason": TASK_FAILED, "error": _one_line(error)})
+        row.update(
+            {
+                "chunk": chunk_id,
+                **scenario,
+                "seed": seed0 + k,
+                "failed": True,
+                "termination_reason": TASK_FAILED,
+                "error": _one_line(error),
+            }
+        )
         rows.append(row)
     return rows
 
@@ -210,7 +247,7 @@ def _row_ok(fields: list[str], spec_chunks: list[Chunk]) -> bool:
     row = dict(zip(COLUMNS, fields, strict=True))
     try:
         chunk_id, seed = int(row["chunk"]), int(row["seed"])
-        for name in COLUMNS[COLUMNS.index("seed") + 1:COLUMNS.index("termination_reason")]:
+        for name in COLUMNS[COLUMNS.index("seed") + 1 : COLUMNS.index("termination_reason")]:
             if name != "failed":
                 float(row[name])
     except ValueError:
@@ -231,8 +268,9 @@ def scan_table(table: Path, spec: SweepSpec) -> tuple[list[str], set[int]]:
     lines = text.split("\n")
     lines = lines[:-1]  # after the last newline: "" or an unfinished line
     if not lines or lines[0].rstrip("\r") != ",".join(COLUMNS):
-        raise ValueError(f"{table} is not a sweep table of this version (its header differs); "
-                         "use another --out")
+        raise ValueError(
+            f"{table} is not a sweep table of this version (its header differs); use another --out"
+        )
     spec_chunks = spec.chunks()
     by_chunk: dict[int, list[tuple[int, str, str]]] = {}
     for line in lines[1:]:
@@ -272,8 +310,7 @@ def _sorted_table(table: Path) -> None:
     """Rewrite ``table`` (atomically) with its rows in (chunk, seed) order: the same file
     whatever the backend, the chunking of the work in time, or the interruptions."""
     header, *lines = table.read_bytes().decode().split(_EOL)[:-1]
-    key = [(int(f[0]), int(f[COLUMNS.index("seed")]), line)
-           for line in lines for f in csv.reader([line])]
+    key = [(int(f[0]), int(f[COLUMNS.index("seed")]), line) for line in lines for f in csv.reader([line])]
     atomic_write_text(table, _EOL.join([header, *(line for *_, line in sorted(key))]) + _EOL)
 
 
@@ -293,9 +330,15 @@ def _spec_json(spec: SweepSpec) -> str:
     return dumps_json(asdict(spec), sort_keys=True)
 
 
-def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "serial", jobs: int | None = None,
-              address: str | None = None, resume: bool = False,
-              progress: Callable[[int, int], None] | None = None) -> Path:
+def run_sweep(
+    spec: SweepSpec,
+    out: str | Path,
+    backend: str = "serial",
+    jobs: int | None = None,
+    address: str | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
     """Run (or resume) a sweep into ``out/sweep.csv``; returns that path.
 
     Everything is checked before the work starts (the spec, ``out`` a writable folder that no
@@ -342,8 +385,9 @@ def _start_table(spec: SweepSpec, out: Path, kept: list[str]) -> None:
     atomic_write_text(out / "sweep.csv", _EOL.join([",".join(COLUMNS), *kept]) + _EOL)
 
 
-def _run_chunks(spec: SweepSpec, table: Path, pool: Backend, done: set[int],
-                progress: Callable[[int, int], None] | None) -> None:
+def _run_chunks(
+    spec: SweepSpec, table: Path, pool: Backend, done: set[int], progress: Callable[[int, int], None] | None
+) -> None:
     chunks = [c for c in spec.chunks() if c[0] not in done]
     finished, total = len(done), len(spec.chunks())
     if progress is not None:
@@ -364,8 +408,10 @@ def group_stats(group: list[dict[str, str]]) -> tuple[float, float, int]:
     ran = [r for r in group if r["termination_reason"] != TASK_FAILED]
     if not ran:
         return math.nan, math.nan, len(group)
-    episodes = {"violation_steps": np.array([float(r["violation_steps"]) for r in ran]),
-                "failed": np.array([r["failed"] == "True" for r in ran])}
+    episodes = {
+        "violation_steps": np.array([float(r["violation_steps"]) for r in ran]),
+        "failed": np.array([r["failed"] == "True" for r in ran]),
+    }
     rate = 100 * float(np.mean(violating(episodes)))
     joints = np.array([[float(r["rms_e_ss_1"]), float(r["rms_e_ss_2"])] for r in ran])
     with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -390,18 +436,30 @@ def summary_figure(table: str | Path, out: str | Path) -> Path:
         values = sorted({r[axis] for r in rows}, key=lambda v: (_num(v), v))
         x = np.arange(len(values))
         # one line per variant (an axis other than the variant would otherwise mix them)
-        lines = [(None, rows)] if axis == "variant" else [(v, [r for r in rows if r["variant"] == v])
-                                                          for v in variants]
+        lines = (
+            [(None, rows)]
+            if axis == "variant"
+            else [(v, [r for r in rows if r["variant"] == v]) for v in variants]
+        )
         for label, subset in lines:
-            stats = [group_stats(g) if g else (math.nan, math.nan, 0)
-                     for g in ([r for r in subset if r[axis] == v] for v in values)]
+            stats = [
+                group_stats(g) if g else (math.nan, math.nan, 0)
+                for g in ([r for r in subset if r[axis] == v] for v in values)
+            ]
             grid[0, col].plot(x, [s[0] for s in stats], marker="o", label=label)
             grid[1, col].plot(x, [s[1] for s in stats], marker="o", label=label)
             for k, (_, _, failed) in enumerate(stats):
                 if failed:
                     grid[0, col].plot([x[k]], [100], marker="X", color="tab:red", ms=9, clip_on=False)
-                    grid[0, col].annotate(f"{failed} failed", (x[k], 100), textcoords="offset points",
-                                          xytext=(0, 7), ha="center", fontsize=7, color="r")
+                    grid[0, col].annotate(
+                        f"{failed} failed",
+                        (x[k], 100),
+                        textcoords="offset points",
+                        xytext=(0, 7),
+                        ha="center",
+                        fontsize=7,
+                        color="r",
+                    )
         _label_summary_axes(grid[:, col], axis, x, values)
     n_failed = sum(r["termination_reason"] == TASK_FAILED for r in rows)
     title = f"sweep: {len(rows)} episodes" + (f", {n_failed} in failed tasks (red ✕)" if n_failed else "")

@@ -5,5 +5,12 @@ CESN is fields → reservoir → readout, the CMAC fields → readout)."""
 from .cmac import ReceptiveFields, adapt_weights, rbf_features, readout
 from .esn import EchoStateReservoir, ReservoirWeights, reservoir_step
 
-__all__ = ["ReceptiveFields", "rbf_features", "readout", "adapt_weights", "EchoStateReservoir",
-           "ReservoirWeights", "reservoir_step"]
+__all__ = [
+    "ReceptiveFields",
+    "rbf_features",
+    "readout",
+    "adapt_weights",
+    "EchoStateReservoir",
+    "ReservoirWeights",
+    "reservoir_step",
+]

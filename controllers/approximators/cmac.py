@@ -84,5 +84,6 @@ class ReceptiveFields:
     @property
     def widths(self) -> np.ndarray:
         """``(n_inputs, n_blocks)``: the centre spacing [A12]."""
-        return np.repeat(2.0 * np.asarray(self.ranges, float)[:, None] / (self.n_blocks - 1),
-                         self.n_blocks, axis=1)
+        return np.repeat(
+            2.0 * np.asarray(self.ranges, float)[:, None] / (self.n_blocks - 1), self.n_blocks, axis=1
+        )

@@ -80,8 +80,14 @@ class EchoStateReservoir:
         uses ``[reservoir_seed, joint, step]``)
     """
 
-    def __init__(self, n_inputs: int, size: int = 20, leak: float = 0.7, wd_scale: float = 0.9,
-                 seed: int | Sequence[int] = 0) -> None:
+    def __init__(
+        self,
+        n_inputs: int,
+        size: int = 20,
+        leak: float = 0.7,
+        wd_scale: float = 0.9,
+        seed: int | Sequence[int] = 0,
+    ) -> None:
         if not 0.0 < leak <= 1.0:
             raise ValueError(f"leak β must be in (0, 1], got {leak}")
         if not 0.0 < wd_scale < 1.0:

@@ -67,5 +67,17 @@ from .config import (
 from .kernel import FAULTS, SIGNALS
 from .policy import DSC, DSCState
 
-__all__ = ["DSC", "DSCConfig", "DSCGains", "DSCState", "SIGNALS", "FAULTS", "PENDULUM_GAINS", "SCORBOT_GAINS",
-           "SCORBOT_QLF_GAINS", "PAPER_GAINS", "INPUT_RANGES", "paper_gains"]
+__all__ = [
+    "DSC",
+    "DSCConfig",
+    "DSCGains",
+    "DSCState",
+    "SIGNALS",
+    "FAULTS",
+    "PENDULUM_GAINS",
+    "SCORBOT_GAINS",
+    "SCORBOT_QLF_GAINS",
+    "PAPER_GAINS",
+    "INPUT_RANGES",
+    "paper_gains",
+]

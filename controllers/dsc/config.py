@@ -23,9 +23,22 @@ from nsmooth_envs.plants import per_plant
 
 from ..base import NominalPlant
 
-__all__ = ["DSCGains", "DSCConfig", "PENDULUM_GAINS", "SCORBOT_GAINS", "SCORBOT_QLF_GAINS", "PAPER_GAINS",
-           "INPUT_RANGES", "paper_gains", "input_ranges", "JointConstants", "Switches", "SWITCHES",
-           "joint_constants", "switches"]
+__all__ = [
+    "DSCGains",
+    "DSCConfig",
+    "PENDULUM_GAINS",
+    "SCORBOT_GAINS",
+    "SCORBOT_QLF_GAINS",
+    "PAPER_GAINS",
+    "INPUT_RANGES",
+    "paper_gains",
+    "input_ranges",
+    "JointConstants",
+    "Switches",
+    "SWITCHES",
+    "joint_constants",
+    "switches",
+]
 
 _PAIR = tuple[float, float]
 
@@ -86,8 +99,7 @@ PENDULUM_GAINS = DSCGains()
 """The paper's pendulum gains (docs/model.md#gains: c·1 = 5, c·2 = 10, Γ·2 = 1, κ·2 = 0.1, Ts = 0.01 s;
 [A10])."""
 
-SCORBOT_GAINS = DSCGains(c1=(1.0, 0.5), c2=(0.1, 0.1), gamma2=(0.2, 0.1), kappa2=(0.001, 0.001),
-                         Ts=0.002)
+SCORBOT_GAINS = DSCGains(c1=(1.0, 0.5), c2=(0.1, 0.1), gamma2=(0.2, 0.1), kappa2=(0.001, 0.001), Ts=0.002)
 """The paper's Scorbot gains (docs/model.md#gains; Ts = "2" read as 2 ms [A9]; the rest [A10])."""
 
 SCORBOT_QLF_GAINS = replace(SCORBOT_GAINS, c1=(100.0, 50.0), c2=(5.0, 5.0))
@@ -259,14 +271,31 @@ def joint_constants(config: DSCConfig, plant: NominalPlant) -> np.ndarray:
     for i in range(2):
         pairs = {f.name: getattr(gains, f.name)[i] for f in fields(gains) if f.name != "Ts"}
         theta0 = (fr.Tc[i], fr.Ts[i] - fr.Tc[i], fr.Tv[i]) if nominal else (0.0, 0.0, 0.0)
-        rows.append(flatten(JointConstants(
-            **pairs, Ts=gains.Ts, rho1_max=config.rho1_max, rho2_max=config.rho2_max,
-            inertia=plant.inertia[i], torque_limit=plant.torque_limit, friction_gain=config.friction_gain,
-            friction_leak=config.friction_leak, friction_eps=config.friction_eps,
-            stribeck_velocity=fr.vs[i], dr=dz.dr[i], dl=dz.dl[i], mr=dz.mr[i], ml=dz.ml[i],
-            deadzone_eps=config.deadzone_eps, xi_max=config.xi_max,
-            prediction=config.prediction + (plant.action_delay if config.compensate_delay else 0),
-            leak=config.leak, theta0=theta0)))
+        rows.append(
+            flatten(
+                JointConstants(
+                    **pairs,
+                    Ts=gains.Ts,
+                    rho1_max=config.rho1_max,
+                    rho2_max=config.rho2_max,
+                    inertia=plant.inertia[i],
+                    torque_limit=plant.torque_limit,
+                    friction_gain=config.friction_gain,
+                    friction_leak=config.friction_leak,
+                    friction_eps=config.friction_eps,
+                    stribeck_velocity=fr.vs[i],
+                    dr=dz.dr[i],
+                    dl=dz.dl[i],
+                    mr=dz.mr[i],
+                    ml=dz.ml[i],
+                    deadzone_eps=config.deadzone_eps,
+                    xi_max=config.xi_max,
+                    prediction=config.prediction + (plant.action_delay if config.compensate_delay else 0),
+                    leak=config.leak,
+                    theta0=theta0,
+                )
+            )
+        )
     return np.stack(rows)
 
 
@@ -301,8 +330,14 @@ SWITCHES = tuple(f.name for f in fields(Switches))
 
 def switches(config: DSCConfig) -> np.ndarray:
     """``config``'s :class:`Switches` as the kernel's int64 array (order :data:`SWITCHES`)."""
-    on = Switches(qlf=config.lyapunov == "QLF", cmac=config.approximator == "CMAC",
-                  friction=config.friction_compensation, deadzone=config.deadzone_compensation,
-                  robust_sign=config.robust_sign, safe_mode=config.safe_mode,
-                  freeze=config.freeze_adaptation, hold=config.gravity_compensation)
+    on = Switches(
+        qlf=config.lyapunov == "QLF",
+        cmac=config.approximator == "CMAC",
+        friction=config.friction_compensation,
+        deadzone=config.deadzone_compensation,
+        robust_sign=config.robust_sign,
+        safe_mode=config.safe_mode,
+        freeze=config.freeze_adaptation,
+        hold=config.gravity_compensation,
+    )
     return np.array([getattr(on, name) for name in SWITCHES], dtype=np.int64)

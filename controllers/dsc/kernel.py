@@ -63,8 +63,17 @@ from .law import (
     step_two,
 )
 
-__all__ = ["SIGNALS", "FAULTS", "STATE", "THREAD_COPY_ROWS", "dsc_rows", "dsc_threads", "load_row",
-           "store_row", "check_observations"]
+__all__ = [
+    "SIGNALS",
+    "FAULTS",
+    "STATE",
+    "THREAD_COPY_ROWS",
+    "dsc_rows",
+    "dsc_threads",
+    "load_row",
+    "store_row",
+    "check_observations",
+]
 
 
 SIGNALS = ("xi", "S2", "alpha1", "z2_dot", "u_desired", "u", "rho1", "rho2", "W1_norm", "W2_norm")
@@ -108,13 +117,21 @@ single env's call)."""
 STATE = ("w", "x", "y", "rho", "z2", "v_prev", "theta", "started")
 """The :class:`~nsmooth.controllers.dsc.policy.DSCState` arrays of the ``state`` tuple, in its order."""
 
+
 @jit_inline
 def _row_buffers(state, signals):
     """One env's row of every state array but ``started`` (:data:`STATE` order) and of
     ``signals``: the buffers the law works on."""
-    return (np.empty(state[0].shape[1:]), np.empty(state[1].shape[1:]), np.empty(state[2].shape[1:]),
-            np.empty(state[3].shape[1:]), np.empty(state[4].shape[1:]), np.empty(state[5].shape[1:]),
-            np.empty(state[6].shape[1:]), np.empty(signals.shape[1:]))
+    return (
+        np.empty(state[0].shape[1:]),
+        np.empty(state[1].shape[1:]),
+        np.empty(state[2].shape[1:]),
+        np.empty(state[3].shape[1:]),
+        np.empty(state[4].shape[1:]),
+        np.empty(state[5].shape[1:]),
+        np.empty(state[6].shape[1:]),
+        np.empty(signals.shape[1:]),
+    )
 
 
 @jit_inline
@@ -171,6 +188,7 @@ def _restart(w, x, y, rho, theta, ks):
 
 
 _UPPER, _LOWER = OBSERVED.index("upper"), OBSERVED.index("lower")
+
 
 @jit_inline
 def _all_observed_finite(lo, hi, obs, cols, ob, u, fault):
@@ -257,8 +275,9 @@ def _network_outputs(i, inputs, cmac, leak, net, feats, w, x, y, scratch):
         if cmac:
             y[i, n] = readout(w[i, n], feats[n])
         else:
-            reservoir_step(x[i, n], feats[n], y[i, n], w_in_t[i, n], w_d_t[i, n], w_fb[i, n], bias[i, n],
-                           leak, scratch)
+            reservoir_step(
+                x[i, n], feats[n], y[i, n], w_in_t[i, n], w_d_t[i, n], w_fb[i, n], bias[i, n], leak, scratch
+            )
             y[i, n] = readout(w[i, n], x[i, n])
 
 
@@ -293,8 +312,12 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
             continue
         hold = (0.0, 0.0)
         if on.hold:  # gravity compensation, at the predicted angles
-            hold = plant_holding(plant_id, held_angle(load_observation(ob, 0), ks[0], h),
-                                 held_angle(load_observation(ob, 1), ks[1], h), p_nom)
+            hold = plant_holding(
+                plant_id,
+                held_angle(load_observation(ob, 0), ks[0], h),
+                held_angle(load_observation(ob, 1), ks[1], h),
+                p_nom,
+            )
         for i in range(2):
             k, o = ks[i], load_observation(ob, i)
             s = predicted_sample(o, v_prev[i], first, k, h)
@@ -314,8 +337,9 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
                 chi1 = feats[0] if on.cmac else x[i, 0]
                 chi2 = feats[1] if on.cmac else x[i, 1]
                 adapt_readouts(w[i, 0], w[i, 1], chi1, chi2, one.f1, two.s2, k, h)
-                rho[i, 0], rho[i, 1] = adapt_robust_gains(rho[i, 0], rho[i, 1], one.rho_drive, two.s2,
-                                                          two.r2, k, h)
+                rho[i, 0], rho[i, 1] = adapt_robust_gains(
+                    rho[i, 0], rho[i, 1], one.rho_drive, two.s2, two.r2, k, h
+                )
             z2[i] = filter_update(one.alpha1, z2[i], k, h)
             _write_signals(sig[i], one, two, z2_dot, u[b, i], rho[i], w[i])
         started[b] = 1.0
@@ -339,7 +363,14 @@ def dsc_threads(edges, obs, reset, law, nets, state, out):
     u, signals, fault = out
     result = np.empty(edges.shape[0] - 1, dtype=np.int64)
     for t in prange(edges.shape[0] - 1):
-        result[t] = dsc_rows(edges[t], edges[t + 1], obs, reset, (cols, h, g, flags, plant_id, p_nom),
-                             (w_in_t, w_d_t, w_fb, bias, centres, widths),
-                             (w, x, y, rho, z2, v_prev, theta, started), (u, signals, fault))
+        result[t] = dsc_rows(
+            edges[t],
+            edges[t + 1],
+            obs,
+            reset,
+            (cols, h, g, flags, plant_id, p_nom),
+            (w_in_t, w_d_t, w_fb, bias, centres, widths),
+            (w, x, y, rho, z2, v_prev, theta, started),
+            (u, signals, fault),
+        )
     return result

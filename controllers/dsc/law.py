@@ -29,10 +29,29 @@ from ..approximators.cmac import adapt_weights
 from ..compensation import deadzone_inverse, friction_adapt, friction_feedforward, friction_regressor
 from .config import SWITCHES, JointConstants
 
-__all__ = ["Constants", "On", "JointObservation", "OBSERVED", "Sample", "StepOne", "StepTwo",
-           "load_constants", "load_switches", "load_observation", "predicted_sample", "held_angle",
-           "blf_step_one", "qlf_step_one", "filter_rate", "filter_update", "step_two",
-           "commanded_torque", "adaptation_frozen", "adapt_readouts", "adapt_robust_gains"]
+__all__ = [
+    "Constants",
+    "On",
+    "JointObservation",
+    "OBSERVED",
+    "Sample",
+    "StepOne",
+    "StepTwo",
+    "load_constants",
+    "load_switches",
+    "load_observation",
+    "predicted_sample",
+    "held_angle",
+    "blf_step_one",
+    "qlf_step_one",
+    "filter_rate",
+    "filter_update",
+    "step_two",
+    "commanded_torque",
+    "adaptation_frozen",
+    "adapt_readouts",
+    "adapt_robust_gains",
+]
 
 Constants = namedtuple("Constants", [f.name for f in fields(JointConstants)])
 Constants.__doc__ = ":class:`~nsmooth.controllers.dsc.config.JointConstants` of one joint as named floats."
@@ -97,16 +116,37 @@ def load_constants(g, i):
     (:func:`~nsmooth.controllers.dsc.config.joint_constants`)."""
     at = _AT
     return Constants(
-        c1=g[i, at.c1], c2=g[i, at.c2], gamma1=g[i, at.gamma1], gamma2=g[i, at.gamma2],
-        kappa1=g[i, at.kappa1], kappa2=g[i, at.kappa2], gamma_rho1=g[i, at.gamma_rho1],
-        gamma_rho2=g[i, at.gamma_rho2], kw1=g[i, at.kw1], kw2=g[i, at.kw2], k_rho1=g[i, at.k_rho1],
-        k_rho2=g[i, at.k_rho2], Ts=g[i, at.Ts], rho1_max=g[i, at.rho1_max], rho2_max=g[i, at.rho2_max],
-        inertia=g[i, at.inertia], torque_limit=g[i, at.torque_limit], friction_gain=g[i, at.friction_gain],
-        friction_leak=g[i, at.friction_leak], friction_eps=g[i, at.friction_eps],
-        stribeck_velocity=g[i, at.stribeck_velocity], dr=g[i, at.dr], dl=g[i, at.dl], mr=g[i, at.mr],
-        ml=g[i, at.ml], deadzone_eps=g[i, at.deadzone_eps], xi_max=g[i, at.xi_max],
-        prediction=g[i, at.prediction], leak=g[i, at.leak],
-        theta0=(g[i, at.theta0], g[i, at.theta0 + 1], g[i, at.theta0 + 2]))
+        c1=g[i, at.c1],
+        c2=g[i, at.c2],
+        gamma1=g[i, at.gamma1],
+        gamma2=g[i, at.gamma2],
+        kappa1=g[i, at.kappa1],
+        kappa2=g[i, at.kappa2],
+        gamma_rho1=g[i, at.gamma_rho1],
+        gamma_rho2=g[i, at.gamma_rho2],
+        kw1=g[i, at.kw1],
+        kw2=g[i, at.kw2],
+        k_rho1=g[i, at.k_rho1],
+        k_rho2=g[i, at.k_rho2],
+        Ts=g[i, at.Ts],
+        rho1_max=g[i, at.rho1_max],
+        rho2_max=g[i, at.rho2_max],
+        inertia=g[i, at.inertia],
+        torque_limit=g[i, at.torque_limit],
+        friction_gain=g[i, at.friction_gain],
+        friction_leak=g[i, at.friction_leak],
+        friction_eps=g[i, at.friction_eps],
+        stribeck_velocity=g[i, at.stribeck_velocity],
+        dr=g[i, at.dr],
+        dl=g[i, at.dl],
+        mr=g[i, at.mr],
+        ml=g[i, at.ml],
+        deadzone_eps=g[i, at.deadzone_eps],
+        xi_max=g[i, at.xi_max],
+        prediction=g[i, at.prediction],
+        leak=g[i, at.leak],
+        theta0=(g[i, at.theta0], g[i, at.theta0 + 1], g[i, at.theta0 + 2]),
+    )
 
 
 @jit_inline
@@ -114,19 +154,33 @@ def load_switches(flags):
     """The :class:`On` switches from the kernel's int array
     (:func:`~nsmooth.controllers.dsc.config.switches`)."""
     at = _SWITCH
-    return On(qlf=flags[at.qlf] == 1, cmac=flags[at.cmac] == 1, friction=flags[at.friction] == 1,
-              deadzone=flags[at.deadzone] == 1, robust_sign=flags[at.robust_sign] == 1,
-              safe_mode=flags[at.safe_mode] == 1, freeze=flags[at.freeze] == 1,
-              hold=flags[at.hold] == 1)
+    return On(
+        qlf=flags[at.qlf] == 1,
+        cmac=flags[at.cmac] == 1,
+        friction=flags[at.friction] == 1,
+        deadzone=flags[at.deadzone] == 1,
+        robust_sign=flags[at.robust_sign] == 1,
+        safe_mode=flags[at.safe_mode] == 1,
+        freeze=flags[at.freeze] == 1,
+        hold=flags[at.hold] == 1,
+    )
 
 
 @jit_inline
 def load_observation(ob, i):
     """Joint ``i``'s :class:`JointObservation` from ``ob (2, len(OBSERVED))``."""
     at = _OBSERVED
-    return JointObservation(q=ob[i, at.q], qdot=ob[i, at.qdot], yd=ob[i, at.yd], yd_dot=ob[i, at.yd_dot],
-                            yd_ddot=ob[i, at.yd_ddot], upper=ob[i, at.upper], lower=ob[i, at.lower],
-                            upper_dot=ob[i, at.upper_dot], lower_dot=ob[i, at.lower_dot])
+    return JointObservation(
+        q=ob[i, at.q],
+        qdot=ob[i, at.qdot],
+        yd=ob[i, at.yd],
+        yd_dot=ob[i, at.yd_dot],
+        yd_ddot=ob[i, at.yd_ddot],
+        upper=ob[i, at.upper],
+        lower=ob[i, at.lower],
+        upper_dot=ob[i, at.upper_dot],
+        lower_dot=ob[i, at.lower_dot],
+    )
 
 
 @jit_inline

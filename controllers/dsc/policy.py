@@ -85,15 +85,27 @@ class DSC(StatefulPolicy):
         self.bias = np.zeros((2, 2, n_res))
         for i in range(2):
             for s in range(2):
-                wts = EchoStateReservoir(nc, n_res, config.leak, config.wd_scale,
-                                         seed=[config.reservoir_seed, i, s]).weights
+                wts = EchoStateReservoir(
+                    nc, n_res, config.leak, config.wd_scale, seed=[config.reservoir_seed, i, s]
+                ).weights
                 self.w_in_t[i, s], self.w_d_t[i, s], self.w_fb[i, s], self.bias[i, s] = (
-                    wts.w_in_t, wts.w_d_t, wts.w_fb, wts.bias)
+                    wts.w_in_t,
+                    wts.w_d_t,
+                    wts.w_fb,
+                    wts.bias,
+                )
         self._n_weights = nc if config.approximator == "CMAC" else n_res
-        cols = np.array([[plant.obs_names.index(f"{f}_{i}") for f in OBSERVED] for i in range(2)],
-                        dtype=np.int64)
-        self._law = (cols, plant.dt, joint_constants(config, plant), switches(config),
-                     compiled_plant(plant.name).plant_id, flatten(plant.params))
+        cols = np.array(
+            [[plant.obs_names.index(f"{f}_{i}") for f in OBSERVED] for i in range(2)], dtype=np.int64
+        )
+        self._law = (
+            cols,
+            plant.dt,
+            joint_constants(config, plant),
+            switches(config),
+            compiled_plant(plant.name).plant_id,
+            flatten(plant.params),
+        )
         for i in range(2):  # the funnel: lower < 0 < upper, each side at least MIN_FUNNEL
             self._obs_low[plant.obs_names.index(f"upper_{i}")] = MIN_FUNNEL
             self._obs_high[plant.obs_names.index(f"lower_{i}")] = -MIN_FUNNEL
@@ -110,20 +122,31 @@ class DSC(StatefulPolicy):
         # the threads' row ranges of a split batch each check their own rows: the kernel's check
         # runs over all of them first, so that no range moves when another refuses
         if not splits(n) or check_observations(obs, self._law[0], u, state.fault):
-            run_rows(dsc_rows, n, obs, reset, self._law, self._nets, _state_arrays(state),
-                     (u, state.signals, state.fault),
-                     threaded=dsc_threads)
+            run_rows(
+                dsc_rows,
+                n,
+                obs,
+                reset,
+                self._law,
+                self._nets,
+                _state_arrays(state),
+                (u, state.signals, state.fault),
+                threaded=dsc_threads,
+            )
         if state.fault.any():
             observed = np.flatnonzero(state.fault == FAULTS.index("observation"))
             if observed.size:
-                raise ValueError(f"{self.name}: non-finite observation (or no funnel: not lower < 0 < upper) "
-                                 f"in env(s) {observed.tolist()}")
+                raise ValueError(
+                    f"{self.name}: non-finite observation (or no funnel: not lower < 0 < upper) "
+                    f"in env(s) {observed.tolist()}"
+                )
             bad = np.flatnonzero(state.fault)
             what = FAULTS[int(state.fault[bad[0]])]
             if not self.config.safe_mode:
                 raise FloatingPointError(
                     f"{self.name}: controller state {what!r} became non-finite in env(s) "
-                    f"{bad.tolist()} (config.safe_mode=True outputs zero torque instead)")
+                    f"{bad.tolist()} (config.safe_mode=True outputs zero torque instead)"
+                )
         return u
 
     def signals(self, state: DSCState | None = None) -> dict[str, np.ndarray]:

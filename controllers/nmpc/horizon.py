@@ -38,8 +38,9 @@ def funnel_horizon(bound: np.ndarray, bound_dot: np.ndarray, a: float, tau: np.n
     return bound[:, None, :] + bound_dot[:, None, :] * ramp[None, :, None]
 
 
-def extrapolated_reference(yd: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
-                           tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def extrapolated_reference(
+    yd: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray, tau: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """``(yd, ẏd)`` ``τ`` ahead at constant acceleration, each ``(n, N, 2)``."""
     tau = np.asarray(tau, dtype=np.float64)[None, :, None]
     y, v, a = yd[:, None, :], yd_dot[:, None, :], yd_ddot[:, None, :]
@@ -56,8 +57,11 @@ class ReferencePreview:
 
     def __init__(self, family: Reference | None) -> None:
         self.family = family
-        self.coefficients = (None if family is None or family.random
-                             else np.asarray(family.sample(np.random.default_rng(0), 0.0), dtype=np.float64))
+        self.coefficients = (
+            None
+            if family is None or family.random
+            else np.asarray(family.sample(np.random.default_rng(0), 0.0), dtype=np.float64)
+        )
         self.extrapolated = 0
         """Rows × solves whose preview was extrapolated (a random family, or a mismatch)."""
 
@@ -66,8 +70,9 @@ class ReferencePreview:
         """Whether the preview is the reference itself (a fixed family)."""
         return self.coefficients is not None
 
-    def __call__(self, t: np.ndarray, observed: tuple[np.ndarray, np.ndarray, np.ndarray],
-                 tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(
+        self, t: np.ndarray, observed: tuple[np.ndarray, np.ndarray, np.ndarray], tau: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``(yd, ẏd)``, each ``(n, N, 2)``, at ``t + τ`` for rows at times ``t (n,)``.
 
         :param observed: the observed ``(yd, ẏd, ÿd)``, each ``(n, 2)``

@@ -33,8 +33,19 @@ from nsmooth_envs.plants.pendulum import Pendulum
 from nsmooth_envs.plants.scorbot import Arm
 from nsmooth_envs.vmath import EXP_FLOOR
 
-__all__ = ["rates", "applied_rates", "joint_params", "pendulum_params", "arm_params", "deadzone",
-           "lugre", "deadzone_inverse_exact", "PredictionModel", "rk4", "PARAM_CLASSES"]
+__all__ = [
+    "rates",
+    "applied_rates",
+    "joint_params",
+    "pendulum_params",
+    "arm_params",
+    "deadzone",
+    "lugre",
+    "deadzone_inverse_exact",
+    "PredictionModel",
+    "rk4",
+    "PARAM_CLASSES",
+]
 
 PARAM_CLASSES: dict[str, type] = {"pendulum": PendulumParams, "scorbot": ScorbotParams}
 """The params dataclass of each plant, whose flat vector :func:`rates` reads."""
@@ -49,23 +60,45 @@ def joint_params(p, friction_at: int, deadzone_at: int, j: int) -> Joint:
     """Joint ``j``'s friction and deadzone from the flat params ``p`` (as
     :func:`nsmooth_envs.nonsmooth.load_joint`)."""
     f, d = friction_at + j, deadzone_at + j
-    return Joint(p[f + _LG.sigma0], p[f + _LG.sigma1], p[f + _LG.Tv], p[f + _LG.vs], p[f + _LG.Ts],
-                 p[f + _LG.Tc], p[d + _DZ.dr], p[d + _DZ.dl], p[d + _DZ.mr], p[d + _DZ.ml])
+    return Joint(
+        p[f + _LG.sigma0],
+        p[f + _LG.sigma1],
+        p[f + _LG.Tv],
+        p[f + _LG.vs],
+        p[f + _LG.Ts],
+        p[f + _LG.Tc],
+        p[d + _DZ.dr],
+        p[d + _DZ.dl],
+        p[d + _DZ.mr],
+        p[d + _DZ.ml],
+    )
 
 
 def pendulum_params(p) -> tuple[Pendulum, Joint, Joint]:
     """The pendulum's named parameters from its flat vector (as ``plants.pendulum.load``)."""
     at = offsets(PendulumParams)
-    P = Pendulum(p[at.J], p[at.J + 1], p[at.m], p[at.m + 1], p[at.r], p[at.d], p[at.k], p[at.b],
-                 p[at.g], p[at.l])
+    P = Pendulum(
+        p[at.J], p[at.J + 1], p[at.m], p[at.m + 1], p[at.r], p[at.d], p[at.k], p[at.b], p[at.g], p[at.l]
+    )
     return P, *(joint_params(p, at.friction_sigma0, at.deadzone_dr, j) for j in range(2))
 
 
 def arm_params(p) -> tuple[Arm, Joint, Joint]:
     """The arm's named parameters from its flat vector (as ``plants.scorbot.load``)."""
     at = offsets(ScorbotParams)
-    A = Arm(p[at.l], p[at.l + 1], p[at.lc], p[at.lc + 1], p[at.m], p[at.m + 1], p[at.payload],
-            p[at.inertia], p[at.inertia + 1], p[at.rotor_inertia], p[at.g])
+    A = Arm(
+        p[at.l],
+        p[at.l + 1],
+        p[at.lc],
+        p[at.lc + 1],
+        p[at.m],
+        p[at.m + 1],
+        p[at.payload],
+        p[at.inertia],
+        p[at.inertia + 1],
+        p[at.rotor_inertia],
+        p[at.g],
+    )
     return A, *(joint_params(p, at.friction_sigma0, at.deadzone_dr, j) for j in range(2))
 
 
@@ -117,8 +150,9 @@ def _pendulum_accelerations(q, v, applied, friction, p):
     lever2 = 0.5 * P.r * (c2 * big_x + s2 * big_y) / length
     elastic = P.k * (length - P.l)
     sin21 = s2 * c1 - c2 * s1  # sin(θ2 − θ1)
-    length_dot = ((P.d * P.r * (c1 * v[0] - c2 * v[1]) + 0.5 * P.r * P.r * sin21 * (v[1] - v[0]))
-                  / (2 * length))
+    length_dot = (P.d * P.r * (c1 * v[0] - c2 * v[1]) + 0.5 * P.r * P.r * sin21 * (v[1] - v[0])) / (
+        2 * length
+    )
     damping = P.b * length_dot
     gravity_r = P.g * P.r
     a1 = (P.m1 * gravity_r * s1 - lever1 * elastic - lever1 * damping - friction[0] + applied[0]) / P.J1
@@ -131,8 +165,14 @@ def _arm_accelerations(q, v, applied, friction, p):
     ``C = [[h q̇2, h (q̇1 + q̇2)], [−h q̇1, 0]]``, ``h = −(m2 lc2 + mp l2) l1 sin q2``."""
     A = arm_params(p)[0]
     c2, s2 = ca.cos(q[1]), ca.sin(q[1])
-    m11 = (A.m1 * A.lc1 * A.lc1 + A.m2 * (A.l1 * A.l1 + A.lc2 * A.lc2 + 2.0 * A.l1 * A.lc2 * c2)
-           + A.mp * (A.l1 * A.l1 + A.l2 * A.l2 + 2.0 * A.l1 * A.l2 * c2) + A.I1 + A.I2 + A.Ir)
+    m11 = (
+        A.m1 * A.lc1 * A.lc1
+        + A.m2 * (A.l1 * A.l1 + A.lc2 * A.lc2 + 2.0 * A.l1 * A.lc2 * c2)
+        + A.mp * (A.l1 * A.l1 + A.l2 * A.l2 + 2.0 * A.l1 * A.l2 * c2)
+        + A.I1
+        + A.I2
+        + A.Ir
+    )
     m12 = A.m2 * (A.lc2 * A.lc2 + A.l1 * A.lc2 * c2) + A.mp * (A.l2 * A.l2 + A.l1 * A.l2 * c2) + A.I2
     m22 = A.m2 * A.lc2 * A.lc2 + A.mp * A.l2 * A.l2 + A.I2 + A.Ir
     h = -(A.m2 * A.lc2 + A.mp * A.l2) * A.l1 * s2
@@ -204,5 +244,6 @@ class PredictionModel:
         def f(state, torque):
             return applied_rates(self.plant, state, torque, p, self.smoothing)
 
-        return ca.Function("F", [x, w, p], [rk4(f, x, w, self.interval, self.rk4_steps)],
-                           ["x", "w", "p"], ["x_next"])
+        return ca.Function(
+            "F", [x, w, p], [rk4(f, x, w, self.interval, self.rk4_steps)], ["x", "w", "p"], ["x_next"]
+        )

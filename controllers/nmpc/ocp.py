@@ -100,8 +100,9 @@ class NMPCConfig:
     def __post_init__(self) -> None:
         for name in ("horizon", "hold", "rk4_steps", "max_iter", "qp_max_iter", "ipopt_max_iter"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"NMPCConfig.{name} must be a whole number >= 1, "
-                                 f"got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"NMPCConfig.{name} must be a whole number >= 1, got {getattr(self, name)!r}"
+                )
         if self.solver not in SOLVERS:
             raise ValueError(f"NMPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
         for name in ("margin", "disturbance_gain", "disturbance_limit"):
@@ -148,8 +149,9 @@ class FunnelOCP:
     :param config: the settings
     """
 
-    def __init__(self, plant: str, params: np.ndarray, dt: float, w_bounds: np.ndarray,
-                 config: NMPCConfig) -> None:
+    def __init__(
+        self, plant: str, params: np.ndarray, dt: float, w_bounds: np.ndarray, config: NMPCConfig
+    ) -> None:
         self.config, self.N = config, config.horizon
         self.interval = config.hold * dt
         model = PredictionModel(plant, self.interval, config.rk4_steps, config.smoothing)
@@ -171,11 +173,16 @@ class FunnelOCP:
             g.append(X[:, k + 1] - F(X[:, k], W[:, k] + d, p))
         cost, funnel = self._cost_and_funnel(X, W, S, w_prev, ref)
         self._layout(X, W, S)
-        nlp = {"x": ca.veccat(X, W, S), "p": ca.vertcat(x0, w_prev, d, ca.vec(ref)),
-               "f": cost, "g": ca.vertcat(*g, funnel)}
+        nlp = {
+            "x": ca.veccat(X, W, S),
+            "p": ca.vertcat(x0, w_prev, d, ca.vec(ref)),
+            "f": cost,
+            "g": ca.vertcat(*g, funnel),
+        }
         self.n_equalities = NX * (N + 1)
-        self.solvers = [ca.nlpsol(f"nmpc_{plugin}", plugin, nlp, options)
-                        for plugin, options in self._options()]
+        self.solvers = [
+            ca.nlpsol(f"nmpc_{plugin}", plugin, nlp, options) for plugin, options in self._options()
+        ]
         self.nlp = self.solver.oracle()
         """``(f, g) = nlp(primal, p)``: the problem's cost and constraint rows (equalities first)."""
         self.lbg = np.concatenate([np.zeros(self.n_equalities), np.full(funnel.numel(), -np.inf)])
@@ -207,23 +214,49 @@ class FunnelOCP:
         self.ubx = np.full(self.n_var, np.inf)
         self.lbx[self._w_at] = np.tile(self.w_bounds[:, 0], self.N)
         self.ubx[self._w_at] = np.tile(self.w_bounds[:, 1], self.N)
-        self.lbx[nx + nw:] = 0.0
+        self.lbx[nx + nw :] = 0.0
 
     def _options(self) -> list[tuple[str, dict[str, Any]]]:
         """The nlpsol plugins to try in turn, with their options, quiet (an unconverged solve is
         reported in ``stats()``, not raised)."""
         c = self.config
-        ipopt = {"print_level": 0, "sb": "yes", "max_iter": c.ipopt_max_iter, "tol": c.tol,
-                 "acceptable_tol": 1e-4, "acceptable_iter": 5, "warm_start_init_point": "yes",
-                 "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3}
+        ipopt = {
+            "print_level": 0,
+            "sb": "yes",
+            "max_iter": c.ipopt_max_iter,
+            "tol": c.tol,
+            "acceptable_tol": 1e-4,
+            "acceptable_iter": 5,
+            "warm_start_init_point": "yes",
+            "warm_start_bound_push": 1e-6,
+            "warm_start_mult_bound_push": 1e-6,
+            "mu_init": 1e-3,
+        }
         rescue = ("ipopt", {"print_time": False, "error_on_fail": False, "ipopt": ipopt})
         if c.solver == "ipopt":
             return [rescue]
-        qp = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False,
-              "max_iter": c.qp_max_iter}
-        sqp = ("sqpmethod", {"print_time": False, "error_on_fail": False, "print_header": False,
-                             "print_iteration": False, "print_status": False, "max_iter": c.max_iter,
-                             "tol_pr": c.tol, "tol_du": c.tol, "qpsol": "qrqp", "qpsol_options": qp})
+        qp = {
+            "print_iter": False,
+            "print_header": False,
+            "print_info": False,
+            "error_on_fail": False,
+            "max_iter": c.qp_max_iter,
+        }
+        sqp = (
+            "sqpmethod",
+            {
+                "print_time": False,
+                "error_on_fail": False,
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "max_iter": c.max_iter,
+                "tol_pr": c.tol,
+                "tol_du": c.tol,
+                "qpsol": "qrqp",
+                "qpsol_options": qp,
+            },
+        )
         return [sqp, rescue]
 
     @property
@@ -243,13 +276,24 @@ class FunnelOCP:
         N, v = self.N, plan.primal
         X = v[: NX * (N + 1)].reshape(N + 1, NX)
         W = v[self._w_at].reshape(N, 2)
-        S = v[self._w_at.stop:].reshape(N, 2)
-        primal = np.concatenate([np.vstack([X[1:], X[-1:]]).ravel(), np.vstack([W[1:], W[-1:]]).ravel(),
-                                 np.vstack([S[1:], S[-1:]]).ravel()])
+        S = v[self._w_at.stop :].reshape(N, 2)
+        primal = np.concatenate(
+            [
+                np.vstack([X[1:], X[-1:]]).ravel(),
+                np.vstack([W[1:], W[-1:]]).ravel(),
+                np.vstack([S[1:], S[-1:]]).ravel(),
+            ]
+        )
         return primal, plan.dual_g, plan.dual_x
 
-    def solve(self, x0: np.ndarray, w_prev: np.ndarray, d: np.ndarray, ref: np.ndarray,
-              warm: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Plan:
+    def solve(
+        self,
+        x0: np.ndarray,
+        w_prev: np.ndarray,
+        d: np.ndarray,
+        ref: np.ndarray,
+        warm: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> Plan:
         """One solve: each solver in turn from ``warm`` until one converges.
 
         :param x0: ``(6,)`` the state now
@@ -261,12 +305,22 @@ class FunnelOCP:
         primal, dual_g, dual_x = warm
         p = np.concatenate([x0, w_prev, d, np.asarray(ref, dtype=np.float64).ravel()])
         for solver in self.solvers:
-            sol = solver(x0=primal, lam_g0=dual_g, lam_x0=dual_x, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
-                         ubg=self.ubg, p=p)
+            sol = solver(
+                x0=primal,
+                lam_g0=dual_g,
+                lam_x0=dual_x,
+                lbx=self.lbx,
+                ubx=self.ubx,
+                lbg=self.lbg,
+                ubg=self.ubg,
+                p=p,
+            )
             stats = solver.stats()
             v = np.asarray(sol["x"]).ravel()
-            ok = bool(np.all(np.isfinite(v))) and (bool(stats["success"]) or (
-                stats["return_status"] in STALLED and self.dynamics_residual(v, p) <= self.config.tol))
+            ok = bool(np.all(np.isfinite(v))) and (
+                bool(stats["success"])
+                or (stats["return_status"] in STALLED and self.dynamics_residual(v, p) <= self.config.tol)
+            )
             if ok:
                 break
         dual_g, dual_x = np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel()
@@ -274,8 +328,14 @@ class FunnelOCP:
             # an interior point's multipliers start the next SQP badly (it then stalled on 96 of
             # the next 100 solves of the paper pendulum): the rescued plan is passed on without
             dual_g, dual_x = np.zeros_like(dual_g), np.zeros_like(dual_x)
-        return Plan(v[self._w_at].reshape(self.N, 2), ok, f"{solver.name()}: {stats['return_status']}", v,
-                    dual_g, dual_x)
+        return Plan(
+            v[self._w_at].reshape(self.N, 2),
+            ok,
+            f"{solver.name()}: {stats['return_status']}",
+            v,
+            dual_g,
+            dual_x,
+        )
 
     def dynamics_residual(self, primal: np.ndarray, p: np.ndarray) -> float:
         """``max |x_0 − x̂|, |x_{k+1} − F(x_k, w_k + d̂)|`` at ``primal``: how far a plan is from

@@ -66,8 +66,20 @@ class NMPCState(ArrayState):
     the last good plan ``plan (n, N, 2)`` and its age in intervals ``plan_age (n,)`` (``N``: none
     left), the warm start ``primal``, ``dual_g``, ``dual_x`` and ``started (n,)``."""
 
-    ARRAYS = ("z_hat", "v_prev", "d_hat", "v_pred", "w", "u", "plan", "plan_age", "primal", "dual_g",
-              "dual_x", "started")
+    ARRAYS = (
+        "z_hat",
+        "v_prev",
+        "d_hat",
+        "v_pred",
+        "w",
+        "u",
+        "plan",
+        "plan_age",
+        "primal",
+        "dual_g",
+        "dual_x",
+        "started",
+    )
 
     def __init__(self, n: int, horizon: int, n_var: int, n_g: int) -> None:
         self.z_hat, self.v_prev = np.zeros((n, 2)), np.zeros((n, 2))
@@ -91,12 +103,20 @@ class NMPC(StatefulPolicy):
         plant's paper reference
     """
 
-    def __init__(self, plant: NominalPlant, name: str = "NMPC", config: NMPCConfig | None = None,
-                 funnel: FunnelParams | None = None, reference: Reference | None = None) -> None:
+    def __init__(
+        self,
+        plant: NominalPlant,
+        name: str = "NMPC",
+        config: NMPCConfig | None = None,
+        funnel: FunnelParams | None = None,
+        reference: Reference | None = None,
+    ) -> None:
         super().__init__(plant, name)
         if plant.action_delay:
-            raise ValueError(f"{name}: the NMPC models no actuation latency (action_delay="
-                             f"{plant.action_delay}); use an env with action_delay=0")
+            raise ValueError(
+                f"{name}: the NMPC models no actuation latency (action_delay="
+                f"{plant.action_delay}); use an env with action_delay=0"
+            )
         self.config = config or NMPCConfig()
         spec = get_plant(plant.name)
         self.funnel_rate = float((funnel or spec.funnel).a)
@@ -189,8 +209,9 @@ class NMPC(StatefulPolicy):
     def horizon(self, obs: np.ndarray) -> np.ndarray:
         """``(n, N, 8)`` per node ``(yd, ẏd, upper, lower)`` of both joints."""
         f, a = self._field, self.funnel_rate
-        yd, yd_dot = self.preview(obs[:, self._t_col], (f(obs, "yd"), f(obs, "yd_dot"), f(obs, "yd_ddot")),
-                                  self.tau)
+        yd, yd_dot = self.preview(
+            obs[:, self._t_col], (f(obs, "yd"), f(obs, "yd_dot"), f(obs, "yd_ddot")), self.tau
+        )
         upper = funnel_horizon(f(obs, "upper"), f(obs, "upper_dot"), a, self.tau)
         lower = funnel_horizon(f(obs, "lower"), f(obs, "lower_dot"), a, self.tau)
         return np.concatenate([yd, yd_dot, upper, lower], axis=2)
@@ -199,13 +220,15 @@ class NMPC(StatefulPolicy):
         """Solve the problem of every env in ``rows`` and set its held torque."""
         horizon, ocp = self.horizon(obs), self.ocp
         for r, b in enumerate(rows):
-            x0 = np.concatenate([self._field(obs[r:r + 1], "q")[0], self._field(obs[r:r + 1], "qdot")[0],
-                                 state.z_hat[b]])
+            x0 = np.concatenate(
+                [self._field(obs[r : r + 1], "q")[0], self._field(obs[r : r + 1], "qdot")[0], state.z_hat[b]]
+            )
             if fresh[r] or state.plan_age[b] > 0:  # no warm start from the last solve
                 warm = (ocp.initial_guess(x0, state.w[b]), np.zeros(ocp.lbg.size), np.zeros(ocp.n_var))
             else:
-                warm = ocp.shifted(Plan(state.plan[b], True, "", state.primal[b], state.dual_g[b],
-                                        state.dual_x[b]))
+                warm = ocp.shifted(
+                    Plan(state.plan[b], True, "", state.primal[b], state.dual_g[b], state.dual_x[b])
+                )
             plan = self._timed_solve(x0, state.w[b], state.d_hat[b], horizon[r], warm)
             if plan is not None and plan.ok:
                 state.plan[b], state.plan_age[b] = plan.w, 0
@@ -221,8 +244,9 @@ class NMPC(StatefulPolicy):
                 state.w[b] = np.clip(backup, self._w_bounds[:, 0], self._w_bounds[:, 1])
             state.u[b] = self._command(state.w[b])
 
-    def _timed_solve(self, x0: np.ndarray, w_prev: np.ndarray, d: np.ndarray, horizon: np.ndarray,
-                     warm: tuple) -> Plan | None:
+    def _timed_solve(
+        self, x0: np.ndarray, w_prev: np.ndarray, d: np.ndarray, horizon: np.ndarray, warm: tuple
+    ) -> Plan | None:
         """One solve, timed and its status counted; None if the solver raised."""
         start, cpu = time.perf_counter(), time.process_time()
         try:
@@ -238,8 +262,9 @@ class NMPC(StatefulPolicy):
 
     def _command(self, w: np.ndarray) -> np.ndarray:
         """The command that gives the applied torque ``w (2,)`` through the nominal deadzone."""
-        u = np.array([deadzone_inverse_exact(w[j], J.dr, J.dl, J.mr, J.ml)
-                      for j, J in enumerate(self._joints)])
+        u = np.array(
+            [deadzone_inverse_exact(w[j], J.dr, J.dl, J.mr, J.ml) for j, J in enumerate(self._joints)]
+        )
         return np.clip(u, -self.plant.torque_limit, self.plant.torque_limit)
 
     # -- reporting and persistence --
@@ -252,10 +277,17 @@ class NMPC(StatefulPolicy):
         def stat(values: np.ndarray, q: float) -> float:
             return float(np.percentile(values, q)) if values.size else float("nan")
 
-        return {"solves": int(times.size), "median_ms": stat(times, 50), "p95_ms": stat(times, 95),
-                "max_ms": stat(times, 100), "median_cpu_ms": stat(cpu, 50), "failures": self.failures,
-                "fallback_solves": self.fallback_solves, "extrapolated": self.preview.extrapolated,
-                "statuses": dict(self.statuses)}
+        return {
+            "solves": int(times.size),
+            "median_ms": stat(times, 50),
+            "p95_ms": stat(times, 95),
+            "max_ms": stat(times, 100),
+            "median_cpu_ms": stat(cpu, 50),
+            "failures": self.failures,
+            "fallback_solves": self.fallback_solves,
+            "extrapolated": self.preview.extrapolated,
+            "statuses": dict(self.statuses),
+        }
 
     def _config_dict(self) -> dict[str, Any]:
         return {"config": asdict(self.config), "funnel_rate": self.funnel_rate}
@@ -265,4 +297,3 @@ class NMPC(StatefulPolicy):
         spec = get_plant(plant.name)
         funnel = FunnelParams(spec.funnel.psi0, spec.funnel.psi_ss, spec.funnel.M, d["funnel_rate"])
         return cls(plant, name, NMPCConfig(**d["config"]), funnel)
-

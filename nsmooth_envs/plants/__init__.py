@@ -17,8 +17,20 @@ from ._base import NX, Drawing, PlantSpec, per_plant
 from .pendulum import PendulumParams
 from .scorbot import ScorbotParams
 
-__all__ = ["PLANTS", "PlantSpec", "Drawing", "PendulumParams", "ScorbotParams", "get_plant", "per_plant",
-           "compiled_plant", "plant_slopes", "plant_holding", "batched_holding", "NX"]
+__all__ = [
+    "PLANTS",
+    "PlantSpec",
+    "Drawing",
+    "PendulumParams",
+    "ScorbotParams",
+    "get_plant",
+    "per_plant",
+    "compiled_plant",
+    "plant_slopes",
+    "plant_holding",
+    "batched_holding",
+    "NX",
+]
 
 PLANTS: dict[str, PlantSpec] = {spec.name: spec for spec in (pendulum.PLANT, scorbot.PLANT)}
 """The registry: name → spec; a spec's ``plant_id`` is its place here."""
@@ -93,8 +105,9 @@ def get_plant(name: str) -> PlantSpec:
     :raises ValueError: no plant of that name
     """
     if not isinstance(name, str):
-        raise TypeError(f"plant must be a string, one of {sorted(PLANTS)}; got {name!r} "
-                        f"({type(name).__name__})")
+        raise TypeError(
+            f"plant must be a string, one of {sorted(PLANTS)}; got {name!r} ({type(name).__name__})"
+        )
     try:
         return PLANTS[name]
     except KeyError:
@@ -107,8 +120,10 @@ def compiled_plant(name: str) -> PlantSpec:
     equations)."""
     spec = get_plant(name)
     if spec.plant_id >= len(_COMPILED) or _COMPILED[spec.plant_id] != spec.name:
-        raise ValueError(f"plant {name!r} has no branch in the compiled switches "
-                         f"(nsmooth_envs.plants.plant_slopes, plant_holding); compiled: {_COMPILED}")
+        raise ValueError(
+            f"plant {name!r} has no branch in the compiled switches "
+            f"(nsmooth_envs.plants.plant_slopes, plant_holding); compiled: {_COMPILED}"
+        )
     return spec
 
 

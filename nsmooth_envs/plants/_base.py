@@ -94,8 +94,10 @@ class PlantSpec:
         if isinstance(reference, Reference):
             return reference
         if not isinstance(reference, str):
-            raise TypeError(f"reference must be one of {REFERENCE_NAMES} or a Reference instance, got "
-                            f"{reference!r} ({type(reference).__name__})")
+            raise TypeError(
+                f"reference must be one of {REFERENCE_NAMES} or a Reference instance, got "
+                f"{reference!r} ({type(reference).__name__})"
+            )
         if reference == "paper":
             return self.reference
         if reference in self.random_references:

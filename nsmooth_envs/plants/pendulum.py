@@ -21,8 +21,18 @@ from ..references import MultiSine, Sines, SmoothRandom
 from ..vmath import vsincos
 from ._base import Drawing, PlantSpec, batched_rates
 
-__all__ = ["PendulumParams", "Pendulum", "load", "rates", "derivatives", "spring_length", "spring_torques",
-           "holding_torques", "mass_matrix", "PLANT"]
+__all__ = [
+    "PendulumParams",
+    "Pendulum",
+    "load",
+    "rates",
+    "derivatives",
+    "spring_length",
+    "spring_torques",
+    "holding_torques",
+    "mass_matrix",
+    "PLANT",
+]
 
 
 @dataclass(frozen=True)
@@ -59,8 +69,12 @@ class PendulumParams:
     joint_limit: float = float(np.pi / 2)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("J", "m", "r", "d", "torque_limit", "joint_limit"),
-                     nonnegative=("k", "b", "g", "l"), may_be_inf=("joint_limit",))
+        check_fields(
+            self,
+            positive=("J", "m", "r", "d", "torque_limit", "joint_limit"),
+            nonnegative=("k", "b", "g", "l"),
+            may_be_inf=("joint_limit",),
+        )
 
 
 class Pendulum(NamedTuple):
@@ -88,10 +102,18 @@ def load(p, stride, lane):
     :class:`Pendulum` and the :class:`~nsmooth_envs.nonsmooth.Joint` of each joint. The only
     code that knows the pendulum's parameter layout."""
     at = _AT
-    params = Pendulum(p[at.J * stride + lane], p[(at.J + 1) * stride + lane], p[at.m * stride + lane],
-                      p[(at.m + 1) * stride + lane], p[at.r * stride + lane], p[at.d * stride + lane],
-                      p[at.k * stride + lane], p[at.b * stride + lane], p[at.g * stride + lane],
-                      p[at.l * stride + lane])
+    params = Pendulum(
+        p[at.J * stride + lane],
+        p[(at.J + 1) * stride + lane],
+        p[at.m * stride + lane],
+        p[(at.m + 1) * stride + lane],
+        p[at.r * stride + lane],
+        p[at.d * stride + lane],
+        p[at.k * stride + lane],
+        p[at.b * stride + lane],
+        p[at.g * stride + lane],
+        p[at.l * stride + lane],
+    )
     joint1 = load_joint(p, stride, lane, 0, at.friction_sigma0, at.deadzone_dr)
     joint2 = load_joint(p, stride, lane, 1, at.friction_sigma0, at.deadzone_dr)
     return params, joint1, joint2
@@ -245,11 +267,24 @@ PLANT = PlantSpec(
     derivatives=derivatives,
     q0=(float(np.pi / 3.6), float(np.pi / 4)),
     reference=Sines(amplitude=(0.5, 0.4), omega=(2 * np.pi, np.pi)),
-    random_references={"multisine": MultiSine((0.5, 0.4), (0.5 * np.pi, 2.5 * np.pi)),
-                       "smooth_random": SmoothRandom((0.5, 0.4), 1.0)},
+    random_references={
+        "multisine": MultiSine((0.5, 0.4), (0.5 * np.pi, 2.5 * np.pi)),
+        "smooth_random": SmoothRandom((0.5, 0.4), 1.0),
+    },
     funnel=FunnelParams(psi0=(np.pi / 3, np.pi / 2), psi_ss=(np.pi / 360, np.pi / 360), M=0.2, a=1.0),
-    randomized=("J", "m", "k", "b", "friction.sigma0", "friction.sigma1", "friction.Tv",
-                "friction.Ts", "friction.Tc", "deadzone.dr", "deadzone.dl"),
+    randomized=(
+        "J",
+        "m",
+        "k",
+        "b",
+        "friction.sigma0",
+        "friction.sigma1",
+        "friction.Tv",
+        "friction.Ts",
+        "friction.Tc",
+        "deadzone.dr",
+        "deadzone.dl",
+    ),
     mass_matrix=mass_matrix,
     holding_torques=holding_torques,
     drawing=Drawing(_segments, _box, joint_names=("rod 1", "rod 2")),

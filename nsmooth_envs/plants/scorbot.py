@@ -27,8 +27,16 @@ from ..references import MultiSine, Sines, SmoothRandom
 from ..vmath import vsincos
 from ._base import Drawing, PlantSpec, batched_rates
 
-__all__ = ["ScorbotParams", "Arm", "load", "rates", "derivatives", "gravity_torques", "inertia_matrix",
-           "PLANT"]
+__all__ = [
+    "ScorbotParams",
+    "Arm",
+    "load",
+    "rates",
+    "derivatives",
+    "gravity_torques",
+    "inertia_matrix",
+    "PLANT",
+]
 
 
 @dataclass(frozen=True)
@@ -55,19 +63,18 @@ class ScorbotParams:
     inertia: tuple[float, float] = (0.021, 0.022)
     rotor_inertia: float = 0.2
     g: float = 9.81
-    friction: LuGreParams = field(
-        default_factory=lambda: LuGreParams(Ts=(2.5, 2.5), Tc=(2.0, 2.0))
-    )
-    deadzone: DeadzoneParams = field(
-        default_factory=lambda: DeadzoneParams(dr=(2.0, 2.0), dl=(-2.0, -2.0))
-    )
+    friction: LuGreParams = field(default_factory=lambda: LuGreParams(Ts=(2.5, 2.5), Tc=(2.0, 2.0)))
+    deadzone: DeadzoneParams = field(default_factory=lambda: DeadzoneParams(dr=(2.0, 2.0), dl=(-2.0, -2.0)))
     torque_limit: float = 40.0
     joint_limit: float = float(np.pi / 2)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("l", "m", "torque_limit", "joint_limit"),
-                     nonnegative=("lc", "payload", "inertia", "rotor_inertia", "g"),
-                     may_be_inf=("joint_limit",))
+        check_fields(
+            self,
+            positive=("l", "m", "torque_limit", "joint_limit"),
+            nonnegative=("lc", "payload", "inertia", "rotor_inertia", "g"),
+            may_be_inf=("joint_limit",),
+        )
 
 
 class Arm(NamedTuple):
@@ -96,11 +103,19 @@ def load(p, stride, lane):
     :class:`Arm` and the :class:`~nsmooth_envs.nonsmooth.Joint` of each joint. The only code
     that knows the arm's parameter layout."""
     at = _AT
-    arm = Arm(p[at.l * stride + lane], p[(at.l + 1) * stride + lane], p[at.lc * stride + lane],
-              p[(at.lc + 1) * stride + lane], p[at.m * stride + lane], p[(at.m + 1) * stride + lane],
-              p[at.payload * stride + lane], p[at.inertia * stride + lane],
-              p[(at.inertia + 1) * stride + lane], p[at.rotor_inertia * stride + lane],
-              p[at.g * stride + lane])
+    arm = Arm(
+        p[at.l * stride + lane],
+        p[(at.l + 1) * stride + lane],
+        p[at.lc * stride + lane],
+        p[(at.lc + 1) * stride + lane],
+        p[at.m * stride + lane],
+        p[(at.m + 1) * stride + lane],
+        p[at.payload * stride + lane],
+        p[at.inertia * stride + lane],
+        p[(at.inertia + 1) * stride + lane],
+        p[at.rotor_inertia * stride + lane],
+        p[at.g * stride + lane],
+    )
     joint1 = load_joint(p, stride, lane, 0, at.friction_sigma0, at.deadzone_dr)
     joint2 = load_joint(p, stride, lane, 1, at.friction_sigma0, at.deadzone_dr)
     return arm, joint1, joint2
@@ -140,8 +155,14 @@ def inertia(s2, c2, A):
     + Ir``, ``M12 = m2 (lc2² + l1 lc2 cos q2) + mp (l2² + l1 l2 cos q2) + I2``,
     ``M22 = m2 lc2² + mp l2² + I2 + Ir``, ``h = −(m2 lc2 + mp l2) l1 sin q2``.
     """
-    m11 = (A.m1 * A.lc1 * A.lc1 + A.m2 * (A.l1 * A.l1 + A.lc2 * A.lc2 + 2.0 * A.l1 * A.lc2 * c2)
-           + A.mp * (A.l1 * A.l1 + A.l2 * A.l2 + 2.0 * A.l1 * A.l2 * c2) + A.I1 + A.I2 + A.Ir)
+    m11 = (
+        A.m1 * A.lc1 * A.lc1
+        + A.m2 * (A.l1 * A.l1 + A.lc2 * A.lc2 + 2.0 * A.l1 * A.lc2 * c2)
+        + A.mp * (A.l1 * A.l1 + A.l2 * A.l2 + 2.0 * A.l1 * A.l2 * c2)
+        + A.I1
+        + A.I2
+        + A.Ir
+    )
     m12 = A.m2 * (A.lc2 * A.lc2 + A.l1 * A.lc2 * c2) + A.mp * (A.l2 * A.l2 + A.l1 * A.l2 * c2) + A.I2
     m22 = A.m2 * A.lc2 * A.lc2 + A.mp * A.l2 * A.l2 + A.I2 + A.Ir
     return m11, m12, m22, -(A.m2 * A.lc2 + A.mp * A.l2) * A.l1 * s2
@@ -222,12 +243,26 @@ PLANT = PlantSpec(
     derivatives=derivatives,
     q0=(-0.08, 0.15),
     reference=Sines(amplitude=(0.1, 0.1), omega=(2.5132, 2.5132)),
-    random_references={"multisine": MultiSine((0.1, 0.1), (1.0, 4.0)),
-                       "smooth_random": SmoothRandom((0.1, 0.1), 1.0)},
+    random_references={
+        "multisine": MultiSine((0.1, 0.1), (1.0, 4.0)),
+        "smooth_random": SmoothRandom((0.1, 0.1), 1.0),
+    },
     funnel=FunnelParams(psi0=(0.2, 0.2), psi_ss=(0.0075, 0.005), M=0.5, a=1.0),
-    randomized=("l", "lc", "m", "payload", "inertia", "rotor_inertia", "friction.sigma0",
-                "friction.sigma1", "friction.Tv", "friction.Ts", "friction.Tc",
-                "deadzone.dr", "deadzone.dl"),
+    randomized=(
+        "l",
+        "lc",
+        "m",
+        "payload",
+        "inertia",
+        "rotor_inertia",
+        "friction.sigma0",
+        "friction.sigma1",
+        "friction.Tv",
+        "friction.Ts",
+        "friction.Tc",
+        "deadzone.dr",
+        "deadzone.dl",
+    ),
     mass_matrix=inertia_matrix,
     holding_torques=gravity_torques,
     drawing=Drawing(_segments, _box, joint_names=("shoulder", "elbow")),
