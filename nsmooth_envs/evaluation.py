@@ -23,6 +23,10 @@ for ``k = 1 … T``, i.e. the states after each action; the reset state is not c
 * ``tv_u[j]`` — total variation ``Σ_k |u_j(t_k) − u_j(t_{k−1})|`` of the commanded torque, N·m
   (chattering: a smooth torque has a small TV, a relay a huge one);
 * ``peak_u[j]`` — ``max |u_j|``, N·m;
+* ``saturated_fraction`` — the share of steps in which some joint's commanded torque is at its
+  bound ``|u_j| = u_max`` (the env's action bound; NaN when the accumulator is not told
+  ``u_max``): with ``tv_u``, what tells a smooth loop from a bang-bang one that also keeps the
+  error small;
 * ``steps``, ``seconds`` — episode length; ``termination_reason`` — ``""`` if truncated.
 """
 
@@ -62,6 +66,7 @@ METRICS = (
     "rms_u",
     "tv_u",
     "peak_u",
+    "saturated_fraction",
     "steps",
     "seconds",
 )
@@ -88,9 +93,10 @@ class FunctionPolicy:
 
 
 @jit
-def _accumulate(e, xi, viol, u, active, dt, transient, sums):
+def _accumulate(e, xi, viol, u, active, dt, transient, u_bound, sums):
     """One step of every metric for the active rows (the definitions of the module docstring);
-    ``sums`` is :attr:`MetricAccumulator.sums`."""
+    ``sums`` is :attr:`MetricAccumulator.sums`; a torque at or beyond ``u_bound`` counts as
+    saturated."""
     (
         steps,
         steps_ss,
@@ -105,6 +111,7 @@ def _accumulate(e, xi, viol, u, active, dt, transient, sums):
         tv_u,
         peak_u,
         u_prev,
+        saturated_steps,
     ) = sums
     for b in range(e.shape[0]):
         if not active[b]:
@@ -120,6 +127,8 @@ def _accumulate(e, xi, viol, u, active, dt, transient, sums):
                 violation_steps_ss[b] += 1
             if math.isnan(first_exit[b]):
                 first_exit[b] = t
+        if abs(u[b, 0]) >= u_bound or abs(u[b, 1]) >= u_bound:
+            saturated_steps[b] += 1
         for j in range(2):
             e2 = e[b, j] * e[b, j]
             sum_e2[b, j] += e2
@@ -139,12 +148,20 @@ class MetricAccumulator:
     :param n: episodes (rows)
     :param dt: control period, s
     :param transient: steady state is ``t > transient``, s
+    :param u_max: the torque bound (the env's action bound), N·m: steps at it count as saturated
+        (``None``: ``saturated_fraction`` is NaN)
     """
 
-    def __init__(self, n: int, dt: float, transient: float = 2.0) -> None:
+    def __init__(self, n: int, dt: float, transient: float = 2.0, u_max: float | None = None) -> None:
         if not transient >= 0:
             raise ValueError(f"transient must be >= 0 s, got {transient}")
+        if u_max is not None and not (math.isfinite(u_max) and u_max > 0):
+            raise ValueError(f"u_max must be a positive number of N·m, got {u_max}")
         self.n, self.dt, self.transient = n, float(dt), float(transient)
+        self.u_max = None if u_max is None else float(u_max)
+        # the bound a saturated step reaches (the env clips to exactly ±u_max; a rounding's margin)
+        self._u_bound = math.inf if u_max is None else float(u_max) * (1.0 - 1e-12)
+        self.saturated_steps = np.zeros(n, dtype=np.int64)
         self.steps = np.zeros(n, dtype=np.int64)
         self.steps_ss = np.zeros(n, dtype=np.int64)
         self.sum_e2 = np.zeros((n, 2))
@@ -175,6 +192,7 @@ class MetricAccumulator:
             self.tv_u,
             self.peak_u,
             self._u_prev,
+            self.saturated_steps,
         )
         """The running sums and extremes, in the order the compiled update takes them."""
 
@@ -201,6 +219,7 @@ class MetricAccumulator:
             self.active,
             self.dt,
             self.transient,
+            self._u_bound,
             self.sums,
         )
         if failed_now.any():
@@ -242,6 +261,11 @@ class MetricAccumulator:
             "rms_u": np.sqrt(self.sum_u2 / steps),
             "tv_u": self.tv_u.copy(),
             "peak_u": self.peak_u.copy(),
+            "saturated_fraction": (
+                self.saturated_steps / np.maximum(self.steps, 1)
+                if self.u_max is not None
+                else np.full(self.n, np.nan)
+            ),
             "steps": self.steps.copy(),
             "seconds": self.steps * self.dt,
             "termination_reason": self.reason.copy(),
@@ -258,6 +282,7 @@ class MetricAccumulator:
                 "rms_u",
                 "tv_u",
                 "peak_u",
+                "saturated_fraction",
             ):
                 out[key] = out[key].astype(np.float64)
                 out[key][empty] = np.nan
@@ -265,11 +290,15 @@ class MetricAccumulator:
 
 
 def episode_metrics(
-    trace: dict[str, np.ndarray], dt: float, transient: float = 2.0, termination_reason: str = ""
+    trace: dict[str, np.ndarray],
+    dt: float,
+    transient: float = 2.0,
+    termination_reason: str = "",
+    u_max: float | None = None,
 ) -> dict[str, Any]:
     """Metrics of one recorded episode ``{"e", "xi", "violation", "u": (T, 2)}`` (steps 1…T),
-    through the same :class:`MetricAccumulator` the rollouts use."""
-    acc = MetricAccumulator(1, dt, transient)
+    through the same :class:`MetricAccumulator` the rollouts use (``u_max``: the torque bound)."""
+    acc = MetricAccumulator(1, dt, transient, u_max)
     steps = len(trace["e"])
     for k in range(steps):
         last = k == steps - 1
@@ -356,7 +385,8 @@ def rollout(
     dt = float(inner.dt)
     total = inner.episode_steps if max_steps is None else int(max_steps)
     obs, _ = env.reset(seed=seed, options=options)
-    acc = MetricAccumulator(n, dt, transient)
+    space = env.single_action_space if vector else env.action_space
+    acc = MetricAccumulator(n, dt, transient, u_max=float(np.max(np.abs(space.high))))
     traces = _new_traces(total, n) if record else {}
     errors: dict[int, str] = {}
     state, episode_start = None, np.ones(n, dtype=bool)

@@ -14,9 +14,13 @@ two scenarios share an episode. Episode ``k`` of a scenario uses seed ``seed_bas
 ``seeds[k]``); the quick suite uses the first seeds of the full suite's blocks. A seed fixes the
 true plant (``param_spread``), the random reference, the measurement noise and the initial error.
 
-Scenarios whose every episode would be the same (nominal plant, fixed reference, no noise: e.g.
-``paper``, ``encoder14``) have one episode: repeats would add no information, only false
-confidence to the Wilson interval.
+Every column is a distribution: each scenario but ``paper`` (the paper's one deterministic
+episode, kept exact as its own column) has at least 20 episodes, and those that would otherwise
+repeat one episode (``long``, ``encoder14``, ``latency*``, ``dt*``) add a stated mild randomness
+(:data:`MILD_ERROR`, :data:`MILD_SPREAD`). Each scenario isolates one cause (docs/benchmark.md#scenarios
+says what each shows); ``combo`` is the combination real loops meet. :data:`TUNING` is the
+contenders' tuning scenario: its seeds are below :data:`TUNING_SEEDS_END`, so no contender is
+tuned on a benchmark episode.
 """
 
 from __future__ import annotations
@@ -35,6 +39,12 @@ from .core import TrackingCore, make_core
 from .plants import PLANTS, get_plant
 
 __all__ = [
+    "TUNING",
+    "UNTOLD",
+    "NOISE_1E3",
+    "MILD_ERROR",
+    "MILD_SPREAD",
+    "SIGNS",
     "Scenario",
     "SUITES",
     "get_suite",
@@ -67,6 +77,8 @@ ENV_KWARGS = tuple(
 """The env kwargs a scenario may set (those of :class:`~nsmooth_envs.env.TrackingEnv`)."""
 RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
 """The reset options a scenario may set (``q0`` only without ``initial_error``)."""
+UNTOLD = ("action_delay",)
+"""The env kwargs a scenario may keep from the controllers (:attr:`Scenario.untold`)."""
 
 ENCODER_14BIT = 2 * math.pi / 2**14
 """rad per count of a 14-bit encoder, ≈ 3.8e-4 rad [A17]."""
@@ -76,6 +88,18 @@ quantisation std δ/√12 ≈ 1.1e-4 rad) and 3e-3 rad/s on q̇: the q noise ove
 estimation window (σ_q / 0.1 s), what a drive's filtered velocity estimate (or a tachometer)
 delivers. White noise of σ_q differenced over one 1 ms period would be 0.42 rad/s: that is an
 encoder-differencing case, and ``encoder14`` is that scenario."""
+NOISE_1E3 = (1e-3, 1e-2)
+"""``noise1e-3``'s: 1e-3 rad on q (a coarse sensor, ~9 counts of a 14-bit encoder) and, by the
+same 0.1 s window, 1e-2 rad/s on q̇."""
+MILD_ERROR = 0.2
+"""The mild randomness of the columns that isolate a sensor, latency or rate: e(0) uniform within
+this share of the funnel (signs balanced) ..."""
+MILD_SPREAD = 0.05
+"""... and ±5 % plant parameters, so their 20 episodes are 20 different episodes of the same
+cause, not one episode repeated."""
+SIGNS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
+"""The signs of ``e(0)`` of episodes ``k = 0, 1, 2, 3`` (then again): a random initial error is
+sign-balanced, every quarter of the episodes in each quadrant."""
 
 
 def _frozen(mapping: Mapping[str, Any] | None) -> Mapping[str, Any]:
@@ -98,6 +122,10 @@ class Scenario:
         0: the plant's paper ``q0``
     :param plants: the plants it applies to
     :param transient: the steady state starts after this, s
+    :param untold: env kwargs the controllers are not told (:data:`UNTOLD`): they are built
+        seeing the kwarg's default (``action_delay``: 0, a latency in the loop that no data sheet
+        gave), while the plant has the scenario's value
+    :param shows: one line on what the column shows (the leaderboard's scenario table)
     """
 
     name: str
@@ -110,11 +138,14 @@ class Scenario:
     initial_error: float = 0.0
     plants: tuple[str, ...] = tuple(PLANTS)
     transient: float = 2.0
+    untold: tuple[str, ...] = ()
+    shows: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "env_kwargs", _frozen(self.env_kwargs))
         object.__setattr__(self, "reset_options", _frozen(self.reset_options))
         object.__setattr__(self, "plants", tuple(self.plants))
+        object.__setattr__(self, "untold", tuple(self.untold))
         if self.seeds is not None:
             object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
         problem = self._problem()
@@ -147,6 +178,9 @@ class Scenario:
             return f"unknown plant(s) {bad or '(none given)'}; available: {', '.join(PLANTS)}"
         if not (math.isfinite(self.transient) and self.transient >= 0):
             return f"transient must be >= 0 s, got {self.transient!r}"
+        bad = [k for k in self.untold if k not in UNTOLD or k not in self.env_kwargs]
+        if bad:
+            return f"untold names {bad}: each must be one of {UNTOLD} and set in env_kwargs"
         return None
 
     @property
@@ -202,6 +236,8 @@ class Scenario:
             "initial_error": self.initial_error,
             "plants": list(self.plants),
             "transient": self.transient,
+            "untold": list(self.untold),
+            "shows": self.shows,
         }
 
     def __reduce__(self) -> tuple[Any, tuple]:  # the mapping proxies do not pickle
@@ -216,9 +252,10 @@ def _rebuild(values: dict[str, Any]) -> Scenario:
 
 def initial_q0(scenario: Scenario, plant: str) -> np.ndarray:
     """``q0 (episodes, 2)`` with ``e_i(0) = q0_i − yd_i(0)`` uniform in ``±f·ψ0_i`` (``f`` =
-    ``scenario.initial_error``), drawn for episode ``k`` from its own generator
-    ``default_rng([0xE0, seed_k])``: a stream apart from the env's (which ``seed_k`` itself
-    seeds), the same draw whatever else the episode randomises.
+    ``scenario.initial_error``), sign-balanced: the magnitudes ``|e_i(0)|/ψ0_i`` uniform in
+    ``[0, f)``, drawn for episode ``k`` from its own generator ``default_rng([0xE0, seed_k])`` (a
+    stream apart from the env's, which ``seed_k`` itself seeds: the same draw whatever else the
+    episode randomises), the signs :data:`SIGNS` ``[k % 4]``.
 
     ``yd(0)``: the fixed reference's value at 0; a random family starts at ``yd(0) = 0``
     (:mod:`nsmooth_envs.references`). The funnel is the scenario's (``env_kwargs["funnel"]``) or
@@ -231,7 +268,12 @@ def initial_q0(scenario: Scenario, plant: str) -> np.ndarray:
     yd0 = np.zeros(2) if family.random else np.asarray(family.evaluate([0.0])[0][0], dtype=np.float64)
     psi0 = np.asarray(scenario.env_kwargs.get("funnel", spec.funnel).psi0, dtype=np.float64)
     frac = scenario.initial_error
-    e0 = np.array([np.random.default_rng([0xE0, s]).uniform(-frac, frac, 2) for s in scenario.episode_seeds])
+    e0 = np.array(
+        [
+            np.abs(np.random.default_rng([0xE0, s]).uniform(-frac, frac, 2)) * SIGNS[k % len(SIGNS)]
+            for k, s in enumerate(scenario.episode_seeds)
+        ]
+    )
     return yd0 + e0 * psi0
 
 
@@ -240,15 +282,51 @@ def _block(i: int) -> int:
     return BENCHMARK_SEED_START + i * SEED_BLOCK
 
 
+def _mild(**env_kwargs: Any) -> dict[str, Any]:
+    """A column's env kwargs with the mild plant spread (:data:`MILD_SPREAD`)."""
+    return {"param_spread": MILD_SPREAD, **env_kwargs}
+
+
+_MILD_WHAT = f"; e(0) within {MILD_ERROR:.0%} of the funnel, ±{MILD_SPREAD:.0%} plants"
+_COMBO = {
+    "action_delay": 1,
+    "encoder_resolution": ENCODER_14BIT,
+    "param_spread": 0.3,
+    "reference": "smooth_random",
+}
+
 _FULL = (
-    Scenario("paper", "the paper's scenario: nominal plant, paper reference and q0", 1, seed_base=_block(0)),
+    Scenario(
+        "paper",
+        "the paper's scenario: nominal plant, paper reference and q0 (one deterministic episode)",
+        1,
+        seed_base=_block(0),
+        shows="the paper's claim, exactly; one episode, so a pass reads [0.00, 0.79]",
+    ),
+    Scenario(
+        "initial-error",
+        "nominal plant, e(0) uniform within 80 % of the funnel, signs balanced",
+        100,
+        seed_base=_block(10),
+        initial_error=0.8,
+        shows="the transient from a large initial error alone (the plant is known)",
+    ),
+    Scenario(
+        "spread20",
+        "±20 % plant parameters, paper q0",
+        100,
+        seed_base=_block(11),
+        env_kwargs={"param_spread": 0.2},
+        shows="the unknown plant alone (the paper's initial state)",
+    ),
     Scenario(
         "robust",
-        "±20 % plant parameters and e(0) uniform within 80 % of the funnel",
+        "±20 % plant parameters and e(0) uniform within 80 % of the funnel, signs balanced",
         200,
         seed_base=_block(1),
         env_kwargs={"param_spread": 0.2},
         initial_error=0.8,
+        shows="both together: read with initial-error and spread20 for the cause",
     ),
     Scenario(
         "spread30",
@@ -256,6 +334,7 @@ _FULL = (
         50,
         seed_base=_block(2),
         env_kwargs={"param_spread": 0.3},
+        shows="a wider unknown plant",
     ),
     Scenario(
         "multisine",
@@ -263,6 +342,7 @@ _FULL = (
         20,
         seed_base=_block(3),
         env_kwargs={"reference": "multisine"},
+        shows="references other than the paper's",
     ),
     Scenario(
         "smooth_random",
@@ -270,20 +350,25 @@ _FULL = (
         20,
         seed_base=_block(4),
         env_kwargs={"reference": "smooth_random"},
+        shows="references other than the paper's",
     ),
     Scenario(
         "long",
-        "the paper scenario for 30 s (adaptation drift)",
-        1,
+        "the paper scenario for 30 s" + _MILD_WHAT,
+        20,
         seed_base=_block(5),
-        env_kwargs={"episode_seconds": 30.0},
+        env_kwargs=_mild(episode_seconds=30.0),
+        initial_error=MILD_ERROR,
+        shows="adaptation drift over a long run",
     ),
     Scenario(
         "encoder14",
-        "14-bit encoders: quantised q, differenced q̇ [A17]",
-        1,
+        "14-bit encoders: quantised q, differenced q̇ [A17]" + _MILD_WHAT,
+        20,
         seed_base=_block(6),
-        env_kwargs={"encoder_resolution": ENCODER_14BIT},
+        env_kwargs=_mild(encoder_resolution=ENCODER_14BIT),
+        initial_error=MILD_ERROR,
+        shows="a real position sensor (quantisation, differenced velocity)",
     ),
     Scenario(
         "noise3e-4",
@@ -291,16 +376,85 @@ _FULL = (
         20,
         seed_base=_block(7),
         env_kwargs={"obs_noise": NOISE_STD},
+        shows="sensor noise at a 14-bit encoder's level",
+    ),
+    Scenario(
+        "noise1e-3",
+        "white measurement noise, 1e-3 rad on q and 1e-2 rad/s on q̇",
+        20,
+        seed_base=_block(12),
+        env_kwargs={"obs_noise": NOISE_1E3},
+        shows="a coarse sensor's noise",
     ),
     Scenario(
         "latency1",
-        "one control period of actuation latency [A16]",
-        1,
+        "one control period of actuation latency, told to the controllers [A16]" + _MILD_WHAT,
+        20,
         seed_base=_block(8),
-        env_kwargs={"action_delay": 1},
+        env_kwargs=_mild(action_delay=1),
+        initial_error=MILD_ERROR,
+        shows="a known delay (a drive's data sheet gives it)",
     ),
-    Scenario("dt2ms", "control period 2 ms instead of 1 ms", 1, seed_base=_block(9), env_kwargs={"dt": 2e-3}),
+    Scenario(
+        "latency1-unknown",
+        "one control period of actuation latency, not told to the controllers" + _MILD_WHAT,
+        20,
+        seed_base=_block(13),
+        env_kwargs=_mild(action_delay=1),
+        initial_error=MILD_ERROR,
+        untold=("action_delay",),
+        shows="a delay nobody measured",
+    ),
+    Scenario(
+        "latency2",
+        "two control periods of actuation latency, told" + _MILD_WHAT,
+        20,
+        seed_base=_block(14),
+        env_kwargs=_mild(action_delay=2),
+        initial_error=MILD_ERROR,
+        shows="a longer known delay",
+    ),
+    Scenario(
+        "dt2ms",
+        "control period 2 ms instead of 1 ms" + _MILD_WHAT,
+        20,
+        seed_base=_block(9),
+        env_kwargs=_mild(dt=2e-3),
+        initial_error=MILD_ERROR,
+        shows="a slower loop",
+    ),
+    Scenario(
+        "dt5ms",
+        "control period 5 ms" + _MILD_WHAT,
+        20,
+        seed_base=_block(15),
+        env_kwargs=_mild(dt=5e-3),
+        initial_error=MILD_ERROR,
+        shows="a slow loop (a fieldbus, a shared real-time task)",
+    ),
+    Scenario(
+        "combo",
+        "one known period of latency + 14-bit encoders + ±30 % plants + smooth random references",
+        100,
+        seed_base=_block(16),
+        env_kwargs=_COMBO,
+        shows="the conditions a real loop meets, together",
+    ),
 )
+
+TUNING = Scenario(
+    "tuning",
+    "the contenders' tuning scenario: nominal plant, paper reference, e(0) uniform within 80 % of the "
+    "funnel (signs balanced), seeds 0–15",
+    16,
+    seed_base=0,
+    initial_error=0.8,
+    shows="tuning data: no benchmark column shares a seed with it",
+)
+"""Where every tuned contender is tuned (``benchmarks/tune_classical.py``; docs/benchmark.md#tuning):
+seeds below :data:`TUNING_SEEDS_END`, so the benchmark never scores a contender on its tuning
+episodes."""
+
 
 QUICK_EPISODES = 2
 """Episodes per scenario in the quick suite (at most; a one-episode scenario keeps one)."""

@@ -144,6 +144,8 @@ def test_full_suite_seeds_are_held_out_and_disjoint():
     names = {s.name for s in full}
     assert {
         "paper",
+        "initial-error",
+        "spread20",
         "robust",
         "spread30",
         "multisine",
@@ -151,8 +153,13 @@ def test_full_suite_seeds_are_held_out_and_disjoint():
         "long",
         "encoder14",
         "noise3e-4",
+        "noise1e-3",
         "latency1",
+        "latency1-unknown",
+        "latency2",
         "dt2ms",
+        "dt5ms",
+        "combo",
     } <= names
     assert {s.name for s in SUITES["quick"]} <= names
     robust = next(s for s in full if s.name == "robust")

@@ -56,10 +56,12 @@ import gymnasium as gym
 import numpy as np
 
 import nsmooth_envs
-from nsmooth.agents.benchmark.run import failed_rollout, has_steady, summarise
+from nsmooth.agents.benchmark.cells import EPISODE_METRICS, failed_rollout, summarise
+from nsmooth.agents.benchmark.run import has_steady
 from nsmooth.agents.common.stats import iqm
 from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import Rollout, rollout
+from nsmooth_envs.plants import get_plant
 from nsmooth_envs.scenarios import TUNING_SEEDS_END, Scenario
 
 __all__ = [
@@ -250,8 +252,7 @@ def check_held_out(scenarios: Sequence[Scenario]) -> None:
 def pool(results: Sequence[Rollout], names: Sequence[str] | None = None) -> Rollout:
     """The episodes of several rollouts as one (each metric concatenated over episodes); each
     error message gets its rollout's name in front (``s3: AgentFileError: ...``)."""
-    keys = ("failed", "violation_steps", "rms_e_ss", "max_xi", "peak_u")
-    metrics = {k: np.concatenate([np.asarray(r.metrics[k]) for r in results]) for k in keys}
+    metrics = {k: np.concatenate([np.asarray(r.metrics[k]) for r in results]) for k in EPISODE_METRICS}
     errors: dict[int, str] = {}
     offset = 0
     for i, r in enumerate(results):
@@ -293,11 +294,12 @@ def group_cell(env_id: str, group: AgentGroup, scenario: Scenario) -> dict[str, 
     ``seeds`` (one record per seed), ``share_iqm`` and ``wall_s``."""
     start = time.perf_counter()
     steady = has_steady(scenario)
+    u_max = float(get_plant(nsmooth_envs.plant_of(env_id)).params_cls().torque_limit)
     results, records = [], []
     for s in group.seeds:
         t0 = time.perf_counter()
         result = seed_rollout(env_id, s, scenario)
-        own = summarise(result, steady)
+        own = summarise(result, steady, u_max)
         results.append(result)
         records.append(
             {
@@ -313,7 +315,7 @@ def group_cell(env_id: str, group: AgentGroup, scenario: Scenario) -> dict[str, 
             }
         )
     cell = {
-        **summarise(pool(results, [f"s{s.seed}" for s in group.seeds]), steady),
+        **summarise(pool(results, [f"s{s.seed}" for s in group.seeds]), steady, u_max),
         "status": "run",
         "median_solve_ms": math.nan,
         "median_solve_cpu_ms": math.nan,

@@ -30,6 +30,9 @@ def _plain(value: Any) -> Any:
 
 
 _NUMBER_FIELDS = (
+    "saturated",
+    "tv_rate",
+    "rms_u",
     "episodes",
     "violating",
     "share",

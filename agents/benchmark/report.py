@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth.agents.benchmark.cells import CHATTER_SATURATED, CHATTER_TV_RATE
 from nsmooth.agents.benchmark.run import BenchmarkResult
 from nsmooth.agents.common.output import png_bytes
 from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, ensure_writable_dir, write_json
@@ -54,6 +55,10 @@ CELL_FIELDS = (
     "rms_ss",
     "max_xi",
     "peak_u",
+    "saturated",
+    "tv_rate",
+    "rms_u",
+    "chattering",
     "median_solve_ms",
     "median_solve_cpu_ms",
 )
@@ -66,9 +71,13 @@ _DEFINITIONS = (
     "steady-state RMS error (after the scenario's transient) over both joints, rad (a failed episode "
     "counts as ∞); **ξ** = "
     "max ξ over episodes and joints (≥ 1: outside the funnel; a failed episode counts ≥ 1); "
-    "**u** = peak |commanded torque|, N·m; **solve** = median wall time of one solve (CPU time in "
+    "**sat** = share of steps with a torque at its bound ±u_max; **TV** = median over episodes of the "
+    "torque's total variation per second (the larger joint's), N·m/s; **⚠ chattering**: sat above "
+    f"{CHATTER_SATURATED:.0%} or TV above {CHATTER_TV_RATE:g} u_max per second, a bang-bang loop no drive "
+    "should run, flagged even when no episode leaves the funnel; the JSON and CSV also hold the peak "
+    "and RMS torque; **solve** = median wall time of one solve (CPU time in "
     "brackets; controllers that solve an optimisation online); *not run*: the contender runs a subset "
-    "of the suite (see *Subsets*), not a failure and not a zero."
+    "of the suite (see *Subsets* and *Like for like*), not a failure and not a zero."
 )
 AGENT_DEFINITIONS = (
     "Rows **GROUP (RL, n seeds)**: trained RL agents (the RL recipe's runs, `nsmooth benchmark --agents`): "
@@ -100,8 +109,14 @@ def format_cell(cell: dict[str, Any], separator: str = "<br>") -> str:
     of = f" of {cell['episodes_of']}" if "episodes_of" in cell else ""
     parts = [
         f"**{cell['violating']}/{cell['episodes']}**{of} [{lo:.2f}, {hi:.2f}]",
-        f"RMS {_number(cell['rms_ss'])} · ξ {_number(cell['max_xi'])} · u {_number(cell['peak_u'])}",
+        f"RMS {_number(cell['rms_ss'])} · ξ {_number(cell['max_xi'])}",
     ]
+    saturated, tv = cell.get("saturated", math.nan), cell.get("tv_rate", math.nan)
+    if not (math.isnan(saturated) and math.isnan(tv)):
+        sat = "–" if math.isnan(saturated) else f"{saturated:.0%}"
+        parts.append(
+            f"sat {sat} · TV {_number(tv, 2)}" + (" **⚠ chattering**" if cell.get("chattering") else "")
+        )
     solve, cpu = cell.get("median_solve_ms", math.nan), cell.get("median_solve_cpu_ms", math.nan)
     if not math.isnan(solve):
         parts.append(f"solve {_number(solve)} ms" + ("" if math.isnan(cpu) else f" (CPU {_number(cpu)})"))
@@ -202,6 +217,44 @@ def _subsets(result: BenchmarkResult) -> list[str]:
     return lines
 
 
+def _like_for_like(result: BenchmarkResult) -> list[str]:
+    """The *Like for like* section: on each subset contender's episodes (its scenarios' first
+    seeds), every contender's violating episodes, so that a subset's count is read against the
+    others' on the same episodes (none: empty)."""
+    lines: list[str] = []
+    for name, subset in result.subsets.items():
+        ran = [n for n, cell in result.cells[name].items() if cell.get("status") != "not run"]
+        rows = [c for c in result.contenders if c != name and c not in result.agents]
+        if not ran or not any(
+            result.cells[c][n].get("like_for_like", {}).get(name) for c in rows for n in ran
+        ):
+            continue
+        lines += [
+            "",
+            f"## Like for like: on {name}'s episodes",
+            "",
+            f"Each contender's violating episodes on the first {subset.max_episodes} episodes of each "
+            f"scenario {name} runs (the same seeds, plants and initial errors):",
+            "",
+            "| contender | " + " | ".join(ran) + " |",
+            "|---|" + "---|" * len(ran),
+        ]
+        for c in [name, *rows]:
+            texts = []
+            for n in ran:
+                cell = (
+                    result.cells[c][n] if c == name else result.cells[c][n].get("like_for_like", {}).get(name)
+                )
+                texts.append(
+                    "–"
+                    if not cell
+                    else f"{cell['violating']}/{cell['episodes']}"
+                    + (f" ({cell['failed']} failed)" if cell["failed"] else "")
+                )
+            lines.append(f"| {c} | " + " | ".join(texts) + " |")
+    return lines
+
+
 def csv_header(scenarios: list[str]) -> list[str]:
     """``contender`` then ``<scenario>:<field>`` for every scenario and :data:`CELL_FIELDS`."""
     return ["contender"] + [f"{s}:{f}" for s in scenarios for f in CELL_FIELDS]
@@ -220,17 +273,19 @@ def _markdown(result: BenchmarkResult, command: str) -> str:
         "",
         "## Scenarios",
         "",
-        "| scenario | episodes | seeds | steady after | s | description |",
-        "|---|---|---|---|---|---|",
+        "| scenario | episodes | seeds | steady after | s | description | shows |",
+        "|---|---|---|---|---|---|---|",
     ]
     for s in result.scenarios:
         seeds = s.episode_seeds
         span = f"{seeds[0]}–{seeds[-1]}" if len(seeds) > 1 else f"{seeds[0]}"
         seconds = result.scenario_seconds.get(s.name, math.nan)
         lines.append(
-            f"| {s.name} | {s.episodes} | {span} | {s.transient:g} s | {seconds:.1f} | {s.description} |"
+            f"| {s.name} | {s.episodes} | {span} | {s.transient:g} s | {seconds:.1f} | {s.description} "
+            f"| {s.shows or '–'} |"
         )
     lines += _subsets(result)
+    lines += _like_for_like(result)
     lines += _agents_section(result)
     errors = [
         (c, n, result.cells[c][n]["error"])
@@ -263,6 +318,10 @@ def _csv(result: BenchmarkResult) -> str:
                 "status": "run",
                 "median_solve_ms": math.nan,
                 "median_solve_cpu_ms": math.nan,
+                "saturated": math.nan,
+                "tv_rate": math.nan,
+                "rms_u": math.nan,
+                "chattering": None,
                 **cell,
                 "share_lo": cell["share_ci"][0],
                 "share_hi": cell["share_ci"][1],
@@ -333,6 +392,9 @@ def _heatmap(result: BenchmarkResult) -> bytes:
                 text += f"\n({min(shares):.2f}–{max(shares):.2f})"
             if cell["failed"]:
                 text += f"\n{cell['failed']} failed"
+            if cell.get("chattering"):
+                text += "\n⚠ chatter"
+                ax.add_patch(_hatch(j, i))
             dark = not math.isnan(share[i, j]) and (share[i, j] < 0.2 or share[i, j] > 0.8)
             ax.text(
                 j,
@@ -354,11 +416,19 @@ def _heatmap(result: BenchmarkResult) -> bytes:
     bar = fig.colorbar(image, ax=ax, fraction=0.03, pad=0.02)
     bar.set_label("share of episodes leaving the funnel", fontsize=8)
     title = f"{result.env_id} ({result.plant}), suite '{result.suite}': violating-episode share"
+    title += "\nhatched, ⚠ chatter: torque at its bound or sweeping its range (a bang-bang loop)"
     if result.agents:
         title += "\nRL rows: seeds' episodes pooled (min–max over seeds)"
     ax.set_title(title, fontsize=10, pad=12)
     fig.tight_layout()
     return png_bytes(fig)
+
+
+def _hatch(j: int, i: int) -> Any:
+    """The hatched frame of a chattering cell of the heatmap."""
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", edgecolor="0.25", linewidth=0)
 
 
 def write_leaderboard(

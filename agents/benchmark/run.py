@@ -3,31 +3,24 @@
 :func:`run_benchmark` builds one vector env per scenario (``gymnasium.make_vec(id, episodes,
 vectorization_mode="vector_entry_point", **env_kwargs)``), runs each contender's episodes in it
 as one batch through :func:`nsmooth_envs.evaluation.rollout` (the episode metrics' one
-definition) and summarises each (contender, scenario) cell with :func:`summarise`:
+definition) and summarises each (contender, scenario) cell with
+:func:`~nsmooth.agents.benchmark.cells.summarise` (:mod:`nsmooth.agents.benchmark.cells` defines
+every number of a cell). A cell also holds ``status`` (``"run"``, or ``"not run"`` with its
+``reason``: then every metric is NaN or None, neither failed nor good), ``episodes_of`` (the
+scenario's episodes when a contender ran only its first ones), ``median_solve_ms`` and
+``median_solve_cpu_ms`` (the median wall and CPU time of one solve of a contender that records
+them, ``policy.solve_times`` / ``policy.solve_cpu_times``; NaN otherwise) and ``like_for_like``
+(below).
 
-* ``violating`` / ``share`` — episodes with at least one step outside the funnel, and their
-  share, with the Wilson 95 % score interval ``share_ci`` (:func:`wilson_interval`); a **failed**
-  episode counts as violating;
-* ``failed`` — episodes that fell, blew up (non-finite state, joint limit), whose controller
-  faulted or raised, or whose controller could not even be built;
-* ``rms_ss`` — the median over episodes of the steady-state RMS error over both joints,
-  ``sqrt((rms_ss_1² + rms_ss_2²) / 2)``, rad; a failed episode counts as ``inf`` (so a cell where
-  half the episodes failed reads ``inf``, never as good); NaN only where no episode has a steady
-  state (episodes no longer than the transient);
-* ``max_xi`` — the largest ξ over episodes and joints; a failed episode counts as at least 1
-  (``inf`` if it has no finite ξ);
-* ``peak_u`` — the largest |commanded torque| over episodes and joints, N·m;
-* ``status`` — ``"run"``, or ``"not run"`` with its ``reason`` (then every metric is NaN or
-  None: a cell not run is neither failed nor good); ``episodes_of`` — the scenario's episodes
-  when a contender ran only its first ones; ``median_solve_ms`` — the median wall time of one
-  solve of a contender that records them (``policy.solve_times``, s; NaN otherwise), and
-  ``median_solve_cpu_ms`` its CPU time (``policy.solve_cpu_times``; on a shared machine the wall
-  time also counts the waits for a core).
+A scenario's ``untold`` env kwargs (``latency1-unknown``) are hidden from the contender when it is
+built (:func:`told`): it sees the kwarg's default, the plant has the scenario's value.
 
 **Subsets** (:data:`SUBSETS`): a contender too slow for the whole suite (an offline oracle
 such as ``NMPC``) runs only the scenarios its :class:`Subset` names, at most ``max_episodes`` of
 each (the scenario's first seeds, so they are episodes of the suite); its other cells are "not
-run". A contender whose optional dependency is missing (an ``ImportError`` when it is built) is
+run". Every other contender's cell on such a scenario then also holds ``like_for_like``: its cell
+on that contender's episodes only (``{contender: cell}``), so that the leaderboard can set them
+side by side. A contender whose optional dependency is missing (an ``ImportError`` when it is built) is
 "not run" everywhere, with the error as the reason.
 
 **Trained RL agents** (``nsmooth benchmark --agents DIR``): one row per group of the RL recipe,
@@ -54,10 +47,16 @@ import gymnasium as gym
 import numpy as np
 
 import nsmooth_envs
+from nsmooth.agents.benchmark.cells import (
+    episode_values,
+    failed_rollout,
+    first_episodes,
+    not_run_cell,
+    summarise,
+)
 from nsmooth.agents.common.contenders import controller_factory
-from nsmooth.agents.common.stats import wilson_interval
 from nsmooth_envs import env_id_of
-from nsmooth_envs.evaluation import Rollout, rms_over_joints, rollout, violating
+from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.scenarios import Scenario, get_suite
 
 __all__ = [
@@ -73,60 +72,8 @@ __all__ = [
     "capped",
     "failed_rollout",
     "has_steady",
+    "told",
 ]
-
-
-def episode_values(metrics: dict[str, np.ndarray], has_steady: bool = True) -> dict[str, np.ndarray]:
-    """Per episode, what the leaderboard's cells reduce: ``failed``, ``violating`` (a failed
-    episode is violating), ``rms_ss`` over both joints (``inf`` if failed, NaN without a steady
-    state), ``max_xi`` over both joints (at least 1 if failed, ``inf`` if failed with no finite
-    ξ) and ``peak_u`` (NaN if nothing was measured)."""
-    failed = np.asarray(metrics["failed"], dtype=bool)
-    rms = np.where(failed, math.inf if has_steady else math.nan, rms_over_joints(metrics["rms_e_ss"]))
-    xi = _nanmax_rows(metrics["max_xi"])
-    xi = np.where(failed, np.where(np.isfinite(xi), np.maximum(xi, 1.0), math.inf), xi)
-    return {
-        "failed": failed,
-        "violating": violating(metrics),
-        "rms_ss": rms,
-        "max_xi": xi,
-        "peak_u": _nanmax_rows(metrics["peak_u"]),
-    }
-
-
-def _nanmax_rows(values: Any) -> np.ndarray:
-    """Row-wise max ignoring NaN (NaN where a row is all NaN), without numpy's warning."""
-    arr = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
-    out = np.full(arr.shape[0], np.nan)
-    some = ~np.all(np.isnan(arr), axis=1)
-    out[some] = np.nanmax(arr[some], axis=1)
-    return out
-
-
-def _finite_max(values: np.ndarray) -> float:
-    """Max ignoring NaN; NaN if nothing is left."""
-    values = values[~np.isnan(values)]
-    return float(values.max()) if values.size else math.nan
-
-
-def summarise(result: Rollout, has_steady: bool = True) -> dict[str, Any]:
-    """One leaderboard cell from a rollout of a scenario's episodes (the module docstring's
-    definitions)."""
-    v = episode_values(result.metrics, has_steady)
-    n, k = len(v["failed"]), int(v["violating"].sum())
-    rms = v["rms_ss"][~np.isnan(v["rms_ss"])]
-    lo, hi = wilson_interval(k, n)
-    return {
-        "episodes": n,
-        "violating": k,
-        "share": k / n if n else math.nan,
-        "share_ci": [lo, hi],
-        "failed": int(v["failed"].sum()),
-        "rms_ss": float(np.median(rms)) if rms.size else math.nan,
-        "max_xi": _finite_max(v["max_xi"]),
-        "peak_u": _finite_max(v["peak_u"]),
-        "error": "; ".join(sorted(set(result.errors.values()))),
-    }
 
 
 @dataclass(frozen=True)
@@ -146,7 +93,7 @@ class Subset:
 SUBSETS: Mapping[str, Subset] = MappingProxyType(
     {
         "NMPC": Subset(
-            ("paper", "robust"),
+            ("paper", "initial-error", "robust"),
             10,
             "offline oracle: one NLP solve per 10 ms of every episode, "
             "the env waiting for it (controllers.oracles)",
@@ -154,28 +101,6 @@ SUBSETS: Mapping[str, Subset] = MappingProxyType(
     }
 )
 """The contenders that run a subset of the suite, by name (every other contender runs it all)."""
-
-
-def not_run_cell(scenario: Scenario, reason: str) -> dict[str, Any]:
-    """The cell of a contender that did not run ``scenario``: no metric, and why."""
-    nan = math.nan
-    return {
-        "status": "not run",
-        "reason": reason,
-        "episodes": 0,
-        "episodes_of": scenario.episodes,
-        "violating": None,
-        "share": nan,
-        "share_ci": [nan, nan],
-        "failed": None,
-        "rms_ss": nan,
-        "max_xi": nan,
-        "peak_u": nan,
-        "median_solve_ms": nan,
-        "median_solve_cpu_ms": nan,
-        "error": "",
-        "wall_s": 0.0,
-    }
 
 
 def capped(scenario: Scenario, episodes: int) -> Scenario:
@@ -215,20 +140,6 @@ def select_scenarios(
     return [s for s in scenarios if plant in s.plants]
 
 
-def failed_rollout(n: int, message: str) -> Rollout:
-    """A rollout of ``n`` episodes that all failed before a step, with ``message`` as each one's
-    error: a contender (or an agent's seed) that could not be built, loaded or run."""
-    nan2 = np.full((n, 2), np.nan)
-    metrics = {
-        "failed": np.ones(n, dtype=bool),
-        "violation_steps": np.zeros(n, dtype=np.int64),
-        "rms_e_ss": nan2,
-        "max_xi": nan2,
-        "peak_u": nan2,
-    }
-    return Rollout(metrics, errors=dict.fromkeys(range(n), message))
-
-
 def run_scenario(
     env_id: str,
     scenario: Scenario,
@@ -253,8 +164,15 @@ def run_scenario(
         if subset is not None and scenario.name not in subset.scenarios:
             cells[name] = not_run_cell(scenario, f"runs {', '.join(subset.scenarios)} only: {subset.why}")
         else:
+            others = {
+                o: s.max_episodes for o, s in subsets.items() if o != name and scenario.name in s.scenarios
+            }
             cells[name] = _run_contender(
-                env_id, name, scenario if subset is None else capped(scenario, subset.max_episodes), scenario
+                env_id,
+                name,
+                scenario if subset is None else capped(scenario, subset.max_episodes),
+                scenario,
+                others if subset is None else {},
             )
         seconds = time.perf_counter() - start
         cells[name]["wall_s"] = seconds
@@ -263,15 +181,19 @@ def run_scenario(
     return cells
 
 
-def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -> dict[str, Any]:
-    """One contender's cell on ``scenario`` (``full``: the suite's scenario, if capped)."""
+def _run_contender(
+    env_id: str, name: str, scenario: Scenario, full: Scenario, subsets: Mapping[str, int]
+) -> dict[str, Any]:
+    """One contender's cell on ``scenario`` (``full``: the suite's scenario, if capped), with its
+    ``like_for_like`` cells on the first episodes of each ``subsets`` contender's (``{name: k}``)."""
     plant = nsmooth_envs.plant_of(env_id)
     venv = gym.make_vec(
         env_id, scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
     )
+    u_max = float(np.max(venv.single_action_space.high))
     policy = None
     try:
-        policy = controller_factory(name)(venv)
+        policy = controller_factory(name)(told(venv, scenario))
         result = rollout(
             policy,
             venv,
@@ -287,15 +209,51 @@ def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -
         result = failed_rollout(scenario.episodes, f"{type(exc).__name__}: {exc}")
     finally:
         venv.close()
+    steady = has_steady(scenario)
     cell = {
-        **summarise(result, has_steady(scenario)),
+        **summarise(result, steady, u_max),
         "status": "run",
         "median_solve_ms": _median_ms(policy, "solve_times"),
         "median_solve_cpu_ms": _median_ms(policy, "solve_cpu_times"),
     }
     if scenario.episodes < full.episodes:
         cell["episodes_of"] = full.episodes
+    if subsets:
+        cell["like_for_like"] = {
+            other: summarise(first_episodes(result, k), steady, u_max) for other, k in subsets.items()
+        }
     return cell
+
+
+class _Told:
+    """An env as a contender is told of it: every attribute the env's, but the ``hidden`` ones
+    (``{name: value}``), on the env and on its ``unwrapped``."""
+
+    def __init__(self, env: Any, hidden: Mapping[str, Any]) -> None:
+        self._env, self._hidden = env, dict(hidden)
+
+    def __getattr__(self, name: str) -> Any:
+        hidden = self.__dict__.get("_hidden", {})
+        if name in hidden:
+            return hidden[name]
+        return getattr(self.__dict__["_env"], name)
+
+    @property
+    def unwrapped(self) -> Any:
+        """The unwrapped env, told the same."""
+        inner = self._env.unwrapped
+        return self if inner is self._env else _Told(inner, self._hidden)
+
+
+def told(env: Any, scenario: Scenario) -> Any:
+    """``env`` as the contenders are told of it on ``scenario``: the env itself, or, for each of
+    the scenario's ``untold`` kwargs (:data:`nsmooth_envs.scenarios.UNTOLD`), a view that reads as
+    the kwarg's default (``action_delay``: 0) where the contender looks
+    (``nsmooth.controllers.NominalPlant.from_env``)."""
+    if not scenario.untold:
+        return env
+    defaults = {"action_delay": 0}
+    return _Told(env, {name: defaults[name] for name in scenario.untold})
 
 
 def has_steady(scenario: Scenario) -> bool:
