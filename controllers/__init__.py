@@ -17,9 +17,12 @@ if __name__ != "nsmooth.controllers":  # e.g. `import controllers` from the repo
 from .base import ArrayState, NominalPlant, StatefulPolicy, load
 from .classical import PD, PID, ComputedTorqueFF, ComputedTorquePD, PIDDeadzone, ZeroTorque
 from .dsc import DSC, SIGNALS, DSCConfig, DSCGains, DSCState
+from .estimation import Estimated, KalmanEstimator
+from .funnel_ct import FunnelComputedTorque
 from .lqr import LQR
-from .variants import BASELINES, VARIANTS, available, make, paper_config
+from .variants import BASELINES, OURS, VARIANTS, available, make, paper_config
 
 __all__ = ["make", "available", "load", "paper_config", "VARIANTS", "BASELINES", "DSC", "DSCConfig",
            "DSCGains", "DSCState", "SIGNALS", "NominalPlant", "StatefulPolicy", "ArrayState", "PD",
-           "PID", "ComputedTorquePD", "ZeroTorque", "PIDDeadzone", "ComputedTorqueFF", "LQR"]
+           "PID", "ComputedTorquePD", "ZeroTorque", "PIDDeadzone", "ComputedTorqueFF", "LQR", "OURS",
+           "FunnelComputedTorque", "Estimated", "KalmanEstimator"]

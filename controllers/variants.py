@@ -9,10 +9,12 @@ from typing import Any
 from .base import NominalPlant, StatefulPolicy
 from .classical import PD, PID, ComputedTorqueFF, ComputedTorquePD, PIDDeadzone, ZeroTorque
 from .dsc import DSC, DSCConfig, DSCGains, paper_gains
+from .estimation import ESTIMATORS, Estimated
+from .funnel_ct import FunnelComputedTorque
 from .lqr import LQR
 from .oracles import ORACLES, make_oracle
 
-__all__ = ["VARIANTS", "BASELINES", "make", "available", "paper_config"]
+__all__ = ["VARIANTS", "BASELINES", "OURS", "make", "available", "paper_config"]
 
 # name: (lyapunov, approximator, friction compensation, deadzone compensation)   docs/model.md#variants
 VARIANTS: dict[str, tuple[str, str, bool, bool]] = {
@@ -30,6 +32,9 @@ BASELINES: dict[str, type] = {"PID-DZ": PIDDeadzone, "CT-FF": ComputedTorqueFF, 
 """Controllers that know nothing of the funnel: the fielded classical ones (nominal model,
 deadzone inverse, tuned gains), then the naive ones (:mod:`nsmooth.controllers.classical`)."""
 
+OURS: dict[str, type] = {"FUNNEL-CT-KF": FunnelComputedTorque}
+"""This project's own contenders (docs/controllers.md#funnel-ct-kf): not in the paper."""
+
 _VARIANT_FIELDS = {"lyapunov", "approximator", "friction_compensation", "deadzone_compensation"}
 _CONFIG_FIELDS = {f.name for f in fields(DSCConfig)} - _VARIANT_FIELDS
 _GAIN_FIELDS = {f.name for f in fields(DSCGains)}
@@ -39,7 +44,7 @@ def available() -> list[str]:
     """Every name :func:`make` accepts: the seven paper variants, the baselines, the oracles
     (``"LQR"`` and ``"NMPC"`` are listed even without python-control or CasADi; :func:`make`
     then says which extra to install)."""
-    return [*VARIANTS, *BASELINES, *ORACLES]
+    return [*VARIANTS, *BASELINES, *OURS, *ORACLES]
 
 
 def paper_config(name: str, plant: str) -> DSCConfig:
@@ -59,8 +64,19 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
         :class:`~nsmooth.controllers.dsc.DSCGains` field (``c1=(5, 5)``, ``Ts=0.005``); for the
         baselines, their gains (``kp``, ``ki``, ``kd``; the LQR's ``angle_tol``, ``rate_tol``,
         ``torque_tol``) and options (``deadzone_eps``, CT-FF's ``friction_velocity``)
+    :param estimator: ``"kalman"`` puts any contender behind the state estimator and delay
+        predictor (:class:`~nsmooth.controllers.estimation.Estimated`); ``estimator_options``: its keywords
     :raises ImportError: ``"LQR"`` without python-control (the extra ``control``)
     """
+    estimator = overrides.pop("estimator", None)
+    if estimator is not None:
+        if estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {estimator!r}; available: {', '.join(ESTIMATORS)}")
+        options = overrides.pop("estimator_options", None) or {}
+        return Estimated(lambda plant: make(name, plant, **overrides), NominalPlant.from_env(env),
+                         **options)
+    if name in OURS:
+        return OURS[name](NominalPlant.from_env(env), name=name, **overrides)
     if name in ORACLES:  # told more than the nominal plant: built from the env itself
         return make_oracle(name, env, **overrides)
     plant = NominalPlant.from_env(env)
