@@ -72,8 +72,9 @@ def kalman_gain(h: float, disturbance_std: float, q_std: float, v_std: float | N
 
 class EstimatorState(ArrayState):
     """Per env: the estimate ``x (n, 2, 3)`` = ``[q, v, w]`` per joint (after the last time
-    update, i.e. the prior of the next measurement), the torques still to act ``pending (n, d+1,
-    2)`` (oldest first: the one acting now, then those in flight), and ``started (n,)``."""
+    update, i.e. the prior of the next measurement), the last ``d + 1`` applied torques
+    ``pending (n, d+1, 2)`` (oldest first: between calls, ``pending[:, 0]`` is the one that acted
+    over the period just ended, ``pending[:, 1:]`` the ``d`` still in flight), and ``started (n,)``."""
 
     ARRAYS = ("x", "pending", "started")
 
@@ -165,10 +166,11 @@ class KalmanEstimator:
 
     def advance(self, state: EstimatorState, command: np.ndarray) -> None:
         """Record the command just issued ``(n, 2)`` and run the time update with the torque
-        that acts over the coming period (the oldest pending one)."""
-        state.x[...] = self._step(state.x, state.pending[:, 0])
+        that acts over the coming period (the oldest pending one after the shift: the command
+        issued ``d`` periods ago, the one just issued without a delay)."""
         state.pending[:, :-1] = state.pending[:, 1:]
         state.pending[:, -1] = self.applied(command)
+        state.x[...] = self._step(state.x, state.pending[:, 0])
 
 
 def blind_plant(plant: NominalPlant) -> NominalPlant:
