@@ -82,8 +82,9 @@ def score(plant: str, params: dict[str, float], episodes: int) -> dict[str, Any]
     }
 
 
-def tune(plant: str, trials: int, episodes: int) -> dict[str, Any]:
-    """Optuna TPE over the module docstring's space; every trial recorded."""
+def tune(plant: str, trials: int, episodes: int, path: Path) -> dict[str, Any]:
+    """Optuna TPE over the module docstring's space; every trial recorded, the file rewritten
+    after each (a killed search keeps what it found)."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -108,21 +109,25 @@ def tune(plant: str, trials: int, episodes: int) -> dict[str, Any]:
             f"bound {100 * record['bound_share']:.1f} % {params}",
             flush=True,
         )
+        write_json(path, result())
         return record["score"]
 
-    study.optimize(objective, n_trials=trials)
-    best = min(records, key=lambda r: r["score"])
-    return {
-        "controller": NAME,
-        "plant": plant,
-        "command": " ".join(sys.argv),
-        "sampler": "optuna TPE seed 0",
-        "tuning_seeds": {"combo": [0, episodes], "nominal_initial_error_0.95": [500, 500 + episodes // 2]},
-        "held_out_seeds": [HELD_OUT, TUNING_SEEDS_END],
-        "objective": __doc__.split("Objective")[1].split("Space")[0].strip(),
-        "trials": records,
-        "best": best,
-    }
+    def result() -> dict[str, Any]:
+        best = min(records, key=lambda r: r["score"])
+        return {
+            "controller": NAME,
+            "plant": plant,
+            "command": " ".join(sys.argv),
+            "sampler": "optuna TPE seed 0",
+            "tuning_seeds": {
+                "combo": [0, episodes],
+                "nominal_initial_error_0.95": [500, 500 + episodes // 2],
+            },
+            "held_out_seeds": [HELD_OUT, TUNING_SEEDS_END],
+            "objective": __doc__.split("Objective")[1].split("Space")[0].strip(),
+            "trials": records,
+            "best": best,
+        }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -134,9 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="results/tuning")
     args = ap.parse_args(argv)
     for plant in args.plant.split(","):
-        result = tune(plant, args.trials, args.episodes)
         path = Path(args.out) / plant / f"{NAME}.json"
-        write_json(path, result)
+        result = tune(plant, args.trials, args.episodes, path)
         print(f"{plant}: best {result['best']['params']} score {result['best']['score']:.3f} -> {path}")
     return 0
 

@@ -63,11 +63,21 @@ class FunnelComputedTorque(StatefulPolicy):
     :param centre_rate: λ, 1/s: how fast the aim moves from the initial error's place to the centre
     :param rho_min: the aim's smallest distance from a bound, as a fraction of the funnel's width
     :param q_noise: the estimator's q noise std beyond the encoder, rad
+    :param v_noise: the estimator's std of a directly measured q̇ (no encoder), rad/s
     :param deadzone_eps: ε of the smooth deadzone inverse, N·m
     """
 
     _ROLLBACK = True
-    _options = ("omega", "zeta", "disturbance_std", "centre_rate", "rho_min", "q_noise", "deadzone_eps")
+    _options = (
+        "omega",
+        "zeta",
+        "disturbance_std",
+        "centre_rate",
+        "rho_min",
+        "q_noise",
+        "v_noise",
+        "deadzone_eps",
+    )
 
     def __init__(
         self,
@@ -80,6 +90,7 @@ class FunnelComputedTorque(StatefulPolicy):
         centre_rate: float | None = None,
         rho_min: float = 0.1,
         q_noise: float = 0.0,
+        v_noise: float = 1e-3,
         deadzone_eps: float = 0.5,
     ) -> None:
         plant = NominalPlant.from_env(plant)
@@ -96,9 +107,12 @@ class FunnelComputedTorque(StatefulPolicy):
             setattr(self, key, float(value))
         if not 0.0 <= rho_min < 0.5:
             raise ValueError(f"{self.name}: rho_min must be in [0, 0.5), got {rho_min}")
-        self.rho_min, self.q_noise, self.deadzone_eps = float(rho_min), float(q_noise), float(deadzone_eps)
+        self.rho_min, self.deadzone_eps = float(rho_min), float(deadzone_eps)
+        self.q_noise, self.v_noise = float(q_noise), float(v_noise)
         self.kp, self.kd = self.omega**2, 2.0 * self.zeta * self.omega
-        self.estimator = KalmanEstimator(plant, self.disturbance_std, q_noise=self.q_noise)
+        self.estimator = KalmanEstimator(
+            plant, self.disturbance_std, q_noise=self.q_noise, v_noise=self.v_noise
+        )
         self.model = NominalModel(plant, self.deadzone_eps)
         names = plant.obs_names
         self._cols = {
@@ -115,10 +129,11 @@ class FunnelComputedTorque(StatefulPolicy):
 
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         upper, lower = self._f(obs, "upper"), self._f(obs, "lower")
-        if np.any(~(lower < upper)):
+        bad = ~((lower < 0.0) & (upper > 0.0))
+        if bad.any():  # the funnel contract, as the DSC's (docs/model.md#funnel)
             raise ValueError(
-                f"{self.name}: no funnel (lower < upper) in env(s) "
-                f"{np.flatnonzero((~(lower < upper)).any(axis=1)).tolist()}"
+                f"{self.name}: no funnel (not lower < 0 < upper) in env(s) "
+                f"{np.flatnonzero(bad.any(axis=1)).tolist()}"
             )
         fresh = reset | (state.started == 0)
         if fresh.any():

@@ -55,10 +55,9 @@ def test_noisy_q_estimate_filters_the_noise():
     # RMS q error must be below half the noise (a filter averages several samples: its bandwidth is
     # well below the 500 Hz Nyquist rate) and its velocity error below a fifth of the q̇ noise.
     def make(env):
-        return controllers.make("FUNNEL-CT-KF", env, q_noise=1e-3)
+        return controllers.make("FUNNEL-CT-KF", env, q_noise=1e-3, v_noise=1.0)
 
     ctrl, est, true, _ = run({"obs_noise": (1e-3, 1.0)}, 1000, make)
-    ctrl.estimator.v_noise = 1.0
     q_err = est[200:, :, :, 0] - true[200:, :, :2]
     v_err = est[200:, :, :, 1] - true[200:, :, 2:]
     assert np.sqrt(np.mean(q_err**2)) < 0.5e-3
@@ -66,34 +65,38 @@ def test_noisy_q_estimate_filters_the_noise():
 
 
 def test_delay_predictor_matches_the_delayed_plant():
-    # One period of latency: the estimate predicted over the command in flight is the state at the
-    # time the next command acts, one sample ahead: compared with the true state one step later,
-    # its error must be far below how far the state moves in a step (else it predicts nothing).
-    env = gym.make_vec("BLFPendulum-v0", 3, vectorization_mode="vector_entry_point", action_delay=1,
-                       reference="smooth_random")
+    # One period of latency, exact measurements, ±30 % plants: the estimate predicted over the
+    # command in flight is the state at the time the next command acts, one period after the
+    # sample. Compared with the true state then, its error must be far below how far the joints
+    # move in that period (what a controller that ignores the latency is wrong by).
+    env = gym.make_vec(
+        "BLFPendulum-v0",
+        3,
+        vectorization_mode="vector_entry_point",
+        action_delay=1,
+        reference="smooth_random",
+        param_spread=0.3,
+    )
     ctrl = controllers.make("FUNNEL-CT-KF", env)
+    assert ctrl.estimator.delay == 1
     obs, _ = env.reset(seed=[5, 6, 7])
-    predicted, measured_now, true_next = [], [], []
-    for k in range(600):
-        x = ctrl.estimator.update(obs, ctrl.state, np.zeros(3, bool)) if k else None
-        if k:  # the predictor's output for this sample, without moving the controller's state
-            ctrl.state.x[...] = before
-        u, state = ctrl.predict(obs)
-        before = state.x.copy()
+    predicted, now, then = [], [], []
+    for k in range(800):
+        if ctrl.state is not None:  # the predictor's output, on a copy of the controller's state
+            ahead = ctrl.estimator.update(obs, ctrl.state.copy(), np.zeros(3, bool))
+        u, _ = ctrl.predict(obs)
+        sampled = env.unwrapped._core.x[:, :2].copy()
         obs, *_ = env.step(u)
-        if x is not None:
-            predicted.append(x[..., 0].copy())
-            measured_now.append(prev_q)
-        prev_q = obs[:, [0, 11]].copy()
-        true_next.append(env.unwrapped._core.x[:, :2].copy())
+        if k >= 200:  # after the estimator has converged
+            predicted.append(ahead[..., 0].copy())
+            now.append(sampled)
+            then.append(env.unwrapped._core.x[:, :2].copy())  # the true q when u starts to act
     env.close()
-    predicted, measured_now = np.array(predicted[100:]), np.array(measured_now[100:])
-    truth = np.array(true_next[2:])[99:-1]  # the true q one period after each prediction's sample
-    truth = truth[: len(predicted)]
-    moved = np.sqrt(np.mean((truth - measured_now[: len(truth)]) ** 2))
-    error = np.sqrt(np.mean((truth - predicted[: len(truth)]) ** 2))
+    predicted, now, then = np.array(predicted), np.array(now), np.array(then)
+    moved = np.sqrt(np.mean((then - now) ** 2))
+    error = np.sqrt(np.mean((then - predicted) ** 2))
     assert moved > 1e-5  # the references move the joints
-    assert error < 0.2 * moved
+    assert error < 0.05 * moved
 
 
 def test_disturbance_state_learns_a_constant_bias():
@@ -111,8 +114,9 @@ def test_disturbance_state_learns_a_constant_bias():
 
 
 def test_estimated_wrapper_contract():
-    env = gym.make_vec("BLFScorbot-v0", 2, vectorization_mode="vector_entry_point", action_delay=1,
-                       encoder_resolution=DELTA)
+    env = gym.make_vec(
+        "BLFScorbot-v0", 2, vectorization_mode="vector_entry_point", action_delay=1, encoder_resolution=DELTA
+    )
     ctrl = controllers.make("LQR", env, estimator="kalman")
     assert isinstance(ctrl, Estimated) and ctrl.inner.plant.action_delay == 0
     assert ctrl.estimator.delay == 1
