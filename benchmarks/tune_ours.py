@@ -127,7 +127,11 @@ def tune(plant: str, trials: int, episodes: int, path: Path) -> dict[str, Any]:
             "objective": __doc__.split("Objective")[1].split("Space")[0].strip(),
             "trials": records,
             "best": best,
+            "complete": len(records) == trials,
         }
+
+    study.optimize(objective, n_trials=trials)
+    return result()
 
 
 def main(argv: list[str] | None = None) -> int:

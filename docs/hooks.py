@@ -311,8 +311,8 @@ def controller_table() -> str:
                 link = "[`nsmooth.controllers.nmpc`][nsmooth.controllers.nmpc]"
                 rows.append([f"`{name}`", "oracle", f"{ORACLES[name]} ({link})"])
                 continue
-            cls = controllers.BASELINES[name]
-            kind = "baseline"
+            cls = controllers.BASELINES.get(name) or controllers.OURS[name]
+            kind = "baseline" if name in controllers.BASELINES else "ours"
             summary = (inspect.getdoc(cls) or "").split("\n\n")[0].replace("\n", " ")
             rows.append([f"`{name}`", kind, f"[`{cls.__name__}`][{cls.__module__}.{cls.__qualname__}]: "
                          + _markdown(summary, cls.__module__)])
