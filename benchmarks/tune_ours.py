@@ -82,6 +82,31 @@ def score(plant: str, params: dict[str, float], episodes: int) -> dict[str, Any]
     }
 
 
+def select(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The chosen trial: among those within 0.01 of the best score with no violating or failed
+    episode, the one with the lowest ω (the most margin to the sampling and the latency: the
+    score's ξ term is flat once no episode violates, its max is the initial error's at t = 0);
+    the best score if none is clean."""
+    best = min(records, key=lambda r: r["score"])
+    clean = [
+        r
+        for r in records
+        if r["score"] <= best["score"] + 0.01
+        and r["violating_combo"] + r["violating_nominal"] + r["failed"] == 0
+    ]
+    return min(clean, key=lambda r: r["params"]["omega"]) if clean else best
+
+
+def reselect(path: Path) -> dict[str, Any]:
+    """Re-apply :func:`select` to a result file's trials (a search stopped early keeps its file)."""
+    import json
+
+    result = json.loads(path.read_text())
+    result["best"] = select(result["trials"])
+    write_json(path, result)
+    return result
+
+
 def tune(plant: str, trials: int, episodes: int, path: Path) -> dict[str, Any]:
     """Optuna TPE over the module docstring's space; every trial recorded, the file rewritten
     after each (a killed search keeps what it found)."""
@@ -113,7 +138,7 @@ def tune(plant: str, trials: int, episodes: int, path: Path) -> dict[str, Any]:
         return record["score"]
 
     def result() -> dict[str, Any]:
-        best = min(records, key=lambda r: r["score"])
+        best = select(records)
         return {
             "controller": NAME,
             "plant": plant,
@@ -141,9 +166,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", type=int, default=30)
     ap.add_argument("--episodes", type=int, default=48)
     ap.add_argument("--out", default="results/tuning")
+    ap.add_argument("--reselect", action="store_true", help="re-apply the selection rule to existing files")
     args = ap.parse_args(argv)
     for plant in args.plant.split(","):
         path = Path(args.out) / plant / f"{NAME}.json"
+        if args.reselect:
+            print(f"{plant}: {reselect(path)['best']['params']}")
+            continue
         result = tune(plant, args.trials, args.episodes, path)
         print(f"{plant}: best {result['best']['params']} score {result['best']['score']:.3f} -> {path}")
     return 0

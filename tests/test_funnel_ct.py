@@ -173,3 +173,16 @@ def test_holds_a_short_combination_run():
             at_bound += int(np.any(np.abs(info["commanded_torque"]) >= 0.999 * u_max))
         assert at_bound < 300
         env.close()
+
+
+def test_defaults_are_the_tuning_result():
+    import json
+    from pathlib import Path
+
+    from nsmooth.controllers.funnel_ct import FUNNEL_CT_GAINS
+
+    for plant in ("pendulum", "scorbot"):
+        path = Path(__file__).parents[1] / "results" / "tuning" / plant / f"{NAME}.json"
+        best = json.loads(path.read_text())["best"]["params"]
+        for key, value in FUNNEL_CT_GAINS[plant].items():
+            assert value == pytest.approx(best[key], rel=1e-3), (plant, key)
