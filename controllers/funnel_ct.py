@@ -39,8 +39,8 @@ __all__ = ["FunnelComputedTorque", "FUNNEL_CT_GAINS"]
 
 # Tuned by benchmarks/tune_ours.py on tuning seeds only (results/tuning/<plant>/FUNNEL-CT-KF.json).
 FUNNEL_CT_GAINS: dict[str, dict[str, float]] = {
-    "pendulum": {"omega": 60.0, "zeta": 1.0, "disturbance_std": 3e3, "centre_rate": 5.0},
-    "scorbot": {"omega": 60.0, "zeta": 1.0, "disturbance_std": 3e3, "centre_rate": 5.0},
+    "pendulum": {"omega": 70.77, "zeta": 1.244, "disturbance_std": 6431.0, "centre_rate": 3.732},
+    "scorbot": {"omega": 53.05, "zeta": 1.181, "disturbance_std": 2055.0, "centre_rate": 13.42},
 }
 
 
