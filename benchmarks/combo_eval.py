@@ -105,6 +105,14 @@ def evaluate(
     }
 
 
+def build(name: str, env: Any) -> Any:
+    """``controllers.make(name, env)``; a name ending in ``+KF`` puts the contender behind the
+    Kalman estimator (``estimator="kalman"``)."""
+    if name.endswith("+KF"):
+        return controllers.make(name[:-3], env, estimator="kalman")
+    return controllers.make(name, env)
+
+
 def row(name: str, r: dict[str, Any]) -> str:
     """One line of the report: violating / N with Wilson 95 %, bound share, failures."""
     lo, hi = wilson_interval(r["k"], r["n"])
