@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.controllers.split(","):
             t0 = time.perf_counter()
             r = evaluate(
-                lambda env, name=name: controllers.make(name, env),
+                lambda env, name=name: build(name, env),
                 plant,
                 seeds,
                 untold_delay=untold,

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
-from .classical import NominalModel
+from .classical import BANDWIDTH_PER_SAMPLE, NominalModel
 from .estimation import EstimatorState, KalmanEstimator
 
 __all__ = ["FunnelComputedTorque", "FUNNEL_CT_GAINS"]
@@ -57,7 +57,8 @@ class FunnelComputedTorque(StatefulPolicy):
     """The law of the module docstring (``"FUNNEL-CT-KF"``).
 
     :param plant: the nominal plant (its delay and encoder are the estimator's)
-    :param omega: loop bandwidth ω, rad/s
+    :param omega: loop bandwidth ω, rad/s (default: tuned per plant, capped at
+        ``BANDWIDTH_PER_SAMPLE / dt``, 40 rad/s at 5 ms, as the classical controllers' defaults)
     :param zeta: damping ζ
     :param disturbance_std: the estimator's σw, rad/s³/√Hz
     :param centre_rate: λ, 1/s: how fast the aim moves from the initial error's place to the centre
@@ -109,6 +110,8 @@ class FunnelComputedTorque(StatefulPolicy):
             raise ValueError(f"{self.name}: rho_min must be in [0, 0.5), got {rho_min}")
         self.rho_min, self.deadzone_eps = float(rho_min), float(deadzone_eps)
         self.q_noise, self.v_noise = float(q_noise), float(v_noise)
+        if omega is None:  # the default loop keeps ω h ≤ 0.2 at a longer period, as the classical ones
+            self.omega = min(self.omega, BANDWIDTH_PER_SAMPLE / plant.dt)
         self.kp, self.kd = self.omega**2, 2.0 * self.zeta * self.omega
         self.estimator = KalmanEstimator(
             plant, self.disturbance_std, q_noise=self.q_noise, v_noise=self.v_noise
