@@ -60,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
     for c, plant in enumerate(("pendulum", "scorbot")):
-        runs = {name: episode(plant, name, args.seed) for name in CONTENDERS[plant]}
-        first = next(iter(runs.values()))
+        runs = {name: episode(plant, name, args.seed) for name in reversed(CONTENDERS[plant])}  # ours on top
+        first = runs["FUNNEL-CT-KF"]
         t = 1e-3 * np.arange(1, len(first["tracking_error"]) + 1)
         u_max = 500.0 if plant == "pendulum" else 40.0
         for j in range(2):
@@ -81,14 +81,26 @@ def main(argv: list[str] | None = None) -> int:
                     label=f"{name} ({'leaves' if outside.any() else 'inside'})",
                 )
             ax.set_yscale("symlog", linthresh=float(up[-1]))
-            ax.set_ylim(-1.5 * abs(lo[0]) - 1e-3, 1.5 * up[0])
+            low, high = -1.5 * abs(lo[0]) - 1e-3, 1.5 * up[0]
+            ax.set_ylim(low, high)
+            ticks = [v for v in (-1.0, -0.1, -0.01, 0.0, 0.01, 0.1, 1.0) if low < v < high]
+            ax.set_yticks(ticks, [f"{v:g}" for v in ticks])
             ax.set_ylabel(f"e{j + 1}, rad")
             ax.set_title(f"{plant}, joint {j + 1}: tracking error in the funnel", fontsize=10)
             ax.legend(fontsize=7, loc="upper right")
             ax = axes[2 + j, c]
             for name, r in runs.items():
                 tt = t[: len(r["commanded_torque"])]
-                ax.plot(tt, r["commanded_torque"][:, j], color=COLOURS[name], lw=0.6, label=name)
+                ours = name == "FUNNEL-CT-KF"
+                ax.plot(
+                    tt,
+                    r["commanded_torque"][:, j],
+                    color=COLOURS[name],
+                    lw=1.0 if ours else 0.5,
+                    alpha=1.0 if ours else 0.6,
+                    label=name,
+                )
+            ax.legend(fontsize=7, loc="lower right")
             ax.axhline(u_max, color="k", lw=0.5, ls=":")
             ax.axhline(-u_max, color="k", lw=0.5, ls=":")
             ax.set_ylabel(f"u{j + 1}, N·m")
