@@ -195,7 +195,7 @@ class _EstimatedState(ArrayState):
 
 class Estimated(StatefulPolicy):
     """Any contender behind the estimator: ``Estimated(make_inner, plant)`` builds the inner policy
-    with :func:`make_inner` on :func:`blind_plant` and feeds it the observation with ``q``, ``q̇``,
+    with ``make_inner`` on :func:`blind_plant` and feeds it the observation with ``q``, ``q̇``,
     ``e``, ``ė`` replaced by the estimates predicted to the time its command acts, and ``yd``,
     ``ẏd`` extrapolated to that time (constant ``ÿd``).
 
