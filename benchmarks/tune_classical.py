@@ -1,21 +1,26 @@
-"""Tune the fielded classical controllers (PID-DZ, CT-FF, LQR) on each plant's nominal paper scenario.
+"""Tune the fielded classical controllers (PID-DZ, CT-FF, LQR) on the benchmark's tuning scenario.
 
     python benchmarks/tune_classical.py [--plant pendulum,scorbot] [--trials 40] [--grid]
                                         [--controllers PID-DZ,CT-FF,LQR] [--out results/tuning]
 
-What is tuned on: only the ``paper`` scenario of :mod:`nsmooth_envs.scenarios` (nominal plant,
-paper reference and initial state, the env's default ``dt``), run with a seed below
-``TUNING_SEEDS_END`` (seed 0; the scenario is deterministic, so the seed only keeps the rule that
-no benchmark seed is seen while tuning). No held-out scenario (spread, noise, latency, …) is
-looked at. Each trial is one episode through :func:`nsmooth_envs.evaluation.rollout` in a
-``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` env, as
-:func:`nsmooth.agents.benchmark.run.run_scenario` runs it, and is scored with the benchmark's own cell
-(:func:`nsmooth.agents.benchmark.run.summarise`).
+What is tuned on: only :data:`nsmooth_envs.scenarios.TUNING` (docs/benchmark/index.md#tuning):
+the nominal plant, the paper's reference, an initial error within 80 % of the funnel (signs
+balanced), 16 episodes on seeds 0–15, below ``TUNING_SEEDS_END``; no column of the benchmark
+shares an episode with it, so no contender is scored on its tuning data. Each trial runs the 16
+episodes batched through :func:`nsmooth_envs.evaluation.rollout` in a
+``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` env, as the benchmark runs a
+column, and is scored with the benchmark's own cell (:func:`nsmooth.agents.benchmark.cells.summarise`).
 
-Objective (minimised, lexicographic): funnel-violating steps first, then the steady-state RMS
-error over both joints (``rms_ss``, after the scenario's 2 s transient):
-``score = violation_steps + rms_ss / (rms_ss + 1 mrad)`` (the second term is below 1, so no
-RMS gain buys a violating step); a failed episode scores ``steps + 1``.
+Objective (minimised): violating episodes first, a chattering cell (the benchmark's flag: torque
+at its bound more than 10 % of the steps, or its total variation above 20 u_max per second)
+counting as if every episode violated, then the steady-state RMS error with an effort term::
+
+    J = rms_ss / 1 mrad + saturated / 0.10 + tv_rate / (20 u_max)
+    score = violating + (episodes if chattering else 0) + J / (1 + J)
+
+(``J / (1 + J) < 1``: no RMS or effort gain buys a violating episode; the effort terms are 1 at
+the chattering thresholds, so a loop that nears them pays as for 1 mrad of RMS). A failed episode
+is violating and its RMS infinite.
 
 Search spaces (gains per joint from a few physical numbers, each joint's nominal inertia ``J_i``
 the diagonal of ``M(0)``; the closed-loop bandwidth ω is kept at or below ~1/30 of the sampling
@@ -42,7 +47,6 @@ checks that they match).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import itertools
 import math
 import sys
@@ -56,15 +60,14 @@ import numpy as np
 
 import nsmooth_envs
 from nsmooth import controllers
-from nsmooth.agents.benchmark.run import summarise
+from nsmooth.agents.benchmark.cells import CHATTER_SATURATED, CHATTER_TV_RATE, summarise
 from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.files import atomic_write_text, write_json
 from nsmooth_envs.plants import get_plant
-from nsmooth_envs.scenarios import TUNING_SEEDS_END, get_suite
+from nsmooth_envs.scenarios import TUNING, TUNING_SEEDS_END
 
-TUNING_SEED = 0
-assert TUNING_SEED < TUNING_SEEDS_END
+assert max(TUNING.episode_seeds) < TUNING_SEEDS_END
 RMS_SCALE = 1e-3
 """rad: the RMS at which the objective's second term is one half."""
 
@@ -84,10 +87,22 @@ GRID_LEVELS = {"PID-DZ": 4, "CT-FF": 7, "LQR": 7}
 """Levels per parameter of the fallback grid (64, 49 and 49 points)."""
 
 
-def paper_scenario():
-    """The ``paper`` scenario of the full suite, on a tuning seed."""
-    paper = next(s for s in get_suite("full") if s.name == "paper")
-    return dataclasses.replace(paper, seed_base=TUNING_SEED, seeds=None)
+EDGE = 0.02
+"""A best point within this share of a search box's bound (in its own scale) is reported as at
+the bound: the search wanted more (for ``omega``, the bandwidth cap)."""
+
+
+def at_bounds(name: str, x: dict[str, float]) -> list[str]:
+    """The parameters of ``x`` at (within :data:`EDGE` of) a bound of ``name``'s search box."""
+    hits = []
+    for key, (lo, hi, log) in SPACES[name].items():
+        f = (lambda v: math.log(v)) if log else (lambda v: v)
+        where = (f(x[key]) - f(lo)) / (f(hi) - f(lo))
+        if where <= EDGE or where >= 1 - EDGE:
+            hits.append(
+                f"{key} at its {'lower' if where <= EDGE else 'upper'} bound {lo if where <= EDGE else hi:g}"
+            )
+    return hits
 
 
 def gains_of(name: str, x: dict[str, float], plant: str) -> dict[str, Any]:
@@ -116,11 +131,12 @@ def _round(value: Any) -> Any:
 
 
 def evaluate(name: str, plant: str, gains: dict[str, Any]) -> dict[str, Any]:
-    """One episode of the paper scenario (tuning seed), the benchmark's cell and the score."""
-    scenario = paper_scenario()
+    """The tuning scenario's episodes, the benchmark's cell and the score (module docstring)."""
+    scenario = TUNING
     venv = gym.make_vec(
         env_id_of(plant), scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
     )
+    u_max = float(np.max(venv.single_action_space.high))
     try:
         result = rollout(
             controllers.make(name, venv, **gains),
@@ -131,19 +147,24 @@ def evaluate(name: str, plant: str, gains: dict[str, Any]) -> dict[str, Any]:
         )
     finally:
         venv.close()
-    cell, m = summarise(result), result.metrics
-    steps = int(m["violation_steps"].sum())
+    cell = summarise(result, u_max=u_max)
     rms = cell["rms_ss"]
-    failed = cell["failed"] or not math.isfinite(rms)
-    score = float(m["steps"].max() + 1) if failed else steps + rms / (rms + RMS_SCALE)
+    effort = cell["saturated"] / CHATTER_SATURATED + cell["tv_rate"] / (CHATTER_TV_RATE * u_max)
+    j = rms / RMS_SCALE + effort if math.isfinite(rms) and math.isfinite(effort) else math.inf
+    score = (
+        cell["violating"]
+        + (cell["episodes"] if cell["chattering"] else 0)
+        + (1.0 if math.isinf(j) else j / (1 + j))
+    )
     return {
-        "score": score,
-        "violation_steps": steps,
+        "score": float(score),
+        "violating": cell["violating"],
+        "episodes": cell["episodes"],
         "rms_ss": rms,
-        "max_xi": m["max_xi"][0].tolist(),
-        "rms_ss_joint": m["rms_e_ss"][0].tolist(),
-        "peak_u": m["peak_u"][0].tolist(),
-        "tv_u": m["tv_u"][0].tolist(),
+        "max_xi": cell["max_xi"],
+        "saturated": cell["saturated"],
+        "tv_rate": cell["tv_rate"],
+        "chattering": cell["chattering"],
         "failed": int(cell["failed"]),
         "error": cell["error"],
     }
@@ -182,8 +203,10 @@ def tune(name: str, plant: str, trials: int, grid: bool) -> dict[str, Any]:
         outcome = evaluate(name, plant, gains)
         log.append({"x": {k: float(f"{v:.4g}") for k, v in x.items()}, "gains": gains, **outcome})
         print(
-            f"  {name} {plant} #{len(log)}: {log[-1]['x']} -> violations {outcome['violation_steps']}, "
-            f"rms_ss {outcome['rms_ss'] * 1e3:.3f} mrad, max xi {np.round(outcome['max_xi'], 3).tolist()}",
+            f"  {name} {plant} #{len(log)}: {log[-1]['x']} -> violating {outcome['violating']}/"
+            f"{outcome['episodes']}, rms_ss {outcome['rms_ss'] * 1e3:.3f} mrad, "
+            f"sat {outcome['saturated']:.3f}, TV {outcome['tv_rate']:.3g}/s"
+            f", chattering {outcome['chattering']}",
             flush=True,
         )
         return outcome["score"]
@@ -199,6 +222,7 @@ def tune(name: str, plant: str, trials: int, grid: bool) -> dict[str, Any]:
         "method": method,
         "space": {k: list(v) for k, v in SPACES[name].items()},
         "best": best,
+        "at_bounds": at_bounds(name, best["x"]),
         "trials": log,
         "seconds": round(time.perf_counter() - start, 1),
     }
@@ -210,19 +234,19 @@ def markdown(plant: str, command: str, results: list[dict[str, Any]]) -> str:
         "",
         f"Command: `{command}`",
         "",
-        f"Scenario: `paper` (nominal plant, paper reference and q0), seed {TUNING_SEED}; objective: "
-        "violating steps, then steady-state RMS (benchmarks/tune_classical.py).",
+        f"Scenario: `{TUNING.name}` ({TUNING.description}); objective: violating episodes, a chattering "
+        "cell as all violating, then RMS and effort (benchmarks/tune_classical.py).",
         "",
-        "| controller | search | trials | best point | gains | violating steps | max ξ | RMS ss (mrad) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| controller | search | trials | best point | at a bound | gains | violating | max ξ "
+        "| RMS ss (mrad) | sat | TV (N·m/s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         b = r["best"]
-        xi = "/".join(f"{v:.3f}" for v in b["max_xi"])
-        rms = "/".join(f"{v * 1e3:.3f}" for v in b["rms_ss_joint"])
         lines.append(
-            f"| {r['controller']} | {r['method']} | {len(r['trials'])} | {b['x']} | {b['gains']} | "
-            f"{b['violation_steps']} | {xi} | {rms} |"
+            f"| {r['controller']} | {r['method']} | {len(r['trials'])} | {b['x']} | "
+            f"{'; '.join(r['at_bounds']) or 'no'} | {b['gains']} | {b['violating']}/{b['episodes']} | "
+            f"{b['max_xi']:.3f} | {b['rms_ss'] * 1e3:.3f} | {b['saturated']:.3f} | {b['tv_rate']:.3g} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -246,9 +270,9 @@ def main(argv: list[str] | None = None) -> int:
             {
                 "plant": plant,
                 "command": command.strip(),
-                "scenario": "paper",
-                "seed": TUNING_SEED,
-                "objective": "violation_steps + rms_ss / (rms_ss + 1 mrad)",
+                "scenario": TUNING.to_dict(),
+                "objective": "violating + (episodes if chattering) + J / (1 + J), "
+                "J = rms_ss / 1 mrad + saturated / 0.10 + tv_rate / (20 u_max)",
                 "results": results,
             },
         )

@@ -19,8 +19,10 @@ if __name__ != "nsmooth.controllers":  # e.g. `import controllers` from the repo
 from .base import ArrayState, NominalPlant, StatefulPolicy, load
 from .classical import PD, PID, ComputedTorqueFF, ComputedTorquePD, PIDDeadzone, ZeroTorque
 from .dsc import DSC, SIGNALS, DSCConfig, DSCGains, DSCState
+from .estimation import Estimated, KalmanEstimator
+from .funnel_ct import FunnelComputedTorque
 from .lqr import LQR
-from .variants import BASELINES, VARIANTS, available, make, paper_config
+from .variants import BASELINES, OURS, VARIANTS, available, make, paper_config
 
 __all__ = [
     "make",
@@ -44,4 +46,8 @@ __all__ = [
     "PIDDeadzone",
     "ComputedTorqueFF",
     "LQR",
+    "OURS",
+    "FunnelComputedTorque",
+    "Estimated",
+    "KalmanEstimator",
 ]

@@ -17,7 +17,7 @@ true plant (``param_spread``), the random reference, the measurement noise and t
 Every column is a distribution: each scenario but ``paper`` (the paper's one deterministic
 episode, kept exact as its own column) has at least 20 episodes, and those that would otherwise
 repeat one episode (``long``, ``encoder14``, ``latency*``, ``dt*``) add a stated mild randomness
-(:data:`MILD_ERROR`, :data:`MILD_SPREAD`). Each scenario isolates one cause (docs/benchmark.md#scenarios
+(:data:`MILD_ERROR`, :data:`MILD_SPREAD`). Each scenario isolates one cause (docs/benchmark/index.md#scenarios
 says what each shows); ``combo`` is the combination real loops meet. :data:`TUNING` is the
 contenders' tuning scenario: its seeds are below :data:`TUNING_SEEDS_END`, so no contender is
 tuned on a benchmark episode.
@@ -451,7 +451,7 @@ TUNING = Scenario(
     initial_error=0.8,
     shows="tuning data: no benchmark column shares a seed with it",
 )
-"""Where every tuned contender is tuned (``benchmarks/tune_classical.py``; docs/benchmark.md#tuning):
+"""Where every tuned contender is tuned (``benchmarks/tune_classical.py``; docs/benchmark/index.md#tuning):
 seeds below :data:`TUNING_SEEDS_END`, so the benchmark never scores a contender on its tuning
 episodes."""
 

@@ -1,6 +1,6 @@
 """Benchmark v2: columns that isolate one cause and are distributions, the contenders' tuning
 scenario apart from every column, the torque metrics and the chattering flag, untold latency,
-and the like-for-like cells of a subset contender's episodes (docs/benchmark.md)."""
+and the like-for-like cells of a subset contender's episodes (docs/benchmark/index.md)."""
 
 from __future__ import annotations
 

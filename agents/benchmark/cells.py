@@ -1,5 +1,5 @@
 """What a leaderboard cell is: one contender's episodes of one scenario reduced to the numbers
-a control engineer reads (:func:`summarise`; docs/benchmark.md#cells).
+a control engineer reads (:func:`summarise`; docs/benchmark/index.md#cells).
 
 * ``violating`` / ``share`` — episodes with at least one step outside the funnel, and their
   share, with the Wilson 95 % score interval ``share_ci``; a **failed** episode counts as
