@@ -76,14 +76,30 @@ SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
     "PID-DZ": {"omega": (10.0, 200.0, True), "zeta": (0.5, 2.0, False), "Ti": (0.01, 2.0, True)},
     "CT-FF": {"omega": (10.0, 200.0, True), "zeta": (0.5, 2.0, False)},
     "LQR": {"angle_tol_deg": (0.005, 2.0, True), "rate_tol_deg": (0.05, 50.0, True)},
+    "FUNNEL-CT-KF": {
+        "omega": (10.0, 200.0, True),
+        "zeta": (0.5, 2.0, False),
+        "disturbance_std": (100.0, 1e5, True),
+        "centre_rate": (0.5, 50.0, True),
+    },
+    "BLF-CESN-WO": {
+        "c1": (1.0, 50.0, True),
+        "c2": (2.0, 100.0, True),
+        "gamma1": (1e-3, 1.0, True),
+        "gamma2": (0.1, 10.0, True),
+        "kappa1": (0.01, 1.0, True),
+        "gamma_rho1": (0.1, 10.0, True),
+    },
 }
 START = {
     "PID-DZ": {"omega": 80.0, "zeta": 1.0, "Ti": 0.1},
     "CT-FF": {"omega": 80.0, "zeta": 1.0},
     "LQR": {"angle_tol_deg": 0.5, "rate_tol_deg": 5.0},
+    "FUNNEL-CT-KF": {"omega": 60.0, "zeta": 1.0, "disturbance_std": 3e3, "centre_rate": 5.0},
+    "BLF-CESN-WO": {"c1": 5.0, "c2": 10.0, "gamma1": 0.01, "gamma2": 1.0, "kappa1": 0.1, "gamma_rho1": 1.0},
 }
 """The hand-set first trial (the LQR's: the Bryson weights of the outside check, 0.5° / 5 °/s)."""
-GRID_LEVELS = {"PID-DZ": 4, "CT-FF": 7, "LQR": 7}
+GRID_LEVELS = {"PID-DZ": 4, "CT-FF": 7, "LQR": 7, "FUNNEL-CT-KF": 3, "BLF-CESN-WO": 2}
 """Levels per parameter of the fallback grid (64, 49 and 49 points)."""
 
 
@@ -115,6 +131,14 @@ def gains_of(name: str, x: dict[str, float], plant: str) -> dict[str, Any]:
         return {"kp": _round(kp), "ki": _round(kp / x["Ti"]), "kd": _round(kd)}
     if name == "CT-FF":
         return {"kp": _round(x["omega"] ** 2), "kd": _round(2 * x["zeta"] * x["omega"])}
+    if name == "FUNNEL-CT-KF":
+        return {k: _round(v) for k, v in x.items()}
+    if (
+        name == "BLF-CESN-WO"
+    ):  # both joints alike; kappa2 and gamma_rho2 follow step 1's (the paper's A10 pairs)
+        gains = {k: _round([v, v]) for k, v in x.items()}
+        gains["kappa2"], gains["gamma_rho2"] = gains["kappa1"], gains["gamma_rho1"]
+        return gains
     torque_tol = 0.1 * spec.params_cls().torque_limit
     return {
         "angle_tol": _round(math.radians(x["angle_tol_deg"])),
@@ -230,7 +254,7 @@ def tune(name: str, plant: str, trials: int, grid: bool) -> dict[str, Any]:
 
 def markdown(plant: str, command: str, results: list[dict[str, Any]]) -> str:
     lines = [
-        f"# Tuning the fielded classical controllers on {plant}",
+        f"# Tuning {', '.join(r['controller'] for r in results)} on {plant}",
         "",
         f"Command: `{command}`",
         "",
@@ -258,6 +282,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, default=40, help="optuna trials per controller")
     parser.add_argument("--grid", action="store_true", help="the fixed grid even if optuna is installed")
     parser.add_argument("--out", default="results/tuning")
+    parser.add_argument(
+        "--stem", default="classical", help="the result files' name: OUT/<plant>/STEM.json, .md"
+    )
     args = parser.parse_args(argv)
     command = "python benchmarks/tune_classical.py " + " ".join(argv if argv is not None else sys.argv[1:])
     for plant in args.plant.split(","):
@@ -266,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
         folder = Path(args.out) / plant
         folder.mkdir(parents=True, exist_ok=True)
         write_json(
-            folder / "classical.json",
+            folder / f"{args.stem}.json",
             {
                 "plant": plant,
                 "command": command.strip(),
@@ -276,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
                 "results": results,
             },
         )
-        atomic_write_text(folder / "classical.md", markdown(plant, command.strip(), results))
+        atomic_write_text(folder / f"{args.stem}.md", markdown(plant, command.strip(), results))
         for r in results:
             print(f"{plant} {r['controller']}: best {r['best']['gains']} ({r['seconds']} s)")
     return 0

@@ -131,3 +131,16 @@ def test_like_for_like_cells_are_the_other_contenders_on_the_subset_episodes():
     for key in ("violating", "failed", "rms_ss", "max_xi", "saturated", "tv_rate"):
         assert pid_on_one[key] == alone[key], key  # the first episode, as if run alone (bitwise)
     assert cells["PID"]["episodes"] == 3
+
+
+def test_a_fielded_contender_also_runs_behind_the_estimator():
+    from nsmooth import controllers
+    from nsmooth.agents.common.contenders import contender_names, controller_factory
+
+    assert "LQR+KF" in contender_names() and "FUNNEL-CT-KF" in contender_names()
+    assert contender_names(["PID-DZ+KF"]) == ["PID-DZ+KF"]
+    with pytest.raises(ValueError, match="unknown contender"):
+        contender_names(["zero+KF"])
+    venv = gym.make_vec("BLFScorbot-v0", 2, vectorization_mode="vector_entry_point")
+    assert isinstance(controller_factory("PID-DZ+KF")(venv), controllers.Estimated)
+    assert not isinstance(controller_factory("PID-DZ")(venv), controllers.Estimated)

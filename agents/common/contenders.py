@@ -15,6 +15,9 @@ __all__ = [
     "controller_factory",
     "POLICY_FACTORIES",
     "contender_names",
+    "benchmark_names",
+    "ESTIMATED",
+    "KF",
 ]
 
 
@@ -37,12 +40,28 @@ def default_controllers() -> list[str]:
     return [name for name in controllers.available() if name not in EXCLUDED]
 
 
+ESTIMATED = ("LQR", "PID-DZ", "CT-FF", "BLF-CESN-WO")
+"""The contenders the benchmark also runs behind the state estimator, as ``NAME+KF``
+(``nsmooth.controllers.make(NAME, env, estimator="kalman")``): the fielded ones and the paper's
+best, so that a gain under a sensor or a delay is read as the estimator's or the law's."""
+KF = "+KF"
+"""The suffix of a contender behind the state estimator."""
+
+
 def controller_factory(name: str) -> PolicyFactory:
-    """``nsmooth.controllers.make(name, env)``; the paper variants in safe mode, so that one diverging
-    env of a Monte-Carlo batch is marked failed (zero torque, flagged) and the others go on."""
-    if name in controllers.VARIANTS:
-        return lambda env: controllers.make(name, env, safe_mode=True)
-    return lambda env: controllers.make(name, env)
+    """``nsmooth.controllers.make(name, env)`` (``NAME+KF``: behind the state estimator); the paper
+    variants in safe mode, so that one diverging env of a Monte-Carlo batch is marked failed (zero
+    torque, flagged) and the others go on."""
+    base, extra = (name[: -len(KF)], {"estimator": "kalman"}) if name.endswith(KF) else (name, {})
+    if base in controllers.VARIANTS:
+        return lambda env: controllers.make(base, env, safe_mode=True, **extra)
+    return lambda env: controllers.make(base, env, **extra)
+
+
+def benchmark_names() -> list[str]:
+    """Every contender ``nsmooth benchmark`` runs by default: the names
+    :func:`nsmooth.controllers.available` lists, then :data:`ESTIMATED` behind the estimator."""
+    return [*controllers.available(), *(f"{name}{KF}" for name in ESTIMATED)]
 
 
 POLICY_FACTORIES: dict[str, PolicyFactory] = {
@@ -52,11 +71,11 @@ POLICY_FACTORIES: dict[str, PolicyFactory] = {
 
 
 def contender_names(names: Sequence[str] | None = None) -> list[str]:
-    """The contenders: ``names`` (checked) or every name :func:`nsmooth.controllers.available` lists now.
+    """The contenders: ``names`` (checked) or every name :func:`benchmark_names` lists now.
 
     :raises ValueError: an unknown name (the message lists the available ones), or none given
     """
-    available = controllers.available()
+    available = benchmark_names()
     if names is None:
         return list(available)
     names = list(names)
