@@ -29,6 +29,7 @@ import numpy as np
 
 from nsmooth.agents.benchmark.cells import CHATTER_SATURATED, CHATTER_TV_RATE
 from nsmooth.agents.benchmark.run import BenchmarkResult
+from nsmooth.agents.common.contenders import how_tuned
 from nsmooth.agents.common.output import png_bytes
 from nsmooth_envs.files import atomic_write_bytes, atomic_write_text, ensure_writable_dir, write_json
 
@@ -255,6 +256,17 @@ def _like_for_like(result: BenchmarkResult) -> list[str]:
     return lines
 
 
+def _tuning(result: BenchmarkResult) -> list[str]:
+    """The *How each row was tuned* section: each controller row and how its gains were set, and
+    on what (docs/benchmark/index.md#tuning)."""
+    notes = [(c, how_tuned(c)) for c in controller_rows(result)]
+    if not any(note for _, note in notes):
+        return []
+    return ["", "## How each row was tuned", "", "| contender | gains |", "|---|---|"] + [
+        f"| {c} | {note or 'not one of the package: its own'} |" for c, note in notes
+    ]
+
+
 def csv_header(scenarios: list[str]) -> list[str]:
     """``contender`` then ``<scenario>:<field>`` for every scenario and :data:`CELL_FIELDS`."""
     return ["contender"] + [f"{s}:{f}" for s in scenarios for f in CELL_FIELDS]
@@ -286,6 +298,7 @@ def _markdown(result: BenchmarkResult, command: str) -> str:
         )
     lines += _subsets(result)
     lines += _like_for_like(result)
+    lines += _tuning(result)
     lines += _agents_section(result)
     errors = [
         (c, n, result.cells[c][n]["error"])

@@ -16,6 +16,8 @@ __all__ = [
     "POLICY_FACTORIES",
     "contender_names",
     "benchmark_names",
+    "HOW_TUNED",
+    "how_tuned",
     "ESTIMATED",
     "KF",
 ]
@@ -56,6 +58,39 @@ def controller_factory(name: str) -> PolicyFactory:
     if base in controllers.VARIANTS:
         return lambda env: controllers.make(base, env, safe_mode=True, **extra)
     return lambda env: controllers.make(base, env, **extra)
+
+
+_TUNED = (
+    "tuned by `benchmarks/tune_classical.py` on the TUNING scenario (nominal plant, e(0) within 80 % of the "
+    "funnel, seeds 0–15; no benchmark episode), optuna TPE, 40 trials, objective: violating episodes, "
+    "chattering as all violating, then RMS and torque effort"
+)
+HOW_TUNED: dict[str, str] = {
+    **dict.fromkeys(
+        (
+            "QLF-CMAC-WO",
+            "QLF-CESN-WO",
+            "QLF-CESN-WF",
+            "QLF-CESN-WDF",
+            "BLF-CESN-WO",
+            "BLF-CESN-WF",
+            "BLF-CESN-WDF",
+        ),
+        "the paper's gains and the readings of what it leaves out (docs/paper.md#a10): no search",
+    ),
+    **dict.fromkeys(("PID-DZ", "CT-FF", "LQR", "FUNNEL-CT-KF"), _TUNED),
+    **dict.fromkeys(("PID", "CT-PD", "PD", "zero"), "naive baseline, hand-set gains: no search"),
+    "NMPC": "no gains to tune: the nominal model, the funnel as a constraint (an offline oracle)",
+}
+"""How each contender's gains were set, and on what (a leaderboard row's note). ``NAME+KF``: its
+inner contender's, behind the estimator at its defaults (docs/controllers.md#estimation)."""
+
+
+def how_tuned(name: str) -> str:
+    """The leaderboard note on how contender ``name`` was tuned (empty: not one of ours)."""
+    base = name[: -len(KF)] if name.endswith(KF) else name
+    note = HOW_TUNED.get(base, "")
+    return f"{note}; behind the state estimator at its defaults" if note and base != name else note
 
 
 def benchmark_names() -> list[str]:
