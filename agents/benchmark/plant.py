@@ -16,6 +16,7 @@ from typing import Any
 from nsmooth.agents.benchmark.agent_rows import AgentSearch
 from nsmooth.agents.benchmark.report import controller_rows, write_leaderboard
 from nsmooth.agents.benchmark.run import SUBSETS, BenchmarkResult, Subset, run_benchmark
+from nsmooth.agents.common.contenders import PolicyFactory
 from nsmooth_envs import env_id_of
 from nsmooth_envs.files import FolderLock, dumps_json
 from nsmooth_envs.scenarios import Scenario
@@ -159,6 +160,7 @@ def benchmark_plant(
     subsets: Mapping[str, Subset] = SUBSETS,
     agents: AgentSearch | None = None,
     resume: bool = False,
+    factories: Mapping[str, PolicyFactory] | None = None,
 ) -> tuple[BenchmarkResult, list[Path]]:
     """:func:`~nsmooth.agents.benchmark.run.run_benchmark`, then each agent group's row
     (:func:`~nsmooth.agents.benchmark.agent_rows.run_agent_group`), and the leaderboard files in ``out``
@@ -174,6 +176,8 @@ def benchmark_plant(
         has is kept, not rerun, and so is an agent group whose row was made from the same trained
         files (the same seeds, the same ``agent.json``); a group whose files changed is rerun and
         its row replaced
+    :param factories: the policy factories of the contenders that are not the package's
+        controllers, by label (:func:`~nsmooth.agents.benchmark.run.run_scenario`)
     :raises ValueError: with ``resume``, ``out`` holds a leaderboard of other scenarios"""
     from nsmooth.agents.benchmark.agent_rows import check_held_out, run_agent_group
 
@@ -183,9 +187,10 @@ def benchmark_plant(
     with lock or FolderLock(out):
         previous = read_leaderboard(out, plant, scenarios, suite) if resume else None
         todo = [c for c in contenders if previous is None or c not in previous.cells]
-        result = _merge(
-            previous, run_benchmark(plant, scenarios, todo, suite=suite, progress=progress, subsets=subsets)
+        ran = run_benchmark(
+            plant, scenarios, todo, suite=suite, progress=progress, subsets=subsets, factories=factories
         )
+        result = _merge(previous, ran)
         if agents is not None:  # else: the leaderboard's own list, if resumed
             result.skipped = list(agents.skipped)
         run = []

@@ -36,8 +36,9 @@ its seeds' episodes pooled, on the same scenarios, vector envs and rollout
 
 Contenders are the names :func:`nsmooth.controllers.available` lists at run time (built as
 ``nsmooth compare`` builds them: the paper variants in safe mode, so that one diverging episode
-of a batch is flagged failed and the others go on). :mod:`nsmooth.agents.benchmark.report` writes the
-leaderboard.
+of a batch is flagged failed and the others go on), or a user's controllers: ``factories``,
+``{label: factory(env) -> policy}`` (:mod:`nsmooth.agents.common.contenders`, docs/your-controller.md).
+:mod:`nsmooth.agents.benchmark.report` writes the leaderboard.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ import gymnasium as gym
 import numpy as np
 
 import nsmooth_envs
-from nsmooth.agents.common.contenders import controller_factory
+from nsmooth.agents.common.contenders import PolicyFactory, controller_factory
 from nsmooth.agents.common.stats import wilson_interval
 from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import Rollout, rms_over_joints, rollout, violating
@@ -235,14 +236,18 @@ def run_scenario(
     contenders: Sequence[str],
     tick: Callable[[str, float], None] | None = None,
     subsets: Mapping[str, Subset] = SUBSETS,
+    factories: Mapping[str, PolicyFactory] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Every contender on one scenario, its episodes batched in one vector env (rebuilt per
     contender: a contender cannot leave state behind for the next). A contender that cannot be
     built, or whose rollout raises, has every episode failed with the error in its cell; one
     outside its subset, or whose optional dependency is missing, is "not run".
 
+    :param contenders: the rows' labels: a controller's name, or a key of ``factories``
     :param tick: ``tick(contender, seconds)`` after each contender
     :param subsets: the contenders that run a subset of the suite (:data:`SUBSETS`)
+    :param factories: ``{label: factory(env) -> policy}`` of the contenders that are not the
+        package's controllers (a user's, :mod:`nsmooth.agents.common.contenders`)
     :return: ``{contender: cell}`` (:func:`summarise`, plus ``wall_s``, ``status``,
         ``median_solve_ms`` and, where capped, ``episodes_of``)
     """
@@ -253,9 +258,9 @@ def run_scenario(
         if subset is not None and scenario.name not in subset.scenarios:
             cells[name] = not_run_cell(scenario, f"runs {', '.join(subset.scenarios)} only: {subset.why}")
         else:
-            cells[name] = _run_contender(
-                env_id, name, scenario if subset is None else capped(scenario, subset.max_episodes), scenario
-            )
+            factory = (factories or {}).get(name) or controller_factory(name)
+            chosen = scenario if subset is None else capped(scenario, subset.max_episodes)
+            cells[name] = _run_contender(env_id, factory, chosen, scenario)
         seconds = time.perf_counter() - start
         cells[name]["wall_s"] = seconds
         if tick is not None:
@@ -263,15 +268,16 @@ def run_scenario(
     return cells
 
 
-def _run_contender(env_id: str, name: str, scenario: Scenario, full: Scenario) -> dict[str, Any]:
-    """One contender's cell on ``scenario`` (``full``: the suite's scenario, if capped)."""
+def _run_contender(env_id: str, factory: PolicyFactory, scenario: Scenario, full: Scenario) -> dict[str, Any]:
+    """One contender's cell on ``scenario`` (``full``: the suite's scenario, if capped), its policy
+    ``factory(venv)``."""
     plant = nsmooth_envs.plant_of(env_id)
     venv = gym.make_vec(
         env_id, scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
     )
     policy = None
     try:
-        policy = controller_factory(name)(venv)
+        policy = factory(venv)
         result = rollout(
             policy,
             venv,
@@ -340,6 +346,7 @@ def run_benchmark(
     suite: str = "custom",
     progress: Callable[[str], None] | None = None,
     subsets: Mapping[str, Subset] = SUBSETS,
+    factories: Mapping[str, PolicyFactory] | None = None,
 ) -> BenchmarkResult:
     """Every contender on every scenario on ``plant`` (each scenario checked first: a bad value
     raises ``ValueError`` before any rollout). No contender: the scenarios are checked, nothing
@@ -347,6 +354,8 @@ def run_benchmark(
 
     :param progress: ``progress(line)`` after each scenario (e.g. ``print``)
     :param subsets: the contenders that run a subset of the suite (:data:`SUBSETS`)
+    :param factories: the policy factories of the contenders that are not the package's
+        controllers, by label (:func:`run_scenario`)
     """
     env_id = env_id_of(plant)
     for s in scenarios:
@@ -364,7 +373,7 @@ def run_benchmark(
     for i, scenario in enumerate(scenarios):
         t0 = time.perf_counter()
         times: dict[str, float] = {}
-        cells = run_scenario(env_id, scenario, contenders, times.__setitem__, subsets)
+        cells = run_scenario(env_id, scenario, contenders, times.__setitem__, subsets, factories)
         for name, cell in cells.items():
             result.cells[name][scenario.name] = cell
         result.scenario_seconds[scenario.name] = time.perf_counter() - t0
