@@ -15,8 +15,11 @@
   ray``, one tidy row per episode in ``OUT/sweep.csv`` (streamed; ``--resume``) and
   ``OUT/summary.png`` (:mod:`nsmooth.agents.sweep.run`).
 * ``nsmooth benchmark``: every controller on every scenario of a suite
-  (:mod:`nsmooth_envs.scenarios`: ``full`` or ``quick``) → ``results/benchmark/<plant>/``
-  (``leaderboard.md``, ``.csv``, ``.json``, ``heatmap.png``; :mod:`nsmooth.agents.benchmark.run`); with
+  (:mod:`nsmooth_envs.scenarios`: ``full`` or ``quick``) → ``runs/benchmark/run-NNNN/<plant>/``
+  (``leaderboard.md``, ``.csv``, ``.json``, ``heatmap.png``; :mod:`nsmooth.agents.benchmark.run`;
+  ``runs/benchmark/latest`` points at the last run; ``--out results/benchmark`` rewrites the
+  shipped leaderboards); ``--contenders`` also takes a user's ``module:factory`` and a
+  stable-baselines3 model ``sb3:PATH`` (docs/your-controller.md); with
   ``--agents results/rl`` also one row per group of the RL recipe's finished runs
   (:mod:`nsmooth.agents.benchmark.agent_rows`); ``--resume`` adds only the rows a leaderboard lacks.
 * ``nsmooth train ALGO --env ID``: PPO, SAC or TD3 (stable-baselines3), TQC or CrossQ (sb3-contrib,

@@ -1,11 +1,20 @@
 """``nsmooth benchmark``: its options, the plan (scenarios, contenders, agent groups) and the
-folders checked and locked before any work, and the plants run."""
+folders checked and locked before any work, and the plants run.
+
+Where it writes: ``--out DIR`` (each plant in ``DIR/<plant>/``), else a new numbered run folder
+under :data:`BENCHMARK_ROOT` (``runs/benchmark/run-NNNN/<plant>/``, ``runs/benchmark/latest``
+pointing at the last finished run), so that a run never overwrites the leaderboards the
+repository ships in :data:`SHIPPED`: those are rewritten only by naming them, ``--out
+results/benchmark`` (docs/benchmark/index.md#regenerating-the-shipped-leaderboards). ``--resume``
+without ``--out`` resumes the newest run folder.
+"""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
 import importlib.util
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -15,16 +24,24 @@ from typing import Any
 import nsmooth_envs
 from nsmooth import controllers
 from nsmooth.agents.common.backends import BACKENDS, Backend, check_ray_address
+from nsmooth.agents.common.contenders import SB3_PREFIX, Contender, contender_factories
 from nsmooth.agents.common.options import HelpFormatter, name_list
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
+BENCHMARK_ROOT = Path("runs/benchmark")
+"""Where ``nsmooth benchmark`` writes its numbered run folders unless ``--out`` says otherwise."""
+SHIPPED = Path("results/benchmark")
+"""The leaderboards the repository ships (``--out results/benchmark`` rewrites them)."""
 
-def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], list[str], dict[str, Any]]:
-    """The scenarios per plant, the contenders the options name (``--contenders none``: none)
-    and the agent groups per plant (``--agents``), every scenario checked on its plant
-    (``ValueError`` with a clear message otherwise)."""
+
+def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], list[Any], dict[str, Any]]:
+    """The scenarios per plant, the contenders the options name (``--contenders none``: none; a
+    user's ``module:factory`` imported and ``sb3:PATH`` found:
+    :func:`~nsmooth.agents.common.contenders.parse_contenders`) and the agent groups per plant
+    (``--agents``), every scenario checked on its plant (``ValueError`` with a clear message
+    otherwise)."""
     from nsmooth.agents.benchmark.run import select_scenarios
-    from nsmooth.agents.common.contenders import contender_names
+    from nsmooth.agents.common.contenders import parse_contenders
     from nsmooth_envs.scenarios import get_suite
 
     suite = get_suite(args.suite)
@@ -36,7 +53,7 @@ def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], lis
     if args.contenders is not None and args.contenders.strip().lower() == "none":
         contenders = []
     else:
-        contenders = contender_names(None if args.contenders is None else name_list(args.contenders))
+        contenders = parse_contenders(None if args.contenders is None else name_list(args.contenders))
     names = None if args.scenarios is None else list(name_list(args.scenarios))
     plan = {plant: select_scenarios(suite, plant, names) for plant in plants}
     if names is not None:
@@ -90,6 +107,44 @@ def _benchmark_backend(args: argparse.Namespace, plants: int) -> Backend:
     return Backend(name, jobs=max(1, min(jobs, plants)) if name != "ray" else jobs, address=args.address)
 
 
+def _benchmark_out(args: argparse.Namespace) -> tuple[Path, bool]:
+    """The run's folder (each plant in ``OUT/<plant>/``) and whether it was made here (removed
+    again if the run is refused): ``--out`` as given; else, with ``--resume``, the newest run
+    folder under :data:`BENCHMARK_ROOT` (``ValueError`` if there is none); else a new numbered
+    one there."""
+    from nsmooth.agents.common.output import new_run_dir, newest_run_dir
+
+    if args.out is not None:
+        return Path(args.out), False
+    if args.resume:
+        run = newest_run_dir(BENCHMARK_ROOT)
+        if run is None:
+            raise ValueError(
+                f"--resume: no run under {BENCHMARK_ROOT} to resume "
+                "(--out DIR resumes the leaderboards in DIR)"
+            )
+        return run, False
+    return new_run_dir(ensure_writable_dir(BENCHMARK_ROOT, what="the runs folder")), True
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The command that made the leaderboard, as its files record it."""
+    return (
+        f"nsmooth benchmark --suite {args.suite} --plant {args.plant}"
+        + "".join(
+            f" --{k} {v}"
+            for k, v in (
+                ("contenders", args.contenders),
+                ("scenarios", args.scenarios),
+                ("agents", args.agents),
+                ("out", args.out),
+            )
+            if v is not None
+        )
+        + (" --resume" if args.resume else "")
+    )
+
+
 def _benchmark(args: argparse.Namespace) -> int:
     """``nsmooth benchmark``: every option and every output folder (writable, not being written)
     is checked, and the backend connected, before any work."""
@@ -97,6 +152,7 @@ def _benchmark(args: argparse.Namespace) -> int:
 
     locks: dict[str, FolderLock] = {}
     connected = contextlib.ExitStack()
+    out, made = None, False
     try:
         if args.jobs is not None and args.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
@@ -112,35 +168,25 @@ def _benchmark(args: argparse.Namespace) -> int:
         backend = _benchmark_backend(args, len(plan))
         if backend.address:  # a Ray address that does not answer: refused before a folder is made
             check_ray_address(backend.address, backend.connect_timeout)
+        out, made = _benchmark_out(args)
         for plant, scenarios in plan.items():
-            locks[plant] = FolderLock(ensure_writable_dir(Path(args.out) / plant)).acquire()
+            locks[plant] = FolderLock(ensure_writable_dir(out / plant)).acquire()
             if args.resume:  # a leaderboard of other scenarios: refused before any work
-                read_leaderboard(Path(args.out) / plant, plant, scenarios, args.suite)
+                read_leaderboard(out / plant, plant, scenarios, args.suite)
         connected.enter_context(backend)  # a Ray cluster whose nodes cannot run the project: refused
     except (ValueError, OSError, FolderBusyError) as exc:  # OSError: also ConnectionError, RayNodeError
         for lock in locks.values():
             lock.release()
+        if made:  # the new run folder this run made: nothing in it yet
+            shutil.rmtree(out, ignore_errors=True)
         print(f"nsmooth benchmark: {exc}", file=sys.stderr)
         return 2
-    command = (
-        f"nsmooth benchmark --suite {args.suite} --plant {args.plant}"
-        + "".join(
-            f" --{k} {v}"
-            for k, v in (
-                ("contenders", args.contenders),
-                ("scenarios", args.scenarios),
-                ("agents", args.agents),
-                ("out", args.out),
-            )
-            if v is not None
-        )
-        + (" --resume" if args.resume else "")
-    )
     start = time.perf_counter()
+    command = _command_line(args)
     work = [
         (
             plant,
-            Path(args.out) / plant,
+            out / plant,
             scenarios,
             contenders,
             args.suite,
@@ -159,6 +205,10 @@ def _benchmark(args: argparse.Namespace) -> int:
         for lock in locks.values():
             lock.release()
     print(f"nsmooth benchmark --suite {args.suite}: {time.perf_counter() - start:.1f} s in all")
+    if args.out is None:
+        from nsmooth.agents.common.output import point_latest
+
+        print(f"(results in {out}; {point_latest(BENCHMARK_ROOT, out)} points at it)")
     return 0
 
 
@@ -173,7 +223,7 @@ def _benchmark_one(
     plant: str,
     out: Path,
     scenarios: Sequence[Any],
-    contenders: Sequence[str],
+    contenders: Sequence[Contender],
     suite: str,
     command: str,
     agents: Any,
@@ -183,12 +233,13 @@ def _benchmark_one(
     lock: Any,
 ) -> None:
     """One plant of ``nsmooth benchmark`` (here, or in a worker process; ``lock`` is a no-op when
-    the driver holds the folder's lock)."""
+    the driver holds the folder's lock). A user's contender arrives as its spec and is built
+    here (:func:`~nsmooth.agents.common.contenders.contender_factories`)."""
     from nsmooth.agents.benchmark.plant import benchmark_plant
 
+    labels = [c.label for c in contenders]
     print(
-        f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders "
-        f"({', '.join(contenders) or 'none'})",
+        f"{plant}: {len(scenarios)} scenarios × {len(contenders)} contenders ({', '.join(labels) or 'none'})",
         flush=True,
     )
     if agents is not None:
@@ -204,13 +255,14 @@ def _benchmark_one(
         plant,
         out,
         scenarios,
-        contenders,
+        labels,
         suite=suite,
         command=command,
         lock=lock,
         progress=lambda line: print(line, flush=True),
         agents=agents,
         resume=resume,
+        factories=contender_factories(contenders),
     )
     print(f"{plant}: {result.wall_s:.1f} s; wrote {', '.join(str(p) for p in written)}", flush=True)
 
@@ -220,8 +272,9 @@ def add_parser(sub: Any) -> None:
     bench = sub.add_parser(
         "benchmark",
         help="every controller on every scenario of a suite: leaderboards",
-        description="Every controller on every scenario of a suite, each scenario's "
-        "episodes batched: a leaderboard and heatmap per plant.",
+        description="Every controller (the package's, yours: --contenders MODULE:FACTORY, or a "
+        "stable-baselines3 model: sb3:PATH) on every scenario of a suite, each scenario's "
+        "episodes batched: a leaderboard and heatmap per plant, in a new run folder (or --out).",
         formatter_class=HelpFormatter,
     )
     bench.add_argument(
@@ -231,7 +284,12 @@ def add_parser(sub: Any) -> None:
     bench.add_argument(
         "--contenders",
         default=None,
-        help="comma-separated controllers, or none (default: every name "
+        help="comma-separated rows, or none; each a controller's name, a user's MODULE:FACTORY "
+        "(factory(env) -> policy with predict(obs, state, episode_start, deterministic), "
+        "imported from the current folder or an installed module; its row: the factory's NAME "
+        f"attribute, else MODULE:FACTORY) or {SB3_PREFIX}PATH (a stable-baselines3 model zip or a "
+        "folder holding one; loading unpickles it: trust it), mixed freely, e.g. "
+        "LQR,mymod:make_policy (docs/your-controller.md) (default: every name "
         f"nsmooth.controllers.available() lists: {', '.join(controllers.available())})",
     )
     bench.add_argument(
@@ -241,9 +299,12 @@ def add_parser(sub: Any) -> None:
     )
     bench.add_argument(
         "--out",
-        default="results/benchmark",
+        default=None,
         help="output folder: each plant's leaderboard goes to OUT/<plant>/, replacing an "
-        "earlier one (unless --resume); one run at a time per folder",
+        "earlier one (unless --resume); one run at a time per folder; --out "
+        f"{SHIPPED} rewrites the leaderboards the repository ships (default: a new numbered "
+        f"run folder {BENCHMARK_ROOT}/run-NNNN/, {BENCHMARK_ROOT}/latest pointing at the last "
+        "finished one; with --resume the newest of them)",
     )
     bench.add_argument(
         "--agents",
@@ -257,12 +318,20 @@ def add_parser(sub: Any) -> None:
     bench.add_argument(
         "--resume",
         action="store_true",
-        help="add to the leaderboard in OUT/<plant>/ (same suite and scenarios) instead of "
-        "replacing it: run only the contenders it lacks and the agent groups whose row "
+        help="add to the leaderboard in OUT/<plant>/ (same suite and scenarios; without "
+        f"--out: the newest run folder under {BENCHMARK_ROOT}, finished or not) instead of "
+        "replacing it: run only the contenders it lacks (by row label: a controller of yours "
+        "that changed needs a run without --resume) and the agent groups whose row "
         "it lacks or whose trained files changed (e.g. the agents' rows apart: "
         "--contenders none --agents results/rl --resume); the files are rewritten after "
         "each group, so an interrupted run resumes where it stopped",
     )
+    _add_backend_options(bench)
+    bench.set_defaults(run=_benchmark)
+
+
+def _add_backend_options(bench: argparse.ArgumentParser) -> None:
+    """Where the plants run: ``--backend``, ``--jobs``, ``--address``."""
     bench.add_argument(
         "--backend",
         choices=BACKENDS,
@@ -283,6 +352,6 @@ def add_parser(sub: Any) -> None:
         default=None,
         help="with --backend ray: an existing Ray cluster, host:port (must answer in 5 s; "
         "default: a local one); its nodes write OUT/<plant>/ on their own file system, "
-        "so OUT must be shared by them",
+        "so OUT must be shared by them, and a MODULE:FACTORY contender importable on each "
+        "(its cells read not run otherwise)",
     )
-    bench.set_defaults(run=_benchmark)

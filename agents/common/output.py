@@ -17,6 +17,7 @@ __all__ = [
     "RUN_PREFIX",
     "cpu_count",
     "new_run_dir",
+    "newest_run_dir",
     "point_latest",
     "plt_agg",
     "save_png",
@@ -36,15 +37,19 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
+def _run_numbers(root: Path) -> dict[int, Path]:
+    """The numbered run folders in ``root``, by number."""
+    return {
+        int(p.name[len(RUN_PREFIX) :]): p
+        for p in root.glob(f"{RUN_PREFIX}*")
+        if p.name[len(RUN_PREFIX) :].isdigit() and p.is_dir()
+    }
+
+
 def new_run_dir(root: Path) -> Path:
     """A new, empty ``root/run-NNNN`` numbered one past the highest there (``root`` created)."""
     root.mkdir(parents=True, exist_ok=True)
-    taken = [
-        int(p.name[len(RUN_PREFIX) :])
-        for p in root.glob(f"{RUN_PREFIX}*")
-        if p.name[len(RUN_PREFIX) :].isdigit()
-    ]
-    k = max(taken, default=0) + 1
+    k = max(_run_numbers(root), default=0) + 1
     while True:
         run = root / f"{RUN_PREFIX}{k:04d}"
         try:
@@ -52,6 +57,13 @@ def new_run_dir(root: Path) -> Path:
             return run
         except FileExistsError:  # another run took it meanwhile
             k += 1
+
+
+def newest_run_dir(root: Path) -> Path | None:
+    """The highest-numbered ``root/run-NNNN``, finished or not (what an interrupted run left);
+    ``None`` if there is none."""
+    runs = _run_numbers(root) if root.is_dir() else {}
+    return runs[max(runs)] if runs else None
 
 
 def point_latest(root: Path, run: Path) -> Path:
