@@ -105,6 +105,7 @@ nav:
       - benchmark/index.md
       - Pendulum leaderboard: benchmark/pendulum.md
       - Scorbot leaderboard: benchmark/scorbot.md
+      - Your controller on the leaderboard: your-controller.md
   - RL baselines: rl.md
   - CLI reference: cli.md
   - Performance: performance.md
