@@ -34,7 +34,7 @@ SHIPPED = Path("results/benchmark")
 """The leaderboards the repository ships (``--out results/benchmark`` rewrites them)."""
 
 
-def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], list[Any], dict[str, Any]]:
+def _benchmark_plan(args: argparse.Namespace) -> tuple[dict[str, list[Any]], list[Contender], dict[str, Any]]:
     """The scenarios per plant, the contenders the options name (``--contenders none``: none; a
     user's ``module:factory`` imported and ``sb3:PATH`` found:
     :func:`~nsmooth.agents.common.contenders.parse_contenders`) and the agent groups per plant
