@@ -29,8 +29,9 @@ its seeds' episodes pooled, on the same scenarios, vector envs and rollout
 
 Contenders are the names :func:`nsmooth.controllers.available` lists at run time (built as
 ``nsmooth compare`` builds them: the paper variants in safe mode, so that one diverging episode
-of a batch is flagged failed and the others go on). :mod:`nsmooth.agents.benchmark.report` writes the
-leaderboard.
+of a batch is flagged failed and the others go on), or a user's controllers: ``factories``,
+``{label: factory(env) -> policy}`` (:mod:`nsmooth.agents.common.contenders`, docs/your-controller.md).
+:mod:`nsmooth.agents.benchmark.report` writes the leaderboard.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ from nsmooth.agents.benchmark.cells import (
     not_run_cell,
     summarise,
 )
-from nsmooth.agents.common.contenders import controller_factory
+from nsmooth.agents.common.contenders import PolicyFactory, controller_factory
 from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.scenarios import Scenario, get_suite
@@ -146,14 +147,18 @@ def run_scenario(
     contenders: Sequence[str],
     tick: Callable[[str, float], None] | None = None,
     subsets: Mapping[str, Subset] = SUBSETS,
+    factories: Mapping[str, PolicyFactory] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Every contender on one scenario, its episodes batched in one vector env (rebuilt per
     contender: a contender cannot leave state behind for the next). A contender that cannot be
     built, or whose rollout raises, has every episode failed with the error in its cell; one
     outside its subset, or whose optional dependency is missing, is "not run".
 
+    :param contenders: the rows' labels: a controller's name, or a key of ``factories``
     :param tick: ``tick(contender, seconds)`` after each contender
     :param subsets: the contenders that run a subset of the suite (:data:`SUBSETS`)
+    :param factories: ``{label: factory(env) -> policy}`` of the contenders that are not the
+        package's controllers (a user's, :mod:`nsmooth.agents.common.contenders`)
     :return: ``{contender: cell}`` (:func:`summarise`, plus ``wall_s``, ``status``,
         ``median_solve_ms`` and, where capped, ``episodes_of``)
     """
@@ -164,12 +169,13 @@ def run_scenario(
         if subset is not None and scenario.name not in subset.scenarios:
             cells[name] = not_run_cell(scenario, f"runs {', '.join(subset.scenarios)} only: {subset.why}")
         else:
+            factory = (factories or {}).get(name) or controller_factory(name)
             others = {
                 o: s.max_episodes for o, s in subsets.items() if o != name and scenario.name in s.scenarios
             }
             cells[name] = _run_contender(
                 env_id,
-                name,
+                factory,
                 scenario if subset is None else capped(scenario, subset.max_episodes),
                 scenario,
                 others if subset is None else {},
@@ -182,10 +188,11 @@ def run_scenario(
 
 
 def _run_contender(
-    env_id: str, name: str, scenario: Scenario, full: Scenario, subsets: Mapping[str, int]
+    env_id: str, factory: PolicyFactory, scenario: Scenario, full: Scenario, subsets: Mapping[str, int]
 ) -> dict[str, Any]:
-    """One contender's cell on ``scenario`` (``full``: the suite's scenario, if capped), with its
-    ``like_for_like`` cells on the first episodes of each ``subsets`` contender's (``{name: k}``)."""
+    """One contender's cell on ``scenario`` (``full``: the suite's scenario, if capped), its policy
+    ``factory(venv)``, with its ``like_for_like`` cells on the first episodes of each ``subsets``
+    contender's (``{name: k}``)."""
     plant = nsmooth_envs.plant_of(env_id)
     venv = gym.make_vec(
         env_id, scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
@@ -193,7 +200,7 @@ def _run_contender(
     u_max = float(np.max(venv.single_action_space.high))
     policy = None
     try:
-        policy = controller_factory(name)(told(venv, scenario))
+        policy = factory(told(venv, scenario))
         result = rollout(
             policy,
             venv,
@@ -298,6 +305,7 @@ def run_benchmark(
     suite: str = "custom",
     progress: Callable[[str], None] | None = None,
     subsets: Mapping[str, Subset] = SUBSETS,
+    factories: Mapping[str, PolicyFactory] | None = None,
 ) -> BenchmarkResult:
     """Every contender on every scenario on ``plant`` (each scenario checked first: a bad value
     raises ``ValueError`` before any rollout). No contender: the scenarios are checked, nothing
@@ -305,6 +313,8 @@ def run_benchmark(
 
     :param progress: ``progress(line)`` after each scenario (e.g. ``print``)
     :param subsets: the contenders that run a subset of the suite (:data:`SUBSETS`)
+    :param factories: the policy factories of the contenders that are not the package's
+        controllers, by label (:func:`run_scenario`)
     """
     env_id = env_id_of(plant)
     for s in scenarios:
@@ -322,7 +332,7 @@ def run_benchmark(
     for i, scenario in enumerate(scenarios):
         t0 = time.perf_counter()
         times: dict[str, float] = {}
-        cells = run_scenario(env_id, scenario, contenders, times.__setitem__, subsets)
+        cells = run_scenario(env_id, scenario, contenders, times.__setitem__, subsets, factories)
         for name, cell in cells.items():
             result.cells[name][scenario.name] = cell
         result.scenario_seconds[scenario.name] = time.perf_counter() - t0
