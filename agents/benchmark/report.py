@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -134,6 +135,15 @@ def format_cell(cell: dict[str, Any], separator: str = "<br>") -> str:
     if cell["failed"]:
         parts.append(f"**{cell['failed']} failed**")
     return separator.join(parts)
+
+
+_MARKDOWN_SPECIAL = re.compile(r"([\\`*_\[\]<>])")
+
+
+def md_label(label: str) -> str:
+    """A row's label as Markdown text (a user's ``module:factory`` or ``sb3:PATH`` may hold
+    characters Markdown reads as markup)."""
+    return _MARKDOWN_SPECIAL.sub(r"\\\1", label)
 
 
 def controller_rows(result: BenchmarkResult) -> list[str]:
@@ -252,7 +262,7 @@ def _like_for_like(result: BenchmarkResult) -> list[str]:
                     else f"{cell['violating']}/{cell['episodes']}"
                     + (f" ({cell['failed']} failed)" if cell["failed"] else "")
                 )
-            lines.append(f"| {c} | " + " | ".join(texts) + " |")
+            lines.append(f"| {md_label(c)} | " + " | ".join(texts) + " |")
     return lines
 
 
@@ -263,7 +273,7 @@ def _tuning(result: BenchmarkResult) -> list[str]:
     if not any(note for _, note in notes):
         return []
     return ["", "## How each row was tuned", "", "| contender | gains |", "|---|---|"] + [
-        f"| {c} | {note or 'not one of the package: its own'} |" for c, note in notes
+        f"| {md_label(c)} | {note or 'not one of the package: its own'} |" for c, note in notes
     ]
 
 
@@ -280,7 +290,9 @@ def _markdown(result: BenchmarkResult, command: str) -> str:
         + ["| contender | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     )
     for c in result.contenders:
-        lines.append(f"| {c} | " + " | ".join(format_cell(result.cells[c][n]) for n in names) + " |")
+        lines.append(
+            f"| {md_label(c)} | " + " | ".join(format_cell(result.cells[c][n]) for n in names) + " |"
+        )
     lines += [
         "",
         "## Scenarios",
