@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from .compiled import jit
+from .traces import TRACE_FIELDS, finish_traces, new_traces, record_step
 
 __all__ = [
     "rollout",
@@ -72,8 +73,6 @@ METRICS = (
 )
 """Names of the episode metrics (see the module docstring for each definition)."""
 
-TRACE_FIELDS = ("t", "q", "yd", "e", "upper", "lower", "xi", "u", "applied", "friction", "violation")
-"""Per-step traces ``rollout(..., record=True)`` keeps, each ``(T, n, 2)`` (``t``: ``(T,)``)."""
 
 _FAILURES = ("nonfinite_state", "joint_limit")
 
@@ -387,7 +386,7 @@ def rollout(
     obs, _ = env.reset(seed=seed, options=options)
     space = env.single_action_space if vector else env.action_space
     acc = MetricAccumulator(n, dt, transient, u_max=float(np.max(np.abs(space.high))))
-    traces = _new_traces(total, n) if record else {}
+    traces = new_traces(total, n) if record else {}
     errors: dict[int, str] = {}
     state, episode_start = None, np.ones(n, dtype=bool)
     names = inner.obs_names
@@ -410,7 +409,7 @@ def rollout(
         obs, _, terminated, truncated, info = env.step(action)
         infos_b = _batched(info, vector)
         if record:
-            _record(traces, k, infos_b, np.atleast_2d(obs), q_cols, yd_cols, dt)
+            record_step(traces, k, infos_b, np.atleast_2d(obs), q_cols, yd_cols, dt)
         acc.update(infos_b, np.atleast_1d(terminated), np.atleast_1d(truncated) | (k == total - 1))
         if progress is not None and (k % 100 == 99 or k == total - 1):
             progress(k + 1, total)
@@ -418,7 +417,7 @@ def rollout(
             break
     metrics = acc.result()
     if record:
-        _finish_traces(traces, metrics["steps"])
+        finish_traces(traces, metrics["steps"])
     return Rollout(metrics, traces, errors, dt)
 
 
@@ -462,45 +461,3 @@ def _batched(info: dict[str, Any], vector: bool) -> dict[str, Any]:
     if vector:
         return info
     return {k: np.asarray(v)[None] for k, v in info.items() if not k.startswith("_")}
-
-
-def _new_traces(total: int, n: int) -> dict[str, np.ndarray]:
-    traces = {
-        f: np.zeros((total, n, 2), dtype=bool if f == "violation" else np.float64)
-        for f in TRACE_FIELDS
-        if f != "t"
-    }
-    traces["t"] = np.zeros(total)
-    return traces
-
-
-_INFO_TRACES = (
-    ("e", "tracking_error"),
-    ("upper", "funnel_upper"),
-    ("lower", "funnel_lower"),
-    ("xi", "xi"),
-    ("u", "commanded_torque"),
-    ("applied", "applied_torque"),
-    ("friction", "friction_torque"),
-    ("violation", "violation"),
-)
-
-
-def _record(traces, k, info, obs, q_cols, yd_cols, dt) -> None:
-    traces["t"][k] = (k + 1) * dt
-    traces["q"][k] = obs[:, q_cols]
-    traces["yd"][k] = obs[:, yd_cols]
-    for name, key in _INFO_TRACES:
-        traces[name][k] = np.asarray(info[key]).reshape(-1, 2)
-
-
-def _finish_traces(traces: dict[str, np.ndarray], steps: np.ndarray) -> None:
-    """Cut the traces at the longest episode; shorter ones repeat their last values."""
-    longest = int(steps.max()) if steps.size else 0
-    for name in list(traces):
-        traces[name] = traces[name][:longest]
-    for b, s in enumerate(steps):
-        if 0 < s < longest:
-            for name, arr in traces.items():
-                if name != "t":
-                    arr[s:, b] = arr[s - 1, b]
