@@ -267,13 +267,15 @@ def _like_for_like(result: BenchmarkResult) -> list[str]:
 
 
 def _tuning(result: BenchmarkResult) -> list[str]:
-    """The *How each row was tuned* section: each controller row and how its gains were set, and
-    on what (docs/benchmark/index.md#tuning)."""
-    notes = [(c, how_tuned(c)) for c in controller_rows(result)]
-    if not any(note for _, note in notes):
+    """The *How each row was tuned* section: how each controller row's gains were set, and on
+    what, the rows that share a note together (docs/benchmark/index.md#tuning)."""
+    groups: dict[str, list[str]] = {}
+    for c in controller_rows(result):
+        groups.setdefault(how_tuned(c) or "not one of the package's: its own", []).append(md_label(c))
+    if not groups:
         return []
-    return ["", "## How each row was tuned", "", "| contender | gains |", "|---|---|"] + [
-        f"| {md_label(c)} | {note or 'not one of the package: its own'} |" for c, note in notes
+    return ["", "## How each row was tuned", ""] + [
+        f"- **{', '.join(rows)}**: {note}" for note, rows in groups.items()
     ]
 
 
