@@ -22,7 +22,7 @@ from .dsc import DSC, SIGNALS, DSCConfig, DSCGains, DSCState
 from .estimation import Estimated, KalmanEstimator
 from .funnel_ct import FunnelComputedTorque
 from .lqr import LQR
-from .variants import BASELINES, OURS, VARIANTS, available, make, paper_config
+from .variants import BASELINES, OURS, TUNED, VARIANTS, available, make, paper_config
 
 __all__ = [
     "make",
@@ -47,6 +47,7 @@ __all__ = [
     "ComputedTorqueFF",
     "LQR",
     "OURS",
+    "TUNED",
     "FunnelComputedTorque",
     "Estimated",
     "KalmanEstimator",

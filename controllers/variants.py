@@ -14,7 +14,7 @@ from .funnel_ct import FunnelComputedTorque
 from .lqr import LQR
 from .oracles import ORACLES, make_oracle
 
-__all__ = ["VARIANTS", "BASELINES", "OURS", "make", "available", "paper_config"]
+__all__ = ["VARIANTS", "TUNED", "BASELINES", "OURS", "make", "available", "paper_config"]
 
 # name: (lyapunov, approximator, friction compensation, deadzone compensation)   docs/model.md#variants
 VARIANTS: dict[str, tuple[str, str, bool, bool]] = {
@@ -42,6 +42,39 @@ deadzone inverse, tuned gains), then the naive ones (:mod:`nsmooth.controllers.c
 OURS: dict[str, type] = {"FUNNEL-CT-KF": FunnelComputedTorque}
 """This project's own contenders (docs/controllers.md#funnel-ct-kf): not in the paper."""
 
+TUNED: dict[str, tuple[str, dict[str, dict[str, tuple[float, float]]]]] = {
+    "BLF-CESN-WO-TUNED": (
+        "BLF-CESN-WO",
+        {
+            "pendulum": {
+                "c1": (21.21, 21.21),
+                "c2": (98.61, 98.61),
+                "gamma1": (0.003308, 0.003308),
+                "gamma2": (0.1206, 0.1206),
+                "kappa1": (0.01602, 0.01602),
+                "gamma_rho1": (4.92, 4.92),
+                "kappa2": (0.01602, 0.01602),
+                "gamma_rho2": (4.92, 4.92),
+            },
+            "scorbot": {
+                "c1": (1.228, 1.228),
+                "c2": (87.74, 87.74),
+                "gamma1": (0.1001, 0.1001),
+                "gamma2": (1.569, 1.569),
+                "kappa1": (0.02962, 0.02962),
+                "gamma_rho1": (0.8229, 0.8229),
+                "kappa2": (0.02962, 0.02962),
+                "gamma_rho2": (0.8229, 0.8229),
+            },
+        },
+    )
+}
+"""Paper variants with their free gains (c1, c2 and the [A10] guesses, docs/paper.md#a10)
+searched on the benchmark's tuning scenario by the same search and budget as the fielded
+contenders (``benchmarks/tune_classical.py --controllers BLF-CESN-WO --stem blf``;
+docs/benchmark/index.md#tuning): ``name: (variant, {plant: gains})``, a row beside the
+paper-gain one."""
+
 _VARIANT_FIELDS = {"lyapunov", "approximator", "friction_compensation", "deadzone_compensation"}
 _CONFIG_FIELDS = {f.name for f in fields(DSCConfig)} - _VARIANT_FIELDS
 _GAIN_FIELDS = {f.name for f in fields(DSCGains)}
@@ -51,7 +84,7 @@ def available() -> list[str]:
     """Every name :func:`make` accepts: the seven paper variants, the baselines, the oracles
     (``"LQR"`` and ``"NMPC"`` are listed even without python-control or CasADi; :func:`make`
     then says which extra to install)."""
-    return [*VARIANTS, *BASELINES, *OURS, *ORACLES]
+    return [*VARIANTS, *TUNED, *BASELINES, *OURS, *ORACLES]
 
 
 def paper_config(name: str, plant: str) -> DSCConfig:
@@ -93,8 +126,18 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     plant = NominalPlant.from_env(env)
     if name in BASELINES:
         return BASELINES[name](plant, name=name, **overrides)
+    if name in TUNED:
+        variant, per_plant = TUNED[name]
+        if plant.name not in per_plant:
+            raise ValueError(f"{name} has tuned gains for {', '.join(per_plant)} only, not {plant.name}")
+        return _variant(variant, plant, {**per_plant[plant.name], **overrides}, label=name)
     if name not in VARIANTS:
         raise ValueError(f"unknown controller {name!r}; available: {', '.join(available())}")
+    return _variant(name, plant, overrides, label=name)
+
+
+def _variant(name: str, plant: NominalPlant, overrides: dict[str, Any], label: str) -> DSC:
+    """Paper variant ``name`` on ``plant`` with ``overrides`` (:func:`make`'s), called ``label``."""
     config = paper_config(name, plant.name)
     unknown = set(overrides) - _CONFIG_FIELDS - _GAIN_FIELDS
     if unknown:
@@ -107,4 +150,4 @@ def make(name: str, env: Any, **overrides: Any) -> StatefulPolicy:
     gains = config_overrides.pop("gains", config.gains)
     if gain_overrides:
         gains = replace(gains, **gain_overrides)
-    return DSC(replace(config, gains=gains, **config_overrides), plant, name=name)
+    return DSC(replace(config, gains=gains, **config_overrides), plant, name=label)

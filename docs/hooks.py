@@ -322,6 +322,16 @@ def controller_table() -> str:
                     f"{'yes' if friction else 'no'}, deadzone comp. {'yes' if deadzone else 'no'}",
                 ]
             )
+        elif name in controllers.TUNED:
+            variant = controllers.TUNED[name][0]
+            rows.append(
+                [
+                    f"`{name}`",
+                    "paper variant, tuned",
+                    f"`{variant}` with its free gains searched on the benchmark's tuning scenario "
+                    "([how](benchmark/index.md#tuning))",
+                ]
+            )
         else:
             from nsmooth.controllers.oracles import ORACLES
 

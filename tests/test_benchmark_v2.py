@@ -144,3 +144,21 @@ def test_a_fielded_contender_also_runs_behind_the_estimator():
     venv = gym.make_vec("BLFScorbot-v0", 2, vectorization_mode="vector_entry_point")
     assert isinstance(controller_factory("PID-DZ+KF")(venv), controllers.Estimated)
     assert not isinstance(controller_factory("PID-DZ")(venv), controllers.Estimated)
+
+
+@pytest.mark.parametrize("plant", list(nsmooth_envs.ENV_IDS.values()))
+def test_the_tuned_paper_row_runs_the_searched_gains(plant):
+    import json
+    from pathlib import Path
+
+    from nsmooth import controllers
+
+    tuning = json.loads((Path(__file__).parents[1] / "results" / "tuning" / plant / "blf.json").read_text())
+    assert tuning["scenario"]["name"] == TUNING.name  # searched on the tuning scenario, nothing else
+    (result,) = tuning["results"]
+    assert result["controller"] == "BLF-CESN-WO" and len(result["trials"]) >= 40
+    ctrl = controllers.make("BLF-CESN-WO-TUNED", gym.make(nsmooth_envs.env_id_of(plant)))
+    for name, value in result["best"]["gains"].items():
+        np.testing.assert_allclose(getattr(ctrl.config.gains, name), value, rtol=1e-12)
+    paper = controllers.make("BLF-CESN-WO", gym.make(nsmooth_envs.env_id_of(plant)))
+    assert paper.config.gains != ctrl.config.gains and paper.config.lyapunov == ctrl.config.lyapunov

@@ -81,7 +81,7 @@ def controller_factory(name: str) -> PolicyFactory:
     variants in safe mode, so that one diverging env of a Monte-Carlo batch is marked failed (zero
     torque, flagged) and the others go on."""
     base, extra = (name[: -len(KF)], {"estimator": "kalman"}) if name.endswith(KF) else (name, {})
-    if base in controllers.VARIANTS:
+    if base in controllers.VARIANTS or base in controllers.TUNED:
         return lambda env: controllers.make(base, env, safe_mode=True, **extra)
     return lambda env: controllers.make(base, env, **extra)
 
@@ -104,7 +104,7 @@ HOW_TUNED: dict[str, str] = {
         ),
         "the paper's gains and the readings of what it leaves out (docs/paper.md#a10): no search",
     ),
-    **dict.fromkeys(("PID-DZ", "CT-FF", "LQR", "FUNNEL-CT-KF"), _TUNED),
+    **dict.fromkeys(("PID-DZ", "CT-FF", "LQR", "FUNNEL-CT-KF", "BLF-CESN-WO-TUNED"), _TUNED),
     **dict.fromkeys(("PID", "CT-PD", "PD", "zero"), "naive baseline, hand-set gains: no search"),
     "NMPC": "no gains to tune: the nominal model, the funnel as a constraint (an offline oracle)",
 }
