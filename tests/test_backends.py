@@ -47,6 +47,23 @@ def test_a_processes_worker_that_dies_fails_its_task_not_the_iteration():
     assert (index, result) == (0, None) and error.startswith("BrokenProcessPool")
 
 
+def _pid(_item: object) -> int:
+    return os.getpid()
+
+
+def test_inside_with_the_processes_backend_keeps_its_workers_and_replaces_a_broken_pool():
+    with Backend("processes", jobs=2) as backend:
+        first = {pid for _, pid, _ in backend.imap(_pid, range(4))}
+        assert 1 <= len(first) <= 2 and os.getpid() not in first
+        assert {pid for _, pid, _ in backend.imap(_pid, range(4))} <= first  # the same workers
+        ((index, result, error),) = backend.imap(os._exit, [1])
+        assert (index, result) == (0, None) and error.startswith("BrokenProcessPool")
+        after = {pid for _, pid, _ in backend.imap(_pid, range(2))}
+        assert after and not after & first  # a new pool, and it works
+    outside = Backend("processes", jobs=1)  # outside `with`: a pool per call
+    assert {p for _, p, _ in outside.imap(_pid, [0])}.isdisjoint({p for _, p, _ in outside.imap(_pid, [0])})
+
+
 _TASKS = '''
 import os
 import time
@@ -88,6 +105,13 @@ def _descendants(pid: int) -> set[int]:
     return found
 
 
+def _command(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
 def _alive(pid: int) -> bool:
     """Running (a zombie no one reaped has exited)."""
     try:
@@ -98,10 +122,15 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads /proc")
-@pytest.mark.parametrize("backend", ["processes", "joblib"])
-def test_the_workers_of_a_driver_killed_with_sigkill_exit_within_10_s(tmp_path, backend):
-    if backend == "joblib":
-        pytest.importorskip("joblib")
+@pytest.mark.parametrize("backend", ["processes", "joblib", pytest.param("ray", marks=pytest.mark.ray)])
+def test_the_workers_of_a_driver_killed_with_sigkill_exit_within_10_s(tmp_path, backend, request):
+    """Every process below the driver, its workers and what else it started (a resource tracker;
+    with ``ray``, the local instance's gcs_server, raylet, agents and the reaper), is gone within
+    :data:`WORKER_EXIT_SECONDS` of the driver's SIGKILL."""
+    if backend in ("joblib", "ray"):
+        pytest.importorskip(backend)
+    if backend == "ray":
+        request.getfixturevalue("ray_local")  # its own short RAY_TMPDIR, no RAY_ADDRESS: a local one
     (tmp_path / "wtb_tasks.py").write_text(textwrap.dedent(_TASKS))
     pids = tmp_path / "pids"
     pids.mkdir()
@@ -113,13 +142,16 @@ def test_the_workers_of_a_driver_killed_with_sigkill_exit_within_10_s(tmp_path, 
         stderr=subprocess.DEVNULL,
     )
     try:
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + (120.0 if backend == "ray" else 30.0)
         while len(list(pids.glob("*.pid"))) < 2:  # both workers run their task
             assert driver.poll() is None and time.monotonic() < deadline, "the workers did not start"
             time.sleep(0.1)
         workers = {int(p.stem) for p in pids.glob("*.pid")}
         under = _descendants(driver.pid)
         assert workers <= under  # the workers are the driver's (also a resource tracker, ...)
+        if backend == "ray":  # the local instance's own processes are the driver's too
+            commands = " ".join(_command(pid) for pid in under)
+            assert all(name in commands for name in ("gcs_server", "raylet", "DashboardAgent")), commands
     finally:
         os.kill(driver.pid, signal.SIGKILL)
         driver.wait()

@@ -1,185 +1,79 @@
 """Where tasks run: this process (``serial``), processes on this machine (``processes``: the
 standard library's, spawned; ``joblib``: loky's, needs the joblib extra) or a Ray cluster
 (``ray``: a local one, or an existing one at ``host:port``, by default ``RAY_ADDRESS``'s when
-set). Used by ``nsmooth sweep`` (:mod:`nsmooth.agents.sweep.run`), ``nsmooth train --seeds``,
-``nsmooth benchmark`` and :mod:`nsmooth.agents.rl.rllib_example`.
+set). Every piece of parallel work of the package runs on it: ``nsmooth benchmark`` (its
+plants), ``nsmooth compare`` (its plants, :mod:`nsmooth.agents.compare.jobs`), ``nsmooth sweep``
+(:mod:`nsmooth.agents.sweep.run`), ``nsmooth train --seeds``, the RL recipe
+(:mod:`nsmooth.agents.rl.recipe`) and :mod:`nsmooth.agents.rl.rllib_example`.
 
 A worker process of the ``processes`` and ``joblib`` backends watches its parent (the driver): a
 daemon thread started once per worker polls ``os.getppid()`` every
 :data:`PARENT_POLL_SECONDS` and ends the worker (``os._exit(1)``) once the driver is gone, so
 that a driver killed with SIGKILL leaves no worker running its task on (they used to for minutes).
+A local Ray instance's processes die with their driver too
+(:func:`~nsmooth.agents.common.backends_ray.start_local_ray`).
 
 :class:`Backend` connects on entering (a Ray address is checked first: it must have a port and
 answer like a gRPC server within ``connect_timeout`` seconds, so that a wrong address fails in
-seconds with a clear message instead of hanging in ``ray.init``) and always shuts a Ray
-connection down on leaving. :meth:`Backend.imap` yields ``(index, result, error)`` as tasks
-finish; with ``catch=True`` a task that raised, or whose worker died (Ray's
-``WorkerCrashedError`` once its retries are spent, joblib's ``TerminatedWorkerError``), comes
-back as ``error`` (a one-line message) instead of ending the iteration. :func:`map_backend` is the
-plain form: the results, any error raised.
-
-An existing cluster's nodes may lack the project, or run another version of it (a task there
-would fail with "No module named 'agents'", or compute another table). On connecting,
-:class:`Backend` asks every node with CPUs which code it imports (:func:`project_fingerprint`, a
-hash of the three packages' sources); if any node cannot import it or runs other code, it
-reconnects with the driver's packages shipped in Ray's ``runtime_env`` (``py_modules``), says so
-on the ``nsmooth.agents.common.backends`` logger, and checks again: a node that still cannot run them (a
-missing
-dependency) stops the run at the start with :class:`RayNodeError` naming it. A node that ran the
-shipped code for the first time compiles the kernels once (about a minute of CPU; numba's cache
-does not survive the copy). Where every node already runs the driver's code nothing is shipped.
+seconds with a clear message instead of hanging in ``ray.init``; an existing cluster's nodes that
+lack the project get it shipped, :mod:`nsmooth.agents.common.backends_ray`) and always shuts a Ray
+connection down on leaving. Inside ``with`` its workers are kept between calls: the ``processes``
+backend keeps one pool (joblib's loky and Ray keep theirs anyway), so a first ``imap`` that
+compiles the kernels leaves them loaded for the next one (how ``nsmooth compare`` splits the
+compilation). :meth:`Backend.imap` yields ``(index, result, error)`` as tasks finish; with
+``catch=True`` a task that raised, or whose worker died (Ray's ``WorkerCrashedError`` once its
+retries are spent, joblib's ``TerminatedWorkerError``, the standard library's
+``BrokenProcessPool``), comes back as ``error`` (a one-line message) instead of ending the
+iteration. :func:`map_backend` is the plain form: the results, any error raised.
 """
 
 from __future__ import annotations
 
-import hashlib
-import importlib
-import logging
+import importlib.util
 import multiprocessing
 import os
-import re
-import shutil
-import socket
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
+
+from nsmooth.agents.common.backends_ray import (
+    NODE_CHECK_SECONDS,
+    PROJECT_PACKAGES,
+    RAY_TASK_RETRIES,
+    RayNodeError,
+    check_ray_address,
+    error_line,
+    node_report,
+    parse_address,
+    project_fingerprint,
+    project_runtime_env,
+    ray_imap,
+    ship_if_needed,
+    start_local_ray,
+)
 
 __all__ = [
     "BACKENDS",
     "Backend",
+    "backend_for",
     "map_backend",
     "parse_address",
     "check_ray_address",
     "RAY_TASK_RETRIES",
+    "NODE_CHECK_SECONDS",
     "PROJECT_PACKAGES",
     "RayNodeError",
     "project_fingerprint",
     "node_report",
     "project_runtime_env",
+    "start_local_ray",
+    "watch_parent",
 ]
 
 BACKENDS = ("serial", "processes", "joblib", "ray")
-RAY_TASK_RETRIES = 2
-"""Ray reruns a task whose worker died this many times before reporting it failed."""
-PROJECT_PACKAGES = ("nsmooth.agents", "nsmooth.controllers", "nsmooth_envs")
-"""What a task imports (import names): shipped to the nodes of a cluster that lack them."""
-NODE_CHECK_SECONDS = 120.0
-"""How long every node has to report the code it runs (it may have to start a worker first)."""
 PARENT_POLL_SECONDS = 1.0
 """How often a worker process checks that its driver is still alive."""
-_SOURCE_SUFFIXES = (".py", ".yml")
-_ANSI = re.compile(r"\x1b\[[0-9;]*m")  # Ray colours the task's name in its errors
-_log = logging.getLogger(__name__)
-
-
-class RayNodeError(ConnectionError):
-    """A node of the Ray cluster cannot run the project, even with it shipped."""
-
-
-def project_fingerprint() -> str:
-    """A hash of the sources (``.py``, ``.yml``) of :data:`PROJECT_PACKAGES` as this Python
-    imports them: equal on two machines iff they run the same code."""
-    digest = hashlib.sha256()
-    for name in PROJECT_PACKAGES:
-        root = _package_root(name)
-        for path in sorted(root.rglob("*")):
-            if path.suffix in _SOURCE_SUFFIXES and "__pycache__" not in path.parts and path.is_file():
-                digest.update(f"{name}/{path.relative_to(root).as_posix()}\0".encode())
-                digest.update(path.read_bytes())
-    return digest.hexdigest()[:16]
-
-
-def node_report(_item: Any = None) -> tuple[str, str]:
-    """What a node runs: ``(fingerprint, "")``, or ``("", "Type: message")`` if the project does
-    not import there (a task's function: the argument is ignored)."""
-    try:
-        return project_fingerprint(), ""
-    except Exception as exc:
-        return "", _message(exc)
-
-
-def _package_root(name: str) -> Path:
-    """The folder a package of :data:`PROJECT_PACKAGES` imports from (``nsmooth.agents`` is a
-    namespace package: no ``__file__``)."""
-    return Path(next(iter(importlib.import_module(name).__path__)))
-
-
-def project_runtime_env() -> dict[str, Any]:
-    """Ray's ``runtime_env`` that ships :data:`PROJECT_PACKAGES` (this driver's copies) to every
-    worker, without the compiled caches: ``nsmooth_envs`` as it is, and ``nsmooth.controllers`` /
-    ``nsmooth.agents`` (the repository's ``controllers/`` and ``agents/``) staged under one
-    ``nsmooth`` folder, the name a worker imports them by. The stage is one folder per version of
-    the sources (``$TMPDIR/nsmooth-ray-<fingerprint>``, as Ray keeps its own session files there),
-    built once and renamed into place whole."""
-    stage = Path(tempfile.gettempdir()) / f"nsmooth-ray-{project_fingerprint()}"
-    if not stage.is_dir():
-        build = Path(tempfile.mkdtemp(prefix=f"{stage.name}.", dir=stage.parent))
-        for name in PROJECT_PACKAGES:
-            if name.startswith("nsmooth."):
-                shutil.copytree(
-                    _package_root(name),
-                    build / "nsmooth" / name.split(".", 1)[1],
-                    ignore=shutil.ignore_patterns("__pycache__"),
-                )
-        try:
-            build.rename(stage)
-        except OSError:  # another driver staged the same sources first
-            shutil.rmtree(build, ignore_errors=True)
-    return {
-        "py_modules": [str(_package_root("nsmooth_envs")), str(stage / "nsmooth")],
-        "excludes": ["__pycache__"],
-    }
-
-
-# The HTTP/2 connection preface and an empty SETTINGS frame: a gRPC server (Ray's GCS, a Ray
-# client server) answers with a SETTINGS frame of its own (frame type 4) at once.
-_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
-
-
-def parse_address(address: str) -> tuple[str, int]:
-    """``"host:port"`` or ``"ray://host:port"`` → ``(host, port)``; :class:`ValueError` with a
-    clear message if the port is missing or not a number in 1 … 65535."""
-    rest = address.removeprefix("ray://")
-    host, sep, port = rest.rpartition(":")
-    if not sep or not host or not port:
-        raise ValueError(f"Ray address {address!r} needs a port: host:port, e.g. 127.0.0.1:6379")
-    if not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"Ray address {address!r}: the port {port!r} is not a number in 1 ... 65535")
-    return host.strip("[]"), int(port)
-
-
-def check_ray_address(address: str, timeout: float = 5.0) -> None:
-    """Fail fast if nothing at ``address`` answers like a Ray cluster: :class:`ValueError` for a
-    malformed address, :class:`ConnectionError` if the port is closed or the listener does not
-    answer the gRPC handshake within ``timeout`` s. ``"auto"`` is not checked."""
-    if address == "auto":
-        return
-    host, port = parse_address(address)
-    try:
-        with socket.create_connection((host, port), timeout=timeout) as conn:
-            conn.settimeout(timeout)
-            conn.sendall(_H2_PREFACE)
-            head = b""
-            while len(head) < 9:
-                part = conn.recv(9 - len(head))
-                if not part:
-                    break
-                head += part
-    except TimeoutError:
-        raise ConnectionError(
-            f"{address!r} accepts connections but gave no Ray (gRPC) answer within "
-            f"{timeout:g} s: is this the Ray head's GCS port?"
-        ) from None
-    except OSError as exc:
-        raise ConnectionError(f"cannot reach the Ray cluster at {address!r}: {exc.strerror or exc}") from None
-    if len(head) < 9 or head[3] != 4:
-        raise ConnectionError(
-            f"{address!r} answers, but not as a Ray cluster (no gRPC handshake): "
-            "is this the Ray head's GCS port?"
-        )
 
 
 Outcome = tuple[int, Any, "str | None"]
@@ -228,20 +122,6 @@ def _guarded(fn: Callable, index: int, item: Any) -> tuple[int, Any, str | None]
         return index, None, f"{type(exc).__name__}: {exc}"
 
 
-def _message(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
-
-
-def _ray_message(exc: BaseException) -> str:
-    """:func:`_message`, but of what a Ray task raised: its text's last line (``ModuleNotFoundError:
-    No module named 'agents'``) rather than its first (``ray::_guarded() (pid=…, ip=…)``)."""
-    if not type(exc).__name__.startswith("RayTaskError"):
-        return _message(exc)
-    lines = [line.strip() for line in _ANSI.sub("", str(exc)).splitlines() if line.strip()]
-    return lines[-1] if lines else _message(exc)
-
-
 class Backend:
     """``with Backend("ray", jobs=4) as b: for index, result, error in b.imap(fn, items): ...``
 
@@ -249,9 +129,9 @@ class Backend:
         ``"joblib"`` (loky's processes here) or ``"ray"``
     :param jobs: workers (processes, CPUs of a local Ray; default: this machine's CPUs)
     :param address: with ``"ray"``: an existing cluster (``host:port``, ``ray://host:port`` or
-        ``auto``), whose nodes get the project shipped if one lacks it (module docstring);
-        default the environment's ``RAY_ADDRESS`` if set, else a local one, started with
-        ``include_dashboard=False``
+        ``auto``), whose nodes get the project shipped if one lacks it
+        (:mod:`~nsmooth.agents.common.backends_ray`); default the environment's ``RAY_ADDRESS``
+        if set, else a local one (:func:`~nsmooth.agents.common.backends_ray.start_local_ray`)
     :param connect_timeout: seconds a Ray address has to answer
     """
 
@@ -276,12 +156,22 @@ class Backend:
         self.name, self.address, self.connect_timeout = name, address, connect_timeout
         self.jobs = jobs or len(os.sched_getaffinity(0))
         self._ray: Any = None
+        self._reaper: Any = None  # what kills a local Ray instance if this process is killed
+        self._pool: Any = None  # the processes backend's pool, kept inside ``with``
+        self._entered = False
         self.shipped = False
         """Whether the project was shipped to the cluster (``runtime_env``): some node lacked it."""
         self.node_problems: dict[str, str] = {}
         """Node (``ip (id)``) → why the project had to be shipped to it, from the check on connecting."""
 
+    @property
+    def parallel(self) -> bool:
+        """Whether tasks may run at the same time (not ``serial``, and more than one job or a
+        cluster)."""
+        return self.name != "serial" and (self.jobs > 1 or self.address is not None)
+
     def __enter__(self) -> Backend:
+        self._entered = True
         if self.name != "ray":
             return self
         if self.address:
@@ -289,49 +179,35 @@ class Backend:
         import ray
 
         if not self.address:
-            ray.init(num_cpus=self.jobs, include_dashboard=False, log_to_driver=False)
+            self._reaper = start_local_ray(ray, self.jobs)
             self._ray = ray
             return self
         ray.init(address=self.address, include_dashboard=False, log_to_driver=False)
         self._ray = ray
         try:
-            self._ship_if_needed(ray)
+            self.node_problems = ship_if_needed(ray, self.address)
+        except RayNodeError as exc:
+            self.shipped, self.node_problems = True, exc.problems
+            self.__exit__()
+            raise
         except BaseException:
             self.__exit__()
             raise
+        self.shipped = bool(self.node_problems)
         return self
 
-    def _ship_if_needed(self, ray: Any) -> None:
-        """Reconnect with the project in the ``runtime_env`` if a node lacks it or runs other code;
-        :class:`RayNodeError` if a node cannot run it even then."""
-        here = project_fingerprint()
-        self.node_problems = {node: problem for node, problem in _node_problems(ray, here).items() if problem}
-        if not self.node_problems:
-            return
-        _log.warning(
-            "shipping the project to the Ray cluster at %s (runtime_env py_modules): %s",
-            self.address,
-            "; ".join(f"node {n} {p}" for n, p in self.node_problems.items()),
-        )
-        ray.shutdown()
-        ray.init(
-            address=self.address,
-            include_dashboard=False,
-            log_to_driver=False,
-            runtime_env=project_runtime_env(),
-        )
-        self.shipped = True
-        still = {node: problem for node, problem in _node_problems(ray, here).items() if problem}
-        if still:
-            raise RayNodeError(
-                "the project cannot run on Ray node(s) even shipped to them: "
-                + "; ".join(f"{n}: {p}" for n, p in still.items())
-            )
-
     def __exit__(self, *exc: object) -> None:
+        self._entered = False
+        if self._pool is not None:
+            pool, self._pool = self._pool, None
+            pool.shutdown(wait=True, cancel_futures=True)
         if self._ray is not None:
             self._ray.shutdown()  # always, also on error or Ctrl-C
             self._ray = None
+        if self._reaper is not None:  # Ray shut down its processes itself
+            self._reaper.terminate()
+            self._reaper.wait()
+            self._reaper = None
 
     def imap(self, fn: Callable[[Any], Any], items: list, catch: bool = True) -> Iterator[Outcome]:
         """``(index, fn(items[index]), error)`` for every item as it finishes (processes, joblib
@@ -347,24 +223,39 @@ class Backend:
         else:
             if self._ray is None:
                 raise RuntimeError("use the Ray backend inside `with Backend(...)`")
-            yield from self._ray_imap(fn, items, catch)
+            yield from ray_imap(self._ray, _guarded if catch else _indexed, fn, items, catch)
 
-    def _processes(self, fn: Callable, items: list, catch: bool) -> Iterator[Outcome]:
-        """A :class:`~concurrent.futures.ProcessPoolExecutor` of spawned workers (fork is unsafe
-        once numba's threads ran), each watching this process (:func:`watch_parent`); a worker
-        that died breaks the pool: its task and the ones not done fail with ``BrokenProcessPool``.
-        Leaving early (an error raised, the iteration closed) cancels the tasks not started."""
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    def _process_pool(self, tasks: int) -> tuple[Any, bool]:
+        """The pool of spawned workers (fork is unsafe once numba's threads ran), each watching
+        this process (:func:`watch_parent`), and whether it is this call's own: inside ``with``
+        one pool of ``jobs`` workers (started as tasks need them) serves every call, outside a
+        pool of at most ``tasks`` workers is made and shut down per call."""
+        from concurrent.futures import ProcessPoolExecutor
 
-        if not items:
-            return
-        call = _guarded if catch else _indexed
+        if self._pool is not None:
+            return self._pool, False
         pool = ProcessPoolExecutor(
-            max_workers=min(self.jobs, len(items)),
+            max_workers=self.jobs if self._entered else min(self.jobs, tasks),
             mp_context=multiprocessing.get_context("spawn"),
             initializer=watch_parent,
             initargs=(os.getpid(),),
         )
+        if self._entered:
+            self._pool = pool
+        return pool, not self._entered
+
+    def _processes(self, fn: Callable, items: list, catch: bool) -> Iterator[Outcome]:
+        """The tasks on :meth:`_process_pool`; a worker that died breaks the pool: its task and
+        the ones not done fail with ``BrokenProcessPool`` (the next call gets a new pool).
+        Leaving early (an error raised, the iteration closed) cancels the tasks not started."""
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        if not items:
+            return
+        call = _guarded if catch else _indexed
+        pool, own = self._process_pool(len(items))
+        pending: dict[Any, int] = {}
         try:
             pending = {pool.submit(call, fn, k, item): k for k, item in enumerate(items)}
             while pending:
@@ -374,11 +265,16 @@ class Backend:
                     try:
                         yield future.result()
                     except Exception as exc:  # a worker died (BrokenProcessPool), or unpicklable
+                        if isinstance(exc, BrokenProcessPool) and pool is self._pool:
+                            self._pool = None  # broken for good: the next call makes a new one
                         if not catch:
                             raise
-                        yield index, None, _message(exc)
+                        yield index, None, error_line(exc)
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            for future in pending:
+                future.cancel()
+            if own or self._pool is not pool:
+                pool.shutdown(wait=True, cancel_futures=True)
 
     def _joblib(self, fn: Callable, items: list, catch: bool) -> Iterator[Outcome]:
         from joblib import Parallel, delayed
@@ -396,58 +292,27 @@ class Backend:
                 yield out
         except Exception as exc:  # a worker process died: its pool is gone, the rest are lost
             for k in sorted(left):
-                yield k, None, _message(exc)
-
-    def _ray_imap(self, fn: Callable, items: list, catch: bool) -> Iterator[Outcome]:
-        ray = self._ray
-        task = ray.remote(max_retries=RAY_TASK_RETRIES)(_guarded if catch else _indexed)
-        refs = {task.remote(fn, k, item): k for k, item in enumerate(items)}
-        pending = list(refs)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            index = refs[done[0]]
-            try:
-                result = ray.get(done[0])
-            except ray.exceptions.RayError as exc:
-                if not catch:
-                    raise
-                yield index, None, _ray_message(exc)
-                continue
-            yield result
+                yield k, None, error_line(exc)
 
 
-def _node_problems(ray: Any, fingerprint: str) -> dict[str, str]:
-    """Every live node with CPUs → "" if it runs the code whose fingerprint is ``fingerprint``,
-    else what is wrong (its import error, other code, no answer within
-    :data:`NODE_CHECK_SECONDS`)."""
-    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+def backend_for(name: str | None, jobs: int | None, address: str | None, tasks: int) -> Backend:
+    """The backend a command's ``--backend``, ``--jobs`` and ``--address`` name for ``tasks``
+    tasks: by default ``processes`` (one spawned process per task, at most one per CPU), or
+    ``serial`` for one task or one CPU; a local backend gets at most ``tasks`` workers.
 
-    task = ray.remote(num_cpus=0, max_retries=0)(node_report)
-    refs = {}
-    for node in ray.nodes():
-        if node.get("Alive") and node.get("Resources", {}).get("CPU", 0) > 0:
-            name = f"{node['NodeManagerAddress']} ({node['NodeID'][:8]})"
-            strategy = NodeAffinitySchedulingStrategy(node["NodeID"], soft=False)
-            refs[name] = task.options(scheduling_strategy=strategy).remote()
-    if not refs:  # no node with CPUs yet (an autoscaler adds them): nothing to check
-        return {}
-    ready, _ = ray.wait(list(refs.values()), num_returns=len(refs), timeout=NODE_CHECK_SECONDS)
-    problems = {}
-    for name, ref in refs.items():
-        if ref not in ready:
-            problems[name] = f"gave no answer within {NODE_CHECK_SECONDS:g} s"
-            continue
-        try:
-            theirs, error = ray.get(ref)
-        except ray.exceptions.RayError as exc:  # the task itself did not unpickle there
-            theirs, error = "", _ray_message(exc)
-        if error:
-            problems[name] = f"cannot import the project ({error})"
-        elif theirs != fingerprint:
-            problems[name] = f"runs other code (fingerprint {theirs}, the driver's {fingerprint})"
-        else:
-            problems[name] = ""
-    return problems
+    :raises ValueError: ``jobs`` < 1, an address without ``ray``, a backend whose package is not
+        installed
+    """
+    if jobs is not None and jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    cpus = len(os.sched_getaffinity(0))
+    workers = jobs if jobs is not None else min(tasks, cpus)
+    name = name or ("processes" if workers > 1 and tasks > 1 else "serial")
+    if name in ("joblib", "ray") and importlib.util.find_spec(name) is None:
+        raise ValueError(f"--backend {name} needs {name} installed (pip install -e '.[{name}]')")
+    if address and name != "ray":
+        raise ValueError(f"--address is for --backend ray only, not {name}")
+    return Backend(name, jobs=max(1, min(workers, tasks)) if name != "ray" else workers, address=address)
 
 
 def map_backend(
