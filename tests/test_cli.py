@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 from pathlib import Path
@@ -106,7 +107,7 @@ def _planned_jobs(monkeypatch, argv):
 
     planned = []
     jobs = nsmooth.agents.compare.jobs
-    monkeypatch.setattr(jobs, "run_plants", lambda jobs, workers: planned.extend(jobs) or [])
+    monkeypatch.setattr(jobs, "run_plants", lambda jobs, backend: planned.extend(jobs) or [])
     assert main(["compare", *argv]) == 0
     return planned
 
@@ -183,10 +184,51 @@ def test_both_plants_in_parallel_processes_give_the_serial_tables(tmp_path):
         "--no-figures",
     ]
     assert main([*argv, "--jobs", "1", "--out", str(tmp_path / "serial")]) == 0
-    assert main([*argv, "--jobs", "2", "--out", str(tmp_path / "parallel")]) == 0
+    assert main([*argv, "--jobs", "2", "--out", str(tmp_path / "parallel")]) == 0  # processes: the default
+    assert main([*argv, "--backend", "processes", "--jobs", "2", "--out", str(tmp_path / "named")]) == 0
     for plant in tuple(nsmooth_envs.ENV_IDS.values()):
-        serial, parallel = (tmp_path / run / plant / "table.csv" for run in ("serial", "parallel"))
-        assert serial.read_text() == parallel.read_text()
+        for name in ("table.csv", "table.md", "metrics.json"):
+            serial = (tmp_path / "serial" / plant / name).read_bytes()
+            for run in ("parallel", "named"):
+                assert (tmp_path / run / plant / name).read_bytes() == serial, (run, plant, name)
+
+
+def test_compare_on_a_parallel_backend_compiles_the_env_and_the_controllers_in_two_tasks_first(tmp_path):
+    """What :func:`run_plants` asks of a parallel backend: the env kernels and the controllers'
+    compiled at once in a first round, then every plant, the first one's progress bar kept."""
+    from nsmooth.agents.common.backends import Backend
+    from nsmooth.agents.compare.jobs import PlantJob, run_plant, run_plants, warm_up
+
+    rounds = []
+
+    class Recording(Backend):
+        def imap(self, fn, items, catch=True):
+            rounds.append((fn, list(items)))
+            return Backend("serial").imap(fn, items, catch)
+
+    options = {"dt": 0.005, "episode_seconds": 0.1, "transient": 0.0}
+    jobs = [
+        PlantJob(env_id, ("PID",), "none", str(tmp_path / env_id), options, {"scenario": "s", "command": "c"})
+        for env_id in nsmooth_envs.ENV_IDS
+    ]
+    outcomes = run_plants(jobs, Recording("processes", jobs=2))
+    assert [o.env_id for o in outcomes] == list(nsmooth_envs.ENV_IDS)
+    (warm, tasks), (run, plants) = rounds
+    assert warm is warm_up and tasks == [("env", jobs[0]), ("controllers", jobs[1])]
+    assert run is run_plant and [p.env_id for p in plants] == list(nsmooth_envs.ENV_IDS)
+    assert plants[0].progress is None and plants[1].progress is False
+    rounds.clear()
+    assert len(run_plants(jobs, Recording("processes", jobs=1))) == 2 and rounds == []  # one job: here
+
+
+def test_compare_refuses_a_bad_backend_before_any_work(tmp_path, capsys):
+    argv = ["compare", *FAST, "--out", str(tmp_path / "r")]
+    assert main([*argv, "--backend", "serial", "--address", "127.0.0.1:1"]) == 2
+    assert "--address is for --backend ray only" in capsys.readouterr().err
+    if importlib.util.find_spec("ray") is not None:  # nothing answers there: refused in no time
+        assert main([*argv, "--backend", "ray", "--address", "127.0.0.1:9"]) == 2
+        assert "cannot reach the Ray cluster at '127.0.0.1:9'" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
 
 def test_sweep_counts_episodes_with_episodes_and_seeds_is_a_deprecated_alias(tmp_path, monkeypatch, capsys):

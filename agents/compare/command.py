@@ -4,6 +4,7 @@ the run."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 import time
@@ -12,6 +13,7 @@ from typing import Any
 
 import nsmooth_envs
 from nsmooth import controllers
+from nsmooth.agents.common.backends import BACKENDS, Backend, backend_for, check_ray_address
 from nsmooth.agents.common.contenders import EXCLUDED, controller_factory, default_controllers
 from nsmooth.agents.common.options import HelpFormatter, env_ids, name_list
 from nsmooth.agents.compare.run import agent_env_id, agent_folders, compare_plant, format_table
@@ -112,19 +114,23 @@ def _compare(args: argparse.Namespace) -> int:
             f"agent(s) trained on an env this package does not register: {', '.join(unknown)}; "
             f"available: {', '.join(nsmooth_envs.ENV_IDS)}"
         )
-    if problem is None and args.jobs is not None and args.jobs < 1:
-        problem = f"--jobs must be >= 1, got {args.jobs}"
     plants = [nsmooth_envs.ENV_IDS[i] for i in env_ids(args.plant)]
+    connected = contextlib.ExitStack()
     if problem is None:
         try:
+            backend = backend_for(args.backend, args.jobs, args.address, len(plants))
+            if backend.address:  # a Ray address that does not answer: refused before a folder is made
+                check_ray_address(backend.address, backend.connect_timeout)
+            connected.enter_context(backend)  # a cluster whose nodes cannot run the project: refused
             out_root, lock = _compare_out(args, plants)
-        except (OSError, FolderBusyError) as exc:
+        except (ValueError, OSError, FolderBusyError) as exc:  # OSError: also ConnectionError
+            connected.close()
             problem = str(exc)
     if problem is not None:
         print(f"nsmooth compare: {problem}", file=sys.stderr)
         return 2
-    with lock:
-        failed_agents = _compare_plants(args, list(policies), out_root)
+    with connected, lock:
+        failed_agents = _compare_plants(args, list(policies), out_root, backend)
     if args.out is None:
         from nsmooth.agents.common.output import point_latest
 
@@ -135,10 +141,11 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) -> list[str]:
-    """Run the plants (in parallel processes: :func:`nsmooth.agents.compare.jobs.run_plants`), print each
+def _compare_plants(
+    args: argparse.Namespace, names: list[str], out_root: Path, backend: Backend
+) -> list[str]:
+    """Run the plants on ``backend`` (:func:`nsmooth.agents.compare.jobs.run_plants`), print each
     table; the agents' errors if there were agent rows and every one of them failed (else ``[]``)."""
-    from nsmooth.agents.common.output import cpu_count
     from nsmooth.agents.compare.jobs import PlantJob, run_plants
 
     command = "nsmooth " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("nsmooth") else "nsmooth compare"
@@ -167,10 +174,9 @@ def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) 
         )
         for env_id in env_ids(args.plant)
     ]
-    workers = args.jobs if args.jobs is not None else min(len(jobs), cpu_count())
     start = time.perf_counter()
     agent_rows = []
-    for outcome in run_plants(jobs, workers):
+    for outcome in run_plants(jobs, backend):
         print(f"\n{outcome.env_id} — {scenario} ({outcome.seconds:.1f} s)")
         print(format_table(outcome.rows))
         print("wrote " + ", ".join(outcome.written))
@@ -305,10 +311,25 @@ def _add_compare_parser(sub: Any) -> None:
         help="write the tables and metrics only (default: also the figures)",
     )
     compare.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default=None,
+        help="where the plants run, one task each: this process (serial), spawned processes "
+        "(processes), joblib's processes (joblib) or Ray (ray) (default: processes for more "
+        "than one plant and CPU, else serial); the tables are the same on every backend",
+    )
+    compare.add_argument(
         "--jobs",
         type=int,
         default=None,
-        help="processes, one plant each (default: one per plant, at most one per CPU)",
+        help="workers, one plant each (default: one per plant, at most one per CPU)",
+    )
+    compare.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: an existing Ray cluster, host:port (must answer in 5 s; "
+        "default: a local one); its nodes write OUT/<plant>/ on their own file system, "
+        "so OUT must be shared by them",
     )
     _common(compare)
     compare.set_defaults(run=_compare)

@@ -7,21 +7,20 @@ exclusive ``mkdir``, so
   the finished run (a symlink replaced atomically; a ``LATEST`` file holding the run's name
   where the file system has no symlinks).
 * :func:`run_plants`: each plant is a :class:`PlantJob` (plain data, so it can go to another
-  process); with two or more plants and CPUs, the first runs here and the others in spawned
-  processes. On a cold numba cache most of a first run is compiling the env's kernels and the
-  controllers' (numba caches them on disk for every later process); the jobs split that work:
-  this process compiles the env kernels while the others compile the controllers' (a reset
-  and one ``predict`` per controller), then wait until the env kernels are in the cache and load
-  them. The tables are the same as a serial run's (every episode is seeded).
+  process), one task each on a :class:`~nsmooth.agents.common.backends.Backend` (serial: here,
+  one after another). On a cold numba cache most of a first run is compiling the env's kernels
+  and the controllers' (numba caches them on disk for every later process); a parallel backend
+  splits that work in a first round of two warm-up tasks, one compiling the env kernels (a reset
+  and a step), the other the controllers' (one ``predict`` each on a resting observation), then
+  runs the plants on the same workers, each loading what the other compiled. The tables are the
+  same as a serial run's (every episode is seeded).
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,15 +28,13 @@ import gymnasium as gym
 import numpy as np
 
 import nsmooth_envs
+from nsmooth.agents.common.backends import Backend
 from nsmooth.agents.common.contenders import controller_factory
 from nsmooth.agents.compare.run import agent_factories, compare_plant, write_results
 from nsmooth_envs import obs_index
-from nsmooth_envs.compiled import caching
 from nsmooth_envs.plants import get_plant
 
-__all__ = ["PlantJob", "PlantOutcome", "run_plant", "run_plants"]
-
-_WAIT_FOR_KERNELS_S = 900.0  # a worker waits at most this long for the env kernels, then compiles
+__all__ = ["PlantJob", "PlantOutcome", "run_plant", "run_plants", "warm_env", "warm_controllers", "warm_up"]
 
 
 @dataclass(frozen=True)
@@ -133,50 +130,23 @@ def run_plant(job: PlantJob) -> PlantOutcome:
     return PlantOutcome(job.env_id, rows, [str(p) for p in written], time.perf_counter() - start)
 
 
-_ready: dict[str, Any] = {}  # a worker's two events (set by _init_worker)
+def warm_up(task: tuple[str, PlantJob]) -> None:
+    """One warm-up task of :func:`run_plants`: ``("env", job)`` (:func:`warm_env`) or
+    ``("controllers", job)`` (:func:`warm_controllers`)."""
+    what, job = task
+    (warm_env if what == "env" else warm_controllers)(job)
 
 
-def _init_worker(env_ready: Any, controllers_ready: Any) -> None:
-    _ready.update(env=env_ready, controllers=controllers_ready)
-
-
-def _worker(job: PlantJob) -> PlantOutcome:
-    """A job in a spawned process: compile the controllers (and say so), then wait until the
-    first process has the env kernels in the cache (if numba caches at all) and run."""
-    try:
-        warm_controllers(job)
-    finally:
-        _ready["controllers"].set()
-    if caching():
-        _ready["env"].wait(_WAIT_FOR_KERNELS_S)
-    return run_plant(job)
-
-
-def run_plants(jobs: Sequence[PlantJob], workers: int) -> list[PlantOutcome]:
-    """Every job, in order: the first here, the others in up to ``workers - 1`` spawned
-    processes (``workers`` ≤ 1 or a single job: all here, one after another). Here the env
-    kernels are compiled while a worker compiles the controllers; each then waits for the
-    other's, so that no kernel is compiled twice."""
-    if workers <= 1 or len(jobs) < 2:
+def run_plants(jobs: Sequence[PlantJob], backend: Backend) -> list[PlantOutcome]:
+    """Every job, in order, each a task on ``backend`` (entered by the caller; a backend that is
+    not :attr:`~nsmooth.agents.common.backends.Backend.parallel`, or a single job: all here, one
+    after another). A parallel backend first compiles the env kernels and the controllers' in two
+    tasks at once (a warm-up that failed is left for the run to report), then runs the jobs, the
+    first with its progress bar and the others without; a job's error is raised."""
+    if not backend.parallel or len(jobs) < 2:
         return [run_plant(job) for job in jobs]
-    context = multiprocessing.get_context("spawn")  # fork is unsafe once numba's threads ran
-    env_ready, controllers_ready = context.Event(), context.Event()
-    quiet = [PlantJob(**{**job.__dict__, "progress": False}) for job in jobs[1:]]
-    with ProcessPoolExecutor(
-        max_workers=min(workers - 1, len(quiet)),
-        mp_context=context,
-        initializer=_init_worker,
-        initargs=(env_ready, controllers_ready),
-    ) as pool:
-        futures = [pool.submit(_worker, job) for job in quiet]
-        try:
-            warm_env(jobs[0])
-        finally:
-            env_ready.set()  # also on an error here: the workers must not wait for it
-        waited = 0.0
-        while caching() and not controllers_ready.wait(0.5) and waited < _WAIT_FOR_KERNELS_S:
-            waited += 0.5
-            if any(f.done() for f in futures):  # a worker that died sets nothing
-                break
-        first = run_plant(jobs[0])
-        return [first, *(f.result() for f in futures)]
+    for _outcome in backend.imap(warm_up, [("env", jobs[0]), ("controllers", jobs[1])]):
+        pass
+    quiet = [jobs[0], *(replace(job, progress=False) for job in jobs[1:])]
+    outcomes = {index: result for index, result, _ in backend.imap(run_plant, quiet, catch=False)}
+    return [outcomes[index] for index in range(len(jobs))]
