@@ -1,5 +1,6 @@
 """The RL recipe (nsmooth.agents.rl.recipe) and its report (nsmooth.agents.rl.report)."""
 
+import dataclasses
 import json
 import math
 import time
@@ -13,7 +14,7 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("rliable")
 
 from nsmooth.agents.common.stats import iqm_interval
-from nsmooth.agents.rl.recipe import GRID, SEEDS, RecipeRun, _train_one, run_status  # noqa: E402
+from nsmooth.agents.rl.recipe import GRID, SEEDS, RecipeRun, _train_one, run_recipe, run_status  # noqa: E402
 from nsmooth.agents.rl.report import read_runs, summarise  # noqa: E402
 from nsmooth.agents.rl.train import CURVE_HEADER  # noqa: E402
 from nsmooth_envs.scenarios import TUNING_SEEDS_END  # noqa: E402
@@ -122,6 +123,45 @@ def test_a_run_stopped_by_its_part_resumes_to_finished(tmp_path):
     assert run_status(run, tmp_path) == "finished"
     assert _train_one(run, str(tmp_path), deadline=None)["status"] == "finished"  # skipped
     assert read_runs(tmp_path)["pendulum"]["PPO@100Hz"][0]["steps"] == second["steps"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TinyRun(RecipeRun):
+    """A recipe run of tests/test_agents.py's fast SAC settings and 1 s episodes (module-level: a
+    spawned worker unpickles it)."""
+
+    def config(self, out):
+        fast = {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1}
+        return dataclasses.replace(super().config(out), hyperparams=fast, episode_seconds=1.0, eval_every=60)
+
+
+def _learned(folder: Path) -> tuple[bytes, bytes, dict]:
+    """A run's weights, statistics and agent.json but for its wall time."""
+    meta = json.loads((folder / "agent.json").read_text())
+    meta.pop("train_seconds")
+    return (folder / "policy.pth").read_bytes(), (folder / "obs_stats.npz").read_bytes(), meta
+
+
+def test_the_recipe_on_processes_trains_the_serial_runs_and_starts_none_past_its_part(tmp_path):
+    runs = [TinyRun("pendulum", "SAC", 10, seed, 120) for seed in (0, 1)]
+    logs = []
+    for backend in ("serial", "processes"):  # into the same folder (its path is in agent.json), moved after
+        records = run_recipe(tmp_path / "out", runs, jobs=2, log=logs.append, backend=backend)
+        assert sorted((r["seed"], r["status"], r["steps"]) for r in records) == [
+            (0, "fresh", 120),
+            (1, "fresh", 120),
+        ]
+        (tmp_path / "out").rename(tmp_path / backend)
+    for run in runs:
+        assert _learned(run.folder(tmp_path / "processes")) == _learned(run.folder(tmp_path / "serial"))
+    assert (
+        _learned(runs[0].folder(tmp_path / "serial"))[0] != _learned(runs[1].folder(tmp_path / "serial"))[0]
+    )
+    late = tmp_path / "late"
+    assert run_recipe(late, runs, jobs=2, minutes=-1.0, log=logs.append, backend="processes") == []
+    assert not (late / "pendulum").exists()  # the part was over before any run started
+    with pytest.raises(ValueError, match="unknown backend 'threads'"):
+        run_recipe(late, runs, backend="threads")
 
 
 def test_a_run_that_cannot_be_configured_is_reported_not_trained(tmp_path):

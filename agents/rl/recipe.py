@@ -3,7 +3,9 @@
 :data:`GRID` is the recipe as data: per plant, algorithm, agent rate, residual base and shield,
 five training seeds (0-4, below :data:`~nsmooth_envs.scenarios.TUNING_SEEDS_END`: no benchmark
 episode is ever trained on) and a budget in agent steps. :func:`run_recipe` trains what is not
-finished yet, ``jobs`` runs at a time, in the order of :data:`GRID` (the plain agents first):
+finished yet, ``jobs`` runs at a time on a :class:`~nsmooth.agents.common.backends.Backend`
+(spawned processes by default, or a Ray cluster whose nodes share ``out``), in the order of
+:data:`GRID` (the plain agents first):
 
 * a finished run (its ``agent.json`` records ``steps_done == timesteps``) is skipped;
 * a run with a checkpoint of the same run (:attr:`~nsmooth.agents.rl.config.TrainConfig.run_id`) resumes
@@ -12,17 +14,17 @@ finished yet, ``jobs`` runs at a time, in the order of :data:`GRID` (the plain a
 * a run with no checkpoint starts afresh (its folder holds at most a ``config.json``);
 * a run whose checkpoint belongs to another configuration is reported and left alone.
 
-``minutes`` bounds a part: no run starts after it, and a running one stops at its next step
-past it, saves a checkpoint and is resumed by the next part. The trained agents' folders are
+``minutes`` bounds a part: no run starts after it (each task compares its start with the part's
+deadline, a ``time.time()`` handed to it), and a running one stops at its next step past it,
+saves a checkpoint and is resumed by the next part. The trained agents' folders are
 ``out/<plant>/<group>/s<seed>`` (:attr:`RecipeRun.folder`); :mod:`nsmooth.agents.rl.report` summarises
 them.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import functools
 import json
-import multiprocessing
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import nsmooth_envs
+from nsmooth.agents.common.backends import Backend
 from nsmooth.agents.rl.config import TrainConfig
 
 __all__ = [
@@ -216,26 +219,41 @@ def _train_one(run: RecipeRun, out: str, deadline: float | None) -> dict[str, An
     }
 
 
+def _train_in_part(out: str, deadline: float | None, run: RecipeRun) -> dict[str, Any] | None:
+    """:func:`_train_one` of a task of the recipe, or None if it starts past ``deadline``: the
+    part is over (the run is left for the next part)."""
+    if deadline is not None and time.time() >= deadline:
+        return None
+    return _train_one(run, out, deadline)
+
+
 def run_recipe(
     out: str | Path = "results/rl",
     runs: Sequence[RecipeRun] = GRID,
     jobs: int = 2,
     minutes: float | None = None,
     log: Any = print,
+    backend: str = "processes",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Train every run of ``runs`` not finished in ``out``, ``jobs`` at a time (each in a process
-    of its own), for at most ``minutes``; return one record per run touched.
+    """Train every run of ``runs`` not finished in ``out``, ``jobs`` at a time (each a task of a
+    :class:`~nsmooth.agents.common.backends.Backend`), for at most ``minutes``; return one record
+    per run touched (a run that failed: its ``status`` says ``failed: ...``).
 
+    :param backend: ``"processes"`` (spawned processes: torch's and numba's threads do not
+        survive a fork), ``"serial"``, ``"joblib"`` or ``"ray"``
+    :param address: with ``"ray"``: an existing cluster, whose nodes must share ``out``
     :raises nsmooth_envs.files.FolderBusyError: another recipe is running in ``out``
     """
     from nsmooth_envs.files import FolderLock
 
+    pool = Backend(backend, jobs=jobs, address=address)  # a bad name or address: refused here
     with FolderLock(out):  # one recipe per folder: a second start is refused, naming the first
-        return _run_recipe(out, runs, jobs, minutes, log)
+        return _run_recipe(out, runs, pool, minutes, log)
 
 
 def _run_recipe(
-    out: str | Path, runs: Sequence[RecipeRun], jobs: int, minutes: float | None, log: Any
+    out: str | Path, runs: Sequence[RecipeRun], backend: Backend, minutes: float | None, log: Any
 ) -> list[dict[str, Any]]:
     deadline = None if minutes is None else time.time() + 60 * minutes
     statuses = {r: run_status(r, out) for r in runs}
@@ -245,34 +263,25 @@ def _run_recipe(
     todo = [r for r in runs if statuses[r] in ("fresh", "resume")]
     finished = sum(status == "finished" for status in statuses.values())
     log(
-        f"recipe: {finished} of {len(runs)} runs finished; {len(todo)} to train with {jobs} jobs"
+        f"recipe: {finished} of {len(runs)} runs finished; {len(todo)} to train with {backend.jobs} jobs"
         + (f" for at most {minutes:g} min" if minutes else "")
     )
     records: list[dict[str, Any]] = []
-    context = multiprocessing.get_context("spawn")  # torch and numba threads do not survive fork
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        pending: dict[cf.Future, RecipeRun] = {}
-        queue = list(todo)
-        while queue or pending:
-            while queue and len(pending) < jobs and (deadline is None or time.time() < deadline):
-                run = queue.pop(0)
-                pending[pool.submit(_train_one, run, str(out), deadline)] = run
-            if not pending:
-                break
-            done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-            for future in done:
-                run = pending.pop(future)
-                try:
-                    record = future.result()
-                except Exception as exc:  # a failed run is reported, the others go on
-                    record = {
-                        "run": run.group,
-                        "seed": run.seed,
-                        "plant": run.plant,
-                        "status": f"failed: {type(exc).__name__}: {exc}",
-                    }
-                records.append(record)
-                log(f"  {run.plant} {run.group} s{run.seed}: {record}")
+    task = functools.partial(_train_in_part, str(out), deadline)
+    with backend:
+        for index, record, error in backend.imap(task, todo):
+            run = todo[index]
+            if error is not None:  # a failed run is reported, the others go on
+                record = {
+                    "run": run.group,
+                    "seed": run.seed,
+                    "plant": run.plant,
+                    "status": f"failed: {error}",
+                }
+            elif record is None:  # started past the deadline: left for the next part
+                continue
+            records.append(record)
+            log(f"  {run.plant} {run.group} s{run.seed}: {record}")
     return records
 
 
