@@ -1,9 +1,9 @@
 """``nsmooth``: the command line.
 
 * ``nsmooth compare``: every controller ``nsmooth.controllers.available()`` lists (but
-  :data:`nsmooth.agents.common.contenders.EXCLUDED`) and the trained agents on both plants' paper scenarios,
-  the
-  plants in parallel processes → a table per plant on the terminal, and per plant
+  :data:`nsmooth.agents.common.contenders.EXCLUDED`) and the trained agents on both plants' paper
+  scenarios, the plants in parallel (``--backend``, by default spawned processes) → a table per
+  plant on the terminal, and per plant
   ``results/compare/run-NNNN/<plant>/`` (``table.md``, ``table.csv``, ``metrics.json``,
   ``tracking.png``, ``torque.png``, ``headline.png``; ``results/compare/latest`` points at the
   last run) or ``--out DIR/<plant>/``; with ``--randomize SPREAD --episodes N`` a Monte-Carlo
