@@ -1,0 +1,132 @@
+"""The ``ray`` backend on an existing cluster (``--backend ray --address``): a local cluster of two
+nodes of one CPU each (``tests/conftest.py``'s ``ray_cluster`` and one more node), so that two
+tasks of one CPU run on two nodes at once. ``nsmooth benchmark`` writes the serial leaderboards
+and ``nsmooth train --seeds`` the serial run folders."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import shutil
+
+import pytest
+
+from nsmooth.agents.cli import main
+
+pytestmark = pytest.mark.ray
+
+PLANTS = ("pendulum", "scorbot")
+BENCHMARK = [
+    "benchmark",
+    "--suite",
+    "quick",
+    "--plant",
+    "all",
+    "--scenarios",
+    "paper,robust",
+    "--contenders",
+    "PD,PID-DZ",
+]
+"""Two plants (one task each) of two scenarios of 2 s episodes and two contenders."""
+TIMINGS = {"wall_s", "scenario_seconds", "median_solve_ms", "median_solve_cpu_ms", "train_seconds"}
+"""What differs between two runs of the same work: wall and CPU times, nothing else."""
+
+
+def _md_without_timings(text: str) -> str:
+    """A leaderboard.md with its timing fields blanked: the columns headed ``s`` (a scenario's
+    wall time) or naming a ``solve`` time, and the run's ``in N s``; nothing else."""
+    lines, timed = text.splitlines(), set()
+    for k, line in enumerate(lines):
+        if not line.startswith("|"):
+            timed = set()
+            continue
+        cells = line.strip("|").split("|")
+        if k + 1 < len(lines) and lines[k + 1].startswith("|---"):  # a header row
+            timed = {j for j, cell in enumerate(cells) if cell.strip() == "s" or "solve" in cell}
+        elif not line.startswith("|---"):
+            lines[k] = "|".join(["", *("~" if j in timed else c for j, c in enumerate(cells)), ""])
+    return re.sub(r" in [0-9.]+ s \(", " in ~ s (", "\n".join(lines))
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k not in TIMINGS}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+@pytest.fixture
+def two_nodes(ray_cluster) -> str:
+    """The address of a running cluster of two nodes of one CPU each."""
+    ray_cluster.add_node(num_cpus=1)
+    ray_cluster.wait_for_nodes()
+    return ray_cluster.address
+
+
+def _run_twice(argv: list[str], out, address: str) -> None:
+    """``argv --out out`` serially, moved to ``out.serial``, then on the cluster into ``out``: the
+    same command line, so the files that record it are comparable byte for byte."""
+    assert main([*argv, "--out", str(out), "--backend", "serial"]) == 0
+    shutil.move(out, out.with_name("serial"))
+    assert main([*argv, "--out", str(out), "--backend", "ray", "--address", address]) == 0
+
+
+def test_benchmark_on_a_two_node_cluster_writes_the_serial_leaderboards(two_nodes, ray_local, tmp_path):
+    """The leaderboards' CSV is byte for byte the serial run's; their Markdown and JSON too but for
+    their timing fields (:func:`_md_without_timings`, :data:`TIMINGS`: wall times)."""
+    _run_twice(BENCHMARK, tmp_path / "ray", two_nodes)
+    assert not ray_local.is_initialized()  # the driver disconnected
+    for plant in PLANTS:
+        serial, ray = tmp_path / "serial" / plant, tmp_path / "ray" / plant
+        csv = (serial / "leaderboard.csv").read_bytes()
+        assert (ray / "leaderboard.csv").read_bytes() == csv and b"PID-DZ" in csv, plant
+        md = [_md_without_timings((d / "leaderboard.md").read_text()) for d in (serial, ray)]
+        assert md[1] == md[0] and "| robust | 2 |" in md[0] and " in ~ s (" in md[0], plant
+        tables = [json.loads((d / "leaderboard.json").read_text()) for d in (serial, ray)]
+        assert set(tables[0]["cells"]) == {"PD", "PID-DZ"}
+        assert _without_timings(tables[1]) == _without_timings(tables[0]), plant
+
+
+TRAIN = [
+    "train",
+    "SAC",
+    "--env",
+    "BLFPendulum-v0",
+    "--action-repeat",
+    "10",
+    "--timesteps",
+    "1100",
+    "--seeds",
+    "0-1",
+    "--eval-every",
+    "0",
+    "--checkpoint-every",
+    "0",
+]
+"""Two seeds of SAC at 100 Hz, 1100 agent steps: past the 1000 of ``learning_starts``, so each
+seed takes a dozen gradient steps and its weights are its own."""
+
+
+def _digest(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_train_seeds_on_a_two_node_cluster_gives_the_serial_run_folders(two_nodes, ray_local, tmp_path):
+    """Each seed's policy weights and normalisation statistics are byte for byte the serial
+    run's, and its ``agent.json`` (configuration, files' digests, final metrics) too but for
+    ``train_seconds``; the two seeds learned different weights."""
+    _run_twice(TRAIN, tmp_path / "ray", two_nodes)
+    weights = []
+    for seed in (0, 1):
+        serial, ray = tmp_path / "serial" / f"s{seed}", tmp_path / "ray" / f"s{seed}"
+        for name in ("policy.pth", "obs_stats.npz"):
+            assert _digest(ray / name) == _digest(serial / name), (seed, name)
+        meta = [json.loads((d / "agent.json").read_text()) for d in (serial, ray)]
+        assert _without_timings(meta[1]) == _without_timings(meta[0]), seed
+        assert meta[0]["steps_done"] >= 1100 and meta[0]["final"]  # SAC stops at a rollout boundary past it
+        weights.append(_digest(serial / "policy.pth"))
+    assert weights[0] != weights[1]
+    summary = [(tmp_path / d / "summary.md").read_text().splitlines() for d in ("serial", "ray")]
+    assert [row.rsplit("|", 2)[0] for row in summary[1]] == [row.rsplit("|", 2)[0] for row in summary[0]]
