@@ -78,15 +78,74 @@ def test_benchmark_on_a_two_node_cluster_writes_the_serial_leaderboards(two_node
     their timing fields (:func:`_md_without_timings`, :data:`TIMINGS`: wall times)."""
     _run_twice(BENCHMARK, tmp_path / "ray", two_nodes)
     assert not ray_local.is_initialized()  # the driver disconnected
+    _same_leaderboards(tmp_path / "serial", tmp_path / "ray")
+
+
+def _same_leaderboards(serial, ray) -> None:
+    """The leaderboards of every plant under ``ray`` are those under ``serial``: the CSV byte for
+    byte, the Markdown and JSON but for their timing fields."""
     for plant in PLANTS:
-        serial, ray = tmp_path / "serial" / plant, tmp_path / "ray" / plant
-        csv = (serial / "leaderboard.csv").read_bytes()
-        assert (ray / "leaderboard.csv").read_bytes() == csv and b"PID-DZ" in csv, plant
-        md = [_md_without_timings((d / "leaderboard.md").read_text()) for d in (serial, ray)]
+        a, b = serial / plant, ray / plant
+        csv = (a / "leaderboard.csv").read_bytes()
+        assert (b / "leaderboard.csv").read_bytes() == csv and b"PID-DZ" in csv, plant
+        md = [_md_without_timings((d / "leaderboard.md").read_text()) for d in (a, b)]
         assert md[1] == md[0] and "| robust | 2 |" in md[0] and " in ~ s (" in md[0], plant
-        tables = [json.loads((d / "leaderboard.json").read_text()) for d in (serial, ray)]
+        tables = [json.loads((d / "leaderboard.json").read_text()) for d in (a, b)]
         assert set(tables[0]["cells"]) == {"PD", "PID-DZ"}
         assert _without_timings(tables[1]) == _without_timings(tables[0]), plant
+
+
+def test_a_node_killed_mid_benchmark_loses_no_finished_work(ray_cluster, ray_local, tmp_path, monkeypatch):
+    """The plant whose task landed on the second node is held there until the other plant is done
+    on the head, then the node is killed: Ray reruns that task on the head, the finished plant is
+    not run again, and the leaderboards are the serial ones."""
+    import threading
+    import time
+
+    from nsmooth.agents.benchmark import command
+
+    second = ray_cluster.add_node(num_cpus=1)
+    ray_cluster.wait_for_nodes()
+    out, second_id = tmp_path / "ray", second.node_id
+    assert main([*BENCHMARK, "--out", str(out), "--backend", "serial"]) == 0
+    shutil.move(out, out.with_name("serial"))
+    held, done = tmp_path / "held on the second node", tmp_path / "plants done"
+    original = command._benchmark_item
+
+    def held_on_the_second_node(item):  # a closure: Ray ships it by value to its workers
+        import ray
+
+        if ray.get_runtime_context().get_node_id() == second_id:
+            while not done.exists():  # the other plant finishes on the head first
+                time.sleep(0.05)
+            held.write_text(item[0])
+            time.sleep(120)  # killed in here
+        original(item)
+        with done.open("a") as log:
+            log.write(f"{item[0]}\n")
+
+    stop = threading.Event()
+
+    def kill_when_held():
+        while not held.exists() and not stop.wait(0.05):
+            pass
+        if held.exists():
+            ray_cluster.remove_node(second, allow_graceful=False)
+
+    monkeypatch.setattr(command, "_benchmark_item", held_on_the_second_node)
+    killer = threading.Thread(target=kill_when_held)
+    killer.start()
+    try:
+        assert (
+            main([*BENCHMARK, "--out", str(out), "--backend", "ray", "--address", ray_cluster.address]) == 0
+        )
+    finally:
+        stop.set()
+        killer.join()
+    assert held.exists()  # a plant was lost with the node ...
+    first, rerun = done.read_text().split()
+    assert {first, rerun} == set(PLANTS) and rerun == held.read_text()  # ... and only it was run again
+    _same_leaderboards(tmp_path / "serial", out)
 
 
 TRAIN = [
