@@ -189,3 +189,74 @@ def test_train_seeds_on_a_two_node_cluster_gives_the_serial_run_folders(two_node
     assert weights[0] != weights[1]
     summary = [(tmp_path / d / "summary.md").read_text().splitlines() for d in ("serial", "ray")]
     assert [row.rsplit("|", 2)[0] for row in summary[1]] == [row.rsplit("|", 2)[0] for row in summary[0]]
+
+
+def test_the_recipe_on_a_two_node_cluster_trains_the_serial_runs_and_a_killed_node_loses_no_finished_run(
+    ray_cluster, ray_local, tmp_path, monkeypatch
+):
+    """Three tiny recipe runs: the second node finishes one, is killed in its next, and Ray reruns
+    that one on the head; no finished run is trained again (every record is a fresh run, once),
+    and every run folder holds the serial run's weights, statistics and metrics."""
+    import dataclasses
+    import threading
+    import time
+
+    from nsmooth.agents.rl import recipe
+
+    @dataclasses.dataclass(frozen=True)
+    class TinyRun(recipe.RecipeRun):  # defined here: Ray ships it by value to its workers
+        def config(self, out):
+            fast = {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "train_freq": 1}
+            return dataclasses.replace(
+                super().config(out), hyperparams=fast, episode_seconds=1.0, eval_every=60
+            )
+
+    runs = [TinyRun("pendulum", "SAC", 10, seed, 64) for seed in (0, 1, 2)]
+    second = ray_cluster.add_node(num_cpus=1)
+    ray_cluster.wait_for_nodes()
+    out, second_id = tmp_path / "ray", second.node_id
+    recipe.run_recipe(out, runs, jobs=1, log=lambda line: None, backend="serial")
+    shutil.move(out, out.with_name("serial"))
+    finished_there, held = tmp_path / "finished on the second node", tmp_path / "held on the second node"
+    original = recipe._train_in_part
+
+    def second_node_dies_in_its_second_run(out, deadline, run):  # a closure: shipped by value
+        import ray
+
+        if ray.get_runtime_context().get_node_id() == second_id:
+            if finished_there.exists():
+                held.write_text(str(run.seed))
+                time.sleep(120)  # killed in here
+            record = original(out, deadline, run)
+            finished_there.write_text(str(run.seed))
+            return record
+        waited = time.monotonic()  # the head's first run waits until the second node holds one
+        while not held.exists() and time.monotonic() - waited < 120:
+            time.sleep(0.05)
+        return original(out, deadline, run)
+
+    def kill_when_held():
+        while not held.exists() and not stop.wait(0.05):
+            pass
+        if held.exists():
+            ray_cluster.remove_node(second, allow_graceful=False)
+
+    stop = threading.Event()
+    monkeypatch.setattr(recipe, "_train_in_part", second_node_dies_in_its_second_run)
+    killer = threading.Thread(target=kill_when_held)
+    killer.start()
+    try:
+        records = recipe.run_recipe(
+            out, runs, log=lambda line: None, backend="ray", address=ray_cluster.address
+        )
+    finally:
+        stop.set()
+        killer.join()
+    assert held.exists() and finished_there.read_text() != held.read_text()
+    assert sorted((r["seed"], r["status"]) for r in records) == [(0, "fresh"), (1, "fresh"), (2, "fresh")]
+    for run in runs:
+        serial, ray = run.folder(tmp_path / "serial"), run.folder(out)
+        for name in ("policy.pth", "obs_stats.npz"):
+            assert _digest(ray / name) == _digest(serial / name), (run.seed, name)
+        meta = [json.loads((d / "agent.json").read_text()) for d in (serial, ray)]
+        assert _without_timings(meta[1]) == _without_timings(meta[0]), run.seed
