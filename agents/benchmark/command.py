@@ -23,7 +23,7 @@ from typing import Any
 
 import nsmooth_envs
 from nsmooth import controllers
-from nsmooth.agents.common.backends import BACKENDS, Backend, check_ray_address
+from nsmooth.agents.common.backends import BACKENDS, Backend, backend_for, check_ray_address
 from nsmooth.agents.common.contenders import SB3_PREFIX, Contender, contender_factories
 from nsmooth.agents.common.options import HelpFormatter, name_list
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
@@ -93,18 +93,9 @@ def _benchmark_agents(
 
 
 def _benchmark_backend(args: argparse.Namespace, plants: int) -> Backend:
-    """Where the plants run (``--backend``, ``--jobs``, ``--address``): by default one spawned
-    process per plant, at most one per CPU (``processes``), or this process for one plant or one
-    CPU (``serial``); ``ValueError`` for a bad combination or a missing extra."""
-    from nsmooth.agents.common.output import cpu_count
-
-    jobs = args.jobs if args.jobs is not None else min(plants, cpu_count())
-    name = args.backend or ("processes" if jobs > 1 and plants > 1 else "serial")
-    if name in ("joblib", "ray") and importlib.util.find_spec(name) is None:
-        raise ValueError(f"--backend {name} needs {name} installed (pip install -e '.[{name}]')")
-    if args.address and name != "ray":
-        raise ValueError(f"--address is for --backend ray only, not {name}")
-    return Backend(name, jobs=max(1, min(jobs, plants)) if name != "ray" else jobs, address=args.address)
+    """Where the plants run (``--backend``, ``--jobs``, ``--address``; one task per plant):
+    :func:`~nsmooth.agents.common.backends.backend_for`."""
+    return backend_for(args.backend, args.jobs, args.address, plants)
 
 
 def _benchmark_out(args: argparse.Namespace) -> tuple[Path, bool]:

@@ -305,7 +305,9 @@ def backend_for(name: str | None, jobs: int | None, address: str | None, tasks: 
     """
     if jobs is not None and jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
-    cpus = len(os.sched_getaffinity(0))
+    from nsmooth.agents.common.output import cpu_count
+
+    cpus = cpu_count()  # (os.sched_getaffinity: Linux only)
     workers = jobs if jobs is not None else min(tasks, cpus)
     name = name or ("processes" if workers > 1 and tasks > 1 else "serial")
     if name in ("joblib", "ray") and importlib.util.find_spec(name) is None:
