@@ -178,7 +178,9 @@ def test_pyproject_has_the_control_extra_also_in_dev():
 @pytest.mark.parametrize("plant", PLANT_IDS)
 def test_default_gains_are_the_tuned_ones(plant):
     tuning = json.loads((ROOT / "results" / "tuning" / plant / "classical.json").read_text())
-    assert tuning["scenario"] == "paper" and tuning["seed"] < nsmooth_envs.scenarios.TUNING_SEEDS_END
+    scenario = tuning["scenario"]  # the tuning scenario: no benchmark column shares an episode
+    assert scenario["name"] == nsmooth_envs.scenarios.TUNING.name
+    assert max(scenario["seeds"]) < nsmooth_envs.scenarios.TUNING_SEEDS_END
     best = {r["controller"]: r["best"]["gains"] for r in tuning["results"]}
     assert set(best) == set(FIELDED)
     env = gym.make(PLANT_IDS[plant])
