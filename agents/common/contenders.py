@@ -107,9 +107,9 @@ HOW_TUNED: dict[str, str] = {
     **dict.fromkeys(("PID-DZ", "CT-FF", "LQR", "BLF-CESN-WO-TUNED"), _TUNED),
     "FUNNEL-CT-KF": (
         "tuned by `benchmarks/tune_ours.py` on tuning seeds only (< 1000: the combination on seeds 0–47, the "
-        "nominal plant with e(0) within 95 % of the funnel on seeds 500–523), 6 / 4 trials; not by the common "
-        "search, which on the nominal-only TUNING scenario turns the estimator's disturbance intensity down "
-        "to where the combination fails (docs/controllers.md#funnel-ct-kf)"
+        "nominal plant with e(0) within 95 % of the funnel on seeds 500–523), 6 / 4 trials; not by the "
+        "common search, which on the nominal-only TUNING scenario turns the estimator's disturbance "
+        "intensity down to where the combination fails (docs/controllers.md#funnel-ct-kf)"
     ),
     **dict.fromkeys(("PID", "CT-PD", "PD", "zero"), "naive baseline, hand-set gains: no search"),
     "NMPC": "no gains to tune: the nominal model, the funnel as a constraint (an offline oracle)",
