@@ -306,10 +306,10 @@ class ComputedTorquePD(ClassicalPolicy):
 
 # Tuned by benchmarks/tune_classical.py on each plant's nominal paper scenario (results/tuning/).
 _PID_DZ_GAINS = {
-    "pendulum": {"kp": (19100.0, 23880.0), "ki": (1218000.0, 1523000.0), "kd": (321.3, 401.7)},
+    "pendulum": {"kp": (17790.0, 22240.0), "ki": (988100.0, 1235000.0), "kd": (376.7, 470.8)},
     "scorbot": {"kp": (29600.0, 11310.0), "ki": (2942000.0, 1124000.0), "kd": (184.3, 70.41)},
 }
-_CT_FF_GAINS = {"pendulum": {"kp": 39820.0, "kd": 491.2}, "scorbot": {"kp": 39990.0, "kd": 485.6}}
+_CT_FF_GAINS = {"pendulum": {"kp": 37840.0, "kd": 775.2}, "scorbot": {"kp": 39990.0, "kd": 485.6}}
 _RATE_SCALING = {"kp": 2, "ki": 3, "kd": 1}  # ω → s ω at the same damping and integral corner Ti ω
 
 

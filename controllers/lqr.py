@@ -178,7 +178,7 @@ class _LQRState(ArrayState):
 
 # Bryson tolerances tuned by benchmarks/tune_classical.py on each plant's nominal paper scenario.
 _LQR_TOLERANCES = {
-    "pendulum": {"angle_tol": 0.0004403, "rate_tol": 0.046, "torque_tol": 50.0},
+    "pendulum": {"angle_tol": 0.0001846, "rate_tol": 0.01389, "torque_tol": 50.0},
     "scorbot": {"angle_tol": 9.548e-05, "rate_tol": 0.02441, "torque_tol": 4.0},
 }
 
