@@ -127,9 +127,9 @@ def test_lqr_gain_is_control_lqr_on_the_zoh_linearisation(env_id):
         jacobian[:, j] = (ahead - behind)[:4]
     np.testing.assert_allclose(design.A, jacobian / (2 * step), atol=1e-3)
     fine = controllers.lqr.lqr_design(
-        dataclasses.replace(plant, dt=1e-5), ctrl.angle_tol, ctrl.rate_tol, ctrl.torque_tol
+        dataclasses.replace(plant, dt=1e-6), ctrl.angle_tol, ctrl.rate_tol, ctrl.torque_tol
     )
-    continuous, _, _ = control.lqr(design.A, design.B, design.Q, design.R)
+    continuous, _, _ = control.lqr(design.A, design.B, design.Q, design.R)  # dt -> 0: the tuned loop is fast
     np.testing.assert_allclose(fine.K, continuous, rtol=0.02, atol=0.002 * np.abs(continuous).max())
 
 
@@ -253,13 +253,18 @@ def test_fielded_controllers_compensate_one_period_of_latency(name):
 
 @pytest.mark.parametrize("delay", [1, 3])
 def test_lqr_designed_for_the_latency_holds_where_a_latency_blind_one_leaves(delay):
-    """Measured (pendulum paper, 3 s): aware 0 violating steps at one and three periods of
-    latency (max ξ 0.89, 0.87); the same weights designed for no latency 17 and 36 steps."""
+    """Measured (pendulum paper, 3 s, the Bryson weights below, those tuned on the paper episode
+    in 2026-12): aware 0 violating steps at one and three periods of latency (max ξ 0.89, 0.87);
+    the same weights designed for no latency 17 and 36 steps. Fixed weights: the test is of the
+    design's delay augmentation, not of whichever defaults the tuning gives."""
+    weights = {"angle_tol": 0.0004403, "rate_tol": 0.046, "torque_tol": 50.0}
     results = []
     for aware in (True, False):
         venv = gym.make_vec("BLFPendulum-v0", 1, action_delay=delay, episode_seconds=3.0)
         plant = controllers.NominalPlant.from_env(venv)
-        ctrl = controllers.make("LQR", plant if aware else dataclasses.replace(plant, action_delay=0))
+        ctrl = controllers.make(
+            "LQR", plant if aware else dataclasses.replace(plant, action_delay=0), **weights
+        )
         results.append(rollout(ctrl, venv, seed=0).metrics["violation_steps"][0])
     assert results[0] == 0 and results[1] > 10
 
