@@ -1,0 +1,113 @@
+"""The full benchmark in resumable parts: one ``nsmooth benchmark`` run per (plant, scenario,
+group of contenders), each into its own folder, skipped when its leaderboard is already there;
+then ``merge`` assembles the parts into one leaderboard per plant (``results/benchmark/<plant>/``).
+A group may also come as one whole-suite run (``<plant>-all-<group>/``).
+
+    python benchmarks/benchmark_parts.py run --plant scorbot --group fixed   # resumable: rerun it
+    python benchmarks/benchmark_parts.py merge --plant scorbot               # once every part is in
+
+For a machine where one whole run does not fit in the time it has (the full suite is about an
+hour of CPU per plant; a session that ends kills a run, and ``nsmooth benchmark`` writes a plant's
+leaderboard at the end): a killed part loses only itself. The parts are rows of one table: the
+same suite, scenarios, episodes and seeds (``read_leaderboard`` refuses a part of other ones).
+Groups: ``fixed`` (the contenders whose gains this round's tuning does not change), ``tuned``
+(those it does: PID-DZ, CT-FF, LQR and the same behind the estimator), ``ours`` (FUNNEL-CT-KF,
+BLF-CESN-WO+KF).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+from nsmooth.agents.benchmark.plant import read_leaderboard
+from nsmooth.agents.benchmark.report import write_leaderboard
+from nsmooth.agents.benchmark.run import BenchmarkResult, select_scenarios
+from nsmooth.agents.common.contenders import benchmark_names
+from nsmooth_envs import env_id_of
+from nsmooth_envs.files import FolderLock
+
+GROUPS = {
+    "tuned": ["PID-DZ", "CT-FF", "LQR", "PID-DZ+KF", "CT-FF+KF", "LQR+KF"],
+    "ours": ["FUNNEL-CT-KF", "BLF-CESN-WO+KF"],
+}
+GROUPS["fixed"] = [n for n in benchmark_names() if not any(n in g for g in GROUPS.values())]
+PARTS = Path("results/benchmark-parts")
+
+
+def part_dir(plant: str, scenario: str, group: str) -> Path:
+    return PARTS / f"{plant}-{scenario}-{group}"
+
+
+def run(plant: str, group: str) -> int:
+    for scenario in select_scenarios("full", plant):
+        out = part_dir(plant, scenario.name, group)
+        if (out / plant / "leaderboard.json").is_file():
+            print(f"{out}: done", flush=True)
+            continue
+        cmd = [
+            sys.executable,
+            "-m",
+            "nsmooth.agents",
+            "benchmark",
+            "--suite",
+            "full",
+            "--plant",
+            plant,
+            "--scenarios",
+            scenario.name,
+            "--contenders",
+            ",".join(GROUPS[group]),
+            "--out",
+            str(out),
+        ]
+        print(" ".join(cmd), flush=True)
+        if subprocess.run(cmd).returncode:
+            return 1
+    return 0
+
+
+def merge(plant: str, out: Path) -> None:
+    scenarios = select_scenarios("full", plant)
+    result = BenchmarkResult(plant, env_id_of(plant), "full", scenarios, [], {})
+    whole = {g: read_leaderboard(part_dir(plant, "all", g) / plant, plant, scenarios, "full") for g in GROUPS}
+    for scenario in scenarios:
+        for group in GROUPS:
+            part = whole[group] or read_leaderboard(
+                part_dir(plant, scenario.name, group) / plant, plant, [scenario], "full"
+            )
+            if part is None:
+                raise SystemExit(f"missing part {part_dir(plant, scenario.name, group)}")
+            for c in part.contenders:
+                result.cells.setdefault(c, {})[scenario.name] = part.cells[c][scenario.name]
+            result.subsets.update(part.subsets)
+            result.scenario_seconds[scenario.name] = result.scenario_seconds.get(
+                scenario.name, 0.0
+            ) + part.scenario_seconds.get(scenario.name, 0.0)
+            result.wall_s += part.wall_s / (len(scenarios) if whole[group] else 1)
+    order = {n: i for i, n in enumerate(benchmark_names())}
+    result.contenders = sorted(result.cells, key=lambda c: order.get(c, len(order)))
+    command = (
+        f"python benchmarks/benchmark_parts.py run --plant {plant} --group GROUP (each group), then merge"
+    )
+    with FolderLock(out / plant):
+        print(write_leaderboard(out / plant, result, command))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("action", choices=("run", "merge"))
+    parser.add_argument("--plant", required=True)
+    parser.add_argument("--group", choices=tuple(GROUPS), default="fixed")
+    parser.add_argument("--out", default="results/benchmark", help="merge: where the leaderboards go")
+    args = parser.parse_args(argv)
+    if args.action == "run":
+        return run(args.plant, args.group)
+    merge(args.plant, Path(args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
