@@ -1,0 +1,176 @@
+"""The tables of results in README.md and the docs pages are what ``docs/generate.py`` makes of
+the result files: the committed blocks equal a fresh run of the generator on a copy of the
+repository, a changed result file makes ``--check`` fail until the generator runs, and the
+generator reads the leaderboard schema as documented (row order, missing columns, chattering,
+subsets)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+SCRIPT = Path("docs") / "generate.py"
+
+
+def _generate():
+    """``docs/generate.py`` as a module (it is not part of a package)."""
+    spec = importlib.util.spec_from_file_location("nsmooth_docs_generate", ROOT / SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _copy(dest: Path) -> Path:
+    """What the generator reads and writes: the README, the pages (and the script), the
+    leaderboards."""
+    shutil.copy(ROOT / "README.md", dest / "README.md")
+    shutil.copytree(ROOT / "docs", dest / "docs", ignore=shutil.ignore_patterns("__pycache__"))
+    for board in (ROOT / "results" / "benchmark").glob("*/leaderboard.json"):
+        (dest / board.relative_to(ROOT)).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(board, dest / board.relative_to(ROOT))
+    return dest
+
+
+def _run(root: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(root / SCRIPT), *args], cwd=root, capture_output=True, text=True, timeout=120
+    )
+
+
+def _text_files(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): p.read_text(encoding="utf-8")
+        for p in [root / "README.md", *sorted((root / "docs").rglob("*.md"))]
+    }
+
+
+def test_committed_blocks_are_what_the_result_files_generate(tmp_path):
+    copy = _copy(tmp_path)
+    done = _run(copy)
+    assert done.returncode == 0, done.stderr
+    committed, fresh = _text_files(ROOT), _text_files(copy)
+    stale = sorted(name for name in committed if committed[name] != fresh[name])
+    assert not stale, f"run `python docs/generate.py` and commit: {stale} differ from the result files"
+    assert any("<!-- generated: leaderboard-summary" in text for text in committed.values())
+
+
+def test_check_fails_after_a_result_file_changes_and_passes_once_regenerated(tmp_path):
+    copy = _copy(tmp_path)
+    assert _run(copy, "--check").returncode == 0
+    path = copy / "results" / "benchmark" / "pendulum" / "leaderboard.json"
+    board = json.loads(path.read_text())
+    row = board["contenders"][0]
+    board["cells"][row]["paper"].update(violating=0, share=0.0, share_ci=[0.0, 0.7935], chattering=True)
+    path.write_text(json.dumps(board))
+    done = _run(copy, "--check")
+    assert done.returncode == 1
+    assert "README.md" in done.stdout
+    assert _run(copy).returncode == 0
+    assert f"| {row} | 0.00 [0.00, 0.79] ⚠ |" in (copy / "README.md").read_text()
+    assert _run(copy, "--check").returncode == 0
+
+
+def _cell(violating: int, episodes: int, lo: float, hi: float, **extra) -> dict:
+    return {
+        "episodes": episodes,
+        "violating": violating,
+        "share": violating / episodes,
+        "share_ci": [lo, hi],
+        "failed": 0,
+        "rms_ss": 1e-3,
+        "max_xi": 0.9,
+        **extra,
+    }
+
+
+def _board(root: Path, plant: str = "pendulum", env_id: str = "BLFPendulum-v0") -> None:
+    """A leaderboard in the new schema: three contenders in a non-alphabetical order, a
+    scenario the summary does not show (``long``), none of ``initial-error`` and
+    ``latency1-unknown``."""
+    not_run = {"status": "not run", "episodes": 0, "episodes_of": 100, "violating": None, "share": None}
+    cells = {
+        "ZETA": {
+            "paper": _cell(0, 1, 0.0, 0.7935),
+            "robust": _cell(0, 100, 0.0, 0.037, chattering=True, saturated=0.4),
+            "long": _cell(20, 20, 0.839, 1.0),
+            "combo": _cell(3, 100, 0.0103, 0.0846, chattering=False, saturated=0.012),
+        },
+        "ALPHA": {
+            "paper": _cell(1, 1, 0.2065, 1.0),
+            "robust": _cell(2, 10, 0.0567, 0.5098, episodes_of=100),
+            "long": _cell(0, 20, 0.0, 0.161),
+            "combo": not_run,
+        },
+        "MID_1": {
+            "paper": _cell(0, 1, 0.0, 0.7935),
+            "robust": _cell(100, 100, 0.963, 1.0, failed=7),
+            "long": _cell(20, 20, 0.839, 1.0),
+            "combo": _cell(100, 100, 0.963, 1.0),
+        },
+    }
+    board = {
+        "env_id": env_id,
+        "suite": "full",
+        "contenders": ["ZETA", "ALPHA", "MID_1"],
+        "scenarios": [
+            {"name": n, "episodes": e}
+            for n, e in (("paper", 1), ("robust", 100), ("long", 20), ("combo", 100))
+        ],
+        "cells": cells,
+    }
+    folder = root / "results" / "benchmark" / plant
+    folder.mkdir(parents=True)
+    (folder / "leaderboard.json").write_text(json.dumps(board))
+
+
+def test_summary_reads_the_schema(tmp_path):
+    _board(tmp_path)
+    lines = _generate().leaderboard_summary(tmp_path, "pendulum").splitlines()
+    table = [line for line in lines if line.startswith("|")]
+    assert table[0] == "| contender | `paper` | `robust` | `combo` |"  # long skipped, the order kept
+    assert table[2:] == [
+        "| ZETA | 0.00 [0.00, 0.79] | 0.00 [0.00, 0.04] ⚠ | 0.03 [0.01, 0.08] |",
+        "| ALPHA | 1.00 [0.21, 1.00] | 0.20 [0.06, 0.51] (10 of 100) | *not run* |",
+        "| MID\\_1 | 0.00 [0.00, 0.79] | 1.00 [0.96, 1.00] | 1.00 [0.96, 1.00] |",
+    ]
+    assert "3 rows, 3 of the 4 scenarios" in lines[0]
+    assert "no `initial-error`, `latency1-unknown`" in lines[0]
+
+
+def test_a_column_one_leaderboard_lacks_is_named_not_tabulated(tmp_path):
+    _board(tmp_path, "pendulum")
+    _board(tmp_path, "scorbot", "BLFScorbot-v0")
+    generate = _generate()
+    table = generate.scenario_table(tmp_path, "combo").splitlines()
+    assert table[0] == "| contender | BLFPendulum-v0 | BLFScorbot-v0 |"
+    assert table[2] == (
+        "| ZETA | 3/100 [0.01, 0.08], 1.2% at the bound | 3/100 [0.01, 0.08], 1.2% at the bound |"
+    )
+    assert "*not run*" in table[3]
+    assert generate.scenario_table(tmp_path, "dt5ms").startswith("*The shipped leaderboards have no `dt5ms`")
+    digest = generate.leaderboard_digest(tmp_path, "pendulum")
+    assert "| `robust` | 100 | ZETA | 0.00 |" in digest
+    assert "| `combo` | 100 | none | 0.03 (ZETA) |" in digest
+    assert "every episode of every scenario they ran: none." in digest
+    assert "Chattering (⚠) somewhere: ZETA (`robust`)." in digest
+
+
+def test_a_block_the_generator_does_not_know_or_that_is_not_closed_fails(tmp_path):
+    generate = _generate()
+    _board(tmp_path)
+    with pytest.raises(ValueError, match="unknown generated block 'nonsense'"):
+        generate.expand("<!-- generated: nonsense -->\n<!-- /generated -->\n", tmp_path, "page.md")
+    with pytest.raises(ValueError, match="without its"):
+        generate.expand("<!-- generated: leaderboard-summary pendulum -->\ntext\n", tmp_path, "page.md")
+    text = "before\n<!-- generated: leaderboard-summary pendulum -->\nold text\n<!-- /generated -->\nafter\n"
+    new = generate.expand(text, tmp_path, "page.md")
+    assert new.startswith("before\n<!-- generated: leaderboard-summary pendulum -->\n\n**BLFPendulum-v0**")
+    assert new.endswith("\n\n<!-- /generated -->\nafter\n") and "old text" not in new
+    assert generate.expand(new, tmp_path, "page.md") == new  # a second run changes nothing
