@@ -11,7 +11,8 @@
 # a griffe complaint about a docstring (e.g. a :param: for a parameter that does not exist), a
 # public function, class or method without a docstring (docs/hooks.py: a public member without
 # one would be hidden by show_if_no_docstring: false, so the hook names it instead), and a
-# generated section (CLI reference, env cards) whose source no longer matches (docs/hooks.py).
+# generated section (CLI reference, env cards) whose source no longer matches (docs/hooks.py), and
+# a table of results that differs from what the result files generate (docs/generate.py).
 site_name: nsmooth
 site_description: >-
   Gymnasium benchmark of Han & Lee (IEEE TIE 2014): nonsmooth plants with a prescribed-performance
@@ -22,6 +23,7 @@ docs_dir: docs
 exclude_docs: |
   hooks.py
   griffe_roles.py
+  generate.py
   __pycache__/
 not_in_nav: |
   /compare-pendulum-tracking.png
@@ -96,6 +98,7 @@ plugins:
 nav:
   - Home: index.md
   - Quickstart: quickstart.md
+  - The comparison: compare.md
   - Environments:
       - envs/index.md
       - BLFPendulum-v0: envs/BLFPendulum-v0.md
@@ -107,6 +110,7 @@ nav:
       - Scorbot leaderboard: benchmark/scorbot.md
       - Your controller on the leaderboard: your-controller.md
   - RL baselines: rl.md
+  - Sweeps: sweeps.md
   - CLI reference: cli.md
   - Performance: performance.md
   - The model: model.md

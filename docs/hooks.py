@@ -7,6 +7,11 @@ sections from ``TrackingEnv``'s docstring (the env card of docs/design.md#style)
 not know, or a source that no longer parses as expected (an observation table whose names are
 not ``OBS_PER_JOINT``, an info key the manual does not describe), fails the build.
 
+The tables of results are the other kind of generated part: written into the pages (and the
+README) between ``<!-- generated: NAME -->`` and ``<!-- /generated -->`` by ``docs/generate.py``
+from the result files, and committed; a page whose block differs from what the files generate
+now fails the build (so does ``tests/test_generated.py``).
+
 :func:`undocumented` lists the public functions, classes and methods without a docstring
 (read from the sources with ``ast``: nothing imported); the build warns for each (so a strict
 build fails) and ``tests/test_docs.py`` asserts the list is empty even where mkdocs is absent.
@@ -353,6 +358,43 @@ def controller_table() -> str:
     return _table(["name", "kind", "what"], rows)
 
 
+def contender_list() -> str:
+    """Every contender of the benchmark, by kind: the names ``nsmooth.controllers.available()``
+    lists and those behind the state estimator
+    (:func:`nsmooth.agents.common.contenders.benchmark_names`), then the trained RL agents'
+    groups shipped in ``agents/rl/shipped/<plant>/`` (read from the folders: no agent is loaded)."""
+    from nsmooth import controllers
+    from nsmooth.agents.common.contenders import KF, benchmark_names, how_tuned
+    from nsmooth.controllers.oracles import ORACLES
+
+    def kind(name: str) -> str:
+        if name.endswith(KF):
+            return "behind the state estimator ([estimation](controllers.md#estimation))"
+        if name in controllers.VARIANTS:
+            return "the paper's variants"
+        if name in controllers.TUNED:
+            return "the paper's variant with its free gains tuned"
+        if name in ORACLES:
+            return "oracle (offline, not real time)"
+        if name in controllers.OURS:
+            return "this project's ([FUNNEL-CT-KF](controllers.md#funnel-ct-kf))"
+        return "naive references" if how_tuned(name).startswith("naive") else "fielded baselines, tuned"
+
+    groups: dict[str, list[str]] = {}
+    for name in benchmark_names():
+        groups.setdefault(kind(name), []).append(f"`{name}`")
+    lines = [f"* **{title}**: {', '.join(names)}" for title, names in groups.items()]
+    shipped = ROOT / "agents" / "rl" / "shipped"
+    for plant in sorted(p for p in shipped.iterdir() if p.is_dir()) if shipped.is_dir() else []:
+        names = sorted(g.name for g in plant.iterdir() if g.is_dir())
+        if names:
+            lines.append(
+                f"* **trained RL agents, {plant.name}** ([RL baselines](rl.md)): "
+                + ", ".join(f"`{n}`" for n in names)
+            )
+    return "\n".join(lines)
+
+
 def _capture_parser() -> argparse.ArgumentParser:
     """The ``nsmooth`` parser, as ``nsmooth.agents.cli.main`` builds it (caught at ``parse_args``)."""
     from nsmooth.agents import cli
@@ -426,6 +468,7 @@ GENERATORS: dict[str, Callable[..., str]] = {
     "env-section": env_section,
     "docstring": docstring,
     "controllers": controller_table,
+    "contender-list": contender_list,
 }
 
 
@@ -502,7 +545,22 @@ def on_files(files: Any, config: Any) -> Any:
     return files
 
 
+def _generate() -> Any:
+    """``docs/generate.py`` (the tables of results, from the result files) as a module."""
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        import generate
+    finally:
+        sys.path.pop(0)
+    return generate
+
+
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
-    """Expand the page's markers."""
+    """Expand the page's markers; warn (strict: fail) where a block of ``docs/generate.py``
+    differs from what the result files generate now."""
+    generate = _generate()
+    where = page.file.src_uri
+    if generate.OPEN.search(markdown) and generate.expand(markdown, ROOT, where) != markdown:
+        log.warning("%s: a generated table differs from the result files: run python docs/generate.py", where)
     with contextlib.redirect_stdout(sys.stderr):  # nsmooth.agents.cli may print while building a parser
         return expand(markdown)
