@@ -25,8 +25,6 @@ exclude_docs: |
   griffe_roles.py
   generate.py
   __pycache__/
-not_in_nav: |
-  /compare-pendulum-tracking.png
 
 validation:
   nav:

@@ -377,7 +377,7 @@ def contender_list() -> str:
         if name in ORACLES:
             return "oracle (offline, not real time)"
         if name in controllers.OURS:
-            return "this project's ([FUNNEL-CT-KF](controllers.md#funnel-ct-kf))"
+            return "this project's contender ([why and how](controllers.md#funnel-ct-kf))"
         return "naive references" if how_tuned(name).startswith("naive") else "fielded baselines, tuned"
 
     groups: dict[str, list[str]] = {}
@@ -489,6 +489,7 @@ def expand(markdown: str) -> str:
 
 # Files outside docs/ that pages show: (source in the repository, path in the site).
 EXTRA_FILES = (
+    ("results/compare/pendulum/headline.png", "compare-pendulum-tracking.png"),
     ("results/benchmark/pendulum/heatmap.png", "benchmark/pendulum-heatmap.png"),
     ("results/benchmark/scorbot/heatmap.png", "benchmark/scorbot-heatmap.png"),
     ("examples/quickstart.ipynb", "quickstart.ipynb"),

@@ -35,7 +35,15 @@ def _build(root: Path, site: Path) -> subprocess.CompletedProcess:
 def _copy_of_the_repo(dest: Path) -> Path:
     """What the site is built from (pages, packages, results, the notebook), without caches."""
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for name in ("docs", "nsmooth_envs", "controllers", "agents", "examples", "results/benchmark"):
+    for name in (
+        "docs",
+        "nsmooth_envs",
+        "controllers",
+        "agents",
+        "examples",
+        "results/benchmark",
+        "results/compare",
+    ):
         shutil.copytree(ROOT / name, dest / name, ignore=ignore)
     shutil.copytree(
         ROOT / "results" / "tuning",
