@@ -45,7 +45,7 @@ BLOCK = re.compile(
     r"^(?P<close><!--\s*/generated\s*-->)[ \t]*$",
     flags=re.MULTILINE | re.DOTALL,
 )
-OPEN = re.compile(r"<!--\s*generated:")
+OPEN = re.compile(r"^<!--\s*generated:", flags=re.MULTILINE)
 SUMMARY_COLUMNS = ("paper", "initial-error", "robust", "combo", "latency1-unknown")
 """The leaderboard columns the summary shows, where the file has them: the paper's claim, the
 initial error alone, the unknown plant with it, the conditions of a real loop together, and a

@@ -199,6 +199,21 @@ def test_readme_has_snippets_of_both_kinds():
     assert set(KNOWN_FAILURES) <= {s.ident for s in SNIPPETS}, "a known failure names no snippet"
 
 
+FRONT_DOOR_BYTES = 15_000
+"""README.md's budget: about the median of Gymnasium's, SB3's, safe-control-gym's, gymnax's and
+safety-gymnasium's READMEs; everything else is on the docs site."""
+
+
+def test_readme_is_a_front_door():
+    """Within its budget, and its Quickstart is exactly two commands, the second the one
+    ``.ci/run`` runs as written."""
+    assert README.stat().st_size <= FRONT_DOOR_BYTES, "move a section to the docs site"
+    quick = [s for s in SNIPPETS if s.ident.endswith("(Quickstart)")]
+    assert len(quick) == 2 and all(len(commands(s)) == 1 for s in quick)
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
+    assert commands(quick[1])[0] in ci, ".ci/run no longer runs the README's test command"
+
+
 def test_gitignore_check_tells_ignored_from_kept_paths():
     left = not_ignored(["results/pendulum/table.md", "results/rl/PPO-new-s0/agent.json", "ctrl.npz"])
     if left is None:
