@@ -254,8 +254,8 @@ CLAIMS = (
     ("BLF-CESN-WO, -WF, -WDF with an unknown plant and initial error, `robust`", "cells", BLF, ("robust",)),
 )
 """The paper's claims as the leaderboards test them: ``(claim, kind, rows, scenarios)``; kind
-``cells``: each row's cell on each scenario, ``ratio``: the first row's steady-state RMS error over
-the second's."""
+``cells``: each row's cell on each scenario (``⚠`` chattering), ``ratio``: the first row's
+steady-state RMS error over the second's."""
 
 
 def _claim(board: dict[str, Any], kind: str, rows: tuple[str, ...], scenarios: tuple[str, ...]) -> str:
@@ -275,9 +275,8 @@ def _claim(board: dict[str, Any], kind: str, rows: tuple[str, ...], scenarios: t
                 parts.append("*not run*")
                 continue
             xi = _number(cell.get("max_xi"))
-            parts.append(
-                f"{cell['violating']}/{cell['episodes']}" + ("" if math.isnan(xi) else f" ({xi:.3g})")
-            )
+            text = f"{cell['violating']}/{cell['episodes']}" + ("" if math.isnan(xi) else f" ({xi:.3g})")
+            parts.append(text + (f" {CHATTER}" if cell.get("chattering") else ""))
     return " · ".join(parts)
 
 

@@ -25,6 +25,7 @@ import ast
 import contextlib
 import dataclasses
 import importlib
+import importlib.util
 import inspect
 import logging
 import re
@@ -547,13 +548,15 @@ def on_files(files: Any, config: Any) -> Any:
 
 
 def _generate() -> Any:
-    """``docs/generate.py`` (the tables of results, from the result files) as a module."""
-    sys.path.insert(0, str(ROOT / "docs"))
-    try:
-        import generate
-    finally:
-        sys.path.pop(0)
-    return generate
+    """``docs/generate.py`` (the tables of results, from the result files) as a module, loaded
+    from its file once (under a name no installed package has)."""
+    name = "nsmooth_docs_generate"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, ROOT / "docs" / "generate.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:

@@ -174,3 +174,27 @@ def test_a_block_the_generator_does_not_know_or_that_is_not_closed_fails(tmp_pat
     assert new.startswith("before\n<!-- generated: leaderboard-summary pendulum -->\n\n**BLFPendulum-v0**")
     assert new.endswith("\n\n<!-- /generated -->\nafter\n") and "old text" not in new
     assert generate.expand(new, tmp_path, "page.md") == new  # a second run changes nothing
+
+
+def test_paper_claims_read_the_rows_they_name_and_dash_what_a_file_lacks(tmp_path):
+    for plant, env_id in (("pendulum", "BLFPendulum-v0"), ("scorbot", "BLFScorbot-v0")):
+        cells = {
+            "QLF-CESN-WO": {"paper": _cell(1, 1, 0.2065, 1.0, rms_ss=0.03)},
+            "QLF-CMAC-WO": {"paper": _cell(1, 1, 0.2065, 1.0, rms_ss=0.12, max_xi=288.35, chattering=True)},
+        }
+        board = {
+            "env_id": env_id,
+            "suite": "full",
+            "contenders": list(cells),
+            "scenarios": [{"name": "paper", "episodes": 1}],
+            "cells": cells,
+        }
+        folder = tmp_path / "results" / "benchmark" / plant
+        folder.mkdir(parents=True)
+        (folder / "leaderboard.json").write_text(json.dumps(board))
+    rows = {line.split(" | ")[0]: line for line in _generate().paper_claims(tmp_path).splitlines()[2:]}
+    assert rows["| Table I: steady-state RMS error of QLF-CESN-WO ÷ QLF-CMAC-WO on `paper`"].endswith(
+        "| 0.25 | 0.25 |"
+    )
+    assert rows["| BLF-CESN-WO, -WF, -WDF on `paper`: violating / episodes (max ξ)"].endswith("| – | – |")
+    assert rows["| BLF-CESN-WO at a slower control period, `dt2ms` · `dt5ms`"].endswith("| – | – |")
