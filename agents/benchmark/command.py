@@ -106,6 +106,8 @@ def _benchmark_out(args: argparse.Namespace) -> tuple[Path, bool]:
     from nsmooth.agents.common.output import new_run_dir, newest_run_dir
 
     if args.out is not None:
+        if not args.out.strip():  # Path("") is the current folder
+            raise ValueError("--out must name a folder, got an empty string")
         return Path(args.out), False
     if args.resume:
         run = newest_run_dir(BENCHMARK_ROOT)
@@ -160,10 +162,11 @@ def _benchmark(args: argparse.Namespace) -> int:
         if backend.address:  # a Ray address that does not answer: refused before a folder is made
             check_ray_address(backend.address, backend.connect_timeout)
         out, made = _benchmark_out(args)
-        for plant, scenarios in plan.items():
-            locks[plant] = FolderLock(ensure_writable_dir(out / plant)).acquire()
-            if args.resume:  # a leaderboard of other scenarios: refused before any work
+        if args.resume:  # a leaderboard of other scenarios, or unreadable: refused before a lock file
+            for plant, scenarios in plan.items():
                 read_leaderboard(out / plant, plant, scenarios, args.suite)
+        for plant in plan:
+            locks[plant] = FolderLock(ensure_writable_dir(out / plant)).acquire()
         connected.enter_context(backend)  # a Ray cluster whose nodes cannot run the project: refused
     except (ValueError, OSError, FolderBusyError) as exc:  # OSError: also ConnectionError, RayNodeError
         for lock in locks.values():
