@@ -9,8 +9,8 @@
   (``"PID-DZ"``: PID + holding torques + deadzone inverse) and :class:`ComputedTorqueFF`
   (``"CT-FF"``: computed torque + nominal friction feedforward + deadzone inverse); the LQR is in
   :mod:`nsmooth.controllers.lqr`. Their default gains per plant come from ``benchmarks/tune_classical.py``
-  (the search and its result are in ``results/tuning/<plant>/``), tuned on the nominal paper
-  scenario only.
+  (the search and its result are in ``results/tuning/<plant>/``), tuned on the benchmark's tuning
+  scenario only (docs/benchmark/index.md#tuning).
 
 All share the policy protocol of :mod:`nsmooth.controllers.base` (batched, per-env state where they have
 one) and read only the observation and the :class:`~nsmooth.controllers.base.NominalPlant`.
@@ -307,9 +307,9 @@ class ComputedTorquePD(ClassicalPolicy):
 # Tuned by benchmarks/tune_classical.py on each plant's nominal paper scenario (results/tuning/).
 _PID_DZ_GAINS = {
     "pendulum": {"kp": (17790.0, 22240.0), "ki": (988100.0, 1235000.0), "kd": (376.7, 470.8)},
-    "scorbot": {"kp": (29600.0, 11310.0), "ki": (2942000.0, 1124000.0), "kd": (184.3, 70.41)},
+    "scorbot": {"kp": (9524.0, 3639.0), "ki": (200500.0, 76630.0), "kd": (328.4, 125.5)},
 }
-_CT_FF_GAINS = {"pendulum": {"kp": 37840.0, "kd": 775.2}, "scorbot": {"kp": 39990.0, "kd": 485.6}}
+_CT_FF_GAINS = {"pendulum": {"kp": 37840.0, "kd": 775.2}, "scorbot": {"kp": 13910.0, "kd": 440.9}}
 _RATE_SCALING = {"kp": 2, "ki": 3, "kd": 1}  # ω → s ω at the same damping and integral corner Ti ω
 
 

@@ -176,10 +176,10 @@ class _LQRState(ArrayState):
         self.in_flight = np.zeros((n, delay, 2))
 
 
-# Bryson tolerances tuned by benchmarks/tune_classical.py on each plant's nominal paper scenario.
+# Bryson tolerances tuned by benchmarks/tune_classical.py on the benchmark's tuning scenario.
 _LQR_TOLERANCES = {
     "pendulum": {"angle_tol": 0.0001846, "rate_tol": 0.01389, "torque_tol": 50.0},
-    "scorbot": {"angle_tol": 9.548e-05, "rate_tol": 0.02441, "torque_tol": 4.0},
+    "scorbot": {"angle_tol": 9.555e-05, "rate_tol": 0.00292, "torque_tol": 4.0},
 }
 
 
