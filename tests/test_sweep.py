@@ -173,7 +173,8 @@ def test_a_failing_chunk_is_retried_once_then_recorded(tmp_path, monkeypatch):
 def test_failed_tasks_are_failed_in_table_and_figure_exit_1_and_resume_retries_them(
     tmp_path, monkeypatch, capsys, reference
 ):
-    from nsmooth.agents.sweep.run import failed_chunks, group_stats
+    from nsmooth.agents.sweep.run import failed_chunks
+    from nsmooth.agents.sweep.summary import group_stats
 
     original = sweep_module.run_chunk
 

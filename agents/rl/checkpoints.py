@@ -1,18 +1,20 @@
 """A training run's checkpoints: taken at SB3's rollout boundaries, each a complete folder
 (written under a temporary name and renamed), the newest ``keep_checkpoints`` kept; a plain-RL
 checkpoint also holds ``resume_state.npz`` / ``.json`` (the training envs' state and every random
-generator, no pickle), so that a resumed run is bitwise the uninterrupted one; and the checks of
-a run folder before a run starts (never overwritten silently, ``--resume`` only continues the
-same run)."""
+generator, no pickle), so that a resumed run is bitwise the uninterrupted one; ``curve.csv``
+(:class:`Curve`), cut back to the checkpoint's step on resume; and the checks of a run folder
+before a run starts (never overwritten silently, ``--resume`` only continues the same run)."""
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import os
 import random
 import secrets
 import shutil
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +23,7 @@ import numpy as np
 
 from nsmooth.agents.rl.agent_file import ObsStats
 from nsmooth.agents.rl.config import TrainConfig
-from nsmooth_envs.files import atomic_path, atomic_write_bytes, fsync_dir, write_json
+from nsmooth_envs.files import atomic_path, atomic_write_bytes, atomic_write_text, fsync_dir, write_json
 
 __all__ = [
     "RunState",
@@ -29,6 +31,8 @@ __all__ = [
     "latest_checkpoint",
     "read_run",
     "check_out",
+    "Curve",
+    "CURVE_HEADER",
     "save_checkpoint",
     "prune_checkpoints",
     "tracking_venv",
@@ -50,6 +54,45 @@ RUN_FILES = (
     "vecnormalize.pkl",
 )
 """What a run writes (and the older format's files): a folder holding any of them holds a run."""
+
+
+CURVE_HEADER = (
+    "timesteps,wall_s,violation_fraction,violation_fraction_ss,inside_fraction_ss,rms_e_ss_1,"
+    "rms_e_ss_2,failed,penalty"
+)
+
+
+class Curve:
+    """``curve.csv``: the evaluations, rewritten atomically on every row.
+
+    :param upto: resuming at this step: keep the rows up to it (a fresh run: ``None``, no rows)
+    """
+
+    def __init__(self, path: Path, upto: int | None = None) -> None:
+        self.path, self.lines = path, [CURVE_HEADER]
+        if upto is not None and path.exists():
+            old = path.read_text().splitlines()
+            if old and old[0] != CURVE_HEADER:
+                raise ValueError(f"{path}: not a curve of this trainer (header {old[0]!r})")
+            try:
+                self.lines += [line for line in old[1:] if line and int(line.split(",")[0]) <= upto]
+            except ValueError:
+                raise ValueError(f"{path}: a row without an integer step") from None
+        self._write()
+
+    def add(self, row: Sequence[Any]) -> None:
+        """Append one evaluation row."""
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="").writerow(row)
+        self.lines.append(buf.getvalue())
+        self._write()
+
+    def steps(self) -> list[int]:
+        """The step of each row."""
+        return [int(line.split(",")[0]) for line in self.lines[1:]]
+
+    def _write(self) -> None:
+        atomic_write_text(self.path, "\n".join(self.lines) + "\n")
 
 
 @dataclass

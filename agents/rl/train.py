@@ -38,9 +38,7 @@ Every file is written atomically (:mod:`nsmooth_envs.files`).
 from __future__ import annotations
 
 import contextlib
-import csv
 import importlib
-import io
 import json
 import math
 import shutil
@@ -59,7 +57,9 @@ import numpy as np
 from nsmooth import controllers
 from nsmooth.agents.rl.agent_file import ObsStats, write_agent
 from nsmooth.agents.rl.checkpoints import (
+    CURVE_HEADER,
     RUN_FILES,
+    Curve,
     RunState,
     check_out,
     read_run,
@@ -72,7 +72,7 @@ from nsmooth.agents.rl.trained import TrainedAgent, load_agent
 from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
 from nsmooth.controllers.base import NominalPlant
 from nsmooth_envs.evaluation import rollout
-from nsmooth_envs.files import FolderLock, atomic_write_text, write_json
+from nsmooth_envs.files import FolderLock, write_json
 
 __all__ = [
     "ALGOS",
@@ -84,12 +84,8 @@ __all__ = [
     "make_train_env",
     "make_vec_train_env",
     "evaluate_agent",
+    "CURVE_HEADER",
 ]
-
-CURVE_HEADER = (
-    "timesteps,wall_s,violation_fraction,violation_fraction_ss,inside_fraction_ss,rms_e_ss_1,"
-    "rms_e_ss_2,failed,penalty"
-)
 
 
 def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
@@ -237,39 +233,6 @@ def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | Non
     if exact:
         restore_resume_state(model, checkpoint)  # last: loading seeds the generators
     return model, RunState(int(run["step"]), float(run.get("lam", 0.0)), float(run.get("wall_s", 0.0)))
-
-
-class Curve:
-    """``curve.csv``: the evaluations, rewritten atomically on every row.
-
-    :param upto: resuming at this step: keep the rows up to it (a fresh run: ``None``, no rows)
-    """
-
-    def __init__(self, path: Path, upto: int | None = None) -> None:
-        self.path, self.lines = path, [CURVE_HEADER]
-        if upto is not None and path.exists():
-            old = path.read_text().splitlines()
-            if old and old[0] != CURVE_HEADER:
-                raise ValueError(f"{path}: not a curve of this trainer (header {old[0]!r})")
-            try:
-                self.lines += [line for line in old[1:] if line and int(line.split(",")[0]) <= upto]
-            except ValueError:
-                raise ValueError(f"{path}: a row without an integer step") from None
-        self._write()
-
-    def add(self, row: Sequence[Any]) -> None:
-        """Append one evaluation row."""
-        buf = io.StringIO()
-        csv.writer(buf, lineterminator="").writerow(row)
-        self.lines.append(buf.getvalue())
-        self._write()
-
-    def steps(self) -> list[int]:
-        """The step of each row."""
-        return [int(line.split(",")[0]) for line in self.lines[1:]]
-
-    def _write(self) -> None:
-        atomic_write_text(self.path, "\n".join(self.lines) + "\n")
 
 
 class _Stopped(Exception):

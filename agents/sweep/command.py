@@ -25,7 +25,8 @@ def _sweep_episodes(args: argparse.Namespace) -> int | None:
 
 def _sweep(args: argparse.Namespace) -> int:
     from nsmooth.agents.common.output import ProgressBar
-    from nsmooth.agents.sweep.run import SweepSpec, failed_chunks, run_sweep, summary_figure
+    from nsmooth.agents.sweep.run import SweepSpec, failed_chunks, run_sweep
+    from nsmooth.agents.sweep.summary import summary_figure
     from nsmooth_envs.files import FolderBusyError
 
     episodes = _sweep_episodes(args)
