@@ -7,7 +7,12 @@ import argparse
 
 import nsmooth_envs
 
-__all__ = ["HelpFormatter", "float_list", "name_list", "env_ids"]
+__all__ = ["HelpFormatter", "float_list", "name_list", "env_ids", "MAX_BATCH", "check_path"]
+
+MAX_BATCH = 100_000
+"""Most episodes the command line batches in one vector env (``compare --episodes``, ``sweep
+--chunk-episodes``): a controller's state takes up to 60 kB per env (LQR's), so 10⁵ of them are
+already GBs; more is refused before any work instead of failing to allocate."""
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -38,3 +43,11 @@ def name_list(text: str) -> tuple[str, ...]:
 def env_ids(plant: str) -> list[str]:
     """The env ids ``--plant`` names: ``all``, a plant name or an env id."""
     return [i for i, p in nsmooth_envs.ENV_IDS.items() if plant in ("all", p, i)]
+
+
+def check_path(text: str, option: str = "--out") -> str | None:
+    """What is wrong with a path option's value (``None``: nothing): an empty one (an unset shell
+    variable) would name the current folder."""
+    if not text.strip():
+        return f"{option} is empty: give a folder"
+    return None

@@ -7,14 +7,19 @@ import argparse
 import math
 import sys
 import time
+import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import gymnasium as gym
 
 import nsmooth_envs
 from nsmooth import controllers
 from nsmooth.agents.common.contenders import EXCLUDED, controller_factory, default_controllers
-from nsmooth.agents.common.options import HelpFormatter, env_ids, name_list
-from nsmooth.agents.compare.run import agent_env_id, agent_folders, compare_plant, format_table
+from nsmooth.agents.common.options import MAX_BATCH, HelpFormatter, check_path, env_ids, name_list
+from nsmooth.agents.compare.run import agent_env_id, agent_folders, compare_plant, env_kwargs, format_table
+from nsmooth_envs.checks import DT_RANGE, MAX_EPISODE_SECONDS
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
 COMPARE_ROOT = Path("results/compare")
@@ -40,46 +45,69 @@ def _policies(variants: str | None) -> dict[str, Any]:
     return chosen
 
 
-def _check_run_args(args: argparse.Namespace) -> str | None:
-    """What is wrong with the options that compare and evaluate share (None: nothing)."""
+def _check_run_args(args: argparse.Namespace, env_ids: Sequence[str]) -> str | None:
+    """What is wrong with the options that compare and evaluate share (None: nothing), the env
+    kwargs they give checked by each plant's env (``env_ids``), as the run would build it."""
 
     def finite(x: float | None) -> bool:
         return x is None or math.isfinite(x)
 
     if args.episodes < 1:
         return f"--episodes must be >= 1, got {args.episodes}"
+    if args.episodes > MAX_BATCH:
+        return f"--episodes must be at most {MAX_BATCH} (batched in one vector env), got {args.episodes}"
     if not (finite(args.randomize) and 0 <= args.randomize < 1):
         return f"--randomize must be in [0, 1), got {args.randomize}"
     if args.seed < 0:
         return f"--seed must be >= 0 (a reset seed), got {args.seed}"
-    for name in ("dt", "episode_seconds"):
-        value = getattr(args, name)
+    for name, high in (("dt", DT_RANGE[1]), ("episode_seconds", MAX_EPISODE_SECONDS)):
+        value, option = getattr(args, name), "--" + name.replace("_", "-")
         if value is not None and not (finite(value) and value > 0):
-            return f"--{name.replace('_', '-')} must be a positive number of seconds, got {value}"
+            return f"{option} must be a positive number of seconds, got {value}"
+        if value is not None and value > high:
+            return f"{option} must be at most {high:g} s, got {value}"
     if not (finite(args.transient) and args.transient >= 0):
         return f"--transient must be >= 0 s, got {args.transient}"
+    kwargs = env_kwargs(args.randomize, args.dt, args.episode_seconds)
+    for env_id in env_ids:
+        try:
+            gym.make(env_id, **kwargs).close()
+        except (TypeError, ValueError) as exc:
+            return f"{env_id} refuses these options: {exc}"
     return None
 
 
 def _compare_out(args: argparse.Namespace, plants: list[str]) -> tuple[Path, FolderLock]:
     """The run's folder, checked writable and locked before any work: ``--out`` exactly (refused
     if it holds an earlier run's plant folders, unless ``--overwrite``), else a new numbered
-    folder under :data:`COMPARE_ROOT`. OSError / FolderBusyError / FileExistsError otherwise."""
+    folder under :data:`COMPARE_ROOT`. OSError / FolderBusyError / FileExistsError otherwise
+    (ValueError: an empty ``--out``), and then nothing has been made."""
     if args.out is None:
         from nsmooth.agents.common.output import new_run_dir
 
         run = new_run_dir(ensure_writable_dir(COMPARE_ROOT, what="the results folder"))
         return run, FolderLock(run).acquire()
-    out = ensure_writable_dir(Path(args.out))
-    lock = FolderLock(out).acquire()
-    earlier = [out / p for p in plants if (out / p).exists()]
-    if earlier and not args.overwrite:
+    empty = check_path(args.out)
+    if empty is not None:
+        raise ValueError(empty)
+    out = Path(args.out)
+
+    def refuse_an_earlier_run() -> None:
+        earlier = [out / p for p in plants if (out / p).exists()]
+        if earlier and not args.overwrite:
+            raise FileExistsError(
+                f"--out {out} holds an earlier run ({', '.join(str(p) for p in earlier)}): "
+                "--overwrite to replace it, or leave out --out for a new numbered folder "
+                f"under {COMPARE_ROOT}"
+            )
+
+    refuse_an_earlier_run()  # before the folder or its lock file is made
+    lock = FolderLock(ensure_writable_dir(out)).acquire()
+    try:
+        refuse_an_earlier_run()  # again, held: a run that finished meanwhile
+    except FileExistsError:
         lock.release()
-        raise FileExistsError(
-            f"--out {out} holds an earlier run ({', '.join(str(p) for p in earlier)}): "
-            "--overwrite to replace it, or leave out --out for a new numbered folder "
-            f"under {COMPARE_ROOT}"
-        )
+        raise
     return out, lock
 
 
@@ -91,7 +119,7 @@ def _compare(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    problem, policies, agents = _check_run_args(args), {}, []
+    problem, policies, agents = _check_run_args(args, env_ids(args.plant)), {}, []
     try:
         policies = _policies(args.variants)
         agents = agent_folders(args.agents)
@@ -118,7 +146,7 @@ def _compare(args: argparse.Namespace) -> int:
     if problem is None:
         try:
             out_root, lock = _compare_out(args, plants)
-        except (OSError, FolderBusyError) as exc:
+        except (OSError, ValueError, FolderBusyError) as exc:
             problem = str(exc)
     if problem is not None:
         print(f"nsmooth compare: {problem}", file=sys.stderr)
@@ -181,48 +209,67 @@ def _compare_plants(args: argparse.Namespace, names: list[str], out_root: Path) 
     return []
 
 
+def _saved_controller(path: Path, args: argparse.Namespace) -> dict[str, Any] | str:
+    """``evaluate``'s policy from a saved controller ``.npz``, checked against the env the options
+    give (the plant and the control period it was built for); what is wrong otherwise."""
+    try:
+        ctrl = controllers.load(path)
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
+        return f"cannot load the saved controller {path}: {type(exc).__name__}: {exc}"
+    env = gym.make(args.env, **env_kwargs(args.randomize, args.dt, args.episode_seconds))
+    plant, saved = controllers.NominalPlant.from_env(env), ctrl.plant
+    env.close()
+    if (plant.name, plant.dt, plant.obs_names) != (saved.name, saved.dt, saved.obs_names):
+        return (
+            f"the saved controller {path} was built for {saved.name} at dt = {saved.dt} s, not "
+            f"{plant.name} at dt = {plant.dt} s (--env, --dt)"
+        )
+    return {path.stem: lambda env: ctrl}
+
+
+def _evaluate_policies(args: argparse.Namespace) -> dict[str, Any] | str:
+    """``evaluate``'s policy (a trained agent's folder, a saved controller or a variant name) as
+    ``{name: factory}``; what is wrong with it otherwise."""
+    path = Path(args.policy)
+    try:
+        agent = path.is_dir() and ((path / "agent.json").exists() or (path / "config.json").exists())
+        saved = path.suffix == ".npz" and path.exists()
+    except OSError as exc:  # a name too long
+        return f"the policy {args.policy[:80]!r}: {exc.strerror or exc}"
+    if agent:
+        from nsmooth.agents.rl.trained import load_agent
+
+        return {path.name: lambda env: load_agent(path, env)}
+    if saved:
+        return _saved_controller(path, args)
+    try:
+        policies = _policies(args.policy)
+    except ValueError:
+        return f"the policy {args.policy!r} names no variant"
+    except KeyError as exc:
+        return (
+            f"unknown policy {exc} (not a variant, not a saved .npz); "
+            f"available: {', '.join(controllers.available())}"
+        )
+    if not policies:
+        return f"the policy {args.policy!r} names no variant"
+    return policies
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     try:
         nsmooth_envs.plant_of(args.env)
     except ValueError as exc:
         print(f"nsmooth evaluate: {exc}", file=sys.stderr)
         return 2
-    problem = _check_run_args(args)
+    problem = _check_run_args(args, [args.env])
     if problem is not None:
         print(f"nsmooth evaluate: {problem}", file=sys.stderr)
         return 2
-    path = Path(args.policy)
-    if path.is_dir() and ((path / "agent.json").exists() or (path / "config.json").exists()):
-        from nsmooth.agents.rl.trained import load_agent
-
-        policies = {path.name: lambda env: load_agent(path, env)}
-    elif path.suffix == ".npz" and path.exists():
-        ctrl = controllers.load(path)
-
-        def factory(env):
-            plant = controllers.NominalPlant.from_env(env)
-            saved = ctrl.plant
-            if (plant.name, plant.dt, plant.obs_names) != (saved.name, saved.dt, saved.obs_names):
-                raise ValueError(
-                    f"the saved controller was built for {ctrl.plant.name} at dt = "
-                    f"{ctrl.plant.dt} s, not {plant.name} at dt = {plant.dt} s"
-                )
-            return ctrl
-
-        policies = {path.stem: factory}
-    else:
-        try:
-            policies = _policies(args.policy)
-        except ValueError:
-            print(f"nsmooth evaluate: the policy {args.policy!r} names no variant", file=sys.stderr)
-            return 2
-        except KeyError as exc:
-            print(
-                f"nsmooth evaluate: unknown policy {exc} (not a variant, not a saved .npz); "
-                f"available: {', '.join(controllers.available())}",
-                file=sys.stderr,
-            )
-            return 2
+    policies = _evaluate_policies(args)
+    if isinstance(policies, str):
+        print(f"nsmooth evaluate: {policies}", file=sys.stderr)
+        return 2
     rows, _ = compare_plant(
         args.env,
         policies,

@@ -30,7 +30,7 @@ import numpy as np
 
 import nsmooth_envs
 from nsmooth.agents.common.contenders import controller_factory
-from nsmooth.agents.compare.run import agent_factories, compare_plant, write_results
+from nsmooth.agents.compare.run import agent_factories, compare_plant, env_kwargs, write_results
 from nsmooth_envs import obs_index
 from nsmooth_envs.compiled import caching
 from nsmooth_envs.plants import get_plant
@@ -72,17 +72,10 @@ class PlantOutcome:
     seconds: float
 
 
-def _env_kwargs(job: PlantJob) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {"param_spread": float(job.options.get("randomize", 0.0))}
-    for key in ("dt", "episode_seconds"):
-        if job.options.get(key) is not None:
-            kwargs[key] = float(job.options[key])
-    return kwargs
-
-
 def _make_env(job: PlantJob):
     episodes = int(job.options.get("episodes", 1))
-    kwargs = _env_kwargs(job)
+    options = job.options
+    kwargs = env_kwargs(options.get("randomize", 0.0), options.get("dt"), options.get("episode_seconds"))
     return gym.make(job.env_id, **kwargs) if episodes == 1 else gym.make_vec(job.env_id, episodes, **kwargs)
 
 

@@ -29,6 +29,7 @@ from nsmooth_envs.files import atomic_write_text, dumps_json
 
 __all__ = [
     "compare_plant",
+    "env_kwargs",
     "write_results",
     "format_table",
     "TABLE_COLUMNS",
@@ -72,7 +73,11 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
     found = []
     for item in (p.strip() for p in spec.split(",") if p.strip()):
         root = Path(item)
-        if (root / "agent.json").is_file():
+        try:
+            is_agent, is_folder = (root / "agent.json").is_file(), root.is_dir()
+        except OSError as exc:  # a name too long, a folder that cannot be read
+            raise ValueError(f"--agents {item[:80]}: {exc.strerror or exc}") from None
+        if is_agent:
             found.append(
                 (
                     root,
@@ -81,7 +86,7 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
                     else root.name,
                 )
             )
-        elif root.is_dir():
+        elif is_folder:
             found += [
                 (meta.parent, _agent_label(meta.parent.relative_to(root)))
                 for meta in sorted(root.rglob("agent.json"))
@@ -182,6 +187,17 @@ def _row(name: str, result: Rollout, rate_hz: float) -> dict[str, Any]:
     }
 
 
+def env_kwargs(randomize: float = 0.0, dt: float | None = None, episode_seconds: float | None = None) -> dict:
+    """The env kwargs of :func:`compare_plant`'s options (``None``: the env's default), what
+    ``nsmooth compare`` checks on each plant's env before any work."""
+    kwargs: dict[str, Any] = {"param_spread": float(randomize)}
+    if dt is not None:
+        kwargs["dt"] = float(dt)
+    if episode_seconds is not None:
+        kwargs["episode_seconds"] = float(episode_seconds)
+    return kwargs
+
+
 def compare_plant(
     env_id: str,
     policies: dict[str, PolicyFactory],
@@ -205,11 +221,7 @@ def compare_plant(
     :param episode_seconds: episode length (default: the env's)
     :return: the table rows and each policy's :class:`~nsmooth_envs.evaluation.Rollout`
     """
-    kwargs: dict[str, Any] = {"param_spread": float(randomize)}
-    if dt is not None:
-        kwargs["dt"] = float(dt)
-    if episode_seconds is not None:
-        kwargs["episode_seconds"] = float(episode_seconds)
+    kwargs = env_kwargs(randomize, dt, episode_seconds)
     rows, results = [], {}
     for name, factory in policies.items():
         env = gym.make(env_id, **kwargs) if episodes == 1 else gym.make_vec(env_id, int(episodes), **kwargs)
@@ -354,7 +366,7 @@ def format_table(rows: Sequence[dict[str, Any]], markdown: bool = False) -> str:
     """Aligned plain text (or Markdown) table of the rows; per-joint cells read ``joint1 joint2``."""
     columns = [c for c in TABLE_COLUMNS if c != "error" or any(r["error"] for r in rows)]
     cells = [[_cell(r[c]) for c in columns] for r in rows]
-    widths = [max(len(c), *(len(row[k]) for row in cells)) for k, c in enumerate(columns)]
+    widths = [max([len(c), *(len(row[k]) for row in cells)]) for k, c in enumerate(columns)]
     if markdown:
         lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
         lines += ["| " + " | ".join(row) + " |" for row in cells]
