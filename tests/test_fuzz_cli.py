@@ -421,9 +421,35 @@ def test_evaluate_runs_or_refuses_every_option_cleanly(cli, data):
     )
 
 
+_BACKENDS = st.sampled_from(["serial", "processes", "joblib", "ray", "nope", "", "Serial"])
+
+
+@_SETTINGS
+@given(data=st.data())
+def test_sweep_runs_or_refuses_every_option_cleanly(cli, data):
+    options = {
+        "--env": _NAMES,
+        "--variants": _NAMES,
+        "--spreads": _LISTS,
+        "--episodes": _NUMBERS,
+        "--seeds": _NUMBERS,
+        "--psi-ss-scales": _LISTS,
+        "--references": _NAMES,
+        "--dts": _LISTS,
+        "--episode-seconds": _NUMBERS,
+        "--chunk-episodes": _NUMBERS,
+        "--backend": _BACKENDS,
+        "--jobs": _NUMBERS,
+        "--address": _ADDRESSES,
+    }
+    defaults = {"--variants": "PD", "--episodes": "2"}
+    cli("sweep", lambda base: _argv(data.draw, base, ["sweep"], options, _flags("--resume"), defaults))
+
+
 # --- the bugs it found: refused before any file is written, with the real work -----------------
 
 _PENDULUM = ["--agents", "none", "--plant", "pendulum", "--no-figures"]
+_SWEEP = ["sweep", "--variants", "PD", "--episodes", "1", "--episode-seconds", "0.2"]
 _OUT = ["--out", "{base}/out"]
 REFUSED = [
     (["compare", *_PENDULUM, "--dt", "1", *_OUT], "--dt must be at most 0.1 s, got 1.0"),
@@ -438,6 +464,17 @@ REFUSED = [
     (["evaluate", "{base}/saved.npz", "--env", "BLFPendulum-v0"], "was built for scorbot"),
     (["evaluate", "none", "--env", "BLFPendulum-v0"], "names no variant"),
     (["evaluate", "PID", "--env", "BLFPendulum-v0", "--dt", "0.5"], "--dt must be at most 0.1 s"),
+    ([*_SWEEP, "--dts", "1", *_OUT], "BLFPendulum-v0 refuses dt 1.0"),
+    ([*_SWEEP, "--psi-ss-scales", "1000", *_OUT], "refuses psi_ss_scale 1000.0"),
+    ([*_SWEEP, "--episode-seconds", "1e9", *_OUT], "episode_seconds must be finite and in"),
+    (
+        [*_SWEEP, "--episodes", "200000", "--chunk-episodes", "200000", *_OUT],
+        "chunk_episodes must be at most",
+    ),
+    ([*_SWEEP, "--episodes", "10000000000", "--chunk-episodes", "1", *_OUT], "more than 1000000"),
+    ([*_SWEEP, "--out", ""], "--out is empty"),
+    ([*_SWEEP, "--backend", "ray", "--address", "127.0.0.1:1", "--out", "{base}/a/b"], "cannot reach"),
+    ([*_SWEEP, "--out", "{base}/earlier"], "sweep.csv exists"),  # and no lock file
 ]
 """Calls that ended in a traceback (compare or evaluate of an option the env refuses, of a junk
 ``.npz``, of ``none``; a too long ``--agents``; train into a file, of a bad ``--jobs``), ran into the

@@ -17,6 +17,8 @@ __all__ = [
     "RUN_PREFIX",
     "cpu_count",
     "new_run_dir",
+    "missing_folders",
+    "remove_folders",
     "point_latest",
     "plt_agg",
     "save_png",
@@ -52,6 +54,25 @@ def new_run_dir(root: Path) -> Path:
             return run
         except FileExistsError:  # another run took it meanwhile
             k += 1
+
+
+def missing_folders(path: str | Path) -> list[Path]:
+    """The folders ``Path(path).mkdir(parents=True)`` would make, innermost first (``[]``: it
+    exists), so that a run refused after making them can remove them again."""
+    missing, folder = [], Path(os.path.abspath(path))
+    while not (folder.exists() or folder.is_symlink()) and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
+def remove_folders(folders: list[Path]) -> None:
+    """Remove ``folders`` (:func:`missing_folders`' list, innermost first) while they are empty."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (something else was written there), or gone
+            return
 
 
 def point_latest(root: Path, run: Path) -> Path:

@@ -8,7 +8,7 @@ import time
 from typing import Any
 
 import nsmooth_envs
-from nsmooth.agents.common.options import HelpFormatter, float_list, name_list
+from nsmooth.agents.common.options import HelpFormatter, check_path, float_list, name_list
 
 
 def _sweep_episodes(args: argparse.Namespace) -> int | None:
@@ -45,6 +45,9 @@ def _sweep(args: argparse.Namespace) -> int:
             chunk_episodes=args.chunk_episodes,
         )
         spec.validate()
+        empty = check_path(args.out)
+        if empty is not None:
+            raise ValueError(empty)
     except ValueError as exc:
         print(f"nsmooth sweep: {exc}", file=sys.stderr)
         return 2

@@ -22,7 +22,6 @@ on. One run at a time per folder (:class:`nsmooth_envs.files.FolderLock`). The b
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import itertools
@@ -33,7 +32,9 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from nsmooth.agents.common.backends import BACKENDS, Backend, map_backend
+from nsmooth.agents.common.backends import BACKENDS, Backend, check_ray_address, map_backend
+from nsmooth.agents.common.options import MAX_BATCH
+from nsmooth.agents.common.output import missing_folders, remove_folders
 from nsmooth_envs.files import (
     LOCK_NAME,
     FolderLock,
@@ -45,6 +46,8 @@ from nsmooth_envs.files import (
 
 __all__ = [
     "SweepSpec",
+    "chunk_env_kwargs",
+    "MAX_CHUNKS",
     "run_sweep",
     "map_backend",
     "run_chunk",
@@ -59,6 +62,8 @@ TASK_FAILED = "task failed"
 """``termination_reason`` of the rows of a chunk whose task failed (rerun by ``resume``)."""
 _EOL = "\r\n"  # the csv module's line end
 AXES = ("variant", "spread", "psi_ss_scale", "reference", "dt")
+MAX_CHUNKS = 10**6
+"""Most chunks (tasks) a sweep plans: the plan is held in memory and handed to the backend at once."""
 _PER_JOINT = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "rms_u", "tv_u", "peak_u")
 _SCALARS = (
     "violation_steps",
@@ -130,12 +135,39 @@ class SweepSpec:
                     raise ValueError(f"bad {name} value {x!r}")
         if self.seeds < 1 or self.chunk_episodes < 1 or not self.episode_seconds > 0:
             raise ValueError("seeds and chunk_episodes must be >= 1, episode_seconds > 0")
+        if min(self.chunk_episodes, self.seeds) > MAX_BATCH:
+            raise ValueError(
+                f"chunk_episodes must be at most {MAX_BATCH} (a chunk is one vector env), "
+                f"got {self.chunk_episodes} (of {self.seeds} episodes)"
+            )
         axes = (self.variants, self.spreads, self.psi_ss_scales, self.references, self.dts)
         if not all(len(values) for values in axes):
             raise ValueError("every axis needs at least one value")
         for name, values in zip(AXES, axes, strict=True):
             if len(set(values)) != len(values):  # the same scenario twice: duplicate rows
                 raise ValueError(f"{name} lists a value twice: {', '.join(map(str, values))}")
+        chunks = math.prod(map(len, axes)) * -(-self.seeds // min(self.chunk_episodes, self.seeds))
+        if chunks > MAX_CHUNKS:
+            raise ValueError(
+                f"the sweep has {chunks} chunks (scenarios x episodes / chunk_episodes), more than "
+                f"{MAX_CHUNKS}: fewer episodes or values, or larger chunks"
+            )
+        self._check_envs()
+
+    def _check_envs(self) -> None:
+        """Each value of the env's axes (and ``episode_seconds``) checked by the env itself, as
+        :func:`run_chunk` builds it: one env per value, the other axes at the paper's scenario."""
+        import gymnasium as gym
+
+        paper = {"variant": None, "spread": 0.0, "psi_ss_scale": 1.0, "reference": "paper", "dt": 0.0}
+        for axis, values in zip(
+            AXES[1:], (self.spreads, self.psi_ss_scales, self.references, self.dts), strict=True
+        ):
+            for value in values:
+                try:
+                    gym.make(self.env_id, **chunk_env_kwargs(self, {**paper, axis: value})).close()
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"{self.env_id} refuses {axis} {value!r}: {exc}") from None
 
     def scenarios(self) -> list[dict[str, Any]]:
         """The grid, in a fixed order."""
@@ -151,6 +183,23 @@ class SweepSpec:
         return out
 
 
+def chunk_env_kwargs(spec: SweepSpec, scenario: dict[str, Any]) -> dict[str, Any]:
+    """The env kwargs of one scenario of ``spec`` (what its chunks' vector envs are built with)."""
+    import nsmooth_envs
+    from nsmooth_envs.plants import get_plant
+
+    funnel = get_plant(nsmooth_envs.plant_of(spec.env_id)).funnel
+    kwargs: dict[str, Any] = {
+        "param_spread": float(scenario["spread"]),
+        "reference": scenario["reference"],
+        "episode_seconds": spec.episode_seconds,
+        "funnel": replace(funnel, psi_ss=tuple(float(scenario["psi_ss_scale"]) * x for x in funnel.psi_ss)),
+    }
+    if scenario["dt"]:
+        kwargs["dt"] = float(scenario["dt"])
+    return kwargs
+
+
 def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> list[dict[str, Any]]:
     """Run one task (picklable: what the joblib and Ray workers call); one row per episode."""
     import gymnasium as gym
@@ -160,17 +209,7 @@ def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> l
     from nsmooth_envs.evaluation import rollout
 
     chunk_id, scenario, seed0, n = chunk
-    probe = gym.make(spec.env_id).unwrapped
-    funnel = probe.funnel
-    kwargs: dict[str, Any] = {
-        "param_spread": float(scenario["spread"]),
-        "reference": scenario["reference"],
-        "episode_seconds": spec.episode_seconds,
-        "funnel": replace(funnel, psi_ss=tuple(float(scenario["psi_ss_scale"]) * x for x in funnel.psi_ss)),
-    }
-    if scenario["dt"]:
-        kwargs["dt"] = float(scenario["dt"])
-    env = gym.make_vec(spec.env_id, n, **kwargs)
+    env = gym.make_vec(spec.env_id, n, **chunk_env_kwargs(spec, scenario))
     try:
         policy = controller_factory(scenario["variant"])(env)
         result = rollout(policy, env, seed=seed0, transient=spec.transient)
@@ -307,16 +346,29 @@ def _sorted_table(table: Path) -> None:
     atomic_write_text(table, _EOL.join([header, *(line for *_, line in sorted(key))]) + _EOL)
 
 
-def _prepare(spec: SweepSpec, out: Path, resume: bool) -> tuple[list[str], set[int]]:
-    """Check ``out`` against the run (raise before any work) and return what ``resume`` keeps."""
+def _refuse(spec: SweepSpec, out: Path, resume: bool) -> Path | None:
+    """Raise if ``out`` holds what this run may not continue (read only, before anything is
+    made): a table without ``resume``, another sweep's spec, a table of another version."""
     table, spec_file = out / "sweep.csv", out / "spec.json"
     if not table.exists():
-        return [], set()
+        return None
     if not resume:
         raise FileExistsError(f"{table} exists: pass resume=True (--resume) or another folder")
     if spec_file.exists() and spec_file.read_text() != _spec_json(spec):
         raise ValueError(f"{out} holds a different sweep (spec.json differs); use another --out")
-    return scan_table(table, spec)
+    with table.open("rb") as f:
+        header = f.readline().decode("utf-8", errors="replace").rstrip("\r\n")
+    if header != ",".join(COLUMNS):
+        raise ValueError(
+            f"{table} is not a sweep table of this version (its header differs); use another --out"
+        )
+    return table
+
+
+def _prepare(spec: SweepSpec, out: Path, resume: bool) -> tuple[list[str], set[int]]:
+    """Check ``out`` against the run (raise before any work) and return what ``resume`` keeps."""
+    table = _refuse(spec, out, resume)
+    return ([], set()) if table is None else scan_table(table, spec)
 
 
 def _spec_json(spec: SweepSpec) -> str:
@@ -352,23 +404,25 @@ def run_sweep(
     """
     spec.validate()
     pool = Backend(backend, jobs, address)  # a bad backend name or address fails here
+    if pool.address:  # one that does not answer: refused before a folder is made
+        check_ray_address(pool.address, pool.connect_timeout)
     out = Path(out)
-    created = not out.exists()
+    _refuse(spec, out, resume)  # read only: nothing made yet
+    made = missing_folders(out)
     ensure_writable_dir(out)
     table = out / "sweep.csv"
     with FolderLock(out):
         try:
-            kept, done = _prepare(spec, out, resume)
+            kept, done = _prepare(spec, out, resume)  # again, held: another run may have written
             with pool:
                 _start_table(spec, out, kept)
-                created = False
+                made = []
                 _run_chunks(spec, table, pool, done, progress)
             _sorted_table(table)
         finally:
-            if created:  # failed before writing anything (e.g. no Ray cluster): leave no trace
+            if made:  # failed before writing anything (e.g. a Ray node that cannot run): no trace
                 (out / LOCK_NAME).unlink(missing_ok=True)
-                with contextlib.suppress(OSError):
-                    out.rmdir()
+                remove_folders(made)
     return table
 
 
