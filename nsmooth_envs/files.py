@@ -14,7 +14,9 @@ goes through here.
   dies, also on ``kill -9``: a stale lock file blocks no one). The lock file is never opened
   through a symbolic link nor written unless it is a regular file of the folder's own
   (:class:`LockFileError` otherwise).
-* :func:`ensure_writable_dir`: create an output folder and prove it writable before any work.
+* :func:`ensure_writable_dir`: create an output folder and prove it writable before any work;
+  :func:`check_writable_dir`: the same proof, making nothing (a run that checks several folders
+  before it starts).
 * Strict JSON (:func:`dumps_json`, :func:`to_jsonable`, used by :func:`write_json`): NumPy
   values as Python ones and every NaN or infinity as ``null``, never the ``NaN`` / ``Infinity``
   literals strict parsers refuse; :func:`json_default` for ``json.dumps(default=...)``.
@@ -46,6 +48,7 @@ __all__ = [
     "FolderBusyError",
     "LockFileError",
     "ensure_writable_dir",
+    "check_writable_dir",
     "json_default",
     "json_float",
     "to_jsonable",
@@ -232,6 +235,32 @@ def ensure_writable_dir(path: str | Path, what: str = "--out") -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise PermissionError(f"{what} {path} is not a writable folder: {exc.strerror or exc}") from None
+    return path
+
+
+def check_writable_dir(path: str | Path, what: str = "--out") -> Path:
+    """Check that :func:`ensure_writable_dir` would succeed on ``path``, making nothing: ``path`` is
+    a folder, or missing below a writable folder (proved by an anonymous temporary file there).
+
+    :raises NotADirectoryError: ``path`` is a file
+    :raises PermissionError: what is in the way otherwise (a file above it, a dangling symbolic
+        link, a folder that cannot be written), with a clear message
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"{what} {path} is a file, not a folder")
+    folder = Path(os.path.abspath(path))
+    while not folder.exists():
+        if folder.is_symlink():
+            raise PermissionError(f"{what} {path} is not a writable folder: {folder} is a dangling link")
+        folder = folder.parent
+    if not folder.is_dir():
+        raise PermissionError(f"{what} {path} is not a writable folder: {folder} is a file")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
             pass
     except OSError as exc:
         raise PermissionError(f"{what} {path} is not a writable folder: {exc.strerror or exc}") from None

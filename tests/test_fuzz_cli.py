@@ -446,10 +446,45 @@ def test_sweep_runs_or_refuses_every_option_cleanly(cli, data):
     cli("sweep", lambda base: _argv(data.draw, base, ["sweep"], options, _flags("--resume"), defaults))
 
 
+_SEED_LISTS = st.one_of(
+    st.sampled_from(["0-9", "5-1", "0-", "-1", "0,0", "1e3", "0-" + "9" * 20, ",", "", "0,1", "3", "a-b"]),
+    _NUMBERS,
+)
+
+
+@_SETTINGS
+@given(data=st.data())
+def test_train_runs_or_refuses_every_option_cleanly(cli, data):
+    pytest.importorskip("stable_baselines3")
+    algo = data.draw(st.sampled_from(["PPO", "SAC", "TD3", "TQC", "CrossQ", "ppo", "", "nope"]))
+    options = {
+        "--env": _NAMES,
+        "--timesteps": _NUMBERS,
+        "--seed": _NUMBERS,
+        "--action-repeat": _NUMBERS,
+        "--reward-type": st.one_of(_NAMES, st.sampled_from(["funnel", "shaped"])),
+        "--residual": _NAMES,
+        "--shield": _NUMBERS,
+        "--param-spread": _NUMBERS,
+        "--reference": _NAMES,
+        "--eval-every": _NUMBERS,
+        "--checkpoint-every": _NUMBERS,
+        "--keep-checkpoints": _NUMBERS,
+        "--seeds": _SEED_LISTS,
+        "--backend": _BACKENDS,
+        "--jobs": _NUMBERS,
+        "--address": _ADDRESSES,
+    }
+    defaults = {"--env": "BLFPendulum-v0", "--timesteps": "64"}
+    flags = _flags("--resume", "--overwrite", "--cost-penalty", "--progress")
+    cli("train", lambda base: _argv(data.draw, base, ["train", algo], options, flags, defaults))
+
+
 # --- the bugs it found: refused before any file is written, with the real work -----------------
 
 _PENDULUM = ["--agents", "none", "--plant", "pendulum", "--no-figures"]
 _SWEEP = ["sweep", "--variants", "PD", "--episodes", "1", "--episode-seconds", "0.2"]
+_TRAIN = ["train", "PPO", "--env", "BLFPendulum-v0", "--timesteps", "64", "--eval-every", "0"]
 _OUT = ["--out", "{base}/out"]
 REFUSED = [
     (["compare", *_PENDULUM, "--dt", "1", *_OUT], "--dt must be at most 0.1 s, got 1.0"),
@@ -475,6 +510,14 @@ REFUSED = [
     ([*_SWEEP, "--out", ""], "--out is empty"),
     ([*_SWEEP, "--backend", "ray", "--address", "127.0.0.1:1", "--out", "{base}/a/b"], "cannot reach"),
     ([*_SWEEP, "--out", "{base}/earlier"], "sweep.csv exists"),  # and no lock file
+    ([*_TRAIN, "--out", "{base}/file"], "--out {base}/file is a file"),
+    ([*_TRAIN, "--out", "{base}/file/out"], "is not a writable folder"),
+    ([*_TRAIN, "--out", "/sys"], "--out /sys is not a writable folder"),
+    ([*_TRAIN, "--out", ""], "--out is empty"),
+    ([*_TRAIN, "--seed", "-1", *_OUT], "seed must be in [0, 2**32)"),
+    ([*_TRAIN, "--seeds", "0-1", "--jobs", "0", *_OUT], "jobs must be >= 1, got 0"),
+    ([*_TRAIN, "--seeds", "0-1", "--address", "foo:1", *_OUT], "an address is for the ray backend only"),
+    ([*_TRAIN, "--seeds", "0-100000000000", *_OUT], "names more than 10000 runs"),
 ]
 """Calls that ended in a traceback (compare or evaluate of an option the env refuses, of a junk
 ``.npz``, of ``none``; a too long ``--agents``; train into a file, of a bad ``--jobs``), ran into the

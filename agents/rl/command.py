@@ -10,17 +10,30 @@ from pathlib import Path
 from typing import Any
 
 import nsmooth_envs
+from nsmooth.agents.common.options import check_path
 from nsmooth_envs.files import FolderBusyError
+
+MAX_SEEDS = 10_000
+"""Most runs one ``--seeds`` may name (each is a folder, trained one after another or in parallel)."""
 
 
 def _seed_list(text: str) -> list[int]:
-    """``"0-9"`` or ``"0,3,5"`` → seeds."""
+    """``"0-9"`` or ``"0,3,5"`` → seeds; ValueError naming the text for anything else (a range
+    backwards, a seed twice, more than :data:`MAX_SEEDS`)."""
     seeds: list[int] = []
     for part in text.split(","):
         lo, sep, hi = part.strip().partition("-")
-        seeds += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+        try:
+            first, last = int(lo), int(hi) if sep else int(lo)
+        except ValueError:
+            raise ValueError(
+                f"bad --seeds {text!r}: {part.strip()!r} is neither a seed nor a range FIRST-LAST"
+            ) from None
+        if len(seeds) + last - first + 1 > MAX_SEEDS:
+            raise ValueError(f"--seeds {text!r} names more than {MAX_SEEDS} runs")
+        seeds += range(first, last + 1)
     if not seeds or len(set(seeds)) != len(seeds):
-        raise ValueError(f"bad --seeds {text!r}")
+        raise ValueError(f"bad --seeds {text!r}: no seed, or a seed twice")
     return seeds
 
 
@@ -79,18 +92,26 @@ def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
 def _train(args: argparse.Namespace) -> int:
     """``nsmooth train``: every folder is checked before any run starts (never overwritten
     silently; ``--resume`` only continues the same run's checkpoint)."""
+    from nsmooth.agents.common.backends import Backend, check_ray_address
     from nsmooth.agents.rl.checkpoints import check_out, latest_checkpoint
     from nsmooth.agents.rl.train import train, train_run
-    from nsmooth_envs.files import atomic_write_text
+    from nsmooth_envs.files import atomic_write_text, check_writable_dir
 
     root = Path(args.out or f"results/rl/{args.algo}-{args.env.split('-')[0]}-seeds")
     try:
+        empty = None if args.out is None else check_path(args.out)
+        if empty is not None:
+            raise ValueError(empty)
         configs = _train_configs(args)
+        backend = Backend(args.backend, args.jobs, args.address)  # a bad --jobs or --address
+        if backend.address and len(configs) > 1:
+            check_ray_address(backend.address, backend.connect_timeout)
         for config in configs:
+            check_writable_dir(config.out)  # every folder, before any is made
             check_out(config, resume=args.resume, overwrite=args.overwrite)
         if len(configs) > 1 and (root / "summary.md").exists() and not (args.overwrite or args.resume):
             raise FileExistsError(f"{root / 'summary.md'} exists: --overwrite or --resume, or another --out")
-    except (ValueError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # OSError: FileExistsError, a folder not writable, ...
         print(f"nsmooth train: {exc}", file=sys.stderr)
         return 2
     start = time.perf_counter()

@@ -338,6 +338,8 @@ class TrainConfig:
             )
         if self.timesteps < 1:
             raise ValueError("timesteps must be >= 1")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**32):
+            raise ValueError(f"seed must be in [0, 2**32) (numpy's global seed), got {self.seed!r}")
         if self.eval_every < 0 or self.checkpoint_every < 0 or self.keep_checkpoints < 0:
             raise ValueError("eval_every, checkpoint_every and keep_checkpoints must be >= 0")
         if self.residual is not None and self.residual not in controllers.available():
