@@ -480,6 +480,39 @@ def test_train_runs_or_refuses_every_option_cleanly(cli, data):
     cli("train", lambda base: _argv(data.draw, base, ["train", algo], options, flags, defaults))
 
 
+def _value(argv: list[str], option: str) -> str | None:
+    return argv[argv.index(option) + 1] if option in argv else None
+
+
+def _known_benchmark_bug(argv: list[str]) -> bool:
+    """The calls of the benchmark's known bugs (:data:`BENCHMARK_BUGS`, the benchmark wing being
+    rewritten): not fuzzed, so that the fuzz finds the others."""
+    out = _value(argv, "--out") or ""
+    return out == "" or ("--resume" in argv and out.endswith("junk"))
+
+
+@_SETTINGS
+@given(data=st.data())
+def test_benchmark_runs_or_refuses_every_option_cleanly(cli, data):
+    options = {
+        "--suite": _NAMES,
+        "--plant": _NAMES,
+        "--contenders": _NAMES,
+        "--scenarios": _NAMES,
+        "--agents": st.one_of(_NAMES, _PATHS),
+        "--backend": _BACKENDS,
+        "--jobs": _NUMBERS,
+        "--address": _ADDRESSES,
+    }
+    defaults = {"--suite": "quick", "--plant": "pendulum", "--contenders": "zero"}
+    flags = _flags("--resume")
+    cli(
+        "benchmark",
+        lambda base: _argv(data.draw, base, ["benchmark"], options, flags, defaults),
+        _known_benchmark_bug,
+    )
+
+
 # --- the bugs it found: refused before any file is written, with the real work -----------------
 
 _PENDULUM = ["--agents", "none", "--plant", "pendulum", "--no-figures"]
@@ -553,3 +586,28 @@ def test_a_refused_option_writes_nothing_with_the_real_work(tmp_path, monkeypatc
         code = exc.code
     assert code == 2 and message.replace("{base}", str(base)) in capsys.readouterr().err
     assert _tree(tmp_path) == before
+
+
+BENCHMARK_BUGS = [
+    (["--out", ""], "an empty --out is accepted: the plants' folders are written into the current one"),
+    (
+        ["--resume", "--out", "{base}/junk"],
+        "a --resume refused for an unreadable leaderboard leaves OUT/<plant>/.nsmooth.lock behind",
+    ),
+]
+"""The benchmark's bugs the fuzz found, left to the benchmark wing's rewrite."""
+
+
+@pytest.mark.parametrize("argv, why", BENCHMARK_BUGS, ids=[why[:40] for _, why in BENCHMARK_BUGS])
+@pytest.mark.xfail(strict=True, reason="benchmark wing under rewrite (issue: reliability, part 3)")
+def test_benchmark_refuses_before_writing_anything(tmp_path, monkeypatch, capsys, argv, why):
+    base = tmp_path / "base"
+    (base / "cwd").mkdir(parents=True)
+    (base / "junk" / "pendulum").mkdir(parents=True)
+    (base / "junk" / "pendulum" / "leaderboard.json").write_text("[1, 2")
+    monkeypatch.chdir(base / "cwd")
+    _instant_work(monkeypatch)  # an accepted call returns at once
+    before = _tree(tmp_path)
+    head = ["benchmark", "--suite", "quick", "--plant", "pendulum", "--contenders", "zero"]
+    code = main([*head, *(a.replace("{base}", str(base)) for a in argv)])
+    assert code == 2 and _tree(tmp_path) == before, why
