@@ -1,5 +1,7 @@
 """Options of the command line refused before anything is written (issue: an input error names the
-input and changes nothing)."""
+input and changes nothing); a training run killed before its first checkpoint."""
+
+import json
 
 import pytest
 
@@ -99,3 +101,80 @@ def test_compare_fails_when_every_agent_row_failed(tmp_path, capsys):
     assert main(["compare", *SHORT, "--variants", "PID", "--agents", str(agent), "--out", str(out)]) == 1
     assert "every agent row failed" in capsys.readouterr().err
     assert (out / "pendulum" / "table.md").exists()  # the rows are written all the same
+
+
+# --- train: a run killed before its first checkpoint ----------------------------------------------
+
+KILLED = [
+    "train",
+    "PPO",
+    "--env",
+    "BLFPendulum-v0",
+    "--timesteps",
+    "16384",  # two PPO rollouts (8 envs x 1024 steps) and updates: the kill comes seconds early
+    "--eval-every",
+    "16384",  # evaluations at the first step and at the end
+    "--checkpoint-every",
+    "1000000",  # none but the last
+]
+
+
+def _learned(folder):
+    """What a run learned and recorded: its policy's tensors and its curve without the wall times."""
+    import torch
+
+    policy = torch.load(folder / "policy.pth", weights_only=True)
+    rows = [r.split(",") for r in (folder / "curve.csv").read_text().splitlines()[1:]]
+    return {k: v.numpy().tobytes() for k, v in policy.items()}, [r[:1] + r[2:] for r in rows]
+
+
+def _kill_before_the_first_checkpoint(out):
+    """``nsmooth train`` in a subprocess, SIGKILLed once it is training (the first evaluation's
+    row is in curve.csv), long before its only checkpoint at the end."""
+    import subprocess
+    import sys
+    import time
+
+    from nsmooth.agents.rl.checkpoints import latest_checkpoint
+
+    child = subprocess.Popen(
+        [sys.executable, "-m", "nsmooth.agents", *KILLED, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    curve, deadline = out / "curve.csv", time.monotonic() + 300
+    try:
+        while not (curve.exists() and len(curve.read_text().splitlines()) > 1):
+            assert child.poll() is None and time.monotonic() < deadline, "the run ended or never started"
+            time.sleep(0.02)
+    finally:
+        child.kill()
+        child.wait()
+    assert latest_checkpoint(out) is None and (out / "config.json").is_file()
+
+
+def test_a_run_killed_before_its_first_checkpoint_resumes_from_step_0_as_the_uninterrupted_run(
+    tmp_path, capsys
+):
+    """It said "train without --resume", which then refused the folder ("holds a run"): only
+    --overwrite worked. Now --resume (or a plain rerun) of this same run starts it again, saying
+    so; another run's settings are still refused, naming what differs."""
+    from nsmooth.agents.rl.checkpoints import check_out, unstarted_run
+    from nsmooth.agents.rl.config import TrainConfig
+
+    killed = tmp_path / "killed"
+    _kill_before_the_first_checkpoint(killed)
+    config = TrainConfig.from_dict(json.loads((killed / "config.json").read_text()))
+    assert unstarted_run(config) and check_out(config) is None  # a plain rerun is accepted too
+    other = [*KILLED, "--seed", "1", "--out", str(killed)]
+    assert main(other) == 2 and "holds a run" in capsys.readouterr().err
+    assert main([*other, "--resume"]) == 2 and "differing: seed" in capsys.readouterr().err
+    (killed / "agent.json").write_text("{}")  # a finished run's file, and no checkpoint: a run
+    with pytest.raises(FileExistsError, match="holds a run"):
+        check_out(config)
+    (killed / "agent.json").unlink()
+
+    assert main([*KILLED, "--out", str(killed), "--resume"]) == 0
+    assert "starts again from step 0" in capsys.readouterr().err
+    assert main([*KILLED, "--out", str(tmp_path / "whole")]) == 0
+    assert _learned(killed) == _learned(tmp_path / "whole")

@@ -3,7 +3,8 @@
 checkpoint also holds ``resume_state.npz`` / ``.json`` (the training envs' state and every random
 generator, no pickle), so that a resumed run is bitwise the uninterrupted one; ``curve.csv``
 (:class:`Curve`), cut back to the checkpoint's step on resume; and the checks of a run folder
-before a run starts (never overwritten silently, ``--resume`` only continues the same run)."""
+before a run starts (never overwritten silently, ``--resume`` only continues the same run, and a
+run killed before its first checkpoint starts again from step 0: :func:`unstarted_run`)."""
 
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ __all__ = [
     "latest_checkpoint",
     "read_run",
     "check_out",
+    "unstarted_run",
     "Curve",
     "CURVE_HEADER",
     "save_checkpoint",
@@ -130,20 +132,56 @@ def read_run(checkpoint: Path) -> dict[str, Any]:
     return run
 
 
+UNSTARTED_FILES = ("config.json", "curve.csv", "checkpoints", "tb")
+"""What a run killed before its first checkpoint leaves: its config, the evaluations and the
+TensorBoard logs of the steps it lost, no complete checkpoint."""
+
+
+def unstarted_run(config: TrainConfig) -> bool:
+    """Whether ``config.out`` holds this very run (``config.json`` of the same
+    :attr:`TrainConfig.run_id`) killed before its first checkpoint: nothing of it can be continued,
+    so it starts again from step 0 (:func:`check_out` lets it; the trainer clears what it left)."""
+    out = Path(config.out)
+    present = [name for name in RUN_FILES if (out / name).exists()]
+    if "config.json" not in present or set(present) - set(UNSTARTED_FILES) or latest_checkpoint(out):
+        return False
+    try:
+        saved = TrainConfig.from_dict(json.loads((out / "config.json").read_text()), str(out / "config.json"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return saved.run_id == config.run_id
+
+
+def _other_run(config: TrainConfig) -> str:
+    """What the folder of a run that is not ``config``'s holds, in words."""
+    path = Path(config.out) / "config.json"
+    try:
+        saved = json.loads(path.read_text())
+        differing = ", ".join(config.differences(saved)) if isinstance(saved, dict) else ""
+    except (OSError, UnicodeDecodeError, ValueError):
+        return "a run whose config.json is missing or unreadable"
+    return f"another run (differing: {differing or 'its config.json'})"
+
+
 def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False) -> Path | None:
     """Check that training ``config`` into ``config.out`` is allowed; writes nothing.
 
+    A folder holding this same run killed before its first checkpoint (:func:`unstarted_run`) is
+    allowed with or without ``resume``: the run starts again from step 0, as it would have.
+
     :return: the checkpoint to resume (``resume``), else ``None``
     :raises FileExistsError: the folder holds a run and neither ``resume`` nor ``overwrite``
-    :raises FileNotFoundError: ``resume`` without a checkpoint
+    :raises FileNotFoundError: ``resume`` without a checkpoint (nor an unstarted run)
     :raises ValueError: ``resume`` from another run's checkpoint, or past ``timesteps``
     """
     out = Path(config.out)
     if resume and overwrite:
         raise ValueError("resume and overwrite exclude each other")
+    if overwrite or unstarted_run(config):
+        return None
+    present = [name for name in RUN_FILES if (out / name).exists()]
     if not resume:
-        present = [name for name in RUN_FILES if (out / name).exists()]
-        if present and not overwrite:
+        if present:
             raise FileExistsError(
                 f"{out} holds a run ({', '.join(present)}): resume it, overwrite it "
                 "(--resume / --overwrite) or train into another folder"
@@ -151,7 +189,14 @@ def check_out(config: TrainConfig, resume: bool = False, overwrite: bool = False
         return None
     checkpoint = latest_checkpoint(out)
     if checkpoint is None:
-        raise FileNotFoundError(f"{out / 'checkpoints'}: no checkpoint to resume; train without --resume")
+        if not present:
+            raise FileNotFoundError(
+                f"{out / 'checkpoints'}: no checkpoint to resume and no run there; train without --resume"
+            )
+        raise FileNotFoundError(
+            f"{out / 'checkpoints'}: no checkpoint to resume, and {out} holds {_other_run(config)} "
+            f"({', '.join(present)}): --overwrite to replace it, or another folder"
+        )
     run = read_run(checkpoint)
     if run["run_id"] != config.run_id:
         differing = ", ".join(config.differences(run["config"])) or "hyperparameter settings"

@@ -93,7 +93,7 @@ def _train(args: argparse.Namespace) -> int:
     """``nsmooth train``: every folder is checked before any run starts (never overwritten
     silently; ``--resume`` only continues the same run's checkpoint)."""
     from nsmooth.agents.common.backends import Backend, check_ray_address
-    from nsmooth.agents.rl.checkpoints import check_out, latest_checkpoint
+    from nsmooth.agents.rl.checkpoints import check_out, latest_checkpoint, unstarted_run
     from nsmooth.agents.rl.train import train, train_run
     from nsmooth_envs.files import atomic_write_text, check_writable_dir
 
@@ -109,6 +109,12 @@ def _train(args: argparse.Namespace) -> int:
         for config in configs:
             check_writable_dir(config.out)  # every folder, before any is made
             check_out(config, resume=args.resume, overwrite=args.overwrite)
+            if not args.overwrite and unstarted_run(config):
+                print(
+                    f"nsmooth train: {config.out} holds this run, killed before its first "
+                    "checkpoint: it starts again from step 0",
+                    file=sys.stderr,
+                )
         if len(configs) > 1 and (root / "summary.md").exists() and not (args.overwrite or args.resume):
             raise FileExistsError(f"{root / 'summary.md'} exists: --overwrite or --resume, or another --out")
     except (ValueError, OSError) as exc:  # OSError: FileExistsError, a folder not writable, ...
@@ -203,7 +209,9 @@ def add_parser(sub: Any) -> None:
     train.add_argument(
         "--resume",
         action="store_true",
-        help="continue this same run from its last checkpoint (an error if there is none)",
+        help="continue this same run from its last checkpoint (this run killed before its first "
+        "checkpoint starts again from step 0, as a plain rerun does; an error if the folder "
+        "holds no checkpoint of it)",
     )
     train.add_argument("--overwrite", action="store_true", help="replace the run a folder holds")
     train.add_argument("--seeds", default=None, help="several seeds, e.g. 0-9: one folder each")

@@ -66,6 +66,7 @@ from nsmooth.agents.rl.checkpoints import (
     restore_resume_state,
     save_checkpoint,
     tracking_venv,
+    unstarted_run,
 )
 from nsmooth.agents.rl.config import ALGORITHMS, ALGOS, TrainConfig
 from nsmooth.agents.rl.trained import TrainedAgent, load_agent
@@ -388,7 +389,8 @@ def train(
 ) -> TrainedAgent:
     """Train one run into ``config.out`` (see the module docstring) and return the trained agent.
 
-    :param resume: continue the newest checkpoint of this same run (an error if there is none)
+    :param resume: continue the newest checkpoint of this same run (an error if there is none;
+        this run killed before its first checkpoint starts again, with or without ``resume``)
     :param overwrite: replace the run the folder holds (without it, such a folder is refused)
     :param callbacks: more SB3 callbacks, called after the run's own on every step (one that
         stops the run stops it where it is: no checkpoint is written there, ``resume`` continues
@@ -408,6 +410,7 @@ def _train_locked(
     config: TrainConfig, resume: bool, overwrite: bool, callbacks: Sequence[Any], deadline: float | None
 ) -> TrainedAgent:
     checkpoint = check_out(config, resume, overwrite)
+    restart = checkpoint is None and unstarted_run(config)  # killed before its first checkpoint
     _sb3()
     import torch
 
@@ -416,7 +419,7 @@ def _train_locked(
     torch.set_num_threads(1)
     from stable_baselines3.common.callbacks import CallbackList
 
-    model, start = _start(config, checkpoint, overwrite)
+    model, start = _start(config, checkpoint, overwrite or restart)
     if _log_dir(config) is None:
         # Without TensorBoard SB3 would configure a logger folder of its own, an empty
         # $TMPDIR/SB3-<time>/ left behind by every run; the run's records are its own files.
