@@ -178,3 +178,27 @@ def test_a_run_killed_before_its_first_checkpoint_resumes_from_step_0_as_the_uni
     assert "starts again from step 0" in capsys.readouterr().err
     assert main([*KILLED, "--out", str(tmp_path / "whole")]) == 0
     assert _learned(killed) == _learned(tmp_path / "whole")
+
+
+# --- every JSON file the command line writes is strict JSON ----------------------------------------
+
+
+def _refuse_constant(name):
+    raise ValueError(f"{name} is not strict JSON")
+
+
+def test_every_json_file_compare_sweep_and_train_write_is_strict_json(tmp_path):
+    """No ``NaN`` / ``Infinity`` literal (what a strict parser refuses) in any ``*.json`` of tiny
+    runs whose metrics are not all finite: episodes too short for a steady state, a plant that
+    falls (``zero``), an untrained agent."""
+    short = ["--episode-seconds", "0.5"]
+    compare = ["compare", "--plant", "pendulum", "--variants", "zero,PID", "--agents", "none", *short]
+    assert main([*compare, "--no-figures", "--out", str(tmp_path / "compare")]) == 0
+    sweep = ["sweep", "--variants", "zero", "--episodes", "2", *short]
+    assert main([*sweep, "--out", str(tmp_path / "sweep")]) == 0
+    assert main([*KILLED[:5], "1", "--eval-every", "0", "--out", str(tmp_path / "train")]) == 0
+    files = sorted(tmp_path.rglob("*.json"))  # metrics, spec, config, agent, run, resume_state
+    assert {p.relative_to(tmp_path).parts[0] for p in files} == {"compare", "sweep", "train"}
+    assert len(files) >= 6
+    for path in files:
+        json.loads(path.read_text(), parse_constant=_refuse_constant)
