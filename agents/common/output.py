@@ -18,6 +18,8 @@ __all__ = [
     "cpu_count",
     "new_run_dir",
     "newest_run_dir",
+    "missing_folders",
+    "remove_folders",
     "point_latest",
     "plt_agg",
     "save_png",
@@ -64,6 +66,25 @@ def newest_run_dir(root: Path) -> Path | None:
     ``None`` if there is none."""
     runs = _run_numbers(root) if root.is_dir() else {}
     return runs[max(runs)] if runs else None
+
+
+def missing_folders(path: str | Path) -> list[Path]:
+    """The folders ``Path(path).mkdir(parents=True)`` would make, innermost first (``[]``: it
+    exists), so that a run refused after making them can remove them again."""
+    missing, folder = [], Path(os.path.abspath(path))
+    while not (folder.exists() or folder.is_symlink()) and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
+def remove_folders(folders: list[Path]) -> None:
+    """Remove ``folders`` (:func:`missing_folders`' list, innermost first) while they are empty."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (something else was written there), or gone
+            return
 
 
 def point_latest(root: Path, run: Path) -> Path:

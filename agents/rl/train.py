@@ -38,9 +38,7 @@ Every file is written atomically (:mod:`nsmooth_envs.files`).
 from __future__ import annotations
 
 import contextlib
-import csv
 import importlib
-import io
 import json
 import math
 import shutil
@@ -59,20 +57,23 @@ import numpy as np
 from nsmooth import controllers
 from nsmooth.agents.rl.agent_file import ObsStats, write_agent
 from nsmooth.agents.rl.checkpoints import (
+    CURVE_HEADER,
     RUN_FILES,
+    Curve,
     RunState,
     check_out,
     read_run,
     restore_resume_state,
     save_checkpoint,
     tracking_venv,
+    unstarted_run,
 )
 from nsmooth.agents.rl.config import ALGORITHMS, ALGOS, TrainConfig
 from nsmooth.agents.rl.trained import TrainedAgent, load_agent
 from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
 from nsmooth.controllers.base import NominalPlant
 from nsmooth_envs.evaluation import rollout
-from nsmooth_envs.files import FolderLock, atomic_write_text, write_json
+from nsmooth_envs.files import FolderLock, write_json
 
 __all__ = [
     "ALGOS",
@@ -84,12 +85,8 @@ __all__ = [
     "make_train_env",
     "make_vec_train_env",
     "evaluate_agent",
+    "CURVE_HEADER",
 ]
-
-CURVE_HEADER = (
-    "timesteps,wall_s,violation_fraction,violation_fraction_ss,inside_fraction_ss,rms_e_ss_1,"
-    "rms_e_ss_2,failed,penalty"
-)
 
 
 def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
@@ -237,39 +234,6 @@ def _resume(config: TrainConfig, checkpoint: Path, venv: Any, log_dir: str | Non
     if exact:
         restore_resume_state(model, checkpoint)  # last: loading seeds the generators
     return model, RunState(int(run["step"]), float(run.get("lam", 0.0)), float(run.get("wall_s", 0.0)))
-
-
-class Curve:
-    """``curve.csv``: the evaluations, rewritten atomically on every row.
-
-    :param upto: resuming at this step: keep the rows up to it (a fresh run: ``None``, no rows)
-    """
-
-    def __init__(self, path: Path, upto: int | None = None) -> None:
-        self.path, self.lines = path, [CURVE_HEADER]
-        if upto is not None and path.exists():
-            old = path.read_text().splitlines()
-            if old and old[0] != CURVE_HEADER:
-                raise ValueError(f"{path}: not a curve of this trainer (header {old[0]!r})")
-            try:
-                self.lines += [line for line in old[1:] if line and int(line.split(",")[0]) <= upto]
-            except ValueError:
-                raise ValueError(f"{path}: a row without an integer step") from None
-        self._write()
-
-    def add(self, row: Sequence[Any]) -> None:
-        """Append one evaluation row."""
-        buf = io.StringIO()
-        csv.writer(buf, lineterminator="").writerow(row)
-        self.lines.append(buf.getvalue())
-        self._write()
-
-    def steps(self) -> list[int]:
-        """The step of each row."""
-        return [int(line.split(",")[0]) for line in self.lines[1:]]
-
-    def _write(self) -> None:
-        atomic_write_text(self.path, "\n".join(self.lines) + "\n")
 
 
 class _Stopped(Exception):
@@ -425,7 +389,8 @@ def train(
 ) -> TrainedAgent:
     """Train one run into ``config.out`` (see the module docstring) and return the trained agent.
 
-    :param resume: continue the newest checkpoint of this same run (an error if there is none)
+    :param resume: continue the newest checkpoint of this same run (an error if there is none;
+        this run killed before its first checkpoint starts again, with or without ``resume``)
     :param overwrite: replace the run the folder holds (without it, such a folder is refused)
     :param callbacks: more SB3 callbacks, called after the run's own on every step (one that
         stops the run stops it where it is: no checkpoint is written there, ``resume`` continues
@@ -445,6 +410,7 @@ def _train_locked(
     config: TrainConfig, resume: bool, overwrite: bool, callbacks: Sequence[Any], deadline: float | None
 ) -> TrainedAgent:
     checkpoint = check_out(config, resume, overwrite)
+    restart = checkpoint is None and unstarted_run(config)  # killed before its first checkpoint
     _sb3()
     import torch
 
@@ -453,7 +419,7 @@ def _train_locked(
     torch.set_num_threads(1)
     from stable_baselines3.common.callbacks import CallbackList
 
-    model, start = _start(config, checkpoint, overwrite)
+    model, start = _start(config, checkpoint, overwrite or restart)
     if _log_dir(config) is None:
         # Without TensorBoard SB3 would configure a logger folder of its own, an empty
         # $TMPDIR/SB3-<time>/ left behind by every run; the run's records are its own files.

@@ -22,23 +22,19 @@ on. One run at a time per folder (:class:`nsmooth_envs.files.FolderLock`). The b
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import itertools
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from nsmooth.agents.common.backends import BACKENDS, Backend, map_backend
-from nsmooth.agents.common.output import save_png
-from nsmooth_envs.evaluation import rms_over_joints, violating
+from nsmooth.agents.common.backends import BACKENDS, Backend, check_ray_address, map_backend
+from nsmooth.agents.common.options import MAX_BATCH
+from nsmooth.agents.common.output import missing_folders, remove_folders
 from nsmooth_envs.files import (
     LOCK_NAME,
     FolderLock,
@@ -50,15 +46,15 @@ from nsmooth_envs.files import (
 
 __all__ = [
     "SweepSpec",
+    "chunk_env_kwargs",
+    "MAX_CHUNKS",
     "run_sweep",
     "map_backend",
     "run_chunk",
     "read_table",
     "BACKENDS",
-    "summary_figure",
     "scan_table",
     "failed_chunks",
-    "group_stats",
     "TASK_FAILED",
 ]
 
@@ -66,6 +62,8 @@ TASK_FAILED = "task failed"
 """``termination_reason`` of the rows of a chunk whose task failed (rerun by ``resume``)."""
 _EOL = "\r\n"  # the csv module's line end
 AXES = ("variant", "spread", "psi_ss_scale", "reference", "dt")
+MAX_CHUNKS = 10**6
+"""Most chunks (tasks) a sweep plans: the plan is held in memory and handed to the backend at once."""
 _PER_JOINT = ("rms_e", "rms_e_ss", "max_abs_e_ss", "max_xi", "rms_u", "tv_u", "peak_u")
 _SCALARS = (
     "violation_steps",
@@ -137,12 +135,39 @@ class SweepSpec:
                     raise ValueError(f"bad {name} value {x!r}")
         if self.seeds < 1 or self.chunk_episodes < 1 or not self.episode_seconds > 0:
             raise ValueError("seeds and chunk_episodes must be >= 1, episode_seconds > 0")
+        if min(self.chunk_episodes, self.seeds) > MAX_BATCH:
+            raise ValueError(
+                f"chunk_episodes must be at most {MAX_BATCH} (a chunk is one vector env), "
+                f"got {self.chunk_episodes} (of {self.seeds} episodes)"
+            )
         axes = (self.variants, self.spreads, self.psi_ss_scales, self.references, self.dts)
         if not all(len(values) for values in axes):
             raise ValueError("every axis needs at least one value")
         for name, values in zip(AXES, axes, strict=True):
             if len(set(values)) != len(values):  # the same scenario twice: duplicate rows
                 raise ValueError(f"{name} lists a value twice: {', '.join(map(str, values))}")
+        chunks = math.prod(map(len, axes)) * -(-self.seeds // min(self.chunk_episodes, self.seeds))
+        if chunks > MAX_CHUNKS:
+            raise ValueError(
+                f"the sweep has {chunks} chunks (scenarios x episodes / chunk_episodes), more than "
+                f"{MAX_CHUNKS}: fewer episodes or values, or larger chunks"
+            )
+        self._check_envs()
+
+    def _check_envs(self) -> None:
+        """Each value of the env's axes (and ``episode_seconds``) checked by the env itself, as
+        :func:`run_chunk` builds it: one env per value, the other axes at the paper's scenario."""
+        import gymnasium as gym
+
+        paper = {"variant": None, "spread": 0.0, "psi_ss_scale": 1.0, "reference": "paper", "dt": 0.0}
+        for axis, values in zip(
+            AXES[1:], (self.spreads, self.psi_ss_scales, self.references, self.dts), strict=True
+        ):
+            for value in values:
+                try:
+                    gym.make(self.env_id, **chunk_env_kwargs(self, {**paper, axis: value})).close()
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"{self.env_id} refuses {axis} {value!r}: {exc}") from None
 
     def scenarios(self) -> list[dict[str, Any]]:
         """The grid, in a fixed order."""
@@ -158,6 +183,23 @@ class SweepSpec:
         return out
 
 
+def chunk_env_kwargs(spec: SweepSpec, scenario: dict[str, Any]) -> dict[str, Any]:
+    """The env kwargs of one scenario of ``spec`` (what its chunks' vector envs are built with)."""
+    import nsmooth_envs
+    from nsmooth_envs.plants import get_plant
+
+    funnel = get_plant(nsmooth_envs.plant_of(spec.env_id)).funnel
+    kwargs: dict[str, Any] = {
+        "param_spread": float(scenario["spread"]),
+        "reference": scenario["reference"],
+        "episode_seconds": spec.episode_seconds,
+        "funnel": replace(funnel, psi_ss=tuple(float(scenario["psi_ss_scale"]) * x for x in funnel.psi_ss)),
+    }
+    if scenario["dt"]:
+        kwargs["dt"] = float(scenario["dt"])
+    return kwargs
+
+
 def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> list[dict[str, Any]]:
     """Run one task (picklable: what the joblib and Ray workers call); one row per episode."""
     import gymnasium as gym
@@ -167,17 +209,7 @@ def run_chunk(spec: SweepSpec, chunk: tuple[int, dict[str, Any], int, int]) -> l
     from nsmooth_envs.evaluation import rollout
 
     chunk_id, scenario, seed0, n = chunk
-    probe = gym.make(spec.env_id).unwrapped
-    funnel = probe.funnel
-    kwargs: dict[str, Any] = {
-        "param_spread": float(scenario["spread"]),
-        "reference": scenario["reference"],
-        "episode_seconds": spec.episode_seconds,
-        "funnel": replace(funnel, psi_ss=tuple(float(scenario["psi_ss_scale"]) * x for x in funnel.psi_ss)),
-    }
-    if scenario["dt"]:
-        kwargs["dt"] = float(scenario["dt"])
-    env = gym.make_vec(spec.env_id, n, **kwargs)
+    env = gym.make_vec(spec.env_id, n, **chunk_env_kwargs(spec, scenario))
     try:
         policy = controller_factory(scenario["variant"])(env)
         result = rollout(policy, env, seed=seed0, transient=spec.transient)
@@ -314,16 +346,29 @@ def _sorted_table(table: Path) -> None:
     atomic_write_text(table, _EOL.join([header, *(line for *_, line in sorted(key))]) + _EOL)
 
 
-def _prepare(spec: SweepSpec, out: Path, resume: bool) -> tuple[list[str], set[int]]:
-    """Check ``out`` against the run (raise before any work) and return what ``resume`` keeps."""
+def _refuse(spec: SweepSpec, out: Path, resume: bool) -> Path | None:
+    """Raise if ``out`` holds what this run may not continue (read only, before anything is
+    made): a table without ``resume``, another sweep's spec, a table of another version."""
     table, spec_file = out / "sweep.csv", out / "spec.json"
     if not table.exists():
-        return [], set()
+        return None
     if not resume:
         raise FileExistsError(f"{table} exists: pass resume=True (--resume) or another folder")
     if spec_file.exists() and spec_file.read_text() != _spec_json(spec):
         raise ValueError(f"{out} holds a different sweep (spec.json differs); use another --out")
-    return scan_table(table, spec)
+    with table.open("rb") as f:
+        header = f.readline().decode("utf-8", errors="replace").rstrip("\r\n")
+    if header != ",".join(COLUMNS):
+        raise ValueError(
+            f"{table} is not a sweep table of this version (its header differs); use another --out"
+        )
+    return table
+
+
+def _prepare(spec: SweepSpec, out: Path, resume: bool) -> tuple[list[str], set[int]]:
+    """Check ``out`` against the run (raise before any work) and return what ``resume`` keeps."""
+    table = _refuse(spec, out, resume)
+    return ([], set()) if table is None else scan_table(table, spec)
 
 
 def _spec_json(spec: SweepSpec) -> str:
@@ -359,23 +404,25 @@ def run_sweep(
     """
     spec.validate()
     pool = Backend(backend, jobs, address)  # a bad backend name or address fails here
+    if pool.address:  # one that does not answer: refused before a folder is made
+        check_ray_address(pool.address, pool.connect_timeout)
     out = Path(out)
-    created = not out.exists()
+    _refuse(spec, out, resume)  # read only: nothing made yet
+    made = missing_folders(out)
     ensure_writable_dir(out)
     table = out / "sweep.csv"
     with FolderLock(out):
         try:
-            kept, done = _prepare(spec, out, resume)
+            kept, done = _prepare(spec, out, resume)  # again, held: another run may have written
             with pool:
                 _start_table(spec, out, kept)
-                created = False
+                made = []
                 _run_chunks(spec, table, pool, done, progress)
             _sorted_table(table)
         finally:
-            if created:  # failed before writing anything (e.g. no Ray cluster): leave no trace
+            if made:  # failed before writing anything (e.g. a Ray node that cannot run): no trace
                 (out / LOCK_NAME).unlink(missing_ok=True)
-                with contextlib.suppress(OSError):
-                    out.rmdir()
+                remove_folders(made)
     return table
 
 
@@ -399,90 +446,3 @@ def _run_chunks(
         finished += 1
         if progress is not None:
             progress(finished, total)
-
-
-def group_stats(group: list[dict[str, str]]) -> tuple[float, float, int]:
-    """``(% of episodes leaving the funnel (a failed episode leaves it), the mean over episodes of the
-    steady-state RMS error over both joints, task-failed episodes)``
-    of a group of table rows; a task-failed row counts in neither mean (all failed: NaN, NaN)."""
-    ran = [r for r in group if r["termination_reason"] != TASK_FAILED]
-    if not ran:
-        return math.nan, math.nan, len(group)
-    episodes = {
-        "violation_steps": np.array([float(r["violation_steps"]) for r in ran]),
-        "failed": np.array([r["failed"] == "True" for r in ran]),
-    }
-    rate = 100 * float(np.mean(violating(episodes)))
-    joints = np.array([[float(r["rms_e_ss_1"]), float(r["rms_e_ss_2"])] for r in ran])
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # no steady state anywhere: a gap
-        rms = float(np.nanmean(rms_over_joints(joints)))
-    return rate, rms, len(group) - len(ran)
-
-
-def summary_figure(table: str | Path, out: str | Path) -> Path:
-    """``summary.png``: violation rate and steady-state RMS (joint mean) against each swept axis;
-    a point with task-failed episodes has a red ✕ on the top edge, labelled with their number."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = read_table(table)
-    axes = [a for a in AXES if len({r[a] for r in rows}) > 1] or ["variant"]
-    fig, grid = plt.subplots(2, len(axes), figsize=(4.2 * len(axes), 7), squeeze=False)
-    variants = sorted({r["variant"] for r in rows})
-    for col, axis in enumerate(axes):
-        values = sorted({r[axis] for r in rows}, key=lambda v: (_num(v), v))
-        x = np.arange(len(values))
-        # one line per variant (an axis other than the variant would otherwise mix them)
-        lines = (
-            [(None, rows)]
-            if axis == "variant"
-            else [(v, [r for r in rows if r["variant"] == v]) for v in variants]
-        )
-        for label, subset in lines:
-            stats = [
-                group_stats(g) if g else (math.nan, math.nan, 0)
-                for g in ([r for r in subset if r[axis] == v] for v in values)
-            ]
-            grid[0, col].plot(x, [s[0] for s in stats], marker="o", label=label)
-            grid[1, col].plot(x, [s[1] for s in stats], marker="o", label=label)
-            for k, (_, _, failed) in enumerate(stats):
-                if failed:
-                    grid[0, col].plot([x[k]], [100], marker="X", color="tab:red", ms=9, clip_on=False)
-                    grid[0, col].annotate(
-                        f"{failed} failed",
-                        (x[k], 100),
-                        textcoords="offset points",
-                        xytext=(0, 7),
-                        ha="center",
-                        fontsize=7,
-                        color="r",
-                    )
-        _label_summary_axes(grid[:, col], axis, x, values)
-    n_failed = sum(r["termination_reason"] == TASK_FAILED for r in rows)
-    title = f"sweep: {len(rows)} episodes" + (f", {n_failed} in failed tasks (red ✕)" if n_failed else "")
-    fig.suptitle(title, fontsize=12, color="tab:red" if n_failed else "black")
-    fig.tight_layout()
-    return save_png(fig, Path(out) / "summary.png", dpi=110)
-
-
-def _label_summary_axes(column: Any, axis: str, x: np.ndarray, values: list[str]) -> None:
-    column[0].set_ylabel("episodes leaving the funnel (%)")
-    column[0].set_ylim(-3, 103)
-    column[1].set_ylabel("mean RMS error after transient (rad)")
-    column[1].set_yscale("log")
-    for ax in column:
-        ax.set_xticks(x, values, rotation=30, fontsize=8)
-        ax.set_xlabel(axis)
-        ax.grid(alpha=0.3)
-    if axis != "variant":
-        column[0].legend(fontsize=8)
-
-
-def _num(v: str) -> float:
-    try:
-        return float(v)
-    except ValueError:
-        return math.inf
