@@ -219,7 +219,9 @@ class LQR(ClassicalPolicy):
         # the commands in flight as the linear model's input: applied torque less today's feedforward
         in_flight = (state.in_flight - feedforward[:, None, :]).reshape(len(obs), -1)
         x = np.concatenate([self._field(obs, "e"), self._field(obs, "e_dot"), in_flight], axis=1)
-        desired = feedforward - x @ self.design.K.T
+        # K x as a product and a sum over the state (the same order for every row): a matrix
+        # product may block a batch differently from one row, and a row must not depend on its batch
+        desired = feedforward - (x[:, None, :] * self.design.K[None, :, :]).sum(axis=2)
         if self.plant.action_delay:  # remember what the actuator will apply (saturated), not the wish
             state.in_flight[:, :-1] = state.in_flight[:, 1:]
             state.in_flight[:, -1] = self.model.saturated(desired)

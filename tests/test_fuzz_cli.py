@@ -211,7 +211,7 @@ def _instant_work(monkeypatch) -> None:
     from nsmooth.agents.common.backends import Backend, check_ray_address
     from nsmooth.agents.common.options import env_ids
 
-    def compare_plants(args, names, out_root):
+    def compare_plants(args, names, out_root, backend=None):
         for env_id in env_ids(args.plant):
             gym.make(env_id, **_env_kwargs(args.dt, args.episode_seconds, args.randomize)).close()
         return []
@@ -484,13 +484,6 @@ def _value(argv: list[str], option: str) -> str | None:
     return argv[argv.index(option) + 1] if option in argv else None
 
 
-def _known_benchmark_bug(argv: list[str]) -> bool:
-    """The calls of the benchmark's known bugs (:data:`BENCHMARK_BUGS`, the benchmark wing being
-    rewritten): not fuzzed, so that the fuzz finds the others."""
-    out = _value(argv, "--out") or ""
-    return out == "" or ("--resume" in argv and out.endswith("junk"))
-
-
 @_SETTINGS
 @given(data=st.data())
 def test_benchmark_runs_or_refuses_every_option_cleanly(cli, data):
@@ -506,11 +499,7 @@ def test_benchmark_runs_or_refuses_every_option_cleanly(cli, data):
     }
     defaults = {"--suite": "quick", "--plant": "pendulum", "--contenders": "zero"}
     flags = _flags("--resume")
-    cli(
-        "benchmark",
-        lambda base: _argv(data.draw, base, ["benchmark"], options, flags, defaults),
-        _known_benchmark_bug,
-    )
+    cli("benchmark", lambda base: _argv(data.draw, base, ["benchmark"], options, flags, defaults))
 
 
 # --- the bugs it found: refused before any file is written, with the real work -----------------
@@ -595,11 +584,10 @@ BENCHMARK_BUGS = [
         "a --resume refused for an unreadable leaderboard leaves OUT/<plant>/.nsmooth.lock behind",
     ),
 ]
-"""The benchmark's bugs the fuzz found, left to the benchmark wing's rewrite."""
+"""The benchmark's bugs the fuzz found (both failed before their fix in agents/benchmark/command.py)."""
 
 
 @pytest.mark.parametrize("argv, why", BENCHMARK_BUGS, ids=[why[:40] for _, why in BENCHMARK_BUGS])
-@pytest.mark.xfail(strict=True, reason="benchmark wing under rewrite (issue: reliability, part 3)")
 def test_benchmark_refuses_before_writing_anything(tmp_path, monkeypatch, capsys, argv, why):
     base = tmp_path / "base"
     (base / "cwd").mkdir(parents=True)
