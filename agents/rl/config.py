@@ -407,3 +407,23 @@ AGENTS_ROOT = Path(__file__).resolve().with_name("shipped")
 agents shipped in the package (package data ``agents/rl/shipped/<plant>/<group>/s<seed>/``, the
 finished runs of the RL recipe copied from ``results/rl`` by ``python
 benchmarks/train_baselines.py --ship``), so an installed package finds them wherever it is."""
+
+
+RESIDUAL_BASE_GAINS: dict[tuple[str, str], dict[str, float]] = {
+    ("LQR", "pendulum"): {"angle_tol": 0.0004403, "rate_tol": 0.046, "torque_tol": 50.0},
+    ("LQR", "scorbot"): {"angle_tol": 9.548e-05, "rate_tol": 0.02441, "torque_tol": 4.0},
+}
+"""The base controllers' gains the residual agents are trained and evaluated over, per (base,
+plant): the LQR's Bryson tolerances when the shipped and recipe agents were trained (its
+defaults before the benchmark's tuning scenario retuned it). A residual agent learns a
+correction to one base: a base whose defaults change under it is another task, so the base is
+pinned here (``TrainConfig`` does not record it yet)."""
+
+
+def residual_base(name: str, env: Any, **options: Any) -> Any:
+    """The residual agents' base controller ``name`` on ``env`` (a NominalPlant or an env), with
+    its pinned gains (:data:`RESIDUAL_BASE_GAINS`) where it has some."""
+    from nsmooth import controllers
+
+    plant = controllers.NominalPlant.from_env(env)
+    return controllers.make(name, plant, **{**RESIDUAL_BASE_GAINS.get((name, plant.name), {}), **options})

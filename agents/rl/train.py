@@ -54,7 +54,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from nsmooth import controllers
 from nsmooth.agents.rl.agent_file import ObsStats, write_agent
 from nsmooth.agents.rl.checkpoints import (
     CURVE_HEADER,
@@ -68,7 +67,7 @@ from nsmooth.agents.rl.checkpoints import (
     tracking_venv,
     unstarted_run,
 )
-from nsmooth.agents.rl.config import ALGORITHMS, ALGOS, TrainConfig
+from nsmooth.agents.rl.config import ALGORITHMS, ALGOS, TrainConfig, residual_base
 from nsmooth.agents.rl.trained import TrainedAgent, load_agent
 from nsmooth.agents.rl.wrappers import ActionRepeat, CostPenalty, ResidualAction, steady_inside_fraction
 from nsmooth.controllers.base import NominalPlant
@@ -101,7 +100,7 @@ def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
     u_max = env.unwrapped.nominal_params.torque_limit
     if config.residual is not None:
         env = ResidualAction(
-            env, controllers.make(config.residual, env), config.residual_scale * u_max, config.shield_xi
+            env, residual_base(config.residual, env), config.residual_scale * u_max, config.shield_xi
         )
     if config.action_repeat > 1:
         env = ActionRepeat(env, config.action_repeat)

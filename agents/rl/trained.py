@@ -29,7 +29,7 @@ from nsmooth.agents.rl.agent_file import (
     read_agent,
     read_checked,
 )
-from nsmooth.agents.rl.config import TrainConfig
+from nsmooth.agents.rl.config import TrainConfig, residual_base
 from nsmooth.controllers.base import ArrayState, NominalPlant, StatefulPolicy
 from nsmooth_envs.funnel import xi
 
@@ -77,7 +77,7 @@ class TrainedAgent(StatefulPolicy):
         self.residual = None
         if config.residual:
             safe = {"safe_mode": True} if config.residual in controllers.VARIANTS else {}
-            self.residual = controllers.make(config.residual, plant, **safe)
+            self.residual = residual_base(config.residual, plant, **safe)
         u_max = plant.torque_limit
         self._scale = config.residual_scale * u_max if self.residual is not None else u_max
         names = plant.obs_names  # e, upper, lower per joint: the shield's ξ from the observation
