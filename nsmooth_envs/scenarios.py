@@ -77,8 +77,9 @@ ENV_KWARGS = tuple(
 """The env kwargs a scenario may set (those of :class:`~nsmooth_envs.env.TrackingEnv`)."""
 RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
 """The reset options a scenario may set (``q0`` only without ``initial_error``)."""
-UNTOLD = ("action_delay",)
-"""The env kwargs a scenario may keep from the controllers (:attr:`Scenario.untold`)."""
+UNTOLD: Mapping[str, Any] = MappingProxyType({"action_delay": 0})
+"""The env kwargs a scenario may keep from the controllers (:attr:`Scenario.untold`), each with
+the value the controllers are told instead (the kwarg's default)."""
 
 ENCODER_14BIT = 2 * math.pi / 2**14
 """rad per count of a 14-bit encoder, ≈ 3.8e-4 rad [A17]."""
@@ -180,7 +181,7 @@ class Scenario:
             return f"transient must be >= 0 s, got {self.transient!r}"
         bad = [k for k in self.untold if k not in UNTOLD or k not in self.env_kwargs]
         if bad:
-            return f"untold names {bad}: each must be one of {UNTOLD} and set in env_kwargs"
+            return f"untold names {bad}: each must be one of {tuple(UNTOLD)} and set in env_kwargs"
         return None
 
     @property

@@ -58,7 +58,7 @@ from nsmooth.agents.benchmark.cells import (
 from nsmooth.agents.common.contenders import PolicyFactory, controller_factory
 from nsmooth_envs import env_id_of
 from nsmooth_envs.evaluation import rollout
-from nsmooth_envs.scenarios import Scenario, get_suite
+from nsmooth_envs.scenarios import UNTOLD, Scenario, get_suite
 
 __all__ = [
     "episode_values",
@@ -259,8 +259,7 @@ def told(env: Any, scenario: Scenario) -> Any:
     (``nsmooth.controllers.NominalPlant.from_env``)."""
     if not scenario.untold:
         return env
-    defaults = {"action_delay": 0}
-    return _Told(env, {name: defaults[name] for name in scenario.untold})
+    return _Told(env, {name: UNTOLD[name] for name in scenario.untold})
 
 
 def has_steady(scenario: Scenario) -> bool:

@@ -76,11 +76,17 @@ KF = "+KF"
 """The suffix of a contender behind the state estimator."""
 
 
+def _base(name: str) -> str:
+    """The contender a ``NAME+KF`` runs behind the estimator (``name`` itself otherwise)."""
+    return name[: -len(KF)] if name.endswith(KF) else name
+
+
 def controller_factory(name: str) -> PolicyFactory:
     """``nsmooth.controllers.make(name, env)`` (``NAME+KF``: behind the state estimator); the paper
     variants in safe mode, so that one diverging env of a Monte-Carlo batch is marked failed (zero
     torque, flagged) and the others go on."""
-    base, extra = (name[: -len(KF)], {"estimator": "kalman"}) if name.endswith(KF) else (name, {})
+    base = _base(name)
+    extra = {"estimator": "kalman"} if base != name else {}
     if base in controllers.VARIANTS or base in controllers.TUNED:
         return lambda env: controllers.make(base, env, safe_mode=True, **extra)
     return lambda env: controllers.make(base, env, **extra)
@@ -120,7 +126,7 @@ inner contender's, behind the estimator at its defaults (docs/controllers.md#est
 
 def how_tuned(name: str) -> str:
     """The leaderboard note on how contender ``name`` was tuned (empty: not one of ours)."""
-    base = name[: -len(KF)] if name.endswith(KF) else name
+    base = _base(name)
     note = HOW_TUNED.get(base, "")
     return f"{note}; behind the state estimator at its defaults" if note and base != name else note
 
