@@ -1,7 +1,7 @@
 """The full benchmark in resumable parts: one ``nsmooth benchmark`` run per (plant, scenario,
-group of contenders), each into its own folder, skipped when its leaderboard is already there;
-then ``merge`` assembles the parts into one leaderboard per plant (``results/benchmark/<plant>/``).
-A group may also come as one whole-suite run (``<plant>-all-<group>/``).
+group of contenders or the trained RL agents), each into its own folder, skipped when its
+leaderboard is already there; then ``merge`` assembles the parts into one leaderboard per plant
+(``results/benchmark/<plant>/``). A group may also come as one whole-suite run (``<plant>-all-<group>/``).
 
     python benchmarks/benchmark_parts.py run --plant scorbot --group fixed   # resumable: rerun it
     python benchmarks/benchmark_parts.py merge --plant scorbot               # once every part is in
@@ -12,7 +12,7 @@ leaderboard at the end): a killed part loses only itself. The parts are rows of 
 same suite, scenarios, episodes and seeds (``read_leaderboard`` refuses a part of other ones).
 Groups: ``fixed`` (the contenders whose gains this round's tuning does not change), ``tuned``
 (those it does: PID-DZ, CT-FF, LQR and the same behind the estimator), ``ours`` (FUNNEL-CT-KF,
-BLF-CESN-WO+KF).
+BLF-CESN-WO+KF), ``rl`` (the RL recipe's trained agents in ``results/rl``, one row per group).
 """
 
 from __future__ import annotations
@@ -35,6 +35,8 @@ GROUPS = {
 }
 GROUPS["fixed"] = [n for n in benchmark_names() if not any(n in g for g in GROUPS.values())]
 PARTS = Path("results/benchmark-parts")
+AGENTS = "results/rl"
+ALL_GROUPS = (*GROUPS, "rl")
 
 
 def part_dir(plant: str, scenario: str, group: str) -> Path:
@@ -58,11 +60,13 @@ def run(plant: str, group: str) -> int:
             plant,
             "--scenarios",
             scenario.name,
-            "--contenders",
-            ",".join(GROUPS[group]),
             "--out",
             str(out),
         ]
+        if group == "rl":
+            cmd += ["--contenders", "none", "--agents", AGENTS]
+        else:
+            cmd += ["--contenders", ",".join(GROUPS[group])]
         print(" ".join(cmd), flush=True)
         if subprocess.run(cmd).returncode:
             return 1
@@ -72,9 +76,11 @@ def run(plant: str, group: str) -> int:
 def merge(plant: str, out: Path) -> None:
     scenarios = select_scenarios("full", plant)
     result = BenchmarkResult(plant, env_id_of(plant), "full", scenarios, [], {})
-    whole = {g: read_leaderboard(part_dir(plant, "all", g) / plant, plant, scenarios, "full") for g in GROUPS}
+    whole = {
+        g: read_leaderboard(part_dir(plant, "all", g) / plant, plant, scenarios, "full") for g in ALL_GROUPS
+    }
     for scenario in scenarios:
-        for group in GROUPS:
+        for group in ALL_GROUPS:
             part = whole[group] or read_leaderboard(
                 part_dir(plant, scenario.name, group) / plant, plant, [scenario], "full"
             )
@@ -83,12 +89,16 @@ def merge(plant: str, out: Path) -> None:
             for c in part.contenders:
                 result.cells.setdefault(c, {})[scenario.name] = part.cells[c][scenario.name]
             result.subsets.update(part.subsets)
+            result.agents.update(part.agents)
+            result.skipped += [s for s in part.skipped if s not in result.skipped]
             result.scenario_seconds[scenario.name] = result.scenario_seconds.get(
                 scenario.name, 0.0
             ) + part.scenario_seconds.get(scenario.name, 0.0)
             result.wall_s += part.wall_s / (len(scenarios) if whole[group] else 1)
     order = {n: i for i, n in enumerate(benchmark_names())}
-    result.contenders = sorted(result.cells, key=lambda c: order.get(c, len(order)))
+    agents = [c for c in result.cells if c in result.agents]
+    controllers = [c for c in result.cells if c not in result.agents]
+    result.contenders = sorted(controllers, key=lambda c: order.get(c, len(order))) + agents
     command = (
         f"python benchmarks/benchmark_parts.py run --plant {plant} --group GROUP (each group), then merge"
     )
@@ -100,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=("run", "merge"))
     parser.add_argument("--plant", required=True)
-    parser.add_argument("--group", choices=tuple(GROUPS), default="fixed")
+    parser.add_argument("--group", choices=ALL_GROUPS, default="fixed")
     parser.add_argument("--out", default="results/benchmark", help="merge: where the leaderboards go")
     args = parser.parse_args(argv)
     if args.action == "run":
