@@ -584,6 +584,47 @@ def test_mismatched_agent_files_are_errors_naming_the_file(ppo_run, tmp_path):
             load_agent(damaged(edit))
 
 
+def test_an_actor_only_folder_acts_as_the_whole_policy_and_refuses_what_does_not_fit(ppo_run, tmp_path):
+    """nsmooth-agent/2 (what is shipped): actor.npz holds PPO's policy net, action head and
+    log-std, not its value net; loaded, the agent's rollout is the whole policy's, and an npz with
+    a tensor missing, one too many, of another shape, non-finite or pickled is refused, unrun."""
+    from nsmooth.agents.rl.agent_file import AgentFileError, load_policy, npz_bytes, read_agent, write_actor
+
+    folder = _copy(ppo_run, tmp_path)
+    _, meta = read_agent(folder)
+    actor = tmp_path / "actor"
+    actor.mkdir()
+    write_actor(actor, load_policy(folder, meta), meta, (folder / "obs_stats.npz").read_bytes())
+    with np.load(actor / "actor.npz", allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    assert "log_std" in arrays and "action_net.weight" in arrays
+    assert not [k for k in arrays if "value" in k]
+    env = gym.make("BLFPendulum-v0")
+    whole = rollout(load_agent(folder), env, max_steps=300).metrics
+    alone = rollout(load_agent(actor), env, max_steps=300).metrics
+    assert np.array_equal(whole["rms_e"], alone["rms_e"]) and np.array_equal(whole["peak_u"], alone["peak_u"])
+    marker = tmp_path / "marker"
+    key = "action_net.weight"
+    cases = {
+        "missing \\['action_net.weight'\\]": {k: v for k, v in arrays.items() if k != key},
+        "unexpected \\['value_net.bias'\\]": {**arrays, "value_net.bias": np.zeros(1, np.float32)},
+        "action_net.weight is float32\\[2, 3\\]": {**arrays, key: np.zeros((2, 3), np.float32)},
+        "action_net.weight is float64": {**arrays, key: arrays[key].astype(np.float64)},
+        "non-finite": {**arrays, key: np.full_like(arrays[key], np.nan)},
+    }
+    for message, changed in cases.items():
+        (actor / "actor.npz").write_bytes(npz_bytes(changed))
+        _rehash(actor, "actor.npz")
+        with pytest.raises(AgentFileError, match=message):
+            load_agent(actor)
+    np.savez(actor / "actor.npz", **{**arrays, key: np.array([_Payload(marker)], dtype=object)})
+    _rehash(actor, "actor.npz")
+    with pytest.raises(AgentFileError, match="actor.npz: not an npz of plain arrays"):
+        load_agent(actor)
+    assert not marker.exists()
+    assert npz_bytes(arrays) == npz_bytes(dict(reversed(arrays.items())))  # bytes of the arrays alone
+
+
 # --- checkpoints belong to one run; resume is exact; nothing is overwritten silently -------------
 
 
@@ -841,8 +882,8 @@ def test_converting_an_old_folder_keeps_every_action(ppo_run, tmp_path):
 
 
 def test_shipped_agents_load_without_pickle_and_reproduce_their_recorded_evaluation():
-    """The package's agents (agents/rl/shipped, copied from the recipe by train_baselines.py --ship):
-    the three files load_agent reads and nothing to unpickle; the first seed of each group, run
+    """The package's agents (agents/rl/shipped, the recipe's actors, written by train_baselines.py
+    --ship): the three files load_agent reads and nothing to unpickle; the first seed of each group, run
     again on the paper scenario, gives the final evaluation its agent.json recorded at training.
 
     Within a stated tolerance, not to the digit: run again on this project's machine in December
@@ -854,7 +895,8 @@ def test_shipped_agents_load_without_pickle_and_reproduce_their_recorded_evaluat
     root = ROOT / "agents" / "rl" / "shipped"
     metas = sorted(root.glob("*/*/s*/agent.json"))
     assert metas, "no shipped agents: python benchmarks/train_baselines.py --ship"
-    assert {p.name for p in root.rglob("*") if p.is_file()} <= {"agent.json", "policy.pth", "obs_stats.npz"}
+    assert {p.name for p in root.rglob("*") if p.is_file()} <= {"agent.json", "actor.npz", "obs_stats.npz"}
+    assert {json.loads(m.read_text())["format"] for m in metas} == {"nsmooth-agent/2"}  # actors only
     from nsmooth.agents.rl.train import evaluate_agent
 
     first = {}

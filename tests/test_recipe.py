@@ -261,38 +261,75 @@ def test_a_second_recipe_in_the_same_folder_is_refused_before_any_work(tmp_path)
     assert not (tmp_path / "pendulum").exists()
 
 
-def test_ship_copies_finished_runs_checked_and_never_empties_the_package_by_mistake(tmp_path):
-    import hashlib
+def _recipe_agent(run, out: Path, steps: int, seed: int) -> Path:
+    """A finished-looking recipe run in ``out``: a built (untrained, seeded) SAC policy written by
+    ``write_agent`` with the run's own config, so its ``run_id`` is the recipe's."""
+    import gymnasium as gym
+    import torch
 
+    from nsmooth.agents.rl.agent_file import ObsStats, build_policy, write_agent
+    from nsmooth.controllers.base import NominalPlant
+
+    config = run.config(out)
+    obs_dim = len(NominalPlant.from_env(gym.make(config.env_id)).obs_names)
+    spec = {
+        "algo": "SAC",
+        "class": "SACPolicy",
+        "net_arch": [16, 16],
+        "activation": "ReLU",
+        "obs_dim": obs_dim,
+        "obs_dtype": "float32",
+        "action_dim": 2,
+        "action_dtype": "float32",
+        "action_low": [-1.0, -1.0],
+        "action_high": [1.0, 1.0],
+        "kwargs": {},
+    }
+    torch.manual_seed(seed)
+    policy = build_policy(spec)
+    stats = ObsStats(np.full(obs_dim, 0.1), np.full(obs_dim, 2.0), 10.0, 10.0, 1e-8)
+    write_agent(config.out, policy, config, stats, {"steps_done": steps})
+    return Path(config.out)
+
+
+def test_ship_writes_actors_only_that_act_as_the_trained_runs_and_never_empties_the_package(tmp_path):
+    from nsmooth.agents.rl.agent_file import ACTOR_FORMAT
     from nsmooth.agents.rl.recipe import RecipeRun, ship
+    from nsmooth.agents.rl.trained import load_agent
 
     out, dest = tmp_path / "rl", tmp_path / "shipped"
-    runs = [RecipeRun("pendulum", "PPO", 1, seed, 100) for seed in (0, 1)]
-
-    def write(run, steps, policy=b"weights"):
-        folder = run.folder(out)
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "policy.pth").write_bytes(policy)
-        meta = {
-            "run_id": run.config(out).run_id,
-            "steps_done": steps,
-            "config": {"timesteps": 100},
-            "files": {"policy.pth": hashlib.sha256(b"weights").hexdigest()},
-        }
-        (folder / "agent.json").write_text(json.dumps(meta))
-
-    for run in runs:
-        write(run, 100)
+    runs = [RecipeRun("pendulum", "SAC", 10, seed, 100) for seed in (0, 1)]
+    for seed, run in enumerate(runs):
+        _recipe_agent(run, out, 100, seed)
     assert ship(out, dest, runs) == [r.folder(dest) for r in runs]
-    assert (runs[0].folder(dest) / "policy.pth").read_bytes() == b"weights"
-    meta = (runs[0].folder(out) / "agent.json").read_bytes()
-    assert (runs[0].folder(dest) / "agent.json").read_bytes() == meta
+    shipped = runs[0].folder(dest)
+    assert sorted(p.name for p in shipped.iterdir()) == ["actor.npz", "agent.json", "obs_stats.npz"]
+    meta = json.loads((shipped / "agent.json").read_text())
+    trained_meta = json.loads((runs[0].folder(out) / "agent.json").read_text())
+    assert meta["format"] == ACTOR_FORMAT
+    assert meta["trained_policy_sha256"] == trained_meta["files"]["policy.pth"]
+    with np.load(shipped / "actor.npz", allow_pickle=False) as npz:
+        assert npz.files and all(k.startswith("actor.") for k in npz.files)  # no critic, no target
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(50, meta["policy"]["obs_dim"])).astype(np.float32)
+    for deterministic in (True, False):
+        import torch
+
+        acts = []
+        for folder in (runs[0].folder(out), shipped):
+            torch.manual_seed(5)
+            acts.append(load_agent(folder)._forward(obs, deterministic=deterministic)[0])
+        assert np.array_equal(*acts)  # the actor alone acts as the whole policy, sampled or not
+    before = {p.name: p.read_bytes() for p in shipped.iterdir()}
+    ship(out, dest, runs)
+    assert {p.name: p.read_bytes() for p in shipped.iterdir()} == before  # the same run, the same bytes
     with pytest.raises(ValueError, match="no finished recipe run"):  # a mistyped --out
         ship(tmp_path / "typo", dest, runs)
-    assert (runs[0].folder(dest) / "agent.json").is_file()  # ... left the package as it was
-    write(runs[1], 50)  # s1 is being retrained: no longer finished
-    assert ship(out, dest, runs) == [runs[0].folder(dest)] and not runs[1].folder(dest).exists()
-    write(runs[0], 100, policy=b"altered")
+    assert (shipped / "agent.json").is_file()  # ... left the package as it was
+    _recipe_agent(runs[1], out, 50, 1)  # s1 is being retrained: no longer finished
+    assert ship(out, dest, runs) == [shipped] and not runs[1].folder(dest).exists()
+    policy = runs[0].folder(out) / "policy.pth"
+    policy.write_bytes(policy.read_bytes() + b"altered")
     with pytest.raises(ValueError, match="SHA-256"):
         ship(out, dest, runs)
 

@@ -66,6 +66,9 @@ def test_wheel_holds_the_hyperparameter_files_and_type_markers(wheel):
     assert sources <= names, sorted(sources - names)[:5]  # pyproject's package list misses no folder
     assert not [n for n in names if n.split("/")[0] in ("agents", "controllers")]  # no top-level collision
     assert not [n for n in names if n.startswith(("tests/", "results/", "benchmarks/"))]
+    # the shipped agents are actors only (nsmooth-agent/2): no whole policy, critics and all
+    assert not [n for n in names if n.endswith(".pth")]
+    assert wheel.stat().st_size <= 10_000_000, f"{wheel.stat().st_size / 1e6:.2f} MB"
     metadata = next(n for n in names if n.endswith(".dist-info/METADATA"))
     text = zipfile.ZipFile(wheel).read(metadata).decode()
     assert "License" in text and "Requires-Python: >=3.10" in text

@@ -1,11 +1,17 @@
-"""The trained-agent folder format (``agent.json`` ``"format": "nsmooth-agent/1"``), written by
-:func:`write_agent` and read by :func:`read_agent` / :func:`nsmooth.agents.rl.trained.load_agent`.
+"""The trained-agent folder formats, written by :func:`write_agent` / :func:`write_actor` and read
+by :func:`read_agent` / :func:`nsmooth.agents.rl.trained.load_agent` (docs/rl.md, "The agent
+folder"):
 
-* ``agent.json``: the :class:`~nsmooth.agents.rl.config.TrainConfig`, the policy's architecture (algorithm,
-  SB3 policy class, ``net_arch``, activation, observation and action sizes, dtypes and bounds),
-  the SHA-256 of each file below, the final metrics;
-* ``policy.pth``: the SB3 policy's ``state_dict``, tensors only, read with
+* ``agent.json``: ``"format"`` (:data:`AGENT_FORMAT` or :data:`ACTOR_FORMAT`), the
+  :class:`~nsmooth.agents.rl.config.TrainConfig`, the policy's architecture (algorithm, SB3 policy
+  class, ``net_arch``, activation, observation and action sizes, dtypes and bounds), the SHA-256
+  of each file below, the final metrics;
+* ``nsmooth-agent/1`` (what training writes): ``policy.pth``, the whole SB3 policy's
+  ``state_dict`` (actor, critics, target networks), tensors only, read with
   ``torch.load(weights_only=True)`` into the policy module built from ``agent.json``;
+* ``nsmooth-agent/2`` (what is shipped, :func:`write_actor`): ``actor.npz``, only the tensors
+  ``predict`` uses (:func:`actor_keys`: the actor, without critics, target networks or value
+  head), plain arrays read with ``np.load(allow_pickle=False)``; a fifth of a SAC agent's bytes;
 * ``obs_stats.npz``: the observation normalisation (:class:`ObsStats`), read with
   ``np.load(allow_pickle=False)``; present exactly when the config has ``normalize_obs``.
 
@@ -32,8 +38,10 @@ from nsmooth_envs.files import atomic_write_bytes, write_json
 
 __all__ = [
     "AGENT_FORMAT",
+    "ACTOR_FORMAT",
     "AGENT_FILE",
     "POLICY_FILE",
+    "ACTOR_FILE",
     "STATS_FILE",
     "POLICY_CLASSES",
     "POLICY_KWARGS",
@@ -45,10 +53,21 @@ __all__ = [
     "build_policy",
     "read_checked",
     "load_weights",
+    "actor_keys",
+    "actor_arrays",
+    "npz_bytes",
+    "write_actor",
+    "load_actor",
+    "load_policy",
 ]
 
-AGENT_FORMAT = "nsmooth-agent/1"
-AGENT_FILE, POLICY_FILE, STATS_FILE = "agent.json", "policy.pth", "obs_stats.npz"
+AGENT_FORMAT, ACTOR_FORMAT = "nsmooth-agent/1", "nsmooth-agent/2"
+AGENT_FILE, POLICY_FILE, STATS_FILE, ACTOR_FILE = "agent.json", "policy.pth", "obs_stats.npz", "actor.npz"
+_WEIGHTS = {AGENT_FORMAT: POLICY_FILE, ACTOR_FORMAT: ACTOR_FILE}
+_ACTOR_PREFIXES = {"PPO": ("log_std", "mlp_extractor.policy_net.", "action_net.")}
+"""The ``state_dict`` keys of the tensors ``predict`` uses, by prefix: PPO's policy network, action
+head and log-std (its value network and head only train); the off-policy algorithms' ``actor.``
+(not ``actor_target.``, the critics or their targets)."""
 POLICY_CLASSES = {algo: a.policy for algo, a in ALGORITHMS.items()}
 """The policy module and class each algorithm's ``MlpPolicy`` is, by import path (no class is
 unpickled): :data:`nsmooth.agents.rl.config.ALGORITHMS`."""
@@ -309,10 +328,10 @@ def read_agent(path: str | Path) -> tuple[TrainConfig, dict[str, Any]]:
         meta = json.loads(where.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise AgentFileError(f"{where}: not readable JSON: {exc}") from None
-    if not isinstance(meta, dict) or meta.get("format") != AGENT_FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") not in _WEIGHTS:
         old = any((path / f).exists() for f in ("model.zip", "vecnormalize.pkl"))
         raise AgentFileError(
-            f"{where}: not an {AGENT_FORMAT} agent"
+            f"{where}: not an {AGENT_FORMAT} or {ACTOR_FORMAT} agent"
             + (
                 " but the old pickle format (model.zip, vecnormalize.pkl), which is never loaded since "
                 "unpickling runs code; convert a folder you trust with benchmarks/convert_agents.py"
@@ -322,12 +341,13 @@ def read_agent(path: str | Path) -> tuple[TrainConfig, dict[str, Any]]:
         )
     config = TrainConfig.from_dict(meta.get("config"), where=f"{where} config")
     files = meta.get("files")
-    expected = {POLICY_FILE, STATS_FILE} if config.normalize_obs else {POLICY_FILE}
+    weights = _WEIGHTS[meta["format"]]
+    expected = {weights, STATS_FILE} if config.normalize_obs else {weights}
     if not isinstance(files, dict) or set(files) != expected:
         listed = sorted(files) if isinstance(files, dict) else files
         raise AgentFileError(
             f"{where}: lists files {listed}, expected {sorted(expected)} "
-            f"(normalize_obs={config.normalize_obs})"
+            f"({meta['format']}, normalize_obs={config.normalize_obs})"
         )
     saved = path / "config.json"
     if saved.exists():
@@ -372,3 +392,109 @@ def load_weights(policy: Any, path: Path, data: bytes) -> None:
         policy.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         raise AgentFileError(f"{path}: does not fit the architecture in {AGENT_FILE}: {exc}") from None
+
+
+def actor_keys(algo: str, keys: Any) -> list[str]:
+    """The ``state_dict`` keys among ``keys`` of the tensors a policy of ``algo`` uses to act
+    (``predict``, deterministic or not): what :func:`write_actor` keeps."""
+    prefixes = _ACTOR_PREFIXES.get(algo, ("actor.",))
+    return [k for k in keys if k.startswith(prefixes)]
+
+
+def actor_arrays(policy: Any, algo: str) -> dict[str, np.ndarray]:
+    """The actor's tensors of an SB3 policy module as plain arrays (copies), by ``state_dict`` key."""
+    state = policy.state_dict()
+    return {k: state[k].detach().cpu().numpy().copy() for k in actor_keys(algo, state)}
+
+
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """An ``.npz`` of plain arrays whose bytes depend on the arrays alone (``np.savez`` stamps each
+    member with the time it is written): the same actor, the same file and SHA-256."""
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for key in sorted(arrays):
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(arrays[key]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
+
+
+def write_actor(folder: str | Path, policy: Any, meta: dict[str, Any], stats: bytes | None) -> Path:
+    """Write an actor-only agent folder (:data:`ACTOR_FORMAT`: ``actor.npz``, ``obs_stats.npz``, then
+    ``agent.json`` last, each atomically) from a loaded policy module and the ``agent.json`` of the
+    folder it came from (its config, architecture and metrics kept; its ``files`` replaced, the
+    full policy's SHA-256 kept as ``trained_policy_sha256``); ``stats``: the ``obs_stats.npz``
+    bytes of that folder, copied as they are. Files already holding these bytes are not rewritten."""
+    folder = Path(folder)
+    arrays = actor_arrays(policy, meta["policy"]["algo"])
+    files = {ACTOR_FILE: npz_bytes(arrays)}
+    if stats is not None:
+        files[STATS_FILE] = stats
+    for name, data in files.items():
+        if not (folder / name).is_file() or (folder / name).read_bytes() != data:
+            atomic_write_bytes(folder / name, data)
+    if stats is None:
+        (folder / STATS_FILE).unlink(missing_ok=True)
+    (folder / POLICY_FILE).unlink(missing_ok=True)  # a whole policy shipped before: replaced
+    out = {**meta, "format": ACTOR_FORMAT, "files": {n: _sha256(d) for n, d in files.items()}}
+    if POLICY_FILE in meta.get("files", {}):
+        out["trained_policy_sha256"] = meta["files"][POLICY_FILE]
+    write_json(folder / AGENT_FILE, out)
+    return folder / AGENT_FILE
+
+
+def load_actor(policy: Any, algo: str, path: Path, data: bytes) -> None:
+    """Load an ``actor.npz`` (``path``'s bytes in ``data``) into ``policy``: every actor tensor of the
+    architecture (:func:`actor_keys`) and nothing else, each of its shape and dtype; the critics stay
+    as built (``predict`` never reads them). Anything else raises :class:`AgentFileError`."""
+    import torch
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            arrays = {k: np.array(npz[k]) for k in npz.files}
+    except (OSError, ValueError, EOFError) as exc:  # also a pickled object array: refused
+        raise AgentFileError(f"{path}: not an npz of plain arrays: {exc}") from None
+    own = policy.state_dict()
+    wanted = actor_keys(algo, own)
+    if sorted(arrays) != sorted(wanted):
+        extra, missing = sorted(set(arrays) - set(wanted)), sorted(set(wanted) - set(arrays))
+        raise AgentFileError(
+            f"{path}: does not fit the architecture in {AGENT_FILE} (unexpected {extra}, missing {missing})"
+        )
+    state = {}
+    for key in wanted:
+        have, like = arrays[key], own[key]
+        dtype = str(like.dtype).removeprefix("torch.")
+        if tuple(have.shape) != tuple(like.shape) or str(have.dtype) != dtype:
+            raise AgentFileError(
+                f"{path}: {key} is {have.dtype}{list(have.shape)}, "
+                f"the architecture's {dtype}{list(like.shape)}"
+            )
+        if have.dtype.kind == "f" and not np.isfinite(have).all():
+            raise AgentFileError(f"{path}: {key} holds non-finite values")
+        state[key] = torch.from_numpy(have)
+    missing = policy.load_state_dict(state, strict=False).missing_keys
+    if set(missing) & set(wanted):  # cannot happen after the check above: kept as a guard
+        raise AgentFileError(f"{path}: actor tensors not loaded: {sorted(set(missing) & set(wanted))}")
+
+
+def load_policy(path: str | Path, meta: dict[str, Any]) -> Any:
+    """The policy module of the agent folder ``path`` (its :func:`read_agent` ``meta``), built and
+    its weights loaded, whichever of the two formats it is in; every file checked against its
+    SHA-256 in ``agent.json``.
+
+    :raises AgentFileError: a missing, altered or mismatched file"""
+    path = Path(path)
+    spec = meta.get("policy")
+    policy = build_policy(spec, path / AGENT_FILE)
+    weights = _WEIGHTS[meta["format"]]
+    data = read_checked(path / weights, meta["files"][weights])
+    if weights == ACTOR_FILE:
+        load_actor(policy, spec["algo"], path / weights, data)
+    else:
+        load_weights(policy, path / weights, data)
+    return policy

@@ -285,23 +285,32 @@ def _run_recipe(
     return records
 
 
-SHIPPED_FILES = ("agent.json", "policy.pth", "obs_stats.npz")
-"""What a shipped agent is: the files :func:`nsmooth.agents.rl.trained.load_agent` reads (no checkpoint,
-no curve)."""
+SHIPPED_FILES = ("agent.json", "actor.npz", "obs_stats.npz")
+"""What a shipped agent is: the actor-only folder (``nsmooth-agent/2``,
+:func:`nsmooth.agents.rl.agent_file.write_actor`) :func:`nsmooth.agents.rl.trained.load_agent`
+reads (no critic, no checkpoint, no curve)."""
 
 
 def ship(out: str | Path, dest: str | Path, runs: Sequence[RecipeRun] = GRID) -> list[Path]:
-    """Copy the recipe's finished runs in ``out`` into ``dest`` (the package's ``agents/rl/shipped``:
-    what ``nsmooth compare`` finds wherever the package is installed), each file checked against
-    the SHA-256 its ``agent.json`` records and written atomically, ``agent.json`` last (a kill
-    leaves no shipped ``agent.json`` whose files are not there); remove from ``dest`` the runs of
-    ``runs`` whose folder in ``out`` exists and is no longer finished (retrained or reconfigured).
-    Return the folders shipped. ``ValueError`` if ``out`` holds no finished run (a mistyped
-    ``--out`` must not empty ``dest``) or a finished run lacks a file its ``agent.json`` lists."""
-    import hashlib
+    """Ship the recipe's finished runs in ``out`` into ``dest`` (the package's ``agents/rl/shipped``:
+    what ``nsmooth compare`` finds wherever the package is installed) as actor-only folders: each
+    run loaded (its files checked against the SHA-256 its ``agent.json`` records), its actor
+    written with :func:`~nsmooth.agents.rl.agent_file.write_actor` (atomically, ``agent.json``
+    last: a kill leaves no shipped ``agent.json`` whose files are not there; the same run ships the
+    same bytes); remove from ``dest`` the runs of ``runs`` whose folder in ``out`` exists and is no
+    longer finished (retrained or reconfigured). Return the folders shipped. ``ValueError`` if
+    ``out`` holds no finished run (a mistyped ``--out`` must not empty ``dest``) or a finished run's
+    files are missing or altered."""
     import shutil
 
-    from nsmooth_envs.files import atomic_write_bytes
+    from nsmooth.agents.rl.agent_file import (
+        STATS_FILE,
+        AgentFileError,
+        load_policy,
+        read_agent,
+        read_checked,
+        write_actor,
+    )
 
     out, dest = Path(out), Path(dest)
     finished = [run for run in runs if run_status(run, out) == "finished"]
@@ -310,22 +319,15 @@ def ship(out: str | Path, dest: str | Path, runs: Sequence[RecipeRun] = GRID) ->
     shipped = []
     for run in finished:
         src, to = run.folder(out), run.folder(dest)
-        meta_bytes = (src / "agent.json").read_bytes()
-        meta = json.loads(meta_bytes)
-        for name in SHIPPED_FILES[1:]:
-            digest = meta["files"].get(name)
-            if digest is None:
-                continue  # e.g. no obs_stats.npz for an agent trained without normalisation
-            if not (src / name).is_file():
-                raise ValueError(f"{src / name}: listed in agent.json but missing")
-            data = (src / name).read_bytes()
-            if hashlib.sha256(data).hexdigest() != digest:
-                raise ValueError(f"{src / name}: its SHA-256 is not the one agent.json records")
-            to.mkdir(parents=True, exist_ok=True)
-            if not (to / name).is_file() or (to / name).read_bytes() != data:
-                atomic_write_bytes(to / name, data)
-        if not (to / "agent.json").is_file() or (to / "agent.json").read_bytes() != meta_bytes:
-            atomic_write_bytes(to / "agent.json", meta_bytes)
+        try:
+            _, meta = read_agent(src)
+            policy = load_policy(src, meta)
+            digest = meta["files"].get(STATS_FILE)
+            stats = read_checked(src / STATS_FILE, digest) if digest is not None else None
+        except (AgentFileError, KeyError) as exc:
+            raise ValueError(f"{src}: cannot be shipped: {exc}") from None
+        to.mkdir(parents=True, exist_ok=True)
+        write_actor(to, policy, meta, stats)
         shipped.append(to)
     keep = {p.resolve() for p in shipped}
     for run in runs:

@@ -3,10 +3,11 @@
 ``load_agent(folder)`` gives a :class:`TrainedAgent`, a policy on the raw 1 kHz env like the
 controllers: it holds each action for ``action_repeat`` plant steps, normalises the observation
 with the training statistics and rescales the action (``nsmooth evaluate`` / ``compare`` run it).
-The folder's format (``agent.json``, ``policy.pth``, ``obs_stats.npz``) is
-:mod:`nsmooth.agents.rl.agent_file`'s; SB3's ``model.zip`` and ``vecnormalize.pkl`` (the older
-format, and the training checkpoints) are never read here. This module imports no training code;
-torch and SB3's policy classes are imported when an agent is loaded.
+The folder's formats (``agent.json`` with the whole policy's ``policy.pth`` or the actor's
+``actor.npz``, and ``obs_stats.npz``) are :mod:`nsmooth.agents.rl.agent_file`'s; SB3's
+``model.zip`` and ``vecnormalize.pkl`` (the older format, and the training checkpoints) are
+never read here. This module imports no training code; torch and SB3's policy classes are
+imported when an agent is loaded.
 """
 
 from __future__ import annotations
@@ -20,12 +21,10 @@ import numpy as np
 from nsmooth import controllers
 from nsmooth.agents.rl.agent_file import (
     AGENT_FILE,
-    POLICY_FILE,
     STATS_FILE,
     AgentFileError,
     ObsStats,
-    build_policy,
-    load_weights,
+    load_policy,
     read_agent,
     read_checked,
 )
@@ -157,8 +156,7 @@ def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
     path = Path(path)
     config, meta = read_agent(path)
     spec = meta.get("policy")
-    policy = build_policy(spec, path / AGENT_FILE)
-    load_weights(policy, path / POLICY_FILE, read_checked(path / POLICY_FILE, meta["files"][POLICY_FILE]))
+    policy = load_policy(path, meta)
     stats = None
     if config.normalize_obs:
         data = read_checked(path / STATS_FILE, meta["files"][STATS_FILE])
