@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import sys
 from collections.abc import Sequence
@@ -23,7 +22,13 @@ import numpy as np
 from nsmooth.agents.common.contenders import PolicyFactory
 from nsmooth.agents.common.output import ProgressBar
 from nsmooth.agents.common.stats import iqm
-from nsmooth.agents.rl.config import AGENTS_ROOT
+from nsmooth.agents.compare.agent_folders import (
+    AgentFactory,
+    agent_env_id,
+    agent_factories,
+    agent_folders,
+    seed_groups,
+)
 from nsmooth_envs.evaluation import Rollout, rollout, violating
 from nsmooth_envs.files import atomic_write_text, dumps_json
 
@@ -35,103 +40,12 @@ __all__ = [
     "TABLE_COLUMNS",
     "OUTPUT_FILES",
     "agent_factories",
+    "AgentFactory",
     "agent_folders",
     "agent_env_id",
     "seed_summaries",
     "figure_names",
 ]
-
-
-def _agent_label(rel: Path) -> str:
-    """A row label from an agent folder's path: ``…/<group>/s<seed>`` (the recipe's layout)
-    reads ``<group> s<seed>``; any other path reads as itself."""
-    parts = rel.parts
-    if len(parts) >= 2 and parts[-1][:1] == "s" and parts[-1][1:].isdigit():
-        return f"{parts[-2]} {parts[-1]}"
-    return rel.as_posix()
-
-
-def agent_env_id(meta: Path) -> str | None:
-    """The env id an ``agent.json`` names (``None``: unreadable; loading it says why)."""
-    try:
-        env_id = json.loads(meta.read_text())["config"]["env_id"]
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
-        return None
-    return env_id if isinstance(env_id, str) else None
-
-
-def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
-    """``(folder, label)`` of every agent ``spec`` names: comma-separated folders, each an agent's
-    (its ``agent.json`` inside; labelled by its name) or one holding agents anywhere below
-    (labelled by their path under it, :func:`_agent_label`); ``None``: :data:`AGENTS_ROOT` if it
-    exists; ``""`` or ``"none"``: no agent. ``ValueError`` for a folder that does not exist
-    (checked before any work: ``nsmooth compare`` exits 2)."""
-    if spec is None:
-        spec = str(AGENTS_ROOT) if AGENTS_ROOT.is_dir() else ""
-    if spec.strip().lower() in ("", "none"):
-        return []
-    found = []
-    for item in (p.strip() for p in spec.split(",") if p.strip()):
-        root = Path(item)
-        try:
-            is_agent, is_folder = (root / "agent.json").is_file(), root.is_dir()
-        except OSError as exc:  # a name too long, a folder that cannot be read
-            raise ValueError(f"--agents {item[:80]}: {exc.strerror or exc}") from None
-        if is_agent:
-            found.append(
-                (
-                    root,
-                    _agent_label(Path(root.resolve().parent.name, root.resolve().name))
-                    if root.resolve().name[1:].isdigit()
-                    else root.name,
-                )
-            )
-        elif is_folder:
-            found += [
-                (meta.parent, _agent_label(meta.parent.relative_to(root)))
-                for meta in sorted(root.rglob("agent.json"))
-            ]
-        else:
-            raise ValueError(f"--agents {item}: no such folder")
-    rows = [(agent_env_id(folder / "agent.json"), label) for folder, label in found]  # rows per env
-    twice = sorted({label for env, label in rows if rows.count((env, label)) > 1})
-    if twice:  # two rows of one name in one env's table: one would silently replace the other
-        raise ValueError(
-            f"--agents {spec}: two agents would both be labelled {', '.join(twice)}; "
-            "name folders that hold them apart"
-        )
-    return found
-
-
-def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
-    """The trained agents ``spec`` names (:func:`agent_folders`) that were trained on ``env_id``,
-    loaded by :func:`nsmooth.agents.rl.trained.load_agent` (no pickle; a folder that fails to load gives a
-    failed row that says why); one whose ``agent.json`` names no env is skipped with a note on
-    stderr, and without the ``rl`` extra there are none (a note says so)."""
-    folders = agent_folders(spec)
-    if not folders:
-        return {}
-    import importlib.util
-
-    if importlib.util.find_spec("stable_baselines3") is None:
-        print(
-            f"(trained agents in {spec or AGENTS_ROOT} need the rl extra, pip install -e '.[rl]': "
-            "not compared)"
-        )
-        return {}
-    from nsmooth.agents.rl.trained import load_agent
-
-    found = {}
-    for folder, label in folders:
-        agent_env = agent_env_id(folder / "agent.json")
-        if agent_env is None:
-            print(
-                f"nsmooth compare: skipping the agent in {folder}: its agent.json names no env id",
-                file=sys.stderr,
-            )
-        elif agent_env == env_id:
-            found[label] = lambda env, path=folder: load_agent(path, env)
-    return found
 
 
 TABLE_COLUMNS = (
@@ -222,46 +136,105 @@ def compare_plant(
     :return: the table rows and each policy's :class:`~nsmooth_envs.evaluation.Rollout`
     """
     kwargs = env_kwargs(randomize, dt, episode_seconds)
-    rows, results = [], {}
-    for name, factory in policies.items():
-        env = gym.make(env_id, **kwargs) if episodes == 1 else gym.make_vec(env_id, int(episodes), **kwargs)
-        bar = ProgressBar(env.unwrapped.episode_steps, f"{env_id} {name}", progress)
-        tick = bar.update
-        try:
-            policy = factory(env)
-            rate = getattr(policy, "control_rate_hz", 1.0 / env.unwrapped.dt)
-            result = rollout(
-                policy,
-                env,
-                seed=seed,
-                transient=transient,
-                record=record and episodes == 1,
-                progress=lambda k, _t, tick=tick: tick(k),
-            )
-        except ImportError as exc:  # an optional dependency missing: no row, a note
-            print(f"({name} not compared: {exc})", file=sys.stderr)
-            continue
-        except Exception as exc:  # a policy that cannot even be built: its row says why
-            result = Rollout(_empty_metrics(int(episodes)), errors={0: f"{type(exc).__name__}: {exc}"})
-            rate = 1.0 / env.unwrapped.dt
-        finally:
-            bar.close()
-            env.close()
-        rows.append(_row(name, result, rate))
-        results[name] = result
+    options = {"transient": transient, "record": record and episodes == 1}
+    by_name: dict[str, dict[str, Any]] = {}
+    results: dict[str, Rollout] = {}
+    for names in _batches(policies):
+        if len(names) > 1:
+            ran = _run_group(env_id, names, policies, episodes, seed, kwargs, options, progress)
+        else:
+            ran = _run_one(env_id, names[0], policies[names[0]], episodes, seed, kwargs, options, progress)
+        for name, (row, result) in ran.items():
+            by_name[name], results[name] = row, result
+    rows = [by_name[name] for name in policies if name in by_name]
     return rows + seed_summaries(rows), results
 
 
-def _seed_groups(names: Sequence[str]) -> dict[str, list[str]]:
-    """``{head: [names]}`` of trained agents' rows: ``<group> s<seed>`` (the recipe's) or
-    ``NAME-s<seed>``; any other name is its own head."""
-    groups: dict[str, list[str]] = {}
-    for n in names:
-        head, sep, seed = n.rpartition(" s")
-        if not (sep and seed.isdigit()):
-            head, sep, seed = n.rpartition("-s")
-        groups.setdefault(head if sep and seed.isdigit() else n, []).append(n)
-    return groups
+def _batches(policies: dict[str, PolicyFactory]) -> list[list[str]]:
+    """The rows' runs: the seeds of one trained agents' group together (:class:`AgentFactory`),
+    every other policy alone, in the order of their first row."""
+    batches: dict[Any, list[str]] = {}
+    for name, factory in policies.items():
+        group = getattr(factory, "group", None) if isinstance(factory, AgentFactory) else None
+        batches.setdefault(name if group is None else ("group", group), []).append(name)
+    return list(batches.values())
+
+
+def _run_one(
+    env_id: str,
+    name: str,
+    factory: PolicyFactory,
+    episodes: int,
+    seed: int,
+    kwargs: dict[str, Any],
+    options: dict[str, Any],
+    progress: bool | None,
+) -> dict[str, tuple[dict[str, Any], Rollout]]:
+    """One policy's row and rollout (none for a policy whose optional dependency is missing)."""
+    env = gym.make(env_id, **kwargs) if episodes == 1 else gym.make_vec(env_id, int(episodes), **kwargs)
+    bar = ProgressBar(env.unwrapped.episode_steps, f"{env_id} {name}", progress)
+    tick = bar.update
+    try:
+        policy = factory(env)
+        rate = getattr(policy, "control_rate_hz", 1.0 / env.unwrapped.dt)
+        result = rollout(policy, env, seed=seed, progress=lambda k, _t, tick=tick: tick(k), **options)
+    except ImportError as exc:  # an optional dependency missing: no row, a note
+        print(f"({name} not compared: {exc})", file=sys.stderr)
+        return {}
+    except Exception as exc:  # a policy that cannot even be built: its row says why
+        result = Rollout(_empty_metrics(int(episodes)), errors={0: f"{type(exc).__name__}: {exc}"})
+        rate = 1.0 / env.unwrapped.dt
+    finally:
+        bar.close()
+        env.close()
+    return {name: (_row(name, result, rate), result)}
+
+
+def _run_group(
+    env_id: str,
+    names: list[str],
+    policies: dict[str, PolicyFactory],
+    episodes: int,
+    seed: int,
+    kwargs: dict[str, Any],
+    options: dict[str, Any],
+    progress: bool | None,
+) -> dict[str, tuple[dict[str, Any], Rollout]]:
+    """The seeds of one agents' group in one stacked rollout
+    (:func:`~nsmooth.agents.compare.stacked.rollout_stacked`): each seed's row and rollout as its
+    own rollout gives them."""
+    from nsmooth.agents.compare.stacked import rollout_stacked
+
+    head = policies[names[0]].group  # type: ignore[attr-defined]
+    steps = gym.make(env_id, **kwargs).unwrapped.episode_steps
+    bar = ProgressBar(steps, f"{env_id} {head} ({len(names)} seeds)", progress)
+    tick = bar.update
+    try:
+        ran = rollout_stacked(
+            env_id,
+            [policies[n] for n in names],
+            episodes=int(episodes),
+            seed=seed,
+            env_kwargs=kwargs,
+            progress=lambda k, _t: tick(k),
+            **options,
+        )
+    except ImportError as exc:
+        print(f"({head} not compared: {exc})", file=sys.stderr)
+        return {}
+    finally:
+        bar.close()
+    dt = float(gym.make(env_id, **kwargs).unwrapped.dt)
+    out = {}
+    for name, (policy, result) in zip(names, ran, strict=True):
+        if policy is None:  # its factory raised: its row says why
+            error = f"{type(result).__name__}: {result}"
+            result = Rollout(_empty_metrics(int(episodes)), errors={0: error})
+            rate = 1.0 / dt
+        else:
+            rate = getattr(policy, "control_rate_hz", 1.0 / dt)
+        out[name] = (_row(name, result, rate), result)
+    return out
 
 
 WORST_OF_A_FAILED_SEED = {
@@ -285,15 +258,16 @@ EFFORT_COLUMNS = ("peak_u", "tv_u")
 
 
 def seed_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """For trained agents with two or more seeds (:func:`_seed_groups`): one row ``<group> IQM
-    (k seeds)`` per group: the episode counts added up, every other numeric cell the IQM over the
+    """For trained agents with two or more seeds
+    (:func:`~nsmooth.agents.compare.agent_folders.seed_groups`): one row ``<group> IQM (k seeds)``
+    per group: the episode counts added up, every other numeric cell the IQM over the
     seeds (:func:`iqm`), a failed seed's cells (and any seed's missing one) counting as the worst
     value (:data:`WORST_OF_A_FAILED_SEED`; its efforts left out, :data:`EFFORT_COLUMNS`), the rate
     the group's. Every seed keeps its own row; there is no "best seed" row (the
     reporting bias rliable's guidance warns against)."""
     by_name = {r["policy"]: r for r in rows}
     out = []
-    for head, names in _seed_groups(list(by_name)).items():
+    for head, names in seed_groups(list(by_name)).items():
         if len(names) < 2:
             continue
         members = [by_name[n] for n in names]
@@ -444,7 +418,7 @@ def figure_names(rows: list[dict[str, Any]], results: dict[str, Rollout]) -> lis
         return (float(r["failed"]), 1.0 if math.isnan(frac) else frac, math.inf if math.isnan(rms) else rms)
 
     chosen = []
-    for members in _seed_groups(list(results)).values():
+    for members in seed_groups(list(results)).values():
         if len(members) == 1:
             chosen += members
         else:

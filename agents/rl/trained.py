@@ -117,12 +117,48 @@ class TrainedAgent(StatefulPolicy):
         return np.clip(torque, -self.plant.torque_limit, self.plant.torque_limit)
 
 
+def _chain(*modules: Any) -> list[Any] | None:
+    """The ``torch.nn`` modules of an MLP as the functions their ``forward`` calls (``F.linear``
+    with the layer's own weight and bias, ``F.relu``, ``torch.tanh`` ...), in order: the same
+    arithmetic without ``Module.__call__``'s hooks and dispatch (a third of a small MLP's time);
+    ``None`` for any other module (then the modules themselves run)."""
+    import functools
+
+    import torch
+    from torch import nn
+    from torch.nn import functional as F
+
+    simple = {nn.ReLU: F.relu, nn.Tanh: torch.tanh}
+    ops: list[Any] = []
+    for module in modules:
+        for m in module if isinstance(module, nn.Sequential) else (module,):
+            if type(m) is nn.Linear:
+                ops.append(functools.partial(_linear, m))
+            elif type(m) in simple and not getattr(m, "inplace", False):
+                ops.append(simple[type(m)])
+            elif type(m) is nn.Identity:
+                continue
+            else:
+                return None
+    return ops
+
+
+def _linear(layer: Any, h: Any) -> Any:
+    """``nn.Linear.forward``: ``F.linear`` with the layer's current weight and bias."""
+    from torch.nn import functional as F
+
+    return F.linear(h, layer.weight, layer.bias)
+
+
 class _EvalForward:
     """SB3's ``BasePolicy.predict(obs, deterministic=...)`` of a flat-Box policy module that is
     only evaluated (a loaded agent): the same ``_predict`` and the same action post-processing
     (clipped to the action space, or unscaled from a squashed output), without the per-call
-    switch to eval mode (made once, here) and the observation checks. The same actions, bitwise;
-    a batch of a vector env's episodes in about half the time."""
+    switch to eval mode (made once, here) and the observation checks. A deterministic action of
+    PPO, SAC, TQC or TD3 is computed as SB3 computes its distribution's mode, without building
+    the distribution (:meth:`_mode`: the same modules on the same tensors, so the same action,
+    bitwise; ``tests/test_agents.py``). A batch of a vector env's episodes in about half the time
+    of SB3's ``predict``, a single observation in about a third."""
 
     def __init__(self, policy: Any) -> None:
         import torch
@@ -131,12 +167,53 @@ class _EvalForward:
         self.policy, self._torch = policy, torch
         space = policy.action_space
         self._low, self._high, self._shape = space.low, space.high, space.shape
+        self._mode = self._mode_of(policy)
+
+    @staticmethod
+    def _mode_of(policy: Any) -> Any:
+        """``mode(obs_tensor) -> actions``, the deterministic action as SB3's distributions give it,
+        or ``None`` where this policy's is not one of the plain cases (then ``_predict`` runs)."""
+        import torch
+        from stable_baselines3.common.distributions import (
+            DiagGaussianDistribution,
+            SquashedDiagGaussianDistribution,
+        )
+
+        if getattr(policy, "use_sde", False):
+            return None
+        actor = getattr(policy, "actor", None)
+        kind = type(actor).__module__ if actor is not None else ""
+        if isinstance(getattr(policy, "action_dist", None), DiagGaussianDistribution):  # PPO: the mean
+            chain = _chain(policy.mlp_extractor.policy_net, policy.action_net)
+        elif kind in ("stable_baselines3.sac.policies", "sb3_contrib.tqc.policies") and isinstance(
+            actor.action_dist, SquashedDiagGaussianDistribution
+        ):
+            chain = _chain(actor.latent_pi, actor.mu)  # the squashed mean: tanh below
+            chain = chain and [*chain, torch.tanh]
+        elif kind == "stable_baselines3.td3.policies":
+            chain = _chain(actor.mu)  # deterministic: its forward is its action
+        else:
+            return None
+        if not chain:
+            return None
+
+        def mode(obs: Any) -> Any:
+            h = obs.float()  # SB3's preprocessing of a Box observation; the flatten of a flat one is a view
+            for op in chain:
+                h = op(h)
+            return h
+
+        return mode
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
         """Actions ``(n, action_dim)`` for observations ``(n, obs_dim)``, as SB3's ``predict``."""
         obs = np.asarray(obs).reshape((-1, *self.policy.observation_space.shape))
         with self._torch.no_grad():
-            actions = self.policy._predict(self._torch.as_tensor(obs), deterministic=deterministic)
+            tensor = self._torch.as_tensor(obs)
+            if deterministic and self._mode is not None:
+                actions = self._mode(tensor)
+            else:
+                actions = self.policy._predict(tensor, deterministic=deterministic)
         actions = actions.cpu().numpy().reshape((-1, *self._shape))
         if self.policy.squash_output:
             return self.policy.unscale_action(actions), None

@@ -1,0 +1,109 @@
+"""Policies stacked in one rollout (nsmooth compare's agents' seeds): each gets the rollout it would
+have had alone, bitwise, a failing one included, and compare's rows do not change."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import nsmooth_envs  # noqa: F401
+from nsmooth import controllers
+from nsmooth.agents.compare.stacked import rollout_stacked
+from nsmooth_envs.evaluation import rollout
+
+ENV = "BLFPendulum-v0"
+SHORT = {"episode_seconds": 0.6}
+
+
+def _alone(factory, episodes, seed=3, **kw):
+    env = gym.make(ENV, **SHORT) if episodes == 1 else gym.make_vec(ENV, episodes, **SHORT)
+    try:
+        return rollout(factory(env), env, seed=seed, record=True, **kw)
+    finally:
+        env.close()
+
+
+def _same(a, b):
+    assert a.metrics.keys() == b.metrics.keys() and a.traces.keys() == b.traces.keys()
+    for key in a.metrics:
+        assert np.array_equal(a.metrics[key], b.metrics[key], equal_nan=key != "termination_reason"), key
+    for key in a.traces:
+        assert np.array_equal(a.traces[key], b.traces[key], equal_nan=True), key
+    assert a.errors == b.errors
+
+
+class _RaisesAt:
+    """PD that raises on its ``k``-th call."""
+
+    def __init__(self, env, k):
+        self.inner, self.k, self.calls = controllers.make("PD", env), k, 0
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.calls += 1
+        if self.calls == self.k:
+            raise RuntimeError("broke at call 40")
+        return self.inner.predict(obs, state, episode_start, deterministic)
+
+
+class _NaNAt(_RaisesAt):
+    """PD whose ``k``-th action is NaN."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.calls += 1
+        action, state = self.inner.predict(obs, state, episode_start, deterministic)
+        return (np.full_like(action, np.nan) if self.calls == self.k else action), state
+
+
+def _broken(env):
+    raise ValueError("cannot be built")
+
+
+@pytest.mark.parametrize("episodes", [1, 2])
+def test_each_stacked_policy_gets_the_rollout_it_would_have_alone(episodes):
+    factories = [
+        lambda env: controllers.make("BLF-CESN-WO", env),
+        lambda env: _RaisesAt(env, 40),
+        _broken,
+        lambda env: controllers.make("PID-DZ", env),
+        lambda env: _NaNAt(env, 25),
+    ]
+    ran = rollout_stacked(ENV, factories, episodes=episodes, seed=3, env_kwargs=SHORT, record=True)
+    assert [p is None for p, _ in ran] == [False, False, True, False, False]
+    assert "cannot be built" in str(ran[2][1])
+    for factory, (_, result) in zip(factories, ran, strict=True):
+        if factory is _broken:
+            continue
+        _same(result, _alone(factory, episodes))
+    raised = ran[1][1]
+    assert raised.metrics["failed"].all()
+    assert set(raised.errors.values()) == {"RuntimeError: broke at call 40"}
+    assert not ran[0][1].metrics["failed"].any()  # the others ran on
+    assert "non-finite action" in next(iter(ran[4][1].errors.values()))
+
+
+def test_compare_rows_of_a_stacked_group_are_the_seeds_own(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from nsmooth.agents.compare.agent_folders import agent_factories
+    from nsmooth.agents.compare.run import _run_one, compare_plant
+    from nsmooth.agents.rl.config import AGENTS_ROOT
+
+    every = agent_factories(str(AGENTS_ROOT / "pendulum"), ENV)
+    factories = {name: f for name, f in every.items() if f.group == "SAC+LQR@100Hz"}
+    assert len(factories) >= 2 and len({f.group for f in factories.values()}) == 1
+    rows, results = compare_plant(ENV, factories, episode_seconds=0.6, record=True, progress=False)
+    for name, factory in factories.items():
+        ((alone_row, alone),) = _run_one(
+            ENV,
+            name,
+            factory,
+            1,
+            0,
+            {"param_spread": 0.0, "episode_seconds": 0.6},
+            {"transient": 2.0, "record": True},
+            False,
+        ).values()
+        _same(results[name], alone)
+        row = next(r for r in rows if r["policy"] == name)
+        assert json.dumps(row, sort_keys=True) == json.dumps(alone_row, sort_keys=True)  # NaN as NaN
+    assert rows[-1]["policy"].endswith(f"IQM ({len(factories)} seeds)")
