@@ -22,8 +22,8 @@ default gains were tuned at the plant's default period with the loop's bandwidth
 that rule, the defaults are scaled to ``ω = 0.2 / dt`` at the same damping and the same integral
 corner relative to ω (``kp ∝ s²``, ``kd ∝ s``, ``ki ∝ s³`` for ``ω → s ω``). Gains passed
 explicitly are used as given. With an ``action_delay`` of ``d`` periods, PID-DZ and CT-FF act on the tracking
-error predicted ``d`` periods ahead (constant acceleration, from two successive ``ė``), the way
-the DSC predicts its state [A16].
+error predicted ``d`` periods ahead at the measured rate, ``e + d h ė`` (:func:`predict_error`;
+docs/controllers.md#latency).
 """
 
 from __future__ import annotations
@@ -219,16 +219,17 @@ class NominalModel:
 def predict_error(
     e: np.ndarray, e_dot: np.ndarray, state: Any, reset: np.ndarray, h: float, periods: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(e, ė)`` predicted ``periods`` control periods ahead at constant acceleration
-    ``â = (ė[k] − ė[k−1]) / h`` (zero on an episode's first step); updates ``state.e_dot_prev``.
-    With ``periods = 0`` the measured values are returned as they are."""
-    previous = np.where(reset[:, None], e_dot, state.e_dot_prev)
+    """``(e, ė)`` predicted ``periods`` control periods ahead at the measured rate: ``e + d h ė``
+    and ``ė`` (``state.e_dot_prev`` keeps the last ``ė``). With ``periods = 0`` the measured values
+    are returned as they are.
+
+    Not at a constant acceleration differenced from two successive ``ė``: at the fielded gains
+    that extrapolation doubled the derivative's high-frequency gain and the loop chattered out of
+    the pendulum's funnel under one period of latency (docs/controllers.md#latency)."""
     state.e_dot_prev[...] = e_dot
     if periods == 0:
         return e, e_dot
-    ahead = periods * h
-    acceleration = (e_dot - previous) / h
-    return e + ahead * e_dot + 0.5 * ahead * ahead * acceleration, e_dot + ahead * acceleration
+    return e + (periods * h) * e_dot, e_dot
 
 
 class ZeroTorque(ClassicalPolicy):

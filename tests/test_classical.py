@@ -248,9 +248,17 @@ def test_fielded_controllers_run_at_2ms_and_at_100hz_through_action_repeat(name)
 
 
 @pytest.mark.parametrize("name", FIELDED)
-def test_fielded_controllers_compensate_one_period_of_latency(name):
+def test_fielded_controllers_told_one_period_of_latency_hold_the_funnel_without_chattering(name):
+    """Told of one period of latency, the fielded controllers hold the pendulum's funnel with a
+    torque that does not chatter. PID-DZ and CT-FF predicted the error with an acceleration
+    differenced from two successive ė: at their tuned gains that doubled the derivative's
+    high-frequency gain, and the loop chattered (TV 4.5e6 N·m over 10 s) and left the funnel in
+    19 of the benchmark's 20 ``latency1`` episodes, where the same controllers told nothing left in
+    none; they now predict at the measured ė."""
     m = paper_rollout(name, "pendulum", action_delay=1, episode_seconds=3.0)
-    assert not m["failed"][0] and m["max_xi"].max() < 1.5
+    assert not m["failed"][0] and m["violation_steps"][0] == 0
+    u_max = float(gym.make("BLFPendulum-v0").action_space.high.max())
+    assert m["tv_u"].max() / 3.0 < 20.0 * u_max  # the benchmark's chattering bound (cells.CHATTER_TV_RATE)
 
 
 @pytest.mark.parametrize("delay", [1, 3])
