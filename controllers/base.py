@@ -52,6 +52,8 @@ class NominalPlant:
     :param action_delay: the actuation latency, whole control periods (the env's; a real drive's
         latency is known from its data sheet)
     :param encoder_resolution: rad per count (0: q and q̇ measured directly)
+    :param obs_noise: the measurement noise stds on q (rad) and q̇ (rad/s), the env's (a sensor's
+        data sheet gives them; the estimator's measurement model uses them)
     """
 
     name: str
@@ -60,6 +62,7 @@ class NominalPlant:
     params: Any
     action_delay: int = 0
     encoder_resolution: float = 0.0
+    obs_noise: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -68,6 +71,10 @@ class NominalPlant:
             raise ValueError(f"action_delay must be a whole number >= 0, got {self.action_delay}")
         if not (np.isfinite(self.encoder_resolution) and self.encoder_resolution >= 0):
             raise ValueError(f"encoder_resolution must be >= 0, got {self.encoder_resolution}")
+        noise = tuple(float(v) for v in np.ravel(self.obs_noise))
+        if len(noise) != 2 or not all(np.isfinite(v) and v >= 0 for v in noise):
+            raise ValueError(f"obs_noise must be two stds >= 0 (q rad, q̇ rad/s), got {self.obs_noise}")
+        object.__setattr__(self, "obs_noise", noise)
 
     @classmethod
     def from_env(cls, env: Any) -> NominalPlant:
@@ -86,6 +93,7 @@ class NominalPlant:
             inner.nominal_params,
             int(getattr(inner, "action_delay", 0)),
             float(getattr(inner, "encoder_resolution", 0.0)),
+            tuple(getattr(inner, "obs_noise", (0.0, 0.0))),
         )
 
     @property
@@ -109,12 +117,13 @@ class NominalPlant:
             "params": flatten(self.params).tolist(),
             "action_delay": self.action_delay,
             "encoder_resolution": self.encoder_resolution,
+            "obs_noise": list(self.obs_noise),
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NominalPlant:
-        """The plant :meth:`to_dict` wrote (files saved before ``action_delay`` and
-        ``encoder_resolution`` existed read them as 0)."""
+        """The plant :meth:`to_dict` wrote (files saved before ``action_delay``,
+        ``encoder_resolution`` and ``obs_noise`` existed read them as 0)."""
         params = unflatten(get_plant(d["name"]).params_cls, np.asarray(d["params"], float))
         return cls(
             d["name"],
@@ -123,6 +132,7 @@ class NominalPlant:
             params,
             int(d.get("action_delay", 0)),
             float(d.get("encoder_resolution", 0.0)),
+            tuple(d.get("obs_noise", (0.0, 0.0))),
         )  # (files saved before these fields: 0)
 
 

@@ -17,9 +17,12 @@ friction, the deadzone's true width, the coupling the model gets wrong), driven 
 of std ``disturbance_std · √h`` per step. ``τ`` is the torque the actuator applies over the
 period, known to the controller: the command it issued ``action_delay`` periods earlier, through
 the saturation and the **nominal** deadzone ``D̂`` (docs/model.md#deadzone); what the true
-deadzone does otherwise ends in ``w``. The measurement noise is the encoder's quantisation,
-std ``δ/√12`` (Widrow's model of a fine quantiser), or ``q_noise`` if larger; under an encoder
-the env's q̇ is the difference of two readings (no information beyond q) and is not used.
+deadzone does otherwise ends in ``w``. The measurement noise of q is the encoder's
+quantisation, std ``δ/√12`` (Widrow's model of a fine quantiser), and the sensor's white noise
+``σn`` the plant states (``NominalPlant.obs_noise``: its data sheet), independent:
+``σq = √(δ²/12 + σn²)``, or ``q_noise`` if larger; q̇'s is the stated one, or ``v_noise`` if
+larger. Under an encoder the env's q̇ is the difference of two readings (no information beyond
+q) and is not used.
 ``M̂``, ``Ĝ``: the nominal mass matrix and holding torques (docs/model.md#pendulum, #scorbot).
 
 The gain ``L`` is the steady-state one of the filter's discrete Riccati equation
@@ -109,10 +112,10 @@ class KalmanEstimator:
             float(v_noise),
         )
         self.uses_velocity = plant.encoder_resolution == 0.0
-        q_std = max(plant.encoder_resolution / np.sqrt(12.0), self.q_noise, 1e-7)
-        self.gain = kalman_gain(
-            self.h, self.disturbance_std, q_std, max(self.v_noise, 1e-6) if self.uses_velocity else None
-        )
+        q_sensor, v_sensor = plant.obs_noise  # the data sheet's white noise (0: none stated)
+        q_std = max(float(np.hypot(plant.encoder_resolution / np.sqrt(12.0), q_sensor)), self.q_noise, 1e-7)
+        v_std = max(self.v_noise, v_sensor, 1e-6)
+        self.gain = kalman_gain(self.h, self.disturbance_std, q_std, v_std if self.uses_velocity else None)
         self.model = NominalModel(plant)
         names = plant.obs_names
         self._q = [names.index(f"q_{i}") for i in range(2)]

@@ -75,6 +75,12 @@ class TaskAttributes:
         return self._core.encoder_resolution
 
     @property
+    def obs_noise(self) -> tuple[float, float]:
+        """The measurement noise stds on q (rad) and q̇ (rad/s) (``## Realism``): a sensor's data
+        sheet, what a controller may know (``NominalPlant.obs_noise``)."""
+        return (float(self._core.noise_std[0]), float(self._core.noise_std[1]))
+
+    @property
     def episode_steps(self) -> int:
         """Steps per episode (``round(episode_seconds / dt)``)."""
         return self._core.n_steps

@@ -12,6 +12,7 @@ import pytest
 import nsmooth_envs  # noqa: F401  (registers the ids)
 from nsmooth import controllers
 from nsmooth.controllers.estimation import Estimated, KalmanEstimator, kalman_gain
+from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.scenarios import ENCODER_14BIT
 
 DELTA = ENCODER_14BIT
@@ -62,6 +63,33 @@ def test_noisy_q_estimate_filters_the_noise():
     v_err = est[200:, :, :, 1] - true[200:, :, 2:]
     assert np.sqrt(np.mean(q_err**2)) < 0.5e-3
     assert np.sqrt(np.mean(v_err**2)) < 0.2
+
+
+def test_the_sensor_noise_the_env_states_is_the_estimators_and_holds_the_funnel():
+    """The env's ``obs_noise`` reaches the controllers as ``NominalPlant.obs_noise`` (a data sheet's
+    number) and sets the estimator's measurement noise. Before, the estimator took q as exact
+    (σq = 1e-7 rad without an encoder): FUNNEL-CT-KF followed the noise, its torque chattered at
+    the bounds, and it left the arm's funnel in 20 of the benchmark's 20 ``noise3e-4`` and
+    ``noise1e-3`` episodes (0 of 20 each since). Here: 3 s of the arm's paper scenario under
+    1e-3 rad and 1e-2 rad/s of noise, four episodes."""
+    kwargs = {"obs_noise": (1e-3, 1e-2), "episode_seconds": 3.0}
+    env = gym.make_vec("BLFScorbot-v0", 4, vectorization_mode="vector_entry_point", **kwargs)
+    plant = controllers.NominalPlant.from_env(env)
+    assert plant.obs_noise == (1e-3, 1e-2)
+    assert controllers.NominalPlant.from_dict(plant.to_dict()) == plant
+    old = {k: v for k, v in plant.to_dict().items() if k != "obs_noise"}  # a file saved before it
+    assert controllers.NominalPlant.from_dict(old).obs_noise == (0.0, 0.0)
+    u_max = float(env.single_action_space.high.max())
+    measured = {}
+    for told in (True, False):
+        seen = plant if told else dataclasses.replace(plant, obs_noise=(0.0, 0.0))
+        m = rollout(controllers.make("FUNNEL-CT-KF", seen), env, seed=list(range(4))).metrics
+        measured[told] = (int(np.sum(m["violation_steps"] > 0)), float(np.max(m["tv_u"]) / 3.0 / u_max))
+    env.close()
+    assert measured[True][0] == 0 and measured[True][1] < 10.0, measured  # inside, no chattering (< 20)
+    assert measured[False][0] == 4 and measured[False][1] > 20.0, measured  # told nothing: chatters out
+    with pytest.raises(ValueError, match="obs_noise"):
+        dataclasses.replace(plant, obs_noise=(-1.0, 0.0))
 
 
 def test_delay_predictor_matches_the_delayed_plant():
