@@ -18,6 +18,7 @@ BLF-CESN-WO+KF), ``rl`` (the RL recipe's trained agents in ``results/rl``, one r
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -43,10 +44,22 @@ def part_dir(plant: str, scenario: str, group: str) -> Path:
     return PARTS / f"{plant}-{scenario}-{group}"
 
 
+def finished(out: Path, plant: str) -> bool:
+    """Whether a part's leaderboard is there with every row run (an agents' part writes its
+    leaderboard after each group: one a kill stopped lists the groups still ``pending``)."""
+    path = out / plant / "leaderboard.json"
+    if not path.is_file():
+        return False
+    try:
+        return not json.loads(path.read_text()).get("pending")
+    except (OSError, ValueError):
+        return False
+
+
 def run(plant: str, group: str) -> int:
     for scenario in select_scenarios("full", plant):
         out = part_dir(plant, scenario.name, group)
-        if (out / plant / "leaderboard.json").is_file():
+        if finished(out, plant):
             print(f"{out}: done", flush=True)
             continue
         cmd = [
@@ -63,6 +76,8 @@ def run(plant: str, group: str) -> int:
             "--out",
             str(out),
         ]
+        if (out / plant / "leaderboard.json").is_file():
+            cmd.append("--resume")  # a part a kill stopped: its finished rows are kept
         if group == "rl":
             cmd += ["--contenders", "none", "--agents", AGENTS]
         else:
@@ -74,18 +89,25 @@ def run(plant: str, group: str) -> int:
 
 
 def merge(plant: str, out: Path) -> None:
+    """One leaderboard of every part of ``plant``; the ``rl`` group may be missing as a whole (its
+    rows are then left out, and a note says so), any other missing part is an error."""
     scenarios = select_scenarios("full", plant)
     result = BenchmarkResult(plant, env_id_of(plant), "full", scenarios, [], {})
     whole = {
         g: read_leaderboard(part_dir(plant, "all", g) / plant, plant, scenarios, "full") for g in ALL_GROUPS
     }
+    groups = list(ALL_GROUPS)
+    if whole["rl"] is None and not any((part_dir(plant, s.name, "rl") / plant).is_dir() for s in scenarios):
+        groups.remove("rl")
+        print(f"{plant}: no part of the rl group yet: the leaderboard has no agents' rows")
     for scenario in scenarios:
-        for group in ALL_GROUPS:
+        for group in groups:
             part = whole[group] or read_leaderboard(
                 part_dir(plant, scenario.name, group) / plant, plant, [scenario], "full"
             )
-            if part is None:
-                raise SystemExit(f"missing part {part_dir(plant, scenario.name, group)}")
+            if part is None or part.pending:
+                what = "missing" if part is None else f"unfinished ({', '.join(part.pending)} pending)"
+                raise SystemExit(f"{what} part {part_dir(plant, scenario.name, group)}")
             for c in part.contenders:
                 result.cells.setdefault(c, {})[scenario.name] = part.cells[c][scenario.name]
             result.subsets.update(part.subsets)
