@@ -88,16 +88,18 @@ def run(plant: str, group: str) -> int:
     return 0
 
 
-def merge(plant: str, out: Path) -> None:
+def merge(plant: str, out: Path, without: tuple[str, ...] = ()) -> None:
     """One leaderboard of every part of ``plant``; the ``rl`` group may be missing as a whole (its
-    rows are then left out, and a note says so), any other missing part is an error."""
+    rows are then left out, and a note says so), any other missing part is an error; the groups
+    ``without`` are left out (their rows then come later: merge again)."""
     scenarios = select_scenarios("full", plant)
     result = BenchmarkResult(plant, env_id_of(plant), "full", scenarios, [], {})
     whole = {
         g: read_leaderboard(part_dir(plant, "all", g) / plant, plant, scenarios, "full") for g in ALL_GROUPS
     }
-    groups = list(ALL_GROUPS)
-    if whole["rl"] is None and not any((part_dir(plant, s.name, "rl") / plant).is_dir() for s in scenarios):
+    groups = [g for g in ALL_GROUPS if g not in without]
+    started = any((part_dir(plant, s.name, "rl") / plant).is_dir() for s in scenarios)
+    if "rl" in groups and whole["rl"] is None and not started:
         groups.remove("rl")
         print(f"{plant}: no part of the rl group yet: the leaderboard has no agents' rows")
     for scenario in scenarios:
@@ -134,10 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--plant", required=True)
     parser.add_argument("--group", choices=ALL_GROUPS, default="fixed")
     parser.add_argument("--out", default="results/benchmark", help="merge: where the leaderboards go")
+    parser.add_argument("--without", default="", help="merge: comma-separated groups to leave out")
     args = parser.parse_args(argv)
     if args.action == "run":
         return run(args.plant, args.group)
-    merge(args.plant, Path(args.out))
+    merge(args.plant, Path(args.out), tuple(g for g in args.without.split(",") if g))
     return 0
 
 

@@ -46,9 +46,9 @@ BLOCK = re.compile(
     flags=re.MULTILINE | re.DOTALL,
 )
 OPEN = re.compile(r"^<!--\s*generated:", flags=re.MULTILINE)
-SUMMARY_COLUMNS = ("paper", "initial-error", "robust", "combo", "latency1-unknown")
+SUMMARY_COLUMNS = ("paper", "initial-error", "spread20", "robust", "combo", "latency1-unknown")
 """The leaderboard columns the summary shows, where the file has them: the paper's claim, the
-initial error alone, the unknown plant with it, the conditions of a real loop together, and a
+initial error alone, the unknown plant alone, both, the conditions of a real loop together, and a
 delay nobody measured."""
 PLANT_NAMES = ("pendulum", "scorbot")
 CHATTER = "⚠"

@@ -523,7 +523,7 @@ def test_an_agent_folder_whose_agent_json_names_no_env_is_skipped_with_a_note(tm
 def test_agent_rows_are_labelled_by_group_and_seed_and_never_twice_in_one_table(tmp_path):
     import shutil
 
-    from nsmooth.agents.compare.run import agent_folders
+    from nsmooth.agents.compare.agent_folders import agent_folders
 
     shipped = ROOT / "agents" / "rl" / "shipped"
     pend, arm = shipped / "pendulum" / "PPO@1000Hz" / "s0", shipped / "scorbot" / "PPO@1000Hz" / "s0"

@@ -141,7 +141,7 @@ def test_summary_reads_the_schema(tmp_path):
         "| MID\\_1 | 0.00 [0.00, 0.79] | 1.00 [0.96, 1.00] | 1.00 [0.96, 1.00] |",
     ]
     assert "3 rows, 3 of the 4 scenarios" in lines[0]
-    assert "no `initial-error`, `latency1-unknown`" in lines[0]
+    assert "no `initial-error`, `spread20`, `latency1-unknown`" in lines[0]
 
 
 def test_a_column_one_leaderboard_lacks_is_named_not_tabulated(tmp_path):

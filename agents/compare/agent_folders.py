@@ -110,8 +110,9 @@ def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
 
 class AgentFactory:
     """``factory(env)``: the trained agent in ``folder`` loaded on ``env``; ``group``: the seeds'
-    group it belongs to (:func:`seed_groups`), whose seeds :func:`compare_plant` runs in one
-    stacked rollout (:mod:`nsmooth.agents.compare.stacked`)."""
+    group it belongs to (:func:`seed_groups`), whose seeds
+    :func:`~nsmooth.agents.compare.run.compare_plant` runs in one stacked rollout
+    (:mod:`nsmooth.agents.compare.stacked`)."""
 
     def __init__(self, folder: Path, group: str, load: Any) -> None:
         self.folder, self.group, self._load = folder, group, load

@@ -20,7 +20,8 @@ from nsmooth import controllers
 from nsmooth.agents.common.backends import BACKENDS, Backend, backend_for, check_ray_address
 from nsmooth.agents.common.contenders import EXCLUDED, controller_factory, default_controllers
 from nsmooth.agents.common.options import MAX_BATCH, HelpFormatter, check_path, env_ids, name_list
-from nsmooth.agents.compare.run import agent_env_id, agent_folders, compare_plant, env_kwargs, format_table
+from nsmooth.agents.compare.agent_folders import agent_env_id, agent_folders
+from nsmooth.agents.compare.run import compare_plant, env_kwargs, format_table
 from nsmooth_envs.checks import DT_RANGE, MAX_EPISODE_SECONDS
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 

@@ -30,7 +30,8 @@ import numpy as np
 import nsmooth_envs
 from nsmooth.agents.common.backends import Backend
 from nsmooth.agents.common.contenders import controller_factory
-from nsmooth.agents.compare.run import agent_factories, compare_plant, env_kwargs, write_results
+from nsmooth.agents.compare.agent_folders import agent_factories
+from nsmooth.agents.compare.run import compare_plant, env_kwargs, write_results
 from nsmooth_envs import obs_index
 from nsmooth_envs.plants import get_plant
 
@@ -42,7 +43,7 @@ class PlantJob:
     """One plant of ``nsmooth compare``: what to run and where its files go.
 
     :param controllers: controller names (``nsmooth.controllers.make``)
-    :param agents: the ``--agents`` value (:func:`nsmooth.agents.compare.run.agent_factories`)
+    :param agents: the ``--agents`` value (:func:`nsmooth.agents.compare.agent_folders.agent_factories`)
     :param out: the plant's folder
     :param options: :func:`nsmooth.agents.compare.run.compare_plant`'s keyword arguments (``episodes``,
         ``randomize``, ``seed``, ``dt``, ``transient``, ``episode_seconds``)

@@ -22,13 +22,7 @@ import numpy as np
 from nsmooth.agents.common.contenders import PolicyFactory
 from nsmooth.agents.common.output import ProgressBar
 from nsmooth.agents.common.stats import iqm
-from nsmooth.agents.compare.agent_folders import (
-    AgentFactory,
-    agent_env_id,
-    agent_factories,
-    agent_folders,
-    seed_groups,
-)
+from nsmooth.agents.compare.agent_folders import AgentFactory, seed_groups
 from nsmooth_envs.evaluation import Rollout, rollout, violating
 from nsmooth_envs.files import atomic_write_text, dumps_json
 
@@ -39,10 +33,6 @@ __all__ = [
     "format_table",
     "TABLE_COLUMNS",
     "OUTPUT_FILES",
-    "agent_factories",
-    "AgentFactory",
-    "agent_folders",
-    "agent_env_id",
     "seed_summaries",
     "figure_names",
 ]

@@ -2,7 +2,7 @@
 by :func:`read_agent` / :func:`nsmooth.agents.rl.trained.load_agent` (docs/rl.md, "The agent
 folder"):
 
-* ``agent.json``: ``"format"`` (:data:`AGENT_FORMAT` or :data:`ACTOR_FORMAT`), the
+* ``agent.json``: ``"format"`` (``AGENT_FORMAT`` or ``ACTOR_FORMAT``), the
   :class:`~nsmooth.agents.rl.config.TrainConfig`, the policy's architecture (algorithm, SB3 policy
   class, ``net_arch``, activation, observation and action sizes, dtypes and bounds), the SHA-256
   of each file below, the final metrics;
@@ -424,7 +424,7 @@ def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 
 def write_actor(folder: str | Path, policy: Any, meta: dict[str, Any], stats: bytes | None) -> Path:
-    """Write an actor-only agent folder (:data:`ACTOR_FORMAT`: ``actor.npz``, ``obs_stats.npz``, then
+    """Write an actor-only agent folder (``ACTOR_FORMAT``: ``actor.npz``, ``obs_stats.npz``, then
     ``agent.json`` last, each atomically) from a loaded policy module and the ``agent.json`` of the
     folder it came from (its config, architecture and metrics kept; its ``files`` replaced, the
     full policy's SHA-256 kept as ``trained_policy_sha256``); ``stats``: the ``obs_stats.npz``
