@@ -16,7 +16,7 @@ import time
 
 import nsmooth_envs
 from nsmooth.agents.compare.agent_folders import agent_factories
-from nsmooth.agents.compare.run import _run_one, compare_plant, env_kwargs
+from nsmooth.agents.compare.run import _Run, _run_one, compare_plant, env_kwargs
 from nsmooth.agents.rl import trained
 from nsmooth.agents.rl.config import AGENTS_ROOT
 
@@ -30,7 +30,7 @@ def _before(env_id: str, factories: dict, seconds: float) -> list[dict]:
         options = {"transient": 2.0, "record": True}
         rows = []
         for name, factory in factories.items():
-            ((row, _),) = _run_one(env_id, name, factory, 1, 0, kwargs, options, False).values()
+            ((row, _),) = _run_one(_Run(env_id, 1, 0, kwargs, options, False), name, factory).values()
             rows.append(row)
         return rows
     finally:

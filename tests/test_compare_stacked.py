@@ -85,7 +85,7 @@ def test_each_stacked_policy_gets_the_rollout_it_would_have_alone(episodes):
 def test_compare_rows_of_a_stacked_group_are_the_seeds_own(tmp_path):
     pytest.importorskip("stable_baselines3")
     from nsmooth.agents.compare.agent_folders import agent_factories
-    from nsmooth.agents.compare.run import _run_one, compare_plant
+    from nsmooth.agents.compare.run import _Run, _run_one, compare_plant
     from nsmooth.agents.rl.config import AGENTS_ROOT
 
     every = agent_factories(str(AGENTS_ROOT / "pendulum"), ENV)
@@ -93,16 +93,9 @@ def test_compare_rows_of_a_stacked_group_are_the_seeds_own(tmp_path):
     assert len(factories) >= 2 and len({f.group for f in factories.values()}) == 1
     rows, results = compare_plant(ENV, factories, episode_seconds=0.6, record=True, progress=False)
     for name, factory in factories.items():
-        ((alone_row, alone),) = _run_one(
-            ENV,
-            name,
-            factory,
-            1,
-            0,
-            {"param_spread": 0.0, "episode_seconds": 0.6},
-            {"transient": 2.0, "record": True},
-            False,
-        ).values()
+        kwargs, options = {"param_spread": 0.0, "episode_seconds": 0.6}, {"transient": 2.0, "record": True}
+        run = _Run(ENV, 1, 0, kwargs, options, False)
+        ((alone_row, alone),) = _run_one(run, name, factory).values()
         _same(results[name], alone)
         row = next(r for r in rows if r["policy"] == name)
         assert json.dumps(row, sort_keys=True) == json.dumps(alone_row, sort_keys=True)  # NaN as NaN

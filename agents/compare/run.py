@@ -14,7 +14,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -129,11 +129,12 @@ def compare_plant(
     options = {"transient": transient, "record": record and episodes == 1}
     by_name: dict[str, dict[str, Any]] = {}
     results: dict[str, Rollout] = {}
+    run = _Run(env_id, int(episodes), seed, kwargs, options, progress)
     for names in _batches(policies):
         if len(names) > 1:
-            ran = _run_group(env_id, names, policies, episodes, seed, kwargs, options, progress)
+            ran = _run_group(run, names, policies)
         else:
-            ran = _run_one(env_id, names[0], policies[names[0]], episodes, seed, kwargs, options, progress)
+            ran = _run_one(run, names[0], policies[names[0]])
         for name, (row, result) in ran.items():
             by_name[name], results[name] = row, result
     rows = [by_name[name] for name in policies if name in by_name]
@@ -150,17 +151,20 @@ def _batches(policies: dict[str, PolicyFactory]) -> list[list[str]]:
     return list(batches.values())
 
 
-def _run_one(
-    env_id: str,
-    name: str,
-    factory: PolicyFactory,
-    episodes: int,
-    seed: int,
-    kwargs: dict[str, Any],
-    options: dict[str, Any],
-    progress: bool | None,
-) -> dict[str, tuple[dict[str, Any], Rollout]]:
+class _Run(NamedTuple):
+    """What every row of one :func:`compare_plant` call runs on."""
+
+    env_id: str
+    episodes: int
+    seed: int
+    kwargs: dict[str, Any]  # the env's (env_kwargs)
+    options: dict[str, Any]  # rollout's
+    progress: bool | None
+
+
+def _run_one(run: _Run, name: str, factory: PolicyFactory) -> dict[str, tuple[dict[str, Any], Rollout]]:
     """One policy's row and rollout (none for a policy whose optional dependency is missing)."""
+    env_id, episodes, seed, kwargs, options, progress = run
     env = gym.make(env_id, **kwargs) if episodes == 1 else gym.make_vec(env_id, int(episodes), **kwargs)
     bar = ProgressBar(env.unwrapped.episode_steps, f"{env_id} {name}", progress)
     tick = bar.update
@@ -181,19 +185,14 @@ def _run_one(
 
 
 def _run_group(
-    env_id: str,
-    names: list[str],
-    policies: dict[str, PolicyFactory],
-    episodes: int,
-    seed: int,
-    kwargs: dict[str, Any],
-    options: dict[str, Any],
-    progress: bool | None,
+    run: _Run, names: list[str], policies: dict[str, PolicyFactory]
 ) -> dict[str, tuple[dict[str, Any], Rollout]]:
     """The seeds of one agents' group in one stacked rollout
     (:func:`~nsmooth.agents.compare.stacked.rollout_stacked`): each seed's row and rollout as its
     own rollout gives them."""
     from nsmooth.agents.compare.stacked import rollout_stacked
+
+    env_id, episodes, seed, kwargs, options, progress = run
 
     head = policies[names[0]].group  # type: ignore[attr-defined]
     steps = gym.make(env_id, **kwargs).unwrapped.episode_steps
