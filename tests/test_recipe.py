@@ -288,6 +288,7 @@ def _recipe_agent(run, out: Path, steps: int, seed: int) -> Path:
     torch.manual_seed(seed)
     policy = build_policy(spec)
     stats = ObsStats(np.full(obs_dim, 0.1), np.full(obs_dim, 2.0), 10.0, 10.0, 1e-8)
+    Path(config.out).mkdir(parents=True, exist_ok=True)  # as training makes it
     write_agent(config.out, policy, config, stats, {"steps_done": steps})
     return Path(config.out)
 

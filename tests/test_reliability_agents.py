@@ -81,7 +81,7 @@ def _agent_copy(tmp_path, env_id=None, break_weights=False):
         meta["config"]["env_id"] = env_id
         (folder / "agent.json").write_text(json.dumps(meta))
     if break_weights:
-        (folder / "policy.pth").write_bytes(b"not the weights")
+        (folder / "actor.npz").write_bytes(b"not the weights")  # the shipped agents are actors
     return folder
 
 
