@@ -2,8 +2,9 @@
 
     python benchmarks/figure_ours.py [--seed 950] [--out docs/img/funnel-ct-kf-combo.png]
 
-FUNNEL-CT-KF beside the best fielded contender of each plant under the combination (CT-FF on the
-pendulum, LQR on the arm, issue 24's table) and the paper's BLF-CESN-WO; per plant the tracking
+FUNNEL-CT-KF beside the best fielded contender of each plant under the combination (the one of
+PID-DZ, CT-FF and LQR with the fewest violating ``combo`` episodes on the shipped leaderboard,
+``results/benchmark/<plant>/leaderboard.json``) and the paper's BLF-CESN-WO; per plant the tracking
 error of each joint in its funnel (shaded; symmetric-log axis, linear within the steady-state
 width) and the commanded torques below. The seed is a held-out development seed (900–999: not
 tuned on, not a benchmark seed).
@@ -27,11 +28,19 @@ from nsmooth import controllers  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from combo_eval import COMBO, ENV_IDS  # noqa: E402
 
-CONTENDERS = {
-    "pendulum": ("FUNNEL-CT-KF", "CT-FF", "BLF-CESN-WO"),
-    "scorbot": ("FUNNEL-CT-KF", "LQR", "BLF-CESN-WO"),
-}
-COLOURS = {"FUNNEL-CT-KF": "tab:blue", "CT-FF": "tab:orange", "LQR": "tab:orange", "BLF-CESN-WO": "tab:red"}
+FIELDED = ("PID-DZ", "CT-FF", "LQR")
+COLOURS = {"FUNNEL-CT-KF": "tab:blue", "BLF-CESN-WO": "tab:red", **dict.fromkeys(FIELDED, "tab:orange")}
+
+
+def contenders(plant: str) -> tuple[str, str, str]:
+    """FUNNEL-CT-KF, the fielded controller with the fewest violating ``combo`` episodes on the
+    shipped leaderboard (ties: the order of :data:`FIELDED`), BLF-CESN-WO."""
+    import json
+
+    board = Path(__file__).resolve().parents[1] / "results" / "benchmark" / plant / "leaderboard.json"
+    cells = json.loads(board.read_text())["cells"]
+    best = min(FIELDED, key=lambda name: cells[name]["combo"]["violating"])
+    return ("FUNNEL-CT-KF", best, "BLF-CESN-WO")
 
 
 def episode(plant: str, name: str, seed: int) -> dict[str, np.ndarray]:
@@ -60,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
     for c, plant in enumerate(("pendulum", "scorbot")):
-        runs = {name: episode(plant, name, args.seed) for name in reversed(CONTENDERS[plant])}  # ours on top
+        runs = {name: episode(plant, name, args.seed) for name in reversed(contenders(plant))}  # ours on top
         first = runs["FUNNEL-CT-KF"]
         t = 1e-3 * np.arange(1, len(first["tracking_error"]) + 1)
         u_max = 500.0 if plant == "pendulum" else 40.0
