@@ -56,8 +56,13 @@ def test_compare_writes_tables_metrics_and_legible_figures(tmp_path, capsys):
     assert metrics["episodes"]["PID"]["steps"] == [1250] and metrics["episode_seconds"] == 2.5
     table = (out / "table.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in table] == ["policy", "BLF-CESN-WO", "PID"]
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     assert "BLF-CESN-WO" in printed and "violation_fraction" in printed
+    # stderr is not a terminal here (a log, CI, nohup): a line per row as it ends, not silence
+    lines = [line for line in captured.err.splitlines() if line.startswith("BLFPendulum-v0 ")]
+    assert [line.split(":")[0] for line in lines] == ["BLFPendulum-v0 BLF-CESN-WO", "BLFPendulum-v0 PID"]
+    assert all(line.endswith(" s") and ": 1250/1250 in " in line for line in lines), lines
 
 
 def test_without_out_each_run_gets_a_numbered_folder_and_latest_points_at_the_last(
@@ -193,9 +198,15 @@ def test_both_plants_in_parallel_processes_give_the_serial_tables(tmp_path):
                 assert (tmp_path / run / plant / name).read_bytes() == serial, (run, plant, name)
 
 
-def test_compare_on_a_parallel_backend_compiles_the_env_and_the_controllers_in_two_tasks_first(tmp_path):
+@pytest.mark.parametrize("terminal", [True, False])
+def test_compare_on_a_parallel_backend_compiles_the_env_and_the_controllers_in_two_tasks_first(
+    tmp_path, monkeypatch, terminal
+):
     """What :func:`run_plants` asks of a parallel backend: the env kernels and the controllers'
-    compiled at once in a first round, then every plant, the first one's progress bar kept."""
+    compiled at once in a first round, then every plant, the first one's progress bar kept on a
+    terminal (two bars would overwrite each other), every plant's lines kept in a log."""
+    import sys
+
     from nsmooth.agents.common.backends import Backend
     from nsmooth.agents.compare.jobs import PlantJob, run_plant, run_plants, warm_up
 
@@ -211,12 +222,13 @@ def test_compare_on_a_parallel_backend_compiles_the_env_and_the_controllers_in_t
         PlantJob(env_id, ("PID",), "none", str(tmp_path / env_id), options, {"scenario": "s", "command": "c"})
         for env_id in nsmooth_envs.ENV_IDS
     ]
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: terminal)
     outcomes = run_plants(jobs, Recording("processes", jobs=2))
     assert [o.env_id for o in outcomes] == list(nsmooth_envs.ENV_IDS)
     (warm, tasks), (run, plants) = rounds
     assert warm is warm_up and tasks == [("env", jobs[0]), ("controllers", jobs[1])]
     assert run is run_plant and [p.env_id for p in plants] == list(nsmooth_envs.ENV_IDS)
-    assert plants[0].progress is None and plants[1].progress is False
+    assert plants[0].progress is None and plants[1].progress is (False if terminal else None)
     rounds.clear()
     assert len(run_plants(jobs, Recording("processes", jobs=1))) == 2 and rounds == []  # one job: here
 

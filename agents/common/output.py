@@ -132,11 +132,14 @@ def save_png(fig: Any, path: Path, dpi: float = 100) -> Path:
 
 
 class ProgressBar:
-    """A dependency-free progress bar on stderr (shown only on a terminal, or when forced)."""
+    """Progress on stderr, dependency-free: a bar on a terminal (or when ``enabled`` forces it);
+    without a terminal (CI, ``nohup``, ``| tee``), one line when the work ends, with its elapsed
+    time; nothing with ``enabled=False``."""
 
     def __init__(self, total: int, label: str = "", enabled: bool | None = None) -> None:
         self.total, self.label, self.done = max(int(total), 1), label, 0
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.lines = enabled is None and not self.enabled  # a log, not a terminal: a line at the end
         self._start = time.perf_counter()
 
     def update(self, done: int) -> None:
@@ -151,7 +154,11 @@ class ProgressBar:
         sys.stderr.flush()
 
     def close(self) -> None:
-        """End the bar's line."""
+        """End the bar's line (without a terminal: write the one line, ``label: done/total in t s``)."""
         if self.enabled:
             sys.stderr.write("\n")
+            sys.stderr.flush()
+        elif self.lines:
+            elapsed = time.perf_counter() - self._start
+            sys.stderr.write(f"{self.label}: {self.done}/{self.total} in {elapsed:.1f} s\n")
             sys.stderr.flush()

@@ -18,6 +18,7 @@ exclusive ``mkdir``, so
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -136,11 +137,13 @@ def run_plants(jobs: Sequence[PlantJob], backend: Backend) -> list[PlantOutcome]
     not :attr:`~nsmooth.agents.common.backends.Backend.parallel`, or a single job: all here, one
     after another). A parallel backend first compiles the env kernels and the controllers' in two
     tasks at once (a warm-up that failed is left for the run to report), then runs the jobs, the
-    first with its progress bar and the others without; a job's error is raised."""
+    first with its progress bar and the others without (without a terminal, each with its lines);
+    a job's error is raised."""
     if not backend.parallel or len(jobs) < 2:
         return [run_plant(job) for job in jobs]
     for _outcome in backend.imap(warm_up, [("env", jobs[0]), ("controllers", jobs[1])]):
         pass
-    quiet = [jobs[0], *(replace(job, progress=False) for job in jobs[1:])]
+    # one bar on a terminal (two would overwrite each other); in a log every plant's lines
+    quiet = [jobs[0], *(replace(job, progress=False) if sys.stderr.isatty() else job for job in jobs[1:])]
     outcomes = {index: result for index, result, _ in backend.imap(run_plant, quiet, catch=False)}
     return [outcomes[index] for index in range(len(jobs))]
