@@ -202,3 +202,22 @@ def test_every_json_file_compare_sweep_and_train_write_is_strict_json(tmp_path):
     assert len(files) >= 6
     for path in files:
         json.loads(path.read_text(), parse_constant=_refuse_constant)
+
+
+def test_train_table_says_an_agent_fell_and_when_not_nan():
+    """``nsmooth train``'s table: a seed that fell reads ``fell at 1.36 s`` and ``–`` for the numbers
+    it has none of (it printed ``nan`` with no fell column); a seed that did not reads ``no``."""
+    from nsmooth.agents.rl.command import _summary_lines
+
+    fell = {"failed": True, "fell_at_s": 1.357, "violation_fraction": 0.2, "violation_fraction_ss": None}
+    fell.update(rms_e_ss_1=None, rms_e_ss_2=None)
+    held = {"failed": False, "fell_at_s": None, "violation_fraction": 0.0, "violation_fraction_ss": 0.0}
+    held.update(rms_e_ss_1=1e-3, rms_e_ss_2=float("nan"))
+    summaries = [
+        {"config": {"seed": 1, "out": "b"}, "final": fell, "train_seconds": 5.0},
+        {"config": {"seed": 0, "out": "a"}, "final": held, "train_seconds": 4.0},
+    ]
+    head, rule, first, second = _summary_lines(summaries)
+    assert "| fell |" in head and rule.count("|") == head.count("|")
+    assert first.split(" | ")[:3] == ["| 0", "a", "no"] and "nan" not in first and "0.001 –" in first
+    assert second.split(" | ")[:3] == ["| 1", "b", "fell at 1.36 s"] and "nan" not in second.lower()

@@ -70,18 +70,22 @@ def _train_configs(args: argparse.Namespace) -> list[Any]:
 
 
 def _summary_lines(summaries: list[dict[str, Any]]) -> list[str]:
+    """The table ``nsmooth train`` prints: one row per seed from its ``agent.json`` summary; an
+    agent that fell says when (``fell at 1.36 s``), and a number it has none of reads ``–``."""
     lines = [
-        "| seed | folder | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
-        "|---|---|---|---|---|---|",
+        "| seed | folder | fell | violation fraction | after 2 s | RMS e after 2 s (rad) | train s |",
+        "|---|---|---|---|---|---|---|",
     ]
 
     def number(value: Any, spec: str) -> str:  # null in agent.json: no number (an agent that fell)
-        return "–" if value is None else format(value, spec)
+        return "–" if value is None or value != value else format(value, spec)
 
     for s in sorted(summaries, key=lambda s: s["config"]["seed"]):
         f = s["final"]
+        at = f.get("fell_at_s") if f.get("failed") else None
+        fell = "no" if at is None else f"fell at {at:.2f} s"
         lines.append(
-            f"| {s['config']['seed']} | {s['config']['out']} | "
+            f"| {s['config']['seed']} | {s['config']['out']} | {fell} | "
             f"{number(f['violation_fraction'], '.3f')} | "
             f"{number(f['violation_fraction_ss'], '.3f')} | {number(f['rms_e_ss_1'], '.4g')} "
             f"{number(f['rms_e_ss_2'], '.4g')} | {s['train_seconds']:.0f} |"
