@@ -61,7 +61,11 @@ it (``compare`` and ``evaluate``, ``sweep``, ``benchmark``, ``train``, in the or
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``nsmooth`` parser and its sub-commands' parsers (``parser.subcommands[name]``)."""
-    parser = argparse.ArgumentParser(prog="nsmooth", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="nsmooth",
+        description="nsmooth: the Han & Lee (2014) plants, controllers and RL baselines from the command "
+        "line; nsmooth COMMAND --help for each command",
+    )
     parser.add_argument("--version", action="version", version=f"nsmooth {nsmooth_envs.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in WINGS:

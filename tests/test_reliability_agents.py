@@ -221,3 +221,28 @@ def test_train_table_says_an_agent_fell_and_when_not_nan():
     assert "| fell |" in head and rule.count("|") == head.count("|")
     assert first.split(" | ")[:3] == ["| 0", "a", "no"] and "nan" not in first and "0.001 –" in first
     assert second.split(" | ")[:3] == ["| 1", "b", "fell at 1.36 s"] and "nan" not in second.lower()
+
+
+def test_every_option_of_every_command_has_a_plain_help_text():
+    """The CLI's help is read on a terminal: every option says what it does, in plain text (no
+    reStructuredText roles or double backticks, which ``nsmooth --help`` printed raw)."""
+    import argparse
+    import re
+
+    from nsmooth.agents.cli import build_parser
+
+    parser = build_parser()
+    markup = re.compile(r"``|:(func|class|mod|data|meth|attr):`")
+    assert not markup.search(parser.description or "")
+    missing, marked = [], []
+    for name, command in parser.subcommands.items():
+        for action in command._actions:
+            if isinstance(action, argparse._HelpAction) or not action.option_strings:
+                continue
+            if not action.help or action.help == argparse.SUPPRESS:
+                missing.append(f"{name} {action.option_strings[0]}")
+            elif markup.search(action.help):
+                marked.append(f"{name} {action.option_strings[0]}")
+        assert not markup.search(command.description or ""), name
+    assert not missing, missing
+    assert not marked, marked

@@ -163,6 +163,7 @@ def _train(args: argparse.Namespace) -> int:
 def add_parser(sub: Any) -> None:
     """The ``train`` sub-command, its options and what runs it."""
     from nsmooth.agents.rl.config import ALGOS
+    from nsmooth_envs.references import REFERENCE_NAMES
 
     train = sub.add_parser("train", help=f"train an RL baseline ({', '.join(ALGOS)})")
     train.add_argument("algo", help=f"{', '.join(ALGOS)} (TQC and CrossQ: --action-repeat 10)")
@@ -173,7 +174,12 @@ def add_parser(sub: Any) -> None:
         default=None,
         help="agent steps (default: n_timesteps of agents/rl/hyperparams/ALGO.yml)",
     )
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the run's seed (default: 0; training seeds stay below 1000, the benchmark's start at 10000)",
+    )
     train.add_argument("--out", default=None, help="output folder (default results/rl/ALGO-ENV-sSEED)")
     train.add_argument(
         "--action-repeat",
@@ -194,9 +200,23 @@ def add_parser(sub: Any) -> None:
         action="store_true",
         help="subtract an adaptive multiple of info['cost'] from the reward (not constrained RL)",
     )
-    train.add_argument("--param-spread", type=float, default=0.0)
-    train.add_argument("--reference", default="paper")
-    train.add_argument("--eval-every", type=int, default=10_000)
+    train.add_argument(
+        "--param-spread",
+        type=float,
+        default=0.0,
+        help="train on true plants within ± this fraction of the nominal parameters (default: 0)",
+    )
+    train.add_argument(
+        "--reference",
+        default="paper",
+        help=f"the training reference, one of {', '.join(REFERENCE_NAMES)} (default: paper)",
+    )
+    train.add_argument(
+        "--eval-every",
+        type=int,
+        default=10_000,
+        help="evaluate on the paper scenario every this many agent steps, into curve.csv (default: 10000)",
+    )
     train.add_argument(
         "--checkpoint-every",
         type=int,
@@ -225,7 +245,7 @@ def add_parser(sub: Any) -> None:
         default="serial",
         help="with --seeds: run the seeds in parallel",
     )
-    train.add_argument("--jobs", type=int, default=None)
+    train.add_argument("--jobs", type=int, default=None, help="with --seeds: workers (default: one per CPU)")
     train.add_argument("--address", default=None, help="an existing Ray cluster")
     train.add_argument("--progress", action="store_true", help="SB3's progress bar")
     train.set_defaults(run=_train)
