@@ -84,7 +84,7 @@ def test_installed_wheel_finds_its_data_outside_the_repo(wheel, tmp_path):
     )
     probe = (
         "import json, nsmooth.agents.cli as agents, nsmooth.agents.rl.config as c\n"
-        "import nsmooth.agents.compare.run as k\n"
+        "import nsmooth.agents.compare.agent_folders as k\n"
         "steps = c.TrainConfig('SAC', action_repeat=10).timesteps\n"
         "print(json.dumps({'file': agents.__file__, 'steps': steps,"
         " 'agents': [[str(f), label] for f, label in k.agent_folders(None)],"
