@@ -266,27 +266,17 @@ def _recipe_agent(run, out: Path, steps: int, seed: int) -> Path:
     ``write_agent`` with the run's own config, so its ``run_id`` is the recipe's."""
     import gymnasium as gym
     import torch
+    from stable_baselines3.sac.policies import SACPolicy
 
-    from nsmooth.agents.rl.agent_file import ObsStats, build_policy, write_agent
+    from nsmooth.agents.rl.agent_file import ObsStats, write_agent
     from nsmooth.controllers.base import NominalPlant
 
     config = run.config(out)
     obs_dim = len(NominalPlant.from_env(gym.make(config.env_id)).obs_names)
-    spec = {
-        "algo": "SAC",
-        "class": "SACPolicy",
-        "net_arch": [16, 16],
-        "activation": "ReLU",
-        "obs_dim": obs_dim,
-        "obs_dtype": "float32",
-        "action_dim": 2,
-        "action_dtype": "float32",
-        "action_low": [-1.0, -1.0],
-        "action_high": [1.0, 1.0],
-        "kwargs": {},
-    }
     torch.manual_seed(seed)
-    policy = build_policy(spec)
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), dtype=np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    policy = SACPolicy(obs_space, act_space, lambda _: 0.0, net_arch=[16, 16])
     stats = ObsStats(np.full(obs_dim, 0.1), np.full(obs_dim, 2.0), 10.0, 10.0, 1e-8)
     Path(config.out).mkdir(parents=True, exist_ok=True)  # as training makes it
     write_agent(config.out, policy, config, stats, {"steps_done": steps})
