@@ -154,11 +154,12 @@ class ProgressBar:
         sys.stderr.flush()
 
     def close(self) -> None:
-        """End the bar's line (without a terminal: write the one line, ``label: done/total in t s``)."""
+        """End the bar's line (without a terminal: write the one line, ``label: done/total in t s``,
+        if any work was done: a run refused before its first step leaves only its error)."""
         if self.enabled:
             sys.stderr.write("\n")
             sys.stderr.flush()
-        elif self.lines:
+        elif self.lines and self.done > 0:
             elapsed = time.perf_counter() - self._start
             sys.stderr.write(f"{self.label}: {self.done}/{self.total} in {elapsed:.1f} s\n")
             sys.stderr.flush()

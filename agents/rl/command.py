@@ -217,6 +217,13 @@ def add_parser(sub: Any) -> None:
         default=10_000,
         help="evaluate on the paper scenario every this many agent steps, into curve.csv (default: 10000)",
     )
+    _add_run_options(train)
+    train.set_defaults(run=_train)
+
+
+def _add_run_options(train: Any) -> None:
+    """``train``'s options of how a run is kept and where it runs: checkpoints, resume, seeds,
+    backend."""
     train.add_argument(
         "--checkpoint-every",
         type=int,
@@ -248,4 +255,3 @@ def add_parser(sub: Any) -> None:
     train.add_argument("--jobs", type=int, default=None, help="with --seeds: workers (default: one per CPU)")
     train.add_argument("--address", default=None, help="an existing Ray cluster")
     train.add_argument("--progress", action="store_true", help="SB3's progress bar")
-    train.set_defaults(run=_train)
