@@ -289,6 +289,26 @@ def _mild(**env_kwargs: Any) -> dict[str, Any]:
 
 
 _MILD_WHAT = f"; e(0) within {MILD_ERROR:.0%} of the funnel, ±{MILD_SPREAD:.0%} plants"
+
+
+def _mild_column(
+    name: str, what: str, block: int, shows: str, untold: tuple[str, ...] = (), **env_kwargs: Any
+) -> Scenario:
+    """A column of 20 episodes built on the paper's scenario with the mild randomness (an initial
+    error within :data:`MILD_ERROR` of the funnel, ±:data:`MILD_SPREAD` plants) and one change,
+    ``env_kwargs``, from seed block ``block``."""
+    return Scenario(
+        name,
+        what + _MILD_WHAT,
+        20,
+        seed_base=_block(block),
+        env_kwargs=_mild(**env_kwargs),
+        initial_error=MILD_ERROR,
+        untold=untold,
+        shows=shows,
+    )
+
+
 _COMBO = {
     "action_delay": 1,
     "encoder_resolution": ENCODER_14BIT,
@@ -353,23 +373,15 @@ _FULL = (
         env_kwargs={"reference": "smooth_random"},
         shows="references other than the paper's",
     ),
-    Scenario(
-        "long",
-        "the paper scenario for 30 s" + _MILD_WHAT,
-        20,
-        seed_base=_block(5),
-        env_kwargs=_mild(episode_seconds=30.0),
-        initial_error=MILD_ERROR,
-        shows="adaptation drift over a long run",
+    _mild_column(
+        "long", "the paper scenario for 30 s", 5, "adaptation drift over a long run", episode_seconds=30.0
     ),
-    Scenario(
+    _mild_column(
         "encoder14",
-        "14-bit encoders: quantised q, differenced q̇ [A17]" + _MILD_WHAT,
-        20,
-        seed_base=_block(6),
-        env_kwargs=_mild(encoder_resolution=ENCODER_14BIT),
-        initial_error=MILD_ERROR,
-        shows="a real position sensor (quantisation, differenced velocity)",
+        "14-bit encoders: quantised q, differenced q̇ [A17]",
+        6,
+        "a real position sensor (quantisation, differenced velocity)",
+        encoder_resolution=ENCODER_14BIT,
     ),
     Scenario(
         "noise3e-4",
@@ -387,51 +399,31 @@ _FULL = (
         env_kwargs={"obs_noise": NOISE_1E3},
         shows="a coarse sensor's noise",
     ),
-    Scenario(
+    _mild_column(
         "latency1",
-        "one control period of actuation latency, told to the controllers [A16]" + _MILD_WHAT,
-        20,
-        seed_base=_block(8),
-        env_kwargs=_mild(action_delay=1),
-        initial_error=MILD_ERROR,
-        shows="a known delay (a drive's data sheet gives it)",
+        "one control period of actuation latency, told to the controllers [A16]",
+        8,
+        "a known delay (a drive's data sheet gives it)",
+        action_delay=1,
     ),
-    Scenario(
+    _mild_column(
         "latency1-unknown",
-        "one control period of actuation latency, not told to the controllers" + _MILD_WHAT,
-        20,
-        seed_base=_block(13),
-        env_kwargs=_mild(action_delay=1),
-        initial_error=MILD_ERROR,
+        "one control period of actuation latency, not told to the controllers",
+        13,
+        "a delay nobody measured",
+        action_delay=1,
         untold=("action_delay",),
-        shows="a delay nobody measured",
     ),
-    Scenario(
+    _mild_column(
         "latency2",
-        "two control periods of actuation latency, told" + _MILD_WHAT,
-        20,
-        seed_base=_block(14),
-        env_kwargs=_mild(action_delay=2),
-        initial_error=MILD_ERROR,
-        shows="a longer known delay",
+        "two control periods of actuation latency, told",
+        14,
+        "a longer known delay",
+        action_delay=2,
     ),
-    Scenario(
-        "dt2ms",
-        "control period 2 ms instead of 1 ms" + _MILD_WHAT,
-        20,
-        seed_base=_block(9),
-        env_kwargs=_mild(dt=2e-3),
-        initial_error=MILD_ERROR,
-        shows="a slower loop",
-    ),
-    Scenario(
-        "dt5ms",
-        "control period 5 ms" + _MILD_WHAT,
-        20,
-        seed_base=_block(15),
-        env_kwargs=_mild(dt=5e-3),
-        initial_error=MILD_ERROR,
-        shows="a slow loop (a fieldbus, a shared real-time task)",
+    _mild_column("dt2ms", "control period 2 ms instead of 1 ms", 9, "a slower loop", dt=2e-3),
+    _mild_column(
+        "dt5ms", "control period 5 ms", 15, "a slow loop (a fieldbus, a shared real-time task)", dt=5e-3
     ),
     Scenario(
         "combo",

@@ -195,7 +195,8 @@ def _run_group(
     env_id, episodes, seed, kwargs, options, progress = run
 
     head = policies[names[0]].group  # type: ignore[attr-defined]
-    steps = gym.make(env_id, **kwargs).unwrapped.episode_steps
+    probe = gym.make(env_id, **kwargs).unwrapped  # the episode's length and period
+    steps, dt = probe.episode_steps, float(probe.dt)
     bar = ProgressBar(steps, f"{env_id} {head} ({len(names)} seeds)", progress)
     tick = bar.update
     try:
@@ -213,7 +214,6 @@ def _run_group(
         return {}
     finally:
         bar.close()
-    dt = float(gym.make(env_id, **kwargs).unwrapped.dt)
     out = {}
     for name, (policy, result) in zip(names, ran, strict=True):
         if policy is None:  # its factory raised: its row says why

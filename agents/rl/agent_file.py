@@ -477,9 +477,7 @@ def load_actor(policy: Any, algo: str, path: Path, data: bytes) -> None:
         if have.dtype.kind == "f" and not np.isfinite(have).all():
             raise AgentFileError(f"{path}: {key} holds non-finite values")
         state[key] = torch.from_numpy(have)
-    missing = policy.load_state_dict(state, strict=False).missing_keys
-    if set(missing) & set(wanted):  # cannot happen after the check above: kept as a guard
-        raise AgentFileError(f"{path}: actor tensors not loaded: {sorted(set(missing) & set(wanted))}")
+    policy.load_state_dict(state, strict=False)  # every actor key is in state (checked above)
 
 
 def load_policy(path: str | Path, meta: dict[str, Any]) -> Any:
