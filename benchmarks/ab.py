@@ -27,13 +27,16 @@ _LABEL = re.compile(r"^\s*(.*?)\s+[0-9,]")
 
 def stage(tree: Path, where: Path) -> Path:
     """A folder that imports ``tree``'s packages under their installed names (``nsmooth_envs``,
-    ``nsmooth.controllers``, ``nsmooth.agents``; docs/design.md#import-names), as links."""
+    ``nsmooth.controllers``, ``nsmooth.agents``; docs/design.md#import-names), as links; also under
+    the top-level names ``controllers`` and ``agents`` that a tree from before that change imports."""
     where.mkdir(parents=True, exist_ok=True)
     (where / "nsmooth").mkdir(exist_ok=True)
     for link, target in (
         ("nsmooth_envs", "nsmooth_envs"),
         ("nsmooth/controllers", "controllers"),
         ("nsmooth/agents", "agents"),
+        ("controllers", "controllers"),  # a tree from before the import names changed
+        ("agents", "agents"),
     ):
         if not (where / link).is_symlink():
             (where / link).symlink_to(tree / target, target_is_directory=True)

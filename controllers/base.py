@@ -23,12 +23,14 @@ non-finite torque: one that comes out non-finite raises ``FloatingPointError`` (
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from nsmooth_envs.compiled import jit
 from nsmooth_envs.files import atomic_path, json_default
 from nsmooth_envs.params import flatten, unflatten
 from nsmooth_envs.plants import get_plant
@@ -39,6 +41,27 @@ OBS_LIMIT = 1e6
 """The largest magnitude of an observation entry a controller takes (but ``t``, which need only be
 finite): 10⁶ rad, rad/s or rad/s² is far beyond any state of the plants, and beyond it the nominal
 models' products (a Coriolis ``q̇²``, a gain times an error) would overflow to inf or NaN."""
+
+
+@jit
+def _inside(obs, low, high):
+    """Whether every entry of ``obs (n, d)`` lies in ``[low, high]`` (NaN does not): one compiled
+    pass, where numpy's two compares, their ``&`` and ``all`` cost four temporaries (a third of a
+    single env's ``predict``; benchmarks/controller_throughput.py)."""
+    for b in range(obs.shape[0]):
+        for k in range(obs.shape[1]):
+            if not (low[k] <= obs[b, k] <= high[k]):
+                return False
+    return True
+
+
+@jit
+def _finite(u):
+    """Whether every entry of ``u`` is finite (one compiled pass, no temporary)."""
+    for v in u.flat:
+        if not math.isfinite(v):
+            return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -272,9 +295,8 @@ class StatefulPolicy:
         single = obs.ndim == 1
         obs = np.ascontiguousarray(obs.reshape(-1, self._obs_dim))
         n = obs.shape[0]
-        ok = (obs >= self._obs_low) & (obs <= self._obs_high)  # NaN fails both
-        if not ok.all():
-            raise self._refuse(obs, ok)
+        if not _inside(obs, self._obs_low, self._obs_high):
+            raise self._refuse(obs, (obs >= self._obs_low) & (obs <= self._obs_high))  # NaN fails both
         if state is None:
             if self.state is None or self.state.n != n:
                 self.state = self._new_state(n)
@@ -284,14 +306,12 @@ class StatefulPolicy:
                 f"{self.name}: state is not this controller's state for {n} env(s) (pass "
                 "the state its predict returned, or None)"
             )
-        if episode_start is None:
-            reset = np.zeros(n, dtype=bool)
-        else:
-            reset = np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,)).copy()
-        reset |= obs[:, self._t_col] < 0.5 * self.plant.dt
+        reset = obs[:, self._t_col] < 0.5 * self.plant.dt  # a new array: the state may keep it
+        if episode_start is not None:
+            reset |= np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
         before = state.copy() if self._ROLLBACK else None
         u = self._compute(obs, state, reset)
-        if not np.isfinite(u).all():
+        if not _finite(u):
             if before is not None:
                 for name, value in before.arrays().items():
                     getattr(state, name)[...] = value

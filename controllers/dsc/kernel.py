@@ -265,22 +265,6 @@ def _fault_code(sig, rho, y, z2, theta, u_sum):
     return _FAULT.none
 
 
-@jit_inline
-def _network_outputs(i, inputs, cmac, leak, net, feats, w, x, y, scratch):
-    """χ and ``y = Ŵᵀχ`` of joint ``i``'s step-1 and step-2 networks: the CMAC's features, or the
-    reservoir's state driven by them (docs/model.md#cesn); ``net``: :func:`_thread_local`'s arrays."""
-    w_in_t, w_d_t, w_fb, bias, centres, widths = net
-    for n in range(2):
-        rbf_features(inputs, n + 1, centres[i, n], widths[i, n], feats[n])
-        if cmac:
-            y[i, n] = readout(w[i, n], feats[n])
-        else:
-            reservoir_step(
-                x[i, n], feats[n], y[i, n], w_in_t[i, n], w_d_t[i, n], w_fb[i, n], bias[i, n], leak, scratch
-            )
-            y[i, n] = readout(w[i, n], x[i, n])
-
-
 @jit
 def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
     """The law for the envs ``[lo, hi)`` of a batch (the four argument groups: module
@@ -293,8 +277,7 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
     fault = out[2]
     ks = (load_constants(g, 0), load_constants(g, 1))
     on = load_switches(flags)
-    net = _thread_local(nets, hi - lo)
-    centres = net[4]
+    w_in_t, w_d_t, w_fb, bias, centres, widths = _thread_local(nets, hi - lo)
     w, x, y, rho, z2, v_prev, theta, sig = _row_buffers(state, out[1])
     feats, scratch, inputs, phi, ob = _work_buffers(centres.shape[3], x.shape[2])
     if not _all_observed_finite(lo, hi, obs, cols, ob, u, fault):
@@ -312,18 +295,30 @@ def dsc_rows(lo, hi, obs, reset, law, nets, state, out):
             continue
         hold = (0.0, 0.0)
         if on.hold:  # gravity compensation, at the predicted angles
-            hold = plant_holding(
-                plant_id,
-                held_angle(load_observation(ob, 0), ks[0], h),
-                held_angle(load_observation(ob, 1), ks[1], h),
-                p_nom,
-            )
+            o0, o1 = load_observation(ob, 0), load_observation(ob, 1)
+            hold = plant_holding(plant_id, held_angle(o0, ks[0], h), held_angle(o1, ks[1], h), p_nom)
         for i in range(2):
             k, o = ks[i], load_observation(ob, i)
             s = predicted_sample(o, v_prev[i], first, k, h)
             v_prev[i] = o.qdot
             inputs[0], inputs[1] = s.x1, s.x2
-            _network_outputs(i, inputs, on.cmac, k.leak, net, feats, w, x, y, scratch)
+            for n in range(2):  # χ and y = Ŵᵀχ of the step-1 and step-2 networks (docs/model.md#cesn)
+                rbf_features(inputs, n + 1, centres[i, n], widths[i, n], feats[n])
+                if on.cmac:
+                    y[i, n] = readout(w[i, n], feats[n])
+                else:
+                    reservoir_step(
+                        x[i, n],
+                        feats[n],
+                        y[i, n],
+                        w_in_t[i, n],
+                        w_d_t[i, n],
+                        w_fb[i, n],
+                        bias[i, n],
+                        k.leak,
+                        scratch,
+                    )
+                    y[i, n] = readout(w[i, n], x[i, n])
             if on.qlf:
                 one = qlf_step_one(s, y[i, 0], rho[i, 0], k)
             else:
