@@ -263,7 +263,7 @@ class StatefulPolicy:
         """The error naming the observation entries outside ``[_obs_low, _obs_high]`` and their rows."""
         rows, cols = np.nonzero(~ok)
         entries = ", ".join(
-            f"{self.plant.obs_names[c]}={obs[r, c]!r} in env {r}"
+            f"{self.plant.obs_names[c]}={obs[r, c].item()!r} in env {r}"
             for r, c in list(zip(rows.tolist(), cols.tolist(), strict=True))[:8]
         )
         return ValueError(

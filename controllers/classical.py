@@ -32,11 +32,15 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth_envs.closed_loop import Fused
 from nsmooth_envs.nonsmooth import deadzone_inverse, lugre_stribeck
 from nsmooth_envs.params import flatten
 from nsmooth_envs.plants import get_plant, per_plant, plant_holding
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
+from .naive_loop import PD as PD_LAW
+from .naive_loop import PID as PID_LAW
+from .naive_loop import ZERO, naive_loop
 
 __all__ = [
     "ClassicalPolicy",
@@ -158,6 +162,30 @@ class ClassicalPolicy(StatefulPolicy):
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    _LAW: int | None = None
+    """The naive baselines' compiled law (:mod:`nsmooth.controllers.naive_loop`), None for the others."""
+
+    def closed_loop(self, n: int) -> Fused | None:
+        """The compiled loop of a naive baseline and an env for ``n`` envs
+        (:mod:`nsmooth_envs.closed_loop`), on the state ``predict(obs)`` would use; None for a
+        controller without one (``rollout`` then steps through ``predict``)."""
+        if self._LAW is None:
+            return None
+        state = self.state if self.state is not None and self.state.n == n else self._new_state(n)
+        self.state = state
+        integral = getattr(state, "integral", np.zeros((n, 2)))
+        u = np.zeros((n, 2))
+        gains = np.array([getattr(self, g, np.zeros(2)) for g in ("kp", "ki", "kd")])
+        cols = np.array([[self._cols["e"][j], self._cols["e_dot"][j]] for j in range(2)], dtype=np.int64)
+        limits = (float(self.plant.torque_limit), float(self.plant.dt))
+        args = (self._LAW, cols, gains, limits, integral, np.zeros((n, 2)), u, np.zeros(n, dtype=np.int64))
+
+        def failure() -> np.ndarray:  # what predict raises on a torque that is not finite
+            bad = np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()
+            raise FloatingPointError(f"{self.name}: non-finite torque in env(s) {bad} (state unchanged)")
+
+        return Fused(naive_loop, args, state, u, self._obs_low, self._obs_high, 0.5 * self.plant.dt, failure)
+
     def _config_dict(self) -> dict[str, Any]:
         gains = {g: getattr(self, g).tolist() for g in self._gains}
         return {**gains, **{option: getattr(self, option) for option in self._options}}
@@ -235,6 +263,8 @@ def predict_error(
 class ZeroTorque(ClassicalPolicy):
     """Always zero torque: the open-loop plant."""
 
+    _LAW = ZERO
+
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         return np.zeros((obs.shape[0], 2))
 
@@ -248,6 +278,7 @@ class PD(ClassicalPolicy):
 
     _gains = ("kp", "kd")
     _default_gains = {"pendulum": {"kp": 400.0, "kd": 40.0}, "scorbot": {"kp": 300.0, "kd": 20.0}}
+    _LAW = PD_LAW
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         return -self.kp * self._field(obs, "e") - self.kd * self._field(obs, "e_dot")
@@ -268,6 +299,7 @@ class PID(ClassicalPolicy):
         "pendulum": {"kp": 400.0, "ki": 400.0, "kd": 40.0},
         "scorbot": {"kp": 300.0, "ki": 300.0, "kd": 20.0},
     }
+    _LAW = PID_LAW
 
     def initial_state(self, n: int) -> ArrayState:
         """The error integral per env and joint, zero."""

@@ -15,7 +15,7 @@ from .funnel import FunnelParams
 from .plants import PLANTS, PendulumParams, ScorbotParams
 from .references import MultiSine, Reference, Sines, SmoothRandom
 from .vector import TrackingVectorEnv
-from .wrappers import RecordFunnelStatistics, RecordFunnelStatisticsVector
+from .wrappers import RecordFunnelStatistics, RecordFunnelStatisticsVector, VideoFrames
 
 __all__ = [
     "TrackingEnv",
@@ -31,6 +31,7 @@ __all__ = [
     "SmoothRandom",
     "RecordFunnelStatistics",
     "RecordFunnelStatisticsVector",
+    "VideoFrames",
     "ENV_IDS",
     "plant_of",
     "env_id_of",

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["check_flag", "check_int", "check_real", "check_str", "check_pair"]
+__all__ = ["check_flag", "check_int", "check_real", "check_str", "check_pair", "check_rows"]
 
 
 def _short(value: Any) -> str:
@@ -182,6 +182,18 @@ mass, inertia or friction parameter changes sign."""
 
 
 _RESET_OPTIONS = ("q0", "qdot0", "params", "param_spread", "reference")
+
+
+def check_rows(name: str, value: Any, n: int) -> np.ndarray:
+    """A reset option ``options[name]`` given for all ``n`` envs ``(2,)`` or per env ``(n, 2)``,
+    as ``(n, 2)`` floats."""
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "iuf" or arr.shape not in ((2,), (n, 2)):
+        raise ValueError(
+            f"options[{name!r}] must be real numbers of shape (2,) or ({n}, 2), "
+            f"got {arr.dtype} of shape {arr.shape}"
+        )
+    return np.broadcast_to(arr.astype(np.float64), (n, 2))
 
 
 def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:

@@ -35,6 +35,7 @@ from .checks import (
     check_int,
     check_pair,
     check_real,
+    check_rows,
     check_str,
     reset_options,
 )
@@ -55,9 +56,11 @@ from .task import (
     reward_kind,
 )
 
-__all__ = ["TrackingCore", "make_core", "OBS_NAMES", "INFO_SLICES", "TERMINATION_REASONS"]
+__all__ = ["TrackingCore", "make_core", "OBS_NAMES", "INFO_SLICES", "TERMINATION_REASONS", "NOISE_CHUNK"]
 
-_NOISE_CHUNK = 256  # measurement-noise draws are made this many steps at a time, per env
+NOISE_CHUNK = 256
+"""Measurement-noise draws made at a time per env: a row whose ``noise_pos`` reached it needs
+:meth:`TrackingCore.refill_noise` before its next step."""
 
 
 def make_core(plant: str, num_envs: int, **kwargs: Any) -> TrackingCore:
@@ -123,7 +126,7 @@ class TrackingCore:
         self._nominal = flatten(params)
         if not np.all(np.isfinite(self._nominal)):
             raise ValueError(f"params must be finite, got {params!r}")
-        self.param_spread = self._check_spread(param_spread, "param_spread")
+        self.param_spread = check_real("param_spread", param_spread, *PARAM_SPREAD_RANGE, high_open=True)
         self._spread_mask = randomization_mask(params_cls, self.plant.randomized)
         funnel = self.plant.funnel if funnel is None else funnel
         if not isinstance(funnel, FunnelParams):
@@ -162,8 +165,8 @@ class TrackingCore:
         self.fun = np.tile(self.funnel.as_array(), (n, 1, 1))
         self.branch = np.ones((n, 2))
         self._noisy = bool(np.any(self.noise_std > 0))
-        self.noise_buf = np.zeros((n, _NOISE_CHUNK, 4) if self._noisy else (1, 1, 4))
-        self.noise_pos = np.full(n, _NOISE_CHUNK, dtype=np.int64)
+        self.noise_buf = np.zeros((n, NOISE_CHUNK, 4) if self._noisy else (1, 1, 4))
+        self.noise_pos = np.full(n, NOISE_CHUNK, dtype=np.int64)
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self._all = np.ones(n, dtype=bool)
         self._held = np.zeros(n, dtype=np.int64)
@@ -176,11 +179,6 @@ class TrackingCore:
             self._initial_state(self.plant.q0, (0.0, 0.0), self.reference, self._fixed_ref)  # fail early
 
     # --- reset ----------------------------------------------------------------------------
-    @staticmethod
-    def _check_spread(spread: Any, name: str) -> float:
-        """``param_spread`` (``name``: the kwarg or the reset option) in :data:`PARAM_SPREAD_RANGE`."""
-        return check_real(name, spread, *PARAM_SPREAD_RANGE, high_open=True)
-
     def _set_reference(self, reference: str | Reference) -> None:
         """Adopt a reference family: its fixed coefficients (if not random) and a buffer of the
         right shape for every env's episode coefficients."""
@@ -217,16 +215,6 @@ class TrackingCore:
             )
         return np.concatenate([q0, qdot0, np.zeros(2)]), branch
 
-    def _per_row(self, value: Any, name: str) -> np.ndarray:
-        """A reset option given for all envs ``(2,)`` or per env ``(n, 2)`` → ``(n, 2)``."""
-        arr = np.asarray(value)
-        if arr.dtype.kind not in "iuf" or arr.shape not in ((2,), (self.n, 2)):
-            raise ValueError(
-                f"options[{name!r}] must be real numbers of shape (2,) or ({self.n}, 2), "
-                f"got {arr.dtype} of shape {arr.shape}"
-            )
-        return np.broadcast_to(arr.astype(np.float64), (self.n, 2))
-
     def _options(self, options: dict | None, rows: np.ndarray) -> dict[str, Any]:
         """The reset options, checked, with every default filled in; nothing is changed yet."""
         options = reset_options(options)
@@ -235,16 +223,15 @@ class TrackingCore:
             if len(rows) != self.n:
                 raise ValueError("options['reference'] needs every env reset at once")
             plan["family"] = self._family(options["reference"])
-        plan["spread"] = self._check_spread(
-            options.get("param_spread", self.param_spread), "options['param_spread']"
-        )
+        spread = options.get("param_spread", self.param_spread)
+        plan["spread"] = check_real("options['param_spread']", spread, *PARAM_SPREAD_RANGE, high_open=True)
         plan["base"] = self._nominal
         if "params" in options:
             if not isinstance(options["params"], self.plant.params_cls):
                 raise TypeError(f"options['params'] must be a {self.plant.params_cls.__name__}")
             plan["base"] = flatten(options["params"])
-        plan["q0"] = self._per_row(options.get("q0", self.plant.q0), "q0")
-        plan["qdot0"] = self._per_row(options.get("qdot0", (0.0, 0.0)), "qdot0")
+        plan["q0"] = check_rows("q0", options.get("q0", self.plant.q0), self.n)
+        plan["qdot0"] = check_rows("qdot0", options.get("qdot0", (0.0, 0.0)), self.n)
         return plan
 
     def reset(self, rows: np.ndarray, options: dict | None, obs: np.ndarray, info: np.ndarray) -> None:
@@ -313,7 +300,7 @@ class TrackingCore:
             drawn["x"], drawn["branch"] = np.empty((len(rows), NX)), np.empty((len(rows), 2))
             drawn["ref"] = np.empty((len(rows),) + shape)
         if self._noisy:
-            drawn["noise"] = np.empty((len(rows), _NOISE_CHUNK, 4))
+            drawn["noise"] = np.empty((len(rows), NOISE_CHUNK, 4))
         n_random = int(self._spread_mask.sum())
         try:
             for r, b in enumerate(rows):
@@ -327,7 +314,7 @@ class TrackingCore:
                     )
                     drawn["ref"][r] = ref
                 if self._noisy:
-                    drawn["noise"][r] = rng.standard_normal((_NOISE_CHUNK, 4))
+                    drawn["noise"][r] = rng.standard_normal((NOISE_CHUNK, 4))
         except Exception:
             for b, state in zip(rows, states, strict=True):
                 self.rngs[b].bit_generator.state = state
@@ -418,6 +405,24 @@ class TrackingCore:
         self._kernel_args = (*self._task, *self._state)  # step_rows' leading arguments
 
     # --- step -----------------------------------------------------------------------------
+    @property
+    def noisy(self) -> bool:
+        """Whether the observations carry measurement noise (drawn ahead, :meth:`refill_noise`)."""
+        return self._noisy
+
+    def loop_arguments(self) -> tuple:
+        """``(task, state, uniform, held)``: what :func:`~nsmooth_envs.kernel.step_rows` takes
+        before the action, for a compiled loop that steps the rows itself
+        (:mod:`nsmooth_envs.closed_loop`); valid until the next reset."""
+        return self._task, self._state, self._uniform_p, self._held
+
+    def refill_noise(self) -> None:
+        """New draws for every row that has used its measurement noise up (before a step)."""
+        refill = np.flatnonzero(self.noise_pos >= NOISE_CHUNK)
+        for b in refill:
+            self.noise_buf[b] = self.rngs[b].standard_normal((NOISE_CHUNK, 4))
+        self.noise_pos[refill] = 0
+
     def new_buffers(self) -> tuple[np.ndarray, np.ndarray]:
         """Fresh output arrays (never reused, so users may keep what they are handed): the
         observations ``(n, len(OBS_NAMES))`` and the info block ``(fields, n)``."""
@@ -468,10 +473,7 @@ class TrackingCore:
             info[INFO.reward, active], info[INFO.cost, active] = reward[active], cost[active]
             return held
         if self._noisy:
-            refill = np.flatnonzero(self.noise_pos >= _NOISE_CHUNK)
-            for b in refill:
-                self.noise_buf[b] = self.rngs[b].standard_normal((_NOISE_CHUNK, 4))
-            self.noise_pos[refill] = 0
+            self.refill_noise()
         args = (*self._kernel_args, u, active, self._uniform_p, repeat, held, obs, info)
         if self.n < PARALLEL_MIN_BATCH or not splits(self.n):  # one kernel call, which checks every action
             bad = step_rows(0, self.n, *args)

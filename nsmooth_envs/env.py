@@ -45,6 +45,12 @@ class TaskAttributes:
     _core: TrackingCore
 
     @property
+    def core(self) -> TrackingCore:
+        """The batch of tracking tasks behind the env (one row for a single env): what
+        :mod:`nsmooth_envs.closed_loop` steps directly."""
+        return self._core
+
+    @property
     def dt(self) -> float:
         """Control period, s."""
         return self._core.dt
@@ -192,7 +198,9 @@ class TrackingEnv(TaskAttributes, gym.Env):
       (an int in ``[0, 1000]`` control periods): see ``## Realism``.
     * ``terminate_on_violation=False``: a bool.
     * ``reward_type="funnel"`` or ``"shaped"``: see ``## Rewards``.
-    * ``render_mode=None`` or ``"rgb_array"``.
+    * ``render_mode=None`` or ``"rgb_array"`` (a frame per step; for a video at a normal rate,
+      ``RecordVideo(VideoFrames(env, fps=50), folder)``: a frame every 1/50 s of episode time,
+      :class:`nsmooth_envs.wrappers.VideoFrames`).
 
     Every default not given here is the plant's (``nsmooth_envs.plants.get_plant(name)``: ``dt``,
     ``substeps``, the funnel, the paper reference). Unknown keywords raise Python's own

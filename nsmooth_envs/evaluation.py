@@ -39,7 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from .compiled import jit
+from . import closed_loop
+from .closed_loop import Fused, accumulate
+from .task import TERMINATION_REASONS
 from .traces import TRACE_FIELDS, finish_traces, new_traces, record_step
 
 __all__ = [
@@ -89,56 +91,6 @@ class FunctionPolicy:
         """``(fn(observation), state)``: the wrapped function's action as float64; ``state``
         is passed through, ``episode_start`` and ``deterministic`` are ignored."""
         return np.asarray(self.fn(observation), dtype=np.float64), state
-
-
-@jit
-def _accumulate(e, xi, viol, u, active, dt, transient, u_bound, sums):
-    """One step of every metric for the active rows (the definitions of the module docstring);
-    ``sums`` is :attr:`MetricAccumulator.sums`; a torque at or beyond ``u_bound`` counts as
-    saturated."""
-    (
-        steps,
-        steps_ss,
-        sum_e2,
-        sum_e2_ss,
-        max_abs_e_ss,
-        max_xi,
-        violation_steps,
-        violation_steps_ss,
-        first_exit,
-        sum_u2,
-        tv_u,
-        peak_u,
-        u_prev,
-        saturated_steps,
-    ) = sums
-    for b in range(e.shape[0]):
-        if not active[b]:
-            continue
-        steps[b] += 1
-        t = steps[b] * dt
-        steady = t > transient + 1e-9 * dt
-        if steady:
-            steps_ss[b] += 1
-        if viol[b, 0] or viol[b, 1]:
-            violation_steps[b] += 1
-            if steady:
-                violation_steps_ss[b] += 1
-            if math.isnan(first_exit[b]):
-                first_exit[b] = t
-        if abs(u[b, 0]) >= u_bound or abs(u[b, 1]) >= u_bound:
-            saturated_steps[b] += 1
-        for j in range(2):
-            e2 = e[b, j] * e[b, j]
-            sum_e2[b, j] += e2
-            if steady:
-                sum_e2_ss[b, j] += e2
-                max_abs_e_ss[b, j] = max(max_abs_e_ss[b, j], abs(e[b, j]))
-            max_xi[b, j] = max(max_xi[b, j], xi[b, j])
-            sum_u2[b, j] += u[b, j] * u[b, j]
-            tv_u[b, j] += abs(u[b, j] - u_prev[b, j])
-            peak_u[b, j] = max(peak_u[b, j], abs(u[b, j]))
-            u_prev[b, j] = u[b, j]
 
 
 class MetricAccumulator:
@@ -195,6 +147,12 @@ class MetricAccumulator:
         )
         """The running sums and extremes, in the order the compiled update takes them."""
 
+    @property
+    def u_bound(self) -> float:
+        """The torque magnitude from which a step counts as saturated (``u_max`` less a rounding's
+        margin; inf without ``u_max``)."""
+        return self._u_bound
+
     def restart(self, rows: Any) -> None:
         """Start new episodes in ``rows`` (their metrics count from zero again)."""
         for arr in self.sums:
@@ -210,7 +168,9 @@ class MetricAccumulator:
         truncated = np.asarray(truncated, dtype=bool).reshape(-1)
         ended = self.active & (terminated | truncated)
         failed_now = self.active & terminated
-        _accumulate(
+        accumulate(
+            0,
+            self.n,
             np.asarray(info["tracking_error"], dtype=np.float64).reshape(-1, 2),
             np.asarray(info["xi"], dtype=np.float64).reshape(-1, 2),
             np.asarray(info["violation"], dtype=bool).reshape(-1, 2),
@@ -229,6 +189,13 @@ class MetricAccumulator:
                 self.failed[b] |= self.reason[b] in _FAILURES
         self.active &= ~ended
         return ended
+
+    def ended_with(self, status: np.ndarray) -> None:
+        """The episodes that terminated with these status codes (0: not terminated, as a compiled
+        loop records them): their ``termination_reason``, failed on a physical failure."""
+        for b in np.flatnonzero(status):
+            self.reason[b] = TERMINATION_REASONS[int(status[b])]
+            self.failed[b] |= self.reason[b] in _FAILURES
 
     def mark_failed(self, rows: Any, reason: str) -> None:
         """The policy raised: these rows failed with ``reason`` and stop counting."""
@@ -386,6 +353,12 @@ def rollout(
     obs, _ = env.reset(seed=seed, options=options)
     space = env.single_action_space if vector else env.action_space
     acc = MetricAccumulator(n, dt, transient, u_max=float(np.max(np.abs(space.high))))
+    core = None if record else closed_loop.core_of(env)
+    fused = None if core is None or not hasattr(policy, "closed_loop") else policy.closed_loop(n)
+    if fused is not None:  # the policy's compiled loop: no Python per step
+        how = {"vector": vector, "shape": env.action_space.shape, "progress": progress}
+        errors = _rollout_compiled(fused, core, policy, obs, acc, total, how)
+        return Rollout(acc.result(), {}, errors, dt)
     traces = new_traces(total, n) if record else {}
     errors: dict[int, str] = {}
     state, episode_start = None, np.ones(n, dtype=bool)
@@ -442,18 +415,61 @@ def _act(
         if not np.all(np.isfinite(action)):
             raise ValueError(f"policy returned a non-finite action {action.tolist()}")
     except Exception as exc:  # a policy that raises fails its episodes, the run goes on
-        message = f"{type(exc).__name__}: {exc}"
-        for b in np.flatnonzero(acc.active):
-            errors[int(b)] = message
-        acc.mark_failed(acc.active.copy(), message)
+        _fail_active(acc, errors, exc)
         return None, state
     fault = getattr(state, "fault", None)  # a controller in safe mode flags rows it zeroed
-    if fault is not None and np.any(np.asarray(fault).reshape(-1)[acc.active] != 0):
-        rows = acc.active & (np.asarray(fault).reshape(-1) != 0)
+    if fault is not None:
+        _fail_faulted(acc, errors, np.asarray(fault).reshape(-1) != 0)
+    return action, state
+
+
+def _fail_active(acc: MetricAccumulator, errors: dict[int, str], exc: BaseException) -> None:
+    """The policy raised ``exc``: every active episode fails with it."""
+    message = f"{type(exc).__name__}: {exc}"
+    for b in np.flatnonzero(acc.active):
+        errors[int(b)] = message
+    acc.mark_failed(acc.active.copy(), message)
+
+
+def _fail_faulted(acc: MetricAccumulator, errors: dict[int, str], faulted: np.ndarray) -> None:
+    """A controller in safe mode zeroed the ``faulted`` rows: their active episodes fail."""
+    rows = acc.active & faulted
+    if rows.any():
         for b in np.flatnonzero(rows):
             errors[int(b)] = "controller fault (non-finite internal state)"
         acc.mark_failed(rows, "controller fault")
-    return action, state
+
+
+def _rollout_compiled(
+    fused: Fused, core: Any, policy: Any, obs: Any, acc: MetricAccumulator, total: int, how: dict
+) -> dict[int, str]:
+    """:func:`rollout` through the policy's compiled loop (:mod:`nsmooth_envs.closed_loop`): the
+    same metrics, and the same failures, as the loop through ``predict``; returns the errors."""
+    errors: dict[int, str] = {}
+    rows = np.array(obs, dtype=np.float64, ndmin=2, order="C")  # the loop steps it in place
+
+    def refused(seen: np.ndarray) -> None:  # predict raises on it, as the loop through it would
+        action, _ = _act(
+            policy, seen if how["vector"] else seen[0], fused.state, False, True, how["shape"], acc, errors
+        )
+        if action is not None:  # the compiled check and predict's disagree: never silent
+            _fail_active(acc, errors, ValueError("observation outside the policy's range"))
+
+    end_code = closed_loop.run(
+        fused,
+        core,
+        rows,
+        acc,
+        total,
+        {
+            "progress": how["progress"],
+            "refused": refused,
+            "failed": lambda exc: _fail_active(acc, errors, exc),
+            "faulted": lambda faulted: _fail_faulted(acc, errors, faulted),
+        },
+    )
+    acc.ended_with(end_code)
+    return errors
 
 
 def _batched(info: dict[str, Any], vector: bool) -> dict[str, Any]:

@@ -7,6 +7,8 @@ a string into an RGB image. A character without a glyph is drawn as a box.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 __all__ = ["GLYPHS", "draw_text", "text_width", "GLYPH_WIDTH", "GLYPH_HEIGHT"]
@@ -40,19 +42,36 @@ def text_width(text: str, scale: int = 1) -> int:
     return len(text) * (GLYPH_WIDTH + 1) * scale
 
 
+@functools.lru_cache(maxsize=2048)
+def _mask(text: str) -> np.ndarray:
+    """The font pixels of ``text`` as a boolean image ``(GLYPH_HEIGHT, text_width(text))``, made
+    once per string (a frame's labels repeat from frame to frame: stamping them pixel by pixel in
+    Python was a third of a frame's drawing)."""
+    mask = np.zeros((GLYPH_HEIGHT, text_width(text)), dtype=bool)
+    for k, char in enumerate(text):
+        for c, bits in enumerate(GLYPHS.get(char, _BOX)):
+            for r in range(GLYPH_HEIGHT):
+                mask[r, k * (GLYPH_WIDTH + 1) + c] = bool(bits >> r & 1)
+    mask.flags.writeable = False
+    return mask
+
+
 def draw_text(img: np.ndarray, x: int, y: int, text: str, color, scale: int = 1) -> None:
-    """Stamp ``text`` with its top-left corner at pixel ``(x, y)``; what falls outside ``img`` is
-    cut off.
+    """Stamp ``text`` with its top-left corner at pixel ``(x, y)``; a font pixel (``scale`` image
+    pixels across) that does not fit inside ``img`` whole is left out.
 
     :param scale: pixels per font pixel
     """
     height, width = img.shape[:2]
-    for k, char in enumerate(text):
-        columns = GLYPHS.get(char, _BOX)
-        left = x + k * (GLYPH_WIDTH + 1) * scale
-        for c, bits in enumerate(columns):
-            for r in range(GLYPH_HEIGHT):
-                if bits >> r & 1:
-                    x0, y0 = left + c * scale, y + r * scale
-                    if 0 <= x0 and x0 + scale <= width and 0 <= y0 and y0 + scale <= height:
-                        img[y0 : y0 + scale, x0 : x0 + scale] = color
+    mask = _mask(text)
+    # the font pixels that fit whole: columns c with 0 <= x + c s and x + (c + 1) s <= width
+    c0, r0 = max(0, -(x // scale)), max(0, -(y // scale))
+    c1 = min(mask.shape[1], (width - x) // scale) if width >= x else 0
+    r1 = min(mask.shape[0], (height - y) // scale) if height >= y else 0
+    if c0 >= c1 or r0 >= r1:
+        return
+    part = mask[r0:r1, c0:c1]
+    if scale != 1:
+        part = np.repeat(np.repeat(part, scale, axis=0), scale, axis=1)
+    top, left = y + r0 * scale, x + c0 * scale
+    img[top : top + part.shape[0], left : left + part.shape[1]][part] = color

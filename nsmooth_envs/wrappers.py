@@ -19,6 +19,8 @@ The metrics are :class:`~nsmooth_envs.evaluation.MetricAccumulator`'s (the modul
 
 from __future__ import annotations
 
+import re
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -27,7 +29,13 @@ from gymnasium.vector import AutoresetMode, VectorWrapper
 
 from .evaluation import MetricAccumulator, rms_over_joints
 
-__all__ = ["RecordFunnelStatistics", "RecordFunnelStatisticsVector", "FUNNEL_STATISTICS", "funnel_statistics"]
+__all__ = [
+    "RecordFunnelStatistics",
+    "RecordFunnelStatisticsVector",
+    "VideoFrames",
+    "FUNNEL_STATISTICS",
+    "funnel_statistics",
+]
 
 FUNNEL_STATISTICS = (
     "funnel_violation_fraction",
@@ -147,3 +155,61 @@ class RecordFunnelStatisticsVector(VectorWrapper):
 def _column(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
     """``mask (n,)`` shaped to broadcast against ``like (n, ...)``."""
     return mask.reshape((-1,) + (1,) * (np.ndim(like) - 1))
+
+
+_EMPTY_RENDER = "Trying to capture render frame but 'env.render()' has just been called"
+
+
+class VideoFrames(gym.Wrapper):
+    """Frames at a video's rate, not one per control period: ``RecordVideo(VideoFrames(env, 50),
+    folder)`` records a 10 s episode at 1 kHz as 500 frames of a 50 fps video (a frame per step
+    would be 10 000 frames, drawn at about 10 ms each, in a 1000 fps file).
+
+    The frame is drawn only every ``stride = round(1 / (fps dt))`` steps and at each reset;
+    :meth:`render` follows Gymnasium's ``"rgb_array_list"`` mode (the frames drawn since the last
+    call), which ``RecordVideo`` records one frame per call from. On the steps between frames it
+    returns an empty list, on which ``RecordVideo`` would warn at every call: this wrapper
+    silences that one warning.
+
+    :param env: an nsmooth env made with ``render_mode="rgb_array"`` (or a wrapper of one)
+    :param fps: frames per second of episode time (the video's frame rate, ``metadata["render_fps"]``)
+    """
+
+    def __init__(self, env: gym.Env, fps: int = 50) -> None:
+        super().__init__(env)
+        if env.render_mode != "rgb_array":
+            raise ValueError(
+                f"VideoFrames needs an env made with render_mode='rgb_array', got {env.render_mode!r}"
+            )
+        if isinstance(fps, bool) or not isinstance(fps, int | np.integer) or fps < 1:
+            raise ValueError(f"fps must be a whole number of frames per second >= 1, got {fps!r}")
+        dt = float(env.unwrapped.dt)
+        self.stride = max(1, round(1.0 / (fps * dt)))
+        self.metadata = {**env.metadata, "render_fps": max(1, round(1.0 / (self.stride * dt)))}
+        self._frames: list[np.ndarray] = []
+        self._steps = 0
+        warnings.filterwarnings("ignore", message=f".*{re.escape(_EMPTY_RENDER)}")
+
+    @property
+    def render_mode(self) -> str:
+        """``"rgb_array_list"``: :meth:`render` returns the frames drawn since its last call."""
+        return "rgb_array_list"
+
+    def reset(self, **kwargs: Any):
+        """Reset the env and draw the episode's first frame."""
+        out = self.env.reset(**kwargs)
+        self._steps, self._frames = 0, [self.env.render()]
+        return out
+
+    def step(self, action: Any):
+        """Step the env; draw a frame every ``stride`` steps and at the episode's last."""
+        out = self.env.step(action)
+        self._steps += 1
+        if self._steps % self.stride == 0 or out[2] or out[3]:
+            self._frames.append(self.env.render())
+        return out
+
+    def render(self) -> list[np.ndarray]:
+        """The frames drawn since the last call (an empty list between frames)."""
+        frames, self._frames = self._frames, []
+        return frames

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 from nsmooth import controllers
 from nsmooth_envs.plants import get_plant
@@ -80,3 +81,37 @@ def test_the_time_bar_fills_as_the_episode_goes_not_as_ten_seconds_go():
     for _ in range(50):
         obs, *_ = env.step(pid.predict(obs)[0])
     assert abs(_pixels(env.render(), COLORS["time"], np.s_[HEIGHT - 3, :]) - 0.2 * WIDTH) <= 1
+
+
+def test_video_frames_come_at_the_video_rate_and_record_with_record_video(tmp_path):
+    """VideoFrames: a frame at each reset and every 1 / fps s of episode time (the last step's
+    too), handed out once each; RecordVideo writes them as a video of that rate."""
+    from nsmooth_envs.wrappers import VideoFrames
+
+    env = VideoFrames(gym.make("BLFScorbot-v0", render_mode="rgb_array", episode_seconds=0.41), fps=50)
+    assert env.metadata["render_fps"] == 50 and env.stride == 20 and env.render_mode == "rgb_array_list"
+    env.reset(seed=0)
+    counts = [len(env.render())]
+    done = False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(np.zeros(2))
+        counts.append(len(env.render()))
+        done = terminated or truncated
+    assert counts[0] == 1 and sum(counts) == 1 + 20 + 1  # the reset, steps 20, 40, ..., 400, step 410
+    assert [k for k, c in enumerate(counts) if c] == [0, *range(20, 401, 20), 410]
+    with pytest.raises(ValueError, match="render_mode='rgb_array'"):
+        VideoFrames(gym.make("BLFScorbot-v0"), fps=50)
+    with pytest.raises(ValueError, match="fps"):
+        VideoFrames(gym.make("BLFScorbot-v0", render_mode="rgb_array"), fps=0)
+    moviepy = pytest.importorskip("moviepy")
+    recorder = gym.wrappers.RecordVideo(
+        VideoFrames(gym.make("BLFScorbot-v0", render_mode="rgb_array", episode_seconds=0.4), fps=25),
+        str(tmp_path),
+    )
+    recorder.reset(seed=0)
+    for _ in range(400):
+        recorder.step(np.zeros(2))
+    assert len(recorder.recorded_frames) == 11  # the reset and every 40 steps
+    recorder.close()
+    clip = moviepy.VideoFileClip(str(next(tmp_path.glob("*.mp4"))))
+    assert clip.fps == 25 and 0.4 <= clip.duration <= 0.44  # (moviepy reads the last frame's end as 0.4)

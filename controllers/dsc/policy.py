@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth_envs.closed_loop import Fused
 from nsmooth_envs.compiled import run_rows, splits
 from nsmooth_envs.params import flatten
 from nsmooth_envs.plants import compiled_plant
@@ -19,6 +20,7 @@ from ..base import ArrayState, NominalPlant, StatefulPolicy
 from .config import DSCConfig, DSCGains, input_ranges, joint_constants, switches
 from .kernel import FAULTS, SIGNALS, STATE, check_observations, dsc_rows, dsc_threads
 from .law import OBSERVED
+from .loop import dsc_loop
 
 __all__ = ["DSC", "DSCState", "MIN_FUNNEL"]
 
@@ -133,6 +135,12 @@ class DSC(StatefulPolicy):
                 (u, state.signals, state.fault),
                 threaded=dsc_threads,
             )
+        self._faults(state)
+        return u
+
+    def _faults(self, state: DSCState) -> np.ndarray:
+        """Raise what a faulted call raises (a refused observation, or a state gone non-finite
+        unless ``safe_mode``); return the rows the safe mode zeroed."""
         if state.fault.any():
             observed = np.flatnonzero(state.fault == FAULTS.index("observation"))
             if observed.size:
@@ -147,7 +155,26 @@ class DSC(StatefulPolicy):
                     f"{self.name}: controller state {what!r} became non-finite in env(s) "
                     f"{bad.tolist()} (config.safe_mode=True outputs zero torque instead)"
                 )
-        return u
+        return state.fault != 0
+
+    def closed_loop(self, n: int) -> Fused:
+        """The compiled loop of this controller and an env for ``n`` envs
+        (:mod:`nsmooth_envs.closed_loop`; :func:`nsmooth_envs.evaluation.rollout` runs it), on
+        the state ``predict(obs)`` would use."""
+        state = self.state if self.state is not None and self.state.n == n else self._new_state(n)
+        self.state = state
+        u = np.zeros((n, 2))
+        args = (self._law, self._nets, _state_arrays(state), (u, state.signals, state.fault))
+        return Fused(
+            dsc_loop,
+            args,
+            state,
+            u,
+            self._obs_low,
+            self._obs_high,
+            0.5 * self.plant.dt,
+            lambda: self._faults(state),
+        )
 
     def signals(self, state: DSCState | None = None) -> dict[str, np.ndarray]:
         """The internal signals of the last call, ``{name: (n, 2)}``
