@@ -14,6 +14,8 @@ blocks, :data:`GENERATORS`:
   an older file lacks is skipped and named), a chattering cell marked ⚠;
 * ``leaderboard-digest PLANT``: per scenario of that file, the rows that hold every episode and
   the lowest violating share, and the rows that never hold or chatter;
+* ``leaderboard-compact PLANT``: every row of that file on every scenario as violating /
+  episodes, in two tables of half the columns each;
 * ``scenario-table SCENARIO``: one scenario's cells of both plants' leaderboards side by side
   (violating / episodes, interval, share of steps at the torque bound);
 * ``paper-claims``: the paper's claims (:data:`CLAIMS`) as both plants' leaderboards test them.
@@ -234,6 +236,35 @@ def scenario_table(root: Path, scenario: str) -> str:
     return "\n".join(lines)
 
 
+def _compact(cell: dict[str, Any] | None) -> str:
+    """``k/n`` (violating / episodes), bold where none violates, ``⚠`` chattering, ``·`` not run."""
+    if _not_run(cell):
+        return "·" if cell else "–"
+    text = f"{cell['violating']}/{cell['episodes']}"
+    return (f"**{text}**" if cell["violating"] == 0 else text) + (
+        f" {CHATTER}" if cell.get("chattering") else ""
+    )
+
+
+def leaderboard_compact(root: Path, plant: str) -> str:
+    """``leaderboard-compact PLANT``: every row on every scenario as ``k/n``, in two tables of
+    half the columns each (a page 1280 px wide shows them whole)."""
+    board = leaderboard(root, plant)
+    names = _scenario_names(board)
+    half = (len(names) + 1) // 2
+    lines = [
+        "Each cell: violating episodes / episodes (**bold**: none left the funnel; "
+        f"{CHATTER}: chattering; ·: not run, the contender runs a subset)."
+    ]
+    for part in (names[:half], names[half:]):
+        rows = [
+            [_label(c), *(_compact(board["cells"].get(c, {}).get(n)) for n in part)]
+            for c in board["contenders"]
+        ]
+        lines += ["", *_table(["contender", *(f"`{n}`" for n in part)], rows)]
+    return "\n".join(lines)
+
+
 BLF = ("BLF-CESN-WO", "BLF-CESN-WF", "BLF-CESN-WDF")
 QLF = ("QLF-CMAC-WO", "QLF-CESN-WO", "QLF-CESN-WF", "QLF-CESN-WDF")
 CLAIMS = (
@@ -291,6 +322,7 @@ def paper_claims(root: Path) -> str:
 GENERATORS: dict[str, Callable[..., str]] = {
     "leaderboard-summary": leaderboard_summary,
     "leaderboard-digest": leaderboard_digest,
+    "leaderboard-compact": leaderboard_compact,
     "scenario-table": scenario_table,
     "paper-claims": paper_claims,
 }

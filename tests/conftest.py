@@ -23,6 +23,7 @@ def pytest_configure(config):
     import gymnasium as gym
 
     from nsmooth import controllers
+    from nsmooth_envs.evaluation import rollout
 
     start = time.perf_counter()
     try:
@@ -36,6 +37,8 @@ def pytest_configure(config):
                 if name != "NMPC":  # CasADi, no numba kernel
                     controllers.make(name, env).predict(obs)
                     controllers.make(name, venv).predict(vobs)
+            for name in ("BLF-CESN-WO", "PD"):  # the compiled closed loops (nsmooth_envs.closed_loop)
+                rollout(controllers.make(name, venv), venv, max_steps=2)
             env.close(), venv.close()
     except Exception as exc:  # noqa: BLE001  (the tests that need the kernels report it)
         print(f"\n(kernel warm-up failed: {type(exc).__name__}: {exc})")
