@@ -15,7 +15,7 @@ blocks, :data:`GENERATORS`:
 * ``leaderboard-digest PLANT``: per scenario of that file, the rows that hold every episode and
   the lowest violating share, and the rows that never hold or chatter;
 * ``leaderboard-compact PLANT``: every row of that file on every scenario as violating /
-  episodes, in two tables of half the columns each;
+  episodes, in tables of at most six columns;
 * ``scenario-table SCENARIO``: one scenario's cells of both plants' leaderboards side by side
   (violating / episodes, interval, share of steps at the torque bound);
 * ``paper-claims``: the paper's claims (:data:`CLAIMS`) as both plants' leaderboards test them.
@@ -236,6 +236,10 @@ def scenario_table(root: Path, scenario: str) -> str:
     return "\n".join(lines)
 
 
+COMPACT_COLUMNS = 6
+"""The most scenario columns a compact table has."""
+
+
 def _compact(cell: dict[str, Any] | None) -> str:
     """``k/n`` (violating / episodes), bold where none violates, ``⚠`` chattering, ``·`` not run."""
     if _not_run(cell):
@@ -247,16 +251,17 @@ def _compact(cell: dict[str, Any] | None) -> str:
 
 
 def leaderboard_compact(root: Path, plant: str) -> str:
-    """``leaderboard-compact PLANT``: every row on every scenario as ``k/n``, in two tables of
-    half the columns each (a page 1280 px wide shows them whole)."""
+    """``leaderboard-compact PLANT``: every row on every scenario as ``k/n``, in tables of at most
+    :data:`COMPACT_COLUMNS` columns (a page 1280 px wide shows each whole)."""
     board = leaderboard(root, plant)
     names = _scenario_names(board)
-    half = (len(names) + 1) // 2
+    parts = -(-len(names) // COMPACT_COLUMNS)
+    size = -(-len(names) // parts)
     lines = [
         "Each cell: violating episodes / episodes (**bold**: none left the funnel; "
         f"{CHATTER}: chattering; ·: not run, the contender runs a subset)."
     ]
-    for part in (names[:half], names[half:]):
+    for part in (names[k : k + size] for k in range(0, len(names), size)):
         rows = [
             [_label(c), *(_compact(board["cells"].get(c, {}).get(n)) for n in part)]
             for c in board["contenders"]
