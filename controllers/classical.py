@@ -38,9 +38,10 @@ from nsmooth_envs.params import flatten
 from nsmooth_envs.plants import get_plant, per_plant, plant_holding
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
-from .naive_loop import PD as PD_LAW
-from .naive_loop import PID as PID_LAW
-from .naive_loop import ZERO, naive_loop
+from .classical_loop import PD as PD_LAW
+from .classical_loop import PID as PID_LAW
+from .classical_loop import PID_DZ as PID_DZ_LAW
+from .classical_loop import ZERO, classical_loop
 
 __all__ = [
     "ClassicalPolicy",
@@ -163,28 +164,36 @@ class ClassicalPolicy(StatefulPolicy):
         raise NotImplementedError
 
     _LAW: int | None = None
-    """The naive baselines' compiled law (:mod:`nsmooth.controllers.naive_loop`), None for the others."""
+    """The compiled law (:mod:`nsmooth.controllers.classical_loop`), None for a controller without one."""
 
     def closed_loop(self, n: int) -> Fused | None:
-        """The compiled loop of a naive baseline and an env for ``n`` envs
-        (:mod:`nsmooth_envs.closed_loop`), on the state ``predict(obs)`` would use; None for a
-        controller without one (``rollout`` then steps through ``predict``)."""
+        """The compiled loop of this controller and an env for ``n`` envs
+        (:mod:`nsmooth.controllers.classical_loop`), on the state ``predict(obs)`` would use; None
+        for a controller without one (``rollout`` then steps through ``predict``)."""
         if self._LAW is None:
             return None
         state = self.state if self.state is not None and self.state.n == n else self._new_state(n)
         self.state = state
-        integral = getattr(state, "integral", np.zeros((n, 2)))
         u = np.zeros((n, 2))
         gains = np.array([getattr(self, g, np.zeros(2)) for g in ("kp", "ki", "kd")])
-        cols = np.array([[self._cols["e"][j], self._cols["e_dot"][j]] for j in range(2)], dtype=np.int64)
+        cols = np.array([[self._cols[f][j] for f in ("e", "e_dot", "q")] for j in range(2)], dtype=np.int64)
         limits = (float(self.plant.torque_limit), float(self.plant.dt))
-        args = (self._LAW, cols, gains, limits, integral, np.zeros((n, 2)), u, np.zeros(n, dtype=np.int64))
+        integral = getattr(state, "integral", np.zeros((n, 2)))
+        args = (self._LAW, cols, gains, limits, integral, integral.copy(), u, np.zeros(n, dtype=np.int64))
+        args += (self._model_args(n, state),)
 
         def failure() -> np.ndarray:  # what predict raises on a torque that is not finite
             bad = np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()
             raise FloatingPointError(f"{self.name}: non-finite torque in env(s) {bad} (state unchanged)")
 
-        return Fused(naive_loop, args, state, u, self._obs_low, self._obs_high, 0.5 * self.plant.dt, failure)
+        return Fused(
+            classical_loop, args, state, u, self._obs_low, self._obs_high, 0.5 * self.plant.dt, failure
+        )
+
+    def _model_args(self, n: int, state: Any) -> tuple:
+        """The ``model`` group of :func:`~nsmooth.controllers.classical_loop.classical_rows`: a
+        model-free law's placeholder (PID-DZ gives its nominal model)."""
+        return (0, np.zeros(1), 0, np.ones((4, 2)), 1.0, np.zeros((n, 2)))
 
     def _config_dict(self) -> dict[str, Any]:
         gains = {g: getattr(self, g).tolist() for g in self._gains}
@@ -375,6 +384,14 @@ class PIDDeadzone(ClassicalPolicy):
     def initial_state(self, n: int) -> ArrayState:
         """The error integral and the torques in flight per env, zero."""
         return _IntegralPredictorState(n)
+
+    _LAW = PID_DZ_LAW
+
+    def _model_args(self, n: int, state: Any) -> tuple:
+        m = self.model
+        deadzone = np.array([m.dr, m.dl, m.mr, m.ml], dtype=np.float64).reshape(4, 2)
+        delay = int(self.plant.action_delay)
+        return (m.spec.plant_id, m._flat_params, delay, deadzone, float(self.deadzone_eps), state.e_dot_prev)
 
     def _bandwidth(self, gains: dict[str, Any]) -> float:
         return float(np.sqrt(np.max(np.asarray(gains["kp"], float) / np.asarray(self.plant.inertia))))

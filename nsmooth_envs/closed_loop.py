@@ -2,9 +2,9 @@
 no Python per step (docs/performance.md#fused-loop).
 
 :func:`nsmooth_envs.evaluation.rollout` runs a policy this way when the policy offers a compiled
-loop (``policy.closed_loop(n)``, a :class:`Fused`; the DSC family and the naive controllers of
-:mod:`nsmooth.controllers` do) and the env is an nsmooth env as ``gymnasium.make`` /
-``gymnasium.make_vec`` return it; otherwise, and for a recorded rollout, step by step through
+loop (``policy.closed_loop(n)``, a :class:`Fused`; the DSC family, zero, PD, PID and PID-DZ
+of :mod:`nsmooth.controllers` do) and the env is an nsmooth env as ``gymnasium.make`` /
+``gymnasium.make_vec`` return it (a recorded rollout included); otherwise step by step through
 ``predict``. Both give the same metrics bitwise (tests/test_closed_loop.py): the compiled loop
 runs the same kernels on the same arrays, the env's :func:`~nsmooth_envs.kernel.step_rows` and the
 controller's own, and measures with the same :func:`accumulate`.
@@ -38,9 +38,10 @@ The argument groups (plain tuples):
 * ``env = (task, state, uniform, held, info, noise, obs)``: the core's kernel arguments
   (:meth:`~nsmooth_envs.core.TrackingCore.loop_arguments`), an info block, ``noise = (noisy,
   chunk)`` and the observations the step writes (``check[0]``);
-* ``acc = (sums, active, end_code, dt, transient, u_bound, scratch)``: the accumulator's running
-  sums and active rows (:class:`~nsmooth_envs.evaluation.MetricAccumulator`), each row's status
-  when its episode ended, and ``scratch = (e, xi, viol, u)`` ``(n, 2)`` buffers;
+* ``acc = (sums, active, end_code, dt, transient, u_bound, scratch, traces)``: the accumulator's
+  running sums and active rows (:class:`~nsmooth_envs.evaluation.MetricAccumulator`), each row's
+  status when its episode ended, ``scratch = (e, xi, viol, u)`` ``(n, 2)`` buffers and the
+  per-step traces (:func:`new_traces`; kept for a recorded rollout);
 * ``check = (obs, reset, low, high, t_col, half_dt)``: the observations (updated in place by the
   env step), the controller's restart flags, the policy's observation range and the time column.
 """
@@ -59,6 +60,7 @@ from .core import NOISE_CHUNK, TrackingCore
 from .env import TrackingEnv
 from .kernel import step_rows
 from .task import INFO, OBS_NAMES, STATUS
+from .traces import TRACE_FIELDS
 from .vector import TrackingVectorEnv
 
 __all__ = [
@@ -72,6 +74,9 @@ __all__ = [
     "before_control",
     "control_ok",
     "step_and_measure",
+    "record",
+    "new_traces",
+    "traces_of",
     "core_of",
     "run",
 ]
@@ -196,13 +201,61 @@ def control_ok(active, u, fault):
     return True
 
 
+_TRACED_INFO = (
+    INFO.tracking_error,
+    INFO.funnel_upper,
+    INFO.funnel_lower,
+    INFO.xi,
+    INFO.commanded_torque,
+    INFO.applied_torque,
+    INFO.friction_torque,
+)
+"""The info rows of the traces after ``q`` and ``yd``, in :data:`~nsmooth_envs.traces.TRACE_FIELDS`' order."""
+
+
+def new_traces(total: int, n: int, recording: bool) -> tuple:
+    """The ``traces`` of an ``acc`` group: ``(recording, t (T,), values (T, 9, n, 2), violation
+    (T, n, 2), q_cols, yd_cols)``, the values in :data:`~nsmooth_envs.traces.TRACE_FIELDS`' order
+    (empty arrays when not recording)."""
+    steps = total if recording else 0
+    q_cols = np.array([OBS_NAMES.index(f"q_{j}") for j in range(2)], dtype=np.int64)
+    yd_cols = np.array([OBS_NAMES.index(f"yd_{j}") for j in range(2)], dtype=np.int64)
+    values = np.zeros((steps, 2 + len(_TRACED_INFO), n, 2))
+    return recording, np.zeros(steps), values, np.zeros((steps, n, 2), dtype=bool), q_cols, yd_cols
+
+
+def traces_of(traces: tuple) -> dict[str, np.ndarray]:
+    """The traces as :func:`~nsmooth_envs.evaluation.rollout` returns them: ``{field: (T, n, 2)}``
+    (views of the one array the loop writes) and ``t``."""
+    _, t, values, violation, _, _ = traces
+    named = [f for f in TRACE_FIELDS if f not in ("t", "violation")]
+    return {"t": t, **{f: values[:, i] for i, f in enumerate(named)}, "violation": violation}
+
+
+@jit
+def record(k, dt, info, obs, active, traces):
+    """Step ``k``'s traces of the active rows: what :func:`nsmooth_envs.traces.record_step` keeps
+    (a row's values after its episode ended are its last ones once the traces are finished)."""
+    t, values, violation, q_cols, yd_cols = traces[1], traces[2], traces[3], traces[4], traces[5]
+    t[k] = (k + 1) * dt
+    for b in range(obs.shape[0]):
+        if not active[b]:
+            continue
+        for j in range(2):
+            values[k, 0, b, j] = obs[b, q_cols[j]]
+            values[k, 1, b, j] = obs[b, yd_cols[j]]
+            for f in range(len(_TRACED_INFO)):
+                values[k, 2 + f, b, j] = info[_TRACED_INFO[f] + j, b]
+            violation[k, b, j] = info[INFO.violation + j, b] != 0.0
+
+
 @jit
 def step_and_measure(env, u, k, last, acc):
     """Step ``k`` of the env's active rows under torques ``u (n, 2)``, then measure it: the
     metrics (:func:`accumulate`) and the rows whose episode ended (terminated, truncated, or
     ``k == last``; their status in ``end_code``). Returns the rows still active."""
     task, state, uniform, held, info = env[0], env[1], env[2], env[3], env[4]
-    sums, active, end_code, dt, transient, u_bound, scratch = acc
+    sums, active, end_code, dt, transient, u_bound, scratch, traces = acc
     e, xi, viol, uc = scratch
     obs = env[6]
     n = u.shape[0]
@@ -241,6 +294,8 @@ def step_and_measure(env, u, k, last, acc):
             xi[b, j] = info[INFO.xi + j, b]
             viol[b, j] = info[INFO.violation + j, b] != 0.0
             uc[b, j] = info[INFO.commanded_torque + j, b]
+    if traces[0]:
+        record(k, dt, info, obs, active, traces)
     accumulate(0, n, e, xi, viol, uc, active, dt, transient, u_bound, sums)
     left = 0
     for b in range(n):
@@ -274,7 +329,13 @@ def core_of(env: Any) -> TrackingCore | None:
 
 
 def run(
-    fused: Fused, core: TrackingCore, obs: np.ndarray, accumulator: Any, total: int, on: dict[str, Callable]
+    fused: Fused,
+    core: TrackingCore,
+    obs: np.ndarray,
+    accumulator: Any,
+    total: int,
+    on: dict[str, Callable],
+    traces: tuple,
 ) -> np.ndarray:
     """Drive ``fused.loop`` over ``total`` steps from ``obs (n, obs_dim)`` (after the env's reset).
 
@@ -283,6 +344,7 @@ def run(
         (an observation the policy refuses: fail every active row as ``predict`` would),
         ``failed(exc)`` (the control raised: every active row fails), ``faulted(rows)`` (safe
         mode: those rows fail, the others go on)
+    :param traces: :func:`new_traces`
     :return: each row's status code where its episode terminated (0 elsewhere)
     """
     n = core.n
@@ -297,6 +359,7 @@ def run(
         accumulator.transient,
         accumulator.u_bound,
         scratch,
+        traces,
     )
     t_col = OBS_NAMES.index("t")
     check = (obs, np.ones(n, dtype=bool), fused.low, fused.high, t_col, fused.half_dt)

@@ -353,12 +353,11 @@ def rollout(
     obs, _ = env.reset(seed=seed, options=options)
     space = env.single_action_space if vector else env.action_space
     acc = MetricAccumulator(n, dt, transient, u_max=float(np.max(np.abs(space.high))))
-    core = None if record else closed_loop.core_of(env)
+    core = closed_loop.core_of(env)
     fused = None if core is None or not hasattr(policy, "closed_loop") else policy.closed_loop(n)
     if fused is not None:  # the policy's compiled loop: no Python per step
-        how = {"vector": vector, "shape": env.action_space.shape, "progress": progress}
-        errors = _rollout_compiled(fused, core, policy, obs, acc, total, how)
-        return Rollout(acc.result(), {}, errors, dt)
+        how = {"vector": vector, "shape": env.action_space.shape, "progress": progress, "record": record}
+        return _rollout_compiled(fused, core, policy, obs, acc, total, how)
     traces = new_traces(total, n) if record else {}
     errors: dict[int, str] = {}
     state, episode_start = None, np.ones(n, dtype=bool)
@@ -442,10 +441,11 @@ def _fail_faulted(acc: MetricAccumulator, errors: dict[int, str], faulted: np.nd
 
 def _rollout_compiled(
     fused: Fused, core: Any, policy: Any, obs: Any, acc: MetricAccumulator, total: int, how: dict
-) -> dict[int, str]:
+) -> Rollout:
     """:func:`rollout` through the policy's compiled loop (:mod:`nsmooth_envs.closed_loop`): the
-    same metrics, and the same failures, as the loop through ``predict``; returns the errors."""
+    same metrics, traces (``how["record"]``) and failures as the loop through ``predict``."""
     errors: dict[int, str] = {}
+    traces = closed_loop.new_traces(total, core.n, how["record"])
     rows = np.array(obs, dtype=np.float64, ndmin=2, order="C")  # the loop steps it in place
 
     def refused(seen: np.ndarray) -> None:  # predict raises on it, as the loop through it would
@@ -467,9 +467,14 @@ def _rollout_compiled(
             "failed": lambda exc: _fail_active(acc, errors, exc),
             "faulted": lambda faulted: _fail_faulted(acc, errors, faulted),
         },
+        traces,
     )
     acc.ended_with(end_code)
-    return errors
+    metrics = acc.result()
+    kept = closed_loop.traces_of(traces) if how["record"] else {}
+    if kept:
+        finish_traces(kept, metrics["steps"])
+    return Rollout(metrics, kept, errors, acc.dt)
 
 
 def _batched(info: dict[str, Any], vector: bool) -> dict[str, Any]:

@@ -88,6 +88,23 @@ def test_the_compiled_loop_is_the_predict_loop_bitwise(env_id, name):
 
 
 @pytest.mark.parametrize("env_id", nsmooth_envs.ENV_IDS)
+@pytest.mark.parametrize("name", ["BLF-CESN-WO", "PID-DZ"])
+def test_the_recorded_traces_are_the_predict_loops(env_id, name):
+    """Every trace of every episode up to its end, episodes of different lengths among them (the
+    pendulum under zero torque falls)."""
+    (fused, _), (plain, _) = _both(
+        lambda: gym.make_vec(env_id, 3, vectorization_mode="vector_entry_point", **COMBO),
+        name,
+        seed=[2, 7, 1],
+        record=True,
+    )
+    _equal(fused, plain)
+    assert set(fused.traces) == set(plain.traces)
+    for key, value in plain.traces.items():
+        assert np.array_equal(fused.traces[key], value), key
+
+
+@pytest.mark.parametrize("env_id", nsmooth_envs.ENV_IDS)
 def test_the_compiled_loop_of_a_single_env_and_its_progress(env_id):
     results, ticks = [], []
     for wrap in (False, True):
@@ -102,8 +119,8 @@ def test_the_compiled_loop_of_a_single_env_and_its_progress(env_id):
 
 
 def test_rollout_runs_the_compiled_loop_where_it_means_the_same():
-    """``predict`` is never called on the compiled path; a wrapper that may change a step, or a
-    recording, takes the loop through predict."""
+    """``predict`` is never called on the compiled path (a recorded rollout too); a wrapper that
+    may change a step takes the loop through predict."""
 
     class Counted(controllers.PD):
         calls = 0
@@ -121,7 +138,7 @@ def test_rollout_runs_the_compiled_loop_where_it_means_the_same():
     )
     assert Counted.calls == 200
     recorded = rollout(Counted(plant), env, record=True)
-    assert Counted.calls == 400 and recorded.traces
+    assert Counted.calls == 200 and recorded.traces["e"].shape == (200, 1, 2)
 
 
 def test_a_refused_observation_fails_every_episode_as_predict_does():
@@ -162,7 +179,7 @@ def _driver(codes, failure):
         "failed": seen["failed"].append,
         "faulted": seen["faulted"].append,
     }
-    closed_loop.run(fused, core, np.array(obs), acc, 250, on)
+    closed_loop.run(fused, core, np.array(obs), acc, 250, on, closed_loop.new_traces(250, 2, False))
     return calls, seen, core
 
 
