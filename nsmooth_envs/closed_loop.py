@@ -10,25 +10,12 @@ runs the same kernels on the same arrays, the env's :func:`~nsmooth_envs.kernel.
 controller's own, and measures with the same :func:`accumulate`.
 
 A controller family writes its loop as a module-level compiled function (numba caches those, not
-closures or functions handed in as arguments)::
-
-    @jit
-    def my_loop(k0, k1, last, skip, env, acc, check, ctrl):
-        obs, reset = check[0], check[1]
-        for k in range(k0, k1):
-            if not (skip and k == k0):
-                code = before_control(env, acc, check)
-                if code != OK:
-                    return k, code
-                my_rows(0, obs.shape[0], obs, reset, ctrl)   # writes ctrl's torques and faults
-                if not control_ok(acc[1], torques, faults):
-                    return k, FAULT
-            if step_and_measure(env, torques, k, last, acc) == 0:
-                return k + 1, ENDED
-        return k1, OK
-
-returning ``(k, code)``: the step it stopped at and why (:data:`OK` the chunk is done,
-:data:`ENDED` every episode ended, :data:`REFILL` the measurement noise needs new draws before
+closures or functions handed in as arguments), ``loop(k0, k1, last, skip, env, acc, check,
+ctrl)``: for each step ``k`` of ``[k0, k1)``, unless ``skip`` holds for the first one,
+:func:`before_control`, the controller's own kernel on ``check``'s observations, and
+:func:`control_ok` on its torques; then :func:`step_and_measure` (``nsmooth.controllers.dsc.loop``
+is one, in 20 lines), returning ``(k, code)``: the step it stopped at and why (:data:`OK` the
+chunk is done, :data:`ENDED` every episode ended, :data:`REFILL` the measurement noise needs new draws before
 step ``k``, :data:`REFUSED` an active row's observation is outside the policy's range before step
 ``k``'s control, :data:`FAULT` step ``k``'s control faulted, the env not yet stepped). The driver
 (:func:`run`) handles each in Python and re-enters.
