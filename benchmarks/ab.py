@@ -4,7 +4,8 @@ one (B), run alternately so that a change of load hits both sides:
     python benchmarks/ab.py /path/to/checkout-A env_throughput.py --trials 3 -- --seconds 0.5
 
 Each trial runs ``benchmarks/SCRIPT`` of A, then of B, each in its own process with its own tree
-first on ``sys.path``. Every ``ratio X`` a script prints (a ratio to a baseline measured in the
+first on ``sys.path`` (``--same-script``: this checkout's script on both sides, for a line A's
+script does not print). Every ``ratio X`` a script prints (a ratio to a baseline measured in the
 same process, see the scripts) is collected per output line; the summary prints, per line, the
 median of A's and of B's ratios over the trials and B/A (1.00: unchanged; 0.95: B 5 % slower).
 """
@@ -43,16 +44,12 @@ def stage(tree: Path, where: Path) -> Path:
     return where
 
 
-def run(tree: Path, script: str, args: list[str], staged: Path) -> dict[str, float]:
-    """The ``ratio`` of every line of ``tree/benchmarks/script``'s output, by the line's label."""
-    env = {**os.environ, "PYTHONPATH": str(staged)}
+def run(tree: Path, script: Path, args: list[str], staged: Path) -> dict[str, float]:
+    """The ``ratio`` of every line of ``script``'s output run on ``tree``'s packages, by the line's
+    label."""
+    env = {**os.environ, "PYTHONPATH": f"{staged}{os.pathsep}{script.parent}"}
     out = subprocess.run(
-        [sys.executable, str(tree / "benchmarks" / script), *args],
-        cwd=tree,
-        env=env,
-        check=True,
-        capture_output=True,
-        text=True,
+        [sys.executable, str(script), *args], cwd=tree, env=env, check=True, capture_output=True, text=True
     ).stdout
     ratios = {}
     for line in out.splitlines():
@@ -68,6 +65,7 @@ def main() -> None:
     parser.add_argument("base", type=Path, help="checkout A (this checkout is B)")
     parser.add_argument("script", help="a script in benchmarks/, e.g. env_throughput.py")
     parser.add_argument("--trials", type=int, default=3, help="alternations of A and B")
+    parser.add_argument("--same-script", action="store_true", help="run this checkout's script on both sides")
     argv = sys.argv[1:]
     cut = argv.index("--") if "--" in argv else len(argv)
     args, rest = parser.parse_args(argv[:cut]), argv[cut + 1 :]  # after --: the script's arguments
@@ -78,7 +76,9 @@ def main() -> None:
         staged = {side: stage(tree, Path(tmp) / side) for side, tree in trees.items()}
         for trial in range(args.trials):
             for side, tree in trees.items():
-                runs[side].append(run(tree, args.script, rest, staged[side]))
+                source = here if args.same_script else tree
+                script = source / "benchmarks" / args.script
+                runs[side].append(run(tree, script, rest, staged[side]))
                 print(f"trial {trial + 1} {side}: {runs[side][-1]}", flush=True)
     for label in runs["B"][0]:
         a = float(np.median([r[label] for r in runs["A"] if label in r]))

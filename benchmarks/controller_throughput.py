@@ -8,7 +8,9 @@ Prints (machines are shared and noisy, so only same-run ratios are comparable):
   ``gymnasium.make("BLFPendulum-v0")`` (target ≤ 3);
 * closed loop at batch N: env-steps/s of ``make_vec("BLFPendulum-v0", N)`` driven by the batched
   controller (target ≥ 0.5 M/s on the 2-core machine), and as a ratio to the env alone at N
-  (zero action).
+  (zero action), and as a ratio to CartPole-v1's vector env at N (gymnasium's numpy code, the
+  same in every checkout: the denominator an A/B of this package's changes needs, since the env
+  alone moves with them).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import argparse
 
 import gymnasium as gym
 import numpy as np
-from env_throughput import _rate
+from env_throughput import _rate, vector_env
 
 import nsmooth_envs  # noqa: F401  (registers the ids)
 from nsmooth import controllers
@@ -64,9 +66,14 @@ def main() -> None:
         box["obs"] = venv.step(a)[0]
 
     closed = _rate(closed_step, args.seconds, per_call=n)
+    cartpole = vector_env("CartPole-v1", n)(args.seconds)
     print(
         f"closed loop at batch {n}: {closed / 1e6:.3f} M env-steps/s (target >= 0.5), env alone "
         f"{alone / 1e6:.3f} M/s; ratio {closed / alone:.2f}"
+    )
+    print(
+        f"closed loop ÷ CartPole-v1 x{n}: {closed / 1e6:.3f} M vs {cartpole / 1e6:.3f} M "
+        f"env-steps/s; ratio {closed / cartpole:.3f}"
     )
 
 
