@@ -140,6 +140,25 @@ def test_a_controller_whose_optional_dependency_is_missing_is_left_out_with_a_no
     assert "(LQR not compared: the LQR controller needs python-control" in capsys.readouterr().err
 
 
+def test_compare_says_once_that_agents_need_the_rl_extra_and_logs_each_plants_start(
+    tmp_path, monkeypatch, capsys
+):
+    """Without the rl extra the agents are left out with one note (each plant's run printed it, so
+    a two-plant run said it twice); each plant's start is a line of its own before its rows."""
+    import nsmooth.agents.compare.agent_folders as agent_folders
+
+    monkeypatch.setattr(agent_folders, "rl_installed", lambda: False)
+    agent = ROOT / "agents" / "rl" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
+    argv = ["compare", "--plant", "all", "--jobs", "1", "--variants", "PID", "--agents", str(agent)]
+    argv += ["--dt", "0.005", "--episode-seconds", "0.1", "--no-figures", "--out", str(tmp_path / "r")]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert err.count("need the rl extra") == 1, err
+    for env_id in nsmooth_envs.ENV_IDS:
+        assert f"{env_id}: 1 rows\n" in err, err
+        assert err.index(f"{env_id}: 1 rows") < err.index(f"{env_id} PID:"), err
+
+
 def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_rows(tmp_path):
     import importlib.util
 

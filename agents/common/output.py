@@ -131,6 +131,14 @@ def save_png(fig: Any, path: Path, dpi: float = 100) -> Path:
     return path
 
 
+def stage(message: str, start: float | None = None) -> None:
+    """One line on stderr, flushed, terminal or log alike: a stage of a run (what it starts now),
+    with the seconds since ``start`` (a ``time.perf_counter()``) when given."""
+    elapsed = "" if start is None else f" ({time.perf_counter() - start:.1f} s)"
+    sys.stderr.write(f"{message}{elapsed}\n")
+    sys.stderr.flush()
+
+
 class ProgressBar:
     """Progress on stderr, dependency-free: a bar on a terminal (or when ``enabled`` forces it);
     without a terminal (CI, ``nohup``, ``| tee``), one line when the work ends, with its elapsed

@@ -76,21 +76,31 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
     return found
 
 
+def rl_installed() -> bool:
+    """Whether the ``rl`` extra (stable-baselines3) is importable."""
+    import importlib.util
+
+    return importlib.util.find_spec("stable_baselines3") is not None
+
+
+def rl_missing_note(spec: str | None, folders: Sequence[tuple[Path, str]]) -> str | None:
+    """The one line saying that the agents ``spec`` names are not compared without the ``rl``
+    extra (``None`` if there are none or the extra is there)."""
+    if not folders or rl_installed():
+        return None
+    where = spec or AGENTS_ROOT
+    return f"(trained agents in {where} need the rl extra, pip install -e '.[rl]': not compared)"
+
+
 def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
     """The trained agents ``spec`` names (:func:`agent_folders`) that were trained on ``env_id``,
     loaded by :func:`nsmooth.agents.rl.trained.load_agent` (no pickle; a folder that fails to load gives a
     failed row that says why); one whose ``agent.json`` names no env is skipped with a note on
-    stderr, and without the ``rl`` extra there are none (a note says so)."""
+    stderr, and without the ``rl`` extra there are none (:func:`rl_missing_note` says so)."""
     folders = agent_folders(spec)
     if not folders:
         return {}
-    import importlib.util
-
-    if importlib.util.find_spec("stable_baselines3") is None:
-        print(
-            f"(trained agents in {spec or AGENTS_ROOT} need the rl extra, pip install -e '.[rl]': "
-            "not compared)"
-        )
+    if not rl_installed():  # the command says so once (:func:`rl_missing_note`)
         return {}
     from nsmooth.agents.rl.trained import load_agent
 

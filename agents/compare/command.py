@@ -20,7 +20,7 @@ from nsmooth import controllers
 from nsmooth.agents.common.backends import BACKENDS, Backend, backend_for, check_ray_address
 from nsmooth.agents.common.contenders import EXCLUDED, controller_factory, default_controllers
 from nsmooth.agents.common.options import MAX_BATCH, HelpFormatter, check_path, env_ids, name_list
-from nsmooth.agents.compare.agent_folders import agent_env_id, agent_folders
+from nsmooth.agents.compare.agent_folders import agent_env_id, agent_folders, rl_missing_note
 from nsmooth.agents.compare.run import compare_plant, env_kwargs, format_table
 from nsmooth_envs.checks import DT_RANGE, MAX_EPISODE_SECONDS
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
@@ -158,6 +158,9 @@ def _compare(args: argparse.Namespace) -> int:
     if problem is not None:
         print(f"nsmooth compare: {problem}", file=sys.stderr)
         return 2
+    note = rl_missing_note(args.agents, agents)
+    if note:  # once here, not in each plant's process
+        print(note, file=sys.stderr)
     with connected, lock:
         failed_agents = _compare_plants(args, list(policies), out_root, backend)
     if args.out is None:

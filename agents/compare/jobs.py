@@ -31,6 +31,7 @@ import numpy as np
 import nsmooth_envs
 from nsmooth.agents.common.backends import Backend
 from nsmooth.agents.common.contenders import controller_factory
+from nsmooth.agents.common.output import stage
 from nsmooth.agents.compare.agent_folders import agent_factories
 from nsmooth.agents.compare.run import compare_plant, env_kwargs, write_results
 from nsmooth_envs import obs_index
@@ -118,6 +119,8 @@ def run_plant(job: PlantJob) -> PlantOutcome:
     start = time.perf_counter()
     policies = {name: controller_factory(name) for name in job.controllers}
     policies.update(agent_factories(job.agents, job.env_id))
+    if job.progress is not False:
+        stage(f"{job.env_id}: {len(policies)} rows")
     rows, results = compare_plant(job.env_id, policies, progress=job.progress, **job.options)
     torque_limit = get_plant(nsmooth_envs.ENV_IDS[job.env_id]).params_cls().torque_limit
     meta = {**job.meta, **job.options, "torque_limit": torque_limit}
@@ -138,11 +141,15 @@ def run_plants(jobs: Sequence[PlantJob], backend: Backend) -> list[PlantOutcome]
     after another). A parallel backend first compiles the env kernels and the controllers' in two
     tasks at once (a warm-up that failed is left for the run to report), then runs the jobs, the
     first with its progress bar and the others without (without a terminal, each with its lines);
-    a job's error is raised."""
+    a job's error is raised. Each stage (the warm-up, a plant's start) writes a line to stderr
+    (:func:`~nsmooth.agents.common.output.stage`): a log shows progress from the first seconds."""
     if not backend.parallel or len(jobs) < 2:
         return [run_plant(job) for job in jobs]
+    start = time.perf_counter()
+    stage("compiling the env and controller kernels in two processes (numba caches them: a first run only)")
     for _outcome in backend.imap(warm_up, [("env", jobs[0]), ("controllers", jobs[1])]):
         pass
+    stage("kernels ready", start)
     # one bar on a terminal (two would overwrite each other); in a log every plant's lines
     quiet = [jobs[0], *(replace(job, progress=False) if sys.stderr.isatty() else job for job in jobs[1:])]
     outcomes = {index: result for index, result, _ in backend.imap(run_plant, quiet, catch=False)}
