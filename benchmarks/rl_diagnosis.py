@@ -4,11 +4,12 @@
 
 For each trained run of the recipe (``results/rl/<plant>/<group>/s<seed>``, the whole policy with
 its critics), one paper-scenario episode at the agent's rate: the critic's Q of the action the
-actor takes (the smaller of the twin critics, as the targets use), the agent-step reward (the
-plant steps' mean, as training sees it) and its range, the share of actions at the bounds, and
-how the episode ended. A critic consistent with its rewards has ``|Q| <= max|r| / (1 - gamma)``
-(printed as *bound*); a critic far below it has learned the fall charge (the worst step reward for
-every plant step left, charged in one step), not the tracking task. Writes nothing.
+actor takes (the smaller of the twin critics, as the targets use), the agent-step reward of the
+reward type the run trained on (the plant steps' mean, as training sees it) and its range, the
+share of actions at the bounds, and how the episode ended. A critic consistent with its rewards
+has ``|Q| <= max|r| / (1 - gamma)`` (printed as *bound*); a critic far below it has learned the
+fall charge (the worst step reward for every plant step left, charged in one step), not the
+tracking task. Writes nothing.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ def diagnose(folder: Path) -> dict:
     config, meta = read_agent(folder)
     policy, agent = load_policy(folder, meta), load_agent(folder)
     gamma = float(config.settings.get("gamma", 0.99))
-    env = gym.make(config.env_id)
+    env = gym.make(config.env_id, reward_type=config.reward_type)  # the reward it was trained on
     obs, _ = env.reset(seed=0)
     state, q_values, rewards, actions, total, info = None, [], [], [], 0.0, {}
     repeat = config.action_repeat

@@ -20,6 +20,12 @@ blocks, :data:`GENERATORS`:
   (violating / episodes, interval, share of steps at the torque bound);
 * ``paper-claims``: the paper's claims (:data:`CLAIMS`) as both plants' leaderboards test them.
 
+A number in prose is an inline reference, ``<!-- cell PLANT SCENARIO FIELD ROW [ROW ...] -->TEXT<!--
+/cell -->`` on one line: ``TEXT`` is rewritten from the cells (:func:`cell_text`; several rows give
+a range over them; ``SCENARIO`` a column or ``*`` for a row's total over every column it ran; a
+row label with spaces in double quotes). So a reading of the leaderboards cannot keep a number
+the files no longer hold.
+
 Only the result files are read (the JSON ``nsmooth benchmark`` writes; schema: ``contenders`` the
 row order, ``scenarios`` a list of dicts with ``name``, ``cells[contender][scenario]`` with
 ``episodes``, ``violating``, ``share``, ``share_ci``, ``failed``, ``chattering``, ``saturated``,
@@ -35,6 +41,7 @@ import argparse
 import json
 import math
 import re
+import shlex
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -48,6 +55,10 @@ BLOCK = re.compile(
     flags=re.MULTILINE | re.DOTALL,
 )
 OPEN = re.compile(r"^<!--\s*generated:", flags=re.MULTILINE)
+CELL = re.compile(
+    r"(?P<open><!--\s*cell\s+(?P<args>[^>\n]*?)\s*-->)(?P<body>[^\n]*?)(?P<close><!--\s*/cell\s*-->)"
+)
+CELL_OPEN = re.compile(r"<!--\s*cell\s")
 SUMMARY_COLUMNS = ("paper", "initial-error", "spread20", "robust", "combo", "latency1-unknown")
 """The leaderboard columns the summary shows, where the file has them: the paper's claim, the
 initial error alone, the unknown plant alone, both, the conditions of a real loop together, and a
@@ -324,6 +335,83 @@ def paper_claims(root: Path) -> str:
     return "\n".join(_table(["claim", *(boards[p]["env_id"] for p in PLANT_NAMES)], rows))
 
 
+CELL_FIELDS = ("count", "failed", "share", "ci", "rms")
+"""What an inline reference prints (:func:`cell_text`): ``count`` violating / episodes (``33/100``),
+``failed`` the failed episodes (a fall, a non-finite state), ``share`` the violating share
+(``0.33``), ``ci`` its Wilson interval (``[0.25, 0.43]``), ``rms`` the steady RMS tracking error in
+mrad, two significant digits (``2.0``)."""
+
+
+def _range(values: list[float], fmt: Callable[[float], str]) -> str:
+    low, high = fmt(min(values)), fmt(max(values))
+    return low if low == high else f"{low}–{high}"
+
+
+def _mrad(value: float) -> str:
+    return f"{1e3 * value:.2g}"
+
+
+def cell_text(board: dict[str, Any], plant: str, scenario: str, field: str, *rows: str) -> str:
+    """The text of an inline reference (module docstring, :data:`CELL_FIELDS`) on ``board``
+    (``plant``'s leaderboard): several ``rows`` give a range (``15–20/20``); ``scenario`` one
+    column or ``*`` (a row's counts summed over every column it ran; ``count`` and ``failed``
+    only). ``ValueError`` names a row, column or field the file does not hold."""
+    if field not in CELL_FIELDS:
+        raise ValueError(f"cell field {field!r}; known: {', '.join(CELL_FIELDS)}")
+    if not rows:
+        raise ValueError("an inline reference names at least one row")
+    cells = []
+    for row in rows:
+        if row not in board["cells"]:
+            raise ValueError(f"{plant}: no row {row!r} in its leaderboard")
+        run = {name: c for name, c in board["cells"][row].items() if not _not_run(c)}
+        if scenario == "*":
+            if field not in ("count", "failed"):
+                raise ValueError(f"cell {row} *: a row's total is a count, not {field!r}")
+            cells.append({k: sum(c[k] for c in run.values()) for k in ("violating", "episodes", "failed")})
+        elif scenario not in run:
+            raise ValueError(f"{plant}: row {row!r} has no cell {scenario!r} that ran")
+        else:
+            cells.append(run[scenario])
+    if field == "count":
+        episodes = {c["episodes"] for c in cells}
+        if len(episodes) > 1:
+            raise ValueError(f"{plant} {scenario}: a range over different episode counts")
+        return f"{_range([c['violating'] for c in cells], str)}/{episodes.pop()}"
+    if field == "failed":
+        return _range([c["failed"] for c in cells], str)
+    if field == "share":
+        return _range([_number(c["share"]) for c in cells], lambda v: f"{v:.2f}")
+    if field == "ci":
+        if len(cells) > 1:
+            raise ValueError(f"{plant} {scenario}: an interval is one cell's")
+        lo, hi = (_number(x) for x in cells[0]["share_ci"])
+        return f"[{lo:.2f}, {hi:.2f}]"
+    return _range([_number(c["rms_ss"]) for c in cells], _mrad)
+
+
+def expand_cells(text: str, root: Path, where: str = "") -> str:
+    """``text`` with every inline reference's ``TEXT`` rewritten (:func:`cell_text`)."""
+    if len(CELL_OPEN.findall(text)) != len(CELL.findall(text)):
+        raise ValueError(f"{where}: a `<!-- cell ... -->` without its `<!-- /cell -->` on the same line")
+
+    boards: dict[str, dict[str, Any]] = {}
+
+    def replace(match: re.Match) -> str:
+        args = shlex.split(match["args"])
+        try:
+            if args and args[0] not in boards:
+                boards[args[0]] = leaderboard(root, args[0])
+            if len(args) < 4:
+                raise ValueError("PLANT SCENARIO FIELD ROW [ROW ...]")
+            body = cell_text(boards[args[0]], *args)
+        except (ValueError, KeyError, FileNotFoundError) as exc:
+            raise ValueError(f"{where}: {match['open']}: {exc}") from exc
+        return f"{match['open']}{body}{match['close']}"
+
+    return CELL.sub(replace, text)
+
+
 GENERATORS: dict[str, Callable[..., str]] = {
     "leaderboard-summary": leaderboard_summary,
     "leaderboard-digest": leaderboard_digest,
@@ -335,13 +423,17 @@ GENERATORS: dict[str, Callable[..., str]] = {
 
 def pages(root: Path) -> Iterator[Path]:
     """The files that may hold generated blocks: ``README.md`` and every page under ``docs/``."""
-    yield root / "README.md"
+    if (root / "README.md").is_file():
+        yield root / "README.md"
     yield from sorted((root / "docs").rglob("*.md"))
 
 
 def expand(text: str, root: Path, where: str = "") -> str:
-    """``text`` with every generated block's body rewritten from the result files under ``root``
-    (``ValueError``: an unknown name, or a marker without its closing line)."""
+    """``text`` with every generated block's body and every inline reference rewritten from the
+    result files under ``root`` (``ValueError``: an unknown name, or a marker without its closing
+    line)."""
+    if CELL_OPEN.search(text):
+        text = expand_cells(text, root, where)
     if len(OPEN.findall(text)) != len(BLOCK.findall(text)):
         raise ValueError(
             f"{where}: a `<!-- generated: ... -->` marker without its `<!-- /generated -->` line"
@@ -356,12 +448,17 @@ def expand(text: str, root: Path, where: str = "") -> str:
     return BLOCK.sub(replace, text)
 
 
+def has_generated(text: str) -> bool:
+    """Whether ``text`` holds a generated block or an inline reference."""
+    return bool(OPEN.search(text) or CELL_OPEN.search(text))
+
+
 def stale(root: Path = ROOT) -> list[str]:
     """The files under ``root`` whose generated blocks differ from what the result files give."""
     out = []
     for path in pages(root):
         text = path.read_text(encoding="utf-8")
-        if OPEN.search(text) and expand(text, root, str(path.relative_to(root))) != text:
+        if has_generated(text) and expand(text, root, str(path.relative_to(root))) != text:
             out.append(str(path.relative_to(root)))
     return out
 
@@ -371,7 +468,7 @@ def write(root: Path = ROOT) -> list[str]:
     changed = []
     for path in pages(root):
         text = path.read_text(encoding="utf-8")
-        if not OPEN.search(text):
+        if not has_generated(text):
             continue
         new = expand(text, root, str(path.relative_to(root)))
         if new != text:
@@ -381,17 +478,27 @@ def write(root: Path = ROOT) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The command line (module docstring): 0 done (or nothing stale), 1 stale under ``--check``."""
+    """The command line (module docstring): 0 done (or nothing stale), 1 stale under ``--check``,
+    2 a marker the result files cannot fill (named on stderr; nothing written)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="rewrite nothing; exit 1 if a block is stale")
     parser.add_argument("--root", type=Path, default=ROOT, help="the checkout (default: this one)")
     args = parser.parse_args(argv)
     if args.check:
-        files = stale(args.root)
+        try:
+            files = stale(args.root)
+        except (ValueError, FileNotFoundError) as exc:  # a marker the files cannot fill: named
+            print(exc, file=sys.stderr)
+            return 2
         for name in files:
             print(f"{name}: generated blocks differ from the result files (run python docs/generate.py)")
         return 1 if files else 0
-    for name in write(args.root):
+    try:
+        changed = write(args.root)
+    except (ValueError, FileNotFoundError) as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    for name in changed:
         print(f"rewrote {name}")
     return 0
 

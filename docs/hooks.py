@@ -564,7 +564,7 @@ def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
     differs from what the result files generate now."""
     generate = _generate()
     where = page.file.src_uri
-    if generate.OPEN.search(markdown) and generate.expand(markdown, ROOT, where) != markdown:
+    if generate.has_generated(markdown) and generate.expand(markdown, ROOT, where) != markdown:
         log.warning("%s: a generated table differs from the result files: run python docs/generate.py", where)
     with contextlib.redirect_stdout(sys.stderr):  # nsmooth.agents.cli may print while building a parser
         return expand(markdown)

@@ -198,3 +198,76 @@ def test_paper_claims_read_the_rows_they_name_and_dash_what_a_file_lacks(tmp_pat
     )
     assert rows["| BLF-CESN-WO, -WF, -WDF on `paper`: violating / episodes (max ξ)"].endswith("| – | – |")
     assert rows["| BLF-CESN-WO at a slower control period, `dt2ms` · `dt5ms`"].endswith("| – | – |")
+
+
+def test_a_number_in_prose_is_written_from_its_cell_and_a_stale_one_fails(tmp_path):
+    """The inline references (docs/design.md#docs): one cell's count, share, interval, failed
+    episodes and steady RMS, a range over rows, a row's total over the columns it ran (a column it
+    did not run left out), and the page is stale until regenerated."""
+    generate = _generate()
+    _board(tmp_path)
+
+    def ref(args: str, text: str = "") -> str:
+        return f"<!-- cell pendulum {args} -->{text}<!-- /cell -->"
+
+    cases = {
+        "robust count MID_1": "100/100",
+        "robust failed MID_1": "7",
+        "combo share ZETA": "0.03",
+        "combo ci ZETA": "[0.01, 0.08]",
+        "paper rms ZETA": "1",
+        "long count ZETA ALPHA MID_1": "0–20/20",
+        "paper count ZETA MID_1": "0/1",
+        "* count ALPHA": "3/31",  # paper 1/1 + robust 2/10 (its 10 of 100) + long 0/20; combo not run
+        "* count ZETA": "23/221",
+    }
+    for args, expected in cases.items():
+        new = generate.expand(f"a {ref(args, 'old')} b", tmp_path, "p.md")
+        assert new == f"a {ref(args, expected)} b", args
+    page = tmp_path / "docs" / "page.md"
+    page.parent.mkdir()
+    page.write_text(f"MID_1 leaves {ref('robust count MID_1', '99/100')} of `robust`.\n")
+    assert _run_script_on(tmp_path, "--check").returncode == 1
+    assert _run_script_on(tmp_path).returncode == 0
+    assert page.read_text() == f"MID_1 leaves {ref('robust count MID_1', '100/100')} of `robust`.\n"
+    assert _run_script_on(tmp_path, "--check").returncode == 0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        ("robust count NOBODY", "no row 'NOBODY'"),
+        ("dt5ms count ZETA", "no cell 'dt5ms' that ran"),
+        ("combo count ALPHA", "no cell 'combo' that ran"),  # not run: no number to print
+        ("robust size ZETA", "cell field 'size'"),
+        ("robust count ZETA ALPHA", "different episode counts"),  # 100 and 10 episodes
+        ("robust ci ZETA MID_1", "an interval is one cell's"),
+        ("* rms ZETA", "a row's total is a count"),
+        ("robust count", "PLANT SCENARIO FIELD ROW"),
+    ],
+)
+def test_an_inline_reference_the_files_cannot_fill_is_named_and_nothing_is_written(tmp_path, args, message):
+    generate = _generate()
+    _board(tmp_path)
+    with pytest.raises(ValueError, match=message):
+        generate.expand(f"<!-- cell pendulum {args} -->x<!-- /cell -->", tmp_path, "p.md")
+    page = tmp_path / "docs" / "page.md"
+    page.parent.mkdir()
+    good = "<!-- cell pendulum robust count ZETA -->y<!-- /cell -->"
+    text = f"<!-- cell pendulum {args} -->x<!-- /cell -->\n{good}\n"
+    page.write_text(text)
+    done = _run_script_on(tmp_path)
+    assert done.returncode == 2 and "page.md" in done.stderr and "Traceback" not in done.stderr
+    assert page.read_text() == text  # the good reference on the page not rewritten either
+    with pytest.raises(ValueError, match="without its"):
+        generate.expand("<!-- cell pendulum robust count ZETA -->x\n<!-- /cell -->", tmp_path, "p.md")
+
+
+def _run_script_on(root: Path, *args: str) -> subprocess.CompletedProcess:
+    """``docs/generate.py`` of this checkout run on the files under ``root`` (``--root``)."""
+    return subprocess.run(
+        [sys.executable, str(ROOT / SCRIPT), "--root", str(root), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )

@@ -22,9 +22,14 @@ from pathlib import Path
 from typing import Any
 
 import nsmooth_envs
-from nsmooth import controllers
 from nsmooth.agents.common.backends import BACKENDS, Backend, backend_for, check_ray_address
-from nsmooth.agents.common.contenders import SB3_PREFIX, Contender, contender_factories
+from nsmooth.agents.common.contenders import (
+    ESTIMATED,
+    SB3_PREFIX,
+    Contender,
+    benchmark_names,
+    contender_factories,
+)
 from nsmooth.agents.common.options import HelpFormatter, name_list
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
@@ -284,7 +289,8 @@ def add_parser(sub: Any) -> None:
         f"attribute, else MODULE:FACTORY) or {SB3_PREFIX}PATH (a stable-baselines3 model zip or a "
         "folder holding one; loading unpickles it: trust it), mixed freely, e.g. "
         "LQR,mymod:make_policy (docs/your-controller.md) (default: every name "
-        f"nsmooth.controllers.available() lists: {', '.join(controllers.available())})",
+        f"nsmooth.controllers.available() lists, then {len(ESTIMATED)} of them behind the Kalman "
+        f"estimator: {', '.join(benchmark_names())})",
     )
     bench.add_argument(
         "--scenarios",

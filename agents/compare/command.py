@@ -332,7 +332,7 @@ def _add_compare_parser(sub: Any) -> None:
         metavar="NAMES",
         help="the controllers' rows only: comma-separated names of controllers.available() "
         f"({', '.join(controllers.available())}), or none "
-        f"(default: all but {excluded})",
+        f"(default: all but {', '.join(EXCLUDED)}; {excluded})",
     )
     compare.add_argument(
         "--agents",
