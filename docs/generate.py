@@ -394,6 +394,9 @@ def expand_cells(text: str, root: Path, where: str = "") -> str:
     """``text`` with every inline reference's ``TEXT`` rewritten (:func:`cell_text`)."""
     if len(CELL_OPEN.findall(text)) != len(CELL.findall(text)):
         raise ValueError(f"{where}: a `<!-- cell ... -->` without its `<!-- /cell -->` on the same line")
+    starts = [n for n, line in enumerate(text.splitlines(), 1) if CELL_OPEN.match(line.lstrip())]
+    if starts:  # Markdown reads a line that opens with a comment as an HTML block: a broken paragraph
+        raise ValueError(f"{where}:{starts[0]}: an inline reference may not begin a line (a word first)")
 
     boards: dict[str, dict[str, Any]] = {}
 

@@ -250,17 +250,19 @@ def test_an_inline_reference_the_files_cannot_fill_is_named_and_nothing_is_writt
     generate = _generate()
     _board(tmp_path)
     with pytest.raises(ValueError, match=message):
-        generate.expand(f"<!-- cell pendulum {args} -->x<!-- /cell -->", tmp_path, "p.md")
+        generate.expand(f"a <!-- cell pendulum {args} -->x<!-- /cell -->", tmp_path, "p.md")
     page = tmp_path / "docs" / "page.md"
     page.parent.mkdir()
     good = "<!-- cell pendulum robust count ZETA -->y<!-- /cell -->"
-    text = f"<!-- cell pendulum {args} -->x<!-- /cell -->\n{good}\n"
+    text = f"a <!-- cell pendulum {args} -->x<!-- /cell -->\nb {good}\n"
     page.write_text(text)
     done = _run_script_on(tmp_path)
     assert done.returncode == 2 and "page.md" in done.stderr and "Traceback" not in done.stderr
     assert page.read_text() == text  # the good reference on the page not rewritten either
     with pytest.raises(ValueError, match="without its"):
-        generate.expand("<!-- cell pendulum robust count ZETA -->x\n<!-- /cell -->", tmp_path, "p.md")
+        generate.expand("a <!-- cell pendulum robust count ZETA -->x\n<!-- /cell -->", tmp_path, "p.md")
+    with pytest.raises(ValueError, match="p.md:2: an inline reference may not begin a line"):
+        generate.expand("ZETA\n<!-- cell pendulum robust count ZETA -->x<!-- /cell -->", tmp_path, "p.md")
 
 
 def _run_script_on(root: Path, *args: str) -> subprocess.CompletedProcess:
