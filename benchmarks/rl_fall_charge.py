@@ -12,8 +12,9 @@ VARIANT (a wrapper on the training env only; evaluation is always the env's own 
 * ``discounted``: that charge replaced by its discounted value over the agent steps left,
   ``r_worst (1 - γ^n) / (1 - γ)`` (what staying at the floor to the end would be worth);
 * ``none``: no charge (a fall ends the episode, nothing more);
-* ``graded``: the discounted charge and a reward graded in log ξ out to ξ = 1000 outside the
-  funnel (the shaped reward is flat past ξ = 5: every action there earns the same).
+* ``graded``: the discounted charge and, in place of the shaped reward, the joints' shares graded
+  in log ξ out to ξ = 1000 outside the funnel (the shaped reward is flat past ξ = 5: every action
+  there earns the same), read at the agent step's last plant step, with no effort term.
 
 Every 10 000 agent steps the deterministic policy runs the paper episode: the share of agent
 steps after 2 s inside the funnel (a fallen episode's missing steps counted outside), the smaller

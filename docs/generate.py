@@ -56,9 +56,13 @@ BLOCK = re.compile(
 )
 OPEN = re.compile(r"^<!--\s*generated:", flags=re.MULTILINE)
 CELL = re.compile(
-    r"(?P<open><!--\s*cell\s+(?P<args>[^>\n]*?)\s*-->)(?P<body>[^\n]*?)(?P<close><!--\s*/cell\s*-->)"
+    r"(?P<open><!--[ \t]*cell[ \t]+(?P<args>[^>\n]*?)[ \t]*-->)"
+    r"(?P<body>[^\n]*?)(?P<close><!--[ \t]*/cell[ \t]*-->)"
 )
-CELL_OPEN = re.compile(r"<!--\s*cell\s")
+CELL_OPEN = re.compile(r"<!--[ \t]*cell[ \t]")
+CELL_CLOSE = re.compile(r"<!--\s*/cell\s*-->")
+CODE = re.compile(r"^(?P<fence>```|~~~).*?^(?P=fence)[ \t]*$|`[^`\n]+`", flags=re.MULTILINE | re.DOTALL)
+"""Fenced code blocks and code spans: a reference written there is an example, not a number."""
 SUMMARY_COLUMNS = ("paper", "initial-error", "spread20", "robust", "combo", "latency1-unknown")
 """The leaderboard columns the summary shows, where the file has them: the paper's claim, the
 initial error alone, the unknown plant alone, both, the conditions of a real loop together, and a
@@ -339,7 +343,7 @@ CELL_FIELDS = ("count", "failed", "share", "ci", "rms")
 """What an inline reference prints (:func:`cell_text`): ``count`` violating / episodes (``33/100``),
 ``failed`` the failed episodes (a fall, a non-finite state), ``share`` the violating share
 (``0.33``), ``ci`` its Wilson interval (``[0.25, 0.43]``), ``rms`` the steady RMS tracking error in
-mrad, two significant digits (``2.0``)."""
+mrad, two significant digits (``2.0``, ``250``; a row without one, failed or fallen, is refused)."""
 
 
 def _range(values: list[float], fmt: Callable[[float], str]) -> str:
@@ -348,7 +352,14 @@ def _range(values: list[float], fmt: Callable[[float], str]) -> str:
 
 
 def _mrad(value: float) -> str:
-    return f"{1e3 * value:.2g}"
+    """Mrad to two significant digits without an exponent (``0.048``, ``2.0``, ``15``, ``250``)."""
+    mrad = 1e3 * value
+    return f"{mrad:.0f}" if abs(mrad) >= 99.5 else f"{mrad:#.2g}".rstrip(".")
+
+
+def _masked(text: str) -> str:
+    """``text`` with its code (:data:`CODE`) blanked, every other character where it was."""
+    return CODE.sub(lambda m: "".join(c if c == "\n" else " " for c in m[0]), text)
 
 
 def cell_text(board: dict[str, Any], plant: str, scenario: str, field: str, *rows: str) -> str:
@@ -387,22 +398,37 @@ def cell_text(board: dict[str, Any], plant: str, scenario: str, field: str, *row
             raise ValueError(f"{plant} {scenario}: an interval is one cell's")
         lo, hi = (_number(x) for x in cells[0]["share_ci"])
         return f"[{lo:.2f}, {hi:.2f}]"
-    return _range([_number(c["rms_ss"]) for c in cells], _mrad)
+    values = [_number(c["rms_ss"]) for c in cells]
+    if any(math.isnan(v) for v in values):
+        bare = [row for row, v in zip(rows, values, strict=True) if math.isnan(v)]
+        raise ValueError(f"{plant} {scenario}: no steady RMS for {', '.join(bare)} (failed or fell)")
+    return _range(values, _mrad)
 
 
 def expand_cells(text: str, root: Path, where: str = "") -> str:
-    """``text`` with every inline reference's ``TEXT`` rewritten (:func:`cell_text`)."""
-    if len(CELL_OPEN.findall(text)) != len(CELL.findall(text)):
-        raise ValueError(f"{where}: a `<!-- cell ... -->` without its `<!-- /cell -->` on the same line")
-    starts = [n for n, line in enumerate(text.splitlines(), 1) if CELL_OPEN.match(line.lstrip())]
+    """``text`` with every inline reference's ``TEXT`` rewritten (:func:`cell_text`); one in code
+    (:data:`CODE`) is left as written."""
+    masked = _masked(text)
+    found = {m.start() for m in CELL.finditer(masked)}
+    closers = {m.end() for m in CELL.finditer(masked)}
+    unclosed = [m for m in CELL_OPEN.finditer(masked) if m.start() not in found]
+    unclosed += [m for m in CELL_CLOSE.finditer(masked) if m.end() not in closers]
+    unclosed.sort(key=lambda m: m.start())
+    if unclosed:
+        line = masked.count("\n", 0, unclosed[0].start()) + 1
+        raise ValueError(f"{where}:{line}: a `<!-- cell ... -->` and its `<!-- /cell -->` not on one line")
+    lines = zip(text.splitlines(), masked.splitlines(), strict=True)  # a line of code: not a start
+    starts = [
+        n for n, (a, b) in enumerate(lines, 1) if CELL_OPEN.match(a.lstrip()) and CELL_OPEN.match(b.lstrip())
+    ]
     if starts:  # Markdown reads a line that opens with a comment as an HTML block: a broken paragraph
         raise ValueError(f"{where}:{starts[0]}: an inline reference may not begin a line (a word first)")
 
     boards: dict[str, dict[str, Any]] = {}
 
     def replace(match: re.Match) -> str:
-        args = shlex.split(match["args"])
         try:
+            args = shlex.split(match["args"])  # an unbalanced quote: named below
             if args and args[0] not in boards:
                 boards[args[0]] = leaderboard(root, args[0])
             if len(args) < 4:
@@ -412,7 +438,11 @@ def expand_cells(text: str, root: Path, where: str = "") -> str:
             raise ValueError(f"{where}: {match['open']}: {exc}") from exc
         return f"{match['open']}{body}{match['close']}"
 
-    return CELL.sub(replace, text)
+    out, last = [], 0
+    for match in CELL.finditer(masked):  # the spans found outside code, filled from the original
+        out += [text[last : match.start()], replace(CELL.match(text, match.start()))]
+        last = match.end()
+    return "".join([*out, text[last:]])
 
 
 GENERATORS: dict[str, Callable[..., str]] = {
@@ -435,7 +465,7 @@ def expand(text: str, root: Path, where: str = "") -> str:
     """``text`` with every generated block's body and every inline reference rewritten from the
     result files under ``root`` (``ValueError``: an unknown name, or a marker without its closing
     line)."""
-    if CELL_OPEN.search(text):
+    if CELL_OPEN.search(text) or CELL_CLOSE.search(text):
         text = expand_cells(text, root, where)
     if len(OPEN.findall(text)) != len(BLOCK.findall(text)):
         raise ValueError(
@@ -453,7 +483,7 @@ def expand(text: str, root: Path, where: str = "") -> str:
 
 def has_generated(text: str) -> bool:
     """Whether ``text`` holds a generated block or an inline reference."""
-    return bool(OPEN.search(text) or CELL_OPEN.search(text))
+    return bool(OPEN.search(text) or CELL_OPEN.search(text) or CELL_CLOSE.search(text))
 
 
 def stale(root: Path = ROOT) -> list[str]:
@@ -467,17 +497,18 @@ def stale(root: Path = ROOT) -> list[str]:
 
 
 def write(root: Path = ROOT) -> list[str]:
-    """Rewrite every generated block under ``root``; return the files changed."""
-    changed = []
+    """Rewrite every generated block under ``root``; return the files changed. Every page is
+    expanded before any is written: a marker the files cannot fill leaves every page as it was."""
+    new = {}
     for path in pages(root):
         text = path.read_text(encoding="utf-8")
-        if not has_generated(text):
-            continue
-        new = expand(text, root, str(path.relative_to(root)))
-        if new != text:
-            path.write_text(new, encoding="utf-8")
-            changed.append(str(path.relative_to(root)))
-    return changed
+        if has_generated(text):
+            expanded = expand(text, root, str(path.relative_to(root)))
+            if expanded != text:
+                new[path] = expanded
+    for path, text in new.items():
+        path.write_text(text, encoding="utf-8")
+    return [str(path.relative_to(root)) for path in new]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -108,9 +108,10 @@ def _board(root: Path, plant: str = "pendulum", env_id: str = "BLFPendulum-v0") 
             "long": _cell(0, 20, 0.0, 0.161),
             "combo": not_run,
         },
+        "NOSTEADY": {"long": _cell(20, 20, 0.839, 1.0, rms_ss=None)},
         "MID_1": {
             "paper": _cell(0, 1, 0.0, 0.7935),
-            "robust": _cell(100, 100, 0.963, 1.0, failed=7),
+            "robust": _cell(100, 100, 0.963, 1.0, failed=7, rms_ss=0.25),
             "long": _cell(20, 20, 0.839, 1.0),
             "combo": _cell(100, 100, 0.963, 1.0),
         },
@@ -215,7 +216,8 @@ def test_a_number_in_prose_is_written_from_its_cell_and_a_stale_one_fails(tmp_pa
         "robust failed MID_1": "7",
         "combo share ZETA": "0.03",
         "combo ci ZETA": "[0.01, 0.08]",
-        "paper rms ZETA": "1",
+        "paper rms ZETA": "1.0",
+        "robust rms MID_1": "250",  # no exponent past 99.5 mrad
         "long count ZETA ALPHA MID_1": "0–20/20",
         "paper count ZETA MID_1": "0/1",
         "* count ALPHA": "3/31",  # paper 1/1 + robust 2/10 (its 10 of 100) + long 0/20; combo not run
@@ -244,6 +246,8 @@ def test_a_number_in_prose_is_written_from_its_cell_and_a_stale_one_fails(tmp_pa
         ("robust ci ZETA MID_1", "an interval is one cell's"),
         ("* rms ZETA", "a row's total is a count"),
         ("robust count", "PLANT SCENARIO FIELD ROW"),
+        ("long rms NOSTEADY", "no steady RMS for NOSTEADY"),  # a row that fell has none: not nan
+        ('robust count "ZETA', "No closing quotation"),
     ],
 )
 def test_an_inline_reference_the_files_cannot_fill_is_named_and_nothing_is_written(tmp_path, args, message):
@@ -259,7 +263,7 @@ def test_an_inline_reference_the_files_cannot_fill_is_named_and_nothing_is_writt
     done = _run_script_on(tmp_path)
     assert done.returncode == 2 and "page.md" in done.stderr and "Traceback" not in done.stderr
     assert page.read_text() == text  # the good reference on the page not rewritten either
-    with pytest.raises(ValueError, match="without its"):
+    with pytest.raises(ValueError, match="not on one line"):
         generate.expand("a <!-- cell pendulum robust count ZETA -->x\n<!-- /cell -->", tmp_path, "p.md")
     with pytest.raises(ValueError, match="p.md:2: an inline reference may not begin a line"):
         generate.expand("ZETA\n<!-- cell pendulum robust count ZETA -->x<!-- /cell -->", tmp_path, "p.md")
@@ -273,3 +277,27 @@ def _run_script_on(root: Path, *args: str) -> subprocess.CompletedProcess:
         text=True,
         timeout=120,
     )
+
+
+def test_a_reference_in_code_is_an_example_and_a_bad_page_leaves_every_page_as_it_was(tmp_path):
+    """A reference in a code span or a fenced block is left as written (one starting a line there
+    is no paragraph break); a marker may not span lines; and ``write`` expands every page before
+    writing any (a bad reference on a later page rewrote the README first)."""
+    generate = _generate()
+    _board(tmp_path)
+    ref = "<!-- cell pendulum robust count ZETA -->old<!-- /cell -->"
+    text = f"in `{ref}` code\n```\n{ref}\n```\nand {ref}\n"
+    assert generate.expand(text, tmp_path, "p.md") == text.replace(
+        f"and {ref}", f"and {ref.replace('old', '0/100')}"
+    )
+    with pytest.raises(ValueError, match="p.md:2: a `<!-- cell ... -->` and its `<!-- /cell -->` not on one"):
+        generate.expand("a <!--\ncell pendulum robust count ZETA -->x<!-- /cell -->", tmp_path, "p.md")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"ZETA: {ref}\n")
+    (tmp_path / "docs" / "z").mkdir(parents=True)
+    (tmp_path / "docs" / "z" / "page.md").write_text(
+        "a <!-- cell pendulum robust count NOBODY -->x<!-- /cell -->\n"
+    )
+    done = _run_script_on(tmp_path)
+    assert done.returncode == 2 and "no row 'NOBODY'" in done.stderr
+    assert readme.read_text() == f"ZETA: {ref}\n"  # not rewritten before the bad page was found
