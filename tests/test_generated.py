@@ -202,9 +202,9 @@ def test_paper_claims_read_the_rows_they_name_and_dash_what_a_file_lacks(tmp_pat
 
 
 def test_a_number_in_prose_is_written_from_its_cell_and_a_stale_one_fails(tmp_path):
-    """The inline references (docs/design.md#docs): one cell's count, share, interval, failed
-    episodes and steady RMS, a range over rows, a row's total over the columns it ran (a column it
-    did not run left out), and the page is stale until regenerated."""
+    """The inline references (docs/design.md#the-documentation-site): one cell's count, share,
+    interval, failed episodes and steady RMS, a range over rows, a row's total over the columns it
+    ran (a column it did not run left out), and the page is stale until regenerated."""
     generate = _generate()
     _board(tmp_path)
 
