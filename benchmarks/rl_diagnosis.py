@@ -9,7 +9,8 @@ reward type the run trained on (the plant steps' mean, as training sees it) and 
 share of actions at the bounds, and how the episode ended. A critic consistent with its rewards
 has ``|Q| <= max|r| / (1 - gamma)`` (printed as *bound*); a critic far below it has learned the
 fall charge (the worst step reward for every plant step left, charged in one step), not the
-tracking task. Writes nothing.
+tracking task. Writes nothing but ``--out`` (a Markdown table of the rows; docs/rl.md includes
+``results/rl/diagnosis/critics.md``).
 """
 
 from __future__ import annotations
@@ -70,7 +71,13 @@ def main() -> None:
     parser.add_argument("--plant", default="pendulum", choices=tuple(nsmooth_envs.ENV_IDS.values()))
     parser.add_argument("--groups", default="SAC@100Hz,TD3@100Hz,SAC+LQR@100Hz")
     parser.add_argument("--root", type=Path, default=Path("results/rl"))
+    parser.add_argument("--out", type=Path, default=None, help="also write the rows as a Markdown table here")
     args = parser.parse_args()
+    rows = [
+        "| run | γ | Q of the actor's action: mean [min, max] | agent-step reward: mean [min, max] | "
+        "actions at the bounds | ended |",
+        "|---|---|---|---|---|---|",
+    ]
     for group in args.groups.split(","):
         for folder in sorted((args.root / args.plant / group).glob("s*")):
             d = diagnose(folder)
@@ -80,6 +87,14 @@ def main() -> None:
                 f"[{d['reward'][1]:.1f}, {d['reward'][2]:.2f}], actions at the bounds "
                 f"{d['at_bounds']:.0%}, ended: {d['ended']} after {d['plant_steps']} plant steps"
             )
+            q, r = d["q"], d["reward"]
+            rows.append(
+                f"| {group} {folder.name} | {d['gamma']} | {q[0]:.0f} [{q[1]:.0f}, {q[2]:.0f}] | "
+                f"{r[0]:.2f} [{r[1]:.1f}, {r[2]:.2f}] | {d['at_bounds']:.0%} | "
+                f"{d['ended']} after {d['plant_steps']} plant steps |"
+            )
+    if args.out is not None:
+        args.out.write_text("\n".join(rows) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@ recipe settings (``agents/rl/hyperparams/sac_repeat10.yml``) and the terminal ch
 varied, one training setting changed at a time; each run's evaluation curve.
 
     python benchmarks/rl_fall_charge.py run VARIANT [--seed 0] [--steps 100000]
-    python benchmarks/rl_fall_charge.py plot          # docs/img/rl-fall-charge.png from the runs
+    python benchmarks/rl_fall_charge.py plot          # the figure and the table from the runs
 
 VARIANT (a wrapper on the training env only; evaluation is always the env's own episode):
 
@@ -21,6 +21,8 @@ steps after 2 s inside the funnel (a fallen episode's missing steps counted outs
 twin critic's Q of the actor's action over the episode (mean, min, max), the share of actions at
 the bounds and when it fell. Results: ``results/rl/diagnosis/sac-<VARIANT>-s<SEED>.json``
 (rewritten after each evaluation; a killed run restarts from scratch). Torch on one thread.
+``plot`` draws ``docs/img/rl-fall-charge.png`` and writes ``results/rl/diagnosis/summary.md``, the
+last evaluation of every run (docs/rl.md includes it).
 """
 
 from __future__ import annotations
@@ -196,7 +198,36 @@ def plot() -> Path:
     out = ROOT / "docs" / "img" / "rl-fall-charge.png"
     fig.savefig(out, dpi=110)
     plt.close(fig)
+    (OUT / "summary.md").write_text(summary(), encoding="utf-8")
     return out
+
+
+DESCRIPTIONS = {
+    "env": "the charge as the env gives it",
+    "discounted": "the charge at its discounted value",
+    "none": "no charge",
+    "graded": "discounted, and the reward graded in log ξ to ξ = 1000",
+}
+
+
+def summary() -> str:
+    """The last evaluation of every run as a Markdown table (``results/rl/diagnosis/summary.md``)."""
+    lines = [
+        "| variant (training env) | seed | agent steps | inside after 2 s | Q over the paper episode | "
+        "fell at (s) | evaluations that fell |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for variant in VARIANTS:
+        for path in sorted(OUT.glob(f"sac-{variant}-s*.json")):
+            run = json.loads(path.read_text())
+            last, fell = run["curve"][-1], sum(r["fell_at_s"] is not None for r in run["curve"])
+            q = f"mean {last['q_mean']:.0f} [{last['q_min']:.0f}, {last['q_max']:.0f}]"
+            at = "–" if last["fell_at_s"] is None else f"{last['fell_at_s']:.2f}"
+            lines.append(
+                f"| `{variant}`: {DESCRIPTIONS[variant]} | {run['seed']} | {last['steps']:,} | "
+                f"{100 * last['inside_after_2s']:.1f} % | {q} | {at} | {fell} of {len(run['curve'])} |"
+            )
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
