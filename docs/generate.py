@@ -409,8 +409,8 @@ def expand_cells(text: str, root: Path, where: str = "") -> str:
     """``text`` with every inline reference's ``TEXT`` rewritten (:func:`cell_text`); one in code
     (:data:`CODE`) is left as written."""
     masked = _masked(text)
-    found = {m.start() for m in CELL.finditer(masked)}
-    closers = {m.end() for m in CELL.finditer(masked)}
+    matches = list(CELL.finditer(masked))  # the references outside code
+    found, closers = {m.start() for m in matches}, {m.end() for m in matches}
     unclosed = [m for m in CELL_OPEN.finditer(masked) if m.start() not in found]
     unclosed += [m for m in CELL_CLOSE.finditer(masked) if m.end() not in closers]
     unclosed.sort(key=lambda m: m.start())
@@ -439,7 +439,7 @@ def expand_cells(text: str, root: Path, where: str = "") -> str:
         return f"{match['open']}{body}{match['close']}"
 
     out, last = [], 0
-    for match in CELL.finditer(masked):  # the spans found outside code, filled from the original
+    for match in matches:  # filled from the original text
         out += [text[last : match.start()], replace(CELL.match(text, match.start()))]
         last = match.end()
     return "".join([*out, text[last:]])
