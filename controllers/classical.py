@@ -35,13 +35,15 @@ import numpy as np
 from nsmooth_envs.closed_loop import Fused
 from nsmooth_envs.nonsmooth import deadzone_inverse, lugre_stribeck
 from nsmooth_envs.params import flatten
-from nsmooth_envs.plants import get_plant, per_plant, plant_holding
+from nsmooth_envs.plants import batched_holding, get_plant, per_plant
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
+from .classical_loop import COLUMNS, ZERO, classical_loop, classical_rows
+from .classical_loop import CT_FF as CT_FF_LAW
+from .classical_loop import CT_PD as CT_PD_LAW
 from .classical_loop import PD as PD_LAW
 from .classical_loop import PID as PID_LAW
 from .classical_loop import PID_DZ as PID_DZ_LAW
-from .classical_loop import ZERO, classical_loop
 
 __all__ = [
     "ClassicalPolicy",
@@ -157,14 +159,81 @@ class ClassicalPolicy(StatefulPolicy):
 
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         # the observation is checked (finite, within OBS_LIMIT) by StatefulPolicy.predict
-        u_max = self.plant.torque_limit
-        return np.clip(self._torque(obs, state, reset), -u_max, u_max)
+        if self._LAW is None:  # a law of numpy only (a subclass of a user's)
+            u_max = self.plant.torque_limit
+            return np.clip(self._torque(obs, state, reset), -u_max, u_max)
+        n = obs.shape[0]
+        args = self._kernel_args(n, state, np.empty((n, 2)))
+        classical_rows(0, n, obs, reset, args)  # the compiled law, as the closed loop runs it
+        integral, pending = args[4], args[5]
+        integral[...] = pending
+        return args[6]
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        """The law in numpy: what the compiled law (:mod:`nsmooth.controllers.classical_loop`) is
+        tested against, and ``predict``'s law for a subclass without one (``_LAW = None``)."""
         raise NotImplementedError
 
     _LAW: int | None = None
     """The compiled law (:mod:`nsmooth.controllers.classical_loop`), None for a controller without one."""
+
+    def _kernel_args(self, n: int, state: Any, u: np.ndarray) -> tuple:
+        """The ``ctrl`` group of :func:`~nsmooth.controllers.classical_loop.classical_rows` on
+        ``state``'s arrays, the torques written into ``u``."""
+        if self._static is None:
+            gains = np.array([getattr(self, g, np.zeros(2)) for g in ("kp", "ki", "kd")])
+            fields = [*COLUMNS[:-1], getattr(self, "_velocity_field", "yd_dot")]
+            field_of = {"velocity": fields[-1]}
+            cols = np.array(
+                [[self._cols[field_of.get(f, f)][j] for f in COLUMNS] for j in range(2)], dtype=np.int64
+            )
+            limits = (float(self.plant.torque_limit), float(self.plant.dt))
+            self._static = (self._LAW, cols, gains, limits, self._model_constants())
+        law, cols, gains, limits, constants = self._static
+        integral = getattr(state, "integral", None)
+        integral = np.zeros((n, 2)) if integral is None else integral
+        e_dot_prev = getattr(state, "e_dot_prev", None)
+        flight = getattr(state, "in_flight", None)
+        plant_id, p_flat, delay, deadzone, eps, friction, gain = constants
+        model = (
+            plant_id,
+            p_flat,
+            delay,
+            deadzone,
+            eps,
+            np.zeros((n, 2)) if e_dot_prev is None else e_dot_prev,
+            friction,
+            gain,
+            np.zeros((n, 0, 2)) if flight is None else flight,
+        )
+        return (law, cols, gains, limits, integral, integral.copy(), u, np.zeros(n, dtype=np.int64), model)
+
+    _static: tuple | None = None
+
+    def _model_constants(self) -> tuple:
+        """The fixed part of the ``model`` group: the nominal plant (``plant_id``, flat parameters,
+        delay), the deadzone ``(4, 2)`` and its ε, the friction table and εv, the LQR gain (a
+        model-free law reads none of them: neutral placeholders of the same types)."""
+        model = getattr(self, "model", None)
+        if model is not None:
+            deadzone = np.array([model.dr, model.dl, model.mr, model.ml], dtype=np.float64).reshape(4, 2)
+            table = np.array([model.vs, model.Ts, model.Tc, model.Tv], dtype=np.float64).reshape(4, 2)
+            friction = (table, float(model.friction_eps))
+            eps = float(model.deadzone_eps)
+        else:
+            deadzone, friction, eps = np.ones((4, 2)), (np.ones((4, 2)), 1.0), 1.0
+        design = getattr(self, "design", None)
+        gain = np.zeros((2, 4)) if design is None else np.array(design.K, dtype=np.float64)  # writable
+        plant_id = get_plant(self.plant.name).plant_id
+        return (
+            plant_id,
+            flatten(self.plant.params),
+            int(self.plant.action_delay),
+            deadzone,
+            eps,
+            friction,
+            gain,
+        )
 
     def closed_loop(self, n: int) -> Fused | None:
         """The compiled loop of this controller and an env for ``n`` envs
@@ -175,25 +244,15 @@ class ClassicalPolicy(StatefulPolicy):
         state = self.state if self.state is not None and self.state.n == n else self._new_state(n)
         self.state = state
         u = np.zeros((n, 2))
-        gains = np.array([getattr(self, g, np.zeros(2)) for g in ("kp", "ki", "kd")])
-        cols = np.array([[self._cols[f][j] for f in ("e", "e_dot", "q")] for j in range(2)], dtype=np.int64)
-        limits = (float(self.plant.torque_limit), float(self.plant.dt))
-        integral = getattr(state, "integral", np.zeros((n, 2)))
-        args = (self._LAW, cols, gains, limits, integral, integral.copy(), u, np.zeros(n, dtype=np.int64))
-        args += (self._model_args(n, state),)
+        args = self._kernel_args(n, state, u)
 
-        def failure() -> np.ndarray:  # what predict raises on a torque that is not finite
+        def failure() -> None:  # what predict raises on a torque that is not finite
             bad = np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()
             raise FloatingPointError(f"{self.name}: non-finite torque in env(s) {bad} (state unchanged)")
 
         return Fused(
             classical_loop, args, state, u, self._obs_low, self._obs_high, 0.5 * self.plant.dt, failure
         )
-
-    def _model_args(self, n: int, state: Any) -> tuple:
-        """The ``model`` group of :func:`~nsmooth.controllers.classical_loop.classical_rows`: a
-        model-free law's placeholder (PID-DZ gives its nominal model)."""
-        return (0, np.zeros(1), 0, np.ones((4, 2)), 1.0, np.zeros((n, 2)))
 
     def _config_dict(self) -> dict[str, Any]:
         gains = {g: getattr(self, g).tolist() for g in self._gains}
@@ -228,8 +287,9 @@ class NominalModel:
 
     def holding(self, q: np.ndarray) -> np.ndarray:
         """``G(q)``: the torques that hold the plant still at ``q (n, 2)`` (gravity; the pendulum's
-        spring), N·m: the plant's ``holding_torques`` on parameters flattened once."""
-        return np.stack(plant_holding(self.spec.plant_id, q[:, 0], q[:, 1], self._flat_params), axis=-1)
+        spring), N·m: the plant's ``holding_torques`` on parameters flattened once (a compiled loop
+        over the rows: the same function on arrays compiled for ~25 s on a cold cache)."""
+        return batched_holding(self.spec.name, q, self._flat_params)
 
     def inertial(self, q: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
         """``M(q) a``, N·m, for ``q`` and ``a`` of shape ``(n, 2)``."""
@@ -337,6 +397,7 @@ class ComputedTorquePD(ClassicalPolicy):
     _gains = ("kp", "kd")
     # acceleration gains: natural frequency 20 rad/s, damping 1
     _default_gains = {"pendulum": {"kp": 400.0, "kd": 40.0}, "scorbot": {"kp": 400.0, "kd": 40.0}}
+    _LAW = CT_PD_LAW
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         q = self._field(obs, "q")
@@ -387,12 +448,6 @@ class PIDDeadzone(ClassicalPolicy):
 
     _LAW = PID_DZ_LAW
 
-    def _model_args(self, n: int, state: Any) -> tuple:
-        m = self.model
-        deadzone = np.array([m.dr, m.dl, m.mr, m.ml], dtype=np.float64).reshape(4, 2)
-        delay = int(self.plant.action_delay)
-        return (m.spec.plant_id, m._flat_params, delay, deadzone, float(self.deadzone_eps), state.e_dot_prev)
-
     def _bandwidth(self, gains: dict[str, Any]) -> float:
         return float(np.sqrt(np.max(np.asarray(gains["kp"], float) / np.asarray(self.plant.inertia))))
 
@@ -434,6 +489,7 @@ class ComputedTorqueFF(ClassicalPolicy):
     _default_gains = _CT_FF_GAINS
     _period_exponents = _RATE_SCALING
     _options = {"deadzone_eps": 0.5, "friction_eps": 0.01, "friction_velocity": "desired"}
+    _LAW = CT_FF_LAW
 
     def __init__(self, plant: NominalPlant, name: str | None = None, **settings: Any) -> None:
         super().__init__(plant, name, **settings)

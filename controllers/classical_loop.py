@@ -1,23 +1,36 @@
 """Classical controllers' torques compiled, and their closed loop with the env
-(:mod:`nsmooth_envs.closed_loop`): :class:`~nsmooth.controllers.classical.ZeroTorque`,
-:class:`~nsmooth.controllers.classical.PD`, :class:`~nsmooth.controllers.classical.PID` and
-:class:`~nsmooth.controllers.classical.PIDDeadzone` as :func:`nsmooth_envs.evaluation.rollout`
-runs them, bitwise their ``predict`` (the same operations in the same order on the same numbers,
-the nominal model's holding torques and deadzone inverse the same compiled functions;
-tests/test_closed_loop.py). CT-PD, CT-FF and the LQR stay on ``predict``: their nominal model
-takes numpy's own ``tanh`` and mass matrices, whose last bits a compiled loop cannot promise to
-match on every CPU."""
+(:mod:`nsmooth_envs.closed_loop`): every controller of :mod:`nsmooth.controllers.classical` and the
+:class:`~nsmooth.controllers.lqr.LQR` computes its torques here, in ``predict`` (all rows) and in
+the loop :func:`nsmooth_envs.evaluation.rollout` runs (the active rows), so the two are bitwise the
+same by construction (tests/test_closed_loop.py). Each class keeps its law written in numpy
+(``_torque``), the reference these compiled laws are tested against (tests/test_classical.py).
+
+The nominal model is the plants' own compiled code (:func:`~nsmooth_envs.plants.plant_holding`,
+:func:`~nsmooth_envs.plants.plant_mass`), the friction's smooth sign ``tanh`` is
+:func:`~nsmooth_envs.vmath.vtanh` (plain arithmetic: the same bits on every CPU)."""
 
 from __future__ import annotations
 
 import math
 
-from nsmooth_envs.closed_loop import ENDED, FAULT, OK, before_control, control_ok, step_and_measure
+from nsmooth_envs.closed_loop import ENDED, FAULT, FIRST_ROW, OK, before_control, control_ok, step_and_measure
 from nsmooth_envs.compiled import jit, jit_inline
-from nsmooth_envs.nonsmooth import deadzone_inverse
-from nsmooth_envs.plants import plant_holding
+from nsmooth_envs.nonsmooth import deadzone_inverse, lugre_stribeck
+from nsmooth_envs.plants import plant_holding, plant_mass
+from nsmooth_envs.vmath import vtanh
 
-__all__ = ["ZERO", "PD", "PID", "PID_DZ", "classical_rows", "classical_loop"]
+__all__ = [
+    "ZERO",
+    "PD",
+    "PID",
+    "PID_DZ",
+    "CT_PD",
+    "CT_FF",
+    "LQR",
+    "COLUMNS",
+    "classical_rows",
+    "classical_loop",
+]
 
 ZERO = 0
 """The law of a ``ctrl`` group (``ctrl[0]``): zero torque."""
@@ -28,6 +41,19 @@ PID = 2
 PID_DZ = 3
 """PID-DZ: holding torques, PID on the error predicted over the delay, conditional integration,
 the smooth deadzone inverse."""
+CT_PD = 4
+"""CT-PD: ``M(q) (ÿd − kd ė − kp e) + G(q)``."""
+CT_FF = 5
+"""CT-FF: computed torque on the error predicted over the delay, nominal friction feedforward,
+the smooth deadzone inverse."""
+LQR = 6
+"""The LQR: holding and inertial feedforward, ``−K [e; ė; commands in flight]``, the deadzone
+inverse."""
+
+COLUMNS = ("e", "e_dot", "q", "yd_ddot", "velocity")
+"""The observation columns a law reads per joint, in ``cols[j]``'s order (``velocity``: CT-FF's
+friction velocity, ``yd_dot`` or ``qdot``)."""
+_E, _E_DOT, _Q, _YD_DDOT, _VELOCITY = range(len(COLUMNS))
 
 
 @jit_inline
@@ -52,19 +78,60 @@ def _pid_dz(b, j, e, e_dot, hold, ctrl):
     return deadzone_inverse(held - ki * pending[b, j], dz[0, j], dz[1, j], dz[2, j], dz[3, j], eps)
 
 
+@jit_inline
+def _friction(v, j, friction):
+    """The nominal friction's steady state at velocity ``v`` on joint ``j``: ``g(v) tanh(v/εv) +
+    Tv v`` (:meth:`~nsmooth.controllers.classical.NominalModel.friction`); ``friction = (table
+    (4, 2): vs, Ts, Tc, Tv, εv)``."""
+    table, eps = friction
+    return lugre_stribeck(v, table[0, j], table[1, j], table[2, j]) * vtanh(v / eps) + table[3, j] * v
+
+
+@jit_inline
+def _lqr(b, obs, cols, hold, mass, reset, model, u_max):
+    """The LQR's desired torques ``(ud0, ud1)`` for env ``b`` (:class:`~nsmooth.controllers.lqr.LQR`'s
+    ``_torque``), its commands in flight shifted and the new one (saturated) appended."""
+    dz, gain, flight = model[3], model[7], model[8]
+    delay = flight.shape[1]
+    if reset[b]:
+        for k in range(delay):
+            flight[b, k, 0], flight[b, k, 1] = 0.0, 0.0
+    m11, m12, m22 = mass
+    a0, a1 = obs[b, cols[0, _YD_DDOT]], obs[b, cols[1, _YD_DDOT]]
+    ff0, ff1 = hold[0] + (m11 * a0 + m12 * a1), hold[1] + (m12 * a0 + m22 * a1)
+    out = [0.0, 0.0]
+    for i in range(2):
+        total = 0.0  # K x summed over the state in order: e, ė, the commands in flight
+        for j in range(2):
+            total += obs[b, cols[j, _E]] * gain[i, j]
+        for j in range(2):
+            total += obs[b, cols[j, _E_DOT]] * gain[i, 2 + j]
+        for k in range(delay):
+            total += (flight[b, k, 0] - ff0) * gain[i, 4 + 2 * k]
+            total += (flight[b, k, 1] - ff1) * gain[i, 5 + 2 * k]
+        out[i] = (ff0 if i == 0 else ff1) - total
+    if delay:
+        for k in range(delay - 1):
+            flight[b, k, 0], flight[b, k, 1] = flight[b, k + 1, 0], flight[b, k + 1, 1]
+        for i in range(2):  # what the saturated actuator will apply through the nominal deadzone
+            lo, hi = dz[3, i] * (-u_max - dz[1, i]), dz[2, i] * (u_max - dz[0, i])
+            flight[b, delay - 1, i] = min(max(out[i], lo), hi)
+    return out[0], out[1]
+
+
 @jit
 def classical_rows(lo, hi, obs, reset, ctrl):
     """The torques of the envs ``[lo, hi)`` into ``u``, each joint clipped to ``±u_max``.
 
-    ``ctrl = (law, cols, gains, limits, integral, pending, u, fault, model)``: the law
-    (:data:`ZERO`, :data:`PD`, :data:`PID`, :data:`PID_DZ`), the observation columns of ``e``,
-    ``ė`` and ``q`` per joint ``(2, 3)``, the gains ``(kp, ki, kd)`` per joint ``(3, 2)``, ``(u_max,
-    dt)``, the error integrals ``(n, 2)`` and where their next values go (``pending``: committed
-    once every active row's torque is clean, as ``predict`` restores the state when one is not),
-    the torques, zero fault codes (a torque that is not finite is the only failure), and for
-    PID-DZ ``(plant_id, p_flat, delay, deadzone (4, 2): dr, dl, mr, ml, eps, e_dot_prev (n, 2))``:
-    the nominal model and the last ``ė`` it keeps; every law zeroes its integral where ``reset``
-    is set."""
+    ``ctrl = (law, cols, gains, limits, integral, pending, u, fault, model)``: the law (:data:`ZERO`
+    … :data:`LQR`), the observation columns per joint ``(2, 5)`` (:data:`COLUMNS`), the gains
+    ``(kp, ki, kd)`` per joint ``(3, 2)``, ``(u_max, dt)``, the error integrals ``(n, 2)`` and where
+    their next values go (``pending``: committed once every active row's torque is clean, as
+    ``predict`` restores the state when one is not), the torques, zero fault codes (a torque that
+    is not finite is the only failure), and ``model = (plant_id, p_flat, delay, deadzone (4, 2): dr,
+    dl, mr, ml, eps, e_dot_prev (n, 2), friction (table (4, 2): vs, Ts, Tc, Tv, εv), K (2, m),
+    in_flight (n, d, 2))``: the nominal model and what the model-based laws keep (placeholders
+    where a law has none); every law zeroes its integral where ``reset`` is set."""
     law, cols, gains, limits, integral, pending, u = (
         ctrl[0],
         ctrl[1],
@@ -74,17 +141,47 @@ def classical_rows(lo, hi, obs, reset, ctrl):
         ctrl[5],
         ctrl[6],
     )
-    plant_id, p_nom = ctrl[8][0], ctrl[8][1]
+    model = ctrl[8]
+    plant_id, p_nom, delay, dz, eps, e_dot_prev = model[0], model[1], model[2], model[3], model[4], model[5]
     u_max, dt = limits
+    uses_model = law >= PID_DZ
     for b in range(lo, hi):
         if reset[b]:
             integral[b, 0], integral[b, 1] = 0.0, 0.0
-        hold = (0.0, 0.0)
-        if law == PID_DZ:
-            hold = plant_holding(plant_id, obs[b, cols[0, 2]], obs[b, cols[1, 2]], p_nom)
+        hold, mass = (0.0, 0.0), (0.0, 0.0, 0.0)
+        if uses_model:
+            q1, q2 = obs[b, cols[0, _Q]], obs[b, cols[1, _Q]]
+            hold = plant_holding(plant_id, q1, q2, p_nom)
+            if law != PID_DZ:
+                mass = plant_mass(plant_id, q1, q2, p_nom)
+        if law == LQR:
+            ud0, ud1 = _lqr(b, obs, cols, hold, mass, reset, model, u_max)
+            u[b, 0] = _clip(deadzone_inverse(ud0, dz[0, 0], dz[1, 0], dz[2, 0], dz[3, 0], eps), -u_max, u_max)
+            u[b, 1] = _clip(deadzone_inverse(ud1, dz[0, 1], dz[1, 1], dz[2, 1], dz[3, 1], eps), -u_max, u_max)
+            continue
+        if law == CT_PD or law == CT_FF:
+            e0, e1 = obs[b, cols[0, _E]], obs[b, cols[1, _E]]
+            d0, d1 = obs[b, cols[0, _E_DOT]], obs[b, cols[1, _E_DOT]]
+            e_dot_prev[b, 0], e_dot_prev[b, 1] = d0, d1
+            if law == CT_FF and delay != 0:  # the error predicted over the delay (predict_error)
+                e0, e1 = e0 + (delay * dt) * d0, e1 + (delay * dt) * d1
+            a0 = obs[b, cols[0, _YD_DDOT]] - gains[2, 0] * d0 - gains[0, 0] * e0
+            a1 = obs[b, cols[1, _YD_DDOT]] - gains[2, 1] * d1 - gains[0, 1] * e1
+            m11, m12, m22 = mass
+            v0, v1 = m11 * a0 + m12 * a1, m12 * a0 + m22 * a1
+            if law == CT_PD:
+                u[b, 0], u[b, 1] = _clip(v0 + hold[0], -u_max, u_max), _clip(v1 + hold[1], -u_max, u_max)
+                continue
+            for j in range(2):
+                v = v0 if j == 0 else v1
+                desired = v + hold[j] + _friction(obs[b, cols[j, _VELOCITY]], j, model[6])
+                u[b, j] = _clip(
+                    deadzone_inverse(desired, dz[0, j], dz[1, j], dz[2, j], dz[3, j], eps), -u_max, u_max
+                )
+            continue
         for j in range(2):
-            e, e_dot = obs[b, cols[j, 0]], obs[b, cols[j, 1]]
-            ctrl[8][5][b, j] = e_dot
+            e, e_dot = obs[b, cols[j, _E]], obs[b, cols[j, _E_DOT]]
+            e_dot_prev[b, j] = e_dot
             kp, ki, kd = gains[0, j], gains[1, j], gains[2, j]
             if law == ZERO:
                 v = 0.0
@@ -110,7 +207,7 @@ def classical_loop(k0, k1, last, skip, env, acc, check, ctrl):
             code = before_control(env, acc, check)
             if code != OK:
                 return k, code
-            classical_rows(0, obs.shape[0], obs, reset, ctrl)
+            classical_rows(FIRST_ROW, obs.shape[0], obs, reset, ctrl)
             if not control_ok(acc[1], u, fault):
                 return k, FAULT
             integral[...] = pending

@@ -45,10 +45,12 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from nsmooth_envs.closed_loop import Fused
 from nsmooth_envs.nonsmooth import deadzone
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
-from .classical import NominalModel
+from .classical import ClassicalPolicy, NominalModel
+from .estimation_loop import EST_COLUMNS, INNER, advance_rows, estimate_rows, estimated_loop
 
 __all__ = ["KalmanEstimator", "EstimatorState", "Estimated", "ESTIMATORS", "kalman_gain", "blind_plant"]
 
@@ -124,6 +126,34 @@ class KalmanEstimator:
     def initial_state(self, n: int) -> EstimatorState:
         """A fresh state for ``n`` envs (filled at the first measurement)."""
         return EstimatorState(n, self.delay)
+
+    def arguments(self, n: int, state: EstimatorState) -> tuple:
+        """The ``est`` group of the compiled estimator (:mod:`nsmooth.controllers.estimation_loop`)
+        on ``state``'s arrays, with fresh scratch for ``n`` envs."""
+        if self._static is None:
+            gain = np.zeros((3, 2))
+            gain[:, : self.gain.shape[1]] = self.gain
+            m = self.model
+            names = self.plant.obs_names
+            cols = np.array(
+                [[names.index(f"{f}_{j}") for f in EST_COLUMNS] for j in range(2)], dtype=np.int64
+            )
+            dz = np.array([m.dr, m.dl, m.mr, m.ml], dtype=np.float64).reshape(4, 2)
+            self._static = (
+                gain,
+                self.h,
+                self.delay,
+                m.spec.plant_id,
+                m._flat_params,
+                dz,
+                float(self.plant.torque_limit),
+                self.uses_velocity,
+                cols,
+            )
+        scratch = (np.zeros((n, 2, 3)), np.zeros(n, dtype=np.bool_), np.zeros((n, 2, 3)))
+        return self._static + (state.x, state.pending, state.started) + scratch
+
+    _static: tuple | None = None
 
     def acceleration(self, q: np.ndarray, torque: np.ndarray) -> np.ndarray:
         """``a = M̂(q)⁻¹ (τ − Ĝ(q))`` for ``q``, ``τ`` of shape ``(n, 2)``, rad/s²."""
@@ -225,21 +255,73 @@ class Estimated(StatefulPolicy):
         return _EstimatedState(self.estimator.initial_state(n), self.inner._new_state(n))
 
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        n = obs.shape[0]
+        est, seen = self.estimator.arguments(n, state), np.empty_like(obs)
+        estimate_rows(0, n, obs, reset, est, seen)  # the estimator's state is only read here
         inner_before = state.inner_state.copy()
-        est_before = (state.x.copy(), state.pending.copy(), state.started.copy())
         try:
-            x = self.estimator.update(obs, state, reset)
-            seen = predicted_observation(obs, x, self._cols, self.estimator.delay * self.plant.dt)
             u, state.inner_state = self.inner.predict(seen, state.inner_state, reset)
-            self.estimator.advance(state, u)
         except Exception:
             state.inner_state = inner_before
-            state.x[...], state.pending[...], state.started[...] = est_before
             raise
-        if not np.isfinite(u).all():
+        if not np.isfinite(u).all():  # predict raises; nothing moved
             state.inner_state = inner_before
-            state.x[...], state.pending[...], state.started[...] = est_before
+            return u
+        advance_rows(0, n, est, u)
         return u
+
+    def closed_loop(self, n: int) -> Fused | None:
+        """The compiled loop of the estimator, the inner controller and an env for ``n`` envs
+        (:func:`~nsmooth.controllers.estimation_loop.estimated_loop`) when the inner controller is
+        a compiled classical law; None otherwise (``rollout`` then steps through ``predict``)."""
+        if not isinstance(self.inner, ClassicalPolicy) or self.inner._LAW is None:
+            return None
+        state = self.state if self.state is not None and self.state.n == n else self._new_state(n)
+        self.state = state
+        u = np.zeros((n, 2))
+        inner = self.inner._kernel_args(n, state.inner_state, u)
+        law = placeholder_law(n)
+        ctrl = (
+            INNER,
+            self.estimator.arguments(n, state),
+            np.zeros((n, self._obs_dim)),
+            inner,
+            law,
+            u,
+            inner[7],
+        )
+        return Fused(
+            estimated_loop,
+            ctrl,
+            state,
+            u,
+            self._obs_low,
+            self._obs_high,
+            0.5 * self.plant.dt,
+            _raiser(self, u),
+        )
+
+
+def placeholder_law(n: int) -> tuple:
+    """A ``FUNNEL-CT-KF`` law group of the compiled loop's types for ``n`` envs, for a loop that
+    runs another law."""
+    return (
+        np.zeros((2, 8), dtype=np.int64),
+        0,
+        (0.0, 0.0, 0.0, 0.0, 1.0),
+        np.zeros((n, 2)),
+        np.zeros((n, 2)),
+    )
+
+
+def _raiser(policy: StatefulPolicy, u: np.ndarray) -> Any:
+    """What a compiled loop's driver calls on a torque that is not finite: raise as ``predict``."""
+
+    def failure() -> None:
+        bad = np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()
+        raise FloatingPointError(f"{policy.name}: non-finite torque in env(s) {bad}")
+
+    return failure
 
 
 def predicted_observation(

@@ -31,9 +31,13 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth_envs.closed_loop import Fused
+
 from .base import ArrayState, NominalPlant, StatefulPolicy
-from .classical import BANDWIDTH_PER_SAMPLE, NominalModel
-from .estimation import EstimatorState, KalmanEstimator
+from .classical import BANDWIDTH_PER_SAMPLE, NominalModel, ZeroTorque
+from .dsc.policy import MIN_FUNNEL
+from .estimation import EstimatorState, KalmanEstimator, _raiser
+from .estimation_loop import FUNNEL, FUNNEL_COLUMNS, advance_rows, estimate_rows, estimated_loop, funnel_rows
 
 __all__ = ["FunnelComputedTorque", "FUNNEL_CT_GAINS"]
 
@@ -118,10 +122,15 @@ class FunnelComputedTorque(StatefulPolicy):
         )
         self.model = NominalModel(plant, self.deadzone_eps)
         names = plant.obs_names
-        self._cols = {
-            f: [names.index(f"{f}_{i}") for i in range(2)]
-            for f in ("e", "yd", "yd_dot", "yd_ddot", "upper", "lower", "upper_dot", "lower_dot")
-        }
+        self._cols = {f: [names.index(f"{f}_{i}") for i in range(2)] for f in FUNNEL_COLUMNS}
+        for i in range(2):  # the funnel contract, as the DSC's: lower < 0 < upper (docs/model.md#funnel)
+            self._obs_low[names.index(f"upper_{i}")] = MIN_FUNNEL
+            self._obs_high[names.index(f"lower_{i}")] = -MIN_FUNNEL
+        self._law_static = (
+            np.array([[self._cols[f][j] for f in FUNNEL_COLUMNS] for j in range(2)], dtype=np.int64),
+            self._t_col,
+            (self.kp, self.kd, self.centre_rate, self.rho_min, self.deadzone_eps),
+        )
 
     def initial_state(self, n: int) -> ArrayState:
         """The estimator's state, the aim's initial place ``ρ0`` and the previous ``ė*`` per env."""
@@ -130,22 +139,52 @@ class FunnelComputedTorque(StatefulPolicy):
     def _f(self, obs: np.ndarray, f: str) -> np.ndarray:
         return obs[:, self._cols[f]]
 
+    def _law_args(self, state: Any) -> tuple:
+        """The ``law`` group of :func:`~nsmooth.controllers.estimation_loop.funnel_rows` on ``state``."""
+        return self._law_static + (state.rho0, state.aim_dot_prev)
+
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
-        upper, lower = self._f(obs, "upper"), self._f(obs, "lower")
-        bad = ~((lower < 0.0) & (upper > 0.0))
-        if bad.any():  # the funnel contract, as the DSC's (docs/model.md#funnel)
-            raise ValueError(
-                f"{self.name}: no funnel (not lower < 0 < upper) in env(s) "
-                f"{np.flatnonzero(bad.any(axis=1)).tolist()}"
-            )
+        # the funnel (lower < 0 < upper) is checked by StatefulPolicy.predict, as every entry
+        n = obs.shape[0]
+        est, u = self.estimator.arguments(n, state), np.empty((n, 2))
+        estimate_rows(0, n, obs, reset, est, np.empty_like(obs))
+        funnel_rows(0, n, obs, est, self._law_args(state), u)  # the compiled law
+        advance_rows(0, n, est, u)  # (a torque that is not finite: predict restores the state)
+        return u
+
+    def reference_torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
+        """The law as the module docstring writes it, in numpy on the numpy estimator: what the
+        compiled law ``predict`` runs is tested against (tests/test_estimation.py)."""
         fresh = reset | (state.started == 0)
         if fresh.any():
+            upper, lower = self._f(obs, "upper"), self._f(obs, "lower")
             place = (self._f(obs, "e")[fresh] - lower[fresh]) / (upper[fresh] - lower[fresh])
             state.rho0[fresh] = np.clip(place, self.rho_min, 1.0 - self.rho_min)
         x = self.estimator.update(obs, state, reset)
         u = self.law(obs, x, state, fresh)
         self.estimator.advance(state, u)
         return u
+
+    def closed_loop(self, n: int) -> Fused:
+        """The compiled loop of the estimator, the law and an env for ``n`` envs
+        (:func:`~nsmooth.controllers.estimation_loop.estimated_loop`)."""
+        state = self.state if self.state is not None and self.state.n == n else self._new_state(n)
+        self.state = state
+        u = np.zeros((n, 2))
+        zero = ZeroTorque(self.plant)  # the loop's inner-law slot, unused: of the same types
+        inner = zero._kernel_args(n, zero.initial_state(n), u)
+        est = self.estimator.arguments(n, state)
+        ctrl = (FUNNEL, est, np.zeros((n, self._obs_dim)), inner, self._law_args(state), u, inner[7])
+        return Fused(
+            estimated_loop,
+            ctrl,
+            state,
+            u,
+            self._obs_low,
+            self._obs_high,
+            0.5 * self.plant.dt,
+            _raiser(self, u),
+        )
 
     def aim(self, obs: np.ndarray, rho0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(e*, ė*)`` of the module docstring at the observation's time, ``(n, 2)`` each."""

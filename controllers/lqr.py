@@ -40,6 +40,7 @@ from nsmooth_envs.plants import get_plant
 
 from .base import ArrayState, NominalPlant
 from .classical import ClassicalPolicy, NominalModel
+from .classical_loop import LQR as LQR_LAW
 
 __all__ = ["LQR", "LQRDesign", "lqr_design", "rigid_system", "require_control", "CONTROL_EXTRA"]
 
@@ -199,6 +200,7 @@ class LQR(ClassicalPolicy):
     _gains = ("angle_tol", "rate_tol", "torque_tol")
     _default_gains = _LQR_TOLERANCES
     _options = {"deadzone_eps": 0.5}
+    _LAW = LQR_LAW
 
     def __init__(self, plant: NominalPlant, name: str | None = None, **settings: Any) -> None:
         super().__init__(plant, name, **settings)

@@ -53,6 +53,7 @@ from .vector import TrackingVectorEnv
 __all__ = [
     "Fused",
     "OK",
+    "FIRST_ROW",
     "ENDED",
     "REFILL",
     "REFUSED",
@@ -78,6 +79,14 @@ REFUSED = 3
 """An active row observes outside the policy's range, before the step's control."""
 FAULT = 4
 """The step's control faulted (or gave a torque that is not finite); the env not yet stepped."""
+
+FIRST_ROW = np.int64(0)
+"""Where a compiled loop's row kernels start, as an int64 and not the literal ``0``: numba compiles
+a callee once per argument type, a literal ``0`` a type of its own, so a loop calling
+``kernel(0, n, ...)`` compiled a second copy of each kernel beside the one ``predict`` and the env
+call from Python with an int (the env's step and the DSC's rows, ~30 s of a cold start)."""
+ONE_PERIOD = np.int64(1)
+"""The env's ``repeat`` in a compiled loop, for the same reason."""
 
 CHUNK = 100
 """Steps per entry into a compiled loop: progress is reported this often (as ``rollout`` does)."""
@@ -247,7 +256,7 @@ def step_and_measure(env, u, k, last, acc):
     obs = env[6]
     n = u.shape[0]
     step_rows(
-        0,
+        FIRST_ROW,
         n,
         task[0],
         task[1],
@@ -270,7 +279,7 @@ def step_and_measure(env, u, k, last, acc):
         u.reshape(-1),
         active,
         uniform,
-        1,
+        ONE_PERIOD,
         held,
         obs,
         info,
@@ -283,7 +292,7 @@ def step_and_measure(env, u, k, last, acc):
             uc[b, j] = info[INFO.commanded_torque + j, b]
     if traces[0]:
         record(k, dt, info, obs, active, traces)
-    accumulate(0, n, e, xi, viol, uc, active, dt, transient, u_bound, sums)
+    accumulate(FIRST_ROW, n, e, xi, viol, uc, active, dt, transient, u_bound, sums)
     left = 0
     for b in range(n):
         if not active[b]:

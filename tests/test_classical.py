@@ -292,3 +292,29 @@ def test_batch_rows_equal_single_controllers_and_save_load_resumes(tmp_path, nam
         obs, *_ = venv.step(action)
     clone = controllers.load(batch.save(tmp_path / name))
     np.testing.assert_array_equal(clone.predict(obs)[0], batch.predict(obs)[0])
+
+
+@pytest.mark.parametrize("env_id", nsmooth_envs.ENV_IDS)
+@pytest.mark.parametrize("delay", [0, 2])
+def test_the_compiled_laws_are_the_numpy_laws(env_id, delay):
+    """``predict`` runs each law compiled (controllers/classical_loop.py); the class's numpy
+    ``_torque`` is the law as written in the docstrings. Along a closed-loop trajectory of 16
+    envs, from a reset with random initial errors through 40 steps (integrals, predicted errors
+    and commands in flight carried), the two give the same torques to rounding."""
+    venv = gym.make_vec(
+        env_id, 16, vectorization_mode="vector_entry_point", action_delay=delay, param_spread=0.2
+    )
+    q0 = np.asarray(get_plant(nsmooth_envs.plant_of(env_id)).q0)
+    for name in ("zero", "PD", "PID", "CT-PD", "PID-DZ", "CT-FF", "LQR"):
+        obs, _ = venv.reset(
+            seed=3, options={"q0": q0 + np.random.default_rng(1).uniform(-0.05, 0.05, (16, 2))}
+        )
+        compiled, written = controllers.make(name, venv), controllers.make(name, venv)
+        state, u_max = written.initial_state(16), written.plant.torque_limit
+        for k in range(40):
+            start = np.full(16, k == 0)
+            u, _ = compiled.predict(obs, episode_start=start)
+            reference = np.clip(written._torque(obs, state, start), -u_max, u_max)
+            np.testing.assert_allclose(u, reference, rtol=1e-11, atol=1e-9, err_msg=f"{name} at step {k}")
+            obs, *_ = venv.step(u)
+        assert np.abs(u).max() > 0 or name == "zero"

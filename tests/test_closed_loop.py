@@ -26,6 +26,13 @@ FUSED = [
     "PID",
     "PD",
     "zero",
+    "PID-DZ",
+    "CT-PD",
+    "CT-FF",
+    "LQR",
+    "LQR+KF",
+    "CT-FF+KF",
+    "FUNNEL-CT-KF",
 ]
 # every DSC variant shares one loop and kernel: a CMAC, a friction and a deadzone one, the tuned gains
 COMBO = {  # the realism knobs at once (noise draws run out and refill within the episode)
@@ -62,7 +69,8 @@ def _both(make_env, name, **rollout_kwargs):
     out = []
     for wrap in (False, True):
         env = make_env()
-        ctrl = controllers.make(name, env)
+        extra = {"estimator": "kalman"} if name.endswith("+KF") else {}
+        ctrl = controllers.make(name.removesuffix("+KF"), env, **extra)
         if not wrap:  # the compiled path never calls predict
             ctrl.predict = _never
         out.append((rollout(Plain(ctrl) if wrap else ctrl, env, **rollout_kwargs), ctrl))

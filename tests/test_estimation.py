@@ -4,14 +4,15 @@ predictor against the delayed plant, the disturbance estimate, and the policy co
 :class:`~nsmooth.controllers.estimation.Estimated`."""
 
 import dataclasses
+import functools
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-import nsmooth_envs  # noqa: F401  (registers the ids)
+import nsmooth_envs
 from nsmooth import controllers
-from nsmooth.controllers.estimation import Estimated, KalmanEstimator, kalman_gain
+from nsmooth.controllers.estimation import Estimated, KalmanEstimator, kalman_gain, predicted_observation
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.scenarios import ENCODER_14BIT
 
@@ -175,3 +176,40 @@ def test_estimator_refuses_bad_settings():
         KalmanEstimator(plant, disturbance_std=-1.0)
     with pytest.raises(ValueError, match="q_noise"):
         KalmanEstimator(dataclasses.replace(plant, action_delay=2), q_noise=np.nan)
+
+
+def _numpy_estimated(ctrl, obs, state, reset):
+    """:class:`Estimated`'s step with the estimator as written in numpy (``update``, the
+    predicted observation, the inner law, ``advance``)."""
+    x = ctrl.estimator.update(obs, state, reset)
+    seen = predicted_observation(obs, x, ctrl._cols, ctrl.estimator.delay * ctrl.plant.dt)
+    u, state.inner_state = ctrl.inner.predict(seen, state.inner_state, reset)
+    ctrl.estimator.advance(state, u)
+    return u
+
+
+@pytest.mark.parametrize("env_id", nsmooth_envs.ENV_IDS)
+@pytest.mark.parametrize("sensor", [{}, {"action_delay": 2, "encoder_resolution": DELTA}])
+def test_the_compiled_estimator_and_funnel_law_are_the_numpy_ones(env_id, sensor):
+    """``predict`` runs the estimator and the FUNNEL-CT-KF law compiled
+    (controllers/estimation_loop.py); along 60 closed-loop steps of 8 envs on ±30 % plants the
+    torques and the estimates equal those of the numpy estimator and law to rounding."""
+    venv = gym.make_vec(env_id, 8, vectorization_mode="vector_entry_point", param_spread=0.3, **sensor)
+    for name in ("LQR", "CT-FF", "FUNNEL-CT-KF"):
+        extra = {} if name == "FUNNEL-CT-KF" else {"estimator": "kalman"}
+        compiled, written = controllers.make(name, venv, **extra), controllers.make(name, venv, **extra)
+        step = (
+            written.reference_torque
+            if name == "FUNNEL-CT-KF"
+            else functools.partial(_numpy_estimated, written)
+        )
+        state, half = written.initial_state(8), 0.5 * written.plant.dt
+        obs, _ = venv.reset(seed=4)
+        for k in range(60):
+            start = np.full(8, k == 0)
+            u, now = compiled.predict(obs, episode_start=start)
+            reference = step(obs, state, start | (obs[:, written._t_col] < half))
+            np.testing.assert_allclose(u, reference, rtol=1e-9, atol=1e-7, err_msg=f"{name} at step {k}")
+            np.testing.assert_allclose(now.x, state.x, rtol=1e-9, atol=1e-12, err_msg=f"{name} at step {k}")
+            np.testing.assert_allclose(now.pending, state.pending, rtol=1e-12, atol=1e-9)
+            obs, *_ = venv.step(u)

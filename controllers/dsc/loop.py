@@ -4,7 +4,7 @@ Python per step, bitwise the loop through ``predict``."""
 
 from __future__ import annotations
 
-from nsmooth_envs.closed_loop import ENDED, FAULT, OK, before_control, control_ok, step_and_measure
+from nsmooth_envs.closed_loop import ENDED, FAULT, FIRST_ROW, OK, before_control, control_ok, step_and_measure
 from nsmooth_envs.compiled import jit
 
 from .kernel import dsc_rows
@@ -25,7 +25,7 @@ def dsc_loop(k0, k1, last, skip, env, acc, check, ctrl):
             code = before_control(env, acc, check)
             if code != OK:
                 return k, code
-            dsc_rows(0, obs.shape[0], obs, reset, law, nets, state, out)
+            dsc_rows(FIRST_ROW, obs.shape[0], obs, reset, law, nets, state, out)
             if not control_ok(acc[1], u, fault):
                 return k, FAULT
         if step_and_measure(env, u, k, last, acc) == 0:

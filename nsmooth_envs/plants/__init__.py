@@ -1,9 +1,9 @@
 """The plants: pure dynamics on batched arrays, parameters as frozen dataclasses, and the registry.
 
 A new plant is a module like ``pendulum.py`` (params, ``load``, equations, ``PLANT``), one entry in
-:data:`PLANTS` below and one branch in each of the two compiled switches under it
-(:func:`plant_slopes`, :func:`plant_holding`). A registered plant without its branches is refused
-by name where a kernel would run it (:func:`compiled_plant`); everything else reads the
+:data:`PLANTS` below and one branch in each of the three compiled switches under it
+(:func:`plant_slopes`, :func:`plant_holding`, :func:`plant_mass`). A registered plant without its
+branches is refused by name where a kernel would run it (:func:`compiled_plant`); everything else reads the
 :class:`PlantSpec`.
 """
 
@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..compiled import jit, jit_inline
+from ..vmath import vsincos
 from . import pendulum, scorbot
 from ._base import NX, Drawing, PlantSpec, per_plant
 from .pendulum import PendulumParams
@@ -28,6 +29,7 @@ __all__ = [
     "compiled_plant",
     "plant_slopes",
     "plant_holding",
+    "plant_mass",
     "batched_holding",
     "NX",
 ]
@@ -67,6 +69,21 @@ def plant_holding(plant_id, q1, q2, p):
     if plant_id == 1:
         return scorbot.holding(q1, q2, p)
     raise ValueError("plant_holding: no branch for this plant_id (plants/__init__.py)")
+
+
+@jit_inline
+def plant_mass(plant_id, q1, q2, p):
+    """``(M11, M12, M22)`` of plant ``plant_id``'s mass matrix at ``(q1, q2)``, kg·m², from its flat
+    params ``p (P,)`` (symmetric: ``M21 = M12``): the inertial part of a nominal model
+    (docs/model.md#pendulum: ``diag(J1, J2)``; docs/model.md#scorbot: ``M(q2)``)."""
+    if plant_id == 0:
+        P = pendulum.load(p, 1, 0)[0]
+        return P.J1, 0.0, P.J2
+    if plant_id == 1:
+        s2, c2 = vsincos(q2)
+        m11, m12, m22, _ = scorbot.inertia(s2, c2, scorbot.load(p, 1, 0)[0])
+        return m11, m12, m22
+    raise ValueError("plant_mass: no branch for this plant_id (plants/__init__.py)")
 
 
 @jit
