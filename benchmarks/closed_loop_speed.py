@@ -1,6 +1,7 @@
 """The compiled closed loop against the loop through ``predict``, measured in this one process.
 
-    python benchmarks/closed_loop_speed.py [--names BLF-CESN-WO PD] [--batches 1 20 100 1024] [--steps 2000]
+    python benchmarks/closed_loop_speed.py [--names BLF-CESN-WO PD LQR+KF] [--batches 1 20 100 1024]
+                                           [--steps 2000]
 
 For each controller and batch size, ``rollout`` of ``make_vec("BLFPendulum-v0", n)`` (one env for
 ``n = 1``) over ``--steps`` steps, once through the controller's compiled loop
@@ -42,7 +43,8 @@ def _env(env_id: str, n: int, seconds: float):
 
 def _rate(name: str, env_id: str, n: int, steps: int, compiled: bool, dt: float) -> float:
     env = _env(env_id, n, steps * dt)
-    ctrl = controllers.make(name, env)
+    extra = {"estimator": "kalman"} if name.endswith("+KF") else {}  # NAME+KF: behind the estimator
+    ctrl = controllers.make(name.removesuffix("+KF"), env, **extra)
     start = time.perf_counter()
     result = rollout(ctrl if compiled else _Plain(ctrl), env, seed=0)
     seconds = time.perf_counter() - start

@@ -70,6 +70,17 @@ from nsmooth.agents.rl.recipe import ENV_IDS  # noqa: E402
 from nsmooth_envs.files import atomic_write_text, write_json  # noqa: E402
 
 ACTION_REPEAT = 10
+PROTOCOLS = {
+    "v1": {"prefix": "rl", "charge_discount": None, "score": "paper"},
+    "v2": {"prefix": "rl2", "charge_discount": "agent", "score": "tuning"},
+}
+"""The searches' protocols. ``v1``: the searches behind the YAML files today (results/tuning/<plant>/
+rl-<ALGO>@100Hz: the env's full terminal charge, scored on one paper-scenario episode). ``v2``:
+every algorithm with the same protocol and budget (``rl2-<ALGO>@100Hz``): the terminal charge
+discounted at the agent's own γ (``TrainConfig.charge_discount="agent"``, the setup error of
+docs/rl.md#diagnosis fixed in the training configuration) and each trial scored on the
+benchmark's tuning scenario (:data:`~nsmooth_envs.scenarios.TUNING`: the nominal plant, the
+paper reference, e(0) uniform within 80 % of the funnel, seeds 0-15: no benchmark episode)."""
 UTD = {"0.125": (8, 1), "0.25": (4, 1)}
 ENTROPY = ("SAC", "TQC", "CrossQ")
 """The algorithms of SAC's family (an entropy coefficient; TQC and CrossQ are tried with SAC's space)."""
@@ -101,9 +112,9 @@ SPACE = {
 }
 
 
-def study_dir(out: Path, plant: str, algo: str) -> Path:
-    """Where the study of ``algo`` on ``plant`` lives."""
-    return out / plant / f"rl-{algo}@{round(1000 / ACTION_REPEAT)}Hz"
+def study_dir(out: Path, plant: str, algo: str, protocol: str = "v1") -> Path:
+    """Where the study of ``algo`` on ``plant`` under ``protocol`` (:data:`PROTOCOLS`) lives."""
+    return out / plant / f"{PROTOCOLS[protocol]['prefix']}-{algo}@{round(1000 / ACTION_REPEAT)}Hz"
 
 
 def sample(trial: Any, algo: str) -> dict[str, Any]:
@@ -178,10 +189,59 @@ def yaml_params(algo: str, env_id: str) -> dict[str, Any]:
     return params
 
 
+def tuning_score(agent: Any, env_id: str) -> tuple[float, float]:
+    """The agent on the tuning scenario's episodes (:data:`~nsmooth_envs.scenarios.TUNING`, one
+    vector env): the mean shaped reward per step over them (a fall charged its steps left in full,
+    the env's default) and the mean share of steps after 2 s inside the funnel (a fall's missing
+    steps outside)."""
+    import gymnasium as gym
+    import numpy as np
+
+    from nsmooth.agents.rl.wrappers import steady_inside_fraction
+    from nsmooth_envs import plant_of
+    from nsmooth_envs.evaluation import rollout
+    from nsmooth_envs.scenarios import TUNING
+
+    plant, n = plant_of(env_id), TUNING.episodes
+
+    def make() -> Any:
+        return gym.make_vec(
+            env_id, n, vectorization_mode="vector_entry_point", reward_type="shaped", **TUNING.env_kwargs
+        )
+
+    venv = make()
+    obs, _ = venv.reset(seed=list(TUNING.episode_seeds), options=TUNING.options(plant))
+    total, steps, live, state = np.zeros(n), np.zeros(n), np.ones(n, dtype=bool), None
+    start = np.ones(n, dtype=bool)
+    while live.any():
+        action, state = agent.predict(obs, state, start)
+        obs, reward, terminated, truncated, _ = venv.step(action)
+        total += np.where(live, reward, 0.0)
+        steps += live
+        live &= ~(terminated | truncated)
+        start[:] = False
+    venv.close()
+    venv = make()
+    m = rollout(agent, venv, seed=list(TUNING.episode_seeds), options=TUNING.options(plant), transient=2.0)
+    dt, n_steps = float(venv.unwrapped.dt), int(venv.unwrapped.episode_steps)
+    inside = [
+        steady_inside_fraction({k: v[i : i + 1] for k, v in m.metrics.items()}, n_steps, dt, 2.0)
+        for i in range(n)
+    ]
+    venv.close()
+    return float(total.sum() / steps.sum()), float(np.mean(inside))
+
+
 def run_trial(
-    algo: str, plant: str, params: dict[str, Any], seed: int, timesteps: int, folder: Path
+    algo: str,
+    plant: str,
+    params: dict[str, Any],
+    seed: int,
+    timesteps: int,
+    folder: Path,
+    protocol: str = "v1",
 ) -> dict[str, float]:
-    """Train one trial and score it (see the module docstring)."""
+    """Train one trial and score it (see the module docstring and :data:`PROTOCOLS`)."""
     import gymnasium as gym
 
     import nsmooth_envs  # noqa: F401  (registers the ids)
@@ -198,6 +258,7 @@ def run_trial(
         out=str(folder),
         action_repeat=ACTION_REPEAT,
         reward_type="shaped",
+        charge_discount=PROTOCOLS[protocol]["charge_discount"],
         hyperparams=settings(params),
         eval_every=0,
         checkpoint_every=0,
@@ -206,6 +267,18 @@ def run_trial(
     start = time.perf_counter()
     agent = train(config, overwrite=True)
     wall = time.perf_counter() - start
+    if PROTOCOLS[protocol]["score"] == "tuning":
+        score, inside = tuning_score(agent, env_id)
+        funnel = evaluate_agent(agent, env_id)  # the paper episode too, as the curves show it
+        rms = math.hypot(funnel["rms_e_ss_1"], funnel["rms_e_ss_2"]) / math.sqrt(2)
+        return {
+            "score": score,
+            "inside": inside,
+            "paper_inside": funnel["inside_fraction_ss"],
+            "rms_ss": rms,
+            "fell_at_s": funnel["fell_at_s"],
+            "wall_s": wall,
+        }
     env = gym.wrappers.RecordEpisodeStatistics(gym.make(env_id, reward_type="shaped"))
     rollout(agent, env, seed=0)
     steps = int(env.unwrapped.episode_steps)
@@ -230,12 +303,19 @@ def _storage(folder: Path) -> Any:
 
 
 def _worker(
-    index: int, algo: str, plant: str, out: str, trials: int, timesteps: int, deadline: float
+    index: int,
+    algo: str,
+    plant: str,
+    out: str,
+    trials: int,
+    timesteps: int,
+    deadline: float,
+    protocol: str = "v1",
 ) -> None:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    folder = study_dir(Path(out), plant, algo)
+    folder = study_dir(Path(out), plant, algo, protocol)
     study = optuna.load_study(
         study_name=f"{plant}-{algo}",
         storage=_storage(folder),
@@ -246,7 +326,7 @@ def _worker(
         params = sample(trial, algo)
         seed = int(trial.user_attrs.get("seed", trial.number))  # a trial asked again keeps its seed
         trial.set_user_attr("seed", seed)
-        result = run_trial(algo, plant, params, seed, timesteps, folder / "trials" / f"t{seed:03d}")
+        result = run_trial(algo, plant, params, seed, timesteps, folder / "trials" / f"t{seed:03d}", protocol)
         for key, value in result.items():
             trial.set_user_attr(key, None if isinstance(value, float) and math.isnan(value) else value)
         print(
@@ -267,12 +347,12 @@ def _completed(study: Any) -> int:
     return len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)))
 
 
-def prepare(algo: str, plant: str, out: Path) -> Any:
+def prepare(algo: str, plant: str, out: Path, protocol: str = "v1") -> Any:
     """Create or load the study; mark trials a kill cut as failed and ask their parameters again;
     enqueue the YAML settings as the first trial of a new study."""
     import optuna
 
-    folder = study_dir(out, plant, algo)
+    folder = study_dir(out, plant, algo, protocol)
     study = optuna.create_study(
         study_name=f"{plant}-{algo}", storage=_storage(folder), direction="maximize", load_if_exists=True
     )
@@ -293,11 +373,19 @@ def _num(value: Any, spec: str) -> str:
     return "n/a" if missing else format(value, spec)
 
 
-def report(algo: str, plant: str, out: Path, command: str, timesteps: int) -> dict[str, Any]:
+def report(
+    algo: str, plant: str, out: Path, command: str, timesteps: int, protocol: str = "v1"
+) -> dict[str, Any]:
     """Write ``rl-<ALGO>@100Hz.json`` and ``.md`` from the study; return the JSON's content."""
     import optuna
 
-    folder = study_dir(out, plant, algo)
+    folder = study_dir(out, plant, algo, protocol)
+    objective = (
+        "mean shaped reward per step over the tuning scenario's 16 episodes (maximised); trained with "
+        "the terminal charge discounted at the agent's gamma"
+        if PROTOCOLS[protocol]["score"] == "tuning"
+        else "mean shaped reward per step, one paper-scenario episode (maximised)"
+    )
     study = optuna.load_study(study_name=f"{plant}-{algo}", storage=_storage(folder))
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     rows = [{"trial": t.number, "score": t.value, **t.params, **t.user_attrs} for t in done]
@@ -309,7 +397,8 @@ def report(algo: str, plant: str, out: Path, command: str, timesteps: int) -> di
         "env_id": ENV_IDS[plant],
         "action_repeat": ACTION_REPEAT,
         "timesteps_per_trial": timesteps,
-        "objective": "mean shaped reward per step, one paper-scenario episode (maximised)",
+        "protocol": protocol,
+        "objective": objective,
         "sampler": "optuna TPE (n_startup_trials 8), first trial the YAML settings",
         "space": PPO_SPACE if algo == "PPO" else SPACE,
         "trials": rows,
@@ -328,8 +417,14 @@ def report(algo: str, plant: str, out: Path, command: str, timesteps: int) -> di
     lines = [
         f"# {algo} at 100 Hz on {plant}: hyperparameter search",
         "",
-        f"`{command}`; {len(done)} trials of {timesteps} agent steps each, scored by the mean shaped "
-        "reward per step of one paper-scenario episode (the training scenario; no held-out scenario).",
+        f"`{command}`; {len(done)} trials of {timesteps} agent steps each, scored by the "
+        + (
+            f"{objective} (no benchmark episode); inside: the tuning episodes' mean share of steps "
+            "after 2 s inside the funnel."
+            if protocol != "v1"
+            else "mean shaped reward per step of one paper-scenario episode (the training scenario; no "
+            "held-out scenario)."
+        ),
         "",
         "| trial | score | inside after 2 s | steady RMS (rad) | wall (s) | parameters |",
         "|---:|---:|---:|---:|---:|---|",
@@ -362,6 +457,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--minutes", type=float, default=50.0, help="no trial starts after this")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "tuning", help="results folder")
     parser.add_argument("--report-only", action="store_true", help="only rewrite the report")
+    parser.add_argument(
+        "--protocol",
+        choices=tuple(PROTOCOLS),
+        default="v2",
+        help="v2: the equal searches; v1: the recorded ones (PROTOCOLS)",
+    )
     args = parser.parse_args(argv)
     command = "python benchmarks/tune_rl.py " + " ".join(
         f"--{k.replace('_', '-')} {v}"
@@ -370,6 +471,7 @@ def main(argv: list[str] | None = None) -> int:
             ("plant", args.plant),
             ("trials", args.trials),
             ("timesteps", args.timesteps),
+            ("protocol", args.protocol),
         )
     )
     if not args.report_only:
@@ -377,14 +479,15 @@ def main(argv: list[str] | None = None) -> int:
 
         # one search per study at a time (a second would take the first's running trials for
         # trials a kill cut): a second start exits naming the first's pid
-        folder = study_dir(args.out, args.plant, args.algo)
+        folder = study_dir(args.out, args.plant, args.algo, args.protocol)
         folder.mkdir(parents=True, exist_ok=True)
         lock = FolderLock(folder).acquire()
         try:
-            prepare(args.algo, args.plant, args.out)
+            prepare(args.algo, args.plant, args.out, args.protocol)
             deadline = time.time() + 60 * args.minutes
             context = multiprocessing.get_context("spawn")  # torch and numba threads: no fork
             work = (args.algo, args.plant, str(args.out), args.trials, args.timesteps, deadline)
+            work += (args.protocol,)
             workers = [context.Process(target=_worker, args=(i, *work)) for i in range(args.jobs)]
             for w in workers:
                 w.start()
@@ -392,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
                 w.join()
         finally:
             lock.release()
-    data = report(args.algo, args.plant, args.out, command, args.timesteps)
+    data = report(args.algo, args.plant, args.out, command, args.timesteps, args.protocol)
     best = data["best"]
     print(
         f"{len(data['trials'])} trials; best: "

@@ -81,7 +81,7 @@ def _pid_dz(b, j, e, e_dot, hold, ctrl):
 @jit_inline
 def _friction(v, j, friction):
     """The nominal friction's steady state at velocity ``v`` on joint ``j``: ``g(v) tanh(v/εv) +
-    Tv v`` (:meth:`~nsmooth.controllers.classical.NominalModel.friction`); ``friction = (table
+    Tv v`` (:meth:`~nsmooth.controllers.nominal.NominalModel.friction`); ``friction = (table
     (4, 2): vs, Ts, Tc, Tv, εv)``."""
     table, eps = friction
     return lugre_stribeck(v, table[0, j], table[1, j], table[2, j]) * vtanh(v / eps) + table[3, j] * v

@@ -49,10 +49,20 @@ from nsmooth_envs.closed_loop import Fused
 from nsmooth_envs.nonsmooth import deadzone
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
-from .classical import ClassicalPolicy, NominalModel
+from .classical import ClassicalPolicy
 from .estimation_loop import EST_COLUMNS, INNER, advance_rows, estimate_rows, estimated_loop
+from .nominal import NominalModel
 
-__all__ = ["KalmanEstimator", "EstimatorState", "Estimated", "ESTIMATORS", "kalman_gain", "blind_plant"]
+__all__ = [
+    "KalmanEstimator",
+    "EstimatorState",
+    "Estimated",
+    "ESTIMATORS",
+    "kalman_gain",
+    "blind_plant",
+    "placeholder_law",
+    "non_finite_failure",
+]
 
 ESTIMATORS = ("kalman",)
 """Names :class:`Estimated` and ``controllers.make(..., estimator=...)`` take."""
@@ -144,7 +154,7 @@ class KalmanEstimator:
                 self.h,
                 self.delay,
                 m.spec.plant_id,
-                m._flat_params,
+                m.flat_params,
                 dz,
                 float(self.plant.torque_limit),
                 self.uses_velocity,
@@ -298,7 +308,7 @@ class Estimated(StatefulPolicy):
             self._obs_low,
             self._obs_high,
             0.5 * self.plant.dt,
-            _raiser(self, u),
+            non_finite_failure(self, u),
         )
 
 
@@ -314,7 +324,7 @@ def placeholder_law(n: int) -> tuple:
     )
 
 
-def _raiser(policy: StatefulPolicy, u: np.ndarray) -> Any:
+def non_finite_failure(policy: StatefulPolicy, u: np.ndarray) -> Any:
     """What a compiled loop's driver calls on a torque that is not finite: raise as ``predict``."""
 
     def failure() -> None:

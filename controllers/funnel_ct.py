@@ -34,10 +34,11 @@ import numpy as np
 from nsmooth_envs.closed_loop import Fused
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
-from .classical import BANDWIDTH_PER_SAMPLE, NominalModel, ZeroTorque
+from .classical import BANDWIDTH_PER_SAMPLE, ZeroTorque
 from .dsc.policy import MIN_FUNNEL
-from .estimation import EstimatorState, KalmanEstimator, _raiser
+from .estimation import EstimatorState, KalmanEstimator, non_finite_failure
 from .estimation_loop import FUNNEL, FUNNEL_COLUMNS, advance_rows, estimate_rows, estimated_loop, funnel_rows
+from .nominal import NominalModel
 
 __all__ = ["FunnelComputedTorque", "FUNNEL_CT_GAINS"]
 
@@ -183,7 +184,7 @@ class FunnelComputedTorque(StatefulPolicy):
             self._obs_low,
             self._obs_high,
             0.5 * self.plant.dt,
-            _raiser(self, u),
+            non_finite_failure(self, u),
         )
 
     def aim(self, obs: np.ndarray, rho0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,7 @@ Design (:func:`lqr_design`, cached per plant, parameters, period, weights and de
 
 Law: ``ud = G(q) + M(q) ÿd − K [e; ė; v in flight]``, ``u = D̂⁻¹(ud)`` (the nominal holding and
 inertial feedforward and the nominal deadzone inverse of
-:class:`~nsmooth.controllers.classical.NominalModel`).
+:class:`~nsmooth.controllers.nominal.NominalModel`).
 The commands in flight are remembered as the torques the actuator will apply (``ud`` clipped to
 what the saturated actuator can deliver, zero before the first command [A16]); the model's input
 ``v`` is that torque less the present feedforward. Remembering the unsaturated wish instead
@@ -39,8 +39,9 @@ from nsmooth_envs.params import flatten, unflatten
 from nsmooth_envs.plants import get_plant
 
 from .base import ArrayState, NominalPlant
-from .classical import ClassicalPolicy, NominalModel
+from .classical import ClassicalPolicy
 from .classical_loop import LQR as LQR_LAW
+from .nominal import NominalModel
 
 __all__ = ["LQR", "LQRDesign", "lqr_design", "rigid_system", "require_control", "CONTROL_EXTRA"]
 

@@ -266,6 +266,7 @@ def step_and_measure(env, u, k, last, acc):
         task[5],
         task[6],
         task[7],
+        task[8],
         state[0],
         state[1],
         state[2],

@@ -99,6 +99,7 @@ class TrackingCore:
         terminate_on_violation: bool = False,
         reward_type: str = "funnel",
         max_episode_steps: int | None = None,
+        charge_discount: float = 1.0,
     ) -> None:
         self.plant = compiled_plant(plant)
         dt = self.plant.dt if dt is None else dt
@@ -150,6 +151,7 @@ class TrackingCore:
         self.terminate_on_violation = check_flag("terminate_on_violation", terminate_on_violation)
         self.reward_kind = reward_kind(check_str("reward_type", reward_type, REWARD_TYPES))
         self.reward_type = reward_type
+        self.charge_discount = check_real("charge_discount", charge_discount, 0.0, 1.0, unit="per step")
         self._layout = layout_array(self.plant.plant_id, layout(params_cls))  # what the kernel reads where
         self.u_max = float(params.torque_limit)
         self._allocate(reference)
@@ -400,6 +402,7 @@ class TrackingCore:
             self.sensor,
             self.terminate_on_violation,
             self.reward_kind,
+            self.charge_discount,
         )
         self._state = tuple(getattr(self, name) for name in self.STATE_ARRAYS)
         self._kernel_args = (*self._task, *self._state)  # step_rows' leading arguments

@@ -150,7 +150,11 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
     A terminating step is charged the worst per-step reward of its type (−2.01 funnel, −4.01
     shaped) for every step left in the episode, so ending it early (falling, or violating with
-    ``terminate_on_violation``) never pays either.
+    ``terminate_on_violation``) never pays either. ``charge_discount=γ`` discounts that charge
+    per step from the next one, ``r_worst Σ_{i=1..n} γ^i`` for ``n`` steps left (1, the default:
+    every step in full; 0: no charge): for an agent that discounts its returns, the charge at
+    what staying at the floor to the end is worth to it (an undiscounted charge sets a critic's
+    targets far outside its returns' range, docs/rl.md#diagnosis).
 
     ## Starting State
 
@@ -197,7 +201,8 @@ class TrackingEnv(TaskAttributes, gym.Env):
     * ``encoder_resolution=0.0`` (0 or in ``[1e-12, 2π]`` rad per count) and ``action_delay=0``
       (an int in ``[0, 1000]`` control periods): see ``## Realism``.
     * ``terminate_on_violation=False``: a bool.
-    * ``reward_type="funnel"`` or ``"shaped"``: see ``## Rewards``.
+    * ``reward_type="funnel"`` or ``"shaped"`` and ``charge_discount=1.0`` (in ``[0, 1]`` per
+      step): see ``## Rewards``.
     * ``render_mode=None`` or ``"rgb_array"`` (a frame per step; for a video at a normal rate,
       ``RecordVideo(VideoFrames(env, fps=50), folder)``: a frame every 1/50 s of episode time,
       :class:`nsmooth_envs.wrappers.VideoFrames`).
@@ -282,6 +287,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
         action_delay: int = 0,
         terminate_on_violation: bool = False,
         reward_type: str = "funnel",
+        charge_discount: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -302,6 +308,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
             action_delay=action_delay,
             terminate_on_violation=terminate_on_violation,
             reward_type=reward_type,
+            charge_discount=charge_discount,
         )
         self._core.action_shape = (2,)
         self.plant_name = self._core.plant.name
@@ -360,7 +367,9 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
         Returns what ``repeat`` calls of :meth:`step` would, folded the way
         ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds them (bitwise): the last observation, the mean
-        reward over the periods taken, and the last ``info`` with ``cost`` summed over them.
+        reward over the periods taken (over all ``repeat`` where the episode terminated: the
+        periods after its end are in the terminal charge), and the last ``info`` with ``cost``
+        summed over them.
 
         :param action: commanded torques ``(2,)``, N·m
         :param repeat: control periods to hold it (≥ 1)
@@ -373,7 +382,7 @@ class TrackingEnv(TaskAttributes, gym.Env):
         core = self._core
         obs, block = core.new_buffers()
         held = core.step(action, None, obs, block, repeat)
-        reward, terminated, truncated, status = step_outcome(core, block, held, k=0)  # x / 1 == x
+        reward, terminated, truncated, status = step_outcome(core, block, held, k=0, repeat=repeat)
         self._last_info_row = column = block[:, 0]
         info = info_from_block(column)
         if terminated:

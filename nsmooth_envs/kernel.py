@@ -4,7 +4,8 @@
 tuple argument costs numba's dispatcher no more than its items would):
 
 * ``task = (layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation,
-  reward_kind)``: the configuration (``reward_kind``: the index of the env's ``reward_type``);
+  reward_kind, charge_discount)``: the configuration (``reward_kind``: the index of the env's
+  ``reward_type``; ``charge_discount``: the terminal charge's, :func:`~nsmooth_envs.task.terminal_charge`);
   ``layout`` holds the plant's id and the offsets of its ``friction`` and ``deadzone`` blocks,
   ``torque_limit`` and ``joint_limit`` in its flat parameters; ``sensor`` the measurement model
   (:data:`~nsmooth_envs.task.SENSOR`: noise stds, encoder resolution);
@@ -233,7 +234,7 @@ def _finish(task, state, blocks, lanes, previous, work, obs, info):
         )
         code = episode_status(status[j], info[INFO.cost, b], terminate_on_violation)
         if code != STATUS.ok:
-            r += terminal_charge(code, n_steps - steps[b], kind)
+            r += terminal_charge(code, n_steps - steps[b], kind, task[8])
         info[INFO.reward, b] = r
         info[INFO.status, b] = code
 
@@ -277,6 +278,7 @@ def step_rows(
     sensor,
     terminate_on_violation,
     reward_kind,
+    charge_discount,
     x,
     steps,
     p,
@@ -303,7 +305,9 @@ def step_rows(
     than the same items passed one by one (5 % of a single env's step). They are grouped into
     ``task`` and ``state`` (the module docstring) at once, as :func:`_step` takes them.
     """
-    task = (layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation, reward_kind)
+    task = (
+        layout, dt, substeps, n_steps, ref_kind, sensor, terminate_on_violation, reward_kind, charge_discount
+    )  # fmt: skip
     state = (x, steps, p, ref, fun, branch, noise_buf, noise_pos, actuator, seen)
     return _step(lo, hi, task, state, u, active, uniform, repeat, held, obs, info)
 

@@ -44,20 +44,28 @@ def info_from_block(column: np.ndarray) -> dict[str, Any]:
 
 
 def step_outcome(
-    core: TrackingCore, block: np.ndarray, held: np.ndarray | None = None, k: int | None = None
+    core: TrackingCore,
+    block: np.ndarray,
+    held: np.ndarray | None = None,
+    k: int | None = None,
+    repeat: int = 1,
 ) -> tuple[Any, Any, Any, Any]:
     """What a step's info block means: ``(reward, terminated, truncated, status)``.
 
     :param held: control periods each env took in the step (action repeat): the reward is then
-        the mean over them, as ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds it
+        the mean over them, as ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds it, but over all
+        ``repeat`` periods where the episode terminated (the periods after its end are in the
+        terminal charge: an agent step's reward stays the mean of ``repeat`` periods' worth)
     :param k: one env's index: Python scalars for that env (numpy on one-element arrays costs
         microseconds, a third of a single env's step); ``None``: arrays ``(n,)`` of every env
+    :param repeat: the periods an action was held for
     """
     if k is not None:  # one env's column, as Python scalars (ndarray.item: no NumPy scalar made)
         status, reward = int(block.item(_STATUS, k)), block.item(_REWARD, k)
-        reward = reward if held is None else reward / held.item(k)
+        if held is not None:
+            reward = reward / (repeat if status != _OK else held.item(k))
         return reward, status != _OK, core.steps.item(k) >= core.n_steps, status
     status, reward = block[_STATUS].astype(np.int64), block[_REWARD]
     if held is not None:
-        reward = reward / held
+        reward = reward / np.where(status != _OK, repeat, held)
     return reward, status != _OK, core.steps >= core.n_steps, status

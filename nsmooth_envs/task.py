@@ -22,8 +22,9 @@ Reward (the env card, ``## Rewards``), one of :data:`REWARD_TYPES`, minus
   down to −2 at ``ξ = 1 + DISTANCE_SPAN``): how far out the joint is.
 
 Inside always beats outside whatever the torque. A terminating step is charged the worst step
-reward of its type (:func:`worst_step_reward`) for every step left, so ending an episode early
-(falling, or violating with ``terminate_on_violation``) never pays.
+reward of its type (:func:`worst_step_reward`) for every step left (discounted by the env's
+``charge_discount``, :func:`terminal_charge`), so ending an episode early (falling, or violating
+with ``terminate_on_violation``) never pays.
 """
 
 from __future__ import annotations
@@ -200,12 +201,19 @@ def episode_status(physical, cost, terminate_on_violation):
 
 
 @jit_inline
-def terminal_charge(status, steps_left, kind):
-    """What a terminating step is charged on top of its reward: the worst step reward of reward
-    type ``kind`` for every step left (0 while the episode goes on)."""
+def terminal_charge(status, steps_left, kind, discount):
+    """What a terminating step is charged on top of its reward (0 while the episode goes on): the
+    worst step reward of reward type ``kind`` for each of the ``n`` steps left, discounted by
+    ``discount`` per step from the next one, ``r_worst Σ_{i=1..n} γ^i``: every step left in
+    full at ``γ = 1`` (the default), nothing at ``γ = 0``, and in between what staying at the floor
+    to the episode's end is worth to an agent that discounts at ``γ`` (an undiscounted charge sets
+    a critic's targets far outside the range of its returns: docs/rl.md#diagnosis)."""
     if status == STATUS.ok:
         return 0.0
-    return worst_step_reward(kind) * max(steps_left, 0)
+    n = max(steps_left, 0)
+    if discount == 1.0:
+        return worst_step_reward(kind) * n
+    return worst_step_reward(kind) * discount * (1.0 - discount**n) / (1.0 - discount)
 
 
 # --- observation and info, written into fields-first lane blocks ------------------------------

@@ -93,6 +93,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
         action_delay: int = 0,
         terminate_on_violation: bool = False,
         reward_type: str = "funnel",
+        charge_discount: float = 1.0,
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
@@ -115,6 +116,7 @@ class TrackingVectorEnv(TaskAttributes, VectorEnv):
             action_delay=action_delay,
             terminate_on_violation=terminate_on_violation,
             reward_type=reward_type,
+            charge_discount=charge_discount,
             max_episode_steps=max_episode_steps,
         )
         self.num_envs = self._core.n

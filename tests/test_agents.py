@@ -65,7 +65,7 @@ def _looped_repeat(env, action, k):
         cost += info["cost"]
         if terminated or truncated:
             break
-    return obs, total / steps, terminated, truncated, {**info, "cost": cost}
+    return obs, total / (k if terminated else steps), terminated, truncated, {**info, "cost": cost}
 
 
 @pytest.mark.parametrize(
@@ -912,3 +912,31 @@ def test_shipped_agents_load_without_pickle_and_reproduce_their_recorded_evaluat
             assert again[key] == pytest.approx(recorded[key], abs=0.02), (folder, key)
         for key in ("rms_e_ss_1", "rms_e_ss_2"):
             assert again[key] == pytest.approx(recorded[key], rel=0.05), (folder, key)
+
+
+@pytest.mark.parametrize("looped", [False, True])
+def test_a_terminated_agent_step_counts_all_its_periods(looped):
+    """An agent step the episode terminates in (the pendulum falls under zero torque) reports the
+    sum of the plant steps' rewards, the terminal charge among them, over all ``k`` periods: the
+    charge stands for the periods after the end, so an early fall is not charged ``k / m`` times
+    over (the mean over the ``m`` periods taken did). Both paths: the kernel's held repeat and the
+    loop over ``step`` (a wrapper inside)."""
+    k = 10
+    inner = gym.make("BLFPendulum-v0", reward_type="shaped")
+    rep = ActionRepeat(gym.wrappers.ClipAction(inner) if looped else inner, k)
+    plain = gym.make("BLFPendulum-v0", reward_type="shaped")
+    rep.reset(seed=0)
+    plain.reset(seed=0)
+    while True:
+        _, r_rep, terminated, _, _ = rep.step(np.zeros(2))
+        rewards = []
+        for _ in range(k):
+            _, r, done, _, _ = plain.step(np.zeros(2))
+            rewards.append(r)
+            if done:
+                break
+        if terminated:
+            break
+    assert done and len(rewards) < k  # the fall inside the repeat
+    assert (rep._held_step() is None) == looped
+    assert r_rep == pytest.approx(sum(rewards) / k, rel=1e-12)

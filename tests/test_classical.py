@@ -12,7 +12,8 @@ import pytest
 
 import nsmooth_envs
 from nsmooth import controllers
-from nsmooth.controllers.classical import BANDWIDTH_PER_SAMPLE, NominalModel
+from nsmooth.controllers.classical import BANDWIDTH_PER_SAMPLE
+from nsmooth.controllers.nominal import NominalModel
 from nsmooth_envs.evaluation import rollout
 from nsmooth_envs.nonsmooth import deadzone, lugre_steady_state
 from nsmooth_envs.plants import get_plant

@@ -381,3 +381,36 @@ def test_the_tqc_and_crossq_trial_trains_exactly_their_shipped_settings(tmp_path
     assert ("tau" in params) == ("tau" in shipped) == (algo == "TQC")
     sac = hyperparams("SAC", "BLFPendulum-v0", action_repeat=10)
     assert {k: sac[k] for k in trial if k != "tau"} == {k: v for k, v in trial.items() if k != "tau"}
+
+
+def test_the_training_envs_take_the_charge_discount():
+    """``charge_discount``: unset, the env's default and every recorded run's id kept; a number
+    reaches the env; ``"agent"`` is the agent's own γ per plant step; out of range refused."""
+    from nsmooth.agents.rl.config import TrainConfig
+    from nsmooth.agents.rl.train import make_train_env
+
+    plain = TrainConfig(algo="SAC", action_repeat=10)
+    assert plain.charge_discount is None and plain.env_charge == {}
+    assert plain.run_id == TrainConfig(algo="SAC", action_repeat=10, charge_discount=None).run_id
+    agent = TrainConfig(algo="SAC", action_repeat=10, charge_discount="agent")
+    assert agent.env_charge["charge_discount"] == pytest.approx(agent.settings["gamma"] ** 0.1)
+    assert agent.run_id != plain.run_id
+    env = make_train_env(TrainConfig(algo="SAC", action_repeat=10, charge_discount=0.99))
+    assert env.unwrapped._core.charge_discount == 0.99
+    with pytest.raises(ValueError, match="charge_discount"):
+        TrainConfig(algo="SAC", charge_discount=1.5)
+
+
+def test_an_equal_search_trial_trains_with_the_discounted_charge_and_scores_on_the_tuning_scenario(tmp_path):
+    """The v2 protocol (``tune_rl.py --protocol v2``): its own study folder beside the recorded
+    ones, the trial's config discounting the terminal charge at the agent's γ, and a score from the
+    tuning scenario's 16 episodes (a mean shaped reward per step: within the reward's range)."""
+    pytest.importorskip("optuna")
+    tune = _tune_rl()
+    assert tune.study_dir(tmp_path, "pendulum", "SAC", "v2").name == "rl2-SAC@100Hz"
+    assert tune.study_dir(tmp_path, "pendulum", "SAC").name == "rl-SAC@100Hz"  # the recorded searches
+    params = tune.yaml_params("SAC", "BLFPendulum-v0") | {"learning_starts": 1000, "batch_size": 128}
+    result = tune.run_trial("SAC", "pendulum", params, 0, 300, tmp_path / "t000", "v2")
+    assert -4.01 * 10_000 <= result["score"] <= 2.0 and 0.0 <= result["inside"] <= 1.0
+    config = json.loads((tmp_path / "t000" / "config.json").read_text())
+    assert config["charge_discount"] == "agent"

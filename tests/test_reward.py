@@ -112,3 +112,43 @@ def test_shaped_vector_env_equals_single_env():
         _, rewards, *_ = venv.step(actions)
         singles = [env.step(actions[k])[1] for k, env in enumerate(envs)]
         assert np.array_equal(rewards, np.array(singles))
+
+
+def _fall(charge_discount: float | None) -> tuple[float, float, int]:
+    """The pendulum under zero torque until it falls (joint limit): the terminating step's reward,
+    the one before, and the steps left at the fall."""
+    kwargs = {} if charge_discount is None else {"charge_discount": charge_discount}
+    env = gym.make("BLFPendulum-v0", reward_type="shaped", **kwargs)
+    env.reset(seed=0)
+    n_steps, rewards = env.unwrapped._core.n_steps, []
+    while True:
+        _, r, terminated, _, info = env.step(np.zeros(2))
+        rewards.append(r)
+        if terminated:
+            break
+    assert info["termination_reason"] == "joint_limit"
+    return rewards[-1], rewards[-2], n_steps - len(rewards)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.9995, 0.99])
+def test_the_discounted_terminal_charge_is_the_discounted_sum_of_the_worst_steps(gamma):
+    """``charge_discount=γ`` charges ``r_worst Σ_{i=1..n} γ^i`` for the ``n`` steps left (the sum
+    written out here term by term); the default (γ = 1) charges every step in full; the fall
+    itself (the same zero-torque episode) does not change."""
+    full, before, left = _fall(None)
+    assert left > 100
+    discounted, before_discounted, left_discounted = _fall(gamma)
+    assert (before_discounted, left_discounted) == (before, left)
+    own = full - (-4.01 * left)  # the terminating step's own reward
+    expected = own + sum(-4.01 * gamma**i for i in range(1, left + 1))
+    assert discounted == pytest.approx(expected, rel=1e-9, abs=1e-9)
+    if gamma == 0.0:
+        assert discounted == pytest.approx(own)
+
+
+def test_a_bad_charge_discount_is_refused():
+    for bad in (1.5, -0.1, math.nan):
+        with pytest.raises(ValueError, match="charge_discount"):
+            gym.make("BLFPendulum-v0", charge_discount=bad)
+    with pytest.raises(TypeError, match="charge_discount"):
+        gym.make_vec("BLFPendulum-v0", 2, vectorization_mode="vector_entry_point", charge_discount="0.99")

@@ -37,6 +37,16 @@ def _seed_list(text: str) -> list[int]:
     return seeds
 
 
+def _charge_discount(text: str) -> float | str:
+    """``--charge-discount``: ``agent`` or a number (its range is the config's check)."""
+    if text == "agent":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1] or 'agent', got {text!r}") from None
+
+
 def _train_configs(args: argparse.Namespace) -> list[Any]:
     """One :class:`~nsmooth.agents.rl.config.TrainConfig` per seed (``ValueError``: a bad option)."""
     from nsmooth.agents.rl.config import TrainConfig
@@ -58,6 +68,7 @@ def _train_configs(args: argparse.Namespace) -> list[Any]:
                 shield_xi=args.shield,
                 cost_penalty=args.cost_penalty,
                 reward_type=args.reward_type,
+                charge_discount=args.charge_discount,
                 param_spread=args.param_spread,
                 reference=args.reference,
                 eval_every=args.eval_every,
@@ -192,6 +203,15 @@ def add_parser(sub: Any) -> None:
         choices=["funnel", "shaped"],
         default=None,
         help="the env's reward (default: env_kwargs of the hyperparameter file, else funnel)",
+    )
+    train.add_argument(
+        "--charge-discount",
+        type=_charge_discount,
+        default=None,
+        metavar="GAMMA",
+        help="the env's terminal-charge discount per plant step in [0, 1], or 'agent': the agent's "
+        "own gamma per plant step (default: env_kwargs of the hyperparameter file, else 1: every "
+        "step left charged in full)",
     )
     train.add_argument("--residual", default=None, help="learn a residual over this controller")
     train.add_argument("--shield", type=float, default=None, metavar="XI", help="with --residual")

@@ -89,7 +89,7 @@ these is the same run (:attr:`TrainConfig.run_id`)."""
 _UNSUPPORTED = ("vec_env_wrapper", "frame_stack", "callback", "normalize_kwargs")
 RENAMED = {"lagrangian": "cost_penalty", "lagrangian_lr": "penalty_lr"}
 """Fields an older saved config names otherwise (the cost penalty was called "Lagrangian")."""
-ENV_KWARGS = ("reward_type",)
+ENV_KWARGS = ("reward_type", "charge_discount")
 """The env kwargs a YAML entry may set (the rest of the env is :class:`TrainConfig`'s)."""
 NORMALIZE = "{'norm_obs': True, 'norm_reward': False}"
 """The YAML's ``normalize`` for observation normalisation (what ``normalize_obs=True`` does)."""
@@ -276,6 +276,11 @@ class TrainConfig:
     :param episode_seconds: training episode length, s
     :param reward_type: the env's reward (``"funnel"`` or ``"shaped"``, the env card's
         ``## Rewards``); ``None``: the YAML entry's ``env_kwargs`` (``"funnel"`` when it has none)
+    :param charge_discount: the env's terminal-charge discount per plant step (its
+        ``charge_discount``, the env card's ``## Rewards``), or ``"agent"``: the agent's own ``γ``
+        per plant step, ``γ^(1/action_repeat)`` (a fall charged at what staying at the floor to
+        the end is worth to it, docs/rl.md#diagnosis); ``None``: the YAML entry's ``env_kwargs``
+        (the env's default, every step in full, when it has none)
     :param residual: controller name the agent's torque is added to (``None``: plain RL)
     :param residual_scale: bound of the residual torque as a fraction of the torque limit
     :param shield_xi: with ``residual``: drop the residual while ξ exceeds this
@@ -306,6 +311,7 @@ class TrainConfig:
     param_spread: float = 0.0
     episode_seconds: float = 10.0
     reward_type: str | None = None
+    charge_discount: float | str | None = None
     residual: str | None = None
     residual_scale: float = 0.2
     shield_xi: float | None = None
@@ -332,6 +338,13 @@ class TrainConfig:
         if self.reward_type is None:
             kwargs = yaml_env_kwargs(self.algo, self.env_id, self.action_repeat)
             object.__setattr__(self, "reward_type", kwargs.get("reward_type", "funnel"))
+        if self.charge_discount is None:  # left unset where the YAML has none: the run id stays
+            kwargs = yaml_env_kwargs(self.algo, self.env_id, self.action_repeat)
+            object.__setattr__(self, "charge_discount", kwargs.get("charge_discount"))
+        if self.charge_discount is not None and self.charge_discount != "agent":
+            from nsmooth_envs.checks import check_real
+
+            check_real("charge_discount", self.charge_discount, 0.0, 1.0, unit="per plant step (or 'agent')")
         if self.reward_type not in REWARD_TYPES:
             raise ValueError(
                 f"reward_type must be one of {', '.join(REWARD_TYPES)}, got {self.reward_type!r}"
@@ -362,6 +375,15 @@ class TrainConfig:
             if self.residual is None:
                 raise ValueError("shield_xi (--shield) is for a residual agent: give --residual too")
             check_real("shield_xi", self.shield_xi, 0.0, 1.0, low_open=True, high_open=True)
+
+    @property
+    def env_charge(self) -> dict[str, float]:
+        """The env kwarg ``charge_discount`` of this run's envs (``{}``: the env's default)."""
+        if self.charge_discount is None:
+            return {}
+        if self.charge_discount == "agent":
+            return {"charge_discount": float(self.settings.get("gamma", 0.99)) ** (1.0 / self.action_repeat)}
+        return {"charge_discount": float(self.charge_discount)}
 
     @property
     def settings(self) -> dict[str, Any]:

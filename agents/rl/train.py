@@ -96,6 +96,7 @@ def make_train_env(config: TrainConfig, lam: float = 0.0) -> gym.Env:
         param_spread=config.param_spread,
         episode_seconds=config.episode_seconds,
         reward_type=config.reward_type,
+        **config.env_charge,
     )
     u_max = env.unwrapped.nominal_params.torque_limit
     if config.residual is not None:
@@ -127,6 +128,7 @@ def make_vec_train_env(config: TrainConfig, n_envs: int) -> Any:
             param_spread=config.param_spread,
             episode_seconds=config.episode_seconds,
             reward_type=config.reward_type,
+            **config.env_charge,
         )
         venv.seed(config.seed)
         return venv

@@ -90,7 +90,7 @@ class TrackingVecEnv(VecEnv):
         torques = self._rescale.func(self._actions)
         obs, block = core.new_buffers()
         held = core.step(torques, None, obs, block, self.action_repeat).copy()
-        rewards, terminated, truncated, status = step_outcome(core, block, held)
+        rewards, terminated, truncated, status = step_outcome(core, block, held, repeat=self.action_repeat)
         dones = terminated | truncated
         infos = []
         for k in range(self.num_envs):

@@ -78,7 +78,9 @@ class ActionRepeat(gym.Wrapper):
 
     def step(self, action: Any):
         """Hold ``action`` for ``k`` plant steps (fewer if the episode ends): the last
-        observation and info, the mean reward, ``info["cost"]`` summed."""
+        observation and info, the mean reward (over all ``k`` steps where the episode terminated:
+        the steps after its end are in the env's terminal charge, counted as an agent step counts
+        its ``k``), ``info["cost"]`` summed."""
         held = self._held_step()
         if held is not None:
             return held(action, self.k)
@@ -92,7 +94,7 @@ class ActionRepeat(gym.Wrapper):
                 break
         info = dict(info)
         info["cost"] = cost
-        return obs, total / steps, terminated, truncated, info
+        return obs, total / (self.k if terminated else steps), terminated, truncated, info
 
 
 class ResidualAction(gym.Wrapper):
