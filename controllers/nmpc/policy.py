@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from nsmooth_envs.compiled import jit
 from nsmooth_envs.funnel import FunnelParams
 from nsmooth_envs.nonsmooth import lugre_rates
 from nsmooth_envs.params import flatten, offsets
@@ -57,6 +58,19 @@ OBSERVED = ("q", "qdot", "yd", "yd_dot", "yd_ddot", "upper", "lower", "upper_dot
 """The observation fields the NMPC reads, per joint (and ``t``)."""
 
 _SOLVERS: dict[tuple, FunnelOCP] = {}  # built problems, by what they are built from
+
+
+@jit
+def _bristle_rates(speed, z, joints, out):
+    """The LuGre bristle rate ``ż`` of every row and joint of ``speed``, ``z (n, 2)`` into ``out``;
+    ``joints (6, 2)``: σ0, σ1, Tv, vs, Ts, Tc per joint (a loop over the rows: numba compiles the
+    same function on whole arrays in ~20 s)."""
+    for b in range(speed.shape[0]):
+        for j in range(2):
+            out[b, j] = lugre_rates(
+                speed[b, j], z[b, j], joints[0, j], joints[1, j], joints[2, j], joints[3, j], joints[4, j],
+                joints[5, j],
+            )[0]  # fmt: skip
 
 
 class NMPCState(ArrayState):
@@ -161,10 +175,17 @@ class NMPC(StatefulPolicy):
         """``ẑ`` one period on along the velocity from ``v_prev`` to ``v`` (two RK4 steps);
         ``ẑ = 0`` where an episode starts."""
         J1, J2 = self._joints
-        sigma0, sigma1, Tv, vs, Ts, Tc = (np.array([a, b]) for a, b in zip(J1[:6], J2[:6], strict=True))
+        joints = np.array([[a, b] for a, b in zip(J1[:6], J2[:6], strict=True)], dtype=np.float64)
 
         def rate(speed: np.ndarray, z: np.ndarray) -> np.ndarray:
-            return lugre_rates(speed, z, sigma0, sigma1, Tv, vs, Ts, Tc)[0]
+            out = np.empty(np.shape(speed))
+            _bristle_rates(
+                np.ascontiguousarray(speed, dtype=np.float64),
+                np.ascontiguousarray(z, dtype=np.float64),
+                joints,
+                out,
+            )
+            return out
 
         z, v0, h = state.z_hat, state.v_prev, 0.5 * self.plant.dt
         for s in range(2):
