@@ -25,6 +25,7 @@ import torch
 import nsmooth_envs
 from nsmooth.agents.rl.agent_file import load_policy, read_agent
 from nsmooth.agents.rl.trained import load_agent
+from nsmooth_envs.files import atomic_write_text
 
 
 def diagnose(folder: Path) -> dict:
@@ -94,7 +95,7 @@ def main() -> None:
                 f"{d['ended']} after {d['plant_steps']} plant steps |"
             )
     if args.out is not None:
-        args.out.write_text("\n".join(rows) + "\n", encoding="utf-8")
+        atomic_write_text(args.out, "\n".join(rows) + "\n")  # a kill mid-write leaves the old table
 
 
 if __name__ == "__main__":

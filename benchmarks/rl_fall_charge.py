@@ -37,6 +37,7 @@ import numpy as np
 
 import nsmooth_envs  # noqa: F401  (registers the ids)
 from nsmooth.agents.rl.wrappers import ActionRepeat
+from nsmooth_envs.files import atomic_write_text
 from nsmooth_envs.task import worst_step_reward
 
 K, GAMMA = 10, 0.995  # the recipe's action repeat and discount
@@ -54,7 +55,6 @@ class Charge(gym.Wrapper):
 
     def step(self, action):
         core = self.env.unwrapped._core
-        before = int(core.steps[0])
         obs, r, term, trunc, info = self.env.step(action)
         after = int(core.steps[0])
         left = max(core.n_steps - after, 0)  # plant steps the fall leaves
@@ -68,7 +68,7 @@ class Charge(gym.Wrapper):
             )
             return obs, float(share.sum()) + (discounted if term else 0.0), term, trunc, info
         if term and self.variant != "env":
-            r -= self.worst * left / max(after - before, 1)  # ActionRepeat's mean took it in
+            r -= self.worst * left / K  # ActionRepeat's fold took it in, over its K periods
             r += discounted if self.variant == "discounted" else 0.0
         return obs, r, term, trunc, info
 
@@ -198,7 +198,7 @@ def plot() -> Path:
     out = ROOT / "docs" / "img" / "rl-fall-charge.png"
     fig.savefig(out, dpi=110)
     plt.close(fig)
-    (OUT / "summary.md").write_text(summary(), encoding="utf-8")
+    atomic_write_text(OUT / "summary.md", summary())  # a kill mid-write leaves the old table
     return out
 
 
