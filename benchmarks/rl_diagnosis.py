@@ -33,7 +33,9 @@ def diagnose(folder: Path) -> dict:
     config, meta = read_agent(folder)
     policy, agent = load_policy(folder, meta), load_agent(folder)
     gamma = float(config.settings.get("gamma", 0.99))
-    env = gym.make(config.env_id, reward_type=config.reward_type)  # the reward it was trained on
+    env = gym.make(
+        config.env_id, reward_type=config.reward_type, **config.env_charge
+    )  # the reward it was trained on
     obs, _ = env.reset(seed=0)
     state, q_values, rewards, actions, total, info = None, [], [], [], 0.0, {}
     repeat = config.action_repeat

@@ -37,7 +37,7 @@ from nsmooth_envs.params import flatten
 from nsmooth_envs.plants import get_plant, per_plant
 
 from .base import ArrayState, NominalPlant, StatefulPolicy
-from .classical_loop import COLUMNS, ZERO, classical_loop, classical_rows
+from .classical_loop import COLUMNS, ZERO, classical_commit, classical_loop, classical_rows
 from .classical_loop import CT_FF as CT_FF_LAW
 from .classical_loop import CT_PD as CT_PD_LAW
 from .classical_loop import PD as PD_LAW
@@ -94,6 +94,11 @@ class _IntegralPredictorState(ArrayState):
 class ClassicalPolicy(StatefulPolicy):
     """Base of the classical controllers: per-joint gains broadcast to ``(2,)`` and validated
     ``>= 0``, named options with defaults, observation columns looked up once.
+
+    ``predict`` and the closed loop run the compiled law named by ``_LAW``
+    (:mod:`nsmooth.controllers.classical_loop`); ``_torque`` is the same law in numpy (the tested
+    reference), so a subclass that changes the law overrides ``_torque`` and sets ``_LAW = None``
+    (``predict`` then runs its ``_torque``, and ``rollout`` steps through ``predict``).
 
     A subclass names its gains (``_gains``), their defaults per plant (``_default_gains``, read
     through :func:`~nsmooth_envs.plants.per_plant`: a plant without an entry is refused by name),
@@ -164,8 +169,7 @@ class ClassicalPolicy(StatefulPolicy):
         n = obs.shape[0]
         args = self._kernel_args(n, state, np.empty((n, 2)))
         classical_rows(0, n, obs, reset, args)  # the compiled law, as the closed loop runs it
-        integral, pending = args[4], args[5]
-        integral[...] = pending
+        classical_commit(args)  # (a torque that is not finite: predict restores the state)
         return args[6]
 
     def _torque(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
@@ -180,31 +184,24 @@ class ClassicalPolicy(StatefulPolicy):
         """The ``ctrl`` group of :func:`~nsmooth.controllers.classical_loop.classical_rows` on
         ``state``'s arrays, the torques written into ``u``."""
         if self._static is None:
-            gains = np.array([getattr(self, g, np.zeros(2)) for g in ("kp", "ki", "kd")])
             fields = [*COLUMNS[:-1], getattr(self, "_velocity_field", "yd_dot")]
             field_of = {"velocity": fields[-1]}
             cols = np.array(
                 [[self._cols[field_of.get(f, f)][j] for f in COLUMNS] for j in range(2)], dtype=np.int64
             )
             limits = (float(self.plant.torque_limit), float(self.plant.dt))
-            self._static = (self._LAW, cols, gains, limits, self._model_constants())
-        law, cols, gains, limits, constants = self._static
+            self._static = (self._LAW, cols, limits, self._model_constants())
+        law, cols, limits, constants = self._static
+        gains = np.array([getattr(self, g, np.zeros(2)) for g in ("kp", "ki", "kd")])  # as they are now
         integral = getattr(state, "integral", None)
         integral = np.zeros((n, 2)) if integral is None else integral
         e_dot_prev = getattr(state, "e_dot_prev", None)
+        e_dot_prev = np.zeros((n, 2)) if e_dot_prev is None else e_dot_prev
         flight = getattr(state, "in_flight", None)
+        flight = np.zeros((n, 0, 2)) if flight is None else flight
         plant_id, p_flat, delay, deadzone, eps, friction, gain = constants
-        model = (
-            plant_id,
-            p_flat,
-            delay,
-            deadzone,
-            eps,
-            np.zeros((n, 2)) if e_dot_prev is None else e_dot_prev,
-            friction,
-            gain,
-            np.zeros((n, 0, 2)) if flight is None else flight,
-        )
+        model = (plant_id, p_flat, delay, deadzone, eps, e_dot_prev, friction, gain, flight)
+        model += (e_dot_prev.copy(), flight.copy())  # where the step's next values go
         return (law, cols, gains, limits, integral, integral.copy(), u, np.zeros(n, dtype=np.int64), model)
 
     _static: tuple | None = None

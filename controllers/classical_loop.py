@@ -20,6 +20,7 @@ from nsmooth_envs.plants import plant_holding, plant_mass
 from nsmooth_envs.vmath import vtanh
 
 __all__ = [
+    "classical_commit",
     "ZERO",
     "PD",
     "PID",
@@ -63,7 +64,7 @@ def _clip(v, lo, hi):
 
 
 @jit_inline
-def _pid_dz(b, j, e, e_dot, hold, ctrl):
+def _pid_dz(b, j, e, e_dot, hold, ctrl, reset_row):
     """PID-DZ's command for env ``b``, joint ``j`` (:class:`~nsmooth.controllers.classical.PIDDeadzone`'s
     ``_torque``, one number at a time); its integral into ``pending``."""
     gains, limits, integral, pending, model = ctrl[2], ctrl[3], ctrl[4], ctrl[5], ctrl[8]
@@ -72,7 +73,7 @@ def _pid_dz(b, j, e, e_dot, hold, ctrl):
     kp, ki, kd = gains[0, j], gains[1, j], gains[2, j]
     ahead = e + (delay * h) * e_dot if delay != 0 else e
     held = hold - kp * ahead - kd * e_dot
-    start = integral[b, j]
+    start = 0.0 if reset_row else integral[b, j]
     grown = start + e * h
     pending[b, j] = grown if abs(held - ki * grown) < u_max else start
     return deadzone_inverse(held - ki * pending[b, j], dz[0, j], dz[1, j], dz[2, j], dz[3, j], eps)
@@ -90,12 +91,11 @@ def _friction(v, j, friction):
 @jit_inline
 def _lqr(b, obs, cols, hold, mass, reset, model, u_max):
     """The LQR's desired torques ``(ud0, ud1)`` for env ``b`` (:class:`~nsmooth.controllers.lqr.LQR`'s
-    ``_torque``), its commands in flight shifted and the new one (saturated) appended."""
-    dz, gain, flight = model[3], model[7], model[8]
+    ``_torque``); its commands in flight, shifted and the new one (saturated) appended, into
+    ``flight_next`` (committed with the rest of the state once the torques are clean)."""
+    dz, gain, flight, flight_next = model[3], model[7], model[8], model[10]
     delay = flight.shape[1]
-    if reset[b]:
-        for k in range(delay):
-            flight[b, k, 0], flight[b, k, 1] = 0.0, 0.0
+    fresh = reset[b]  # the env applies zero torque before the first command [A16]
     m11, m12, m22 = mass
     a0, a1 = obs[b, cols[0, _YD_DDOT]], obs[b, cols[1, _YD_DDOT]]
     ff0, ff1 = hold[0] + (m11 * a0 + m12 * a1), hold[1] + (m12 * a0 + m22 * a1)
@@ -107,15 +107,17 @@ def _lqr(b, obs, cols, hold, mass, reset, model, u_max):
         for j in range(2):
             total += obs[b, cols[j, _E_DOT]] * gain[i, 2 + j]
         for k in range(delay):
-            total += (flight[b, k, 0] - ff0) * gain[i, 4 + 2 * k]
-            total += (flight[b, k, 1] - ff1) * gain[i, 5 + 2 * k]
+            f0, f1 = (0.0, 0.0) if fresh else (flight[b, k, 0], flight[b, k, 1])
+            total += (f0 - ff0) * gain[i, 4 + 2 * k]
+            total += (f1 - ff1) * gain[i, 5 + 2 * k]
         out[i] = (ff0 if i == 0 else ff1) - total
     if delay:
         for k in range(delay - 1):
-            flight[b, k, 0], flight[b, k, 1] = flight[b, k + 1, 0], flight[b, k + 1, 1]
+            for i in range(2):
+                flight_next[b, k, i] = 0.0 if fresh else flight[b, k + 1, i]
         for i in range(2):  # what the saturated actuator will apply through the nominal deadzone
             lo, hi = dz[3, i] * (-u_max - dz[1, i]), dz[2, i] * (u_max - dz[0, i])
-            flight[b, delay - 1, i] = min(max(out[i], lo), hi)
+            flight_next[b, delay - 1, i] = min(max(out[i], lo), hi)
     return out[0], out[1]
 
 
@@ -130,8 +132,11 @@ def classical_rows(lo, hi, obs, reset, ctrl):
     ``predict`` restores the state when one is not), the torques, zero fault codes (a torque that
     is not finite is the only failure), and ``model = (plant_id, p_flat, delay, deadzone (4, 2): dr,
     dl, mr, ml, eps, e_dot_prev (n, 2), friction (table (4, 2): vs, Ts, Tc, Tv, εv), K (2, m),
-    in_flight (n, d, 2))``: the nominal model and what the model-based laws keep (placeholders
-    where a law has none); every law zeroes its integral where ``reset`` is set."""
+    in_flight (n, d, 2), e_dot_next, in_flight_next)``: the nominal model and what the model-based
+    laws keep (placeholders where a law has none). The state is only read: its next values go to
+    ``pending``, ``e_dot_next`` and ``in_flight_next``, which :func:`classical_commit` commits once
+    every active row's torque is clean (``predict`` restores the state when one is not); every law
+    zeroes its integral where ``reset`` is set."""
     law, cols, gains, limits, integral, pending, u = (
         ctrl[0],
         ctrl[1],
@@ -142,12 +147,12 @@ def classical_rows(lo, hi, obs, reset, ctrl):
         ctrl[6],
     )
     model = ctrl[8]
-    plant_id, p_nom, delay, dz, eps, e_dot_prev = model[0], model[1], model[2], model[3], model[4], model[5]
+    plant_id, p_nom, delay, dz, eps, e_dot_next = model[0], model[1], model[2], model[3], model[4], model[9]
     u_max, dt = limits
     uses_model = law >= PID_DZ
     for b in range(lo, hi):
-        if reset[b]:
-            integral[b, 0], integral[b, 1] = 0.0, 0.0
+        if reset[b]:  # (the integral as the commit leaves it, for a law without one)
+            pending[b, 0], pending[b, 1] = 0.0, 0.0
         hold, mass = (0.0, 0.0), (0.0, 0.0, 0.0)
         if uses_model:
             q1, q2 = obs[b, cols[0, _Q]], obs[b, cols[1, _Q]]
@@ -162,7 +167,7 @@ def classical_rows(lo, hi, obs, reset, ctrl):
         if law == CT_PD or law == CT_FF:
             e0, e1 = obs[b, cols[0, _E]], obs[b, cols[1, _E]]
             d0, d1 = obs[b, cols[0, _E_DOT]], obs[b, cols[1, _E_DOT]]
-            e_dot_prev[b, 0], e_dot_prev[b, 1] = d0, d1
+            e_dot_next[b, 0], e_dot_next[b, 1] = d0, d1
             if law == CT_FF and delay != 0:  # the error predicted over the delay (predict_error)
                 e0, e1 = e0 + (delay * dt) * d0, e1 + (delay * dt) * d1
             a0 = obs[b, cols[0, _YD_DDOT]] - gains[2, 0] * d0 - gains[0, 0] * e0
@@ -181,7 +186,7 @@ def classical_rows(lo, hi, obs, reset, ctrl):
             continue
         for j in range(2):
             e, e_dot = obs[b, cols[j, _E]], obs[b, cols[j, _E_DOT]]
-            e_dot_prev[b, j] = e_dot
+            e_dot_next[b, j] = e_dot
             kp, ki, kd = gains[0, j], gains[1, j], gains[2, j]
             if law == ZERO:
                 v = 0.0
@@ -189,11 +194,21 @@ def classical_rows(lo, hi, obs, reset, ctrl):
                 v = -kp * e - kd * e_dot
             elif law == PID:  # the integral by the rectangle rule, clamped so that ki |∫e| <= u_max
                 bound = u_max / max(ki, 1e-300) if ki > 0 else math.inf
-                pending[b, j] = _clip(integral[b, j] + e * dt, -bound, bound)
+                start = 0.0 if reset[b] else integral[b, j]
+                pending[b, j] = _clip(start + e * dt, -bound, bound)
                 v = -kp * e - ki * pending[b, j] - kd * e_dot
             else:
-                v = _pid_dz(b, j, e, e_dot, hold[j], ctrl)
+                v = _pid_dz(b, j, e, e_dot, hold[j], ctrl, reset[b])
             u[b, j] = _clip(v, -u_max, u_max)
+
+
+@jit
+def classical_commit(ctrl):
+    """Commit a step's state (:func:`classical_rows`' ``pending``, ``e_dot_next``, ``in_flight_next``)."""
+    model = ctrl[8]
+    ctrl[4][...] = ctrl[5]
+    model[5][...] = model[9]
+    model[8][...] = model[10]
 
 
 @jit
@@ -201,7 +216,7 @@ def classical_loop(k0, k1, last, skip, env, acc, check, ctrl):
     """Steps ``[k0, k1)`` of a classical controller and the env together; returns ``(k, code)``
     (:mod:`nsmooth_envs.closed_loop`)."""
     obs, reset = check[0], check[1]
-    integral, pending, u, fault = ctrl[4], ctrl[5], ctrl[6], ctrl[7]
+    u, fault = ctrl[6], ctrl[7]
     for k in range(k0, k1):
         if not (skip and k == k0):
             code = before_control(env, acc, check)
@@ -210,7 +225,7 @@ def classical_loop(k0, k1, last, skip, env, acc, check, ctrl):
             classical_rows(FIRST_ROW, obs.shape[0], obs, reset, ctrl)
             if not control_ok(acc[1], u, fault):
                 return k, FAULT
-            integral[...] = pending
+            classical_commit(ctrl)
         if step_and_measure(env, u, k, last, acc) == 0:
             return k + 1, ENDED
     return k1, OK

@@ -315,21 +315,18 @@ class Estimated(StatefulPolicy):
 def placeholder_law(n: int) -> tuple:
     """A ``FUNNEL-CT-KF`` law group of the compiled loop's types for ``n`` envs, for a loop that
     runs another law."""
-    return (
-        np.zeros((2, 8), dtype=np.int64),
-        0,
-        (0.0, 0.0, 0.0, 0.0, 1.0),
-        np.zeros((n, 2)),
-        np.zeros((n, 2)),
-    )
+    arrays = tuple(np.zeros((n, 2)) for _ in range(4))  # rho0, aim_dot_prev and where they go
+    return (np.zeros((2, 8), dtype=np.int64), 0, (0.0, 0.0, 0.0, 0.0, 1.0), *arrays)
 
 
 def non_finite_failure(policy: StatefulPolicy, u: np.ndarray) -> Any:
-    """What a compiled loop's driver calls on a torque that is not finite: raise as ``predict``."""
+    """What a compiled loop's driver calls on a torque that is not finite: raise as ``predict``
+    (the loop has committed nothing of the step: the state is the one before it)."""
+    unchanged = " (state unchanged)" if policy._ROLLBACK else ""
 
     def failure() -> None:
         bad = np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()
-        raise FloatingPointError(f"{policy.name}: non-finite torque in env(s) {bad}")
+        raise FloatingPointError(f"{policy.name}: non-finite torque in env(s) {bad}{unchanged}")
 
     return failure
 

@@ -31,7 +31,7 @@ from nsmooth_envs.compiled import jit, jit_inline
 from nsmooth_envs.nonsmooth import deadzone, deadzone_inverse
 from nsmooth_envs.plants import plant_holding, plant_mass
 
-from .classical_loop import classical_rows
+from .classical_loop import classical_commit, classical_rows
 
 __all__ = [
     "EST_COLUMNS",
@@ -41,6 +41,7 @@ __all__ = [
     "estimate_rows",
     "advance_rows",
     "funnel_rows",
+    "funnel_commit",
     "estimated_loop",
 ]
 
@@ -150,8 +151,9 @@ def funnel_rows(lo, hi, obs, est, law, u):
     (``FunnelComputedTorque.law``) from the estimate :func:`estimate_rows` left in ``ahead``.
 
     ``law = (cols (2, 8) (FUNNEL_COLUMNS), t_col, (kp, kd, centre_rate, rho_min, eps), rho0 (n, 2),
-    aim_dot_prev (n, 2))``: the aim's initial place is set on a fresh row, the aim's last rate on
-    every row."""
+    aim_dot_prev (n, 2), rho0_next, aim_dot_next)``: the state is only read; the aim's initial
+    place (new on a fresh row) and its last rate go to ``rho0_next`` and ``aim_dot_next``, which
+    :func:`funnel_commit` commits once the torques are clean."""
     h, delay, plant_id, p, dz, u_max, fresh, ahead = (
         est[1],
         est[2],
@@ -162,7 +164,7 @@ def funnel_rows(lo, hi, obs, est, law, u):
         est[13],
         est[14],
     )
-    cols, t_col, gains, rho0, aim_dot_prev = law
+    cols, t_col, gains, rho0, aim_dot_prev, rho0_next, aim_dot_next = law
     kp, kd, centre_rate, rho_min, eps = gains
     t_ahead = delay * h
     for b in range(lo, hi):
@@ -178,15 +180,15 @@ def funnel_rows(lo, hi, obs, est, law, u):
             )
             upper, lower = obs[b, cols[j, 4]], obs[b, cols[j, 5]]
             width, width_dot = upper - lower, obs[b, cols[j, 6]] - obs[b, cols[j, 7]]
-            if fresh[b]:
-                rho0[b, j] = min(max((e - lower) / width, rho_min), 1.0 - rho_min)
-            rho = 0.5 + (rho0[b, j] - 0.5) * decay
-            rho_dot = -centre_rate * (rho0[b, j] - 0.5) * decay
+            place = min(max((e - lower) / width, rho_min), 1.0 - rho_min) if fresh[b] else rho0[b, j]
+            rho0_next[b, j] = place
+            rho = 0.5 + (place - 0.5) * decay
+            rho_dot = -centre_rate * (place - 0.5) * decay
             aim = lower + rho * width
             aim_dot = obs[b, cols[j, 7]] + rho * width_dot + rho_dot * width
             previous = aim_dot if fresh[b] else aim_dot_prev[b, j]
             aim_ddot = (aim_dot - previous) / h
-            aim_dot_prev[b, j] = aim_dot
+            aim_dot_next[b, j] = aim_dot
             r = yd + t_ahead * yd_dot + 0.5 * t_ahead * t_ahead * acc + aim + t_ahead * aim_dot
             r_dot = yd_dot + t_ahead * acc + aim_dot
             q_hat, v_hat, w_hat = ahead[b, j, 0], ahead[b, j, 1], ahead[b, j, 2]
@@ -199,6 +201,13 @@ def funnel_rows(lo, hi, obs, est, law, u):
             lo_j, hi_j = dz[3, j] * (-u_max - dz[1, j]), dz[2, j] * (u_max - dz[0, j])
             ud = min(max(desired[j], lo_j), hi_j) if desired[j] == desired[j] else desired[j]
             u[b, j] = deadzone_inverse(ud, dz[0, j], dz[1, j], dz[2, j], dz[3, j], eps)
+
+
+@jit
+def funnel_commit(law):
+    """Commit a step's ``FUNNEL-CT-KF`` state (:func:`funnel_rows`' ``rho0_next``, ``aim_dot_next``)."""
+    law[3][...] = law[5]
+    law[4][...] = law[6]
 
 
 @jit
@@ -224,7 +233,9 @@ def estimated_loop(k0, k1, last, skip, env, acc, check, ctrl):
             if not control_ok(acc[1], u, fault):
                 return k, FAULT
             if kind == INNER:
-                inner[4][...] = inner[5]  # the inner law's integral, committed
+                classical_commit(inner)  # the inner law's state
+            else:
+                funnel_commit(law)
             advance_rows(FIRST_ROW, n, est, u)
         if step_and_measure(env, u, k, last, acc) == 0:
             return k + 1, ENDED

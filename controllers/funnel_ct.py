@@ -37,7 +37,15 @@ from .base import ArrayState, NominalPlant, StatefulPolicy
 from .classical import BANDWIDTH_PER_SAMPLE, ZeroTorque
 from .dsc.policy import MIN_FUNNEL
 from .estimation import EstimatorState, KalmanEstimator, non_finite_failure
-from .estimation_loop import FUNNEL, FUNNEL_COLUMNS, advance_rows, estimate_rows, estimated_loop, funnel_rows
+from .estimation_loop import (
+    FUNNEL,
+    FUNNEL_COLUMNS,
+    advance_rows,
+    estimate_rows,
+    estimated_loop,
+    funnel_commit,
+    funnel_rows,
+)
 from .nominal import NominalModel
 
 __all__ = ["FunnelComputedTorque", "FUNNEL_CT_GAINS"]
@@ -142,14 +150,21 @@ class FunnelComputedTorque(StatefulPolicy):
 
     def _law_args(self, state: Any) -> tuple:
         """The ``law`` group of :func:`~nsmooth.controllers.estimation_loop.funnel_rows` on ``state``."""
-        return self._law_static + (state.rho0, state.aim_dot_prev)
+        return self._law_static + (
+            state.rho0,
+            state.aim_dot_prev,
+            state.rho0.copy(),
+            state.aim_dot_prev.copy(),
+        )
 
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
         # the funnel (lower < 0 < upper) is checked by StatefulPolicy.predict, as every entry
         n = obs.shape[0]
         est, u = self.estimator.arguments(n, state), np.empty((n, 2))
         estimate_rows(0, n, obs, reset, est, np.empty_like(obs))
-        funnel_rows(0, n, obs, est, self._law_args(state), u)  # the compiled law
+        law = self._law_args(state)
+        funnel_rows(0, n, obs, est, law, u)  # the compiled law
+        funnel_commit(law)
         advance_rows(0, n, est, u)  # (a torque that is not finite: predict restores the state)
         return u
 

@@ -2,12 +2,13 @@
 no Python per step (docs/performance.md#fused-loop).
 
 :func:`nsmooth_envs.evaluation.rollout` runs a policy this way when the policy offers a compiled
-loop (``policy.closed_loop(n)``, a :class:`Fused`; the DSC family, zero, PD, PID and PID-DZ
-of :mod:`nsmooth.controllers` do) and the env is an nsmooth env as ``gymnasium.make`` /
-``gymnasium.make_vec`` return it (a recorded rollout included); otherwise step by step through
-``predict``. Both give the same metrics bitwise (tests/test_closed_loop.py): the compiled loop
-runs the same kernels on the same arrays, the env's :func:`~nsmooth_envs.kernel.step_rows` and the
-controller's own, and measures with the same :func:`accumulate`.
+loop (``policy.closed_loop(n)``, a :class:`Fused`; the DSC family, every classical law,
+FUNNEL-CT-KF and the classical laws behind the Kalman estimator of :mod:`nsmooth.controllers`
+do) and the env is an nsmooth env as ``gymnasium.make`` / ``gymnasium.make_vec`` return it (a
+recorded rollout included); otherwise step by step through ``predict``. Both give the same
+metrics bitwise (tests/test_closed_loop.py): the compiled loop runs the same kernels on the same
+arrays, the env's :func:`~nsmooth_envs.kernel.step_rows` and the controller's own, and measures
+with the same :func:`accumulate`.
 
 A controller family writes its loop as a module-level compiled function (numba caches those, not
 closures or functions handed in as arguments), ``loop(k0, k1, last, skip, env, acc, check,

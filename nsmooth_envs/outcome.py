@@ -53,19 +53,22 @@ def step_outcome(
     """What a step's info block means: ``(reward, terminated, truncated, status)``.
 
     :param held: control periods each env took in the step (action repeat): the reward is then
-        the mean over them, as ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds it, but over all
-        ``repeat`` periods where the episode terminated (the periods after its end are in the
-        terminal charge: an agent step's reward stays the mean of ``repeat`` periods' worth)
+        the mean over them, as ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds it; where the
+        episode terminated, over the periods taken and those the terminal charge stands for, at
+        most ``repeat`` (an agent step's reward stays the mean of the periods it spans)
     :param k: one env's index: Python scalars for that env (numpy on one-element arrays costs
         microseconds, a third of a single env's step); ``None``: arrays ``(n,)`` of every env
     :param repeat: the periods an action was held for
     """
     if k is not None:  # one env's column, as Python scalars (ndarray.item: no NumPy scalar made)
         status, reward = int(block.item(_STATUS, k)), block.item(_REWARD, k)
+        steps = core.steps.item(k)
         if held is not None:
-            reward = reward / (repeat if status != _OK else held.item(k))
-        return reward, status != _OK, core.steps.item(k) >= core.n_steps, status
+            taken = held.item(k)
+            reward = reward / (taken if status == _OK else min(repeat, taken + max(core.n_steps - steps, 0)))
+        return reward, status != _OK, steps >= core.n_steps, status
     status, reward = block[_STATUS].astype(np.int64), block[_REWARD]
     if held is not None:
-        reward = reward / np.where(status != _OK, repeat, held)
+        charged = np.minimum(repeat, held + np.maximum(core.n_steps - core.steps, 0))
+        reward = reward / np.where(status != _OK, charged, held)
     return reward, status != _OK, core.steps >= core.n_steps, status

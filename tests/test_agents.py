@@ -65,7 +65,9 @@ def _looped_repeat(env, action, k):
         cost += info["cost"]
         if terminated or truncated:
             break
-    return obs, total / (k if terminated else steps), terminated, truncated, {**info, "cost": cost}
+    left = max(env.unwrapped._core.n_steps - int(env.unwrapped._core.steps[0]), 0)
+    periods = min(k, steps + left) if terminated else steps
+    return obs, total / periods, terminated, truncated, {**info, "cost": cost}
 
 
 @pytest.mark.parametrize(
@@ -940,3 +942,35 @@ def test_a_terminated_agent_step_counts_all_its_periods(looped):
     assert done and len(rewards) < k  # the fall inside the repeat
     assert (rep._held_step() is None) == looped
     assert r_rep == pytest.approx(sum(rewards) / k, rel=1e-12)
+
+
+@pytest.mark.parametrize("looped", [False, True])
+def test_a_fall_in_a_short_last_agent_step_is_charged_for_the_periods_it_spans(looped):
+    """An episode whose length is not a multiple of ``k``: a fall in its last, short agent step is
+    folded over the periods taken and the ones the charge stands for (here 1 left), not over all
+    ``k`` (which would under-charge it)."""
+    first = gym.make("BLFPendulum-v0", terminate_on_violation=True)
+    first.reset(seed=0)
+    fall = 0
+    while not first.step(np.zeros(2))[2]:
+        fall += 1  # the period (0-based) the episode terminates at
+    n_steps = fall + 2  # one period left after the fall
+    # a repeat whose last agent step holds the fall and the end, and is short
+    k = next(k for k in range(3, 40) if n_steps % k and fall // k == (n_steps - 1) // k)
+    kwargs = {"terminate_on_violation": True, "episode_seconds": n_steps * 1e-3}
+    inner = gym.make("BLFPendulum-v0", **kwargs)
+    rep = ActionRepeat(gym.wrappers.ClipAction(inner) if looped else inner, k)
+    plain = gym.make("BLFPendulum-v0", **kwargs)
+    rep.reset(seed=0)
+    plain.reset(seed=0)
+    rewards = []
+    for period in range(n_steps):
+        _, r, done, _, _ = plain.step(np.zeros(2))
+        if period >= (fall // k) * k:
+            rewards.append(r)
+        if done:
+            break
+    for _ in range(fall // k + 1):
+        _, r_rep, terminated, _, _ = rep.step(np.zeros(2))
+    assert terminated and (rep._held_step() is None) == looped
+    assert r_rep == pytest.approx(sum(rewards) / (len(rewards) + 1), rel=1e-12)

@@ -206,3 +206,47 @@ def test_the_driver_ends_the_run_when_the_control_raises():
     calls, seen, _ = _driver([(60, FAULT)], failure)
     assert calls == [(0, 100, False)]
     assert [str(e) for e in seen["failed"]] == ["non-finite torque"]
+
+
+def _poisoned(name, env):
+    """``name`` for ``env`` with a gain made NaN after construction, so that the first torque is
+    not finite (LQR: a gain on ``e``, under a delay that keeps commands in flight; FUNNEL-CT-KF:
+    its ``kp``)."""
+    ctrl = controllers.make(name, env)
+    if name == "LQR":
+        ctrl._kernel_args(1, ctrl.initial_state(1), np.zeros((1, 2)))  # its constants, built once
+        ctrl._static[3][6][0, 0] = np.nan
+    else:
+        cols, t_col, gains = ctrl._law_static
+        ctrl._law_static = (cols, t_col, (np.nan, *gains[1:]))
+    return ctrl
+
+
+@pytest.mark.parametrize("name", ["LQR", "FUNNEL-CT-KF"])
+def test_a_faulted_step_leaves_the_state_the_predict_loop_leaves(name):
+    """A step whose torque is not finite raises in both loops, and the compiled loop leaves the
+    controller's state as ``predict`` restores it: nothing of the faulted step committed (the
+    LQR's commands in flight, FUNNEL-CT-KF's aim and estimate)."""
+    runs = []
+    for wrap in (False, True):
+        env = gym.make_vec("BLFPendulum-v0", 2, vectorization_mode="vector_entry_point", action_delay=2)
+        ctrl = _poisoned(name, env)
+        result = rollout(Plain(ctrl) if wrap else ctrl, env, seed=[0, 1], max_steps=20)
+        runs.append((result, ctrl.state.arrays()))
+    (fused, fused_state), (plain, plain_state) = runs
+    assert fused.errors and fused.errors == plain.errors
+    assert fused.metrics["failed"].all()
+    for key, value in plain_state.items():
+        assert np.array_equal(fused_state[key], value, equal_nan=True), key
+
+
+def test_a_gain_changed_after_a_call_is_the_gain_the_next_call_uses():
+    """The compiled laws read the gains at each call (they were cached at the first)."""
+    env = gym.make_vec("BLFPendulum-v0", 2, vectorization_mode="vector_entry_point")
+    obs, _ = env.reset(seed=0)
+    ctrl, fresh = controllers.make("PID", env), controllers.make("PID", env)
+    ctrl.predict(obs)
+    ctrl.kp = ctrl.kp * 0.1
+    ctrl.reset()
+    fresh.kp = fresh.kp * 0.1
+    np.testing.assert_array_equal(ctrl.predict(obs)[0], fresh.predict(obs)[0])

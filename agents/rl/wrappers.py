@@ -78,9 +78,9 @@ class ActionRepeat(gym.Wrapper):
 
     def step(self, action: Any):
         """Hold ``action`` for ``k`` plant steps (fewer if the episode ends): the last
-        observation and info, the mean reward (over all ``k`` steps where the episode terminated:
-        the steps after its end are in the env's terminal charge, counted as an agent step counts
-        its ``k``), ``info["cost"]`` summed."""
+        observation and info, the mean reward (where the episode terminated, over the steps taken
+        and those after its end that the env's terminal charge stands for, at most ``k``),
+        ``info["cost"]`` summed."""
         held = self._held_step()
         if held is not None:
             return held(action, self.k)
@@ -94,7 +94,12 @@ class ActionRepeat(gym.Wrapper):
                 break
         info = dict(info)
         info["cost"] = cost
-        return obs, total / (self.k if terminated else steps), terminated, truncated, info
+        periods = steps
+        if terminated:  # the periods the terminal charge stands for count too, up to k
+            core = getattr(self.env.unwrapped, "_core", None)
+            left = max(core.n_steps - int(core.steps[0]), 0) if core is not None else self.k
+            periods = min(self.k, steps + left)
+        return obs, total / periods, terminated, truncated, info
 
 
 class ResidualAction(gym.Wrapper):
