@@ -61,6 +61,7 @@ __all__ = [
     "kalman_gain",
     "blind_plant",
     "placeholder_law",
+    "estimated_fused",
     "non_finite_failure",
 ]
 
@@ -290,26 +291,19 @@ class Estimated(StatefulPolicy):
         self.state = state
         u = np.zeros((n, 2))
         inner = self.inner._kernel_args(n, state.inner_state, u)
-        law = placeholder_law(n)
-        ctrl = (
-            INNER,
-            self.estimator.arguments(n, state),
-            np.zeros((n, self._obs_dim)),
-            inner,
-            law,
-            u,
-            inner[7],
-        )
-        return Fused(
-            estimated_loop,
-            ctrl,
-            state,
-            u,
-            self._obs_low,
-            self._obs_high,
-            0.5 * self.plant.dt,
-            non_finite_failure(self, u),
-        )
+        return estimated_fused(self, INNER, n, state, inner, placeholder_law(n), u)
+
+
+def estimated_fused(
+    policy: Any, kind: int, n: int, state: Any, inner: tuple, law: tuple, u: np.ndarray
+) -> Fused:
+    """The compiled loop (:func:`~nsmooth.controllers.estimation_loop.estimated_loop`) of a policy
+    with a :class:`KalmanEstimator` (``policy.estimator``) for ``n`` envs on ``state``: ``kind``
+    and the law groups as the loop takes them, the torques written into ``u``."""
+    est, seen = policy.estimator.arguments(n, state), np.zeros((n, policy._obs_dim))
+    ctrl = (kind, est, seen, inner, law, u, inner[7])
+    low, high, half = policy._obs_low, policy._obs_high, 0.5 * policy.plant.dt
+    return Fused(estimated_loop, ctrl, state, u, low, high, half, non_finite_failure(policy, u))
 
 
 def placeholder_law(n: int) -> tuple:

@@ -36,16 +36,8 @@ from nsmooth_envs.closed_loop import Fused
 from .base import ArrayState, NominalPlant, StatefulPolicy
 from .classical import BANDWIDTH_PER_SAMPLE, ZeroTorque
 from .dsc.policy import MIN_FUNNEL
-from .estimation import EstimatorState, KalmanEstimator, non_finite_failure
-from .estimation_loop import (
-    FUNNEL,
-    FUNNEL_COLUMNS,
-    advance_rows,
-    estimate_rows,
-    estimated_loop,
-    funnel_commit,
-    funnel_rows,
-)
+from .estimation import EstimatorState, KalmanEstimator, estimated_fused
+from .estimation_loop import FUNNEL, FUNNEL_COLUMNS, advance_rows, estimate_rows, funnel_commit, funnel_rows
 from .nominal import NominalModel
 
 __all__ = ["FunnelComputedTorque", "FUNNEL_CT_GAINS"]
@@ -189,18 +181,7 @@ class FunnelComputedTorque(StatefulPolicy):
         u = np.zeros((n, 2))
         zero = ZeroTorque(self.plant)  # the loop's inner-law slot, unused: of the same types
         inner = zero._kernel_args(n, zero.initial_state(n), u)
-        est = self.estimator.arguments(n, state)
-        ctrl = (FUNNEL, est, np.zeros((n, self._obs_dim)), inner, self._law_args(state), u, inner[7])
-        return Fused(
-            estimated_loop,
-            ctrl,
-            state,
-            u,
-            self._obs_low,
-            self._obs_high,
-            0.5 * self.plant.dt,
-            non_finite_failure(self, u),
-        )
+        return estimated_fused(self, FUNNEL, n, state, inner, self._law_args(state), u)
 
     def aim(self, obs: np.ndarray, rho0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(e*, ė*)`` of the module docstring at the observation's time, ``(n, 2)`` each."""
