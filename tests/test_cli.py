@@ -222,12 +222,14 @@ def test_compare_on_a_parallel_backend_compiles_the_env_and_the_controllers_in_t
     tmp_path, monkeypatch, terminal
 ):
     """What :func:`run_plants` asks of a parallel backend: the env kernels and the controllers'
-    compiled at once in a first round, then every plant, the first one's progress bar kept on a
-    terminal (two bars would overwrite each other), every plant's lines kept in a log."""
+    laws compiled at once in a first round, their compiled loops in a second, then every plant,
+    the first one's progress bar kept on a terminal (two bars would overwrite each other), every
+    plant's lines kept in a log."""
     import sys
 
     from nsmooth.agents.common.backends import Backend
-    from nsmooth.agents.compare.jobs import PlantJob, run_plant, run_plants, warm_up
+    from nsmooth.agents.common.warmup import warm_task
+    from nsmooth.agents.compare.jobs import PlantJob, run_plant, run_plants
 
     rounds = []
 
@@ -244,8 +246,11 @@ def test_compare_on_a_parallel_backend_compiles_the_env_and_the_controllers_in_t
     monkeypatch.setattr(sys.stderr, "isatty", lambda: terminal)
     outcomes = run_plants(jobs, Recording("processes", jobs=2))
     assert [o.env_id for o in outcomes] == list(nsmooth_envs.ENV_IDS)
-    (warm, tasks), (run, plants) = rounds
-    assert warm is warm_up and tasks == [("env", jobs[0]), ("controllers", jobs[1])]
+    (warm, tasks), (warm_2, loops), (run, plants) = rounds
+    pendulum, scorbot = (job.env_id for job in jobs)
+    assert warm is warm_2 is warm_task
+    assert tasks == [("env", pendulum, ("PID",)), ("laws", scorbot, ("PID",))]
+    assert loops == [("loops-0", pendulum, ("PID",)), ("loops-1", scorbot, ("PID",))]
     assert run is run_plant and [p.env_id for p in plants] == list(nsmooth_envs.ENV_IDS)
     assert plants[0].progress is None and plants[1].progress is (False if terminal else None)
     rounds.clear()

@@ -31,6 +31,7 @@ from nsmooth.agents.common.contenders import (
     contender_factories,
 )
 from nsmooth.agents.common.options import HelpFormatter, name_list
+from nsmooth.agents.common.output import stage
 from nsmooth_envs.files import FolderBusyError, FolderLock, ensure_writable_dir
 
 BENCHMARK_ROOT = Path("runs/benchmark")
@@ -198,6 +199,13 @@ def _benchmark(args: argparse.Namespace) -> int:
     ]
     try:  # this process holds every folder's lock until all plants are done: a plant runs with none
         with connected:
+            builtin = [c.spec for c in contenders if c.builtin]
+            if backend.parallel and len(plan) > 1 and builtin:  # each kernel compiled in one process
+                from nsmooth.agents.common.warmup import warm_kernels
+
+                stage("compiling the env and controller kernels in two processes (numba caches them)")
+                warm_kernels(backend, [nsmooth_envs.env_id_of(p) for p in plan], builtin)
+                stage("kernels ready", start)
             for _index, _result, _error in backend.imap(_benchmark_item, work, catch=False):
                 pass
     finally:

@@ -10,9 +10,8 @@ exclusive ``mkdir``, so
   process), one task each on a :class:`~nsmooth.agents.common.backends.Backend` (serial: here,
   one after another). On a cold numba cache most of a first run is compiling the env's kernels
   and the controllers' (numba caches them on disk for every later process); a parallel backend
-  splits that work in a first round of two warm-up tasks, one compiling the env kernels (a reset
-  and a step), the other the controllers' (one ``predict`` each on a resting observation), then
-  runs the plants on the same workers, each loading what the other compiled. The tables are the
+  splits that work in two rounds of two warm-up tasks (:mod:`nsmooth.agents.common.warmup`),
+  then runs the plants on the same workers, each loading what the others compiled. The tables are the
   same as a serial run's (every episode is seeded).
 """
 
@@ -25,19 +24,16 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
-import numpy as np
-
 import nsmooth_envs
 from nsmooth.agents.common.backends import Backend
 from nsmooth.agents.common.contenders import controller_factory
 from nsmooth.agents.common.output import stage
+from nsmooth.agents.common.warmup import warm_kernels
 from nsmooth.agents.compare.agent_folders import agent_factories
-from nsmooth.agents.compare.run import compare_plant, env_kwargs, write_results
-from nsmooth_envs import obs_index
+from nsmooth.agents.compare.run import compare_plant, write_results
 from nsmooth_envs.plants import get_plant
 
-__all__ = ["PlantJob", "PlantOutcome", "run_plant", "run_plants", "warm_env", "warm_controllers", "warm_up"]
+__all__ = ["PlantJob", "PlantOutcome", "run_plant", "run_plants"]
 
 
 @dataclass(frozen=True)
@@ -72,48 +68,6 @@ class PlantOutcome:
     seconds: float
 
 
-def _make_env(job: PlantJob):
-    episodes = int(job.options.get("episodes", 1))
-    options = job.options
-    kwargs = env_kwargs(options.get("randomize", 0.0), options.get("dt"), options.get("episode_seconds"))
-    return gym.make(job.env_id, **kwargs) if episodes == 1 else gym.make_vec(job.env_id, episodes, **kwargs)
-
-
-def warm_env(job: PlantJob) -> None:
-    """Compile (or load) the env kernels the job runs: a reset and one step."""
-    env = _make_env(job)
-    try:
-        env.reset(seed=0)
-        env.step(np.zeros(env.action_space.shape))
-    finally:
-        env.close()
-
-
-def _resting_observation(env: Any) -> np.ndarray:
-    """An observation of the plant at rest on its reference at ``t = 0`` inside a funnel of
-    ±1 rad, shaped as ``env``'s: what a controller's first ``predict`` compiles on, without a
-    reset (which would compile the env's kernels: the other process's work)."""
-    obs = np.zeros(env.observation_space.shape)
-    for joint in range(2):
-        obs[..., obs_index(env, f"upper_{joint}")], obs[..., obs_index(env, f"lower_{joint}")] = 1.0, -1.0
-    return obs
-
-
-def warm_controllers(job: PlantJob) -> None:
-    """Compile (or load) the job's controllers: one ``predict`` each on a resting observation
-    (an error here is left for the real run to report)."""
-    env = _make_env(job)
-    try:
-        obs = _resting_observation(env)
-        for name in job.controllers:
-            try:
-                controller_factory(name)(env).predict(obs)
-            except Exception:  # noqa: BLE001  (the run reports it in the policy's row)
-                pass
-    finally:
-        env.close()
-
-
 def run_plant(job: PlantJob) -> PlantOutcome:
     """Run one plant's policies and write its files (:func:`nsmooth.agents.compare.run.write_results`)."""
     start = time.perf_counter()
@@ -128,18 +82,11 @@ def run_plant(job: PlantJob) -> PlantOutcome:
     return PlantOutcome(job.env_id, rows, [str(p) for p in written], time.perf_counter() - start)
 
 
-def warm_up(task: tuple[str, PlantJob]) -> None:
-    """One warm-up task of :func:`run_plants`: ``("env", job)`` (:func:`warm_env`) or
-    ``("controllers", job)`` (:func:`warm_controllers`)."""
-    what, job = task
-    (warm_env if what == "env" else warm_controllers)(job)
-
-
 def run_plants(jobs: Sequence[PlantJob], backend: Backend) -> list[PlantOutcome]:
     """Every job, in order, each a task on ``backend`` (entered by the caller; a backend that is
     not :attr:`~nsmooth.agents.common.backends.Backend.parallel`, or a single job: all here, one
     after another). A parallel backend first compiles the env kernels and the controllers' in two
-    tasks at once (a warm-up that failed is left for the run to report), then runs the jobs, the
+    rounds of two tasks at once (a warm-up that failed is left for the run to report), then runs the jobs, the
     first with its progress bar and the others without (without a terminal, each with its lines);
     a job's error is raised. Each stage (the warm-up, a plant's start) writes a line to stderr
     (:func:`~nsmooth.agents.common.output.stage`): a log shows progress from the first seconds."""
@@ -147,8 +94,7 @@ def run_plants(jobs: Sequence[PlantJob], backend: Backend) -> list[PlantOutcome]
         return [run_plant(job) for job in jobs]
     start = time.perf_counter()
     stage("compiling the env and controller kernels in two processes (numba caches them: a first run only)")
-    for _outcome in backend.imap(warm_up, [("env", jobs[0]), ("controllers", jobs[1])]):
-        pass
+    warm_kernels(backend, [job.env_id for job in jobs], jobs[0].controllers)
     stage("kernels ready", start)
     # one bar on a terminal (two would overwrite each other); in a log every plant's lines
     quiet = [jobs[0], *(replace(job, progress=False) if sys.stderr.isatty() else job for job in jobs[1:])]
