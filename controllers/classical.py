@@ -184,11 +184,9 @@ class ClassicalPolicy(StatefulPolicy):
         """The ``ctrl`` group of :func:`~nsmooth.controllers.classical_loop.classical_rows` on
         ``state``'s arrays, the torques written into ``u``."""
         if self._static is None:
-            fields = [*COLUMNS[:-1], getattr(self, "_velocity_field", "yd_dot")]
-            field_of = {"velocity": fields[-1]}
-            cols = np.array(
-                [[self._cols[field_of.get(f, f)][j] for f in COLUMNS] for j in range(2)], dtype=np.int64
-            )
+            velocity = getattr(self, "_velocity_field", "yd_dot")  # CT-FF's friction velocity
+            fields = [velocity if f == "velocity" else f for f in COLUMNS]
+            cols = np.array([[self._cols[f][j] for f in fields] for j in range(2)], dtype=np.int64)
             limits = (float(self.plant.torque_limit), float(self.plant.dt))
             self._static = (self._LAW, cols, limits, self._model_constants())
         law, cols, limits, constants = self._static

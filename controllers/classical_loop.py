@@ -20,6 +20,7 @@ from nsmooth_envs.plants import plant_holding, plant_mass
 from nsmooth_envs.vmath import vtanh
 
 __all__ = [
+    "clip",
     "classical_commit",
     "ZERO",
     "PD",
@@ -58,8 +59,8 @@ _E, _E_DOT, _Q, _YD_DDOT, _VELOCITY = range(len(COLUMNS))
 
 
 @jit_inline
-def _clip(v, lo, hi):
-    """``np.clip`` of one number (NaN stays NaN)."""
+def clip(v, lo, hi):
+    """``np.clip`` of one number (NaN stays NaN): every compiled law's saturation."""
     return v if v != v else min(max(v, lo), hi)
 
 
@@ -117,7 +118,7 @@ def _lqr(b, obs, cols, hold, mass, reset, model, u_max):
                 flight_next[b, k, i] = 0.0 if fresh else flight[b, k + 1, i]
         for i in range(2):  # what the saturated actuator will apply through the nominal deadzone
             lo, hi = dz[3, i] * (-u_max - dz[1, i]), dz[2, i] * (u_max - dz[0, i])
-            flight_next[b, delay - 1, i] = min(max(out[i], lo), hi)
+            flight_next[b, delay - 1, i] = clip(out[i], lo, hi)
     return out[0], out[1]
 
 
@@ -128,8 +129,7 @@ def classical_rows(lo, hi, obs, reset, ctrl):
     ``ctrl = (law, cols, gains, limits, integral, pending, u, fault, model)``: the law (:data:`ZERO`
     … :data:`LQR`), the observation columns per joint ``(2, 5)`` (:data:`COLUMNS`), the gains
     ``(kp, ki, kd)`` per joint ``(3, 2)``, ``(u_max, dt)``, the error integrals ``(n, 2)`` and where
-    their next values go (``pending``: committed once every active row's torque is clean, as
-    ``predict`` restores the state when one is not), the torques, zero fault codes (a torque that
+    their next values go (``pending``), the torques, zero fault codes (a torque that
     is not finite is the only failure), and ``model = (plant_id, p_flat, delay, deadzone (4, 2): dr,
     dl, mr, ml, eps, e_dot_prev (n, 2), friction (table (4, 2): vs, Ts, Tc, Tv, εv), K (2, m),
     in_flight (n, d, 2), e_dot_next, in_flight_next)``: the nominal model and what the model-based
@@ -161,8 +161,8 @@ def classical_rows(lo, hi, obs, reset, ctrl):
                 mass = plant_mass(plant_id, q1, q2, p_nom)
         if law == LQR:
             ud0, ud1 = _lqr(b, obs, cols, hold, mass, reset, model, u_max)
-            u[b, 0] = _clip(deadzone_inverse(ud0, dz[0, 0], dz[1, 0], dz[2, 0], dz[3, 0], eps), -u_max, u_max)
-            u[b, 1] = _clip(deadzone_inverse(ud1, dz[0, 1], dz[1, 1], dz[2, 1], dz[3, 1], eps), -u_max, u_max)
+            u[b, 0] = clip(deadzone_inverse(ud0, dz[0, 0], dz[1, 0], dz[2, 0], dz[3, 0], eps), -u_max, u_max)
+            u[b, 1] = clip(deadzone_inverse(ud1, dz[0, 1], dz[1, 1], dz[2, 1], dz[3, 1], eps), -u_max, u_max)
             continue
         if law == CT_PD or law == CT_FF:
             e0, e1 = obs[b, cols[0, _E]], obs[b, cols[1, _E]]
@@ -175,12 +175,12 @@ def classical_rows(lo, hi, obs, reset, ctrl):
             m11, m12, m22 = mass
             v0, v1 = m11 * a0 + m12 * a1, m12 * a0 + m22 * a1
             if law == CT_PD:
-                u[b, 0], u[b, 1] = _clip(v0 + hold[0], -u_max, u_max), _clip(v1 + hold[1], -u_max, u_max)
+                u[b, 0], u[b, 1] = clip(v0 + hold[0], -u_max, u_max), clip(v1 + hold[1], -u_max, u_max)
                 continue
             for j in range(2):
                 v = v0 if j == 0 else v1
                 desired = v + hold[j] + _friction(obs[b, cols[j, _VELOCITY]], j, model[6])
-                u[b, j] = _clip(
+                u[b, j] = clip(
                     deadzone_inverse(desired, dz[0, j], dz[1, j], dz[2, j], dz[3, j], eps), -u_max, u_max
                 )
             continue
@@ -195,11 +195,11 @@ def classical_rows(lo, hi, obs, reset, ctrl):
             elif law == PID:  # the integral by the rectangle rule, clamped so that ki |∫e| <= u_max
                 bound = u_max / max(ki, 1e-300) if ki > 0 else math.inf
                 start = 0.0 if reset[b] else integral[b, j]
-                pending[b, j] = _clip(start + e * dt, -bound, bound)
+                pending[b, j] = clip(start + e * dt, -bound, bound)
                 v = -kp * e - ki * pending[b, j] - kd * e_dot
             else:
                 v = _pid_dz(b, j, e, e_dot, hold[j], ctrl, reset[b])
-            u[b, j] = _clip(v, -u_max, u_max)
+            u[b, j] = clip(v, -u_max, u_max)
 
 
 @jit

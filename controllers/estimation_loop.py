@@ -31,7 +31,7 @@ from nsmooth_envs.compiled import jit, jit_inline
 from nsmooth_envs.nonsmooth import deadzone, deadzone_inverse
 from nsmooth_envs.plants import plant_holding, plant_mass
 
-from .classical_loop import classical_commit, classical_rows
+from .classical_loop import classical_commit, classical_rows, clip
 
 __all__ = [
     "EST_COLUMNS",
@@ -134,8 +134,8 @@ def advance_rows(lo, hi, est, u):
         for k in range(delay):
             pending[b, k, 0], pending[b, k, 1] = pending[b, k + 1, 0], pending[b, k + 1, 1]
         for j in range(2):
-            command = u[b, j] if u[b, j] != u[b, j] else min(max(u[b, j], -u_max), u_max)
-            pending[b, delay, j] = deadzone(command, dz[0, j], dz[1, j], dz[2, j], dz[3, j])
+            applied = clip(u[b, j], -u_max, u_max)
+            pending[b, delay, j] = deadzone(applied, dz[0, j], dz[1, j], dz[2, j], dz[3, j])
         w0, w1 = post[b, 0, 2], post[b, 1, 2]
         q0, q1, v0, v1 = _model_step(
             post[b, 0, 0], post[b, 1, 0], post[b, 0, 1], post[b, 1, 1], w0, w1,
@@ -199,7 +199,7 @@ def funnel_rows(lo, hi, obs, est, law, u):
         desired = (g0 + (m11 * a_star[0] + m12 * a_star[1]), g1 + (m12 * a_star[0] + m22 * a_star[1]))
         for j in range(2):  # what the saturated actuator can apply, through the deadzone inverse
             lo_j, hi_j = dz[3, j] * (-u_max - dz[1, j]), dz[2, j] * (u_max - dz[0, j])
-            ud = min(max(desired[j], lo_j), hi_j) if desired[j] == desired[j] else desired[j]
+            ud = clip(desired[j], lo_j, hi_j)
             u[b, j] = deadzone_inverse(ud, dz[0, j], dz[1, j], dz[2, j], dz[3, j], eps)
 
 

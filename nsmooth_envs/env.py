@@ -367,9 +367,10 @@ class TrackingEnv(TaskAttributes, gym.Env):
 
         Returns what ``repeat`` calls of :meth:`step` would, folded the way
         ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds them (bitwise): the last observation, the mean
-        reward over the periods taken (over all ``repeat`` where the episode terminated: the
-        periods after its end are in the terminal charge), and the last ``info`` with ``cost``
-        summed over them.
+        reward over the periods taken (where the episode terminated, also over those after its
+        end that the terminal charge stands for, at most ``repeat``:
+        :func:`~nsmooth_envs.outcome.folded_periods`), and the last ``info`` with ``cost`` summed
+        over them.
 
         :param action: commanded torques ``(2,)``, N·m
         :param repeat: control periods to hold it (≥ 1)

@@ -14,7 +14,7 @@ from .task import INFO, INFO_SLICES, STATUS
 if TYPE_CHECKING:
     from .core import TrackingCore
 
-__all__ = ["info_from_block", "step_outcome", "INFO_ARRAY_KEYS"]
+__all__ = ["info_from_block", "step_outcome", "folded_periods", "INFO_ARRAY_KEYS"]
 
 # --- the env kwargs' ranges (checked at construction, never per step) ---------------------------
 
@@ -43,6 +43,14 @@ def info_from_block(column: np.ndarray) -> dict[str, Any]:
     return info
 
 
+def folded_periods(taken: int, terminated: bool, repeat: int, left: int) -> int:
+    """The periods an action repeat's step folds its rewards over: the ``taken`` ones, and where
+    the episode terminated also the ``left`` ones the terminal charge stands for, at most
+    ``repeat`` (an agent step's reward stays the mean of the periods it spans). Scalars; the vector
+    form is :func:`step_outcome`'s."""
+    return min(repeat, taken + max(left, 0)) if terminated else taken
+
+
 def step_outcome(
     core: TrackingCore,
     block: np.ndarray,
@@ -53,9 +61,8 @@ def step_outcome(
     """What a step's info block means: ``(reward, terminated, truncated, status)``.
 
     :param held: control periods each env took in the step (action repeat): the reward is then
-        the mean over them, as ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds it; where the
-        episode terminated, over the periods taken and those the terminal charge stands for, at
-        most ``repeat`` (an agent step's reward stays the mean of the periods it spans)
+        the mean over them, as ``nsmooth.agents.rl.wrappers.ActionRepeat`` folds it
+        (:func:`folded_periods`)
     :param k: one env's index: Python scalars for that env (numpy on one-element arrays costs
         microseconds, a third of a single env's step); ``None``: arrays ``(n,)`` of every env
     :param repeat: the periods an action was held for
@@ -64,11 +71,10 @@ def step_outcome(
         status, reward = int(block.item(_STATUS, k)), block.item(_REWARD, k)
         steps = core.steps.item(k)
         if held is not None:
-            taken = held.item(k)
-            reward = reward / (taken if status == _OK else min(repeat, taken + max(core.n_steps - steps, 0)))
+            reward = reward / folded_periods(held.item(k), status != _OK, repeat, core.n_steps - steps)
         return reward, status != _OK, steps >= core.n_steps, status
     status, reward = block[_STATUS].astype(np.int64), block[_REWARD]
     if held is not None:
-        charged = np.minimum(repeat, held + np.maximum(core.n_steps - core.steps, 0))
+        charged = np.minimum(repeat, held + np.maximum(core.n_steps - core.steps, 0))  # folded_periods
         reward = reward / np.where(status != _OK, charged, held)
     return reward, status != _OK, core.steps >= core.n_steps, status

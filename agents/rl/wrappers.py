@@ -32,6 +32,7 @@ from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 
 from nsmooth_envs.env import render_fps
 from nsmooth_envs.evaluation import MetricAccumulator
+from nsmooth_envs.outcome import folded_periods
 from nsmooth_envs.wrappers import funnel_statistics
 
 __all__ = ["ActionRepeat", "ResidualAction", "CostPenalty", "FunnelStatistics", "steady_inside_fraction"]
@@ -94,12 +95,9 @@ class ActionRepeat(gym.Wrapper):
                 break
         info = dict(info)
         info["cost"] = cost
-        periods = steps
-        if terminated:  # the periods the terminal charge stands for count too, up to k
-            core = getattr(self.env.unwrapped, "_core", None)
-            left = max(core.n_steps - int(core.steps[0]), 0) if core is not None else self.k
-            periods = min(self.k, steps + left)
-        return obs, total / periods, terminated, truncated, info
+        core = getattr(self.env.unwrapped, "_core", None)  # the steps the terminal charge stands for
+        left = core.n_steps - int(core.steps[0]) if core is not None else self.k
+        return obs, total / folded_periods(steps, terminated, self.k, left), terminated, truncated, info
 
 
 class ResidualAction(gym.Wrapper):
