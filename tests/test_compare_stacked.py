@@ -100,3 +100,74 @@ def test_compare_rows_of_a_stacked_group_are_the_seeds_own(tmp_path):
         row = next(r for r in rows if r["policy"] == name)
         assert json.dumps(row, sort_keys=True) == json.dumps(alone_row, sort_keys=True)  # NaN as NaN
     assert rows[-1]["policy"].endswith(f"IQM ({len(factories)} seeds)")
+
+
+class _Forward:
+    """An agent's forward pass that raises, or returns NaN, from its ``k``-th call on."""
+
+    def __init__(self, forward, k, how):
+        self.forward, self.k, self.how, self.calls = forward, k, how, 0
+
+    def __call__(self, obs, deterministic=True):
+        self.calls += 1
+        action, extra = self.forward(obs, deterministic=deterministic)
+        if self.calls >= self.k:
+            if self.how == "raise":
+                raise RuntimeError(f"forward broke at call {self.k}")
+            action = np.full_like(action, np.nan)
+        return action, extra
+
+
+@pytest.mark.parametrize("group", ["PPO@100Hz", "PPO+LQR+shield@1000Hz", "SAC+BLF-CESN-WO@100Hz"])
+def test_a_group_of_trained_seeds_runs_as_one_policy_and_gives_each_seed_its_own_rollout(group, monkeypatch):
+    """The seeds of a shipped group go through :class:`SeedGroup` (one call a step for all of
+    them), and each seed's rollout is bitwise its own: plain, residual with the shield, a paper
+    base at 100 Hz; a seed whose forward pass raises, one whose action turns NaN, each fails
+    alone with its own rollout's message."""
+    pytest.importorskip("stable_baselines3")
+    from nsmooth.agents.compare import stacked
+    from nsmooth.agents.rl.config import AGENTS_ROOT
+    from nsmooth.agents.rl.trained import load_agent
+
+    folders = sorted((AGENTS_ROOT / "pendulum" / group).iterdir())
+    assert len(folders) >= 3
+
+    def factory(folder, broken=None):
+        def make(env):
+            agent = load_agent(folder, env)
+            if broken is not None:
+                agent._forward = _Forward(agent._forward, *broken)
+            return agent
+
+        return make
+
+    plans = [None, (7, "raise"), (12, "nan")] + [None] * (len(folders) - 3)
+    factories = [factory(f, b) for f, b in zip(folders, plans, strict=True)]
+    calls = []
+    real = stacked.SeedGroup.predict
+    monkeypatch.setattr(
+        stacked.SeedGroup, "predict", lambda self, *a, **k: calls.append(1) or real(self, *a, **k)
+    )
+    ran = stacked.rollout_stacked(ENV, factories, episodes=2, seed=3, env_kwargs=SHORT, record=True)
+    assert calls  # the group's path, not one call per seed
+    for make, (_, result) in zip(factories, ran, strict=True):
+        _same(result, _alone(make, 2))
+    assert set(ran[1][1].errors.values()) == {"RuntimeError: forward broke at call 7"}
+    assert "non-finite torque" in next(iter(ran[2][1].errors.values()))
+    assert not ran[0][1].metrics["failed"].any()  # the others ran on
+
+
+def test_agents_that_differ_in_more_than_their_weights_are_not_one_group():
+    pytest.importorskip("stable_baselines3")
+    from nsmooth.agents.compare.stacked import SeedGroup
+    from nsmooth.agents.rl.config import AGENTS_ROOT
+    from nsmooth.agents.rl.trained import load_agent
+
+    root = AGENTS_ROOT / "pendulum"
+    plain = [load_agent(f) for f in sorted((root / "PPO@100Hz").iterdir())[:2]]
+    shielded = load_agent(sorted((root / "PPO+LQR+shield@1000Hz").iterdir())[0])
+    assert SeedGroup.fits(plain)
+    assert not SeedGroup.fits([*plain, shielded]) and not SeedGroup.fits([])
+    assert not SeedGroup.fits([plain[0], controllers.make("PD", gym.make(ENV))])
+    with pytest.raises(ValueError, match="differ in more than their weights"):
+        SeedGroup([*plain, shielded], 1)

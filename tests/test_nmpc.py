@@ -265,3 +265,60 @@ def test_a_contender_whose_extra_is_missing_is_not_run(monkeypatch):
     cells = run_scenario("BLFPendulum-v0", _tiny()[0], ["PD", "zero"], subsets={})
     assert cells["PD"]["status"] == "not run" and "[mpc]" in cells["PD"]["reason"]
     assert cells["zero"]["status"] == "run"
+
+
+def _nmpc_rollout(compiled, **overrides):
+    env = gym.make_vec("BLFPendulum-v0", 2, episode_seconds=0.3, param_spread=0.2)
+    try:
+        policy = controllers.make("NMPC", env, horizon=2, rk4_steps=1, compiled=compiled, **overrides)
+        return policy, rollout(policy, env, seed=[4, 5], record=True)
+    finally:
+        env.close()
+
+
+def test_the_compiled_solver_gives_the_interpreted_plans_bitwise_and_is_found_again(
+    ca, tmp_path, monkeypatch
+):
+    """``compiled=True``: the SQP on a C library built once (here at ``-O0``, a small problem, to
+    keep the test short; the flags change no arithmetic), the same torques and metrics bit for bit
+    as the interpreted solver; a second policy loads the cached library without building it."""
+    from nsmooth.controllers.nmpc import compiled as cg
+
+    if cg._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("NSMOOTH_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(cg, "FLAGS", ("-O0", "-fPIC", "-shared"))
+    monkeypatch.setattr("nsmooth.controllers.nmpc.policy._SOLVERS", {})
+    plain, interpreted = _nmpc_rollout(False)
+    fast, compiled = _nmpc_rollout(True)
+    assert not plain.ocp.compiled and fast.ocp.compiled
+    (library,) = tmp_path.iterdir()  # one whole library, no temporary left
+    assert library.name.startswith("nmpc_sqpmethod-") and library.suffix == ".so"
+    for key, value in interpreted.traces.items():
+        assert np.array_equal(value, compiled.traces[key], equal_nan=True), key
+    for key, value in interpreted.metrics.items():
+        assert np.array_equal(value, compiled.metrics[key], equal_nan=key != "termination_reason"), key
+    built = {p: p.stat().st_mtime_ns for p in tmp_path.iterdir()}
+    monkeypatch.setattr("nsmooth.controllers.nmpc.policy._SOLVERS", {})
+    monkeypatch.setattr(cg.subprocess, "run", lambda *a, **k: pytest.fail("built again"))
+    again, _ = _nmpc_rollout(True)
+    assert again.ocp.compiled and {p: p.stat().st_mtime_ns for p in tmp_path.iterdir()} == built
+
+
+def test_without_a_working_compiler_the_solver_runs_interpreted_and_says_so(ca, tmp_path, monkeypatch):
+    from nsmooth.controllers.nmpc import compiled as cg
+
+    monkeypatch.setenv("NSMOOTH_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr("nsmooth.controllers.nmpc.policy._SOLVERS", {})
+    monkeypatch.setattr(cg, "_compiler", lambda: None)
+    with pytest.warns(UserWarning, match="no C compiler"):
+        policy, _ = _nmpc_rollout(True)
+    assert not policy.ocp.compiled
+    monkeypatch.setattr("nsmooth.controllers.nmpc.policy._SOLVERS", {})
+    monkeypatch.setattr(cg, "_compiler", lambda: "/bin/false")
+    with pytest.warns(UserWarning, match="could not be built"):
+        policy, result = _nmpc_rollout(True)
+    assert not policy.ocp.compiled and not result.metrics["failed"].any()
+    assert not list(tmp_path.iterdir())  # nothing half-written left in the cache
+    with pytest.raises(ValueError, match="compiled must be True or False"):
+        controllers.make("NMPC", gym.make("BLFPendulum-v0"), compiled="yes")

@@ -296,6 +296,25 @@ class BenchmarkResult:
     """The earlier runs merged into this leaderboard (``--resume``), oldest first."""
 
 
+COMPILED_SUITES = ("full",)
+"""The suites whose NMPC runs its solver on compiled code (``NMPCConfig(compiled=True)``,
+:mod:`nsmooth.controllers.nmpc.compiled`): the same plans, bitwise, its cells unchanged; the build
+(~25 s per plant, once per machine) pays over the full suite's ~50 000 solves per plant, not over
+a quick run's few thousand."""
+
+
+def compiled_oracles(
+    suite: str, contenders: Sequence[str], factories: Mapping[str, PolicyFactory] | None
+) -> Mapping[str, PolicyFactory] | None:
+    """``factories`` with the NMPC's compiled on a suite of :data:`COMPILED_SUITES` (a factory
+    given for it is kept)."""
+    if suite not in COMPILED_SUITES or "NMPC" not in contenders or "NMPC" in (factories or {}):
+        return factories
+    from nsmooth import controllers
+
+    return {**(factories or {}), "NMPC": lambda env: controllers.make("NMPC", env, compiled=True)}
+
+
 def run_benchmark(
     plant: str,
     scenarios: Sequence[Scenario],
@@ -328,6 +347,7 @@ def run_benchmark(
         subsets={n: subsets[n] for n in contenders if n in subsets},
     )
     start = time.perf_counter()
+    factories = compiled_oracles(suite, contenders, factories)
     for i, scenario in enumerate(scenarios):
         t0 = time.perf_counter()
         times: dict[str, float] = {}

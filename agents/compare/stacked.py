@@ -21,7 +21,7 @@ import numpy as np
 
 from nsmooth_envs.evaluation import Rollout, rollout
 
-__all__ = ["StackedPolicy", "rollout_stacked"]
+__all__ = ["SeedGroup", "StackedPolicy", "rollout_stacked"]
 
 
 class _StackedState:
@@ -83,6 +83,118 @@ class StackedPolicy:
             self.errors[row] = message
 
 
+class _GroupState:
+    """A :class:`SeedGroup`'s state: per row, the held action in ``[−1, 1]``, the periods since it
+    was chosen, and the fault flag (a seed's base controller's, or its failure)."""
+
+    def __init__(self, n: int) -> None:
+        self.action, self.count = np.zeros((n, 2)), np.zeros(n, dtype=np.int64)
+        self.fault = np.zeros(n, dtype=np.int64)
+
+
+class SeedGroup:
+    """The seeds of one trained agents' group on rows ``[k m, (k + 1) m)`` of one batch, as
+    :class:`StackedPolicy` runs them, bitwise (``tests/test_compare_stacked.py``), with the work
+    every seed repeats done once for all rows: the call and observation checks, the action
+    repeat's count, the torque's scale and bound. Each seed's forward pass
+    (:meth:`~nsmooth.agents.rl.trained.TrainedAgent.choose`) and residual base
+    (:meth:`~nsmooth.agents.rl.trained.TrainedAgent.add_base`) run on its own rows, as in its
+    own rollout; a seed whose call raises, whose observation is refused or whose torque is not
+    finite fails alone, with the message its own rollout would give (:attr:`errors`).
+
+    :param agents: :class:`~nsmooth.agents.rl.trained.TrainedAgent` s that :meth:`fits`
+    :param rows_each: ``m``, the rows of each
+    """
+
+    def __init__(self, agents: Sequence[Any], rows_each: int) -> None:
+        if not self.fits(agents):
+            raise ValueError("SeedGroup: the agents differ in more than their weights (SeedGroup.fits)")
+        self.agents, self.m = list(agents), int(rows_each)
+        self.errors: dict[int, str] = {}
+        self._dead = [False] * len(self.agents)
+        head = self.agents[0]
+        self._repeat, self._scale, self._limit = (
+            head.config.action_repeat,
+            head._scale,
+            head.plant.torque_limit,
+        )
+        self._dim, self._t_col, self._half_dt = head._obs_dim, head._t_col, 0.5 * head.plant.dt
+
+    @staticmethod
+    def fits(policies: Sequence[Any]) -> bool:
+        """Whether ``policies`` are trained agents acting alike but for their weights and statistics:
+        the same plant interface, action repeat, torque scale, residual base and shield."""
+        from nsmooth.agents.rl.trained import TrainedAgent
+
+        if not policies or not all(type(p) is TrainedAgent for p in policies):
+            return False
+
+        def key(p: Any) -> tuple:
+            c = p.config
+            plant = (p.plant.dt, p.plant.obs_names, p.plant.torque_limit)
+            return (plant, c.action_repeat, p._scale, c.residual, c.shield_xi, type(p.residual))
+
+        return len({key(p) for p in policies}) == 1
+
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, _GroupState]:
+        """Every seed's torques on its rows; ``(actions (n, 2), state)``."""
+        from nsmooth.controllers.base import _finite, _inside
+
+        obs = np.ascontiguousarray(np.asarray(observation, dtype=np.float64).reshape(-1, self._dim))
+        n = obs.shape[0]
+        state = _GroupState(n) if state is None else state
+        head = self.agents[0]
+        if not _inside(obs, head._obs_low, head._obs_high):  # a seed whose rows are refused fails
+            ok = (obs >= head._obs_low) & (obs <= head._obs_high)
+            for k, agent in enumerate(self.agents):
+                rows = slice(k * self.m, (k + 1) * self.m)
+                if not self._dead[k] and not ok[rows].all():
+                    self._fail(k, state, f"ValueError: {agent._refuse(obs[rows], ok[rows])}")
+        reset = obs[:, self._t_col] < self._half_dt
+        if episode_start is not None:
+            reset |= np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
+        state.count[reset] = 0
+        due = state.count % self._repeat == 0
+        live = [k for k in range(len(self.agents)) if not self._dead[k]]
+        for k in live:
+            rows = slice(k * self.m, (k + 1) * self.m)
+            if due[rows].any():
+                try:
+                    state.action[rows][due[rows]] = self.agents[k].choose(obs[rows][due[rows]])
+                except Exception as exc:
+                    self._fail(k, state, f"{type(exc).__name__}: {exc}")
+        state.count += 1
+        torque = state.action * self._scale
+        if head.residual is not None:
+            for k in live:
+                rows = slice(k * self.m, (k + 1) * self.m)
+                if self._dead[k]:
+                    continue
+                try:
+                    torque[rows] = self.agents[k].add_base(
+                        obs[rows], reset[rows], torque[rows], state.fault[rows]
+                    )
+                except Exception as exc:
+                    self._fail(k, state, f"{type(exc).__name__}: {exc}")
+        torque = np.clip(torque, -self._limit, self._limit)
+        for k, agent in enumerate(self.agents):
+            rows = slice(k * self.m, (k + 1) * self.m)
+            if not self._dead[k] and not _finite(torque[rows]):
+                bad = np.flatnonzero(~np.isfinite(torque[rows]).all(axis=1)).tolist()
+                self._fail(k, state, f"FloatingPointError: {agent.name}: non-finite torque in env(s) {bad}")
+            if self._dead[k]:
+                torque[rows] = 0.0
+        return torque, state
+
+    def _fail(self, k: int, state: _GroupState, message: str) -> None:
+        self._dead[k] = True
+        state.fault[k * self.m : (k + 1) * self.m] = 1
+        for row in range(k * self.m, (k + 1) * self.m):
+            self.errors[row] = message
+
+
 def _rows(result: Rollout, rows: slice, errors: dict[int, str]) -> Rollout:
     """The part of a stacked rollout that belongs to one policy, as its own rollout would give it."""
     metrics = {key: np.array(value[rows]) for key, value in result.metrics.items()}
@@ -137,7 +249,7 @@ def rollout_stacked(
     if not policies:
         return built
     env = gym.make_vec(env_id, episodes * len(policies), vectorization_mode="vector_entry_point", **kwargs)
-    stacked = StackedPolicy(policies, episodes)
+    stacked = SeedGroup(policies, episodes) if SeedGroup.fits(policies) else StackedPolicy(policies, episodes)
     try:
         seeds = [seed + k for k in range(episodes)] * len(policies)
         result = rollout(stacked, env, seed=seeds, **options)

@@ -100,21 +100,34 @@ class TrainedAgent(StatefulPolicy):
         state.count[reset] = 0
         due = state.count % self.config.action_repeat == 0
         if due.any():
-            seen = obs[due] if self.obs_stats is None else self.obs_stats.normalise(obs[due])
-            action, _ = self._forward(seen.astype(np.float32), deterministic=True)
-            state.action[due] = np.clip(np.asarray(action, np.float64).reshape(-1, 2), -1.0, 1.0)
+            state.action[due] = self.choose(obs[due])
         state.count += 1
         torque = state.action * self._scale
         if self.residual is not None:
-            base, base_state = self.residual.predict(obs, episode_start=reset)
-            state.fault[:] = getattr(base_state, "fault", 0)
-            residual = torque
-            if self.config.shield_xi is not None:
-                e, upper, lower = (obs[:, c] for c in self._funnel_cols)
-                ratio = xi(e, upper, lower)
-                residual = np.where(ratio.max(axis=1, keepdims=True) > self.config.shield_xi, 0.0, residual)
-            torque = base + residual
+            torque = self.add_base(obs, reset, torque, state.fault)
         return np.clip(torque, -self.plant.torque_limit, self.plant.torque_limit)
+
+    def choose(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's actions ``(m, 2)`` in ``[−1, 1]`` for raw observations ``(m, obs_dim)``
+        (normalised with the training statistics, one forward pass): what is held next."""
+        seen = obs if self.obs_stats is None else self.obs_stats.normalise(obs)
+        action, _ = self._forward(seen.astype(np.float32), deterministic=True)
+        return np.clip(np.asarray(action, np.float64).reshape(-1, 2), -1.0, 1.0)
+
+    def add_base(
+        self, obs: np.ndarray, reset: np.ndarray, residual: np.ndarray, fault: np.ndarray
+    ) -> np.ndarray:
+        """A residual agent's torque before the bound: its base controller's on ``obs`` (that
+        controller's own state, ``reset`` rows afresh; its faults written into ``fault``) plus
+        ``residual`` (N·m), zeroed where the shield is up (``max ξ`` of ``obs`` above
+        ``shield_xi``)."""
+        base, base_state = self.residual.predict(obs, episode_start=reset)
+        fault[:] = getattr(base_state, "fault", 0)
+        if self.config.shield_xi is not None:
+            e, upper, lower = (obs[:, c] for c in self._funnel_cols)
+            ratio = xi(e, upper, lower)
+            residual = np.where(ratio.max(axis=1, keepdims=True) > self.config.shield_xi, 0.0, residual)
+        return base + residual
 
 
 def _chain(*modules: Any) -> list[Any] | None:

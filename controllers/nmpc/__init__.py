@@ -5,6 +5,8 @@ env)``.
   physics by ``tests/test_nmpc.py`` (≤ 1e-9; measured ~1e-13);
 * :mod:`~nsmooth.controllers.nmpc.horizon`: the funnel's bounds and the reference over the horizon;
 * :mod:`~nsmooth.controllers.nmpc.ocp`: the multiple-shooting problem and its solvers;
+* :mod:`~nsmooth.controllers.nmpc.compiled`: the SQP on compiled C (``compiled=True``, what the
+  full benchmark suite runs: the same plans, bitwise, faster);
 * :mod:`~nsmooth.controllers.nmpc.policy`: :class:`NMPC`, the batched ``predict`` policy.
 
 **Design.** CasADi directly, not do-mpc: the problem is small (15 intervals, 156 unknowns) and

@@ -75,6 +75,9 @@ class NMPCConfig:
     :param qp_max_iter: qrqp's iteration limit per QP
     :param ipopt_max_iter: IPOPT's iteration limit per solve
     :param tol: tolerance (primal and dual)
+    :param compiled: the SQP on compiled code (:mod:`~nsmooth.controllers.nmpc.compiled`: the same
+        plans, bitwise, 2-3 times faster, after a build of about 100 s per problem, cached; what
+        ``nsmooth benchmark`` runs); without a C compiler it runs interpreted, with a warning
     """
 
     horizon: int = 15
@@ -96,6 +99,7 @@ class NMPCConfig:
     qp_max_iter: int = 200
     ipopt_max_iter: int = 30
     tol: float = 1e-6
+    compiled: bool = False
 
     def __post_init__(self) -> None:
         for name in ("horizon", "hold", "rk4_steps", "max_iter", "qp_max_iter", "ipopt_max_iter"):
@@ -103,6 +107,8 @@ class NMPCConfig:
                 raise ValueError(
                     f"NMPCConfig.{name} must be a whole number >= 1, got {getattr(self, name)!r}"
                 )
+        if not isinstance(self.compiled, bool):
+            raise ValueError(f"NMPCConfig.compiled must be True or False, got {self.compiled!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"NMPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
         for name in ("margin", "disturbance_gain", "disturbance_limit"):
@@ -185,6 +191,15 @@ class FunnelOCP:
         ]
         self.nlp = self.solver.oracle()
         """``(f, g) = nlp(primal, p)``: the problem's cost and constraint rows (equalities first)."""
+        self.compiled = False
+        """Whether the first solver runs on compiled code (``config.compiled`` and the build worked)."""
+        if config.compiled:
+            from .compiled import compiled_nlpsol
+
+            plugin, options = self._options()[0]
+            built = compiled_nlpsol(self.solvers[0], plugin, options)
+            if built is not None:
+                self.solvers[0], self.compiled = built, True
         self.lbg = np.concatenate([np.zeros(self.n_equalities), np.full(funnel.numel(), -np.inf)])
         self.ubg = np.zeros(self.lbg.size)
 
