@@ -262,10 +262,11 @@ def pool(results: Sequence[Rollout], names: Sequence[str] | None = None) -> Roll
     return Rollout(metrics, errors=errors)
 
 
-def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario) -> Rollout:
+def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario, guard: bool = False) -> Rollout:
     """One seed on every episode of ``scenario``, batched in one vector env (built as the
     controllers' is); never raises: a broken seed, a load error or a raising rollout give
-    failed episodes that say why."""
+    failed episodes that say why. ``guard``: a residual agent with its descent guard
+    (:class:`~nsmooth.agents.rl.trained.TrainedAgent`)."""
     if seed.problem is not None:
         return failed_rollout(scenario.episodes, seed.problem)
     from nsmooth.agents.rl.trained import load_agent
@@ -275,7 +276,7 @@ def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario) -> Rollout:
         env_id, scenario.episodes, vectorization_mode="vector_entry_point", **scenario.env_kwargs
     )
     try:
-        agent = load_agent(seed.folder, venv)
+        agent = load_agent(seed.folder, venv, guard=guard)
         return rollout(
             agent,
             venv,
@@ -289,16 +290,17 @@ def seed_rollout(env_id: str, seed: AgentSeed, scenario: Scenario) -> Rollout:
         venv.close()
 
 
-def group_cell(env_id: str, group: AgentGroup, scenario: Scenario) -> dict[str, Any]:
+def group_cell(env_id: str, group: AgentGroup, scenario: Scenario, guard: bool = False) -> dict[str, Any]:
     """A group's cell on ``scenario``: its seeds' episodes pooled (the module docstring), with
-    ``seeds`` (one record per seed), ``share_iqm`` and ``wall_s``."""
+    ``seeds`` (one record per seed), ``share_iqm`` and ``wall_s``; ``guard``: its residual agents
+    with their descent guard."""
     start = time.perf_counter()
     steady = has_steady(scenario)
     u_max = float(get_plant(nsmooth_envs.plant_of(env_id)).params_cls().torque_limit)
     results, records = [], []
     for s in group.seeds:
         t0 = time.perf_counter()
-        result = seed_rollout(env_id, s, scenario)
+        result = seed_rollout(env_id, s, scenario, guard)
         own = summarise(result, steady, u_max)
         results.append(result)
         records.append(

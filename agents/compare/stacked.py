@@ -132,7 +132,7 @@ class SeedGroup:
         def key(p: Any) -> tuple:
             c = p.config
             plant = (p.plant.dt, p.plant.obs_names, p.plant.torque_limit)
-            return (plant, c.action_repeat, p._scale, c.residual, c.shield_xi, type(p.residual))
+            return (plant, c.action_repeat, p._scale, c.residual, c.shield_xi, type(p.residual), p.guard)
 
         return len({key(p) for p in policies}) == 1
 

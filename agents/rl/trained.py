@@ -32,7 +32,19 @@ from nsmooth.agents.rl.config import TrainConfig, residual_base
 from nsmooth.controllers.base import ArrayState, NominalPlant, StatefulPolicy
 from nsmooth_envs.funnel import xi
 
-__all__ = ["TrainedAgent", "load_agent"]
+__all__ = ["GUARD_HORIZON", "TrainedAgent", "load_agent"]
+
+
+GUARD_HORIZON = 0.02
+"""How far ahead the descent guard predicts, s (docs/rl.md#guard). Chosen on the pendulum's
+shipped residual agents (2026-12-24; violating episodes of a seed's own base alone → of the
+guarded seed): predicting one plant period (1 ms) ahead, PPO+LQR+shield's first seed left
+`initial-error` more often than its base (27 against 23 of 100) and its third seed left `paper`,
+which its base holds; from 10 ms on all three held `paper`, and at 50 ms the first seed left
+`initial-error` 21 times. Over BLF-CESN-WO the residual kept its gain at 20 ms (`paper` steady
+RMS −43 % against its base; −42 % unguarded) and lost it at 50 ms (−4 %). A torque's effect on the
+error grows with the square of the time it acts: one plant period sees only its first step, not
+the velocity it adds and the overshoot that follows."""
 
 
 class _AgentState(ArrayState):
@@ -52,6 +64,10 @@ class TrainedAgent(StatefulPolicy):
     :param config: its :class:`TrainConfig`
     :param plant: the env's nominal plant
     :param obs_stats: the training normalisation, or ``None``
+    :param guard: a residual agent's *descent guard* (docs/rl.md#guard): the residual is dropped
+        at every step where, predicted :data:`GUARD_HORIZON` ahead on the nominal inertia, it would leave
+        the largest normalised error ``max ξ`` higher than the base controller's torque alone
+        (applied at evaluation, after the training shield; not for a plain agent)
 
     A residual agent's base controller runs at the plant rate as in training; a paper variant
     runs in safe mode (as :func:`nsmooth.agents.common.contenders.controller_factory` builds the
@@ -68,9 +84,12 @@ class TrainedAgent(StatefulPolicy):
         plant: NominalPlant,
         obs_stats: ObsStats | None = None,
         name: str | None = None,
+        guard: bool = False,
     ) -> None:
         super().__init__(plant, name or f"{config.algo}-s{config.seed}")
-        self.model, self.config, self.obs_stats = model, config, obs_stats
+        if guard and not config.residual:
+            raise ValueError(f"{self.name}: the descent guard is for a residual agent; this one is plain")
+        self.model, self.config, self.obs_stats, self.guard = model, config, obs_stats, bool(guard)
         self._forward = model.predict  # load_agent: the same forward without SB3's per-call overhead
         self.control_rate_hz = 1.0 / (plant.dt * config.action_repeat)
         self.residual = None
@@ -81,6 +100,9 @@ class TrainedAgent(StatefulPolicy):
         self._scale = config.residual_scale * u_max if self.residual is not None else u_max
         names = plant.obs_names  # e, upper, lower per joint: the shield's ξ from the observation
         self._funnel_cols = [[names.index(f"{f}_{i}") for i in range(2)] for f in ("e", "upper", "lower")]
+        fields = ("q", "e", "e_dot", "upper", "lower", "upper_dot", "lower_dot")
+        self._guard_cols = {f: [names.index(f"{f}_{i}") for i in range(2)] for f in fields}
+        self._horizon = GUARD_HORIZON
 
     def initial_state(self, n: int) -> ArrayState:
         """Per env: the steps since the held action was chosen, and the held action."""
@@ -127,7 +149,31 @@ class TrainedAgent(StatefulPolicy):
             e, upper, lower = (obs[:, c] for c in self._funnel_cols)
             ratio = xi(e, upper, lower)
             residual = np.where(ratio.max(axis=1, keepdims=True) > self.config.shield_xi, 0.0, residual)
+        if self.guard:
+            residual = np.where(self.descends(obs, residual)[:, None], residual, 0.0)
         return base + residual
+
+    def descends(self, obs: np.ndarray, residual: np.ndarray) -> np.ndarray:
+        """The descent guard's test, per row: whether ``residual`` (N·m) leaves the predicted
+        ``max ξ`` a time ``h`` ahead (:data:`GUARD_HORIZON`) no higher than the base torque alone
+        does. Both
+        predictions extrapolate the error and the bounds from the observation
+        (``e + h ė``, ``upper + h upper_dot``, ``lower + h lower_dot``); the residual's adds
+        ``h²/2 · M(q)⁻¹ r``, its acceleration on the nominal inertia (the base's own
+        acceleration, common to both, left out)."""
+        c = {f: obs[:, cols] for f, cols in self._guard_cols.items()}
+        h = self._horizon
+        accel = np.linalg.solve(self._inertia(c["q"]), residual[:, :, None])[:, :, 0]
+        e_base = c["e"] + h * c["e_dot"]
+        upper, lower = c["upper"] + h * c["upper_dot"], c["lower"] + h * c["lower_dot"]
+        alone = xi(e_base, upper, lower).max(axis=1)
+        return xi(e_base + 0.5 * h * h * accel, upper, lower).max(axis=1) <= alone
+
+    def _inertia(self, q: np.ndarray) -> np.ndarray:
+        """The nominal ``M(q)``, ``(n, 2, 2)``."""
+        from nsmooth_envs.plants import get_plant
+
+        return get_plant(self.plant.name).mass_matrix(q, self.plant.params)
 
 
 def _chain(*modules: Any) -> list[Any] | None:
@@ -233,11 +279,12 @@ class _EvalForward:
         return np.clip(actions, self._low, self._high), None
 
 
-def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
+def load_agent(path: str | Path, env: Any | None = None, guard: bool = False) -> TrainedAgent:
     """The agent in folder ``path`` (written by :func:`~nsmooth.agents.rl.agent_file.write_agent`) as a
     policy on ``env`` (default: a fresh env of the agent's id).
     Reads JSON, ``.npz`` plain arrays and tensors only.
 
+    :param guard: a residual agent with the descent guard (:class:`TrainedAgent`)
     :raises AgentFileError: a missing, altered or mismatched file (the message names it)
     """
     import torch
@@ -258,6 +305,6 @@ def load_agent(path: str | Path, env: Any | None = None) -> TrainedAgent:
             f"{path / AGENT_FILE}: the policy observes {spec['obs_dim']} values, "
             f"{config.env_id} gives {len(plant.obs_names)}"
         )
-    agent = TrainedAgent(policy, config, plant, stats, name=f"{config.algo}-s{config.seed}")
+    agent = TrainedAgent(policy, config, plant, stats, name=f"{config.algo}-s{config.seed}", guard=guard)
     agent._forward = _EvalForward(policy).predict  # evaluated only: eval mode once, not per call
     return agent
