@@ -90,22 +90,25 @@ def report(plant: str) -> Path:
     groups = sorted({k.split("|")[0] for k in data})
     order = [s.name for s in get_suite("full")]
     lines = [
-        f"# The residual agents against their own base, {plant}",
-        "",
+        f"The residual agents against their own base on the {plant}: "
         "`python benchmarks/residual_guard.py run` (then `report`). Per column: violating episodes / "
         "episodes · steady RMS of the worse joint, mrad (⚠: chattering). *base*: the group's base "
         "controller alone with the gains it was trained over; *residual*: the agents as trained; "
-        "*guarded*: with the descent guard (docs/rl.md#guard). Bold: worse than its base "
-        "(more violating episodes).",
+        "*guarded*: with the descent guard (docs/rl.md#guard); the seeds' episodes pooled (3 seeds: three "
+        "times the base's episodes, the same ones). Bold: worse than its base (a larger share of "
+        "violating episodes).",
         "",
     ]
     for group in groups:
-        lines += [f"## {group}", "", "| column | base | residual | guarded |", "|---|---|---|---|"]
+        lines += [f"**{group}**", "", "| column | base | residual | guarded |", "|---|---|---|---|"]
         for name in order:
             cells = data.get(f"{group}|{name}")
             if cells is None:
                 continue
-            worse = {k: cells[k]["violating"] > cells["base"]["violating"] for k in ("residual", "guarded")}
+            base_share = cells["base"]["violating"] / cells["base"]["episodes"]
+            worse = {
+                k: cells[k]["violating"] / cells[k]["episodes"] > base_share for k in ("residual", "guarded")
+            }
             row = [
                 _fmt(cells["base"]),
                 *(f"**{_fmt(cells[k])}**" if worse[k] else _fmt(cells[k]) for k in ("residual", "guarded")),

@@ -140,14 +140,12 @@ class SeedGroup:
         self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> tuple[np.ndarray, _GroupState]:
         """Every seed's torques on its rows; ``(actions (n, 2), state)``."""
-        from nsmooth.controllers.base import _finite, _inside
-
         obs = np.ascontiguousarray(np.asarray(observation, dtype=np.float64).reshape(-1, self._dim))
         n = obs.shape[0]
         state = _GroupState(n) if state is None else state
         head = self.agents[0]
-        if not _inside(obs, head._obs_low, head._obs_high):  # a seed whose rows are refused fails
-            ok = (obs >= head._obs_low) & (obs <= head._obs_high)
+        ok = (obs >= head._obs_low) & (obs <= head._obs_high)  # NaN fails both
+        if not ok.all():  # a seed whose rows are refused fails
             for k, agent in enumerate(self.agents):
                 rows = slice(k * self.m, (k + 1) * self.m)
                 if not self._dead[k] and not ok[rows].all():
@@ -181,7 +179,7 @@ class SeedGroup:
         torque = np.clip(torque, -self._limit, self._limit)
         for k, agent in enumerate(self.agents):
             rows = slice(k * self.m, (k + 1) * self.m)
-            if not self._dead[k] and not _finite(torque[rows]):
+            if not self._dead[k] and not np.isfinite(torque[rows]).all():
                 bad = np.flatnonzero(~np.isfinite(torque[rows]).all(axis=1)).tolist()
                 self._fail(k, state, f"FloatingPointError: {agent.name}: non-finite torque in env(s) {bad}")
             if self._dead[k]:
