@@ -2,7 +2,8 @@
 of the full suite (docs/rl.md#guard).
 
     python benchmarks/residual_guard.py run [--plant pendulum] [--groups G1,G2] [--minutes 60]
-    python benchmarks/residual_guard.py report
+    python benchmarks/residual_guard.py report     # results/rl/guard/<plant>.md
+    python benchmarks/residual_guard.py plot       # docs/img/rl-guard-<plant>.png
 
 For each residual group of the RL recipe (``results/rl/<plant>/<group>/s<seed>``) and each
 scenario of the full suite, three cells made as the benchmark makes them
@@ -26,6 +27,7 @@ import time
 from pathlib import Path
 
 import nsmooth_envs
+from nsmooth import controllers
 from nsmooth.agents.benchmark.agent_rows import find_agent_groups, group_cell
 from nsmooth.agents.benchmark.run import run_scenario
 from nsmooth.agents.rl.config import residual_base
@@ -58,7 +60,7 @@ def run(plant: str, groups: list[str] | None, minutes: float) -> None:
     deadline = time.time() + 60 * minutes
     for group in found:
         base = _base_name(group.group)
-        safe = {"safe_mode": True} if base.startswith(("BLF", "QLF")) else {}
+        safe = {"safe_mode": True} if base in controllers.VARIANTS else {}  # as TrainedAgent builds it
         for scenario in get_suite("full"):
             key = f"{group.group}|{scenario.name}"
             if key in done:
@@ -120,6 +122,58 @@ def report(plant: str) -> Path:
     return out
 
 
+def plot(plant: str) -> Path:
+    """``docs/img/rl-guard-<plant>.png``: per group and column, the violating share of the base,
+    the residual and the guarded residual, with their Wilson intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from nsmooth.agents.common.stats import wilson_interval
+
+    data = json.loads((OUT / f"{plant}.json").read_text())
+    groups = [g for g in dict.fromkeys(k.split("|")[0] for k in data)]
+    order = [s.name for s in get_suite("full") if any(f"{g}|{s.name}" in data for g in groups)]
+    fig, axes = plt.subplots(
+        len(groups), 1, figsize=(10, 1.9 * len(groups) + 0.6), sharex=True, squeeze=False
+    )
+    styles = {
+        "base": ("k", "s", "own base alone"),
+        "residual": ("tab:red", "o", "residual as trained"),
+        "guarded": ("tab:blue", "^", "residual with the guard"),
+    }
+    x = np.arange(len(order))
+    for ax, group in zip(axes[:, 0], groups, strict=True):
+        for i, (kind, (color, marker, label)) in enumerate(styles.items()):
+            xs, ys, lo, hi = [], [], [], []
+            for j, name in enumerate(order):
+                cell = data.get(f"{group}|{name}", {}).get(kind)
+                if cell is None:
+                    continue
+                k, n = cell["violating"], cell["episodes"]
+                a, b = wilson_interval(k, n)
+                xs.append(j + (i - 1) * 0.22)
+                ys.append(k / n)
+                lo.append(max(k / n - a, 0.0))
+                hi.append(max(b - k / n, 0.0))
+            ax.errorbar(xs, ys, yerr=[lo, hi], fmt=marker, color=color, ms=4, lw=1, capsize=2, label=label)
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel("violating\nshare", fontsize=8)
+        ax.set_title(group, fontsize=9, loc="left")
+        ax.grid(axis="y", alpha=0.3)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, ncol=3, loc="upper center", bbox_to_anchor=(0.5, 0.965))
+    axes[-1, 0].set_xticks(x, order, rotation=45, ha="right", fontsize=8)
+    fig.suptitle(f"{plant}: residual agents against their own base (95 % Wilson intervals)", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    out = ROOT / "docs" / "img" / f"rl-guard-{plant}.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -127,13 +181,15 @@ def main() -> None:
     r.add_argument("--plant", default="pendulum")
     r.add_argument("--groups", default=None, help="comma-separated groups (default: every residual group)")
     r.add_argument("--minutes", type=float, default=60.0, help="no cell starts after this")
-    p = sub.add_parser("report")
-    p.add_argument("--plant", default="pendulum")
+    for name in ("report", "plot"):
+        sub.add_parser(name).add_argument("--plant", default="pendulum")
     args = parser.parse_args()
     if args.command == "run":
         run(args.plant, args.groups.split(",") if args.groups else None, args.minutes)
-    else:
+    elif args.command == "report":
         print(f"wrote {report(args.plant)}")
+    else:
+        print(f"wrote {plot(args.plant)}")
 
 
 if __name__ == "__main__":

@@ -171,3 +171,28 @@ def test_agents_that_differ_in_more_than_their_weights_are_not_one_group():
     assert not SeedGroup.fits([plain[0], controllers.make("PD", gym.make(ENV))])
     with pytest.raises(ValueError, match="differ in more than their weights"):
         SeedGroup([*plain, shielded], 1)
+
+
+def test_a_seed_group_checks_its_input_and_continues_its_own_state():
+    pytest.importorskip("stable_baselines3")
+    from nsmooth.agents.compare.stacked import SeedGroup
+    from nsmooth.agents.rl.config import AGENTS_ROOT
+    from nsmooth.agents.rl.trained import load_agent
+
+    env = gym.make_vec(ENV, 4, **SHORT)
+    agents = [load_agent(f, env) for f in sorted((AGENTS_ROOT / "pendulum" / "PPO@100Hz").iterdir())[:2]]
+    group = SeedGroup(agents, 2)
+    calls = []
+    for agent in agents:
+        forward = agent._forward
+        agent._forward = lambda obs, deterministic=True, forward=forward: calls.append(1) or forward(obs)
+    obs, _ = env.reset(seed=0)
+    for _ in range(6):  # no state passed: the last call's, as a controller's predict does
+        obs, *_ = env.step(group.predict(obs, episode_start=np.zeros(4, bool))[0])
+    assert len(calls) == 2  # one forward pass per seed in the first 6 periods (a 10-period hold)
+    with pytest.raises(ValueError, match=r"observation must be \(4, 23\)"):
+        group.predict(obs[:3])
+    with pytest.raises(ValueError, match="not a SeedGroup state"):
+        group.predict(obs, state=object())
+    with pytest.raises(ValueError, match="rows_each"):
+        SeedGroup(agents, 0)

@@ -279,30 +279,59 @@ def _nmpc_rollout(compiled, **overrides):
 def test_the_compiled_solver_gives_the_interpreted_plans_bitwise_and_is_found_again(
     ca, tmp_path, monkeypatch
 ):
-    """``compiled=True``: the SQP on a C library built once (here at ``-O0``, a small problem, to
-    keep the test short; the flags change no arithmetic), the same torques and metrics bit for bit
-    as the interpreted solver; a second policy loads the cached library without building it."""
+    """``compiled=True``: the SQP on a C library built once (a small problem, to keep the test
+    short; at ``-O1`` too: no flag may change the arithmetic), the same torques and metrics bit for
+    bit as the interpreted solver; a second policy loads the cached library without building it,
+    and one whose cached file does not load builds it again, once (a library this process has
+    loaded is never written over: a new file takes its name)."""
     from nsmooth.controllers.nmpc import compiled as cg
 
     if cg._compiler() is None:
         pytest.skip("no C compiler")
     monkeypatch.setenv("NSMOOTH_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(cg, "FLAGS", ("-O0", "-fPIC", "-shared"))
-    monkeypatch.setattr("nsmooth.controllers.nmpc.policy._SOLVERS", {})
+    solvers = "nsmooth.controllers.nmpc.policy._SOLVERS"
+    default, optimised = cg.FLAGS, ("-O1", *cg.FLAGS[1:])
+
+    def same(a, b):
+        for key, value in a.traces.items():
+            assert np.array_equal(value, b.traces[key], equal_nan=True), key
+        for key, value in a.metrics.items():
+            assert np.array_equal(value, b.metrics[key], equal_nan=key != "termination_reason"), key
+
+    monkeypatch.setattr(solvers, {})
     plain, interpreted = _nmpc_rollout(False)
-    fast, compiled = _nmpc_rollout(True)
-    assert not plain.ocp.compiled and fast.ocp.compiled
-    (library,) = tmp_path.iterdir()  # one whole library, no temporary left
-    assert library.name.startswith("nmpc_sqpmethod-") and library.suffix == ".so"
-    for key, value in interpreted.traces.items():
-        assert np.array_equal(value, compiled.traces[key], equal_nan=True), key
-    for key, value in interpreted.metrics.items():
-        assert np.array_equal(value, compiled.metrics[key], equal_nan=key != "termination_reason"), key
-    built = {p: p.stat().st_mtime_ns for p in tmp_path.iterdir()}
-    monkeypatch.setattr("nsmooth.controllers.nmpc.policy._SOLVERS", {})
-    monkeypatch.setattr(cg.subprocess, "run", lambda *a, **k: pytest.fail("built again"))
+    assert not plain.ocp.compiled
+    for flags in (default, optimised):
+        monkeypatch.setattr(cg, "FLAGS", flags)
+        monkeypatch.setattr(solvers, {})
+        fast, compiled = _nmpc_rollout(True)
+        assert fast.ocp.compiled
+        same(interpreted, compiled)
+    libraries = sorted(tmp_path.iterdir())  # one whole library per flag set, no temporary left
+    assert len(libraries) == 2 and all(
+        p.name.startswith("nmpc_sqpmethod-") and p.suffix == ".so" for p in libraries
+    )
+    built = {p: p.stat().st_mtime_ns for p in libraries}
+    real_build, builds = cg._build, []
+    monkeypatch.setattr(cg, "_build", lambda *a: builds.append(a) or real_build(*a))
+    monkeypatch.setattr(cg, "FLAGS", default)
+    monkeypatch.setattr(solvers, {})
     again, _ = _nmpc_rollout(True)
-    assert again.ocp.compiled and {p: p.stat().st_mtime_ns for p in tmp_path.iterdir()} == built
+    assert again.ocp.compiled and not builds and {p: p.stat().st_mtime_ns for p in libraries} == built
+
+    def damaged_first(compiler, source, library):  # a cached file that does not load: rebuilt once
+        builds.append(library)
+        if len(builds) == 1:
+            library.write_bytes(b"not a library")
+        else:
+            real_build(compiler, source, library)
+
+    monkeypatch.setattr(cg, "_build", damaged_first)
+    monkeypatch.setattr(cg, "FLAGS", (*default, "-g0"))  # a library this process has not loaded
+    monkeypatch.setattr(solvers, {})
+    rebuilt, result = _nmpc_rollout(True)
+    assert rebuilt.ocp.compiled and len(builds) == 2 and builds[0] == builds[1]
+    same(interpreted, result)
 
 
 def test_without_a_working_compiler_the_solver_runs_interpreted_and_says_so(ca, tmp_path, monkeypatch):

@@ -1,11 +1,13 @@
 """The residual agents' descent guard (docs/rl.md#guard): the residual passes exactly where it
-does not raise the predicted largest normalised error, through the nominal inertia's coupling."""
+does not raise the predicted largest normalised error (on the pendulum, whose nominal inertia is
+diagonal: each joint's torque moves its own error), and a non-finite residual is not hidden."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import nsmooth_envs  # noqa: F401
+from nsmooth_envs.funnel import xi
 from nsmooth_envs.plants import get_plant
 
 pytest.importorskip("stable_baselines3")
@@ -64,11 +66,16 @@ def test_the_guarded_torque_is_the_base_alone_where_the_residual_is_stopped():
         u_plain, _ = plain.predict(obs)
         u_guard, _ = guarded.predict(obs)
         u_base, _ = base.predict(obs)
-        residual = residuals[-1]  # the agent's, after the training shield
-        keep = guarded.descends(obs, residual)
-        np.testing.assert_array_equal(u_guard[~keep], u_base[~keep])
+        residual = residuals[-1]  # the agent's, before the training shield: applied here
+        e, upper, lower = (obs[:, c] for c in plain._funnel_cols)
+        shielded = xi(e, upper, lower).max(axis=1) > plain.config.shield_xi
+        residual = np.where(shielded[:, None], 0.0, residual)
+        keep = guarded.descends(obs, residual) & ~shielded  # where the guard alone decides
+        free = ~keep & ~shielded
+        np.testing.assert_array_equal(u_guard[shielded], u_base[shielded])
+        np.testing.assert_array_equal(u_guard[free], u_base[free])
         np.testing.assert_array_equal(u_guard[keep], u_plain[keep])
-        stopped, passed = stopped + int((~keep).sum()), passed + int(keep.sum())
+        stopped, passed = stopped + int(free.sum()), passed + int(keep.sum())
         assert np.all(np.abs(u_guard) <= limit)
         obs, *_ = env.step(u_plain)  # the same states for all three
     assert stopped > 0 and passed > 0  # both branches ran
@@ -82,3 +89,13 @@ def test_the_guard_is_for_residual_agents_and_a_guarded_group_is_not_an_unguarde
     folders = sorted(GROUP.iterdir())[:2]
     assert not SeedGroup.fits([load_agent(folders[0]), load_agent(folders[1], guard=True)])
     assert SeedGroup.fits([load_agent(f, guard=True) for f in folders])
+
+
+def test_a_guarded_agent_whose_residual_turns_nan_fails_instead_of_becoming_its_base():
+    env = gym.make_vec(ENV, 2, episode_seconds=0.3)
+    agent = load_agent(sorted(GROUP.iterdir())[0], env, guard=True)
+    forward = agent._forward
+    agent._forward = lambda obs, deterministic=True: (np.full_like(forward(obs)[0], np.nan), None)
+    obs, _ = env.reset(seed=1)
+    with pytest.raises(FloatingPointError, match="non-finite torque"):
+        agent.predict(obs)

@@ -298,7 +298,8 @@ class BenchmarkResult:
 
 COMPILED_SUITES = ("full",)
 """The suites whose NMPC runs its solver on compiled code (``NMPCConfig(compiled=True)``,
-:mod:`nsmooth.controllers.nmpc.compiled`): the same plans, bitwise, its cells unchanged; the build
+:mod:`nsmooth.controllers.nmpc.compiled`): the same plans, bitwise, its cells unchanged but for the
+wall and solve times; the build
 (~25 s per plant, once per machine) pays over the full suite's ~50 000 solves per plant, not over
 a quick run's few thousand."""
 

@@ -53,7 +53,7 @@ class StackedPolicy:
         n = obs.shape[0]
         if state is None:
             state = _StackedState([None] * len(self.policies), n)
-        start = np.ones(n, bool) if episode_start is None else np.asarray(episode_start, bool).reshape(-1)
+        start = None if episode_start is None else np.asarray(episode_start, bool).reshape(-1)
         actions = np.zeros((n, 2))
         for k, policy in enumerate(self.policies):
             rows = slice(k * self.m, (k + 1) * self.m)
@@ -61,7 +61,10 @@ class StackedPolicy:
                 continue
             try:
                 action, state.states[k] = policy.predict(
-                    obs[rows], state=state.states[k], episode_start=start[rows], deterministic=deterministic
+                    obs[rows],
+                    state=state.states[k],
+                    episode_start=None if start is None else start[rows],
+                    deterministic=deterministic,
                 )
                 action = np.asarray(action, dtype=np.float64).reshape(self.m, 2)
                 if not np.all(np.isfinite(action)):  # the message of a rollout of its own (one env: (2,))
@@ -76,7 +79,8 @@ class StackedPolicy:
                 state.fault[rows] = np.asarray(fault).reshape(-1)
         return actions, state
 
-    def _fail(self, k: int, state: _StackedState, message: str) -> None:
+    def _fail(self, k: int, state: Any, message: str) -> None:
+        """Policy ``k`` failed: not called again, its rows flagged and their error kept."""
         self._dead[k] = True
         state.fault[k * self.m : (k + 1) * self.m] = 1
         for row in range(k * self.m, (k + 1) * self.m):
@@ -109,7 +113,11 @@ class SeedGroup:
     def __init__(self, agents: Sequence[Any], rows_each: int) -> None:
         if not self.fits(agents):
             raise ValueError("SeedGroup: the agents differ in more than their weights (SeedGroup.fits)")
+        if int(rows_each) != rows_each or rows_each < 1:
+            raise ValueError(f"SeedGroup: rows_each must be a whole number >= 1, got {rows_each!r}")
         self.agents, self.m = list(agents), int(rows_each)
+        self.state: _GroupState | None = None
+        """The last call's state (what a call without ``state`` continues from)."""
         self.errors: dict[int, str] = {}
         self._dead = [False] * len(self.agents)
         head = self.agents[0]
@@ -140,9 +148,17 @@ class SeedGroup:
         self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> tuple[np.ndarray, _GroupState]:
         """Every seed's torques on its rows; ``(actions (n, 2), state)``."""
-        obs = np.ascontiguousarray(np.asarray(observation, dtype=np.float64).reshape(-1, self._dim))
-        n = obs.shape[0]
-        state = _GroupState(n) if state is None else state
+        obs = np.asarray(observation, dtype=np.float64)
+        n = len(self.agents) * self.m
+        if obs.shape != (n, self._dim):
+            raise ValueError(f"SeedGroup: observation must be ({n}, {self._dim}), got shape {obs.shape}")
+        obs = np.ascontiguousarray(obs)
+        if state is None:
+            state = self.state if self.state is not None else _GroupState(n)
+        elif not isinstance(state, _GroupState) or state.fault.shape != (n,):
+            raise ValueError(
+                f"SeedGroup: state is not a SeedGroup state for {n} rows (pass what predict returned)"
+            )
         head = self.agents[0]
         ok = (obs >= head._obs_low) & (obs <= head._obs_high)  # NaN fails both
         if not ok.all():  # a seed whose rows are refused fails
@@ -184,13 +200,10 @@ class SeedGroup:
                 self._fail(k, state, f"FloatingPointError: {agent.name}: non-finite torque in env(s) {bad}")
             if self._dead[k]:
                 torque[rows] = 0.0
+        self.state = state
         return torque, state
 
-    def _fail(self, k: int, state: _GroupState, message: str) -> None:
-        self._dead[k] = True
-        state.fault[k * self.m : (k + 1) * self.m] = 1
-        for row in range(k * self.m, (k + 1) * self.m):
-            self.errors[row] = message
+    _fail = StackedPolicy._fail
 
 
 def _rows(result: Rollout, rows: slice, errors: dict[int, str]) -> Rollout:

@@ -44,7 +44,9 @@ which its base holds; from 10 ms on all three held `paper`, and at 50 ms the fir
 `initial-error` 21 times. Over BLF-CESN-WO the residual kept its gain at 20 ms (`paper` steady
 RMS −43 % against its base; −42 % unguarded) and lost it at 50 ms (−4 %). A torque's effect on the
 error grows with the square of the time it acts: one plant period sees only its first step, not
-the velocity it adds and the overshoot that follows."""
+the velocity it adds and the overshoot that follows. Chosen on benchmark episodes (`paper` and
+the first 100 of `initial-error`): the guard's one setting is in-sample there, unlike the
+controllers' gains, which are tuned on the tuning scenario alone."""
 
 
 class _AgentState(ArrayState):
@@ -149,8 +151,9 @@ class TrainedAgent(StatefulPolicy):
             e, upper, lower = (obs[:, c] for c in self._funnel_cols)
             ratio = xi(e, upper, lower)
             residual = np.where(ratio.max(axis=1, keepdims=True) > self.config.shield_xi, 0.0, residual)
-        if self.guard:
-            residual = np.where(self.descends(obs, residual)[:, None], residual, 0.0)
+        if self.guard:  # a non-finite residual passes: the torque check then fails the step
+            passes = self.descends(obs, residual) | ~np.isfinite(residual).all(axis=1)
+            residual = np.where(passes[:, None], residual, 0.0)
         return base + residual
 
     def descends(self, obs: np.ndarray, residual: np.ndarray) -> np.ndarray:
@@ -159,8 +162,10 @@ class TrainedAgent(StatefulPolicy):
         does. Both
         predictions extrapolate the error and the bounds from the observation
         (``e + h ė``, ``upper + h upper_dot``, ``lower + h lower_dot``); the residual's adds
-        ``h²/2 · M(q)⁻¹ r``, its acceleration on the nominal inertia (the base's own
-        acceleration, common to both, left out)."""
+        ``h²/2 · M(q)⁻¹ r``, its acceleration on the nominal inertia. The base's own
+        acceleration is left out of both: an approximation (``max ξ`` bends where an error
+        crosses zero and where the worst joint changes, so it would move some decisions), not
+        a term that cancels."""
         c = {f: obs[:, cols] for f, cols in self._guard_cols.items()}
         h = self._horizon
         accel = np.linalg.solve(self._inertia(c["q"]), residual[:, :, None])[:, :, 0]

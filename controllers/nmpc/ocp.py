@@ -75,9 +75,9 @@ class NMPCConfig:
     :param qp_max_iter: qrqp's iteration limit per QP
     :param ipopt_max_iter: IPOPT's iteration limit per solve
     :param tol: tolerance (primal and dual)
-    :param compiled: the SQP on compiled code (:mod:`~nsmooth.controllers.nmpc.compiled`: the same
-        plans, bitwise, 2-3 times faster, after a build of about 100 s per problem, cached; what
-        ``nsmooth benchmark`` runs); without a C compiler it runs interpreted, with a warning
+    :param compiled: the first solver on compiled code (:mod:`~nsmooth.controllers.nmpc.compiled`:
+        the same plans, bitwise, about twice as fast, after a build of ~25 s per problem, cached;
+        what the full benchmark suite runs); without a C compiler it runs interpreted, with a warning
     """
 
     horizon: int = 15
