@@ -102,21 +102,29 @@ def report(plant: str) -> Path:
         "",
     ]
     for group in groups:
-        lines += [f"**{group}**", "", "| column | base | residual | guarded |", "|---|---|---|---|"]
+        rows, count = [], {"residual": 0, "guarded": 0}
         for name in order:
             cells = data.get(f"{group}|{name}")
             if cells is None:
                 continue
             base_share = cells["base"]["violating"] / cells["base"]["episodes"]
-            worse = {
-                k: cells[k]["violating"] / cells[k]["episodes"] > base_share for k in ("residual", "guarded")
-            }
+            worse = {k: cells[k]["violating"] / cells[k]["episodes"] > base_share for k in count}
+            for k in count:
+                count[k] += worse[k]
             row = [
                 _fmt(cells["base"]),
-                *(f"**{_fmt(cells[k])}**" if worse[k] else _fmt(cells[k]) for k in ("residual", "guarded")),
+                *(f"**{_fmt(cells[k])}**" if worse[k] else _fmt(cells[k]) for k in count),
             ]
-            lines.append(f"| `{name}` | " + " | ".join(row) + " |")
-        lines.append("")
+            rows.append(f"| `{name}` | " + " | ".join(row) + " |")
+        lines += [
+            f"**{group}**: worse than its base on {count['residual']} of {len(rows)} columns as trained, "
+            f"on {count['guarded']} with the guard.",
+            "",
+            "| column | base | residual | guarded |",
+            "|---|---|---|---|",
+            *rows,
+            "",
+        ]
     out = OUT / f"{plant}.md"
     out.write_text("\n".join(lines))
     return out
