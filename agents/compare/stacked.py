@@ -127,6 +127,7 @@ class SeedGroup:
             head.plant.torque_limit,
         )
         self._dim, self._t_col, self._half_dt = head._obs_dim, head._t_col, 0.5 * head.plant.dt
+        self._rows = [slice(k * self.m, (k + 1) * self.m) for k in range(len(self.agents))]
 
     @staticmethod
     def fits(policies: Sequence[Any]) -> bool:
@@ -162,8 +163,7 @@ class SeedGroup:
         head = self.agents[0]
         ok = (obs >= head._obs_low) & (obs <= head._obs_high)  # NaN fails both
         if not ok.all():  # a seed whose rows are refused fails
-            for k, agent in enumerate(self.agents):
-                rows = slice(k * self.m, (k + 1) * self.m)
+            for k, (agent, rows) in enumerate(zip(self.agents, self._rows, strict=True)):
                 if not self._dead[k] and not ok[rows].all():
                     self._fail(k, state, f"ValueError: {agent._refuse(obs[rows], ok[rows])}")
         reset = obs[:, self._t_col] < self._half_dt
@@ -171,10 +171,8 @@ class SeedGroup:
             reset |= np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
         state.count[reset] = 0
         due = state.count % self._repeat == 0
-        live = [k for k in range(len(self.agents)) if not self._dead[k]]
-        for k in live:
-            rows = slice(k * self.m, (k + 1) * self.m)
-            if due[rows].any():
+        for k, rows in enumerate(self._rows):
+            if not self._dead[k] and due[rows].any():
                 try:
                     state.action[rows][due[rows]] = self.agents[k].choose(obs[rows][due[rows]])
                 except Exception as exc:
@@ -182,8 +180,7 @@ class SeedGroup:
         state.count += 1
         torque = state.action * self._scale
         if head.residual is not None:
-            for k in live:
-                rows = slice(k * self.m, (k + 1) * self.m)
+            for k, rows in enumerate(self._rows):
                 if self._dead[k]:
                     continue
                 try:
@@ -193,8 +190,7 @@ class SeedGroup:
                 except Exception as exc:
                     self._fail(k, state, f"{type(exc).__name__}: {exc}")
         torque = np.clip(torque, -self._limit, self._limit)
-        for k, agent in enumerate(self.agents):
-            rows = slice(k * self.m, (k + 1) * self.m)
+        for k, (agent, rows) in enumerate(zip(self.agents, self._rows, strict=True)):
             if not self._dead[k] and not np.isfinite(torque[rows]).all():
                 bad = np.flatnonzero(~np.isfinite(torque[rows]).all(axis=1)).tolist()
                 self._fail(k, state, f"FloatingPointError: {agent.name}: non-finite torque in env(s) {bad}")

@@ -31,6 +31,7 @@ from nsmooth.agents.rl.agent_file import (
 from nsmooth.agents.rl.config import TrainConfig, residual_base
 from nsmooth.controllers.base import ArrayState, NominalPlant, StatefulPolicy
 from nsmooth_envs.funnel import xi
+from nsmooth_envs.plants import get_plant
 
 __all__ = ["GUARD_HORIZON", "TrainedAgent", "load_agent"]
 
@@ -105,6 +106,7 @@ class TrainedAgent(StatefulPolicy):
         fields = ("q", "e", "e_dot", "upper", "lower", "upper_dot", "lower_dot")
         self._guard_cols = {f: [names.index(f"{f}_{i}") for i in range(2)] for f in fields}
         self._horizon = GUARD_HORIZON
+        self._spec = get_plant(plant.name)  # the guard's nominal inertia
 
     def initial_state(self, n: int) -> ArrayState:
         """Per env: the steps since the held action was chosen, and the held action."""
@@ -176,9 +178,7 @@ class TrainedAgent(StatefulPolicy):
 
     def _inertia(self, q: np.ndarray) -> np.ndarray:
         """The nominal ``M(q)``, ``(n, 2, 2)``."""
-        from nsmooth_envs.plants import get_plant
-
-        return get_plant(self.plant.name).mass_matrix(q, self.plant.params)
+        return self._spec.mass_matrix(q, self.plant.params)
 
 
 def _chain(*modules: Any) -> list[Any] | None:
