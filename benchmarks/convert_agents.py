@@ -32,6 +32,7 @@ import numpy as np
 
 from nsmooth.agents.rl.agent_file import AGENT_FORMAT, ObsStats, write_agent
 from nsmooth.agents.rl.config import TrainConfig
+from nsmooth.agents.rl.train import evaluated_agent
 from nsmooth.agents.rl.trained import TrainedAgent, load_agent
 from nsmooth.controllers.base import NominalPlant
 
@@ -94,7 +95,8 @@ def convert(folder: str | Path, steps: int = 2000, keep: bool = False) -> dict[s
     model, config, stats, meta = load_old(folder)
     extra = {k: v for k, v in meta.items() if k not in ("config", "format")}
     extra["converted_from"] = f"model.zip + vecnormalize.pkl (stable-baselines3 {sb3.__version__})"
-    old = TrainedAgent(model, config, NominalPlant.from_env(gym.make(config.env_id)), stats)
+    # the old policy as a loaded agent runs it: its compiled actor (nsmooth.agents.rl.actor)
+    old = evaluated_agent(model, config, NominalPlant.from_env(gym.make(config.env_id)), stats)
     write_agent(folder, model.policy, config, stats, extra)
     new = load_agent(folder)
     obs, before = closed_loop(old, config.env_id, steps)

@@ -25,10 +25,11 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import time
+from pathlib import Path
 
 from nsmooth.agents.common.backends import BACKENDS, check_ray_address
 from nsmooth.agents.rl.config import AGENTS_ROOT
-from nsmooth.agents.rl.recipe import GRID, grid, run_recipe, run_status, ship
+from nsmooth.agents.rl.recipe import GRID, grid, record_evaluation, run_recipe, run_status, ship
 from nsmooth.agents.rl.report import summarise
 from nsmooth_envs.files import FolderBusyError
 
@@ -64,7 +65,17 @@ def main() -> None:
         action="store_true",
         help=f"only copy the finished agents into {AGENTS_ROOT} (the package's agents)",
     )
+    parser.add_argument(
+        "--record-evaluations",
+        action="store_true",
+        help=f"only re-record the evaluation in every agent.json under {AGENTS_ROOT}",
+    )
     args = parser.parse_args()
+    if args.record_evaluations:
+        for meta in sorted(Path(AGENTS_ROOT).glob("*/*/s*/agent.json")):
+            got = record_evaluation(meta.parent)
+            print(f"{meta.parent}: inside {got['inside_fraction_ss']:.4f}, rms {got['rms_e_ss_1']:.4g}")
+        return
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.address and args.backend != "ray":

@@ -115,6 +115,9 @@ class Fused(NamedTuple):
     failure: Callable[[], np.ndarray]
     """Called when the loop stops on :data:`FAULT`: raises what ``predict`` would have raised, or
     returns the rows the controller zeroed (safe mode)."""
+    check: tuple = ()
+    """More of the ``check`` group, after its six (a trained agent's loop: the per-row refusals
+    and what its failure handler reads, :mod:`nsmooth.agents.rl.loop`)."""
 
 
 @jit
@@ -360,7 +363,7 @@ def run(
         traces,
     )
     t_col = OBS_NAMES.index("t")
-    check = (obs, np.ones(n, dtype=bool), fused.low, fused.high, t_col, fused.half_dt)
+    check = (obs, np.ones(n, dtype=bool), fused.low, fused.high, t_col, fused.half_dt, *fused.check)
     k, skip = 0, False
     while k < total:
         stop = min(total, (k // CHUNK + 1) * CHUNK)

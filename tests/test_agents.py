@@ -378,9 +378,13 @@ def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path, algo):
         "--seed",
         "0",
     ]
-    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    # rl-zoo3 lets SB3 configure its own logger, whose folder is $SB3_LOGDIR, else a new
+    # $TMPDIR/SB3-<time>/ left behind: the test keeps it in its own folder.
+    env = {**os.environ, "SB3_LOGDIR": str(tmp_path / "sb3-logger")}
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "env_kwargs={'reward_type': 'shaped'}" in done.stdout
+    assert (tmp_path / "sb3-logger").is_dir()  # the logger's folder is the test's, not the system's
     assert list((tmp_path / "logs" / algo.lower()).glob("BLFPendulum-v0_*/BLFPendulum-v0.zip"))
 
 
@@ -885,15 +889,15 @@ def test_converting_an_old_folder_keeps_every_action(ppo_run, tmp_path):
 
 def test_shipped_agents_load_without_pickle_and_reproduce_their_recorded_evaluation():
     """The package's agents (agents/rl/shipped, the recipe's actors, written by train_baselines.py
-    --ship): the three files load_agent reads and nothing to unpickle; the first seed of each group, run
-    again on the paper scenario, gives the final evaluation its agent.json recorded at training.
+    --ship): the three files load_agent reads and nothing to unpickle; every one, run again on the
+    paper scenario, gives the evaluation its agent.json records (``evaluation``, by
+    nsmooth.agents.rl.recipe.record_evaluation) to the last digit: the compiled actor is the same
+    arithmetic on every machine and at any worker count.
 
-    Within a stated tolerance, not to the digit: run again on this project's machine in December
-    2026 (the same code, before and after the move to nsmooth.agents), the groups at 1 kHz and
-    TD3 agree to 1e-8 relative, but the residual groups over LQR by up to 6e-4 and the 100 Hz
-    PPO and SAC agents by up to 4.3e-2 (the recorded numbers were taken when each run ended, on
-    another machine; why a re-run moves them is open, issue 26). The tolerance is that measured
-    spread: fractions within 0.02, RMS within 5 %, a fall exactly."""
+    ``final`` is what training measured when each run ended, on the training machine with torch's
+    float32 forward pass: a fall and the funnel fractions agree with the compiled actor (within
+    0.013 measured; 0.02 here), the steady RMS not to the digit (up to 21 % at one seed of
+    PPO@100Hz, a closed loop that carries rounding on), so it is not compared."""
     root = ROOT / "agents" / "rl" / "shipped"
     metas = sorted(root.glob("*/*/s*/agent.json"))
     assert metas, "no shipped agents: python benchmarks/train_baselines.py --ship"
@@ -901,19 +905,16 @@ def test_shipped_agents_load_without_pickle_and_reproduce_their_recorded_evaluat
     assert {json.loads(m.read_text())["format"] for m in metas} == {"nsmooth-agent/2"}  # actors only
     from nsmooth.agents.rl.train import evaluate_agent
 
-    first = {}
     for meta in metas:
-        first.setdefault(meta.parts[-4:-2], meta.parent)
-    for folder in first.values():
+        folder = meta.parent
         agent = load_agent(folder)
-        recorded = json.loads((folder / "agent.json").read_text())["final"]
-        again = evaluate_agent(agent, agent.config.env_id)
-        again = to_jsonable(again)
-        assert again["failed"] == recorded["failed"], folder
+        recorded = json.loads(meta.read_text())
+        again = to_jsonable(evaluate_agent(agent, agent.config.env_id))
+        assert again == recorded["evaluation"], folder
+        final = recorded["final"]
+        assert again["failed"] == final["failed"], folder
         for key in ("inside_fraction_ss", "violation_fraction"):
-            assert again[key] == pytest.approx(recorded[key], abs=0.02), (folder, key)
-        for key in ("rms_e_ss_1", "rms_e_ss_2"):
-            assert again[key] == pytest.approx(recorded[key], rel=0.05), (folder, key)
+            assert again[key] == pytest.approx(final[key], abs=0.02), (folder, key)
 
 
 @pytest.mark.parametrize("looped", [False, True])

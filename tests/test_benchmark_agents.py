@@ -190,9 +190,10 @@ def test_an_agent_at_100hz_holds_its_action_ten_periods(tmp_path, monkeypatch):
     np.testing.assert_array_equal(ran[0].metrics["steps"], steps)
     for b, n in enumerate(steps):
         u = ran[0].traces["u"][:n, b]
-        # float32 forward passes: once an episode of the batch has ended, the agent runs the
-        # others in a smaller batch, which may round in the last bit
-        np.testing.assert_allclose(u, held.traces["u"][:n, b], rtol=1e-6, atol=1e-9)
+        # the benchmark's agent runs its compiled actor (float64 on the float32 weights), the
+        # manual loop SB3's float32 forward: the same actions to rounding, which the closed loop
+        # carries on (up to 2e-5 relative here)
+        np.testing.assert_allclose(u, held.traces["u"][:n, b], rtol=1e-4, atol=1e-6)
         blocks = u[: n // 10 * 10].reshape(-1, 10, 2)  # one action per 10 periods, from step 0
         assert n >= 100 and np.all(blocks == blocks[:, :1]) and np.all(blocks[1:, 0] != blocks[:-1, 0])
         assert not np.allclose(u, every_step.traces["u"][:n, b], rtol=1e-3)  # holding it matters

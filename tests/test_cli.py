@@ -143,20 +143,33 @@ def test_a_controller_whose_optional_dependency_is_missing_is_left_out_with_a_no
 def test_compare_says_once_that_agents_need_the_rl_extra_and_logs_each_plants_start(
     tmp_path, monkeypatch, capsys
 ):
-    """Without the rl extra the agents are left out with one note (each plant's run printed it, so
-    a two-plant run said it twice); each plant's start is a line of its own before its rows."""
+    """Without the rl extra an actor-only agent (what is shipped) is compared, by its compiled
+    actor; an agent that needs torch (a whole-policy folder) is left out with one note (each
+    plant's run printed it, so a two-plant run said it twice); each plant's start is a line of its
+    own before its rows."""
+    import shutil
+
     import nsmooth.agents.compare.agent_folders as agent_folders
 
     monkeypatch.setattr(agent_folders, "rl_installed", lambda: False)
-    agent = ROOT / "agents" / "rl" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
-    argv = ["compare", "--plant", "all", "--jobs", "1", "--variants", "PID", "--agents", str(agent)]
+    shipped = ROOT / "agents" / "rl" / "shipped" / "pendulum" / "PPO@1000Hz" / "s1"
+    agents = tmp_path / "agents"
+    shutil.copytree(shipped, agents / "PPO@1000Hz" / "s1")
+    whole = agents / "Whole@1000Hz" / "s0"
+    shutil.copytree(shipped, whole)
+    meta = json.loads((whole / "agent.json").read_text())
+    (whole / "agent.json").write_text(json.dumps({**meta, "format": "nsmooth-agent/1"}))
+    argv = ["compare", "--plant", "all", "--jobs", "1", "--variants", "PID", "--agents", str(agents)]
     argv += ["--dt", "0.005", "--episode-seconds", "0.1", "--no-figures", "--out", str(tmp_path / "r")]
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert err.count("need the rl extra") == 1, err
+    assert err.count("need the rl extra") == 1 and "Whole@1000Hz s0" in err, err
+    rows = {"BLFPendulum-v0": 2, "BLFScorbot-v0": 1}  # PID and the actor-only agent; PID
     for env_id in nsmooth_envs.ENV_IDS:
-        assert f"{env_id}: 1 rows\n" in err, err
-        assert err.index(f"{env_id}: 1 rows") < err.index(f"{env_id} PID:"), err
+        assert f"{env_id}: {rows[env_id]} rows\n" in err, err
+        assert err.index(f"{env_id}: {rows[env_id]} rows") < err.index(f"{env_id} PID:"), err
+    table = (tmp_path / "r" / "pendulum" / "metrics.json").read_text()
+    assert "PPO@1000Hz s1" in table and "Whole" not in table
 
 
 def test_variants_limit_only_the_controllers_rows_and_agents_only_the_agents_rows(tmp_path):

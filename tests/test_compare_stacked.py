@@ -83,7 +83,6 @@ def test_each_stacked_policy_gets_the_rollout_it_would_have_alone(episodes):
 
 
 def test_compare_rows_of_a_stacked_group_are_the_seeds_own(tmp_path):
-    pytest.importorskip("stable_baselines3")
     from nsmooth.agents.compare.agent_folders import agent_factories
     from nsmooth.agents.compare.run import _Run, _run_one, compare_plant
     from nsmooth.agents.rl.config import AGENTS_ROOT
@@ -102,29 +101,39 @@ def test_compare_rows_of_a_stacked_group_are_the_seeds_own(tmp_path):
     assert rows[-1]["policy"].endswith(f"IQM ({len(factories)} seeds)")
 
 
-class _Forward:
-    """An agent's forward pass that raises, or returns NaN, from its ``k``-th call on."""
+class _BrokenActor:
+    """A seed's actor that raises, or returns NaN, from its ``k``-th call on (not an
+    :class:`~nsmooth.agents.rl.actor.Actor`: the group then calls each seed's own)."""
 
-    def __init__(self, forward, k, how):
-        self.forward, self.k, self.how, self.calls = forward, k, how, 0
+    def __init__(self, actor, k, how):
+        self.actor, self.k, self.how, self.calls = actor, k, how, 0
 
-    def __call__(self, obs, deterministic=True):
+    def act(self, obs):
         self.calls += 1
-        action, extra = self.forward(obs, deterministic=deterministic)
+        action = self.actor.act(obs)
         if self.calls >= self.k:
             if self.how == "raise":
                 raise RuntimeError(f"forward broke at call {self.k}")
             action = np.full_like(action, np.nan)
-        return action, extra
+        return action
 
 
+def _nan_weights(agent):
+    """A seed whose actor's first layer holds a NaN (past the load's check): every action NaN."""
+    agent.actor.weights[0][0, 0, 0] = np.nan
+
+
+@pytest.mark.parametrize("path", ["stacked", "per-seed"])
 @pytest.mark.parametrize("group", ["PPO@100Hz", "PPO+LQR+shield@1000Hz", "SAC+BLF-CESN-WO@100Hz"])
-def test_a_group_of_trained_seeds_runs_as_one_policy_and_gives_each_seed_its_own_rollout(group, monkeypatch):
+def test_a_group_of_trained_seeds_runs_as_one_policy_and_gives_each_seed_its_own_rollout(
+    group, path, monkeypatch
+):
     """The seeds of a shipped group go through :class:`SeedGroup` (one call a step for all of
     them), and each seed's rollout is bitwise its own: plain, residual with the shield, a paper
-    base at 100 Hz; a seed whose forward pass raises, one whose action turns NaN, each fails
-    alone with its own rollout's message."""
-    pytest.importorskip("stable_baselines3")
+    base at 100 Hz. ``stacked``: the seeds' compiled actors as one kernel call, a seed with a NaN
+    weight failing alone; ``per-seed``: actors the group cannot stack, one raising at its 7th
+    forward pass and one turning NaN at its 12th, each failing alone with its own rollout's
+    message."""
     from nsmooth.agents.compare import stacked
     from nsmooth.agents.rl.config import AGENTS_ROOT
     from nsmooth.agents.rl.trained import load_agent
@@ -135,30 +144,36 @@ def test_a_group_of_trained_seeds_runs_as_one_policy_and_gives_each_seed_its_own
     def factory(folder, broken=None):
         def make(env):
             agent = load_agent(folder, env)
-            if broken is not None:
-                agent._forward = _Forward(agent._forward, *broken)
+            if broken == "nan-weights":
+                _nan_weights(agent)
+            elif broken is not None:
+                agent.actor = _BrokenActor(agent.actor, *broken)
             return agent
 
         return make
 
-    plans = [None, (7, "raise"), (12, "nan")] + [None] * (len(folders) - 3)
+    if path == "stacked":
+        plans = [None, None, "nan-weights"] + [None] * (len(folders) - 3)
+    else:
+        plans = [None, (7, "raise"), (12, "nan")] + [None] * (len(folders) - 3)
     factories = [factory(f, b) for f, b in zip(folders, plans, strict=True)]
-    calls = []
-    real = stacked.SeedGroup.predict
+    groups = []
+    real = stacked.SeedGroup.__init__
     monkeypatch.setattr(
-        stacked.SeedGroup, "predict", lambda self, *a, **k: calls.append(1) or real(self, *a, **k)
+        stacked.SeedGroup, "__init__", lambda self, *a, **k: groups.append(self) or real(self, *a, **k)
     )
     ran = stacked.rollout_stacked(ENV, factories, episodes=2, seed=3, env_kwargs=SHORT, record=True)
-    assert calls  # the group's path, not one call per seed
+    assert groups  # the group's path, not one call per seed
+    assert (groups[0]._actor is not None) == (path == "stacked")
     for make, (_, result) in zip(factories, ran, strict=True):
         _same(result, _alone(make, 2))
-    assert set(ran[1][1].errors.values()) == {"RuntimeError: forward broke at call 7"}
+    if path == "per-seed":
+        assert set(ran[1][1].errors.values()) == {"RuntimeError: forward broke at call 7"}
     assert "non-finite torque" in next(iter(ran[2][1].errors.values()))
     assert not ran[0][1].metrics["failed"].any()  # the others ran on
 
 
 def test_agents_that_differ_in_more_than_their_weights_are_not_one_group():
-    pytest.importorskip("stable_baselines3")
     from nsmooth.agents.compare.stacked import SeedGroup
     from nsmooth.agents.rl.config import AGENTS_ROOT
     from nsmooth.agents.rl.trained import load_agent
@@ -174,7 +189,6 @@ def test_agents_that_differ_in_more_than_their_weights_are_not_one_group():
 
 
 def test_a_seed_group_checks_its_input_and_continues_its_own_state():
-    pytest.importorskip("stable_baselines3")
     from nsmooth.agents.compare.stacked import SeedGroup
     from nsmooth.agents.rl.config import AGENTS_ROOT
     from nsmooth.agents.rl.trained import load_agent
@@ -182,14 +196,15 @@ def test_a_seed_group_checks_its_input_and_continues_its_own_state():
     env = gym.make_vec(ENV, 4, **SHORT)
     agents = [load_agent(f, env) for f in sorted((AGENTS_ROOT / "pendulum" / "PPO@100Hz").iterdir())[:2]]
     group = SeedGroup(agents, 2)
-    calls = []
-    for agent in agents:
-        forward = agent._forward
-        agent._forward = lambda obs, deterministic=True, forward=forward: calls.append(1) or forward(obs)
     obs, _ = env.reset(seed=0)
+    torques = []
     for _ in range(6):  # no state passed: the last call's, as a controller's predict does
-        obs, *_ = env.step(group.predict(obs, episode_start=np.zeros(4, bool))[0])
-    assert len(calls) == 2  # one forward pass per seed in the first 6 periods (a 10-period hold)
+        torque = group.predict(obs, episode_start=np.zeros(4, bool))[0]
+        torques.append(torque)
+        obs, *_ = env.step(torque)
+    assert group.state.count.tolist() == [6] * 4  # continued, not restarted each call
+    assert all(np.array_equal(t, torques[0]) for t in torques)  # a 10-period hold: one choice in 6 periods
+    assert not np.array_equal(torques[0][0], torques[0][2])  # each seed's own weights
     with pytest.raises(ValueError, match=r"observation must be \(4, 23\)"):
         group.predict(obs[:3])
     with pytest.raises(ValueError, match="not a SeedGroup state"):

@@ -303,14 +303,21 @@ def test_ship_writes_actors_only_that_act_as_the_trained_runs_and_never_empties_
         assert npz.files and all(k.startswith("actor.") for k in npz.files)  # no critic, no target
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(50, meta["policy"]["obs_dim"])).astype(np.float32)
+    from nsmooth.agents.rl.agent_file import load_policy, read_agent
+    from nsmooth.agents.rl.trained import _EvalForward
+
     for deterministic in (True, False):
         import torch
 
         acts = []
         for folder in (runs[0].folder(out), shipped):
             torch.manual_seed(5)
-            acts.append(load_agent(folder)._forward(obs, deterministic=deterministic)[0])
+            forward = _EvalForward(load_policy(folder, read_agent(folder)[1])).predict
+            acts.append(forward(obs, deterministic=deterministic)[0])
         assert np.array_equal(*acts)  # the actor alone acts as the whole policy, sampled or not
+    raw = rng.normal(size=(50, meta["policy"]["obs_dim"]))
+    compiled = [load_agent(folder).choose(raw) for folder in (runs[0].folder(out), shipped)]
+    assert np.array_equal(*compiled)  # and the compiled actor of either folder is the same
     before = {p.name: p.read_bytes() for p in shipped.iterdir()}
     ship(out, dest, runs)
     assert {p.name: p.read_bytes() for p in shipped.iterdir()} == before  # the same run, the same bytes

@@ -7,13 +7,10 @@ import numpy as np
 import pytest
 
 import nsmooth_envs  # noqa: F401
+from nsmooth.agents.rl.config import AGENTS_ROOT
+from nsmooth.agents.rl.trained import load_agent
 from nsmooth_envs.funnel import xi
 from nsmooth_envs.plants import get_plant
-
-pytest.importorskip("stable_baselines3")
-
-from nsmooth.agents.rl.config import AGENTS_ROOT  # noqa: E402
-from nsmooth.agents.rl.trained import load_agent  # noqa: E402
 
 ENV = "BLFPendulum-v0"
 GROUP = AGENTS_ROOT / "pendulum" / "PPO+LQR+shield@1000Hz"
@@ -52,13 +49,9 @@ def test_the_guarded_torque_is_the_base_alone_where_the_residual_is_stopped():
     env = gym.make_vec(ENV, 8, episode_seconds=0.3, param_spread=0.2)
     folder = sorted(GROUP.iterdir())[0]
     plain, guarded = load_agent(folder, env), load_agent(folder, env, guard=True)
-    residuals = []
-    real = plain.add_base
-    plain.add_base = lambda obs, reset, residual, fault: (
-        residuals.append(residual) or real(obs, reset, residual, fault)
-    )
     base = load_agent(folder, env)
-    base.choose = lambda obs: np.zeros((obs.shape[0], 2))  # the same agent, no residual
+    base.actor.weights[-1][...] = 0.0  # the same agent, its output layer zero: no residual
+    base.actor.biases[-1][...] = 0.0
     limit = plain.plant.torque_limit
     obs, _ = env.reset(seed=3)
     stopped = passed = 0
@@ -66,8 +59,11 @@ def test_the_guarded_torque_is_the_base_alone_where_the_residual_is_stopped():
         u_plain, _ = plain.predict(obs)
         u_guard, _ = guarded.predict(obs)
         u_base, _ = base.predict(obs)
-        residual = residuals[-1]  # the agent's, before the training shield: applied here
-        e, upper, lower = (obs[:, c] for c in plain._funnel_cols)
+        residual = plain.state.action * plain._scale  # the agent's held residual, before the shield
+        names = plain.plant.obs_names
+        e, upper, lower = (
+            obs[:, [names.index(f"{f}_{j}") for j in range(2)]] for f in ("e", "upper", "lower")
+        )
         shielded = xi(e, upper, lower).max(axis=1) > plain.config.shield_xi
         residual = np.where(shielded[:, None], 0.0, residual)
         keep = guarded.descends(obs, residual) & ~shielded  # where the guard alone decides
@@ -94,8 +90,7 @@ def test_the_guard_is_for_residual_agents_and_a_guarded_group_is_not_an_unguarde
 def test_a_guarded_agent_whose_residual_turns_nan_fails_instead_of_becoming_its_base():
     env = gym.make_vec(ENV, 2, episode_seconds=0.3)
     agent = load_agent(sorted(GROUP.iterdir())[0], env, guard=True)
-    forward = agent._forward
-    agent._forward = lambda obs, deterministic=True: (np.full_like(forward(obs)[0], np.nan), None)
+    agent.actor.weights[0][...] = np.nan  # past the load's check: every action NaN
     obs, _ = env.reset(seed=1)
     with pytest.raises(FloatingPointError, match="non-finite torque"):
         agent.predict(obs)

@@ -77,30 +77,53 @@ def agent_folders(spec: str | None) -> list[tuple[Path, str]]:
 
 
 def rl_installed() -> bool:
-    """Whether the ``rl`` extra (stable-baselines3) is importable."""
+    """Whether the ``rl`` extra (stable-baselines3 and torch) is importable."""
     import importlib.util
 
-    return importlib.util.find_spec("stable_baselines3") is not None
+    return all(importlib.util.find_spec(m) is not None for m in ("stable_baselines3", "torch"))
+
+
+def needs_torch(folder: Path) -> bool:
+    """Whether the agent in ``folder`` needs torch to act: not when it is an actor-only folder
+    (``nsmooth-agent/2``, what is shipped) of an architecture the compiled actor runs
+    (:func:`nsmooth.agents.rl.actor.supports`); a folder whose ``agent.json`` does not read is
+    left to :func:`~nsmooth.agents.rl.trained.load_agent` to refuse (its row says why)."""
+    from nsmooth.agents.rl.actor import supports
+    from nsmooth.agents.rl.agent_file import ACTOR_FORMAT
+
+    try:
+        meta = json.loads((folder / "agent.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    spec = meta.get("policy") if isinstance(meta, dict) else None
+    return not (meta.get("format") == ACTOR_FORMAT and isinstance(spec, dict) and supports(spec))
 
 
 def rl_missing_note(spec: str | None, folders: Sequence[tuple[Path, str]]) -> str | None:
-    """The one line saying that the agents ``spec`` names are not compared without the ``rl``
-    extra (``None`` if there are none or the extra is there)."""
-    if not folders or rl_installed():
+    """The one line saying that the agents ``spec`` names that need torch are not compared without
+    the ``rl`` extra (``None`` if there are none or the extra is there)."""
+    if rl_installed():
+        return None
+    missing = [label for folder, label in folders if needs_torch(folder)]
+    if not missing:
         return None
     where = spec or AGENTS_ROOT
-    return f"(trained agents in {where} need the rl extra, pip install -e '.[rl]': not compared)"
+    return (
+        f"({len(missing)} trained agent(s) in {where} need the rl extra, pip install -e '.[rl]': "
+        f"not compared: {', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''})"
+    )
 
 
 def agent_factories(spec: str | None, env_id: str) -> dict[str, PolicyFactory]:
     """The trained agents ``spec`` names (:func:`agent_folders`) that were trained on ``env_id``,
     loaded by :func:`nsmooth.agents.rl.trained.load_agent` (no pickle; a folder that fails to load gives a
     failed row that says why); one whose ``agent.json`` names no env is skipped with a note on
-    stderr, and without the ``rl`` extra there are none (:func:`rl_missing_note` says so)."""
+    stderr, and without the ``rl`` extra only those that need no torch (:func:`needs_torch`;
+    :func:`rl_missing_note` names the others)."""
     folders = agent_folders(spec)
-    if not folders:
-        return {}
     if not rl_installed():  # the command says so once (:func:`rl_missing_note`)
+        folders = [(folder, label) for folder, label in folders if not needs_torch(folder)]
+    if not folders:
         return {}
     from nsmooth.agents.rl.trained import load_agent
 

@@ -19,9 +19,17 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from nsmooth.agents.rl.actor import Actor
+from nsmooth.agents.rl.fused import Failure, agent_fused
+from nsmooth.agents.rl.loop import agent_rows
+from nsmooth.controllers.dsc import FAULTS
+from nsmooth_envs.closed_loop import Fused
 from nsmooth_envs.evaluation import Rollout, rollout
 
 __all__ = ["SeedGroup", "StackedPolicy", "rollout_stacked"]
+
+OBSERVATION = FAULTS.index("observation")
+"""The DSC's fault code of a refused observation (its ``predict`` raises on it)."""
 
 
 class _StackedState:
@@ -128,6 +136,12 @@ class SeedGroup:
         )
         self._dim, self._t_col, self._half_dt = head._obs_dim, head._t_col, 0.5 * head.plant.dt
         self._rows = [slice(k * self.m, (k + 1) * self.m) for k in range(len(self.agents))]
+        actors = [a.actor for a in self.agents]
+        self._actor = Actor.stack(actors) if all(isinstance(a, Actor) for a in actors) else None
+        """The seeds' compiled actors as one (row ``b`` by seed ``b // m``): one kernel call a step
+        for every seed's due rows, the arithmetic of each seed's own :meth:`choose`."""
+        self._seed_of = np.repeat(np.arange(len(self.agents), dtype=np.int64), self.m)
+        self._bound: tuple | None = None
 
     @staticmethod
     def fits(policies: Sequence[Any]) -> bool:
@@ -169,6 +183,52 @@ class SeedGroup:
         reset = obs[:, self._t_col] < self._half_dt
         if episode_start is not None:
             reset |= np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
+        if self._actor is not None:
+            torque = self._kernel_torques(obs, reset, state)
+        else:
+            torque = self._seed_torques(obs, reset, state)
+        for k, (agent, rows) in enumerate(zip(self.agents, self._rows, strict=True)):
+            if not self._dead[k] and not np.isfinite(torque[rows]).all():
+                bad = np.flatnonzero(~np.isfinite(torque[rows]).all(axis=1)).tolist()
+                self._fail(k, state, f"FloatingPointError: {agent.name}: non-finite torque in env(s) {bad}")
+            if self._dead[k]:
+                torque[rows] = 0.0
+        self.state = state
+        return torque, state
+
+    def _kernel_torques(self, obs: np.ndarray, reset: np.ndarray, state: _GroupState) -> np.ndarray:
+        """The torques of every live seed by one call of the agents' kernel
+        (:func:`~nsmooth.agents.rl.loop.agent_rows`), each seed's base controller on its rows."""
+        head, n = self.agents[0], obs.shape[0]
+        base = np.zeros((n, 2))
+        if head.residual is not None:
+            for k, rows in enumerate(self._rows):
+                if self._dead[k]:
+                    continue
+                try:
+                    torques, base_state = self.agents[k].residual.predict(
+                        obs[rows], episode_start=reset[rows]
+                    )
+                except Exception as exc:
+                    self._fail(k, state, f"{type(exc).__name__}: {exc}")
+                    continue
+                base[rows] = torques
+                state.fault[rows] = getattr(base_state, "fault", 0)
+        live = np.repeat(~np.array(self._dead), self.m)
+        torque = np.empty((n, 2))
+        agent_rows(obs, reset, live, self._args(state), base, head.residual is not None, torque)
+        return torque
+
+    def _args(self, state: _GroupState) -> tuple:
+        """The kernel's ``ag`` group on ``state`` (built once per state)."""
+        if self._bound is None or self._bound[0] is not state:
+            self._bound = (state, self.agents[0].kernel_args(state, self._actor, self._seed_of))
+        return self._bound[1]
+
+    def _seed_torques(self, obs: np.ndarray, reset: np.ndarray, state: _GroupState) -> np.ndarray:
+        """The torques of each live seed by its own :meth:`choose` and :meth:`add_base` (agents
+        whose actors do not stack)."""
+        head = self.agents[0]
         state.count[reset] = 0
         due = state.count % self._repeat == 0
         for k, rows in enumerate(self._rows):
@@ -189,15 +249,52 @@ class SeedGroup:
                     )
                 except Exception as exc:
                     self._fail(k, state, f"{type(exc).__name__}: {exc}")
-        torque = np.clip(torque, -self._limit, self._limit)
-        for k, (agent, rows) in enumerate(zip(self.agents, self._rows, strict=True)):
-            if not self._dead[k] and not np.isfinite(torque[rows]).all():
-                bad = np.flatnonzero(~np.isfinite(torque[rows]).all(axis=1)).tolist()
-                self._fail(k, state, f"FloatingPointError: {agent.name}: non-finite torque in env(s) {bad}")
-            if self._dead[k]:
-                torque[rows] = 0.0
+        return np.clip(torque, -self._limit, self._limit)
+
+    def closed_loop(self, n: int) -> Fused | None:
+        """The group's compiled loop with the env for its ``n`` rows (:mod:`nsmooth.agents.rl.loop`):
+        plain agents and residuals over a classical law or the DSC, whose actors stack (one base
+        controller for every row: a residual base is built from its name and the plant alone, so
+        the seeds' bases are one controller); ``None`` otherwise
+        (then :func:`~nsmooth_envs.evaluation.rollout` steps through :meth:`predict`). A seed that
+        is refused, whose base raises or whose torque is not finite fails alone, as in
+        :meth:`predict`."""
+        if self._actor is None or n != len(self.agents) * self.m:
+            return None
+        state = self.state if self.state is not None else _GroupState(n)
         self.state = state
-        return torque, state
+        return agent_fused(self.agents[0], self._actor, self._seed_of, state, group=self._fail_seeds)
+
+    def _fail_seeds(self, failed: Failure) -> np.ndarray:
+        """The compiled loop stopped on a fault: fail the seeds :meth:`predict` would have failed
+        at this step, in its order (refused, base raising, torque not finite); their rows."""
+        head = self.agents[0]
+        rows_failed = np.zeros(len(self.agents) * self.m, dtype=bool)
+        for k, (agent, rows) in enumerate(zip(self.agents, self._rows, strict=True)):
+            if self._dead[k] or not failed.active[rows].any():
+                continue
+            obs, active = failed.obs[rows], failed.active[rows]
+            message = None
+            codes = failed.base_faults(rows)
+            if failed.refused[rows].any():
+                ok = (obs >= head._obs_low) & (obs <= head._obs_high)
+                message = f"ValueError: {agent._refuse(obs, ok)}"
+            elif (base := failed.base_error(rows, head.residual.name if head.residual else "")) is not None:
+                message = f"FloatingPointError: {base}"
+            elif codes is not None and (codes == OBSERVATION).any():
+                base_ok = (obs >= head.residual._obs_low) & (obs <= head.residual._obs_high)
+                message = f"ValueError: {head.residual._refuse(obs, base_ok)}"  # as the base's predict
+            else:
+                if codes is not None:  # the base's safe mode zeroed these rows: they fail, the seed runs on
+                    self.state.fault[rows] = codes
+                    rows_failed[rows] |= (codes != 0) & active
+                if not np.isfinite(failed.u[rows][active]).all():
+                    bad = np.flatnonzero(~np.isfinite(failed.u[rows]).all(axis=1)).tolist()
+                    message = f"FloatingPointError: {agent.name}: non-finite torque in env(s) {bad}"
+            if message is not None:
+                self._fail(k, self.state, message)
+                rows_failed[rows] = True
+        return rows_failed
 
     _fail = StackedPolicy._fail
 

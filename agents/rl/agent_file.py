@@ -50,6 +50,7 @@ __all__ = [
     "read_agent",
     "write_agent",
     "policy_spec",
+    "check_spec",
     "build_policy",
     "read_checked",
     "load_weights",
@@ -210,7 +211,8 @@ def _net_arch_ok(arch: Any) -> bool:
     return layers(arch)
 
 
-def _check_spec(spec: Any, where: Path) -> None:
+def check_spec(spec: Any, where: Path) -> None:
+    """Refuse (:class:`AgentFileError`) a policy spec :func:`build_policy` cannot build."""
     if not isinstance(spec, dict):
         raise AgentFileError(f"{where}: 'policy' must be an object")
     algo = spec.get("algo")
@@ -250,7 +252,7 @@ def build_policy(spec: dict[str, Any], where: str | Path = AGENT_FILE) -> Any:
     """A fresh SB3 policy module from a :func:`policy_spec` dict (checked; no weights loaded)."""
     import torch
 
-    _check_spec(spec, Path(where))
+    check_spec(spec, Path(where))
     module, name = POLICY_CLASSES[spec["algo"]]
     cls = getattr(importlib.import_module(module), name)
     obs_space = gym.spaces.Box(-np.inf, np.inf, (spec["obs_dim"],), dtype=spec["obs_dtype"])

@@ -36,6 +36,8 @@ from nsmooth.agents.common.backends import Backend
 from nsmooth.agents.rl.config import TrainConfig
 
 __all__ = [
+    "EVALUATION",
+    "record_evaluation",
     "RecipeRun",
     "GRID",
     "SEEDS",
@@ -328,6 +330,7 @@ def ship(out: str | Path, dest: str | Path, runs: Sequence[RecipeRun] = GRID) ->
             raise ValueError(f"{src}: cannot be shipped: {exc}") from None
         to.mkdir(parents=True, exist_ok=True)
         write_actor(to, policy, meta, stats)
+        record_evaluation(to)
         shipped.append(to)
     keep = {p.resolve() for p in shipped}
     for run in runs:
@@ -335,3 +338,26 @@ def ship(out: str | Path, dest: str | Path, runs: Sequence[RecipeRun] = GRID) ->
         if folder.resolve() not in keep and folder.is_dir() and run.folder(out).is_dir():
             shutil.rmtree(folder)
     return shipped
+
+
+EVALUATION = "evaluation"
+"""The key of a shipped ``agent.json``'s recorded evaluation (:func:`record_evaluation`)."""
+
+
+def record_evaluation(folder: str | Path) -> dict[str, Any]:
+    """Record in ``folder``'s ``agent.json`` (key :data:`EVALUATION`, atomically) what the agent
+    does on the paper scenario as it is loaded (:func:`nsmooth.agents.rl.train.evaluate_agent` on
+    :func:`~nsmooth.agents.rl.trained.load_agent`: the compiled actor, the same on every machine),
+    beside ``final`` (what training measured when the run ended); return it. The same folder, the
+    same record: a re-ship writes the same bytes."""
+    from nsmooth.agents.rl.train import evaluate_agent
+    from nsmooth.agents.rl.trained import load_agent
+    from nsmooth_envs.files import write_json
+
+    folder = Path(folder)
+    agent = load_agent(folder)
+    evaluation = evaluate_agent(agent, agent.config.env_id)
+    meta = json.loads((folder / "agent.json").read_text())
+    meta[EVALUATION] = evaluation
+    write_json(folder / "agent.json", meta)
+    return evaluation

@@ -54,7 +54,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from nsmooth.agents.rl.agent_file import ObsStats, write_agent
+from nsmooth.agents.rl.actor import Actor, supports
+from nsmooth.agents.rl.agent_file import ObsStats, policy_spec, write_agent
 from nsmooth.agents.rl.checkpoints import (
     CURVE_HEADER,
     RUN_FILES,
@@ -84,6 +85,7 @@ __all__ = [
     "make_train_env",
     "make_vec_train_env",
     "evaluate_agent",
+    "evaluated_agent",
     "CURVE_HEADER",
 ]
 
@@ -179,6 +181,18 @@ def _build_model(config: TrainConfig, venv: Any, log_dir: str | None) -> Any:
         policy_kwargs=policy_kwargs,
         **settings,
     )
+
+
+def evaluated_agent(
+    model: Any, config: TrainConfig, plant: NominalPlant, stats: ObsStats | None
+) -> TrainedAgent:
+    """The SB3 ``model`` being trained as the agent its folder will load
+    (:func:`~nsmooth.agents.rl.trained.load_agent`): its actor as it is now, compiled
+    (:class:`~nsmooth.agents.rl.actor.Actor`), so that what training records is what a loaded agent
+    does, bitwise; the model's own ``predict`` for an actor the kernel does not cover."""
+    spec = policy_spec(model.policy, config.algo)
+    actor = Actor.from_policy(model.policy, spec, stats) if supports(spec) else None
+    return TrainedAgent(model, config, plant, stats, actor=actor)
 
 
 def evaluate_agent(
@@ -294,7 +308,7 @@ def _progress_callback(
                     self.training_env.env_method("set_wrapper_attr", "lam", self.lam)
             if config.eval_every and n // config.eval_every != self.eval_bucket:
                 self.eval_bucket = n // config.eval_every
-                agent = TrainedAgent(model, config, plant, _stats(model))
+                agent = evaluated_agent(model, config, plant, _stats(model))
                 m = evaluate_agent(agent, config.env_id)
                 for k, v in m.items():
                     self.logger.record(f"funnel/{k}", float(v))
@@ -449,7 +463,7 @@ def _train_locked(
     if model.num_timesteps >= config.timesteps:  # SB3's loop ends at a boundary: the last checkpoint
         save_checkpoint(model, config.out, config, state)
     stats = _stats(model)
-    agent = TrainedAgent(model, config, plant, stats)
+    agent = evaluated_agent(model, config, plant, stats)
     final = evaluate_agent(agent, config.env_id)
     write_agent(
         config.out,

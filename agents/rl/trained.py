@@ -12,6 +12,8 @@ imported when an agent is loaded.
 
 from __future__ import annotations
 
+import io
+import math
 from pathlib import Path
 from typing import Any
 
@@ -19,19 +21,26 @@ import gymnasium as gym
 import numpy as np
 
 from nsmooth import controllers
+from nsmooth.agents.rl.actor import Actor, ActorError, supports
 from nsmooth.agents.rl.agent_file import (
+    ACTOR_FILE,
+    ACTOR_FORMAT,
     AGENT_FILE,
     STATS_FILE,
     AgentFileError,
     ObsStats,
+    check_spec,
     load_policy,
     read_agent,
     read_checked,
 )
 from nsmooth.agents.rl.config import TrainConfig, residual_base
+from nsmooth.agents.rl.fused import agent_fused
+from nsmooth.agents.rl.loop import GUARD_FIELDS, agent_rows, combine_rows
 from nsmooth.controllers.base import ArrayState, NominalPlant, StatefulPolicy
-from nsmooth_envs.funnel import xi
-from nsmooth_envs.plants import get_plant
+from nsmooth_envs.closed_loop import FIRST_ROW, Fused
+from nsmooth_envs.params import flatten
+from nsmooth_envs.plants import compiled_plant
 
 __all__ = ["GUARD_HORIZON", "TrainedAgent", "load_agent"]
 
@@ -88,12 +97,18 @@ class TrainedAgent(StatefulPolicy):
         obs_stats: ObsStats | None = None,
         name: str | None = None,
         guard: bool = False,
+        actor: Actor | None = None,
     ) -> None:
         super().__init__(plant, name or f"{config.algo}-s{config.seed}")
         if guard and not config.residual:
             raise ValueError(f"{self.name}: the descent guard is for a residual agent; this one is plain")
+        if model is None and actor is None:
+            raise ValueError(f"{self.name}: a model or a compiled actor is needed")
         self.model, self.config, self.obs_stats, self.guard = model, config, obs_stats, bool(guard)
-        self._forward = model.predict  # load_agent: the same forward without SB3's per-call overhead
+        self.actor = actor
+        """The compiled actor (:class:`~nsmooth.agents.rl.actor.Actor`) that :meth:`choose` runs,
+        with ``obs_stats`` in it; ``None``: the model's own ``predict`` (torch)."""
+        self._forward = None if model is None else model.predict
         self.control_rate_hz = 1.0 / (plant.dt * config.action_repeat)
         self.residual = None
         if config.residual:
@@ -101,12 +116,20 @@ class TrainedAgent(StatefulPolicy):
             self.residual = residual_base(config.residual, plant, **safe)
         u_max = plant.torque_limit
         self._scale = config.residual_scale * u_max if self.residual is not None else u_max
-        names = plant.obs_names  # e, upper, lower per joint: the shield's ξ from the observation
-        self._funnel_cols = [[names.index(f"{f}_{i}") for i in range(2)] for f in ("e", "upper", "lower")]
-        fields = ("q", "e", "e_dot", "upper", "lower", "upper_dot", "lower_dot")
-        self._guard_cols = {f: [names.index(f"{f}_{i}") for i in range(2)] for f in fields}
-        self._horizon = GUARD_HORIZON
-        self._spec = get_plant(plant.name)  # the guard's nominal inertia
+        names = plant.obs_names  # the shield's and the guard's fields of the observation
+        cols = np.array([[names.index(f"{f}_{i}") for i in range(2)] for f in GUARD_FIELDS], dtype=np.int64)
+        shield = math.inf if config.shield_xi is None else float(config.shield_xi)
+        self._combine = (
+            shield,
+            self.guard,
+            GUARD_HORIZON,
+            cols,
+            compiled_plant(plant.name).plant_id,
+            flatten(plant.params),
+        )
+        """:func:`~nsmooth.agents.rl.loop.combine_rows`' group: the shield's ``max ξ`` (∞: none),
+        the guard and its horizon, the observation columns, the nominal inertia's plant and
+        parameters."""
 
     def initial_state(self, n: int) -> ArrayState:
         """Per env: the steps since the held action was chosen, and the held action."""
@@ -122,20 +145,59 @@ class TrainedAgent(StatefulPolicy):
             "nsmooth.agents.rl.trained.load_agent(folder)"
         )
 
+    def kernel_args(self, state: Any, actor: Actor | None = None, seed_of: np.ndarray | None = None) -> tuple:
+        """:func:`~nsmooth.agents.rl.loop.agent_rows`' ``ag`` group on ``state`` (its held actions
+        and counts, changed in place), with this agent's compiled actor, or ``actor`` (several
+        seeds stacked, row ``b`` by seed ``seed_of[b]``)."""
+        n = state.count.shape[0]
+        actor = actor if actor is not None else self.actor
+        seeds = np.zeros(n, dtype=np.int64) if seed_of is None else seed_of
+        return (
+            actor.args,
+            seeds,
+            state.action,
+            state.count,
+            np.int64(self.config.action_repeat),
+            float(self._scale),
+            float(self.plant.torque_limit),
+            np.zeros(n, dtype=np.int64),
+            self._combine,
+        )
+
     def _compute(self, obs: np.ndarray, state: Any, reset: np.ndarray) -> np.ndarray:
-        state.count[reset] = 0
-        due = state.count % self.config.action_repeat == 0
-        if due.any():
-            state.action[due] = self.choose(obs[due])
-        state.count += 1
-        torque = state.action * self._scale
+        if not isinstance(self.actor, Actor):  # the model's own predict (torch), or a stand-in actor
+            state.count[reset] = 0
+            due = state.count % self.config.action_repeat == 0
+            if due.any():
+                state.action[due] = self.choose(obs[due])
+            state.count += 1
+            torque = state.action * self._scale
+            if self.residual is not None:
+                torque = self.add_base(obs, reset, torque, state.fault)
+            return np.clip(torque, -self.plant.torque_limit, self.plant.torque_limit)
+        n = obs.shape[0]
+        base = np.zeros((n, 2))
         if self.residual is not None:
-            torque = self.add_base(obs, reset, torque, state.fault)
-        return np.clip(torque, -self.plant.torque_limit, self.plant.torque_limit)
+            base, base_state = self.residual.predict(obs, episode_start=reset)
+            state.fault[:] = getattr(base_state, "fault", 0)
+        u = np.empty((n, 2))
+        agent_rows(
+            obs,
+            reset,
+            np.ones(n, dtype=np.bool_),
+            self.kernel_args(state),
+            base,
+            self.residual is not None,
+            u,
+        )
+        return u
 
     def choose(self, obs: np.ndarray) -> np.ndarray:
         """The policy's actions ``(m, 2)`` in ``[−1, 1]`` for raw observations ``(m, obs_dim)``
-        (normalised with the training statistics, one forward pass): what is held next."""
+        (normalised with the training statistics, one forward pass): what is held next. The
+        compiled actor where there is one, else the model's ``predict``."""
+        if self.actor is not None:
+            return self.actor.act(obs)
         seen = obs if self.obs_stats is None else self.obs_stats.normalise(obs)
         action, _ = self._forward(seen.astype(np.float32), deterministic=True)
         return np.clip(np.asarray(action, np.float64).reshape(-1, 2), -1.0, 1.0)
@@ -146,39 +208,43 @@ class TrainedAgent(StatefulPolicy):
         """A residual agent's torque before the bound: its base controller's on ``obs`` (that
         controller's own state, ``reset`` rows afresh; its faults written into ``fault``) plus
         ``residual`` (N·m), zeroed where the shield is up (``max ξ`` of ``obs`` above
-        ``shield_xi``)."""
+        ``shield_xi``) and, with the guard, where it does not descend (:meth:`descends`); the
+        arithmetic of :func:`~nsmooth.agents.rl.loop.combine_rows`."""
         base, base_state = self.residual.predict(obs, episode_start=reset)
         fault[:] = getattr(base_state, "fault", 0)
-        if self.config.shield_xi is not None:
-            e, upper, lower = (obs[:, c] for c in self._funnel_cols)
-            ratio = xi(e, upper, lower)
-            residual = np.where(ratio.max(axis=1, keepdims=True) > self.config.shield_xi, 0.0, residual)
-        if self.guard:  # a non-finite residual passes: the torque check then fails the step
-            passes = self.descends(obs, residual) | ~np.isfinite(residual).all(axis=1)
-            residual = np.where(passes[:, None], residual, 0.0)
-        return base + residual
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
+        residual = np.ascontiguousarray(residual, dtype=np.float64)
+        u = np.empty_like(residual)
+        combine_rows(FIRST_ROW, obs.shape[0], obs, residual, np.ascontiguousarray(base), self._combine, u)
+        return u
 
     def descends(self, obs: np.ndarray, residual: np.ndarray) -> np.ndarray:
         """The descent guard's test, per row: whether ``residual`` (N·m) leaves the predicted
         ``max ξ`` a time ``h`` ahead (:data:`GUARD_HORIZON`) no higher than the base torque alone
-        does. Both
+        does (:func:`~nsmooth.agents.rl.loop.combine_rows`). Both
         predictions extrapolate the error and the bounds from the observation
         (``e + h ė``, ``upper + h upper_dot``, ``lower + h lower_dot``); the residual's adds
         ``h²/2 · M(q)⁻¹ r``, its acceleration on the nominal inertia. The base's own
         acceleration is left out of both: an approximation (``max ξ`` bends where an error
         crosses zero and where the worst joint changes, so it would move some decisions), not
-        a term that cancels."""
-        c = {f: obs[:, cols] for f, cols in self._guard_cols.items()}
-        h = self._horizon
-        accel = np.linalg.solve(self._inertia(c["q"]), residual[:, :, None])[:, :, 0]
-        e_base = c["e"] + h * c["e_dot"]
-        upper, lower = c["upper"] + h * c["upper_dot"], c["lower"] + h * c["lower_dot"]
-        alone = xi(e_base, upper, lower).max(axis=1)
-        return xi(e_base + 0.5 * h * h * accel, upper, lower).max(axis=1) <= alone
+        a term that cancels. A residual that is not finite is reported as descending (it passes:
+        the torque check then fails the step)."""
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
+        residual = np.ascontiguousarray(residual, dtype=np.float64)
+        u = np.empty_like(residual)
+        guarded = (math.inf, True, *self._combine[2:])  # the guard alone, the shield off
+        combine_rows(FIRST_ROW, obs.shape[0], obs, residual, np.zeros_like(residual), guarded, u)
+        return (u == residual).all(axis=1) | ~np.isfinite(residual).all(axis=1)
 
-    def _inertia(self, q: np.ndarray) -> np.ndarray:
-        """The nominal ``M(q)``, ``(n, 2, 2)``."""
-        return self._spec.mass_matrix(q, self.plant.params)
+    def closed_loop(self, n: int) -> Fused | None:
+        """The compiled loop of this agent and an env for ``n`` envs (:mod:`nsmooth.agents.rl.loop`;
+        :func:`nsmooth_envs.evaluation.rollout` runs it), on the state ``predict(obs)`` would use;
+        ``None`` without a compiled actor or with a base controller that has no compiled loop."""
+        if not isinstance(self.actor, Actor):
+            return None
+        state = self.state if self.state is not None and self.state.n == n else self._new_state(n)
+        self.state = state
+        return agent_fused(self, self.actor, np.zeros(n, dtype=np.int64), state)
 
 
 def _chain(*modules: Any) -> list[Any] | None:
@@ -292,13 +358,10 @@ def load_agent(path: str | Path, env: Any | None = None, guard: bool = False) ->
     :param guard: a residual agent with the descent guard (:class:`TrainedAgent`)
     :raises AgentFileError: a missing, altered or mismatched file (the message names it)
     """
-    import torch
-
-    torch.set_num_threads(1)  # one small MLP forward pass per call: threads only add overhead
     path = Path(path)
     config, meta = read_agent(path)
     spec = meta.get("policy")
-    policy = load_policy(path, meta)
+    check_spec(spec, path / AGENT_FILE)
     stats = None
     if config.normalize_obs:
         data = read_checked(path / STATS_FILE, meta["files"][STATS_FILE])
@@ -310,6 +373,24 @@ def load_agent(path: str | Path, env: Any | None = None, guard: bool = False) ->
             f"{path / AGENT_FILE}: the policy observes {spec['obs_dim']} values, "
             f"{config.env_id} gives {len(plant.obs_names)}"
         )
-    agent = TrainedAgent(policy, config, plant, stats, name=f"{config.algo}-s{config.seed}", guard=guard)
+    name = f"{config.algo}-s{config.seed}"
+    if supports(spec) and meta["format"] == ACTOR_FORMAT:  # no torch
+        data = read_checked(path / ACTOR_FILE, meta["files"][ACTOR_FILE])
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                arrays = {k: np.array(npz[k]) for k in npz.files}
+        except (OSError, ValueError, EOFError) as exc:  # also a pickled object array: refused
+            raise AgentFileError(f"{path / ACTOR_FILE}: not an npz of plain arrays: {exc}") from None
+        try:
+            actor = Actor.from_arrays(spec, arrays, stats, where=str(path / ACTOR_FILE))
+        except ActorError as exc:
+            raise AgentFileError(str(exc)) from None
+        return TrainedAgent(None, config, plant, stats, name=name, guard=guard, actor=actor)
+    import torch
+
+    torch.set_num_threads(1)  # one small MLP forward pass per call: threads only add overhead
+    policy = load_policy(path, meta)
+    actor = Actor.from_policy(policy, spec, stats) if supports(spec) else None
+    agent = TrainedAgent(policy, config, plant, stats, name=name, guard=guard, actor=actor)
     agent._forward = _EvalForward(policy).predict  # evaluated only: eval mode once, not per call
     return agent
