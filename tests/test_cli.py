@@ -263,11 +263,29 @@ def test_compare_on_a_parallel_backend_compiles_the_env_and_the_controllers_in_t
     pendulum, scorbot = (job.env_id for job in jobs)
     assert warm is warm_2 is warm_task
     assert tasks == [("env", pendulum, ("PID",)), ("laws", scorbot, ("PID",))]
-    assert loops == [("loops-0", pendulum, ("PID",)), ("loops-1", scorbot, ("PID",))]
+    assert loops == [("loops-0", pendulum, ("PID",), ()), ("loops-1", scorbot, ("PID",), ())]
     assert run is run_plant and [p.env_id for p in plants] == list(nsmooth_envs.ENV_IDS)
     assert plants[0].progress is None and plants[1].progress is (False if terminal else None)
     rounds.clear()
     assert len(run_plants(jobs, Recording("processes", jobs=1))) == 2 and rounds == []  # one job: here
+
+
+def test_the_warm_up_compiles_each_kind_of_agent_loop_on_one_agent_of_it():
+    """The agents' compiled loops (plain, over the LQR, over the DSC) are compiled once each in
+    the warm-up, on one shipped agent of each kind and its own plant."""
+    import json
+
+    from nsmooth.agents.common.warmup import agent_kinds
+
+    folders = sorted((ROOT / "agents" / "rl" / "shipped").glob("*/*/s*"))
+    kinds = agent_kinds([*folders, ROOT / "no-such-agent"])
+    residuals = {
+        env_id: sorted(
+            str(json.loads((Path(f) / "agent.json").read_text())["config"]["residual"]) for f in fs
+        )
+        for env_id, fs in kinds.items()
+    }
+    assert residuals == {"BLFPendulum-v0": ["BLF-CESN-WO", "LQR", "None"], "BLFScorbot-v0": ["None"]}
 
 
 def test_compare_refuses_a_bad_backend_before_any_work(tmp_path, capsys):

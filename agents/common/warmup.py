@@ -11,7 +11,9 @@ the cache:
    ``("laws", env_id, names)``: each controller's law (one ``predict`` each on a resting
    observation: the DSC's rows, the classical laws, the estimator);
 2. ``("loops-0", ...)`` and ``("loops-1", ...)``: the controllers' other compiled loops (the
-   DSC's, the estimated one), every second one each, once round 1 has cached what they call.
+   DSC's, the estimated one) and the trained agents' (:mod:`nsmooth.agents.rl.loop`: plain, over a
+   classical law, over the DSC; one agent folder of each kind), every second one each, once
+   round 1 has cached what they call.
 
 A task that fails is left for the run to report (the controller's row says why).
 """
@@ -28,7 +30,7 @@ from nsmooth.agents.common.contenders import controller_factory
 from nsmooth_envs import obs_index
 from nsmooth_envs.evaluation import rollout
 
-__all__ = ["warm_kernels", "warm_task", "resting_observation"]
+__all__ = ["warm_kernels", "warm_task", "agent_kinds", "resting_observation"]
 
 
 def resting_observation(env: Any) -> np.ndarray:
@@ -54,25 +56,31 @@ def _laws(env: Any, names: Sequence[str]) -> None:
             pass
 
 
-def _loops(env: Any, names: Sequence[str], part: int) -> None:
-    loops: dict[str, str] = {}
-    for name in names:
+def _loops(env: Any, names: Sequence[str], part: int, agents: Sequence[str] = ()) -> None:
+    loops: dict[str, Any] = {}
+    makers = [controller_factory(name) for name in names]
+    if agents:
+        from nsmooth.agents.rl.trained import load_agent
+
+        makers += [lambda env, folder=folder: load_agent(folder, env) for folder in agents]
+    for make in makers:
         try:
-            fused = controller_factory(name)(env).closed_loop(1)
+            fused = make(env).closed_loop(1)
         except Exception:  # noqa: BLE001  (no compiled loop, or a contender that cannot be built)
             continue
         if fused is not None and fused.loop.__name__ != "classical_loop":
-            loops.setdefault(fused.loop.__name__, name)
-    for name in [loops[k] for k in sorted(loops)][part::2]:
+            loops.setdefault(fused.loop.__name__, make)
+    for make in [loops[k] for k in sorted(loops)][part::2]:
         try:
-            rollout(controller_factory(name)(env), env, seed=0, max_steps=2, record=True)
+            rollout(make(env), env, seed=0, max_steps=2, record=True)
         except Exception:  # noqa: BLE001
             pass
 
 
-def warm_task(task: tuple[str, str, tuple[str, ...]]) -> None:
-    """One warm-up task (the module docstring): ``(what, env_id, controller names)``."""
-    what, env_id, names = task
+def warm_task(task: tuple) -> None:
+    """One warm-up task (the module docstring): ``(what, env_id, controller names[, agent
+    folders])``."""
+    what, env_id, names = task[:3]
     env = gym.make(env_id)
     try:
         if what == "env":
@@ -80,22 +88,50 @@ def warm_task(task: tuple[str, str, tuple[str, ...]]) -> None:
         elif what == "laws":
             _laws(env, names)
         else:
-            _loops(env, names, int(what.removeprefix("loops-")))
+            _loops(env, names, int(what.removeprefix("loops-")), task[3] if len(task) > 3 else ())
     finally:
         env.close()
 
 
-def warm_kernels(backend: Any, env_ids: Sequence[str], names: Sequence[str]) -> None:
+def agent_kinds(folders: Sequence[Any]) -> dict[str, tuple[str, ...]]:
+    """Per env id, one agent folder of each kind of compiled loop among ``folders`` (plain, and one
+    per residual base): what the warm-up compiles the agents' loops on."""
+    import json
+    from pathlib import Path
+
+    kinds: dict[tuple[str, Any], str] = {}
+    for folder in folders:
+        try:
+            config = json.loads((Path(folder) / "agent.json").read_text())["config"]
+            kinds.setdefault((config["env_id"], config.get("residual")), str(folder))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # the run reports a folder that does not load
+    out: dict[str, tuple[str, ...]] = {}
+    for (env_id, _), folder in sorted(kinds.items(), key=str):
+        out[env_id] = (*out.get(env_id, ()), folder)
+    return out
+
+
+def warm_kernels(
+    backend: Any, env_ids: Sequence[str], names: Sequence[str], agents: Sequence[Any] = ()
+) -> None:
     """The two rounds of the module docstring on ``backend`` (parallel, two workers at least),
     for the controllers ``names`` (the package's; the oracles left out: their solver is not
-    numba's, and building one costs seconds) on the envs ``env_ids`` (the first two)."""
+    numba's, and building one costs seconds) and the trained agents in ``agents`` (folders) on the
+    envs ``env_ids`` (the first two)."""
     from nsmooth.controllers.oracles import ORACLES
 
     first, second = env_ids[0], env_ids[1 % len(env_ids)]
     names = tuple(n for n in names if n not in ORACLES)
+    kinds = agent_kinds(agents)
+    on_first = [f for env_id, fs in kinds.items() if env_id == first for f in fs]
     rounds = (
         [("env", first, names), ("laws", second, names)],
-        [("loops-0", first, names), ("loops-1", second, names)],
+        # the agents' loops on the first env's agents (the loops are the same kernels on either plant)
+        [
+            ("loops-0", first, names, tuple(on_first)),
+            ("loops-1", first if on_first else second, names, tuple(on_first)),
+        ],
     )
     for tasks in rounds:  # the loops compile once the env kernels and the laws are cached
         for _outcome in backend.imap(warm_task, tasks):

@@ -82,6 +82,16 @@ def run_plant(job: PlantJob) -> PlantOutcome:
     return PlantOutcome(job.env_id, rows, [str(p) for p in written], time.perf_counter() - start)
 
 
+def _agent_folders(job: PlantJob) -> list[Path]:
+    """The agent folders the jobs compare (what the warm-up compiles their loops on)."""
+    from nsmooth.agents.compare.agent_folders import agent_folders
+
+    try:
+        return [folder for folder, _ in agent_folders(job.agents)]
+    except ValueError:  # the run reports a bad --agents
+        return []
+
+
 def run_plants(jobs: Sequence[PlantJob], backend: Backend) -> list[PlantOutcome]:
     """Every job, in order, each a task on ``backend`` (entered by the caller; a backend that is
     not :attr:`~nsmooth.agents.common.backends.Backend.parallel`, or a single job: all here, one
@@ -94,7 +104,7 @@ def run_plants(jobs: Sequence[PlantJob], backend: Backend) -> list[PlantOutcome]
         return [run_plant(job) for job in jobs]
     start = time.perf_counter()
     stage("compiling the env and controller kernels in two processes (numba caches them: a first run only)")
-    warm_kernels(backend, [job.env_id for job in jobs], jobs[0].controllers)
+    warm_kernels(backend, [job.env_id for job in jobs], jobs[0].controllers, _agent_folders(jobs[0]))
     stage("kernels ready", start)
     # one bar on a terminal (two would overwrite each other); in a log every plant's lines
     quiet = [jobs[0], *(replace(job, progress=False) if sys.stderr.isatty() else job for job in jobs[1:])]

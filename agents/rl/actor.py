@@ -36,8 +36,10 @@ from nsmooth_envs.compiled import jit
 
 __all__ = ["Actor", "ActorError", "TANH", "RELU", "supports", "actor_rows"]
 
-TANH, RELU = 0, 1
-"""The hidden layers' activation codes."""
+TANH = 0
+"""The hidden layers' activation code of ``Tanh``."""
+RELU = 1
+"""The hidden layers' activation code of ``ReLU``."""
 _HIDDEN = {"Tanh": TANH, "ReLU": RELU}
 _LAYERS = {  # algo: (hidden-layer prefix, output-layer prefix, index step of the hidden linears)
     "PPO": ("mlp_extractor.policy_net.", "action_net.", 2),
