@@ -103,11 +103,12 @@ def test_an_actor_file_that_is_not_its_architecture_is_refused():
 
 
 def test_a_shipped_agent_loads_and_acts_without_torch():
+    """What the Quickstart's venv (the ``plot`` extra) has: no torch, SB3 or pyyaml."""
     code = (
         "import sys, importlib.abc\n"
         "class NoTorch(importlib.abc.MetaPathFinder):\n"
         "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in ('torch', 'stable_baselines3'):\n"
+        "        if name.split('.')[0] in ('torch', 'stable_baselines3', 'yaml'):\n"
         "            raise ImportError(name + ' is not installed here')\n"
         "sys.meta_path.insert(0, NoTorch())\n"
         "import gymnasium as gym, nsmooth_envs\n"

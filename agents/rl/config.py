@@ -23,6 +23,7 @@ This module imports neither SB3 nor torch (the trained-agent loader depends on i
 from __future__ import annotations
 
 import ast
+import contextvars
 import copy
 import functools
 import hashlib
@@ -338,7 +339,7 @@ class TrainConfig:
         if self.reward_type is None:
             kwargs = yaml_env_kwargs(self.algo, self.env_id, self.action_repeat)
             object.__setattr__(self, "reward_type", kwargs.get("reward_type", "funnel"))
-        if self.charge_discount is None:  # left unset where the YAML has none: the run id stays
+        if self.charge_discount is None and not _SAVED.get():  # left unset where the YAML has none
             kwargs = yaml_env_kwargs(self.algo, self.env_id, self.action_repeat)
             object.__setattr__(self, "charge_discount", kwargs.get("charge_discount"))
         if self.charge_discount is not None and self.charge_discount != "agent":
@@ -418,11 +419,19 @@ class TrainConfig:
         unknown = sorted(set(data) - {f.name for f in fields(cls)})
         if unknown:
             raise ValueError(f"{where}: unknown TrainConfig fields {', '.join(unknown)}")
+        token = _SAVED.set(True)  # as saved: an unset charge_discount stays unset (no YAML read)
         try:
             return cls(**data)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from exc
+        finally:
+            _SAVED.reset(token)
 
+
+_SAVED: contextvars.ContextVar[bool] = contextvars.ContextVar("nsmooth_saved_config", default=False)
+"""Set while :meth:`TrainConfig.from_dict` builds a saved config: what was recorded is kept as it
+is, so loading an agent reads no YAML file (and needs no pyyaml: the ``plot`` extra loads the
+shipped agents)."""
 
 AGENTS_ROOT = Path(__file__).resolve().with_name("shipped")
 """Where ``nsmooth compare`` looks for trained agents unless ``--agents`` says otherwise: the
