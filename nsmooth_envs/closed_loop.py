@@ -30,8 +30,10 @@ The argument groups (plain tuples):
   running sums and active rows (:class:`~nsmooth_envs.evaluation.MetricAccumulator`), each row's
   status when its episode ended, ``scratch = (e, xi, viol, u)`` ``(n, 2)`` buffers and the
   per-step traces (:func:`new_traces`; kept for a recorded rollout);
-* ``check = (obs, reset, low, high, t_col, half_dt)``: the observations (updated in place by the
-  env step), the controller's restart flags, the policy's observation range and the time column.
+* ``check = (obs, reset, low, high, t_col, half_dt, *extra)``: the observations (updated in place
+  by the env step), the controller's restart flags, the policy's observation range, the time
+  column and half a control period, then what the policy's :attr:`Fused.check` adds (a trained
+  agent's loop: :mod:`nsmooth.agents.rl.loop`).
 """
 
 from __future__ import annotations

@@ -43,12 +43,14 @@ def record_step(traces, k, info, obs, q_cols, yd_cols, dt) -> None:
 
 
 def finish_traces(traces: dict[str, np.ndarray], steps: np.ndarray) -> None:
-    """Cut the traces at the longest episode; shorter ones repeat their last values."""
+    """Cut the traces at the longest episode; shorter ones repeat their last values, and an
+    episode that failed before its first step (no values of its own: what the env did after is
+    not the policy's) is zeros, as the compiled loop leaves it."""
     longest = int(steps.max()) if steps.size else 0
     for name in list(traces):
         traces[name] = traces[name][:longest]
     for b, s in enumerate(steps):
-        if 0 < s < longest:
+        if 0 <= s < longest:
             for name, arr in traces.items():
                 if name != "t":
-                    arr[s:, b] = arr[s - 1, b]
+                    arr[s:, b] = arr[s - 1, b] if s > 0 else 0

@@ -172,9 +172,11 @@ def test_a_groups_compiled_loop_is_its_predict_loop_and_a_broken_seed_fails_alon
     factories = [make(f, nan=(k == 1)) for k, f in enumerate(folders)]
     built = []
     real = stacked.SeedGroup.closed_loop
-    monkeypatch.setattr(stacked.SeedGroup, "closed_loop", lambda self, n: built.append(1) or real(self, n))
+    monkeypatch.setattr(
+        stacked.SeedGroup, "closed_loop", lambda self, n: built.append(real(self, n)) or built[-1]
+    )
     fused = stacked.rollout_stacked(env_id, factories, episodes=2, seed=1, env_kwargs=SHORT, record=True)
-    assert built
+    assert built and built[0] is not None  # the group ran its compiled loop
     with monkeypatch.context() as m:
         _without_loops(m)
         alone = stacked.rollout_stacked(env_id, factories, episodes=2, seed=1, env_kwargs=SHORT, record=True)
@@ -184,3 +186,40 @@ def test_a_groups_compiled_loop_is_its_predict_loop_and_a_broken_seed_fails_alon
         iter(fused[1][1].errors.values())
     )
     assert not fused[0][1].metrics["failed"].any()
+
+
+def test_a_reused_group_fails_a_seed_that_failed_before_as_predict_does(monkeypatch):
+    """A SeedGroup run twice: the seed that failed in the first rollout fails again in the second
+    (its rows flagged at the first step), the other seed's rollout unchanged, as through predict."""
+    from nsmooth_envs.evaluation import rollout
+
+    folders = sorted((AGENTS_ROOT / "pendulum" / "PPO@100Hz").iterdir())[:2]
+
+    def runs():
+        env = gym.make_vec("BLFPendulum-v0", 4, **SHORT)
+        agents = [load_agent(f, env) for f in folders]
+        agents[1].actor.weights[0][0, 0, 0] = np.nan
+        group = stacked.SeedGroup(agents, 2)
+        return [rollout(group, env, seed=2, record=True) for _ in range(2)]
+
+    fused = runs()
+    with monkeypatch.context() as m:
+        _without_loops(m)
+        alone = runs()
+    for a, b in zip(fused, alone, strict=True):
+        _same(a, b)
+    assert fused[1].metrics["failed"].tolist() == [False, False, True, True]
+
+
+def test_a_residual_agents_loop_checks_its_bases_observation_range():
+    """The DSC refuses a funnel side narrower than its minimum, which the agent's own range allows:
+    the compiled loop checks both, as the base's predict does."""
+    folder = sorted((AGENTS_ROOT / "pendulum" / "PPO+BLF-CESN-WO@1000Hz").iterdir())[0]
+    env = gym.make_vec("BLFPendulum-v0", 2, **SHORT)
+    agent = load_agent(folder, env)
+    fused = agent.closed_loop(2)
+    for col in (agent.plant.obs_names.index(f"{f}_{j}") for f in ("upper", "lower") for j in range(2)):
+        assert fused.low[col] == max(agent._obs_low[col], agent.residual._obs_low[col])
+        assert fused.high[col] == min(agent._obs_high[col], agent.residual._obs_high[col])
+    upper = agent.plant.obs_names.index("upper_0")
+    assert fused.low[upper] > agent._obs_low[upper]  # the DSC's is the narrower

@@ -263,7 +263,7 @@ def test_compare_on_a_parallel_backend_compiles_the_env_and_the_controllers_in_t
     pendulum, scorbot = (job.env_id for job in jobs)
     assert warm is warm_2 is warm_task
     assert tasks == [("env", pendulum, ("PID",)), ("laws", scorbot, ("PID",))]
-    assert loops == [("loops-0", pendulum, ("PID",), ()), ("loops-1", scorbot, ("PID",), ())]
+    assert loops == [("loops-0", pendulum, ("PID",)), ("loops-1", scorbot, ("PID",))]
     assert run is run_plant and [p.env_id for p in plants] == list(nsmooth_envs.ENV_IDS)
     assert plants[0].progress is None and plants[1].progress is (False if terminal else None)
     rounds.clear()

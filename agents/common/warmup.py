@@ -56,13 +56,11 @@ def _laws(env: Any, names: Sequence[str]) -> None:
             pass
 
 
-def _loops(env: Any, names: Sequence[str], part: int, agents: Sequence[str] = ()) -> None:
+def _loops(env: Any, names: Sequence[str], part: int, agents: Sequence[str] = (), load: Any = None) -> None:
     loops: dict[str, Any] = {}
     makers = [controller_factory(name) for name in names]
-    if agents:
-        from nsmooth.agents.rl.trained import load_agent
-
-        makers += [lambda env, folder=folder: load_agent(folder, env) for folder in agents]
+    if agents and load is not None:
+        makers += [lambda env, folder=folder: load(folder, env) for folder in agents]
     for make in makers:
         try:
             fused = make(env).closed_loop(1)
@@ -79,7 +77,7 @@ def _loops(env: Any, names: Sequence[str], part: int, agents: Sequence[str] = ()
 
 def warm_task(task: tuple) -> None:
     """One warm-up task (the module docstring): ``(what, env_id, controller names[, agent
-    folders])``."""
+    folders, load_agent])``."""
     what, env_id, names = task[:3]
     env = gym.make(env_id)
     try:
@@ -88,7 +86,7 @@ def warm_task(task: tuple) -> None:
         elif what == "laws":
             _laws(env, names)
         else:
-            _loops(env, names, int(what.removeprefix("loops-")), task[3] if len(task) > 3 else ())
+            _loops(env, names, int(what.removeprefix("loops-")), *task[3:5])
     finally:
         env.close()
 
@@ -113,24 +111,30 @@ def agent_kinds(folders: Sequence[Any]) -> dict[str, tuple[str, ...]]:
 
 
 def warm_kernels(
-    backend: Any, env_ids: Sequence[str], names: Sequence[str], agents: Sequence[Any] = ()
+    backend: Any,
+    env_ids: Sequence[str],
+    names: Sequence[str],
+    agents: Sequence[Any] = (),
+    load_agent: Any = None,
 ) -> None:
     """The two rounds of the module docstring on ``backend`` (parallel, two workers at least),
     for the controllers ``names`` (the package's; the oracles left out: their solver is not
-    numba's, and building one costs seconds) and the trained agents in ``agents`` (folders) on the
-    envs ``env_ids`` (the first two)."""
+    numba's, and building one costs seconds) and the trained agents in ``agents`` (folders, read
+    by ``load_agent(folder, env)``: the caller's, this wing being below the agents') on the envs
+    ``env_ids`` (the first two)."""
     from nsmooth.controllers.oracles import ORACLES
 
     first, second = env_ids[0], env_ids[1 % len(env_ids)]
     names = tuple(n for n in names if n not in ORACLES)
     kinds = agent_kinds(agents)
     on_first = [f for env_id, fs in kinds.items() if env_id == first for f in fs]
+    agents_part = (tuple(on_first), load_agent) if on_first and load_agent is not None else ()
     rounds = (
         [("env", first, names), ("laws", second, names)],
         # the agents' loops on the first env's agents (the loops are the same kernels on either plant)
         [
-            ("loops-0", first, names, tuple(on_first)),
-            ("loops-1", first if on_first else second, names, tuple(on_first)),
+            ("loops-0", first, names, *agents_part),
+            ("loops-1", first if agents_part else second, names, *agents_part),
         ],
     )
     for tasks in rounds:  # the loops compile once the env kernels and the laws are cached

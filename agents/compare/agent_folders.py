@@ -95,7 +95,9 @@ def needs_torch(folder: Path) -> bool:
         meta = json.loads((folder / "agent.json").read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return False
-    spec = meta.get("policy") if isinstance(meta, dict) else None
+    if not isinstance(meta, dict):
+        return False
+    spec = meta.get("policy")
     return not (meta.get("format") == ACTOR_FORMAT and isinstance(spec, dict) and supports(spec))
 
 

@@ -104,7 +104,11 @@ def run_plants(jobs: Sequence[PlantJob], backend: Backend) -> list[PlantOutcome]
         return [run_plant(job) for job in jobs]
     start = time.perf_counter()
     stage("compiling the env and controller kernels in two processes (numba caches them: a first run only)")
-    warm_kernels(backend, [job.env_id for job in jobs], jobs[0].controllers, _agent_folders(jobs[0]))
+    from nsmooth.agents.rl.trained import load_agent
+
+    warm_kernels(
+        backend, [job.env_id for job in jobs], jobs[0].controllers, _agent_folders(jobs[0]), load_agent
+    )
     stage("kernels ready", start)
     # one bar on a terminal (two would overwrite each other); in a log every plant's lines
     quiet = [jobs[0], *(replace(job, progress=False) if sys.stderr.isatty() else job for job in jobs[1:])]

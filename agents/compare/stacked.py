@@ -259,8 +259,8 @@ class SeedGroup:
         (then :func:`~nsmooth_envs.evaluation.rollout` steps through :meth:`predict`). A seed that
         is refused, whose base raises or whose torque is not finite fails alone, as in
         :meth:`predict`."""
-        if self._actor is None or n != len(self.agents) * self.m:
-            return None
+        if self._actor is None or n != len(self.agents) * self.m or any(self._dead):
+            return None  # (a seed failed in an earlier rollout: predict fails its rows again)
         state = self.state if self.state is not None else _GroupState(n)
         self.state = state
         return agent_fused(self.agents[0], self._actor, self._seed_of, state, group=self._fail_seeds)
@@ -278,7 +278,11 @@ class SeedGroup:
             codes = failed.base_faults(rows)
             if failed.refused[rows].any():
                 ok = (obs >= head._obs_low) & (obs <= head._obs_high)
-                message = f"ValueError: {agent._refuse(obs, ok)}"
+                if ok.all():  # inside the agent's range, outside its base's (the DSC's funnel)
+                    base_ok = (obs >= head.residual._obs_low) & (obs <= head.residual._obs_high)
+                    message = f"ValueError: {head.residual._refuse(obs, base_ok)}"
+                else:
+                    message = f"ValueError: {agent._refuse(obs, ok)}"
             elif (base := failed.base_error(rows, head.residual.name if head.residual else "")) is not None:
                 message = f"FloatingPointError: {base}"
             elif codes is not None and (codes == OBSERVATION).any():

@@ -13,11 +13,12 @@ SB3's ``predict(obs, deterministic=True)`` computes:
 * clipped to ``[−1, 1]``, what :meth:`~nsmooth.agents.rl.trained.TrainedAgent.choose` holds.
 
 The arithmetic is float64 on the float32 weights, each sum taken in the order of its inputs: the
-same on every machine and at every batch size (a row depends on its own observation and
+same on every machine (``tanh`` is the C library's, as the env's ``sin`` and ``exp`` are) and at
+every batch size (a row depends on its own observation and
 weights alone), where torch's float32 matrix products change with the CPU's kernels and the
 batch (a shipped agent re-run on another machine moved its steady RMS by up to 4 %, a chaotic
 closed loop amplifying the rounding). Against torch's float32 forward the actions agree to about
-1e-6 (``tests/test_actor.py``). Several seeds of one architecture stack into one :class:`Actor`
+1e-6 (``tests/test_agent_loop.py``). Several seeds of one architecture stack into one :class:`Actor`
 (``seed_of[row]`` picks a row's weights): a group of seeds in one call.
 
 What it does not cover (:func:`supports`): CrossQ's batch-normalised actor, gSDE; those agents
@@ -28,11 +29,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from nsmooth_envs.compiled import jit
+
+if TYPE_CHECKING:
+    from nsmooth.agents.rl.agent_file import ObsStats
 
 __all__ = ["Actor", "ActorError", "TANH", "RELU", "supports", "actor_rows"]
 
@@ -177,7 +181,7 @@ class Actor:
         )
 
     @classmethod
-    def from_policy(cls, policy: Any, spec: Mapping[str, Any], stats: Any = None) -> Actor:
+    def from_policy(cls, policy: Any, spec: Mapping[str, Any], stats: ObsStats | None = None) -> Actor:
         """The actor of an SB3 policy module as it is now (e.g. while training), with ``stats``."""
         from nsmooth.agents.rl.agent_file import actor_arrays
 
@@ -212,7 +216,8 @@ class Actor:
 
     @property
     def args(self) -> tuple:
-        """The kernel's ``actor`` argument (:func:`actor_rows`)."""
+        """The kernel's ``actor`` argument (:func:`actor_rows`), with a scratch of its own (two
+        threads acting through one actor do not share one)."""
         return (
             self.weights,
             self.biases,
@@ -223,7 +228,7 @@ class Actor:
             self.squash,
             self.low,
             self.high,
-            self._scratch,
+            np.zeros_like(self._scratch),
         )
 
     def act(self, obs: np.ndarray, seed_of: np.ndarray | None = None) -> np.ndarray:

@@ -62,10 +62,16 @@ def agent_fused(
     if not isinstance(actor, Actor):
         return None
     n = seed_of.shape[0]
+    if actor.obs_dim != len(head.plant.obs_names) or actor.action_dim != 2:
+        raise ValueError(
+            f"{head.name}: an actor of {actor.obs_dim} → {actor.action_dim} values for this plant"
+        )
     u, fault = np.zeros((n, 2)), np.zeros(n, dtype=np.int64)
     live = np.ones(n, dtype=np.bool_)
+    edges = np.flatnonzero(np.r_[True, seed_of[1:] != seed_of[:-1], True]).astype(np.int64)
     ag = head.kernel_args(state, actor, seed_of)
     base = head.residual
+    low, high = head._obs_low, head._obs_high
     base_fused, base_u = None, None
     if base is None:
         loop, ctrl = agent_loop, (ag, u, fault, live, np.zeros((n, 2)))
@@ -80,6 +86,10 @@ def agent_fused(
         else:
             return None
         ctrl = (ag, u, fault, live, base_fused.args)
+        if loop is agent_dsc_loop:
+            ctrl = (*ctrl, edges)
+        # the base's observation range too (the DSC's funnel), as the base's predict checks it
+        low, high = np.maximum(low, base._obs_low), np.minimum(high, base._obs_high)
     dim = len(head.plant.obs_names)
     extra = (np.zeros(n, dtype=np.bool_), np.zeros((n, dim)), np.zeros(n, dtype=np.bool_), group is not None)
     failed = Failure(u, base_u, base_fused, extra[:3])
@@ -93,25 +103,22 @@ def agent_fused(
             if base_fused.loop is dsc_loop:
                 rows = np.asarray(base_fused.failure(), dtype=bool)  # raises as the DSC's predict
                 state.fault[:] = base_fused.state.fault
-        bad = np.flatnonzero(~np.isfinite(u).all(axis=1) & ~rows).tolist()
+        bad = np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()
         if bad:
             raise FloatingPointError(f"{head.name}: non-finite torque in env(s) {bad}")
         return rows
 
     def of_group() -> np.ndarray:
         rows = np.asarray(group(failed), dtype=bool)
+        left = failed.active & ~rows & ~np.isfinite(u).all(axis=1)
+        if left.any():  # never stepped on silently: the rule must fail every such row
+            raise FloatingPointError(
+                f"{head.name}: non-finite torque in env(s) {np.flatnonzero(left).tolist()}"
+            )
         live[rows] = False
         u[rows] = 0.0
         return rows
 
     return Fused(
-        loop,
-        ctrl,
-        state,
-        u,
-        head._obs_low,
-        head._obs_high,
-        0.5 * head.plant.dt,
-        one_agent if group is None else of_group,
-        extra,
+        loop, ctrl, state, u, low, high, 0.5 * head.plant.dt, one_agent if group is None else of_group, extra
     )

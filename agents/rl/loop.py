@@ -73,7 +73,7 @@ def combine_rows(lo, hi, obs, residual, base_u, cfg, u):
             r0, r1 = 0.0, 0.0
         if guard and math.isfinite(r0) and math.isfinite(r1):
             m11, m12, m22 = plant_mass(plant_id, obs[b, cols[0, 0]], obs[b, cols[0, 1]], params)
-            if abs(m11) >= abs(m12):  # M⁻¹ r by LU with partial pivoting, as LAPACK's gesv
+            if abs(m11) >= abs(m12):  # M⁻¹ r by LU with partial pivoting (gesv's order, not its bits)
                 f = m12 / m11
                 a1 = (r1 - f * r0) / (m22 - f * m12)
                 a0 = (r0 - m12 * a1) / m11
@@ -136,7 +136,8 @@ def before_agent_control(env, acc, check):
     active row outside the range is flagged in ``refused (n,)`` and the call returns
     :data:`~nsmooth_envs.closed_loop.REFUSED` (one agent: the driver asks ``predict`` for its
     error) or, for a ``group`` of seeds, :data:`~nsmooth_envs.closed_loop.FAULT` (the group fails a
-    refused seed alone), the observations and the active rows kept in ``seen``, ``was_active``."""
+    refused seed alone; the loop then keeps the observations and the active rows in ``seen``,
+    ``was_active`` for the failure handler, :func:`_keep`)."""
     noise_pos, noisy, chunk = env[1][7], env[5][0], env[5][1]
     active = acc[1]
     obs, reset, low, high, t_col, half_dt, refused = (
@@ -216,6 +217,8 @@ def agent_classical_loop(k0, k1, last, skip, env, acc, check, ctrl):
                 return k, code
             classical_rows(FIRST_ROW, obs.shape[0], obs, reset, base)
             agent_rows(obs, reset, live, ag, base[6], True, u)
+            # committed whatever comes next: the seeds that go on need their base's step; a seed
+            # (or a lone agent) that fails here is not stepped again, so its rows' state is unused
             classical_commit(base)
             if code == FAULT or not _clean(acc[1], u, base[7], refused):
                 _keep(check, acc[1])
@@ -228,17 +231,22 @@ def agent_classical_loop(k0, k1, last, skip, env, acc, check, ctrl):
 @jit
 def agent_dsc_loop(k0, k1, last, skip, env, acc, check, ctrl):
     """Steps ``[k0, k1)`` of a residual agent over the DSC and the env together;
-    ``ctrl = (ag, u, fault, live, base)`` (``base``: :func:`dsc_rows`' groups; its torques and
-    faults ``base[3][0]``, ``base[3][2]``); returns ``(k, code)``."""
+    ``ctrl = (ag, u, fault, live, base, edges)`` (``base``: :func:`dsc_rows`' groups, its torques
+    and faults ``base[3][0]``, ``base[3][2]``; ``edges``: the seeds' row ranges ``[edges[s],
+    edges[s + 1])``, each a call of the DSC's rows of its own, as each seed's base runs in
+    ``predict``: the DSC's rows stop at a refused observation in their range, which must not stop
+    another seed's, and a failed seed's are not run); returns ``(k, code)``."""
     obs, reset, refused = check[0], check[1], check[6]
-    ag, u, fault, live, base = ctrl
+    ag, u, fault, live, base, edges = ctrl
     law, nets, state, out = base
     for k in range(k0, k1):
         if not (skip and k == k0):
             code = before_agent_control(env, acc, check)
             if code == REFILL or code == REFUSED:
                 return k, code
-            dsc_rows(FIRST_ROW, obs.shape[0], obs, reset, law, nets, state, out)
+            for seed in range(edges.shape[0] - 1):
+                if live[edges[seed]]:
+                    dsc_rows(edges[seed], edges[seed + 1], obs, reset, law, nets, state, out)
             agent_rows(obs, reset, live, ag, out[0], True, u)
             if code == FAULT or not _clean(acc[1], u, out[2], refused):
                 _keep(check, acc[1])

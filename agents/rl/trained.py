@@ -105,6 +105,11 @@ class TrainedAgent(StatefulPolicy):
         if model is None and actor is None:
             raise ValueError(f"{self.name}: a model or a compiled actor is needed")
         self.model, self.config, self.obs_stats, self.guard = model, config, obs_stats, bool(guard)
+        if isinstance(actor, Actor) and (actor.obs_dim != len(plant.obs_names) or actor.action_dim != 2):
+            raise ValueError(
+                f"{self.name}: its actor maps {actor.obs_dim} values to {actor.action_dim}; "
+                f"{plant.name} observes {len(plant.obs_names)} and takes 2 torques"
+            )
         self.actor = actor
         """The compiled actor (:class:`~nsmooth.agents.rl.actor.Actor`) that :meth:`choose` runs,
         with ``obs_stats`` in it; ``None``: the model's own ``predict`` (torch)."""
