@@ -326,7 +326,7 @@ def test_a_listener_that_is_not_ray_times_out_quickly(tmp_path):
             [
                 sys.executable,
                 "-m",
-                "agents",
+                "nsmooth.agents",  # the installed package: the test runs from any folder
                 *SMALL_ARGV,
                 "--backend",
                 "ray",
