@@ -27,10 +27,13 @@ def _repo_status() -> str | None:
         return None
 
 
-def test_quickstart_notebook_runs_and_writes_nothing(tmp_path):
+def test_quickstart_notebook_runs_and_writes_nothing(tmp_path, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     import nbformat
 
+    temp = tmp_path.parent / f"{tmp_path.name}-tmp"  # the kernel's temporary folder, watched
+    temp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(temp))
     notebook = nbformat.read(NOTEBOOK, as_version=4)
     before = _repo_status()
     start = time.perf_counter()
@@ -47,5 +50,6 @@ def test_quickstart_notebook_runs_and_writes_nothing(tmp_path):
     assert "BLF-CESN-WO  steps outside the funnel:     0 of 10000" in text
     assert "PPO after 2048 steps" in text
     assert list(tmp_path.iterdir()) == []  # its working directory: nothing written
+    assert [p.name for p in temp.iterdir() if p.name.startswith("SB3-")] == []  # nor SB3's logger folder
     assert _repo_status() == before
     print(f"notebook: {seconds:.1f} s")
